@@ -1,0 +1,95 @@
+"""The baseline: Kajita's preview control of the cart-table model (ref [3], eq. 21-24)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.control.preview import PreviewController, PreviewGains, preview_gains, track
+from engine.engines.base import EngineOutput, ProgressCallback
+from engine.errors import ParameterError
+from engine.models.cart_table import CartTable
+from engine.planning.timeline import Timeline
+from engine.robots.params import RobotParameters
+
+
+@dataclass(frozen=True)
+class PreviewOptions:
+    """Weights and horizon of the preview controller.
+
+    Attributes:
+        qe: Qe, weight of the ZMP error [1/m^2].
+        r: R (the paper's Qu), weight of the jerk [s^6/m^2].
+        preview_horizon: N_L Ts, how far the reference is previewed [s].
+    """
+
+    qe: float = 1.0
+    r: float = 1e-6
+    preview_horizon: float = 1.6  # [s]
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("qe", 1e-12, 1e12), ("r", 1e-15, 1e6), ("preview_horizon", 0.05, 5.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+                raise ParameterError(f"option {name} must be a number in [{lo:g}, {hi:g}], got {v!r}", field=f"options.{name}")
+
+    def horizon_samples(self, ts: float) -> int:
+        return max(1, int(round(self.preview_horizon / ts)))
+
+
+def cart_table_gains(robot: RobotParameters, ts: float, options: PreviewOptions) -> tuple[CartTable, PreviewGains]:
+    """The cart-table model and its preview gains (cached in ``preview_gains``)."""
+    model = CartTable(robot.com_height, ts)
+    return model, preview_gains(model.A1, model.B1, model.C1, options.qe, options.r, options.horizon_samples(ts))
+
+
+class CartTableEngine:
+    """Preview control of the cart-table (eq. 7, 22-24): the pattern quadgait improves on."""
+
+    name = "cart_table"
+    options_type = PreviewOptions
+
+    def solve(self, timeline: Timeline, robot: RobotParameters, options: PreviewOptions, progress: ProgressCallback | None = None) -> EngineOutput:
+        ts = timeline.plan.sampling_period
+        _, gains = cart_table_gains(robot, ts, options)
+        ref = timeline.zmp_reference
+        c0 = ref[0]
+        # zero state = cart at rest at c0 (see engine.engines.base)
+        res = track(gains, ref[1:] - c0, np.zeros(6))
+        x1 = np.vstack([np.zeros(6), res.x])
+        x1[:, 0] += c0[0]
+        x1[:, 3] += c0[1]
+        u = np.vstack([np.zeros(2), res.u])
+        zmp = np.vstack([np.zeros(2), res.p]) + c0
+        return EngineOutput(u=u, x1=x1, zmp=zmp, info={})
+
+    def stepper(self, robot: RobotParameters, ts: float, options: PreviewOptions) -> "CartTableStepper":
+        return CartTableStepper(cart_table_gains(robot, ts, options)[1])
+
+
+class CartTableStepper:
+    """The cart-table preview controller run sample by sample.
+
+    ``reset(c0)`` puts the cart at rest at the ground point c0 [m]; ``step(window)`` takes
+    the previewed ZMP reference p_ref_k .. p_ref_{k+N_L-1} (world, (<= N_L, 2)) and returns
+    (u_k, X1_k, p_k) in the world.
+    """
+
+    def __init__(self, gains: PreviewGains) -> None:
+        self.gains = gains
+        self.horizon = gains.horizon
+        self._ctl = PreviewController(gains)
+        self._c0 = np.zeros(2)
+
+    def reset(self, c0: np.ndarray) -> None:
+        self._c0 = np.asarray(c0, dtype=float).copy()
+        self._ctl.reset(np.zeros(6))
+
+    def step(self, window: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        u, x, p = self._ctl.step(np.asarray(window, dtype=float) - self._c0)
+        x = x.copy()
+        x[0] += self._c0[0]
+        x[3] += self._c0[1]
+        return u, x, p + self._c0

@@ -1,0 +1,143 @@
+"""The engine's exceptions: one root, subclasses that carry the evidence.
+
+Every error the engine raises on bad input or a failed computation derives from
+:class:`EngineError`, so that the service maps them to HTTP errors in one place and a
+command-line user gets one clear line. Each subclass keeps the facts that explain it
+(which footstep, which sample, which residual) as attributes, not only in its message.
+"""
+
+from __future__ import annotations
+
+
+class EngineError(Exception):
+    """Root of every error raised by ``engine``.
+
+    Attributes:
+        field: dotted path of the input that is wrong (``"footsteps[3].yaw"``), or None.
+    """
+
+    def __init__(self, message: str, *, field: str | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.field = field
+
+    def evidence(self) -> dict:
+        """The facts behind the error, JSON-ready (the service returns them as ``detail``)."""
+        out = {"message": self.message}
+        if self.field is not None:
+            out["field"] = self.field
+        return out
+
+
+class PlanError(EngineError):
+    """A footstep plan or walk command that cannot be walked.
+
+    Attributes:
+        footstep: index of the offending footstep in the plan, or None.
+    """
+
+    def __init__(self, message: str, *, field: str | None = None, footstep: int | None = None) -> None:
+        super().__init__(message, field=field)
+        self.footstep = footstep
+
+    def evidence(self) -> dict:
+        out = super().evidence()
+        if self.footstep is not None:
+            out["footstep"] = self.footstep
+        return out
+
+
+class ParameterError(EngineError):
+    """An engine or model parameter out of its valid range (weights, horizon, period)."""
+
+
+class ModelError(EngineError):
+    """A model that is malformed: wrong matrix shapes, an unstable block, a bad data file."""
+
+
+class RobotError(EngineError):
+    """A robot that cannot be loaded: unknown name, broken robot file, missing frames."""
+
+
+class UnknownRobotError(RobotError):
+    """A robot name that the registry does not know.
+
+    Attributes:
+        known: the names the registry does know.
+    """
+
+    def __init__(self, name: str, known: list[str]) -> None:
+        super().__init__(f"unknown robot {name!r}; known robots: {', '.join(known)}", field="robot")
+        self.name = name
+        self.known = list(known)
+
+    def evidence(self) -> dict:
+        out = super().evidence()
+        out["known"] = self.known
+        return out
+
+
+class UnknownEngineError(EngineError):
+    """An engine name that does not exist.
+
+    Attributes:
+        known: the engine names that exist.
+    """
+
+    def __init__(self, name: str, known: list[str]) -> None:
+        super().__init__(f"unknown engine {name!r}; known engines: {', '.join(known)}", field="engine")
+        self.name = name
+        self.known = list(known)
+
+    def evidence(self) -> dict:
+        out = super().evidence()
+        out["known"] = self.known
+        return out
+
+
+class IKError(EngineError):
+    """Whole-body inverse kinematics that did not reach its targets.
+
+    Attributes:
+        sample: index of the sample where it failed.
+        footstep: index of the footstep being walked then, or None.
+        residual: the task residual reached [m].
+    """
+
+    def __init__(self, message: str, *, sample: int, residual: float, footstep: int | None = None) -> None:
+        super().__init__(message, field="footsteps" if footstep is not None else None)
+        self.sample = sample
+        self.footstep = footstep
+        self.residual = residual
+
+    def evidence(self) -> dict:
+        out = super().evidence()
+        out.update(sample=self.sample, residual=self.residual)
+        if self.footstep is not None:
+            out["footstep"] = self.footstep
+        return out
+
+
+class ConvergenceError(EngineError):
+    """An iterative computation (Riccati, optimiser, identification) that did not converge.
+
+    Attributes:
+        residual: the residual reached when it stopped.
+        iterations: how many iterations it ran.
+    """
+
+    def __init__(self, message: str, *, residual: float, iterations: int | None = None) -> None:
+        super().__init__(message)
+        self.residual = residual
+        self.iterations = iterations
+
+    def evidence(self) -> dict:
+        out = super().evidence()
+        out["residual"] = self.residual
+        if self.iterations is not None:
+            out["iterations"] = self.iterations
+        return out
+
+
+class CancelledError(EngineError):
+    """A computation stopped because its caller asked it to (a cancelled job, a closed stream)."""

@@ -1,0 +1,479 @@
+"""The robot registry: TALOS built in, any other robot from a robot file (TOML).
+
+:func:`load_robot` turns a name or a robot-file path into a :class:`Robot`: the pinocchio model
+with a free-flyer root, the two sole frames, the rest posture of the upper body and the initial
+half-sitting posture ``q_init``, plus the :class:`~engine.robots.params.RobotParameters` that
+planning and the cart-table model need, with ``com_height`` and ``foot_spacing`` measured on
+the model rather than typed in.
+
+``q_init`` is found by whole-body IK (:mod:`engine.wholebody.ik`), not typed in: from a
+reference half-sitting posture (TALOS: the SRDF's ``half_sitting``; a robot file: its
+``posture.bend`` angles) the registry measures
+
+    com_height = c_z - (z_left + z_right) / 2        [m]  (CoM above the soles)
+    foot_spacing = y_left - y_right                   [m]  (sole frames, in the base frame)
+
+then solves for the posture with both soles flat at z = 0, at (0, +-foot_spacing / 2), and the
+CoM at (0, 0, com_height), straight above the feet midpoint.
+
+A robot file (``robots/NAME.toml``; relative paths are relative to the file)::
+
+    name = "hrp4c"
+    urdf = "../../shared/robots/hrp4c_description/urdf/HRP4Cmain.urdf"
+    package_dirs = ["../../shared/robots"]      # folders that hold the package:// packages
+    step_height = 0.04                          # optional [m]
+    [sole_frames]                               # an existing frame name, or a parent + offset
+    left = { parent = "L_ANKLE_R_LINK", offset = [0.0, 0.0, -0.093] }
+    right = "r_sole"
+    [sole]                                      # left sole rectangle [m], mirrored for the right
+    length = 0.16
+    width = 0.076
+    center_x = 0.02
+    center_y = 0.01
+    [step_limits]                               # optional, StepLimits fields
+    max_forward = 0.25
+    [posture]
+    torso_frame = "CHEST_Y_LINK"                # optional: checked upright in the rest posture
+    bend = { L_HIP_P = -0.4, L_KNEE_P = 0.8 }   # reference half-sitting joint angles [rad]
+    rest = { L_SHOULDER_R = 0.15 }              # upper-body rest angles [rad]
+
+Joints not named in ``posture`` stay at 0, clamped into their limits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.metadata
+import math
+import sys
+import threading
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import pinocchio as pin
+
+from engine.errors import EngineError, RobotError, UnknownRobotError
+from engine.robots.params import TALOS, RobotParameters, SoleRectangle, StepLimits
+
+SIDES = ("left", "right")
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_DATA_DIR = REPO_ROOT / "robots"  # the robot files shipped with the project
+BUILTIN = ("talos",)
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """A loaded robot: its multi-body model and what walking needs of it.
+
+    Attributes:
+        params: planning / cart-table parameters; com_height and foot_spacing measured on the model.
+        model: pinocchio model, free-flyer root (q = x, y, z, qx, qy, qz, qw, joints...).
+        urdf_path: the URDF it was built from.
+        package_dirs: folders that resolve ``package://`` mesh URIs (viewer, MuJoCo).
+        sole_frames: {"left": frame, "right": frame}, frames at the sole point on the ground
+            plane, z up, x forward.
+        q_init: initial half-sitting posture, feet flat at z = 0 around the origin, CoM above
+            their midpoint at com_height, shape (nq,).
+        q_rest: the rest posture whose non-leg joints (torso, arms, head) the IK keeps, (nq,).
+        joint_names: joint names in pinocchio order, without universe and the root.
+        leg_joints: {"left": names, "right": names}, hip to ankle: the joints the IK moves.
+        torso_frame: frame kept upright with the base, or None.
+        mass: total mass [kg].
+        source: "builtin" or the robot file's path.
+    """
+
+    params: RobotParameters
+    model: pin.Model
+    urdf_path: Path
+    package_dirs: tuple[Path, ...]
+    sole_frames: Mapping[str, str]
+    q_init: np.ndarray  # (nq,)
+    q_rest: np.ndarray  # (nq,)
+    joint_names: tuple[str, ...]
+    leg_joints: Mapping[str, tuple[str, ...]]
+    torso_frame: str | None
+    mass: float  # [kg]
+    source: str = "builtin"
+
+    @property
+    def name(self) -> str:
+        return self.params.name
+
+    @property
+    def nq(self) -> int:
+        return self.model.nq
+
+    @property
+    def nv(self) -> int:
+        return self.model.nv
+
+
+@dataclass(frozen=True)
+class _Spec:
+    """What a robot is built from, read off the built-in table or a robot file."""
+
+    name: str
+    urdf: Path
+    package_dirs: tuple[Path, ...]
+    sole_frames: Mapping[str, Any]  # side -> frame name, or (parent frame, SE3 placement)
+    sole: SoleRectangle
+    limits: StepLimits
+    step_height: float
+    bend: Mapping[str, float]
+    rest: Mapping[str, float]
+    torso_frame: str | None
+    srdf: Path | None = None  # reference posture "half_sitting" from an SRDF
+    source: str = "builtin"
+
+
+_CACHE: dict[tuple[str, str], Robot] = {}
+_LOCK = threading.Lock()
+
+
+def robot_names(*, data_dir: str | Path | None = None) -> list[str]:
+    """Names that :func:`load_robot` accepts: the built-ins, then the robot files' stems."""
+    folder = Path(data_dir) if data_dir is not None else DEFAULT_DATA_DIR
+    files = sorted(p.stem for p in folder.glob("*.toml")) if folder.is_dir() else []
+    return list(BUILTIN) + [n for n in files if n not in BUILTIN]
+
+
+def load_robot(name_or_path: str | Path, *, data_dir: str | Path | None = None) -> Robot:
+    """The robot of a registry name or of a robot-file path, loaded once and cached.
+
+    Args:
+        name_or_path: "talos", the stem of a robot file in ``data_dir`` ("hrp4c"), or the path
+            of a robot file (``*.toml``).
+        data_dir: folder of robot files; default the project's ``robots/``.
+
+    Raises:
+        UnknownRobotError: a name that is neither built in nor a robot file.
+        RobotError: a robot file that is broken (missing key, missing URDF, unknown frame...).
+    """
+    key = _resolve(name_or_path, data_dir)
+    with _LOCK:
+        robot = _CACHE.get(key)
+        if robot is None:
+            kind, where = key
+            spec = _talos_spec() if kind == "builtin" else _read_robot_file(Path(where))
+            robot = _build(spec)
+            _CACHE[key] = robot
+    return robot
+
+
+def _resolve(name_or_path: str | Path, data_dir: str | Path | None) -> tuple[str, str]:
+    text = str(name_or_path)
+    if text in BUILTIN:
+        return ("builtin", text)
+    folder = Path(data_dir) if data_dir is not None else DEFAULT_DATA_DIR
+    by_name = folder / f"{text}.toml"
+    if "/" not in text and "\\" not in text and not text.endswith(".toml"):
+        if by_name.is_file():
+            return ("file", str(by_name.resolve()))
+        raise UnknownRobotError(text, robot_names(data_dir=data_dir))
+    path = Path(text).expanduser()
+    if not path.is_file():
+        raise RobotError(f"robot file {str(path)!r} does not exist", field="robot")
+    return ("file", str(path.resolve()))
+
+
+# ----------------------------------------------------------------------------------------
+# built-in TALOS
+
+
+def example_robot_data_dir() -> Path:
+    """``share/example-robot-data`` of the installed example-robot-data package.
+
+    example-robot-data >= 6 is a cmeel wheel with no Python module: its files live under
+    ``<site-packages>/cmeel.prefix/share/example-robot-data``. The distribution's file list
+    (importlib.metadata) finds them wherever pip put them; the sys.path scan is a fallback
+    for installs without a RECORD.
+    """
+    marker = "example-robot-data/robots/talos_data/robots/talos_reduced.urdf"
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+        for f in dist.files or ():
+            if str(f).replace("\\", "/").endswith(marker):
+                return Path(dist.locate_file(f)).resolve().parents[3]
+    except importlib.metadata.PackageNotFoundError:
+        pass
+    for entry in sys.path:
+        candidate = Path(entry) / "cmeel.prefix" / "share" / "example-robot-data"
+        if (candidate / "robots" / "talos_data" / "robots" / "talos_reduced.urdf").is_file():
+            return candidate
+    raise RobotError("TALOS needs the example-robot-data package (pip install example-robot-data)", field="robot")
+
+
+def _talos_spec() -> _Spec:
+    erd = example_robot_data_dir()
+    talos = erd / "robots" / "talos_data"
+    return _Spec(
+        name="talos",
+        urdf=talos / "robots" / "talos_reduced.urdf",
+        # mesh URIs are package://example-robot-data/robots/talos_data/meshes/...
+        package_dirs=(erd.parent,),
+        sole_frames={"left": "left_sole_link", "right": "right_sole_link"},
+        sole=TALOS.sole,
+        limits=TALOS.limits,
+        step_height=TALOS.step_height,
+        bend={},
+        # half_sitting pitches the chest by 0.0068 rad; zero torso joints keep it upright
+        rest={"torso_1_joint": 0.0, "torso_2_joint": 0.0},
+        torso_frame="torso_2_link",
+        srdf=talos / "srdf" / "talos.srdf",
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# robot files
+
+
+def _read_robot_file(path: Path) -> _Spec:
+    try:
+        with path.open("rb") as fh:
+            doc = tomllib.load(fh)
+    except OSError as exc:
+        raise RobotError(f"cannot read robot file {str(path)!r}: {exc}", field="robot") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise RobotError(f"robot file {str(path)!r} is not valid TOML: {exc}", field="robot") from exc
+    base = path.parent
+    where = str(path)
+
+    def need(table: Mapping, key: str, kind: type | tuple, dotted: str):
+        if key not in table:
+            raise RobotError(f"robot file {where!r}: missing key {dotted!r}", field=dotted)
+        value = table[key]
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise RobotError(f"robot file {where!r}: {dotted!r} has the wrong type ({type(value).__name__})", field=dotted)
+        return value
+
+    def table(key: str, required: bool) -> Mapping:
+        if key not in doc:
+            if required:
+                raise RobotError(f"robot file {where!r}: missing table [{key}]", field=key)
+            return {}
+        return need(doc, key, dict, key)
+
+    name = need(doc, "name", str, "name")
+    urdf = (base / need(doc, "urdf", str, "urdf")).resolve()
+    if not urdf.is_file():
+        raise RobotError(f"robot file {where!r}: urdf {str(urdf)!r} does not exist", field="urdf")
+    dirs = []
+    for k, d in enumerate(doc.get("package_dirs", [])):
+        if not isinstance(d, str):
+            raise RobotError(f"robot file {where!r}: 'package_dirs[{k}]' must be a path", field=f"package_dirs[{k}]")
+        p = (base / d).resolve()
+        if not p.is_dir():
+            raise RobotError(f"robot file {where!r}: package dir {str(p)!r} does not exist", field=f"package_dirs[{k}]")
+        dirs.append(p)
+
+    soles_doc = table("sole_frames", True)
+    soles: dict[str, Any] = {}
+    for side in SIDES:
+        key = f"sole_frames.{side}"
+        entry = need(soles_doc, side, (str, dict), key)
+        if isinstance(entry, str):
+            soles[side] = entry
+            continue
+        parent = need(entry, "parent", str, f"{key}.parent")
+        offset = need(entry, "offset", list, f"{key}.offset")
+        rpy = entry.get("rpy", [0.0, 0.0, 0.0])
+        if len(offset) != 3 or len(rpy) != 3 or not all(isinstance(v, (int, float)) for v in [*offset, *rpy]):
+            raise RobotError(f"robot file {where!r}: {key}.offset and .rpy must be 3 numbers [m, rad]", field=key)
+        placement = pin.SE3(pin.rpy.rpyToMatrix(*map(float, rpy)), np.array(offset, dtype=float))
+        soles[side] = (str(entry.get("name", f"{side}_sole")), parent, placement)
+
+    sole_doc = table("sole", True)
+    try:
+        sole = SoleRectangle(
+            length=float(need(sole_doc, "length", (int, float), "sole.length")),
+            width=float(need(sole_doc, "width", (int, float), "sole.width")),
+            center_x=float(sole_doc.get("center_x", 0.0)),
+            center_y=float(sole_doc.get("center_y", 0.0)),
+        )
+    except EngineError as exc:
+        raise RobotError(f"robot file {where!r}: {exc.message}", field=exc.field) from exc
+
+    limits_doc = table("step_limits", False)
+    known = {f.name for f in dataclasses.fields(StepLimits)}
+    unknown = set(limits_doc) - known
+    if unknown:
+        raise RobotError(f"robot file {where!r}: unknown step_limits keys {sorted(unknown)}", field="step_limits")
+    limits = StepLimits(**{k: float(v) for k, v in limits_doc.items()})
+
+    posture = table("posture", False)
+    angles = {}
+    for group in ("bend", "rest"):
+        g = posture.get(group, {})
+        if not isinstance(g, dict) or not all(isinstance(v, (int, float)) for v in g.values()):
+            raise RobotError(f"robot file {where!r}: posture.{group} must map joint names to angles [rad]", field=f"posture.{group}")
+        angles[group] = {k: float(v) for k, v in g.items()}
+    torso = posture.get("torso_frame")
+    if torso is not None and not isinstance(torso, str):
+        raise RobotError(f"robot file {where!r}: posture.torso_frame must be a frame name", field="posture.torso_frame")
+
+    return _Spec(
+        name=name,
+        urdf=urdf,
+        package_dirs=tuple(dirs),
+        sole_frames=soles,
+        sole=sole,
+        limits=limits,
+        step_height=float(doc.get("step_height", 0.05)),
+        bend=angles["bend"],
+        rest=angles["rest"],
+        torso_frame=torso,
+        source=where,
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# building
+
+
+def _build(spec: _Spec) -> Robot:
+    # imported here: the IK module imports this one for typing only
+    from engine.wholebody.ik import LegIK
+
+    try:
+        model = pin.buildModelFromUrdf(str(spec.urdf), pin.JointModelFreeFlyer())
+    except Exception as exc:  # pinocchio raises ValueError / RuntimeError on a bad URDF
+        raise RobotError(f"{spec.name}: cannot build a model from {str(spec.urdf)!r}: {exc}", field="urdf") from exc
+
+    sole_frames = {}
+    for side in SIDES:
+        entry = spec.sole_frames[side]
+        if isinstance(entry, str):
+            if not model.existFrame(entry):
+                raise RobotError(f"{spec.name}: sole frame {entry!r} is not in the model", field=f"sole_frames.{side}")
+            sole_frames[side] = entry
+            continue
+        name, parent, placement = entry
+        if not model.existFrame(parent):
+            raise RobotError(f"{spec.name}: frame {parent!r} (parent of the {side} sole) is not in the model", field=f"sole_frames.{side}.parent")
+        if model.existFrame(name):
+            raise RobotError(f"{spec.name}: sole frame name {name!r} is already in the model", field=f"sole_frames.{side}.name")
+        pf = model.frames[model.getFrameId(parent)]
+        model.addFrame(pin.Frame(name, pf.parentJoint, model.getFrameId(parent), pf.placement * placement, pin.FrameType.OP_FRAME))
+        sole_frames[side] = name
+    if spec.torso_frame is not None and not model.existFrame(spec.torso_frame):
+        raise RobotError(f"{spec.name}: torso frame {spec.torso_frame!r} is not in the model", field="posture.torso_frame")
+
+    q_ref = _reference_posture(model, spec)
+    q_rest = q_ref.copy()
+    _set_joints(model, q_rest, spec.rest, spec, "posture.rest")
+    q_rest = _clamp(model, q_rest)
+
+    try:
+        ik = LegIK(model, sole_frames, q_rest)
+    except RobotError as exc:
+        raise RobotError(f"{spec.name}: {exc.message}", field=exc.field) from exc
+    _check_torso_upright(model, q_rest, spec)
+
+    # measure the reference legs with the upper body at rest, base at the origin
+    q_ref = q_rest
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q_ref)
+    p_l = data.oMf[model.getFrameId(sole_frames["left"])].translation.copy()
+    p_r = data.oMf[model.getFrameId(sole_frames["right"])].translation.copy()
+    com = pin.centerOfMass(model, data, q_ref)
+    base = data.oMi[1]
+    com_height = float(com[2] - 0.5 * (p_l[2] + p_r[2]))
+    foot_spacing = float((base.rotation.T @ (p_l - p_r))[1])
+    if not foot_spacing > 0.0:
+        raise RobotError(f"{spec.name}: the left sole is not left of the right one (spacing {foot_spacing:.3f} m)", field="sole_frames")
+
+    q_start = q_ref.copy()
+    q_start[:2] -= 0.5 * (p_l[:2] + p_r[:2])
+    q_start[2] -= 0.5 * (p_l[2] + p_r[2])
+    half = 0.5 * foot_spacing
+    try:
+        q_init = ik.solve(
+            np.array([[0.0, 0.0, com_height]]),
+            {"left": np.array([[0.0, half, 0.0, 0.0]]), "right": np.array([[0.0, -half, 0.0, 0.0]])},
+            q_start=q_start,
+        ).q[0]
+    except EngineError as exc:
+        raise RobotError(f"{spec.name}: no half-sitting posture with the CoM {com_height:.3f} m over the feet: {exc.message}", field="posture") from exc
+
+    try:
+        params = RobotParameters(
+            name=spec.name,
+            com_height=com_height,
+            sole=spec.sole,
+            foot_spacing=foot_spacing,
+            step_height=spec.step_height,
+            limits=spec.limits,
+        )
+    except EngineError as exc:
+        raise RobotError(f"{spec.name}: {exc.message}", field=exc.field) from exc
+
+    for a in (q_init, q_rest):
+        a.setflags(write=False)
+    return Robot(
+        params=params,
+        model=model,
+        urdf_path=spec.urdf,
+        package_dirs=spec.package_dirs,
+        sole_frames=dict(sole_frames),
+        q_init=q_init,
+        q_rest=q_rest,
+        joint_names=tuple(model.names[2:]),
+        leg_joints=dict(ik.leg_joints),
+        torso_frame=spec.torso_frame,
+        mass=float(pin.computeTotalMass(model)),
+        source=spec.source,
+    )
+
+
+def _reference_posture(model: pin.Model, spec: _Spec) -> np.ndarray:
+    """The reference half-sitting q: the SRDF's half_sitting, or neutral + posture.bend + rest."""
+    if spec.srdf is not None:
+        try:
+            pin.loadReferenceConfigurations(model, str(spec.srdf), False)
+            q = np.array(model.referenceConfigurations["half_sitting"], dtype=float)
+        except Exception as exc:
+            raise RobotError(f"{spec.name}: no half_sitting posture in {str(spec.srdf)!r}: {exc}", field="srdf") from exc
+        q[:7] = [0, 0, 0, 0, 0, 0, 1]
+        return q
+    q = pin.neutral(model)
+    _set_joints(model, q, spec.bend, spec, "posture.bend")
+    _set_joints(model, q, spec.rest, spec, "posture.rest")
+    return _clamp(model, q)
+
+
+def _set_joints(model: pin.Model, q: np.ndarray, angles: Mapping[str, float], spec: _Spec, field: str) -> None:
+    for joint, value in angles.items():
+        if not model.existJointName(joint):
+            raise RobotError(f"{spec.name}: joint {joint!r} in {field} is not in the model", field=f"{field}.{joint}")
+        jid = model.getJointId(joint)
+        if model.nqs[jid] != 1:
+            raise RobotError(f"{spec.name}: joint {joint!r} in {field} is not a 1-DOF joint", field=f"{field}.{joint}")
+        lo, hi = model.lowerPositionLimit[model.idx_qs[jid]], model.upperPositionLimit[model.idx_qs[jid]]
+        if not lo <= value <= hi:
+            raise RobotError(f"{spec.name}: {field}.{joint} = {value} rad is outside [{lo:.4f}, {hi:.4f}]", field=f"{field}.{joint}")
+        q[model.idx_qs[jid]] = value
+
+
+def _clamp(model: pin.Model, q: np.ndarray) -> np.ndarray:
+    # some joints have 0 outside their range (HRP-4C's knees start at 0.0124 rad)
+    out = q.copy()
+    out[7:] = np.clip(q[7:], model.lowerPositionLimit[7:], model.upperPositionLimit[7:])
+    return out
+
+
+def _check_torso_upright(model: pin.Model, q_rest: np.ndarray, spec: _Spec) -> None:
+    if spec.torso_frame is None:
+        return
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q_rest)
+    rel = data.oMi[1].rotation.T @ data.oMf[model.getFrameId(spec.torso_frame)].rotation
+    tilt = math.acos(max(-1.0, min(1.0, rel[2, 2])))  # angle between the two z axes
+    if tilt > 1e-9:
+        raise RobotError(
+            f"{spec.name}: the rest posture tilts {spec.torso_frame!r} by {tilt:.3g} rad from the base; "
+            "set the torso joints in posture.rest so that the chest is upright",
+            field="posture.rest",
+        )

@@ -1,0 +1,365 @@
+"""Whole-body inverse kinematics along a walking pattern: CoM + soles -> q(t).
+
+For every sample the posture satisfies, exactly (to ``tolerance``, 1e-10 by default):
+
+* each sole frame at its 6-D pose: position (x, y, z) and rotation Rz(yaw) (roll = pitch = 0),
+* the CoM at its 3-D target c,
+* the base (pelvis) upright with yaw = the mean of the two feet yaws; the torso and the arms
+  are frozen at the robot's rest posture (chest upright relative to the base),
+
+with the legs and the free flyer as the only unknowns: 12 leg joints + 6 base DOF = 18
+unknowns against 2 x 6 (soles) + 3 (CoM) + 3 (base orientation) = 18 equations. The square
+system e(q) = 0 is solved by Newton's method on the Lie group of configurations,
+
+    J(q_k) dq = -e(q_k),    q_{k+1} = q_k (+) dq        (pin.integrate)
+
+with the exact Jacobian of the errors (including Jlog of the SE(3)/SO(3) errors), so that it
+converges quadratically: warm-started from the previous sample, extrapolated to first order,
+two Newton steps reach 1e-12. The multi-body ZMP takes second differences of q, which is why the
+residual must be so small (an error e in q shows up as ~ e / T^2 in an acceleration).
+
+Build and solve are separate: :class:`LegIK` is built once per robot (a pinocchio model
+reduced to the legs, with the locked joints at the rest posture; it keeps the full model's
+masses, so the CoM is the whole robot's), then :meth:`LegIK.solve` runs along a pattern.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Mapping
+
+import numpy as np
+import pinocchio as pin
+
+from engine.errors import IKError, RobotError
+
+if TYPE_CHECKING:
+    from engine.robots.registry import Robot
+
+SIDES = ("left", "right")
+
+
+@dataclass(frozen=True, eq=False)
+class IKResult:
+    """Joint trajectory from :func:`solve_ik`.
+
+    Attributes:
+        q: configurations, shape (N, nq), pinocchio order: free flyer x, y, z, qx, qy, qz, qw,
+            then the joints in ``robot.joint_names`` order [m, -, rad].
+        residual_max: max over samples of the task residual norm |e| (positions [m],
+            orientations [rad], stacked) [m].
+        iterations_mean: Newton steps per sample, averaged over the samples.
+        residual: per-sample task residual norm, shape (N,) [m].
+        iterations: per-sample Newton steps, shape (N,).
+    """
+
+    q: np.ndarray  # (N, nq)
+    residual_max: float  # [m]
+    iterations_mean: float
+    residual: np.ndarray  # (N,) [m]
+    iterations: np.ndarray  # (N,)
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped to [-pi, pi) [rad]."""
+    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def mean_yaw(yaw_left, yaw_right):
+    """Mean of two yaws along the short arc: yaw_r + wrap(yaw_l - yaw_r) / 2 [rad].
+
+    The plain mean is wrong across the +-pi cut (pi - 0.1 and -pi + 0.1 average to 0, not pi).
+    """
+    yaw_left = np.asarray(yaw_left, dtype=float)
+    yaw_right = np.asarray(yaw_right, dtype=float)
+    return yaw_right + 0.5 * wrap_angle(yaw_left - yaw_right)
+
+
+def _rot_z(yaw: np.ndarray) -> np.ndarray:
+    """Rotation matrices Rz(yaw), shape (N, 3, 3)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.zeros((yaw.shape[0], 3, 3))
+    out[:, 0, 0] = c
+    out[:, 0, 1] = -s
+    out[:, 1, 0] = s
+    out[:, 1, 1] = c
+    out[:, 2, 2] = 1.0
+    return out
+
+
+class LegIK:
+    """The 18 x 18 Newton solver of one robot (legs + free flyer), built once.
+
+    Attributes:
+        model: the full pinocchio model (free-flyer root).
+        reduced: the model reduced to root + the two legs, other joints locked at ``q_rest``.
+        q_rest: full configuration whose non-leg joints are the rest posture, shape (nq,).
+        leg_joints: {"left": names, "right": names}, hip to ankle.
+        q_index: indices in the full q of the reduced q's coordinates, shape (reduced.nq,).
+    """
+
+    def __init__(self, model: pin.Model, sole_frames: Mapping[str, str], q_rest: np.ndarray) -> None:
+        self.model = model
+        self.q_rest = np.array(q_rest, dtype=float)
+        if self.q_rest.shape != (model.nq,):
+            raise RobotError(f"rest posture has {self.q_rest.shape} coordinates, the model {model.nq}")
+        legs: dict[str, tuple[str, ...]] = {}
+        leg_ids: list[int] = []
+        for side in SIDES:
+            name = sole_frames[side]
+            if not model.existFrame(name):
+                raise RobotError(f"sole frame {name!r} is not in the model", field=f"sole_frames.{side}")
+            parent = model.frames[model.getFrameId(name)].parentJoint
+            # the leg is the chain of joints that carries the sole, minus universe and the root
+            chain = [j for j in model.supports[parent] if j > 1]
+            legs[side] = tuple(model.names[j] for j in chain)
+            leg_ids.extend(chain)
+        if len(set(leg_ids)) != len(leg_ids) or any(model.nqs[j] != 1 for j in leg_ids):
+            raise RobotError("the legs must be two disjoint chains of 1-DOF joints below the root")
+        if len(leg_ids) != 12:
+            # 12 leg joints make the system square; other counts would need a least-squares
+            # or redundancy scheme that this solver does not implement
+            raise RobotError(f"the legs must have 6 joints each (2 x 6 = 12), found {len(leg_ids)}: {legs}")
+        self.leg_joints = legs
+        lock = [j for j in range(2, model.njoints) if j not in leg_ids]
+        self.reduced = pin.buildReducedModel(model, lock, self.q_rest)
+        # reduced joints keep the full model's order; map reduced coordinates into the full q
+        idx = list(range(7))
+        for j in range(2, self.reduced.njoints):
+            idx.append(model.idx_qs[model.getJointId(self.reduced.names[j])])
+        self.q_index = np.array(idx)
+        self.sole_ids = {side: self.reduced.getFrameId(sole_frames[side]) for side in SIDES}
+        self.lower = self.reduced.lowerPositionLimit[7:].copy()
+        self.upper = self.reduced.upperPositionLimit[7:].copy()
+        self.leg_names = tuple(self.reduced.names[2:])
+
+    def to_reduced(self, q_full: np.ndarray) -> np.ndarray:
+        """Reduced configuration(s) from full one(s), shape (..., reduced.nq)."""
+        return np.asarray(q_full)[..., self.q_index]
+
+    def to_full(self, q_red: np.ndarray) -> np.ndarray:
+        """Full configurations from reduced ones, non-leg joints at the rest posture, (N, nq)."""
+        q_red = np.atleast_2d(q_red)
+        out = np.tile(self.q_rest, (q_red.shape[0], 1))
+        out[:, self.q_index] = q_red
+        return out
+
+    def solve(
+        self,
+        com: np.ndarray,
+        feet: Mapping[str, np.ndarray],
+        *,
+        q_start: np.ndarray | None = None,
+        footstep_index: np.ndarray | None = None,
+        tolerance: float = 1e-10,
+        max_iterations: int = 50,
+        max_step: float = 0.5,
+    ) -> IKResult:
+        """Newton's method sample after sample; see :func:`solve_ik` for the arguments.
+
+        Args:
+            max_step: cap on the norm of one Newton step [rad or m]; it only acts far from the
+                solution (a cold start), where a full step could fold a knee backwards.
+        """
+        com = np.asarray(com, dtype=float)
+        if com.ndim != 2 or com.shape[1] != 3:
+            raise ValueError(f"com must have shape (N, 3), got {com.shape}")
+        n = com.shape[0]
+        targets = {}
+        for side in SIDES:
+            f = np.asarray(feet[side], dtype=float)
+            if f.shape != (n, 4):
+                raise ValueError(f"feet[{side!r}] must have shape ({n}, 4), got {f.shape}")
+            targets[side] = f
+        if not (np.all(np.isfinite(com)) and all(np.all(np.isfinite(f)) for f in targets.values())):
+            raise ValueError("com and feet must be finite")
+        if footstep_index is not None:
+            footstep_index = np.asarray(footstep_index)
+            if footstep_index.shape != (n,):
+                raise ValueError(f"footstep_index must have shape ({n},), got {footstep_index.shape}")
+        if n == 0:
+            return IKResult(np.zeros((0, self.model.nq)), 0.0, 0.0, np.zeros(0), np.zeros(0, dtype=int))
+
+        red = self.reduced
+        data = red.createData()  # per call: a Data is not safe to share between threads
+        lid, rid = self.sole_ids["left"], self.sole_ids["right"]
+        rot_l = _rot_z(targets["left"][:, 3])
+        rot_r = _rot_z(targets["right"][:, 3])
+        rot_b = _rot_z(mean_yaw(targets["left"][:, 3], targets["right"][:, 3]))
+        pos_l = targets["left"][:, :3]
+        pos_r = targets["right"][:, :3]
+
+        if q_start is None:
+            q = self._default_start(pos_l[0], pos_r[0], rot_b[0])
+        else:
+            q_start = np.asarray(q_start, dtype=float)
+            if q_start.shape != (self.model.nq,):
+                raise ValueError(f"q_start must have shape ({self.model.nq},), got {q_start.shape}")
+            q = self.to_reduced(q_start).copy()
+
+        # bind once: attribute look-ups dominate at a few microseconds per pinocchio call
+        jjac, ufp, fjac, jcom = pin.computeJointJacobians, pin.updateFramePlacements, pin.getFrameJacobian, pin.jacobianCenterOfMass
+        log6, jlog6, log3, jlog3 = pin.log6, pin.Jlog6, pin.log3, pin.Jlog3
+        integrate, difference = pin.integrate, pin.difference
+        solve = np.linalg.solve
+        local = pin.ReferenceFrame.LOCAL
+        SE3 = pin.SE3
+        oMf, oMi, com0 = data.oMf, data.oMi, data.com
+        nv = red.nv
+        jac = np.zeros((18, nv))
+        err = np.zeros(18)
+        tol2 = tolerance * tolerance
+        out = np.empty((n, red.nq))
+        residual = np.empty(n)
+        iterations = np.empty(n, dtype=int)
+        q_prev = None
+
+        for i in range(n):
+            t_l = SE3(rot_l[i], pos_l[i])
+            t_r = SE3(rot_r[i], pos_r[i])
+            rb_t = rot_b[i].T
+            c_t = com[i]
+            if q_prev is not None:
+                # first-order extrapolation: the guess is then O(T^2) off, not O(T), which saves
+                # a Newton step on most samples
+                q = integrate(red, q, difference(red, q_prev, q))
+            k = 0
+            while True:
+                jjac(red, data, q)
+                ufp(red, data)
+                jc = jcom(red, data, True)
+                m_l = t_l.actInv(oMf[lid])
+                m_r = t_r.actInv(oMf[rid])
+                r_b = rb_t @ oMi[1].rotation
+                err[0:6] = log6(m_l).vector
+                err[6:12] = log6(m_r).vector
+                err[12:15] = com0[0] - c_t
+                err[15:18] = log3(r_b)
+                e2 = err @ err
+                if e2 < tol2 or k >= max_iterations or not math.isfinite(e2):
+                    break
+                jac[0:6] = jlog6(m_l) @ fjac(red, data, lid, local)
+                jac[6:12] = jlog6(m_r) @ fjac(red, data, rid, local)
+                jac[12:15] = jc
+                # the root's velocity is (linear, angular) in the base frame: the base rotation
+                # depends on v[3:6] only
+                jac[15:18, :] = 0.0
+                jac[15:18, 3:6] = jlog3(r_b)
+                try:
+                    dq = solve(jac, -err)
+                except np.linalg.LinAlgError:
+                    e2 = math.inf
+                    break
+                step = math.sqrt(dq @ dq)
+                if step > max_step:
+                    dq *= max_step / step
+                q = integrate(red, q, dq)
+                k += 1
+            res = math.sqrt(e2)
+            if not res < tolerance:
+                fs = None if footstep_index is None else int(footstep_index[i])
+                where = f"sample {i}" + ("" if fs is None else f" (footstep {fs})")
+                raise IKError(
+                    f"whole-body IK cannot reach the targets at {where}: task residual {res:.3g} m "
+                    f"after {k} Newton steps (bound {tolerance:g} m); the step is out of the legs' reach",
+                    sample=i,
+                    residual=res,
+                    footstep=fs,
+                )
+            out[i] = q
+            residual[i] = res
+            iterations[i] = k
+            q_prev = out[i - 1] if i > 0 else None
+        self._check_limits(out, residual, footstep_index)
+        return IKResult(
+            q=self.to_full(out),
+            residual_max=float(residual.max()),
+            iterations_mean=float(iterations.mean()),
+            residual=residual,
+            iterations=iterations,
+        )
+
+    def _default_start(self, p_left: np.ndarray, p_right: np.ndarray, rot_base: np.ndarray) -> np.ndarray:
+        """The rest posture's legs, its base placed above the first feet midpoint, reduced q."""
+        q = self.to_reduced(self.q_rest).copy()
+        data = self.reduced.createData()
+        pin.framesForwardKinematics(self.reduced, data, q)
+        mid0 = 0.5 * (data.oMf[self.sole_ids["left"]].translation + data.oMf[self.sole_ids["right"]].translation)
+        base0 = data.oMi[1]
+        # planar move of the whole posture: rotate about the feet midpoint, then translate it
+        mid = 0.5 * (p_left + p_right)
+        pos = rot_base @ (base0.translation - mid0) + np.array([mid[0], mid[1], base0.translation[2] - mid0[2] + mid[2]])
+        rot = rot_base @ base0.rotation
+        q[:3] = pos
+        q[3:7] = pin.Quaternion(rot).coeffs()
+        return q
+
+    def _check_limits(self, q_red: np.ndarray, residual: np.ndarray, footstep_index: np.ndarray | None) -> None:
+        joints = q_red[:, 7:]
+        bad = (joints < self.lower) | (joints > self.upper)
+        if not bad.any():
+            return
+        i = int(np.argmax(bad.any(axis=1)))
+        j = int(np.argmax(bad[i]))
+        fs = None if footstep_index is None else int(footstep_index[i])
+        where = f"sample {i}" + ("" if fs is None else f" (footstep {fs})")
+        raise IKError(
+            f"whole-body IK at {where} needs {self.leg_names[j]} = {joints[i, j]:.4f} rad, "
+            f"outside its limits [{self.lower[j]:.4f}, {self.upper[j]:.4f}] rad",
+            sample=i,
+            residual=float(residual[i]),
+            footstep=fs,
+        )
+
+
+_SOLVERS: "weakref.WeakKeyDictionary[Robot, LegIK]" = weakref.WeakKeyDictionary()
+
+
+def build_ik(robot: "Robot") -> LegIK:
+    """The :class:`LegIK` of ``robot``, built on first use and kept while the robot lives."""
+    solver = _SOLVERS.get(robot)
+    if solver is None:
+        solver = LegIK(robot.model, robot.sole_frames, robot.q_rest)
+        _SOLVERS[robot] = solver
+    return solver
+
+
+def solve_ik(
+    robot: "Robot",
+    com: np.ndarray,
+    feet: Mapping[str, np.ndarray],
+    *,
+    q_start: np.ndarray | None = None,
+    footstep_index: np.ndarray | None = None,
+    tolerance: float = 1e-10,
+    max_iterations: int = 50,
+) -> IKResult:
+    """Whole-body postures that put the CoM and the soles where a pattern says.
+
+    Per sample i, solves e(q_i) = 0 (18 equations, 18 unknowns) with
+    e = [log6(T_left^-1 oMf_left), log6(T_right^-1 oMf_right), c(q) - com_i, log3(Rz(yaw_b)^T R_base)],
+    T_side = (Rz(yaw_side), (x, y, z)_side), yaw_b = yaw_r + wrap(yaw_l - yaw_r) / 2.
+
+    Args:
+        robot: a robot from :func:`engine.robots.registry.load_robot`.
+        com: CoM targets, shape (N, 3) [m].
+        feet: {"left": (N, 4), "right": (N, 4)}, columns x, y, z, yaw of each sole frame [m, rad].
+        q_start: first guess for sample 0, shape (nq,); default: the rest posture placed over
+            the first feet midpoint. Later samples are warm-started from the previous ones.
+        footstep_index: footstep walked at each sample, shape (N,), reported in an IKError.
+        tolerance: bound on the task residual norm of every sample [m].
+        max_iterations: cap on Newton steps per sample.
+
+    Returns:
+        IKResult with q (N, nq), residual_max [m], iterations_mean.
+
+    Raises:
+        IKError: a sample whose residual stays above ``tolerance`` after ``max_iterations``
+            steps (target out of reach), or whose solution leaves a joint's limits; it names the
+            sample, the footstep (from ``footstep_index``) and the residual.
+    """
+    return build_ik(robot).solve(
+        com, feet, q_start=q_start, footstep_index=footstep_index, tolerance=tolerance, max_iterations=max_iterations
+    )
