@@ -14,34 +14,59 @@ from engine.engines.base import ProgressCallback, options_from_dict
 from engine.pattern import Pattern, zmp_error_metrics
 from engine.planning.footsteps import FootstepPlan, validate_plan
 from engine.planning.timeline import Timeline, build_timeline
+from engine.errors import ParameterError
 from engine.robots.params import RobotParameters
+
+INCLUDE = ("joints", "multibody")
+
+
+def robot_parameters(robot) -> RobotParameters:
+    """The parameters of a registry Robot, or the RobotParameters given."""
+    return robot if isinstance(robot, RobotParameters) else robot.params
 
 
 def generate(
     plan: FootstepPlan,
-    robot: RobotParameters,
+    robot,
     engine: str = "cart_table",
     options: dict | object | None = None,
+    *,
+    include: frozenset[str] | set[str] | tuple = (),
     progress: ProgressCallback | None = None,
 ) -> Pattern:
     """The walking pattern of ``plan`` by ``engine``.
 
     Args:
         plan: the footstep plan (validated here against the robot's limits).
-        robot: the robot's parameters.
+        robot: a registry ``Robot`` (engine.robots.registry), or bare ``RobotParameters``
+            when no whole-body part is asked for.
         engine: engine name.
         options: the engine's options, as its options dataclass or a dict of them.
+        include: heavy parts to add: "joints" (whole-body IK) and/or "multibody" (the
+            multi-body ZMP of that motion; implies the IK).
         progress: called with (fraction, message) by engines that iterate.
     """
+    include = frozenset(include)
+    unknown = include - set(INCLUDE)
+    if unknown:
+        raise ParameterError(f"unknown include flag(s) {sorted(unknown)}; known: {list(INCLUDE)}", field="include")
+    params = robot_parameters(robot)
+    if include and isinstance(robot, RobotParameters):
+        raise ParameterError("the whole-body part needs a loaded robot model, not bare parameters", field="include")
     eng = get_engine(engine)
     if options is None or isinstance(options, dict):
         options = options_from_dict(eng.options_type, options)
     t0 = time.perf_counter()
-    validate_plan(plan, robot)
-    timeline = build_timeline(plan, robot)
-    out = eng.solve(timeline, robot, options, progress)
+    validate_plan(plan, params)
+    timeline = build_timeline(plan, params)
+    out = eng.solve(timeline, params, options, progress)
     elapsed = time.perf_counter() - t0
-    return assemble(timeline, robot, engine, out.u, out.x1, out.zmp, out.info, elapsed)
+    pattern = assemble(timeline, params, engine, out.u, out.x1, out.zmp, out.info, elapsed)
+    if include:
+        from engine.wholebody.pipeline import add_wholebody  # pinocchio only when asked for
+
+        pattern = add_wholebody(pattern, timeline, robot, multibody="multibody" in include)
+    return pattern
 
 
 def assemble(timeline: Timeline, robot: RobotParameters, engine: str, u, x1, zmp, info: dict, compute_seconds: float) -> Pattern:

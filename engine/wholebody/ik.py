@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dgesv as gesv
 
 from engine.errors import IKError, RobotError
 
@@ -203,7 +204,6 @@ class LegIK:
         jjac, ufp, fjac, jcom = pin.computeJointJacobians, pin.updateFramePlacements, pin.getFrameJacobian, pin.jacobianCenterOfMass
         log6, jlog6, log3, jlog3 = pin.log6, pin.Jlog6, pin.log3, pin.Jlog3
         integrate, difference = pin.integrate, pin.difference
-        solve = np.linalg.solve
         local = pin.ReferenceFrame.LOCAL
         SE3 = pin.SE3
         oMf, oMi, com0 = data.oMf, data.oMi, data.com
@@ -214,7 +214,7 @@ class LegIK:
         out = np.empty((n, red.nq))
         residual = np.empty(n)
         iterations = np.empty(n, dtype=int)
-        q_prev = None
+        q_prev = step_prev = None
 
         for i in range(n):
             t_l = SE3(rot_l[i], pos_l[i])
@@ -222,9 +222,11 @@ class LegIK:
             rb_t = rot_b[i].T
             c_t = com[i]
             if q_prev is not None:
-                # first-order extrapolation: the guess is then O(T^2) off, not O(T), which saves
-                # a Newton step on most samples
-                q = integrate(red, q, difference(red, q_prev, q))
+                # extrapolate the last solutions (second order once three are known): the guess
+                # is then O(T^3) off, not O(T), and one Newton step is enough on most samples
+                d = difference(red, q_prev, q)
+                q = integrate(red, q, d if step_prev is None else 2.0 * d - step_prev)
+                step_prev = d
             k = 0
             while True:
                 jjac(red, data, q)
@@ -247,9 +249,9 @@ class LegIK:
                 # depends on v[3:6] only
                 jac[15:18, :] = 0.0
                 jac[15:18, 3:6] = jlog3(r_b)
-                try:
-                    dq = solve(jac, -err)
-                except np.linalg.LinAlgError:
+                # LAPACK directly: numpy.linalg.solve's checks cost more than the 18 x 18 solve
+                dq, info = gesv(jac, -err)[2:]
+                if info != 0:  # singular: a stretched knee or a degenerate target
                     e2 = math.inf
                     break
                 step = math.sqrt(dq @ dq)

@@ -1,0 +1,103 @@
+"""quadgait's command line: ``walk`` writes a pattern, ``serve`` runs the service.
+
+Errors print one clear line on stderr and exit with status 2 (bad input) or 1 (failure).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from engine.errors import EngineError
+
+
+def _walk(args: argparse.Namespace) -> int:
+    from engine.generate import generate
+    from engine.planning.footsteps import Timing, footsteps_from_json, make_plan, plan_walk
+    from engine.robots.registry import load_robot
+
+    robot = load_robot(args.robot)
+    params = robot.params
+    base = Timing()
+    timing = Timing(
+        single_support=args.single_support if args.single_support is not None else base.single_support,
+        double_support=args.double_support if args.double_support is not None else base.double_support,
+        initial_double_support=args.initial_double_support if args.initial_double_support is not None else base.initial_double_support,
+        final_double_support=args.final_double_support if args.final_double_support is not None else base.final_double_support,
+    )
+    if args.footsteps:
+        try:
+            data = json.loads(Path(args.footsteps).read_text())
+        except OSError as e:
+            raise SystemExit(f"quadgait: cannot read {args.footsteps}: {e.strerror}") from None
+        except json.JSONDecodeError as e:
+            raise SystemExit(f"quadgait: {args.footsteps} is not JSON: {e}") from None
+        plan = make_plan(footsteps_from_json(data), params, timing, args.ts)
+    else:
+        plan = plan_walk(params, args.steps, args.stride, args.width, args.turn, args.lateral, timing, args.ts)
+    include = set() if args.no_wholebody else {"joints", "multibody"}
+    pattern = generate(plan, robot, args.engine, include=include)
+    text = json.dumps(pattern.to_json())
+    if args.out == "-":
+        sys.stdout.write(text + "\n")
+    else:
+        Path(args.out).write_text(text)
+        m = pattern.metrics
+        line = f"{args.out}: {pattern.n_samples} samples, ZMP error max {m['zmp_error_max'] * 1e3:.2f} mm"
+        if "multibody_zmp_error_max" in m:
+            line += f", multi-body ZMP error max {m['multibody_zmp_error_max'] * 1e3:.2f} mm"
+        line += f", support margin min {m['support_margin_min'] * 1e3:.1f} mm"
+        print(line)
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from app.main import run
+
+    run(host=args.host, port=args.port)
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quadgait", description="Dynamically stable walking patterns with the quadratic system model.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    w = sub.add_parser("walk", help="write the walking pattern of a walk command or a footstep file")
+    w.add_argument("--robot", default="talos", help="robot name or robot file (default talos)")
+    w.add_argument("--engine", default="cart_table", help="engine name (default cart_table)")
+    w.add_argument("--steps", type=int, default=10)
+    w.add_argument("--stride", type=float, default=0.2, help="[m] advance per step")
+    w.add_argument("--width", type=float, default=None, help="[m] distance between the feet (default: the robot's)")
+    w.add_argument("--turn", type=float, default=0.0, help="[rad] heading change per step")
+    w.add_argument("--lateral", type=float, default=0.0, help="[m] sideways advance per step")
+    w.add_argument("--footsteps", help="JSON file: a list of {side, x, y, yaw} or an object with a 'footsteps' list")
+    w.add_argument("--single-support", type=float, default=None, help="[s]")
+    w.add_argument("--double-support", type=float, default=None, help="[s]")
+    w.add_argument("--initial-double-support", type=float, default=None, help="[s]")
+    w.add_argument("--final-double-support", type=float, default=None, help="[s]")
+    w.add_argument("--ts", type=float, default=0.005, help="[s] sampling period")
+    w.add_argument("--no-wholebody", action="store_true", help="CoM/ZMP only: skip the whole-body IK and multi-body ZMP")
+    w.add_argument("--out", required=True, help="output JSON file, or - for stdout")
+    w.set_defaults(func=_walk)
+
+    s = sub.add_parser("serve", help="run the HTTP/WebSocket service")
+    s.add_argument("--host", default=None)
+    s.add_argument("--port", type=int, default=None)
+    s.set_defaults(func=_serve)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except EngineError as e:
+        where = f" ({e.field})" if e.field else ""
+        print(f"quadgait: error{where}: {e.message}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

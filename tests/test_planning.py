@@ -1,0 +1,160 @@
+"""Footstep plans, their validation and what they imply sample by sample."""
+
+import math
+
+import numpy as np
+import pytest
+
+from engine.errors import PlanError
+from engine.planning.footsteps import Footstep, FootstepPlan, Timing, footsteps_from_json, make_plan, plan_walk, validate_plan
+from engine.planning.timeline import DOUBLE, blend, build_timeline, signed_distance, swing_height
+from engine.robots.params import TALOS
+
+W = TALOS.foot_spacing
+
+
+def start():
+    return [Footstep("right", 0.0, -W / 2), Footstep("left", 0.0, W / 2)]
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(steps=10, stride=0.2), dict(steps=8, stride=0.0, turn=0.3), dict(steps=8, stride=0.15, turn=-0.2),
+     dict(steps=6, stride=-0.1), dict(steps=6, stride=0.0, lateral=0.04), dict(steps=1, stride=0.1)],
+)
+def test_walk_commands_give_valid_alternating_plans(kwargs):
+    plan = plan_walk(TALOS, **kwargs)
+    assert plan.n_steps == kwargs["steps"]
+    sides = [f.side for f in plan.footsteps]
+    assert all(a != b for a, b in zip(sides, sides[1:]))
+    validate_plan(plan, TALOS)
+
+
+def test_turning_in_place_turns_by_the_command():
+    plan = plan_walk(TALOS, steps=7, stride=0.0, turn=0.25)
+    last = plan.footsteps[-1]
+    assert last.yaw == pytest.approx(6 * 0.25)
+    # the feet end side by side, width apart, around the start point
+    a, b = plan.footsteps[-2], plan.footsteps[-1]
+    assert math.hypot(a.x - b.x, a.y - b.y) == pytest.approx(W)
+    assert math.hypot(0.5 * (a.x + b.x), 0.5 * (a.y + b.y)) < 1e-12
+
+
+@pytest.mark.parametrize(
+    "steps, reason",
+    [
+        ([Footstep("left", 0, W / 2)], "at least the two"),
+        (start() + [Footstep("left", 0.2, W / 2)], "alternate"),
+        (start() + [Footstep("right", 0.6, -W / 2)], "ahead"),
+        (start() + [Footstep("right", -0.5, -W / 2)], "behind"),
+        (start() + [Footstep("right", 0.1, W / 2 - 0.05)], "keep the feet apart"),
+        (start() + [Footstep("right", 0.1, -0.6)], "beside"),
+        (start() + [Footstep("right", 0.1, -W / 2, 0.8)], "turns"),
+        (start() + [Footstep("right", float("nan"), -W / 2)], "finite"),
+        (start() + [Footstep("right", 0.1, -W / 2, float("inf"))], "finite"),
+    ],
+)
+def test_invalid_plans_are_refused_with_their_reason(steps, reason):
+    with pytest.raises(PlanError, match=reason) as e:
+        make_plan(steps, TALOS)
+    if len(steps) > 2:
+        assert e.value.footstep == len(steps) - 1
+        assert e.value.field.startswith(f"footsteps[{len(steps) - 1}]")
+
+
+def test_bounded_number_of_samples():
+    with pytest.raises(PlanError, match="samples"):
+        plan_walk(TALOS, steps=200, stride=0.1, timing=Timing(single_support=4.0, double_support=2.0))
+
+
+@pytest.mark.parametrize(
+    "timing, ts, field",
+    [(Timing(single_support=0.0), 0.005, "timing.single_support"), (Timing(single_support=0.8033), 0.005, "timing.single_support"),
+     (Timing(double_support=-0.1), 0.005, "timing.double_support"), (Timing(), 0.0, "sampling_period"), (Timing(), float("nan"), "sampling_period")],
+)
+def test_bad_timing_is_refused(timing, ts, field):
+    with pytest.raises(PlanError) as e:
+        plan_walk(TALOS, steps=3, stride=0.1, timing=timing, sampling_period=ts)
+    assert e.value.field == field
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, "4", True, 1000])
+def test_bad_step_counts_are_refused(bad):
+    with pytest.raises(PlanError) as e:
+        plan_walk(TALOS, steps=bad)
+    assert e.value.field == "walk.steps"
+
+
+@pytest.mark.parametrize(
+    "data, field",
+    [({"steps": []}, "footsteps"), ("x", "footsteps"), ([{"side": "up", "x": 0, "y": 0}], "footsteps[0].side"),
+     ([{"side": "left", "y": 0}], "footsteps[0].x"), ([{"side": "left", "x": "a", "y": 0}], "footsteps[0].x")],
+)
+def test_footstep_json_errors_name_the_field(data, field):
+    with pytest.raises(PlanError) as e:
+        footsteps_from_json(data)
+    assert e.value.field == field
+
+
+def test_footstep_json_accepts_list_and_object():
+    fs = [f.to_dict() for f in start()]
+    assert footsteps_from_json(fs) == footsteps_from_json({"footsteps": fs}) == start()
+
+
+@pytest.fixture(scope="module")
+def timeline():
+    return build_timeline(plan_walk(TALOS, steps=6, stride=0.2, turn=0.1), TALOS)
+
+
+def test_reference_is_continuous_and_inside_the_support(timeline):
+    jumps = np.linalg.norm(np.diff(timeline.zmp_reference, axis=0), axis=1)
+    # the quintic blend peaks at 15/8 of the mean speed: d = 0.22 m over 40 samples
+    assert jumps.max() < 1.9 * 0.23 / 40
+    assert timeline.support_margin(timeline.zmp_reference).min() > 0.03
+
+
+def test_single_support_reference_is_the_stance_sole_centre(timeline):
+    plan = timeline.plan
+    for ft in timeline.footstep_timing[2:]:
+        k = int(round(0.5 * (ft.lift_off + ft.touch_down) / plan.sampling_period))
+        stance = plan.footsteps[ft.index - 1]
+        c, s = math.cos(stance.yaw), math.sin(stance.yaw)
+        centre = stance.position() + TALOS.sole.center_x * np.array([c, s])
+        assert np.allclose(timeline.zmp_reference[k], centre, atol=1e-12)
+        assert timeline.phase[k] != DOUBLE
+
+
+def test_swing_foot_leaves_and_lands_with_zero_velocity_and_acceleration(timeline):
+    ts = timeline.plan.sampling_period
+    for ft in timeline.footstep_timing[2:]:
+        side = timeline.plan.footsteps[ft.index].side
+        k0, k1 = int(round(ft.lift_off / ts)), int(round(ft.touch_down / ts))
+        traj = timeline.feet[side]
+        for k in (k0, k1):
+            v = (traj[k + 1] - traj[k - 1]) / (2 * ts)
+            a = (traj[k + 1] - 2 * traj[k] + traj[k - 1]) / ts**2
+            assert np.abs(v).max() < 1e-3 and np.abs(a).max() < 2.0
+        target = timeline.plan.footsteps[ft.index]
+        assert np.allclose(traj[k1], [target.x, target.y, 0.0, target.yaw], atol=1e-12)
+        assert traj[(k0 + k1) // 2, 2] == pytest.approx(TALOS.step_height, rel=1e-3)
+
+
+def test_blend_and_height_profiles():
+    tau = np.linspace(0, 1, 1001)
+    s = blend(tau)
+    assert s[0] == 0 and s[-1] == 1 and np.all(np.diff(s) >= 0)
+    h = swing_height(tau, 0.05)
+    assert h.max() == pytest.approx(0.05)
+
+
+def test_signed_distance_of_a_square():
+    sq = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float)
+    d = signed_distance(np.array([[0.5, 0.5], [0.9, 0.5], [2.0, 0.5], [2.0, 2.0]]), sq)
+    assert np.allclose(d, [0.5, 0.1, -1.0, -math.sqrt(2)])
+
+
+def test_plan_duration_and_samples():
+    plan = plan_walk(TALOS, steps=10, stride=0.2, timing=Timing(0.8, 0.2, 1.6, 1.6))
+    assert plan.duration() == pytest.approx(1.6 + 10 * 1.0 - 0.2 + 1.6)
+    assert plan.n_samples() == round(plan.duration() / 0.005) + 1
+    assert FootstepPlan(tuple(start())).n_samples() == round(3.2 / 0.005) + 1
