@@ -108,8 +108,11 @@ def timeline():
 
 def test_reference_is_continuous_and_inside_the_support(timeline):
     jumps = np.linalg.norm(np.diff(timeline.zmp_reference, axis=0), axis=1)
-    # the quintic blend peaks at 15/8 of the mean speed: d = 0.22 m over 40 samples
-    assert jumps.max() < 1.9 * 0.23 / 40
+    # the quintic blend peaks at 15/8 of the mean speed over the double support
+    fs = timeline.plan.footsteps
+    d = max(math.hypot(a.x - b.x, a.y - b.y) for a, b in zip(fs, fs[1:]))
+    n_ds = round(timeline.plan.timing.double_support / timeline.plan.sampling_period)
+    assert jumps.max() < 15 / 8 * d / n_ds + 1e-4
     assert timeline.support_margin(timeline.zmp_reference).min() > 0.03
 
 
