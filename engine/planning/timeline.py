@@ -85,12 +85,15 @@ def signed_distance(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     n_in = np.stack([-e[:, 1], e[:, 0]], axis=1) / length[:, None]  # inward normals (CCW)
     rel = points[:, None, :] - a[None, :, :]
     d_line = np.einsum("nmk,mk->nm", rel, n_in)
-    inside = d_line.min(axis=1)
-    # distance to each edge segment, for the points outside
-    tt = np.clip(np.einsum("nmk,mk->nm", rel, e) / length**2, 0.0, 1.0)
-    closest = a[None] + tt[..., None] * e[None]
-    d_seg = np.linalg.norm(points[:, None, :] - closest, axis=2).min(axis=1)
-    return np.where(inside >= 0.0, inside, -d_seg)
+    out = d_line.min(axis=1)
+    out_idx = np.flatnonzero(out < 0.0)
+    if out_idx.size:
+        # outside: minus the distance to the nearest edge segment
+        r = rel[out_idx]
+        tt = np.clip(np.einsum("nmk,mk->nm", r, e) / length**2, 0.0, 1.0)
+        closest = a[None] + tt[..., None] * e[None]
+        out[out_idx] = -np.linalg.norm(points[out_idx, None, :] - closest, axis=2).min(axis=1)
+    return out
 
 
 @dataclass(frozen=True)
