@@ -1,0 +1,211 @@
+"""The quadratic system model (eq. 9-10): the cart-table plus a block driven by u (x) X1.
+
+    X1_k = A1 X1_{k-1} + B1 u_k
+    X2_k = A2 X2_{k-1} + B2 (u_k (x) X1_k)                                  (eq. 9)
+    p_k  = C1 X1_k + C2 X2_k
+
+The second block captures what the cart-table misses of the multi-body ZMP. Its input is
+taken in the *walk frame* (see :class:`WalkFrame`): with X1 in world coordinates,
+u (x) X1 would make the correction depend on where the robot stands, so the block sees
+the jerk and the cart-table state expressed relative to a frame that moves with the walk,
+and its output is turned back into the world. Without a frame (identity), the model is
+exactly the paper's eq. 9.
+
+The input-output form (eq. 10, zero initial state, frame = identity):
+
+    p_k = sum_{i<=k} Phi1(k, i) u_i + sum_{i<=k} sum_{j<=i} Phi2(k, i, j) (u_i (x) u_j),
+    Phi1(k, i)    = C1 A1^(k-i) B1,
+    Phi2(k, i, j) = C2 A2^(k-i) B2 [I2 (x) A1^(i-j) B1].
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from engine.control import lti
+from engine.errors import ModelError
+from engine.models.cart_table import CartTable
+
+N1 = 6  # dimension of X1
+
+
+@dataclass(frozen=True)
+class WalkFrame:
+    """A frame that moves with the walk, sample by sample.
+
+    The origin is the ZMP reference o_k and the heading theta_k the mean yaw of the two
+    feet: both known from the plan ahead of time, both continuous (the reference ZMP is
+    the point the cart-table state is regulated to, so X1 - o stays small and bounded, and
+    the heading turns the lateral/longitudinal split of the residual with the walk).
+
+    Attributes:
+        origin: (N, 2) o_k [m].
+        heading: (N,) theta_k [rad].
+    """
+
+    origin: np.ndarray
+    heading: np.ndarray
+
+    def rotations(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.cos(self.heading), np.sin(self.heading)
+
+    def to_local_state(self, x1: np.ndarray) -> np.ndarray:
+        """X1 (N, 6) in the walk frame: position relative to o_k, vectors turned by -theta_k."""
+        c, s = self.rotations()
+        px, py = x1[:, 0] - self.origin[:, 0], x1[:, 3] - self.origin[:, 1]
+        out = np.empty_like(x1)
+        for d, (ax, ay) in enumerate(((px, py), (x1[:, 1], x1[:, 4]), (x1[:, 2], x1[:, 5]))):
+            out[:, d] = c * ax + s * ay
+            out[:, 3 + d] = -s * ax + c * ay
+        return out
+
+    def to_local_vector(self, v: np.ndarray) -> np.ndarray:
+        """(N, 2) world vectors turned into the walk frame."""
+        c, s = self.rotations()
+        return np.column_stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]])
+
+    def to_world_vector(self, v: np.ndarray) -> np.ndarray:
+        """(N, 2) walk-frame vectors turned into the world."""
+        c, s = self.rotations()
+        return np.column_stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]])
+
+
+def kron_input(u: np.ndarray, x1: np.ndarray) -> np.ndarray:
+    """w_k = u_k (x) X1_k for every k: (N, 2) x (N, 6) -> (N, 12)."""
+    return (u[:, :, None] * x1[:, None, :]).reshape(u.shape[0], 2 * x1.shape[1])
+
+
+def _check(name: str, M: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    M = np.asarray(M, dtype=float)
+    if M.shape != shape:
+        raise ModelError(f"{name} must be {shape[0]}x{shape[1]}, got {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise ModelError(f"{name} has non-finite entries")
+    return M
+
+
+@dataclass(frozen=True)
+class QuadraticSystem:
+    """The quadratic system of eq. 9 for one robot, period and CoM height.
+
+    Attributes:
+        com_height: zc of the cart-table block [m].
+        sampling_period: Ts [s].
+        A2: (n2, n2) state matrix of the second block (spectral radius < 1).
+        B2: (n2, 12) input matrix of the second block, acting on u (x) X1.
+        C2: (2, n2) output matrix of the second block.
+        provenance: where the model comes from (robot, dataset, fit figures, code version).
+    """
+
+    com_height: float  # [m]
+    sampling_period: float  # [s]
+    A2: np.ndarray
+    B2: np.ndarray
+    C2: np.ndarray
+    provenance: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n2 = np.asarray(self.A2).shape[0] if np.ndim(self.A2) == 2 else -1
+        if n2 < 1:
+            raise ModelError(f"A2 must be a square matrix, got shape {np.shape(self.A2)}")
+        object.__setattr__(self, "A2", _check("A2", self.A2, (n2, n2)))
+        object.__setattr__(self, "B2", _check("B2", self.B2, (n2, 2 * N1)))
+        object.__setattr__(self, "C2", _check("C2", self.C2, (2, n2)))
+        rho = float(np.abs(np.linalg.eigvals(self.A2)).max())
+        if rho >= 1.0:
+            raise ModelError(f"A2 is not stable: spectral radius {rho:.6f} >= 1")
+
+    @property
+    def n2(self) -> int:
+        return int(self.A2.shape[0])
+
+    @property
+    def cart_table(self) -> CartTable:
+        return CartTable(self.com_height, self.sampling_period)
+
+    def correction(self, u: np.ndarray, x1: np.ndarray, frame: WalkFrame | None = None, x2_0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The second block's states X2_k and its ZMP correction C2 X2_k (world) for k = 1 .. N.
+
+        Args:
+            u: (N, 2) jerks u_1 .. u_N (world) [m/s^3].
+            x1: (N, 6) cart-table states X1_1 .. X1_N (world).
+            frame: the walk frame of those samples, or None for the paper's world frame.
+            x2_0: (n2,) X2_0, default zero.
+
+        Returns:
+            (X2 (N, n2), correction (N, 2) [m]).
+        """
+        if frame is not None:
+            u, x1 = frame.to_local_vector(u), frame.to_local_state(x1)
+        w = kron_input(u, x1)
+        x2 = lti.simulate(self.A2, self.B2, w, np.zeros(self.n2) if x2_0 is None else x2_0)
+        corr = x2 @ self.C2.T
+        if frame is not None:
+            corr = frame.to_world_vector(corr)
+        return x2, corr
+
+    def simulate(self, u: np.ndarray, x1_0: np.ndarray, frame: WalkFrame | None = None, x2_0: np.ndarray | None = None):
+        """Eq. 9 in state space for k = 1 .. N from (X1_0, X2_0).
+
+        Returns:
+            (X1 (N, 6), X2 (N, n2), p (N, 2)).
+        """
+        ct = self.cart_table
+        x1 = ct.simulate(u, x1_0)
+        x2, corr = self.correction(u, x1, frame, x2_0)
+        return x1, x2, x1 @ ct.C1.T + corr
+
+    def volterra_output(self, u: np.ndarray) -> np.ndarray:
+        """p_k of eq. 10 (zero initial state, world frame) by summing the kernels; O(N^3), for checks."""
+        ct = self.cart_table
+        A1, B1, C1 = ct.A1, ct.B1, ct.C1
+        n = u.shape[0]
+        A1p = [np.eye(N1)]
+        A2p = [np.eye(self.n2)]
+        for _ in range(n):
+            A1p.append(A1p[-1] @ A1)
+            A2p.append(A2p[-1] @ self.A2)
+        out = np.zeros((n, 2))
+        for k in range(n):
+            for i in range(k + 1):
+                out[k] += C1 @ A1p[k - i] @ B1 @ u[i]  # Phi1(k, i) u_i
+                head = self.C2 @ A2p[k - i] @ self.B2
+                for j in range(i + 1):
+                    phi2 = head @ np.kron(np.eye(2), A1p[i - j] @ B1)  # Phi2(k, i, j), (2, 4)
+                    out[k] += phi2 @ np.kron(u[i], u[j])
+        return out
+
+    # -- data file --------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {
+            "format": "quadgait.quadratic_system/1",
+            "com_height": self.com_height,
+            "sampling_period": self.sampling_period,
+            "A2": self.A2.tolist(),
+            "B2": self.B2.tolist(),
+            "C2": self.C2.tolist(),
+            "provenance": self.provenance,
+        }
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "QuadraticSystem":
+        if not isinstance(d, dict) or d.get("format") != "quadgait.quadratic_system/1":
+            raise ModelError("not a quadgait quadratic-system file (format quadgait.quadratic_system/1)")
+        try:
+            return cls(float(d["com_height"]), float(d["sampling_period"]), np.array(d["A2"]), np.array(d["B2"]), np.array(d["C2"]), d.get("provenance", {}))
+        except KeyError as e:
+            raise ModelError(f"quadratic-system file lacks {e.args[0]!r}") from None
+
+    @classmethod
+    def load(cls, path: str | Path) -> "QuadraticSystem":
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text()))
+        except (OSError, json.JSONDecodeError) as e:
+            raise ModelError(f"cannot read quadratic-system file {path}: {e}") from None

@@ -1,0 +1,64 @@
+"""The quadratic system (eq. 9-10): state space, Volterra form, data file."""
+
+import math
+
+import numpy as np
+import pytest
+
+from engine.errors import ModelError
+from engine.models.quadratic import QuadraticSystem, WalkFrame
+
+
+def random_system(n2=4, seed=0, rho=0.95):
+    rng = np.random.default_rng(seed)
+    A2 = rng.normal(size=(n2, n2))
+    A2 *= rho / np.abs(np.linalg.eigvals(A2)).max()
+    return QuadraticSystem(0.85, 0.005, A2, rng.normal(size=(n2, 12)), rng.normal(size=(2, n2)), {"robot": "test"})
+
+
+def test_state_space_equals_volterra_kernels():
+    qs = random_system()
+    u = np.random.default_rng(1).normal(size=(25, 2)) * 50.0
+    _, _, p = qs.simulate(u, np.zeros(6))
+    assert np.abs(p - qs.volterra_output(u)).max() < 1e-10 * max(1.0, np.abs(p).max())
+
+
+def test_save_and_load_round_trip(tmp_path):
+    qs = random_system()
+    qs.save(tmp_path / "m.json")
+    back = QuadraticSystem.load(tmp_path / "m.json")
+    assert np.array_equal(back.A2, qs.A2) and np.array_equal(back.B2, qs.B2) and np.array_equal(back.C2, qs.C2)
+    assert back.provenance == qs.provenance
+
+
+def test_malformed_models_are_refused(tmp_path):
+    qs = random_system()
+    with pytest.raises(ModelError, match="stable"):
+        QuadraticSystem(0.85, 0.005, 1.01 * np.eye(4), qs.B2, qs.C2)
+    with pytest.raises(ModelError, match="B2"):
+        QuadraticSystem(0.85, 0.005, qs.A2, qs.B2[:, :6], qs.C2)
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(ModelError):
+        QuadraticSystem.load(tmp_path / "bad.json")
+
+
+def test_walk_frame_correction_is_invariant_to_moving_and_turning():
+    qs = random_system(seed=3)
+    rng = np.random.default_rng(4)
+    n = 300
+    u = rng.normal(size=(n, 2))
+    x1 = np.cumsum(rng.normal(size=(n, 6)) * 0.01, axis=0)
+    frame = WalkFrame(np.column_stack([x1[:, 0], x1[:, 3]]) + 0.01, np.linspace(0.0, 0.6, n))
+    _, corr = qs.correction(u, x1, frame)
+    dx, dy, th = 2.0, -3.0, 1.1
+    c, s = math.cos(th), math.sin(th)
+    R = np.array([[c, -s], [s, c]])
+    x1m = x1.copy()
+    for d in range(3):
+        v = x1[:, [d, 3 + d]] @ R.T
+        x1m[:, d], x1m[:, 3 + d] = v[:, 0], v[:, 1]
+    x1m[:, 0] += dx
+    x1m[:, 3] += dy
+    frame_m = WalkFrame(frame.origin @ R.T + [dx, dy], frame.heading + th)
+    _, corr_m = qs.correction(u @ R.T, x1m, frame_m)
+    assert np.abs(corr @ R.T - corr_m).max() < 1e-10 * np.abs(corr).max()
