@@ -14,9 +14,11 @@ system e(q) = 0 is solved by Newton's method on the Lie group of configurations,
     J(q_k) dq = -e(q_k),    q_{k+1} = q_k (+) dq        (pin.integrate)
 
 with the exact Jacobian of the errors (including Jlog of the SE(3)/SO(3) errors), so that it
-converges quadratically: warm-started from the previous sample, extrapolated to first order,
-two Newton steps reach 1e-12. The multi-body ZMP takes second differences of q, which is why the
-residual must be so small (an error e in q shows up as ~ e / T^2 in an acceleration).
+converges quadratically. Each sample starts from the previous solutions extrapolated to
+second order (O(T^3) off), so that one Newton step usually reaches the bound (about 1.0 step
+and 2 evaluations of e and J per sample on a 5 ms walk). The multi-body ZMP takes second
+differences of q, which is why the residual must be so small (an error e in q shows up as
+~ 4 e / T^2 in an acceleration).
 
 Build and solve are separate: :class:`LegIK` is built once per robot (a pinocchio model
 reduced to the legs, with the locked joints at the rest posture; it keeps the full model's
@@ -265,7 +267,7 @@ class LegIK:
                 where = f"sample {i}" + ("" if fs is None else f" (footstep {fs})")
                 raise IKError(
                     f"whole-body IK cannot reach the targets at {where}: task residual {res:.3g} m "
-                    f"after {k} Newton steps (bound {tolerance:g} m); the step is out of the legs' reach",
+                    f"after {k} Newton steps (bound {tolerance:g} m): out of the legs' reach, or a singular posture",
                     sample=i,
                     residual=res,
                     footstep=fs,
