@@ -53,6 +53,26 @@ def _walk(args: argparse.Namespace) -> int:
     return 0
 
 
+def _identify(args: argparse.Namespace) -> int:
+    from engine.identification.run import identify
+    from engine.robots.registry import load_robot
+
+    robot = load_robot(args.robot)
+
+    def bar(fraction: float, message: str) -> None:
+        n = int(40 * fraction)
+        print(f"\r[{'#' * n}{'.' * (40 - n)}] {fraction * 100:5.1f}% {message:30s}", end="", file=sys.stderr, flush=True)
+
+    report = identify(robot, args.plans, args.seed, args.out_dir, progress=bar)
+    print(file=sys.stderr)
+    for key in ("walk_frame", "world_frame"):
+        h = report[key]["held_out"]
+        print(f"{key}: n2 = {report[key]['n2']}, held-out RMS x/y: cart-table {h['cart_table_rms_x'] * 1e3:.2f}/{h['cart_table_rms_y'] * 1e3:.2f} mm,"
+              f" quadratic {h['quadratic_rms_x'] * 1e3:.2f}/{h['quadratic_rms_y'] * 1e3:.2f} mm, ratio {h['ratio_rms']:.2f},"
+              f" variance explained {h['variance_explained']:.2f}")
+    return 0
+
+
 def _serve(args: argparse.Namespace) -> int:
     from app.main import run
 
@@ -81,6 +101,13 @@ def parser() -> argparse.ArgumentParser:
     w.add_argument("--no-wholebody", action="store_true", help="CoM/ZMP only: skip the whole-body IK and multi-body ZMP")
     w.add_argument("--out", required=True, help="output JSON file, or - for stdout")
     w.set_defaults(func=_walk)
+
+    i = sub.add_parser("identify", help="identify the quadratic system of a robot and print the fit report")
+    i.add_argument("--robot", default="talos")
+    i.add_argument("--plans", type=int, default=40)
+    i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--out-dir", default="data/models", help="where the model and its fit report are written")
+    i.set_defaults(func=_identify)
 
     s = sub.add_parser("serve", help="run the HTTP/WebSocket service")
     s.add_argument("--host", default=None)

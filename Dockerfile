@@ -1,0 +1,41 @@
+# quadgait's service image: python:3.11-slim, the project pip-installed into a venv (the README's
+# ./dev script does the same with `pip install -e .[test]` into .venv), run as a non-root user.
+#   docker build -t quadgait . && docker run -p 8000:8000 quadgait
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    VIRTUAL_ENV=/opt/venv \
+    PATH=/opt/venv/bin:$PATH
+
+WORKDIR /app
+COPY pyproject.toml README.md* ./
+COPY engine ./engine
+COPY app ./app
+COPY robots ./robots
+COPY static ./static
+
+RUN python -m venv /opt/venv \
+ && /opt/venv/bin/python -m pip install --upgrade pip \
+ && /opt/venv/bin/python -m pip install .
+
+# example-robot-data ships ~40 robots (~400 MB); quadgait uses only TALOS: keep talos_data.
+ENV ERD_DIR=/opt/venv/lib/python3.11/site-packages/cmeel.prefix/share/example-robot-data
+RUN test -f "$ERD_DIR/robots/talos_data/robots/talos_reduced.urdf" \
+ && find "$ERD_DIR/robots" -mindepth 1 -maxdepth 1 ! -name talos_data -exec rm -rf {} + \
+ && test -f "$ERD_DIR/robots/talos_data/srdf/talos.srdf"
+
+# The image's robots: TALOS built in; more by mounting robot files and listing them in
+# QUADGAIT_ROBOT_FILES (JSON list). The repository's robots/ point at ../../shared/, absent here.
+RUN mkdir -p /app/robots-extra && useradd --create-home --uid 10001 quadgait
+ENV QUADGAIT_HOST=0.0.0.0 \
+    QUADGAIT_PORT=8000 \
+    QUADGAIT_DATA_DIR=/app/robots-extra
+USER quadgait
+
+EXPOSE 8000 8080
+HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
+  CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/api/v1/health', timeout=4).status != 200)"]
+CMD ["quadgait", "serve"]

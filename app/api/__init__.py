@@ -1,0 +1,1 @@
+"""The service's routers, all under /api/v1."""

@@ -1,0 +1,39 @@
+"""What every router reaches through the app state."""
+
+from __future__ import annotations
+
+from fastapi import Request, Response
+
+from app.errors import Crash, EngineFailure
+
+
+class AppState:
+    """Set up by the lifespan (app.main): settings, catalog, pool, jobs, streams."""
+
+    def __init__(self, settings, catalog, pool, jobs, stream_executor) -> None:
+        self.settings = settings
+        self.catalog = catalog
+        self.pool = pool
+        self.jobs = jobs
+        self.stream_executor = stream_executor
+        self.streams = 0
+        self.started = 0.0
+
+
+def state(request: Request) -> AppState:
+    return request.app.state.quadgait
+
+
+def outcome(result: tuple) -> bytes:
+    """The pattern bytes of a worker's answer, or the exception it stands for."""
+    kind = result[0]
+    if kind == "ok":
+        return result[1]
+    if kind == "error":
+        _, kinds, message, field, evidence = result
+        raise EngineFailure(kinds, message, field, evidence)
+    raise Crash(result[1])
+
+
+class JSONBytes(Response):
+    media_type = "application/json"

@@ -1,0 +1,64 @@
+"""GET /robots, /robots/{name}, /robots/{name}/urdf and the meshes it refers to."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+from fastapi import APIRouter, HTTPException, Request
+from fastapi.responses import FileResponse, Response
+
+from app.api.deps import state
+from app.robots import mesh_file, quadratic_model_status, rewrite_urdf
+from app.service import robot_of
+
+router = APIRouter(tags=["robots"])
+PREFIX = "/api/v1"
+
+
+@router.get("/robots", summary="The robots the service knows")
+async def get_robots(request: Request):
+    st = state(request)
+    return [{"name": n, "source": st.catalog.source(n), "url": f"{PREFIX}/robots/{n}"} for n in st.catalog.names()]
+
+
+@router.get("/robots/{name}", summary="A robot: mass, CoM height, sole, joints, quadratic model status")
+async def get_robot(request: Request, name: str):
+    st = state(request)
+    robot = await robot_of(st.catalog, name)
+    p = robot.params
+    lim = p.limits
+    return {
+        "name": name,
+        "source": st.catalog.source(name),
+        "mass": robot.mass,
+        "com_height": p.com_height,
+        "foot_spacing": p.foot_spacing,
+        "step_height": p.step_height,
+        "sole": {"length": p.sole.length, "width": p.sole.width, "center_x": p.sole.center_x, "center_y": p.sole.center_y},
+        "step_limits": {k: getattr(lim, k) for k in ("max_forward", "max_backward", "min_lateral", "max_lateral", "max_yaw")},
+        "max_samples": p.max_samples,
+        "joint_names": list(robot.joint_names),
+        "quadratic_model": quadratic_model_status(name),
+        "urdf": f"{PREFIX}/robots/{name}/urdf" if robot.urdf_path else None,
+    }
+
+
+@router.get("/robots/{name}/urdf", summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs")
+async def get_urdf(request: Request, name: str):
+    st = state(request)
+    robot = await robot_of(st.catalog, name)
+    if not robot.urdf_path:
+        raise HTTPException(404, f"robot {name!r} has no URDF in this build")
+    text = await asyncio.to_thread(Path(robot.urdf_path).read_text)
+    return Response(rewrite_urdf(text, name, PREFIX), media_type="application/xml")
+
+
+@router.get("/robots/{name}/meshes/{path:path}", summary="A mesh file of the robot (only under its package folders)")
+async def get_mesh(request: Request, name: str, path: str):
+    st = state(request)
+    robot = await robot_of(st.catalog, name)
+    f = mesh_file(robot, path)
+    if f is None:
+        raise HTTPException(404, f"no mesh {path!r} for robot {name!r}")
+    return FileResponse(f)

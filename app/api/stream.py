@@ -1,0 +1,283 @@
+"""WebSocket /walks/stream: a walk streamed in chunks as the engine computes it, replannable.
+
+Protocol (docs/api.md, "WebSocket"): the client sends the /walks body (plus "pace" and
+"chunk"); the server sends "started", then "samples" chunks (and "progress" for engines
+without a stepper), then "done" or "error". While the stream runs, the client may send
+{"type": "replan", "footsteps" | "walk"}; the server answers "replanned" (with from_k) or an
+"error" that does not stop the stream.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import time
+
+import orjson
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
+from app.api.deps import state
+from app.errors import EngineFailure, error_body, validation_detail
+from app.schemas import ReplanMessage, StreamRequest
+from app.service import check_steps, is_online, prepare
+from engine.engines import get_engine
+from engine.engines.base import options_from_dict
+from engine.errors import CancelledError, EngineError
+from engine.generate import generate
+from engine.streaming import OnlineSession, continue_walk, session_pattern
+
+router = APIRouter(tags=["stream"])
+log = logging.getLogger("quadgait.stream")
+_CLOSED = object()
+
+
+def _validation_detail(exc: ValidationError, root: str) -> list:
+    return validation_detail(exc.errors(include_url=False), root)
+
+
+class _Closed(Exception):
+    pass
+
+
+class Stream:
+    def __init__(self, ws: WebSocket, st) -> None:
+        self.ws = ws
+        self.st = st
+        self.settings = st.settings
+        self.rid = ws.scope.get("state", {}).get("request_id", "")
+        self.closed = False
+        self.incoming: asyncio.Queue = asyncio.Queue()
+        self.loop = asyncio.get_running_loop()
+
+    async def send(self, msg: dict) -> None:
+        if self.closed:
+            raise _Closed()
+        try:
+            await self.ws.send_text(orjson.dumps(msg, option=orjson.OPT_SERIALIZE_NUMPY).decode())
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            self.closed = True
+            raise _Closed() from None
+
+    async def error(self, status: int, detail, **extra) -> None:
+        await self.send({"type": "error", "status": status, "detail": detail, **extra})
+
+    async def engine_error(self, exc: EngineError | EngineFailure, root: str) -> None:
+        f = exc if isinstance(exc, EngineFailure) else EngineFailure.of(exc)
+        status, body = error_body(f, self.rid, root)
+        await self.error(status, body.pop("detail"), **body)
+
+    def parse(self, text) -> object:
+        if isinstance(text, bytes):
+            text = text.decode("utf-8", "replace")
+        if len(text) > self.settings.max_body_bytes:
+            raise ValueError(f"message larger than {self.settings.max_body_bytes} bytes")
+        return json.loads(text)
+
+    async def receive_loop(self) -> None:
+        try:
+            while True:
+                msg = await self.ws.receive()
+                if msg["type"] == "websocket.disconnect":
+                    break
+                await self.incoming.put(msg.get("text") if msg.get("text") is not None else msg.get("bytes"))
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            pass
+        finally:
+            self.closed = True
+            await self.incoming.put(_CLOSED)
+
+    async def run(self) -> None:
+        try:
+            first = await self.ws.receive()
+        except (WebSocketDisconnect, RuntimeError):
+            return
+        if first["type"] == "websocket.disconnect":
+            return
+        try:
+            try:
+                data = self.parse(first.get("text") if first.get("text") is not None else first.get("bytes") or b"")
+                req = StreamRequest.model_validate(data)
+            except ValidationError as exc:
+                return await self.error(422, _validation_detail(exc, "body"))
+            except ValueError as exc:
+                return await self.error(422, [{"loc": ["body"], "msg": f"not a JSON object: {exc}"[:300], "type": "json_invalid"}])
+            if req.chunk > self.settings.max_chunk:
+                return await self.error(422, [{"loc": ["body", "chunk"], "msg": f"chunk must be at most {self.settings.max_chunk}", "type": "less_than_equal"}])
+            try:
+                prep = await prepare(req, self.st.catalog, self.settings)
+            except EngineError as exc:
+                return await self.engine_error(exc, "body")
+            if self.st.streams >= self.settings.max_streams:
+                return await self.error(503, f"{self.st.streams} streams running, the limit; retry later", retry_after=1)
+            self.st.streams += 1
+            receiver = asyncio.create_task(self.receive_loop())
+            try:
+                if is_online(prep.engine) and not prep.include:
+                    await self.online(prep, req)
+                else:
+                    await self.offline(prep, req)
+            except EngineError as exc:
+                await self.engine_error(exc, "body")
+            finally:
+                self.st.streams -= 1
+                receiver.cancel()
+        except _Closed:
+            return
+        except Exception:
+            log.exception("stream %s failed", self.rid)
+            try:
+                await self.error(500, "internal server error", request_id=self.rid)
+            except _Closed:
+                pass
+        finally:
+            if not self.closed:
+                try:
+                    await self.ws.close()
+                except Exception:
+                    pass
+
+    # ------------------------------------------------------------------ pacing
+    def speed(self, req: StreamRequest) -> float | None:
+        if req.pace == "fast":
+            return None
+        return 1.0 if req.pace == "realtime" else float(req.pace)
+
+    async def pace(self, t0: float, sample_time: float, speed: float | None) -> None:
+        if speed is None:
+            return
+        due = t0 + sample_time / speed
+        while not self.closed:
+            wait = due - time.monotonic()
+            if wait <= 0 or not self.incoming.empty():
+                return
+            await asyncio.sleep(min(wait, 0.05))
+
+    def _started(self, timeline, prep, chunk: int, online: bool) -> dict:
+        plan = timeline.plan
+        return {
+            "type": "started",
+            "robot": prep.robot_name,
+            "engine": prep.engine,
+            "online": online,
+            "n_samples": timeline.n_samples,
+            "sampling_period": plan.sampling_period,
+            "chunk": chunk,
+            "footsteps": [{**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down} for f, ft in zip(plan.footsteps, timeline.footstep_timing)],
+            "support_polygons": [p.to_dict() for p in timeline.polygons],
+        }
+
+    @staticmethod
+    def _samples(c) -> dict:
+        return {"type": "samples", "k0": c.k0, "t": c.t, "com": c.com, "zmp": c.zmp, "zmp_reference": c.zmp_reference}
+
+    # ------------------------------------------------------------------ on-line engines
+    async def online(self, prep, req: StreamRequest) -> None:
+        ex = self.st.stream_executor
+        eng = get_engine(prep.engine)
+        opts = options_from_dict(eng.options_type, prep.options)
+
+        def build():
+            return OnlineSession(prep.plan, prep.params, eng.stepper(prep.params, prep.plan.sampling_period, opts))
+
+        session = await self.loop.run_in_executor(ex, build)
+        await self.send(self._started(session.timeline, prep, req.chunk, True))
+        speed = self.speed(req)
+        t0 = time.monotonic()
+        while not session.done:
+            while not self.incoming.empty():
+                msg = self.incoming.get_nowait()
+                if msg is _CLOSED:
+                    return
+                await self.handle(session, msg, prep)
+            chunk = await self.loop.run_in_executor(ex, session.next_chunk, req.chunk)
+            await self.send(self._samples(chunk))
+            await self.pace(t0, (chunk.k0 + chunk.n) * prep.plan.sampling_period, speed)
+        pattern = await self.loop.run_in_executor(ex, session_pattern, session, prep.engine)
+        await self.send({"type": "done", "n_samples": session.n_samples, "replans": list(session.replans), "metrics": pattern.metrics})
+
+    async def handle(self, session: OnlineSession, text, prep) -> None:
+        try:
+            data = self.parse(text)
+            msg = ReplanMessage.model_validate(data)
+        except ValidationError as exc:
+            return await self.error(422, _validation_detail(exc, "replan"))
+        except ValueError as exc:
+            return await self.error(422, [{"loc": ["replan"], "msg": f"not a JSON object: {exc}"[:300], "type": "json_invalid"}])
+        try:
+            check_steps(len(msg.footsteps) if msg.footsteps is not None else None, msg.walk.steps if msg.walk else None, self.settings)
+
+            def replan():
+                if msg.footsteps is not None:
+                    fs = [f.to_engine() for f in msg.footsteps]
+                else:
+                    w = msg.walk
+                    fs = continue_walk(prep.params, session.plan.footsteps, session.locked_footsteps(), w.steps, w.stride, w.width, w.turn, w.lateral)
+                n = len(fs)
+                from_k = session.replan(fs)
+                if session.n_samples > self.settings.max_samples:
+                    raise RuntimeError("unreachable: plan bound")  # make_plan bounds it by the robot's max_samples
+                return from_k, n
+
+            from_k, _ = await self.loop.run_in_executor(self.st.stream_executor, replan)
+        except EngineError as exc:
+            return await self.engine_error(exc, "replan")
+        tl = session.timeline
+        await self.send(
+            {
+                "type": "replanned",
+                "from_k": from_k,
+                "n_samples": tl.n_samples,
+                "footsteps": [{**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down} for f, ft in zip(tl.plan.footsteps, tl.footstep_timing)],
+                "support_polygons": [p.to_dict() for p in tl.polygons],
+            }
+        )
+
+    # ------------------------------------------------------------------ other engines
+    async def offline(self, prep, req: StreamRequest) -> None:
+        from engine.planning.timeline import build_timeline
+
+        timeline = build_timeline(prep.plan, prep.params)
+        await self.send(self._started(timeline, prep, req.chunk, False))
+        progress_q: asyncio.Queue = asyncio.Queue()
+
+        def progress(fraction: float, message: str = "") -> None:
+            if self.closed:
+                raise CancelledError("the stream was closed")
+            self.loop.call_soon_threadsafe(progress_q.put_nowait, (float(fraction), str(message)[:200]))
+
+        target = prep.robot if prep.include else prep.params
+        fut = self.loop.run_in_executor(
+            self.st.stream_executor, lambda: generate(prep.plan, target, prep.engine, prep.options, include=set(prep.include), progress=progress)
+        )
+        while not fut.done():
+            getter = asyncio.ensure_future(progress_q.get())
+            await asyncio.wait([fut, getter], return_when=asyncio.FIRST_COMPLETED)
+            if getter.done():
+                frac, message = getter.result()
+                await self.send({"type": "progress", "fraction": frac, "message": message})
+            else:
+                getter.cancel()
+            if not self.incoming.empty():
+                msg = self.incoming.get_nowait()
+                if msg is _CLOSED:
+                    return  # the engine stops at its next progress report
+                await self.error(422, [{"loc": ["replan"], "msg": f"engine {prep.engine!r} is not on-line: it cannot replan", "type": "not_online"}])
+        pattern = fut.result()
+        data = pattern.to_json()
+        n = pattern.n_samples
+        speed = self.speed(req)
+        t0 = time.monotonic()
+        for k0 in range(0, n, req.chunk):
+            k1 = min(n, k0 + req.chunk)
+            await self.send({"type": "samples", "k0": k0, "t": data["t"][k0:k1], "com": data["com"][k0:k1], "zmp": data["zmp"][k0:k1], "zmp_reference": data["zmp_reference"][k0:k1]})
+            await self.pace(t0, k1 * prep.plan.sampling_period, speed)
+        extra = {k: data[k] for k in ("joints", "zmp_multibody") if k in data}
+        await self.send({"type": "done", "n_samples": n, "replans": [], "metrics": data["metrics"], **extra})
+
+
+@router.websocket("/walks/stream")
+async def walk_stream(ws: WebSocket):
+    await ws.accept()
+    await Stream(ws, state(ws)).run()

@@ -1,0 +1,192 @@
+"""One mapping from the engine's errors to HTTP errors, and the request-id / limits middleware.
+
+=====================================  =======  ===============================================
+error                                  status   body
+=====================================  =======  ===============================================
+PlanError, ParameterError, IKError,    422      {"detail": [{"loc", "msg", "type"}], ...evidence}
+ConvergenceError
+UnknownEngineError                     422      same, with "known": engine names
+UnknownRobotError                      404      {"detail": msg, "known": robot names}
+CancelledError                         409      {"detail": msg}
+Busy (queue bound)                     503      {"detail": msg}, header Retry-After
+body too large                         413      {"detail": msg}
+anything else (ModelError, RobotError  500      {"detail": "internal server error",
+of a configured file, bugs)                      "request_id"}; logged with its traceback
+=====================================  =======  ===============================================
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import uuid
+from typing import Iterable
+
+import orjson
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from app.pool import Busy
+from engine.errors import EngineError
+
+log = logging.getLogger("quadgait.app")
+_RID_RE = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+_TOKEN_RE = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
+
+UNPROCESSABLE = {"PlanError", "ParameterError", "IKError", "ConvergenceError", "UnknownEngineError"}
+
+
+def field_loc(field: str | None, root: str = "body") -> list:
+    """``"footsteps[3].yaw"`` -> ``["body", "footsteps", 3, "yaw"]``."""
+    loc: list = [root] if root else []
+    for name, index in _TOKEN_RE.findall(field or ""):
+        loc.append(int(index) if index else name)
+    return loc
+
+
+class EngineFailure(Exception):
+    """An engine error that came back from a worker (as names, message, field, evidence)."""
+
+    def __init__(self, kinds: Iterable[str], message: str, field: str | None, evidence: dict) -> None:
+        super().__init__(message)
+        self.kinds = tuple(kinds)
+        self.message = message
+        self.field = field
+        self.evidence = evidence
+
+    @classmethod
+    def of(cls, exc: EngineError) -> "EngineFailure":
+        return cls((c.__name__ for c in type(exc).__mro__), exc.message, exc.field, exc.evidence())
+
+
+class Crash(Exception):
+    """A worker failure that is not an engine error (the text is logged, never sent)."""
+
+
+def error_body(f: EngineFailure, request_id: str, root: str = "body") -> tuple[int, dict]:
+    """(status, JSON body) of an engine error."""
+    kinds = set(f.kinds)
+    ev = {k: v for k, v in f.evidence.items() if k not in ("detail",)}
+    if "UnknownRobotError" in kinds:
+        return 404, {"detail": f.message, **ev}
+    if kinds & UNPROCESSABLE:
+        kind = next(k for k in f.kinds if k in UNPROCESSABLE)
+        typ = re.sub(r"(?<!^)(?=[A-Z])", "_", kind).lower()  # PlanError -> plan_error
+        return 422, {"detail": [{"loc": field_loc(f.field, root), "msg": f.message, "type": typ}], **ev}
+    if "CancelledError" in kinds:
+        return 409, {"detail": f.message}
+    log.error("request %s: engine error %s: %s", request_id, f.kinds[0] if f.kinds else "?", f.message)
+    return 500, {"detail": "internal server error", "request_id": request_id}
+
+
+def request_id(request) -> str:
+    return getattr(request.state, "request_id", None) or uuid.uuid4().hex
+
+
+def validation_detail(errors: list, root: str | None = None) -> list:
+    """pydantic errors as [{"loc", "msg", "type"}]: the input is not echoed (it may be NaN or huge)."""
+    out = []
+    for e in errors:
+        loc = list(e.get("loc", ()))
+        if root is not None:
+            loc = [root, *loc]
+        out.append({"loc": loc, "msg": str(e.get("msg", ""))[:500], "type": str(e.get("type", ""))})
+    return out
+
+
+def install(app: FastAPI) -> None:
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError):
+        return JSONResponse({"detail": validation_detail(exc.errors())}, status_code=422)
+
+    @app.exception_handler(EngineError)
+    async def _engine(request: Request, exc: EngineError):
+        status, body = error_body(EngineFailure.of(exc), request_id(request))
+        return JSONResponse(body, status_code=status)
+
+    @app.exception_handler(EngineFailure)
+    async def _remote(request: Request, exc: EngineFailure):
+        status, body = error_body(exc, request_id(request))
+        return JSONResponse(body, status_code=status)
+
+    @app.exception_handler(Busy)
+    async def _busy(request: Request, exc: Busy):
+        return JSONResponse({"detail": str(exc), "retry_after": exc.retry_after}, status_code=503, headers={"Retry-After": str(exc.retry_after)})
+
+    @app.exception_handler(Crash)
+    async def _crash(request: Request, exc: Crash):
+        rid = request_id(request)
+        log.error("request %s: worker failure:\n%s", rid, exc)
+        return JSONResponse({"detail": "internal server error", "request_id": rid}, status_code=500)
+
+
+class BodyTooLarge(HTTPException):
+    def __init__(self, limit: int) -> None:
+        super().__init__(413, f"the request body is larger than {limit} bytes")
+
+
+class RequestContext:
+    """Pure ASGI middleware: request id (header X-Request-ID), body size bound, last-resort 500.
+
+    The 500 answer carries the request id and never a traceback; the traceback goes to the log.
+    """
+
+    def __init__(self, app, max_body_bytes: int) -> None:
+        self.app = app
+        self.max_body = max_body_bytes
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] not in ("http", "websocket"):
+            return await self.app(scope, receive, send)
+        rid = None
+        for k, v in scope.get("headers", ()):
+            if k == b"x-request-id":
+                text = v.decode("latin-1")
+                rid = text if _RID_RE.match(text) else None
+        rid = rid or uuid.uuid4().hex
+        scope.setdefault("state", {})["request_id"] = rid
+        if scope["type"] == "websocket":
+            return await self.app(scope, receive, send)
+
+        limit = self.max_body
+        for k, v in scope.get("headers", ()):
+            if k == b"content-length":
+                try:
+                    too_big = int(v) > limit
+                except ValueError:
+                    too_big = False
+                if too_big:
+                    return await _send_json(send, 413, {"detail": f"the request body is larger than {limit} bytes"}, rid)
+        seen = 0
+        started = False
+
+        async def limited_receive():
+            nonlocal seen
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > limit:
+                    raise BodyTooLarge(limit)
+            return msg
+
+        async def tagged_send(msg):
+            nonlocal started
+            if msg["type"] == "http.response.start":
+                started = True
+                msg = dict(msg)
+                msg["headers"] = list(msg.get("headers", [])) + [(b"x-request-id", rid.encode())]
+            await send(msg)
+
+        try:
+            await self.app(scope, limited_receive, tagged_send)
+        except Exception:
+            log.exception("request %s failed", rid)
+            if not started:
+                await _send_json(send, 500, {"detail": "internal server error", "request_id": rid}, rid)
+
+
+async def _send_json(send, status: int, body: dict, rid: str) -> None:
+    data = orjson.dumps(body)
+    await send({"type": "http.response.start", "status": status, "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(data)).encode()), (b"x-request-id", rid.encode())]})
+    await send({"type": "http.response.body", "body": data})

@@ -1,0 +1,95 @@
+"""The service: ``create_app(settings)`` builds the FastAPI app, ``run(host, port)`` serves it.
+
+The lifespan starts the worker pool (processes by default: the walks are CPU-bound and the
+event loop must stay free, see bench/bench_service.py), the job store and the thread pool
+of the WebSocket streams, and loads the default robot once.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures as cf
+import logging
+import time
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+
+from app import __version__, errors
+from app.api import engines, health, jobs, robots, stream, walks
+from app.api.deps import AppState
+from app.jobs import JobStore
+from app.pool import WorkerPool
+from app.robots import RobotCatalog
+from app.settings import Settings
+
+API_PREFIX = "/api/v1"
+log = logging.getLogger("quadgait.app")
+
+DESCRIPTION = """Dynamically stable walking patterns for humanoid robots (Suleiman et al., the quadratic
+system model), as a service. `POST /api/v1/walks` computes a pattern; `/api/v1/jobs` does it in the
+background; the WebSocket `/api/v1/walks/stream` streams it as the on-line engine computes it and
+accepts footstep replans. See docs/api.md."""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        catalog = RobotCatalog(settings.robot_files, settings.data_dir)
+        job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results)
+        pool = WorkerPool(settings.pool, settings.workers, settings.queue_bound, on_progress=job_store.progress, warm=("talos", str(settings.data_dir) if settings.data_dir else None))
+        pool.start()
+        streams = cf.ThreadPoolExecutor(settings.max_streams, thread_name_prefix="quadgait-stream")
+        st = AppState(settings, catalog, pool, job_store, streams)
+        st.started = time.monotonic()
+        app.state.quadgait = st
+        # the default robot and the workers, ready before the first request
+        await asyncio.gather(asyncio.to_thread(_preload, catalog), asyncio.to_thread(pool.warm_up))
+        try:
+            yield
+        finally:
+            pool.shutdown()
+            streams.shutdown(wait=False, cancel_futures=True)
+
+    app = FastAPI(
+        title="quadgait",
+        version=__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        docs_url="/docs",
+        openapi_url="/openapi.json",
+    )
+    app.state.settings = settings
+    for r in (walks.router, jobs.router, robots.router, engines.router, health.router, stream.router):
+        app.include_router(r, prefix=API_PREFIX)
+    errors.install(app)
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST", "DELETE"], allow_headers=["*"])
+    app.add_middleware(errors.RequestContext, max_body_bytes=settings.max_body_bytes)
+    return app
+
+
+def _preload(catalog: RobotCatalog) -> None:
+    try:
+        catalog.get("talos")
+    except Exception:  # shows on the first request for it
+        log.exception("loading talos")
+
+
+def run(host: str | None = None, port: int | None = None, settings: Settings | None = None) -> None:
+    """Serve the app with uvicorn (no reload), as ``quadgait serve`` does."""
+    import uvicorn
+
+    settings = settings or Settings()
+    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    uvicorn.run(
+        create_app(settings),
+        host=host or settings.host,
+        port=port if port is not None else settings.port,
+        ws_max_size=settings.max_body_bytes,
+        log_level=settings.log_level,
+        lifespan="on",
+    )

@@ -1,0 +1,122 @@
+"""From a validated request body to what the engine is called with, under the service's limits."""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass
+from typing import Any
+
+from app.robots import RobotCatalog
+from app.schemas import PlanRequest, WalkRequest
+from app.settings import Settings
+from engine.engines import ENGINES, get_engine
+from engine.engines.base import options_from_dict
+from engine.errors import ParameterError, PlanError
+from engine.planning.footsteps import FootstepPlan, make_plan, plan_walk
+
+WHOLEBODY_MODULE = "engine.wholebody.pipeline"
+
+
+def default_engine() -> str:
+    return "online1" if "online1" in ENGINES else "cart_table"
+
+
+def wholebody_available() -> bool:
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(WHOLEBODY_MODULE) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def is_online(engine_name: str) -> bool:
+    return callable(getattr(get_engine(engine_name), "stepper", None))
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A request checked and turned into engine inputs."""
+
+    robot_name: str
+    robot_key: str
+    robot: Any  # registry Robot (or ParamsOnlyRobot)
+    plan: FootstepPlan
+    engine: str
+    options: dict
+    include: tuple[str, ...]
+
+    @property
+    def params(self):
+        return self.robot.params
+
+    def worker_args(self, data_dir, seq: int | None = None) -> tuple:
+        return (self.robot_key, str(data_dir) if data_dir else None, self.plan, self.engine, self.options, self.include, seq)
+
+
+async def robot_of(catalog: RobotCatalog, name: str):
+    """The loaded robot; off the event loop the first time (loading a URDF takes ~0.5 s)."""
+    catalog.key(name)  # UnknownRobotError before any loading
+    if catalog.is_loaded(name):
+        return catalog.get(name)
+    return await asyncio.to_thread(catalog.get, name)
+
+
+def check_steps(n_footsteps: int | None, walk_steps: int | None, settings: Settings) -> None:
+    if walk_steps is not None and walk_steps > settings.max_steps:
+        raise PlanError(f"walk.steps must be at most {settings.max_steps}, got {walk_steps}", field="walk.steps")
+    if n_footsteps is not None and n_footsteps - 2 > settings.max_steps:
+        raise PlanError(f"at most {settings.max_steps} steps ({settings.max_steps + 2} footsteps), got {n_footsteps} footsteps", field="footsteps")
+
+
+def build_plan(req: PlanRequest, params, settings: Settings) -> FootstepPlan:
+    check_steps(len(req.footsteps) if req.footsteps is not None else None, req.walk.steps if req.walk else None, settings)
+    timing = req.timing.to_engine()
+    if req.footsteps is not None:
+        plan = make_plan([f.to_engine() for f in req.footsteps], params, timing, float(req.sampling_period))
+    else:
+        w = req.walk
+        plan = plan_walk(params, w.steps, w.stride, w.width, w.turn, w.lateral, timing, float(req.sampling_period))
+    n = plan.n_samples()
+    if n > settings.max_samples:
+        raise PlanError(f"the walk has {n} samples, more than the service's limit of {settings.max_samples}", field="footsteps" if req.footsteps is not None else "walk.steps")
+    return plan
+
+
+def check_options(engine: str, options: dict, settings: Settings) -> dict:
+    """The engine's options validated by its options type and bounded by the service's limits."""
+    eng = get_engine(engine)
+    try:
+        opts = options_from_dict(eng.options_type, options)
+    except TypeError as exc:
+        raise ParameterError(f"invalid engine options: {exc}", field="options") from None
+    except ValueError as exc:
+        raise ParameterError(f"invalid engine options: {exc}", field="options") from None
+    for name in options:  # the engine's own defaults are within bounds by construction
+        v = getattr(opts, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        if "horizon" in name and v > settings.max_preview_seconds:
+            raise ParameterError(f"option {name} = {v} is more than the service's limit of {settings.max_preview_seconds} s", field=f"options.{name}")
+        if "basis" in name and v > settings.max_basis_size:
+            raise ParameterError(f"option {name} = {v} is more than the service's limit of {settings.max_basis_size}", field=f"options.{name}")
+    return dict(options)
+
+
+def check_include(flags: tuple[str, ...]) -> tuple[str, ...]:
+    if flags and not wholebody_available():
+        raise ParameterError(
+            "the whole-body part (include.joints / include.multibody) is not available in this build",
+            field="include.multibody" if "multibody" in flags else "include.joints",
+        )
+    return flags
+
+
+async def prepare(req: WalkRequest, catalog: RobotCatalog, settings: Settings) -> Prepared:
+    engine = req.engine if req.engine is not None else default_engine()
+    get_engine(engine)  # UnknownEngineError with the known names
+    robot = await robot_of(catalog, req.robot)
+    options = check_options(engine, req.options, settings)
+    include = check_include(req.include.flags())
+    plan = build_plan(req, robot.params, settings)
+    return Prepared(req.robot, catalog.key(req.robot), robot, plan, engine, options, include)

@@ -1,0 +1,46 @@
+"""The service's settings, from the environment (prefix ``QUADGAIT_``) or given to ``create_app``.
+
+List settings take JSON in the environment: ``QUADGAIT_ROBOT_FILES='["/srv/robots/hrp4c.toml"]'``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def _default_workers() -> int:
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+class Settings(BaseSettings):
+    """Every knob of the service (see docs/api.md, "Settings")."""
+
+    model_config = SettingsConfigDict(env_prefix="QUADGAIT_", extra="ignore")
+
+    host: str = Field("127.0.0.1", description="address to listen on")
+    port: int = Field(8000, ge=0, le=65535, description="HTTP/WebSocket port")
+    viewer_port: int = Field(8080, ge=0, le=65535, description="port of the 3-D viewer (viser)")
+    robot_files: list[Path] = Field(default_factory=list, description="extra robot files (TOML) the service may load; their stem is the robot name")
+    data_dir: Path | None = Field(None, description="folder of robot files known by name (default: the project's robots/)")
+
+    max_steps: int = Field(200, ge=1, le=10_000, description="steps of one walk (footsteps after the two starting ones)")
+    max_samples: int = Field(40_000, ge=100, description="samples of one pattern")
+    max_preview_seconds: float = Field(3.0, gt=0, description="bound on any engine option named *horizon* [s]")
+    max_basis_size: int = Field(64, ge=1, description="bound on any engine option named *basis* (basis size)")
+    max_body_bytes: int = Field(1_000_000, ge=1_000, description="request body / WebSocket message size")
+    max_chunk: int = Field(5_000, ge=1, description="largest WebSocket chunk [samples]")
+
+    workers: int = Field(default_factory=_default_workers, ge=1, le=64, description="worker processes (or threads) for /walks and /jobs")
+    pool: Literal["process", "thread"] = Field("process", description="kind of worker pool")
+    queue_bound: int = Field(32, ge=1, description="walks and jobs queued or running at once; beyond: 503 with Retry-After")
+    max_streams: int = Field(8, ge=1, description="WebSocket streams computing at once")
+    job_ttl_seconds: float = Field(600.0, gt=0, description="how long a finished job's result is kept [s]")
+    job_max_results: int = Field(100, ge=1, description="how many finished jobs are kept")
+
+    cors_origins: list[str] = Field(default_factory=list, description="origins allowed by CORS (empty: CORS off)")
+    log_level: str = Field("info", description="uvicorn / app log level")

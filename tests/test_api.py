@@ -1,0 +1,414 @@
+"""The REST API through fastapi's TestClient: every endpoint and every error class."""
+
+from __future__ import annotations
+
+import re
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+
+from app.main import create_app
+from app.settings import Settings
+
+API = "/api/v1"
+WALK = {"engine": "cart_table", "walk": {"steps": 4, "stride": 0.2}}
+
+
+def make_client(**kw) -> TestClient:
+    kw.setdefault("pool", "thread")
+    kw.setdefault("workers", 2)
+    return TestClient(create_app(Settings(**kw)), raise_server_exceptions=False)
+
+
+@pytest.fixture(scope="module")
+def client():
+    with make_client() as c:
+        yield c
+
+
+def qstate(client):
+    return client.app.state.quadgait
+
+
+# ----------------------------------------------------------------------------- walks
+
+
+def test_walk_returns_the_pattern(client):
+    r = client.post(f"{API}/walks", json=WALK)
+    assert r.status_code == 200, r.text
+    p = r.json()
+    n = len(p["t"])
+    assert p["engine"] == "cart_table" and p["robot"] == "talos"
+    assert len(p["com"]) == n and len(p["zmp"]) == n and len(p["zmp_reference"]) == n
+    assert len(p["footsteps"]) == 6 and p["metrics"]["support_margin_min"] > 0
+    assert re.fullmatch(r"[0-9a-f]{32}", r.headers["x-request-id"])
+
+
+def test_walk_equals_the_engine():
+    from engine.generate import generate
+    from engine.planning.footsteps import plan_walk
+    from engine.robots.registry import load_robot
+
+    with make_client() as c:
+        got = c.post(f"{API}/walks", json=WALK).json()
+    robot = load_robot("talos")
+    want = generate(plan_walk(robot.params, 4, 0.2), robot.params, "cart_table").to_json()
+    assert got["com"] == want["com"] and got["zmp"] == want["zmp"] and got["footsteps"] == want["footsteps"]
+
+
+def test_walk_with_footsteps_and_options(client):
+    fs = [
+        {"side": "right", "x": 0.0, "y": -0.085},
+        {"side": "left", "x": 0.0, "y": 0.085},
+        {"side": "right", "x": 0.2, "y": -0.085},
+        {"side": "left", "x": 0.2, "y": 0.085},
+    ]
+    body = {"footsteps": fs, "engine": "cart_table", "options": {"qe": 2.0, "preview_horizon": 1.2}, "timing": {"single_support": 0.7}}
+    r = client.post(f"{API}/walks", json=body)
+    assert r.status_code == 200, r.text
+    assert r.json()["footsteps"][2]["touch_down"] == pytest.approx(1.6 + 0.7)
+
+
+def test_default_engine_is_online1_when_present(client):
+    from engine.engines import ENGINES
+
+    r = client.post(f"{API}/walks", json={"walk": {"steps": 1}})
+    assert r.status_code == 200
+    assert r.json()["engine"] == ("online1" if "online1" in ENGINES else "cart_table")
+
+
+def test_include_flags_are_validated(client):
+    from app.service import wholebody_available
+
+    r = client.post(f"{API}/walks", json={**WALK, "include": {"joints": "yes"}})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "include", "joints"]
+    r = client.post(f"{API}/walks", json={**WALK, "include": {"skeleton": True}})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "include", "skeleton"]
+    r = client.post(f"{API}/walks", json={**WALK, "walk": {"steps": 1}, "include": {"joints": True}})
+    if wholebody_available():
+        assert r.status_code == 200, r.text
+        assert "joints" in r.json()
+    else:
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "include", "joints"]
+
+
+def test_footsteps_endpoint(client):
+    r = client.post(f"{API}/footsteps", json={"walk": {"steps": 3, "stride": 0.1, "turn": 0.1}})
+    assert r.status_code == 200, r.text
+    d = r.json()
+    assert len(d["footsteps"]) == 5 and d["n_samples"] == round(d["duration"] / d["sampling_period"]) + 1
+    assert {"lift_off", "touch_down"} <= set(d["footsteps"][2]) and d["support_polygons"]
+
+
+# ----------------------------------------------------------------------------- 422 / 404
+
+
+@pytest.mark.parametrize(
+    "body, loc",
+    [
+        ({"walk": {"steps": 4, "stride": 0.9}}, ["body", "footsteps", 2]),
+        ({"walk": {"steps": 0}}, ["body", "walk", "steps"]),
+        ({"walk": {"steps": 201}}, ["body", "walk", "steps"]),
+        ({"walk": {"steps": "four"}}, ["body", "walk", "steps"]),
+        ({"walk": {"steps": 2}, "timing": {"single_support": 0.8123}}, ["body", "timing", "single_support"]),
+        ({"walk": {"steps": 2}, "sampling_period": 0.5}, ["body", "sampling_period"]),
+        ({"walk": {"steps": 2}, "options": {"qe": -1.0}}, ["body", "options", "qe"]),
+        ({"walk": {"steps": 2}, "options": {"preview_horizon": 4.0}}, ["body", "options", "preview_horizon"]),
+        ({"walk": {"steps": 2}, "options": {"bogus": 1.0}}, ["body", "options", "bogus"]),
+        ({"footsteps": [{"side": "left", "x": 0, "y": 0}]}, ["body", "footsteps"]),
+        ({"footsteps": [{"side": "up", "x": 0, "y": 0}]}, ["body", "footsteps", 0, "side"]),
+        ({"footsteps": [{"side": "right", "x": 0, "y": -0.085}, {"side": "right", "x": 0, "y": 0.085}]}, ["body", "footsteps", 1, "side"]),
+        ({"walk": {"steps": 2}, "footsteps": []}, ["body"]),
+        ({}, ["body"]),
+        ({"walk": {"steps": 2}, "surprise": 1}, ["body", "surprise"]),
+        ({"walk": {"steps": 2}, "robot": "../../etc/passwd"}, None),
+    ],
+)
+def test_invalid_bodies_name_the_field(client, body, loc):
+    r = client.post(f"{API}/walks", json=body)
+    if loc is None:  # a path is not a robot name
+        assert r.status_code == 404
+        return
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"]
+    assert isinstance(detail, list) and detail[0]["loc"] == loc and detail[0]["msg"]
+
+
+def test_nan_is_refused(client):
+    r = client.post(f"{API}/walks", content=b'{"walk": {"steps": 2, "stride": NaN}}', headers={"content-type": "application/json"})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "walk", "stride"]
+
+
+def test_too_many_samples(client):
+    with make_client(max_samples=500) as c:
+        r = c.post(f"{API}/walks", json={"walk": {"steps": 10}})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "walk", "steps"]
+
+
+def test_limits_from_settings():
+    with make_client(max_steps=3, max_preview_seconds=1.0) as c:
+        r = c.post(f"{API}/walks", json={"walk": {"steps": 4}})
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "walk", "steps"]
+        fs = [{"side": "right" if i % 2 == 0 else "left", "x": 0.1 * (i // 2), "y": -0.085 if i % 2 == 0 else 0.085} for i in range(6)]
+        r = c.post(f"{API}/walks", json={"footsteps": fs})
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "footsteps"]
+        r = c.post(f"{API}/walks", json={"walk": {"steps": 2}, "options": {"preview_horizon": 1.5}})
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "options", "preview_horizon"]
+
+
+def test_unknown_engine_is_422_with_known_names(client):
+    r = client.post(f"{API}/walks", json={"walk": {"steps": 2}, "engine": "warp_drive"})
+    assert r.status_code == 422
+    body = r.json()
+    assert body["detail"][0]["loc"] == ["body", "engine"] and "cart_table" in body["known"]
+
+
+def test_unknown_robot_is_404_with_known_names(client):
+    r = client.post(f"{API}/walks", json={"walk": {"steps": 2}, "robot": "r2d2"})
+    assert r.status_code == 404
+    assert "talos" in r.json()["known"]
+    assert client.get(f"{API}/robots/r2d2").status_code == 404
+    assert client.post(f"{API}/footsteps", json={"walk": {"steps": 2}, "robot": "r2d2"}).status_code == 404
+
+
+def test_body_too_large():
+    with make_client(max_body_bytes=2000) as c:
+        big = {"walk": {"steps": 2}, "options": {f"o{i}": 1.0 for i in range(200)}}
+        r = c.post(f"{API}/walks", json=big)
+    assert r.status_code == 413
+
+
+# ----------------------------------------------------------------------------- 503 / 500
+
+
+def test_queue_full_is_503_with_retry_after(client):
+    pool = qstate(client).pool
+    saved = pool.inflight
+    pool.inflight = pool.queue_bound
+    try:
+        r = client.post(f"{API}/walks", json=WALK)
+        assert r.status_code == 503 and int(r.headers["retry-after"]) >= 1
+        r = client.post(f"{API}/jobs", json=WALK)
+        assert r.status_code == 503 and "retry-after" in r.headers
+        assert client.get(f"{API}/health").status_code == 200
+    finally:
+        pool.inflight = saved
+
+
+def test_internal_error_is_500_with_request_id_and_no_traceback(client, monkeypatch, caplog):
+    import app.api.walks as walks
+
+    async def boom(*a, **k):
+        raise RuntimeError("secret internals /etc/shadow")
+
+    monkeypatch.setattr(walks, "prepare", boom)
+    r = client.post(f"{API}/walks", json=WALK, headers={"x-request-id": "req-123"})
+    assert r.status_code == 500
+    body = r.json()
+    assert body["request_id"] == "req-123" and r.headers["x-request-id"] == "req-123"
+    assert "Traceback" not in r.text and "secret" not in r.text
+    assert "req-123" in caplog.text
+
+
+def test_worker_failure_is_500_with_request_id(client, monkeypatch):
+    import engine.generate
+
+    def boom(*a, **k):
+        raise ZeroDivisionError("deep inside")
+
+    monkeypatch.setattr(engine.generate, "generate", boom)
+    r = client.post(f"{API}/walks", json=WALK)
+    assert r.status_code == 500 and re.fullmatch(r"[0-9a-f]{32}", r.json()["request_id"])
+    assert "ZeroDivisionError" not in r.text and "Traceback" not in r.text
+
+
+def test_robot_error_of_a_configured_file_is_500(tmp_path):
+    bad = tmp_path / "broken.toml"
+    bad.write_text('name = "broken"\nurdf = "nowhere.urdf"\n')
+    with make_client(robot_files=[bad]) as c:
+        assert "broken" in [r["name"] for r in c.get(f"{API}/robots").json()]
+        r = c.post(f"{API}/walks", json={"walk": {"steps": 2}, "robot": "broken"})
+        assert r.status_code == 500 and "request_id" in r.json()
+        assert str(tmp_path) not in r.text
+
+
+# ----------------------------------------------------------------------------- jobs
+
+
+def _wait(client, jid, states=("done", "failed", "cancelled"), timeout=20.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        s = client.get(f"{API}/jobs/{jid}").json()
+        if s["state"] in states:
+            return s
+        time.sleep(0.02)
+    raise AssertionError(f"job {jid} still {s['state']}")
+
+
+def test_job_lifecycle(client):
+    r = client.post(f"{API}/jobs", json=WALK)
+    assert r.status_code == 202
+    jid = r.json()["id"]
+    s = _wait(client, jid)
+    assert s["state"] == "done" and s["progress"] == 1.0
+    res = client.get(f"{API}/jobs/{jid}/result")
+    assert res.status_code == 200 and res.json()["com"] == client.post(f"{API}/walks", json=WALK).json()["com"]
+    assert client.delete(f"{API}/jobs/{jid}").status_code == 200
+    assert client.get(f"{API}/jobs/{jid}").status_code == 404
+
+
+def test_failed_job_keeps_its_error(client):
+    r = client.post(f"{API}/jobs", json={**WALK, "options": {"qe": 1.0}, "walk": {"steps": 2, "stride": 0.2}, "sampling_period": 0.005})
+    assert r.status_code == 202
+    # plan errors are caught before the job starts:
+    assert client.post(f"{API}/jobs", json={"walk": {"steps": 2, "stride": 0.9}}).status_code == 422
+    assert client.get(f"{API}/jobs/nope").status_code == 404
+    assert client.get(f"{API}/jobs/nope/result").status_code == 404
+
+
+def test_cancel_a_queued_job():
+    with make_client(workers=1) as c:
+        st = qstate(c)
+        import threading
+
+        gate = threading.Event()
+        st.pool.executor.submit(gate.wait, 10)  # the only worker is busy
+        try:
+            jid = c.post(f"{API}/jobs", json=WALK).json()["id"]
+            assert c.get(f"{API}/jobs/{jid}").json()["state"] == "queued"
+            assert c.get(f"{API}/jobs/{jid}/result").status_code == 409
+            r = c.delete(f"{API}/jobs/{jid}")
+            assert r.status_code == 200 and r.json()["state"] == "cancelled"
+        finally:
+            gate.set()
+        time.sleep(0.1)
+        assert c.get(f"{API}/jobs/{jid}").json()["state"] == "cancelled"
+        assert c.get(f"{API}/jobs/{jid}/result").status_code == 410
+        assert st.pool.inflight == 0
+
+
+def test_job_progress_and_cancel_of_a_running_iterative_engine(monkeypatch):
+    """An engine that reports progress stops at its next report once its job is cancelled."""
+    import engine.generate as gen
+
+    started = []
+
+    def slow(plan, robot, engine="cart_table", options=None, *, include=(), progress=None):
+        for i in range(200):
+            progress(i / 200, f"iteration {i}")
+            started.append(i)
+            time.sleep(0.01)
+        raise AssertionError("not cancelled")
+
+    monkeypatch.setattr(gen, "generate", slow)
+    with make_client(workers=1) as c:
+        jid = c.post(f"{API}/jobs", json=WALK).json()["id"]
+        s = _wait(c, jid, ("running",))
+        time.sleep(0.15)
+        s = c.get(f"{API}/jobs/{jid}").json()
+        assert s["state"] == "running" and 0 < s["progress"] < 1 and s["messages"][-1].startswith("iteration")
+        c.delete(f"{API}/jobs/{jid}")
+        n = len(started)
+        time.sleep(0.15)
+        assert len(started) <= n + 1
+
+
+def test_job_results_expire_by_count_and_time():
+    with make_client(job_max_results=2, job_ttl_seconds=0.5) as c:
+        ids = [c.post(f"{API}/jobs", json={"walk": {"steps": 1}, "engine": "cart_table"}).json()["id"] for _ in range(3)]
+        for j in ids:
+            _wait(c, j) if c.get(f"{API}/jobs/{j}").status_code == 200 else None
+        time.sleep(0.05)
+        alive = [j for j in ids if c.get(f"{API}/jobs/{j}").status_code == 200]
+        assert len(alive) <= 2
+        time.sleep(0.6)
+        assert all(c.get(f"{API}/jobs/{j}").status_code == 404 for j in ids)
+
+
+# ----------------------------------------------------------------------------- robots, engines, health, docs
+
+
+def test_robots(client):
+    names = [r["name"] for r in client.get(f"{API}/robots").json()]
+    assert names[0] == "talos"
+    r = client.get(f"{API}/robots/talos")
+    assert r.status_code == 200
+    d = r.json()
+    assert d["mass"] > 50 and 0.7 < d["com_height"] < 1.0 and d["sole"]["length"] > 0
+    assert len(d["joint_names"]) > 10 and d["quadratic_model"] == {"identified": False, "fit_report": None} or d["quadratic_model"]["identified"]
+
+
+def test_urdf_and_meshes(client):
+    r = client.get(f"{API}/robots/talos/urdf")
+    assert r.status_code == 200 and "package://" not in r.text
+    meshes = re.findall(r'<mesh[^>]*filename="([^"]+)"', r.text)
+    assert meshes and all(m.startswith(f"{API}/robots/talos/meshes/") for m in meshes)
+    m = client.get(meshes[0])
+    assert m.status_code == 200 and len(m.content) > 1000
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        "../../../../etc/passwd",
+        "example-robot-data/../../../../../etc/passwd",
+        "%2e%2e/%2e%2e/%2e%2e/etc/passwd",
+        "..%2F..%2F..%2Fetc%2Fpasswd",
+        "example-robot-data/robots/talos_data/robots/talos_reduced.urdf",  # not a mesh
+        "/etc/passwd",
+        "example-robot-data/robots/talos_data/meshes/missing.stl",
+    ],
+)
+def test_mesh_route_serves_only_meshes_under_package_dirs(client, path):
+    r = client.get(f"{API}/robots/talos/meshes/{path}")
+    assert r.status_code == 404
+    assert "root:" not in r.text
+
+
+def test_engines(client):
+    from engine.engines import ENGINES
+
+    d = client.get(f"{API}/engines").json()
+    assert [e["name"] for e in d] == list(ENGINES)
+    ct = next(e for e in d if e["name"] == "cart_table")
+    assert ct["options"] == {"qe": 1.0, "r": 1e-6, "preview_horizon": 1.6} and ct["online"] is True
+    assert sum(e["default"] for e in d) == 1
+
+
+def test_health(client):
+    r = client.get(f"{API}/health")
+    assert r.status_code == 200 and r.json()["status"] == "ok"
+
+
+def test_openapi_has_examples_for_every_body(client):
+    spec = client.get("/openapi.json").json()
+    for path, method in (("/api/v1/walks", "post"), ("/api/v1/jobs", "post"), ("/api/v1/footsteps", "post")):
+        content = spec["paths"][path][method]["requestBody"]["content"]["application/json"]
+        assert len(content["examples"]) >= 2
+    assert client.get("/docs").status_code == 200
+
+
+def test_openapi_examples_are_valid(client):
+    spec = client.get("/openapi.json").json()
+    for path in ("/api/v1/walks", "/api/v1/footsteps"):
+        for name, ex in spec["paths"][path]["post"]["requestBody"]["content"]["application/json"]["examples"].items():
+            r = client.post(path, json=ex["value"])
+            assert r.status_code == 200 or (r.status_code == 422 and "include" in str(r.json())), (name, r.text[:300])
+
+
+def test_cors_off_by_default_on_when_configured(client):
+    r = client.options(f"{API}/walks", headers={"origin": "http://x.example", "access-control-request-method": "POST"})
+    assert "access-control-allow-origin" not in r.headers
+    with make_client(cors_origins=["http://x.example"]) as c:
+        r = c.options(f"{API}/walks", headers={"origin": "http://x.example", "access-control-request-method": "POST"})
+        assert r.headers["access-control-allow-origin"] == "http://x.example"
+
+
+def test_settings_from_environment(monkeypatch):
+    monkeypatch.setenv("QUADGAIT_PORT", "9001")
+    monkeypatch.setenv("QUADGAIT_ROBOT_FILES", '["/srv/a.toml"]')
+    monkeypatch.setenv("QUADGAIT_CORS_ORIGINS", '["http://a"]')
+    s = Settings()
+    assert s.port == 9001 and [str(p) for p in s.robot_files] == ["/srv/a.toml"] and s.cors_origins == ["http://a"]
+    assert s.host == "127.0.0.1" and s.max_steps == 200

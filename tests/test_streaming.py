@@ -1,0 +1,299 @@
+"""engine.streaming (the on-line session, replanning) and the WebSocket /walks/stream."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from app.main import create_app
+from app.settings import Settings
+from engine.engines import ENGINES, get_engine
+from engine.engines.base import options_from_dict
+from engine.errors import PlanError
+from engine.generate import generate
+from engine.planning.footsteps import plan_walk
+from engine.planning.timeline import build_timeline
+from engine.robots.params import TALOS
+from engine.streaming import OnlineSession, continue_walk, session_pattern
+
+API = "/api/v1"
+ONLINE = [n for n, e in ENGINES.items() if callable(getattr(e, "stepper", None))]
+
+
+def session(plan, engine="cart_table"):
+    eng = get_engine(engine)
+    return OnlineSession(plan, TALOS, eng.stepper(TALOS, plan.sampling_period, options_from_dict(eng.options_type, {})))
+
+
+# ----------------------------------------------------------------------------- engine side
+
+
+@pytest.mark.parametrize("engine", ONLINE)
+def test_session_equals_solve(engine):
+    plan = plan_walk(TALOS, 6, 0.2, turn=0.1)
+    want = generate(plan, TALOS, engine)
+    s = session(plan, engine)
+    chunks = list(s.chunks(137))
+    assert [c.k0 for c in chunks] == list(range(0, want.n_samples, 137))
+    com = np.vstack([c.com for c in chunks])
+    zmp = np.vstack([c.zmp for c in chunks])
+    assert np.abs(com - want.com).max() < 1e-11 and np.abs(zmp - want.zmp).max() < 1e-11
+    got = session_pattern(s, engine)
+    assert got.metrics["zmp_error_max"] == pytest.approx(want.metrics["zmp_error_max"], abs=1e-11)
+
+
+def _run_until(s, k):
+    while s.k < k:
+        s.next_chunk(50)
+
+
+def test_replan_keeps_state_and_changes_the_rest():
+    plan = plan_walk(TALOS, 8, 0.2)
+    s = session(plan)
+    _run_until(s, 700)  # step 3 landed at 3.4 s, step 4 (lift-off 3.6 s) not begun
+    assert s.locked_footsteps() == 4
+    before = s.outputs()[1].copy()
+    new = continue_walk(TALOS, s.plan.footsteps, 4, 4, stride=0.1, turn=0.2)
+    from_k = s.replan(new)
+    assert from_k == s.k == 700
+    assert np.array_equal(s.outputs()[1], before)  # the past is kept
+    assert s.plan.footsteps[:4] == plan.footsteps[:4] and s.plan.footsteps[4:] != plan.footsteps[4:]
+    list(s.chunks(100))
+    p = session_pattern(s, "cart_table")
+    step = np.linalg.norm(np.diff(p.com, axis=0), axis=1)
+    ref = generate(plan, TALOS)
+    assert step.max() <= 1.05 * np.linalg.norm(np.diff(ref.com, axis=0), axis=1).max()
+    assert p.metrics["support_margin_min"] > 0.02  # ZMP inside the new support polygons
+    assert p.metrics["replans"] == [700]
+
+
+def test_replan_refuses_to_move_a_walked_or_lifted_foot():
+    plan = plan_walk(TALOS, 8, 0.2)
+    s = session(plan)
+    _run_until(s, 600)  # step 3 in the air (lift-off 2.6 s, touch-down 3.4 s)
+    moved = list(plan.footsteps)
+    from engine.planning.footsteps import Footstep
+
+    moved[3] = Footstep(moved[3].side, moved[3].x + 0.05, moved[3].y, moved[3].yaw)  # in the air now
+    with pytest.raises(PlanError) as e:
+        s.replan(moved)
+    assert e.value.field == "footsteps[3]" and "in the air" in e.value.message
+    moved = list(plan.footsteps)
+    moved[2] = Footstep(moved[2].side, moved[2].x + 0.05, moved[2].y, moved[2].yaw)  # walked
+    with pytest.raises(PlanError) as e:
+        s.replan(moved)
+    assert e.value.field == "footsteps[2]" and "on the ground" in e.value.message
+    with pytest.raises(PlanError):
+        s.replan(plan.footsteps[:3])
+    # refused replans leave the session as it was
+    list(s.chunks(500))
+    assert np.abs(session_pattern(s, "cart_table").com - generate(plan, TALOS).com).max() < 1e-11
+
+
+def test_continue_walk_alternates_and_closes():
+    plan = plan_walk(TALOS, 8, 0.2)
+    fs = continue_walk(TALOS, plan.footsteps, 5, 3, stride=0.15)
+    assert fs[:5] == list(plan.footsteps[:5])
+    sides = [f.side for f in fs]
+    assert all(a != b for a, b in zip(sides, sides[1:]))
+    assert fs[-1].x == pytest.approx(fs[-2].x)  # the closing step lands beside the previous one
+    with pytest.raises(PlanError):
+        continue_walk(TALOS, plan.footsteps, 5, 0)
+
+
+def test_streaming_does_not_import_the_service():
+    import subprocess
+    import sys
+
+    code = "import sys, engine.streaming; bad = [m for m in ('fastapi', 'pydantic', 'app', 'starlette') if m in sys.modules]; print(bad); sys.exit(bool(bad))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+# ----------------------------------------------------------------------------- WebSocket
+
+
+@pytest.fixture(scope="module")
+def client():
+    with TestClient(create_app(Settings(pool="thread", workers=2)), raise_server_exceptions=False) as c:
+        yield c
+
+
+def collect(ws, replan_at=None, replan=None):
+    """All messages of a stream; sends ``replan`` once a samples message reaches sample ``replan_at``."""
+    msgs = []
+    sent = False
+    while True:
+        m = ws.receive_json()
+        msgs.append(m)
+        if m["type"] == "samples" and replan is not None and not sent and m["k0"] + len(m["t"]) >= replan_at:
+            ws.send_json(replan)
+            sent = True
+        if m["type"] == "done" or (m["type"] == "error" and m.get("status") != 422 and not sent):
+            return msgs
+
+
+def samples(msgs):
+    ch = [m for m in msgs if m["type"] == "samples"]
+    ks = [m["k0"] for m in ch]
+    assert ks == sorted(ks)
+    k = 0
+    for m in ch:
+        assert m["k0"] == k
+        k += len(m["t"])
+    return {key: np.array([row for m in ch for row in m[key]]) for key in ("t", "com", "zmp", "zmp_reference")}
+
+
+@pytest.mark.parametrize("engine", ONLINE)
+def test_stream_equals_walks(client, engine):
+    body = {"engine": engine, "walk": {"steps": 5, "stride": 0.2, "turn": 0.1}}
+    want = client.post(f"{API}/walks", json=body).json()
+    with client.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json({**body, "chunk": 250})
+        msgs = collect(ws)
+    assert msgs[0]["type"] == "started" and msgs[0]["n_samples"] == len(want["t"])
+    assert msgs[0]["footsteps"] == want["footsteps"] and msgs[0]["support_polygons"] == want["support_polygons"]
+    got = samples(msgs)
+    for key in ("t", "com", "zmp", "zmp_reference"):
+        assert np.abs(got[key] - np.array(want[key])).max() < 1e-11, key
+    done = msgs[-1]
+    assert done["type"] == "done" and done["metrics"]["zmp_error_max"] == pytest.approx(want["metrics"]["zmp_error_max"], abs=1e-11)
+
+
+def _margin(zmp, footsteps, from_k, old_footsteps):
+    """Support margin of every sample: old polygons before from_k, new ones from it."""
+    from engine.planning.footsteps import Footstep, FootstepPlan
+
+    def tl(fs):
+        return build_timeline(FootstepPlan(tuple(Footstep(f["side"], f["x"], f["y"], f["yaw"]) for f in fs)), TALOS)
+
+    def fit(z, n):  # support_margin takes one ZMP per sample of its timeline
+        return np.vstack([z[:n], np.repeat(z[-1:], max(0, n - len(z)), axis=0)])
+
+    new, old = tl(footsteps), tl(old_footsteps)
+    assert new.n_samples == len(zmp)
+    m_new = new.support_margin(zmp)
+    m_old = old.support_margin(fit(zmp, old.n_samples))
+    return np.concatenate([m_old[:from_k], m_new[from_k:]])
+
+
+def test_stream_replan_mid_walk(client):
+    body = {"engine": "cart_table", "walk": {"steps": 8, "stride": 0.2}, "chunk": 20, "pace": 20.0}
+    ref = client.post(f"{API}/walks", json={k: v for k, v in body.items() if k not in ("chunk", "pace")}).json()
+    with client.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json(body)
+        msgs = collect(ws, replan_at=600, replan={"type": "replan", "walk": {"steps": 4, "stride": 0.1, "turn": 0.25}})
+    types = [m["type"] for m in msgs]
+    assert "error" not in types, [m for m in msgs if m["type"] == "error"]
+    rp = next(m for m in msgs if m["type"] == "replanned")
+    from_k = rp["from_k"]
+    started = msgs[0]
+    locked = [f for f in started["footsteps"] if f["lift_off"] < from_k * 0.005 or f["lift_off"] == 0.0]
+    assert rp["footsteps"][: len(locked)] == locked  # walked / in-the-air footsteps unchanged
+    assert rp["footsteps"][len(locked) :] != started["footsteps"][len(locked) :]
+    assert rp["footsteps"][-1]["yaw"] == pytest.approx(3 * 0.25)  # the new walk's turns (the closing step does not turn)
+    got = samples(msgs)
+    assert len(got["t"]) == rp["n_samples"] == msgs[-1]["n_samples"]
+    # no jump: no CoM or ZMP step larger than the engine's own per-sample motion
+    step = np.linalg.norm(np.diff(got["com"], axis=0), axis=1)
+    own = np.linalg.norm(np.diff(np.array(ref["com"]), axis=0), axis=1).max()
+    assert step.max() <= 1.05 * own
+    zstep = np.linalg.norm(np.diff(got["zmp"], axis=0), axis=1)
+    assert zstep[from_k - 5 : from_k + 5].max() <= 1.05 * np.linalg.norm(np.diff(np.array(ref["zmp"]), axis=0), axis=1).max()
+    # the ZMP stays inside the (new) support polygons
+    margin = _margin(got["zmp"], rp["footsteps"], from_k, started["footsteps"])
+    assert margin.min() > 0.0
+    assert msgs[-1]["replans"] == [from_k]
+
+
+def test_stream_refused_replan_does_not_stop_it(client):
+    body = {"engine": "cart_table", "walk": {"steps": 6, "stride": 0.2}, "chunk": 20, "pace": 20.0}
+    want = client.post(f"{API}/walks", json={"engine": "cart_table", "walk": body["walk"]}).json()
+    fs = [{k: f[k] for k in ("side", "x", "y", "yaw")} for f in want["footsteps"]]
+    fs[2]["x"] += 0.05  # the first step: lifted at 1.6 s (k = 320)
+    with client.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json(body)
+        msgs = collect(ws, replan_at=400, replan={"type": "replan", "footsteps": fs})
+    err = [m for m in msgs if m["type"] == "error"]
+    assert len(err) == 1 and err[0]["status"] == 422 and err[0]["detail"][0]["loc"] == ["replan", "footsteps", 2]
+    assert msgs[-1]["type"] == "done"
+    got = samples(msgs)
+    assert np.abs(got["com"] - np.array(want["com"])).max() < 1e-11
+
+
+def test_stream_replan_with_footsteps(client):
+    body = {"engine": "cart_table", "walk": {"steps": 6, "stride": 0.2}, "chunk": 20, "pace": 20.0}
+    want = client.post(f"{API}/walks", json={"engine": "cart_table", "walk": body["walk"]}).json()
+    fs = [{k: f[k] for k in ("side", "x", "y", "yaw")} for f in want["footsteps"]]
+    fs = fs[:6] + [dict(fs[5], side="right", y=-0.085, x=fs[5]["x"])]  # stop one step earlier, feet together
+    fs[6]["side"] = "left" if fs[5]["side"] == "right" else "right"
+    fs[6]["y"] = 0.085 if fs[6]["side"] == "left" else -0.085
+    with client.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json(body)
+        msgs = collect(ws, replan_at=400, replan={"type": "replan", "footsteps": fs})
+    rp = [m for m in msgs if m["type"] == "replanned"]
+    assert rp and len(rp[0]["footsteps"]) == 7 and msgs[-1]["type"] == "done"
+    assert [m for m in msgs if m["type"] == "error"] == []
+
+
+@pytest.mark.parametrize(
+    "first, loc",
+    [
+        ({"walk": {"steps": 2}, "chunk": 0}, ["body", "chunk"]),
+        ({"walk": {"steps": 2}, "pace": "warp"}, ["body", "pace"]),
+        ({"walk": {"steps": 2, "stride": 0.9}}, ["body", "footsteps", 2]),
+        ({"walk": {"steps": 2}, "engine": "nope"}, ["body", "engine"]),
+        ({"walk": {"steps": 2}, "chunk": 10**6}, ["body", "chunk"]),
+    ],
+)
+def test_stream_invalid_start(client, first, loc):
+    with client.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json(first)
+        m = ws.receive_json()
+    assert m["type"] == "error" and m["status"] == 422 and m["detail"][0]["loc"][: len(loc)] == loc
+
+
+def test_stream_unknown_robot_and_bad_json(client):
+    with client.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json({"walk": {"steps": 2}, "robot": "r2d2"})
+        m = ws.receive_json()
+    assert m["type"] == "error" and m["status"] == 404 and "talos" in m["known"]
+    with client.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_text("{not json")
+        m = ws.receive_json()
+    assert m["type"] == "error" and m["status"] == 422
+
+
+def test_stream_bad_replan_message_keeps_streaming(client):
+    with client.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json({"walk": {"steps": 4}, "chunk": 20, "pace": 20.0})
+        msgs = collect(ws, replan_at=100, replan={"type": "replan", "walk": {"steps": -3}})
+    err = [m for m in msgs if m["type"] == "error"]
+    assert err and err[0]["detail"][0]["loc"][:2] == ["replan", "walk"] and msgs[-1]["type"] == "done"
+
+
+def test_disconnect_stops_the_stream(client):
+    st = client.app.state.quadgait
+    with client.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json({"walk": {"steps": 20}, "chunk": 10, "pace": "realtime"})
+        assert ws.receive_json()["type"] == "started"
+        assert ws.receive_json()["type"] == "samples"
+        assert st.streams == 1
+    t0 = time.monotonic()
+    while st.streams and time.monotonic() - t0 < 3.0:
+        time.sleep(0.02)
+    assert st.streams == 0  # a 20-step walk in real time would take 23 s
+
+
+def test_stream_limit():
+    with TestClient(create_app(Settings(pool="thread", workers=1, max_streams=1))) as c:
+        with c.websocket_connect(f"{API}/walks/stream") as ws1:
+            ws1.send_json({"walk": {"steps": 10}, "chunk": 10, "pace": "realtime"})
+            assert ws1.receive_json()["type"] == "started"
+            with c.websocket_connect(f"{API}/walks/stream") as ws2:
+                ws2.send_json({"walk": {"steps": 1}})
+                m = ws2.receive_json()
+            assert m["type"] == "error" and m["status"] == 503
