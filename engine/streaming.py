@@ -19,7 +19,6 @@ Numerics only: no service code is imported here.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Iterator, Sequence
@@ -27,7 +26,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from engine.errors import CancelledError, PlanError
-from engine.planning.footsteps import Footstep, FootstepPlan, make_plan, wrap_angle
+from engine.planning.footsteps import Footstep, FootstepPlan, check_walk_command, make_plan, walk_centre_line, wrap_angle
 from engine.planning.timeline import Timeline, build_timeline
 from engine.robots.params import RobotParameters
 
@@ -217,32 +216,13 @@ def continue_walk(
     the first step is the foot other than the last locked one, and the last step closes the
     feet side by side. Returns the whole list (locked footsteps first).
     """
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise PlanError(f"steps must be a positive integer, got {steps!r}", field="walk.steps")
-    if steps > 200:
-        raise PlanError(f"steps must be at most 200, got {steps}", field="walk.steps")
-    for name, v in (("stride", stride), ("turn", turn), ("lateral", lateral)):
-        if not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise PlanError(f"walk.{name} must be a finite number, got {v!r}", field=f"walk.{name}")
-    width = params.foot_spacing if width is None else float(width)
-    if not (math.isfinite(width) and width > 0):
-        raise PlanError(f"walk.width must be positive, got {width}", field="walk.width")
+    stride, width, turn, lateral = check_walk_command(params, steps, stride, width, turn, lateral)
     kept = list(footsteps[:locked])
     a, b = kept[-2], kept[-1]
     h = float(a.yaw + 0.5 * wrap_angle(b.yaw - a.yaw))
     cx, cy = 0.5 * (a.x + b.x), 0.5 * (a.y + b.y)
     side = "left" if b.side == "right" else "right"
-    out = kept
-    for j in range(steps):
-        if j < steps - 1 or steps == 1:
-            hm = h + 0.5 * turn
-            cx += stride * math.cos(hm) - lateral * math.sin(hm)
-            cy += stride * math.sin(hm) + lateral * math.cos(hm)
-            h += turn
-        sgn = 1.0 if side == "left" else -1.0
-        out.append(Footstep(side, cx - sgn * 0.5 * width * math.sin(h), cy + sgn * 0.5 * width * math.cos(h), h))
-        side = "left" if side == "right" else "right"
-    return out
+    return kept + walk_centre_line(side, cx, cy, h, steps, stride, width, turn, lateral)
 
 
 def session_pattern(session: OnlineSession, engine: str, info: dict | None = None):

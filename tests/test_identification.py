@@ -1,7 +1,6 @@
 """Identification of the second block: it recovers a known quadratic system from its own data."""
 
 import numpy as np
-import pytest
 
 from engine.engines.cart_table import CartTableEngine, PreviewOptions
 from engine.identification.dataset import EDGE, Walk, random_plan, walk_frame

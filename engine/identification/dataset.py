@@ -8,7 +8,6 @@ the residual r_k = p_multibody_k - C1 X1_k, from the inputs u_k and X1_k.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 

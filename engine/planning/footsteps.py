@@ -246,6 +246,48 @@ def make_plan(
     return validate_plan(plan, robot)
 
 
+def centre_line_foot(side: str, cx: float, cy: float, heading: float, width: float) -> Footstep:
+    """The footstep of ``side`` beside the centre-line point (cx, cy) [m] facing ``heading`` [rad]."""
+    sgn = 1.0 if side == "left" else -1.0
+    return Footstep(side, cx - sgn * 0.5 * width * math.sin(heading), cy + sgn * 0.5 * width * math.cos(heading), heading)
+
+
+def walk_centre_line(
+    side: str, cx: float, cy: float, heading: float, steps: int, stride: float, width: float, turn: float, lateral: float
+) -> list[Footstep]:
+    """The ``steps`` footsteps of a walk along a centre line, the first of foot ``side``.
+
+    Each step advances the centre line by ``stride`` along its mid-step heading and
+    ``lateral`` across it and turns it by ``turn``; the last step (of a walk of more than
+    one) lands beside the previous one on the same centre point, closing the feet.
+    """
+    out = []
+    for j in range(steps):
+        if j < steps - 1 or steps == 1:
+            hm = heading + 0.5 * turn
+            cx += stride * math.cos(hm) - lateral * math.sin(hm)
+            cy += stride * math.sin(hm) + lateral * math.cos(hm)
+            heading += turn
+        out.append(centre_line_foot(side, cx, cy, heading, width))
+        side = "left" if side == "right" else "right"
+    return out
+
+
+def check_walk_command(robot: RobotParameters, steps, stride, width, turn, lateral) -> tuple[float, float, float, float]:
+    """A walk command's (stride, width, turn, lateral) as floats, or PlanError naming the field."""
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise PlanError(f"steps must be a positive integer, got {steps!r}", field="walk.steps")
+    if steps > 200:
+        raise PlanError(f"steps must be at most 200, got {steps}", field="walk.steps")
+    stride = _finite(stride, "walk.stride")
+    turn = _finite(turn, "walk.turn")
+    lateral = _finite(lateral, "walk.lateral")
+    width = robot.foot_spacing if width is None else _finite(width, "walk.width")
+    if width <= 0:
+        raise PlanError(f"walk.width must be positive, got {width}", field="walk.width")
+    return stride, width, turn, lateral
+
+
 def plan_walk(
     robot: RobotParameters,
     steps: int,
@@ -276,36 +318,13 @@ def plan_walk(
         sampling_period: Ts [s].
         start: (x [m], y [m], heading [rad]) of the centre line at the start.
     """
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise PlanError(f"steps must be a positive integer, got {steps!r}", field="walk.steps")
-    if steps > 200:
-        raise PlanError(f"steps must be at most 200, got {steps}", field="walk.steps")
-    stride = _finite(stride, "walk.stride")
-    turn = _finite(turn, "walk.turn")
-    lateral = _finite(lateral, "walk.lateral")
-    width = robot.foot_spacing if width is None else _finite(width, "walk.width")
-    if width <= 0:
-        raise PlanError(f"walk.width must be positive, got {width}", field="walk.width")
+    stride, width, turn, lateral = check_walk_command(robot, steps, stride, width, turn, lateral)
     x0, y0, h0 = (_finite(v, "walk.start") for v in start)
-
-    def foot(side: str, cx: float, cy: float, h: float) -> Footstep:
-        sgn = 1.0 if side == "left" else -1.0
-        return Footstep(side, cx - sgn * 0.5 * width * math.sin(h), cy + sgn * 0.5 * width * math.cos(h), h)
 
     # the first foot to move is the one on the side the walk goes to
     first = "left" if (lateral > 0.0 or (lateral == 0.0 and turn > 0.0)) else "right"
     other = "right" if first == "left" else "left"
     # the foot that moves first starts the list (sides alternate from there)
-    fs = [foot(first, x0, y0, h0), foot(other, x0, y0, h0)]
-    cx, cy, h = x0, y0, h0
-    side = first
-    for j in range(steps):
-        if j < steps - 1 or steps == 1:
-            hm = h + 0.5 * turn
-            cx += stride * math.cos(hm) - lateral * math.sin(hm)
-            cy += stride * math.sin(hm) + lateral * math.cos(hm)
-            h += turn
-        # else: the closing step lands beside the previous footstep on the same centre point
-        fs.append(foot(side, cx, cy, h))
-        side = "left" if side == "right" else "right"
+    fs = [centre_line_foot(first, x0, y0, h0, width), centre_line_foot(other, x0, y0, h0, width)]
+    fs += walk_centre_line(first, x0, y0, h0, steps, stride, width, turn, lateral)
     return make_plan(fs, robot, timing, sampling_period)

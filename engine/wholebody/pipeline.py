@@ -10,7 +10,6 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-import numpy as np
 
 from engine.pattern import Joints, Pattern, zmp_error_metrics
 from engine.planning.timeline import Timeline
