@@ -12,12 +12,14 @@ import concurrent.futures as cf
 import logging
 import time
 from contextlib import asynccontextmanager
+from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.staticfiles import StaticFiles
 
 from app import __version__, errors
-from app.api import engines, health, jobs, robots, stream, walks
+from app.api import engines, health, jobs, robots, stream, viewer, walks
 from app.api.deps import AppState
 from app.jobs import JobStore
 from app.pool import WorkerPool
@@ -25,6 +27,7 @@ from app.robots import RobotCatalog
 from app.settings import Settings
 
 API_PREFIX = "/api/v1"
+STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
 log = logging.getLogger("quadgait.app")
 
 DESCRIPTION = """Dynamically stable walking patterns for humanoid robots (Suleiman et al., the quadratic
@@ -48,9 +51,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.quadgait = st
         # the default robot and the workers, ready before the first request
         await asyncio.gather(asyncio.to_thread(_preload, catalog), asyncio.to_thread(pool.warm_up))
+        app.state.viewer = _start_viewer(settings) if settings.viewer_enabled else None
         try:
             yield
         finally:
+            if app.state.viewer is not None:
+                app.state.viewer.stop()
             pool.shutdown()
             streams.shutdown(wait=False, cancel_futures=True)
 
@@ -63,13 +69,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         openapi_url="/openapi.json",
     )
     app.state.settings = settings
-    for r in (walks.router, jobs.router, robots.router, engines.router, health.router, stream.router):
+    for r in (walks.router, jobs.router, robots.router, engines.router, health.router, stream.router, viewer.router):
         app.include_router(r, prefix=API_PREFIX)
     errors.install(app)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST", "DELETE"], allow_headers=["*"])
     app.add_middleware(errors.RequestContext, max_body_bytes=settings.max_body_bytes)
+    if STATIC_DIR.is_dir():  # the web page, after every API route
+        app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")
     return app
+
+
+def _start_viewer(settings: Settings):
+    from app.viewer import ViewerScene
+
+    return ViewerScene(settings.viewer_port, settings.host).start()
 
 
 def _preload(catalog: RobotCatalog) -> None:
