@@ -107,6 +107,12 @@ def finite_differences(model: pin.Model, q: np.ndarray, sampling_period: float) 
     return v, a
 
 
+def _motion(model: pin.Model, q: np.ndarray, sampling_period: float):
+    """(q, v, a, data, total mass [kg], g [m/s^2]) that both ZMP computations start from."""
+    v, a = finite_differences(model, q, sampling_period)
+    return np.asarray(q, dtype=float), v, a, model.createData(), float(pin.computeTotalMass(model)), float(-model.gravity.linear[2])
+
+
 def _zmp_from_centroidal(mass: float, gravity: float, com: np.ndarray, ddc: np.ndarray, dl: np.ndarray) -> np.ndarray:
     fz = mass * (ddc[:, 2] + gravity)
     px = (mass * com[:, 0] * (ddc[:, 2] + gravity) - mass * com[:, 2] * ddc[:, 0] - dl[:, 1]) / fz
@@ -126,12 +132,8 @@ def multibody_zmp(robot: "Robot", q: np.ndarray, sampling_period: float) -> Mult
         MultibodyZMP with zmp (N, 2) [m], com, c'', L', contact force, v, a.
     """
     model = robot.model
-    v, a = finite_differences(model, q, sampling_period)
-    q = np.asarray(q, dtype=float)
+    q, v, a, data, mass, gravity = _motion(model, q, sampling_period)
     n = q.shape[0]
-    data = model.createData()
-    mass = float(pin.computeTotalMass(model))
-    gravity = float(-model.gravity.linear[2])
     com = np.empty((n, 3))
     dh = np.empty((n, 6))
     ccmtv = pin.computeCentroidalMomentumTimeVariation
@@ -164,12 +166,8 @@ def multibody_zmp_rnea(robot: "Robot", q: np.ndarray, sampling_period: float) ->
     c'' = f / m + g, L' = n - c x f.
     """
     model = robot.model
-    v, a = finite_differences(model, q, sampling_period)
-    q = np.asarray(q, dtype=float)
+    q, v, a, data, mass, gravity = _motion(model, q, sampling_period)
     n = q.shape[0]
-    data = model.createData()
-    mass = float(pin.computeTotalMass(model))
-    gravity = float(-model.gravity.linear[2])
     wrench = np.empty((n, 6))
     com = np.empty((n, 3))
     for i in range(n):
