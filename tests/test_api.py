@@ -317,8 +317,15 @@ def test_job_progress_and_cancel_of_a_running_iterative_engine(monkeypatch):
 def test_job_results_expire_by_count_and_time():
     with make_client(job_max_results=2, job_ttl_seconds=0.5) as c:
         ids = [c.post(f"{API}/jobs", json={"walk": {"steps": 1}, "engine": "cart_table"}).json()["id"] for _ in range(3)]
-        for j in ids:
-            _wait(c, j) if c.get(f"{API}/jobs/{j}").status_code == 200 else None
+        for j in ids:  # a job may already have expired (ttl 0.5 s) when we look at it: that is a 404
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 20:
+                r = c.get(f"{API}/jobs/{j}")
+                if r.status_code == 404 or r.json()["state"] == "done":
+                    break
+                time.sleep(0.02)
+            else:
+                raise AssertionError(f"job {j} never finished")
         time.sleep(0.05)
         alive = [j for j in ids if c.get(f"{API}/jobs/{j}").status_code == 200]
         assert len(alive) <= 2
