@@ -15,7 +15,6 @@ COPY pyproject.toml README.md* ./
 COPY engine ./engine
 COPY app ./app
 COPY robots ./robots
-COPY static ./static
 
 RUN python -m venv /opt/venv \
  && /opt/venv/bin/python -m pip install --upgrade pip \

@@ -27,7 +27,7 @@ from app.robots import RobotCatalog
 from app.settings import Settings
 
 API_PREFIX = "/api/v1"
-STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
+STATIC_DIR = Path(__file__).resolve().parent / "static"  # package data: there in editable, wheel and Docker installs
 log = logging.getLogger("quadgait.app")
 
 DESCRIPTION = """Dynamically stable walking patterns for humanoid robots (Suleiman et al., the quadratic

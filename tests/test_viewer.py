@@ -76,3 +76,53 @@ def test_show_rejects_a_non_pattern(client):
 def test_viewer_off():
     with TestClient(create_app(Settings(pool="thread", workers=1))) as c:
         assert c.post(f"{API}/viewer/show", json={"t": [0.0]}).status_code == 409
+
+
+def test_page_is_served_from_a_wheel_install(tmp_path):
+    """The Docker image pip-installs the project non-editable: the page must come with the package.
+
+    The wheel is built from exactly what the Dockerfile copies, unpacked, and imported with the
+    repository off the path (cwd elsewhere, the unpacked wheel first on PYTHONPATH).
+    """
+    import os
+    import shutil
+    import subprocess
+    import sys
+    import zipfile
+    from pathlib import Path
+
+    from tests.test_docker_steps import ROOT, instructions
+
+    src = tmp_path / "src"
+    src.mkdir()
+    for op, rest in instructions():
+        if op != "COPY":
+            continue
+        *sources, _dest = rest.split()
+        for pattern in sources:
+            for p in ROOT.glob(pattern):
+                dest = src / p.name
+                if p.is_dir():
+                    shutil.copytree(p, dest, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+                else:
+                    shutil.copy2(p, dest)
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path / "dist"), str(src)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    (whl,) = (tmp_path / "dist").glob("quadgait-*.whl")
+    names = zipfile.ZipFile(whl).namelist()
+    for f in ("index.html", "app.js", "style.css"):
+        assert f"app/static/{f}" in names, names
+    site = tmp_path / "site"
+    zipfile.ZipFile(whl).extractall(site)
+    probe = (
+        "import sys, app.main as m\n"
+        "from fastapi.testclient import TestClient\n"
+        f"assert str(m.STATIC_DIR).startswith({str(site)!r}), m.STATIC_DIR\n"
+        "r = TestClient(m.create_app()).get('/')\n"
+        "assert r.status_code == 200 and 'app.js' in r.text, r.status_code\n"
+        "print('ok', m.STATIC_DIR)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    r = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.startswith("ok"), r.stdout + r.stderr[-2000:]
