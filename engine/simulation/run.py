@@ -1,0 +1,260 @@
+"""Walking a joint trajectory in MuJoCo: settle, track, measure, decide walked or fell.
+
+The robot starts at rest in q_0 (its soles on the ground plane), holds q_0 for ``settle``
+seconds, then its servos track q(t) (pattern time 0 is the end of the settling): between two
+pattern samples the servo reference is interpolated linearly, at the simulator step dt, which
+must divide the pattern's period T (K = T / dt steps per sample). Each servo gets
+
+    ctrl_i = q_ref_i + (kv_i / kp_i) v_ref_i + tau_ff_i / kp_i
+
+so that MuJoCo's position actuator, kp (ctrl - q) - kv v, is the PD law of
+:mod:`engine.simulation.servo` with velocity reference and feed-forward
+(:mod:`engine.simulation.feedforward`; off with ``feedforward=False``).
+
+Measured CoP at sample k: the centre of pressure (:mod:`engine.simulation.contact`) of the
+ground wrench averaged over the steps n = kK + j, |j| < K, with weights (K - |j|) / K^2. With
+MuJoCo's semi-implicit Euler (v_{n+1} = v_n + dt a_n, x_{n+1} = x_n + dt v_{n+1}) that average
+is exactly what the second difference over T sees:
+
+    (x_{k+1} - 2 x_k + x_{k-1}) / T^2 = sum_j (K - |j|) / K^2 a_{kK+j}
+
+so the measured CoP is on the same footing as the multi-body ZMP of the sampled motion
+(:func:`engine.wholebody.zmp.multibody_zmp` of ``q``).
+
+Fell, at the first sample where (``SimulationOptions``): the base is more than
+``max_height_drop`` below its planned height; the torso frame (or the base) tilts more than
+``max_tilt`` from the vertical; a sole planned on the ground has slid more than ``max_slip``
+(horizontally, since the first sample of that contact); or the simulator's state is no longer
+finite. The simulation stops there; ``q`` and ``cop`` end at the sample before.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import weakref
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+
+from engine.errors import ParameterError
+from engine.simulation.contact import centre_of_pressure, ground_wrench
+from engine.simulation.feedforward import CONTACT_HEIGHT, feedforward_torques, planned_soles
+from engine.simulation.model import SIDES, SimModel, build_model
+from engine.wholebody.zmp import finite_differences
+
+if TYPE_CHECKING:
+    from engine.robots.registry import Robot
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """How the simulation runs and when the robot counts as fallen.
+
+    Attributes:
+        timestep: simulator step dt; must divide the pattern's period [s].
+        settle: time standing in q_0 before the pattern starts [s].
+        feedforward: add the inverse-dynamics torques of the planned motion to the servos.
+        max_height_drop: base height below plan that counts as a fall [m].
+        max_tilt: torso tilt from the vertical that counts as a fall [rad] (0.5 rad = 29 deg:
+            a joint-space servo with no balance feedback does not come back from there).
+        max_slip: horizontal slide of a sole on the ground that counts as a fall [m].
+    """
+
+    timestep: float = 0.001  # [s]
+    settle: float = 0.5  # [s]
+    feedforward: bool = True
+    max_height_drop: float = 0.15  # [m]
+    max_tilt: float = 0.5  # [rad]
+    max_slip: float = 0.03  # [m]
+
+    def __post_init__(self) -> None:
+        for name in ("timestep", "max_height_drop", "max_tilt", "max_slip"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
+                raise ParameterError(f"simulation {name} must be a positive number, got {v!r}", field=f"simulation.{name}")
+        if not (isinstance(self.settle, (int, float)) and math.isfinite(self.settle) and 0.0 <= self.settle <= 10.0):
+            raise ParameterError(f"simulation settle must be in [0, 10] s, got {self.settle!r}", field="simulation.settle")
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """What the simulated robot did, at the pattern's samples 0 .. M-1 (M = N unless it fell).
+
+    Attributes:
+        walked: True when no fall criterion fired to the end.
+        fall_time: pattern time of the fall [s], or None.
+        fall_reason: which criterion fired, or None.
+        t: (M,) pattern times [s].
+        q: (M, nq) simulated configurations, pinocchio order (free flyer x, y, z, qx, qy, qz, qw).
+        cop: (M, 2) measured CoP of both feet's ground reaction [m] (NaN with no contact).
+        contact_force: (M, 3) total ground reaction force, same window as ``cop`` [N].
+        slip_max: largest slide of a sole while planned on the ground [m].
+        tilt_max: largest torso tilt [rad].
+        height_drop_max: largest base height below plan [m].
+        tracking_error_max: largest joint error |q - q_planned| at the samples [rad].
+        torque_saturation: share of servo steps at their effort limit [-].
+        wall_seconds: computer time of the settling and tracking [s].
+        simulated_seconds: simulated time, settling included [s].
+    """
+
+    walked: bool
+    fall_time: float | None
+    fall_reason: str | None
+    t: np.ndarray
+    q: np.ndarray
+    cop: np.ndarray
+    contact_force: np.ndarray
+    slip_max: float
+    tilt_max: float
+    height_drop_max: float
+    tracking_error_max: float
+    torque_saturation: float
+    wall_seconds: float
+    simulated_seconds: float
+
+
+_MODELS: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
+
+
+def sim_model(robot: "Robot", timestep: float) -> SimModel:
+    """The :class:`SimModel` of ``robot`` at ``timestep``, built on first use and kept."""
+    per_robot = _MODELS.setdefault(robot, {})
+    key = float(timestep)
+    if key not in per_robot:
+        per_robot[key] = build_model(robot, timestep=key)
+    return per_robot[key]
+
+
+def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: SimulationOptions | None = None) -> SimulationResult:
+    """Walk the joint trajectory ``q`` (N, nq) sampled at ``sampling_period`` [s] in MuJoCo.
+
+    Raises:
+        ParameterError: q of the wrong shape or not finite, fewer than 2 samples, a period that
+            the timestep does not divide.
+    """
+    options = options or SimulationOptions()
+    model_pin = robot.model
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != model_pin.nq:
+        raise ParameterError(f"joints.q must have shape (N, {model_pin.nq}) for {robot.name}, got {q.shape}", field="joints.q")
+    if q.shape[0] < 2:
+        raise ParameterError(f"a simulation needs at least 2 samples, got {q.shape[0]}", field="joints.q")
+    if not np.all(np.isfinite(q)):
+        raise ParameterError("joints.q must be finite", field="joints.q")
+    ts, dt = float(sampling_period), float(options.timestep)
+    k_steps = int(round(ts / dt)) if ts > 0.0 else 0
+    if not (math.isfinite(ts) and k_steps >= 1 and abs(k_steps * dt - ts) <= 1e-9 * ts):
+        raise ParameterError(f"the simulation timestep {dt} s must divide the pattern period {ts} s", field="simulation.timestep")
+
+    sim = sim_model(robot, dt)
+    m = sim.model
+    n = q.shape[0]
+    v, a = finite_differences(model_pin, q, ts)
+    joint_v = np.array([model_pin.idx_vs[model_pin.getJointId(name)] for name in robot.joint_names])
+    q_ref = q[:, sim.pin_q]
+    v_ref = v[:, joint_v]
+    kp, kv = sim.gains.kp, sim.gains.kv
+    if options.feedforward:
+        tau = feedforward_torques(robot, q, v, a)
+        tau_hold = feedforward_torques(robot, q[:1], np.zeros((1, model_pin.nv)), np.zeros((1, model_pin.nv)))[0]
+    else:
+        tau, tau_hold = np.zeros_like(q_ref), np.zeros(q_ref.shape[1])
+    ctrl = q_ref + (kv / kp) * v_ref + tau / kp
+    ctrl_hold = q_ref[0] + tau_hold / kp
+    soles = planned_soles(robot, q)
+    on_ground = {s: np.abs(soles[s][:, 2]) < CONTACT_HEIGHT for s in SIDES}
+
+    data = mujoco.MjData(m)
+    data.qpos[:] = sim.qpos_of(q[0])
+    data.qvel[:] = 0.0
+    mujoco.mj_forward(m, data)
+    act = sim.actuator
+    effort = sim.gains.effort
+    n_settle = int(round(options.settle / dt))
+    total_steps = n_settle + n * k_steps
+    wrench = np.zeros((total_steps, 6))
+    saturated = 0
+    step = 0
+    t0 = time.perf_counter()
+
+    def advance(c: np.ndarray) -> None:
+        nonlocal step, saturated
+        data.ctrl[act] = c
+        mujoco.mj_step(m, data)
+        f, moment, _ = ground_wrench(sim, data)
+        wrench[step, :3], wrench[step, 3:] = f, moment
+        saturated += int(np.count_nonzero(np.abs(data.actuator_force[act]) >= effort * (1.0 - 1e-9)))
+        step += 1
+
+    for _ in range(n_settle):
+        advance(ctrl_hold)
+
+    q_sim = np.empty_like(q)
+    fall_time = fall_reason = None
+    slip_max = tilt_max = drop_max = 0.0
+    anchor: dict = {s: None for s in SIDES}
+    site = sim.sole_sites
+    frac = np.arange(k_steps)[:, None] / k_steps
+    n_done = n
+    for k in range(n):
+        q_sim[k] = sim.q_of(data.qpos)
+        reason = None
+        if not np.all(np.isfinite(data.qpos)) or data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+            reason = "the simulator's state diverged"
+        else:
+            drop = float(q[k, 2] - data.qpos[sim.root_qpos + 2])
+            rot = data.xmat[sim.torso_body].reshape(3, 3) @ sim.torso_rotation
+            tilt = math.acos(max(-1.0, min(1.0, rot[2, 2])))
+            drop_max, tilt_max = max(drop_max, drop), max(tilt_max, tilt)
+            for s in SIDES:
+                if on_ground[s][k]:
+                    xy = data.site_xpos[site[s], :2].copy()
+                    if anchor[s] is None:
+                        anchor[s] = xy
+                    slip = float(np.linalg.norm(xy - anchor[s]))
+                    slip_max = max(slip_max, slip)
+                    if slip > options.max_slip and reason is None:
+                        reason = f"the {s} sole slid {slip * 1e3:.0f} mm on the ground (bound {options.max_slip * 1e3:.0f} mm)"
+                else:
+                    anchor[s] = None
+            if drop > options.max_height_drop:
+                reason = f"the base dropped {drop * 1e3:.0f} mm below plan (bound {options.max_height_drop * 1e3:.0f} mm)"
+            elif tilt > options.max_tilt:
+                reason = f"the torso tilted {tilt:.2f} rad (bound {options.max_tilt:.2f} rad)"
+        if reason is not None:
+            fall_time, fall_reason, n_done = float(k * ts), reason, k
+            break
+        nxt = ctrl[min(k + 1, n - 1)]
+        for c in (1.0 - frac) * ctrl[k] + frac * nxt:
+            advance(c)
+    wall = time.perf_counter() - t0
+
+    # the triangular window of the second difference over T, centred on each sample's step
+    weights = (k_steps - np.abs(np.arange(-k_steps + 1, k_steps))) / k_steps**2
+    # sample k's window ends at step kK + K - 1, which the loop ran for every recorded sample
+    keep = n_done
+    start = n_settle + np.arange(keep) * k_steps
+    window = np.arange(-k_steps + 1, k_steps)
+    rows = np.clip(start[:, None] + window[None, :], 0, step - 1)
+    avg = np.einsum("j,kjc->kc", weights, wrench[rows])
+    cop = centre_of_pressure(avg[:, :3], avg[:, 3:])
+    err = np.abs(q_sim[:keep, sim.pin_q] - q_ref[:keep]) if keep else np.zeros((0, 1))
+    return SimulationResult(
+        walked=fall_reason is None,
+        fall_time=fall_time,
+        fall_reason=fall_reason,
+        t=np.arange(keep) * ts,
+        q=q_sim[:keep].copy(),
+        cop=cop,
+        contact_force=avg[:, :3],
+        slip_max=slip_max,
+        tilt_max=tilt_max,
+        height_drop_max=drop_max,
+        tracking_error_max=float(err.max()) if err.size else 0.0,
+        torque_saturation=saturated / max(step * act.size, 1),
+        wall_seconds=wall,
+        simulated_seconds=step * dt,
+    )
