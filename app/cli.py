@@ -38,6 +38,8 @@ def _walk(args: argparse.Namespace) -> int:
     else:
         plan = plan_walk(params, args.steps, args.stride, args.width, args.turn, args.lateral, timing, args.ts)
     include = set() if args.no_wholebody else {"joints", "multibody"}
+    if args.simulate:
+        include |= {"joints", "simulation"}
     pattern = generate(plan, robot, args.engine, include=include)
     text = json.dumps(pattern.to_json())
     if args.out == "-":
@@ -49,6 +51,9 @@ def _walk(args: argparse.Namespace) -> int:
         if "multibody_zmp_error_max" in m:
             line += f", multi-body ZMP error max {m['multibody_zmp_error_max'] * 1e3:.2f} mm"
         line += f", support margin min {m['support_margin_min'] * 1e3:.1f} mm"
+        sim = pattern.extras.get("simulation")
+        if sim is not None:
+            line += ", simulated: walked" if sim["walked"] else f", simulated: FELL at {sim['fall_time']:.2f} s ({sim['fall_reason']})"
         print(line)
     return 0
 
@@ -99,6 +104,7 @@ def parser() -> argparse.ArgumentParser:
     w.add_argument("--final-double-support", type=float, default=None, help="[s]")
     w.add_argument("--ts", type=float, default=0.005, help="[s] sampling period")
     w.add_argument("--no-wholebody", action="store_true", help="CoM/ZMP only: skip the whole-body IK and multi-body ZMP")
+    w.add_argument("--simulate", action="store_true", help="also walk the joint trajectory in MuJoCo (the pattern's simulation part: walked or fell, measured CoP)")
     w.add_argument("--out", required=True, help="output JSON file, or - for stdout")
     w.set_defaults(func=_walk)
 

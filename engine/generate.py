@@ -17,7 +17,7 @@ from engine.planning.timeline import Timeline, build_timeline
 from engine.errors import ParameterError
 from engine.robots.params import RobotParameters
 
-INCLUDE = ("joints", "multibody")
+INCLUDE = ("joints", "multibody", "simulation")
 
 
 def robot_parameters(robot) -> RobotParameters:
@@ -42,8 +42,9 @@ def generate(
             when no whole-body part is asked for.
         engine: engine name.
         options: the engine's options, as its options dataclass or a dict of them.
-        include: heavy parts to add: "joints" (whole-body IK) and/or "multibody" (the
-            multi-body ZMP of that motion; implies the IK).
+        include: heavy parts to add: "joints" (whole-body IK), "multibody" (the multi-body
+            ZMP of that motion; implies the IK) and/or "simulation" (that motion walked in
+            MuJoCo, engine.simulation; implies the IK).
         progress: called with (fraction, message) by engines that iterate.
     """
     include = frozenset(include)
@@ -66,6 +67,10 @@ def generate(
         from engine.wholebody.pipeline import add_wholebody  # pinocchio only when asked for
 
         pattern = add_wholebody(pattern, timeline, robot, multibody="multibody" in include)
+    if "simulation" in include:
+        from engine.simulation.pipeline import add_simulation  # mujoco only when asked for
+
+        pattern = add_simulation(pattern, robot)
     return pattern
 
 

@@ -1,0 +1,91 @@
+"""The simulation part of a pattern: its joint trajectory walked in MuJoCo, and the verdict.
+
+``pattern.extras["simulation"]`` (JSON-ready, written by ``Pattern.to_json``) holds, at the
+pattern's samples up to the end or to the fall:
+
+    walked, fall_time [s], fall_reason,
+    cop [[x, y]] measured CoP [m] (null where no foot touches), q [[...]] simulated
+    configurations in pinocchio order (free flyer x, y, z, qx, qy, qz, qw first),
+    cop_error_max, cop_error_rms: |cop - zmp_reference| over those samples [m],
+    final_base, final_base_planned: [x, y, yaw] of the base at the last simulated sample [m, rad],
+    base_drift: |final_base - final_base_planned| in x, y [m],
+    slip_max [m], tilt_max [rad], height_drop_max [m], tracking_error_max [rad],
+    torque_saturation [-], timestep [s], feedforward, sim_seconds (computer time) [s],
+    simulated_seconds [s], real_time_factor [-] (simulated / computer time).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from engine.errors import ParameterError
+from engine.pattern import Pattern
+from engine.simulation.run import SimulationOptions, SimulationResult, simulate
+
+
+def base_pose(q: np.ndarray) -> np.ndarray:
+    """[x, y, yaw] of the free flyer of configuration q [m, rad]; yaw of the base's x axis."""
+    x, y, z, w = q[3], q[4], q[5], q[6]
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.array([q[0], q[1], yaw])
+
+
+def simulation_part(result: SimulationResult, pattern: Pattern, options: SimulationOptions) -> dict:
+    """The JSON-ready ``simulation`` part of ``pattern`` from a simulation of its joints."""
+    m = result.q.shape[0]
+    err = np.linalg.norm(result.cop - pattern.zmp_reference[:m], axis=1)
+    err = err[np.isfinite(err)]
+    if m:
+        final = base_pose(result.q[-1])
+        planned = base_pose(pattern.joints.q[m - 1])
+    else:
+        final = planned = base_pose(pattern.joints.q[0])
+    return {
+        "walked": result.walked,
+        "fall_time": result.fall_time,
+        "fall_reason": result.fall_reason,
+        "samples": m,
+        "cop": [[None if not math.isfinite(v) else float(v) for v in row] for row in result.cop],
+        "cop_error_max": float(err.max()) if err.size else None,
+        "cop_error_rms": float(np.sqrt(np.mean(err**2))) if err.size else None,
+        "final_base": final.tolist(),
+        "final_base_planned": planned.tolist(),
+        "base_drift": float(np.linalg.norm(final[:2] - planned[:2])),
+        "slip_max": result.slip_max,
+        "tilt_max": result.tilt_max,
+        "height_drop_max": result.height_drop_max,
+        "tracking_error_max": result.tracking_error_max,
+        "torque_saturation": result.torque_saturation,
+        "timestep": options.timestep,
+        "feedforward": options.feedforward,
+        "sim_seconds": result.wall_seconds,
+        "simulated_seconds": result.simulated_seconds,
+        "real_time_factor": result.simulated_seconds / result.wall_seconds if result.wall_seconds > 0.0 else None,
+        "q": result.q.tolist(),
+    }
+
+
+def add_simulation(pattern: Pattern, robot, options: SimulationOptions | None = None) -> Pattern:
+    """The pattern with its ``simulation`` part (module docstring) and summary metrics.
+
+    Raises:
+        ParameterError: a pattern without joints (generate it with include "joints"), or one
+            made for another robot.
+    """
+    options = options or SimulationOptions()
+    if pattern.joints is None:
+        raise ParameterError("the simulation needs the pattern's joint trajectory (include 'joints')", field="include")
+    if pattern.robot != robot.name:
+        raise ParameterError(f"the pattern is for robot {pattern.robot!r}, not {robot.name!r}", field="robot")
+    result = simulate(robot, pattern.joints.q, pattern.sampling_period, options)
+    part = simulation_part(result, pattern, options)
+    metrics = dict(pattern.metrics)
+    metrics["simulation_walked"] = part["walked"]
+    metrics["simulation_cop_error_max"] = part["cop_error_max"]
+    metrics["simulation_cop_error_rms"] = part["cop_error_rms"]
+    metrics["simulation_base_drift"] = part["base_drift"]
+    metrics["simulation_seconds"] = part["sim_seconds"]
+    return replace(pattern, extras={**pattern.extras, "simulation": part}, metrics=metrics)
