@@ -51,7 +51,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.quadgait = st
         # the default robot and the workers, ready before the first request
         await asyncio.gather(asyncio.to_thread(_preload, catalog), asyncio.to_thread(pool.warm_up))
-        app.state.viewer = _start_viewer(settings) if settings.viewer_enabled else None
+        app.state.viewer = _start_viewer(settings, st) if settings.viewer_enabled else None
         try:
             yield
         finally:
@@ -80,10 +80,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
-def _start_viewer(settings: Settings):
+def _start_viewer(settings: Settings, st: AppState):
     from app.viewer import ViewerScene
+    from app.viewer.walks import ViewerWalks
 
-    return ViewerScene(settings.viewer_port, settings.host).start()
+    return ViewerScene(settings.viewer_port, settings.host, walks=ViewerWalks(st)).start()
 
 
 def _preload(catalog: RobotCatalog) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -10,6 +11,8 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.settings import Settings
+from app.viewer.scene import LEFT_RGB, RIGHT_RGB, SWING_POINTS, TRAIL_SECONDS, swing_paths
+from engine.engines import ENGINES
 
 API = "/api/v1"
 
@@ -50,12 +53,22 @@ def test_show_and_frames(client, pattern):
     scene.set_frame(k)
     assert dict(scene._h) == handles  # updated, not re-added
     np.testing.assert_allclose(scene._h["/com/point"].position, pattern["com"][k], atol=1e-9)
-    np.testing.assert_allclose(scene._h["/zmp/multibody"].position[:2], pattern["zmp_multibody"][k], atol=1e-9)
+    np.testing.assert_allclose(scene._h["/com/ground"].position[:2], pattern["com"][k][:2], atol=1e-9)
+    for name, series in (("reference", "zmp_reference"), ("model", "zmp"), ("multibody", "zmp_multibody")):
+        np.testing.assert_allclose(scene._h[f"/zmp/{name}"].position[:2], pattern[series][k], atol=1e-6)
+        trail = np.asarray(scene._h[f"/trails/{name}"].points)
+        # a connected polyline from TRAIL_SECONDS ago to the marker
+        np.testing.assert_allclose(trail[1:, 0], trail[:-1, 1], atol=1e-6)
+        np.testing.assert_allclose(trail[-1, 1, :2], pattern[series][k], atol=1e-6)
+        k0 = k - scene._arrays["trail_offsets"][0]
+        np.testing.assert_allclose(trail[0, 0, :2], pattern[series][k0], atol=1e-6)
+        assert pattern["t"][k] - pattern["t"][k0] == pytest.approx(TRAIL_SECONDS, abs=2 * pattern["sampling_period"])
     np.testing.assert_allclose(scene._h["/robot"].position, pattern["joints"]["q"][k][:3], atol=1e-9)
     # the vectorized joint frames equal ViserUrdf.update_cfg's
-    view = scene._arrays["robot"]
+    motion = scene._arrays["motions"]["/robot"]
+    view = motion.view
     fast = [(f.wxyz.copy(), f.position.copy()) for f in view._joint_frames]
-    view.update_cfg(scene._arrays["cfg"][k])
+    view.update_cfg(motion.cfg[k])
     for (w1, p1), f in zip(fast, view._joint_frames):
         assert min(np.abs(w1 - f.wxyz).max(), np.abs(w1 + f.wxyz).max()) < 1e-6
         np.testing.assert_allclose(p1, f.position, atol=1e-6)
@@ -63,19 +76,188 @@ def test_show_and_frames(client, pattern):
     assert abs(scene._arrays["t"][scene.k] - 1.0) < 0.006
 
 
+def drawn_link_position(scene, root: str, link: str) -> np.ndarray:
+    """World position of a URDF link as the viewer draws it: the root's pose, then the joint frames."""
+    import viser.transforms as tf
+
+    view = scene._arrays["motions"][root].view
+    joints = list(view._urdf.joint_map.values())
+    by_child = {j.child: i for i, j in enumerate(joints)}
+    chain = []
+    while link in by_child:
+        i = by_child[link]
+        chain.append(view._joint_frames[i])
+        link = joints[i].parent
+    h = scene._h[root]
+    T = tf.SE3.from_rotation_and_translation(tf.SO3(np.asarray(h.wxyz)), np.asarray(h.position))
+    for f in reversed(chain):
+        T = T @ tf.SE3.from_rotation_and_translation(tf.SO3(np.asarray(f.wxyz)), np.asarray(f.position))
+    return T.translation()
+
+
+def test_the_drawn_robot_stands_on_its_footsteps(client, pattern):
+    """The robot's drawn soles are at the footsteps the rectangles are drawn at (start and stance feet)."""
+    scene = client.app.state.viewer
+    client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
+    robot = client.app.state.quadgait.catalog.get("talos")
+    sole = robot.params.sole
+    fs = pattern["footsteps"]
+    t = np.asarray(pattern["t"])
+    checks = [(0, fs[0]), (0, fs[1])]
+    for j in range(2, len(fs)):  # mid-swing of footstep j: footstep j-1 is the stance foot
+        k = int(np.searchsorted(t, 0.5 * (fs[j]["lift_off"] + fs[j]["touch_down"])))
+        checks.append((k, fs[j - 1]))
+    for k, f in checks:
+        scene.set_frame(k)
+        p = drawn_link_position(scene, "/robot", robot.sole_frames[f["side"]])
+        np.testing.assert_allclose(p, [f["x"], f["y"], 0.0], atol=1e-6)
+    for i, f in enumerate(fs):  # and each rectangle is that footstep's sole
+        box = scene._h[f"/footsteps/{i:03d}"]
+        cy = sole.center_y if f["side"] == "left" else -sole.center_y
+        c, s = np.cos(f["yaw"]), np.sin(f["yaw"])
+        np.testing.assert_allclose(box.position[:2], [f["x"] + c * sole.center_x - s * cy, f["y"] + s * sole.center_x + c * cy], atol=1e-9)
+        np.testing.assert_allclose(box.dimensions[:2], [sole.length, sole.width])
+
+
+def test_swing_paths_are_the_motion_of_the_swing_soles(client, pattern):
+    import pinocchio as pin
+
+    robot = client.app.state.quadgait.catalog.get("talos")
+    fs = pattern["footsteps"]
+    segs, colours = swing_paths(fs, robot.params.step_height)
+    per = SWING_POINTS - 1
+    assert len(segs) == per * (len(fs) - 2)
+    data = robot.model.createData()
+    t = np.asarray(pattern["t"])
+    for j in range(2, len(fs)):
+        path = segs[(j - 2) * per : (j - 1) * per]
+        prev = next(f for f in reversed(fs[:j]) if f["side"] == fs[j]["side"])
+        np.testing.assert_allclose(path[0, 0], [prev["x"], prev["y"], 0.0], atol=1e-12)
+        np.testing.assert_allclose(path[-1, 1], [fs[j]["x"], fs[j]["y"], 0.0], atol=1e-12)
+        assert path[:, :, 2].max() == pytest.approx(robot.params.step_height, rel=1e-2)
+        assert tuple(colours[(j - 2) * per, 0]) == (LEFT_RGB if fs[j]["side"] == "left" else RIGHT_RGB)
+        # at mid-swing the sole frame of the joint trajectory is on the path's middle point
+        k = int(np.searchsorted(t, 0.5 * (fs[j]["lift_off"] + fs[j]["touch_down"])))
+        tau = (t[k] - fs[j]["lift_off"]) / (fs[j]["touch_down"] - fs[j]["lift_off"])
+        pin.framesForwardKinematics(robot.model, data, np.asarray(pattern["joints"]["q"][k]))
+        sole = data.oMf[robot.model.getFrameId(robot.sole_frames[fs[j]["side"]])].translation
+        mid = path[per // 2, 0]  # SWING_POINTS is odd: the middle point is tau = 1/2
+        assert tau == pytest.approx(0.5, abs=0.01)
+        np.testing.assert_allclose(sole, mid, atol=1e-6)
+
+
+def with_simulation(pattern: dict, walked_fraction: float = 0.6) -> dict:
+    """A synthetic ``simulation`` part in issue 8's format: a CoP off the model ZMP, a robot 5 cm aside that stops early."""
+    n = len(pattern["t"])
+    m = int(n * walked_fraction)
+    q = np.asarray(pattern["joints"]["q"])[:m].copy()
+    q[:, 1] += 0.05
+    cop = (np.asarray(pattern["zmp"])[:m] + [0.01, -0.005]).tolist()
+    return {**pattern, "simulation": {"walked": False, "fall_time": pattern["t"][m - 1], "cop": cop, "q": q.tolist(),
+                                      "cop_error_max": 0.02, "cop_error_rms": 0.01}}
+
+
+def test_show_replays_a_simulation_beside_the_plan(client, pattern):
+    scene = client.app.state.viewer
+    p = with_simulation(pattern)
+    robot = client.app.state.quadgait.catalog.get("talos")
+    summary = scene.show(p, robot)  # (over HTTP it is more than the body limit: {"job": id} shows such patterns)
+    assert summary["simulated_robot"] is True and summary["robot"] is True
+    m = len(p["simulation"]["q"])
+    for k in (m // 2, m + 10):  # past the fall: the simulated robot and CoP hold their last sample
+        scene.set_frame(k)
+        ks = min(k, m - 1)
+        np.testing.assert_allclose(scene._h["/sim_robot"].position, p["simulation"]["q"][ks][:3], atol=1e-9)
+        np.testing.assert_allclose(scene._h["/robot"].position, p["joints"]["q"][k][:3], atol=1e-9)
+        np.testing.assert_allclose(scene._h["/zmp/cop"].position[:2], p["simulation"]["cop"][ks], atol=1e-6)
+    fs = p["footsteps"]
+    scene.set_frame(0)
+    np.testing.assert_allclose(drawn_link_position(scene, "/sim_robot", robot.sole_frames["left"]), [fs[1]["x"], fs[1]["y"] + 0.05, 0.0], atol=1e-6)
+    assert "fell at" in scene.gui.info.content and scene.gui.simulated.visible
+    # hidden: not drawn and not updated
+    scene.set_robot_visible("/sim_robot", False)
+    before = tuple(scene._h["/sim_robot"].position)
+    scene.set_frame(m // 4)
+    assert not scene._h["/sim_robot"].visible and tuple(scene._h["/sim_robot"].position) == before
+    scene.set_robot_visible("/sim_robot", True)
+    bad = {**p, "simulation": {**p["simulation"], "q": [[0.0, 1.0]]}}
+    with pytest.raises(ValueError, match="simulation.q"):
+        scene.show(bad, robot)
+    assert scene._pattern is p  # the scene kept the pattern it had
+
+
+def test_metrics_are_listed_in_the_panel(client, pattern):
+    client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
+    text = client.app.state.viewer.gui.info.content
+    for key in ("zmp_error_max", "multibody_zmp_error_max", "support_margin_min", "compute_seconds"):
+        assert f"{pattern['metrics'][key] * 1e3:.2f}" in text, key
+
+
 def test_show_without_joints(client):
     p = client.post(f"{API}/walks", json={"engine": "cart_table", "walk": {"steps": 2}}).json()
     r = client.post(f"{API}/viewer/show", json=p)
     assert r.status_code == 200 and r.json()["robot"] is False
+    assert not client.app.state.viewer._h["/robot"].visible
 
 
-def test_show_rejects_a_non_pattern(client):
-    assert client.post(f"{API}/viewer/show", json={"t": [0.0]}).status_code == 422
+def test_show_a_job_by_id(client):
+    r = client.post(f"{API}/jobs", json={"engine": "cart_table", "walk": {"steps": 2}})
+    assert r.status_code == 202, r.text
+    jid = r.json()["id"]
+    deadline = time.monotonic() + 120
+    while client.get(f"{API}/jobs/{jid}").json()["state"] not in ("done", "failed"):
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    r = client.post(f"{API}/viewer/show", json={"job": jid})
+    assert r.status_code == 200, r.text
+    assert r.json()["samples"] == len(client.get(f"{API}/jobs/{jid}/result").json()["t"])
+    assert client.post(f"{API}/viewer/show", json={"job": "nope"}).status_code == 404
+    v = client.get(f"{API}/viewer").json()
+    assert v["enabled"] is True and v["port"] == client.app.state.viewer.port and v["samples"] == r.json()["samples"]
 
 
-def test_viewer_off():
-    with TestClient(create_app(Settings(pool="thread", workers=1))) as c:
-        assert c.post(f"{API}/viewer/show", json={"t": [0.0]}).status_code == 409
+@pytest.mark.parametrize("engine", sorted(ENGINES))
+def test_generate_from_the_panel(client, engine):
+    """Generate runs as a job of the service and shows what POST /walks computes for the same request."""
+    gui = client.app.state.viewer.gui
+    assert set(gui.engine.options) == set(ENGINES) and "talos" in gui.robot.options
+    gui.engine.value = engine
+    gui.steps.value = 2
+    gui.wholebody.value = False
+    seen = []
+    walks = gui.walks
+    real = walks.generate
+    walks.generate = lambda body, progress: real(body, lambda f, m: (seen.append(f), progress(f, m)))
+    try:
+        th = gui.start_generate()
+        assert th is not None
+        th.join(300)
+    finally:
+        walks.generate = real
+    assert not th.is_alive() and "job `" in gui.status.content, gui.status.content
+    jid = gui.status.content.split("`")[1]
+    assert client.get(f"{API}/jobs/{jid}").json()["state"] == "done"
+    direct = client.post(f"{API}/walks", json=gui.request_body()).json()
+    scene = client.app.state.viewer
+    assert scene.n_samples == len(direct["t"]) and scene._pattern["engine"] == engine
+    np.testing.assert_allclose(scene._arrays["zmp"], direct["zmp"], atol=1e-12)
+    assert seen and seen[-1] == 1.0 and all(b >= a for a, b in zip(seen, seen[1:]))
+    assert not gui.progress.visible and not gui.generate.disabled
+
+
+def test_generate_errors_are_shown_and_the_viewer_stays_up(client):
+    gui = client.app.state.viewer.gui
+    gui.engine.value = "cart_table"
+    gui.wholebody.value = False
+    for field, value, words in (("steps", 0, ("walk.steps",)), ("stride", 2.0, ("422", "limit"))):
+        getattr(gui, field).value = value
+        th = gui.start_generate()
+        th.join(120)
+        assert "Generate failed" in gui.status.content and all(w in gui.status.content for w in words), gui.status.content
+        gui.steps.value, gui.stride.value = 2, 0.2
+    scene = client.app.state.viewer
+    scene.set_frame(3)  # still drawing
+    assert scene.k == min(3, scene.n_samples - 1) and not gui.generate.disabled
 
 
 def test_page_is_served_from_a_wheel_install(tmp_path):

@@ -2,11 +2,16 @@
 
 ``ViewerScene(port).start()`` serves a viser page; ``show(pattern, robot)`` puts a pattern (the wire
 format of ``engine.pattern.Pattern.to_json()``) in it: the robot's meshes (``viser.extras.ViserUrdf``,
-its URDF loaded with yourdfpy, ``package://`` resolved through ``robot.package_dirs``), the footsteps'
-sole rectangles coloured by side, the current support polygon, the ZMP reference / model / multi-body
-markers, the CoM and its ground projection. ``set_frame(k)`` moves them to sample k: the handles made
-by ``show`` are updated, never re-added, inside ``server.atomic()``. A playback thread steps the frames
-(GUI: play/pause, time slider, speed; see app.viewer.gui).
+its URDF loaded with yourdfpy, ``package://`` resolved through ``robot.package_dirs``) posed by the
+pattern's joint trajectory, the footsteps' sole rectangles coloured by side, the swing-foot paths, the
+current support polygon, the ZMP reference / model / multi-body markers with their trails, the CoM and
+its ground projection. A pattern with a ``simulation`` part (``cop`` [[x, y]] per sample, ``q`` the
+simulated configurations in pinocchio order) adds the measured CoP (marker and trail) and a second,
+tinted robot replaying the simulated motion over the planned one (GUI toggles).
+
+``set_frame(k)`` moves everything to sample k: the handles made by ``show`` are updated, never
+re-added, inside ``server.atomic()``. A playback thread steps the frames at 60 Hz (GUI: play/pause,
+time slider, speed; see app.viewer.gui).
 """
 
 from __future__ import annotations
@@ -20,6 +25,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from engine.planning.timeline import blend, swing_height
+
 log = logging.getLogger("quadgait.viewer")
 
 LEFT_RGB = (255, 127, 14)
@@ -29,7 +36,12 @@ MODEL_RGB = (214, 39, 40)
 MB_RGB = (44, 160, 44)
 COM_RGB = (148, 103, 189)
 POLY_RGB = (60, 60, 60)
+COP_RGB = (140, 86, 75)
+SIM_TINT = (0.55, 0.34, 0.29, 0.45)  # the simulated robot: translucent, CoP-coloured
 FPS = 60.0
+TRAIL_SECONDS = 1.0  # [s] of past positions behind each ZMP marker
+TRAIL_POINTS = 80
+SWING_POINTS = 25  # per swing-foot path (odd: one point at mid-swing)
 
 
 def package_handler(package_dirs: Sequence[Path], urdf_path: Path):
@@ -80,7 +92,7 @@ def _rect(x: float, y: float, yaw: float, sole: dict, side: str) -> tuple[np.nda
     c, s = np.cos(yaw), np.sin(yaw)
     cx = x + c * sole["center_x"] - s * cy
     cyw = y + s * sole["center_x"] + c * cy
-    return np.array([cx, cyw, 0.002]), np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    return np.array([cx, cyw, 0.001]), np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
 def _polygon_segments(vertices: Sequence[Sequence[float]], z: float = 0.006) -> np.ndarray:
@@ -90,23 +102,97 @@ def _polygon_segments(vertices: Sequence[Sequence[float]], z: float = 0.006) -> 
 
 
 MAX_POLY = 8  # support polygons have up to 8 vertices here (two rectangles' hull)
+# marker name -> (pattern series, radius [m], colour, height drawn at [m]); trails follow the same series
+MARKERS = {
+    "reference": ("zmp_reference", 0.018, REF_RGB, 0.012),
+    "model": ("zmp", 0.014, MODEL_RGB, 0.014),
+    "multibody": ("zmp_multibody", 0.014, MB_RGB, 0.016),
+    "cop": ("cop", 0.014, COP_RGB, 0.018),
+}
+
+
+def swing_paths(footsteps: Sequence[dict], step_height: float, points: int = SWING_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """Line segments (M, 2, 3) [m] and their colours (M, 2, 3) of every swing of the sole frames.
+
+    The timeline's swing (engine.planning.timeline): from the side's previous footstep a to footstep b,
+    (x, y) = a + s(tau) (b - a) with the quintic blend s, z = h 64 tau^3 (1 - tau)^3, tau in [0, 1].
+    """
+    last: dict[str, dict] = {}
+    segs, cols = [], []
+    for i, f in enumerate(footsteps):
+        a = last.get(f["side"])
+        last[f["side"]] = f
+        if i < 2 or a is None:
+            continue  # the two starting feet do not swing
+        tau = np.linspace(0.0, 1.0, points)
+        s = blend(tau)
+        p = np.column_stack([a["x"] + s * (f["x"] - a["x"]), a["y"] + s * (f["y"] - a["y"]), swing_height(tau, step_height)])
+        segs.append(np.stack([p[:-1], p[1:]], axis=1))
+        cols.append(np.full((points - 1, 2, 3), LEFT_RGB if f["side"] == "left" else RIGHT_RGB, dtype=np.uint8))
+    if not segs:
+        return np.zeros((0, 2, 3)), np.zeros((0, 2, 3), dtype=np.uint8)
+    return np.concatenate(segs), np.concatenate(cols)
+
+
+class _Motion:
+    """One robot of the scene posed along a configuration trajectory (planned or simulated)."""
+
+    def __init__(self, frame, view, joint_names: Sequence[str], q: np.ndarray) -> None:
+        names = list(view.get_actuated_joint_names())
+        idx = {nm: 7 + i for i, nm in enumerate(joint_names)}  # pinocchio q: free flyer (7), then 1 per joint
+        cols = np.array([idx.get(nm, -1) for nm in names])
+        cfg = np.zeros((len(q), len(names)))
+        ok = cols >= 0
+        cfg[:, ok] = q[:, cols[ok]]
+        self.frame, self.view, self.cfg = frame, view, cfg
+        self.base_pos = q[:, :3].copy()
+        self.base_wxyz = q[:, [6, 3, 4, 5]].copy()  # pinocchio xyzw -> viser wxyz
+        self.fast = _joint_poses(view, names, cfg)
+        self.last: np.ndarray | None = None
+        view.update_cfg(cfg[0])  # every frame once (the fixed joints' too); then only the moving ones
+
+    def apply(self, k: int) -> None:
+        k = min(k, len(self.cfg) - 1)  # a simulation that fell stops early: hold its last pose
+        self.frame.position = tuple(self.base_pos[k])
+        self.frame.wxyz = tuple(self.base_wxyz[k])
+        qk = self.cfg[k]
+        if self.fast is None:
+            self.view.update_cfg(qk)
+        else:  # only the moving joints' frames, only when their angle changed
+            for frame, col, wxyz, pos in self.fast:
+                if self.last is None or qk[col] != self.last[col]:
+                    frame.wxyz = wxyz[k]
+                    if pos is not None:
+                        frame.position = pos[k]
+        self.last = qk
 
 
 class ViewerScene:
-    """One viser server and the scene of the pattern shown last."""
+    """One viser server and the scene of the pattern shown last.
 
-    def __init__(self, port: int = 8080, host: str = "127.0.0.1", *, playback: bool = True) -> None:
+    Args:
+        port: viser port (0: any free one; ``port`` then holds the one taken).
+        host: address to listen on.
+        playback: run the 60 Hz playback thread.
+        walks: the service's robots, engines and job path (app.viewer.walks) for the GUI's Generate;
+            None: the GUI shows patterns only.
+    """
+
+    def __init__(self, port: int = 8080, host: str = "127.0.0.1", *, playback: bool = True, walks=None) -> None:
         self.host, self.port = host, port
         self.server = None
+        self.walks = walks
         self._lock = threading.RLock()
         self._urdfs: dict[str, Any] = {}  # robot name -> yourdfpy.URDF
-        self._robot_view = None  # (robot name, ViserUrdf)
+        self._views: dict[str, tuple[str, Any]] = {}  # "/robot" | "/sim_robot" -> (robot name, ViserUrdf)
         self._h: dict[str, Any] = {}
         self._pattern: dict | None = None
-        self._arrays: dict[str, np.ndarray] = {}
+        self._arrays: dict[str, Any] = {}
         self.k = 0
         self.playing = False
         self.speed = 1.0
+        self.frames_played = 0  # by the playback thread (bench: achieved frame rate)
+        self.wanted = {"/robot": True, "/sim_robot": True}  # the GUI's robot toggles
         self._t = 0.0
         self._playback = playback
         self._stop = threading.Event()
@@ -118,7 +204,7 @@ class ViewerScene:
     def start(self) -> "ViewerScene":
         import viser
 
-        from app.viewer.gui import PlaybackGui
+        from app.viewer.gui import ViewerGui
 
         self.server = viser.ViserServer(host=self.host, port=self.port, label="quadgait", verbose=False)
         self.port = self.server.get_port()
@@ -126,7 +212,7 @@ class ViewerScene:
         self.server.scene.add_grid("/ground", width=6.0, height=6.0, plane="xy", cell_size=0.1, section_size=1.0)
         self.server.initial_camera.position = (1.6, -2.6, 1.5)
         self.server.initial_camera.look_at = (0.3, 0.0, 0.6)
-        self.gui = PlaybackGui(self)
+        self.gui = ViewerGui(self, self.walks)
         if self._playback:
             self._thread = threading.Thread(target=self._run, name="quadgait-viewer", daemon=True)
             self._thread.start()
@@ -148,69 +234,90 @@ class ViewerScene:
     # ------------------------------------------------------------------ the pattern
 
     def show(self, pattern: dict, robot: Any = None, sole: dict | None = None) -> dict:
-        """Put a pattern in the scene (replacing the last one) at its first sample; returns a summary."""
+        """Put a pattern in the scene (replacing the last one) at its first sample; returns a summary.
+
+        Raises KeyError / ValueError / TypeError / IndexError for what is not a pattern.
+        """
         p = pattern
         t = np.asarray(p["t"], dtype=float)
         n = len(t)
-        a = {
-            "t": t,
-            "com": np.asarray(p["com"], dtype=float).reshape(n, 3),
-            "zmp_reference": np.asarray(p["zmp_reference"], dtype=float).reshape(n, 2),
-            "zmp": np.asarray(p["zmp"], dtype=float).reshape(n, 2),
-        }
-        if p.get("zmp_multibody") is not None:
-            a["zmp_multibody"] = np.asarray(p["zmp_multibody"], dtype=float).reshape(n, 2)
-        joints = p.get("joints")
+        a: dict[str, Any] = {"t": t, "com": np.asarray(p["com"], dtype=float).reshape(n, 3)}
+        for name in ("zmp_reference", "zmp", "zmp_multibody"):
+            if p.get(name) is not None:
+                a[name] = np.asarray(p[name], dtype=float).reshape(n, 2)
+        sim = p.get("simulation") or None
+        if sim is not None and sim.get("cop"):
+            cop = np.asarray(sim["cop"], dtype=float).reshape(-1, 2)
+            if len(cop) > n:
+                raise ValueError(f"simulation.cop has {len(cop)} samples, the pattern {n}")
+            a["cop"] = cop
         if sole is None:
             sole = _sole_of(robot)
         polys = p.get("support_polygons") or []
         a["poly_start"] = np.array([sp["t_start"] for sp in polys], dtype=float)
         a["poly_segments"] = [_polygon_segments(sp["vertices"]) for sp in polys]
+        ts = float(p.get("sampling_period", t[1] - t[0] if n > 1 else 0.005))
+        a["trail_offsets"] = np.round(np.linspace(TRAIL_SECONDS / ts, 0.0, TRAIL_POINTS)).astype(int)  # samples back, oldest first
+        for name, (series, _r, _c, z) in MARKERS.items():
+            if series in a:
+                xy = a[series]
+                a["xyz/" + name] = np.column_stack([xy, np.full(len(xy), z)])
+        footsteps = p.get("footsteps", [])
+        swing, swing_rgb = swing_paths(footsteps, _step_height_of(robot))
+        joints = p.get("joints")
+        with_model = robot is not None and getattr(robot, "urdf_path", None)
+        trajectories = {}  # scene root -> (joint names, configurations (N, nq)), checked before any handle changes
+        if joints and with_model:
+            trajectories["/robot"] = (joints["names"], _configurations(joints["q"], n, joints["names"], "joints.q", exact=True))
+        if sim is not None and sim.get("q") and with_model:
+            names = joints["names"] if joints else list(getattr(robot, "joint_names", ()))
+            trajectories["/sim_robot"] = (names, _configurations(sim["q"], n, names, "simulation.q", exact=False))
         sc = self.server.scene
         with self._lock, self.server.atomic():
             for name in list(self._h):
                 if name.startswith("/footsteps/"):
                     self._h.pop(name).remove()
-            for i, f in enumerate(p.get("footsteps", [])):
+            for i, f in enumerate(footsteps):
                 pos, wxyz = _rect(f["x"], f["y"], f.get("yaw", 0.0), sole, f["side"])
                 name = f"/footsteps/{i:03d}"
                 self._h[name] = sc.add_box(name, color=LEFT_RGB if f["side"] == "left" else RIGHT_RGB,
-                                           dimensions=(sole["length"], sole["width"], 0.004), position=pos, wxyz=wxyz, opacity=0.85)
-            self._marker("/zmp/reference", 0.018, REF_RGB)
-            self._marker("/zmp/model", 0.014, MODEL_RGB)
-            self._marker("/zmp/multibody", 0.014, MB_RGB).visible = "zmp_multibody" in a
+                                           dimensions=(sole["length"], sole["width"], 0.002), position=pos, wxyz=wxyz, opacity=0.85)
+            if "/feet/swing" in self._h:
+                self._h.pop("/feet/swing").remove()
+            if len(swing):
+                self._h["/feet/swing"] = sc.add_line_segments("/feet/swing", swing, swing_rgb, thickness=0.004)
+            for name, (series, radius, rgb, _z) in MARKERS.items():
+                shown = "xyz/" + name in a
+                self._marker(f"/zmp/{name}", radius, rgb).visible = shown
+                self._trail(f"/trails/{name}", rgb).visible = shown
             self._marker("/com/point", 0.03, COM_RGB)
             self._marker("/com/ground", 0.012, COM_RGB)
             if "/com/drop" not in self._h:
                 self._h["/com/drop"] = sc.add_line_segments("/com/drop", np.zeros((1, 2, 3)), COM_RGB, thickness=0.004)
             if "/support" not in self._h:
                 self._h["/support"] = sc.add_line_segments("/support", np.zeros((MAX_POLY, 2, 3)), POLY_RGB, thickness=0.008)
-            a["robot"] = None
-            if joints and robot is not None and getattr(robot, "urdf_path", None):
-                view = self._robot_view_of(robot)
-                names = list(view.get_actuated_joint_names())
-                q = np.asarray(joints["q"], dtype=float).reshape(n, -1)
-                idx = {nm: 7 + i for i, nm in enumerate(joints["names"])}
-                cols = np.array([idx.get(nm, -1) for nm in names])
-                cfg = np.zeros((n, len(names)))
-                ok = cols >= 0
-                cfg[:, ok] = q[:, cols[ok]]
-                a["robot"] = view
-                a["cfg"] = cfg
-                a["fast"] = _joint_poses(view, names, cfg)
-                a["last_q"] = None
-                view.update_cfg(cfg[0])  # every frame once (the fixed joints' too); then only the moving ones
-                a["base_pos"] = q[:, :3].copy()
-                a["base_wxyz"] = q[:, [6, 3, 4, 5]].copy()  # pinocchio xyzw -> viser wxyz
-                self._h["/robot"].visible = True
-            elif "/robot" in self._h:
-                self._h["/robot"].visible = False
+            a["motions"] = {}
+            for root, (names, q) in trajectories.items():
+                view = self._view_of(root, robot, SIM_TINT if root == "/sim_robot" else None)
+                a["motions"][root] = _Motion(self._frame(root), view, names, q)
+            for name in ("/robot", "/sim_robot"):
+                if name in self._h:
+                    self._h[name].visible = self.wanted[name] and name in a["motions"]
             self._pattern, self._arrays = p, a
         if self.gui is not None:
-            self.gui.pattern_changed(float(t[-1]) if n else 0.0, float(p.get("sampling_period", 0.005)))
+            self.gui.pattern_changed(p, float(t[-1]) if n else 0.0, ts)
         self._t = 0.0
         self.set_frame(0)
-        return {"samples": n, "duration": float(t[-1]) if n else 0.0, "robot": a["robot"] is not None, "footsteps": len(p.get("footsteps", []))}
+        return {"samples": n, "duration": float(t[-1]) if n else 0.0, "robot": "/robot" in a["motions"],
+                "simulated_robot": "/sim_robot" in a["motions"], "footsteps": len(footsteps)}
+
+    def set_robot_visible(self, name: str, visible: bool) -> None:
+        """Show or hide "/robot" (planned) or "/sim_robot" (simulated); hidden ones are not updated."""
+        with self._lock:
+            self.wanted[name] = visible
+            if name in self._h:
+                self._h[name].visible = visible and name in self._arrays.get("motions", {})
+        self.set_frame(self.k)
 
     def _marker(self, name: str, radius: float, rgb):
         h = self._h.get(name)
@@ -218,21 +325,31 @@ class ViewerScene:
             h = self._h[name] = self.server.scene.add_icosphere(name, radius=radius, color=rgb, subdivisions=2)
         return h
 
-    def _robot_view_of(self, robot):
+    def _trail(self, name: str, rgb):
+        h = self._h.get(name)
+        if h is None:
+            h = self._h[name] = self.server.scene.add_line_segments(name, np.zeros((TRAIL_POINTS - 1, 2, 3)), rgb, thickness=0.005)
+        return h
+
+    def _frame(self, name: str):
+        if name not in self._h:
+            self._h[name] = self.server.scene.add_frame(name, show_axes=False)
+        return self._h[name]
+
+    def _view_of(self, root: str, robot, tint=None):
         from viser.extras import ViserUrdf
 
         name = getattr(robot, "name", "robot")
-        if self._robot_view is not None and self._robot_view[0] == name:
-            return self._robot_view[1]
-        if self._robot_view is not None:
-            self._robot_view[1].remove()
+        cached = self._views.get(root)
+        if cached is not None and cached[0] == name:
+            return cached[1]
+        if cached is not None:
+            cached[1].remove()
         urdf = self._urdfs.get(name)
         if urdf is None:
             urdf = self._urdfs[name] = load_urdf(Path(robot.urdf_path), robot.package_dirs)
-        if "/robot" not in self._h:
-            self._h["/robot"] = self.server.scene.add_frame("/robot", show_axes=False)
-        view = ViserUrdf(self.server, urdf, root_node_name="/robot")
-        self._robot_view = (name, view)
+        view = ViserUrdf(self.server, urdf, root_node_name=root, mesh_color_override=tint)
+        self._views[root] = (name, view)
         return view
 
     # ------------------------------------------------------------------ frames
@@ -251,12 +368,15 @@ class ViewerScene:
         with self._lock, self.server.atomic():
             self.k = k
             h = self._h
-            ref, z, com = a["zmp_reference"][k], a["zmp"][k], a["com"][k]
-            h["/zmp/reference"].position = (ref[0], ref[1], 0.012)
-            h["/zmp/model"].position = (z[0], z[1], 0.014)
-            if "zmp_multibody" in a:
-                m = a["zmp_multibody"][k]
-                h["/zmp/multibody"].position = (m[0], m[1], 0.016)
+            for name in MARKERS:
+                xyz = a.get("xyz/" + name)
+                if xyz is None:
+                    continue
+                kk = min(k, len(xyz) - 1)
+                h[f"/zmp/{name}"].position = tuple(xyz[kk])
+                pts = xyz[np.maximum(kk - a["trail_offsets"], 0)]
+                h[f"/trails/{name}"].points = np.stack([pts[:-1], pts[1:]], axis=1)
+            com = a["com"][k]
             h["/com/point"].position = tuple(com)
             h["/com/ground"].position = (com[0], com[1], 0.004)
             h["/com/drop"].points = np.array([[[com[0], com[1], com[2]], [com[0], com[1], 0.004]]])
@@ -267,20 +387,9 @@ class ViewerScene:
                 pts = np.repeat(seg[-1:], MAX_POLY, axis=0)  # pad with the last edge: a fixed-size array
                 pts[: min(len(seg), MAX_POLY)] = seg[:MAX_POLY]
                 h["/support"].points = pts
-            if a.get("robot") is not None:
-                h["/robot"].position = tuple(a["base_pos"][k])
-                h["/robot"].wxyz = tuple(a["base_wxyz"][k])
-                fast = a.get("fast")
-                if fast is None:
-                    a["robot"].update_cfg(a["cfg"][k])
-                else:  # only the moving joints' frames, only when their angle changed
-                    qk, last = a["cfg"][k], a["last_q"]
-                    for frame, col, wxyz, pos in fast:
-                        if last is None or qk[col] != last[col]:
-                            frame.wxyz = wxyz[k]
-                            if pos is not None:
-                                frame.position = pos[k]
-                    a["last_q"] = qk
+            for name, motion in a["motions"].items():
+                if h[name].visible:
+                    motion.apply(k)
         if self.gui is not None:
             self.gui.frame_changed(float(a["t"][k]))
 
@@ -292,9 +401,15 @@ class ViewerScene:
         self.set_frame(int(np.searchsorted(a["t"], t)))
 
     def _run(self) -> None:
-        last = time.monotonic()
-        while not self._stop.wait(1.0 / FPS):
+        period = 1.0 / FPS
+        last = tick = time.monotonic()
+        while True:
+            tick += period  # a fixed schedule: the frame's own cost does not lower the rate
+            if self._stop.wait(max(0.0, tick - time.monotonic())):
+                return
             now = time.monotonic()
+            if now - tick > period:  # fell behind (a busy machine): skip, do not burst
+                tick = now
             dt, last = now - last, now
             if not self.playing or not self._arrays:
                 continue
@@ -304,8 +419,17 @@ class ViewerScene:
                 self._t = 0.0
             try:
                 self.set_frame(int(np.searchsorted(t, self._t)))
+                self.frames_played += 1
             except Exception:  # a client gone mid-update must not kill playback
                 log.exception("viewer frame")
+
+
+def _configurations(q, n: int, names: Sequence[str], where: str, *, exact: bool) -> np.ndarray:
+    """(M, nq) configurations of a pattern part: M = n (joints) or 1 <= M <= n (a simulation may stop early)."""
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] < 7 + len(names) or not (len(q) == n if exact else 1 <= len(q) <= n):
+        raise ValueError(f"{where} must be {'' if exact else 'at most '}{n} configurations of {7 + len(names)} values, got shape {q.shape}")
+    return q
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -354,9 +478,16 @@ def _joint_poses(view, names: list[str], cfg: np.ndarray):
     return out
 
 
+def _params_of(robot):
+    from engine.robots.params import TALOS
+
+    return getattr(robot, "params", None) or TALOS  # no robot given: the default robot's soles
+
+
 def _sole_of(robot) -> dict:
-    params = getattr(robot, "params", None)
-    sole = getattr(params, "sole", None)
-    if sole is not None:
-        return {"length": sole.length, "width": sole.width, "center_x": sole.center_x, "center_y": sole.center_y}
-    return {"length": 0.21, "width": 0.138, "center_x": -0.005, "center_y": 0.0}
+    sole = _params_of(robot).sole
+    return {"length": sole.length, "width": sole.width, "center_x": sole.center_x, "center_y": sole.center_y}
+
+
+def _step_height_of(robot) -> float:
+    return float(_params_of(robot).step_height)
