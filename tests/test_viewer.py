@@ -260,6 +260,17 @@ def test_generate_errors_are_shown_and_the_viewer_stays_up(client):
     assert scene.k == min(3, scene.n_samples - 1) and not gui.generate.disabled
 
 
+def test_show_rejects_a_non_pattern(client):
+    assert client.post(f"{API}/viewer/show", json={"t": [0.0]}).status_code == 422
+    assert client.post(f"{API}/viewer/show", json={"t": [0.0], "com": [[0, 0, 1]], "zmp": [[0, 0]], "zmp_reference": [[0, 0]], "simulation": []}).status_code == 422
+
+
+def test_viewer_off():
+    with TestClient(create_app(Settings(pool="thread", workers=1))) as c:
+        assert c.post(f"{API}/viewer/show", json={"t": [0.0]}).status_code == 409
+        assert c.get(f"{API}/viewer").json() == {"enabled": False, "port": None, "samples": 0}
+
+
 def test_page_is_served_from_a_wheel_install(tmp_path):
     """The Docker image pip-installs the project non-editable: the page must come with the package.
 
