@@ -15,7 +15,8 @@ MuJoCo cannot read, :mod:`engine.simulation.meshes`), then edits the spec:
   and a site on the sole frame;
 * degenerate URDF inertia tensors (which MuJoCo refuses and pinocchio takes) made valid with
   the smallest change (:func:`_repair_inertia`);
-* a ground plane z = 0 with the robot's friction coefficient;
+* a ground plane z = 0 with the robot's friction coefficient, and the stiffest contact MuJoCo
+  keeps stable (time constant ``CONTACT_STEPS`` steps);
 * a position servo on every 1-DOF joint (:mod:`engine.simulation.servo`), torque-limited by the
   URDF's effort limit.
 
@@ -46,6 +47,11 @@ SIDES = ("left", "right")
 FREE_JOINT = "quadgait_root"
 FLOOR = "quadgait_floor"
 SOLE_THICKNESS = 0.01  # [m] inside the foot; only its bottom face ever touches the ground
+# sole-ground contact time constant, in simulator steps: 2 is the stiffest MuJoCo keeps stable
+# (its refsafe bound). MuJoCo's default 20 ms is far softer than a sole on a floor: with it, HRP-4C's
+# stance sole rolled 0.5 deg into the ground in the first single support, 2 deg in the second, and
+# the robot fell at 4.6 s of the 10-step walk (bench_simulation walks it with 2 steps)
+CONTACT_STEPS = 2
 INERTIA_FLOOR = 1e-9  # [kg m^2] smallest principal moment given to a degenerate URDF inertia
 
 
@@ -105,12 +111,13 @@ class SimModel:
         return q
 
 
-def build_model(robot: "Robot", *, timestep: float = 0.001, cache_dir: Path | None = None) -> SimModel:
+def build_model(robot: "Robot", *, timestep: float = 0.001, servo: ServoParameters | None = None, cache_dir: Path | None = None) -> SimModel:
     """The MuJoCo model of ``robot`` (module docstring), compiled.
 
     Args:
         robot: a robot from :func:`engine.robots.registry.load_robot`.
         timestep: simulator step [s].
+        servo: servo and friction figures; default the robot's (:func:`~engine.simulation.servo.servo_parameters`).
         cache_dir: folder for converted meshes (default :func:`~engine.simulation.meshes.default_cache_dir`).
 
     Raises:
@@ -120,7 +127,7 @@ def build_model(robot: "Robot", *, timestep: float = 0.001, cache_dir: Path | No
     """
     if not (isinstance(timestep, (int, float)) and np.isfinite(timestep) and 0.0 < timestep <= 0.01):
         raise ParameterError(f"simulation timestep must be in (0, 0.01] s, got {timestep!r}", field="simulation.timestep")
-    params = servo_parameters(robot)
+    params = servo if servo is not None else servo_parameters(robot)
     gains = joint_gains(robot, params)
     xml, child_link = _urdf_for_mujoco(robot, cache_dir)
     try:
@@ -137,8 +144,9 @@ def build_model(robot: "Robot", *, timestep: float = 0.001, cache_dir: Path | No
         geom.contype = 0
         geom.conaffinity = 0
         geom.group = 1
+    solref = [CONTACT_STEPS * float(timestep), 1.0]  # (time constant [s], damping ratio [-])
     friction = [params.friction, 0.005, 0.0001]  # sliding, torsional, rolling (MuJoCo's defaults for the last two)
-    spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 1.0], friction=friction, contype=1, conaffinity=1)
+    spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 1.0], friction=friction, contype=1, conaffinity=1, solref=solref)
 
     model_pin = robot.model
     for side in SIDES:
@@ -162,6 +170,7 @@ def build_model(robot: "Robot", *, timestep: float = 0.001, cache_dir: Path | No
             contype=1,
             conaffinity=1,
             group=2,
+            solref=solref,
         )
         body.add_site(name=f"quadgait_{side}_sole", pos=place.translation, quat=[quat[3], quat[0], quat[1], quat[2]])
 

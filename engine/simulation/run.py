@@ -43,6 +43,7 @@ from engine.errors import ParameterError
 from engine.simulation.contact import centre_of_pressure, ground_wrench
 from engine.simulation.feedforward import CONTACT_HEIGHT, feedforward_torques, planned_soles
 from engine.simulation.model import SIDES, SimModel, build_model
+from engine.simulation.servo import ServoParameters
 from engine.wholebody.zmp import finite_differences
 
 if TYPE_CHECKING:
@@ -61,6 +62,7 @@ class SimulationOptions:
         max_tilt: torso tilt from the vertical that counts as a fall [rad] (0.5 rad = 29 deg:
             a joint-space servo with no balance feedback does not come back from there).
         max_slip: horizontal slide of a sole on the ground that counts as a fall [m].
+        servo: servo and friction figures instead of the robot's own (a sensitivity study), or None.
     """
 
     timestep: float = 0.001  # [s]
@@ -69,6 +71,7 @@ class SimulationOptions:
     max_height_drop: float = 0.15  # [m]
     max_tilt: float = 0.5  # [rad]
     max_slip: float = 0.03  # [m]
+    servo: ServoParameters | None = None
 
     def __post_init__(self) -> None:
         for name in ("timestep", "max_height_drop", "max_tilt", "max_slip"):
@@ -119,12 +122,12 @@ class SimulationResult:
 _MODELS: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
 
 
-def sim_model(robot: "Robot", timestep: float) -> SimModel:
+def sim_model(robot: "Robot", timestep: float, servo: ServoParameters | None = None) -> SimModel:
     """The :class:`SimModel` of ``robot`` at ``timestep``, built on first use and kept."""
     per_robot = _MODELS.setdefault(robot, {})
-    key = float(timestep)
+    key = (float(timestep), servo)
     if key not in per_robot:
-        per_robot[key] = build_model(robot, timestep=key)
+        per_robot[key] = build_model(robot, timestep=key[0], servo=servo)
     return per_robot[key]
 
 
@@ -149,7 +152,7 @@ def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: Sim
     if not (math.isfinite(ts) and k_steps >= 1 and abs(k_steps * dt - ts) <= 1e-9 * ts):
         raise ParameterError(f"the simulation timestep {dt} s must divide the pattern period {ts} s", field="simulation.timestep")
 
-    sim = sim_model(robot, dt)
+    sim = sim_model(robot, dt, options.servo)
     m = sim.model
     n = q.shape[0]
     v, a = finite_differences(model_pin, q, ts)

@@ -10,7 +10,7 @@ Every actuated joint i is a PD servo with torque
 
 * effort_i / theta: the servo gives its full torque at an error of theta [rad]. A stance
   joint must be stiffer than gravity's destabilising stiffness m g h of the body it carries
-  (TALOS's ankle: 90 kg x 9.81 x 1 m = 0.9e3 N m/rad; effort / theta = 1e4 N m/rad);
+  (TALOS's ankle: 90 kg x 9.81 x 1 m = 0.9e3 N m/rad; effort / theta = 2e4 to 3e4 N m/rad);
 * I_i w_max^2: no joint's loop faster than w_max [rad/s] on I_i = 1 / (M(q_init)^-1)_ii, the
   smallest inertia joint i can see (every other degree of freedom of the floating robot free
   to move). It bounds the explicit part of the integrator (MuJoCo's implicit-fast integrator
@@ -22,7 +22,7 @@ Every actuated joint i is a PD servo with torque
 The figures are stated per robot: a robot file's optional table
 
     [simulation]
-    saturation_angle = 0.01   # theta [rad]
+    saturation_angle = 0.005  # theta [rad]
     max_bandwidth = 1000.0    # w_max [rad/s]
     damping_ratio = 1.0       # zeta [-]
     friction = 1.0            # sole-ground Coulomb friction coefficient [-]
@@ -58,7 +58,7 @@ class ServoParameters:
         friction: Coulomb friction coefficient between the soles and the ground [-].
     """
 
-    saturation_angle: float = 0.01  # [rad]
+    saturation_angle: float = 0.005  # [rad]
     max_bandwidth: float = 1000.0  # [rad/s]
     damping_ratio: float = 1.0  # [-]
     friction: float = 1.0  # [-]
@@ -70,8 +70,10 @@ class ServoParameters:
                 raise RobotError(f"simulation.{f.name} must be a positive number, got {v!r}", field=f"simulation.{f.name}")
 
 
-# TALOS: w_max dt = 1 at the 1 ms step (below the bound 2); a dry rubber sole on a hard floor
-# has a friction coefficient of about 1.
+# TALOS: w_max dt = 1 at the 1 ms step (below the bound 2). theta = 0.005 rad: on the 10-step
+# cart-table walk the measured CoP's RMS error is 18.8 mm against 32.8 mm with 0.01 rad and 75 mm
+# with 0.02 rad (the pattern's own multi-body ZMP: 16.4 mm), so the servo adds little of its own
+# (bench/bench_simulation.py's servo sweep). A dry rubber sole on a hard floor has a friction coefficient of about 1.
 DEFAULT = ServoParameters()
 
 
