@@ -1,11 +1,15 @@
-// quadgait's page: a plan form, POST /api/v1/walks, and canvas plots of the pattern. No library.
+// quadgait's page: a plan form computed as a job (POST /api/v1/jobs, its progress polled), canvas plots of
+// the pattern (ZMP x/y as the paper's Fig. 5, the multi-body ZMP error as Fig. 6, a top view; the measured
+// CoP when the pattern has a simulation part), its metrics, and the viser 3-D view embedded. No library.
 "use strict";
 (function () {
   const API = "/api/v1";
   const css = getComputedStyle(document.documentElement);
   const C = (name, fb) => (css.getPropertyValue(name) || fb).trim();
   const COL = { ref: C("--ref", "#1f77b4"), model: C("--model", "#d62728"), mb: C("--mb", "#2ca02c"),
-                com: C("--com", "#9467bd"), left: C("--left", "#ff7f0e"), right: C("--right", "#17becf") };
+                com: C("--com", "#9467bd"), left: C("--left", "#ff7f0e"), right: C("--right", "#17becf"),
+                cop: C("--cop", "#8c564b") };
+  const POLL_MS = 150;     // job progress polling period
   const $ = (id) => document.getElementById(id);
   const form = $("plan"), status = $("status"), errBox = $("error");
   const soles = {};        // robot -> sole rectangle (left sole; mirrored for the right)
@@ -44,7 +48,7 @@
     if (num("width") !== undefined) walk.width = num("width");
     const b = { walk, engine: f.get("engine") || undefined,
                 timing: { single_support: num("single_support"), double_support: num("double_support") },
-                include: { multibody: f.get("multibody") === "on", joints: false } };
+                include: { multibody: f.get("multibody") === "on", joints: f.get("multibody") === "on" } };
     for (const k of Object.keys(b.timing)) if (b.timing[k] === undefined) delete b.timing[k];
     return b;
   }
@@ -64,24 +68,83 @@
     return `HTTP ${status}`;
   }
 
+  async function getJSON(r) { try { return await r.json(); } catch (e) { return null; } }
+  const sleep = (ms) => new Promise((res) => setTimeout(res, ms));
+
+  // POST /jobs, poll its progress, GET its result: [pattern, job id] or throws {status, body}
+  async function computeJob(b) {
+    const r = await fetch(API + "/jobs", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(b) });
+    const created = await getJSON(r);
+    if (!r.ok) throw { status: r.status, body: created };
+    for (;;) {
+      const s = await fetch(API + "/jobs/" + created.id);
+      const st = await getJSON(s);
+      if (!s.ok) throw { status: s.status, body: st };
+      if (st.state === "done" || st.state === "failed" || st.state === "cancelled") break;
+      const msg = st.messages && st.messages.length ? ` (${st.messages[st.messages.length - 1]})` : "";
+      status.textContent = `computing… ${Math.round(100 * st.progress)} %${msg}`;
+      $("progress").value = st.progress; $("progress").hidden = false;
+      await sleep(POLL_MS);
+    }
+    const res = await fetch(API + "/jobs/" + created.id + "/result");
+    const j = await getJSON(res);
+    if (!res.ok) throw { status: res.status, body: j };
+    return [j, created.id];
+  }
+
   form.addEventListener("submit", async (ev) => {
     ev.preventDefault();
     clearError(); setState("loading");
     const b = body(); const t0 = performance.now();
     status.textContent = "computing…"; $("go").disabled = true;
     try {
-      const r = await fetch(API + "/walks", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(b) });
-      let j = null; try { j = await r.json(); } catch (e) { /* not JSON */ }
-      if (!r.ok) { showError(errorText(r.status, j)); status.textContent = ""; setState("error"); return; }
-      const sole = await soleOf(j.robot || "talos");
-      last = { p: j, sole };
-      draw();
+      const [j, jobId] = await computeJob(b);
+      await render(j);
       status.textContent = `${j.t.length} samples, ${(j.t[j.t.length - 1] || 0).toFixed(2)} s, ${j.engine}, in ${((performance.now() - t0) / 1000).toFixed(2)} s`;
       setState("plotted");
+      if (viewer.enabled && $("show3d").checked) await showIn3D(jobId);
     } catch (e) {
-      showError("request failed: " + e); status.textContent = ""; setState("error");
-    } finally { $("go").disabled = false; }
+      if (e && e.status !== undefined) showError(errorText(e.status, e.body));
+      else showError("request failed: " + e);
+      status.textContent = ""; setState("error");
+    } finally { $("go").disabled = false; $("progress").hidden = true; }
   });
+
+  // ------------------------------------------------------------------ the 3-D view (viser, its own port)
+
+  const viewer = { enabled: false, url: null };
+
+  async function setupViewer() {
+    const box = $("viewer-note"), frame = $("viewer");
+    try {
+      const v = await (await fetch(API + "/viewer")).json();
+      if (!v.enabled) { box.textContent = "The 3-D viewer is off (start the service with QUADGAIT_VIEWER_ENABLED=true)."; return; }
+      viewer.enabled = true;
+      viewer.url = `${location.protocol}//${location.hostname}:${v.port}/`;
+      const ctl = new AbortController(); const t = setTimeout(() => ctl.abort(), 4000);
+      try {
+        await fetch(viewer.url, { mode: "no-cors", signal: ctl.signal });  // opaque, but it resolves only if the port answers
+        frame.src = viewer.url; frame.hidden = false;
+        box.innerHTML = ""; box.append("3-D view (viser) — ", link(viewer.url, "open in its own tab"));
+      } catch (e) {
+        box.innerHTML = ""; box.append("The 3-D view is not reachable from this browser here: ", link(viewer.url, viewer.url), " (port " + v.port + ").");
+      } finally { clearTimeout(t); }
+    } catch (e) { box.textContent = "GET /viewer failed: " + e; }
+  }
+
+  function link(href, text) { const a = document.createElement("a"); a.href = href; a.target = "_blank"; a.textContent = text; return a; }
+
+  async function showIn3D(jobId) {
+    const r = await fetch(API + "/viewer/show", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify({ job: jobId }) });
+    if (!r.ok) showError("3-D view: " + errorText(r.status, await getJSON(r)));
+    else document.body.dataset.viewer = "shown";
+  }
+
+  async function render(p) {
+    const sole = await soleOf(p.robot || "talos");
+    last = { p, sole };
+    draw();
+  }
 
   // ------------------------------------------------------------------ drawing
 
@@ -141,7 +204,7 @@
     const ys = (v) => box.y1 - (v - yr[0]) / (yr[1] - yr[0]) * (box.y1 - box.y0);
     axes(ctx, box, xr, yr, xs, ys);
     ctx.save(); ctx.beginPath(); ctx.rect(box.x0, box.y0, box.x1 - box.x0, box.y1 - box.y0); ctx.clip();
-    for (const s of series) polyline(ctx, xs, ys, x, s.y, s.color, s.width || 2, s.dash);
+    for (const s of series) polyline(ctx, xs, ys, s.x || x, s.y, s.color, s.width || 2, s.dash);
     ctx.restore();
     ctx.fillStyle = "#555"; ctx.textAlign = "right"; ctx.fillText(xlabel || "t [s]", box.x1, h - 3);
   }
@@ -156,7 +219,12 @@
     });
   }
 
-  function topView(canvas, p, sole) {
+  function copOf(p) {
+    const c = p.simulation && p.simulation.cop;
+    return Array.isArray(c) && c.length ? c : null;
+  }
+
+  function topView(canvas, p, sole, cop) {
     const { ctx, w, h } = prep(canvas);
     const box = { x0: 56, x1: w - 12, y0: 10, y1: h - 30 };
     const rects = p.footsteps.map((f) => soleCorners(f, sole));
@@ -189,19 +257,23 @@
     const col = (a, j) => a.map((q) => q[j]);
     polyline(ctx, xs, ys, col(p.com, 0), col(p.com, 1), COL.com, 1, [4, 3]);
     if (p.zmp_multibody) polyline(ctx, xs, ys, col(p.zmp_multibody, 0), col(p.zmp_multibody, 1), COL.mb, 1.5);
+    if (cop) polyline(ctx, xs, ys, col(cop, 0), col(cop, 1), COL.cop, 1.5);
     polyline(ctx, xs, ys, col(p.zmp, 0), col(p.zmp, 1), COL.model, 2.5);
     polyline(ctx, xs, ys, col(p.zmp_reference, 0), col(p.zmp_reference, 1), COL.ref, 2, [7, 5]);
     ctx.restore();
     ctx.fillStyle = "#555"; ctx.textAlign = "right"; ctx.fillText("x [m] (y up)", box.x1, h - 3);
   }
 
-  function metricsTable(m) {
+  function metricsTable(m, sim) {
     const tb = $("metrics").querySelector("tbody"); tb.innerHTML = "";
-    for (const [k, v] of Object.entries(m || {})) {
+    const rows = Object.entries(m || {});
+    // the simulation's verdict and figures (its arrays, cop and q, are plotted / replayed instead)
+    for (const [k, v] of Object.entries(sim || {})) if (!Array.isArray(v) && (typeof v !== "object" || v === null)) rows.push(["simulation." + k, v]);
+    for (const [k, v] of rows) {
       const tr = document.createElement("tr");
       const a = document.createElement("td"); a.textContent = k;
       const b = document.createElement("td"); b.className = "num";
-      b.textContent = typeof v === "number" ? (Math.abs(v) >= 1e-3 || v === 0 ? v.toFixed(4) : v.toExponential(3)) : JSON.stringify(v);
+      b.textContent = typeof v === "number" ? (Math.abs(v) >= 1e-3 || v === 0 ? v.toFixed(4) : v.toExponential(3)) : v === null ? "—" : JSON.stringify(v);
       tr.append(a, b); tb.appendChild(tr);
     }
   }
@@ -210,9 +282,12 @@
     if (!last) return;
     const { p, sole } = last;
     const t = p.t, j = (a, i) => a.map((q) => q[i]);
+    const cop = copOf(p);  // the simulation's measured CoP: samples 0 .. cop.length - 1 (a fall ends it early)
+    const tc = cop ? t.slice(0, cop.length) : null;
     for (const [id, i] of [["plot-zmp-x", 0], ["plot-zmp-y", 1]]) {
       // the reference last, dashed: the model tracks it closely and would hide it
       const s = [];
+      if (cop) s.push({ x: tc, y: j(cop, i), color: COL.cop, width: 1.5 });
       if (p.zmp_multibody) s.push({ y: j(p.zmp_multibody, i), color: COL.mb, width: 1.5 });
       s.push({ y: j(p.zmp, i), color: COL.model, width: 2.5 }, { y: j(p.zmp_reference, i), color: COL.ref, width: 2, dash: [7, 5] });
       timePlot($(id), t, s);
@@ -220,13 +295,16 @@
     const err = (a) => a.map((q, k) => Math.hypot(q[0] - p.zmp_reference[k][0], q[1] - p.zmp_reference[k][1]));
     const es = [{ y: err(p.zmp), color: COL.model, width: 1.5 }];
     if (p.zmp_multibody) es.unshift({ y: err(p.zmp_multibody), color: COL.mb, width: 2 });
+    if (cop) es.unshift({ x: tc, y: err(cop), color: COL.cop, width: 1.5 });
     timePlot($("plot-error"), t, es);
-    topView($("plot-top"), p, sole);
-    metricsTable(p.metrics);
+    topView($("plot-top"), p, sole, cop);
+    metricsTable(p.metrics, p.simulation);
+    for (const el of document.querySelectorAll(".sim-only")) el.hidden = !cop;
   }
 
   let rt = 0;
   window.addEventListener("resize", () => { clearTimeout(rt); rt = setTimeout(draw, 100); });
-  window.quadgait = { draw, body, get pattern() { return last && last.p; } };
+  window.quadgait = { draw, body, render, get pattern() { return last && last.p; } };
   loadEngines();
+  setupViewer();
 })();

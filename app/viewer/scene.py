@@ -328,7 +328,7 @@ class ViewerScene:
     def _trail(self, name: str, rgb):
         h = self._h.get(name)
         if h is None:
-            h = self._h[name] = self.server.scene.add_line_segments(name, np.zeros((TRAIL_POINTS - 1, 2, 3)), rgb, thickness=0.005)
+            h = self._h[name] = self.server.scene.add_line_segments(name, np.zeros((TRAIL_POINTS - 1, 2, 3)), rgb, thickness=0.01)
         return h
 
     def _frame(self, name: str):

@@ -1,4 +1,5 @@
-"""The web page at / in headless chromium: a plan submitted, the plots drawn (checked from the pixels)."""
+"""The web page at / in headless chromium: a plan submitted, the plots drawn (checked from the pixels), the
+measured CoP of a simulation part plotted with them, the 3-D view embedded, API errors shown."""
 
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ MODEL = (0xD6, 0x27, 0x28)
 MB = (0x2C, 0xA0, 0x2C)
 LEFT = (0xFF, 0x7F, 0x0E)
 RIGHT = (0x17, 0xBE, 0xCF)
+COP = (0x8C, 0x56, 0x4B)
+PLOTS = ("plot-zmp-x", "plot-zmp-y", "plot-error", "plot-top")
 
 
 def pixels(png: bytes) -> np.ndarray:
@@ -45,28 +48,40 @@ def page(browser, live):
     assert not errors, errors
 
 
-def test_page_plots_a_walk(page):
-    page.fill("input[name=steps]", "6")
-    page.fill("input[name=stride]", "0.2")
-    page.fill("input[name=turn]", "0.1")
-    page.check("input[name=multibody]")
+def submit(page, steps: str = "6", stride: str = "0.2", turn: str = "0.1", multibody: bool = True) -> str:
+    page.fill("input[name=steps]", steps)
+    page.fill("input[name=stride]", stride)
+    page.fill("input[name=turn]", turn)
+    (page.check if multibody else page.uncheck)("input[name=multibody]")
     page.click("#go")
-    page.wait_for_function("document.body.dataset.state !== 'loading' && document.body.dataset.state !== 'idle'", timeout=120_000)
-    assert page.evaluate("document.body.dataset.state") == "plotted", page.inner_text("#error")
+    page.wait_for_function("!['loading', 'idle'].includes(document.body.dataset.state)", timeout=180_000)
+    return page.evaluate("document.body.dataset.state")
+
+
+def regions(page, png: bytes) -> dict:
+    img = pixels(png)
+    return {cid: crop(img, page.locator(f"#{cid}").bounding_box(), 1.0) for cid in PLOTS}
+
+
+def test_page_plots_a_walk(page, live):
+    assert submit(page) == "plotted", page.inner_text("#error")
     assert page.is_hidden("#error")
     rows = page.locator("#metrics tbody tr").count()
     assert rows >= 8  # model and multi-body metrics
     assert "multibody_zmp_error_max" in page.inner_text("#metrics")
 
+    # the 3-D view: embedded (the viewer's port answers here) and showing this pattern
+    page.wait_for_function("document.body.dataset.viewer === 'shown'", timeout=120_000)
+    src = page.get_attribute("#viewer", "src")
+    assert page.is_visible("#viewer") and src.endswith(f":{live.app.state.viewer.port}/"), src
+    assert live.app.state.viewer.n_samples == page.evaluate("window.quadgait.pattern.t.length")
+
     png = page.screenshot(full_page=True)
     save(png, "page.png", docs=True)
-    img = pixels(png)
     want = {"plot-zmp-x": (REF, MODEL, MB), "plot-zmp-y": (REF, MODEL, MB), "plot-error": (MB, MODEL), "plot-top": (REF, MODEL, MB, LEFT, RIGHT)}
-    for cid, colours in want.items():
-        box = page.locator(f"#{cid}").bounding_box()
-        region = crop(img, box, 1.0)
+    for cid, region in regions(page, png).items():
         assert region.size, cid
-        for rgb in colours:
+        for rgb in want[cid]:
             n = near(region, rgb)
             assert n >= 150, f"{cid}: only {n} pixels of colour {rgb}"
         # and the rest is mostly the white background: curves, not a filled box
@@ -74,12 +89,32 @@ def test_page_plots_a_walk(page):
         assert 0.3 < bg < 0.995, f"{cid}: background fraction {bg:.3f}"
 
 
+def test_page_plots_the_measured_cop_of_a_simulation(page):
+    """A pattern with issue 8's simulation part (cop [[x, y]] per sample, q, walked, fall_time): the CoP is drawn."""
+    assert submit(page, steps="3", multibody=False) == "plotted", page.inner_text("#error")
+    assert page.is_hidden(".legend .sim-only")
+    before = {cid: near(r, COP, 20) for cid, r in regions(page, page.screenshot(full_page=True)).items()}
+    page.evaluate(
+        """() => {
+        const p = window.quadgait.pattern, m = Math.floor(p.t.length * 0.7);
+        const cop = p.zmp.slice(0, m).map(([x, y], k) => [x + 0.02 * Math.sin(k / 40), y + 0.03]);
+        const sim = { walked: false, fall_time: p.t[m - 1], cop, q: [], cop_error_max: 0.031, cop_error_rms: 0.02 };
+        return window.quadgait.render({ ...p, simulation: sim });
+        }"""
+    )
+    assert page.is_visible(".legend .sim-only")
+    text = page.inner_text("#metrics")
+    assert "simulation.walked" in text and "simulation.fall_time" in text and "simulation.q" not in text
+    png = page.screenshot(full_page=True)
+    save(png, "page-simulation.png")
+    for cid, region in regions(page, png).items():
+        n = near(region, COP, 20)
+        assert n >= before[cid] + 150, f"{cid}: {n} pixels of the CoP colour, {before[cid]} without the simulation part"
+
+
 def test_page_shows_api_errors(page):
-    page.fill("input[name=steps]", "4")
-    page.fill("input[name=stride]", "2.0")  # beyond the robot's step limit: 422 plan_error
-    page.uncheck("input[name=multibody]")
-    page.click("#go")
-    page.wait_for_function("document.body.dataset.state === 'error'", timeout=60_000)
+    # beyond the robot's step limit: 422 plan_error
+    assert submit(page, steps="4", stride="2.0", multibody=False) == "error"
     text = page.inner_text("#error")
     assert "HTTP 422" in text and "footsteps" in text and "limit" in text, text
     save(page.screenshot(), "page-error.png")

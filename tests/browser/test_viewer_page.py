@@ -1,4 +1,8 @@
-"""The 3-D viewer (viser) in headless chromium: after POST /viewer/show, the robot is drawn where it stands."""
+"""The 3-D viewer (viser) in headless chromium: after POST /viewer/show, the robot is drawn where it stands.
+
+The scene streams in over the websocket and software WebGL renders it at its own pace on a loaded
+machine, so every check polls screenshots until a condition holds (or a generous deadline passes).
+"""
 
 from __future__ import annotations
 
@@ -11,42 +15,76 @@ from tests.browser.conftest import save
 from tests.browser.test_page import pixels
 
 VIEW = {"width": 1000, "height": 760}
+DEADLINE = 120.0  # [s] to render on a loaded 2-core machine
+POLL = 0.5  # [s] between screenshots while waiting
 
 
-def shot(browser, url: str, settle: float) -> bytes:
-    ctx = browser.new_context(viewport=VIEW, device_scale_factor=1)
-    try:
-        pg = ctx.new_page()
-        pg.goto(url)
-        pg.wait_for_selector("canvas", state="attached", timeout=60_000)
-        time.sleep(settle)  # meshes stream in over the websocket, then render
-        return pg.screenshot()
-    finally:
-        ctx.close()
+def robot_region(img: np.ndarray) -> np.ndarray:
+    # the robot stands near the origin, which the initial camera looks at: the middle of the canvas
+    h, w = img.shape[:2]
+    return img[int(h * 0.15) : int(h * 0.85), int(w * 0.3) : int(w * 0.7)]
+
+
+def changed(a: np.ndarray, b: np.ndarray) -> float:
+    """Fraction of pixels of the robot's region that differ by more than 30 in some channel."""
+    return float((np.abs(robot_region(a) - robot_region(b)).max(axis=2) > 30).mean())
+
+
+def settled(pg, deadline: float) -> np.ndarray:
+    """A screenshot once two in a row agree (the scene has arrived and is rendered)."""
+    prev = pixels(pg.screenshot())
+    while time.monotonic() < deadline:
+        time.sleep(POLL)
+        cur = pixels(pg.screenshot())
+        if changed(prev, cur) < 1e-3 and (cur < 250).any():
+            return cur
+        prev = cur
+    raise AssertionError("the viewer page never settled")
 
 
 def test_viewer_shows_the_robot(browser, live):
     scene = live.app.state.viewer
     assert scene is not None and scene.server is not None
-    url = scene.url
-    empty = pixels(shot(browser, url, 4.0))
-    save(shot(browser, url, 0.5), "viewer-empty.png")
-
-    with httpx.Client(base_url=live.url + "/api/v1", timeout=120) as c:
+    with httpx.Client(base_url=live.url + "/api/v1", timeout=180) as c:
         p = c.post("/walks", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.2}, "include": {"joints": True, "multibody": True}})
         assert p.status_code == 200, p.text
         r = c.post("/viewer/show", json=p.json())
         assert r.status_code == 200, r.text
         assert r.json()["robot"] is True and r.json()["samples"] == len(p.json()["t"])
-    png = shot(browser, url, 8.0)
-    save(png, "viewer.png", docs=True)
-    full = pixels(png)
-    # the robot stands at the origin, which the initial camera looks at: the middle of the canvas
-    h, w = full.shape[:2]
-    box = (slice(int(h * 0.15), int(h * 0.85)), slice(int(w * 0.3), int(w * 0.7)))
-    diff = np.abs(full[box] - empty[box]).max(axis=2) > 30
-    frac = float(diff.mean())
-    assert frac > 0.03, f"only {frac:.3%} of the robot's region changed"
+    ctx = browser.new_context(viewport=VIEW, device_scale_factor=1)
+    try:
+        pg = ctx.new_page()
+        pg.goto(scene.url)
+        pg.wait_for_selector("canvas", state="attached", timeout=60_000)
+        deadline = time.monotonic() + DEADLINE
+        scene.set_robot_visible("/robot", False)
+        without = settled(pg, deadline)
+        save(pg.screenshot(), "viewer-without-robot.png")
+        scene.set_robot_visible("/robot", True)
+        frac = 0.0
+        while time.monotonic() < deadline:
+            shot = pixels(png := pg.screenshot())
+            frac = changed(shot, without)
+            if frac > 0.03:
+                break
+            time.sleep(POLL)
+        save(png, "viewer-with-robot.png")
+        assert frac > 0.03, f"only {frac:.3%} of the robot's region changed when the robot was shown"
+        # the README's picture: mid-walk, with the ZMP trails and the swing-foot paths
+        scene.set_frame(scene.n_samples // 2)
+        save(pixels_to_png(settled(pg, time.monotonic() + DEADLINE)), "viewer.png", docs=True)
+    finally:
+        ctx.close()
+
+
+def pixels_to_png(img: np.ndarray) -> bytes:
+    import io
+
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.fromarray(img.astype(np.uint8)).save(out, format="PNG")
+    return out.getvalue()
 
 
 def test_viewer_show_rejects_a_non_pattern(live):
