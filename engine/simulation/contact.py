@@ -32,28 +32,39 @@ def ground_wrench(sim: "SimModel", data: mujoco.MjData) -> tuple[np.ndarray, np.
     Returns:
         (F (3,) [N], N (3,) about the world origin [N m], {"left": F_z, "right": F_z} [N]).
     """
-    model = sim.model
-    floor = sim.floor_geom
-    sole_side = {g: s for s, g in sim.sole_geoms.items()}
-    force = np.zeros(3)
-    moment = np.zeros(3)
     normal = {s: 0.0 for s in sim.sole_geoms}
+    n = data.ncon
+    if n == 0:
+        return np.zeros(3), np.zeros(3), normal
+    contacts = data.contact  # the fields of all active contacts, as arrays
+    geom = np.asarray(contacts.geom).reshape(n, 2)
+    floor = sim.floor_geom
+    side = {g: s for s, g in sim.sole_geoms.items()}
+    rows, signs, sides = [], [], []
+    for i in range(n):
+        g1, g2 = int(geom[i, 0]), int(geom[i, 1])
+        if g1 == floor and g2 in side:
+            rows.append(i), signs.append(1.0), sides.append(side[g2])
+        elif g2 == floor and g1 in side:
+            rows.append(i), signs.append(-1.0), sides.append(side[g1])
+        # else: the feet touching each other, internal to the robot
+    if not rows:
+        return np.zeros(3), np.zeros(3), normal
     local = np.zeros(6)
-    for i in range(data.ncon):
-        c = data.contact[i]
-        g1, g2 = int(c.geom1), int(c.geom2)
-        if floor == g1 and g2 in sole_side:
-            sign, side = 1.0, sole_side[g2]
-        elif floor == g2 and g1 in sole_side:
-            sign, side = -1.0, sole_side[g1]
-        else:
-            continue  # the feet touching each other: internal to the robot
-        mujoco.mj_contactForce(model, data, i, local)
-        f = sign * (c.frame.reshape(3, 3).T @ local[:3])
-        force += f
-        moment += np.cross(c.pos, f)
-        normal[side] += f[2]
-    return force, moment, normal
+    f_local = np.empty((len(rows), 3))
+    for k, i in enumerate(rows):
+        mujoco.mj_contactForce(sim.model, data, i, local)
+        f_local[k] = local[:3]
+    frames = np.asarray(contacts.frame).reshape(n, 3, 3)[rows]
+    forces = np.einsum("kji,kj->ki", frames, f_local) * np.array(signs)[:, None]  # C^T f_c
+    pos = np.asarray(contacts.pos).reshape(n, 3)[rows]
+    for s_, fz in zip(sides, forces[:, 2]):
+        normal[s_] += float(fz)
+    x, y, z = pos.T
+    fx, fy, fz = forces.T
+    # sum of r x f, written out: np.cross costs more than the rest of the step here
+    moment = np.array([y @ fz - z @ fy, z @ fx - x @ fz, x @ fy - y @ fx])
+    return forces.sum(axis=0), moment, normal
 
 
 def centre_of_pressure(force: np.ndarray, moment: np.ndarray) -> np.ndarray:

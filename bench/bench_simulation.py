@@ -1,0 +1,199 @@
+"""Every engine's patterns walked in MuJoCo: walked or fell, measured CoP error, drift, cost.
+
+For TALOS (and HRP-4C when its description is beside the repository) and every engine in
+engine.engines.ENGINES, two plans (single support 0.8 s, double support 0.2 s, Ts = 5 ms):
+the 10-step walk (stride 0.2 m, as bench_wholebody.py) and a turning walk (10 steps, stride
+0.15 m, 0.1 rad per step). Each pattern goes through the whole-body IK and is simulated
+(engine.simulation, default options: 1 ms step, 0.5 s settling, PD + inverse-dynamics
+feed-forward). Printed and written to docs/results.md (between the simulation markers):
+
+* walked, or the fall's time and reason;
+* the measured CoP's error against the ZMP reference (max, RMS) beside the pattern's own
+  multi-body ZMP error (the planned motion's, the best the simulated robot can do);
+* the base at the end against the plan (x, y [m], yaw [rad]) and the drift;
+* the simulation's cost (computer seconds, and simulated seconds per computer second).
+
+Where a robot falls, who is to blame: the pattern when its planned multi-body ZMP leaves the
+support polygon; else the servo when the same pattern walks with servos twice as stiff.
+A servo sweep (TALOS, cart-table 10-step walk: saturation angle, feed-forward) shows how much
+of the CoP error is the servo's.
+
+    ./dev run python bench/bench_simulation.py [--no-write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from engine.engines import ENGINES
+from engine.generate import generate
+from engine.planning.footsteps import Timing, plan_walk
+from engine.robots.registry import load_robot
+from engine.simulation.pipeline import simulation_part
+from engine.simulation.run import SimulationOptions, simulate
+from engine.simulation.servo import servo_parameters
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+HRP4C_DIR = REPO_ROOT.parent / "shared" / "robots" / "hrp4c_description"
+RESULTS = REPO_ROOT / "docs" / "results.md"
+BEGIN, END = "<!-- simulation:begin -->", "<!-- simulation:end -->"
+TIMING = Timing(single_support=0.8, double_support=0.2)
+PLANS = {
+    "10-step": dict(steps=10, stride=0.2),
+    "turning": dict(steps=10, stride=0.15, turn=0.1),
+}
+
+
+def mm(v) -> str:
+    return "-" if v is None else f"{v * 1e3:.1f}"
+
+
+def verdict(sim: dict) -> str:
+    return "walked" if sim["walked"] else f"FELL at {sim['fall_time']:.2f} s: {sim['fall_reason']}"
+
+
+def blame(robot, pattern, options: SimulationOptions) -> str:
+    """Pattern or servo: the planned multi-body ZMP's margin, then a run with stiffer servos."""
+    margin = pattern.metrics["multibody_support_margin_min"]
+    if margin < 0.0:
+        return f"the pattern: its planned multi-body ZMP leaves the support polygon by {-margin * 1e3:.1f} mm"
+    base = options.servo or servo_parameters(robot)
+    stiff = replace(options, servo=replace(base, saturation_angle=0.5 * base.saturation_angle))
+    res = simulate(robot, pattern.joints.q, pattern.sampling_period, stiff)
+    if res.walked:
+        return (f"the servo: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside the support polygon, "
+                f"and with servos twice as stiff (theta = {stiff.servo.saturation_angle:g} rad) the robot walks it")
+    return (f"undecided: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside, and servos twice as stiff "
+            f"still fall at {res.fall_time:.2f} s ({res.fall_reason})")
+
+
+def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> dict:
+    plan = plan_walk(robot.params, timing=TIMING, **PLANS[plan_name])
+    pattern = generate(plan, robot, engine, include={"joints", "multibody"})
+    res = simulate(robot, pattern.joints.q, pattern.sampling_period, options)
+    sim = simulation_part(res, pattern, options)
+    row = {
+        "robot": robot.name, "engine": engine, "plan": plan_name, "sim": sim,
+        "mb_max": pattern.metrics["multibody_zmp_error_max"], "mb_rms": pattern.metrics["multibody_zmp_error_rms"],
+        "blame": None if sim["walked"] else blame(robot, pattern, options),
+    }
+    fb, pb = sim["final_base"], sim["final_base_planned"]
+    print(f"{robot.name:6s} {engine:11s} {plan_name:8s} {verdict(sim)}")
+    print(f"    CoP error max {mm(sim['cop_error_max'])} mm, RMS {mm(sim['cop_error_rms'])} mm "
+          f"(planned multi-body ZMP: max {mm(row['mb_max'])}, RMS {mm(row['mb_rms'])} mm); "
+          f"joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad, slip max {mm(sim['slip_max'])} mm")
+    print(f"    final base ({fb[0]:.3f}, {fb[1]:.3f}, {fb[2]:.3f}) vs plan ({pb[0]:.3f}, {pb[1]:.3f}, {pb[2]:.3f}) [m, m, rad], "
+          f"drift {mm(sim['base_drift'])} mm; cost {sim['sim_seconds']:.2f} s for {sim['simulated_seconds']:.2f} s "
+          f"({sim['real_time_factor']:.1f}x real time)")
+    if row["blame"]:
+        print(f"    to blame: {row['blame']}")
+    return row
+
+
+def servo_sweep(robot) -> list[dict]:
+    plan = plan_walk(robot.params, timing=TIMING, **PLANS["10-step"])
+    pattern = generate(plan, robot, "cart_table", include={"joints", "multibody"})
+    base = servo_parameters(robot)
+    rows = []
+    for theta, ff in ((0.02, True), (0.01, True), (base.saturation_angle, True), (base.saturation_angle, False)):
+        opts = SimulationOptions(feedforward=ff, servo=replace(base, saturation_angle=theta))
+        res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts)
+        sim = simulation_part(res, pattern, opts)
+        rows.append({"theta": theta, "ff": ff, "sim": sim})
+        print(f"  servo theta {theta:g} rad, feed-forward {'on' if ff else 'off'}: {verdict(sim)}; CoP error max {mm(sim['cop_error_max'])} mm, "
+              f"RMS {mm(sim['cop_error_rms'])} mm, joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad")
+    return rows
+
+
+def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: float) -> str:
+    out = [
+        "## Simulation: the patterns walked in MuJoCo",
+        "",
+        "`./dev run python bench/bench_simulation.py` (engine.simulation defaults: 1 ms step, 0.5 s settling in q_0, "
+        "PD servos + inverse-dynamics feed-forward, sole boxes as the only contacts, friction 1). Plans: the 10-step walk "
+        "(stride 0.2 m) and a turning walk (10 steps, stride 0.15 m, 0.1 rad per step); single support 0.8 s, double "
+        "support 0.2 s, Ts = 5 ms. CoP error: measured CoP of both feet's ground reaction against the ZMP reference; "
+        "beside it the planned motion's own multi-body ZMP error. Cost: computer time of the simulation (settling "
+        "included), and simulated seconds per computer second.",
+        "",
+        "| robot | engine | plan | result | CoP error max / RMS [mm] | planned multi-body ZMP error max / RMS [mm] | final base x, y, yaw (plan) [m, m, rad] | drift [mm] | cost [s] (x real time) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        s = r["sim"]
+        fb, pb = s["final_base"], s["final_base_planned"]
+        out.append(
+            f"| {r['robot']} | {r['engine']} | {r['plan']} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | "
+            f"{mm(r['mb_max'])} / {mm(r['mb_rms'])} | {fb[0]:.3f}, {fb[1]:.3f}, {fb[2]:.3f} ({pb[0]:.3f}, {pb[1]:.3f}, {pb[2]:.3f}) | "
+            f"{mm(s['base_drift'])} | {s['sim_seconds']:.2f} ({s['real_time_factor']:.1f}x) |"
+        )
+    falls = [r for r in rows if r["blame"]]
+    out.append("")
+    if falls:
+        out.append("Falls, and what is to blame:")
+        out.append("")
+        out += [f"- {r['robot']} / {r['engine']} / {r['plan']}: {r['blame']}." for r in falls]
+    else:
+        out.append("No fall: every pattern was walked to its end.")
+    out += [
+        "",
+        f"Servo sweep ({sweep_robot}, cart-table 10-step walk): the servo's share of the CoP error.",
+        "",
+        "| saturation angle theta [rad] | feed-forward | result | CoP error max / RMS [mm] | joint tracking max [mrad] |",
+        "|---|---|---|---|---|",
+    ]
+    for r in sweep:
+        s = r["sim"]
+        out.append(f"| {r['theta']:g} | {'on' if r['ff'] else 'off'} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | {s['tracking_error_max'] * 1e3:.2f} |")
+    out += ["", f"Whole bench: {elapsed:.0f} s."]
+    return "\n".join(out)
+
+
+def write_section(text: str) -> None:
+    block = f"{BEGIN}\n{text}\n{END}"
+    if RESULTS.is_file():
+        doc = RESULTS.read_text()
+        if BEGIN in doc and END in doc:
+            doc = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda _: block, doc, count=1, flags=re.S)
+        else:
+            doc = doc.rstrip("\n") + "\n\n" + block + "\n"
+    else:
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        doc = "# Results\n\n" + block + "\n"
+    RESULTS.write_text(doc)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--no-write", action="store_true", help="print only; leave docs/results.md alone")
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    robots = ["talos"]
+    if HRP4C_DIR.is_dir():
+        robots.append("hrp4c")
+    else:
+        print(f"hrp4c: skipped ({HRP4C_DIR} not found)")
+    options = SimulationOptions()
+    rows = []
+    for name in robots:
+        robot = load_robot(name)
+        for engine in ENGINES:
+            for plan_name in PLANS:
+                rows.append(run_case(robot, engine, plan_name, options))
+    print("servo sweep, talos, cart_table 10-step:")
+    sweep = servo_sweep(load_robot("talos"))
+    elapsed = time.perf_counter() - t0
+    print(f"whole bench {elapsed:.0f} s")
+    if not args.no_write:
+        write_section(markdown(rows, sweep, "talos", elapsed))
+        print(f"wrote the simulation section of {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
