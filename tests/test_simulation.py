@@ -205,3 +205,25 @@ def test_meshes_mujoco_cannot_read_are_converted_once(tmp_path):
     assert readable_mesh(stl, cache) == stl  # MuJoCo reads STL as it is
     with pytest.raises(EngineError):
         readable_mesh(tmp_path / "missing.dae", cache)
+
+
+def test_walks_endpoint_and_cli_take_the_simulation_flag(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from app.cli import main
+    from app.main import create_app
+    from app.settings import Settings
+
+    with TestClient(create_app(Settings(pool="thread", workers=1)), raise_server_exceptions=False) as client:
+        walk = {"engine": "cart_table", "walk": {"steps": 1, "stride": 0.1}, "include": {"simulation": True}}
+        r = client.post("/api/v1/walks", json=walk)
+        assert r.status_code == 200, r.text
+        p = r.json()
+        assert p["simulation"]["walked"] is True
+        assert len(p["simulation"]["q"]) == len(p["t"]) == len(p["simulation"]["cop"])
+        assert "joints" in p  # the simulation implies the IK
+        r = client.post("/api/v1/walks", json={**walk, "include": {"simulation": "yes"}})
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "include", "simulation"]
+    out = tmp_path / "w.json"
+    assert main(["walk", "--steps", "1", "--stride", "0.1", "--simulate", "--out", str(out)]) == 0
+    assert "simulation" in out.read_text()
