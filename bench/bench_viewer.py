@@ -1,58 +1,166 @@
-"""Server-side cost of one viewer frame: ViewerScene.set_frame(k) over a 12 s pattern (target < 16 ms, 60 fps).
+"""The viewer's cost: one playback frame of a 12 s pattern, and the REST API's latency while it plays.
 
-Runs a viser server on a free port with no browser attached (the cost measured is the scene update:
-the robot's forward kinematics in ViserUrdf.update_cfg, the markers, the support polygon, the GUI
-slider, all in one server.atomic()).
+    .venv/bin/python bench/bench_viewer.py [--requests N]
+
+1. Server-side cost of a frame: ``ViewerScene.set_frame(k)`` for the samples a 60 fps playback at 1x
+   shows (every 1/60 s of a pattern of at least 12 s, TALOS, cart-table, whole body), with one viser
+   websocket client connected and reading; the planned robot alone, then with a simulated robot too
+   (the planned configurations replayed as the simulated ones: the cost does not depend on the values).
+   Target: p99 below one 60 fps frame period (16.7 ms).
+2. The service as ``quadgait serve`` runs it (uvicorn, process worker pool, viewer in the same process):
+   sequential POST /walks (cart-table, 10 steps) latency p50/p95 with the viewer idle and while it plays
+   the 12 s pattern at 60 fps to a connected client, and the frame rate the playback thread achieved.
 """
 
 from __future__ import annotations
 
+import argparse
 import socket
 import statistics
+import sys
+import threading
 import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+DURATION = 12.0  # [s] of pattern
+FPS = 60.0
+WALK = {"engine": "cart_table", "walk": {"steps": 10, "stride": 0.2}}
 
 
-def main() -> None:
-    from app.viewer import ViewerScene
-    from engine.generate import generate
-    from engine.planning.footsteps import plan_walk
-    from engine.robots.registry import load_robot
-
-    robot = load_robot("talos")
-    # 12 s: 1.6 + 1.6 initial/final double support, (0.8 + 0.2) per step
-    steps = 8
-    from app.main import create_app  # noqa: F401  (the same import path the service uses)
-    from fastapi.testclient import TestClient
-    from app.settings import Settings
-
-    with TestClient(create_app(Settings(pool="thread", workers=1))) as c:
-        r = c.post("/api/v1/walks", json={"engine": "cart_table", "walk": {"steps": steps + 1}, "include": {"joints": True, "multibody": True}})
-        r.raise_for_status()
-        pattern = r.json()
-    del generate, plan_walk
+def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    scene = ViewerScene(port, playback=False).start()
+        return s.getsockname()[1]
+
+
+def pattern_of_at_least(duration: float, robot) -> dict:
+    from engine.generate import generate
+    from engine.planning.footsteps import plan_walk
+
+    steps = 1
+    while plan_walk(robot.params, steps).duration() < duration:
+        steps += 1
+    return generate(plan_walk(robot.params, steps), robot, "cart_table", include={"joints", "multibody"}).to_json()
+
+
+class ViserClient:
+    """A websocket client of the viser page that reads (and drops) what the server sends."""
+
+    def __init__(self, port: int) -> None:
+        import viser
+        from websockets.sync.client import connect
+
+        self.ws = connect(f"ws://127.0.0.1:{port}", max_size=None, subprotocols=[f"viser-v{viser.__version__}"])
+        self.messages = self.bytes = 0
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        try:
+            while True:
+                m = self.ws.recv()
+                self.messages += 1
+                self.bytes += len(m)
+        except Exception:
+            return
+
+    def close(self) -> None:
+        self.ws.close()
+
+
+def stats_ms(xs: list[float]) -> str:
+    ms = sorted(x * 1e3 for x in xs)
+    p = lambda q: ms[min(len(ms) - 1, int(q * (len(ms) - 1) + 0.5))]  # noqa: E731
+    return f"mean {statistics.mean(ms):.2f} ms, p50 {p(0.5):.2f} ms, p95 {p(0.95):.2f} ms, p99 {p(0.99):.2f} ms, max {ms[-1]:.2f} ms"
+
+
+def frame_costs(scene, t: np.ndarray) -> list[float]:
+    out = []
+    for k in np.searchsorted(t, np.arange(0.0, t[-1], 1.0 / FPS)):
+        t0 = time.perf_counter()
+        scene.set_frame(int(k))
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def part_frames(robot, pattern: dict) -> None:
+    from app.viewer import ViewerScene
+
+    scene = ViewerScene(free_port(), playback=False).start()
+    client = ViserClient(scene.port)
     try:
         t0 = time.perf_counter()
         scene.show(pattern, robot)
-        show_s = time.perf_counter() - t0
-        n = scene.n_samples
-        ks = range(0, n, 2)  # a 60 fps playback at 1x shows every ~3rd sample of 5 ms; every 2nd here
-        times = []
-        for k in ks:
-            t = time.perf_counter()
-            scene.set_frame(k)
-            times.append(time.perf_counter() - t)
-        ms = sorted(x * 1e3 for x in times)
-        p50, p99 = statistics.median(ms), ms[int(0.99 * (len(ms) - 1))]
-        print(f"pattern {pattern['t'][-1]:.2f} s, {n} samples, {len(pattern['joints']['names'])} joints")
-        print(f"show (URDF + meshes the first time, scene handles): {show_s * 1e3:.0f} ms")
-        print(f"set_frame over {len(ms)} frames: mean {statistics.mean(ms):.2f} ms, p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {ms[-1]:.2f} ms "
-              f"(target < 16 ms: {'ok' if p99 < 16 else 'MISSED'})")
+        print(f"show (URDF + meshes the first time, scene handles): {(time.perf_counter() - t0) * 1e3:.0f} ms")
+        t = np.asarray(pattern["t"])
+        costs = frame_costs(scene, t)
+        p99 = sorted(costs)[int(0.99 * (len(costs) - 1))] * 1e3
+        print(f"set_frame, planned robot, {len(costs)} frames at {FPS:.0f} fps: {stats_ms(costs)} (target p99 < {1e3 / FPS:.1f} ms: {'ok' if p99 < 1e3 / FPS else 'MISSED'})")
+        sim = {**pattern, "simulation": {"walked": True, "fall_time": None, "cop": pattern["zmp"], "q": pattern["joints"]["q"]}}
+        t0 = time.perf_counter()
+        scene.show(sim, robot)
+        print(f"show with a simulated robot (its tinted meshes the first time): {(time.perf_counter() - t0) * 1e3:.0f} ms")
+        costs = frame_costs(scene, t)
+        p99 = sorted(costs)[int(0.99 * (len(costs) - 1))] * 1e3
+        print(f"set_frame, planned + simulated robots: {stats_ms(costs)} (target p99 < {1e3 / FPS:.1f} ms: {'ok' if p99 < 1e3 / FPS else 'MISSED'})")
+        time.sleep(0.5)
+        print(f"the client received {client.messages} messages, {client.bytes / 1e6:.1f} MB")
     finally:
+        client.close()
         scene.stop()
+
+
+def latencies(base: str, n: int) -> list[float]:
+    import httpx
+
+    out = []
+    with httpx.Client(base_url=base, timeout=60) as c:
+        for _ in range(n):
+            t0 = time.perf_counter()
+            r = c.post("/api/v1/walks", json=WALK)
+            out.append(time.perf_counter() - t0)
+            r.raise_for_status()
+    return out
+
+
+def part_api(robot, pattern: dict, n: int) -> None:
+    from tests.browser.conftest import LiveServer
+
+    with LiveServer(viewer_enabled=True, viewer_port=free_port()) as srv:
+        scene = srv.app.state.viewer
+        scene.show(pattern, robot)
+        client = ViserClient(scene.port)
+        try:
+            latencies(srv.url, 5)  # warm the workers
+            idle = latencies(srv.url, n)
+            print(f"POST /walks ({srv.settings.pool} pool, {srv.settings.workers} workers), viewer idle:    {stats_ms(idle)}")
+            scene.playing = True
+            f0, t0 = scene.frames_played, time.monotonic()
+            playing = latencies(srv.url, n)
+            fps = (scene.frames_played - f0) / (time.monotonic() - t0)
+            scene.playing = False
+            print(f"POST /walks, viewer playing at {FPS:.0f} fps: {stats_ms(playing)}")
+            print(f"playback during those requests: {fps:.1f} frames/s achieved (target {FPS:.0f}); p50 ratio playing/idle {statistics.median(playing) / statistics.median(idle):.2f}")
+        finally:
+            client.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--requests", type=int, default=60, help="POST /walks per condition")
+    args = ap.parse_args()
+    from engine.robots.registry import load_robot
+
+    robot = load_robot("talos")
+    pattern = pattern_of_at_least(DURATION, robot)
+    print(f"pattern {pattern['t'][-1]:.2f} s, {len(pattern['t'])} samples, {len(pattern['footsteps']) - 2} steps, {len(pattern['joints']['names'])} joints")
+    part_frames(robot, pattern)
+    part_api(robot, pattern, args.requests)
 
 
 if __name__ == "__main__":
