@@ -14,7 +14,8 @@ feed-forward). Printed and written to docs/results.md (between the simulation ma
 * the simulation's cost (computer seconds, and simulated seconds per computer second).
 
 Where a robot falls, who is to blame: the pattern when its planned multi-body ZMP leaves the
-support polygon; else the servo when the same pattern walks with servos twice as stiff.
+support polygon; else the servo when the same pattern walks with better servos (feed-forward
+on, then 2 and 4 times as stiff).
 A servo sweep (TALOS, cart-table 10-step walk: saturation angle, feed-forward) shows how much
 of the CoP error is the servo's.
 
@@ -59,18 +60,27 @@ def verdict(sim: dict) -> str:
 
 
 def blame(robot, pattern, options: SimulationOptions) -> str:
-    """Pattern or servo: the planned multi-body ZMP's margin, then a run with stiffer servos."""
+    """Pattern or servo: the planned multi-body ZMP's margin, then runs with better servos.
+
+    Better servos: the feed-forward switched on (when it was off), then servos 2 and 4 times as
+    stiff (saturation angle theta / 2, theta / 4). The first that walks the same pattern puts
+    the blame on the servo.
+    """
     margin = pattern.metrics["multibody_support_margin_min"]
     if margin < 0.0:
         return f"the pattern: its planned multi-body ZMP leaves the support polygon by {-margin * 1e3:.1f} mm"
     base = options.servo or servo_parameters(robot)
-    stiff = replace(options, servo=replace(base, saturation_angle=0.5 * base.saturation_angle))
-    res = simulate(robot, pattern.joints.q, pattern.sampling_period, stiff)
-    if res.walked:
-        return (f"the servo: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside the support polygon, "
-                f"and with servos twice as stiff (theta = {stiff.servo.saturation_angle:g} rad) the robot walks it")
-    return (f"undecided: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside, and servos twice as stiff "
-            f"still fall at {res.fall_time:.2f} s ({res.fall_reason})")
+    tries = [] if options.feedforward else [("the feed-forward on", replace(options, feedforward=True))]
+    for factor in (2, 4):
+        theta = base.saturation_angle / factor
+        tries.append((f"servos {factor} times as stiff (theta = {theta:g} rad, feed-forward on)",
+                      replace(options, feedforward=True, servo=replace(base, saturation_angle=theta))))
+    for what, opts in tries:
+        res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts)
+        if res.walked:
+            return f"the servo: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside the support polygon, and with {what} the robot walks it"
+    return (f"undecided: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside, and with {tries[-1][0]} "
+            f"the robot still falls at {res.fall_time:.2f} s ({res.fall_reason})")
 
 
 def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> dict:
@@ -101,13 +111,16 @@ def servo_sweep(robot) -> list[dict]:
     pattern = generate(plan, robot, "cart_table", include={"joints", "multibody"})
     base = servo_parameters(robot)
     rows = []
-    for theta, ff in ((0.02, True), (0.01, True), (base.saturation_angle, True), (base.saturation_angle, False)):
+    for theta, ff in ((0.02, True), (0.01, True), (base.saturation_angle, True), (base.saturation_angle, False), (0.02, False)):
         opts = SimulationOptions(feedforward=ff, servo=replace(base, saturation_angle=theta))
         res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts)
         sim = simulation_part(res, pattern, opts)
-        rows.append({"theta": theta, "ff": ff, "sim": sim})
+        why = None if sim["walked"] else blame(robot, pattern, opts)
+        rows.append({"theta": theta, "ff": ff, "sim": sim, "blame": why})
         print(f"  servo theta {theta:g} rad, feed-forward {'on' if ff else 'off'}: {verdict(sim)}; CoP error max {mm(sim['cop_error_max'])} mm, "
               f"RMS {mm(sim['cop_error_rms'])} mm, joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad")
+        if why:
+            print(f"    to blame: {why}")
     return rows
 
 
@@ -145,12 +158,13 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
         "",
         f"Servo sweep ({sweep_robot}, cart-table 10-step walk): the servo's share of the CoP error.",
         "",
-        "| saturation angle theta [rad] | feed-forward | result | CoP error max / RMS [mm] | joint tracking max [mrad] |",
-        "|---|---|---|---|---|",
+        "| saturation angle theta [rad] | feed-forward | result | CoP error max / RMS [mm] | joint tracking max [mrad] | to blame |",
+        "|---|---|---|---|---|---|",
     ]
     for r in sweep:
         s = r["sim"]
-        out.append(f"| {r['theta']:g} | {'on' if r['ff'] else 'off'} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | {s['tracking_error_max'] * 1e3:.2f} |")
+        out.append(f"| {r['theta']:g} | {'on' if r['ff'] else 'off'} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | "
+                   f"{s['tracking_error_max'] * 1e3:.2f} | {r['blame'] or '-'} |")
     out += ["", f"Whole bench: {elapsed:.0f} s."]
     return "\n".join(out)
 

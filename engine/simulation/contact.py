@@ -26,30 +26,29 @@ if TYPE_CHECKING:
     from engine.simulation.model import SimModel
 
 
-def ground_wrench(sim: "SimModel", data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray, dict]:
+def ground_wrench(sim: "SimModel", data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
     """Total ground reaction on the robot after ``mj_step`` / ``mj_forward``.
 
     Returns:
-        (F (3,) [N], N (3,) about the world origin [N m], {"left": F_z, "right": F_z} [N]).
+        (F (3,) [N], N (3,) about the world origin [N m]).
     """
-    normal = {s: 0.0 for s in sim.sole_geoms}
     n = data.ncon
     if n == 0:
-        return np.zeros(3), np.zeros(3), normal
+        return np.zeros(3), np.zeros(3)
     contacts = data.contact  # the fields of all active contacts, as arrays
     geom = np.asarray(contacts.geom).reshape(n, 2)
     floor = sim.floor_geom
-    side = {g: s for s, g in sim.sole_geoms.items()}
-    rows, signs, sides = [], [], []
+    soles = set(sim.sole_geoms.values())
+    rows, signs = [], []
     for i in range(n):
         g1, g2 = int(geom[i, 0]), int(geom[i, 1])
-        if g1 == floor and g2 in side:
-            rows.append(i), signs.append(1.0), sides.append(side[g2])
-        elif g2 == floor and g1 in side:
-            rows.append(i), signs.append(-1.0), sides.append(side[g1])
+        if g1 == floor and g2 in soles:
+            rows.append(i), signs.append(1.0)
+        elif g2 == floor and g1 in soles:
+            rows.append(i), signs.append(-1.0)
         # else: the feet touching each other, internal to the robot
     if not rows:
-        return np.zeros(3), np.zeros(3), normal
+        return np.zeros(3), np.zeros(3)
     local = np.zeros(6)
     f_local = np.empty((len(rows), 3))
     for k, i in enumerate(rows):
@@ -58,13 +57,11 @@ def ground_wrench(sim: "SimModel", data: mujoco.MjData) -> tuple[np.ndarray, np.
     frames = np.asarray(contacts.frame).reshape(n, 3, 3)[rows]
     forces = np.einsum("kji,kj->ki", frames, f_local) * np.array(signs)[:, None]  # C^T f_c
     pos = np.asarray(contacts.pos).reshape(n, 3)[rows]
-    for s_, fz in zip(sides, forces[:, 2]):
-        normal[s_] += float(fz)
     x, y, z = pos.T
     fx, fy, fz = forces.T
     # sum of r x f, written out: np.cross costs more than the rest of the step here
     moment = np.array([y @ fz - z @ fy, z @ fx - x @ fz, x @ fy - y @ fx])
-    return forces.sum(axis=0), moment, normal
+    return forces.sum(axis=0), moment
 
 
 def centre_of_pressure(force: np.ndarray, moment: np.ndarray) -> np.ndarray:

@@ -187,7 +187,7 @@ def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: Sim
         nonlocal step, saturated
         data.ctrl[act] = c
         mujoco.mj_step(m, data)
-        f, moment, _ = ground_wrench(sim, data)
+        f, moment = ground_wrench(sim, data)
         wrench[step, :3], wrench[step, 3:] = f, moment
         saturated += int(np.count_nonzero(np.abs(data.actuator_force[act]) >= effort * (1.0 - 1e-9)))
         step += 1
