@@ -208,6 +208,7 @@ def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: Sim
         if not np.all(np.isfinite(data.qpos)) or data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
             reason = "the simulator's state diverged"
         else:
+            # xmat and site_xpos are those of the state mj_step integrated from, one step (dt) old
             drop = float(q[k, 2] - data.qpos[sim.root_qpos + 2])
             rot = data.xmat[sim.torso_body].reshape(3, 3) @ sim.torso_rotation
             tilt = math.acos(max(-1.0, min(1.0, rot[2, 2])))
