@@ -48,9 +48,9 @@ FREE_JOINT = "quadgait_root"
 FLOOR = "quadgait_floor"
 SOLE_THICKNESS = 0.01  # [m] inside the foot; only its bottom face ever touches the ground
 # sole-ground contact time constant, in simulator steps: 2 is the stiffest MuJoCo keeps stable
-# (its refsafe bound). MuJoCo's default 20 ms is far softer than a sole on a floor: with it, HRP-4C's
-# stance sole rolled 0.5 deg into the ground in the first single support, 2 deg in the second, and
-# the robot fell at 4.6 s of the 10-step walk (bench_simulation walks it with 2 steps)
+# (its refsafe bound). MuJoCo's default 20 ms is far softer than a sole on a floor: with it the
+# loaded sole rolls into the ground, and HRP-4C fell on the 10-step cart-table walk that it walks
+# with 2 steps (docs/results.md)
 CONTACT_STEPS = 2
 INERTIA_FLOOR = 1e-9  # [kg m^2] smallest principal moment given to a degenerate URDF inertia
 
