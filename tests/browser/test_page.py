@@ -35,14 +35,29 @@ def crop(img: np.ndarray, box: dict, scale: float) -> np.ndarray:
     return img[y0 : y0 + int(box["height"] * scale), x0 : x0 + int(box["width"] * scale)]
 
 
-@pytest.fixture()
-def page(browser, live):
+def open_page(browser, live, *, viewer_reachable: bool = True):
     ctx = browser.new_context(viewport={"width": 1280, "height": 1100}, device_scale_factor=1)
+    if not viewer_reachable:  # as from a browser that cannot reach the viewer's port
+        ctx.route(f"http://127.0.0.1:{live.app.state.viewer.port}/**", lambda route: route.abort())
     pg = ctx.new_page()
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
     pg.goto(live.url + "/")
     pg.wait_for_selector("#engine option", state="attached")
+    return ctx, pg, errors
+
+
+@pytest.fixture()
+def page(browser, live):
+    ctx, pg, errors = open_page(browser, live)
+    yield pg
+    ctx.close()
+    assert not errors, errors
+
+
+@pytest.fixture()
+def page_unreachable_viewer(browser, live):
+    ctx, pg, errors = open_page(browser, live, viewer_reachable=False)
     yield pg
     ctx.close()
     assert not errors, errors
@@ -89,8 +104,16 @@ def test_page_plots_a_walk(page, live):
         assert 0.3 < bg < 0.995, f"{cid}: background fraction {bg:.3f}"
 
 
-def test_page_plots_the_measured_cop_of_a_simulation(page):
-    """A pattern with issue 8's simulation part (cop [[x, y]] per sample, q, walked, fall_time): the CoP is drawn."""
+def test_page_plots_the_measured_cop_of_a_simulation(page_unreachable_viewer, live):
+    """A pattern with issue 8's simulation part (cop [[x, y]] per sample, q, walked, fall_time): the CoP is drawn.
+
+    The viewer's port does not answer this browser: the page links to it instead of embedding it.
+    """
+    page = page_unreachable_viewer
+    port = live.app.state.viewer.port
+    page.wait_for_function("!document.getElementById('viewer-note').textContent.includes('looking')", timeout=60_000)
+    assert page.is_hidden("#viewer") and "not reachable" in page.inner_text("#viewer-note")
+    assert page.get_attribute("#viewer-note a", "href") == f"http://127.0.0.1:{port}/"
     assert submit(page, steps="3", multibody=False) == "plotted", page.inner_text("#error")
     assert page.is_hidden(".legend .sim-only")
     before = {cid: near(r, COP, 20) for cid, r in regions(page, page.screenshot(full_page=True)).items()}
@@ -112,7 +135,8 @@ def test_page_plots_the_measured_cop_of_a_simulation(page):
         assert n >= before[cid] + 150, f"{cid}: {n} pixels of the CoP colour, {before[cid]} without the simulation part"
 
 
-def test_page_shows_api_errors(page):
+def test_page_shows_api_errors(page_unreachable_viewer):
+    page = page_unreachable_viewer
     # beyond the robot's step limit: 422 plan_error
     assert submit(page, steps="4", stride="2.0", multibody=False) == "error"
     text = page.inner_text("#error")
