@@ -285,7 +285,7 @@ class ViewerScene:
             if "/feet/swing" in self._h:
                 self._h.pop("/feet/swing").remove()
             if len(swing):
-                self._h["/feet/swing"] = sc.add_line_segments("/feet/swing", swing, swing_rgb, thickness=0.004)
+                self._h["/feet/swing"] = sc.add_line_segments("/feet/swing", swing, swing_rgb, thickness=0.006)
             for name, (series, radius, rgb, _z) in MARKERS.items():
                 shown = "xyz/" + name in a
                 self._marker(f"/zmp/{name}", radius, rgb).visible = shown

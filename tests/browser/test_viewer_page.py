@@ -70,8 +70,16 @@ def test_viewer_shows_the_robot(browser, live):
             time.sleep(POLL)
         save(png, "viewer-with-robot.png")
         assert frac > 0.03, f"only {frac:.3%} of the robot's region changed when the robot was shown"
-        # the README's picture: mid-walk, with the ZMP trails and the swing-foot paths
-        scene.set_frame(scene.n_samples // 2)
+        # the README's picture: mid-walk, closer, with the ZMP trails and the swing-foot paths
+        k = int(np.searchsorted(scene._arrays["t"], 0.5 * (p.json()["footsteps"][3]["lift_off"] + p.json()["footsteps"][3]["touch_down"])))
+        scene.set_frame(k)
+        com = scene._arrays["com"][k]
+        for client in scene.server.get_clients().values():
+            client.camera.position = (com[0] + 1.3, com[1] - 1.9, 1.9)
+            client.camera.look_at = (com[0] + 0.15, com[1], 0.25)
+        close = pg.locator(".mantine-Notification-closeButton")  # the "software WebGL" notice
+        if close.count():
+            close.first.click()
         save(pixels_to_png(settled(pg, time.monotonic() + DEADLINE)), "viewer.png", docs=True)
     finally:
         ctx.close()
