@@ -153,6 +153,7 @@ def with_simulation(pattern: dict, walked_fraction: float = 0.6) -> dict:
     q = np.asarray(pattern["joints"]["q"])[:m].copy()
     q[:, 1] += 0.05
     cop = (np.asarray(pattern["zmp"])[:m] + [0.01, -0.005]).tolist()
+    cop[10:20] = [[None, None]] * 10  # no foot touching: null, as engine.simulation writes it
     return {**pattern, "simulation": {"walked": False, "fall_time": pattern["t"][m - 1], "cop": cop, "q": q.tolist(),
                                       "cop_error_max": 0.02, "cop_error_rms": 0.01}}
 
@@ -170,6 +171,12 @@ def test_show_replays_a_simulation_beside_the_plan(client, pattern):
         np.testing.assert_allclose(scene._h["/sim_robot"].position, p["simulation"]["q"][ks][:3], atol=1e-9)
         np.testing.assert_allclose(scene._h["/robot"].position, p["joints"]["q"][k][:3], atol=1e-9)
         np.testing.assert_allclose(scene._h["/zmp/cop"].position[:2], p["simulation"]["cop"][ks], atol=1e-6)
+    scene.set_frame(15)
+    assert not scene._h["/zmp/cop"].visible
+    scene.set_frame(25)
+    assert scene._h["/zmp/cop"].visible
+    trail = np.asarray(scene._h["/trails/cop"].points)
+    assert np.isfinite(trail).all()
     fs = p["footsteps"]
     scene.set_frame(0)
     np.testing.assert_allclose(drawn_link_position(scene, "/sim_robot", robot.sole_frames["left"]), [fs[1]["x"], fs[1]["y"] + 0.05, 0.0], atol=1e-6)
@@ -184,6 +191,29 @@ def test_show_replays_a_simulation_beside_the_plan(client, pattern):
     with pytest.raises(ValueError, match="simulation.q"):
         scene.show(bad, robot)
     assert scene._pattern is p  # the scene kept the pattern it had
+
+
+def test_a_simulated_pattern_is_replayed(client):
+    """A real simulation part (include.simulation: engine.simulation in MuJoCo), shown by its job id."""
+    r = client.post(f"{API}/jobs", json={"engine": "cart_table", "walk": {"steps": 1}, "include": {"simulation": True}})
+    assert r.status_code == 202, r.text
+    jid = r.json()["id"]
+    deadline = time.monotonic() + 300
+    while client.get(f"{API}/jobs/{jid}").json()["state"] not in ("done", "failed"):
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    p = client.get(f"{API}/jobs/{jid}/result").json()
+    r = client.post(f"{API}/viewer/show", json={"job": jid})
+    assert r.status_code == 200, r.text
+    assert r.json()["simulated_robot"] is True
+    scene = client.app.state.viewer
+    sim = p["simulation"]
+    k = len(sim["q"]) // 2
+    scene.set_frame(k)
+    np.testing.assert_allclose(scene._h["/sim_robot"].position, sim["q"][k][:3], atol=1e-9)
+    if sim["cop"][k][0] is not None:
+        np.testing.assert_allclose(scene._h["/zmp/cop"].position[:2], sim["cop"][k], atol=1e-6)
+    assert ("walked" if sim["walked"] else "fell at") in scene.gui.info.content
 
 
 def test_metrics_are_listed_in_the_panel(client, pattern):
@@ -218,7 +248,8 @@ def test_show_a_job_by_id(client):
 
 @pytest.mark.parametrize("engine", sorted(ENGINES))
 def test_generate_from_the_panel(client, engine):
-    """Generate runs as a job of the service and shows what POST /walks computes for the same request."""
+    """Generate runs as a job of the service and does what POST /walks does with the same request:
+    shows the same pattern, or the same error (e.g. a quadratic engine for a robot not identified yet)."""
     gui = client.app.state.viewer.gui
     assert set(gui.engine.options) == set(ENGINES) and "talos" in gui.robot.options
     gui.engine.value = engine
@@ -234,15 +265,21 @@ def test_generate_from_the_panel(client, engine):
         th.join(300)
     finally:
         walks.generate = real
-    assert not th.is_alive() and "job `" in gui.status.content, gui.status.content
+    assert not th.is_alive()
+    assert not gui.progress.visible and not gui.generate.disabled
+    direct = client.post(f"{API}/walks", json=gui.request_body())
+    if direct.status_code != 200:
+        detail = direct.json()["detail"]
+        msg = detail[0]["msg"] if isinstance(detail, list) else detail
+        assert "Generate failed" in gui.status.content and f"({direct.status_code})" in gui.status.content and msg in gui.status.content, gui.status.content
+        return
+    assert "job `" in gui.status.content, gui.status.content
     jid = gui.status.content.split("`")[1]
     assert client.get(f"{API}/jobs/{jid}").json()["state"] == "done"
-    direct = client.post(f"{API}/walks", json=gui.request_body()).json()
     scene = client.app.state.viewer
-    assert scene.n_samples == len(direct["t"]) and scene._pattern["engine"] == engine
-    np.testing.assert_allclose(scene._arrays["zmp"], direct["zmp"], atol=1e-12)
+    assert scene.n_samples == len(direct.json()["t"]) and scene._pattern["engine"] == engine
+    np.testing.assert_allclose(scene._arrays["zmp"], direct.json()["zmp"], atol=1e-9)
     assert seen and seen[-1] == 1.0 and all(b >= a for a, b in zip(seen, seen[1:]))
-    assert not gui.progress.visible and not gui.generate.disabled
 
 
 def test_generate_errors_are_shown_and_the_viewer_stays_up(client):

@@ -48,7 +48,7 @@
     if (num("width") !== undefined) walk.width = num("width");
     const b = { walk, engine: f.get("engine") || undefined,
                 timing: { single_support: num("single_support"), double_support: num("double_support") },
-                include: { multibody: f.get("multibody") === "on", joints: f.get("multibody") === "on" } };
+                include: { multibody: f.get("multibody") === "on", joints: f.get("multibody") === "on", simulation: f.get("simulation") === "on" } };
     for (const k of Object.keys(b.timing)) if (b.timing[k] === undefined) delete b.timing[k];
     return b;
   }
@@ -166,9 +166,11 @@
     return out;
   }
 
+  const fin = (v) => typeof v === "number" && isFinite(v);
+
   function range(arrs, pad) {
     let lo = Infinity, hi = -Infinity;
-    for (const a of arrs) for (const v of a) { if (v < lo) lo = v; if (v > hi) hi = v; }
+    for (const a of arrs) for (const v of a) { if (!fin(v)) continue; if (v < lo) lo = v; if (v > hi) hi = v; }
     if (!isFinite(lo)) { lo = 0; hi = 1; }
     if (hi - lo < 1e-9) { lo -= 0.01; hi += 0.01; }
     const p = (hi - lo) * pad; return [lo - p, hi + p];
@@ -187,10 +189,15 @@
     ctx.strokeStyle = "#999"; ctx.strokeRect(box.x0, box.y0, box.x1 - box.x0, box.y1 - box.y0);
   }
 
+  // a gap (null: e.g. no measured CoP while no foot touches) breaks the line
   function polyline(ctx, xs, ys, X, Y, color, width, dash) {
     ctx.strokeStyle = color; ctx.lineWidth = width; ctx.setLineDash(dash || []);
     ctx.beginPath();
-    for (let i = 0; i < X.length; i++) { const x = xs(X[i]), y = ys(Y[i]); if (i) ctx.lineTo(x, y); else ctx.moveTo(x, y); }
+    let pen = false;
+    for (let i = 0; i < X.length; i++) {
+      if (!fin(X[i]) || !fin(Y[i])) { pen = false; continue; }
+      const x = xs(X[i]), y = ys(Y[i]); if (pen) ctx.lineTo(x, y); else ctx.moveTo(x, y); pen = true;
+    }
     ctx.stroke(); ctx.setLineDash([]);
   }
 
@@ -292,7 +299,7 @@
       s.push({ y: j(p.zmp, i), color: COL.model, width: 2.5 }, { y: j(p.zmp_reference, i), color: COL.ref, width: 2, dash: [7, 5] });
       timePlot($(id), t, s);
     }
-    const err = (a) => a.map((q, k) => Math.hypot(q[0] - p.zmp_reference[k][0], q[1] - p.zmp_reference[k][1]));
+    const err = (a) => a.map((q, k) => (fin(q[0]) && fin(q[1]) ? Math.hypot(q[0] - p.zmp_reference[k][0], q[1] - p.zmp_reference[k][1]) : NaN));
     const es = [{ y: err(p.zmp), color: COL.model, width: 1.5 }];
     if (p.zmp_multibody) es.unshift({ y: err(p.zmp_multibody), color: COL.mb, width: 2 });
     if (cop) es.unshift({ x: tc, y: err(cop), color: COL.cop, width: 1.5 });

@@ -2,7 +2,8 @@
 
 Walk (when the viewer runs inside the service): robot and engine pickers (the catalog's robots, the
 engines registered in ``engine.engines.ENGINES``, read again whenever a browser connects), the walk
-command (steps, stride, width, turn), the timing (single / double support), whole body on or off, and
+command (steps, stride, width, turn), the timing (single / double support), whole body and simulation
+on or off, and
 Generate: the walk runs as a job of the service's worker pool in a thread of its own (app.viewer.walks),
 with a progress bar fed by the job's progress; what fails is shown in the panel. Playback: play/pause, a
 time slider, the speed, which robots are drawn (planned, simulated). Metrics: the pattern's ZMP errors,
@@ -69,6 +70,7 @@ class ViewerGui:
                 self.single = gui.add_number("single support [s]", DEFAULT_TIMING.single_support, min=0.0, step=0.005)
                 self.double = gui.add_number("double support [s]", DEFAULT_TIMING.double_support, min=0.0, step=0.005)
                 self.wholebody = gui.add_checkbox("whole body", True, hint="joint trajectory and multi-body ZMP (the robot moves)")
+                self.simulate = gui.add_checkbox("simulate (MuJoCo)", False, hint="walk it in MuJoCo: measured CoP, simulated robot")
                 self.generate = gui.add_button("Generate")
                 self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
                 self.status = gui.add_markdown("")
@@ -122,12 +124,15 @@ class ViewerGui:
         if float(self.width.value) > 0.0:
             walk["width"] = float(self.width.value)
         whole = bool(self.wholebody.value)
+        include = {"joints": whole, "multibody": whole}
+        if self.simulate.value:  # only when asked: builds without the simulation part still generate
+            include["simulation"] = True
         return {
             "robot": self.robot.value,
             "engine": self.engine.value,
             "walk": walk,
             "timing": {"single_support": float(self.single.value), "double_support": float(self.double.value)},
-            "include": {"joints": whole, "multibody": whole},
+            "include": include,
         }
 
     def start_generate(self) -> threading.Thread | None:

@@ -247,10 +247,13 @@ class ViewerScene:
                 a[name] = np.asarray(p[name], dtype=float).reshape(n, 2)
         sim = p.get("simulation") or None
         if sim is not None and sim.get("cop"):
-            cop = np.asarray(sim["cop"], dtype=float).reshape(-1, 2)
+            cop = np.asarray(sim["cop"], dtype=float).reshape(-1, 2)  # null (no foot touching) -> nan
             if len(cop) > n:
                 raise ValueError(f"simulation.cop has {len(cop)} samples, the pattern {n}")
-            a["cop"] = cop
+            a["cop_contact"] = np.isfinite(cop).all(axis=1)
+            if a["cop_contact"].any():  # the marker hides where there is no CoP; its trail holds the last one
+                last = np.maximum.accumulate(np.where(a["cop_contact"], np.arange(len(cop)), -1))
+                a["cop"] = cop[np.where(last >= 0, last, int(np.argmax(a["cop_contact"])))]
         if sole is None:
             sole = _sole_of(robot)
         polys = p.get("support_polygons") or []
@@ -374,6 +377,8 @@ class ViewerScene:
                     continue
                 kk = min(k, len(xyz) - 1)
                 h[f"/zmp/{name}"].position = tuple(xyz[kk])
+                if name == "cop":
+                    h["/zmp/cop"].visible = bool(a["cop_contact"][kk])
                 pts = xyz[np.maximum(kk - a["trail_offsets"], 0)]
                 h[f"/trails/{name}"].points = np.stack([pts[:-1], pts[1:]], axis=1)
             com = a["com"][k]

@@ -68,6 +68,7 @@ def submit(page, steps: str = "6", stride: str = "0.2", turn: str = "0.1", multi
     page.fill("input[name=stride]", stride)
     page.fill("input[name=turn]", turn)
     (page.check if multibody else page.uncheck)("input[name=multibody]")
+    page.select_option("#engine", "cart_table")  # needs no identified model
     page.click("#go")
     page.wait_for_function("!['loading', 'idle'].includes(document.body.dataset.state)", timeout=180_000)
     return page.evaluate("document.body.dataset.state")
@@ -120,7 +121,7 @@ def test_page_plots_the_measured_cop_of_a_simulation(page_unreachable_viewer, li
     page.evaluate(
         """() => {
         const p = window.quadgait.pattern, m = Math.floor(p.t.length * 0.7);
-        const cop = p.zmp.slice(0, m).map(([x, y], k) => [x + 0.02 * Math.sin(k / 40), y + 0.03]);
+        const cop = p.zmp.slice(0, m).map(([x, y], k) => (k > 200 && k < 260 ? [null, null] : [x + 0.02 * Math.sin(k / 40), y + 0.03]));
         const sim = { walked: false, fall_time: p.t[m - 1], cop, q: [], cop_error_max: 0.031, cop_error_rms: 0.02 };
         return window.quadgait.render({ ...p, simulation: sim });
         }"""
