@@ -193,15 +193,22 @@ def test_show_replays_a_simulation_beside_the_plan(client, pattern):
     assert scene._pattern is p  # the scene kept the pattern it had
 
 
-def test_a_simulated_pattern_is_replayed(client):
-    """A real simulation part (include.simulation: engine.simulation in MuJoCo), shown by its job id."""
-    r = client.post(f"{API}/jobs", json={"engine": "cart_table", "walk": {"steps": 1}, "include": {"simulation": True}})
+def finished_job(client, body: dict, timeout: float = 300.0) -> str:
+    """The id of a job of ``body``, once it is done (polled; the deadline is generous for a loaded machine)."""
+    r = client.post(f"{API}/jobs", json=body)
     assert r.status_code == 202, r.text
     jid = r.json()["id"]
-    deadline = time.monotonic() + 300
-    while client.get(f"{API}/jobs/{jid}").json()["state"] not in ("done", "failed"):
-        assert time.monotonic() < deadline
+    deadline = time.monotonic() + timeout
+    while (state := client.get(f"{API}/jobs/{jid}").json()["state"]) not in ("done", "failed"):
+        assert time.monotonic() < deadline, f"job {jid} still {state}"
         time.sleep(0.05)
+    assert state == "done", client.get(f"{API}/jobs/{jid}/result").text
+    return jid
+
+
+def test_a_simulated_pattern_is_replayed(client):
+    """A real simulation part (include.simulation: engine.simulation in MuJoCo), shown by its job id."""
+    jid = finished_job(client, {"engine": "cart_table", "walk": {"steps": 1}, "include": {"simulation": True}})
     p = client.get(f"{API}/jobs/{jid}/result").json()
     r = client.post(f"{API}/viewer/show", json={"job": jid})
     assert r.status_code == 200, r.text
@@ -231,13 +238,7 @@ def test_show_without_joints(client):
 
 
 def test_show_a_job_by_id(client):
-    r = client.post(f"{API}/jobs", json={"engine": "cart_table", "walk": {"steps": 2}})
-    assert r.status_code == 202, r.text
-    jid = r.json()["id"]
-    deadline = time.monotonic() + 120
-    while client.get(f"{API}/jobs/{jid}").json()["state"] not in ("done", "failed"):
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+    jid = finished_job(client, {"engine": "cart_table", "walk": {"steps": 2}})
     r = client.post(f"{API}/viewer/show", json={"job": jid})
     assert r.status_code == 200, r.text
     assert r.json()["samples"] == len(client.get(f"{API}/jobs/{jid}/result").json()["t"])
@@ -280,6 +281,39 @@ def test_generate_from_the_panel(client, engine):
     assert scene.n_samples == len(direct.json()["t"]) and scene._pattern["engine"] == engine
     np.testing.assert_allclose(scene._arrays["zmp"], direct.json()["zmp"], atol=1e-9)
     assert seen and seen[-1] == 1.0 and all(b >= a for a, b in zip(seen, seen[1:]))
+
+
+def test_generate_shows_the_progress_of_an_iterative_engine(client, monkeypatch):
+    from engine.engines.cart_table import CartTableEngine
+
+    class Iterating(CartTableEngine):
+        """A test double: the cart-table's pattern, reported as 5 iterations."""
+
+        name = "iterating"
+
+        def solve(self, timeline, robot, options, progress=None, *rest, **kw):
+            for i in range(5):
+                if progress is not None:
+                    progress(i / 5, f"iteration {i + 1}/5")
+                time.sleep(0.3)  # long enough for the panel's polling to see every report
+            return super().solve(timeline, robot, options, progress, *rest, **kw)
+
+    monkeypatch.setitem(ENGINES, "iterating", Iterating())
+    gui = client.app.state.viewer.gui
+    gui.engine.options = gui.walks.engine_names()  # as when a browser connects
+    gui.engine.value = "iterating"
+    gui.steps.value, gui.stride.value = 2, 0.2
+    gui.wholebody.value = False
+    bars, texts = [], []
+    th = gui.start_generate()
+    while th.is_alive():
+        bars.append(gui.progress.value)
+        texts.append(gui.status.content)
+        time.sleep(0.05)
+    assert "job `" in gui.status.content, gui.status.content
+    assert any(0.0 < b < 100.0 for b in bars), bars
+    assert any("iteration" in t and "%" in t for t in texts)
+    assert not gui.progress.visible
 
 
 def test_generate_errors_are_shown_and_the_viewer_stays_up(client):
