@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 DURATION = 12.0  # [s] of pattern
 FPS = 60.0
 WALK = {"engine": "cart_table", "walk": {"steps": 10, "stride": 0.2}}
+ROUNDS = 5  # idle / playing blocks of POST /walks, alternated
 
 
 def free_port() -> int:
@@ -137,22 +138,35 @@ def part_api(robot, pattern: dict, n: int) -> None:
         client = ViserClient(scene.port)
         try:
             latencies(srv.url, 5)  # warm the workers
-            idle = latencies(srv.url, n)
-            print(f"POST /walks ({srv.settings.pool} pool, {srv.settings.workers} workers), viewer idle:    {stats_ms(idle)}")
             scene.playing = True
-            f0, t0 = scene.frames_played, time.monotonic()
-            playing = latencies(srv.url, n)
-            fps = (scene.frames_played - f0) / (time.monotonic() - t0)
+            f0, m0, t0 = scene.frames_played, client.messages, time.monotonic()
+            time.sleep(3.0)
+            dt = time.monotonic() - t0
             scene.playing = False
+            print(f"playback alone: {(scene.frames_played - f0) / dt:.1f} frames/s played, {(client.messages - m0) / dt:.1f} messages/s to the client (target {FPS:.0f})")
+            # idle and playing blocks interleaved, so that the machine's other load weighs on both alike
+            idle, playing, frames, messages, busy = [], [], 0, 0, 0.0
+            for _ in range(ROUNDS):
+                idle += latencies(srv.url, n // ROUNDS)
+                scene.playing = True
+                f0, m0, t0 = scene.frames_played, client.messages, time.monotonic()
+                playing += latencies(srv.url, n // ROUNDS)
+                busy += time.monotonic() - t0
+                frames += scene.frames_played - f0
+                messages += client.messages - m0
+                scene.playing = False
+            print(f"POST /walks ({srv.settings.pool} pool, {srv.settings.workers} workers), viewer idle:    {stats_ms(idle)}")
             print(f"POST /walks, viewer playing at {FPS:.0f} fps: {stats_ms(playing)}")
-            print(f"playback during those requests: {fps:.1f} frames/s achieved (target {FPS:.0f}); p50 ratio playing/idle {statistics.median(playing) / statistics.median(idle):.2f}")
+            q95 = lambda xs: sorted(xs)[int(0.95 * (len(xs) - 1))]  # noqa: E731
+            print(f"playback during those requests: {frames / busy:.1f} frames/s played, {messages / busy:.1f} messages/s to the client; "
+                  f"POST /walks playing/idle: p50 {statistics.median(playing) / statistics.median(idle):.2f}, p95 {q95(playing) / q95(idle):.2f}")
         finally:
             client.close()
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--requests", type=int, default=60, help="POST /walks per condition")
+    ap.add_argument("--requests", type=int, default=200, help="POST /walks per condition")
     args = ap.parse_args()
     from engine.robots.registry import load_robot
 

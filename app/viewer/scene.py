@@ -39,6 +39,7 @@ POLY_RGB = (60, 60, 60)
 COP_RGB = (140, 86, 75)
 SIM_TINT = (0.55, 0.34, 0.29, 0.45)  # the simulated robot: translucent, CoP-coloured
 FPS = 60.0
+CATCH_UP_SECONDS = 0.1  # a playback late by less catches up (frames a little early); by more, starts again
 TRAIL_SECONDS = 1.0  # [s] of past positions behind each ZMP marker
 TRAIL_POINTS = 80
 SWING_POINTS = 25  # per swing-foot path (odd: one point at mid-swing)
@@ -413,7 +414,7 @@ class ViewerScene:
             if self._stop.wait(max(0.0, tick - time.monotonic())):
                 return
             now = time.monotonic()
-            if now - tick > period:  # fell behind (a busy machine): skip, do not burst
+            if now - tick > CATCH_UP_SECONDS:  # a long stall (a busy machine): start again, do not burst
                 tick = now
             dt, last = now - last, now
             if not self.playing or not self._arrays:
