@@ -76,6 +76,27 @@ def test_show_and_frames(client, pattern):
     assert abs(scene._arrays["t"][scene.k] - 1.0) < 0.006
 
 
+def test_playback_moves_the_frames_and_the_slider(client, pattern):
+    scene = client.app.state.viewer
+    client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
+    assert scene.k == 0
+    scene.speed = 4.0
+    scene.playing = True
+    try:
+        deadline = time.monotonic() + 60
+        while scene.k < 10:
+            assert time.monotonic() < deadline, "playback did not advance"
+            time.sleep(0.02)
+    finally:
+        scene.playing = False
+    with scene._lock:  # a frame being drawn finishes; none follows
+        k = scene.k
+    time.sleep(0.2)  # paused: the playback thread leaves the frame alone
+    assert scene.k == k
+    assert scene.gui.time.value == pytest.approx(pattern["t"][k], abs=1e-6)
+    scene.speed = 1.0
+
+
 def drawn_link_position(scene, root: str, link: str) -> np.ndarray:
     """World position of a URDF link as the viewer draws it: the root's pose, then the joint frames."""
     import viser.transforms as tf

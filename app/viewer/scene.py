@@ -417,17 +417,18 @@ class ViewerScene:
             if now - tick > CATCH_UP_SECONDS:  # a long stall (a busy machine): start again, do not burst
                 tick = now
             dt, last = now - last, now
-            if not self.playing or not self._arrays:
-                continue
-            t = self._arrays["t"]
-            self._t += dt * self.speed
-            if self._t > t[-1]:
-                self._t = 0.0
-            try:
-                self.set_frame(int(np.searchsorted(t, self._t)))
-                self.frames_played += 1
-            except Exception:  # a client gone mid-update must not kill playback
-                log.exception("viewer frame")
+            with self._lock:  # checked under the lock: once paused (or a new pattern shown), no stale frame follows
+                if not self.playing or not self._arrays:
+                    continue
+                t = self._arrays["t"]
+                self._t += dt * self.speed
+                if self._t > t[-1]:
+                    self._t = 0.0
+                try:
+                    self.set_frame(int(np.searchsorted(t, self._t)))
+                    self.frames_played += 1
+                except Exception:  # a client gone mid-update must not kill playback
+                    log.exception("viewer frame")
 
 
 def _configurations(q, n: int, names: Sequence[str], where: str, *, exact: bool) -> np.ndarray:
