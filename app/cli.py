@@ -59,7 +59,7 @@ def _walk(args: argparse.Namespace) -> int:
 
 
 def _identify(args: argparse.Namespace) -> int:
-    from engine.identification.run import identify
+    from engine.identification.run import VARIANTS, identify
     from engine.robots.registry import load_robot
 
     robot = load_robot(args.robot)
@@ -70,11 +70,14 @@ def _identify(args: argparse.Namespace) -> int:
 
     report = identify(robot, args.plans, args.seed, args.out_dir, progress=bar)
     print(file=sys.stderr)
-    for key in ("walk_frame", "world_frame"):
-        h = report[key]["held_out"]
-        print(f"{key}: n2 = {report[key]['n2']}, held-out RMS x/y: cart-table {h['cart_table_rms_x'] * 1e3:.2f}/{h['cart_table_rms_y'] * 1e3:.2f} mm,"
-              f" quadratic {h['quadratic_rms_x'] * 1e3:.2f}/{h['quadratic_rms_y'] * 1e3:.2f} mm, ratio {h['ratio_rms']:.2f},"
-              f" variance explained {h['variance_explained']:.2f}")
+    for key, *_ in VARIANTS:
+        r = report[key]
+        for split in ("held_out", "held_out_excited"):
+            h = r[split]
+            print(f"{key} ({split}): n2 = {r['n2']}, RMS x/y: cart-table {h['cart_table_rms_x'] * 1e3:.2f}/{h['cart_table_rms_y'] * 1e3:.2f} mm,"
+                  f" quadratic {h['quadratic_rms_x'] * 1e3:.2f}/{h['quadratic_rms_y'] * 1e3:.2f} mm, ratio {h['ratio_rms']:.2f},"
+                  f" variance explained {h['variance_explained']:.2f}")
+    print(f"model written to {report['model_file']}")
     return 0
 
 
@@ -112,7 +115,8 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--robot", default="talos")
     i.add_argument("--plans", type=int, default=40)
     i.add_argument("--seed", type=int, default=0)
-    i.add_argument("--out-dir", default="data/models", help="where the model and its fit report are written")
+    i.add_argument("--out-dir", default=None, help="where the model and its fit report are written (default: the model folder,"
+                   " QUADGAIT_MODEL_DIR or ~/.cache/quadgait/models; engine/data holds the shipped ones)")
     i.set_defaults(func=_identify)
 
     s = sub.add_parser("serve", help="run the HTTP/WebSocket service")

@@ -8,6 +8,7 @@ ConvergenceError
 UnknownEngineError                     422      same, with "known": engine names
 UnknownRobotError                      404      {"detail": msg, "known": robot names}
 CancelledError                         409      {"detail": msg}
+ModelNotIdentifiedError                409      {"detail": msg (how to identify), "robot", "sampling_period"}
 Busy (queue bound)                     503      {"detail": msg}, header Retry-After
 body too large                         413      {"detail": msg}
 anything else (ModelError, RobotError  500      {"detail": "internal server error",
@@ -76,6 +77,8 @@ def error_body(f: EngineFailure, request_id: str, root: str = "body") -> tuple[i
         return 422, {"detail": [{"loc": field_loc(f.field, root), "msg": f.message, "type": typ}], **ev}
     if "CancelledError" in kinds:
         return 409, {"detail": f.message}
+    if "ModelNotIdentifiedError" in kinds:
+        return 409, {"detail": f.message, **ev}
     log.error("request %s: engine error %s: %s", request_id, f.kinds[0] if f.kinds else "?", f.message)
     return 500, {"detail": "internal server error", "request_id": request_id}
 

@@ -55,6 +55,29 @@ class ModelError(EngineError):
     """A model that is malformed: wrong matrix shapes, an unstable block, a bad data file."""
 
 
+class ModelNotIdentifiedError(ModelError):
+    """A robot without an identified quadratic system for the period and CoM height asked for.
+
+    Attributes:
+        robot: the robot's name.
+        sampling_period: Ts asked for [s].
+    """
+
+    def __init__(self, robot: str, sampling_period: float, com_height: float) -> None:
+        super().__init__(
+            f"robot {robot!r} has no identified quadratic system for Ts = {sampling_period:g} s and CoM height {com_height:g} m;"
+            f" identify it first (`quadgait identify --robot {robot}`, or an identification job), or use engine cart_table",
+            field="robot",
+        )
+        self.robot = robot
+        self.sampling_period = sampling_period
+
+    def evidence(self) -> dict:
+        out = super().evidence()
+        out.update(robot=self.robot, sampling_period=self.sampling_period)
+        return out
+
+
 class RobotError(EngineError):
     """A robot that cannot be loaded: unknown name, broken robot file, missing frames."""
 

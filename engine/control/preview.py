@@ -32,10 +32,10 @@ import hashlib
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 from scipy.signal import fftconvolve
 
 from engine.control import lti
+from engine.control.riccati import solve_dare
 from engine.errors import ParameterError
 
 _CACHE: dict[bytes, "PreviewGains"] = {}
@@ -125,7 +125,7 @@ def preview_gains(A: np.ndarray, B: np.ndarray, C: np.ndarray, Qe, R, horizon: i
     hit = _CACHE.get(key)
     if hit is not None:
         return hit
-    P = solve_discrete_are(A, B, C.T @ Q @ C, Rm)
+    P = solve_dare(A, B, C.T @ Q @ C, Rm)
     S = Rm + B.T @ P @ B
     K = np.linalg.solve(S, B.T @ P @ A)
     Acl_T = (A - B @ K).T

@@ -3,7 +3,17 @@
 Each plan is drawn from a seed (forward, backward, sideways and turning walks within the
 robot's limits), turned into a cart-table pattern, walked by the whole-body IK, and the
 multi-body ZMP of that motion is computed. What the second block of eq. 9 has to explain is
-the residual r_k = p_multibody_k - C1 X1_k, from the inputs u_k and X1_k.
+the residual r_k = p_multibody_k - C1 X1_k, from the inputs u_k, X1_k (and the feet input).
+
+Excitation: in a plain cart-table pattern the jerk u is a fixed function of the gait phase,
+so a fit cannot tell an effect of u from an effect of the phase, and a model fitted on such
+data alone predicts corrections that change wildly as soon as an engine changes u (seen on
+TALOS: the second pass of on-line II then multiplied the model's ZMP error by ten). The
+walks a fit learns from therefore have their reference perturbed by low-pass noise
+(``excitation`` RMS, 2 Hz) and a preview jerk weight drawn in [1e-7, 1e-5]: the CoM then
+moves with other jerks over the same footsteps, and the multi-body ZMP of that motion is
+still the ground truth. Held-out walks are plain cart-table patterns (what is predicted
+in use), and also reported excited.
 """
 
 from __future__ import annotations
@@ -12,18 +22,22 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from scipy.signal import butter, filtfilt
 
-from engine.engines.cart_table import CartTableEngine, PreviewOptions
+from engine.control.preview import track
+from engine.engines.cart_table import PreviewOptions, cart_table_gains
+from engine.engines.quadratic_base import to_world
 from engine.errors import PlanError
 from engine.models.cart_table import CartTable
-from engine.models.quadratic import WalkFrame
+from engine.models.walk_frame import DEFAULT_FRAME, WalkFrame, walk_frame
 from engine.planning.footsteps import FootstepPlan, Timing, plan_walk
-from engine.planning.timeline import Timeline, build_timeline
-from engine.wholebody.ik import mean_yaw, solve_ik
+from engine.planning.timeline import build_timeline
+from engine.wholebody.ik import solve_ik
 from engine.wholebody.zmp import multibody_zmp
 
 # samples at each end where the multi-body ZMP rests on one-sided differences
 EDGE = 2
+EXCITATION_HZ = 2.0  # [Hz] corner of the low-pass filter of the reference perturbation
 
 
 @dataclass(frozen=True)
@@ -45,11 +59,6 @@ class Walk:
     residual: np.ndarray
     frame: WalkFrame
     weight: np.ndarray
-
-
-def walk_frame(timeline: Timeline) -> WalkFrame:
-    """The walk frame of a timeline: origin at the ZMP reference, heading the feet's mean yaw."""
-    return WalkFrame(timeline.zmp_reference.copy(), mean_yaw(timeline.feet["left"][:, 3], timeline.feet["right"][:, 3]))
 
 
 def random_plan(rng: np.random.Generator, params, sampling_period: float = 0.005) -> FootstepPlan:
@@ -77,27 +86,56 @@ def random_plan(rng: np.random.Generator, params, sampling_period: float = 0.005
     raise RuntimeError("could not draw a valid random plan in 100 tries")
 
 
-def make_walk(plan: FootstepPlan, robot, options: PreviewOptions | None = None) -> Walk:
-    """The cart-table pattern of ``plan``, walked by the IK, with its multi-body ZMP residual."""
+def make_walk(plan: FootstepPlan, robot, excitation: float = 0.0, rng: np.random.Generator | None = None, frame: str = DEFAULT_FRAME) -> Walk:
+    """The cart-table pattern of ``plan`` walked by the IK, with its multi-body ZMP residual.
+
+    Args:
+        excitation: RMS of the low-pass perturbation of the ZMP reference [m] (0: the plain
+            cart-table pattern with the default preview weights).
+        rng: draws of the perturbation and the jerk weight (needed when excitation > 0).
+        frame: the walk frame the walk is expressed in.
+    """
     params = robot.params
+    ts = plan.sampling_period
     tl = build_timeline(plan, params)
-    out = CartTableEngine().solve(tl, params, options or PreviewOptions())
-    com = np.column_stack([out.x1[:, 0], out.x1[:, 3], np.full(tl.n_samples, params.com_height)])
+    ref = tl.zmp_reference
+    options = PreviewOptions()
+    if excitation > 0:
+        options = PreviewOptions(r=float(10 ** rng.uniform(-7, -5)))
+        b, a = butter(2, EXCITATION_HZ * 2 * ts)
+        noise = filtfilt(b, a, rng.normal(size=ref.shape), axis=0)
+        ref = ref + noise * (excitation / noise.std())
+    c0 = tl.zmp_reference[0]
+    res = track(cart_table_gains(params, ts, options)[1], ref[1:] - c0, np.zeros(6))
+    x1 = to_world(np.vstack([np.zeros(6), res.x]), c0)
+    u = np.vstack([np.zeros(2), res.u])
+    com = np.column_stack([x1[:, 0], x1[:, 3], np.full(tl.n_samples, params.com_height)])
     ik = solve_ik(robot, com, tl.feet, footstep_index=tl.footstep_index)
-    mb = multibody_zmp(robot, ik.q, plan.sampling_period)
-    c1 = CartTable(params.com_height, plan.sampling_period).C1
-    residual = mb.zmp - out.x1 @ c1.T
+    mb = multibody_zmp(robot, ik.q, ts)
+    residual = mb.zmp - x1 @ CartTable(params.com_height, ts).C1.T
     weight = np.ones(tl.n_samples)
     weight[:EDGE] = weight[-EDGE:] = 0.0
-    return Walk(plan, out.u, out.x1, residual, walk_frame(tl), weight)
+    return Walk(plan, u, x1, residual, walk_frame(tl, params, frame), weight)
 
 
-def make_dataset(robot, n_plans: int, seed: int, progress: Callable[[float, str], None] | None = None) -> list[Walk]:
-    """``n_plans`` random walks of ``robot`` drawn from ``seed``."""
-    rng = np.random.default_rng(seed)
+def make_dataset(
+    robot,
+    n_plans: int,
+    seed: int,
+    excitation: float = 0.0,
+    frame: str = DEFAULT_FRAME,
+    progress: Callable[[float, str], None] | None = None,
+) -> list[Walk]:
+    """``n_plans`` random walks of ``robot`` drawn from ``seed``.
+
+    The plans depend on ``seed`` only (not on ``excitation``): the same seed gives the same
+    footsteps, plain or excited.
+    """
+    plans = np.random.default_rng([seed, 0])
+    noise = np.random.default_rng([seed, 1])
     walks = []
     for i in range(n_plans):
-        walks.append(make_walk(random_plan(rng, robot.params), robot))
+        walks.append(make_walk(random_plan(plans, robot.params), robot, excitation, noise, frame))
         if progress is not None:
             progress((i + 1) / n_plans, f"walk {i + 1}/{n_plans}")
     return walks

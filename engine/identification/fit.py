@@ -1,8 +1,9 @@
 """Identification of the second block (A2, B2, C2) of eq. 9 from multi-body data.
 
 The second block is a linear system from w_k = u_k (x) X1_k (12 channels, in the walk
-frame) to the residual r_k = p_multibody_k - C1 X1_k (2 axes, in the walk frame). Each
-axis gets m second-order sections: in observer canonical form
+frame; with ``feet``, the 5 channels of the feet input s_k appended) to the residual
+r_k = p_multibody_k - C1 X1_k (2 axes, in the walk frame). Each axis gets m second-order
+sections: in observer canonical form
 
     s_k = [[-a1, 1], [-a2, 0]] s_{k-1} + [beta0; beta1] w_k,    r_k(axis) += s_k[0],
 
@@ -13,9 +14,11 @@ denominators are parameterised by reflection coefficients (a2 = k2, a1 = k1 (1 +
 frequency, so the sections start from lightly damped complex pairs at 0.4 to 4 Hz.
 
 Fit: separable (variable-projection) least squares of the simulation error. For given
-poles, the betas are the linear least-squares solution over the training walks (the 12 w
+poles, the betas are the linear least-squares solution over the training walks (the w
 channels scaled to unit RMS first); the poles are adjusted by
-``scipy.optimize.least_squares`` on that reduced problem. The number of sections per axis
+``scipy.optimize.least_squares`` on that reduced problem, over a subset of the training
+walks (``pole_walks``, for speed: the poles are few and shared), and the betas are then
+solved on all of them. The number of sections per axis
 (n2 = 2 (m_x + m_y)) is chosen by the error on validation walks split off the training
 walks; the held-out walks are never used by the fit or the choice.
 """
@@ -37,12 +40,17 @@ START_DAMPING = 0.3
 RIDGE = 1e-8  # relative Tikhonov term: keeps the betas finite when two sections coincide
 
 
-def local_io(walk: Walk, use_frame: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """(w (N, 12), r (N, 2)) of a walk, in the walk frame (or the world when not ``use_frame``)."""
+def local_io(walk: Walk, use_frame: bool = True, feet: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(w (N, 12 or 17), r (N, 2)) of a walk, in the walk frame (or the world when not ``use_frame``)."""
     u, x1, r = walk.u, walk.x1, walk.residual
     if use_frame:
         u, x1, r = walk.frame.to_local_vector(u), walk.frame.to_local_state(x1), walk.frame.to_local_vector(r)
-    return kron_input(u, x1), r
+    w = kron_input(u, x1)
+    if feet:
+        if not use_frame:
+            raise ValueError("the feet input is defined in a walk frame")
+        w = np.hstack([w, walk.frame.feet_input])
+    return w, r
 
 
 def _den(theta: np.ndarray) -> list[np.ndarray]:
@@ -110,20 +118,23 @@ class Fit:
         model: the quadratic system.
         sections: (m_x, m_y) second-order sections per axis.
         validation_rms: {m: validation RMS error [m]} for every m tried.
-        use_frame: whether the block's input and output are in the walk frame.
+        frame: the walk frame the block works in (None: the world).
+        feet: whether the block has the feet input.
     """
 
     model: QuadraticSystem
     sections: tuple[int, int]
     validation_rms: dict
-    use_frame: bool
+    frame: str | None
+    feet: bool
 
 
-def _build(axes: list[_Axis], scale: np.ndarray, com_height: float, ts: float, provenance: dict) -> QuadraticSystem:
+def _build(axes: list[_Axis], scale: np.ndarray, com_height: float, ts: float, frame: str | None, provenance: dict) -> QuadraticSystem:
     blocks, brows, crows = [], [], []
+    nw = scale.size
     for axis, ax in enumerate(axes):
         m = ax.theta.size // 2
-        beta = ax.beta.reshape(m, 2, 12) / scale  # back to unscaled w channels
+        beta = ax.beta.reshape(m, 2, nw) / scale  # back to unscaled w channels
         for i, den in enumerate(_den(ax.theta)):
             blocks.append(np.array([[-den[1], 1.0], [-den[2], 0.0]]))
             brows += [beta[i, 0], beta[i, 1]]
@@ -134,59 +145,68 @@ def _build(axes: list[_Axis], scale: np.ndarray, com_height: float, ts: float, p
     A2 = np.zeros((n2, n2))
     for i, b in enumerate(blocks):
         A2[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = b
-    return QuadraticSystem(com_height, ts, A2, np.array(brows), np.hstack(crows), provenance)
+    B = np.array(brows)
+    E2 = B[:, 12:] if nw > 12 else None
+    return QuadraticSystem(com_height, ts, A2, B[:, :12], np.hstack(crows), E2=E2, frame=frame, provenance=provenance)
 
 
 def fit_second_block(
     train: list[Walk],
     validation: list[Walk],
     com_height: float,
-    sections: tuple[int, ...] = (1, 2, 3, 4),
-    use_frame: bool = True,
-    max_nfev: int = 60,
+    sections: tuple[int, ...] = (2, 3, 4),
+    frame: str | None = "stance_foot",
+    feet: bool = True,
+    max_nfev: int = 40,
+    pole_walks: int = 8,
     provenance: dict | None = None,
 ) -> Fit:
-    """Identify (A2, B2, C2), choosing the number of sections per axis on ``validation``.
+    """Identify (A2, B2, C2[, E2]), choosing the number of sections per axis on ``validation``.
 
     Args:
-        train: walks the betas and poles are fitted on.
+        train: walks the betas and poles are fitted on (their frame is ``frame``'s).
         validation: walks the number of sections is chosen on (not the held-out set).
         com_height: zc of the cart-table block [m].
         sections: candidate numbers of sections per axis.
-        use_frame: express the block in the walk frame (True) or the world (the paper's form).
+        frame: the walk frame the walks are expressed in, or None for the world (the paper's form).
+        feet: give the block the feet input s_k (needs a frame).
         max_nfev: bound on residual evaluations of the pole search per axis and candidate.
+        pole_walks: how many training walks (evenly picked) the pole search runs on.
     """
     ts = train[0].plan.sampling_period
-    io_train = [local_io(w, use_frame) for w in train]
-    io_val = [local_io(w, use_frame) for w in validation]
+    use_frame = frame is not None
+    io_train = [local_io(w, use_frame, feet) for w in train]
+    io_val = [local_io(w, use_frame, feet) for w in validation]
     scale = np.sqrt(np.mean(np.vstack([w for w, _ in io_train]) ** 2, axis=0))
     scale[scale == 0] = 1.0
+    pick = np.unique(np.linspace(0, len(train) - 1, min(pole_walks, len(train))).round().astype(int))
     best_axes, val_rms = [], {}
     for axis in range(2):
         data = [(w / scale, r[:, axis], wk.weight) for (w, r), wk in zip(io_train, train)]
         vdata = [(w / scale, r[:, axis], wk.weight) for (w, r), wk in zip(io_val, validation)]
         best = None
         for m in sections:
-            ax = _fit_axis(data, m, ts, max_nfev)
+            ax = _fit_axis([data[i] for i in pick], m, ts, max_nfev)
             dens = _den(ax.theta)
+            ax = _Axis(ax.theta, _solve_beta([_regressors(dens, w) for w, _, _ in data], [r for _, r, _ in data], [wt for _, _, wt in data]))
             err = np.concatenate([(_regressors(dens, w) @ ax.beta - r)[wt > 0] for w, r, wt in vdata])
             rms = float(np.sqrt(np.mean(err**2)))
             val_rms[f"{'xy'[axis]}{m}"] = rms
             if best is None or rms < best[0] * 0.98:  # a larger model must earn 2 %
                 best = (rms, m, ax)
         best_axes.append(best)
-    model = _build([b[2] for b in best_axes], scale, com_height, ts, dict(provenance or {}))
-    return Fit(model, (best_axes[0][1], best_axes[1][1]), val_rms, use_frame)
+    model = _build([b[2] for b in best_axes], scale, com_height, ts, frame, dict(provenance or {}))
+    return Fit(model, (best_axes[0][1], best_axes[1][1]), val_rms, frame, feet)
 
 
-def evaluate(model: QuadraticSystem, walks: list[Walk], use_frame: bool = True) -> dict:
+def evaluate(model: QuadraticSystem, walks: list[Walk]) -> dict:
     """RMS and max of p_multibody - p_model per axis (world), cart-table alone and quadratic [m].
 
     Also the share of the residual's variance that the second block accounts for.
     """
     r_all, e_all = [], []
     for w in walks:
-        _, corr = model.correction(w.u, w.x1, w.frame if use_frame else None)
+        _, corr = model.correction(w.u, w.x1, w.frame if model.frame is not None else None)
         sel = w.weight > 0
         r_all.append(w.residual[sel])
         e_all.append((w.residual - corr)[sel])

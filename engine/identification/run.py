@@ -1,57 +1,111 @@
-"""One identification run: data set, split, fit, held-out report, model file.
+"""One identification run: data sets, fit, held-out report, model file.
 
-The walks are split by index: the last quarter is the held-out set that neither the fit
-nor the choice of n2 sees; of the rest, one walk in five chooses n2 (validation).
+Walks the fit learns from (``n_plans`` of them, excited: see engine.identification.dataset)
+are split by index: one in five chooses n2 (validation), the others are fitted. The held-out
+walks are other plans (a quarter as many, from another seed), plain cart-table patterns as an
+engine produces them, and the same plans excited; neither the fit nor any choice sees them.
+
+Three model classes are fitted on the same data and reported side by side: the shipped one
+(stance-foot frame, with the feet input), the paper's u (x) X1 alone in the same frame, and
+the paper's form exactly (world frame).
 """
 
 from __future__ import annotations
 
 import json
+import platform
+import subprocess
 import time
 from pathlib import Path
 from typing import Callable
 
 from engine.identification.dataset import make_dataset
 from engine.identification.fit import evaluate, fit_second_block
+from engine.models.store import default_model_dir, model_filename
+from engine.models.walk_frame import DEFAULT_FRAME
+
+EXCITATION = 0.02  # [m] RMS of the reference perturbation of the fitted walks
+HELD_OUT_SEED_OFFSET = 1_000_003
+VARIANTS = (
+    ("shipped", DEFAULT_FRAME, True),
+    ("paper_class_walk_frame", DEFAULT_FRAME, False),
+    ("paper_class_world_frame", None, False),
+)
 
 
-def identify(robot, n_plans: int = 40, seed: int = 0, out_dir: str | Path | None = None, progress: Callable[[float, str], None] | None = None) -> dict:
-    """Identify the quadratic system of ``robot``; returns the fit report (and writes the model).
+def _code_version() -> str:
+    try:
+        root = Path(__file__).resolve().parents[2]
+        return subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=5).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
 
-    The report holds, on the held-out walks, the RMS and max of p_multibody - p_model per
-    axis for the cart-table alone and for the quadratic model, in the walk frame and in the
-    paper's world frame, and the share of the residual variance the second block explains.
+
+def identify(
+    robot,
+    n_plans: int = 40,
+    seed: int = 0,
+    out_dir: str | Path | None = None,
+    progress: Callable[[float, str], None] | None = None,
+    variants: tuple = VARIANTS,
+) -> dict:
+    """Identify the quadratic system of ``robot``; returns the fit report and writes the model.
+
+    The report holds, for every model class fitted, on the held-out walks (plain and
+    excited) the RMS and max of p_multibody - p_model per axis for the cart-table alone and
+    for the quadratic model, their ratio, and the share of the residual's variance that the
+    second block explains. The first variant's model is written to ``out_dir`` (default: the
+    model folder) with the report as its provenance.
     """
     t0 = time.perf_counter()
-    walks = make_dataset(robot, n_plans, seed, progress=(lambda f, m: progress(0.5 * f, m)) if progress else None)
+    say = progress or (lambda f, m: None)
     n_test = max(1, n_plans // 4)
-    fit_set, test = walks[:-n_test], walks[-n_test:]
+    fit_set = make_dataset(robot, n_plans, seed, EXCITATION, progress=lambda f, m: say(0.4 * f, f"fit data: {m}"))
+    held = make_dataset(robot, n_test, seed + HELD_OUT_SEED_OFFSET, 0.0, progress=lambda f, m: say(0.4 + 0.05 * f, f"held-out data: {m}"))
+    held_x = make_dataset(robot, n_test, seed + HELD_OUT_SEED_OFFSET, EXCITATION)
     val = fit_set[::5]
     train = [w for i, w in enumerate(fit_set) if i % 5]
     report = {
         "robot": robot.name,
-        "sampling_period": walks[0].plan.sampling_period,
+        "sampling_period": fit_set[0].plan.sampling_period,
         "com_height": robot.params.com_height,
-        "dataset": {"plans": n_plans, "seed": seed, "train": len(train), "validation": len(val), "held_out": len(test)},
+        "dataset": {
+            "plans": n_plans,
+            "seed": seed,
+            "excitation_m": EXCITATION,
+            "train": len(train),
+            "validation": len(val),
+            "held_out": len(held),
+            "held_out_seed": seed + HELD_OUT_SEED_OFFSET,
+            "samples_train": int(sum(w.u.shape[0] for w in train)),
+        },
+        "code_version": _code_version(),
+        "python": platform.python_version(),
     }
-    best = None
-    for i, use_frame in enumerate((True, False)):
-        if progress:
-            progress(0.5 + 0.25 * i, f"fitting ({'walk frame' if use_frame else 'world frame'})")
-        fit = fit_second_block(train, val, robot.params.com_height, use_frame=use_frame)
-        held = evaluate(fit.model, test, use_frame)
-        key = "walk_frame" if use_frame else "world_frame"
-        report[key] = {"sections": list(fit.sections), "n2": fit.model.n2, "validation_rms": fit.validation_rms, "held_out": held}
-        if use_frame:
-            best = fit
+    models = {}
+    for i, (name, frame, feet) in enumerate(variants):
+        say(0.5 + 0.5 * i / len(variants), f"fitting {name}")
+        tf = time.perf_counter()
+        fit = fit_second_block(train, val, robot.params.com_height, frame=frame, feet=feet)
+        report[name] = {
+            "frame": frame,
+            "feet_input": feet,
+            "sections": list(fit.sections),
+            "n2": fit.model.n2,
+            "validation_rms": fit.validation_rms,
+            "held_out": evaluate(fit.model, held),
+            "held_out_excited": evaluate(fit.model, held_x),
+            "fit_seconds": time.perf_counter() - tf,
+        }
+        models[name] = fit.model
     report["seconds"] = time.perf_counter() - t0
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        model = best.model
-        model = type(model)(model.com_height, model.sampling_period, model.A2, model.B2, model.C2, report)
-        model.save(out / f"{robot.name}_quadratic.json")
-        (out / f"{robot.name}_fit_report.json").write_text(json.dumps(report, indent=1))
-    if progress:
-        progress(1.0, "done")
+    out = Path(out_dir) if out_dir is not None else default_model_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    m = models[variants[0][0]]
+    model = type(m)(m.com_height, m.sampling_period, m.A2, m.B2, m.C2, E2=m.E2, frame=m.frame, provenance=report)
+    path = out / model_filename(robot.name, model.sampling_period)
+    model.save(path)
+    path.with_name(path.name.replace("_quadratic.json", "_fit_report.json")).write_text(json.dumps(report, indent=1))
+    report["model_file"] = str(path)
+    say(1.0, "done")
     return report

@@ -70,22 +70,29 @@ class CartTable:
         """X1 of the cart at rest at (x, y) [m]: (x, 0, 0, y, 0, 0)."""
         return np.array([xy[0], 0.0, 0.0, xy[1], 0.0, 0.0])
 
-    def simulate(self, u: np.ndarray, x0: np.ndarray) -> np.ndarray:
-        """X1_k for k = 1 .. N under jerks u (N, 2) from X1_0 = x0 (eq. 7); returns (N, 6).
+    def axis_states(self, jerk: np.ndarray, x0: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, x', x'') at k = 1 .. N of one axis under jerks (N, ...) from (x, x', x'')_0 (eq. 5).
 
-        Each axis is a triple integrator, so the states are cumulative sums (no Python loop).
+        Every column of ``jerk`` is an independent input sequence. Each axis is a triple
+        integrator, so the states are cumulative sums (no Python loop):
+        a_k = a_{k-1} + Ts u_k, v_k = v_{k-1} + Ts a_{k-1} + Ts^2/2 u_k,
+        x_k = x_{k-1} + Ts v_{k-1} + Ts^2/2 a_{k-1} + Ts^3/6 u_k.
         """
         ts = self.sampling_period
+        p0, v0, a0 = x0
+        j = np.asarray(jerk, dtype=float)
+        acc = a0 + ts * np.cumsum(j, axis=0)
+        acc_prev = np.concatenate([np.full((1,) + j.shape[1:], a0), acc[:-1]])
+        vel = v0 + np.cumsum(ts * acc_prev + ts * ts / 2.0 * j, axis=0)
+        vel_prev = np.concatenate([np.full((1,) + j.shape[1:], v0), vel[:-1]])
+        pos = p0 + np.cumsum(ts * vel_prev + ts * ts / 2.0 * acc_prev + ts**3 / 6.0 * j, axis=0)
+        return pos, vel, acc
+
+    def simulate(self, u: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        """X1_k for k = 1 .. N under jerks u (N, 2) from X1_0 = x0 (eq. 7); returns (N, 6)."""
         out = np.empty((u.shape[0], 6))
         for axis in range(2):
-            p0, v0, a0 = x0[3 * axis : 3 * axis + 3]
-            j = u[:, axis]
-            acc = a0 + ts * np.cumsum(j)
-            # exact: v_k = v_{k-1} + Ts a_{k-1} + Ts^2/2 u_k, x_k = x_{k-1} + Ts v_{k-1} + Ts^2/2 a_{k-1} + Ts^3/6 u_k
-            acc_prev = np.concatenate([[a0], acc[:-1]])
-            vel = v0 + np.cumsum(ts * acc_prev + ts * ts / 2.0 * j)
-            vel_prev = np.concatenate([[v0], vel[:-1]])
-            pos = p0 + np.cumsum(ts * vel_prev + ts * ts / 2.0 * acc_prev + ts**3 / 6.0 * j)
+            pos, vel, acc = self.axis_states(u[:, axis], tuple(x0[3 * axis : 3 * axis + 3]))
             out[:, 3 * axis] = pos
             out[:, 3 * axis + 1] = vel
             out[:, 3 * axis + 2] = acc

@@ -1,15 +1,24 @@
 """The quadratic system model (eq. 9-10): the cart-table plus a block driven by u (x) X1.
 
     X1_k = A1 X1_{k-1} + B1 u_k
-    X2_k = A2 X2_{k-1} + B2 (u_k (x) X1_k)                                  (eq. 9)
+    X2_k = A2 X2_{k-1} + B2 (u_k (x) X1_k) [+ E2 s_k]                       (eq. 9)
     p_k  = C1 X1_k + C2 X2_k
 
+The bracketed term is quadgait's addition to eq. 9, used when ``E2`` is given: s_k is the
+plan's feet input (engine.models.walk_frame.feet_input: the swing foot's accelerations and
+moment arm), known ahead of time and independent of u. On TALOS the paper's u (x) X1 alone
+explains about 15 % of the multi-body residual on held-out walks (the residual is mostly the
+swing leg's momentum, which u (x) X1 sees only through its correlation with the gait phase,
+and that correlation breaks as soon as an engine changes u); with s_k the held-out error
+falls to about 0.4 of the cart-table's (see the identification report). For the engines
+E2 s_k is a known ZMP disturbance; u enters the model exactly as in the paper.
+
 The second block captures what the cart-table misses of the multi-body ZMP. Its input is
-taken in the *walk frame* (see :class:`WalkFrame`): with X1 in world coordinates,
-u (x) X1 would make the correction depend on where the robot stands, so the block sees
-the jerk and the cart-table state expressed relative to a frame that moves with the walk,
-and its output is turned back into the world. Without a frame (identity), the model is
-exactly the paper's eq. 9.
+taken in a *walk frame* (engine.models.walk_frame, named by the model's ``frame``): with X1
+in world coordinates, u (x) X1 would make the correction depend on where the robot stands,
+so the block sees the jerk and the cart-table state expressed relative to a frame that
+moves with the walk, and its output is turned back into the world. Without a frame
+(``frame`` None), the model is exactly the paper's eq. 9.
 
 The input-output form (eq. 10, zero initial state, frame = identity):
 
@@ -21,6 +30,7 @@ The input-output form (eq. 10, zero initial state, frame = identity):
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,49 +39,9 @@ import numpy as np
 from engine.control import lti
 from engine.errors import ModelError
 from engine.models.cart_table import CartTable
+from engine.models.walk_frame import FRAMES, N_FEET_INPUT, WalkFrame
 
 N1 = 6  # dimension of X1
-
-
-@dataclass(frozen=True)
-class WalkFrame:
-    """A frame that moves with the walk, sample by sample.
-
-    The origin is the ZMP reference o_k and the heading theta_k the mean yaw of the two
-    feet: both known from the plan ahead of time, both continuous (the reference ZMP is
-    the point the cart-table state is regulated to, so X1 - o stays small and bounded, and
-    the heading turns the lateral/longitudinal split of the residual with the walk).
-
-    Attributes:
-        origin: (N, 2) o_k [m].
-        heading: (N,) theta_k [rad].
-    """
-
-    origin: np.ndarray
-    heading: np.ndarray
-
-    def rotations(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.cos(self.heading), np.sin(self.heading)
-
-    def to_local_state(self, x1: np.ndarray) -> np.ndarray:
-        """X1 (N, 6) in the walk frame: position relative to o_k, vectors turned by -theta_k."""
-        c, s = self.rotations()
-        px, py = x1[:, 0] - self.origin[:, 0], x1[:, 3] - self.origin[:, 1]
-        out = np.empty_like(x1)
-        for d, (ax, ay) in enumerate(((px, py), (x1[:, 1], x1[:, 4]), (x1[:, 2], x1[:, 5]))):
-            out[:, d] = c * ax + s * ay
-            out[:, 3 + d] = -s * ax + c * ay
-        return out
-
-    def to_local_vector(self, v: np.ndarray) -> np.ndarray:
-        """(N, 2) world vectors turned into the walk frame."""
-        c, s = self.rotations()
-        return np.column_stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]])
-
-    def to_world_vector(self, v: np.ndarray) -> np.ndarray:
-        """(N, 2) walk-frame vectors turned into the world."""
-        c, s = self.rotations()
-        return np.column_stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]])
 
 
 def kron_input(u: np.ndarray, x1: np.ndarray) -> np.ndarray:
@@ -98,6 +68,9 @@ class QuadraticSystem:
         A2: (n2, n2) state matrix of the second block (spectral radius < 1).
         B2: (n2, 12) input matrix of the second block, acting on u (x) X1.
         C2: (2, n2) output matrix of the second block.
+        E2: (n2, 5) input matrix of the feet input, or None (the paper's eq. 9).
+        frame: the walk frame the block's input and output are expressed in (one of
+            engine.models.walk_frame.FRAMES), or None for the world (the paper's form).
         provenance: where the model comes from (robot, dataset, fit figures, code version).
     """
 
@@ -106,6 +79,8 @@ class QuadraticSystem:
     A2: np.ndarray
     B2: np.ndarray
     C2: np.ndarray
+    E2: np.ndarray | None = None
+    frame: str | None = "stance_foot"
     provenance: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -115,6 +90,12 @@ class QuadraticSystem:
         object.__setattr__(self, "A2", _check("A2", self.A2, (n2, n2)))
         object.__setattr__(self, "B2", _check("B2", self.B2, (n2, 2 * N1)))
         object.__setattr__(self, "C2", _check("C2", self.C2, (2, n2)))
+        if self.E2 is not None:
+            object.__setattr__(self, "E2", _check("E2", self.E2, (n2, N_FEET_INPUT)))
+            if self.frame is None:
+                raise ModelError("a model with a feet input (E2) needs a walk frame")
+        if self.frame is not None and self.frame not in FRAMES:
+            raise ModelError(f"unknown walk frame {self.frame!r}; known: {', '.join(FRAMES)} or none")
         rho = float(np.abs(np.linalg.eigvals(self.A2)).max())
         if rho >= 1.0:
             raise ModelError(f"A2 is not stable: spectral radius {rho:.6f} >= 1")
@@ -133,7 +114,8 @@ class QuadraticSystem:
         Args:
             u: (N, 2) jerks u_1 .. u_N (world) [m/s^3].
             x1: (N, 6) cart-table states X1_1 .. X1_N (world).
-            frame: the walk frame of those samples, or None for the paper's world frame.
+            frame: the walk frame of those samples (with the feet input when E2 is set),
+                or None for the paper's world frame.
             x2_0: (n2,) X2_0, default zero.
 
         Returns:
@@ -142,7 +124,13 @@ class QuadraticSystem:
         if frame is not None:
             u, x1 = frame.to_local_vector(u), frame.to_local_state(x1)
         w = kron_input(u, x1)
-        x2 = lti.simulate(self.A2, self.B2, w, np.zeros(self.n2) if x2_0 is None else x2_0)
+        B = self.B2
+        if self.E2 is not None:
+            if frame is None or frame.feet_input is None:
+                raise ModelError("this quadratic system needs the walk frame's feet input")
+            w = np.hstack([w, frame.feet_input])
+            B = np.hstack([B, self.E2])
+        x2 = lti.simulate(self.A2, B, w, np.zeros(self.n2) if x2_0 is None else x2_0)
         corr = x2 @ self.C2.T
         if frame is not None:
             corr = frame.to_world_vector(corr)
@@ -158,6 +146,10 @@ class QuadraticSystem:
         x1 = ct.simulate(u, x1_0)
         x2, corr = self.correction(u, x1, frame, x2_0)
         return x1, x2, x1 @ ct.C1.T + corr
+
+    def stepper(self) -> "QuadraticStepper":
+        """The second block run one sample at a time (on-line engines)."""
+        return QuadraticStepper(self)
 
     def volterra_output(self, u: np.ndarray) -> np.ndarray:
         """p_k of eq. 10 (zero initial state, world frame) by summing the kernels; O(N^3), for checks."""
@@ -188,6 +180,8 @@ class QuadraticSystem:
             "A2": self.A2.tolist(),
             "B2": self.B2.tolist(),
             "C2": self.C2.tolist(),
+            "E2": None if self.E2 is None else self.E2.tolist(),
+            "frame": self.frame,
             "provenance": self.provenance,
         }
 
@@ -199,7 +193,7 @@ class QuadraticSystem:
         if not isinstance(d, dict) or d.get("format") != "quadgait.quadratic_system/1":
             raise ModelError("not a quadgait quadratic-system file (format quadgait.quadratic_system/1)")
         try:
-            return cls(float(d["com_height"]), float(d["sampling_period"]), np.array(d["A2"]), np.array(d["B2"]), np.array(d["C2"]), d.get("provenance", {}))
+            return cls(float(d["com_height"]), float(d["sampling_period"]), np.array(d["A2"]), np.array(d["B2"]), np.array(d["C2"]), None if d.get("E2") is None else np.array(d["E2"]), d["frame"], d.get("provenance", {}))
         except KeyError as e:
             raise ModelError(f"quadratic-system file lacks {e.args[0]!r}") from None
 
@@ -209,3 +203,38 @@ class QuadraticSystem:
             return cls.from_dict(json.loads(Path(path).read_text()))
         except (OSError, json.JSONDecodeError) as e:
             raise ModelError(f"cannot read quadratic-system file {path}: {e}") from None
+
+
+class QuadraticStepper:
+    """The second block of eq. 9 advanced one sample at a time, in a walk frame.
+
+    ``step(u_k, X1_k, origin_k, heading_k, s_k)`` takes the world jerk and cart-table state of
+    sample k, that sample's walk frame (origin None: the world) and feet input, and returns the world
+    ZMP correction C2 X2_k (rotated back) and the ZMP C1 X1_k + correction; ``state`` is
+    X2_k, settable to rewind.
+    """
+
+    def __init__(self, model: QuadraticSystem) -> None:
+        self.model = model
+        self.C1 = model.cart_table.C1  # built once: the property makes a Kronecker product
+        self.state = np.zeros(model.n2)
+
+    def step(self, u: np.ndarray, x1: np.ndarray, origin: np.ndarray | None = None, heading: float = 0.0, feet: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        if origin is not None:
+            c, s = math.cos(heading), math.sin(heading)
+            R = np.array([[c, s], [-s, c]])  # world -> frame
+            ul = R @ u
+            pos = R @ (x1[[0, 3]] - origin)
+            vel = R @ x1[[1, 4]]
+            acc = R @ x1[[2, 5]]
+            xl = np.array([pos[0], vel[0], acc[0], pos[1], vel[1], acc[1]])
+        else:
+            ul, xl = u, x1
+        m = self.model
+        self.state = m.A2 @ self.state + m.B2 @ np.outer(ul, xl).ravel()  # u (x) X1
+        if m.E2 is not None:
+            self.state += m.E2 @ feet
+        corr = m.C2 @ self.state
+        if origin is not None:
+            corr = R.T @ corr
+        return corr, self.C1 @ x1 + corr

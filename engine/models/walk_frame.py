@@ -1,0 +1,130 @@
+"""The frame that moves with the walk, in which the second block of eq. 9 sees u and X1.
+
+With X1 in world coordinates, u (x) X1 makes the quadratic model's correction depend on
+where the robot stands: a walk 1 m further along would get a different ZMP correction. The
+second block therefore sees the jerk and the cart-table state expressed in a frame that
+moves with the walk, and its output is turned back into the world:
+
+    u~_k  = R(theta_k)^T u_k,
+    X1~_k = (R(theta_k)^T (c_k - o_k), R(theta_k)^T c'_k, R(theta_k)^T c''_k),
+    p_k   = C1 X1_k + R(theta_k) C2 X2_k,    X2_k = A2 X2_{k-1} + B2 (u~_k (x) X1~_k).
+
+Two frames are known (both follow from the plan alone, ahead of time):
+
+- ``stance_foot`` (the default): o_k is the sole centre of the foot that carries the robot,
+  theta_k its yaw. In single support that is the stance foot; in double support the foot
+  the ZMP is moving to (so the frame is continuous at lift-off and moves, with the weight,
+  at touch-down). X1~ then says where the CoM is *within the step*: behind the stance foot
+  early in single support, over it in the middle, ahead of it before touch-down. The
+  multi-body residual is mostly the swing leg's momentum, whose waveform is tied to that
+  phase, so u~ (x) X1~ can explain it; relative to the ZMP reference (the other frame)
+  X1~ carries almost no phase information.
+- ``zmp_reference``: o_k the ZMP reference, theta_k the mean yaw of the feet (continuous,
+  X1~ small: the state the cart-table is regulated to).
+
+Without a frame (None) the model is exactly the paper's eq. 9 in world coordinates.
+
+The frame also carries the plan's **feet input** s_k, the second block's known input beside
+u~ (x) X1~ (see engine.models.quadratic): the feet's accelerations a_f (finite differences
+of the swing trajectories, the same differences the multi-body ZMP takes of the motion) and
+positions r_f in the frame, summed over both feet,
+
+    s_k = sum_f (a~_fx, a~_fy, a_fz, r~_fx a_fz, r~_fy a_fz)_k      [m/s^2, m^2/s^2],
+
+i.e. the swing leg's horizontal and vertical acceleration and the moment arm of the latter:
+what moves the multi-body ZMP and is not the CoM. The stance foot contributes nothing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.errors import ModelError
+from engine.planning.timeline import DOUBLE, Timeline, sole_center
+from engine.robots.params import RobotParameters
+
+FRAMES = ("stance_foot", "zmp_reference")
+DEFAULT_FRAME = "stance_foot"
+
+
+@dataclass(frozen=True)
+class WalkFrame:
+    """A frame that moves with the walk, sample by sample.
+
+    Attributes:
+        origin: (N, 2) o_k [m].
+        heading: (N,) theta_k [rad].
+        feet_input: (N, 5) s_k, or None when not computed.
+    """
+
+    origin: np.ndarray
+    heading: np.ndarray
+    feet_input: np.ndarray | None = None
+
+    def rotations(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.cos(self.heading), np.sin(self.heading)
+
+    def to_local_state(self, x1: np.ndarray) -> np.ndarray:
+        """X1 (N, 6) in the walk frame: position relative to o_k, vectors turned by -theta_k."""
+        c, s = self.rotations()
+        px, py = x1[:, 0] - self.origin[:, 0], x1[:, 3] - self.origin[:, 1]
+        out = np.empty_like(x1)
+        for d, (ax, ay) in enumerate(((px, py), (x1[:, 1], x1[:, 4]), (x1[:, 2], x1[:, 5]))):
+            out[:, d] = c * ax + s * ay
+            out[:, 3 + d] = -s * ax + c * ay
+        return out
+
+    def to_local_vector(self, v: np.ndarray) -> np.ndarray:
+        """(N, 2) world vectors turned into the walk frame."""
+        c, s = self.rotations()
+        return np.column_stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]])
+
+    def to_world_vector(self, v: np.ndarray) -> np.ndarray:
+        """(N, 2) walk-frame vectors turned into the world."""
+        c, s = self.rotations()
+        return np.column_stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]])
+
+    def __getitem__(self, index) -> "WalkFrame":
+        """The frame of some samples (a slice or index array)."""
+        return WalkFrame(self.origin[index], self.heading[index], None if self.feet_input is None else self.feet_input[index])
+
+
+N_FEET_INPUT = 5
+
+
+def feet_input(timeline: Timeline, frame: WalkFrame) -> np.ndarray:
+    """s_k of every sample (module docstring), (N, 5), in ``frame``."""
+    ts = timeline.plan.sampling_period
+    out = np.zeros((timeline.n_samples, N_FEET_INPUT))
+    for side in ("left", "right"):
+        pos = timeline.feet[side][:, :3]
+        acc = np.gradient(np.gradient(pos, ts, axis=0), ts, axis=0)
+        arm = frame.to_local_vector(pos[:, :2] - frame.origin)
+        out[:, :2] += frame.to_local_vector(acc[:, :2])
+        out[:, 2] += acc[:, 2]
+        out[:, 3:] += arm * acc[:, 2:3]
+    return out
+
+
+def walk_frame(timeline: Timeline, robot: RobotParameters, kind: str = DEFAULT_FRAME) -> WalkFrame:
+    """The walk frame ``kind`` (one of FRAMES) of every sample of ``timeline``, with its feet input."""
+    frame = _frame(timeline, robot, kind)
+    return WalkFrame(frame.origin, frame.heading, feet_input(timeline, frame))
+
+
+def _frame(timeline: Timeline, robot: RobotParameters, kind: str) -> WalkFrame:
+    if kind == "stance_foot":
+        fs = timeline.plan.footsteps
+        # single support: the stance foot j - 1; double support: the foot last landed, j,
+        # which the ZMP moves to (footstep_index is j in both, see Timeline)
+        idx = timeline.footstep_index - (timeline.phase != DOUBLE)
+        centres = np.array([sole_center(f, robot) for f in fs])
+        yaws = np.array([f.yaw for f in fs])
+        return WalkFrame(centres[idx], yaws[idx])
+    if kind == "zmp_reference":
+        from engine.wholebody.ik import mean_yaw  # the one definition of the feet's mean yaw
+
+        return WalkFrame(timeline.zmp_reference.copy(), mean_yaw(timeline.feet["left"][:, 3], timeline.feet["right"][:, 3]))
+    raise ModelError(f"unknown walk frame {kind!r}; known: {', '.join(FRAMES)}")
