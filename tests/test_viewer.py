@@ -357,6 +357,29 @@ def test_show_rejects_a_non_pattern(client):
     assert client.post(f"{API}/viewer/show", json={"t": [0.0], "com": [[0, 0, 1]], "zmp": [[0, 0]], "zmp_reference": [[0, 0]], "simulation": []}).status_code == 422
 
 
+@pytest.mark.parametrize("break_it", [
+    lambda p: p["footsteps"][2].pop("x"),
+    lambda p: p["footsteps"][0].update(side=None),
+    lambda p: p.update(com=p["com"][:-3]),
+    lambda p: p["joints"].update(q=[row[:-2] for row in p["joints"]["q"]]),
+    lambda p: p["support_polygons"][0].update(vertices=[[0.0]]),
+    lambda p: p.update(robot="no_such_robot"),
+], ids=["footstep-without-x", "footstep-side", "short-com", "narrow-q", "polygon", "robot"])
+def test_a_broken_pattern_is_a_4xx_and_the_scene_keeps_its_own(client, pattern, break_it):
+    import copy
+
+    scene = client.app.state.viewer
+    client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
+    shown, footsteps = scene._pattern, [n for n in scene._h if n.startswith("/footsteps/")]
+    bad = copy.deepcopy(pattern)
+    break_it(bad)
+    r = client.post(f"{API}/viewer/show", json=bad)
+    assert r.status_code in (404, 422), (r.status_code, r.text[:300])
+    assert scene._pattern is shown and [n for n in scene._h if n.startswith("/footsteps/")] == footsteps
+    scene.set_frame(5)
+    assert scene.k == 5
+
+
 def test_viewer_off():
     with TestClient(create_app(Settings(pool="thread", workers=1))) as c:
         assert c.post(f"{API}/viewer/show", json={"t": [0.0]}).status_code == 409

@@ -237,7 +237,8 @@ class ViewerScene:
     def show(self, pattern: dict, robot: Any = None, sole: dict | None = None) -> dict:
         """Put a pattern in the scene (replacing the last one) at its first sample; returns a summary.
 
-        Raises KeyError / ValueError / TypeError / IndexError for what is not a pattern.
+        Raises KeyError / ValueError / TypeError / IndexError for what is not a pattern, before any
+        handle changes (the scene keeps the pattern it had).
         """
         p = pattern
         t = np.asarray(p["t"], dtype=float)
@@ -267,6 +268,10 @@ class ViewerScene:
                 xy = a[series]
                 a["xyz/" + name] = np.column_stack([xy, np.full(len(xy), z)])
         footsteps = p.get("footsteps", [])
+        for i, f in enumerate(footsteps):
+            if f.get("side") not in ("left", "right"):
+                raise ValueError(f"footsteps[{i}].side must be 'left' or 'right', got {f.get('side')!r}")
+        rects = [(_rect(f["x"], f["y"], f.get("yaw", 0.0), sole, f["side"]), f["side"]) for f in footsteps]
         swing, swing_rgb = swing_paths(footsteps, _step_height_of(robot))
         joints = p.get("joints")
         with_model = robot is not None and getattr(robot, "urdf_path", None)
@@ -281,10 +286,9 @@ class ViewerScene:
             for name in list(self._h):
                 if name.startswith("/footsteps/"):
                     self._h.pop(name).remove()
-            for i, f in enumerate(footsteps):
-                pos, wxyz = _rect(f["x"], f["y"], f.get("yaw", 0.0), sole, f["side"])
+            for i, ((pos, wxyz), side) in enumerate(rects):
                 name = f"/footsteps/{i:03d}"
-                self._h[name] = sc.add_box(name, color=LEFT_RGB if f["side"] == "left" else RIGHT_RGB,
+                self._h[name] = sc.add_box(name, color=LEFT_RGB if side == "left" else RIGHT_RGB,
                                            dimensions=(sole["length"], sole["width"], 0.002), position=pos, wxyz=wxyz, opacity=0.85)
             if "/feet/swing" in self._h:
                 self._h.pop("/feet/swing").remove()
