@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from engine.engines import ENGINES
+from engine.errors import EngineError
 from engine.generate import generate
 from engine.planning.footsteps import Timing, plan_walk
 from engine.robots.registry import load_robot
@@ -85,7 +86,11 @@ def blame(robot, pattern, options: SimulationOptions) -> str:
 
 def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> dict:
     plan = plan_walk(robot.params, timing=TIMING, **PLANS[plan_name])
-    pattern = generate(plan, robot, engine, include={"joints", "multibody"})
+    try:
+        pattern = generate(plan, robot, engine, include={"joints", "multibody"})
+    except EngineError as exc:  # e.g. a quadratic engine whose model is not identified yet
+        print(f"{robot.name:6s} {engine:11s} {plan_name:8s} no pattern: {exc.message}")
+        return {"robot": robot.name, "engine": engine, "plan": plan_name, "sim": None, "error": exc.message, "blame": None}
     res = simulate(robot, pattern.joints.q, pattern.sampling_period, options)
     sim = simulation_part(res, pattern, options)
     row = {
@@ -140,6 +145,9 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
     ]
     for r in rows:
         s = r["sim"]
+        if s is None:
+            out.append(f"| {r['robot']} | {r['engine']} | {r['plan']} | no pattern: {r['error']} | - | - | - | - | - |")
+            continue
         fb, pb = s["final_base"], s["final_base_planned"]
         out.append(
             f"| {r['robot']} | {r['engine']} | {r['plan']} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | "
@@ -152,8 +160,21 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
         out.append("Falls, and what is to blame:")
         out.append("")
         out += [f"- {r['robot']} / {r['engine']} / {r['plan']}: {r['blame']}." for r in falls]
-    else:
+    elif all(r["sim"] is not None for r in rows):
         out.append("No fall: every pattern was walked to its end.")
+    else:
+        out.append("No fall: every pattern that could be made was walked to its end.")
+    compared = []
+    for r in rows:
+        base = next((b for b in rows if b["engine"] == "cart_table" and b["robot"] == r["robot"] and b["plan"] == r["plan"]), None)
+        if r["engine"] == "cart_table" or r["sim"] is None or base is None or base["sim"] is None:
+            continue
+        a, b = r["sim"]["cop_error_rms"], base["sim"]["cop_error_rms"]
+        if a is not None and b is not None:
+            compared.append(f"- {r['robot']} / {r['plan']}: {r['engine']} CoP error RMS {mm(a)} mm, "
+                            f"{'below' if a < b else 'not below'} the cart-table's {mm(b)} mm.")
+    if compared:
+        out += ["", "Against the cart-table:", ""] + compared
     out += [
         "",
         f"Servo sweep ({sweep_robot}, cart-table 10-step walk): the servo's share of the CoP error.",
