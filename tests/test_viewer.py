@@ -54,6 +54,12 @@ def test_show_and_frames(client, pattern):
     assert dict(scene._h) == handles  # updated, not re-added
     np.testing.assert_allclose(scene._h["/com/point"].position, pattern["com"][k], atol=1e-9)
     np.testing.assert_allclose(scene._h["/com/ground"].position[:2], pattern["com"][k][:2], atol=1e-9)
+    # the support polygon drawn is the one of sample k, every edge of it
+    poly = next(sp for sp in reversed(pattern["support_polygons"]) if sp["t_start"] <= pattern["t"][k])
+    v = np.asarray(poly["vertices"])
+    drawn = np.asarray(scene._h["/support"].points)
+    np.testing.assert_allclose(drawn[: len(v), 0, :2], v, atol=1e-9)
+    np.testing.assert_allclose(drawn[: len(v), 1, :2], np.roll(v, -1, axis=0), atol=1e-9)
     for name, series in (("reference", "zmp_reference"), ("model", "zmp"), ("multibody", "zmp_multibody")):
         np.testing.assert_allclose(scene._h[f"/zmp/{name}"].position[:2], pattern[series][k], atol=1e-6)
         trail = np.asarray(scene._h[f"/trails/{name}"].points)

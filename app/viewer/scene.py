@@ -102,7 +102,6 @@ def _polygon_segments(vertices: Sequence[Sequence[float]], z: float = 0.006) -> 
     return np.stack([v3, np.roll(v3, -1, axis=0)], axis=1)  # (N, 2, 3)
 
 
-MAX_POLY = 8  # support polygons have up to 8 vertices here (two rectangles' hull)
 # marker name -> (pattern series, radius [m], colour, height drawn at [m]); trails follow the same series
 MARKERS = {
     "reference": ("zmp_reference", 0.018, REF_RGB, 0.012),
@@ -302,8 +301,12 @@ class ViewerScene:
             self._marker("/com/ground", 0.012, COM_RGB)
             if "/com/drop" not in self._h:
                 self._h["/com/drop"] = sc.add_line_segments("/com/drop", np.zeros((1, 2, 3)), COM_RGB, thickness=0.004)
+            # one edge array as long as the pattern's largest polygon: shorter ones repeat their last edge
+            edges = max((len(seg) for seg in a["poly_segments"]), default=1)
+            if "/support" in self._h and len(self._h["/support"].points) != edges:
+                self._h.pop("/support").remove()
             if "/support" not in self._h:
-                self._h["/support"] = sc.add_line_segments("/support", np.zeros((MAX_POLY, 2, 3)), POLY_RGB, thickness=0.008)
+                self._h["/support"] = sc.add_line_segments("/support", np.zeros((edges, 2, 3)), POLY_RGB, thickness=0.008)
             a["motions"] = {}
             for root, (names, q) in trajectories.items():
                 view = self._view_of(root, robot, SIM_TINT if root == "/sim_robot" else None)
@@ -394,8 +397,8 @@ class ViewerScene:
             if len(starts):
                 i = max(0, int(np.searchsorted(starts, a["t"][k], side="right")) - 1)
                 seg = a["poly_segments"][i]
-                pts = np.repeat(seg[-1:], MAX_POLY, axis=0)  # pad with the last edge: a fixed-size array
-                pts[: min(len(seg), MAX_POLY)] = seg[:MAX_POLY]
+                pts = np.repeat(seg[-1:], len(h["/support"].points), axis=0)  # padded with the last edge
+                pts[: len(seg)] = seg
                 h["/support"].points = pts
             for name, motion in a["motions"].items():
                 if h[name].visible:
