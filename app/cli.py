@@ -94,7 +94,7 @@ def parser() -> argparse.ArgumentParser:
 
     w = sub.add_parser("walk", help="write the walking pattern of a walk command or a footstep file")
     w.add_argument("--robot", default="talos", help="robot name or robot file (default talos)")
-    w.add_argument("--engine", default="cart_table", help="engine name (default cart_table)")
+    w.add_argument("--engine", default="online1", help="engine name: cart_table, offline, online1 (default), online2")
     w.add_argument("--steps", type=int, default=10)
     w.add_argument("--stride", type=float, default=0.2, help="[m] advance per step")
     w.add_argument("--width", type=float, default=None, help="[m] distance between the feet (default: the robot's)")

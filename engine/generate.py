@@ -25,6 +25,23 @@ def robot_parameters(robot) -> RobotParameters:
     return robot if isinstance(robot, RobotParameters) else robot.params
 
 
+def engine_model(eng, params: RobotParameters, sampling_period: float):
+    """The identified quadratic system an engine needs (None for the cart-table)."""
+    if not getattr(eng, "needs_model", False):
+        return None
+    from engine.models.store import require_model
+
+    return require_model(params.name, sampling_period, params.com_height)
+
+
+def make_stepper(engine: str, params: RobotParameters, sampling_period: float, options: dict | object | None = None):
+    """The stepper of an on-line engine, with its options and model (for engine.streaming)."""
+    eng = get_engine(engine)
+    if options is None or isinstance(options, dict):
+        options = options_from_dict(eng.options_type, options)
+    return eng.stepper(params, sampling_period, options, model=engine_model(eng, params, sampling_period))
+
+
 def generate(
     plan: FootstepPlan,
     robot,
@@ -57,10 +74,11 @@ def generate(
     eng = get_engine(engine)
     if options is None or isinstance(options, dict):
         options = options_from_dict(eng.options_type, options)
+    model = engine_model(eng, params, plan.sampling_period)
     t0 = time.perf_counter()
     validate_plan(plan, params)
     timeline = build_timeline(plan, params)
-    out = eng.solve(timeline, params, options, progress)
+    out = eng.solve(timeline, params, options, progress, model=model)
     elapsed = time.perf_counter() - t0
     pattern = assemble(timeline, params, engine, out.u, out.x1, out.zmp, out.info, elapsed)
     if include:

@@ -65,8 +65,9 @@ class OnlineSession:
     Args:
         plan: a footstep plan (validated here against ``params``).
         params: the robot's parameters.
-        stepper: an engine stepper (``horizon``, ``reset(c0)``, ``step(window)``) built for
-            ``params`` and the plan's sampling period.
+        stepper: an engine stepper (``horizon``, ``frame_kind``, ``reset(c0)``,
+            ``step(window, frame)``, optionally ``rewind()``) built for ``params`` and the
+            plan's sampling period (engine.generate.make_stepper).
     """
 
     def __init__(self, plan: FootstepPlan, params: RobotParameters, stepper) -> None:
@@ -74,6 +75,7 @@ class OnlineSession:
         self.stepper = stepper
         self.plan = make_plan(plan.footsteps, params, plan.timing, plan.sampling_period)
         self.timeline: Timeline = build_timeline(self.plan, params)
+        self._frame = self._frame_of(self.timeline)
         self.replans: list[int] = []  # from_k of every replan
         self.compute_seconds = 0.0
         n = self.timeline.n_samples
@@ -111,8 +113,9 @@ class OnlineSession:
         t0 = time.perf_counter()
         ref = self.timeline.zmp_reference
         horizon = self.stepper.horizon
+        frame = self._frame
         for k in range(self.k, stop):
-            u, x1, p = self.stepper.step(ref[k : k + horizon])
+            u, x1, p = self.stepper.step(ref[k : k + horizon], None if frame is None else frame[k : k + horizon])
             self._u[k] = u
             self._x1[k] = x1
             self._zmp[k] = p
@@ -127,6 +130,15 @@ class OnlineSession:
             if should_stop is not None and should_stop():
                 raise CancelledError("the session was stopped by its caller")
             yield self.next_chunk(size)
+
+    def _frame_of(self, timeline: Timeline):
+        """The walk frame the stepper's model needs over the timeline (None for the cart-table)."""
+        kind = getattr(self.stepper, "frame_kind", None)
+        if kind is None:
+            return None
+        from engine.models.walk_frame import walk_frame
+
+        return walk_frame(timeline, self.params, kind)
 
     def _chunk(self, a: int, b: int) -> Chunk:
         x1 = self._x1[a:b]
@@ -190,6 +202,10 @@ class OnlineSession:
         u[:k], x1[:k], zmp[:k] = self._u[:k], self._x1[:k], self._zmp[:k]
         self._u, self._x1, self._zmp = u, x1, zmp
         self.plan, self.timeline = plan, timeline
+        self._frame = self._frame_of(timeline)
+        rewind = getattr(self.stepper, "rewind", None)
+        if rewind is not None:  # what it computed ahead was for the old plan
+            rewind()
         self.replans.append(k)
         return k
 

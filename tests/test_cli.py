@@ -9,7 +9,7 @@ def test_walk_writes_the_pattern(tmp_path, capsys):
     out = tmp_path / "w.json"
     assert main(["walk", "--steps", "4", "--stride", "0.15", "--no-wholebody", "--out", str(out)]) == 0
     p = json.loads(out.read_text())
-    assert p["engine"] == "cart_table" and p["robot"] == "talos"
+    assert p["engine"] == "online1" and p["robot"] == "talos"
     assert len(p["footsteps"]) == 6
     assert "ZMP error max" in capsys.readouterr().out
 

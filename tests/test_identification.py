@@ -1,16 +1,18 @@
 """Identification of the second block: it recovers a known quadratic system from its own data."""
 
 import numpy as np
+import pytest
 
 from engine.engines.cart_table import CartTableEngine, PreviewOptions
-from engine.identification.dataset import EDGE, Walk, random_plan, walk_frame
+from engine.identification.dataset import EDGE, Walk, random_plan
 from engine.identification.fit import evaluate, fit_second_block
 from engine.models.quadratic import QuadraticSystem
+from engine.models.walk_frame import walk_frame
 from engine.planning.timeline import build_timeline
 from engine.robots.params import TALOS
 
 
-def known_system():
+def known_system(feet=False):
     # one lightly damped pair per axis at the gait frequency, as the multi-body residual has
     ts, blocks = 0.005, []
     for f, zeta in ((0.9, 0.2), (1.4, 0.3)):
@@ -23,7 +25,8 @@ def known_system():
     B2 = rng.normal(size=(4, 12)) * 1e-5
     C2 = np.zeros((2, 4))
     C2[0, 0] = C2[1, 2] = 1.0
-    return QuadraticSystem(TALOS.com_height, ts, A2, B2, C2)
+    E2 = rng.normal(size=(4, 5)) * 1e-4 if feet else None
+    return QuadraticSystem(TALOS.com_height, ts, A2, B2, C2, E2=E2)
 
 
 def simulated_walks(qs, n, seed):
@@ -33,7 +36,7 @@ def simulated_walks(qs, n, seed):
         plan = random_plan(rng, TALOS)
         tl = build_timeline(plan, TALOS)
         out = CartTableEngine().solve(tl, TALOS, PreviewOptions())
-        frame = walk_frame(tl)
+        frame = walk_frame(tl, TALOS, qs.frame)
         _, corr = qs.correction(out.u, out.x1, frame)
         weight = np.ones(tl.n_samples)
         weight[:EDGE] = weight[-EDGE:] = 0
@@ -41,10 +44,11 @@ def simulated_walks(qs, n, seed):
     return walks
 
 
-def test_recovers_a_known_system_from_its_own_data():
-    qs = known_system()
+@pytest.mark.parametrize("feet", [False, True])
+def test_recovers_a_known_system_from_its_own_data(feet):
+    qs = known_system(feet)
     train, val, test = simulated_walks(qs, 4, 1), simulated_walks(qs, 2, 2), simulated_walks(qs, 3, 3)
-    fit = fit_second_block(train, val, TALOS.com_height, sections=(1, 2), max_nfev=40)
+    fit = fit_second_block(train, val, TALOS.com_height, sections=(1, 2), frame=qs.frame, feet=feet, max_nfev=40)
     report = evaluate(fit.model, test)
     # the data is exactly of the model class: the held-out error is a small fraction of the signal
     assert report["ratio_rms"] < 0.05

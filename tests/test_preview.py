@@ -69,3 +69,38 @@ def test_bad_weights_are_refused():
         preview_gains(m.A1, m.B1, m.C1, 1.0, 1e-6, 0)
     with pytest.raises(ParameterError):
         preview_gains(m.A1, m.B1[:3], m.C1, 1.0, 1e-6, 10)
+
+
+def _riccati_residual(A, B, Q, R, P):
+    S = R + B.T @ P @ B
+    rhs = A.T @ P @ A + Q - A.T @ P @ B @ np.linalg.solve(S, B.T @ P @ A)
+    return np.abs(rhs - P).max() / np.abs(P).max()
+
+
+def test_doubling_solves_eq_24_where_the_input_barely_reaches_slow_modes():
+    """The linearised quadratic system's case: lightly damped modes the input hardly moves."""
+    from scipy.linalg import solve_discrete_are
+
+    from engine.control.riccati import solve_dare
+
+    ct = CartTable(0.85, 0.005)
+    rng = np.random.default_rng(3)
+    n2 = 6
+    blocks = []
+    for f in (0.9, 1.7, 3.1):
+        w = 2 * np.pi * f * 0.005
+        rho = 0.9995
+        blocks.append(np.array([[2 * rho * np.cos(w), 1.0], [-rho * rho, 0.0]]))
+    A2 = np.zeros((n2, n2))
+    for i, b in enumerate(blocks):
+        A2[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = b
+    A = np.block([[ct.A1, np.zeros((6, n2))], [np.zeros((n2, 6)), A2]])
+    B = np.vstack([ct.B1, 1e-6 * rng.normal(size=(n2, 2))])
+    C = np.hstack([ct.C1, rng.normal(size=(2, n2))])
+    Q, R = C.T @ C, 1e-6 * np.eye(2)
+    P = solve_dare(A, B, Q, R)
+    assert _riccati_residual(A, B, Q, R, P) < 1e-9
+    assert np.allclose(P, P.T) and np.linalg.eigvalsh(P).min() > -1e-9 * np.abs(P).max()
+    # on the cart-table alone it agrees with SciPy's QZ solver
+    Qc = ct.C1.T @ ct.C1
+    assert np.abs(solve_dare(ct.A1, ct.B1, Qc, R) - solve_discrete_are(ct.A1, ct.B1, Qc, R)).max() < 1e-8 * np.abs(solve_discrete_are(ct.A1, ct.B1, Qc, R)).max()

@@ -10,10 +10,9 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.settings import Settings
-from engine.engines import ENGINES, get_engine
-from engine.engines.base import options_from_dict
+from engine.engines import ENGINES
 from engine.errors import PlanError
-from engine.generate import generate
+from engine.generate import generate, make_stepper
 from engine.planning.footsteps import plan_walk
 from engine.planning.timeline import build_timeline
 from engine.robots.params import TALOS
@@ -24,8 +23,7 @@ ONLINE = [n for n, e in ENGINES.items() if callable(getattr(e, "stepper", None))
 
 
 def session(plan, engine="cart_table"):
-    eng = get_engine(engine)
-    return OnlineSession(plan, TALOS, eng.stepper(TALOS, plan.sampling_period, options_from_dict(eng.options_type, {})))
+    return OnlineSession(plan, TALOS, make_stepper(engine, TALOS, plan.sampling_period))
 
 
 # ----------------------------------------------------------------------------- engine side
@@ -68,6 +66,33 @@ def test_replan_keeps_state_and_changes_the_rest():
     assert step.max() <= 1.05 * np.linalg.norm(np.diff(ref.com, axis=0), axis=1).max()
     assert p.metrics["support_margin_min"] > 0.02  # ZMP inside the new support polygons
     assert p.metrics["replans"] == [700]
+
+
+@pytest.mark.parametrize("engine", ONLINE)
+def test_a_replan_that_changes_nothing_changes_nothing(engine):
+    """What an engine computed ahead is recomputed after a replan: same plan, same samples."""
+    plan = plan_walk(TALOS, 6, 0.2, turn=0.1)
+    a, b = session(plan, engine), session(plan, engine)
+    list(a.chunks(173))
+    _run_until(b, 700)
+    b.replan(plan.footsteps)
+    list(b.chunks(173))
+    for x, y in zip(a.outputs(), b.outputs()):
+        assert np.abs(x - y).max() < 1e-10
+
+
+@pytest.mark.parametrize("engine", ONLINE)
+def test_a_replan_moves_the_pattern_without_a_jump(engine):
+    plan = plan_walk(TALOS, 8, 0.2)
+    s = session(plan, engine)
+    _run_until(s, 700)
+    s.replan(continue_walk(TALOS, s.plan.footsteps, 4, 4, stride=0.1, turn=0.2))
+    list(s.chunks(100))
+    p = session_pattern(s, engine)
+    step = np.linalg.norm(np.diff(p.com, axis=0), axis=1)
+    ref = generate(plan, TALOS, engine)
+    assert step.max() <= 1.05 * np.linalg.norm(np.diff(ref.com, axis=0), axis=1).max()
+    assert p.metrics["support_margin_min"] > 0.0
 
 
 def test_replan_refuses_to_move_a_walked_or_lifted_foot():

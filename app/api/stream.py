@@ -22,10 +22,8 @@ from app.api.deps import state
 from app.errors import EngineFailure, error_body, validation_detail
 from app.schemas import ReplanMessage, StreamRequest
 from app.service import check_steps, is_online, prepare
-from engine.engines import get_engine
-from engine.engines.base import options_from_dict
 from engine.errors import CancelledError, EngineError
-from engine.generate import generate
+from engine.generate import generate, make_stepper
 from engine.streaming import OnlineSession, continue_walk, session_pattern
 
 router = APIRouter(tags=["stream"])
@@ -175,11 +173,8 @@ class Stream:
     # ------------------------------------------------------------------ on-line engines
     async def online(self, prep, req: StreamRequest) -> None:
         ex = self.st.stream_executor
-        eng = get_engine(prep.engine)
-        opts = options_from_dict(eng.options_type, prep.options)
-
         def build():
-            return OnlineSession(prep.plan, prep.params, eng.stepper(prep.params, prep.plan.sampling_period, opts))
+            return OnlineSession(prep.plan, prep.params, make_stepper(prep.engine, prep.params, prep.plan.sampling_period, prep.options))
 
         session = await self.loop.run_in_executor(ex, build)
         await self.send(self._started(session.timeline, prep, req.chunk, True))

@@ -51,7 +51,9 @@ class CartTableEngine:
     name = "cart_table"
     options_type = PreviewOptions
 
-    def solve(self, timeline: Timeline, robot: RobotParameters, options: PreviewOptions, progress: ProgressCallback | None = None) -> EngineOutput:
+    needs_model = False
+
+    def solve(self, timeline: Timeline, robot: RobotParameters, options: PreviewOptions, progress: ProgressCallback | None = None, model=None) -> EngineOutput:
         ts = timeline.plan.sampling_period
         _, gains = cart_table_gains(robot, ts, options)
         ref = timeline.zmp_reference
@@ -65,7 +67,7 @@ class CartTableEngine:
         zmp = np.vstack([np.zeros(2), res.p]) + c0
         return EngineOutput(u=u, x1=x1, zmp=zmp, info={})
 
-    def stepper(self, robot: RobotParameters, ts: float, options: PreviewOptions) -> "CartTableStepper":
+    def stepper(self, robot: RobotParameters, ts: float, options: PreviewOptions, model=None) -> "CartTableStepper":
         return CartTableStepper(cart_table_gains(robot, ts, options)[1])
 
 
@@ -74,8 +76,10 @@ class CartTableStepper:
 
     ``reset(c0)`` puts the cart at rest at the ground point c0 [m]; ``step(window)`` takes
     the previewed ZMP reference p_ref_k .. p_ref_{k+N_L-1} (world, (<= N_L, 2)) and returns
-    (u_k, X1_k, p_k) in the world.
+    (u_k, X1_k, p_k) in the world. The cart-table needs no walk frame (``frame_kind`` None).
     """
+
+    frame_kind = None
 
     def __init__(self, gains: PreviewGains) -> None:
         self.gains = gains
@@ -87,7 +91,7 @@ class CartTableStepper:
         self._c0 = np.asarray(c0, dtype=float).copy()
         self._ctl.reset(np.zeros(6))
 
-    def step(self, window: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step(self, window: np.ndarray, frame=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         u, x, p = self._ctl.step(np.asarray(window, dtype=float) - self._c0)
         x = x.copy()
         x[0] += self._c0[0]

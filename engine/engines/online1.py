@@ -1,0 +1,245 @@
+"""On-line walking pattern generation I (paper III-B, eq. 16-24).
+
+Around a point X1* of the cart-table state (expressed in the walk frame, whose heading
+theta* is frozen with it), the second block's input is linear in u (eq. 16-18):
+
+    B2 (u~_k (x) X1*) = B2 (R(theta*)^T (x) X1*) u_k = B2* u_k,
+
+so that the quadratic system becomes the linear system of eq. 19-20,
+
+    X_k = [[A1, 0], [0, A2]] X_{k-1} + [B1; B2*] u_k,    p_k = [C1, R(theta*) C2] X_k,
+
+on which LQ preview control (eq. 21-24) gives u_k. The state fed back is the one of the full
+quadratic system simulated with that u_k (eq. 9).
+
+Re-linearisation, as the paper: when ||X1~_k - X1*|| > eps (Euclidean norm of the six
+walk-frame components in SI units), or when the frame has turned by more than
+``eps_heading`` since theta*. A re-linearisation costs one Riccati solution by doubling and
+the preview gains (about 1 ms, engine.control.riccati). The walk frame of the stance foot
+moves at every touch-down, so a re-linearisation per step at least is expected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.control.preview import PreviewController, preview_gains
+from engine.engines.base import EngineOutput, ProgressCallback
+from engine.engines.cart_table import PreviewOptions
+from engine.engines.quadratic_base import check_model, frame_of
+from engine.errors import ParameterError
+from engine.models.quadratic import N1, QuadraticSystem
+from engine.planning.timeline import Timeline
+from engine.robots.params import RobotParameters
+
+
+@dataclass(frozen=True)
+class Online1Options(PreviewOptions):
+    """Preview weights and horizon, and when to linearise again.
+
+    Attributes:
+        eps: threshold on ||X1~ - X1*|| (walk frame; m, m/s, m/s^2 components together).
+        eps_heading: threshold on the walk frame's turn since the linearisation [rad].
+    """
+
+    eps: float = 0.5
+    eps_heading: float = 0.02  # [rad]
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("eps", "eps_heading"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 1e-6 <= v <= 10.0:
+                raise ParameterError(f"option {name} must be a number in [1e-06, 10], got {v!r}", field=f"options.{name}")
+
+
+def local_state(x1: np.ndarray, origin: np.ndarray | None, heading: float) -> np.ndarray:
+    """One world cart-table state X1 (6,) in the walk frame (origin None: unchanged)."""
+    if origin is None:
+        return np.asarray(x1, dtype=float)
+    c, s = math.cos(heading), math.sin(heading)
+    px, py = x1[0] - origin[0], x1[3] - origin[1]
+    out = np.empty(6)
+    for d, (ax, ay) in enumerate(((px, py), (x1[1], x1[4]), (x1[2], x1[5]))):
+        out[d] = c * ax + s * ay
+        out[3 + d] = -s * ax + c * ay
+    return out
+
+
+def linearised_system(model: QuadraticSystem, x1_star: np.ndarray, heading: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C) of eq. 19-20 around the walk-frame state X1* and heading theta*."""
+    ct = model.cart_table
+    c, s = math.cos(heading), math.sin(heading)
+    Rt = np.array([[c, s], [-s, c]])  # world -> frame, R(theta*)^T
+    B2s = model.B2 @ np.kron(Rt, x1_star.reshape(N1, 1))  # (n2, 2), eq. 18 with the frame
+    n2 = model.n2
+    A = np.block([[ct.A1, np.zeros((N1, n2))], [np.zeros((n2, N1)), model.A2]])
+    B = np.vstack([ct.B1, B2s])
+    C = np.hstack([ct.C1, Rt.T @ model.C2])
+    return A, B, C
+
+
+class Online1Engine:
+    """LQ preview control of the quadratic system linearised around the current state."""
+
+    name = "online1"
+    options_type = Online1Options
+    needs_model = True
+
+    def solve(
+        self,
+        timeline: Timeline,
+        robot: RobotParameters,
+        options: Online1Options,
+        progress: ProgressCallback | None = None,
+        model: QuadraticSystem | None = None,
+    ) -> EngineOutput:
+        ts = timeline.plan.sampling_period
+        st = self.stepper(robot, ts, options, model)
+        ref = timeline.zmp_reference
+        frame = frame_of(st.model, timeline, robot)
+        n = timeline.n_samples
+        u, x1, zmp = np.zeros((n, 2)), np.zeros((n, 6)), np.zeros((n, 2))
+        st.reset(ref[0])
+        x1[0, 0], x1[0, 3] = ref[0]
+        zmp[0] = ref[0]
+        h = st.horizon
+        for k in range(1, n):
+            u[k], x1[k], zmp[k] = st.step(ref[k : k + h], None if frame is None else frame[k : k + h])
+        return EngineOutput(u=u, x1=x1, zmp=zmp, info={"relinearisations": st.relinearisations})
+
+    def stepper(self, robot: RobotParameters, ts: float, options: Online1Options, model: QuadraticSystem | None = None) -> "Online1Stepper":
+        return Online1Stepper(check_model(model, robot, ts, self.name), ts, options)
+
+
+class _Window:
+    """A FIFO of fixed-width rows whose contents are always one contiguous array (O(1) amortised)."""
+
+    def __init__(self, width: int, capacity: int) -> None:
+        self._buf = np.zeros((2 * capacity, width))
+        self._a = self._b = 0
+
+    def __len__(self) -> int:
+        return self._b - self._a
+
+    def clear(self) -> None:
+        self._a = self._b = 0
+
+    def push(self, row: np.ndarray) -> None:
+        if self._b == self._buf.shape[0]:
+            n = self._b - self._a
+            self._buf[:n] = self._buf[self._a : self._b]
+            self._a, self._b = 0, n
+        self._buf[self._b] = row
+        self._b += 1
+
+    def pop(self) -> np.ndarray:
+        self._a += 1
+        return self._buf[self._a - 1]
+
+    def view(self) -> np.ndarray:
+        return self._buf[self._a : self._b]
+
+
+class Online1Stepper:
+    """The engine run sample by sample (see the module docstring).
+
+    ``reset(c0)`` puts the cart at rest at c0 [m]; ``step(window, frame)`` takes
+    p_ref_k .. p_ref_{k+N_L-1} (world) and the walk frame of the same samples and returns
+    (u_k, X1_k, p_k), p_k the quadratic system's ZMP. ``relinearisations`` counts the
+    linearisations after the first.
+
+    With a feet input (E2), X2 = X2u + X2s splits exactly (the second block is linear in its
+    inputs): X2s, driven by the plan's feet alone, is simulated N_L samples ahead and its ZMP
+    d_k = R_k C2 X2s_k is a known disturbance that the preview subtracts from the reference;
+    the linearised model of eq. 19-20 is the one of (X1, X2u).
+    """
+
+    def __init__(self, model: QuadraticSystem, ts: float, options: Online1Options) -> None:
+        self.model = model
+        self.frame_kind = model.frame
+        self.options = options
+        self.horizon = options.horizon_samples(ts)
+        ct = model.cart_table
+        self._A1, self._B1, self._C1 = ct.A1, ct.B1, ct.C1  # the properties build them at every call
+        self.reset(np.zeros(2))
+
+    def reset(self, c0: np.ndarray) -> None:
+        self._c0 = np.asarray(c0, dtype=float).copy()
+        self._x1 = np.zeros(6)  # relative to c0
+        self._x2u = np.zeros(self.model.n2)
+        self._x2s = np.zeros(self.model.n2)  # feet part, at the last sample pushed ahead
+        n2 = self.model.n2
+        self._ahead = _Window(n2 + 2, self.horizon + 1)  # rows (d_k, X2s_k) of the next samples
+        self._x2s_now = np.zeros(n2)  # X2s of the last output sample
+        self._last_push = np.zeros(n2 + 2)
+        self._refill = True  # the feet part must be simulated a whole horizon ahead
+        self._star: tuple[np.ndarray, float] | None = None
+        self._ctl: PreviewController | None = None
+        self.relinearisations = -1
+
+    def rewind(self) -> None:
+        """Forget the feet part simulated ahead of the last output sample (the plan changed there)."""
+        self._ahead.clear()
+        self._x2s = self._x2s_now.copy()
+        self._refill = True
+
+    def _linearise(self, x1_local: np.ndarray, heading: float) -> None:
+        o = self.options
+        A, B, C = linearised_system(self.model, x1_local, heading)
+        self._ctl = PreviewController(preview_gains(A, B, C, o.qe, o.r, self.horizon))
+        self._star = (x1_local.copy(), heading)
+        self.relinearisations += 1
+
+    def _push_feet(self, frame, row: int) -> None:
+        """Advance the feet part by one sample, with the frame row ``row`` (held past the end)."""
+        m = self.model
+        if m.E2 is not None and frame is not None and row < frame.origin.shape[0]:
+            self._x2s = m.A2 @ self._x2s + m.E2 @ frame.feet_input[row]
+            c, s = math.cos(frame.heading[row]), math.sin(frame.heading[row])
+            dx, dy = m.C2 @ self._x2s
+            self._last_push = np.concatenate([[c * dx - s * dy, s * dx + c * dy], self._x2s])
+        # else no feet input, or past the plan's end: held, as the preview holds the reference
+        self._ahead.push(self._last_push)
+
+    def step(self, window: np.ndarray, frame=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        h = self.horizon
+        for row in range(h) if self._refill else (h - 1,):
+            self._push_feet(frame, row)
+        self._refill = False
+        origin, heading = (None, 0.0) if frame is None else (frame.origin[0], float(frame.heading[0]))
+        x1w = self._x1.copy()
+        x1w[0] += self._c0[0]
+        x1w[3] += self._c0[1]
+        xl = local_state(x1w, origin, heading)
+        star = self._star
+        if star is None or np.linalg.norm(xl - star[0]) > self.options.eps or abs(heading - star[1]) > self.options.eps_heading:
+            self._linearise(xl, heading)
+        ref = np.asarray(window, dtype=float) - self._c0
+        if ref.shape[0] < h:
+            ref = np.vstack([ref, np.repeat(ref[-1:], h - ref.shape[0], axis=0)])
+        ref = ref - self._ahead.view()[:, :2]
+        ctl = self._ctl
+        ctl.set_state(np.concatenate([self._x1, self._x2u]))
+        u = ctl.input(ref)
+        self._x1 = self._A1 @ self._x1 + self._B1 @ u
+        x1w = self._x1.copy()
+        x1w[0] += self._c0[0]
+        x1w[3] += self._c0[1]
+        # the u-driven part of X2 on the full quadratic input u~ (x) X1~ (eq. 9)
+        m = self.model
+        if origin is None:
+            w = np.outer(u, x1w).ravel()  # u (x) X1
+            R = np.eye(2)
+        else:
+            c, s = math.cos(heading), math.sin(heading)
+            R = np.array([[c, -s], [s, c]])
+            w = np.outer(R.T @ u, local_state(x1w, origin, heading)).ravel()
+        self._x2u = m.A2 @ self._x2u + m.B2 @ w
+        x2s = self._ahead.pop()[2:].copy()
+        self._x2s_now = x2s
+        p = self._C1 @ x1w + R @ (m.C2 @ (self._x2u + x2s))
+        return u, x1w, p

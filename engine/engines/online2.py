@@ -1,0 +1,204 @@
+"""On-line walking pattern generation II (paper III-C, eq. 25-27).
+
+1. Preview control of the cart-table alone (eq. 25): the input u_k, the cart state X1bar_k.
+2. The quadratic system (eq. 9) driven by that input gives the ZMP the robot would have; its
+   difference from the cart-table's is the second block's correction (eq. 26):
+       d_k = (C1 X1_k + C2 X2_k) - C1 X1bar_k = C2 X2_k   (X1 = X1bar: same input, same block 1).
+3. A second preview pass on the cart-table (eq. 27) makes the cart-table ZMP of the variation
+   Delta u follow **-d** (the paper writes the reference of that pass as Delta p_ref = d;
+   following +d would add the correction twice): the quadratic ZMP of u + Delta u is then
+   C1 X1(u) + C1 X1(Delta u) + d' ~ p_ref - d + d' ~ p_ref, d' being the correction under the new input.
+
+``passes`` > 1 repeats step 2-3 on the corrected input, u_{j+1} = track(p_ref - d(u_j)), which is
+the paper's algorithm for passes = 1 (by the linearity of the tracker) and shrinks the
+residual d' - d further when the correction depends strongly on the input.
+
+Look-ahead: a pass needs the previous pass's corrections over its own preview window, so the
+engine sees the reference (passes + 1)(N_L - 1) + 1 samples ahead; with the default 1.6 s
+preview and one correction pass, 3.2 s.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.control.preview import PreviewController, track
+from engine.engines.base import EngineOutput, ProgressCallback
+from engine.engines.cart_table import PreviewOptions, cart_table_gains
+from engine.engines.quadratic_base import check_model, frame_of, to_world
+from engine.errors import ParameterError
+from engine.models.quadratic import QuadraticSystem
+from engine.planning.timeline import Timeline
+from engine.robots.params import RobotParameters
+
+MAX_PASSES = 5
+
+
+@dataclass(frozen=True)
+class Online2Options(PreviewOptions):
+    """The preview weights and horizon of both passes, and the number of correction passes.
+
+    Attributes:
+        passes: correction passes after the first (the paper: 1).
+    """
+
+    passes: int = 1
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if isinstance(self.passes, bool) or not isinstance(self.passes, int) or not 1 <= self.passes <= MAX_PASSES:
+            raise ParameterError(f"option passes must be an integer in [1, {MAX_PASSES}], got {self.passes!r}", field="options.passes")
+
+    def lookahead(self, ts: float) -> int:
+        """Samples of reference the engine reads at every step."""
+        return (self.passes + 1) * (self.horizon_samples(ts) - 1) + 1
+
+
+class Online2Engine:
+    """Preview control of the cart-table with the quadratic system's correction cancelled."""
+
+    name = "online2"
+    options_type = Online2Options
+    needs_model = True
+
+    def solve(
+        self,
+        timeline: Timeline,
+        robot: RobotParameters,
+        options: Online2Options,
+        progress: ProgressCallback | None = None,
+        model: QuadraticSystem | None = None,
+    ) -> EngineOutput:
+        ts = timeline.plan.sampling_period
+        model = check_model(model, robot, ts, self.name)
+        _, gains = cart_table_gains(robot, ts, options)
+        frame = frame_of(model, timeline, robot)
+        ref = timeline.zmp_reference
+        c0 = ref[0]
+        target = ref[1:] - c0
+        rms = lambda z: float(np.sqrt(np.mean(np.sum((z - ref) ** 2, axis=1))))  # noqa: E731
+        for j in range(options.passes + 1):
+            res = track(gains, target, np.zeros(6))
+            u = np.vstack([np.zeros(2), res.u])
+            x1 = to_world(np.vstack([np.zeros(6), res.x]), c0)
+            _, corr = model.correction(u, x1, frame)
+            zmp = x1 @ model.cart_table.C1.T + corr
+            if j == 0:
+                first_error = rms(zmp)
+            target = ref[1:] - c0 - corr[1:]
+        info = dict(passes=options.passes, lookahead_seconds=options.lookahead(ts) * ts, first_pass_zmp_error_rms=first_error, zmp_error_rms_model=rms(zmp))
+        return EngineOutput(u=u, x1=x1, zmp=zmp, info=info)
+
+    def stepper(self, robot: RobotParameters, ts: float, options: Online2Options, model: QuadraticSystem | None = None) -> "Online2Stepper":
+        return Online2Stepper(check_model(model, robot, ts, self.name), robot, ts, options)
+
+
+class _Pass:
+    """One preview pass of the stepper: its controller, the quadratic simulation of its
+    pattern, the corrections the next pass still needs, and snapshots to rewind to."""
+
+    def __init__(self, gains, model: QuadraticSystem) -> None:
+        self.ctl = PreviewController(gains)
+        self.ctl.reset(np.zeros(6))
+        self.sim = model.stepper()
+        self.corr: deque = deque()  # corrections of samples first_corr, first_corr + 1, ...
+        self.first_corr = 1
+        self.last = 0  # last sample computed
+        self.last_corr = np.zeros(2)
+        self.snapshots: deque = deque()  # (sample, X1 state, X2 state)
+
+    def forget_before(self, sample: int) -> None:
+        """Keep what a rewind to ``sample`` needs: the snapshot of ``sample`` and the later corrections."""
+        while self.corr and self.first_corr <= sample:
+            self.corr.popleft()
+            self.first_corr += 1
+        while len(self.snapshots) > 1 and self.snapshots[1][0] <= sample:
+            self.snapshots.popleft()
+
+    def rewind(self, sample: int) -> None:
+        """Back to the state just after ``sample`` (kept in the snapshots)."""
+        while self.snapshots and self.snapshots[-1][0] > sample:
+            self.snapshots.pop()
+        s, x1, x2 = self.snapshots[-1] if self.snapshots else (0, np.zeros(6), np.zeros(self.sim.state.shape[0]))
+        self.ctl.set_state(x1)
+        self.sim.state = x2.copy()
+        self.last = s
+        while self.corr and self.first_corr + len(self.corr) - 1 > s:
+            self.corr.pop()
+
+
+class Online2Stepper:
+    """The engine run sample by sample, with the reference and walk frame previewed ahead.
+
+    Pass j runs (passes - j)(N_L - 1) samples ahead of the output: a pass's preview window
+    needs the corrections of the previous pass's pattern that far ahead. ``reset(c0)`` puts
+    the cart at rest at c0; ``step(window, frame)`` takes p_ref_k .. p_ref_{k+H-1} (world,
+    H = ``horizon``; shorter near the end of the plan) and the walk frame of the same
+    samples, and returns (u_k, X1_k, p_k) of the last pass, p_k the quadratic system's ZMP.
+    Past the plan's end, as in the batch, the reference and every pass's correction are
+    held at their last values. ``rewind()`` forgets what was computed ahead of the last
+    output sample (the plan changed there).
+    """
+
+    def __init__(self, model: QuadraticSystem, robot: RobotParameters, ts: float, options: Online2Options) -> None:
+        self.model = model
+        self.frame_kind = model.frame
+        self.passes = options.passes
+        self.n_l = options.horizon_samples(ts)
+        self.horizon = options.lookahead(ts)
+        self._gains = cart_table_gains(robot, ts, options)[1]
+        self.reset(np.zeros(2))
+
+    def reset(self, c0: np.ndarray) -> None:
+        self._c0 = np.asarray(c0, dtype=float).copy()
+        self._passes = [_Pass(self._gains, self.model) for _ in range(self.passes + 1)]
+        self._k = 0  # last output sample
+
+    def rewind(self) -> None:
+        for p in self._passes:
+            p.rewind(self._k)
+
+    def step(self, window: np.ndarray, frame=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k = self._k + 1
+        ref = np.asarray(window, dtype=float) - self._c0
+        end = k + ref.shape[0] - 1  # last sample of the plan, when the window is cut short
+        held = ref.shape[0] < self.horizon
+        out = None
+        for j, ps in enumerate(self._passes):
+            target = k + (self.passes - j) * (self.n_l - 1)
+            while ps.last < target:
+                s = ps.last + 1
+                if held and s > end:
+                    ps.corr.append(ps.last_corr)  # the batch holds a pass's last correction
+                    ps.last = s
+                    continue
+                r = s - k
+                win = ref[r : r + self.n_l]
+                if win.shape[0] < self.n_l:
+                    win = np.vstack([win, np.repeat(ref[-1:], self.n_l - win.shape[0], axis=0)])
+                if j > 0:
+                    prev = self._passes[j - 1]
+                    i0 = s - prev.first_corr
+                    win = win - np.array([prev.corr[i0 + i] for i in range(self.n_l)])
+                u, x, _ = ps.ctl.step(win)
+                x1 = x.copy()
+                x1[0] += self._c0[0]
+                x1[3] += self._c0[1]
+                if frame is None:
+                    corr, p = ps.sim.step(u, x1)
+                else:
+                    feet = None if frame.feet_input is None else frame.feet_input[r]
+                    corr, p = ps.sim.step(u, x1, frame.origin[r], float(frame.heading[r]), feet)
+                ps.corr.append(corr)
+                ps.last_corr = corr
+                ps.last = s
+                ps.snapshots.append((s, ps.ctl.state.copy(), ps.sim.state.copy()))
+                if j == self.passes:
+                    out = (u, x1, p)
+        for ps in self._passes:
+            ps.forget_before(k)
+        self._k = k
+        return out

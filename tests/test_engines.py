@@ -1,0 +1,177 @@
+"""The paper's three engines on the shipped quadratic system of TALOS.
+
+Each engine starts and ends at rest and meets its own bound on the model; the on-line
+engines' sample-by-sample output equals their batch output; offline's Jacobian matches
+finite differences; online2's correction pass brings the model ZMP closer to the reference
+than its first pass; a plan moved and turned in the world gives the same pattern moved and
+turned.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from engine.engines import ENGINES, get_engine
+from engine.engines.base import options_from_dict
+from engine.engines.offline import OfflineOptions, OfflineProblem
+from engine.engines.online1 import linearised_system, local_state
+from engine.errors import ModelNotIdentifiedError, ParameterError
+from engine.generate import generate, make_stepper
+from engine.models.store import find_model, require_model
+from engine.models.walk_frame import walk_frame
+from engine.planning.footsteps import plan_walk
+from engine.planning.timeline import build_timeline
+from engine.robots.params import TALOS
+from engine.streaming import OnlineSession
+
+QUADRATIC = ("offline", "online1", "online2")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return require_model("talos", 0.005, TALOS.com_height)
+
+
+@pytest.fixture(scope="module")
+def walk():
+    plan = plan_walk(TALOS, 4, 0.2)
+    return plan, build_timeline(plan, TALOS)
+
+
+def solve(name, timeline, model, **options):
+    eng = get_engine(name)
+    return eng.solve(timeline, TALOS, options_from_dict(eng.options_type, options), model=model)
+
+
+def rms(e):
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+
+def test_all_engines_are_registered():
+    assert set(ENGINES) == {"cart_table", *QUADRATIC}
+
+
+@pytest.mark.parametrize("name", QUADRATIC)
+def test_engines_start_and_end_at_rest_and_track_on_the_model(name, walk, model):
+    plan, tl = walk
+    out = solve(name, tl, model)
+    ref = tl.zmp_reference
+    # at rest at the start: the cart at the start point with no velocity or acceleration
+    assert np.allclose(out.x1[0], [ref[0, 0], 0, 0, ref[0, 1], 0, 0])
+    assert np.allclose(out.u[0], 0)
+    # at rest at the end: velocity and acceleration small, CoM over the last reference point
+    end = out.x1[-1]
+    assert abs(end[1]) < 5e-3 and abs(end[4]) < 5e-3 and abs(end[2]) < 5e-2 and abs(end[5]) < 5e-2
+    assert np.hypot(end[0] - ref[-1, 0], end[3] - ref[-1, 1]) < 0.01
+    # the CoM is the X1 of the quadratic system under the engine's input
+    ct = model.cart_table
+    x1 = ct.simulate(out.u[1:], out.x1[0])
+    assert np.abs(x1 - out.x1[1:]).max() < 1e-9
+    # the reported ZMP is the quadratic system's (eq. 9), and it tracks the reference
+    _, corr = model.correction(out.u, out.x1, walk_frame(tl, TALOS, model.frame))
+    assert np.abs(out.x1 @ ct.C1.T + corr - out.zmp).max() < 1e-9
+    ct_out = solve("cart_table", tl, None)
+    _, ct_corr = model.correction(ct_out.u, ct_out.x1, walk_frame(tl, TALOS, model.frame))
+    ct_model_err = rms(ct_out.x1 @ ct.C1.T + ct_corr - ref)
+    # every quadratic engine does better on the model than the cart-table pattern does
+    assert rms(out.zmp - ref) < ct_model_err
+
+
+@pytest.mark.parametrize("name", ["online1", "online2"])
+def test_online_steps_equal_the_batch(name, walk, model):
+    plan, tl = walk
+    batch = solve(name, tl, model)
+    s = OnlineSession(plan, TALOS, make_stepper(name, TALOS, plan.sampling_period))
+    while not s.done:
+        s.next_chunk(97)
+    u, x1, zmp = s.outputs()
+    assert np.abs(u - batch.u).max() < 1e-8 * max(1.0, np.abs(batch.u).max())
+    assert np.abs(x1 - batch.x1).max() < 1e-10
+    assert np.abs(zmp - batch.zmp).max() < 1e-10
+
+
+def test_online2_correction_pass_improves_on_its_first_pass(walk, model):
+    _, tl = walk
+    out = solve("online2", tl, model)
+    assert out.info["zmp_error_rms_model"] < out.info["first_pass_zmp_error_rms"]
+    more = solve("online2", tl, model, passes=3)
+    assert more.info["zmp_error_rms_model"] <= out.info["zmp_error_rms_model"] * 1.001
+
+
+def test_online1_linearisation_is_the_tangent_of_the_second_block(model):
+    """B2 (u~ (x) X1*) equals B2* u of eq. 18 for any u, with the frame's rotation."""
+    rng = np.random.default_rng(0)
+    x1s = rng.normal(size=6)
+    heading = 0.7
+    A, B, C = linearised_system(model, x1s, heading)
+    n2 = model.n2
+    c, s = math.cos(heading), math.sin(heading)
+    for _ in range(3):
+        u = rng.normal(size=2)
+        ul = np.array([[c, s], [-s, c]]) @ u
+        assert np.allclose(B[6:] @ u, model.B2 @ np.kron(ul, x1s))
+    assert A.shape == (6 + n2, 6 + n2) and C.shape == (2, 6 + n2)
+    # local_state is the frame's transform of one state
+    x = rng.normal(size=6)
+    o = rng.normal(size=2)
+    from engine.models.walk_frame import WalkFrame
+
+    f = WalkFrame(o[None, :], np.array([heading]))
+    assert np.allclose(local_state(x, o, heading), f.to_local_state(x[None, :])[0])
+
+
+def test_online1_relinearises_and_reports_it(walk, model):
+    _, tl = walk
+    fine = solve("online1", tl, model, eps=0.01)
+    coarse = solve("online1", tl, model, eps=1.0)
+    assert fine.info["relinearisations"] > coarse.info["relinearisations"] >= 1
+
+
+def test_offline_jacobian_matches_finite_differences(walk, model):
+    _, tl = walk
+    prob = OfflineProblem.build(tl, TALOS, model, OfflineOptions(basis_size=12))
+    rng = np.random.default_rng(1)
+    z = rng.normal(size=prob.n_params) * 0.5
+    J = prob.jacobian(z)
+    h = 1e-6
+    for j in rng.choice(prob.n_params, 5, replace=False):
+        dz = np.zeros(prob.n_params)
+        dz[j] = h
+        fd = (prob.residuals(z + dz)[0] - prob.residuals(z - dz)[0]) / (2 * h)
+        assert np.abs(fd - J[:, j]).max() < 1e-5 * max(1.0, np.abs(J[:, j]).max())
+
+
+def test_offline_converges_and_reports(walk, model):
+    _, tl = walk
+    out = solve("offline", tl, model)
+    info = out.info
+    assert info["converged"] and info["zmp_change_rms"] < info["tolerance"] and info["iterations"] >= 1
+    with pytest.raises(ParameterError):
+        OfflineOptions(basis_size=3)
+
+
+@pytest.mark.parametrize("name", QUADRATIC)
+def test_a_plan_moved_and_turned_gives_the_pattern_moved_and_turned(name, model):
+    plan = plan_walk(TALOS, 3, 0.15, turn=0.1)
+    th, dx, dy = 0.8, 1.5, -2.0
+    moved = plan.moved(dx, dy, th)
+    a = solve(name, build_timeline(plan, TALOS), model)
+    b = solve(name, build_timeline(moved, TALOS), model)
+    c, s = math.cos(th), math.sin(th)
+    R = np.array([[c, -s], [s, c]])
+    assert np.abs(a.zmp @ R.T + [dx, dy] - b.zmp).max() < 1e-6
+    assert np.abs(np.column_stack([a.x1[:, 0], a.x1[:, 3]]) @ R.T + [dx, dy] - np.column_stack([b.x1[:, 0], b.x1[:, 3]])).max() < 1e-6
+
+
+def test_a_robot_without_a_model_gets_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("QUADGAIT_MODEL_DIR", str(tmp_path))
+    assert find_model("nobody", 0.005, 0.8) is None
+    nobody = dataclasses.replace(TALOS, name="nobody")
+    with pytest.raises(ModelNotIdentifiedError, match="identify"):
+        generate(plan_walk(nobody, 2), nobody, "online1")
+    with pytest.raises(ModelNotIdentifiedError):
+        generate(plan_walk(TALOS, 2, sampling_period=0.01), TALOS, "offline")
