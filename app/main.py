@@ -18,7 +18,7 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
-from app import __version__, errors
+from app import __version__, errors, worker
 from app.api import engines, health, jobs, robots, stream, viewer, walks
 from app.api.deps import AppState
 from app.jobs import JobStore
@@ -41,6 +41,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        restore_model_dir = worker.use_model_dir(settings.model_dir)  # before the workers are spawned
         catalog = RobotCatalog(settings.robot_files, settings.data_dir)
         job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results)
         pool = WorkerPool(settings.pool, settings.workers, settings.queue_bound, on_progress=job_store.progress, warm=("talos", str(settings.data_dir) if settings.data_dir else None))
@@ -57,8 +58,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if app.state.viewer is not None:
                 app.state.viewer.stop()
+            jobs.cancel_all(st)
             pool.shutdown()
             streams.shutdown(wait=False, cancel_futures=True)
+            restore_model_dir()
 
     app = FastAPI(
         title="quadgait",

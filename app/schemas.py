@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, model_validator
+from pydantic import BaseModel, ConfigDict, Field, RootModel, StrictBool, StrictFloat, StrictInt, model_validator
 
 from engine.planning.footsteps import Footstep, Timing
 
@@ -124,8 +124,38 @@ class ReplanMessage(BaseModel):
         return self
 
 
+class IdentifyRequest(BaseModel):
+    """An identification job: the quadratic system of ``robot`` fitted on ``plans`` random walks drawn from ``seed``."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["identify"]
+    robot: Annotated[str, Field(max_length=64)] = Field("talos", description="robot name (GET /robots)")
+    # at least 4 walks: one in five is the validation walk that chooses n2, the others are fitted;
+    # the run time grows with the walks (minutes for 40), 400 bounds one job
+    plans: StrictInt = Field(40, ge=4, le=400, description="random walks the fit learns from (a quarter as many are held out)")
+    seed: StrictInt = Field(0, ge=0, le=2**32 - 1, description="seed of the random walks")
+
+
+class JobRequest(RootModel[Union[WalkRequest, IdentifyRequest]]):
+    """The body of POST /jobs: a walk (the /walks body), or an identification (``"kind": "identify"``).
+
+    Dispatched on ``kind`` before validation, so that a walk body's errors name its fields
+    exactly as POST /walks does (a plain union would prefix them with the member's name).
+    """
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _dispatch(cls, data, handler):
+        if isinstance(data, dict) and data.get("kind") == "identify":
+            data = IdentifyRequest.model_validate(data)
+        elif not isinstance(data, (WalkRequest, IdentifyRequest)):
+            data = WalkRequest.model_validate(data)
+        return handler(data)
+
+
 class JobCreated(BaseModel):
     id: str
+    kind: Literal["walk", "identify"] = "walk"
     state: str
     status_url: str
     result_url: str
@@ -133,6 +163,8 @@ class JobCreated(BaseModel):
 
 class JobStatus(BaseModel):
     id: str
+    kind: Literal["walk", "identify"] = "walk"
+    robot: str | None = None
     state: Literal["queued", "running", "done", "failed", "cancelled"]
     progress: float = Field(ge=0.0, le=1.0)
     messages: list[str]
@@ -194,6 +226,14 @@ WALK_EXAMPLES = {
     "with whole body": {
         "summary": "with the whole-body joints and multi-body ZMP (when the build has them)",
         "value": {"walk": {"steps": 4}, "include": {"joints": True, "multibody": True}},
+    },
+}
+
+JOB_EXAMPLES = {
+    **WALK_EXAMPLES,
+    "identification": {
+        "summary": "identify a robot's quadratic system (its result is the fit report)",
+        "value": {"kind": "identify", "robot": "talos", "plans": 40, "seed": 0},
     },
 }
 

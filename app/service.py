@@ -6,7 +6,7 @@ import asyncio
 from dataclasses import dataclass
 from typing import Any
 
-from app.robots import RobotCatalog
+from app.robots import RobotCatalog, missing_model, model_folder
 from app.schemas import PlanRequest, WalkRequest
 from app.settings import Settings
 from engine.engines import ENGINES, get_engine
@@ -112,11 +112,17 @@ def check_include(flags: tuple[str, ...]) -> tuple[str, ...]:
     return flags
 
 
-async def prepare(req: WalkRequest, catalog: RobotCatalog, settings: Settings) -> Prepared:
+async def prepare(req: WalkRequest, catalog: RobotCatalog, settings: Settings, *, require_model: bool = True) -> Prepared:
+    """The engine inputs of ``req``; with ``require_model``, a ModelNotIdentifiedError (409) up front
+    when the engine needs a quadratic model the robot lacks (POST /jobs identifies it instead)."""
     engine = req.engine if req.engine is not None else default_engine()
     get_engine(engine)  # UnknownEngineError with the known names
     robot = await robot_of(catalog, req.robot)
     options = check_options(engine, req.options, settings)
     include = check_include(req.include.flags())
     plan = build_plan(req, robot.params, settings)
+    if require_model:
+        missing = missing_model(req.robot, engine, robot.params, plan.sampling_period, model_folder(settings.model_dir))
+        if missing is not None:
+            raise missing
     return Prepared(req.robot, catalog.key(req.robot), robot, plan, engine, options, include)

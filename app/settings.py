@@ -28,6 +28,9 @@ class Settings(BaseSettings):
     viewer_enabled: bool = Field(False, description="start the 3-D viewer (viser) on viewer_port with the service")
     robot_files: list[Path] = Field(default_factory=list, description="extra robot files (TOML) the service may load; their stem is the robot name")
     data_dir: Path | None = Field(None, description="folder of robot files known by name (default: the project's robots/)")
+    model_dir: Path | None = Field(
+        None, description="folder of identified quadratic models, read by the engines and written by identification jobs (default: ~/.cache/quadgait/models)"
+    )
 
     max_steps: int = Field(200, ge=1, le=10_000, description="steps of one walk (footsteps after the two starting ones)")
     max_samples: int = Field(40_000, ge=100, description="samples of one pattern")
@@ -42,6 +45,7 @@ class Settings(BaseSettings):
     max_streams: int = Field(8, ge=1, description="WebSocket streams computing at once")
     job_ttl_seconds: float = Field(600.0, gt=0, description="how long a finished job's result is kept [s]")
     job_max_results: int = Field(100, ge=1, description="how many finished jobs are kept")
+    identify_plans: int = Field(40, ge=4, le=400, description="walks drawn by the identification a first walk job of a robot without a model runs")
 
     cors_origins: list[str] = Field(default_factory=list, description="origins allowed by CORS (empty: CORS off)")
     log_level: str = Field("info", description="uvicorn / app log level")

@@ -1,14 +1,17 @@
-"""What runs in the worker pool: a walk's pattern, as the bytes of its JSON.
+"""What runs in the worker pool: a walk's pattern, or a robot's identification, as JSON bytes.
 
 Workers are separate processes (``settings.pool = "process"``, spawned) or threads. Each
 loads robots itself (cached per process) from a catalog key, so that no pinocchio model is
 pickled. Engine errors come back as plain tuples (their classes do not all pickle), and
 progress and cancellation of jobs cross the process boundary through a queue and a shared
-array set up by :func:`init_worker`.
+array set up by :func:`init_worker`. The engines find identified models in the folder named by
+``QUADGAIT_MODEL_DIR`` (engine.models.store); :func:`use_model_dir` sets it in the service's
+process before the pool starts, and spawned workers inherit it with the environment.
 """
 
 from __future__ import annotations
 
+import os
 import time
 import traceback
 from pathlib import Path
@@ -19,9 +22,29 @@ import orjson  # the pattern JSON in ~1 ms instead of ~11 ms with json (p50 targ
 from engine.errors import CancelledError, EngineError
 
 CANCEL_SLOTS = 256
+MODEL_DIR_ENV = "QUADGAIT_MODEL_DIR"  # what engine.models.store.default_model_dir reads
 _progress_queue = None
 _cancelled = None  # shared array of cancelled job sequence numbers (ring)
 _robots: dict = {}
+
+
+def use_model_dir(model_dir: str | Path | None):
+    """Point the engines' model lookups at ``model_dir`` (None: keep the environment's); returns the undo.
+
+    Called before the pool starts: the worker processes are spawned with this environment,
+    and the threads (stream sessions, a thread pool) share it.
+    """
+    before = os.environ.get(MODEL_DIR_ENV)
+    if model_dir is not None:
+        os.environ[MODEL_DIR_ENV] = str(model_dir)
+
+    def undo() -> None:
+        if before is None:
+            os.environ.pop(MODEL_DIR_ENV, None)
+        else:
+            os.environ[MODEL_DIR_ENV] = before
+
+    return undo
 
 
 def init_worker(progress_queue, cancelled, warm: tuple[str, str | None] | None = None) -> None:
@@ -37,8 +60,6 @@ def init_worker(progress_queue, cancelled, warm: tuple[str, str | None] | None =
 
 def warm_up(robot_key: str = "talos", data_dir: str | None = None) -> int:
     """Import the engine, load the default robot and compute a short walk (gains cached)."""
-    import os
-
     from engine.generate import generate
     from engine.planning.footsteps import plan_walk
 
@@ -89,26 +110,62 @@ def _jsonable(d: dict) -> dict:
     return orjson.loads(dumps(d))
 
 
+def _started(seq: int | None) -> None:
+    if seq is not None:
+        if is_cancelled(seq):
+            raise CancelledError("the job was cancelled")
+        if _progress_queue is not None:
+            _progress_queue.put((seq, 0.0, "started"))
+
+
+def _walk_failure(exc: Exception) -> tuple | None:
+    if isinstance(exc, np.linalg.LinAlgError):
+        # the engine's linear algebra fails only for degenerate weights/horizons
+        return ("error", ("ParameterError", "EngineError"), f"the engine cannot be computed with these options: {exc}", "options", {"message": str(exc), "field": "options"})
+    if isinstance(exc, ImportError):
+        return ("error", ("ParameterError", "EngineError"), f"the whole-body part is not available: {exc}", "include", {"message": str(exc), "field": "include"})
+    return None
+
+
+def _guarded(work, failure=lambda exc: None) -> tuple:
+    """("ok", work()) | ("error", class names, message, field, evidence) | ("crash", text)."""
+    try:
+        return ("ok", work())
+    except EngineError as exc:
+        return error_tuple(exc)
+    except Exception as exc:
+        known = failure(exc)
+        return known if known is not None else ("crash", traceback.format_exc())
+
+
 def compute_walk(robot_key: str, data_dir: str | None, plan, engine: str, options: dict, include: tuple, seq: int | None = None) -> tuple:
     """("ok", pattern JSON bytes) | ("error", class names, message, field, evidence) | ("crash", text)."""
     from engine.generate import generate
 
-    try:
-        if seq is not None:
-            if is_cancelled(seq):
-                raise CancelledError("the job was cancelled")
-            if _progress_queue is not None:
-                _progress_queue.put((seq, 0.0, "started"))
+    def work() -> bytes:
+        _started(seq)
         robot = _robot(robot_key, data_dir)
         target = robot if include else robot.params
         pattern = generate(plan, target, engine, options, include=set(include), progress=_progress(seq))
-        return ("ok", dumps(pattern.to_json()))
-    except EngineError as exc:
-        return error_tuple(exc)
-    except np.linalg.LinAlgError as exc:
-        # the engine's linear algebra fails only for degenerate weights/horizons
-        return ("error", ("ParameterError", "EngineError"), f"the engine cannot be computed with these options: {exc}", "options", {"message": str(exc), "field": "options"})
-    except ImportError as exc:
-        return ("error", ("ParameterError", "EngineError"), f"the whole-body part is not available: {exc}", "include", {"message": str(exc), "field": "include"})
-    except Exception:
-        return ("crash", traceback.format_exc())
+        return dumps(pattern.to_json())
+
+    return _guarded(work, _walk_failure)
+
+
+def identify_robot(robot_key: str, data_dir: str | None, model_dir: str, plans: int, seed: int, seq: int | None = None) -> tuple:
+    """Identify a robot's quadratic system into ``model_dir``: ("ok", fit report JSON bytes) | error | crash.
+
+    Progress goes through the job's queue; a cancelled job stops at the identification's
+    next report (one per identification walk, then one per model class fitted).
+    """
+    def work() -> bytes:
+        from engine.errors import ParameterError
+        from engine.identification import run
+
+        _started(seq)
+        robot = _robot(robot_key, data_dir)
+        if getattr(robot, "model", None) is None:
+            raise ParameterError(f"robot {robot_key!r} has no multi-body model in this build: its quadratic system cannot be identified", field="robot")
+        return dumps(run.identify(robot, n_plans=plans, seed=seed, out_dir=model_dir, progress=_progress(seq)))
+
+    return _guarded(work)

@@ -1,59 +1,178 @@
-"""Background jobs: POST /jobs, GET /jobs/{id}, GET /jobs/{id}/result, DELETE /jobs/{id}."""
+"""Background jobs: POST /jobs (a walk or an identification), GET /jobs/{id}, GET /jobs/{id}/result, DELETE /jobs/{id}.
+
+An identification job runs engine.identification in the worker pool and writes the model into
+the service's model folder; its result is the fit report. One runs per robot at a time: asking
+again while it runs answers 200 with the running job (a new one is 202). A walk job whose engine
+needs a model the robot lacks starts (or joins) that robot's identification, then computes the
+walk; POST /walks never does, it answers 409 (an identification takes minutes).
+"""
 
 from __future__ import annotations
 
 import asyncio
 from typing import Annotated
 
-from fastapi import APIRouter, Body, HTTPException, Request
+from fastapi import APIRouter, Body, HTTPException, Request, Response
 from fastapi.responses import JSONResponse
 
+from app import worker
 from app.api.deps import JSONBytes, outcome, state
 from app.errors import Crash, EngineFailure, error_body, log
-from app.schemas import WALK_EXAMPLES, JobCreated, JobStatus, WalkRequest
-from app.service import prepare
+from app.jobs import FINISHED, IDENTIFY_SHARE, Job
+from app.robots import identification_period, missing_model, model_folder
+from app.schemas import JOB_EXAMPLES, IdentifyRequest, JobCreated, JobRequest, JobStatus
+from app.service import prepare, robot_of
 
 router = APIRouter(tags=["jobs"])
+INTERNAL = {"detail": "internal server error"}
+
+JOB_DOC = {
+    200: {"description": "an identification of this robot is already running: that job", "model": JobCreated},
+    409: {"description": "the robot's previous identification was cancelled and is still stopping"},
+    422: {"description": "invalid body: detail[].loc names the field, detail[].msg the reason"},
+    503: {"description": "queue full; see Retry-After"},
+}
 
 
-@router.post("/jobs", status_code=202, response_model=JobCreated, summary="Start computing a walk in the background")
-async def post_job(request: Request, body: Annotated[WalkRequest, Body(openapi_examples=WALK_EXAMPLES)]):
+@router.post("/jobs", status_code=202, response_model=JobCreated, responses=JOB_DOC, summary="Start a walk or an identification in the background")
+async def post_job(request: Request, response: Response, body: Annotated[JobRequest, Body(openapi_examples=JOB_EXAMPLES)]):
     st = state(request)
-    prep = await prepare(body, st.catalog, st.settings)
+    rid = getattr(request.state, "request_id", None) or "job"
+    loop = asyncio.get_running_loop()
+    req = body.root
+    if isinstance(req, IdentifyRequest):
+        robot = await robot_of(st.catalog, req.robot)
+        job, created = _identification(st, req.robot, robot, req.plans, req.seed, rid, loop)
+        if not created:
+            response.status_code = 200
+        return _created(request, job)
+
+    prep = await prepare(req, st.catalog, st.settings, require_model=False)
+    missing = missing_model(req.robot, prep.engine, prep.params, prep.plan.sampling_period, model_folder(st.settings.model_dir))
+    if missing is not None and not missing.identifiable:
+        raise missing  # 409: identification cannot give a model at this period
     st.pool.reserve()
-    job = st.jobs.create()
+    job = st.jobs.create("walk", req.robot)
+    args = prep.worker_args(st.settings.data_dir, job.seq)
     try:
-        fut = st.pool.submit(*prep.worker_args(st.settings.data_dir, job.seq))
+        if missing is None:
+            _submit_walk(st, job, args, rid)
+        else:
+            ident, _ = _identification(st, req.robot, prep.robot, st.settings.identify_plans, 0, rid, loop, auto=True)
+            st.jobs.note(job, f"robot {req.robot!r} has no quadratic model for Ts = {prep.plan.sampling_period:g} s: identifying it first (job {ident.id})")
+            if not st.jobs.follow(job, ident, args):
+                job.pending = args
+                _resume(st, job, ident, rid)
     except BaseException:
         st.pool.release()
         st.jobs.remove(job.id)
         raise
+    return _created(request, job)
+
+
+def _created(request: Request, job: Job) -> JobCreated:
+    base = str(request.url_for("get_job", job_id=job.id).path)
+    return JobCreated(id=job.id, kind=job.kind, state=job.state, status_url=base, result_url=base + "/result")
+
+
+def _settle(st, job: Job, f, rid: str) -> None:
+    """Finish ``job`` from its future (the pattern or fit report bytes, or the error)."""
+    if f.cancelled():
+        st.jobs.finish(job, "cancelled")
+        return
+    try:
+        data = outcome(f.result())
+    except EngineFailure as exc:
+        if "CancelledError" in exc.kinds:
+            st.jobs.finish(job, "cancelled")
+        else:
+            st.jobs.finish(job, "failed", error=error_body(exc, rid))
+    except Crash as exc:
+        log.error("job %s (request %s): worker failure:\n%s", job.id, rid, exc)
+        st.jobs.finish(job, "failed", error=(500, {**INTERNAL, "request_id": rid}))
+    except Exception:
+        log.exception("job %s (request %s)", job.id, rid)
+        st.jobs.finish(job, "failed", error=(500, {**INTERNAL, "request_id": rid}))
+    else:
+        st.jobs.finish(job, "done", result=data)
+
+
+def _submit_walk(st, job: Job, args: tuple, rid: str) -> None:
+    """The walk into the pool (its slot is reserved)."""
+    fut = st.pool.submit(*args)
     job.future = fut
-    rid = getattr(request.state, "request_id", job.id)
+    fut.add_done_callback(lambda f: _settle(st, job, f, rid))
+
+
+def _identification(st, name: str, robot, plans: int, seed: int, rid: str, loop, auto: bool = False) -> tuple[Job, bool]:
+    """(the robot's running identification, False) or (a new one started, True)."""
+    model_name = robot.params.name
+    job, created = st.jobs.claim_identification(model_name, name, auto)
+    if not created:
+        if job.state in FINISHED:
+            raise HTTPException(409, f"the previous identification of {name!r} (job {job.id}) is {job.state} and its worker is still stopping; retry in a few seconds")
+        return job, False
+    try:
+        st.pool.reserve()
+    except BaseException:
+        st.jobs.end_identification(model_name, job)
+        st.jobs.remove(job.id)
+        raise
+    try:
+        # not pool.submit: that runs walks, and its durations set the Retry-After of walks
+        fut = st.pool.executor.submit(
+            worker.identify_robot, st.catalog.key(name), str(st.settings.data_dir) if st.settings.data_dir else None, str(model_folder(st.settings.model_dir)), plans, seed, job.seq
+        )
+    except BaseException:
+        st.pool.release()
+        st.jobs.end_identification(model_name, job)
+        st.jobs.remove(job.id)
+        raise
+    job.future = fut
+    st.jobs.note(job, f"identifying the quadratic system of {name!r} at Ts = {identification_period():g} s from {plans} random walks (seed {seed})")
 
     def done(f) -> None:
-        if f.cancelled():
-            st.jobs.finish(job, "cancelled")
-            return
-        try:
-            data = outcome(f.result())
-        except EngineFailure as exc:
-            if "CancelledError" in exc.kinds:
-                st.jobs.finish(job, "cancelled")
-            else:
-                st.jobs.finish(job, "failed", error=error_body(exc, rid))
-        except Crash as exc:
-            log.error("job %s (request %s): worker failure:\n%s", job.id, rid, exc)
-            st.jobs.finish(job, "failed", error=(500, {"detail": "internal server error", "request_id": rid}))
-        except Exception:
-            log.exception("job %s (request %s)", job.id, rid)
-            st.jobs.finish(job, "failed", error=(500, {"detail": "internal server error", "request_id": rid}))
-        else:
-            st.jobs.finish(job, "done", result=data)
+        st.pool.release()
+        _settle(st, job, f, rid)
+        for walk in st.jobs.end_identification(model_name, job):
+            _resume_soon(st, walk, job, rid, loop)
 
     fut.add_done_callback(done)
-    base = str(request.url_for("get_job", job_id=job.id).path)
-    return JobCreated(id=job.id, state=job.state, status_url=base, result_url=base + "/result")
+    return job, True
+
+
+def _resume_soon(st, walk: Job, ident: Job, rid: str, loop) -> None:
+    # on the event loop: the process pool's callbacks run in its manager thread, which must not submit
+    try:
+        loop.call_soon_threadsafe(_resume, st, walk, ident, rid)
+    except RuntimeError:  # the loop is closed: the service is stopping
+        if st.jobs.take_pending(walk) is not None:
+            st.pool.release()
+        st.jobs.finish(walk, "failed", error=(503, {"detail": "the service stopped before this walk could be computed"}))
+
+
+def _resume(st, walk: Job, ident: Job, rid: str) -> None:
+    """After the identification ``walk`` waited for: compute the walk, or fail as the identification did."""
+    args = st.jobs.take_pending(walk)
+    if args is None:  # cancelled meanwhile (its slot is released)
+        return
+    if ident.state == "done" and walk.state not in FINISHED:
+        walk.span = (IDENTIFY_SHARE, 1.0)
+        st.jobs.note(walk, f"identified (job {ident.id}); computing the walk")
+        try:
+            _submit_walk(st, walk, args, rid)
+        except BaseException:
+            st.pool.release()
+            log.exception("job %s: submitting the walk", walk.id)
+            st.jobs.finish(walk, "failed", error=(500, {**INTERNAL, "request_id": rid}))
+        return
+    st.pool.release()
+    if ident.state == "failed":
+        status, body = ident.error
+        st.jobs.finish(walk, "failed", error=(status, {**body, "identification_job": ident.id}))
+    else:
+        detail = f"the identification of robot {walk.robot!r} this walk needs (job {ident.id}) was {ident.state}"
+        st.jobs.finish(walk, "failed", error=(409, {"detail": detail, "identification_job": ident.id}))
 
 
 def _job(request: Request, job_id: str):
@@ -68,7 +187,7 @@ async def get_job(request: Request, job_id: str):
     return _job(request, job_id).status()
 
 
-@router.get("/jobs/{job_id}/result", response_class=JSONBytes, summary="A finished job's pattern (or its error)")
+@router.get("/jobs/{job_id}/result", response_class=JSONBytes, summary="A finished job's pattern or fit report (or its error)")
 async def get_job_result(request: Request, job_id: str):
     job = _job(request, job_id)
     if job.state == "done":
@@ -81,15 +200,31 @@ async def get_job_result(request: Request, job_id: str):
     return JSONResponse({"detail": f"the job is {job.state}", "state": job.state, "progress": job.progress}, status_code=409)
 
 
+def _cancel(st, job: Job) -> None:
+    st.pool.cancel(job.seq)  # a running job stops at its next progress report
+    if job.future is not None:
+        job.future.cancel()  # a queued one never starts
+    st.jobs.finish(job, "cancelled")
+    if st.jobs.take_pending(job) is not None:  # a walk waiting for an identification: its slot
+        st.pool.release()
+    orphan = st.jobs.unfollow(job)
+    if orphan is not None:  # started for walks, and no walk waits for it any more
+        _cancel(st, orphan)
+
+
+def cancel_all(st) -> None:
+    """Every queued or running job cancelled (at shutdown: a running identification would hold the pool's for minutes)."""
+    for job in st.jobs.unfinished():
+        if job.state not in FINISHED:
+            _cancel(st, job)
+
+
 @router.delete("/jobs/{job_id}", response_model=JobStatus, summary="Cancel a job (or drop a finished one)")
 async def delete_job(request: Request, job_id: str):
     st = state(request)
     job = _job(request, job_id)
     if job.state in ("queued", "running"):
-        st.pool.cancel(job.seq)  # a running job stops at its next progress report
-        if job.future is not None:
-            job.future.cancel()  # a queued one never starts
-        st.jobs.finish(job, "cancelled")
+        _cancel(st, job)
     else:
         st.jobs.remove(job.id)
     await asyncio.sleep(0)

@@ -9,7 +9,8 @@ from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse, Response
 
 from app.api.deps import state
-from app.robots import mesh_file, quadratic_model_status, rewrite_urdf
+from app.jobs import FINISHED
+from app.robots import mesh_file, model_folder, quadratic_model_status, rewrite_urdf
 from app.service import robot_of
 
 router = APIRouter(tags=["robots"])
@@ -39,9 +40,17 @@ async def get_robot(request: Request, name: str):
         "step_limits": {k: getattr(lim, k) for k in ("max_forward", "max_backward", "min_lateral", "max_lateral", "max_yaw")},
         "max_samples": p.max_samples,
         "joint_names": list(robot.joint_names),
-        "quadratic_model": quadratic_model_status(name),
+        "quadratic_model": await _model_status(st, robot),
         "urdf": f"{PREFIX}/robots/{name}/urdf" if robot.urdf_path else None,
     }
+
+
+async def _model_status(st, robot) -> dict:
+    """quadratic_model_status (off the event loop: it may read model files), with the running identification's job."""
+    status = await asyncio.to_thread(quadratic_model_status, robot, model_folder(st.settings.model_dir))
+    job = st.jobs.identification(robot.params.name)
+    status["identification_job"] = job.id if job is not None and job.state not in FINISHED else None
+    return status
 
 
 @router.get("/robots/{name}/urdf", summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs")

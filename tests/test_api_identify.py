@@ -1,0 +1,376 @@
+"""Identification through the service: the model status of GET /robots/{name}, identification jobs, first use.
+
+No test runs a real identification (minutes): ``engine.identification.run.identify`` is replaced by
+a stand-in that reports progress like the real one and writes a small valid model file, so that
+what is checked is the service's side: where the model goes, what the engines then find, the job
+lifecycle, cancellation, one identification per robot, and a walk job that identifies first.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from app.main import create_app
+from app.robots import identification_period
+from app.settings import Settings
+from engine.engines import ENGINES
+from engine.models import store
+from engine.models.quadratic import QuadraticSystem
+
+API = "/api/v1"
+QUADRATIC_ENGINES = [n for n, e in ENGINES.items() if getattr(e, "needs_model", False)]
+needs_quadratic_engine = pytest.mark.skipif(not QUADRATIC_ENGINES, reason="no engine that needs the quadratic model is registered")
+
+
+def small_model(com_height: float, provenance: dict, sampling_period: float | None = None) -> QuadraticSystem:
+    """A valid quadratic system (stable A2, small second block) standing in for an identified one."""
+    rng = np.random.default_rng(0)
+    n2 = 2
+    return QuadraticSystem(
+        com_height,
+        identification_period() if sampling_period is None else sampling_period,
+        A2=np.diag([0.5, 0.8]),
+        B2=1e-6 * rng.standard_normal((n2, 12)),
+        C2=1e-3 * rng.standard_normal((2, n2)),
+        frame="stance_foot",
+        provenance=provenance,
+    )
+
+
+class FakeIdentify:
+    """Stands in for engine.identification.run.identify: progress per walk, then the model file.
+
+    ``gate`` (when set up) holds it after its first report, so that tests can look at a running
+    identification; it then reports again, where a cancelled job stops.
+    """
+
+    def __init__(self, fail: Exception | None = None, hold: bool = False, walk_seconds: float = 0.0) -> None:
+        self.calls: list[dict] = []
+        self.reports = 0
+        self.fail = fail
+        self.gate = threading.Event() if hold else None
+        self.walk_seconds = walk_seconds
+
+    def __call__(self, robot, n_plans=40, seed=0, out_dir=None, progress=None, **kw):
+        self.calls.append({"robot": robot.name, "n_plans": n_plans, "seed": seed, "out_dir": out_dir})
+        say = progress or (lambda f, m: None)
+        say(0.0, "fit data: walk 0")
+        self.reports += 1
+        if self.gate is not None:
+            assert self.gate.wait(20), "the test never opened the gate"
+        for i in range(n_plans):
+            time.sleep(self.walk_seconds)
+            say(0.9 * (i + 1) / n_plans, f"fit data: walk {i + 1}/{n_plans}")
+            self.reports += 1
+        if self.fail is not None:
+            raise self.fail
+        report = {"robot": robot.name, "dataset": {"plans": n_plans, "seed": seed}, "shipped": {"n2": 2}}
+        os.makedirs(out_dir, exist_ok=True)  # as identify does
+        path = os.path.join(out_dir, store.model_filename(robot.name, identification_period()))
+        small_model(robot.params.com_height, report).save(path)
+        say(1.0, "done")
+        return {**report, "model_file": path}
+
+
+@pytest.fixture
+def env(tmp_path, monkeypatch):
+    """An empty model folder, and no shipped models: every robot starts unidentified."""
+    import engine.identification.run as run
+
+    shipped = tmp_path / "shipped"
+    shipped.mkdir()
+    monkeypatch.setattr(store, "PACKAGE_DIR", shipped)
+    fake = FakeIdentify()
+    monkeypatch.setattr(run, "identify", fake)
+    return {"models": tmp_path / "models", "fake": fake, "monkeypatch": monkeypatch, "run": run}
+
+
+def client_for(env, **kw) -> TestClient:
+    kw.setdefault("pool", "thread")
+    kw.setdefault("workers", 2)
+    return TestClient(create_app(Settings(model_dir=env["models"], **kw)), raise_server_exceptions=False)
+
+
+def wait(c, jid: str, states=("done", "failed", "cancelled"), timeout: float = 30.0) -> dict:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        s = c.get(f"{API}/jobs/{jid}").json()
+        if s["state"] in states:
+            return s
+        time.sleep(0.02)
+    raise AssertionError(f"job {jid} still {s['state']}")
+
+
+def wait_until(cond, timeout: float = 20.0) -> None:
+    t0 = time.monotonic()
+    while not cond():
+        assert time.monotonic() - t0 < timeout, "condition never met"
+        time.sleep(0.02)
+
+
+def talos_params():
+    from engine.robots.registry import load_robot
+
+    return load_robot("talos").params
+
+
+# ----------------------------------------------------------------------------- status
+
+
+def test_status_follows_the_model_folder(env):
+    params = talos_params()
+    with client_for(env) as c:
+        q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
+        assert q["identified"] is False and q["fit_report"] is None and q.get("file") is None
+        assert q["sampling_period"] == identification_period() and q["com_height"] == params.com_height
+
+        env["models"].mkdir(parents=True)
+        path = env["models"] / store.model_filename(params.name, identification_period())
+        report = {"robot": params.name, "dataset": {"plans": 7, "seed": 3}}
+        small_model(params.com_height, report).save(path)
+        q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
+        assert q["identified"] is True and q["fit_report"] == report and q["file"] == str(path) and q["n2"] == 2
+
+        # a model of another CoM height is not this robot's: the engines would not use it either
+        small_model(params.com_height + 0.05, report).save(path)
+        q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
+        assert q["identified"] is False and store.find_model(params.name, identification_period(), params.com_height, env["models"]) is None
+
+        path.write_text("{not json")
+        r = c.get(f"{API}/robots/talos")
+        assert r.status_code == 200 and r.json()["quadratic_model"]["identified"] is False and "error" in r.json()["quadratic_model"]
+
+
+def test_status_of_the_shipped_model(tmp_path):
+    shipped = store.PACKAGE_DIR / store.model_filename("talos", identification_period())
+    if not shipped.is_file():
+        pytest.skip("no shipped TALOS model in this checkout")
+    with TestClient(create_app(Settings(pool="thread", workers=1, model_dir=tmp_path))) as c:
+        q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
+    assert q["identified"] is True and q["file"] == str(shipped)
+    assert q["fit_report"] == QuadraticSystem.load(shipped).provenance
+
+
+def test_model_dir_setting_reaches_the_engines(env, monkeypatch):
+    monkeypatch.setenv("QUADGAIT_MODEL_DIR", "/somewhere/else")
+    assert Settings().model_dir == __import__("pathlib").Path("/somewhere/else")
+    with client_for(env):
+        # the engines' lookups (worker processes inherit the environment) use the service's folder
+        assert store.default_model_dir() == env["models"]
+    assert os.environ["QUADGAIT_MODEL_DIR"] == "/somewhere/else"
+
+
+# ----------------------------------------------------------------------------- identification jobs
+
+
+def test_identification_job_lifecycle(env):
+    fake = FakeIdentify(hold=True)
+    env["monkeypatch"].setattr(env["run"], "identify", fake)
+    with client_for(env) as c:
+        r = c.post(f"{API}/jobs", json={"kind": "identify", "robot": "talos", "plans": 5, "seed": 2})
+        assert r.status_code == 202, r.text
+        created = r.json()
+        assert created["kind"] == "identify"
+        wait_until(lambda: "fit data: walk 0" in c.get(created["status_url"]).json()["messages"])
+        s = c.get(created["status_url"]).json()
+        assert s["state"] == "running" and s["progress"] < 1 and "5 random walks (seed 2)" in s["messages"][0]
+        assert c.get(created["result_url"]).status_code == 409
+        fake.gate.set()
+        s = wait(c, created["id"])
+        assert s["state"] == "done" and s["progress"] == 1.0 and s["kind"] == "identify" and s["robot"] == "talos"
+        report = c.get(created["result_url"]).json()
+        assert report["dataset"] == {"plans": 5, "seed": 2}
+        assert fake.calls == [{"robot": "talos", "n_plans": 5, "seed": 2, "out_dir": str(env["models"])}]
+        assert os.path.dirname(report["model_file"]) == str(env["models"])
+        q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
+        assert q["identified"] and q["fit_report"]["dataset"] == report["dataset"] and q["file"] == report["model_file"]
+        assert qstate(c).pool.inflight == 0
+
+
+def qstate(c):
+    return c.app.state.quadgait
+
+
+@pytest.mark.parametrize(
+    "body, loc",
+    [
+        ({"kind": "identify", "plans": 3}, ["body", "plans"]),
+        ({"kind": "identify", "plans": 401}, ["body", "plans"]),
+        ({"kind": "identify", "plans": "40"}, ["body", "plans"]),
+        ({"kind": "identify", "plans": 4.5}, ["body", "plans"]),
+        ({"kind": "identify", "seed": -1}, ["body", "seed"]),
+        ({"kind": "identify", "engine": "online1"}, ["body", "engine"]),
+        ({"kind": "identify", "walk": {"steps": 2}}, ["body", "walk"]),
+        ({"kind": "dance", "walk": {"steps": 2}}, ["body", "kind"]),
+        ({"walk": {"steps": 0}}, ["body", "walk", "steps"]),  # a walk body's errors as POST /walks names them
+        ([1, 2], ["body"]),
+    ],
+)
+def test_bad_job_bodies_are_422_naming_the_field(env, body, loc):
+    with client_for(env, workers=1) as c:
+        r = c.post(f"{API}/jobs", json=body)
+        assert r.status_code == 422, r.text
+        assert loc in [d["loc"] for d in r.json()["detail"]]
+        if loc == ["body", "walk", "steps"]:
+            assert c.post(f"{API}/walks", json=body).json()["detail"][0]["loc"] == loc
+    assert env["fake"].calls == []
+
+
+def test_unknown_robot_identification_is_404(env):
+    with client_for(env, workers=1) as c:
+        r = c.post(f"{API}/jobs", json={"kind": "identify", "robot": "nao"})
+        assert r.status_code == 404 and "talos" in r.json()["known"]
+
+
+def test_one_identification_per_robot(env):
+    fake = FakeIdentify(hold=True)
+    env["monkeypatch"].setattr(env["run"], "identify", fake)
+    body = {"kind": "identify", "robot": "talos", "plans": 4}
+    with client_for(env) as c:
+        first = c.post(f"{API}/jobs", json=body)
+        assert first.status_code == 202
+        jid = first.json()["id"]
+        wait_until(lambda: fake.reports >= 1)
+        again = c.post(f"{API}/jobs", json={**body, "seed": 9})
+        assert again.status_code == 200 and again.json()["id"] == jid  # the running one, not a second
+        assert c.get(f"{API}/robots/talos").json()["quadratic_model"]["identification_job"] == jid
+        fake.gate.set()
+        assert wait(c, jid)["state"] == "done"
+        assert len(fake.calls) == 1
+        wait_until(lambda: qstate(c).jobs.identification("talos") is None)
+        assert c.get(f"{API}/robots/talos").json()["quadratic_model"]["identification_job"] is None
+        nxt = c.post(f"{API}/jobs", json=body)
+        assert nxt.status_code == 202 and nxt.json()["id"] != jid
+
+
+def test_cancel_an_identification(env):
+    fake = FakeIdentify(hold=True)
+    env["monkeypatch"].setattr(env["run"], "identify", fake)
+    body = {"kind": "identify", "robot": "talos", "plans": 50}
+    with client_for(env) as c:
+        jid = c.post(f"{API}/jobs", json=body).json()["id"]
+        wait(c, jid, ("running",))
+        r = c.delete(f"{API}/jobs/{jid}")
+        assert r.status_code == 200 and r.json()["state"] == "cancelled"
+        # its worker is held: until it stops, a new identification of the robot is refused
+        busy = c.post(f"{API}/jobs", json=body)
+        assert busy.status_code == 409 and jid in busy.json()["detail"]
+        fake.gate.set()  # the worker's next progress report stops it
+        wait_until(lambda: qstate(c).jobs.identification("talos") is None)
+        assert fake.reports == 1  # no walk after the cancel
+        assert not (env["models"] / store.model_filename("talos", identification_period())).exists()
+        assert c.get(f"{API}/jobs/{jid}/result").status_code == 410
+        assert qstate(c).pool.inflight == 0
+        assert c.post(f"{API}/jobs", json={**body, "plans": 4}).status_code == 202
+
+
+def test_shutdown_cancels_a_running_identification(env):
+    fake = FakeIdentify(walk_seconds=0.05)
+    env["monkeypatch"].setattr(env["run"], "identify", fake)
+    with client_for(env) as c:
+        jid = c.post(f"{API}/jobs", json={"kind": "identify", "plans": 400}).json()["id"]
+        wait(c, jid, ("running",))
+    # the service stopped without waiting for the 400 walks, and wrote no model
+    assert 1 <= fake.reports < 400
+    assert not (env["models"] / store.model_filename("talos", identification_period())).exists()
+
+
+def test_failed_identification_keeps_its_error(env):
+    from engine.errors import ParameterError
+
+    env["monkeypatch"].setattr(env["run"], "identify", FakeIdentify(fail=ParameterError("no walk of this robot can be planned", field="robot")))
+    with client_for(env) as c:
+        jid = c.post(f"{API}/jobs", json={"kind": "identify", "plans": 4}).json()["id"]
+        assert wait(c, jid)["state"] == "failed"
+        r = c.get(f"{API}/jobs/{jid}/result")
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "robot"]
+
+
+# ----------------------------------------------------------------------------- first use
+
+
+@needs_quadratic_engine
+def test_walks_answer_409_with_the_job_route(env):
+    walk = {"engine": QUADRATIC_ENGINES[0], "walk": {"steps": 2}}
+    with client_for(env) as c:
+        r = c.post(f"{API}/walks", json=walk)
+        assert r.status_code == 409
+        body = r.json()
+        assert "/api/v1/jobs" in body["detail"] and body["jobs"] == "/api/v1/jobs" and body["identify_body"] == {"kind": "identify", "robot": "talos"}
+        assert body["robot"] == "talos" and body["sampling_period"] == identification_period()
+        # at a period the identification does not produce, no job can help: the hint says so
+        other = c.post(f"{API}/jobs", json={**walk, "sampling_period": 2 * identification_period(), "timing": {"single_support": 0.8, "double_support": 0.2}})
+        assert other.status_code == 409 and "identify_body" not in other.json()
+    assert env["fake"].calls == []
+
+
+@needs_quadratic_engine
+def test_first_walk_job_identifies_then_walks(env):
+    fake = FakeIdentify(hold=True)
+    env["monkeypatch"].setattr(env["run"], "identify", fake)
+    engine = QUADRATIC_ENGINES[0]
+    walk = {"engine": engine, "walk": {"steps": 2}}
+    with client_for(env, identify_plans=6) as c:
+        r = c.post(f"{API}/jobs", json=walk)
+        assert r.status_code == 202 and r.json()["kind"] == "walk"
+        jid = r.json()["id"]
+        wait_until(lambda: fake.reports >= 1)
+        ident = qstate(c).jobs.identification("talos")
+        second = c.post(f"{API}/jobs", json=walk).json()["id"]  # joins the same identification
+        s = c.get(f"{API}/jobs/{jid}").json()
+        assert any("no quadratic model" in m and ident.id in m for m in s["messages"]) and s["progress"] < 1
+        fake.gate.set()
+        s = wait(c, jid)
+        assert s["state"] == "done", s
+        assert any(m.startswith("identifying talos: fit data") for m in s["messages"]) and any("computing the walk" in m for m in s["messages"])
+        assert wait(c, second)["state"] == "done"
+        assert len(fake.calls) == 1 and fake.calls[0]["n_plans"] == 6 and fake.calls[0]["out_dir"] == str(env["models"])
+        assert wait(c, ident.id)["state"] == "done"
+        pattern = c.get(f"{API}/jobs/{jid}/result").json()
+        assert pattern["engine"] == engine
+        # the model is there now: the synchronous route computes the same walk
+        direct = c.post(f"{API}/walks", json=walk)
+        assert direct.status_code == 200 and direct.json()["zmp"] == pattern["zmp"]
+        assert qstate(c).pool.inflight == 0
+
+
+@needs_quadratic_engine
+def test_cancelling_the_first_walk_job_cancels_its_identification(env):
+    fake = FakeIdentify(hold=True)
+    env["monkeypatch"].setattr(env["run"], "identify", fake)
+    with client_for(env) as c:
+        jid = c.post(f"{API}/jobs", json={"engine": QUADRATIC_ENGINES[0], "walk": {"steps": 2}}).json()["id"]
+        wait_until(lambda: fake.reports >= 1)
+        ident = qstate(c).jobs.identification("talos")
+        assert c.delete(f"{API}/jobs/{jid}").json()["state"] == "cancelled"
+        assert c.get(f"{API}/jobs/{ident.id}").json()["state"] == "cancelled"  # nothing else waited for it
+        fake.gate.set()
+        wait_until(lambda: qstate(c).jobs.identification("talos") is None)
+        assert qstate(c).pool.inflight == 0 and fake.reports == 1
+
+
+@needs_quadratic_engine
+def test_a_walk_job_fails_with_its_identification(env):
+    from engine.errors import ParameterError
+
+    env["monkeypatch"].setattr(env["run"], "identify", FakeIdentify(fail=ParameterError("no walk of this robot can be planned", field="robot")))
+    with client_for(env) as c:
+        jid = c.post(f"{API}/jobs", json={"engine": QUADRATIC_ENGINES[0], "walk": {"steps": 2}}).json()["id"]
+        assert wait(c, jid)["state"] == "failed"
+        r = c.get(f"{API}/jobs/{jid}/result")
+        assert r.status_code == 422 and r.json()["identification_job"]
+        assert c.get(f"{API}/jobs/{r.json()['identification_job']}").json()["state"] == "failed"
+        assert qstate(c).pool.inflight == 0
+
+
+def test_cart_table_jobs_need_no_model(env):
+    with client_for(env) as c:
+        jid = c.post(f"{API}/jobs", json={"engine": "cart_table", "walk": {"steps": 2}}).json()["id"]
+        assert wait(c, jid)["state"] == "done"
+    assert env["fake"].calls == []
