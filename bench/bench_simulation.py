@@ -1,6 +1,7 @@
 """Every engine's patterns walked in MuJoCo: walked or fell, measured CoP error, drift, cost.
 
-For TALOS (and HRP-4C when its description is beside the repository) and every engine in
+For TALOS (and HRP-4C when its description is beside the repository; its quadratic system
+identified first when it has none, as bench_engines.py does) and every engine in
 engine.engines.ENGINES, two plans (single support 0.8 s, double support 0.2 s, Ts = 5 ms):
 the 10-step walk (stride 0.2 m, as bench_wholebody.py) and a turning walk (10 steps, stride
 0.15 m, 0.1 rad per step). Each pattern goes through the whole-body IK and is simulated
@@ -30,8 +31,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
+from bench_engines import ensure_model  # the quadratic engines need the robot's identified model
 from engine.engines import ENGINES
 from engine.errors import EngineError
 from engine.generate import generate
@@ -218,6 +218,7 @@ def main() -> None:
     rows = []
     for name in robots:
         robot = load_robot(name)
+        ensure_model(robot)
         for engine in ENGINES:
             for plan_name in PLANS:
                 rows.append(run_case(robot, engine, plan_name, options))
