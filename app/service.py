@@ -98,7 +98,7 @@ def check_options(engine: str, options: dict, settings: Settings) -> dict:
             continue
         if "horizon" in name and v > settings.max_preview_seconds:
             raise ParameterError(f"option {name} = {v} is more than the service's limit of {settings.max_preview_seconds} s", field=f"options.{name}")
-        if "basis" in name and v > settings.max_basis_size:
+        if name.endswith("basis_size") and v > settings.max_basis_size:
             raise ParameterError(f"option {name} = {v} is more than the service's limit of {settings.max_basis_size}", field=f"options.{name}")
     return dict(options)
 

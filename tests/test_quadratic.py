@@ -63,3 +63,39 @@ def test_walk_frame_correction_is_invariant_to_moving_and_turning():
     frame_m = WalkFrame(frame.origin @ R.T + [dx, dy], frame.heading + th)
     _, corr_m = qs.correction(u @ R.T, x1m, frame_m)
     assert np.abs(corr @ R.T - corr_m).max() < 1e-10 * np.abs(corr).max()
+
+
+def test_the_shipped_model_loads_and_its_provenance_matches_its_file():
+    """The TALOS model in the package was written by `quadgait identify` with its fit report."""
+    import json
+
+    from engine.models.store import PACKAGE_DIR, find_model, model_filename
+    from engine.robots.params import TALOS
+
+    path = PACKAGE_DIR / model_filename("talos", 0.005)
+    qs = QuadraticSystem.load(path)
+    prov = qs.provenance
+    assert prov["robot"] == "talos" and prov["sampling_period"] == qs.sampling_period == 0.005
+    assert abs(prov["com_height"] - qs.com_height) < 1e-12 and abs(qs.com_height - TALOS.com_height) < 1e-3
+    report = json.loads(path.with_name(path.name.replace("_quadratic.json", "_fit_report.json")).read_text())
+    assert report == prov
+    shipped = prov["shipped"]
+    assert shipped["n2"] == qs.n2 and shipped["frame"] == qs.frame and shipped["feet_input"] == (qs.E2 is not None)
+    assert find_model("talos", 0.005, TALOS.com_height) is not None
+
+
+def test_the_shipped_model_does_on_its_held_out_walks_what_its_report_says():
+    """The held-out walks are drawn again from the report's seed and the figures recomputed."""
+    from engine.identification.dataset import make_dataset
+    from engine.identification.fit import evaluate
+    from engine.models.store import PACKAGE_DIR, model_filename
+    from engine.robots.registry import load_robot
+
+    qs = QuadraticSystem.load(PACKAGE_DIR / model_filename("talos", 0.005))
+    ds = qs.provenance["dataset"]
+    walks = make_dataset(load_robot("talos"), ds["held_out"], ds["held_out_seed"], 0.0, frame=qs.frame)
+    got = evaluate(qs, walks)
+    want = qs.provenance["shipped"]["held_out"]
+    for key in ("cart_table_rms", "quadratic_rms", "ratio_rms"):
+        assert got[key] == pytest.approx(want[key], rel=1e-6), key
+    assert got["ratio_rms"] <= 0.5  # the issue's target

@@ -47,6 +47,8 @@ from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
 
 DEGREE = 3  # cubic B-splines: the jerk is C2, the ZMP C4
+# bound on l x N: the problem holds about ten (N, l) arrays, 0.8 GB at this bound
+MAX_BASIS_SAMPLES = 10_000_000
 
 
 @dataclass(frozen=True)
@@ -143,6 +145,12 @@ class OfflineProblem:
         size = options.size_for(timeline.t[-1])
         if size > (n - 1) // 2:
             raise ParameterError(f"{size} B-splines for {n - 1} samples: at most {(n - 1) // 2}", field="options.basis_size")
+        if size * n > MAX_BASIS_SAMPLES:
+            raise ParameterError(
+                f"{size} B-splines over {n} samples is more than the off-line problem's bound ({MAX_BASIS_SAMPLES:.0e} basis values);"
+                " lower basis_per_second or basis_size",
+                field="options.basis_size",
+            )
         Bm = bspline_basis(n - 1, size)
         ct = model.cart_table
         Pm, Vm, Am = ct.axis_states(Bm)
