@@ -7,10 +7,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
-from engine.errors import EngineError
+# one BLAS thread per process unless told otherwise, set before numpy loads: the engines'
+# matrices are small and the service runs one process per core; with two OpenBLAS threads on
+# this loaded 2-core machine a 256 x 256 Cholesky took up to 29 ms (0.4 ms median), with one
+# at most 1 ms, and the offline engine's 10-step pattern 1.03 s instead of 0.42 s
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from engine.errors import EngineError  # noqa: E402
 
 
 def _walk(args: argparse.Namespace) -> int:

@@ -211,13 +211,15 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--robots", default="talos,hrp4c", help="comma-separated (hrp4c only when its description is present)")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    rows = bench("talos", args.repeat, not args.no_plots)
-    if HRP4C_DIR.is_dir():
-        rows += bench("hrp4c", args.repeat, not args.no_plots)
-    else:
-        print(f"hrp4c: skipped ({HRP4C_DIR} not found)")
+    rows = []
+    for name in args.robots.split(","):
+        if name == "hrp4c" and not HRP4C_DIR.is_dir():
+            print(f"hrp4c: skipped ({HRP4C_DIR} not found)")
+            continue
+        rows += bench(name, args.repeat, not args.no_plots)
     section = table(rows, time.perf_counter() - t0)
     print("\n".join(verdicts(rows)))
     if not args.no_write:
