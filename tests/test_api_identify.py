@@ -22,6 +22,8 @@ from app.settings import Settings
 from engine.engines import ENGINES
 from engine.models import store
 from engine.models.quadratic import QuadraticSystem
+from test_api import _wait as wait  # tests/ is on sys.path under pytest
+from test_api import qstate
 
 API = "/api/v1"
 QUADRATIC_ENGINES = [n for n, e in ENGINES.items() if getattr(e, "needs_model", False)]
@@ -95,16 +97,6 @@ def client_for(env, **kw) -> TestClient:
     kw.setdefault("pool", "thread")
     kw.setdefault("workers", 2)
     return TestClient(create_app(Settings(model_dir=env["models"], **kw)), raise_server_exceptions=False)
-
-
-def wait(c, jid: str, states=("done", "failed", "cancelled"), timeout: float = 30.0) -> dict:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        s = c.get(f"{API}/jobs/{jid}").json()
-        if s["state"] in states:
-            return s
-        time.sleep(0.02)
-    raise AssertionError(f"job {jid} still {s['state']}")
 
 
 def wait_until(cond, timeout: float = 20.0) -> None:
@@ -191,10 +183,6 @@ def test_identification_job_lifecycle(env):
         q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
         assert q["identified"] and q["fit_report"]["dataset"] == report["dataset"] and q["file"] == report["model_file"]
         assert qstate(c).pool.inflight == 0
-
-
-def qstate(c):
-    return c.app.state.quadgait
 
 
 @pytest.mark.parametrize(
@@ -374,3 +362,15 @@ def test_cart_table_jobs_need_no_model(env):
         jid = c.post(f"{API}/jobs", json={"engine": "cart_table", "walk": {"steps": 2}}).json()["id"]
         assert wait(c, jid)["state"] == "done"
     assert env["fake"].calls == []
+
+
+def test_job_examples_are_valid_bodies(env):
+    from app.schemas import JOB_EXAMPLES, IdentifyRequest, JobRequest, WalkRequest
+
+    kinds = {type(JobRequest.model_validate(ex["value"]).root) for ex in JOB_EXAMPLES.values()}
+    assert kinds == {WalkRequest, IdentifyRequest}
+    with client_for(env) as c:
+        spec = c.get("/openapi.json").json()["paths"]["/api/v1/jobs"]["post"]["requestBody"]["content"]["application/json"]
+        assert set(spec["examples"]) == set(JOB_EXAMPLES)
+        r = c.post(f"{API}/jobs", json=JOB_EXAMPLES["identification"]["value"])
+        assert r.status_code == 202 and wait(c, r.json()["id"])["state"] == "done"
