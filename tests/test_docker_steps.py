@@ -52,7 +52,7 @@ def test_install_path_is_the_readme_one():
     runs = " ".join(r for op, r in instructions() if op == "RUN")
     assert "python -m venv /opt/venv" in runs and re.search(r"/opt/venv/bin/python -m pip install \.(\s|$)", runs)
     dev = (ROOT / "dev").read_text()
-    assert "-m venv .venv" in dev and "pip install -q -e '.[test]'" in dev
+    assert "-m venv .venv" in dev and "pip install -q -e '.[test,bench]'" in dev
     copied = " ".join(r for op, r in instructions() if op == "COPY")
     for part in ("pyproject.toml", "engine", "app"):
         assert part in copied

@@ -68,10 +68,19 @@ class WalkFrame:
 
     def to_local_state(self, x1: np.ndarray) -> np.ndarray:
         """X1 (N, 6) in the walk frame: position relative to o_k, vectors turned by -theta_k."""
+        x = np.array(x1, dtype=float)
+        x[:, 0] -= self.origin[:, 0]
+        x[:, 3] -= self.origin[:, 1]
+        return self.turn_state(x)
+
+    def turn_state(self, x1: np.ndarray, inverse: bool = False) -> np.ndarray:
+        """X1-shaped (N, 6) rows with their (x, y) pairs turned by -theta_k (by +theta_k if ``inverse``)."""
         c, s = self.rotations()
-        px, py = x1[:, 0] - self.origin[:, 0], x1[:, 3] - self.origin[:, 1]
+        if inverse:
+            s = -s
         out = np.empty_like(x1)
-        for d, (ax, ay) in enumerate(((px, py), (x1[:, 1], x1[:, 4]), (x1[:, 2], x1[:, 5]))):
+        for d in range(3):
+            ax, ay = x1[:, d], x1[:, 3 + d]
             out[:, d] = c * ax + s * ay
             out[:, 3 + d] = -s * ax + c * ay
         return out
