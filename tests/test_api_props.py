@@ -56,10 +56,21 @@ bodies = st.one_of(
 
 @pytest.fixture(scope="module")
 def client():
-    # small limits: valid bodies stay cheap to compute (the limits themselves are tested in test_api.py)
+    # small limits: valid bodies stay cheap to compute (the limits themselves are tested in test_api.py);
+    # a random job body may name a robot without a model (hrp4c on a fresh machine): its first-use
+    # identification would take minutes, so it fails at once here (identification is tested in
+    # test_api_identify.py)
+    import engine.identification.run as run
+    from engine.errors import ModelError
+
+    def no_identification(*args, **kwargs):
+        raise ModelError("identification is not run by the property tests")
+
     s = Settings(pool="thread", workers=2, max_steps=12, max_samples=5000, queue_bound=1000)
-    with TestClient(create_app(s), raise_server_exceptions=False) as c:
-        yield c
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(run, "identify", no_identification)
+        with TestClient(create_app(s), raise_server_exceptions=False) as c:
+            yield c
 
 
 def _check(r):
