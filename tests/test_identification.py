@@ -54,3 +54,20 @@ def test_recovers_a_known_system_from_its_own_data(feet):
     assert report["ratio_rms"] < 0.05
     assert report["variance_explained"] > 0.99
     assert np.abs(np.linalg.eigvals(fit.model.A2)).max() < 1.0
+
+
+def test_the_fit_reports_progress_and_stops_when_its_caller_cancels():
+    from engine.errors import CancelledError
+
+    qs = known_system()
+    train, val = simulated_walks(qs, 2, 1), simulated_walks(qs, 1, 2)
+    calls = []
+
+    def progress(fraction, message):
+        calls.append((fraction, message))
+        if len(calls) == 3:
+            raise CancelledError("cancelled")
+
+    with pytest.raises(CancelledError):
+        fit_second_block(train, val, TALOS.com_height, sections=(1, 2), frame=qs.frame, feet=False, max_nfev=40, progress=progress)
+    assert len(calls) == 3 and all(0 <= f <= 1 for f, _ in calls)

@@ -93,10 +93,15 @@ def _solve_beta(phis: list[np.ndarray], rs: list[np.ndarray], ws: list[np.ndarra
     return np.linalg.solve(G, h)
 
 
-def _fit_axis(data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], m: int, ts: float, max_nfev: int) -> _Axis:
-    """Sections of one axis; data = [(w scaled (N, 12), r axis (N,), weight (N,))]."""
+def _fit_axis(data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], m: int, ts: float, max_nfev: int, tick=None) -> _Axis:
+    """Sections of one axis; data = [(w scaled (N, 12), r axis (N,), weight (N,))].
+
+    ``tick()`` is called at every evaluation (a cancelled job raises from it).
+    """
 
     def residuals(theta: np.ndarray) -> np.ndarray:
+        if tick is not None:
+            tick()
         dens = _den(theta)
         phis = [_regressors(dens, w) for w, _, _ in data]
         beta = _solve_beta(phis, [r for _, r, _ in data], [wt for _, _, wt in data])
@@ -160,6 +165,7 @@ def fit_second_block(
     max_nfev: int = 40,
     pole_walks: int = 8,
     provenance: dict | None = None,
+    progress=None,
 ) -> Fit:
     """Identify (A2, B2, C2[, E2]), choosing the number of sections per axis on ``validation``.
 
@@ -172,6 +178,8 @@ def fit_second_block(
         feet: give the block the feet input s_k (needs a frame).
         max_nfev: bound on residual evaluations of the pole search per axis and candidate.
         pole_walks: how many training walks (evenly picked) the pole search runs on.
+        progress: called with (fraction, message) during the fit, often (at every
+            evaluation of the pole search), so that a cancelled job stops within seconds.
     """
     ts = train[0].plan.sampling_period
     use_frame = frame is not None
@@ -185,8 +193,10 @@ def fit_second_block(
         data = [(w / scale, r[:, axis], wk.weight) for (w, r), wk in zip(io_train, train)]
         vdata = [(w / scale, r[:, axis], wk.weight) for (w, r), wk in zip(io_val, validation)]
         best = None
-        for m in sections:
-            ax = _fit_axis([data[i] for i in pick], m, ts, max_nfev)
+        for i_m, m in enumerate(sections):
+            done = (axis * len(sections) + i_m) / (2 * len(sections))
+            tick = None if progress is None else (lambda d=done, a=axis, mm=m: progress(d, f"axis {'xy'[a]}, {mm} sections"))
+            ax = _fit_axis([data[i] for i in pick], m, ts, max_nfev, tick)
             dens = _den(ax.theta)
             ax = _Axis(ax.theta, _solve_beta([_regressors(dens, w) for w, _, _ in data], [r for _, r, _ in data], [wt for _, _, wt in data]))
             err = np.concatenate([(_regressors(dens, w) @ ax.beta - r)[wt > 0] for w, r, wt in vdata])

@@ -86,7 +86,8 @@ def identify(
     for i, (name, frame, feet) in enumerate(variants):
         say(0.5 + 0.5 * i / len(variants), f"fitting {name}")
         tf = time.perf_counter()
-        fit = fit_second_block(train, val, robot.params.com_height, frame=frame, feet=feet)
+        share = (lambda f, m, i=i, name=name: say(0.5 + 0.5 * (i + f) / len(variants), f"fitting {name}: {m}"))
+        fit = fit_second_block(train, val, robot.params.com_height, frame=frame, feet=feet, progress=share)
         report[name] = {
             "frame": frame,
             "feet_input": feet,
