@@ -84,10 +84,12 @@ def browser():
 
 
 def save(png: bytes, name: str, *, docs: bool = False) -> Path:
+    """The screenshot as a test artefact (artifacts/); also the README's copy in docs/screenshots
+    when ``docs`` and QUADGAIT_UPDATE_SCREENSHOTS=1 (a test run does not change tracked files)."""
     ARTIFACTS.mkdir(exist_ok=True)
     out = ARTIFACTS / name
     out.write_bytes(png)
-    if docs:
+    if docs and os.environ.get("QUADGAIT_UPDATE_SCREENSHOTS") == "1":
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)
         (SCREENSHOTS / name).write_bytes(png)
     return out
