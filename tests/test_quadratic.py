@@ -99,3 +99,26 @@ def test_the_shipped_model_does_on_its_held_out_walks_what_its_report_says():
     for key in ("cart_table_rms", "quadratic_rms", "ratio_rms"):
         assert got[key] == pytest.approx(want[key], rel=1e-6), key
     assert got["ratio_rms"] <= 0.5  # the issue's target
+
+
+def test_the_identified_model_corrects_a_moved_and_turned_plan_the_same_way():
+    """The shipped model in its stance-foot frame, on a cart-table walk and the same walk moved and turned."""
+    from engine.engines.cart_table import CartTableEngine, PreviewOptions
+    from engine.models.store import PACKAGE_DIR, model_filename
+    from engine.models.walk_frame import walk_frame
+    from engine.planning.footsteps import plan_walk
+    from engine.planning.timeline import build_timeline
+    from engine.robots.params import TALOS
+
+    qs = QuadraticSystem.load(PACKAGE_DIR / model_filename("talos", 0.005))
+    plan = plan_walk(TALOS, 4, 0.2, turn=0.15, lateral=0.02)
+    dx, dy, th = -3.0, 5.0, 2.2
+    c, s = math.cos(th), math.sin(th)
+    R = np.array([[c, -s], [s, c]])
+    corr = []
+    for p in (plan, plan.moved(dx, dy, th)):
+        tl = build_timeline(p, TALOS)
+        out = CartTableEngine().solve(tl, TALOS, PreviewOptions())
+        corr.append(qs.correction(out.u, out.x1, walk_frame(tl, TALOS, qs.frame))[1])
+    assert np.abs(corr[0]).max() > 1e-3  # the model does correct this walk
+    assert np.abs(corr[0] @ R.T - corr[1]).max() < 1e-9
