@@ -18,7 +18,7 @@ import pytest
 from engine.engines import ENGINES, get_engine
 from engine.engines.base import options_from_dict
 from engine.engines.offline import OfflineOptions, OfflineProblem
-from engine.engines.online1 import linearised_system, local_state
+from engine.engines.online1 import linearised_system
 from engine.errors import ModelNotIdentifiedError, ParameterError
 from engine.generate import generate, make_stepper
 from engine.models.store import find_model, require_model
@@ -115,13 +115,13 @@ def test_online1_linearisation_is_the_tangent_of_the_second_block(model):
         ul = np.array([[c, s], [-s, c]]) @ u
         assert np.allclose(B[6:] @ u, model.B2 @ np.kron(ul, x1s))
     assert A.shape == (6 + n2, 6 + n2) and C.shape == (2, 6 + n2)
-    # local_state is the frame's transform of one state
-    x = rng.normal(size=6)
-    o = rng.normal(size=2)
-    from engine.models.walk_frame import WalkFrame
+    # local_sample is the frame's transform of one sample
+    from engine.models.walk_frame import WalkFrame, local_sample
 
+    x, u, o = rng.normal(size=6), rng.normal(size=2), rng.normal(size=2)
     f = WalkFrame(o[None, :], np.array([heading]))
-    assert np.allclose(local_state(x, o, heading), f.to_local_state(x[None, :])[0])
+    ul, xl = local_sample(u, x, o, heading)
+    assert np.allclose(xl, f.to_local_state(x[None, :])[0]) and np.allclose(ul, f.to_local_vector(u[None, :])[0])
 
 
 def test_online1_relinearises_and_reports_it(walk, model):

@@ -27,11 +27,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.control.preview import PreviewController, preview_gains
+from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, ProgressCallback
 from engine.engines.cart_table import PreviewOptions
 from engine.engines.quadratic_base import check_model, frame_of
 from engine.errors import ParameterError
 from engine.models.quadratic import N1, QuadraticSystem
+from engine.models.walk_frame import local_sample
 from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
 
@@ -54,19 +56,6 @@ class Online1Options(PreviewOptions):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 1e-6 <= v <= 10.0:
                 raise ParameterError(f"option {name} must be a number in [1e-06, 10], got {v!r}", field=f"options.{name}")
-
-
-def local_state(x1: np.ndarray, origin: np.ndarray | None, heading: float) -> np.ndarray:
-    """One world cart-table state X1 (6,) in the walk frame (origin None: unchanged)."""
-    if origin is None:
-        return np.asarray(x1, dtype=float)
-    c, s = math.cos(heading), math.sin(heading)
-    px, py = x1[0] - origin[0], x1[3] - origin[1]
-    out = np.empty(6)
-    for d, (ax, ay) in enumerate(((px, py), (x1[1], x1[4]), (x1[2], x1[5]))):
-        out[d] = c * ax + s * ay
-        out[3 + d] = -s * ax + c * ay
-    return out
 
 
 def linearised_system(model: QuadraticSystem, x1_star: np.ndarray, heading: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -115,35 +104,6 @@ class Online1Engine:
         return Online1Stepper(check_model(model, robot, ts, self.name), ts, options)
 
 
-class _Window:
-    """A FIFO of fixed-width rows whose contents are always one contiguous array (O(1) amortised)."""
-
-    def __init__(self, width: int, capacity: int) -> None:
-        self._buf = np.zeros((2 * capacity, width))
-        self._a = self._b = 0
-
-    def __len__(self) -> int:
-        return self._b - self._a
-
-    def clear(self) -> None:
-        self._a = self._b = 0
-
-    def push(self, row: np.ndarray) -> None:
-        if self._b == self._buf.shape[0]:
-            n = self._b - self._a
-            self._buf[:n] = self._buf[self._a : self._b]
-            self._a, self._b = 0, n
-        self._buf[self._b] = row
-        self._b += 1
-
-    def pop(self) -> np.ndarray:
-        self._a += 1
-        return self._buf[self._a - 1]
-
-    def view(self) -> np.ndarray:
-        return self._buf[self._a : self._b]
-
-
 class Online1Stepper:
     """The engine run sample by sample (see the module docstring).
 
@@ -173,7 +133,7 @@ class Online1Stepper:
         self._x2u = np.zeros(self.model.n2)
         self._x2s = np.zeros(self.model.n2)  # feet part, at the last sample pushed ahead
         n2 = self.model.n2
-        self._ahead = _Window(n2 + 2, self.horizon + 1)  # rows (d_k, X2s_k) of the next samples
+        self._ahead = SlidingWindow(n2 + 2, self.horizon + 1)  # rows (d_k, X2s_k) of the next samples
         self._x2s_now = np.zeros(n2)  # X2s of the last output sample
         self._last_push = np.zeros(n2 + 2)
         self._refill = True  # the feet part must be simulated a whole horizon ahead
@@ -214,7 +174,7 @@ class Online1Stepper:
         x1w = self._x1.copy()
         x1w[0] += self._c0[0]
         x1w[3] += self._c0[1]
-        xl = local_state(x1w, origin, heading)
+        xl = x1w if origin is None else local_sample(np.zeros(2), x1w, origin, heading)[1]
         star = self._star
         if star is None or np.linalg.norm(xl - star[0]) > self.options.eps or abs(heading - star[1]) > self.options.eps_heading:
             self._linearise(xl, heading)
@@ -232,13 +192,13 @@ class Online1Stepper:
         # the u-driven part of X2 on the full quadratic input u~ (x) X1~ (eq. 9)
         m = self.model
         if origin is None:
-            w = np.outer(u, x1w).ravel()  # u (x) X1
+            ul, xl = u, x1w
             R = np.eye(2)
         else:
+            ul, xl = local_sample(u, x1w, origin, heading)
             c, s = math.cos(heading), math.sin(heading)
             R = np.array([[c, -s], [s, c]])
-            w = np.outer(R.T @ u, local_state(x1w, origin, heading)).ravel()
-        self._x2u = m.A2 @ self._x2u + m.B2 @ w
+        self._x2u = m.A2 @ self._x2u + m.B2 @ np.outer(ul, xl).ravel()  # u~ (x) X1~
         x2s = self._ahead.pop()[2:].copy()
         self._x2s_now = x2s
         p = self._C1 @ x1w + R @ (m.C2 @ (self._x2u + x2s))

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.control.preview import PreviewController, track
+from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, ProgressCallback
 from engine.engines.cart_table import PreviewOptions, cart_table_gains
 from engine.engines.quadratic_base import check_model, frame_of, to_world
@@ -100,11 +101,11 @@ class _Pass:
     """One preview pass of the stepper: its controller, the quadratic simulation of its
     pattern, the corrections the next pass still needs, and snapshots to rewind to."""
 
-    def __init__(self, gains, model: QuadraticSystem) -> None:
+    def __init__(self, gains, model: QuadraticSystem, capacity: int) -> None:
         self.ctl = PreviewController(gains)
         self.ctl.reset(np.zeros(6))
         self.sim = model.stepper()
-        self.corr: deque = deque()  # corrections of samples first_corr, first_corr + 1, ...
+        self.corr = SlidingWindow(2, capacity)  # corrections of samples first_corr, first_corr + 1, ...
         self.first_corr = 1
         self.last = 0  # last sample computed
         self.last_corr = np.zeros(2)
@@ -112,8 +113,8 @@ class _Pass:
 
     def forget_before(self, sample: int) -> None:
         """Keep what a rewind to ``sample`` needs: the snapshot of ``sample`` and the later corrections."""
-        while self.corr and self.first_corr <= sample:
-            self.corr.popleft()
+        while len(self.corr) and self.first_corr <= sample:
+            self.corr.pop()
             self.first_corr += 1
         while len(self.snapshots) > 1 and self.snapshots[1][0] <= sample:
             self.snapshots.popleft()
@@ -126,8 +127,8 @@ class _Pass:
         self.ctl.set_state(x1)
         self.sim.state = x2.copy()
         self.last = s
-        while self.corr and self.first_corr + len(self.corr) - 1 > s:
-            self.corr.pop()
+        while len(self.corr) and self.first_corr + len(self.corr) - 1 > s:
+            self.corr.drop_last()
 
 
 class Online2Stepper:
@@ -154,7 +155,7 @@ class Online2Stepper:
 
     def reset(self, c0: np.ndarray) -> None:
         self._c0 = np.asarray(c0, dtype=float).copy()
-        self._passes = [_Pass(self._gains, self.model) for _ in range(self.passes + 1)]
+        self._passes = [_Pass(self._gains, self.model, self.horizon + self.n_l) for _ in range(self.passes + 1)]
         self._k = 0  # last output sample
 
     def rewind(self) -> None:
@@ -172,7 +173,7 @@ class Online2Stepper:
             while ps.last < target:
                 s = ps.last + 1
                 if held and s > end:
-                    ps.corr.append(ps.last_corr)  # the batch holds a pass's last correction
+                    ps.corr.push(ps.last_corr)  # the batch holds a pass's last correction
                     ps.last = s
                     continue
                 r = s - k
@@ -182,7 +183,7 @@ class Online2Stepper:
                 if j > 0:
                     prev = self._passes[j - 1]
                     i0 = s - prev.first_corr
-                    win = win - np.array([prev.corr[i0 + i] for i in range(self.n_l)])
+                    win = win - prev.corr.view()[i0 : i0 + self.n_l]
                 u, x, _ = ps.ctl.step(win)
                 x1 = x.copy()
                 x1[0] += self._c0[0]
@@ -192,7 +193,7 @@ class Online2Stepper:
                 else:
                     feet = None if frame.feet_input is None else frame.feet_input[r]
                     corr, p = ps.sim.step(u, x1, frame.origin[r], float(frame.heading[r]), feet)
-                ps.corr.append(corr)
+                ps.corr.push(corr)
                 ps.last_corr = corr
                 ps.last = s
                 ps.snapshots.append((s, ps.ctl.state.copy(), ps.sim.state.copy()))

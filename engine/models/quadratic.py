@@ -39,7 +39,7 @@ import numpy as np
 from engine.control import lti
 from engine.errors import ModelError
 from engine.models.cart_table import CartTable
-from engine.models.walk_frame import FRAMES, N_FEET_INPUT, WalkFrame
+from engine.models.walk_frame import FRAMES, N_FEET_INPUT, WalkFrame, local_sample
 
 N1 = 6  # dimension of X1
 
@@ -220,21 +220,15 @@ class QuadraticStepper:
         self.state = np.zeros(model.n2)
 
     def step(self, u: np.ndarray, x1: np.ndarray, origin: np.ndarray | None = None, heading: float = 0.0, feet: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        m = self.model
+        ul, xl = (u, x1) if origin is None else local_sample(u, x1, origin, heading)
+        x2 = m.A2 @ self.state + m.B2 @ np.outer(ul, xl).ravel()  # u~ (x) X1~
+        if m.E2 is not None:
+            x2 += m.E2 @ feet
+        self.state = x2
+        cx, cy = m.C2 @ x2
         if origin is not None:
             c, s = math.cos(heading), math.sin(heading)
-            R = np.array([[c, s], [-s, c]])  # world -> frame
-            ul = R @ u
-            pos = R @ (x1[[0, 3]] - origin)
-            vel = R @ x1[[1, 4]]
-            acc = R @ x1[[2, 5]]
-            xl = np.array([pos[0], vel[0], acc[0], pos[1], vel[1], acc[1]])
-        else:
-            ul, xl = u, x1
-        m = self.model
-        self.state = m.A2 @ self.state + m.B2 @ np.outer(ul, xl).ravel()  # u (x) X1
-        if m.E2 is not None:
-            self.state += m.E2 @ feet
-        corr = m.C2 @ self.state
-        if origin is not None:
-            corr = R.T @ corr
+            cx, cy = c * cx - s * cy, s * cx + c * cy
+        corr = np.array([cx, cy])
         return corr, self.C1 @ x1 + corr

@@ -37,6 +37,7 @@ what moves the multi-body ZMP and is not the CoM. The stance foot contributes no
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,6 +102,19 @@ class WalkFrame:
 
 
 N_FEET_INPUT = 5
+
+
+def local_sample(u: np.ndarray, x1: np.ndarray, origin, heading: float) -> tuple[np.ndarray, np.ndarray]:
+    """One sample's (u~, X1~): the world jerk (2,) and cart-table state (6,) in a walk frame.
+
+    The on-line engines' per-sample form of ``WalkFrame.to_local_vector``/``to_local_state``
+    (scalar arithmetic: a handful of small numpy calls cost more than the maths).
+    """
+    c, s = math.cos(heading), math.sin(heading)
+    px, py = x1[0] - origin[0], x1[3] - origin[1]
+    ul = np.array([c * u[0] + s * u[1], -s * u[0] + c * u[1]])
+    xl = np.array([c * px + s * py, c * x1[1] + s * x1[4], c * x1[2] + s * x1[5], -s * px + c * py, -s * x1[1] + c * x1[4], -s * x1[2] + c * x1[5]])
+    return ul, xl
 
 
 def feet_input(timeline: Timeline, frame: WalkFrame) -> np.ndarray:

@@ -1,0 +1,46 @@
+"""A first-in first-out window of rows that is always one contiguous array.
+
+The on-line engines keep what they computed ahead (corrections, disturbances) for the
+samples their preview will read; the preview reads them as one (N_L, d) block at every
+step, so they are kept contiguous: rows are appended at the end of a buffer twice the
+capacity and moved to its front when the end is reached (amortised O(1) per row).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class SlidingWindow:
+    """A FIFO of fixed-width rows whose contents are always one contiguous array (O(1) amortised)."""
+
+    def __init__(self, width: int, capacity: int) -> None:
+        self._buf = np.zeros((2 * capacity, width))
+        self._a = self._b = 0
+
+    def __len__(self) -> int:
+        return self._b - self._a
+
+    def clear(self) -> None:
+        self._a = self._b = 0
+
+    def push(self, row: np.ndarray) -> None:
+        """Append a row (at most ``capacity`` rows are held at once)."""
+        if self._b == self._buf.shape[0]:
+            n = self._b - self._a
+            self._buf[:n] = self._buf[self._a : self._b]
+            self._a, self._b = 0, n
+        self._buf[self._b] = row
+        self._b += 1
+
+    def pop(self) -> np.ndarray:
+        """Remove and return the first row."""
+        self._a += 1
+        return self._buf[self._a - 1]
+
+    def drop_last(self) -> None:
+        """Remove the last row."""
+        self._b -= 1
+
+    def view(self) -> np.ndarray:
+        return self._buf[self._a : self._b]
