@@ -8,7 +8,8 @@ engines markers), with PNG plots in docs/figures/:
 
 * model ZMP error max / RMS (the engine's own model: cart-table, or the quadratic system);
 * multi-body ZMP error max / RMS per axis, and the smallest multi-body support margin;
-* compute time of the engine (best of ``--repeat``), per sample for the on-line engines;
+* compute time of the engine (best of ``--repeat``), per sample, and for the on-line engines
+  also run sample by sample as the service streams them;
 * offline's iterations, online1's re-linearisations.
 
 Targets (issue 5): offline below 2 cm max and below the cart-table's multi-body error;
@@ -29,10 +30,11 @@ import numpy as np
 
 from engine.engines import ENGINES, get_engine
 from engine.engines.base import options_from_dict
-from engine.generate import engine_model, generate
+from engine.generate import engine_model, generate, make_stepper
 from engine.planning.footsteps import Timing, plan_walk
 from engine.planning.timeline import build_timeline
 from engine.robots.registry import load_robot
+from engine.streaming import OnlineSession
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 HRP4C_DIR = REPO_ROOT.parent / "shared" / "robots" / "hrp4c_description"
@@ -61,6 +63,20 @@ def engine_seconds(name: str, plan, robot, repeat: int) -> float:
     for _ in range(repeat):
         t0 = time.perf_counter()
         eng.solve(tl, robot.params, opts, model=model)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def stepper_seconds(name: str, plan, robot, repeat: int) -> float | None:
+    """Best-of-``repeat`` time of the engine run sample by sample (engine.streaming), or None."""
+    if not callable(getattr(get_engine(name), "stepper", None)):
+        return None
+    best = np.inf
+    for _ in range(repeat):
+        s = OnlineSession(plan, robot.params, make_stepper(name, robot.params, plan.sampling_period))
+        t0 = time.perf_counter()
+        while not s.done:
+            s.next_chunk(100)
         best = min(best, time.perf_counter() - t0)
     return best
 
@@ -117,6 +133,7 @@ def bench(robot_name: str, repeat: int, plots: bool) -> list[dict]:
             p = generate(plan, robot, name, include={"multibody"})
             m = p.metrics
             sec = engine_seconds(name, plan, robot, repeat)
+            step_sec = stepper_seconds(name, plan, robot, repeat)
             row = {
                 "robot": robot.name,
                 "plan": plan_name,
@@ -132,12 +149,14 @@ def bench(robot_name: str, repeat: int, plots: bool) -> list[dict]:
                 "margin": m["multibody_support_margin_min"],
                 "seconds": sec,
                 "us_per_sample": 1e6 * sec / p.n_samples,
+                "stepper_us_per_sample": None if step_sec is None else 1e6 * step_sec / p.n_samples,
                 "iterations": m.get("iterations"),
                 "relinearisations": m.get("relinearisations"),
                 "figure": plot(robot.name, plan_name, name, p).relative_to(REPO_ROOT / "docs").as_posix() if plots else None,
             }
             rows.append(row)
-            extra = f", {row['iterations']} iterations" if row["iterations"] is not None else ""
+            extra = f", stepped {row['stepper_us_per_sample']:.1f} us/sample" if step_sec is not None else ""
+            extra += f", {row['iterations']} iterations" if row["iterations"] is not None else ""
             extra += f", {row['relinearisations']} re-linearisations" if row["relinearisations"] is not None else ""
             print(
                 f"{robot.name:6s} {plan_name:8s} {name:10s} model {mm(row['model_max'])}/{mm(row['model_rms'])} mm,"
@@ -162,7 +181,8 @@ def verdicts(rows: list[dict]) -> list[str]:
         if r["engine"] == "offline":
             out.append(f"- {what}: max {mm(r['mb_max'])} mm {'<' if r['mb_max'] < 0.02 else 'NOT <'} 20 mm (Fig. 6); {r['seconds'] * 1e3:.0f} ms {'<' if r['seconds'] < 1.0 else 'NOT <'} 1 s")
         else:
-            out.append(f"- {what}: {r['us_per_sample']:.1f} us/sample {'<' if r['us_per_sample'] < 50 else 'NOT <'} 50 us")
+            worst = max(r["us_per_sample"], r["stepper_us_per_sample"])
+            out.append(f"- {what}: {r['us_per_sample']:.1f} us/sample batch, {r['stepper_us_per_sample']:.1f} stepped: {'<' if worst < 50 else 'NOT <'} 50 us")
     for r in rows:
         if r["margin"] <= 0:
             out.append(f"- {r['robot']} {r['plan']} {r['engine']}: multi-body ZMP OUTSIDE the support polygon (margin {mm(r['margin'])} mm)")
@@ -179,19 +199,21 @@ def table(rows: list[dict], seconds: float) -> str:
         "`./dev run python bench/bench_engines.py` (single support 0.8 s, double support 0.2 s, Ts = 5 ms; engine defaults;"
         " the quadratic engines use the robot's identified quadratic system). Model error: the engine's own model (cart-table"
         " or quadratic system). Multi-body: the ZMP of the whole-body motion (IK) that follows the pattern, against the reference."
-        " Time: the engine alone, best of the repeats, on this 2-core machine.",
+        " Time: the engine alone, best of the repeats, on this 2-core machine; stepped: the on-line engines run sample by sample"
+        " (engine.streaming, as the WebSocket streams them).",
         "",
         "| robot | plan | engine | model ZMP error max / RMS [mm] | multi-body error x max / RMS [mm] | multi-body error y max / RMS [mm]"
-        " | multi-body error max / RMS [mm] | min support margin [mm] | time [ms] | per sample [us] | iterations / re-linearisations | plot |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        " | multi-body error max / RMS [mm] | min support margin [mm] | time [ms] | per sample [us] | stepped, per sample [us] | iterations / re-linearisations | plot |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         it = r["iterations"] if r["iterations"] is not None else (r["relinearisations"] if r["relinearisations"] is not None else "-")
         fig = f"[png]({r['figure']})" if r["figure"] else "-"
+        stepped = "-" if r["stepper_us_per_sample"] is None else f"{r['stepper_us_per_sample']:.1f}"
         lines.append(
             f"| {r['robot']} | {r['plan']} | {r['engine']} | {mm(r['model_max'])} / {mm(r['model_rms'])} | {mm(r['mb_max_x'])} / {mm(r['mb_rms_x'])}"
             f" | {mm(r['mb_max_y'])} / {mm(r['mb_rms_y'])} | {mm(r['mb_max'])} / {mm(r['mb_rms'])} | {mm(r['margin'])} | {r['seconds'] * 1e3:.1f}"
-            f" | {r['us_per_sample']:.1f} | {it} | {fig} |"
+            f" | {r['us_per_sample']:.1f} | {stepped} | {it} | {fig} |"
         )
     lines += ["", "Targets:", "", *verdicts(rows), "", f"Whole bench: {seconds:.0f} s.", END]
     return "\n".join(lines)
