@@ -17,8 +17,9 @@ feed-forward). Printed and written to docs/results.md (between the simulation ma
 Where a robot falls, who is to blame: the pattern when its planned multi-body ZMP leaves the
 support polygon; else the servo when the same pattern walks with better servos (feed-forward
 on, then 2 and 4 times as stiff).
-A servo sweep (TALOS, cart-table 10-step walk: saturation angle, feed-forward) shows how much
-of the CoP error is the servo's.
+A servo sweep (TALOS, 10-step walk of the cart-table and of the first quadratic engine:
+saturation angle, feed-forward) shows how much of the CoP error is the servo's; beside every
+largest CoP error, when it happens (how long after a touch-down).
 
     ./dev run python bench/bench_simulation.py [--no-write]
 """
@@ -31,6 +32,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 from bench_engines import ensure_model  # the quadratic engines need the robot's identified model
 from engine.engines import ENGINES
 from engine.errors import EngineError
@@ -84,6 +86,23 @@ def blame(robot, pattern, options: SimulationOptions) -> str:
             f"the robot still falls at {res.fall_time:.2f} s ({res.fall_reason})")
 
 
+TOUCH_DOWN_WINDOW = 0.1  # [s] a largest error this close to a touch-down is counted as the landing's
+
+
+def where_max(sim: dict, pattern) -> tuple[str, float | None]:
+    """When the CoP error is largest, and its signed distance to the nearest touch-down [s]."""
+    cop = np.array(sim["cop"], dtype=float)
+    err = np.linalg.norm(cop - pattern.zmp_reference[: len(cop)], axis=1)
+    if not np.isfinite(err).any():
+        return "-", None
+    t = float(pattern.t[int(np.nanargmax(err))])
+    downs = [f.touch_down for f in pattern.footstep_timing if f.touch_down > 0.0]
+    if not downs:
+        return f"t = {t:.2f} s", None
+    d = t - min(downs, key=lambda td: abs(t - td))
+    return f"t = {t:.2f} s, {abs(d):.2f} s {'after' if d >= 0.0 else 'before'} a touch-down", d
+
+
 def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> dict:
     plan = plan_walk(robot.params, timing=TIMING, **PLANS[plan_name])
     try:
@@ -98,9 +117,10 @@ def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> 
         "mb_max": pattern.metrics["multibody_zmp_error_max"], "mb_rms": pattern.metrics["multibody_zmp_error_rms"],
         "blame": None if sim["walked"] else blame(robot, pattern, options),
     }
+    row["where_max"], row["touch_down_offset"] = where_max(sim, pattern)
     fb, pb = sim["final_base"], sim["final_base_planned"]
     print(f"{robot.name:6s} {engine:11s} {plan_name:8s} {verdict(sim)}")
-    print(f"    CoP error max {mm(sim['cop_error_max'])} mm, RMS {mm(sim['cop_error_rms'])} mm "
+    print(f"    CoP error max {mm(sim['cop_error_max'])} mm ({row['where_max']}), RMS {mm(sim['cop_error_rms'])} mm "
           f"(planned multi-body ZMP: max {mm(row['mb_max'])}, RMS {mm(row['mb_rms'])} mm); "
           f"joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad, slip max {mm(sim['slip_max'])} mm")
     print(f"    final base ({fb[0]:.3f}, {fb[1]:.3f}, {fb[2]:.3f}) vs plan ({pb[0]:.3f}, {pb[1]:.3f}, {pb[2]:.3f}) [m, m, rad], "
@@ -111,19 +131,24 @@ def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> 
     return row
 
 
-def servo_sweep(robot) -> list[dict]:
+def servo_sweep(robot, engines: list[str]) -> list[dict]:
+    """The 10-step walk of each engine in ``engines`` with other servos (cart-table: feed-forward off too)."""
     plan = plan_walk(robot.params, timing=TIMING, **PLANS["10-step"])
-    pattern = generate(plan, robot, "cart_table", include={"joints", "multibody"})
     base = servo_parameters(robot)
     rows = []
-    for theta, ff in ((0.02, True), (0.01, True), (base.saturation_angle, True), (base.saturation_angle, False), (0.02, False)):
-        opts = SimulationOptions(feedforward=ff, servo=replace(base, saturation_angle=theta))
-        res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts)
-        sim = simulation_part(res, pattern, opts)
-        why = None if sim["walked"] else blame(robot, pattern, opts)
-        rows.append({"theta": theta, "ff": ff, "sim": sim, "blame": why})
-        print(f"  servo theta {theta:g} rad, feed-forward {'on' if ff else 'off'}: {verdict(sim)}; CoP error max {mm(sim['cop_error_max'])} mm, "
-              f"RMS {mm(sim['cop_error_rms'])} mm, joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad")
+    for engine in engines:
+        pattern = generate(plan, robot, engine, include={"joints", "multibody"})
+        cases = [(0.02, True), (0.01, True), (base.saturation_angle, True), (0.5 * base.saturation_angle, True)]
+        if engine == "cart_table":
+            cases += [(base.saturation_angle, False), (0.02, False)]
+        for theta, ff in cases:
+            opts = SimulationOptions(feedforward=ff, servo=replace(base, saturation_angle=theta))
+            res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts)
+            sim = simulation_part(res, pattern, opts)
+            why = None if sim["walked"] else blame(robot, pattern, opts)
+            rows.append({"engine": engine, "theta": theta, "ff": ff, "sim": sim, "blame": why, "where_max": where_max(sim, pattern)[0]})
+            print(f"  {engine}, servo theta {theta:g} rad, feed-forward {'on' if ff else 'off'}: {verdict(sim)}; CoP error max {mm(sim['cop_error_max'])} mm "
+                  f"({rows[-1]['where_max']}), RMS {mm(sim['cop_error_rms'])} mm, joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad")
         if why:
             print(f"    to blame: {why}")
     return rows
@@ -140,17 +165,17 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
         "beside it the planned motion's own multi-body ZMP error. Cost: computer time of the simulation (settling "
         "included), and simulated seconds per computer second.",
         "",
-        "| robot | engine | plan | result | CoP error max / RMS [mm] | planned multi-body ZMP error max / RMS [mm] | final base x, y, yaw (plan) [m, m, rad] | drift [mm] | cost [s] (x real time) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| robot | engine | plan | result | CoP error max / RMS [mm] | where the max is | planned multi-body ZMP error max / RMS [mm] | final base x, y, yaw (plan) [m, m, rad] | drift [mm] | cost [s] (x real time) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s = r["sim"]
         if s is None:
-            out.append(f"| {r['robot']} | {r['engine']} | {r['plan']} | no pattern: {r['error']} | - | - | - | - | - |")
+            out.append(f"| {r['robot']} | {r['engine']} | {r['plan']} | no pattern: {r['error']} | - | - | - | - | - | - |")
             continue
         fb, pb = s["final_base"], s["final_base_planned"]
         out.append(
-            f"| {r['robot']} | {r['engine']} | {r['plan']} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | "
+            f"| {r['robot']} | {r['engine']} | {r['plan']} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | {r['where_max']} | "
             f"{mm(r['mb_max'])} / {mm(r['mb_rms'])} | {fb[0]:.3f}, {fb[1]:.3f}, {fb[2]:.3f} ({pb[0]:.3f}, {pb[1]:.3f}, {pb[2]:.3f}) | "
             f"{mm(s['base_drift'])} | {s['sim_seconds']:.2f} ({s['real_time_factor']:.1f}x) |"
         )
@@ -164,28 +189,34 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
         out.append("No fall: every pattern was walked to its end.")
     else:
         out.append("No fall: every pattern that could be made was walked to its end.")
+    near = [r for r in rows if r["sim"] is not None and r.get("touch_down_offset") is not None and abs(r["touch_down_offset"]) <= TOUCH_DOWN_WINDOW]
+    done = [r for r in rows if r["sim"] is not None]
+    out += ["", f"The largest CoP error is within {TOUCH_DOWN_WINDOW:g} s of a touch-down in {len(near)} of {len(done)} runs "
+            "(a landing foot's impact and the servos' response to it; the servo sweep below shows how much of the error the servo's stiffness decides)."]
     compared = []
     for r in rows:
         base = next((b for b in rows if b["engine"] == "cart_table" and b["robot"] == r["robot"] and b["plan"] == r["plan"]), None)
         if r["engine"] == "cart_table" or r["sim"] is None or base is None or base["sim"] is None:
             continue
         a, b = r["sim"]["cop_error_rms"], base["sim"]["cop_error_rms"]
-        if a is not None and b is not None:
+        am, bm = r["sim"]["cop_error_max"], base["sim"]["cop_error_max"]
+        if None not in (a, b, am, bm):
             compared.append(f"- {r['robot']} / {r['plan']}: {r['engine']} CoP error RMS {mm(a)} mm, "
-                            f"{'below' if a < b else 'not below'} the cart-table's {mm(b)} mm.")
+                            f"{'below' if a < b else 'not below'} the cart-table's {mm(b)} mm; max {mm(am)} mm, "
+                            f"{'below' if am < bm else 'not below'} its {mm(bm)} mm.")
     if compared:
         out += ["", "Against the cart-table:", ""] + compared
     out += [
         "",
-        f"Servo sweep ({sweep_robot}, cart-table 10-step walk): the servo's share of the CoP error.",
+        f"Servo sweep ({sweep_robot}, 10-step walk): the servo's share of the CoP error.",
         "",
-        "| saturation angle theta [rad] | feed-forward | result | CoP error max / RMS [mm] | joint tracking max [mrad] | to blame |",
-        "|---|---|---|---|---|---|",
+        "| engine | saturation angle theta [rad] | feed-forward | result | CoP error max / RMS [mm] | where the max is | joint tracking max [mrad] | to blame |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in sweep:
         s = r["sim"]
-        out.append(f"| {r['theta']:g} | {'on' if r['ff'] else 'off'} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | "
-                   f"{s['tracking_error_max'] * 1e3:.2f} | {r['blame'] or '-'} |")
+        out.append(f"| {r['engine']} | {r['theta']:g} | {'on' if r['ff'] else 'off'} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | "
+                   f"{r['where_max']} | {s['tracking_error_max'] * 1e3:.2f} | {r['blame'] or '-'} |")
     out += ["", f"Whole bench: {elapsed:.0f} s."]
     return "\n".join(out)
 
@@ -222,8 +253,9 @@ def main() -> None:
         for engine in ENGINES:
             for plan_name in PLANS:
                 rows.append(run_case(robot, engine, plan_name, options))
-    print("servo sweep, talos, cart_table 10-step:")
-    sweep = servo_sweep(load_robot("talos"))
+    print("servo sweep, talos, 10-step:")
+    quadratic = [e for e in ENGINES if e != "cart_table"][:1]
+    sweep = servo_sweep(load_robot("talos"), ["cart_table"] + quadratic)
     elapsed = time.perf_counter() - t0
     print(f"whole bench {elapsed:.0f} s")
     if not args.no_write:
