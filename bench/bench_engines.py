@@ -22,30 +22,21 @@ polygon; offline < 1 s, online engines < 50 us per sample.
 from __future__ import annotations
 
 import argparse
-import re
 import time
 from pathlib import Path
 
 import numpy as np
+from common import HRP4C_DIR, PLANS, REPO_ROOT, RESULTS, TIMING, write_section
 
 from engine.engines import ENGINES, get_engine
 from engine.engines.base import options_from_dict
 from engine.generate import engine_model, generate, make_stepper
-from engine.planning.footsteps import Timing, plan_walk
+from engine.planning.footsteps import plan_walk
 from engine.planning.timeline import build_timeline
 from engine.robots.registry import load_robot
 from engine.streaming import OnlineSession
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-HRP4C_DIR = REPO_ROOT.parent / "shared" / "robots" / "hrp4c_description"
-RESULTS = REPO_ROOT / "docs" / "results.md"
 FIGURES = REPO_ROOT / "docs" / "figures"
-BEGIN, END = "<!-- engines:begin -->", "<!-- engines:end -->"
-TIMING = Timing(single_support=0.8, double_support=0.2)
-PLANS = {
-    "10-step": dict(steps=10, stride=0.2),
-    "turning": dict(steps=10, stride=0.15, turn=0.1),
-}
 FIGURE_OF = {"offline": "Fig. 5-6", "online1": "Fig. 8", "online2": "Fig. 10", "cart_table": "baseline"}
 
 
@@ -193,7 +184,6 @@ def verdicts(rows: list[dict]) -> list[str]:
 
 def table(rows: list[dict], seconds: float) -> str:
     lines = [
-        BEGIN,
         "## Engines: the paper's figures on the multi-body robot",
         "",
         "`./dev run python bench/bench_engines.py` (single support 0.8 s, double support 0.2 s, Ts = 5 ms; engine defaults;"
@@ -215,17 +205,8 @@ def table(rows: list[dict], seconds: float) -> str:
             f" | {mm(r['mb_max_y'])} / {mm(r['mb_rms_y'])} | {mm(r['mb_max'])} / {mm(r['mb_rms'])} | {mm(r['margin'])} | {r['seconds'] * 1e3:.1f}"
             f" | {r['us_per_sample']:.1f} | {stepped} | {it} | {fig} |"
         )
-    lines += ["", "Targets:", "", *verdicts(rows), "", f"Whole bench: {seconds:.0f} s.", END]
+    lines += ["", "Targets:", "", *verdicts(rows), "", f"Whole bench: {seconds:.0f} s."]
     return "\n".join(lines)
-
-
-def write(section: str) -> None:
-    text = RESULTS.read_text() if RESULTS.exists() else "# Results\n"
-    if BEGIN in text and END in text:
-        text = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda _: section, text, flags=re.S)
-    else:
-        text = text.rstrip() + "\n\n" + section + "\n"
-    RESULTS.write_text(text)
 
 
 def main() -> None:
@@ -245,7 +226,7 @@ def main() -> None:
     section = table(rows, time.perf_counter() - t0)
     print("\n".join(verdicts(rows)))
     if not args.no_write:
-        write(section)
+        write_section("engines", section)
         print(f"written to {RESULTS}")
 
 

@@ -27,31 +27,21 @@ largest CoP error, when it happens (how long after a touch-down).
 from __future__ import annotations
 
 import argparse
-import re
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 from bench_engines import ensure_model  # the quadratic engines need the robot's identified model
+from common import HRP4C_DIR, PLANS, RESULTS, TIMING, write_section
 from engine.engines import ENGINES
 from engine.errors import EngineError
 from engine.generate import generate
-from engine.planning.footsteps import Timing, plan_walk
+from engine.planning.footsteps import plan_walk
 from engine.robots.registry import load_robot
 from engine.simulation.pipeline import simulation_part
 from engine.simulation.run import SimulationOptions, simulate
 from engine.simulation.servo import servo_parameters
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-HRP4C_DIR = REPO_ROOT.parent / "shared" / "robots" / "hrp4c_description"
-RESULTS = REPO_ROOT / "docs" / "results.md"
-BEGIN, END = "<!-- simulation:begin -->", "<!-- simulation:end -->"
-TIMING = Timing(single_support=0.8, double_support=0.2)
-PLANS = {
-    "10-step": dict(steps=10, stride=0.2),
-    "turning": dict(steps=10, stride=0.15, turn=0.1),
-}
 
 
 def mm(v) -> str:
@@ -154,6 +144,21 @@ def servo_sweep(robot, engines: list[str]) -> list[dict]:
     return rows
 
 
+def sweep_comparison(sweep: list[dict]) -> list[str]:
+    """At every servo setting of the sweep, which engines' CoP error max/RMS is below the cart-table's."""
+    base = {(r["theta"], r["ff"]): r["sim"] for r in sweep if r["engine"] == "cart_table"}
+    out = []
+    for (theta, ff), b in base.items():
+        others = [r for r in sweep if r["engine"] != "cart_table" and (r["theta"], r["ff"]) == (theta, ff)]
+        if not others or not b["walked"]:
+            continue
+        below_max = [r["engine"] for r in others if r["sim"]["walked"] and r["sim"]["cop_error_max"] < b["cop_error_max"]]
+        below_rms = [r["engine"] for r in others if r["sim"]["walked"] and r["sim"]["cop_error_rms"] < b["cop_error_rms"]]
+        out.append(f"- theta {theta:g} rad: below the cart-table's CoP error max ({mm(b['cop_error_max'])} mm): {', '.join(below_max) or 'none'};"
+                   f" below its RMS ({mm(b['cop_error_rms'])} mm): {', '.join(below_rms) or 'none'}")
+    return out
+
+
 def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: float) -> str:
     out = [
         "## Simulation: the patterns walked in MuJoCo",
@@ -217,22 +222,8 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
         s = r["sim"]
         out.append(f"| {r['engine']} | {r['theta']:g} | {'on' if r['ff'] else 'off'} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | "
                    f"{r['where_max']} | {s['tracking_error_max'] * 1e3:.2f} | {r['blame'] or '-'} |")
-    out += ["", f"Whole bench: {elapsed:.0f} s."]
+    out += ["", *sweep_comparison(sweep), "", f"Whole bench: {elapsed:.0f} s."]
     return "\n".join(out)
-
-
-def write_section(text: str) -> None:
-    block = f"{BEGIN}\n{text}\n{END}"
-    if RESULTS.is_file():
-        doc = RESULTS.read_text()
-        if BEGIN in doc and END in doc:
-            doc = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda _: block, doc, count=1, flags=re.S)
-        else:
-            doc = doc.rstrip("\n") + "\n\n" + block + "\n"
-    else:
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        doc = "# Results\n\n" + block + "\n"
-    RESULTS.write_text(doc)
 
 
 def main() -> None:
@@ -254,12 +245,11 @@ def main() -> None:
             for plan_name in PLANS:
                 rows.append(run_case(robot, engine, plan_name, options))
     print("servo sweep, talos, 10-step:")
-    quadratic = [e for e in ENGINES if e != "cart_table"][:1]
-    sweep = servo_sweep(load_robot("talos"), ["cart_table"] + quadratic)
+    sweep = servo_sweep(load_robot("talos"), list(ENGINES))
     elapsed = time.perf_counter() - t0
     print(f"whole bench {elapsed:.0f} s")
     if not args.no_write:
-        write_section(markdown(rows, sweep, "talos", elapsed))
+        write_section("simulation", markdown(rows, sweep, "talos", elapsed))
         print(f"wrote the simulation section of {RESULTS}")
 
 

@@ -1,0 +1,41 @@
+"""What the benchmarks share: the plans they run, where HRP-4C is, and their results file.
+
+Every bench writes its own section of docs/results.md, between ``<!-- NAME:begin -->`` and
+``<!-- NAME:end -->``, and leaves the rest of the file alone.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from engine.planning.footsteps import Timing
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+HRP4C_DIR = REPO_ROOT.parent / "shared" / "robots" / "hrp4c_description"
+RESULTS = REPO_ROOT / "docs" / "results.md"
+TIMING = Timing(single_support=0.8, double_support=0.2)
+PLANS = {
+    "10-step": dict(steps=10, stride=0.2),
+    "turning": dict(steps=10, stride=0.15, turn=0.1),
+}
+
+
+def markers(name: str) -> tuple[str, str]:
+    return f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+
+
+def write_section(name: str, text: str) -> None:
+    """Put ``text`` between the section's markers in docs/results.md (appended when absent)."""
+    begin, end = markers(name)
+    block = f"{begin}\n{text}\n{end}"
+    if RESULTS.is_file():
+        doc = RESULTS.read_text()
+        if begin in doc and end in doc:
+            doc = re.sub(re.escape(begin) + r".*?" + re.escape(end), lambda _: block, doc, count=1, flags=re.S)
+        else:
+            doc = doc.rstrip("\n") + "\n\n" + block + "\n"
+    else:
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        doc = "# Results\n\n" + block + "\n"
+    RESULTS.write_text(doc)
