@@ -82,15 +82,18 @@ class RobotError(EngineError):
     """A robot that cannot be loaded: unknown name, broken robot file, missing frames."""
 
 
-class UnknownRobotError(RobotError):
-    """A robot name that the registry does not know.
+class _UnknownName:
+    """Mixin of the errors for a name that is not known: the message and the evidence list the known ones.
 
     Attributes:
-        known: the names the registry does know.
+        name: the name asked for.
+        known: the names that are known.
     """
 
+    what = "name"
+
     def __init__(self, name: str, known: list[str]) -> None:
-        super().__init__(f"unknown robot {name!r}; known robots: {', '.join(known)}", field="robot")
+        super().__init__(f"unknown {self.what} {name!r}; known {self.what}s: {', '.join(known)}", field=self.what)
         self.name = name
         self.known = list(known)
 
@@ -100,22 +103,16 @@ class UnknownRobotError(RobotError):
         return out
 
 
-class UnknownEngineError(EngineError):
-    """An engine name that does not exist.
+class UnknownRobotError(_UnknownName, RobotError):
+    """A robot name that the registry does not know."""
 
-    Attributes:
-        known: the engine names that exist.
-    """
+    what = "robot"
 
-    def __init__(self, name: str, known: list[str]) -> None:
-        super().__init__(f"unknown engine {name!r}; known engines: {', '.join(known)}", field="engine")
-        self.name = name
-        self.known = list(known)
 
-    def evidence(self) -> dict:
-        out = super().evidence()
-        out["known"] = self.known
-        return out
+class UnknownEngineError(_UnknownName, EngineError):
+    """An engine name that does not exist."""
+
+    what = "engine"
 
 
 class IKError(EngineError):
