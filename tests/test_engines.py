@@ -89,9 +89,13 @@ def test_online_steps_equal_the_batch(name, walk, model):
     while not s.done:
         s.next_chunk(97)
     u, x1, zmp = s.outputs()
-    assert np.abs(u - batch.u).max() < 1e-8 * max(1.0, np.abs(batch.u).max())
-    assert np.abs(x1 - batch.x1).max() < 1e-10
-    assert np.abs(zmp - batch.zmp).max() < 1e-10
+    # the batch runs the same recursion vectorised (modal lfilter, FFT preview, fixed-point
+    # blocks): equal to rounding, which the modal form amplifies by its eigenvector condition
+    # number (< 1e6, engine.control.lti): 1e-8 of each quantity's size
+    for got, want in ((u, batch.u), (x1, batch.x1), (zmp, batch.zmp)):
+        assert np.abs(got - want).max() < 1e-8 * max(1.0, np.abs(want).max())
+    if name == "online1":
+        assert s.stepper.relinearisations == batch.info["relinearisations"]
 
 
 def test_online2_correction_pass_improves_on_its_first_pass(walk, model):

@@ -38,9 +38,10 @@ def test_session_equals_solve(engine):
     assert [c.k0 for c in chunks] == list(range(0, want.n_samples, 137))
     com = np.vstack([c.com for c in chunks])
     zmp = np.vstack([c.zmp for c in chunks])
-    assert np.abs(com - want.com).max() < 1e-11 and np.abs(zmp - want.zmp).max() < 1e-11
+    # equal to rounding: online1's batch is the same recursion vectorised (see test_engines) [m]
+    assert np.abs(com - want.com).max() < 1e-9 and np.abs(zmp - want.zmp).max() < 1e-9
     got = session_pattern(s, engine)
-    assert got.metrics["zmp_error_max"] == pytest.approx(want.metrics["zmp_error_max"], abs=1e-11)
+    assert got.metrics["zmp_error_max"] == pytest.approx(want.metrics["zmp_error_max"], abs=1e-9)
 
 
 def _run_until(s, k):
@@ -183,9 +184,9 @@ def test_stream_equals_walks(client, engine):
     assert msgs[0]["footsteps"] == want["footsteps"] and msgs[0]["support_polygons"] == want["support_polygons"]
     got = samples(msgs)
     for key in ("t", "com", "zmp", "zmp_reference"):
-        assert np.abs(got[key] - np.array(want[key])).max() < 1e-11, key
+        assert np.abs(got[key] - np.array(want[key])).max() < 1e-9, key  # to rounding [m]
     done = msgs[-1]
-    assert done["type"] == "done" and done["metrics"]["zmp_error_max"] == pytest.approx(want["metrics"]["zmp_error_max"], abs=1e-11)
+    assert done["type"] == "done" and done["metrics"]["zmp_error_max"] == pytest.approx(want["metrics"]["zmp_error_max"], abs=1e-9)
 
 
 def _margin(zmp, footsteps, from_k, old_footsteps):

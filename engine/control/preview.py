@@ -106,6 +106,28 @@ def _check_shapes(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
         raise ParameterError(f"C must have {n} columns, got shape {C.shape}", field="C")
 
 
+def _powers_times(F: np.ndarray, M0: np.ndarray, count: int, block: int = 16) -> np.ndarray:
+    """F^i M0 for i = 0 .. count, (count + 1, n, p), ``block`` powers per matrix product.
+
+    The horizon's few hundred small products are the bulk of a gain computation (on-line I
+    recomputes gains at run time); stacking F^1 .. F^block turns them into count / block
+    batched products.
+    """
+    n, p = M0.shape
+    powers = np.empty((block, n, n))
+    powers[0] = F
+    for i in range(1, block):
+        powers[i] = F @ powers[i - 1]
+    out = np.empty((count + 1, n, p))
+    out[0] = M0
+    i = 0
+    while i < count:
+        m = min(block, count - i)
+        out[i + 1 : i + 1 + m] = powers[:m] @ out[i]
+        i += m
+    return out
+
+
 def preview_gains(A: np.ndarray, B: np.ndarray, C: np.ndarray, Qe, R, horizon: int) -> PreviewGains:
     """Gains of eq. 23-24 (cached per model, weights and horizon).
 
@@ -129,12 +151,10 @@ def preview_gains(A: np.ndarray, B: np.ndarray, C: np.ndarray, Qe, R, horizon: i
     S = Rm + B.T @ P @ B
     K = np.linalg.solve(S, B.T @ P @ A)
     Acl_T = (A - B @ K).T
-    f = np.empty((horizon, B.shape[1], C.shape[0]))
-    M = C.T @ Q
     SinvBT = np.linalg.solve(S, B.T)
-    for i in range(horizon):
-        f[i] = SinvBT @ M
-        M = Acl_T @ M
+    M = _powers_times(Acl_T, C.T @ Q, horizon)  # (N_L + 1, n, p): (A_cl^T)^i C^T Qe
+    f = np.einsum("mn,inp->imp", SinvBT, M[:-1])
+    M = M[-1]
     # the tail: sum over i > N_L of f_i, with M = (A_cl^T)^N_L C^T Qe here
     f[-1] += SinvBT @ np.linalg.solve(np.eye(A.shape[0]) - Acl_T, M)
     g = PreviewGains(A=A, B=B, C=C, Qe=Q, R=Rm, P=P, K=K, f=f)

@@ -26,13 +26,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.control.preview import PreviewController, preview_gains
+from engine.control import lti
+from engine.control.preview import PreviewController, feedforward, preview_gains
 from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, ProgressCallback
 from engine.engines.cart_table import PreviewOptions
-from engine.engines.quadratic_base import check_model, frame_of
+from engine.engines.quadratic_base import check_model, frame_of, to_world
 from engine.errors import ParameterError
-from engine.models.quadratic import N1, QuadraticSystem
+from engine.models.quadratic import N1, QuadraticSystem, kron_input
 from engine.models.walk_frame import local_sample
 from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
@@ -45,10 +46,15 @@ class Online1Options(PreviewOptions):
     Attributes:
         eps: threshold on ||X1~ - X1*|| (walk frame; m, m/s, m/s^2 components together).
         eps_heading: threshold on the walk frame's turn since the linearisation [rad].
+
+    Defaults, from TALOS's 10-step and turning walks (bench/bench_engines.py): eps 0.5 /
+    0.02 rad re-linearises 51 / 55 times for a multi-body ZMP error of 10.3 / 5.1 mm max;
+    eps 2 / 0.05 rad 0 / 9 times for 11.3 / 6.4 mm, and runs vectorised 5 times faster
+    (the second block's u-part is small: where it is linearised matters little).
     """
 
-    eps: float = 0.5
-    eps_heading: float = 0.02  # [rad]
+    eps: float = 2.0
+    eps_heading: float = 0.05  # [rad]
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -87,21 +93,149 @@ class Online1Engine:
         model: QuadraticSystem | None = None,
     ) -> EngineOutput:
         ts = timeline.plan.sampling_period
-        st = self.stepper(robot, ts, options, model)
-        ref = timeline.zmp_reference
-        frame = frame_of(st.model, timeline, robot)
-        n = timeline.n_samples
-        u, x1, zmp = np.zeros((n, 2)), np.zeros((n, 6)), np.zeros((n, 2))
-        st.reset(ref[0])
-        x1[0, 0], x1[0, 3] = ref[0]
-        zmp[0] = ref[0]
-        h = st.horizon
-        for k in range(1, n):
-            u[k], x1[k], zmp[k] = st.step(ref[k : k + h], None if frame is None else frame[k : k + h])
-        return EngineOutput(u=u, x1=x1, zmp=zmp, info={"relinearisations": st.relinearisations})
+        model = check_model(model, robot, ts, self.name)
+        return _Batch(model, options, timeline, robot).run()
 
     def stepper(self, robot: RobotParameters, ts: float, options: Online1Options, model: QuadraticSystem | None = None) -> "Online1Stepper":
         return Online1Stepper(check_model(model, robot, ts, self.name), ts, options)
+
+
+class _Batch:
+    """The stepper's recursion over a whole plan, vectorised block by block.
+
+    Between two linearisations the gains are fixed and the loop is
+        u_k = v_k - K1 X1_{k-1} - K2 X2u_{k-1},  X1_k = A1 X1_{k-1} + B1 u_k,
+        X2u_k = A2 X2u_{k-1} + B2 (u~_k (x) X1~_k),
+    v_k the preview of the reference less the feet part's ZMP. Only the last line is not
+    linear, and weakly so (u barely moves the second block), so a block is solved as a fixed
+    point: X2u guessed (the linearised system's), (X1, u) of the linear closed loop, X2u of
+    that input, until X2u no longer changes (by 1e-11); a block that does not settle in ``MAX_SWEEPS`` is
+    halved (one sample is exact in two sweeps). The linearisation test of every sample is
+    then evaluated on the block, and the block is cut at the first sample that asks for a
+    new linearisation. When segments come out shorter than ``SHORT`` samples (a small eps),
+    blocks cost more than they save and the stepper itself does the rest of the plan. The
+    result is the stepper's to rounding (tested), at a fraction of its Python cost per
+    sample when linearisations are rare.
+    """
+
+    BLOCK = 800  # samples per block at the most
+    SHORT = 200  # a segment shorter than this hands the rest of the plan to the stepper
+    MAX_SWEEPS = 30
+    TOL = 1e-11  # X2u change that ends the sweeps (C2 reads X2 as metres of ZMP)
+
+    def __init__(self, model: QuadraticSystem, options: Online1Options, timeline: Timeline, robot: RobotParameters) -> None:
+        self.model, self.options = model, options
+        self.stepper = Online1Stepper(model, timeline.plan.sampling_period, options)  # its linearisation, gains, counter
+        ref = timeline.zmp_reference
+        self.ref = ref
+        self.n = timeline.n_samples
+        self.c0 = ref[0].copy()
+        self.frame = frame_of(model, timeline, robot)
+        # the feet part of X2 and its ZMP d_k (independent of u): simulated once for the plan
+        n2 = model.n2
+        if model.E2 is not None and self.frame is not None:
+            self.x2s = lti.simulate(model.A2, model.E2, self.frame.feet_input[1:], np.zeros(n2))
+            d = self.frame[1:].to_world_vector(self.x2s @ model.C2.T)
+        else:
+            self.x2s, d = np.zeros((self.n - 1, n2)), np.zeros((self.n - 1, 2))
+        self.target = ref[1:] - self.c0 - d  # what the preview makes the (X1, X2u) model's ZMP follow
+        ct = model.cart_table
+        self.A1, self.B1, self.C1 = ct.A1, ct.B1, ct.C1
+        self.second = lti.Recursion(model.A2, model.B2)
+
+    def run(self) -> EngineOutput:
+        n, n2 = self.n, self.model.n2
+        u, x1 = np.zeros((n, 2)), np.zeros((n, 6))  # x1 relative to c0 while running
+        x2u = np.zeros((n, n2))
+        st, o = self.stepper, self.options
+        k = 1
+        st._star = None
+        while k < n:
+            # the linearisation test of step k, on X1_{k-1} in the frame of sample k
+            xl, heading = self._local_state(x1[k - 1], k)
+            star = st._star
+            if star is None or np.linalg.norm(xl - star[0]) > o.eps or abs(heading - star[1]) > o.eps_heading:
+                st._linearise(xl, heading)
+            stop = self._block(k, min(n, k + self.BLOCK), u, x1, x2u)
+            if stop - k < self.SHORT and stop < n:
+                # linearisations come too often for blocks to pay: the stepper does the rest
+                self._step_from(stop, u, x1, x2u)
+                break
+            k = stop
+        x1w = to_world(x1, self.c0)
+        x2 = x2u.copy()
+        x2[1:] += self.x2s
+        corr = x2 @ self.model.C2.T
+        if self.frame is not None:
+            corr = self.frame.to_world_vector(corr)
+        zmp = x1w @ self.C1.T + corr
+        zmp[0] = self.c0
+        return EngineOutput(u=u, x1=x1w, zmp=zmp, info={"relinearisations": st.relinearisations})
+
+    def _step_from(self, k: int, u, x1, x2u) -> None:
+        """Samples k .. N-1 by the stepper itself, from the state of sample k - 1."""
+        st = self.stepper
+        st.resume(x1[k - 1], x2u[k - 1], self.x2s[k - 2] if k >= 2 else np.zeros(self.model.n2))
+        st._c0 = self.c0
+        ref, h, frame = self.ref, st.horizon, self.frame
+        for j in range(k, self.n):
+            uj, xw, _ = st.step(ref[j : j + h], None if frame is None else frame[j : j + h])
+            u[j], x1[j], x2u[j] = uj, st._x1, st._x2u
+
+    def _local_state(self, x1_rel: np.ndarray, k: int) -> tuple[np.ndarray, float]:
+        x1w = to_world(x1_rel[None, :], self.c0)[0]
+        if self.frame is None:
+            return x1w, 0.0
+        return local_sample(np.zeros(2), x1w, self.frame.origin[k], float(self.frame.heading[k]))[1], float(self.frame.heading[k])
+
+    def _block(self, k: int, stop: int, u, x1, x2u) -> int:
+        """Solve samples k .. stop-1 with the current gains; returns the first sample not accepted."""
+        g = self.stepper._ctl.gains
+        h = g.horizon
+        v = feedforward(g, self.target[k - 1 : min(self.n - 1, stop - 1 + h)])[: stop - k]
+        K1, K2 = g.K[:, :6], g.K[:, 6:]
+        closed = lti.Recursion(self.A1 - self.B1 @ K1, self.B1)
+        linear = lti.Recursion(g.closed_loop, g.B)
+        while True:
+            m = stop - k
+            # first guess: the linearised system's own X2 (eq. 19-20 in closed loop)
+            guess = linear.run(v[:m], np.concatenate([x1[k - 1], x2u[k - 1]]))[:, 6:]
+            for _ in range(self.MAX_SWEEPS):
+                prev2 = np.vstack([x2u[k - 1][None, :], guess[:-1]])
+                vin = v[:m] - prev2 @ K2.T
+                xs = closed.run(vin, x1[k - 1])
+                us = vin - np.vstack([x1[k - 1][None, :], xs[:-1]]) @ K1.T
+                w = self._kron_local(us, xs, k, stop)
+                new = self.second.run(w, x2u[k - 1])
+                done = np.abs(new - guess).max() <= self.TOL * max(1.0, np.abs(new).max())
+                guess = new
+                if done:
+                    break
+            else:
+                stop = k + max(1, m // 2)  # did not settle: a shorter block
+                continue
+            break
+        u[k:stop], x1[k:stop], x2u[k:stop] = us, xs, guess
+        # the first later sample whose linearisation test fails ends what is accepted
+        o, star = self.options, self.stepper._star
+        if stop - k > 1:
+            j = np.arange(k + 1, stop)
+            x1w = to_world(x1[j - 1], self.c0)
+            if self.frame is None:
+                xl, hd = x1w, np.zeros(j.size)
+            else:
+                xl, hd = self.frame[j].to_local_state(x1w), self.frame.heading[j]
+            bad = (np.linalg.norm(xl - star[0], axis=1) > o.eps) | (np.abs(hd - star[1]) > o.eps_heading)
+            if bad.any():
+                return int(j[np.argmax(bad)])
+        return stop
+
+    def _kron_local(self, us: np.ndarray, xs: np.ndarray, k: int, stop: int) -> np.ndarray:
+        x1w = to_world(xs, self.c0)
+        if self.frame is None:
+            return kron_input(us, x1w)
+        f = self.frame[k:stop]
+        return kron_input(f.to_local_vector(us), f.to_local_state(x1w))
 
 
 class Online1Stepper:
@@ -146,6 +280,12 @@ class Online1Stepper:
         self._ahead.clear()
         self._x2s = self._x2s_now.copy()
         self._refill = True
+
+    def resume(self, x1_rel: np.ndarray, x2u: np.ndarray, x2s: np.ndarray) -> None:
+        """Take over after a sample computed elsewhere: its X1 (relative to c0), X2u and X2s."""
+        self._x1, self._x2u = np.array(x1_rel, dtype=float), np.array(x2u, dtype=float)
+        self._x2s_now = np.array(x2s, dtype=float)
+        self.rewind()
 
     def _linearise(self, x1_local: np.ndarray, heading: float) -> None:
         o = self.options
