@@ -68,7 +68,10 @@ def submit(page, steps: str = "6", stride: str = "0.2", turn: str = "0.1", multi
     page.fill("input[name=stride]", stride)
     page.fill("input[name=turn]", turn)
     (page.check if multibody else page.uncheck)("input[name=multibody]")
-    page.select_option("#engine", "cart_table")  # needs no identified model
+    # the service's default engine is preselected; the test then takes the cart-table, whose
+    # multi-body ZMP strays from the reference far enough (3 cm) for every curve to show in pixels
+    assert page.input_value("#engine") == "online1"
+    page.select_option("#engine", "cart_table")
     page.click("#go")
     page.wait_for_function("!['loading', 'idle'].includes(document.body.dataset.state)", timeout=180_000)
     return page.evaluate("document.body.dataset.state")
