@@ -61,6 +61,20 @@ def test_modal_simulation_equals_loop():
     assert np.allclose(lti.simulate(F, G, v, x0), lti.simulate_loop(F, G, v, x0), atol=1e-10)
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_the_pair_shortcut_equals_the_loop(seed):
+    """A real system with real and complex-conjugate modes (one of each pair filtered)."""
+    rng = np.random.default_rng(seed)
+    n = 7
+    F = rng.normal(size=(n, n))
+    F *= 0.97 / np.abs(np.linalg.eigvals(F)).max()
+    G = rng.normal(size=(n, 3))
+    v, x0 = rng.normal(size=(300, 3)), rng.normal(size=n)
+    rec = lti.Recursion(F, G)
+    assert rec.pairs_ok and np.iscomplexobj(rec.lam_c) and rec.lam_c.size >= 1
+    assert np.abs(rec.run(v, x0) - lti.simulate_loop(F, G, v, x0)).max() < 1e-10
+
+
 def test_bad_weights_are_refused():
     m = CartTable(0.8, 0.005)
     with pytest.raises(ParameterError):

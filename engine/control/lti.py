@@ -41,37 +41,62 @@ class Recursion:
             self.Vinv = np.linalg.inv(V)
             self.VinvG = self.Vinv @ G
         self.real = np.isrealobj(F)
-        # a real F has its complex modes in conjugate pairs (LAPACK lists the one with the
-        # positive imaginary part first): with real inputs the second mode of a pair is the
-        # conjugate of the first, so only one of the two is filtered
-        self.mirror = [False] * len(lam) if not self.modal else self._mirrors(lam, V)
+        if self.modal:
+            self._split_modes()
 
-    def _mirrors(self, lam: np.ndarray, V: np.ndarray) -> list[bool]:
-        out = [False] * len(lam)
-        if not np.isrealobj(self.F):
-            return out
-        for i in range(1, len(lam)):
-            if (not out[i - 1] and lam[i - 1].imag > 0 and abs(lam[i] - np.conj(lam[i - 1])) <= 1e-12 * max(1.0, abs(lam[i]))
-                    and np.allclose(V[:, i], np.conj(V[:, i - 1]), rtol=0, atol=1e-12)):
-                out[i] = True
-        return out
+    def _split_modes(self) -> None:
+        """Real modes, and one mode of each complex-conjugate pair (a real F's modes come so).
+
+        With real inputs, the other mode of a pair is the conjugate of the one kept, so that
+        x = V_r z_r + 2 Re(V_c z_c): half the complex filtering and products.
+        """
+        lam, V = self.lam, self.V
+        keep_real, keep_pair, used = [], [], set()
+        if self.real:
+            for i, li in enumerate(lam):
+                if i in used:
+                    continue
+                if li.imag == 0.0:
+                    keep_real.append(i)
+                    continue
+                j = next((j for j in range(len(lam)) if j != i and j not in used and abs(lam[j] - np.conj(li)) <= 1e-12 * max(1.0, abs(li))
+                          and np.allclose(V[:, j], np.conj(V[:, i]), rtol=0, atol=1e-12)), None)
+                if j is None:  # not a clean pair: no shortcut for this system
+                    keep_real, keep_pair = [], []
+                    break
+                used.update((i, j))
+                keep_pair.append(i)
+        self.pairs_ok = bool(keep_real or keep_pair) and len(keep_real) + 2 * len(keep_pair) == len(lam)
+        if self.pairs_ok:
+            r, c = np.array(keep_real, dtype=int), np.array(keep_pair, dtype=int)
+            self.lam_r, self.lam_c = lam[r].real, lam[c]
+            self.V_r, self.V_c = V[:, r].real, V[:, c]
+            self.VinvG_r, self.VinvG_c = self.VinvG[r].real, self.VinvG[c]
+            self.Vinv_r, self.Vinv_c = self.Vinv[r].real, self.Vinv[c]
 
     def run(self, v: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """States x_1 .. x_N for inputs v (N, m) from x_0 (n,)."""
         if not self.modal:
             return simulate_loop(self.F, self.G, v, x0)
+        if self.pairs_ok and np.isrealobj(v) and np.isrealobj(x0):
+            x = np.zeros((v.shape[0], self.F.shape[0]))
+            if self.lam_r.size:
+                w, z0 = v @ self.VinvG_r.T, self.Vinv_r @ x0
+                z = np.empty_like(w)
+                for i, li in enumerate(self.lam_r):
+                    z[:, i], _ = lfilter([1.0], [1.0, -li], w[:, i], zi=[li * z0[i]])
+                x += z @ self.V_r.T
+            if self.lam_c.size:
+                w, z0 = v @ self.VinvG_c.T, self.Vinv_c @ x0
+                z = np.empty_like(w)
+                for i, li in enumerate(self.lam_c):
+                    z[:, i], _ = lfilter([1.0], [1.0, -li], w[:, i], zi=[li * z0[i]])
+                x += 2.0 * (z @ self.V_c.T).real
+            return x
         w = v @ self.VinvG.T  # (N, n) modal inputs
         z0 = self.Vinv @ x0
         z = np.empty(w.shape, dtype=complex)
-        real_input = np.isrealobj(v) and np.isrealobj(x0)
         for i, li in enumerate(self.lam):
-            if real_input and self.mirror[i]:
-                z[:, i] = np.conj(z[:, i - 1])
-                continue
-            if li.imag == 0 and real_input:
-                # a real mode of a real system: real arithmetic, about twice as fast
-                z[:, i], _ = lfilter([1.0], [1.0, -li.real], w[:, i].real, zi=[li.real * z0[i].real])
-                continue
             # y_k = w_k + lam y_{k-1} with y_{-1} = z0: lfilter's state zi = lam z0
             z[:, i], _ = lfilter([1.0], [1.0, -li], w[:, i], zi=[li * z0[i]])
         x = z @ self.V.T

@@ -109,7 +109,7 @@ class _Batch:
     v_k the preview of the reference less the feet part's ZMP. Only the last line is not
     linear, and weakly so (u barely moves the second block), so a block is solved as a fixed
     point: X2u guessed (the linearised system's), (X1, u) of the linear closed loop, X2u of
-    that input, until X2u no longer changes (by 1e-11); a block that does not settle in ``MAX_SWEEPS`` is
+    that input, until X2u no longer changes (by 1e-10); a block that does not settle in ``MAX_SWEEPS`` is
     halved (one sample is exact in two sweeps). The linearisation test of every sample is
     then evaluated on the block, and the block is cut at the first sample that asks for a
     new linearisation. When segments come out shorter than ``SHORT`` samples (a small eps),
@@ -118,10 +118,10 @@ class _Batch:
     sample when linearisations are rare.
     """
 
-    BLOCK = 800  # samples per block at the most
+    BLOCK = 800  # samples of a first block (doubled while no linearisation cuts one short)
     SHORT = 200  # a segment shorter than this hands the rest of the plan to the stepper
     MAX_SWEEPS = 30
-    TOL = 1e-11  # X2u change that ends the sweeps (C2 reads X2 as metres of ZMP)
+    TOL = 1e-10  # X2u change that ends the sweeps (C2 reads X2 as metres of ZMP: 0.1 nm)
 
     def __init__(self, model: QuadraticSystem, options: Online1Options, timeline: Timeline, robot: RobotParameters) -> None:
         self.model, self.options = model, options
@@ -142,6 +142,7 @@ class _Batch:
         ct = model.cart_table
         self.A1, self.B1, self.C1 = ct.A1, ct.B1, ct.C1
         self.second = lti.Recursion(model.A2, model.B2)
+        self._loops = None  # (gains, closed X1 loop, linearised closed loop)
 
     def run(self) -> EngineOutput:
         n, n2 = self.n, self.model.n2
@@ -150,13 +151,15 @@ class _Batch:
         st, o = self.stepper, self.options
         k = 1
         st._star = None
+        block = self.BLOCK
         while k < n:
             # the linearisation test of step k, on X1_{k-1} in the frame of sample k
             xl, heading = self._local_state(x1[k - 1], k)
             star = st._star
             if star is None or np.linalg.norm(xl - star[0]) > o.eps or abs(heading - star[1]) > o.eps_heading:
                 st._linearise(xl, heading)
-            stop = self._block(k, min(n, k + self.BLOCK), u, x1, x2u)
+            stop = self._block(k, min(n, k + block), u, x1, x2u)
+            block = 2 * block if stop == min(n, k + block) else self.BLOCK  # longer while none is cut
             if stop - k < self.SHORT and stop < n:
                 # linearisations come too often for blocks to pay: the stepper does the rest
                 self._step_from(stop, u, x1, x2u)
@@ -194,8 +197,7 @@ class _Batch:
         h = g.horizon
         v = feedforward(g, self.target[k - 1 : min(self.n - 1, stop - 1 + h)])[: stop - k]
         K1, K2 = g.K[:, :6], g.K[:, 6:]
-        closed = lti.Recursion(self.A1 - self.B1 @ K1, self.B1)
-        linear = lti.Recursion(g.closed_loop, g.B)
+        closed, linear = self._recursions(g)
         while True:
             m = stop - k
             # first guess: the linearised system's own X2 (eq. 19-20 in closed loop)
@@ -229,6 +231,13 @@ class _Batch:
             if bad.any():
                 return int(j[np.argmax(bad)])
         return stop
+
+    def _recursions(self, g) -> tuple[lti.Recursion, lti.Recursion]:
+        """The X1 loop closed by K1 and the linearised system's closed loop, for these gains."""
+        if self._loops is None or self._loops[0] is not g:
+            K1 = g.K[:, :6]
+            self._loops = (g, lti.Recursion(self.A1 - self.B1 @ K1, self.B1), lti.Recursion(g.closed_loop, g.B))
+        return self._loops[1], self._loops[2]
 
     def _kron_local(self, us: np.ndarray, xs: np.ndarray, k: int, stop: int) -> np.ndarray:
         x1w = to_world(xs, self.c0)
