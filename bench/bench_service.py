@@ -114,17 +114,26 @@ async def first_samples(base: str, body: dict, trials: int) -> list[float]:
     return out
 
 
-async def health_while_busy(base: str, body: dict) -> list[float]:
-    async with httpx.AsyncClient(base_url=base, timeout=120) as c:
-        busy = [asyncio.create_task(c.post("/api/v1/walks", json=body)) for _ in range(16)]
-        await asyncio.sleep(0.02)
+def health_while_busy(base: str, body: dict) -> list[float]:
+    """/health latency while 16 walks run; the load comes from other threads, so that the
+    probe's own client is never busy reading a walk's response (it was, with one event loop)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def walk() -> None:
+        with httpx.Client(base_url=base, timeout=120) as c:
+            c.post("/api/v1/walks", json=body).raise_for_status()
+
+    with ThreadPoolExecutor(16) as ex, httpx.Client(base_url=base, timeout=5) as probe:
+        busy = [ex.submit(walk) for _ in range(16)]
+        time.sleep(0.02)
         lat = []
-        while not all(t.done() for t in busy):
+        while not all(f.done() for f in busy):
             t0 = time.perf_counter()
-            await c.get("/api/v1/health")
+            probe.get("/api/v1/health").raise_for_status()
             lat.append(time.perf_counter() - t0)
-            await asyncio.sleep(0.005)
-        await asyncio.gather(*busy)
+            time.sleep(0.005)
+        for f in busy:
+            f.result()
     return lat
 
 
@@ -176,7 +185,7 @@ def main() -> None:
         ws = asyncio.run(first_samples(base, {**walk, "engine": cases[0][0]}, 20))
         print(f"\nWebSocket: first 'samples' message after {statistics.median(ws) * 1e3:.1f} ms (median of {len(ws)}), max {max(ws) * 1e3:.1f} ms")
 
-        hl = asyncio.run(health_while_busy(base, {**walk, "engine": "cart_table", "walk": {"steps": 40}}))
+        hl = health_while_busy(base, {**walk, "engine": "cart_table", "walk": {"steps": 40}})
         print(f"/health while 16 walks of 40 steps run: median {statistics.median(hl) * 1e3:.1f} ms, max {max(hl) * 1e3:.1f} ms over {len(hl)} probes")
 
         n_total = int(1000 * scale)
