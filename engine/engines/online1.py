@@ -12,11 +12,15 @@ so that the quadratic system becomes the linear system of eq. 19-20,
 on which LQ preview control (eq. 21-24) gives u_k. The state fed back is the one of the full
 quadratic system simulated with that u_k (eq. 9).
 
+With the model's feet input (E2 s_k), X2 = X2u + X2s splits exactly: X2s, driven by the plan
+alone, is a known ZMP disturbance d_k = R_k C2 X2s_k that the preview subtracts from the
+reference, and the linearised system is the one of (X1, X2u).
+
 Re-linearisation, as the paper: when ||X1~_k - X1*|| > eps (Euclidean norm of the six
 walk-frame components in SI units), or when the frame has turned by more than
 ``eps_heading`` since theta*. A re-linearisation costs one Riccati solution by doubling and
-the preview gains (about 1 ms, engine.control.riccati). The walk frame of the stance foot
-moves at every touch-down, so a re-linearisation per step at least is expected.
+the preview gains (under 1 ms, engine.control.riccati). ``solve`` runs the same recursion
+as the stepper, vectorised between linearisations (:class:`_Batch`).
 """
 
 from __future__ import annotations
@@ -109,8 +113,8 @@ class _Batch:
     v_k the preview of the reference less the feet part's ZMP. Only the last line is not
     linear, and weakly so (u barely moves the second block), so a block is solved as a fixed
     point: X2u guessed (the linearised system's), (X1, u) of the linear closed loop, X2u of
-    that input, until X2u no longer changes (by 1e-10); a block that does not settle in ``MAX_SWEEPS`` is
-    halved (one sample is exact in two sweeps). The linearisation test of every sample is
+    that input, until X2u no longer changes (by ``TOL``); a block that does not settle in
+    ``MAX_SWEEPS`` is halved (one sample is exact in two sweeps). The linearisation test of every sample is
     then evaluated on the block, and the block is cut at the first sample that asks for a
     new linearisation. When segments come out shorter than ``SHORT`` samples (a small eps),
     blocks cost more than they save and the stepper itself does the rest of the plan. The
@@ -253,12 +257,8 @@ class Online1Stepper:
     ``reset(c0)`` puts the cart at rest at c0 [m]; ``step(window, frame)`` takes
     p_ref_k .. p_ref_{k+N_L-1} (world) and the walk frame of the same samples and returns
     (u_k, X1_k, p_k), p_k the quadratic system's ZMP. ``relinearisations`` counts the
-    linearisations after the first.
-
-    With a feet input (E2), X2 = X2u + X2s splits exactly (the second block is linear in its
-    inputs): X2s, driven by the plan's feet alone, is simulated N_L samples ahead and its ZMP
-    d_k = R_k C2 X2s_k is a known disturbance that the preview subtracts from the reference;
-    the linearised model of eq. 19-20 is the one of (X1, X2u).
+    linearisations after the first. The feet part X2s is simulated N_L samples ahead, for
+    the disturbance d over the preview window.
     """
 
     def __init__(self, model: QuadraticSystem, ts: float, options: Online1Options) -> None:
