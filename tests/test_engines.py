@@ -149,6 +149,19 @@ def test_offline_jacobian_matches_finite_differences(walk, model):
         assert np.abs(fd - J[:, j]).max() < 1e-5 * max(1.0, np.abs(J[:, j]).max())
 
 
+def test_offline_adjoint_is_the_transpose_of_the_jacobian(walk, model):
+    """<J v, y> = <v, J^T y>: the solver's J^T y (reverse-time recursion) is the adjoint of J v."""
+    _, tl = walk
+    prob = OfflineProblem.build(tl, TALOS, model, OfflineOptions(basis_size=12))
+    rng = np.random.default_rng(2)
+    z = rng.normal(size=prob.n_params) * 0.5
+    for _ in range(3):
+        v = rng.normal(size=prob.n_params)
+        jv = prob.jvp(z, v)
+        y = rng.normal(size=jv.size)
+        assert abs(jv @ y - v @ prob.vjp(z, y)) < 1e-9 * np.linalg.norm(jv) * np.linalg.norm(y)
+
+
 def test_offline_converges_and_reports(walk, model):
     _, tl = walk
     out = solve("offline", tl, model)
