@@ -158,6 +158,40 @@ def bench(robot_name: str, repeat: int, plots: bool) -> list[dict]:
     return rows
 
 
+SWEEPS = {
+    # the choices behind two defaults, on TALOS: offline's basis size and online1's thresholds
+    "offline": [{"basis_per_second": 40.0 / 12.0}, {"basis_per_second": 10.0}, {"basis_per_second": 20.0}],
+    "online1": [{"eps": 0.5, "eps_heading": 0.02}, {"eps": 1.0, "eps_heading": 0.02}, {"eps": 2.0, "eps_heading": 0.05}],
+}
+
+
+def option_sweeps(repeat: int) -> list[dict]:
+    """Model and multi-body ZMP errors and cost of the engines' options that set a default."""
+    robot = load_robot("talos")
+    rows = []
+    for plan_name, cmd in PLANS.items():
+        plan = plan_walk(robot.params, timing=TIMING, **cmd)
+        for name, variants in SWEEPS.items():
+            for opts in variants:
+                p = generate(plan, robot, name, opts, include={"multibody"})
+                m = p.metrics
+                eng = get_engine(name)
+                model = engine_model(eng, robot.params, plan.sampling_period)
+                tl = build_timeline(plan, robot.params)
+                best = np.inf
+                for _ in range(repeat):
+                    t0 = time.perf_counter()
+                    eng.solve(tl, robot.params, options_from_dict(eng.options_type, opts), model=model)
+                    best = min(best, time.perf_counter() - t0)
+                rows.append({"plan": plan_name, "engine": name, "options": opts, "model": (m["zmp_error_max"], m["zmp_error_rms"]),
+                             "mb": (m["multibody_zmp_error_max"], m["multibody_zmp_error_rms"]), "seconds": best,
+                             "count": m.get("relinearisations", m.get("basis_size"))})
+                r = rows[-1]
+                print(f"sweep {plan_name:8s} {name:8s} {opts}: model {mm(r['model'][0])}/{mm(r['model'][1])} mm, multi-body {mm(r['mb'][0])}/{mm(r['mb'][1])} mm,"
+                      f" {best * 1e3:.1f} ms, {'re-linearisations' if name == 'online1' else 'basis size'} {r['count']}", flush=True)
+    return rows
+
+
 def verdicts(rows: list[dict]) -> list[str]:
     """The issue's targets, checked on the table."""
     out = []
@@ -182,7 +216,23 @@ def verdicts(rows: list[dict]) -> list[str]:
     return out
 
 
-def table(rows: list[dict], seconds: float) -> str:
+def sweep_table(rows: list[dict]) -> list[str]:
+    out = [
+        "",
+        "Option sweeps behind the defaults (TALOS): offline's basis size (the paper's 40 functions for a ~12 s walk is"
+        " 3.33 per second), online1's re-linearisation thresholds.",
+        "",
+        "| plan | engine | options | model ZMP error max / RMS [mm] | multi-body error max / RMS [mm] | time [ms] | basis size / re-linearisations |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        opts = ", ".join(f"{k} {v:g}" for k, v in r["options"].items())
+        out.append(f"| {r['plan']} | {r['engine']} | {opts} | {mm(r['model'][0])} / {mm(r['model'][1])} | {mm(r['mb'][0])} / {mm(r['mb'][1])}"
+                   f" | {r['seconds'] * 1e3:.1f} | {r['count']} |")
+    return out
+
+
+def table(rows: list[dict], seconds: float, sweeps: list[dict] | None = None) -> str:
     lines = [
         "## Engines: the paper's figures on the multi-body robot",
         "",
@@ -205,7 +255,10 @@ def table(rows: list[dict], seconds: float) -> str:
             f" | {mm(r['mb_max_y'])} / {mm(r['mb_rms_y'])} | {mm(r['mb_max'])} / {mm(r['mb_rms'])} | {mm(r['margin'])} | {r['seconds'] * 1e3:.1f}"
             f" | {r['us_per_sample']:.1f} | {stepped} | {it} | {fig} |"
         )
-    lines += ["", "Targets:", "", *verdicts(rows), "", f"Whole bench: {seconds:.0f} s."]
+    lines += ["", "Targets:", "", *verdicts(rows)]
+    if sweeps:
+        lines += sweep_table(sweeps)
+    lines += ["", f"Whole bench: {seconds:.0f} s."]
     return "\n".join(lines)
 
 
@@ -223,7 +276,8 @@ def main() -> None:
             print(f"hrp4c: skipped ({HRP4C_DIR} not found)")
             continue
         rows += bench(name, args.repeat, not args.no_plots)
-    section = table(rows, time.perf_counter() - t0)
+    sweeps = option_sweeps(args.repeat)
+    section = table(rows, time.perf_counter() - t0, sweeps)
     print("\n".join(verdicts(rows)))
     if not args.no_write:
         write_section("engines", section)

@@ -53,7 +53,7 @@ class Online1Options(PreviewOptions):
 
     Defaults, from TALOS's 10-step and turning walks (bench/bench_engines.py): eps 0.5 /
     0.02 rad re-linearises 51 / 55 times for a multi-body ZMP error of 10.3 / 5.1 mm max;
-    eps 2 / 0.05 rad 0 / 9 times for 11.3 / 6.4 mm, and runs vectorised 5 times faster
+    eps 2 / 0.05 rad 0 / 9 times for 11.3 / 6.4 mm, and runs vectorised 2-6 times faster
     (the second block's u-part is small: where it is linearised matters little).
     """
 
