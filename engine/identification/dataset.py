@@ -8,7 +8,8 @@ the residual r_k = p_multibody_k - C1 X1_k, from the inputs u_k, X1_k (and the f
 Excitation: in a plain cart-table pattern the jerk u is a fixed function of the gait phase,
 so a fit cannot tell an effect of u from an effect of the phase, and a model fitted on such
 data alone predicts corrections that change wildly as soon as an engine changes u (seen on
-TALOS: the second pass of on-line II then multiplied the model's ZMP error by ten). The
+TALOS while this was developed: on-line II's second pass then made the model's ZMP error an
+order of magnitude larger instead of smaller). The
 walks a fit learns from therefore have their reference perturbed by low-pass noise
 (``excitation`` RMS, 2 Hz) and a preview jerk weight drawn in [1e-7, 1e-5]: the CoM then
 moves with other jerks over the same footsteps, and the multi-body ZMP of that motion is

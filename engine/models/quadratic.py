@@ -7,11 +7,12 @@
 The bracketed term is quadgait's addition to eq. 9, used when ``E2`` is given: s_k is the
 plan's feet input (engine.models.walk_frame.feet_input: the swing foot's accelerations and
 moment arm), known ahead of time and independent of u. On TALOS the paper's u (x) X1 alone
-explains about 15 % of the multi-body residual on held-out walks (the residual is mostly the
-swing leg's momentum, which u (x) X1 sees only through its correlation with the gait phase,
-and that correlation breaks as soon as an engine changes u); with s_k the held-out error
-falls to about 0.4 of the cart-table's (see the identification report). For the engines
-E2 s_k is a known ZMP disturbance; u enters the model exactly as in the paper.
+explains 14-16 % of the multi-body residual's variance on held-out walks (the residual is
+mostly the swing leg's momentum, which u (x) X1 sees only through its correlation with the
+gait phase, and that correlation breaks as soon as an engine changes u); with s_k the
+held-out RMS error falls to 0.35 of the cart-table's (engine/data/talos_ts5000_fit_report.json,
+`quadgait identify`). For the engines E2 s_k is a known ZMP disturbance; u enters the model
+exactly as in the paper.
 
 The second block captures what the cart-table misses of the multi-body ZMP. Its input is
 taken in a *walk frame* (engine.models.walk_frame, named by the model's ``frame``): with X1
