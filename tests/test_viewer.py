@@ -403,7 +403,6 @@ def test_page_is_served_from_a_wheel_install(tmp_path):
     import subprocess
     import sys
     import zipfile
-    from pathlib import Path
 
     from tests.test_docker_steps import ROOT, instructions
 

@@ -1,4 +1,4 @@
-"""What the three engines of the quadratic system share: the model, its frame, the output.
+"""What the three engines of the quadratic system share: the model check, its frame, coordinates.
 
 Every quadratic engine is built around an identified :class:`QuadraticSystem` (eq. 9). The
 CoM is always the X1 part of that system driven by the engine's input (the paper's last
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine.engines.base import EngineOutput
 from engine.errors import ModelError
 from engine.models.quadratic import QuadraticSystem
 from engine.models.store import COM_HEIGHT_TOL
@@ -35,13 +34,6 @@ def check_model(model: QuadraticSystem | None, robot: RobotParameters, ts: float
 def frame_of(model: QuadraticSystem, timeline: Timeline, robot: RobotParameters) -> WalkFrame | None:
     """The walk frame the model's second block works in, for every sample (None: the world)."""
     return None if model.frame is None else walk_frame(timeline, robot, model.frame)
-
-
-def quadratic_output(model: QuadraticSystem, u: np.ndarray, x1: np.ndarray, frame: WalkFrame | None, info: dict) -> EngineOutput:
-    """The engine output of input u and cart-table state X1 (world, samples 0 .. N-1), ZMP by eq. 9."""
-    _, corr = model.correction(u, x1, frame)
-    zmp = x1 @ model.cart_table.C1.T + corr
-    return EngineOutput(u=u, x1=x1, zmp=zmp, info=info)
 
 
 def to_world(x1_rel: np.ndarray, c0: np.ndarray) -> np.ndarray:
