@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import BSpline
-from scipy.linalg import cho_factor, cho_solve, null_space
+from scipy.linalg import cho_factor, cho_solve, qr
 
 from engine.control import lti
 from engine.engines.base import EngineOutput, ProgressCallback
@@ -47,7 +47,7 @@ from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
 
 DEGREE = 3  # cubic B-splines: the jerk is C2, the ZMP C4
-# bound on l x N: the problem holds about ten (N, l) arrays, 0.8 GB at this bound
+# bound on l x N: the problem holds eight (N, l) arrays (twelve while it is built), 0.6 GB at this bound
 MAX_BASIS_SAMPLES = 10_000_000
 
 
@@ -106,17 +106,23 @@ def bspline_basis(n: int, size: int) -> np.ndarray:
 class OfflineProblem:
     """The least-squares problem of one plan, built once (eq. 13-14 with the constraints eliminated).
 
-    Samples 1 .. N-1 carry the unknown jerks (sample 0 is the rest); per axis a,
-    u_a = Bm theta_a, (x, x', x'')_a = (Pm, Vm, Am) theta_a, theta_a = t0_a + Z z_a.
+    Samples 1 .. N-1 carry the unknown jerks (sample 0 is the rest). Per axis a the B-spline
+    coefficients are theta_a = t0_a + Z z_a, Z an orthonormal basis of the end constraints'
+    null space and t0 their least-norm solution, so that
+    u_a = Bm theta_a = b0_a + bZ z_a and likewise (x, x', x'')_a with (Pm, Vm, Am): the
+    problem keeps only the reduced matrices (and their transposes, C-ordered for the
+    adjoint products).
 
     Attributes:
         model: the quadratic system.
         frame: the walk frame of samples 1 .. N-1 (None: world).
         ref: (N-1, 2) ZMP reference relative to c0 [m].
         c0: (2,) start point [m].
-        Bm, Pm, Vm, Am: (N-1, l) jerk, position, velocity, acceleration of each B-spline.
-        Z: (l, l - 4) null-space basis of the end constraints.
-        t0: (2, l) a particular solution of the end constraints per axis.
+        reduced: (bZ, pZ, vZ, aZ), each (N-1, l - 4): jerk, position, velocity, acceleration
+            of the reduced parameters.
+        reduced_t: their transposes.
+        offsets: (b0, p0, v0, a0), each (N-1, 2): the same of the particular solution t0.
+        basis_size: l.
         qe, r: weights.
     """
 
@@ -124,18 +130,16 @@ class OfflineProblem:
     frame: WalkFrame | None
     ref: np.ndarray
     c0: np.ndarray
-    Bm: np.ndarray
-    Pm: np.ndarray
-    Vm: np.ndarray
-    Am: np.ndarray
-    Z: np.ndarray
-    t0: np.ndarray
+    reduced: tuple
+    reduced_t: tuple
+    offsets: tuple
+    basis_size: int
     qe: float
     r: float
 
     @property
     def n_params(self) -> int:
-        return 2 * self.Z.shape[1]
+        return 2 * self.reduced[0].shape[1]
 
     @classmethod
     def build(cls, timeline: Timeline, robot: RobotParameters, model: QuadraticSystem, options: OfflineOptions) -> "OfflineProblem":
@@ -152,33 +156,61 @@ class OfflineProblem:
                 field="options.basis_size",
             )
         Bm = bspline_basis(n - 1, size)
-        ct = model.cart_table
-        Pm, Vm, Am = ct.axis_states(Bm)
+        Pm, Vm, Am = model.cart_table.axis_states(Bm)
         ref = timeline.zmp_reference
         c0 = ref[0].copy()
         rel = ref[1:] - c0
         # end at rest over the last reference point: x_N = p_ref_N, x'_N = x''_N = u_N = 0
         M = np.vstack([Pm[-1], Vm[-1], Am[-1], Bm[-1]])
-        Z = null_space(M)
-        t0 = np.array([np.linalg.lstsq(M, np.array([rel[-1, a], 0.0, 0.0, 0.0]), rcond=None)[0] for a in range(2)])
+        # M^T = Q R with four Householder reflectors: Z = Q[:, 4:] is an orthonormal basis of
+        # the null space, t0 = Q[:, :4] R^-T d the least-norm particular solution. Q is never
+        # formed: X Z is X with the four reflections applied, 4 x 2 N l operations instead of
+        # the N l^2 of a dense Z (18 s of a 40-step walk's 19 s)
+        (packed, tau), rr = qr(M.T, mode="raw")
+        R = rr[:4, :4]
+        reflectors = []
+        for i in range(4):
+            v = np.zeros(size)
+            v[i] = 1.0
+            v[i + 1 :] = packed[i + 1 :, i]
+            reflectors.append((v, tau[i]))
+
+        def times_q(X: np.ndarray) -> np.ndarray:
+            X = np.array(X, dtype=float)
+            for v, t in reflectors:
+                X -= t * np.outer(X @ v, v)
+            return X
+
+        def q_times(y: np.ndarray) -> np.ndarray:  # Q y = H_0 H_1 H_2 H_3 y
+            y = np.array(y, dtype=float)
+            for v, t in reversed(reflectors):
+                y -= t * (v @ y) * v
+            return y
+
+        t0 = [q_times(np.concatenate([np.linalg.solve(R.T, np.array([rel[-1, a], 0.0, 0.0, 0.0])), np.zeros(size - 4)])) for a in range(2)]
+        reduced, offsets = [], []
+        for Mat in (Bm, Pm, Vm, Am):
+            reduced.append(np.ascontiguousarray(times_q(Mat)[:, 4:]))
+            offsets.append(np.column_stack([Mat @ t0[a] for a in range(2)]))
+        del Bm, Pm, Vm, Am  # only the reduced matrices are kept
+        # transposed copies in C order: a transposed view takes a BLAS path that was ~10x
+        # slower with two threads on this loaded 2-core machine
+        reduced_t = tuple(np.ascontiguousarray(R.T) for R in reduced)
         frame = frame_of(model, timeline, robot)
         frame = None if frame is None else frame[1:]
-        return cls(model, frame, rel, c0, Bm, Pm, Vm, Am, Z, t0, options.qe, options.r)
+        return cls(model, frame, rel, c0, tuple(reduced), reduced_t, tuple(offsets), size, options.qe, options.r)
 
     # -- the pattern of a parameter vector ----------------------------------------------
-    def theta(self, z: np.ndarray) -> np.ndarray:
-        """(2, l) B-spline coefficients u_B of the reduced parameters z (2 (l - 4),)."""
-        return self.t0 + (self.Z @ z.reshape(2, -1).T).T
-
     def states(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(u (N-1, 2), X1 (N-1, 6) relative to c0)."""
-        th = self.theta(z)
-        u = self.Bm @ th.T
+        za = z.reshape(2, -1)
+        (bZ, pZ, vZ, aZ), (b0, p0, v0, a0) = self.reduced, self.offsets
+        u = b0 + np.column_stack([bZ @ za[0], bZ @ za[1]])
         x1 = np.empty((u.shape[0], 6))
         for a in range(2):
-            x1[:, 3 * a] = self.Pm @ th[a]
-            x1[:, 3 * a + 1] = self.Vm @ th[a]
-            x1[:, 3 * a + 2] = self.Am @ th[a]
+            x1[:, 3 * a] = p0[:, a] + pZ @ za[a]
+            x1[:, 3 * a + 1] = v0[:, a] + vZ @ za[a]
+            x1[:, 3 * a + 2] = a0[:, a] + aZ @ za[a]
         return u, x1
 
     def zmp(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -194,17 +226,6 @@ class OfflineProblem:
         return np.concatenate([math.sqrt(self.qe) * (p - self.ref).T.ravel(), math.sqrt(self.r) * u.T.ravel()]), p
 
     # -- exact Jacobian, as products ------------------------------------------------------
-    def _basis_products(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(Bm Z, Pm Z, Vm Z, Am Z): jerk and states of the reduced parameters, (N-1, l - 4) each."""
-        cached = getattr(self, "_bz", None)
-        if cached is None:
-            cached = tuple(M @ self.Z for M in (self.Bm, self.Pm, self.Vm, self.Am))
-            object.__setattr__(self, "_bz", cached)  # a cache of derived data on a frozen problem
-            # their transposes as C-ordered copies: a transposed view takes a BLAS path ~10x
-            # slower under load on this 2-core machine
-            object.__setattr__(self, "_bzt", tuple(np.ascontiguousarray(M.T) for M in cached))
-        return cached
-
     def _local(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(u~, X1~): the input and state the second block sees at z."""
         u, x1 = self.states(z)
@@ -214,12 +235,12 @@ class OfflineProblem:
         return self.frame.to_local_vector(u), self.frame.to_local_state(x1w)
 
     def _split(self, v: np.ndarray) -> list[np.ndarray]:
-        m = self.Z.shape[1]
+        m = self.reduced[0].shape[1]
         return [v[:m], v[m:]]
 
     def jvp(self, z: np.ndarray, v: np.ndarray, local: tuple | None = None) -> np.ndarray:
         """J(z) v: the change of the residuals along v, exact (the residuals are quadratic in z)."""
-        bZ, pZ, vZ, aZ = self._basis_products()
+        bZ, pZ, vZ, aZ = self.reduced
         ul, xl = local if local is not None else self._local(z)
         sq, sr = math.sqrt(self.qe), math.sqrt(self.r)
         va = self._split(v)
@@ -241,8 +262,7 @@ class OfflineProblem:
 
     def vjp(self, z: np.ndarray, y: np.ndarray, local: tuple | None = None) -> np.ndarray:
         """J(z)^T y, by the adjoint of the second block (its recursion run backwards in time)."""
-        self._basis_products()
-        bZt, pZt, vZt, aZt = self._bzt
+        bZt, pZt, vZt, aZt = self.reduced_t
         ul, xl = local if local is not None else self._local(z)
         zc_g = self.model.com_height / self.model.cart_table.gravity
         sq, sr = math.sqrt(self.qe), math.sqrt(self.r)
@@ -273,7 +293,7 @@ class OfflineProblem:
 
         Constant over the iterations and block-diagonal over the axes: the preconditioner.
         """
-        bZ, pZ, _, aZ = self._basis_products()
+        bZ, pZ, _, aZ = self.reduced
         zc_g = self.model.com_height / self.model.cart_table.gravity
         Zz = pZ - zc_g * aZ
         return self.qe * Zz.T @ Zz + self.r * bZ.T @ bZ
@@ -303,7 +323,7 @@ class OfflineEngine:
         u_all = np.vstack([np.zeros(2), u])
         x1_all = np.vstack([to_world(np.zeros((1, 6)), prob.c0), x1])
         zmp = np.vstack([prob.c0, p + prob.c0])
-        info.update(basis_size=int(prob.Bm.shape[1]), samples=n)
+        info.update(basis_size=prob.basis_size, samples=n)
         return EngineOutput(u=u_all, x1=x1_all, zmp=zmp, info=info)
 
 
@@ -373,7 +393,7 @@ def gauss_newton(prob: OfflineProblem, options: OfflineOptions, progress: Progre
     return z, report
 
 
-def _pcg(apply, b: np.ndarray, precondition, rtol: float = 1e-10, max_iter: int = 200) -> tuple[np.ndarray, int]:
+def _pcg(apply, b: np.ndarray, precondition, rtol: float = 1e-6, max_iter: int = 200) -> tuple[np.ndarray, int]:
     """Preconditioned conjugate gradients for the SPD system apply(x) = b; returns (x, iterations)."""
     x = np.zeros_like(b)
     r = b.copy()
