@@ -374,3 +374,50 @@ def test_job_examples_are_valid_bodies(env):
         assert set(spec["examples"]) == set(JOB_EXAMPLES)
         r = c.post(f"{API}/jobs", json=JOB_EXAMPLES["identification"]["value"])
         assert r.status_code == 202 and wait(c, r.json()["id"])["state"] == "done"
+
+
+# ----------------------------------------------------------------------------- the stream, first use
+
+
+@needs_quadratic_engine
+def test_a_stream_identifies_first_with_progress_then_streams(env):
+    """WS /walks/stream for a robot without a model: identification progress, then the walk."""
+    fake = FakeIdentify(walk_seconds=0.05)
+    env["monkeypatch"].setattr(env["run"], "identify", fake)
+    walk = {"engine": "online1", "walk": {"steps": 2}}
+    with client_for(env, identify_plans=6) as c:
+        with c.websocket_connect(f"{API}/walks/stream") as ws:
+            ws.send_json(walk)
+            msgs = []
+            while True:
+                m = ws.receive_json()
+                msgs.append(m)
+                if m["type"] in ("done", "error"):
+                    break
+        kinds = [m["type"] for m in msgs]
+        assert kinds[0] == "progress" and "identifying" in msgs[0]["message"]
+        first_start = kinds.index("started")
+        progress = [m for m in msgs[:first_start] if m["type"] == "progress"]
+        assert any("identification: " in m["message"] for m in progress)
+        assert [m["fraction"] for m in progress] == sorted(m["fraction"] for m in progress) and progress[-1]["fraction"] == 1.0
+        assert kinds[-1] == "done" and "samples" in kinds
+        assert len(fake.calls) == 1 and fake.calls[0]["n_plans"] == 6
+        # the model is kept: the same walk by POST /walks equals the streamed samples
+        direct = c.post(f"{API}/walks", json=walk).json()
+        zmp = np.array([z for m in msgs if m["type"] == "samples" for z in m["zmp"]])
+        assert np.abs(zmp - np.array(direct["zmp"])).max() < 1e-9
+
+
+@needs_quadratic_engine
+def test_a_stream_reports_a_failed_identification(env):
+    fake = FakeIdentify(fail=RuntimeError("boom"))
+    env["monkeypatch"].setattr(env["run"], "identify", fake)
+    with client_for(env, identify_plans=4) as c:
+        with c.websocket_connect(f"{API}/walks/stream") as ws:
+            ws.send_json({"engine": "online2", "walk": {"steps": 2}})
+            while True:
+                m = ws.receive_json()
+                if m["type"] in ("done", "error"):
+                    break
+        assert m["type"] == "error" and m["status"] >= 400 and "job" in m
+        assert c.get(f"{API}/health").status_code == 200

@@ -42,7 +42,7 @@ async def post_job(request: Request, response: Response, body: Annotated[JobRequ
     req = body.root
     if isinstance(req, IdentifyRequest):
         robot = await robot_of(st.catalog, req.robot)
-        job, created = _identification(st, req.robot, robot, req.plans, req.seed, rid, loop)
+        job, created = start_identification(st, req.robot, robot, req.plans, req.seed, rid, loop)
         if not created:
             response.status_code = 200
         return _created(request, job)
@@ -58,7 +58,7 @@ async def post_job(request: Request, response: Response, body: Annotated[JobRequ
         if missing is None:
             _submit_walk(st, job, args, rid)
         else:
-            ident, _ = _identification(st, req.robot, prep.robot, st.settings.identify_plans, 0, rid, loop, auto=True)
+            ident, _ = start_identification(st, req.robot, prep.robot, st.settings.identify_plans, 0, rid, loop, auto=True)
             st.jobs.note(job, f"robot {req.robot!r} has no quadratic model for Ts = {prep.plan.sampling_period:g} s: identifying it first (job {ident.id})")
             if not st.jobs.follow(job, ident, args):
                 job.pending = args
@@ -104,7 +104,7 @@ def _submit_walk(st, job: Job, args: tuple, rid: str) -> None:
     fut.add_done_callback(lambda f: _settle(st, job, f, rid))
 
 
-def _identification(st, name: str, robot, plans: int, seed: int, rid: str, loop, auto: bool = False) -> tuple[Job, bool]:
+def start_identification(st, name: str, robot, plans: int, seed: int, rid: str, loop, auto: bool = False) -> tuple[Job, bool]:
     """(the robot's running identification, False) or (a new one started, True)."""
     model_name = robot.params.name
     job, created = st.jobs.claim_identification(model_name, name, auto)

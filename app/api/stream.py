@@ -21,6 +21,8 @@ from pydantic import ValidationError
 from app.api.deps import state
 from app.errors import EngineFailure, error_body, validation_detail
 from app.schemas import ReplanMessage, StreamRequest
+from app.api.jobs import start_identification
+from app.robots import missing_model, model_folder
 from app.service import check_steps, is_online, prepare
 from engine.errors import CancelledError, EngineError
 from engine.generate import generate, make_stepper
@@ -33,6 +35,9 @@ _CLOSED = object()
 
 def _validation_detail(exc: ValidationError, root: str) -> list:
     return validation_detail(exc.errors(include_url=False), root)
+
+
+IDENTIFY_POLL = 0.25  # [s] between progress messages of an identification the stream waits for
 
 
 class _Closed(Exception):
@@ -104,9 +109,14 @@ class Stream:
             if req.chunk > self.settings.max_chunk:
                 return await self.error(422, [{"loc": ["body", "chunk"], "msg": f"chunk must be at most {self.settings.max_chunk}", "type": "less_than_equal"}])
             try:
-                prep = await prepare(req, self.st.catalog, self.settings)
+                prep = await prepare(req, self.st.catalog, self.settings, require_model=False)
+                missing = missing_model(req.robot, prep.engine, prep.params, prep.plan.sampling_period, model_folder(self.settings.model_dir))
+                if missing is not None and not missing.identifiable:
+                    raise missing
             except EngineError as exc:
                 return await self.engine_error(exc, "body")
+            if missing is not None and not await self.identify_first(req.robot, prep):
+                return
             if self.st.streams >= self.settings.max_streams:
                 return await self.error(503, f"{self.st.streams} streams running, the limit; retry later", retry_after=1)
             self.st.streams += 1
@@ -135,6 +145,31 @@ class Stream:
                     await self.ws.close()
                 except Exception:
                     pass
+
+    # ------------------------------------------------------------------ first use
+    async def identify_first(self, name: str, prep) -> bool:
+        """Identify the robot (or join its running identification), relaying the progress.
+
+        The identification is a job of the service (it goes on, and its model is kept, if this
+        client leaves); returns whether it succeeded (False: the error was sent).
+        """
+        ident, _ = start_identification(self.st, name, prep.robot, self.settings.identify_plans, 0, self.rid, self.loop)
+        await self.send({"type": "progress", "fraction": 0.0, "message": f"robot {name!r} has no quadratic model yet: identifying it (job {ident.id})"})
+        seen = None
+        while ident.state in ("queued", "running"):
+            if self.closed:
+                raise _Closed()
+            now = (round(ident.progress, 3), ident.messages[-1] if ident.messages else "")
+            if now != seen:
+                seen = now
+                await self.send({"type": "progress", "fraction": now[0], "message": f"identification: {now[1]}"})
+            await asyncio.sleep(IDENTIFY_POLL)
+        if ident.state != "done":
+            status, body = ident.error or (409, {"detail": f"the identification of {name!r} was {ident.state}"})
+            await self.error(status, body.get("detail", body), job=ident.id)
+            return False
+        await self.send({"type": "progress", "fraction": 1.0, "message": f"identification done (job {ident.id})"})
+        return True
 
     # ------------------------------------------------------------------ pacing
     def speed(self, req: StreamRequest) -> float | None:
