@@ -165,7 +165,7 @@ class OfflineProblem:
         # M^T = Q R with four Householder reflectors: Z = Q[:, 4:] is an orthonormal basis of
         # the null space, t0 = Q[:, :4] R^-T d the least-norm particular solution. Q is never
         # formed: X Z is X with the four reflections applied, 4 x 2 N l operations instead of
-        # the N l^2 of a dense Z (18 s of a 40-step walk's 19 s)
+        # the N l^2 of a dense Z
         (packed, tau), rr = qr(M.T, mode="raw")
         R = rr[:4, :4]
         reflectors = []
@@ -195,7 +195,7 @@ class OfflineProblem:
         del Bm, Pm, Vm, Am  # only the reduced matrices are kept
         # transposed copies in C order: a transposed view takes a BLAS path that was ~10x
         # slower with two threads on this loaded 2-core machine
-        reduced_t = tuple(np.ascontiguousarray(R.T) for R in reduced)
+        reduced_t = tuple(np.ascontiguousarray(Mr.T) for Mr in reduced)
         frame = frame_of(model, timeline, robot)
         frame = None if frame is None else frame[1:]
         return cls(model, frame, rel, c0, tuple(reduced), reduced_t, tuple(offsets), size, options.qe, options.r)
