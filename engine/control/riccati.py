@@ -11,9 +11,10 @@ solved by the structure-preserving doubling algorithm (SDA; Chu, Fan, Lin, Wang 
 
 H_k -> P with the closed loop's spectral radius squared at every step (rho^(2^k)). The
 linearised quadratic system of on-line I has lightly damped second-block modes that its
-input barely reaches (rho ~ 0.999 at 5 ms), for which SciPy's QZ-based solver takes ~20 ms
-and may refuse ("eigenvalues too close to the unit circle"); the doubling needs ~15 products
-of small matrices (well under 1 ms) and is what lets on-line I linearise again at run time.
+input barely reaches (TALOS's A2: spectral radius 0.998 at 5 ms), for which SciPy's QZ-based
+solver took 19 ms here and refused one linearisation ("eigenvalues too close to the unit
+circle"); the doubling took 13 doublings, 0.5 ms, and is what lets on-line I linearise again
+at run time.
 """
 
 from __future__ import annotations
