@@ -49,6 +49,14 @@ class Engine(Protocol):
     def solve(self, timeline: Timeline, robot: RobotParameters, options: Any, progress: ProgressCallback | None = None) -> EngineOutput: ...
 
 
+def to_world(x1_rel: np.ndarray, c0: np.ndarray) -> np.ndarray:
+    """Cart-table states (..., 6) relative to the start point c0 (engines' working coordinates) in the world."""
+    x1 = np.array(x1_rel, dtype=float)
+    x1[..., 0] += c0[0]
+    x1[..., 3] += c0[1]
+    return x1
+
+
 def options_from_dict(options_type: type, values: dict | None):
     """An options dataclass from a dict, refusing unknown names and non-numbers."""
     values = dict(values or {})

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.control.preview import PreviewController, PreviewGains, preview_gains, track
-from engine.engines.base import EngineOutput, ProgressCallback
+from engine.engines.base import EngineOutput, ProgressCallback, to_world
 from engine.errors import ParameterError
 from engine.models.cart_table import CartTable
 from engine.planning.timeline import Timeline
@@ -45,6 +45,19 @@ def cart_table_gains(robot: RobotParameters, ts: float, options: PreviewOptions)
     return model, preview_gains(model.A1, model.B1, model.C1, options.qe, options.r, options.horizon_samples(ts))
 
 
+def track_from_rest(gains: PreviewGains, target: np.ndarray, c0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Preview control of the cart at rest at c0 (sample 0) over ``target`` (samples 1 .. N-1, relative to c0).
+
+    The cart at rest at c0 is the zero state (engine.engines.base). Returns (u, X1, p) of samples
+    0 .. N-1 in the world, p the cart-table ZMP (eq. 7).
+    """
+    res = track(gains, target, np.zeros(6))
+    u = np.vstack([np.zeros(2), res.u])
+    x1 = to_world(np.vstack([np.zeros(6), res.x]), c0)
+    zmp = np.vstack([np.zeros(2), res.p]) + c0
+    return u, x1, zmp
+
+
 class CartTableEngine:
     """Preview control of the cart-table (eq. 7, 22-24): the pattern quadgait improves on."""
 
@@ -57,14 +70,7 @@ class CartTableEngine:
         ts = timeline.plan.sampling_period
         _, gains = cart_table_gains(robot, ts, options)
         ref = timeline.zmp_reference
-        c0 = ref[0]
-        # zero state = cart at rest at c0 (see engine.engines.base)
-        res = track(gains, ref[1:] - c0, np.zeros(6))
-        x1 = np.vstack([np.zeros(6), res.x])
-        x1[:, 0] += c0[0]
-        x1[:, 3] += c0[1]
-        u = np.vstack([np.zeros(2), res.u])
-        zmp = np.vstack([np.zeros(2), res.p]) + c0
+        u, x1, zmp = track_from_rest(gains, ref[1:] - ref[0], ref[0])
         return EngineOutput(u=u, x1=x1, zmp=zmp, info={})
 
     def stepper(self, robot: RobotParameters, ts: float, options: PreviewOptions, model=None) -> "CartTableStepper":
@@ -93,7 +99,4 @@ class CartTableStepper:
 
     def step(self, window: np.ndarray, frame=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         u, x, p = self._ctl.step(np.asarray(window, dtype=float) - self._c0)
-        x = x.copy()
-        x[0] += self._c0[0]
-        x[3] += self._c0[1]
-        return u, x, p + self._c0
+        return u, to_world(x, self._c0), p + self._c0

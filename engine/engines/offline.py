@@ -38,8 +38,8 @@ from scipy.interpolate import BSpline
 from scipy.linalg import cho_factor, cho_solve, qr
 
 from engine.control import lti
-from engine.engines.base import EngineOutput, ProgressCallback
-from engine.engines.quadratic_base import check_model, frame_of, to_world
+from engine.engines.base import EngineOutput, ProgressCallback, to_world
+from engine.engines.quadratic_base import check_model, frame_of
 from engine.errors import ConvergenceError, ParameterError
 from engine.models.quadratic import QuadraticSystem, kron_input
 from engine.models.walk_frame import WalkFrame

@@ -33,9 +33,9 @@ import numpy as np
 from engine.control import lti
 from engine.control.preview import PreviewController, feedforward, preview_gains
 from engine.control.window import SlidingWindow
-from engine.engines.base import EngineOutput, ProgressCallback
+from engine.engines.base import EngineOutput, ProgressCallback, to_world
 from engine.engines.cart_table import PreviewOptions
-from engine.engines.quadratic_base import check_model, frame_of, to_world
+from engine.engines.quadratic_base import check_model, frame_of
 from engine.errors import ParameterError
 from engine.models.quadratic import N1, QuadraticSystem, kron_input
 from engine.models.walk_frame import local_sample
@@ -152,15 +152,14 @@ class _Batch:
         n, n2 = self.n, self.model.n2
         u, x1 = np.zeros((n, 2)), np.zeros((n, 6))  # x1 relative to c0 while running
         x2u = np.zeros((n, n2))
-        st, o = self.stepper, self.options
+        st = self.stepper
         k = 1
         st._star = None
         block = self.BLOCK
         while k < n:
             # the linearisation test of step k, on X1_{k-1} in the frame of sample k
             xl, heading = self._local_state(x1[k - 1], k)
-            star = st._star
-            if star is None or np.linalg.norm(xl - star[0]) > o.eps or abs(heading - star[1]) > o.eps_heading:
+            if st.needs_linearisation(xl, heading):
                 st._linearise(xl, heading)
             stop = self._block(k, min(n, k + block), u, x1, x2u)
             block = 2 * block if stop == min(n, k + block) else self.BLOCK  # longer while none is cut
@@ -296,6 +295,11 @@ class Online1Stepper:
         self._x2s_now = np.array(x2s, dtype=float)
         self.rewind()
 
+    def needs_linearisation(self, x1_local: np.ndarray, heading: float) -> bool:
+        """The paper's test: none yet, ||X1~ - X1*|| > eps, or the frame turned by more than eps_heading."""
+        star, o = self._star, self.options
+        return star is None or np.linalg.norm(x1_local - star[0]) > o.eps or abs(heading - star[1]) > o.eps_heading
+
     def _linearise(self, x1_local: np.ndarray, heading: float) -> None:
         o = self.options
         A, B, C = linearised_system(self.model, x1_local, heading)
@@ -320,12 +324,9 @@ class Online1Stepper:
             self._push_feet(frame, row)
         self._refill = False
         origin, heading = (None, 0.0) if frame is None else (frame.origin[0], float(frame.heading[0]))
-        x1w = self._x1.copy()
-        x1w[0] += self._c0[0]
-        x1w[3] += self._c0[1]
+        x1w = to_world(self._x1, self._c0)
         xl = x1w if origin is None else local_sample(np.zeros(2), x1w, origin, heading)[1]
-        star = self._star
-        if star is None or np.linalg.norm(xl - star[0]) > self.options.eps or abs(heading - star[1]) > self.options.eps_heading:
+        if self.needs_linearisation(xl, heading):
             self._linearise(xl, heading)
         ref = np.asarray(window, dtype=float) - self._c0
         if ref.shape[0] < h:
@@ -335,9 +336,7 @@ class Online1Stepper:
         ctl.set_state(np.concatenate([self._x1, self._x2u]))
         u = ctl.input(ref)
         self._x1 = self._A1 @ self._x1 + self._B1 @ u
-        x1w = self._x1.copy()
-        x1w[0] += self._c0[0]
-        x1w[3] += self._c0[1]
+        x1w = to_world(self._x1, self._c0)
         # the u-driven part of X2 on the full quadratic input u~ (x) X1~ (eq. 9)
         m = self.model
         if origin is None:

@@ -25,11 +25,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.control.preview import PreviewController, track
+from engine.control.preview import PreviewController
 from engine.control.window import SlidingWindow
-from engine.engines.base import EngineOutput, ProgressCallback
-from engine.engines.cart_table import PreviewOptions, cart_table_gains
-from engine.engines.quadratic_base import check_model, frame_of, to_world
+from engine.engines.base import EngineOutput, ProgressCallback, to_world
+from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
+from engine.engines.quadratic_base import check_model, frame_of
 from engine.errors import ParameterError
 from engine.models.quadratic import QuadraticSystem
 from engine.planning.timeline import Timeline
@@ -82,9 +82,7 @@ class Online2Engine:
         target = ref[1:] - c0
         rms = lambda z: float(np.sqrt(np.mean(np.sum((z - ref) ** 2, axis=1))))  # noqa: E731
         for j in range(options.passes + 1):
-            res = track(gains, target, np.zeros(6))
-            u = np.vstack([np.zeros(2), res.u])
-            x1 = to_world(np.vstack([np.zeros(6), res.x]), c0)
+            u, x1, _ = track_from_rest(gains, target, c0)
             _, corr = model.correction(u, x1, frame)
             zmp = x1 @ model.cart_table.C1.T + corr
             if j == 0:
@@ -185,9 +183,7 @@ class Online2Stepper:
                     i0 = s - prev.first_corr
                     win = win - prev.corr.view()[i0 : i0 + self.n_l]
                 u, x, _ = ps.ctl.step(win)
-                x1 = x.copy()
-                x1[0] += self._c0[0]
-                x1[3] += self._c0[1]
+                x1 = to_world(x, self._c0)
                 if frame is None:
                     corr, p = ps.sim.step(u, x1)
                 else:

@@ -1,4 +1,4 @@
-"""What the three engines of the quadratic system share: the model check, its frame, coordinates.
+"""What the three engines of the quadratic system share: the model check and its walk frame.
 
 Every quadratic engine is built around an identified :class:`QuadraticSystem` (eq. 9). The
 CoM is always the X1 part of that system driven by the engine's input (the paper's last
@@ -7,8 +7,6 @@ C1 X1 + C2 X2, simulated in full: that is what the engine claims the robot's ZMP
 """
 
 from __future__ import annotations
-
-import numpy as np
 
 from engine.errors import ModelError
 from engine.models.quadratic import QuadraticSystem
@@ -34,11 +32,3 @@ def check_model(model: QuadraticSystem | None, robot: RobotParameters, ts: float
 def frame_of(model: QuadraticSystem, timeline: Timeline, robot: RobotParameters) -> WalkFrame | None:
     """The walk frame the model's second block works in, for every sample (None: the world)."""
     return None if model.frame is None else walk_frame(timeline, robot, model.frame)
-
-
-def to_world(x1_rel: np.ndarray, c0: np.ndarray) -> np.ndarray:
-    """Cart-table states relative to the start point c0 (engines' working coordinates) in the world."""
-    x1 = np.array(x1_rel, dtype=float)
-    x1[..., 0] += c0[0]
-    x1[..., 3] += c0[1]
-    return x1

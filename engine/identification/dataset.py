@@ -25,9 +25,7 @@ from typing import Callable
 import numpy as np
 from scipy.signal import butter, filtfilt
 
-from engine.control.preview import track
-from engine.engines.cart_table import PreviewOptions, cart_table_gains
-from engine.engines.quadratic_base import to_world
+from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
 from engine.errors import PlanError
 from engine.models.cart_table import CartTable
 from engine.models.walk_frame import DEFAULT_FRAME, WalkFrame, walk_frame
@@ -107,9 +105,7 @@ def make_walk(plan: FootstepPlan, robot, excitation: float = 0.0, rng: np.random
         noise = filtfilt(b, a, rng.normal(size=ref.shape), axis=0)
         ref = ref + noise * (excitation / noise.std())
     c0 = tl.zmp_reference[0]
-    res = track(cart_table_gains(params, ts, options)[1], ref[1:] - c0, np.zeros(6))
-    x1 = to_world(np.vstack([np.zeros(6), res.x]), c0)
-    u = np.vstack([np.zeros(2), res.u])
+    u, x1, _ = track_from_rest(cart_table_gains(params, ts, options)[1], ref[1:] - c0, c0)
     com = np.column_stack([x1[:, 0], x1[:, 3], np.full(tl.n_samples, params.com_height)])
     ik = solve_ik(robot, com, tl.feet, footstep_index=tl.footstep_index)
     mb = multibody_zmp(robot, ik.q, ts)
