@@ -22,10 +22,12 @@ from engine.errors import EngineError  # noqa: E402
 
 
 def _walk(args: argparse.Namespace) -> int:
+    from engine.export import FORMATS, format_of_path
     from engine.generate import generate
     from engine.planning.footsteps import Timing, footsteps_from_json, make_plan, plan_walk
     from engine.robots.registry import load_robot
 
+    fmt = FORMATS["json"] if args.out == "-" else format_of_path(args.out)  # an unknown suffix fails before the walk is computed
     robot = load_robot(args.robot)
     params = robot.params
     base = Timing()
@@ -49,11 +51,11 @@ def _walk(args: argparse.Namespace) -> int:
     if args.simulate:
         include |= {"joints", "simulation"}
     pattern = generate(plan, robot, args.engine, include=include)
-    text = json.dumps(pattern.to_json())
+    data = fmt.write(pattern.to_json())
     if args.out == "-":
-        sys.stdout.write(text + "\n")
+        sys.stdout.write(data.decode() + "\n")
     else:
-        Path(args.out).write_text(text)
+        Path(args.out).write_bytes(data)
         m = pattern.metrics
         line = f"{args.out}: {pattern.n_samples} samples, ZMP error max {m['zmp_error_max'] * 1e3:.2f} mm"
         if "multibody_zmp_error_max" in m:
@@ -116,7 +118,8 @@ def parser() -> argparse.ArgumentParser:
     w.add_argument("--ts", type=float, default=0.005, help="[s] sampling period")
     w.add_argument("--no-wholebody", action="store_true", help="CoM/ZMP only: skip the whole-body IK and multi-body ZMP")
     w.add_argument("--simulate", action="store_true", help="also walk the joint trajectory in MuJoCo (the pattern's simulation part: walked or fell, measured CoP)")
-    w.add_argument("--out", required=True, help="output JSON file, or - for stdout")
+    w.add_argument("--out", required=True, help="output file, its format by suffix: .json (the pattern), .csv (t, CoM, ZMP), .joints.csv (the joint trajectory),"
+                   " .mcap (for Foxglove); or - for the JSON on stdout")
     w.set_defaults(func=_walk)
 
     i = sub.add_parser("identify", help="identify the quadratic system of a robot and print the fit report")

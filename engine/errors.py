@@ -161,3 +161,24 @@ class ConvergenceError(EngineError):
 
 class CancelledError(EngineError):
     """A computation stopped because its caller asked it to (a cancelled job, a closed stream)."""
+
+
+class ExportError(EngineError):
+    """A pattern that cannot be written in the format asked for (an unknown format, or a part it lacks).
+
+    Attributes:
+        format: the format asked for (``"csv"``, ``"joints.csv"``, ``"mcap"``, ``"json"``).
+        part: the pattern's part that is missing (``"joints"``), or None for an unknown format.
+    """
+
+    def __init__(self, message: str, *, format: str, part: str | None = None) -> None:
+        super().__init__(message, field="format")
+        self.format = format
+        self.part = part
+
+    def evidence(self) -> dict:
+        out = super().evidence()
+        out["format"] = self.format
+        if self.part is not None:
+            out["part"] = self.part
+        return out

@@ -12,11 +12,12 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated
 
-from fastapi import APIRouter, Body, HTTPException, Request, Response
+from fastapi import APIRouter, Body, HTTPException, Query, Request, Response
 from fastapi.responses import JSONResponse
 
 from app import worker
 from app.api.deps import JSONBytes, outcome, state
+from app.api.exports import FORMAT_DOC, ExportFormat, export_response
 from app.errors import Crash, EngineFailure, error_body, log
 from app.jobs import FINISHED, IDENTIFY_SHARE, Job
 from app.robots import identification_period, missing_model, model_folder
@@ -188,10 +189,10 @@ async def get_job(request: Request, job_id: str):
 
 
 @router.get("/jobs/{job_id}/result", response_class=JSONBytes, summary="A finished job's pattern or fit report (or its error)")
-async def get_job_result(request: Request, job_id: str):
+async def get_job_result(request: Request, job_id: str, format: Annotated[ExportFormat, Query(description=FORMAT_DOC)] = "json"):
     job = _job(request, job_id)
     if job.state == "done":
-        return JSONBytes(job.result)
+        return JSONBytes(job.result) if format == "json" else await export_response(job.result, format, job.id)
     if job.state == "failed":
         status, body = job.error
         return JSONResponse(body, status_code=status)
