@@ -16,6 +16,8 @@ from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import RedirectResponse
+from fastapi_offline import FastAPIOffline
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__, errors, worker
@@ -27,6 +29,7 @@ from app.robots import RobotCatalog
 from app.settings import Settings
 
 API_PREFIX = "/api/v1"
+DOCS_ASSETS = "/docs-assets"  # Swagger UI, ReDoc and the favicon, from the fastapi-offline package (no CDN: /docs works offline)
 STATIC_DIR = Path(__file__).resolve().parent / "static"  # package data: there in editable, wheel and Docker installs
 log = logging.getLogger("quadgait.app")
 
@@ -63,14 +66,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             streams.shutdown(wait=False, cancel_futures=True)
             restore_model_dir()
 
-    app = FastAPI(
+    app = FastAPIOffline(
         title="quadgait",
         version=__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
         docs_url="/docs",
+        redoc_url="/redoc",
         openapi_url="/openapi.json",
+        static_url=DOCS_ASSETS,
     )
+
+    @app.get("/favicon.ico", include_in_schema=False)
+    async def favicon():  # browsers ask for it on every page
+        return RedirectResponse(f"{DOCS_ASSETS}/favicon.png", status_code=308)
+
     app.state.settings = settings
     for r in (walks.router, jobs.router, robots.router, engines.router, health.router, stream.router, viewer.router):
         app.include_router(r, prefix=API_PREFIX)
