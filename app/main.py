@@ -94,10 +94,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 
 def _start_viewer(settings: Settings, st: AppState):
-    from app.viewer import ViewerScene
+    from app.viewer import Viewer
     from app.viewer.walks import ViewerWalks
 
-    return ViewerScene(settings.viewer_port, settings.host, walks=ViewerWalks(st)).start()
+    return Viewer(settings.viewer_port, settings.host, walks=ViewerWalks(st)).start()
 
 
 def _preload(catalog: RobotCatalog) -> None:

@@ -25,7 +25,7 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="address to listen on")
     port: int = Field(8000, ge=0, le=65535, description="HTTP/WebSocket port")
     viewer_port: int = Field(8080, ge=0, le=65535, description="port of the 3-D viewer (viser)")
-    viewer_enabled: bool = Field(False, description="start the 3-D viewer (viser) on viewer_port with the service")
+    viewer_enabled: bool = Field(True, description="start the 3-D viewer (viser) on viewer_port with the service (false: the API and page only)")
     robot_files: list[Path] = Field(default_factory=list, description="extra robot files (TOML) the service may load; their stem is the robot name")
     data_dir: Path | None = Field(None, description="folder of robot files known by name (default: the project's robots/)")
     model_dir: Path | None = Field(

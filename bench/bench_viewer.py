@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_viewer.py [--requests N]
 
-1. Server-side cost of a frame: ``ViewerScene.set_frame(k)`` for the samples a 60 fps playback at 1x
+1. Server-side cost of a frame: ``ClientScene.set_frame(k)`` (one browser's scene) for the samples a 60 fps playback at 1x
    shows (every 1/60 s of a pattern of at least 12 s, TALOS, cart-table, whole body), with one viser
    websocket client connected and reading; the planned robot alone, then with a simulated robot too
    (the planned configurations replayed as the simulated ones: the cost does not depend on the values).
@@ -18,7 +18,6 @@ import argparse
 import socket
 import statistics
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -49,31 +48,6 @@ def pattern_of_at_least(duration: float, robot) -> dict:
     return generate(plan_walk(robot.params, steps), robot, "cart_table", include={"joints", "multibody"}).to_json()
 
 
-class ViserClient:
-    """A websocket client of the viser page that reads (and drops) what the server sends."""
-
-    def __init__(self, port: int) -> None:
-        import viser
-        from websockets.sync.client import connect
-
-        self.ws = connect(f"ws://127.0.0.1:{port}", max_size=None, subprotocols=[f"viser-v{viser.__version__}"])
-        self.messages = self.bytes = 0
-        self.thread = threading.Thread(target=self._read, daemon=True)
-        self.thread.start()
-
-    def _read(self) -> None:
-        try:
-            while True:
-                m = self.ws.recv()
-                self.messages += 1
-                self.bytes += len(m)
-        except Exception:
-            return
-
-    def close(self) -> None:
-        self.ws.close()
-
-
 def stats_ms(xs: list[float]) -> str:
     ms = sorted(x * 1e3 for x in xs)
     p = lambda q: ms[min(len(ms) - 1, int(q * (len(ms) - 1) + 0.5))]  # noqa: E731
@@ -90,10 +64,11 @@ def frame_costs(scene, t: np.ndarray) -> list[float]:
 
 
 def part_frames(robot, pattern: dict) -> None:
-    from app.viewer import ViewerScene
+    from app.viewer import Viewer
+    from tests.viser_client import connect
 
-    scene = ViewerScene(free_port(), playback=False).start()
-    client = ViserClient(scene.port)
+    viewer = Viewer(free_port(), playback=False).start()
+    client, scene = connect(viewer)
     try:
         t0 = time.perf_counter()
         scene.show(pattern, robot)
@@ -113,7 +88,7 @@ def part_frames(robot, pattern: dict) -> None:
         print(f"the client received {client.messages} messages, {client.bytes / 1e6:.1f} MB")
     finally:
         client.close()
-        scene.stop()
+        viewer.stop()
 
 
 def latencies(base: str, n: int) -> list[float]:
@@ -132,10 +107,11 @@ def latencies(base: str, n: int) -> list[float]:
 def part_api(robot, pattern: dict, n: int) -> None:
     from tests.browser.conftest import LiveServer
 
+    from tests.viser_client import connect
+
     with LiveServer(viewer_enabled=True, viewer_port=free_port()) as srv:
-        scene = srv.app.state.viewer
-        scene.show(pattern, robot)
-        client = ViserClient(scene.port)
+        srv.app.state.viewer.show(pattern, robot)
+        client, scene = connect(srv.app.state.viewer)  # the browser's scene: it plays
         try:
             latencies(srv.url, 5)  # warm the workers
             scene.playing = True

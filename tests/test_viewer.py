@@ -1,4 +1,8 @@
-"""The viewer scene (viser, no browser), the /viewer/show route and the page served at /."""
+"""The viewer (viser) with stand-in browsers (tests/viser_client.py), the /viewer/show route and the page served at /.
+
+Each connected browser has its own scene and panel (a ClientScene): the tests draw in one and check its
+handles, and two browsers' panels are checked to stay apart.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ from app.main import create_app
 from app.settings import Settings
 from app.viewer.scene import LEFT_RGB, RIGHT_RGB, SWING_POINTS, TRAIL_SECONDS, swing_paths
 from engine.engines import ENGINES
+from tests.viser_client import connect
 
 API = "/api/v1"
 
@@ -30,6 +35,14 @@ def client():
 
 
 @pytest.fixture(scope="module")
+def browser(client):
+    """A browser connected to the viewer (a stand-in), and its ClientScene: what it shows and its panel."""
+    ws, session = connect(client.app.state.viewer)
+    yield session
+    ws.close()
+
+
+@pytest.fixture(scope="module")
 def pattern(client):
     r = client.post(f"{API}/walks", json={"engine": "cart_table", "walk": {"steps": 3}, "include": {"joints": True, "multibody": True}})
     assert r.status_code == 200, r.text
@@ -43,11 +56,11 @@ def test_page_is_served(client):
     assert client.get(f"{API}/health").status_code == 200  # the API still wins over the static mount
 
 
-def test_show_and_frames(client, pattern):
+def test_show_and_frames(client, browser, pattern):
     r = client.post(f"{API}/viewer/show", json=pattern)
     assert r.status_code == 200, r.text
     assert r.json()["robot"] is True and r.json()["footsteps"] == len(pattern["footsteps"])
-    scene = client.app.state.viewer
+    scene = browser
     k = len(pattern["t"]) // 2
     handles = dict(scene._h)
     scene.set_frame(k)
@@ -82,8 +95,8 @@ def test_show_and_frames(client, pattern):
     assert abs(scene._arrays["t"][scene.k] - 1.0) < 0.006
 
 
-def test_playback_moves_the_frames_and_the_slider(client, pattern):
-    scene = client.app.state.viewer
+def test_playback_moves_the_frames_and_the_slider(client, browser, pattern):
+    scene = browser
     client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
     assert scene.k == 0
     scene.speed = 4.0
@@ -122,9 +135,9 @@ def drawn_link_position(scene, root: str, link: str) -> np.ndarray:
     return T.translation()
 
 
-def test_the_drawn_robot_stands_on_its_footsteps(client, pattern):
+def test_the_drawn_robot_stands_on_its_footsteps(client, browser, pattern):
     """The robot's drawn soles are at the footsteps the rectangles are drawn at (start and stance feet)."""
-    scene = client.app.state.viewer
+    scene = browser
     client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
     robot = client.app.state.quadgait.catalog.get("talos")
     sole = robot.params.sole
@@ -185,8 +198,8 @@ def with_simulation(pattern: dict, walked_fraction: float = 0.6) -> dict:
                                       "cop_error_max": 0.02, "cop_error_rms": 0.01}}
 
 
-def test_show_replays_a_simulation_beside_the_plan(client, pattern):
-    scene = client.app.state.viewer
+def test_show_replays_a_simulation_beside_the_plan(client, browser, pattern):
+    scene = browser
     p = with_simulation(pattern)
     robot = client.app.state.quadgait.catalog.get("talos")
     summary = scene.show(p, robot)  # (over HTTP it is more than the body limit: {"job": id} shows such patterns)
@@ -233,14 +246,14 @@ def finished_job(client, body: dict, timeout: float = 300.0) -> str:
     return jid
 
 
-def test_a_simulated_pattern_is_replayed(client):
+def test_a_simulated_pattern_is_replayed(client, browser):
     """A real simulation part (include.simulation: engine.simulation in MuJoCo), shown by its job id."""
     jid = finished_job(client, {"engine": "cart_table", "walk": {"steps": 1}, "include": {"simulation": True}})
     p = client.get(f"{API}/jobs/{jid}/result").json()
     r = client.post(f"{API}/viewer/show", json={"job": jid})
     assert r.status_code == 200, r.text
     assert r.json()["simulated_robot"] is True
-    scene = client.app.state.viewer
+    scene = browser
     sim = p["simulation"]
     k = len(sim["q"]) // 2
     scene.set_frame(k)
@@ -250,18 +263,18 @@ def test_a_simulated_pattern_is_replayed(client):
     assert ("walked" if sim["walked"] else "fell at") in scene.gui.info.content
 
 
-def test_metrics_are_listed_in_the_panel(client, pattern):
+def test_metrics_are_listed_in_the_panel(client, browser, pattern):
     client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
-    text = client.app.state.viewer.gui.info.content
+    text = browser.gui.info.content
     for key in ("zmp_error_max", "multibody_zmp_error_max", "support_margin_min", "compute_seconds"):
         assert f"{pattern['metrics'][key] * 1e3:.2f}" in text, key
 
 
-def test_show_without_joints(client):
+def test_show_without_joints(client, browser):
     p = client.post(f"{API}/walks", json={"engine": "cart_table", "walk": {"steps": 2}}).json()
     r = client.post(f"{API}/viewer/show", json=p)
     assert r.status_code == 200 and r.json()["robot"] is False
-    assert not client.app.state.viewer._h["/robot"].visible
+    assert not browser._h["/robot"].visible
 
 
 def test_show_a_job_by_id(client):
@@ -275,10 +288,10 @@ def test_show_a_job_by_id(client):
 
 
 @pytest.mark.parametrize("engine", sorted(ENGINES))
-def test_generate_from_the_panel(client, engine):
+def test_generate_from_the_panel(client, browser, engine):
     """Generate runs as a job of the service and does what POST /walks does with the same request:
     shows the same pattern, or the same error (e.g. a quadratic engine for a robot not identified yet)."""
-    gui = client.app.state.viewer.gui
+    gui = browser.gui
     assert set(gui.engine.options) == set(ENGINES) and "talos" in gui.robot.options
     gui.engine.value = engine
     gui.steps.value = 2
@@ -304,13 +317,13 @@ def test_generate_from_the_panel(client, engine):
     assert "job `" in gui.status.content, gui.status.content
     jid = gui.status.content.split("`")[1]
     assert client.get(f"{API}/jobs/{jid}").json()["state"] == "done"
-    scene = client.app.state.viewer
+    scene = browser
     assert scene.n_samples == len(direct.json()["t"]) and scene._pattern["engine"] == engine
     np.testing.assert_allclose(scene._arrays["zmp"], direct.json()["zmp"], atol=1e-9)
     assert seen and seen[-1] == 1.0 and all(b >= a for a, b in zip(seen, seen[1:]))
 
 
-def test_generate_shows_the_progress_of_an_iterative_engine(client, monkeypatch):
+def test_generate_shows_the_progress_of_an_iterative_engine(client, browser, monkeypatch):
     from engine.engines.cart_table import CartTableEngine
 
     class Iterating(CartTableEngine):
@@ -326,8 +339,8 @@ def test_generate_shows_the_progress_of_an_iterative_engine(client, monkeypatch)
             return super().solve(timeline, robot, options, progress, *rest, **kw)
 
     monkeypatch.setitem(ENGINES, "iterating", Iterating())
-    gui = client.app.state.viewer.gui
-    gui.engine.options = gui.walks.engine_names()  # as when a browser connects
+    gui = browser.gui
+    gui.engine.options = gui.walks.engine_names()  # as a browser connecting now gets it
     gui.engine.value = "iterating"
     gui.steps.value, gui.stride.value = 2, 0.2
     gui.wholebody.value = False
@@ -343,8 +356,8 @@ def test_generate_shows_the_progress_of_an_iterative_engine(client, monkeypatch)
     assert not gui.progress.visible
 
 
-def test_generate_errors_are_shown_and_the_viewer_stays_up(client):
-    gui = client.app.state.viewer.gui
+def test_generate_errors_are_shown_and_the_viewer_stays_up(client, browser):
+    gui = browser.gui
     gui.engine.value = "cart_table"
     gui.wholebody.value = False
     for field, value, words in (("steps", 0, ("walk.steps",)), ("stride", 2.0, ("422", "limit"))):
@@ -353,7 +366,7 @@ def test_generate_errors_are_shown_and_the_viewer_stays_up(client):
         th.join(120)
         assert "Generate failed" in gui.status.content and all(w in gui.status.content for w in words), gui.status.content
         gui.steps.value, gui.stride.value = 2, 0.2
-    scene = client.app.state.viewer
+    scene = browser
     scene.set_frame(3)  # still drawing
     assert scene.k == min(3, scene.n_samples - 1) and not gui.generate.disabled
 
@@ -371,10 +384,10 @@ def test_show_rejects_a_non_pattern(client):
     lambda p: p["support_polygons"][0].update(vertices=[[0.0]]),
     lambda p: p.update(robot="no_such_robot"),
 ], ids=["footstep-without-x", "footstep-side", "short-com", "narrow-q", "polygon", "robot"])
-def test_a_broken_pattern_is_a_4xx_and_the_scene_keeps_its_own(client, pattern, break_it):
+def test_a_broken_pattern_is_a_4xx_and_the_scene_keeps_its_own(client, browser, pattern, break_it):
     import copy
 
-    scene = client.app.state.viewer
+    scene = browser
     client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
     shown, footsteps = scene._pattern, [n for n in scene._h if n.startswith("/footsteps/")]
     bad = copy.deepcopy(pattern)
@@ -439,3 +452,127 @@ def test_page_is_served_from_a_wheel_install(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(site)}
     r = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and r.stdout.startswith("ok"), r.stdout + r.stderr[-2000:]
+
+
+# ----------------------------------------------------------------------------- one session per browser
+
+
+def _generate(gui, **fields):
+    for name, value in fields.items():
+        getattr(gui, name).value = value
+    th = gui.start_generate()
+    assert th is not None
+    th.join(300)
+    assert not th.is_alive()
+    return gui.status.content
+
+
+def test_two_browsers_keep_separate_panels_and_scenes(client, pattern):
+    viewer = client.app.state.viewer
+    client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
+    ws_a, a = connect(viewer)
+    ws_b, b = connect(viewer)
+    try:
+        assert a is not b and a.client_id != b.client_id
+        # both start with the pattern shown last, each on its own handles
+        for s in (a, b):
+            np.testing.assert_array_equal(s._arrays["zmp"], pattern["zmp"])
+        assert a._h["/com/point"] is not b._h["/com/point"] and a.gui.steps is not b.gui.steps
+        # a failed Generate in A is A's only
+        before_b = b.gui.status.content
+        text_a = _generate(a.gui, engine="cart_table", steps=0, wholebody=False)
+        assert "Generate failed" in text_a and "walk.steps" in text_a
+        assert b.gui.status.content == before_b and "Generate failed" not in b.gui.status.content
+        assert a._pattern is b._pattern  # A's failed walk replaced nothing
+        # B computes a walk: B shows it, A keeps the pattern it had, and each panel keeps its fields
+        text_b = _generate(b.gui, engine="cart_table", steps=2, stride=0.15, wholebody=False)
+        assert "job `" in text_b, text_b
+        assert a.gui.status.content == text_a
+        assert (a.gui.steps.value, b.gui.steps.value) == (0, 2)
+        jid = text_b.split("`")[1]
+        computed = client.get(f"{API}/jobs/{jid}/result").json()
+        np.testing.assert_array_equal(b._arrays["zmp"], computed["zmp"])  # what B shows is what B computed
+        assert len(b._arrays["t"]) == len(computed["t"]) != a.n_samples
+        np.testing.assert_array_equal(a._arrays["zmp"], pattern["zmp"])
+        assert b.gui.time.max == pytest.approx(computed["t"][-1]) and a.gui.time.max == pytest.approx(pattern["t"][-1])
+        # time and playback are per browser too
+        a.seek(1.0)
+        b.seek(0.0)
+        assert a.k > 0 and b.k == 0
+        assert a.gui.time.value == pytest.approx(a._arrays["t"][a.k]) and b.gui.time.value == 0.0
+        a.playing = True
+        time.sleep(0.3)
+        a.playing = False
+        assert b.k == 0 and a.frames_played > 0 and b.frames_played == 0
+    finally:
+        ws_a.close()
+        ws_b.close()
+    deadline = time.monotonic() + 10
+    while a.client_id in viewer.sessions or b.client_id in viewer.sessions:  # a closed tab's session is dropped
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+
+
+def test_show_reaches_every_browser(client, browser, pattern):
+    viewer = client.app.state.viewer
+    ws, other = connect(viewer)
+    try:
+        p = client.post(f"{API}/walks", json={"engine": "cart_table", "walk": {"steps": 1}}).json()
+        r = client.post(f"{API}/viewer/show", json=p)
+        assert r.status_code == 200 and r.json()["clients"] == len(viewer.sessions) >= 2
+        for s in (browser, other):
+            np.testing.assert_array_equal(s._arrays["com"], p["com"])
+    finally:
+        ws.close()
+
+
+def test_the_camera_follows_the_robot(client, browser):
+    from app.viewer.scene import FOLLOW_HEIGHT, FOLLOW_STEP
+
+    p = client.post(f"{API}/walks", json={"engine": "cart_table", "walk": {"steps": 8, "stride": 0.25}}).json()
+    scene = browser
+    cam = scene.client.camera
+    scene.follow = True
+    scene.show(p)
+    offset = np.asarray(cam.position) - np.asarray(cam.look_at)
+    com = np.asarray(p["com"])
+    np.testing.assert_allclose(cam.look_at, [com[0, 0], com[0, 1], FOLLOW_HEIGHT], atol=1e-9)
+    for k in range(0, len(com), 7):
+        scene.set_frame(k)
+        assert np.hypot(*(np.asarray(cam.look_at)[:2] - com[k, :2])) < FOLLOW_STEP + 1e-9, k
+    np.testing.assert_allclose(np.asarray(cam.position) - np.asarray(cam.look_at), offset, atol=1e-9)  # the orbit kept
+    assert com[-1, 0] > 1.5  # the walk left the starting view: following mattered
+    scene.gui.follow.value = False  # the panel's toggle
+    assert scene.follow is False
+    still = np.asarray(cam.look_at).copy()
+    scene.set_frame(0)
+    np.testing.assert_array_equal(cam.look_at, still)
+    scene.gui.follow.value = True
+
+
+def test_legend_and_marker_labels(client, browser, pattern):
+    from app.viewer.scene import COM_RGB, LEGEND, MARKERS
+
+    client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
+    import html
+
+    legend = browser.gui.legend.content
+    for what, rgb in LEGEND:
+        assert f"rgb{rgb}" in legend and html.escape(what) in legend
+    # every marker's colour is in the legend
+    assert {m[2] for m in MARKERS.values()} | {COM_RGB} <= {rgb for _, rgb in LEGEND}
+    for name, (_s, _r, _c, _z, text) in MARKERS.items():
+        label = browser._h[f"/zmp/{name}/label"]
+        assert label.text == text and label.depth_test is False  # drawn over the robot's soles
+        assert label.name.startswith(browser._h[f"/zmp/{name}"].name + "/")  # a child: it moves with its marker
+    browser.gui.labels.value = False
+    assert not any(h.visible for n, h in browser._h.items() if n.endswith("/label"))
+    browser.gui.labels.value = True
+    assert all(h.visible for n, h in browser._h.items() if n.endswith("/label"))
+
+
+def test_the_viewer_is_on_by_default(monkeypatch):
+    monkeypatch.delenv("QUADGAIT_VIEWER_ENABLED", raising=False)
+    assert Settings().viewer_enabled is True
+    monkeypatch.setenv("QUADGAIT_VIEWER_ENABLED", "false")
+    assert Settings().viewer_enabled is False

@@ -1,5 +1,6 @@
-"""The 3-D viewer (viser): a pattern's robot, footsteps, support polygon, ZMP and CoM, played back."""
+"""The 3-D viewer (viser): per browser, a pattern's robot, footsteps, support polygon, ZMP and CoM, played back."""
 
-from app.viewer.scene import ViewerScene
+from app.viewer.scene import ClientScene, prepare
+from app.viewer.server import Viewer
 
-__all__ = ["ViewerScene"]
+__all__ = ["ClientScene", "Viewer", "prepare"]

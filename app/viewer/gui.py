@@ -1,17 +1,21 @@
-"""The viewer's GUI panel: a walk to generate, its playback, and its metrics.
+"""The viewer's GUI panel of one browser: the legend, a walk to generate, its playback, and its metrics.
 
-Walk (when the viewer runs inside the service): robot and engine pickers (the catalog's robots, the
-engines registered in ``engine.engines.ENGINES``, read again whenever a browser connects), the walk
+Each browser has its own panel (made on its ``client.gui`` when it connects): its fields, its
+Generate's progress and errors, its time slider are that browser's only. Legend: the colours of the
+scene. Walk (when the viewer runs inside the service): robot and engine pickers (the catalog's robots,
+the engines registered in ``engine.engines.ENGINES`` when the browser connected), the walk
 command (steps, stride, width, turn), the timing (single / double support), whole body and simulation
 on or off, and
 Generate: the walk runs as a job of the service's worker pool in a thread of its own (app.viewer.walks),
 with a progress bar fed by the job's progress; what fails is shown in the panel. Playback: play/pause, a
-time slider, the speed, which robots are drawn (planned, simulated). Metrics: the pattern's ZMP errors,
+time slider, the speed, which robots are drawn (planned, simulated), whether the camera follows the
+robot and the markers are labelled. Metrics: the pattern's ZMP errors,
 support margin and compute time (and the simulation's verdict when the pattern has one).
 """
 
 from __future__ import annotations
 
+import html
 import logging
 import threading
 
@@ -33,6 +37,18 @@ METRICS = (
 )
 
 
+def legend_html() -> str:
+    """The scene's colours, as a swatch and a name per line."""
+    from app.viewer.scene import LEGEND
+
+    rows = "".join(
+        f'<div style="display:flex;align-items:center;gap:0.5em;margin:0.15em 0">'
+        f'<span style="display:inline-block;width:0.9em;height:0.9em;border-radius:50%;background:rgb{rgb}"></span>{html.escape(what)}</div>'
+        for what, rgb in LEGEND
+    )
+    return f'<div style="font-size:0.85em">{rows}</div>'
+
+
 def metrics_markdown(pattern: dict) -> str:
     """The pattern's figures of merit as a markdown table (only those the pattern has)."""
     m = pattern.get("metrics") or {}
@@ -50,13 +66,16 @@ def metrics_markdown(pattern: dict) -> str:
 
 
 class ViewerGui:
-    def __init__(self, scene, walks=None) -> None:
+    """The panel of one client scene (``scene``), on that client's GUI API (``gui``, viser's ``client.gui``)."""
+
+    def __init__(self, scene, gui, walks=None) -> None:
         self.scene = scene
         self.walks = walks
-        gui = scene.server.gui
         self._updating = False
         self._busy = threading.Lock()
         self.generate_thread: threading.Thread | None = None
+        with gui.add_folder("Legend"):
+            self.legend = gui.add_html(legend_html())
         if walks is not None:
             with gui.add_folder("Walk"):
                 robots = walks.robot_names()
@@ -79,19 +98,14 @@ class ViewerGui:
             def _(_event) -> None:
                 self.start_generate()
 
-            @scene.server.on_client_connect
-            def _(_client) -> None:  # engines may have been added since the panel was made
-                try:
-                    self.engine.options = walks.engine_names()
-                except Exception:
-                    log.exception("refreshing the engine list")
-
         with gui.add_folder("Playback"):
             self.play = gui.add_button("Play / pause")
             self.time = gui.add_slider("time [s]", min=0.0, max=1.0, step=0.005, initial_value=0.0)
             self.speed = gui.add_slider("speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
             self.planned = gui.add_checkbox("planned robot", True)
             self.simulated = gui.add_checkbox("simulated robot", True, visible=False, hint="the pattern's simulation part, tinted")
+            self.follow = gui.add_checkbox("camera follows the robot", scene.follow, hint="the camera moves with the CoM, keeping its angle and distance")
+            self.labels = gui.add_checkbox("marker labels", scene.labels, hint="the ZMP, CoP and CoM markers named, drawn over the robot")
         with gui.add_folder("Metrics"):
             self.info = gui.add_markdown("no pattern yet: Generate, or `POST /api/v1/viewer/show`")
 
@@ -115,6 +129,14 @@ class ViewerGui:
         @self.simulated.on_update
         def _(_event) -> None:
             scene.set_robot_visible("/sim_robot", bool(self.simulated.value))
+
+        @self.follow.on_update
+        def _(_event) -> None:
+            scene.follow = bool(self.follow.value)
+
+        @self.labels.on_update
+        def _(_event) -> None:
+            scene.set_labels_visible(bool(self.labels.value))
 
     # ------------------------------------------------------------------ Generate
 

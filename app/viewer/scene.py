@@ -1,17 +1,21 @@
-"""The viser scene of a walking pattern.
+"""One browser's viser scene of a walking pattern.
 
-``ViewerScene(port).start()`` serves a viser page; ``show(pattern, robot)`` puts a pattern (the wire
-format of ``engine.pattern.Pattern.to_json()``) in it: the robot's meshes (``viser.extras.ViserUrdf``,
-its URDF loaded with yourdfpy, ``package://`` resolved through ``robot.package_dirs``) posed by the
-pattern's joint trajectory, the footsteps' sole rectangles coloured by side, the swing-foot paths, the
-current support polygon, the ZMP reference / model / multi-body markers with their trails, the CoM and
-its ground projection. A pattern with a ``simulation`` part (``cop`` [[x, y]] per sample, ``q`` the
-simulated configurations in pinocchio order) adds the measured CoP (marker and trail) and a second,
-tinted robot replaying the simulated motion over the planned one (GUI toggles).
+``prepare(pattern, robot)`` checks a pattern (the wire format of ``engine.pattern.Pattern.to_json()``)
+and computes what drawing it needs; ``ClientScene(client).show(...)`` draws it on that client only
+(viser's per-client ``client.scene`` / ``client.gui``): the robot's meshes (``viser.extras.ViserUrdf``,
+its URDF loaded once with yourdfpy for every client, ``package://`` resolved through
+``robot.package_dirs``) posed by the pattern's joint trajectory, the footsteps' sole rectangles
+coloured by side, the swing-foot paths, the current support polygon, the ZMP reference / model /
+multi-body markers with their trails and labels, the CoM and its ground projection. A pattern with a
+``simulation`` part (``cop`` [[x, y]] per sample, ``q`` the simulated configurations in pinocchio
+order) adds the measured CoP (marker and trail) and a second, tinted robot replaying the simulated
+motion over the planned one (panel toggles).
 
 ``set_frame(k)`` moves everything to sample k: the handles made by ``show`` are updated, never
-re-added, inside ``server.atomic()``. A playback thread steps the frames at 60 Hz (GUI: play/pause,
-time slider, speed; see app.viewer.gui).
+re-added, inside ``client.atomic()``; with ``follow`` on, the camera is translated with the CoM.
+The markers' labels are drawn without depth test, so where a ZMP is stays visible when the
+planned robot's sole hides its marker. The viewer's playback thread (app.viewer.server) calls
+``advance(dt)`` of every client.
 """
 
 from __future__ import annotations
@@ -19,7 +23,6 @@ from __future__ import annotations
 import logging
 import os
 import threading
-import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -38,11 +41,11 @@ COM_RGB = (148, 103, 189)
 POLY_RGB = (60, 60, 60)
 COP_RGB = (140, 86, 75)
 SIM_TINT = (0.55, 0.34, 0.29, 0.45)  # the simulated robot: translucent, CoP-coloured
-FPS = 60.0
-CATCH_UP_SECONDS = 0.1  # a playback late by less catches up (frames a little early); by more, starts again
 TRAIL_SECONDS = 1.0  # [s] of past positions behind each ZMP marker
 TRAIL_POINTS = 80
 SWING_POINTS = 25  # per swing-foot path (odd: one point at mid-swing)
+FOLLOW_HEIGHT = 0.6  # [m] the height the following camera looks at, above the CoM's ground point
+FOLLOW_STEP = 0.005  # [m] CoM travel before the following camera moves (fewer camera messages)
 
 
 def package_handler(package_dirs: Sequence[Path], urdf_path: Path):
@@ -102,13 +105,26 @@ def _polygon_segments(vertices: Sequence[Sequence[float]], z: float = 0.006) -> 
     return np.stack([v3, np.roll(v3, -1, axis=0)], axis=1)  # (N, 2, 3)
 
 
-# marker name -> (pattern series, radius [m], colour, height drawn at [m]); trails follow the same series
+# marker name -> (pattern series, radius [m], colour, height drawn at [m], label); trails follow the same series
 MARKERS = {
-    "reference": ("zmp_reference", 0.018, REF_RGB, 0.012),
-    "model": ("zmp", 0.014, MODEL_RGB, 0.014),
-    "multibody": ("zmp_multibody", 0.014, MB_RGB, 0.016),
-    "cop": ("cop", 0.014, COP_RGB, 0.018),
+    "reference": ("zmp_reference", 0.018, REF_RGB, 0.012, "ZMP ref"),
+    "model": ("zmp", 0.014, MODEL_RGB, 0.014, "ZMP model"),
+    "multibody": ("zmp_multibody", 0.014, MB_RGB, 0.016, "ZMP multi-body"),
+    "cop": ("cop", 0.014, COP_RGB, 0.018, "CoP"),
 }
+# the labels of markers a few mm apart point four ways, so that they do not cover each other
+LABEL_ANCHORS = {"reference": "bottom-right", "model": "bottom-left", "multibody": "top-left", "cop": "top-right"}
+# the legend of the panel: (what, colour)
+LEGEND = (
+    ("ZMP reference (the plan)", REF_RGB),
+    ("ZMP of the engine's model", MODEL_RGB),
+    ("multi-body ZMP (whole body)", MB_RGB),
+    ("measured CoP (simulation)", COP_RGB),
+    ("CoM and its ground point", COM_RGB),
+    ("support polygon", POLY_RGB),
+    ("left foot", LEFT_RGB),
+    ("right foot", RIGHT_RGB),
+)
 
 
 def swing_paths(footsteps: Sequence[dict], step_height: float, points: int = SWING_POINTS) -> tuple[np.ndarray, np.ndarray]:
@@ -167,23 +183,113 @@ class _Motion:
         self.last = qk
 
 
-class ViewerScene:
-    """One viser server and the scene of the pattern shown last.
+class Shown:
+    """A pattern made ready to draw (``prepare``): its arrays, footstep rectangles, swing paths and joint trajectories.
 
-    Args:
-        port: viser port (0: any free one; ``port`` then holds the one taken).
-        host: address to listen on.
-        playback: run the 60 Hz playback thread.
-        walks: the service's robots, engines and job path (app.viewer.walks) for the GUI's Generate;
-            None: the GUI shows patterns only.
+    Built once per pattern and drawn by as many client scenes as show it.
     """
 
-    def __init__(self, port: int = 8080, host: str = "127.0.0.1", *, playback: bool = True, walks=None) -> None:
-        self.host, self.port = host, port
-        self.server = None
-        self.walks = walks
+    def __init__(self, pattern: dict, robot: Any, arrays: dict, rects: list, swing: tuple, trajectories: dict, step: float) -> None:
+        self.pattern, self.robot, self.arrays = pattern, robot, arrays
+        self.rects, self.swing, self.trajectories, self.step = rects, swing, trajectories, step
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.arrays["t"])
+
+    @property
+    def duration(self) -> float:
+        t = self.arrays["t"]
+        return float(t[-1]) if len(t) else 0.0
+
+    def summary(self) -> dict:
+        return {"samples": self.n_samples, "duration": self.duration, "robot": "/robot" in self.trajectories,
+                "simulated_robot": "/sim_robot" in self.trajectories, "footsteps": len(self.rects)}
+
+
+def prepare(pattern: dict, robot: Any = None, sole: dict | None = None) -> Shown:
+    """Check a pattern (the wire format) and compute what drawing it needs, touching no scene.
+
+    Raises KeyError / ValueError / TypeError / IndexError for what is not a pattern.
+    """
+    p = pattern
+    t = np.asarray(p["t"], dtype=float)
+    n = len(t)
+    a: dict[str, Any] = {"t": t, "com": np.asarray(p["com"], dtype=float).reshape(n, 3)}
+    for name in ("zmp_reference", "zmp", "zmp_multibody"):
+        if p.get(name) is not None:
+            a[name] = np.asarray(p[name], dtype=float).reshape(n, 2)
+    sim = p.get("simulation") or None
+    if sim is not None and sim.get("cop"):
+        cop = np.asarray(sim["cop"], dtype=float).reshape(-1, 2)  # null (no foot touching) -> nan
+        if len(cop) > n:
+            raise ValueError(f"simulation.cop has {len(cop)} samples, the pattern {n}")
+        a["cop_contact"] = np.isfinite(cop).all(axis=1)
+        if a["cop_contact"].any():  # the marker hides where there is no CoP; its trail holds the last one
+            last = np.maximum.accumulate(np.where(a["cop_contact"], np.arange(len(cop)), -1))
+            a["cop"] = cop[np.where(last >= 0, last, int(np.argmax(a["cop_contact"])))]
+    if sole is None:
+        sole = _sole_of(robot)
+    polys = p.get("support_polygons") or []
+    a["poly_start"] = np.array([sp["t_start"] for sp in polys], dtype=float)
+    a["poly_segments"] = [_polygon_segments(sp["vertices"]) for sp in polys]
+    ts = float(p.get("sampling_period", t[1] - t[0] if n > 1 else 0.005))
+    a["trail_offsets"] = np.round(np.linspace(TRAIL_SECONDS / ts, 0.0, TRAIL_POINTS)).astype(int)  # samples back, oldest first
+    for name, (series, _r, _c, z, _label) in MARKERS.items():
+        if series in a:
+            xy = a[series]
+            a["xyz/" + name] = np.column_stack([xy, np.full(len(xy), z)])
+    footsteps = p.get("footsteps", [])
+    for i, f in enumerate(footsteps):
+        if f.get("side") not in ("left", "right"):
+            raise ValueError(f"footsteps[{i}].side must be 'left' or 'right', got {f.get('side')!r}")
+    rects = [(_rect(f["x"], f["y"], f.get("yaw", 0.0), sole, f["side"]), f["side"], sole) for f in footsteps]
+    swing = swing_paths(footsteps, _step_height_of(robot))
+    joints = p.get("joints")
+    with_model = robot is not None and getattr(robot, "urdf_path", None)
+    trajectories = {}  # scene root -> (joint names, configurations (N, nq))
+    if joints and with_model:
+        trajectories["/robot"] = (joints["names"], _configurations(joints["q"], n, joints["names"], "joints.q", exact=True))
+    if sim is not None and sim.get("q") and with_model:
+        names = joints["names"] if joints else list(getattr(robot, "joint_names", ()))
+        trajectories["/sim_robot"] = (names, _configurations(sim["q"], n, names, "simulation.q", exact=False))
+    return Shown(p, robot, a, rects, swing, trajectories, ts)
+
+
+class UrdfCache:
+    """The robots' URDFs (yourdfpy, meshes loaded) by robot name, loaded once for every client."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._urdfs: dict[str, Any] = {}
+
+    def get(self, robot) -> Any:
+        name = getattr(robot, "name", "robot")
+        with self._lock:
+            if name not in self._urdfs:
+                self._urdfs[name] = load_urdf(Path(robot.urdf_path), robot.package_dirs)
+            return self._urdfs[name]
+
+
+class ClientScene:
+    """One browser's scene, panel and playback: what it shows is what it was shown or computed, no other's.
+
+    Every handle is made on the client's own ``client.scene`` / ``client.gui`` (viser's per-client
+    API), so a Generate, an error, the time slider or a toggle of one browser never reaches another.
+
+    Args:
+        client: the viser ClientHandle (``.scene``, ``.gui``, ``.camera``, ``.atomic()``).
+        urdfs: the viewer's URDF cache.
+        walks: the service's robots, engines and job path (app.viewer.walks) for the panel's Generate;
+            None: the panel shows patterns only.
+    """
+
+    def __init__(self, client, urdfs: UrdfCache | None = None, walks=None) -> None:
+        from app.viewer.gui import ViewerGui
+
+        self.client = client
+        self.urdfs = urdfs or UrdfCache()
         self._lock = threading.RLock()
-        self._urdfs: dict[str, Any] = {}  # robot name -> yourdfpy.URDF
         self._views: dict[str, tuple[str, Any]] = {}  # "/robot" | "/sim_robot" -> (robot name, ViserUrdf)
         self._h: dict[str, Any] = {}
         self._pattern: dict | None = None
@@ -191,113 +297,47 @@ class ViewerScene:
         self.k = 0
         self.playing = False
         self.speed = 1.0
-        self.frames_played = 0  # by the playback thread (bench: achieved frame rate)
-        self.wanted = {"/robot": True, "/sim_robot": True}  # the GUI's robot toggles
+        self.follow = True  # the camera follows the CoM (the panel's toggle)
+        self._followed: np.ndarray | None = None  # the CoM (x, y) the camera was last moved to [m]
+        self.labels = True  # the markers' labels, drawn over everything
+        self.frames_played = 0
+        self.wanted = {"/robot": True, "/sim_robot": True}  # the panel's robot toggles
         self._t = 0.0
-        self._playback = playback
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.gui = None
-
-    # ------------------------------------------------------------------ lifecycle
-
-    def start(self) -> "ViewerScene":
-        import viser
-
-        from app.viewer.gui import ViewerGui
-
-        self.server = viser.ViserServer(host=self.host, port=self.port, label="quadgait", verbose=False)
-        self.port = self.server.get_port()
-        self.server.scene.set_up_direction("+z")
-        self.server.scene.add_grid("/ground", width=6.0, height=6.0, plane="xy", cell_size=0.1, section_size=1.0)
-        self.server.initial_camera.position = (1.6, -2.6, 1.5)
-        self.server.initial_camera.look_at = (0.3, 0.0, 0.6)
-        self.gui = ViewerGui(self, self.walks)
-        if self._playback:
-            self._thread = threading.Thread(target=self._run, name="quadgait-viewer", daemon=True)
-            self._thread.start()
-        log.info("viewer on http://%s:%d/", self.host, self.port)
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2)
-        if self.server is not None:
-            self.server.stop()
-            self.server = None
+        self.gui = ViewerGui(self, client.gui, walks)
 
     @property
-    def url(self) -> str:
-        return f"http://{self.host}:{self.port}/"
+    def client_id(self) -> int:
+        return self.client.client_id
 
     # ------------------------------------------------------------------ the pattern
 
-    def show(self, pattern: dict, robot: Any = None, sole: dict | None = None) -> dict:
-        """Put a pattern in the scene (replacing the last one) at its first sample; returns a summary.
+    def show(self, pattern: dict | Shown, robot: Any = None, sole: dict | None = None) -> dict:
+        """Put a pattern (or a prepared one) in this client's scene at its first sample; returns a summary.
 
-        Raises KeyError / ValueError / TypeError / IndexError for what is not a pattern, before any
-        handle changes (the scene keeps the pattern it had).
+        A pattern that is not one raises (see ``prepare``) before any handle changes.
         """
-        p = pattern
-        t = np.asarray(p["t"], dtype=float)
-        n = len(t)
-        a: dict[str, Any] = {"t": t, "com": np.asarray(p["com"], dtype=float).reshape(n, 3)}
-        for name in ("zmp_reference", "zmp", "zmp_multibody"):
-            if p.get(name) is not None:
-                a[name] = np.asarray(p[name], dtype=float).reshape(n, 2)
-        sim = p.get("simulation") or None
-        if sim is not None and sim.get("cop"):
-            cop = np.asarray(sim["cop"], dtype=float).reshape(-1, 2)  # null (no foot touching) -> nan
-            if len(cop) > n:
-                raise ValueError(f"simulation.cop has {len(cop)} samples, the pattern {n}")
-            a["cop_contact"] = np.isfinite(cop).all(axis=1)
-            if a["cop_contact"].any():  # the marker hides where there is no CoP; its trail holds the last one
-                last = np.maximum.accumulate(np.where(a["cop_contact"], np.arange(len(cop)), -1))
-                a["cop"] = cop[np.where(last >= 0, last, int(np.argmax(a["cop_contact"])))]
-        if sole is None:
-            sole = _sole_of(robot)
-        polys = p.get("support_polygons") or []
-        a["poly_start"] = np.array([sp["t_start"] for sp in polys], dtype=float)
-        a["poly_segments"] = [_polygon_segments(sp["vertices"]) for sp in polys]
-        ts = float(p.get("sampling_period", t[1] - t[0] if n > 1 else 0.005))
-        a["trail_offsets"] = np.round(np.linspace(TRAIL_SECONDS / ts, 0.0, TRAIL_POINTS)).astype(int)  # samples back, oldest first
-        for name, (series, _r, _c, z) in MARKERS.items():
-            if series in a:
-                xy = a[series]
-                a["xyz/" + name] = np.column_stack([xy, np.full(len(xy), z)])
-        footsteps = p.get("footsteps", [])
-        for i, f in enumerate(footsteps):
-            if f.get("side") not in ("left", "right"):
-                raise ValueError(f"footsteps[{i}].side must be 'left' or 'right', got {f.get('side')!r}")
-        rects = [(_rect(f["x"], f["y"], f.get("yaw", 0.0), sole, f["side"]), f["side"]) for f in footsteps]
-        swing, swing_rgb = swing_paths(footsteps, _step_height_of(robot))
-        joints = p.get("joints")
-        with_model = robot is not None and getattr(robot, "urdf_path", None)
-        trajectories = {}  # scene root -> (joint names, configurations (N, nq)), checked before any handle changes
-        if joints and with_model:
-            trajectories["/robot"] = (joints["names"], _configurations(joints["q"], n, joints["names"], "joints.q", exact=True))
-        if sim is not None and sim.get("q") and with_model:
-            names = joints["names"] if joints else list(getattr(robot, "joint_names", ()))
-            trajectories["/sim_robot"] = (names, _configurations(sim["q"], n, names, "simulation.q", exact=False))
-        sc = self.server.scene
-        with self._lock, self.server.atomic():
+        shown = pattern if isinstance(pattern, Shown) else prepare(pattern, robot, sole)
+        a = dict(shown.arrays)
+        robot = shown.robot
+        sc = self.client.scene
+        with self._lock, self.client.atomic():
             for name in list(self._h):
                 if name.startswith("/footsteps/"):
                     self._h.pop(name).remove()
-            for i, ((pos, wxyz), side) in enumerate(rects):
+            for i, ((pos, wxyz), side, sl) in enumerate(shown.rects):
                 name = f"/footsteps/{i:03d}"
                 self._h[name] = sc.add_box(name, color=LEFT_RGB if side == "left" else RIGHT_RGB,
-                                           dimensions=(sole["length"], sole["width"], 0.002), position=pos, wxyz=wxyz, opacity=0.85)
+                                           dimensions=(sl["length"], sl["width"], 0.002), position=pos, wxyz=wxyz, opacity=0.85)
             if "/feet/swing" in self._h:
                 self._h.pop("/feet/swing").remove()
+            swing, swing_rgb = shown.swing
             if len(swing):
                 self._h["/feet/swing"] = sc.add_line_segments("/feet/swing", swing, swing_rgb, thickness=0.006)
-            for name, (series, radius, rgb, _z) in MARKERS.items():
-                shown = "xyz/" + name in a
-                self._marker(f"/zmp/{name}", radius, rgb).visible = shown
-                self._trail(f"/trails/{name}", rgb).visible = shown
-            self._marker("/com/point", 0.03, COM_RGB)
+            for name, (series, radius, rgb, _z, label) in MARKERS.items():
+                shown_here = "xyz/" + name in a
+                self._marker(f"/zmp/{name}", radius, rgb, label, LABEL_ANCHORS[name]).visible = shown_here
+                self._trail(f"/trails/{name}", rgb).visible = shown_here
+            self._marker("/com/point", 0.03, COM_RGB, "CoM", "bottom-left")
             self._marker("/com/ground", 0.012, COM_RGB)
             if "/com/drop" not in self._h:
                 self._h["/com/drop"] = sc.add_line_segments("/com/drop", np.zeros((1, 2, 3)), COM_RGB, thickness=0.004)
@@ -308,19 +348,18 @@ class ViewerScene:
             if "/support" not in self._h:
                 self._h["/support"] = sc.add_line_segments("/support", np.zeros((edges, 2, 3)), POLY_RGB, thickness=0.008)
             a["motions"] = {}
-            for root, (names, q) in trajectories.items():
+            for root, (names, q) in shown.trajectories.items():
                 view = self._view_of(root, robot, SIM_TINT if root == "/sim_robot" else None)
                 a["motions"][root] = _Motion(self._frame(root), view, names, q)
             for name in ("/robot", "/sim_robot"):
                 if name in self._h:
                     self._h[name].visible = self.wanted[name] and name in a["motions"]
-            self._pattern, self._arrays = p, a
-        if self.gui is not None:
-            self.gui.pattern_changed(p, float(t[-1]) if n else 0.0, ts)
-        self._t = 0.0
+            self._pattern, self._arrays = shown.pattern, a
+            self._t = 0.0
+            self._followed = None  # the camera goes to the new pattern's start
+        self.gui.pattern_changed(shown.pattern, shown.duration, shown.step)
         self.set_frame(0)
-        return {"samples": n, "duration": float(t[-1]) if n else 0.0, "robot": "/robot" in a["motions"],
-                "simulated_robot": "/sim_robot" in a["motions"], "footsteps": len(footsteps)}
+        return shown.summary()
 
     def set_robot_visible(self, name: str, visible: bool) -> None:
         """Show or hide "/robot" (planned) or "/sim_robot" (simulated); hidden ones are not updated."""
@@ -330,21 +369,32 @@ class ViewerScene:
                 self._h[name].visible = visible and name in self._arrays.get("motions", {})
         self.set_frame(self.k)
 
-    def _marker(self, name: str, radius: float, rgb):
+    def set_labels_visible(self, visible: bool) -> None:
+        with self._lock:
+            self.labels = visible
+            for name, h in self._h.items():
+                if name.endswith("/label"):
+                    h.visible = visible
+
+    def _marker(self, name: str, radius: float, rgb, label: str | None = None, anchor: str = "bottom-left"):
         h = self._h.get(name)
         if h is None:
-            h = self._h[name] = self.server.scene.add_icosphere(name, radius=radius, color=rgb, subdivisions=2)
+            h = self._h[name] = self.client.scene.add_icosphere(name, radius=radius, color=rgb, subdivisions=2)
+            if label is not None:
+                # drawn over everything (no depth test): the marker's place stays visible under the robot's soles
+                self._h[name + "/label"] = self.client.scene.add_label(name + "/label", label, anchor=anchor, font_screen_scale=0.7,
+                                                                         depth_test=False, visible=self.labels)
         return h
 
     def _trail(self, name: str, rgb):
         h = self._h.get(name)
         if h is None:
-            h = self._h[name] = self.server.scene.add_line_segments(name, np.zeros((TRAIL_POINTS - 1, 2, 3)), rgb, thickness=0.01)
+            h = self._h[name] = self.client.scene.add_line_segments(name, np.zeros((TRAIL_POINTS - 1, 2, 3)), rgb, thickness=0.01)
         return h
 
     def _frame(self, name: str):
         if name not in self._h:
-            self._h[name] = self.server.scene.add_frame(name, show_axes=False)
+            self._h[name] = self.client.scene.add_frame(name, show_axes=False)
         return self._h[name]
 
     def _view_of(self, root: str, robot, tint=None):
@@ -356,10 +406,7 @@ class ViewerScene:
             return cached[1]
         if cached is not None:
             cached[1].remove()
-        urdf = self._urdfs.get(name)
-        if urdf is None:
-            urdf = self._urdfs[name] = load_urdf(Path(robot.urdf_path), robot.package_dirs)
-        view = ViserUrdf(self.server, urdf, root_node_name=root, mesh_color_override=tint)
+        view = ViserUrdf(self.client, self.urdfs.get(robot), root_node_name=root, mesh_color_override=tint)
         self._views[root] = (name, view)
         return view
 
@@ -370,13 +417,13 @@ class ViewerScene:
         return len(self._arrays.get("t", ()))
 
     def set_frame(self, k: int) -> None:
-        """Move every handle to sample k (clamped), in one atomic update."""
+        """Move every handle to sample k (clamped), in one atomic update; the camera follows the CoM when asked."""
         a = self._arrays
-        if not a or self.server is None:
+        if not a:
             return
         n = len(a["t"])
         k = int(min(max(k, 0), n - 1))
-        with self._lock, self.server.atomic():
+        with self._lock, self.client.atomic():
             self.k = k
             h = self._h
             for name in MARKERS:
@@ -403,39 +450,48 @@ class ViewerScene:
             for name, motion in a["motions"].items():
                 if h[name].visible:
                     motion.apply(k)
-        if self.gui is not None:
-            self.gui.frame_changed(float(a["t"][k]))
+            if self.follow:
+                self._follow(com)
+        self.gui.frame_changed(float(a["t"][k]))
+
+    def _follow(self, com: np.ndarray) -> None:
+        """The camera translated with the CoM's ground point: the user's orbit (angle, distance) is kept."""
+        cam = self.client.camera
+        try:
+            if self._followed is None:  # a new pattern: look at its start from the camera's current offset
+                target = np.array([com[0], com[1], FOLLOW_HEIGHT])
+                # viser moves look_at with the position (the offset kept); look_at after it fixes rounding
+                cam.position = tuple(target + np.asarray(cam.position) - np.asarray(cam.look_at))
+                cam.look_at = tuple(target)
+                self._followed = com[:2].copy()
+                return
+            d = com[:2] - self._followed
+            if float(np.hypot(*d)) >= FOLLOW_STEP:
+                cam.position = tuple(np.asarray(cam.position) + [d[0], d[1], 0.0])  # viser moves look_at with it
+                self._followed = com[:2].copy()
+        except (AssertionError, ValueError):  # no camera state from the browser yet
+            pass
 
     def seek(self, t: float) -> None:
-        a = self._arrays
-        if not a:
-            return
-        self._t = float(t)
-        self.set_frame(int(np.searchsorted(a["t"], t)))
-
-    def _run(self) -> None:
-        period = 1.0 / FPS
-        last = tick = time.monotonic()
-        while True:
-            tick += period  # a fixed schedule: the frame's own cost does not lower the rate
-            if self._stop.wait(max(0.0, tick - time.monotonic())):
+        with self._lock:
+            a = self._arrays
+            if not a:
                 return
-            now = time.monotonic()
-            if now - tick > CATCH_UP_SECONDS:  # a long stall (a busy machine): start again, do not burst
-                tick = now
-            dt, last = now - last, now
-            with self._lock:  # checked under the lock: once paused (or a new pattern shown), no stale frame follows
-                if not self.playing or not self._arrays:
-                    continue
-                t = self._arrays["t"]
-                self._t += dt * self.speed
-                if self._t > t[-1]:
-                    self._t = 0.0
-                try:
-                    self.set_frame(int(np.searchsorted(t, self._t)))
-                    self.frames_played += 1
-                except Exception:  # a client gone mid-update must not kill playback
-                    log.exception("viewer frame")
+            self._t = float(t)
+            k = int(np.searchsorted(a["t"], t))
+        self.set_frame(k)
+
+    def advance(self, dt: float) -> None:
+        """One playback step of ``dt`` [s] of wall time (the viewer's playback thread calls it)."""
+        with self._lock:  # checked under the lock: once paused (or a new pattern shown), no stale frame follows
+            if not self.playing or not self._arrays:
+                return
+            t = self._arrays["t"]
+            self._t += dt * self.speed
+            if self._t > t[-1]:
+                self._t = 0.0
+            self.set_frame(int(np.searchsorted(t, self._t)))
+            self.frames_played += 1
 
 
 def _configurations(q, n: int, names: Sequence[str], where: str, *, exact: bool) -> np.ndarray:

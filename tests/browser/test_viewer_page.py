@@ -42,9 +42,19 @@ def settled(pg, deadline: float) -> np.ndarray:
     raise AssertionError("the viewer page never settled")
 
 
+def session_of(viewer, before: set, timeout: float = DEADLINE):
+    """The ClientScene the viewer made for the browser that connected after ``before`` was taken."""
+    deadline = time.monotonic() + timeout
+    while not (new := set(viewer.sessions) - before):
+        assert time.monotonic() < deadline, "the viewer made no scene for the browser"
+        time.sleep(0.05)
+    (cid,) = new
+    return viewer.sessions[cid]
+
+
 def test_viewer_shows_the_robot(browser, live):
-    scene = live.app.state.viewer
-    assert scene is not None and scene.server is not None
+    viewer = live.app.state.viewer
+    assert viewer is not None and viewer.server is not None
     with httpx.Client(base_url=live.url + "/api/v1", timeout=180) as c:
         p = c.post("/walks", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.2}, "include": {"joints": True, "multibody": True}})
         assert p.status_code == 200, p.text
@@ -54,8 +64,11 @@ def test_viewer_shows_the_robot(browser, live):
     ctx = browser.new_context(viewport=VIEW, device_scale_factor=1)
     try:
         pg = ctx.new_page()
-        pg.goto(scene.url)
+        before = set(viewer.sessions)
+        pg.goto(viewer.url)
         pg.wait_for_selector("canvas", state="attached", timeout=60_000)
+        scene = session_of(viewer, before)  # this browser's scene, showing the pattern shown last
+        assert scene.n_samples == len(p.json()["t"])
         deadline = time.monotonic() + DEADLINE
         scene.set_robot_visible("/robot", False)
         without = settled(pg, deadline)
@@ -74,9 +87,8 @@ def test_viewer_shows_the_robot(browser, live):
         k = int(np.searchsorted(scene._arrays["t"], 0.5 * (p.json()["footsteps"][3]["lift_off"] + p.json()["footsteps"][3]["touch_down"])))
         scene.set_frame(k)
         com = scene._arrays["com"][k]
-        for client in scene.server.get_clients().values():
-            client.camera.position = (com[0] + 1.3, com[1] - 1.9, 1.9)
-            client.camera.look_at = (com[0] + 0.15, com[1], 0.25)
+        scene.client.camera.position = (com[0] + 1.3, com[1] - 1.9, 1.9)
+        scene.client.camera.look_at = (com[0] + 0.15, com[1], 0.25)
         close = pg.locator(".mantine-Notification-closeButton")  # the "software WebGL" notice
         if close.count():
             close.first.click()
@@ -99,3 +111,35 @@ def test_viewer_show_rejects_a_non_pattern(live):
     with httpx.Client(base_url=live.url + "/api/v1", timeout=30) as c:
         r = c.post("/viewer/show", json={"t": []})
         assert r.status_code == 422
+
+
+def test_two_browsers_have_their_own_panels(browser, live):
+    """Two browser contexts on the viewer: one's failed Generate shows in its panel only."""
+    viewer = live.app.state.viewer
+    ctxs, pages, sessions = [], [], []
+    try:
+        for _ in range(2):
+            ctx = browser.new_context(viewport=VIEW, device_scale_factor=1)
+            pg = ctx.new_page()
+            before = set(viewer.sessions)
+            pg.goto(viewer.url)
+            pg.wait_for_selector("canvas", state="attached", timeout=60_000)
+            ctxs.append(ctx)
+            pages.append(pg)
+            sessions.append(session_of(viewer, before))
+        a, b = sessions
+        assert a is not b
+        a.gui.engine.value = "cart_table"
+        a.gui.steps.value = 0  # as typed in A's panel
+        th = a.gui.start_generate()
+        th.join(120)
+        assert "Generate failed" in a.gui.status.content
+        pages[0].get_by_text("Generate failed").first.wait_for(timeout=60_000)
+        save(pages[0].screenshot(), "viewer-panel-a.png")
+        time.sleep(1.0)  # B's page had as long to receive what A got
+        assert pages[1].get_by_text("Generate failed").count() == 0
+        assert pages[1].get_by_text("walk.steps").count() == 0
+        save(pages[1].screenshot(), "viewer-panel-b.png")
+    finally:
+        for ctx in ctxs:
+            ctx.close()
