@@ -91,7 +91,8 @@ def test_mcap_reads_back_with_the_patterns_values(pattern):
         by_topic.setdefault(topic, []).append((schema, stamp, body))
     counts = {topic: len(v) for topic, v in by_topic.items()}
     assert counts == {"/joint_states": n, "/tf": n, "/com": n, "/zmp/reference": n, "/zmp/model": n, "/zmp/multibody": n,
-                      "/cop": len(pattern["simulation"]["cop"]), "/footsteps": len(pattern["footsteps"])}
+                      "/cop": len(pattern["simulation"]["cop"]), "/footsteps": len(pattern["footsteps"]),
+                      "/support_polygon": len(pattern["support_polygons"])}
     assert reader.get_summary().statistics.message_count == len(msgs)
     # written in time order across channels; each channel's samples strictly increasing, at t_k
     stamps = [stamp for _, _, stamp, _ in msgs]
@@ -121,6 +122,10 @@ def test_mcap_reads_back_with_the_patterns_values(pattern):
         p = b["pose"]
         assert (p["position"]["x"], p["position"]["y"]) == (f["x"], f["y"])
         assert np.isclose(2 * np.arctan2(p["orientation"]["z"], p["orientation"]["w"]), f["yaw"])
+    for (_, stamp, b), sp in zip(by_topic["/support_polygon"], pattern["support_polygons"]):
+        (entity,) = b["entities"]
+        assert stamp == nanoseconds(sp["t_start"]) and entity["lifetime"]["sec"] * 10**9 + entity["lifetime"]["nsec"] == nanoseconds(sp["t_end"]) - stamp
+        assert [[q["x"], q["y"]] for q in entity["lines"][0]["points"]] == sp["vertices"]
 
 
 def test_mcap_messages_follow_their_schemas(pattern):
@@ -137,8 +142,8 @@ def test_mcap_messages_follow_their_schemas(pattern):
             for v in value:
                 check(v, schema["items"], where)
         else:
-            kind = {"number": (int, float), "integer": int, "string": str}[schema["type"]]
-            assert isinstance(value, kind) and not isinstance(value, bool), where
+            kind = {"number": (int, float), "integer": int, "string": str, "boolean": bool}[schema["type"]]
+            assert isinstance(value, kind) and (kind is bool or not isinstance(value, bool)), where
 
     seen = set()
     for schema, channel, m in reader.iter_messages():
@@ -153,7 +158,7 @@ def test_mcap_messages_follow_their_schemas(pattern):
 
 def test_mcap_without_the_whole_body_has_no_joint_channels(light):
     _, msgs = _read_mcap(export(light, "mcap"))
-    assert {topic for _, topic, _, _ in msgs} == {"/com", "/zmp/reference", "/zmp/model", "/footsteps"}
+    assert {topic for _, topic, _, _ in msgs} == {"/com", "/zmp/reference", "/zmp/model", "/footsteps", "/support_polygon"}
 
 
 def test_formats_by_name_and_suffix(pattern):

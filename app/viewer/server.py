@@ -112,7 +112,10 @@ class Viewer:
         with self._lock:
             self._last = shown
         for session in self.clients():
-            session.show(shown)
+            try:
+                session.show(shown)
+            except Exception:  # a browser that went away meanwhile: the others still get the pattern
+                log.exception("viewer: showing a pattern to client %s", session.client_id)
         return {**shown.summary(), "clients": len(self.sessions)}
 
     @property

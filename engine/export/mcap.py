@@ -14,6 +14,8 @@ topic               schema                  one message
 /zmp/multibody      foxglove.PoseInFrame    per sample: the multi-body ZMP [m]
 /cop                foxglove.PoseInFrame    per simulated sample: the measured CoP [m]
 /footsteps          quadgait.Footstep       per footstep, at its touch-down: side, pose, timing [s]
+/support_polygon    foxglove.SceneUpdate    per support polygon, at its start: a line loop on the
+                                            ground [m] that lasts until its end (the 3-D panel)
 ==================  ======================  ======================================================
 
 A message's log time is its sample time t_k = k Ts [ns]; the parts a pattern lacks (joints,
@@ -40,6 +42,25 @@ _TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"
 _VEC3 = {"type": "object", "properties": {c: {"type": "number"} for c in "xyz"}}
 _QUAT = {"type": "object", "properties": {c: {"type": "number"} for c in "xyzw"}}
 _POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
+_COLOR = {"type": "object", "properties": {c: {"type": "number"} for c in "rgba"}}
+_EMPTY = {"type": "array", "items": {"type": "object", "properties": {}}}  # primitives quadgait does not use
+_LINE = {
+    "type": "object",
+    "properties": {
+        "type": {"type": "integer", "description": "0 line strip, 1 line loop, 2 line list"},
+        "pose": _POSE, "thickness": {"type": "number"}, "scale_invariant": {"type": "boolean"},
+        "points": {"type": "array", "items": _VEC3}, "color": _COLOR, "colors": {"type": "array", "items": _COLOR},
+        "indices": {"type": "array", "items": {"type": "integer"}},
+    },
+}
+_ENTITY = {
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"}, "lifetime": _TIME,
+        "frame_locked": {"type": "boolean"}, "metadata": _EMPTY, "arrows": _EMPTY, "cubes": _EMPTY, "spheres": _EMPTY,
+        "cylinders": _EMPTY, "lines": {"type": "array", "items": _LINE}, "triangles": _EMPTY, "texts": _EMPTY, "models": _EMPTY,
+    },
+}
 
 SCHEMAS = {
     "foxglove.JointStates": {
@@ -59,6 +80,11 @@ SCHEMAS = {
         "title": "foxglove.PoseInFrame",
         "type": "object",
         "properties": {"timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE},
+    },
+    "foxglove.SceneUpdate": {
+        "title": "foxglove.SceneUpdate",
+        "type": "object",
+        "properties": {"deletions": _EMPTY, "entities": {"type": "array", "items": _ENTITY}},
     },
     "quadgait.Footstep": {
         "title": "quadgait.Footstep",
@@ -138,6 +164,9 @@ def pattern_mcap(pattern: dict) -> bytes:
         messages += [(k, cid, m) for k, m in zip(ns, msgs)]
     step_channel = channel("/footsteps", "quadgait.Footstep")
     messages += [(k, step_channel, m) for k, m in _footstep_messages(pattern)]
+    if pattern.get("support_polygons"):
+        polygon_channel = channel("/support_polygon", "foxglove.SceneUpdate")
+        messages += [(k, polygon_channel, m) for k, m in _polygon_messages(pattern["support_polygons"])]
     # in log-time order across channels (stable: a sample's channels keep their order), so a reader streaming the file sees time advance
     messages.sort(key=lambda m: m[0])
     sequence: dict[int, int] = {}
@@ -155,4 +184,23 @@ def _footstep_messages(pattern: dict) -> list[tuple[int, dict]]:
         msg = _pose(stamp, float(f["x"]), float(f["y"]), 0.0, _yaw_quaternion(float(f["yaw"])))
         msg.update(index=i, side=f["side"], yaw=float(f["yaw"]), lift_off=float(f.get("lift_off", 0.0)), touch_down=float(f.get("touch_down", 0.0)))
         out.append((stamp, msg))
+    return out
+
+
+LINE_LOOP = 1  # foxglove.LineType
+POLYGON_RGBA = {"r": 0.24, "g": 0.24, "b": 0.24, "a": 1.0}
+
+
+def _polygon_messages(polygons: list[dict]) -> list[tuple[int, dict]]:
+    """One SceneUpdate per support polygon at its t_start, its line loop living until its t_end."""
+    out = []
+    for i, sp in enumerate(polygons):
+        start, end = nanoseconds(float(sp["t_start"])), nanoseconds(float(sp["t_end"]))
+        line = {"type": LINE_LOOP, "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY}, "thickness": 0.008,
+                "scale_invariant": False, "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in sp["vertices"]],
+                "color": POLYGON_RGBA, "colors": [], "indices": []}
+        entity = {"timestamp": _stamp(start), "frame_id": WORLD, "id": "support_polygon", "lifetime": _stamp(max(end - start, 0)),
+                  "frame_locked": False, "metadata": [], "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [line],
+                  "triangles": [], "texts": [], "models": []}
+        out.append((start, {"deletions": [], "entities": [entity]}))
     return out
