@@ -70,6 +70,7 @@ def test_viewer_shows_the_robot(browser, live):
         scene = session_of(viewer, before)  # this browser's scene, showing the pattern shown last
         assert scene.n_samples == len(p.json()["t"])
         deadline = time.monotonic() + DEADLINE
+        scene.set_labels_visible(False)  # the labels are drawn over the robot: off, only the meshes change below
         scene.set_robot_visible("/robot", False)
         without = settled(pg, deadline)
         save(pg.screenshot(), "viewer-without-robot.png")
@@ -83,7 +84,8 @@ def test_viewer_shows_the_robot(browser, live):
             time.sleep(POLL)
         save(png, "viewer-with-robot.png")
         assert frac > 0.03, f"only {frac:.3%} of the robot's region changed when the robot was shown"
-        # the README's picture: mid-walk, closer, with the ZMP trails and the swing-foot paths
+        # the README's picture: mid-walk, closer, with the ZMP trails, the swing-foot paths and the labels
+        scene.set_labels_visible(True)
         k = int(np.searchsorted(scene._arrays["t"], 0.5 * (p.json()["footsteps"][3]["lift_off"] + p.json()["footsteps"][3]["touch_down"])))
         scene.set_frame(k)
         com = scene._arrays["com"][k]
