@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -13,7 +14,8 @@ from app.settings import Settings
 from engine.engines import ENGINES
 from engine.errors import PlanError
 from engine.generate import generate, make_stepper
-from engine.planning.footsteps import plan_walk
+from engine.models.walk_frame import walk_frame
+from engine.planning.footsteps import make_plan, plan_walk
 from engine.planning.timeline import build_timeline
 from engine.robots.params import TALOS
 from engine.streaming import OnlineSession, continue_walk, session_pattern
@@ -94,6 +96,35 @@ def test_a_replan_moves_the_pattern_without_a_jump(engine):
     ref = generate(plan, TALOS, engine)
     assert step.max() <= 1.05 * np.linalg.norm(np.diff(ref.com, axis=0), axis=1).max()
     assert p.metrics["support_margin_min"] > 0.0
+
+
+@pytest.mark.parametrize("engine", ["online1", "online2"])
+def test_a_replan_with_other_footsteps_goes_on_from_the_state_at_from_k(engine):
+    """After a real replan, sample k >= from_k is the engine's step from the state at from_k on the new plan.
+
+    The reference is a copy of the stepper taken at from_k, rewound (it forgets what it had
+    computed ahead for the old plan: online1's feet part, online2's passes) and stepped with
+    the new timeline's windows and walk frame. A session that kept the old plan's look-ahead
+    is off by millimetres of ZMP; this is equal to rounding.
+    """
+    plan = plan_walk(TALOS, 5, 0.2)
+    s = session(plan, engine)
+    _run_until(s, 700)
+    here = copy.deepcopy(s.stepper)
+    new = continue_walk(TALOS, s.plan.footsteps, s.locked_footsteps(), 3, stride=0.1, turn=0.2)
+    from_k = s.replan(new)
+    assert from_k == 700
+    list(s.chunks(250))
+    u, x1, zmp = s.outputs()
+    tl = build_timeline(make_plan(new, TALOS, plan.timing, plan.sampling_period), TALOS)
+    h = here.horizon
+    old = build_timeline(plan, TALOS).zmp_reference[from_k : from_k + h]
+    assert np.abs(old - tl.zmp_reference[from_k : from_k + h]).max() > 0.05  # the replan changed what it previews [m]
+    frame = walk_frame(tl, TALOS, here.frame_kind)
+    here.rewind()
+    for k in range(from_k, tl.n_samples):
+        uk, xk, pk = here.step(tl.zmp_reference[k : k + h], frame[k : k + h])
+        assert np.abs(uk - u[k]).max() < 1e-9 and np.abs(xk - x1[k]).max() < 1e-12 and np.abs(pk - zmp[k]).max() < 1e-12, k
 
 
 def test_replan_refuses_to_move_a_walked_or_lifted_foot():
