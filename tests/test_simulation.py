@@ -1,5 +1,6 @@
 """MuJoCo simulation of a pattern: the model matches pinocchio's, the CoP is the ZMP, falls are found."""
 
+import re
 import types
 from pathlib import Path
 
@@ -132,7 +133,8 @@ def test_simulation_part_of_a_walked_pattern(talos, two_step_walk):
     assert p.metrics["simulation_walked"] is True
 
 
-def test_pattern_with_its_zmp_outside_the_feet_is_a_fall(talos):
+@pytest.fixture(scope="module")
+def toppling(talos):
     """The CoM led 0.2 m ahead of the ankles, 0.1 m past the toes: the static ZMP leaves the feet."""
     n = int(round(2.0 / TS))
     s = np.clip(np.arange(n) / int(round(0.6 / TS)), 0.0, 1.0)
@@ -143,10 +145,54 @@ def test_pattern_with_its_zmp_outside_the_feet_is_a_fall(talos):
     q = solve_ik(talos, com, feet, q_start=talos.q_init).q
     front = _support_polygon(talos, talos.q_init)[:, 0].max()
     assert com[-1, 0] > front + 0.09  # the pattern really is unstable
-    res = simulate(talos, q, TS)
+    return q
+
+
+def test_pattern_with_its_zmp_outside_the_feet_is_a_fall(talos, toppling):
+    res = simulate(talos, toppling, TS)
     assert not res.walked
     assert 0.0 < res.fall_time < 2.0 and res.fall_reason
     assert res.q.shape[0] == round(res.fall_time / TS)
+
+
+# Which criterion fired, by the words of its reason (its kind, not its wording)
+SLID, TILTED, DROPPED = r"\bsl(id|ip)", r"\btilt", r"\b(dropp|height|below plan)"
+
+
+def _fell_by(res, kind: str, figure: float, bound: float) -> None:
+    """The fall is this criterion's, at the first sample past its bound (5 ms: a few % beyond it)."""
+    assert not res.walked and res.fall_reason is not None and re.search(kind, res.fall_reason), res.fall_reason
+    assert res.q.shape[0] == round(res.fall_time / TS)
+    assert bound < figure < 1.2 * bound, (figure, bound)
+
+
+def test_a_toppling_robot_trips_the_tilt_criterion(talos, toppling):
+    """A tilt bound below the tilt the toppling reaches before any other bound: the tilt fires."""
+    opts = SimulationOptions(max_tilt=0.1)
+    res = simulate(talos, toppling, TS, opts)
+    _fell_by(res, TILTED, res.tilt_max, opts.max_tilt)
+    assert res.height_drop_max < opts.max_height_drop and res.slip_max < opts.max_slip
+    assert not re.search(SLID, res.fall_reason) and not re.search(DROPPED, res.fall_reason)
+
+
+def test_a_toppling_robot_trips_the_height_criterion(talos, toppling):
+    opts = SimulationOptions(max_tilt=3.0, max_slip=1.0, max_height_drop=0.05)
+    res = simulate(talos, toppling, TS, opts)
+    _fell_by(res, DROPPED, res.height_drop_max, opts.max_height_drop)
+    assert res.tilt_max > 0.1  # it tilted past the bound of the test above: only the height bound judged it
+
+
+def test_a_walk_on_a_slippery_floor_trips_the_slip_criterion(talos, two_step_walk):
+    """Friction 0.05: the stance sole cannot carry the walk's horizontal force (about 0.1 of the weight)."""
+    import dataclasses
+
+    from engine.simulation.servo import DEFAULT
+
+    assert two_step_walk.extras["simulation"]["slip_max"] < 0.003  # on the robot's own floor it does not slide
+    opts = SimulationOptions(max_tilt=3.0, max_height_drop=1.0, max_slip=0.01, servo=dataclasses.replace(DEFAULT, friction=0.05))
+    res = simulate(talos, two_step_walk.joints.q, TS, opts)
+    _fell_by(res, SLID, res.slip_max, opts.max_slip)
+    assert res.tilt_max < 0.1 and res.height_drop_max < 0.01
 
 
 def test_bad_input_is_a_clear_engine_error(talos, two_step_walk):
