@@ -179,6 +179,24 @@ def test_body_too_large():
     assert r.status_code == 413
 
 
+def test_chunked_body_over_the_limit_is_413():
+    """A body without Content-Length is counted as it arrives: past the limit it is refused, not parsed."""
+    limit = 2000
+    walk = b'{"engine": "cart_table", "walk": {"steps": 1}}'
+
+    def chunked(size):  # valid JSON padded with spaces to ``size`` bytes, sent in pieces
+        body = walk + b" " * (size - len(walk))
+        return (body[i : i + 256] for i in range(0, size, 256))
+
+    with make_client(max_body_bytes=limit) as c:
+        headers = {"content-type": "application/json"}
+        small = c.post(f"{API}/walks", content=chunked(limit - 100), headers=headers)
+        big = c.post(f"{API}/walks", content=chunked(limit + limit // 4), headers=headers)
+    assert "content-length" not in small.request.headers and small.request.headers["transfer-encoding"] == "chunked"
+    assert small.status_code == 200, small.text
+    assert big.status_code == 413 and str(limit) in big.json()["detail"]
+
+
 # ----------------------------------------------------------------------------- 503 / 500
 
 
@@ -258,9 +276,28 @@ def test_job_lifecycle(client):
     assert client.get(f"{API}/jobs/{jid}").status_code == 404
 
 
+# the off-line engine stopped after one Gauss-Newton iteration: a ConvergenceError
+NOT_CONVERGING = {"engine": "offline", "walk": {"steps": 2}, "options": {"max_iterations": 1, "tolerance": 1e-9}}
+
+
+def test_offline_that_does_not_converge_is_a_422_convergence_error(client):
+    r = client.post(f"{API}/walks", json=NOT_CONVERGING)
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["detail"][0]["type"] == "convergence_error" and body["detail"][0]["loc"] == ["body"]
+    assert body["iterations"] == 1 and body["residual"] > NOT_CONVERGING["options"]["tolerance"]
+
+
 def test_failed_job_keeps_its_error(client):
-    r = client.post(f"{API}/jobs", json={**WALK, "options": {"qe": 1.0}, "walk": {"steps": 2, "stride": 0.2}, "sampling_period": 0.005})
+    r = client.post(f"{API}/jobs", json=NOT_CONVERGING)
     assert r.status_code == 202
+    jid = r.json()["id"]
+    s = _wait(client, jid)
+    assert s["state"] == "failed"
+    want = client.post(f"{API}/walks", json=NOT_CONVERGING).json()  # the same error as the synchronous walk
+    assert s["error"] == want and s["error"]["detail"][0]["type"] == "convergence_error"
+    res = client.get(f"{API}/jobs/{jid}/result")
+    assert res.status_code == 422 and res.json() == want
     # plan errors are caught before the job starts:
     assert client.post(f"{API}/jobs", json={"walk": {"steps": 2, "stride": 0.9}}).status_code == 422
     assert client.get(f"{API}/jobs/nope").status_code == 404
@@ -343,7 +380,21 @@ def test_robots(client):
     assert r.status_code == 200
     d = r.json()
     assert d["mass"] > 50 and 0.7 < d["com_height"] < 1.0 and d["sole"]["length"] > 0
-    assert len(d["joint_names"]) > 10 and d["quadratic_model"] == {"identified": False, "fit_report": None} or d["quadratic_model"]["identified"]
+    assert len(d["joint_names"]) > 10
+
+
+def test_robot_says_whether_its_quadratic_model_is_identified(tmp_path):
+    """``identified`` is what the engines will find in the service's model folder (or shipped)."""
+    from engine.models.store import find_model
+
+    with make_client(model_dir=tmp_path) as c:
+        qm = c.get(f"{API}/robots/talos").json()["quadratic_model"]
+    found = find_model("talos", qm["sampling_period"], qm["com_height"], tmp_path)
+    assert qm["identified"] is (found is not None)
+    if found is None:
+        assert qm["fit_report"] is None
+    else:
+        assert qm["fit_report"] == found.provenance and qm["n2"] == found.n2
 
 
 def test_urdf_and_meshes(client):
