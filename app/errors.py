@@ -10,6 +10,10 @@ UnknownRobotError                      404      {"detail": msg, "known": robot n
 CancelledError                         409      {"detail": msg}
 ModelNotIdentifiedError                409      {"detail": msg (how to identify), "robot", "sampling_period"}
 Busy (queue bound)                     503      {"detail": msg}, header Retry-After
+WorkerLostError (its worker died)      503      {"detail", "type": "worker_lost", "retryable", "exitcode"},
+                                                header Retry-After
+MemoryLimitError (worker's limit)      507      {"detail" (names the limit), "type": "memory_limit",
+                                                "limit_bytes", "setting"}
 body too large                         413      {"detail": msg}
 anything else (ModelError, RobotError  500      {"detail": "internal server error",
 of a configured file, bugs)                      "request_id"}; logged with its traceback
@@ -75,12 +79,21 @@ def error_body(f: EngineFailure, request_id: str, root: str = "body") -> tuple[i
         kind = next(k for k in f.kinds if k in UNPROCESSABLE)
         typ = re.sub(r"(?<!^)(?=[A-Z])", "_", kind).lower()  # PlanError -> plan_error
         return 422, {"detail": [{"loc": field_loc(f.field, root), "msg": f.message, "type": typ}], **ev}
+    if "WorkerLostError" in kinds:
+        return 503, {"detail": f.message, "type": "worker_lost", **ev}
+    if "MemoryLimitError" in kinds:
+        return 507, {"detail": f.message, "type": "memory_limit", **ev}
     if "CancelledError" in kinds:
         return 409, {"detail": f.message}
     if "ModelNotIdentifiedError" in kinds:
         return 409, {"detail": f.message, **ev}
     log.error("request %s: engine error %s: %s", request_id, f.kinds[0] if f.kinds else "?", f.message)
     return 500, {"detail": "internal server error", "request_id": request_id}
+
+
+def retry_header(body: dict) -> dict | None:
+    """The Retry-After header of a retryable error body."""
+    return {"Retry-After": str(body["retry_after"])} if isinstance(body.get("retry_after"), int) else None
 
 
 def request_id(request) -> str:
@@ -111,7 +124,7 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(EngineFailure)
     async def _remote(request: Request, exc: EngineFailure):
         status, body = error_body(exc, request_id(request))
-        return JSONResponse(body, status_code=status)
+        return JSONResponse(body, status_code=status, headers=retry_header(body))
 
     @app.exception_handler(Busy)
     async def _busy(request: Request, exc: Busy):

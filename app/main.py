@@ -44,7 +44,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         restore_model_dir = worker.use_model_dir(settings.model_dir)  # before the workers are spawned
         catalog = RobotCatalog(settings.robot_files, settings.data_dir)
         job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results)
-        pool = WorkerPool(settings.pool, settings.workers, settings.queue_bound, on_progress=job_store.progress, warm=("talos", str(settings.data_dir) if settings.data_dir else None))
+        pool = WorkerPool(
+            settings.pool,
+            settings.workers,
+            settings.queue_bound,
+            on_progress=job_store.progress,
+            warm=("talos", str(settings.data_dir) if settings.data_dir else None),
+            memory_limit=settings.worker_memory_limit(),
+            cancel_grace=settings.cancel_grace_seconds,
+        )
         pool.start()
         streams = cf.ThreadPoolExecutor(settings.max_streams, thread_name_prefix="quadgait-stream")
         st = AppState(settings, catalog, pool, job_store, streams)

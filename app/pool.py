@@ -1,21 +1,42 @@
-"""The bounded worker pool that runs walks and jobs off the event loop."""
+"""The bounded worker pool that runs walks and jobs off the event loop, and heals.
+
+Processes come from ``pebble.ProcessPool`` rather than concurrent.futures' ProcessPoolExecutor
+(one dead worker breaks the whole executor for good: BrokenProcessPool) or loky (a dead worker
+fails every task in flight, and a running task cannot be stopped). Pebble restarts a worker that
+dies, fails only the task that worker held (ProcessExpired), and terminates and replaces the
+worker of a running task whose future is cancelled. This module adds what the service needs
+on top:
+
+- its own queue, handing pebble a task only when a worker is free, so that a queued task is
+  cancelled without touching any worker, and pebble never holds queued tasks it could lose;
+- a rebuild of the pebble pool when pebble gives up on it (it does when a worker dies while no
+  task runs, e.g. an idle worker killed);
+- cancellation in two steps: the task's token is set in a shared array (its progress callback
+  raises, app.worker), then, if it still runs after ``cancel_grace``, its worker is terminated;
+- the health of the pool (``degraded`` while a worker is being replaced) from the workers' own
+  "ready" messages, and a Retry-After from the measured drain rate.
+"""
 
 from __future__ import annotations
 
 import asyncio
 import concurrent.futures as cf
+import itertools
 import logging
 import math
 import multiprocessing as mp
+import os
 import queue
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass, field
 from typing import Callable
 
 from app import worker
 
 log = logging.getLogger("quadgait.pool")
+DRAIN_WINDOW = 20  # completions the drain rate is measured over
 
 
 class Busy(Exception):
@@ -26,72 +47,148 @@ class Busy(Exception):
         self.retry_after = retry_after
 
 
+def lost_tuple(exitcode, retry_after: int) -> tuple:
+    """The worker answer of a task whose worker died (app.errors: 503 worker_lost)."""
+    how = f"killed by signal {-exitcode}" if isinstance(exitcode, int) and exitcode < 0 else f"exit code {exitcode}"
+    message = f"the worker computing this request died ({how}); it is being replaced: retry"
+    return ("error", ("WorkerLostError",), message, None, {"exitcode": exitcode, "retryable": True, "retry_after": retry_after})
+
+
+def default_memory_limit(workers: int) -> int:
+    """[bytes] per worker: 80 % of the machine's memory shared by the workers, at least 1 GiB
+    (a warm worker maps well under that: docs/results.md, service)."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 4 * 2**30
+    return max(2**30, int(0.8 * total / max(1, workers)))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[1].split()[0] not in (b"Z", b"X")
+    except FileNotFoundError:
+        return False
+    except OSError:
+        try:
+            os.kill(pid, 0)
+            return True
+        except OSError:
+            return False
+
+
+@dataclass(eq=False)
+class _Task:
+    fn: Callable
+    args: tuple
+    token: int
+    timed: bool
+    outer: cf.Future
+    inner: object = None  # pebble's ProcessFuture (process pool) once handed to a worker
+    pool: object = None  # the pebble pool it was handed to
+    cancelling: bool = False
+    t0: float = field(default_factory=time.perf_counter)
+
+
 class WorkerPool:
     """A process (or thread) pool with a bound on the tasks queued or running.
 
     Args:
-        kind: "process" (spawned worker processes) or "thread".
+        kind: "process" (spawned worker processes that are replaced when they die) or "thread".
         workers: pool size.
         queue_bound: tasks queued or running at once; :meth:`reserve` beyond it raises Busy.
         on_progress: called in a reader thread with (seq, fraction, message) of jobs.
+        warm: (robot key, data dir) each worker loads and walks once before taking tasks.
+        memory_limit: [bytes] address-space limit of each worker process (None: none).
+        cancel_grace: [s] how long a cancelled running task may take to stop by itself before
+            its worker is terminated (and replaced).
     """
 
-    def __init__(self, kind: str, workers: int, queue_bound: int, on_progress: Callable | None = None, warm: tuple | None = None) -> None:
+    def __init__(
+        self,
+        kind: str,
+        workers: int,
+        queue_bound: int,
+        on_progress: Callable | None = None,
+        warm: tuple | None = None,
+        memory_limit: int | None = None,
+        cancel_grace: float = 0.2,
+    ) -> None:
         self.kind = kind
         self.workers = workers
         self.queue_bound = queue_bound
         self.on_progress = on_progress
         self.warm = warm
+        self.memory_limit = memory_limit
+        self.cancel_grace = cancel_grace
         self.inflight = 0
-        self._lock = threading.Lock()
+        self.lost = 0  # tasks whose worker died
+        self.stopped = 0  # tasks a cancellation stopped before their end
+        self.restarts = 0  # workers terminated by cancellation or found dead
+        self._lock = threading.RLock()
         self._durations: deque[float] = deque(maxlen=50)
+        self._completions: deque[float] = deque(maxlen=DRAIN_WINDOW)
         self._cancel_pos = 0
-        self.executor: cf.Executor | None = None
+        self._tokens = itertools.count(1)
+        self._pending: deque[_Task] = deque()
+        self._running: dict[int, _Task] = {}
+        self._listeners: dict[int, Callable] = {}
+        self._ready: set[int] = set()
+        self._closing = False
+        self._pebble = None
+        self.executor: cf.Executor | None = None  # the thread pool (kind "thread")
         self._reader: threading.Thread | None = None
 
+    # ------------------------------------------------------------------ life
     def start(self) -> None:
         if self.kind == "process":
-            ctx = mp.get_context("spawn")
-            self.progress_queue = ctx.Queue()
-            self.cancelled = ctx.RawArray("q", worker.CANCEL_SLOTS)
-            self.executor = cf.ProcessPoolExecutor(
-                self.workers, mp_context=ctx, initializer=worker.init_worker, initargs=(self.progress_queue, self.cancelled, self.warm)
-            )
+            self._ctx = mp.get_context("spawn")
+            self.progress_queue = self._ctx.Queue()
+            self.cancelled = self._ctx.RawArray("q", worker.CANCEL_SLOTS)
+            self._pebble = self._new_pebble()
         else:
             self.progress_queue = queue.SimpleQueue()
             self.cancelled = mp.RawArray("q", worker.CANCEL_SLOTS)
             worker.init_worker(self.progress_queue, self.cancelled, None)
             self.executor = cf.ThreadPoolExecutor(self.workers, thread_name_prefix="quadgait-worker")
         for i in range(worker.CANCEL_SLOTS):
-            self.cancelled[i] = -1
+            self.cancelled[i] = 0
         self._reader = threading.Thread(target=self._read_progress, name="quadgait-progress", daemon=True)
         self._reader.start()
 
-    def warm_up(self) -> list:
-        """Start every worker and compute a short walk in each (so the first request is fast)."""
-        if self.kind != "process":
-            return [cf.wait([self.executor.submit(worker.warm_up, *(self.warm or ("talos", None)))])]
-        futs = [self.executor.submit(time.sleep, 0.0) for _ in range(self.workers)]
-        cf.wait(futs)
-        return futs
+    def _new_pebble(self):
+        import pebble
 
-    def _read_progress(self) -> None:
-        while True:
-            try:
-                item = self.progress_queue.get()
-            except (EOFError, OSError, ValueError):
-                return
-            if item is None:
-                return
-            if self.on_progress is not None:
-                try:
-                    self.on_progress(*item)
-                except Exception:
-                    log.exception("progress callback")
+        return pebble.ProcessPool(
+            max_workers=self.workers,
+            initializer=worker.init_worker,
+            initargs=(self.progress_queue, self.cancelled, self.warm, self.memory_limit),
+            context=self._ctx,
+        )
+
+    def warm_up(self, timeout: float = 120.0) -> None:
+        """Start every worker and wait until each has walked once (so the first request is fast)."""
+        if self.kind != "process":
+            cf.wait([self.executor.submit(worker.warm_up, *(self.warm or ("talos", None)))])  # a failure shows on the first request
+            return
+        with self._lock:
+            self._pebble.schedule(time.sleep, (0.0,))  # pebble starts its workers on first use
+        deadline = time.monotonic() + timeout
+        while self.ready_workers() < self.workers and time.monotonic() < deadline:
+            time.sleep(0.05)
 
     def shutdown(self) -> None:
+        with self._lock:
+            self._closing = True
+            pending, self._pending = list(self._pending), deque()
+        for task in pending:
+            if task.outer.set_running_or_notify_cancel():
+                task.outer.set_result(worker.cancelled_tuple("the service is stopping"))
+        if self._pebble is not None:
+            self._reap(self._pebble, "the service is stopping")  # running walks take milliseconds; jobs were cancelled before
         if self.executor is not None:
-            self.executor.shutdown(wait=True, cancel_futures=True)  # running walks take milliseconds
+            self.executor.shutdown(wait=True, cancel_futures=True)
         try:
             self.progress_queue.put(None)
             if self._reader is not None:
@@ -102,10 +199,55 @@ class WorkerPool:
         except Exception:
             pass
 
+    def _read_progress(self) -> None:
+        while True:
+            try:
+                item = self.progress_queue.get()
+            except (EOFError, OSError, ValueError):
+                return
+            if item is None:
+                return
+            if item[0] == worker.READY:
+                with self._lock:
+                    self._ready.add(item[1])
+                continue
+            target = self._listeners.get(item[0], self.on_progress)
+            if target is not None:
+                try:
+                    target(*item)
+                except Exception:
+                    log.exception("progress callback")
+
+    # ------------------------------------------------------------------ health
+    def ready_workers(self) -> int:
+        """Worker processes alive and warm (the configured count for a thread pool)."""
+        if self.kind != "process":
+            return self.workers
+        with self._lock:
+            self._ready = {p for p in self._ready if _alive(p)}
+            return len(self._ready)
+
+    def status(self) -> str:
+        """"ok", or "degraded" while fewer workers than configured are ready (one is being replaced)."""
+        if self.kind == "process" and self._pebble is not None and not self._pebble.active and not self._closing:
+            self._rebuild(self._pebble)
+        return "ok" if self.ready_workers() >= self.workers else "degraded"
+
     # ------------------------------------------------------------------ bound
+    def drain_rate(self) -> float | None:
+        """[tasks/s] completions over the last DRAIN_WINDOW ones (None before two)."""
+        c = list(self._completions)
+        if len(c) < 2 or c[-1] <= c[0]:
+            return None
+        return (len(c) - 1) / (c[-1] - c[0])
+
     def retry_after(self) -> int:
-        avg = sum(self._durations) / len(self._durations) if self._durations else 0.05
-        return max(1, math.ceil(avg * self.inflight / self.workers))
+        """[s] until the tasks queued or running now have drained, at the measured rate."""
+        rate = self.drain_rate()
+        if rate is None:
+            avg = sum(self._durations) / len(self._durations) if self._durations else 0.05
+            rate = self.workers / max(avg, 1e-3)
+        return max(1, math.ceil(self.inflight / rate))
 
     def reserve(self) -> None:
         with self._lock:
@@ -118,17 +260,120 @@ class WorkerPool:
             self.inflight = max(0, self.inflight - 1)
 
     # ------------------------------------------------------------------ tasks
+    def new_token(self) -> int:
+        """A cancel token for a task that is not a job (job tokens are their positive seq)."""
+        return -next(self._tokens)
+
     def submit(self, *args) -> cf.Future:
-        """compute_walk(*args) in the pool (the caller has reserved a slot; released when done)."""
-        t0 = time.perf_counter()
-        fut = self.executor.submit(worker.compute_walk, *args)
+        """compute_walk(*args) in the pool (the caller has reserved a slot; released when done).
 
-        def done(_f) -> None:
-            self._durations.append(time.perf_counter() - t0)
-            self.release()
-
-        fut.add_done_callback(done)
+        Its token (``future.token``) is the job's seq (the last argument) or a new one.
+        """
+        seq = args[-1] if args else None
+        fut = self.submit_task(worker.compute_walk, *args, token=seq if seq is not None else None, timed=True)
+        fut.add_done_callback(lambda _f: self.release())
         return fut
+
+    def submit_task(self, fn: Callable, *args, token: int | None = None, timed: bool = False, on_progress: Callable | None = None) -> cf.Future:
+        """``fn(*args)`` in the pool; a future of its worker answer tuple (never an exception).
+
+        ``on_progress(seq, fraction, message)`` receives the reports of the task whose progress key
+        is ``token``; ``timed`` tasks set the Retry-After (walks, not identifications).
+        """
+        token = self.new_token() if token is None else token
+        outer: cf.Future = cf.Future()
+        outer.token = token
+        task = _Task(fn, args, token, timed, outer)
+        if on_progress is not None:
+            self._listeners[token] = on_progress
+        outer.add_done_callback(lambda _f: self._listeners.pop(token, None))
+        if self.kind != "process":
+            inner = self.executor.submit(worker.run_task, token, fn, args)
+            task.inner = inner
+            outer.set_running_or_notify_cancel()
+            inner.add_done_callback(lambda f: self._finished(task, f))
+            return outer
+        with self._lock:
+            if self._closing:
+                raise RuntimeError("the pool is shut down")
+            self._pending.append(task)
+        self._dispatch()
+        return outer
+
+    def _dispatch(self) -> None:
+        """Hand queued tasks to pebble while workers are free."""
+        handed = []
+        with self._lock:
+            while self._pending and len(self._running) < self.workers and not self._closing:
+                task = self._pending.popleft()
+                if not task.outer.set_running_or_notify_cancel():
+                    continue  # cancelled while queued
+                try:
+                    task.inner = self._pebble.schedule(worker.run_task, (task.token, task.fn, task.args))
+                except RuntimeError:  # pebble gave up on this pool: a new one, then this task again
+                    self._rebuild(self._pebble)
+                    task.inner = self._pebble.schedule(worker.run_task, (task.token, task.fn, task.args))
+                task.pool = self._pebble
+                self._running[task.token] = task
+                handed.append(task)
+        for task in handed:
+            task.inner.add_done_callback(lambda f, task=task: self._finished(task, f))
+
+    def _rebuild(self, broken) -> None:
+        with self._lock:
+            if self._pebble is not broken or self._closing:
+                return
+            log.error("the worker pool failed (a worker died while none was computing); starting a new one")
+            self.restarts += self.workers
+            self._pebble = self._new_pebble()
+            self._pebble.schedule(time.sleep, (0.0,))
+        threading.Thread(target=self._reap, args=(broken,), name="quadgait-pool-reaper", daemon=True).start()
+
+    def _reap(self, pool, message: str | None = None) -> None:
+        """Stop ``pool``; the tasks it held and did not answer are lost (or cancelled, at shutdown)."""
+        pool.stop()
+        pool.join()
+        with self._lock:
+            orphans = [t for t in self._running.values() if t.pool is pool and not t.inner.done()]
+            for t in orphans:
+                self._running.pop(t.token, None)
+        for t in orphans:
+            if not t.outer.done():
+                t.outer.set_result(worker.cancelled_tuple(message) if message else lost_tuple(None, self.retry_after()))
+        if not self._closing:
+            self._dispatch()
+
+    def _finished(self, task: _Task, inner) -> None:
+        """The answer tuple of ``task`` from its inner future, then the next queued task."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        if inner.cancelled():
+            result = worker.cancelled_tuple()
+        else:
+            exc = inner.exception()
+            if exc is None:
+                result = inner.result()
+            elif task.cancelling:
+                result = worker.cancelled_tuple()
+            elif type(exc).__name__ == "ProcessExpired" or isinstance(exc, BrokenProcessPool):
+                with self._lock:
+                    self.lost += 1
+                    self.restarts += 1
+                log.error("task %s: worker lost (%s)", task.token, exc)
+                result = lost_tuple(getattr(exc, "exitcode", None), self.retry_after())
+            else:
+                result = ("crash", f"{type(exc).__name__}: {exc}\n{getattr(exc, 'traceback', '')}")
+        with self._lock:
+            self._running.pop(task.token, None)
+            self._completions.append(time.monotonic())
+            if result[0] == "error" and result[1][0] == "CancelledError":
+                self.stopped += 1
+            if task.timed and result[0] == "ok":
+                self._durations.append(time.perf_counter() - task.t0)
+        if not task.outer.done():
+            task.outer.set_result(result)
+        if self.kind == "process":
+            self._dispatch()
 
     async def run(self, *args) -> tuple:
         self.reserve()
@@ -139,7 +384,31 @@ class WorkerPool:
             raise
         return await asyncio.wrap_future(fut)
 
-    def cancel(self, seq: int) -> None:
+    # ------------------------------------------------------------------ cancellation
+    def cancel(self, token: int) -> None:
+        """Stop the task ``token``: a queued one never starts; a running one stops at its next
+        progress report, or its worker is terminated after ``cancel_grace`` (and replaced)."""
         with self._lock:
-            self.cancelled[self._cancel_pos % worker.CANCEL_SLOTS] = seq
+            self.cancelled[self._cancel_pos % worker.CANCEL_SLOTS] = token
             self._cancel_pos += 1
+            queued = next((t for t in self._pending if t.token == token), None)
+            if queued is not None:
+                self._pending.remove(queued)
+            running = self._running.get(token)
+        if queued is not None:
+            with self._lock:
+                self.stopped += 1
+            queued.outer.cancel() or queued.outer.set_result(worker.cancelled_tuple())
+            return
+        if running is not None and self.kind == "process":
+            running.cancelling = True
+            t = threading.Timer(self.cancel_grace, self._terminate, (running,))
+            t.daemon = True
+            t.start()
+
+    def _terminate(self, task: _Task) -> None:
+        if task.inner is not None and not task.inner.done():
+            log.info("task %s did not stop within %.2f s of its cancellation: terminating its worker", task.token, self.cancel_grace)
+            with self._lock:
+                self.restarts += 1
+            task.inner.cancel()  # pebble terminates the worker and starts another

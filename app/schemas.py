@@ -183,10 +183,13 @@ class EngineInfo(BaseModel):
 
 
 class Health(BaseModel):
-    status: Literal["ok"]
+    status: Literal["ok", "degraded"] = Field(description="'degraded' while a worker that died or was stopped is being replaced")
     version: str
     pool: str
     workers: int
+    workers_ready: int = Field(description="worker processes alive and warm")
+    workers_lost: int = Field(description="requests whose worker died since the start (each answered 503 worker_lost)")
+    tasks_stopped: int = Field(description="walks and jobs a cancellation (DELETE, closed stream, client gone) stopped before their end")
     inflight: int
     queue_bound: int
     jobs: int

@@ -43,9 +43,28 @@ class Settings(BaseSettings):
     pool: Literal["process", "thread"] = Field("process", description="kind of worker pool")
     queue_bound: int = Field(32, ge=1, description="walks and jobs queued or running at once; beyond: 503 with Retry-After")
     max_streams: int = Field(8, ge=1, description="WebSocket streams computing at once")
+    worker_memory_mb: int | None = Field(
+        None, ge=0, description="address-space limit of each worker process [MiB] (None: 80 % of the machine's memory shared by the workers, at least 1 GiB; 0: none)"
+    )
+    cancel_grace_seconds: float = Field(0.2, ge=0, le=10, description="how long a cancelled running task may take to stop by itself before its worker is terminated and replaced [s]")
+    stream_first_message_seconds: float = Field(10.0, gt=0, description="a WebSocket that sends no first message within this time is closed [s]")
+    stream_min_pace: float = Field(0.5, gt=0, description="lowest numeric WebSocket 'pace' (times real time)")
+    stream_max_seconds: float = Field(600.0, gt=0, description="longest WebSocket stream, from its first message to its end [s]")
+    stream_send_timeout_seconds: float = Field(10.0, gt=0, description="how long a stream waits for a client that does not read before it ends it with an error [s]")
+    ws_allowed_origins: list[str] = Field(
+        default_factory=list, description="origins (scheme://host[:port]) whose pages may open WebSockets, besides the service's own; '*': any"
+    )
     job_ttl_seconds: float = Field(600.0, gt=0, description="how long a finished job's result is kept [s]")
     job_max_results: int = Field(100, ge=1, description="how many finished jobs are kept")
     identify_plans: int = Field(40, ge=4, le=400, description="walks drawn by the identification a first walk job of a robot without a model runs")
 
     cors_origins: list[str] = Field(default_factory=list, description="origins allowed by CORS (empty: CORS off)")
     log_level: str = Field("info", description="uvicorn / app log level")
+
+    def worker_memory_limit(self) -> int | None:
+        """[bytes] each worker's limit (see worker_memory_mb), None for none."""
+        from app.pool import default_memory_limit
+
+        if self.worker_memory_mb == 0:
+            return None
+        return self.worker_memory_mb * 2**20 if self.worker_memory_mb is not None else default_memory_limit(self.workers)

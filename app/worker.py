@@ -12,6 +12,7 @@ process before the pool starts, and spawned workers inherit it with the environm
 from __future__ import annotations
 
 import os
+import threading
 import time
 import traceback
 from pathlib import Path
@@ -23,9 +24,12 @@ from engine.errors import CancelledError, EngineError
 
 CANCEL_SLOTS = 256
 MODEL_DIR_ENV = "QUADGAIT_MODEL_DIR"  # what engine.models.store.default_model_dir reads
+READY = "ready"  # first item of the message a worker puts on the progress queue once warm
 _progress_queue = None
-_cancelled = None  # shared array of cancelled job sequence numbers (ring)
+_cancelled = None  # shared array of cancelled task tokens (ring)
+_memory_limit: int | None = None  # [bytes] this worker's address-space limit (RLIMIT_AS)
 _robots: dict = {}
+_task = threading.local()  # the token of the task this thread runs (pool threads share the module)
 
 
 def use_model_dir(model_dir: str | Path | None):
@@ -47,15 +51,47 @@ def use_model_dir(model_dir: str | Path | None):
     return undo
 
 
-def init_worker(progress_queue, cancelled, warm: tuple[str, str | None] | None = None) -> None:
-    global _progress_queue, _cancelled
+def init_worker(progress_queue, cancelled, warm: tuple[str, str | None] | None = None, memory_limit: int | None = None) -> None:
+    """Set up a worker: the shared queue and cancel array, its memory limit, a warm-up walk.
+
+    Args:
+        memory_limit: [bytes] address-space limit of this process (RLIMIT_AS; None: none). An
+            allocation beyond it raises MemoryError in the task, answered 507 naming the limit,
+            instead of the machine swapping or the kernel's OOM killer choosing a victim.
+    """
+    global _progress_queue, _cancelled, _memory_limit
     _progress_queue = progress_queue
     _cancelled = cancelled
+    if memory_limit is not None:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_AS, (memory_limit, memory_limit))
+        _memory_limit = memory_limit
     if warm is not None:
         try:
             warm_up(*warm)
         except Exception:  # a failing warm-up shows on the first request instead
             pass
+    if _progress_queue is not None:
+        _progress_queue.put((READY, os.getpid(), ""))
+
+
+def run_task(token: int, fn, args: tuple):
+    """``fn(*args)`` as the pool's task ``token``: its progress reports raise CancelledError once
+    the token is cancelled (the pool terminates the worker if it does not stop soon enough)."""
+    _task.token = token
+    try:
+        if is_cancelled(token):  # cancelled while queued
+            return cancelled_tuple()
+        return fn(*args)
+    except MemoryError:  # beyond the worker's limit outside the guarded work (e.g. unpickling)
+        return memory_tuple()
+    finally:
+        _task.token = None
+
+
+def cancelled_tuple(message: str = "the job was cancelled") -> tuple:
+    return ("error", ("CancelledError", "EngineError"), message, None, {})
 
 
 def warm_up(robot_key: str = "talos", data_dir: str | None = None) -> int:
@@ -82,17 +118,22 @@ def _robot(key: str, data_dir: str | None):
     return robot
 
 
-def is_cancelled(seq: int | None) -> bool:
-    if seq is None or _cancelled is None:
+def is_cancelled(token: int | None) -> bool:
+    if token is None or _cancelled is None:
         return False
-    return seq in _cancelled[:]
+    return token in _cancelled[:]
+
+
+def _stopping(seq: int | None) -> bool:
+    """Whether the running task (its pool token, or the job ``seq`` it computes) was cancelled."""
+    return is_cancelled(getattr(_task, "token", None)) or is_cancelled(seq)
 
 
 def _progress(seq: int | None):
     last = [0.0, -1.0]
 
     def report(fraction: float, message: str = "") -> None:
-        if is_cancelled(seq):
+        if _stopping(seq):
             raise CancelledError("the job was cancelled")
         now = time.monotonic()
         if _progress_queue is not None and seq is not None and (now - last[0] > 0.05 or fraction - last[1] >= 0.01 or fraction >= 1.0):
@@ -111,9 +152,9 @@ def _jsonable(d: dict) -> dict:
 
 
 def _started(seq: int | None) -> None:
+    if _stopping(seq):
+        raise CancelledError("the job was cancelled")
     if seq is not None:
-        if is_cancelled(seq):
-            raise CancelledError("the job was cancelled")
         if _progress_queue is not None:
             _progress_queue.put((seq, 0.0, "started"))
 
@@ -133,9 +174,18 @@ def _guarded(work, failure=lambda exc: None) -> tuple:
         return ("ok", work())
     except EngineError as exc:
         return error_tuple(exc)
+    except MemoryError:
+        return memory_tuple()
     except Exception as exc:
         known = failure(exc)
         return known if known is not None else ("crash", traceback.format_exc())
+
+
+def memory_tuple() -> tuple:
+    limit = _memory_limit
+    mib = f"{limit / 2**20:.0f} MiB" if limit else "the machine's memory"
+    message = f"the computation needs more memory than a worker may use ({mib}, setting worker_memory_mb): ask for fewer steps or samples"
+    return ("error", ("MemoryLimitError",), message, None, {"limit_bytes": limit, "setting": "worker_memory_mb"})
 
 
 def compute_walk(robot_key: str, data_dir: str | None, plan, engine: str, options: dict, include: tuple, seq: int | None = None) -> tuple:

@@ -17,11 +17,15 @@ async def health(request: Request):
     st = state(request)
     from app import __version__
 
+    status = st.pool.status()
     return Health(
-        status="ok",
+        status=status,
         version=__version__,
         pool=st.pool.kind,
         workers=st.pool.workers,
+        workers_ready=st.pool.ready_workers(),
+        workers_lost=st.pool.lost,
+        tasks_stopped=st.pool.stopped,
         inflight=st.pool.inflight,
         queue_bound=st.pool.queue_bound,
         jobs=len(st.jobs),

@@ -120,8 +120,8 @@ def start_identification(st, name: str, robot, plans: int, seed: int, rid: str, 
         raise
     try:
         # not pool.submit: that runs walks, and its durations set the Retry-After of walks
-        fut = st.pool.executor.submit(
-            worker.identify_robot, st.catalog.key(name), str(st.settings.data_dir) if st.settings.data_dir else None, str(model_folder(st.settings.model_dir)), plans, seed, job.seq
+        fut = st.pool.submit_task(
+            worker.identify_robot, st.catalog.key(name), str(st.settings.data_dir) if st.settings.data_dir else None, str(model_folder(st.settings.model_dir)), plans, seed, job.seq, token=job.seq
         )
     except BaseException:
         st.pool.release()
@@ -201,9 +201,7 @@ async def get_job_result(request: Request, job_id: str):
 
 
 def _cancel(st, job: Job) -> None:
-    st.pool.cancel(job.seq)  # a running job stops at its next progress report
-    if job.future is not None:
-        job.future.cancel()  # a queued one never starts
+    st.pool.cancel(job.seq)  # a queued job never starts; a running one stops, or its worker is replaced
     st.jobs.finish(job, "cancelled")
     if st.jobs.take_pending(job) is not None:  # a walk waiting for an identification: its slot
         st.pool.release()

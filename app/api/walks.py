@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Annotated
 
-from fastapi import APIRouter, Body, Request
+from fastapi import APIRouter, Body, Request, Response
 
 from app.api.deps import JSONBytes, outcome, state
 from app.schemas import PLAN_EXAMPLES, WALK_EXAMPLES, PlanRequest, WalkRequest
@@ -44,8 +45,37 @@ PATTERN_DOC = {
 async def post_walk(request: Request, body: Annotated[WalkRequest, Body(openapi_examples=WALK_EXAMPLES)]):
     st = state(request)
     prep = await prepare(body, st.catalog, st.settings)
-    result = await st.pool.run(*prep.worker_args(st.settings.data_dir))
+    st.pool.reserve()
+    try:
+        fut = st.pool.submit(*prep.worker_args(st.settings.data_dir))
+    except BaseException:
+        st.pool.release()
+        raise
+    result = await until_disconnect(request, fut, st.pool)
+    if result is None:  # nobody is listening any more
+        return Response(status_code=499)
     return JSONBytes(outcome(result))
+
+
+async def until_disconnect(request: Request, fut, pool):
+    """The worker answer of ``fut``, or None once the client has gone (its task is cancelled:
+    a client that gives up frees its worker instead of holding the pool)."""
+    answer = asyncio.wrap_future(fut)
+    gone = asyncio.ensure_future(_disconnected(request))
+    try:
+        await asyncio.wait([answer, gone], return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        gone.cancel()
+    if answer.done():
+        return answer.result()
+    pool.cancel(fut.token)
+    return None
+
+
+async def _disconnected(request: Request) -> None:
+    # the body has been read: what the server receives next is the client's disconnect
+    while (await request.receive())["type"] != "http.disconnect":
+        pass
 
 
 def plan_json(plan, params) -> dict:

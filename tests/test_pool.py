@@ -1,0 +1,113 @@
+"""The healing worker pool with real worker processes: killed workers, cancellation, the memory limit."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+import tests_support as support
+
+from app.errors import EngineFailure, error_body
+from app.api.deps import outcome
+from app.pool import WorkerPool
+
+GUARD = 60.0  # [s] a hang guard, never a timing assertion
+
+
+@pytest.fixture
+def pool(request):
+    p = WorkerPool("process", getattr(request, "param", 2), queue_bound=8)
+    p.start()
+    p.warm_up()
+    yield p
+    p.shutdown()
+
+
+def wait_for(cond, what: str) -> None:
+    support.wait_for(cond, what, GUARD, 0.02)
+
+
+def test_a_killed_worker_fails_only_its_task_and_is_replaced(pool):
+    assert pool.status() == "ok" and pool.ready_workers() == 2
+    futs = [pool.submit_task(time.sleep, 3.0) for _ in range(2)]
+    wait_for(lambda: len(pool._running) == 2 and all(t.inner.running() for t in pool._running.values()), "both tasks running")
+    victim = sorted(pool._ready)[0]
+    os.kill(victim, signal.SIGKILL)
+    results = [f.result(GUARD) for f in futs]
+    lost = [r for r in results if r is not None]
+    assert len(lost) == 1 and results.count(None) == 1  # the other worker's task is untouched
+    with pytest.raises(EngineFailure) as e:
+        outcome(lost[0])
+    status, body = error_body(e.value, "t")
+    assert status == 503 and body["type"] == "worker_lost" and body["retryable"] and body["exitcode"] == -signal.SIGKILL
+    assert pool.lost == 1
+    # the pool works again, and is whole again
+    assert isinstance(pool.submit_task(os.getpid).result(GUARD), int)
+    wait_for(lambda: pool.status() == "ok", "the pool whole again")
+    assert victim not in pool._ready
+
+
+def test_an_idle_worker_killed_does_not_break_the_pool(pool):
+    victim = sorted(pool._ready)[0]
+    os.kill(victim, signal.SIGKILL)
+    wait_for(lambda: pool.status() == "degraded" or victim not in pool._ready, "the death seen")
+    # pebble gives up on a pool whose worker dies while no task runs: the pool is rebuilt
+    assert isinstance(pool.submit_task(os.getpid).result(GUARD), int)
+    wait_for(lambda: pool.status() == "ok", "the pool whole again")
+
+
+@pytest.mark.parametrize("pool", [1], indirect=True)
+def test_cancel_terminates_a_task_that_never_reports(pool):
+    """A task without progress reports (time.sleep) is terminated after the grace; with one
+    worker, the next task can only run once that worker was replaced."""
+    (old,) = pool._ready
+    slow = pool.submit_task(time.sleep, 3600.0)
+    wait_for(lambda: all(t.inner.running() for t in pool._running.values()), "the task running")
+    pool.cancel(slow.token)
+    assert slow.result(GUARD)[1][0] == "CancelledError"
+    pid = pool.submit_task(os.getpid).result(GUARD)
+    assert pid != old  # a new worker ran it
+    assert pool.lost == 0  # a cancellation is not a lost worker
+
+
+@pytest.mark.parametrize("pool", [1], indirect=True)
+def test_a_queued_task_cancelled_never_runs(pool):
+    first = pool.submit_task(time.sleep, 0.5)
+    queued = pool.submit_task(os.getpid)
+    pool.cancel(queued.token)
+    assert queued.cancelled() or queued.result(GUARD)[1][0] == "CancelledError"
+    assert first.result(GUARD) is None
+    (pid,) = pool._ready
+    assert pool.submit_task(os.getpid).result(GUARD) == pid  # no worker was replaced for it
+
+
+def test_the_memory_limit_is_a_507_naming_it_and_the_worker_lives():
+    limit = 1536 * 2**20
+    p = WorkerPool("process", 1, queue_bound=4, memory_limit=limit)
+    p.start()
+    try:
+        p.warm_up()
+        (pid,) = p._ready
+        r = p.submit_task(bytearray, 4 * limit).result(GUARD)
+        with pytest.raises(EngineFailure) as e:
+            outcome(r)
+        status, body = error_body(e.value, "t")
+        assert status == 507 and body["limit_bytes"] == limit and "1536 MiB" in body["detail"] and body["setting"] == "worker_memory_mb"
+        assert p.submit_task(os.getpid).result(GUARD) == pid
+    finally:
+        p.shutdown()
+
+
+def test_retry_after_follows_the_measured_drain_rate():
+    p = WorkerPool("thread", 2, queue_bound=4)
+    now = 100.0
+    p._completions.extend([now + 0.1 * i for i in range(11)])  # 10 completions/s
+    p.inflight = 30
+    assert p.retry_after() == 3
+    p.inflight = 5
+    assert p.retry_after() == 1  # at least 1 s (the header is whole seconds)
+    p._completions.clear()
+    p._completions.extend([now + 2.0 * i for i in range(3)])  # 0.5 completions/s
+    assert p.retry_after() == 10
