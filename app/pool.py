@@ -64,6 +64,10 @@ def default_memory_limit(workers: int) -> int:
     return max(2**30, int(0.8 * total / max(1, workers)))
 
 
+def _is_cancelled(result) -> bool:
+    return isinstance(result, tuple) and len(result) > 1 and result[0] == "error" and tuple(result[1][:1]) == ("CancelledError",)
+
+
 def _alive(pid: int) -> bool:
     try:
         with open(f"/proc/{pid}/stat", "rb") as f:
@@ -366,7 +370,7 @@ class WorkerPool:
         with self._lock:
             self._running.pop(task.token, None)
             self._completions.append(time.monotonic())
-            if result[0] == "error" and result[1][0] == "CancelledError":
+            if _is_cancelled(result):
                 self.stopped += 1
             if task.timed and result[0] == "ok":
                 self._durations.append(time.perf_counter() - task.t0)
