@@ -1,4 +1,4 @@
-"""Off-line walking pattern generation (paper III-A, eq. 11-15).
+"""Off-line walking pattern generation (paper III-A, eq. 11-15), in time and memory linear in the walk.
 
 The jerk is a combination of l cubic B-splines per axis (eq. 12-13),
 
@@ -8,24 +8,40 @@ and u_B (2 l numbers) minimises the cost of eq. 11/14 under the quadratic dynami
 
     J(u_B) = sum_k  r |u_k|^2 + qe |p_ref_k - p_k|^2,    p_k = C1 X1_k + C2 X2_k,
 
-a nonlinear least-squares problem whose residuals are quadratic in u_B: X1 is linear in
-u_B, the second block's input u~ (x) X1~ is quadratic (affine-quadratic with the walk
-frame's origin), and X2 is linear in that input. Its Jacobian is therefore exact and
-cheap to apply: J v is the second block's response to d(u~ (x) X1~) = du~ (x) X1~ + u~ (x) dX1~,
-and J^T y the same recursion's adjoint run backwards in time.
+subject to H(u_B) = 0 (eq. 15): the dynamics X1_k = A1 X1_{k-1} + B1 u_k,
+X2_k = A2 X2_{k-1} + B2 (u~_k (x) X1~_k) [+ E2 s_k] and the output, substituted. This is a
+nonlinear least-squares problem whose residuals are quadratic in u_B: X1 is linear in u_B,
+the second block's input u~ (x) X1~ is quadratic (affine-quadratic with the walk frame's
+origin), and X2 is linear in that input. Its Jacobian is therefore exact and cheap to apply:
+J v is the second block's response to d(u~ (x) X1~) = du~ (x) X1~ + u~ (x) dX1~, and J^T y the
+same recursion's adjoint run backwards in time.
 
-Constraints (eq. 15's H = 0 are the dynamics, substituted): the cart starts at rest at c0
-(X1_0 = 0 relative to c0) and ends at rest over the last reference point (position at
-p_ref_N, velocity, acceleration and jerk zero at the last sample). They are linear in u_B
-and are eliminated exactly with a null-space basis, so the iterations are unconstrained.
+Structure (what keeps it linear in the number of samples N): the B-splines have local support,
+but the cart-table integrates the jerk three times, so the CoM state a B-spline leaves behind
+would persist to the end of the walk and every response matrix would be a dense (N, l).
+The coefficients are therefore taken in the basis of engine.control.bspline: combinations of
+four consecutive B-splines that bring the cart back to rest, u_B = (I2 (x) T) phi, the same
+space of jerks (T is invertible), whose cart-table responses have local support (seven knot
+intervals). Every matrix of the problem is sparse (about 7 N non-zeros), and the cart-table
+part's normal matrix is banded: its Cholesky factor (LAPACK's banded pbtrf) costs O(l). No
+receding horizon is needed, and none is used: it would change the optimum, while this keeps
+the whole walk's exact one.
 
-Solver: Gauss-Newton from the particular solution of the constraints (its first step solves
-the cart-table part exactly and the second block linearised), with a Levenberg-Marquardt
-damping raised when a step does not lower J. Stop criterion (the paper's "norm of the ZMP error below 1e-4", IV-B, made
-precise): the RMS over samples and axes of the change of the model ZMP made by the last
-step, sqrt(mean_k |p_k^new - p_k^old|^2), below ``tolerance`` (1e-4 m): the ZMP error norm
-has stopped moving by more than 0.1 mm. (The error itself cannot reach 1e-4 m: l splines
-cannot follow every corner of the reference.) The iteration bound is ``max_iterations``.
+Constraints: the cart starts at rest at c0 (X1_0 = 0 relative to c0) and ends at rest over
+the last reference point (position at p_ref_N, velocity, acceleration and jerk zero at the
+last sample). They are linear in phi, touch only the few functions whose support reaches the
+last sample, and are eliminated exactly with a null-space basis of that corner
+(phi = phi0 + Z z, Z sparse), so the iterations are unconstrained.
+
+Solver: Gauss-Newton from the particular solution phi0, with a Levenberg-Marquardt damping
+raised when a step does not lower J. Each step solves (J^T J + mu D) dz = -J^T e by conjugate
+gradients on the products J v, J^T y (O(N) each), preconditioned by the banded Cholesky factor
+of the cart-table part (the second block is a small part of J: a few CG iterations suffice).
+Stop criterion (the paper's "norm of the ZMP error below 1e-4", IV-B, made precise): the RMS
+over samples and axes of the change of the model ZMP made by the last step,
+sqrt(mean_k |p_k^new - p_k^old|^2), below ``tolerance`` (1e-4 m): the ZMP error norm has stopped
+moving by more than 0.1 mm. (The error itself cannot reach 1e-4 m: l splines cannot follow every
+corner of the reference.) The iteration bound is ``max_iterations`` (ConvergenceError).
 """
 
 from __future__ import annotations
@@ -34,10 +50,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import BSpline
-from scipy.linalg import cho_factor, cho_solve, qr
+from scipy import sparse
+from scipy.linalg import cho_solve_banded, cholesky_banded, qr
 
 from engine.control import lti
+from engine.control.bspline import local_basis
 from engine.engines.base import EngineOutput, ProgressCallback, to_world
 from engine.engines.quadratic_base import check_model, frame_of
 from engine.errors import ConvergenceError, ParameterError
@@ -46,9 +63,7 @@ from engine.models.walk_frame import WalkFrame
 from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
 
-DEGREE = 3  # cubic B-splines: the jerk is C2, the ZMP C4
-# bound on l x N: the problem holds eight (N, l) arrays (twelve while it is built), 0.6 GB at this bound
-MAX_BASIS_SAMPLES = 10_000_000
+N_END = 4  # end constraints per axis: position, velocity, acceleration, jerk at the last sample
 
 
 @dataclass(frozen=True)
@@ -92,35 +107,23 @@ class OfflineOptions:
         return self.basis_size if self.basis_size is not None else max(8, int(round(self.basis_per_second * duration)))
 
 
-def bspline_basis(n: int, size: int) -> np.ndarray:
-    """(n, size) values of ``size`` clamped cubic B-splines with uniform knots over samples 0 .. n-1."""
-    if size < DEGREE + 1:
-        raise ParameterError(f"the basis needs at least {DEGREE + 1} functions, got {size}", field="options.basis_size")
-    interior = np.linspace(0.0, 1.0, size - DEGREE + 1)
-    knots = np.concatenate([np.zeros(DEGREE), interior, np.ones(DEGREE)])
-    x = np.linspace(0.0, 1.0, n)
-    return BSpline.design_matrix(x, knots, DEGREE).toarray()
-
-
 @dataclass(frozen=True)
 class OfflineProblem:
     """The least-squares problem of one plan, built once (eq. 13-14 with the constraints eliminated).
 
-    Samples 1 .. N-1 carry the unknown jerks (sample 0 is the rest). Per axis a the B-spline
-    coefficients are theta_a = t0_a + Z z_a, Z an orthonormal basis of the end constraints'
-    null space and t0 their least-norm solution, so that
-    u_a = Bm theta_a = b0_a + bZ z_a and likewise (x, x', x'')_a with (Pm, Vm, Am): the
-    problem keeps only the reduced matrices (and their transposes, C-ordered for the
-    adjoint products).
+    Samples 1 .. N-1 carry the unknown jerks (sample 0 is the rest). Per axis a the coefficients
+    of the local basis (engine.control.bspline) are phi_a = t0_a + Z z_a, Z a sparse orthonormal
+    basis of the end constraints' null space and t0 their least-norm solution, so that
+    u_a = W phi_a = b0_a + bZ z_a and likewise (x, x', x'')_a with the basis's cart-table
+    responses (P, V, A): the problem keeps only the reduced matrices, sparse.
 
     Attributes:
         model: the quadratic system.
         frame: the walk frame of samples 1 .. N-1 (None: world).
         ref: (N-1, 2) ZMP reference relative to c0 [m].
         c0: (2,) start point [m].
-        reduced: (bZ, pZ, vZ, aZ), each (N-1, l - 4): jerk, position, velocity, acceleration
-            of the reduced parameters.
-        reduced_t: their transposes.
+        reduced: (bZ, pZ, vZ, aZ), each sparse (N-1, l - 4): jerk, position, velocity,
+            acceleration of the reduced parameters.
         offsets: (b0, p0, v0, a0), each (N-1, 2): the same of the particular solution t0.
         basis_size: l.
         qe, r: weights.
@@ -131,7 +134,6 @@ class OfflineProblem:
     ref: np.ndarray
     c0: np.ndarray
     reduced: tuple
-    reduced_t: tuple
     offsets: tuple
     basis_size: int
     qe: float
@@ -149,68 +151,41 @@ class OfflineProblem:
         size = options.size_for(timeline.t[-1])
         if size > (n - 1) // 2:
             raise ParameterError(f"{size} B-splines for {n - 1} samples: at most {(n - 1) // 2}", field="options.basis_size")
-        if size * n > MAX_BASIS_SAMPLES:
-            raise ParameterError(
-                f"{size} B-splines over {n} samples is more than the off-line problem's bound ({MAX_BASIS_SAMPLES:.0e} basis values);"
-                " lower basis_per_second or basis_size",
-                field="options.basis_size",
-            )
-        Bm = bspline_basis(n - 1, size)
-        Pm, Vm, Am = model.cart_table.axis_states(Bm)
+        ct = model.cart_table
+        basis = local_basis(n - 1, size, ct.A, ct.B[:, 0])
+        mats = (basis.inputs, *basis.states)  # jerk, position, velocity, acceleration of every phi_j
         ref = timeline.zmp_reference
         c0 = ref[0].copy()
         rel = ref[1:] - c0
-        # end at rest over the last reference point: x_N = p_ref_N, x'_N = x''_N = u_N = 0
-        M = np.vstack([Pm[-1], Vm[-1], Am[-1], Bm[-1]])
-        # M^T = Q R with four Householder reflectors: Z = Q[:, 4:] is an orthonormal basis of
-        # the null space, t0 = Q[:, :4] R^-T d the least-norm particular solution. Q is never
-        # formed: X Z is X with the four reflections applied, 4 x 2 N l operations instead of
-        # the N l^2 of a dense Z
-        (packed, tau), rr = qr(M.T, mode="raw")
-        R = rr[:4, :4]
-        reflectors = []
-        for i in range(4):
-            v = np.zeros(size)
-            v[i] = 1.0
-            v[i + 1 :] = packed[i + 1 :, i]
-            reflectors.append((v, tau[i]))
-
-        def times_q(X: np.ndarray) -> np.ndarray:
-            X = np.array(X, dtype=float)
-            for v, t in reflectors:
-                X -= t * np.outer(X @ v, v)
-            return X
-
-        def q_times(y: np.ndarray) -> np.ndarray:  # Q y = H_0 H_1 H_2 H_3 y
-            y = np.array(y, dtype=float)
-            for v, t in reversed(reflectors):
-                y -= t * (v @ y) * v
-            return y
-
-        t0 = [q_times(np.concatenate([np.linalg.solve(R.T, np.array([rel[-1, a], 0.0, 0.0, 0.0])), np.zeros(size - 4)])) for a in range(2)]
-        reduced, offsets = [], []
-        for Mat in (Bm, Pm, Vm, Am):
-            reduced.append(np.ascontiguousarray(times_q(Mat)[:, 4:]))
-            offsets.append(np.column_stack([Mat @ t0[a] for a in range(2)]))
-        del Bm, Pm, Vm, Am  # only the reduced matrices are kept
-        # transposed copies in C order: a transposed view takes a BLAS path that was ~10x
-        # slower with two threads on this loaded 2-core machine
-        reduced_t = tuple(np.ascontiguousarray(Mr.T) for Mr in reduced)
+        # end at rest over the last reference point: x_N = p_ref_N, x'_N = x''_N = u_N = 0; only
+        # the functions whose support reaches the last sample enter (the corner from `first` on)
+        M = np.vstack([Mat[-1].toarray() for Mat in (mats[1], mats[2], mats[3], mats[0])])
+        first = int(np.flatnonzero(np.any(M != 0.0, axis=0)).min())
+        corner = size - first
+        if corner < N_END:
+            raise ParameterError(f"{size} B-splines cannot meet the end constraints", field="options.basis_size")
+        Q, R = qr(M[:, first:].T)  # M_c^T = Q R: Q[:, 4:] spans the corner's null space
+        R = R[:N_END, :N_END]
+        Z = sparse.block_diag([sparse.identity(first, format="csc"), sparse.csc_matrix(Q[:, N_END:])], format="csc")
+        t0 = []
+        for a in range(2):
+            t = np.zeros(size)
+            t[first:] = Q[:, :N_END] @ np.linalg.solve(R.T, np.array([rel[-1, a], 0.0, 0.0, 0.0]))
+            t0.append(t)
+        reduced = tuple((Mat @ Z).tocsr() for Mat in mats)
+        offsets = tuple(np.column_stack([Mat @ t0[a] for a in range(2)]) for Mat in mats)
         frame = frame_of(model, timeline, robot)
         frame = None if frame is None else frame[1:]
-        return cls(model, frame, rel, c0, tuple(reduced), reduced_t, tuple(offsets), size, options.qe, options.r)
+        return cls(model, frame, rel, c0, reduced, offsets, size, options.qe, options.r)
 
     # -- the pattern of a parameter vector ----------------------------------------------
     def states(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(u (N-1, 2), X1 (N-1, 6) relative to c0)."""
-        za = z.reshape(2, -1)
+        za = z.reshape(2, -1).T  # (m, 2): both axes in one sparse product
         (bZ, pZ, vZ, aZ), (b0, p0, v0, a0) = self.reduced, self.offsets
-        u = b0 + np.column_stack([bZ @ za[0], bZ @ za[1]])
+        u = b0 + bZ @ za
         x1 = np.empty((u.shape[0], 6))
-        for a in range(2):
-            x1[:, 3 * a] = p0[:, a] + pZ @ za[a]
-            x1[:, 3 * a + 1] = v0[:, a] + vZ @ za[a]
-            x1[:, 3 * a + 2] = a0[:, a] + aZ @ za[a]
+        x1[:, 0::3], x1[:, 1::3], x1[:, 2::3] = p0 + pZ @ za, v0 + vZ @ za, a0 + aZ @ za
         return u, x1
 
     def zmp(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -234,20 +209,15 @@ class OfflineProblem:
             return u, x1w
         return self.frame.to_local_vector(u), self.frame.to_local_state(x1w)
 
-    def _split(self, v: np.ndarray) -> list[np.ndarray]:
-        m = self.reduced[0].shape[1]
-        return [v[:m], v[m:]]
-
     def jvp(self, z: np.ndarray, v: np.ndarray, local: tuple | None = None) -> np.ndarray:
         """J(z) v: the change of the residuals along v, exact (the residuals are quadratic in z)."""
         bZ, pZ, vZ, aZ = self.reduced
         ul, xl = local if local is not None else self._local(z)
         sq, sr = math.sqrt(self.qe), math.sqrt(self.r)
-        va = self._split(v)
-        du = np.column_stack([bZ @ va[0], bZ @ va[1]])
+        va = v.reshape(2, -1).T
+        du = bZ @ va
         dx = np.empty((du.shape[0], 6))
-        for a in range(2):
-            dx[:, 3 * a], dx[:, 3 * a + 1], dx[:, 3 * a + 2] = pZ @ va[a], vZ @ va[a], aZ @ va[a]
+        dx[:, 0::3], dx[:, 1::3], dx[:, 2::3] = pZ @ va, vZ @ va, aZ @ va
         dzmp = dx @ self.model.cart_table.C1.T
         if self.frame is not None:
             dul, dxl = self.frame.to_local_vector(du), self.frame.turn_state(dx)
@@ -262,11 +232,11 @@ class OfflineProblem:
 
     def vjp(self, z: np.ndarray, y: np.ndarray, local: tuple | None = None) -> np.ndarray:
         """J(z)^T y, by the adjoint of the second block (its recursion run backwards in time)."""
-        bZt, pZt, vZt, aZt = self.reduced_t
+        bZ, pZ, vZ, aZ = self.reduced
         ul, xl = local if local is not None else self._local(z)
         zc_g = self.model.com_height / self.model.cart_table.gravity
         sq, sr = math.sqrt(self.qe), math.sqrt(self.r)
-        nk = bZt.shape[1]
+        nk = bZ.shape[0]
         yz = y[: 2 * nk].reshape(2, nk).T * sq  # (N-1, 2) on the ZMP
         yu = y[2 * nk :].reshape(2, nk).T * sr  # (N-1, 2) on the jerk
         mdl = self.model
@@ -277,26 +247,43 @@ class OfflineProblem:
         gx = np.einsum("kij,ki->kj", g, ul)  # through dX1~
         if self.frame is not None:
             gu, gx = self.frame.to_world_vector(gu), self.frame.turn_state(gx, inverse=True)
-        out = []
-        for a in range(2):
-            pos = yz[:, a] + gx[:, 3 * a]
-            out.append(bZt @ (yu[:, a] + gu[:, a]) + pZt @ pos + vZt @ gx[:, 3 * a + 1] + aZt @ (gx[:, 3 * a + 2] - zc_g * yz[:, a]))
-        return np.concatenate(out)
+        out = bZ.T @ (yu + gu) + pZ.T @ (yz + gx[:, 0::3]) + vZ.T @ gx[:, 1::3] + aZ.T @ (gx[:, 2::3] - zc_g * yz)
+        return out.T.ravel()
 
     def jacobian(self, z: np.ndarray) -> np.ndarray:
         """The whole J(z), column by column (for checks; the solver only takes products)."""
         local = self._local(z)
         return np.column_stack([self.jvp(z, e, local) for e in np.eye(self.n_params)])
 
-    def linear_normal_matrix(self) -> np.ndarray:
+    def linear_normal_matrix(self) -> sparse.csr_matrix:
         """J^T J of the cart-table part alone (second block left out), one axis (both are equal).
 
-        Constant over the iterations and block-diagonal over the axes: the preconditioner.
+        Constant over the iterations, block-diagonal over the axes and banded (the responses
+        have local support): the preconditioner.
         """
         bZ, pZ, _, aZ = self.reduced
         zc_g = self.model.com_height / self.model.cart_table.gravity
         Zz = pZ - zc_g * aZ
-        return self.qe * Zz.T @ Zz + self.r * bZ.T @ bZ
+        return (self.qe * (Zz.T @ Zz) + self.r * (bZ.T @ bZ)).tocsr()
+
+    def linear_gradient(self) -> np.ndarray:
+        """(m, 2): the gradient at z = 0 of the cart-table part's cost (second block left out), per axis.
+
+        With the normal matrix H0, z = -H0^-1 g is the cart-table optimum under the end
+        constraints: the Gauss-Newton start.
+        """
+        bZ, pZ, _, aZ = self.reduced
+        b0, p0, _, a0 = self.offsets
+        zc_g = self.model.com_height / self.model.cart_table.gravity
+        return self.qe * ((pZ - zc_g * aZ).T @ (p0 - zc_g * a0 - self.ref)) + self.r * (bZ.T @ b0)
+
+
+def lower_banded(H: sparse.spmatrix) -> np.ndarray:
+    """The lower band of a symmetric sparse matrix in LAPACK's storage: ab[i, j] = H[j + i, j]."""
+    L = sparse.tril(H).tocoo()
+    ab = np.zeros((int((L.row - L.col).max()) + 1, H.shape[0]))
+    ab[L.row - L.col, L.col] = L.data
+    return ab
 
 
 class OfflineEngine:
@@ -318,11 +305,14 @@ class OfflineEngine:
         model = check_model(model, robot, ts, self.name)
         prob = OfflineProblem.build(timeline, robot, model, options)
         z, info = gauss_newton(prob, options, progress)
-        u, x1, p = prob.zmp(z)
-        n = timeline.n_samples
+        u, _ = prob.states(z)
+        # the pattern is eq. 9 simulated under the optimal jerk (the local responses agree
+        # with it to rounding, which their truncation lets grow with the square of the time)
         u_all = np.vstack([np.zeros(2), u])
-        x1_all = np.vstack([to_world(np.zeros((1, 6)), prob.c0), x1])
-        zmp = np.vstack([prob.c0, p + prob.c0])
+        x1_all = np.vstack([to_world(np.zeros((1, 6)), prob.c0), to_world(model.cart_table.simulate(u, np.zeros(6)), prob.c0)])
+        n = timeline.n_samples
+        _, corr = model.correction(u, x1_all[1:], prob.frame)
+        zmp = np.vstack([prob.c0, x1_all[1:] @ model.cart_table.C1.T + corr])
         info.update(basis_size=prob.basis_size, samples=n)
         return EngineOutput(u=u_all, x1=x1_all, zmp=zmp, info=info)
 
@@ -330,24 +320,28 @@ class OfflineEngine:
 def gauss_newton(prob: OfflineProblem, options: OfflineOptions, progress: ProgressCallback | None = None) -> tuple[np.ndarray, dict]:
     """Minimise |e(z)|^2; returns (z, report). ConvergenceError at the iteration bound.
 
-    Every Gauss-Newton step solves (J^T J + mu D) dz = -J^T e by conjugate gradients with
-    products J v and J^T y (exact, see OfflineProblem.jvp/vjp), preconditioned by the
+    The start is the cart-table optimum (the linear part solved exactly). Every Gauss-Newton step solves (J^T J + mu D) dz = -J^T e by conjugate gradients with
+    products J v and J^T y (exact, see OfflineProblem.jvp/vjp), preconditioned by the banded
     Cholesky factor of the cart-table part's J^T J + mu D (constant over the iterations and
     the same for both axes: the second block is a small part of J, so a few CG iterations
-    suffice).
+    suffice). D is that part's diagonal.
     """
     npar = prob.n_params
-    H0 = prob.linear_normal_matrix()  # (m, m), the same for both axes
-    D = np.tile(np.diag(H0), 2)
+    H0 = lower_banded(prob.linear_normal_matrix())  # (bandwidth + 1, m), the same for both axes
+    D = np.tile(H0[0], 2)
 
     def preconditioner(mu: float):
-        f = cho_factor(H0 + (mu + 1e-12) * np.diag(np.diag(H0)))
-        return lambda r: cho_solve(f, r.reshape(2, -1).T).T.ravel()
+        ab = H0.copy()
+        ab[0] += (mu + 1e-12) * H0[0]
+        f = cholesky_banded(ab, lower=True)
+        return lambda r: cho_solve_banded((f, True), r.reshape(2, -1).T).T.ravel()
 
-    z = np.zeros(npar)  # the particular solution of the end constraints
-    e, p = prob.residuals(z)
     mu = 0.0
     factor = preconditioner(mu)
+    # from the cart-table optimum: the second block only corrects it, and its Jacobian is
+    # taken where the pattern already follows the reference
+    z = -factor(prob.linear_gradient().T.ravel())
+    e, p = prob.residuals(z)
     converged = False
     change = math.inf
     it = cg_total = 0
