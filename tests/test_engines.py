@@ -192,3 +192,105 @@ def test_a_robot_without_a_model_gets_a_clear_error(tmp_path, monkeypatch):
         generate(plan_walk(nobody, 2), nobody, "online1")
     with pytest.raises(ModelNotIdentifiedError):
         generate(plan_walk(TALOS, 2, sampling_period=0.01), TALOS, "offline")
+
+
+def _dense_reference_optimum(tl, model, size):
+    """The off-line problem (eq. 11-15) solved the direct way, independently of the engine's
+    machinery: the plain B-spline basis (dense), the cart-table and the second block simulated
+    (eq. 9), the end constraints eliminated with a dense null space, and Gauss-Newton on a
+    Jacobian by central differences (exact: the residuals are quadratic in the coefficients)."""
+    from scipy.interpolate import BSpline
+    from scipy.linalg import null_space
+
+    n = tl.n_samples
+    knots = np.concatenate([np.zeros(3), np.linspace(0.0, 1.0, size - 2), np.ones(3)])
+    Bm = BSpline.design_matrix(np.linspace(0.0, 1.0, n - 1), knots, 3).toarray()  # u_k = (I2 (x) B_k)^T u_B
+    ct = model.cart_table
+    pos, vel, acc = ct.axis_states(Bm)
+    ref = tl.zmp_reference
+    c0 = ref[0]
+    M = np.vstack([pos[-1], vel[-1], acc[-1], Bm[-1]])
+    N = null_space(M)
+    t = [np.linalg.lstsq(M, [ref[-1, a] - c0[a], 0, 0, 0], rcond=None)[0] for a in range(2)]
+    frame = walk_frame(tl, TALOS, model.frame)[1:]
+    qe, r = OfflineOptions().qe, OfflineOptions().r
+
+    def pattern(y):
+        ya = y.reshape(2, -1)
+        u = np.column_stack([Bm @ (t[a] + N @ ya[a]) for a in range(2)])
+        x1 = ct.simulate(u, np.array([c0[0], 0, 0, c0[1], 0, 0]))
+        _, corr = model.correction(u, x1, frame)
+        return u, x1, x1 @ ct.C1.T + corr
+
+    def residuals(y):
+        u, _, p = pattern(y)
+        return np.concatenate([math.sqrt(qe) * (p - ref[1:]).ravel(), math.sqrt(r) * u.ravel()])
+
+    y = np.zeros(2 * N.shape[1])
+    for _ in range(30):
+        e = residuals(y)
+        J = np.column_stack([(residuals(y + 1e-2 * d) - residuals(y - 1e-2 * d)) / 2e-2 for d in np.eye(y.size)])
+        step = np.linalg.lstsq(J, -e, rcond=None)[0]
+        y = y + step
+        if np.abs(step).max() <= 1e-12 * max(1.0, np.abs(y).max()):
+            break
+    return pattern(y)
+
+
+def test_offline_optimum_is_the_direct_dense_solution(model):
+    """The engine's linear-time solver (local basis, sparse, banded) finds the optimum of the
+    plain dense formulation of eq. 11-15 on a short walk."""
+    plan = plan_walk(TALOS, 2, 0.2, turn=0.1)
+    tl = build_timeline(plan, TALOS)
+    size = 20
+    u, x1, p = _dense_reference_optimum(tl, model, size)
+    out = solve("offline", tl, model, basis_size=size, tolerance=1e-9, max_iterations=50)
+    assert out.info["basis_size"] == size
+    assert np.abs(out.x1[1:] - x1).max() < 1e-6  # [m, m/s, m/s^2]
+    assert np.abs(out.zmp[1:] - p).max() < 1e-6  # [m]
+
+
+def test_offline_optimum_meets_the_first_order_condition(walk, model):
+    """J^T e = 0 at the optimum (least squares), checked with the exact adjoint on the walk."""
+    from engine.engines.offline import gauss_newton
+
+    _, tl = walk
+    opts = OfflineOptions(tolerance=1e-9, max_iterations=50)
+    prob = OfflineProblem.build(tl, TALOS, model, opts)
+    z, _ = gauss_newton(prob, opts)
+    e, _ = prob.residuals(z)
+    g = prob.vjp(z, e)
+    # against the gradient's scale: |J| |e|, |J| estimated by the products on random directions
+    rng = np.random.default_rng(3)
+    jnorm = max(np.linalg.norm(prob.jvp(z, v)) / np.linalg.norm(v) for v in rng.normal(size=(4, prob.n_params)))
+    # (1e-10 at this tolerance; the default 0.1 mm stop leaves 5e-8)
+    assert np.linalg.norm(g) < 1e-8 * jnorm * np.linalg.norm(e)
+
+
+def test_offline_local_basis_spans_the_b_splines_and_its_responses_are_the_cart_table(model):
+    from engine.control.bspline import design_matrix, local_basis
+
+    ct = model.cart_table
+    n, size = 900, 40
+    lb = local_basis(n, size, ct.A, ct.B[:, 0])
+    T = lb.change.toarray()
+    assert np.allclose(np.diag(T), 1.0) and np.allclose(np.triu(T, 1), 0.0)  # invertible: the same space
+    W = lb.inputs.toarray()
+    assert np.abs(design_matrix(n, size).toarray() @ T - W).max() < 1e-12
+    for got, want in zip(lb.states, ct.axis_states(W)):
+        assert np.abs(got.toarray() - want).max() < 1e-10 * np.abs(want).max()
+    # local support: every response is confined to seven knot intervals (plus the last functions')
+    per_column = np.diff(lb.states[0].tocsc().indptr)
+    assert np.median(per_column) <= 7 * (n / (size - 3)) + 2
+
+
+def test_offline_reports_progress_per_iteration_and_stops_at_the_bound(walk, model):
+    from engine.errors import ConvergenceError
+
+    _, tl = walk
+    calls = []
+    eng = get_engine("offline")
+    out = eng.solve(tl, TALOS, OfflineOptions(), progress=lambda f, m: calls.append(f), model=model)
+    assert len(calls) == out.info["iterations"] and all(0 < f < 1 for f in calls)
+    with pytest.raises(ConvergenceError):
+        eng.solve(tl, TALOS, OfflineOptions(tolerance=1e-9, max_iterations=1), model=model)

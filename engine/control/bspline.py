@@ -16,7 +16,7 @@ leave behind the state sum_i c_{j,i} x_e(b_{j+i}) at the last sample e of their 
 n equations for the n coefficients c_j. With x_e(w_j) = 0 the system is back at rest after e and
 the response of w_j is zero outside the support of w_j (the cart-table: 4 + n = 7 knot intervals).
 Where fewer than n B-splines follow, or the joint support reaches the last sample anyway,
-w_j = b_j (its response runs to the end, which is near). theta = T phi with T unit upper
+w_j = b_j (its response runs to the end, which is near). theta = T phi with T unit lower
 triangular of bandwidth n: a change of basis of the same space, so the optimum in phi is the
 optimum in theta; but every matrix of the problem is now sparse and its normal matrix banded.
 """
@@ -51,7 +51,7 @@ class LocalBasis:
     """B-spline inputs recombined so that their responses have local support (module docstring).
 
     Attributes:
-        change: (l, l) sparse T, theta = T phi (unit upper triangular, bandwidth n).
+        change: (l, l) sparse T, theta = T phi (unit lower triangular, bandwidth n).
         inputs: (N, l) sparse u of every function w_j of the new basis (B T).
         states: n sparse (N, l): component i of the state x_k each w_j drives from rest.
     """
