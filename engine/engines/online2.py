@@ -25,11 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.control.preview import PreviewController
 from engine.control.window import SlidingWindow
-from engine.engines.base import EngineOutput, ProgressCallback, to_world
+from engine.engines.base import EngineOutput, ProgressCallback
 from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
-from engine.engines.quadratic_base import check_model, frame_of
+from engine.engines.quadratic_base import SecondBlockStepper, check_model, frame_of
 from engine.errors import ParameterError
 from engine.models.quadratic import QuadraticSystem
 from engine.planning.timeline import Timeline
@@ -96,24 +95,44 @@ class Online2Engine:
 
 
 class _Pass:
-    """One preview pass of the stepper: its controller, the quadratic simulation of its
-    pattern, the corrections the next pass still needs, and snapshots to rewind to."""
+    """One preview pass of the stepper: eq. 22 on the cart-table (relative to c0), the quadratic
+    simulation of its pattern, the next pass's reference p_ref - d it leaves (``targets``), and
+    snapshots to rewind to.
 
-    def __init__(self, gains, model: QuadraticSystem, capacity: int) -> None:
-        self.ctl = PreviewController(gains)
-        self.ctl.reset(np.zeros(6))
-        self.sim = model.stepper()
-        self.corr = SlidingWindow(2, capacity)  # corrections of samples first_corr, first_corr + 1, ...
-        self.first_corr = 1
+    Eq. 22 with the window in the world: sum_i f_i (w - c0)_{k-1+i} = F . w - F . c0, F . c0
+    computed once; w is p_ref for the first pass, the previous pass's p_ref - d for the others.
+    """
+
+    def __init__(self, gains, model: QuadraticSystem, capacity: int, c0: np.ndarray) -> None:
+        n_l = gains.horizon
+        self.fT = np.ascontiguousarray(gains.f.transpose(1, 0, 2).reshape(gains.f.shape[1], -1))  # (2, 2 N_L)
+        self.fc0 = self.fT @ np.tile(c0, n_l)
+        self.A, self.B, self.K = gains.A, gains.B, gains.K
+        self.x = np.zeros(6)  # X1 - c0
+        self.block = SecondBlockStepper(model, c0)
+        self.targets = SlidingWindow(2, capacity)  # p_ref - d of samples first, first + 1, ... (world)
+        self.first = 1
         self.last = 0  # last sample computed
-        self.last_corr = np.zeros(2)
-        self.snapshots: deque = deque()  # (sample, X1 state, X2 state)
+        self.last_target = np.zeros(2)
+        self.snapshots: deque = deque()  # (sample, X1 - c0, X2); states are replaced, never changed in place
+
+    def advance(self, win: np.ndarray, origin, heading: float, feet, ref: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """One sample: u_k (eq. 22 on the window) and the correction d_k; leaves ref - d_k for the next pass."""
+        u = self.fT @ win.ravel() - self.fc0 - self.K @ self.x
+        self.x = self.A @ self.x + self.B @ u
+        corr = self.block.step(u, self.x, origin, heading, feet)
+        if ref is not None:
+            self.last_target = ref - corr
+            self.targets.push(self.last_target)
+        self.last += 1
+        self.snapshots.append((self.last, self.x, self.block.state))
+        return u, corr
 
     def forget_before(self, sample: int) -> None:
         """Keep what a rewind to ``sample`` needs: the snapshot of ``sample`` and the later corrections."""
-        while len(self.corr) and self.first_corr <= sample:
-            self.corr.pop()
-            self.first_corr += 1
+        while len(self.targets) and self.first <= sample:
+            self.targets.pop()
+            self.first += 1
         while len(self.snapshots) > 1 and self.snapshots[1][0] <= sample:
             self.snapshots.popleft()
 
@@ -121,12 +140,12 @@ class _Pass:
         """Back to the state just after ``sample`` (kept in the snapshots)."""
         while self.snapshots and self.snapshots[-1][0] > sample:
             self.snapshots.pop()
-        s, x1, x2 = self.snapshots[-1] if self.snapshots else (0, np.zeros(6), np.zeros(self.sim.state.shape[0]))
-        self.ctl.set_state(x1)
-        self.sim.state = x2.copy()
+        s, x1, x2 = self.snapshots[-1] if self.snapshots else (0, np.zeros(6), np.zeros(self.block.state.shape[0]))
+        self.x = x1
+        self.block.state = x2
         self.last = s
-        while len(self.corr) and self.first_corr + len(self.corr) - 1 > s:
-            self.corr.drop_last()
+        while len(self.targets) and self.first + len(self.targets) - 1 > s:
+            self.targets.drop_last()
 
 
 class Online2Stepper:
@@ -149,11 +168,13 @@ class Online2Stepper:
         self.n_l = options.horizon_samples(ts)
         self.horizon = options.lookahead(ts)
         self._gains = cart_table_gains(robot, ts, options)[1]
+        self._C1 = model.cart_table.C1  # the model's zc (within the store's tolerance of the robot's)
         self.reset(np.zeros(2))
 
     def reset(self, c0: np.ndarray) -> None:
         self._c0 = np.asarray(c0, dtype=float).copy()
-        self._passes = [_Pass(self._gains, self.model, self.horizon + self.n_l) for _ in range(self.passes + 1)]
+        self._c0_state = np.array([self._c0[0], 0.0, 0.0, self._c0[1], 0.0, 0.0])
+        self._passes = [_Pass(self._gains, self.model, self.horizon + self.n_l, self._c0) for _ in range(self.passes + 1)]
         self._k = 0  # last output sample
 
     def rewind(self) -> None:
@@ -162,39 +183,38 @@ class Online2Stepper:
 
     def step(self, window: np.ndarray, frame=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         k = self._k + 1
-        ref = np.asarray(window, dtype=float) - self._c0
+        ref = np.asarray(window, dtype=float)  # world: each pass takes c0 off its feedforward
         end = k + ref.shape[0] - 1  # last sample of the plan, when the window is cut short
         held = ref.shape[0] < self.horizon
+        n_l = self.n_l
+        feet_in = None if frame is None else frame.feet_input
         out = None
         for j, ps in enumerate(self._passes):
-            target = k + (self.passes - j) * (self.n_l - 1)
+            target = k + (self.passes - j) * (n_l - 1)
+            prev = self._passes[j - 1] if j > 0 else None
+            last_pass = j == self.passes
             while ps.last < target:
                 s = ps.last + 1
                 if held and s > end:
-                    ps.corr.push(ps.last_corr)  # the batch holds a pass's last correction
+                    ps.targets.push(ps.last_target)  # the batch holds the reference and a pass's last correction
                     ps.last = s
                     continue
                 r = s - k
-                win = ref[r : r + self.n_l]
-                if win.shape[0] < self.n_l:
-                    win = np.vstack([win, np.repeat(ref[-1:], self.n_l - win.shape[0], axis=0)])
-                if j > 0:
-                    prev = self._passes[j - 1]
-                    i0 = s - prev.first_corr
-                    win = win - prev.corr.view()[i0 : i0 + self.n_l]
-                u, x, _ = ps.ctl.step(win)
-                x1 = to_world(x, self._c0)
-                if frame is None:
-                    corr, p = ps.sim.step(u, x1)
+                if prev is None:
+                    win = ref[r : r + n_l]
+                    if win.shape[0] < n_l:
+                        win = np.vstack([win, np.repeat(ref[-1:], n_l - win.shape[0], axis=0)])
                 else:
-                    feet = None if frame.feet_input is None else frame.feet_input[r]
-                    corr, p = ps.sim.step(u, x1, frame.origin[r], float(frame.heading[r]), feet)
-                ps.corr.push(corr)
-                ps.last_corr = corr
-                ps.last = s
-                ps.snapshots.append((s, ps.ctl.state.copy(), ps.sim.state.copy()))
-                if j == self.passes:
-                    out = (u, x1, p)
+                    i0 = s - prev.first
+                    win = prev.targets.view()[i0 : i0 + n_l]
+                row = None if last_pass else ref[r]
+                if frame is None:
+                    u, corr = ps.advance(win, None, 0.0, None, row)
+                else:
+                    u, corr = ps.advance(win, frame.origin[r], frame.heading[r], None if feet_in is None else feet_in[r], row)
+                if last_pass:
+                    x1 = ps.x + self._c0_state
+                    out = (u, x1, self._C1 @ x1 + corr)  # C1 X1 + R C2 X2 (eq. 9)
         for ps in self._passes:
             ps.forget_before(k)
         self._k = k

@@ -8,6 +8,10 @@ C1 X1 + C2 X2, simulated in full: that is what the engine claims the robot's ZMP
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from engine.errors import ModelError
 from engine.models.quadratic import QuadraticSystem
 from engine.models.store import COM_HEIGHT_TOL
@@ -32,3 +36,47 @@ def check_model(model: QuadraticSystem | None, robot: RobotParameters, ts: float
 def frame_of(model: QuadraticSystem, timeline: Timeline, robot: RobotParameters) -> WalkFrame | None:
     """The walk frame the model's second block works in, for every sample (None: the world)."""
     return None if model.frame is None else walk_frame(timeline, robot, model.frame)
+
+
+class SecondBlockStepper:
+    """The second block of eq. 9 stepped by an on-line engine, one sample at a time, in few operations.
+
+    The engines work relative to the start point c0 (X1 = x + c0). In the walk frame of origin o
+    and heading theta, u~ = R^T u and X1~ = Rot (X1 - o) (Rot turns both (x, y) pairs by -theta),
+    so that, with B2_i the columns of B2 that u~_i multiplies,
+
+        B2 (u~ (x) X1~) = sum_i u~_i B2_i X1~ = sum_m u_m G_m (x - (o - c0)),
+        G_m = sum_i (R^T)_{im} B2_i Rot:
+
+    bilinear in (u, x) with matrices that change only when the frame does (the stance-foot frame:
+    once per step). ``step`` is then three small products; the correction is R C2 X2 (world).
+    Without a frame (the paper's world form) R = I and o = 0.
+    """
+
+    def __init__(self, model: QuadraticSystem, c0: np.ndarray) -> None:
+        self.A2, self.E2, self.C2 = model.A2, model.E2, model.C2
+        self._B2 = (model.B2[:, :6], model.B2[:, 6:])
+        self._c0 = np.asarray(c0, dtype=float).copy()
+        self.state = np.zeros(model.n2)
+        self._key: tuple | None = None
+
+    def _frame(self, key: tuple) -> None:
+        heading, ox, oy = key
+        c, s = math.cos(heading), math.sin(heading)
+        Rt = np.array([[c, s], [-s, c]])  # world -> frame
+        rot = np.kron(Rt, np.eye(3))
+        self._G = np.stack([(Rt[0, m] * self._B2[0] + Rt[1, m] * self._B2[1]) @ rot for m in range(2)])  # (2, n2, 6)
+        self._Go = self._G @ np.array([ox - self._c0[0], 0.0, 0.0, oy - self._c0[1], 0.0, 0.0])
+        self._RC2 = Rt.T @ self.C2
+        self._key = key
+
+    def step(self, u: np.ndarray, x: np.ndarray, origin=None, heading: float = 0.0, feet: np.ndarray | None = None) -> np.ndarray:
+        """X2_k from X2_{k-1} under u_k and x_k = X1_k - c0; returns the world correction R C2 X2_k [m]."""
+        key = (0.0, 0.0, 0.0) if origin is None else (heading, origin[0], origin[1])
+        if key != self._key:
+            self._frame(key)
+        x2 = self.A2 @ self.state + u @ (self._G @ x - self._Go)
+        if self.E2 is not None:
+            x2 += self.E2 @ feet
+        self.state = x2
+        return self._RC2 @ x2
