@@ -35,7 +35,7 @@ from engine.control.preview import PreviewController, feedforward, preview_gains
 from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, ProgressCallback, to_world
 from engine.engines.cart_table import PreviewOptions
-from engine.engines.quadratic_base import check_model, frame_of
+from engine.engines.quadratic_base import SecondBlockStepper, check_model, frame_of
 from engine.errors import ParameterError
 from engine.models.quadratic import N1, QuadraticSystem, kron_input
 from engine.models.walk_frame import local_sample
@@ -181,8 +181,7 @@ class _Batch:
     def _step_from(self, k: int, u, x1, x2u) -> None:
         """Samples k .. N-1 by the stepper itself, from the state of sample k - 1."""
         st = self.stepper
-        st.resume(x1[k - 1], x2u[k - 1], self.x2s[k - 2] if k >= 2 else np.zeros(self.model.n2))
-        st._c0 = self.c0
+        st.resume(self.c0, x1[k - 1], x2u[k - 1], self.x2s[k - 2] if k >= 2 else np.zeros(self.model.n2))
         ref, h, frame = self.ref, st.horizon, self.frame
         for j in range(k, self.n):
             uj, xw, _ = st.step(ref[j : j + h], None if frame is None else frame[j : j + h])
@@ -270,40 +269,58 @@ class Online1Stepper:
         self.reset(np.zeros(2))
 
     def reset(self, c0: np.ndarray) -> None:
-        self._c0 = np.asarray(c0, dtype=float).copy()
-        self._x1 = np.zeros(6)  # relative to c0
-        self._x2u = np.zeros(self.model.n2)
-        self._x2s = np.zeros(self.model.n2)  # feet part, at the last sample pushed ahead
-        n2 = self.model.n2
-        self._ahead = SlidingWindow(n2 + 2, self.horizon + 1)  # rows (d_k, X2s_k) of the next samples
-        self._x2s_now = np.zeros(n2)  # X2s of the last output sample
-        self._last_push = np.zeros(n2 + 2)
-        self._refill = True  # the feet part must be simulated a whole horizon ahead
+        n2, h = self.model.n2, self.horizon
         self._star: tuple[np.ndarray, float] | None = None
         self._ctl: PreviewController | None = None
+        self._set_origin(c0)
+        self._x1 = np.zeros(6)  # relative to c0
+        self._x2u = np.zeros(n2)
+        self._x2s = np.zeros(n2)  # feet part, at the last sample pushed ahead
+        self._d_ahead = SlidingWindow(2, h + 1)  # d_k = R_k C2 X2s_k of the next samples (world)
+        self._x2s_ahead = SlidingWindow(n2, h + 1)  # X2s_k of the same samples
+        self._x2s_now = np.zeros(n2)  # X2s of the last output sample
+        self._last_d = np.zeros(2)
+        self._refill = True  # the feet part must be simulated a whole horizon ahead
         self.relinearisations = -1
+
+    def _set_origin(self, c0: np.ndarray) -> None:
+        """Work relative to c0: the second block's matrices and the feedforward of c0 depend on it."""
+        self._c0 = np.asarray(c0, dtype=float).copy()
+        self._c0_state = np.array([self._c0[0], 0.0, 0.0, self._c0[1], 0.0, 0.0])
+        self._block = SecondBlockStepper(self.model, self._c0, feet=False)  # X2u
+        if self._ctl is not None:
+            self._fc0 = self._ctl._fT @ np.tile(self._c0, self.horizon)
 
     def rewind(self) -> None:
         """Forget the feet part simulated ahead of the last output sample (the plan changed there)."""
-        self._ahead.clear()
+        self._d_ahead.clear()
+        self._x2s_ahead.clear()
         self._x2s = self._x2s_now.copy()
         self._refill = True
 
-    def resume(self, x1_rel: np.ndarray, x2u: np.ndarray, x2s: np.ndarray) -> None:
-        """Take over after a sample computed elsewhere: its X1 (relative to c0), X2u and X2s."""
+    def resume(self, c0: np.ndarray, x1_rel: np.ndarray, x2u: np.ndarray, x2s: np.ndarray) -> None:
+        """Take over after a sample computed elsewhere: the start point c0, its X1 (relative to c0), X2u and X2s."""
+        self._set_origin(c0)
         self._x1, self._x2u = np.array(x1_rel, dtype=float), np.array(x2u, dtype=float)
+        self._block.state = self._x2u
         self._x2s_now = np.array(x2s, dtype=float)
         self.rewind()
 
     def needs_linearisation(self, x1_local: np.ndarray, heading: float) -> bool:
         """The paper's test: none yet, ||X1~ - X1*|| > eps, or the frame turned by more than eps_heading."""
         star, o = self._star, self.options
-        return star is None or np.linalg.norm(x1_local - star[0]) > o.eps or abs(heading - star[1]) > o.eps_heading
+        if star is None:
+            return True
+        d = x1_local - star[0]
+        return math.sqrt(d @ d) > o.eps or abs(heading - star[1]) > o.eps_heading
 
     def _linearise(self, x1_local: np.ndarray, heading: float) -> None:
         o = self.options
         A, B, C = linearised_system(self.model, x1_local, heading)
         self._ctl = PreviewController(preview_gains(A, B, C, o.qe, o.r, self.horizon))
+        K = self._ctl.gains.K
+        self._K1, self._K2 = np.ascontiguousarray(K[:, :N1]), np.ascontiguousarray(K[:, N1:])
+        self._fc0 = self._ctl._fT @ np.tile(self._c0, self.horizon)
         self._star = (x1_local.copy(), heading)
         self.relinearisations += 1
 
@@ -314,40 +331,35 @@ class Online1Stepper:
             self._x2s = m.A2 @ self._x2s + m.E2 @ frame.feet_input[row]
             c, s = math.cos(frame.heading[row]), math.sin(frame.heading[row])
             dx, dy = m.C2 @ self._x2s
-            self._last_push = np.concatenate([[c * dx - s * dy, s * dx + c * dy], self._x2s])
+            self._last_d = np.array([c * dx - s * dy, s * dx + c * dy])
         # else no feet input, or past the plan's end: held, as the preview holds the reference
-        self._ahead.push(self._last_push)
+        self._d_ahead.push(self._last_d)
+        self._x2s_ahead.push(self._x2s)
 
     def step(self, window: np.ndarray, frame=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         h = self.horizon
         for row in range(h) if self._refill else (h - 1,):
             self._push_feet(frame, row)
         self._refill = False
-        origin, heading = (None, 0.0) if frame is None else (frame.origin[0], float(frame.heading[0]))
-        x1w = to_world(self._x1, self._c0)
-        xl = x1w if origin is None else local_sample(np.zeros(2), x1w, origin, heading)[1]
+        origin, heading = (None, 0.0) if frame is None else (frame.origin[0], frame.heading[0])
+        x1w = self._x1 + self._c0_state
+        xl = x1w if origin is None else local_sample(_NO_INPUT, x1w, origin, heading)[1]
         if self.needs_linearisation(xl, heading):
-            self._linearise(xl, heading)
-        ref = np.asarray(window, dtype=float) - self._c0
+            self._linearise(xl, float(heading))
+        ref = np.asarray(window, dtype=float)
         if ref.shape[0] < h:
             ref = np.vstack([ref, np.repeat(ref[-1:], h - ref.shape[0], axis=0)])
-        ref = ref - self._ahead.view()[:, :2]
-        ctl = self._ctl
-        ctl.set_state(np.concatenate([self._x1, self._x2u]))
-        u = ctl.input(ref)
+        # eq. 22 on p_ref - c0 - d over the window: F . p_ref - F . c0 - F . d
+        fT = self._ctl._fT
+        u = fT @ ref.ravel() - self._fc0 - fT @ self._d_ahead.view().ravel() - self._K1 @ self._x1 - self._K2 @ self._x2u
         self._x1 = self._A1 @ self._x1 + self._B1 @ u
-        x1w = to_world(self._x1, self._c0)
         # the u-driven part of X2 on the full quadratic input u~ (x) X1~ (eq. 9)
-        m = self.model
-        if origin is None:
-            ul, xl = u, x1w
-            R = np.eye(2)
-        else:
-            ul, xl = local_sample(u, x1w, origin, heading)
-            c, s = math.cos(heading), math.sin(heading)
-            R = np.array([[c, -s], [s, c]])
-        self._x2u = m.A2 @ self._x2u + m.B2 @ np.outer(ul, xl).ravel()  # u~ (x) X1~
-        x2s = self._ahead.pop()[2:].copy()
-        self._x2s_now = x2s
-        p = self._C1 @ x1w + R @ (m.C2 @ (self._x2u + x2s))
-        return u, x1w, p
+        corr = self._block.step(u, self._x1, origin, heading)
+        self._x2u = self._block.state
+        d = self._d_ahead.pop()
+        self._x2s_now = self._x2s_ahead.pop().copy()
+        x1w = self._x1 + self._c0_state
+        return u, x1w, self._C1 @ x1w + corr + d
+
+
+_NO_INPUT = np.zeros(2)

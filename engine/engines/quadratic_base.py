@@ -50,11 +50,13 @@ class SecondBlockStepper:
 
     bilinear in (u, x) with matrices that change only when the frame does (the stance-foot frame:
     once per step). ``step`` is then three small products; the correction is R C2 X2 (world).
-    Without a frame (the paper's world form) R = I and o = 0.
+    Without a frame (the paper's world form) R = I and o = 0. With ``feet`` False the feet input
+    E2 s_k is left out (on-line I simulates that part, X2s, on its own).
     """
 
-    def __init__(self, model: QuadraticSystem, c0: np.ndarray) -> None:
-        self.A2, self.E2, self.C2 = model.A2, model.E2, model.C2
+    def __init__(self, model: QuadraticSystem, c0: np.ndarray, feet: bool = True) -> None:
+        self.A2, self.C2 = model.A2, model.C2
+        self.E2 = model.E2 if feet else None
         self._B2 = (model.B2[:, :6], model.B2[:, 6:])
         self._c0 = np.asarray(c0, dtype=float).copy()
         self.state = np.zeros(model.n2)
