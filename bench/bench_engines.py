@@ -14,9 +14,11 @@ engines markers), with PNG plots in docs/figures/:
 
 Targets (issue 5): offline below 2 cm max and below the cart-table's multi-body error;
 online1 and online2 below the cart-table's; every multi-body ZMP inside its support
-polygon; offline < 1 s, online engines < 50 us per sample.
+polygon; offline < 1 s, online engines < 20 us per sample (issue 16). Then the growth table
+(issue 16): every engine on straight walks of 10 to 200 steps, offline's peak memory, the
+on-line engines stepped.
 
-    ./dev run python bench/bench_engines.py [--repeat 3] [--no-write] [--no-plots]
+    ./dev run python bench/bench_engines.py [--repeat 3] [--no-write] [--no-plots] [--growth-only]
 """
 
 from __future__ import annotations
@@ -158,6 +160,95 @@ def bench(robot_name: str, repeat: int, plots: bool) -> list[dict]:
     return rows
 
 
+GROWTH_STEPS = (10, 20, 40, 80, 200)
+
+
+def growth(repeat: int, steps_list=GROWTH_STEPS) -> list[dict]:
+    """Each engine's cost on ever longer straight walks (0.2 m steps, TALOS, engine defaults).
+
+    The plan's sample bound (robot.max_samples, a request bound of the service) is lifted for
+    this table: 200 steps of 1 s are 40,601 samples, just over it. Times are the best of
+    ``repeat``; offline's peak memory is tracemalloc's peak over one more solve (numpy's
+    buffers included), the on-line engines are also run sample by sample (engine.streaming).
+    """
+    import dataclasses
+    import tracemalloc
+
+    robot = load_robot("talos")
+    robot = dataclasses.replace(robot, params=dataclasses.replace(robot.params, max_samples=10**7))
+    rows = []
+    for steps in steps_list:
+        plan = plan_walk(robot.params, timing=TIMING, steps=steps, stride=0.2)
+        row = {"steps": steps, "samples": None}
+        for name in ENGINES:
+            row[name] = engine_seconds(name, plan, robot, repeat)
+            if name in ("online1", "online2"):
+                row[f"{name}_stepped"] = stepper_seconds(name, plan, robot, repeat)
+        eng = get_engine("offline")
+        tl = build_timeline(plan, robot.params)
+        row["samples"] = tl.n_samples
+        model = engine_model(eng, robot.params, plan.sampling_period)
+        tracemalloc.start()
+        out = eng.solve(tl, robot.params, options_from_dict(eng.options_type, {}), model=model)
+        row["offline_peak_bytes"] = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        row["offline_iterations"], row["offline_cg"] = out.info["iterations"], out.info["cg_iterations"]
+        rows.append(row)
+        n = row["samples"]
+        print(
+            f"growth {steps:4d} steps, {n} samples: " + ", ".join(f"{e} {row[e] * 1e3:.1f} ms" for e in ENGINES)
+            + f"; offline {1e6 * row['offline'] / n:.1f} us/sample, peak {row['offline_peak_bytes'] / 1e6:.0f} MB,"
+            f" {row['offline_iterations']} iterations / {row['offline_cg']} CG;"
+            f" stepped online1 {1e6 * row['online1_stepped'] / n:.1f}, online2 {1e6 * row['online2_stepped'] / n:.1f} us/sample",
+            flush=True,
+        )
+    return rows
+
+
+def growth_table(rows: list[dict], repeat: int) -> list[str]:
+    out = [
+        "",
+        "### Growth with the walk's length",
+        "",
+        f"`./dev run python bench/bench_engines.py --growth-only` (TALOS, straight walks of 0.2 m steps, the timing above, engine defaults;"
+        f" the plan's sample bound lifted for 200 steps). Times: best of {repeat} runs without `nice`, on this shared 2-core machine"
+        " (other developers' jobs running: a quiet machine is faster). Offline's peak memory: tracemalloc's peak during one solve."
+        " Stepped: the on-line engines run sample by sample (engine.streaming).",
+        "",
+        "| steps | samples | cart_table [ms] | offline [ms] | online1 [ms] | online2 [ms] | offline peak memory [MB] | offline per sample [us]"
+        " | offline iterations / CG | online1 stepped [us/sample] | online2 stepped [us/sample] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        n = r["samples"]
+        out.append(
+            f"| {r['steps']} | {n:,} | {r['cart_table'] * 1e3:.1f} | {r['offline'] * 1e3:.0f} | {r['online1'] * 1e3:.1f} | {r['online2'] * 1e3:.1f}"
+            f" | {r['offline_peak_bytes'] / 1e6:.0f} | {1e6 * r['offline'] / n:.1f} | {r['offline_iterations']} / {r['offline_cg']}"
+            f" | {1e6 * r['online1_stepped'] / n:.1f} | {1e6 * r['online2_stepped'] / n:.1f} |"
+        )
+    out += ["", "Targets (issue 16):", "", *growth_verdicts(rows)]
+    return out
+
+
+def growth_verdicts(rows: list[dict]) -> list[str]:
+    by = {r["steps"]: r for r in rows}
+    out = []
+    for steps, bound in ((40, 1.0), (200, 5.0)):
+        if steps in by:
+            t = by[steps]["offline"]
+            out.append(f"- offline, {steps} steps: {t:.2f} s {'<' if t < bound else 'NOT <'} {bound:g} s")
+    if 200 in by:
+        mb = by[200]["offline_peak_bytes"] / 1e6
+        out.append(f"- offline, 200 steps: peak memory {mb:.0f} MB {'<' if mb < 300 else 'NOT <'} 300 MB")
+        if 10 in by:
+            ratio = (by[200]["offline"] / by[200]["samples"]) / (by[10]["offline"] / by[10]["samples"])
+            out.append(f"- offline per sample, 200 steps / 10 steps: {ratio:.2f} {'<=' if ratio <= 1.5 else 'NOT <='} 1.5")
+    for name in ("online1", "online2"):
+        worst = max(1e6 * r[f"{name}_stepped"] / r["samples"] for r in rows)
+        out.append(f"- {name} stepped: at most {worst:.1f} us/sample over the table {'<' if worst < 20 else 'NOT <'} 20 us")
+    return out
+
+
 SWEEPS = {
     # the choices behind two defaults, on TALOS: offline's basis size and online1's thresholds
     "offline": [{"basis_per_second": 40.0 / 12.0}, {"basis_per_second": 10.0}, {"basis_per_second": 20.0}],
@@ -207,7 +298,7 @@ def verdicts(rows: list[dict]) -> list[str]:
             out.append(f"- {what}: max {mm(r['mb_max'])} mm {'<' if r['mb_max'] < 0.02 else 'NOT <'} 20 mm (Fig. 6); {r['seconds'] * 1e3:.0f} ms {'<' if r['seconds'] < 1.0 else 'NOT <'} 1 s")
         else:
             worst = max(r["us_per_sample"], r["stepper_us_per_sample"])
-            out.append(f"- {what}: {r['us_per_sample']:.1f} us/sample batch, {r['stepper_us_per_sample']:.1f} stepped: {'<' if worst < 50 else 'NOT <'} 50 us")
+            out.append(f"- {what}: {r['us_per_sample']:.1f} us/sample batch, {r['stepper_us_per_sample']:.1f} stepped: {'<' if worst < 20 else 'NOT <'} 20 us")
     for r in rows:
         if r["margin"] <= 0:
             out.append(f"- {r['robot']} {r['plan']} {r['engine']}: multi-body ZMP OUTSIDE the support polygon (margin {mm(r['margin'])} mm)")
@@ -232,7 +323,7 @@ def sweep_table(rows: list[dict]) -> list[str]:
     return out
 
 
-def table(rows: list[dict], seconds: float, sweeps: list[dict] | None = None) -> str:
+def table(rows: list[dict], seconds: float, sweeps: list[dict] | None = None, growth_rows: list[dict] | None = None, repeat: int = 3) -> str:
     lines = [
         "## Engines: the paper's figures on the multi-body robot",
         "",
@@ -258,6 +349,8 @@ def table(rows: list[dict], seconds: float, sweeps: list[dict] | None = None) ->
     lines += ["", "Targets:", "", *verdicts(rows)]
     if sweeps:
         lines += sweep_table(sweeps)
+    if growth_rows:
+        lines += growth_table(growth_rows, repeat)
     lines += ["", f"Whole bench: {seconds:.0f} s."]
     return "\n".join(lines)
 
@@ -268,8 +361,12 @@ def main() -> None:
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--robots", default="talos,hrp4c", help="comma-separated (hrp4c only when its description is present)")
+    ap.add_argument("--growth-only", action="store_true", help="only the growth table (printed, not written)")
     args = ap.parse_args()
     t0 = time.perf_counter()
+    if args.growth_only:
+        print("\n".join(growth_table(growth(args.repeat), args.repeat)))
+        return
     rows = []
     for name in args.robots.split(","):
         if name == "hrp4c" and not HRP4C_DIR.is_dir():
@@ -277,8 +374,9 @@ def main() -> None:
             continue
         rows += bench(name, args.repeat, not args.no_plots)
     sweeps = option_sweeps(args.repeat)
-    section = table(rows, time.perf_counter() - t0, sweeps)
-    print("\n".join(verdicts(rows)))
+    grow = growth(args.repeat)
+    section = table(rows, time.perf_counter() - t0, sweeps, grow, args.repeat)
+    print("\n".join(verdicts(rows) + growth_verdicts(grow)))
     if not args.no_write:
         write_section("engines", section)
         print(f"written to {RESULTS}")

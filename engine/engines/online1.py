@@ -280,6 +280,7 @@ class Online1Stepper:
         self._x2s_ahead = SlidingWindow(n2, h + 1)  # X2s_k of the same samples
         self._x2s_now = np.zeros(n2)  # X2s of the last output sample
         self._last_d = np.zeros(2)
+        self._rc2 = (None, None)  # (heading, R C2) of the feet part's last row
         self._refill = True  # the feet part must be simulated a whole horizon ahead
         self.relinearisations = -1
 
@@ -329,9 +330,11 @@ class Online1Stepper:
         m = self.model
         if m.E2 is not None and frame is not None and row < frame.origin.shape[0]:
             self._x2s = m.A2 @ self._x2s + m.E2 @ frame.feet_input[row]
-            c, s = math.cos(frame.heading[row]), math.sin(frame.heading[row])
-            dx, dy = m.C2 @ self._x2s
-            self._last_d = np.array([c * dx - s * dy, s * dx + c * dy])
+            heading = frame.heading[row]
+            if heading != self._rc2[0]:  # R C2 changes with the frame, once per step
+                c, s = math.cos(heading), math.sin(heading)
+                self._rc2 = (heading, np.array([[c, -s], [s, c]]) @ m.C2)
+            self._last_d = self._rc2[1] @ self._x2s
         # else no feet input, or past the plan's end: held, as the preview holds the reference
         self._d_ahead.push(self._last_d)
         self._x2s_ahead.push(self._x2s)
@@ -342,8 +345,7 @@ class Online1Stepper:
             self._push_feet(frame, row)
         self._refill = False
         origin, heading = (None, 0.0) if frame is None else (frame.origin[0], frame.heading[0])
-        x1w = self._x1 + self._c0_state
-        xl = x1w if origin is None else local_sample(_NO_INPUT, x1w, origin, heading)[1]
+        xl = self._block.local_state(self._x1, origin, heading)  # X1_{k-1} in the frame of sample k
         if self.needs_linearisation(xl, heading):
             self._linearise(xl, float(heading))
         ref = np.asarray(window, dtype=float)
@@ -361,5 +363,3 @@ class Online1Stepper:
         x1w = self._x1 + self._c0_state
         return u, x1w, self._C1 @ x1w + corr + d
 
-
-_NO_INPUT = np.zeros(2)

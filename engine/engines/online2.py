@@ -130,7 +130,7 @@ class _Pass:
 
     def forget_before(self, sample: int) -> None:
         """Keep what a rewind to ``sample`` needs: the snapshot of ``sample`` and the later corrections."""
-        while len(self.targets) and self.first <= sample:
+        for _ in range(min(sample + 1 - self.first, len(self.targets))):
             self.targets.pop()
             self.first += 1
         while len(self.snapshots) > 1 and self.snapshots[1][0] <= sample:

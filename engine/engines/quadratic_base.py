@@ -68,9 +68,17 @@ class SecondBlockStepper:
         Rt = np.array([[c, s], [-s, c]])  # world -> frame
         rot = np.kron(Rt, np.eye(3))
         self._G = np.stack([(Rt[0, m] * self._B2[0] + Rt[1, m] * self._B2[1]) @ rot for m in range(2)])  # (2, n2, 6)
-        self._Go = self._G @ np.array([ox - self._c0[0], 0.0, 0.0, oy - self._c0[1], 0.0, 0.0])
+        self._rot, self._o = rot, np.array([ox - self._c0[0], 0.0, 0.0, oy - self._c0[1], 0.0, 0.0])
+        self._Go = self._G @ self._o
         self._RC2 = Rt.T @ self.C2
         self._key = key
+
+    def local_state(self, x: np.ndarray, origin=None, heading: float = 0.0) -> np.ndarray:
+        """X1~ of x = X1 - c0 in the walk frame (origin, heading) (the world's X1 without a frame)."""
+        key = (0.0, 0.0, 0.0) if origin is None else (heading, origin[0], origin[1])
+        if key != self._key:
+            self._frame(key)
+        return self._rot @ (x - self._o)
 
     def step(self, u: np.ndarray, x: np.ndarray, origin=None, heading: float = 0.0, feet: np.ndarray | None = None) -> np.ndarray:
         """X2_k from X2_{k-1} under u_k and x_k = X1_k - c0; returns the world correction R C2 X2_k [m]."""
