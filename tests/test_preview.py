@@ -118,3 +118,42 @@ def test_doubling_solves_eq_24_where_the_input_barely_reaches_slow_modes():
     # on the cart-table alone it agrees with SciPy's QZ solver
     Qc = ct.C1.T @ ct.C1
     assert np.abs(solve_dare(ct.A1, ct.B1, Qc, R) - solve_discrete_are(ct.A1, ct.B1, Qc, R)).max() < 1e-8 * np.abs(solve_discrete_are(ct.A1, ct.B1, Qc, R)).max()
+
+
+def test_a_singular_doubling_becomes_a_convergence_error_naming_the_model():
+    """W_0 = I + B R^-1 B^T Q singular (an indefinite weight): neither the doubling nor SciPy's
+    QZ solver has a stabilising solution, and the caller gets the engine's error, never a LinAlgError."""
+    from engine.control.riccati import solve_dare
+    from engine.errors import ConvergenceError
+
+    A = np.array([[0.9, 0.2], [0.0, 0.5]])
+    B = np.array([[1.0], [0.0]])
+    Q, R = np.diag([-1.0, 1.0]), np.eye(1)
+    assert abs(np.linalg.det(np.eye(2) + B @ B.T @ Q)) < 1e-15
+    with pytest.raises(ConvergenceError, match="test model") as info:
+        solve_dare(A, B, Q, R, "the test model")
+    assert "failed at doubling 1" in str(info.value) and "QZ" in str(info.value)
+
+
+def test_a_model_that_is_not_stabilisable_becomes_a_convergence_error():
+    """An unstable mode the input cannot reach: the doubling overflows, QZ refuses, ConvergenceError."""
+    from engine.control.riccati import solve_dare
+    from engine.errors import ConvergenceError
+
+    A = np.diag([2.0, 0.5])
+    B = np.array([[0.0], [1.0]])
+    with pytest.raises(ConvergenceError, match="unreachable"):
+        solve_dare(A, B, np.eye(2), np.eye(1), "the unreachable model")
+
+
+def test_scipy_solves_eq_24_when_the_doubling_stops_short(monkeypatch):
+    from scipy.linalg import solve_discrete_are
+
+    from engine.control import riccati
+
+    ct = CartTable(0.85, 0.005)
+    Q, R = ct.C1.T @ ct.C1, 1e-6 * np.eye(2)
+    monkeypatch.setattr(riccati, "MAX_DOUBLINGS", 1)
+    P = riccati.solve_dare(ct.A1, ct.B1, Q, R)
+    assert _riccati_residual(ct.A1, ct.B1, Q, R, P) < 1e-9
+    assert np.allclose(P, solve_discrete_are(ct.A1, ct.B1, Q, R))

@@ -128,7 +128,7 @@ def _powers_times(F: np.ndarray, M0: np.ndarray, count: int, block: int = 16) ->
     return out
 
 
-def preview_gains(A: np.ndarray, B: np.ndarray, C: np.ndarray, Qe, R, horizon: int) -> PreviewGains:
+def preview_gains(A: np.ndarray, B: np.ndarray, C: np.ndarray, Qe, R, horizon: int, model: str = "the model") -> PreviewGains:
     """Gains of eq. 23-24 (cached per model, weights and horizon).
 
     Args:
@@ -136,6 +136,7 @@ def preview_gains(A: np.ndarray, B: np.ndarray, C: np.ndarray, Qe, R, horizon: i
         Qe: tracking weight, scalar or (p, p).
         R: input weight, scalar or (m, m) (the paper's Qu).
         horizon: N_L, number of previewed samples (>= 1).
+        model: what (A, B, C) describe, named by the ConvergenceError of eq. 24.
     """
     A, B, C = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C))
     _check_shapes(A, B, C)
@@ -147,7 +148,7 @@ def preview_gains(A: np.ndarray, B: np.ndarray, C: np.ndarray, Qe, R, horizon: i
     hit = _CACHE.get(key)
     if hit is not None:
         return hit
-    P = solve_dare(A, B, C.T @ Q @ C, Rm)
+    P = solve_dare(A, B, C.T @ Q @ C, Rm, model)
     S = Rm + B.T @ P @ B
     K = np.linalg.solve(S, B.T @ P @ A)
     Acl_T = (A - B @ K).T

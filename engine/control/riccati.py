@@ -28,29 +28,52 @@ MAX_DOUBLINGS = 60
 TOL = 1e-13  # relative change of H between doublings
 
 
-def solve_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """P of eq. 24 (stabilising solution) by doubling; SciPy's solver if doubling does not converge.
+def solve_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, model: str = "the model") -> np.ndarray:
+    """P of eq. 24 (stabilising solution): doubling, then SciPy's QZ solver, then a ConvergenceError.
+
+    The doubling fails when a W_k is singular or its iterates overflow (a model that is not
+    stabilisable/detectable, or weights that are not positive); it stops without converging at
+    MAX_DOUBLINGS. Either way SciPy's QZ-based solver is tried, and its failure too is reported
+    as the engine's error, never as a raw numerical one.
+
+    Args:
+        model: what A, B describe, for the error message ("online1's linearisation of talos ...").
 
     Raises:
-        ConvergenceError: neither converged (the model is not stabilisable/detectable).
+        ConvergenceError: neither converged; names ``model`` and both failures.
     """
     n = A.shape[0]
-    Ak = A.copy()
-    Gk = B @ np.linalg.solve(R, B.T)
-    Hk = Q.copy()
-    eye = np.eye(n)
-    for _ in range(MAX_DOUBLINGS):
-        W = eye + Gk @ Hk
-        WiA = np.linalg.solve(W, Ak)  # W^-1 A_k
-        WiG = np.linalg.solve(W, Gk)  # W^-1 G_k
-        H_new = Hk + Ak.T @ Hk @ WiA
-        Gk = Gk + Ak @ WiG @ Ak.T
-        Ak = Ak @ WiA
-        delta = np.abs(H_new - Hk).max()
-        Hk = H_new
-        if delta <= TOL * max(1.0, np.abs(Hk).max()):
-            return 0.5 * (Hk + Hk.T)
+    delta, doublings, why = np.inf, 0, f"did not converge in {MAX_DOUBLINGS} doublings"
     try:
-        return solve_discrete_are(A, B, Q, R)
+        with np.errstate(over="ignore", invalid="ignore"):
+            Ak = A.copy()
+            Gk = B @ np.linalg.solve(R, B.T)
+            Hk = Q.copy()
+            eye = np.eye(n)
+            for doublings in range(1, MAX_DOUBLINGS + 1):
+                W = eye + Gk @ Hk
+                WiA = np.linalg.solve(W, Ak)  # W^-1 A_k
+                WiG = np.linalg.solve(W, Gk)  # W^-1 G_k
+                H_new = Hk + Ak.T @ Hk @ WiA
+                Gk = Gk + Ak @ WiG @ Ak.T
+                Ak = Ak @ WiA
+                delta = float(np.abs(H_new - Hk).max())
+                Hk = H_new
+                if not np.all(np.isfinite(Hk)):
+                    why = f"overflowed at doubling {doublings}"
+                    break
+                if delta <= TOL * max(1.0, np.abs(Hk).max()):
+                    return 0.5 * (Hk + Hk.T)
+    except np.linalg.LinAlgError as exc:
+        why = f"failed at doubling {doublings} ({exc})"
+    try:
+        P = solve_discrete_are(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ConvergenceError(f"the Riccati equation (eq. 24) has no stabilising solution: {exc}", residual=float(delta), iterations=MAX_DOUBLINGS) from None
+        raise ConvergenceError(
+            f"the Riccati equation (eq. 24) of {model} has no stabilising solution: the doubling {why}, SciPy's QZ solver: {exc}",
+            residual=float(delta),
+            iterations=doublings,
+        ) from None
+    if not np.all(np.isfinite(P)):
+        raise ConvergenceError(f"the Riccati equation (eq. 24) of {model}: SciPy's QZ solver returned non-finite values", residual=float(delta), iterations=doublings)
+    return P

@@ -318,7 +318,9 @@ class Online1Stepper:
     def _linearise(self, x1_local: np.ndarray, heading: float) -> None:
         o = self.options
         A, B, C = linearised_system(self.model, x1_local, heading)
-        self._ctl = PreviewController(preview_gains(A, B, C, o.qe, o.r, self.horizon))
+        what = (f"online1's linearisation (eq. 19-20) of the quadratic system of {self.model.provenance.get('robot', 'this robot')}"
+                f" (frame {self.model.frame}) at X1~* = {np.round(x1_local, 4).tolist()}, heading {heading:.4f} rad")
+        self._ctl = PreviewController(preview_gains(A, B, C, o.qe, o.r, self.horizon, what))
         K = self._ctl.gains.K
         self._K1, self._K2 = np.ascontiguousarray(K[:, :N1]), np.ascontiguousarray(K[:, N1:])
         self._fc0 = self._ctl._fT @ np.tile(self._c0, self.horizon)
