@@ -290,7 +290,7 @@ class Online1Stepper:
         self._c0_state = np.array([self._c0[0], 0.0, 0.0, self._c0[1], 0.0, 0.0])
         self._block = SecondBlockStepper(self.model, self._c0, feet=False)  # X2u
         if self._ctl is not None:
-            self._fc0 = self._ctl._fT @ np.tile(self._c0, self.horizon)
+            self._loop_matrices()
 
     def rewind(self) -> None:
         """Forget the feet part simulated ahead of the last output sample (the plan changed there)."""
@@ -321,11 +321,18 @@ class Online1Stepper:
         what = (f"online1's linearisation (eq. 19-20) of the quadratic system of {self.model.provenance.get('robot', 'this robot')}"
                 f" (frame {self.model.frame}) at X1~* = {np.round(x1_local, 4).tolist()}, heading {heading:.4f} rad")
         self._ctl = PreviewController(preview_gains(A, B, C, o.qe, o.r, self.horizon, what))
-        K = self._ctl.gains.K
-        self._K1, self._K2 = np.ascontiguousarray(K[:, :N1]), np.ascontiguousarray(K[:, N1:])
-        self._fc0 = self._ctl._fT @ np.tile(self._c0, self.horizon)
+        self._loop_matrices()
         self._star = (x1_local.copy(), heading)
         self.relinearisations += 1
+
+    def _loop_matrices(self) -> None:
+        """Eq. 22 on p_ref - c0 - d over the window and the cart-table's update in one product:
+        (u_k, x_k) = [[F, -F, -K1, -K2], [B1 F, -B1 F, A1 - B1 K1, -B1 K2]] (p_ref, d, x_{k-1}, X2u_{k-1}) - (F . c0, B1 F . c0)."""
+        fT, K = self._ctl._fT, self._ctl.gains.K
+        K1, K2, A1, B1 = K[:, :N1], K[:, N1:], self._A1, self._B1
+        self._M = np.block([[fT, -fT, -K1, -K2], [B1 @ fT, -(B1 @ fT), A1 - B1 @ K1, -(B1 @ K2)]])
+        fc0 = fT @ np.tile(self._c0, self.horizon)
+        self._const = np.concatenate([fc0, B1 @ fc0])
 
     def _push_feet(self, frame, row: int) -> None:
         """Advance the feet part by one sample, with the frame row ``row`` (held past the end)."""
@@ -353,10 +360,8 @@ class Online1Stepper:
         ref = np.asarray(window, dtype=float)
         if ref.shape[0] < h:
             ref = np.vstack([ref, np.repeat(ref[-1:], h - ref.shape[0], axis=0)])
-        # eq. 22 on p_ref - c0 - d over the window: F . p_ref - F . c0 - F . d
-        fT = self._ctl._fT
-        u = fT @ ref.ravel() - self._fc0 - fT @ self._d_ahead.view().ravel() - self._K1 @ self._x1 - self._K2 @ self._x2u
-        self._x1 = self._A1 @ self._x1 + self._B1 @ u
+        y = self._M @ np.concatenate((ref.ravel(), self._d_ahead.view().ravel(), self._x1, self._x2u)) - self._const
+        u, self._x1 = y[:2], y[2:]
         # the u-driven part of X2 on the full quadratic input u~ (x) X1~ (eq. 9)
         corr = self._block.step(u, self._x1, origin, heading)
         self._x2u = self._block.state

@@ -101,13 +101,18 @@ class _Pass:
 
     Eq. 22 with the window in the world: sum_i f_i (w - c0)_{k-1+i} = F . w - F . c0, F . c0
     computed once; w is p_ref for the first pass, the previous pass's p_ref - d for the others.
+    With the cart-table's update, one product gives both:
+
+        (u_k, x_k) = [[F, -K], [B F, A - B K]] (w, x_{k-1}) - (F . c0, B F . c0).
     """
 
     def __init__(self, gains, model: QuadraticSystem, capacity: int, c0: np.ndarray) -> None:
         n_l = gains.horizon
-        self.fT = np.ascontiguousarray(gains.f.transpose(1, 0, 2).reshape(gains.f.shape[1], -1))  # (2, 2 N_L)
-        self.fc0 = self.fT @ np.tile(c0, n_l)
-        self.A, self.B, self.K = gains.A, gains.B, gains.K
+        fT = gains.f.transpose(1, 0, 2).reshape(gains.f.shape[1], -1)  # (2, 2 N_L)
+        A, B, K = gains.A, gains.B, gains.K
+        self.M = np.block([[fT, -K], [B @ fT, A - B @ K]])
+        fc0 = fT @ np.tile(c0, n_l)
+        self.const = np.concatenate([fc0, B @ fc0])
         self.x = np.zeros(6)  # X1 - c0
         self.block = SecondBlockStepper(model, c0)
         self.targets = SlidingWindow(2, capacity)  # p_ref - d of samples first, first + 1, ... (world)
@@ -118,8 +123,8 @@ class _Pass:
 
     def advance(self, win: np.ndarray, origin, heading: float, feet, ref: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """One sample: u_k (eq. 22 on the window) and the correction d_k; leaves ref - d_k for the next pass."""
-        u = self.fT @ win.ravel() - self.fc0 - self.K @ self.x
-        self.x = self.A @ self.x + self.B @ u
+        y = self.M @ np.concatenate((win.ravel(), self.x)) - self.const
+        u, self.x = y[:2], y[2:]
         corr = self.block.step(u, self.x, origin, heading, feet)
         if ref is not None:
             self.last_target = ref - corr

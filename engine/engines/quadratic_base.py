@@ -49,9 +49,13 @@ class SecondBlockStepper:
         G_m = sum_i (R^T)_{im} B2_i Rot:
 
     bilinear in (u, x) with matrices that change only when the frame does (the stance-foot frame:
-    once per step). ``step`` is then three small products; the correction is R C2 X2 (world).
-    Without a frame (the paper's world form) R = I and o = 0. With ``feet`` False the feet input
-    E2 s_k is left out (on-line I simulates that part, X2s, on its own).
+    once per step). One step is then one product,
+
+        X2_k = [A2 | E2 | G_1 | G_2 | -G_1 o' | -G_2 o'] (X2_{k-1}, s_k, u_1 x, u_2 x, u),
+
+    and the correction R C2 X2_k (world). Without a frame (the paper's world form) R = I and
+    o = 0. With ``feet`` False the feet input E2 s_k is left out (on-line I simulates that
+    part, X2s, on its own).
     """
 
     def __init__(self, model: QuadraticSystem, c0: np.ndarray, feet: bool = True) -> None:
@@ -67,9 +71,10 @@ class SecondBlockStepper:
         c, s = math.cos(heading), math.sin(heading)
         Rt = np.array([[c, s], [-s, c]])  # world -> frame
         rot = np.kron(Rt, np.eye(3))
-        self._G = np.stack([(Rt[0, m] * self._B2[0] + Rt[1, m] * self._B2[1]) @ rot for m in range(2)])  # (2, n2, 6)
+        G = [(Rt[0, m] * self._B2[0] + Rt[1, m] * self._B2[1]) @ rot for m in range(2)]  # (n2, 6) each
         self._rot, self._o = rot, np.array([ox - self._c0[0], 0.0, 0.0, oy - self._c0[1], 0.0, 0.0])
-        self._Go = self._G @ self._o
+        blocks = [self.A2] + ([] if self.E2 is None else [self.E2]) + G + [-(Gm @ self._o)[:, None] for Gm in G]
+        self._M = np.hstack(blocks)
         self._RC2 = Rt.T @ self.C2
         self._key = key
 
@@ -85,8 +90,9 @@ class SecondBlockStepper:
         key = (0.0, 0.0, 0.0) if origin is None else (heading, origin[0], origin[1])
         if key != self._key:
             self._frame(key)
-        x2 = self.A2 @ self.state + u @ (self._G @ x - self._Go)
-        if self.E2 is not None:
-            x2 += self.E2 @ feet
-        self.state = x2
-        return self._RC2 @ x2
+        if self.E2 is None:
+            z = np.concatenate((self.state, u[0] * x, u[1] * x, u))
+        else:
+            z = np.concatenate((self.state, feet, u[0] * x, u[1] * x, u))
+        self.state = self._M @ z
+        return self._RC2 @ self.state
