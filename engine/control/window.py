@@ -38,6 +38,10 @@ class SlidingWindow:
         self._a += 1
         return self._buf[self._a - 1]
 
+    def drop_first(self, n: int) -> None:
+        """Remove the first ``n`` rows (at most all of them)."""
+        self._a = min(self._a + n, self._b)
+
     def drop_last(self) -> None:
         """Remove the last row."""
         self._b -= 1

@@ -135,9 +135,10 @@ class _Pass:
 
     def forget_before(self, sample: int) -> None:
         """Keep what a rewind to ``sample`` needs: the snapshot of ``sample`` and the later corrections."""
-        for _ in range(min(sample + 1 - self.first, len(self.targets))):
-            self.targets.pop()
-            self.first += 1
+        n = min(sample + 1 - self.first, len(self.targets))
+        if n > 0:
+            self.targets.drop_first(n)
+            self.first += n
         while len(self.snapshots) > 1 and self.snapshots[1][0] <= sample:
             self.snapshots.popleft()
 
