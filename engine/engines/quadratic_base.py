@@ -8,6 +8,10 @@ C1 X1 + C2 X2, simulated in full: that is what the engine claims the robot's ZMP
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from engine.errors import ModelError
 from engine.models.quadratic import QuadraticSystem
 from engine.models.store import COM_HEIGHT_TOL
@@ -32,3 +36,63 @@ def check_model(model: QuadraticSystem | None, robot: RobotParameters, ts: float
 def frame_of(model: QuadraticSystem, timeline: Timeline, robot: RobotParameters) -> WalkFrame | None:
     """The walk frame the model's second block works in, for every sample (None: the world)."""
     return None if model.frame is None else walk_frame(timeline, robot, model.frame)
+
+
+class SecondBlockStepper:
+    """The second block of eq. 9 stepped by an on-line engine, one sample at a time, in few operations.
+
+    The engines work relative to the start point c0 (X1 = x + c0). In the walk frame of origin o
+    and heading theta, u~ = R^T u and X1~ = Rot (X1 - o) (Rot turns both (x, y) pairs by -theta),
+    so that, with B2_i the columns of B2 that u~_i multiplies,
+
+        B2 (u~ (x) X1~) = sum_i u~_i B2_i X1~ = sum_m u_m G_m (x - (o - c0)),
+        G_m = sum_i (R^T)_{im} B2_i Rot:
+
+    bilinear in (u, x) with matrices that change only when the frame does (the stance-foot frame:
+    once per step). One step is then one product,
+
+        X2_k = [A2 | E2 | G_1 | G_2 | -G_1 o' | -G_2 o'] (X2_{k-1}, s_k, u_1 x, u_2 x, u),
+
+    and the correction R C2 X2_k (world). Without a frame (the paper's world form) R = I and
+    o = 0. With ``feet`` False the feet input E2 s_k is left out (on-line I simulates that
+    part, X2s, on its own).
+    """
+
+    def __init__(self, model: QuadraticSystem, c0: np.ndarray, feet: bool = True) -> None:
+        self.A2, self.C2 = model.A2, model.C2
+        self.E2 = model.E2 if feet else None
+        self._B2 = (model.B2[:, :6], model.B2[:, 6:])
+        self._c0 = np.asarray(c0, dtype=float).copy()
+        self.state = np.zeros(model.n2)
+        self._key: tuple | None = None
+
+    def _frame(self, key: tuple) -> None:
+        heading, ox, oy = key
+        c, s = math.cos(heading), math.sin(heading)
+        Rt = np.array([[c, s], [-s, c]])  # world -> frame
+        rot = np.kron(Rt, np.eye(3))
+        G = [(Rt[0, m] * self._B2[0] + Rt[1, m] * self._B2[1]) @ rot for m in range(2)]  # (n2, 6) each
+        self._rot, self._o = rot, np.array([ox - self._c0[0], 0.0, 0.0, oy - self._c0[1], 0.0, 0.0])
+        blocks = [self.A2] + ([] if self.E2 is None else [self.E2]) + G + [-(Gm @ self._o)[:, None] for Gm in G]
+        self._M = np.hstack(blocks)
+        self._RC2 = Rt.T @ self.C2
+        self._key = key
+
+    def local_state(self, x: np.ndarray, origin=None, heading: float = 0.0) -> np.ndarray:
+        """X1~ of x = X1 - c0 in the walk frame (origin, heading) (the world's X1 without a frame)."""
+        key = (0.0, 0.0, 0.0) if origin is None else (heading, origin[0], origin[1])
+        if key != self._key:
+            self._frame(key)
+        return self._rot @ (x - self._o)
+
+    def step(self, u: np.ndarray, x: np.ndarray, origin=None, heading: float = 0.0, feet: np.ndarray | None = None) -> np.ndarray:
+        """X2_k from X2_{k-1} under u_k and x_k = X1_k - c0; returns the world correction R C2 X2_k [m]."""
+        key = (0.0, 0.0, 0.0) if origin is None else (heading, origin[0], origin[1])
+        if key != self._key:
+            self._frame(key)
+        if self.E2 is None:
+            z = np.concatenate((self.state, u[0] * x, u[1] * x, u))
+        else:
+            z = np.concatenate((self.state, feet, u[0] * x, u[1] * x, u))
+        self.state = self._M @ z
+        return self._RC2 @ self.state
