@@ -1,14 +1,28 @@
-# quadgait's service image: python:3.11-slim, the project pip-installed into a venv (the README's
-# ./dev script does the same with `pip install -e .[test]` into .venv), run as a non-root user.
+# quadgait's service image: Debian bookworm's Python 3.11, the project pip-installed into a venv (the
+# README's ./dev script does the same with `pip install -e .[test]` into .venv), run as a non-root user.
 #   docker build -t quadgait . && docker run -p 8000:8000 quadgait
-FROM python:3.11-slim
+# BASE selects the Debian bookworm image to start from; where no image registry is reachable,
+# tests/docker/make_base.sh makes one from Debian's packages:
+#   docker build --build-arg BASE=quadgait-base:bookworm -t quadgait .
+# tests/docker/smoke.sh builds this image and walks TALOS through it.
+ARG BASE=debian:bookworm-slim
+FROM ${BASE}
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_CERT=/etc/ssl/certs/ca-certificates.crt \
     VIRTUAL_ENV=/opt/venv \
     PATH=/opt/venv/bin:$PATH
+
+# The system libraries the wheels link against but do not carry (tests/docker/smoke.sh checks every
+# shared object of the venv with ldd): libgomp1 for pinocchio (cmeel's OpenMP build; without it
+# `import pinocchio` fails), libquadmath0 for cmeel's boost libraries.
+RUN apt-get update \
+ && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
+      python3 python3-venv ca-certificates libgomp1 libquadmath0 \
+ && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /app
 COPY pyproject.toml README.md* ./
@@ -16,7 +30,7 @@ COPY engine ./engine
 COPY app ./app
 COPY robots ./robots
 
-RUN python -m venv /opt/venv \
+RUN python3 -m venv /opt/venv \
  && /opt/venv/bin/python -m pip install --upgrade pip \
  && /opt/venv/bin/python -m pip install .
 
@@ -36,5 +50,5 @@ USER quadgait
 
 EXPOSE 8000 8080
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
-  CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/api/v1/health', timeout=4).status != 200)"]
+  CMD ["python", "-c", "import os, sys, urllib.request; sys.exit(urllib.request.urlopen(f\"http://127.0.0.1:{os.environ.get('QUADGAIT_PORT', '8000')}/api/v1/health\", timeout=4).status != 200)"]
 CMD ["quadgait", "serve"]

@@ -34,8 +34,10 @@ def env() -> dict:
 
 
 def test_base_user_ports_healthcheck():
+    """The base is chosen by the BASE build argument (default: Debian bookworm, whose Python is 3.11)."""
     ins = instructions()
-    assert ins[0] == ("FROM", "python:3.11-slim")
+    assert ins[0][0] == "ARG" and ins[0][1].startswith("BASE=debian:bookworm")
+    assert ins[1] == ("FROM", "${BASE}")
     users = [r for op, r in ins if op == "USER"]
     assert users and users[-1] not in ("root", "0")
     expose = " ".join(r for op, r in ins if op == "EXPOSE").split()
@@ -50,7 +52,7 @@ def test_base_user_ports_healthcheck():
 def test_install_path_is_the_readme_one():
     """./dev: a venv and pip install of the project; the image: the same, non-editable."""
     runs = " ".join(r for op, r in instructions() if op == "RUN")
-    assert "python -m venv /opt/venv" in runs and re.search(r"/opt/venv/bin/python -m pip install \.(\s|$)", runs)
+    assert "python3 -m venv /opt/venv" in runs and re.search(r"/opt/venv/bin/python -m pip install \.(\s|$)", runs)
     dev = (ROOT / "dev").read_text()
     assert "-m venv .venv" in dev and "pip install -q -e '.[test,bench]'" in dev
     copied = " ".join(r for op, r in instructions() if op == "COPY")
@@ -97,6 +99,22 @@ def test_pruning_step_fails_loudly_without_talos(tmp_path):
     (tmp_path / "robots" / "panda_description").mkdir(parents=True)
     r = subprocess.run(["sh", "-c", run], env=dict(os.environ, ERD_DIR=str(tmp_path)), capture_output=True, text=True, timeout=30)
     assert r.returncode != 0 and (tmp_path / "robots" / "panda_description").is_dir()
+
+
+def test_system_libraries_the_wheels_need():
+    """pinocchio's wheel links libgomp without carrying it; tests/docker/smoke.sh checks the rest with ldd."""
+    apt = next(r for op, r in instructions() if op == "RUN" and "apt-get install" in r)
+    assert {"python3", "python3-venv", "ca-certificates", "libgomp1"} <= set(apt.split())
+
+
+def test_smoke_script_is_in_ci_behind_its_switch():
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert "QUADGAIT_DOCKER_TEST" in ci and "tests/docker/smoke.sh" in ci
+    for script in ("smoke.sh", "make_base.sh"):
+        path = ROOT / "tests" / "docker" / script
+        assert os.access(path, os.X_OK)
+        r = subprocess.run(["bash", "-n", str(path)], capture_output=True, text=True, timeout=30)
+        assert r.returncode == 0, r.stderr
 
 
 def test_dockerignore_keeps_the_build_context_small():
