@@ -111,7 +111,8 @@ fi
 code=$(curl -sS -o "$work/talos.json" -w '%{http_code}' "$url/api/v1/robots/talos")
 if [ "$code" = 200 ]; then
   check "GET /robots/talos" "$work/talos.json" "d['name'] == 'talos' and d['mass'] > 0 and len(d['joint_names']) > 0"
-  check "no absolute path in /robots/talos" "$work/talos.json" "'\"/' not in json.dumps(d) and '/opt/' not in json.dumps(d) and '/home/' not in json.dumps(d)"
+  check "no absolute path in /robots/talos (every path is a URL of /api/)" "$work/talos.json" \
+    "all(p.startswith('/api/') for p in re.findall(r'\"(/[^\"]*)\"', json.dumps(d)))"
 else
   fail "GET /robots/talos: $code $(head -c 600 "$work/talos.json")"
 fi
@@ -126,3 +127,4 @@ docker stop -t 20 "$container" >/dev/null || fail "docker stop"
 say "stopped in $(( $(date +%s) - t0 )) s (exit code $(docker inspect -f '{{.State.ExitCode}}' "$container"))"
 if [ "$failed" = 0 ]; then say "PASS"; else say "FAILED"; fi
 exit "$failed"
+
