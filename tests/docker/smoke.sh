@@ -127,4 +127,3 @@ docker stop -t 20 "$container" >/dev/null || fail "docker stop"
 say "stopped in $(( $(date +%s) - t0 )) s (exit code $(docker inspect -f '{{.State.ExitCode}}' "$container"))"
 if [ "$failed" = 0 ]; then say "PASS"; else say "FAILED"; fi
 exit "$failed"
-
