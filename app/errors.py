@@ -7,12 +7,14 @@ PlanError, ParameterError, IKError,    422      {"detail": [{"loc", "msg", "type
 ConvergenceError
 UnknownEngineError                     422      same, with "known": engine names
 UnknownRobotError                      404      {"detail": msg, "known": robot names}
+RobotUnavailable (a configured robot   503      {"detail": msg, "robot", "reason"} (no server path)
+whose files are missing or broken)
 CancelledError                         409      {"detail": msg}
 ModelNotIdentifiedError                409      {"detail": msg (how to identify), "robot", "sampling_period"}
 Busy (queue bound)                     503      {"detail": msg}, header Retry-After
 body too large                         413      {"detail": msg}
-anything else (ModelError, RobotError  500      {"detail": "internal server error",
-of a configured file, bugs)                      "request_id"}; logged with its traceback
+anything else (ModelError, bugs)       500      {"detail": "internal server error",
+                                                 "request_id"}; logged with its traceback
 =====================================  =======  ===============================================
 """
 
@@ -71,6 +73,8 @@ def error_body(f: EngineFailure, request_id: str, root: str = "body") -> tuple[i
     ev = {k: v for k, v in f.evidence.items() if k not in ("detail",)}
     if "UnknownRobotError" in kinds:
         return 404, {"detail": f.message, **ev}
+    if "RobotUnavailable" in kinds:
+        return 503, {"detail": f.message, **ev}
     if kinds & UNPROCESSABLE:
         kind = next(k for k in f.kinds if k in UNPROCESSABLE)
         typ = re.sub(r"(?<!^)(?=[A-Z])", "_", kind).lower()  # PlanError -> plan_error

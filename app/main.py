@@ -91,10 +91,8 @@ def _start_viewer(settings: Settings, st: AppState):
 
 
 def _preload(catalog: RobotCatalog) -> None:
-    try:
-        catalog.get("talos")
-    except Exception:  # shows on the first request for it
-        log.exception("loading talos")
+    # the built-in robot is the default of every request: a service that cannot load it does not start
+    catalog.get("talos")
 
 
 def run(host: str | None = None, port: int | None = None, settings: Settings | None = None) -> None:

@@ -7,33 +7,53 @@ in ``settings.robot_files`` (by their stem); anything else is an UnknownRobotErr
 
 from __future__ import annotations
 
+import functools
 import inspect
 import logging
 import math
+import os
 import re
 import threading
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from engine.errors import ModelNotIdentifiedError, RobotError, UnknownRobotError
-from engine.robots.params import TALOS, RobotParameters
+from engine.robots.params import RobotParameters
+from engine.robots.registry import BUILTIN, DEFAULT_DATA_DIR, Robot, check_robot_file, load_robot, robot_names
 
 log = logging.getLogger("quadgait.robots")
 NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
 
 
-@dataclass(frozen=True, eq=False)
-class ParamsOnlyRobot:
-    """Stand-in for a registry Robot when only RobotParameters are available (no model)."""
+class RobotUnavailable(RobotError):
+    """A robot the service is configured with that it cannot load (its files missing or broken).
 
-    params: RobotParameters
-    joint_names: tuple[str, ...] = ()
-    mass: float | None = None
-    urdf_path: Path | None = None
-    package_dirs: tuple[Path, ...] = ()
-    source: str = "builtin"
-    model: Any = None
+    The catalog lists it with ``reason``; its routes answer 503 with the reason, which names
+    files relative to the robot file (never a server path).
+
+    Attributes:
+        robot: the catalog name.
+        reason: why it cannot be loaded.
+    """
+
+    def __init__(self, robot: str, reason: str) -> None:
+        super().__init__(f"robot {robot!r} is configured but unavailable: {reason}", field="robot")
+        self.robot = robot
+        self.reason = reason
+
+    def evidence(self) -> dict:
+        out = super().evidence()
+        out.update(robot=self.robot, reason=self.reason)
+        return out
+
+
+_ABS_PATH_RE = re.compile(r"(?<![\w.:/])/[^\s'\"]+")
+
+
+def public_reason(message: str, robot_file: Path) -> str:
+    """``message`` with every absolute path written relative to the robot file's folder (as the file names it)."""
+    message = message.replace(str(robot_file), robot_file.name)
+    return _ABS_PATH_RE.sub(lambda m: os.path.relpath(m.group(0), robot_file.parent), message)
 
 
 def robot_key(name: str, files: dict[str, Path]) -> str:
@@ -41,64 +61,106 @@ def robot_key(name: str, files: dict[str, Path]) -> str:
     return str(files[name]) if name in files else name
 
 
-def load(key: str, data_dir: Path | None):
-    """The robot of a catalog key (registry name or configured file), with a TALOS fallback."""
-    try:
-        from engine.robots.registry import load_robot
-
-        return load_robot(key, data_dir=data_dir)
-    except UnknownRobotError:
-        raise
-    except (ImportError, RobotError, AttributeError, TypeError) as exc:
-        if key == "talos":
-            log.warning("robot registry unavailable (%s); TALOS from its built-in parameters", exc)
-            return ParamsOnlyRobot(TALOS)
-        raise
+def load(key: str, data_dir: Path | None) -> Robot:
+    """The robot of a catalog key (registry name or configured file); RobotError if it cannot be loaded."""
+    return load_robot(key, data_dir=data_dir)
 
 
 class RobotCatalog:
+    """The robots of the service: the registry's (TALOS and ``data_dir``'s robot files) and ``robot_files``.
+
+    A robot file whose files are missing or broken stays in the list, unavailable with its
+    reason (:meth:`reason`); asking for it is a :class:`RobotUnavailable` (503).
+    """
+
     def __init__(self, robot_files: list[Path], data_dir: Path | None) -> None:
         self.data_dir = Path(data_dir) if data_dir is not None else None
         self.files: dict[str, Path] = {}
         for p in robot_files:
             p = Path(p).expanduser().resolve()
             self.files[p.stem] = p
-        self._cache: dict[str, Any] = {}
+        self._cache: dict[str, Robot] = {}
+        self._failed: dict[str, tuple[tuple, str]] = {}  # name -> (robot file stamp, reason) of a failed load
         self._lock = threading.Lock()
 
     def names(self) -> list[str]:
-        try:
-            from engine.robots.registry import robot_names
-
-            names = list(robot_names(data_dir=self.data_dir))
-        except Exception as exc:  # registry being rewritten: TALOS is always there
-            log.warning("robot registry unavailable (%s)", exc)
-            names = ["talos"]
+        names = robot_names(data_dir=self.data_dir)
         return names + [n for n in self.files if n not in names]
 
     def key(self, name: Any) -> str:
-        """The load key of a client-given robot name; UnknownRobotError if not in the catalog."""
+        """The load key of a client-given robot name.
+
+        Raises:
+            UnknownRobotError: a name not in the catalog (404).
+            RobotUnavailable: a robot in the catalog whose files are missing or broken (503).
+        """
         known = self.names()
         if not isinstance(name, str) or not NAME_RE.match(name) or name not in known:
             raise UnknownRobotError(str(name)[:80], known)
+        why = self.reason(name)
+        if why is not None:
+            raise RobotUnavailable(name, why)
         return robot_key(name, self.files)
 
     def source(self, name: str) -> str:
-        return "file" if name in self.files else ("builtin" if name == "talos" else "file")
+        return "builtin" if name in BUILTIN and name not in self.files else "file"
+
+    def robot_file(self, name: str) -> Path | None:
+        """The robot file of a catalog name (None for a built-in robot)."""
+        if name in self.files:
+            return self.files[name]
+        if name in BUILTIN:
+            return None
+        return ((self.data_dir or DEFAULT_DATA_DIR) / f"{name}.toml").resolve()
+
+    def reason(self, name: str) -> str | None:
+        """Why robot ``name`` cannot be loaded (its robot file or the files it names are missing
+        or broken, or its model failed to build), or None. Reads no URDF: a built robot is cached."""
+        if name in self._cache:
+            return None
+        path = self.robot_file(name)
+        if path is None:
+            return None  # the built-in TALOS: a failure to load it is an error at start-up
+        stamp = _stamp(path)
+        failed = self._failed.get(name)
+        if failed is not None and failed[0] == stamp:
+            return failed[1]
+        try:
+            check_robot_file(path)
+        except RobotError as exc:
+            return public_reason(exc.message, path)
+        return None
 
     def is_loaded(self, name: str) -> bool:
         return name in self._cache
 
-    def get(self, name: str):
+    def get(self, name: str) -> Robot:
         """The loaded robot (slow the first time: call it off the event loop)."""
         key = self.key(name)
         with self._lock:
             robot = self._cache.get(name)
         if robot is None:
-            robot = load(key, self.data_dir)
+            path = self.robot_file(name)
+            try:
+                robot = load(key, self.data_dir)
+            except RobotError as exc:
+                if path is None:
+                    raise
+                why = public_reason(exc.message, path)
+                with self._lock:
+                    self._failed[name] = (_stamp(path), why)
+                raise RobotUnavailable(name, why) from exc
             with self._lock:
                 self._cache[name] = robot
         return robot
+
+
+def _stamp(path: Path) -> tuple:
+    try:
+        st = path.stat()
+        return (st.st_mtime_ns, st.st_size)
+    except OSError:
+        return (None, None)
 
 
 def identification_period() -> float:
@@ -180,7 +242,7 @@ def quadratic_model_status(robot, model_dir: Path) -> dict:
         return {**out, "error": exc.message}
     if model is not None:
         f = model_file(model, p.name, model_dir)
-        out.update(identified=True, fit_report=model.provenance, n2=model.n2, file=str(f) if f else None)
+        out.update(identified=True, fit_report=model.provenance, n2=model.n2, file=f.name if f else None)  # no server path
     return out
 
 
@@ -225,16 +287,28 @@ def rewrite_urdf(text: str, name: str, prefix: str) -> str:
 MESH_SUFFIXES = {".stl", ".dae", ".obj", ".mtl", ".ply", ".glb", ".gltf", ".bin", ".png", ".jpg", ".jpeg", ".tga", ".bmp", ".wrl"}
 
 
-def mesh_file(robot, rel: str) -> Path | None:
-    """The file ``rel`` under one of the robot's package dirs, or None (no traversal, meshes only)."""
+def referenced_files(urdf_path: Path) -> frozenset[str]:
+    """``PKG/PATH`` of every ``package://`` URI of the URDF: the files :func:`rewrite_urdf` links to."""
+    st = Path(urdf_path).stat()
+    return _referenced(str(urdf_path), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=16)
+def _referenced(urdf_path: str, mtime_ns: int, size: int) -> frozenset[str]:
+    return frozenset(_PACKAGE_RE.findall(Path(urdf_path).read_text()))
+
+
+def mesh_file(robot: Robot, rel: str) -> Path | None:
+    """The file ``rel`` (``PKG/PATH``) if the robot's URDF references it, under one of its package
+    dirs; else None (no other robot's meshes, no documentation images, no traversal)."""
     if not rel or "\x00" in rel or rel.startswith(("/", "\\")) or "\\" in rel:
         return None
     parts = Path(rel).parts
     if any(p in ("..", ".") for p in parts):
         return None
-    if Path(rel).suffix.lower() not in MESH_SUFFIXES:
+    if Path(rel).suffix.lower() not in MESH_SUFFIXES or rel not in referenced_files(robot.urdf_path):
         return None
-    for base in getattr(robot, "package_dirs", ()) or ():
+    for base in robot.package_dirs:
         base = Path(base).resolve()
         cand = (base / rel).resolve()
         if cand.is_relative_to(base) and cand.is_file():

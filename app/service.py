@@ -4,30 +4,22 @@ from __future__ import annotations
 
 import asyncio
 from dataclasses import dataclass
-from typing import Any
 
 from app.robots import RobotCatalog, missing_model, model_folder
 from app.schemas import PlanRequest, WalkRequest
 from app.settings import Settings
-from engine.engines import ENGINES, get_engine
+from engine.engines import get_engine
 from engine.engines.base import options_from_dict
 from engine.errors import ParameterError, PlanError
 from engine.planning.footsteps import FootstepPlan, make_plan, plan_walk
+from engine.robots.registry import Robot
 
-WHOLEBODY_MODULE = "engine.wholebody.pipeline"
+DEFAULT_ENGINE = "online1"  # the paper's first on-line engine (III-B), as `quadgait walk` defaults to
 
 
 def default_engine() -> str:
-    return "online1" if "online1" in ENGINES else "cart_table"
-
-
-def wholebody_available() -> bool:
-    import importlib.util
-
-    try:
-        return importlib.util.find_spec(WHOLEBODY_MODULE) is not None
-    except (ImportError, ValueError):
-        return False
+    """The engine of a request that names none."""
+    return DEFAULT_ENGINE
 
 
 def is_online(engine_name: str) -> bool:
@@ -40,7 +32,7 @@ class Prepared:
 
     robot_name: str
     robot_key: str
-    robot: Any  # registry Robot (or ParamsOnlyRobot)
+    robot: Robot
     plan: FootstepPlan
     engine: str
     options: dict
@@ -103,15 +95,6 @@ def check_options(engine: str, options: dict, settings: Settings) -> dict:
     return dict(options)
 
 
-def check_include(flags: tuple[str, ...]) -> tuple[str, ...]:
-    if flags and not wholebody_available():
-        raise ParameterError(
-            "the whole-body part (include.joints / include.multibody) is not available in this build",
-            field="include.multibody" if "multibody" in flags else "include.joints",
-        )
-    return flags
-
-
 async def prepare(req: WalkRequest, catalog: RobotCatalog, settings: Settings, *, require_model: bool = True) -> Prepared:
     """The engine inputs of ``req``; with ``require_model``, a ModelNotIdentifiedError (409) up front
     when the engine needs a quadratic model the robot lacks (POST /jobs identifies it instead)."""
@@ -119,7 +102,7 @@ async def prepare(req: WalkRequest, catalog: RobotCatalog, settings: Settings, *
     get_engine(engine)  # UnknownEngineError with the known names
     robot = await robot_of(catalog, req.robot)
     options = check_options(engine, req.options, settings)
-    include = check_include(req.include.flags())
+    include = req.include.flags()
     plan = build_plan(req, robot.params, settings)
     if require_model:
         missing = missing_model(req.robot, engine, robot.params, plan.sampling_period, model_folder(settings.model_dir))

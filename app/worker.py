@@ -122,8 +122,6 @@ def _walk_failure(exc: Exception) -> tuple | None:
     if isinstance(exc, np.linalg.LinAlgError):
         # the engine's linear algebra fails only for degenerate weights/horizons
         return ("error", ("ParameterError", "EngineError"), f"the engine cannot be computed with these options: {exc}", "options", {"message": str(exc), "field": "options"})
-    if isinstance(exc, ImportError):
-        return ("error", ("ParameterError", "EngineError"), f"the whole-body part is not available: {exc}", "include", {"message": str(exc), "field": "include"})
     return None
 
 

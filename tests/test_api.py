@@ -70,27 +70,20 @@ def test_walk_with_footsteps_and_options(client):
     assert r.json()["footsteps"][2]["touch_down"] == pytest.approx(1.6 + 0.7)
 
 
-def test_default_engine_is_online1_when_present(client):
-    from engine.engines import ENGINES
-
+def test_default_engine_is_online1(client):
     r = client.post(f"{API}/walks", json={"walk": {"steps": 1}})
     assert r.status_code == 200
-    assert r.json()["engine"] == ("online1" if "online1" in ENGINES else "cart_table")
+    assert r.json()["engine"] == "online1"
 
 
 def test_include_flags_are_validated(client):
-    from app.service import wholebody_available
-
     r = client.post(f"{API}/walks", json={**WALK, "include": {"joints": "yes"}})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "include", "joints"]
     r = client.post(f"{API}/walks", json={**WALK, "include": {"skeleton": True}})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "include", "skeleton"]
     r = client.post(f"{API}/walks", json={**WALK, "walk": {"steps": 1}, "include": {"joints": True}})
-    if wholebody_available():
-        assert r.status_code == 200, r.text
-        assert "joints" in r.json()
-    else:
-        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "include", "joints"]
+    assert r.status_code == 200, r.text
+    assert "joints" in r.json()
 
 
 def test_footsteps_endpoint(client):
@@ -223,13 +216,14 @@ def test_worker_failure_is_500_with_request_id(client, monkeypatch):
     assert "ZeroDivisionError" not in r.text and "Traceback" not in r.text
 
 
-def test_robot_error_of_a_configured_file_is_500(tmp_path):
+def test_robot_error_of_a_configured_file_is_503_with_the_reason(tmp_path):
     bad = tmp_path / "broken.toml"
     bad.write_text('name = "broken"\nurdf = "nowhere.urdf"\n')
     with make_client(robot_files=[bad]) as c:
-        assert "broken" in [r["name"] for r in c.get(f"{API}/robots").json()]
+        listed = {r["name"]: r for r in c.get(f"{API}/robots").json()}
+        assert listed["broken"]["available"] is False and "nowhere.urdf" in listed["broken"]["reason"]
         r = c.post(f"{API}/walks", json={"walk": {"steps": 2}, "robot": "broken"})
-        assert r.status_code == 500 and "request_id" in r.json()
+        assert r.status_code == 503 and r.json()["robot"] == "broken" and "nowhere.urdf" in r.json()["reason"]
         assert str(tmp_path) not in r.text
 
 

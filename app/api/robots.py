@@ -17,10 +17,18 @@ router = APIRouter(tags=["robots"])
 PREFIX = "/api/v1"
 
 
-@router.get("/robots", summary="The robots the service knows")
+@router.get("/robots", summary="The robots the service knows; those whose files are missing or broken with the reason")
 async def get_robots(request: Request):
     st = state(request)
-    return [{"name": n, "source": st.catalog.source(n), "url": f"{PREFIX}/robots/{n}"} for n in st.catalog.names()]
+    return await asyncio.to_thread(_listing, st.catalog)  # reads the robot files not yet loaded
+
+
+def _listing(catalog) -> list[dict]:
+    out = []
+    for n in catalog.names():
+        why = catalog.reason(n)
+        out.append({"name": n, "source": catalog.source(n), "url": f"{PREFIX}/robots/{n}", "available": why is None, **({"reason": why} if why else {})})
+    return out
 
 
 @router.get("/robots/{name}", summary="A robot: mass, CoM height, sole, joints, quadratic model status")
@@ -63,7 +71,7 @@ async def get_urdf(request: Request, name: str):
     return Response(rewrite_urdf(text, name, PREFIX), media_type="application/xml")
 
 
-@router.get("/robots/{name}/meshes/{path:path}", summary="A mesh file of the robot (only under its package folders)")
+@router.get("/robots/{name}/meshes/{path:path}", summary="A mesh file that the robot's URDF references (none other)")
 async def get_mesh(request: Request, name: str, path: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)

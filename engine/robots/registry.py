@@ -230,6 +230,15 @@ def _talos_spec() -> _Spec:
 # robot files
 
 
+def check_robot_file(path: str | Path) -> None:
+    """Read a robot file and check that the files it names exist, building no model.
+
+    Raises:
+        RobotError: the file is missing or broken, or its URDF or a package dir is missing.
+    """
+    _read_robot_file(Path(path))
+
+
 def _read_robot_file(path: Path) -> _Spec:
     try:
         with path.open("rb") as fh:
