@@ -11,7 +11,8 @@ import pytest
 
 from engine.errors import IKError
 from engine.robots.registry import load_robot
-from engine.wholebody.ik import mean_yaw, solve_ik, wrap_angle
+from engine.geometry import mean_yaw, wrap_angle
+from engine.wholebody.ik import solve_ik
 from engine.wholebody.synthetic import synthetic_walk
 from engine.wholebody.zmp import finite_differences, multibody_zmp, multibody_zmp_rnea
 

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.errors import ModelError
+from engine.geometry import mean_yaw
 from engine.planning.timeline import DOUBLE, Timeline, sole_center
 from engine.robots.params import RobotParameters
 
@@ -147,7 +148,5 @@ def _frame(timeline: Timeline, robot: RobotParameters, kind: str) -> WalkFrame:
         yaws = np.array([f.yaw for f in fs])
         return WalkFrame(centres[idx], yaws[idx])
     if kind == "zmp_reference":
-        from engine.wholebody.ik import mean_yaw  # the one definition of the feet's mean yaw
-
         return WalkFrame(timeline.zmp_reference.copy(), mean_yaw(timeline.feet["left"][:, 3], timeline.feet["right"][:, 3]))
     raise ModelError(f"unknown walk frame {kind!r}; known: {', '.join(FRAMES)}")

@@ -14,14 +14,10 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from engine.errors import PlanError
+from engine.geometry import wrap_angle
 from engine.robots.params import RobotParameters
 
 SIDES = ("left", "right")
-
-
-def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
-    """Angle wrapped to [-pi, pi) [rad]."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)

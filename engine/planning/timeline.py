@@ -27,7 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from engine.planning.footsteps import Footstep, FootstepPlan, wrap_angle
+from engine.geometry import wrap_angle
+from engine.planning.footsteps import Footstep, FootstepPlan
 from engine.robots.params import RobotParameters
 
 DOUBLE, LEFT_STANCE, RIGHT_STANCE = 0, 1, 2

@@ -37,9 +37,10 @@ import pinocchio as pin
 from scipy.linalg.lapack import dgesv as gesv
 
 from engine.errors import IKError, RobotError
+from engine.geometry import mean_yaw, rot_z
 
 if TYPE_CHECKING:
-    from engine.robots.registry import Robot
+    from engine.robots.robot import Robot
 
 SIDES = ("left", "right")
 
@@ -63,33 +64,6 @@ class IKResult:
     iterations_mean: float
     residual: np.ndarray  # (N,) [m]
     iterations: np.ndarray  # (N,)
-
-
-def wrap_angle(a):
-    """Angle(s) wrapped to [-pi, pi) [rad]."""
-    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def mean_yaw(yaw_left, yaw_right):
-    """Mean of two yaws along the short arc: yaw_r + wrap(yaw_l - yaw_r) / 2 [rad].
-
-    The plain mean is wrong across the +-pi cut (pi - 0.1 and -pi + 0.1 average to 0, not pi).
-    """
-    yaw_left = np.asarray(yaw_left, dtype=float)
-    yaw_right = np.asarray(yaw_right, dtype=float)
-    return yaw_right + 0.5 * wrap_angle(yaw_left - yaw_right)
-
-
-def _rot_z(yaw: np.ndarray) -> np.ndarray:
-    """Rotation matrices Rz(yaw), shape (N, 3, 3)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    out = np.zeros((yaw.shape[0], 3, 3))
-    out[:, 0, 0] = c
-    out[:, 0, 1] = -s
-    out[:, 1, 0] = s
-    out[:, 1, 1] = c
-    out[:, 2, 2] = 1.0
-    return out
 
 
 class LegIK:
@@ -188,9 +162,9 @@ class LegIK:
         red = self.reduced
         data = red.createData()  # per call: a Data is not safe to share between threads
         lid, rid = self.sole_ids["left"], self.sole_ids["right"]
-        rot_l = _rot_z(targets["left"][:, 3])
-        rot_r = _rot_z(targets["right"][:, 3])
-        rot_b = _rot_z(mean_yaw(targets["left"][:, 3], targets["right"][:, 3]))
+        rot_l = rot_z(targets["left"][:, 3])
+        rot_r = rot_z(targets["right"][:, 3])
+        rot_b = rot_z(mean_yaw(targets["left"][:, 3], targets["right"][:, 3]))
         pos_l = targets["left"][:, :3]
         pos_r = targets["right"][:, :3]
 

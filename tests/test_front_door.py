@@ -1,0 +1,42 @@
+"""``import engine``: the names a library user needs, each the defining module's object, imported on first use."""
+
+from __future__ import annotations
+
+import importlib
+import subprocess
+import sys
+
+import pytest
+
+import engine
+
+
+def test_every_exported_name_is_the_defining_modules_object():
+    assert engine.__all__ == sorted(engine._EXPORTS)
+    for name, module in engine._EXPORTS.items():
+        assert getattr(engine, name) is getattr(importlib.import_module(module), name), name
+    assert set(engine.__all__) <= set(dir(engine))
+
+
+def test_an_unknown_name_is_an_attribute_error():
+    with pytest.raises(AttributeError, match="no_such_thing"):
+        engine.no_such_thing  # noqa: B018
+
+
+def test_the_errors_have_one_root():
+    errors = [getattr(engine, n) for n in engine.__all__ if n.endswith("Error")]
+    assert len(errors) >= 10 and all(issubclass(e, engine.EngineError) for e in errors)
+
+
+def test_importing_the_errors_pays_for_no_heavy_library():
+    code = "import sys, engine.errors, engine.geometry; print(sorted(m for m in ('pinocchio', 'mujoco', 'scipy.signal', 'engine.generate') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_the_docstring_example_walks():
+    plan = engine.plan_walk(engine.TALOS, steps=2, stride=0.1)
+    pattern = engine.generate(plan, engine.TALOS, "cart_table")
+    assert isinstance(pattern, engine.Pattern) and pattern.metrics["support_margin_min"] > 0
+    with pytest.raises(engine.UnknownEngineError):
+        engine.get_engine("warp_drive")
