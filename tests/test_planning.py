@@ -31,13 +31,15 @@ def test_walk_commands_give_valid_alternating_plans(kwargs):
 
 
 def test_turning_in_place_turns_by_the_command():
-    plan = plan_walk(TALOS, steps=7, stride=0.0, turn=0.25)
+    # the left foot leads a left turn, the right one closes in: the walk turns `turn` every two steps
+    plan = plan_walk(TALOS, steps=8, stride=0.0, turn=0.25)
     last = plan.footsteps[-1]
-    assert last.yaw == pytest.approx(6 * 0.25)
-    # the feet end side by side, width apart, around the start point
+    assert last.yaw == pytest.approx(4 * 0.25)
+    # the feet end side by side, parallel, at least the foot spacing apart, around the start point
     a, b = plan.footsteps[-2], plan.footsteps[-1]
-    assert math.hypot(a.x - b.x, a.y - b.y) == pytest.approx(W)
-    assert math.hypot(0.5 * (a.x + b.x), 0.5 * (a.y + b.y)) < 1e-12
+    assert a.yaw == pytest.approx(b.yaw)
+    assert math.hypot(a.x - b.x, a.y - b.y) >= W - 1e-12
+    assert math.hypot(0.5 * (a.x + b.x), 0.5 * (a.y + b.y)) < 0.02
 
 
 @pytest.mark.parametrize(

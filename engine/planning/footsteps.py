@@ -14,6 +14,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from engine.errors import PlanError
+from engine.planning import feasibility
 from engine.robots.params import RobotParameters
 
 SIDES = ("left", "right")
@@ -169,8 +170,10 @@ def validate_plan(plan: FootstepPlan, robot: RobotParameters) -> FootstepPlan:
 
     Checks: at least the two starting footsteps, one of each side; sides alternate; every
     number finite; each footstep within the step limits of the previous one (forward,
-    backward, lateral, yaw); timing positive and the sampling period dividing the phases;
-    the number of samples bounded by ``robot.max_samples``.
+    backward, lateral, yaw); the soles apart by the clearance at touch-down and along every
+    swing, and the walk inside the robot's envelope (timing, speeds;
+    :mod:`engine.planning.feasibility`); timing positive and the sampling period dividing
+    the phases; the number of samples bounded by ``robot.max_samples``.
     """
     fs = plan.footsteps
     if len(fs) < 2:
@@ -218,7 +221,7 @@ def validate_plan(plan: FootstepPlan, robot: RobotParameters) -> FootstepPlan:
         if -fwd > lim.max_backward + 1e-12:
             raise PlanError(f"{what} is {-fwd:.3f} m behind footsteps[{i - 1}], more than the {lim.max_backward} m limit", field=what, footstep=i)
         if lat < lim.min_lateral - 1e-12:
-            raise PlanError(f"{what} is {lat:.3f} m beside footsteps[{i - 1}], less than the {lim.min_lateral} m needed to keep the feet apart", field=what, footstep=i)
+            raise PlanError(f"{what} is {lat:.3f} m beside footsteps[{i - 1}], less than the {lim.min_lateral:.3f} m needed to keep the feet apart (sole width and clearance)", field=what, footstep=i)
         if lat > lim.max_lateral + 1e-12:
             raise PlanError(f"{what} is {lat:.3f} m beside footsteps[{i - 1}], more than the {lim.max_lateral} m limit", field=what, footstep=i)
         if abs(dyaw) > lim.max_yaw + 1e-12:
@@ -229,6 +232,8 @@ def validate_plan(plan: FootstepPlan, robot: RobotParameters) -> FootstepPlan:
             travel = math.hypot(b.x - a.x, b.y - a.y)
             if travel > 2.0 * max(lim.max_forward, lim.max_lateral) + 1e-12:
                 raise PlanError(f"{what} is {travel:.3f} m from the same foot's previous footstep", field=what, footstep=i)
+    feasibility.check_soles(fs, robot)
+    feasibility.check_envelope(fs, t, robot)
     n = plan.n_samples()
     if n > robot.max_samples:
         raise PlanError(f"the plan has {n} samples, more than the limit of {robot.max_samples}", field="footsteps")
@@ -252,24 +257,73 @@ def centre_line_foot(side: str, cx: float, cy: float, heading: float, width: flo
     return Footstep(side, cx - sgn * 0.5 * width * math.sin(heading), cy + sgn * 0.5 * width * math.cos(heading), heading)
 
 
+def _as_row(f: Footstep) -> tuple[float, float, float, float]:
+    return (f.x, f.y, f.yaw, 1.0 if f.side == "left" else -1.0)
+
+
+def _clear_of(f: Footstep, start: Footstep, stance: Footstep, robot: RobotParameters, heading: float) -> Footstep:
+    """``f`` moved outwards (across ``heading``, away from the stance foot) until its sole keeps the clearance.
+
+    A foot that opens its toe to turn swings its heel towards the other foot: on a robot whose
+    soles are wide for their spacing (TALOS: 0.138 m soles, 0.17 m apart) the heel would
+    reach the stance sole. A gait planner then places the leading foot wider; this is that.
+    """
+    sgn = 1.0 if f.side == "left" else -1.0
+    nx, ny = -sgn * math.sin(heading), sgn * math.cos(heading)
+    out = f
+    for _ in range(6):
+        gap = feasibility.swing_gap(_as_row(start), _as_row(out), _as_row(stance), robot)
+        if gap > 0.0:
+            return out
+        push = -gap + 1e-4  # the separation grows about one for one with the outward push
+        out = Footstep(out.side, out.x + push * nx, out.y + push * ny, out.yaw)
+    return out  # still too close: validate_plan refuses it, naming the footstep
+
+
 def walk_centre_line(
-    side: str, cx: float, cy: float, heading: float, steps: int, stride: float, width: float, turn: float, lateral: float
+    side: str,
+    cx: float,
+    cy: float,
+    heading: float,
+    steps: int,
+    stride: float,
+    width: float,
+    turn: float,
+    lateral: float,
+    robot: RobotParameters | None = None,
+    feet: dict[str, Footstep] | None = None,
 ) -> list[Footstep]:
     """The ``steps`` footsteps of a walk along a centre line, the first of foot ``side``.
 
-    Each step advances the centre line by ``stride`` along its mid-step heading and
-    ``lateral`` across it and turns it by ``turn``; the last step (of a walk of more than
-    one) lands beside the previous one on the same centre point, closing the feet.
+    As a robot's own gait planner does, so that the feet never cross or collide: every step
+    advances the centre line by ``stride`` along its mid-step heading; the sideways part
+    ``lateral`` and the turn ``turn`` are stepped by the foot on their side (the left foot
+    for a positive one), which leads, and the other foot closes in beside it. The centre line
+    thus moves ``lateral`` and turns ``turn`` every two steps. The last step (of a walk of more
+    than one) lands beside the previous one on the same centre point, closing the feet.
+
+    Args:
+        robot, feet: when given (the robot's sole and clearance, the footsteps the feet stand
+            on now), a leading foot that would come closer to the other than the clearance is
+            placed wider (:func:`_clear_of`).
     """
     out = []
+    feet = dict(feet) if feet is not None else None
     for j in range(steps):
         if j < steps - 1 or steps == 1:
-            hm = heading + 0.5 * turn
-            cx += stride * math.cos(hm) - lateral * math.sin(hm)
-            cy += stride * math.sin(hm) + lateral * math.cos(hm)
-            heading += turn
-        out.append(centre_line_foot(side, cx, cy, heading, width))
-        side = "left" if side == "right" else "right"
+            lat = lateral if lateral != 0.0 and (lateral > 0.0) == (side == "left") else 0.0
+            rot = turn if turn != 0.0 and (turn > 0.0) == (side == "left") else 0.0
+            hm = heading + 0.5 * rot
+            cx += stride * math.cos(hm) - lat * math.sin(hm)
+            cy += stride * math.sin(hm) + lat * math.cos(hm)
+            heading += rot
+        f = centre_line_foot(side, cx, cy, heading, width)
+        other = "left" if side == "right" else "right"
+        if robot is not None and feet is not None:
+            f = _clear_of(f, feet[side], feet[other], robot, heading)
+            feet[side] = f
+        out.append(f)
+        side = other
     return out
 
 
@@ -302,18 +356,22 @@ def plan_walk(
     """The footstep plan of a walk command.
 
     The walk follows a centre line that starts at ``start`` = (x, y, heading). Each step
-    advances the centre line by ``stride`` along its heading and ``lateral`` across it,
-    and turns it by ``turn``; a footstep lies ``width / 2`` beside the centre line, with its
-    yaw equal to the heading. The last step brings the feet side by side. ``stride = 0``
-    with ``turn != 0`` turns in place; negative ``stride`` walks backwards.
+    advances the centre line by ``stride`` along its heading; the foot on the side of the
+    sideways move ``lateral`` (and of the turn ``turn``) leads: its steps carry them, the
+    other foot's steps close in beside it (:func:`walk_centre_line`), so the walk moves
+    ``lateral`` and turns ``turn`` every two steps. A footstep lies ``width / 2`` beside the
+    centre line (wider where a leading foot would come within the clearance of the other),
+    with its yaw equal to the heading. The last step brings the feet side by side.
+    ``stride = 0`` with ``turn != 0`` turns in place; negative ``stride`` walks backwards.
 
     Args:
         robot: robot parameters (foot spacing, limits).
         steps: number of steps (footsteps after the two starting ones), >= 1.
         stride: advance per step [m].
         width: lateral distance between the feet [m]; default the robot's foot spacing.
-        turn: heading change per step [rad].
-        lateral: sideways advance per step [m], positive to the left.
+        turn: heading change of a leading step [rad] (the walk turns that much every two steps).
+        lateral: sideways step of the leading foot [m], positive to the left (the walk moves
+            that much every two steps).
         timing: phase durations.
         sampling_period: Ts [s].
         start: (x [m], y [m], heading [rad]) of the centre line at the start.
@@ -326,5 +384,5 @@ def plan_walk(
     other = "right" if first == "left" else "left"
     # the foot that moves first starts the list (sides alternate from there)
     fs = [centre_line_foot(first, x0, y0, h0, width), centre_line_foot(other, x0, y0, h0, width)]
-    fs += walk_centre_line(first, x0, y0, h0, steps, stride, width, turn, lateral)
+    fs += walk_centre_line(first, x0, y0, h0, steps, stride, width, turn, lateral, robot, {first: fs[0], other: fs[1]})
     return make_plan(fs, robot, timing, sampling_period)

@@ -8,6 +8,7 @@ builds one for every robot, from its URDF where it can.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -51,20 +52,67 @@ class StepLimits:
 
     A footstep is checked against the previous footstep (the other foot): its position in
     that foot's frame, with y measured towards the stepping side, and the yaw between them.
+    The defaults are TALOS's envelope, measured by ``bench/bench_envelope.py`` (docs/results.md).
 
     Attributes:
         max_forward: largest forward offset [m].
         max_backward: largest backward offset [m].
-        min_lateral: smallest lateral distance between the sole frames (feet must not collide) [m].
+        min_lateral: smallest lateral distance between the sole frames [m]; None: derived
+            from the sole rectangle and the clearance (:func:`min_lateral_of`), and a stated
+            value smaller than that is refused.
         max_lateral: largest lateral distance [m].
         max_yaw: largest yaw change between consecutive footsteps [rad].
+        clearance: the smallest gap kept between the two sole rectangles, at touch-down and
+            along the swing foot's path [m].
     """
 
-    max_forward: float = 0.35  # [m]
-    max_backward: float = 0.25  # [m]
-    min_lateral: float = 0.12  # [m]
-    max_lateral: float = 0.40  # [m]
-    max_yaw: float = 0.45  # [rad]
+    max_forward: float = 0.30  # [m]
+    max_backward: float = 0.15  # [m]
+    min_lateral: float | None = None  # [m]
+    max_lateral: float = 0.28  # [m]
+    max_yaw: float = 0.30  # [rad]
+    clearance: float = 0.01  # [m]
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """The walking envelope: the timing and speeds inside which every engine's pattern walks.
+
+    Speeds are those of a foot between two of its footsteps, which in a steady walk are the
+    robot's: a stride s at single / double support T_ss / T_ds walks s / (T_ss + T_ds); a
+    sideways step L (the leading foot steps out by L, the other closes in) L / (2 (T_ss + T_ds)).
+    The defaults are TALOS's, measured by ``bench/bench_envelope.py`` (docs/results.md).
+
+    Attributes:
+        min_single_support: shortest single support [s].
+        min_double_support: shortest double support between two steps [s].
+        max_forward_speed: fastest forward walk [m/s].
+        max_backward_speed: fastest backward walk [m/s].
+        max_lateral_speed: fastest sideways walk [m/s].
+        max_turn_rate: fastest turn [rad/s].
+    """
+
+    min_single_support: float = 0.6  # [s]
+    min_double_support: float = 0.1  # [s]
+    max_forward_speed: float = 0.43  # [m/s]
+    max_backward_speed: float = 0.22  # [m/s]
+    max_lateral_speed: float = 0.072  # [m/s]
+    max_turn_rate: float = 0.22  # [rad/s]
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
+                raise ParameterError(f"envelope.{f.name} must be a positive finite number, got {v!r}", field=f"envelope.{f.name}")
+
+
+def min_lateral_of(sole: SoleRectangle, clearance: float) -> float:
+    """Smallest lateral distance of the two sole frames, feet parallel, that keeps ``clearance`` [m].
+
+    The left rectangle reaches ``width / 2 - center_y`` inside its sole frame and the right
+    one (mirrored) as far: side by side, the sole frames must be twice that plus the clearance apart.
+    """
+    return 2.0 * (0.5 * sole.width - sole.center_y) + clearance
 
 
 @dataclass(frozen=True)
@@ -77,7 +125,8 @@ class RobotParameters:
         sole: the sole rectangle, the same for both feet (mirrored in y for the right one).
         foot_spacing: lateral distance between the sole frames when standing [m].
         step_height: apex of the swing foot above the ground [m].
-        limits: kinematic limits of a step.
+        limits: kinematic limits of a step (``min_lateral`` filled in from the sole when None).
+        envelope: the walking envelope (timing, speeds).
         max_samples: bound on the number of samples of one pattern (a request bound).
     """
 
@@ -87,11 +136,27 @@ class RobotParameters:
     foot_spacing: float  # [m]
     step_height: float = 0.05  # [m]
     limits: StepLimits = StepLimits()
+    envelope: Envelope = Envelope()
     max_samples: int = 40_000
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.com_height) and 0.1 < self.com_height < 3.0):
             raise ParameterError(f"com_height must be in (0.1, 3.0) m, got {self.com_height}", field="com_height")
+        lim = self.limits
+        for f in dataclasses.fields(lim):
+            v = getattr(lim, f.name)
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
+                raise ParameterError(f"step_limits.{f.name} must be a finite number >= 0, got {v!r}", field=f"step_limits.{f.name}")
+        need = min_lateral_of(self.sole, lim.clearance)
+        if lim.min_lateral is None:
+            # frozen: the derived bound is written once, here, so that every reader sees a number
+            object.__setattr__(self, "limits", dataclasses.replace(lim, min_lateral=need))
+        elif lim.min_lateral < need - 1e-12:
+            raise ParameterError(
+                f"step_limits.min_lateral = {lim.min_lateral} m lets the soles come closer than the {lim.clearance} m clearance:"
+                f" the sole rectangle needs at least {need:.4f} m",
+                field="step_limits.min_lateral",
+            )
 
     def sole_corners(self, side: str) -> np.ndarray:
         """Sole corners in the sole frame of ``side`` ('left' or 'right') [m], counter-clockwise."""

@@ -30,8 +30,12 @@ A robot file (``robots/NAME.toml``; relative paths are relative to the file)::
     width = 0.076
     center_x = 0.02
     center_y = 0.01
-    [step_limits]                               # optional, StepLimits fields
-    max_forward = 0.25
+    [step_limits]                               # optional, StepLimits fields (TALOS's by default)
+    max_forward = 0.25                          # [m]; min_lateral is derived from the sole and
+    clearance = 0.01                            # the clearance [m] unless stated (then checked)
+    [envelope]                                  # optional, Envelope fields (TALOS's by default)
+    min_single_support = 0.6                    # [s]; also min_double_support [s], max_forward_speed,
+    max_turn_rate = 0.2                         # max_backward_speed, max_lateral_speed [m/s] [rad/s]
     [posture]
     torso_frame = "CHEST_Y_LINK"                # optional: checked upright in the rest posture
     bend = { L_HIP_P = -0.4, L_KNEE_P = 0.8 }   # reference half-sitting joint angles [rad]
@@ -56,7 +60,7 @@ import numpy as np
 import pinocchio as pin
 
 from engine.errors import EngineError, RobotError, UnknownRobotError
-from engine.robots.params import TALOS, RobotParameters, SoleRectangle, StepLimits
+from engine.robots.params import TALOS, Envelope, RobotParameters, SoleRectangle, StepLimits
 
 SIDES = ("left", "right")
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -121,6 +125,7 @@ class _Spec:
     sole_frames: Mapping[str, Any]  # side -> frame name, or (parent frame, SE3 placement)
     sole: SoleRectangle
     limits: StepLimits
+    envelope: Envelope
     step_height: float
     bend: Mapping[str, float]
     rest: Mapping[str, float]
@@ -217,6 +222,7 @@ def _talos_spec() -> _Spec:
         sole_frames={"left": "left_sole_link", "right": "right_sole_link"},
         sole=TALOS.sole,
         limits=TALOS.limits,
+        envelope=TALOS.envelope,
         step_height=TALOS.step_height,
         bend={},
         # half_sitting pitches the chest by 0.0068 rad; zero torso joints keep it upright
@@ -228,6 +234,12 @@ def _talos_spec() -> _Spec:
 
 # ----------------------------------------------------------------------------------------
 # robot files
+
+
+def _number(value, dotted: str, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise RobotError(f"robot file {where!r}: {dotted!r} must be a number, got {value!r}", field=dotted)
+    return float(value)
 
 
 def _read_robot_file(path: Path) -> _Spec:
@@ -301,7 +313,18 @@ def _read_robot_file(path: Path) -> _Spec:
     unknown = set(limits_doc) - known
     if unknown:
         raise RobotError(f"robot file {where!r}: unknown step_limits keys {sorted(unknown)}", field="step_limits")
-    limits = StepLimits(**{k: float(v) for k, v in limits_doc.items()})
+    envelope_doc = table("envelope", False)
+    try:
+        limits = StepLimits(**{k: _number(v, f"step_limits.{k}", where) for k, v in limits_doc.items()})
+        known = {f.name for f in dataclasses.fields(Envelope)}
+        unknown = set(envelope_doc) - known
+        if unknown:
+            raise RobotError(f"robot file {where!r}: unknown envelope keys {sorted(unknown)}", field="envelope")
+        envelope = Envelope(**{k: _number(v, f"envelope.{k}", where) for k, v in envelope_doc.items()})
+    except RobotError:
+        raise
+    except EngineError as exc:
+        raise RobotError(f"robot file {where!r}: {exc.message}", field=exc.field) from exc
 
     posture = table("posture", False)
     angles = {}
@@ -321,6 +344,7 @@ def _read_robot_file(path: Path) -> _Spec:
         sole_frames=soles,
         sole=sole,
         limits=limits,
+        envelope=envelope,
         step_height=float(doc.get("step_height", 0.05)),
         bend=angles["bend"],
         rest=angles["rest"],
@@ -406,6 +430,7 @@ def _build(spec: _Spec) -> Robot:
             foot_spacing=foot_spacing,
             step_height=spec.step_height,
             limits=spec.limits,
+            envelope=spec.envelope,
         )
     except EngineError as exc:
         raise RobotError(f"{spec.name}: {exc.message}", field=exc.field) from exc
