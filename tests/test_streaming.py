@@ -220,7 +220,11 @@ def test_stream_replan_mid_walk(client):
     locked = [f for f in started["footsteps"] if f["lift_off"] < from_k * 0.005 or f["lift_off"] == 0.0]
     assert rp["footsteps"][: len(locked)] == locked  # walked / in-the-air footsteps unchanged
     assert rp["footsteps"][len(locked) :] != started["footsteps"][len(locked) :]
-    assert rp["footsteps"][-1]["yaw"] == pytest.approx(3 * 0.25)  # the new walk's turns (the closing step does not turn)
+    # the new walk's turns: the left foot leads a left turn (its steps turn, the right ones close in),
+    # and the closing step does not turn
+    leads = sum(f["side"] == "left" for f in rp["footsteps"][len(locked) : -1])
+    assert leads >= 1
+    assert rp["footsteps"][-1]["yaw"] == pytest.approx(leads * 0.25)
     got = samples(msgs)
     assert len(got["t"]) == rp["n_samples"] == msgs[-1]["n_samples"]
     # no jump: no CoM or ZMP step larger than the engine's own per-sample motion
