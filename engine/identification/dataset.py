@@ -1,7 +1,7 @@
 """Identification data: random walks, their cart-table patterns and their multi-body ZMP.
 
-Each plan is drawn from a seed (forward, backward, sideways and turning walks within the
-robot's limits), turned into a cart-table pattern, walked by the whole-body IK, and the
+Each plan is drawn from a seed, in turn from the families of the robot's walking envelope
+(slow and fast forward, backward, sideways, turning in place, mixed; ``FAMILIES``), turned into a cart-table pattern, walked by the whole-body IK, and the
 multi-body ZMP of that motion is computed. What the second block of eq. 9 has to explain is
 the residual r_k = p_multibody_k - C1 X1_k, from the inputs u_k, X1_k (and the feet input).
 
@@ -19,7 +19,7 @@ in use), and also reported excited.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -50,6 +50,7 @@ class Walk:
         residual: (N, 2) p_multibody - C1 X1 [m].
         frame: the walk frame of every sample.
         weight: (N,) 1 where the sample counts in fits and figures, 0 at the edges.
+        family: the envelope family the plan was drawn from ("" when not drawn).
     """
 
     plan: FootstepPlan
@@ -58,31 +59,69 @@ class Walk:
     residual: np.ndarray
     frame: WalkFrame
     weight: np.ndarray
+    family: str = ""
 
 
-def random_plan(rng: np.random.Generator, params, sampling_period: float = 0.005) -> FootstepPlan:
-    """A random walk command within the ranges of the identification data set.
+FAMILIES = ("forward_slow", "forward_fast", "backward", "sideways", "turn_in_place", "mixed")
 
-    Stride in [-0.15, 0.3] m (a third of the walks backward or in place), sideways
-    advance up to 0.05 m a step in a third of them, turning up to +-0.3 rad a step,
-    width around the robot's spacing, single support 0.6-1.2 s, double support 0.1-0.3 s.
-    Draws again (from the same generator) when a draw breaks the robot's step limits.
+
+def random_plan(rng: np.random.Generator, params, sampling_period: float = 0.005, family: str | None = None) -> FootstepPlan:
+    """A random walk command of one family of the robot's walking envelope.
+
+    The ranges are fractions of the robot's own step limits and envelope (so that a smaller
+    robot's walks are scaled by its legs), timing from the envelope's shortest phases:
+
+    * forward_slow: stride 10-60 % of max_forward, single support 1.0-1.4 s, double 0.2-0.4 s;
+    * forward_fast: stride 60-100 % of max_forward, the shortest phases (+0.2 s / +0.1 s);
+    * backward: 30-100 % of max_backward;
+    * sideways: a sideways step of 30-100 % of the room beside the foot spacing
+      (max_lateral - foot spacing), either side;
+    * turn_in_place: a turn of 30-100 % of max_yaw a leading step, either side;
+    * mixed: any stride, sideways step and turn within those.
+
+    Timing, where not stated, is drawn between the envelope's shortest phases and 1.2 s / 0.3 s;
+    width 1.0-1.15 times the foot spacing. Draws again (from the same generator) when a draw
+    lies outside the robot's limits or envelope (a PlanError).
+
+    Args:
+        family: one of FAMILIES; None draws one.
     """
     ts = sampling_period
-    q = lambda v: round(v / ts) * ts  # noqa: E731  phase durations on the sample grid
+    q = lambda v: round(round(v / ts) * ts, 9)  # noqa: E731  phase durations on the sample grid
+    lim, env = params.limits, params.envelope
+    side_room = max(lim.max_lateral - params.foot_spacing - 0.01, 0.0)
+    sign = lambda: 1.0 if rng.random() < 0.5 else -1.0  # noqa: E731
     for _ in range(100):
-        kind = rng.integers(3)
-        stride = rng.uniform(0.0, 0.3) if kind == 0 else rng.uniform(-0.15, 0.15)
-        lateral = rng.uniform(-0.05, 0.05) if kind == 2 else 0.0
-        turn = rng.uniform(-0.3, 0.3) * (rng.random() < 0.6)
-        width = params.foot_spacing * rng.uniform(0.9, 1.25)
-        timing = Timing(single_support=q(rng.uniform(0.6, 1.2)), double_support=q(rng.uniform(0.1, 0.3)))
+        fam = family if family is not None else FAMILIES[int(rng.integers(len(FAMILIES)))]
+        ss = q(rng.uniform(env.min_single_support, max(1.2, env.min_single_support)))
+        ds = q(rng.uniform(env.min_double_support, max(0.3, env.min_double_support)))
+        stride = lateral = turn = 0.0
+        if fam == "forward_slow":
+            stride = rng.uniform(0.1, 0.6) * lim.max_forward
+            ss, ds = q(rng.uniform(1.0, 1.4)), q(rng.uniform(0.2, 0.4))
+        elif fam == "forward_fast":
+            stride = rng.uniform(0.6, 1.0) * lim.max_forward
+            ss = q(rng.uniform(env.min_single_support, env.min_single_support + 0.2))
+            ds = q(rng.uniform(env.min_double_support, env.min_double_support + 0.1))
+        elif fam == "backward":
+            stride = -rng.uniform(0.3, 1.0) * lim.max_backward
+        elif fam == "sideways":
+            lateral = sign() * rng.uniform(0.3, 1.0) * side_room
+        elif fam == "turn_in_place":
+            turn = sign() * rng.uniform(0.3, 1.0) * lim.max_yaw
+        elif fam == "mixed":
+            stride = rng.uniform(-0.5 * lim.max_backward, 0.7 * lim.max_forward)
+            lateral = sign() * rng.uniform(0.0, 0.5) * side_room * (rng.random() < 0.5)
+            turn = sign() * rng.uniform(0.0, 0.7) * lim.max_yaw
+        else:
+            raise ValueError(f"unknown family {fam!r}; known: {', '.join(FAMILIES)}")
+        width = max(params.foot_spacing * rng.uniform(1.0, 1.15), lim.min_lateral)
         steps = int(rng.integers(4, 11))
         try:
-            return plan_walk(params, steps, stride, width, turn, lateral, timing, ts)
+            return plan_walk(params, steps, stride, width, turn, lateral, Timing(single_support=ss, double_support=ds), ts)
         except PlanError:
             continue
-    raise RuntimeError("could not draw a valid random plan in 100 tries")
+    raise RuntimeError(f"could not draw a valid {family or 'random'} plan in 100 tries")
 
 
 def make_walk(plan: FootstepPlan, robot, excitation: float = 0.0, rng: np.random.Generator | None = None, frame: str = DEFAULT_FRAME) -> Walk:
@@ -123,16 +162,19 @@ def make_dataset(
     frame: str = DEFAULT_FRAME,
     progress: Callable[[float, str], None] | None = None,
 ) -> list[Walk]:
-    """``n_plans`` random walks of ``robot`` drawn from ``seed``.
+    """``n_plans`` random walks of ``robot`` drawn from ``seed``, the families of FAMILIES in turn.
 
     The plans depend on ``seed`` only (not on ``excitation``): the same seed gives the same
-    footsteps, plain or excited.
+    footsteps, plain or excited. Walk i is of family FAMILIES[i % len(FAMILIES)], so any
+    six consecutive walks span the envelope.
     """
     plans = np.random.default_rng([seed, 0])
     noise = np.random.default_rng([seed, 1])
     walks = []
     for i in range(n_plans):
-        walks.append(make_walk(random_plan(plans, robot.params), robot, excitation, noise, frame))
+        family = FAMILIES[i % len(FAMILIES)]
+        walk = make_walk(random_plan(plans, robot.params, family=family), robot, excitation, noise, frame)
+        walks.append(replace(walk, family=family))
         if progress is not None:
             progress((i + 1) / n_plans, f"walk {i + 1}/{n_plans}")
     return walks

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from engine.identification.dataset import make_dataset
+from engine.identification.dataset import FAMILIES, make_dataset
 from engine.identification.fit import evaluate, fit_second_block
 from engine.models.store import default_model_dir, model_filename
 from engine.models.walk_frame import DEFAULT_FRAME
@@ -54,12 +54,13 @@ def identify(
     The report holds, for every model class fitted, on the held-out walks (plain and
     excited) the RMS and max of p_multibody - p_model per axis for the cart-table alone and
     for the quadratic model, their ratio, and the share of the residual's variance that the
-    second block explains. The first variant's model is written to ``out_dir`` (default: the
+    second block explains; the same per envelope family on the plain held-out walks
+    (``held_out_by_family``). The first variant's model is written to ``out_dir`` (default: the
     model folder) with the report as its provenance.
     """
     t0 = time.perf_counter()
     say = progress or (lambda f, m: None)
-    n_test = max(1, n_plans // 4)
+    n_test = max(2 * len(FAMILIES), n_plans // 4)  # at least two held-out walks of every family
     fit_set = make_dataset(robot, n_plans, seed, EXCITATION, progress=lambda f, m: say(0.4 * f, f"fit data: {m}"))
     held = make_dataset(robot, n_test, seed + HELD_OUT_SEED_OFFSET, 0.0, progress=lambda f, m: say(0.4 + 0.05 * f, f"held-out data: {m}"))
     held_x = make_dataset(robot, n_test, seed + HELD_OUT_SEED_OFFSET, EXCITATION)
@@ -77,6 +78,7 @@ def identify(
             "validation": len(val),
             "held_out": len(held),
             "held_out_seed": seed + HELD_OUT_SEED_OFFSET,
+            "families": list(FAMILIES),
             "samples_train": int(sum(w.u.shape[0] for w in train)),
         },
         "code_version": _code_version(),
@@ -96,6 +98,7 @@ def identify(
             "validation_rms": fit.validation_rms,
             "held_out": evaluate(fit.model, held),
             "held_out_excited": evaluate(fit.model, held_x),
+            "held_out_by_family": {f: evaluate(fit.model, [w for w in held if w.family == f]) for f in FAMILIES},
             "fit_seconds": time.perf_counter() - tf,
         }
         models[name] = fit.model
