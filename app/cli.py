@@ -61,7 +61,9 @@ def _walk(args: argparse.Namespace) -> int:
         line += f", support margin min {m['support_margin_min'] * 1e3:.1f} mm"
         sim = pattern.extras.get("simulation")
         if sim is not None:
-            line += ", simulated: walked" if sim["walked"] else f", simulated: FELL at {sim['fall_time']:.2f} s ({sim['fall_reason']})"
+            from engine.simulation.verdict import describe
+
+            line += f", simulated: {describe(sim)}"
         print(line)
     return 0
 
@@ -115,7 +117,7 @@ def parser() -> argparse.ArgumentParser:
     w.add_argument("--final-double-support", type=float, default=None, help="[s]")
     w.add_argument("--ts", type=float, default=0.005, help="[s] sampling period")
     w.add_argument("--no-wholebody", action="store_true", help="CoM/ZMP only: skip the whole-body IK and multi-body ZMP")
-    w.add_argument("--simulate", action="store_true", help="also walk the joint trajectory in MuJoCo (the pattern's simulation part: walked or fell, measured CoP)")
+    w.add_argument("--simulate", action="store_true", help="also walk the joint trajectory in MuJoCo (the pattern's simulation part: walked, drifted or fell, measured CoP)")
     w.add_argument("--out", required=True, help="output JSON file, or - for stdout")
     w.set_defaults(func=_walk)
 

@@ -57,7 +57,7 @@ class IncludeIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
     joints: StrictBool = Field(False, description="whole-body joint trajectory (IK)")
     multibody: StrictBool = Field(False, description="multi-body ZMP of that motion (implies joints)")
-    simulation: StrictBool = Field(False, description="that motion walked in MuJoCo: walked or fell, measured CoP, simulated q (implies joints)")
+    simulation: StrictBool = Field(False, description="that motion walked in MuJoCo: walked, drifted or fell, measured CoP, simulated q (implies joints)")
 
     def flags(self) -> tuple[str, ...]:
         out = []

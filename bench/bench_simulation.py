@@ -1,4 +1,4 @@
-"""Every engine's patterns walked in MuJoCo: walked or fell, measured CoP error, drift, cost.
+"""Every engine's patterns walked in MuJoCo: walked, drifted or fell, measured CoP error, drift, cost.
 
 For TALOS (and HRP-4C when its description is beside the repository; its quadratic system
 identified first when it has none, as bench_engines.py does) and every engine in
@@ -8,7 +8,7 @@ the 10-step walk (stride 0.2 m, as bench_wholebody.py) and a turning walk (10 st
 (engine.simulation, default options: 1 ms step, 0.5 s settling, PD + inverse-dynamics
 feed-forward). Printed and written to docs/results.md (between the simulation markers):
 
-* walked, or the fall's time and reason;
+* the verdict (walked, drifted or fell, engine.simulation.verdict) and its reason;
 * the measured CoP's error against the ZMP reference (max, RMS) beside the pattern's own
   multi-body ZMP error (the planned motion's, the best the simulated robot can do);
 * the base at the end against the plan (x, y [m], yaw [rad]) and the drift;
@@ -41,6 +41,7 @@ from engine.robots.registry import load_robot
 from engine.simulation.pipeline import simulation_part
 from engine.simulation.run import SimulationOptions, simulate
 from engine.simulation.servo import servo_parameters
+from engine.simulation.verdict import describe
 
 
 
@@ -49,7 +50,7 @@ def mm(v) -> str:
 
 
 def verdict(sim: dict) -> str:
-    return "walked" if sim["walked"] else f"FELL at {sim['fall_time']:.2f} s: {sim['fall_reason']}"
+    return describe(sim)
 
 
 def blame(robot, pattern, options: SimulationOptions) -> str:
@@ -69,11 +70,11 @@ def blame(robot, pattern, options: SimulationOptions) -> str:
         tries.append((f"servos {factor} times as stiff (theta = {theta:g} rad, feed-forward on)",
                       replace(options, feedforward=True, servo=replace(base, saturation_angle=theta))))
     for what, opts in tries:
-        res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts)
+        res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts, footsteps=pattern.footsteps)
         if res.walked:
             return f"the servo: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside the support polygon, and with {what} the robot walks it"
     return (f"undecided: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside, and with {tries[-1][0]} "
-            f"the robot still falls at {res.fall_time:.2f} s ({res.fall_reason})")
+            f"the robot still does not walk it ({res.verdict}: {res.fall_reason or res.drift_reason})")
 
 
 TOUCH_DOWN_WINDOW = 0.1  # [s] a largest error this close to a touch-down is counted as the landing's
@@ -100,7 +101,7 @@ def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> 
     except EngineError as exc:  # e.g. a quadratic engine whose model is not identified yet
         print(f"{robot.name:6s} {engine:11s} {plan_name:8s} no pattern: {exc.message}")
         return {"robot": robot.name, "engine": engine, "plan": plan_name, "sim": None, "error": exc.message, "blame": None}
-    res = simulate(robot, pattern.joints.q, pattern.sampling_period, options)
+    res = simulate(robot, pattern.joints.q, pattern.sampling_period, options, footsteps=pattern.footsteps)
     sim = simulation_part(res, pattern, options)
     row = {
         "robot": robot.name, "engine": engine, "plan": plan_name, "sim": sim,
@@ -112,7 +113,9 @@ def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> 
     print(f"{robot.name:6s} {engine:11s} {plan_name:8s} {verdict(sim)}")
     print(f"    CoP error max {mm(sim['cop_error_max'])} mm ({row['where_max']}), RMS {mm(sim['cop_error_rms'])} mm "
           f"(planned multi-body ZMP: max {mm(row['mb_max'])}, RMS {mm(row['mb_rms'])} mm); "
-          f"joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad, slip max {mm(sim['slip_max'])} mm")
+          f"joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad, slip max {mm(sim['slip_max'])} mm, "
+          f"yaw slip max {sim['yaw_slip_max'] * 1e3:.1f} mrad, placement error max {mm(sim['placement_error_max'])} mm / "
+          f"{sim['placement_yaw_error_max'] * 1e3:.1f} mrad")
     print(f"    final base ({fb[0]:.3f}, {fb[1]:.3f}, {fb[2]:.3f}) vs plan ({pb[0]:.3f}, {pb[1]:.3f}, {pb[2]:.3f}) [m, m, rad], "
           f"drift {mm(sim['base_drift'])} mm; cost {sim['sim_seconds']:.2f} s for {sim['simulated_seconds']:.2f} s "
           f"({sim['real_time_factor']:.1f}x real time)")
@@ -133,7 +136,7 @@ def servo_sweep(robot, engines: list[str]) -> list[dict]:
             cases += [(base.saturation_angle, False), (0.02, False)]
         for theta, ff in cases:
             opts = SimulationOptions(feedforward=ff, servo=replace(base, saturation_angle=theta))
-            res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts)
+            res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts, footsteps=pattern.footsteps)
             sim = simulation_part(res, pattern, opts)
             why = None if sim["walked"] else blame(robot, pattern, opts)
             rows.append({"engine": engine, "theta": theta, "ff": ff, "sim": sim, "blame": why, "where_max": where_max(sim, pattern)[0]})
@@ -170,30 +173,30 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
         "beside it the planned motion's own multi-body ZMP error. Cost: computer time of the simulation (settling "
         "included), and simulated seconds per computer second.",
         "",
-        "| robot | engine | plan | result | CoP error max / RMS [mm] | where the max is | planned multi-body ZMP error max / RMS [mm] | final base x, y, yaw (plan) [m, m, rad] | drift [mm] | cost [s] (x real time) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| robot | engine | plan | result | CoP error max / RMS [mm] | where the max is | planned multi-body ZMP error max / RMS [mm] | final base x, y, yaw (plan) [m, m, rad] | drift [mm] | placement error max [mm] / yaw slip max [mrad] | cost [s] (x real time) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s = r["sim"]
         if s is None:
-            out.append(f"| {r['robot']} | {r['engine']} | {r['plan']} | no pattern: {r['error']} | - | - | - | - | - | - |")
+            out.append(f"| {r['robot']} | {r['engine']} | {r['plan']} | no pattern: {r['error']} | - | - | - | - | - | - | - |")
             continue
         fb, pb = s["final_base"], s["final_base_planned"]
         out.append(
             f"| {r['robot']} | {r['engine']} | {r['plan']} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | {r['where_max']} | "
             f"{mm(r['mb_max'])} / {mm(r['mb_rms'])} | {fb[0]:.3f}, {fb[1]:.3f}, {fb[2]:.3f} ({pb[0]:.3f}, {pb[1]:.3f}, {pb[2]:.3f}) | "
-            f"{mm(s['base_drift'])} | {s['sim_seconds']:.2f} ({s['real_time_factor']:.1f}x) |"
+            f"{mm(s['base_drift'])} | {mm(s['placement_error_max'])} / {s['yaw_slip_max'] * 1e3:.1f} | {s['sim_seconds']:.2f} ({s['real_time_factor']:.1f}x) |"
         )
     falls = [r for r in rows if r["blame"]]
     out.append("")
     if falls:
-        out.append("Falls, and what is to blame:")
+        out.append("Falls and drifts, and what is to blame:")
         out.append("")
         out += [f"- {r['robot']} / {r['engine']} / {r['plan']}: {r['blame']}." for r in falls]
     elif all(r["sim"] is not None for r in rows):
-        out.append("No fall: every pattern was walked to its end.")
+        out.append("Every pattern walked: no fall, every footstep stood on, the base where the plan ends.")
     else:
-        out.append("No fall: every pattern that could be made was walked to its end.")
+        out.append("Every pattern that could be made walked: no fall, every footstep stood on, the base where the plan ends.")
     near = [r for r in rows if r["sim"] is not None and r.get("touch_down_offset") is not None and abs(r["touch_down_offset"]) <= TOUCH_DOWN_WINDOW]
     done = [r for r in rows if r["sim"] is not None]
     out += ["", f"The largest CoP error is within {TOUCH_DOWN_WINDOW:g} s of a touch-down in {len(near)} of {len(done)} runs "

@@ -1,4 +1,4 @@
-"""MuJoCo simulation of a pattern: the model matches pinocchio's, the CoP is the ZMP, falls are found."""
+"""MuJoCo simulation of a pattern: the model matches pinocchio's, the CoP is the ZMP, falls and drifts are found."""
 
 import types
 from pathlib import Path
@@ -18,6 +18,7 @@ from engine.simulation.model import build_model
 from engine.simulation.pipeline import add_simulation
 from engine.simulation.run import SimulationOptions, simulate
 from engine.simulation.servo import servo_parameters
+from engine.simulation.verdict import Criteria, plan_following, plan_stances
 from engine.wholebody.ik import solve_ik
 from engine.wholebody.zmp import multibody_zmp
 
@@ -118,7 +119,18 @@ def test_simulation_part_of_a_walked_pattern(talos, two_step_walk):
     p = two_step_walk
     sim = p.to_json()["simulation"]
     n = p.n_samples
-    assert sim["walked"] and sim["fall_time"] is None and sim["fall_reason"] is None
+    assert sim["walked"] and sim["verdict"] == "walked" and sim["fall_time"] is None and sim["fall_reason"] is None
+    assert sim["drift_reason"] is None
+    # every footstep stood on, in plan order, within the bounds; the figures are their maxima
+    placements = sim["placement_errors"]
+    assert [e["index"] for e in placements] == list(range(len(p.footsteps)))
+    assert [e["side"] for e in placements] == [f.side for f in p.footsteps]
+    assert sim["placement_error_max"] == max(e["position"] for e in placements) < Criteria().max_placement_error
+    assert sim["placement_yaw_error_max"] == max(e["yaw"] for e in placements) < Criteria().max_placement_yaw_error
+    assert sim["yaw_slip_max"] >= max(e["yaw_slip"] for e in placements)
+    touch = [e["sample"] for e in placements[2:]]
+    assert np.allclose(np.array(touch) * TS, [ft.touch_down for ft in p.footstep_timing[2:]], atol=TS)
+    assert sim["final_drift"]["position"] == sim["base_drift"]
     assert len(sim["q"]) == n and len(sim["q"][0]) == talos.nq and len(sim["cop"]) == n
     cop = np.array(sim["cop"])
     err = np.linalg.norm(cop - p.zmp_reference, axis=1)
@@ -144,7 +156,7 @@ def test_pattern_with_its_zmp_outside_the_feet_is_a_fall(talos):
     front = _support_polygon(talos, talos.q_init)[:, 0].max()
     assert com[-1, 0] > front + 0.09  # the pattern really is unstable
     res = simulate(talos, q, TS)
-    assert not res.walked
+    assert not res.walked and res.verdict == "fell"
     assert 0.0 < res.fall_time < 2.0 and res.fall_reason
     assert res.q.shape[0] == round(res.fall_time / TS)
 
@@ -227,3 +239,129 @@ def test_walks_endpoint_and_cli_take_the_simulation_flag(tmp_path):
     out = tmp_path / "w.json"
     assert main(["walk", "--steps", "1", "--stride", "0.1", "--simulate", "--out", str(out)]) == 0
     assert "simulation" in out.read_text()
+
+
+def _offset_pose(robot, offsets: dict, duration: float = 2.0, ramp: tuple = (0.3, 1.3)) -> np.ndarray:
+    """Standing in q_init while some joints move by ``offsets`` [rad] (smoothstep over ``ramp`` [s])."""
+    n = int(round(duration / TS)) + 1
+    q = np.tile(robot.q_init, (n, 1))
+    t = np.arange(n) * TS
+    s = np.clip((t - ramp[0]) / (ramp[1] - ramp[0]), 0.0, 1.0)
+    for name, angle in offsets.items():
+        q[:, robot.model.idx_qs[robot.model.getJointId(name)]] += angle * s * s * (3.0 - 2.0 * s)
+    return q
+
+
+def _legs(**angles) -> dict:
+    """{"leg_left_<i>_joint": a, "leg_right_<i>_joint": b} from l<i>=a, r<i>=b (TALOS's leg joints:
+    1 hip yaw, 2 hip roll, 3 hip pitch, 4 knee, 5 ankle pitch, 6 ankle roll)."""
+    side = {"l": "left", "r": "right"}
+    return {f"leg_{side[k[0]]}_{k[1]}_joint": v for k, v in angles.items()}
+
+
+def _low_friction(robot, mu: float) -> SimulationOptions:
+    from dataclasses import replace
+
+    return SimulationOptions(servo=replace(servo_parameters(robot), friction=mu))
+
+
+@pytest.mark.parametrize(
+    "offsets, friction, words",
+    [
+        # crouching: knees bent 0.8 rad, hips and ankles half each, so the torso stays upright
+        (_legs(l4=0.8, r4=0.8, l3=-0.4, r3=-0.4, l5=-0.4, r5=-0.4), None, "the base dropped"),
+        # bowing 0.8 rad at the hips: the torso leans past the tilt bound
+        (_legs(l3=-0.8, r3=-0.8), None, "the torso tilted"),
+        # hips yawed apart 0.4 rad on a floor of friction 0.2: the soles turn on the ground
+        (_legs(l1=0.4, r1=-0.4), 0.2, "rad about the vertical (yaw slip"),
+    ],
+    ids=["height", "tilt", "yaw slip"],
+)
+def test_each_fall_criterion_fires_on_a_motion_that_trips_it(talos, offsets, friction, words):
+    options = SimulationOptions() if friction is None else _low_friction(talos, friction)
+    res = simulate(talos, _offset_pose(talos, offsets), TS, options)
+    assert res.verdict == "fell" and not res.walked
+    assert words in res.fall_reason and res.drift_reason is None
+    assert res.q.shape[0] == round(res.fall_time / TS)
+    figure = {"the base dropped": res.height_drop_max, "the torso tilted": res.tilt_max}.get(words, res.yaw_slip_max)
+    bound = {"the base dropped": options.max_height_drop, "the torso tilted": options.max_tilt}.get(
+        words, options.yaw_slip_bound(talos.params.sole_corners("left")))
+    assert figure > bound
+
+
+def test_a_sole_sliding_on_a_slippery_floor_is_a_fall(talos, two_step_walk):
+    """The 2-step walk on a floor of friction 0.05: the stance sole slides past max_slip."""
+    res = simulate(talos, two_step_walk.joints.q, TS, _low_friction(talos, 0.05), footsteps=two_step_walk.footsteps)
+    assert res.verdict == "fell" and "sole slid" in res.fall_reason and "mm on the ground" in res.fall_reason
+    assert res.slip_max > SimulationOptions().max_slip
+
+
+def test_yaw_slip_bound_moves_the_farthest_corner_as_far_as_the_slip_bound(talos):
+    corners = talos.params.sole_corners("left")
+    c = Criteria()
+    bound = c.yaw_slip_bound(corners)
+    assert np.isclose(bound * np.linalg.norm(corners, axis=1).max(), c.max_slip)
+    assert Criteria(max_yaw_slip=0.1).yaw_slip_bound(corners) == 0.1
+    with pytest.raises(ParameterError) as e:
+        Criteria(max_placement_error=0.0)
+    assert e.value.field == "simulation.max_placement_error"
+
+
+@pytest.mark.parametrize(
+    "offsets, words, figure",
+    [
+        # both legs rolled 0.06 rad the same way: the pelvis sways ~4 cm over feet that stay put
+        (_legs(l2=0.06, r2=0.06, l6=-0.06, r6=-0.06), "mm from the plan's", "position"),
+        # both hips yawed 0.06 rad the same way: the pelvis ends turned off the plan
+        (_legs(l1=0.06, r1=0.06), "rad off the plan's yaw", "yaw"),
+    ],
+    ids=["final position", "final yaw"],
+)
+def test_a_robot_that_ends_off_the_planned_base_drifted(talos, offsets, words, figure):
+    """No fall criterion fires, but the base ends off the plan (the planned q's base stays put)."""
+    res = simulate(talos, _offset_pose(talos, offsets), TS)
+    assert res.verdict == "drifted" and not res.walked and res.fall_reason is None
+    assert words in res.drift_reason
+    c = SimulationOptions()
+    drift = res.following.final_drift if figure == "position" else res.following.final_yaw_drift
+    assert drift > (c.max_final_drift if figure == "position" else c.max_final_yaw_drift)
+    assert res.following.placement_error_max < c.max_placement_error
+
+
+@pytest.mark.parametrize("move, words", [((0.03, 0.0, 0.0), "mm from footstep 3"), ((0.0, 0.0, 0.05), "rad off footstep 3's yaw")])
+def test_a_footstep_moved_after_planning_is_a_drift(talos, two_step_walk, move, words):
+    """The robot walks the motion planned for the old footstep 3: it stands `move` away from the new one."""
+    from dataclasses import replace
+
+    fs = list(two_step_walk.footsteps)
+    f = fs[3]
+    fs[3] = replace(f, x=f.x + move[0], y=f.y + move[1], yaw=f.yaw + move[2])
+    sim = add_simulation(replace(two_step_walk, footsteps=tuple(fs)), talos).extras["simulation"]
+    assert sim["verdict"] == "drifted" and sim["walked"] is False and words in sim["drift_reason"]
+    moved = sim["placement_errors"][3]
+    assert moved["index"] == 3
+    # the sole stands where it was planned: its error against the moved footstep is the move
+    assert abs(moved["position"] - np.hypot(move[0], move[1])) < 2e-3 and abs(moved["yaw"] - move[2]) < 2e-3
+    assert all(e["position"] < 2e-3 for e in sim["placement_errors"][:3])
+
+
+def test_plan_following_measures_each_stance_against_its_footstep():
+    """Synthetic soles: a stance that slides 5 mm and turns 0.01 rad after touching down 1 cm off."""
+    n = 10
+    on = {"left": np.ones(n, bool), "right": np.r_[np.ones(3, bool), np.zeros(3, bool), np.ones(4, bool)]}
+    planned = {"left": np.zeros((n, 4)), "right": np.tile([0.0, -0.2, 0.0, 0.0], (n, 1))}
+    footsteps = (Footstep("left", 0.0, 0.0), Footstep("right", 0.0, -0.2), Footstep("right", 0.3, -0.2, 0.1))
+    plan = plan_stances(on, planned, footsteps)
+    assert [(st.index, st.side, st.first, st.last) for st in plan] == [(0, "left", 0, 9), (1, "right", 0, 2), (2, "right", 6, 9)]
+    soles = {"left": np.zeros((n, 3)), "right": np.tile([0.0, -0.2, 0.0], (n, 1))}
+    soles["right"][6:] = [0.31, -0.2, 0.1]
+    soles["right"][8:] = [0.315, -0.2, 0.11]
+    q = np.tile([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], (n, 1))
+    got = plan_following(soles, plan, q, q)
+    last = got.placements[2]
+    assert (last.index, last.sample) == (2, 6)
+    assert np.isclose(last.position_error, 0.015) and np.isclose(last.yaw_error, 0.01)
+    assert np.isclose(last.slip, 0.005) and np.isclose(last.yaw_slip, 0.01)
+    assert got.final_drift == 0.0 and got.final_yaw_drift == 0.0
+    with pytest.raises(ParameterError):
+        plan_stances(on, planned, footsteps[:2])

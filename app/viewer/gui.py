@@ -16,6 +16,7 @@ import logging
 import threading
 
 from engine.planning.footsteps import Timing
+from engine.simulation.verdict import describe
 
 log = logging.getLogger("quadgait.viewer")
 DEFAULT_TIMING = Timing()
@@ -39,8 +40,7 @@ def metrics_markdown(pattern: dict) -> str:
     rows = [f"| {label} | {m[key] * scale:.2f} {unit} |" for key, label, scale, unit in METRICS if isinstance(m.get(key), (int, float))]
     sim = pattern.get("simulation") or {}
     if "walked" in sim:
-        verdict = "walked" if sim["walked"] else f"fell at {sim.get('fall_time', float('nan')):.2f} s"
-        rows.append(f"| simulation | {verdict} |")
+        rows.append(f"| simulation | {describe(sim)} |")
     for key, label in (("cop_error_max", "measured CoP error max"), ("cop_error_rms", "measured CoP error RMS")):
         if isinstance(sim.get(key), (int, float)):
             rows.append(f"| {label} | {sim[key] * 1e3:.2f} mm |")

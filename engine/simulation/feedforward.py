@@ -34,15 +34,17 @@ CONTACT_HEIGHT = 1e-6  # [m] a sole planned this close to the ground is on it (t
 
 
 def planned_soles(robot: "Robot", q: np.ndarray) -> dict:
-    """Sole-frame positions along q, {"left": (N, 3), "right": (N, 3)} [m]."""
+    """Sole-frame poses along q, {"left": (N, 4), "right": (N, 4)}: x, y, z [m], yaw [rad]."""
     model = robot.model
     data = model.createData()
     ids = {s: model.getFrameId(robot.sole_frames[s]) for s in SIDES}
-    out = {s: np.empty((q.shape[0], 3)) for s in SIDES}
+    out = {s: np.empty((q.shape[0], 4)) for s in SIDES}
     for i in range(q.shape[0]):
         pin.framesForwardKinematics(model, data, q[i])
         for s in SIDES:
-            out[s][i] = data.oMf[ids[s]].translation
+            m = data.oMf[ids[s]]
+            out[s][i, :3] = m.translation
+            out[s][i, 3] = np.arctan2(m.rotation[1, 0], m.rotation[0, 0])
     return out
 
 

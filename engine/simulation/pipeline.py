@@ -3,12 +3,18 @@
 ``pattern.extras["simulation"]`` (JSON-ready, written by ``Pattern.to_json``) holds, at the
 pattern's samples up to the end or to the fall:
 
-    walked, fall_time [s], fall_reason,
+    verdict ("walked" | "drifted" | "fell", engine.simulation.verdict), walked (= verdict ==
+    "walked"), fall_time [s], fall_reason, drift_reason,
+    placement_errors: per footstep stood on, {index, side, sample (touch-down), position [m],
+    yaw [rad] (largest errors of the sole against its footstep over the stance), slip [m],
+    yaw_slip [rad] (largest slide and turn of the sole since its touch-down)},
+    placement_error_max [m], placement_yaw_error_max [rad], yaw_slip_max [rad],
+    final_drift: {position [m], yaw [rad]} of the final base against the planned one,
     cop [[x, y]] measured CoP [m] (null where no foot touches), q [[...]] simulated
     configurations in pinocchio order (free flyer x, y, z, qx, qy, qz, qw first),
     cop_error_max, cop_error_rms: |cop - zmp_reference| over those samples [m],
     final_base, final_base_planned: [x, y, yaw] of the base at the last simulated sample [m, rad],
-    base_drift: |final_base - final_base_planned| in x, y [m],
+    base_drift: |final_base - final_base_planned| in x, y [m] (= final_drift.position),
     slip_max [m], tilt_max [rad], height_drop_max [m], tracking_error_max [rad],
     torque_saturation [-], timestep [s], feedforward, sim_seconds (computer time) [s],
     simulated_seconds [s], real_time_factor [-] (simulated / computer time).
@@ -26,34 +32,30 @@ from engine.pattern import Pattern
 from engine.simulation.run import SimulationOptions, SimulationResult, simulate
 
 
-def base_pose(q: np.ndarray) -> np.ndarray:
-    """[x, y, yaw] of the free flyer of configuration q [m, rad]; yaw of the base's x axis."""
-    x, y, z, w = q[3], q[4], q[5], q[6]
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.array([q[0], q[1], yaw])
-
-
 def simulation_part(result: SimulationResult, pattern: Pattern, options: SimulationOptions) -> dict:
     """The JSON-ready ``simulation`` part of ``pattern`` from a simulation of its joints."""
     m = result.q.shape[0]
     err = np.linalg.norm(result.cop - pattern.zmp_reference[:m], axis=1)
     err = err[np.isfinite(err)]
-    if m:
-        final = base_pose(result.q[-1])
-        planned = base_pose(pattern.joints.q[m - 1])
-    else:
-        final = planned = base_pose(pattern.joints.q[0])
+    f = result.following
     return {
+        "verdict": result.verdict,
         "walked": result.walked,
         "fall_time": result.fall_time,
         "fall_reason": result.fall_reason,
+        "drift_reason": result.drift_reason,
+        "placement_errors": [p.to_dict() for p in f.placements],
+        "placement_error_max": f.placement_error_max,
+        "placement_yaw_error_max": f.placement_yaw_error_max,
+        "yaw_slip_max": result.yaw_slip_max,
+        "final_drift": {"position": f.final_drift, "yaw": f.final_yaw_drift},
         "samples": m,
         "cop": [[None if not math.isfinite(v) else float(v) for v in row] for row in result.cop],
         "cop_error_max": float(err.max()) if err.size else None,
         "cop_error_rms": float(np.sqrt(np.mean(err**2))) if err.size else None,
-        "final_base": final.tolist(),
-        "final_base_planned": planned.tolist(),
-        "base_drift": float(np.linalg.norm(final[:2] - planned[:2])),
+        "final_base": f.final_base.tolist(),
+        "final_base_planned": f.final_base_planned.tolist(),
+        "base_drift": f.final_drift,
         "slip_max": result.slip_max,
         "tilt_max": result.tilt_max,
         "height_drop_max": result.height_drop_max,
@@ -80,10 +82,13 @@ def add_simulation(pattern: Pattern, robot, options: SimulationOptions | None = 
         raise ParameterError("the simulation needs the pattern's joint trajectory (include 'joints')", field="include")
     if pattern.robot != robot.name:
         raise ParameterError(f"the pattern is for robot {pattern.robot!r}, not {robot.name!r}", field="robot")
-    result = simulate(robot, pattern.joints.q, pattern.sampling_period, options)
+    result = simulate(robot, pattern.joints.q, pattern.sampling_period, options, footsteps=pattern.footsteps)
     part = simulation_part(result, pattern, options)
     metrics = dict(pattern.metrics)
+    metrics["simulation_verdict"] = part["verdict"]
     metrics["simulation_walked"] = part["walked"]
+    metrics["simulation_placement_error_max"] = part["placement_error_max"]
+    metrics["simulation_yaw_slip_max"] = part["yaw_slip_max"]
     metrics["simulation_cop_error_max"] = part["cop_error_max"]
     metrics["simulation_cop_error_rms"] = part["cop_error_rms"]
     metrics["simulation_base_drift"] = part["base_drift"]

@@ -1,4 +1,4 @@
-"""Walking a joint trajectory in MuJoCo: settle, track, measure, decide walked or fell.
+"""Walking a joint trajectory in MuJoCo: settle, track, measure, and the verdict (walked, drifted, fell).
 
 The robot starts at rest in q_0 (its soles on the ground plane), holds q_0 for ``settle``
 seconds, then its servos track q(t) (pattern time 0 is the end of the settling): between two
@@ -21,11 +21,10 @@ is exactly what the second difference over T sees:
 so the measured CoP is on the same footing as the multi-body ZMP of the sampled motion
 (:func:`engine.wholebody.zmp.multibody_zmp` of ``q``).
 
-Fell, at the first sample where (``SimulationOptions``): the base is more than
-``max_height_drop`` below its planned height; the torso frame (or the base) tilts more than
-``max_tilt`` from the vertical; a sole planned on the ground has slid more than ``max_slip``
-(horizontally, since the first sample of that contact); or the simulator's state is no longer
-finite. The simulation stops there; ``q`` and ``cop`` end at the sample before.
+The verdict (:mod:`engine.simulation.verdict`): fell at the first sample where a fall criterion
+fires (the simulation stops there; ``q`` and ``cop`` end at the sample before), else drifted when
+the robot did not follow the plan (its soles off their footsteps, its base off the planned one at
+the end), else walked.
 """
 
 from __future__ import annotations
@@ -34,16 +33,18 @@ import math
 import time
 import weakref
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Sequence
 
 import mujoco
 import numpy as np
 
 from engine.errors import ParameterError
+from engine.planning.footsteps import Footstep
 from engine.simulation.contact import centre_of_pressure, ground_wrench
 from engine.simulation.feedforward import CONTACT_HEIGHT, feedforward_torques, planned_soles
 from engine.simulation.model import SIDES, SimModel, build_model
 from engine.simulation.servo import ServoParameters
+from engine.simulation.verdict import Criteria, FallMonitor, PlanFollowing, decide, plan_following, plan_stances
 from engine.wholebody.zmp import finite_differences
 
 if TYPE_CHECKING:
@@ -51,33 +52,25 @@ if TYPE_CHECKING:
 
 
 @dataclass(frozen=True)
-class SimulationOptions:
-    """How the simulation runs and when the robot counts as fallen.
+class SimulationOptions(Criteria):
+    """How the simulation runs, and the bounds of its verdict (:class:`~engine.simulation.verdict.Criteria`).
 
     Attributes:
         timestep: simulator step dt; must divide the pattern's period [s].
         settle: time standing in q_0 before the pattern starts [s].
         feedforward: add the inverse-dynamics torques of the planned motion to the servos.
-        max_height_drop: base height below plan that counts as a fall [m].
-        max_tilt: torso tilt from the vertical that counts as a fall [rad] (0.5 rad = 29 deg:
-            a joint-space servo with no balance feedback does not come back from there).
-        max_slip: horizontal slide of a sole on the ground that counts as a fall [m].
         servo: servo and friction figures instead of the robot's own (a sensitivity study), or None.
     """
 
     timestep: float = 0.001  # [s]
     settle: float = 0.5  # [s]
     feedforward: bool = True
-    max_height_drop: float = 0.15  # [m]
-    max_tilt: float = 0.5  # [rad]
-    max_slip: float = 0.03  # [m]
     servo: ServoParameters | None = None
 
     def __post_init__(self) -> None:
-        for name in ("timestep", "max_height_drop", "max_tilt", "max_slip"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
-                raise ParameterError(f"simulation {name} must be a positive number, got {v!r}", field=f"simulation.{name}")
+        super().__post_init__()
+        if not (isinstance(self.timestep, (int, float)) and math.isfinite(self.timestep) and self.timestep > 0.0):
+            raise ParameterError(f"simulation timestep must be a positive number, got {self.timestep!r}", field="simulation.timestep")
         if not (isinstance(self.settle, (int, float)) and math.isfinite(self.settle) and 0.0 <= self.settle <= 10.0):
             raise ParameterError(f"simulation settle must be in [0, 10] s, got {self.settle!r}", field="simulation.settle")
 
@@ -87,14 +80,17 @@ class SimulationResult:
     """What the simulated robot did, at the pattern's samples 0 .. M-1 (M = N unless it fell).
 
     Attributes:
-        walked: True when no fall criterion fired to the end.
+        verdict: "walked", "drifted" or "fell" (:mod:`engine.simulation.verdict`).
         fall_time: pattern time of the fall [s], or None.
-        fall_reason: which criterion fired, or None.
+        fall_reason: which fall criterion fired, or None.
+        drift_reason: which plan-following bound the robot broke (verdict "drifted"), or None.
+        following: placements of the footsteps and final drift (:class:`PlanFollowing`).
         t: (M,) pattern times [s].
         q: (M, nq) simulated configurations, pinocchio order (free flyer x, y, z, qx, qy, qz, qw).
         cop: (M, 2) measured CoP of both feet's ground reaction [m] (NaN with no contact).
         contact_force: (M, 3) total ground reaction force, same window as ``cop`` [N].
         slip_max: largest slide of a sole while planned on the ground [m].
+        yaw_slip_max: largest turn of a sole about the vertical while planned on the ground [rad].
         tilt_max: largest torso tilt [rad].
         height_drop_max: largest base height below plan [m].
         tracking_error_max: largest joint error |q - q_planned| at the samples [rad].
@@ -103,20 +99,28 @@ class SimulationResult:
         simulated_seconds: simulated time, settling included [s].
     """
 
-    walked: bool
+    verdict: str
     fall_time: float | None
     fall_reason: str | None
+    drift_reason: str | None
+    following: PlanFollowing
     t: np.ndarray
     q: np.ndarray
     cop: np.ndarray
     contact_force: np.ndarray
     slip_max: float
+    yaw_slip_max: float
     tilt_max: float
     height_drop_max: float
     tracking_error_max: float
     torque_saturation: float
     wall_seconds: float
     simulated_seconds: float
+
+    @property
+    def walked(self) -> bool:
+        """True only for the verdict "walked": no fall and the plan followed."""
+        return self.verdict == "walked"
 
 
 _MODELS: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
@@ -131,12 +135,24 @@ def sim_model(robot: "Robot", timestep: float, servo: ServoParameters | None = N
     return per_robot[key]
 
 
-def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: SimulationOptions | None = None) -> SimulationResult:
+def simulate(
+    robot: "Robot",
+    q: np.ndarray,
+    sampling_period: float,
+    options: SimulationOptions | None = None,
+    *,
+    footsteps: Sequence[Footstep] | None = None,
+) -> SimulationResult:
     """Walk the joint trajectory ``q`` (N, nq) sampled at ``sampling_period`` [s] in MuJoCo.
+
+    Args:
+        footsteps: the plan the robot must follow (each stance of the planned motion stands on
+            its side's next footstep); None: the sole poses of the planned motion itself
+            (:func:`engine.simulation.verdict.plan_following`).
 
     Raises:
         ParameterError: q of the wrong shape or not finite, fewer than 2 samples, a period that
-            the timestep does not divide.
+            the timestep does not divide, more stances in q than ``footsteps`` has.
     """
     options = options or SimulationOptions()
     model_pin = robot.model
@@ -169,6 +185,7 @@ def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: Sim
     ctrl_hold = q_ref[0] + tau_hold / kp
     soles = planned_soles(robot, q)
     on_ground = {s: np.abs(soles[s][:, 2]) < CONTACT_HEIGHT for s in SIDES}
+    plan = plan_stances(on_ground, soles, footsteps)
 
     data = mujoco.MjData(m)
     data.qpos[:] = sim.qpos_of(q[0])
@@ -196,15 +213,14 @@ def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: Sim
         advance(ctrl_hold)
 
     q_sim = np.empty_like(q)
+    sole_sim = {s: np.empty((n, 3)) for s in SIDES}
     fall_time = fall_reason = None
-    slip_max = tilt_max = drop_max = 0.0
-    anchor: dict = {s: None for s in SIDES}
+    monitor = FallMonitor(options, options.yaw_slip_bound(robot.params.sole_corners("left")), on_ground)
     site = sim.sole_sites
     frac = np.arange(k_steps)[:, None] / k_steps
     n_done = n
     for k in range(n):
         q_sim[k] = sim.q_of(data.qpos)
-        reason = None
         if not np.all(np.isfinite(data.qpos)) or data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
             reason = "the simulator's state diverged"
         else:
@@ -212,22 +228,10 @@ def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: Sim
             drop = float(q[k, 2] - data.qpos[sim.root_qpos + 2])
             rot = data.xmat[sim.torso_body].reshape(3, 3) @ sim.torso_rotation
             tilt = math.acos(max(-1.0, min(1.0, rot[2, 2])))
-            drop_max, tilt_max = max(drop_max, drop), max(tilt_max, tilt)
             for s in SIDES:
-                if on_ground[s][k]:
-                    xy = data.site_xpos[site[s], :2].copy()
-                    if anchor[s] is None:
-                        anchor[s] = xy
-                    slip = float(np.linalg.norm(xy - anchor[s]))
-                    slip_max = max(slip_max, slip)
-                    if slip > options.max_slip and reason is None:
-                        reason = f"the {s} sole slid {slip * 1e3:.0f} mm on the ground (bound {options.max_slip * 1e3:.0f} mm)"
-                else:
-                    anchor[s] = None
-            if drop > options.max_height_drop:
-                reason = f"the base dropped {drop * 1e3:.0f} mm below plan (bound {options.max_height_drop * 1e3:.0f} mm)"
-            elif tilt > options.max_tilt:
-                reason = f"the torso tilted {tilt:.2f} rad (bound {options.max_tilt:.2f} rad)"
+                r = data.site_xmat[site[s]]  # row-major 3 x 3
+                sole_sim[s][k] = (data.site_xpos[site[s], 0], data.site_xpos[site[s], 1], math.atan2(r[3], r[0]))
+            reason = monitor.check(k, drop, tilt, {s: sole_sim[s][k] for s in SIDES})
         if reason is not None:
             fall_time, fall_reason, n_done = float(k * ts), reason, k
             break
@@ -246,17 +250,22 @@ def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: Sim
     avg = np.einsum("j,kjc->kc", weights, wrench[rows])
     cop = centre_of_pressure(avg[:, :3], avg[:, 3:])
     err = np.abs(q_sim[:keep, sim.pin_q] - q_ref[:keep]) if keep else np.zeros((0, 1))
+    following = plan_following({s: sole_sim[s][:keep] for s in SIDES}, plan, q_sim[:keep], q)
+    verdict, drift_reason = decide(fall_reason, following, options)
     return SimulationResult(
-        walked=fall_reason is None,
+        verdict=verdict,
         fall_time=fall_time,
         fall_reason=fall_reason,
+        drift_reason=drift_reason,
+        following=following,
         t=np.arange(keep) * ts,
         q=q_sim[:keep].copy(),
         cop=cop,
         contact_force=avg[:, :3],
-        slip_max=slip_max,
-        tilt_max=tilt_max,
-        height_drop_max=drop_max,
+        slip_max=monitor.slip_max,
+        yaw_slip_max=monitor.yaw_slip_max,
+        tilt_max=monitor.tilt_max,
+        height_drop_max=monitor.height_drop_max,
         tracking_error_max=float(err.max()) if err.size else 0.0,
         torque_saturation=saturated / max(step * act.size, 1),
         wall_seconds=wall,
