@@ -182,3 +182,19 @@ def test_the_service_refuses_overlapping_soles_with_a_422_naming_the_footstep():
         assert r.status_code == 422, r.text
         r = client.post("/api/v1/walks", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.1}, "timing": {"single_support": 0.4}})
         assert r.status_code == 422 and "envelope" in r.text, r.text
+
+
+@pytest.mark.parametrize("kw", [dict(stride=0.0, lateral=0.1), dict(stride=0.0, lateral=-0.1), dict(stride=0.0, turn=0.3), dict(stride=0.0, turn=-0.3)])
+def test_sideways_and_turning_in_place_commands_walk_in_mujoco(kw):
+    """Short walks (4 steps: two leading, two closing) of TALOS's default engine, simulated."""
+    from engine.generate import generate
+    from engine.robots.registry import load_robot
+    from engine.simulation.pipeline import add_simulation
+
+    robot = load_robot("talos")
+    plan = plan_walk(robot.params, steps=4, timing=Timing(0.8, 0.2), **kw)
+    pattern = add_simulation(generate(plan, robot, "online1", include={"joints", "multibody"}), robot)
+    sim = pattern.extras["simulation"]
+    assert pattern.metrics["multibody_support_margin_min"] > 0.0
+    assert sim["verdict"] == "walked", (sim["verdict"], sim.get("fall_reason"), sim.get("drift_reason"))
+    assert sim["placement_error_max"] < 0.02 and sim["final_drift"]["position"] < 0.03

@@ -1,0 +1,230 @@
+"""The walking envelope measured: every engine's pattern of every family, walked in MuJoCo.
+
+For TALOS (and HRP-4C when its description is beside the repository), plans across the
+robot's envelope (engine.robots.params.Envelope / the robot file's [envelope] and
+[step_limits]; lengths are fractions of the robot's own limits, so HRP-4C's are scaled by its
+legs), 10 steps each:
+
+* forward slow: 2/3 of max_forward at 1.4 s / 0.4 s;
+* forward: 2/3 of max_forward at 0.8 s / 0.2 s (the engines bench's walk);
+* forward fast: max_forward at the envelope's shortest phases (TALOS: 0.3 m at 0.6 s / 0.1 s);
+* backward: max_backward at the shortest phases;
+* sideways: the largest sideways step (max_lateral - foot spacing - 1 cm) at the shortest phases;
+* turn in place: max_yaw a leading step at the shortest phases;
+* mixed: half of max_forward, a third of the sideways step, half of max_yaw, shortest phases.
+
+Each pattern (every engine of engine.engines.ENGINES) goes through the whole-body IK and is
+simulated (engine.simulation defaults). A row: multi-body ZMP error max / RMS [mm], the
+smallest multi-body support margin [mm] (the ZMP's room in the sole), the verdict (walked /
+drifted / fell, and why), the largest touch-down placement error [mm / rad], the final drift
+[mm / rad], the largest yaw-moment ratio (vertical moment needed about the ZMP over the
+friction's capacity; "-" when the whole body does not report it) and the servos' torque
+saturation (the share of samples where a joint's torque is at its limit). Then the issue's
+targets, checked family by family, and the feasibility check's cost on a 40-step plan.
+
+    nice ./dev run python bench/bench_envelope.py [--robots talos hrp4c] [--engines ...] [--families ...] [--no-write]
+
+The quadratic engines need the robot's identified model (QUADGAIT_MODEL_DIR, then the shipped
+ones); a robot without one is run with cart_table only (identify it first:
+``quadgait identify --robot hrp4c --out-dir DIR`` and QUADGAIT_MODEL_DIR=DIR).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+from common import HRP4C_DIR, write_section
+from engine.engines import ENGINES
+from engine.errors import EngineError
+from engine.generate import generate
+from engine.planning import feasibility
+from engine.planning.footsteps import Timing, plan_walk
+from engine.robots.registry import load_robot
+from engine.simulation.pipeline import add_simulation
+
+QUADRATIC = ("offline", "online1", "online2")
+
+
+def families(params) -> dict[str, tuple[dict, Timing]]:
+    """The bench's plans of ``params``'s envelope: name -> (walk command, timing)."""
+    lim, env = params.limits, params.envelope
+    fast = Timing(single_support=env.min_single_support, double_support=env.min_double_support)
+    side = round(lim.max_lateral - params.foot_spacing - 0.01, 3)
+    fwd = round(2.0 * lim.max_forward / 3.0, 3)
+    return {
+        "forward slow": (dict(steps=10, stride=fwd), Timing(single_support=1.4, double_support=0.4)),
+        "forward": (dict(steps=10, stride=fwd), Timing(single_support=0.8, double_support=0.2)),
+        "forward fast": (dict(steps=10, stride=lim.max_forward), fast),
+        "backward": (dict(steps=10, stride=-lim.max_backward), fast),
+        "sideways": (dict(steps=10, stride=0.0, lateral=side), fast),
+        "turn in place": (dict(steps=10, stride=0.0, turn=lim.max_yaw), fast),
+        "mixed": (dict(steps=10, stride=round(lim.max_forward / 2, 3), lateral=round(side / 3, 3), turn=round(lim.max_yaw / 2, 3)), fast),
+    }
+
+
+def describe(cmd: dict, timing: Timing) -> str:
+    parts = [f"{k} {v:g}" for k, v in cmd.items() if k != "steps" and v != 0.0]
+    return f"{', '.join(parts) or 'in place'} at {timing.single_support:g} / {timing.double_support:g} s"
+
+
+def run_case(robot, engine: str, family: str, cmd: dict, timing: Timing) -> dict:
+    row = {"robot": robot.name, "engine": engine, "family": family, "plan": describe(cmd, timing)}
+    try:
+        plan = plan_walk(robot.params, timing=timing, **cmd)
+        pattern = generate(plan, robot, engine, include={"joints", "multibody"})
+        pattern = add_simulation(pattern, robot)
+    except EngineError as exc:
+        row["error"] = exc.message
+        print(f"{robot.name:6s} {engine:10s} {family:14s} no pattern: {exc.message}", flush=True)
+        return row
+    m, sim = pattern.metrics, pattern.extras["simulation"]
+    verdict = sim.get("verdict", "walked" if sim["walked"] else "fell")
+    why = sim.get("fall_reason") if verdict == "fell" else sim.get("drift_reason") if verdict == "drifted" else None
+    drift = sim.get("final_drift") or {"position": sim["base_drift"], "yaw": None}
+    row.update(
+        mb_max=m["multibody_zmp_error_max"], mb_rms=m["multibody_zmp_error_rms"], margin=m["multibody_support_margin_min"],
+        verdict=verdict, why=why, fall_time=sim["fall_time"],
+        place=sim.get("placement_error_max"), place_yaw=sim.get("placement_yaw_error_max"), yaw_slip=sim.get("yaw_slip_max"),
+        drift=drift["position"], drift_yaw=drift["yaw"], yaw_ratio=m.get("yaw_moment_ratio_max"),
+        saturation=sim["torque_saturation"], cop_max=sim["cop_error_max"],
+    )
+    print(f"{robot.name:6s} {engine:10s} {family:14s} {verdict:8s} mb {row['mb_max'] * 1e3:5.1f} / {row['mb_rms'] * 1e3:4.1f} mm, margin "
+          f"{row['margin'] * 1e3:5.1f} mm, placement {fmt(row['place'], 1e3)} mm / {fmt(row['place_yaw'], 1, 3)} rad, drift "
+          f"{fmt(row['drift'], 1e3)} mm / {fmt(row['drift_yaw'], 1, 3)} rad, yaw ratio {fmt(row['yaw_ratio'], 1, 2)}, "
+          f"saturation {row['saturation']:.3f}{'; ' + why if why else ''}", flush=True)
+    return row
+
+
+def fmt(v, scale: float = 1.0, digits: int = 1) -> str:
+    return "-" if v is None else f"{v * scale:.{digits}f}"
+
+
+def targets(rows: list[dict]) -> list[str]:
+    """The issue's targets, family by family: what holds and what does not, with the figures."""
+    out = []
+    keys = sorted({(r["robot"], r["family"]) for r in rows}, key=lambda k: (k[0], list(FAMILY_ORDER).index(k[1])))
+    for robot, fam in keys:
+        got = {r["engine"]: r for r in rows if r["robot"] == robot and r["family"] == fam}
+        bad = []
+        for e, r in got.items():
+            if "error" in r:
+                bad.append(f"{e}: no pattern ({r['error']})")
+                continue
+            if r["verdict"] != "walked":
+                bad.append(f"{e} {r['verdict']}" + (f" ({r['why']})" if r["why"] else ""))
+            if r["margin"] <= 0.0:
+                bad.append(f"{e}'s multi-body ZMP leaves the support polygon by {-r['margin'] * 1e3:.1f} mm")
+        ct = got.get("cart_table")
+        for e in QUADRATIC:
+            r = got.get(e)
+            if r is None or "error" in r:
+                continue
+            if r["mb_max"] > 0.015:
+                bad.append(f"{e} multi-body error {r['mb_max'] * 1e3:.1f} mm > 15 mm")
+            if ct is not None and "error" not in ct and r["mb_max"] > 0.5 * ct["mb_max"]:
+                bad.append(f"{e} {r['mb_max'] * 1e3:.1f} mm > half the cart-table's {ct['mb_max'] * 1e3:.1f} mm")
+        out.append(f"- {robot}, {fam}: " + ("every target met" if not bad else "; ".join(bad)))
+    return out
+
+
+FAMILY_ORDER = ("forward slow", "forward", "forward fast", "backward", "sideways", "turn in place", "mixed")
+
+
+def feasibility_cost(params, repeat: int = 300) -> float:
+    """Median cost of the sole and envelope checks of a 40-step turning walk [s]."""
+    plan = plan_walk(params, steps=40, stride=0.2, turn=0.1)
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        feasibility.check_soles(plan.footsteps, params)
+        feasibility.check_envelope(plan.footsteps, plan.timing, params)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def envelope_lines(robot) -> list[str]:
+    p = robot.params
+    lim, env = p.limits, p.envelope
+    return [
+        f"- {robot.name}: steps up to {lim.max_forward} m forward, {lim.max_backward} m back, sole frames {lim.min_lateral:.3f}-{lim.max_lateral} m "
+        f"apart (foot spacing {p.foot_spacing:.3f} m; clearance {lim.clearance} m), {lim.max_yaw} rad a step; single support >= "
+        f"{env.min_single_support} s, double >= {env.min_double_support} s; speeds up to {env.max_forward_speed} m/s forward, "
+        f"{env.max_backward_speed} m/s back, {env.max_lateral_speed} m/s sideways, {env.max_turn_rate} rad/s turning"
+    ]
+
+
+def table(rows: list[dict]) -> list[str]:
+    out = [
+        "| robot | family (plan) | engine | verdict | multi-body ZMP error max / RMS [mm] | margin min [mm] | placement max [mm / rad] "
+        "| final drift [mm / rad] | yaw-moment ratio max | torque saturation |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        head = f"| {r['robot']} | {r['family']} ({r['plan']}) | {r['engine']} |"
+        if "error" in r:
+            out.append(f"{head} no pattern: {r['error']} | | | | | | |")
+            continue
+        v = r["verdict"] + (f" at {r['fall_time']:.2f} s ({r['why']})" if r["verdict"] == "fell" else f" ({r['why']})" if r["why"] else "")
+        out.append(
+            f"{head} {v} | {r['mb_max'] * 1e3:.1f} / {r['mb_rms'] * 1e3:.1f} | {r['margin'] * 1e3:.1f} | {fmt(r['place'], 1e3)} / "
+            f"{fmt(r['place_yaw'], 1, 3)} | {fmt(r['drift'], 1e3)} / {fmt(r['drift_yaw'], 1, 3)} | {fmt(r['yaw_ratio'], 1, 2)} | {r['saturation']:.3f} |"
+        )
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--robots", nargs="*", default=["talos", "hrp4c"])
+    ap.add_argument("--engines", nargs="*", default=list(ENGINES))
+    ap.add_argument("--families", nargs="*", default=list(FAMILY_ORDER))
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    rows, env_lines, robots = [], [], []
+    for name in args.robots:
+        if name == "hrp4c" and not HRP4C_DIR.is_dir():
+            print(f"hrp4c: no description at {HRP4C_DIR}, skipped")
+            continue
+        robot = load_robot(name)
+        robots.append(robot)
+        env_lines += envelope_lines(robot)
+        fams = families(robot.params)
+        for fam in args.families:
+            cmd, timing = fams[fam]
+            for engine in args.engines:
+                rows.append(run_case(robot, engine, fam, cmd, timing))
+    cost = feasibility_cost(robots[0].params) if robots else float("nan")
+    wall = time.perf_counter() - t0
+    text = "\n".join(
+        [
+            "## The walking envelope (`bench/bench_envelope.py`)",
+            "",
+            "The envelope the robot files state (TALOS: engine/robots/params.py's defaults; HRP-4C: robots/hrp4c.toml):",
+            "",
+            *env_lines,
+            "",
+            "Every engine's pattern of each family (10 steps), walked in MuJoCo (engine.simulation defaults, the verdict of "
+            "engine/simulation/verdict.py). Margin: the smallest signed distance of the multi-body ZMP to the support polygon "
+            "(positive inside). Yaw-moment ratio: the vertical moment the motion needs about the ZMP over the friction's capacity "
+            "('-' where the whole body does not report it).",
+            "",
+            *table(rows),
+            "",
+            "The issue's targets (every engine walked with the multi-body ZMP inside the polygon; the quadratic engines at most "
+            "15 mm and at most half the cart-table's), family by family:",
+            "",
+            *targets(rows),
+            "",
+            f"Feasibility checks (soles at touch-down and along every swing, envelope) of a 40-step plan: {cost * 1e3:.3f} ms "
+            f"(median of 300, on this 2-core machine shared with other jobs). Whole run: {wall:.0f} s.",
+        ]
+    )
+    print(text)
+    if not args.no_write:
+        write_section("envelope", text)
+
+
+if __name__ == "__main__":
+    main()
