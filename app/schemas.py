@@ -28,14 +28,14 @@ class FootstepIn(BaseModel):
 
 
 class WalkCommand(BaseModel):
-    """A walk command: ``steps`` steps of ``stride`` [m], turning ``turn`` [rad] and moving ``lateral`` [m] sideways per step."""
+    """A walk command: ``steps`` steps of ``stride`` [m]; the foot on the side of ``turn`` [rad] / ``lateral`` [m] leads them, the other closes in."""
 
     model_config = ConfigDict(extra="forbid")
     steps: StrictInt = Field(ge=1, description="number of steps (footsteps after the two starting ones)")
     stride: Finite = Field(0.2, description="advance per step [m]")
     width: Finite | None = Field(None, description="distance between the feet [m]; default the robot's")
-    turn: Finite = Field(0.0, description="heading change per step [rad]")
-    lateral: Finite = Field(0.0, description="sideways advance per step, positive to the left [m]")
+    turn: Finite = Field(0.0, description="heading change of each leading step (the left foot's when positive), the other foot closing in: the walk turns this much every two steps [rad]")
+    lateral: Finite = Field(0.0, description="sideways step of the leading foot (the left one when positive), the other closing in: the walk moves this much every two steps [m]")
 
 
 class TimingIn(BaseModel):

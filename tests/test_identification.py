@@ -71,3 +71,42 @@ def test_the_fit_reports_progress_and_stops_when_its_caller_cancels():
     with pytest.raises(CancelledError):
         fit_second_block(train, val, TALOS.com_height, sections=(1, 2), frame=qs.frame, feet=False, max_nfev=40, progress=progress)
     assert len(calls) == 3 and all(0 <= f <= 1 for f, _ in calls)
+
+
+def test_the_identification_walks_span_the_envelope_families():
+    from engine.identification.dataset import FAMILIES
+
+    rng = np.random.default_rng(11)
+    lim, env = TALOS.limits, TALOS.envelope
+    for family in FAMILIES:
+        plans = [random_plan(rng, TALOS, family=family) for _ in range(5)]
+        strides = [p.footsteps[-2].x - p.footsteps[1].x for p in plans]  # net advance along the start heading
+        timing = [p.timing for p in plans]
+        assert all(t.single_support >= env.min_single_support and t.double_support >= env.min_double_support for t in timing)
+        if family == "forward_fast":
+            assert min(strides) > 0 and all(t.single_support <= env.min_single_support + 0.2 for t in timing)
+        if family == "backward":
+            assert max(strides) < 0
+        if family == "sideways":
+            assert all(abs(p.footsteps[-1].y - p.footsteps[1].y) > 0.05 for p in plans)
+        if family == "turn_in_place":
+            assert all(abs(p.footsteps[-1].yaw) >= 0.3 * lim.max_yaw for p in plans)
+
+
+def test_the_shipped_fit_report_gives_each_family_its_held_out_figures():
+    """Per family, the held-out walks are drawn again and the report's figures recomputed."""
+    from engine.identification.dataset import FAMILIES, make_dataset
+    from engine.models.store import PACKAGE_DIR, model_filename
+    from engine.robots.registry import load_robot
+
+    qs = QuadraticSystem.load(PACKAGE_DIR / model_filename("talos", 0.005))
+    ds = qs.provenance["dataset"]
+    by_family = qs.provenance["shipped"]["held_out_by_family"]
+    assert set(by_family) == set(FAMILIES) == set(ds["families"])
+    walks = make_dataset(load_robot("talos"), ds["held_out"], ds["held_out_seed"], 0.0, frame=qs.frame)
+    for family in FAMILIES:
+        mine = [w for w in walks if w.family == family]
+        assert len(mine) >= 2  # walks the fit never saw, of every family
+        got = evaluate(qs, mine)
+        assert got["ratio_rms"] == pytest.approx(by_family[family]["ratio_rms"], rel=1e-6), family
+        assert got["ratio_rms"] < 1.0, family  # the quadratic system beats the cart-table on every family
