@@ -14,7 +14,8 @@ legs), 10 steps each:
 * mixed: half of max_forward, a third of the sideways step, half of max_yaw, shortest phases.
 
 Each pattern (every engine of engine.engines.ENGINES) goes through the whole-body IK and is
-simulated (engine.simulation defaults). A row: multi-body ZMP error max / RMS [mm], the
+simulated (engine.simulation defaults); where one does not walk, the same family is run again
+with 3/4 and then 1/2 of its steps (the edge of the measured envelope). A row: multi-body ZMP error max / RMS [mm], the
 smallest multi-body support margin [mm] (the ZMP's room in the sole), the verdict (walked /
 drifted / fell, and why), the largest touch-down placement error [mm / rad], the final drift
 [mm / rad], the largest yaw-moment ratio (vertical moment needed about the ZMP over the
@@ -132,6 +133,43 @@ def targets(rows: list[dict]) -> list[str]:
 FAMILY_ORDER = ("forward slow", "forward", "forward fast", "backward", "sideways", "turn in place", "mixed")
 
 
+EDGE_FRACTIONS = (0.75, 0.5)
+
+
+def scaled(cmd: dict, a: float) -> dict:
+    """The walk command with its stride, sideways step and turn scaled by ``a``."""
+    return {k: (round(v * a, 4) if k in ("stride", "lateral", "turn") else v) for k, v in cmd.items()}
+
+
+def edge(robot, rows: list[dict], fams: dict) -> list[dict]:
+    """Where a family's pattern did not walk: the same family at 3/4 and 1/2 of its steps, same timing.
+
+    Each failing (engine, family) is run at the fractions until one walks; the rows say where
+    the edge of the measured envelope lies for that engine.
+    """
+    out = []
+    for r in rows:
+        if r["robot"] != robot.name or r.get("verdict") == "walked":
+            continue
+        cmd, timing = fams[r["family"]]
+        for a in EDGE_FRACTIONS:
+            row = run_case(robot, r["engine"], r["family"], scaled(cmd, a), timing)
+            row["fraction"] = a
+            out.append(row)
+            if row.get("verdict") == "walked":
+                break
+    return out
+
+
+def edge_lines(rows: list[dict]) -> list[str]:
+    out = []
+    for r in rows:
+        what = "no pattern: " + r["error"] if "error" in r else r["verdict"] + (f" ({r['why']})" if r["why"] else "")
+        fig = "" if "error" in r else f", multi-body error max {r['mb_max'] * 1e3:.1f} mm, margin {r['margin'] * 1e3:.1f} mm"
+        out.append(f"- {r['robot']} {r['engine']}, {r['family']} at {r['fraction']:g} of its steps ({r['plan']}): {what}{fig}")
+    return out
+
+
 def feasibility_cost(params, repeat: int = 300) -> float:
     """Median cost of the sole and envelope checks of a 40-step turning walk [s]."""
     plan = plan_walk(params, steps=40, stride=0.2, turn=0.1)
@@ -180,9 +218,10 @@ def main() -> None:
     ap.add_argument("--engines", nargs="*", default=list(ENGINES))
     ap.add_argument("--families", nargs="*", default=list(FAMILY_ORDER))
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--no-edge", action="store_true", help="do not look for the edge of the families that did not walk")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    rows, env_lines, robots = [], [], []
+    rows, env_lines, robots, edges = [], [], [], []
     for name in args.robots:
         if name == "hrp4c" and not HRP4C_DIR.is_dir():
             print(f"hrp4c: no description at {HRP4C_DIR}, skipped")
@@ -191,10 +230,14 @@ def main() -> None:
         robots.append(robot)
         env_lines += envelope_lines(robot)
         fams = families(robot.params)
+        mine = []
         for fam in args.families:
             cmd, timing = fams[fam]
             for engine in args.engines:
-                rows.append(run_case(robot, engine, fam, cmd, timing))
+                mine.append(run_case(robot, engine, fam, cmd, timing))
+        rows += mine
+        if not args.no_edge:
+            edges += edge(robot, mine, fams)
     cost = feasibility_cost(robots[0].params) if robots else float("nan")
     wall = time.perf_counter() - t0
     text = "\n".join(
@@ -216,6 +259,10 @@ def main() -> None:
             "15 mm and at most half the cart-table's), family by family:",
             "",
             *targets(rows),
+            "",
+            "Where a pattern did not walk, the same family with shorter steps (3/4, then 1/2 of them; same timing):",
+            "",
+            *(edge_lines(edges) or ["- (every pattern walked)"]),
             "",
             f"Feasibility checks (soles at touch-down and along every swing, envelope) of a 40-step plan: {cost * 1e3:.3f} ms "
             f"(median of 300, on this 2-core machine shared with other jobs). Whole run: {wall:.0f} s.",
