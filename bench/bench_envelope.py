@@ -15,7 +15,8 @@ legs), 10 steps each:
 
 Each pattern (every engine of engine.engines.ENGINES) goes through the whole-body IK and is
 simulated (engine.simulation defaults); where one does not walk, the same family is run again
-with 3/4 and then 1/2 of its steps (the edge of the measured envelope). A row: multi-body ZMP error max / RMS [mm], the
+with 3/4 and then 1/2 of its steps, and with its steps at 0.7 s / 0.15 s and 0.8 s / 0.2 s
+(the edge of the measured envelope). A row: multi-body ZMP error max / RMS [mm], the
 smallest multi-body support margin [mm] (the ZMP's room in the sole), the verdict (walked /
 drifted / fell, and why), the largest touch-down placement error [mm / rad], the final drift
 [mm / rad], the largest yaw-moment ratio (vertical moment needed about the ZMP over the
@@ -141,23 +142,28 @@ def scaled(cmd: dict, a: float) -> dict:
     return {k: (round(v * a, 4) if k in ("stride", "lateral", "turn") else v) for k, v in cmd.items()}
 
 
-def edge(robot, rows: list[dict], fams: dict) -> list[dict]:
-    """Where a family's pattern did not walk: the same family at 3/4 and 1/2 of its steps, same timing.
+SLOWER = (Timing(single_support=0.7, double_support=0.15), Timing(single_support=0.8, double_support=0.2))
 
-    Each failing (engine, family) is run at the fractions until one walks; the rows say where
-    the edge of the measured envelope lies for that engine.
+
+def edge(robot, rows: list[dict], fams: dict) -> list[dict]:
+    """Where a family's pattern did not walk: shorter steps (3/4, 1/2; same timing), then the
+    full steps at slower timing (0.7 s / 0.15 s, 0.8 s / 0.2 s), each until one walks.
+
+    The rows say where the edge of the measured envelope lies for that engine.
     """
     out = []
     for r in rows:
         if r["robot"] != robot.name or r.get("verdict") == "walked":
             continue
         cmd, timing = fams[r["family"]]
-        for a in EDGE_FRACTIONS:
-            row = run_case(robot, r["engine"], r["family"], scaled(cmd, a), timing)
-            row["fraction"] = a
-            out.append(row)
-            if row.get("verdict") == "walked":
-                break
+        for variants in ([(scaled(cmd, a), timing, f"{a:g} of its steps") for a in EDGE_FRACTIONS],
+                         [(cmd, t, "its steps, slower") for t in SLOWER if t.single_support > timing.single_support]):
+            for c, t, what in variants:
+                row = run_case(robot, r["engine"], r["family"], c, t)
+                row["variant"] = what
+                out.append(row)
+                if row.get("verdict") == "walked":
+                    break
     return out
 
 
@@ -166,7 +172,7 @@ def edge_lines(rows: list[dict]) -> list[str]:
     for r in rows:
         what = "no pattern: " + r["error"] if "error" in r else r["verdict"] + (f" ({r['why']})" if r["why"] else "")
         fig = "" if "error" in r else f", multi-body error max {r['mb_max'] * 1e3:.1f} mm, margin {r['margin'] * 1e3:.1f} mm"
-        out.append(f"- {r['robot']} {r['engine']}, {r['family']} at {r['fraction']:g} of its steps ({r['plan']}): {what}{fig}")
+        out.append(f"- {r['robot']} {r['engine']}, {r['family']} at {r['variant']} ({r['plan']}): {what}{fig}")
     return out
 
 
@@ -260,7 +266,8 @@ def main() -> None:
             "",
             *targets(rows),
             "",
-            "Where a pattern did not walk, the same family with shorter steps (3/4, then 1/2 of them; same timing):",
+            "Where a pattern did not walk, the same family with shorter steps (3/4, then 1/2 of them; same timing), then with "
+            "its steps at slower timing (0.7 s / 0.15 s, then 0.8 s / 0.2 s):",
             "",
             *(edge_lines(edges) or ["- (every pattern walked)"]),
             "",
