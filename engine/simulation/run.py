@@ -89,6 +89,7 @@ class SimulationResult:
         q: (M, nq) simulated configurations, pinocchio order (free flyer x, y, z, qx, qy, qz, qw).
         cop: (M, 2) measured CoP of both feet's ground reaction [m] (NaN with no contact).
         contact_force: (M, 3) total ground reaction force, same window as ``cop`` [N].
+        contact_moment: (M, 3) its moment about the world origin, same window [N m].
         slip_max: largest slide of a sole while planned on the ground [m].
         yaw_slip_max: largest turn of a sole about the vertical while planned on the ground [rad].
         tilt_max: largest torso tilt [rad].
@@ -108,6 +109,7 @@ class SimulationResult:
     q: np.ndarray
     cop: np.ndarray
     contact_force: np.ndarray
+    contact_moment: np.ndarray
     slip_max: float
     yaw_slip_max: float
     tilt_max: float
@@ -262,6 +264,7 @@ def simulate(
         q=q_sim[:keep].copy(),
         cop=cop,
         contact_force=avg[:, :3],
+        contact_moment=avg[:, 3:],
         slip_max=monitor.slip_max,
         yaw_slip_max=monitor.yaw_slip_max,
         tilt_max=monitor.tilt_max,

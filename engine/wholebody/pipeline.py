@@ -2,7 +2,8 @@
 
 The CoM targets are the engine's (x, y) at the robot's nominal height zc, and the feet
 follow the timeline's sole trajectories; the multi-body ZMP of the joint motion that the
-IK produces is the ground truth every figure of merit is measured on.
+IK produces is the ground truth every figure of merit is measured on; so is the yaw moment
+(:mod:`engine.wholebody.yaw_moment`) that motion needs about its ZMP, against the soles' friction.
 """
 
 from __future__ import annotations
@@ -10,15 +11,18 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
+import numpy as np
 
 from engine.pattern import Joints, Pattern, zmp_error_metrics
 from engine.planning.timeline import Timeline
 from engine.wholebody.ik import solve_ik
+from engine.wholebody.yaw_moment import yaw_moment
 from engine.wholebody.zmp import multibody_zmp
 
 
 def add_wholebody(pattern: Pattern, timeline: Timeline, robot, multibody: bool = True) -> Pattern:
-    """The pattern with ``joints`` (and ``zmp_multibody`` with its metrics when ``multibody``).
+    """The pattern with ``joints`` (and, when ``multibody``, ``zmp_multibody`` with its metrics and
+    the parts ``yaw_moment``, ``yaw_moment_capacity`` [N m] per sample, metric ``yaw_moment_ratio_max``).
 
     Raises:
         IKError: a sample whose targets cannot be reached (names the sample and the footstep).
@@ -30,10 +34,16 @@ def add_wholebody(pattern: Pattern, timeline: Timeline, robot, multibody: bool =
     metrics["ik_residual_max"] = float(ik.residual_max)
     metrics["ik_seconds"] = t1 - t0
     zmp_mb = None
+    extras = dict(pattern.extras)
     if multibody:
         mb = multibody_zmp(robot, ik.q, pattern.sampling_period)
         zmp_mb = mb.zmp
         metrics.update(zmp_error_metrics(zmp_mb, pattern.zmp_reference, prefix="multibody_zmp"))
         metrics["multibody_support_margin_min"] = float(timeline.support_margin(zmp_mb).min())
+        yaw = yaw_moment(robot, mb, timeline.feet)
+        metrics["yaw_moment_max"] = float(np.abs(yaw.moment).max())
+        metrics["yaw_moment_ratio_max"] = yaw.ratio_max
+        extras["yaw_moment"] = yaw.moment.tolist()
+        extras["yaw_moment_capacity"] = yaw.capacity.tolist()
         metrics["multibody_seconds"] = time.perf_counter() - t1
-    return replace(pattern, joints=Joints(tuple(robot.joint_names), ik.q), zmp_multibody=zmp_mb, metrics=metrics)
+    return replace(pattern, joints=Joints(tuple(robot.joint_names), ik.q), zmp_multibody=zmp_mb, metrics=metrics, extras=extras)
