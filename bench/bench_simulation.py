@@ -21,7 +21,16 @@ A servo sweep (TALOS, 10-step walk of the cart-table and of the first quadratic 
 saturation angle, feed-forward) shows how much of the CoP error is the servo's; beside every
 largest CoP error, when it happens (how long after a touch-down).
 
-    ./dev run python bench/bench_simulation.py [--no-write]
+The yaw study (``--yaw-study``, its own section): the upper body's yaw compensation
+(engine.wholebody.ik) off and on, on the walks that need the most yaw moment: turning in place
+(0.3 rad a step, the foot on the side of the turn leading, the other closing in), fast walks
+(10 steps of 0.3 m at 0.6 s / 0.1 s; HRP-4C's strides scaled by its legs, 0.69 / 0.82) with and
+without a turn, beside the 10-step walk: needed yaw moment and its ratio to the friction's
+capacity (engine.wholebody.yaw_moment), the upper body's yaw, the multi-body ZMP error, and the
+MuJoCo verdict with its yaw slip, placement error and final drift. Engines whose model is not
+identified are left out (HRP-4C's model stays out of the repository).
+
+    ./dev run python bench/bench_simulation.py [--no-write] [--yaw-study]
 """
 
 from __future__ import annotations
@@ -36,7 +45,7 @@ from common import HRP4C_DIR, PLANS, RESULTS, TIMING, write_section
 from engine.engines import ENGINES
 from engine.errors import EngineError
 from engine.generate import generate
-from engine.planning.footsteps import plan_walk
+from engine.planning.footsteps import Footstep, FootstepPlan, Timing, plan_walk
 from engine.robots.registry import load_robot
 from engine.simulation.pipeline import simulation_part
 from engine.simulation.run import SimulationOptions, simulate
@@ -229,11 +238,108 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
     return "\n".join(out)
 
 
+FAST = Timing(single_support=0.6, double_support=0.1)
+LEG_SCALE = {"talos": 1.0, "hrp4c": 0.69 / 0.82}  # hip-to-ankle length over TALOS's
+
+
+def turn_in_place(params, steps: int = 10, turn: float = 0.3) -> FootstepPlan:
+    """Turning about the feet midpoint: the foot on the side of the turn turns ``turn`` ahead,
+    the other closes to the same yaw (the last step closes); the sole frames stay foot_spacing apart."""
+    half = 0.5 * params.foot_spacing
+    lead, other = ("left", "right") if turn > 0.0 else ("right", "left")
+    fs = [Footstep("left", 0.0, half, 0.0), Footstep("right", 0.0, -half, 0.0)]
+    yaw = 0.0
+    for i in range(steps + steps % 2):
+        side = lead if i % 2 == 0 else other
+        if i % 2 == 0:
+            yaw += turn
+        y = half if side == "left" else -half
+        fs.append(Footstep(side, -np.sin(yaw) * y, np.cos(yaw) * y, yaw))
+    return FootstepPlan(tuple(fs), TIMING, 0.005)
+
+
+def yaw_plans(robot) -> dict:
+    k = LEG_SCALE.get(robot.name, 1.0)
+    return {
+        "10-step": plan_walk(robot.params, timing=TIMING, **PLANS["10-step"]),
+        "turn in place 0.3": turn_in_place(robot.params, 10, 0.3),
+        f"fast {0.3 * k:.2f} m": plan_walk(robot.params, steps=10, stride=round(0.3 * k, 3), timing=FAST),
+        f"fast turning {0.2 * k:.2f} m 0.15": plan_walk(robot.params, steps=10, stride=round(0.2 * k, 3), turn=0.15, timing=FAST),
+    }
+
+
+def yaw_study(robots: list[str]) -> list[dict]:
+    """Every plan of :func:`yaw_plans`, every engine with a model, compensation off and on."""
+    from engine.models.store import find_model
+    from engine.planning.timeline import build_timeline
+    from engine.simulation.pipeline import add_simulation
+    from engine.wholebody.ik import build_ik
+    from engine.wholebody.pipeline import add_wholebody
+
+    rows = []
+    for name in robots:
+        robot = load_robot(name)
+        has_model = find_model(robot.name, 0.005, robot.params.com_height) is not None
+        engines = [e for e in ENGINES if e == "cart_table" or has_model]
+        jq = robot.model.idx_qs[robot.model.getJointId(build_ik(robot, True).yaw_joint)]
+        for plan_name, plan in yaw_plans(robot).items():
+            timeline = build_timeline(plan, robot.params)
+            for engine in engines:
+                base = generate(plan, robot, engine)
+                for comp in (False, True):
+                    p = add_simulation(add_wholebody(base, timeline, robot, yaw_compensation=comp), robot)
+                    s, m = p.extras["simulation"], p.metrics
+                    theta = p.joints.q[:, jq] - robot.q_rest[jq]
+                    row = {"robot": name, "plan": plan_name, "engine": engine, "comp": comp, "sim": s,
+                           "yaw_max": m["yaw_moment_max"], "ratio": m["yaw_moment_ratio_max"], "theta": (float(theta.min()), float(theta.max())),
+                           "mb_max": m["multibody_zmp_error_max"], "margin": m["multibody_support_margin_min"]}
+                    rows.append(row)
+                    print(f"{name:6s} {plan_name:24s} {engine:10s} compensation {'on ' if comp else 'off'}: yaw moment max {row['yaw_max']:.1f} N m, "
+                          f"ratio {row['ratio']:.3f}, upper-body yaw [{theta.min():.3f}, {theta.max():.3f}] rad, multi-body ZMP error {mm(row['mb_max'])} mm; "
+                          f"{verdict(s)}; yaw slip {s['yaw_slip_max'] * 1e3:.0f} mrad, placement {mm(s['placement_error_max'])} mm, "
+                          f"final drift {mm(s['final_drift']['position'])} mm / {s['final_drift']['yaw'] * 1e3:.0f} mrad", flush=True)
+    return rows
+
+
+def yaw_markdown(rows: list[dict], elapsed: float) -> str:
+    out = [
+        "## Yaw moment: the upper body's yaw compensation, off and on",
+        "",
+        "`./dev run python bench/bench_simulation.py --yaw-study` (simulation defaults as above). Yaw moment: the vertical "
+        "moment about the multi-body ZMP the motion needs (engine.wholebody.yaw_moment); ratio: over the soles' friction "
+        "capacity for it (Caron et al.'s contact wrench cone, friction 1); upper-body yaw: the torso yaw joint off its rest "
+        "angle. Compensation: engine.wholebody.ik's yaw compensation (the whole body's angular momentum about the vertical "
+        "held to the base's turning, the upper body taking up the legs'). Turn in place: explicit footsteps (the leading "
+        "foot turns 0.3 rad, the other closes). Single / double support 0.6 / 0.1 s for the fast walks, 0.8 / 0.2 s otherwise.",
+        "",
+        "| robot | plan | engine | compensation | yaw moment max [N m] | ratio max | upper-body yaw [rad] | multi-body ZMP error max [mm] | verdict | yaw slip max [mrad] | placement error max [mm] | final drift [mm / mrad] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        s = r["sim"]
+        out.append(
+            f"| {r['robot']} | {r['plan']} | {r['engine']} | {'on' if r['comp'] else 'off'} | {r['yaw_max']:.1f} | {r['ratio']:.3f} | "
+            f"{r['theta'][0]:.3f} .. {r['theta'][1]:.3f} | {mm(r['mb_max'])} | {verdict(s)} | {s['yaw_slip_max'] * 1e3:.0f} | "
+            f"{mm(s['placement_error_max'])} | {mm(s['final_drift']['position'])} / {s['final_drift']['yaw'] * 1e3:.0f} |"
+        )
+    walked = {c: sum(r["sim"]["walked"] for r in rows if r["comp"] == c) for c in (False, True)}
+    out += ["", f"Walked: {walked[False]} of {len(rows) // 2} without the compensation, {walked[True]} of {len(rows) // 2} with it. "
+            f"Whole study {elapsed:.0f} s of computer time (2 shared cores, other jobs running)."]
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--no-write", action="store_true", help="print only; leave docs/results.md alone")
+    ap.add_argument("--yaw-study", action="store_true", help="only the yaw compensation study (its own section)")
     args = ap.parse_args()
     t0 = time.perf_counter()
+    if args.yaw_study:
+        rows = yaw_study(["talos"] + (["hrp4c"] if HRP4C_DIR.is_dir() else []))
+        if not args.no_write:
+            write_section("yaw", yaw_markdown(rows, time.perf_counter() - t0))
+            print(f"wrote the yaw section of {RESULTS}")
+        return
     robots = ["talos"]
     if HRP4C_DIR.is_dir():
         robots.append("hrp4c")

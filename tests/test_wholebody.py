@@ -234,3 +234,69 @@ def test_finite_differences_are_exact_for_a_quadratic_motion():
     # the free-flyer shortcut equals pin.difference on the whole model
     d = pin.difference(model, q[3], q[4])
     assert np.allclose(v[3] + 0.5 * T * a[3], d / T, atol=1e-10)
+
+
+@pytest.fixture(scope="module", params=["talos", "hrp4c"])
+def compensated(request):
+    """The synthetic walk solved with and without the upper body's yaw compensation."""
+    robot = _robot(request.param)
+    w = synthetic_walk(robot.params, steps=5, stride=0.15, turn=0.12, com_bob=0.01, sampling_period=T)
+    plain = solve_ik(robot, w.com, w.feet, footstep_index=w.footstep_index)
+    comp = solve_ik(robot, w.com, w.feet, footstep_index=w.footstep_index, yaw_compensation=True, sampling_period=T)
+    return robot, w, plain, comp
+
+
+def test_yaw_compensation_keeps_com_and_soles_and_meets_its_momentum_equation(compensated):
+    """CoM and soles to the bound as without it; A_z v_i = I_zz w_b - I_up theta_{i-1} / tau at every sample."""
+    from engine.wholebody.ik import YAW_RETURN_TIME, build_ik
+
+    robot, w, plain, comp = compensated
+    assert comp.residual_max < BOUND
+    model = robot.model
+    data = model.createData()
+    ik = build_ik(robot, True)
+    jq = model.idx_qs[model.getJointId(ik.yaw_joint)]
+    theta = comp.q[:, jq] - robot.q_rest[jq]
+    assert np.abs(theta).max() > 1e-3  # the upper body did move
+    yaw_b = mean_yaw(w.feet["left"][:, 3], w.feet["right"][:, 3])
+    worst = 0.0
+    for i in range(1, comp.q.shape[0]):
+        pin.centerOfMass(model, data, comp.q[i])
+        v = pin.difference(model, comp.q[i - 1], comp.q[i]) / T
+        ag = pin.ccrba(model, data, comp.q[i], v)
+        target = data.Ig.inertia[2, 2] * wrap_angle(yaw_b[i] - yaw_b[i - 1]) / T - ik.upper_inertia * theta[i - 1] / YAW_RETURN_TIME
+        worst = max(worst, abs(ag[5] @ v - target) * T / ik.upper_inertia)
+        # the CoM (whole robot, upper body turned) and the soles where the walk puts them
+        assert np.allclose(data.com[0], w.com[i], atol=1e-9)
+    assert worst < BOUND
+    pin.framesForwardKinematics(model, data, comp.q[-1])
+    for side in ("left", "right"):
+        assert np.allclose(data.oMf[model.getFrameId(robot.sole_frames[side])].translation, w.feet[side][-1, :3], atol=1e-9)
+    assert theta[0] == 0.0
+
+
+@pytest.mark.parametrize("name", ["talos", "hrp4c"])
+def test_yaw_compensation_cancels_the_swing_legs_yaw_moment(name):
+    """A fast straight cart-table walk (0.2 m steps, 0.6 s / 0.1 s): its CoM keeps (c - p) along c''
+    (the cart-table), so the needed yaw moment is L'_z, the swing legs'; the upper body takes most
+    of it up (a turning walk keeps the base's own turning moment)."""
+    from engine.generate import generate
+    from engine.planning.footsteps import Timing, plan_walk
+    from engine.planning.timeline import build_timeline
+    from engine.wholebody.yaw_moment import needed_yaw_moment
+
+    robot = _robot(name)
+    plan = plan_walk(robot.params, steps=4, stride=0.2, timing=Timing(single_support=0.6, double_support=0.1))
+    com, feet = generate(plan, robot).com, build_timeline(plan, robot.params).feet
+    plain = solve_ik(robot, com, feet)
+    comp = solve_ik(robot, com, feet, yaw_compensation=True, sampling_period=T)
+    mb_plain, mb_comp = multibody_zmp(robot, plain.q, T), multibody_zmp(robot, comp.q, T)
+    assert np.abs(needed_yaw_moment(mb_comp)).max() < 0.5 * np.abs(needed_yaw_moment(mb_plain)).max()
+    # the ZMP (horizontal moments) moves by far less than the errors patterns are judged by
+    assert np.abs(mb_comp.zmp - mb_plain.zmp).max() < 5e-3
+
+
+def test_yaw_compensation_needs_the_sampling_period(compensated):
+    robot, w, *_ = compensated
+    with pytest.raises(ValueError):
+        solve_ik(robot, w.com, w.feet, yaw_compensation=True)

@@ -20,6 +20,24 @@ and 2 evaluations of e and J per sample on a 5 ms walk). The multi-body ZMP take
 differences of q, which is why the residual must be so small (an error e in q shows up as
 ~ 4 e / T^2 in an acceleration).
 
+Yaw compensation (option ``yaw_compensation``; resolved momentum control, Kajita et al. 2003,
+for the vertical axis only): the upper body's yaw joint (the joint between the base and the
+torso frame whose axis is vertical, with the arms and head carried) becomes a 19th unknown, and
+a 19th equation sets the whole body's angular momentum about the vertical through the CoM,
+
+    A_z(q_i) v_i = I_zz(q_i) w_b,i - I_up theta_i-1 / YAW_RETURN_TIME                  [N m s]
+
+(A_z the vertical row of the centroidal momentum matrix, v_i = (q_i (-) q_i-1) / T the backward
+difference, I_zz the whole body's locked inertia about the vertical through the CoM, w_b the
+planned base yaw rate, I_up the upper body's inertia about its yaw axis, theta its yaw off the rest
+posture): the body turns as one rigid body with the base, the upper body taking up the legs'
+own momentum about the vertical (the swing leg's), and coming back to rest with the time constant
+YAW_RETURN_TIME so that it cannot wind up over a long walk. The equation is scaled by T / I_up
+(a yaw angle [rad]) and held to the same tolerance; its Jacobian A_z dDifference / I_up leaves out
+the derivative of A_z and I_zz in q (of relative size w T), so the last Newton steps converge
+linearly at that rate instead of quadratically. The CoM and the soles are held exactly as without it.
+Sample 0 keeps the rest posture's upper body.
+
 Build and solve are separate: :class:`LegIK` is built once per robot (a pinocchio model
 reduced to the legs, with the locked joints at the rest posture; it keeps the full model's
 masses, so the CoM is the whole robot's), then :meth:`LegIK.solve` runs along a pattern.
@@ -42,6 +60,7 @@ if TYPE_CHECKING:
     from engine.robots.registry import Robot
 
 SIDES = ("left", "right")
+YAW_RETURN_TIME = 1.0  # [s] time constant of the compensating upper body's return to its rest yaw
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,7 +122,9 @@ class LegIK:
         q_index: indices in the full q of the reduced q's coordinates, shape (reduced.nq,).
     """
 
-    def __init__(self, model: pin.Model, sole_frames: Mapping[str, str], q_rest: np.ndarray) -> None:
+    def __init__(
+        self, model: pin.Model, sole_frames: Mapping[str, str], q_rest: np.ndarray, *, torso_frame: str | None = None, yaw_compensation: bool = False
+    ) -> None:
         self.model = model
         self.q_rest = np.array(q_rest, dtype=float)
         if self.q_rest.shape != (model.nq,):
@@ -126,7 +147,9 @@ class LegIK:
             # or redundancy scheme that this solver does not implement
             raise RobotError(f"the legs must have 6 joints each (2 x 6 = 12), found {len(leg_ids)}: {legs}")
         self.leg_joints = legs
-        lock = [j for j in range(2, model.njoints) if j not in leg_ids]
+        self.yaw_joint = _upper_yaw_joint(model, self.q_rest, torso_frame) if yaw_compensation else None
+        free = leg_ids + ([model.getJointId(self.yaw_joint)] if self.yaw_joint else [])
+        lock = [j for j in range(2, model.njoints) if j not in free]
         self.reduced = pin.buildReducedModel(model, lock, self.q_rest)
         # reduced joints keep the full model's order; map reduced coordinates into the full q
         idx = list(range(7))
@@ -137,6 +160,14 @@ class LegIK:
         self.lower = self.reduced.lowerPositionLimit[7:].copy()
         self.upper = self.reduced.upperPositionLimit[7:].copy()
         self.leg_names = tuple(self.reduced.names[2:])
+        if self.yaw_joint is not None:
+            red = self.reduced
+            jy = red.getJointId(self.yaw_joint)
+            self.yaw_v = int(red.idx_vs[jy])
+            self.yaw_q = int(red.idx_qs[jy])
+            q0 = self.to_reduced(self.q_rest)
+            # the upper body's inertia about its yaw axis: the momentum per unit yaw rate
+            self.upper_inertia = float(pin.computeCentroidalMap(red, red.createData(), q0)[5, self.yaw_v])
 
     def to_reduced(self, q_full: np.ndarray) -> np.ndarray:
         """Reduced configuration(s) from full one(s), shape (..., reduced.nq)."""
@@ -159,12 +190,14 @@ class LegIK:
         tolerance: float = 1e-10,
         max_iterations: int = 50,
         max_step: float = 0.5,
+        sampling_period: float | None = None,
     ) -> IKResult:
         """Newton's method sample after sample; see :func:`solve_ik` for the arguments.
 
         Args:
             max_step: cap on the norm of one Newton step [rad or m]; it only acts far from the
                 solution (a cold start), where a full step could fold a knee backwards.
+            sampling_period: T [s] between the samples; needed (only) with yaw compensation.
         """
         com = np.asarray(com, dtype=float)
         if com.ndim != 2 or com.shape[1] != 3:
@@ -185,6 +218,9 @@ class LegIK:
         if n == 0:
             return IKResult(np.zeros((0, self.model.nq)), 0.0, 0.0, np.zeros(0), np.zeros(0, dtype=int))
 
+        yaw_comp = self.yaw_joint is not None
+        if yaw_comp and not (sampling_period is not None and math.isfinite(sampling_period) and sampling_period > 0.0):
+            raise ValueError(f"yaw compensation needs the sampling period, got {sampling_period!r}")
         red = self.reduced
         data = red.createData()  # per call: a Data is not safe to share between threads
         lid, rid = self.sole_ids["left"], self.sole_ids["right"]
@@ -210,8 +246,16 @@ class LegIK:
         SE3 = pin.SE3
         oMf, oMi, com0 = data.oMf, data.oMi, data.com
         nv = red.nv
-        jac = np.zeros((18, nv))
-        err = np.zeros(18)
+        n_eq = 19 if yaw_comp else 18
+        jac = np.zeros((n_eq, nv))
+        err = np.zeros(n_eq)
+        if yaw_comp:
+            ccrba, ddiff, arg1 = pin.ccrba, pin.dDifference, pin.ArgumentPosition.ARG1
+            yaw_b = mean_yaw(targets["left"][:, 3], targets["right"][:, 3])
+            rate_b = np.r_[0.0, wrap_angle(np.diff(yaw_b))] / sampling_period
+            i_up, yv, yq = self.upper_inertia, self.yaw_v, self.yaw_q
+            theta_rest = self.to_reduced(self.q_rest)[yq]
+            zero_v = np.zeros(nv)
         tol2 = tolerance * tolerance
         out = np.empty((n, red.nq))
         residual = np.empty(n)
@@ -241,6 +285,14 @@ class LegIK:
                 err[6:12] = log6(m_r).vector
                 err[12:15] = com0[0] - c_t
                 err[15:18] = log3(r_b)
+                if yaw_comp:
+                    if i == 0:
+                        err[18] = q[yq] - theta_rest
+                    else:
+                        d_prev = difference(red, out[i - 1], q)
+                        ag = ccrba(red, data, q, zero_v)
+                        target = data.Ig.inertia[2, 2] * rate_b[i] - i_up * (out[i - 1][yq] - theta_rest) / YAW_RETURN_TIME
+                        err[18] = (ag[5] @ d_prev - target * sampling_period) / i_up
                 e2 = err @ err
                 if e2 < tol2 or k >= max_iterations or not math.isfinite(e2):
                     break
@@ -251,6 +303,12 @@ class LegIK:
                 # depends on v[3:6] only
                 jac[15:18, :] = 0.0
                 jac[15:18, 3:6] = jlog3(r_b)
+                if yaw_comp:
+                    if i == 0:
+                        jac[18] = 0.0
+                        jac[18, yv] = 1.0
+                    else:
+                        jac[18] = ag[5] @ ddiff(red, out[i - 1], q, arg1) / i_up
                 # LAPACK directly: numpy.linalg.solve's checks cost more than the 18 x 18 solve
                 dq, info = gesv(jac, -err)[2:]
                 if info != 0:  # singular: a stretched knee or a degenerate target
@@ -318,16 +376,44 @@ class LegIK:
         )
 
 
-_SOLVERS: "weakref.WeakKeyDictionary[Robot, LegIK]" = weakref.WeakKeyDictionary()
+_SOLVERS: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
 
 
-def build_ik(robot: "Robot") -> LegIK:
-    """The :class:`LegIK` of ``robot``, built on first use and kept while the robot lives."""
-    solver = _SOLVERS.get(robot)
+def build_ik(robot: "Robot", yaw_compensation: bool = False) -> LegIK:
+    """The :class:`LegIK` of ``robot`` (with or without yaw compensation), built on first use and
+    kept while the robot lives."""
+    per_robot = _SOLVERS.setdefault(robot, {})
+    solver = per_robot.get(bool(yaw_compensation))
     if solver is None:
-        solver = LegIK(robot.model, robot.sole_frames, robot.q_rest)
-        _SOLVERS[robot] = solver
+        solver = LegIK(robot.model, robot.sole_frames, robot.q_rest, torso_frame=robot.torso_frame, yaw_compensation=bool(yaw_compensation))
+        per_robot[bool(yaw_compensation)] = solver
     return solver
+
+
+def _upper_yaw_joint(model: pin.Model, q_rest: np.ndarray, torso_frame: str | None) -> str:
+    """The joint between the base and the torso frame whose axis is vertical at the rest posture."""
+    if torso_frame is None or not model.existFrame(torso_frame):
+        raise RobotError("yaw compensation needs the robot's torso frame (posture.torso_frame)", field="posture.torso_frame")
+    data = model.createData()
+    pin.forwardKinematics(model, data, q_rest)
+    for j in model.supports[model.frames[model.getFrameId(torso_frame)].parentJoint]:
+        if j <= 1 or model.nvs[j] != 1:
+            continue
+        axis = data.oMi[j].rotation @ _joint_axis(model, j)
+        if abs(axis[2]) > 0.99:
+            return model.names[j]
+    raise RobotError(f"no joint with a vertical axis between the base and the torso frame {torso_frame!r}: yaw compensation needs one", field="posture.torso_frame")
+
+
+def _joint_axis(model: pin.Model, j: int) -> np.ndarray:
+    """Unit rotation axis of 1-DOF revolute joint j in its own frame."""
+    data = model.createData()
+    q = pin.neutral(model)
+    v = np.zeros(model.nv)
+    v[model.idx_vs[j]] = 1.0
+    pin.forwardKinematics(model, data, q, v)
+    w = data.v[j].angular
+    return w / max(np.linalg.norm(w), 1e-12)
 
 
 def solve_ik(
@@ -339,6 +425,8 @@ def solve_ik(
     footstep_index: np.ndarray | None = None,
     tolerance: float = 1e-10,
     max_iterations: int = 50,
+    yaw_compensation: bool = False,
+    sampling_period: float | None = None,
 ) -> IKResult:
     """Whole-body postures that put the CoM and the soles where a pattern says.
 
@@ -355,6 +443,9 @@ def solve_ik(
         footstep_index: footstep walked at each sample, shape (N,), reported in an IKError.
         tolerance: bound on the task residual norm of every sample [m].
         max_iterations: cap on Newton steps per sample.
+        yaw_compensation: also move the upper body's yaw so that the whole body's angular
+            momentum about the vertical is that of the base turning (module docstring).
+        sampling_period: T [s]; needed with ``yaw_compensation``.
 
     Returns:
         IKResult with q (N, nq), residual_max [m], iterations_mean.
@@ -364,6 +455,7 @@ def solve_ik(
             steps (target out of reach), or whose solution leaves a joint's limits; it names the
             sample, the footstep (from ``footstep_index``) and the residual.
     """
-    return build_ik(robot).solve(
-        com, feet, q_start=q_start, footstep_index=footstep_index, tolerance=tolerance, max_iterations=max_iterations
+    return build_ik(robot, yaw_compensation).solve(
+        com, feet, q_start=q_start, footstep_index=footstep_index, tolerance=tolerance, max_iterations=max_iterations,
+        sampling_period=sampling_period,
     )

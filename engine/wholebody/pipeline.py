@@ -20,18 +20,28 @@ from engine.wholebody.yaw_moment import yaw_moment
 from engine.wholebody.zmp import multibody_zmp
 
 
-def add_wholebody(pattern: Pattern, timeline: Timeline, robot, multibody: bool = True) -> Pattern:
+# the upper body's yaw cancelling the legs' angular momentum about the vertical (engine.wholebody.ik);
+# on by default: measured in docs/results.md ("Yaw moment"), bench/bench_simulation.py --yaw-study
+YAW_COMPENSATION = True
+
+
+def add_wholebody(pattern: Pattern, timeline: Timeline, robot, multibody: bool = True, yaw_compensation: bool | None = None) -> Pattern:
     """The pattern with ``joints`` (and, when ``multibody``, ``zmp_multibody`` with its metrics and
     the parts ``yaw_moment``, ``yaw_moment_capacity`` [N m] per sample, metric ``yaw_moment_ratio_max``).
+
+    Args:
+        yaw_compensation: the IK's yaw compensation (:mod:`engine.wholebody.ik`); None: YAW_COMPENSATION.
 
     Raises:
         IKError: a sample whose targets cannot be reached (names the sample and the footstep).
     """
+    comp = YAW_COMPENSATION if yaw_compensation is None else bool(yaw_compensation)
     t0 = time.perf_counter()
-    ik = solve_ik(robot, pattern.com, timeline.feet, footstep_index=timeline.footstep_index)
+    ik = solve_ik(robot, pattern.com, timeline.feet, footstep_index=timeline.footstep_index, yaw_compensation=comp, sampling_period=pattern.sampling_period)
     t1 = time.perf_counter()
     metrics = dict(pattern.metrics)
     metrics["ik_residual_max"] = float(ik.residual_max)
+    metrics["ik_yaw_compensation"] = comp
     metrics["ik_seconds"] = t1 - t0
     zmp_mb = None
     extras = dict(pattern.extras)
