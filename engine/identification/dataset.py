@@ -32,6 +32,7 @@ from engine.models.walk_frame import DEFAULT_FRAME, WalkFrame, walk_frame
 from engine.planning.footsteps import FootstepPlan, Timing, plan_walk
 from engine.planning.timeline import build_timeline
 from engine.wholebody.ik import solve_ik
+from engine.wholebody.pipeline import YAW_COMPENSATION
 from engine.wholebody.zmp import multibody_zmp
 
 # samples at each end where the multi-body ZMP rests on one-sided differences
@@ -146,7 +147,8 @@ def make_walk(plan: FootstepPlan, robot, excitation: float = 0.0, rng: np.random
     c0 = tl.zmp_reference[0]
     u, x1, _ = track_from_rest(cart_table_gains(params, ts, options)[1], ref[1:] - c0, c0)
     com = np.column_stack([x1[:, 0], x1[:, 3], np.full(tl.n_samples, params.com_height)])
-    ik = solve_ik(robot, com, tl.feet, footstep_index=tl.footstep_index)
+    # the whole body as the pipeline moves it (with its yaw compensation): the model predicts that motion's ZMP
+    ik = solve_ik(robot, com, tl.feet, footstep_index=tl.footstep_index, yaw_compensation=YAW_COMPENSATION, sampling_period=ts)
     mb = multibody_zmp(robot, ik.q, ts)
     residual = mb.zmp - x1 @ CartTable(params.com_height, ts).C1.T
     weight = np.ones(tl.n_samples)
