@@ -55,7 +55,7 @@ import pinocchio as pin
 from scipy.linalg.lapack import dgesv as gesv
 
 from engine.errors import IKError, RobotError
-from engine.geometry import mean_yaw, rot_z
+from engine.geometry import mean_yaw, rot_z, wrap_angle
 
 if TYPE_CHECKING:
     from engine.robots.robot import Robot
