@@ -65,6 +65,7 @@ def test_viewer_shows_the_robot(browser, live):
         assert r.status_code == 200, r.text
         assert r.json()["robot"] is True and r.json()["samples"] == len(p.json()["t"])
     ctx = browser.new_context(viewport=VIEW, device_scale_factor=1)
+    ctx.set_default_timeout(DEADLINE * 1e3)  # software WebGL on a loaded machine: a screenshot or a click can take long
     try:
         pg = ctx.new_page()
         before = set(viewer.sessions)
@@ -125,6 +126,7 @@ def test_two_browsers_have_their_own_panels(browser, live):
     try:
         for _ in range(2):
             ctx = browser.new_context(viewport=VIEW, device_scale_factor=1)
+            ctx.set_default_timeout(DEADLINE * 1e3)
             pg = ctx.new_page()
             before = set(viewer.sessions)
             pg.goto(viewer.url)
