@@ -1,4 +1,4 @@
-"""quadgait's command line: ``walk`` writes a pattern, ``serve`` runs the service.
+"""quadgait's command line: ``walk`` writes a pattern, ``identify`` writes a model version, ``model`` lists, promotes and rolls back versions, ``serve`` runs the service.
 
 Errors print one clear line on stderr and exit with status 2 (bad input) or 1 (failure).
 """
@@ -48,7 +48,7 @@ def _walk(args: argparse.Namespace) -> int:
     include = set() if args.no_wholebody else {"joints", "multibody"}
     if args.simulate:
         include |= {"joints", "simulation"}
-    pattern = generate(plan, robot, args.engine, include=include)
+    pattern = generate(plan, robot, args.engine, include=include, models=_store(args))
     text = json.dumps(pattern.to_json())
     if args.out == "-":
         sys.stdout.write(text + "\n")
@@ -76,7 +76,7 @@ def _identify(args: argparse.Namespace) -> int:
         n = int(40 * fraction)
         print(f"\r[{'#' * n}{'.' * (40 - n)}] {fraction * 100:5.1f}% {message:30s}", end="", file=sys.stderr, flush=True)
 
-    report = identify(robot, args.plans, args.seed, args.out_dir, progress=bar)
+    report = identify(robot, args.plans, args.seed, _store(args), progress=bar)
     print(file=sys.stderr)
     for key, *_ in VARIANTS:
         r = report[key]
@@ -85,7 +85,40 @@ def _identify(args: argparse.Namespace) -> int:
             print(f"{key} ({split}): n2 = {r['n2']}, RMS x/y: cart-table {h['cart_table_rms_x'] * 1e3:.2f}/{h['cart_table_rms_y'] * 1e3:.2f} mm,"
                   f" quadratic {h['quadratic_rms_x'] * 1e3:.2f}/{h['quadratic_rms_y'] * 1e3:.2f} mm, ratio {h['ratio_rms']:.2f},"
                   f" variance explained {h['variance_explained']:.2f}")
-    print(f"model written to {report['model_file']}")
+    v = report["model_version"]
+    note = "active (the robot's first model for this key)" if _is_active(_store(args), v) else f"not active: `quadgait model promote {v['robot']} {v['version']}`"
+    print(f"model {v['robot']} {v['version']} written to {_store(args).root}; {note}")
+    return 0
+
+
+def _store(args: argparse.Namespace):
+    from engine.models.store import ModelStore, default_model_dir
+
+    return ModelStore(args.model_dir if args.model_dir else default_model_dir())
+
+
+def _is_active(store, v: dict) -> bool:
+    a = store.active(v["robot"], v["sampling_period"], v["com_height"], v["model_class"])
+    return a is not None and a.info.version == v["version"]
+
+
+def _describe(v) -> str:
+    score = v.score
+    return f"{v.robot} {v.version:14s} {v.model_class:18s} Ts {v.sampling_period:g} s  zc {v.com_height:.4f} m  n2 {v.n2:3d}  held-out ratio {'-' if score is None else f'{score:.4f}'}"
+
+
+def _model(args: argparse.Namespace) -> int:
+    store = _store(args)
+    if args.model_command == "list":
+        for v in store.versions(args.robot):
+            print(("* " if _is_active(store, v.to_json()) else "  ") + _describe(v))
+        return 0
+    if args.model_command == "promote":
+        v = store.promote(args.robot, args.version, force=args.force)
+        print(f"active: {_describe(v)}")
+        return 0
+    v = store.rollback(args.robot)
+    print(f"active: {_describe(v)}" if v is not None else f"robot {args.robot!r} has no active model for that key now")
     return 0
 
 
@@ -123,9 +156,21 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--robot", default="talos")
     i.add_argument("--plans", type=int, default=40)
     i.add_argument("--seed", type=int, default=0)
-    i.add_argument("--out-dir", default=None, help="where the model and its fit report are written (default: the model folder,"
-                   " QUADGAIT_MODEL_DIR or ~/.cache/quadgait/models; engine/data holds the shipped ones)")
     i.set_defaults(func=_identify)
+
+    m = sub.add_parser("model", help="the model store's versions: list, promote, rollback")
+    msub = m.add_subparsers(dest="model_command", required=True)
+    ml = msub.add_parser("list", help="every version (* marks the active ones)")
+    ml.add_argument("--robot", default=None)
+    mp = msub.add_parser("promote", help="make a version active (only if its held-out fit beats the active one's, unless --force)")
+    mp.add_argument("robot")
+    mp.add_argument("version", help="e.g. v3, or shipped:ts5000")
+    mp.add_argument("--force", action="store_true")
+    mr = msub.add_parser("rollback", help="undo the robot's last promotion")
+    mr.add_argument("robot")
+    m.set_defaults(func=_model)
+    for sp in (w, i, ml, mp, mr):
+        sp.add_argument("--model-dir", default=None, help="the model store's folder (default QUADGAIT_MODEL_DIR or ~/.cache/quadgait/models; engine/data holds the shipped models, read-only)")
 
     s = sub.add_parser("serve", help="run the HTTP/WebSocket service")
     s.add_argument("--host", default=None)

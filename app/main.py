@@ -18,10 +18,11 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
-from app import __version__, errors, worker
-from app.api import engines, health, jobs, robots, stream, viewer, walks
+from app import __version__, errors
+from app.api import engines, health, jobs, models, robots, stream, viewer, walks
 from app.api.deps import AppState
 from app.jobs import JobStore
+from app.models import model_store
 from app.pool import WorkerPool
 from app.robots import RobotCatalog
 from app.settings import Settings
@@ -41,13 +42,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        restore_model_dir = worker.use_model_dir(settings.model_dir)  # before the workers are spawned
         catalog = RobotCatalog(settings.robot_files, settings.data_dir)
         job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results)
         pool = WorkerPool(settings.pool, settings.workers, settings.queue_bound, on_progress=job_store.progress, warm=("talos", str(settings.data_dir) if settings.data_dir else None))
         pool.start()
         streams = cf.ThreadPoolExecutor(settings.max_streams, thread_name_prefix="quadgait-stream")
-        st = AppState(settings, catalog, pool, job_store, streams)
+        st = AppState(settings, catalog, pool, job_store, streams, model_store(settings.model_dir))
         st.started = time.monotonic()
         app.state.quadgait = st
         # the default robot and the workers, ready before the first request
@@ -61,7 +61,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             jobs.cancel_all(st)
             pool.shutdown()
             streams.shutdown(wait=False, cancel_futures=True)
-            restore_model_dir()
 
     app = FastAPI(
         title="quadgait",
@@ -72,7 +71,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         openapi_url="/openapi.json",
     )
     app.state.settings = settings
-    for r in (walks.router, jobs.router, robots.router, engines.router, health.router, stream.router, viewer.router):
+    for r in (walks.router, jobs.router, models.router, robots.router, engines.router, health.router, stream.router, viewer.router):
         app.include_router(r, prefix=API_PREFIX)
     errors.install(app)
     if settings.cors_origins:

@@ -7,16 +7,14 @@ in ``settings.robot_files`` (by their stem); anything else is an UnknownRobotErr
 
 from __future__ import annotations
 
-import inspect
 import logging
-import math
 import re
 import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from engine.errors import ModelNotIdentifiedError, RobotError, UnknownRobotError
+from engine.errors import RobotError, UnknownRobotError
 from engine.robots.params import TALOS, RobotParameters
 
 log = logging.getLogger("quadgait.robots")
@@ -99,119 +97,6 @@ class RobotCatalog:
             with self._lock:
                 self._cache[name] = robot
         return robot
-
-
-def identification_period() -> float:
-    """Ts [s] engine.identification identifies at: the period its random plans are drawn at."""
-    from engine.identification.dataset import random_plan
-
-    return float(inspect.signature(random_plan).parameters["sampling_period"].default)
-
-
-def model_folder(model_dir: Path | None) -> Path:
-    """The model folder of the service: the setting, else the engine's default (QUADGAIT_MODEL_DIR or the cache)."""
-    from engine.models.store import default_model_dir
-
-    return Path(model_dir) if model_dir is not None else default_model_dir()
-
-
-_models: dict[tuple, Any] = {}
-_models_lock = threading.Lock()
-
-
-def find_model(robot_name: str, sampling_period: float, com_height: float, model_dir: Path):
-    """engine.models.store.find_model, read again only when a candidate file changes (it is parsed on every walk otherwise)."""
-    from engine.models import store
-
-    paths = [d / store.model_filename(robot_name, sampling_period) for d in store.search_dirs(model_dir)]
-    stamp = []
-    for p in paths:
-        try:
-            st = p.stat()
-            stamp.append((str(p), st.st_mtime_ns, st.st_size))
-        except OSError:
-            stamp.append((str(p), None, None))
-    key = (robot_name, sampling_period, com_height, tuple(stamp))
-    with _models_lock:
-        if key in _models:
-            return _models[key]
-    model = store.find_model(robot_name, sampling_period, com_height, model_dir)
-    with _models_lock:
-        if len(_models) > 64:
-            _models.clear()
-        _models[key] = model
-    return model
-
-
-def needs_model(engine: str) -> bool:
-    from engine.engines import get_engine
-
-    return bool(getattr(get_engine(engine), "needs_model", False))
-
-
-def model_file(model, robot_name: str, model_dir: Path) -> Path | None:
-    """Which of the searched files ``model`` was read from."""
-    from engine.models import store
-    from engine.models.quadratic import QuadraticSystem
-
-    for d in store.search_dirs(model_dir):
-        p = d / store.model_filename(robot_name, model.sampling_period)
-        if p.is_file() and QuadraticSystem.load(p).to_dict() == model.to_dict():
-            return p
-    return None
-
-
-def quadratic_model_status(robot, model_dir: Path) -> dict:
-    """Whether the robot's quadratic system is identified at the identification period, with its fit report.
-
-    ``identified`` is what the engines will find (engine.models.store.find_model for the
-    robot's name, that period and its CoM height); ``fit_report`` is the model's provenance
-    (the report written by the identification), ``file`` where it was read from.
-    """
-    from engine.errors import ModelError
-
-    p = robot.params
-    ts = identification_period()
-    out: dict = {"identified": False, "fit_report": None, "sampling_period": ts, "com_height": p.com_height}
-    try:
-        model = find_model(p.name, ts, p.com_height, model_dir)
-    except ModelError as exc:  # a broken model file must not break GET /robots/{name}
-        log.warning("quadratic model of %s: %s", p.name, exc)
-        return {**out, "error": exc.message}
-    if model is not None:
-        f = model_file(model, p.name, model_dir)
-        out.update(identified=True, fit_report=model.provenance, n2=model.n2, file=str(f) if f else None)
-    return out
-
-
-class ModelMissing(ModelNotIdentifiedError):
-    """ModelNotIdentifiedError with the service's way out: a job (never a synchronous identification: it takes minutes)."""
-
-    def __init__(self, name: str, params: RobotParameters, sampling_period: float) -> None:
-        super().__init__(params.name, sampling_period, params.com_height)
-        self.catalog_name = name
-        self.identifiable = math.isclose(sampling_period, identification_period(), rel_tol=1e-9)
-        if self.identifiable:
-            self.message += (
-                f"; here: POST /api/v1/jobs with {{\"kind\": \"identify\", \"robot\": \"{name}\"}}, or POST /api/v1/jobs with this"
-                " same body (a walk job identifies the robot first, then computes the walk)"
-            )
-        else:
-            self.message += f"; this service identifies at Ts = {identification_period():g} s only"
-
-    def evidence(self) -> dict:
-        out = super().evidence()
-        if self.identifiable:
-            out["jobs"] = "/api/v1/jobs"
-            out["identify_body"] = {"kind": "identify", "robot": self.catalog_name}
-        return out
-
-
-def missing_model(name: str, engine: str, params: RobotParameters, sampling_period: float, model_dir: Path) -> ModelMissing | None:
-    """The error a walk of ``engine`` would meet for want of a model, or None (model found, or none needed)."""
-    if not needs_model(engine) or find_model(params.name, sampling_period, params.com_height, model_dir) is not None:
-        return None
-    return ModelMissing(name, params, sampling_period)
 
 
 _PACKAGE_RE = re.compile(r"package://([^\"'<>\s]+)")

@@ -8,7 +8,8 @@ from pydantic import BaseModel, ConfigDict, Field, RootModel, StrictBool, Strict
 
 from engine.planning.footsteps import Footstep, Timing
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+# strict: "0.2" is refused as "3" is for an integer (a string is not a number); an integer is a number
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 OptionValue = Union[StrictBool, StrictInt, StrictFloat, Annotated[str, Field(max_length=200)], Annotated[list[Union[StrictInt, StrictFloat]], Field(max_length=64)]]
 
 _DEFAULT_TIMING = Timing()
@@ -70,17 +71,21 @@ class IncludeIn(BaseModel):
         return tuple(out)
 
 
+ONE_PLAN = [{"required": ["footsteps"]}, {"required": ["walk"]}]
+
+
 class PlanRequest(BaseModel):
     """A footstep plan: explicit ``footsteps`` or a ``walk`` command, with timing and sampling period."""
 
-    model_config = ConfigDict(extra="forbid")
     robot: Annotated[str, Field(max_length=64)] = Field("talos", description="robot name (GET /robots)")
-    footsteps: Annotated[list[FootstepIn], Field(max_length=10_002)] | None = Field(
+    # not nullable (the default None means absent): the schema's oneOf says exactly one is given
+    footsteps: Annotated[list[FootstepIn], Field(max_length=10_002)] = Field(
         None, description="the footsteps, the first two being where the feet start (one of each side)"
     )
-    walk: WalkCommand | None = Field(None, description="a walk command (instead of footsteps)")
+    walk: WalkCommand = Field(None, description="a walk command (instead of footsteps)")
     timing: TimingIn = Field(default_factory=TimingIn)
     sampling_period: Finite = Field(0.005, description="Ts [s]")
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"oneOf": ONE_PLAN})
 
     @model_validator(mode="after")
     def _one_plan(self):
@@ -103,7 +108,7 @@ class StreamRequest(WalkRequest):
     """The first WebSocket message: a walk, plus how to send it."""
 
     type: Literal["start"] | None = None
-    pace: Literal["realtime", "fast"] | Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)] = Field(
+    pace: Literal["realtime", "fast"] | Annotated[float, Field(strict=True, gt=0.0, le=1000.0, allow_inf_nan=False)] = Field(
         "fast", description="'realtime': samples sent as their time comes; a number: that many times real time; 'fast': as computed"
     )
     chunk: StrictInt = Field(100, ge=1, description="samples per 'samples' message")
@@ -112,10 +117,10 @@ class StreamRequest(WalkRequest):
 class ReplanMessage(BaseModel):
     """Mid-stream: new footsteps (the whole list, walked ones unchanged) or a walk continuing from the current stance."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"oneOf": ONE_PLAN})
     type: Literal["replan"]
-    footsteps: Annotated[list[FootstepIn], Field(max_length=10_002)] | None = None
-    walk: WalkCommand | None = None
+    footsteps: Annotated[list[FootstepIn], Field(max_length=10_002)] = None
+    walk: WalkCommand = None
 
     @model_validator(mode="after")
     def _one(self):
@@ -244,3 +249,153 @@ PLAN_EXAMPLES = {
         "value": {k: v for k, v in WALK_EXAMPLES["footsteps"]["value"].items() if k != "engine"},
     },
 }
+
+
+# ---------------------------------------------------------------------- responses
+class ErrorItem(BaseModel):
+    loc: list[str | int] = Field(description="where: 'body' then the field's path")
+    msg: str
+    type: str
+
+
+class ErrorBody(BaseModel):
+    """An error: ``detail`` says what and why; other keys carry the evidence (``known`` names, ``retry_after`` [s], ``request_id``, ...)."""
+
+    model_config = ConfigDict(extra="allow")
+    detail: str
+
+
+class InvalidBody(BaseModel):
+    """A 422: every invalid field, ``loc`` naming it; engine refusals add their evidence (footstep, bound, ...)."""
+
+    model_config = ConfigDict(extra="allow")
+    detail: list[ErrorItem]
+
+
+_ERRORS = {
+    400: (ErrorBody, "malformed request: not JSON, not UTF-8, too deeply nested"),
+    401: (ErrorBody, "no admin token (header Authorization: Bearer <token>)"),
+    403: (ErrorBody, "wrong admin token, or this action is off (the service has no admin token)"),
+    404: (ErrorBody, "unknown robot, job or model version (the body names it; for robots, 'known' lists the known ones)"),
+    409: (ErrorBody, "conflict: the robot has no model for this engine (the body says how to get one), the job is not finished, a promotion refused"),
+    410: (ErrorBody, "the job was cancelled"),
+    413: (ErrorBody, "the request body is larger than the service's limit"),
+    422: (InvalidBody, "invalid body: detail[].loc names the field, detail[].msg the reason"),
+    500: (ErrorBody, "internal error: the body carries the request id of the logged traceback"),
+    503: (ErrorBody, "busy (queue full; header Retry-After) or a worker was lost"),
+    507: (ErrorBody, "the computation exceeded a worker's memory limit"),
+}
+
+
+def ERROR_RESPONSES(*codes: int) -> dict:  # noqa: N802 (reads as the constant it builds)
+    """The ``responses=`` of a route for these error statuses, each with its body model."""
+    return {c: {"model": _ERRORS[c][0], "description": _ERRORS[c][1]} for c in codes}
+
+
+class FootstepOut(BaseModel):
+    side: Literal["left", "right"]
+    x: float = Field(description="[m]")
+    y: float = Field(description="[m]")
+    yaw: float = Field(description="[rad]")
+    lift_off: float = Field(description="[s]")
+    touch_down: float = Field(description="[s]")
+
+
+class SupportPolygonOut(BaseModel):
+    t_start: float = Field(description="[s]")
+    t_end: float = Field(description="[s]")
+    vertices: list[list[float]] = Field(description="[[x, y], ...] counter-clockwise [m]")
+
+
+class ModelVersionOut(BaseModel):
+    """A model version of the store (engine.models.store.ModelVersion)."""
+
+    robot: str
+    version: str = Field(description="'v{n}' (written by an identification) or 'shipped:ts{us}' (shipped, read-only)")
+    shipped: bool
+    model_class: str = Field(description="walk frame (or 'world': the paper's eq. 9), '+feet' with the feet input")
+    sampling_period: float = Field(description="[s]")
+    com_height: float = Field(description="[m]")
+    n2: int
+    fit: dict[str, float | int] = Field(description="held-out figures; held_out_ratio_rms (lower is better) is what promotion compares")
+    created: float | None = Field(description="when written [s since the epoch]; null for a shipped one")
+
+
+class ModelVersionListed(ModelVersionOut):
+    active: bool = Field(description="the model the engines use for its key")
+
+
+class Promotion(BaseModel):
+    version: str
+    previous: str | None
+    forced: bool
+    reason: Literal["first", "promote"] = Field(description="'first': the first model of a key without any, promoted by its identification")
+    at: float
+
+
+class ModelList(BaseModel):
+    models: list[ModelVersionListed]
+    history: dict[str, list[Promotion]] = Field(description="per robot, its promotions oldest first (rollback undoes the last)")
+
+
+class PromoteRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    version: Annotated[str, Field(max_length=64)] = Field(description="the version to make active, e.g. 'v3'")
+    force: StrictBool = Field(False, description="promote even if its held-out fit does not beat the active model's")
+
+
+class RollbackResult(BaseModel):
+    active: ModelVersionOut | None = Field(description="the model now active for the key of the promotion undone (null: none)")
+
+
+class JointsOut(BaseModel):
+    names: list[str]
+    q: list[list[float]] = Field(description="a row per sample, free flyer first as x, y, z, qx, qy, qz, qw")
+
+
+class PatternOut(BaseModel):
+    """The walking pattern (engine.pattern.Pattern.to_json; README "The pattern")."""
+
+    model_config = ConfigDict(extra="allow")
+    robot: str
+    engine: str
+    sampling_period: float = Field(description="Ts [s]")
+    t: list[float] = Field(description="[s]")
+    com: list[list[float]] = Field(description="[[x, y, z]] [m]")
+    zmp_reference: list[list[float]] = Field(description="[[x, y]] [m]")
+    zmp: list[list[float]] = Field(description="[[x, y]] the engine's model ZMP [m]")
+    footsteps: list[FootstepOut]
+    support_polygons: list[SupportPolygonOut]
+    metrics: dict[str, Any]
+    model: ModelVersionOut | None = Field(description="the identified model the engine used; null: the cart-table alone")
+    zmp_multibody: list[list[float]] | None = Field(None, description="with include.multibody [m]")
+    joints: JointsOut | None = Field(None, description="with include.joints")
+    simulation: dict[str, Any] | None = Field(None, description="with include.simulation")
+
+
+class PlanOut(BaseModel):
+    """The timed footstep plan of POST /footsteps."""
+
+    footsteps: list[FootstepOut]
+    timing: dict[str, float] = Field(description="the phase durations [s]")
+    sampling_period: float = Field(description="[s]")
+    n_samples: int
+    duration: float = Field(description="[s]")
+    support_polygons: list[SupportPolygonOut]
+
+
+class FitReport(BaseModel):
+    """The result of an identification job: the fit report (engine.identification.run.identify)."""
+
+    model_config = ConfigDict(extra="allow")
+    robot: str
+    sampling_period: float
+    com_height: float
+    dataset: dict[str, Any]
+    model_version: ModelVersionOut = Field(description="the version written (active only if the robot had no model for its key)")
+
+
+class JobResult(RootModel[Union[PatternOut, FitReport]]):
+    """A finished job's result: a pattern (walk job) or a fit report (identification job)."""
+
+    model_config = ConfigDict(json_schema_extra=lambda s: s.update(oneOf=s.pop("anyOf")) if "anyOf" in s else None)

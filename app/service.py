@@ -6,12 +6,14 @@ import asyncio
 from dataclasses import dataclass
 from typing import Any
 
-from app.robots import RobotCatalog, missing_model, model_folder
+from app.models import ModelMissing, active_model, needs_model
+from app.robots import RobotCatalog
 from app.schemas import PlanRequest, WalkRequest
 from app.settings import Settings
 from engine.engines import ENGINES, get_engine
 from engine.engines.base import options_from_dict
 from engine.errors import ParameterError, PlanError
+from engine.models.store import ModelStore, StoredModel
 from engine.planning.footsteps import FootstepPlan, make_plan, plan_walk
 
 WHOLEBODY_MODULE = "engine.wholebody.pipeline"
@@ -45,13 +47,20 @@ class Prepared:
     engine: str
     options: dict
     include: tuple[str, ...]
+    model: StoredModel | None = None  # the engine's quadratic system, as active when the request came
 
     @property
     def params(self):
         return self.robot.params
 
+    def missing(self, first_use: bool = True) -> ModelMissing | None:
+        """The error of an engine that needs a model the robot lacks, or None."""
+        if self.model is not None or not needs_model(self.engine):
+            return None
+        return ModelMissing(self.robot_name, self.params, self.plan.sampling_period, first_use)
+
     def worker_args(self, data_dir, seq: int | None = None) -> tuple:
-        return (self.robot_key, str(data_dir) if data_dir else None, self.plan, self.engine, self.options, self.include, seq)
+        return (self.robot_key, str(data_dir) if data_dir else None, self.plan, self.engine, self.options, self.include, seq, self.model)
 
 
 async def robot_of(catalog: RobotCatalog, name: str):
@@ -112,17 +121,18 @@ def check_include(flags: tuple[str, ...]) -> tuple[str, ...]:
     return flags
 
 
-async def prepare(req: WalkRequest, catalog: RobotCatalog, settings: Settings, *, require_model: bool = True) -> Prepared:
-    """The engine inputs of ``req``; with ``require_model``, a ModelNotIdentifiedError (409) up front
-    when the engine needs a quadratic model the robot lacks (POST /jobs identifies it instead)."""
+async def prepare(req: WalkRequest, catalog: RobotCatalog, settings: Settings, models: ModelStore, *, require_model: bool = True) -> Prepared:
+    """The engine inputs of ``req``, with the active model of ``models`` the engine needs; with ``require_model``,
+    a ModelNotIdentifiedError (409) up front when the robot lacks it (POST /jobs identifies it instead)."""
     engine = req.engine if req.engine is not None else default_engine()
     get_engine(engine)  # UnknownEngineError with the known names
     robot = await robot_of(catalog, req.robot)
     options = check_options(engine, req.options, settings)
     include = check_include(req.include.flags())
     plan = build_plan(req, robot.params, settings)
-    if require_model:
-        missing = missing_model(req.robot, engine, robot.params, plan.sampling_period, model_folder(settings.model_dir))
-        if missing is not None:
-            raise missing
-    return Prepared(req.robot, catalog.key(req.robot), robot, plan, engine, options, include)
+    model = active_model(models, engine, robot.params, plan.sampling_period)  # files parsed once per change (ModelStore caches)
+    prep = Prepared(req.robot, catalog.key(req.robot), robot, plan, engine, options, include, model)
+    missing = prep.missing(settings.identify_on_first_use)
+    if require_model and missing is not None:
+        raise missing
+    return prep

@@ -9,7 +9,7 @@ import os
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -29,7 +29,14 @@ class Settings(BaseSettings):
     robot_files: list[Path] = Field(default_factory=list, description="extra robot files (TOML) the service may load; their stem is the robot name")
     data_dir: Path | None = Field(None, description="folder of robot files known by name (default: the project's robots/)")
     model_dir: Path | None = Field(
-        None, description="folder of identified quadratic models, read by the engines and written by identification jobs (default: ~/.cache/quadgait/models)"
+        None, description="the model store's folder: identified model versions and which one is active (default: ~/.cache/quadgait/models)"
+    )
+    state_dir: Path | None = Field(None, description="the service's data folder: jobs.sqlite, the jobs' states and results (default: ~/.local/state/quadgait)")
+    admin_token: SecretStr | None = Field(
+        None, description="token of identification jobs and model promotion/rollback over HTTP (header Authorization: Bearer ...); unset: those are off"
+    )
+    identify_on_first_use: bool = Field(
+        True, description="a walk job (or stream) of a robot with no model at all identifies it first, without the admin token; its model becomes active as the robot's first"
     )
 
     max_steps: int = Field(200, ge=1, le=10_000, description="steps of one walk (footsteps after the two starting ones)")

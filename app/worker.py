@@ -4,9 +4,9 @@ Workers are separate processes (``settings.pool = "process"``, spawned) or threa
 loads robots itself (cached per process) from a catalog key, so that no pinocchio model is
 pickled. Engine errors come back as plain tuples (their classes do not all pickle), and
 progress and cancellation of jobs cross the process boundary through a queue and a shared
-array set up by :func:`init_worker`. The engines find identified models in the folder named by
-``QUADGAIT_MODEL_DIR`` (engine.models.store); :func:`use_model_dir` sets it in the service's
-process before the pool starts, and spawned workers inherit it with the environment.
+array set up by :func:`init_worker`. A walk comes with the model version it uses (looked up by
+the service in its model store when the request came); an identification writes a new
+version into the store's folder it is given.
 """
 
 from __future__ import annotations
@@ -22,29 +22,9 @@ import orjson  # the pattern JSON in ~1 ms instead of ~11 ms with json (p50 targ
 from engine.errors import CancelledError, EngineError
 
 CANCEL_SLOTS = 256
-MODEL_DIR_ENV = "QUADGAIT_MODEL_DIR"  # what engine.models.store.default_model_dir reads
 _progress_queue = None
 _cancelled = None  # shared array of cancelled job sequence numbers (ring)
 _robots: dict = {}
-
-
-def use_model_dir(model_dir: str | Path | None):
-    """Point the engines' model lookups at ``model_dir`` (None: keep the environment's); returns the undo.
-
-    Called before the pool starts: the worker processes are spawned with this environment,
-    and the threads (stream sessions, a thread pool) share it.
-    """
-    before = os.environ.get(MODEL_DIR_ENV)
-    if model_dir is not None:
-        os.environ[MODEL_DIR_ENV] = str(model_dir)
-
-    def undo() -> None:
-        if before is None:
-            os.environ.pop(MODEL_DIR_ENV, None)
-        else:
-            os.environ[MODEL_DIR_ENV] = before
-
-    return undo
 
 
 def init_worker(progress_queue, cancelled, warm: tuple[str, str | None] | None = None) -> None:
@@ -138,22 +118,25 @@ def _guarded(work, failure=lambda exc: None) -> tuple:
         return known if known is not None else ("crash", traceback.format_exc())
 
 
-def compute_walk(robot_key: str, data_dir: str | None, plan, engine: str, options: dict, include: tuple, seq: int | None = None) -> tuple:
-    """("ok", pattern JSON bytes) | ("error", class names, message, field, evidence) | ("crash", text)."""
+def compute_walk(robot_key: str, data_dir: str | None, plan, engine: str, options: dict, include: tuple, seq: int | None = None, model=None) -> tuple:
+    """("ok", pattern JSON bytes) | ("error", class names, message, field, evidence) | ("crash", text).
+
+    ``model``: the engine's quadratic system (engine.models.store.StoredModel), None for the cart-table.
+    """
     from engine.generate import generate
 
     def work() -> bytes:
         _started(seq)
         robot = _robot(robot_key, data_dir)
         target = robot if include else robot.params
-        pattern = generate(plan, target, engine, options, include=set(include), progress=_progress(seq))
+        pattern = generate(plan, target, engine, options, include=set(include), progress=_progress(seq), model=model)
         return dumps(pattern.to_json())
 
     return _guarded(work, _walk_failure)
 
 
 def identify_robot(robot_key: str, data_dir: str | None, model_dir: str, plans: int, seed: int, seq: int | None = None) -> tuple:
-    """Identify a robot's quadratic system into ``model_dir``: ("ok", fit report JSON bytes) | error | crash.
+    """Identify a robot's quadratic system as a new version of the model store at ``model_dir``: ("ok", fit report JSON bytes) | error | crash.
 
     Progress goes through the job's queue; a cancelled job stops at the identification's
     next report (one per identification walk, then one per model class fitted).
@@ -161,11 +144,12 @@ def identify_robot(robot_key: str, data_dir: str | None, model_dir: str, plans: 
     def work() -> bytes:
         from engine.errors import ParameterError
         from engine.identification import run
+        from engine.models.store import ModelStore
 
         _started(seq)
         robot = _robot(robot_key, data_dir)
         if getattr(robot, "model", None) is None:
             raise ParameterError(f"robot {robot_key!r} has no multi-body model in this build: its quadratic system cannot be identified", field="robot")
-        return dumps(run.identify(robot, n_plans=plans, seed=seed, out_dir=model_dir, progress=_progress(seq)))
+        return dumps(run.identify(robot, n_plans=plans, seed=seed, store=ModelStore(model_dir), progress=_progress(seq)))
 
     return _guarded(work)

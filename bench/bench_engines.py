@@ -31,10 +31,13 @@ from common import HRP4C_DIR, PLANS, REPO_ROOT, RESULTS, TIMING, write_section
 from engine.engines import ENGINES, get_engine
 from engine.engines.base import options_from_dict
 from engine.generate import engine_model, generate, make_stepper
+from engine.models.store import ModelStore, default_model_dir
 from engine.planning.footsteps import plan_walk
 from engine.planning.timeline import build_timeline
 from engine.robots.registry import load_robot
 from engine.streaming import OnlineSession
+
+MODELS = ModelStore(default_model_dir())  # the shipped models and the user's (HRP-4C's, identified once by ensure_model)
 
 FIGURES = REPO_ROOT / "docs" / "figures"
 FIGURE_OF = {"offline": "Fig. 5-6", "online1": "Fig. 8", "online2": "Fig. 10", "cart_table": "baseline"}
@@ -48,12 +51,12 @@ def engine_seconds(name: str, plan, robot, repeat: int) -> float:
     """Best-of-``repeat`` time of the engine alone (timeline, solve; no whole body)."""
     eng = get_engine(name)
     opts = options_from_dict(eng.options_type, {})
-    model = engine_model(eng, robot.params, plan.sampling_period)
+    model = engine_model(eng, robot.params, plan.sampling_period, MODELS)
     tl = build_timeline(plan, robot.params)
     best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
-        eng.solve(tl, robot.params, opts, model=model)
+        eng.solve(tl, robot.params, opts, model=model.model if model else None)
         best = min(best, time.perf_counter() - t0)
     return best
 
@@ -64,7 +67,7 @@ def stepper_seconds(name: str, plan, robot, repeat: int) -> float | None:
         return None
     best = np.inf
     for _ in range(repeat):
-        s = OnlineSession(plan, robot.params, make_stepper(name, robot.params, plan.sampling_period))
+        s = OnlineSession(plan, robot.params, make_stepper(name, robot.params, plan.sampling_period, models=MODELS))
         t0 = time.perf_counter()
         while not s.done:
             s.next_chunk(100)
@@ -73,15 +76,13 @@ def stepper_seconds(name: str, plan, robot, repeat: int) -> float | None:
 
 
 def ensure_model(robot) -> None:
-    from engine.models.store import find_model
-
-    if find_model(robot.name, 0.005, robot.params.com_height) is None:
+    if MODELS.active(robot.name, 0.005, robot.params.com_height) is None:
         from engine.identification.run import identify
 
         print(f"{robot.name}: no quadratic system yet, identifying it (quadgait identify --robot {robot.name})", flush=True)
-        rep = identify(robot)
+        rep = identify(robot, store=MODELS)
         h = rep["shipped"]["held_out"]
-        print(f"{robot.name}: held-out RMS ratio {h['ratio_rms']:.2f}, model written to {rep['model_file']}", flush=True)
+        print(f"{robot.name}: held-out RMS ratio {h['ratio_rms']:.2f}, model {rep['model_version']['version']} written to {MODELS.root}", flush=True)
 
 
 def plot(robot: str, plan_name: str, name: str, pattern) -> Path:
@@ -121,7 +122,7 @@ def bench(robot_name: str, repeat: int, plots: bool) -> list[dict]:
     for plan_name, cmd in PLANS.items():
         plan = plan_walk(robot.params, timing=TIMING, **cmd)
         for name in ENGINES:
-            p = generate(plan, robot, name, include={"multibody"})
+            p = generate(plan, robot, name, include={"multibody"}, models=MODELS)
             m = p.metrics
             sec = engine_seconds(name, plan, robot, repeat)
             step_sec = stepper_seconds(name, plan, robot, repeat)
@@ -173,15 +174,15 @@ def option_sweeps(repeat: int) -> list[dict]:
         plan = plan_walk(robot.params, timing=TIMING, **cmd)
         for name, variants in SWEEPS.items():
             for opts in variants:
-                p = generate(plan, robot, name, opts, include={"multibody"})
+                p = generate(plan, robot, name, opts, include={"multibody"}, models=MODELS)
                 m = p.metrics
                 eng = get_engine(name)
-                model = engine_model(eng, robot.params, plan.sampling_period)
+                model = engine_model(eng, robot.params, plan.sampling_period, MODELS)
                 tl = build_timeline(plan, robot.params)
                 best = np.inf
                 for _ in range(repeat):
                     t0 = time.perf_counter()
-                    eng.solve(tl, robot.params, options_from_dict(eng.options_type, opts), model=model)
+                    eng.solve(tl, robot.params, options_from_dict(eng.options_type, opts), model=model.model if model else None)
                     best = min(best, time.perf_counter() - t0)
                 rows.append({"plan": plan_name, "engine": name, "options": opts, "model": (m["zmp_error_max"], m["zmp_error_rms"]),
                              "mb": (m["multibody_zmp_error_max"], m["multibody_zmp_error_rms"]), "seconds": best,

@@ -31,7 +31,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from bench_engines import ensure_model  # the quadratic engines need the robot's identified model
+from bench_engines import MODELS, ensure_model  # the quadratic engines need the robot's identified model (in MODELS)
 from common import HRP4C_DIR, PLANS, RESULTS, TIMING, write_section
 from engine.engines import ENGINES
 from engine.errors import EngineError
@@ -96,7 +96,7 @@ def where_max(sim: dict, pattern) -> tuple[str, float | None]:
 def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> dict:
     plan = plan_walk(robot.params, timing=TIMING, **PLANS[plan_name])
     try:
-        pattern = generate(plan, robot, engine, include={"joints", "multibody"})
+        pattern = generate(plan, robot, engine, include={"joints", "multibody"}, models=MODELS)
     except EngineError as exc:  # e.g. a quadratic engine whose model is not identified yet
         print(f"{robot.name:6s} {engine:11s} {plan_name:8s} no pattern: {exc.message}")
         return {"robot": robot.name, "engine": engine, "plan": plan_name, "sim": None, "error": exc.message, "blame": None}
@@ -127,7 +127,7 @@ def servo_sweep(robot, engines: list[str]) -> list[dict]:
     base = servo_parameters(robot)
     rows = []
     for engine in engines:
-        pattern = generate(plan, robot, engine, include={"joints", "multibody"})
+        pattern = generate(plan, robot, engine, include={"joints", "multibody"}, models=MODELS)
         cases = [(0.02, True), (0.01, True), (base.saturation_angle, True), (0.5 * base.saturation_angle, True)]
         if engine == "cart_table":
             cases += [(base.saturation_angle, False), (0.02, False)]

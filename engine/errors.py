@@ -78,6 +78,58 @@ class ModelNotIdentifiedError(ModelError):
         return out
 
 
+class UnknownModelVersionError(ModelError):
+    """A model version the store does not hold.
+
+    Attributes:
+        robot: the robot's model name.
+        version: the version asked for.
+    """
+
+    def __init__(self, robot: str, version: str) -> None:
+        super().__init__(f"robot {robot!r} has no model version {version!r}", field="version")
+        self.robot = robot
+        self.version = version
+
+    def evidence(self) -> dict:
+        out = super().evidence()
+        out.update(robot=self.robot, version=self.version)
+        return out
+
+
+class PromotionRefusedError(ModelError):
+    """A promotion (or rollback) the model store refuses: the candidate's held-out fit does not beat the active one's.
+
+    Attributes:
+        robot: the robot's model name.
+        version: the candidate version (None for a rollback).
+        active: the active version it was compared with.
+        score, active_score: their held-out RMS ratios (lower is better), None when unknown.
+    """
+
+    def __init__(self, robot: str, version: str | None, active: str | None, score: float | None, active_score: float | None, reason: str | None = None) -> None:
+        if reason is None:
+            reason = (
+                f"model {version!r} of robot {robot!r} is not promoted: its held-out RMS ratio {_fmt(score)} does not beat"
+                f" the active model {active!r}'s {_fmt(active_score)} (lower is better); force it to promote anyway"
+            )
+        super().__init__(reason, field="version")
+        self.robot = robot
+        self.version = version
+        self.active = active
+        self.score = score
+        self.active_score = active_score
+
+    def evidence(self) -> dict:
+        out = super().evidence()
+        out.update(robot=self.robot, version=self.version, active=self.active, held_out_ratio_rms=self.score, active_held_out_ratio_rms=self.active_score)
+        return out
+
+
+def _fmt(v: float | None) -> str:
+    return "(unknown)" if v is None else f"{v:.4f}"
+
+
 class RobotError(EngineError):
     """A robot that cannot be loaded: unknown name, broken robot file, missing frames."""
 

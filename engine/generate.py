@@ -15,6 +15,7 @@ from engine.pattern import Pattern, zmp_error_metrics
 from engine.planning.footsteps import FootstepPlan, validate_plan
 from engine.planning.timeline import Timeline, build_timeline
 from engine.errors import ParameterError
+from engine.models.store import ModelStore, StoredModel
 from engine.robots.params import RobotParameters
 
 INCLUDE = ("joints", "multibody", "simulation")
@@ -25,21 +26,32 @@ def robot_parameters(robot) -> RobotParameters:
     return robot if isinstance(robot, RobotParameters) else robot.params
 
 
-def engine_model(eng, params: RobotParameters, sampling_period: float):
-    """The identified quadratic system an engine needs (None for the cart-table)."""
+def engine_model(eng, params: RobotParameters, sampling_period: float, models: ModelStore | None = None) -> StoredModel | None:
+    """The active quadratic system of ``models`` an engine needs (None for the cart-table).
+
+    Without a store, the shipped models only (engine/data): a library user who identified a
+    robot passes ``ModelStore(folder)``.
+    """
     if not getattr(eng, "needs_model", False):
         return None
-    from engine.models.store import require_model
-
-    return require_model(params.name, sampling_period, params.com_height)
+    return (models if models is not None else ModelStore(None)).require(params.name, sampling_period, params.com_height)
 
 
-def make_stepper(engine: str, params: RobotParameters, sampling_period: float, options: dict | object | None = None):
-    """The stepper of an on-line engine, with its options and model (for engine.streaming)."""
+def _model_for(eng, params: RobotParameters, sampling_period: float, model: StoredModel | None, models: ModelStore | None) -> StoredModel | None:
+    if not getattr(eng, "needs_model", False):
+        return None
+    return model if model is not None else engine_model(eng, params, sampling_period, models)
+
+
+def make_stepper(
+    engine: str, params: RobotParameters, sampling_period: float, options: dict | object | None = None, *, model: StoredModel | None = None, models: ModelStore | None = None
+):
+    """The stepper of an on-line engine, with its options and model (``model``, else the active one of ``models``; for engine.streaming)."""
     eng = get_engine(engine)
     if options is None or isinstance(options, dict):
         options = options_from_dict(eng.options_type, options)
-    return eng.stepper(params, sampling_period, options, model=engine_model(eng, params, sampling_period))
+    stored = _model_for(eng, params, sampling_period, model, models)
+    return eng.stepper(params, sampling_period, options, model=stored.model if stored else None)
 
 
 def generate(
@@ -50,6 +62,8 @@ def generate(
     *,
     include: frozenset[str] | set[str] | tuple = (),
     progress: ProgressCallback | None = None,
+    model: StoredModel | None = None,
+    models: ModelStore | None = None,
 ) -> Pattern:
     """The walking pattern of ``plan`` by ``engine``.
 
@@ -63,6 +77,11 @@ def generate(
             ZMP of that motion; implies the IK) and/or "simulation" (that motion walked in
             MuJoCo, engine.simulation; implies the IK).
         progress: called with (fraction, message) by engines that iterate.
+        model: the quadratic system (and its version) for an engine that needs one; default
+            the active one of ``models`` for the robot, period and CoM height.
+        models: the model store (default: the shipped models only).
+
+    The pattern's ``model`` names the model used (robot, version, class, fit figures).
     """
     include = frozenset(include)
     unknown = include - set(INCLUDE)
@@ -74,13 +93,13 @@ def generate(
     eng = get_engine(engine)
     if options is None or isinstance(options, dict):
         options = options_from_dict(eng.options_type, options)
-    model = engine_model(eng, params, plan.sampling_period)
+    stored = _model_for(eng, params, plan.sampling_period, model, models)
     t0 = time.perf_counter()
     validate_plan(plan, params)
     timeline = build_timeline(plan, params)
-    out = eng.solve(timeline, params, options, progress, model=model)
+    out = eng.solve(timeline, params, options, progress, model=stored.model if stored else None)
     elapsed = time.perf_counter() - t0
-    pattern = assemble(timeline, params, engine, out.u, out.x1, out.zmp, out.info, elapsed)
+    pattern = assemble(timeline, params, engine, out.u, out.x1, out.zmp, out.info, elapsed, stored.info.to_json() if stored else None)
     if include:
         from engine.wholebody.pipeline import add_wholebody  # pinocchio only when asked for
 
@@ -92,8 +111,8 @@ def generate(
     return pattern
 
 
-def assemble(timeline: Timeline, robot: RobotParameters, engine: str, u, x1, zmp, info: dict, compute_seconds: float) -> Pattern:
-    """The pattern of an engine's output, with its metrics."""
+def assemble(timeline: Timeline, robot: RobotParameters, engine: str, u, x1, zmp, info: dict, compute_seconds: float, model: dict | None = None) -> Pattern:
+    """The pattern of an engine's output, with its metrics and the name of the model it used (None: the cart-table alone)."""
     n = timeline.n_samples
     com = np.column_stack([x1[:, 0], x1[:, 3], np.full(n, robot.com_height)])
     metrics = zmp_error_metrics(zmp, timeline.zmp_reference)
@@ -113,4 +132,5 @@ def assemble(timeline: Timeline, robot: RobotParameters, engine: str, u, x1, zmp
         support_polygons=timeline.polygons,
         metrics=metrics,
         jerk=u,
+        model=model,
     )

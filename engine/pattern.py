@@ -51,6 +51,8 @@ class Pattern:
         zmp_multibody: (N, 2) multi-body ZMP of the whole-body motion [m], or None.
         joints: whole-body joint trajectory, or None.
         extras: engine- or stage-specific JSON-ready parts (e.g. "simulation").
+        model: the identified model the engine used (engine.models.store.ModelVersion.to_json:
+            robot, version, model class, fit figures), or None (the cart-table alone).
     """
 
     robot: str
@@ -68,6 +70,7 @@ class Pattern:
     zmp_multibody: np.ndarray | None = None
     joints: Joints | None = None
     extras: dict = field(default_factory=dict)
+    model: dict | None = None
 
     @property
     def n_samples(self) -> int:
@@ -89,6 +92,7 @@ class Pattern:
             ],
             "support_polygons": [p.to_dict() for p in self.support_polygons],
             "metrics": {k: _plain(v) for k, v in self.metrics.items()},
+            "model": self.model,
         }
         if self.zmp_multibody is not None:
             out["zmp_multibody"] = self.zmp_multibody.tolist()

@@ -241,8 +241,8 @@ def continue_walk(
     return kept + walk_centre_line(side, cx, cy, h, steps, stride, width, turn, lateral)
 
 
-def session_pattern(session: OnlineSession, engine: str, info: dict | None = None):
-    """The :class:`~engine.pattern.Pattern` of a finished session (metrics as ``generate``'s)."""
+def session_pattern(session: OnlineSession, engine: str, info: dict | None = None, model: dict | None = None):
+    """The :class:`~engine.pattern.Pattern` of a finished session (metrics as ``generate``'s; ``model`` names the stepper's model)."""
     from engine.generate import assemble
 
     if not session.done:
@@ -251,4 +251,4 @@ def session_pattern(session: OnlineSession, engine: str, info: dict | None = Non
     extra = dict(info or {})
     if session.replans:
         extra["replans"] = list(session.replans)
-    return assemble(session.timeline, session.params, engine, u, x1, zmp, extra, session.compute_seconds)
+    return assemble(session.timeline, session.params, engine, u, x1, zmp, extra, session.compute_seconds, model)

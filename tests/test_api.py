@@ -294,7 +294,7 @@ def test_job_progress_and_cancel_of_a_running_iterative_engine(monkeypatch):
 
     started = []
 
-    def slow(plan, robot, engine="cart_table", options=None, *, include=(), progress=None):
+    def slow(plan, robot, engine="cart_table", options=None, *, include=(), progress=None, **kw):
         for i in range(200):
             progress(i / 200, f"iteration {i}")
             started.append(i)

@@ -1,9 +1,10 @@
-"""Identification through the service: the model status of GET /robots/{name}, identification jobs, first use.
+"""Identification through the service: the model status of GET /robots/{name}, identification jobs, first use, protection.
 
 No test runs a real identification (minutes): ``engine.identification.run.identify`` is replaced by
-a stand-in that reports progress like the real one and writes a small valid model file, so that
-what is checked is the service's side: where the model goes, what the engines then find, the job
-lifecycle, cancellation, one identification per robot, and a walk job that identifies first.
+a stand-in that reports progress like the real one and writes a small valid model version into
+the store it is given, so that what is checked is the service's side: where the model goes, what
+the engines then find, the admin token, promotion, the job lifecycle, cancellation, one
+identification per robot, and a walk job that identifies a robot without any model first.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.main import create_app
-from app.robots import identification_period
+from app.models import identification_period
 from app.settings import Settings
 from engine.engines import ENGINES
 from engine.models import store
@@ -26,13 +27,15 @@ from test_api import _wait as wait  # tests/ is on sys.path under pytest
 from test_api import qstate
 
 API = "/api/v1"
+TOKEN = "s3cret-admin"
+ADMIN = {"Authorization": f"Bearer {TOKEN}"}
 QUADRATIC_ENGINES = [n for n, e in ENGINES.items() if getattr(e, "needs_model", False)]
 needs_quadratic_engine = pytest.mark.skipif(not QUADRATIC_ENGINES, reason="no engine that needs the quadratic model is registered")
 
 
 def small_model(com_height: float, provenance: dict, sampling_period: float | None = None) -> QuadraticSystem:
-    """A valid quadratic system (stable A2, small second block) standing in for an identified one."""
-    rng = np.random.default_rng(0)
+    """A valid quadratic system (stable A2, small second block) standing in for an identified one (drawn from its report's seed)."""
+    rng = np.random.default_rng((provenance.get("dataset") or {}).get("seed", 0))
     n2 = 2
     return QuadraticSystem(
         com_height,
@@ -40,9 +43,19 @@ def small_model(com_height: float, provenance: dict, sampling_period: float | No
         A2=np.diag([0.5, 0.8]),
         B2=1e-6 * rng.standard_normal((n2, 12)),
         C2=1e-3 * rng.standard_normal((2, n2)),
-        frame="stance_foot",
+        E2=1e-6 * rng.standard_normal((n2, 5)),
+        frame="stance_foot",  # the class the engines use: stance-foot frame with the feet input
         provenance=provenance,
     )
+
+
+def fake_report(robot: str, com_height: float, plans: int = 4, seed: int = 0, ratio: float = 0.5) -> dict:
+    """A fit report as identify writes it, for small_model's class, with held-out RMS ratio ``ratio``."""
+    held = {"ratio_rms": ratio, "quadratic_rms": 0.01 * ratio, "cart_table_rms": 0.01}
+    return {
+        "robot": robot, "sampling_period": identification_period(), "com_height": com_height, "dataset": {"plans": plans, "seed": seed},
+        "shipped": {"frame": "stance_foot", "feet_input": True, "n2": 2, "held_out": held},
+    }
 
 
 class FakeIdentify:
@@ -52,15 +65,16 @@ class FakeIdentify:
     identification; it then reports again, where a cancelled job stops.
     """
 
-    def __init__(self, fail: Exception | None = None, hold: bool = False, walk_seconds: float = 0.0) -> None:
+    def __init__(self, fail: Exception | None = None, hold: bool = False, walk_seconds: float = 0.0, ratio: float = 0.5) -> None:
+        self.ratio = ratio  # the held-out RMS ratio its report gives
         self.calls: list[dict] = []
         self.reports = 0
         self.fail = fail
         self.gate = threading.Event() if hold else None
         self.walk_seconds = walk_seconds
 
-    def __call__(self, robot, n_plans=40, seed=0, out_dir=None, progress=None, **kw):
-        self.calls.append({"robot": robot.name, "n_plans": n_plans, "seed": seed, "out_dir": out_dir})
+    def __call__(self, robot, n_plans=40, seed=0, store=None, progress=None, **kw):
+        self.calls.append({"robot": robot.name, "n_plans": n_plans, "seed": seed, "store": str(store.root)})
         say = progress or (lambda f, m: None)
         say(0.0, "fit data: walk 0")
         self.reports += 1
@@ -72,12 +86,10 @@ class FakeIdentify:
             self.reports += 1
         if self.fail is not None:
             raise self.fail
-        report = {"robot": robot.name, "dataset": {"plans": n_plans, "seed": seed}, "shipped": {"n2": 2}}
-        os.makedirs(out_dir, exist_ok=True)  # as identify does
-        path = os.path.join(out_dir, store.model_filename(robot.name, identification_period()))
-        small_model(robot.params.com_height, report).save(path)
+        report = fake_report(robot.name, robot.params.com_height, n_plans, seed, self.ratio)
+        info = store.write(small_model(robot.params.com_height, report), report, robot.name)
         say(1.0, "done")
-        return {**report, "model_file": path}
+        return {**report, "model_version": info.to_json()}
 
 
 @pytest.fixture
@@ -87,7 +99,7 @@ def env(tmp_path, monkeypatch):
 
     shipped = tmp_path / "shipped"
     shipped.mkdir()
-    monkeypatch.setattr(store, "PACKAGE_DIR", shipped)
+    monkeypatch.setattr(store, "SHIPPED_DIR", shipped)
     fake = FakeIdentify()
     monkeypatch.setattr(run, "identify", fake)
     return {"models": tmp_path / "models", "fake": fake, "monkeypatch": monkeypatch, "run": run}
@@ -96,6 +108,7 @@ def env(tmp_path, monkeypatch):
 def client_for(env, **kw) -> TestClient:
     kw.setdefault("pool", "thread")
     kw.setdefault("workers", 2)
+    kw.setdefault("admin_token", TOKEN)
     return TestClient(create_app(Settings(model_dir=env["models"], **kw)), raise_server_exceptions=False)
 
 
@@ -115,47 +128,46 @@ def talos_params():
 # ----------------------------------------------------------------------------- status
 
 
-def test_status_follows_the_model_folder(env):
+def test_status_follows_the_model_store(env):
     params = talos_params()
+    ts = identification_period()
     with client_for(env) as c:
         q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-        assert q["identified"] is False and q["fit_report"] is None and q.get("file") is None
-        assert q["sampling_period"] == identification_period() and q["com_height"] == params.com_height
+        assert q["identified"] is False and q["fit_report"] is None and q["version"] is None
+        assert q["sampling_period"] == ts and q["com_height"] == params.com_height
 
-        env["models"].mkdir(parents=True)
-        path = env["models"] / store.model_filename(params.name, identification_period())
-        report = {"robot": params.name, "dataset": {"plans": 7, "seed": 3}}
-        small_model(params.com_height, report).save(path)
+        models = store.ModelStore(env["models"])
+        report = fake_report(params.name, params.com_height, 7, 3)
+        v1 = models.write(small_model(params.com_height, report), report)
         q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-        assert q["identified"] is True and q["fit_report"] == report and q["file"] == str(path) and q["n2"] == 2
+        assert q["identified"] is True and q["fit_report"] == report and q["version"]["version"] == v1.version == "v1" and q["n2"] == 2
+        assert "file" not in q and str(env["models"]) not in str(q)  # no server path
 
         # a model of another CoM height is not this robot's: the engines would not use it either
-        small_model(params.com_height + 0.05, report).save(path)
-        q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-        assert q["identified"] is False and store.find_model(params.name, identification_period(), params.com_height, env["models"]) is None
+        models.write(small_model(params.com_height + 0.05, report), report)
+        assert c.get(f"{API}/robots/talos").json()["quadratic_model"]["version"]["version"] == "v1"
 
-        path.write_text("{not json")
+        (env["models"] / "active.json").write_text("{not json")
         r = c.get(f"{API}/robots/talos")
         assert r.status_code == 200 and r.json()["quadratic_model"]["identified"] is False and "error" in r.json()["quadratic_model"]
 
 
 def test_status_of_the_shipped_model(tmp_path):
-    shipped = store.PACKAGE_DIR / store.model_filename("talos", identification_period())
+    shipped = store.SHIPPED_DIR / store.shipped_filename("talos", identification_period())
     if not shipped.is_file():
         pytest.skip("no shipped TALOS model in this checkout")
     with TestClient(create_app(Settings(pool="thread", workers=1, model_dir=tmp_path))) as c:
         q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-    assert q["identified"] is True and q["file"] == str(shipped)
+    assert q["identified"] is True and q["version"]["version"] == "shipped:ts5000" and q["version"]["shipped"]
     assert q["fit_report"] == QuadraticSystem.load(shipped).provenance
 
 
-def test_model_dir_setting_reaches_the_engines(env, monkeypatch):
+def test_the_model_dir_setting_is_the_services_store(env, monkeypatch):
     monkeypatch.setenv("QUADGAIT_MODEL_DIR", "/somewhere/else")
     assert Settings().model_dir == __import__("pathlib").Path("/somewhere/else")
-    with client_for(env):
-        # the engines' lookups (worker processes inherit the environment) use the service's folder
-        assert store.default_model_dir() == env["models"]
-    assert os.environ["QUADGAIT_MODEL_DIR"] == "/somewhere/else"
+    with client_for(env) as c:
+        assert qstate(c).models.root == env["models"]
+        assert os.environ["QUADGAIT_MODEL_DIR"] == "/somewhere/else"  # given to the workers, not through the environment
 
 
 # ----------------------------------------------------------------------------- identification jobs
@@ -165,7 +177,7 @@ def test_identification_job_lifecycle(env):
     fake = FakeIdentify(hold=True)
     env["monkeypatch"].setattr(env["run"], "identify", fake)
     with client_for(env) as c:
-        r = c.post(f"{API}/jobs", json={"kind": "identify", "robot": "talos", "plans": 5, "seed": 2})
+        r = c.post(f"{API}/jobs", json={"kind": "identify", "robot": "talos", "plans": 5, "seed": 2}, headers=ADMIN)
         assert r.status_code == 202, r.text
         created = r.json()
         assert created["kind"] == "identify"
@@ -176,12 +188,13 @@ def test_identification_job_lifecycle(env):
         fake.gate.set()
         s = wait(c, created["id"])
         assert s["state"] == "done" and s["progress"] == 1.0 and s["kind"] == "identify" and s["robot"] == "talos"
-        report = c.get(created["result_url"]).json()
+        r = c.get(created["result_url"])
+        report = r.json()
         assert report["dataset"] == {"plans": 5, "seed": 2}
-        assert fake.calls == [{"robot": "talos", "n_plans": 5, "seed": 2, "out_dir": str(env["models"])}]
-        assert os.path.dirname(report["model_file"]) == str(env["models"])
+        assert fake.calls == [{"robot": "talos", "n_plans": 5, "seed": 2, "store": str(env["models"])}]
+        assert report["model_version"]["version"] == "v1" and str(env["models"]) not in r.text  # a version, no server path
         q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-        assert q["identified"] and q["fit_report"]["dataset"] == report["dataset"] and q["file"] == report["model_file"]
+        assert q["identified"] and q["fit_report"]["dataset"] == report["dataset"] and q["version"] == report["model_version"]
         assert qstate(c).pool.inflight == 0
 
 
@@ -212,7 +225,7 @@ def test_bad_job_bodies_are_422_naming_the_field(env, body, loc):
 
 def test_unknown_robot_identification_is_404(env):
     with client_for(env, workers=1) as c:
-        r = c.post(f"{API}/jobs", json={"kind": "identify", "robot": "nao"})
+        r = c.post(f"{API}/jobs", json={"kind": "identify", "robot": "nao"}, headers=ADMIN)
         assert r.status_code == 404 and "talos" in r.json()["known"]
 
 
@@ -221,11 +234,11 @@ def test_one_identification_per_robot(env):
     env["monkeypatch"].setattr(env["run"], "identify", fake)
     body = {"kind": "identify", "robot": "talos", "plans": 4}
     with client_for(env) as c:
-        first = c.post(f"{API}/jobs", json=body)
+        first = c.post(f"{API}/jobs", json=body, headers=ADMIN)
         assert first.status_code == 202
         jid = first.json()["id"]
         wait_until(lambda: fake.reports >= 1)
-        again = c.post(f"{API}/jobs", json={**body, "seed": 9})
+        again = c.post(f"{API}/jobs", json={**body, "seed": 9}, headers=ADMIN)
         assert again.status_code == 200 and again.json()["id"] == jid  # the running one, not a second
         assert c.get(f"{API}/robots/talos").json()["quadratic_model"]["identification_job"] == jid
         fake.gate.set()
@@ -233,7 +246,7 @@ def test_one_identification_per_robot(env):
         assert len(fake.calls) == 1
         wait_until(lambda: qstate(c).jobs.identification("talos") is None)
         assert c.get(f"{API}/robots/talos").json()["quadratic_model"]["identification_job"] is None
-        nxt = c.post(f"{API}/jobs", json=body)
+        nxt = c.post(f"{API}/jobs", json=body, headers=ADMIN)
         assert nxt.status_code == 202 and nxt.json()["id"] != jid
 
 
@@ -242,31 +255,31 @@ def test_cancel_an_identification(env):
     env["monkeypatch"].setattr(env["run"], "identify", fake)
     body = {"kind": "identify", "robot": "talos", "plans": 50}
     with client_for(env) as c:
-        jid = c.post(f"{API}/jobs", json=body).json()["id"]
+        jid = c.post(f"{API}/jobs", json=body, headers=ADMIN).json()["id"]
         wait(c, jid, ("running",))
         r = c.delete(f"{API}/jobs/{jid}")
         assert r.status_code == 200 and r.json()["state"] == "cancelled"
         # its worker is held: until it stops, a new identification of the robot is refused
-        busy = c.post(f"{API}/jobs", json=body)
+        busy = c.post(f"{API}/jobs", json=body, headers=ADMIN)
         assert busy.status_code == 409 and jid in busy.json()["detail"]
         fake.gate.set()  # the worker's next progress report stops it
         wait_until(lambda: qstate(c).jobs.identification("talos") is None)
         assert fake.reports == 1  # no walk after the cancel
-        assert not (env["models"] / store.model_filename("talos", identification_period())).exists()
+        assert store.ModelStore(env["models"]).versions("talos") == []
         assert c.get(f"{API}/jobs/{jid}/result").status_code == 410
         assert qstate(c).pool.inflight == 0
-        assert c.post(f"{API}/jobs", json={**body, "plans": 4}).status_code == 202
+        assert c.post(f"{API}/jobs", json={**body, "plans": 4}, headers=ADMIN).status_code == 202
 
 
 def test_shutdown_cancels_a_running_identification(env):
     fake = FakeIdentify(walk_seconds=0.05)
     env["monkeypatch"].setattr(env["run"], "identify", fake)
     with client_for(env) as c:
-        jid = c.post(f"{API}/jobs", json={"kind": "identify", "plans": 400}).json()["id"]
+        jid = c.post(f"{API}/jobs", json={"kind": "identify", "plans": 400}, headers=ADMIN).json()["id"]
         wait(c, jid, ("running",))
     # the service stopped without waiting for the 400 walks, and wrote no model
     assert 1 <= fake.reports < 400
-    assert not (env["models"] / store.model_filename("talos", identification_period())).exists()
+    assert store.ModelStore(env["models"]).versions("talos") == []
 
 
 def test_failed_identification_keeps_its_error(env):
@@ -274,7 +287,7 @@ def test_failed_identification_keeps_its_error(env):
 
     env["monkeypatch"].setattr(env["run"], "identify", FakeIdentify(fail=ParameterError("no walk of this robot can be planned", field="robot")))
     with client_for(env) as c:
-        jid = c.post(f"{API}/jobs", json={"kind": "identify", "plans": 4}).json()["id"]
+        jid = c.post(f"{API}/jobs", json={"kind": "identify", "plans": 4}, headers=ADMIN).json()["id"]
         assert wait(c, jid)["state"] == "failed"
         r = c.get(f"{API}/jobs/{jid}/result")
         assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "robot"]
@@ -318,10 +331,10 @@ def test_first_walk_job_identifies_then_walks(env):
         assert s["state"] == "done", s
         assert any(m.startswith("identifying talos: fit data") for m in s["messages"]) and any("computing the walk" in m for m in s["messages"])
         assert wait(c, second)["state"] == "done"
-        assert len(fake.calls) == 1 and fake.calls[0]["n_plans"] == 6 and fake.calls[0]["out_dir"] == str(env["models"])
+        assert len(fake.calls) == 1 and fake.calls[0]["n_plans"] == 6 and fake.calls[0]["store"] == str(env["models"])
         assert wait(c, ident.id)["state"] == "done"
         pattern = c.get(f"{API}/jobs/{jid}/result").json()
-        assert pattern["engine"] == engine
+        assert pattern["engine"] == engine and pattern["model"]["version"] == "v1"  # the robot's first model, active
         # the model is there now: the synchronous route computes the same walk
         direct = c.post(f"{API}/walks", json=walk)
         assert direct.status_code == 200 and direct.json()["zmp"] == pattern["zmp"]
@@ -372,7 +385,7 @@ def test_job_examples_are_valid_bodies(env):
     with client_for(env) as c:
         spec = c.get("/openapi.json").json()["paths"]["/api/v1/jobs"]["post"]["requestBody"]["content"]["application/json"]
         assert set(spec["examples"]) == set(JOB_EXAMPLES)
-        r = c.post(f"{API}/jobs", json=JOB_EXAMPLES["identification"]["value"])
+        r = c.post(f"{API}/jobs", json=JOB_EXAMPLES["identification"]["value"], headers=ADMIN)
         assert r.status_code == 202 and wait(c, r.json()["id"])["state"] == "done"
 
 
@@ -421,3 +434,91 @@ def test_a_stream_reports_a_failed_identification(env):
                     break
         assert m["type"] == "error" and m["status"] >= 400 and "job" in m
         assert c.get(f"{API}/health").status_code == 200
+
+
+# ----------------------------------------------------------------------------- protection
+
+
+def test_identification_over_http_needs_the_admin_token(env):
+    body = {"kind": "identify", "robot": "talos", "plans": 4}
+    with client_for(env, admin_token=None) as c:
+        r = c.post(f"{API}/jobs", json=body, headers=ADMIN)
+        assert r.status_code == 403 and "off" in r.json()["detail"] and "QUADGAIT_ADMIN_TOKEN" in r.json()["detail"]
+        assert c.post(f"{API}/models/talos/rollback", headers=ADMIN).status_code == 403
+    with client_for(env) as c:
+        r = c.post(f"{API}/jobs", json=body)
+        assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+        assert c.post(f"{API}/jobs", json=body, headers={"Authorization": "Bearer guess"}).status_code == 403
+        assert c.post(f"{API}/jobs", json=body, headers={"Authorization": f"Basic {TOKEN}"}).status_code == 401
+        assert env["fake"].calls == []
+        r = c.post(f"{API}/jobs", json=body, headers=ADMIN)
+        assert r.status_code == 202 and wait(c, r.json()["id"])["state"] == "done"
+    assert len(env["fake"].calls) == 1
+
+
+@needs_quadratic_engine
+def test_an_identification_changes_the_model_in_use_only_when_promoted(env):
+    params = talos_params()
+    models = store.ModelStore(env["models"])
+    report = fake_report(params.name, params.com_height, ratio=0.5)
+    assert models.write(small_model(params.com_height, report), report).version == "v1"  # the robot's first: active
+    walk = {"engine": QUADRATIC_ENGINES[0], "walk": {"steps": 2}}
+    env["monkeypatch"].setattr(env["run"], "identify", FakeIdentify(ratio=0.3))
+    with client_for(env) as c:
+        before = c.post(f"{API}/walks", json=walk).json()
+        assert before["model"]["version"] == "v1" and before["model"]["robot"] == "talos" and before["model"]["fit"]["held_out_ratio_rms"] == 0.5
+        jid = c.post(f"{API}/jobs", json={"kind": "identify", "plans": 4, "seed": 5}, headers=ADMIN).json()["id"]
+        assert wait(c, jid)["state"] == "done"
+        assert c.get(f"{API}/jobs/{jid}/result").json()["model_version"]["version"] == "v2"
+        assert c.post(f"{API}/walks", json=walk).json()["model"]["version"] == "v1"  # written, not in use
+
+        listed = c.get(f"{API}/models", params={"robot": "talos"}).json()
+        assert [(m["version"], m["active"]) for m in listed["models"]] == [("v1", True), ("v2", False)]
+        assert c.post(f"{API}/models/talos/promote", json={"version": "v2"}).status_code == 401
+        r = c.post(f"{API}/models/talos/promote", json={"version": "v2"}, headers=ADMIN)
+        assert r.status_code == 200 and r.json()["version"] == "v2"
+        after = c.post(f"{API}/walks", json=walk).json()
+        assert after["model"]["version"] == "v2" and after["zmp"] != before["zmp"]  # another second block
+
+        # a worse version is refused unless forced; an unknown one is 404
+        worse = fake_report(params.name, params.com_height, ratio=0.7)
+        models.write(small_model(params.com_height, worse), worse)
+        r = c.post(f"{API}/models/talos/promote", json={"version": "v3"}, headers=ADMIN)
+        assert r.status_code == 409 and "does not beat" in r.json()["detail"]
+        assert c.post(f"{API}/models/talos/promote", json={"version": "v9"}, headers=ADMIN).status_code == 404
+        assert c.post(f"{API}/models/talos/promote", json={"version": "v3", "force": True}, headers=ADMIN).json()["version"] == "v3"
+        r = c.post(f"{API}/models/talos/rollback", headers=ADMIN)
+        assert r.status_code == 200 and r.json()["active"]["version"] == "v2"
+        assert c.post(f"{API}/walks", json=walk).json()["model"]["version"] == "v2"
+        assert c.post(f"{API}/walks", json={**walk, "engine": "cart_table"}).json()["model"] is None
+    # the store survives the restart, and the CLI sees (and moves) the same one
+    from app.cli import main
+
+    with client_for(env) as c:
+        assert c.post(f"{API}/walks", json=walk).json()["model"]["version"] == "v2"
+        assert main(["model", "rollback", "talos", "--model-dir", str(env["models"])]) == 0
+        assert c.post(f"{API}/walks", json=walk).json()["model"]["version"] == "v1"
+        assert main(["model", "promote", "talos", "v3", "--model-dir", str(env["models"])]) == 2  # refused: 0.7 vs 0.5
+        assert main(["model", "promote", "talos", "v2", "--model-dir", str(env["models"])]) == 0
+        assert c.post(f"{API}/walks", json=walk).json()["model"]["version"] == "v2"
+
+
+def test_the_cli_lists_the_versions(env, capsys):
+    from app.cli import main
+
+    params = talos_params()
+    models = store.ModelStore(env["models"])
+    for ratio in (0.5, 0.4):
+        report = fake_report(params.name, params.com_height, ratio=ratio)
+        models.write(small_model(params.com_height, report), report)
+    assert main(["model", "list", "--model-dir", str(env["models"])]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("* talos v1") and out[1].startswith("  talos v2") and "held-out ratio 0.4000" in out[1]
+
+
+@needs_quadratic_engine
+def test_no_first_use_identification_when_the_setting_is_off(env):
+    with client_for(env, identify_on_first_use=False) as c:
+        r = c.post(f"{API}/jobs", json={"engine": QUADRATIC_ENGINES[0], "walk": {"steps": 2}})
+        assert r.status_code == 409 and "admin token" in r.json()["detail"] and "this same body" not in r.json()["detail"]
+    assert env["fake"].calls == []

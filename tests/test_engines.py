@@ -21,7 +21,7 @@ from engine.engines.offline import OfflineOptions, OfflineProblem
 from engine.engines.online1 import linearised_system
 from engine.errors import ModelNotIdentifiedError, ParameterError
 from engine.generate import generate, make_stepper
-from engine.models.store import find_model, require_model
+from engine.models.store import ModelStore
 from engine.models.walk_frame import walk_frame
 from engine.planning.footsteps import plan_walk
 from engine.planning.timeline import build_timeline
@@ -33,7 +33,7 @@ QUADRATIC = ("offline", "online1", "online2")
 
 @pytest.fixture(scope="module")
 def model():
-    return require_model("talos", 0.005, TALOS.com_height)
+    return ModelStore(None).require("talos", 0.005, TALOS.com_height).model
 
 
 @pytest.fixture(scope="module")
@@ -184,11 +184,11 @@ def test_a_plan_moved_and_turned_gives_the_pattern_moved_and_turned(name, model)
     assert np.abs(np.column_stack([a.x1[:, 0], a.x1[:, 3]]) @ R.T + [dx, dy] - np.column_stack([b.x1[:, 0], b.x1[:, 3]])).max() < 1e-6
 
 
-def test_a_robot_without_a_model_gets_a_clear_error(tmp_path, monkeypatch):
-    monkeypatch.setenv("QUADGAIT_MODEL_DIR", str(tmp_path))
-    assert find_model("nobody", 0.005, 0.8) is None
+def test_a_robot_without_a_model_gets_a_clear_error(tmp_path):
+    store = ModelStore(tmp_path)
+    assert store.active("nobody", 0.005, 0.8) is None
     nobody = dataclasses.replace(TALOS, name="nobody")
     with pytest.raises(ModelNotIdentifiedError, match="identify"):
-        generate(plan_walk(nobody, 2), nobody, "online1")
+        generate(plan_walk(nobody, 2), nobody, "online1", models=store)
     with pytest.raises(ModelNotIdentifiedError):
         generate(plan_walk(TALOS, 2, sampling_period=0.01), TALOS, "offline")

@@ -69,10 +69,10 @@ def test_the_shipped_model_loads_and_its_provenance_matches_its_file():
     """The TALOS model in the package was written by `quadgait identify` with its fit report."""
     import json
 
-    from engine.models.store import PACKAGE_DIR, find_model, model_filename
+    from engine.models.store import SHIPPED_DIR, ModelStore, shipped_filename
     from engine.robots.params import TALOS
 
-    path = PACKAGE_DIR / model_filename("talos", 0.005)
+    path = SHIPPED_DIR / shipped_filename("talos", 0.005)
     qs = QuadraticSystem.load(path)
     prov = qs.provenance
     assert prov["robot"] == "talos" and prov["sampling_period"] == qs.sampling_period == 0.005
@@ -81,17 +81,19 @@ def test_the_shipped_model_loads_and_its_provenance_matches_its_file():
     assert report == prov
     shipped = prov["shipped"]
     assert shipped["n2"] == qs.n2 and shipped["frame"] == qs.frame and shipped["feet_input"] == (qs.E2 is not None)
-    assert find_model("talos", 0.005, TALOS.com_height) is not None
+    active = ModelStore(None).active("talos", 0.005, TALOS.com_height)
+    assert active.info.version == "shipped:ts5000" and active.model.to_dict() == qs.to_dict()
+    assert active.info.fit["held_out_ratio_rms"] == shipped["held_out"]["ratio_rms"]
 
 
 def test_the_shipped_model_does_on_its_held_out_walks_what_its_report_says():
     """The held-out walks are drawn again from the report's seed and the figures recomputed."""
     from engine.identification.dataset import make_dataset
     from engine.identification.fit import evaluate
-    from engine.models.store import PACKAGE_DIR, model_filename
+    from engine.models.store import SHIPPED_DIR, shipped_filename
     from engine.robots.registry import load_robot
 
-    qs = QuadraticSystem.load(PACKAGE_DIR / model_filename("talos", 0.005))
+    qs = QuadraticSystem.load(SHIPPED_DIR / shipped_filename("talos", 0.005))
     ds = qs.provenance["dataset"]
     walks = make_dataset(load_robot("talos"), ds["held_out"], ds["held_out_seed"], 0.0, frame=qs.frame)
     got = evaluate(qs, walks)
@@ -104,13 +106,13 @@ def test_the_shipped_model_does_on_its_held_out_walks_what_its_report_says():
 def test_the_identified_model_corrects_a_moved_and_turned_plan_the_same_way():
     """The shipped model in its stance-foot frame, on a cart-table walk and the same walk moved and turned."""
     from engine.engines.cart_table import CartTableEngine, PreviewOptions
-    from engine.models.store import PACKAGE_DIR, model_filename
+    from engine.models.store import SHIPPED_DIR, shipped_filename
     from engine.models.walk_frame import walk_frame
     from engine.planning.footsteps import plan_walk
     from engine.planning.timeline import build_timeline
     from engine.robots.params import TALOS
 
-    qs = QuadraticSystem.load(PACKAGE_DIR / model_filename("talos", 0.005))
+    qs = QuadraticSystem.load(SHIPPED_DIR / shipped_filename("talos", 0.005))
     plan = plan_walk(TALOS, 4, 0.2, turn=0.15, lateral=0.02)
     dx, dy, th = -3.0, 5.0, 2.2
     c, s = math.cos(th), math.sin(th)

@@ -8,14 +8,15 @@ from app.errors import Crash, EngineFailure
 
 
 class AppState:
-    """Set up by the lifespan (app.main): settings, catalog, pool, jobs, streams."""
+    """Set up by the lifespan (app.main): settings, catalog, pool, jobs, streams, the model store."""
 
-    def __init__(self, settings, catalog, pool, jobs, stream_executor) -> None:
+    def __init__(self, settings, catalog, pool, jobs, stream_executor, models) -> None:
         self.settings = settings
         self.catalog = catalog
         self.pool = pool
         self.jobs = jobs
         self.stream_executor = stream_executor
+        self.models = models
         self.streams = 0
         self.started = 0.0
 

@@ -1,10 +1,15 @@
 """Background jobs: POST /jobs (a walk or an identification), GET /jobs/{id}, GET /jobs/{id}/result, DELETE /jobs/{id}.
 
-An identification job runs engine.identification in the worker pool and writes the model into
-the service's model folder; its result is the fit report. One runs per robot at a time: asking
-again while it runs answers 200 with the running job (a new one is 202). A walk job whose engine
-needs a model the robot lacks starts (or joins) that robot's identification, then computes the
-walk; POST /walks never does, it answers 409 (an identification takes minutes).
+An identification job needs the admin token (app.auth). It runs engine.identification in the
+worker pool and writes a new model version into the service's model store; that version is
+used only once promoted (POST /models/{robot}/promote), except the first model of a robot that
+had none; its result is the fit report, naming the version. One runs per robot at a time:
+asking again while it runs answers 200 with the running job (a new one is 202).
+
+A walk job whose engine needs a model the robot lacks altogether starts (or joins) that
+robot's identification without the token (``settings.identify_on_first_use``), then computes
+the walk with the model it gave; POST /walks never does, it answers 409 (an identification
+takes minutes).
 """
 
 from __future__ import annotations
@@ -15,12 +20,15 @@ from typing import Annotated
 from fastapi import APIRouter, Body, HTTPException, Request, Response
 from fastapi.responses import JSONResponse
 
+from dataclasses import replace
+
 from app import worker
 from app.api.deps import JSONBytes, outcome, state
+from app.auth import Credentials, check_admin
 from app.errors import Crash, EngineFailure, error_body, log
 from app.jobs import FINISHED, IDENTIFY_SHARE, Job
-from app.robots import identification_period, missing_model, model_folder
-from app.schemas import JOB_EXAMPLES, IdentifyRequest, JobCreated, JobRequest, JobStatus
+from app.models import active_model, identification_period
+from app.schemas import ERROR_RESPONSES, JOB_EXAMPLES, ErrorBody, IdentifyRequest, JobCreated, JobRequest, JobResult, JobStatus
 from app.service import prepare, robot_of
 
 router = APIRouter(tags=["jobs"])
@@ -28,40 +36,45 @@ INTERNAL = {"detail": "internal server error"}
 
 JOB_DOC = {
     200: {"description": "an identification of this robot is already running: that job", "model": JobCreated},
-    409: {"description": "the robot's previous identification was cancelled and is still stopping"},
-    422: {"description": "invalid body: detail[].loc names the field, detail[].msg the reason"},
-    503: {"description": "queue full; see Retry-After"},
+    **ERROR_RESPONSES(400, 401, 403, 404, 413, 422, 500, 503),
+    409: {"model": ErrorBody, "description": "the robot has no model for this engine and none can be identified here, or its previous identification is still stopping"},
 }
+RESULT_DOC = {
+    200: {"model": JobResult, "description": "the pattern (walk job) or the fit report naming the model version written (identification job)"},
+    **ERROR_RESPONSES(404, 409, 410, 422, 500, 503, 507),
+}
+for _status, _text in ((409, "the job is not finished (its state and progress), or it failed with a 409"), (410, "the job was cancelled")):
+    RESULT_DOC[_status] = {**RESULT_DOC[_status], "description": _text}
 
 
 @router.post("/jobs", status_code=202, response_model=JobCreated, responses=JOB_DOC, summary="Start a walk or an identification in the background")
-async def post_job(request: Request, response: Response, body: Annotated[JobRequest, Body(openapi_examples=JOB_EXAMPLES)]):
+async def post_job(request: Request, response: Response, body: Annotated[JobRequest, Body(openapi_examples=JOB_EXAMPLES)], credentials: Credentials):
     st = state(request)
     rid = getattr(request.state, "request_id", None) or "job"
     loop = asyncio.get_running_loop()
     req = body.root
     if isinstance(req, IdentifyRequest):
+        check_admin(st.settings, credentials, "identification")
         robot = await robot_of(st.catalog, req.robot)
         job, created = start_identification(st, req.robot, robot, req.plans, req.seed, rid, loop)
         if not created:
             response.status_code = 200
         return _created(request, job)
 
-    prep = await prepare(req, st.catalog, st.settings, require_model=False)
-    missing = missing_model(req.robot, prep.engine, prep.params, prep.plan.sampling_period, model_folder(st.settings.model_dir))
-    if missing is not None and not missing.identifiable:
-        raise missing  # 409: identification cannot give a model at this period
+    prep = await prepare(req, st.catalog, st.settings, st.models, require_model=False)
+    missing = prep.missing(st.settings.identify_on_first_use)
+    if missing is not None and not missing.first_use:
+        raise missing  # 409: no identification at this period, or none on first use
     st.pool.reserve()
     job = st.jobs.create("walk", req.robot)
-    args = prep.worker_args(st.settings.data_dir, job.seq)
     try:
         if missing is None:
-            _submit_walk(st, job, args, rid)
+            _submit_walk(st, job, prep, rid)
         else:
             ident, _ = start_identification(st, req.robot, prep.robot, st.settings.identify_plans, 0, rid, loop, auto=True)
             st.jobs.note(job, f"robot {req.robot!r} has no quadratic model for Ts = {prep.plan.sampling_period:g} s: identifying it first (job {ident.id})")
-            if not st.jobs.follow(job, ident, args):
-                job.pending = args
+            if not st.jobs.follow(job, ident, prep):
+                job.pending = prep
                 _resume(st, job, ident, rid)
     except BaseException:
         st.pool.release()
@@ -97,9 +110,9 @@ def _settle(st, job: Job, f, rid: str) -> None:
         st.jobs.finish(job, "done", result=data)
 
 
-def _submit_walk(st, job: Job, args: tuple, rid: str) -> None:
+def _submit_walk(st, job: Job, prep, rid: str) -> None:
     """The walk into the pool (its slot is reserved)."""
-    fut = st.pool.submit(*args)
+    fut = st.pool.submit(*prep.worker_args(st.settings.data_dir, job.seq))
     job.future = fut
     fut.add_done_callback(lambda f: _settle(st, job, f, rid))
 
@@ -121,7 +134,7 @@ def start_identification(st, name: str, robot, plans: int, seed: int, rid: str, 
     try:
         # not pool.submit: that runs walks, and its durations set the Retry-After of walks
         fut = st.pool.executor.submit(
-            worker.identify_robot, st.catalog.key(name), str(st.settings.data_dir) if st.settings.data_dir else None, str(model_folder(st.settings.model_dir)), plans, seed, job.seq
+            worker.identify_robot, st.catalog.key(name), str(st.settings.data_dir) if st.settings.data_dir else None, str(st.models.root), plans, seed, job.seq
         )
     except BaseException:
         st.pool.release()
@@ -153,14 +166,21 @@ def _resume_soon(st, walk: Job, ident: Job, rid: str, loop) -> None:
 
 def _resume(st, walk: Job, ident: Job, rid: str) -> None:
     """After the identification ``walk`` waited for: compute the walk, or fail as the identification did."""
-    args = st.jobs.take_pending(walk)
-    if args is None:  # cancelled meanwhile (its slot is released)
+    prep = st.jobs.take_pending(walk)
+    if prep is None:  # cancelled meanwhile (its slot is released)
         return
     if ident.state == "done" and walk.state not in FINISHED:
-        walk.span = (IDENTIFY_SHARE, 1.0)
-        st.jobs.note(walk, f"identified (job {ident.id}); computing the walk")
         try:
-            _submit_walk(st, walk, args, rid)
+            prep = replace(prep, model=active_model(st.models, prep.engine, prep.params, prep.plan.sampling_period))
+            missing = prep.missing(False)
+            if missing is not None:  # rolled back meanwhile
+                st.pool.release()
+                status, body = error_body(EngineFailure.of(missing), rid)
+                st.jobs.finish(walk, "failed", error=(status, {**body, "identification_job": ident.id}))
+                return
+            walk.span = (IDENTIFY_SHARE, 1.0)
+            st.jobs.note(walk, f"identified (job {ident.id}); computing the walk with model {prep.model.info.version}")
+            _submit_walk(st, walk, prep, rid)
         except BaseException:
             st.pool.release()
             log.exception("job %s: submitting the walk", walk.id)
@@ -182,12 +202,12 @@ def _job(request: Request, job_id: str):
     return job
 
 
-@router.get("/jobs/{job_id}", response_model=JobStatus, name="get_job", summary="A job's state and progress")
+@router.get("/jobs/{job_id}", response_model=JobStatus, responses=ERROR_RESPONSES(404, 422), name="get_job", summary="A job's state and progress")
 async def get_job(request: Request, job_id: str):
     return _job(request, job_id).status()
 
 
-@router.get("/jobs/{job_id}/result", response_class=JSONBytes, summary="A finished job's pattern or fit report (or its error)")
+@router.get("/jobs/{job_id}/result", response_class=JSONBytes, responses=RESULT_DOC, summary="A finished job's pattern or fit report (or its error)")
 async def get_job_result(request: Request, job_id: str):
     job = _job(request, job_id)
     if job.state == "done":
@@ -219,7 +239,7 @@ def cancel_all(st) -> None:
             _cancel(st, job)
 
 
-@router.delete("/jobs/{job_id}", response_model=JobStatus, summary="Cancel a job (or drop a finished one)")
+@router.delete("/jobs/{job_id}", response_model=JobStatus, responses=ERROR_RESPONSES(404, 422), summary="Cancel a job (or drop a finished one)")
 async def delete_job(request: Request, job_id: str):
     st = state(request)
     job = _job(request, job_id)

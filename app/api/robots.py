@@ -10,7 +10,8 @@ from fastapi.responses import FileResponse, Response
 
 from app.api.deps import state
 from app.jobs import FINISHED
-from app.robots import mesh_file, model_folder, quadratic_model_status, rewrite_urdf
+from app.models import model_status
+from app.robots import mesh_file, rewrite_urdf
 from app.service import robot_of
 
 router = APIRouter(tags=["robots"])
@@ -46,14 +47,14 @@ async def get_robot(request: Request, name: str):
 
 
 async def _model_status(st, robot) -> dict:
-    """quadratic_model_status (off the event loop: it may read model files), with the running identification's job."""
-    status = await asyncio.to_thread(quadratic_model_status, robot, model_folder(st.settings.model_dir))
+    """model_status (off the event loop: it may read model files), with the running identification's job."""
+    status = await asyncio.to_thread(model_status, robot, st.models)
     job = st.jobs.identification(robot.params.name)
     status["identification_job"] = job.id if job is not None and job.state not in FINISHED else None
     return status
 
 
-@router.get("/robots/{name}/urdf", summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs")
+@router.get("/robots/{name}/urdf", response_class=Response, responses={200: {"content": {"application/xml": {"schema": {"type": "string"}}}, "description": "the URDF (XML)"}}, summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs")
 async def get_urdf(request: Request, name: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)

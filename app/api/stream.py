@@ -13,6 +13,7 @@ import asyncio
 import json
 import logging
 import time
+from dataclasses import replace
 
 import orjson
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
@@ -22,7 +23,7 @@ from app.api.deps import state
 from app.errors import EngineFailure, error_body, validation_detail
 from app.schemas import ReplanMessage, StreamRequest
 from app.api.jobs import start_identification
-from app.robots import missing_model, model_folder
+from app.models import active_model
 from app.service import check_steps, is_online, prepare
 from engine.errors import CancelledError, EngineError
 from engine.generate import generate, make_stepper
@@ -109,14 +110,21 @@ class Stream:
             if req.chunk > self.settings.max_chunk:
                 return await self.error(422, [{"loc": ["body", "chunk"], "msg": f"chunk must be at most {self.settings.max_chunk}", "type": "less_than_equal"}])
             try:
-                prep = await prepare(req, self.st.catalog, self.settings, require_model=False)
-                missing = missing_model(req.robot, prep.engine, prep.params, prep.plan.sampling_period, model_folder(self.settings.model_dir))
-                if missing is not None and not missing.identifiable:
+                prep = await prepare(req, self.st.catalog, self.settings, self.st.models, require_model=False)
+                missing = prep.missing(self.settings.identify_on_first_use)
+                if missing is not None and not missing.first_use:
                     raise missing
             except EngineError as exc:
                 return await self.engine_error(exc, "body")
-            if missing is not None and not await self.identify_first(req.robot, prep):
-                return
+            if missing is not None:
+                if not await self.identify_first(req.robot, prep):
+                    return
+                try:
+                    prep = replace(prep, model=active_model(self.st.models, prep.engine, prep.params, prep.plan.sampling_period))
+                    if prep.missing(False) is not None:
+                        raise prep.missing(False)
+                except EngineError as exc:
+                    return await self.engine_error(exc, "body")
             if self.st.streams >= self.settings.max_streams:
                 return await self.error(503, f"{self.st.streams} streams running, the limit; retry later", retry_after=1)
             self.st.streams += 1
@@ -197,6 +205,7 @@ class Stream:
             "n_samples": timeline.n_samples,
             "sampling_period": plan.sampling_period,
             "chunk": chunk,
+            "model": prep.model.info.to_json() if prep.model else None,
             "footsteps": [{**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down} for f, ft in zip(plan.footsteps, timeline.footstep_timing)],
             "support_polygons": [p.to_dict() for p in timeline.polygons],
         }
@@ -209,7 +218,7 @@ class Stream:
     async def online(self, prep, req: StreamRequest) -> None:
         ex = self.st.stream_executor
         def build():
-            return OnlineSession(prep.plan, prep.params, make_stepper(prep.engine, prep.params, prep.plan.sampling_period, prep.options))
+            return OnlineSession(prep.plan, prep.params, make_stepper(prep.engine, prep.params, prep.plan.sampling_period, prep.options, model=prep.model))
 
         session = await self.loop.run_in_executor(ex, build)
         await self.send(self._started(session.timeline, prep, req.chunk, True))
@@ -224,7 +233,7 @@ class Stream:
             chunk = await self.loop.run_in_executor(ex, session.next_chunk, req.chunk)
             await self.send(self._samples(chunk))
             await self.pace(t0, (chunk.k0 + chunk.n) * prep.plan.sampling_period, speed)
-        pattern = await self.loop.run_in_executor(ex, session_pattern, session, prep.engine)
+        pattern = await self.loop.run_in_executor(ex, session_pattern, session, prep.engine, None, prep.model.info.to_json() if prep.model else None)
         await self.send({"type": "done", "n_samples": session.n_samples, "replans": list(session.replans), "metrics": pattern.metrics})
 
     async def handle(self, session: OnlineSession, text, prep) -> None:
@@ -279,7 +288,7 @@ class Stream:
 
         target = prep.robot if prep.include else prep.params
         fut = self.loop.run_in_executor(
-            self.st.stream_executor, lambda: generate(prep.plan, target, prep.engine, prep.options, include=set(prep.include), progress=progress)
+            self.st.stream_executor, lambda: generate(prep.plan, target, prep.engine, prep.options, include=set(prep.include), progress=progress, model=prep.model)
         )
         while not fut.done():
             getter = asyncio.ensure_future(progress_q.get())

@@ -7,43 +7,37 @@ from typing import Annotated
 from fastapi import APIRouter, Body, Request
 
 from app.api.deps import JSONBytes, outcome, state
-from app.schemas import PLAN_EXAMPLES, WALK_EXAMPLES, PlanRequest, WalkRequest
+from app.schemas import ERROR_RESPONSES, PLAN_EXAMPLES, WALK_EXAMPLES, PatternOut, PlanOut, PlanRequest, WalkRequest
 from app.service import build_plan, prepare, robot_of
 from app.worker import dumps
 from engine.planning.timeline import build_timeline
 
 router = APIRouter(tags=["walks"])
 
+PATTERN_EXAMPLE = {
+    "robot": "talos",
+    "engine": "cart_table",
+    "sampling_period": 0.005,
+    "t": [0.0, 0.005],
+    "com": [[0.0, 0.0, 0.8767], [0.0, 0.0, 0.8767]],
+    "zmp_reference": [[0.0, 0.0], [0.0, 0.0]],
+    "zmp": [[0.0, 0.0], [0.0, 0.0]],
+    "footsteps": [{"side": "right", "x": 0.0, "y": -0.085, "yaw": 0.0, "lift_off": 0.0, "touch_down": 0.0}],
+    "support_polygons": [{"t_start": 0.0, "t_end": 1.6, "vertices": [[0.1, -0.15], [0.1, 0.15], [-0.1, 0.15]]}],
+    "metrics": {"zmp_error_max": 0.0042, "support_margin_min": 0.068, "compute_seconds": 0.008},
+    "model": None,
+}
+BODY_ERRORS = (400, 404, 413, 422, 500, 503)
 PATTERN_DOC = {
-    200: {
-        "description": "the walking pattern (the wire format of engine.pattern.Pattern.to_json)",
-        "content": {
-            "application/json": {
-                "example": {
-                    "robot": "talos",
-                    "engine": "cart_table",
-                    "sampling_period": 0.005,
-                    "t": [0.0, 0.005, "..."],
-                    "com": [[0.0, 0.0, 0.8767], "..."],
-                    "zmp_reference": [[0.0, 0.0], "..."],
-                    "zmp": [[0.0, 0.0], "..."],
-                    "footsteps": [{"side": "right", "x": 0.0, "y": -0.085, "yaw": 0.0, "lift_off": 0.0, "touch_down": 0.0}, "..."],
-                    "support_polygons": [{"t_start": 0.0, "t_end": 1.6, "vertices": [[0.1, -0.15], "..."]}, "..."],
-                    "metrics": {"zmp_error_max": 0.0042, "support_margin_min": 0.068, "compute_seconds": 0.008},
-                }
-            }
-        },
-    },
-    422: {"description": "invalid body: detail[].loc names the field, detail[].msg the reason"},
-    404: {"description": "unknown robot (the body lists the known ones)"},
-    503: {"description": "queue full; see Retry-After"},
+    200: {"model": PatternOut, "description": "the walking pattern (engine.pattern.Pattern.to_json)", "content": {"application/json": {"example": PATTERN_EXAMPLE}}},
+    **ERROR_RESPONSES(*BODY_ERRORS, 409, 507),
 }
 
 
 @router.post("/walks", response_class=JSONBytes, responses=PATTERN_DOC, summary="Compute a walking pattern")
 async def post_walk(request: Request, body: Annotated[WalkRequest, Body(openapi_examples=WALK_EXAMPLES)]):
     st = state(request)
-    prep = await prepare(body, st.catalog, st.settings)
+    prep = await prepare(body, st.catalog, st.settings, st.models)
     result = await st.pool.run(*prep.worker_args(st.settings.data_dir))
     return JSONBytes(outcome(result))
 
@@ -58,7 +52,7 @@ def plan_json(plan, params) -> dict:
     return d
 
 
-@router.post("/footsteps", response_class=JSONBytes, summary="The footstep plan of a walk command (or check explicit footsteps)")
+@router.post("/footsteps", response_class=JSONBytes, responses={200: {"model": PlanOut, "description": "the timed plan"}, **ERROR_RESPONSES(*BODY_ERRORS)}, summary="The footstep plan of a walk command (or check explicit footsteps)")
 async def post_footsteps(request: Request, body: Annotated[PlanRequest, Body(openapi_examples=PLAN_EXAMPLES)]):
     st = state(request)
     robot = await robot_of(st.catalog, body.robot)

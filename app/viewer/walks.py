@@ -75,7 +75,7 @@ class ViewerWalks:
         except ValidationError as exc:
             raise GenerateError(describe(422, {"detail": validation_detail(exc.errors(), "body")})) from None
         try:
-            prep = asyncio.run(prepare(req, st.catalog, st.settings))
+            prep = asyncio.run(prepare(req, st.catalog, st.settings, st.models))
         except EngineError as exc:
             raise GenerateError(describe(*error_body(EngineFailure.of(exc), "viewer"))) from None
         try:

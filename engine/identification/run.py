@@ -12,7 +12,6 @@ the paper's form exactly (world frame).
 
 from __future__ import annotations
 
-import json
 import platform
 import subprocess
 import time
@@ -21,7 +20,7 @@ from typing import Callable
 
 from engine.identification.dataset import make_dataset
 from engine.identification.fit import evaluate, fit_second_block
-from engine.models.store import default_model_dir, model_filename
+from engine.models.store import ModelStore
 from engine.models.walk_frame import DEFAULT_FRAME
 
 EXCITATION = 0.02  # [m] RMS of the reference perturbation of the fitted walks
@@ -45,17 +44,19 @@ def identify(
     robot,
     n_plans: int = 40,
     seed: int = 0,
-    out_dir: str | Path | None = None,
+    store: ModelStore | None = None,
     progress: Callable[[float, str], None] | None = None,
     variants: tuple = VARIANTS,
 ) -> dict:
-    """Identify the quadratic system of ``robot``; returns the fit report and writes the model.
+    """Identify the quadratic system of ``robot``; returns the fit report and writes the model into ``store``.
 
     The report holds, for every model class fitted, on the held-out walks (plain and
     excited) the RMS and max of p_multibody - p_model per axis for the cart-table alone and
     for the quadratic model, their ratio, and the share of the residual's variance that the
-    second block explains. The first variant's model is written to ``out_dir`` (default: the
-    model folder) with the report as its provenance.
+    second block explains. The first variant's model is written to ``store`` as a new
+    version (engine.models.store: it becomes active only by a promotion, or when its key had
+    no model at all), with the report as its provenance; the report's ``model_version``
+    names it. Without a store nothing is written.
     """
     t0 = time.perf_counter()
     say = progress or (lambda f, m: None)
@@ -100,13 +101,8 @@ def identify(
         }
         models[name] = fit.model
     report["seconds"] = time.perf_counter() - t0
-    out = Path(out_dir) if out_dir is not None else default_model_dir()
-    out.mkdir(parents=True, exist_ok=True)
-    m = models[variants[0][0]]
-    model = type(m)(m.com_height, m.sampling_period, m.A2, m.B2, m.C2, E2=m.E2, frame=m.frame, provenance=report)
-    path = out / model_filename(robot.name, model.sampling_period)
-    model.save(path)
-    path.with_name(path.name.replace("_quadratic.json", "_fit_report.json")).write_text(json.dumps(report, indent=1))
-    report["model_file"] = str(path)
+    if store is not None:
+        m = models[variants[0][0]]
+        report["model_version"] = store.write(m, report, robot.name).to_json()
     say(1.0, "done")
     return report
