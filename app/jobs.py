@@ -5,22 +5,37 @@ file has): the store remembers it until its worker has stopped. A walk job whose
 a model the robot lacks *follows* that identification: it shows the identification's progress
 (on the first IDENTIFY_SHARE of its bar) and its walk is held (``pending``, with its pool slot)
 until the model is there.
+
+Jobs persist (``JobStore(db_path=...)``: SQLite, stdlib sqlite3, in the service's data folder):
+each job is written when created and when it finishes, so a finished job's state and result
+are there for its TTL after a restart, and a job that was queued or running when the service
+stopped comes back ``failed`` with the reason ``interrupted`` (never vanishes). Progress
+messages of a running job are not written (it cannot survive the restart anyway).
 """
 
 from __future__ import annotations
 
 import itertools
+import json
+import sqlite3
 import threading
 import time
 import uuid
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from pathlib import Path
 
 FINISHED = ("done", "failed", "cancelled")
 MAX_MESSAGES = 50
 # share of a first-use walk job's progress bar shown for the identification it waits for: a
 # display choice (the identification takes minutes, the walk seconds), not a measurement
 IDENTIFY_SHARE = 0.95
+INTERRUPTED = 503  # the status of a job the service stopped under: retryable, as a lost worker's
+SCHEMA = """CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY, seq INTEGER NOT NULL, kind TEXT NOT NULL, robot TEXT, state TEXT NOT NULL,
+    progress REAL NOT NULL, messages TEXT NOT NULL, created REAL NOT NULL, started REAL, finished REAL,
+    result BLOB, error_status INTEGER, error_body TEXT)"""
+COLUMNS = "id, seq, kind, robot, state, progress, messages, created, started, finished, result, error_status, error_body"
 
 
 @dataclass
@@ -60,16 +75,70 @@ class Job:
 
 
 class JobStore:
-    """Thread-safe: updated from the event loop, the pool's callbacks and the progress reader."""
+    """Thread-safe: updated from the event loop, the pool's callbacks and the progress reader.
 
-    def __init__(self, ttl_seconds: float, max_results: int) -> None:
+    Args:
+        ttl_seconds: how long a finished job is kept [s].
+        max_results: how many finished jobs are kept.
+        db_path: the SQLite file the jobs persist in (None: in memory only).
+    """
+
+    def __init__(self, ttl_seconds: float, max_results: int, db_path: str | Path | None = None) -> None:
         self.ttl = ttl_seconds
         self.max_results = max_results
         self._jobs: OrderedDict[str, Job] = OrderedDict()
         self._by_seq: dict[int, Job] = {}
-        self._seq = itertools.count(1)
         self._lock = threading.Lock()
         self._identifying: dict[str, Job] = {}
+        self._db: sqlite3.Connection | None = None
+        last_seq = 0
+        if db_path is not None:
+            Path(db_path).parent.mkdir(parents=True, exist_ok=True)
+            # one connection shared by the threads, every use under self._lock
+            self._db = sqlite3.connect(str(db_path), check_same_thread=False, isolation_level=None)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute(SCHEMA)
+            last_seq = self._load()
+        self._seq = itertools.count(last_seq + 1)
+
+    def _load(self) -> int:
+        """The jobs of the previous runs: unfinished ones failed as interrupted; returns the last sequence number."""
+        now = time.time()
+        rows = self._db.execute(f"SELECT {COLUMNS} FROM jobs ORDER BY created").fetchall()
+        last = 0
+        for (jid, seq, kind, robot, state, progress, messages, created, started, finished, result, est, ebody) in rows:
+            last = max(last, seq)
+            job = Job(id=jid, seq=seq, kind=kind, robot=robot, state=state, progress=progress, messages=json.loads(messages), created=created,
+                      started=started, finished=finished, result=result, error=(est, json.loads(ebody)) if est is not None else None)
+            if job.state not in FINISHED:
+                was = job.state
+                job.state, job.finished = "failed", now
+                job.error = interrupted_error(was)
+                _message(job, "interrupted: the service stopped")
+                self._save(job)
+            self._jobs[job.id] = job
+            self._by_seq[job.seq] = job
+        self._prune()
+        return last
+
+    def _save(self, job: Job) -> None:  # under the lock (or before the store is shared)
+        if self._db is None:
+            return
+        est, ebody = (job.error[0], json.dumps(job.error[1])) if job.error else (None, None)
+        self._db.execute(
+            f"INSERT OR REPLACE INTO jobs ({COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (job.id, job.seq, job.kind, job.robot, job.state, job.progress, json.dumps(job.messages), job.created, job.started, job.finished, job.result, est, ebody),
+        )
+
+    def _delete(self, ids) -> None:  # under the lock
+        if self._db is not None and ids:
+            self._db.executemany("DELETE FROM jobs WHERE id = ?", [(i,) for i in ids])
+
+    def close(self) -> None:
+        with self._lock:
+            if self._db is not None:
+                self._db.close()
+                self._db = None
 
     def __len__(self) -> int:
         return len(self._jobs)
@@ -83,6 +152,7 @@ class JobStore:
         job = Job(id=uuid.uuid4().hex, seq=next(self._seq), kind=kind, robot=robot)
         self._jobs[job.id] = job
         self._by_seq[job.seq] = job
+        self._save(job)
         return job
 
     def get(self, job_id: str) -> Job | None:
@@ -95,6 +165,7 @@ class JobStore:
             job = self._jobs.pop(job_id, None)
             if job is not None:
                 self._by_seq.pop(job.seq, None)
+                self._delete([job.id])
 
     def progress(self, seq: int, fraction: float, message: str) -> None:
         with self._lock:
@@ -103,7 +174,10 @@ class JobStore:
                 return
             fraction = min(1.0, max(0.0, fraction))
             lo, hi = job.span
+            queued = job.state == "queued"
             _advance(job, lo + (hi - lo) * fraction, message)
+            if queued:
+                self._save(job)  # it started: what a restart reports it was doing
             for f in job.followers:
                 if f.state not in FINISHED:
                     _advance(f, IDENTIFY_SHARE * fraction, f"identifying {job.robot}: {message}" if message else "")
@@ -179,6 +253,7 @@ class JobStore:
                 job.progress = 1.0
                 job.result = result
             job.error = error
+            self._save(job)
             self._prune()
 
     def _prune(self) -> None:  # under the lock
@@ -192,6 +267,12 @@ class JobStore:
         for jid in drop:
             j = self._jobs.pop(jid)
             self._by_seq.pop(j.seq, None)
+        self._delete(drop)
+
+
+def interrupted_error(was: str) -> tuple[int, dict]:
+    """The error of a job the service stopped under (at a shutdown, or found unfinished at the start)."""
+    return (INTERRUPTED, {"detail": f"interrupted: the service stopped while this job was {was}; submit it again", "reason": "interrupted", "retryable": True})
 
 
 def _advance(job: Job, fraction: float, message: str) -> None:

@@ -43,7 +43,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         catalog = RobotCatalog(settings.robot_files, settings.data_dir)
-        job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results)
+        job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results, state_folder(settings) / "jobs.sqlite")
         pool = WorkerPool(settings.pool, settings.workers, settings.queue_bound, on_progress=job_store.progress, warm=("talos", str(settings.data_dir) if settings.data_dir else None))
         pool.start()
         streams = cf.ThreadPoolExecutor(settings.max_streams, thread_name_prefix="quadgait-stream")
@@ -58,8 +58,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if app.state.viewer is not None:
                 app.state.viewer.stop()
-            jobs.cancel_all(st)
+            jobs.interrupt_all(st)
             pool.shutdown()
+            job_store.close()
             streams.shutdown(wait=False, cancel_futures=True)
 
     app = FastAPI(
@@ -80,6 +81,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if STATIC_DIR.is_dir():  # the web page, after every API route
         app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")
     return app
+
+
+def state_folder(settings: Settings) -> Path:
+    """The service's data folder (jobs.sqlite): the setting, else ``~/.local/state/quadgait``."""
+    return Path(settings.state_dir) if settings.state_dir is not None else Path.home() / ".local" / "state" / "quadgait"
 
 
 def _start_viewer(settings: Settings, st: AppState):

@@ -419,3 +419,61 @@ def test_settings_from_environment(monkeypatch):
     s = Settings()
     assert s.port == 9001 and [str(p) for p in s.robot_files] == ["/srv/a.toml"] and s.cors_origins == ["http://a"]
     assert s.host == "127.0.0.1" and s.max_steps == 200
+
+
+# ----------------------------------------------------------------------------- persistence
+
+
+def test_jobs_persist_across_a_restart_and_running_ones_come_back_interrupted(tmp_path, monkeypatch):
+    """Finished jobs keep their state and result for their TTL; a job running at the shutdown comes back failed: interrupted."""
+    import engine.generate as gen
+
+    release = __import__("threading").Event()
+    real = gen.generate
+
+    def held(plan, robot, engine="cart_table", options=None, *, include=(), progress=None, **kw):
+        if len(plan.footsteps) > 6:  # the 6-step walk: reports progress until the test lets it go
+            while not release.wait(0.01):
+                progress(0.1, "held")
+        return real(plan, robot, engine, options, include=include, progress=progress, **kw)
+
+    monkeypatch.setattr(gen, "generate", held)
+    settings = Settings(pool="thread", workers=2, state_dir=tmp_path / "state")
+    with TestClient(create_app(settings)) as c:
+        done = c.post(f"{API}/jobs", json=WALK).json()["id"]
+        assert _wait(c, done)["state"] == "done"
+        result = c.get(f"{API}/jobs/{done}/result").content
+        running = c.post(f"{API}/jobs", json={**WALK, "walk": {"steps": 6}}).json()["id"]
+        _wait(c, running, ("running",))
+    release.set()
+    assert (tmp_path / "state" / "jobs.sqlite").is_file()
+    with TestClient(create_app(settings)) as c:
+        s = c.get(f"{API}/jobs/{done}").json()
+        assert s["state"] == "done" and c.get(f"{API}/jobs/{done}/result").content == result
+        s = c.get(f"{API}/jobs/{running}").json()
+        assert s["state"] == "failed" and s["error"]["reason"] == "interrupted"
+        r = c.get(f"{API}/jobs/{running}/result")
+        assert r.status_code == 503 and r.json()["reason"] == "interrupted"
+        new = c.post(f"{API}/jobs", json=WALK).json()["id"]  # new jobs beside the old ones
+        assert _wait(c, new)["state"] == "done"
+        assert c.delete(f"{API}/jobs/{done}").status_code == 200
+    with TestClient(create_app(settings)) as c:
+        assert c.get(f"{API}/jobs/{done}").status_code == 404  # dropped stays dropped
+        assert c.get(f"{API}/jobs/{new}").json()["state"] == "done"
+    # past the TTL, a restart forgets them
+    with TestClient(create_app(Settings(pool="thread", workers=1, state_dir=tmp_path / "state", job_ttl_seconds=1e-3))) as c:
+        assert c.get(f"{API}/jobs/{new}").status_code == 404
+
+
+def test_a_job_found_unfinished_at_the_start_is_failed_as_interrupted(tmp_path):
+    """As after a kill -9 of the service: the row says running; the next start says why it stopped."""
+    from app.jobs import JobStore
+
+    store = JobStore(600, 100, tmp_path / "jobs.sqlite")
+    job = store.create("walk", "talos")
+    store.progress(job.seq, 0.3, "working")
+    # no finish, no close: the process died
+    again = JobStore(600, 100, tmp_path / "jobs.sqlite")
+    j = again.get(job.id)
+    assert j.state == "failed" and j.error[0] == 503 and "while this job was running" in j.error[1]["detail"]
+    assert again.create("walk").seq > job.seq

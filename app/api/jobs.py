@@ -26,7 +26,7 @@ from app import worker
 from app.api.deps import JSONBytes, outcome, state
 from app.auth import Credentials, check_admin
 from app.errors import Crash, EngineFailure, error_body, log
-from app.jobs import FINISHED, IDENTIFY_SHARE, Job
+from app.jobs import FINISHED, IDENTIFY_SHARE, Job, interrupted_error
 from app.models import active_model, identification_period
 from app.schemas import ERROR_RESPONSES, JOB_EXAMPLES, ErrorBody, IdentifyRequest, JobCreated, JobRequest, JobResult, JobStatus
 from app.service import prepare, robot_of
@@ -220,23 +220,23 @@ async def get_job_result(request: Request, job_id: str):
     return JSONResponse({"detail": f"the job is {job.state}", "state": job.state, "progress": job.progress}, status_code=409)
 
 
-def _cancel(st, job: Job) -> None:
+def _cancel(st, job: Job, state: str = "cancelled", error: tuple | None = None) -> None:
     st.pool.cancel(job.seq)  # a running job stops at its next progress report
     if job.future is not None:
         job.future.cancel()  # a queued one never starts
-    st.jobs.finish(job, "cancelled")
+    st.jobs.finish(job, state, error=error)
     if st.jobs.take_pending(job) is not None:  # a walk waiting for an identification: its slot
         st.pool.release()
     orphan = st.jobs.unfollow(job)
     if orphan is not None:  # started for walks, and no walk waits for it any more
-        _cancel(st, orphan)
+        _cancel(st, orphan, state, error)
 
 
-def cancel_all(st) -> None:
-    """Every queued or running job cancelled (at shutdown: a running identification would hold the pool's for minutes)."""
+def interrupt_all(st) -> None:
+    """At shutdown: every queued or running job stopped and failed as ``interrupted`` (a restart shows it so)."""
     for job in st.jobs.unfinished():
         if job.state not in FINISHED:
-            _cancel(st, job)
+            _cancel(st, job, "failed", interrupted_error(job.state))
 
 
 @router.delete("/jobs/{job_id}", response_model=JobStatus, responses=ERROR_RESPONSES(404, 422), summary="Cancel a job (or drop a finished one)")
