@@ -91,11 +91,20 @@ def validation_detail(errors: list, root: str | None = None) -> list:
     """pydantic errors as [{"loc", "msg", "type"}]: the input is not echoed (it may be NaN or huge)."""
     out = []
     for e in errors:
-        loc = list(e.get("loc", ()))
+        loc = [_short(p) for p in e.get("loc", ())]  # a dict key is part of loc: never echoed whole
         if root is not None:
             loc = [root, *loc]
         out.append({"loc": loc, "msg": str(e.get("msg", ""))[:500], "type": str(e.get("type", ""))})
     return out
+
+
+LOC_MAX = 64  # characters of a name in an error's loc (a client may send a 100 KB option name)
+
+
+def _short(part):
+    if isinstance(part, str) and len(part) > LOC_MAX:
+        return part[:LOC_MAX] + f"...({len(part)} characters)"
+    return part
 
 
 def install(app: FastAPI) -> None:

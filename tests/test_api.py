@@ -477,3 +477,19 @@ def test_a_job_found_unfinished_at_the_start_is_failed_as_interrupted(tmp_path):
     j = again.get(job.id)
     assert j.state == "failed" and j.error[0] == 503 and "while this job was running" in j.error[1]["detail"]
     assert again.create("walk").seq > job.seq
+
+
+def test_strict_numbers_and_no_huge_name_echoed(client):
+    """A number given as a string is refused everywhere (as an integer's is); a 100 KB option name is not echoed whole."""
+    for body, loc in (
+        ({"footsteps": [{"side": "right", "x": "0.2", "y": 0.0}, {"side": "left", "x": 0.0, "y": 0.2}]}, ["body", "footsteps", 0, "x"]),
+        ({"walk": {"steps": 2, "stride": "0.2"}}, ["body", "walk", "stride"]),
+        ({"walk": {"steps": "3"}}, ["body", "walk", "steps"]),
+        ({"walk": {"steps": 2}, "sampling_period": "0.005"}, ["body", "sampling_period"]),
+        ({"walk": {"steps": 2}, "timing": {"single_support": "0.8"}}, ["body", "timing", "single_support"]),
+        ({"walk": {"steps": 2}, "footsteps": None}, ["body", "footsteps"]),  # exactly one of the two, and not null
+    ):
+        r = client.post(f"{API}/walks", json=body)
+        assert r.status_code == 422 and loc in [d["loc"] for d in r.json()["detail"]], (body, r.text[:300])
+    r = client.post(f"{API}/walks", json={"walk": {"steps": 2}, "options": {"q" * 100_000: 1}})
+    assert r.status_code == 422 and len(r.content) < 2_000 and r.json()["detail"][0]["loc"][:2] == ["body", "options"]

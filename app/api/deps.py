@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from fastapi import Request, Response
+from fastapi import Request
+from fastapi.responses import JSONResponse
 
 from app.errors import Crash, EngineFailure
 
@@ -36,5 +37,12 @@ def outcome(result: tuple) -> bytes:
     raise Crash(result[1])
 
 
-class JSONBytes(Response):
-    media_type = "application/json"
+class JSONBytes(JSONResponse):
+    """JSON already serialised (orjson bytes from a worker), sent as is.
+
+    A JSONResponse so that the OpenAPI document declares the route's body by its ``responses``
+    model (a plain Response would be declared as a string).
+    """
+
+    def render(self, content) -> bytes:
+        return content

@@ -12,6 +12,7 @@ from app.api.deps import state
 from app.jobs import FINISHED
 from app.models import model_status
 from app.robots import mesh_file, rewrite_urdf
+from app.schemas import ERROR_RESPONSES
 from app.service import robot_of
 
 router = APIRouter(tags=["robots"])
@@ -24,7 +25,7 @@ async def get_robots(request: Request):
     return [{"name": n, "source": st.catalog.source(n), "url": f"{PREFIX}/robots/{n}"} for n in st.catalog.names()]
 
 
-@router.get("/robots/{name}", summary="A robot: mass, CoM height, sole, joints, quadratic model status")
+@router.get("/robots/{name}", responses=ERROR_RESPONSES(404, 422, 503), summary="A robot: mass, CoM height, sole, joints, quadratic model status")
 async def get_robot(request: Request, name: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)
@@ -54,7 +55,7 @@ async def _model_status(st, robot) -> dict:
     return status
 
 
-@router.get("/robots/{name}/urdf", response_class=Response, responses={200: {"content": {"application/xml": {"schema": {"type": "string"}}}, "description": "the URDF (XML)"}}, summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs")
+@router.get("/robots/{name}/urdf", response_class=Response, responses={200: {"content": {"application/xml": {"schema": {"type": "string"}}}, "description": "the URDF (XML)"}, **ERROR_RESPONSES(404, 422, 503)}, summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs")
 async def get_urdf(request: Request, name: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)
@@ -64,7 +65,7 @@ async def get_urdf(request: Request, name: str):
     return Response(rewrite_urdf(text, name, PREFIX), media_type="application/xml")
 
 
-@router.get("/robots/{name}/meshes/{path:path}", summary="A mesh file of the robot (only under its package folders)")
+@router.get("/robots/{name}/meshes/{path:path}", responses=ERROR_RESPONSES(404, 422, 503), summary="A mesh file of the robot (only under its package folders)")
 async def get_mesh(request: Request, name: str, path: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)

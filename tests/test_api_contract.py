@@ -1,0 +1,92 @@
+"""The OpenAPI document is the contract: schemathesis drives the app from it and checks every answer against it.
+
+Bounded: MAX_EXAMPLES generated cases per operation (a few hundred in all). Checks: no 5xx
+(not_a_server_error), every status declared for its route (status_code_conformance), every body
+valid against its declared schema (response_schema_conformance), the declared content type
+(content_type_conformance). The admin token is sent, so the identification and promotion routes
+run past their 401: identification itself is stubbed (a random body must not start a real one;
+test_api_identify.py tests it), as is the MuJoCo walk of include.simulation (seconds per case;
+test_simulation.py tests it). The service's limits are small so that valid walks stay cheap.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, settings
+
+schemathesis = pytest.importorskip("schemathesis")
+from schemathesis.checks import not_a_server_error  # noqa: E402
+from schemathesis.specs.openapi.checks import content_type_conformance, response_schema_conformance, status_code_conformance  # noqa: E402
+
+from app.main import create_app  # noqa: E402
+from app.settings import Settings  # noqa: E402
+
+MAX_EXAMPLES = 20
+TOKEN = "contract-token"
+CHECKS = [not_a_server_error, status_code_conformance, response_schema_conformance, content_type_conformance]
+
+
+FOLDER = Path(tempfile.mkdtemp(prefix="quadgait-contract-"))
+SETTINGS = Settings(pool="thread", workers=2, max_steps=6, max_samples=2000, queue_bound=1000, admin_token=TOKEN,
+                    model_dir=FOLDER / "models", state_dir=FOLDER / "state")
+APP = create_app(SETTINGS)
+# the document the app serves (app.openapi() is what /openapi.json answers); the app's lifespan
+# starts with the first case, inside the stubs below
+schema = schemathesis.openapi.from_dict(APP.openapi())
+schema.app = APP
+# valid bodies (the 200s and the engine's refusals) and invalid ones (the 4xx bodies)
+schema.config.generation.update(modes=[schemathesis.GenerationMode.POSITIVE, schemathesis.GenerationMode.NEGATIVE])
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _stubs():
+    import engine.identification.run as run
+    import engine.simulation.pipeline as sim
+    from engine.errors import ParameterError
+
+    def no_identification(*args, **kwargs):
+        raise ParameterError("identification is not run by the contract test", field="robot")
+
+    def no_simulation(pattern, robot, *args, **kwargs):
+        return pattern
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(run, "identify", no_identification)
+        mp.setattr(sim, "add_simulation", no_simulation)
+        yield
+        from schemathesis.python.asgi import shutdown_lifespans
+
+        shutdown_lifespans()  # the app's lifespan (its pool) ends with the module, not at exit
+    shutil.rmtree(FOLDER, ignore_errors=True)
+
+
+@schema.parametrize()
+@settings(max_examples=MAX_EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
+def test_the_app_answers_as_its_openapi_document_says(case):
+    case.call_and_validate(headers={"Authorization": f"Bearer {TOKEN}"}, checks=CHECKS)
+
+
+def test_the_document_declares_the_bodies():
+    """What the contract run relies on, stated: the 200 bodies by their models, the errors, oneOf, XML."""
+    doc = APP.openapi()
+    paths = doc["paths"]
+
+    def ref(path, method, status, media="application/json"):
+        return paths[f"/api/v1{path}"][method]["responses"][str(status)]["content"][media]["schema"]
+
+    assert ref("/walks", "post", 200) == {"$ref": "#/components/schemas/PatternOut"}
+    assert ref("/footsteps", "post", 200) == {"$ref": "#/components/schemas/PlanOut"}
+    assert ref("/jobs/{job_id}/result", "get", 200) == {"$ref": "#/components/schemas/JobResult"}
+    assert [r["$ref"].rsplit("/", 1)[1] for r in doc["components"]["schemas"]["JobResult"]["oneOf"]] == ["PatternOut", "FitReport"]
+    assert ref("/robots/{name}/urdf", "get", 200, "application/xml") == {"type": "string"}
+    assert set(paths["/api/v1/walks"]["post"]["responses"]) >= {"200", "400", "404", "409", "413", "422", "503"}
+    assert set(paths["/api/v1/jobs"]["post"]["responses"]) >= {"200", "202", "401", "403", "404", "409", "413", "422", "503"}
+    assert set(paths["/api/v1/jobs/{job_id}/result"]["get"]["responses"]) >= {"200", "404", "409", "410"}
+    assert ref("/walks", "post", 422)["$ref"].endswith("/InvalidBody") and ref("/walks", "post", 404)["$ref"].endswith("/ErrorBody")
+    walk = doc["components"]["schemas"]["WalkRequest"]
+    assert walk["oneOf"] == [{"required": ["footsteps"]}, {"required": ["walk"]}]
+    assert doc["components"]["securitySchemes"]["HTTPBearer"]["scheme"] == "bearer"
