@@ -16,6 +16,8 @@ from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import RedirectResponse
+from fastapi_offline import FastAPIOffline
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__, errors
@@ -28,6 +30,7 @@ from app.robots import RobotCatalog
 from app.settings import Settings
 
 API_PREFIX = "/api/v1"
+DOCS_ASSETS = "/docs-assets"  # Swagger UI, ReDoc and the favicon, from the fastapi-offline package (no CDN: /docs works offline)
 STATIC_DIR = Path(__file__).resolve().parent / "static"  # package data: there in editable, wheel and Docker installs
 log = logging.getLogger("quadgait.app")
 
@@ -44,7 +47,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI):
         catalog = RobotCatalog(settings.robot_files, settings.data_dir)
         job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results, state_folder(settings) / "jobs.sqlite")
-        pool = WorkerPool(settings.pool, settings.workers, settings.queue_bound, on_progress=job_store.progress, warm=("talos", str(settings.data_dir) if settings.data_dir else None))
+        pool = WorkerPool(
+            settings.pool,
+            settings.workers,
+            settings.queue_bound,
+            on_progress=job_store.progress,
+            warm=("talos", str(settings.data_dir) if settings.data_dir else None),
+            memory_limit=settings.worker_memory_limit(),
+            cancel_grace=settings.cancel_grace_seconds,
+        )
         pool.start()
         streams = cf.ThreadPoolExecutor(settings.max_streams, thread_name_prefix="quadgait-stream")
         st = AppState(settings, catalog, pool, job_store, streams, model_store(settings.model_dir))
@@ -63,14 +74,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             job_store.close()
             streams.shutdown(wait=False, cancel_futures=True)
 
-    app = FastAPI(
+    app = FastAPIOffline(
         title="quadgait",
         version=__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
         docs_url="/docs",
+        redoc_url="/redoc",
         openapi_url="/openapi.json",
+        static_url=DOCS_ASSETS,
     )
+
+    @app.get("/favicon.ico", include_in_schema=False)
+    async def favicon():  # browsers ask for it on every page
+        return RedirectResponse(f"{DOCS_ASSETS}/favicon.png", status_code=308)
+
     app.state.settings = settings
     for r in (walks.router, jobs.router, models.router, robots.router, engines.router, health.router, stream.router, viewer.router):
         app.include_router(r, prefix=API_PREFIX)
@@ -89,17 +107,15 @@ def state_folder(settings: Settings) -> Path:
 
 
 def _start_viewer(settings: Settings, st: AppState):
-    from app.viewer import ViewerScene
+    from app.viewer import Viewer
     from app.viewer.walks import ViewerWalks
 
-    return ViewerScene(settings.viewer_port, settings.host, walks=ViewerWalks(st)).start()
+    return Viewer(settings.viewer_port, settings.host, walks=ViewerWalks(st)).start()
 
 
 def _preload(catalog: RobotCatalog) -> None:
-    try:
-        catalog.get("talos")
-    except Exception:  # shows on the first request for it
-        log.exception("loading talos")
+    # the built-in robot is the default of every request: a service that cannot load it does not start
+    catalog.get("talos")
 
 
 def run(host: str | None = None, port: int | None = None, settings: Settings | None = None) -> None:
