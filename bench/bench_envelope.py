@@ -28,7 +28,7 @@ targets, checked family by family, and the feasibility check's cost on a 40-step
 
 The quadratic engines need the robot's identified model (QUADGAIT_MODEL_DIR, then the shipped
 ones); a robot without one is run with cart_table only (identify it first:
-``quadgait identify --robot hrp4c --out-dir DIR`` and QUADGAIT_MODEL_DIR=DIR).
+``quadgait identify --robot hrp4c --model-dir DIR`` and QUADGAIT_MODEL_DIR=DIR).
 """
 
 from __future__ import annotations

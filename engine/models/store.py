@@ -346,12 +346,12 @@ class ModelStore:
         model = QuadraticSystem(model.com_height, model.sampling_period, model.A2, model.B2, model.C2, E2=model.E2, frame=model.frame, provenance=report)
         fd, tmp = tempfile.mkstemp(dir=d, prefix=".new.", suffix=".json")
         try:
-            with self._locked():
+            with os.fdopen(fd, "w") as f, self._locked():
                 n = 1 + max((int(m.group(1)) for p in d.glob("v*.json") if (m := _VERSION_RE.match(p.stem))), default=0)
                 version = f"v{n}"
                 created = time.time()
-                with os.fdopen(fd, "w") as f:
-                    json.dump({"format": FORMAT, "robot": robot, "version": version, "created": created, "fit": fit, "model": model.to_dict()}, f, indent=1)
+                json.dump({"format": FORMAT, "robot": robot, "version": version, "created": created, "fit": fit, "model": model.to_dict()}, f, indent=1)
+                f.flush()
                 os.link(tmp, d / f"{version}.json")  # exclusive: fails rather than overwrite
                 info = self.get(robot, version).info
                 if promote_first:
