@@ -19,6 +19,8 @@ first use (``import engine.errors`` must not pay for pinocchio, scipy.signal and
 from __future__ import annotations
 
 import importlib
+import sys
+import types
 from typing import TYPE_CHECKING, Any
 
 # name -> the module that defines it
@@ -69,6 +71,23 @@ def __getattr__(name: str) -> Any:
     value = getattr(importlib.import_module(module), name)
     globals()[name] = value  # once imported, a plain attribute
     return value
+
+
+class _FrontDoor(types.ModuleType):
+    """The package keeps its exported objects when a submodule of the same name loads.
+
+    ``engine.generate`` is both a module and the function it defines; the import system sets a
+    package attribute to each submodule it loads, which would replace the function by its module
+    whenever ``engine.generate`` is imported before the name is first read.
+    """
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if isinstance(value, types.ModuleType) and _EXPORTS.get(name) == value.__name__:
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _FrontDoor
 
 
 def __dir__() -> list[str]:

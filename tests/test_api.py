@@ -223,12 +223,13 @@ def test_internal_error_is_500_with_request_id_and_no_traceback(client, monkeypa
 
 
 def test_worker_failure_is_500_with_request_id(client, monkeypatch):
-    import engine.generate
+    import importlib
 
     def boom(*a, **k):
         raise ZeroDivisionError("deep inside")
 
-    monkeypatch.setattr(engine.generate, "generate", boom)
+    # the module (engine.generate, the package's attribute, is the function: engine/__init__.py)
+    monkeypatch.setattr(importlib.import_module("engine.generate"), "generate", boom)
     r = client.post(f"{API}/walks", json=WALK)
     assert r.status_code == 500 and re.fullmatch(r"[0-9a-f]{32}", r.json()["request_id"])
     assert "ZeroDivisionError" not in r.text and "Traceback" not in r.text
