@@ -223,12 +223,13 @@ def test_internal_error_is_500_with_request_id_and_no_traceback(client, monkeypa
 
 
 def test_worker_failure_is_500_with_request_id(client, monkeypatch):
-    import engine.generate
+    import importlib
 
     def boom(*a, **k):
         raise ZeroDivisionError("deep inside")
 
-    monkeypatch.setattr(engine.generate, "generate", boom)
+    # the module (engine.generate, the package's attribute, is the function: engine/__init__.py)
+    monkeypatch.setattr(importlib.import_module("engine.generate"), "generate", boom)
     r = client.post(f"{API}/walks", json=WALK)
     assert r.status_code == 500 and re.fullmatch(r"[0-9a-f]{32}", r.json()["request_id"])
     assert "ZeroDivisionError" not in r.text and "Traceback" not in r.text
@@ -321,7 +322,7 @@ def test_cancel_a_queued_job():
 
 def test_job_progress_and_cancel_of_a_running_iterative_engine(monkeypatch):
     """An engine that reports progress stops at its next report once its job is cancelled."""
-    import engine.generate as gen
+    gen = __import__("importlib").import_module("engine.generate")  # the module (engine.generate, the attribute, is the function)
 
     started = []
 
@@ -471,7 +472,7 @@ def test_settings_from_environment(monkeypatch):
 
 def test_jobs_persist_across_a_restart_and_running_ones_come_back_interrupted(tmp_path, monkeypatch):
     """Finished jobs keep their state and result for their TTL; a job running at the shutdown comes back failed: interrupted."""
-    import engine.generate as gen
+    gen = __import__("importlib").import_module("engine.generate")  # the module (engine.generate, the attribute, is the function)
 
     release = __import__("threading").Event()
     real = gen.generate
