@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 from engine.errors import RobotError, UnknownRobotError
-from engine.robots.params import RobotParameters
 from engine.robots.registry import BUILTIN, DEFAULT_DATA_DIR, Robot, check_robot_file, load_robot, robot_names
 
 log = logging.getLogger("quadgait.robots")
