@@ -56,7 +56,7 @@ def test_viewer_shows_the_robot(browser, live):
     viewer = live.app.state.viewer
     assert viewer is not None and viewer.server is not None
     with httpx.Client(base_url=live.url + "/api/v1", timeout=180) as c:
-        p = c.post("/walks", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.2}, "include": {"joints": True, "multibody": True}})
+        p = c.post("/walks", json={"engine": "cart_table", "walk": {"steps": 3, "stride": 0.2}, "include": {"joints": True, "multibody": True}})
         assert p.status_code == 200, p.text
         r = c.post("/viewer/show", json=p.json())
         assert r.status_code == 200, r.text
