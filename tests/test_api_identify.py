@@ -522,3 +522,20 @@ def test_no_first_use_identification_when_the_setting_is_off(env):
         r = c.post(f"{API}/jobs", json={"engine": QUADRATIC_ENGINES[0], "walk": {"steps": 2}})
         assert r.status_code == 409 and "admin token" in r.json()["detail"] and "this same body" not in r.json()["detail"]
     assert env["fake"].calls == []
+
+
+@needs_quadratic_engine
+def test_worker_processes_use_the_version_the_request_found(env):
+    """With real worker processes: the model version goes with the walk (no environment variable), a promotion is seen at once."""
+    params = talos_params()
+    models = store.ModelStore(env["models"])
+    for seed, ratio in ((1, 0.5), (2, 0.4)):
+        report = fake_report(params.name, params.com_height, seed=seed, ratio=ratio)
+        models.write(small_model(params.com_height, report), report)
+    walk = {"engine": QUADRATIC_ENGINES[0], "walk": {"steps": 2}}
+    with client_for(env, pool="process", workers=1) as c:
+        first = c.post(f"{API}/walks", json=walk)
+        assert first.status_code == 200 and first.json()["model"]["version"] == "v1"
+        assert c.post(f"{API}/models/talos/promote", json={"version": "v2"}, headers=ADMIN).status_code == 200
+        second = c.post(f"{API}/walks", json=walk).json()
+        assert second["model"]["version"] == "v2" and second["zmp"] != first.json()["zmp"]
