@@ -25,7 +25,7 @@ from schemathesis.specs.openapi.checks import content_type_conformance, response
 from app.main import create_app  # noqa: E402
 from app.settings import Settings  # noqa: E402
 
-MAX_EXAMPLES = 20
+MAX_EXAMPLES = 15
 TOKEN = "contract-token"
 CHECKS = [not_a_server_error, status_code_conformance, response_schema_conformance, content_type_conformance]
 

@@ -52,7 +52,7 @@ async def get_models(request: Request, robot: str | None = Query(None, max_lengt
     "/models/{robot}/promote",
     response_model=ModelVersionOut,
     dependencies=[admin("model promotion")],
-    responses={**ADMIN_ERRORS, **ERROR_RESPONSES(404, 409, 422)},
+    responses={**ADMIN_ERRORS, **ERROR_RESPONSES(400, 404, 409, 413, 422)},
     summary="Make a version the active model of its key (only if its held-out fit beats the active one's, unless forced)",
 )
 async def promote(request: Request, robot: str, body: PromoteRequest):
