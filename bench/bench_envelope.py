@@ -28,7 +28,7 @@ targets, checked family by family, and the feasibility check's cost on a 40-step
 
 The quadratic engines need the robot's identified model (QUADGAIT_MODEL_DIR, then the shipped
 ones); a robot without one is run with cart_table only (identify it first:
-``quadgait identify --robot hrp4c --out-dir DIR`` and QUADGAIT_MODEL_DIR=DIR).
+``quadgait identify --robot hrp4c --model-dir DIR`` and QUADGAIT_MODEL_DIR=DIR).
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ import argparse
 import statistics
 import time
 
+from bench_engines import MODELS  # the shipped models and the user's (HRP-4C's)
 from common import HRP4C_DIR, write_section
 from engine.engines import ENGINES
 from engine.errors import EngineError
@@ -75,7 +76,7 @@ def run_case(robot, engine: str, family: str, cmd: dict, timing: Timing) -> dict
     row = {"robot": robot.name, "engine": engine, "family": family, "plan": describe(cmd, timing)}
     try:
         plan = plan_walk(robot.params, timing=timing, **cmd)
-        pattern = generate(plan, robot, engine, include={"joints", "multibody"})
+        pattern = generate(plan, robot, engine, include={"joints", "multibody"}, models=MODELS)
         pattern = add_simulation(pattern, robot)
     except EngineError as exc:
         row["error"] = exc.message

@@ -223,12 +223,13 @@ def test_internal_error_is_500_with_request_id_and_no_traceback(client, monkeypa
 
 
 def test_worker_failure_is_500_with_request_id(client, monkeypatch):
-    import engine.generate
+    import importlib
 
     def boom(*a, **k):
         raise ZeroDivisionError("deep inside")
 
-    monkeypatch.setattr(engine.generate, "generate", boom)
+    # the module (engine.generate, the package's attribute, is the function: engine/__init__.py)
+    monkeypatch.setattr(importlib.import_module("engine.generate"), "generate", boom)
     r = client.post(f"{API}/walks", json=WALK)
     assert r.status_code == 500 and re.fullmatch(r"[0-9a-f]{32}", r.json()["request_id"])
     assert "ZeroDivisionError" not in r.text and "Traceback" not in r.text
@@ -321,11 +322,11 @@ def test_cancel_a_queued_job():
 
 def test_job_progress_and_cancel_of_a_running_iterative_engine(monkeypatch):
     """An engine that reports progress stops at its next report once its job is cancelled."""
-    import engine.generate as gen
+    gen = __import__("importlib").import_module("engine.generate")  # the module (engine.generate, the attribute, is the function)
 
     started = []
 
-    def slow(plan, robot, engine="cart_table", options=None, *, include=(), progress=None):
+    def slow(plan, robot, engine="cart_table", options=None, *, include=(), progress=None, **kw):
         for i in range(200):
             progress(i / 200, f"iteration {i}")
             started.append(i)
@@ -378,17 +379,17 @@ def test_robots(client):
 
 
 def test_robot_says_whether_its_quadratic_model_is_identified(tmp_path):
-    """``identified`` is what the engines will find in the service's model folder (or shipped)."""
-    from engine.models.store import find_model
+    """``identified`` is what the engines will find in the service's model store (or shipped)."""
+    from engine.models.store import ModelStore
 
     with make_client(model_dir=tmp_path) as c:
         qm = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-    found = find_model("talos", qm["sampling_period"], qm["com_height"], tmp_path)
+    found = ModelStore(tmp_path).active("talos", qm["sampling_period"], qm["com_height"])
     assert qm["identified"] is (found is not None)
     if found is None:
-        assert qm["fit_report"] is None
+        assert qm["fit_report"] is None and qm["version"] is None
     else:
-        assert qm["fit_report"] == found.provenance and qm["n2"] == found.n2
+        assert qm["fit_report"] == found.model.provenance and qm["n2"] == found.model.n2 and qm["version"] == found.info.to_json()
 
 
 def test_urdf_and_meshes(client):
@@ -464,3 +465,77 @@ def test_settings_from_environment(monkeypatch):
     s = Settings()
     assert s.port == 9001 and [str(p) for p in s.robot_files] == ["/srv/a.toml"] and s.cors_origins == ["http://a"]
     assert s.host == "127.0.0.1" and s.max_steps == 200
+
+
+# ----------------------------------------------------------------------------- persistence
+
+
+def test_jobs_persist_across_a_restart_and_running_ones_come_back_interrupted(tmp_path, monkeypatch):
+    """Finished jobs keep their state and result for their TTL; a job running at the shutdown comes back failed: interrupted."""
+    gen = __import__("importlib").import_module("engine.generate")  # the module (engine.generate, the attribute, is the function)
+
+    release = __import__("threading").Event()
+    real = gen.generate
+
+    def held(plan, robot, engine="cart_table", options=None, *, include=(), progress=None, **kw):
+        if len(plan.footsteps) > 6:  # the 6-step walk: reports progress until the test lets it go
+            while not release.wait(0.01):
+                progress(0.1, "held")
+        return real(plan, robot, engine, options, include=include, progress=progress, **kw)
+
+    monkeypatch.setattr(gen, "generate", held)
+    settings = Settings(pool="thread", workers=2, state_dir=tmp_path / "state")
+    with TestClient(create_app(settings)) as c:
+        done = c.post(f"{API}/jobs", json=WALK).json()["id"]
+        assert _wait(c, done)["state"] == "done"
+        result = c.get(f"{API}/jobs/{done}/result").content
+        running = c.post(f"{API}/jobs", json={**WALK, "walk": {"steps": 6}}).json()["id"]
+        _wait(c, running, ("running",))
+    release.set()
+    assert (tmp_path / "state" / "jobs.sqlite").is_file()
+    with TestClient(create_app(settings)) as c:
+        s = c.get(f"{API}/jobs/{done}").json()
+        assert s["state"] == "done" and c.get(f"{API}/jobs/{done}/result").content == result
+        s = c.get(f"{API}/jobs/{running}").json()
+        assert s["state"] == "failed" and s["error"]["reason"] == "interrupted"
+        r = c.get(f"{API}/jobs/{running}/result")
+        assert r.status_code == 503 and r.json()["reason"] == "interrupted"
+        new = c.post(f"{API}/jobs", json=WALK).json()["id"]  # new jobs beside the old ones
+        assert _wait(c, new)["state"] == "done"
+        assert c.delete(f"{API}/jobs/{done}").status_code == 200
+    with TestClient(create_app(settings)) as c:
+        assert c.get(f"{API}/jobs/{done}").status_code == 404  # dropped stays dropped
+        assert c.get(f"{API}/jobs/{new}").json()["state"] == "done"
+    # past the TTL, a restart forgets them
+    with TestClient(create_app(Settings(pool="thread", workers=1, state_dir=tmp_path / "state", job_ttl_seconds=1e-3))) as c:
+        assert c.get(f"{API}/jobs/{new}").status_code == 404
+
+
+def test_a_job_found_unfinished_at_the_start_is_failed_as_interrupted(tmp_path):
+    """As after a kill -9 of the service: the row says running; the next start says why it stopped."""
+    from app.jobs import JobStore
+
+    store = JobStore(600, 100, tmp_path / "jobs.sqlite")
+    job = store.create("walk", "talos")
+    store.progress(job.seq, 0.3, "working")
+    # no finish, no close: the process died
+    again = JobStore(600, 100, tmp_path / "jobs.sqlite")
+    j = again.get(job.id)
+    assert j.state == "failed" and j.error[0] == 503 and "while this job was running" in j.error[1]["detail"]
+    assert again.create("walk").seq > job.seq
+
+
+def test_strict_numbers_and_no_huge_name_echoed(client):
+    """A number given as a string is refused everywhere (as an integer's is); a 100 KB option name is not echoed whole."""
+    for body, loc in (
+        ({"footsteps": [{"side": "right", "x": "0.2", "y": 0.0}, {"side": "left", "x": 0.0, "y": 0.2}]}, ["body", "footsteps", 0, "x"]),
+        ({"walk": {"steps": 2, "stride": "0.2"}}, ["body", "walk", "stride"]),
+        ({"walk": {"steps": "3"}}, ["body", "walk", "steps"]),
+        ({"walk": {"steps": 2}, "sampling_period": "0.005"}, ["body", "sampling_period"]),
+        ({"walk": {"steps": 2}, "timing": {"single_support": "0.8"}}, ["body", "timing", "single_support"]),
+        ({"walk": {"steps": 2}, "footsteps": None}, ["body", "footsteps"]),  # exactly one of the two, and not null
+    ):
+        r = client.post(f"{API}/walks", json=body)
+        assert r.status_code == 422 and loc in [d["loc"] for d in r.json()["detail"]], (body, r.text[:300])
+    r = client.post(f"{API}/walks", json={"walk": {"steps": 2}, "options": {"q" * 100_000: 1}})
+    assert r.status_code == 422 and len(r.content) < 2_000 and r.json()["detail"][0]["loc"][:2] == ["body", "options"]

@@ -96,10 +96,10 @@ def test_the_identification_walks_span_the_envelope_families():
 def test_the_shipped_fit_report_gives_each_family_its_held_out_figures():
     """Per family, the held-out walks are drawn again and the report's figures recomputed."""
     from engine.identification.dataset import FAMILIES, make_dataset
-    from engine.models.store import PACKAGE_DIR, model_filename
+    from engine.models.store import SHIPPED_DIR, shipped_filename
     from engine.robots.registry import load_robot
 
-    qs = QuadraticSystem.load(PACKAGE_DIR / model_filename("talos", 0.005))
+    qs = QuadraticSystem.load(SHIPPED_DIR / shipped_filename("talos", 0.005))
     ds = qs.provenance["dataset"]
     by_family = qs.provenance["shipped"]["held_out_by_family"]
     assert set(by_family) == set(FAMILIES) == set(ds["families"])

@@ -2,20 +2,22 @@
 
 from __future__ import annotations
 
-from fastapi import Request, Response
+from fastapi import Request
+from fastapi.responses import JSONResponse
 
 from app.errors import Crash, EngineFailure
 
 
 class AppState:
-    """Set up by the lifespan (app.main): settings, catalog, pool, jobs, streams."""
+    """Set up by the lifespan (app.main): settings, catalog, pool, jobs, streams, the model store."""
 
-    def __init__(self, settings, catalog, pool, jobs, stream_executor) -> None:
+    def __init__(self, settings, catalog, pool, jobs, stream_executor, models) -> None:
         self.settings = settings
         self.catalog = catalog
         self.pool = pool
         self.jobs = jobs
         self.stream_executor = stream_executor
+        self.models = models
         self.streams = 0
         self.started = 0.0
 
@@ -35,5 +37,12 @@ def outcome(result: tuple) -> bytes:
     raise Crash(result[1])
 
 
-class JSONBytes(Response):
-    media_type = "application/json"
+class JSONBytes(JSONResponse):
+    """JSON already serialised (orjson bytes from a worker), sent as is.
+
+    A JSONResponse so that the OpenAPI document declares the route's body by its ``responses``
+    model (a plain Response would be declared as a string).
+    """
+
+    def render(self, content) -> bytes:
+        return content
