@@ -56,11 +56,11 @@ def test_viewer_shows_the_robot(browser, live):
     viewer = live.app.state.viewer
     assert viewer is not None and viewer.server is not None
     with httpx.Client(base_url=live.url + "/api/v1", timeout=180) as c:
-        p = c.post("/walks", json={"engine": "cart_table", "walk": {"steps": 3, "stride": 0.2}, "include": {"joints": True, "multibody": True}})
-        assert p.status_code == 200, p.text
         jid = c.post("/jobs", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.2}, "include": {"joints": True, "multibody": True}}).json()["id"]
         while c.get(f"/jobs/{jid}").json()["state"] not in ("done", "failed"):
             time.sleep(0.05)
+        p = c.get(f"/jobs/{jid}/result")
+        assert p.status_code == 200, p.text
         r = c.post("/viewer/show", json={"job": jid})  # a pattern with joints is larger than the body limit
         assert r.status_code == 200, r.text
         assert r.json()["robot"] is True and r.json()["samples"] == len(p.json()["t"])
