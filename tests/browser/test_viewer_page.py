@@ -75,6 +75,9 @@ def test_viewer_shows_the_robot(browser, live):
         assert scene.n_samples == len(p.json()["t"])
         deadline = time.monotonic() + DEADLINE
         scene.set_labels_visible(False)  # the labels are drawn over the robot: off, only the meshes change below
+        scene.follow = False  # a camera close to the robot, held: the comparison below is about its meshes
+        scene.client.camera.position = (1.2, -1.9, 1.2)
+        scene.client.camera.look_at = (0.0, 0.0, 0.6)
         scene.set_robot_visible("/robot", False)
         without = settled(pg, deadline)
         save(pg.screenshot(), "viewer-without-robot.png")
