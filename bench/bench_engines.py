@@ -163,6 +163,23 @@ def bench(robot_name: str, repeat: int, plots: bool) -> list[dict]:
 GROWTH_STEPS = (10, 20, 40, 80, 200)
 
 
+def best_of(run, repeat: int) -> tuple[float, float]:
+    """(wall-clock, CPU) seconds of ``run()``, each the best of ``repeat``: on a shared machine the
+    CPU time (time.process_time) leaves out the time the process waited for a core."""
+    wall = cpu = np.inf
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), time.process_time()
+        run()
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+    return wall, cpu
+
+
+def _stream(plan, robot, name: str) -> None:
+    s = OnlineSession(plan, robot.params, make_stepper(name, robot.params, plan.sampling_period))
+    while not s.done:
+        s.next_chunk(100)
+
+
 def growth(repeat: int, steps_list=GROWTH_STEPS) -> list[dict]:
     """Each engine's cost on ever longer straight walks (0.2 m steps, TALOS, engine defaults).
 
@@ -180,12 +197,14 @@ def growth(repeat: int, steps_list=GROWTH_STEPS) -> list[dict]:
     for steps in steps_list:
         plan = plan_walk(robot.params, timing=TIMING, steps=steps, stride=0.2)
         row = {"steps": steps, "samples": None}
-        for name in ENGINES:
-            row[name] = engine_seconds(name, plan, robot, repeat)
-            if name in ("online1", "online2"):
-                row[f"{name}_stepped"] = stepper_seconds(name, plan, robot, repeat)
-        eng = get_engine("offline")
         tl = build_timeline(plan, robot.params)
+        for name in ENGINES:
+            eng = get_engine(name)
+            opts, model = options_from_dict(eng.options_type, {}), engine_model(eng, robot.params, plan.sampling_period)
+            row[name], row[f"{name}_cpu"] = best_of(lambda: eng.solve(tl, robot.params, opts, model=model), repeat)
+            if name in ("online1", "online2"):
+                row[f"{name}_stepped"], row[f"{name}_stepped_cpu"] = best_of(lambda: _stream(plan, robot, name), repeat)
+        eng = get_engine("offline")
         row["samples"] = tl.n_samples
         model = engine_model(eng, robot.params, plan.sampling_period)
         tracemalloc.start()
@@ -199,7 +218,8 @@ def growth(repeat: int, steps_list=GROWTH_STEPS) -> list[dict]:
             f"growth {steps:4d} steps, {n} samples: " + ", ".join(f"{e} {row[e] * 1e3:.1f} ms" for e in ENGINES)
             + f"; offline {1e6 * row['offline'] / n:.1f} us/sample, peak {row['offline_peak_bytes'] / 1e6:.0f} MB,"
             f" {row['offline_iterations']} iterations / {row['offline_cg']} CG;"
-            f" stepped online1 {1e6 * row['online1_stepped'] / n:.1f}, online2 {1e6 * row['online2_stepped'] / n:.1f} us/sample",
+            f" stepped online1 {1e6 * row['online1_stepped'] / n:.1f} (CPU {1e6 * row['online1_stepped_cpu'] / n:.1f}),"
+            f" online2 {1e6 * row['online2_stepped'] / n:.1f} (CPU {1e6 * row['online2_stepped_cpu'] / n:.1f}) us/sample",
             flush=True,
         )
     return rows
@@ -213,7 +233,8 @@ def growth_table(rows: list[dict], repeat: int) -> list[str]:
         f"`./dev run python bench/bench_engines.py --growth-only` (TALOS, straight walks of 0.2 m steps, the timing above, engine defaults;"
         f" the plan's sample bound lifted for 200 steps). Times: best of {repeat} runs without `nice`, on this shared 2-core machine"
         " (other developers' jobs running: a quiet machine is faster). Offline's peak memory: tracemalloc's peak during one solve."
-        " Stepped: the on-line engines run sample by sample (engine.streaming).",
+        " Stepped: the on-line engines run sample by sample (engine.streaming). Each time: wall clock (CPU time), both the best"
+        " of the runs; CPU time leaves out the waits for a core and is the figure that does not depend on the others' load.",
         "",
         "| steps | samples | cart_table [ms] | offline [ms] | online1 [ms] | online2 [ms] | offline peak memory [MB] | offline per sample [us]"
         " | offline iterations / CG | online1 stepped [us/sample] | online2 stepped [us/sample] |",
@@ -221,12 +242,23 @@ def growth_table(rows: list[dict], repeat: int) -> list[str]:
     ]
     for r in rows:
         n = r["samples"]
+        both = lambda key, scale, fmt: f"{r[key] * scale:{fmt}} ({r[key + '_cpu'] * scale:{fmt}})"  # noqa: E731
         out.append(
-            f"| {r['steps']} | {n:,} | {r['cart_table'] * 1e3:.1f} | {r['offline'] * 1e3:.0f} | {r['online1'] * 1e3:.1f} | {r['online2'] * 1e3:.1f}"
-            f" | {r['offline_peak_bytes'] / 1e6:.0f} | {1e6 * r['offline'] / n:.1f} | {r['offline_iterations']} / {r['offline_cg']}"
-            f" | {1e6 * r['online1_stepped'] / n:.1f} | {1e6 * r['online2_stepped'] / n:.1f} |"
+            f"| {r['steps']} | {n:,} | {both('cart_table', 1e3, '.1f')} | {both('offline', 1e3, '.0f')} | {both('online1', 1e3, '.1f')}"
+            f" | {both('online2', 1e3, '.1f')} | {r['offline_peak_bytes'] / 1e6:.0f} | {both('offline', 1e6 / n, '.1f')}"
+            f" | {r['offline_iterations']} / {r['offline_cg']} | {both('online1_stepped', 1e6 / n, '.1f')} | {both('online2_stepped', 1e6 / n, '.1f')} |"
         )
-    out += ["", "Targets (issue 16):", "", *growth_verdicts(rows)]
+    out += [
+        "",
+        "Before issue 16 (commit f4bff3b: dense (N, l) responses of the jerk B-splines, a dense normal matrix), measured the same way"
+        " under load with `nice`: offline 472 ms / 55 MB at 10 steps, 1,873 ms / 172 MB at 20, 13,138 ms / 602 MB at 40"
+        " (N^2.3; 80 and 200 steps not run; the issue saw about 1 GB at 190 steps); online1 / online2 stepped 30.4 / 41.0 us per sample"
+        " (the engines table of that commit, 10-step walk).",
+        "",
+        "Targets (issue 16):",
+        "",
+        *growth_verdicts(rows),
+    ]
     return out
 
 
@@ -235,17 +267,19 @@ def growth_verdicts(rows: list[dict]) -> list[str]:
     out = []
     for steps, bound in ((40, 1.0), (200, 5.0)):
         if steps in by:
-            t = by[steps]["offline"]
-            out.append(f"- offline, {steps} steps: {t:.2f} s {'<' if t < bound else 'NOT <'} {bound:g} s")
+            t, c = by[steps]["offline"], by[steps]["offline_cpu"]
+            out.append(f"- offline, {steps} steps: {t:.2f} s wall, {c:.2f} s CPU: {'<' if t < bound else 'NOT <'} {bound:g} s ({'<' if c < bound else 'NOT <'} in CPU time)")
     if 200 in by:
         mb = by[200]["offline_peak_bytes"] / 1e6
         out.append(f"- offline, 200 steps: peak memory {mb:.0f} MB {'<' if mb < 300 else 'NOT <'} 300 MB")
         if 10 in by:
-            ratio = (by[200]["offline"] / by[200]["samples"]) / (by[10]["offline"] / by[10]["samples"])
-            out.append(f"- offline per sample, 200 steps / 10 steps: {ratio:.2f} {'<=' if ratio <= 1.5 else 'NOT <='} 1.5")
+            for key, what in (("offline", "wall"), ("offline_cpu", "CPU")):
+                ratio = (by[200][key] / by[200]["samples"]) / (by[10][key] / by[10]["samples"])
+                out.append(f"- offline per sample ({what}), 200 steps / 10 steps: {ratio:.2f} {'<=' if ratio <= 1.5 else 'NOT <='} 1.5")
     for name in ("online1", "online2"):
-        worst = max(1e6 * r[f"{name}_stepped"] / r["samples"] for r in rows)
-        out.append(f"- {name} stepped: at most {worst:.1f} us/sample over the table {'<' if worst < 20 else 'NOT <'} 20 us")
+        for key, what in ((f"{name}_stepped", "wall"), (f"{name}_stepped_cpu", "CPU")):
+            worst = max(1e6 * r[key] / r["samples"] for r in rows)
+            out.append(f"- {name} stepped ({what}): at most {worst:.1f} us/sample over the table: {'<' if worst < 20 else 'NOT <'} 20 us")
     return out
 
 

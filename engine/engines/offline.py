@@ -320,11 +320,13 @@ class OfflineEngine:
 def gauss_newton(prob: OfflineProblem, options: OfflineOptions, progress: ProgressCallback | None = None) -> tuple[np.ndarray, dict]:
     """Minimise |e(z)|^2; returns (z, report). ConvergenceError at the iteration bound.
 
-    The start is the cart-table optimum (the linear part solved exactly). Every Gauss-Newton step solves (J^T J + mu D) dz = -J^T e by conjugate gradients with
-    products J v and J^T y (exact, see OfflineProblem.jvp/vjp), preconditioned by the banded
-    Cholesky factor of the cart-table part's J^T J + mu D (constant over the iterations and
-    the same for both axes: the second block is a small part of J, so a few CG iterations
-    suffice). D is that part's diagonal.
+    The start is the cart-table optimum under the end constraints (the linear part solved
+    exactly). Every Gauss-Newton step solves (J^T J + mu D) dz = -J^T e by conjugate gradients
+    with products J v and J^T y (exact, see OfflineProblem.jvp/vjp), preconditioned by the
+    banded Cholesky factor of the cart-table part's J^T J + mu D (constant over the iterations
+    and the same for both axes: the second block is a small part of J, so a few CG iterations
+    suffice, as many on a long walk as on a short one). D is that part's diagonal.
+    ``progress(fraction, message)`` is called at every iteration (a caller cancels by raising there).
     """
     npar = prob.n_params
     H0 = lower_banded(prob.linear_normal_matrix())  # (bandwidth + 1, m), the same for both axes
