@@ -12,11 +12,12 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated
 
-from fastapi import APIRouter, Body, HTTPException, Request, Response
+from fastapi import APIRouter, Body, HTTPException, Query, Request, Response
 from fastapi.responses import JSONResponse
 
 from app import worker
 from app.api.deps import JSONBytes, outcome, state
+from app.api.exports import FORMAT_DOC, ExportFormat, export_response
 from app.errors import Crash, EngineFailure, error_body, log
 from app.jobs import FINISHED, IDENTIFY_SHARE, Job
 from app.robots import identification_period, missing_model, model_folder
@@ -120,8 +121,8 @@ def start_identification(st, name: str, robot, plans: int, seed: int, rid: str, 
         raise
     try:
         # not pool.submit: that runs walks, and its durations set the Retry-After of walks
-        fut = st.pool.executor.submit(
-            worker.identify_robot, st.catalog.key(name), str(st.settings.data_dir) if st.settings.data_dir else None, str(model_folder(st.settings.model_dir)), plans, seed, job.seq
+        fut = st.pool.submit_task(
+            worker.identify_robot, st.catalog.key(name), str(st.settings.data_dir) if st.settings.data_dir else None, str(model_folder(st.settings.model_dir)), plans, seed, job.seq, token=job.seq
         )
     except BaseException:
         st.pool.release()
@@ -188,10 +189,10 @@ async def get_job(request: Request, job_id: str):
 
 
 @router.get("/jobs/{job_id}/result", response_class=JSONBytes, summary="A finished job's pattern or fit report (or its error)")
-async def get_job_result(request: Request, job_id: str):
+async def get_job_result(request: Request, job_id: str, format: Annotated[ExportFormat, Query(description=FORMAT_DOC)] = "json"):
     job = _job(request, job_id)
     if job.state == "done":
-        return JSONBytes(job.result)
+        return JSONBytes(job.result) if format == "json" else await export_response(job.result, format, job.id)
     if job.state == "failed":
         status, body = job.error
         return JSONResponse(body, status_code=status)
@@ -201,9 +202,7 @@ async def get_job_result(request: Request, job_id: str):
 
 
 def _cancel(st, job: Job) -> None:
-    st.pool.cancel(job.seq)  # a running job stops at its next progress report
-    if job.future is not None:
-        job.future.cancel()  # a queued one never starts
+    st.pool.cancel(job.seq)  # a queued job never starts; a running one stops, or its worker is replaced
     st.jobs.finish(job, "cancelled")
     if st.jobs.take_pending(job) is not None:  # a walk waiting for an identification: its slot
         st.pool.release()
