@@ -389,8 +389,12 @@ def gauss_newton(prob: OfflineProblem, options: OfflineOptions, progress: Progre
     return z, report
 
 
-def _pcg(apply, b: np.ndarray, precondition, rtol: float = 1e-6, max_iter: int = 200) -> tuple[np.ndarray, int]:
-    """Preconditioned conjugate gradients for the SPD system apply(x) = b; returns (x, iterations)."""
+def _pcg(apply, b: np.ndarray, precondition, rtol: float = 1e-4, max_iter: int = 200) -> tuple[np.ndarray, int]:
+    """Preconditioned conjugate gradients for the SPD system apply(x) = b; returns (x, iterations).
+
+    The default 1e-4 relative residual is an inexact Gauss-Newton step: the outer iterations
+    correct what it leaves (on the 10-step walk the optimum moves by 3e-11 m against 1e-6).
+    """
     x = np.zeros_like(b)
     r = b.copy()
     zv = precondition(r)
