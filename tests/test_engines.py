@@ -294,3 +294,23 @@ def test_offline_reports_progress_per_iteration_and_stops_at_the_bound(walk, mod
     assert len(calls) == out.info["iterations"] and all(0 < f < 1 for f in calls)
     with pytest.raises(ConvergenceError):
         eng.solve(tl, TALOS, OfflineOptions(tolerance=1e-9, max_iterations=1), model=model)
+
+
+@pytest.mark.parametrize("framed", [True, False])
+def test_the_steppers_second_block_is_eq_9(model, framed):
+    """SecondBlockStepper (bilinear per-frame form) advances X2 as the model's own stepper does (eq. 9)."""
+    from engine.engines.quadratic_base import SecondBlockStepper
+
+    rng = np.random.default_rng(4)
+    c0 = rng.normal(size=2)
+    ref, fast = model.stepper(), SecondBlockStepper(model, c0, feet=framed)
+    if not framed:
+        ref.model = dataclasses.replace(model, E2=None, frame=None)
+    for k in range(20):
+        u, x = rng.normal(size=2), rng.normal(size=6)
+        origin, heading = rng.normal(size=2), 0.3 * (k // 5)  # the frame changes every five samples
+        feet = rng.normal(size=5)
+        x1 = x + [c0[0], 0, 0, c0[1], 0, 0]
+        want, _ = ref.step(u, x1, origin, heading, feet) if framed else ref.step(u, x1)
+        got = fast.step(u, x, origin, heading, feet) if framed else fast.step(u, x)
+        assert np.abs(got - want).max() < 1e-14 and np.abs(fast.state - ref.state).max() < 1e-14
