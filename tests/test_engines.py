@@ -251,20 +251,22 @@ def test_offline_optimum_is_the_direct_dense_solution(model):
 
 
 def test_offline_optimum_meets_the_first_order_condition(walk, model):
-    """J^T e = 0 at the optimum (least squares), checked with the exact adjoint on the walk."""
-    from engine.engines.offline import gauss_newton
+    """J^T e = 0 at the optimum (least squares), checked with the exact adjoint on the walk,
+    against the gradient at the Gauss-Newton start (the cart-table optimum, where the second
+    block is not yet accounted for: one Gauss-Newton step leaves about 1e-2 of it)."""
+    from scipy.linalg import cho_solve_banded, cholesky_banded
+
+    from engine.engines.offline import gauss_newton, lower_banded
 
     _, tl = walk
     opts = OfflineOptions(tolerance=1e-9, max_iterations=50)
     prob = OfflineProblem.build(tl, TALOS, model, opts)
     z, _ = gauss_newton(prob, opts)
     e, _ = prob.residuals(z)
-    g = prob.vjp(z, e)
-    # against the gradient's scale: |J| |e|, |J| estimated by the products on random directions
-    rng = np.random.default_rng(3)
-    jnorm = max(np.linalg.norm(prob.jvp(z, v)) / np.linalg.norm(v) for v in rng.normal(size=(4, prob.n_params)))
-    # (1e-10 at this tolerance; the default 0.1 mm stop leaves 5e-8)
-    assert np.linalg.norm(g) < 1e-8 * jnorm * np.linalg.norm(e)
+    factor = cholesky_banded(lower_banded(prob.linear_normal_matrix()), lower=True)
+    z_ct = -cho_solve_banded((factor, True), prob.linear_gradient()).T.ravel()
+    e_ct, _ = prob.residuals(z_ct)
+    assert np.linalg.norm(prob.vjp(z, e)) < 1e-7 * np.linalg.norm(prob.vjp(z_ct, e_ct))
 
 
 def test_offline_local_basis_spans_the_b_splines_and_its_responses_are_the_cart_table(model):

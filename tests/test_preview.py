@@ -157,3 +157,16 @@ def test_scipy_solves_eq_24_when_the_doubling_stops_short(monkeypatch):
     P = riccati.solve_dare(ct.A1, ct.B1, Q, R)
     assert _riccati_residual(ct.A1, ct.B1, Q, R, P) < 1e-9
     assert np.allclose(P, solve_discrete_are(ct.A1, ct.B1, Q, R))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_modal_output_is_the_output_of_the_loop(seed):
+    """Recursion.output(v, C) = C x of the plain recursion from rest (the off-line engine's J v, J^T y)."""
+    rng = np.random.default_rng(10 + seed)
+    n = 6
+    F = rng.normal(size=(n, n))
+    F *= 0.999 / np.abs(np.linalg.eigvals(F)).max()
+    G, C = rng.normal(size=(n, 4)), rng.normal(size=(3, n))
+    v = rng.normal(size=(500, 4))
+    want = lti.simulate_loop(F, G, v, np.zeros(n)) @ C.T
+    assert np.abs(lti.Recursion(F, G).output(v, C) - want).max() < 1e-10 * np.abs(want).max()

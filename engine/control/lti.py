@@ -103,6 +103,27 @@ class Recursion:
         return x.real if self.real else x
 
 
+    def output(self, v: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """Outputs C x_1 .. C x_N from x_0 = 0, without forming the states when the modes allow.
+
+        With x = V_r z_r + 2 Re(V_c z_c), C x = (C V_r) z_r + 2 Re((C V_c) z_c): the modal
+        filters' outputs go straight to the p outputs instead of the n states.
+        """
+        if not (self.modal and self.pairs_ok and np.isrealobj(v)):
+            return self.run(v, np.zeros(self.F.shape[0])) @ C.T
+        y = np.zeros((v.shape[0], C.shape[0]))
+        for lam, VinvG, V, pair in ((self.lam_r, self.VinvG_r, self.V_r, False), (self.lam_c, self.VinvG_c, self.V_c, True)):
+            if not lam.size:
+                continue
+            w = v @ VinvG.T
+            z = np.empty_like(w)
+            for i, li in enumerate(lam):
+                z[:, i] = lfilter([1.0], [1.0, -li], w[:, i])
+            CV = C @ V
+            y += 2.0 * (z @ CV.T).real if pair else z @ CV.T
+        return y
+
+
 def simulate_loop(F: np.ndarray, G: np.ndarray, v: np.ndarray, x0: np.ndarray) -> np.ndarray:
     """Reference implementation of :func:`simulate`, one sample at a time."""
     x = np.empty((v.shape[0], F.shape[0]))

@@ -127,6 +127,8 @@ class OfflineProblem:
         offsets: (b0, p0, v0, a0), each (N-1, 2): the same of the particular solution t0.
         basis_size: l.
         qe, r: weights.
+        second: X2_k = A2 X2_{k-1} + B2 dw_k in modal form (J v).
+        adjoint: lambda_k = A2^T lambda_{k+1} + C2^T y_k, run on reversed samples (J^T y).
     """
 
     model: QuadraticSystem
@@ -138,6 +140,8 @@ class OfflineProblem:
     basis_size: int
     qe: float
     r: float
+    second: lti.Recursion
+    adjoint: lti.Recursion
 
     @property
     def n_params(self) -> int:
@@ -176,7 +180,8 @@ class OfflineProblem:
         offsets = tuple(np.column_stack([Mat @ t0[a] for a in range(2)]) for Mat in mats)
         frame = frame_of(model, timeline, robot)
         frame = None if frame is None else frame[1:]
-        return cls(model, frame, rel, c0, reduced, offsets, size, options.qe, options.r)
+        second, adjoint = lti.Recursion(model.A2, model.B2), lti.Recursion(model.A2.T, model.C2.T)
+        return cls(model, frame, rel, c0, reduced, offsets, size, options.qe, options.r, second, adjoint)
 
     # -- the pattern of a parameter vector ----------------------------------------------
     def states(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -224,8 +229,7 @@ class OfflineProblem:
         else:
             dul, dxl = du, dx
         dw = kron_input(dul, xl) + kron_input(ul, dxl)  # d(u~ (x) X1~)
-        x2 = lti.simulate(self.model.A2, self.model.B2, dw, np.zeros(self.model.n2))
-        dcorr = x2 @ self.model.C2.T
+        dcorr = self.second.output(dw, self.model.C2)  # C2 X2 of the second block's response
         if self.frame is not None:
             dcorr = self.frame.to_world_vector(dcorr)
         return np.concatenate([sq * (dzmp + dcorr).T.ravel(), sr * du.T.ravel()])
@@ -241,8 +245,7 @@ class OfflineProblem:
         yu = y[2 * nk :].reshape(2, nk).T * sr  # (N-1, 2) on the jerk
         mdl = self.model
         yl = self.frame.to_local_vector(yz) if self.frame is not None else yz
-        lam = lti.simulate(mdl.A2.T, mdl.C2.T, yl[::-1], np.zeros(mdl.n2))[::-1]
-        g = (lam @ mdl.B2).reshape(nk, 2, 6)  # d/dw of <y, correction>
+        g = self.adjoint.output(yl[::-1], mdl.B2.T)[::-1].reshape(nk, 2, 6)  # B2^T lambda_k: d/dw of <y, correction>
         gu = np.einsum("kij,kj->ki", g, xl)  # through du~
         gx = np.einsum("kij,ki->kj", g, ul)  # through dX1~
         if self.frame is not None:
