@@ -248,7 +248,17 @@ def growth_table(rows: list[dict], repeat: int) -> list[str]:
             f" | {both('online2', 1e3, '.1f')} | {r['offline_peak_bytes'] / 1e6:.0f} | {both('offline', 1e6 / n, '.1f')}"
             f" | {r['offline_iterations']} / {r['offline_cg']} | {both('online1_stepped', 1e6 / n, '.1f')} | {both('online2_stepped', 1e6 / n, '.1f')} |"
         )
+    robot = load_robot("talos")
+    model = engine_model(get_engine("offline"), robot.params, 0.005)
+    rho = float(np.abs(np.linalg.eigvals(model.A2)).max())
+    first, last = rows[0], rows[-1]
     out += [
+        "",
+        f"Offline's conjugate-gradient iterations go from {first['offline_cg']} ({first['steps']} steps) to {last['offline_cg']} ({last['steps']} steps):"
+        f" the shipped TALOS model's slowest second-block mode has |lambda| = {rho:.5f} (time constant {0.005 / (1 - rho):.0f} s), so the"
+        " second block couples the whole walk and the banded cart-table preconditioner leaves more to CG on a long walk; the cost of"
+        " one CG iteration per sample stays the same. (With the model shipped before, |lambda| = 0.99787, the count was 26 at every"
+        " length and the per-sample cost 53 us at 10 steps and 52 us at 200, measured once before the model changed.)",
         "",
         "Before issue 16 (commit f4bff3b: dense (N, l) responses of the jerk B-splines, a dense normal matrix), measured the same way"
         " under load with `nice`: offline 472 ms / 55 MB at 10 steps, 1,873 ms / 172 MB at 20, 13,138 ms / 602 MB at 40"
