@@ -260,10 +260,12 @@ def growth_table(rows: list[dict], repeat: int) -> list[str]:
         " one CG iteration per sample stays the same. (With the model shipped before, |lambda| = 0.99787, the count was 26 at every"
         " length and the per-sample cost 53 us at 10 steps and 52 us at 200, measured once before the model changed.)",
         "",
-        "Before issue 16 (commit f4bff3b: dense (N, l) responses of the jerk B-splines, a dense normal matrix), measured the same way"
-        " under load with `nice`: offline 472 ms / 55 MB at 10 steps, 1,873 ms / 172 MB at 20, 13,138 ms / 602 MB at 40"
-        " (N^2.3; 80 and 200 steps not run; the issue saw about 1 GB at 190 steps); online1 / online2 stepped 30.4 / 41.0 us per sample"
-        " (the engines table of that commit, 10-step walk).",
+        "Before issue 16 (the engine of commit f4bff3b: dense (N, l) responses of the jerk B-splines, a dense normal matrix), run"
+        " beside this one in one process on the model above, CPU time best of 2-3, peak by tracemalloc: 10 steps 553 ms / 55 MB"
+        " (this engine 88 ms / 4 MB), 20 steps 1,634 ms / 172 MB (133 ms / 6 MB), 40 steps 11,603 ms / 602 MB (352 ms / 12 MB): N^2.3,"
+        " 80 and 200 steps not run (the issue saw about 1 GB at 190 steps). Their patterns agree to 2.4e-7 m at the default"
+        " tolerance and 3e-12 m at a tight one, and the multi-body ZMPs of the two 10-step patterns to 2e-8 m. The on-line"
+        " engines stepped: 30.4 / 41.0 us per sample in that commit's table (10-step walk, another day's load).",
         "",
         "Targets (issue 16):",
         "",
