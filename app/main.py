@@ -20,10 +20,11 @@ from fastapi.responses import RedirectResponse
 from fastapi_offline import FastAPIOffline
 from fastapi.staticfiles import StaticFiles
 
-from app import __version__, errors, worker
-from app.api import engines, health, jobs, robots, stream, viewer, walks
+from app import __version__, errors
+from app.api import engines, health, jobs, models, robots, stream, viewer, walks
 from app.api.deps import AppState
 from app.jobs import JobStore
+from app.models import model_store
 from app.pool import WorkerPool
 from app.robots import RobotCatalog
 from app.settings import Settings
@@ -44,9 +45,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        restore_model_dir = worker.use_model_dir(settings.model_dir)  # before the workers are spawned
         catalog = RobotCatalog(settings.robot_files, settings.data_dir)
-        job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results)
+        job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results, state_folder(settings) / "jobs.sqlite")
         pool = WorkerPool(
             settings.pool,
             settings.workers,
@@ -58,7 +58,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         pool.start()
         streams = cf.ThreadPoolExecutor(settings.max_streams, thread_name_prefix="quadgait-stream")
-        st = AppState(settings, catalog, pool, job_store, streams)
+        st = AppState(settings, catalog, pool, job_store, streams, model_store(settings.model_dir))
         st.started = time.monotonic()
         app.state.quadgait = st
         # the default robot and the workers, ready before the first request
@@ -69,10 +69,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if app.state.viewer is not None:
                 app.state.viewer.stop()
-            jobs.cancel_all(st)
+            jobs.interrupt_all(st)
             pool.shutdown()
+            job_store.close()
             streams.shutdown(wait=False, cancel_futures=True)
-            restore_model_dir()
 
     app = FastAPIOffline(
         title="quadgait",
@@ -90,7 +90,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return RedirectResponse(f"{DOCS_ASSETS}/favicon.png", status_code=308)
 
     app.state.settings = settings
-    for r in (walks.router, jobs.router, robots.router, engines.router, health.router, stream.router, viewer.router):
+    for r in (walks.router, jobs.router, models.router, robots.router, engines.router, health.router, stream.router, viewer.router):
         app.include_router(r, prefix=API_PREFIX)
     errors.install(app)
     if settings.cors_origins:
@@ -99,6 +99,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if STATIC_DIR.is_dir():  # the web page, after every API route
         app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")
     return app
+
+
+def state_folder(settings: Settings) -> Path:
+    """The service's data folder (jobs.sqlite): the setting, else ``~/.local/state/quadgait``."""
+    return Path(settings.state_dir) if settings.state_dir is not None else Path.home() / ".local" / "state" / "quadgait"
 
 
 def _start_viewer(settings: Settings, st: AppState):

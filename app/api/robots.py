@@ -10,7 +10,9 @@ from fastapi.responses import FileResponse, Response
 
 from app.api.deps import state
 from app.jobs import FINISHED
-from app.robots import mesh_file, model_folder, quadratic_model_status, rewrite_urdf
+from app.models import model_status
+from app.robots import mesh_file, rewrite_urdf
+from app.schemas import ERROR_RESPONSES
 from app.service import robot_of
 
 router = APIRouter(tags=["robots"])
@@ -31,7 +33,7 @@ def _listing(catalog) -> list[dict]:
     return out
 
 
-@router.get("/robots/{name}", summary="A robot: mass, CoM height, sole, joints, quadratic model status")
+@router.get("/robots/{name}", responses=ERROR_RESPONSES(404, 422, 503), summary="A robot: mass, CoM height, sole, joints, quadratic model status")
 async def get_robot(request: Request, name: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)
@@ -54,14 +56,14 @@ async def get_robot(request: Request, name: str):
 
 
 async def _model_status(st, robot) -> dict:
-    """quadratic_model_status (off the event loop: it may read model files), with the running identification's job."""
-    status = await asyncio.to_thread(quadratic_model_status, robot, model_folder(st.settings.model_dir))
+    """model_status (off the event loop: it may read model files), with the running identification's job."""
+    status = await asyncio.to_thread(model_status, robot, st.models)
     job = st.jobs.identification(robot.params.name)
     status["identification_job"] = job.id if job is not None and job.state not in FINISHED else None
     return status
 
 
-@router.get("/robots/{name}/urdf", summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs")
+@router.get("/robots/{name}/urdf", response_class=Response, responses={200: {"content": {"application/xml": {"schema": {"type": "string"}}}, "description": "the URDF (XML)"}, **ERROR_RESPONSES(404, 422, 503)}, summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs")
 async def get_urdf(request: Request, name: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)
@@ -71,7 +73,7 @@ async def get_urdf(request: Request, name: str):
     return Response(rewrite_urdf(text, name, PREFIX), media_type="application/xml")
 
 
-@router.get("/robots/{name}/meshes/{path:path}", summary="A mesh file that the robot's URDF references (none other)")
+@router.get("/robots/{name}/meshes/{path:path}", responses=ERROR_RESPONSES(404, 422, 503), summary="A mesh file that the robot's URDF references (none other)")
 async def get_mesh(request: Request, name: str, path: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)
