@@ -176,7 +176,7 @@ def best_of(run, repeat: int) -> tuple[float, float]:
 
 
 def _stream(plan, robot, name: str) -> None:
-    s = OnlineSession(plan, robot.params, make_stepper(name, robot.params, plan.sampling_period))
+    s = OnlineSession(plan, robot.params, make_stepper(name, robot.params, plan.sampling_period, models=MODELS))
     while not s.done:
         s.next_chunk(100)
 
@@ -201,13 +201,14 @@ def growth(repeat: int, steps_list=GROWTH_STEPS) -> list[dict]:
         tl = build_timeline(plan, robot.params)
         for name in ENGINES:
             eng = get_engine(name)
-            opts, model = options_from_dict(eng.options_type, {}), engine_model(eng, robot.params, plan.sampling_period)
+            stored = engine_model(eng, robot.params, plan.sampling_period, MODELS)
+            opts, model = options_from_dict(eng.options_type, {}), None if stored is None else stored.model
             row[name], row[f"{name}_cpu"] = best_of(lambda: eng.solve(tl, robot.params, opts, model=model), repeat)
             if name in ("online1", "online2"):
                 row[f"{name}_stepped"], row[f"{name}_stepped_cpu"] = best_of(lambda: _stream(plan, robot, name), repeat)
         eng = get_engine("offline")
         row["samples"] = tl.n_samples
-        model = engine_model(eng, robot.params, plan.sampling_period)
+        model = engine_model(eng, robot.params, plan.sampling_period, MODELS).model
         tracemalloc.start()
         out = eng.solve(tl, robot.params, options_from_dict(eng.options_type, {}), model=model)
         row["offline_peak_bytes"] = tracemalloc.get_traced_memory()[1]
@@ -250,7 +251,7 @@ def growth_table(rows: list[dict], repeat: int) -> list[str]:
             f" | {r['offline_iterations']} / {r['offline_cg']} | {both('online1_stepped', 1e6 / n, '.1f')} | {both('online2_stepped', 1e6 / n, '.1f')} |"
         )
     robot = load_robot("talos")
-    model = engine_model(get_engine("offline"), robot.params, 0.005)
+    model = engine_model(get_engine("offline"), robot.params, 0.005, MODELS).model
     rho = float(np.abs(np.linalg.eigvals(model.A2)).max())
     first, last = rows[0], rows[-1]
     out += [
