@@ -267,7 +267,9 @@ def growth_table(rows: list[dict], repeat: int) -> list[str]:
         " (this engine 88 ms / 4 MB), 20 steps 1,634 ms / 172 MB (133 ms / 6 MB), 40 steps 11,603 ms / 602 MB (352 ms / 12 MB): N^2.3,"
         " 80 and 200 steps not run (the issue saw about 1 GB at 190 steps). Their patterns agree to 2.4e-7 m at the default"
         " tolerance and 3e-12 m at a tight one, and the multi-body ZMPs of the two 10-step patterns to 2e-8 m. The on-line"
-        " engines stepped: 30.4 / 41.0 us per sample in that commit's table (10-step walk, another day's load).",
+        " engines stepped: 30.4 / 41.0 us per sample in that commit's table (10-step walk, a lighter load); the steppers of that commit"
+        " beside these in one process (10-step walk, best of 6, load average 18): online1 47.0 -> 23.1 us per sample of CPU time,"
+        " online2 62.0 -> 29.0, the cart-table stepper (unchanged) 13.4.",
         "",
         "Targets (issue 16):",
         "",
