@@ -322,6 +322,9 @@ def yaw_markdown(rows: list[dict], elapsed: float) -> str:
             f"{r['theta'][0]:.3f} .. {r['theta'][1]:.3f} | {mm(r['mb_max'])} | {verdict(s)} | {s['yaw_slip_max'] * 1e3:.0f} | "
             f"{mm(s['placement_error_max'])} | {mm(s['final_drift']['position'])} / {s['final_drift']['yaw'] * 1e3:.0f} |"
         )
+    changed = [f"{a['robot']} / {a['plan']} / {a['engine']}: {a['sim']['verdict']} -> {b['sim']['verdict']}"
+               for a, b in zip(rows[::2], rows[1::2]) if a["sim"]["verdict"] != b["sim"]["verdict"]]
+    out += ["", "Verdicts the compensation changes (off -> on): " + ("; ".join(changed) if changed else "none") + "."]
     walked = {c: sum(r["sim"]["walked"] for r in rows if r["comp"] == c) for c in (False, True)}
     out += ["", f"Walked: {walked[False]} of {len(rows) // 2} without the compensation, {walked[True]} of {len(rows) // 2} with it. "
             f"Whole study {elapsed:.0f} s of computer time (2 shared cores, other jobs running)."]

@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pinocchio as pin
 
+from engine.wholebody.yaw_moment import support_shares
+
 if TYPE_CHECKING:
     from engine.robots.registry import Robot
 
@@ -77,14 +79,11 @@ def feedforward_torques(robot: "Robot", q: np.ndarray, v: np.ndarray, a: np.ndar
 
 
 def _load_share(q: np.ndarray, base_wrench: np.ndarray, pos: dict) -> dict:
-    on = {s: abs(pos[s][2]) < CONTACT_HEIGHT for s in SIDES}
-    if not (on["left"] and on["right"]):
-        return {s: 1.0 if on[s] else 0.0 for s in SIDES}
+    on = {s: np.array([abs(pos[s][2]) < CONTACT_HEIGHT]) for s in SIDES}
     world = pin.XYZQUATToSE3(q[:7]).act(pin.Force(base_wrench))
     f, n = world.linear, world.angular
-    if not f[2] > 0.0:
+    if on["left"][0] and on["right"][0] and not f[2] > 0.0:
         return {"left": 0.5, "right": 0.5}
-    zmp = np.array([-n[1] / f[2], n[0] / f[2]])
-    seg = pos["left"][:2] - pos["right"][:2]
-    share = float(np.clip((zmp - pos["right"][:2]) @ seg / (seg @ seg), 0.0, 1.0))
-    return {"left": share, "right": 1.0 - share}
+    zmp = np.array([[-n[1] / f[2], n[0] / f[2]]]) if f[2] > 0.0 else np.zeros((1, 2))
+    w = support_shares(zmp, {s: pos[s][None, :2] for s in SIDES}, on)
+    return {s: float(w[s][0]) for s in SIDES}

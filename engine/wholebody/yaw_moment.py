@@ -19,8 +19,9 @@ rectangular support areas", ICRA 2015, the yaw condition of the closed-form cone
     tau_min <= tau_z <= tau_max
 
 Support (the stated rule for double support). The force is shared between the soles on the
-ground with the weights w_s of the feed-forward split (engine.simulation.feedforward): the
-ZMP's position along the segment between the two rectangle centres s_l, s_r, clipped to [0, 1]
+ground with weights w_s (:func:`support_shares`, also the feed-forward's split of the load,
+engine.simulation.feedforward): the ZMP's position along the segment between the two
+rectangle centres s_l, s_r, clipped to [0, 1]
 (w = 1 on the stance sole in single support). Sole s carries w_s f with its CoP at
 s_s + (p - p_seg), p_seg = sum w_s s_s, so that the shares add up to the wrench at p with no
 horizontal moment. The yaw moments of the soles are free to add within their bounds, so
@@ -45,7 +46,6 @@ from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
-from engine.simulation.servo import servo_parameters
 from engine.wholebody.zmp import MultibodyZMP
 
 if TYPE_CHECKING:
@@ -98,7 +98,13 @@ def sole_yaw_bounds(force: np.ndarray, torque: np.ndarray, half_length: float, h
 
 
 def support_shares(zmp: np.ndarray, centres: Mapping[str, np.ndarray], on_ground: Mapping[str, np.ndarray]) -> dict:
-    """Weights w_s (N,) of the soles: 1 / 0 in single support, the ZMP along the segment in double."""
+    """Weights w_s (N,) of the soles: 1 / 0 in single support, in double the position of the ZMP
+    along the segment from the right point to the left one, clipped to [0, 1] (w_right = 1 - w_left).
+
+    Args:
+        zmp: (N, 2) [m]; centres: {"left": (N, 2), "right": (N, 2)} the soles' points [m];
+        on_ground: {"left": (N,), "right": (N,)} bool.
+    """
     seg = centres["left"] - centres["right"]
     with np.errstate(divide="ignore", invalid="ignore"):
         along = np.einsum("ij,ij->i", zmp - centres["right"], seg) / np.einsum("ij,ij->i", seg, seg)
@@ -161,6 +167,8 @@ def yaw_moment(robot: "Robot", mb: MultibodyZMP, feet: Mapping[str, np.ndarray])
         mb: the multi-body ZMP of the motion (:func:`engine.wholebody.zmp.multibody_zmp`).
         feet: the planned sole frames, {"left": (N, 4), "right": (N, 4)} (the timeline's) [m, rad].
     """
+    from engine.simulation.servo import servo_parameters  # the simulation's friction: one figure per robot
+
     mu = float(servo_parameters(robot).friction)
     sole = robot.params.sole
     centres = {s: robot.params.sole_corners(s).mean(axis=0) for s in SIDES}
