@@ -295,10 +295,14 @@ def yaw_study(robots: list[str]) -> list[dict]:
                            "mb_max": m["multibody_zmp_error_max"], "margin": m["multibody_support_margin_min"]}
                     rows.append(row)
                     print(f"{name:6s} {plan_name:24s} {engine:10s} compensation {'on ' if comp else 'off'}: yaw moment max {row['yaw_max']:.1f} N m, "
-                          f"ratio {row['ratio']:.3f}, upper-body yaw [{theta.min():.3f}, {theta.max():.3f}] rad, multi-body ZMP error {mm(row['mb_max'])} mm; "
-                          f"{verdict(s)}; yaw slip {s['yaw_slip_max'] * 1e3:.0f} mrad, placement {mm(s['placement_error_max'])} mm, "
+                          f"ratio {ratio(row['ratio'])}, upper-body yaw [{theta.min():.3f}, {theta.max():.3f}] rad, multi-body ZMP error {mm(row['mb_max'])} mm; "
+                          f"{verdict(s)}; measured ratio {ratio(s['yaw_moment_ratio_max'])}; yaw slip {s['yaw_slip_max'] * 1e3:.0f} mrad, placement {mm(s['placement_error_max'])} mm, "
                           f"final drift {mm(s['final_drift']['position'])} mm / {s['final_drift']['yaw'] * 1e3:.0f} mrad", flush=True)
     return rows
+
+
+def ratio(v) -> str:
+    return "no capacity" if v is None else f"{v:.2f}"
 
 
 def yaw_markdown(rows: list[dict], elapsed: float) -> str:
@@ -308,18 +312,19 @@ def yaw_markdown(rows: list[dict], elapsed: float) -> str:
         "`./dev run python bench/bench_simulation.py --yaw-study` (simulation defaults as above). Yaw moment: the vertical "
         "moment about the multi-body ZMP the motion needs (engine.wholebody.yaw_moment); ratio: over the soles' friction "
         "capacity for it (Caron et al.'s contact wrench cone, friction 1); upper-body yaw: the torso yaw joint off its rest "
-        "angle. Compensation: engine.wholebody.ik's yaw compensation (the whole body's angular momentum about the vertical "
+        "angle; measured ratio: the same ratio for MuJoCo's ground wrench about its measured CoP, on the soles where they are "
+        "(\"no capacity\": at some sample the soles could not carry that wrench at all, as when a sole slides). Compensation: engine.wholebody.ik's yaw compensation (the whole body's angular momentum about the vertical "
         "held to the base's turning, the upper body taking up the legs'). Turn in place: explicit footsteps (the leading "
         "foot turns 0.3 rad, the other closes). Single / double support 0.6 / 0.1 s for the fast walks, 0.8 / 0.2 s otherwise.",
         "",
-        "| robot | plan | engine | compensation | yaw moment max [N m] | ratio max | upper-body yaw [rad] | multi-body ZMP error max [mm] | verdict | yaw slip max [mrad] | placement error max [mm] | final drift [mm / mrad] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| robot | plan | engine | compensation | yaw moment max [N m] | ratio max | upper-body yaw [rad] | multi-body ZMP error max [mm] | verdict | measured ratio max | yaw slip max [mrad] | placement error max [mm] | final drift [mm / mrad] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s = r["sim"]
         out.append(
-            f"| {r['robot']} | {r['plan']} | {r['engine']} | {'on' if r['comp'] else 'off'} | {r['yaw_max']:.1f} | {r['ratio']:.3f} | "
-            f"{r['theta'][0]:.3f} .. {r['theta'][1]:.3f} | {mm(r['mb_max'])} | {verdict(s)} | {s['yaw_slip_max'] * 1e3:.0f} | "
+            f"| {r['robot']} | {r['plan']} | {r['engine']} | {'on' if r['comp'] else 'off'} | {r['yaw_max']:.1f} | {ratio(r['ratio'])} | "
+            f"{r['theta'][0]:.3f} .. {r['theta'][1]:.3f} | {mm(r['mb_max'])} | {verdict(s)} | {ratio(s['yaw_moment_ratio_max'])} | {s['yaw_slip_max'] * 1e3:.0f} | "
             f"{mm(s['placement_error_max'])} | {mm(s['final_drift']['position'])} / {s['final_drift']['yaw'] * 1e3:.0f} |"
         )
     changed = [f"{a['robot']} / {a['plan']} / {a['engine']}: {a['sim']['verdict']} -> {b['sim']['verdict']}"

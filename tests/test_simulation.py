@@ -131,6 +131,7 @@ def test_simulation_part_of_a_walked_pattern(talos, two_step_walk):
     touch = [e["sample"] for e in placements[2:]]
     assert np.allclose(np.array(touch) * TS, [ft.touch_down for ft in p.footstep_timing[2:]], atol=TS)
     assert sim["final_drift"]["position"] == sim["base_drift"]
+    assert 0.0 < sim["yaw_moment_ratio_max"] < 1.0  # walked: within the friction's yaw capacity
     assert len(sim["q"]) == n and len(sim["q"][0]) == talos.nq and len(sim["cop"]) == n
     cop = np.array(sim["cop"])
     err = np.linalg.norm(cop - p.zmp_reference, axis=1)
@@ -294,6 +295,8 @@ def test_a_sole_sliding_on_a_slippery_floor_is_a_fall(talos, two_step_walk):
     res = simulate(talos, two_step_walk.joints.q, TS, _low_friction(talos, 0.05), footsteps=two_step_walk.footsteps)
     assert res.verdict == "fell" and "sole slid" in res.fall_reason and "mm on the ground" in res.fall_reason
     assert res.slip_max > SimulationOptions().max_slip
+    # the measured ground wrench left the soles' friction cone: past the yaw capacity too
+    assert res.yaw_moment_ratio_max > 1.0
 
 
 def test_yaw_slip_bound_moves_the_farthest_corner_as_far_as_the_slip_bound(talos):

@@ -9,6 +9,9 @@ pattern's samples up to the end or to the fall:
     yaw [rad] (largest errors of the sole against its footstep over the stance), slip [m],
     yaw_slip [rad] (largest slide and turn of the sole since its touch-down)},
     placement_error_max [m], placement_yaw_error_max [rad], yaw_slip_max [rad],
+    yaw_moment_ratio_max [-]: the measured ground moment about the vertical through the measured CoP
+    over the soles' friction capacity for it (engine.wholebody.yaw_moment), largest over the samples
+    (null when at some sample the soles cannot carry the measured wrench whatever its yaw moment),
     final_drift: {position [m], yaw [rad]} of the final base against the planned one,
     cop [[x, y]] measured CoP [m] (null where no foot touches), q [[...]] simulated
     configurations in pinocchio order (free flyer x, y, z, qx, qy, qz, qw first),
@@ -48,6 +51,7 @@ def simulation_part(result: SimulationResult, pattern: Pattern, options: Simulat
         "placement_error_max": f.placement_error_max,
         "placement_yaw_error_max": f.placement_yaw_error_max,
         "yaw_slip_max": result.yaw_slip_max,
+        "yaw_moment_ratio_max": result.yaw_moment_ratio_max if math.isfinite(result.yaw_moment_ratio_max) else None,
         "final_drift": {"position": f.final_drift, "yaw": f.final_yaw_drift},
         "samples": m,
         "cop": [[None if not math.isfinite(v) else float(v) for v in row] for row in result.cop],

@@ -45,6 +45,7 @@ from engine.simulation.feedforward import CONTACT_HEIGHT, feedforward_torques, p
 from engine.simulation.model import SIDES, SimModel, build_model
 from engine.simulation.servo import ServoParameters
 from engine.simulation.verdict import Criteria, FallMonitor, PlanFollowing, decide, plan_following, plan_stances
+from engine.wholebody.yaw_moment import yaw_moment_of_wrench
 from engine.wholebody.zmp import finite_differences
 
 if TYPE_CHECKING:
@@ -90,6 +91,10 @@ class SimulationResult:
         cop: (M, 2) measured CoP of both feet's ground reaction [m] (NaN with no contact).
         contact_force: (M, 3) total ground reaction force, same window as ``cop`` [N].
         contact_moment: (M, 3) its moment about the world origin, same window [N m].
+        yaw_moment: (M,) its vertical moment about the measured CoP [N m] (NaN with no contact).
+        yaw_moment_ratio_max: largest |yaw_moment| over the friction capacity for it of the soles
+            (where they are, on the ground when planned so) at the measured force and CoP
+            (:mod:`engine.wholebody.yaw_moment`) [-]; inf where they cannot carry that wrench at all.
         slip_max: largest slide of a sole while planned on the ground [m].
         yaw_slip_max: largest turn of a sole about the vertical while planned on the ground [rad].
         tilt_max: largest torso tilt [rad].
@@ -110,6 +115,8 @@ class SimulationResult:
     cop: np.ndarray
     contact_force: np.ndarray
     contact_moment: np.ndarray
+    yaw_moment: np.ndarray
+    yaw_moment_ratio_max: float
     slip_max: float
     yaw_slip_max: float
     tilt_max: float
@@ -253,6 +260,14 @@ def simulate(
     cop = centre_of_pressure(avg[:, :3], avg[:, 3:])
     err = np.abs(q_sim[:keep, sim.pin_q] - q_ref[:keep]) if keep else np.zeros((0, 1))
     following = plan_following({s: sole_sim[s][:keep] for s in SIDES}, plan, q_sim[:keep], q)
+    # the measured ground wrench's vertical moment about its CoP, against the soles' friction
+    fz_ok = np.isfinite(cop[:, 0])
+    cop0 = np.where(fz_ok[:, None], cop, 0.0)
+    yaw = avg[:, 5] - (cop0[:, 0] * avg[:, 1] - cop0[:, 1] * avg[:, 0])
+    # on the soles where they are (they may have slid), on the ground when the plan says so
+    feet_sim = {s: np.column_stack([sole_sim[s][:keep, :2], soles[s][:keep, 2], sole_sim[s][:keep, 2]]) for s in SIDES}
+    measured = yaw_moment_of_wrench(robot, yaw, avg[:, :3], cop0, feet_sim)
+    yaw_ratio = np.where(fz_ok, measured.ratio, 0.0)
     verdict, drift_reason = decide(fall_reason, following, options)
     return SimulationResult(
         verdict=verdict,
@@ -265,6 +280,8 @@ def simulate(
         cop=cop,
         contact_force=avg[:, :3],
         contact_moment=avg[:, 3:],
+        yaw_moment=np.where(fz_ok, yaw, np.nan),
+        yaw_moment_ratio_max=float(yaw_ratio.max()) if keep else 0.0,
         slip_max=monitor.slip_max,
         yaw_slip_max=monitor.yaw_slip_max,
         tilt_max=monitor.tilt_max,

@@ -8,6 +8,7 @@ IK produces is the ground truth every figure of merit is measured on; so is the 
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import replace
 
@@ -27,7 +28,8 @@ YAW_COMPENSATION = True
 
 def add_wholebody(pattern: Pattern, timeline: Timeline, robot, multibody: bool = True, yaw_compensation: bool | None = None) -> Pattern:
     """The pattern with ``joints`` (and, when ``multibody``, ``zmp_multibody`` with its metrics and
-    the parts ``yaw_moment``, ``yaw_moment_capacity`` [N m] per sample, metric ``yaw_moment_ratio_max``).
+    the parts ``yaw_moment``, ``yaw_moment_capacity`` [N m] per sample, metrics ``yaw_moment_max`` [N m]
+    and ``yaw_moment_ratio_max`` [-], null when some sample's capacity is not positive).
 
     Args:
         yaw_compensation: the IK's yaw compensation (:mod:`engine.wholebody.ik`); None: YAW_COMPENSATION.
@@ -52,7 +54,8 @@ def add_wholebody(pattern: Pattern, timeline: Timeline, robot, multibody: bool =
         metrics["multibody_support_margin_min"] = float(timeline.support_margin(zmp_mb).min())
         yaw = yaw_moment(robot, mb, timeline.feet)
         metrics["yaw_moment_max"] = float(np.abs(yaw.moment).max())
-        metrics["yaw_moment_ratio_max"] = yaw.ratio_max
+        # null (not inf: JSON has none) where the soles cannot carry the wrench whatever its yaw moment
+        metrics["yaw_moment_ratio_max"] = yaw.ratio_max if math.isfinite(yaw.ratio_max) else None
         extras["yaw_moment"] = yaw.moment.tolist()
         extras["yaw_moment_capacity"] = yaw.capacity.tolist()
         metrics["multibody_seconds"] = time.perf_counter() - t1

@@ -167,13 +167,18 @@ def yaw_moment(robot: "Robot", mb: MultibodyZMP, feet: Mapping[str, np.ndarray])
         mb: the multi-body ZMP of the motion (:func:`engine.wholebody.zmp.multibody_zmp`).
         feet: the planned sole frames, {"left": (N, 4), "right": (N, 4)} (the timeline's) [m, rad].
     """
+    return yaw_moment_of_wrench(robot, needed_yaw_moment(mb), mb.contact_force, mb.zmp, feet)
+
+
+def yaw_moment_of_wrench(robot: "Robot", moment: np.ndarray, force: np.ndarray, zmp: np.ndarray, feet: Mapping[str, np.ndarray]) -> YawMoment:
+    """A yaw moment ``moment`` (N,) [N m] about ``zmp`` (N, 2) with the force ``force`` (N, 3) [N]
+    against the capacity of the soles ``feet`` (as :func:`yaw_moment`; e.g. a measured ground wrench)."""
     from engine.simulation.servo import servo_parameters  # the simulation's friction: one figure per robot
 
     mu = float(servo_parameters(robot).friction)
     sole = robot.params.sole
     centres = {s: robot.params.sole_corners(s).mean(axis=0) for s in SIDES}
-    moment = needed_yaw_moment(mb)
-    lo, hi = yaw_capacity(mb.contact_force, mb.zmp, feet, centres, 0.5 * sole.length, 0.5 * sole.width, mu)
+    lo, hi = yaw_capacity(force, zmp, feet, centres, 0.5 * sole.length, 0.5 * sole.width, mu)
     capacity = np.where(moment >= 0.0, hi, -lo)
     with np.errstate(divide="ignore"):
         ratio = np.where(capacity > 0.0, np.abs(moment) / np.where(capacity > 0.0, capacity, 1.0), np.inf)
