@@ -295,8 +295,10 @@ def test_a_sole_sliding_on_a_slippery_floor_is_a_fall(talos, two_step_walk):
     res = simulate(talos, two_step_walk.joints.q, TS, _low_friction(talos, 0.05), footsteps=two_step_walk.footsteps)
     assert res.verdict == "fell" and "sole slid" in res.fall_reason and "mm on the ground" in res.fall_reason
     assert res.slip_max > SimulationOptions().max_slip
-    # the measured ground wrench left the soles' friction cone: past the yaw capacity too
-    assert res.yaw_moment_ratio_max > 1.0
+    # sliding or not, the ground's wrench stays in the soles' contact wrench cone (MuJoCo's
+    # pyramid |f_1| + |f_2| <= mu f_n lies inside the cone's |f_x|, |f_y| <= mu f_z): the yaw
+    # moment it gives is within Caron et al.'s bounds, with the friction of this floor
+    assert 0.0 < res.yaw_moment_ratio_max <= 1.0 + 1e-2
 
 
 def test_yaw_slip_bound_moves_the_farthest_corner_as_far_as_the_slip_bound(talos):

@@ -93,7 +93,7 @@ class SimulationResult:
         contact_moment: (M, 3) its moment about the world origin, same window [N m].
         yaw_moment: (M,) its vertical moment about the measured CoP [N m] (NaN with no contact).
         yaw_moment_ratio_max: largest |yaw_moment| over the friction capacity for it of the soles
-            (where they are, on the ground when planned so) at the measured force and CoP
+            (where they are, those within TOUCHING of the ground) at the measured force and CoP
             (:mod:`engine.wholebody.yaw_moment`) [-]; inf where they cannot carry that wrench at all.
         slip_max: largest slide of a sole while planned on the ground [m].
         yaw_slip_max: largest turn of a sole about the vertical while planned on the ground [rad].
@@ -131,6 +131,8 @@ class SimulationResult:
         """True only for the verdict "walked": no fall and the plan followed."""
         return self.verdict == "walked"
 
+
+TOUCHING = 0.002  # [m] a simulated sole frame this close to the ground touches it (contact penetration is below 1 mm)
 
 _MODELS: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
 
@@ -222,7 +224,7 @@ def simulate(
         advance(ctrl_hold)
 
     q_sim = np.empty_like(q)
-    sole_sim = {s: np.empty((n, 3)) for s in SIDES}
+    sole_sim = {s: np.empty((n, 4)) for s in SIDES}  # x, y, z [m], yaw [rad] of the sole frames
     fall_time = fall_reason = None
     monitor = FallMonitor(options, options.yaw_slip_bound(robot.params.sole_corners("left")), on_ground)
     site = sim.sole_sites
@@ -239,8 +241,8 @@ def simulate(
             tilt = math.acos(max(-1.0, min(1.0, rot[2, 2])))
             for s in SIDES:
                 r = data.site_xmat[site[s]]  # row-major 3 x 3
-                sole_sim[s][k] = (data.site_xpos[site[s], 0], data.site_xpos[site[s], 1], math.atan2(r[3], r[0]))
-            reason = monitor.check(k, drop, tilt, {s: sole_sim[s][k] for s in SIDES})
+                sole_sim[s][k] = (*data.site_xpos[site[s]], math.atan2(r[3], r[0]))
+            reason = monitor.check(k, drop, tilt, {s: sole_sim[s][k, [0, 1, 3]] for s in SIDES})
         if reason is not None:
             fall_time, fall_reason, n_done = float(k * ts), reason, k
             break
@@ -259,14 +261,16 @@ def simulate(
     avg = np.einsum("j,kjc->kc", weights, wrench[rows])
     cop = centre_of_pressure(avg[:, :3], avg[:, 3:])
     err = np.abs(q_sim[:keep, sim.pin_q] - q_ref[:keep]) if keep else np.zeros((0, 1))
-    following = plan_following({s: sole_sim[s][:keep] for s in SIDES}, plan, q_sim[:keep], q)
+    following = plan_following({s: sole_sim[s][:keep][:, [0, 1, 3]] for s in SIDES}, plan, q_sim[:keep], q)
     # the measured ground wrench's vertical moment about its CoP, against the soles' friction
     fz_ok = np.isfinite(cop[:, 0])
     cop0 = np.where(fz_ok[:, None], cop, 0.0)
     yaw = avg[:, 5] - (cop0[:, 0] * avg[:, 1] - cop0[:, 1] * avg[:, 0])
-    # on the soles where they are (they may have slid), on the ground when the plan says so
-    feet_sim = {s: np.column_stack([sole_sim[s][:keep, :2], soles[s][:keep, 2], sole_sim[s][:keep, 2]]) for s in SIDES}
-    measured = yaw_moment_of_wrench(robot, yaw, avg[:, :3], cop0, feet_sim)
+    # on the soles where they are (they may have slid, land early or lift late): those touching the ground
+    feet_sim = {s: sole_sim[s][:keep].copy() for s in SIDES}
+    for s in SIDES:
+        feet_sim[s][:, 2] = np.where(feet_sim[s][:, 2] < TOUCHING, 0.0, 1.0)  # yaw_capacity: on the ground at z = 0
+    measured = yaw_moment_of_wrench(robot, yaw, avg[:, :3], cop0, feet_sim, sim.params.friction)
     yaw_ratio = np.where(fz_ok, measured.ratio, 0.0)
     verdict, drift_reason = decide(fall_reason, following, options)
     return SimulationResult(

@@ -170,12 +170,20 @@ def yaw_moment(robot: "Robot", mb: MultibodyZMP, feet: Mapping[str, np.ndarray])
     return yaw_moment_of_wrench(robot, needed_yaw_moment(mb), mb.contact_force, mb.zmp, feet)
 
 
-def yaw_moment_of_wrench(robot: "Robot", moment: np.ndarray, force: np.ndarray, zmp: np.ndarray, feet: Mapping[str, np.ndarray]) -> YawMoment:
+def yaw_moment_of_wrench(
+    robot: "Robot", moment: np.ndarray, force: np.ndarray, zmp: np.ndarray, feet: Mapping[str, np.ndarray], friction: float | None = None
+) -> YawMoment:
     """A yaw moment ``moment`` (N,) [N m] about ``zmp`` (N, 2) with the force ``force`` (N, 3) [N]
-    against the capacity of the soles ``feet`` (as :func:`yaw_moment`; e.g. a measured ground wrench)."""
-    from engine.simulation.servo import servo_parameters  # the simulation's friction: one figure per robot
+    against the capacity of the soles ``feet`` (as :func:`yaw_moment`; e.g. a measured ground wrench).
 
-    mu = float(servo_parameters(robot).friction)
+    Args:
+        friction: mu [-]; None: the robot's simulation figure.
+    """
+    if friction is None:
+        from engine.simulation.servo import servo_parameters  # the simulation's friction: one figure per robot
+
+        friction = servo_parameters(robot).friction
+    mu = float(friction)
     sole = robot.params.sole
     centres = {s: robot.params.sole_corners(s).mean(axis=0) for s in SIDES}
     lo, hi = yaw_capacity(force, zmp, feet, centres, 0.5 * sole.length, 0.5 * sole.width, mu)
