@@ -312,9 +312,9 @@ def yaw_markdown(rows: list[dict], elapsed: float) -> str:
         "`./dev run python bench/bench_simulation.py --yaw-study` (simulation defaults as above). Yaw moment: the vertical "
         "moment about the multi-body ZMP the motion needs (engine.wholebody.yaw_moment); ratio: over the soles' friction "
         "capacity for it (Caron et al.'s contact wrench cone, friction 1); upper-body yaw: the torso yaw joint off its rest "
-        "angle; measured ratio: the same ratio for MuJoCo's ground wrench about its measured CoP, on the soles touching the ground "
-        "where they are (at most 1 by physics: near 1 the ground is at its friction limit about the vertical; \"no capacity\": "
-        "at some sample the soles seen touching could not carry that wrench at all). Compensation: engine.wholebody.ik's yaw compensation (the whole body's angular momentum about the vertical "
+        "angle; measured ratio: the same ratio for MuJoCo's ground wrench about its measured CoP, on the sole touching the ground "
+        "where it is, in single support (at most 1 by physics: at 1 the ground is at its friction limit about the vertical and "
+        "the sole turns; \"no capacity\": at some sample the sole could not carry that wrench at all). Compensation: engine.wholebody.ik's yaw compensation (the whole body's angular momentum about the vertical "
         "held to the base's turning, the upper body taking up the legs'). Turn in place: explicit footsteps (the leading "
         "foot turns 0.3 rad, the other closes). Single / double support 0.6 / 0.1 s for the fast walks, 0.8 / 0.2 s otherwise.",
         "",

@@ -26,19 +26,25 @@ if TYPE_CHECKING:
     from engine.simulation.model import SimModel
 
 
-def ground_wrench(sim: "SimModel", data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+def ground_wrench(sim: "SimModel", data: mujoco.MjData, touching: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Total ground reaction on the robot after ``mj_step`` / ``mj_forward``.
+
+    Args:
+        touching: a (2,) bool array set to which soles (left, right) touch the ground, or None.
 
     Returns:
         (F (3,) [N], N (3,) about the world origin [N m]).
     """
     n = data.ncon
+    if touching is not None:
+        touching[:] = False
     if n == 0:
         return np.zeros(3), np.zeros(3)
     contacts = data.contact  # the fields of all active contacts, as arrays
     geom = np.asarray(contacts.geom).reshape(n, 2)
     floor = sim.floor_geom
     soles = set(sim.sole_geoms.values())
+    left = sim.sole_geoms["left"]
     rows, signs = [], []
     for i in range(n):
         g1, g2 = int(geom[i, 0]), int(geom[i, 1])
@@ -46,6 +52,10 @@ def ground_wrench(sim: "SimModel", data: mujoco.MjData) -> tuple[np.ndarray, np.
             rows.append(i), signs.append(1.0)
         elif g2 == floor and g1 in soles:
             rows.append(i), signs.append(-1.0)
+        else:
+            continue
+        if touching is not None:
+            touching[0 if left in (g1, g2) else 1] = True
         # else: the feet touching each other, internal to the robot
     if not rows:
         return np.zeros(3), np.zeros(3)

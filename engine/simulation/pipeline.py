@@ -10,10 +10,10 @@ pattern's samples up to the end or to the fall:
     yaw_slip [rad] (largest slide and turn of the sole since its touch-down)},
     placement_error_max [m], placement_yaw_error_max [rad], yaw_slip_max [rad],
     yaw_moment_ratio_max [-]: the measured ground moment about the vertical through the measured CoP
-    over the touching soles' friction capacity for it (engine.wholebody.yaw_moment), largest over
-    the samples: at most 1 (the ground cannot give more than its friction; near 1, a sole is about
+    over the touching sole's friction capacity for it (engine.wholebody.yaw_moment), largest over
+    the samples where one sole alone touches (the cone is exact there): at most 1 (the ground cannot give more than its friction; near 1, a sole is about
     to turn), so it also checks the capacity formula against MuJoCo's contacts (null when at some
-    sample the soles seen touching cannot carry the measured wrench at all),
+    sample the touching sole cannot carry the measured wrench at all),
     final_drift: {position [m], yaw [rad]} of the final base against the planned one,
     cop [[x, y]] measured CoP [m] (null where no foot touches), q [[...]] simulated
     configurations in pinocchio order (free flyer x, y, z, qx, qy, qz, qw first),

@@ -93,8 +93,9 @@ class SimulationResult:
         contact_moment: (M, 3) its moment about the world origin, same window [N m].
         yaw_moment: (M,) its vertical moment about the measured CoP [N m] (NaN with no contact).
         yaw_moment_ratio_max: largest |yaw_moment| over the friction capacity for it of the soles
-            (where they are, those within TOUCHING of the ground) at the measured force and CoP
-            (:mod:`engine.wholebody.yaw_moment`) [-]; inf where they cannot carry that wrench at all.
+            (where they are, those with a ground contact in the CoP's window) at the measured force and CoP
+            (:mod:`engine.wholebody.yaw_moment`), over the samples where one sole alone touches [-];
+            inf where it cannot carry that wrench at all.
         slip_max: largest slide of a sole while planned on the ground [m].
         yaw_slip_max: largest turn of a sole about the vertical while planned on the ground [rad].
         tilt_max: largest torso tilt [rad].
@@ -131,8 +132,6 @@ class SimulationResult:
         """True only for the verdict "walked": no fall and the plan followed."""
         return self.verdict == "walked"
 
-
-TOUCHING = 0.002  # [m] a simulated sole frame this close to the ground touches it (contact penetration is below 1 mm)
 
 _MODELS: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
 
@@ -207,6 +206,7 @@ def simulate(
     n_settle = int(round(options.settle / dt))
     total_steps = n_settle + n * k_steps
     wrench = np.zeros((total_steps, 6))
+    touching = np.zeros((total_steps, 2), dtype=bool)  # left, right sole on the ground, per step
     saturated = 0
     step = 0
     t0 = time.perf_counter()
@@ -215,7 +215,7 @@ def simulate(
         nonlocal step, saturated
         data.ctrl[act] = c
         mujoco.mj_step(m, data)
-        f, moment = ground_wrench(sim, data)
+        f, moment = ground_wrench(sim, data, touching[step])
         wrench[step, :3], wrench[step, 3:] = f, moment
         saturated += int(np.count_nonzero(np.abs(data.actuator_force[act]) >= effort * (1.0 - 1e-9)))
         step += 1
@@ -266,12 +266,16 @@ def simulate(
     fz_ok = np.isfinite(cop[:, 0])
     cop0 = np.where(fz_ok[:, None], cop, 0.0)
     yaw = avg[:, 5] - (cop0[:, 0] * avg[:, 1] - cop0[:, 1] * avg[:, 0])
-    # on the soles where they are (they may have slid, land early or lift late): those touching the ground
+    # on the soles where they are (they may have slid), those that touched the ground in the window
+    # (they may land early or lift late)
+    touched = touching[rows].any(axis=1)  # (keep, 2)
     feet_sim = {s: sole_sim[s][:keep].copy() for s in SIDES}
-    for s in SIDES:
-        feet_sim[s][:, 2] = np.where(feet_sim[s][:, 2] < TOUCHING, 0.0, 1.0)  # yaw_capacity: on the ground at z = 0
+    for j, s in enumerate(SIDES):
+        feet_sim[s][:, 2] = np.where(touched[:, j], 0.0, 1.0)  # yaw_capacity: on the ground at z = 0
     measured = yaw_moment_of_wrench(robot, yaw, avg[:, :3], cop0, feet_sim, sim.params.friction)
-    yaw_ratio = np.where(fz_ok, measured.ratio, 0.0)
+    # single support only: there the cone is exact; a double support's split between the soles is
+    # not measured, and the stated split rule (engine.wholebody.yaw_moment) is conservative
+    yaw_ratio = np.where(fz_ok & (touched.sum(axis=1) == 1), measured.ratio, 0.0)
     verdict, drift_reason = decide(fall_reason, following, options)
     return SimulationResult(
         verdict=verdict,

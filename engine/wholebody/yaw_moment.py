@@ -34,8 +34,8 @@ in single support, where it is exact).
 
 Reported per sample: ``moment`` n_z(p), ``capacity`` the bound on the side of n_z (tau_max-side
 for n_z >= 0, minus the tau_min-side otherwise; <= 0 when even no moment is feasible), and
-``ratio`` = |n_z| / capacity (inf where capacity <= 0): the ground turns the sole when the ratio
-exceeds 1. The friction coefficient is the simulation's (:func:`engine.simulation.servo.servo_parameters`,
+``ratio`` = |n_z| / capacity (inf where capacity <= 0, 0 where moreover |n_z| <= NO_MOMENT: a
+CoP on a corner): the ground turns the sole when the ratio exceeds 1. The friction coefficient is the simulation's (:func:`engine.simulation.servo.servo_parameters`,
 one figure per robot).
 """
 
@@ -53,6 +53,7 @@ if TYPE_CHECKING:
 
 SIDES = ("left", "right")
 ON_GROUND = 1e-6  # [m] a sole planned this close to the ground carries load (as the feed-forward's)
+NO_MOMENT = 1e-3  # [N m] a yaw moment this small is none (five orders below a sole's capacity)
 
 
 @dataclass(frozen=True, eq=False)
@@ -190,4 +191,6 @@ def yaw_moment_of_wrench(
     capacity = np.where(moment >= 0.0, hi, -lo)
     with np.errstate(divide="ignore"):
         ratio = np.where(capacity > 0.0, np.abs(moment) / np.where(capacity > 0.0, capacity, 1.0), np.inf)
+    # a CoP on a sole's corner has no yaw capacity and needs none: 0 / 0 is no demand, not a slip
+    ratio = np.where((capacity <= 0.0) & (np.abs(moment) <= NO_MOMENT), 0.0, ratio)
     return YawMoment(moment=moment, capacity=capacity, ratio=ratio, friction=mu)
