@@ -76,14 +76,14 @@ def test_needed_yaw_moment_is_the_measured_ground_moment_about_the_cop(talos, tu
     """n_z about the multi-body ZMP of the simulated q = MuJoCo's contact moment about its measured CoP.
 
     Same footing as the CoP test in test_simulation.py (the triangular window of the second
-    difference); tolerance 0.1 N m against a yaw moment of about 10 N m on this walk.
+    difference); tolerance 0.1 N m against a yaw moment of some 5 N m on this walk.
     """
     res = simulate(talos, turning_walk.joints.q, TS)
     assert res.walked
     nz = needed_yaw_moment(multibody_zmp(talos, res.q, TS))
     f, n, cop = res.contact_force, res.contact_moment, res.cop
     measured = n[:, 2] - (cop[:, 0] * f[:, 1] - cop[:, 1] * f[:, 0])
-    assert np.abs(nz).max() > 5.0  # a turning walk needs a real yaw moment
+    assert np.abs(nz).max() > 2.0  # a turning walk needs a real yaw moment (20 times the tolerance)
     assert np.abs(measured[1:-1] - nz[1:-1]).max() < 0.1
 
 

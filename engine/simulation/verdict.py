@@ -29,7 +29,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from engine.errors import ParameterError
-from engine.planning.footsteps import Footstep, wrap_angle
+from engine.geometry import wrap_angle
+from engine.planning.footsteps import Footstep
 
 SIDES = ("left", "right")
 VERDICTS = ("walked", "drifted", "fell")
