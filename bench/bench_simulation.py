@@ -23,7 +23,7 @@ largest CoP error, when it happens (how long after a touch-down).
 
 The yaw study (``--yaw-study``, its own section): the upper body's yaw compensation
 (engine.wholebody.ik) off and on, on the walks that need the most yaw moment: turning in place
-(0.3 rad a step, the foot on the side of the turn leading, the other closing in), fast walks
+(the walk command's, 0.3 rad a leading step, the other foot closing in), fast walks
 (10 steps of 0.3 m at 0.6 s / 0.1 s; HRP-4C's strides scaled by its legs, 0.69 / 0.82) with and
 without a turn, beside the 10-step walk: needed yaw moment and its ratio to the friction's
 capacity (engine.wholebody.yaw_moment), the upper body's yaw, the multi-body ZMP error, and the
@@ -45,7 +45,7 @@ from common import HRP4C_DIR, PLANS, RESULTS, TIMING, write_section
 from engine.engines import ENGINES
 from engine.errors import EngineError
 from engine.generate import generate
-from engine.planning.footsteps import Footstep, FootstepPlan, Timing, plan_walk
+from engine.planning.footsteps import Timing, plan_walk
 from engine.robots.registry import load_robot
 from engine.simulation.pipeline import simulation_part
 from engine.simulation.run import SimulationOptions, simulate
@@ -242,27 +242,11 @@ FAST = Timing(single_support=0.6, double_support=0.1)
 LEG_SCALE = {"talos": 1.0, "hrp4c": 0.69 / 0.82}  # hip-to-ankle length over TALOS's
 
 
-def turn_in_place(params, steps: int = 10, turn: float = 0.3) -> FootstepPlan:
-    """Turning about the feet midpoint: the foot on the side of the turn turns ``turn`` ahead,
-    the other closes to the same yaw (the last step closes); the sole frames stay foot_spacing apart."""
-    half = 0.5 * params.foot_spacing
-    lead, other = ("left", "right") if turn > 0.0 else ("right", "left")
-    fs = [Footstep("left", 0.0, half, 0.0), Footstep("right", 0.0, -half, 0.0)]
-    yaw = 0.0
-    for i in range(steps + steps % 2):
-        side = lead if i % 2 == 0 else other
-        if i % 2 == 0:
-            yaw += turn
-        y = half if side == "left" else -half
-        fs.append(Footstep(side, -np.sin(yaw) * y, np.cos(yaw) * y, yaw))
-    return FootstepPlan(tuple(fs), TIMING, 0.005)
-
-
 def yaw_plans(robot) -> dict:
     k = LEG_SCALE.get(robot.name, 1.0)
     return {
         "10-step": plan_walk(robot.params, timing=TIMING, **PLANS["10-step"]),
-        "turn in place 0.3": turn_in_place(robot.params, 10, 0.3),
+        "turn in place 0.3": plan_walk(robot.params, steps=10, stride=0.0, turn=0.3, timing=TIMING),
         f"fast {0.3 * k:.2f} m": plan_walk(robot.params, steps=10, stride=round(0.3 * k, 3), timing=FAST),
         f"fast turning {0.2 * k:.2f} m 0.15": plan_walk(robot.params, steps=10, stride=round(0.2 * k, 3), turn=0.15, timing=FAST),
     }
@@ -315,8 +299,8 @@ def yaw_markdown(rows: list[dict], elapsed: float) -> str:
         "angle; measured ratio: the same ratio for MuJoCo's ground wrench about its measured CoP, on the sole touching the ground "
         "where it is, in single support (at most 1 by physics: at 1 the ground is at its friction limit about the vertical and "
         "the sole turns; \"no capacity\": at some sample the sole could not carry that wrench at all). Compensation: engine.wholebody.ik's yaw compensation (the whole body's angular momentum about the vertical "
-        "held to the base's turning, the upper body taking up the legs'). Turn in place: explicit footsteps (the leading "
-        "foot turns 0.3 rad, the other closes). Single / double support 0.6 / 0.1 s for the fast walks, 0.8 / 0.2 s otherwise.",
+        "held to the base's turning, the upper body taking up the legs'). Turn in place: the walk command `--stride 0 --turn 0.3` "
+        "(the leading foot turns 0.3 rad, the other closes). Single / double support 0.6 / 0.1 s for the fast walks, 0.8 / 0.2 s otherwise.",
         "",
         "| robot | plan | engine | compensation | yaw moment max [N m] | ratio max | upper-body yaw [rad] | multi-body ZMP error max [mm] | verdict | measured ratio max | yaw slip max [mrad] | placement error max [mm] | final drift [mm / mrad] |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
