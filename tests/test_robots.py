@@ -188,6 +188,10 @@ def test_robot_file_with_sole_offset(tmp_path, talos_urdf):
         ({"posture": "{ bend = { leg_left_4_joint = 9.0 } }"}, "leg_left_4_joint"),
         ({"posture": '{ torso_frame = "torso_2_link", rest = { torso_2_joint = 0.3 } }'}, "upright"),
         ({"step_limits": "{ max_stride = 0.3 }"}, "max_stride"),
+        ({"step_limits": "{ min_lateral = 0.12 }"}, "min_lateral"),  # soles 0.138 m wide would overlap
+        ({"step_limits": '{ clearance = "1 cm" }'}, "step_limits.clearance"),
+        ({"envelope": "{ max_speed = 1.0 }"}, "max_speed"),
+        ({"envelope": "{ min_single_support = -0.6 }"}, "envelope.min_single_support"),
     ],
 )
 def test_broken_robot_files_are_robot_errors(tmp_path, talos_urdf, override, needle):
@@ -212,3 +216,21 @@ def test_shipped_hrp4c_file_points_outside_the_project():
     # the project never carries a copy of the description
     for folder in ("robots", "engine", "tests", "bench"):
         assert not any((REPO_ROOT / folder).glob("**/*.urdf")), folder
+
+
+def test_a_robot_file_states_its_envelope_and_min_lateral_comes_from_its_sole(tmp_path, talos_urdf):
+    path = tmp_path / "envelope.toml"
+    text = _talos_file_text(str(talos_urdf), step_limits="{ max_forward = 0.25, clearance = 0.02 }", envelope="{ min_single_support = 0.7, max_turn_rate = 0.1 }")
+    path.write_text(text)
+    p = load_robot(str(path)).params
+    assert p.limits.max_forward == 0.25 and p.limits.min_lateral == pytest.approx(0.138 + 0.02)
+    assert p.envelope.min_single_support == 0.7 and p.envelope.max_turn_rate == 0.1
+    assert p.envelope.min_double_support == load_robot("talos").params.envelope.min_double_support  # TALOS's defaults
+
+
+def test_hrp4c_min_lateral_is_derived_from_its_sole():
+    robot = _robot_or_skip("hrp4c")
+    sole, lim = robot.params.sole, robot.params.limits
+    # its rectangle reaches 0.028 m inside the sole frame: 2 x 0.028 + the clearance, well under the old 0.12 m
+    assert lim.min_lateral == pytest.approx(2 * (0.5 * sole.width - sole.center_y) + lim.clearance)
+    assert lim.min_lateral < 0.08 < robot.params.foot_spacing

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 from pathlib import Path
 
 from fastapi import APIRouter, HTTPException, Request
@@ -37,7 +38,8 @@ async def get_robot(request: Request, name: str):
         "foot_spacing": p.foot_spacing,
         "step_height": p.step_height,
         "sole": {"length": p.sole.length, "width": p.sole.width, "center_x": p.sole.center_x, "center_y": p.sole.center_y},
-        "step_limits": {k: getattr(lim, k) for k in ("max_forward", "max_backward", "min_lateral", "max_lateral", "max_yaw")},
+        "step_limits": dataclasses.asdict(lim),
+        "envelope": dataclasses.asdict(p.envelope),
         "max_samples": p.max_samples,
         "joint_names": list(robot.joint_names),
         "quadratic_model": await _model_status(st, robot),
