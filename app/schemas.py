@@ -204,7 +204,7 @@ WALK_EXAMPLES = {
         "summary": "6 steps turning 0.2 rad each, custom timing and weights",
         "value": {
             "walk": {"steps": 6, "stride": 0.15, "turn": 0.2},
-            "timing": {"single_support": 0.7, "double_support": 0.1, "initial_double_support": 1.6, "final_double_support": 1.6},
+            "timing": {"single_support": 0.7, "double_support": 0.15, "initial_double_support": 1.6, "final_double_support": 1.6},
             "engine": "cart_table",
             "options": {"qe": 1.0, "r": 1e-6, "preview_horizon": 1.6},
         },

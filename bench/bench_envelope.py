@@ -34,9 +34,11 @@ ones); a robot without one is run with cart_table only (identify it first:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import time
 
+from bench_simulation import blame  # pattern or servo: the same pattern with better servos
 from common import HRP4C_DIR, write_section
 from engine.engines import ENGINES
 from engine.errors import EngineError
@@ -45,14 +47,19 @@ from engine.planning import feasibility
 from engine.planning.footsteps import Timing, plan_walk
 from engine.robots.registry import load_robot
 from engine.simulation.pipeline import add_simulation
+from engine.simulation.run import SimulationOptions
 
 QUADRATIC = ("offline", "online1", "online2")
 
 
-def families(params) -> dict[str, tuple[dict, Timing]]:
-    """The bench's plans of ``params``'s envelope: name -> (walk command, timing)."""
+def families(params, fast: Timing | None = None) -> dict[str, tuple[dict, Timing]]:
+    """The bench's plans of ``params``'s envelope: name -> (walk command, timing).
+
+    Args:
+        fast: the timing of the fast families; default the envelope's shortest phases.
+    """
     lim, env = params.limits, params.envelope
-    fast = Timing(single_support=env.min_single_support, double_support=env.min_double_support)
+    fast = fast or Timing(single_support=env.min_single_support, double_support=env.min_double_support)
     side = round(lim.max_lateral - params.foot_spacing - 0.01, 3)
     fwd = round(2.0 * lim.max_forward / 3.0, 3)
     return {
@@ -71,7 +78,7 @@ def describe(cmd: dict, timing: Timing) -> str:
     return f"{', '.join(parts) or 'in place'} at {timing.single_support:g} / {timing.double_support:g} s"
 
 
-def run_case(robot, engine: str, family: str, cmd: dict, timing: Timing) -> dict:
+def run_case(robot, engine: str, family: str, cmd: dict, timing: Timing, who: bool = False) -> dict:
     row = {"robot": robot.name, "engine": engine, "family": family, "plan": describe(cmd, timing)}
     try:
         plan = plan_walk(robot.params, timing=timing, **cmd)
@@ -91,11 +98,14 @@ def run_case(robot, engine: str, family: str, cmd: dict, timing: Timing) -> dict
         place=sim.get("placement_error_max"), place_yaw=sim.get("placement_yaw_error_max"), yaw_slip=sim.get("yaw_slip_max"),
         drift=drift["position"], drift_yaw=drift["yaw"], yaw_ratio=m.get("yaw_moment_ratio_max"),
         saturation=sim["torque_saturation"], cop_max=sim["cop_error_max"],
+        blame=blame(robot, pattern, SimulationOptions()) if who and verdict != "walked" else None,
     )
     print(f"{robot.name:6s} {engine:10s} {family:14s} {verdict:8s} mb {row['mb_max'] * 1e3:5.1f} / {row['mb_rms'] * 1e3:4.1f} mm, margin "
           f"{row['margin'] * 1e3:5.1f} mm, placement {fmt(row['place'], 1e3)} mm / {fmt(row['place_yaw'], 1, 3)} rad, drift "
           f"{fmt(row['drift'], 1e3)} mm / {fmt(row['drift_yaw'], 1, 3)} rad, yaw ratio {fmt(row['yaw_ratio'], 1, 2)}, "
           f"saturation {row['saturation']:.3f}{'; ' + why if why else ''}", flush=True)
+    if row["blame"]:
+        print(f"    to blame: {row['blame']}", flush=True)
     return row
 
 
@@ -224,6 +234,10 @@ def main() -> None:
     ap.add_argument("--engines", nargs="*", default=list(ENGINES))
     ap.add_argument("--families", nargs="*", default=list(FAMILY_ORDER))
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--fast", nargs=2, type=float, metavar=("SS", "DS"), default=None,
+                    help="single and double support of the fast families [s] (default: the envelope's shortest); "
+                         "plans outside the envelope are then planned with the envelope's timing bounds lifted")
+    ap.add_argument("--section", default="envelope", help="the docs/results.md section written")
     ap.add_argument("--no-edge", action="store_true", help="do not look for the edge of the families that did not walk")
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -233,14 +247,20 @@ def main() -> None:
             print(f"hrp4c: no description at {HRP4C_DIR}, skipped")
             continue
         robot = load_robot(name)
+        if args.fast:
+            # the issue's target timing may lie outside the measured envelope: lift the timing bounds only
+            env = dataclasses.replace(robot.params.envelope, min_single_support=min(args.fast[0], robot.params.envelope.min_single_support),
+                                      min_double_support=min(args.fast[1], robot.params.envelope.min_double_support),
+                                      max_forward_speed=9.0, max_backward_speed=9.0, max_lateral_speed=9.0, max_turn_rate=9.0)
+            robot = dataclasses.replace(robot, params=dataclasses.replace(robot.params, envelope=env))
         robots.append(robot)
-        env_lines += envelope_lines(robot)
-        fams = families(robot.params)
+        env_lines += envelope_lines(load_robot(name))
+        fams = families(robot.params, Timing(*args.fast) if args.fast else None)
         mine = []
         for fam in args.families:
             cmd, timing = fams[fam]
             for engine in args.engines:
-                mine.append(run_case(robot, engine, fam, cmd, timing))
+                mine.append(run_case(robot, engine, fam, cmd, timing, who=True))
         rows += mine
         if not args.no_edge:
             edges += edge(robot, mine, fams)
@@ -248,7 +268,8 @@ def main() -> None:
     wall = time.perf_counter() - t0
     text = "\n".join(
         [
-            "## The walking envelope (`bench/bench_envelope.py`)",
+            "## The walking envelope (`bench/bench_envelope.py`)" if not args.fast else
+            f"## The issue's target timing, {args.fast[0]:g} s / {args.fast[1]:g} s (`bench/bench_envelope.py --fast {args.fast[0]:g} {args.fast[1]:g}`)",
             "",
             "The envelope the robot files state (TALOS: engine/robots/params.py's defaults; HRP-4C: robots/hrp4c.toml):",
             "",
@@ -266,6 +287,11 @@ def main() -> None:
             "",
             *targets(rows),
             "",
+            "Who is to blame where a pattern did not walk (bench_simulation.py's test: the planned multi-body ZMP's margin, "
+            "then the same joint trajectory with servos 2 and 4 times as stiff):",
+            "",
+            *([f"- {r['robot']} {r['engine']}, {r['family']}: {r['blame']}" for r in rows if r.get("blame")] or ["- (every pattern walked)"]),
+            "",
             "Where a pattern did not walk, the same family with shorter steps (3/4, then 1/2 of them; same timing), then with "
             "its steps at slower timing (0.7 s / 0.15 s, then 0.8 s / 0.2 s):",
             "",
@@ -277,7 +303,7 @@ def main() -> None:
     )
     print(text)
     if not args.no_write:
-        write_section("envelope", text)
+        write_section(args.section, text)
 
 
 if __name__ == "__main__":

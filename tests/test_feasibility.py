@@ -105,7 +105,7 @@ def test_a_walk_command_too_narrow_for_the_soles_is_refused():
 @pytest.mark.parametrize("kw", [dict(stride=0.0, lateral=0.1), dict(stride=0.0, lateral=-0.1), dict(stride=0.0, turn=0.3), dict(stride=0.0, turn=-0.3),
                                 dict(stride=0.1, lateral=0.05, turn=0.2), dict(stride=-0.1, turn=-0.2)])
 def test_walk_commands_lead_with_the_foot_on_the_side_of_motion_and_never_cross(kw):
-    plan = plan_walk(TALOS, steps=8, timing=Timing(0.6, 0.1), **kw)
+    plan = plan_walk(TALOS, steps=8, timing=Timing(0.7, 0.15), **kw)
     fs = plan.footsteps
     lead = "left" if kw.get("lateral", 0) > 0 or (kw.get("lateral", 0) == 0 and kw.get("turn", 0) > 0) else "right"
     assert fs[2].side == lead
@@ -127,23 +127,29 @@ def test_walk_commands_lead_with_the_foot_on_the_side_of_motion_and_never_cross(
 
 def test_envelope_timing_is_a_bound_named_in_the_error():
     with pytest.raises(PlanError, match="envelope") as e:
-        plan_walk(TALOS, steps=4, stride=0.1, timing=Timing(single_support=0.5, double_support=0.2))
+        plan_walk(TALOS, steps=4, stride=0.1, timing=Timing(single_support=0.6, double_support=0.2))
     assert e.value.field == "timing.single_support"
     with pytest.raises(PlanError, match="envelope") as e:
-        plan_walk(TALOS, steps=4, stride=0.1, timing=Timing(single_support=0.8, double_support=0.05))
+        plan_walk(TALOS, steps=4, stride=0.1, timing=Timing(single_support=0.8, double_support=0.1))
     assert e.value.field == "timing.double_support"
 
 
 def test_envelope_speed_is_a_bound_named_in_the_error():
     # the envelope's corner passes; with a slower envelope the same walk is refused at its first step
-    plan_walk(TALOS, steps=10, stride=0.3, timing=Timing(0.6, 0.1))
-    slow = dataclasses.replace(TALOS, envelope=Envelope(max_forward_speed=0.2))
-    with pytest.raises(PlanError, match="forward at 0.214 m/s") as e:
-        plan_walk(slow, steps=10, stride=0.3, timing=Timing(0.6, 0.1))
+    env = TALOS.envelope
+    fast = Timing(env.min_single_support, env.min_double_support)
+    plan_walk(TALOS, steps=10, stride=TALOS.limits.max_forward, timing=fast)
+    plan_walk(TALOS, steps=10, stride=-TALOS.limits.max_backward, timing=fast)
+    plan_walk(TALOS, steps=10, stride=0.0, turn=TALOS.limits.max_yaw, timing=fast)
+    plan_walk(TALOS, steps=10, stride=0.0, lateral=TALOS.limits.max_lateral - TALOS.foot_spacing - 0.01, timing=fast)
+    first = 0.3 / (2 * (0.7 + 0.15))  # the first step moves its foot one stride over two step periods
+    slow = dataclasses.replace(TALOS, envelope=Envelope(max_forward_speed=0.15))
+    with pytest.raises(PlanError, match=f"forward at {first:.3f} m/s") as e:
+        plan_walk(slow, steps=10, stride=0.3, timing=Timing(0.7, 0.15))
     assert e.value.footstep == 2
     turny = dataclasses.replace(TALOS, envelope=Envelope(max_turn_rate=0.1))
     with pytest.raises(PlanError, match="turning") as e:
-        plan_walk(turny, steps=4, stride=0.0, turn=0.3, timing=Timing(0.6, 0.1))
+        plan_walk(turny, steps=4, stride=0.0, turn=0.3, timing=Timing(0.7, 0.15))
     with pytest.raises(ParameterError):
         Envelope(max_turn_rate=-1.0)
 
