@@ -25,12 +25,12 @@ two step periods 2 (T_ss + T_ds) that separate them.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from engine.errors import PlanError
+from engine.geometry import wrap_angle
 from engine.robots.params import RobotParameters
 
 SWEEP_SAMPLES = 12  # poses of the swing path checked (s = 1/12 .. 1); the sole is longer than a 1/12 step
@@ -89,7 +89,7 @@ def swing_gap(start, end, stance, robot: RobotParameters) -> float:
     """
     s = np.arange(1, SWEEP_SAMPLES + 1) / SWEEP_SAMPLES
     a, b = np.asarray(start, float), np.asarray(end, float)
-    dyaw = (b[2] - a[2] + math.pi) % (2.0 * math.pi) - math.pi
+    dyaw = wrap_angle(b[2] - a[2])
     swing = sole_rectangles(_poses(a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), a[2] + s * dyaw, np.full(s.size, b[3])), robot)
     st = sole_rectangles(_poses(*np.tile(np.asarray(stance, float), (s.size, 1)).T), robot)
     return float(separation(swing, st).min()) - robot.limits.clearance
@@ -119,7 +119,7 @@ def check_soles(footsteps, robot: RobotParameters) -> None:
     if js.size:
         s = np.arange(1, SWEEP_SAMPLES + 1) / SWEEP_SAMPLES
         a, b = arr[js - 2], arr[js]
-        dyaw = (b[:, 2] - a[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+        dyaw = wrap_angle(b[:, 2] - a[:, 2])
         x = a[:, None, 0] + s[None] * (b[:, None, 0] - a[:, None, 0])
         y = a[:, None, 1] + s[None] * (b[:, None, 1] - a[:, None, 1])
         yaw = a[:, None, 2] + s[None] * dyaw[:, None]
@@ -174,7 +174,7 @@ def check_envelope(footsteps, timing, robot: RobotParameters) -> None:
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
     dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
     fwd, lat = (c * dx + s * dy) / period, (-s * dx + c * dy) / period
-    turn = ((b[:, 2] - a[:, 2] + math.pi) % (2.0 * math.pi) - math.pi) / period
+    turn = wrap_angle(b[:, 2] - a[:, 2]) / period
     for values, bound, what, unit in (
         (fwd, env.max_forward_speed, "forward", "m/s"),
         (-fwd, env.max_backward_speed, "backward", "m/s"),
