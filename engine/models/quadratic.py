@@ -7,10 +7,11 @@
 The bracketed term is quadgait's addition to eq. 9, used when ``E2`` is given: s_k is the
 plan's feet input (engine.models.walk_frame.feet_input: the swing foot's accelerations and
 moment arm), known ahead of time and independent of u. On TALOS the paper's u (x) X1 alone
-explains 14-16 % of the multi-body residual's variance on held-out walks (the residual is
+explains 40-49 % of the multi-body residual's variance on held-out walks of the envelope's
+families, and is worse than the cart-table alone on backward and sideways ones (the residual is
 mostly the swing leg's momentum, which u (x) X1 sees only through its correlation with the
 gait phase, and that correlation breaks as soon as an engine changes u); with s_k the
-held-out RMS error falls to 0.35 of the cart-table's (engine/data/talos_ts5000_fit_report.json,
+held-out RMS error falls to 0.31 of the cart-table's, 0.16-0.56 per family (engine/data/talos_ts5000_fit_report.json,
 `quadgait identify`). For the engines E2 s_k is a known ZMP disturbance; u enters the model
 exactly as in the paper.
 
