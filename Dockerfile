@@ -28,6 +28,7 @@ WORKDIR /app
 COPY pyproject.toml README.md* ./
 COPY engine ./engine
 COPY app ./app
+COPY static ./static
 COPY robots ./robots
 
 RUN python3 -m venv /opt/venv \

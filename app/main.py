@@ -27,8 +27,19 @@ from app.robots import RobotCatalog
 from app.settings import Settings
 
 API_PREFIX = "/api/v1"
-STATIC_DIR = Path(__file__).resolve().parent / "static"  # package data: there in editable, wheel and Docker installs
 log = logging.getLogger("quadgait.app")
+
+def page_dir() -> Path:
+    """The web page's folder: the package data ``app/static`` of an installed wheel (the Docker image),
+    else the source tree's top-level ``static/`` (a checkout, an editable install)."""
+    here = Path(__file__).resolve().parent
+    for folder in (here / "static", here.parent / "static"):
+        if (folder / "index.html").is_file():
+            return folder
+    raise RuntimeError(f"the web page is missing: no index.html in {here / 'static'} or {here.parent / 'static'}")
+
+
+STATIC_DIR = page_dir()
 
 DESCRIPTION = """Dynamically stable walking patterns for humanoid robots (Suleiman et al., the quadratic
 system model), as a service. `POST /api/v1/walks` computes a pattern; `/api/v1/jobs` does it in the
@@ -78,8 +89,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST", "DELETE"], allow_headers=["*"])
     app.add_middleware(errors.RequestContext, max_body_bytes=settings.max_body_bytes)
-    if STATIC_DIR.is_dir():  # the web page, after every API route
-        app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")
+    app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")  # the web page, after every API route
     return app
 
 

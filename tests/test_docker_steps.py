@@ -56,14 +56,25 @@ def test_install_path_is_the_readme_one():
     dev = (ROOT / "dev").read_text()
     assert "-m venv .venv" in dev and "pip install -q -e '.[test,bench]'" in dev
     copied = " ".join(r for op, r in instructions() if op == "COPY")
-    for part in ("pyproject.toml", "engine", "app"):
+    for part in ("pyproject.toml", "engine", "app", "static"):
         assert part in copied
-    # every package the install finds is copied
+    # every package's source folder is copied (the page's, static/, is mapped by package-dir)
     import tomllib
 
-    inc = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
-    for pat in inc:
-        assert pat.rstrip("*") in copied
+    conf = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    for pkg in conf["packages"]:
+        folder = conf.get("package-dir", {}).get(pkg, pkg.replace(".", "/"))
+        assert folder.split("/")[0] in copied, pkg
+
+
+def test_every_package_of_the_source_tree_is_installed():
+    """The packages are listed in pyproject.toml (the page's mapping needs it): a new one must be too."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts) for top in ("engine", "app") for p in (ROOT / top).rglob("__init__.py")}
+    assert found <= listed, sorted(found - listed)
+    assert (ROOT / "static" / "index.html").is_file() and "app.static" in listed
 
 
 def test_example_robot_data_path_matches_the_install():
