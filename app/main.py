@@ -16,6 +16,8 @@ from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import RedirectResponse
+from fastapi_offline import FastAPIOffline
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__, errors, worker
@@ -27,7 +29,9 @@ from app.robots import RobotCatalog
 from app.settings import Settings
 
 API_PREFIX = "/api/v1"
+DOCS_ASSETS = "/docs-assets"  # Swagger UI, ReDoc and the favicon, from the fastapi-offline package (no CDN: /docs works offline)
 log = logging.getLogger("quadgait.app")
+
 
 def page_dir() -> Path:
     """The web page's folder: the package data ``app/static`` of an installed wheel (the Docker image),
@@ -55,7 +59,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         restore_model_dir = worker.use_model_dir(settings.model_dir)  # before the workers are spawned
         catalog = RobotCatalog(settings.robot_files, settings.data_dir)
         job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results)
-        pool = WorkerPool(settings.pool, settings.workers, settings.queue_bound, on_progress=job_store.progress, warm=("talos", str(settings.data_dir) if settings.data_dir else None))
+        pool = WorkerPool(
+            settings.pool,
+            settings.workers,
+            settings.queue_bound,
+            on_progress=job_store.progress,
+            warm=("talos", str(settings.data_dir) if settings.data_dir else None),
+            memory_limit=settings.worker_memory_limit(),
+            cancel_grace=settings.cancel_grace_seconds,
+        )
         pool.start()
         streams = cf.ThreadPoolExecutor(settings.max_streams, thread_name_prefix="quadgait-stream")
         st = AppState(settings, catalog, pool, job_store, streams)
@@ -74,14 +86,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             streams.shutdown(wait=False, cancel_futures=True)
             restore_model_dir()
 
-    app = FastAPI(
+    app = FastAPIOffline(
         title="quadgait",
         version=__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
         docs_url="/docs",
+        redoc_url="/redoc",
         openapi_url="/openapi.json",
+        static_url=DOCS_ASSETS,
     )
+
+    @app.get("/favicon.ico", include_in_schema=False)
+    async def favicon():  # browsers ask for it on every page
+        return RedirectResponse(f"{DOCS_ASSETS}/favicon.png", status_code=308)
+
     app.state.settings = settings
     for r in (walks.router, jobs.router, robots.router, engines.router, health.router, stream.router, viewer.router):
         app.include_router(r, prefix=API_PREFIX)
@@ -94,10 +113,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 
 def _start_viewer(settings: Settings, st: AppState):
-    from app.viewer import ViewerScene
+    from app.viewer import Viewer
     from app.viewer.walks import ViewerWalks
 
-    return ViewerScene(settings.viewer_port, settings.host, walks=ViewerWalks(st)).start()
+    return Viewer(settings.viewer_port, settings.host, walks=ViewerWalks(st)).start()
 
 
 def _preload(catalog: RobotCatalog) -> None:
