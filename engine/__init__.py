@@ -12,8 +12,12 @@ optionally to whole-body IK, the multi-body ZMP and a MuJoCo walk::
     pattern = engine.generate(plan, robot, "online1", include={"multibody"})
     pattern.metrics["multibody_zmp_error_max"]  # [m]
 
-Every error is an :class:`EngineError` carrying its evidence. The names below are imported on
-first use (``import engine.errors`` must not pay for pinocchio, scipy.signal and MuJoCo).
+Every error is an :class:`EngineError` carrying its evidence.
+
+``engine.generate`` is the function, as in pink's ``__init__`` (its module is
+``sys.modules["engine.generate"]``): it is imported here, so that it is bound after the
+submodule of the same name. The robot registry's names are imported on first use: they
+load pinocchio, which a plan or a cart-table pattern does not need.
 """
 
 from __future__ import annotations
@@ -21,49 +25,71 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-# name -> the module that defines it
-_EXPORTS = {
-    # the pipeline
-    "generate": "engine.generate",
-    "Pattern": "engine.pattern",
-    "Joints": "engine.pattern",
-    # robots
-    "load_robot": "engine.robots.registry",
-    "robot_names": "engine.robots.registry",
-    "Robot": "engine.robots.robot",
-    "RobotParameters": "engine.robots.params",
-    "SoleRectangle": "engine.robots.params",
-    "StepLimits": "engine.robots.params",
-    "TALOS": "engine.robots.params",
-    # plans
-    "Footstep": "engine.planning.footsteps",
-    "FootstepPlan": "engine.planning.footsteps",
-    "Timing": "engine.planning.footsteps",
-    "make_plan": "engine.planning.footsteps",
-    "plan_walk": "engine.planning.footsteps",
-    "footsteps_from_json": "engine.planning.footsteps",
-    # engines
-    "ENGINES": "engine.engines",
-    "get_engine": "engine.engines",
-    # errors
-    "EngineError": "engine.errors",
-    "PlanError": "engine.errors",
-    "ParameterError": "engine.errors",
-    "ModelError": "engine.errors",
-    "ModelNotIdentifiedError": "engine.errors",
-    "RobotError": "engine.errors",
-    "UnknownRobotError": "engine.errors",
-    "UnknownEngineError": "engine.errors",
-    "IKError": "engine.errors",
-    "ConvergenceError": "engine.errors",
-    "CancelledError": "engine.errors",
-}
+from engine.engines import ENGINES, get_engine
+from engine.errors import (
+    CancelledError,
+    ConvergenceError,
+    EngineError,
+    IKError,
+    ModelError,
+    ModelNotIdentifiedError,
+    ParameterError,
+    PlanError,
+    RobotError,
+    UnknownEngineError,
+    UnknownRobotError,
+)
+from engine.generate import generate
+from engine.pattern import Joints, Pattern
+from engine.planning.footsteps import Footstep, FootstepPlan, Timing, footsteps_from_json, make_plan, plan_walk
+from engine.robots.params import TALOS, RobotParameters, SoleRectangle, StepLimits
 
-__all__ = sorted(_EXPORTS)
+if TYPE_CHECKING:  # at run time, __getattr__ imports them on first use
+    from engine.robots.registry import load_robot, robot_names
+    from engine.robots.robot import Robot
+
+_LAZY = {"load_robot": "engine.robots.registry", "robot_names": "engine.robots.registry", "Robot": "engine.robots.robot"}
+
+__all__ = [
+    # the pipeline
+    "generate",
+    "Pattern",
+    "Joints",
+    # robots
+    "load_robot",
+    "robot_names",
+    "Robot",
+    "RobotParameters",
+    "SoleRectangle",
+    "StepLimits",
+    "TALOS",
+    # plans
+    "Footstep",
+    "FootstepPlan",
+    "Timing",
+    "make_plan",
+    "plan_walk",
+    "footsteps_from_json",
+    # engines
+    "ENGINES",
+    "get_engine",
+    # errors
+    "EngineError",
+    "PlanError",
+    "ParameterError",
+    "ModelError",
+    "ModelNotIdentifiedError",
+    "RobotError",
+    "UnknownRobotError",
+    "UnknownEngineError",
+    "IKError",
+    "ConvergenceError",
+    "CancelledError",
+]
 
 
 def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
+    module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'engine' has no attribute {name!r}")
     value = getattr(importlib.import_module(module), name)
@@ -73,26 +99,3 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(__all__))
-
-
-if TYPE_CHECKING:  # what type checkers and IDEs read; at run time __getattr__ imports them
-    from engine.engines import ENGINES, get_engine
-    from engine.errors import (
-        CancelledError,
-        ConvergenceError,
-        EngineError,
-        IKError,
-        ModelError,
-        ModelNotIdentifiedError,
-        ParameterError,
-        PlanError,
-        RobotError,
-        UnknownEngineError,
-        UnknownRobotError,
-    )
-    from engine.generate import generate
-    from engine.pattern import Joints, Pattern
-    from engine.planning.footsteps import Footstep, FootstepPlan, Timing, footsteps_from_json, make_plan, plan_walk
-    from engine.robots.params import TALOS, RobotParameters, SoleRectangle, StepLimits
-    from engine.robots.registry import load_robot, robot_names
-    from engine.robots.robot import Robot

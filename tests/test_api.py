@@ -223,12 +223,12 @@ def test_internal_error_is_500_with_request_id_and_no_traceback(client, monkeypa
 
 
 def test_worker_failure_is_500_with_request_id(client, monkeypatch):
-    import engine.generate
+    import sys
 
     def boom(*a, **k):
         raise ZeroDivisionError("deep inside")
 
-    monkeypatch.setattr(engine.generate, "generate", boom)
+    monkeypatch.setattr(sys.modules["engine.generate"], "generate", boom)  # engine.generate is the function (engine/__init__)
     r = client.post(f"{API}/walks", json=WALK)
     assert r.status_code == 500 and re.fullmatch(r"[0-9a-f]{32}", r.json()["request_id"])
     assert "ZeroDivisionError" not in r.text and "Traceback" not in r.text
@@ -321,7 +321,9 @@ def test_cancel_a_queued_job():
 
 def test_job_progress_and_cancel_of_a_running_iterative_engine(monkeypatch):
     """An engine that reports progress stops at its next report once its job is cancelled."""
-    import engine.generate as gen
+    import sys
+
+    gen = sys.modules["engine.generate"]  # the module: engine.generate is the function (engine/__init__)
 
     started = []
 
