@@ -25,15 +25,20 @@ RUN apt-get update \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /app
+# the dependencies first, from pyproject.toml alone: a change of the code rebuilds from the COPY below
 COPY pyproject.toml README.md* ./
+RUN python3 -m venv /opt/venv \
+ && /opt/venv/bin/python -m pip install --upgrade pip \
+ && /opt/venv/bin/python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" >/tmp/requirements.txt \
+ && /opt/venv/bin/python -m pip install -r /tmp/requirements.txt \
+ && rm /tmp/requirements.txt
+
 COPY engine ./engine
 COPY app ./app
 COPY static ./static
 COPY robots ./robots
-
-RUN python3 -m venv /opt/venv \
- && /opt/venv/bin/python -m pip install --upgrade pip \
- && /opt/venv/bin/python -m pip install .
+RUN /opt/venv/bin/python -m pip install --no-deps . \
+ && /opt/venv/bin/python -m pip check
 
 # example-robot-data ships ~40 robots (~400 MB); quadgait uses only TALOS: keep talos_data.
 ENV ERD_DIR=/opt/venv/lib/python3.11/site-packages/cmeel.prefix/share/example-robot-data

@@ -52,7 +52,9 @@ def test_base_user_ports_healthcheck():
 def test_install_path_is_the_readme_one():
     """./dev: a venv and pip install of the project; the image: the same, non-editable."""
     runs = " ".join(r for op, r in instructions() if op == "RUN")
-    assert "python3 -m venv /opt/venv" in runs and re.search(r"/opt/venv/bin/python -m pip install \.(\s|$)", runs)
+    assert "python3 -m venv /opt/venv" in runs and re.search(r"/opt/venv/bin/python -m pip install (--no-deps )?\.(\s|$)", runs)
+    # the dependencies are installed from pyproject.toml's list before the code is copied
+    assert "['project']['dependencies']" in runs and "pip check" in runs
     dev = (ROOT / "dev").read_text()
     assert "-m venv .venv" in dev and "pip install -q -e '.[test,bench]'" in dev
     copied = " ".join(r for op, r in instructions() if op == "COPY")

@@ -8,7 +8,7 @@
 #  4. every shared object of the image's venv has its system libraries (ldd);
 #  5. the service run with host networking, bound to 127.0.0.1 on a free port (nothing published
 #     elsewhere): /health, a walk with include.multibody and include.simulation, GET /robots/talos
-#     (no absolute server path in it), the page /;
+#     (no absolute server path in it), the page /, the 3-D viewer (on a second free loopback port);
 #  6. the container stopped and removed, the image too (QUADGAIT_DOCKER_KEEP=1 keeps it).
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
@@ -78,10 +78,14 @@ docker run --rm --network none "$image" python -c "import pinocchio, mujoco; pri
   || fail "import pinocchio, mujoco"
 
 # 5. the service, on loopback only
-port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+read -r port vport < <(python3 -c '
+import socket
+a, b = socket.socket(), socket.socket()
+a.bind(("127.0.0.1", 0)); b.bind(("127.0.0.1", 0))
+print(a.getsockname()[1], b.getsockname()[1])')
 url="http://127.0.0.1:$port"
 container=$(docker run -d --name "$name" --network host \
-  -e QUADGAIT_HOST=127.0.0.1 -e QUADGAIT_PORT="$port" -e QUADGAIT_WORKERS=1 "$image")
+  -e QUADGAIT_HOST=127.0.0.1 -e QUADGAIT_PORT="$port" -e QUADGAIT_VIEWER_PORT="$vport" -e QUADGAIT_WORKERS=1 "$image")
 t0=$(date +%s)
 until curl -fsS "$url/api/v1/health" -o "$work/health.json" 2>/dev/null; do
   if [ "$(docker inspect -f '{{.State.Running}}' "$container")" != true ]; then fail "the container exited"; exit 1; fi
@@ -89,6 +93,13 @@ until curl -fsS "$url/api/v1/health" -o "$work/health.json" 2>/dev/null; do
   sleep 1
 done
 say "healthy on $url after $(( $(date +%s) - t0 )) s: $(cat "$work/health.json")"
+# host networking shares the host's addresses: the service must listen on loopback only
+if command -v ss >/dev/null; then
+  listening=$(ss -Hltn "( sport = :$port or sport = :$vport )" | awk '{print $4}' | sort -u | tr '\n' ' ')
+  if [ -n "$listening" ] && ! grep -qvE '^127\.0\.0\.1:' <<<"$(tr ' ' '\n' <<<"$listening" | sed '/^$/d')"; then
+    say "ok  listening on loopback only: $listening"
+  else fail "listening on: '$listening' (wanted 127.0.0.1 only)"; fi
+fi
 
 # check NAME FILE PYTHON-EXPRESSION: the expression on the JSON `d` must be true
 check() {
@@ -120,6 +131,16 @@ fi
 code=$(curl -sS -o "$work/page.html" -w '%{http_code}' "$url/")
 if [ "$code" = 200 ] && grep -qi '<html' "$work/page.html"; then say "ok  GET / (the page, $(wc -c <"$work/page.html") bytes)"
 else fail "GET /: $code"; fi
+
+code=$(curl -sS -o "$work/viewer.json" -w '%{http_code}' "$url/api/v1/viewer")
+if [ "$code" = 200 ]; then
+  check "GET /viewer (the 3-D viewer on its own loopback port)" "$work/viewer.json" "d['enabled'] is True and d['port'] == $vport"
+  vcode=$(curl -sS -o "$work/viser.html" -w '%{http_code}' "http://127.0.0.1:$vport/" || true)
+  if [ "$vcode" = 200 ]; then say "ok  the viewer's page on port $vport ($(wc -c <"$work/viser.html") bytes)"
+  else fail "the viewer's page on port $vport: $vcode"; fi
+else
+  fail "GET /viewer: $code"
+fi
 
 # 6. stop
 t0=$(date +%s)
