@@ -76,6 +76,7 @@ def test_a_robot_with_missing_files_is_listed_unavailable_with_the_reason(client
         ("post", "/walks", {"robot": "hrp4c", "engine": "cart_table", "walk": {"steps": 2}}),
         ("post", "/footsteps", {"robot": "hrp4c", "walk": {"steps": 2}}),
         ("post", "/jobs", {"robot": "hrp4c", "engine": "cart_table", "walk": {"steps": 2}}),
+        ("post", "/jobs", {"kind": "identify", "robot": "hrp4c", "plans": 4}),
     ],
 )
 def test_every_route_of_an_unavailable_robot_is_503_saying_why(client, clone, method, path, body):
@@ -85,6 +86,14 @@ def test_every_route_of_an_unavailable_robot_is_503_saying_why(client, clone, me
     assert d["robot"] == "hrp4c" and "unavailable" in d["detail"] and "HRP4Cmain.urdf" in d["reason"]
     assert "retry-after" not in r.headers  # missing files do not come back by waiting
     assert str(clone) not in r.text and not server_paths(d)
+
+
+def test_the_stream_of_an_unavailable_robot_is_an_error_503(client, clone):
+    with client.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json({"robot": "hrp4c", "engine": "cart_table", "walk": {"steps": 2}})
+        msg = ws.receive_json()
+    assert msg["type"] == "error" and msg["status"] == 503 and msg["robot"] == "hrp4c" and "HRP4Cmain.urdf" in msg["reason"]
+    assert str(clone) not in str(msg)
 
 
 def test_an_unknown_robot_is_still_404(client):
