@@ -127,7 +127,7 @@ def test_status_follows_the_model_folder(env):
         report = {"robot": params.name, "dataset": {"plans": 7, "seed": 3}}
         small_model(params.com_height, report).save(path)
         q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-        assert q["identified"] is True and q["fit_report"] == report and q["file"] == str(path) and q["n2"] == 2
+        assert q["identified"] is True and q["fit_report"] == report and q["file"] == path.name and q["n2"] == 2  # a name, no server path
 
         # a model of another CoM height is not this robot's: the engines would not use it either
         small_model(params.com_height + 0.05, report).save(path)
@@ -145,7 +145,7 @@ def test_status_of_the_shipped_model(tmp_path):
         pytest.skip("no shipped TALOS model in this checkout")
     with TestClient(create_app(Settings(pool="thread", workers=1, model_dir=tmp_path))) as c:
         q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-    assert q["identified"] is True and q["file"] == str(shipped)
+    assert q["identified"] is True and q["file"] == shipped.name
     assert q["fit_report"] == QuadraticSystem.load(shipped).provenance
 
 
@@ -181,7 +181,7 @@ def test_identification_job_lifecycle(env):
         assert fake.calls == [{"robot": "talos", "n_plans": 5, "seed": 2, "out_dir": str(env["models"])}]
         assert os.path.dirname(report["model_file"]) == str(env["models"])
         q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-        assert q["identified"] and q["fit_report"]["dataset"] == report["dataset"] and q["file"] == report["model_file"]
+        assert q["identified"] and q["fit_report"]["dataset"] == report["dataset"] and q["file"] == os.path.basename(report["model_file"])
         assert qstate(c).pool.inflight == 0
 
 
