@@ -127,7 +127,7 @@ def test_status_follows_the_model_folder(env):
         report = {"robot": params.name, "dataset": {"plans": 7, "seed": 3}}
         small_model(params.com_height, report).save(path)
         q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-        assert q["identified"] is True and q["fit_report"] == report and q["file"] == path.name and q["n2"] == 2  # a name, no server path
+        assert q["identified"] is True and q["fit_report"] == report and q["file"] == path.name and q["n2"] == 2
 
         # a model of another CoM height is not this robot's: the engines would not use it either
         small_model(params.com_height + 0.05, report).save(path)
