@@ -16,6 +16,7 @@ from app.robots import MESH_SUFFIXES, public_reason, referenced_files
 from app.settings import Settings
 
 API = "/api/v1"
+ADMIN = "smoke-admin-token"  # identification over HTTP needs it
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -36,7 +37,7 @@ def clone(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def client(clone):
-    with make_client(data_dir=clone) as c:
+    with make_client(data_dir=clone, admin_token=ADMIN) as c:
         yield c
 
 
@@ -80,7 +81,8 @@ def test_a_robot_with_missing_files_is_listed_unavailable_with_the_reason(client
     ],
 )
 def test_every_route_of_an_unavailable_robot_is_503_saying_why(client, clone, method, path, body):
-    r = getattr(client, method)(API + path, **({"json": body} if body is not None else {}))
+    auth = {"headers": {"Authorization": f"Bearer {ADMIN}"}} if body and body.get("kind") == "identify" else {}
+    r = getattr(client, method)(API + path, **({"json": body} if body is not None else {}), **auth)
     assert r.status_code == 503, r.text
     d = r.json()
     assert d["robot"] == "hrp4c" and "unavailable" in d["detail"] and "HRP4Cmain.urdf" in d["reason"]

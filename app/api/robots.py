@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 from pathlib import Path
 
 from fastapi import APIRouter, HTTPException, Request
@@ -10,7 +11,9 @@ from fastapi.responses import FileResponse, Response
 
 from app.api.deps import state
 from app.jobs import FINISHED
-from app.robots import mesh_file, model_folder, quadratic_model_status, rewrite_urdf
+from app.models import model_status
+from app.robots import mesh_file, rewrite_urdf
+from app.schemas import ERROR_RESPONSES
 from app.service import robot_of
 
 router = APIRouter(tags=["robots"])
@@ -31,7 +34,7 @@ def _listing(catalog) -> list[dict]:
     return out
 
 
-@router.get("/robots/{name}", summary="A robot: mass, CoM height, sole, joints, quadratic model status")
+@router.get("/robots/{name}", responses=ERROR_RESPONSES(404, 422, 503), summary="A robot: mass, CoM height, sole, joints, quadratic model status")
 async def get_robot(request: Request, name: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)
@@ -45,7 +48,8 @@ async def get_robot(request: Request, name: str):
         "foot_spacing": p.foot_spacing,
         "step_height": p.step_height,
         "sole": {"length": p.sole.length, "width": p.sole.width, "center_x": p.sole.center_x, "center_y": p.sole.center_y},
-        "step_limits": {k: getattr(lim, k) for k in ("max_forward", "max_backward", "min_lateral", "max_lateral", "max_yaw")},
+        "step_limits": dataclasses.asdict(lim),
+        "envelope": dataclasses.asdict(p.envelope),
         "max_samples": p.max_samples,
         "joint_names": list(robot.joint_names),
         "quadratic_model": await _model_status(st, robot),
@@ -54,14 +58,14 @@ async def get_robot(request: Request, name: str):
 
 
 async def _model_status(st, robot) -> dict:
-    """quadratic_model_status (off the event loop: it may read model files), with the running identification's job."""
-    status = await asyncio.to_thread(quadratic_model_status, robot, model_folder(st.settings.model_dir))
+    """model_status (off the event loop: it may read model files), with the running identification's job."""
+    status = await asyncio.to_thread(model_status, robot, st.models)
     job = st.jobs.identification(robot.params.name)
     status["identification_job"] = job.id if job is not None and job.state not in FINISHED else None
     return status
 
 
-@router.get("/robots/{name}/urdf", summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs")
+@router.get("/robots/{name}/urdf", response_class=Response, responses={200: {"content": {"application/xml": {"schema": {"type": "string"}}}, "description": "the URDF (XML)"}, **ERROR_RESPONSES(404, 422, 503)}, summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs")
 async def get_urdf(request: Request, name: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)
@@ -71,7 +75,7 @@ async def get_urdf(request: Request, name: str):
     return Response(rewrite_urdf(text, name, PREFIX), media_type="application/xml")
 
 
-@router.get("/robots/{name}/meshes/{path:path}", summary="A mesh file that the robot's URDF references (none other)")
+@router.get("/robots/{name}/meshes/{path:path}", responses=ERROR_RESPONSES(404, 422, 503), summary="A mesh file that the robot's URDF references (none other)")
 async def get_mesh(request: Request, name: str, path: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)

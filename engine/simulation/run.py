@@ -45,6 +45,7 @@ from engine.simulation.feedforward import CONTACT_HEIGHT, feedforward_torques, p
 from engine.simulation.model import SIDES, SimModel, build_model
 from engine.simulation.servo import ServoParameters
 from engine.simulation.verdict import Criteria, FallMonitor, PlanFollowing, decide, plan_following, plan_stances
+from engine.wholebody.yaw_moment import yaw_moment_of_wrench
 from engine.wholebody.zmp import finite_differences
 
 if TYPE_CHECKING:
@@ -90,6 +91,11 @@ class SimulationResult:
         cop: (M, 2) measured CoP of both feet's ground reaction [m] (NaN with no contact).
         contact_force: (M, 3) total ground reaction force, same window as ``cop`` [N].
         contact_moment: (M, 3) its moment about the world origin, same window [N m].
+        yaw_moment: (M,) its vertical moment about the measured CoP [N m] (NaN with no contact).
+        yaw_moment_ratio_max: largest |yaw_moment| over the friction capacity for it of the soles
+            (where they are, those with a ground contact in the CoP's window) at the measured force and CoP
+            (:mod:`engine.wholebody.yaw_moment`), over the samples where one sole alone touches [-];
+            inf where it cannot carry that wrench at all.
         slip_max: largest slide of a sole while planned on the ground [m].
         yaw_slip_max: largest turn of a sole about the vertical while planned on the ground [rad].
         tilt_max: largest torso tilt [rad].
@@ -110,6 +116,8 @@ class SimulationResult:
     cop: np.ndarray
     contact_force: np.ndarray
     contact_moment: np.ndarray
+    yaw_moment: np.ndarray
+    yaw_moment_ratio_max: float
     slip_max: float
     yaw_slip_max: float
     tilt_max: float
@@ -198,6 +206,7 @@ def simulate(
     n_settle = int(round(options.settle / dt))
     total_steps = n_settle + n * k_steps
     wrench = np.zeros((total_steps, 6))
+    touching = np.zeros((total_steps, 2), dtype=bool)  # left, right sole on the ground, per step
     saturated = 0
     step = 0
     t0 = time.perf_counter()
@@ -206,7 +215,7 @@ def simulate(
         nonlocal step, saturated
         data.ctrl[act] = c
         mujoco.mj_step(m, data)
-        f, moment = ground_wrench(sim, data)
+        f, moment = ground_wrench(sim, data, touching[step])
         wrench[step, :3], wrench[step, 3:] = f, moment
         saturated += int(np.count_nonzero(np.abs(data.actuator_force[act]) >= effort * (1.0 - 1e-9)))
         step += 1
@@ -215,7 +224,7 @@ def simulate(
         advance(ctrl_hold)
 
     q_sim = np.empty_like(q)
-    sole_sim = {s: np.empty((n, 3)) for s in SIDES}
+    sole_sim = {s: np.empty((n, 4)) for s in SIDES}  # x, y, z [m], yaw [rad] of the sole frames
     fall_time = fall_reason = None
     monitor = FallMonitor(options, options.yaw_slip_bound(robot.params.sole_corners("left")), on_ground)
     site = sim.sole_sites
@@ -232,8 +241,8 @@ def simulate(
             tilt = math.acos(max(-1.0, min(1.0, rot[2, 2])))
             for s in SIDES:
                 r = data.site_xmat[site[s]]  # row-major 3 x 3
-                sole_sim[s][k] = (data.site_xpos[site[s], 0], data.site_xpos[site[s], 1], math.atan2(r[3], r[0]))
-            reason = monitor.check(k, drop, tilt, {s: sole_sim[s][k] for s in SIDES})
+                sole_sim[s][k] = (*data.site_xpos[site[s]], math.atan2(r[3], r[0]))
+            reason = monitor.check(k, drop, tilt, {s: sole_sim[s][k, [0, 1, 3]] for s in SIDES})
         if reason is not None:
             fall_time, fall_reason, n_done = float(k * ts), reason, k
             break
@@ -252,7 +261,21 @@ def simulate(
     avg = np.einsum("j,kjc->kc", weights, wrench[rows])
     cop = centre_of_pressure(avg[:, :3], avg[:, 3:])
     err = np.abs(q_sim[:keep, sim.pin_q] - q_ref[:keep]) if keep else np.zeros((0, 1))
-    following = plan_following({s: sole_sim[s][:keep] for s in SIDES}, plan, q_sim[:keep], q)
+    following = plan_following({s: sole_sim[s][:keep][:, [0, 1, 3]] for s in SIDES}, plan, q_sim[:keep], q)
+    # the measured ground wrench's vertical moment about its CoP, against the soles' friction
+    fz_ok = np.isfinite(cop[:, 0])
+    cop0 = np.where(fz_ok[:, None], cop, 0.0)
+    yaw = avg[:, 5] - (cop0[:, 0] * avg[:, 1] - cop0[:, 1] * avg[:, 0])
+    # on the soles where they are (they may have slid), those that touched the ground in the window
+    # (they may land early or lift late)
+    touched = touching[rows].any(axis=1)  # (keep, 2)
+    feet_sim = {s: sole_sim[s][:keep].copy() for s in SIDES}
+    for j, s in enumerate(SIDES):
+        feet_sim[s][:, 2] = np.where(touched[:, j], 0.0, 1.0)  # yaw_capacity: on the ground at z = 0
+    measured = yaw_moment_of_wrench(robot, yaw, avg[:, :3], cop0, feet_sim, sim.params.friction)
+    # single support only: there the cone is exact; a double support's split between the soles is
+    # not measured, and the stated split rule (engine.wholebody.yaw_moment) is conservative
+    yaw_ratio = np.where(fz_ok & (touched.sum(axis=1) == 1), measured.ratio, 0.0)
     verdict, drift_reason = decide(fall_reason, following, options)
     return SimulationResult(
         verdict=verdict,
@@ -265,6 +288,8 @@ def simulate(
         cop=cop,
         contact_force=avg[:, :3],
         contact_moment=avg[:, 3:],
+        yaw_moment=np.where(fz_ok, yaw, np.nan),
+        yaw_moment_ratio_max=float(yaw_ratio.max()) if keep else 0.0,
         slip_max=monitor.slip_max,
         yaw_slip_max=monitor.yaw_slip_max,
         tilt_max=monitor.tilt_max,
