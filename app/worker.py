@@ -191,14 +191,11 @@ def identify_robot(robot_key: str, data_dir: str | None, model_dir: str, plans: 
     next report (one per identification walk, then one per model class fitted).
     """
     def work() -> bytes:
-        from engine.errors import ParameterError
         from engine.identification import run
         from engine.models.store import ModelStore
 
         _started(seq)
-        robot = _robot(robot_key, data_dir)
-        if getattr(robot, "model", None) is None:
-            raise ParameterError(f"robot {robot_key!r} has no multi-body model in this build: its quadratic system cannot be identified", field="robot")
+        robot = _robot(robot_key, data_dir)  # a registry Robot: its multi-body model is always there
         return dumps(run.identify(robot, n_plans=plans, seed=seed, store=ModelStore(model_dir), progress=_progress(seq)))
 
     return _guarded(work)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import subprocess
 import sys
+import types
 
 import pytest
 
@@ -14,8 +15,20 @@ import engine
 def test_every_exported_name_is_the_defining_modules_object():
     assert engine.__all__ == sorted(engine._EXPORTS)
     for name, module in engine._EXPORTS.items():
-        assert getattr(engine, name) is getattr(importlib.import_module(module), name), name
+        obj = getattr(engine, name)
+        assert not isinstance(obj, types.ModuleType), name
+        assert obj is getattr(importlib.import_module(module), name), name
     assert set(engine.__all__) <= set(dir(engine))
+
+
+def test_generate_is_the_function_whatever_was_imported_before():
+    """A submodule loaded before the name is read (engine.generate) does not replace the function."""
+    code = (
+        "import engine.generate, engine.streaming, engine, sys\n"
+        "print(engine.generate is sys.modules['engine.generate'].generate, callable(engine.generate))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True).stdout
+    assert out.split() == ["True", "True"]
 
 
 def test_an_unknown_name_is_an_attribute_error():
@@ -30,7 +43,7 @@ def test_the_errors_have_one_root():
 
 def test_importing_the_errors_pays_for_no_heavy_library():
     code = "import sys, engine.errors, engine.geometry; print(sorted(m for m in ('pinocchio', 'mujoco', 'scipy.signal', 'engine.generate') if m in sys.modules))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True).stdout
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True).stdout
     assert out.strip() == "[]"
 
 

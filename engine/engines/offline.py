@@ -331,7 +331,6 @@ def gauss_newton(prob: OfflineProblem, options: OfflineOptions, progress: Progre
     suffice, as many on a long walk as on a short one). D is that part's diagonal.
     ``progress(fraction, message)`` is called at every iteration (a caller cancels by raising there).
     """
-    npar = prob.n_params
     H0 = lower_banded(prob.linear_normal_matrix())  # (bandwidth + 1, m), the same for both axes
     D = np.tile(H0[0], 2)
 
