@@ -15,6 +15,8 @@ WorkerLostError (its worker died)      503      {"detail", "type": "worker_lost"
 MemoryLimitError (worker's limit)      507      {"detail" (names the limit), "type": "memory_limit",
                                                 "limit_bytes", "setting"}
 body too large                         413      {"detail": msg}
+body not JSON, not UTF-8, nested too   422      {"detail": [{"loc" (the field, or the byte
+deeply, an integer too long                     offset), "msg", "type"}]} (app.errors.loads_body)
 anything else (ModelError, RobotError  500      {"detail": "internal server error",
 of a configured file, bugs)                      "request_id"}; logged with its traceback
 =====================================  =======  ===============================================
@@ -22,10 +24,11 @@ of a configured file, bugs)                      "request_id"}; logged with its 
 
 from __future__ import annotations
 
+import json
 import logging
 import re
 import uuid
-from typing import Iterable
+from typing import Any, Iterable
 
 import orjson
 from fastapi import FastAPI, HTTPException, Request
@@ -137,6 +140,87 @@ def install(app: FastAPI) -> None:
         return JSONResponse({"detail": "internal server error", "request_id": rid}, status_code=500)
 
 
+MAX_DEPTH = 32  # [levels] of JSON nesting in a request; the deepest body the API defines has 5
+MAX_INT_DIGITS = 30  # digits of a JSON integer (every integer the API takes is far shorter)
+
+
+class BodyError(ValueError):
+    """A request body (or WebSocket message) that is not acceptable JSON; ``detail`` names where."""
+
+    def __init__(self, detail: list) -> None:
+        super().__init__(detail[0]["msg"])
+        self.detail = detail
+
+
+class _LongInt:
+    def __init__(self, digits: int) -> None:
+        self.digits = digits
+
+
+def _int(text: str):
+    return int(text) if len(text.lstrip("-")) <= MAX_INT_DIGITS else _LongInt(len(text.lstrip("-")))
+
+
+def loads_body(raw: bytes | str, root: str = "body") -> Any:
+    """The JSON value of a request body, or BodyError naming the field at fault.
+
+    json.loads alone answers invalid UTF-8, an integer of thousands of digits or a deeply nested
+    value with an exception that names no field (or a RecursionError): here invalid UTF-8 inside
+    a string and a too long integer are found in the parsed value and named by their field, and
+    nesting deeper than MAX_DEPTH is refused naming the path down to it.
+    """
+    bad_utf8 = False
+    if isinstance(raw, (bytes, bytearray, memoryview)):
+        try:
+            text = bytes(raw).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            bad_utf8 = True  # kept as lone surrogates, to find the string that holds them
+            text = bytes(raw).decode("utf-8", "surrogateescape")
+            where = exc.start
+    else:
+        text = raw
+    try:
+        value = json.loads(text, parse_int=_int)
+    except RecursionError:
+        raise BodyError([{"loc": [root], "msg": f"the JSON is nested more than {MAX_DEPTH} levels deep", "type": "json_too_deep"}]) from None
+    except json.JSONDecodeError as exc:
+        if bad_utf8:
+            raise BodyError([{"loc": [root, where], "msg": f"invalid UTF-8 at byte {where}", "type": "utf8_invalid"}]) from None
+        raise BodyError([{"loc": [root, exc.pos], "msg": f"invalid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})", "type": "json_invalid"}]) from None
+    _check_value(value, [root], bad_utf8)
+    return value
+
+
+def _check_value(value, root: list, bad_utf8: bool) -> None:
+    stack = [(value, root)]
+    while stack:
+        v, loc = stack.pop()
+        if len(loc) > MAX_DEPTH + 1:
+            shown = loc[: 6] + ["..."]
+            raise BodyError([{"loc": shown, "msg": f"the JSON is nested more than {MAX_DEPTH} levels deep", "type": "json_too_deep"}])
+        if isinstance(v, _LongInt):
+            raise BodyError([{"loc": loc, "msg": f"an integer of {v.digits} digits: at most {MAX_INT_DIGITS}", "type": "int_too_long"}])
+        if isinstance(v, str):
+            if bad_utf8 and _surrogate(v):
+                raise BodyError([{"loc": loc, "msg": "invalid UTF-8 in this string", "type": "utf8_invalid"}])
+        elif isinstance(v, dict):
+            for k, item in v.items():
+                if bad_utf8 and _surrogate(k):
+                    shown = k.encode("utf-8", "replace").decode("utf-8")[:64]
+                    raise BodyError([{"loc": [*loc, shown], "msg": "invalid UTF-8 in this name", "type": "utf8_invalid"}])
+                stack.append((item, [*loc, k[:64]]))
+        elif isinstance(v, list):
+            stack.extend((item, [*loc, i]) for i, item in enumerate(v))
+
+
+def _surrogate(s: str) -> bool:
+    try:
+        s.encode("utf-8")
+        return False
+    except UnicodeEncodeError:
+        return True
+
+
 class BodyTooLarge(HTTPException):
     def __init__(self, limit: int) -> None:
         super().__init__(413, f"the request body is larger than {limit} bytes")
@@ -186,6 +270,34 @@ class RequestContext:
                     raise BodyTooLarge(limit)
             return msg
 
+        if _is_json(scope):
+            # the whole body first (bounded): refused here, naming the field, when json.loads
+            # would fail without naming one; then handed to the app as it came
+            chunks, more = [], True
+            while more:
+                try:
+                    msg = await limited_receive()
+                except BodyTooLarge as exc:
+                    return await _send_json(send, 413, {"detail": exc.detail}, rid)
+                if msg["type"] != "http.request":
+                    return
+                chunks.append(msg.get("body", b""))
+                more = msg.get("more_body", False)
+            body = b"".join(chunks)
+            if body:
+                try:
+                    loads_body(body)
+                except BodyError as exc:
+                    return await _send_json(send, 422, {"detail": exc.detail}, rid)
+            replayed = False
+
+            async def limited_receive():  # noqa: F811 - the body once, then the client's next message
+                nonlocal replayed
+                if not replayed:
+                    replayed = True
+                    return {"type": "http.request", "body": body, "more_body": False}
+                return await receive()
+
         async def tagged_send(msg):
             nonlocal started
             if msg["type"] == "http.response.start":
@@ -200,6 +312,16 @@ class RequestContext:
             log.exception("request %s failed", rid)
             if not started:
                 await _send_json(send, 500, {"detail": "internal server error", "request_id": rid}, rid)
+
+
+def _is_json(scope) -> bool:
+    if scope.get("method") not in ("POST", "PUT", "PATCH"):
+        return False
+    for k, v in scope.get("headers", ()):
+        if k == b"content-type":
+            mt = v.split(b";")[0].strip().lower()
+            return mt == b"application/json" or mt.endswith(b"+json")
+    return False
 
 
 async def _send_json(send, status: int, body: dict, rid: str) -> None:

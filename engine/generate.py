@@ -62,7 +62,8 @@ def generate(
         include: heavy parts to add: "joints" (whole-body IK), "multibody" (the multi-body
             ZMP of that motion; implies the IK) and/or "simulation" (that motion walked in
             MuJoCo, engine.simulation; implies the IK).
-        progress: called with (fraction, message) by engines that iterate.
+        progress: called with (fraction, message) by engines that iterate, by the whole-body IK
+            and by the simulation; a cancelled caller's callback raises CancelledError.
     """
     include = frozenset(include)
     unknown = include - set(INCLUDE)
@@ -84,11 +85,11 @@ def generate(
     if include:
         from engine.wholebody.pipeline import add_wholebody  # pinocchio only when asked for
 
-        pattern = add_wholebody(pattern, timeline, robot, multibody="multibody" in include)
+        pattern = add_wholebody(pattern, timeline, robot, multibody="multibody" in include, progress=progress)
     if "simulation" in include:
         from engine.simulation.pipeline import add_simulation  # mujoco only when asked for
 
-        pattern = add_simulation(pattern, robot)
+        pattern = add_simulation(pattern, robot, progress=progress)
     return pattern
 
 

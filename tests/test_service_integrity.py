@@ -8,19 +8,14 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
-import tempfile
 import threading
 import time
-from pathlib import Path
 
 import httpx
 import pytest
 
-from tests_support import free_port, wait_for, worker_pids
+from tests_support import live_server, wait_for, worker_pids
 
-ROOT = Path(__file__).resolve().parents[1]
 API = "/api/v1"
 LONG = {"engine": "offline", "walk": {"steps": 40, "stride": 0.2}}  # seconds of Gauss-Newton iterations
 SHORT = {"engine": "cart_table", "walk": {"steps": 2}}
@@ -29,27 +24,8 @@ GUARD = 120.0  # [s] hang guard, never a timing assertion
 
 @pytest.fixture(scope="module")
 def server():
-    port = free_port()
-    models = tempfile.mkdtemp(prefix="quadgait-models-")
-    env = dict(os.environ, QUADGAIT_WORKERS="1", QUADGAIT_POOL="process", QUADGAIT_LOG_LEVEL="warning", QUADGAIT_MODEL_DIR=models)
-    proc = subprocess.Popen([sys.executable, "-c", f"from app.main import run; run('127.0.0.1', {port})"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    base = f"http://127.0.0.1:{port}"
-
-    def up() -> bool:
-        if proc.poll() is not None:
-            raise RuntimeError("the server exited")
-        try:
-            return httpx.get(f"{base}{API}/health", timeout=1.0).json()["status"] == "ok"
-        except httpx.HTTPError:
-            return False
-
-    wait_for(up, "the server up", GUARD)
-    yield base, proc.pid
-    proc.terminate()
-    try:
-        proc.wait(15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+    with live_server(GUARD, workers=1) as srv:
+        yield srv
 
 
 def health(base: str) -> dict:
@@ -107,3 +83,25 @@ def test_delete_of_a_running_offline_job_frees_its_worker(server):
         assert c.post("/walks", json=SHORT).status_code == 200  # the only worker is free again
         assert c.get(f"/jobs/{jid}").json()["state"] == "cancelled"
     assert health(base)["tasks_stopped"] == before + 1
+
+
+def test_a_closed_websocket_stops_its_offline_computation(server):
+    import asyncio
+    import json
+
+    import websockets
+
+    base, _ = server
+    wait_for(lambda: health(base)["status"] == "ok", "the pool whole", GUARD)
+    before = health(base)["tasks_stopped"]
+
+    async def leave_early():
+        async with websockets.connect(base.replace("http://", "ws://") + API + "/walks/stream", max_size=2**24) as ws:
+            await ws.send(json.dumps(LONG))
+            async for raw in ws:
+                if json.loads(raw)["type"] == "progress":
+                    return  # the engine is iterating: close now
+
+    asyncio.run(leave_early())
+    assert httpx.post(f"{base}{API}/walks", json=SHORT, timeout=GUARD).status_code == 200  # the worker is free
+    wait_for(lambda: health(base)["tasks_stopped"] == before + 1, "the stream's task stopped", GUARD)

@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import os
 import socket
+import subprocess
+import sys
+import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_port() -> int:
@@ -37,3 +46,32 @@ def worker_pids(server_pid: int) -> list[int]:
             if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
                 out.append(k)
     return sorted(set(out))
+
+
+@contextmanager
+def live_server(guard: float = 120.0, **settings):
+    """(base URL, server pid) of a uvicorn serving the app in a subprocess on a free loopback port,
+    with ``settings`` as QUADGAIT_* variables and a temporary model folder."""
+    port = free_port()
+    env = dict(os.environ, QUADGAIT_POOL="process", QUADGAIT_LOG_LEVEL="warning", QUADGAIT_MODEL_DIR=tempfile.mkdtemp(prefix="quadgait-models-"))
+    env.update({f"QUADGAIT_{k.upper()}": str(v) for k, v in settings.items()})
+    proc = subprocess.Popen([sys.executable, "-c", f"from app.main import run; run('127.0.0.1', {port})"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    base = f"http://127.0.0.1:{port}"
+
+    def up() -> bool:
+        if proc.poll() is not None:
+            raise RuntimeError("the server exited")
+        try:
+            return httpx.get(f"{base}/api/v1/health", timeout=1.0).json()["status"] == "ok"
+        except httpx.HTTPError:
+            return False
+
+    try:
+        wait_for(up, "the server up", guard)
+        yield base, proc.pid
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()

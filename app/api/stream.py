@@ -10,22 +10,24 @@ without a stepper), then "done" or "error". While the stream runs, the client ma
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import time
+from urllib.parse import urlsplit
 
 import orjson
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
-from app.api.deps import state
-from app.errors import EngineFailure, error_body, validation_detail
+from app import worker
+from app.api.deps import outcome, state
+from app.errors import BodyError, EngineFailure, error_body, loads_body, validation_detail
+from app.pool import Busy
 from app.schemas import ReplanMessage, StreamRequest
 from app.api.jobs import start_identification
 from app.robots import missing_model, model_folder
 from app.service import check_steps, is_online, prepare
-from engine.errors import CancelledError, EngineError
-from engine.generate import generate, make_stepper
+from engine.errors import EngineError
+from engine.generate import make_stepper
 from engine.streaming import OnlineSession, continue_walk, session_pattern
 
 router = APIRouter(tags=["stream"])
@@ -40,8 +42,17 @@ def _validation_detail(exc: ValidationError, root: str) -> list:
 IDENTIFY_POLL = 0.25  # [s] between progress messages of an identification the stream waits for
 
 
+# a client that stopped reading gets its error once it reads again, if within this many send
+# timeouts (the server's keep-alive pings, 20 s + 20 s, would drop it later anyway)
+ERROR_WAIT = 2.0
+
+
 class _Closed(Exception):
     pass
+
+
+class _Ended(Exception):
+    """The stream ends with an error already sent (a slow reader, a stream past its longest)."""
 
 
 class Stream:
@@ -53,15 +64,39 @@ class Stream:
         self.closed = False
         self.incoming: asyncio.Queue = asyncio.Queue()
         self.loop = asyncio.get_running_loop()
+        self.deadline: float | None = None  # [monotonic s] the longest stream ends there
 
     async def send(self, msg: dict) -> None:
+        """Send ``msg``, waiting while the client does not read (backpressure), at most
+        ``stream_send_timeout_seconds``: then the stream ends with an error naming the cause."""
         if self.closed:
             raise _Closed()
+        if self.deadline is not None and time.monotonic() > self.deadline and msg.get("type") != "error":
+            await self.end(408, f"the stream ran longer than the service's limit of {self.settings.stream_max_seconds:g} s (setting stream_max_seconds)", "stream_too_long")
+        text = orjson.dumps(msg, option=orjson.OPT_SERIALIZE_NUMPY).decode()
+        limit = self.settings.stream_send_timeout_seconds
         try:
-            await self.ws.send_text(orjson.dumps(msg, option=orjson.OPT_SERIALIZE_NUMPY).decode())
+            await asyncio.wait_for(self.ws.send_text(text), limit)
+        except asyncio.TimeoutError:
+            # the frame is in the transport's buffer; the error goes after it, then the close
+            await self.end(408, f"the client read nothing for {limit:g} s (setting stream_send_timeout_seconds): the stream is ended", "slow_reader", wait=ERROR_WAIT * limit)
         except (WebSocketDisconnect, RuntimeError, OSError):
             self.closed = True
             raise _Closed() from None
+
+    async def end(self, status: int, detail: str, kind: str, wait: float | None = None) -> None:
+        """Send the error ``detail`` and close the socket (code 1008, the reason), each waiting
+        at most ``wait`` [s] for the client to read; raises _Ended."""
+        wait = wait or self.settings.stream_send_timeout_seconds
+        deadline = time.monotonic() + wait
+        text = orjson.dumps({"type": "error", "status": status, "detail": detail, "error_type": kind}).decode()
+        try:
+            await asyncio.wait_for(self.ws.send_text(text), wait)
+            await asyncio.wait_for(self.ws.close(code=1008, reason=detail[:120]), max(0.1, deadline - time.monotonic()))
+        except Exception:  # the client is gone, or never read again
+            pass
+        self.closed = True
+        raise _Ended()
 
     async def error(self, status: int, detail, **extra) -> None:
         await self.send({"type": "error", "status": status, "detail": detail, **extra})
@@ -71,12 +106,11 @@ class Stream:
         status, body = error_body(f, self.rid, root)
         await self.error(status, body.pop("detail"), **body)
 
-    def parse(self, text) -> object:
-        if isinstance(text, bytes):
-            text = text.decode("utf-8", "replace")
+    def parse(self, text, root: str) -> object:
+        """The JSON of a message, or BodyError naming the field (app.errors.loads_body)."""
         if len(text) > self.settings.max_body_bytes:
-            raise ValueError(f"message larger than {self.settings.max_body_bytes} bytes")
-        return json.loads(text)
+            raise BodyError([{"loc": [root], "msg": f"message larger than {self.settings.max_body_bytes} bytes", "type": "too_large"}])
+        return loads_body(text, root)
 
     async def receive_loop(self) -> None:
         try:
@@ -92,22 +126,32 @@ class Stream:
             await self.incoming.put(_CLOSED)
 
     async def run(self) -> None:
+        wait = self.settings.stream_first_message_seconds
         try:
-            first = await self.ws.receive()
+            first = await asyncio.wait_for(self.ws.receive(), wait)
+        except asyncio.TimeoutError:
+            try:
+                await self.end(408, f"no first message within {wait:g} s (setting stream_first_message_seconds)", "first_message_timeout")
+            except _Ended:
+                return
         except (WebSocketDisconnect, RuntimeError):
             return
         if first["type"] == "websocket.disconnect":
             return
+        self.deadline = time.monotonic() + self.settings.stream_max_seconds
         try:
             try:
-                data = self.parse(first.get("text") if first.get("text") is not None else first.get("bytes") or b"")
+                data = self.parse(first.get("text") if first.get("text") is not None else first.get("bytes") or b"", "body")
                 req = StreamRequest.model_validate(data)
             except ValidationError as exc:
                 return await self.error(422, _validation_detail(exc, "body"))
-            except ValueError as exc:
-                return await self.error(422, [{"loc": ["body"], "msg": f"not a JSON object: {exc}"[:300], "type": "json_invalid"}])
+            except BodyError as exc:
+                return await self.error(422, exc.detail)
             if req.chunk > self.settings.max_chunk:
                 return await self.error(422, [{"loc": ["body", "chunk"], "msg": f"chunk must be at most {self.settings.max_chunk}", "type": "less_than_equal"}])
+            if isinstance(req.pace, float) and req.pace < self.settings.stream_min_pace:
+                msg = f"pace must be at least {self.settings.stream_min_pace:g} times real time (setting stream_min_pace)"
+                return await self.error(422, [{"loc": ["body", "pace"], "msg": msg, "type": "greater_than_equal"}])
             try:
                 prep = await prepare(req, self.st.catalog, self.settings, require_model=False)
                 missing = missing_model(req.robot, prep.engine, prep.params, prep.plan.sampling_period, model_folder(self.settings.model_dir))
@@ -115,6 +159,10 @@ class Stream:
                     raise missing
             except EngineError as exc:
                 return await self.engine_error(exc, "body")
+            speed = self.speed(req)
+            if speed is not None and prep.plan.duration() / speed > self.settings.stream_max_seconds:
+                msg = f"at pace {speed:g} this walk of {prep.plan.duration():g} s streams longer than the service's limit of {self.settings.stream_max_seconds:g} s (setting stream_max_seconds)"
+                return await self.error(422, [{"loc": ["body", "pace"], "msg": msg, "type": "stream_too_long"}])
             if missing is not None and not await self.identify_first(req.robot, prep):
                 return
             if self.st.streams >= self.settings.max_streams:
@@ -126,12 +174,14 @@ class Stream:
                     await self.online(prep, req)
                 else:
                     await self.offline(prep, req)
-            except EngineError as exc:
+            except (EngineError, EngineFailure) as exc:
                 await self.engine_error(exc, "body")
+            except Busy as exc:
+                await self.error(503, str(exc), retry_after=exc.retry_after)
             finally:
                 self.st.streams -= 1
                 receiver.cancel()
-        except _Closed:
+        except (_Closed, _Ended):
             return
         except Exception:
             log.exception("stream %s failed", self.rid)
@@ -229,12 +279,12 @@ class Stream:
 
     async def handle(self, session: OnlineSession, text, prep) -> None:
         try:
-            data = self.parse(text)
+            data = self.parse(text, "replan")
             msg = ReplanMessage.model_validate(data)
         except ValidationError as exc:
             return await self.error(422, _validation_detail(exc, "replan"))
-        except ValueError as exc:
-            return await self.error(422, [{"loc": ["replan"], "msg": f"not a JSON object: {exc}"[:300], "type": "json_invalid"}])
+        except BodyError as exc:
+            return await self.error(422, exc.detail)
         try:
             check_steps(len(msg.footsteps) if msg.footsteps is not None else None, msg.walk.steps if msg.walk else None, self.settings)
 
@@ -266,37 +316,51 @@ class Stream:
 
     # ------------------------------------------------------------------ other engines
     async def offline(self, prep, req: StreamRequest) -> None:
+        """An engine without a stepper (or a whole-body pattern): computed in the worker pool
+        (a closed socket cancels the task: it stops, or its worker is replaced), then sent in chunks."""
         from engine.planning.timeline import build_timeline
 
         timeline = build_timeline(prep.plan, prep.params)
         await self.send(self._started(timeline, prep, req.chunk, False))
         progress_q: asyncio.Queue = asyncio.Queue()
 
-        def progress(fraction: float, message: str = "") -> None:
-            if self.closed:
-                raise CancelledError("the stream was closed")
-            self.loop.call_soon_threadsafe(progress_q.put_nowait, (float(fraction), str(message)[:200]))
+        def relay(_token, fraction: float, message: str) -> None:  # the pool's reader thread
+            self.loop.call_soon_threadsafe(progress_q.put_nowait, (float(fraction), str(message)))
 
-        target = prep.robot if prep.include else prep.params
-        fut = self.loop.run_in_executor(
-            self.st.stream_executor, lambda: generate(prep.plan, target, prep.engine, prep.options, include=set(prep.include), progress=progress)
-        )
-        while not fut.done():
-            getter = asyncio.ensure_future(progress_q.get())
-            await asyncio.wait([fut, getter], return_when=asyncio.FIRST_COMPLETED)
-            if getter.done():
-                frac, message = getter.result()
-                await self.send({"type": "progress", "fraction": frac, "message": message})
-            else:
-                getter.cancel()
-            if not self.incoming.empty():
-                msg = self.incoming.get_nowait()
-                if msg is _CLOSED:
-                    return  # the engine stops at its next progress report
-                await self.error(422, [{"loc": ["replan"], "msg": f"engine {prep.engine!r} is not on-line: it cannot replan", "type": "not_online"}])
-        pattern = fut.result()
-        data = pattern.to_json()
-        n = pattern.n_samples
+        pool = self.st.pool
+        pool.reserve()
+        token = pool.new_token()
+        try:
+            fut = pool.submit_task(worker.compute_walk, *prep.worker_args(self.settings.data_dir, token), token=token, timed=True, on_progress=relay)
+        except BaseException:
+            pool.release()
+            raise
+        fut.add_done_callback(lambda _f: pool.release())
+        answer = asyncio.wrap_future(fut)
+        getter = inbox = None
+        try:
+            while not answer.done():
+                getter = getter or asyncio.ensure_future(progress_q.get())
+                inbox = inbox or asyncio.ensure_future(self.incoming.get())
+                await asyncio.wait([answer, getter, inbox], return_when=asyncio.FIRST_COMPLETED)
+                if getter.done():
+                    frac, message = getter.result()
+                    getter = None
+                    if message != "started":
+                        await self.send({"type": "progress", "fraction": frac, "message": message})
+                if inbox.done():
+                    msg, inbox = inbox.result(), None
+                    if msg is _CLOSED:
+                        return
+                    await self.error(422, [{"loc": ["replan"], "msg": f"engine {prep.engine!r} is not on-line: it cannot replan", "type": "not_online"}])
+        finally:
+            for t in (getter, inbox):
+                if t is not None:
+                    t.cancel()
+            if not answer.done():
+                pool.cancel(token)  # the client left (or the stream failed): its computation stops
+        data = orjson.loads(outcome(answer.result()))
+        n = len(data["t"])
         speed = self.speed(req)
         t0 = time.monotonic()
         for k0 in range(0, n, req.chunk):
@@ -307,7 +371,24 @@ class Stream:
         await self.send({"type": "done", "n_samples": n, "replans": [], "metrics": data["metrics"], **extra})
 
 
+def origin_allowed(ws: WebSocket, allowed: list[str]) -> bool:
+    """Whether the page that opens this WebSocket may: no Origin (not a browser), the service's
+    own origin (its Host), or one of ``allowed`` ('*': any)."""
+    origin = ws.headers.get("origin")
+    if origin is None or "*" in allowed:
+        return True
+    norm = origin.rstrip("/").lower()
+    if norm in (o.rstrip("/").lower() for o in allowed):
+        return True
+    host = (ws.headers.get("host") or "").lower()
+    return bool(host) and urlsplit(norm).netloc == host
+
+
 @router.websocket("/walks/stream")
 async def walk_stream(ws: WebSocket):
+    st = state(ws)
+    if not origin_allowed(ws, st.settings.ws_allowed_origins):
+        await ws.close(code=1008, reason="cross-origin WebSocket refused (setting ws_allowed_origins)")  # before accept: HTTP 403
+        return
     await ws.accept()
-    await Stream(ws, state(ws)).run()
+    await Stream(ws, st).run()

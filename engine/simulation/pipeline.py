@@ -68,7 +68,7 @@ def simulation_part(result: SimulationResult, pattern: Pattern, options: Simulat
     }
 
 
-def add_simulation(pattern: Pattern, robot, options: SimulationOptions | None = None) -> Pattern:
+def add_simulation(pattern: Pattern, robot, options: SimulationOptions | None = None, progress=None) -> Pattern:
     """The pattern with its ``simulation`` part (module docstring) and summary metrics.
 
     Raises:
@@ -80,7 +80,7 @@ def add_simulation(pattern: Pattern, robot, options: SimulationOptions | None = 
         raise ParameterError("the simulation needs the pattern's joint trajectory (include 'joints')", field="include")
     if pattern.robot != robot.name:
         raise ParameterError(f"the pattern is for robot {pattern.robot!r}, not {robot.name!r}", field="robot")
-    result = simulate(robot, pattern.joints.q, pattern.sampling_period, options)
+    result = simulate(robot, pattern.joints.q, pattern.sampling_period, options, progress=progress)
     part = simulation_part(result, pattern, options)
     metrics = dict(pattern.metrics)
     metrics["simulation_walked"] = part["walked"]

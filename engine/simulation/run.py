@@ -131,8 +131,11 @@ def sim_model(robot: "Robot", timestep: float, servo: ServoParameters | None = N
     return per_robot[key]
 
 
-def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: SimulationOptions | None = None) -> SimulationResult:
+def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: SimulationOptions | None = None, progress=None) -> SimulationResult:
     """Walk the joint trajectory ``q`` (N, nq) sampled at ``sampling_period`` [s] in MuJoCo.
+
+    ``progress(fraction, "simulation")`` is called every 100 samples (a cancelled caller's
+    callback raises and the simulation stops).
 
     Raises:
         ParameterError: q of the wrong shape or not finite, fewer than 2 samples, a period that
@@ -203,6 +206,8 @@ def simulate(robot: "Robot", q: np.ndarray, sampling_period: float, options: Sim
     frac = np.arange(k_steps)[:, None] / k_steps
     n_done = n
     for k in range(n):
+        if progress is not None and k % 100 == 0:
+            progress(k / n, "simulation")  # raises CancelledError once the caller gave up
         q_sim[k] = sim.q_of(data.qpos)
         reason = None
         if not np.all(np.isfinite(data.qpos)) or data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:

@@ -65,6 +65,8 @@ class IKResult:
     iterations: np.ndarray  # (N,)
 
 
+PROGRESS_EVERY = 100  # samples between progress reports (a cancelled caller stops there)
+
 def wrap_angle(a):
     """Angle(s) wrapped to [-pi, pi) [rad]."""
     return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
@@ -159,6 +161,7 @@ class LegIK:
         tolerance: float = 1e-10,
         max_iterations: int = 50,
         max_step: float = 0.5,
+        progress=None,
     ) -> IKResult:
         """Newton's method sample after sample; see :func:`solve_ik` for the arguments.
 
@@ -219,6 +222,8 @@ class LegIK:
         q_prev = step_prev = None
 
         for i in range(n):
+            if progress is not None and i % PROGRESS_EVERY == 0:
+                progress(i / n, "whole-body IK")  # raises CancelledError once the caller gave up
             t_l = SE3(rot_l[i], pos_l[i])
             t_r = SE3(rot_r[i], pos_r[i])
             rb_t = rot_b[i].T
@@ -339,6 +344,7 @@ def solve_ik(
     footstep_index: np.ndarray | None = None,
     tolerance: float = 1e-10,
     max_iterations: int = 50,
+    progress=None,
 ) -> IKResult:
     """Whole-body postures that put the CoM and the soles where a pattern says.
 
@@ -355,6 +361,8 @@ def solve_ik(
         footstep_index: footstep walked at each sample, shape (N,), reported in an IKError.
         tolerance: bound on the task residual norm of every sample [m].
         max_iterations: cap on Newton steps per sample.
+        progress: called with (fraction, "whole-body IK") every PROGRESS_EVERY samples; a
+            cancelled caller's callback raises (engine.errors.CancelledError) and the IK stops.
 
     Returns:
         IKResult with q (N, nq), residual_max [m], iterations_mean.
@@ -365,5 +373,5 @@ def solve_ik(
             sample, the footstep (from ``footstep_index``) and the residual.
     """
     return build_ik(robot).solve(
-        com, feet, q_start=q_start, footstep_index=footstep_index, tolerance=tolerance, max_iterations=max_iterations
+        com, feet, q_start=q_start, footstep_index=footstep_index, tolerance=tolerance, max_iterations=max_iterations, progress=progress
     )

@@ -17,14 +17,14 @@ from engine.wholebody.ik import solve_ik
 from engine.wholebody.zmp import multibody_zmp
 
 
-def add_wholebody(pattern: Pattern, timeline: Timeline, robot, multibody: bool = True) -> Pattern:
+def add_wholebody(pattern: Pattern, timeline: Timeline, robot, multibody: bool = True, progress=None) -> Pattern:
     """The pattern with ``joints`` (and ``zmp_multibody`` with its metrics when ``multibody``).
 
     Raises:
         IKError: a sample whose targets cannot be reached (names the sample and the footstep).
     """
     t0 = time.perf_counter()
-    ik = solve_ik(robot, pattern.com, timeline.feet, footstep_index=timeline.footstep_index)
+    ik = solve_ik(robot, pattern.com, timeline.feet, footstep_index=timeline.footstep_index, progress=progress)
     t1 = time.perf_counter()
     metrics = dict(pattern.metrics)
     metrics["ik_residual_max"] = float(ik.residual_max)
