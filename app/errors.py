@@ -270,7 +270,8 @@ class RequestContext:
                     raise BodyTooLarge(limit)
             return msg
 
-        if _is_json(scope):
+        body_read = _is_json(scope)
+        if body_read:
             # the whole body first (bounded): refused here, naming the field, when json.loads
             # would fail without naming one; then handed to the app as it came
             chunks, more = [], True
@@ -291,7 +292,7 @@ class RequestContext:
                     return await _send_json(send, 422, {"detail": exc.detail}, rid)
             replayed = False
 
-            async def limited_receive():  # noqa: F811 - the body once, then the client's next message
+            async def replay_receive():  # the body once, then the client's next message (its disconnect)
                 nonlocal replayed
                 if not replayed:
                     replayed = True
@@ -307,7 +308,7 @@ class RequestContext:
             await send(msg)
 
         try:
-            await self.app(scope, limited_receive, tagged_send)
+            await self.app(scope, replay_receive if body_read else limited_receive, tagged_send)
         except Exception:
             log.exception("request %s failed", rid)
             if not started:

@@ -3,10 +3,15 @@
     .venv/bin/python bench/bench_service.py [--pool process|thread] [--workers N] [--quick]
 
 Starts uvicorn on a free 127.0.0.1 port (a subprocess, as `quadgait serve` runs), then prints:
-p50/p99 latency and throughput of POST /walks (cart_table; online1 when present; with and without
-the whole-body part when available) at 1, 8 and 32 concurrent clients; the time to the first
-WebSocket "samples" message; the server's RSS (and its workers') over 1,000 requests.
-Targets: walk without whole-body p50 < 30 ms at 1 client; first WS samples within 50 ms.
+p50/p99 latency, throughput and errors of POST /walks (cart_table; online1 when present; with and
+without the whole-body part when available) at 1, 8 and 32 concurrent clients, with the p99 of
+/health probed meanwhile; the time to the first WebSocket "samples" message; the service's
+integrity (the time from SIGKILL of a busy worker to the next walk answered 200 and to /health
+"ok"; the time from a cancellation to its task stopped, for DELETE /jobs/{id}, a closed WebSocket
+and an HTTP client that disconnects, each on a 40-step offline walk); the server's RSS (and its
+workers') over 1,000 requests.
+Targets: walk without whole-body p50 < 30 ms at 1 client; first WS samples within 50 ms; 0 errors
+under load; /health p99 < 50 ms under load; recovery < 5 s; cancellation < 0.5 s.
 """
 
 from __future__ import annotations
@@ -15,6 +20,8 @@ import argparse
 import asyncio
 import json
 import os
+import signal
+import threading
 import socket
 import statistics
 import subprocess
@@ -137,6 +144,123 @@ def health_while_busy(base: str, body: dict) -> list[float]:
     return lat
 
 
+class HealthProbe:
+    """/health latencies from a thread of its own while a load runs (its client never waits on a walk)."""
+
+    def __init__(self, base: str) -> None:
+        self.base, self.lat, self._stop = base, [], threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        with httpx.Client(base_url=self.base, timeout=10) as c:
+            while not self._stop.is_set():
+                t0 = time.perf_counter()
+                c.get("/api/v1/health").raise_for_status()
+                self.lat.append(time.perf_counter() - t0)
+                self._stop.wait(0.02)
+
+    def __enter__(self):
+        self._t.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._t.join()
+
+
+LONG = {"engine": "offline", "walk": {"steps": 40, "stride": 0.2}}
+SHORT = {"engine": "cart_table", "walk": {"steps": 2}}
+
+
+def health(base: str) -> dict:
+    return httpx.get(f"{base}/api/v1/health", timeout=10).json()
+
+
+def until(cond, guard: float = 120.0, every: float = 0.005) -> float:
+    """Poll ``cond`` until true; the time it took [s]."""
+    t0 = time.perf_counter()
+    while not cond():
+        if time.perf_counter() - t0 > guard:
+            raise RuntimeError("timed out")
+        time.sleep(every)
+    return time.perf_counter() - t0
+
+
+def worker_pids(server_pid: int) -> list[int]:
+    out = []
+    for k in children(server_pid):
+        try:
+            cmd = Path(f"/proc/{k}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
+            out.append(k)
+    return out
+
+
+def cpu_ticks(pid: int) -> int:
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return int(f[11]) + int(f[12])
+    except OSError:
+        return 0
+
+
+def recovery(base: str, server_pid: int) -> tuple[float, float, int]:
+    """(s to a walk answered 200, s to /health ok, status of the killed request) after SIGKILL of a busy worker."""
+    until(lambda: health(base)["status"] == "ok")
+    answer: dict = {}
+    t = threading.Thread(target=lambda: answer.setdefault("r", httpx.post(f"{base}/api/v1/walks", json=LONG, timeout=120)))
+    pids = worker_pids(server_pid)
+    before = {p: cpu_ticks(p) for p in pids}
+    t.start()
+    until(lambda: any(cpu_ticks(p) > before[p] + 20 for p in pids))  # the busy one: 0.2 s of CPU
+    victim = max(pids, key=lambda p: cpu_ticks(p) - before[p])
+    t0 = time.perf_counter()
+    os.kill(victim, signal.SIGKILL)
+    t.join()
+
+    def walk_ok() -> bool:
+        return httpx.post(f"{base}/api/v1/walks", json=SHORT, timeout=120).status_code == 200
+
+    until(walk_ok, every=0.01)
+    to_walk = time.perf_counter() - t0
+    until(lambda: health(base)["status"] == "ok", every=0.01)
+    return to_walk, time.perf_counter() - t0, answer["r"].status_code
+
+
+def cancel_latency(base: str, how: str) -> float:
+    """[s] from the cancellation to the task stopped (/health tasks_stopped counts it)."""
+    until(lambda: health(base)["status"] == "ok")
+    before = health(base)["tasks_stopped"]
+    if how == "job":
+        with httpx.Client(base_url=f"{base}/api/v1", timeout=120) as c:
+            jid = c.post("/jobs", json=LONG).json()["id"]
+            until(lambda: c.get(f"/jobs/{jid}").json()["progress"] > 0.05)
+            t0 = time.perf_counter()
+            c.delete(f"/jobs/{jid}")
+    elif how == "websocket":
+        import websockets
+
+        async def leave() -> float:
+            async with websockets.connect(base.replace("http://", "ws://") + "/api/v1/walks/stream") as ws:
+                await ws.send(json.dumps(LONG))
+                seen = 0
+                async for raw in ws:
+                    seen += json.loads(raw)["type"] == "progress"
+                    if seen >= 5:
+                        return time.perf_counter()  # closed when the block exits
+
+        t0 = asyncio.run(leave())
+    else:
+        try:
+            httpx.post(f"{base}/api/v1/walks", json=LONG, timeout=httpx.Timeout(120, read=1.5))
+        except httpx.ReadTimeout:
+            t0 = time.perf_counter()
+    until(lambda: health(base)["tasks_stopped"] > before)
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--pool", default="process", choices=["process", "thread"])
@@ -172,13 +296,15 @@ def main() -> None:
             cases += [(e, True) for e, _ in list(cases)]
         scale = 0.25 if args.quick else 1.0
         print("\nPOST /walks, 10 steps (2601 samples, ~0.3 MB JSON)")
-        print(f"{'engine':<12}{'whole-body':<12}{'clients':>8}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}{'req/s':>8}")
+        print(f"{'engine':<12}{'whole-body':<12}{'clients':>8}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}{'req/s':>8}{'errors':>8}{'/health p99 ms':>16}")
         for engine, whole in cases:
             body = {**walk, "engine": engine, **({"include": {"joints": True, "multibody": True}} if whole else {})}
             for clients in (1, 8, 32):
                 total = int((30 if whole else 200) * scale * (1 if clients == 1 else 2)) + clients
-                r = asyncio.run(load(base, body, clients, total, budget=(20.0 if not whole else 40.0) * scale + 5))
-                print(f"{engine:<12}{str(whole):<12}{clients:>8}{r['n']:>6}{r['p50'] * 1e3:>9.1f}{r['p99'] * 1e3:>9.1f}{r['rps']:>8.1f}" + (f"  errors {r['errors']}" if r["errors"] else ""))
+                with HealthProbe(base) as probe:
+                    r = asyncio.run(load(base, body, clients, total, budget=(20.0 if not whole else 40.0) * scale + 5))
+                hp = pct(probe.lat, 0.99) * 1e3 if probe.lat else float("nan")
+                print(f"{engine:<12}{str(whole):<12}{clients:>8}{r['n']:>6}{r['p50'] * 1e3:>9.1f}{r['p99'] * 1e3:>9.1f}{r['rps']:>8.1f}{r['errors']:>8}{hp:>16.1f}")
         if not wb:
             print("(whole-body part not available: only without it)")
 
@@ -187,6 +313,13 @@ def main() -> None:
 
         hl = health_while_busy(base, {**walk, "engine": "cart_table", "walk": {"steps": 40}})
         print(f"/health while 16 walks of 40 steps run: median {statistics.median(hl) * 1e3:.1f} ms, max {max(hl) * 1e3:.1f} ms over {len(hl)} probes")
+
+        print("\nIntegrity (40-step offline walks)")
+        to_walk, to_ok, status = recovery(base, proc.pid)
+        print(f"  SIGKILL of the busy worker: its request {status}; next walk 200 after {to_walk:.2f} s, /health ok after {to_ok:.2f} s")
+        for how in ("job", "websocket", "disconnect"):
+            lat = [cancel_latency(base, how) for _ in range(1 if args.quick else 3)]
+            print(f"  cancel by {how:<10}: task stopped after {statistics.median(lat) * 1e3:.0f} ms (median of {len(lat)}, max {max(lat) * 1e3:.0f} ms)")
 
         n_total = int(1000 * scale)
         print(f"\nRSS over {n_total} requests (8 clients), KiB: server / server + workers")

@@ -104,6 +104,8 @@ class Stream:
     async def engine_error(self, exc: EngineError | EngineFailure, root: str) -> None:
         f = exc if isinstance(exc, EngineFailure) else EngineFailure.of(exc)
         status, body = error_body(f, self.rid, root)
+        if "type" in body:  # worker_lost, memory_limit: the message's own "type" stays "error"
+            body["error_type"] = body.pop("type")
         await self.error(status, body.pop("detail"), **body)
 
     def parse(self, text, root: str) -> object:
