@@ -117,7 +117,7 @@ class WorkerPool:
         on_progress: Callable | None = None,
         warm: tuple | None = None,
         memory_limit: int | None = None,
-        cancel_grace: float = 0.2,
+        cancel_grace: float = 0.1,
     ) -> None:
         self.kind = kind
         self.workers = workers

@@ -46,7 +46,7 @@ class Settings(BaseSettings):
     worker_memory_mb: int | None = Field(
         None, ge=0, description="address-space limit of each worker process [MiB] (None: 80 % of the machine's memory shared by the workers, at least 1 GiB; 0: none)"
     )
-    cancel_grace_seconds: float = Field(0.2, ge=0, le=10, description="how long a cancelled running task may take to stop by itself before its worker is terminated and replaced [s]")
+    cancel_grace_seconds: float = Field(0.1, ge=0, le=10, description="how long a cancelled running task may take to stop by itself before its worker is terminated and replaced [s]")
     stream_first_message_seconds: float = Field(10.0, gt=0, description="a WebSocket that sends no first message within this time is closed [s]")
     stream_min_pace: float = Field(0.5, gt=0, description="lowest numeric WebSocket 'pace' (times real time)")
     stream_max_seconds: float = Field(600.0, gt=0, description="longest WebSocket stream, from its first message to its end [s]")

@@ -236,7 +236,8 @@ def cancel_latency(base: str, how: str) -> float:
     if how == "job":
         with httpx.Client(base_url=f"{base}/api/v1", timeout=120) as c:
             jid = c.post("/jobs", json=LONG).json()["id"]
-            until(lambda: c.get(f"/jobs/{jid}").json()["progress"] > 0.05)
+            until(lambda: c.get(f"/jobs/{jid}").json()["state"] == "running")
+            time.sleep(0.5)  # computing (a Gauss-Newton iteration of a 40-step walk takes seconds)
             t0 = time.perf_counter()
             c.delete(f"/jobs/{jid}")
     elif how == "websocket":
@@ -245,11 +246,10 @@ def cancel_latency(base: str, how: str) -> float:
         async def leave() -> float:
             async with websockets.connect(base.replace("http://", "ws://") + "/api/v1/walks/stream") as ws:
                 await ws.send(json.dumps(LONG))
-                seen = 0
                 async for raw in ws:
-                    seen += json.loads(raw)["type"] == "progress"
-                    if seen >= 5:
-                        return time.perf_counter()  # closed when the block exits
+                    if json.loads(raw)["type"] == "started":
+                        await asyncio.sleep(0.5)  # computing
+                        return time.perf_counter()  # closed as the block exits
 
         t0 = asyncio.run(leave())
     else:
@@ -261,11 +261,21 @@ def cancel_latency(base: str, how: str) -> float:
     return time.perf_counter() - t0
 
 
+def integrity(base: str, server_pid: int, quick: bool) -> None:
+    print("\nIntegrity (40-step offline walks)")
+    to_walk, to_ok, status = recovery(base, server_pid)
+    print(f"  SIGKILL of the busy worker: its request {status}; next walk 200 after {to_walk:.2f} s, /health ok after {to_ok:.2f} s")
+    for how in ("job", "websocket", "disconnect"):
+        lat = [cancel_latency(base, how) for _ in range(1 if quick else 3)]
+        print(f"  cancel by {how:<10}: task stopped after {statistics.median(lat) * 1e3:.0f} ms (median of {len(lat)}, max {max(lat) * 1e3:.0f} ms)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--pool", default="process", choices=["process", "thread"])
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--quick", action="store_true", help="fewer requests")
+    ap.add_argument("--integrity", action="store_true", help="only the integrity figures (recovery, cancellation)")
     args = ap.parse_args()
 
     port = free_port()
@@ -295,6 +305,8 @@ def main() -> None:
         if wb:
             cases += [(e, True) for e, _ in list(cases)]
         scale = 0.25 if args.quick else 1.0
+        if args.integrity:
+            return integrity(base, proc.pid, args.quick)
         print("\nPOST /walks, 10 steps (2601 samples, ~0.3 MB JSON)")
         print(f"{'engine':<12}{'whole-body':<12}{'clients':>8}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}{'req/s':>8}{'errors':>8}{'/health p99 ms':>16}")
         for engine, whole in cases:
@@ -314,12 +326,7 @@ def main() -> None:
         hl = health_while_busy(base, {**walk, "engine": "cart_table", "walk": {"steps": 40}})
         print(f"/health while 16 walks of 40 steps run: median {statistics.median(hl) * 1e3:.1f} ms, max {max(hl) * 1e3:.1f} ms over {len(hl)} probes")
 
-        print("\nIntegrity (40-step offline walks)")
-        to_walk, to_ok, status = recovery(base, proc.pid)
-        print(f"  SIGKILL of the busy worker: its request {status}; next walk 200 after {to_walk:.2f} s, /health ok after {to_ok:.2f} s")
-        for how in ("job", "websocket", "disconnect"):
-            lat = [cancel_latency(base, how) for _ in range(1 if args.quick else 3)]
-            print(f"  cancel by {how:<10}: task stopped after {statistics.median(lat) * 1e3:.0f} ms (median of {len(lat)}, max {max(lat) * 1e3:.0f} ms)")
+        integrity(base, proc.pid, args.quick)
 
         n_total = int(1000 * scale)
         print(f"\nRSS over {n_total} requests (8 clients), KiB: server / server + workers")
