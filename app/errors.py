@@ -7,6 +7,8 @@ PlanError, ParameterError, IKError,    422      {"detail": [{"loc", "msg", "type
 ConvergenceError
 UnknownEngineError                     422      same, with "known": engine names
 UnknownRobotError                      404      {"detail": msg, "known": robot names}
+RobotUnavailable (a configured robot   503      {"detail": msg, "robot", "reason"} (no server path)
+whose files are missing or broken)
 CancelledError                         409      {"detail": msg}
 ModelNotIdentifiedError                409      {"detail": msg (how to identify), "robot", "sampling_period"}
 Busy (queue bound)                     503      {"detail": msg}, header Retry-After
@@ -17,8 +19,8 @@ MemoryLimitError (worker's limit)      507      {"detail" (names the limit), "ty
 body too large                         413      {"detail": msg}
 body not JSON, not UTF-8, nested too   422      {"detail": [{"loc" (the field, or the byte
 deeply, an integer too long                     offset), "msg", "type"}]} (app.errors.loads_body)
-anything else (ModelError, RobotError  500      {"detail": "internal server error",
-of a configured file, bugs)                      "request_id"}; logged with its traceback
+anything else (ModelError, bugs)       500      {"detail": "internal server error",
+                                                "request_id"}; logged with its traceback
 =====================================  =======  ===============================================
 """
 
@@ -78,6 +80,8 @@ def error_body(f: EngineFailure, request_id: str, root: str = "body") -> tuple[i
     ev = {k: v for k, v in f.evidence.items() if k not in ("detail",)}
     if "UnknownRobotError" in kinds:
         return 404, {"detail": f.message, **ev}
+    if "RobotUnavailable" in kinds:
+        return 503, {"detail": f.message, **ev}
     if kinds & UNPROCESSABLE:
         kind = next(k for k in f.kinds if k in UNPROCESSABLE)
         typ = re.sub(r"(?<!^)(?=[A-Z])", "_", kind).lower()  # PlanError -> plan_error
@@ -107,11 +111,20 @@ def validation_detail(errors: list, root: str | None = None) -> list:
     """pydantic errors as [{"loc", "msg", "type"}]: the input is not echoed (it may be NaN or huge)."""
     out = []
     for e in errors:
-        loc = list(e.get("loc", ()))
+        loc = [_short(p) for p in e.get("loc", ())]  # a dict key is part of loc: never echoed whole
         if root is not None:
             loc = [root, *loc]
         out.append({"loc": loc, "msg": str(e.get("msg", ""))[:500], "type": str(e.get("type", ""))})
     return out
+
+
+LOC_MAX = 64  # characters of a name in an error's loc (a client may send a 100 KB option name)
+
+
+def _short(part):
+    if isinstance(part, str) and len(part) > LOC_MAX:
+        return part[:LOC_MAX] + f"...({len(part)} characters)"
+    return part
 
 
 def install(app: FastAPI) -> None:

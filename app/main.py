@@ -16,17 +16,21 @@ from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import RedirectResponse
+from fastapi_offline import FastAPIOffline
 from fastapi.staticfiles import StaticFiles
 
-from app import __version__, errors, worker
-from app.api import engines, health, jobs, robots, stream, viewer, walks
+from app import __version__, errors
+from app.api import engines, health, jobs, models, robots, stream, viewer, walks
 from app.api.deps import AppState
 from app.jobs import JobStore
+from app.models import model_store
 from app.pool import WorkerPool
 from app.robots import RobotCatalog
 from app.settings import Settings
 
 API_PREFIX = "/api/v1"
+DOCS_ASSETS = "/docs-assets"  # Swagger UI, ReDoc and the favicon, from the fastapi-offline package (no CDN: /docs works offline)
 STATIC_DIR = Path(__file__).resolve().parent / "static"  # package data: there in editable, wheel and Docker installs
 log = logging.getLogger("quadgait.app")
 
@@ -41,9 +45,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        restore_model_dir = worker.use_model_dir(settings.model_dir)  # before the workers are spawned
         catalog = RobotCatalog(settings.robot_files, settings.data_dir)
-        job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results)
+        job_store = JobStore(settings.job_ttl_seconds, settings.job_max_results, state_folder(settings) / "jobs.sqlite")
         pool = WorkerPool(
             settings.pool,
             settings.workers,
@@ -55,7 +58,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         pool.start()
         streams = cf.ThreadPoolExecutor(settings.max_streams, thread_name_prefix="quadgait-stream")
-        st = AppState(settings, catalog, pool, job_store, streams)
+        st = AppState(settings, catalog, pool, job_store, streams, model_store(settings.model_dir))
         st.started = time.monotonic()
         app.state.quadgait = st
         # the default robot and the workers, ready before the first request
@@ -66,21 +69,28 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if app.state.viewer is not None:
                 app.state.viewer.stop()
-            jobs.cancel_all(st)
+            jobs.interrupt_all(st)
             pool.shutdown()
+            job_store.close()
             streams.shutdown(wait=False, cancel_futures=True)
-            restore_model_dir()
 
-    app = FastAPI(
+    app = FastAPIOffline(
         title="quadgait",
         version=__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
         docs_url="/docs",
+        redoc_url="/redoc",
         openapi_url="/openapi.json",
+        static_url=DOCS_ASSETS,
     )
+
+    @app.get("/favicon.ico", include_in_schema=False)
+    async def favicon():  # browsers ask for it on every page
+        return RedirectResponse(f"{DOCS_ASSETS}/favicon.png", status_code=308)
+
     app.state.settings = settings
-    for r in (walks.router, jobs.router, robots.router, engines.router, health.router, stream.router, viewer.router):
+    for r in (walks.router, jobs.router, models.router, robots.router, engines.router, health.router, stream.router, viewer.router):
         app.include_router(r, prefix=API_PREFIX)
     errors.install(app)
     if settings.cors_origins:
@@ -91,18 +101,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
+def state_folder(settings: Settings) -> Path:
+    """The service's data folder (jobs.sqlite): the setting, else ``~/.local/state/quadgait``."""
+    return Path(settings.state_dir) if settings.state_dir is not None else Path.home() / ".local" / "state" / "quadgait"
+
+
 def _start_viewer(settings: Settings, st: AppState):
-    from app.viewer import ViewerScene
+    from app.viewer import Viewer
     from app.viewer.walks import ViewerWalks
 
-    return ViewerScene(settings.viewer_port, settings.host, walks=ViewerWalks(st)).start()
+    return Viewer(settings.viewer_port, settings.host, walks=ViewerWalks(st)).start()
 
 
 def _preload(catalog: RobotCatalog) -> None:
-    try:
-        catalog.get("talos")
-    except Exception:  # shows on the first request for it
-        log.exception("loading talos")
+    # the built-in robot is the default of every request: a service that cannot load it does not start
+    catalog.get("talos")
 
 
 def run(host: str | None = None, port: int | None = None, settings: Settings | None = None) -> None:

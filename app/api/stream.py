@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from dataclasses import replace
 from urllib.parse import urlsplit
 
 import orjson
@@ -24,7 +25,7 @@ from app.errors import BodyError, EngineFailure, error_body, loads_body, validat
 from app.pool import Busy
 from app.schemas import ReplanMessage, StreamRequest
 from app.api.jobs import start_identification
-from app.robots import missing_model, model_folder
+from app.models import active_model
 from app.service import check_steps, is_online, prepare
 from engine.errors import EngineError
 from engine.generate import make_stepper
@@ -155,9 +156,9 @@ class Stream:
                 msg = f"pace must be at least {self.settings.stream_min_pace:g} times real time (setting stream_min_pace)"
                 return await self.error(422, [{"loc": ["body", "pace"], "msg": msg, "type": "greater_than_equal"}])
             try:
-                prep = await prepare(req, self.st.catalog, self.settings, require_model=False)
-                missing = missing_model(req.robot, prep.engine, prep.params, prep.plan.sampling_period, model_folder(self.settings.model_dir))
-                if missing is not None and not missing.identifiable:
+                prep = await prepare(req, self.st.catalog, self.settings, self.st.models, require_model=False)
+                missing = prep.missing(self.settings.identify_on_first_use)
+                if missing is not None and not missing.first_use:
                     raise missing
             except EngineError as exc:
                 return await self.engine_error(exc, "body")
@@ -165,8 +166,15 @@ class Stream:
             if speed is not None and prep.plan.duration() / speed > self.settings.stream_max_seconds:
                 msg = f"at pace {speed:g} this walk of {prep.plan.duration():g} s streams longer than the service's limit of {self.settings.stream_max_seconds:g} s (setting stream_max_seconds)"
                 return await self.error(422, [{"loc": ["body", "pace"], "msg": msg, "type": "stream_too_long"}])
-            if missing is not None and not await self.identify_first(req.robot, prep):
-                return
+            if missing is not None:
+                if not await self.identify_first(req.robot, prep):
+                    return
+                try:
+                    prep = replace(prep, model=active_model(self.st.models, prep.engine, prep.params, prep.plan.sampling_period))
+                    if prep.missing(False) is not None:
+                        raise prep.missing(False)
+                except EngineError as exc:
+                    return await self.engine_error(exc, "body")
             if self.st.streams >= self.settings.max_streams:
                 return await self.error(503, f"{self.st.streams} streams running, the limit; retry later", retry_after=1)
             self.st.streams += 1
@@ -249,6 +257,7 @@ class Stream:
             "n_samples": timeline.n_samples,
             "sampling_period": plan.sampling_period,
             "chunk": chunk,
+            "model": prep.model.info.to_json() if prep.model else None,
             "footsteps": [{**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down} for f, ft in zip(plan.footsteps, timeline.footstep_timing)],
             "support_polygons": [p.to_dict() for p in timeline.polygons],
         }
@@ -261,7 +270,7 @@ class Stream:
     async def online(self, prep, req: StreamRequest) -> None:
         ex = self.st.stream_executor
         def build():
-            return OnlineSession(prep.plan, prep.params, make_stepper(prep.engine, prep.params, prep.plan.sampling_period, prep.options))
+            return OnlineSession(prep.plan, prep.params, make_stepper(prep.engine, prep.params, prep.plan.sampling_period, prep.options, model=prep.model))
 
         session = await self.loop.run_in_executor(ex, build)
         await self.send(self._started(session.timeline, prep, req.chunk, True))
@@ -276,7 +285,7 @@ class Stream:
             chunk = await self.loop.run_in_executor(ex, session.next_chunk, req.chunk)
             await self.send(self._samples(chunk))
             await self.pace(t0, (chunk.k0 + chunk.n) * prep.plan.sampling_period, speed)
-        pattern = await self.loop.run_in_executor(ex, session_pattern, session, prep.engine)
+        pattern = await self.loop.run_in_executor(ex, session_pattern, session, prep.engine, None, prep.model.info.to_json() if prep.model else None)
         await self.send({"type": "done", "n_samples": session.n_samples, "replans": list(session.replans), "metrics": pattern.metrics})
 
     async def handle(self, session: OnlineSession, text, prep) -> None:

@@ -30,8 +30,12 @@ A robot file (``robots/NAME.toml``; relative paths are relative to the file)::
     width = 0.076
     center_x = 0.02
     center_y = 0.01
-    [step_limits]                               # optional, StepLimits fields
-    max_forward = 0.25
+    [step_limits]                               # optional, StepLimits fields (TALOS's by default)
+    max_forward = 0.25                          # [m]; min_lateral is derived from the sole and
+    clearance = 0.01                            # the clearance [m] unless stated (then checked)
+    [envelope]                                  # optional, Envelope fields (TALOS's by default)
+    min_single_support = 0.6                    # [s]; also min_double_support [s], max_forward_speed,
+    max_turn_rate = 0.2                         # max_backward_speed, max_lateral_speed [m/s] [rad/s]
     [posture]
     torso_frame = "CHEST_Y_LINK"                # optional: checked upright in the rest posture
     bend = { L_HIP_P = -0.4, L_KNEE_P = 0.8 }   # reference half-sitting joint angles [rad]
@@ -56,59 +60,14 @@ import numpy as np
 import pinocchio as pin
 
 from engine.errors import EngineError, RobotError, UnknownRobotError
-from engine.robots.params import TALOS, RobotParameters, SoleRectangle, StepLimits
+from engine.robots.params import TALOS, Envelope, RobotParameters, SoleRectangle, StepLimits
+from engine.robots.robot import Robot
+from engine.wholebody.ik import LegIK
 
 SIDES = ("left", "right")
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_DATA_DIR = REPO_ROOT / "robots"  # the robot files shipped with the project
 BUILTIN = ("talos",)
-
-
-@dataclass(frozen=True, eq=False)
-class Robot:
-    """A loaded robot: its multi-body model and what walking needs of it.
-
-    Attributes:
-        params: planning / cart-table parameters; com_height and foot_spacing measured on the model.
-        model: pinocchio model, free-flyer root (q = x, y, z, qx, qy, qz, qw, joints...).
-        urdf_path: the URDF it was built from.
-        package_dirs: folders that resolve ``package://`` mesh URIs (viewer, MuJoCo).
-        sole_frames: {"left": frame, "right": frame}, frames at the sole point on the ground
-            plane, z up, x forward.
-        q_init: initial half-sitting posture, feet flat at z = 0 around the origin, CoM above
-            their midpoint at com_height, shape (nq,).
-        q_rest: the rest posture whose non-leg joints (torso, arms, head) the IK keeps, (nq,).
-        joint_names: joint names in pinocchio order, without universe and the root.
-        leg_joints: {"left": names, "right": names}, hip to ankle: the joints the IK moves.
-        torso_frame: frame kept upright with the base, or None.
-        mass: total mass [kg].
-        source: "builtin" or the robot file's path.
-    """
-
-    params: RobotParameters
-    model: pin.Model
-    urdf_path: Path
-    package_dirs: tuple[Path, ...]
-    sole_frames: Mapping[str, str]
-    q_init: np.ndarray  # (nq,)
-    q_rest: np.ndarray  # (nq,)
-    joint_names: tuple[str, ...]
-    leg_joints: Mapping[str, tuple[str, ...]]
-    torso_frame: str | None
-    mass: float  # [kg]
-    source: str = "builtin"
-
-    @property
-    def name(self) -> str:
-        return self.params.name
-
-    @property
-    def nq(self) -> int:
-        return self.model.nq
-
-    @property
-    def nv(self) -> int:
-        return self.model.nv
 
 
 @dataclass(frozen=True)
@@ -121,6 +80,7 @@ class _Spec:
     sole_frames: Mapping[str, Any]  # side -> frame name, or (parent frame, SE3 placement)
     sole: SoleRectangle
     limits: StepLimits
+    envelope: Envelope
     step_height: float
     bend: Mapping[str, float]
     rest: Mapping[str, float]
@@ -217,6 +177,7 @@ def _talos_spec() -> _Spec:
         sole_frames={"left": "left_sole_link", "right": "right_sole_link"},
         sole=TALOS.sole,
         limits=TALOS.limits,
+        envelope=TALOS.envelope,
         step_height=TALOS.step_height,
         bend={},
         # half_sitting pitches the chest by 0.0068 rad; zero torso joints keep it upright
@@ -228,6 +189,21 @@ def _talos_spec() -> _Spec:
 
 # ----------------------------------------------------------------------------------------
 # robot files
+
+
+def check_robot_file(path: str | Path) -> None:
+    """Read a robot file and check that the files it names exist, building no model.
+
+    Raises:
+        RobotError: the file is missing or broken, or its URDF or a package dir is missing.
+    """
+    _read_robot_file(Path(path))
+
+
+def _number(value, dotted: str, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise RobotError(f"robot file {where!r}: {dotted!r} must be a number, got {value!r}", field=dotted)
+    return float(value)
 
 
 def _read_robot_file(path: Path) -> _Spec:
@@ -301,7 +277,18 @@ def _read_robot_file(path: Path) -> _Spec:
     unknown = set(limits_doc) - known
     if unknown:
         raise RobotError(f"robot file {where!r}: unknown step_limits keys {sorted(unknown)}", field="step_limits")
-    limits = StepLimits(**{k: float(v) for k, v in limits_doc.items()})
+    envelope_doc = table("envelope", False)
+    try:
+        limits = StepLimits(**{k: _number(v, f"step_limits.{k}", where) for k, v in limits_doc.items()})
+        known = {f.name for f in dataclasses.fields(Envelope)}
+        unknown = set(envelope_doc) - known
+        if unknown:
+            raise RobotError(f"robot file {where!r}: unknown envelope keys {sorted(unknown)}", field="envelope")
+        envelope = Envelope(**{k: _number(v, f"envelope.{k}", where) for k, v in envelope_doc.items()})
+    except RobotError:
+        raise
+    except EngineError as exc:
+        raise RobotError(f"robot file {where!r}: {exc.message}", field=exc.field) from exc
 
     posture = table("posture", False)
     angles = {}
@@ -321,6 +308,7 @@ def _read_robot_file(path: Path) -> _Spec:
         sole_frames=soles,
         sole=sole,
         limits=limits,
+        envelope=envelope,
         step_height=float(doc.get("step_height", 0.05)),
         bend=angles["bend"],
         rest=angles["rest"],
@@ -334,9 +322,6 @@ def _read_robot_file(path: Path) -> _Spec:
 
 
 def _build(spec: _Spec) -> Robot:
-    # imported here: the IK module imports this one for typing only
-    from engine.wholebody.ik import LegIK
-
     try:
         model = pin.buildModelFromUrdf(str(spec.urdf), pin.JointModelFreeFlyer())
     except Exception as exc:  # pinocchio raises ValueError / RuntimeError on a bad URDF
@@ -406,6 +391,7 @@ def _build(spec: _Spec) -> Robot:
             foot_spacing=foot_spacing,
             step_height=spec.step_height,
             limits=spec.limits,
+            envelope=spec.envelope,
         )
     except EngineError as exc:
         raise RobotError(f"{spec.name}: {exc.message}", field=exc.field) from exc
