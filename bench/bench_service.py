@@ -279,7 +279,11 @@ def main() -> None:
     args = ap.parse_args()
 
     port = free_port()
-    env = dict(os.environ, QUADGAIT_POOL=args.pool, QUADGAIT_LOG_LEVEL="warning", QUADGAIT_QUEUE_BOUND="256")
+    import tempfile
+
+    # no viewer (its fixed port, its CPU); a model folder of its own (the user's is never written)
+    env = dict(os.environ, QUADGAIT_POOL=args.pool, QUADGAIT_LOG_LEVEL="warning", QUADGAIT_QUEUE_BOUND="256", QUADGAIT_VIEWER_ENABLED="false")
+    env["QUADGAIT_MODEL_DIR"] = tempfile.mkdtemp(prefix="quadgait-bench-models-")
     if args.workers:
         env["QUADGAIT_WORKERS"] = str(args.workers)
     proc = subprocess.Popen([sys.executable, "-c", f"from app.main import run; run('127.0.0.1', {port})"], cwd=ROOT, env=env)
