@@ -22,9 +22,7 @@ import json
 import os
 import signal
 import threading
-import socket
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -34,12 +32,7 @@ import websockets
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.tests_support import children, live_server, worker_pids  # noqa: E402 - the servers the live tests start
 
 
 def rss_kib(pid: int) -> tuple[int, int]:
@@ -53,17 +46,6 @@ def rss_kib(pid: int) -> tuple[int, int]:
     except OSError:
         return 0, 0
     return out.get("VmRSS", 0), out.get("VmHWM", 0)
-
-
-def children(pid: int) -> list[int]:
-    """Child processes of every thread of ``pid`` (the pool spawns its workers from any thread)."""
-    out = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            out += [int(p) for p in (task / "children").read_text().split()]
-        except OSError:
-            pass
-    return sorted(set(out))
 
 
 def tree_rss(pid: int) -> tuple[int, int]:
@@ -186,18 +168,6 @@ def until(cond, guard: float = 120.0, every: float = 0.005) -> float:
     return time.perf_counter() - t0
 
 
-def worker_pids(server_pid: int) -> list[int]:
-    out = []
-    for k in children(server_pid):
-        try:
-            cmd = Path(f"/proc/{k}/cmdline").read_bytes()
-        except OSError:
-            continue
-        if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
-            out.append(k)
-    return out
-
-
 def cpu_ticks(pid: int) -> int:
     try:
         f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -278,30 +248,12 @@ def main() -> None:
     ap.add_argument("--integrity", action="store_true", help="only the integrity figures (recovery, cancellation)")
     args = ap.parse_args()
 
-    port = free_port()
-    import tempfile
-
-    # no viewer (its fixed port, its CPU); a model folder of its own (the user's is never written)
-    env = dict(os.environ, QUADGAIT_POOL=args.pool, QUADGAIT_LOG_LEVEL="warning", QUADGAIT_QUEUE_BOUND="256", QUADGAIT_VIEWER_ENABLED="false")
-    env["QUADGAIT_MODEL_DIR"] = tempfile.mkdtemp(prefix="quadgait-bench-models-")
-    if args.workers:
-        env["QUADGAIT_WORKERS"] = str(args.workers)
-    proc = subprocess.Popen([sys.executable, "-c", f"from app.main import run; run('127.0.0.1', {port})"], cwd=ROOT, env=env)
-    base = f"http://127.0.0.1:{port}"
-    try:
-        t0 = time.monotonic()
-        while True:
-            try:
-                h = httpx.get(f"{base}/api/v1/health", timeout=1.0)
-                if h.status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if proc.poll() is not None or time.monotonic() - t0 > 60:
-                raise SystemExit("server did not start")
-            time.sleep(0.1)
+    settings = dict(pool=args.pool, log_level="warning", queue_bound=256, **({"workers": args.workers} if args.workers else {}))
+    t0 = time.monotonic()
+    with live_server(120.0, **settings) as (base, pid):
+        h = httpx.get(f"{base}/api/v1/health", timeout=10)
         info = h.json()
-        print(f"server pid {proc.pid} on {base}: pool={info['pool']} workers={info['workers']} (startup {time.monotonic() - t0:.1f} s, {os.cpu_count()} CPUs)")
+        print(f"server pid {pid} on {base}: pool={info['pool']} workers={info['workers']} (startup {time.monotonic() - t0:.1f} s, {os.cpu_count()} CPUs)")
         engines = [e["name"] for e in httpx.get(f"{base}/api/v1/engines").json()]
         walk = {"walk": {"steps": 10, "stride": 0.2}}
         wb = httpx.post(f"{base}/api/v1/walks", json={**walk, "walk": {"steps": 1}, "include": {"joints": True, "multibody": True}}, timeout=120).status_code == 200
@@ -310,7 +262,7 @@ def main() -> None:
             cases += [(e, True) for e, _ in list(cases)]
         scale = 0.25 if args.quick else 1.0
         if args.integrity:
-            return integrity(base, proc.pid, args.quick)
+            return integrity(base, pid, args.quick)
         print("\nPOST /walks, 10 steps (2601 samples, ~0.3 MB JSON)")
         print(f"{'engine':<12}{'whole-body':<12}{'clients':>8}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}{'req/s':>8}{'errors':>8}{'/health p99 ms':>16}")
         for engine, whole in cases:
@@ -330,26 +282,20 @@ def main() -> None:
         hl = health_while_busy(base, {**walk, "engine": "cart_table", "walk": {"steps": 40}})
         print(f"/health while 16 walks of 40 steps run: median {statistics.median(hl) * 1e3:.1f} ms, max {max(hl) * 1e3:.1f} ms over {len(hl)} probes")
 
-        integrity(base, proc.pid, args.quick)
+        integrity(base, pid, args.quick)
 
         n_total = int(1000 * scale)
         print(f"\nRSS over {n_total} requests (8 clients), KiB: server / server + workers")
-        rows = [tree_rss(proc.pid)]
+        rows = [tree_rss(pid)]
         done = 0
         while done < n_total:
             asyncio.run(load(base, {**walk, "engine": "cart_table"}, 8, n_total // 5, budget=60))
             done += n_total // 5
-            rows.append(tree_rss(proc.pid))
+            rows.append(tree_rss(pid))
             print(f"  after {done:>5}: {rows[-1][0]:>8} / {rows[-1][1]:>8}")
-        hwm = rss_kib(proc.pid)[1]
+        hwm = rss_kib(pid)[1]
         growth = rows[-1][1] - rows[1][1]
         print(f"  server peak (VmHWM) {hwm} KiB; growth from the first {n_total // 5} to the last: {growth} KiB ({'flat' if abs(growth) < 0.05 * rows[1][1] else 'NOT flat'})")
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 if __name__ == "__main__":

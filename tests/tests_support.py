@@ -30,22 +30,28 @@ def wait_for(cond, what: str, guard: float = 60.0, every: float = 0.05) -> None:
         time.sleep(every)
 
 
+def children(pid: int) -> list[int]:
+    """Child processes of every thread of ``pid`` (a pool spawns its workers from any thread)."""
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(p) for p in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return sorted(set(out))
+
+
 def worker_pids(server_pid: int) -> list[int]:
     """The spawned worker processes of a server (its children running multiprocessing's spawn_main)."""
     out = []
-    for task in Path(f"/proc/{server_pid}/task").glob("*"):
+    for k in children(server_pid):
         try:
-            kids = [int(p) for p in (task / "children").read_text().split()]
+            cmd = Path(f"/proc/{k}/cmdline").read_bytes()
         except OSError:
             continue
-        for k in kids:
-            try:
-                cmd = Path(f"/proc/{k}/cmdline").read_bytes()
-            except OSError:
-                continue
-            if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
-                out.append(k)
-    return sorted(set(out))
+        if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
+            out.append(k)
+    return out
 
 
 @contextmanager
