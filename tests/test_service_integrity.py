@@ -17,7 +17,7 @@ import pytest
 from tests_support import live_server, wait_for, worker_pids
 
 API = "/api/v1"
-LONG = {"engine": "offline", "walk": {"steps": 40, "stride": 0.2}}  # seconds of Gauss-Newton iterations
+LONG = {"engine": "offline", "walk": {"steps": 190, "stride": 0.2}}  # seconds of Gauss-Newton iterations (a 40-step walk can end within 1 s)
 SHORT = {"engine": "cart_table", "walk": {"steps": 2}}
 GUARD = 120.0  # [s] hang guard, never a timing assertion
 
