@@ -76,7 +76,8 @@ def generate(
         include: heavy parts to add: "joints" (whole-body IK), "multibody" (the multi-body
             ZMP of that motion; implies the IK) and/or "simulation" (that motion walked in
             MuJoCo, engine.simulation; implies the IK).
-        progress: called with (fraction, message) by engines that iterate.
+        progress: called with (fraction, message) by engines that iterate, by the whole-body IK
+            and by the simulation; a cancelled caller's callback raises CancelledError.
         model: the quadratic system (and its version) for an engine that needs one; default
             the active one of ``models`` for the robot, period and CoM height.
         models: the model store (default: the shipped models only).
@@ -103,11 +104,11 @@ def generate(
     if include:
         from engine.wholebody.pipeline import add_wholebody  # pinocchio only when asked for
 
-        pattern = add_wholebody(pattern, timeline, robot, multibody="multibody" in include)
+        pattern = add_wholebody(pattern, timeline, robot, multibody="multibody" in include, progress=progress)
     if "simulation" in include:
         from engine.simulation.pipeline import add_simulation  # mujoco only when asked for
 
-        pattern = add_simulation(pattern, robot)
+        pattern = add_simulation(pattern, robot, progress=progress)
     return pattern
 
 

@@ -152,6 +152,7 @@ def simulate(
     options: SimulationOptions | None = None,
     *,
     footsteps: Sequence[Footstep] | None = None,
+    progress=None,
 ) -> SimulationResult:
     """Walk the joint trajectory ``q`` (N, nq) sampled at ``sampling_period`` [s] in MuJoCo.
 
@@ -159,6 +160,8 @@ def simulate(
         footsteps: the plan the robot must follow (each stance of the planned motion stands on
             its side's next footstep); None: the sole poses of the planned motion itself
             (:func:`engine.simulation.verdict.plan_following`).
+        progress: called with (fraction, "simulation") every 100 samples (a cancelled caller's
+            callback raises and the simulation stops).
 
     Raises:
         ParameterError: q of the wrong shape or not finite, fewer than 2 samples, a period that
@@ -231,6 +234,8 @@ def simulate(
     frac = np.arange(k_steps)[:, None] / k_steps
     n_done = n
     for k in range(n):
+        if progress is not None and k % 100 == 0:
+            progress(k / n, "simulation")  # raises CancelledError once the caller gave up
         q_sim[k] = sim.q_of(data.qpos)
         if not np.all(np.isfinite(data.qpos)) or data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
             reason = "the simulator's state diverged"

@@ -62,6 +62,7 @@ if TYPE_CHECKING:
 
 SIDES = ("left", "right")
 YAW_RETURN_TIME = 1.0  # [s] time constant of the compensating upper body's return to its rest yaw
+PROGRESS_EVERY = 100  # samples between progress reports (a cancelled caller stops there)
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,6 +166,7 @@ class LegIK:
         max_iterations: int = 50,
         max_step: float = 0.5,
         sampling_period: float | None = None,
+        progress=None,
     ) -> IKResult:
         """Newton's method sample after sample; see :func:`solve_ik` for the arguments.
 
@@ -237,6 +239,8 @@ class LegIK:
         q_prev = step_prev = None
 
         for i in range(n):
+            if progress is not None and i % PROGRESS_EVERY == 0:
+                progress(i / n, "whole-body IK")  # raises CancelledError once the caller gave up
             t_l = SE3(rot_l[i], pos_l[i])
             t_r = SE3(rot_r[i], pos_r[i])
             rb_t = rot_b[i].T
@@ -401,6 +405,7 @@ def solve_ik(
     max_iterations: int = 50,
     yaw_compensation: bool = False,
     sampling_period: float | None = None,
+    progress=None,
 ) -> IKResult:
     """Whole-body postures that put the CoM and the soles where a pattern says.
 
@@ -420,6 +425,8 @@ def solve_ik(
         yaw_compensation: also move the upper body's yaw so that the whole body's angular
             momentum about the vertical is that of the base turning (module docstring).
         sampling_period: T [s]; needed with ``yaw_compensation``.
+        progress: called with (fraction, "whole-body IK") every PROGRESS_EVERY samples; a
+            cancelled caller's callback raises (engine.errors.CancelledError) and the IK stops.
 
     Returns:
         IKResult with q (N, nq), residual_max [m], iterations_mean.
@@ -431,5 +438,5 @@ def solve_ik(
     """
     return build_ik(robot, yaw_compensation).solve(
         com, feet, q_start=q_start, footstep_index=footstep_index, tolerance=tolerance, max_iterations=max_iterations,
-        sampling_period=sampling_period,
+        sampling_period=sampling_period, progress=progress,
     )
