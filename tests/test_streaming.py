@@ -189,7 +189,7 @@ def collect(ws, replan_at=None, replan=None):
         if m["type"] == "samples" and replan is not None and not sent and m["k0"] + len(m["t"]) >= replan_at:
             ws.send_json(replan)
             sent = True
-        if m["type"] == "done" or (m["type"] == "error" and m.get("status") != 422 and not sent):
+        if m["type"] == "done" or (m["type"] == "error" and m.get("status") != 422):  # the server closes after those
             return msgs
 
 
@@ -218,6 +218,42 @@ def test_stream_equals_walks(client, engine):
         assert np.abs(got[key] - np.array(want[key])).max() < 1e-9, key  # to rounding [m]
     done = msgs[-1]
     assert done["type"] == "done" and done["metrics"]["zmp_error_max"] == pytest.approx(want["metrics"]["zmp_error_max"], abs=1e-9)
+
+
+def _without_timing(metrics):
+    return {k: v for k, v in metrics.items() if "seconds" not in k}
+
+
+@pytest.mark.parametrize("body", [{"engine": "offline"}, {"engine": "cart_table", "include": {"multibody": True}}], ids=["offline", "cart_table+multibody"])
+def test_stream_of_an_engine_without_stepper(client, body):
+    """Not on-line (an iterative engine, or a whole-body part): progress while it computes, then the
+    /walks pattern in order, chunk by chunk; a replan meanwhile is answered "cannot replan" and the stream goes on."""
+    body = {**body, "walk": {"steps": 2, "stride": 0.2}}
+    want = client.post(f"{API}/walks", json=body).json()
+    with client.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json({**body, "chunk": 150})
+        ws.send_json({"type": "replan", "walk": {"steps": 1}})  # read while the engine computes
+        msgs = collect(ws)
+    types = [m["type"] for m in msgs]
+    assert types[0] == "started" and msgs[0]["online"] is False and msgs[0]["footsteps"] == want["footsteps"]
+    assert types[-1] == "done" and msgs[-1]["replans"] == []
+    first = types.index("samples")
+    assert all(m["type"] in ("progress", "error") for m in msgs[1:first])
+    fractions = [m["fraction"] for m in msgs[:first] if m["type"] == "progress"]
+    assert fractions == sorted(fractions) and all(0.0 <= f <= 1.0 for f in fractions)
+    if body["engine"] == "offline":  # an iterative engine reports each iteration
+        assert fractions
+    err = [m for m in msgs if m["type"] == "error"]
+    assert len(err) == 1 and err[0]["status"] == 422 and err[0]["detail"][0]["loc"] == ["replan"] and "cannot replan" in err[0]["detail"][0]["msg"]
+    assert types.index("error") < first  # answered while computing, not after
+    got = samples(msgs)  # in order, contiguous from 0
+    assert [m["k0"] for m in msgs if m["type"] == "samples"] == list(range(0, len(want["t"]), 150))
+    for key in ("t", "com", "zmp", "zmp_reference"):
+        assert np.array_equal(got[key], np.array(want[key])), key
+    done = msgs[-1]
+    assert done["n_samples"] == len(want["t"]) and _without_timing(done["metrics"]) == _without_timing(want["metrics"])
+    if "zmp_multibody" in want:
+        assert done["zmp_multibody"] == want["zmp_multibody"]
 
 
 def _margin(zmp, footsteps, from_k, old_footsteps):
@@ -294,6 +330,21 @@ def test_stream_replan_with_footsteps(client):
     rp = [m for m in msgs if m["type"] == "replanned"]
     assert rp and len(rp[0]["footsteps"]) == 7 and msgs[-1]["type"] == "done"
     assert [m for m in msgs if m["type"] == "error"] == []
+    assert [{k: f[k] for k in ("side", "x", "y", "yaw")} for f in rp[0]["footsteps"]] == fs
+    # the streamed samples are the engine's session replanned with these footsteps at from_k
+    from engine.planning.footsteps import footsteps_from_json
+    from engine.robots.registry import load_robot
+
+    params = load_robot("talos").params
+    ref = OnlineSession(make_plan(footsteps_from_json(want["footsteps"]), params), params, make_stepper("cart_table", params, 0.005))
+    from_k = rp[0]["from_k"]
+    ref.next_chunk(from_k)
+    assert ref.replan(footsteps_from_json(fs)) == from_k
+    list(ref.chunks(500))
+    got, (_, x1, zmp) = samples(msgs), ref.outputs()
+    assert len(got["t"]) == rp[0]["n_samples"] == ref.n_samples
+    assert np.abs(got["com"][:, :2] - x1[:, [0, 3]]).max() < 1e-12 and np.abs(got["zmp"] - zmp).max() < 1e-12
+    assert np.abs(got["zmp_reference"] - ref.timeline.zmp_reference).max() < 1e-12
 
 
 @pytest.mark.parametrize(
