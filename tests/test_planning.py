@@ -161,3 +161,71 @@ def test_plan_duration_and_samples():
     assert plan.duration() == pytest.approx(1.6 + 10 * 1.0 - 0.2 + 1.6)
     assert plan.n_samples() == round(plan.duration() / 0.005) + 1
     assert FootstepPlan(tuple(start())).n_samples() == round(3.2 / 0.005) + 1
+
+
+# ----------------------------------------------------------------------------- step limits, at their edge
+# Every probe is read from the robot's own limits (TALOS.limits), so that the tests follow limits
+# derived otherwise (e.g. min_lateral from the sole); DELTA is far above the 1e-12 slack of the checks.
+DELTA = 1e-6  # [m] or [rad]: a micrometre past a limit is past it
+
+
+def _one_step(side: str, fwd: float, lat: float, dyaw: float, heading: float = 0.7, origin=(1.3, -0.4)) -> list[Footstep]:
+    """The starting feet, ``W`` apart, then one step of ``side`` at (fwd, lat, dyaw) in the stance foot's frame.
+
+    ``lat`` is measured towards the stepping side, as the limits are; the whole plan is turned by
+    ``heading`` and moved to ``origin``, so that the stance foot's frame is not the world's.
+    """
+    other = "right" if side == "left" else "left"
+    sgn = 1.0 if side == "left" else -1.0
+    local = [Footstep(side, 0.0, sgn * W), Footstep(other, 0.0, 0.0), Footstep(side, fwd, sgn * lat, dyaw)]
+    c, s = math.cos(heading), math.sin(heading)
+    return [Footstep(f.side, origin[0] + c * f.x - s * f.y, origin[1] + s * f.x + c * f.y, f.yaw + heading) for f in local]
+
+
+def _probes():
+    lim = TALOS.limits
+    wide = 0.5 * (lim.min_lateral + lim.max_lateral)  # a turning sole far from the other one
+    # name: (fwd, lat, dyaw) of a step at the limit, given the offset d past it (d < 0: inside)
+    return {
+        "max_forward": lambda d: (lim.max_forward + d, W, 0.0),
+        "max_backward": lambda d: (-(lim.max_backward + d), W, 0.0),
+        "min_lateral": lambda d: (0.0, lim.min_lateral - d, 0.0),
+        "max_lateral": lambda d: (0.0, lim.max_lateral + d, 0.0),
+        "max_yaw_left": lambda d: (0.0, wide, lim.max_yaw + d),
+        "max_yaw_right": lambda d: (0.0, wide, -(lim.max_yaw + d)),
+    }
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+@pytest.mark.parametrize("limit", list(_probes()))
+def test_a_step_just_inside_each_limit_is_accepted_and_just_past_it_refused(limit, side):
+    probe = _probes()[limit]
+    for d in (-DELTA, 0.0):  # inside, and on the limit itself
+        make_plan(_one_step(side, *probe(d)), TALOS)
+    with pytest.raises(PlanError) as e:
+        make_plan(_one_step(side, *probe(DELTA)), TALOS)
+    assert e.value.footstep == 2 and e.value.field.startswith("footsteps[2]")
+    if limit.startswith("max_yaw"):
+        assert e.value.field == "footsteps[2].yaw"
+
+
+@pytest.mark.parametrize(
+    "limit, command",
+    [
+        ("max_forward", lambda lim, d: dict(stride=lim.max_forward + d)),
+        ("max_backward", lambda lim, d: dict(stride=-(lim.max_backward + d))),
+        ("min_lateral", lambda lim, d: dict(stride=0.1, width=lim.min_lateral - d)),
+        ("max_lateral", lambda lim, d: dict(stride=0.1, width=lim.max_lateral + d)),
+        ("max_yaw_left", lambda lim, d: dict(stride=0.0, turn=lim.max_yaw + d)),
+        ("max_yaw_right", lambda lim, d: dict(stride=0.0, turn=-(lim.max_yaw + d))),
+    ],
+)
+def test_a_walk_command_at_each_limit_is_accepted_and_just_past_it_refused(limit, command):
+    lim = TALOS.limits
+    plan = plan_walk(TALOS, 3, **command(lim, -DELTA))
+    assert plan.n_steps == 3
+    with pytest.raises(PlanError) as e:
+        plan_walk(TALOS, 3, **command(lim, DELTA))
+    assert e.value.footstep is not None and e.value.field.startswith(f"footsteps[{e.value.footstep}]")
+    if limit.startswith("max_yaw"):
+        assert e.value.field.endswith(".yaw")
