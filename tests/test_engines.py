@@ -192,3 +192,44 @@ def test_a_robot_without_a_model_gets_a_clear_error(tmp_path, monkeypatch):
         generate(plan_walk(nobody, 2), nobody, "online1")
     with pytest.raises(ModelNotIdentifiedError):
         generate(plan_walk(TALOS, 2, sampling_period=0.01), TALOS, "offline")
+
+
+def _heading_relinearisations(heading: np.ndarray, eps_heading: float) -> int:
+    """The paper's rule on the walk frame's heading alone: linearise at sample 1, again whenever
+    the heading is more than eps_heading from the last linearisation's."""
+    star, count = heading[1], 0
+    for h in heading[2:]:
+        if abs(h - star) > eps_heading:
+            star, count = h, count + 1
+    return count
+
+
+def test_online1_relinearises_on_the_heading_of_a_turning_walk(model):
+    """With eps at its bound (10, far above the walk-frame state's excursions) only the heading test can fire: a turning walk re-linearises as often as its frame turns by eps_heading."""
+    turning = build_timeline(plan_walk(TALOS, 4, 0.1, turn=0.2), TALOS)
+    heading = walk_frame(turning, TALOS, model.frame).heading
+    assert heading.max() - heading.min() > 0.4  # [rad]
+    for eps_heading in (0.05, 0.15):
+        want = _heading_relinearisations(heading, eps_heading)
+        assert want >= 2
+        got = solve("online1", turning, model, eps=10.0, eps_heading=eps_heading)
+        assert got.info["relinearisations"] == want, eps_heading
+    # the stepper (streaming) applies the same rule sample by sample
+    s = OnlineSession(turning.plan, TALOS, make_stepper("online1", TALOS, 0.005, {"eps": 10.0, "eps_heading": 0.05}))
+    list(s.chunks(500))
+    assert s.stepper.relinearisations == _heading_relinearisations(heading, 0.05)
+    assert solve("online1", turning, model, eps=10.0, eps_heading=10.0).info["relinearisations"] == 0
+    straight = build_timeline(plan_walk(TALOS, 4, 0.1), TALOS)
+    assert solve("online1", straight, model, eps=10.0, eps_heading=0.05).info["relinearisations"] == 0
+
+
+def test_offline_at_its_iteration_bound_is_a_convergence_error(walk, model):
+    """The bound stops Gauss-Newton with the evidence: the iterations run and the last ZMP change (> tolerance)."""
+    from engine.errors import ConvergenceError
+
+    _, tl = walk
+    with pytest.raises(ConvergenceError) as e:
+        solve("offline", tl, model, max_iterations=1, tolerance=1e-9)
+    assert e.value.iterations == 1 and e.value.residual > 1e-9
+    ok = solve("offline", tl, model, max_iterations=30)
+    assert ok.info["converged"] and 1 < ok.info["iterations"] <= 30 and ok.info["zmp_change_rms"] < OfflineOptions().tolerance

@@ -118,3 +118,47 @@ def test_doubling_solves_eq_24_where_the_input_barely_reaches_slow_modes():
     # on the cart-table alone it agrees with SciPy's QZ solver
     Qc = ct.C1.T @ ct.C1
     assert np.abs(solve_dare(ct.A1, ct.B1, Qc, R) - solve_discrete_are(ct.A1, ct.B1, Qc, R)).max() < 1e-8 * np.abs(solve_discrete_are(ct.A1, ct.B1, Qc, R)).max()
+
+
+def _cart_table_dare():
+    ct = CartTable(0.85, 0.005)
+    return ct.A1, ct.B1, ct.C1.T @ ct.C1, 1e-6 * np.eye(2)
+
+
+def test_riccati_doubling_answers_alone(monkeypatch):
+    """The doubling path solves eq. 24 without SciPy's solver (made to fail here)."""
+    import engine.control.riccati as riccati
+
+    def refuse(*a, **k):
+        raise AssertionError("the fallback was used")
+
+    monkeypatch.setattr(riccati, "solve_discrete_are", refuse)
+    A, B, Q, R = _cart_table_dare()
+    P = riccati.solve_dare(A, B, Q, R)
+    assert _riccati_residual(A, B, Q, R, P) < 1e-10 and np.array_equal(P, P.T)
+
+
+def test_riccati_fallback_answers_when_doubling_does_not_converge(monkeypatch):
+    """One doubling is not enough: SciPy's solver answers, and its P solves eq. 24 too."""
+    import engine.control.riccati as riccati
+
+    calls = []
+    real = riccati.solve_discrete_are
+    monkeypatch.setattr(riccati, "solve_discrete_are", lambda *a: calls.append(1) or real(*a))
+    monkeypatch.setattr(riccati, "MAX_DOUBLINGS", 1)
+    A, B, Q, R = _cart_table_dare()
+    P = riccati.solve_dare(A, B, Q, R)
+    assert calls == [1]
+    assert _riccati_residual(A, B, Q, R, P) < 1e-9
+
+
+def test_riccati_without_a_stabilising_solution_is_a_convergence_error():
+    """An unstable mode the input cannot reach: neither path converges, and the error says so."""
+    from engine.control.riccati import MAX_DOUBLINGS, solve_dare
+    from engine.errors import ConvergenceError
+
+    A = np.diag([1.5, 0.5])
+    B = np.array([[0.0], [1.0]])
+    with pytest.raises(ConvergenceError) as e:
+        solve_dare(A, B, np.eye(2), np.eye(1))
+    assert e.value.iterations == MAX_DOUBLINGS and e.value.residual > 0 and "eq. 24" in e.value.message

@@ -48,6 +48,8 @@ def solve_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np
         Ak = Ak @ WiA
         delta = np.abs(H_new - Hk).max()
         Hk = H_new
+        if not np.all(np.isfinite(Hk)):  # an unstable mode the input cannot reach: H overflows (inf "converges")
+            break
         if delta <= TOL * max(1.0, np.abs(Hk).max()):
             return 0.5 * (Hk + Hk.T)
     try:
