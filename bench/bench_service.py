@@ -6,7 +6,9 @@ Starts uvicorn on a free 127.0.0.1 port (a subprocess, as `quadgait serve` runs)
 p50/p99 latency and throughput of POST /walks (cart_table; online1 when present; with and without
 the whole-body part when available) at 1, 8 and 32 concurrent clients; the time to the first
 WebSocket "samples" message; the server's RSS (and its workers') over 1,000 requests.
-Targets: walk without whole-body p50 < 30 ms at 1 client; first WS samples within 50 ms.
+Targets: walk without whole-body p50 < 30 ms at 1 client; first WS samples within 50 ms; /health
+within 50 ms (median) while the pool is busy (the event loop is never blocked by a walk). These
+latencies are measured here, never asserted by the tests (tests/test_server_live.py checks the answers).
 """
 
 from __future__ import annotations
@@ -137,6 +139,11 @@ def health_while_busy(base: str, body: dict) -> list[float]:
     return lat
 
 
+def _target(value: float, bound: float) -> str:
+    """The target beside a measured latency [s]."""
+    return f"  (target < {bound * 1e3:.0f} ms: {'met' if value < bound else 'NOT met'})"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--pool", default="process", choices=["process", "thread"])
@@ -183,10 +190,10 @@ def main() -> None:
             print("(whole-body part not available: only without it)")
 
         ws = asyncio.run(first_samples(base, {**walk, "engine": cases[0][0]}, 20))
-        print(f"\nWebSocket: first 'samples' message after {statistics.median(ws) * 1e3:.1f} ms (median of {len(ws)}), max {max(ws) * 1e3:.1f} ms")
+        print(f"\nWebSocket: first 'samples' message after {statistics.median(ws) * 1e3:.1f} ms (median of {len(ws)}), max {max(ws) * 1e3:.1f} ms" + _target(statistics.median(ws), 0.05))
 
         hl = health_while_busy(base, {**walk, "engine": "cart_table", "walk": {"steps": 40}})
-        print(f"/health while 16 walks of 40 steps run: median {statistics.median(hl) * 1e3:.1f} ms, max {max(hl) * 1e3:.1f} ms over {len(hl)} probes")
+        print(f"/health while 16 walks of 40 steps run: median {statistics.median(hl) * 1e3:.1f} ms, max {max(hl) * 1e3:.1f} ms over {len(hl)} probes" + _target(statistics.median(hl), 0.05))
 
         n_total = int(1000 * scale)
         print(f"\nRSS over {n_total} requests (8 clients), KiB: server / server + workers")

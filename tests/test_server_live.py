@@ -6,7 +6,6 @@ import asyncio
 import json
 import os
 import socket
-import statistics
 import subprocess
 import sys
 import time
@@ -81,21 +80,18 @@ def test_health_answers_while_the_pool_is_busy(server):
         async with httpx.AsyncClient(base_url=server, timeout=60) as c:
             busy = [asyncio.create_task(c.post("/api/v1/walks", json={**BODY, "walk": {"steps": 40}})) for _ in range(8)]
             await asyncio.sleep(0.05)
-            lat = []
+            answers = 0
             while not all(t.done() for t in busy):
-                t0 = time.perf_counter()
                 r = await c.get("/api/v1/health")
-                lat.append(time.perf_counter() - t0)
                 assert r.status_code == 200
+                answers += 1
                 await asyncio.sleep(0.01)
             results = await asyncio.gather(*busy)
             assert all(r.status_code == 200 for r in results)
-            return lat
+            return answers
 
-    lat = asyncio.run(main())
-    assert len(lat) >= 3
-    # the loop is never blocked by a walk: /health within 50 ms (median; the machine is shared)
-    assert statistics.median(lat) < 0.05, lat
+    # it answered, several times, while the walks ran (how fast: bench/bench_service.py, not a test)
+    assert asyncio.run(main()) >= 3
 
 
 def test_websocket_stream_equals_walks(server):
@@ -104,23 +100,19 @@ def test_websocket_stream_equals_walks(server):
 
     async def main():
         async with websockets.connect(url, max_size=2**24) as ws:
-            t0 = time.perf_counter()
             await ws.send(json.dumps({**BODY, "chunk": 200}))
-            msgs, first = [], None
+            msgs = []
             async for raw in ws:
                 m = json.loads(raw)
                 msgs.append(m)
-                if m["type"] == "samples" and first is None:
-                    first = time.perf_counter() - t0
                 if m["type"] in ("done", "error"):
                     break
-            return msgs, first
+            return msgs
 
-    msgs, first = asyncio.run(main())
+    msgs = asyncio.run(main())
     assert msgs[0]["type"] == "started" and msgs[-1]["type"] == "done"
     com = np.array([row for m in msgs if m["type"] == "samples" for row in m["com"]])
-    assert np.abs(com - np.array(want["com"])).max() < 1e-11
-    assert first < 0.5  # the bench measures it properly (target 50 ms)
+    assert np.abs(com - np.array(want["com"])).max() < 1e-11  # the time to the first samples: bench/bench_service.py
 
 
 def test_websocket_replan_over_the_wire(server):
