@@ -229,3 +229,37 @@ def test_a_walk_command_at_each_limit_is_accepted_and_just_past_it_refused(limit
     assert e.value.footstep is not None and e.value.field.startswith(f"footsteps[{e.value.footstep}]")
     if limit.startswith("max_yaw"):
         assert e.value.field.endswith(".yaw")
+
+
+def test_the_two_starting_feet_alone_are_a_plan_and_are_checked_as_steps():
+    assert make_plan(start(), TALOS).n_steps == 0
+    lim = TALOS.limits
+    close = [Footstep("right", 0.0, -0.5 * (lim.min_lateral - DELTA)), Footstep("left", 0.0, 0.5 * (lim.min_lateral - DELTA))]
+    with pytest.raises(PlanError) as e:
+        make_plan(close, TALOS)
+    assert e.value.field == "footsteps[1]" and e.value.footstep == 1
+    with pytest.raises(PlanError) as e:
+        make_plan([Footstep("right", 0.0, -W / 2), Footstep("right", 0.0, W / 2)], TALOS)
+    assert e.value.field == "footsteps[1].side"
+
+
+@pytest.mark.parametrize("ts, ok", [(0.001, True), (0.05, True), (0.0009, False), (0.1, False)])
+def test_sampling_period_bounds(ts, ok):
+    steps = start() + [Footstep("right", 0.1, -W / 2)]
+    if ok:
+        assert make_plan(steps, TALOS, sampling_period=ts).sampling_period == ts
+    else:
+        with pytest.raises(PlanError) as e:
+            make_plan(steps, TALOS, sampling_period=ts)
+        assert e.value.field == "sampling_period"
+
+
+def test_the_sample_bound_is_inclusive():
+    import dataclasses
+
+    plan = plan_walk(TALOS, 2)
+    n = plan.n_samples()
+    validate_plan(plan, dataclasses.replace(TALOS, max_samples=n))
+    with pytest.raises(PlanError) as e:
+        validate_plan(plan, dataclasses.replace(TALOS, max_samples=n - 1))
+    assert e.value.field == "footsteps" and str(n) in e.value.message

@@ -1,0 +1,130 @@
+"""Mutation testing with mutmut: the score per module and the survivors (``./dev mutate``).
+
+    ./dev mutate [PATH ...] [-- PYTEST_ARGS ...]
+
+PATH: source files (or globs) to mutate, default the ``only_mutate`` list of ``[tool.mutmut]`` in
+pyproject.toml (engine/ less its meshes and plotting; app/errors.py, app/api/stream.py, app/pool.py).
+PYTEST_ARGS: the tests that judge the mutants, default every test but the browser, Docker and
+live-server ones. mutmut runs, for each mutant, only the tests of that selection that call the
+mutated function (it records which do in a first run of the selection), so a targeted selection
+(``./dev mutate engine/planning/footsteps.py -- tests/test_planning.py``) is what makes a module's
+run short on a small machine; a mutant that only tests outside the selection would kill then
+counts as a survivor.
+
+mutmut copies the sources into ``mutants/`` beside the pyproject.toml it reads; so that the
+repository stays untouched, everything runs in a scratch copy, ``.mutation/`` (git-ignored), whose
+pyproject.toml gets the selection. ``shared`` beside the scratch copy points at the repository's
+neighbour ``../shared`` (HRP-4C), as for the repository itself.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+import tomllib
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRATCH = ROOT / ".mutation"
+COPIED = ("engine", "app", "tests", "robots")
+MUTMUT = str(Path(sys.executable).with_name("mutmut"))
+KILLED = {"killed", "timeout", "segfault"}  # a mutant the tests noticed (a hang or a crash is noticed)
+
+
+def _toml_list(values) -> str:
+    return "[" + ", ".join('"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"' for v in values) + "]"
+
+
+def prepare(paths: list[str], tests: list[str]) -> dict:
+    """The scratch copy with a [tool.mutmut] for this selection; returns that section."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    conf = dict(project["tool"]["mutmut"])
+    if paths:
+        conf["only_mutate"] = [p if p.endswith((".py", "*")) else p.rstrip("/") + "/*" for p in paths]
+    if tests:
+        conf["pytest_add_cli_args_test_selection"] = tests
+    SCRATCH.mkdir(exist_ok=True)
+    # mutmut keeps which tests call which function from its first run: a new selection needs a new one
+    stamp = SCRATCH / "selection.txt"
+    selection = repr((conf["only_mutate"], conf["pytest_add_cli_args_test_selection"]))
+    if not stamp.is_file() or stamp.read_text() != selection:
+        shutil.rmtree(SCRATCH / "mutants", ignore_errors=True)
+        stamp.write_text(selection)
+    for name in COPIED:
+        # copy2 keeps the modification times, so that mutmut's caches of unchanged files stay valid
+        shutil.rmtree(SCRATCH / name, ignore_errors=True)
+        shutil.copytree(ROOT / name, SCRATCH / name, copy_function=shutil.copy2, ignore=shutil.ignore_patterns("__pycache__"))
+    # the tests look for ../shared beside the repository root: for the copy in mutants/ that is .mutation/shared
+    shared = ROOT.parent / "shared"
+    if shared.is_dir() and not (SCRATCH / "shared").exists():
+        (SCRATCH / "shared").symlink_to(shared)
+    text = (ROOT / "pyproject.toml").read_text()
+    text = text[: text.index("[tool.mutmut]")] if "[tool.mutmut]" in text else text
+    lines = ["[tool.mutmut]"] + [f"{k} = {_toml_list(v) if isinstance(v, list) else repr(v).lower() if isinstance(v, bool) else repr(v)}" for k, v in conf.items()]
+    (SCRATCH / "pyproject.toml").write_text(text + "\n".join(lines) + "\n")
+    return conf
+
+
+def results() -> dict[str, list[tuple[str, str]]]:
+    """{module: [(mutant, status)]} of every generated mutant."""
+    out = subprocess.run([MUTMUT, "results", "--all", "true"], cwd=SCRATCH, capture_output=True, text=True)
+    per: dict[str, list[tuple[str, str]]] = defaultdict(list)
+    for line in out.stdout.splitlines():
+        m = re.match(r"\s*(\S+?)\.(x_|xǁ)(\S+): (.+)$", line)
+        if m:
+            per[m.group(1)].append((f"{m.group(1)}.{m.group(2)}{m.group(3)}", m.group(4).strip()))
+    return per
+
+
+def changed_line(mutant: str) -> str:
+    """The mutated line of a mutant, as ``- old`` / ``+ new``."""
+    diff = subprocess.run([MUTMUT, "show", mutant], cwd=SCRATCH, capture_output=True, text=True).stdout
+    body = [ln for ln in diff.splitlines() if ln[:1] in "+-" and not ln.startswith(("---", "+++"))]
+    return " | ".join(ln[:1] + " " + ln[1:].strip() for ln in body)[:300]
+
+
+def main(argv: list[str]) -> int:
+    if "--" in argv:
+        i = argv.index("--")
+        paths, tests = argv[:i], argv[i + 1 :]
+    else:
+        paths, tests = argv, []
+    conf = prepare(paths, tests)
+    print(f"mutating {conf['only_mutate']}\njudged by pytest {' '.join(conf['pytest_add_cli_args_test_selection'])}", flush=True)
+    run = subprocess.run(["nice", MUTMUT, "run", "--max-children", "2"], cwd=SCRATCH)
+    per = results()
+    wanted = [re.compile(fnmatch_to_regex(p)) for p in conf["only_mutate"]]
+    total_k = total_n = 0
+    print("\nmodule                                   killed / mutants   score   (survivors below)")
+    survivors = []
+    for module in sorted(per):
+        path = module.replace(".", "/") + ".py"
+        if not any(w.fullmatch(path) for w in wanted):
+            continue
+        rows = [(n, s) for n, s in per[module] if s not in ("skipped", "not checked")]
+        killed = sum(s in KILLED for _, s in rows)
+        total_k, total_n = total_k + killed, total_n + len(rows)
+        score = f"{100.0 * killed / len(rows):5.1f} %" if rows else "  n/a"
+        unchecked = sum(s == "not checked" for _, s in per[module])
+        print(f"{path:<40} {killed:>6} / {len(rows):<8} {score}" + (f"   ({unchecked} not checked)" if unchecked else ""))
+        survivors += [(n, s) for n, s in rows if s not in KILLED]
+    if total_n:
+        print(f"{'all':<40} {total_k:>6} / {total_n:<8} {100.0 * total_k / total_n:5.1f} %")
+    if survivors:
+        print(f"\nsurvivors ({len(survivors)}; `cd .mutation && {MUTMUT} show NAME` for the diff):")
+        for name, status in survivors:
+            print(f"  {name} [{status}]: {changed_line(name)}")
+    return run.returncode
+
+
+def fnmatch_to_regex(pattern: str) -> str:
+    import fnmatch
+
+    return fnmatch.translate(pattern)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
