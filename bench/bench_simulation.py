@@ -1,4 +1,4 @@
-"""Every engine's patterns walked in MuJoCo: walked or fell, measured CoP error, drift, cost.
+"""Every engine's patterns walked in MuJoCo: walked, drifted or fell, measured CoP error, drift, cost.
 
 For TALOS (and HRP-4C when its description is beside the repository; its quadratic system
 identified first when it has none, as bench_engines.py does) and every engine in
@@ -8,7 +8,7 @@ the 10-step walk (stride 0.2 m, as bench_wholebody.py) and a turning walk (10 st
 (engine.simulation, default options: 1 ms step, 0.5 s settling, PD + inverse-dynamics
 feed-forward). Printed and written to docs/results.md (between the simulation markers):
 
-* walked, or the fall's time and reason;
+* the verdict (walked, drifted or fell, engine.simulation.verdict) and its reason;
 * the measured CoP's error against the ZMP reference (max, RMS) beside the pattern's own
   multi-body ZMP error (the planned motion's, the best the simulated robot can do);
 * the base at the end against the plan (x, y [m], yaw [rad]) and the drift;
@@ -21,7 +21,16 @@ A servo sweep (TALOS, 10-step walk of the cart-table and of the first quadratic 
 saturation angle, feed-forward) shows how much of the CoP error is the servo's; beside every
 largest CoP error, when it happens (how long after a touch-down).
 
-    ./dev run python bench/bench_simulation.py [--no-write]
+The yaw study (``--yaw-study``, its own section): the upper body's yaw compensation
+(engine.wholebody.ik) off and on, on the walks that need the most yaw moment: turning in place
+(0.3 rad a step, the foot on the side of the turn leading, the other closing in), fast walks
+(10 steps of 0.3 m at 0.6 s / 0.1 s; HRP-4C's strides scaled by its legs, 0.69 / 0.82) with and
+without a turn, beside the 10-step walk: needed yaw moment and its ratio to the friction's
+capacity (engine.wholebody.yaw_moment), the upper body's yaw, the multi-body ZMP error, and the
+MuJoCo verdict with its yaw slip, placement error and final drift. Engines whose model is not
+identified are left out (HRP-4C's model stays out of the repository).
+
+    ./dev run python bench/bench_simulation.py [--no-write] [--yaw-study]
 """
 
 from __future__ import annotations
@@ -36,11 +45,12 @@ from common import HRP4C_DIR, PLANS, RESULTS, TIMING, write_section
 from engine.engines import ENGINES
 from engine.errors import EngineError
 from engine.generate import generate
-from engine.planning.footsteps import plan_walk
+from engine.planning.footsteps import Footstep, FootstepPlan, Timing, plan_walk
 from engine.robots.registry import load_robot
 from engine.simulation.pipeline import simulation_part
 from engine.simulation.run import SimulationOptions, simulate
 from engine.simulation.servo import servo_parameters
+from engine.simulation.verdict import describe
 
 
 
@@ -49,7 +59,7 @@ def mm(v) -> str:
 
 
 def verdict(sim: dict) -> str:
-    return "walked" if sim["walked"] else f"FELL at {sim['fall_time']:.2f} s: {sim['fall_reason']}"
+    return describe(sim)
 
 
 def blame(robot, pattern, options: SimulationOptions) -> str:
@@ -69,11 +79,11 @@ def blame(robot, pattern, options: SimulationOptions) -> str:
         tries.append((f"servos {factor} times as stiff (theta = {theta:g} rad, feed-forward on)",
                       replace(options, feedforward=True, servo=replace(base, saturation_angle=theta))))
     for what, opts in tries:
-        res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts)
+        res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts, footsteps=pattern.footsteps)
         if res.walked:
             return f"the servo: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside the support polygon, and with {what} the robot walks it"
     return (f"undecided: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside, and with {tries[-1][0]} "
-            f"the robot still falls at {res.fall_time:.2f} s ({res.fall_reason})")
+            f"the robot still does not walk it ({res.verdict}: {res.fall_reason or res.drift_reason})")
 
 
 TOUCH_DOWN_WINDOW = 0.1  # [s] a largest error this close to a touch-down is counted as the landing's
@@ -100,7 +110,7 @@ def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> 
     except EngineError as exc:  # e.g. a quadratic engine whose model is not identified yet
         print(f"{robot.name:6s} {engine:11s} {plan_name:8s} no pattern: {exc.message}")
         return {"robot": robot.name, "engine": engine, "plan": plan_name, "sim": None, "error": exc.message, "blame": None}
-    res = simulate(robot, pattern.joints.q, pattern.sampling_period, options)
+    res = simulate(robot, pattern.joints.q, pattern.sampling_period, options, footsteps=pattern.footsteps)
     sim = simulation_part(res, pattern, options)
     row = {
         "robot": robot.name, "engine": engine, "plan": plan_name, "sim": sim,
@@ -112,7 +122,9 @@ def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> 
     print(f"{robot.name:6s} {engine:11s} {plan_name:8s} {verdict(sim)}")
     print(f"    CoP error max {mm(sim['cop_error_max'])} mm ({row['where_max']}), RMS {mm(sim['cop_error_rms'])} mm "
           f"(planned multi-body ZMP: max {mm(row['mb_max'])}, RMS {mm(row['mb_rms'])} mm); "
-          f"joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad, slip max {mm(sim['slip_max'])} mm")
+          f"joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad, slip max {mm(sim['slip_max'])} mm, "
+          f"yaw slip max {sim['yaw_slip_max'] * 1e3:.1f} mrad, placement error max {mm(sim['placement_error_max'])} mm / "
+          f"{sim['placement_yaw_error_max'] * 1e3:.1f} mrad")
     print(f"    final base ({fb[0]:.3f}, {fb[1]:.3f}, {fb[2]:.3f}) vs plan ({pb[0]:.3f}, {pb[1]:.3f}, {pb[2]:.3f}) [m, m, rad], "
           f"drift {mm(sim['base_drift'])} mm; cost {sim['sim_seconds']:.2f} s for {sim['simulated_seconds']:.2f} s "
           f"({sim['real_time_factor']:.1f}x real time)")
@@ -133,7 +145,7 @@ def servo_sweep(robot, engines: list[str]) -> list[dict]:
             cases += [(base.saturation_angle, False), (0.02, False)]
         for theta, ff in cases:
             opts = SimulationOptions(feedforward=ff, servo=replace(base, saturation_angle=theta))
-            res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts)
+            res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts, footsteps=pattern.footsteps)
             sim = simulation_part(res, pattern, opts)
             why = None if sim["walked"] else blame(robot, pattern, opts)
             rows.append({"engine": engine, "theta": theta, "ff": ff, "sim": sim, "blame": why, "where_max": where_max(sim, pattern)[0]})
@@ -170,30 +182,30 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
         "beside it the planned motion's own multi-body ZMP error. Cost: computer time of the simulation (settling "
         "included), and simulated seconds per computer second.",
         "",
-        "| robot | engine | plan | result | CoP error max / RMS [mm] | where the max is | planned multi-body ZMP error max / RMS [mm] | final base x, y, yaw (plan) [m, m, rad] | drift [mm] | cost [s] (x real time) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| robot | engine | plan | result | CoP error max / RMS [mm] | where the max is | planned multi-body ZMP error max / RMS [mm] | final base x, y, yaw (plan) [m, m, rad] | drift [mm] | placement error max [mm] / yaw slip max [mrad] | cost [s] (x real time) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s = r["sim"]
         if s is None:
-            out.append(f"| {r['robot']} | {r['engine']} | {r['plan']} | no pattern: {r['error']} | - | - | - | - | - | - |")
+            out.append(f"| {r['robot']} | {r['engine']} | {r['plan']} | no pattern: {r['error']} | - | - | - | - | - | - | - |")
             continue
         fb, pb = s["final_base"], s["final_base_planned"]
         out.append(
             f"| {r['robot']} | {r['engine']} | {r['plan']} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | {r['where_max']} | "
             f"{mm(r['mb_max'])} / {mm(r['mb_rms'])} | {fb[0]:.3f}, {fb[1]:.3f}, {fb[2]:.3f} ({pb[0]:.3f}, {pb[1]:.3f}, {pb[2]:.3f}) | "
-            f"{mm(s['base_drift'])} | {s['sim_seconds']:.2f} ({s['real_time_factor']:.1f}x) |"
+            f"{mm(s['base_drift'])} | {mm(s['placement_error_max'])} / {s['yaw_slip_max'] * 1e3:.1f} | {s['sim_seconds']:.2f} ({s['real_time_factor']:.1f}x) |"
         )
     falls = [r for r in rows if r["blame"]]
     out.append("")
     if falls:
-        out.append("Falls, and what is to blame:")
+        out.append("Falls and drifts, and what is to blame:")
         out.append("")
         out += [f"- {r['robot']} / {r['engine']} / {r['plan']}: {r['blame']}." for r in falls]
     elif all(r["sim"] is not None for r in rows):
-        out.append("No fall: every pattern was walked to its end.")
+        out.append("Every pattern walked: no fall, every footstep stood on, the base where the plan ends.")
     else:
-        out.append("No fall: every pattern that could be made was walked to its end.")
+        out.append("Every pattern that could be made walked: no fall, every footstep stood on, the base where the plan ends.")
     near = [r for r in rows if r["sim"] is not None and r.get("touch_down_offset") is not None and abs(r["touch_down_offset"]) <= TOUCH_DOWN_WINDOW]
     done = [r for r in rows if r["sim"] is not None]
     out += ["", f"The largest CoP error is within {TOUCH_DOWN_WINDOW:g} s of a touch-down in {len(near)} of {len(done)} runs "
@@ -226,11 +238,108 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
     return "\n".join(out)
 
 
+FAST = Timing(single_support=0.6, double_support=0.1)
+LEG_SCALE = {"talos": 1.0, "hrp4c": 0.69 / 0.82}  # hip-to-ankle length over TALOS's
+
+
+def turn_in_place(params, steps: int = 10, turn: float = 0.3) -> FootstepPlan:
+    """Turning about the feet midpoint: the foot on the side of the turn turns ``turn`` ahead,
+    the other closes to the same yaw (the last step closes); the sole frames stay foot_spacing apart."""
+    half = 0.5 * params.foot_spacing
+    lead, other = ("left", "right") if turn > 0.0 else ("right", "left")
+    fs = [Footstep("left", 0.0, half, 0.0), Footstep("right", 0.0, -half, 0.0)]
+    yaw = 0.0
+    for i in range(steps + steps % 2):
+        side = lead if i % 2 == 0 else other
+        if i % 2 == 0:
+            yaw += turn
+        y = half if side == "left" else -half
+        fs.append(Footstep(side, -np.sin(yaw) * y, np.cos(yaw) * y, yaw))
+    return FootstepPlan(tuple(fs), TIMING, 0.005)
+
+
+def yaw_plans(robot) -> dict:
+    k = LEG_SCALE.get(robot.name, 1.0)
+    return {
+        "10-step": plan_walk(robot.params, timing=TIMING, **PLANS["10-step"]),
+        "turn in place 0.3": turn_in_place(robot.params, 10, 0.3),
+        f"fast {0.3 * k:.2f} m": plan_walk(robot.params, steps=10, stride=round(0.3 * k, 3), timing=FAST),
+        f"fast turning {0.2 * k:.2f} m 0.15": plan_walk(robot.params, steps=10, stride=round(0.2 * k, 3), turn=0.15, timing=FAST),
+    }
+
+
+def yaw_study(robots: list[str]) -> list[dict]:
+    """Every plan of :func:`yaw_plans`, every engine with a model, compensation off and on."""
+    from engine.models.store import find_model
+    from engine.planning.timeline import build_timeline
+    from engine.simulation.pipeline import add_simulation
+    from engine.wholebody.ik import build_ik
+    from engine.wholebody.pipeline import add_wholebody
+
+    rows = []
+    for name in robots:
+        robot = load_robot(name)
+        has_model = find_model(robot.name, 0.005, robot.params.com_height) is not None
+        engines = [e for e in ENGINES if e == "cart_table" or has_model]
+        jq = robot.model.idx_qs[robot.model.getJointId(build_ik(robot, True).yaw_joint)]
+        for plan_name, plan in yaw_plans(robot).items():
+            timeline = build_timeline(plan, robot.params)
+            for engine in engines:
+                base = generate(plan, robot, engine)
+                for comp in (False, True):
+                    p = add_simulation(add_wholebody(base, timeline, robot, yaw_compensation=comp), robot)
+                    s, m = p.extras["simulation"], p.metrics
+                    theta = p.joints.q[:, jq] - robot.q_rest[jq]
+                    row = {"robot": name, "plan": plan_name, "engine": engine, "comp": comp, "sim": s,
+                           "yaw_max": m["yaw_moment_max"], "ratio": m["yaw_moment_ratio_max"], "theta": (float(theta.min()), float(theta.max())),
+                           "mb_max": m["multibody_zmp_error_max"], "margin": m["multibody_support_margin_min"]}
+                    rows.append(row)
+                    print(f"{name:6s} {plan_name:24s} {engine:10s} compensation {'on ' if comp else 'off'}: yaw moment max {row['yaw_max']:.1f} N m, "
+                          f"ratio {row['ratio']:.3f}, upper-body yaw [{theta.min():.3f}, {theta.max():.3f}] rad, multi-body ZMP error {mm(row['mb_max'])} mm; "
+                          f"{verdict(s)}; yaw slip {s['yaw_slip_max'] * 1e3:.0f} mrad, placement {mm(s['placement_error_max'])} mm, "
+                          f"final drift {mm(s['final_drift']['position'])} mm / {s['final_drift']['yaw'] * 1e3:.0f} mrad", flush=True)
+    return rows
+
+
+def yaw_markdown(rows: list[dict], elapsed: float) -> str:
+    out = [
+        "## Yaw moment: the upper body's yaw compensation, off and on",
+        "",
+        "`./dev run python bench/bench_simulation.py --yaw-study` (simulation defaults as above). Yaw moment: the vertical "
+        "moment about the multi-body ZMP the motion needs (engine.wholebody.yaw_moment); ratio: over the soles' friction "
+        "capacity for it (Caron et al.'s contact wrench cone, friction 1); upper-body yaw: the torso yaw joint off its rest "
+        "angle. Compensation: engine.wholebody.ik's yaw compensation (the whole body's angular momentum about the vertical "
+        "held to the base's turning, the upper body taking up the legs'). Turn in place: explicit footsteps (the leading "
+        "foot turns 0.3 rad, the other closes). Single / double support 0.6 / 0.1 s for the fast walks, 0.8 / 0.2 s otherwise.",
+        "",
+        "| robot | plan | engine | compensation | yaw moment max [N m] | ratio max | upper-body yaw [rad] | multi-body ZMP error max [mm] | verdict | yaw slip max [mrad] | placement error max [mm] | final drift [mm / mrad] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        s = r["sim"]
+        out.append(
+            f"| {r['robot']} | {r['plan']} | {r['engine']} | {'on' if r['comp'] else 'off'} | {r['yaw_max']:.1f} | {r['ratio']:.3f} | "
+            f"{r['theta'][0]:.3f} .. {r['theta'][1]:.3f} | {mm(r['mb_max'])} | {verdict(s)} | {s['yaw_slip_max'] * 1e3:.0f} | "
+            f"{mm(s['placement_error_max'])} | {mm(s['final_drift']['position'])} / {s['final_drift']['yaw'] * 1e3:.0f} |"
+        )
+    walked = {c: sum(r["sim"]["walked"] for r in rows if r["comp"] == c) for c in (False, True)}
+    out += ["", f"Walked: {walked[False]} of {len(rows) // 2} without the compensation, {walked[True]} of {len(rows) // 2} with it. "
+            f"Whole study {elapsed:.0f} s of computer time (2 shared cores, other jobs running)."]
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--no-write", action="store_true", help="print only; leave docs/results.md alone")
+    ap.add_argument("--yaw-study", action="store_true", help="only the yaw compensation study (its own section)")
     args = ap.parse_args()
     t0 = time.perf_counter()
+    if args.yaw_study:
+        rows = yaw_study(["talos"] + (["hrp4c"] if HRP4C_DIR.is_dir() else []))
+        if not args.no_write:
+            write_section("yaw", yaw_markdown(rows, time.perf_counter() - t0))
+            print(f"wrote the yaw section of {RESULTS}")
+        return
     robots = ["talos"]
     if HRP4C_DIR.is_dir():
         robots.append("hrp4c")

@@ -138,27 +138,40 @@ def test_riccati_doubling_answers_alone(monkeypatch):
     assert _riccati_residual(A, B, Q, R, P) < 1e-10 and np.array_equal(P, P.T)
 
 
-def test_riccati_fallback_answers_when_doubling_does_not_converge(monkeypatch):
-    """One doubling is not enough: SciPy's solver answers, and its P solves eq. 24 too."""
-    import engine.control.riccati as riccati
-
-    calls = []
-    real = riccati.solve_discrete_are
-    monkeypatch.setattr(riccati, "solve_discrete_are", lambda *a: calls.append(1) or real(*a))
-    monkeypatch.setattr(riccati, "MAX_DOUBLINGS", 1)
-    A, B, Q, R = _cart_table_dare()
-    P = riccati.solve_dare(A, B, Q, R)
-    assert calls == [1]
-    assert _riccati_residual(A, B, Q, R, P) < 1e-9
-
-
-def test_riccati_without_a_stabilising_solution_is_a_convergence_error():
-    """An unstable mode the input cannot reach: neither path converges, and the error says so."""
-    from engine.control.riccati import MAX_DOUBLINGS, solve_dare
+def test_a_singular_doubling_becomes_a_convergence_error_naming_the_model():
+    """W_0 = I + B R^-1 B^T Q singular (an indefinite weight): neither the doubling nor SciPy's
+    QZ solver has a stabilising solution, and the caller gets the engine's error, never a LinAlgError."""
+    from engine.control.riccati import solve_dare
     from engine.errors import ConvergenceError
 
-    A = np.diag([1.5, 0.5])
+    A = np.array([[0.9, 0.2], [0.0, 0.5]])
+    B = np.array([[1.0], [0.0]])
+    Q, R = np.diag([-1.0, 1.0]), np.eye(1)
+    assert abs(np.linalg.det(np.eye(2) + B @ B.T @ Q)) < 1e-15
+    with pytest.raises(ConvergenceError, match="test model") as info:
+        solve_dare(A, B, Q, R, "the test model")
+    assert "failed at doubling 1" in str(info.value) and "QZ" in str(info.value)
+
+
+def test_a_model_that_is_not_stabilisable_becomes_a_convergence_error():
+    """An unstable mode the input cannot reach: the doubling overflows, QZ refuses, ConvergenceError."""
+    from engine.control.riccati import solve_dare
+    from engine.errors import ConvergenceError
+
+    A = np.diag([2.0, 0.5])
     B = np.array([[0.0], [1.0]])
-    with pytest.raises(ConvergenceError) as e:
-        solve_dare(A, B, np.eye(2), np.eye(1))
-    assert e.value.iterations == MAX_DOUBLINGS and e.value.residual > 0 and "eq. 24" in e.value.message
+    with pytest.raises(ConvergenceError, match="unreachable"):
+        solve_dare(A, B, np.eye(2), np.eye(1), "the unreachable model")
+
+
+def test_scipy_solves_eq_24_when_the_doubling_stops_short(monkeypatch):
+    from scipy.linalg import solve_discrete_are
+
+    from engine.control import riccati
+
+    ct = CartTable(0.85, 0.005)
+    Q, R = ct.C1.T @ ct.C1, 1e-6 * np.eye(2)
+    monkeypatch.setattr(riccati, "MAX_DOUBLINGS", 1)
+    P = riccati.solve_dare(ct.A1, ct.B1, Q, R)
+    assert _riccati_residual(ct.A1, ct.B1, Q, R, P) < 1e-9
+    assert np.allclose(P, solve_discrete_are(ct.A1, ct.B1, Q, R))
