@@ -40,7 +40,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from bench_engines import ensure_model  # the quadratic engines need the robot's identified model
+from bench_engines import MODELS, ensure_model  # the quadratic engines need the robot's identified model (in MODELS)
 from common import HRP4C_DIR, PLANS, RESULTS, TIMING, write_section
 from engine.engines import ENGINES
 from engine.errors import EngineError
@@ -106,7 +106,7 @@ def where_max(sim: dict, pattern) -> tuple[str, float | None]:
 def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> dict:
     plan = plan_walk(robot.params, timing=TIMING, **PLANS[plan_name])
     try:
-        pattern = generate(plan, robot, engine, include={"joints", "multibody"})
+        pattern = generate(plan, robot, engine, include={"joints", "multibody"}, models=MODELS)
     except EngineError as exc:  # e.g. a quadratic engine whose model is not identified yet
         print(f"{robot.name:6s} {engine:11s} {plan_name:8s} no pattern: {exc.message}")
         return {"robot": robot.name, "engine": engine, "plan": plan_name, "sim": None, "error": exc.message, "blame": None}
@@ -139,7 +139,7 @@ def servo_sweep(robot, engines: list[str]) -> list[dict]:
     base = servo_parameters(robot)
     rows = []
     for engine in engines:
-        pattern = generate(plan, robot, engine, include={"joints", "multibody"})
+        pattern = generate(plan, robot, engine, include={"joints", "multibody"}, models=MODELS)
         cases = [(0.02, True), (0.01, True), (base.saturation_angle, True), (0.5 * base.saturation_angle, True)]
         if engine == "cart_table":
             cases += [(base.saturation_angle, False), (0.02, False)]
@@ -270,7 +270,6 @@ def yaw_plans(robot) -> dict:
 
 def yaw_study(robots: list[str]) -> list[dict]:
     """Every plan of :func:`yaw_plans`, every engine with a model, compensation off and on."""
-    from engine.models.store import find_model
     from engine.planning.timeline import build_timeline
     from engine.simulation.pipeline import add_simulation
     from engine.wholebody.ik import build_ik
@@ -279,13 +278,13 @@ def yaw_study(robots: list[str]) -> list[dict]:
     rows = []
     for name in robots:
         robot = load_robot(name)
-        has_model = find_model(robot.name, 0.005, robot.params.com_height) is not None
+        has_model = MODELS.active(robot.name, 0.005, robot.params.com_height) is not None
         engines = [e for e in ENGINES if e == "cart_table" or has_model]
         jq = robot.model.idx_qs[robot.model.getJointId(build_ik(robot, True).yaw_joint)]
         for plan_name, plan in yaw_plans(robot).items():
             timeline = build_timeline(plan, robot.params)
             for engine in engines:
-                base = generate(plan, robot, engine)
+                base = generate(plan, robot, engine, models=MODELS)
                 for comp in (False, True):
                     p = add_simulation(add_wholebody(base, timeline, robot, yaw_compensation=comp), robot)
                     s, m = p.extras["simulation"], p.metrics
