@@ -1,6 +1,5 @@
 """MuJoCo simulation of a pattern: the model matches pinocchio's, the CoP is the ZMP, falls and drifts are found."""
 
-import re
 import types
 from pathlib import Path
 
@@ -167,46 +166,6 @@ def test_pattern_with_its_zmp_outside_the_feet_is_a_fall(talos, toppling):
     assert res.q.shape[0] == round(res.fall_time / TS)
 
 
-# Which criterion fired, by the words of its reason (its kind, not its wording)
-SLID, TILTED, DROPPED = r"\bsl(id|ip)", r"\btilt", r"\b(dropp|height|below plan)"
-
-
-def _fell_by(res, kind: str, figure: float, bound: float) -> None:
-    """The fall is this criterion's, at the first sample past its bound (5 ms: a few % beyond it)."""
-    assert not res.walked and res.fall_reason is not None and re.search(kind, res.fall_reason), res.fall_reason
-    assert res.q.shape[0] == round(res.fall_time / TS)
-    assert bound < figure < 1.2 * bound, (figure, bound)
-
-
-def test_a_toppling_robot_trips_the_tilt_criterion(talos, toppling):
-    """A tilt bound below the tilt the toppling reaches before any other bound: the tilt fires."""
-    opts = SimulationOptions(max_tilt=0.1)
-    res = simulate(talos, toppling, TS, opts)
-    _fell_by(res, TILTED, res.tilt_max, opts.max_tilt)
-    assert res.height_drop_max < opts.max_height_drop and res.slip_max < opts.max_slip
-    assert not re.search(SLID, res.fall_reason) and not re.search(DROPPED, res.fall_reason)
-
-
-def test_a_toppling_robot_trips_the_height_criterion(talos, toppling):
-    opts = SimulationOptions(max_tilt=3.0, max_slip=1.0, max_height_drop=0.05)
-    res = simulate(talos, toppling, TS, opts)
-    _fell_by(res, DROPPED, res.height_drop_max, opts.max_height_drop)
-    assert res.tilt_max > 0.1  # it tilted past the bound of the test above: only the height bound judged it
-
-
-def test_a_walk_on_a_slippery_floor_trips_the_slip_criterion(talos, two_step_walk):
-    """Friction 0.05: the stance sole cannot carry the walk's horizontal force (about 0.1 of the weight)."""
-    import dataclasses
-
-    from engine.simulation.servo import DEFAULT
-
-    assert two_step_walk.extras["simulation"]["slip_max"] < 0.003  # on the robot's own floor it does not slide
-    opts = SimulationOptions(max_tilt=3.0, max_height_drop=1.0, max_slip=0.01, servo=dataclasses.replace(DEFAULT, friction=0.05))
-    res = simulate(talos, two_step_walk.joints.q, TS, opts)
-    _fell_by(res, SLID, res.slip_max, opts.max_slip)
-    assert res.tilt_max < 0.1 and res.height_drop_max < 0.01
-
-
 def test_bad_input_is_a_clear_engine_error(talos, two_step_walk):
     q = np.tile(talos.q_init, (10, 1))
     with pytest.raises(ParameterError) as e:
@@ -332,14 +291,14 @@ def test_each_fall_criterion_fires_on_a_motion_that_trips_it(talos, offsets, fri
     figure = {"the base dropped": res.height_drop_max, "the torso tilted": res.tilt_max}.get(words, res.yaw_slip_max)
     bound = {"the base dropped": options.max_height_drop, "the torso tilted": options.max_tilt}.get(
         words, options.yaw_slip_bound(talos.params.sole_corners("left")))
-    assert figure > bound
+    assert bound < figure < 1.2 * bound  # at the first sample past the bound (5 ms: a few % beyond it)
 
 
 def test_a_sole_sliding_on_a_slippery_floor_is_a_fall(talos, two_step_walk):
     """The 2-step walk on a floor of friction 0.05: the stance sole slides past max_slip."""
     res = simulate(talos, two_step_walk.joints.q, TS, _low_friction(talos, 0.05), footsteps=two_step_walk.footsteps)
     assert res.verdict == "fell" and "sole slid" in res.fall_reason and "mm on the ground" in res.fall_reason
-    assert res.slip_max > SimulationOptions().max_slip
+    assert SimulationOptions().max_slip < res.slip_max < 1.2 * SimulationOptions().max_slip  # the first sample past it
 
 
 def test_yaw_slip_bound_moves_the_farthest_corner_as_far_as_the_slip_bound(talos):
