@@ -90,12 +90,43 @@ def test_bad_step_counts_are_refused(bad):
 @pytest.mark.parametrize(
     "data, field",
     [({"steps": []}, "footsteps"), ("x", "footsteps"), ([{"side": "up", "x": 0, "y": 0}], "footsteps[0].side"),
-     ([{"side": "left", "y": 0}], "footsteps[0].x"), ([{"side": "left", "x": "a", "y": 0}], "footsteps[0].x")],
+     ([{"side": "left", "y": 0}], "footsteps[0].x"), ([{"side": "left", "x": "a", "y": 0}], "footsteps[0].x"),
+     ([{"side": "left", "x": 0}], "footsteps[0].y"), ([{"side": "left", "x": 0, "y": float("nan")}], "footsteps[0].y"),
+     ([{"side": "left", "x": 0, "y": 0, "yaw": "a"}], "footsteps[0].yaw"), ([{"side": "left", "x": 0, "y": 0}, 3], "footsteps[1]"),
+     ({"footsteps": "x"}, "footsteps")],
 )
 def test_footstep_json_errors_name_the_field(data, field):
     with pytest.raises(PlanError) as e:
         footsteps_from_json(data)
-    assert e.value.field == field
+    assert e.value.field == field and field.split(".")[0].split("[")[0] in e.value.message
+    if "[" in field:  # a number's own error (_finite) names the field only
+        assert e.value.footstep in (None, int(field.split("[")[1].split("]")[0]))
+
+
+def test_footstep_json_values_pass_through():
+    assert footsteps_from_json([{"side": "left", "x": 1.5, "y": -2, "yaw": 0.25}, {"side": "right", "x": 0, "y": 0}]) == [
+        Footstep("left", 1.5, -2.0, 0.25), Footstep("right", 0.0, 0.0, 0.0)]
+
+
+@pytest.mark.parametrize(
+    "command, field",
+    [(dict(stride=float("nan")), "walk.stride"), (dict(turn=float("inf")), "walk.turn"), (dict(lateral="a"), "walk.lateral"),
+     (dict(width=0.0), "walk.width"), (dict(width=-0.1), "walk.width"), (dict(width="w"), "walk.width"),
+     (dict(start=(0.0, float("nan"), 0.0)), "walk.start")],
+)
+def test_walk_command_errors_name_the_field(command, field):
+    with pytest.raises(PlanError) as e:
+        plan_walk(TALOS, 2, **command)
+    assert e.value.field == field and field in e.value.message
+
+
+def test_walk_command_steps_bound_is_inclusive():
+    from engine.planning.footsteps import check_walk_command
+
+    assert check_walk_command(TALOS, 200, 0.2, None, 0.0, 0.0) == (0.2, TALOS.foot_spacing, 0.0, 0.0)
+    with pytest.raises(PlanError, match="200") as e:
+        check_walk_command(TALOS, 201, 0.2, None, 0.0, 0.0)
+    assert e.value.field == "walk.steps"
 
 
 def test_footstep_json_accepts_list_and_object():

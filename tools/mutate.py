@@ -19,6 +19,7 @@ neighbour ``../shared`` (HRP-4C), as for the repository itself.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -28,7 +29,7 @@ from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRATCH = ROOT / ".mutation"
+SCRATCH = Path(os.environ.get("QUADGAIT_MUTATION_DIR", ROOT / ".mutation"))  # another one runs a second selection beside
 COPIED = ("engine", "app", "tests", "robots")
 MUTMUT = str(Path(sys.executable).with_name("mutmut"))
 KILLED = {"killed", "timeout", "segfault"}  # a mutant the tests noticed (a hang or a crash is noticed)
