@@ -12,6 +12,7 @@ and an HTTP client that disconnects, each on a 40-step offline walk); the server
 workers') over 1,000 requests.
 Targets: walk without whole-body p50 < 30 ms at 1 client; first WS samples within 50 ms; 0 errors
 under load; /health p99 < 50 ms under load; recovery < 5 s; cancellation < 0.5 s.
+These latencies are measured here, never asserted by the tests (tests/test_server_live.py checks the answers).
 """
 
 from __future__ import annotations
@@ -240,6 +241,11 @@ def integrity(base: str, server_pid: int, quick: bool) -> None:
         print(f"  cancel by {how:<10}: task stopped after {statistics.median(lat) * 1e3:.0f} ms (median of {len(lat)}, max {max(lat) * 1e3:.0f} ms)")
 
 
+def _target(value: float, bound: float) -> str:
+    """The target beside a measured latency [s]."""
+    return f"  (target < {bound * 1e3:.0f} ms: {'met' if value < bound else 'NOT met'})"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--pool", default="process", choices=["process", "thread"])
@@ -277,10 +283,10 @@ def main() -> None:
             print("(whole-body part not available: only without it)")
 
         ws = asyncio.run(first_samples(base, {**walk, "engine": cases[0][0]}, 20))
-        print(f"\nWebSocket: first 'samples' message after {statistics.median(ws) * 1e3:.1f} ms (median of {len(ws)}), max {max(ws) * 1e3:.1f} ms")
+        print(f"\nWebSocket: first 'samples' message after {statistics.median(ws) * 1e3:.1f} ms (median of {len(ws)}), max {max(ws) * 1e3:.1f} ms" + _target(statistics.median(ws), 0.05))
 
         hl = health_while_busy(base, {**walk, "engine": "cart_table", "walk": {"steps": 40}})
-        print(f"/health while 16 walks of 40 steps run: median {statistics.median(hl) * 1e3:.1f} ms, max {max(hl) * 1e3:.1f} ms over {len(hl)} probes")
+        print(f"/health while 16 walks of 40 steps run: median {statistics.median(hl) * 1e3:.1f} ms, max {max(hl) * 1e3:.1f} ms over {len(hl)} probes" + _target(statistics.median(hl), 0.05))
 
         integrity(base, pid, args.quick)
 

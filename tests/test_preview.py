@@ -120,6 +120,24 @@ def test_doubling_solves_eq_24_where_the_input_barely_reaches_slow_modes():
     assert np.abs(solve_dare(ct.A1, ct.B1, Qc, R) - solve_discrete_are(ct.A1, ct.B1, Qc, R)).max() < 1e-8 * np.abs(solve_discrete_are(ct.A1, ct.B1, Qc, R)).max()
 
 
+def _cart_table_dare():
+    ct = CartTable(0.85, 0.005)
+    return ct.A1, ct.B1, ct.C1.T @ ct.C1, 1e-6 * np.eye(2)
+
+
+def test_riccati_doubling_answers_alone(monkeypatch):
+    """The doubling path solves eq. 24 without SciPy's solver (made to fail here)."""
+    import engine.control.riccati as riccati
+
+    def refuse(*a, **k):
+        raise AssertionError("the fallback was used")
+
+    monkeypatch.setattr(riccati, "solve_discrete_are", refuse)
+    A, B, Q, R = _cart_table_dare()
+    P = riccati.solve_dare(A, B, Q, R)
+    assert _riccati_residual(A, B, Q, R, P) < 1e-10 and np.array_equal(P, P.T)
+
+
 def test_a_singular_doubling_becomes_a_convergence_error_naming_the_model():
     """W_0 = I + B R^-1 B^T Q singular (an indefinite weight): neither the doubling nor SciPy's
     QZ solver has a stabilising solution, and the caller gets the engine's error, never a LinAlgError."""
