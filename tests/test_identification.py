@@ -84,7 +84,7 @@ def test_the_identification_walks_span_the_envelope_families():
         timing = [p.timing for p in plans]
         assert all(t.single_support >= env.min_single_support and t.double_support >= env.min_double_support for t in timing)
         if family == "forward_fast":
-            assert min(strides) > 0 and all(t.single_support <= env.min_single_support + 0.2 for t in timing)
+            assert min(strides) > 0 and all(t.single_support <= env.min_single_support + 0.2 + 1e-9 for t in timing)
         if family == "backward":
             assert max(strides) < 0
         if family == "sideways":
