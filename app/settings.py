@@ -9,7 +9,7 @@ import os
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -29,7 +29,14 @@ class Settings(BaseSettings):
     robot_files: list[Path] = Field(default_factory=list, description="extra robot files (TOML) the service may load; their stem is the robot name")
     data_dir: Path | None = Field(None, description="folder of robot files known by name (default: the project's robots/)")
     model_dir: Path | None = Field(
-        None, description="folder of identified quadratic models, read by the engines and written by identification jobs (default: ~/.cache/quadgait/models)"
+        None, description="the model store's folder: identified model versions and which one is active (default: ~/.cache/quadgait/models)"
+    )
+    state_dir: Path | None = Field(None, description="the service's data folder: jobs.sqlite, the jobs' states and results (default: ~/.local/state/quadgait)")
+    admin_token: SecretStr | None = Field(
+        None, description="token of identification jobs and model promotion/rollback over HTTP (header Authorization: Bearer ...); unset: those are off"
+    )
+    identify_on_first_use: bool = Field(
+        True, description="a walk job (or stream) of a robot with no model at all identifies it first, without the admin token; its model becomes active as the robot's first"
     )
 
     max_steps: int = Field(200, ge=1, le=10_000, description="steps of one walk (footsteps after the two starting ones)")
@@ -46,7 +53,7 @@ class Settings(BaseSettings):
     worker_memory_mb: int | None = Field(
         None, ge=0, description="address-space limit of each worker process [MiB] (None: 80 % of the machine's memory shared by the workers, at least 1 GiB; 0: none)"
     )
-    cancel_grace_seconds: float = Field(0.2, ge=0, le=10, description="how long a cancelled running task may take to stop by itself before its worker is terminated and replaced [s]")
+    cancel_grace_seconds: float = Field(0.1, ge=0, le=10, description="how long a cancelled running task may take to stop by itself before its worker is terminated and replaced [s]")
     stream_first_message_seconds: float = Field(10.0, gt=0, description="a WebSocket that sends no first message within this time is closed [s]")
     stream_min_pace: float = Field(0.5, gt=0, description="lowest numeric WebSocket 'pace' (times real time)")
     stream_max_seconds: float = Field(600.0, gt=0, description="longest WebSocket stream, from its first message to its end [s]")

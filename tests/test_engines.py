@@ -21,7 +21,7 @@ from engine.engines.offline import OfflineOptions, OfflineProblem
 from engine.engines.online1 import linearised_system
 from engine.errors import ModelNotIdentifiedError, ParameterError
 from engine.generate import generate, make_stepper
-from engine.models.store import find_model, require_model
+from engine.models.store import ModelStore
 from engine.models.walk_frame import walk_frame
 from engine.planning.footsteps import plan_walk
 from engine.planning.timeline import build_timeline
@@ -33,7 +33,7 @@ QUADRATIC = ("offline", "online1", "online2")
 
 @pytest.fixture(scope="module")
 def model():
-    return require_model("talos", 0.005, TALOS.com_height)
+    return ModelStore(None).require("talos", 0.005, TALOS.com_height).model
 
 
 @pytest.fixture(scope="module")
@@ -184,12 +184,12 @@ def test_a_plan_moved_and_turned_gives_the_pattern_moved_and_turned(name, model)
     assert np.abs(np.column_stack([a.x1[:, 0], a.x1[:, 3]]) @ R.T + [dx, dy] - np.column_stack([b.x1[:, 0], b.x1[:, 3]])).max() < 1e-6
 
 
-def test_a_robot_without_a_model_gets_a_clear_error(tmp_path, monkeypatch):
-    monkeypatch.setenv("QUADGAIT_MODEL_DIR", str(tmp_path))
-    assert find_model("nobody", 0.005, 0.8) is None
+def test_a_robot_without_a_model_gets_a_clear_error(tmp_path):
+    store = ModelStore(tmp_path)
+    assert store.active("nobody", 0.005, 0.8) is None
     nobody = dataclasses.replace(TALOS, name="nobody")
     with pytest.raises(ModelNotIdentifiedError, match="identify"):
-        generate(plan_walk(nobody, 2), nobody, "online1")
+        generate(plan_walk(nobody, 2), nobody, "online1", models=store)
     with pytest.raises(ModelNotIdentifiedError):
         generate(plan_walk(TALOS, 2, sampling_period=0.01), TALOS, "offline")
 
@@ -251,20 +251,22 @@ def test_offline_optimum_is_the_direct_dense_solution(model):
 
 
 def test_offline_optimum_meets_the_first_order_condition(walk, model):
-    """J^T e = 0 at the optimum (least squares), checked with the exact adjoint on the walk."""
-    from engine.engines.offline import gauss_newton
+    """J^T e = 0 at the optimum (least squares), checked with the exact adjoint on the walk,
+    against the gradient at the Gauss-Newton start (the cart-table optimum, where the second
+    block is not yet accounted for: one Gauss-Newton step leaves about 1e-2 of it)."""
+    from scipy.linalg import cho_solve_banded, cholesky_banded
+
+    from engine.engines.offline import gauss_newton, lower_banded
 
     _, tl = walk
     opts = OfflineOptions(tolerance=1e-9, max_iterations=50)
     prob = OfflineProblem.build(tl, TALOS, model, opts)
     z, _ = gauss_newton(prob, opts)
     e, _ = prob.residuals(z)
-    g = prob.vjp(z, e)
-    # against the gradient's scale: |J| |e|, |J| estimated by the products on random directions
-    rng = np.random.default_rng(3)
-    jnorm = max(np.linalg.norm(prob.jvp(z, v)) / np.linalg.norm(v) for v in rng.normal(size=(4, prob.n_params)))
-    # (1e-10 at this tolerance; the default 0.1 mm stop leaves 5e-8)
-    assert np.linalg.norm(g) < 1e-8 * jnorm * np.linalg.norm(e)
+    factor = cholesky_banded(lower_banded(prob.linear_normal_matrix()), lower=True)
+    z_ct = -cho_solve_banded((factor, True), prob.linear_gradient()).T.ravel()
+    e_ct, _ = prob.residuals(z_ct)
+    assert np.linalg.norm(prob.vjp(z, e)) < 1e-7 * np.linalg.norm(prob.vjp(z_ct, e_ct))
 
 
 def test_offline_local_basis_spans_the_b_splines_and_its_responses_are_the_cart_table(model):
@@ -294,3 +296,23 @@ def test_offline_reports_progress_per_iteration_and_stops_at_the_bound(walk, mod
     assert len(calls) == out.info["iterations"] and all(0 < f < 1 for f in calls)
     with pytest.raises(ConvergenceError):
         eng.solve(tl, TALOS, OfflineOptions(tolerance=1e-9, max_iterations=1), model=model)
+
+
+@pytest.mark.parametrize("framed", [True, False])
+def test_the_steppers_second_block_is_eq_9(model, framed):
+    """SecondBlockStepper (bilinear per-frame form) advances X2 as the model's own stepper does (eq. 9)."""
+    from engine.engines.quadratic_base import SecondBlockStepper
+
+    rng = np.random.default_rng(4)
+    c0 = rng.normal(size=2)
+    ref, fast = model.stepper(), SecondBlockStepper(model, c0, feet=framed)
+    if not framed:
+        ref.model = dataclasses.replace(model, E2=None, frame=None)
+    for k in range(20):
+        u, x = rng.normal(size=2), rng.normal(size=6)
+        origin, heading = rng.normal(size=2), 0.3 * (k // 5)  # the frame changes every five samples
+        feet = rng.normal(size=5)
+        x1 = x + [c0[0], 0, 0, c0[1], 0, 0]
+        want, _ = ref.step(u, x1, origin, heading, feet) if framed else ref.step(u, x1)
+        got = fast.step(u, x, origin, heading, feet) if framed else fast.step(u, x)
+        assert np.abs(got - want).max() < 1e-14 and np.abs(fast.state - ref.state).max() < 1e-14

@@ -19,8 +19,9 @@ rectangular support areas", ICRA 2015, the yaw condition of the closed-form cone
     tau_min <= tau_z <= tau_max
 
 Support (the stated rule for double support). The force is shared between the soles on the
-ground with the weights w_s of the feed-forward split (engine.simulation.feedforward): the
-ZMP's position along the segment between the two rectangle centres s_l, s_r, clipped to [0, 1]
+ground with weights w_s (:func:`support_shares`, also the feed-forward's split of the load,
+engine.simulation.feedforward): the ZMP's position along the segment between the two
+rectangle centres s_l, s_r, clipped to [0, 1]
 (w = 1 on the stance sole in single support). Sole s carries w_s f with its CoP at
 s_s + (p - p_seg), p_seg = sum w_s s_s, so that the shares add up to the wrench at p with no
 horizontal moment. The yaw moments of the soles are free to add within their bounds, so
@@ -33,8 +34,8 @@ in single support, where it is exact).
 
 Reported per sample: ``moment`` n_z(p), ``capacity`` the bound on the side of n_z (tau_max-side
 for n_z >= 0, minus the tau_min-side otherwise; <= 0 when even no moment is feasible), and
-``ratio`` = |n_z| / capacity (inf where capacity <= 0): the ground turns the sole when the ratio
-exceeds 1. The friction coefficient is the simulation's (:func:`engine.simulation.servo.servo_parameters`,
+``ratio`` = |n_z| / capacity (inf where capacity <= 0, 0 where moreover |n_z| <= NO_MOMENT: a
+CoP on a corner): the ground turns the sole when the ratio exceeds 1. The friction coefficient is the simulation's (:func:`engine.simulation.servo.servo_parameters`,
 one figure per robot).
 """
 
@@ -45,7 +46,6 @@ from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
-from engine.simulation.servo import servo_parameters
 from engine.wholebody.zmp import MultibodyZMP
 
 if TYPE_CHECKING:
@@ -53,6 +53,7 @@ if TYPE_CHECKING:
 
 SIDES = ("left", "right")
 ON_GROUND = 1e-6  # [m] a sole planned this close to the ground carries load (as the feed-forward's)
+NO_MOMENT = 1e-3  # [N m] a yaw moment this small is none (five orders below a sole's capacity)
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,7 +99,13 @@ def sole_yaw_bounds(force: np.ndarray, torque: np.ndarray, half_length: float, h
 
 
 def support_shares(zmp: np.ndarray, centres: Mapping[str, np.ndarray], on_ground: Mapping[str, np.ndarray]) -> dict:
-    """Weights w_s (N,) of the soles: 1 / 0 in single support, the ZMP along the segment in double."""
+    """Weights w_s (N,) of the soles: 1 / 0 in single support, in double the position of the ZMP
+    along the segment from the right point to the left one, clipped to [0, 1] (w_right = 1 - w_left).
+
+    Args:
+        zmp: (N, 2) [m]; centres: {"left": (N, 2), "right": (N, 2)} the soles' points [m];
+        on_ground: {"left": (N,), "right": (N,)} bool.
+    """
     seg = centres["left"] - centres["right"]
     with np.errstate(divide="ignore", invalid="ignore"):
         along = np.einsum("ij,ij->i", zmp - centres["right"], seg) / np.einsum("ij,ij->i", seg, seg)
@@ -161,12 +168,29 @@ def yaw_moment(robot: "Robot", mb: MultibodyZMP, feet: Mapping[str, np.ndarray])
         mb: the multi-body ZMP of the motion (:func:`engine.wholebody.zmp.multibody_zmp`).
         feet: the planned sole frames, {"left": (N, 4), "right": (N, 4)} (the timeline's) [m, rad].
     """
-    mu = float(servo_parameters(robot).friction)
+    return yaw_moment_of_wrench(robot, needed_yaw_moment(mb), mb.contact_force, mb.zmp, feet)
+
+
+def yaw_moment_of_wrench(
+    robot: "Robot", moment: np.ndarray, force: np.ndarray, zmp: np.ndarray, feet: Mapping[str, np.ndarray], friction: float | None = None
+) -> YawMoment:
+    """A yaw moment ``moment`` (N,) [N m] about ``zmp`` (N, 2) with the force ``force`` (N, 3) [N]
+    against the capacity of the soles ``feet`` (as :func:`yaw_moment`; e.g. a measured ground wrench).
+
+    Args:
+        friction: mu [-]; None: the robot's simulation figure.
+    """
+    if friction is None:
+        from engine.simulation.servo import servo_parameters  # the simulation's friction: one figure per robot
+
+        friction = servo_parameters(robot).friction
+    mu = float(friction)
     sole = robot.params.sole
     centres = {s: robot.params.sole_corners(s).mean(axis=0) for s in SIDES}
-    moment = needed_yaw_moment(mb)
-    lo, hi = yaw_capacity(mb.contact_force, mb.zmp, feet, centres, 0.5 * sole.length, 0.5 * sole.width, mu)
+    lo, hi = yaw_capacity(force, zmp, feet, centres, 0.5 * sole.length, 0.5 * sole.width, mu)
     capacity = np.where(moment >= 0.0, hi, -lo)
     with np.errstate(divide="ignore"):
         ratio = np.where(capacity > 0.0, np.abs(moment) / np.where(capacity > 0.0, capacity, 1.0), np.inf)
+    # a CoP on a sole's corner has no yaw capacity and needs none: 0 / 0 is no demand, not a slip
+    ratio = np.where((capacity <= 0.0) & (np.abs(moment) <= NO_MOMENT), 0.0, ratio)
     return YawMoment(moment=moment, capacity=capacity, ratio=ratio, friction=mu)

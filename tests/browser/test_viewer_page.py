@@ -56,12 +56,16 @@ def test_viewer_shows_the_robot(browser, live):
     viewer = live.app.state.viewer
     assert viewer is not None and viewer.server is not None
     with httpx.Client(base_url=live.url + "/api/v1", timeout=180) as c:
-        p = c.post("/walks", json={"engine": "cart_table", "walk": {"steps": 3, "stride": 0.2}, "include": {"joints": True, "multibody": True}})
+        jid = c.post("/jobs", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.2}, "include": {"joints": True, "multibody": True}}).json()["id"]
+        while c.get(f"/jobs/{jid}").json()["state"] not in ("done", "failed"):
+            time.sleep(0.05)
+        p = c.get(f"/jobs/{jid}/result")
         assert p.status_code == 200, p.text
-        r = c.post("/viewer/show", json=p.json())
+        r = c.post("/viewer/show", json={"job": jid})  # a pattern with joints is larger than the body limit
         assert r.status_code == 200, r.text
         assert r.json()["robot"] is True and r.json()["samples"] == len(p.json()["t"])
     ctx = browser.new_context(viewport=VIEW, device_scale_factor=1)
+    ctx.set_default_timeout(DEADLINE * 1e3)  # software WebGL on a loaded machine: a screenshot or a click can take long
     try:
         pg = ctx.new_page()
         before = set(viewer.sessions)
@@ -70,6 +74,10 @@ def test_viewer_shows_the_robot(browser, live):
         scene = session_of(viewer, before)  # this browser's scene, showing the pattern shown last
         assert scene.n_samples == len(p.json()["t"])
         deadline = time.monotonic() + DEADLINE
+        scene.set_labels_visible(False)  # the labels are drawn over the robot: off, only the meshes change below
+        scene.follow = False  # a camera close to the robot, held: the comparison below is about its meshes
+        scene.client.camera.position = (1.2, -1.9, 1.2)
+        scene.client.camera.look_at = (0.0, 0.0, 0.6)
         scene.set_robot_visible("/robot", False)
         without = settled(pg, deadline)
         save(pg.screenshot(), "viewer-without-robot.png")
@@ -83,7 +91,8 @@ def test_viewer_shows_the_robot(browser, live):
             time.sleep(POLL)
         save(png, "viewer-with-robot.png")
         assert frac > 0.03, f"only {frac:.3%} of the robot's region changed when the robot was shown"
-        # the README's picture: mid-walk, closer, with the ZMP trails and the swing-foot paths
+        # the README's picture: mid-walk, closer, with the ZMP trails, the swing-foot paths and the labels
+        scene.set_labels_visible(True)
         k = int(np.searchsorted(scene._arrays["t"], 0.5 * (p.json()["footsteps"][3]["lift_off"] + p.json()["footsteps"][3]["touch_down"])))
         scene.set_frame(k)
         com = scene._arrays["com"][k]
@@ -120,6 +129,7 @@ def test_two_browsers_have_their_own_panels(browser, live):
     try:
         for _ in range(2):
             ctx = browser.new_context(viewport=VIEW, device_scale_factor=1)
+            ctx.set_default_timeout(DEADLINE * 1e3)
             pg = ctx.new_page()
             before = set(viewer.sessions)
             pg.goto(viewer.url)
