@@ -244,11 +244,12 @@ LEG_SCALE = {"talos": 1.0, "hrp4c": 0.69 / 0.82}  # hip-to-ankle length over TAL
 
 def yaw_plans(robot) -> dict:
     k = LEG_SCALE.get(robot.name, 1.0)
+    cm = lambda v: np.floor(v * 100.0 + 1e-9) / 100.0  # noqa: E731  scaled strides, down to the centimetre
     return {
         "10-step": plan_walk(robot.params, timing=TIMING, **PLANS["10-step"]),
         "turn in place 0.3": plan_walk(robot.params, steps=10, stride=0.0, turn=0.3, timing=TIMING),
-        f"fast {0.3 * k:.2f} m": plan_walk(robot.params, steps=10, stride=round(0.3 * k, 3), timing=FAST),
-        f"fast turning {0.2 * k:.2f} m 0.15": plan_walk(robot.params, steps=10, stride=round(0.2 * k, 3), turn=0.15, timing=FAST),
+        f"fast {cm(0.3 * k):.2f} m": plan_walk(robot.params, steps=10, stride=cm(0.3 * k), timing=FAST),
+        f"fast turning {cm(0.2 * k):.2f} m 0.15": plan_walk(robot.params, steps=10, stride=cm(0.2 * k), turn=0.15, timing=FAST),
     }
 
 
@@ -269,7 +270,11 @@ def yaw_study(robots: list[str]) -> list[dict]:
         for plan_name, plan in yaw_plans(robot).items():
             timeline = build_timeline(plan, robot.params)
             for engine in engines:
-                base = generate(plan, robot, engine)
+                try:
+                    base = generate(plan, robot, engine)
+                except EngineError as exc:  # a plan the robot's envelope refuses
+                    print(f"{name:6s} {plan_name:24s} {engine:10s} refused: {exc.message}", flush=True)
+                    break
                 for comp in (False, True):
                     p = add_simulation(add_wholebody(base, timeline, robot, yaw_compensation=comp), robot)
                     s, m = p.extras["simulation"], p.metrics
