@@ -278,7 +278,7 @@ def test_yaw_compensation_keeps_com_and_soles_and_meets_its_momentum_equation(co
 
 @pytest.mark.parametrize("name", ["talos", "hrp4c"])
 def test_yaw_compensation_cancels_the_swing_legs_yaw_moment(name):
-    """A fast straight cart-table walk (0.2 m steps, 0.7 s / 0.15 s, the envelope's shortest): its CoM keeps (c - p) along c''
+    """A straight cart-table walk (0.2 m steps, 0.8 s / 0.2 s, inside both robots' envelopes): its CoM keeps (c - p) along c''
     (the cart-table), so the needed yaw moment is L'_z, the swing legs'; the upper body takes most
     of it up (a turning walk keeps the base's own turning moment)."""
     from engine.generate import generate
@@ -287,7 +287,7 @@ def test_yaw_compensation_cancels_the_swing_legs_yaw_moment(name):
     from engine.wholebody.yaw_moment import needed_yaw_moment
 
     robot = _robot(name)
-    plan = plan_walk(robot.params, steps=4, stride=0.2, timing=Timing(single_support=0.7, double_support=0.15))
+    plan = plan_walk(robot.params, steps=4, stride=0.2, timing=Timing(single_support=0.8, double_support=0.2))
     com, feet = generate(plan, robot).com, build_timeline(plan, robot.params).feet
     plain = solve_ik(robot, com, feet)
     comp = solve_ik(robot, com, feet, yaw_compensation=True, sampling_period=T)
