@@ -8,7 +8,7 @@ without the whole-body part when available) at 1, 8 and 32 concurrent clients, w
 /health probed meanwhile; the time to the first WebSocket "samples" message; the service's
 integrity (the time from SIGKILL of a busy worker to the next walk answered 200 and to /health
 "ok"; the time from a cancellation to its task stopped, for DELETE /jobs/{id}, a closed WebSocket
-and an HTTP client that disconnects, each on a 40-step offline walk); the server's RSS (and its
+and an HTTP client that disconnects, each on a 190-step offline walk, which the linear-time engine still computes for seconds); the server's RSS (and its
 workers') over 1,000 requests.
 Targets: walk without whole-body p50 < 30 ms at 1 client; first WS samples within 50 ms; 0 errors
 under load; /health p99 < 50 ms under load; recovery < 5 s; cancellation < 0.5 s.
@@ -151,7 +151,7 @@ class HealthProbe:
         self._t.join()
 
 
-LONG = {"engine": "offline", "walk": {"steps": 40, "stride": 0.2}}
+LONG = {"engine": "offline", "walk": {"steps": 190, "stride": 0.2}}
 SHORT = {"engine": "cart_table", "walk": {"steps": 2}}
 
 
@@ -208,7 +208,7 @@ def cancel_latency(base: str, how: str) -> float:
         with httpx.Client(base_url=f"{base}/api/v1", timeout=120) as c:
             jid = c.post("/jobs", json=LONG).json()["id"]
             until(lambda: c.get(f"/jobs/{jid}").json()["state"] == "running")
-            time.sleep(0.5)  # computing (a Gauss-Newton iteration of a 40-step walk takes seconds)
+            time.sleep(0.5)  # computing (the 190-step walk takes seconds)
             t0 = time.perf_counter()
             c.delete(f"/jobs/{jid}")
     elif how == "websocket":
@@ -233,7 +233,7 @@ def cancel_latency(base: str, how: str) -> float:
 
 
 def integrity(base: str, server_pid: int, quick: bool) -> None:
-    print("\nIntegrity (40-step offline walks)")
+    print("\nIntegrity (190-step offline walks)")
     to_walk, to_ok, status = recovery(base, server_pid)
     print(f"  SIGKILL of the busy worker: its request {status}; next walk 200 after {to_walk:.2f} s, /health ok after {to_ok:.2f} s")
     for how in ("job", "websocket", "disconnect"):
