@@ -33,15 +33,12 @@ class RobotUnavailable(RobotError):
         reason: why it cannot be loaded.
     """
 
+    EVIDENCE = ("robot", "reason")
+
     def __init__(self, robot: str, reason: str) -> None:
         super().__init__(f"robot {robot!r} is configured but unavailable: {reason}", field="robot")
         self.robot = robot
         self.reason = reason
-
-    def evidence(self) -> dict:
-        out = super().evidence()
-        out.update(robot=self.robot, reason=self.reason)
-        return out
 
 
 _ABS_PATH_RE = re.compile(r"(?<![\w.:/])/[^\s'\"]+")

@@ -16,16 +16,23 @@ class EngineError(Exception):
         field: dotted path of the input that is wrong (``"footsteps[3].yaw"``), or None.
     """
 
+    # the attributes a subclass adds to its evidence: always, and only when not None
+    EVIDENCE: tuple[str, ...] = ()
+    EVIDENCE_IF_SET: tuple[str, ...] = ()
+
     def __init__(self, message: str, *, field: str | None = None) -> None:
         super().__init__(message)
         self.message = message
         self.field = field
 
     def evidence(self) -> dict:
-        """The facts behind the error, JSON-ready (the service returns them as ``detail``)."""
+        """The facts behind the error, JSON-ready (the service returns them as ``detail``): the
+        message, the field, then the subclass's ``EVIDENCE`` and its set ``EVIDENCE_IF_SET`` attributes."""
         out = {"message": self.message}
         if self.field is not None:
             out["field"] = self.field
+        out.update((name, getattr(self, name)) for name in self.EVIDENCE)
+        out.update((name, v) for name in self.EVIDENCE_IF_SET if (v := getattr(self, name)) is not None)
         return out
 
 
@@ -36,15 +43,11 @@ class PlanError(EngineError):
         footstep: index of the offending footstep in the plan, or None.
     """
 
+    EVIDENCE_IF_SET = ("footstep",)
+
     def __init__(self, message: str, *, field: str | None = None, footstep: int | None = None) -> None:
         super().__init__(message, field=field)
         self.footstep = footstep
-
-    def evidence(self) -> dict:
-        out = super().evidence()
-        if self.footstep is not None:
-            out["footstep"] = self.footstep
-        return out
 
 
 class ParameterError(EngineError):
@@ -63,6 +66,8 @@ class ModelNotIdentifiedError(ModelError):
         sampling_period: Ts asked for [s].
     """
 
+    EVIDENCE = ("robot", "sampling_period")
+
     def __init__(self, robot: str, sampling_period: float, com_height: float) -> None:
         super().__init__(
             f"robot {robot!r} has no identified quadratic system for Ts = {sampling_period:g} s and CoM height {com_height:g} m;"
@@ -71,11 +76,6 @@ class ModelNotIdentifiedError(ModelError):
         )
         self.robot = robot
         self.sampling_period = sampling_period
-
-    def evidence(self) -> dict:
-        out = super().evidence()
-        out.update(robot=self.robot, sampling_period=self.sampling_period)
-        return out
 
 
 class UnknownModelVersionError(ModelError):
@@ -86,15 +86,12 @@ class UnknownModelVersionError(ModelError):
         version: the version asked for.
     """
 
+    EVIDENCE = ("robot", "version")
+
     def __init__(self, robot: str, version: str) -> None:
         super().__init__(f"robot {robot!r} has no model version {version!r}", field="version")
         self.robot = robot
         self.version = version
-
-    def evidence(self) -> dict:
-        out = super().evidence()
-        out.update(robot=self.robot, version=self.version)
-        return out
 
 
 class PromotionRefusedError(ModelError):
@@ -142,17 +139,14 @@ class _UnknownName:
         known: the names that are known.
     """
 
+    EVIDENCE = ("known",)
+
     what = "name"
 
     def __init__(self, name: str, known: list[str]) -> None:
         super().__init__(f"unknown {self.what} {name!r}; known {self.what}s: {', '.join(known)}", field=self.what)
         self.name = name
         self.known = list(known)
-
-    def evidence(self) -> dict:
-        out = super().evidence()
-        out["known"] = self.known
-        return out
 
 
 class UnknownRobotError(_UnknownName, RobotError):
@@ -176,18 +170,14 @@ class IKError(EngineError):
         residual: the task residual reached [m].
     """
 
+    EVIDENCE = ("sample", "residual")
+    EVIDENCE_IF_SET = ("footstep",)
+
     def __init__(self, message: str, *, sample: int, residual: float, footstep: int | None = None) -> None:
         super().__init__(message, field="footsteps" if footstep is not None else None)
         self.sample = sample
         self.footstep = footstep
         self.residual = residual
-
-    def evidence(self) -> dict:
-        out = super().evidence()
-        out.update(sample=self.sample, residual=self.residual)
-        if self.footstep is not None:
-            out["footstep"] = self.footstep
-        return out
 
 
 class ConvergenceError(EngineError):
@@ -198,17 +188,13 @@ class ConvergenceError(EngineError):
         iterations: how many iterations it ran.
     """
 
+    EVIDENCE = ("residual",)
+    EVIDENCE_IF_SET = ("iterations",)
+
     def __init__(self, message: str, *, residual: float, iterations: int | None = None) -> None:
         super().__init__(message)
         self.residual = residual
         self.iterations = iterations
-
-    def evidence(self) -> dict:
-        out = super().evidence()
-        out["residual"] = self.residual
-        if self.iterations is not None:
-            out["iterations"] = self.iterations
-        return out
 
 
 class CancelledError(EngineError):
@@ -223,14 +209,11 @@ class ExportError(EngineError):
         part: the pattern's part that is missing (``"joints"``), or None for an unknown format.
     """
 
+    EVIDENCE = ("format",)
+    EVIDENCE_IF_SET = ("part",)
+
     def __init__(self, message: str, *, format: str, part: str | None = None) -> None:
         super().__init__(message, field="format")
         self.format = format
         self.part = part
 
-    def evidence(self) -> dict:
-        out = super().evidence()
-        out["format"] = self.format
-        if self.part is not None:
-            out["part"] = self.part
-        return out
