@@ -23,7 +23,11 @@ def check_admin(settings, credentials: HTTPAuthorizationCredentials | None, what
     if not token:
         raise HTTPException(403, f"{what} over HTTP is off: this service has no admin token (set QUADGAIT_ADMIN_TOKEN)")
     if credentials is None:
-        raise HTTPException(401, f"{what} needs the service's admin token (header 'Authorization: Bearer <token>')", headers={"WWW-Authenticate": "Bearer"})
+        raise HTTPException(
+            401,
+            f"{what} needs the service's admin token (header 'Authorization: Bearer <token>')",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
     if not hmac.compare_digest(credentials.credentials.encode(), token.encode()):
         raise HTTPException(403, f"{what}: wrong admin token")
 

@@ -27,15 +27,21 @@ def _walk(args: argparse.Namespace) -> int:
     from engine.planning.footsteps import Timing, footsteps_from_json, make_plan, plan_walk
     from engine.robots.registry import load_robot
 
-    fmt = FORMATS["json"] if args.out == "-" else format_of_path(args.out)  # an unknown suffix fails before the walk is computed
+    fmt = (
+        FORMATS["json"] if args.out == "-" else format_of_path(args.out)
+    )  # an unknown suffix fails before the walk is computed
     robot = load_robot(args.robot)
     params = robot.params
     base = Timing()
     timing = Timing(
         single_support=args.single_support if args.single_support is not None else base.single_support,
         double_support=args.double_support if args.double_support is not None else base.double_support,
-        initial_double_support=args.initial_double_support if args.initial_double_support is not None else base.initial_double_support,
-        final_double_support=args.final_double_support if args.final_double_support is not None else base.final_double_support,
+        initial_double_support=args.initial_double_support
+        if args.initial_double_support is not None
+        else base.initial_double_support,
+        final_double_support=args.final_double_support
+        if args.final_double_support is not None
+        else base.final_double_support,
     )
     if args.footsteps:
         try:
@@ -78,7 +84,9 @@ def _identify(args: argparse.Namespace) -> int:
 
     def bar(fraction: float, message: str) -> None:
         n = int(40 * fraction)
-        print(f"\r[{'#' * n}{'.' * (40 - n)}] {fraction * 100:5.1f}% {message:30s}", end="", file=sys.stderr, flush=True)
+        print(
+            f"\r[{'#' * n}{'.' * (40 - n)}] {fraction * 100:5.1f}% {message:30s}", end="", file=sys.stderr, flush=True
+        )
 
     report = identify(robot, args.plans, args.seed, _store(args), progress=bar)
     print(file=sys.stderr)
@@ -86,11 +94,17 @@ def _identify(args: argparse.Namespace) -> int:
         r = report[key]
         for split in ("held_out", "held_out_excited"):
             h = r[split]
-            print(f"{key} ({split}): n2 = {r['n2']}, RMS x/y: cart-table {h['cart_table_rms_x'] * 1e3:.2f}/{h['cart_table_rms_y'] * 1e3:.2f} mm,"
-                  f" quadratic {h['quadratic_rms_x'] * 1e3:.2f}/{h['quadratic_rms_y'] * 1e3:.2f} mm, ratio {h['ratio_rms']:.2f},"
-                  f" variance explained {h['variance_explained']:.2f}")
+            print(
+                f"{key} ({split}): n2 = {r['n2']}, RMS x/y: cart-table {h['cart_table_rms_x'] * 1e3:.2f}/{h['cart_table_rms_y'] * 1e3:.2f} mm,"
+                f" quadratic {h['quadratic_rms_x'] * 1e3:.2f}/{h['quadratic_rms_y'] * 1e3:.2f} mm, ratio {h['ratio_rms']:.2f},"
+                f" variance explained {h['variance_explained']:.2f}"
+            )
     v = report["model_version"]
-    note = "active (the robot's first model for this key)" if _is_active(_store(args), v) else f"not active: `quadgait model promote {v['robot']} {v['version']}`"
+    note = (
+        "active (the robot's first model for this key)"
+        if _is_active(_store(args), v)
+        else f"not active: `quadgait model promote {v['robot']} {v['version']}`"
+    )
     print(f"model {v['robot']} {v['version']} written to {_store(args).root}; {note}")
     return 0
 
@@ -134,7 +148,9 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="quadgait", description="Dynamically stable walking patterns with the quadratic system model.")
+    p = argparse.ArgumentParser(
+        prog="quadgait", description="Dynamically stable walking patterns with the quadratic system model."
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     w = sub.add_parser("walk", help="write the walking pattern of a walk command or a footstep file")
@@ -151,10 +167,20 @@ def parser() -> argparse.ArgumentParser:
     w.add_argument("--initial-double-support", type=float, default=None, help="[s]")
     w.add_argument("--final-double-support", type=float, default=None, help="[s]")
     w.add_argument("--ts", type=float, default=0.005, help="[s] sampling period")
-    w.add_argument("--no-wholebody", action="store_true", help="CoM/ZMP only: skip the whole-body IK and multi-body ZMP")
-    w.add_argument("--simulate", action="store_true", help="also walk the joint trajectory in MuJoCo (the pattern's simulation part: walked, drifted or fell, measured CoP)")
-    w.add_argument("--out", required=True, help="output file, its format by suffix: .json (the pattern), .csv (t, CoM, ZMP), .joints.csv (the joint trajectory),"
-                   " .mcap (for Foxglove); or - for the JSON on stdout")
+    w.add_argument(
+        "--no-wholebody", action="store_true", help="CoM/ZMP only: skip the whole-body IK and multi-body ZMP"
+    )
+    w.add_argument(
+        "--simulate",
+        action="store_true",
+        help="also walk the joint trajectory in MuJoCo (the pattern's simulation part: walked, drifted or fell, measured CoP)",
+    )
+    w.add_argument(
+        "--out",
+        required=True,
+        help="output file, its format by suffix: .json (the pattern), .csv (t, CoM, ZMP), .joints.csv (the joint trajectory),"
+        " .mcap (for Foxglove); or - for the JSON on stdout",
+    )
     w.set_defaults(func=_walk)
 
     i = sub.add_parser("identify", help="identify the quadratic system of a robot and print the fit report")
@@ -167,7 +193,9 @@ def parser() -> argparse.ArgumentParser:
     msub = m.add_subparsers(dest="model_command", required=True)
     ml = msub.add_parser("list", help="every version (* marks the active ones)")
     ml.add_argument("--robot", default=None)
-    mp = msub.add_parser("promote", help="make a version active (only if its held-out fit beats the active one's, unless --force)")
+    mp = msub.add_parser(
+        "promote", help="make a version active (only if its held-out fit beats the active one's, unless --force)"
+    )
     mp.add_argument("robot")
     mp.add_argument("version", help="e.g. v3, or shipped:ts5000")
     mp.add_argument("--force", action="store_true")
@@ -175,7 +203,11 @@ def parser() -> argparse.ArgumentParser:
     mr.add_argument("robot")
     m.set_defaults(func=_model)
     for sp in (w, i, ml, mp, mr):
-        sp.add_argument("--model-dir", default=None, help="the model store's folder (default QUADGAIT_MODEL_DIR or ~/.cache/quadgait/models; engine/data holds the shipped models, read-only)")
+        sp.add_argument(
+            "--model-dir",
+            default=None,
+            help="the model store's folder (default QUADGAIT_MODEL_DIR or ~/.cache/quadgait/models; engine/data holds the shipped models, read-only)",
+        )
 
     s = sub.add_parser("serve", help="run the HTTP/WebSocket service")
     s.add_argument("--host", default=None)

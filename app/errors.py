@@ -144,7 +144,11 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(Busy)
     async def _busy(request: Request, exc: Busy):
-        return JSONResponse({"detail": str(exc), "retry_after": exc.retry_after}, status_code=503, headers={"Retry-After": str(exc.retry_after)})
+        return JSONResponse(
+            {"detail": str(exc), "retry_after": exc.retry_after},
+            status_code=503,
+            headers={"Retry-After": str(exc.retry_after)},
+        )
 
     @app.exception_handler(Crash)
     async def _crash(request: Request, exc: Crash):
@@ -195,11 +199,23 @@ def loads_body(raw: bytes | str, root: str = "body") -> Any:
     try:
         value = json.loads(text, parse_int=_int)
     except RecursionError:
-        raise BodyError([{"loc": [root], "msg": f"the JSON is nested more than {MAX_DEPTH} levels deep", "type": "json_too_deep"}]) from None
+        raise BodyError(
+            [{"loc": [root], "msg": f"the JSON is nested more than {MAX_DEPTH} levels deep", "type": "json_too_deep"}]
+        ) from None
     except json.JSONDecodeError as exc:
         if bad_utf8:
-            raise BodyError([{"loc": [root, where], "msg": f"invalid UTF-8 at byte {where}", "type": "utf8_invalid"}]) from None
-        raise BodyError([{"loc": [root, exc.pos], "msg": f"invalid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})", "type": "json_invalid"}]) from None
+            raise BodyError(
+                [{"loc": [root, where], "msg": f"invalid UTF-8 at byte {where}", "type": "utf8_invalid"}]
+            ) from None
+        raise BodyError(
+            [
+                {
+                    "loc": [root, exc.pos],
+                    "msg": f"invalid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})",
+                    "type": "json_invalid",
+                }
+            ]
+        ) from None
     _check_value(value, [root], bad_utf8)
     return value
 
@@ -209,10 +225,26 @@ def _check_value(value, root: list, bad_utf8: bool) -> None:
     while stack:
         v, loc = stack.pop()
         if len(loc) > MAX_DEPTH + 1:
-            shown = loc[: 6] + ["..."]
-            raise BodyError([{"loc": shown, "msg": f"the JSON is nested more than {MAX_DEPTH} levels deep", "type": "json_too_deep"}])
+            shown = loc[:6] + ["..."]
+            raise BodyError(
+                [
+                    {
+                        "loc": shown,
+                        "msg": f"the JSON is nested more than {MAX_DEPTH} levels deep",
+                        "type": "json_too_deep",
+                    }
+                ]
+            )
         if isinstance(v, _LongInt):
-            raise BodyError([{"loc": loc, "msg": f"an integer of {v.digits} digits: at most {MAX_INT_DIGITS}", "type": "int_too_long"}])
+            raise BodyError(
+                [
+                    {
+                        "loc": loc,
+                        "msg": f"an integer of {v.digits} digits: at most {MAX_INT_DIGITS}",
+                        "type": "int_too_long",
+                    }
+                ]
+            )
         if isinstance(v, str):
             if bad_utf8 and _surrogate(v):
                 raise BodyError([{"loc": loc, "msg": "invalid UTF-8 in this string", "type": "utf8_invalid"}])
@@ -220,7 +252,9 @@ def _check_value(value, root: list, bad_utf8: bool) -> None:
             for k, item in v.items():
                 if bad_utf8 and _surrogate(k):
                     shown = k.encode("utf-8", "replace").decode("utf-8")[:64]
-                    raise BodyError([{"loc": [*loc, shown], "msg": "invalid UTF-8 in this name", "type": "utf8_invalid"}])
+                    raise BodyError(
+                        [{"loc": [*loc, shown], "msg": "invalid UTF-8 in this name", "type": "utf8_invalid"}]
+                    )
                 stack.append((item, [*loc, k[:64]]))
         elif isinstance(v, list):
             stack.extend((item, [*loc, i]) for i, item in enumerate(v))
@@ -270,7 +304,9 @@ class RequestContext:
                 except ValueError:
                     too_big = False
                 if too_big:
-                    return await _send_json(send, 413, {"detail": f"the request body is larger than {limit} bytes"}, rid)
+                    return await _send_json(
+                        send, 413, {"detail": f"the request body is larger than {limit} bytes"}, rid
+                    )
         seen = 0
         started = False
 
@@ -340,5 +376,15 @@ def _is_json(scope) -> bool:
 
 async def _send_json(send, status: int, body: dict, rid: str) -> None:
     data = orjson.dumps(body)
-    await send({"type": "http.response.start", "status": status, "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(data)).encode()), (b"x-request-id", rid.encode())]})
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(data)).encode()),
+                (b"x-request-id", rid.encode()),
+            ],
+        }
+    )
     await send({"type": "http.response.body", "body": data})

@@ -35,7 +35,9 @@ SCHEMA = """CREATE TABLE IF NOT EXISTS jobs (
     id TEXT PRIMARY KEY, seq INTEGER NOT NULL, kind TEXT NOT NULL, robot TEXT, state TEXT NOT NULL,
     progress REAL NOT NULL, messages TEXT NOT NULL, created REAL NOT NULL, started REAL, finished REAL,
     result BLOB, error_status INTEGER, error_body TEXT)"""
-COLUMNS = "id, seq, kind, robot, state, progress, messages, created, started, finished, result, error_status, error_body"
+COLUMNS = (
+    "id, seq, kind, robot, state, progress, messages, created, started, finished, result, error_status, error_body"
+)
 
 
 @dataclass
@@ -106,10 +108,22 @@ class JobStore:
         now = time.time()
         rows = self._db.execute(f"SELECT {COLUMNS} FROM jobs ORDER BY created").fetchall()
         last = 0
-        for (jid, seq, kind, robot, state, progress, messages, created, started, finished, result, est, ebody) in rows:
+        for jid, seq, kind, robot, state, progress, messages, created, started, finished, result, est, ebody in rows:
             last = max(last, seq)
-            job = Job(id=jid, seq=seq, kind=kind, robot=robot, state=state, progress=progress, messages=json.loads(messages), created=created,
-                      started=started, finished=finished, result=result, error=(est, json.loads(ebody)) if est is not None else None)
+            job = Job(
+                id=jid,
+                seq=seq,
+                kind=kind,
+                robot=robot,
+                state=state,
+                progress=progress,
+                messages=json.loads(messages),
+                created=created,
+                started=started,
+                finished=finished,
+                result=result,
+                error=(est, json.loads(ebody)) if est is not None else None,
+            )
             if job.state not in FINISHED:
                 was = job.state
                 job.state, job.finished = "failed", now
@@ -127,7 +141,21 @@ class JobStore:
         est, ebody = (job.error[0], json.dumps(job.error[1])) if job.error else (None, None)
         self._db.execute(
             f"INSERT OR REPLACE INTO jobs ({COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (job.id, job.seq, job.kind, job.robot, job.state, job.progress, json.dumps(job.messages), job.created, job.started, job.finished, job.result, est, ebody),
+            (
+                job.id,
+                job.seq,
+                job.kind,
+                job.robot,
+                job.state,
+                job.progress,
+                json.dumps(job.messages),
+                job.created,
+                job.started,
+                job.finished,
+                job.result,
+                est,
+                ebody,
+            ),
         )
 
     def _delete(self, ids) -> None:  # under the lock
@@ -272,7 +300,14 @@ class JobStore:
 
 def interrupted_error(was: str) -> tuple[int, dict]:
     """The error of a job the service stopped under (at a shutdown, or found unfinished at the start)."""
-    return (INTERRUPTED, {"detail": f"interrupted: the service stopped while this job was {was}; submit it again", "reason": "interrupted", "retryable": True})
+    return (
+        INTERRUPTED,
+        {
+            "detail": f"interrupted: the service stopped while this job was {was}; submit it again",
+            "reason": "interrupted",
+            "retryable": True,
+        },
+    )
 
 
 def _advance(job: Job, fraction: float, message: str) -> None:

@@ -30,7 +30,9 @@ from app.robots import RobotCatalog
 from app.settings import Settings
 
 API_PREFIX = "/api/v1"
-DOCS_ASSETS = "/docs-assets"  # Swagger UI, ReDoc and the favicon, from the fastapi-offline package (no CDN: /docs works offline)
+DOCS_ASSETS = (
+    "/docs-assets"  # Swagger UI, ReDoc and the favicon, from the fastapi-offline package (no CDN: /docs works offline)
+)
 log = logging.getLogger("quadgait.app")
 
 
@@ -102,11 +104,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return RedirectResponse(f"{DOCS_ASSETS}/favicon.png", status_code=308)
 
     app.state.settings = settings
-    for r in (walks.router, jobs.router, models.router, robots.router, engines.router, health.router, stream.router, viewer.router):
+    for r in (
+        walks.router,
+        jobs.router,
+        models.router,
+        robots.router,
+        engines.router,
+        health.router,
+        stream.router,
+        viewer.router,
+    ):
         app.include_router(r, prefix=API_PREFIX)
     errors.install(app)
     if settings.cors_origins:
-        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST", "DELETE"], allow_headers=["*"])
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "POST", "DELETE"],
+            allow_headers=["*"],
+        )
     app.add_middleware(errors.RequestContext, max_body_bytes=settings.max_body_bytes)
     app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")  # the web page, after every API route
     return app

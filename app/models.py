@@ -46,7 +46,7 @@ class ModelMissing(ModelNotIdentifiedError):
         self.identifiable = math.isclose(sampling_period, identification_period(), rel_tol=1e-9)
         self.first_use = first_use and self.identifiable
         if self.identifiable:
-            self.message += f"; here: an identification job, POST /api/v1/jobs with {{\"kind\": \"identify\", \"robot\": \"{name}\"}} and the admin token"
+            self.message += f'; here: an identification job, POST /api/v1/jobs with {{"kind": "identify", "robot": "{name}"}} and the admin token'
             if self.first_use:
                 self.message += ", or POST /api/v1/jobs with this same body (a walk job identifies a robot without any model first, then computes the walk)"
         else:
@@ -75,7 +75,13 @@ def model_status(robot, store: ModelStore) -> dict:
     """
     p = robot.params
     ts = identification_period()
-    out: dict = {"identified": False, "version": None, "fit_report": None, "sampling_period": ts, "com_height": p.com_height}
+    out: dict = {
+        "identified": False,
+        "version": None,
+        "fit_report": None,
+        "sampling_period": ts,
+        "com_height": p.com_height,
+    }
     try:
         s = store.active(p.name, ts, p.com_height)
     except ModelError as exc:  # a broken store must not break GET /robots/{name}

@@ -51,7 +51,13 @@ def lost_tuple(exitcode, retry_after: int) -> tuple:
     """The worker answer of a task whose worker died (app.errors: 503 worker_lost)."""
     how = f"killed by signal {-exitcode}" if isinstance(exitcode, int) and exitcode < 0 else f"exit code {exitcode}"
     message = f"the worker computing this request died ({how}); it is being replaced: retry"
-    return ("error", ("WorkerLostError",), message, None, {"exitcode": exitcode, "retryable": True, "retry_after": retry_after})
+    return (
+        "error",
+        ("WorkerLostError",),
+        message,
+        None,
+        {"exitcode": exitcode, "retryable": True, "retry_after": retry_after},
+    )
 
 
 def default_memory_limit(workers: int) -> int:
@@ -65,7 +71,12 @@ def default_memory_limit(workers: int) -> int:
 
 
 def _is_cancelled(result) -> bool:
-    return isinstance(result, tuple) and len(result) > 1 and result[0] == "error" and tuple(result[1][:1]) == ("CancelledError",)
+    return (
+        isinstance(result, tuple)
+        and len(result) > 1
+        and result[0] == "error"
+        and tuple(result[1][:1]) == ("CancelledError",)
+    )
 
 
 def _alive(pid: int) -> bool:
@@ -174,7 +185,9 @@ class WorkerPool:
     def warm_up(self, timeout: float = 120.0) -> None:
         """Start every worker and wait until each has walked once (so the first request is fast)."""
         if self.kind != "process":
-            cf.wait([self.executor.submit(worker.warm_up, *(self.warm or ("talos", None)))])  # a failure shows on the first request
+            cf.wait(
+                [self.executor.submit(worker.warm_up, *(self.warm or ("talos", None)))]
+            )  # a failure shows on the first request
             return
         with self._lock:
             self._pebble.schedule(time.sleep, (0.0,))  # pebble starts its workers on first use
@@ -190,7 +203,9 @@ class WorkerPool:
             if task.outer.set_running_or_notify_cancel():
                 task.outer.set_result(worker.cancelled_tuple("the service is stopping"))
         if self._pebble is not None:
-            self._reap(self._pebble, "the service is stopping")  # running walks take milliseconds; jobs were cancelled before
+            self._reap(
+                self._pebble, "the service is stopping"
+            )  # running walks take milliseconds; jobs were cancelled before
         if self.executor is not None:
             self.executor.shutdown(wait=True, cancel_futures=True)
         try:
@@ -232,7 +247,7 @@ class WorkerPool:
             return len(self._ready)
 
     def status(self) -> str:
-        """"ok", or "degraded" while fewer workers than configured are ready (one is being replaced)."""
+        """ "ok", or "degraded" while fewer workers than configured are ready (one is being replaced)."""
         if self.kind == "process" and self._pebble is not None and not self._pebble.active and not self._closing:
             self._rebuild(self._pebble)
         return "ok" if self.ready_workers() >= self.workers else "degraded"
@@ -278,7 +293,9 @@ class WorkerPool:
         fut.add_done_callback(lambda _f: self.release())
         return fut
 
-    def submit_task(self, fn: Callable, *args, token: int | None = None, timed: bool = False, on_progress: Callable | None = None) -> cf.Future:
+    def submit_task(
+        self, fn: Callable, *args, token: int | None = None, timed: bool = False, on_progress: Callable | None = None
+    ) -> cf.Future:
         """``fn(*args)`` in the pool; a future of its worker answer tuple (never an exception).
 
         ``on_progress(seq, fraction, message)`` receives the reports of the task whose progress key
@@ -412,7 +429,11 @@ class WorkerPool:
 
     def _terminate(self, task: _Task) -> None:
         if task.inner is not None and not task.inner.done():
-            log.info("task %s did not stop within %.2f s of its cancellation: terminating its worker", task.token, self.cancel_grace)
+            log.info(
+                "task %s did not stop within %.2f s of its cancellation: terminating its worker",
+                task.token,
+                self.cancel_grace,
+            )
             with self._lock:
                 self.restarts += 1
             task.inner.cancel()  # pebble terminates the worker and starts another

@@ -165,7 +165,22 @@ def rewrite_urdf(text: str, name: str, prefix: str) -> str:
     return _PACKAGE_RE.sub(lambda m: f"{prefix}/robots/{name}/meshes/{m.group(1)}", text)
 
 
-MESH_SUFFIXES = {".stl", ".dae", ".obj", ".mtl", ".ply", ".glb", ".gltf", ".bin", ".png", ".jpg", ".jpeg", ".tga", ".bmp", ".wrl"}
+MESH_SUFFIXES = {
+    ".stl",
+    ".dae",
+    ".obj",
+    ".mtl",
+    ".ply",
+    ".glb",
+    ".gltf",
+    ".bin",
+    ".png",
+    ".jpg",
+    ".jpeg",
+    ".tga",
+    ".bmp",
+    ".wrl",
+}
 
 
 def referenced_files(urdf_path: Path) -> frozenset[str]:

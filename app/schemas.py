@@ -10,7 +10,13 @@ from engine.planning.footsteps import Footstep, Timing
 
 # strict: "0.2" is refused as "3" is for an integer (a string is not a number); an integer is a number
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
-OptionValue = Union[StrictBool, StrictInt, StrictFloat, Annotated[str, Field(max_length=200)], Annotated[list[Union[StrictInt, StrictFloat]], Field(max_length=64)]]
+OptionValue = Union[
+    StrictBool,
+    StrictInt,
+    StrictFloat,
+    Annotated[str, Field(max_length=200)],
+    Annotated[list[Union[StrictInt, StrictFloat]], Field(max_length=64)],
+]
 
 _DEFAULT_TIMING = Timing()
 
@@ -35,8 +41,14 @@ class WalkCommand(BaseModel):
     steps: StrictInt = Field(ge=1, description="number of steps (footsteps after the two starting ones)")
     stride: Finite = Field(0.2, description="advance per step [m]")
     width: Finite | None = Field(None, description="distance between the feet [m]; default the robot's")
-    turn: Finite = Field(0.0, description="heading change of each leading step (the left foot's when positive), the other foot closing in: the walk turns this much every two steps [rad]")
-    lateral: Finite = Field(0.0, description="sideways step of the leading foot (the left one when positive), the other closing in: the walk moves this much every two steps [m]")
+    turn: Finite = Field(
+        0.0,
+        description="heading change of each leading step (the left foot's when positive), the other foot closing in: the walk turns this much every two steps [rad]",
+    )
+    lateral: Finite = Field(
+        0.0,
+        description="sideways step of the leading foot (the left one when positive), the other closing in: the walk moves this much every two steps [m]",
+    )
 
 
 class TimingIn(BaseModel):
@@ -49,7 +61,12 @@ class TimingIn(BaseModel):
     final_double_support: Finite = _DEFAULT_TIMING.final_double_support
 
     def to_engine(self) -> Timing:
-        return Timing(float(self.single_support), float(self.double_support), float(self.initial_double_support), float(self.final_double_support))
+        return Timing(
+            float(self.single_support),
+            float(self.double_support),
+            float(self.initial_double_support),
+            float(self.final_double_support),
+        )
 
 
 class IncludeIn(BaseModel):
@@ -58,7 +75,10 @@ class IncludeIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
     joints: StrictBool = Field(False, description="whole-body joint trajectory (IK)")
     multibody: StrictBool = Field(False, description="multi-body ZMP of that motion (implies joints)")
-    simulation: StrictBool = Field(False, description="that motion walked in MuJoCo: walked, drifted or fell, measured CoP, simulated q (implies joints)")
+    simulation: StrictBool = Field(
+        False,
+        description="that motion walked in MuJoCo: walked, drifted or fell, measured CoP, simulated q (implies joints)",
+    )
 
     def flags(self) -> tuple[str, ...]:
         out = []
@@ -97,7 +117,9 @@ class PlanRequest(BaseModel):
 class WalkRequest(PlanRequest):
     """A walk to compute: the plan, the engine and its options, the heavy parts to include."""
 
-    engine: Annotated[str, Field(max_length=64)] | None = Field(None, description="engine name (GET /engines); default online1 if present, else cart_table")
+    engine: Annotated[str, Field(max_length=64)] | None = Field(
+        None, description="engine name (GET /engines); default online1 if present, else cart_table"
+    )
     options: Annotated[dict[Annotated[str, Field(max_length=64)], OptionValue], Field(max_length=64)] = Field(
         default_factory=dict, description="engine options (GET /engines lists them with their defaults)"
     )
@@ -108,8 +130,11 @@ class StreamRequest(WalkRequest):
     """The first WebSocket message: a walk, plus how to send it."""
 
     type: Literal["start"] | None = None
-    pace: Literal["realtime", "fast"] | Annotated[float, Field(strict=True, gt=0.0, le=1000.0, allow_inf_nan=False)] = Field(
-        "fast", description="'realtime': samples sent as their time comes; a number: that many times real time; 'fast': as computed"
+    pace: Literal["realtime", "fast"] | Annotated[float, Field(strict=True, gt=0.0, le=1000.0, allow_inf_nan=False)] = (
+        Field(
+            "fast",
+            description="'realtime': samples sent as their time comes; a number: that many times real time; 'fast': as computed",
+        )
     )
     chunk: StrictInt = Field(100, ge=1, description="samples per 'samples' message")
 
@@ -137,7 +162,9 @@ class IdentifyRequest(BaseModel):
     robot: Annotated[str, Field(max_length=64)] = Field("talos", description="robot name (GET /robots)")
     # at least 4 walks: one in five is the validation walk that chooses n2, the others are fitted;
     # the run time grows with the walks (minutes for 40), 400 bounds one job
-    plans: StrictInt = Field(40, ge=4, le=400, description="random walks the fit learns from (a quarter as many are held out)")
+    plans: StrictInt = Field(
+        40, ge=4, le=400, description="random walks the fit learns from (a quarter as many are held out)"
+    )
     seed: StrictInt = Field(0, ge=0, le=2**32 - 1, description="seed of the random walks")
 
 
@@ -188,13 +215,17 @@ class EngineInfo(BaseModel):
 
 
 class Health(BaseModel):
-    status: Literal["ok", "degraded"] = Field(description="'degraded' while a worker that died or was stopped is being replaced")
+    status: Literal["ok", "degraded"] = Field(
+        description="'degraded' while a worker that died or was stopped is being replaced"
+    )
     version: str
     pool: str
     workers: int
     workers_ready: int = Field(description="worker processes alive and warm")
     workers_lost: int = Field(description="requests whose worker died since the start (each answered 503 worker_lost)")
-    tasks_stopped: int = Field(description="walks and jobs a cancellation (DELETE, closed stream, client gone) stopped before their end")
+    tasks_stopped: int = Field(
+        description="walks and jobs a cancellation (DELETE, closed stream, client gone) stopped before their end"
+    )
     inflight: int
     queue_bound: int
     jobs: int
@@ -212,7 +243,12 @@ WALK_EXAMPLES = {
         "summary": "6 steps turning 0.2 rad each, custom timing and weights",
         "value": {
             "walk": {"steps": 6, "stride": 0.15, "turn": 0.2},
-            "timing": {"single_support": 0.7, "double_support": 0.15, "initial_double_support": 1.6, "final_double_support": 1.6},
+            "timing": {
+                "single_support": 0.7,
+                "double_support": 0.15,
+                "initial_double_support": 1.6,
+                "final_double_support": 1.6,
+            },
             "engine": "cart_table",
             "options": {"qe": 1.0, "r": 1e-6, "preview_horizon": 1.6},
         },
@@ -246,7 +282,10 @@ JOB_EXAMPLES = {
 }
 
 PLAN_EXAMPLES = {
-    "walk command": {"summary": "the footsteps of a walk command", "value": {"robot": "talos", "walk": {"steps": 4, "stride": 0.2, "turn": 0.1}}},
+    "walk command": {
+        "summary": "the footsteps of a walk command",
+        "value": {"robot": "talos", "walk": {"steps": 4, "stride": 0.2, "turn": 0.1}},
+    },
     "footsteps": {
         "summary": "check and time explicit footsteps",
         "value": {k: v for k, v in WALK_EXAMPLES["footsteps"]["value"].items() if k != "engine"},
@@ -279,8 +318,14 @@ _ERRORS = {
     400: (ErrorBody, "malformed request: not JSON, not UTF-8, too deeply nested"),
     401: (ErrorBody, "no admin token (header Authorization: Bearer <token>)"),
     403: (ErrorBody, "wrong admin token, or this action is off (the service has no admin token)"),
-    404: (ErrorBody, "unknown robot, job or model version (the body names it; for robots, 'known' lists the known ones)"),
-    409: (ErrorBody, "conflict: the robot has no model for this engine (the body says how to get one), the job is not finished, a promotion refused"),
+    404: (
+        ErrorBody,
+        "unknown robot, job or model version (the body names it; for robots, 'known' lists the known ones)",
+    ),
+    409: (
+        ErrorBody,
+        "conflict: the robot has no model for this engine (the body says how to get one), the job is not finished, a promotion refused",
+    ),
     410: (ErrorBody, "the job was cancelled"),
     413: (ErrorBody, "the request body is larger than the service's limit"),
     422: (InvalidBody, "invalid body: detail[].loc names the field, detail[].msg the reason"),
@@ -320,7 +365,9 @@ class ModelVersionOut(BaseModel):
     sampling_period: float = Field(description="[s]")
     com_height: float = Field(description="[m]")
     n2: int
-    fit: dict[str, float | int] = Field(description="held-out figures; held_out_ratio_rms (lower is better) is what promotion compares")
+    fit: dict[str, float | int] = Field(
+        description="held-out figures; held_out_ratio_rms (lower is better) is what promotion compares"
+    )
     created: float | None = Field(description="when written [s since the epoch]; null for a shipped one")
 
 
@@ -332,13 +379,17 @@ class Promotion(BaseModel):
     version: str
     previous: str | None
     forced: bool
-    reason: Literal["first", "promote"] = Field(description="'first': the first model of a key without any, promoted by its identification")
+    reason: Literal["first", "promote"] = Field(
+        description="'first': the first model of a key without any, promoted by its identification"
+    )
     at: float
 
 
 class ModelList(BaseModel):
     models: list[ModelVersionListed]
-    history: dict[str, list[Promotion]] = Field(description="per robot, its promotions oldest first (rollback undoes the last)")
+    history: dict[str, list[Promotion]] = Field(
+        description="per robot, its promotions oldest first (rollback undoes the last)"
+    )
 
 
 class PromoteRequest(BaseModel):
@@ -348,7 +399,9 @@ class PromoteRequest(BaseModel):
 
 
 class RollbackResult(BaseModel):
-    active: ModelVersionOut | None = Field(description="the model now active for the key of the promotion undone (null: none)")
+    active: ModelVersionOut | None = Field(
+        description="the model now active for the key of the promotion undone (null: none)"
+    )
 
 
 class JointsOut(BaseModel):
@@ -370,7 +423,9 @@ class PatternOut(BaseModel):
     footsteps: list[FootstepOut]
     support_polygons: list[SupportPolygonOut]
     metrics: dict[str, Any]
-    model: ModelVersionOut | None = Field(description="the identified model the engine used; null: the cart-table alone")
+    model: ModelVersionOut | None = Field(
+        description="the identified model the engine used; null: the cart-table alone"
+    )
     zmp_multibody: list[list[float]] | None = Field(None, description="with include.multibody [m]")
     joints: JointsOut | None = Field(None, description="with include.joints")
     simulation: dict[str, Any] | None = Field(None, description="with include.simulation")
@@ -395,7 +450,9 @@ class FitReport(BaseModel):
     sampling_period: float
     com_height: float
     dataset: dict[str, Any]
-    model_version: ModelVersionOut = Field(description="the version written (active only if the robot had no model for its key)")
+    model_version: ModelVersionOut = Field(
+        description="the version written (active only if the robot had no model for its key)"
+    )
 
 
 class JobResult(RootModel[Union[PatternOut, FitReport]]):

@@ -52,7 +52,16 @@ class Prepared:
         return ModelMissing(self.robot_name, self.params, self.plan.sampling_period, first_use)
 
     def worker_args(self, data_dir, seq: int | None = None) -> tuple:
-        return (self.robot_key, str(data_dir) if data_dir else None, self.plan, self.engine, self.options, self.include, self.model, seq)  # seq last: the pool's token
+        return (
+            self.robot_key,
+            str(data_dir) if data_dir else None,
+            self.plan,
+            self.engine,
+            self.options,
+            self.include,
+            self.model,
+            seq,
+        )  # seq last: the pool's token
 
 
 async def robot_of(catalog: RobotCatalog, name: str):
@@ -67,11 +76,16 @@ def check_steps(n_footsteps: int | None, walk_steps: int | None, settings: Setti
     if walk_steps is not None and walk_steps > settings.max_steps:
         raise PlanError(f"walk.steps must be at most {settings.max_steps}, got {walk_steps}", field="walk.steps")
     if n_footsteps is not None and n_footsteps - 2 > settings.max_steps:
-        raise PlanError(f"at most {settings.max_steps} steps ({settings.max_steps + 2} footsteps), got {n_footsteps} footsteps", field="footsteps")
+        raise PlanError(
+            f"at most {settings.max_steps} steps ({settings.max_steps + 2} footsteps), got {n_footsteps} footsteps",
+            field="footsteps",
+        )
 
 
 def build_plan(req: PlanRequest, params, settings: Settings) -> FootstepPlan:
-    check_steps(len(req.footsteps) if req.footsteps is not None else None, req.walk.steps if req.walk else None, settings)
+    check_steps(
+        len(req.footsteps) if req.footsteps is not None else None, req.walk.steps if req.walk else None, settings
+    )
     timing = req.timing.to_engine()
     if req.footsteps is not None:
         plan = make_plan([f.to_engine() for f in req.footsteps], params, timing, float(req.sampling_period))
@@ -80,7 +94,10 @@ def build_plan(req: PlanRequest, params, settings: Settings) -> FootstepPlan:
         plan = plan_walk(params, w.steps, w.stride, w.width, w.turn, w.lateral, timing, float(req.sampling_period))
     n = plan.n_samples()
     if n > settings.max_samples:
-        raise PlanError(f"the walk has {n} samples, more than the service's limit of {settings.max_samples}", field="footsteps" if req.footsteps is not None else "walk.steps")
+        raise PlanError(
+            f"the walk has {n} samples, more than the service's limit of {settings.max_samples}",
+            field="footsteps" if req.footsteps is not None else "walk.steps",
+        )
     return plan
 
 
@@ -98,13 +115,21 @@ def check_options(engine: str, options: dict, settings: Settings) -> dict:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             continue
         if "horizon" in name and v > settings.max_preview_seconds:
-            raise ParameterError(f"option {name} = {v} is more than the service's limit of {settings.max_preview_seconds} s", field=f"options.{name}")
+            raise ParameterError(
+                f"option {name} = {v} is more than the service's limit of {settings.max_preview_seconds} s",
+                field=f"options.{name}",
+            )
         if name.endswith("basis_size") and v > settings.max_basis_size:
-            raise ParameterError(f"option {name} = {v} is more than the service's limit of {settings.max_basis_size}", field=f"options.{name}")
+            raise ParameterError(
+                f"option {name} = {v} is more than the service's limit of {settings.max_basis_size}",
+                field=f"options.{name}",
+            )
     return dict(options)
 
 
-async def prepare(req: WalkRequest, catalog: RobotCatalog, settings: Settings, models: ModelStore, *, require_model: bool = True) -> Prepared:
+async def prepare(
+    req: WalkRequest, catalog: RobotCatalog, settings: Settings, models: ModelStore, *, require_model: bool = True
+) -> Prepared:
     """The engine inputs of ``req``, with the active model of ``models`` the engine needs; with ``require_model``,
     a ModelNotIdentifiedError (409) up front when the robot lacks it (POST /jobs identifies it instead)."""
     engine = req.engine if req.engine is not None else default_engine()
@@ -113,7 +138,9 @@ async def prepare(req: WalkRequest, catalog: RobotCatalog, settings: Settings, m
     options = check_options(engine, req.options, settings)
     include = req.include.flags()
     plan = build_plan(req, robot.params, settings)
-    model = active_model(models, engine, robot.params, plan.sampling_period)  # files parsed once per change (ModelStore caches)
+    model = active_model(
+        models, engine, robot.params, plan.sampling_period
+    )  # files parsed once per change (ModelStore caches)
     prep = Prepared(req.robot, catalog.key(req.robot), robot, plan, engine, options, include, model)
     missing = prep.missing(settings.identify_on_first_use)
     if require_model and missing is not None:

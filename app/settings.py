@@ -25,45 +25,86 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="address to listen on")
     port: int = Field(8000, ge=0, le=65535, description="HTTP/WebSocket port")
     viewer_port: int = Field(8080, ge=0, le=65535, description="port of the 3-D viewer (viser)")
-    viewer_enabled: bool = Field(True, description="start the 3-D viewer (viser) on viewer_port with the service (false: the API and page only)")
-    robot_files: list[Path] = Field(default_factory=list, description="extra robot files (TOML) the service may load; their stem is the robot name")
-    data_dir: Path | None = Field(None, description="folder of robot files known by name (default: the project's robots/)")
-    model_dir: Path | None = Field(
-        None, description="the model store's folder: identified model versions and which one is active (default: ~/.cache/quadgait/models)"
+    viewer_enabled: bool = Field(
+        True, description="start the 3-D viewer (viser) on viewer_port with the service (false: the API and page only)"
     )
-    state_dir: Path | None = Field(None, description="the service's data folder: jobs.sqlite, the jobs' states and results (default: ~/.local/state/quadgait)")
+    robot_files: list[Path] = Field(
+        default_factory=list, description="extra robot files (TOML) the service may load; their stem is the robot name"
+    )
+    data_dir: Path | None = Field(
+        None, description="folder of robot files known by name (default: the project's robots/)"
+    )
+    model_dir: Path | None = Field(
+        None,
+        description="the model store's folder: identified model versions and which one is active (default: ~/.cache/quadgait/models)",
+    )
+    state_dir: Path | None = Field(
+        None,
+        description="the service's data folder: jobs.sqlite, the jobs' states and results (default: ~/.local/state/quadgait)",
+    )
     admin_token: SecretStr | None = Field(
-        None, description="token of identification jobs and model promotion/rollback over HTTP (header Authorization: Bearer ...); unset: those are off"
+        None,
+        description="token of identification jobs and model promotion/rollback over HTTP (header Authorization: Bearer ...); unset: those are off",
     )
     identify_on_first_use: bool = Field(
-        True, description="a walk job (or stream) of a robot with no model at all identifies it first, without the admin token; its model becomes active as the robot's first"
+        True,
+        description="a walk job (or stream) of a robot with no model at all identifies it first, without the admin token; its model becomes active as the robot's first",
     )
 
-    max_steps: int = Field(200, ge=1, le=10_000, description="steps of one walk (footsteps after the two starting ones)")
+    max_steps: int = Field(
+        200, ge=1, le=10_000, description="steps of one walk (footsteps after the two starting ones)"
+    )
     max_samples: int = Field(40_000, ge=100, description="samples of one pattern")
     max_preview_seconds: float = Field(3.0, gt=0, description="bound on any engine option named *horizon* [s]")
-    max_basis_size: int = Field(2000, ge=1, description="bound on any engine option named *basis_size* (B-splines per axis)")
+    max_basis_size: int = Field(
+        2000, ge=1, description="bound on any engine option named *basis_size* (B-splines per axis)"
+    )
     max_body_bytes: int = Field(1_000_000, ge=1_000, description="request body / WebSocket message size")
     max_chunk: int = Field(5_000, ge=1, description="largest WebSocket chunk [samples]")
 
-    workers: int = Field(default_factory=_default_workers, ge=1, le=64, description="worker processes (or threads) for /walks and /jobs")
+    workers: int = Field(
+        default_factory=_default_workers, ge=1, le=64, description="worker processes (or threads) for /walks and /jobs"
+    )
     pool: Literal["process", "thread"] = Field("process", description="kind of worker pool")
-    queue_bound: int = Field(32, ge=1, description="walks and jobs queued or running at once; beyond: 503 with Retry-After")
+    queue_bound: int = Field(
+        32, ge=1, description="walks and jobs queued or running at once; beyond: 503 with Retry-After"
+    )
     max_streams: int = Field(8, ge=1, description="WebSocket streams computing at once")
     worker_memory_mb: int | None = Field(
-        None, ge=0, description="address-space limit of each worker process [MiB] (None: 80 % of the machine's memory shared by the workers, at least 1 GiB; 0: none)"
+        None,
+        ge=0,
+        description="address-space limit of each worker process [MiB] (None: 80 % of the machine's memory shared by the workers, at least 1 GiB; 0: none)",
     )
-    cancel_grace_seconds: float = Field(0.1, ge=0, le=10, description="how long a cancelled running task may take to stop by itself before its worker is terminated and replaced [s]")
-    stream_first_message_seconds: float = Field(10.0, gt=0, description="a WebSocket that sends no first message within this time is closed [s]")
+    cancel_grace_seconds: float = Field(
+        0.1,
+        ge=0,
+        le=10,
+        description="how long a cancelled running task may take to stop by itself before its worker is terminated and replaced [s]",
+    )
+    stream_first_message_seconds: float = Field(
+        10.0, gt=0, description="a WebSocket that sends no first message within this time is closed [s]"
+    )
     stream_min_pace: float = Field(0.5, gt=0, description="lowest numeric WebSocket 'pace' (times real time)")
-    stream_max_seconds: float = Field(600.0, gt=0, description="longest WebSocket stream, from its first message to its end [s]")
-    stream_send_timeout_seconds: float = Field(10.0, gt=0, description="how long a stream waits for a client that does not read before it ends it with an error [s]")
+    stream_max_seconds: float = Field(
+        600.0, gt=0, description="longest WebSocket stream, from its first message to its end [s]"
+    )
+    stream_send_timeout_seconds: float = Field(
+        10.0,
+        gt=0,
+        description="how long a stream waits for a client that does not read before it ends it with an error [s]",
+    )
     ws_allowed_origins: list[str] = Field(
-        default_factory=list, description="origins (scheme://host[:port]) whose pages may open WebSockets, besides the service's own; '*': any"
+        default_factory=list,
+        description="origins (scheme://host[:port]) whose pages may open WebSockets, besides the service's own; '*': any",
     )
     job_ttl_seconds: float = Field(600.0, gt=0, description="how long a finished job's result is kept [s]")
     job_max_results: int = Field(100, ge=1, description="how many finished jobs are kept")
-    identify_plans: int = Field(40, ge=4, le=400, description="walks drawn by the identification a first walk job of a robot without a model runs")
+    identify_plans: int = Field(
+        40,
+        ge=4,
+        le=400,
+        description="walks drawn by the identification a first walk job of a robot without a model runs",
+    )
 
     cors_origins: list[str] = Field(default_factory=list, description="origins allowed by CORS (empty: CORS off)")
     log_level: str = Field("info", description="uvicorn / app log level")
@@ -74,4 +115,6 @@ class Settings(BaseSettings):
 
         if self.worker_memory_mb == 0:
             return None
-        return self.worker_memory_mb * 2**20 if self.worker_memory_mb is not None else default_memory_limit(self.workers)
+        return (
+            self.worker_memory_mb * 2**20 if self.worker_memory_mb is not None else default_memory_limit(self.workers)
+        )

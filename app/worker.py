@@ -31,7 +31,9 @@ _robots: dict = {}
 _task = threading.local()  # the token of the task this thread runs (pool threads share the module)
 
 
-def init_worker(progress_queue, cancelled, warm: tuple[str, str | None] | None = None, memory_limit: int | None = None) -> None:
+def init_worker(
+    progress_queue, cancelled, warm: tuple[str, str | None] | None = None, memory_limit: int | None = None
+) -> None:
     """Set up a worker: the shared queue and cancel array, its memory limit, a warm-up walk.
 
     Args:
@@ -116,7 +118,11 @@ def _progress(seq: int | None):
         if _stopping(seq):
             raise CancelledError("the job was cancelled")
         now = time.monotonic()
-        if _progress_queue is not None and seq is not None and (now - last[0] > 0.05 or fraction - last[1] >= 0.01 or fraction >= 1.0):
+        if (
+            _progress_queue is not None
+            and seq is not None
+            and (now - last[0] > 0.05 or fraction - last[1] >= 0.01 or fraction >= 1.0)
+        ):
             last[0], last[1] = now, fraction
             _progress_queue.put((seq, float(fraction), str(message)[:200]))
 
@@ -142,7 +148,13 @@ def _started(seq: int | None) -> None:
 def _walk_failure(exc: Exception) -> tuple | None:
     if isinstance(exc, np.linalg.LinAlgError):
         # the engine's linear algebra fails only for degenerate weights/horizons
-        return ("error", ("ParameterError", "EngineError"), f"the engine cannot be computed with these options: {exc}", "options", {"message": str(exc), "field": "options"})
+        return (
+            "error",
+            ("ParameterError", "EngineError"),
+            f"the engine cannot be computed with these options: {exc}",
+            "options",
+            {"message": str(exc), "field": "options"},
+        )
     return None
 
 
@@ -166,7 +178,16 @@ def memory_tuple() -> tuple:
     return ("error", ("MemoryLimitError",), message, None, {"limit_bytes": limit, "setting": "worker_memory_mb"})
 
 
-def compute_walk(robot_key: str, data_dir: str | None, plan, engine: str, options: dict, include: tuple, model=None, seq: int | None = None) -> tuple:
+def compute_walk(
+    robot_key: str,
+    data_dir: str | None,
+    plan,
+    engine: str,
+    options: dict,
+    include: tuple,
+    model=None,
+    seq: int | None = None,
+) -> tuple:
     """("ok", pattern JSON bytes) | ("error", class names, message, field, evidence) | ("crash", text).
 
     ``model``: the engine's quadratic system (engine.models.store.StoredModel), None for the cart-table;
@@ -184,18 +205,23 @@ def compute_walk(robot_key: str, data_dir: str | None, plan, engine: str, option
     return _guarded(work, _walk_failure)
 
 
-def identify_robot(robot_key: str, data_dir: str | None, model_dir: str, plans: int, seed: int, seq: int | None = None) -> tuple:
+def identify_robot(
+    robot_key: str, data_dir: str | None, model_dir: str, plans: int, seed: int, seq: int | None = None
+) -> tuple:
     """Identify a robot's quadratic system as a new version of the model store at ``model_dir``: ("ok", fit report JSON bytes) | error | crash.
 
     Progress goes through the job's queue; a cancelled job stops at the identification's
     next report (one per identification walk, then one per model class fitted).
     """
+
     def work() -> bytes:
         from engine.identification import run
         from engine.models.store import ModelStore
 
         _started(seq)
         robot = _robot(robot_key, data_dir)  # a registry Robot: its multi-body model is always there
-        return dumps(run.identify(robot, n_plans=plans, seed=seed, store=ModelStore(model_dir), progress=_progress(seq)))
+        return dumps(
+            run.identify(robot, n_plans=plans, seed=seed, store=ModelStore(model_dir), progress=_progress(seq))
+        )
 
     return _guarded(work)

@@ -36,7 +36,9 @@ def main() -> None:
     timeline = median_seconds(lambda: build_timeline(plan, TALOS))
     preview = median_seconds(lambda: eng.solve(tl, TALOS, opt))
     print(f"10-step walk: {plan.duration():.1f} s, {n} samples (Ts = {plan.sampling_period * 1e3:.0f} ms)")
-    print(f"  whole pattern  {whole * 1e3:7.2f} ms   {whole / n * 1e6:6.2f} us/sample   {plan.duration() / whole:8.0f}x real time   (target < 10 ms)")
+    print(
+        f"  whole pattern  {whole * 1e3:7.2f} ms   {whole / n * 1e6:6.2f} us/sample   {plan.duration() / whole:8.0f}x real time   (target < 10 ms)"
+    )
     print(f"  timeline       {timeline * 1e3:7.2f} ms")
     print(f"  preview        {preview * 1e3:7.2f} ms   {preview / n * 1e6:6.2f} us/sample")
 

@@ -39,7 +39,9 @@ from engine.planning.timeline import build_timeline
 from engine.robots.registry import load_robot
 from engine.streaming import OnlineSession
 
-MODELS = ModelStore(default_model_dir())  # the shipped models and the user's (HRP-4C's, identified once by ensure_model)
+MODELS = ModelStore(
+    default_model_dir()
+)  # the shipped models and the user's (HRP-4C's, identified once by ensure_model)
 
 FIGURES = REPO_ROOT / "docs" / "figures"
 FIGURE_OF = {"offline": "Fig. 5-6", "online1": "Fig. 8", "online2": "Fig. 10", "cart_table": "baseline"}
@@ -81,10 +83,16 @@ def ensure_model(robot) -> None:
     if MODELS.active(robot.name, 0.005, robot.params.com_height) is None:
         from engine.identification.run import identify
 
-        print(f"{robot.name}: no quadratic system yet, identifying it (quadgait identify --robot {robot.name})", flush=True)
+        print(
+            f"{robot.name}: no quadratic system yet, identifying it (quadgait identify --robot {robot.name})",
+            flush=True,
+        )
         rep = identify(robot, store=MODELS)
         h = rep["shipped"]["held_out"]
-        print(f"{robot.name}: held-out RMS ratio {h['ratio_rms']:.2f}, model {rep['model_version']['version']} written to {MODELS.root}", flush=True)
+        print(
+            f"{robot.name}: held-out RMS ratio {h['ratio_rms']:.2f}, model {rep['model_version']['version']} written to {MODELS.root}",
+            flush=True,
+        )
 
 
 def plot(robot: str, plan_name: str, name: str, pattern) -> Path:
@@ -146,7 +154,9 @@ def bench(robot_name: str, repeat: int, plots: bool) -> list[dict]:
                 "stepper_us_per_sample": None if step_sec is None else 1e6 * step_sec / p.n_samples,
                 "iterations": m.get("iterations"),
                 "relinearisations": m.get("relinearisations"),
-                "figure": plot(robot.name, plan_name, name, p).relative_to(REPO_ROOT / "docs").as_posix() if plots else None,
+                "figure": plot(robot.name, plan_name, name, p).relative_to(REPO_ROOT / "docs").as_posix()
+                if plots
+                else None,
             }
             rows.append(row)
             extra = f", stepped {row['stepper_us_per_sample']:.1f} us/sample" if step_sec is not None else ""
@@ -217,7 +227,8 @@ def growth(repeat: int, steps_list=GROWTH_STEPS) -> list[dict]:
         rows.append(row)
         n = row["samples"]
         print(
-            f"growth {steps:4d} steps, {n} samples: " + ", ".join(f"{e} {row[e] * 1e3:.1f} ms" for e in ENGINES)
+            f"growth {steps:4d} steps, {n} samples: "
+            + ", ".join(f"{e} {row[e] * 1e3:.1f} ms" for e in ENGINES)
             + f"; offline {1e6 * row['offline'] / n:.1f} us/sample, peak {row['offline_peak_bytes'] / 1e6:.0f} MB,"
             f" {row['offline_iterations']} iterations / {row['offline_cg']} CG;"
             f" stepped online1 {1e6 * row['online1_stepped'] / n:.1f} (CPU {1e6 * row['online1_stepped_cpu'] / n:.1f}),"
@@ -284,25 +295,35 @@ def growth_verdicts(rows: list[dict]) -> list[str]:
     for steps, bound in ((40, 1.0), (200, 5.0)):
         if steps in by:
             t, c = by[steps]["offline"], by[steps]["offline_cpu"]
-            out.append(f"- offline, {steps} steps: {t:.2f} s wall, {c:.2f} s CPU: {'<' if t < bound else 'NOT <'} {bound:g} s ({'<' if c < bound else 'NOT <'} in CPU time)")
+            out.append(
+                f"- offline, {steps} steps: {t:.2f} s wall, {c:.2f} s CPU: {'<' if t < bound else 'NOT <'} {bound:g} s ({'<' if c < bound else 'NOT <'} in CPU time)"
+            )
     if 200 in by:
         mb = by[200]["offline_peak_bytes"] / 1e6
         out.append(f"- offline, 200 steps: peak memory {mb:.0f} MB {'<' if mb < 300 else 'NOT <'} 300 MB")
         if 10 in by:
             for key, what in (("offline", "wall"), ("offline_cpu", "CPU")):
                 ratio = (by[200][key] / by[200]["samples"]) / (by[10][key] / by[10]["samples"])
-                out.append(f"- offline per sample ({what}), 200 steps / 10 steps: {ratio:.2f} {'<=' if ratio <= 1.5 else 'NOT <='} 1.5")
+                out.append(
+                    f"- offline per sample ({what}), 200 steps / 10 steps: {ratio:.2f} {'<=' if ratio <= 1.5 else 'NOT <='} 1.5"
+                )
     for name in ("online1", "online2"):
         for key, what in ((f"{name}_stepped", "wall"), (f"{name}_stepped_cpu", "CPU")):
             worst = max(1e6 * r[key] / r["samples"] for r in rows)
-            out.append(f"- {name} stepped ({what}): at most {worst:.1f} us/sample over the table: {'<' if worst < 20 else 'NOT <'} 20 us")
+            out.append(
+                f"- {name} stepped ({what}): at most {worst:.1f} us/sample over the table: {'<' if worst < 20 else 'NOT <'} 20 us"
+            )
     return out
 
 
 SWEEPS = {
     # the choices behind two defaults, on TALOS: offline's basis size and online1's thresholds
     "offline": [{"basis_per_second": 40.0 / 12.0}, {"basis_per_second": 10.0}, {"basis_per_second": 20.0}],
-    "online1": [{"eps": 0.5, "eps_heading": 0.02}, {"eps": 1.0, "eps_heading": 0.02}, {"eps": 2.0, "eps_heading": 0.05}],
+    "online1": [
+        {"eps": 0.5, "eps_heading": 0.02},
+        {"eps": 1.0, "eps_heading": 0.02},
+        {"eps": 2.0, "eps_heading": 0.05},
+    ],
 }
 
 
@@ -322,14 +343,30 @@ def option_sweeps(repeat: int) -> list[dict]:
                 best = np.inf
                 for _ in range(repeat):
                     t0 = time.perf_counter()
-                    eng.solve(tl, robot.params, options_from_dict(eng.options_type, opts), model=model.model if model else None)
+                    eng.solve(
+                        tl,
+                        robot.params,
+                        options_from_dict(eng.options_type, opts),
+                        model=model.model if model else None,
+                    )
                     best = min(best, time.perf_counter() - t0)
-                rows.append({"plan": plan_name, "engine": name, "options": opts, "model": (m["zmp_error_max"], m["zmp_error_rms"]),
-                             "mb": (m["multibody_zmp_error_max"], m["multibody_zmp_error_rms"]), "seconds": best,
-                             "count": m.get("relinearisations", m.get("basis_size"))})
+                rows.append(
+                    {
+                        "plan": plan_name,
+                        "engine": name,
+                        "options": opts,
+                        "model": (m["zmp_error_max"], m["zmp_error_rms"]),
+                        "mb": (m["multibody_zmp_error_max"], m["multibody_zmp_error_rms"]),
+                        "seconds": best,
+                        "count": m.get("relinearisations", m.get("basis_size")),
+                    }
+                )
                 r = rows[-1]
-                print(f"sweep {plan_name:8s} {name:8s} {opts}: model {mm(r['model'][0])}/{mm(r['model'][1])} mm, multi-body {mm(r['mb'][0])}/{mm(r['mb'][1])} mm,"
-                      f" {best * 1e3:.1f} ms, {'re-linearisations' if name == 'online1' else 'basis size'} {r['count']}", flush=True)
+                print(
+                    f"sweep {plan_name:8s} {name:8s} {opts}: model {mm(r['model'][0])}/{mm(r['model'][1])} mm, multi-body {mm(r['mb'][0])}/{mm(r['mb'][1])} mm,"
+                    f" {best * 1e3:.1f} ms, {'re-linearisations' if name == 'online1' else 'basis size'} {r['count']}",
+                    flush=True,
+                )
     return rows
 
 
@@ -343,17 +380,27 @@ def verdicts(rows: list[dict]) -> list[str]:
         b = base[(r["robot"], r["plan"])]
         what = f"{r['robot']} {r['plan']} {r['engine']}"
         ok = r["mb_max"] < b["mb_max"] and r["mb_rms"] < b["mb_rms"]
-        out.append(f"- {what}: multi-body error max/RMS {mm(r['mb_max'])}/{mm(r['mb_rms'])} mm vs cart-table {mm(b['mb_max'])}/{mm(b['mb_rms'])} mm: {'below' if ok else 'NOT below'} the baseline")
+        out.append(
+            f"- {what}: multi-body error max/RMS {mm(r['mb_max'])}/{mm(r['mb_rms'])} mm vs cart-table {mm(b['mb_max'])}/{mm(b['mb_rms'])} mm: {'below' if ok else 'NOT below'} the baseline"
+        )
         if r["engine"] == "offline":
-            out.append(f"- {what}: max {mm(r['mb_max'])} mm {'<' if r['mb_max'] < 0.02 else 'NOT <'} 20 mm (Fig. 6); {r['seconds'] * 1e3:.0f} ms {'<' if r['seconds'] < 1.0 else 'NOT <'} 1 s")
+            out.append(
+                f"- {what}: max {mm(r['mb_max'])} mm {'<' if r['mb_max'] < 0.02 else 'NOT <'} 20 mm (Fig. 6); {r['seconds'] * 1e3:.0f} ms {'<' if r['seconds'] < 1.0 else 'NOT <'} 1 s"
+            )
         else:
             worst = max(r["us_per_sample"], r["stepper_us_per_sample"])
-            out.append(f"- {what}: {r['us_per_sample']:.1f} us/sample batch, {r['stepper_us_per_sample']:.1f} stepped: {'<' if worst < 20 else 'NOT <'} 20 us")
+            out.append(
+                f"- {what}: {r['us_per_sample']:.1f} us/sample batch, {r['stepper_us_per_sample']:.1f} stepped: {'<' if worst < 20 else 'NOT <'} 20 us"
+            )
     for r in rows:
         if r["margin"] <= 0:
-            out.append(f"- {r['robot']} {r['plan']} {r['engine']}: multi-body ZMP OUTSIDE the support polygon (margin {mm(r['margin'])} mm)")
+            out.append(
+                f"- {r['robot']} {r['plan']} {r['engine']}: multi-body ZMP OUTSIDE the support polygon (margin {mm(r['margin'])} mm)"
+            )
     if all(r["margin"] > 0 for r in rows):
-        out.append("- every engine's multi-body ZMP stays inside the support polygon throughout (smallest margin in the table)")
+        out.append(
+            "- every engine's multi-body ZMP stays inside the support polygon throughout (smallest margin in the table)"
+        )
     return out
 
 
@@ -368,12 +415,20 @@ def sweep_table(rows: list[dict]) -> list[str]:
     ]
     for r in rows:
         opts = ", ".join(f"{k} {v:g}" for k, v in r["options"].items())
-        out.append(f"| {r['plan']} | {r['engine']} | {opts} | {mm(r['model'][0])} / {mm(r['model'][1])} | {mm(r['mb'][0])} / {mm(r['mb'][1])}"
-                   f" | {r['seconds'] * 1e3:.1f} | {r['count']} |")
+        out.append(
+            f"| {r['plan']} | {r['engine']} | {opts} | {mm(r['model'][0])} / {mm(r['model'][1])} | {mm(r['mb'][0])} / {mm(r['mb'][1])}"
+            f" | {r['seconds'] * 1e3:.1f} | {r['count']} |"
+        )
     return out
 
 
-def table(rows: list[dict], seconds: float, sweeps: list[dict] | None = None, growth_rows: list[dict] | None = None, repeat: int = 3) -> str:
+def table(
+    rows: list[dict],
+    seconds: float,
+    sweeps: list[dict] | None = None,
+    growth_rows: list[dict] | None = None,
+    repeat: int = 3,
+) -> str:
     lines = [
         "## Engines: the paper's figures on the multi-body robot",
         "",
@@ -388,7 +443,11 @@ def table(rows: list[dict], seconds: float, sweeps: list[dict] | None = None, gr
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        it = r["iterations"] if r["iterations"] is not None else (r["relinearisations"] if r["relinearisations"] is not None else "-")
+        it = (
+            r["iterations"]
+            if r["iterations"] is not None
+            else (r["relinearisations"] if r["relinearisations"] is not None else "-")
+        )
         fig = f"[png]({r['figure']})" if r["figure"] else "-"
         stepped = "-" if r["stepper_us_per_sample"] is None else f"{r['stepper_us_per_sample']:.1f}"
         lines.append(
@@ -410,7 +469,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--no-plots", action="store_true")
-    ap.add_argument("--robots", default="talos,hrp4c", help="comma-separated (hrp4c only when its description is present)")
+    ap.add_argument(
+        "--robots", default="talos,hrp4c", help="comma-separated (hrp4c only when its description is present)"
+    )
     ap.add_argument("--growth-only", action="store_true", help="only the growth table (printed, not written)")
     args = ap.parse_args()
     t0 = time.perf_counter()

@@ -70,7 +70,15 @@ def families(params, fast: Timing | None = None) -> dict[str, tuple[dict, Timing
         "backward": (dict(steps=10, stride=-lim.max_backward), fast),
         "sideways": (dict(steps=10, stride=0.0, lateral=side), fast),
         "turn in place": (dict(steps=10, stride=0.0, turn=lim.max_yaw), fast),
-        "mixed": (dict(steps=10, stride=round(lim.max_forward / 2, 3), lateral=round(side / 3, 3), turn=round(lim.max_yaw / 2, 3)), fast),
+        "mixed": (
+            dict(
+                steps=10,
+                stride=round(lim.max_forward / 2, 3),
+                lateral=round(side / 3, 3),
+                turn=round(lim.max_yaw / 2, 3),
+            ),
+            fast,
+        ),
     }
 
 
@@ -94,17 +102,29 @@ def run_case(robot, engine: str, family: str, cmd: dict, timing: Timing, who: bo
     why = sim.get("fall_reason") if verdict == "fell" else sim.get("drift_reason") if verdict == "drifted" else None
     drift = sim.get("final_drift") or {"position": sim["base_drift"], "yaw": None}
     row.update(
-        mb_max=m["multibody_zmp_error_max"], mb_rms=m["multibody_zmp_error_rms"], margin=m["multibody_support_margin_min"],
-        verdict=verdict, why=why, fall_time=sim["fall_time"],
-        place=sim.get("placement_error_max"), place_yaw=sim.get("placement_yaw_error_max"), yaw_slip=sim.get("yaw_slip_max"),
-        drift=drift["position"], drift_yaw=drift["yaw"], yaw_ratio=m.get("yaw_moment_ratio_max"),
-        saturation=sim["torque_saturation"], cop_max=sim["cop_error_max"],
+        mb_max=m["multibody_zmp_error_max"],
+        mb_rms=m["multibody_zmp_error_rms"],
+        margin=m["multibody_support_margin_min"],
+        verdict=verdict,
+        why=why,
+        fall_time=sim["fall_time"],
+        place=sim.get("placement_error_max"),
+        place_yaw=sim.get("placement_yaw_error_max"),
+        yaw_slip=sim.get("yaw_slip_max"),
+        drift=drift["position"],
+        drift_yaw=drift["yaw"],
+        yaw_ratio=m.get("yaw_moment_ratio_max"),
+        saturation=sim["torque_saturation"],
+        cop_max=sim["cop_error_max"],
         blame=blame(robot, pattern, SimulationOptions()) if who and verdict != "walked" else None,
     )
-    print(f"{robot.name:6s} {engine:10s} {family:14s} {verdict:8s} mb {row['mb_max'] * 1e3:5.1f} / {row['mb_rms'] * 1e3:4.1f} mm, margin "
-          f"{row['margin'] * 1e3:5.1f} mm, placement {fmt(row['place'], 1e3)} mm / {fmt(row['place_yaw'], 1, 3)} rad, drift "
-          f"{fmt(row['drift'], 1e3)} mm / {fmt(row['drift_yaw'], 1, 3)} rad, yaw ratio {fmt(row['yaw_ratio'], 1, 2)}, "
-          f"saturation {row['saturation']:.3f}{'; ' + why if why else ''}", flush=True)
+    print(
+        f"{robot.name:6s} {engine:10s} {family:14s} {verdict:8s} mb {row['mb_max'] * 1e3:5.1f} / {row['mb_rms'] * 1e3:4.1f} mm, margin "
+        f"{row['margin'] * 1e3:5.1f} mm, placement {fmt(row['place'], 1e3)} mm / {fmt(row['place_yaw'], 1, 3)} rad, drift "
+        f"{fmt(row['drift'], 1e3)} mm / {fmt(row['drift_yaw'], 1, 3)} rad, yaw ratio {fmt(row['yaw_ratio'], 1, 2)}, "
+        f"saturation {row['saturation']:.3f}{'; ' + why if why else ''}",
+        flush=True,
+    )
     if row["blame"]:
         print(f"    to blame: {row['blame']}", flush=True)
     return row
@@ -167,8 +187,10 @@ def edge(robot, rows: list[dict], fams: dict) -> list[dict]:
         if r["robot"] != robot.name or r.get("verdict") == "walked":
             continue
         cmd, timing = fams[r["family"]]
-        for variants in ([(scaled(cmd, a), timing, f"{a:g} of its steps") for a in EDGE_FRACTIONS],
-                         [(cmd, t, "its steps, slower") for t in SLOWER if t.single_support > timing.single_support]):
+        for variants in (
+            [(scaled(cmd, a), timing, f"{a:g} of its steps") for a in EDGE_FRACTIONS],
+            [(cmd, t, "its steps, slower") for t in SLOWER if t.single_support > timing.single_support],
+        ):
             for c, t, what in variants:
                 row = run_case(robot, r["engine"], r["family"], c, t)
                 row["variant"] = what
@@ -182,7 +204,11 @@ def edge_lines(rows: list[dict]) -> list[str]:
     out = []
     for r in rows:
         what = "no pattern: " + r["error"] if "error" in r else r["verdict"] + (f" ({r['why']})" if r["why"] else "")
-        fig = "" if "error" in r else f", multi-body error max {r['mb_max'] * 1e3:.1f} mm, margin {r['margin'] * 1e3:.1f} mm"
+        fig = (
+            ""
+            if "error" in r
+            else f", multi-body error max {r['mb_max'] * 1e3:.1f} mm, margin {r['margin'] * 1e3:.1f} mm"
+        )
         out.append(f"- {r['robot']} {r['engine']}, {r['family']} at {r['variant']} ({r['plan']}): {what}{fig}")
     return out
 
@@ -221,7 +247,13 @@ def table(rows: list[dict]) -> list[str]:
         if "error" in r:
             out.append(f"{head} no pattern: {r['error']} | | | | | | |")
             continue
-        v = r["verdict"] + (f" at {r['fall_time']:.2f} s ({r['why']})" if r["verdict"] == "fell" else f" ({r['why']})" if r["why"] else "")
+        v = r["verdict"] + (
+            f" at {r['fall_time']:.2f} s ({r['why']})"
+            if r["verdict"] == "fell"
+            else f" ({r['why']})"
+            if r["why"]
+            else ""
+        )
         out.append(
             f"{head} {v} | {r['mb_max'] * 1e3:.1f} / {r['mb_rms'] * 1e3:.1f} | {r['margin'] * 1e3:.1f} | {fmt(r['place'], 1e3)} / "
             f"{fmt(r['place_yaw'], 1, 3)} | {fmt(r['drift'], 1e3)} / {fmt(r['drift_yaw'], 1, 3)} | {fmt(r['yaw_ratio'], 1, 2)} | {r['saturation']:.3f} |"
@@ -235,9 +267,15 @@ def main() -> None:
     ap.add_argument("--engines", nargs="*", default=list(ENGINES))
     ap.add_argument("--families", nargs="*", default=list(FAMILY_ORDER))
     ap.add_argument("--no-write", action="store_true")
-    ap.add_argument("--fast", nargs=2, type=float, metavar=("SS", "DS"), default=None,
-                    help="single and double support of the fast families [s] (default: the envelope's shortest); "
-                         "plans outside the envelope are then planned with the envelope's timing bounds lifted")
+    ap.add_argument(
+        "--fast",
+        nargs=2,
+        type=float,
+        metavar=("SS", "DS"),
+        default=None,
+        help="single and double support of the fast families [s] (default: the envelope's shortest); "
+        "plans outside the envelope are then planned with the envelope's timing bounds lifted",
+    )
     ap.add_argument("--section", default="envelope", help="the docs/results.md section written")
     ap.add_argument("--no-edge", action="store_true", help="do not look for the edge of the families that did not walk")
     args = ap.parse_args()
@@ -250,9 +288,15 @@ def main() -> None:
         robot = load_robot(name)
         if args.fast:
             # the target timing may lie outside the measured envelope: lift the timing bounds only
-            env = dataclasses.replace(robot.params.envelope, min_single_support=min(args.fast[0], robot.params.envelope.min_single_support),
-                                      min_double_support=min(args.fast[1], robot.params.envelope.min_double_support),
-                                      max_forward_speed=9.0, max_backward_speed=9.0, max_lateral_speed=9.0, max_turn_rate=9.0)
+            env = dataclasses.replace(
+                robot.params.envelope,
+                min_single_support=min(args.fast[0], robot.params.envelope.min_single_support),
+                min_double_support=min(args.fast[1], robot.params.envelope.min_double_support),
+                max_forward_speed=9.0,
+                max_backward_speed=9.0,
+                max_lateral_speed=9.0,
+                max_turn_rate=9.0,
+            )
             robot = dataclasses.replace(robot, params=dataclasses.replace(robot.params, envelope=env))
         robots.append(robot)
         env_lines += envelope_lines(load_robot(name))
@@ -269,8 +313,9 @@ def main() -> None:
     wall = time.perf_counter() - t0
     text = "\n".join(
         [
-            "## The walking envelope (`bench/bench_envelope.py`)" if not args.fast else
-            f"## The issue's target timing, {args.fast[0]:g} s / {args.fast[1]:g} s (`bench/bench_envelope.py --fast {args.fast[0]:g} {args.fast[1]:g}`)",
+            "## The walking envelope (`bench/bench_envelope.py`)"
+            if not args.fast
+            else f"## The issue's target timing, {args.fast[0]:g} s / {args.fast[1]:g} s (`bench/bench_envelope.py --fast {args.fast[0]:g} {args.fast[1]:g}`)",
             "",
             "The envelope the robot files state (TALOS: engine/robots/params.py's defaults; HRP-4C: robots/hrp4c.toml):",
             "",
@@ -291,7 +336,10 @@ def main() -> None:
             "Who is to blame where a pattern did not walk (bench_simulation.py's test: the planned multi-body ZMP's margin, "
             "then the same joint trajectory with servos 2 and 4 times as stiff):",
             "",
-            *([f"- {r['robot']} {r['engine']}, {r['family']}: {r['blame']}" for r in rows if r.get("blame")] or ["- (every pattern walked)"]),
+            *(
+                [f"- {r['robot']} {r['engine']}, {r['family']}: {r['blame']}" for r in rows if r.get("blame")]
+                or ["- (every pattern walked)"]
+            ),
             "",
             "Where a pattern did not walk, the same family with shorter steps (3/4, then 1/2 of them; same timing), then with "
             "its steps at slower timing (0.7 s / 0.15 s, then 0.8 s / 0.2 s):",

@@ -84,7 +84,13 @@ async def load(base: str, body: dict, clients: int, total: int, budget: float) -
         t0 = time.perf_counter()
         await asyncio.gather(*(one(c) for _ in range(clients)))
         wall = time.perf_counter() - t0
-    return {"n": len(lat), "errors": errors, "p50": pct(lat, 0.5) if lat else float("nan"), "p99": pct(lat, 0.99) if lat else float("nan"), "rps": len(lat) / wall}
+    return {
+        "n": len(lat),
+        "errors": errors,
+        "p50": pct(lat, 0.5) if lat else float("nan"),
+        "p99": pct(lat, 0.99) if lat else float("nan"),
+        "rps": len(lat) / wall,
+    }
 
 
 async def first_samples(base: str, body: dict, trials: int) -> list[float]:
@@ -181,7 +187,9 @@ def recovery(base: str, server_pid: int) -> tuple[float, float, int]:
     """(s to a walk answered 200, s to /health ok, status of the killed request) after SIGKILL of a busy worker."""
     until(lambda: health(base)["status"] == "ok")
     answer: dict = {}
-    t = threading.Thread(target=lambda: answer.setdefault("r", httpx.post(f"{base}/api/v1/walks", json=LONG, timeout=120)))
+    t = threading.Thread(
+        target=lambda: answer.setdefault("r", httpx.post(f"{base}/api/v1/walks", json=LONG, timeout=120))
+    )
     pids = worker_pids(server_pid)
     before = {p: cpu_ticks(p) for p in pids}
     t.start()
@@ -235,10 +243,14 @@ def cancel_latency(base: str, how: str) -> float:
 def integrity(base: str, server_pid: int, quick: bool) -> None:
     print("\nIntegrity (190-step offline walks)")
     to_walk, to_ok, status = recovery(base, server_pid)
-    print(f"  SIGKILL of the busy worker: its request {status}; next walk 200 after {to_walk:.2f} s, /health ok after {to_ok:.2f} s")
+    print(
+        f"  SIGKILL of the busy worker: its request {status}; next walk 200 after {to_walk:.2f} s, /health ok after {to_ok:.2f} s"
+    )
     for how in ("job", "websocket", "disconnect"):
         lat = [cancel_latency(base, how) for _ in range(1 if quick else 3)]
-        print(f"  cancel by {how:<10}: task stopped after {statistics.median(lat) * 1e3:.0f} ms (median of {len(lat)}, max {max(lat) * 1e3:.0f} ms)")
+        print(
+            f"  cancel by {how:<10}: task stopped after {statistics.median(lat) * 1e3:.0f} ms (median of {len(lat)}, max {max(lat) * 1e3:.0f} ms)"
+        )
 
 
 def _target(value: float, bound: float) -> str:
@@ -254,15 +266,26 @@ def main() -> None:
     ap.add_argument("--integrity", action="store_true", help="only the integrity figures (recovery, cancellation)")
     args = ap.parse_args()
 
-    settings = dict(pool=args.pool, log_level="warning", queue_bound=256, **({"workers": args.workers} if args.workers else {}))
+    settings = dict(
+        pool=args.pool, log_level="warning", queue_bound=256, **({"workers": args.workers} if args.workers else {})
+    )
     t0 = time.monotonic()
     with live_server(120.0, **settings) as (base, pid):
         h = httpx.get(f"{base}/api/v1/health", timeout=10)
         info = h.json()
-        print(f"server pid {pid} on {base}: pool={info['pool']} workers={info['workers']} (startup {time.monotonic() - t0:.1f} s, {os.cpu_count()} CPUs)")
+        print(
+            f"server pid {pid} on {base}: pool={info['pool']} workers={info['workers']} (startup {time.monotonic() - t0:.1f} s, {os.cpu_count()} CPUs)"
+        )
         engines = [e["name"] for e in httpx.get(f"{base}/api/v1/engines").json()]
         walk = {"walk": {"steps": 10, "stride": 0.2}}
-        wb = httpx.post(f"{base}/api/v1/walks", json={**walk, "walk": {"steps": 1}, "include": {"joints": True, "multibody": True}}, timeout=120).status_code == 200
+        wb = (
+            httpx.post(
+                f"{base}/api/v1/walks",
+                json={**walk, "walk": {"steps": 1}, "include": {"joints": True, "multibody": True}},
+                timeout=120,
+            ).status_code
+            == 200
+        )
         cases = [("cart_table", False)] + ([("online1", False)] if "online1" in engines else [])
         if wb:
             cases += [(e, True) for e, _ in list(cases)]
@@ -270,7 +293,9 @@ def main() -> None:
         if args.integrity:
             return integrity(base, pid, args.quick)
         print("\nPOST /walks, 10 steps (2601 samples, ~0.3 MB JSON)")
-        print(f"{'engine':<12}{'whole-body':<12}{'clients':>8}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}{'req/s':>8}{'errors':>8}{'/health p99 ms':>16}")
+        print(
+            f"{'engine':<12}{'whole-body':<12}{'clients':>8}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}{'req/s':>8}{'errors':>8}{'/health p99 ms':>16}"
+        )
         for engine, whole in cases:
             body = {**walk, "engine": engine, **({"include": {"joints": True, "multibody": True}} if whole else {})}
             for clients in (1, 8, 32):
@@ -278,15 +303,23 @@ def main() -> None:
                 with HealthProbe(base) as probe:
                     r = asyncio.run(load(base, body, clients, total, budget=(20.0 if not whole else 40.0) * scale + 5))
                 hp = pct(probe.lat, 0.99) * 1e3 if probe.lat else float("nan")
-                print(f"{engine:<12}{str(whole):<12}{clients:>8}{r['n']:>6}{r['p50'] * 1e3:>9.1f}{r['p99'] * 1e3:>9.1f}{r['rps']:>8.1f}{r['errors']:>8}{hp:>16.1f}")
+                print(
+                    f"{engine:<12}{str(whole):<12}{clients:>8}{r['n']:>6}{r['p50'] * 1e3:>9.1f}{r['p99'] * 1e3:>9.1f}{r['rps']:>8.1f}{r['errors']:>8}{hp:>16.1f}"
+                )
         if not wb:
             print("(whole-body part not available: only without it)")
 
         ws = asyncio.run(first_samples(base, {**walk, "engine": cases[0][0]}, 20))
-        print(f"\nWebSocket: first 'samples' message after {statistics.median(ws) * 1e3:.1f} ms (median of {len(ws)}), max {max(ws) * 1e3:.1f} ms" + _target(statistics.median(ws), 0.05))
+        print(
+            f"\nWebSocket: first 'samples' message after {statistics.median(ws) * 1e3:.1f} ms (median of {len(ws)}), max {max(ws) * 1e3:.1f} ms"
+            + _target(statistics.median(ws), 0.05)
+        )
 
         hl = health_while_busy(base, {**walk, "engine": "cart_table", "walk": {"steps": 40}})
-        print(f"/health while 16 walks of 40 steps run: median {statistics.median(hl) * 1e3:.1f} ms, max {max(hl) * 1e3:.1f} ms over {len(hl)} probes" + _target(statistics.median(hl), 0.05))
+        print(
+            f"/health while 16 walks of 40 steps run: median {statistics.median(hl) * 1e3:.1f} ms, max {max(hl) * 1e3:.1f} ms over {len(hl)} probes"
+            + _target(statistics.median(hl), 0.05)
+        )
 
         integrity(base, pid, args.quick)
 
@@ -301,7 +334,9 @@ def main() -> None:
             print(f"  after {done:>5}: {rows[-1][0]:>8} / {rows[-1][1]:>8}")
         hwm = rss_kib(pid)[1]
         growth = rows[-1][1] - rows[1][1]
-        print(f"  server peak (VmHWM) {hwm} KiB; growth from the first {n_total // 5} to the last: {growth} KiB ({'flat' if abs(growth) < 0.05 * rows[1][1] else 'NOT flat'})")
+        print(
+            f"  server peak (VmHWM) {hwm} KiB; growth from the first {n_total // 5} to the last: {growth} KiB ({'flat' if abs(growth) < 0.05 * rows[1][1] else 'NOT flat'})"
+        )
 
 
 if __name__ == "__main__":

@@ -53,7 +53,6 @@ from engine.simulation.servo import servo_parameters
 from engine.simulation.verdict import describe
 
 
-
 def mm(v) -> str:
     return "-" if v is None else f"{v * 1e3:.1f}"
 
@@ -76,14 +75,20 @@ def blame(robot, pattern, options: SimulationOptions) -> str:
     tries = [] if options.feedforward else [("the feed-forward on", replace(options, feedforward=True))]
     for factor in (2, 4):
         theta = base.saturation_angle / factor
-        tries.append((f"servos {factor} times as stiff (theta = {theta:g} rad, feed-forward on)",
-                      replace(options, feedforward=True, servo=replace(base, saturation_angle=theta))))
+        tries.append(
+            (
+                f"servos {factor} times as stiff (theta = {theta:g} rad, feed-forward on)",
+                replace(options, feedforward=True, servo=replace(base, saturation_angle=theta)),
+            )
+        )
     for what, opts in tries:
         res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts, footsteps=pattern.footsteps)
         if res.walked:
             return f"the servo: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside the support polygon, and with {what} the robot walks it"
-    return (f"undecided: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside, and with {tries[-1][0]} "
-            f"the robot still does not walk it ({res.verdict}: {res.fall_reason or res.drift_reason})")
+    return (
+        f"undecided: the planned multi-body ZMP stays {margin * 1e3:.1f} mm inside, and with {tries[-1][0]} "
+        f"the robot still does not walk it ({res.verdict}: {res.fall_reason or res.drift_reason})"
+    )
 
 
 TOUCH_DOWN_WINDOW = 0.1  # [s] a largest error this close to a touch-down is counted as the landing's
@@ -109,25 +114,40 @@ def run_case(robot, engine: str, plan_name: str, options: SimulationOptions) -> 
         pattern = generate(plan, robot, engine, include={"joints", "multibody"}, models=MODELS)
     except EngineError as exc:  # e.g. a quadratic engine whose model is not identified yet
         print(f"{robot.name:6s} {engine:11s} {plan_name:8s} no pattern: {exc.message}")
-        return {"robot": robot.name, "engine": engine, "plan": plan_name, "sim": None, "error": exc.message, "blame": None}
+        return {
+            "robot": robot.name,
+            "engine": engine,
+            "plan": plan_name,
+            "sim": None,
+            "error": exc.message,
+            "blame": None,
+        }
     res = simulate(robot, pattern.joints.q, pattern.sampling_period, options, footsteps=pattern.footsteps)
     sim = simulation_part(res, pattern, options)
     row = {
-        "robot": robot.name, "engine": engine, "plan": plan_name, "sim": sim,
-        "mb_max": pattern.metrics["multibody_zmp_error_max"], "mb_rms": pattern.metrics["multibody_zmp_error_rms"],
+        "robot": robot.name,
+        "engine": engine,
+        "plan": plan_name,
+        "sim": sim,
+        "mb_max": pattern.metrics["multibody_zmp_error_max"],
+        "mb_rms": pattern.metrics["multibody_zmp_error_rms"],
         "blame": None if sim["walked"] else blame(robot, pattern, options),
     }
     row["where_max"], row["touch_down_offset"] = where_max(sim, pattern)
     fb, pb = sim["final_base"], sim["final_base_planned"]
     print(f"{robot.name:6s} {engine:11s} {plan_name:8s} {verdict(sim)}")
-    print(f"    CoP error max {mm(sim['cop_error_max'])} mm ({row['where_max']}), RMS {mm(sim['cop_error_rms'])} mm "
-          f"(planned multi-body ZMP: max {mm(row['mb_max'])}, RMS {mm(row['mb_rms'])} mm); "
-          f"joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad, slip max {mm(sim['slip_max'])} mm, "
-          f"yaw slip max {sim['yaw_slip_max'] * 1e3:.1f} mrad, placement error max {mm(sim['placement_error_max'])} mm / "
-          f"{sim['placement_yaw_error_max'] * 1e3:.1f} mrad")
-    print(f"    final base ({fb[0]:.3f}, {fb[1]:.3f}, {fb[2]:.3f}) vs plan ({pb[0]:.3f}, {pb[1]:.3f}, {pb[2]:.3f}) [m, m, rad], "
-          f"drift {mm(sim['base_drift'])} mm; cost {sim['sim_seconds']:.2f} s for {sim['simulated_seconds']:.2f} s "
-          f"({sim['real_time_factor']:.1f}x real time)")
+    print(
+        f"    CoP error max {mm(sim['cop_error_max'])} mm ({row['where_max']}), RMS {mm(sim['cop_error_rms'])} mm "
+        f"(planned multi-body ZMP: max {mm(row['mb_max'])}, RMS {mm(row['mb_rms'])} mm); "
+        f"joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad, slip max {mm(sim['slip_max'])} mm, "
+        f"yaw slip max {sim['yaw_slip_max'] * 1e3:.1f} mrad, placement error max {mm(sim['placement_error_max'])} mm / "
+        f"{sim['placement_yaw_error_max'] * 1e3:.1f} mrad"
+    )
+    print(
+        f"    final base ({fb[0]:.3f}, {fb[1]:.3f}, {fb[2]:.3f}) vs plan ({pb[0]:.3f}, {pb[1]:.3f}, {pb[2]:.3f}) [m, m, rad], "
+        f"drift {mm(sim['base_drift'])} mm; cost {sim['sim_seconds']:.2f} s for {sim['simulated_seconds']:.2f} s "
+        f"({sim['real_time_factor']:.1f}x real time)"
+    )
     if row["blame"]:
         print(f"    to blame: {row['blame']}")
     return row
@@ -148,9 +168,20 @@ def servo_sweep(robot, engines: list[str]) -> list[dict]:
             res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts, footsteps=pattern.footsteps)
             sim = simulation_part(res, pattern, opts)
             why = None if sim["walked"] else blame(robot, pattern, opts)
-            rows.append({"engine": engine, "theta": theta, "ff": ff, "sim": sim, "blame": why, "where_max": where_max(sim, pattern)[0]})
-            print(f"  {engine}, servo theta {theta:g} rad, feed-forward {'on' if ff else 'off'}: {verdict(sim)}; CoP error max {mm(sim['cop_error_max'])} mm "
-                  f"({rows[-1]['where_max']}), RMS {mm(sim['cop_error_rms'])} mm, joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad")
+            rows.append(
+                {
+                    "engine": engine,
+                    "theta": theta,
+                    "ff": ff,
+                    "sim": sim,
+                    "blame": why,
+                    "where_max": where_max(sim, pattern)[0],
+                }
+            )
+            print(
+                f"  {engine}, servo theta {theta:g} rad, feed-forward {'on' if ff else 'off'}: {verdict(sim)}; CoP error max {mm(sim['cop_error_max'])} mm "
+                f"({rows[-1]['where_max']}), RMS {mm(sim['cop_error_rms'])} mm, joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad"
+            )
         if why:
             print(f"    to blame: {why}")
     return rows
@@ -164,10 +195,16 @@ def sweep_comparison(sweep: list[dict]) -> list[str]:
         others = [r for r in sweep if r["engine"] != "cart_table" and (r["theta"], r["ff"]) == (theta, ff)]
         if not others or not b["walked"]:
             continue
-        below_max = [r["engine"] for r in others if r["sim"]["walked"] and r["sim"]["cop_error_max"] < b["cop_error_max"]]
-        below_rms = [r["engine"] for r in others if r["sim"]["walked"] and r["sim"]["cop_error_rms"] < b["cop_error_rms"]]
-        out.append(f"- theta {theta:g} rad: below the cart-table's CoP error max ({mm(b['cop_error_max'])} mm): {', '.join(below_max) or 'none'};"
-                   f" below its RMS ({mm(b['cop_error_rms'])} mm): {', '.join(below_rms) or 'none'}")
+        below_max = [
+            r["engine"] for r in others if r["sim"]["walked"] and r["sim"]["cop_error_max"] < b["cop_error_max"]
+        ]
+        below_rms = [
+            r["engine"] for r in others if r["sim"]["walked"] and r["sim"]["cop_error_rms"] < b["cop_error_rms"]
+        ]
+        out.append(
+            f"- theta {theta:g} rad: below the cart-table's CoP error max ({mm(b['cop_error_max'])} mm): {', '.join(below_max) or 'none'};"
+            f" below its RMS ({mm(b['cop_error_rms'])} mm): {', '.join(below_rms) or 'none'}"
+        )
     return out
 
 
@@ -188,7 +225,9 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
     for r in rows:
         s = r["sim"]
         if s is None:
-            out.append(f"| {r['robot']} | {r['engine']} | {r['plan']} | no pattern: {r['error']} | - | - | - | - | - | - | - |")
+            out.append(
+                f"| {r['robot']} | {r['engine']} | {r['plan']} | no pattern: {r['error']} | - | - | - | - | - | - | - |"
+            )
             continue
         fb, pb = s["final_base"], s["final_base_planned"]
         out.append(
@@ -205,22 +244,38 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
     elif all(r["sim"] is not None for r in rows):
         out.append("Every pattern walked: no fall, every footstep stood on, the base where the plan ends.")
     else:
-        out.append("Every pattern that could be made walked: no fall, every footstep stood on, the base where the plan ends.")
-    near = [r for r in rows if r["sim"] is not None and r.get("touch_down_offset") is not None and abs(r["touch_down_offset"]) <= TOUCH_DOWN_WINDOW]
+        out.append(
+            "Every pattern that could be made walked: no fall, every footstep stood on, the base where the plan ends."
+        )
+    near = [
+        r
+        for r in rows
+        if r["sim"] is not None
+        and r.get("touch_down_offset") is not None
+        and abs(r["touch_down_offset"]) <= TOUCH_DOWN_WINDOW
+    ]
     done = [r for r in rows if r["sim"] is not None]
-    out += ["", f"The largest CoP error is within {TOUCH_DOWN_WINDOW:g} s of a touch-down in {len(near)} of {len(done)} runs "
-            "(a landing foot's impact and the servos' response to it; the servo sweep below shows how much of the error the servo's stiffness decides)."]
+    out += [
+        "",
+        f"The largest CoP error is within {TOUCH_DOWN_WINDOW:g} s of a touch-down in {len(near)} of {len(done)} runs "
+        "(a landing foot's impact and the servos' response to it; the servo sweep below shows how much of the error the servo's stiffness decides).",
+    ]
     compared = []
     for r in rows:
-        base = next((b for b in rows if b["engine"] == "cart_table" and b["robot"] == r["robot"] and b["plan"] == r["plan"]), None)
+        base = next(
+            (b for b in rows if b["engine"] == "cart_table" and b["robot"] == r["robot"] and b["plan"] == r["plan"]),
+            None,
+        )
         if r["engine"] == "cart_table" or r["sim"] is None or base is None or base["sim"] is None:
             continue
         a, b = r["sim"]["cop_error_rms"], base["sim"]["cop_error_rms"]
         am, bm = r["sim"]["cop_error_max"], base["sim"]["cop_error_max"]
         if None not in (a, b, am, bm):
-            compared.append(f"- {r['robot']} / {r['plan']}: {r['engine']} CoP error RMS {mm(a)} mm, "
-                            f"{'below' if a < b else 'not below'} the cart-table's {mm(b)} mm; max {mm(am)} mm, "
-                            f"{'below' if am < bm else 'not below'} its {mm(bm)} mm.")
+            compared.append(
+                f"- {r['robot']} / {r['plan']}: {r['engine']} CoP error RMS {mm(a)} mm, "
+                f"{'below' if a < b else 'not below'} the cart-table's {mm(b)} mm; max {mm(am)} mm, "
+                f"{'below' if am < bm else 'not below'} its {mm(bm)} mm."
+            )
     if compared:
         out += ["", "Against the cart-table:", ""] + compared
     out += [
@@ -232,8 +287,10 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
     ]
     for r in sweep:
         s = r["sim"]
-        out.append(f"| {r['engine']} | {r['theta']:g} | {'on' if r['ff'] else 'off'} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | "
-                   f"{r['where_max']} | {s['tracking_error_max'] * 1e3:.2f} | {r['blame'] or '-'} |")
+        out.append(
+            f"| {r['engine']} | {r['theta']:g} | {'on' if r['ff'] else 'off'} | {verdict(s)} | {mm(s['cop_error_max'])} / {mm(s['cop_error_rms'])} | "
+            f"{r['where_max']} | {s['tracking_error_max'] * 1e3:.2f} | {r['blame'] or '-'} |"
+        )
     out += ["", *sweep_comparison(sweep), "", f"Whole bench: {elapsed:.0f} s."]
     return "\n".join(out)
 
@@ -249,7 +306,9 @@ def yaw_plans(robot) -> dict:
         "10-step": plan_walk(robot.params, timing=TIMING, **PLANS["10-step"]),
         "turn in place 0.3": plan_walk(robot.params, steps=10, stride=0.0, turn=0.3, timing=TIMING),
         f"fast {cm(0.3 * k):.2f} m": plan_walk(robot.params, steps=10, stride=cm(0.3 * k), timing=FAST),
-        f"fast turning {cm(0.2 * k):.2f} m 0.15": plan_walk(robot.params, steps=10, stride=cm(0.2 * k), turn=0.15, timing=FAST),
+        f"fast turning {cm(0.2 * k):.2f} m 0.15": plan_walk(
+            robot.params, steps=10, stride=cm(0.2 * k), turn=0.15, timing=FAST
+        ),
     }
 
 
@@ -278,14 +337,26 @@ def yaw_study(robots: list[str]) -> list[dict]:
                     p = add_simulation(add_wholebody(base, timeline, robot, yaw_compensation=comp), robot)
                     s, m = p.extras["simulation"], p.metrics
                     theta = p.joints.q[:, jq] - robot.q_rest[jq]
-                    row = {"robot": name, "plan": plan_name, "engine": engine, "comp": comp, "sim": s,
-                           "yaw_max": m["yaw_moment_max"], "ratio": m["yaw_moment_ratio_max"], "theta": (float(theta.min()), float(theta.max())),
-                           "mb_max": m["multibody_zmp_error_max"], "margin": m["multibody_support_margin_min"]}
+                    row = {
+                        "robot": name,
+                        "plan": plan_name,
+                        "engine": engine,
+                        "comp": comp,
+                        "sim": s,
+                        "yaw_max": m["yaw_moment_max"],
+                        "ratio": m["yaw_moment_ratio_max"],
+                        "theta": (float(theta.min()), float(theta.max())),
+                        "mb_max": m["multibody_zmp_error_max"],
+                        "margin": m["multibody_support_margin_min"],
+                    }
                     rows.append(row)
-                    print(f"{name:6s} {plan_name:24s} {engine:10s} compensation {'on ' if comp else 'off'}: yaw moment max {row['yaw_max']:.1f} N m, "
-                          f"ratio {ratio(row['ratio'])}, upper-body yaw [{theta.min():.3f}, {theta.max():.3f}] rad, multi-body ZMP error {mm(row['mb_max'])} mm; "
-                          f"{verdict(s)}; measured ratio {ratio(s['yaw_moment_ratio_max'])}; yaw slip {s['yaw_slip_max'] * 1e3:.0f} mrad, placement {mm(s['placement_error_max'])} mm, "
-                          f"final drift {mm(s['final_drift']['position'])} mm / {s['final_drift']['yaw'] * 1e3:.0f} mrad", flush=True)
+                    print(
+                        f"{name:6s} {plan_name:24s} {engine:10s} compensation {'on ' if comp else 'off'}: yaw moment max {row['yaw_max']:.1f} N m, "
+                        f"ratio {ratio(row['ratio'])}, upper-body yaw [{theta.min():.3f}, {theta.max():.3f}] rad, multi-body ZMP error {mm(row['mb_max'])} mm; "
+                        f"{verdict(s)}; measured ratio {ratio(s['yaw_moment_ratio_max'])}; yaw slip {s['yaw_slip_max'] * 1e3:.0f} mrad, placement {mm(s['placement_error_max'])} mm, "
+                        f"final drift {mm(s['final_drift']['position'])} mm / {s['final_drift']['yaw'] * 1e3:.0f} mrad",
+                        flush=True,
+                    )
     return rows
 
 
@@ -316,12 +387,18 @@ def yaw_markdown(rows: list[dict], elapsed: float) -> str:
             f"{r['theta'][0]:.3f} .. {r['theta'][1]:.3f} | {mm(r['mb_max'])} | {verdict(s)} | {ratio(s['yaw_moment_ratio_max'])} | {s['yaw_slip_max'] * 1e3:.0f} | "
             f"{mm(s['placement_error_max'])} | {mm(s['final_drift']['position'])} / {s['final_drift']['yaw'] * 1e3:.0f} |"
         )
-    changed = [f"{a['robot']} / {a['plan']} / {a['engine']}: {a['sim']['verdict']} -> {b['sim']['verdict']}"
-               for a, b in zip(rows[::2], rows[1::2]) if a["sim"]["verdict"] != b["sim"]["verdict"]]
+    changed = [
+        f"{a['robot']} / {a['plan']} / {a['engine']}: {a['sim']['verdict']} -> {b['sim']['verdict']}"
+        for a, b in zip(rows[::2], rows[1::2])
+        if a["sim"]["verdict"] != b["sim"]["verdict"]
+    ]
     out += ["", "Verdicts the compensation changes (off -> on): " + ("; ".join(changed) if changed else "none") + "."]
     walked = {c: sum(r["sim"]["walked"] for r in rows if r["comp"] == c) for c in (False, True)}
-    out += ["", f"Walked: {walked[False]} of {len(rows) // 2} without the compensation, {walked[True]} of {len(rows) // 2} with it. "
-            f"Whole study {elapsed:.0f} s of computer time (2 shared cores, other jobs running)."]
+    out += [
+        "",
+        f"Walked: {walked[False]} of {len(rows) // 2} without the compensation, {walked[True]} of {len(rows) // 2} with it. "
+        f"Whole study {elapsed:.0f} s of computer time (2 shared cores, other jobs running).",
+    ]
     return "\n".join(out)
 
 

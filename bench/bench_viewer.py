@@ -76,14 +76,23 @@ def part_frames(robot, pattern: dict) -> None:
         t = np.asarray(pattern["t"])
         costs = frame_costs(scene, t)
         p99 = sorted(costs)[int(0.99 * (len(costs) - 1))] * 1e3
-        print(f"set_frame, planned robot, {len(costs)} frames at {FPS:.0f} fps: {stats_ms(costs)} (target p99 < {1e3 / FPS:.1f} ms: {'ok' if p99 < 1e3 / FPS else 'MISSED'})")
-        sim = {**pattern, "simulation": {"walked": True, "fall_time": None, "cop": pattern["zmp"], "q": pattern["joints"]["q"]}}
+        print(
+            f"set_frame, planned robot, {len(costs)} frames at {FPS:.0f} fps: {stats_ms(costs)} (target p99 < {1e3 / FPS:.1f} ms: {'ok' if p99 < 1e3 / FPS else 'MISSED'})"
+        )
+        sim = {
+            **pattern,
+            "simulation": {"walked": True, "fall_time": None, "cop": pattern["zmp"], "q": pattern["joints"]["q"]},
+        }
         t0 = time.perf_counter()
         scene.show(sim, robot)
-        print(f"show with a simulated robot (its tinted meshes the first time): {(time.perf_counter() - t0) * 1e3:.0f} ms")
+        print(
+            f"show with a simulated robot (its tinted meshes the first time): {(time.perf_counter() - t0) * 1e3:.0f} ms"
+        )
         costs = frame_costs(scene, t)
         p99 = sorted(costs)[int(0.99 * (len(costs) - 1))] * 1e3
-        print(f"set_frame, planned + simulated robots: {stats_ms(costs)} (target p99 < {1e3 / FPS:.1f} ms: {'ok' if p99 < 1e3 / FPS else 'MISSED'})")
+        print(
+            f"set_frame, planned + simulated robots: {stats_ms(costs)} (target p99 < {1e3 / FPS:.1f} ms: {'ok' if p99 < 1e3 / FPS else 'MISSED'})"
+        )
         time.sleep(0.5)
         print(f"the client received {client.messages} messages, {client.bytes / 1e6:.1f} MB")
     finally:
@@ -119,7 +128,9 @@ def part_api(robot, pattern: dict, n: int) -> None:
             time.sleep(3.0)
             dt = time.monotonic() - t0
             scene.playing = False
-            print(f"playback alone: {(scene.frames_played - f0) / dt:.1f} frames/s played, {(client.messages - m0) / dt:.1f} messages/s to the client (target {FPS:.0f})")
+            print(
+                f"playback alone: {(scene.frames_played - f0) / dt:.1f} frames/s played, {(client.messages - m0) / dt:.1f} messages/s to the client (target {FPS:.0f})"
+            )
             # idle and playing blocks interleaved, so that the machine's other load weighs on both alike
             idle, playing, frames, messages, busy = [], [], 0, 0, 0.0
             for _ in range(ROUNDS):
@@ -131,11 +142,15 @@ def part_api(robot, pattern: dict, n: int) -> None:
                 frames += scene.frames_played - f0
                 messages += client.messages - m0
                 scene.playing = False
-            print(f"POST /walks ({srv.settings.pool} pool, {srv.settings.workers} workers), viewer idle:    {stats_ms(idle)}")
+            print(
+                f"POST /walks ({srv.settings.pool} pool, {srv.settings.workers} workers), viewer idle:    {stats_ms(idle)}"
+            )
             print(f"POST /walks, viewer playing at {FPS:.0f} fps: {stats_ms(playing)}")
             q95 = lambda xs: sorted(xs)[int(0.95 * (len(xs) - 1))]  # noqa: E731
-            print(f"playback during those requests: {frames / busy:.1f} frames/s played, {messages / busy:.1f} messages/s to the client; "
-                  f"POST /walks playing/idle: p50 {statistics.median(playing) / statistics.median(idle):.2f}, p95 {q95(playing) / q95(idle):.2f}")
+            print(
+                f"playback during those requests: {frames / busy:.1f} frames/s played, {messages / busy:.1f} messages/s to the client; "
+                f"POST /walks playing/idle: p50 {statistics.median(playing) / statistics.median(idle):.2f}, p95 {q95(playing) / q95(idle):.2f}"
+            )
         finally:
             client.close()
 
@@ -148,7 +163,9 @@ def main() -> None:
 
     robot = load_robot("talos")
     pattern = pattern_of_at_least(DURATION, robot)
-    print(f"pattern {pattern['t'][-1]:.2f} s, {len(pattern['t'])} samples, {len(pattern['footsteps']) - 2} steps, {len(pattern['joints']['names'])} joints")
+    print(
+        f"pattern {pattern['t'][-1]:.2f} s, {len(pattern['t'])} samples, {len(pattern['footsteps']) - 2} steps, {len(pattern['joints']['names'])} joints"
+    )
     part_frames(robot, pattern)
     part_api(robot, pattern, args.requests)
 

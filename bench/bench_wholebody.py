@@ -50,12 +50,18 @@ def bench(name: str, repeat: int) -> None:
     e = mb.zmp - pattern.zmp_reference
     margin = tl.support_margin(mb.zmp).min()
     print(f"{name}: 10-step cart-table walk, {n} samples, mass {robot.mass:.2f} kg, zc {robot.params.com_height:.4f} m")
-    print(f"  multi-body ZMP error   x: max {np.abs(e[:, 0]).max() * 1e3:6.1f} mm  RMS {np.sqrt(np.mean(e[:, 0] ** 2)) * 1e3:5.1f} mm")
-    print(f"                         y: max {np.abs(e[:, 1]).max() * 1e3:6.1f} mm  RMS {np.sqrt(np.mean(e[:, 1] ** 2)) * 1e3:5.1f} mm")
+    print(
+        f"  multi-body ZMP error   x: max {np.abs(e[:, 0]).max() * 1e3:6.1f} mm  RMS {np.sqrt(np.mean(e[:, 0] ** 2)) * 1e3:5.1f} mm"
+    )
+    print(
+        f"                         y: max {np.abs(e[:, 1]).max() * 1e3:6.1f} mm  RMS {np.sqrt(np.mean(e[:, 1] ** 2)) * 1e3:5.1f} mm"
+    )
     print(f"  model (cart-table) ZMP error max {pattern.metrics['zmp_error_max'] * 1e3:.1f} mm")
     print(f"  smallest multi-body support margin {margin * 1e3:.1f} mm")
     print(f"  IK residual max {ik.residual_max:.1e} m, Newton steps/sample {ik.iterations_mean:.2f}")
-    print(f"  cost/sample: IK {t_ik / n * 1e3:.3f} ms, multi-body ZMP {t_zmp / n * 1e6:.1f} us, together {(t_ik + t_zmp) / n * 1e3:.3f} ms (target < 0.2 ms)")
+    print(
+        f"  cost/sample: IK {t_ik / n * 1e3:.3f} ms, multi-body ZMP {t_zmp / n * 1e6:.1f} us, together {(t_ik + t_zmp) / n * 1e3:.3f} ms (target < 0.2 ms)"
+    )
     print(f"  centroidal vs RNEA ZMP gap {np.abs(mb.zmp - rnea.zmp).max():.1e} m")
 
 

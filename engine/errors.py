@@ -104,7 +104,15 @@ class PromotionRefusedError(ModelError):
         score, active_score: their held-out RMS ratios (lower is better), None when unknown.
     """
 
-    def __init__(self, robot: str, version: str | None, active: str | None, score: float | None, active_score: float | None, reason: str | None = None) -> None:
+    def __init__(
+        self,
+        robot: str,
+        version: str | None,
+        active: str | None,
+        score: float | None,
+        active_score: float | None,
+        reason: str | None = None,
+    ) -> None:
         if reason is None:
             reason = (
                 f"model {version!r} of robot {robot!r} is not promoted: its held-out RMS ratio {_fmt(score)} does not beat"
@@ -119,7 +127,13 @@ class PromotionRefusedError(ModelError):
 
     def evidence(self) -> dict:
         out = super().evidence()
-        out.update(robot=self.robot, version=self.version, active=self.active, held_out_ratio_rms=self.score, active_held_out_ratio_rms=self.active_score)
+        out.update(
+            robot=self.robot,
+            version=self.version,
+            active=self.active,
+            held_out_ratio_rms=self.score,
+            active_held_out_ratio_rms=self.active_score,
+        )
         return out
 
 
@@ -216,4 +230,3 @@ class ExportError(EngineError):
         super().__init__(message, field="format")
         self.format = format
         self.part = part
-

@@ -26,7 +26,9 @@ def robot_parameters(robot) -> RobotParameters:
     return robot if isinstance(robot, RobotParameters) else robot.params
 
 
-def engine_model(eng, params: RobotParameters, sampling_period: float, models: ModelStore | None = None) -> StoredModel | None:
+def engine_model(
+    eng, params: RobotParameters, sampling_period: float, models: ModelStore | None = None
+) -> StoredModel | None:
     """The active quadratic system of ``models`` an engine needs (None for the cart-table).
 
     Without a store, the shipped models only (engine/data): a library user who identified a
@@ -37,14 +39,22 @@ def engine_model(eng, params: RobotParameters, sampling_period: float, models: M
     return (models if models is not None else ModelStore(None)).require(params.name, sampling_period, params.com_height)
 
 
-def _model_for(eng, params: RobotParameters, sampling_period: float, model: StoredModel | None, models: ModelStore | None) -> StoredModel | None:
+def _model_for(
+    eng, params: RobotParameters, sampling_period: float, model: StoredModel | None, models: ModelStore | None
+) -> StoredModel | None:
     if not getattr(eng, "needs_model", False):
         return None
     return model if model is not None else engine_model(eng, params, sampling_period, models)
 
 
 def make_stepper(
-    engine: str, params: RobotParameters, sampling_period: float, options: dict | object | None = None, *, model: StoredModel | None = None, models: ModelStore | None = None
+    engine: str,
+    params: RobotParameters,
+    sampling_period: float,
+    options: dict | object | None = None,
+    *,
+    model: StoredModel | None = None,
+    models: ModelStore | None = None,
 ):
     """The stepper of an on-line engine, with its options and model (``model``, else the active one of ``models``; for engine.streaming)."""
     eng = get_engine(engine)
@@ -100,7 +110,9 @@ def generate(
     timeline = build_timeline(plan, params)
     out = eng.solve(timeline, params, options, progress, model=stored.model if stored else None)
     elapsed = time.perf_counter() - t0
-    pattern = assemble(timeline, params, engine, out.u, out.x1, out.zmp, out.info, elapsed, stored.info.to_json() if stored else None)
+    pattern = assemble(
+        timeline, params, engine, out.u, out.x1, out.zmp, out.info, elapsed, stored.info.to_json() if stored else None
+    )
     if include:
         from engine.wholebody.pipeline import add_wholebody  # pinocchio only when asked for
 
@@ -112,7 +124,17 @@ def generate(
     return pattern
 
 
-def assemble(timeline: Timeline, robot: RobotParameters, engine: str, u, x1, zmp, info: dict, compute_seconds: float, model: dict | None = None) -> Pattern:
+def assemble(
+    timeline: Timeline,
+    robot: RobotParameters,
+    engine: str,
+    u,
+    x1,
+    zmp,
+    info: dict,
+    compute_seconds: float,
+    model: dict | None = None,
+) -> Pattern:
     """The pattern of an engine's output, with its metrics and the name of the model it used (None: the cart-table alone)."""
     n = timeline.n_samples
     com = np.column_stack([x1[:, 0], x1[:, 3], np.full(n, robot.com_height)])

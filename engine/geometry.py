@@ -57,4 +57,3 @@ def rot_z(yaw: np.ndarray) -> np.ndarray:
     out[:, 1, 1] = c
     out[:, 2, 2] = 1.0
     return out
-

@@ -26,7 +26,14 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from engine.errors import CancelledError, PlanError
-from engine.planning.footsteps import Footstep, FootstepPlan, check_walk_command, make_plan, walk_centre_line, wrap_angle
+from engine.planning.footsteps import (
+    Footstep,
+    FootstepPlan,
+    check_walk_command,
+    make_plan,
+    walk_centre_line,
+    wrap_angle,
+)
 from engine.planning.timeline import Timeline, build_timeline
 from engine.robots.params import RobotParameters
 
@@ -143,7 +150,14 @@ class OnlineSession:
     def _chunk(self, a: int, b: int) -> Chunk:
         x1 = self._x1[a:b]
         com = np.column_stack([x1[:, 0], x1[:, 3], np.full(b - a, self.params.com_height)])
-        return Chunk(a, self.timeline.t[a:b].copy(), com, self._zmp[a:b].copy(), self.timeline.zmp_reference[a:b].copy(), self._u[a:b].copy())
+        return Chunk(
+            a,
+            self.timeline.t[a:b].copy(),
+            com,
+            self._zmp[a:b].copy(),
+            self.timeline.zmp_reference[a:b].copy(),
+            self._u[a:b].copy(),
+        )
 
     def outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(u, x1, zmp) of the samples computed so far (0 .. k - 1)."""
@@ -185,7 +199,10 @@ class OnlineSession:
             )
         for i in range(locked):
             a, b = old[i], footsteps[i]
-            if a.side != b.side or max(abs(a.x - b.x), abs(a.y - b.y), abs(float(wrap_angle(a.yaw - b.yaw)))) > SAME_FOOTSTEP_TOL:
+            if (
+                a.side != b.side
+                or max(abs(a.x - b.x), abs(a.y - b.y), abs(float(wrap_angle(a.yaw - b.yaw)))) > SAME_FOOTSTEP_TOL
+            ):
                 state = "in the air" if i == locked - 1 and i >= 2 and not self._landed(i) else "on the ground"
                 raise PlanError(
                     f"footsteps[{i}] would move a foot already {state} (footsteps 0..{locked - 1} are fixed at sample {self.k})",
@@ -196,7 +213,9 @@ class OnlineSession:
         timeline = build_timeline(plan, self.params)
         n = timeline.n_samples
         if n <= self.k:
-            raise PlanError(f"the new plan ends at sample {n - 1}, before the current sample {self.k}", field="footsteps")
+            raise PlanError(
+                f"the new plan ends at sample {n - 1}, before the current sample {self.k}", field="footsteps"
+            )
         k = self.k
         u, x1, zmp = np.zeros((n, 2)), np.zeros((n, 6)), np.zeros((n, 2))
         u[:k], x1[:k], zmp[:k] = self._u[:k], self._x1[:k], self._zmp[:k]

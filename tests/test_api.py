@@ -64,7 +64,12 @@ def test_walk_with_footsteps_and_options(client):
         {"side": "right", "x": 0.2, "y": -0.085},
         {"side": "left", "x": 0.2, "y": 0.085},
     ]
-    body = {"footsteps": fs, "engine": "cart_table", "options": {"qe": 2.0, "preview_horizon": 1.2}, "timing": {"single_support": 0.7}}
+    body = {
+        "footsteps": fs,
+        "engine": "cart_table",
+        "options": {"qe": 2.0, "preview_horizon": 1.2},
+        "timing": {"single_support": 0.7},
+    }
     r = client.post(f"{API}/walks", json=body)
     assert r.status_code == 200, r.text
     assert r.json()["footsteps"][2]["touch_down"] == pytest.approx(1.6 + 0.7)
@@ -111,7 +116,10 @@ def test_footsteps_endpoint(client):
         ({"walk": {"steps": 2}, "options": {"bogus": 1.0}}, ["body", "options", "bogus"]),
         ({"footsteps": [{"side": "left", "x": 0, "y": 0}]}, ["body", "footsteps"]),
         ({"footsteps": [{"side": "up", "x": 0, "y": 0}]}, ["body", "footsteps", 0, "side"]),
-        ({"footsteps": [{"side": "right", "x": 0, "y": -0.085}, {"side": "right", "x": 0, "y": 0.085}]}, ["body", "footsteps", 1, "side"]),
+        (
+            {"footsteps": [{"side": "right", "x": 0, "y": -0.085}, {"side": "right", "x": 0, "y": 0.085}]},
+            ["body", "footsteps", 1, "side"],
+        ),
         ({"walk": {"steps": 2}, "footsteps": []}, ["body"]),
         ({}, ["body"]),
         ({"walk": {"steps": 2}, "surprise": 1}, ["body", "surprise"]),
@@ -129,7 +137,9 @@ def test_invalid_bodies_name_the_field(client, body, loc):
 
 
 def test_nan_is_refused(client):
-    r = client.post(f"{API}/walks", content=b'{"walk": {"steps": 2, "stride": NaN}}', headers={"content-type": "application/json"})
+    r = client.post(
+        f"{API}/walks", content=b'{"walk": {"steps": 2, "stride": NaN}}', headers={"content-type": "application/json"}
+    )
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "walk", "stride"]
 
 
@@ -143,7 +153,10 @@ def test_limits_from_settings():
     with make_client(max_steps=3, max_preview_seconds=1.0) as c:
         r = c.post(f"{API}/walks", json={"walk": {"steps": 4}})
         assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "walk", "steps"]
-        fs = [{"side": "right" if i % 2 == 0 else "left", "x": 0.1 * (i // 2), "y": -0.085 if i % 2 == 0 else 0.085} for i in range(6)]
+        fs = [
+            {"side": "right" if i % 2 == 0 else "left", "x": 0.1 * (i // 2), "y": -0.085 if i % 2 == 0 else 0.085}
+            for i in range(6)
+        ]
         r = c.post(f"{API}/walks", json={"footsteps": fs})
         assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "footsteps"]
         r = c.post(f"{API}/walks", json={"walk": {"steps": 2}, "options": {"preview_horizon": 1.5}})
@@ -322,7 +335,9 @@ def test_cancel_a_queued_job():
 
 def test_job_progress_and_cancel_of_a_running_iterative_engine(monkeypatch):
     """An engine that reports progress stops at its next report once its job is cancelled."""
-    gen = __import__("importlib").import_module("engine.generate")  # the module (engine.generate, the attribute, is the function)
+    gen = __import__("importlib").import_module(
+        "engine.generate"
+    )  # the module (engine.generate, the attribute, is the function)
 
     started = []
 
@@ -348,7 +363,9 @@ def test_job_progress_and_cancel_of_a_running_iterative_engine(monkeypatch):
 
 def test_job_results_expire_by_count_and_time():
     with make_client(job_max_results=2, job_ttl_seconds=0.5) as c:
-        ids = [c.post(f"{API}/jobs", json={"walk": {"steps": 1}, "engine": "cart_table"}).json()["id"] for _ in range(3)]
+        ids = [
+            c.post(f"{API}/jobs", json={"walk": {"steps": 1}, "engine": "cart_table"}).json()["id"] for _ in range(3)
+        ]
         for j in ids:  # a job may already have expired (ttl 0.5 s) when we look at it: that is a 404
             t0 = time.monotonic()
             while time.monotonic() - t0 < 20:
@@ -389,7 +406,11 @@ def test_robot_says_whether_its_quadratic_model_is_identified(tmp_path):
     if found is None:
         assert qm["fit_report"] is None and qm["version"] is None
     else:
-        assert qm["fit_report"] == found.model.provenance and qm["n2"] == found.model.n2 and qm["version"] == found.info.to_json()
+        assert (
+            qm["fit_report"] == found.model.provenance
+            and qm["n2"] == found.model.n2
+            and qm["version"] == found.info.to_json()
+        )
 
 
 def test_urdf_and_meshes(client):
@@ -472,7 +493,9 @@ def test_settings_from_environment(monkeypatch):
 
 def test_jobs_persist_across_a_restart_and_running_ones_come_back_interrupted(tmp_path, monkeypatch):
     """Finished jobs keep their state and result for their TTL; a job running at the shutdown comes back failed: interrupted."""
-    gen = __import__("importlib").import_module("engine.generate")  # the module (engine.generate, the attribute, is the function)
+    gen = __import__("importlib").import_module(
+        "engine.generate"
+    )  # the module (engine.generate, the attribute, is the function)
 
     release = __import__("threading").Event()
     real = gen.generate
@@ -507,7 +530,9 @@ def test_jobs_persist_across_a_restart_and_running_ones_come_back_interrupted(tm
         assert c.get(f"{API}/jobs/{done}").status_code == 404  # dropped stays dropped
         assert c.get(f"{API}/jobs/{new}").json()["state"] == "done"
     # past the TTL, a restart forgets them
-    with TestClient(create_app(Settings(pool="thread", workers=1, state_dir=tmp_path / "state", job_ttl_seconds=1e-3))) as c:
+    with TestClient(
+        create_app(Settings(pool="thread", workers=1, state_dir=tmp_path / "state", job_ttl_seconds=1e-3))
+    ) as c:
         assert c.get(f"{API}/jobs/{new}").status_code == 404
 
 
@@ -528,7 +553,10 @@ def test_a_job_found_unfinished_at_the_start_is_failed_as_interrupted(tmp_path):
 def test_strict_numbers_and_no_huge_name_echoed(client):
     """A number given as a string is refused everywhere (as an integer's is); a 100 KB option name is not echoed whole."""
     for body, loc in (
-        ({"footsteps": [{"side": "right", "x": "0.2", "y": 0.0}, {"side": "left", "x": 0.0, "y": 0.2}]}, ["body", "footsteps", 0, "x"]),
+        (
+            {"footsteps": [{"side": "right", "x": "0.2", "y": 0.0}, {"side": "left", "x": 0.0, "y": 0.2}]},
+            ["body", "footsteps", 0, "x"],
+        ),
         ({"walk": {"steps": 2, "stride": "0.2"}}, ["body", "walk", "stride"]),
         ({"walk": {"steps": "3"}}, ["body", "walk", "steps"]),
         ({"walk": {"steps": 2}, "sampling_period": "0.005"}, ["body", "sampling_period"]),

@@ -20,7 +20,11 @@ from hypothesis import HealthCheck, settings
 
 schemathesis = pytest.importorskip("schemathesis")
 from schemathesis.checks import not_a_server_error  # noqa: E402
-from schemathesis.specs.openapi.checks import content_type_conformance, response_schema_conformance, status_code_conformance  # noqa: E402
+from schemathesis.specs.openapi.checks import (  # noqa: E402
+    content_type_conformance,
+    response_schema_conformance,
+    status_code_conformance,
+)
 
 from app.main import create_app  # noqa: E402
 from app.settings import Settings  # noqa: E402
@@ -31,8 +35,16 @@ CHECKS = [not_a_server_error, status_code_conformance, response_schema_conforman
 
 
 FOLDER = Path(tempfile.mkdtemp(prefix="quadgait-contract-"))
-SETTINGS = Settings(pool="thread", workers=2, max_steps=6, max_samples=2000, queue_bound=1000, admin_token=TOKEN,
-                    model_dir=FOLDER / "models", state_dir=FOLDER / "state")
+SETTINGS = Settings(
+    pool="thread",
+    workers=2,
+    max_steps=6,
+    max_samples=2000,
+    queue_bound=1000,
+    admin_token=TOKEN,
+    model_dir=FOLDER / "models",
+    state_dir=FOLDER / "state",
+)
 APP = create_app(SETTINGS)
 # the document the app serves (app.openapi() is what /openapi.json answers); the app's lifespan
 # starts with the first case, inside the stubs below
@@ -81,12 +93,27 @@ def test_the_document_declares_the_bodies():
     assert ref("/walks", "post", 200) == {"$ref": "#/components/schemas/PatternOut"}
     assert ref("/footsteps", "post", 200) == {"$ref": "#/components/schemas/PlanOut"}
     assert ref("/jobs/{job_id}/result", "get", 200) == {"$ref": "#/components/schemas/JobResult"}
-    assert [r["$ref"].rsplit("/", 1)[1] for r in doc["components"]["schemas"]["JobResult"]["oneOf"]] == ["PatternOut", "FitReport"]
+    assert [r["$ref"].rsplit("/", 1)[1] for r in doc["components"]["schemas"]["JobResult"]["oneOf"]] == [
+        "PatternOut",
+        "FitReport",
+    ]
     assert ref("/robots/{name}/urdf", "get", 200, "application/xml") == {"type": "string"}
     assert set(paths["/api/v1/walks"]["post"]["responses"]) >= {"200", "400", "404", "409", "413", "422", "503"}
-    assert set(paths["/api/v1/jobs"]["post"]["responses"]) >= {"200", "202", "401", "403", "404", "409", "413", "422", "503"}
+    assert set(paths["/api/v1/jobs"]["post"]["responses"]) >= {
+        "200",
+        "202",
+        "401",
+        "403",
+        "404",
+        "409",
+        "413",
+        "422",
+        "503",
+    }
     assert set(paths["/api/v1/jobs/{job_id}/result"]["get"]["responses"]) >= {"200", "404", "409", "410"}
-    assert ref("/walks", "post", 422)["$ref"].endswith("/InvalidBody") and ref("/walks", "post", 404)["$ref"].endswith("/ErrorBody")
+    assert ref("/walks", "post", 422)["$ref"].endswith("/InvalidBody") and ref("/walks", "post", 404)["$ref"].endswith(
+        "/ErrorBody"
+    )
     walk = doc["components"]["schemas"]["WalkRequest"]
     assert walk["oneOf"] == [{"required": ["footsteps"]}, {"required": ["walk"]}]
     assert doc["components"]["securitySchemes"]["HTTPBearer"]["scheme"] == "bearer"

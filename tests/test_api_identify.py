@@ -30,7 +30,9 @@ API = "/api/v1"
 TOKEN = "s3cret-admin"
 ADMIN = {"Authorization": f"Bearer {TOKEN}"}
 QUADRATIC_ENGINES = [n for n, e in ENGINES.items() if getattr(e, "needs_model", False)]
-needs_quadratic_engine = pytest.mark.skipif(not QUADRATIC_ENGINES, reason="no engine that needs the quadratic model is registered")
+needs_quadratic_engine = pytest.mark.skipif(
+    not QUADRATIC_ENGINES, reason="no engine that needs the quadratic model is registered"
+)
 
 
 def small_model(com_height: float, provenance: dict, sampling_period: float | None = None) -> QuadraticSystem:
@@ -53,7 +55,10 @@ def fake_report(robot: str, com_height: float, plans: int = 4, seed: int = 0, ra
     """A fit report as identify writes it, for small_model's class, with held-out RMS ratio ``ratio``."""
     held = {"ratio_rms": ratio, "quadratic_rms": 0.01 * ratio, "cart_table_rms": 0.01}
     return {
-        "robot": robot, "sampling_period": identification_period(), "com_height": com_height, "dataset": {"plans": plans, "seed": seed},
+        "robot": robot,
+        "sampling_period": identification_period(),
+        "com_height": com_height,
+        "dataset": {"plans": plans, "seed": seed},
         "shipped": {"frame": "stance_foot", "feet_input": True, "n2": 2, "held_out": held},
     }
 
@@ -65,7 +70,9 @@ class FakeIdentify:
     identification; it then reports again, where a cancelled job stops.
     """
 
-    def __init__(self, fail: Exception | None = None, hold: bool = False, walk_seconds: float = 0.0, ratio: float = 0.5) -> None:
+    def __init__(
+        self, fail: Exception | None = None, hold: bool = False, walk_seconds: float = 0.0, ratio: float = 0.5
+    ) -> None:
         self.ratio = ratio  # the held-out RMS ratio its report gives
         self.calls: list[dict] = []
         self.reports = 0
@@ -140,7 +147,12 @@ def test_status_follows_the_model_store(env):
         report = fake_report(params.name, params.com_height, 7, 3)
         v1 = models.write(small_model(params.com_height, report), report)
         q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-        assert q["identified"] is True and q["fit_report"] == report and q["version"]["version"] == v1.version == "v1" and q["n2"] == 2
+        assert (
+            q["identified"] is True
+            and q["fit_report"] == report
+            and q["version"]["version"] == v1.version == "v1"
+            and q["n2"] == 2
+        )
         assert "file" not in q and str(env["models"]) not in str(q)  # no server path
 
         # a model of another CoM height is not this robot's: the engines would not use it either
@@ -149,7 +161,11 @@ def test_status_follows_the_model_store(env):
 
         (env["models"] / "active.json").write_text("{not json")
         r = c.get(f"{API}/robots/talos")
-        assert r.status_code == 200 and r.json()["quadratic_model"]["identified"] is False and "error" in r.json()["quadratic_model"]
+        assert (
+            r.status_code == 200
+            and r.json()["quadratic_model"]["identified"] is False
+            and "error" in r.json()["quadratic_model"]
+        )
 
 
 def test_status_of_the_shipped_model(tmp_path):
@@ -167,7 +183,9 @@ def test_the_model_dir_setting_is_the_services_store(env, monkeypatch):
     assert Settings().model_dir == __import__("pathlib").Path("/somewhere/else")
     with client_for(env) as c:
         assert qstate(c).models.root == env["models"]
-        assert os.environ["QUADGAIT_MODEL_DIR"] == "/somewhere/else"  # given to the workers, not through the environment
+        assert (
+            os.environ["QUADGAIT_MODEL_DIR"] == "/somewhere/else"
+        )  # given to the workers, not through the environment
 
 
 # ----------------------------------------------------------------------------- identification jobs
@@ -192,9 +210,15 @@ def test_identification_job_lifecycle(env):
         report = r.json()
         assert report["dataset"] == {"plans": 5, "seed": 2}
         assert fake.calls == [{"robot": "talos", "n_plans": 5, "seed": 2, "store": str(env["models"])}]
-        assert report["model_version"]["version"] == "v1" and str(env["models"]) not in r.text  # a version, no server path
+        assert (
+            report["model_version"]["version"] == "v1" and str(env["models"]) not in r.text
+        )  # a version, no server path
         q = c.get(f"{API}/robots/talos").json()["quadratic_model"]
-        assert q["identified"] and q["fit_report"]["dataset"] == report["dataset"] and q["version"] == report["model_version"]
+        assert (
+            q["identified"]
+            and q["fit_report"]["dataset"] == report["dataset"]
+            and q["version"] == report["model_version"]
+        )
         assert qstate(c).pool.inflight == 0
 
 
@@ -285,7 +309,9 @@ def test_shutdown_cancels_a_running_identification(env):
 def test_failed_identification_keeps_its_error(env):
     from engine.errors import ParameterError
 
-    env["monkeypatch"].setattr(env["run"], "identify", FakeIdentify(fail=ParameterError("no walk of this robot can be planned", field="robot")))
+    env["monkeypatch"].setattr(
+        env["run"], "identify", FakeIdentify(fail=ParameterError("no walk of this robot can be planned", field="robot"))
+    )
     with client_for(env) as c:
         jid = c.post(f"{API}/jobs", json={"kind": "identify", "plans": 4}, headers=ADMIN).json()["id"]
         assert wait(c, jid)["state"] == "failed"
@@ -303,10 +329,21 @@ def test_walks_answer_409_with_the_job_route(env):
         r = c.post(f"{API}/walks", json=walk)
         assert r.status_code == 409
         body = r.json()
-        assert "/api/v1/jobs" in body["detail"] and body["jobs"] == "/api/v1/jobs" and body["identify_body"] == {"kind": "identify", "robot": "talos"}
+        assert (
+            "/api/v1/jobs" in body["detail"]
+            and body["jobs"] == "/api/v1/jobs"
+            and body["identify_body"] == {"kind": "identify", "robot": "talos"}
+        )
         assert body["robot"] == "talos" and body["sampling_period"] == identification_period()
         # at a period the identification does not produce, no job can help: the hint says so
-        other = c.post(f"{API}/jobs", json={**walk, "sampling_period": 2 * identification_period(), "timing": {"single_support": 0.8, "double_support": 0.2}})
+        other = c.post(
+            f"{API}/jobs",
+            json={
+                **walk,
+                "sampling_period": 2 * identification_period(),
+                "timing": {"single_support": 0.8, "double_support": 0.2},
+            },
+        )
         assert other.status_code == 409 and "identify_body" not in other.json()
     assert env["fake"].calls == []
 
@@ -329,7 +366,9 @@ def test_first_walk_job_identifies_then_walks(env):
         fake.gate.set()
         s = wait(c, jid)
         assert s["state"] == "done", s
-        assert any(m.startswith("identifying talos: fit data") for m in s["messages"]) and any("computing the walk" in m for m in s["messages"])
+        assert any(m.startswith("identifying talos: fit data") for m in s["messages"]) and any(
+            "computing the walk" in m for m in s["messages"]
+        )
         assert wait(c, second)["state"] == "done"
         assert len(fake.calls) == 1 and fake.calls[0]["n_plans"] == 6 and fake.calls[0]["store"] == str(env["models"])
         assert wait(c, ident.id)["state"] == "done"
@@ -360,7 +399,9 @@ def test_cancelling_the_first_walk_job_cancels_its_identification(env):
 def test_a_walk_job_fails_with_its_identification(env):
     from engine.errors import ParameterError
 
-    env["monkeypatch"].setattr(env["run"], "identify", FakeIdentify(fail=ParameterError("no walk of this robot can be planned", field="robot")))
+    env["monkeypatch"].setattr(
+        env["run"], "identify", FakeIdentify(fail=ParameterError("no walk of this robot can be planned", field="robot"))
+    )
     with client_for(env) as c:
         jid = c.post(f"{API}/jobs", json={"engine": QUADRATIC_ENGINES[0], "walk": {"steps": 2}}).json()["id"]
         assert wait(c, jid)["state"] == "failed"
@@ -383,7 +424,9 @@ def test_job_examples_are_valid_bodies(env):
     kinds = {type(JobRequest.model_validate(ex["value"]).root) for ex in JOB_EXAMPLES.values()}
     assert kinds == {WalkRequest, IdentifyRequest}
     with client_for(env) as c:
-        spec = c.get("/openapi.json").json()["paths"]["/api/v1/jobs"]["post"]["requestBody"]["content"]["application/json"]
+        spec = c.get("/openapi.json").json()["paths"]["/api/v1/jobs"]["post"]["requestBody"]["content"][
+            "application/json"
+        ]
         assert set(spec["examples"]) == set(JOB_EXAMPLES)
         r = c.post(f"{API}/jobs", json=JOB_EXAMPLES["identification"]["value"], headers=ADMIN)
         assert r.status_code == 202 and wait(c, r.json()["id"])["state"] == "done"
@@ -412,7 +455,9 @@ def test_a_stream_identifies_first_with_progress_then_streams(env):
         first_start = kinds.index("started")
         progress = [m for m in msgs[:first_start] if m["type"] == "progress"]
         assert any("identification: " in m["message"] for m in progress)
-        assert [m["fraction"] for m in progress] == sorted(m["fraction"] for m in progress) and progress[-1]["fraction"] == 1.0
+        assert [m["fraction"] for m in progress] == sorted(m["fraction"] for m in progress) and progress[-1][
+            "fraction"
+        ] == 1.0
         assert kinds[-1] == "done" and "samples" in kinds
         assert len(fake.calls) == 1 and fake.calls[0]["n_plans"] == 6
         # the model is kept: the same walk by POST /walks equals the streamed samples
@@ -466,7 +511,11 @@ def test_an_identification_changes_the_model_in_use_only_when_promoted(env):
     env["monkeypatch"].setattr(env["run"], "identify", FakeIdentify(ratio=0.3))
     with client_for(env) as c:
         before = c.post(f"{API}/walks", json=walk).json()
-        assert before["model"]["version"] == "v1" and before["model"]["robot"] == "talos" and before["model"]["fit"]["held_out_ratio_rms"] == 0.5
+        assert (
+            before["model"]["version"] == "v1"
+            and before["model"]["robot"] == "talos"
+            and before["model"]["fit"]["held_out_ratio_rms"] == 0.5
+        )
         jid = c.post(f"{API}/jobs", json={"kind": "identify", "plans": 4, "seed": 5}, headers=ADMIN).json()["id"]
         assert wait(c, jid)["state"] == "done"
         assert c.get(f"{API}/jobs/{jid}/result").json()["model_version"]["version"] == "v2"
@@ -486,7 +535,12 @@ def test_an_identification_changes_the_model_in_use_only_when_promoted(env):
         r = c.post(f"{API}/models/talos/promote", json={"version": "v3"}, headers=ADMIN)
         assert r.status_code == 409 and "does not beat" in r.json()["detail"]
         assert c.post(f"{API}/models/talos/promote", json={"version": "v9"}, headers=ADMIN).status_code == 404
-        assert c.post(f"{API}/models/talos/promote", json={"version": "v3", "force": True}, headers=ADMIN).json()["version"] == "v3"
+        assert (
+            c.post(f"{API}/models/talos/promote", json={"version": "v3", "force": True}, headers=ADMIN).json()[
+                "version"
+            ]
+            == "v3"
+        )
         r = c.post(f"{API}/models/talos/rollback", headers=ADMIN)
         assert r.status_code == 200 and r.json()["active"]["version"] == "v2"
         assert c.post(f"{API}/walks", json=walk).json()["model"]["version"] == "v2"
@@ -520,7 +574,9 @@ def test_the_cli_lists_the_versions(env, capsys):
 def test_no_first_use_identification_when_the_setting_is_off(env):
     with client_for(env, identify_on_first_use=False) as c:
         r = c.post(f"{API}/jobs", json={"engine": QUADRATIC_ENGINES[0], "walk": {"steps": 2}})
-        assert r.status_code == 409 and "admin token" in r.json()["detail"] and "this same body" not in r.json()["detail"]
+        assert (
+            r.status_code == 409 and "admin token" in r.json()["detail"] and "this same body" not in r.json()["detail"]
+        )
     assert env["fake"].calls == []
 
 

@@ -64,7 +64,9 @@ def test_a_robot_with_missing_files_is_listed_unavailable_with_the_reason(client
     h = listed["hrp4c"]
     assert h["available"] is False
     # the reason names the URDF as the robot file does, relative to it
-    assert "../../shared/robots/hrp4c_description/urdf/HRP4Cmain.urdf" in h["reason"] and "does not exist" in h["reason"]
+    assert (
+        "../../shared/robots/hrp4c_description/urdf/HRP4Cmain.urdf" in h["reason"] and "does not exist" in h["reason"]
+    )
     assert str(clone) not in json.dumps(listed)
 
 
@@ -94,7 +96,12 @@ def test_the_stream_of_an_unavailable_robot_is_an_error_503(client, clone):
     with client.websocket_connect(f"{API}/walks/stream") as ws:
         ws.send_json({"robot": "hrp4c", "engine": "cart_table", "walk": {"steps": 2}})
         msg = ws.receive_json()
-    assert msg["type"] == "error" and msg["status"] == 503 and msg["robot"] == "hrp4c" and "HRP4Cmain.urdf" in msg["reason"]
+    assert (
+        msg["type"] == "error"
+        and msg["status"] == 503
+        and msg["robot"] == "hrp4c"
+        and "HRP4Cmain.urdf" in msg["reason"]
+    )
     assert str(clone) not in str(msg)
 
 
@@ -120,7 +127,11 @@ def test_a_robot_file_that_fails_to_build_is_503_and_then_listed_unavailable(tmp
 
 
 def test_no_robots_answer_shows_a_server_path(client):
-    answers = [client.get(f"{API}/robots").json(), client.get(f"{API}/robots/talos").json(), client.get(f"{API}/robots/hrp4c").json()]
+    answers = [
+        client.get(f"{API}/robots").json(),
+        client.get(f"{API}/robots/talos").json(),
+        client.get(f"{API}/robots/hrp4c").json(),
+    ]
     for a in answers:
         assert server_paths(a) == [], a
     assert answers[1]["urdf"] == f"{API}/robots/talos/urdf"

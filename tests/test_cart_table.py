@@ -117,7 +117,18 @@ def test_stepper_equals_batch():
 def test_json_form_has_the_wire_fields(ten_steps):
     _, p = ten_steps
     j = p.to_json()
-    for key in ("robot", "engine", "sampling_period", "t", "com", "zmp_reference", "zmp", "footsteps", "support_polygons", "metrics"):
+    for key in (
+        "robot",
+        "engine",
+        "sampling_period",
+        "t",
+        "com",
+        "zmp_reference",
+        "zmp",
+        "footsteps",
+        "support_polygons",
+        "metrics",
+    ):
         assert key in j
     assert len(j["t"]) == len(j["com"]) == len(j["zmp"]) == p.n_samples
     assert {"side", "x", "y", "yaw", "lift_off", "touch_down"} <= set(j["footsteps"][2])

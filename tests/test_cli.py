@@ -15,7 +15,11 @@ def test_walk_writes_the_pattern(tmp_path, capsys):
 
 
 def test_walk_from_a_footstep_file(tmp_path):
-    steps = [{"side": "right", "x": 0, "y": -0.085}, {"side": "left", "x": 0, "y": 0.085}, {"side": "right", "x": 0.2, "y": -0.085}]
+    steps = [
+        {"side": "right", "x": 0, "y": -0.085},
+        {"side": "left", "x": 0, "y": 0.085},
+        {"side": "right", "x": 0.2, "y": -0.085},
+    ]
     f = tmp_path / "f.json"
     f.write_text(json.dumps({"footsteps": steps}))
     out = tmp_path / "w.json"

@@ -52,7 +52,9 @@ def test_base_user_ports_healthcheck():
 def test_install_path_is_the_readme_one():
     """./dev: a venv and pip install of the project; the image: the same, non-editable."""
     runs = " ".join(r for op, r in instructions() if op == "RUN")
-    assert "python3 -m venv /opt/venv" in runs and re.search(r"/opt/venv/bin/python -m pip install (--no-deps )?\.(\s|$)", runs)
+    assert "python3 -m venv /opt/venv" in runs and re.search(
+        r"/opt/venv/bin/python -m pip install (--no-deps )?\.(\s|$)", runs
+    )
     # the dependencies are installed from pyproject.toml's list before the code is copied
     assert "['project']['dependencies']" in runs and "pip check" in runs
     dev = (ROOT / "dev").read_text()
@@ -74,7 +76,11 @@ def test_every_package_of_the_source_tree_is_installed():
     import tomllib
 
     listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
-    found = {".".join(p.parent.relative_to(ROOT).parts) for top in ("engine", "app") for p in (ROOT / top).rglob("__init__.py")}
+    found = {
+        ".".join(p.parent.relative_to(ROOT).parts)
+        for top in ("engine", "app")
+        for p in (ROOT / top).rglob("__init__.py")
+    }
     assert found <= listed, sorted(found - listed)
     assert (ROOT / "static" / "index.html").is_file() and "app.static" in listed
 
@@ -101,7 +107,9 @@ def test_pruning_step_keeps_only_talos(tmp_path):
         (erd / "robots" / other / "meshes").mkdir(parents=True)
         (erd / "robots" / other / "meshes" / "x.stl").write_bytes(b"solid x")
     (erd / "robots" / "stray_file.txt").write_text("x")
-    r = subprocess.run(["sh", "-c", run], env=dict(os.environ, ERD_DIR=str(erd)), capture_output=True, text=True, timeout=30)
+    r = subprocess.run(
+        ["sh", "-c", run], env=dict(os.environ, ERD_DIR=str(erd)), capture_output=True, text=True, timeout=30
+    )
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in (erd / "robots").iterdir()) == ["talos_data"]
     assert (erd / "robots" / "talos_data" / "robots" / "talos_reduced.urdf").is_file()
@@ -110,7 +118,9 @@ def test_pruning_step_keeps_only_talos(tmp_path):
 def test_pruning_step_fails_loudly_without_talos(tmp_path):
     run = next(r for op, r in instructions() if op == "RUN" and "talos_data" in r and "find" in r)
     (tmp_path / "robots" / "panda_description").mkdir(parents=True)
-    r = subprocess.run(["sh", "-c", run], env=dict(os.environ, ERD_DIR=str(tmp_path)), capture_output=True, text=True, timeout=30)
+    r = subprocess.run(
+        ["sh", "-c", run], env=dict(os.environ, ERD_DIR=str(tmp_path)), capture_output=True, text=True, timeout=30
+    )
     assert r.returncode != 0 and (tmp_path / "robots" / "panda_description").is_dir()
 
 

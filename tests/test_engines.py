@@ -181,7 +181,12 @@ def test_a_plan_moved_and_turned_gives_the_pattern_moved_and_turned(name, model)
     c, s = math.cos(th), math.sin(th)
     R = np.array([[c, -s], [s, c]])
     assert np.abs(a.zmp @ R.T + [dx, dy] - b.zmp).max() < 1e-6
-    assert np.abs(np.column_stack([a.x1[:, 0], a.x1[:, 3]]) @ R.T + [dx, dy] - np.column_stack([b.x1[:, 0], b.x1[:, 3]])).max() < 1e-6
+    assert (
+        np.abs(
+            np.column_stack([a.x1[:, 0], a.x1[:, 3]]) @ R.T + [dx, dy] - np.column_stack([b.x1[:, 0], b.x1[:, 3]])
+        ).max()
+        < 1e-6
+    )
 
 
 def test_a_robot_without_a_model_gets_a_clear_error(tmp_path):
@@ -232,7 +237,11 @@ def test_offline_at_its_iteration_bound_is_a_convergence_error(walk, model):
         solve("offline", tl, model, max_iterations=1, tolerance=1e-9)
     assert e.value.iterations == 1 and e.value.residual > 1e-9
     ok = solve("offline", tl, model, max_iterations=30)
-    assert ok.info["converged"] and 1 < ok.info["iterations"] <= 30 and ok.info["zmp_change_rms"] < OfflineOptions().tolerance
+    assert (
+        ok.info["converged"]
+        and 1 < ok.info["iterations"] <= 30
+        and ok.info["zmp_change_rms"] < OfflineOptions().tolerance
+    )
 
 
 def _dense_reference_optimum(tl, model, size):

@@ -31,7 +31,10 @@ def pattern() -> dict:
     p = generate(plan_walk(robot.params, 2, 0.1), robot, "cart_table", include={"joints", "multibody"}).to_json()
     n = len(p["t"])
     rng = np.random.default_rng(0)
-    p["simulation"] = {"walked": False, "cop": (np.asarray(p["zmp"])[: n // 2] + rng.normal(0, 1e-3, (n // 2, 2))).tolist()}
+    p["simulation"] = {
+        "walked": False,
+        "cop": (np.asarray(p["zmp"])[: n // 2] + rng.normal(0, 1e-3, (n // 2, 2))).tolist(),
+    }
     return p
 
 
@@ -61,7 +64,7 @@ def test_trajectory_csv_columns_units_and_values(pattern, light):
     assert np.array_equal(full[:, 8:10], pattern["zmp_multibody"])
     cop = pattern["simulation"]["cop"]
     assert [[float(v) for v in r[10:]] for r in body[: len(cop)]] == cop
-    assert all(r[10:] == ["", ""] for r in body[len(cop):])  # after the fall: no measurement, not a zero
+    assert all(r[10:] == ["", ""] for r in body[len(cop) :])  # after the fall: no measurement, not a zero
     h2, b2 = rows(export(light, "csv"))
     assert h2 == header[:8] and len(b2) == n
 
@@ -69,7 +72,16 @@ def test_trajectory_csv_columns_units_and_values(pattern, light):
 def test_joints_csv_columns_units_and_values(pattern, light):
     header, body = rows(export(pattern, "joints.csv"))
     names = pattern["joints"]["names"]
-    assert header == ["t [s]", "base_x [m]", "base_y [m]", "base_z [m]", "base_qx [-]", "base_qy [-]", "base_qz [-]", "base_qw [-]"] + [f"{n} [rad]" for n in names]
+    assert header == [
+        "t [s]",
+        "base_x [m]",
+        "base_y [m]",
+        "base_z [m]",
+        "base_qx [-]",
+        "base_qy [-]",
+        "base_qz [-]",
+        "base_qw [-]",
+    ] + [f"{n} [rad]" for n in names]
     table = np.array(body, dtype=float)
     assert np.array_equal(table[:, 0], pattern["t"]) and np.array_equal(table[:, 1:], pattern["joints"]["q"])
     with pytest.raises(ExportError) as e:
@@ -79,7 +91,10 @@ def test_joints_csv_columns_units_and_values(pattern, light):
 
 def _read_mcap(data: bytes):
     reader = make_reader(io.BytesIO(data))
-    msgs = [(schema.name, channel.topic, m.log_time, json.loads(m.data)) for schema, channel, m in reader.iter_messages(log_time_order=False)]
+    msgs = [
+        (schema.name, channel.topic, m.log_time, json.loads(m.data))
+        for schema, channel, m in reader.iter_messages(log_time_order=False)
+    ]
     return reader, msgs
 
 
@@ -90,9 +105,17 @@ def test_mcap_reads_back_with_the_patterns_values(pattern):
     for schema, topic, stamp, body in msgs:
         by_topic.setdefault(topic, []).append((schema, stamp, body))
     counts = {topic: len(v) for topic, v in by_topic.items()}
-    assert counts == {"/joint_states": n, "/tf": n, "/com": n, "/zmp/reference": n, "/zmp/model": n, "/zmp/multibody": n,
-                      "/cop": len(pattern["simulation"]["cop"]), "/footsteps": len(pattern["footsteps"]),
-                      "/support_polygon": len(pattern["support_polygons"])}
+    assert counts == {
+        "/joint_states": n,
+        "/tf": n,
+        "/com": n,
+        "/zmp/reference": n,
+        "/zmp/model": n,
+        "/zmp/multibody": n,
+        "/cop": len(pattern["simulation"]["cop"]),
+        "/footsteps": len(pattern["footsteps"]),
+        "/support_polygon": len(pattern["support_polygons"]),
+    }
     assert reader.get_summary().statistics.message_count == len(msgs)
     # written in time order across channels; each channel's samples strictly increasing, at t_k
     stamps = [stamp for _, _, stamp, _ in msgs]
@@ -109,7 +132,9 @@ def test_mcap_reads_back_with_the_patterns_values(pattern):
     assert all([j["name"] for j in b["joints"]] == names for _, _, b in js)
     assert np.array_equal([[j["position"] for j in b["joints"]] for _, _, b in js], q[:, 7:])
     tf = [b for _, _, b in by_topic["/tf"]]
-    assert np.array_equal([[b["translation"][c] for c in "xyz"] + [b["rotation"][c] for c in "xyzw"] for b in tf], q[:, :7])
+    assert np.array_equal(
+        [[b["translation"][c] for c in "xyz"] + [b["rotation"][c] for c in "xyzw"] for b in tf], q[:, :7]
+    )
     pos = lambda topic, axes: [[b["pose"]["position"][c] for c in axes] for _, _, b in by_topic[topic]]  # noqa: E731
     assert np.array_equal(pos("/com", "xyz"), pattern["com"])
     assert np.array_equal(pos("/zmp/reference", "xy"), pattern["zmp_reference"])
@@ -118,13 +143,20 @@ def test_mcap_reads_back_with_the_patterns_values(pattern):
     assert np.array_equal(pos("/cop", "xy"), pattern["simulation"]["cop"])
     steps = by_topic["/footsteps"]
     for (schema, stamp, b), f in zip(steps, pattern["footsteps"]):
-        assert stamp == nanoseconds(f["touch_down"]) and (b["side"], b["lift_off"], b["touch_down"]) == (f["side"], f["lift_off"], f["touch_down"])
+        assert stamp == nanoseconds(f["touch_down"]) and (b["side"], b["lift_off"], b["touch_down"]) == (
+            f["side"],
+            f["lift_off"],
+            f["touch_down"],
+        )
         p = b["pose"]
         assert (p["position"]["x"], p["position"]["y"]) == (f["x"], f["y"])
         assert np.isclose(2 * np.arctan2(p["orientation"]["z"], p["orientation"]["w"]), f["yaw"])
     for (_, stamp, b), sp in zip(by_topic["/support_polygon"], pattern["support_polygons"]):
         (entity,) = b["entities"]
-        assert stamp == nanoseconds(sp["t_start"]) and entity["lifetime"]["sec"] * 10**9 + entity["lifetime"]["nsec"] == nanoseconds(sp["t_end"]) - stamp
+        assert (
+            stamp == nanoseconds(sp["t_start"])
+            and entity["lifetime"]["sec"] * 10**9 + entity["lifetime"]["nsec"] == nanoseconds(sp["t_end"]) - stamp
+        )
         assert [[q["x"], q["y"]] for q in entity["lines"][0]["points"]] == sp["vertices"]
 
 
@@ -153,17 +185,30 @@ def test_mcap_messages_follow_their_schemas(pattern):
         seen.add(schema.name)
     assert seen == set(SCHEMAS)
     meta = {r.name: dict(r.metadata) for r in reader.iter_metadata()}
-    assert meta["quadgait"]["robot"] == "talos" and float(meta["quadgait"]["sampling_period"]) == pattern["sampling_period"]
+    assert (
+        meta["quadgait"]["robot"] == "talos"
+        and float(meta["quadgait"]["sampling_period"]) == pattern["sampling_period"]
+    )
 
 
 def test_mcap_without_the_whole_body_has_no_joint_channels(light):
     _, msgs = _read_mcap(export(light, "mcap"))
-    assert {topic for _, topic, _, _ in msgs} == {"/com", "/zmp/reference", "/zmp/model", "/footsteps", "/support_polygon"}
+    assert {topic for _, topic, _, _ in msgs} == {
+        "/com",
+        "/zmp/reference",
+        "/zmp/model",
+        "/footsteps",
+        "/support_polygon",
+    }
 
 
 def test_formats_by_name_and_suffix(pattern):
     assert json.loads(export(pattern, "json")) == pattern
-    assert format_of_path("out/W.MCAP").name == "mcap" and format_of_path("w.joints.csv").name == "joints.csv" and format_of_path("w.csv").name == "csv"
+    assert (
+        format_of_path("out/W.MCAP").name == "mcap"
+        and format_of_path("w.joints.csv").name == "joints.csv"
+        and format_of_path("w.csv").name == "csv"
+    )
     for bad in ("w.txt", "w"):
         with pytest.raises(ExportError, match=r"\.mcap"):
             format_of_path(bad)
@@ -206,7 +251,9 @@ def client():
     from app.main import create_app
     from app.settings import Settings
 
-    with TestClient(create_app(Settings(pool="thread", workers=1, viewer_enabled=False)), raise_server_exceptions=False) as c:
+    with TestClient(
+        create_app(Settings(pool="thread", workers=1, viewer_enabled=False)), raise_server_exceptions=False
+    ) as c:
         yield c
 
 
@@ -220,7 +267,10 @@ def _job(client, body) -> str:
 
 
 def test_api_result_formats(client):
-    jid = _job(client, {"engine": "cart_table", "walk": {"steps": 1, "stride": 0.1}, "include": {"joints": True, "multibody": True}})
+    jid = _job(
+        client,
+        {"engine": "cart_table", "walk": {"steps": 1, "stride": 0.1}, "include": {"joints": True, "multibody": True}},
+    )
     pattern = client.get(f"/api/v1/jobs/{jid}/result").json()
     assert client.get(f"/api/v1/jobs/{jid}/result?format=json").json() == pattern
     for name, f in FORMATS.items():
@@ -233,7 +283,10 @@ def test_api_result_formats(client):
 
 
 def test_api_result_format_needs_the_part(client):
-    jid = _job(client, {"engine": "cart_table", "walk": {"steps": 1, "stride": 0.1}, "include": {"joints": False, "multibody": False}})
+    jid = _job(
+        client,
+        {"engine": "cart_table", "walk": {"steps": 1, "stride": 0.1}, "include": {"joints": False, "multibody": False}},
+    )
     r = client.get(f"/api/v1/jobs/{jid}/result?format=joints.csv")
     assert r.status_code == 422
     d = r.json()["detail"][0]

@@ -63,7 +63,10 @@ def test_separation_agrees_with_a_brute_force_intersection_test():
 def test_overlapping_soles_at_the_start_are_refused():
     # sole frames 0.13 m apart: what a 0.04 m sideways command used to plan; the soles overlap by 8 mm
     with pytest.raises(PlanError, match="clearance") as e:
-        make_plan([Footstep("right", 0.0, -0.065), Footstep("left", 0.0, 0.065)], dataclasses.replace(TALOS, limits=StepLimits(min_lateral=0.148, clearance=0.01)))
+        make_plan(
+            [Footstep("right", 0.0, -0.065), Footstep("left", 0.0, 0.065)],
+            dataclasses.replace(TALOS, limits=StepLimits(min_lateral=0.148, clearance=0.01)),
+        )
     assert e.value.footstep == 1 or "beside" in e.value.message
 
 
@@ -102,8 +105,17 @@ def test_a_walk_command_too_narrow_for_the_soles_is_refused():
     assert e.value.footstep is not None
 
 
-@pytest.mark.parametrize("kw", [dict(stride=0.0, lateral=0.1), dict(stride=0.0, lateral=-0.1), dict(stride=0.0, turn=0.3), dict(stride=0.0, turn=-0.3),
-                                dict(stride=0.1, lateral=0.05, turn=0.2), dict(stride=-0.1, turn=-0.2)])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(stride=0.0, lateral=0.1),
+        dict(stride=0.0, lateral=-0.1),
+        dict(stride=0.0, turn=0.3),
+        dict(stride=0.0, turn=-0.3),
+        dict(stride=0.1, lateral=0.05, turn=0.2),
+        dict(stride=-0.1, turn=-0.2),
+    ],
+)
 def test_walk_commands_lead_with_the_foot_on_the_side_of_motion_and_never_cross(kw):
     plan = plan_walk(TALOS, steps=8, timing=Timing(0.7, 0.15), **kw)
     fs = plan.footsteps
@@ -180,17 +192,34 @@ def test_the_service_refuses_overlapping_soles_with_a_422_naming_the_footstep():
     from app.settings import Settings
 
     with TestClient(create_app(Settings(pool="thread", workers=1)), raise_server_exceptions=False) as client:
-        fs = [{"side": "right", "x": 0.0, "y": -W / 2}, {"side": "left", "x": 0.0, "y": W / 2}, {"side": "right", "x": 0.0, "y": -W / 2, "yaw": 0.3}]
+        fs = [
+            {"side": "right", "x": 0.0, "y": -W / 2},
+            {"side": "left", "x": 0.0, "y": W / 2},
+            {"side": "right", "x": 0.0, "y": -W / 2, "yaw": 0.3},
+        ]
         r = client.post("/api/v1/walks", json={"engine": "cart_table", "footsteps": fs})
         assert r.status_code == 422, r.text
         assert "clearance" in r.text and "footsteps[2]" in r.text
-        r = client.post("/api/v1/walks", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.1, "width": 0.13}})
+        r = client.post(
+            "/api/v1/walks", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.1, "width": 0.13}}
+        )
         assert r.status_code == 422, r.text
-        r = client.post("/api/v1/walks", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.1}, "timing": {"single_support": 0.4}})
+        r = client.post(
+            "/api/v1/walks",
+            json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.1}, "timing": {"single_support": 0.4}},
+        )
         assert r.status_code == 422 and "envelope" in r.text, r.text
 
 
-@pytest.mark.parametrize("kw", [dict(stride=0.0, lateral=0.1), dict(stride=0.0, lateral=-0.1), dict(stride=0.0, turn=0.3), dict(stride=0.0, turn=-0.3)])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(stride=0.0, lateral=0.1),
+        dict(stride=0.0, lateral=-0.1),
+        dict(stride=0.0, turn=0.3),
+        dict(stride=0.0, turn=-0.3),
+    ],
+)
 def test_sideways_and_turning_in_place_commands_walk_in_mujoco(kw):
     """Short walks (4 steps: two leading, two closing) of TALOS's default engine, simulated."""
     from engine.generate import generate

@@ -69,7 +69,9 @@ def test_the_fit_reports_progress_and_stops_when_its_caller_cancels():
             raise CancelledError("cancelled")
 
     with pytest.raises(CancelledError):
-        fit_second_block(train, val, TALOS.com_height, sections=(1, 2), frame=qs.frame, feet=False, max_nfev=40, progress=progress)
+        fit_second_block(
+            train, val, TALOS.com_height, sections=(1, 2), frame=qs.frame, feet=False, max_nfev=40, progress=progress
+        )
     assert len(calls) == 3 and all(0 <= f <= 1 for f, _ in calls)
 
 
@@ -82,7 +84,9 @@ def test_the_identification_walks_span_the_envelope_families():
         plans = [random_plan(rng, TALOS, family=family) for _ in range(5)]
         strides = [p.footsteps[-2].x - p.footsteps[1].x for p in plans]  # net advance along the start heading
         timing = [p.timing for p in plans]
-        assert all(t.single_support >= env.min_single_support and t.double_support >= env.min_double_support for t in timing)
+        assert all(
+            t.single_support >= env.min_single_support and t.double_support >= env.min_double_support for t in timing
+        )
         if family == "forward_fast":
             assert min(strides) > 0 and all(t.single_support <= env.min_single_support + 0.2 + 1e-9 for t in timing)
         if family == "backward":

@@ -94,7 +94,12 @@ def test_no_import_cycle_in_engine():
 
 def test_geometry_is_below_planning_models_and_whole_body():
     assert {i for i in imported(MODULES["engine.geometry"]) if i.startswith("engine")} == set()
-    for m in ("engine.planning.footsteps", "engine.planning.timeline", "engine.models.walk_frame", "engine.wholebody.ik"):
+    for m in (
+        "engine.planning.footsteps",
+        "engine.planning.timeline",
+        "engine.models.walk_frame",
+        "engine.wholebody.ik",
+    ):
         assert "engine.geometry" in graph()[m], m
     assert "engine.wholebody.ik" not in graph()["engine.models.walk_frame"]
 
@@ -105,5 +110,9 @@ def test_engine_never_imports_the_service():
 
 
 def test_one_wrap_angle():
-    defining = [m for m, p in MODULES.items() if any(isinstance(n, ast.FunctionDef) and n.name == "wrap_angle" for n in ast.walk(ast.parse(p.read_text())))]
+    defining = [
+        m
+        for m, p in MODULES.items()
+        if any(isinstance(n, ast.FunctionDef) and n.name == "wrap_angle" for n in ast.walk(ast.parse(p.read_text())))
+    ]
     assert defining == ["engine.geometry"]

@@ -19,12 +19,25 @@ def model(ratio: float, seed: int = 0, com_height: float = ZC, feet: bool = True
     """A valid quadratic system and a report whose held-out ratio is ``ratio``."""
     rng = np.random.default_rng(seed)
     m = QuadraticSystem(
-        com_height, TS, A2=np.diag([0.5, 0.8]), B2=1e-6 * rng.standard_normal((2, 12)), C2=1e-3 * rng.standard_normal((2, 2)),
-        E2=1e-6 * rng.standard_normal((2, 5)) if feet else None, frame="stance_foot",
+        com_height,
+        TS,
+        A2=np.diag([0.5, 0.8]),
+        B2=1e-6 * rng.standard_normal((2, 12)),
+        C2=1e-3 * rng.standard_normal((2, 2)),
+        E2=1e-6 * rng.standard_normal((2, 5)) if feet else None,
+        frame="stance_foot",
     )
-    held = {"ratio_rms": ratio, "quadratic_rms": ratio * 0.01, "cart_table_rms": 0.01, "variance_explained": 1 - ratio**2}
-    report = {"robot": "bot", "dataset": {"plans": 8, "seed": seed, "held_out": 2},
-              "shipped": {"frame": "stance_foot", "feet_input": feet, "n2": 2, "held_out": held, "held_out_excited": held}}
+    held = {
+        "ratio_rms": ratio,
+        "quadratic_rms": ratio * 0.01,
+        "cart_table_rms": 0.01,
+        "variance_explained": 1 - ratio**2,
+    }
+    report = {
+        "robot": "bot",
+        "dataset": {"plans": 8, "seed": seed, "held_out": 2},
+        "shipped": {"frame": "stance_foot", "feet_input": feet, "n2": 2, "held_out": held, "held_out_excited": held},
+    }
     return m, report
 
 
@@ -51,7 +64,11 @@ def test_versions_are_written_beside_each_other_and_only_the_first_becomes_activ
     assert v2.version == "v2" and store.active("bot", TS, ZC).info.version == "v1"  # written, not in use
     assert [v.version for v in store.versions("bot")] == ["v1", "v2"]
     got = store.get("bot", "v2")
-    assert got.model.to_dict()["B2"] == m2.B2.tolist() and got.model.provenance == r2 and got.info.fit["held_out_ratio_rms"] == 0.3
+    assert (
+        got.model.to_dict()["B2"] == m2.B2.tolist()
+        and got.model.provenance == r2
+        and got.info.fit["held_out_ratio_rms"] == 0.3
+    )
     # a CoM height outside the tolerance is another key
     assert store.active("bot", TS, ZC + 0.01) is None and store.active("bot", TS, ZC + 0.0005) is not None
 
@@ -93,7 +110,9 @@ def test_the_shipped_model_is_read_only_and_active_until_a_promotion(tmp_path):
     store = ModelStore(tmp_path / "models", shipped_dir=shipped)
     assert store.active("bot", TS, ZC).info.version == "shipped:ts5000" and store.active("bot", TS, ZC).info.shipped
     v = store.write(*model(0.3, 1))
-    assert store.active("bot", TS, ZC).info.version == "shipped:ts5000"  # the shipped one is a model: no first promotion
+    assert (
+        store.active("bot", TS, ZC).info.version == "shipped:ts5000"
+    )  # the shipped one is a model: no first promotion
     store.promote("bot", v.version)
     assert store.active("bot", TS, ZC).info.version == "v1"
     store.promote("bot", "shipped:ts5000", force=True)

@@ -12,7 +12,12 @@ from engine.robots.params import TALOS
 from engine.robots.registry import load_robot
 
 HRP4C = Path(__file__).resolve().parents[1].parent / "shared" / "robots" / "hrp4c_description"
-ROBOTS = ["talos", pytest.param("hrp4c", marks=pytest.mark.skipif(not HRP4C.is_dir(), reason="HRP-4C description not beside the repo"))]
+ROBOTS = [
+    "talos",
+    pytest.param(
+        "hrp4c", marks=pytest.mark.skipif(not HRP4C.is_dir(), reason="HRP-4C description not beside the repo")
+    ),
+]
 
 
 @pytest.mark.parametrize("name", ROBOTS)

@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from engine.errors import PlanError
-from engine.planning.footsteps import Footstep, FootstepPlan, Timing, footsteps_from_json, make_plan, plan_walk, validate_plan
+from engine.planning.footsteps import (
+    Footstep,
+    FootstepPlan,
+    Timing,
+    footsteps_from_json,
+    make_plan,
+    plan_walk,
+    validate_plan,
+)
 from engine.planning.timeline import DOUBLE, blend, build_timeline, signed_distance, swing_height
 from engine.robots.params import TALOS
 
@@ -19,8 +27,14 @@ def start():
 
 @pytest.mark.parametrize(
     "kwargs",
-    [dict(steps=10, stride=0.2), dict(steps=8, stride=0.0, turn=0.3), dict(steps=8, stride=0.15, turn=-0.2),
-     dict(steps=6, stride=-0.1), dict(steps=6, stride=0.0, lateral=0.04), dict(steps=1, stride=0.1)],
+    [
+        dict(steps=10, stride=0.2),
+        dict(steps=8, stride=0.0, turn=0.3),
+        dict(steps=8, stride=0.15, turn=-0.2),
+        dict(steps=6, stride=-0.1),
+        dict(steps=6, stride=0.0, lateral=0.04),
+        dict(steps=1, stride=0.1),
+    ],
 )
 def test_walk_commands_give_valid_alternating_plans(kwargs):
     plan = plan_walk(TALOS, **kwargs)
@@ -71,8 +85,13 @@ def test_bounded_number_of_samples():
 
 @pytest.mark.parametrize(
     "timing, ts, field",
-    [(Timing(single_support=0.0), 0.005, "timing.single_support"), (Timing(single_support=0.8033), 0.005, "timing.single_support"),
-     (Timing(double_support=-0.1), 0.005, "timing.double_support"), (Timing(), 0.0, "sampling_period"), (Timing(), float("nan"), "sampling_period")],
+    [
+        (Timing(single_support=0.0), 0.005, "timing.single_support"),
+        (Timing(single_support=0.8033), 0.005, "timing.single_support"),
+        (Timing(double_support=-0.1), 0.005, "timing.double_support"),
+        (Timing(), 0.0, "sampling_period"),
+        (Timing(), float("nan"), "sampling_period"),
+    ],
 )
 def test_bad_timing_is_refused(timing, ts, field):
     with pytest.raises(PlanError) as e:
@@ -89,11 +108,18 @@ def test_bad_step_counts_are_refused(bad):
 
 @pytest.mark.parametrize(
     "data, field",
-    [({"steps": []}, "footsteps"), ("x", "footsteps"), ([{"side": "up", "x": 0, "y": 0}], "footsteps[0].side"),
-     ([{"side": "left", "y": 0}], "footsteps[0].x"), ([{"side": "left", "x": "a", "y": 0}], "footsteps[0].x"),
-     ([{"side": "left", "x": 0}], "footsteps[0].y"), ([{"side": "left", "x": 0, "y": float("nan")}], "footsteps[0].y"),
-     ([{"side": "left", "x": 0, "y": 0, "yaw": "a"}], "footsteps[0].yaw"), ([{"side": "left", "x": 0, "y": 0}, 3], "footsteps[1]"),
-     ({"footsteps": "x"}, "footsteps")],
+    [
+        ({"steps": []}, "footsteps"),
+        ("x", "footsteps"),
+        ([{"side": "up", "x": 0, "y": 0}], "footsteps[0].side"),
+        ([{"side": "left", "y": 0}], "footsteps[0].x"),
+        ([{"side": "left", "x": "a", "y": 0}], "footsteps[0].x"),
+        ([{"side": "left", "x": 0}], "footsteps[0].y"),
+        ([{"side": "left", "x": 0, "y": float("nan")}], "footsteps[0].y"),
+        ([{"side": "left", "x": 0, "y": 0, "yaw": "a"}], "footsteps[0].yaw"),
+        ([{"side": "left", "x": 0, "y": 0}, 3], "footsteps[1]"),
+        ({"footsteps": "x"}, "footsteps"),
+    ],
 )
 def test_footstep_json_errors_name_the_field(data, field):
     with pytest.raises(PlanError) as e:
@@ -104,15 +130,22 @@ def test_footstep_json_errors_name_the_field(data, field):
 
 
 def test_footstep_json_values_pass_through():
-    assert footsteps_from_json([{"side": "left", "x": 1.5, "y": -2, "yaw": 0.25}, {"side": "right", "x": 0, "y": 0}]) == [
-        Footstep("left", 1.5, -2.0, 0.25), Footstep("right", 0.0, 0.0, 0.0)]
+    assert footsteps_from_json(
+        [{"side": "left", "x": 1.5, "y": -2, "yaw": 0.25}, {"side": "right", "x": 0, "y": 0}]
+    ) == [Footstep("left", 1.5, -2.0, 0.25), Footstep("right", 0.0, 0.0, 0.0)]
 
 
 @pytest.mark.parametrize(
     "command, field",
-    [(dict(stride=float("nan")), "walk.stride"), (dict(turn=float("inf")), "walk.turn"), (dict(lateral="a"), "walk.lateral"),
-     (dict(width=0.0), "walk.width"), (dict(width=-0.1), "walk.width"), (dict(width="w"), "walk.width"),
-     (dict(start=(0.0, float("nan"), 0.0)), "walk.start")],
+    [
+        (dict(stride=float("nan")), "walk.stride"),
+        (dict(turn=float("inf")), "walk.turn"),
+        (dict(lateral="a"), "walk.lateral"),
+        (dict(width=0.0), "walk.width"),
+        (dict(width=-0.1), "walk.width"),
+        (dict(width="w"), "walk.width"),
+        (dict(start=(0.0, float("nan"), 0.0)), "walk.start"),
+    ],
 )
 def test_walk_command_errors_name_the_field(command, field):
     with pytest.raises(PlanError) as e:
@@ -202,7 +235,9 @@ def test_plan_duration_and_samples():
 DELTA = 1e-6  # [m] or [rad]: a micrometre past a limit is past it
 
 
-def _one_step(side: str, fwd: float, lat: float, dyaw: float, heading: float = 0.7, origin=(1.3, -0.4)) -> list[Footstep]:
+def _one_step(
+    side: str, fwd: float, lat: float, dyaw: float, heading: float = 0.7, origin=(1.3, -0.4)
+) -> list[Footstep]:
     """The starting feet, ``W`` apart, then one step of ``side`` at (fwd, lat, dyaw) in the stance foot's frame.
 
     ``lat`` is measured towards the stepping side, as the limits are; the whole plan is turned by
@@ -212,7 +247,9 @@ def _one_step(side: str, fwd: float, lat: float, dyaw: float, heading: float = 0
     sgn = 1.0 if side == "left" else -1.0
     local = [Footstep(side, 0.0, sgn * W), Footstep(other, 0.0, 0.0), Footstep(side, fwd, sgn * lat, dyaw)]
     c, s = math.cos(heading), math.sin(heading)
-    return [Footstep(f.side, origin[0] + c * f.x - s * f.y, origin[1] + s * f.x + c * f.y, f.yaw + heading) for f in local]
+    return [
+        Footstep(f.side, origin[0] + c * f.x - s * f.y, origin[1] + s * f.x + c * f.y, f.yaw + heading) for f in local
+    ]
 
 
 def _probes():
@@ -267,7 +304,10 @@ def test_a_walk_command_at_each_limit_is_accepted_and_just_past_it_refused(limit
 def test_the_two_starting_feet_alone_are_a_plan_and_are_checked_as_steps():
     assert make_plan(start(), TALOS).n_steps == 0
     lim = TALOS.limits
-    close = [Footstep("right", 0.0, -0.5 * (lim.min_lateral - DELTA)), Footstep("left", 0.0, 0.5 * (lim.min_lateral - DELTA))]
+    close = [
+        Footstep("right", 0.0, -0.5 * (lim.min_lateral - DELTA)),
+        Footstep("left", 0.0, 0.5 * (lim.min_lateral - DELTA)),
+    ]
     with pytest.raises(PlanError) as e:
         make_plan(close, TALOS)
     assert e.value.field == "footsteps[1]" and e.value.footstep == 1

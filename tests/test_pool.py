@@ -32,7 +32,9 @@ def wait_for(cond, what: str) -> None:
 def test_a_killed_worker_fails_only_its_task_and_is_replaced(pool):
     assert pool.status() == "ok" and pool.ready_workers() == 2
     futs = [pool.submit_task(time.sleep, 3.0) for _ in range(2)]
-    wait_for(lambda: len(pool._running) == 2 and all(t.inner.running() for t in pool._running.values()), "both tasks running")
+    wait_for(
+        lambda: len(pool._running) == 2 and all(t.inner.running() for t in pool._running.values()), "both tasks running"
+    )
     victim = sorted(pool._ready)[0]
     os.kill(victim, signal.SIGKILL)
     results = [f.result(GUARD) for f in futs]
@@ -94,7 +96,12 @@ def test_the_memory_limit_is_a_507_naming_it_and_the_worker_lives():
         with pytest.raises(EngineFailure) as e:
             outcome(r)
         status, body = error_body(e.value, "t")
-        assert status == 507 and body["limit_bytes"] == limit and "1536 MiB" in body["detail"] and body["setting"] == "worker_memory_mb"
+        assert (
+            status == 507
+            and body["limit_bytes"] == limit
+            and "1536 MiB" in body["detail"]
+            and body["setting"] == "worker_memory_mb"
+        )
         assert p.submit_task(os.getpid).result(GUARD) == pid
     finally:
         p.shutdown()

@@ -117,7 +117,10 @@ def test_doubling_solves_eq_24_where_the_input_barely_reaches_slow_modes():
     assert np.allclose(P, P.T) and np.linalg.eigvalsh(P).min() > -1e-9 * np.abs(P).max()
     # on the cart-table alone it agrees with SciPy's QZ solver
     Qc = ct.C1.T @ ct.C1
-    assert np.abs(solve_dare(ct.A1, ct.B1, Qc, R) - solve_discrete_are(ct.A1, ct.B1, Qc, R)).max() < 1e-8 * np.abs(solve_discrete_are(ct.A1, ct.B1, Qc, R)).max()
+    assert (
+        np.abs(solve_dare(ct.A1, ct.B1, Qc, R) - solve_discrete_are(ct.A1, ct.B1, Qc, R)).max()
+        < 1e-8 * np.abs(solve_discrete_are(ct.A1, ct.B1, Qc, R)).max()
+    )
 
 
 def _cart_table_dare():

@@ -14,7 +14,9 @@ def random_system(n2=4, seed=0, rho=0.95):
     rng = np.random.default_rng(seed)
     A2 = rng.normal(size=(n2, n2))
     A2 *= rho / np.abs(np.linalg.eigvals(A2)).max()
-    return QuadraticSystem(0.85, 0.005, A2, rng.normal(size=(n2, 12)), rng.normal(size=(2, n2)), provenance={"robot": "test"})
+    return QuadraticSystem(
+        0.85, 0.005, A2, rng.normal(size=(n2, 12)), rng.normal(size=(2, n2)), provenance={"robot": "test"}
+    )
 
 
 def test_state_space_equals_volterra_kernels():

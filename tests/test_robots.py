@@ -84,7 +84,9 @@ def test_q_init_half_sitting(name):
     com = pin.centerOfMass(model, data, q)
     assert np.allclose(com[:2], mid[:2], atol=1e-9)
     assert com[2] == pytest.approx(robot.params.com_height, abs=1e-9)
-    assert soles["left"].translation[1] - soles["right"].translation[1] == pytest.approx(robot.params.foot_spacing, abs=1e-9)
+    assert soles["left"].translation[1] - soles["right"].translation[1] == pytest.approx(
+        robot.params.foot_spacing, abs=1e-9
+    )
     # base upright, knees bent, everything inside its limits
     assert np.allclose(data.oMi[1].rotation, np.eye(3), atol=1e-9)
     assert np.all(q[7:] >= model.lowerPositionLimit[7:]) and np.all(q[7:] <= model.upperPositionLimit[7:])
@@ -183,7 +185,10 @@ def test_robot_file_with_sole_offset(tmp_path, talos_urdf):
         ({"urdf": '"missing/robot.urdf"'}, "missing/robot.urdf"),
         ({"sole_frames": '{ left = "left_sole_link", right = "no_such_frame" }'}, "no_such_frame"),
         ({"sole_frames": '{ left = "left_sole_link" }'}, "sole_frames.right"),
-        ({"sole_frames": '{ left = { parent = "nowhere_link", offset = [0, 0, -0.1] }, right = "right_sole_link" }'}, "nowhere_link"),
+        (
+            {"sole_frames": '{ left = { parent = "nowhere_link", offset = [0, 0, -0.1] }, right = "right_sole_link" }'},
+            "nowhere_link",
+        ),
         ({"posture": "{ bend = { no_joint = 0.3 } }"}, "no_joint"),
         ({"posture": "{ bend = { leg_left_4_joint = 9.0 } }"}, "leg_left_4_joint"),
         ({"posture": '{ torso_frame = "torso_2_link", rest = { torso_2_joint = 0.3 } }'}, "upright"),
@@ -220,7 +225,11 @@ def test_shipped_hrp4c_file_points_outside_the_project():
 
 def test_a_robot_file_states_its_envelope_and_min_lateral_comes_from_its_sole(tmp_path, talos_urdf):
     path = tmp_path / "envelope.toml"
-    text = _talos_file_text(str(talos_urdf), step_limits="{ max_forward = 0.25, clearance = 0.02 }", envelope="{ min_single_support = 0.7, max_turn_rate = 0.1 }")
+    text = _talos_file_text(
+        str(talos_urdf),
+        step_limits="{ max_forward = 0.25, clearance = 0.02 }",
+        envelope="{ min_single_support = 0.7, max_turn_rate = 0.1 }",
+    )
     path.write_text(text)
     p = load_robot(str(path)).params
     assert p.limits.max_forward == 0.25 and p.limits.min_lateral == pytest.approx(0.138 + 0.02)

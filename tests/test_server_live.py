@@ -78,7 +78,9 @@ def test_http_walk_robots_and_errors(server):
 def test_health_answers_while_the_pool_is_busy(server):
     async def main():
         async with httpx.AsyncClient(base_url=server, timeout=60) as c:
-            busy = [asyncio.create_task(c.post("/api/v1/walks", json={**BODY, "walk": {"steps": 40}})) for _ in range(8)]
+            busy = [
+                asyncio.create_task(c.post("/api/v1/walks", json={**BODY, "walk": {"steps": 40}})) for _ in range(8)
+            ]
             await asyncio.sleep(0.05)
             answers = 0
             while not all(t.done() for t in busy):

@@ -17,7 +17,10 @@ import pytest
 from tests_support import live_server, wait_for, worker_pids
 
 API = "/api/v1"
-LONG = {"engine": "offline", "walk": {"steps": 190, "stride": 0.2}}  # seconds of Gauss-Newton iterations (a 40-step walk can end within 1 s)
+LONG = {
+    "engine": "offline",
+    "walk": {"steps": 190, "stride": 0.2},
+}  # seconds of Gauss-Newton iterations (a 40-step walk can end within 1 s)
 SHORT = {"engine": "cart_table", "walk": {"steps": 2}}
 GUARD = 120.0  # [s] hang guard, never a timing assertion
 
@@ -56,7 +59,11 @@ def test_sigkill_of_a_busy_worker_is_a_503_then_walks_succeed_again(server):
     assert body["type"] == "worker_lost" and body["retryable"] is True and int(r.headers["Retry-After"]) >= 1
     assert health(base)["status"] == "degraded"  # its replacement is still starting
     # walks succeed again (bench/bench_service.py measures how soon)
-    wait_for(lambda: httpx.post(f"{base}{API}/walks", json=SHORT, timeout=GUARD).status_code == 200, "a walk answered 200", GUARD)
+    wait_for(
+        lambda: httpx.post(f"{base}{API}/walks", json=SHORT, timeout=GUARD).status_code == 200,
+        "a walk answered 200",
+        GUARD,
+    )
     wait_for(lambda: health(base)["status"] == "ok", "the pool whole again", GUARD)
     assert health(base)["workers_lost"] >= 1 and victim not in worker_pids(pid)
 

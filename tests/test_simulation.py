@@ -23,7 +23,12 @@ from engine.wholebody.ik import solve_ik
 from engine.wholebody.zmp import multibody_zmp
 
 HRP4C = Path(__file__).resolve().parents[1].parent / "shared" / "robots" / "hrp4c_description"
-ROBOTS = ["talos", pytest.param("hrp4c", marks=pytest.mark.skipif(not HRP4C.is_dir(), reason="HRP-4C description not beside the repo"))]
+ROBOTS = [
+    "talos",
+    pytest.param(
+        "hrp4c", marks=pytest.mark.skipif(not HRP4C.is_dir(), reason="HRP-4C description not beside the repo")
+    ),
+]
 TS = 0.005  # [s] the patterns' sampling period
 
 
@@ -65,7 +70,9 @@ def test_mujoco_model_is_the_pinocchio_model(name):
     # a posture away from the rest one, inside the joint limits, base moved and turned
     rng = np.random.default_rng(0)
     model = robot.model
-    q = pin.randomConfiguration(model, np.maximum(model.lowerPositionLimit, -2.0), np.minimum(model.upperPositionLimit, 2.0))
+    q = pin.randomConfiguration(
+        model, np.maximum(model.lowerPositionLimit, -2.0), np.minimum(model.upperPositionLimit, 2.0)
+    )
     q[:3] = rng.uniform(-1.0, 1.0, 3)
     assert np.allclose(sim.q_of(sim.qpos_of(q)), q)
     data = mujoco.MjData(m)
@@ -291,7 +298,8 @@ def test_each_fall_criterion_fires_on_a_motion_that_trips_it(talos, offsets, fri
     assert res.q.shape[0] == round(res.fall_time / TS)
     figure = {"the base dropped": res.height_drop_max, "the torso tilted": res.tilt_max}.get(words, res.yaw_slip_max)
     bound = {"the base dropped": options.max_height_drop, "the torso tilted": options.max_tilt}.get(
-        words, options.yaw_slip_bound(talos.params.sole_corners("left")))
+        words, options.yaw_slip_bound(talos.params.sole_corners("left"))
+    )
     assert bound < figure < 1.2 * bound  # at the first sample past the bound (5 ms: a few % beyond it)
 
 
@@ -338,7 +346,9 @@ def test_a_robot_that_ends_off_the_planned_base_drifted(talos, offsets, words, f
     assert res.following.placement_error_max < c.max_placement_error
 
 
-@pytest.mark.parametrize("move, words", [((0.03, 0.0, 0.0), "mm from footstep 3"), ((0.0, 0.0, 0.05), "rad off footstep 3's yaw")])
+@pytest.mark.parametrize(
+    "move, words", [((0.03, 0.0, 0.0), "mm from footstep 3"), ((0.0, 0.0, 0.05), "rad off footstep 3's yaw")]
+)
 def test_a_footstep_moved_after_planning_is_a_drift(talos, two_step_walk, move, words):
     """The robot walks the motion planned for the old footstep 3: it stands `move` away from the new one."""
     from dataclasses import replace
@@ -362,7 +372,11 @@ def test_plan_following_measures_each_stance_against_its_footstep():
     planned = {"left": np.zeros((n, 4)), "right": np.tile([0.0, -0.2, 0.0, 0.0], (n, 1))}
     footsteps = (Footstep("left", 0.0, 0.0), Footstep("right", 0.0, -0.2), Footstep("right", 0.3, -0.2, 0.1))
     plan = plan_stances(on, planned, footsteps)
-    assert [(st.index, st.side, st.first, st.last) for st in plan] == [(0, "left", 0, 9), (1, "right", 0, 2), (2, "right", 6, 9)]
+    assert [(st.index, st.side, st.first, st.last) for st in plan] == [
+        (0, "left", 0, 9),
+        (1, "right", 0, 2),
+        (2, "right", 6, 9),
+    ]
     soles = {"left": np.zeros((n, 3)), "right": np.tile([0.0, -0.2, 0.0], (n, 1))}
     soles["right"][6:] = [0.31, -0.2, 0.1]
     soles["right"][8:] = [0.315, -0.2, 0.11]

@@ -18,7 +18,9 @@ NESTED = "[" * 5000 + "]" * 5000
 
 @pytest.fixture(scope="module")
 def server():
-    settings = dict(stream_first_message_seconds=1.0, stream_send_timeout_seconds=2.0, stream_max_seconds=60, stream_min_pace=0.5)
+    settings = dict(
+        stream_first_message_seconds=1.0, stream_send_timeout_seconds=2.0, stream_max_seconds=60, stream_min_pace=0.5
+    )
     with live_server(workers=1, **settings) as (base, _):
         yield base
 
@@ -56,7 +58,9 @@ def test_nested_json_mid_stream_is_a_422_and_the_stream_completes(server):
     err = [m for m in msgs if m["type"] == "error"]
     assert len(err) == 1 and err[0]["status"] == 422
     assert err[0]["detail"][0]["loc"][0] == "replan" and err[0]["detail"][0]["type"] == "json_too_deep"
-    assert msgs[-1]["type"] == "done" and msgs[-1]["n_samples"] == sum(len(m["t"]) for m in msgs if m["type"] == "samples")
+    assert msgs[-1]["type"] == "done" and msgs[-1]["n_samples"] == sum(
+        len(m["t"]) for m in msgs if m["type"] == "samples"
+    )
 
 
 BAD = [
@@ -94,7 +98,9 @@ def test_a_socket_without_a_first_message_is_closed(server):
             return msgs, ws.close_code
 
     msgs, code = asyncio.run(main())
-    assert msgs[0]["type"] == "error" and msgs[0]["status"] == 408 and "stream_first_message_seconds" in msgs[0]["detail"]
+    assert (
+        msgs[0]["type"] == "error" and msgs[0]["status"] == 408 and "stream_first_message_seconds" in msgs[0]["detail"]
+    )
     assert code == 1008
 
 
@@ -105,7 +111,11 @@ def test_the_lowest_pace_and_the_longest_stream(server):
             return (await messages(ws))[-1]
 
     slow = asyncio.run(one({**BODY, "pace": 0.01}))
-    assert slow["status"] == 422 and slow["detail"][0]["loc"] == ["body", "pace"] and "stream_min_pace" in slow["detail"][0]["msg"]
+    assert (
+        slow["status"] == 422
+        and slow["detail"][0]["loc"] == ["body", "pace"]
+        and "stream_min_pace" in slow["detail"][0]["msg"]
+    )
     long = asyncio.run(one({**BODY, "walk": {"steps": 60}, "pace": 0.5}))  # 63 s of walk at half speed: 126 s > 60 s
     assert long["status"] == 422 and long["detail"][0]["type"] == "stream_too_long"
 
@@ -158,5 +168,7 @@ def test_a_reader_that_stops_gets_an_error_not_a_bare_close():
 
     ws = asyncio.run(main())
     err = ws.sent[-1]
-    assert err["type"] == "error" and err["error_type"] == "slow_reader" and "stream_send_timeout_seconds" in err["detail"]
+    assert (
+        err["type"] == "error" and err["error_type"] == "slow_reader" and "stream_send_timeout_seconds" in err["detail"]
+    )
     assert ws.closed_with[0] == 1008 and "read nothing" in ws.closed_with[1]

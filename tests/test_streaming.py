@@ -124,7 +124,9 @@ def test_a_replan_with_other_footsteps_goes_on_from_the_state_at_from_k(engine):
     here.rewind()
     for k in range(from_k, tl.n_samples):
         uk, xk, pk = here.step(tl.zmp_reference[k : k + h], frame[k : k + h])
-        assert np.abs(uk - u[k]).max() < 1e-9 and np.abs(xk - x1[k]).max() < 1e-12 and np.abs(pk - zmp[k]).max() < 1e-12, k
+        assert (
+            np.abs(uk - u[k]).max() < 1e-9 and np.abs(xk - x1[k]).max() < 1e-12 and np.abs(pk - zmp[k]).max() < 1e-12
+        ), k
 
 
 def test_replan_refuses_to_move_a_walked_or_lifted_foot():
@@ -217,14 +219,20 @@ def test_stream_equals_walks(client, engine):
     for key in ("t", "com", "zmp", "zmp_reference"):
         assert np.abs(got[key] - np.array(want[key])).max() < 1e-9, key  # to rounding [m]
     done = msgs[-1]
-    assert done["type"] == "done" and done["metrics"]["zmp_error_max"] == pytest.approx(want["metrics"]["zmp_error_max"], abs=1e-9)
+    assert done["type"] == "done" and done["metrics"]["zmp_error_max"] == pytest.approx(
+        want["metrics"]["zmp_error_max"], abs=1e-9
+    )
 
 
 def _without_timing(metrics):
     return {k: v for k, v in metrics.items() if "seconds" not in k}
 
 
-@pytest.mark.parametrize("body", [{"engine": "offline"}, {"engine": "cart_table", "include": {"multibody": True}}], ids=["offline", "cart_table+multibody"])
+@pytest.mark.parametrize(
+    "body",
+    [{"engine": "offline"}, {"engine": "cart_table", "include": {"multibody": True}}],
+    ids=["offline", "cart_table+multibody"],
+)
 def test_stream_of_an_engine_without_stepper(client, body):
     """Not on-line (an iterative engine, or a whole-body part): progress while it computes, then the
     /walks pattern in order, chunk by chunk; a replan meanwhile is answered "cannot replan" and the stream goes on."""
@@ -244,7 +252,12 @@ def test_stream_of_an_engine_without_stepper(client, body):
     if body["engine"] == "offline":  # an iterative engine reports each iteration
         assert fractions
     err = [m for m in msgs if m["type"] == "error"]
-    assert len(err) == 1 and err[0]["status"] == 422 and err[0]["detail"][0]["loc"] == ["replan"] and "cannot replan" in err[0]["detail"][0]["msg"]
+    assert (
+        len(err) == 1
+        and err[0]["status"] == 422
+        and err[0]["detail"][0]["loc"] == ["replan"]
+        and "cannot replan" in err[0]["detail"][0]["msg"]
+    )
     assert types.index("error") < first  # answered while computing, not after
     got = samples(msgs)  # in order, contiguous from 0
     assert [m["k0"] for m in msgs if m["type"] == "samples"] == list(range(0, len(want["t"]), 150))
@@ -299,7 +312,10 @@ def test_stream_replan_mid_walk(client):
     own = np.linalg.norm(np.diff(np.array(ref["com"]), axis=0), axis=1).max()
     assert step.max() <= 1.05 * own
     zstep = np.linalg.norm(np.diff(got["zmp"], axis=0), axis=1)
-    assert zstep[from_k - 5 : from_k + 5].max() <= 1.05 * np.linalg.norm(np.diff(np.array(ref["zmp"]), axis=0), axis=1).max()
+    assert (
+        zstep[from_k - 5 : from_k + 5].max()
+        <= 1.05 * np.linalg.norm(np.diff(np.array(ref["zmp"]), axis=0), axis=1).max()
+    )
     # the ZMP stays inside the (new) support polygons
     margin = _margin(got["zmp"], rp["footsteps"], from_k, started["footsteps"])
     assert margin.min() > 0.0
@@ -340,7 +356,9 @@ def test_stream_replan_with_footsteps(client):
     from engine.robots.registry import load_robot
 
     params = load_robot("talos").params
-    ref = OnlineSession(make_plan(footsteps_from_json(want["footsteps"]), params), params, make_stepper("cart_table", params, 0.005))
+    ref = OnlineSession(
+        make_plan(footsteps_from_json(want["footsteps"]), params), params, make_stepper("cart_table", params, 0.005)
+    )
     from_k = rp[0]["from_k"]
     ref.next_chunk(from_k)
     assert ref.replan(footsteps_from_json(fs)) == from_k

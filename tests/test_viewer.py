@@ -30,7 +30,10 @@ def free_port() -> int:
 
 @pytest.fixture(scope="module")
 def client():
-    with TestClient(create_app(Settings(pool="thread", workers=1, viewer_enabled=True, viewer_port=free_port())), raise_server_exceptions=False) as c:
+    with TestClient(
+        create_app(Settings(pool="thread", workers=1, viewer_enabled=True, viewer_port=free_port())),
+        raise_server_exceptions=False,
+    ) as c:
         yield c
 
 
@@ -44,7 +47,10 @@ def browser(client):
 
 @pytest.fixture(scope="module")
 def pattern(client):
-    r = client.post(f"{API}/walks", json={"engine": "cart_table", "walk": {"steps": 3}, "include": {"joints": True, "multibody": True}})
+    r = client.post(
+        f"{API}/walks",
+        json={"engine": "cart_table", "walk": {"steps": 3}, "include": {"joints": True, "multibody": True}},
+    )
     assert r.status_code == 200, r.text
     return r.json()
 
@@ -155,7 +161,9 @@ def test_the_drawn_robot_stands_on_its_footsteps(client, browser, pattern):
         box = scene._h[f"/footsteps/{i:03d}"]
         cy = sole.center_y if f["side"] == "left" else -sole.center_y
         c, s = np.cos(f["yaw"]), np.sin(f["yaw"])
-        np.testing.assert_allclose(box.position[:2], [f["x"] + c * sole.center_x - s * cy, f["y"] + s * sole.center_x + c * cy], atol=1e-9)
+        np.testing.assert_allclose(
+            box.position[:2], [f["x"] + c * sole.center_x - s * cy, f["y"] + s * sole.center_x + c * cy], atol=1e-9
+        )
         np.testing.assert_allclose(box.dimensions[:2], [sole.length, sole.width])
 
 
@@ -194,8 +202,17 @@ def with_simulation(pattern: dict, walked_fraction: float = 0.6) -> dict:
     q[:, 1] += 0.05
     cop = (np.asarray(pattern["zmp"])[:m] + [0.01, -0.005]).tolist()
     cop[10:20] = [[None, None]] * 10  # no foot touching: null, as engine.simulation writes it
-    return {**pattern, "simulation": {"walked": False, "fall_time": pattern["t"][m - 1], "cop": cop, "q": q.tolist(),
-                                      "cop_error_max": 0.02, "cop_error_rms": 0.01}}
+    return {
+        **pattern,
+        "simulation": {
+            "walked": False,
+            "fall_time": pattern["t"][m - 1],
+            "cop": cop,
+            "q": q.tolist(),
+            "cop_error_max": 0.02,
+            "cop_error_rms": 0.01,
+        },
+    }
 
 
 def test_show_replays_a_simulation_beside_the_plan(client, browser, pattern):
@@ -219,7 +236,11 @@ def test_show_replays_a_simulation_beside_the_plan(client, browser, pattern):
     assert np.isfinite(trail).all()
     fs = p["footsteps"]
     scene.set_frame(0)
-    np.testing.assert_allclose(drawn_link_position(scene, "/sim_robot", robot.sole_frames["left"]), [fs[1]["x"], fs[1]["y"] + 0.05, 0.0], atol=1e-6)
+    np.testing.assert_allclose(
+        drawn_link_position(scene, "/sim_robot", robot.sole_frames["left"]),
+        [fs[1]["x"], fs[1]["y"] + 0.05, 0.0],
+        atol=1e-6,
+    )
     assert "fell at" in scene.gui.info.content and scene.gui.simulated.visible
     # hidden: not drawn and not updated
     scene.set_robot_visible("/sim_robot", False)
@@ -312,7 +333,11 @@ def test_generate_from_the_panel(client, browser, engine):
     if direct.status_code != 200:
         detail = direct.json()["detail"]
         msg = detail[0]["msg"] if isinstance(detail, list) else detail
-        assert "Generate failed" in gui.status.content and f"({direct.status_code})" in gui.status.content and msg in gui.status.content, gui.status.content
+        assert (
+            "Generate failed" in gui.status.content
+            and f"({direct.status_code})" in gui.status.content
+            and msg in gui.status.content
+        ), gui.status.content
         return
     assert "job `" in gui.status.content, gui.status.content
     jid = gui.status.content.split("`")[1]
@@ -364,7 +389,9 @@ def test_generate_errors_are_shown_and_the_viewer_stays_up(client, browser):
         getattr(gui, field).value = value
         th = gui.start_generate()
         th.join(120)
-        assert "Generate failed" in gui.status.content and all(w in gui.status.content for w in words), gui.status.content
+        assert "Generate failed" in gui.status.content and all(w in gui.status.content for w in words), (
+            gui.status.content
+        )
         gui.steps.value, gui.stride.value = 2, 0.2
     scene = browser
     scene.set_frame(3)  # still drawing
@@ -373,17 +400,27 @@ def test_generate_errors_are_shown_and_the_viewer_stays_up(client, browser):
 
 def test_show_rejects_a_non_pattern(client):
     assert client.post(f"{API}/viewer/show", json={"t": [0.0]}).status_code == 422
-    assert client.post(f"{API}/viewer/show", json={"t": [0.0], "com": [[0, 0, 1]], "zmp": [[0, 0]], "zmp_reference": [[0, 0]], "simulation": []}).status_code == 422
+    assert (
+        client.post(
+            f"{API}/viewer/show",
+            json={"t": [0.0], "com": [[0, 0, 1]], "zmp": [[0, 0]], "zmp_reference": [[0, 0]], "simulation": []},
+        ).status_code
+        == 422
+    )
 
 
-@pytest.mark.parametrize("break_it", [
-    lambda p: p["footsteps"][2].pop("x"),
-    lambda p: p["footsteps"][0].update(side=None),
-    lambda p: p.update(com=p["com"][:-3]),
-    lambda p: p["joints"].update(q=[row[:-2] for row in p["joints"]["q"]]),
-    lambda p: p["support_polygons"][0].update(vertices=[[0.0]]),
-    lambda p: p.update(robot="no_such_robot"),
-], ids=["footstep-without-x", "footstep-side", "short-com", "narrow-q", "polygon", "robot"])
+@pytest.mark.parametrize(
+    "break_it",
+    [
+        lambda p: p["footsteps"][2].pop("x"),
+        lambda p: p["footsteps"][0].update(side=None),
+        lambda p: p.update(com=p["com"][:-3]),
+        lambda p: p["joints"].update(q=[row[:-2] for row in p["joints"]["q"]]),
+        lambda p: p["support_polygons"][0].update(vertices=[[0.0]]),
+        lambda p: p.update(robot="no_such_robot"),
+    ],
+    ids=["footstep-without-x", "footstep-side", "short-com", "narrow-q", "polygon", "robot"],
+)
 def test_a_broken_pattern_is_a_4xx_and_the_scene_keeps_its_own(client, browser, pattern, break_it):
     import copy
 
@@ -432,8 +469,12 @@ def test_page_is_served_from_a_wheel_install(tmp_path):
                     shutil.copytree(p, dest, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
                 else:
                     shutil.copy2(p, dest)
-    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path / "dist"), str(src)],
-                       capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path / "dist"), str(src)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     (whl,) = (tmp_path / "dist").glob("quadgait-*.whl")
     names = zipfile.ZipFile(whl).namelist()
@@ -450,7 +491,9 @@ def test_page_is_served_from_a_wheel_install(tmp_path):
         "print('ok', m.STATIC_DIR)\n"
     )
     env = {**os.environ, "PYTHONPATH": str(site)}
-    r = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+    )
     assert r.returncode == 0 and r.stdout.startswith("ok"), r.stdout + r.stderr[-2000:]
 
 

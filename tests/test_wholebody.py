@@ -265,14 +265,19 @@ def test_yaw_compensation_keeps_com_and_soles_and_meets_its_momentum_equation(co
         pin.centerOfMass(model, data, comp.q[i])
         v = pin.difference(model, comp.q[i - 1], comp.q[i]) / T
         ag = pin.ccrba(model, data, comp.q[i], v)
-        target = data.Ig.inertia[2, 2] * wrap_angle(yaw_b[i] - yaw_b[i - 1]) / T - ik.upper_inertia * theta[i - 1] / YAW_RETURN_TIME
+        target = (
+            data.Ig.inertia[2, 2] * wrap_angle(yaw_b[i] - yaw_b[i - 1]) / T
+            - ik.upper_inertia * theta[i - 1] / YAW_RETURN_TIME
+        )
         worst = max(worst, abs(ag[5] @ v - target) * T / ik.upper_inertia)
         # the CoM (whole robot, upper body turned) and the soles where the walk puts them
         assert np.allclose(data.com[0], w.com[i], atol=1e-9)
     assert worst < BOUND
     pin.framesForwardKinematics(model, data, comp.q[-1])
     for side in ("left", "right"):
-        assert np.allclose(data.oMf[model.getFrameId(robot.sole_frames[side])].translation, w.feet[side][-1, :3], atol=1e-9)
+        assert np.allclose(
+            data.oMf[model.getFrameId(robot.sole_frames[side])].translation, w.feet[side][-1, :3], atol=1e-9
+        )
     assert theta[0] == 0.0
 
 

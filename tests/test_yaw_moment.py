@@ -22,7 +22,9 @@ def talos():
 
 @pytest.fixture(scope="module")
 def turning_walk(talos):
-    plan = plan_walk(talos.params, steps=4, stride=0.15, turn=0.2, timing=Timing(single_support=0.8, double_support=0.2))
+    plan = plan_walk(
+        talos.params, steps=4, stride=0.15, turn=0.2, timing=Timing(single_support=0.8, double_support=0.2)
+    )
     return generate(plan, talos, include={"joints", "multibody"})
 
 
@@ -126,7 +128,10 @@ def test_pattern_reports_the_yaw_moment_and_its_ratio(talos, turning_walk):
     assert np.isclose(p.metrics["yaw_moment_ratio_max"], ratio.max())
     assert np.isclose(p.metrics["yaw_moment_max"], np.abs(moment).max())
     js = p.to_json()
-    assert len(js["yaw_moment"]) == p.n_samples and js["metrics"]["yaw_moment_ratio_max"] == p.metrics["yaw_moment_ratio_max"]
+    assert (
+        len(js["yaw_moment"]) == p.n_samples
+        and js["metrics"]["yaw_moment_ratio_max"] == p.metrics["yaw_moment_ratio_max"]
+    )
     # the same figures from the pieces: the multi-body ZMP of the joints, the simulation's friction
     mb = multibody_zmp(talos, p.joints.q, TS)
     from engine.planning.timeline import build_timeline

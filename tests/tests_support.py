@@ -59,9 +59,21 @@ def live_server(guard: float = 120.0, **settings):
     """(base URL, server pid) of a uvicorn serving the app in a subprocess on a free loopback port,
     with ``settings`` as QUADGAIT_* variables and a temporary model folder."""
     port = free_port()
-    env = dict(os.environ, QUADGAIT_POOL="process", QUADGAIT_LOG_LEVEL="warning", QUADGAIT_VIEWER_ENABLED="false", QUADGAIT_MODEL_DIR=tempfile.mkdtemp(prefix="quadgait-models-"))
+    env = dict(
+        os.environ,
+        QUADGAIT_POOL="process",
+        QUADGAIT_LOG_LEVEL="warning",
+        QUADGAIT_VIEWER_ENABLED="false",
+        QUADGAIT_MODEL_DIR=tempfile.mkdtemp(prefix="quadgait-models-"),
+    )
     env.update({f"QUADGAIT_{k.upper()}": str(v) for k, v in settings.items()})
-    proc = subprocess.Popen([sys.executable, "-c", f"from app.main import run; run('127.0.0.1', {port})"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", f"from app.main import run; run('127.0.0.1', {port})"],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     base = f"http://127.0.0.1:{port}"
 
     def up() -> bool:

@@ -24,10 +24,22 @@ class ViserClient:
         self.messages = self.bytes = 0
         self.thread = threading.Thread(target=self._read, daemon=True)
         self.thread.start()
-        self.ws.send(msgspec.msgpack.encode({
-            "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [1.6, -2.6, 1.5], "fov": 1.0, "near": 0.01,
-            "far": 100.0, "image_height": 720, "image_width": 1280, "look_at": [0.3, 0.0, 0.6], "up_direction": [0.0, 0.0, 1.0],
-        }))
+        self.ws.send(
+            msgspec.msgpack.encode(
+                {
+                    "type": "ViewerCameraMessage",
+                    "wxyz": [1.0, 0.0, 0.0, 0.0],
+                    "position": [1.6, -2.6, 1.5],
+                    "fov": 1.0,
+                    "near": 0.01,
+                    "far": 100.0,
+                    "image_height": 720,
+                    "image_width": 1280,
+                    "look_at": [0.3, 0.0, 0.6],
+                    "up_direction": [0.0, 0.0, 1.0],
+                }
+            )
+        )
 
     def _read(self) -> None:
         try:

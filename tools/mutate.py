@@ -29,7 +29,9 @@ from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRATCH = Path(os.environ.get("QUADGAIT_MUTATION_DIR", ROOT / ".mutation"))  # another one runs a second selection beside
+SCRATCH = Path(
+    os.environ.get("QUADGAIT_MUTATION_DIR", ROOT / ".mutation")
+)  # another one runs a second selection beside
 COPIED = ("engine", "app", "tests", "robots")
 MUTMUT = str(Path(sys.executable).with_name("mutmut"))
 KILLED = {"killed", "timeout", "segfault"}  # a mutant the tests noticed (a hang or a crash is noticed)
@@ -57,14 +59,19 @@ def prepare(paths: list[str], tests: list[str]) -> dict:
     for name in COPIED:
         # copy2 keeps the modification times, so that mutmut's caches of unchanged files stay valid
         shutil.rmtree(SCRATCH / name, ignore_errors=True)
-        shutil.copytree(ROOT / name, SCRATCH / name, copy_function=shutil.copy2, ignore=shutil.ignore_patterns("__pycache__"))
+        shutil.copytree(
+            ROOT / name, SCRATCH / name, copy_function=shutil.copy2, ignore=shutil.ignore_patterns("__pycache__")
+        )
     # the tests look for ../shared beside the repository root: for the copy in mutants/ that is .mutation/shared
     shared = ROOT.parent / "shared"
     if shared.is_dir() and not (SCRATCH / "shared").exists():
         (SCRATCH / "shared").symlink_to(shared)
     text = (ROOT / "pyproject.toml").read_text()
     text = text[: text.index("[tool.mutmut]")] if "[tool.mutmut]" in text else text
-    lines = ["[tool.mutmut]"] + [f"{k} = {_toml_list(v) if isinstance(v, list) else repr(v).lower() if isinstance(v, bool) else repr(v)}" for k, v in conf.items()]
+    lines = ["[tool.mutmut]"] + [
+        f"{k} = {_toml_list(v) if isinstance(v, list) else repr(v).lower() if isinstance(v, bool) else repr(v)}"
+        for k, v in conf.items()
+    ]
     (SCRATCH / "pyproject.toml").write_text(text + "\n".join(lines) + "\n")
     return conf
 
@@ -94,7 +101,10 @@ def main(argv: list[str]) -> int:
     else:
         paths, tests = argv, []
     conf = prepare(paths, tests)
-    print(f"mutating {conf['only_mutate']}\njudged by pytest {' '.join(conf['pytest_add_cli_args_test_selection'])}", flush=True)
+    print(
+        f"mutating {conf['only_mutate']}\njudged by pytest {' '.join(conf['pytest_add_cli_args_test_selection'])}",
+        flush=True,
+    )
     run = subprocess.run(["nice", MUTMUT, "run", "--max-children", "2"], cwd=SCRATCH)
     per = results()
     wanted = [re.compile(fnmatch_to_regex(p)) for p in conf["only_mutate"]]
@@ -110,7 +120,9 @@ def main(argv: list[str]) -> int:
         total_k, total_n = total_k + killed, total_n + len(rows)
         score = f"{100.0 * killed / len(rows):5.1f} %" if rows else "  n/a"
         unchecked = sum(s == "not checked" for _, s in per[module])
-        print(f"{path:<40} {killed:>6} / {len(rows):<8} {score}" + (f"   ({unchecked} not checked)" if unchecked else ""))
+        print(
+            f"{path:<40} {killed:>6} / {len(rows):<8} {score}" + (f"   ({unchecked} not checked)" if unchecked else "")
+        )
         survivors += [(n, s) for n, s in rows if s not in KILLED]
     if total_n:
         print(f"{'all':<40} {total_k:>6} / {total_n:<8} {100.0 * total_k / total_n:5.1f} %")

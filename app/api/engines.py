@@ -20,6 +20,12 @@ def _doc(obj) -> str:
 async def get_engines():
     default = default_engine()
     return [
-        EngineInfo(name=name, online=callable(getattr(e, "stepper", None)), default=name == default, description=_doc(type(e)), options=options_schema(e.options_type))
+        EngineInfo(
+            name=name,
+            online=callable(getattr(e, "stepper", None)),
+            default=name == default,
+            description=_doc(type(e)),
+            options=options_schema(e.options_type),
+        )
         for name, e in ENGINES.items()
     ]

@@ -26,5 +26,19 @@ async def export_response(result: bytes, name: str, job_id: str) -> Response:
     try:
         data = await asyncio.to_thread(lambda: fmt.write(orjson.loads(result)))
     except ExportError as e:
-        raise HTTPException(422, [{"loc": ["query", "format"], "msg": e.message, "type": "export_error", **({"part": e.part} if e.part else {})}]) from None
-    return Response(data, media_type=fmt.media_type, headers={"content-disposition": f'attachment; filename="quadgait-{job_id}{fmt.suffix}"'})
+        raise HTTPException(
+            422,
+            [
+                {
+                    "loc": ["query", "format"],
+                    "msg": e.message,
+                    "type": "export_error",
+                    **({"part": e.part} if e.part else {}),
+                }
+            ],
+        ) from None
+    return Response(
+        data,
+        media_type=fmt.media_type,
+        headers={"content-disposition": f'attachment; filename="quadgait-{job_id}{fmt.suffix}"'},
+    )

@@ -28,7 +28,16 @@ from app.api.exports import FORMAT_DOC, ExportFormat, export_response
 from app.errors import Crash, EngineFailure, error_body, log
 from app.jobs import FINISHED, IDENTIFY_SHARE, Job, interrupted_error
 from app.models import active_model, identification_period
-from app.schemas import ERROR_RESPONSES, JOB_EXAMPLES, ErrorBody, IdentifyRequest, JobCreated, JobRequest, JobResult, JobStatus
+from app.schemas import (
+    ERROR_RESPONSES,
+    JOB_EXAMPLES,
+    ErrorBody,
+    IdentifyRequest,
+    JobCreated,
+    JobRequest,
+    JobResult,
+    JobStatus,
+)
 from app.service import prepare, robot_of
 
 router = APIRouter(tags=["jobs"])
@@ -37,18 +46,38 @@ INTERNAL = {"detail": "internal server error"}
 JOB_DOC = {
     200: {"description": "an identification of this robot is already running: that job", "model": JobCreated},
     **ERROR_RESPONSES(400, 401, 403, 404, 413, 422, 500, 503),
-    409: {"model": ErrorBody, "description": "the robot has no model for this engine and none can be identified here, or its previous identification is still stopping"},
+    409: {
+        "model": ErrorBody,
+        "description": "the robot has no model for this engine and none can be identified here, or its previous identification is still stopping",
+    },
 }
 RESULT_DOC = {
-    200: {"model": JobResult, "description": "the pattern (walk job) or the fit report naming the model version written (identification job)"},
+    200: {
+        "model": JobResult,
+        "description": "the pattern (walk job) or the fit report naming the model version written (identification job)",
+    },
     **ERROR_RESPONSES(404, 409, 410, 422, 500, 503, 507),
 }
-for _status, _text in ((409, "the job is not finished (its state and progress), or it failed with a 409"), (410, "the job was cancelled")):
+for _status, _text in (
+    (409, "the job is not finished (its state and progress), or it failed with a 409"),
+    (410, "the job was cancelled"),
+):
     RESULT_DOC[_status] = {**RESULT_DOC[_status], "description": _text}
 
 
-@router.post("/jobs", status_code=202, response_model=JobCreated, responses=JOB_DOC, summary="Start a walk or an identification in the background")
-async def post_job(request: Request, response: Response, body: Annotated[JobRequest, Body(openapi_examples=JOB_EXAMPLES)], credentials: Credentials):
+@router.post(
+    "/jobs",
+    status_code=202,
+    response_model=JobCreated,
+    responses=JOB_DOC,
+    summary="Start a walk or an identification in the background",
+)
+async def post_job(
+    request: Request,
+    response: Response,
+    body: Annotated[JobRequest, Body(openapi_examples=JOB_EXAMPLES)],
+    credentials: Credentials,
+):
     st = state(request)
     rid = getattr(request.state, "request_id", None) or "job"
     loop = asyncio.get_running_loop()
@@ -71,8 +100,13 @@ async def post_job(request: Request, response: Response, body: Annotated[JobRequ
         if missing is None:
             _submit_walk(st, job, prep, rid)
         else:
-            ident, _ = start_identification(st, req.robot, prep.robot, st.settings.identify_plans, 0, rid, loop, auto=True)
-            st.jobs.note(job, f"robot {req.robot!r} has no quadratic model for Ts = {prep.plan.sampling_period:g} s: identifying it first (job {ident.id})")
+            ident, _ = start_identification(
+                st, req.robot, prep.robot, st.settings.identify_plans, 0, rid, loop, auto=True
+            )
+            st.jobs.note(
+                job,
+                f"robot {req.robot!r} has no quadratic model for Ts = {prep.plan.sampling_period:g} s: identifying it first (job {ident.id})",
+            )
             if not st.jobs.follow(job, ident, prep):
                 job.pending = prep
                 _resume(st, job, ident, rid)
@@ -117,13 +151,18 @@ def _submit_walk(st, job: Job, prep, rid: str) -> None:
     fut.add_done_callback(lambda f: _settle(st, job, f, rid))
 
 
-def start_identification(st, name: str, robot, plans: int, seed: int, rid: str, loop, auto: bool = False) -> tuple[Job, bool]:
+def start_identification(
+    st, name: str, robot, plans: int, seed: int, rid: str, loop, auto: bool = False
+) -> tuple[Job, bool]:
     """(the robot's running identification, False) or (a new one started, True)."""
     model_name = robot.params.name
     job, created = st.jobs.claim_identification(model_name, name, auto)
     if not created:
         if job.state in FINISHED:
-            raise HTTPException(409, f"the previous identification of {name!r} (job {job.id}) is {job.state} and its worker is still stopping; retry in a few seconds")
+            raise HTTPException(
+                409,
+                f"the previous identification of {name!r} (job {job.id}) is {job.state} and its worker is still stopping; retry in a few seconds",
+            )
         return job, False
     try:
         st.pool.reserve()
@@ -134,7 +173,14 @@ def start_identification(st, name: str, robot, plans: int, seed: int, rid: str, 
     try:
         # not pool.submit: that runs walks, and its durations set the Retry-After of walks
         fut = st.pool.submit_task(
-            worker.identify_robot, st.catalog.key(name), str(st.settings.data_dir) if st.settings.data_dir else None, str(st.models.root), plans, seed, job.seq, token=job.seq
+            worker.identify_robot,
+            st.catalog.key(name),
+            str(st.settings.data_dir) if st.settings.data_dir else None,
+            str(st.models.root),
+            plans,
+            seed,
+            job.seq,
+            token=job.seq,
         )
     except BaseException:
         st.pool.release()
@@ -142,7 +188,10 @@ def start_identification(st, name: str, robot, plans: int, seed: int, rid: str, 
         st.jobs.remove(job.id)
         raise
     job.future = fut
-    st.jobs.note(job, f"identifying the quadratic system of {name!r} at Ts = {identification_period():g} s from {plans} random walks (seed {seed})")
+    st.jobs.note(
+        job,
+        f"identifying the quadratic system of {name!r} at Ts = {identification_period():g} s from {plans} random walks (seed {seed})",
+    )
 
     def done(f) -> None:
         st.pool.release()
@@ -161,7 +210,9 @@ def _resume_soon(st, walk: Job, ident: Job, rid: str, loop) -> None:
     except RuntimeError:  # the loop is closed: the service is stopping
         if st.jobs.take_pending(walk) is not None:
             st.pool.release()
-        st.jobs.finish(walk, "failed", error=(503, {"detail": "the service stopped before this walk could be computed"}))
+        st.jobs.finish(
+            walk, "failed", error=(503, {"detail": "the service stopped before this walk could be computed"})
+        )
 
 
 def _resume(st, walk: Job, ident: Job, rid: str) -> None:
@@ -202,13 +253,26 @@ def _job(request: Request, job_id: str):
     return job
 
 
-@router.get("/jobs/{job_id}", response_model=JobStatus, responses=ERROR_RESPONSES(404, 422), name="get_job", summary="A job's state and progress")
+@router.get(
+    "/jobs/{job_id}",
+    response_model=JobStatus,
+    responses=ERROR_RESPONSES(404, 422),
+    name="get_job",
+    summary="A job's state and progress",
+)
 async def get_job(request: Request, job_id: str):
     return _job(request, job_id).status()
 
 
-@router.get("/jobs/{job_id}/result", response_class=JSONBytes, responses=RESULT_DOC, summary="A finished job's pattern or fit report (or its error)")
-async def get_job_result(request: Request, job_id: str, format: Annotated[ExportFormat, Query(description=FORMAT_DOC)] = "json"):
+@router.get(
+    "/jobs/{job_id}/result",
+    response_class=JSONBytes,
+    responses=RESULT_DOC,
+    summary="A finished job's pattern or fit report (or its error)",
+)
+async def get_job_result(
+    request: Request, job_id: str, format: Annotated[ExportFormat, Query(description=FORMAT_DOC)] = "json"
+):
     job = _job(request, job_id)
     if job.state == "done":
         return JSONBytes(job.result) if format == "json" else await export_response(job.result, format, job.id)
@@ -217,7 +281,9 @@ async def get_job_result(request: Request, job_id: str, format: Annotated[Export
         return JSONResponse(body, status_code=status)
     if job.state == "cancelled":
         return JSONResponse({"detail": "the job was cancelled", "state": job.state}, status_code=410)
-    return JSONResponse({"detail": f"the job is {job.state}", "state": job.state, "progress": job.progress}, status_code=409)
+    return JSONResponse(
+        {"detail": f"the job is {job.state}", "state": job.state, "progress": job.progress}, status_code=409
+    )
 
 
 def _cancel(st, job: Job, state: str = "cancelled", error: tuple | None = None) -> None:
@@ -237,7 +303,12 @@ def interrupt_all(st) -> None:
             _cancel(st, job, "failed", interrupted_error(job.state))
 
 
-@router.delete("/jobs/{job_id}", response_model=JobStatus, responses=ERROR_RESPONSES(404, 422), summary="Cancel a job (or drop a finished one)")
+@router.delete(
+    "/jobs/{job_id}",
+    response_model=JobStatus,
+    responses=ERROR_RESPONSES(404, 422),
+    summary="Cancel a job (or drop a finished one)",
+)
 async def delete_job(request: Request, job_id: str):
     st = state(request)
     job = _job(request, job_id)

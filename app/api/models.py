@@ -43,7 +43,12 @@ def _out(v: ModelVersion | None) -> dict | None:
     return v.to_json() if v is not None else None
 
 
-@router.get("/models", response_model=ModelList, responses=ERROR_RESPONSES(404, 422), summary="The model store's versions (with which is active) and promotions")
+@router.get(
+    "/models",
+    response_model=ModelList,
+    responses=ERROR_RESPONSES(404, 422),
+    summary="The model store's versions (with which is active) and promotions",
+)
 async def get_models(request: Request, robot: str | None = Query(None, max_length=64, description="only this robot's")):
     return await _store_call(_listing, state(request).models, robot)
 

@@ -30,11 +30,23 @@ def _listing(catalog) -> list[dict]:
     out = []
     for n in catalog.names():
         why = catalog.reason(n)
-        out.append({"name": n, "source": catalog.source(n), "url": f"{PREFIX}/robots/{n}", "available": why is None, **({"reason": why} if why else {})})
+        out.append(
+            {
+                "name": n,
+                "source": catalog.source(n),
+                "url": f"{PREFIX}/robots/{n}",
+                "available": why is None,
+                **({"reason": why} if why else {}),
+            }
+        )
     return out
 
 
-@router.get("/robots/{name}", responses=ERROR_RESPONSES(404, 422, 503), summary="A robot: mass, CoM height, sole, joints, quadratic model status")
+@router.get(
+    "/robots/{name}",
+    responses=ERROR_RESPONSES(404, 422, 503),
+    summary="A robot: mass, CoM height, sole, joints, quadratic model status",
+)
 async def get_robot(request: Request, name: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)
@@ -47,7 +59,12 @@ async def get_robot(request: Request, name: str):
         "com_height": p.com_height,
         "foot_spacing": p.foot_spacing,
         "step_height": p.step_height,
-        "sole": {"length": p.sole.length, "width": p.sole.width, "center_x": p.sole.center_x, "center_y": p.sole.center_y},
+        "sole": {
+            "length": p.sole.length,
+            "width": p.sole.width,
+            "center_x": p.sole.center_x,
+            "center_y": p.sole.center_y,
+        },
         "step_limits": dataclasses.asdict(lim),
         "envelope": dataclasses.asdict(p.envelope),
         "max_samples": p.max_samples,
@@ -65,7 +82,15 @@ async def _model_status(st, robot) -> dict:
     return status
 
 
-@router.get("/robots/{name}/urdf", response_class=Response, responses={200: {"content": {"application/xml": {"schema": {"type": "string"}}}, "description": "the URDF (XML)"}, **ERROR_RESPONSES(404, 422, 503)}, summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs")
+@router.get(
+    "/robots/{name}/urdf",
+    response_class=Response,
+    responses={
+        200: {"content": {"application/xml": {"schema": {"type": "string"}}}, "description": "the URDF (XML)"},
+        **ERROR_RESPONSES(404, 422, 503),
+    },
+    summary="The robot's URDF, package:// URIs rewritten to this service's mesh URLs",
+)
 async def get_urdf(request: Request, name: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)
@@ -75,7 +100,11 @@ async def get_urdf(request: Request, name: str):
     return Response(rewrite_urdf(text, name, PREFIX), media_type="application/xml")
 
 
-@router.get("/robots/{name}/meshes/{path:path}", responses=ERROR_RESPONSES(404, 422, 503), summary="A mesh file that the robot's URDF references (none other)")
+@router.get(
+    "/robots/{name}/meshes/{path:path}",
+    responses=ERROR_RESPONSES(404, 422, 503),
+    summary="A mesh file that the robot's URDF references (none other)",
+)
 async def get_mesh(request: Request, name: str, path: str):
     st = state(request)
     robot = await robot_of(st.catalog, name)

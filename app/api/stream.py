@@ -73,14 +73,23 @@ class Stream:
         if self.closed:
             raise _Closed()
         if self.deadline is not None and time.monotonic() > self.deadline and msg.get("type") != "error":
-            await self.end(408, f"the stream ran longer than the service's limit of {self.settings.stream_max_seconds:g} s (setting stream_max_seconds)", "stream_too_long")
+            await self.end(
+                408,
+                f"the stream ran longer than the service's limit of {self.settings.stream_max_seconds:g} s (setting stream_max_seconds)",
+                "stream_too_long",
+            )
         text = orjson.dumps(msg, option=orjson.OPT_SERIALIZE_NUMPY).decode()
         limit = self.settings.stream_send_timeout_seconds
         try:
             await asyncio.wait_for(self.ws.send_text(text), limit)
         except asyncio.TimeoutError:
             # the frame is in the transport's buffer; the error goes after it, then the close
-            await self.end(408, f"the client read nothing for {limit:g} s (setting stream_send_timeout_seconds): the stream is ended", "slow_reader", wait=ERROR_WAIT * limit)
+            await self.end(
+                408,
+                f"the client read nothing for {limit:g} s (setting stream_send_timeout_seconds): the stream is ended",
+                "slow_reader",
+                wait=ERROR_WAIT * limit,
+            )
         except (WebSocketDisconnect, RuntimeError, OSError):
             self.closed = True
             raise _Closed() from None
@@ -112,7 +121,15 @@ class Stream:
     def parse(self, text, root: str) -> object:
         """The JSON of a message, or BodyError naming the field (app.errors.loads_body)."""
         if len(text) > self.settings.max_body_bytes:
-            raise BodyError([{"loc": [root], "msg": f"message larger than {self.settings.max_body_bytes} bytes", "type": "too_large"}])
+            raise BodyError(
+                [
+                    {
+                        "loc": [root],
+                        "msg": f"message larger than {self.settings.max_body_bytes} bytes",
+                        "type": "too_large",
+                    }
+                ]
+            )
         return loads_body(text, root)
 
     async def receive_loop(self) -> None:
@@ -134,7 +151,11 @@ class Stream:
             first = await asyncio.wait_for(self.ws.receive(), wait)
         except asyncio.TimeoutError:
             try:
-                await self.end(408, f"no first message within {wait:g} s (setting stream_first_message_seconds)", "first_message_timeout")
+                await self.end(
+                    408,
+                    f"no first message within {wait:g} s (setting stream_first_message_seconds)",
+                    "first_message_timeout",
+                )
             except _Ended:
                 return
         except (WebSocketDisconnect, RuntimeError):
@@ -144,16 +165,29 @@ class Stream:
         self.deadline = time.monotonic() + self.settings.stream_max_seconds
         try:
             try:
-                data = self.parse(first.get("text") if first.get("text") is not None else first.get("bytes") or b"", "body")
+                data = self.parse(
+                    first.get("text") if first.get("text") is not None else first.get("bytes") or b"", "body"
+                )
                 req = StreamRequest.model_validate(data)
             except ValidationError as exc:
                 return await self.error(422, _validation_detail(exc, "body"))
             except BodyError as exc:
                 return await self.error(422, exc.detail)
             if req.chunk > self.settings.max_chunk:
-                return await self.error(422, [{"loc": ["body", "chunk"], "msg": f"chunk must be at most {self.settings.max_chunk}", "type": "less_than_equal"}])
+                return await self.error(
+                    422,
+                    [
+                        {
+                            "loc": ["body", "chunk"],
+                            "msg": f"chunk must be at most {self.settings.max_chunk}",
+                            "type": "less_than_equal",
+                        }
+                    ],
+                )
             if isinstance(req.pace, float) and req.pace < self.settings.stream_min_pace:
-                msg = f"pace must be at least {self.settings.stream_min_pace:g} times real time (setting stream_min_pace)"
+                msg = (
+                    f"pace must be at least {self.settings.stream_min_pace:g} times real time (setting stream_min_pace)"
+                )
                 return await self.error(422, [{"loc": ["body", "pace"], "msg": msg, "type": "greater_than_equal"}])
             try:
                 prep = await prepare(req, self.st.catalog, self.settings, self.st.models, require_model=False)
@@ -170,13 +204,17 @@ class Stream:
                 if not await self.identify_first(req.robot, prep):
                     return
                 try:
-                    prep = replace(prep, model=active_model(self.st.models, prep.engine, prep.params, prep.plan.sampling_period))
+                    prep = replace(
+                        prep, model=active_model(self.st.models, prep.engine, prep.params, prep.plan.sampling_period)
+                    )
                     if prep.missing(False) is not None:
                         raise prep.missing(False)
                 except EngineError as exc:
                     return await self.engine_error(exc, "body")
             if self.st.streams >= self.settings.max_streams:
-                return await self.error(503, f"{self.st.streams} streams running, the limit; retry later", retry_after=1)
+                return await self.error(
+                    503, f"{self.st.streams} streams running, the limit; retry later", retry_after=1
+                )
             self.st.streams += 1
             receiver = asyncio.create_task(self.receive_loop())
             try:
@@ -214,7 +252,13 @@ class Stream:
         client leaves); returns whether it succeeded (False: the error was sent).
         """
         ident, _ = start_identification(self.st, name, prep.robot, self.settings.identify_plans, 0, self.rid, self.loop)
-        await self.send({"type": "progress", "fraction": 0.0, "message": f"robot {name!r} has no quadratic model yet: identifying it (job {ident.id})"})
+        await self.send(
+            {
+                "type": "progress",
+                "fraction": 0.0,
+                "message": f"robot {name!r} has no quadratic model yet: identifying it (job {ident.id})",
+            }
+        )
         seen = None
         while ident.state in ("queued", "running"):
             if self.closed:
@@ -258,7 +302,10 @@ class Stream:
             "sampling_period": plan.sampling_period,
             "chunk": chunk,
             "model": prep.model.info.to_json() if prep.model else None,
-            "footsteps": [{**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down} for f, ft in zip(plan.footsteps, timeline.footstep_timing)],
+            "footsteps": [
+                {**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down}
+                for f, ft in zip(plan.footsteps, timeline.footstep_timing)
+            ],
             "support_polygons": [p.to_dict() for p in timeline.polygons],
         }
 
@@ -269,8 +316,13 @@ class Stream:
     # ------------------------------------------------------------------ on-line engines
     async def online(self, prep, req: StreamRequest) -> None:
         ex = self.st.stream_executor
+
         def build():
-            return OnlineSession(prep.plan, prep.params, make_stepper(prep.engine, prep.params, prep.plan.sampling_period, prep.options, model=prep.model))
+            return OnlineSession(
+                prep.plan,
+                prep.params,
+                make_stepper(prep.engine, prep.params, prep.plan.sampling_period, prep.options, model=prep.model),
+            )
 
         session = await self.loop.run_in_executor(ex, build)
         await self.send(self._started(session.timeline, prep, req.chunk, True))
@@ -285,8 +337,17 @@ class Stream:
             chunk = await self.loop.run_in_executor(ex, session.next_chunk, req.chunk)
             await self.send(self._samples(chunk))
             await self.pace(t0, (chunk.k0 + chunk.n) * prep.plan.sampling_period, speed)
-        pattern = await self.loop.run_in_executor(ex, session_pattern, session, prep.engine, None, prep.model.info.to_json() if prep.model else None)
-        await self.send({"type": "done", "n_samples": session.n_samples, "replans": list(session.replans), "metrics": pattern.metrics})
+        pattern = await self.loop.run_in_executor(
+            ex, session_pattern, session, prep.engine, None, prep.model.info.to_json() if prep.model else None
+        )
+        await self.send(
+            {
+                "type": "done",
+                "n_samples": session.n_samples,
+                "replans": list(session.replans),
+                "metrics": pattern.metrics,
+            }
+        )
 
     async def handle(self, session: OnlineSession, text, prep) -> None:
         try:
@@ -297,14 +358,27 @@ class Stream:
         except BodyError as exc:
             return await self.error(422, exc.detail)
         try:
-            check_steps(len(msg.footsteps) if msg.footsteps is not None else None, msg.walk.steps if msg.walk else None, self.settings)
+            check_steps(
+                len(msg.footsteps) if msg.footsteps is not None else None,
+                msg.walk.steps if msg.walk else None,
+                self.settings,
+            )
 
             def replan():
                 if msg.footsteps is not None:
                     fs = [f.to_engine() for f in msg.footsteps]
                 else:
                     w = msg.walk
-                    fs = continue_walk(prep.params, session.plan.footsteps, session.locked_footsteps(), w.steps, w.stride, w.width, w.turn, w.lateral)
+                    fs = continue_walk(
+                        prep.params,
+                        session.plan.footsteps,
+                        session.locked_footsteps(),
+                        w.steps,
+                        w.stride,
+                        w.width,
+                        w.turn,
+                        w.lateral,
+                    )
                 n = len(fs)
                 from_k = session.replan(fs)
                 if session.n_samples > self.settings.max_samples:
@@ -320,7 +394,10 @@ class Stream:
                 "type": "replanned",
                 "from_k": from_k,
                 "n_samples": tl.n_samples,
-                "footsteps": [{**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down} for f, ft in zip(tl.plan.footsteps, tl.footstep_timing)],
+                "footsteps": [
+                    {**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down}
+                    for f, ft in zip(tl.plan.footsteps, tl.footstep_timing)
+                ],
                 "support_polygons": [p.to_dict() for p in tl.polygons],
             }
         )
@@ -342,7 +419,13 @@ class Stream:
         pool.reserve()
         token = pool.new_token()
         try:
-            fut = pool.submit_task(worker.compute_walk, *prep.worker_args(self.settings.data_dir, token), token=token, timed=True, on_progress=relay)
+            fut = pool.submit_task(
+                worker.compute_walk,
+                *prep.worker_args(self.settings.data_dir, token),
+                token=token,
+                timed=True,
+                on_progress=relay,
+            )
         except BaseException:
             pool.release()
             raise
@@ -363,7 +446,16 @@ class Stream:
                     msg, inbox = inbox.result(), None
                     if msg is _CLOSED:
                         return
-                    await self.error(422, [{"loc": ["replan"], "msg": f"engine {prep.engine!r} is not on-line: it cannot replan", "type": "not_online"}])
+                    await self.error(
+                        422,
+                        [
+                            {
+                                "loc": ["replan"],
+                                "msg": f"engine {prep.engine!r} is not on-line: it cannot replan",
+                                "type": "not_online",
+                            }
+                        ],
+                    )
         finally:
             for t in (getter, inbox):
                 if t is not None:
@@ -376,7 +468,16 @@ class Stream:
         t0 = time.monotonic()
         for k0 in range(0, n, req.chunk):
             k1 = min(n, k0 + req.chunk)
-            await self.send({"type": "samples", "k0": k0, "t": data["t"][k0:k1], "com": data["com"][k0:k1], "zmp": data["zmp"][k0:k1], "zmp_reference": data["zmp_reference"][k0:k1]})
+            await self.send(
+                {
+                    "type": "samples",
+                    "k0": k0,
+                    "t": data["t"][k0:k1],
+                    "com": data["com"][k0:k1],
+                    "zmp": data["zmp"][k0:k1],
+                    "zmp_reference": data["zmp_reference"][k0:k1],
+                }
+            )
             await self.pace(t0, k1 * prep.plan.sampling_period, speed)
         extra = {k: data[k] for k in ("joints", "zmp_multibody") if k in data}
         await self.send({"type": "done", "n_samples": n, "replans": [], "metrics": data["metrics"], **extra})
@@ -399,7 +500,9 @@ def origin_allowed(ws: WebSocket, allowed: list[str]) -> bool:
 async def walk_stream(ws: WebSocket):
     st = state(ws)
     if not origin_allowed(ws, st.settings.ws_allowed_origins):
-        await ws.close(code=1008, reason="cross-origin WebSocket refused (setting ws_allowed_origins)")  # before accept: HTTP 403
+        await ws.close(
+            code=1008, reason="cross-origin WebSocket refused (setting ws_allowed_origins)"
+        )  # before accept: HTTP 403
         return
     await ws.accept()
     await Stream(ws, st).run()

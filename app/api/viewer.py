@@ -33,10 +33,16 @@ async def get_viewer(request: Request):
     return {"enabled": True, "port": scene.port, "samples": scene.n_samples}
 
 
-@router.post("/viewer/show", responses=ERROR_RESPONSES(400, 404, 409, 413, 422), summary="Show a pattern in the 3-D viewer (viser, on viewer_port)")
+@router.post(
+    "/viewer/show",
+    responses=ERROR_RESPONSES(400, 404, 409, 413, 422),
+    summary="Show a pattern in the 3-D viewer (viser, on viewer_port)",
+)
 async def post_viewer_show(
     request: Request,
-    body: dict[str, Any] = Body(..., description='a pattern, as POST /walks returns it, or {"job": id} of a finished job'),
+    body: dict[str, Any] = Body(
+        ..., description='a pattern, as POST /walks returns it, or {"job": id} of a finished job'
+    ),
 ):
     scene = _scene(request)
     st = state(request)

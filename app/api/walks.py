@@ -30,7 +30,11 @@ PATTERN_EXAMPLE = {
 }
 BODY_ERRORS = (400, 404, 413, 422, 500, 503)
 PATTERN_DOC = {
-    200: {"model": PatternOut, "description": "the walking pattern (engine.pattern.Pattern.to_json)", "content": {"application/json": {"example": PATTERN_EXAMPLE}}},
+    200: {
+        "model": PatternOut,
+        "description": "the walking pattern (engine.pattern.Pattern.to_json)",
+        "content": {"application/json": {"example": PATTERN_EXAMPLE}},
+    },
     **ERROR_RESPONSES(*BODY_ERRORS, 409, 507),
 }
 
@@ -75,14 +79,22 @@ async def _disconnected(request: Request) -> None:
 def plan_json(plan, params) -> dict:
     tl = build_timeline(plan, params)
     d = plan.to_dict()
-    d["footsteps"] = [{**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down} for f, ft in zip(plan.footsteps, tl.footstep_timing)]
+    d["footsteps"] = [
+        {**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down}
+        for f, ft in zip(plan.footsteps, tl.footstep_timing)
+    ]
     d["n_samples"] = plan.n_samples()
     d["duration"] = plan.duration()
     d["support_polygons"] = [p.to_dict() for p in tl.polygons]
     return d
 
 
-@router.post("/footsteps", response_class=JSONBytes, responses={200: {"model": PlanOut, "description": "the timed plan"}, **ERROR_RESPONSES(*BODY_ERRORS)}, summary="The footstep plan of a walk command (or check explicit footsteps)")
+@router.post(
+    "/footsteps",
+    response_class=JSONBytes,
+    responses={200: {"model": PlanOut, "description": "the timed plan"}, **ERROR_RESPONSES(*BODY_ERRORS)},
+    summary="The footstep plan of a walk command (or check explicit footsteps)",
+)
 async def post_footsteps(request: Request, body: Annotated[PlanRequest, Body(openapi_examples=PLAN_EXAMPLES)]):
     st = state(request)
     robot = await robot_of(st.catalog, body.robot)

@@ -53,7 +53,11 @@ def legend_html() -> str:
 def metrics_markdown(pattern: dict) -> str:
     """The pattern's figures of merit as a markdown table (only those the pattern has)."""
     m = pattern.get("metrics") or {}
-    rows = [f"| {label} | {m[key] * scale:.2f} {unit} |" for key, label, scale, unit in METRICS if isinstance(m.get(key), (int, float))]
+    rows = [
+        f"| {label} | {m[key] * scale:.2f} {unit} |"
+        for key, label, scale, unit in METRICS
+        if isinstance(m.get(key), (int, float))
+    ]
     sim = pattern.get("simulation") or {}
     if "walked" in sim:
         rows.append(f"| simulation | {describe(sim)} |")
@@ -61,7 +65,11 @@ def metrics_markdown(pattern: dict) -> str:
         if isinstance(sim.get(key), (int, float)):
             rows.append(f"| {label} | {sim[key] * 1e3:.2f} mm |")
     n = len(pattern.get("t", ()))
-    head = f"**{pattern.get('robot', '?')}**, engine **{pattern.get('engine', '?')}**: {n} samples, {pattern['t'][-1]:.2f} s" if n else "empty pattern"
+    head = (
+        f"**{pattern.get('robot', '?')}**, engine **{pattern.get('engine', '?')}**: {n} samples, {pattern['t'][-1]:.2f} s"
+        if n
+        else "empty pattern"
+    )
     return head + "\n\n| metric | value |\n|---|---|\n" + "\n".join(rows)
 
 
@@ -79,17 +87,27 @@ class ViewerGui:
         if walks is not None:
             with gui.add_folder("Walk"):
                 robots = walks.robot_names()
-                self.robot = gui.add_dropdown("robot", robots, initial_value="talos" if "talos" in robots else robots[0])
+                self.robot = gui.add_dropdown(
+                    "robot", robots, initial_value="talos" if "talos" in robots else robots[0]
+                )
                 engines = walks.engine_names()
-                self.engine = gui.add_dropdown("engine", engines, initial_value=walks.default_engine() if walks.default_engine() in engines else engines[0])
+                self.engine = gui.add_dropdown(
+                    "engine",
+                    engines,
+                    initial_value=walks.default_engine() if walks.default_engine() in engines else engines[0],
+                )
                 self.steps = gui.add_number("steps", 6, min=1, step=1)
                 self.stride = gui.add_number("stride [m]", 0.2, step=0.01)
                 self.width = gui.add_number("width [m]", 0.0, min=0.0, step=0.01, hint="0: the robot's foot spacing")
                 self.turn = gui.add_number("turn [rad]", 0.0, step=0.01)
                 self.single = gui.add_number("single support [s]", DEFAULT_TIMING.single_support, min=0.0, step=0.005)
                 self.double = gui.add_number("double support [s]", DEFAULT_TIMING.double_support, min=0.0, step=0.005)
-                self.wholebody = gui.add_checkbox("whole body", True, hint="joint trajectory and multi-body ZMP (the robot moves)")
-                self.simulate = gui.add_checkbox("simulate (MuJoCo)", False, hint="walk it in MuJoCo: measured CoP, simulated robot")
+                self.wholebody = gui.add_checkbox(
+                    "whole body", True, hint="joint trajectory and multi-body ZMP (the robot moves)"
+                )
+                self.simulate = gui.add_checkbox(
+                    "simulate (MuJoCo)", False, hint="walk it in MuJoCo: measured CoP, simulated robot"
+                )
                 self.generate = gui.add_button("Generate")
                 self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
                 self.status = gui.add_markdown("")
@@ -103,9 +121,17 @@ class ViewerGui:
             self.time = gui.add_slider("time [s]", min=0.0, max=1.0, step=0.005, initial_value=0.0)
             self.speed = gui.add_slider("speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
             self.planned = gui.add_checkbox("planned robot", True)
-            self.simulated = gui.add_checkbox("simulated robot", True, visible=False, hint="the pattern's simulation part, tinted")
-            self.follow = gui.add_checkbox("camera follows the robot", scene.follow, hint="the camera moves with the CoM, keeping its angle and distance")
-            self.labels = gui.add_checkbox("marker labels", scene.labels, hint="the ZMP, CoP and CoM markers named, drawn over the robot")
+            self.simulated = gui.add_checkbox(
+                "simulated robot", True, visible=False, hint="the pattern's simulation part, tinted"
+            )
+            self.follow = gui.add_checkbox(
+                "camera follows the robot",
+                scene.follow,
+                hint="the camera moves with the CoM, keeping its angle and distance",
+            )
+            self.labels = gui.add_checkbox(
+                "marker labels", scene.labels, hint="the ZMP, CoP and CoM markers named, drawn over the robot"
+            )
         with gui.add_folder("Metrics"):
             self.info = gui.add_markdown("no pattern yet: Generate, or `POST /api/v1/viewer/show`")
 
@@ -165,7 +191,9 @@ class ViewerGui:
         self.progress.value = 0.0
         self.progress.visible = True
         self.status.content = "computing…"
-        self.generate_thread = threading.Thread(target=self._generate, args=(self.request_body(),), name="quadgait-viewer-generate", daemon=True)
+        self.generate_thread = threading.Thread(
+            target=self._generate, args=(self.request_body(),), name="quadgait-viewer-generate", daemon=True
+        )
         self.generate_thread.start()
         return self.generate_thread
 

@@ -58,7 +58,7 @@ def package_handler(package_dirs: Sequence[Path], urdf_path: Path):
 
     def handler(fname: str) -> str:
         if fname.startswith("package://"):
-            rest = fname[len("package://"):]
+            rest = fname[len("package://") :]
             for d in dirs:
                 p = d / rest
                 if p.exists():
@@ -71,7 +71,7 @@ def package_handler(package_dirs: Sequence[Path], urdf_path: Path):
                     return str(p)
             return str(dirs[0] / rest) if dirs else rest
         if fname.startswith("file://"):
-            return fname[len("file://"):]
+            return fname[len("file://") :]
         return fname if os.path.isabs(fname) else str(base / fname)
 
     return handler
@@ -127,7 +127,9 @@ LEGEND = (
 )
 
 
-def swing_paths(footsteps: Sequence[dict], step_height: float, points: int = SWING_POINTS) -> tuple[np.ndarray, np.ndarray]:
+def swing_paths(
+    footsteps: Sequence[dict], step_height: float, points: int = SWING_POINTS
+) -> tuple[np.ndarray, np.ndarray]:
     """Line segments (M, 2, 3) [m] and their colours (M, 2, 3) of every swing of the sole frames.
 
     The timeline's swing (engine.planning.timeline): from the side's previous footstep a to footstep b,
@@ -142,7 +144,9 @@ def swing_paths(footsteps: Sequence[dict], step_height: float, points: int = SWI
             continue  # the two starting feet do not swing
         tau = np.linspace(0.0, 1.0, points)
         s = blend(tau)
-        p = np.column_stack([a["x"] + s * (f["x"] - a["x"]), a["y"] + s * (f["y"] - a["y"]), swing_height(tau, step_height)])
+        p = np.column_stack(
+            [a["x"] + s * (f["x"] - a["x"]), a["y"] + s * (f["y"] - a["y"]), swing_height(tau, step_height)]
+        )
         segs.append(np.stack([p[:-1], p[1:]], axis=1))
         cols.append(np.full((points - 1, 2, 3), LEFT_RGB if f["side"] == "left" else RIGHT_RGB, dtype=np.uint8))
     if not segs:
@@ -189,7 +193,9 @@ class Shown:
     Built once per pattern and drawn by as many client scenes as show it.
     """
 
-    def __init__(self, pattern: dict, robot: Any, arrays: dict, rects: list, swing: tuple, trajectories: dict, step: float) -> None:
+    def __init__(
+        self, pattern: dict, robot: Any, arrays: dict, rects: list, swing: tuple, trajectories: dict, step: float
+    ) -> None:
         self.pattern, self.robot, self.arrays = pattern, robot, arrays
         self.rects, self.swing, self.trajectories, self.step = rects, swing, trajectories, step
 
@@ -203,8 +209,13 @@ class Shown:
         return float(t[-1]) if len(t) else 0.0
 
     def summary(self) -> dict:
-        return {"samples": self.n_samples, "duration": self.duration, "robot": "/robot" in self.trajectories,
-                "simulated_robot": "/sim_robot" in self.trajectories, "footsteps": len(self.rects)}
+        return {
+            "samples": self.n_samples,
+            "duration": self.duration,
+            "robot": "/robot" in self.trajectories,
+            "simulated_robot": "/sim_robot" in self.trajectories,
+            "footsteps": len(self.rects),
+        }
 
 
 def prepare(pattern: dict, robot: Any = None, sole: dict | None = None) -> Shown:
@@ -234,7 +245,9 @@ def prepare(pattern: dict, robot: Any = None, sole: dict | None = None) -> Shown
     a["poly_start"] = np.array([sp["t_start"] for sp in polys], dtype=float)
     a["poly_segments"] = [_polygon_segments(sp["vertices"]) for sp in polys]
     ts = float(p.get("sampling_period", t[1] - t[0] if n > 1 else 0.005))
-    a["trail_offsets"] = np.round(np.linspace(TRAIL_SECONDS / ts, 0.0, TRAIL_POINTS)).astype(int)  # samples back, oldest first
+    a["trail_offsets"] = np.round(np.linspace(TRAIL_SECONDS / ts, 0.0, TRAIL_POINTS)).astype(
+        int
+    )  # samples back, oldest first
     for name, (series, _r, _c, z, _label) in MARKERS.items():
         if series in a:
             xy = a[series]
@@ -249,7 +262,10 @@ def prepare(pattern: dict, robot: Any = None, sole: dict | None = None) -> Shown
     with_model = robot is not None and getattr(robot, "urdf_path", None)
     trajectories = {}  # scene root -> (joint names, configurations (N, nq))
     if joints and with_model:
-        trajectories["/robot"] = (joints["names"], _configurations(joints["q"], n, joints["names"], "joints.q", exact=True))
+        trajectories["/robot"] = (
+            joints["names"],
+            _configurations(joints["q"], n, joints["names"], "joints.q", exact=True),
+        )
     if sim is not None and sim.get("q") and with_model:
         names = joints["names"] if joints else list(getattr(robot, "joint_names", ()))
         trajectories["/sim_robot"] = (names, _configurations(sim["q"], n, names, "simulation.q", exact=False))
@@ -326,8 +342,14 @@ class ClientScene:
                     self._h.pop(name).remove()
             for i, ((pos, wxyz), side, sl) in enumerate(shown.rects):
                 name = f"/footsteps/{i:03d}"
-                self._h[name] = sc.add_box(name, color=LEFT_RGB if side == "left" else RIGHT_RGB,
-                                           dimensions=(sl["length"], sl["width"], 0.002), position=pos, wxyz=wxyz, opacity=0.85)
+                self._h[name] = sc.add_box(
+                    name,
+                    color=LEFT_RGB if side == "left" else RIGHT_RGB,
+                    dimensions=(sl["length"], sl["width"], 0.002),
+                    position=pos,
+                    wxyz=wxyz,
+                    opacity=0.85,
+                )
             if "/feet/swing" in self._h:
                 self._h.pop("/feet/swing").remove()
             swing, swing_rgb = shown.swing
@@ -346,7 +368,9 @@ class ClientScene:
             if "/support" in self._h and len(self._h["/support"].points) != edges:
                 self._h.pop("/support").remove()
             if "/support" not in self._h:
-                self._h["/support"] = sc.add_line_segments("/support", np.zeros((edges, 2, 3)), POLY_RGB, thickness=0.008)
+                self._h["/support"] = sc.add_line_segments(
+                    "/support", np.zeros((edges, 2, 3)), POLY_RGB, thickness=0.008
+                )
             a["motions"] = {}
             for root, (names, q) in shown.trajectories.items():
                 view = self._view_of(root, robot, SIM_TINT if root == "/sim_robot" else None)
@@ -382,14 +406,17 @@ class ClientScene:
             h = self._h[name] = self.client.scene.add_icosphere(name, radius=radius, color=rgb, subdivisions=2)
             if label is not None:
                 # drawn over everything (no depth test): the marker's place stays visible under the robot's soles
-                self._h[name + "/label"] = self.client.scene.add_label(name + "/label", label, anchor=anchor, font_screen_scale=0.7,
-                                                                         depth_test=False, visible=self.labels)
+                self._h[name + "/label"] = self.client.scene.add_label(
+                    name + "/label", label, anchor=anchor, font_screen_scale=0.7, depth_test=False, visible=self.labels
+                )
         return h
 
     def _trail(self, name: str, rgb):
         h = self._h.get(name)
         if h is None:
-            h = self._h[name] = self.client.scene.add_line_segments(name, np.zeros((TRAIL_POINTS - 1, 2, 3)), rgb, thickness=0.01)
+            h = self._h[name] = self.client.scene.add_line_segments(
+                name, np.zeros((TRAIL_POINTS - 1, 2, 3)), rgb, thickness=0.01
+            )
         return h
 
     def _frame(self, name: str):
@@ -498,7 +525,9 @@ def _configurations(q, n: int, names: Sequence[str], where: str, *, exact: bool)
     """(M, nq) configurations of a pattern part: M = n (joints) or 1 <= M <= n (a simulation may stop early)."""
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] < 7 + len(names) or not (len(q) == n if exact else 1 <= len(q) <= n):
-        raise ValueError(f"{where} must be {'' if exact else 'at most '}{n} configurations of {7 + len(names)} values, got shape {q.shape}")
+        raise ValueError(
+            f"{where} must be {'' if exact else 'at most '}{n} configurations of {7 + len(names)} values, got shape {q.shape}"
+        )
     return q
 
 
@@ -506,8 +535,15 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of wxyz quaternions, broadcast over leading axes."""
     aw, ax, ay, az = np.moveaxis(a, -1, 0)
     bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
 
 
 def _joint_poses(view, names: list[str], cfg: np.ndarray):
@@ -530,7 +566,11 @@ def _joint_poses(view, names: list[str], cfg: np.ndarray):
     for joint, frame in zip(joints, frames):
         if joint.type == "fixed":
             continue
-        if joint.type not in ("revolute", "continuous", "prismatic") or joint.mimic is not None or joint.name not in col:
+        if (
+            joint.type not in ("revolute", "continuous", "prismatic")
+            or joint.mimic is not None
+            or joint.name not in col
+        ):
             return None
         origin = np.eye(4) if joint.origin is None else np.asarray(joint.origin, dtype=float)
         axis = np.asarray(joint.axis if joint.axis is not None else (1.0, 0.0, 0.0), dtype=float)

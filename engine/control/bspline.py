@@ -65,7 +65,9 @@ def _support(m: sparse.csc_matrix) -> tuple[np.ndarray, np.ndarray]:
     """First and last row of every column's non-zeros."""
     counts = np.diff(m.indptr)
     if np.any(counts == 0):
-        raise ParameterError("a B-spline of the basis has no sample: fewer functions or more samples", field="options.basis_size")
+        raise ParameterError(
+            "a B-spline of the basis has no sample: fewer functions or more samples", field="options.basis_size"
+        )
     return m.indices[m.indptr[:-1]], m.indices[m.indptr[1:] - 1]
 
 

@@ -59,8 +59,17 @@ class Recursion:
                 if li.imag == 0.0:
                     keep_real.append(i)
                     continue
-                j = next((j for j in range(len(lam)) if j != i and j not in used and abs(lam[j] - np.conj(li)) <= 1e-12 * max(1.0, abs(li))
-                          and np.allclose(V[:, j], np.conj(V[:, i]), rtol=0, atol=1e-12)), None)
+                j = next(
+                    (
+                        j
+                        for j in range(len(lam))
+                        if j != i
+                        and j not in used
+                        and abs(lam[j] - np.conj(li)) <= 1e-12 * max(1.0, abs(li))
+                        and np.allclose(V[:, j], np.conj(V[:, i]), rtol=0, atol=1e-12)
+                    ),
+                    None,
+                )
                 if j is None:  # not a clean pair: no shortcut for this system
                     keep_real, keep_pair = [], []
                     break
@@ -102,7 +111,6 @@ class Recursion:
         x = z @ self.V.T
         return x.real if self.real else x
 
-
     def output(self, v: np.ndarray, C: np.ndarray) -> np.ndarray:
         """Outputs C x_1 .. C x_N from x_0 = 0, without forming the states when the modes allow.
 
@@ -112,7 +120,10 @@ class Recursion:
         if not (self.modal and self.pairs_ok and np.isrealobj(v)):
             return self.run(v, np.zeros(self.F.shape[0])) @ C.T
         y = np.zeros((v.shape[0], C.shape[0]))
-        for lam, VinvG, V, pair in ((self.lam_r, self.VinvG_r, self.V_r, False), (self.lam_c, self.VinvG_c, self.V_c, True)):
+        for lam, VinvG, V, pair in (
+            (self.lam_r, self.VinvG_r, self.V_r, False),
+            (self.lam_c, self.VinvG_c, self.V_c, True),
+        ):
             if not lam.size:
                 continue
             w = v @ VinvG.T

@@ -89,7 +89,9 @@ def _as_weight(w, size: int, name: str) -> np.ndarray:
     if w.ndim == 0:
         w = w * np.eye(size)
     if w.shape != (size, size) or not np.all(np.isfinite(w)):
-        raise ParameterError(f"{name} must be a finite scalar or a {size}x{size} matrix, got shape {w.shape}", field=name)
+        raise ParameterError(
+            f"{name} must be a finite scalar or a {size}x{size} matrix, got shape {w.shape}", field=name
+        )
     if np.linalg.eigvalsh(0.5 * (w + w.T)).min() <= 0.0:
         raise ParameterError(f"{name} must be positive definite", field=name)
     return w
@@ -128,7 +130,9 @@ def _powers_times(F: np.ndarray, M0: np.ndarray, count: int, block: int = 16) ->
     return out
 
 
-def preview_gains(A: np.ndarray, B: np.ndarray, C: np.ndarray, Qe, R, horizon: int, model: str = "the model") -> PreviewGains:
+def preview_gains(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, Qe, R, horizon: int, model: str = "the model"
+) -> PreviewGains:
     """Gains of eq. 23-24 (cached per model, weights and horizon).
 
     Args:
@@ -141,10 +145,14 @@ def preview_gains(A: np.ndarray, B: np.ndarray, C: np.ndarray, Qe, R, horizon: i
     A, B, C = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C))
     _check_shapes(A, B, C)
     if not isinstance(horizon, (int, np.integer)) or horizon < 1:
-        raise ParameterError(f"preview horizon must be a positive number of samples, got {horizon}", field="preview_horizon")
+        raise ParameterError(
+            f"preview horizon must be a positive number of samples, got {horizon}", field="preview_horizon"
+        )
     Q = _as_weight(Qe, C.shape[0], "Qe")
     Rm = _as_weight(R, B.shape[1], "R")
-    key = hashlib.sha1(b"".join(M.tobytes() + str(M.shape).encode() for M in (A, B, C, Q, Rm)) + str(horizon).encode()).digest()
+    key = hashlib.sha1(
+        b"".join(M.tobytes() + str(M.shape).encode() for M in (A, B, C, Q, Rm)) + str(horizon).encode()
+    ).digest()
     hit = _CACHE.get(key)
     if hit is not None:
         return hit

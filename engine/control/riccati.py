@@ -75,5 +75,9 @@ def solve_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, model
             iterations=doublings,
         ) from None
     if not np.all(np.isfinite(P)):
-        raise ConvergenceError(f"the Riccati equation (eq. 24) of {model}: SciPy's QZ solver returned non-finite values", residual=float(delta), iterations=doublings)
+        raise ConvergenceError(
+            f"the Riccati equation (eq. 24) of {model}: SciPy's QZ solver returned non-finite values",
+            residual=float(delta),
+            iterations=doublings,
+        )
     return P

@@ -46,7 +46,9 @@ class Engine(Protocol):
     name: str
     options_type: type
 
-    def solve(self, timeline: Timeline, robot: RobotParameters, options: Any, progress: ProgressCallback | None = None) -> EngineOutput: ...
+    def solve(
+        self, timeline: Timeline, robot: RobotParameters, options: Any, progress: ProgressCallback | None = None
+    ) -> EngineOutput: ...
 
 
 def to_world(x1_rel: np.ndarray, c0: np.ndarray) -> np.ndarray:
@@ -63,7 +65,9 @@ def options_from_dict(options_type: type, values: dict | None):
     names = {f.name: f for f in fields(options_type)}
     unknown = sorted(set(values) - set(names))
     if unknown:
-        raise ParameterError(f"unknown option(s) {', '.join(unknown)}; known: {', '.join(names)}", field=f"options.{unknown[0]}")
+        raise ParameterError(
+            f"unknown option(s) {', '.join(unknown)}; known: {', '.join(names)}", field=f"options.{unknown[0]}"
+        )
     return options_type(**values)
 
 

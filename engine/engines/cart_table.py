@@ -33,7 +33,9 @@ class PreviewOptions:
         for name, lo, hi in (("qe", 1e-12, 1e12), ("r", 1e-15, 1e6), ("preview_horizon", 0.05, 5.0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-                raise ParameterError(f"option {name} must be a number in [{lo:g}, {hi:g}], got {v!r}", field=f"options.{name}")
+                raise ParameterError(
+                    f"option {name} must be a number in [{lo:g}, {hi:g}], got {v!r}", field=f"options.{name}"
+                )
 
     def horizon_samples(self, ts: float) -> int:
         return max(1, int(round(self.preview_horizon / ts)))
@@ -45,7 +47,9 @@ def cart_table_gains(robot: RobotParameters, ts: float, options: PreviewOptions)
     return model, preview_gains(model.A1, model.B1, model.C1, options.qe, options.r, options.horizon_samples(ts))
 
 
-def track_from_rest(gains: PreviewGains, target: np.ndarray, c0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def track_from_rest(
+    gains: PreviewGains, target: np.ndarray, c0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Preview control of the cart at rest at c0 (sample 0) over ``target`` (samples 1 .. N-1, relative to c0).
 
     The cart at rest at c0 is the zero state (engine.engines.base). Returns (u, X1, p) of samples
@@ -66,7 +70,14 @@ class CartTableEngine:
 
     needs_model = False
 
-    def solve(self, timeline: Timeline, robot: RobotParameters, options: PreviewOptions, progress: ProgressCallback | None = None, model=None) -> EngineOutput:
+    def solve(
+        self,
+        timeline: Timeline,
+        robot: RobotParameters,
+        options: PreviewOptions,
+        progress: ProgressCallback | None = None,
+        model=None,
+    ) -> EngineOutput:
         ts = timeline.plan.sampling_period
         _, gains = cart_table_gains(robot, ts, options)
         ref = timeline.zmp_reference

@@ -91,16 +91,25 @@ class OfflineOptions:
     max_iterations: int = 30
 
     def __post_init__(self) -> None:
-        for name, lo, hi in (("qe", 1e-12, 1e12), ("r", 0.0, 1e6), ("basis_per_second", 0.5, 100.0), ("tolerance", 1e-9, 1.0)):
+        for name, lo, hi in (
+            ("qe", 1e-12, 1e12),
+            ("r", 0.0, 1e6),
+            ("basis_per_second", 0.5, 100.0),
+            ("tolerance", 1e-9, 1.0),
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-                raise ParameterError(f"option {name} must be a number in [{lo:g}, {hi:g}], got {v!r}", field=f"options.{name}")
+                raise ParameterError(
+                    f"option {name} must be a number in [{lo:g}, {hi:g}], got {v!r}", field=f"options.{name}"
+                )
         for name, lo, hi in (("basis_size", 8, 5000), ("max_iterations", 1, 1000)):
             v = getattr(self, name)
             if v is None and name == "basis_size":
                 continue
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise ParameterError(f"option {name} must be an integer in [{lo}, {hi}], got {v!r}", field=f"options.{name}")
+                raise ParameterError(
+                    f"option {name} must be an integer in [{lo}, {hi}], got {v!r}", field=f"options.{name}"
+                )
 
     def size_for(self, duration: float) -> int:
         """l for a plan of ``duration`` [s]."""
@@ -148,13 +157,17 @@ class OfflineProblem:
         return 2 * self.reduced[0].shape[1]
 
     @classmethod
-    def build(cls, timeline: Timeline, robot: RobotParameters, model: QuadraticSystem, options: OfflineOptions) -> "OfflineProblem":
+    def build(
+        cls, timeline: Timeline, robot: RobotParameters, model: QuadraticSystem, options: OfflineOptions
+    ) -> "OfflineProblem":
         n = timeline.n_samples
         if n < 16:
             raise ParameterError(f"the plan has {n} samples; the off-line engine needs at least 16", field="footsteps")
         size = options.size_for(timeline.t[-1])
         if size > (n - 1) // 2:
-            raise ParameterError(f"{size} B-splines for {n - 1} samples: at most {(n - 1) // 2}", field="options.basis_size")
+            raise ParameterError(
+                f"{size} B-splines for {n - 1} samples: at most {(n - 1) // 2}", field="options.basis_size"
+            )
         ct = model.cart_table
         basis = local_basis(n - 1, size, ct.A, ct.B[:, 0])
         mats = (basis.inputs, *basis.states)  # jerk, position, velocity, acceleration of every phi_j
@@ -312,7 +325,9 @@ class OfflineEngine:
         # the pattern is eq. 9 simulated under the optimal jerk (the local responses agree
         # with it to rounding, which their truncation lets grow with the square of the time)
         u_all = np.vstack([np.zeros(2), u])
-        x1_all = np.vstack([to_world(np.zeros((1, 6)), prob.c0), to_world(model.cart_table.simulate(u, np.zeros(6)), prob.c0)])
+        x1_all = np.vstack(
+            [to_world(np.zeros((1, 6)), prob.c0), to_world(model.cart_table.simulate(u, np.zeros(6)), prob.c0)]
+        )
         n = timeline.n_samples
         _, corr = model.correction(u, x1_all[1:], prob.frame)
         zmp = np.vstack([prob.c0, x1_all[1:] @ model.cart_table.C1.T + corr])
@@ -320,7 +335,9 @@ class OfflineEngine:
         return EngineOutput(u=u_all, x1=x1_all, zmp=zmp, info=info)
 
 
-def gauss_newton(prob: OfflineProblem, options: OfflineOptions, progress: ProgressCallback | None = None) -> tuple[np.ndarray, dict]:
+def gauss_newton(
+    prob: OfflineProblem, options: OfflineOptions, progress: ProgressCallback | None = None
+) -> tuple[np.ndarray, dict]:
     """Minimise |e(z)|^2; returns (z, report). ConvergenceError at the iteration bound.
 
     The start is the cart-table optimum under the end constraints (the linear part solved
@@ -367,7 +384,10 @@ def gauss_newton(prob: OfflineProblem, options: OfflineOptions, progress: Progre
             mu = 0.1 * mu if mu > 1e-6 else 0.0
             factor = preconditioner(mu)
         if progress is not None:
-            progress(min(0.99, it / options.max_iterations), f"iteration {it}: cost {float(e @ e):.3e}, ZMP change {change * 1e3:.3f} mm")
+            progress(
+                min(0.99, it / options.max_iterations),
+                f"iteration {it}: cost {float(e @ e):.3e}, ZMP change {change * 1e3:.3f} mm",
+            )
         if change < options.tolerance:
             converged = True
             break

@@ -65,10 +65,14 @@ class Online1Options(PreviewOptions):
         for name in ("eps", "eps_heading"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 1e-6 <= v <= 10.0:
-                raise ParameterError(f"option {name} must be a number in [1e-06, 10], got {v!r}", field=f"options.{name}")
+                raise ParameterError(
+                    f"option {name} must be a number in [1e-06, 10], got {v!r}", field=f"options.{name}"
+                )
 
 
-def linearised_system(model: QuadraticSystem, x1_star: np.ndarray, heading: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def linearised_system(
+    model: QuadraticSystem, x1_star: np.ndarray, heading: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(A, B, C) of eq. 19-20 around the walk-frame state X1* and heading theta*."""
     ct = model.cart_table
     c, s = math.cos(heading), math.sin(heading)
@@ -100,7 +104,9 @@ class Online1Engine:
         model = check_model(model, robot, ts, self.name)
         return _Batch(model, options, timeline, robot).run()
 
-    def stepper(self, robot: RobotParameters, ts: float, options: Online1Options, model: QuadraticSystem | None = None) -> "Online1Stepper":
+    def stepper(
+        self, robot: RobotParameters, ts: float, options: Online1Options, model: QuadraticSystem | None = None
+    ) -> "Online1Stepper":
         return Online1Stepper(check_model(model, robot, ts, self.name), ts, options)
 
 
@@ -127,9 +133,13 @@ class _Batch:
     MAX_SWEEPS = 30
     TOL = 1e-10  # X2u change that ends the sweeps (C2 reads X2 as metres of ZMP: 0.1 nm)
 
-    def __init__(self, model: QuadraticSystem, options: Online1Options, timeline: Timeline, robot: RobotParameters) -> None:
+    def __init__(
+        self, model: QuadraticSystem, options: Online1Options, timeline: Timeline, robot: RobotParameters
+    ) -> None:
         self.model, self.options = model, options
-        self.stepper = Online1Stepper(model, timeline.plan.sampling_period, options)  # its linearisation, gains, counter
+        self.stepper = Online1Stepper(
+            model, timeline.plan.sampling_period, options
+        )  # its linearisation, gains, counter
         ref = timeline.zmp_reference
         self.ref = ref
         self.n = timeline.n_samples
@@ -191,7 +201,9 @@ class _Batch:
         x1w = to_world(x1_rel[None, :], self.c0)[0]
         if self.frame is None:
             return x1w, 0.0
-        return local_sample(np.zeros(2), x1w, self.frame.origin[k], float(self.frame.heading[k]))[1], float(self.frame.heading[k])
+        return local_sample(np.zeros(2), x1w, self.frame.origin[k], float(self.frame.heading[k]))[1], float(
+            self.frame.heading[k]
+        )
 
     def _block(self, k: int, stop: int, u, x1, x2u) -> int:
         """Solve samples k .. stop-1 with the current gains; returns the first sample not accepted."""
@@ -318,8 +330,10 @@ class Online1Stepper:
     def _linearise(self, x1_local: np.ndarray, heading: float) -> None:
         o = self.options
         A, B, C = linearised_system(self.model, x1_local, heading)
-        what = (f"online1's linearisation (eq. 19-20) of the quadratic system of {self.model.provenance.get('robot', 'this robot')}"
-                f" (frame {self.model.frame}) at X1~* = {np.round(x1_local, 4).tolist()}, heading {heading:.4f} rad")
+        what = (
+            f"online1's linearisation (eq. 19-20) of the quadratic system of {self.model.provenance.get('robot', 'this robot')}"
+            f" (frame {self.model.frame}) at X1~* = {np.round(x1_local, 4).tolist()}, heading {heading:.4f} rad"
+        )
         self._ctl = PreviewController(preview_gains(A, B, C, o.qe, o.r, self.horizon, what))
         self._loop_matrices()
         self._star = (x1_local.copy(), heading)
@@ -369,4 +383,3 @@ class Online1Stepper:
         self._x2s_now = self._x2s_ahead.pop().copy()
         x1w = self._x1 + self._c0_state
         return u, x1w, self._C1 @ x1w + corr + d
-

@@ -50,7 +50,9 @@ class Online2Options(PreviewOptions):
     def __post_init__(self) -> None:
         super().__post_init__()
         if isinstance(self.passes, bool) or not isinstance(self.passes, int) or not 1 <= self.passes <= MAX_PASSES:
-            raise ParameterError(f"option passes must be an integer in [1, {MAX_PASSES}], got {self.passes!r}", field="options.passes")
+            raise ParameterError(
+                f"option passes must be an integer in [1, {MAX_PASSES}], got {self.passes!r}", field="options.passes"
+            )
 
     def lookahead(self, ts: float) -> int:
         """Samples of reference the engine reads at every step."""
@@ -87,10 +89,17 @@ class Online2Engine:
             if j == 0:
                 first_error = rms(zmp)
             target = ref[1:] - c0 - corr[1:]
-        info = dict(passes=options.passes, lookahead_seconds=options.lookahead(ts) * ts, first_pass_zmp_error_rms=first_error, zmp_error_rms_model=rms(zmp))
+        info = dict(
+            passes=options.passes,
+            lookahead_seconds=options.lookahead(ts) * ts,
+            first_pass_zmp_error_rms=first_error,
+            zmp_error_rms_model=rms(zmp),
+        )
         return EngineOutput(u=u, x1=x1, zmp=zmp, info=info)
 
-    def stepper(self, robot: RobotParameters, ts: float, options: Online2Options, model: QuadraticSystem | None = None) -> "Online2Stepper":
+    def stepper(
+        self, robot: RobotParameters, ts: float, options: Online2Options, model: QuadraticSystem | None = None
+    ) -> "Online2Stepper":
         return Online2Stepper(check_model(model, robot, ts, self.name), robot, ts, options)
 
 
@@ -121,7 +130,9 @@ class _Pass:
         self.last_target = np.zeros(2)
         self.snapshots: deque = deque()  # (sample, X1 - c0, X2); states are replaced, never changed in place
 
-    def advance(self, win: np.ndarray, origin, heading: float, feet, ref: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def advance(
+        self, win: np.ndarray, origin, heading: float, feet, ref: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """One sample: u_k (eq. 22 on the window) and the correction d_k; leaves ref - d_k for the next pass."""
         y = self.M @ np.concatenate((win.ravel(), self.x)) - self.const
         u, self.x = y[:2], y[2:]
@@ -180,7 +191,9 @@ class Online2Stepper:
     def reset(self, c0: np.ndarray) -> None:
         self._c0 = np.asarray(c0, dtype=float).copy()
         self._c0_state = np.array([self._c0[0], 0.0, 0.0, self._c0[1], 0.0, 0.0])
-        self._passes = [_Pass(self._gains, self.model, self.horizon + self.n_l, self._c0) for _ in range(self.passes + 1)]
+        self._passes = [
+            _Pass(self._gains, self.model, self.horizon + self.n_l, self._c0) for _ in range(self.passes + 1)
+        ]
         self._k = 0  # last output sample
 
     def rewind(self) -> None:
@@ -217,7 +230,9 @@ class Online2Stepper:
                 if frame is None:
                     u, corr = ps.advance(win, None, 0.0, None, row)
                 else:
-                    u, corr = ps.advance(win, frame.origin[r], frame.heading[r], None if feet_in is None else feet_in[r], row)
+                    u, corr = ps.advance(
+                        win, frame.origin[r], frame.heading[r], None if feet_in is None else feet_in[r], row
+                    )
                 if last_pass:
                     x1 = ps.x + self._c0_state
                     out = (u, x1, self._C1 @ x1 + corr)  # C1 X1 + R C2 X2 (eq. 9)

@@ -85,7 +85,9 @@ class SecondBlockStepper:
             self._frame(key)
         return self._rot @ (x - self._o)
 
-    def step(self, u: np.ndarray, x: np.ndarray, origin=None, heading: float = 0.0, feet: np.ndarray | None = None) -> np.ndarray:
+    def step(
+        self, u: np.ndarray, x: np.ndarray, origin=None, heading: float = 0.0, feet: np.ndarray | None = None
+    ) -> np.ndarray:
         """X2_k from X2_{k-1} under u_k and x_k = X1_k - c0; returns the world correction R C2 X2_k [m]."""
         key = (0.0, 0.0, 0.0) if origin is None else (heading, origin[0], origin[1])
         if key != self._key:

@@ -64,7 +64,10 @@ def format_of_path(path: str | Path) -> Format:
     name = Path(path).name.lower()
     matches = [f for f in FORMATS.values() if name.endswith(f.suffix)]
     if not matches:
-        raise ExportError(f"cannot tell the export format of {str(path)!r} from its suffix; known suffixes: {', '.join(f.suffix for f in FORMATS.values())}", format=Path(path).suffix)
+        raise ExportError(
+            f"cannot tell the export format of {str(path)!r} from its suffix; known suffixes: {', '.join(f.suffix for f in FORMATS.values())}",
+            format=Path(path).suffix,
+        )
     return max(matches, key=lambda f: len(f.suffix))
 
 
@@ -73,4 +76,13 @@ def export(pattern: dict, name: str) -> bytes:
     return format_named(name).write(pattern)
 
 
-__all__ = ["FORMATS", "Format", "export", "format_named", "format_of_path", "joints_csv", "pattern_mcap", "trajectory_csv"]
+__all__ = [
+    "FORMATS",
+    "Format",
+    "export",
+    "format_named",
+    "format_of_path",
+    "joints_csv",
+    "pattern_mcap",
+    "trajectory_csv",
+]

@@ -49,7 +49,11 @@ def joints_csv(pattern: dict) -> bytes:
     """
     names, q = joints(pattern, "joints.csv")
     t = np.asarray(pattern["t"], dtype=float)
-    header = ["t [s]"] + [f"base_{c} [{'m' if c in ('x', 'y', 'z') else '-'}]" for c in FREE_FLYER] + [f"{n} [rad]" for n in names]
+    header = (
+        ["t [s]"]
+        + [f"base_{c} [{'m' if c in ('x', 'y', 'z') else '-'}]" for c in FREE_FLYER]
+        + [f"{n} [rad]" for n in names]
+    )
     return _write(header, np.hstack([t[:, None], q]).tolist())
 
 

@@ -48,17 +48,32 @@ _LINE = {
     "type": "object",
     "properties": {
         "type": {"type": "integer", "description": "0 line strip, 1 line loop, 2 line list"},
-        "pose": _POSE, "thickness": {"type": "number"}, "scale_invariant": {"type": "boolean"},
-        "points": {"type": "array", "items": _VEC3}, "color": _COLOR, "colors": {"type": "array", "items": _COLOR},
+        "pose": _POSE,
+        "thickness": {"type": "number"},
+        "scale_invariant": {"type": "boolean"},
+        "points": {"type": "array", "items": _VEC3},
+        "color": _COLOR,
+        "colors": {"type": "array", "items": _COLOR},
         "indices": {"type": "array", "items": {"type": "integer"}},
     },
 }
 _ENTITY = {
     "type": "object",
     "properties": {
-        "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"}, "lifetime": _TIME,
-        "frame_locked": {"type": "boolean"}, "metadata": _EMPTY, "arrows": _EMPTY, "cubes": _EMPTY, "spheres": _EMPTY,
-        "cylinders": _EMPTY, "lines": {"type": "array", "items": _LINE}, "triangles": _EMPTY, "texts": _EMPTY, "models": _EMPTY,
+        "timestamp": _TIME,
+        "frame_id": {"type": "string"},
+        "id": {"type": "string"},
+        "lifetime": _TIME,
+        "frame_locked": {"type": "boolean"},
+        "metadata": _EMPTY,
+        "arrows": _EMPTY,
+        "cubes": _EMPTY,
+        "spheres": _EMPTY,
+        "cylinders": _EMPTY,
+        "lines": {"type": "array", "items": _LINE},
+        "triangles": _EMPTY,
+        "texts": _EMPTY,
+        "models": _EMPTY,
     },
 }
 
@@ -68,13 +83,22 @@ SCHEMAS = {
         "type": "object",
         "properties": {
             "timestamp": _TIME,
-            "joints": {"type": "array", "items": {"type": "object", "properties": {"name": {"type": "string"}, "position": {"type": "number"}}}},
+            "joints": {
+                "type": "array",
+                "items": {"type": "object", "properties": {"name": {"type": "string"}, "position": {"type": "number"}}},
+            },
         },
     },
     "foxglove.FrameTransform": {
         "title": "foxglove.FrameTransform",
         "type": "object",
-        "properties": {"timestamp": _TIME, "parent_frame_id": {"type": "string"}, "child_frame_id": {"type": "string"}, "translation": _VEC3, "rotation": _QUAT},
+        "properties": {
+            "timestamp": _TIME,
+            "parent_frame_id": {"type": "string"},
+            "child_frame_id": {"type": "string"},
+            "translation": _VEC3,
+            "rotation": _QUAT,
+        },
     },
     "foxglove.PoseInFrame": {
         "title": "foxglove.PoseInFrame",
@@ -116,7 +140,11 @@ def _stamp(ns: int) -> dict:
 
 
 def _pose(ns: int, x: float, y: float, z: float, orientation: dict = _IDENTITY) -> dict:
-    return {"timestamp": _stamp(ns), "frame_id": WORLD, "pose": {"position": {"x": x, "y": y, "z": z}, "orientation": orientation}}
+    return {
+        "timestamp": _stamp(ns),
+        "frame_id": WORLD,
+        "pose": {"position": {"x": x, "y": y, "z": z}, "orientation": orientation},
+    }
 
 
 def _yaw_quaternion(yaw: float) -> dict:
@@ -132,28 +160,70 @@ def pattern_mcap(pattern: dict) -> bytes:
     if pattern.get("joints") is not None:
         names, q = joints(pattern, FORMAT)
         rows = q.tolist()
-        series.append(("/joint_states", "foxglove.JointStates", [
-            {"timestamp": _stamp(k), "joints": [{"name": n, "position": v} for n, v in zip(names, r[len(FREE_FLYER):])]} for k, r in zip(ns, rows)
-        ]))
-        series.append(("/tf", "foxglove.FrameTransform", [
-            {"timestamp": _stamp(k), "parent_frame_id": WORLD, "child_frame_id": BASE,
-             "translation": {"x": r[0], "y": r[1], "z": r[2]}, "rotation": {"x": r[3], "y": r[4], "z": r[5], "w": r[6]}}
-            for k, r in zip(ns, rows)
-        ]))
+        series.append(
+            (
+                "/joint_states",
+                "foxglove.JointStates",
+                [
+                    {
+                        "timestamp": _stamp(k),
+                        "joints": [{"name": n, "position": v} for n, v in zip(names, r[len(FREE_FLYER) :])],
+                    }
+                    for k, r in zip(ns, rows)
+                ],
+            )
+        )
+        series.append(
+            (
+                "/tf",
+                "foxglove.FrameTransform",
+                [
+                    {
+                        "timestamp": _stamp(k),
+                        "parent_frame_id": WORLD,
+                        "child_frame_id": BASE,
+                        "translation": {"x": r[0], "y": r[1], "z": r[2]},
+                        "rotation": {"x": r[3], "y": r[4], "z": r[5], "w": r[6]},
+                    }
+                    for k, r in zip(ns, rows)
+                ],
+            )
+        )
     com = samples(pattern, "com", FORMAT, 3).tolist()
     series.append(("/com", "foxglove.PoseInFrame", [_pose(k, *c) for k, c in zip(ns, com)]))
-    for topic, part in (("/zmp/reference", "zmp_reference"), ("/zmp/model", "zmp"), ("/zmp/multibody", "zmp_multibody")):
+    for topic, part in (
+        ("/zmp/reference", "zmp_reference"),
+        ("/zmp/model", "zmp"),
+        ("/zmp/multibody", "zmp_multibody"),
+    ):
         if pattern.get(part) is not None:
-            series.append((topic, "foxglove.PoseInFrame", [_pose(k, x, y, 0.0) for k, (x, y) in zip(ns, samples(pattern, part, FORMAT, 2).tolist())]))
+            series.append(
+                (
+                    topic,
+                    "foxglove.PoseInFrame",
+                    [_pose(k, x, y, 0.0) for k, (x, y) in zip(ns, samples(pattern, part, FORMAT, 2).tolist())],
+                )
+            )
     measured = cop(pattern)
     if measured is not None:
-        series.append(("/cop", "foxglove.PoseInFrame", [_pose(k, x, y, 0.0) for k, (x, y) in zip(ns, measured.tolist())]))
+        series.append(
+            ("/cop", "foxglove.PoseInFrame", [_pose(k, x, y, 0.0) for k, (x, y) in zip(ns, measured.tolist())])
+        )
 
     buf = io.BytesIO()
     w = Writer(buf)
     w.start(profile="", library="quadgait")
-    w.add_metadata("quadgait", {"robot": str(pattern.get("robot", "")), "engine": str(pattern.get("engine", "")), "sampling_period": repr(pattern.get("sampling_period"))})
-    schema_ids = {name: w.register_schema(name=name, encoding="jsonschema", data=orjson.dumps(s)) for name, s in SCHEMAS.items()}
+    w.add_metadata(
+        "quadgait",
+        {
+            "robot": str(pattern.get("robot", "")),
+            "engine": str(pattern.get("engine", "")),
+            "sampling_period": repr(pattern.get("sampling_period")),
+        },
+    )
+    schema_ids = {
+        name: w.register_schema(name=name, encoding="jsonschema", data=orjson.dumps(s)) for name, s in SCHEMAS.items()
+    }
 
     def channel(topic: str, schema: str) -> int:
         return w.register_channel(topic=topic, message_encoding="json", schema_id=schema_ids[schema])
@@ -182,7 +252,13 @@ def _footstep_messages(pattern: dict) -> list[tuple[int, dict]]:
     for i, f in enumerate(require(pattern, "footsteps", FORMAT)):
         stamp = nanoseconds(float(f.get("touch_down", 0.0)))
         msg = _pose(stamp, float(f["x"]), float(f["y"]), 0.0, _yaw_quaternion(float(f["yaw"])))
-        msg.update(index=i, side=f["side"], yaw=float(f["yaw"]), lift_off=float(f.get("lift_off", 0.0)), touch_down=float(f.get("touch_down", 0.0)))
+        msg.update(
+            index=i,
+            side=f["side"],
+            yaw=float(f["yaw"]),
+            lift_off=float(f.get("lift_off", 0.0)),
+            touch_down=float(f.get("touch_down", 0.0)),
+        )
         out.append((stamp, msg))
     return out
 
@@ -196,11 +272,31 @@ def _polygon_messages(polygons: list[dict]) -> list[tuple[int, dict]]:
     out = []
     for i, sp in enumerate(polygons):
         start, end = nanoseconds(float(sp["t_start"])), nanoseconds(float(sp["t_end"]))
-        line = {"type": LINE_LOOP, "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY}, "thickness": 0.008,
-                "scale_invariant": False, "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in sp["vertices"]],
-                "color": POLYGON_RGBA, "colors": [], "indices": []}
-        entity = {"timestamp": _stamp(start), "frame_id": WORLD, "id": "support_polygon", "lifetime": _stamp(max(end - start, 0)),
-                  "frame_locked": False, "metadata": [], "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [line],
-                  "triangles": [], "texts": [], "models": []}
+        line = {
+            "type": LINE_LOOP,
+            "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY},
+            "thickness": 0.008,
+            "scale_invariant": False,
+            "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in sp["vertices"]],
+            "color": POLYGON_RGBA,
+            "colors": [],
+            "indices": [],
+        }
+        entity = {
+            "timestamp": _stamp(start),
+            "frame_id": WORLD,
+            "id": "support_polygon",
+            "lifetime": _stamp(max(end - start, 0)),
+            "frame_locked": False,
+            "metadata": [],
+            "arrows": [],
+            "cubes": [],
+            "spheres": [],
+            "cylinders": [],
+            "lines": [line],
+            "triangles": [],
+            "texts": [],
+            "models": [],
+        }
         out.append((start, {"deletions": [], "entities": [entity]}))
     return out

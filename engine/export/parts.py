@@ -18,7 +18,9 @@ def require(pattern: dict, part: str, fmt: str, hint: str = "") -> object:
     value = pattern.get(part) if isinstance(pattern, dict) else None
     if value is None:
         what = "" if isinstance(pattern, dict) and "t" in pattern else " (it is not a walking pattern)"
-        raise ExportError(f"format {fmt!r} needs the pattern's {part!r}, which this result lacks{what}{hint}", format=fmt, part=part)
+        raise ExportError(
+            f"format {fmt!r} needs the pattern's {part!r}, which this result lacks{what}{hint}", format=fmt, part=part
+        )
     return value
 
 
@@ -27,7 +29,9 @@ def samples(pattern: dict, part: str, fmt: str, width: int) -> np.ndarray:
     t = np.asarray(require(pattern, "t", fmt), dtype=float)
     a = np.asarray(require(pattern, part, fmt), dtype=float)
     if a.ndim != 2 or a.shape != (t.shape[0], width):
-        raise ExportError(f"the pattern's {part!r} is {a.shape}, expected ({t.shape[0]}, {width})", format=fmt, part=part)
+        raise ExportError(
+            f"the pattern's {part!r} is {a.shape}, expected ({t.shape[0]}, {width})", format=fmt, part=part
+        )
     return a
 
 

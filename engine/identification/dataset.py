@@ -66,7 +66,9 @@ class Walk:
 FAMILIES = ("forward_slow", "forward_fast", "backward", "sideways", "turn_in_place", "mixed")
 
 
-def random_plan(rng: np.random.Generator, params, sampling_period: float = 0.005, family: str | None = None) -> FootstepPlan:
+def random_plan(
+    rng: np.random.Generator, params, sampling_period: float = 0.005, family: str | None = None
+) -> FootstepPlan:
     """A random walk command of one family of the robot's walking envelope.
 
     The ranges are fractions of the robot's own step limits and envelope (so that a smaller
@@ -119,13 +121,21 @@ def random_plan(rng: np.random.Generator, params, sampling_period: float = 0.005
         width = max(params.foot_spacing * rng.uniform(1.0, 1.15), lim.min_lateral)
         steps = int(rng.integers(4, 11))
         try:
-            return plan_walk(params, steps, stride, width, turn, lateral, Timing(single_support=ss, double_support=ds), ts)
+            return plan_walk(
+                params, steps, stride, width, turn, lateral, Timing(single_support=ss, double_support=ds), ts
+            )
         except PlanError:
             continue
     raise RuntimeError(f"could not draw a valid {family or 'random'} plan in 100 tries")
 
 
-def make_walk(plan: FootstepPlan, robot, excitation: float = 0.0, rng: np.random.Generator | None = None, frame: str = DEFAULT_FRAME) -> Walk:
+def make_walk(
+    plan: FootstepPlan,
+    robot,
+    excitation: float = 0.0,
+    rng: np.random.Generator | None = None,
+    frame: str = DEFAULT_FRAME,
+) -> Walk:
     """The cart-table pattern of ``plan`` walked by the IK, with its multi-body ZMP residual.
 
     Args:
@@ -148,7 +158,9 @@ def make_walk(plan: FootstepPlan, robot, excitation: float = 0.0, rng: np.random
     u, x1, _ = track_from_rest(cart_table_gains(params, ts, options)[1], ref[1:] - c0, c0)
     com = np.column_stack([x1[:, 0], x1[:, 3], np.full(tl.n_samples, params.com_height)])
     # the whole body as the pipeline moves it (with its yaw compensation): the model predicts that motion's ZMP
-    ik = solve_ik(robot, com, tl.feet, footstep_index=tl.footstep_index, yaw_compensation=YAW_COMPENSATION, sampling_period=ts)
+    ik = solve_ik(
+        robot, com, tl.feet, footstep_index=tl.footstep_index, yaw_compensation=YAW_COMPENSATION, sampling_period=ts
+    )
     mb = multibody_zmp(robot, ik.q, ts)
     residual = mb.zmp - x1 @ CartTable(params.com_height, ts).C1.T
     weight = np.ones(tl.n_samples)

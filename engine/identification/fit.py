@@ -93,7 +93,9 @@ def _solve_beta(phis: list[np.ndarray], rs: list[np.ndarray], ws: list[np.ndarra
     return np.linalg.solve(G, h)
 
 
-def _fit_axis(data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], m: int, ts: float, max_nfev: int, tick=None) -> _Axis:
+def _fit_axis(
+    data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], m: int, ts: float, max_nfev: int, tick=None
+) -> _Axis:
     """Sections of one axis; data = [(w scaled (N, 12), r axis (N,), weight (N,))].
 
     ``tick()`` is called at every evaluation (a cancelled job raises from it).
@@ -134,7 +136,9 @@ class Fit:
     feet: bool
 
 
-def _build(axes: list[_Axis], scale: np.ndarray, com_height: float, ts: float, frame: str | None, provenance: dict) -> QuadraticSystem:
+def _build(
+    axes: list[_Axis], scale: np.ndarray, com_height: float, ts: float, frame: str | None, provenance: dict
+) -> QuadraticSystem:
     blocks, brows, crows = [], [], []
     nw = scale.size
     for axis, ax in enumerate(axes):
@@ -195,10 +199,19 @@ def fit_second_block(
         best = None
         for i_m, m in enumerate(sections):
             done = (axis * len(sections) + i_m) / (2 * len(sections))
-            tick = None if progress is None else (lambda d=done, a=axis, mm=m: progress(d, f"axis {'xy'[a]}, {mm} sections"))
+            tick = (
+                None
+                if progress is None
+                else (lambda d=done, a=axis, mm=m: progress(d, f"axis {'xy'[a]}, {mm} sections"))
+            )
             ax = _fit_axis([data[i] for i in pick], m, ts, max_nfev, tick)
             dens = _den(ax.theta)
-            ax = _Axis(ax.theta, _solve_beta([_regressors(dens, w) for w, _, _ in data], [r for _, r, _ in data], [wt for _, _, wt in data]))
+            ax = _Axis(
+                ax.theta,
+                _solve_beta(
+                    [_regressors(dens, w) for w, _, _ in data], [r for _, r, _ in data], [wt for _, _, wt in data]
+                ),
+            )
             err = np.concatenate([(_regressors(dens, w) @ ax.beta - r)[wt > 0] for w, r, wt in vdata])
             rms = float(np.sqrt(np.mean(err**2)))
             val_rms[f"{'xy'[axis]}{m}"] = rms

@@ -35,7 +35,12 @@ VARIANTS = (
 def _code_version() -> str:
     try:
         root = Path(__file__).resolve().parents[2]
-        return subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=5).stdout.strip() or "unknown"
+        return (
+            subprocess.run(
+                ["git", "-C", str(root), "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=5
+            ).stdout.strip()
+            or "unknown"
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
@@ -63,7 +68,13 @@ def identify(
     say = progress or (lambda f, m: None)
     n_test = max(2 * len(FAMILIES), n_plans // 4)  # at least two held-out walks of every family
     fit_set = make_dataset(robot, n_plans, seed, EXCITATION, progress=lambda f, m: say(0.4 * f, f"fit data: {m}"))
-    held = make_dataset(robot, n_test, seed + HELD_OUT_SEED_OFFSET, 0.0, progress=lambda f, m: say(0.4 + 0.05 * f, f"held-out data: {m}"))
+    held = make_dataset(
+        robot,
+        n_test,
+        seed + HELD_OUT_SEED_OFFSET,
+        0.0,
+        progress=lambda f, m: say(0.4 + 0.05 * f, f"held-out data: {m}"),
+    )
     held_x = make_dataset(robot, n_test, seed + HELD_OUT_SEED_OFFSET, EXCITATION)
     val = fit_set[::5]
     train = [w for i, w in enumerate(fit_set) if i % 5]
@@ -89,7 +100,7 @@ def identify(
     for i, (name, frame, feet) in enumerate(variants):
         say(0.5 + 0.5 * i / len(variants), f"fitting {name}")
         tf = time.perf_counter()
-        share = (lambda f, m, i=i, name=name: say(0.5 + 0.5 * (i + f) / len(variants), f"fitting {name}: {m}"))
+        share = lambda f, m, i=i, name=name: say(0.5 + 0.5 * (i + f) / len(variants), f"fitting {name}: {m}")
         fit = fit_second_block(train, val, robot.params.com_height, frame=frame, feet=feet, progress=share)
         report[name] = {
             "frame": frame,

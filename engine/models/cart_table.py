@@ -70,7 +70,9 @@ class CartTable:
         """X1 of the cart at rest at (x, y) [m]: (x, 0, 0, y, 0, 0)."""
         return np.array([xy[0], 0.0, 0.0, xy[1], 0.0, 0.0])
 
-    def axis_states(self, jerk: np.ndarray, x0: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def axis_states(
+        self, jerk: np.ndarray, x0: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, x', x'') at k = 1 .. N of one axis under jerks (N, ...) from (x, x', x'')_0 (eq. 5).
 
         Every column of ``jerk`` is an independent input sequence. Each axis is a triple

@@ -110,7 +110,9 @@ class QuadraticSystem:
     def cart_table(self) -> CartTable:
         return CartTable(self.com_height, self.sampling_period)
 
-    def correction(self, u: np.ndarray, x1: np.ndarray, frame: WalkFrame | None = None, x2_0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def correction(
+        self, u: np.ndarray, x1: np.ndarray, frame: WalkFrame | None = None, x2_0: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The second block's states X2_k and its ZMP correction C2 X2_k (world) for k = 1 .. N.
 
         Args:
@@ -195,7 +197,16 @@ class QuadraticSystem:
         if not isinstance(d, dict) or d.get("format") != "quadgait.quadratic_system/1":
             raise ModelError("not a quadgait quadratic-system file (format quadgait.quadratic_system/1)")
         try:
-            return cls(float(d["com_height"]), float(d["sampling_period"]), np.array(d["A2"]), np.array(d["B2"]), np.array(d["C2"]), None if d.get("E2") is None else np.array(d["E2"]), d["frame"], d.get("provenance", {}))
+            return cls(
+                float(d["com_height"]),
+                float(d["sampling_period"]),
+                np.array(d["A2"]),
+                np.array(d["B2"]),
+                np.array(d["C2"]),
+                None if d.get("E2") is None else np.array(d["E2"]),
+                d["frame"],
+                d.get("provenance", {}),
+            )
         except KeyError as e:
             raise ModelError(f"quadratic-system file lacks {e.args[0]!r}") from None
 
@@ -221,7 +232,14 @@ class QuadraticStepper:
         self.C1 = model.cart_table.C1  # built once: the property makes a Kronecker product
         self.state = np.zeros(model.n2)
 
-    def step(self, u: np.ndarray, x1: np.ndarray, origin: np.ndarray | None = None, heading: float = 0.0, feet: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def step(
+        self,
+        u: np.ndarray,
+        x1: np.ndarray,
+        origin: np.ndarray | None = None,
+        heading: float = 0.0,
+        feet: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         m = self.model
         ul, xl = (u, x1) if origin is None else local_sample(u, x1, origin, heading)
         x2 = m.A2 @ self.state + m.B2 @ np.outer(ul, xl).ravel()  # u~ (x) X1~

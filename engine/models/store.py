@@ -78,7 +78,11 @@ def fit_figures(report: dict, model: QuadraticSystem) -> dict:
     for entry in (report or {}).values():
         if not (isinstance(entry, dict) and isinstance(entry.get("held_out"), dict)):
             continue
-        if entry.get("frame") == model.frame and bool(entry.get("feet_input")) == (model.E2 is not None) and entry.get("n2", model.n2) == model.n2:
+        if (
+            entry.get("frame") == model.frame
+            and bool(entry.get("feet_input")) == (model.E2 is not None)
+            and entry.get("n2", model.n2) == model.n2
+        ):
             h, hx = entry["held_out"], entry.get("held_out_excited") or {}
             out = {
                 "held_out_ratio_rms": h.get(SCORE),
@@ -205,12 +209,27 @@ class ModelStore:
         if isinstance(data, dict) and data.get("format") == FORMAT:
             model = QuadraticSystem.from_dict(data.get("model"))
             info = ModelVersion(
-                data["robot"], data["version"], model.sampling_period, model.com_height, model_class(model), model.n2, dict(data.get("fit") or {}), data.get("created")
+                data["robot"],
+                data["version"],
+                model.sampling_period,
+                model.com_height,
+                model_class(model),
+                model.n2,
+                dict(data.get("fit") or {}),
+                data.get("created"),
             )
         else:  # a shipped model: the bare quadratic-system file with its report as provenance
             model = QuadraticSystem.from_dict(data)
             name = robot or str(model.provenance.get("robot", path.name.split("_ts")[0]))
-            info = ModelVersion(name, f"shipped:ts{_ts_us(model.sampling_period)}", model.sampling_period, model.com_height, model_class(model), model.n2, fit_figures(model.provenance, model))
+            info = ModelVersion(
+                name,
+                f"shipped:ts{_ts_us(model.sampling_period)}",
+                model.sampling_period,
+                model.com_height,
+                model_class(model),
+                model.n2,
+                fit_figures(model.provenance, model),
+            )
         out = StoredModel(info, model)
         self._cache[str(path)] = (stamp, out)
         return out
@@ -233,10 +252,18 @@ class ModelStore:
     def _written(self, robot: str | None = None) -> list[StoredModel]:
         if self.root is None or not self.root.is_dir():
             return []
-        dirs = [self.root / _check_robot(robot)] if robot else [d for d in sorted(self.root.iterdir()) if d.is_dir() and _ROBOT_RE.match(d.name)]
+        dirs = (
+            [self.root / _check_robot(robot)]
+            if robot
+            else [d for d in sorted(self.root.iterdir()) if d.is_dir() and _ROBOT_RE.match(d.name)]
+        )
         out = []
         for d in dirs:
-            files = [(int(m.group(1)), p) for p in d.glob("v*.json") if (m := _VERSION_RE.match(p.stem))] if d.is_dir() else []
+            files = (
+                [(int(m.group(1)), p) for p in d.glob("v*.json") if (m := _VERSION_RE.match(p.stem))]
+                if d.is_dir()
+                else []
+            )
             for _, p in sorted(files):
                 try:
                     out.append(self._load(p, d.name, p.stem))
@@ -277,7 +304,9 @@ class ModelStore:
         """The promotions of ``robot``, oldest first: {version, previous, forced, reason, at}."""
         return list(self._state()["robots"].get(_check_robot(robot), []))
 
-    def _active_in(self, state: dict, robot: str, sampling_period: float, com_height: float, cls: str) -> StoredModel | None:
+    def _active_in(
+        self, state: dict, robot: str, sampling_period: float, com_height: float, cls: str
+    ) -> StoredModel | None:
         for entry in reversed(state["robots"].get(robot, [])):
             if entry.get("version") is None:
                 continue
@@ -292,12 +321,16 @@ class ModelStore:
                 return s
         return None
 
-    def active(self, robot: str, sampling_period: float, com_height: float, model_class: str = DEFAULT_CLASS) -> StoredModel | None:
+    def active(
+        self, robot: str, sampling_period: float, com_height: float, model_class: str = DEFAULT_CLASS
+    ) -> StoredModel | None:
         """The model the engines use for this key, or None."""
         _check_robot(robot)
         return self._active_in(self._state(), robot, sampling_period, com_height, model_class)
 
-    def require(self, robot: str, sampling_period: float, com_height: float, model_class: str = DEFAULT_CLASS) -> StoredModel:
+    def require(
+        self, robot: str, sampling_period: float, com_height: float, model_class: str = DEFAULT_CLASS
+    ) -> StoredModel:
         """:meth:`active`, or a ModelNotIdentifiedError that says how to get one."""
         s = self.active(robot, sampling_period, com_height, model_class)
         if s is None:
@@ -327,7 +360,9 @@ class ModelStore:
             json.dump(state, f, indent=1)
         os.replace(tmp, self.root / "active.json")
 
-    def write(self, model: QuadraticSystem, report: dict, robot: str | None = None, *, promote_first: bool = True) -> ModelVersion:
+    def write(
+        self, model: QuadraticSystem, report: dict, robot: str | None = None, *, promote_first: bool = True
+    ) -> ModelVersion:
         """Write ``model`` (its fit ``report`` kept with it) as a new version beside the others.
 
         The version does not become active, except (``promote_first``) when its key has no model
@@ -343,21 +378,43 @@ class ModelStore:
         d = self._writable() / robot
         d.mkdir(parents=True, exist_ok=True)
         fit = fit_figures(report, model)
-        model = QuadraticSystem(model.com_height, model.sampling_period, model.A2, model.B2, model.C2, E2=model.E2, frame=model.frame, provenance=report)
+        model = QuadraticSystem(
+            model.com_height,
+            model.sampling_period,
+            model.A2,
+            model.B2,
+            model.C2,
+            E2=model.E2,
+            frame=model.frame,
+            provenance=report,
+        )
         fd, tmp = tempfile.mkstemp(dir=d, prefix=".new.", suffix=".json")
         try:
             with os.fdopen(fd, "w") as f, self._locked():
                 n = 1 + max((int(m.group(1)) for p in d.glob("v*.json") if (m := _VERSION_RE.match(p.stem))), default=0)
                 version = f"v{n}"
                 created = time.time()
-                json.dump({"format": FORMAT, "robot": robot, "version": version, "created": created, "fit": fit, "model": model.to_dict()}, f, indent=1)
+                json.dump(
+                    {
+                        "format": FORMAT,
+                        "robot": robot,
+                        "version": version,
+                        "created": created,
+                        "fit": fit,
+                        "model": model.to_dict(),
+                    },
+                    f,
+                    indent=1,
+                )
                 f.flush()
                 os.link(tmp, d / f"{version}.json")  # exclusive: fails rather than overwrite
                 info = self.get(robot, version).info
                 if promote_first:
                     state = self._state()
                     if self._active_in(state, robot, info.sampling_period, info.com_height, info.model_class) is None:
-                        state["robots"].setdefault(robot, []).append({"version": version, "previous": None, "forced": False, "reason": "first", "at": created})
+                        state["robots"].setdefault(robot, []).append(
+                            {"version": version, "previous": None, "forced": False, "reason": "first", "at": created}
+                        )
                         self._save_state(state)
         finally:
             try:
@@ -383,7 +440,13 @@ class ModelStore:
                 if new is None or old is None or not new < old:
                     raise PromotionRefusedError(robot, cand.version, current.info.version, new, old)
             state["robots"].setdefault(robot, []).append(
-                {"version": cand.version, "previous": current.info.version if current else None, "forced": bool(force), "reason": "promote", "at": time.time()}
+                {
+                    "version": cand.version,
+                    "previous": current.info.version if current else None,
+                    "forced": bool(force),
+                    "reason": "promote",
+                    "at": time.time(),
+                }
             )
             self._save_state(state)
         return cand
@@ -394,7 +457,9 @@ class ModelStore:
             state = self._state()
             entries = state["robots"].get(_check_robot(robot), [])
             if not entries:
-                raise PromotionRefusedError(robot, None, None, None, None, reason=f"robot {robot!r} has no promotion to roll back")
+                raise PromotionRefusedError(
+                    robot, None, None, None, None, reason=f"robot {robot!r} has no promotion to roll back"
+                )
             undone = entries.pop()
             self._save_state(state)
             try:

@@ -99,7 +99,9 @@ class WalkFrame:
 
     def __getitem__(self, index) -> "WalkFrame":
         """The frame of some samples (a slice or index array)."""
-        return WalkFrame(self.origin[index], self.heading[index], None if self.feet_input is None else self.feet_input[index])
+        return WalkFrame(
+            self.origin[index], self.heading[index], None if self.feet_input is None else self.feet_input[index]
+        )
 
 
 N_FEET_INPUT = 5
@@ -114,7 +116,16 @@ def local_sample(u: np.ndarray, x1: np.ndarray, origin, heading: float) -> tuple
     c, s = math.cos(heading), math.sin(heading)
     px, py = x1[0] - origin[0], x1[3] - origin[1]
     ul = np.array([c * u[0] + s * u[1], -s * u[0] + c * u[1]])
-    xl = np.array([c * px + s * py, c * x1[1] + s * x1[4], c * x1[2] + s * x1[5], -s * px + c * py, -s * x1[1] + c * x1[4], -s * x1[2] + c * x1[5]])
+    xl = np.array(
+        [
+            c * px + s * py,
+            c * x1[1] + s * x1[4],
+            c * x1[2] + s * x1[5],
+            -s * px + c * py,
+            -s * x1[1] + c * x1[4],
+            -s * x1[2] + c * x1[5],
+        ]
+    )
     return ul, xl
 
 
@@ -148,5 +159,7 @@ def _frame(timeline: Timeline, robot: RobotParameters, kind: str) -> WalkFrame:
         yaws = np.array([f.yaw for f in fs])
         return WalkFrame(centres[idx], yaws[idx])
     if kind == "zmp_reference":
-        return WalkFrame(timeline.zmp_reference.copy(), mean_yaw(timeline.feet["left"][:, 3], timeline.feet["right"][:, 3]))
+        return WalkFrame(
+            timeline.zmp_reference.copy(), mean_yaw(timeline.feet["left"][:, 3], timeline.feet["right"][:, 3])
+        )
     raise ModelError(f"unknown walk frame {kind!r}; known: {', '.join(FRAMES)}")

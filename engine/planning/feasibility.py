@@ -90,7 +90,9 @@ def swing_gap(start, end, stance, robot: RobotParameters) -> float:
     s = np.arange(1, SWEEP_SAMPLES + 1) / SWEEP_SAMPLES
     a, b = np.asarray(start, float), np.asarray(end, float)
     dyaw = wrap_angle(b[2] - a[2])
-    swing = sole_rectangles(_poses(a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), a[2] + s * dyaw, np.full(s.size, b[3])), robot)
+    swing = sole_rectangles(
+        _poses(a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), a[2] + s * dyaw, np.full(s.size, b[3])), robot
+    )
     st = sole_rectangles(_poses(*np.tile(np.asarray(stance, float), (s.size, 1)).T), robot)
     return float(separation(swing, st).min()) - robot.limits.clearance
 

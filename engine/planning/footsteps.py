@@ -143,11 +143,20 @@ def footsteps_from_json(data) -> list[Footstep]:
             raise PlanError(f"footsteps[{i}] must be an object", field=f"footsteps[{i}]", footstep=i)
         side = f.get("side")
         if side not in SIDES:
-            raise PlanError(f"footsteps[{i}].side must be 'left' or 'right', got {side!r}", field=f"footsteps[{i}].side", footstep=i)
+            raise PlanError(
+                f"footsteps[{i}].side must be 'left' or 'right', got {side!r}", field=f"footsteps[{i}].side", footstep=i
+            )
         for k in ("x", "y"):
             if k not in f:
                 raise PlanError(f"footsteps[{i}].{k} is missing", field=f"footsteps[{i}].{k}", footstep=i)
-        out.append(Footstep(side, _finite(f["x"], f"footsteps[{i}].x"), _finite(f["y"], f"footsteps[{i}].y"), _finite(f.get("yaw", 0.0), f"footsteps[{i}].yaw")))
+        out.append(
+            Footstep(
+                side,
+                _finite(f["x"], f"footsteps[{i}].x"),
+                _finite(f["y"], f"footsteps[{i}].y"),
+                _finite(f.get("yaw", 0.0), f"footsteps[{i}].yaw"),
+            )
+        )
     return out
 
 
@@ -189,18 +198,30 @@ def validate_plan(plan: FootstepPlan, robot: RobotParameters) -> FootstepPlan:
             raise PlanError(f"timing.{name} must be within [{lo}, {hi}] s, got {v}", field=f"timing.{name}")
         n = v / ts
         if abs(n - round(n)) > 1e-6:
-            raise PlanError(f"timing.{name} = {v} s is not a multiple of the sampling period {ts} s", field=f"timing.{name}")
+            raise PlanError(
+                f"timing.{name} = {v} s is not a multiple of the sampling period {ts} s", field=f"timing.{name}"
+            )
     if t.double_support == 0.0 and len(fs) > 3:
-        raise PlanError("timing.double_support must be positive for walks of more than one step", field="timing.double_support")
+        raise PlanError(
+            "timing.double_support must be positive for walks of more than one step", field="timing.double_support"
+        )
     for i, f in enumerate(fs):
         if f.side not in SIDES:
-            raise PlanError(f"footsteps[{i}].side must be 'left' or 'right', got {f.side!r}", field=f"footsteps[{i}].side", footstep=i)
+            raise PlanError(
+                f"footsteps[{i}].side must be 'left' or 'right', got {f.side!r}",
+                field=f"footsteps[{i}].side",
+                footstep=i,
+            )
         for k in ("x", "y", "yaw"):
             v = getattr(f, k)
             if not math.isfinite(v):
                 raise PlanError(f"footsteps[{i}].{k} must be finite, got {v}", field=f"footsteps[{i}].{k}", footstep=i)
             if abs(v) > 1e4:
-                raise PlanError(f"footsteps[{i}].{k} = {v} is out of range (|value| <= 1e4)", field=f"footsteps[{i}].{k}", footstep=i)
+                raise PlanError(
+                    f"footsteps[{i}].{k} = {v} is out of range (|value| <= 1e4)",
+                    field=f"footsteps[{i}].{k}",
+                    footstep=i,
+                )
     for i in range(1, len(fs)):
         if fs[i].side == fs[i - 1].side:
             raise PlanError(
@@ -213,21 +234,43 @@ def validate_plan(plan: FootstepPlan, robot: RobotParameters) -> FootstepPlan:
         fwd, lat, dyaw = _relative(fs[i - 1], fs[i])
         what = f"footsteps[{i}]"
         if fwd > lim.max_forward + 1e-12:
-            raise PlanError(f"{what} is {fwd:.3f} m ahead of footsteps[{i - 1}], more than the {lim.max_forward} m limit", field=what, footstep=i)
+            raise PlanError(
+                f"{what} is {fwd:.3f} m ahead of footsteps[{i - 1}], more than the {lim.max_forward} m limit",
+                field=what,
+                footstep=i,
+            )
         if -fwd > lim.max_backward + 1e-12:
-            raise PlanError(f"{what} is {-fwd:.3f} m behind footsteps[{i - 1}], more than the {lim.max_backward} m limit", field=what, footstep=i)
+            raise PlanError(
+                f"{what} is {-fwd:.3f} m behind footsteps[{i - 1}], more than the {lim.max_backward} m limit",
+                field=what,
+                footstep=i,
+            )
         if lat < lim.min_lateral - 1e-12:
-            raise PlanError(f"{what} is {lat:.3f} m beside footsteps[{i - 1}], less than the {lim.min_lateral:.3f} m needed to keep the feet apart (sole width and clearance)", field=what, footstep=i)
+            raise PlanError(
+                f"{what} is {lat:.3f} m beside footsteps[{i - 1}], less than the {lim.min_lateral:.3f} m needed to keep the feet apart (sole width and clearance)",
+                field=what,
+                footstep=i,
+            )
         if lat > lim.max_lateral + 1e-12:
-            raise PlanError(f"{what} is {lat:.3f} m beside footsteps[{i - 1}], more than the {lim.max_lateral} m limit", field=what, footstep=i)
+            raise PlanError(
+                f"{what} is {lat:.3f} m beside footsteps[{i - 1}], more than the {lim.max_lateral} m limit",
+                field=what,
+                footstep=i,
+            )
         if abs(dyaw) > lim.max_yaw + 1e-12:
-            raise PlanError(f"{what} turns {dyaw:.3f} rad from footsteps[{i - 1}], more than the {lim.max_yaw} rad limit", field=f"{what}.yaw", footstep=i)
+            raise PlanError(
+                f"{what} turns {dyaw:.3f} rad from footsteps[{i - 1}], more than the {lim.max_yaw} rad limit",
+                field=f"{what}.yaw",
+                footstep=i,
+            )
         if i >= 2:
             # the swing foot travels from its own previous footstep: bound that too (2 x forward)
             a, b = fs[i - 2], fs[i]
             travel = math.hypot(b.x - a.x, b.y - a.y)
             if travel > 2.0 * max(lim.max_forward, lim.max_lateral) + 1e-12:
-                raise PlanError(f"{what} is {travel:.3f} m from the same foot's previous footstep", field=what, footstep=i)
+                raise PlanError(
+                    f"{what} is {travel:.3f} m from the same foot's previous footstep", field=what, footstep=i
+                )
     feasibility.check_soles(fs, robot)
     feasibility.check_envelope(fs, t, robot)
     n = plan.n_samples()
@@ -250,7 +293,9 @@ def make_plan(
 def centre_line_foot(side: str, cx: float, cy: float, heading: float, width: float) -> Footstep:
     """The footstep of ``side`` beside the centre-line point (cx, cy) [m] facing ``heading`` [rad]."""
     sgn = 1.0 if side == "left" else -1.0
-    return Footstep(side, cx - sgn * 0.5 * width * math.sin(heading), cy + sgn * 0.5 * width * math.cos(heading), heading)
+    return Footstep(
+        side, cx - sgn * 0.5 * width * math.sin(heading), cy + sgn * 0.5 * width * math.cos(heading), heading
+    )
 
 
 def _as_row(f: Footstep) -> tuple[float, float, float, float]:
@@ -323,7 +368,9 @@ def walk_centre_line(
     return out
 
 
-def check_walk_command(robot: RobotParameters, steps, stride, width, turn, lateral) -> tuple[float, float, float, float]:
+def check_walk_command(
+    robot: RobotParameters, steps, stride, width, turn, lateral
+) -> tuple[float, float, float, float]:
     """A walk command's (stride, width, turn, lateral) as floats, or PlanError naming the field."""
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise PlanError(f"steps must be a positive integer, got {steps!r}", field="walk.steps")

@@ -105,7 +105,9 @@ class Envelope:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
-                raise ParameterError(f"envelope.{f.name} must be a positive finite number, got {v!r}", field=f"envelope.{f.name}")
+                raise ParameterError(
+                    f"envelope.{f.name} must be a positive finite number, got {v!r}", field=f"envelope.{f.name}"
+                )
 
 
 def min_lateral_of(sole: SoleRectangle, clearance: float) -> float:
@@ -148,7 +150,9 @@ class RobotParameters:
         for f in dataclasses.fields(lim):
             v = getattr(lim, f.name)
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
-                raise ParameterError(f"step_limits.{f.name} must be a finite number >= 0, got {v!r}", field=f"step_limits.{f.name}")
+                raise ParameterError(
+                    f"step_limits.{f.name} must be a finite number >= 0, got {v!r}", field=f"step_limits.{f.name}"
+                )
         need = min_lateral_of(self.sole, lim.clearance)
         if lim.min_lateral is None:
             # frozen: the derived bound is written once, here, so that every reader sees a number

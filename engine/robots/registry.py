@@ -222,7 +222,9 @@ def _read_robot_file(path: Path) -> _Spec:
             raise RobotError(f"robot file {where!r}: missing key {dotted!r}", field=dotted)
         value = table[key]
         if not isinstance(value, kind) or isinstance(value, bool):
-            raise RobotError(f"robot file {where!r}: {dotted!r} has the wrong type ({type(value).__name__})", field=dotted)
+            raise RobotError(
+                f"robot file {where!r}: {dotted!r} has the wrong type ({type(value).__name__})", field=dotted
+            )
         return value
 
     def table(key: str, required: bool) -> Mapping:
@@ -295,7 +297,9 @@ def _read_robot_file(path: Path) -> _Spec:
     for group in ("bend", "rest"):
         g = posture.get(group, {})
         if not isinstance(g, dict) or not all(isinstance(v, (int, float)) for v in g.values()):
-            raise RobotError(f"robot file {where!r}: posture.{group} must map joint names to angles [rad]", field=f"posture.{group}")
+            raise RobotError(
+                f"robot file {where!r}: posture.{group} must map joint names to angles [rad]", field=f"posture.{group}"
+            )
         angles[group] = {k: float(v) for k, v in g.items()}
     torso = posture.get("torso_frame")
     if torso is not None and not isinstance(torso, str):
@@ -337,14 +341,23 @@ def _build(spec: _Spec) -> Robot:
             continue
         name, parent, placement = entry
         if not model.existFrame(parent):
-            raise RobotError(f"{spec.name}: frame {parent!r} (parent of the {side} sole) is not in the model", field=f"sole_frames.{side}.parent")
+            raise RobotError(
+                f"{spec.name}: frame {parent!r} (parent of the {side} sole) is not in the model",
+                field=f"sole_frames.{side}.parent",
+            )
         if model.existFrame(name):
-            raise RobotError(f"{spec.name}: sole frame name {name!r} is already in the model", field=f"sole_frames.{side}.name")
+            raise RobotError(
+                f"{spec.name}: sole frame name {name!r} is already in the model", field=f"sole_frames.{side}.name"
+            )
         pf = model.frames[model.getFrameId(parent)]
-        model.addFrame(pin.Frame(name, pf.parentJoint, model.getFrameId(parent), pf.placement * placement, pin.FrameType.OP_FRAME))
+        model.addFrame(
+            pin.Frame(name, pf.parentJoint, model.getFrameId(parent), pf.placement * placement, pin.FrameType.OP_FRAME)
+        )
         sole_frames[side] = name
     if spec.torso_frame is not None and not model.existFrame(spec.torso_frame):
-        raise RobotError(f"{spec.name}: torso frame {spec.torso_frame!r} is not in the model", field="posture.torso_frame")
+        raise RobotError(
+            f"{spec.name}: torso frame {spec.torso_frame!r} is not in the model", field="posture.torso_frame"
+        )
 
     q_ref = _reference_posture(model, spec)
     q_rest = q_ref.copy()
@@ -368,7 +381,10 @@ def _build(spec: _Spec) -> Robot:
     com_height = float(com[2] - 0.5 * (p_l[2] + p_r[2]))
     foot_spacing = float((base.rotation.T @ (p_l - p_r))[1])
     if not foot_spacing > 0.0:
-        raise RobotError(f"{spec.name}: the left sole is not left of the right one (spacing {foot_spacing:.3f} m)", field="sole_frames")
+        raise RobotError(
+            f"{spec.name}: the left sole is not left of the right one (spacing {foot_spacing:.3f} m)",
+            field="sole_frames",
+        )
 
     q_start = q_ref.copy()
     q_start[:2] -= 0.5 * (p_l[:2] + p_r[:2])
@@ -381,7 +397,10 @@ def _build(spec: _Spec) -> Robot:
             q_start=q_start,
         ).q[0]
     except EngineError as exc:
-        raise RobotError(f"{spec.name}: no half-sitting posture with the CoM {com_height:.3f} m over the feet: {exc.message}", field="posture") from exc
+        raise RobotError(
+            f"{spec.name}: no half-sitting posture with the CoM {com_height:.3f} m over the feet: {exc.message}",
+            field="posture",
+        ) from exc
 
     try:
         params = RobotParameters(
@@ -421,7 +440,9 @@ def _reference_posture(model: pin.Model, spec: _Spec) -> np.ndarray:
             pin.loadReferenceConfigurations(model, str(spec.srdf), False)
             q = np.array(model.referenceConfigurations["half_sitting"], dtype=float)
         except Exception as exc:
-            raise RobotError(f"{spec.name}: no half_sitting posture in {str(spec.srdf)!r}: {exc}", field="srdf") from exc
+            raise RobotError(
+                f"{spec.name}: no half_sitting posture in {str(spec.srdf)!r}: {exc}", field="srdf"
+            ) from exc
         q[:7] = [0, 0, 0, 0, 0, 0, 1]
         return q
     q = pin.neutral(model)
@@ -439,7 +460,9 @@ def _set_joints(model: pin.Model, q: np.ndarray, angles: Mapping[str, float], sp
             raise RobotError(f"{spec.name}: joint {joint!r} in {field} is not a 1-DOF joint", field=f"{field}.{joint}")
         lo, hi = model.lowerPositionLimit[model.idx_qs[jid]], model.upperPositionLimit[model.idx_qs[jid]]
         if not lo <= value <= hi:
-            raise RobotError(f"{spec.name}: {field}.{joint} = {value} rad is outside [{lo:.4f}, {hi:.4f}]", field=f"{field}.{joint}")
+            raise RobotError(
+                f"{spec.name}: {field}.{joint} = {value} rad is outside [{lo:.4f}, {hi:.4f}]", field=f"{field}.{joint}"
+            )
         q[model.idx_qs[jid]] = value
 
 

@@ -26,7 +26,9 @@ if TYPE_CHECKING:
     from engine.simulation.model import SimModel
 
 
-def ground_wrench(sim: "SimModel", data: mujoco.MjData, touching: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def ground_wrench(
+    sim: "SimModel", data: mujoco.MjData, touching: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Total ground reaction on the robot after ``mj_step`` / ``mj_forward``.
 
     Args:

@@ -111,7 +111,9 @@ class SimModel:
         return q
 
 
-def build_model(robot: "Robot", *, timestep: float = 0.001, servo: ServoParameters | None = None, cache_dir: Path | None = None) -> SimModel:
+def build_model(
+    robot: "Robot", *, timestep: float = 0.001, servo: ServoParameters | None = None, cache_dir: Path | None = None
+) -> SimModel:
     """The MuJoCo model of ``robot`` (module docstring), compiled.
 
     Args:
@@ -126,7 +128,9 @@ def build_model(robot: "Robot", *, timestep: float = 0.001, servo: ServoParamete
             not in the MuJoCo model.
     """
     if not (isinstance(timestep, (int, float)) and np.isfinite(timestep) and 0.0 < timestep <= 0.01):
-        raise ParameterError(f"simulation timestep must be in (0, 0.01] s, got {timestep!r}", field="simulation.timestep")
+        raise ParameterError(
+            f"simulation timestep must be in (0, 0.01] s, got {timestep!r}", field="simulation.timestep"
+        )
     params = servo if servo is not None else servo_parameters(robot)
     gains = joint_gains(robot, params)
     xml, child_link = _urdf_for_mujoco(robot, cache_dir)
@@ -146,7 +150,15 @@ def build_model(robot: "Robot", *, timestep: float = 0.001, servo: ServoParamete
         geom.group = 1
     solref = [CONTACT_STEPS * float(timestep), 1.0]  # (time constant [s], damping ratio [-])
     friction = [params.friction, 0.005, 0.0001]  # sliding, torsional, rolling (MuJoCo's defaults for the last two)
-    spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 1.0], friction=friction, contype=1, conaffinity=1, solref=solref)
+    spec.worldbody.add_geom(
+        name=FLOOR,
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0.0, 0.0, 1.0],
+        friction=friction,
+        contype=1,
+        conaffinity=1,
+        solref=solref,
+    )
 
     model_pin = robot.model
     for side in SIDES:
@@ -154,7 +166,9 @@ def build_model(robot: "Robot", *, timestep: float = 0.001, servo: ServoParamete
         link = child_link.get(model_pin.names[frame.parentJoint])
         body = spec.body(link) if link else None
         if body is None:
-            raise RobotError(f"{robot.name}: the {side} sole's link {link!r} is not a MuJoCo body", field=f"sole_frames.{side}")
+            raise RobotError(
+                f"{robot.name}: the {side} sole's link {link!r} is not a MuJoCo body", field=f"sole_frames.{side}"
+            )
         place = frame.placement  # in the parent joint's frame, which is the child link's frame
         corners = robot.params.sole_corners(side)
         centre = corners.mean(axis=0)
@@ -195,7 +209,10 @@ def build_model(robot: "Robot", *, timestep: float = 0.001, servo: ServoParamete
     ids = [jid(n) for n in robot.joint_names]
     for i in ids:
         if int(model.jnt_type[i]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
-            raise RobotError(f"{robot.name}: joint {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, i)!r} is not 1-DOF in MuJoCo", field="urdf")
+            raise RobotError(
+                f"{robot.name}: joint {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, i)!r} is not 1-DOF in MuJoCo",
+                field="urdf",
+            )
     free = jid(FREE_JOINT)
     name2id = lambda kind, n: mujoco.mj_name2id(model, kind, n)  # noqa: E731
 
@@ -275,7 +292,10 @@ def _resolve_uri(uri: str, base: Path, package_dirs, name: str) -> Path:
         for d in package_dirs:
             if (Path(d) / rel).is_file():
                 return Path(d) / rel
-        raise RobotError(f"{name}: mesh {uri!r} is in none of the package folders {[str(d) for d in package_dirs]}", field="package_dirs")
+        raise RobotError(
+            f"{name}: mesh {uri!r} is in none of the package folders {[str(d) for d in package_dirs]}",
+            field="package_dirs",
+        )
     if uri.startswith("file://"):
         uri = uri[len("file://") :]
     p = Path(uri)

@@ -88,7 +88,9 @@ def add_simulation(pattern: Pattern, robot, options: SimulationOptions | None = 
         raise ParameterError("the simulation needs the pattern's joint trajectory (include 'joints')", field="include")
     if pattern.robot != robot.name:
         raise ParameterError(f"the pattern is for robot {pattern.robot!r}, not {robot.name!r}", field="robot")
-    result = simulate(robot, pattern.joints.q, pattern.sampling_period, options, footsteps=pattern.footsteps, progress=progress)
+    result = simulate(
+        robot, pattern.joints.q, pattern.sampling_period, options, footsteps=pattern.footsteps, progress=progress
+    )
     part = simulation_part(result, pattern, options)
     metrics = dict(pattern.metrics)
     metrics["simulation_verdict"] = part["verdict"]

@@ -71,9 +71,13 @@ class SimulationOptions(Criteria):
     def __post_init__(self) -> None:
         super().__post_init__()
         if not (isinstance(self.timestep, (int, float)) and math.isfinite(self.timestep) and self.timestep > 0.0):
-            raise ParameterError(f"simulation timestep must be a positive number, got {self.timestep!r}", field="simulation.timestep")
+            raise ParameterError(
+                f"simulation timestep must be a positive number, got {self.timestep!r}", field="simulation.timestep"
+            )
         if not (isinstance(self.settle, (int, float)) and math.isfinite(self.settle) and 0.0 <= self.settle <= 10.0):
-            raise ParameterError(f"simulation settle must be in [0, 10] s, got {self.settle!r}", field="simulation.settle")
+            raise ParameterError(
+                f"simulation settle must be in [0, 10] s, got {self.settle!r}", field="simulation.settle"
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,7 +175,9 @@ def simulate(
     model_pin = robot.model
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != model_pin.nq:
-        raise ParameterError(f"joints.q must have shape (N, {model_pin.nq}) for {robot.name}, got {q.shape}", field="joints.q")
+        raise ParameterError(
+            f"joints.q must have shape (N, {model_pin.nq}) for {robot.name}, got {q.shape}", field="joints.q"
+        )
     if q.shape[0] < 2:
         raise ParameterError(f"a simulation needs at least 2 samples, got {q.shape[0]}", field="joints.q")
     if not np.all(np.isfinite(q)):
@@ -179,7 +185,9 @@ def simulate(
     ts, dt = float(sampling_period), float(options.timestep)
     k_steps = int(round(ts / dt)) if ts > 0.0 else 0
     if not (math.isfinite(ts) and k_steps >= 1 and abs(k_steps * dt - ts) <= 1e-9 * ts):
-        raise ParameterError(f"the simulation timestep {dt} s must divide the pattern period {ts} s", field="simulation.timestep")
+        raise ParameterError(
+            f"the simulation timestep {dt} s must divide the pattern period {ts} s", field="simulation.timestep"
+        )
 
     sim = sim_model(robot, dt, options.servo)
     m = sim.model

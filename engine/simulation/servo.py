@@ -67,7 +67,9 @@ class ServoParameters:
         for f in fields(self):
             v = getattr(self, f.name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
-                raise RobotError(f"simulation.{f.name} must be a positive number, got {v!r}", field=f"simulation.{f.name}")
+                raise RobotError(
+                    f"simulation.{f.name} must be a positive number, got {v!r}", field=f"simulation.{f.name}"
+                )
 
 
 # TALOS: w_max dt = 1 at the 1 ms step (below the bound 2). theta = 0.005 rad: on the 10-step
@@ -92,7 +94,10 @@ def servo_parameters(robot: "Robot") -> ServoParameters:
     known = {f.name for f in fields(ServoParameters)}
     unknown = set(table) - known
     if unknown:
-        raise RobotError(f"robot file {str(path)!r}: unknown simulation keys {sorted(unknown)}; known: {sorted(known)}", field="simulation")
+        raise RobotError(
+            f"robot file {str(path)!r}: unknown simulation keys {sorted(unknown)}; known: {sorted(known)}",
+            field="simulation",
+        )
     return ServoParameters(**{k: table[k] for k in table})
 
 
@@ -124,7 +129,9 @@ def joint_gains(robot: "Robot", params: ServoParameters) -> JointGains:
     effort = np.asarray(model.effortLimit, dtype=float)[idx]
     if not np.all(effort > 0.0):
         bad = robot.joint_names[int(np.argmin(effort))]
-        raise RobotError(f"{robot.name}: joint {bad!r} has no positive effort limit in the URDF; the servo needs one", field="urdf")
+        raise RobotError(
+            f"{robot.name}: joint {bad!r} has no positive effort limit in the URDF; the servo needs one", field="urdf"
+        )
     kp = np.minimum(effort / params.saturation_angle, inertia * params.max_bandwidth**2)
     kv = 2.0 * params.damping_ratio * np.sqrt(kp * inertia)
     return JointGains(kp=kp, kv=kv, effort=effort, inertia=inertia)

@@ -72,7 +72,9 @@ class Criteria:
             if v is None and f.name == "max_yaw_slip":
                 continue
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0.0):
-                raise ParameterError(f"simulation {f.name} must be a positive number, got {v!r}", field=f"simulation.{f.name}")
+                raise ParameterError(
+                    f"simulation {f.name} must be a positive number, got {v!r}", field=f"simulation.{f.name}"
+                )
 
     def yaw_slip_bound(self, sole_corners: np.ndarray) -> float:
         """``max_yaw_slip``, or max_slip / (largest |corner|) of the sole rectangle [rad]."""
@@ -216,11 +218,15 @@ class PlanFollowing:
         c = criteria
         for p in self.placements:
             if p.position_error > c.max_placement_error:
-                return (f"the {p.side} sole stood {p.position_error * 1e3:.0f} mm from footstep {p.index} "
-                        f"(bound {c.max_placement_error * 1e3:.0f} mm)")
+                return (
+                    f"the {p.side} sole stood {p.position_error * 1e3:.0f} mm from footstep {p.index} "
+                    f"(bound {c.max_placement_error * 1e3:.0f} mm)"
+                )
             if p.yaw_error > c.max_placement_yaw_error:
-                return (f"the {p.side} sole stood {p.yaw_error:.3f} rad off footstep {p.index}'s yaw "
-                        f"(bound {c.max_placement_yaw_error:.3f} rad)")
+                return (
+                    f"the {p.side} sole stood {p.yaw_error:.3f} rad off footstep {p.index}'s yaw "
+                    f"(bound {c.max_placement_yaw_error:.3f} rad)"
+                )
         if self.final_drift > c.max_final_drift:
             return f"the base ended {self.final_drift * 1e3:.0f} mm from the plan's (bound {c.max_final_drift * 1e3:.0f} mm)"
         if self.final_yaw_drift > c.max_final_yaw_drift:
@@ -248,7 +254,9 @@ class Stance:
 
 
 def plan_stances(
-    on_ground: Mapping[str, np.ndarray], planned_soles: Mapping[str, np.ndarray], footsteps: Sequence[Footstep] | None = None
+    on_ground: Mapping[str, np.ndarray],
+    planned_soles: Mapping[str, np.ndarray],
+    footsteps: Sequence[Footstep] | None = None,
 ) -> list[Stance]:
     """The stances of a planned motion, each on its footstep.
 
@@ -277,13 +285,17 @@ def plan_stances(
         if j >= len(per_side[side]):
             raise ParameterError(
                 f"the motion stands on the ground {seen[side]} times with its {side} sole, "
-                f"the plan has {len(per_side[side])} {side} footsteps", field="footsteps")
+                f"the plan has {len(per_side[side])} {side} footsteps",
+                field="footsteps",
+            )
         f = footsteps[per_side[side][j]]
         out.append(Stance(per_side[side][j], side, k0, k1, np.array([f.x, f.y, f.yaw])))
     return out
 
 
-def plan_following(soles: Mapping[str, np.ndarray], plan: Sequence[Stance], q: np.ndarray, q_planned: np.ndarray) -> PlanFollowing:
+def plan_following(
+    soles: Mapping[str, np.ndarray], plan: Sequence[Stance], q: np.ndarray, q_planned: np.ndarray
+) -> PlanFollowing:
     """Placement of every stance and the final drift of a simulated walk.
 
     Args:

@@ -98,7 +98,13 @@ class LegIK:
     """
 
     def __init__(
-        self, model: pin.Model, sole_frames: Mapping[str, str], q_rest: np.ndarray, *, torso_frame: str | None = None, yaw_compensation: bool = False
+        self,
+        model: pin.Model,
+        sole_frames: Mapping[str, str],
+        q_rest: np.ndarray,
+        *,
+        torso_frame: str | None = None,
+        yaw_compensation: bool = False,
     ) -> None:
         self.model = model
         self.q_rest = np.array(q_rest, dtype=float)
@@ -215,7 +221,12 @@ class LegIK:
             q = self.to_reduced(q_start).copy()
 
         # bind once: attribute look-ups dominate at a few microseconds per pinocchio call
-        jjac, ufp, fjac, jcom = pin.computeJointJacobians, pin.updateFramePlacements, pin.getFrameJacobian, pin.jacobianCenterOfMass
+        jjac, ufp, fjac, jcom = (
+            pin.computeJointJacobians,
+            pin.updateFramePlacements,
+            pin.getFrameJacobian,
+            pin.jacobianCenterOfMass,
+        )
         log6, jlog6, log3, jlog3 = pin.log6, pin.Jlog6, pin.log3, pin.Jlog3
         integrate, difference = pin.integrate, pin.difference
         local = pin.ReferenceFrame.LOCAL
@@ -269,7 +280,9 @@ class LegIK:
                     else:
                         d_prev = difference(red, out[i - 1], q)
                         ag = ccrba(red, data, q, zero_v)
-                        target = data.Ig.inertia[2, 2] * rate_b[i] - i_up * (out[i - 1][yq] - theta_rest) / YAW_RETURN_TIME
+                        target = (
+                            data.Ig.inertia[2, 2] * rate_b[i] - i_up * (out[i - 1][yq] - theta_rest) / YAW_RETURN_TIME
+                        )
                         err[18] = (ag[5] @ d_prev - target * sampling_period) / i_up
                 e2 = err @ err
                 if e2 < tol2 or k >= max_iterations or not math.isfinite(e2):
@@ -330,7 +343,9 @@ class LegIK:
         base0 = data.oMi[1]
         # planar move of the whole posture: rotate about the feet midpoint, then translate it
         mid = 0.5 * (p_left + p_right)
-        pos = rot_base @ (base0.translation - mid0) + np.array([mid[0], mid[1], base0.translation[2] - mid0[2] + mid[2]])
+        pos = rot_base @ (base0.translation - mid0) + np.array(
+            [mid[0], mid[1], base0.translation[2] - mid0[2] + mid[2]]
+        )
         rot = rot_base @ base0.rotation
         q[:3] = pos
         q[3:7] = pin.Quaternion(rot).coeffs()
@@ -363,7 +378,13 @@ def build_ik(robot: "Robot", yaw_compensation: bool = False) -> LegIK:
     per_robot = _SOLVERS.setdefault(robot, {})
     solver = per_robot.get(bool(yaw_compensation))
     if solver is None:
-        solver = LegIK(robot.model, robot.sole_frames, robot.q_rest, torso_frame=robot.torso_frame, yaw_compensation=bool(yaw_compensation))
+        solver = LegIK(
+            robot.model,
+            robot.sole_frames,
+            robot.q_rest,
+            torso_frame=robot.torso_frame,
+            yaw_compensation=bool(yaw_compensation),
+        )
         per_robot[bool(yaw_compensation)] = solver
     return solver
 
@@ -371,7 +392,9 @@ def build_ik(robot: "Robot", yaw_compensation: bool = False) -> LegIK:
 def _upper_yaw_joint(model: pin.Model, q_rest: np.ndarray, torso_frame: str | None) -> str:
     """The joint between the base and the torso frame whose axis is vertical at the rest posture."""
     if torso_frame is None or not model.existFrame(torso_frame):
-        raise RobotError("yaw compensation needs the robot's torso frame (posture.torso_frame)", field="posture.torso_frame")
+        raise RobotError(
+            "yaw compensation needs the robot's torso frame (posture.torso_frame)", field="posture.torso_frame"
+        )
     data = model.createData()
     pin.forwardKinematics(model, data, q_rest)
     for j in model.supports[model.frames[model.getFrameId(torso_frame)].parentJoint]:
@@ -380,7 +403,10 @@ def _upper_yaw_joint(model: pin.Model, q_rest: np.ndarray, torso_frame: str | No
         axis = data.oMi[j].rotation @ _joint_axis(model, j)
         if abs(axis[2]) > 0.99:
             return model.names[j]
-    raise RobotError(f"no joint with a vertical axis between the base and the torso frame {torso_frame!r}: yaw compensation needs one", field="posture.torso_frame")
+    raise RobotError(
+        f"no joint with a vertical axis between the base and the torso frame {torso_frame!r}: yaw compensation needs one",
+        field="posture.torso_frame",
+    )
 
 
 def _joint_axis(model: pin.Model, j: int) -> np.ndarray:
@@ -437,6 +463,12 @@ def solve_ik(
             sample, the footstep (from ``footstep_index``) and the residual.
     """
     return build_ik(robot, yaw_compensation).solve(
-        com, feet, q_start=q_start, footstep_index=footstep_index, tolerance=tolerance, max_iterations=max_iterations,
-        sampling_period=sampling_period, progress=progress,
+        com,
+        feet,
+        q_start=q_start,
+        footstep_index=footstep_index,
+        tolerance=tolerance,
+        max_iterations=max_iterations,
+        sampling_period=sampling_period,
+        progress=progress,
     )

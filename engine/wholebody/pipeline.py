@@ -26,7 +26,14 @@ from engine.wholebody.zmp import multibody_zmp
 YAW_COMPENSATION = True
 
 
-def add_wholebody(pattern: Pattern, timeline: Timeline, robot, multibody: bool = True, yaw_compensation: bool | None = None, progress=None) -> Pattern:
+def add_wholebody(
+    pattern: Pattern,
+    timeline: Timeline,
+    robot,
+    multibody: bool = True,
+    yaw_compensation: bool | None = None,
+    progress=None,
+) -> Pattern:
     """The pattern with ``joints`` (and, when ``multibody``, ``zmp_multibody`` with its metrics and
     the parts ``yaw_moment``, ``yaw_moment_capacity`` [N m] per sample, metrics ``yaw_moment_max`` [N m]
     and ``yaw_moment_ratio_max`` [-], null when some sample's capacity is not positive).
@@ -39,7 +46,15 @@ def add_wholebody(pattern: Pattern, timeline: Timeline, robot, multibody: bool =
     """
     comp = YAW_COMPENSATION if yaw_compensation is None else bool(yaw_compensation)
     t0 = time.perf_counter()
-    ik = solve_ik(robot, pattern.com, timeline.feet, footstep_index=timeline.footstep_index, yaw_compensation=comp, sampling_period=pattern.sampling_period, progress=progress)
+    ik = solve_ik(
+        robot,
+        pattern.com,
+        timeline.feet,
+        footstep_index=timeline.footstep_index,
+        yaw_compensation=comp,
+        sampling_period=pattern.sampling_period,
+        progress=progress,
+    )
     t1 = time.perf_counter()
     metrics = dict(pattern.metrics)
     metrics["ik_residual_max"] = float(ik.residual_max)
@@ -59,4 +74,6 @@ def add_wholebody(pattern: Pattern, timeline: Timeline, robot, multibody: bool =
         extras["yaw_moment"] = yaw.moment.tolist()
         extras["yaw_moment_capacity"] = yaw.capacity.tolist()
         metrics["multibody_seconds"] = time.perf_counter() - t1
-    return replace(pattern, joints=Joints(tuple(robot.joint_names), ik.q), zmp_multibody=zmp_mb, metrics=metrics, extras=extras)
+    return replace(
+        pattern, joints=Joints(tuple(robot.joint_names), ik.q), zmp_multibody=zmp_mb, metrics=metrics, extras=extras
+    )

@@ -83,7 +83,9 @@ def needed_yaw_moment(mb: MultibodyZMP) -> np.ndarray:
     return (c[:, 0] - p[:, 0]) * f[:, 1] - (c[:, 1] - p[:, 1]) * f[:, 0] + mb.angular_momentum_rate[:, 2]
 
 
-def sole_yaw_bounds(force: np.ndarray, torque: np.ndarray, half_length: float, half_width: float, friction: float) -> tuple[np.ndarray, np.ndarray]:
+def sole_yaw_bounds(
+    force: np.ndarray, torque: np.ndarray, half_length: float, half_width: float, friction: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(tau_min, tau_max) of Caron et al.'s cone for wrenches about the sole centre, sole frame.
 
     Args:
@@ -172,7 +174,12 @@ def yaw_moment(robot: "Robot", mb: MultibodyZMP, feet: Mapping[str, np.ndarray])
 
 
 def yaw_moment_of_wrench(
-    robot: "Robot", moment: np.ndarray, force: np.ndarray, zmp: np.ndarray, feet: Mapping[str, np.ndarray], friction: float | None = None
+    robot: "Robot",
+    moment: np.ndarray,
+    force: np.ndarray,
+    zmp: np.ndarray,
+    feet: Mapping[str, np.ndarray],
+    friction: float | None = None,
 ) -> YawMoment:
     """A yaw moment ``moment`` (N,) [N m] about ``zmp`` (N, 2) with the force ``force`` (N, 3) [N]
     against the capacity of the soles ``feet`` (as :func:`yaw_moment`; e.g. a measured ground wrench).

@@ -110,7 +110,14 @@ def finite_differences(model: pin.Model, q: np.ndarray, sampling_period: float) 
 def _motion(model: pin.Model, q: np.ndarray, sampling_period: float):
     """(q, v, a, data, total mass [kg], g [m/s^2]) that both ZMP computations start from."""
     v, a = finite_differences(model, q, sampling_period)
-    return np.asarray(q, dtype=float), v, a, model.createData(), float(pin.computeTotalMass(model)), float(-model.gravity.linear[2])
+    return (
+        np.asarray(q, dtype=float),
+        v,
+        a,
+        model.createData(),
+        float(pin.computeTotalMass(model)),
+        float(-model.gravity.linear[2]),
+    )
 
 
 def _zmp_from_centroidal(mass: float, gravity: float, com: np.ndarray, ddc: np.ndarray, dl: np.ndarray) -> np.ndarray:

@@ -15,8 +15,16 @@ from pathlib import Path
 import pytest
 
 CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = ROOT / "artifacts"
 SCREENSHOTS = ROOT / "docs" / "screenshots"
@@ -32,7 +40,9 @@ def need_chromium() -> None:
     if CHROMIUM.exists():
         return
     if os.geteuid() != 0:
-        pytest.skip(f"{CHROMIUM} is missing and this process is not root (install Debian's chromium, or run ./dev test as root)")
+        pytest.skip(
+            f"{CHROMIUM} is missing and this process is not root (install Debian's chromium, or run ./dev test as root)"
+        )
     pytest.fail(f"{CHROMIUM} is missing: ./dev test installs it (apt-get install chromium)")
 
 
@@ -46,7 +56,9 @@ class LiveServer:
         self.port = free_port()
         self.settings = Settings(host="127.0.0.1", port=self.port, **settings)
         self.app = create_app(self.settings)
-        self.server = uvicorn.Server(uvicorn.Config(self.app, host="127.0.0.1", port=self.port, lifespan="on", log_level="warning"))
+        self.server = uvicorn.Server(
+            uvicorn.Config(self.app, host="127.0.0.1", port=self.port, lifespan="on", log_level="warning")
+        )
         self.thread = threading.Thread(target=self.server.run, name="uvicorn-browser-test", daemon=True)
         self.url = f"http://127.0.0.1:{self.port}"
 

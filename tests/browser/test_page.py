@@ -97,7 +97,12 @@ def test_page_plots_a_walk(page, live):
 
     png = page.screenshot(full_page=True)
     save(png, "page.png", docs=True)
-    want = {"plot-zmp-x": (REF, MODEL, MB), "plot-zmp-y": (REF, MODEL, MB), "plot-error": (MB, MODEL), "plot-top": (REF, MODEL, MB, LEFT, RIGHT)}
+    want = {
+        "plot-zmp-x": (REF, MODEL, MB),
+        "plot-zmp-y": (REF, MODEL, MB),
+        "plot-error": (MB, MODEL),
+        "plot-top": (REF, MODEL, MB, LEFT, RIGHT),
+    }
     for cid, region in regions(page, png).items():
         assert region.size, cid
         for rgb in want[cid]:

@@ -56,7 +56,14 @@ def test_viewer_shows_the_robot(browser, live):
     viewer = live.app.state.viewer
     assert viewer is not None and viewer.server is not None
     with httpx.Client(base_url=live.url + "/api/v1", timeout=180) as c:
-        jid = c.post("/jobs", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.2}, "include": {"joints": True, "multibody": True}}).json()["id"]
+        jid = c.post(
+            "/jobs",
+            json={
+                "engine": "cart_table",
+                "walk": {"steps": 4, "stride": 0.2},
+                "include": {"joints": True, "multibody": True},
+            },
+        ).json()["id"]
         while c.get(f"/jobs/{jid}").json()["state"] not in ("done", "failed"):
             time.sleep(0.05)
         p = c.get(f"/jobs/{jid}/result")
@@ -93,7 +100,12 @@ def test_viewer_shows_the_robot(browser, live):
         assert frac > 0.03, f"only {frac:.3%} of the robot's region changed when the robot was shown"
         # the README's picture: mid-walk, closer, with the ZMP trails, the swing-foot paths and the labels
         scene.set_labels_visible(True)
-        k = int(np.searchsorted(scene._arrays["t"], 0.5 * (p.json()["footsteps"][3]["lift_off"] + p.json()["footsteps"][3]["touch_down"])))
+        k = int(
+            np.searchsorted(
+                scene._arrays["t"],
+                0.5 * (p.json()["footsteps"][3]["lift_off"] + p.json()["footsteps"][3]["touch_down"]),
+            )
+        )
         scene.set_frame(k)
         com = scene._arrays["com"][k]
         scene.client.camera.position = (com[0] + 1.3, com[1] - 1.9, 1.9)
