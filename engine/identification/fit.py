@@ -29,6 +29,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
@@ -93,6 +94,110 @@ def _solve_beta(phis: list[np.ndarray], rs: list[np.ndarray], ws: list[np.ndarra
     return np.linalg.solve(G, h)
 
 
+def _delay(x: np.ndarray, d: int) -> np.ndarray:
+    """x delayed by d samples along axis 0, zeros first (z^-d with a zero initial state)."""
+    out = np.zeros_like(x)
+    out[d:] = x[: x.shape[0] - d]
+    return out
+
+
+class _Projection:
+    """The reduced (variable-projection) problem of one axis and its exact Jacobian.
+
+    For poles theta the betas minimise sum_d |W_d^1/2 (Phi_d beta - r_d)|^2 + lam(theta) |beta|^2
+    (lam = RIDGE tr(G) / p); the residual is e_d = W_d^1/2 (Phi_d beta(theta) - r_d). Its
+    Jacobian is exact (Golub and Pereyra 1973): with Psi_j = dPhi/dtheta_j,
+
+        de_d/dtheta_j = W_d^1/2 (Psi_j,d beta + Phi_d dbeta/dtheta_j),
+        G dbeta/dtheta_j = sum_d Psi_j,d^T W_d (r_d - Phi_d beta) - sum_d Phi_d^T W_d Psi_j,d beta - dlam_j beta,
+
+    and Psi_j needs one more filtering per section: a section's state y = w / den(z), so
+    dy/da1 = -z^-1 y2 and dy/da2 = -z^-2 y2 with y2 = y / den(z) (a1, a2 the denominator's
+    coefficients, functions of theta through the reflection coefficients). One evaluation
+    costs about what one residual evaluation did, instead of 1 + 2 m of them for finite
+    differences.
+    """
+
+    def __init__(self, data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], tick=None) -> None:
+        self.data = data
+        self.tick = tick
+        self._theta = None
+
+    def _update(self, theta: np.ndarray) -> None:
+        if self._theta is not None and np.array_equal(theta, self._theta):
+            return
+        if self.tick is not None:
+            self.tick()
+        dens = _den(theta)
+        ys, y2s, phis = [], [], []
+        for w, _, _ in self.data:
+            y = [lfilter([1.0], den, w, axis=0) for den in dens]
+            ys.append(y)
+            y2s.append([lfilter([1.0], den, yi, axis=0) for den, yi in zip(dens, y)])
+            phis.append(np.hstack([c for yi in y for c in (yi, _delay(yi, 1))]))
+        G0 = sum((p * wt[:, None]).T @ p for p, (_, _, wt) in zip(phis, self.data))
+        h = sum((p * wt[:, None]).T @ r for p, (_, r, wt) in zip(phis, self.data))
+        npar = G0.shape[0]
+        lam = RIDGE * np.trace(G0) / npar
+        G = G0 + lam * np.eye(npar)
+        cho = cho_factor(G)
+        beta = cho_solve(cho, h)
+        self._theta = theta.copy()
+        self.dens, self.ys, self.y2s, self.phis, self.cho, self.beta = dens, ys, y2s, phis, cho, beta
+        self.phiws = [p * wt[:, None] for p, (_, _, wt) in zip(phis, self.data)]
+        self.res = [(p @ beta - r) * wt for p, (_, r, wt) in zip(phis, self.data)]  # W (Phi beta - r)
+
+    def residuals(self, theta: np.ndarray) -> np.ndarray:
+        self._update(theta)
+        return np.concatenate([(p @ self.beta - r) * np.sqrt(wt) for p, (_, r, wt) in zip(self.phis, self.data)])
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        self._update(theta)
+        m = len(self.dens)
+        c = self.data[0][0].shape[1]
+        npar = self.beta.size
+        k = np.tanh(theta.reshape(-1, 2))
+        cols_v = [[None] * (2 * m) for _ in self.data]  # Psi_j beta per walk
+        a = np.zeros((npar, 2 * m))  # right-hand sides for dbeta/dtheta_j
+        dlam = np.zeros(2 * m)
+        for i in range(m):
+            k1, k2 = k[i]
+            # chain rule through a1 = k1 (1 + k2), a2 = k2, k = tanh(theta)
+            da1 = ((1 - k1 * k1) * (1 + k2), k1 * (1 - k2 * k2))
+            da2 = (0.0, 1 - k2 * k2)
+            b0 = self.beta[2 * i * c : (2 * i + 1) * c]
+            b1 = self.beta[(2 * i + 1) * c : (2 * i + 2) * c]
+            sl = slice(2 * i * c, (2 * i + 2) * c)
+            for d, (y, y2, res) in enumerate(zip(self.ys, self.y2s, self.res)):
+                y, y2 = y[i], y2[i]
+                s = y2 @ b0 + _delay(y2 @ b1, 1)
+                # the section's columns [y, z^-1 y] differentiated: a1 -> -[z^-1 y2, z^-2 y2], a2 -> -[z^-2 y2, z^-3 y2]
+                psi_a1 = -np.hstack([_delay(y2, 1), _delay(y2, 2)])
+                psi_a2 = -np.hstack([_delay(y2, 2), _delay(y2, 3)])
+                v_a1, v_a2 = -_delay(s, 1), -_delay(s, 2)
+                phiw = self.phiws[d][:, sl]
+                tr_a1 = float(np.sum(psi_a1 * phiw))
+                tr_a2 = float(np.sum(psi_a2 * phiw))
+                ga1 = -(psi_a1.T @ res)  # Psi^T W (r - Phi beta), on the section's rows
+                ga2 = -(psi_a2.T @ res)
+                for j, (f1, f2) in enumerate(zip(da1, da2)):
+                    col = 2 * i + j
+                    v = f1 * v_a1 + f2 * v_a2
+                    cols_v[d][col] = v
+                    a[sl, col] += f1 * ga1 + f2 * ga2
+                    dlam[col] += 2.0 * (f1 * tr_a1 + f2 * tr_a2)
+        for phiw, v in zip(self.phiws, cols_v):
+            a -= phiw.T @ np.column_stack(v)
+        a -= np.outer(self.beta, dlam * RIDGE / npar)
+        g = cho_solve(self.cho, a)  # (npar, 2 m): dbeta/dtheta
+        return np.vstack(
+            [
+                (np.column_stack(cols_v[d]) + phi @ g) * np.sqrt(wt)[:, None]
+                for d, (phi, (_, _, wt)) in enumerate(zip(self.phis, self.data))
+            ]
+        )
+
+
 def _fit_axis(
     data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], m: int, ts: float, max_nfev: int, tick=None
 ) -> _Axis:
@@ -100,17 +205,9 @@ def _fit_axis(
 
     ``tick()`` is called at every evaluation (a cancelled job raises from it).
     """
-
-    def residuals(theta: np.ndarray) -> np.ndarray:
-        if tick is not None:
-            tick()
-        dens = _den(theta)
-        phis = [_regressors(dens, w) for w, _, _ in data]
-        beta = _solve_beta(phis, [r for _, r, _ in data], [wt for _, _, wt in data])
-        return np.concatenate([(p @ beta - r) * np.sqrt(wt) for p, (_, r, wt) in zip(phis, data)])
-
+    problem = _Projection(data, tick)
     theta0 = _theta_start(m, ts)
-    sol = least_squares(residuals, theta0, method="trf", x_scale=1.0, max_nfev=max_nfev, diff_step=1e-6)
+    sol = least_squares(problem.residuals, theta0, jac=problem.jacobian, method="trf", x_scale=1.0, max_nfev=max_nfev)
     theta = np.clip(sol.x, -7.0, 7.0)  # tanh(7) = 1 - 1.7e-6: radius stays below 1
     dens = _den(theta)
     beta = _solve_beta([_regressors(dens, w) for w, _, _ in data], [r for _, r, _ in data], [wt for _, _, wt in data])
