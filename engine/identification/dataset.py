@@ -27,11 +27,12 @@ from scipy.signal import butter, filtfilt
 
 from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
 from engine.errors import PlanError
+from engine.identification.parallel import forked_map
 from engine.models.cart_table import CartTable
 from engine.models.walk_frame import DEFAULT_FRAME, WalkFrame, walk_frame
 from engine.planning.footsteps import FootstepPlan, Timing, plan_walk
-from engine.planning.timeline import build_timeline
-from engine.wholebody.ik import solve_ik
+from engine.planning.timeline import Timeline, build_timeline
+from engine.wholebody.ik import build_ik, solve_ik
 from engine.wholebody.pipeline import YAW_COMPENSATION
 from engine.wholebody.zmp import multibody_zmp
 
@@ -144,6 +145,13 @@ def make_walk(
         rng: draws of the perturbation and the jerk weight (needed when excitation > 0).
         frame: the walk frame the walk is expressed in.
     """
+    return walk_body(robot, *walk_pattern(plan, robot, excitation, rng), frame)
+
+
+def walk_pattern(
+    plan: FootstepPlan, robot, excitation: float = 0.0, rng: np.random.Generator | None = None
+) -> tuple[FootstepPlan, Timeline, np.ndarray, np.ndarray]:
+    """(plan, timeline, u, X1) of a walk: its (perturbed) cart-table pattern, every random draw made here."""
     params = robot.params
     ts = plan.sampling_period
     tl = build_timeline(plan, params)
@@ -156,6 +164,15 @@ def make_walk(
         ref = ref + noise * (excitation / noise.std())
     c0 = tl.zmp_reference[0]
     u, x1, _ = track_from_rest(cart_table_gains(params, ts, options)[1], ref[1:] - c0, c0)
+    return plan, tl, u, x1
+
+
+def walk_body(
+    robot, plan: FootstepPlan, tl: Timeline, u: np.ndarray, x1: np.ndarray, frame: str = DEFAULT_FRAME
+) -> Walk:
+    """The walk of a cart-table pattern: the whole-body IK, its multi-body ZMP and the residual (the costly part)."""
+    params = robot.params
+    ts = plan.sampling_period
     com = np.column_stack([x1[:, 0], x1[:, 3], np.full(tl.n_samples, params.com_height)])
     # the whole body as the pipeline moves it (with its yaw compensation): the model predicts that motion's ZMP
     ik = solve_ik(
@@ -175,8 +192,12 @@ def make_dataset(
     excitation: float = 0.0,
     frame: str = DEFAULT_FRAME,
     progress: Callable[[float, str], None] | None = None,
+    workers: int | None = None,
 ) -> list[Walk]:
     """``n_plans`` random walks of ``robot`` drawn from ``seed``, the families of FAMILIES in turn.
+
+    ``workers``: processes the walks are computed in (engine.identification.parallel; None:
+    one per core, in a process that may have children); the walks do not depend on it.
 
     The plans depend on ``seed`` only (not on ``excitation``): the same seed gives the same
     footsteps, plain or excited. Walk i is of family FAMILIES[i % len(FAMILIES)], so any
@@ -184,11 +205,15 @@ def make_dataset(
     """
     plans = np.random.default_rng([seed, 0])
     noise = np.random.default_rng([seed, 1])
+    # every draw in order, here; the walks (whole-body IK and multi-body ZMP) on the machine's cores
+    patterns = [
+        walk_pattern(random_plan(plans, robot.params, family=FAMILIES[i % len(FAMILIES)]), robot, excitation, noise)
+        for i in range(n_plans)
+    ]
     walks = []
-    for i in range(n_plans):
-        family = FAMILIES[i % len(FAMILIES)]
-        walk = make_walk(random_plan(plans, robot.params, family=family), robot, excitation, noise, frame)
-        walks.append(replace(walk, family=family))
+    build_ik(robot, YAW_COMPENSATION)  # before any fork: the workers inherit the solver
+    for i, walk in enumerate(forked_map(lambda *p: walk_body(robot, *p, frame), patterns, workers)):
+        walks.append(replace(walk, family=FAMILIES[i % len(FAMILIES)]))
         if progress is not None:
             progress((i + 1) / n_plans, f"walk {i + 1}/{n_plans}")
     return walks

@@ -34,6 +34,7 @@ from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
 from engine.identification.dataset import Walk
+from engine.identification.parallel import default_workers, forked_map
 from engine.models.quadratic import QuadraticSystem, kron_input
 
 START_HZ = (0.6, 1.2, 2.5, 4.0, 0.3, 6.0)  # initial section frequencies [Hz]
@@ -71,33 +72,62 @@ def _theta_start(m: int, ts: float) -> np.ndarray:
     return np.array(out)
 
 
-def _regressors(dens: list[np.ndarray], w: np.ndarray) -> np.ndarray:
-    """(N, 24 m) responses of each section's state s[0] to unit beta0 / beta1 on each channel."""
-    cols = []
-    for den in dens:
-        y = lfilter([1.0], den, w, axis=0)
-        cols.append(y)
-        cols.append(np.vstack([np.zeros((1, w.shape[1])), y[:-1]]))  # beta1 acts one sample later
-    return np.hstack(cols)
-
-
 @dataclass
 class _Axis:
     theta: np.ndarray
     beta: np.ndarray  # (24 m,) on scaled channels
 
 
-def _solve_beta(phis: list[np.ndarray], rs: list[np.ndarray], ws: list[np.ndarray]) -> np.ndarray:
-    G = sum((p * w[:, None]).T @ p for p, w in zip(phis, ws))
-    h = sum((p * w[:, None]).T @ r for p, r, w in zip(phis, rs, ws))
-    G = G + RIDGE * np.trace(G) / G.shape[0] * np.eye(G.shape[0])
-    return np.linalg.solve(G, h)
+class _Regressors:
+    """Phi^T (p, N) of one walk for given denominators, and what the Jacobian needs of it.
+
+    Rows: per section i, the state y_i = w / den_i(z) on every channel (beta0's columns),
+    then z^-1 y_i (beta1 acts one sample later); channels along the rows so that every
+    filter runs along contiguous memory. ``y2`` (with ``second``): y_i / den_i(z), the
+    derivative's filter.
+    """
+
+    def __init__(self, dens: list[np.ndarray], wT: np.ndarray, second: bool = False) -> None:
+        c, n = wT.shape
+        self.phi = np.empty((2 * c * len(dens), n))
+        self.y2 = []
+        for i, den in enumerate(dens):
+            y = lfilter([1.0], den, wT, axis=-1)
+            self.phi[2 * i * c : (2 * i + 1) * c] = y
+            z = self.phi[(2 * i + 1) * c : (2 * i + 2) * c]
+            z[:, 0] = 0.0
+            z[:, 1:] = y[:, :-1]
+            if second:
+                self.y2.append(lfilter([1.0], den, y, axis=-1))
+
+
+def _gram(regs: list[_Regressors], rs: list[np.ndarray], sws: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(sum Phi^T W Phi, sum Phi^T W r) over walks; W = sw^2 (0/1 weights: sw = W exactly)."""
+    G = h = 0.0
+    for reg, r, sw in zip(regs, rs, sws):
+        ps = reg.phi * sw
+        G = G + ps @ ps.T  # one operand and its transpose: a symmetric rank-k update
+        h = h + ps @ (r * sw)
+    return G, h
+
+
+def _ridge_solve(G0: np.ndarray, h: np.ndarray) -> tuple[tuple, np.ndarray, float]:
+    lam = RIDGE * np.trace(G0) / G0.shape[0]
+    cho = cho_factor(G0 + lam * np.eye(G0.shape[0]))
+    return cho, cho_solve(cho, h), lam
+
+
+def _solve_beta_on(theta: np.ndarray, data: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
+    """The ridge least-squares betas of poles ``theta`` on data = [(w^T scaled (c, N), r, sqrt weight)]."""
+    dens = _den(theta)
+    G0, h = _gram([_Regressors(dens, wT) for wT, _, _ in data], [r for _, r, _ in data], [sw for _, _, sw in data])
+    return _ridge_solve(G0, h)[1]
 
 
 def _delay(x: np.ndarray, d: int) -> np.ndarray:
-    """x delayed by d samples along axis 0, zeros first (z^-d with a zero initial state)."""
+    """x delayed by d samples along its last axis, zeros first (z^-d with a zero initial state)."""
     out = np.zeros_like(x)
-    out[d:] = x[: x.shape[0] - d]
+    out[..., d:] = x[..., : x.shape[-1] - d]
     return out
 
 
@@ -116,6 +146,8 @@ class _Projection:
     coefficients, functions of theta through the reflection coefficients). One evaluation
     costs about what one residual evaluation did, instead of 1 + 2 m of them for finite
     differences.
+
+    data = [(w^T scaled (c, N), r axis (N,), sqrt weight (N,))].
     """
 
     def __init__(self, data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], tick=None) -> None:
@@ -129,89 +161,72 @@ class _Projection:
         if self.tick is not None:
             self.tick()
         dens = _den(theta)
-        ys, y2s, phis = [], [], []
-        for w, _, _ in self.data:
-            y = [lfilter([1.0], den, w, axis=0) for den in dens]
-            ys.append(y)
-            y2s.append([lfilter([1.0], den, yi, axis=0) for den, yi in zip(dens, y)])
-            phis.append(np.hstack([c for yi in y for c in (yi, _delay(yi, 1))]))
-        G0 = sum((p * wt[:, None]).T @ p for p, (_, _, wt) in zip(phis, self.data))
-        h = sum((p * wt[:, None]).T @ r for p, (_, r, wt) in zip(phis, self.data))
-        npar = G0.shape[0]
-        lam = RIDGE * np.trace(G0) / npar
-        G = G0 + lam * np.eye(npar)
-        cho = cho_factor(G)
-        beta = cho_solve(cho, h)
+        regs = [_Regressors(dens, wT, second=True) for wT, _, _ in self.data]
+        G0, h = _gram(regs, [r for _, r, _ in self.data], [sw for _, _, sw in self.data])
+        self.cho, self.beta, _ = _ridge_solve(G0, h)
         self._theta = theta.copy()
-        self.dens, self.ys, self.y2s, self.phis, self.cho, self.beta = dens, ys, y2s, phis, cho, beta
-        self.phiws = [p * wt[:, None] for p, (_, _, wt) in zip(phis, self.data)]
-        self.res = [(p @ beta - r) * wt for p, (_, r, wt) in zip(phis, self.data)]  # W (Phi beta - r)
+        self.regs = regs
+        self.fits = [self.beta @ reg.phi - r for reg, (_, r, _) in zip(regs, self.data)]  # Phi beta - r
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         self._update(theta)
-        return np.concatenate([(p @ self.beta - r) * np.sqrt(wt) for p, (_, r, wt) in zip(self.phis, self.data)])
+        return np.concatenate([e * sw for e, (_, _, sw) in zip(self.fits, self.data)])
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
         self._update(theta)
-        m = len(self.dens)
-        c = self.data[0][0].shape[1]
+        c = self.data[0][0].shape[0]
+        m = theta.size // 2
         npar = self.beta.size
         k = np.tanh(theta.reshape(-1, 2))
-        cols_v = [[None] * (2 * m) for _ in self.data]  # Psi_j beta per walk
-        a = np.zeros((npar, 2 * m))  # right-hand sides for dbeta/dtheta_j
+        a = np.zeros((npar, 2 * m))  # right-hand sides of G dbeta/dtheta_j
         dlam = np.zeros(2 * m)
-        for i in range(m):
-            k1, k2 = k[i]
-            # chain rule through a1 = k1 (1 + k2), a2 = k2, k = tanh(theta)
-            da1 = ((1 - k1 * k1) * (1 + k2), k1 * (1 - k2 * k2))
-            da2 = (0.0, 1 - k2 * k2)
-            b0 = self.beta[2 * i * c : (2 * i + 1) * c]
-            b1 = self.beta[(2 * i + 1) * c : (2 * i + 2) * c]
-            sl = slice(2 * i * c, (2 * i + 2) * c)
-            for d, (y, y2, res) in enumerate(zip(self.ys, self.y2s, self.res)):
-                y, y2 = y[i], y2[i]
-                s = y2 @ b0 + _delay(y2 @ b1, 1)
-                # the section's columns [y, z^-1 y] differentiated: a1 -> -[z^-1 y2, z^-2 y2], a2 -> -[z^-2 y2, z^-3 y2]
-                psi_a1 = -np.hstack([_delay(y2, 1), _delay(y2, 2)])
-                psi_a2 = -np.hstack([_delay(y2, 2), _delay(y2, 3)])
+        vs = []  # per walk, (2 m, N): Psi_j beta
+        dot = lambda x, y: float(np.einsum("ij,ij->", x, y))  # noqa: E731
+        for reg, e, (_, _, sw) in zip(self.regs, self.fits, self.data):
+            wt = sw * sw
+            res = e * wt  # W (Phi beta - r)
+            phiw = reg.phi * wt
+            v = np.empty((2 * m, e.size))
+            for i in range(m):
+                k1, k2 = k[i]
+                # chain rule through a1 = k1 (1 + k2), a2 = k2, k = tanh(theta)
+                da1 = ((1 - k1 * k1) * (1 + k2), k1 * (1 - k2 * k2))
+                da2 = (0.0, 1 - k2 * k2)
+                r0, r1 = slice(2 * i * c, (2 * i + 1) * c), slice((2 * i + 1) * c, (2 * i + 2) * c)
+                y2 = reg.y2[i]
+                s = _delay(self.beta[r1] @ y2, 1) + self.beta[r0] @ y2
+                # the section's rows [y, z^-1 y] differentiated: a1 -> -[z^-1 y2, z^-2 y2], a2 -> -[z^-2 y2, z^-3 y2]
                 v_a1, v_a2 = -_delay(s, 1), -_delay(s, 2)
-                phiw = self.phiws[d][:, sl]
-                tr_a1 = float(np.sum(psi_a1 * phiw))
-                tr_a2 = float(np.sum(psi_a2 * phiw))
-                ga1 = -(psi_a1.T @ res)  # Psi^T W (r - Phi beta), on the section's rows
-                ga2 = -(psi_a2.T @ res)
-                for j, (f1, f2) in enumerate(zip(da1, da2)):
+                g1, g2, g3 = (y2[:, :-d] @ res[d:] for d in (1, 2, 3))  # (z^-d y2)^T W (Phi beta - r)
+                p0, p1 = phiw[r0], phiw[r1]
+                tr_a1 = -(dot(y2[:, :-1], p0[:, 1:]) + dot(y2[:, :-2], p1[:, 2:]))  # tr(Psi_a1^T W Phi)
+                tr_a2 = -(dot(y2[:, :-2], p0[:, 2:]) + dot(y2[:, :-3], p1[:, 3:]))
+                for j in range(2):
                     col = 2 * i + j
-                    v = f1 * v_a1 + f2 * v_a2
-                    cols_v[d][col] = v
-                    a[sl, col] += f1 * ga1 + f2 * ga2
+                    f1, f2 = da1[j], da2[j]
+                    v[col] = f1 * v_a1 + f2 * v_a2
+                    a[r0, col] += f1 * g1 + f2 * g2  # Psi^T W (r - Phi beta) = -Psi^T res
+                    a[r1, col] += f1 * g2 + f2 * g3
                     dlam[col] += 2.0 * (f1 * tr_a1 + f2 * tr_a2)
-        for phiw, v in zip(self.phiws, cols_v):
-            a -= phiw.T @ np.column_stack(v)
+            a -= phiw @ v.T
+            vs.append(v)
         a -= np.outer(self.beta, dlam * RIDGE / npar)
         g = cho_solve(self.cho, a)  # (npar, 2 m): dbeta/dtheta
-        return np.vstack(
-            [
-                (np.column_stack(cols_v[d]) + phi @ g) * np.sqrt(wt)[:, None]
-                for d, (phi, (_, _, wt)) in enumerate(zip(self.phis, self.data))
-            ]
-        )
+        return np.vstack([((v + g.T @ reg.phi) * sw).T for v, reg, (_, _, sw) in zip(vs, self.regs, self.data)])
 
 
 def _fit_axis(
     data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], m: int, ts: float, max_nfev: int, tick=None
-) -> _Axis:
-    """Sections of one axis; data = [(w scaled (N, 12), r axis (N,), weight (N,))].
+) -> np.ndarray:
+    """The poles theta of one axis's m sections; data = [(w^T scaled (c, N), r axis (N,), sqrt weight (N,))].
 
     ``tick()`` is called at every evaluation (a cancelled job raises from it).
     """
     problem = _Projection(data, tick)
-    theta0 = _theta_start(m, ts)
-    sol = least_squares(problem.residuals, theta0, jac=problem.jacobian, method="trf", x_scale=1.0, max_nfev=max_nfev)
-    theta = np.clip(sol.x, -7.0, 7.0)  # tanh(7) = 1 - 1.7e-6: radius stays below 1
-    dens = _den(theta)
-    beta = _solve_beta([_regressors(dens, w) for w, _, _ in data], [r for _, r, _ in data], [wt for _, _, wt in data])
-    return _Axis(theta, beta)
+    sol = least_squares(
+        problem.residuals, _theta_start(m, ts), jac=problem.jacobian, method="trf", x_scale=1.0, max_nfev=max_nfev
+    )
+    return np.clip(sol.x, -7.0, 7.0)  # tanh(7) = 1 - 1.7e-6: radius stays below 1
 
 
 @dataclass(frozen=True)
@@ -267,6 +282,7 @@ def fit_second_block(
     pole_walks: int = 8,
     provenance: dict | None = None,
     progress=None,
+    workers: int | None = None,
 ) -> Fit:
     """Identify (A2, B2, C2[, E2]), choosing the number of sections per axis on ``validation``.
 
@@ -280,7 +296,11 @@ def fit_second_block(
         max_nfev: bound on residual evaluations of the pole search per axis and candidate.
         pole_walks: how many training walks (evenly picked) the pole search runs on.
         progress: called with (fraction, message) during the fit, often (at every
-            evaluation of the pole search), so that a cancelled job stops within seconds.
+            evaluation of the pole search, or at the end of every search when they run on
+            several workers), so that a cancelled job stops within seconds.
+        workers: processes the pole searches (one per axis and number of sections) run on
+            (engine.identification.parallel; None: one per core where the caller may have
+            children); the fit does not depend on it.
     """
     ts = train[0].plan.sampling_period
     use_frame = frame is not None
@@ -289,32 +309,42 @@ def fit_second_block(
     scale = np.sqrt(np.mean(np.vstack([w for w, _ in io_train]) ** 2, axis=0))
     scale[scale == 0] = 1.0
     pick = np.unique(np.linspace(0, len(train) - 1, min(pole_walks, len(train))).round().astype(int))
-    best_axes, val_rms = [], {}
+    data, vdata = [], []
     for axis in range(2):
-        data = [(w / scale, r[:, axis], wk.weight) for (w, r), wk in zip(io_train, train)]
-        vdata = [(w / scale, r[:, axis], wk.weight) for (w, r), wk in zip(io_val, validation)]
-        best = None
-        for i_m, m in enumerate(sections):
-            done = (axis * len(sections) + i_m) / (2 * len(sections))
-            tick = (
-                None
-                if progress is None
-                else (lambda d=done, a=axis, mm=m: progress(d, f"axis {'xy'[a]}, {mm} sections"))
-            )
-            ax = _fit_axis([data[i] for i in pick], m, ts, max_nfev, tick)
-            dens = _den(ax.theta)
-            ax = _Axis(
-                ax.theta,
-                _solve_beta(
-                    [_regressors(dens, w) for w, _, _ in data], [r for _, r, _ in data], [wt for _, _, wt in data]
-                ),
-            )
-            err = np.concatenate([(_regressors(dens, w) @ ax.beta - r)[wt > 0] for w, r, wt in vdata])
-            rms = float(np.sqrt(np.mean(err**2)))
-            val_rms[f"{'xy'[axis]}{m}"] = rms
-            if best is None or rms < best[0] * 0.98:  # a larger model must earn 2 %
-                best = (rms, m, ax)
-        best_axes.append(best)
+        data.append(
+            [
+                (np.ascontiguousarray((w / scale).T), r[:, axis], np.sqrt(wk.weight))
+                for (w, r), wk in zip(io_train, train)
+            ]
+        )
+        vdata.append(
+            [(np.ascontiguousarray((w / scale).T), r[:, axis], wk.weight) for (w, r), wk in zip(io_val, validation)]
+        )
+    tasks = [(axis, m) for axis in range(2) for m in sections]
+    n_workers = default_workers() if workers is None else workers
+    say = progress or (lambda f, msg: None)
+
+    def candidate(axis: int, m: int) -> tuple[float, _Axis]:
+        """The poles and betas of m sections on one axis, and their validation RMS error [m]."""
+        # in a worker the progress goes through the parent (below), not from here
+        tick = (
+            None
+            if progress is None or n_workers > 1
+            else (lambda: say(tasks.index((axis, m)) / len(tasks), f"axis {'xy'[axis]}, {m} sections"))
+        )
+        theta = _fit_axis([data[axis][i] for i in pick], m, ts, max_nfev, tick)
+        ax = _Axis(theta, _solve_beta_on(theta, data[axis]))
+        dens = _den(theta)
+        err = np.concatenate([(ax.beta @ _Regressors(dens, wT).phi - r)[wt > 0] for wT, r, wt in vdata[axis]])
+        return float(np.sqrt(np.mean(err**2))), ax
+
+    best_axes, val_rms = [None, None], {}
+    for i, ((axis, m), (rms, ax)) in enumerate(zip(tasks, forked_map(candidate, tasks, n_workers))):
+        say((i + 1) / len(tasks), f"axis {'xy'[axis]}, {m} sections")
+        val_rms[f"{'xy'[axis]}{m}"] = rms
+        best = best_axes[axis]
+        if best is None or rms < best[0] * 0.98:  # a larger model must earn 2 %
+            best_axes[axis] = (rms, m, ax)
     model = _build([b[2] for b in best_axes], scale, com_height, ts, frame, dict(provenance or {}))
     return Fit(model, (best_axes[0][1], best_axes[1][1]), val_rms, frame, feet)
 

@@ -223,7 +223,7 @@ class LegIK:
         # bind once: attribute look-ups dominate at a few microseconds per pinocchio call
         jjac, ufp, fjac, jcom = (
             pin.computeJointJacobians,
-            pin.updateFramePlacements,
+            pin.updateFramePlacement,  # the two soles only: the model has over a hundred frames
             pin.getFrameJacobian,
             pin.jacobianCenterOfMass,
         )
@@ -231,7 +231,7 @@ class LegIK:
         integrate, difference = pin.integrate, pin.difference
         local = pin.ReferenceFrame.LOCAL
         SE3 = pin.SE3
-        oMf, oMi, com0 = data.oMf, data.oMi, data.com
+        oMi, com0 = data.oMi, data.com
         nv = red.nv
         n_eq = 19 if yaw_comp else 18
         jac = np.zeros((n_eq, nv))
@@ -265,10 +265,9 @@ class LegIK:
             k = 0
             while True:
                 jjac(red, data, q)
-                ufp(red, data)
                 jc = jcom(red, data, True)
-                m_l = t_l.actInv(oMf[lid])
-                m_r = t_r.actInv(oMf[rid])
+                m_l = t_l.actInv(ufp(red, data, lid))
+                m_r = t_r.actInv(ufp(red, data, rid))
                 r_b = rb_t @ oMi[1].rotation
                 err[0:6] = log6(m_l).vector
                 err[6:12] = log6(m_r).vector

@@ -1,0 +1,63 @@
+"""The identification's independent pieces of work computed on the machine's cores.
+
+A walk's whole-body IK and multi-body ZMP (engine.identification.dataset.walk_body) is most
+of an identification's data time, and the pole searches of the fit (one per axis and
+number of sections) most of its fit time; both are independent of one another. They run in
+forked worker processes, one per core, which inherit what the work needs (the robot and its
+IK solver, built before the fork; the fit's data) instead of receiving it: only an index
+goes to a worker and its result comes back. Every random draw is made before, in the caller,
+so the results are the same whatever the number of workers.
+
+Serial when one worker is asked for or the caller cannot have children (a daemonic process:
+the service's pool workers, which already run one job per core).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor
+from typing import Callable, Iterator, Sequence
+
+_JOB: tuple | None = None  # (function, argument tuples) the forked workers inherit
+
+
+def default_workers() -> int:
+    """Worker processes: the cores this process may run on, 1 in a daemonic process."""
+    if mp.current_process().daemon or "fork" not in mp.get_all_start_methods():
+        return 1
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def _run(i: int):
+    fn, args = _JOB
+    return fn(*args[i])
+
+
+def forked_map(fn: Callable, args: Sequence[tuple], workers: int | None = None) -> Iterator:
+    """fn(*a) for every a of ``args``, in order, on ``workers`` forked processes.
+
+    ``fn`` and ``args`` are inherited by the workers, not pickled (a closure is fine); the
+    results are pickled back.
+
+    Args:
+        workers: processes (None: default_workers()); 1 computes here.
+    """
+    global _JOB
+    n = min(default_workers() if workers is None else workers, len(args))
+    if n <= 1:
+        for a in args:
+            yield fn(*a)
+        return
+    if _JOB is not None:
+        raise RuntimeError("forked_map is not re-entrant")
+    _JOB = (fn, list(args))
+    pool = ProcessPoolExecutor(n, mp_context=mp.get_context("fork"))
+    try:
+        futures = [pool.submit(_run, i) for i in range(len(args))]
+        for f in futures:
+            yield f.result()
+    finally:
+        # a caller that stops early (cancelled) leaves no queued work behind
+        pool.shutdown(wait=True, cancel_futures=True)
+        _JOB = None
