@@ -35,6 +35,7 @@ from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
 
 MAX_PASSES = 5
+FORGET_EVERY = 32  # samples between two trims of what the passes keep for a rewind (a trim costs a few calls)
 
 
 @dataclass(frozen=True)
@@ -192,7 +193,8 @@ class Online2Stepper:
         self._c0 = np.asarray(c0, dtype=float).copy()
         self._c0_state = np.array([self._c0[0], 0.0, 0.0, self._c0[1], 0.0, 0.0])
         self._passes = [
-            _Pass(self._gains, self.model, self.horizon + self.n_l, self._c0) for _ in range(self.passes + 1)
+            _Pass(self._gains, self.model, self.horizon + self.n_l + FORGET_EVERY, self._c0)
+            for _ in range(self.passes + 1)
         ]
         self._k = 0  # last output sample
 
@@ -236,7 +238,8 @@ class Online2Stepper:
                 if last_pass:
                     x1 = ps.x + self._c0_state
                     out = (u, x1, self._C1 @ x1 + corr)  # C1 X1 + R C2 X2 (eq. 9)
-        for ps in self._passes:
-            ps.forget_before(k)
+        if k % FORGET_EVERY == 0:
+            for ps in self._passes:
+                ps.forget_before(k)
         self._k = k
         return out

@@ -78,23 +78,36 @@ class SecondBlockStepper:
         self._RC2 = Rt.T @ self.C2
         self._key = key
 
+    def _at(self, origin, heading: float) -> None:
+        """Make the frame (origin, heading) the current one (a new one once per step of the walk)."""
+        if origin is None:
+            if self._key is not None and self._key[0] == 0.0 and self._key[1] is None:
+                return
+            self._frame((0.0, 0.0, 0.0))
+            self._key = (0.0, None, None)
+            return
+        key = self._key
+        # compared one by one: building a tuple of the origin's numpy scalars costs more at every sample
+        if key is None or heading != key[0] or origin[0] != key[1] or origin[1] != key[2]:
+            self._frame((heading, origin[0], origin[1]))
+
     def local_state(self, x: np.ndarray, origin=None, heading: float = 0.0) -> np.ndarray:
         """X1~ of x = X1 - c0 in the walk frame (origin, heading) (the world's X1 without a frame)."""
-        key = (0.0, 0.0, 0.0) if origin is None else (heading, origin[0], origin[1])
-        if key != self._key:
-            self._frame(key)
+        self._at(origin, heading)
         return self._rot @ (x - self._o)
 
     def step(
         self, u: np.ndarray, x: np.ndarray, origin=None, heading: float = 0.0, feet: np.ndarray | None = None
     ) -> np.ndarray:
         """X2_k from X2_{k-1} under u_k and x_k = X1_k - c0; returns the world correction R C2 X2_k [m]."""
-        key = (0.0, 0.0, 0.0) if origin is None else (heading, origin[0], origin[1])
-        if key != self._key:
-            self._frame(key)
+        self._at(origin, heading)
+        ux = _outer(u, x).ravel()  # (u_1 x, u_2 x)
         if self.E2 is None:
-            z = np.concatenate((self.state, u[0] * x, u[1] * x, u))
+            z = np.concatenate((self.state, ux, u))
         else:
-            z = np.concatenate((self.state, feet, u[0] * x, u[1] * x, u))
+            z = np.concatenate((self.state, feet, ux, u))
         self.state = self._M @ z
         return self._RC2 @ self.state
+
+
+_outer = np.multiply.outer  # one ufunc call: u[0] * x, u[1] * x cost two each
