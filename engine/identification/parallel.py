@@ -8,8 +8,10 @@ IK solver, built before the fork; the fit's data) instead of receiving it: only 
 goes to a worker and its result comes back. Every random draw is made before, in the caller,
 so the results are the same whatever the number of workers.
 
-Serial when one worker is asked for or the caller cannot have children (a daemonic process:
-the service's pool workers, which already run one job per core).
+Serial when one worker is asked for or the caller cannot have children (a daemonic
+process). The service's identification jobs run in its pool's (non-daemonic) workers and so
+use the cores too; a worker is terminated with its caller (PR_SET_PDEATHSIG), so a
+cancelled job (its pool worker ended) leaves none behind.
 """
 
 from __future__ import annotations
@@ -23,10 +25,24 @@ _JOB: tuple | None = None  # (function, argument tuples) the forked workers inhe
 
 
 def default_workers() -> int:
-    """Worker processes: the cores this process may run on, 1 in a daemonic process."""
+    """Worker processes: the cores this process may run on, 1 in a daemonic process (no children allowed)."""
     if mp.current_process().daemon or "fork" not in mp.get_all_start_methods():
         return 1
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def _die_with_parent(parent: int) -> None:
+    """Worker start (Linux): be terminated when the caller dies, so that a caller killed mid-way
+    (the service cancelling an identification ends its worker) leaves no worker behind."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the caller died before the request took effect
+        os._exit(1)
 
 
 def _run(i: int):
@@ -52,7 +68,9 @@ def forked_map(fn: Callable, args: Sequence[tuple], workers: int | None = None) 
     if _JOB is not None:
         raise RuntimeError("forked_map is not re-entrant")
     _JOB = (fn, list(args))
-    pool = ProcessPoolExecutor(n, mp_context=mp.get_context("fork"))
+    pool = ProcessPoolExecutor(
+        n, mp_context=mp.get_context("fork"), initializer=_die_with_parent, initargs=(os.getpid(),)
+    )
     try:
         futures = [pool.submit(_run, i) for i in range(len(args))]
         for f in futures:
