@@ -16,9 +16,12 @@ frequency, so the sections start from lightly damped complex pairs at 0.4 to 4 H
 Fit: separable (variable-projection) least squares of the simulation error. For given
 poles, the betas are the linear least-squares solution over the training walks (the w
 channels scaled to unit RMS first); the poles are adjusted by
-``scipy.optimize.least_squares`` on that reduced problem, over a subset of the training
-walks (``pole_walks``, for speed: the poles are few and shared), and the betas are then
-solved on all of them. The number of sections per axis
+``scipy.optimize.least_squares`` on that reduced problem, with its exact Jacobian
+(:class:`_Projection`: one more filtering per section, where finite differences needed
+1 + 2m evaluations of the residuals per Jacobian), over a subset of the training walks
+(``pole_walks``, for speed: the poles are few and shared), and the betas are then solved on
+all of them. The searches (one per axis and candidate number of sections) are independent
+and run on the machine's cores (engine.identification.parallel). The number of sections per axis
 (n2 = 2 (m_x + m_y)) is chosen by the error on validation walks split off the training
 walks; the held-out walks are never used by the fit or the choice.
 """
