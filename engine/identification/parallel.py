@@ -46,6 +46,7 @@ def _die_with_parent(parent: int) -> None:
 
 
 def _run(i: int):
+    assert _JOB is not None, "a worker of forked_map runs with the job it was forked with"
     fn, args = _JOB
     return fn(*args[i])
 
