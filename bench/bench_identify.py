@@ -20,7 +20,6 @@ import json
 import os
 import tempfile
 import time
-from pathlib import Path
 
 from common import HRP4C_DIR, REPO_ROOT, write_section
 
@@ -55,12 +54,12 @@ def talos_run(plans: int) -> dict:
     )
 
 
-def first_walk(path: Path) -> dict:
+def first_walk(name: str) -> dict:
     """From no model to the first on-line II walk of a robot: load, identify (defaults), walk."""
     with tempfile.TemporaryDirectory() as d:
         la = load()
         t0 = time.perf_counter()
-        robot = load_robot(path)
+        robot = load_robot(name)
         store = ModelStore(d)
         rep = identify(robot, store=store)
         t_id = time.perf_counter() - t0
@@ -79,14 +78,14 @@ def first_walk(path: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--plans", default="40", help="comma-separated plan counts for TALOS")
+    ap.add_argument("--plans", default="40", help="comma-separated plan counts for TALOS ('' for none)")
     ap.add_argument("--no-hrp4c", action="store_true")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
     shipped = json.loads(SHIPPED_REPORT.read_text())["shipped"]
-    rows = [talos_run(int(p)) for p in args.plans.split(",")]
+    rows = [talos_run(int(p)) for p in args.plans.split(",") if p.strip()]
     if not args.no_hrp4c and HRP4C_DIR.is_dir():
-        rows.append(first_walk(HRP4C_DIR))
+        rows.append(first_walk("hrp4c"))  # robots/hrp4c.toml, its description in HRP4C_DIR
     ref = shipped["held_out"]["ratio_rms"]
     lines = [
         "Identification speed (`./dev run python bench/bench_identify.py`, this 2-core machine; walks and pole searches"
