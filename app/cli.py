@@ -56,14 +56,14 @@ def _walk(args: argparse.Namespace) -> int:
     include = set() if args.no_wholebody else {"joints", "multibody"}
     if args.simulate:
         include |= {"joints", "simulation"}
-    pattern = generate(plan, robot, args.engine, include=include, models=_store(args))
+    pattern = generate(plan, robot, args.engine, include=include, models=_store(args), model_class=args.model_class)
     data = fmt.write(pattern.to_json())
     if args.out == "-":
         sys.stdout.write(data.decode() + "\n")
     else:
         Path(args.out).write_bytes(data)
         m = pattern.metrics
-        line = f"{args.out}: {pattern.n_samples} samples, ZMP error max {m['zmp_error_max'] * 1e3:.2f} mm"
+        line = f"{args.out}: {pattern.n_samples} samples, model class {pattern.model_class or 'none (cart-table)'}, ZMP error max {m['zmp_error_max'] * 1e3:.2f} mm"
         if "multibody_zmp_error_max" in m:
             line += f", multi-body ZMP error max {m['multibody_zmp_error_max'] * 1e3:.2f} mm"
         line += f", support margin min {m['support_margin_min'] * 1e3:.1f} mm"
@@ -99,13 +99,13 @@ def _identify(args: argparse.Namespace) -> int:
                 f" quadratic {h['quadratic_rms_x'] * 1e3:.2f}/{h['quadratic_rms_y'] * 1e3:.2f} mm, ratio {h['ratio_rms']:.2f},"
                 f" variance explained {h['variance_explained']:.2f}"
             )
-    v = report["model_version"]
-    note = (
-        "active (the robot's first model for this key)"
-        if _is_active(_store(args), v)
-        else f"not active: `quadgait model promote {v['robot']} {v['version']}`"
-    )
-    print(f"model {v['robot']} {v['version']} written to {_store(args).root}; {note}")
+    for cls, v in report["model_versions"].items():
+        note = (
+            "active (the robot's first model for this key)"
+            if _is_active(_store(args), v)
+            else f"not active: `quadgait model promote {v['robot']} {v['version']}`"
+        )
+        print(f"model {v['robot']} {v['version']} ({cls}) written to {_store(args).root}; {note}")
     return 0
 
 
@@ -167,6 +167,13 @@ def parser() -> argparse.ArgumentParser:
     w.add_argument("--initial-double-support", type=float, default=None, help="[s]")
     w.add_argument("--final-double-support", type=float, default=None, help="[s]")
     w.add_argument("--ts", type=float, default=0.005, help="[s] sampling period")
+    w.add_argument(
+        "--model-class",
+        choices=("paper", "paper_walk_frame", "feet_input"),
+        default=None,
+        help="the quadratic system's class: paper (eq. 9 as printed), paper_walk_frame, feet_input"
+        " (default: the class with the best held-out fit)",
+    )
     w.add_argument(
         "--no-wholebody", action="store_true", help="CoM/ZMP only: skip the whole-body IK and multi-body ZMP"
     )

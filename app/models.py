@@ -40,8 +40,15 @@ def needs_model(engine: str) -> bool:
 class ModelMissing(ModelNotIdentifiedError):
     """ModelNotIdentifiedError with the service's way out: a job (never a synchronous identification: it takes minutes)."""
 
-    def __init__(self, name: str, params: RobotParameters, sampling_period: float, first_use: bool = True) -> None:
-        super().__init__(params.name, sampling_period, params.com_height)
+    def __init__(
+        self,
+        name: str,
+        params: RobotParameters,
+        sampling_period: float,
+        first_use: bool = True,
+        model_class: str | None = None,
+    ) -> None:
+        super().__init__(params.name, sampling_period, params.com_height, model_class)
         self.catalog_name = name
         self.identifiable = math.isclose(sampling_period, identification_period(), rel_tol=1e-9)
         self.first_use = first_use and self.identifiable
@@ -60,11 +67,16 @@ class ModelMissing(ModelNotIdentifiedError):
         return out
 
 
-def active_model(store: ModelStore, engine: str, params: RobotParameters, sampling_period: float) -> StoredModel | None:
-    """The model a walk of ``engine`` uses (None: the engine needs none, or the robot has none for this key)."""
+def active_model(
+    store: ModelStore, engine: str, params: RobotParameters, sampling_period: float, model_class: str | None = None
+) -> StoredModel | None:
+    """The model a walk of ``engine`` uses (None: the engine needs none, or the robot has none for this key).
+
+    ``model_class`` None: the robot's class with the best held-out fit.
+    """
     if not needs_model(engine):
         return None
-    return store.active(params.name, sampling_period, params.com_height)
+    return store.active(params.name, sampling_period, params.com_height, model_class)
 
 
 def model_status(robot, store: ModelStore) -> dict:

@@ -124,6 +124,11 @@ class WalkRequest(PlanRequest):
         default_factory=dict, description="engine options (GET /engines lists them with their defaults)"
     )
     include: IncludeIn = Field(default_factory=IncludeIn)
+    model_class: Literal["paper", "paper_walk_frame", "feet_input"] | None = Field(
+        None,
+        description="the quadratic system's class: 'paper' (eq. 9 as printed), 'paper_walk_frame', 'feet_input';"
+        " default: the robot's class with the best held-out fit (GET /models)",
+    )
 
 
 class StreamRequest(WalkRequest):
@@ -361,7 +366,10 @@ class ModelVersionOut(BaseModel):
     robot: str
     version: str = Field(description="'v{n}' (written by an identification) or 'shipped:ts{us}' (shipped, read-only)")
     shipped: bool
-    model_class: str = Field(description="walk frame (or 'world': the paper's eq. 9), '+feet' with the feet input")
+    model_class: str = Field(
+        description="'paper' (eq. 9 as printed, world frame), 'paper_walk_frame' (eq. 9 in the stance-foot frame),"
+        " 'feet_input' (that plus the feet input E2 s_k)"
+    )
     sampling_period: float = Field(description="[s]")
     com_height: float = Field(description="[m]")
     n2: int
@@ -426,6 +434,7 @@ class PatternOut(BaseModel):
     model: ModelVersionOut | None = Field(
         description="the identified model the engine used; null: the cart-table alone"
     )
+    model_class: str | None = Field(None, description="the class of that model; null: the cart-table alone")
     zmp_multibody: list[list[float]] | None = Field(None, description="with include.multibody [m]")
     joints: JointsOut | None = Field(None, description="with include.joints")
     simulation: dict[str, Any] | None = Field(None, description="with include.simulation")

@@ -40,6 +40,7 @@ class Prepared:
     options: dict
     include: tuple[str, ...]
     model: StoredModel | None = None  # the engine's quadratic system, as active when the request came
+    model_class: str | None = None  # the class asked for (None: the best by held-out fit)
 
     @property
     def params(self):
@@ -49,7 +50,7 @@ class Prepared:
         """The error of an engine that needs a model the robot lacks, or None."""
         if self.model is not None or not needs_model(self.engine):
             return None
-        return ModelMissing(self.robot_name, self.params, self.plan.sampling_period, first_use)
+        return ModelMissing(self.robot_name, self.params, self.plan.sampling_period, first_use, self.model_class)
 
     def worker_args(self, data_dir, seq: int | None = None) -> tuple:
         return (
@@ -139,9 +140,9 @@ async def prepare(
     include = req.include.flags()
     plan = build_plan(req, robot.params, settings)
     model = active_model(
-        models, engine, robot.params, plan.sampling_period
+        models, engine, robot.params, plan.sampling_period, req.model_class
     )  # files parsed once per change (ModelStore caches)
-    prep = Prepared(req.robot, catalog.key(req.robot), robot, plan, engine, options, include, model)
+    prep = Prepared(req.robot, catalog.key(req.robot), robot, plan, engine, options, include, model, req.model_class)
     missing = prep.missing(settings.identify_on_first_use)
     if require_model and missing is not None:
         raise missing

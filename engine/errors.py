@@ -64,18 +64,22 @@ class ModelNotIdentifiedError(ModelError):
     Attributes:
         robot: the robot's name.
         sampling_period: Ts asked for [s].
+        model_class: the model class asked for (engine.models.store.MODEL_CLASSES), None: any.
     """
 
     EVIDENCE = ("robot", "sampling_period")
+    EVIDENCE_IF_SET = ("model_class",)
 
-    def __init__(self, robot: str, sampling_period: float, com_height: float) -> None:
+    def __init__(self, robot: str, sampling_period: float, com_height: float, model_class: str | None = None) -> None:
+        of_class = "" if model_class is None else f" of class {model_class!r}"
         super().__init__(
-            f"robot {robot!r} has no identified quadratic system for Ts = {sampling_period:g} s and CoM height {com_height:g} m;"
+            f"robot {robot!r} has no identified quadratic system{of_class} for Ts = {sampling_period:g} s and CoM height {com_height:g} m;"
             f" identify it first (`quadgait identify --robot {robot}`, or an identification job), or use engine cart_table",
-            field="robot",
+            field="model_class" if model_class is not None else "robot",
         )
         self.robot = robot
         self.sampling_period = sampling_period
+        self.model_class = model_class
 
 
 class UnknownModelVersionError(ModelError):
@@ -209,6 +213,35 @@ class ConvergenceError(EngineError):
         super().__init__(message)
         self.residual = residual
         self.iterations = iterations
+
+
+class DivergenceError(ConvergenceError):
+    """An engine whose model ZMP left its stated bound, or whose state stopped being finite.
+
+    Mapped as its parent (HTTP 422 ``convergence_error``): the engine returns this instead of
+    a pattern that would not walk.
+
+    Attributes:
+        engine: the engine's name.
+        model: what model it ran (robot, class, version when known).
+        sample: the first sample k that left the bound.
+        value: |p_model - p_ref| there [m] (inf: a non-finite state).
+        bound: the bound [m].
+    """
+
+    EVIDENCE = ("residual", "engine", "model", "sample", "value", "bound")
+
+    def __init__(self, engine: str, model: str, sample: int, value: float, bound: float) -> None:
+        what = "a non-finite state" if not value < float("inf") else f"|p_model - p_ref| = {value * 1e3:.1f} mm"
+        super().__init__(
+            f"engine {engine} diverged with the quadratic system {model}: at sample {sample} its model ZMP has {what},"
+            f" beyond the bound of {bound * 1e3:g} mm; no pattern is returned (try another model_class or engine)",
+            residual=value,
+        )
+        finite = value < float("inf")  # False for inf and NaN
+        self.engine, self.model, self.sample, self.bound = engine, model, int(sample), float(bound)
+        self.value = float(value) if finite else None  # JSON-ready
+        self.residual = self.value
 
 
 class CancelledError(EngineError):

@@ -15,7 +15,8 @@ from engine.pattern import Pattern, zmp_error_metrics
 from engine.planning.footsteps import FootstepPlan, validate_plan
 from engine.planning.timeline import Timeline, build_timeline
 from engine.errors import ParameterError
-from engine.models.store import ModelStore, StoredModel
+from engine.engines.divergence import check_output, describe_model
+from engine.models.store import ModelStore, StoredModel, check_model_class
 from engine.robots.params import RobotParameters
 
 INCLUDE = ("joints", "multibody", "simulation")
@@ -27,24 +28,40 @@ def robot_parameters(robot) -> RobotParameters:
 
 
 def engine_model(
-    eng, params: RobotParameters, sampling_period: float, models: ModelStore | None = None
+    eng,
+    params: RobotParameters,
+    sampling_period: float,
+    models: ModelStore | None = None,
+    model_class: str | None = None,
 ) -> StoredModel | None:
     """The active quadratic system of ``models`` an engine needs (None for the cart-table).
 
     Without a store, the shipped models only (engine/data): a library user who identified a
-    robot passes ``ModelStore(folder)``.
+    robot passes ``ModelStore(folder)``. ``model_class`` (engine.models.store.MODEL_CLASSES)
+    None: the class with the best held-out fit.
     """
+    check_model_class(model_class)
     if not getattr(eng, "needs_model", False):
         return None
-    return (models if models is not None else ModelStore(None)).require(params.name, sampling_period, params.com_height)
+    store = models if models is not None else ModelStore(None)
+    return store.require(params.name, sampling_period, params.com_height, model_class)
 
 
 def _model_for(
-    eng, params: RobotParameters, sampling_period: float, model: StoredModel | None, models: ModelStore | None
+    eng,
+    params: RobotParameters,
+    sampling_period: float,
+    model: StoredModel | None,
+    models: ModelStore | None,
+    model_class: str | None = None,
 ) -> StoredModel | None:
+    if model is not None and model_class is not None and model.info.model_class != model_class:
+        raise ParameterError(
+            f"the model given is of class {model.info.model_class!r}, not {model_class!r}", field="model_class"
+        )
     if not getattr(eng, "needs_model", False):
         return None
-    return model if model is not None else engine_model(eng, params, sampling_period, models)
+    return model if model is not None else engine_model(eng, params, sampling_period, models, model_class)
 
 
 def make_stepper(
@@ -55,12 +72,14 @@ def make_stepper(
     *,
     model: StoredModel | None = None,
     models: ModelStore | None = None,
+    model_class: str | None = None,
 ):
-    """The stepper of an on-line engine, with its options and model (``model``, else the active one of ``models``; for engine.streaming)."""
+    """The stepper of an on-line engine, with its options and model (``model``, else the active one of ``models``
+    of ``model_class``; for engine.streaming)."""
     eng = get_engine(engine)
     if options is None or isinstance(options, dict):
         options = options_from_dict(eng.options_type, options)
-    stored = _model_for(eng, params, sampling_period, model, models)
+    stored = _model_for(eng, params, sampling_period, model, models, model_class)
     return eng.stepper(params, sampling_period, options, model=stored.model if stored else None)
 
 
@@ -74,6 +93,7 @@ def generate(
     progress: ProgressCallback | None = None,
     model: StoredModel | None = None,
     models: ModelStore | None = None,
+    model_class: str | None = None,
 ) -> Pattern:
     """The walking pattern of ``plan`` by ``engine``.
 
@@ -91,8 +111,14 @@ def generate(
         model: the quadratic system (and its version) for an engine that needs one; default
             the active one of ``models`` for the robot, period and CoM height.
         models: the model store (default: the shipped models only).
+        model_class: the class of the model (engine.models.store.MODEL_CLASSES: ``paper``,
+            ``paper_walk_frame``, ``feet_input``); None: the best by held-out fit.
 
     The pattern's ``model`` names the model used (robot, version, class, fit figures).
+
+    Raises:
+        DivergenceError: the engine's model ZMP left engine.engines.divergence.ZMP_BOUND
+            (or its state is not finite): no pattern.
     """
     include = frozenset(include)
     unknown = include - set(INCLUDE)
@@ -104,12 +130,20 @@ def generate(
     eng = get_engine(engine)
     if options is None or isinstance(options, dict):
         options = options_from_dict(eng.options_type, options)
-    stored = _model_for(eng, params, plan.sampling_period, model, models)
+    stored = _model_for(eng, params, plan.sampling_period, model, models, model_class)
     t0 = time.perf_counter()
     validate_plan(plan, params)
     timeline = build_timeline(plan, params)
     out = eng.solve(timeline, params, options, progress, model=stored.model if stored else None)
     elapsed = time.perf_counter() - t0
+    check_output(
+        engine,
+        out.u,
+        out.x1,
+        out.zmp,
+        timeline.zmp_reference,
+        describe_model(stored.model if stored else None, stored.info.to_json() if stored else None),
+    )
     pattern = assemble(
         timeline, params, engine, out.u, out.x1, out.zmp, out.info, elapsed, stored.info.to_json() if stored else None
     )

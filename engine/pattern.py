@@ -76,6 +76,11 @@ class Pattern:
     def n_samples(self) -> int:
         return int(self.t.shape[0])
 
+    @property
+    def model_class(self) -> str | None:
+        """The class of the quadratic system used (engine.models.store.MODEL_CLASSES), None: the cart-table alone."""
+        return None if self.model is None else self.model.get("model_class")
+
     def to_json(self) -> dict:
         """The JSON-ready dict of the wire format."""
         out = {
@@ -93,6 +98,7 @@ class Pattern:
             "support_polygons": [p.to_dict() for p in self.support_polygons],
             "metrics": {k: _plain(v) for k, v in self.metrics.items()},
             "model": self.model,
+            "model_class": self.model_class,
         }
         if self.zmp_multibody is not None:
             out["zmp_multibody"] = self.zmp_multibody.tolist()

@@ -25,6 +25,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
+from engine.engines.divergence import check_output
 from engine.errors import CancelledError, PlanError
 from engine.planning.footsteps import (
     Footstep,
@@ -75,11 +76,22 @@ class OnlineSession:
         stepper: an engine stepper (``horizon``, ``frame_kind``, ``reset(c0)``,
             ``step(window, frame)``, optionally ``rewind()``) built for ``params`` and the
             plan's sampling period (engine.generate.make_stepper).
+        engine: the engine's name and ``model`` its model's (engine.engines.divergence.describe_model),
+            for the DivergenceError a chunk raises when the model ZMP leaves the bound.
     """
 
-    def __init__(self, plan: FootstepPlan, params: RobotParameters, stepper) -> None:
+    def __init__(
+        self,
+        plan: FootstepPlan,
+        params: RobotParameters,
+        stepper,
+        *,
+        engine: str = "on-line",
+        model: str = "of this stepper",
+    ) -> None:
         self.params = params
         self.stepper = stepper
+        self._names = (engine, model)
         self.plan = make_plan(plan.footsteps, params, plan.timing, plan.sampling_period)
         self.timeline: Timeline = build_timeline(self.plan, params)
         self._frame = self._frame_of(self.timeline)
@@ -126,6 +138,9 @@ class OnlineSession:
             self._u[k] = u
             self._x1[k] = x1
             self._zmp[k] = p
+        if self.k < stop:  # a diverged stepper ends the session with an error, not samples
+            sl = slice(self.k, stop)
+            check_output(*self._names[:1], self._u[sl], self._x1[sl], self._zmp[sl], ref[sl], self._names[1], k0=self.k)
         self.k = max(self.k, stop)
         self._emitted = stop
         self.compute_seconds += time.perf_counter() - t0

@@ -51,7 +51,7 @@ def test_fit_figures_are_the_entry_of_the_models_class():
     assert fit_figures(report, m)["held_out_ratio_rms"] == 0.4 and fit_figures(report, m)["plans"] == 8
     other, _ = model(0.4, feet=False)
     assert fit_figures(report, other) == {}  # the report has no entry of that class
-    assert model_class(m) == "stance_foot+feet" and model_class(other) == "stance_foot"
+    assert model_class(m) == "feet_input" and model_class(other) == "paper_walk_frame"
 
 
 def test_versions_are_written_beside_each_other_and_only_the_first_becomes_active(store):

@@ -222,7 +222,10 @@ def _resume(st, walk: Job, ident: Job, rid: str) -> None:
         return
     if ident.state == "done" and walk.state not in FINISHED:
         try:
-            prep = replace(prep, model=active_model(st.models, prep.engine, prep.params, prep.plan.sampling_period))
+            prep = replace(
+                prep,
+                model=active_model(st.models, prep.engine, prep.params, prep.plan.sampling_period, prep.model_class),
+            )
             missing = prep.missing(False)
             if missing is not None:  # rolled back meanwhile
                 st.pool.release()

@@ -26,6 +26,7 @@ from app.pool import Busy
 from app.schemas import ReplanMessage, StreamRequest
 from app.api.jobs import start_identification
 from app.models import active_model
+from engine.engines.divergence import describe_model
 from app.service import check_steps, is_online, prepare
 from engine.errors import EngineError
 from engine.generate import make_stepper
@@ -205,7 +206,10 @@ class Stream:
                     return
                 try:
                     prep = replace(
-                        prep, model=active_model(self.st.models, prep.engine, prep.params, prep.plan.sampling_period)
+                        prep,
+                        model=active_model(
+                            self.st.models, prep.engine, prep.params, prep.plan.sampling_period, prep.model_class
+                        ),
                     )
                     if prep.missing(False) is not None:
                         raise prep.missing(False)
@@ -322,6 +326,10 @@ class Stream:
                 prep.plan,
                 prep.params,
                 make_stepper(prep.engine, prep.params, prep.plan.sampling_period, prep.options, model=prep.model),
+                engine=prep.engine,
+                model=describe_model(
+                    prep.model.model if prep.model else None, prep.model.info.to_json() if prep.model else None
+                ),
             )
 
         session = await self.loop.run_in_executor(ex, build)

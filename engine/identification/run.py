@@ -5,9 +5,11 @@ are split by index: one in five chooses n2 (validation), the others are fitted. 
 walks are other plans (a quarter as many, from another seed), plain cart-table patterns as an
 engine produces them, and the same plans excited; neither the fit nor any choice sees them.
 
-Three model classes are fitted on the same data and reported side by side: the shipped one
-(stance-foot frame, with the feet input), the paper's u (x) X1 alone in the same frame, and
-the paper's form exactly (world frame).
+Three model classes are fitted on the same data and reported side by side, and each is
+written as its own model version (engine.models.store keys include the class): ``feet_input``
+(stance-foot frame, with the feet input E2 s_k: quadgait's extension), ``paper_walk_frame``
+(the paper's u (x) X1 alone, in the same frame) and ``paper`` (the paper's eq. 9 exactly, in
+the world frame).
 """
 
 from __future__ import annotations
@@ -25,10 +27,11 @@ from engine.models.walk_frame import DEFAULT_FRAME
 
 EXCITATION = 0.02  # [m] RMS of the reference perturbation of the fitted walks
 HELD_OUT_SEED_OFFSET = 1_000_003
+# (model class, walk frame, feet input): the class names are engine.models.store.model_class's
 VARIANTS = (
-    ("shipped", DEFAULT_FRAME, True),
-    ("paper_class_walk_frame", DEFAULT_FRAME, False),
-    ("paper_class_world_frame", None, False),
+    ("feet_input", DEFAULT_FRAME, True),
+    ("paper_walk_frame", DEFAULT_FRAME, False),
+    ("paper", None, False),
 )
 
 
@@ -59,10 +62,10 @@ def identify(
     excited) the RMS and max of p_multibody - p_model per axis for the cart-table alone and
     for the quadratic model, their ratio, and the share of the residual's variance that the
     second block explains; the same per envelope family on the plain held-out walks
-    (``held_out_by_family``). The first variant's model is written to ``store`` as a new
-    version (engine.models.store: it becomes active only by a promotion, or when its key had
-    no model at all), with the report as its provenance; the report's ``model_version``
-    names it. Without a store nothing is written.
+    (``held_out_by_family``). Every class's model is written to ``store`` as a new version
+    (engine.models.store: it becomes active only by a promotion, or when its key had no model
+    at all), with the report as its provenance; the report's ``model_versions`` names them
+    by class (``model_version``: the first class's). Without a store nothing is written.
     """
     t0 = time.perf_counter()
     say = progress or (lambda f, m: None)
@@ -116,7 +119,8 @@ def identify(
         models[name] = fit.model
     report["seconds"] = time.perf_counter() - t0
     if store is not None:
-        m = models[variants[0][0]]
-        report["model_version"] = store.write(m, report, robot.name).to_json()
+        written = {name: store.write(m, report, robot.name).to_json() for name, m in models.items()}
+        report["model_versions"] = written
+        report["model_version"] = written[variants[0][0]]
     say(1.0, "done")
     return report

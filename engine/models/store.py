@@ -4,8 +4,9 @@ A model serves one key: (robot, sampling period, CoM height, model class). A
 :class:`ModelStore` is built from a folder (given explicitly; the service builds it from its
 settings, the CLI from ``--model-dir``); it holds
 
-- the shipped models (``engine/data/{robot}_ts{Ts in us}_quadratic.json``), read-only, version
-  ``"shipped:ts{Ts in us}"``: never overwritten, the active model of their key until a promotion;
+- the shipped models (``engine/data/{robot}_ts{Ts in us}[_{class}]_quadratic.json``; no class
+  in the name: ``feet_input``), read-only, version ``"shipped:ts{Ts in us}[:{class}]"``: never
+  overwritten, the active model of their key until a promotion;
 - the written versions, ``{folder}/{robot}/v{n}.json`` (n = 1, 2, ... per robot), each the
   model with its fit report, never changed once written;
 - ``{folder}/active.json``: per robot, the promotions in order (what rollback undoes).
@@ -15,6 +16,11 @@ none. An identification only writes a version (:meth:`ModelStore.write`); that v
 active only by :meth:`ModelStore.promote`, which requires its held-out fit to beat the active
 model's unless forced. One exception, so that a robot can be walked at all: the first version
 written for a key that has no model (no promotion, nothing shipped) is promoted by the write.
+
+The model classes (:data:`MODEL_CLASSES`, :func:`model_class`): ``paper`` (eq. 9 as printed,
+world frame), ``paper_walk_frame`` (eq. 9's u (x) X1 in the stance-foot walk frame) and
+``feet_input`` (that plus quadgait's feet input E2 s_k). A caller names one, or none: then
+the active model of the class with the best held-out fit serves (:meth:`ModelStore.active`).
 
 The fit figure compared is the held-out RMS ratio ``ratio_rms`` = RMS(p_multibody - p_model) /
 RMS(p_multibody - p_cart-table) on the identification's held-out walks (plain walks as the
@@ -39,14 +45,22 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from engine.errors import ModelError, ModelNotIdentifiedError, PromotionRefusedError, UnknownModelVersionError
+from engine.errors import (
+    ModelError,
+    ModelNotIdentifiedError,
+    ParameterError,
+    PromotionRefusedError,
+    UnknownModelVersionError,
+)
 from engine.models.quadratic import QuadraticSystem
 
 # [m] a model identified at a CoM height this close serves (the robot file's measured height
 # and the built-in parameters round differently); further off, the cart-table block differs
 COM_HEIGHT_TOL = 1e-3
 SHIPPED_DIR = Path(__file__).resolve().parent.parent / "data"
-DEFAULT_CLASS = "stance_foot+feet"  # the class identification writes and the engines use
+# the classes identification writes (engine.identification.run.VARIANTS), the paper's first
+MODEL_CLASSES = ("paper", "paper_walk_frame", "feet_input")
+DEFAULT_SHIPPED_CLASS = "feet_input"  # a shipped file without a class in its name
 FORMAT = "quadgait.model_version/1"
 STATE_FORMAT = "quadgait.model_store/1"
 _ROBOT_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
@@ -60,13 +74,34 @@ def default_model_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "quadgait" / "models"
 
 
-def shipped_filename(robot: str, sampling_period: float) -> str:
-    return f"{robot}_ts{_ts_us(sampling_period)}_quadratic.json"
+def shipped_filename(robot: str, sampling_period: float, cls: str = DEFAULT_SHIPPED_CLASS) -> str:
+    tag = "" if cls == DEFAULT_SHIPPED_CLASS else f"_{cls}"
+    return f"{robot}_ts{_ts_us(sampling_period)}{tag}_quadratic.json"
 
 
 def model_class(model: QuadraticSystem) -> str:
-    """The class of a quadratic system: its walk frame (or ``world``: the paper's eq. 9), ``+feet`` with the feet input E2."""
-    return (model.frame or "world") + ("+feet" if model.E2 is not None else "")
+    """The class of a quadratic system (one of :data:`MODEL_CLASSES` for the frames identification uses).
+
+    ``paper``: no walk frame, no feet input (eq. 9 exactly); ``paper_walk_frame``: the
+    stance-foot frame, no feet input; ``feet_input``: the stance-foot frame with E2 s_k. A
+    model in another walk frame is named by its frame (``+feet`` with the feet input).
+    """
+    feet = model.E2 is not None
+    if model.frame is None:
+        return "paper"
+    if model.frame == "stance_foot":
+        return "feet_input" if feet else "paper_walk_frame"
+    return model.frame + ("+feet" if feet else "")
+
+
+def check_model_class(cls: str | None) -> str | None:
+    """``cls`` if it is a known class or None (the best by held-out fit); else a ParameterError naming the known ones."""
+    if cls is None or cls in MODEL_CLASSES:
+        return cls
+    raise ParameterError(
+        f"unknown model class {str(cls)[:64]!r}; known: {', '.join(MODEL_CLASSES)} (or none: the best by held-out fit)",
+        field="model_class",
+    )
 
 
 def fit_figures(report: dict, model: QuadraticSystem) -> dict:
@@ -221,9 +256,11 @@ class ModelStore:
         else:  # a shipped model: the bare quadratic-system file with its report as provenance
             model = QuadraticSystem.from_dict(data)
             name = robot or str(model.provenance.get("robot", path.name.split("_ts")[0]))
+            cls = model_class(model)
+            tag = "" if path.name == shipped_filename(name, model.sampling_period) else f":{cls}"
             info = ModelVersion(
                 name,
-                f"shipped:ts{_ts_us(model.sampling_period)}",
+                f"shipped:ts{_ts_us(model.sampling_period)}{tag}",
                 model.sampling_period,
                 model.com_height,
                 model_class(model),
@@ -322,19 +359,30 @@ class ModelStore:
         return None
 
     def active(
-        self, robot: str, sampling_period: float, com_height: float, model_class: str = DEFAULT_CLASS
+        self, robot: str, sampling_period: float, com_height: float, model_class: str | None = None
     ) -> StoredModel | None:
-        """The model the engines use for this key, or None."""
+        """The model the engines use for this key, or None.
+
+        ``model_class`` None: of the classes of :data:`MODEL_CLASSES` that have an active
+        model, the one whose held-out ratio is lowest (a model without fit figures last).
+        """
         _check_robot(robot)
-        return self._active_in(self._state(), robot, sampling_period, com_height, model_class)
+        state = self._state()
+        if model_class is not None:
+            return self._active_in(state, robot, sampling_period, com_height, model_class)
+        found = [self._active_in(state, robot, sampling_period, com_height, c) for c in MODEL_CLASSES]
+        found = [s for s in found if s is not None]
+        if not found:
+            return None
+        return min(found, key=lambda s: (s.info.score is None, s.info.score or 0.0))
 
     def require(
-        self, robot: str, sampling_period: float, com_height: float, model_class: str = DEFAULT_CLASS
+        self, robot: str, sampling_period: float, com_height: float, model_class: str | None = None
     ) -> StoredModel:
         """:meth:`active`, or a ModelNotIdentifiedError that says how to get one."""
         s = self.active(robot, sampling_period, com_height, model_class)
         if s is None:
-            raise ModelNotIdentifiedError(robot, sampling_period, com_height)
+            raise ModelNotIdentifiedError(robot, sampling_period, com_height, model_class)
         return s
 
     # ------------------------------------------------------------------ writing
