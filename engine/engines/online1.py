@@ -16,6 +16,27 @@ With the model's feet input (E2 s_k), X2 = X2u + X2s splits exactly: X2s, driven
 alone, is a known ZMP disturbance d_k = R_k C2 X2s_k that the preview subtracts from the
 reference, and the linearised system is the one of (X1, X2u).
 
+Two linearisations (option ``linearisation``):
+
+- ``"paper"``: eq. 16 as printed, B2 (u~_k (x) X1*): the tangent of the second block around
+  (u* = 0, X1*). It drops B2 (u~* (x) dX1~), which along on-line I's own trajectory carries
+  almost all of the block's sensitivity to the input (tests/test_engines.py finite-differences it).
+- ``"tangent"``: the tangent around (u~*, X1~*), u~* the last input applied,
+
+      u~_k (x) X1~_k ~ u~_k (x) X1~* + u~* (x) X1~_k - u~* (x) X1~*,
+
+  so that, with G~ = B2 (u~* (x) I6), Rot* the frame's rotation and O_k the frame's origin,
+  X2 = A2 X2 + (B2* + G B1) u_k + G A1 X1_{k-1} + e_k,  G = G~ Rot*,
+  e_k = -G O_k - G~ X1~*: the X1 -> X2 coupling G A1 enters the augmented A of eq. 19-20,
+
+      A = [[A1, 0], [G A1, A2]],  B = [B1; B2* + G B1],  C = [C1, R(theta*) C2],
+
+  and the affine part X2e (X2e_k = A2 X2e_{k-1} + e_k, known over the preview window from
+  the plan's frame) is, like the feet part, a known ZMP disturbance R C2 X2e subtracted from
+  the reference; the state fed back is X2u - X2e. u* moves every sample, so the tangent also
+  linearises again when ||u~_{k-1} - u~*|| > ``eps_jerk``. It runs sample by sample (the
+  stepper), not vectorised.
+
 Re-linearisation, as the paper: when ||X1~_k - X1*|| > eps (Euclidean norm of the six
 walk-frame components in SI units), or when the frame has turned by more than
 ``eps_heading`` since theta*. A re-linearisation costs one Riccati solution by doubling and
@@ -36,11 +57,15 @@ from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, ProgressCallback, to_world
 from engine.engines.cart_table import PreviewOptions
 from engine.engines.quadratic_base import SecondBlockStepper, check_model, frame_of
-from engine.errors import ParameterError
+from engine.engines.divergence import ZMP_BOUND, describe_model
+from engine.errors import DivergenceError, ParameterError
 from engine.models.quadratic import N1, QuadraticSystem, kron_input
 from engine.models.walk_frame import local_sample
 from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
+
+
+LINEARISATIONS = ("paper", "tangent")
 
 
 @dataclass(frozen=True)
@@ -55,14 +80,25 @@ class Online1Options(PreviewOptions):
     0.02 rad re-linearises 51 / 55 times for a multi-body ZMP error of 10.3 / 5.1 mm max;
     eps 2 / 0.05 rad 0 / 9 times for 11.3 / 6.4 mm, and runs vectorised 2-6 times faster
     (the second block's u-part is small: where it is linearised matters little).
+
+    Attributes (continued):
+        linearisation: ``"paper"`` (eq. 16) or ``"tangent"`` (both terms; module docstring).
+        eps_jerk: with the tangent, threshold on ||u~_{k-1} - u~*|| [m/s^3].
     """
 
     eps: float = 2.0
     eps_heading: float = 0.05  # [rad]
+    linearisation: str = "paper"
+    eps_jerk: float = 0.5  # [m/s^3]
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("eps", "eps_heading"):
+        if self.linearisation not in LINEARISATIONS:
+            raise ParameterError(
+                f"option linearisation must be one of {', '.join(LINEARISATIONS)}, got {str(self.linearisation)[:64]!r}",
+                field="options.linearisation",
+            )
+        for name in ("eps", "eps_heading", "eps_jerk"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 1e-6 <= v <= 10.0:
                 raise ParameterError(
@@ -71,9 +107,13 @@ class Online1Options(PreviewOptions):
 
 
 def linearised_system(
-    model: QuadraticSystem, x1_star: np.ndarray, heading: float
+    model: QuadraticSystem, x1_star: np.ndarray, heading: float, u_star: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(A, B, C) of eq. 19-20 around the walk-frame state X1* and heading theta*."""
+    """(A, B, C) of eq. 19-20 around the walk-frame state X1* and heading theta*.
+
+    With ``u_star`` (the world input u* [m/s^3]) the tangent's: B2 (u~* (x) dX1~) adds the
+    X1 -> X2 coupling G = B2 (u~* (x) I6) Rot* (module docstring); without, eq. 16-20 as printed.
+    """
     ct = model.cart_table
     c, s = math.cos(heading), math.sin(heading)
     Rt = np.array([[c, s], [-s, c]])  # world -> frame, R(theta*)^T
@@ -82,7 +122,19 @@ def linearised_system(
     A = np.block([[ct.A1, np.zeros((N1, n2))], [np.zeros((n2, N1)), model.A2]])
     B = np.vstack([ct.B1, B2s])
     C = np.hstack([ct.C1, Rt.T @ model.C2])
+    if u_star is not None:
+        G = coupling(model, u_star, heading)
+        A[N1:, :N1] = G @ ct.A1
+        B[N1:] += G @ ct.B1
     return A, B, C
+
+
+def coupling(model: QuadraticSystem, u_star: np.ndarray, heading: float) -> np.ndarray:
+    """G = B2 (u~* (x) I6) Rot*: d(B2 (u~ (x) X1~)) / dX1 at u~* (world X1, frame of heading theta*), (n2, 6)."""
+    c, s = math.cos(heading), math.sin(heading)
+    Rt = np.array([[c, s], [-s, c]])
+    ul = Rt @ np.asarray(u_star, dtype=float)
+    return (ul[0] * model.B2[:, :N1] + ul[1] * model.B2[:, N1:]) @ np.kron(Rt, np.eye(3))
 
 
 class Online1Engine:
@@ -166,6 +218,9 @@ class _Batch:
         k = 1
         st._star = None
         block = self.BLOCK
+        if self.options.linearisation == "tangent":
+            self._step_from(1, u, x1, x2u)  # its affine part and u* per sample: the stepper's recursion
+            k = n
         while k < n:
             # the linearisation test of step k, on X1_{k-1} in the frame of sample k
             xl, heading = self._local_state(x1[k - 1], k)
@@ -191,7 +246,7 @@ class _Batch:
     def _step_from(self, k: int, u, x1, x2u) -> None:
         """Samples k .. N-1 by the stepper itself, from the state of sample k - 1."""
         st = self.stepper
-        st.resume(self.c0, x1[k - 1], x2u[k - 1], self.x2s[k - 2] if k >= 2 else np.zeros(self.model.n2))
+        st.resume(self.c0, x1[k - 1], x2u[k - 1], self.x2s[k - 2] if k >= 2 else np.zeros(self.model.n2), k=k)
         ref, h, frame = self.ref, st.horizon, self.frame
         for j in range(k, self.n):
             uj, xw, _ = st.step(ref[j : j + h], None if frame is None else frame[j : j + h])
@@ -295,6 +350,11 @@ class Online1Stepper:
         self._rc2 = (None, None)  # (heading, R C2) of the feet part's last row
         self._refill = True  # the feet part must be simulated a whole horizon ahead
         self.relinearisations = -1
+        self._k = 0  # the last sample computed (for the DivergenceError)
+        self._u_last = np.zeros(2)  # u_{k-1} (world): the tangent's u*
+        self._x2e = np.zeros(n2)  # the tangent's affine part X2e_{k-1}
+        self._tangent = None  # (G, e0, R* C2): e_k = -G O_k + e0
+        self._x2e_win: np.ndarray | None = None  # X2e over the current window
 
     def _set_origin(self, c0: np.ndarray) -> None:
         """Work relative to c0: the second block's matrices and the feedforward of c0 depend on it."""
@@ -306,13 +366,16 @@ class Online1Stepper:
 
     def rewind(self) -> None:
         """Forget the feet part simulated ahead of the last output sample (the plan changed there)."""
+        self._x2e_win = None
         self._d_ahead.clear()
         self._x2s_ahead.clear()
         self._x2s = self._x2s_now.copy()
         self._refill = True
 
-    def resume(self, c0: np.ndarray, x1_rel: np.ndarray, x2u: np.ndarray, x2s: np.ndarray) -> None:
-        """Take over after a sample computed elsewhere: the start point c0, its X1 (relative to c0), X2u and X2s."""
+    def resume(self, c0: np.ndarray, x1_rel: np.ndarray, x2u: np.ndarray, x2s: np.ndarray, k: int = 1) -> None:
+        """Take over after a sample computed elsewhere: the start point c0, its X1 (relative to c0), X2u and X2s;
+        ``k`` the next sample's index."""
+        self._k = k - 1
         self._set_origin(c0)
         self._x1, self._x2u = np.array(x1_rel, dtype=float), np.array(x2u, dtype=float)
         self._block.state = self._x2u
@@ -320,24 +383,64 @@ class Online1Stepper:
         self.rewind()
 
     def needs_linearisation(self, x1_local: np.ndarray, heading: float) -> bool:
-        """The paper's test: none yet, ||X1~ - X1*|| > eps, or the frame turned by more than eps_heading."""
+        """The paper's test: none yet, ||X1~ - X1*|| > eps, or the frame turned by more than eps_heading
+        (with the tangent also ||u~_{k-1} - u~*|| > eps_jerk)."""
         star, o = self._star, self.options
         if star is None:
             return True
         d = x1_local - star[0]
-        return math.sqrt(d @ d) > o.eps or abs(heading - star[1]) > o.eps_heading
+        if math.sqrt(d @ d) > o.eps or abs(heading - star[1]) > o.eps_heading:
+            return True
+        if o.linearisation == "tangent":
+            du = self._u_last - star[2]  # a rotation keeps the norm: world and frame alike
+            return math.sqrt(du @ du) > o.eps_jerk
+        return False
 
     def _linearise(self, x1_local: np.ndarray, heading: float) -> None:
         o = self.options
-        A, B, C = linearised_system(self.model, x1_local, heading)
+        tangent = o.linearisation == "tangent"
+        A, B, C = linearised_system(self.model, x1_local, heading, self._u_last if tangent else None)
+        if tangent:
+            G = coupling(self.model, self._u_last, heading)
+            Gl = G @ np.kron(
+                np.array([[math.cos(heading), -math.sin(heading)], [math.sin(heading), math.cos(heading)]]), np.eye(3)
+            )
+            # e_k = -G O_k - G~ X1~*, G~ = G Rot*^T, O_k = origin_k - c0 (as states)
+            self._tangent = (G, -(Gl @ x1_local), C[:, N1:])
         what = (
             f"online1's linearisation (eq. 19-20) of the quadratic system of {self.model.provenance.get('robot', 'this robot')}"
             f" (frame {self.model.frame}) at X1~* = {np.round(x1_local, 4).tolist()}, heading {heading:.4f} rad"
         )
         self._ctl = PreviewController(preview_gains(A, B, C, o.qe, o.r, self.horizon, what))
         self._loop_matrices()
-        self._star = (x1_local.copy(), heading)
+        self._star = (x1_local.copy(), heading, self._u_last.copy())
         self.relinearisations += 1
+
+    def _affine_e(self, frame, rows) -> np.ndarray:
+        """e_k = e0 - G O_k of the frame's rows (held past the plan's end), (len(rows), n2)."""
+        G, e0, _ = self._tangent
+        if frame is None:
+            o = np.zeros((len(rows), 2))  # the world: X1~ = (X1 - c0) + c0
+        else:
+            last = frame.origin.shape[0] - 1
+            o = np.asarray(frame.origin, dtype=float)[np.minimum(rows, last)]
+        rel = o - self._c0  # O_k = origin_k - c0, as states (positions only)
+        return e0 - rel[:, 0:1] * G[:, 0] - rel[:, 1:2] * G[:, 3]
+
+    def _affine_ahead(self, frame, rebuild: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The tangent's affine part X2e_k .. X2e_{k+N_L-1} and its ZMP R* C2 X2e over the window.
+
+        Rebuilt from X2e_{k-1} after a linearisation (e changes) or a replan; else the last
+        window moved on by one sample.
+        """
+        h, A2 = self.horizon, self.model.A2
+        if rebuild or self._x2e_win is None:
+            win = lti.simulate(A2, np.eye(self.model.n2), self._affine_e(frame, np.arange(h)), self._x2e)
+        else:
+            new = A2 @ self._x2e_win[-1] + self._affine_e(frame, np.array([h - 1]))[0]
+            win = np.vstack([self._x2e_win[1:], new[None, :]])
+        self._x2e_win = win
+        return win, win @ self._tangent[2].T
 
     def _loop_matrices(self) -> None:
         """Eq. 22 on p_ref - c0 - d over the window and the cart-table's update in one product:
@@ -369,17 +472,36 @@ class Online1Stepper:
         self._refill = False
         origin, heading = (None, 0.0) if frame is None else (frame.origin[0], frame.heading[0])
         xl = self._block.local_state(self._x1, origin, heading)  # X1_{k-1} in the frame of sample k
-        if self.needs_linearisation(xl, heading):
+        relinearised = self.needs_linearisation(xl, heading)
+        if relinearised:
             self._linearise(xl, float(heading))
         ref = np.asarray(window, dtype=float)
         if ref.shape[0] < h:
             ref = np.vstack([ref, np.repeat(ref[-1:], h - ref.shape[0], axis=0)])
-        y = self._M @ np.concatenate((ref.ravel(), self._d_ahead.view().ravel(), self._x1, self._x2u)) - self._const
+        d, x2 = self._d_ahead.view(), self._x2u
+        if self._tangent is not None:
+            x2e, de = self._affine_ahead(frame, relinearised)
+            d, x2 = d + de, x2 - self._x2e  # the linear model's X2 is X2u - X2e
+        y = self._M @ np.concatenate((ref.ravel(), d.ravel(), self._x1, x2)) - self._const
         u, self._x1 = y[:2], y[2:]
+        self._u_last = u
+        if self._tangent is not None:
+            self._x2e = x2e[0]
         # the u-driven part of X2 on the full quadratic input u~ (x) X1~ (eq. 9)
         corr = self._block.step(u, self._x1, origin, heading)
         self._x2u = self._block.state
         d = self._d_ahead.pop()
         self._x2s_now = self._x2s_ahead.pop().copy()
         x1w = self._x1 + self._c0_state
-        return u, x1w, self._C1 @ x1w + corr + d
+        p = self._C1 @ x1w + corr + d
+        self._k += 1
+        e = p - ref[0]
+        if not (e @ e <= ZMP_BOUND**2):  # NaN too: a diverged loop stops here, before its next linearisation
+            raise DivergenceError(
+                "online1",
+                describe_model(self.model),
+                self._k,
+                math.sqrt(e @ e) if np.isfinite(e).all() else math.inf,
+                ZMP_BOUND,
+            )
+        return u, x1w, p
