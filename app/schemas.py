@@ -460,7 +460,10 @@ class FitReport(BaseModel):
     com_height: float
     dataset: dict[str, Any]
     model_version: ModelVersionOut = Field(
-        description="the version written (active only if the robot had no model for its key)"
+        description="the version written of the first class (active only if the robot had no model for its key)"
+    )
+    model_versions: dict[str, ModelVersionOut] | None = Field(
+        None, description="every class's version written, by class (paper, paper_walk_frame, feet_input)"
     )
 
 

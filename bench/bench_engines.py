@@ -88,7 +88,7 @@ def ensure_model(robot) -> None:
             flush=True,
         )
         rep = identify(robot, store=MODELS)
-        h = rep["shipped"]["held_out"]
+        h = rep["feet_input"]["held_out"]
         print(
             f"{robot.name}: held-out RMS ratio {h['ratio_rms']:.2f}, model {rep['model_version']['version']} written to {MODELS.root}",
             flush=True,

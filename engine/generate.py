@@ -14,7 +14,7 @@ from engine.engines.base import ProgressCallback, options_from_dict
 from engine.pattern import Pattern, zmp_error_metrics
 from engine.planning.footsteps import FootstepPlan, validate_plan
 from engine.planning.timeline import Timeline, build_timeline
-from engine.errors import ParameterError
+from engine.errors import ConvergenceError, ParameterError
 from engine.engines.divergence import check_output, describe_model
 from engine.models.store import ModelStore, StoredModel, check_model_class
 from engine.robots.params import RobotParameters
@@ -134,16 +134,17 @@ def generate(
     t0 = time.perf_counter()
     validate_plan(plan, params)
     timeline = build_timeline(plan, params)
-    out = eng.solve(timeline, params, options, progress, model=stored.model if stored else None)
+    what = describe_model(stored.model if stored else None, stored.info.to_json() if stored else None)
+    try:
+        out = eng.solve(timeline, params, options, progress, model=stored.model if stored else None)
+    except (np.linalg.LinAlgError, FloatingPointError) as exc:
+        raise _numerical_failure(engine, what, exc) from None
+    except ValueError as exc:  # SciPy's check of finite arrays: a state that overflowed inside the engine
+        if "inf" not in str(exc).lower() and "nan" not in str(exc).lower():
+            raise
+        raise _numerical_failure(engine, what, exc) from None
     elapsed = time.perf_counter() - t0
-    check_output(
-        engine,
-        out.u,
-        out.x1,
-        out.zmp,
-        timeline.zmp_reference,
-        describe_model(stored.model if stored else None, stored.info.to_json() if stored else None),
-    )
+    check_output(engine, out.u, out.x1, out.zmp, timeline.zmp_reference, what)
     pattern = assemble(
         timeline, params, engine, out.u, out.x1, out.zmp, out.info, elapsed, stored.info.to_json() if stored else None
     )
@@ -156,6 +157,15 @@ def generate(
 
         pattern = add_simulation(pattern, robot, progress=progress)
     return pattern
+
+
+def _numerical_failure(engine: str, model: str, exc: Exception) -> ConvergenceError:
+    """The engine's error for a raw numerical failure inside an engine (never sent on as such)."""
+    return ConvergenceError(
+        f"engine {engine} failed numerically with the quadratic system {model}: {type(exc).__name__}: {exc}"
+        " (its state diverged, or the model is ill-conditioned); no pattern is returned",
+        residual=float("nan"),
+    )
 
 
 def assemble(

@@ -106,8 +106,8 @@ def test_online2_correction_pass_improves_on_its_first_pass(walk, model):
     assert more.info["zmp_error_rms_model"] <= out.info["zmp_error_rms_model"] * 1.001
 
 
-def test_online1_linearisation_is_the_tangent_of_the_second_block(model):
-    """B2 (u~ (x) X1*) equals B2* u of eq. 18 for any u, with the frame's rotation."""
+def test_online1_paper_linearisation_is_eq18s_b2_star_u(model):
+    """Eq. 16-18 as printed: B2 (u~ (x) X1*) equals B2* u of eq. 18 for any u, with the frame's rotation (an identity, not the tangent: test_paper_model.py)."""
     rng = np.random.default_rng(0)
     x1s = rng.normal(size=6)
     heading = 0.7

@@ -98,11 +98,11 @@ class Online1Options(PreviewOptions):
                 f"option linearisation must be one of {', '.join(LINEARISATIONS)}, got {str(self.linearisation)[:64]!r}",
                 field="options.linearisation",
             )
-        for name in ("eps", "eps_heading", "eps_jerk"):
+        for name, hi in (("eps", 10.0), ("eps_heading", 10.0), ("eps_jerk", 1000.0)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 1e-6 <= v <= 10.0:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 1e-6 <= v <= hi:
                 raise ParameterError(
-                    f"option {name} must be a number in [1e-06, 10], got {v!r}", field=f"options.{name}"
+                    f"option {name} must be a number in [1e-06, {hi:g}], got {v!r}", field=f"options.{name}"
                 )
 
 
