@@ -446,7 +446,7 @@ def test_engines(client):
     d = client.get(f"{API}/engines").json()
     assert [e["name"] for e in d] == list(ENGINES)
     ct = next(e for e in d if e["name"] == "cart_table")
-    assert ct["options"] == {"qe": 1.0, "r": 1e-6, "preview_horizon": 1.6} and ct["online"] is True
+    assert ct["options"] == {"qe": 1.0, "r": 1e-6, "preview_horizon": 1.6, "form": "eq21"} and ct["online"] is True
     assert sum(e["default"] for e in d) == 1
 
 

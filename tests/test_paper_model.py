@@ -242,3 +242,24 @@ def test_a_model_that_makes_the_doubling_singular_gets_422_not_500(bad_store):
         assert "sample" in r.json()
         r = c.post("/api/v1/walks", json={**body, "model_class": "nope"})
         assert r.status_code == 422
+
+
+@pytest.mark.parametrize("cls", MODEL_CLASSES)
+def test_requests_the_stream_and_the_cli_take_the_model_class(cls, tmp_path):
+    import json
+
+    from app.cli import main
+
+    with TestClient(create_app(Settings(pool="thread", workers=1)), raise_server_exceptions=False) as c:
+        body = {"walk": {"steps": 2, "stride": 0.1}, "engine": "online1", "model_class": cls}
+        p = c.post("/api/v1/walks", json=body).json()
+        assert p["model_class"] == cls and p["model"]["model_class"] == cls
+        with c.websocket_connect("/api/v1/walks/stream") as ws:
+            ws.send_json({**body, "chunk": 500})
+            started = ws.receive_json()
+        assert started["type"] == "started" and started["model_class"] == cls
+        default = c.post("/api/v1/walks", json={**body, "model_class": None}).json()
+        assert default["model_class"] == ModelStore(None).active("talos", TS, TALOS.com_height).info.model_class
+    out = tmp_path / "w.json"
+    assert main(["walk", "--steps", "2", "--no-wholebody", "--model-class", cls, "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["model_class"] == cls

@@ -306,6 +306,7 @@ class Stream:
             "sampling_period": plan.sampling_period,
             "chunk": chunk,
             "model": prep.model.info.to_json() if prep.model else None,
+            "model_class": prep.model.info.model_class if prep.model else None,
             "footsteps": [
                 {**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down}
                 for f, ft in zip(plan.footsteps, timeline.footstep_timing)
