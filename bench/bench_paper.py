@@ -26,6 +26,7 @@ import os
 import tempfile
 import time
 
+import numpy as np
 from common import HRP4C_DIR, PLANS, TIMING, write_section
 
 from engine.errors import EngineError
@@ -49,7 +50,10 @@ def run(robot, plan, engine: str, store: ModelStore, cls: str | None, options: d
     except EngineError as exc:
         return {"error": f"{type(exc).__name__}: {exc.message}", "sample": getattr(exc, "sample", None)}
     m = p.metrics
+    gap = np.linalg.norm(p.zmp_multibody - p.zmp, axis=1)  # Fig. 8's error: multi-body against the model
     return {
+        "mb_model_max": float(gap.max()),
+        "mb_model_rms": float(np.sqrt(np.mean(gap**2))),
         "mb_max": m["multibody_zmp_error_max"],
         "mb_rms": m["multibody_zmp_error_rms"],
         "model_max": m["zmp_error_max"],
@@ -112,6 +116,7 @@ def main() -> None:
         out.append(f"\n**{name}**: multi-body ZMP error max / RMS [mm], per engine and model class\n")
         out.append("| engine | " + " | ".join(f"{c} ({p})" for c in MODEL_CLASSES for p in plans) + " |")
         out.append("|---|" + "---|" * (len(MODEL_CLASSES) * len(plans)))
+        fig = {}  # (engine, class, plan) -> row, for the table beside the paper's figures
         for eng in ENGINES:
             cells = []
             ct = {}  # the cart-table uses no class: one run per plan
@@ -121,9 +126,24 @@ def main() -> None:
                         r = ct[pname] = ct.get(pname) or run(robot, plan, eng, store, cls)
                     else:
                         r = run(robot, plan, eng, store, cls)
+                    fig[eng, cls, pname] = r
                     print(f"{name:6s} {eng:10s} {cls:16s} {pname:8s} {cell(r)}", flush=True)
                     cells.append(cell(r))
             out.append(f"| {eng} | " + " | ".join(cells) + " |")
+        out.append(
+            f"\n**{name}**, 10-step walk: multi-body ZMP against the reference (Fig. 6, 10) and against the engine's"
+            " model ZMP (Fig. 8), max / RMS [mm]\n"
+        )
+        out.append("| engine | class | multi-body - reference | multi-body - model |")
+        out.append("|---|---|---|---|")
+        for eng in ENGINES:
+            for cls in MODEL_CLASSES if eng != "cart_table" else MODEL_CLASSES[:1]:
+                r = fig[eng, cls, "10-step"]
+                if "error" in r:
+                    out.append(f"| {eng} | {cls} | {cell(r)} | - |")
+                else:
+                    gap = f"{mm(r['mb_model_max'])} / {mm(r['mb_model_rms'])}"
+                    out.append(f"| {eng} | {cls if eng != 'cart_table' else '-'} | {cell(r)} | {gap} |")
         # 2. online1's linearisations, 3. cart_table's forms
         cases = dict(plans)
         if not args.no_envelope:

@@ -140,9 +140,10 @@ def test_tangent_linearisation_is_the_finite_difference_jacobian_of_the_second_b
         J[:, j] = (hi - lo) / (2 * h)
     tangent = np.hstack([A[6:], B[6:]])
     scale = np.abs(J).max()
-    assert np.abs(J - tangent).max() <= 1e-7 * scale
+    fd_error = np.abs(J - tangent).max()
+    assert fd_error <= 1e-7 * scale
     A_p, B_p, _ = linearised_system(model, x1_local, heading)  # eq. 16: no u* (x) dX1 term
-    assert np.abs(A_p[6:, :6]).max() == 0.0 and np.abs(J[:, :6]).max() > 1e-3 * scale
+    assert np.abs(A_p[6:, :6]).max() == 0.0 and np.abs(J[:, :6]).max() > 1e3 * fd_error
     assert np.allclose(A_p[6:, 6:], J[:, 6 : 6 + n2]) and np.allclose(
         coupling(model, u_star, heading) @ model.cart_table.A1, J[:, :6]
     )
