@@ -15,8 +15,8 @@ paper-figure plans of bench/common.py (10-step and turning walk, 0.8 / 0.2 s, Ts
     ./dev run python bench/bench_paper.py [--robots talos,hrp4c] [--hrp4c-models DIR] [--hrp4c-plans 40]
                                           [--no-envelope] [--write]
 
-``--write`` puts the tables into docs/results.md between the ``paper-bench`` markers (inside
-the hand-written "Against the paper" section).
+``--write`` puts each robot's tables into docs/results.md between its ``paper-bench-{robot}``
+markers (inside the hand-written "Against the paper" section), so that one robot can be re-run alone.
 """
 
 from __future__ import annotations
@@ -101,10 +101,12 @@ def main() -> None:
     ap.add_argument("--no-envelope", action="store_true", help="online1/cart_table on the paper plans only")
     ap.add_argument("--write", action="store_true", help="write the tables into docs/results.md")
     args = ap.parse_args()
-    out: list[str] = []
-    load = os.getloadavg()[0]
-    out.append(f"Measured by `./dev run python bench/bench_paper.py --write` (load average {load:.1f} at the start).")
+    sections: dict[str, list[str]] = {}
     for name in args.robots.split(","):
+        load = os.getloadavg()[0]
+        out = sections[name] = [
+            f"`./dev run python bench/bench_paper.py --robots {name} --write` (load average {load:.1f} at its start)."
+        ]
         if name == "hrp4c" and not HRP4C_DIR.is_dir():
             print(f"hrp4c: {HRP4C_DIR} is absent: skipped", flush=True)
             out.append(f"\nHRP-4C: skipped ({HRP4C_DIR.name} absent).")
@@ -179,10 +181,11 @@ def main() -> None:
                 )
                 cells.append(cell(r) + (f", model {mm(r['model_max'])}" if "error" not in r else ""))
             out.append(f"| {pname} | " + " | ".join(cells) + " |")
-    text = "\n".join(out)
-    print("\n" + text)
-    if args.write:
-        write_section("paper-bench", text)
+    for name, out in sections.items():
+        text = "\n".join(out)
+        print("\n" + text)
+        if args.write:
+            write_section(f"paper-bench-{name}", text)
 
 
 if __name__ == "__main__":
