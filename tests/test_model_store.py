@@ -133,7 +133,12 @@ def test_a_store_without_a_folder_holds_the_shipped_models_only():
     with pytest.raises(ModelError, match="read-only"):
         s.write(*model(0.5))
     if (SHIPPED_DIR / shipped_filename("talos", TS)).is_file():
-        assert [v.version for v in s.versions("talos")] == ["shipped:ts5000"]
+        # one shipped version per class: the feet-input one keeps the plain name
+        assert sorted(v.version for v in s.versions("talos")) == [
+            "shipped:ts5000",
+            "shipped:ts5000:paper",
+            "shipped:ts5000:paper_walk_frame",
+        ]
     with pytest.raises(ModelNotIdentifiedError):
         s.require("bot", TS, ZC)
     with pytest.raises(ModelError):

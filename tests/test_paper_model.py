@@ -9,6 +9,7 @@ tangent checked against finite differences of the second block), the cart-table'
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -259,6 +260,12 @@ def test_requests_the_stream_and_the_cli_take_the_model_class(cls, tmp_path):
             ws.send_json({**body, "chunk": 500})
             started = ws.receive_json()
         assert started["type"] == "started" and started["model_class"] == cls
+        jid = c.post("/api/v1/jobs", json=body).json()["id"]
+        for _ in range(2000):  # a walk job: the same body, the same class
+            if c.get(f"/api/v1/jobs/{jid}").json()["state"] in ("done", "failed"):
+                break
+            time.sleep(0.02)
+        assert c.get(f"/api/v1/jobs/{jid}/result").json()["model_class"] == cls
         default = c.post("/api/v1/walks", json={**body, "model_class": None}).json()
         assert default["model_class"] == ModelStore(None).active("talos", TS, TALOS.com_height).info.model_class
     out = tmp_path / "w.json"
