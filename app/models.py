@@ -34,7 +34,7 @@ def identification_period() -> float:
 def needs_model(engine: str) -> bool:
     from engine.engines import get_engine
 
-    return bool(getattr(get_engine(engine), "needs_model", False))
+    return get_engine(engine).needs_model
 
 
 class ModelMissing(ModelNotIdentifiedError):

@@ -206,12 +206,27 @@ class JobStatus(BaseModel):
     error: Any | None = None
 
 
+class OptionBounds(BaseModel):
+    """The values one engine option takes, as declared on its field (engine.engines.options)."""
+
+    minimum: float | None = Field(None, description="lower bound of a number option (inclusive)")
+    maximum: float | None = Field(None, description="upper bound of a number option (inclusive)")
+    choices: list[str] | None = Field(None, description="the values of a choice option")
+    integer: bool = Field(description="the option is an integer")
+    nullable: bool = Field(description="null is a value too (the default null means derived)")
+    unit: str | None = None
+    cost: str | None = Field(None, description="what the computation grows with, bounded by the service")
+    setting: str | None = Field(None, description="the service setting that limits this option further")
+    service_maximum: float | None = Field(None, description="this service's own upper limit on the option")
+
+
 class EngineInfo(BaseModel):
     name: str
     online: bool = Field(description="has a stepper: streams sample by sample and can be replanned")
     default: bool
     description: str
-    options: dict[str, Any]
+    options: dict[str, Any] = Field(description="each option's default")
+    bounds: dict[str, OptionBounds] = Field(description="each option's bounds (422 naming the option beyond them)")
 
 
 class Health(BaseModel):

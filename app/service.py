@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import asyncio
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from app.models import ModelMissing, active_model, needs_model
 from app.robots import RobotCatalog
 from app.schemas import PlanRequest, WalkRequest
 from app.settings import Settings
 from engine.engines import get_engine
-from engine.engines.base import options_from_dict
-from engine.errors import ParameterError, PlanError
+from engine.engines.options import BASIS_SIZE, PREVIEW_SECONDS, option_bounds
+from engine.errors import OptionError, ParameterError, PlanError
 from engine.models.store import ModelStore, StoredModel
 from engine.planning.footsteps import FootstepPlan, make_plan, plan_walk
 from engine.robots.registry import Robot
@@ -25,7 +25,19 @@ def default_engine() -> str:
 
 
 def is_online(engine_name: str) -> bool:
-    return callable(getattr(get_engine(engine_name), "stepper", None))
+    return get_engine(engine_name).online
+
+
+def service_limits(engine: str, settings: Settings) -> dict[str, tuple[str, float]]:
+    """The service's own upper limits on an engine's options: {option: (setting, limit)}, for
+    the options whose declared bounds name a cost the service bounds (engine.engines.options)."""
+    by_cost = {
+        PREVIEW_SECONDS: ("max_preview_seconds", settings.max_preview_seconds),
+        BASIS_SIZE: ("max_basis_size", settings.max_basis_size),
+    }
+    return {
+        name: by_cost[b.cost] for name, b in option_bounds(get_engine(engine).options_type).items() if b.cost in by_cost
+    }
 
 
 @dataclass(frozen=True)
@@ -102,27 +114,24 @@ def build_plan(req: PlanRequest, params, settings: Settings) -> FootstepPlan:
 
 
 def check_options(engine: str, options: dict, settings: Settings) -> dict:
-    """The engine's options validated by its options type and bounded by the service's limits."""
+    """The engine's options checked against their declared bounds, and against the service's
+    limits on the options that declare a cost (the engine's own defaults are within them)."""
     eng = get_engine(engine)
     try:
-        opts = options_from_dict(eng.options_type, options)
-    except TypeError as exc:
+        opts = eng.make_options(options)
+    except (TypeError, ValueError) as exc:
         raise ParameterError(f"invalid engine options: {exc}", field="options") from None
-    except ValueError as exc:
-        raise ParameterError(f"invalid engine options: {exc}", field="options") from None
-    for name in options:  # the engine's own defaults are within bounds by construction
-        v = getattr(opts, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            continue
-        if "horizon" in name and v > settings.max_preview_seconds:
-            raise ParameterError(
-                f"option {name} = {v} is more than the service's limit of {settings.max_preview_seconds} s",
-                field=f"options.{name}",
-            )
-        if name.endswith("basis_size") and v > settings.max_basis_size:
-            raise ParameterError(
-                f"option {name} = {v} is more than the service's limit of {settings.max_basis_size}",
-                field=f"options.{name}",
+    bounds, values = option_bounds(eng.options_type), asdict(opts)
+    for name, (setting, limit) in service_limits(engine, settings).items():
+        v = values[name]
+        if name in options and v is not None and v > limit:
+            unit = f" {bounds[name].unit}" if bounds[name].unit else ""
+            raise OptionError(
+                name,
+                f"option {name} = {v} is more than the service's limit of {limit}{unit} (setting {setting})",
+                bound=f"at most {limit}{unit}",
+                maximum=limit,
+                setting=setting,
             )
     return dict(options)
 

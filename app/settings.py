@@ -55,9 +55,11 @@ class Settings(BaseSettings):
         200, ge=1, le=10_000, description="steps of one walk (footsteps after the two starting ones)"
     )
     max_samples: int = Field(40_000, ge=100, description="samples of one pattern")
-    max_preview_seconds: float = Field(3.0, gt=0, description="bound on any engine option named *horizon* [s]")
+    max_preview_seconds: float = Field(
+        3.0, gt=0, description="bound on the engine options that declare a preview-horizon cost [s]"
+    )
     max_basis_size: int = Field(
-        2000, ge=1, description="bound on any engine option named *basis_size* (B-splines per axis)"
+        2000, ge=1, description="bound on the engine options that declare a basis-size cost (B-splines per axis)"
     )
     max_body_bytes: int = Field(1_000_000, ge=1_000, description="request body / WebSocket message size")
     max_chunk: int = Field(5_000, ge=1, description="largest WebSocket chunk [samples]")

@@ -54,6 +54,41 @@ class ParameterError(EngineError):
     """An engine or model parameter out of its valid range (weights, horizon, period)."""
 
 
+class OptionError(ParameterError):
+    """An engine option outside the bounds declared on its field (engine.engines.options), or
+    beyond a service's own limit on it.
+
+    Attributes:
+        option: the option's name.
+        bound: the bound in words ("a number in [0.05, 5]").
+        minimum, maximum: the bound's interval, None for a choice.
+        choices: the values of a choice option, else None.
+        setting: the service setting whose limit the value exceeds, else None.
+    """
+
+    EVIDENCE = ("option", "bound")
+    EVIDENCE_IF_SET = ("minimum", "maximum", "choices", "setting")
+
+    def __init__(
+        self,
+        option: str,
+        message: str,
+        *,
+        bound: str,
+        minimum: float | None = None,
+        maximum: float | None = None,
+        choices: list[str] | None = None,
+        setting: str | None = None,
+    ) -> None:
+        super().__init__(message, field=f"options.{option}")
+        self.option = option
+        self.bound = bound
+        self.minimum = minimum
+        self.maximum = maximum
+        self.choices = choices
+        self.setting = setting
+
+
 class ModelError(EngineError):
     """A model that is malformed: wrong matrix shapes, an unstable block, a bad data file."""
 

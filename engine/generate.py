@@ -10,7 +10,7 @@ import time
 import numpy as np
 
 from engine.engines import get_engine
-from engine.engines.base import ProgressCallback, options_from_dict
+from engine.engines.base import Engine, EngineOptions, ProgressCallback, Stepper
 from engine.pattern import Pattern, zmp_error_metrics
 from engine.planning.footsteps import FootstepPlan, validate_plan
 from engine.planning.timeline import Timeline, build_timeline
@@ -27,22 +27,22 @@ def robot_parameters(robot) -> RobotParameters:
 
 
 def engine_model(
-    eng, params: RobotParameters, sampling_period: float, models: ModelStore | None = None
+    eng: Engine, params: RobotParameters, sampling_period: float, models: ModelStore | None = None
 ) -> StoredModel | None:
     """The active quadratic system of ``models`` an engine needs (None for the cart-table).
 
     Without a store, the shipped models only (engine/data): a library user who identified a
     robot passes ``ModelStore(folder)``.
     """
-    if not getattr(eng, "needs_model", False):
+    if not eng.needs_model:
         return None
     return (models if models is not None else ModelStore(None)).require(params.name, sampling_period, params.com_height)
 
 
 def _model_for(
-    eng, params: RobotParameters, sampling_period: float, model: StoredModel | None, models: ModelStore | None
+    eng: Engine, params: RobotParameters, sampling_period: float, model: StoredModel | None, models: ModelStore | None
 ) -> StoredModel | None:
-    if not getattr(eng, "needs_model", False):
+    if not eng.needs_model:
         return None
     return model if model is not None else engine_model(eng, params, sampling_period, models)
 
@@ -51,15 +51,14 @@ def make_stepper(
     engine: str,
     params: RobotParameters,
     sampling_period: float,
-    options: dict | object | None = None,
+    options: dict | EngineOptions | None = None,
     *,
     model: StoredModel | None = None,
     models: ModelStore | None = None,
-):
+) -> Stepper:
     """The stepper of an on-line engine, with its options and model (``model``, else the active one of ``models``; for engine.streaming)."""
     eng = get_engine(engine)
-    if options is None or isinstance(options, dict):
-        options = options_from_dict(eng.options_type, options)
+    options = eng.make_options(options)
     stored = _model_for(eng, params, sampling_period, model, models)
     return eng.stepper(params, sampling_period, options, model=stored.model if stored else None)
 
@@ -68,7 +67,7 @@ def generate(
     plan: FootstepPlan,
     robot,
     engine: str = "cart_table",
-    options: dict | object | None = None,
+    options: dict | EngineOptions | None = None,
     *,
     include: frozenset[str] | set[str] | tuple = (),
     progress: ProgressCallback | None = None,
@@ -102,8 +101,7 @@ def generate(
     if include and isinstance(robot, RobotParameters):
         raise ParameterError("the whole-body part needs a loaded robot model, not bare parameters", field="include")
     eng = get_engine(engine)
-    if options is None or isinstance(options, dict):
-        options = options_from_dict(eng.options_type, options)
+    options = eng.make_options(options)  # before the model: an unknown option is the first error
     stored = _model_for(eng, params, plan.sampling_period, model, models)
     t0 = time.perf_counter()
     validate_plan(plan, params)

@@ -25,6 +25,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
+from engine.engines.base import Stepper
 from engine.errors import CancelledError, PlanError
 from engine.planning.footsteps import (
     Footstep,
@@ -72,12 +73,11 @@ class OnlineSession:
     Args:
         plan: a footstep plan (validated here against ``params``).
         params: the robot's parameters.
-        stepper: an engine stepper (``horizon``, ``frame_kind``, ``reset(c0)``,
-            ``step(window, frame)``, optionally ``rewind()``) built for ``params`` and the
-            plan's sampling period (engine.generate.make_stepper).
+        stepper: an engine's :class:`~engine.engines.base.Stepper` built for ``params`` and
+            the plan's sampling period (engine.generate.make_stepper).
     """
 
-    def __init__(self, plan: FootstepPlan, params: RobotParameters, stepper) -> None:
+    def __init__(self, plan: FootstepPlan, params: RobotParameters, stepper: Stepper) -> None:
         self.params = params
         self.stepper = stepper
         self.plan = make_plan(plan.footsteps, params, plan.timing, plan.sampling_period)
@@ -140,7 +140,7 @@ class OnlineSession:
 
     def _frame_of(self, timeline: Timeline):
         """The walk frame the stepper's model needs over the timeline (None for the cart-table)."""
-        kind = getattr(self.stepper, "frame_kind", None)
+        kind = self.stepper.frame_kind
         if kind is None:
             return None
         from engine.models.walk_frame import walk_frame
@@ -222,9 +222,7 @@ class OnlineSession:
         self._u, self._x1, self._zmp = u, x1, zmp
         self.plan, self.timeline = plan, timeline
         self._frame = self._frame_of(timeline)
-        rewind = getattr(self.stepper, "rewind", None)
-        if rewind is not None:  # what it computed ahead was for the old plan
-            rewind()
+        self.stepper.rewind()  # what it computed ahead was for the old plan
         self.replans.append(k)
         return k
 

@@ -29,7 +29,7 @@ from test_api import qstate
 API = "/api/v1"
 TOKEN = "s3cret-admin"
 ADMIN = {"Authorization": f"Bearer {TOKEN}"}
-QUADRATIC_ENGINES = [n for n, e in ENGINES.items() if getattr(e, "needs_model", False)]
+QUADRATIC_ENGINES = [n for n, e in ENGINES.items() if e.needs_model]
 needs_quadratic_engine = pytest.mark.skipif(
     not QUADRATIC_ENGINES, reason="no engine that needs the quadratic model is registered"
 )

@@ -21,7 +21,7 @@ from engine.robots.params import TALOS
 from engine.streaming import OnlineSession, continue_walk, session_pattern
 
 API = "/api/v1"
-ONLINE = [n for n, e in ENGINES.items() if callable(getattr(e, "stepper", None))]
+ONLINE = [n for n, e in ENGINES.items() if e.online]
 
 
 def session(plan, engine="cart_table"):

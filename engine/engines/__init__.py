@@ -6,16 +6,17 @@ quadratic system (``needs_model``); ``engine.generate`` finds it in the model st
 
 from __future__ import annotations
 
+from engine.engines.base import Engine
 from engine.engines.cart_table import CartTableEngine
 from engine.engines.offline import OfflineEngine
 from engine.engines.online1 import Online1Engine
 from engine.engines.online2 import Online2Engine
 from engine.errors import UnknownEngineError
 
-ENGINES = {e.name: e for e in (CartTableEngine(), OfflineEngine(), Online1Engine(), Online2Engine())}
+ENGINES: dict[str, Engine] = {e.name: e for e in (CartTableEngine(), OfflineEngine(), Online1Engine(), Online2Engine())}
 
 
-def get_engine(name: str):
+def get_engine(name: str) -> Engine:
     """The engine called ``name``; UnknownEngineError lists the known ones."""
     try:
         return ENGINES[name]

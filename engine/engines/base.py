@@ -1,9 +1,9 @@
-"""The interface every engine implements.
+"""The contract every engine implements: the :class:`Engine` and :class:`Stepper` abstract classes.
 
 An engine turns a plan's timeline (the ZMP reference, sample by sample) into the input
 u_k and the cart-table state X1_k (the CoM is X1: eq. 7), plus the ZMP of the engine's
-own model. ``solve`` does the whole plan at once; on-line engines also offer
-``stepper()``, a stateful object run sample by sample with the previewed window.
+own model. ``solve`` does the whole plan at once; an :class:`OnlineEngine` also offers
+``stepper()``, a :class:`Stepper` run sample by sample with the previewed window.
 
 Every engine works in coordinates relative to the starting CoM ground point c0 (the
 middle of the starting feet): both the cart-table and the walk-frame quadratic model are
@@ -13,14 +13,32 @@ so that a preview that already sees the first step does not kick.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
-from typing import Any, Callable, Protocol
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
+from engine.engines.options import EngineOptions, options_from_dict
+from engine.engines.quadratic_base import check_model
 from engine.errors import ParameterError
+from engine.models.quadratic import QuadraticSystem
 from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
+
+if TYPE_CHECKING:
+    from engine.models.walk_frame import WalkFrame
+
+__all__ = [
+    "Engine",
+    "EngineOptions",
+    "EngineOutput",
+    "OnlineEngine",
+    "ProgressCallback",
+    "Stepper",
+    "options_from_dict",
+    "to_world",
+]
 
 ProgressCallback = Callable[[float, str], None]
 
@@ -42,13 +60,147 @@ class EngineOutput:
     info: dict = field(default_factory=dict)
 
 
-class Engine(Protocol):
-    name: str
-    options_type: type
+class Stepper(ABC):
+    """An on-line engine run sample by sample (engine.streaming drives it; engine.generate.make_stepper builds it).
+
+    ``reset(c0)`` puts the cart at rest at the ground point c0 [m] (sample 0); every later sample
+    k is one ``step(window, frame)`` with the previewed ZMP reference p_ref_k .. p_ref_{k+H-1}
+    (world, (<= H, 2): shorter near the plan's end, where the reference is held) and the walk
+    frame of the same samples (None when ``frame_kind`` is None), returning (u_k, X1_k, p_k) in
+    the world: the jerk [m/s^3], the cart-table state X1 (eq. 7) [m, m/s, m/s^2] and the ZMP of
+    the engine's model [m]. Stepped over a whole plan, the samples are those of the engine's
+    ``solve``.
+
+    Attributes:
+        horizon: H, samples of reference a step reads.
+        frame_kind: the walk frame the model's second block works in (engine.models.walk_frame),
+            or None (the cart-table alone, or the world form of eq. 9).
+    """
+
+    horizon: int
+    frame_kind: str | None = None
+
+    @abstractmethod
+    def reset(self, c0: np.ndarray) -> None:
+        """Start over with the cart at rest at c0 [m] (sample 0)."""
+
+    @abstractmethod
+    def step(self, window: np.ndarray, frame: WalkFrame | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u_k, X1_k, p_k) of the next sample, from the window p_ref_k .. p_ref_{k+H-1} and its walk frame."""
+
+    @abstractmethod
+    def rewind(self) -> None:
+        """Forget what was computed ahead of the last output sample: the plan changed after it (a replan)."""
+
+
+class Engine(ABC):
+    """A walking pattern generator: a plan's timeline in, the pattern (:class:`EngineOutput`) out.
+
+    An engine declares, as class attributes: ``name``; ``options_type``, its options dataclass
+    (an engine.engines.options.EngineOptions: defaults and bounds on the fields); and
+    ``needs_model``, whether it works on the robot's identified quadratic system (eq. 9; given
+    to ``solve`` and ``stepper`` as ``model`` and checked against the robot and Ts here).
+    :class:`OnlineEngine` adds the stepper (``online`` True).
+
+    ``solve`` and ``stepper`` take the options as the dataclass or a dict of them (checked
+    against the declared bounds), and the model; an engine implements ``_solve`` (and
+    ``_stepper``) on checked inputs.
+    """
+
+    @property
+    @abstractmethod
+    def name(self) -> str:
+        """The engine's name (``GET /engines``, requests' ``engine``)."""
+
+    @property
+    @abstractmethod
+    def options_type(self) -> type[EngineOptions]:
+        """Its options dataclass."""
+
+    @property
+    @abstractmethod
+    def needs_model(self) -> bool:
+        """Whether it needs the robot's identified quadratic system (eq. 9)."""
+
+    @property
+    def online(self) -> bool:
+        """Whether it has a stepper (streams sample by sample, can be replanned): :class:`OnlineEngine`."""
+        return False
+
+    @property
+    def description(self) -> str:
+        """The first line of the engine's docstring."""
+        return ((type(self).__doc__ or "").strip().splitlines() or [""])[0]
+
+    def make_options(self, options: EngineOptions | dict | None = None) -> EngineOptions:
+        """The engine's options from its dataclass, a dict of them or None (the defaults), bounds checked."""
+        if options is None or isinstance(options, dict):
+            return options_from_dict(self.options_type, options)
+        if not isinstance(options, self.options_type):
+            raise ParameterError(
+                f"engine {self.name} takes {self.options_type.__name__}, not {type(options).__name__}",
+                field="options",
+            )
+        return options
+
+    def checked_model(self, model: QuadraticSystem | None, robot: RobotParameters, ts: float) -> QuadraticSystem | None:
+        """The model the engine runs on (None if it needs none), checked against the robot's CoM height and Ts."""
+        return check_model(model, robot, ts, self.name) if self.needs_model else None
 
     def solve(
-        self, timeline: Timeline, robot: RobotParameters, options: Any, progress: ProgressCallback | None = None
-    ) -> EngineOutput: ...
+        self,
+        timeline: Timeline,
+        robot: RobotParameters,
+        options: EngineOptions | dict | None = None,
+        progress: ProgressCallback | None = None,
+        model: QuadraticSystem | None = None,
+    ) -> EngineOutput:
+        """The pattern of the whole plan (``progress(fraction, message)``: raise there to cancel)."""
+        opts = self.make_options(options)
+        checked = self.checked_model(model, robot, timeline.plan.sampling_period)
+        return self._solve(timeline, robot, opts, checked, progress)
+
+    @abstractmethod
+    def _solve(
+        self,
+        timeline: Timeline,
+        robot: RobotParameters,
+        options: Any,
+        model: QuadraticSystem | None,
+        progress: ProgressCallback | None,
+    ) -> EngineOutput:
+        """``solve`` on checked options and model (None when ``needs_model`` is False)."""
+
+    def stepper(
+        self,
+        robot: RobotParameters,
+        ts: float,
+        options: EngineOptions | dict | None = None,
+        model: QuadraticSystem | None = None,
+    ) -> Stepper:
+        """The engine's stepper for the robot and Ts [s]: ParameterError for an engine that is not on-line."""
+        raise ParameterError(f"engine {self.name} is not on-line: it has no stepper", field="engine")
+
+
+class OnlineEngine(Engine):
+    """An engine that also runs sample by sample: ``stepper`` gives its :class:`Stepper`."""
+
+    @property
+    def online(self) -> bool:
+        return True
+
+    def stepper(
+        self,
+        robot: RobotParameters,
+        ts: float,
+        options: EngineOptions | dict | None = None,
+        model: QuadraticSystem | None = None,
+    ) -> Stepper:
+        return self._stepper(robot, ts, self.make_options(options), self.checked_model(model, robot, ts))
+
+    @abstractmethod
+    def _stepper(self, robot: RobotParameters, ts: float, options: Any, model: QuadraticSystem | None) -> Stepper:
+        """``stepper`` on checked options and model (None when ``needs_model`` is False)."""
 
 
 def to_world(x1_rel: np.ndarray, c0: np.ndarray) -> np.ndarray:
@@ -57,21 +209,3 @@ def to_world(x1_rel: np.ndarray, c0: np.ndarray) -> np.ndarray:
     x1[..., 0] += c0[0]
     x1[..., 3] += c0[1]
     return x1
-
-
-def options_from_dict(options_type: type, values: dict | None):
-    """An options dataclass from a dict, refusing unknown names and non-numbers."""
-    values = dict(values or {})
-    names = {f.name: f for f in fields(options_type)}
-    unknown = sorted(set(values) - set(names))
-    if unknown:
-        raise ParameterError(
-            f"unknown option(s) {', '.join(unknown)}; known: {', '.join(names)}", field=f"options.{unknown[0]}"
-        )
-    return options_type(**values)
-
-
-def options_schema(options_type: type) -> dict:
-    """Option names with their defaults (for ``GET /engines``)."""
-    inst = options_type()
-    return {f.name: getattr(inst, f.name) for f in fields(options_type)}

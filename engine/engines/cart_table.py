@@ -2,21 +2,20 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from engine.control.preview import PreviewController, PreviewGains, preview_gains, track
-from engine.engines.base import EngineOutput, ProgressCallback, to_world
-from engine.errors import ParameterError
+from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper, to_world
+from engine.engines.options import PREVIEW_SECONDS, EngineOptions, option
 from engine.models.cart_table import CartTable
 from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
 
 
 @dataclass(frozen=True)
-class PreviewOptions:
+class PreviewOptions(EngineOptions):
     """Weights and horizon of the preview controller.
 
     Attributes:
@@ -25,17 +24,9 @@ class PreviewOptions:
         preview_horizon: N_L Ts, how far the reference is previewed [s].
     """
 
-    qe: float = 1.0
-    r: float = 1e-6
-    preview_horizon: float = 1.6  # [s]
-
-    def __post_init__(self) -> None:
-        for name, lo, hi in (("qe", 1e-12, 1e12), ("r", 1e-15, 1e6), ("preview_horizon", 0.05, 5.0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-                raise ParameterError(
-                    f"option {name} must be a number in [{lo:g}, {hi:g}], got {v!r}", field=f"options.{name}"
-                )
+    qe: float = option(1.0, lo=1e-12, hi=1e12, unit="1/m^2")
+    r: float = option(1e-6, lo=1e-15, hi=1e6, unit="s^6/m^2")
+    preview_horizon: float = option(1.6, lo=0.05, hi=5.0, unit="s", cost=PREVIEW_SECONDS)  # [s]
 
     def horizon_samples(self, ts: float) -> int:
         return max(1, int(round(self.preview_horizon / ts)))
@@ -62,7 +53,7 @@ def track_from_rest(
     return u, x1, zmp
 
 
-class CartTableEngine:
+class CartTableEngine(OnlineEngine):
     """Preview control of the cart-table (eq. 7, 22-24): the pattern quadgait improves on."""
 
     name = "cart_table"
@@ -70,25 +61,24 @@ class CartTableEngine:
 
     needs_model = False
 
-    def solve(
+    def _solve(
         self,
         timeline: Timeline,
         robot: RobotParameters,
         options: PreviewOptions,
-        progress: ProgressCallback | None = None,
-        model=None,
+        model: None,
+        progress: ProgressCallback | None,
     ) -> EngineOutput:
-        ts = timeline.plan.sampling_period
-        _, gains = cart_table_gains(robot, ts, options)
+        _, gains = cart_table_gains(robot, timeline.plan.sampling_period, options)
         ref = timeline.zmp_reference
         u, x1, zmp = track_from_rest(gains, ref[1:] - ref[0], ref[0])
         return EngineOutput(u=u, x1=x1, zmp=zmp, info={})
 
-    def stepper(self, robot: RobotParameters, ts: float, options: PreviewOptions, model=None) -> "CartTableStepper":
+    def _stepper(self, robot: RobotParameters, ts: float, options: PreviewOptions, model: None) -> "CartTableStepper":
         return CartTableStepper(cart_table_gains(robot, ts, options)[1])
 
 
-class CartTableStepper:
+class CartTableStepper(Stepper):
     """The cart-table preview controller run sample by sample.
 
     ``reset(c0)`` puts the cart at rest at the ground point c0 [m]; ``step(window)`` takes
@@ -111,3 +101,6 @@ class CartTableStepper:
     def step(self, window: np.ndarray, frame=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         u, x, p = self._ctl.step(np.asarray(window, dtype=float) - self._c0)
         return u, to_world(x, self._c0), p + self._c0
+
+    def rewind(self) -> None:
+        """Nothing to forget: the preview controller keeps only the state of the last output sample."""

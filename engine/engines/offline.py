@@ -55,8 +55,9 @@ from scipy.linalg import cho_solve_banded, cholesky_banded, qr
 
 from engine.control import lti
 from engine.control.bspline import local_basis
-from engine.engines.base import EngineOutput, ProgressCallback, to_world
-from engine.engines.quadratic_base import check_model, frame_of
+from engine.engines.base import Engine, EngineOutput, ProgressCallback, to_world
+from engine.engines.options import BASIS_SIZE, EngineOptions, option
+from engine.engines.quadratic_base import frame_of
 from engine.errors import ConvergenceError, ParameterError
 from engine.models.quadratic import QuadraticSystem, kron_input
 from engine.models.walk_frame import WalkFrame
@@ -67,7 +68,7 @@ N_END = 4  # end constraints per axis: position, velocity, acceleration, jerk at
 
 
 @dataclass(frozen=True)
-class OfflineOptions:
+class OfflineOptions(EngineOptions):
     """Weights, basis size and stopping rule of the off-line optimisation.
 
     Attributes:
@@ -83,33 +84,12 @@ class OfflineOptions:
         max_iterations: Gauss-Newton iteration bound.
     """
 
-    qe: float = 1.0
-    r: float = 1e-8
-    basis_per_second: float = 20.0  # [1/s]
-    basis_size: int | None = None
-    tolerance: float = 1e-4  # [m]
-    max_iterations: int = 30
-
-    def __post_init__(self) -> None:
-        for name, lo, hi in (
-            ("qe", 1e-12, 1e12),
-            ("r", 0.0, 1e6),
-            ("basis_per_second", 0.5, 100.0),
-            ("tolerance", 1e-9, 1.0),
-        ):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-                raise ParameterError(
-                    f"option {name} must be a number in [{lo:g}, {hi:g}], got {v!r}", field=f"options.{name}"
-                )
-        for name, lo, hi in (("basis_size", 8, 5000), ("max_iterations", 1, 1000)):
-            v = getattr(self, name)
-            if v is None and name == "basis_size":
-                continue
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise ParameterError(
-                    f"option {name} must be an integer in [{lo}, {hi}], got {v!r}", field=f"options.{name}"
-                )
+    qe: float = option(1.0, lo=1e-12, hi=1e12, unit="1/m^2")
+    r: float = option(1e-8, lo=0.0, hi=1e6, unit="s^6/m^2")
+    basis_per_second: float = option(20.0, lo=0.5, hi=100.0, unit="1/s")  # [1/s]
+    basis_size: int | None = option(None, lo=8, hi=5000, integer=True, cost=BASIS_SIZE)
+    tolerance: float = option(1e-4, lo=1e-9, hi=1.0, unit="m")  # [m]
+    max_iterations: int = option(30, lo=1, hi=1000, integer=True)
 
     def size_for(self, duration: float) -> int:
         """l for a plan of ``duration`` [s]."""
@@ -302,23 +282,21 @@ def lower_banded(H: sparse.spmatrix) -> np.ndarray:
     return ab
 
 
-class OfflineEngine:
+class OfflineEngine(Engine):
     """B-spline jerk optimised on the quadratic system (eq. 11-15)."""
 
     name = "offline"
     options_type = OfflineOptions
     needs_model = True
 
-    def solve(
+    def _solve(
         self,
         timeline: Timeline,
         robot: RobotParameters,
         options: OfflineOptions,
-        progress: ProgressCallback | None = None,
-        model: QuadraticSystem | None = None,
+        model: QuadraticSystem,
+        progress: ProgressCallback | None,
     ) -> EngineOutput:
-        ts = timeline.plan.sampling_period
-        model = check_model(model, robot, ts, self.name)
         prob = OfflineProblem.build(timeline, robot, model, options)
         z, info = gauss_newton(prob, options, progress)
         u, _ = prob.states(z)

@@ -33,10 +33,10 @@ import numpy as np
 from engine.control import lti
 from engine.control.preview import PreviewController, feedforward, preview_gains
 from engine.control.window import SlidingWindow
-from engine.engines.base import EngineOutput, ProgressCallback, to_world
+from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper, to_world
 from engine.engines.cart_table import PreviewOptions
-from engine.engines.quadratic_base import SecondBlockStepper, check_model, frame_of
-from engine.errors import ParameterError
+from engine.engines.options import option
+from engine.engines.quadratic_base import SecondBlockStepper, frame_of
 from engine.models.quadratic import N1, QuadraticSystem, kron_input
 from engine.models.walk_frame import local_sample
 from engine.planning.timeline import Timeline
@@ -57,17 +57,8 @@ class Online1Options(PreviewOptions):
     (the second block's u-part is small: where it is linearised matters little).
     """
 
-    eps: float = 2.0
-    eps_heading: float = 0.05  # [rad]
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        for name in ("eps", "eps_heading"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 1e-6 <= v <= 10.0:
-                raise ParameterError(
-                    f"option {name} must be a number in [1e-06, 10], got {v!r}", field=f"options.{name}"
-                )
+    eps: float = option(2.0, lo=1e-6, hi=10.0)
+    eps_heading: float = option(0.05, lo=1e-6, hi=10.0, unit="rad")  # [rad]
 
 
 def linearised_system(
@@ -85,29 +76,27 @@ def linearised_system(
     return A, B, C
 
 
-class Online1Engine:
+class Online1Engine(OnlineEngine):
     """LQ preview control of the quadratic system linearised around the current state."""
 
     name = "online1"
     options_type = Online1Options
     needs_model = True
 
-    def solve(
+    def _solve(
         self,
         timeline: Timeline,
         robot: RobotParameters,
         options: Online1Options,
-        progress: ProgressCallback | None = None,
-        model: QuadraticSystem | None = None,
+        model: QuadraticSystem,
+        progress: ProgressCallback | None,
     ) -> EngineOutput:
-        ts = timeline.plan.sampling_period
-        model = check_model(model, robot, ts, self.name)
         return _Batch(model, options, timeline, robot).run()
 
-    def stepper(
-        self, robot: RobotParameters, ts: float, options: Online1Options, model: QuadraticSystem | None = None
+    def _stepper(
+        self, robot: RobotParameters, ts: float, options: Online1Options, model: QuadraticSystem
     ) -> "Online1Stepper":
-        return Online1Stepper(check_model(model, robot, ts, self.name), ts, options)
+        return Online1Stepper(model, ts, options)
 
 
 class _Batch:
@@ -261,7 +250,7 @@ class _Batch:
         return kron_input(f.to_local_vector(us), f.to_local_state(x1w))
 
 
-class Online1Stepper:
+class Online1Stepper(Stepper):
     """The engine run sample by sample (see the module docstring).
 
     ``reset(c0)`` puts the cart at rest at c0 [m]; ``step(window, frame)`` takes

@@ -26,10 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.control.window import SlidingWindow
-from engine.engines.base import EngineOutput, ProgressCallback
+from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper
 from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
-from engine.engines.quadratic_base import SecondBlockStepper, check_model, frame_of
-from engine.errors import ParameterError
+from engine.engines.options import option
+from engine.engines.quadratic_base import SecondBlockStepper, frame_of
 from engine.models.quadratic import QuadraticSystem
 from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
@@ -45,37 +45,29 @@ class Online2Options(PreviewOptions):
         passes: correction passes after the first (the paper: 1).
     """
 
-    passes: int = 1
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if isinstance(self.passes, bool) or not isinstance(self.passes, int) or not 1 <= self.passes <= MAX_PASSES:
-            raise ParameterError(
-                f"option passes must be an integer in [1, {MAX_PASSES}], got {self.passes!r}", field="options.passes"
-            )
+    passes: int = option(1, lo=1, hi=MAX_PASSES, integer=True)
 
     def lookahead(self, ts: float) -> int:
         """Samples of reference the engine reads at every step."""
         return (self.passes + 1) * (self.horizon_samples(ts) - 1) + 1
 
 
-class Online2Engine:
+class Online2Engine(OnlineEngine):
     """Preview control of the cart-table with the quadratic system's correction cancelled."""
 
     name = "online2"
     options_type = Online2Options
     needs_model = True
 
-    def solve(
+    def _solve(
         self,
         timeline: Timeline,
         robot: RobotParameters,
         options: Online2Options,
-        progress: ProgressCallback | None = None,
-        model: QuadraticSystem | None = None,
+        model: QuadraticSystem,
+        progress: ProgressCallback | None,
     ) -> EngineOutput:
         ts = timeline.plan.sampling_period
-        model = check_model(model, robot, ts, self.name)
         _, gains = cart_table_gains(robot, ts, options)
         frame = frame_of(model, timeline, robot)
         ref = timeline.zmp_reference
@@ -97,10 +89,10 @@ class Online2Engine:
         )
         return EngineOutput(u=u, x1=x1, zmp=zmp, info=info)
 
-    def stepper(
-        self, robot: RobotParameters, ts: float, options: Online2Options, model: QuadraticSystem | None = None
+    def _stepper(
+        self, robot: RobotParameters, ts: float, options: Online2Options, model: QuadraticSystem
     ) -> "Online2Stepper":
-        return Online2Stepper(check_model(model, robot, ts, self.name), robot, ts, options)
+        return Online2Stepper(model, robot, ts, options)
 
 
 class _Pass:
@@ -165,7 +157,7 @@ class _Pass:
             self.targets.drop_last()
 
 
-class Online2Stepper:
+class Online2Stepper(Stepper):
     """The engine run sample by sample, with the reference and walk frame previewed ahead.
 
     Pass j runs (passes - j)(N_L - 1) samples ahead of the output: a pass's preview window
