@@ -67,7 +67,7 @@ def engine_seconds(name: str, plan, robot, repeat: int) -> float:
 
 def stepper_seconds(name: str, plan, robot, repeat: int) -> float | None:
     """Best-of-``repeat`` time of the engine run sample by sample (engine.streaming), or None."""
-    if not callable(getattr(get_engine(name), "stepper", None)):
+    if not get_engine(name).online:
         return None
     best = np.inf
     for _ in range(repeat):
