@@ -1,10 +1,12 @@
-"""One mapping from the engine's errors to HTTP errors, and the request-id / limits middleware.
+"""One mapping from the engine's errors to HTTP errors (by class: :data:`HTTP`), and the request-id / limits middleware.
 
 =====================================  =======  ===============================================
 error                                  status   body
 =====================================  =======  ===============================================
 PlanError, ParameterError, IKError,    422      {"detail": [{"loc", "msg", "type"}], ...evidence}
 ConvergenceError
+OptionError (an engine option beyond   422      same (type "parameter_error"), with "option",
+its declared bound, or the service's)           "bound", "minimum"/"maximum" or "choices", "setting"
 UnknownEngineError                     422      same, with "known": engine names
 UnknownRobotError                      404      {"detail": msg, "known": robot names}
 RobotUnavailable (a configured robot   503      {"detail": msg, "robot", "reason"} (no server path)
@@ -22,6 +24,9 @@ deeply, an integer too long                     offset), "msg", "type"}]} (app.e
 anything else (ModelError, bugs)       500      {"detail": "internal server error",
                                                 "request_id"}; logged with its traceback
 =====================================  =======  ===============================================
+
+The evidence is the error's own (EngineError.evidence): e.g. an OptionError's option and bound.
+An error from a worker process is the worker's exception itself (it pickles with its evidence).
 """
 
 from __future__ import annotations
@@ -30,21 +35,69 @@ import json
 import logging
 import re
 import uuid
-from typing import Any, Iterable
+from dataclasses import dataclass
+from typing import Any
 
 import orjson
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
+from app.failures import MemoryLimitError, WorkerLostError
 from app.pool import Busy
-from engine.errors import EngineError
+from app.robots import RobotUnavailable
+from engine.errors import (
+    CancelledError,
+    ConvergenceError,
+    EngineError,
+    IKError,
+    ModelNotIdentifiedError,
+    ParameterError,
+    PlanError,
+    UnknownEngineError,
+    UnknownRobotError,
+)
 
 log = logging.getLogger("quadgait.app")
 _RID_RE = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 _TOKEN_RE = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
 
-UNPROCESSABLE = {"PlanError", "ParameterError", "IKError", "ConvergenceError", "UnknownEngineError"}
+
+@dataclass(frozen=True)
+class Answer:
+    """How an error class is answered.
+
+    Attributes:
+        status: the HTTP status.
+        type: the body's ``type`` (a 422's goes in its detail list, ``plan_error``), or None.
+        evidence: whether the body carries the error's evidence.
+    """
+
+    status: int
+    type: str | None = None
+    evidence: bool = True
+
+
+def _snake(cls: type) -> str:
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", cls.__name__).lower()  # PlanError -> plan_error
+
+
+# the answer of each error class: an error is answered as the first class of its MRO listed here
+# (ModelMissing as ModelNotIdentifiedError, OptionError as ParameterError); any other: 500
+HTTP: dict[type, Answer] = {
+    **{c: Answer(422, _snake(c)) for c in (PlanError, ParameterError, IKError, ConvergenceError, UnknownEngineError)},
+    UnknownRobotError: Answer(404),
+    RobotUnavailable: Answer(503),
+    WorkerLostError: Answer(503, "worker_lost"),
+    MemoryLimitError: Answer(507, "memory_limit"),
+    CancelledError: Answer(409, evidence=False),
+    ModelNotIdentifiedError: Answer(409),
+}
+
+
+def answer_of(exc: EngineError) -> Answer | None:
+    """The answer of an error's class (None: a 500)."""
+    return next((HTTP[c] for c in type(exc).__mro__ if c in HTTP), None)
 
 
 def field_loc(field: str | None, root: str = "body") -> list:
@@ -55,47 +108,23 @@ def field_loc(field: str | None, root: str = "body") -> list:
     return loc
 
 
-class EngineFailure(Exception):
-    """An engine error that came back from a worker (as names, message, field, evidence)."""
-
-    def __init__(self, kinds: Iterable[str], message: str, field: str | None, evidence: dict) -> None:
-        super().__init__(message)
-        self.kinds = tuple(kinds)
-        self.message = message
-        self.field = field
-        self.evidence = evidence
-
-    @classmethod
-    def of(cls, exc: EngineError) -> "EngineFailure":
-        return cls((c.__name__ for c in type(exc).__mro__), exc.message, exc.field, exc.evidence())
-
-
 class Crash(Exception):
     """A worker failure that is not an engine error (the text is logged, never sent)."""
 
 
-def error_body(f: EngineFailure, request_id: str, root: str = "body") -> tuple[int, dict]:
-    """(status, JSON body) of an engine error."""
-    kinds = set(f.kinds)
-    ev = {k: v for k, v in f.evidence.items() if k not in ("detail",)}
-    if "UnknownRobotError" in kinds:
-        return 404, {"detail": f.message, **ev}
-    if "RobotUnavailable" in kinds:
-        return 503, {"detail": f.message, **ev}
-    if kinds & UNPROCESSABLE:
-        kind = next(k for k in f.kinds if k in UNPROCESSABLE)
-        typ = re.sub(r"(?<!^)(?=[A-Z])", "_", kind).lower()  # PlanError -> plan_error
-        return 422, {"detail": [{"loc": field_loc(f.field, root), "msg": f.message, "type": typ}], **ev}
-    if "WorkerLostError" in kinds:
-        return 503, {"detail": f.message, "type": "worker_lost", **ev}
-    if "MemoryLimitError" in kinds:
-        return 507, {"detail": f.message, "type": "memory_limit", **ev}
-    if "CancelledError" in kinds:
-        return 409, {"detail": f.message}
-    if "ModelNotIdentifiedError" in kinds:
-        return 409, {"detail": f.message, **ev}
-    log.error("request %s: engine error %s: %s", request_id, f.kinds[0] if f.kinds else "?", f.message)
-    return 500, {"detail": "internal server error", "request_id": request_id}
+def error_body(exc: EngineError, request_id: str, root: str = "body") -> tuple[int, dict]:
+    """(status, JSON body) of an engine error, by its class (:data:`HTTP`)."""
+    ans = answer_of(exc)
+    if ans is None:
+        log.error("request %s: engine error %s: %s", request_id, type(exc).__name__, exc.message)
+        return 500, {"detail": "internal server error", "request_id": request_id}
+    # JSON-ready: numpy numbers as numbers, a non-finite one as null
+    ev = orjson.loads(orjson.dumps(exc.evidence(), option=orjson.OPT_SERIALIZE_NUMPY)) if ans.evidence else {}
+    ev.pop("detail", None)
+    if ans.status == 422:
+        return 422, {"detail": [{"loc": field_loc(exc.field, root), "msg": exc.message, "type": ans.type}], **ev}
+    typed = {"type": ans.type} if ans.type is not None else {}
+    return ans.status, {"detail": exc.message, **typed, **ev}
 
 
 def retry_header(body: dict) -> dict | None:
@@ -134,11 +163,6 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(EngineError)
     async def _engine(request: Request, exc: EngineError):
-        status, body = error_body(EngineFailure.of(exc), request_id(request))
-        return JSONResponse(body, status_code=status)
-
-    @app.exception_handler(EngineFailure)
-    async def _remote(request: Request, exc: EngineFailure):
         status, body = error_body(exc, request_id(request))
         return JSONResponse(body, status_code=status, headers=retry_header(body))
 

@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from app import worker
+from app.failures import WorkerLostError
+from engine.errors import CancelledError
 
 log = logging.getLogger("quadgait.pool")
 DRAIN_WINDOW = 20  # completions the drain rate is measured over
@@ -49,15 +51,7 @@ class Busy(Exception):
 
 def lost_tuple(exitcode, retry_after: int) -> tuple:
     """The worker answer of a task whose worker died (app.errors: 503 worker_lost)."""
-    how = f"killed by signal {-exitcode}" if isinstance(exitcode, int) and exitcode < 0 else f"exit code {exitcode}"
-    message = f"the worker computing this request died ({how}); it is being replaced: retry"
-    return (
-        "error",
-        ("WorkerLostError",),
-        message,
-        None,
-        {"exitcode": exitcode, "retryable": True, "retry_after": retry_after},
-    )
+    return ("error", WorkerLostError(exitcode, retry_after))
 
 
 def default_memory_limit(workers: int) -> int:
@@ -72,10 +66,7 @@ def default_memory_limit(workers: int) -> int:
 
 def _is_cancelled(result) -> bool:
     return (
-        isinstance(result, tuple)
-        and len(result) > 1
-        and result[0] == "error"
-        and tuple(result[1][:1]) == ("CancelledError",)
+        isinstance(result, tuple) and len(result) > 1 and result[0] == "error" and isinstance(result[1], CancelledError)
     )
 
 

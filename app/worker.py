@@ -2,8 +2,8 @@
 
 Workers are separate processes (``settings.pool = "process"``, spawned) or threads. Each
 loads robots itself (cached per process) from a catalog key, so that no pinocchio model is
-pickled. Engine errors come back as plain tuples (their classes do not all pickle), and
-progress and cancellation of jobs cross the process boundary through a queue and a shared
+pickled. An engine error comes back as itself (every EngineError pickles with its
+evidence), in the answer ``("error", exc)``, and progress and cancellation of jobs cross the process boundary through a queue and a shared
 array set up by :func:`init_worker`. A walk comes with the model version it uses (looked up by
 the service in its model store when the request came); an identification writes a new
 version into the store's folder it is given.
@@ -12,6 +12,7 @@ version into the store's folder it is given.
 from __future__ import annotations
 
 import os
+import pickle
 import threading
 import time
 import traceback
@@ -20,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import orjson  # the pattern JSON in ~1 ms instead of ~11 ms with json (p50 target of POST /walks)
 
-from engine.errors import CancelledError, EngineError
+from app.failures import MemoryLimitError
+from engine.errors import CancelledError, EngineError, ParameterError
 
 CANCEL_SLOTS = 256
 READY = "ready"  # first item of the message a worker puts on the progress queue once warm
@@ -73,7 +75,7 @@ def run_task(token: int, fn, args: tuple):
 
 
 def cancelled_tuple(message: str = "the job was cancelled") -> tuple:
-    return ("error", ("CancelledError", "EngineError"), message, None, {})
+    return ("error", CancelledError(message))
 
 
 def warm_up(robot_key: str = "talos", data_dir: str | None = None) -> int:
@@ -129,14 +131,6 @@ def _progress(seq: int | None):
     return report
 
 
-def error_tuple(exc: EngineError) -> tuple:
-    return ("error", tuple(c.__name__ for c in type(exc).__mro__), exc.message, exc.field, _jsonable(exc.evidence()))
-
-
-def _jsonable(d: dict) -> dict:
-    return orjson.loads(dumps(d))
-
-
 def _started(seq: int | None) -> None:
     if _stopping(seq):
         raise CancelledError("the job was cancelled")
@@ -148,22 +142,20 @@ def _started(seq: int | None) -> None:
 def _walk_failure(exc: Exception) -> tuple | None:
     if isinstance(exc, np.linalg.LinAlgError):
         # the engine's linear algebra fails only for degenerate weights/horizons
-        return (
-            "error",
-            ("ParameterError", "EngineError"),
-            f"the engine cannot be computed with these options: {exc}",
-            "options",
-            {"message": str(exc), "field": "options"},
-        )
+        return ("error", ParameterError(f"the engine cannot be computed with these options: {exc}", field="options"))
     return None
 
 
 def _guarded(work, failure=lambda exc: None) -> tuple:
-    """("ok", work()) | ("error", class names, message, field, evidence) | ("crash", text)."""
+    """("ok", work()) | ("error", the EngineError) | ("crash", text)."""
     try:
         return ("ok", work())
     except EngineError as exc:
-        return error_tuple(exc)
+        try:  # it crosses the process boundary pickled: one whose evidence does not pickle is a bug here
+            pickle.dumps(exc)
+        except Exception:
+            return ("crash", traceback.format_exc())
+        return ("error", exc.with_traceback(None))  # the traceback stays here (it does not pickle)
     except MemoryError:
         return memory_tuple()
     except Exception as exc:
@@ -172,10 +164,7 @@ def _guarded(work, failure=lambda exc: None) -> tuple:
 
 
 def memory_tuple() -> tuple:
-    limit = _memory_limit
-    mib = f"{limit / 2**20:.0f} MiB" if limit else "the machine's memory"
-    message = f"the computation needs more memory than a worker may use ({mib}, setting worker_memory_mb): ask for fewer steps or samples"
-    return ("error", ("MemoryLimitError",), message, None, {"limit_bytes": limit, "setting": "worker_memory_mb"})
+    return ("error", MemoryLimitError(_memory_limit))
 
 
 def compute_walk(
@@ -188,7 +177,7 @@ def compute_walk(
     model=None,
     seq: int | None = None,
 ) -> tuple:
-    """("ok", pattern JSON bytes) | ("error", class names, message, field, evidence) | ("crash", text).
+    """("ok", pattern JSON bytes) | ("error", the EngineError) | ("crash", text).
 
     ``model``: the engine's quadratic system (engine.models.store.StoredModel), None for the cart-table;
     ``seq``: the job's sequence number, last (the pool's token).

@@ -47,10 +47,14 @@ _EXPORTS = {
     # engines
     "ENGINES": "engine.engines",
     "get_engine": "engine.engines",
+    "Engine": "engine.engines.base",
+    "OnlineEngine": "engine.engines.base",
+    "Stepper": "engine.engines.base",
     # errors
     "EngineError": "engine.errors",
     "PlanError": "engine.errors",
     "ParameterError": "engine.errors",
+    "OptionError": "engine.errors",
     "ModelError": "engine.errors",
     "ModelNotIdentifiedError": "engine.errors",
     "RobotError": "engine.errors",
@@ -96,6 +100,7 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # what type checkers and IDEs read; at run time __getattr__ imports them
     from engine.engines import ENGINES, get_engine
+    from engine.engines.base import Engine, OnlineEngine, Stepper
     from engine.errors import (
         CancelledError,
         ConvergenceError,
@@ -103,6 +108,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs read; at run time __getattr__ i
         IKError,
         ModelError,
         ModelNotIdentifiedError,
+        OptionError,
         ParameterError,
         PlanError,
         RobotError,

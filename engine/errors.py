@@ -4,9 +4,21 @@ Every error the engine raises on bad input or a failed computation derives from
 :class:`EngineError`, so that the service maps them to HTTP errors in one place and a
 command-line user gets one clear line. Each subclass keeps the facts that explain it
 (which footstep, which sample, which residual) as attributes, not only in its message.
+
+Every EngineError pickles with its evidence (whatever its ``__init__`` takes), so that it
+crosses a process boundary as itself: a worker process sends the exception, and the service
+maps it by class.
 """
 
 from __future__ import annotations
+
+
+def _rebuild(cls: type, args: tuple, state: dict) -> "EngineError":
+    """An EngineError of class ``cls`` with its exception ``args`` and attributes ``state``, without calling its ``__init__``."""
+    exc = cls.__new__(cls)
+    Exception.__init__(exc, *args)
+    exc.__dict__.update(state)
+    return exc
 
 
 class EngineError(Exception):
@@ -24,6 +36,11 @@ class EngineError(Exception):
         super().__init__(message)
         self.message = message
         self.field = field
+
+    def __reduce__(self):
+        # BaseException pickles as cls(*args), which a subclass's own __init__ signature
+        # refuses: rebuild from the attributes instead (message, field and the evidence)
+        return _rebuild, (type(self), self.args, dict(self.__dict__))
 
     def evidence(self) -> dict:
         """The facts behind the error, JSON-ready (the service returns them as ``detail``): the

@@ -9,9 +9,11 @@ import time
 import pytest
 import tests_support as support
 
-from app.errors import EngineFailure, error_body
+from app.errors import error_body
+from app.failures import MemoryLimitError, WorkerLostError
 from app.api.deps import outcome
 from app.pool import WorkerPool
+from engine.errors import CancelledError
 
 GUARD = 60.0  # [s] a hang guard, never a timing assertion
 
@@ -40,7 +42,7 @@ def test_a_killed_worker_fails_only_its_task_and_is_replaced(pool):
     results = [f.result(GUARD) for f in futs]
     lost = [r for r in results if r is not None]
     assert len(lost) == 1 and results.count(None) == 1  # the other worker's task is untouched
-    with pytest.raises(EngineFailure) as e:
+    with pytest.raises(WorkerLostError) as e:
         outcome(lost[0])
     status, body = error_body(e.value, "t")
     assert status == 503 and body["type"] == "worker_lost" and body["retryable"] and body["exitcode"] == -signal.SIGKILL
@@ -68,7 +70,7 @@ def test_cancel_terminates_a_task_that_never_reports(pool):
     slow = pool.submit_task(time.sleep, 3600.0)
     wait_for(lambda: all(t.inner.running() for t in pool._running.values()), "the task running")
     pool.cancel(slow.token)
-    assert slow.result(GUARD)[1][0] == "CancelledError"
+    assert isinstance(slow.result(GUARD)[1], CancelledError)
     pid = pool.submit_task(os.getpid).result(GUARD)
     assert pid != old  # a new worker ran it
     assert pool.lost == 0  # a cancellation is not a lost worker
@@ -79,7 +81,7 @@ def test_a_queued_task_cancelled_never_runs(pool):
     first = pool.submit_task(time.sleep, 0.5)
     queued = pool.submit_task(os.getpid)
     pool.cancel(queued.token)
-    assert queued.cancelled() or queued.result(GUARD)[1][0] == "CancelledError"
+    assert queued.cancelled() or isinstance(queued.result(GUARD)[1], CancelledError)
     assert first.result(GUARD) is None
     (pid,) = pool._ready
     assert pool.submit_task(os.getpid).result(GUARD) == pid  # no worker was replaced for it
@@ -93,7 +95,7 @@ def test_the_memory_limit_is_a_507_naming_it_and_the_worker_lives():
         p.warm_up()
         (pid,) = p._ready
         r = p.submit_task(bytearray, 4 * limit).result(GUARD)
-        with pytest.raises(EngineFailure) as e:
+        with pytest.raises(MemoryLimitError) as e:
             outcome(r)
         status, body = error_body(e.value, "t")
         assert (

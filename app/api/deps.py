@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import Request
 from fastapi.responses import JSONResponse
 
-from app.errors import Crash, EngineFailure
+from app.errors import Crash
 
 
 class AppState:
@@ -27,13 +27,12 @@ def state(request: Request) -> AppState:
 
 
 def outcome(result: tuple) -> bytes:
-    """The pattern bytes of a worker's answer, or the exception it stands for."""
+    """The pattern bytes of a worker's answer, or the exception it stands for (the worker's EngineError itself)."""
     kind = result[0]
     if kind == "ok":
         return result[1]
     if kind == "error":
-        _, kinds, message, field, evidence = result
-        raise EngineFailure(kinds, message, field, evidence)
+        raise result[1]
     raise Crash(result[1])
 
 

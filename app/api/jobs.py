@@ -25,7 +25,7 @@ from app import worker
 from app.api.deps import JSONBytes, outcome, state
 from app.auth import Credentials, check_admin
 from app.api.exports import FORMAT_DOC, ExportFormat, export_response
-from app.errors import Crash, EngineFailure, error_body, log
+from app.errors import Crash, error_body, log
 from app.jobs import FINISHED, IDENTIFY_SHARE, Job, interrupted_error
 from app.models import active_model, identification_period
 from app.schemas import (
@@ -39,6 +39,7 @@ from app.schemas import (
     JobStatus,
 )
 from app.service import prepare, robot_of
+from engine.errors import CancelledError, EngineError
 
 router = APIRouter(tags=["jobs"])
 INTERNAL = {"detail": "internal server error"}
@@ -129,8 +130,8 @@ def _settle(st, job: Job, f, rid: str) -> None:
         return
     try:
         data = outcome(f.result())
-    except EngineFailure as exc:
-        if "CancelledError" in exc.kinds:
+    except EngineError as exc:
+        if isinstance(exc, CancelledError):
             st.jobs.finish(job, "cancelled")
         else:
             st.jobs.finish(job, "failed", error=error_body(exc, rid))
@@ -226,7 +227,7 @@ def _resume(st, walk: Job, ident: Job, rid: str) -> None:
             missing = prep.missing(False)
             if missing is not None:  # rolled back meanwhile
                 st.pool.release()
-                status, body = error_body(EngineFailure.of(missing), rid)
+                status, body = error_body(missing, rid)
                 st.jobs.finish(walk, "failed", error=(status, {**body, "identification_job": ident.id}))
                 return
             walk.span = (IDENTIFY_SHARE, 1.0)

@@ -21,7 +21,7 @@ from pydantic import ValidationError
 
 from app import worker
 from app.api.deps import outcome, state
-from app.errors import BodyError, EngineFailure, error_body, loads_body, validation_detail
+from app.errors import BodyError, error_body, loads_body, validation_detail
 from app.pool import Busy
 from app.schemas import ReplanMessage, StreamRequest
 from app.api.jobs import start_identification
@@ -111,9 +111,8 @@ class Stream:
     async def error(self, status: int, detail, **extra) -> None:
         await self.send({"type": "error", "status": status, "detail": detail, **extra})
 
-    async def engine_error(self, exc: EngineError | EngineFailure, root: str) -> None:
-        f = exc if isinstance(exc, EngineFailure) else EngineFailure.of(exc)
-        status, body = error_body(f, self.rid, root)
+    async def engine_error(self, exc: EngineError, root: str) -> None:
+        status, body = error_body(exc, self.rid, root)
         if "type" in body:  # worker_lost, memory_limit: the message's own "type" stays "error"
             body["error_type"] = body.pop("type")
         await self.error(status, body.pop("detail"), **body)
@@ -222,7 +221,7 @@ class Stream:
                     await self.online(prep, req)
                 else:
                     await self.offline(prep, req)
-            except (EngineError, EngineFailure) as exc:
+            except EngineError as exc:
                 await self.engine_error(exc, "body")
             except Busy as exc:
                 await self.error(503, str(exc), retry_after=exc.retry_after)

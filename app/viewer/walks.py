@@ -19,7 +19,7 @@ import orjson
 from pydantic import ValidationError
 
 from app.api.deps import AppState, outcome
-from app.errors import Crash, EngineFailure, error_body, validation_detail
+from app.errors import Crash, error_body, validation_detail
 from app.pool import Busy
 from app.schemas import WalkRequest
 from app.service import default_engine, prepare
@@ -77,7 +77,7 @@ class ViewerWalks:
         try:
             prep = asyncio.run(prepare(req, st.catalog, st.settings, st.models))
         except EngineError as exc:
-            raise GenerateError(describe(*error_body(EngineFailure.of(exc), "viewer"))) from None
+            raise GenerateError(describe(*error_body(exc, "viewer"))) from None
         try:
             st.pool.reserve()
         except Busy as exc:
@@ -99,7 +99,7 @@ class ViewerWalks:
                     on_progress(job.progress, job.messages[-1] if job.messages else "")
         try:
             data = outcome(result)
-        except EngineFailure as exc:
+        except EngineError as exc:
             status, err = error_body(exc, job.id)
             st.jobs.finish(job, "failed", error=(status, err))
             raise GenerateError(describe(status, err)) from None

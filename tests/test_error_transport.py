@@ -1,0 +1,135 @@
+"""Engine errors pickle with their evidence, cross the worker process boundary as themselves,
+and are answered by class in one place (app.errors.HTTP)."""
+
+from __future__ import annotations
+
+import importlib
+import pickle
+import pkgutil
+
+import pytest
+
+import app
+import engine
+from app.api.deps import outcome
+from app.errors import HTTP, answer_of, error_body
+from app.failures import MemoryLimitError, WorkerLostError
+from app.models import ModelMissing
+from app.pool import WorkerPool
+from app.robots import RobotUnavailable
+from app.worker import compute_walk
+from engine.errors import (
+    CancelledError,
+    ConvergenceError,
+    EngineError,
+    ExportError,
+    IKError,
+    ModelError,
+    ModelNotIdentifiedError,
+    OptionError,
+    ParameterError,
+    PlanError,
+    PromotionRefusedError,
+    RobotError,
+    UnknownEngineError,
+    UnknownModelVersionError,
+    UnknownRobotError,
+)
+from engine.planning.footsteps import plan_walk
+from engine.robots.params import TALOS
+
+GUARD = 60.0  # [s] a hang guard, never a timing assertion
+
+# one instance of every EngineError class, with evidence set (a new class must be added here)
+EXAMPLES = [
+    EngineError("root", field="x"),
+    PlanError("footstep 3 is too far", field="footsteps[3]", footstep=3),
+    ParameterError("bad weight", field="options"),
+    OptionError("qe", "option qe must be a number in [1, 2], got 3", bound="a number in [1, 2]", minimum=1, maximum=2),
+    ModelError("bad matrix"),
+    ModelNotIdentifiedError("talos", 0.005, 0.8),
+    UnknownModelVersionError("talos", "v9"),
+    PromotionRefusedError("talos", "v2", "v1", 0.3, 0.2),
+    RobotError("no frames"),
+    UnknownRobotError("nao", ["talos"]),
+    UnknownEngineError("fast", ["cart_table", "online1"]),
+    IKError("not reached", sample=12, residual=0.01, footstep=2),
+    ConvergenceError("no convergence", residual=1e-3, iterations=30),
+    CancelledError("stopped"),
+    ExportError("no joints", format="joints.csv", part="joints"),
+    RobotUnavailable("g1", "g1.urdf is missing"),
+    ModelMissing("talos", TALOS, 0.005),
+    WorkerLostError(-9, 3),
+    MemoryLimitError(2**30),
+]
+
+
+def subclasses(cls: type) -> set[type]:
+    out = {cls}
+    for c in cls.__subclasses__():
+        out |= subclasses(c)
+    return out
+
+
+def every_error_class() -> set[type]:
+    """EngineError and its subclasses in every module of engine and app (imported to be seen)."""
+    for pkg in (engine, app):
+        for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
+            importlib.import_module(m.name)
+    return {c for c in subclasses(EngineError) if not c.__module__.startswith("tests")}
+
+
+def test_every_engine_error_class_has_an_example():
+    public = {c for c in every_error_class() if not c.__name__.startswith("_")}
+    assert public == {type(e) for e in EXAMPLES}
+
+
+@pytest.mark.parametrize("exc", EXAMPLES, ids=lambda e: type(e).__name__)
+def test_every_engine_error_survives_pickling_with_its_evidence(exc):
+    back = pickle.loads(pickle.dumps(exc))
+    assert type(back) is type(exc) and str(back) == str(exc) and back.message == exc.message
+    assert back.field == exc.field and back.evidence() == exc.evidence()
+    assert vars(back) == vars(exc)
+
+
+@pytest.mark.parametrize("exc", EXAMPLES, ids=lambda e: type(e).__name__)
+def test_status_by_class(exc):
+    """The status is the first class of the error's MRO in the table; the body keeps the evidence."""
+    status, body = error_body(exc, "rid")
+    listed = next((c for c in type(exc).__mro__ if c in HTTP), None)
+    if listed is None:
+        assert status == 500 and body == {"detail": "internal server error", "request_id": "rid"}
+        return
+    assert status == HTTP[listed].status and answer_of(exc) is HTTP[listed]
+    if status == 422:
+        assert body["detail"][0]["msg"] == exc.message and body["detail"][0]["type"] == HTTP[listed].type
+    else:
+        assert body["detail"] == exc.message
+    if HTTP[listed].evidence:
+        ev = {k: v for k, v in exc.evidence().items()}
+        assert {k: body[k] for k in ev} == ev
+
+
+def test_the_subclasses_that_the_service_answers_as_their_parent():
+    assert error_body(ModelMissing("talos", TALOS, 0.005), "r")[0] == 409
+    assert error_body(EXAMPLES[3], "r")[1]["detail"][0]["type"] == "parameter_error"  # an OptionError
+    assert error_body(RobotError("broken"), "r")[0] == 500
+    assert error_body(UnknownRobotError("nao", ["talos"]), "r")[0] == 404
+
+
+def test_an_engine_error_comes_back_from_a_worker_process_as_itself():
+    """An option out of bounds raised inside a spawned worker arrives as the OptionError, with its evidence."""
+    pool = WorkerPool("process", 1, queue_bound=2)
+    pool.start()
+    try:
+        plan = plan_walk(TALOS, 1)
+        fut = pool.submit_task(compute_walk, "talos", None, plan, "cart_table", {"qe": -1.0}, (), None, None)
+        kind, exc = fut.result(GUARD)
+        assert kind == "error" and type(exc) is OptionError
+        assert exc.option == "qe" and exc.field == "options.qe" and exc.minimum == 1e-12
+        with pytest.raises(OptionError):
+            outcome((kind, exc))
+        status, body = error_body(exc, "rid")
+        assert status == 422 and body["option"] == "qe" and body["detail"][0]["loc"] == ["body", "options", "qe"]
+    finally:
+        pool.shutdown()
