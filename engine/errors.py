@@ -13,7 +13,7 @@ maps it by class.
 from __future__ import annotations
 
 
-def _rebuild(cls: type, args: tuple, state: dict) -> "EngineError":
+def _rebuild(cls: type[EngineError], args: tuple, state: dict) -> EngineError:
     """An EngineError of class ``cls`` with its exception ``args`` and attributes ``state``, without calling its ``__init__``."""
     exc = cls.__new__(cls)
     Exception.__init__(exc, *args)

@@ -166,10 +166,11 @@ class Engine(ABC):
         timeline: Timeline,
         robot: RobotParameters,
         options: Any,
-        model: QuadraticSystem | None,
+        model: Any,
         progress: ProgressCallback | None,
     ) -> EngineOutput:
-        """``solve`` on checked options and model (None when ``needs_model`` is False)."""
+        """``solve`` on checked options (the engine's ``options_type``) and model (a QuadraticSystem
+        when ``needs_model``, else None): each engine narrows both types."""
 
     def stepper(
         self,
@@ -199,8 +200,8 @@ class OnlineEngine(Engine):
         return self._stepper(robot, ts, self.make_options(options), self.checked_model(model, robot, ts))
 
     @abstractmethod
-    def _stepper(self, robot: RobotParameters, ts: float, options: Any, model: QuadraticSystem | None) -> Stepper:
-        """``stepper`` on checked options and model (None when ``needs_model`` is False)."""
+    def _stepper(self, robot: RobotParameters, ts: float, options: Any, model: Any) -> Stepper:
+        """``stepper`` on checked options and model (as ``_solve``'s)."""
 
 
 def to_world(x1_rel: np.ndarray, c0: np.ndarray) -> np.ndarray:
