@@ -13,6 +13,8 @@ RobotUnavailable (a configured robot   503      {"detail": msg, "robot", "reason
 whose files are missing or broken)
 CancelledError                         409      {"detail": msg}
 ModelNotIdentifiedError                409      {"detail": msg (how to identify), "robot", "sampling_period"}
+UnknownModelVersionError               404      {"detail": msg, "robot", "version"}
+PromotionRefusedError                  409      {"detail": msg, "robot", "version", "active", held-out ratios}
 Busy (queue bound)                     503      {"detail": msg}, header Retry-After
 WorkerLostError (its worker died)      503      {"detail", "type": "worker_lost", "retryable", "exitcode"},
                                                 header Retry-After
@@ -54,7 +56,9 @@ from engine.errors import (
     ModelNotIdentifiedError,
     ParameterError,
     PlanError,
+    PromotionRefusedError,
     UnknownEngineError,
+    UnknownModelVersionError,
     UnknownRobotError,
 )
 
@@ -92,6 +96,8 @@ HTTP: dict[type, Answer] = {
     MemoryLimitError: Answer(507, "memory_limit"),
     CancelledError: Answer(409, evidence=False),
     ModelNotIdentifiedError: Answer(409),
+    UnknownModelVersionError: Answer(404),
+    PromotionRefusedError: Answer(409),
 }
 
 

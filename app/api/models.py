@@ -28,14 +28,13 @@ def _listing(store: ModelStore, robot: str | None) -> dict:
 
 
 async def _store_call(fn, *args, **kw):
-    """A store operation off the event loop, its refusals as HTTP errors."""
+    """A store operation off the event loop; an unknown version (404) and a refused promotion (409)
+    are answered by class (app.errors.HTTP)."""
     try:
         return await asyncio.to_thread(fn, *args, **kw)
-    except UnknownModelVersionError as exc:
-        raise HTTPException(404, exc.message) from None
-    except PromotionRefusedError as exc:
-        raise HTTPException(409, exc.message) from None
-    except ModelError as exc:  # a robot name that cannot name a model folder
+    except (UnknownModelVersionError, PromotionRefusedError):
+        raise
+    except ModelError as exc:  # here, only a robot name that cannot name a model folder (elsewhere a 500)
         raise HTTPException(404, exc.message) from None
 
 
