@@ -10,7 +10,7 @@ import time
 import numpy as np
 
 from engine.engines import get_engine
-from engine.engines.base import ProgressCallback, options_from_dict
+from engine.engines.base import Engine, EngineOptions, ProgressCallback, Stepper
 from engine.pattern import Pattern, zmp_error_metrics
 from engine.planning.footsteps import FootstepPlan, validate_plan
 from engine.planning.timeline import Timeline, build_timeline
@@ -28,7 +28,7 @@ def robot_parameters(robot) -> RobotParameters:
 
 
 def engine_model(
-    eng,
+    eng: Engine,
     params: RobotParameters,
     sampling_period: float,
     models: ModelStore | None = None,
@@ -41,14 +41,14 @@ def engine_model(
     None: the class with the best held-out fit.
     """
     check_model_class(model_class)
-    if not getattr(eng, "needs_model", False):
+    if not eng.needs_model:
         return None
     store = models if models is not None else ModelStore(None)
     return store.require(params.name, sampling_period, params.com_height, model_class)
 
 
 def _model_for(
-    eng,
+    eng: Engine,
     params: RobotParameters,
     sampling_period: float,
     model: StoredModel | None,
@@ -59,7 +59,7 @@ def _model_for(
         raise ParameterError(
             f"the model given is of class {model.info.model_class!r}, not {model_class!r}", field="model_class"
         )
-    if not getattr(eng, "needs_model", False):
+    if not eng.needs_model:
         return None
     return model if model is not None else engine_model(eng, params, sampling_period, models, model_class)
 
@@ -68,17 +68,16 @@ def make_stepper(
     engine: str,
     params: RobotParameters,
     sampling_period: float,
-    options: dict | object | None = None,
+    options: dict | EngineOptions | None = None,
     *,
     model: StoredModel | None = None,
     models: ModelStore | None = None,
     model_class: str | None = None,
-):
+) -> Stepper:
     """The stepper of an on-line engine, with its options and model (``model``, else the active one of ``models``
     of ``model_class``; for engine.streaming)."""
     eng = get_engine(engine)
-    if options is None or isinstance(options, dict):
-        options = options_from_dict(eng.options_type, options)
+    options = eng.make_options(options)
     stored = _model_for(eng, params, sampling_period, model, models, model_class)
     return eng.stepper(params, sampling_period, options, model=stored.model if stored else None)
 
@@ -87,7 +86,7 @@ def generate(
     plan: FootstepPlan,
     robot,
     engine: str = "cart_table",
-    options: dict | object | None = None,
+    options: dict | EngineOptions | None = None,
     *,
     include: frozenset[str] | set[str] | tuple = (),
     progress: ProgressCallback | None = None,
@@ -128,8 +127,7 @@ def generate(
     if include and isinstance(robot, RobotParameters):
         raise ParameterError("the whole-body part needs a loaded robot model, not bare parameters", field="include")
     eng = get_engine(engine)
-    if options is None or isinstance(options, dict):
-        options = options_from_dict(eng.options_type, options)
+    options = eng.make_options(options)  # before the model: an unknown option is the first error
     stored = _model_for(eng, params, plan.sampling_period, model, models, model_class)
     t0 = time.perf_counter()
     validate_plan(plan, params)

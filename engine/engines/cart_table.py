@@ -22,21 +22,20 @@ paper").
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from engine.control.preview import PreviewController, PreviewGains, preview_gains, track
-from engine.engines.base import EngineOutput, ProgressCallback, to_world
-from engine.errors import ParameterError
+from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper, to_world
+from engine.engines.options import PREVIEW_SECONDS, EngineOptions, option
 from engine.models.cart_table import CartTable
 from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
 
 
 @dataclass(frozen=True)
-class PreviewOptions:
+class PreviewOptions(EngineOptions):
     """Weights and horizon of the preview controller.
 
     Attributes:
@@ -45,17 +44,9 @@ class PreviewOptions:
         preview_horizon: N_L Ts, how far the reference is previewed [s].
     """
 
-    qe: float = 1.0
-    r: float = 1e-6
-    preview_horizon: float = 1.6  # [s]
-
-    def __post_init__(self) -> None:
-        for name, lo, hi in (("qe", 1e-12, 1e12), ("r", 1e-15, 1e6), ("preview_horizon", 0.05, 5.0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-                raise ParameterError(
-                    f"option {name} must be a number in [{lo:g}, {hi:g}], got {v!r}", field=f"options.{name}"
-                )
+    qe: float = option(1.0, lo=1e-12, hi=1e12, unit="1/m^2")
+    r: float = option(1e-6, lo=1e-15, hi=1e6, unit="s^6/m^2")
+    preview_horizon: float = option(1.6, lo=0.05, hi=5.0, unit="s", cost=PREVIEW_SECONDS)  # [s]
 
     def horizon_samples(self, ts: float) -> int:
         return max(1, int(round(self.preview_horizon / ts)))
@@ -73,14 +64,7 @@ class CartTableOptions(PreviewOptions):
             servo, R then weighs the jerk's increment); see the module docstring.
     """
 
-    form: str = "eq21"
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.form not in FORMS:
-            raise ParameterError(
-                f"option form must be one of {', '.join(FORMS)}, got {str(self.form)[:64]!r}", field="options.form"
-            )
+    form: str = option("eq21", choices=FORMS)
 
 
 def servo_gains(robot: RobotParameters, ts: float, options: PreviewOptions) -> PreviewGains:
@@ -133,7 +117,7 @@ def track_from_rest(
     return u, x1, zmp
 
 
-class CartTableEngine:
+class CartTableEngine(OnlineEngine):
     """Preview control of the cart-table (eq. 7, 22-24, or ref [3]'s servo): the pattern quadgait improves on."""
 
     name = "cart_table"
@@ -141,13 +125,13 @@ class CartTableEngine:
 
     needs_model = False
 
-    def solve(
+    def _solve(
         self,
         timeline: Timeline,
         robot: RobotParameters,
         options: PreviewOptions,
-        progress: ProgressCallback | None = None,
-        model=None,
+        model: None,
+        progress: ProgressCallback | None,
     ) -> EngineOutput:
         ts = timeline.plan.sampling_period
         ref = timeline.zmp_reference
@@ -158,13 +142,13 @@ class CartTableEngine:
             u, x1, zmp = track_from_rest(cart_table_gains(robot, ts, options)[1], ref[1:] - ref[0], ref[0])
         return EngineOutput(u=u, x1=x1, zmp=zmp, info={"form": form})
 
-    def stepper(self, robot: RobotParameters, ts: float, options: PreviewOptions, model=None) -> "CartTableStepper":
+    def _stepper(self, robot: RobotParameters, ts: float, options: PreviewOptions, model: None) -> "CartTableStepper":
         if getattr(options, "form", "eq21") == "kajita2003":
             return CartTableStepper(servo_gains(robot, ts, options), servo=True, cart=CartTable(robot.com_height, ts))
         return CartTableStepper(cart_table_gains(robot, ts, options)[1])
 
 
-class CartTableStepper:
+class CartTableStepper(Stepper):
     """The cart-table preview controller run sample by sample.
 
     ``reset(c0)`` puts the cart at rest at the ground point c0 [m]; ``step(window)`` takes
@@ -198,3 +182,6 @@ class CartTableStepper:
             self._x1 = self._A1 @ self._x1 + self._B1 @ self._u
             u, x, p = self._u.copy(), self._x1.copy(), self._C1 @ self._x1
         return u, to_world(x, self._c0), p + self._c0
+
+    def rewind(self) -> None:
+        """Nothing to forget: the preview controller keeps only the state of the last output sample."""

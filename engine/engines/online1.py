@@ -54,11 +54,12 @@ import numpy as np
 from engine.control import lti
 from engine.control.preview import PreviewController, feedforward, preview_gains
 from engine.control.window import SlidingWindow
-from engine.engines.base import EngineOutput, ProgressCallback, to_world
+from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper, to_world
 from engine.engines.cart_table import PreviewOptions
-from engine.engines.quadratic_base import SecondBlockStepper, check_model, frame_of
 from engine.engines.divergence import ZMP_BOUND, describe_model
-from engine.errors import DivergenceError, ParameterError
+from engine.engines.options import option
+from engine.engines.quadratic_base import SecondBlockStepper, frame_of
+from engine.errors import DivergenceError
 from engine.models.quadratic import N1, QuadraticSystem, kron_input
 from engine.models.walk_frame import local_sample
 from engine.planning.timeline import Timeline
@@ -86,24 +87,10 @@ class Online1Options(PreviewOptions):
         eps_jerk: with the tangent, threshold on ||u~_{k-1} - u~*|| [m/s^3].
     """
 
-    eps: float = 2.0
-    eps_heading: float = 0.05  # [rad]
-    linearisation: str = "paper"
-    eps_jerk: float = 0.5  # [m/s^3]
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.linearisation not in LINEARISATIONS:
-            raise ParameterError(
-                f"option linearisation must be one of {', '.join(LINEARISATIONS)}, got {str(self.linearisation)[:64]!r}",
-                field="options.linearisation",
-            )
-        for name, hi in (("eps", 10.0), ("eps_heading", 10.0), ("eps_jerk", 1000.0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 1e-6 <= v <= hi:
-                raise ParameterError(
-                    f"option {name} must be a number in [1e-06, {hi:g}], got {v!r}", field=f"options.{name}"
-                )
+    eps: float = option(2.0, lo=1e-6, hi=10.0)
+    eps_heading: float = option(0.05, lo=1e-6, hi=10.0, unit="rad")  # [rad]
+    linearisation: str = option("paper", choices=LINEARISATIONS)
+    eps_jerk: float = option(0.5, lo=1e-6, hi=1000.0, unit="m/s^3")  # [m/s^3]
 
 
 def linearised_system(
@@ -137,29 +124,27 @@ def coupling(model: QuadraticSystem, u_star: np.ndarray, heading: float) -> np.n
     return (ul[0] * model.B2[:, :N1] + ul[1] * model.B2[:, N1:]) @ np.kron(Rt, np.eye(3))
 
 
-class Online1Engine:
+class Online1Engine(OnlineEngine):
     """LQ preview control of the quadratic system linearised around the current state."""
 
     name = "online1"
     options_type = Online1Options
     needs_model = True
 
-    def solve(
+    def _solve(
         self,
         timeline: Timeline,
         robot: RobotParameters,
         options: Online1Options,
-        progress: ProgressCallback | None = None,
-        model: QuadraticSystem | None = None,
+        model: QuadraticSystem,
+        progress: ProgressCallback | None,
     ) -> EngineOutput:
-        ts = timeline.plan.sampling_period
-        model = check_model(model, robot, ts, self.name)
         return _Batch(model, options, timeline, robot).run()
 
-    def stepper(
-        self, robot: RobotParameters, ts: float, options: Online1Options, model: QuadraticSystem | None = None
+    def _stepper(
+        self, robot: RobotParameters, ts: float, options: Online1Options, model: QuadraticSystem
     ) -> "Online1Stepper":
-        return Online1Stepper(check_model(model, robot, ts, self.name), ts, options)
+        return Online1Stepper(model, ts, options)
 
 
 class _Batch:
@@ -316,7 +301,7 @@ class _Batch:
         return kron_input(f.to_local_vector(us), f.to_local_state(x1w))
 
 
-class Online1Stepper:
+class Online1Stepper(Stepper):
     """The engine run sample by sample (see the module docstring).
 
     ``reset(c0)`` puts the cart at rest at c0 [m]; ``step(window, frame)`` takes
