@@ -21,6 +21,7 @@ from app.worker import compute_walk
 from engine.errors import (
     CancelledError,
     ConvergenceError,
+    DivergenceError,
     EngineError,
     ExportError,
     IKError,
@@ -55,6 +56,8 @@ EXAMPLES = [
     UnknownEngineError("fast", ["cart_table", "online1"]),
     IKError("not reached", sample=12, residual=0.01, footstep=2),
     ConvergenceError("no convergence", residual=1e-3, iterations=30),
+    DivergenceError("online1", "talos feet_input shipped", 412, 0.12, 0.1),
+    DivergenceError("online2", "talos paper shipped", 7, float("nan"), 0.1),
     CancelledError("stopped"),
     ExportError("no joints", format="joints.csv", part="joints"),
     RobotUnavailable("g1", "g1.urdf is missing"),
