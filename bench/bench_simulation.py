@@ -18,7 +18,7 @@ Where a robot falls, who is to blame: the pattern when its planned multi-body ZM
 support polygon; else the servo when the same pattern walks with better servos (feed-forward
 on, then 2 and 4 times as stiff).
 A servo sweep (TALOS, 10-step walk of the cart-table and of the first quadratic engine:
-saturation angle, feed-forward) shows how much of the CoP error is the servo's; beside every
+stance bandwidth w_s, feed-forward) shows how much of the CoP error is the servo's; beside every
 largest CoP error, when it happens (how long after a touch-down).
 
 The yaw study (``--yaw-study``, its own section): the upper body's yaw compensation
@@ -65,20 +65,21 @@ def blame(robot, pattern, options: SimulationOptions) -> str:
     """Pattern or servo: the planned multi-body ZMP's margin, then runs with better servos.
 
     Better servos: the feed-forward switched on (when it was off), then servos 2 and 4 times as
-    stiff (saturation angle theta / 2, theta / 4). The first that walks the same pattern puts
-    the blame on the servo.
+    stiff (engine.simulation.servo: the stance bandwidth w_s times sqrt(2) at the same step, then
+    w_s times 2 at half the step, so that the integrator's bound on the smallest inertia is 4
+    times as high too). The first that walks the same pattern puts the blame on the servo.
     """
     margin = pattern.metrics["multibody_support_margin_min"]
     if margin < 0.0:
         return f"the pattern: its planned multi-body ZMP leaves the support polygon by {-margin * 1e3:.1f} mm"
     base = options.servo or servo_parameters(robot)
     tries = [] if options.feedforward else [("the feed-forward on", replace(options, feedforward=True))]
-    for factor in (2, 4):
-        theta = base.saturation_angle / factor
+    for factor, dt in ((2, options.timestep), (4, 0.5 * options.timestep)):
+        ws = base.stance_bandwidth * factor**0.5
         tries.append(
             (
-                f"servos {factor} times as stiff (theta = {theta:g} rad, feed-forward on)",
-                replace(options, feedforward=True, servo=replace(base, saturation_angle=theta)),
+                f"servos {factor} times as stiff (w_s = {ws:.0f} rad/s, step {dt * 1e3:g} ms, feed-forward on)",
+                replace(options, feedforward=True, timestep=dt, servo=replace(base, stance_bandwidth=ws)),
             )
         )
     for what, opts in tries:
@@ -160,11 +161,12 @@ def servo_sweep(robot, engines: list[str]) -> list[dict]:
     rows = []
     for engine in engines:
         pattern = generate(plan, robot, engine, include={"joints", "multibody"}, models=MODELS)
-        cases = [(0.02, True), (0.01, True), (base.saturation_angle, True), (0.5 * base.saturation_angle, True)]
+        ws = base.stance_bandwidth
+        cases = [(0.5 * ws, True), (0.75 * ws, True), (ws, True), (1.25 * ws, True)]
         if engine == "cart_table":
-            cases += [(base.saturation_angle, False), (0.02, False)]
+            cases += [(ws, False), (0.5 * ws, False)]
         for theta, ff in cases:
-            opts = SimulationOptions(feedforward=ff, servo=replace(base, saturation_angle=theta))
+            opts = SimulationOptions(feedforward=ff, servo=replace(base, stance_bandwidth=theta))
             res = simulate(robot, pattern.joints.q, pattern.sampling_period, opts, footsteps=pattern.footsteps)
             sim = simulation_part(res, pattern, opts)
             why = None if sim["walked"] else blame(robot, pattern, opts)
@@ -179,7 +181,7 @@ def servo_sweep(robot, engines: list[str]) -> list[dict]:
                 }
             )
             print(
-                f"  {engine}, servo theta {theta:g} rad, feed-forward {'on' if ff else 'off'}: {verdict(sim)}; CoP error max {mm(sim['cop_error_max'])} mm "
+                f"  {engine}, servo w_s {theta:g} rad/s, feed-forward {'on' if ff else 'off'}: {verdict(sim)}; CoP error max {mm(sim['cop_error_max'])} mm "
                 f"({rows[-1]['where_max']}), RMS {mm(sim['cop_error_rms'])} mm, joint tracking max {sim['tracking_error_max'] * 1e3:.2f} mrad"
             )
         if why:
@@ -202,7 +204,7 @@ def sweep_comparison(sweep: list[dict]) -> list[str]:
             r["engine"] for r in others if r["sim"]["walked"] and r["sim"]["cop_error_rms"] < b["cop_error_rms"]
         ]
         out.append(
-            f"- theta {theta:g} rad: below the cart-table's CoP error max ({mm(b['cop_error_max'])} mm): {', '.join(below_max) or 'none'};"
+            f"- w_s {theta:g} rad/s: below the cart-table's CoP error max ({mm(b['cop_error_max'])} mm): {', '.join(below_max) or 'none'};"
             f" below its RMS ({mm(b['cop_error_rms'])} mm): {', '.join(below_rms) or 'none'}"
         )
     return out
@@ -282,7 +284,7 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
         "",
         f"Servo sweep ({sweep_robot}, 10-step walk): the servo's share of the CoP error.",
         "",
-        "| engine | saturation angle theta [rad] | feed-forward | result | CoP error max / RMS [mm] | where the max is | joint tracking max [mrad] | to blame |",
+        "| engine | stance bandwidth w_s [rad/s] | feed-forward | result | CoP error max / RMS [mm] | where the max is | joint tracking max [mrad] | to blame |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in sweep:

@@ -202,9 +202,9 @@ def test_bad_input_is_a_clear_engine_error(talos, two_step_walk):
 
 def test_robot_file_simulation_table_is_checked(tmp_path):
     path = tmp_path / "bot.toml"
-    path.write_text("[simulation]\nsaturation_angle = 0.02\ndamping_ratio = 0.7\n")
+    path.write_text("[simulation]\nstance_bandwidth = 150.0\ndamping_ratio = 0.7\n")
     p = servo_parameters(types.SimpleNamespace(source=str(path)))
-    assert (p.saturation_angle, p.damping_ratio) == (0.02, 0.7)
+    assert (p.stance_bandwidth, p.damping_ratio) == (150.0, 0.7)
     path.write_text("[simulation]\nstiffness = 3.0\n")
     with pytest.raises(RobotError) as e:
         servo_parameters(types.SimpleNamespace(source=str(path)))

@@ -132,7 +132,7 @@ def build_model(
             f"simulation timestep must be in (0, 0.01] s, got {timestep!r}", field="simulation.timestep"
         )
     params = servo if servo is not None else servo_parameters(robot)
-    gains = joint_gains(robot, params)
+    gains = joint_gains(robot, params, float(timestep))
     xml, child_link = _urdf_for_mujoco(robot, cache_dir)
     try:
         spec = mujoco.MjSpec.from_string(xml)

@@ -1,29 +1,44 @@
-"""The joint servos of the simulated robot: PD gains per joint from three figures per robot.
+"""The joint servos of the simulated robot: PD gains per joint from its own inertia and load.
 
 Every actuated joint i is a PD servo with torque
 
     tau_i = kp_i (q_ref_i - q_i) + kv_i (v_ref_i - v_i) + tau_ff_i,    |tau_i| <= effort_i
 
-(effort_i: the URDF's effort limit, read by pinocchio, so that it is not written twice), with
+(effort_i: the URDF's effort limit, read by pinocchio: a torque bound only, never a gain), with
 
-    kp_i = min(effort_i / theta, I_i w_max^2),    kv_i = 2 zeta sqrt(kp_i I_i)
+    kp_i = min(L_i w_s^2, I_i (w / dt)^2),    kv_i = 2 zeta sqrt(kp_i I_i)
 
-* effort_i / theta: the servo gives its full torque at an error of theta [rad]. A stance
-  joint must be stiffer than gravity's destabilising stiffness m g h of the body it carries
-  (TALOS's ankle: 90 kg x 9.81 x 1 m = 0.9e3 N m/rad; effort / theta = 2e4 to 3e4 N m/rad);
-* I_i w_max^2: no joint's loop faster than w_max [rad/s] on I_i = 1 / (M(q_init)^-1)_ii, the
-  smallest inertia joint i can see (every other degree of freedom of the floating robot free
-  to move). It bounds the explicit part of the integrator (MuJoCo's implicit-fast integrator
-  takes the damping implicitly, not the stiffness): w_max dt must stay below 2; it also keeps
-  URDF effort limits that are placeholders (HRP-4C: 100 N m on every joint, hands included)
-  from making the light joints' loops unstable;
-* zeta: the damping ratio on I_i.
+where, in the initial posture q_init,
+
+* I_i = 1 / (M^-1)_ii: the smallest inertia joint i can see, every other degree of freedom of
+  the floating robot free (its foot in the air);
+* L_i = 1 / (P_s)_ii, largest over the two soles s, P_s = M^-1 - M^-1 J_s^T (J_s M^-1 J_s^T)^-1 J_s M^-1
+  the inverse inertia of the robot standing on sole s (J_s its 6-row frame Jacobian): the
+  inertia the joint moves under load. A stance ankle carries the whole body (TALOS's ankle roll:
+  I = 0.0068 kg m^2 foot free, L = 11 kg m^2 standing), an arm joint the same on either foot (L = I);
+* w_s: the loaded servo's natural frequency, the tracking bandwidth of the joint under load [rad/s];
+* w / dt: the bound of the integrator on the fastest loop, on the smallest inertia. MuJoCo's
+  implicit-fast integrator takes the damping implicitly and the stiffness explicitly; for a
+  servo k, c on inertia m at step dt (w = dt sqrt(k / m), zeta = c / (2 sqrt(k m))) that scheme
+  is stable for w^2 < 4 + 4 zeta w (zeta = 1: w < 4.83). w = 2 keeps the coupled robot's fastest
+  mode (sqrt of the largest eigenvalue of M^-1 K) at w dt ~ 2, well inside;
+* zeta: the damping ratio on the smallest inertia (the swing). Under load the same kv damps
+  less; damping on L instead (zeta on the stance) made the fast walk drift: it resists the
+  stance leg's own motion (docs/results.md, "servo rule").
+
+Why: the joints whose loaded inertia is far above their free one (the ankles: L / I = 120 for
+TALOS's pitch, 1600 for its roll, 13000 for the G1's roll) are the ones the integrator bound
+caps; the old rule (kp = min(effort / theta, I 1000^2): effort limits as gains, a bound of 1 on
+w dt) left TALOS's stance ankle roll at 25 rad/s and its pitch at 89 rad/s, and 10 steps of
+0.3 m at 0.6 s / 0.1 s slid the soles (34 mm): the stance foot, soft under the body, let the
+swing foot land 50-60 ms early and 2 mm low while still moving at 0.2 m/s, and the trailing toe
+drag after lift-off (the landing impacts measured: 1.2 kN on a sole planned unloaded).
 
 The figures are stated per robot: a robot file's optional table
 
     [simulation]
-    saturation_angle = 0.005  # theta [rad]
-    max_bandwidth = 1000.0    # w_max [rad/s]
+    stance_bandwidth = 200.0  # w_s [rad/s]
+    step_bandwidth = 2.0      # w = w_max dt [-]
     damping_ratio = 1.0       # zeta [-]
     friction = 1.0            # sole-ground Coulomb friction coefficient [-]
 
@@ -52,14 +67,15 @@ class ServoParameters:
     """The per-robot figures of the simulation.
 
     Attributes:
-        saturation_angle: theta, joint error at which a servo gives its full effort [rad].
-        max_bandwidth: w_max, bound on every servo's natural frequency on its smallest inertia [rad/s].
-        damping_ratio: zeta of every servo [-].
+        stance_bandwidth: w_s, every servo's natural frequency on the inertia it moves under load [rad/s].
+        step_bandwidth: w, bound on every servo's natural frequency on its smallest inertia, times
+            the simulator step [-] (below the integrator's stability bound, module docstring).
+        damping_ratio: zeta of every servo on its smallest inertia [-].
         friction: Coulomb friction coefficient between the soles and the ground [-].
     """
 
-    saturation_angle: float = 0.005  # [rad]
-    max_bandwidth: float = 1000.0  # [rad/s]
+    stance_bandwidth: float = 200.0  # [rad/s]
+    step_bandwidth: float = 2.0  # [-]
     damping_ratio: float = 1.0  # [-]
     friction: float = 1.0  # [-]
 
@@ -70,12 +86,24 @@ class ServoParameters:
                 raise RobotError(
                     f"simulation.{f.name} must be a positive number, got {v!r}", field=f"simulation.{f.name}"
                 )
+        bound = stability_bound(self.damping_ratio)
+        if not self.step_bandwidth < bound:
+            raise RobotError(
+                f"simulation.step_bandwidth {self.step_bandwidth:g} is not below the integrator's stability bound "
+                f"{bound:.3f} at damping ratio {self.damping_ratio:g}",
+                field="simulation.step_bandwidth",
+            )
 
 
-# TALOS: w_max dt = 1 at the 1 ms step (below the bound 2). theta = 0.005 rad: on the 10-step
-# cart-table walk the measured CoP's RMS error is 18.8 mm against 32.8 mm with 0.01 rad and 75 mm
-# with 0.02 rad (the pattern's own multi-body ZMP: 16.4 mm), so the servo adds little of its own
-# (bench/bench_simulation.py's servo sweep). A dry rubber sole on a hard floor has a friction coefficient of about 1.
+def stability_bound(zeta: float) -> float:
+    """Largest w = dt sqrt(k / m) of a servo whose damping the integrator takes implicitly: the
+    root of w^2 = 4 + 4 zeta w, w = 2 (zeta + sqrt(zeta^2 + 1)) (module docstring) [-]."""
+    return 2.0 * (zeta + math.sqrt(zeta * zeta + 1.0))
+
+
+# w_s = 200 rad/s: TALOS's loaded joints (knee: L = 1.45 kg m^2) at about the stiffness of the old
+# rule's effort / theta; 300 rad/s saturated the hips' torque on the fast walk (docs/results.md,
+# "servo rule"). A dry rubber sole on a hard floor has a friction coefficient of about 1.
 DEFAULT = ServoParameters()
 
 
@@ -109,29 +137,52 @@ class JointGains:
         kp: stiffness, shape (nj,) [N m/rad].
         kv: damping, shape (nj,) [N m s/rad].
         effort: torque bound from the URDF, shape (nj,) [N m].
-        inertia: I_i the gains were set on, shape (nj,) [kg m^2].
+        inertia: I_i, the smallest inertia of each joint (foot free), shape (nj,) [kg m^2].
+        load_inertia: L_i, the inertia each joint moves standing on a sole, shape (nj,) [kg m^2].
     """
 
     kp: np.ndarray
     kv: np.ndarray
     effort: np.ndarray
     inertia: np.ndarray
+    load_inertia: np.ndarray
 
 
-def joint_gains(robot: "Robot", params: ServoParameters) -> JointGains:
-    """kp = min(effort / theta, I w_max^2), kv = 2 zeta sqrt(kp I), I = 1 / (M(q_init)^-1)_ii (module docstring)."""
+def joint_inertias(robot: "Robot") -> tuple[np.ndarray, np.ndarray]:
+    """(I, L) of every joint of ``robot.joint_names`` in q_init [kg m^2] (module docstring)."""
     model = robot.model
     data = model.createData()
-    mass = pin.crba(model, data, robot.q_init)
+    q = robot.q_init
+    mass = pin.crba(model, data, q)
     mass = np.triu(mass) + np.triu(mass, 1).T  # pinocchio fills the upper triangle
+    inv = np.linalg.inv(mass)
     idx = np.array([model.idx_vs[model.getJointId(n)] for n in robot.joint_names])
-    inertia = 1.0 / np.diag(np.linalg.inv(mass))[idx]
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    load = np.zeros(idx.size)
+    for side in ("left", "right"):
+        jac = pin.getFrameJacobian(model, data, model.getFrameId(robot.sole_frames[side]), pin.ReferenceFrame.LOCAL)
+        mj = inv @ jac.T
+        standing = inv - mj @ np.linalg.solve(jac @ mj, mj.T)
+        load = np.maximum(load, 1.0 / np.diag(standing)[idx])
+    return 1.0 / np.diag(inv)[idx], load
+
+
+def joint_gains(robot: "Robot", params: ServoParameters, timestep: float) -> JointGains:
+    """kp = min(L w_s^2, I (w / dt)^2), kv = 2 zeta sqrt(kp I) (module docstring).
+
+    Args:
+        timestep: the simulator step dt [s].
+    """
+    model = robot.model
+    idx = np.array([model.idx_vs[model.getJointId(n)] for n in robot.joint_names])
     effort = np.asarray(model.effortLimit, dtype=float)[idx]
     if not np.all(effort > 0.0):
         bad = robot.joint_names[int(np.argmin(effort))]
         raise RobotError(
             f"{robot.name}: joint {bad!r} has no positive effort limit in the URDF; the servo needs one", field="urdf"
         )
-    kp = np.minimum(effort / params.saturation_angle, inertia * params.max_bandwidth**2)
+    inertia, load = joint_inertias(robot)
+    kp = np.minimum(load * params.stance_bandwidth**2, inertia * (params.step_bandwidth / timestep) ** 2)
     kv = 2.0 * params.damping_ratio * np.sqrt(kp * inertia)
-    return JointGains(kp=kp, kv=kv, effort=effort, inertia=inertia)
+    return JointGains(kp=kp, kv=kv, effort=effort, inertia=inertia, load_inertia=load)
