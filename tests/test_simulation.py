@@ -389,3 +389,33 @@ def test_plan_following_measures_each_stance_against_its_footstep():
     assert got.final_drift == 0.0 and got.final_yaw_drift == 0.0
     with pytest.raises(ParameterError):
         plan_stances(on, planned, footsteps[:2])
+
+
+@pytest.mark.parametrize(
+    "command, moved",
+    [
+        (dict(stride=0.0, lateral=0.1), lambda base: base[1]),  # sideways: the base moves left
+        (dict(stride=0.0, turn=0.3), lambda base: base[2]),  # turning in place: the base turns
+    ],
+    ids=["sideways", "turn in place"],
+)
+def test_sideways_and_turn_in_place_commands_walk_at_the_envelope_s_shortest_phases(talos, command, moved):
+    """The walk command's largest sideways step and turn, at the shortest single and double support
+    the robot file allows, through a quadratic engine and the servos of engine.simulation.servo:
+    walked (no fall, every touch-down on its footstep, the base where the plan puts it)."""
+    env, lim = talos.params.envelope, talos.params.limits
+    timing = Timing(single_support=env.min_single_support, double_support=env.min_double_support)
+    cmd = dict(command)
+    if "lateral" in cmd:
+        cmd["lateral"] = round(lim.max_lateral - talos.params.foot_spacing - 0.01, 3)
+    else:
+        cmd["turn"] = lim.max_yaw
+    plan = plan_walk(talos.params, steps=4, timing=timing, **cmd)
+    p = generate(plan, talos, "online1", include={"joints", "simulation"})
+    sim = p.extras["simulation"]
+    assert sim["verdict"] == "walked", sim["drift_reason"] or sim["fall_reason"]
+    planned = np.array(sim["final_base_planned"])
+    # a real sideways walk / turn: two leading steps, each closed in by the other foot
+    assert moved(planned) > 1.5 * max(cmd.get("lateral", 0.0), cmd.get("turn", 0.0))
+    assert sim["placement_error_max"] < Criteria().max_placement_error
+    assert np.hypot(*(np.array(sim["final_base"])[:2] - planned[:2])) < Criteria().max_final_drift

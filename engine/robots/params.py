@@ -92,14 +92,15 @@ class Envelope:
         max_turn_rate: fastest turn [rad/s].
     """
 
-    # TALOS walks 0.3 m steps, 0.1 m sideways steps and 0.3 rad turns at 0.7 s / 0.15 s under every
-    # engine; at 0.6 s / 0.1 s its soles slide (docs/results.md, "The walking envelope")
-    min_single_support: float = 0.7  # [s]
-    min_double_support: float = 0.15  # [s]
-    max_forward_speed: float = 0.36  # [m/s] 0.3 m steps at 0.7 s / 0.15 s
-    max_backward_speed: float = 0.18  # [m/s] 0.15 m steps
-    max_lateral_speed: float = 0.06  # [m/s] 0.1 m sideways steps (the walk moves one every two steps)
-    max_turn_rate: float = 0.18  # [rad/s] 0.3 rad turning steps
+    # TALOS walks 0.3 m steps, 0.1 m sideways steps and 0.3 rad turns at 0.6 s / 0.1 s under every
+    # engine, with the servos of engine.simulation.servo (their gains from each joint's inertia and
+    # load; with the old effort-based gains its soles slid there): docs/results.md, "The walking envelope"
+    min_single_support: float = 0.6  # [s]
+    min_double_support: float = 0.1  # [s]
+    max_forward_speed: float = 0.43  # [m/s] 0.3 m steps at 0.6 s / 0.1 s
+    max_backward_speed: float = 0.22  # [m/s] 0.15 m steps
+    max_lateral_speed: float = 0.072  # [m/s] 0.1 m sideways steps (the walk moves one every two steps)
+    max_turn_rate: float = 0.22  # [rad/s] 0.3 rad turning steps
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

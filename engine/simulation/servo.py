@@ -20,11 +20,14 @@ where, in the initial posture q_init,
 * w / dt: the bound of the integrator on the fastest loop, on the smallest inertia. MuJoCo's
   implicit-fast integrator takes the damping implicitly and the stiffness explicitly; for a
   servo k, c on inertia m at step dt (w = dt sqrt(k / m), zeta = c / (2 sqrt(k m))) that scheme
-  is stable for w^2 < 4 + 4 zeta w (zeta = 1: w < 4.83). w = 2 keeps the coupled robot's fastest
-  mode (sqrt of the largest eigenvalue of M^-1 K) at w dt ~ 2, well inside;
+  is stable for w^2 < 4 + 4 zeta w (zeta = 1: w < 4.83), as long as the torque is not at its
+  bound: a clamped torque has no velocity derivative, so its damping is explicit too. w = 1.5:
+  TALOS hung by its base, a 0.05 rad step on every joint (torques at their bounds) settles,
+  where with w = 2 its ankle pitch keeps a limit cycle at 1000 rad/s; the coupled robot's
+  fastest mode (sqrt of the largest eigenvalue of M^-1 K) stays within 2 % of w / dt;
 * zeta: the damping ratio on the smallest inertia (the swing). Under load the same kv damps
-  less; damping on L instead (zeta on the stance) made the fast walk drift: it resists the
-  stance leg's own motion (docs/results.md, "servo rule").
+  less; damping on L instead (zeta on the stance) made the fast walk drift (placement errors
+  of 28-96 mm on 10 steps of 0.3 m at 0.6 s / 0.1 s, against 6 mm).
 
 Why: the joints whose loaded inertia is far above their free one (the ankles: L / I = 120 for
 TALOS's pitch, 1600 for its roll, 13000 for the G1's roll) are the ones the integrator bound
@@ -38,7 +41,7 @@ The figures are stated per robot: a robot file's optional table
 
     [simulation]
     stance_bandwidth = 200.0  # w_s [rad/s]
-    step_bandwidth = 2.0      # w = w_max dt [-]
+    step_bandwidth = 1.5      # w = w_max dt [-]
     damping_ratio = 1.0       # zeta [-]
     friction = 1.0            # sole-ground Coulomb friction coefficient [-]
 
@@ -75,7 +78,7 @@ class ServoParameters:
     """
 
     stance_bandwidth: float = 200.0  # [rad/s]
-    step_bandwidth: float = 2.0  # [-]
+    step_bandwidth: float = 1.5  # [-]
     damping_ratio: float = 1.0  # [-]
     friction: float = 1.0  # [-]
 
@@ -101,9 +104,9 @@ def stability_bound(zeta: float) -> float:
     return 2.0 * (zeta + math.sqrt(zeta * zeta + 1.0))
 
 
-# w_s = 200 rad/s: TALOS's loaded joints (knee: L = 1.45 kg m^2) at about the stiffness of the old
-# rule's effort / theta; 300 rad/s saturated the hips' torque on the fast walk (docs/results.md,
-# "servo rule"). A dry rubber sole on a hard floor has a friction coefficient of about 1.
+# w_s = 200 rad/s: TALOS's loaded knee (L = 1.45 kg m^2) at about the stiffness of the old rule's
+# effort / theta (6e4 N m/rad); 300 rad/s put the torques at their bounds on 1-1.6 % of the steps of
+# the fast walk, which then fell. A dry rubber sole on a hard floor has a friction coefficient of about 1.
 DEFAULT = ServoParameters()
 
 
