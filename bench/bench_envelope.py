@@ -38,14 +38,18 @@ import dataclasses
 import statistics
 import time
 
+import numpy as np
+
 from bench_engines import MODELS  # the shipped models and the user's (HRP-4C's)
 from bench_simulation import blame  # pattern or servo: the same pattern with better servos
 from common import HRP4C_DIR, write_section
 from engine.engines import ENGINES
 from engine.errors import EngineError
 from engine.generate import generate
+from engine.models.walk_frame import WalkFrame, walk_frame
 from engine.planning import feasibility
 from engine.planning.footsteps import Timing, plan_walk
+from engine.planning.timeline import build_timeline
 from engine.robots.registry import load_robot
 from engine.simulation.pipeline import add_simulation
 from engine.simulation.run import SimulationOptions
@@ -213,6 +217,45 @@ def edge_lines(rows: list[dict]) -> list[str]:
     return out
 
 
+def model_check(robot, fams: dict, families_run: list[str]) -> list[str]:
+    """Where the quadratic model holds: its ZMP error along the cart-table's own trajectory.
+
+    The identification's walks are cart-table walks, so along the cart-table pattern of each
+    family the model is where its data are. There, the model's ZMP (C1 X1 + R C2 X2, the second
+    block run on the cart-table's jerk and state) is compared with the multi-body ZMP of the same
+    motion, beside the cart-table's own error. A model whose largest error there is not under half
+    the cart-table's cannot give an engine that trusts it the "half the cart-table's" target on
+    that family, whatever the engine does (the engine's own trajectory only moves it further).
+    """
+    stored = MODELS.active(robot.name, 0.005, robot.params.com_height)
+    if stored is None:
+        return [f"- {robot.name}: no identified model"]
+    model = stored.model
+    out = []
+    for fam in families_run:
+        cmd, timing = fams[fam]
+        plan = plan_walk(robot.params, timing=timing, **cmd)
+        p = generate(plan, robot, "cart_table", include={"multibody"}, models=MODELS)
+        fr = walk_frame(build_timeline(plan, robot.params), robot.params, model.frame) if model.frame else None
+        if fr is not None:
+            fr = WalkFrame(fr.origin[1:], fr.heading[1:], None if fr.feet_input is None else fr.feet_input[1:])
+        c0 = p.zmp_reference[0]
+        ct = model.cart_table
+        x1 = ct.simulate(p.jerk[1:], np.array([c0[0], 0.0, 0.0, c0[1], 0.0, 0.0]))
+        _, corr = model.correction(p.jerk[1:], x1, fr)
+        mb = p.zmp_multibody[1:]
+        e_ct = np.linalg.norm(mb - x1 @ ct.C1.T, axis=1)
+        e_q = np.linalg.norm(mb - x1 @ ct.C1.T - corr, axis=1)
+        rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+        out.append(
+            f"- {robot.name}, {fam} ({describe(cmd, timing)}): cart-table {e_ct.max() * 1e3:.1f} / {rms(e_ct) * 1e3:.1f} mm, "
+            f"quadratic model {e_q.max() * 1e3:.1f} / {rms(e_q) * 1e3:.1f} mm (max / RMS); max ratio {e_q.max() / e_ct.max():.2f}, "
+            f"RMS ratio {rms(e_q) / rms(e_ct):.2f}"
+        )
+        print(out[-1], flush=True)
+    return out
+
+
 def feasibility_cost(params, repeat: int = 300) -> float:
     """Median cost of the sole and envelope checks of a 40-step turning walk [s]."""
     plan = plan_walk(params, steps=40, stride=0.2, turn=0.1)
@@ -280,7 +323,7 @@ def main() -> None:
     ap.add_argument("--no-edge", action="store_true", help="do not look for the edge of the families that did not walk")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    rows, env_lines, robots, edges = [], [], [], []
+    rows, env_lines, robots, edges, checks = [], [], [], [], []
     for name in args.robots:
         if name == "hrp4c" and not HRP4C_DIR.is_dir():
             print(f"hrp4c: no description at {HRP4C_DIR}, skipped")
@@ -307,6 +350,7 @@ def main() -> None:
             for engine in args.engines:
                 mine.append(run_case(robot, engine, fam, cmd, timing, who=True))
         rows += mine
+        checks += model_check(robot, fams, args.families)
         if not args.no_edge:
             edges += edge(robot, mine, fams)
     cost = feasibility_cost(robots[0].params) if robots else float("nan")
@@ -345,6 +389,13 @@ def main() -> None:
             "its steps at slower timing (0.7 s / 0.15 s, then 0.8 s / 0.2 s):",
             "",
             *(edge_lines(edges) or ["- (every pattern walked)"]),
+            "",
+            "Where the quadratic model holds (`model_check`): along the cart-table's own pattern of each family (the kind of "
+            "walk the identification data are), the multi-body ZMP error of the cart-table model and of the quadratic model "
+            "(C1 X1 + R C2 X2 on the cart-table's jerk and state). Where the model's largest error there is not under half "
+            "the cart-table's, no engine that trusts the model can reach the target's 'half the cart-table's' on that family:",
+            "",
+            *(checks or ["- (no model)"]),
             "",
             f"Feasibility checks (soles at touch-down and along every swing, envelope) of a 40-step plan: {cost * 1e3:.3f} ms "
             f"(median of 300, on this 2-core machine shared with other jobs). Whole run: {wall:.0f} s.",

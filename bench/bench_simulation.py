@@ -30,7 +30,7 @@ capacity (engine.wholebody.yaw_moment), the upper body's yaw, the multi-body ZMP
 MuJoCo verdict with its yaw slip, placement error and final drift. Engines whose model is not
 identified are left out (HRP-4C's model stays out of the repository).
 
-    ./dev run python bench/bench_simulation.py [--no-write] [--yaw-study]
+    ./dev run python bench/bench_simulation.py [--no-write] [--yaw-study] [--robots talos,hrp4c]
 """
 
 from __future__ import annotations
@@ -408,6 +408,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--no-write", action="store_true", help="print only; leave docs/results.md alone")
     ap.add_argument("--yaw-study", action="store_true", help="only the yaw compensation study (its own section)")
+    ap.add_argument(
+        "--robots", default="talos,hrp4c", help="comma-separated robots (hrp4c: identified first when it has no model)"
+    )
     args = ap.parse_args()
     t0 = time.perf_counter()
     if args.yaw_study:
@@ -416,10 +419,8 @@ def main() -> None:
             write_section("yaw", yaw_markdown(rows, time.perf_counter() - t0))
             print(f"wrote the yaw section of {RESULTS}")
         return
-    robots = ["talos"]
-    if HRP4C_DIR.is_dir():
-        robots.append("hrp4c")
-    else:
+    robots = [r for r in args.robots.split(",") if r != "hrp4c" or HRP4C_DIR.is_dir()]
+    if "hrp4c" in args.robots.split(",") and "hrp4c" not in robots:
         print(f"hrp4c: skipped ({HRP4C_DIR} not found)")
     options = SimulationOptions()
     rows = []
