@@ -27,15 +27,16 @@ where, in the initial posture q_init,
   fastest mode (sqrt of the largest eigenvalue of M^-1 K) stays within 2 % of w / dt;
 * zeta: the damping ratio on the smallest inertia (the swing). Under load the same kv damps
   less; damping on L instead (zeta on the stance) made the fast walk drift (placement errors
-  of 28-96 mm on 10 steps of 0.3 m at 0.6 s / 0.1 s, against 6 mm).
+  of 28-96 mm on 10 steps of 0.3 m at 0.6 s / 0.1 s, against 6 mm, while the rule was chosen at w = 2).
 
 Why: the joints whose loaded inertia is far above their free one (the ankles: L / I = 120 for
 TALOS's pitch, 1600 for its roll, 13000 for the G1's roll) are the ones the integrator bound
 caps; the old rule (kp = min(effort / theta, I 1000^2): effort limits as gains, a bound of 1 on
 w dt) left TALOS's stance ankle roll at 25 rad/s and its pitch at 89 rad/s, and 10 steps of
 0.3 m at 0.6 s / 0.1 s slid the soles (34 mm): the stance foot, soft under the body, let the
-swing foot land 50-60 ms early and 2 mm low while still moving at 0.2 m/s, and the trailing toe
-drag after lift-off (the landing impacts measured: 1.2 kN on a sole planned unloaded).
+swing foot land 60-75 ms early and low while still moving at 0.2 m/s, and the trailing toe drag
+after lift-off (impacts of 2.4 kN on a sole planned in the air, against 0.1-0.2 kN with these gains:
+bench/bench_servo.py). With this rule the loaded loops of those ankles run at 37 and 133 rad/s.
 
 The figures are stated per robot: a robot file's optional table
 
