@@ -138,11 +138,13 @@ def test_walk_commands_lead_with_the_foot_on_the_side_of_motion_and_never_cross(
 
 
 def test_envelope_timing_is_a_bound_named_in_the_error():
+    env = TALOS.envelope
+    plan_walk(TALOS, steps=4, stride=0.1, timing=Timing(env.min_single_support, env.min_double_support))
     with pytest.raises(PlanError, match="envelope") as e:
-        plan_walk(TALOS, steps=4, stride=0.1, timing=Timing(single_support=0.6, double_support=0.2))
+        plan_walk(TALOS, steps=4, stride=0.1, timing=Timing(env.min_single_support - 0.05, 0.2))
     assert e.value.field == "timing.single_support"
     with pytest.raises(PlanError, match="envelope") as e:
-        plan_walk(TALOS, steps=4, stride=0.1, timing=Timing(single_support=0.8, double_support=0.1))
+        plan_walk(TALOS, steps=4, stride=0.1, timing=Timing(0.8, env.min_double_support - 0.05))
     assert e.value.field == "timing.double_support"
 
 
