@@ -2,7 +2,8 @@
 
 For TALOS (and HRP-4C when its description is beside the repository): the joints' inertias (I,
 the foot free; L, standing on a sole), the gains of engine.simulation.servo (kp = min(L w_s^2,
-I (w / dt)^2)) beside the former rule's (kp = min(effort / 0.005 rad, I 1000^2), kv on I), and
+I (w / dt)^2) at engine.simulation's 0.5 ms step) beside the former rule's (kp = min(effort / 0.005 rad,
+I 1000^2), kv on I, at 1 ms), and
 each joint's loaded bandwidth sqrt(kp / L), for the joints the integrator bound caps. Then the
 issue's fast walk (10 steps of 0.3 m at 0.6 s / 0.1 s, online1 and cart_table) simulated under
 both rules: the verdict, the soles' slip, the joint tracking error, and the swing foot's landings:
@@ -32,6 +33,8 @@ from engine.simulation.servo import DEFAULT, JointGains, joint_gains, joint_iner
 from engine.wholebody.zmp import finite_differences
 
 SIDES = ("left", "right")
+FORMER_STEP = 0.001  # [s] the simulator step of the former rule
+NEW_STEP = SimulationOptions().timestep  # [s] engine.simulation's (0.5 ms)
 
 
 def former_gains(robot, params, timestep: float) -> JointGains:
@@ -42,8 +45,8 @@ def former_gains(robot, params, timestep: float) -> JointGains:
 
 
 def gain_lines(robot) -> list[str]:
-    new = joint_gains(robot, DEFAULT, 0.001)
-    old = former_gains(robot, DEFAULT, 0.001)
+    new = joint_gains(robot, DEFAULT, NEW_STEP)
+    old = former_gains(robot, DEFAULT, FORMER_STEP)
     inertia, load = joint_inertias(robot)
     out = []
     for i in np.argsort(-(load / inertia))[:4]:
@@ -54,7 +57,7 @@ def gain_lines(robot) -> list[str]:
     return out
 
 
-def landings(robot, q: np.ndarray, ts: float, servo_rule) -> tuple[float, float, float]:
+def landings(robot, q: np.ndarray, ts: float, servo_rule, dt: float) -> tuple[float, float, float]:
     """The swing soles' ground contacts of q walked under ``servo_rule`` (the settling and servo
     law of engine.simulation.run, contacts read per step).
 
@@ -64,7 +67,7 @@ def landings(robot, q: np.ndarray, ts: float, servo_rule) -> tuple[float, float,
     """
     sim_model_module.joint_gains = servo_rule
     try:
-        sim = sim_model_module.build_model(robot, timestep=0.001)
+        sim = sim_model_module.build_model(robot, timestep=dt)
     finally:
         sim_model_module.joint_gains = joint_gains
     m = sim.model
@@ -79,10 +82,10 @@ def landings(robot, q: np.ndarray, ts: float, servo_rule) -> tuple[float, float,
     data = mujoco.MjData(m)
     data.qpos[:] = sim.qpos_of(q[0])
     mujoco.mj_forward(m, data)
-    for _ in range(500):
+    for _ in range(int(round(0.5 / dt))):
         data.ctrl[sim.actuator] = hold
         mujoco.mj_step(m, data)
-    k_steps = int(round(ts / 0.001))
+    k_steps = int(round(ts / dt))
     frac = np.arange(k_steps)[:, None] / k_steps
     f6 = np.zeros(6)
     early = late = force = 0.0
@@ -127,11 +130,14 @@ def run_rule(robot, engine: str, rule, label: str) -> str:
             DEFAULT, friction=DEFAULT.friction * (1.0 + (1e-12 if rule is former_gains else 0.0))
         )
         t0 = time.perf_counter()
-        res = simulate(bot, p.joints.q, p.sampling_period, SimulationOptions(servo=servo), footsteps=p.footsteps)
+        dt = FORMER_STEP if rule is former_gains else NEW_STEP
+        res = simulate(
+            bot, p.joints.q, p.sampling_period, SimulationOptions(timestep=dt, servo=servo), footsteps=p.footsteps
+        )
         wall = time.perf_counter() - t0
     finally:
         sim_model_module.joint_gains = joint_gains
-    early, late, force = landings(bot, p.joints.q[: max(res.q.shape[0], 2)], p.sampling_period, rule)
+    early, late, force = landings(bot, p.joints.q[: max(res.q.shape[0], 2)], p.sampling_period, rule, dt)
     why = res.fall_reason or res.drift_reason
     line = (
         f"| {bot.name} | {engine} (stride {stride:g} m) | {label} | {res.verdict}{' (' + why + ')' if why else ''} | "
@@ -159,7 +165,7 @@ def main() -> None:
             "",
             "The joints whose loaded inertia L (standing on a sole) is farthest above their own I (foot free), the "
             "former rule's gains (kp = min(effort / 0.005 rad, I 1000^2)) and the new (kp = min(L w_s^2, I (w / dt)^2), "
-            "w_s = 200 rad/s, w = 1.5, dt = 1 ms), and the loaded loop's bandwidth sqrt(kp / L):",
+            "w_s = 200 rad/s, w = 1, dt = 0.5 ms; the former at its 1 ms), and the loaded loop's bandwidth sqrt(kp / L):",
             "",
             "| robot | joint | I [kg m^2] | L [kg m^2] | kp former / new [N m/rad] | sqrt(kp / L) former / new [rad/s] |",
             "|---|---|---|---|---|---|",

@@ -5,7 +5,7 @@ identified first when it has none, as bench_engines.py does) and every engine in
 engine.engines.ENGINES, two plans (single support 0.8 s, double support 0.2 s, Ts = 5 ms):
 the 10-step walk (stride 0.2 m, as bench_wholebody.py) and a turning walk (10 steps, stride
 0.15 m, 0.1 rad per step). Each pattern goes through the whole-body IK and is simulated
-(engine.simulation, default options: 1 ms step, 0.5 s settling, PD + inverse-dynamics
+(engine.simulation, default options: 0.5 ms step, 0.5 s settling, PD + inverse-dynamics
 feed-forward). Printed and written to docs/results.md (between the simulation markers):
 
 * the verdict (walked, drifted or fell, engine.simulation.verdict) and its reason;
@@ -214,7 +214,7 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
     out = [
         "## Simulation: the patterns walked in MuJoCo",
         "",
-        "`./dev run python bench/bench_simulation.py` (engine.simulation defaults: 1 ms step, 0.5 s settling in q_0, "
+        "`./dev run python bench/bench_simulation.py` (engine.simulation defaults: 0.5 ms step, 0.5 s settling in q_0, "
         "PD servos + inverse-dynamics feed-forward, sole boxes as the only contacts, friction 1). Plans: the 10-step walk "
         "(stride 0.2 m) and a turning walk (10 steps, stride 0.15 m, 0.1 rad per step); single support 0.8 s, double "
         "support 0.2 s, Ts = 5 ms. CoP error: measured CoP of both feet's ground reaction against the ZMP reference; "

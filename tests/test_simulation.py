@@ -186,7 +186,7 @@ def test_bad_input_is_a_clear_engine_error(talos, two_step_walk):
     with pytest.raises(ParameterError):
         simulate(talos, q[:1], TS)
     with pytest.raises(ParameterError) as e:
-        simulate(talos, q, 0.0025)  # 2.5 ms is not a whole number of 1 ms steps
+        simulate(talos, q, 0.0027)  # 2.7 ms is not a whole number of 0.5 ms steps
     assert e.value.field == "simulation.timestep"
     with pytest.raises(ParameterError) as e:
         SimulationOptions(max_tilt=-1.0)

@@ -140,7 +140,7 @@ def build_model(
         raise RobotError(f"{robot.name}: MuJoCo cannot read {str(robot.urdf_path)!r}: {exc}", field="urdf") from exc
 
     spec.option.timestep = float(timestep)
-    # damping of the servos taken implicitly: stiff PD loops stay stable at a 1 ms step
+    # damping of the servos taken implicitly: stiff PD loops stay stable at the step (engine.simulation.servo)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     root = spec.worldbody.first_body()
     root.add_freejoint(name=FREE_JOINT)

@@ -57,13 +57,15 @@ class SimulationOptions(Criteria):
     """How the simulation runs, and the bounds of its verdict (:class:`~engine.simulation.verdict.Criteria`).
 
     Attributes:
-        timestep: simulator step dt; must divide the pattern's period [s].
+        timestep: simulator step dt; must divide the pattern's period [s]. 0.5 ms: the servos'
+            integrator bound scales with 1 / dt^2, and the stance ankles need four times the
+            stiffness 1 ms allows (engine.simulation.servo).
         settle: time standing in q_0 before the pattern starts [s].
         feedforward: add the inverse-dynamics torques of the planned motion to the servos.
         servo: servo and friction figures instead of the robot's own (a sensitivity study), or None.
     """
 
-    timestep: float = 0.001  # [s]
+    timestep: float = 0.0005  # [s]
     settle: float = 0.5  # [s]
     feedforward: bool = True
     servo: ServoParameters | None = None

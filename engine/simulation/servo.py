@@ -21,28 +21,31 @@ where, in the initial posture q_init,
   implicit-fast integrator takes the damping implicitly and the stiffness explicitly; for a
   servo k, c on inertia m at step dt (w = dt sqrt(k / m), zeta = c / (2 sqrt(k m))) that scheme
   is stable for w^2 < 4 + 4 zeta w (zeta = 1: w < 4.83), as long as the torque is not at its
-  bound: a clamped torque has no velocity derivative, so its damping is explicit too. w = 1.5:
-  TALOS hung by its base, a 0.05 rad step on every joint (torques at their bounds) settles,
-  where with w = 2 its ankle pitch keeps a limit cycle at 1000 rad/s; the coupled robot's
-  fastest mode (sqrt of the largest eigenvalue of M^-1 K) stays within 2 % of w / dt;
+  bound (a clamped torque has no velocity derivative) and nothing else is stiff on that inertia.
+  A foot on the ground is: the contact's own stiffness acts on the foot's small inertia beside
+  the ankle servo's. w = 1: at w = 1.5 (1 ms steps) TALOS's stance feet chattered and the
+  measured CoP's RMS error on the turning walk was 49.7 mm against 3.1 mm, and hung by its base
+  with every torque at its bound its ankle pitch kept a limit cycle at w = 2. The ankles' loaded
+  stiffness the fast walk needs therefore comes from a shorter step, not a larger w: the
+  simulation's default step is 0.5 ms (engine.simulation.run), four times the 1 ms bound's;
 * zeta: the damping ratio on the smallest inertia (the swing). Under load the same kv damps
   less; damping on L instead (zeta on the stance) made the fast walk drift (placement errors
   of 28-96 mm on 10 steps of 0.3 m at 0.6 s / 0.1 s, against 6 mm, while the rule was chosen at w = 2).
 
 Why: the joints whose loaded inertia is far above their free one (the ankles: L / I = 120 for
 TALOS's pitch, 1600 for its roll, 13000 for the G1's roll) are the ones the integrator bound
-caps; the old rule (kp = min(effort / theta, I 1000^2): effort limits as gains, a bound of 1 on
-w dt) left TALOS's stance ankle roll at 25 rad/s and its pitch at 89 rad/s, and 10 steps of
+caps; the old rule (kp = min(effort / theta, I 1000^2) at 1 ms steps: effort limits as gains)
+left TALOS's stance ankle roll at 25 rad/s and its pitch at 89 rad/s, and 10 steps of
 0.3 m at 0.6 s / 0.1 s slid the soles (34 mm): the stance foot, soft under the body, let the
 swing foot land 60-75 ms early and low while still moving at 0.2 m/s, and the trailing toe drag
 after lift-off (impacts of 2.4 kN on a sole planned in the air, against 0.1-0.2 kN with these gains:
-bench/bench_servo.py). With this rule the loaded loops of those ankles run at 37 and 133 rad/s.
+bench/bench_servo.py). With this rule at 0.5 ms the loaded loops of those ankles run at 50 and 178 rad/s.
 
 The figures are stated per robot: a robot file's optional table
 
     [simulation]
     stance_bandwidth = 200.0  # w_s [rad/s]
-    step_bandwidth = 1.5      # w = w_max dt [-]
+    step_bandwidth = 1.0      # w = w_max dt [-]
     damping_ratio = 1.0       # zeta [-]
     friction = 1.0            # sole-ground Coulomb friction coefficient [-]
 
@@ -79,7 +82,7 @@ class ServoParameters:
     """
 
     stance_bandwidth: float = 200.0  # [rad/s]
-    step_bandwidth: float = 1.5  # [-]
+    step_bandwidth: float = 1.0  # [-]
     damping_ratio: float = 1.0  # [-]
     friction: float = 1.0  # [-]
 
