@@ -38,8 +38,7 @@ caps; the old rule (kp = min(effort / theta, I 1000^2) at 1 ms steps: effort lim
 left TALOS's stance ankle roll at 25 rad/s and its pitch at 89 rad/s, and 10 steps of
 0.3 m at 0.6 s / 0.1 s slid the soles (34 mm): the stance foot, soft under the body, let the
 swing foot land 60-75 ms early and low while still moving at 0.2 m/s, and the trailing toe drag
-after lift-off (impacts of 2.4 kN on a sole planned in the air, against 0.1-0.2 kN with these gains:
-bench/bench_servo.py). With this rule at 0.5 ms the loaded loops of those ankles run at 50 and 178 rad/s.
+after lift-off (impacts of 2.4 kN on a sole planned in the air: bench/bench_servo.py). With this rule at 0.5 ms the loaded loops of those ankles run at 50 and 178 rad/s.
 
 The figures are stated per robot: a robot file's optional table
 
