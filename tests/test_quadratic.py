@@ -97,7 +97,9 @@ def test_the_shipped_model_does_on_its_held_out_walks_what_its_report_says():
 
     qs = QuadraticSystem.load(SHIPPED_DIR / shipped_filename("talos", 0.005))
     ds = qs.provenance["dataset"]
-    walks = make_dataset(load_robot("talos"), ds["held_out"], ds["held_out_seed"], 0.0, frame=qs.frame)
+    walks = make_dataset(
+        _identified_robot(load_robot("talos")), ds["held_out"], ds["held_out_seed"], 0.0, frame=qs.frame
+    )
     got = evaluate(qs, walks)
     want = qs.provenance["shipped"]["held_out"]
     for key in ("cart_table_rms", "quadratic_rms", "ratio_rms"):
@@ -126,3 +128,14 @@ def test_the_identified_model_corrects_a_moved_and_turned_plan_the_same_way():
         corr.append(qs.correction(out.u, out.x1, walk_frame(tl, TALOS, qs.frame))[1])
     assert np.abs(corr[0]).max() > 1e-3  # the model does correct this walk
     assert np.abs(corr[0] @ R.T - corr[1]).max() < 1e-9
+
+
+def _identified_robot(robot):
+    """TALOS with the envelope its shipped model's walks were drawn in (session 3's: 0.7 s / 0.15 s,
+    before the 0.5 ms servos widened it to 0.6 s / 0.1 s); the report does not record it."""
+    import dataclasses
+
+    from engine.robots.params import Envelope
+
+    env = Envelope(0.7, 0.15, 0.36, 0.18, 0.06, 0.18)
+    return dataclasses.replace(robot, params=dataclasses.replace(robot.params, envelope=env))

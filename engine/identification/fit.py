@@ -16,9 +16,12 @@ frequency, so the sections start from lightly damped complex pairs at 0.4 to 4 H
 Fit: separable (variable-projection) least squares of the simulation error. For given
 poles, the betas are the linear least-squares solution over the training walks (the w
 channels scaled to unit RMS first); the poles are adjusted by
-``scipy.optimize.least_squares`` on that reduced problem, over a subset of the training
-walks (``pole_walks``, for speed: the poles are few and shared), and the betas are then
-solved on all of them. The number of sections per axis
+``scipy.optimize.least_squares`` on that reduced problem, with its exact Jacobian
+(:class:`_Projection`: one more filtering per section, where finite differences needed
+1 + 2m evaluations of the residuals per Jacobian), over a subset of the training walks
+(``pole_walks``, for speed: the poles are few and shared), and the betas are then solved on
+all of them. The searches (one per axis and candidate number of sections) are independent
+and run on the machine's cores (engine.identification.parallel). The number of sections per axis
 (n2 = 2 (m_x + m_y)) is chosen by the error on validation walks split off the training
 walks; the held-out walks are never used by the fit or the choice.
 """
@@ -29,10 +32,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
 from engine.identification.dataset import Walk
+from engine.identification.parallel import default_workers, forked_map
 from engine.models.quadratic import QuadraticSystem, kron_input
 
 START_HZ = (0.6, 1.2, 2.5, 4.0, 0.3, 6.0)  # initial section frequencies [Hz]
@@ -70,51 +75,161 @@ def _theta_start(m: int, ts: float) -> np.ndarray:
     return np.array(out)
 
 
-def _regressors(dens: list[np.ndarray], w: np.ndarray) -> np.ndarray:
-    """(N, 24 m) responses of each section's state s[0] to unit beta0 / beta1 on each channel."""
-    cols = []
-    for den in dens:
-        y = lfilter([1.0], den, w, axis=0)
-        cols.append(y)
-        cols.append(np.vstack([np.zeros((1, w.shape[1])), y[:-1]]))  # beta1 acts one sample later
-    return np.hstack(cols)
-
-
 @dataclass
 class _Axis:
     theta: np.ndarray
     beta: np.ndarray  # (24 m,) on scaled channels
 
 
-def _solve_beta(phis: list[np.ndarray], rs: list[np.ndarray], ws: list[np.ndarray]) -> np.ndarray:
-    G = sum((p * w[:, None]).T @ p for p, w in zip(phis, ws))
-    h = sum((p * w[:, None]).T @ r for p, r, w in zip(phis, rs, ws))
-    G = G + RIDGE * np.trace(G) / G.shape[0] * np.eye(G.shape[0])
-    return np.linalg.solve(G, h)
+class _Regressors:
+    """Phi^T (p, N) of one walk for given denominators, and what the Jacobian needs of it.
+
+    Rows: per section i, the state y_i = w / den_i(z) on every channel (beta0's columns),
+    then z^-1 y_i (beta1 acts one sample later); channels along the rows so that every
+    filter runs along contiguous memory. ``y2`` (with ``second``): y_i / den_i(z), the
+    derivative's filter.
+    """
+
+    def __init__(self, dens: list[np.ndarray], wT: np.ndarray, second: bool = False) -> None:
+        c, n = wT.shape
+        self.phi = np.empty((2 * c * len(dens), n))
+        self.y2 = []
+        for i, den in enumerate(dens):
+            y = lfilter([1.0], den, wT, axis=-1)
+            self.phi[2 * i * c : (2 * i + 1) * c] = y
+            z = self.phi[(2 * i + 1) * c : (2 * i + 2) * c]
+            z[:, 0] = 0.0
+            z[:, 1:] = y[:, :-1]
+            if second:
+                self.y2.append(lfilter([1.0], den, y, axis=-1))
+
+
+def _gram(regs: list[_Regressors], rs: list[np.ndarray], sws: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(sum Phi^T W Phi, sum Phi^T W r) over walks; W = sw^2 (0/1 weights: sw = W exactly)."""
+    G = h = 0.0
+    for reg, r, sw in zip(regs, rs, sws):
+        ps = reg.phi * sw
+        G = G + ps @ ps.T  # one operand and its transpose: a symmetric rank-k update
+        h = h + ps @ (r * sw)
+    return G, h
+
+
+def _ridge_solve(G0: np.ndarray, h: np.ndarray) -> tuple[tuple, np.ndarray, float]:
+    lam = RIDGE * np.trace(G0) / G0.shape[0]
+    cho = cho_factor(G0 + lam * np.eye(G0.shape[0]))
+    return cho, cho_solve(cho, h), lam
+
+
+def _solve_beta_on(theta: np.ndarray, data: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
+    """The ridge least-squares betas of poles ``theta`` on data = [(w^T scaled (c, N), r, sqrt weight)]."""
+    dens = _den(theta)
+    G0, h = _gram([_Regressors(dens, wT) for wT, _, _ in data], [r for _, r, _ in data], [sw for _, _, sw in data])
+    return _ridge_solve(G0, h)[1]
+
+
+def _delay(x: np.ndarray, d: int) -> np.ndarray:
+    """x delayed by d samples along its last axis, zeros first (z^-d with a zero initial state)."""
+    out = np.zeros_like(x)
+    out[..., d:] = x[..., : x.shape[-1] - d]
+    return out
+
+
+class _Projection:
+    """The reduced (variable-projection) problem of one axis and its exact Jacobian.
+
+    For poles theta the betas minimise sum_d |W_d^1/2 (Phi_d beta - r_d)|^2 + lam(theta) |beta|^2
+    (lam = RIDGE tr(G) / p); the residual is e_d = W_d^1/2 (Phi_d beta(theta) - r_d). Its
+    Jacobian is exact (Golub and Pereyra 1973): with Psi_j = dPhi/dtheta_j,
+
+        de_d/dtheta_j = W_d^1/2 (Psi_j,d beta + Phi_d dbeta/dtheta_j),
+        G dbeta/dtheta_j = sum_d Psi_j,d^T W_d (r_d - Phi_d beta) - sum_d Phi_d^T W_d Psi_j,d beta - dlam_j beta,
+
+    and Psi_j needs one more filtering per section: a section's state y = w / den(z), so
+    dy/da1 = -z^-1 y2 and dy/da2 = -z^-2 y2 with y2 = y / den(z) (a1, a2 the denominator's
+    coefficients, functions of theta through the reflection coefficients). One evaluation
+    costs about what one residual evaluation did, instead of 1 + 2 m of them for finite
+    differences.
+
+    data = [(w^T scaled (c, N), r axis (N,), sqrt weight (N,))].
+    """
+
+    def __init__(self, data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], tick=None) -> None:
+        self.data = data
+        self.tick = tick
+        self._theta = None
+
+    def _update(self, theta: np.ndarray) -> None:
+        if self._theta is not None and np.array_equal(theta, self._theta):
+            return
+        if self.tick is not None:
+            self.tick()
+        dens = _den(theta)
+        regs = [_Regressors(dens, wT, second=True) for wT, _, _ in self.data]
+        G0, h = _gram(regs, [r for _, r, _ in self.data], [sw for _, _, sw in self.data])
+        self.cho, self.beta, _ = _ridge_solve(G0, h)
+        self._theta = theta.copy()
+        self.regs = regs
+        self.fits = [self.beta @ reg.phi - r for reg, (_, r, _) in zip(regs, self.data)]  # Phi beta - r
+
+    def residuals(self, theta: np.ndarray) -> np.ndarray:
+        self._update(theta)
+        return np.concatenate([e * sw for e, (_, _, sw) in zip(self.fits, self.data)])
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        self._update(theta)
+        c = self.data[0][0].shape[0]
+        m = theta.size // 2
+        npar = self.beta.size
+        k = np.tanh(theta.reshape(-1, 2))
+        a = np.zeros((npar, 2 * m))  # right-hand sides of G dbeta/dtheta_j
+        dlam = np.zeros(2 * m)
+        vs = []  # per walk, (2 m, N): Psi_j beta
+        dot = lambda x, y: float(np.einsum("ij,ij->", x, y))  # noqa: E731
+        for reg, e, (_, _, sw) in zip(self.regs, self.fits, self.data):
+            wt = sw * sw
+            res = e * wt  # W (Phi beta - r)
+            phiw = reg.phi * wt
+            v = np.empty((2 * m, e.size))
+            for i in range(m):
+                k1, k2 = k[i]
+                # chain rule through a1 = k1 (1 + k2), a2 = k2, k = tanh(theta)
+                da1 = ((1 - k1 * k1) * (1 + k2), k1 * (1 - k2 * k2))
+                da2 = (0.0, 1 - k2 * k2)
+                r0, r1 = slice(2 * i * c, (2 * i + 1) * c), slice((2 * i + 1) * c, (2 * i + 2) * c)
+                y2 = reg.y2[i]
+                s = _delay(self.beta[r1] @ y2, 1) + self.beta[r0] @ y2
+                # the section's rows [y, z^-1 y] differentiated: a1 -> -[z^-1 y2, z^-2 y2], a2 -> -[z^-2 y2, z^-3 y2]
+                v_a1, v_a2 = -_delay(s, 1), -_delay(s, 2)
+                g1, g2, g3 = (y2[:, :-d] @ res[d:] for d in (1, 2, 3))  # (z^-d y2)^T W (Phi beta - r)
+                p0, p1 = phiw[r0], phiw[r1]
+                tr_a1 = -(dot(y2[:, :-1], p0[:, 1:]) + dot(y2[:, :-2], p1[:, 2:]))  # tr(Psi_a1^T W Phi)
+                tr_a2 = -(dot(y2[:, :-2], p0[:, 2:]) + dot(y2[:, :-3], p1[:, 3:]))
+                for j in range(2):
+                    col = 2 * i + j
+                    f1, f2 = da1[j], da2[j]
+                    v[col] = f1 * v_a1 + f2 * v_a2
+                    a[r0, col] += f1 * g1 + f2 * g2  # Psi^T W (r - Phi beta) = -Psi^T res
+                    a[r1, col] += f1 * g2 + f2 * g3
+                    dlam[col] += 2.0 * (f1 * tr_a1 + f2 * tr_a2)
+            a -= phiw @ v.T
+            vs.append(v)
+        a -= np.outer(self.beta, dlam * RIDGE / npar)
+        g = cho_solve(self.cho, a)  # (npar, 2 m): dbeta/dtheta
+        return np.vstack([((v + g.T @ reg.phi) * sw).T for v, reg, (_, _, sw) in zip(vs, self.regs, self.data)])
 
 
 def _fit_axis(
     data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], m: int, ts: float, max_nfev: int, tick=None
-) -> _Axis:
-    """Sections of one axis; data = [(w scaled (N, 12), r axis (N,), weight (N,))].
+) -> np.ndarray:
+    """The poles theta of one axis's m sections; data = [(w^T scaled (c, N), r axis (N,), sqrt weight (N,))].
 
     ``tick()`` is called at every evaluation (a cancelled job raises from it).
     """
-
-    def residuals(theta: np.ndarray) -> np.ndarray:
-        if tick is not None:
-            tick()
-        dens = _den(theta)
-        phis = [_regressors(dens, w) for w, _, _ in data]
-        beta = _solve_beta(phis, [r for _, r, _ in data], [wt for _, _, wt in data])
-        return np.concatenate([(p @ beta - r) * np.sqrt(wt) for p, (_, r, wt) in zip(phis, data)])
-
-    theta0 = _theta_start(m, ts)
-    sol = least_squares(residuals, theta0, method="trf", x_scale=1.0, max_nfev=max_nfev, diff_step=1e-6)
-    theta = np.clip(sol.x, -7.0, 7.0)  # tanh(7) = 1 - 1.7e-6: radius stays below 1
-    dens = _den(theta)
-    beta = _solve_beta([_regressors(dens, w) for w, _, _ in data], [r for _, r, _ in data], [wt for _, _, wt in data])
-    return _Axis(theta, beta)
+    problem = _Projection(data, tick)
+    sol = least_squares(
+        problem.residuals, _theta_start(m, ts), jac=problem.jacobian, method="trf", x_scale=1.0, max_nfev=max_nfev
+    )
+    return np.clip(sol.x, -7.0, 7.0)  # tanh(7) = 1 - 1.7e-6: radius stays below 1
 
 
 @dataclass(frozen=True)
@@ -170,6 +285,7 @@ def fit_second_block(
     pole_walks: int = 8,
     provenance: dict | None = None,
     progress=None,
+    workers: int | None = None,
 ) -> Fit:
     """Identify (A2, B2, C2[, E2]), choosing the number of sections per axis on ``validation``.
 
@@ -183,7 +299,11 @@ def fit_second_block(
         max_nfev: bound on residual evaluations of the pole search per axis and candidate.
         pole_walks: how many training walks (evenly picked) the pole search runs on.
         progress: called with (fraction, message) during the fit, often (at every
-            evaluation of the pole search), so that a cancelled job stops within seconds.
+            evaluation of the pole search, or at the end of every search when they run on
+            several workers), so that a cancelled job stops within seconds.
+        workers: processes the pole searches (one per axis and number of sections) run on
+            (engine.identification.parallel; None: one per core where the caller may have
+            children); the fit does not depend on it.
     """
     ts = train[0].plan.sampling_period
     use_frame = frame is not None
@@ -192,32 +312,42 @@ def fit_second_block(
     scale = np.sqrt(np.mean(np.vstack([w for w, _ in io_train]) ** 2, axis=0))
     scale[scale == 0] = 1.0
     pick = np.unique(np.linspace(0, len(train) - 1, min(pole_walks, len(train))).round().astype(int))
-    best_axes, val_rms = [], {}
+    data, vdata = [], []
     for axis in range(2):
-        data = [(w / scale, r[:, axis], wk.weight) for (w, r), wk in zip(io_train, train)]
-        vdata = [(w / scale, r[:, axis], wk.weight) for (w, r), wk in zip(io_val, validation)]
-        best = None
-        for i_m, m in enumerate(sections):
-            done = (axis * len(sections) + i_m) / (2 * len(sections))
-            tick = (
-                None
-                if progress is None
-                else (lambda d=done, a=axis, mm=m: progress(d, f"axis {'xy'[a]}, {mm} sections"))
-            )
-            ax = _fit_axis([data[i] for i in pick], m, ts, max_nfev, tick)
-            dens = _den(ax.theta)
-            ax = _Axis(
-                ax.theta,
-                _solve_beta(
-                    [_regressors(dens, w) for w, _, _ in data], [r for _, r, _ in data], [wt for _, _, wt in data]
-                ),
-            )
-            err = np.concatenate([(_regressors(dens, w) @ ax.beta - r)[wt > 0] for w, r, wt in vdata])
-            rms = float(np.sqrt(np.mean(err**2)))
-            val_rms[f"{'xy'[axis]}{m}"] = rms
-            if best is None or rms < best[0] * 0.98:  # a larger model must earn 2 %
-                best = (rms, m, ax)
-        best_axes.append(best)
+        data.append(
+            [
+                (np.ascontiguousarray((w / scale).T), r[:, axis], np.sqrt(wk.weight))
+                for (w, r), wk in zip(io_train, train)
+            ]
+        )
+        vdata.append(
+            [(np.ascontiguousarray((w / scale).T), r[:, axis], wk.weight) for (w, r), wk in zip(io_val, validation)]
+        )
+    tasks = [(axis, m) for axis in range(2) for m in sections]
+    n_workers = default_workers() if workers is None else workers
+    say = progress or (lambda f, msg: None)
+
+    def candidate(axis: int, m: int) -> tuple[float, _Axis]:
+        """The poles and betas of m sections on one axis, and their validation RMS error [m]."""
+        # in a worker the progress goes through the parent (below), not from here
+        tick = (
+            None
+            if progress is None or n_workers > 1
+            else (lambda: say(tasks.index((axis, m)) / len(tasks), f"axis {'xy'[axis]}, {m} sections"))
+        )
+        theta = _fit_axis([data[axis][i] for i in pick], m, ts, max_nfev, tick)
+        ax = _Axis(theta, _solve_beta_on(theta, data[axis]))
+        dens = _den(theta)
+        err = np.concatenate([(ax.beta @ _Regressors(dens, wT).phi - r)[wt > 0] for wT, r, wt in vdata[axis]])
+        return float(np.sqrt(np.mean(err**2))), ax
+
+    best_axes, val_rms = [None, None], {}
+    for i, ((axis, m), (rms, ax)) in enumerate(zip(tasks, forked_map(candidate, tasks, n_workers))):
+        say((i + 1) / len(tasks), f"axis {'xy'[axis]}, {m} sections")
+        val_rms[f"{'xy'[axis]}{m}"] = rms
+        best = best_axes[axis]
+        if best is None or rms < best[0] * 0.98:  # a larger model must earn 2 %
+            best_axes[axis] = (rms, m, ax)
     model = _build([b[2] for b in best_axes], scale, com_height, ts, frame, dict(provenance or {}))
     return Fit(model, (best_axes[0][1], best_axes[1][1]), val_rms, frame, feet)
 
