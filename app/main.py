@@ -24,10 +24,10 @@ from app import __version__, errors
 from app.api import engines, health, jobs, models, robots, stream, viewer, walks
 from app.api.deps import AppState
 from app.jobs import JobStore
-from app.models import model_store
 from app.pool import WorkerPool
 from app.robots import RobotCatalog
 from app.settings import Settings
+from app.worker import Paths
 
 API_PREFIX = "/api/v1"
 DOCS_ASSETS = (
@@ -66,13 +66,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             settings.workers,
             settings.queue_bound,
             on_progress=job_store.progress,
-            warm=("talos", str(settings.data_dir) if settings.data_dir else None),
+            warm=("talos", Paths.of(settings)),
             memory_limit=settings.worker_memory_limit(),
             cancel_grace=settings.cancel_grace_seconds,
         )
         pool.start()
         streams = cf.ThreadPoolExecutor(settings.max_streams, thread_name_prefix="quadgait-stream")
-        st = AppState(settings, catalog, pool, job_store, streams, model_store(settings.model_dir))
+        st = AppState(settings, catalog, pool, job_store, streams, settings.model_store())
         st.started = time.monotonic()
         app.state.quadgait = st
         # the default robot and the workers, ready before the first request

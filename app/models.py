@@ -1,7 +1,7 @@
 """The service's side of the model store: which model a walk uses, what it lacks, what /robots shows.
 
-The service owns one :class:`engine.models.store.ModelStore` (built by app.main from
-``settings.model_dir``); a walk's model is looked up once, when the request is prepared, and
+The service owns one :class:`engine.models.store.ModelStore` (built by app.main with
+``settings.model_store()``); a walk's model is looked up once, when the request is prepared, and
 goes to the worker with the walk, so the pattern names the version it was computed with.
 """
 
@@ -10,18 +10,12 @@ from __future__ import annotations
 import inspect
 import logging
 import math
-from pathlib import Path
 
 from engine.errors import ModelError, ModelNotIdentifiedError
-from engine.models.store import ModelStore, StoredModel, default_model_dir
+from engine.models.store import ModelStore, StoredModel
 from engine.robots.params import RobotParameters
 
 log = logging.getLogger("quadgait.models")
-
-
-def model_store(model_dir: Path | None) -> ModelStore:
-    """The service's store: the setting's folder, else the user's (``~/.cache/quadgait/models``)."""
-    return ModelStore(Path(model_dir) if model_dir is not None else default_model_dir())
 
 
 def identification_period() -> float:

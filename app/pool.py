@@ -114,7 +114,7 @@ class WorkerPool:
         workers: pool size.
         queue_bound: tasks queued or running at once; :meth:`reserve` beyond it raises Busy.
         on_progress: called in a reader thread with (seq, fraction, message) of jobs.
-        warm: (robot key, data dir) each worker loads and walks once before taking tasks.
+        warm: (robot key, app.worker.Paths) each worker loads and walks once before taking tasks.
         memory_limit: [bytes] address-space limit of each worker process (None: none).
         cancel_grace: [s] how long a cancelled running task may take to stop by itself before
             its worker is terminated (and replaced).
@@ -186,7 +186,7 @@ class WorkerPool:
         """Start every worker and wait until each has walked once (so the first request is fast)."""
         if self.kind != "process":
             cf.wait(
-                [self.executor.submit(worker.warm_up, *(self.warm or ("talos", None)))]
+                [self.executor.submit(worker.warm_up, *(self.warm or ("talos",)))]
             )  # a failure shows on the first request
             return
         with self._lock:

@@ -3,6 +3,10 @@
 A request names a robot; it never gives a path. The catalog knows the registry's names
 (built-in TALOS and the robot files of ``settings.data_dir``) and the robot files listed
 in ``settings.robot_files`` (by their stem); anything else is an UnknownRobotError.
+
+The catalog keeps no robot itself: the registry (:func:`engine.robots.registry.load_robot`)
+is the one cache of built robots in a process, and finds the robot files; the catalog only
+maps names to the registry's keys and remembers why a robot failed to load.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from engine.errors import RobotError, UnknownRobotError
-from engine.robots.registry import BUILTIN, DEFAULT_DATA_DIR, Robot, check_robot_file, load_robot, robot_names
+from engine.robots.registry import BUILTIN, Robot, check_robot_file, load_robot, loaded, robot_file, robot_names
 
 log = logging.getLogger("quadgait.robots")
 NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
@@ -55,11 +59,6 @@ def robot_key(name: str, files: dict[str, Path]) -> str:
     return str(files[name]) if name in files else name
 
 
-def load(key: str, data_dir: Path | None) -> Robot:
-    """The robot of a catalog key (registry name or configured file); RobotError if it cannot be loaded."""
-    return load_robot(key, data_dir=data_dir)
-
-
 class RobotCatalog:
     """The robots of the service: the registry's (TALOS and ``data_dir``'s robot files) and ``robot_files``.
 
@@ -73,7 +72,6 @@ class RobotCatalog:
         for p in robot_files:
             p = Path(p).expanduser().resolve()
             self.files[p.stem] = p
-        self._cache: dict[str, Robot] = {}
         self._failed: dict[str, tuple[tuple, str]] = {}  # name -> (robot file stamp, reason) of a failed load
         self._lock = threading.Lock()
 
@@ -100,19 +98,33 @@ class RobotCatalog:
         return "builtin" if name in BUILTIN and name not in self.files else "file"
 
     def robot_file(self, name: str) -> Path | None:
-        """The robot file of a catalog name (None for a built-in robot)."""
+        """The robot file of a catalog name (None for a built-in robot; the registry's search for ``data_dir``'s).
+
+        Raises:
+            RobotError: a name of ``data_dir`` whose robot file is gone.
+        """
         if name in self.files:
             return self.files[name]
         if name in BUILTIN:
             return None
-        return ((self.data_dir or DEFAULT_DATA_DIR) / f"{name}.toml").resolve()
+        return robot_file(name, data_dir=self.data_dir)
+
+    def _built(self, name: str) -> Robot | None:
+        """The registry's robot of a catalog name if it is built (None: not yet, or no such robot)."""
+        try:
+            return loaded(robot_key(name, self.files), data_dir=self.data_dir)
+        except RobotError:
+            return None
 
     def reason(self, name: str) -> str | None:
         """Why robot ``name`` cannot be loaded (its robot file or the files it names are missing
         or broken, or its model failed to build), or None. Reads no URDF: a built robot is cached."""
-        if name in self._cache:
+        if self._built(name) is not None:
             return None
-        path = self.robot_file(name)
+        try:
+            path = self.robot_file(name)
+        except RobotError as exc:
+            return exc.message
         if path is None:
             return None  # the built-in TALOS: a failure to load it is an error at start-up
         stamp = _stamp(path)
@@ -126,17 +138,16 @@ class RobotCatalog:
         return None
 
     def is_loaded(self, name: str) -> bool:
-        return name in self._cache
+        return self._built(name) is not None
 
     def get(self, name: str) -> Robot:
         """The loaded robot (slow the first time: call it off the event loop)."""
         key = self.key(name)
-        with self._lock:
-            robot = self._cache.get(name)
+        robot = self._built(name)
         if robot is None:
             path = self.robot_file(name)
             try:
-                robot = load(key, self.data_dir)
+                robot = load_robot(key, data_dir=self.data_dir)
             except RobotError as exc:
                 if path is None:
                     raise
@@ -144,8 +155,6 @@ class RobotCatalog:
                 with self._lock:
                     self._failed[name] = (_stamp(path), why)
                 raise RobotUnavailable(name, why) from exc
-            with self._lock:
-                self._cache[name] = robot
         return robot
 
 

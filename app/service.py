@@ -7,16 +7,15 @@ from dataclasses import dataclass
 
 from app.models import ModelMissing, active_model, needs_model
 from app.robots import RobotCatalog
+from app.worker import Paths
 from app.schemas import PlanRequest, WalkRequest
 from app.settings import Settings
-from engine.engines import get_engine
+from engine.engines import DEFAULT_ENGINE, get_engine
 from engine.engines.base import options_from_dict
 from engine.errors import ParameterError, PlanError
 from engine.models.store import ModelStore, StoredModel
 from engine.planning.footsteps import FootstepPlan, make_plan, plan_walk
 from engine.robots.registry import Robot
-
-DEFAULT_ENGINE = "online1"  # the paper's first on-line engine (III-B), as `quadgait walk` defaults to
 
 
 def default_engine() -> str:
@@ -51,10 +50,11 @@ class Prepared:
             return None
         return ModelMissing(self.robot_name, self.params, self.plan.sampling_period, first_use)
 
-    def worker_args(self, data_dir, seq: int | None = None) -> tuple:
+    def worker_args(self, settings: Settings, seq: int | None = None) -> tuple:
+        """The arguments of app.worker.compute_walk, with the folders of ``settings``."""
         return (
             self.robot_key,
-            str(data_dir) if data_dir else None,
+            Paths.of(settings),
             self.plan,
             self.engine,
             self.options,

@@ -1,6 +1,9 @@
 """The service's settings, from the environment (prefix ``QUADGAIT_``) or given to ``create_app``.
 
 List settings take JSON in the environment: ``QUADGAIT_ROBOT_FILES='["/srv/robots/hrp4c.toml"]'``.
+
+This is the one place the environment is read: the engine gets its folders from here, as
+objects (:meth:`Settings.model_store`, :meth:`Settings.mesh_cache`), never from ``os.environ``.
 """
 
 from __future__ import annotations
@@ -12,9 +15,17 @@ from typing import Literal
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from engine.models.store import ModelStore
+
 
 def _default_workers() -> int:
     return max(1, min(4, os.cpu_count() or 1))
+
+
+def _user_cache() -> Path:
+    """``$XDG_CACHE_HOME/quadgait``, or ``~/.cache/quadgait`` (the XDG base directory rule)."""
+    base = os.environ.get("XDG_CACHE_HOME")
+    return (Path(base) if base else Path.home() / ".cache") / "quadgait"
 
 
 class Settings(BaseSettings):
@@ -36,7 +47,11 @@ class Settings(BaseSettings):
     )
     model_dir: Path | None = Field(
         None,
-        description="the model store's folder: identified model versions and which one is active (default: ~/.cache/quadgait/models)",
+        description="the model store's folder: identified model versions and which one is active (default: the cache folder's models/)",
+    )
+    cache_dir: Path = Field(
+        default_factory=_user_cache,
+        description="the user's cache folder: models/ (unless model_dir says otherwise) and meshes/, the meshes converted for MuJoCo (default: $XDG_CACHE_HOME/quadgait or ~/.cache/quadgait)",
     )
     state_dir: Path | None = Field(
         None,
@@ -108,6 +123,18 @@ class Settings(BaseSettings):
 
     cors_origins: list[str] = Field(default_factory=list, description="origins allowed by CORS (empty: CORS off)")
     log_level: str = Field("info", description="uvicorn / app log level")
+
+    def model_folder(self) -> Path:
+        """The model store's folder: ``model_dir``, else ``cache_dir/models``."""
+        return Path(self.model_dir) if self.model_dir is not None else Path(self.cache_dir) / "models"
+
+    def model_store(self) -> ModelStore:
+        """The model store of :meth:`model_folder` (and the shipped models), the one the engine is given."""
+        return ModelStore(self.model_folder())
+
+    def mesh_cache(self) -> Path:
+        """The folder of the meshes converted for MuJoCo (engine.simulation.meshes)."""
+        return Path(self.cache_dir) / "meshes"
 
     def worker_memory_limit(self) -> int | None:
         """[bytes] each worker's limit (see worker_memory_mb), None for none."""

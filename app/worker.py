@@ -1,8 +1,9 @@
 """What runs in the worker pool: a walk's pattern, or a robot's identification, as JSON bytes.
 
 Workers are separate processes (``settings.pool = "process"``, spawned) or threads. Each
-loads robots itself (cached per process) from a catalog key, so that no pinocchio model is
-pickled. Engine errors come back as plain tuples (their classes do not all pickle), and
+loads robots itself from a catalog key, through the registry (engine.robots.registry, the
+one robot cache of a process), so that no pinocchio model is pickled. The folders a task
+needs come with it (:class:`Paths`, from the service's settings), never from the environment. Engine errors come back as plain tuples (their classes do not all pickle), and
 progress and cancellation of jobs cross the process boundary through a queue and a shared
 array set up by :func:`init_worker`. A walk comes with the model version it uses (looked up by
 the service in its model store when the request came); an identification writes a new
@@ -16,6 +17,7 @@ import threading
 import time
 import traceback
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import orjson  # the pattern JSON in ~1 ms instead of ~11 ms with json (p50 target of POST /walks)
@@ -27,8 +29,30 @@ READY = "ready"  # first item of the message a worker puts on the progress queue
 _progress_queue = None
 _cancelled = None  # shared array of cancelled task tokens (ring)
 _memory_limit: int | None = None  # [bytes] this worker's address-space limit (RLIMIT_AS)
-_robots: dict = {}
 _task = threading.local()  # the token of the task this thread runs (pool threads share the module)
+
+
+class Paths(NamedTuple):
+    """The folders of the service's settings a task needs (plain strings: they are pickled to the workers).
+
+    Attributes:
+        data_dir: robot files known by name (None: the project's robots/).
+        cache_dir: meshes converted for MuJoCo (settings.mesh_cache()).
+        model_dir: the model store's folder, where an identification writes (settings.model_folder()).
+    """
+
+    data_dir: str | None = None
+    cache_dir: str | None = None
+    model_dir: str | None = None
+
+    @classmethod
+    def of(cls, settings) -> Paths:
+        """The paths of an ``app.settings.Settings``."""
+        return cls(
+            str(settings.data_dir) if settings.data_dir else None,
+            str(settings.mesh_cache()),
+            str(settings.model_folder()),
+        )
 
 
 def init_worker(
@@ -42,6 +66,9 @@ def init_worker(
             instead of the machine swapping or the kernel's OOM killer choosing a victim.
     """
     global _progress_queue, _cancelled, _memory_limit
+    from app.blas import one_thread
+
+    one_thread()  # a spawned worker may come from a process that did not set it (create_app under uvicorn)
     _progress_queue = progress_queue
     _cancelled = cancelled
     if memory_limit is not None:
@@ -76,12 +103,12 @@ def cancelled_tuple(message: str = "the job was cancelled") -> tuple:
     return ("error", ("CancelledError", "EngineError"), message, None, {})
 
 
-def warm_up(robot_key: str = "talos", data_dir: str | None = None) -> int:
+def warm_up(robot_key: str = "talos", paths: Paths = Paths()) -> int:
     """Import the engine, load the default robot and compute a short walk (gains cached)."""
     from engine.generate import generate
     from engine.planning.footsteps import plan_walk
 
-    robot = _robot(robot_key, data_dir)
+    robot = _robot(robot_key, paths)
     generate(plan_walk(robot.params, 1), robot.params, "cart_table")
     return os.getpid()
 
@@ -90,14 +117,10 @@ def dumps(obj) -> bytes:
     return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
-def _robot(key: str, data_dir: str | None):
-    robot = _robots.get((key, data_dir))
-    if robot is None:
-        from app.robots import load
+def _robot(key: str, paths: Paths):
+    from engine.robots.registry import load_robot  # cached there, once per process
 
-        robot = load(key, Path(data_dir) if data_dir else None)
-        _robots[(key, data_dir)] = robot
-    return robot
+    return load_robot(key, data_dir=Path(paths.data_dir) if paths.data_dir else None)
 
 
 def is_cancelled(token: int | None) -> bool:
@@ -180,7 +203,7 @@ def memory_tuple() -> tuple:
 
 def compute_walk(
     robot_key: str,
-    data_dir: str | None,
+    paths: Paths,
     plan,
     engine: str,
     options: dict,
@@ -197,18 +220,25 @@ def compute_walk(
 
     def work() -> bytes:
         _started(seq)
-        robot = _robot(robot_key, data_dir)
+        robot = _robot(robot_key, paths)
         target = robot if include else robot.params
-        pattern = generate(plan, target, engine, options, include=set(include), progress=_progress(seq), model=model)
+        pattern = generate(
+            plan,
+            target,
+            engine,
+            options,
+            include=set(include),
+            progress=_progress(seq),
+            model=model,
+            cache_dir=Path(paths.cache_dir) if paths.cache_dir else None,
+        )
         return dumps(pattern.to_json())
 
     return _guarded(work, _walk_failure)
 
 
-def identify_robot(
-    robot_key: str, data_dir: str | None, model_dir: str, plans: int, seed: int, seq: int | None = None
-) -> tuple:
-    """Identify a robot's quadratic system as a new version of the model store at ``model_dir``: ("ok", fit report JSON bytes) | error | crash.
+def identify_robot(robot_key: str, paths: Paths, plans: int, seed: int, seq: int | None = None) -> tuple:
+    """Identify a robot's quadratic system as a new version of the model store at ``paths.model_dir``: ("ok", fit report JSON bytes) | error | crash.
 
     Progress goes through the job's queue; a cancelled job stops at the identification's
     next report (one per identification walk, then one per model class fitted).
@@ -219,9 +249,8 @@ def identify_robot(
         from engine.models.store import ModelStore
 
         _started(seq)
-        robot = _robot(robot_key, data_dir)  # a registry Robot: its multi-body model is always there
-        return dumps(
-            run.identify(robot, n_plans=plans, seed=seed, store=ModelStore(model_dir), progress=_progress(seq))
-        )
+        robot = _robot(robot_key, paths)  # a registry Robot: its multi-body model is always there
+        store = ModelStore(paths.model_dir)
+        return dumps(run.identify(robot, n_plans=plans, seed=seed, store=store, progress=_progress(seq)))
 
     return _guarded(work)

@@ -6,6 +6,7 @@ This is the one entry point the CLI and the service call.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -74,6 +75,7 @@ def generate(
     progress: ProgressCallback | None = None,
     model: StoredModel | None = None,
     models: ModelStore | None = None,
+    cache_dir: Path | None = None,
 ) -> Pattern:
     """The walking pattern of ``plan`` by ``engine``.
 
@@ -91,6 +93,7 @@ def generate(
         model: the quadratic system (and its version) for an engine that needs one; default
             the active one of ``models`` for the robot, period and CoM height.
         models: the model store (default: the shipped models only).
+        cache_dir: the folder of meshes converted for the simulation (engine.simulation.meshes).
 
     The pattern's ``model`` names the model used (robot, version, class, fit figures).
     """
@@ -120,7 +123,7 @@ def generate(
     if "simulation" in include:
         from engine.simulation.pipeline import add_simulation  # mujoco only when asked for
 
-        pattern = add_simulation(pattern, robot, progress=progress)
+        pattern = add_simulation(pattern, robot, progress=progress, cache_dir=cache_dir)
     return pattern
 
 

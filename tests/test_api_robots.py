@@ -166,13 +166,29 @@ def test_the_mesh_route_serves_exactly_what_the_urdf_references(client):
 
 
 def test_the_service_does_not_start_without_talos(monkeypatch):
-    import app.robots
     from engine.errors import RobotError
+    from engine.robots import registry
 
     def broken(*a, **k):
         raise RobotError("TALOS needs the example-robot-data package", field="robot")
 
-    monkeypatch.setattr(app.robots, "load_robot", broken)
+    # the registry is the one robot cache: empty it (for this test only) so that TALOS is loaded again
+    monkeypatch.setattr(registry, "_CACHE", {})
+    monkeypatch.setattr(registry, "example_robot_data_dir", broken)
     with pytest.raises(RobotError, match="example-robot-data"):
         with make_client():
             pass
+
+
+def test_a_robot_is_built_once_per_process_and_shared():
+    """The registry is the one robot cache: the catalog and the (thread) worker get its object."""
+    from app import worker
+    from app.robots import RobotCatalog
+    from engine.robots.registry import load_robot, loaded
+
+    talos = load_robot("talos")
+    catalog = RobotCatalog([], None)
+    assert loaded("talos") is talos and catalog.is_loaded("talos")
+    assert catalog.get("talos") is talos
+    assert worker._robot("talos", worker.Paths()) is talos
+    assert not hasattr(catalog, "_cache") and not hasattr(worker, "_robots")

@@ -37,3 +37,27 @@ def test_errors_are_one_line_and_non_zero(tmp_path, capsys):
     assert main(["walk", "--steps", "0", "--no-wholebody", "--out", "-"]) == 2
     assert main(["walk", "--robot", "nao", "--no-wholebody", "--out", "-"]) == 2
     assert "known robots" in capsys.readouterr().err
+
+
+def test_blas_threads_are_set_where_the_process_starts_not_on_import(tmp_path):
+    """Importing app.cli (or app.worker) leaves the BLAS alone; ``main`` limits it, unless the environment says otherwise."""
+    import os
+    import subprocess
+    import sys
+
+    from app.blas import VARIABLES
+
+    env = {k: v for k, v in os.environ.items() if k not in VARIABLES}
+    probe = (
+        "import os, app.cli, app.worker; before = [v for v in {vs} if v in os.environ]; "
+        "app.cli.main(['walk', '--steps', '1', '--no-wholebody', '--engine', 'cart_table', '--out', {out!r}]); "
+        "from threadpoolctl import threadpool_info; "
+        "print(before, [os.environ.get(v) for v in {vs}], sorted({{i['num_threads'] for i in threadpool_info()}}))"
+    ).format(vs=VARIABLES, out=str(tmp_path / "w.json"))
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[] ['1', '1', '1'] [1]"
+    env["OPENBLAS_NUM_THREADS"] = "3"  # told otherwise: left as it is
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1].startswith("['OPENBLAS_NUM_THREADS'] ['3', None, None]")

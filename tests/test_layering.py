@@ -116,3 +116,28 @@ def test_one_wrap_angle():
         if any(isinstance(n, ast.FunctionDef) and n.name == "wrap_angle" for n in ast.walk(ast.parse(p.read_text())))
     ]
     assert defining == ["engine.geometry"]
+
+
+ENV_NAMES = {"environ", "environb", "getenv", "getenvb", "putenv", "unsetenv"}
+
+
+def environment_reads(path: Path) -> list[str]:
+    """Where ``path`` touches the process environment: ``os.environ``/``os.getenv``... or ``from os import environ``."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Attribute) and node.attr in ENV_NAMES:
+            out.append(f"{path.name}:{node.lineno} .{node.attr}")
+        elif isinstance(node, ast.ImportFrom) and node.module == "os":
+            out += [f"{path.name}:{node.lineno} from os import {a.name}" for a in node.names if a.name in ENV_NAMES]
+    return out
+
+
+def test_the_environment_check_sees_reads(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text("import os\nfrom os import getenv\nx = os.environ.get('A')\n")
+    assert environment_reads(f) == ["m.py:2 from os import getenv", "m.py:3 .environ"]
+
+
+def test_no_module_of_the_engine_reads_the_environment():
+    """Configuration is passed (a ModelStore, a cache folder: app.settings builds them), never looked up."""
+    assert [r for p in MODULES.values() for r in environment_reads(p)] == []

@@ -146,7 +146,7 @@ def _settle(st, job: Job, f, rid: str) -> None:
 
 def _submit_walk(st, job: Job, prep, rid: str) -> None:
     """The walk into the pool (its slot is reserved)."""
-    fut = st.pool.submit(*prep.worker_args(st.settings.data_dir, job.seq))
+    fut = st.pool.submit(*prep.worker_args(st.settings, job.seq))
     job.future = fut
     fut.add_done_callback(lambda f: _settle(st, job, f, rid))
 
@@ -175,8 +175,7 @@ def start_identification(
         fut = st.pool.submit_task(
             worker.identify_robot,
             st.catalog.key(name),
-            str(st.settings.data_dir) if st.settings.data_dir else None,
-            str(st.models.root),
+            worker.Paths.of(st.settings)._replace(model_dir=str(st.models.root)),
             plans,
             seed,
             job.seq,

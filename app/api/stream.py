@@ -421,7 +421,7 @@ class Stream:
         try:
             fut = pool.submit_task(
                 worker.compute_walk,
-                *prep.worker_args(self.settings.data_dir, token),
+                *prep.worker_args(self.settings, token),
                 token=token,
                 timed=True,
                 on_progress=relay,

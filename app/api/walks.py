@@ -45,7 +45,7 @@ async def post_walk(request: Request, body: Annotated[WalkRequest, Body(openapi_
     prep = await prepare(body, st.catalog, st.settings, st.models)
     st.pool.reserve()
     try:
-        fut = st.pool.submit(*prep.worker_args(st.settings.data_dir))
+        fut = st.pool.submit(*prep.worker_args(st.settings))
     except BaseException:
         st.pool.release()
         raise

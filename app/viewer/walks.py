@@ -84,7 +84,7 @@ class ViewerWalks:
             raise GenerateError(f"(503) {exc}") from None
         job = st.jobs.create()
         try:
-            fut = st.pool.submit(*prep.worker_args(st.settings.data_dir, job.seq))
+            fut = st.pool.submit(*prep.worker_args(st.settings, job.seq))
         except BaseException:
             st.pool.release()
             st.jobs.remove(job.id)

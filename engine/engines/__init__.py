@@ -12,6 +12,7 @@ from engine.engines.online1 import Online1Engine
 from engine.engines.online2 import Online2Engine
 from engine.errors import UnknownEngineError
 
+DEFAULT_ENGINE = "online1"  # the paper's first on-line engine (III-B): `quadgait walk`'s and a request's default
 ENGINES = {e.name: e for e in (CartTableEngine(), OfflineEngine(), Online1Engine(), Online2Engine())}
 
 

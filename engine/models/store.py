@@ -2,7 +2,8 @@
 
 A model serves one key: (robot, sampling period, CoM height, model class). A
 :class:`ModelStore` is built from a folder (given explicitly; the service builds it from its
-settings, the CLI from ``--model-dir``); it holds
+settings, ``app.settings.Settings.model_store``, which the CLI's ``--model-dir`` overrides; the
+engine never looks the folder up itself); it holds
 
 - the shipped models (``engine/data/{robot}_ts{Ts in us}_quadratic.json``), read-only, version
   ``"shipped:ts{Ts in us}"``: never overwritten, the active model of their key until a promotion;
@@ -52,12 +53,6 @@ STATE_FORMAT = "quadgait.model_store/1"
 _ROBOT_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
 _VERSION_RE = re.compile(r"^v([1-9][0-9]{0,8})$")
 SCORE = "ratio_rms"  # of the held-out walks; lower is better
-
-
-def default_model_dir() -> Path:
-    """The user's model folder: ``QUADGAIT_MODEL_DIR`` or ``~/.cache/quadgait/models`` (for the CLI and the service's settings)."""
-    env = os.environ.get("QUADGAIT_MODEL_DIR")
-    return Path(env) if env else Path.home() / ".cache" / "quadgait" / "models"
 
 
 def shipped_filename(robot: str, sampling_period: float) -> str:
@@ -355,10 +350,11 @@ class ModelStore:
                 fcntl.flock(f, fcntl.LOCK_UN)
 
     def _save_state(self, state: dict) -> None:
-        fd, tmp = tempfile.mkstemp(dir=self.root, prefix=".active.", suffix=".json")
+        root = self._writable()
+        fd, tmp = tempfile.mkstemp(dir=root, prefix=".active.", suffix=".json")
         with os.fdopen(fd, "w") as f:
             json.dump(state, f, indent=1)
-        os.replace(tmp, self.root / "active.json")
+        os.replace(tmp, root / "active.json")
 
     def write(
         self, model: QuadraticSystem, report: dict, robot: str | None = None, *, promote_first: bool = True

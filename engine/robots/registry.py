@@ -89,6 +89,8 @@ class _Spec:
     source: str = "builtin"
 
 
+# the one cache of built robots in a process (the service's catalog and its workers load
+# through load_robot): key (kind, name or resolved robot-file path), see _resolve
 _CACHE: dict[tuple[str, str], Robot] = {}
 _LOCK = threading.Lock()
 
@@ -121,6 +123,26 @@ def load_robot(name_or_path: str | Path, *, data_dir: str | Path | None = None) 
             robot = _build(spec)
             _CACHE[key] = robot
     return robot
+
+
+def loaded(name_or_path: str | Path, *, data_dir: str | Path | None = None) -> Robot | None:
+    """The robot :func:`load_robot` has built for this name or path, or None (builds nothing).
+
+    Raises:
+        UnknownRobotError, RobotError: as :func:`load_robot`, for a name or path that names no robot file.
+    """
+    with _LOCK:
+        return _CACHE.get(_resolve(name_or_path, data_dir))
+
+
+def robot_file(name_or_path: str | Path, *, data_dir: str | Path | None = None) -> Path | None:
+    """The robot file :func:`load_robot` reads for this name or path (resolved), None for a built-in robot.
+
+    Raises:
+        UnknownRobotError, RobotError: as :func:`load_robot`, for a name or path that names no robot file.
+    """
+    kind, where = _resolve(name_or_path, data_dir)
+    return Path(where) if kind == "file" else None
 
 
 def _resolve(name_or_path: str | Path, data_dir: str | Path | None) -> tuple[str, str]:
@@ -156,7 +178,7 @@ def example_robot_data_dir() -> Path:
         dist = importlib.metadata.distribution("example-robot-data")
         for f in dist.files or ():
             if str(f).replace("\\", "/").endswith(marker):
-                return Path(dist.locate_file(f)).resolve().parents[3]
+                return Path(str(dist.locate_file(f))).resolve().parents[3]
     except importlib.metadata.PackageNotFoundError:
         pass
     for entry in sys.path:

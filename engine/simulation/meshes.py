@@ -1,8 +1,9 @@
 """Mesh files MuJoCo can read: STL and OBJ as they are, anything else converted once with trimesh.
 
 MuJoCo's compiler reads STL, OBJ and MSH meshes only; HRP-4C's description ships COLLADA
-(``.dae``). A converted mesh is written, once, as binary STL into a cache folder (default
-``$XDG_CACHE_HOME/quadgait/meshes`` or ``~/.cache/quadgait/meshes``), named after a hash of
+(``.dae``). A converted mesh is written, once, as binary STL into a cache folder (given by the
+caller: the service and the CLI pass ``app.settings.Settings.mesh_cache``; without one,
+:data:`DEFAULT_CACHE_DIR`), named after a hash of
 the source's absolute path, size and modification time so that an edited source is converted
 again. The file is written to a temporary name and renamed, so that two processes converting
 the same mesh never read half a file.
@@ -19,10 +20,8 @@ from engine.errors import RobotError
 READABLE = (".stl", ".obj")
 
 
-def default_cache_dir() -> Path:
-    """``$XDG_CACHE_HOME/quadgait/meshes``, or ``~/.cache/quadgait/meshes``."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "quadgait" / "meshes"
+# the folder of a library user who names none (the settings' default when XDG_CACHE_HOME is unset)
+DEFAULT_CACHE_DIR = Path.home() / ".cache" / "quadgait" / "meshes"
 
 
 def readable_mesh(path: Path, cache_dir: Path | None = None) -> Path:
@@ -36,7 +35,7 @@ def readable_mesh(path: Path, cache_dir: Path | None = None) -> Path:
         raise RobotError(f"mesh file {str(path)!r} does not exist", field="urdf")
     if path.suffix.lower() in READABLE:
         return path
-    folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    folder = Path(cache_dir) if cache_dir is not None else DEFAULT_CACHE_DIR
     st = path.stat()
     key = hashlib.sha1(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}".encode()).hexdigest()[:16]
     out = folder / f"{path.stem}-{key}.stl"

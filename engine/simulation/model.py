@@ -120,7 +120,7 @@ def build_model(
         robot: a robot from :func:`engine.robots.registry.load_robot`.
         timestep: simulator step [s].
         servo: servo and friction figures; default the robot's (:func:`~engine.simulation.servo.servo_parameters`).
-        cache_dir: folder for converted meshes (default :func:`~engine.simulation.meshes.default_cache_dir`).
+        cache_dir: folder for converted meshes (default :data:`~engine.simulation.meshes.DEFAULT_CACHE_DIR`).
 
     Raises:
         ParameterError: a timestep that is not a positive number.
@@ -255,7 +255,11 @@ def _urdf_for_mujoco(robot: "Robot", cache_dir: Path | None) -> tuple[str, dict]
         inertia = link.find("inertial/inertia")
         if inertia is not None:
             _repair_inertia(inertia)
-    child = {j.get("name"): j.find("child").get("link") for j in root.iter("joint") if j.find("child") is not None}
+    child = {}
+    for joint in root.iter("joint"):
+        c = joint.find("child")
+        if c is not None:
+            child[joint.get("name")] = c.get("link")
     return ET.tostring(root, encoding="unicode"), child
 
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -76,8 +77,16 @@ def simulation_part(result: SimulationResult, pattern: Pattern, options: Simulat
     }
 
 
-def add_simulation(pattern: Pattern, robot, options: SimulationOptions | None = None, progress=None) -> Pattern:
+def add_simulation(
+    pattern: Pattern,
+    robot,
+    options: SimulationOptions | None = None,
+    progress=None,
+    cache_dir: Path | None = None,
+) -> Pattern:
     """The pattern with its ``simulation`` part (module docstring) and summary metrics.
+
+    ``cache_dir``: the folder of meshes converted for MuJoCo (engine.simulation.meshes).
 
     Raises:
         ParameterError: a pattern without joints (generate it with include "joints"), or one
@@ -89,7 +98,13 @@ def add_simulation(pattern: Pattern, robot, options: SimulationOptions | None = 
     if pattern.robot != robot.name:
         raise ParameterError(f"the pattern is for robot {pattern.robot!r}, not {robot.name!r}", field="robot")
     result = simulate(
-        robot, pattern.joints.q, pattern.sampling_period, options, footsteps=pattern.footsteps, progress=progress
+        robot,
+        pattern.joints.q,
+        pattern.sampling_period,
+        options,
+        footsteps=pattern.footsteps,
+        progress=progress,
+        cache_dir=cache_dir,
     )
     part = simulation_part(result, pattern, options)
     metrics = dict(pattern.metrics)

@@ -33,6 +33,7 @@ import math
 import time
 import weakref
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 import mujoco
@@ -140,12 +141,18 @@ class SimulationResult:
 _MODELS: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
 
 
-def sim_model(robot: "Robot", timestep: float, servo: ServoParameters | None = None) -> SimModel:
-    """The :class:`SimModel` of ``robot`` at ``timestep``, built on first use and kept."""
+def sim_model(
+    robot: "Robot", timestep: float, servo: ServoParameters | None = None, cache_dir: Path | None = None
+) -> SimModel:
+    """The :class:`SimModel` of ``robot`` at ``timestep``, built on first use and kept.
+
+    ``cache_dir``: where meshes MuJoCo cannot read are converted (engine.simulation.meshes); it
+    does not change the model, so it is not part of the key.
+    """
     per_robot = _MODELS.setdefault(robot, {})
     key = (float(timestep), servo)
     if key not in per_robot:
-        per_robot[key] = build_model(robot, timestep=key[0], servo=servo)
+        per_robot[key] = build_model(robot, timestep=key[0], servo=servo, cache_dir=cache_dir)
     return per_robot[key]
 
 
@@ -157,6 +164,7 @@ def simulate(
     *,
     footsteps: Sequence[Footstep] | None = None,
     progress=None,
+    cache_dir: Path | None = None,
 ) -> SimulationResult:
     """Walk the joint trajectory ``q`` (N, nq) sampled at ``sampling_period`` [s] in MuJoCo.
 
@@ -166,6 +174,7 @@ def simulate(
             (:func:`engine.simulation.verdict.plan_following`).
         progress: called with (fraction, "simulation") every 100 samples (a cancelled caller's
             callback raises and the simulation stops).
+        cache_dir: the folder of converted meshes (:func:`sim_model`).
 
     Raises:
         ParameterError: q of the wrong shape or not finite, fewer than 2 samples, a period that
@@ -189,7 +198,7 @@ def simulate(
             f"the simulation timestep {dt} s must divide the pattern period {ts} s", field="simulation.timestep"
         )
 
-    sim = sim_model(robot, dt, options.servo)
+    sim = sim_model(robot, dt, options.servo, cache_dir)
     m = sim.model
     n = q.shape[0]
     v, a = finite_differences(model_pin, q, ts)
@@ -245,6 +254,7 @@ def simulate(
         if progress is not None and k % 100 == 0:
             progress(k / n, "simulation")  # raises CancelledError once the caller gave up
         q_sim[k] = sim.q_of(data.qpos)
+        reason: str | None
         if not np.all(np.isfinite(data.qpos)) or data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
             reason = "the simulator's state diverged"
         else:
