@@ -145,8 +145,8 @@ class RobotError(EngineError):
     """A robot that cannot be loaded: unknown name, broken robot file, missing frames."""
 
 
-class _UnknownName:
-    """Mixin of the errors for a name that is not known: the message and the evidence list the known ones.
+class _UnknownName(EngineError):
+    """Base of the errors for a name that is not known: the message and the evidence list the known ones.
 
     Attributes:
         name: the name asked for.

@@ -51,7 +51,9 @@ class Recursion:
         x = V_r z_r + 2 Re(V_c z_c): half the complex filtering and products.
         """
         lam, V = self.lam, self.V
-        keep_real, keep_pair, used = [], [], set()
+        keep_real: list[int] = []
+        keep_pair: list[int] = []
+        used: set[int] = set()
         if self.real:
             for i, li in enumerate(lam):
                 if i in used:

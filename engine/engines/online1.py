@@ -147,7 +147,7 @@ class _Batch:
         self.frame = frame_of(model, timeline, robot)
         # the feet part of X2 and its ZMP d_k (independent of u): simulated once for the plan
         n2 = model.n2
-        if model.E2 is not None and self.frame is not None:
+        if model.E2 is not None and self.frame is not None and self.frame.feet_input is not None:
             self.x2s = lti.simulate(model.A2, model.E2, self.frame.feet_input[1:], np.zeros(n2))
             d = self.frame[1:].to_world_vector(self.x2s @ model.C2.T)
         else:
@@ -156,7 +156,9 @@ class _Batch:
         ct = model.cart_table
         self.A1, self.B1, self.C1 = ct.A1, ct.B1, ct.C1
         self.second = lti.Recursion(model.A2, model.B2)
-        self._loops = None  # (gains, closed X1 loop, linearised closed loop)
+        self._loops: tuple[object, lti.Recursion, lti.Recursion] | None = (
+            None  # (gains, closed X1 loop, linearised closed loop)
+        )
 
     def run(self) -> EngineOutput:
         n, n2 = self.n, self.model.n2
@@ -207,7 +209,9 @@ class _Batch:
 
     def _block(self, k: int, stop: int, u, x1, x2u) -> int:
         """Solve samples k .. stop-1 with the current gains; returns the first sample not accepted."""
-        g = self.stepper._ctl.gains
+        ctl = self.stepper._ctl
+        assert ctl is not None  # the stepper linearised at sample 1, before any block
+        g = ctl.gains
         h = g.horizon
         v = feedforward(g, self.target[k - 1 : min(self.n - 1, stop - 1 + h)])[: stop - k]
         K1, K2 = g.K[:, :6], g.K[:, 6:]
@@ -234,6 +238,7 @@ class _Batch:
         u[k:stop], x1[k:stop], x2u[k:stop] = us, xs, guess
         # the first later sample whose linearisation test fails ends what is accepted
         o, star = self.options, self.stepper._star
+        assert star is not None  # set with the controller
         if stop - k > 1:
             j = np.arange(k + 1, stop)
             x1w = to_world(x1[j - 1], self.c0)
@@ -292,7 +297,8 @@ class Online1Stepper:
         self._x2s_ahead = SlidingWindow(n2, h + 1)  # X2s_k of the same samples
         self._x2s_now = np.zeros(n2)  # X2s of the last output sample
         self._last_d = np.zeros(2)
-        self._rc2 = (None, None)  # (heading, R C2) of the feet part's last row
+        # (heading, R C2) of the feet part's last row; NaN equals no heading: set at the first row
+        self._rc2: tuple[float, np.ndarray] = (math.nan, self.model.C2)
         self._refill = True  # the feet part must be simulated a whole horizon ahead
         self.relinearisations = -1
 
@@ -302,7 +308,7 @@ class Online1Stepper:
         self._c0_state = np.array([self._c0[0], 0.0, 0.0, self._c0[1], 0.0, 0.0])
         self._block = SecondBlockStepper(self.model, self._c0, feet=False)  # X2u
         if self._ctl is not None:
-            self._loop_matrices()
+            self._loop_matrices(self._ctl)
 
     def rewind(self) -> None:
         """Forget the feet part simulated ahead of the last output sample (the plan changed there)."""
@@ -334,15 +340,15 @@ class Online1Stepper:
             f"online1's linearisation (eq. 19-20) of the quadratic system of {self.model.provenance.get('robot', 'this robot')}"
             f" (frame {self.model.frame}) at X1~* = {np.round(x1_local, 4).tolist()}, heading {heading:.4f} rad"
         )
-        self._ctl = PreviewController(preview_gains(A, B, C, o.qe, o.r, self.horizon, what))
-        self._loop_matrices()
+        self._ctl = ctl = PreviewController(preview_gains(A, B, C, o.qe, o.r, self.horizon, what))
+        self._loop_matrices(ctl)
         self._star = (x1_local.copy(), heading)
         self.relinearisations += 1
 
-    def _loop_matrices(self) -> None:
+    def _loop_matrices(self, ctl: PreviewController) -> None:
         """Eq. 22 on p_ref - c0 - d over the window and the cart-table's update in one product:
         (u_k, x_k) = [[F, -F, -K1, -K2], [B1 F, -B1 F, A1 - B1 K1, -B1 K2]] (p_ref, d, x_{k-1}, X2u_{k-1}) - (F . c0, B1 F . c0)."""
-        fT, K = self._ctl._fT, self._ctl.gains.K
+        fT, K = ctl._fT, ctl.gains.K
         K1, K2, A1, B1 = K[:, :N1], K[:, N1:], self._A1, self._B1
         self._M = np.block([[fT, -fT, -K1, -K2], [B1 @ fT, -(B1 @ fT), A1 - B1 @ K1, -(B1 @ K2)]])
         fc0 = fT @ np.tile(self._c0, self.horizon)

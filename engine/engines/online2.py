@@ -207,7 +207,7 @@ class Online2Stepper:
         held = ref.shape[0] < self.horizon
         n_l = self.n_l
         feet_in = None if frame is None else frame.feet_input
-        out = None
+        out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         for j, ps in enumerate(self._passes):
             target = k + (self.passes - j) * (n_l - 1)
             prev = self._passes[j - 1] if j > 0 else None
@@ -239,4 +239,5 @@ class Online2Stepper:
         for ps in self._passes:
             ps.forget_before(k)
         self._k = k
+        assert out is not None  # the last pass always reaches sample k (its target)
         return out

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from engine.errors import ModelError
+from engine.errors import ModelError, ParameterError
 from engine.models.quadratic import QuadraticSystem
 from engine.models.store import COM_HEIGHT_TOL
 from engine.models.walk_frame import WalkFrame, walk_frame
@@ -94,6 +94,8 @@ class SecondBlockStepper:
             self._frame(key)
         if self.E2 is None:
             z = np.concatenate((self.state, u[0] * x, u[1] * x, u))
+        elif feet is None:
+            raise ParameterError("a quadratic system with a feet input (E2) needs the feet's state s_k", field="feet")
         else:
             z = np.concatenate((self.state, feet, u[0] * x, u[1] * x, u))
         self.state = self._M @ z

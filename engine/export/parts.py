@@ -6,6 +6,8 @@ job store both hold; a part an export needs and the pattern lacks is an ``Export
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from engine.errors import ExportError
@@ -13,7 +15,7 @@ from engine.errors import ExportError
 FREE_FLYER = ("x", "y", "z", "qx", "qy", "qz", "qw")  # the base's 7 coordinates, first in every q row
 
 
-def require(pattern: dict, part: str, fmt: str, hint: str = "") -> object:
+def require(pattern: dict, part: str, fmt: str, hint: str = "") -> Any:
     """``pattern[part]``, or an ExportError saying the pattern has no such part."""
     value = pattern.get(part) if isinstance(pattern, dict) else None
     if value is None:

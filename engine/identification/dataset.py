@@ -26,7 +26,7 @@ import numpy as np
 from scipy.signal import butter, filtfilt
 
 from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
-from engine.errors import PlanError
+from engine.errors import ParameterError, PlanError
 from engine.models.cart_table import CartTable
 from engine.models.walk_frame import DEFAULT_FRAME, WalkFrame, walk_frame
 from engine.planning.footsteps import FootstepPlan, Timing, plan_walk
@@ -150,6 +150,8 @@ def make_walk(
     ref = tl.zmp_reference
     options = PreviewOptions()
     if excitation > 0:
+        if rng is None:
+            raise ParameterError("an excited identification walk needs its random generator (rng)", field="rng")
         options = PreviewOptions(r=float(10 ** rng.uniform(-7, -5)))
         b, a = butter(2, EXCITATION_HZ * 2 * ts)
         noise = filtfilt(b, a, rng.normal(size=ref.shape), axis=0)

@@ -49,6 +49,8 @@ def local_io(walk: Walk, use_frame: bool = True, feet: bool = False) -> tuple[np
     if feet:
         if not use_frame:
             raise ValueError("the feet input is defined in a walk frame")
+        if walk.frame.feet_input is None:
+            raise ValueError("the walk's frame has no feet input (engine.models.walk_frame.walk_frame computes it)")
         w = np.hstack([w, walk.frame.feet_input])
     return w, r
 
@@ -192,11 +194,12 @@ def fit_second_block(
     scale = np.sqrt(np.mean(np.vstack([w for w, _ in io_train]) ** 2, axis=0))
     scale[scale == 0] = 1.0
     pick = np.unique(np.linspace(0, len(train) - 1, min(pole_walks, len(train))).round().astype(int))
-    best_axes, val_rms = [], {}
+    best_axes: list[tuple[float, int, _Axis]] = []
+    val_rms: dict[str, float] = {}
     for axis in range(2):
         data = [(w / scale, r[:, axis], wk.weight) for (w, r), wk in zip(io_train, train)]
         vdata = [(w / scale, r[:, axis], wk.weight) for (w, r), wk in zip(io_val, validation)]
-        best = None
+        best: tuple[float, int, _Axis] | None = None
         for i_m, m in enumerate(sections):
             done = (axis * len(sections) + i_m) / (2 * len(sections))
             tick = (
@@ -217,6 +220,8 @@ def fit_second_block(
             val_rms[f"{'xy'[axis]}{m}"] = rms
             if best is None or rms < best[0] * 0.98:  # a larger model must earn 2 %
                 best = (rms, m, ax)
+        if best is None:
+            raise ValueError("no model size to fit: sections is empty")
         best_axes.append(best)
     model = _build([b[2] for b in best_axes], scale, com_height, ts, frame, dict(provenance or {}))
     return Fit(model, (best_axes[0][1], best_axes[1][1]), val_rms, frame, feet)

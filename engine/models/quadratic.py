@@ -193,7 +193,7 @@ class QuadraticSystem:
         Path(path).write_text(json.dumps(self.to_dict(), indent=1))
 
     @classmethod
-    def from_dict(cls, d: dict) -> "QuadraticSystem":
+    def from_dict(cls, d: object) -> "QuadraticSystem":
         if not isinstance(d, dict) or d.get("format") != "quadgait.quadratic_system/1":
             raise ModelError("not a quadgait quadratic-system file (format quadgait.quadratic_system/1)")
         try:

@@ -16,7 +16,7 @@ import numpy as np
 from engine.errors import PlanError
 from engine.geometry import wrap_angle
 from engine.planning import feasibility
-from engine.robots.params import RobotParameters
+from engine.robots.params import RobotParameters, min_lateral_of
 
 SIDES = ("left", "right")
 
@@ -230,6 +230,8 @@ def validate_plan(plan: FootstepPlan, robot: RobotParameters) -> FootstepPlan:
                 footstep=i,
             )
     lim = robot.limits
+    # RobotParameters fills min_lateral in from the sole; bare StepLimits may leave it to be derived
+    min_lateral = lim.min_lateral if lim.min_lateral is not None else min_lateral_of(robot.sole, lim.clearance)
     for i in range(1, len(fs)):
         fwd, lat, dyaw = _relative(fs[i - 1], fs[i])
         what = f"footsteps[{i}]"
@@ -245,9 +247,9 @@ def validate_plan(plan: FootstepPlan, robot: RobotParameters) -> FootstepPlan:
                 field=what,
                 footstep=i,
             )
-        if lat < lim.min_lateral - 1e-12:
+        if lat < min_lateral - 1e-12:
             raise PlanError(
-                f"{what} is {lat:.3f} m beside footsteps[{i - 1}], less than the {lim.min_lateral:.3f} m needed to keep the feet apart (sole width and clearance)",
+                f"{what} is {lat:.3f} m beside footsteps[{i - 1}], less than the {min_lateral:.3f} m needed to keep the feet apart (sole width and clearance)",
                 field=what,
                 footstep=i,
             )

@@ -51,9 +51,11 @@ def ground_wrench(
     for i in range(n):
         g1, g2 = int(geom[i, 0]), int(geom[i, 1])
         if g1 == floor and g2 in soles:
-            rows.append(i), signs.append(1.0)
+            rows.append(i)
+            signs.append(1.0)
         elif g2 == floor and g1 in soles:
-            rows.append(i), signs.append(-1.0)
+            rows.append(i)
+            signs.append(-1.0)
         else:
             continue
         if touching is not None:

@@ -93,7 +93,7 @@ def base_pose(q: np.ndarray) -> np.ndarray:
 def stances(on_ground: Mapping[str, np.ndarray]) -> list[tuple[str, int, int]]:
     """The contacts of the plan: (side, first sample, last sample) of every run of samples a
     sole is planned on the ground, ordered by first sample (left before right at a tie)."""
-    out = []
+    out: list[tuple[str, int, int]] = []
     for side in SIDES:
         g = np.asarray(on_ground[side], dtype=bool)
         edges = np.flatnonzero(np.diff(np.concatenate([[False], g, [False]]).astype(np.int8)))

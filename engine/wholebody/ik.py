@@ -284,7 +284,7 @@ class LegIK:
                             data.Ig.inertia[2, 2] * rate_b[i] - i_up * (out[i - 1][yq] - theta_rest) / YAW_RETURN_TIME
                         )
                         err[18] = (ag[5] @ d_prev - target * sampling_period) / i_up
-                e2 = err @ err
+                e2 = float(err @ err)
                 if e2 < tol2 or k >= max_iterations or not math.isfinite(e2):
                     break
                 jac[0:6] = jlog6(m_l) @ fjac(red, data, lid, local)
