@@ -33,15 +33,15 @@ from common import HRP4C_DIR, PLANS, REPO_ROOT, RESULTS, TIMING, write_section
 from engine.engines import ENGINES, get_engine
 from engine.engines.base import options_from_dict
 from engine.generate import engine_model, generate, make_stepper
-from engine.models.store import ModelStore, default_model_dir
+from app.settings import Settings
 from engine.planning.footsteps import plan_walk
 from engine.planning.timeline import build_timeline
 from engine.robots.registry import load_robot
 from engine.streaming import OnlineSession
 
-MODELS = ModelStore(
-    default_model_dir()
-)  # the shipped models and the user's (HRP-4C's, identified once by ensure_model)
+# the shipped models and the user's (HRP-4C's, identified once by ensure_model): the store of the
+# settings (QUADGAIT_MODEL_DIR, else the user's cache), as the CLI and the service build it
+MODELS = Settings().model_store()
 
 FIGURES = REPO_ROOT / "docs" / "figures"
 FIGURE_OF = {"offline": "Fig. 5-6", "online1": "Fig. 8", "online2": "Fig. 10", "cart_table": "baseline"}

@@ -1,4 +1,5 @@
-"""What every test shares: the service's folders are temporary, never the user's; no 3-D viewer unless asked.
+"""What every test shares: the service's folders are temporary, never the user's; no 3-D viewer unless asked;
+one default service and one TALOS for the whole session.
 
 The model store's folder and the service's data folder (jobs.sqlite) come from
 ``QUADGAIT_MODEL_DIR`` / ``QUADGAIT_STATE_DIR`` when a test's Settings do not name them: a
@@ -6,6 +7,15 @@ session-wide temporary pair (for module-scoped apps), and a fresh data folder pe
 that no test sees another's persisted jobs. Every test's service starts without the 3-D viewer
 unless the test asks for it (``viewer_enabled=True``): a viser server per app would take ports
 and threads the test does not use.
+
+Shared, session-scoped (built once, ~1 s each): ``client``, a TestClient of the default service
+(a thread pool of two workers), for tests that only send it requests: a test that changes
+the app (monkeypatches its pool, its settings) or needs other settings builds its own; and
+``talos``, the built-in robot (the registry caches it per process: the fixture names it).
+A module that defines its own ``client`` fixture overrides this one.
+
+Markers: ``slow`` (pyproject.toml) marks the tests that take many seconds each;
+``./dev test -m "not slow"`` skips them while iterating, ``.ci/run`` runs everything.
 """
 
 from __future__ import annotations
@@ -28,3 +38,24 @@ def _service_folders(tmp_path_factory):
 @pytest.fixture(autouse=True)
 def _job_folder(tmp_path, monkeypatch):
     monkeypatch.setenv("QUADGAIT_STATE_DIR", str(tmp_path / "state"))
+
+
+@pytest.fixture(scope="session")
+def client(_service_folders, tmp_path_factory):
+    """The default service, shared by the session (its own data folder: no test's persisted jobs)."""
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+    from app.settings import Settings
+
+    settings = Settings(pool="thread", workers=2, state_dir=tmp_path_factory.mktemp("shared-state"))
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        yield c
+
+
+@pytest.fixture(scope="session")
+def talos():
+    """The built-in TALOS (engine.robots.registry.load_robot)."""
+    from engine.robots.registry import load_robot
+
+    return load_robot("talos")

@@ -21,12 +21,6 @@ def make_client(**kw) -> TestClient:
     return TestClient(create_app(Settings(**kw)), raise_server_exceptions=False)
 
 
-@pytest.fixture(scope="module")
-def client():
-    with make_client() as c:
-        yield c
-
-
 def qstate(client):
     return client.app.state.quadgait
 
@@ -45,14 +39,12 @@ def test_walk_returns_the_pattern(client):
     assert re.fullmatch(r"[0-9a-f]{32}", r.headers["x-request-id"])
 
 
-def test_walk_equals_the_engine():
+def test_walk_equals_the_engine(client, talos):
     from engine.generate import generate
     from engine.planning.footsteps import plan_walk
-    from engine.robots.registry import load_robot
 
-    with make_client() as c:
-        got = c.post(f"{API}/walks", json=WALK).json()
-    robot = load_robot("talos")
+    got = client.post(f"{API}/walks", json=WALK).json()
+    robot = talos
     want = generate(plan_walk(robot.params, 4, 0.2), robot.params, "cart_table").to_json()
     assert got["com"] == want["com"] and got["zmp"] == want["zmp"] and got["footsteps"] == want["footsteps"]
 

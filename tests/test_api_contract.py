@@ -29,6 +29,8 @@ from schemathesis.specs.openapi.checks import (  # noqa: E402
 from app.main import create_app  # noqa: E402
 from app.settings import Settings  # noqa: E402
 
+pytestmark = pytest.mark.slow  # schemathesis over every route
+
 MAX_EXAMPLES = 15
 TOKEN = "contract-token"
 CHECKS = [not_a_server_error, status_code_conformance, response_schema_conformance, content_type_conformance]

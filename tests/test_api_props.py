@@ -112,6 +112,7 @@ def _check(r):
         assert isinstance(detail, list) and all("loc" in d and d["msg"] for d in detail)
 
 
+@pytest.mark.slow
 @settings(
     max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
 )

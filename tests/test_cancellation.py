@@ -10,13 +10,6 @@ from engine.generate import generate
 from engine.planning.footsteps import plan_walk
 
 
-@pytest.fixture(scope="module")
-def talos():
-    from engine.robots.registry import load_robot
-
-    return load_robot("talos")
-
-
 def cancel_at(stage: str):
     seen = []
 

@@ -50,10 +50,10 @@ def test_blas_threads_are_set_where_the_process_starts_not_on_import(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in VARIABLES}
     probe = (
         "import os, app.cli, app.worker; before = [v for v in {vs} if v in os.environ]; "
-        "app.cli.main(['walk', '--steps', '1', '--no-wholebody', '--engine', 'cart_table', '--out', {out!r}]); "
+        "app.cli.main(['model', 'list', '--model-dir', {out!r}]); import numpy, scipy.linalg; "
         "from threadpoolctl import threadpool_info; "
         "print(before, [os.environ.get(v) for v in {vs}], sorted({{i['num_threads'] for i in threadpool_info()}}))"
-    ).format(vs=VARIABLES, out=str(tmp_path / "w.json"))
+    ).format(vs=VARIABLES, out=str(tmp_path / "models"))
     out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "[] ['1', '1', '1'] [1]"

@@ -5,10 +5,6 @@ from __future__ import annotations
 from html.parser import HTMLParser
 
 import pytest
-from fastapi.testclient import TestClient
-
-from app.main import create_app
-from app.settings import Settings
 
 
 class Urls(HTMLParser):
@@ -18,12 +14,6 @@ class Urls(HTMLParser):
 
     def handle_starttag(self, tag, attrs):
         self.urls += [v for k, v in attrs if k in ("src", "href") and v]
-
-
-@pytest.fixture(scope="module")
-def client():
-    with TestClient(create_app(Settings(pool="thread", workers=1, viewer_enabled=False))) as c:
-        yield c
 
 
 @pytest.mark.parametrize("page", ["/docs", "/redoc"])

@@ -287,6 +287,7 @@ def _dense_reference_optimum(tl, model, size):
     return pattern(y)
 
 
+@pytest.mark.slow
 def test_offline_optimum_is_the_direct_dense_solution(model):
     """The engine's linear-time solver (local basis, sparse, banded) finds the optimum of the
     plain dense formulation of eq. 11-15 on a short walk."""

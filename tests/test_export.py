@@ -21,13 +21,12 @@ from engine.export.mcap import SCHEMAS, nanoseconds
 
 
 @pytest.fixture(scope="module")
-def pattern() -> dict:
+def pattern(talos) -> dict:
     """A short whole-body walk of TALOS (joints and multi-body ZMP), with a made-up measured CoP that stops early (a fall)."""
     from engine.generate import generate
     from engine.planning.footsteps import plan_walk
-    from engine.robots.registry import load_robot
 
-    robot = load_robot("talos")
+    robot = talos
     p = generate(plan_walk(robot.params, 2, 0.1), robot, "cart_table", include={"joints", "multibody"}).to_json()
     n = len(p["t"])
     rng = np.random.default_rng(0)
@@ -242,19 +241,6 @@ def test_cli_out_by_suffix(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- the API
-
-
-@pytest.fixture(scope="module")
-def client():
-    from fastapi.testclient import TestClient
-
-    from app.main import create_app
-    from app.settings import Settings
-
-    with TestClient(
-        create_app(Settings(pool="thread", workers=1, viewer_enabled=False)), raise_server_exceptions=False
-    ) as c:
-        yield c
 
 
 def _job(client, body) -> str:

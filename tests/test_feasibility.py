@@ -185,32 +185,25 @@ def test_plans_just_past_each_step_limit_are_refused_and_just_inside_accepted():
         assert e.value.footstep == 2
 
 
-def test_the_service_refuses_overlapping_soles_with_a_422_naming_the_footstep():
-    from fastapi.testclient import TestClient
-
-    from app.main import create_app
-    from app.settings import Settings
-
-    with TestClient(create_app(Settings(pool="thread", workers=1)), raise_server_exceptions=False) as client:
-        fs = [
-            {"side": "right", "x": 0.0, "y": -W / 2},
-            {"side": "left", "x": 0.0, "y": W / 2},
-            {"side": "right", "x": 0.0, "y": -W / 2, "yaw": 0.3},
-        ]
-        r = client.post("/api/v1/walks", json={"engine": "cart_table", "footsteps": fs})
-        assert r.status_code == 422, r.text
-        assert "clearance" in r.text and "footsteps[2]" in r.text
-        r = client.post(
-            "/api/v1/walks", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.1, "width": 0.13}}
-        )
-        assert r.status_code == 422, r.text
-        r = client.post(
-            "/api/v1/walks",
-            json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.1}, "timing": {"single_support": 0.4}},
-        )
-        assert r.status_code == 422 and "envelope" in r.text, r.text
+def test_the_service_refuses_overlapping_soles_with_a_422_naming_the_footstep(client):
+    fs = [
+        {"side": "right", "x": 0.0, "y": -W / 2},
+        {"side": "left", "x": 0.0, "y": W / 2},
+        {"side": "right", "x": 0.0, "y": -W / 2, "yaw": 0.3},
+    ]
+    r = client.post("/api/v1/walks", json={"engine": "cart_table", "footsteps": fs})
+    assert r.status_code == 422, r.text
+    assert "clearance" in r.text and "footsteps[2]" in r.text
+    r = client.post("/api/v1/walks", json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.1, "width": 0.13}})
+    assert r.status_code == 422, r.text
+    r = client.post(
+        "/api/v1/walks",
+        json={"engine": "cart_table", "walk": {"steps": 4, "stride": 0.1}, "timing": {"single_support": 0.4}},
+    )
+    assert r.status_code == 422 and "envelope" in r.text, r.text
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "kw",
     [

@@ -21,6 +21,7 @@ def test_every_exported_name_is_the_defining_modules_object():
     assert set(engine.__all__) <= set(dir(engine))
 
 
+@pytest.mark.slow
 def test_generate_is_the_function_whatever_was_imported_before():
     """A submodule loaded before the name is read (engine.generate) does not replace the function."""
     code = (

@@ -11,6 +11,8 @@ from engine.models.walk_frame import walk_frame
 from engine.planning.timeline import build_timeline
 from engine.robots.params import TALOS
 
+pytestmark = pytest.mark.slow  # identifications and their held-out walks
+
 
 def known_system(feet=False):
     # one lightly damped pair per axis at the gait frequency, as the multi-body residual has

@@ -7,6 +7,7 @@ that only a deferred import keeps from failing is still a cycle.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,6 +41,7 @@ def imported(path: Path) -> set[str]:
     return out
 
 
+@functools.cache
 def graph() -> dict[str, set[str]]:
     return {m: {i for i in imported(p) if i in MODULES and i != m} for m, p in MODULES.items()}
 

@@ -144,6 +144,7 @@ def _write_one(root: str, seed: int) -> str:
     return ModelStore(root).write(*model(0.5, seed)).version
 
 
+@pytest.mark.slow
 def test_concurrent_writers_never_share_a_version(tmp_path):
     root = str(tmp_path / "models")
     with mp.get_context("spawn").Pool(4) as pool:

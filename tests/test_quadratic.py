@@ -88,6 +88,7 @@ def test_the_shipped_model_loads_and_its_provenance_matches_its_file():
     assert active.info.fit["held_out_ratio_rms"] == shipped["held_out"]["ratio_rms"]
 
 
+@pytest.mark.slow
 def test_the_shipped_model_does_on_its_held_out_walks_what_its_report_says():
     """The held-out walks are drawn again from the report's seed and the figures recomputed."""
     from engine.identification.dataset import make_dataset

@@ -16,6 +16,8 @@ import numpy as np
 import pytest
 import websockets
 
+pytestmark = pytest.mark.slow  # live servers in subprocesses
+
 ROOT = Path(__file__).resolve().parents[1]
 BODY = {"engine": "cart_table", "walk": {"steps": 10, "stride": 0.2}}
 
@@ -45,7 +47,7 @@ def server():
                 break
         except httpx.HTTPError:
             pass
-        if proc.poll() is not None or time.monotonic() - t0 > 60:
+        if proc.poll() is not None or time.monotonic() - t0 > 180:  # a hang guard: a loaded machine starts slowly
             proc.kill()
             raise RuntimeError("the server did not start:\n" + proc.stdout.read().decode(errors="replace"))
         time.sleep(0.1)

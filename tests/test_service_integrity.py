@@ -16,6 +16,8 @@ import pytest
 
 from tests_support import live_server, wait_for, worker_pids
 
+pytestmark = pytest.mark.slow  # a live server in a subprocess, workers killed and replaced
+
 API = "/api/v1"
 LONG = {
     "engine": "offline",

@@ -33,11 +33,6 @@ TS = 0.005  # [s] the patterns' sampling period
 
 
 @pytest.fixture(scope="module")
-def talos():
-    return load_robot("talos")
-
-
-@pytest.fixture(scope="module")
 def two_step_walk(talos):
     """A 2-step cart-table walk with its simulation part, through generate (the include flag)."""
     plan = plan_walk(talos.params, steps=2, stride=0.2, timing=Timing(single_support=0.8, double_support=0.2))
@@ -232,23 +227,19 @@ def test_meshes_mujoco_cannot_read_are_converted_once(tmp_path):
         readable_mesh(tmp_path / "missing.dae", cache)
 
 
-def test_walks_endpoint_and_cli_take_the_simulation_flag(tmp_path):
-    from fastapi.testclient import TestClient
-
+@pytest.mark.slow
+def test_walks_endpoint_and_cli_take_the_simulation_flag(tmp_path, client):
     from app.cli import main
-    from app.main import create_app
-    from app.settings import Settings
 
-    with TestClient(create_app(Settings(pool="thread", workers=1)), raise_server_exceptions=False) as client:
-        walk = {"engine": "cart_table", "walk": {"steps": 1, "stride": 0.1}, "include": {"simulation": True}}
-        r = client.post("/api/v1/walks", json=walk)
-        assert r.status_code == 200, r.text
-        p = r.json()
-        assert p["simulation"]["walked"] is True
-        assert len(p["simulation"]["q"]) == len(p["t"]) == len(p["simulation"]["cop"])
-        assert "joints" in p  # the simulation implies the IK
-        r = client.post("/api/v1/walks", json={**walk, "include": {"simulation": "yes"}})
-        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "include", "simulation"]
+    walk = {"engine": "cart_table", "walk": {"steps": 1, "stride": 0.1}, "include": {"simulation": True}}
+    r = client.post("/api/v1/walks", json=walk)
+    assert r.status_code == 200, r.text
+    p = r.json()
+    assert p["simulation"]["walked"] is True
+    assert len(p["simulation"]["q"]) == len(p["t"]) == len(p["simulation"]["cop"])
+    assert "joints" in p  # the simulation implies the IK
+    r = client.post("/api/v1/walks", json={**walk, "include": {"simulation": "yes"}})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "include", "simulation"]
     out = tmp_path / "w.json"
     assert main(["walk", "--steps", "1", "--stride", "0.1", "--simulate", "--out", str(out)]) == 0
     assert "simulation" in out.read_text()
@@ -346,6 +337,7 @@ def test_a_robot_that_ends_off_the_planned_base_drifted(talos, offsets, words, f
     assert res.following.placement_error_max < c.max_placement_error
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "move, words", [((0.03, 0.0, 0.0), "mm from footstep 3"), ((0.0, 0.0, 0.05), "rad off footstep 3's yaw")]
 )

@@ -11,6 +11,8 @@ import websockets
 
 from tests_support import live_server
 
+pytestmark = pytest.mark.slow  # a live server in a subprocess
+
 API = "/api/v1"
 BODY = {"engine": "cart_table", "walk": {"steps": 10, "stride": 0.2}}
 NESTED = "[" * 5000 + "]" * 5000

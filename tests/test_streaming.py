@@ -175,12 +175,6 @@ def test_streaming_does_not_import_the_service():
 # ----------------------------------------------------------------------------- WebSocket
 
 
-@pytest.fixture(scope="module")
-def client():
-    with TestClient(create_app(Settings(pool="thread", workers=2)), raise_server_exceptions=False) as c:
-        yield c
-
-
 def collect(ws, replan_at=None, replan=None):
     """All messages of a stream; sends ``replan`` once a samples message reaches sample ``replan_at``."""
     msgs = []

@@ -442,6 +442,7 @@ def test_viewer_off():
         assert c.get(f"{API}/viewer").json() == {"enabled": False, "port": None, "samples": 0}
 
 
+@pytest.mark.slow
 def test_page_is_served_from_a_wheel_install(tmp_path):
     """The Docker image pip-installs the project non-editable: the page must come with the package.
 
