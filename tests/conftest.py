@@ -10,7 +10,9 @@ and threads the test does not use.
 
 Shared, session-scoped (built once, ~1 s each): ``client``, a TestClient of the default service
 (a thread pool of two workers), for tests that only send it requests: a test that changes
-the app (monkeypatches its pool, its settings) or needs other settings builds its own; and
+the app (monkeypatches its pool, its settings), needs other settings or asserts the progress
+of a thread-pool task (app.worker's progress queue is a module global that the last thread-pool
+app started takes over) builds its own; and
 ``talos``, the built-in robot (the registry caches it per process: the fixture names it).
 A module that defines its own ``client`` fixture overrides this one.
 

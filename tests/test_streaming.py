@@ -175,6 +175,14 @@ def test_streaming_does_not_import_the_service():
 # ----------------------------------------------------------------------------- WebSocket
 
 
+@pytest.fixture(scope="module")
+def client():
+    # not the session's shared service: a thread pool's progress queue is app.worker's module
+    # global, which every later thread-pool app takes over, and these streams assert progress
+    with TestClient(create_app(Settings(pool="thread", workers=2)), raise_server_exceptions=False) as c:
+        yield c
+
+
 def collect(ws, replan_at=None, replan=None):
     """All messages of a stream; sends ``replan`` once a samples message reaches sample ``replan_at``."""
     msgs = []
