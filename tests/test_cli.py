@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from app.cli import main
 
 
@@ -39,6 +41,7 @@ def test_errors_are_one_line_and_non_zero(tmp_path, capsys):
     assert "known robots" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # two fresh interpreters that load the service and numpy
 def test_blas_threads_are_set_where_the_process_starts_not_on_import(tmp_path):
     """Importing app.cli (or app.worker) leaves the BLAS alone; ``main`` limits it, unless the environment says otherwise."""
     import os
