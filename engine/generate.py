@@ -6,6 +6,7 @@ This is the one entry point the CLI and the service call.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -93,6 +94,7 @@ def generate(
     model: StoredModel | None = None,
     models: ModelStore | None = None,
     model_class: str | None = None,
+    cache_dir: Path | None = None,
 ) -> Pattern:
     """The walking pattern of ``plan`` by ``engine``.
 
@@ -112,6 +114,7 @@ def generate(
         models: the model store (default: the shipped models only).
         model_class: the class of the model (engine.models.store.MODEL_CLASSES: ``paper``,
             ``paper_walk_frame``, ``feet_input``); None: the best by held-out fit.
+        cache_dir: the folder of meshes converted for the simulation (engine.simulation.meshes).
 
     The pattern's ``model`` names the model used (robot, version, class, fit figures).
 
@@ -153,7 +156,7 @@ def generate(
     if "simulation" in include:
         from engine.simulation.pipeline import add_simulation  # mujoco only when asked for
 
-        pattern = add_simulation(pattern, robot, progress=progress)
+        pattern = add_simulation(pattern, robot, progress=progress, cache_dir=cache_dir)
     return pattern
 
 

@@ -13,6 +13,7 @@ from engine.engines.online1 import Online1Engine
 from engine.engines.online2 import Online2Engine
 from engine.errors import UnknownEngineError
 
+DEFAULT_ENGINE = "online1"  # the paper's first on-line engine (III-B): `quadgait walk`'s and a request's default
 ENGINES: dict[str, Engine] = {e.name: e for e in (CartTableEngine(), OfflineEngine(), Online1Engine(), Online2Engine())}
 
 

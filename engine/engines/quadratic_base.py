@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from engine.errors import ModelError
+from engine.errors import ModelError, ParameterError
 from engine.models.quadratic import QuadraticSystem
 from engine.models.store import COM_HEIGHT_TOL
 from engine.models.walk_frame import WalkFrame, walk_frame
@@ -104,6 +104,8 @@ class SecondBlockStepper:
         ux = _outer(u, x).ravel()  # (u_1 x, u_2 x)
         if self.E2 is None:
             z = np.concatenate((self.state, ux, u))
+        elif feet is None:
+            raise ParameterError("a quadratic system with a feet input (E2) needs the feet's state s_k", field="feet")
         else:
             z = np.concatenate((self.state, feet, ux, u))
         self.state = self._M @ z
