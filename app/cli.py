@@ -1,4 +1,4 @@
-"""quadgait's command line: ``walk`` writes a pattern, ``identify`` writes a model version, ``model`` lists, promotes and rolls back versions, ``serve`` runs the service.
+"""quadgait's command line: ``walk`` writes a pattern, ``identify`` writes a model version, ``model`` lists, promotes and rolls back versions, ``robot`` derives and checks robot files, ``serve`` runs the service.
 
 Errors print one clear line on stderr and exit with status 2 (bad input) or 1 (failure).
 """
@@ -99,6 +99,10 @@ def _identify(args: argparse.Namespace) -> int:
                 f" quadratic {h['quadratic_rms_x'] * 1e3:.2f}/{h['quadratic_rms_y'] * 1e3:.2f} mm, ratio {h['ratio_rms']:.2f},"
                 f" variance explained {h['variance_explained']:.2f}"
             )
+    for split, r in report["dataset"].get("redrawn", {}).items():
+        if r["count"]:
+            why = ", ".join(f"{k} x{n}" for k, n in sorted(r["by_reason"].items(), key=lambda kv: -kv[1]))
+            print(f"{split}: {r['count']} draws the robot cannot walk were drawn again ({why})")
     v = report["model_version"]
     note = (
         "active (the robot's first model for this key)"
@@ -138,6 +142,37 @@ def _model(args: argparse.Namespace) -> int:
     v = store.rollback(args.robot)
     print(f"active: {_describe(v)}" if v is not None else f"robot {args.robot!r} has no active model for that key now")
     return 0
+
+
+def _robot(args: argparse.Namespace) -> int:
+    from engine.robots.check import check_robot, summary
+
+    if args.robot_command == "init":
+        from engine.robots.derive import derive_robot
+
+        out = Path(args.out) if args.out else None
+        # the file's stem is the robot's name everywhere (CLI, service, model store)
+        name = args.name or (out.stem if out is not None else None)
+        derived = derive_robot(args.urdf, name=name, check=not args.no_check)
+        for g in derived.guesses:
+            print(f"{g.key}: {g.why}", file=sys.stderr)
+        text = derived.to_toml(out)
+        if out is None:
+            sys.stdout.write(text)
+        else:
+            out.write_text(text)
+            print(f"{out}: robot {derived.name!r} written; check it with `quadgait robot check {out}`", file=sys.stderr)
+        return 0
+    problems = check_robot(args.file)
+    if not problems:
+        from engine.robots.registry import load_robot_file
+
+        print(summary(load_robot_file(args.file)))
+        print(f"{args.file}: no problem (it loads and the IK follows a walk of every family at its limits)")
+        return 0
+    for p in problems:
+        print(f"{args.file}: {p.key}: {p.message}")
+    return 2
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -208,6 +243,17 @@ def parser() -> argparse.ArgumentParser:
             default=None,
             help="the model store's folder (default QUADGAIT_MODEL_DIR or ~/.cache/quadgait/models; engine/data holds the shipped models, read-only)",
         )
+
+    r = sub.add_parser("robot", help="robot files: init (derive one from a URDF), check (load and walk it by IK)")
+    rsub = r.add_subparsers(dest="robot_command", required=True)
+    ri = rsub.add_parser("init", help="write a robot file guessed from a URDF and say what was guessed and why")
+    ri.add_argument("urdf")
+    ri.add_argument("--out", default=None, help="robot file to write (default: stdout); its stem is the robot's name")
+    ri.add_argument("--name", default=None, help="the robot's name (default: --out's stem, else the URDF's name)")
+    ri.add_argument("--no-check", action="store_true", help="do not check (and shrink) the step limits by IK")
+    rc = rsub.add_parser("check", help="load a robot file, walk every envelope family by IK, list each problem's key")
+    rc.add_argument("file")
+    r.set_defaults(func=_robot)
 
     s = sub.add_parser("serve", help="run the HTTP/WebSocket service")
     s.add_argument("--host", default=None)

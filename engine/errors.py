@@ -71,7 +71,8 @@ class ModelNotIdentifiedError(ModelError):
     def __init__(self, robot: str, sampling_period: float, com_height: float) -> None:
         super().__init__(
             f"robot {robot!r} has no identified quadratic system for Ts = {sampling_period:g} s and CoM height {com_height:g} m;"
-            f" identify it first (`quadgait identify --robot {robot}`, or an identification job), or use engine cart_table",
+            f" identify it first (`quadgait identify --robot {robot}`, with the robot file's path for a robot file outside"
+            " the project's robots/ folder; or an identification job), or use engine cart_table",
             field="robot",
         )
         self.robot = robot

@@ -163,7 +163,7 @@ def test_robot_file_with_sole_offset(tmp_path, talos_urdf):
         '{ left = { name = "l_sole", parent = "leg_left_6_link", offset = [0.0, 0.0, -0.107] },'
         ' right = { name = "r_sole", parent = "leg_right_6_link", offset = [0.0, 0.0, -0.107] } }'
     )
-    path = tmp_path / "offset.toml"
+    path = tmp_path / "talos_file.toml"
     path.write_text(_talos_file_text(str(talos_urdf), sole_frames=soles))
     robot = load_robot(str(path))
     data = robot.model.createData()
@@ -178,7 +178,7 @@ def test_robot_file_with_sole_offset(tmp_path, talos_urdf):
     "override, needle",
     [
         ({"urdf": None}, "urdf"),
-        ({"name": None}, "name"),
+        ({"name": '"other"'}, "one name"),  # the name is the file's stem (CLI, service, model store)
         ({"sole": None}, "sole"),
         ({"sole": "{ length = 0.21 }"}, "sole.width"),
         ({"sole": "{ length = -0.21, width = 0.1 }"}, "length"),
@@ -200,7 +200,7 @@ def test_robot_file_with_sole_offset(tmp_path, talos_urdf):
     ],
 )
 def test_broken_robot_files_are_robot_errors(tmp_path, talos_urdf, override, needle):
-    path = tmp_path / "broken.toml"
+    path = tmp_path / "talos_file.toml"
     path.write_text(_talos_file_text(str(talos_urdf), **override))
     with pytest.raises(RobotError) as info:
         load_robot(str(path))
@@ -224,7 +224,7 @@ def test_shipped_hrp4c_file_points_outside_the_project():
 
 
 def test_a_robot_file_states_its_envelope_and_min_lateral_comes_from_its_sole(tmp_path, talos_urdf):
-    path = tmp_path / "envelope.toml"
+    path = tmp_path / "talos_file.toml"
     text = _talos_file_text(
         str(talos_urdf),
         step_limits="{ max_forward = 0.25, clearance = 0.02 }",

@@ -19,6 +19,7 @@ in use), and also reported excited.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, replace
 from typing import Callable
 
@@ -26,7 +27,7 @@ import numpy as np
 from scipy.signal import butter, filtfilt
 
 from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
-from engine.errors import PlanError
+from engine.errors import EngineError, IKError, PlanError
 from engine.models.cart_table import CartTable
 from engine.models.walk_frame import DEFAULT_FRAME, WalkFrame, walk_frame
 from engine.planning.footsteps import FootstepPlan, Timing, plan_walk
@@ -64,10 +65,34 @@ class Walk:
 
 
 FAMILIES = ("forward_slow", "forward_fast", "backward", "sideways", "turn_in_place", "mixed")
+# the robot-file key that bounds each family's draws (what to narrow when its draws keep failing)
+FAMILY_KEYS = {
+    "forward_slow": "step_limits.max_forward",
+    "forward_fast": "step_limits.max_forward",
+    "backward": "step_limits.max_backward",
+    "sideways": "step_limits.max_lateral",
+    "turn_in_place": "step_limits.max_yaw",
+    "mixed": "step_limits",
+}
+MAX_DRAWS = 100  # draws of one walk before the robot is declared unable to walk its family
+
+
+def redraw_summary(redraws: list) -> dict:
+    """Counts of refused draws: in all, per family and per reason (the identification report's ``redrawn``)."""
+    out: dict = {"count": len(redraws), "by_family": {}, "by_reason": {}}
+    for r in redraws:
+        out["by_family"][r["family"]] = out["by_family"].get(r["family"], 0) + 1
+        key = f"{r['stage']}: {r['reason']}"
+        out["by_reason"][key] = out["by_reason"].get(key, 0) + 1
+    return out
 
 
 def random_plan(
-    rng: np.random.Generator, params, sampling_period: float = 0.005, family: str | None = None
+    rng: np.random.Generator,
+    params,
+    sampling_period: float = 0.005,
+    family: str | None = None,
+    redraws: list | None = None,
 ) -> FootstepPlan:
     """A random walk command of one family of the robot's walking envelope.
 
@@ -84,17 +109,22 @@ def random_plan(
 
     Timing, where not stated, is drawn between the envelope's shortest phases and 1.2 s / 0.3 s;
     width 1.0-1.15 times the foot spacing. Draws again (from the same generator) when a draw
-    lies outside the robot's limits or envelope (a PlanError).
+    lies outside the robot's limits or envelope (a PlanError), up to ``MAX_DRAWS`` times.
 
     Args:
         family: one of FAMILIES; None draws one.
+        redraws: a list that gets one ``{"family", "stage": "plan", "reason"}`` per draw refused.
+
+    Raises:
+        PlanError: ``MAX_DRAWS`` draws in a row outside the limits or envelope (the last one's reason).
     """
     ts = sampling_period
     q = lambda v: round(round(v / ts) * ts, 9)  # noqa: E731  phase durations on the sample grid
     lim, env = params.limits, params.envelope
     side_room = max(lim.max_lateral - params.foot_spacing - 0.01, 0.0)
     sign = lambda: 1.0 if rng.random() < 0.5 else -1.0  # noqa: E731
-    for _ in range(100):
+    last = None
+    for _ in range(MAX_DRAWS):
         fam = family if family is not None else FAMILIES[int(rng.integers(len(FAMILIES)))]
         ss = q(rng.uniform(env.min_single_support, max(1.2, env.min_single_support)))
         ds = q(rng.uniform(env.min_double_support, max(0.3, env.min_double_support)))
@@ -124,9 +154,28 @@ def random_plan(
             return plan_walk(
                 params, steps, stride, width, turn, lateral, Timing(single_support=ss, double_support=ds), ts
             )
-        except PlanError:
+        except PlanError as exc:
+            last = exc
+            if redraws is not None:
+                redraws.append({"family": fam, "stage": "plan", "reason": _reason(exc)})
             continue
-    raise RuntimeError(f"could not draw a valid {family or 'random'} plan in 100 tries")
+    raise PlanError(
+        f"no valid {family or 'random'} walk in {MAX_DRAWS} draws inside the robot's step limits and envelope;"
+        f" the last: {last.message}",
+        field=last.field,
+    )
+
+
+def _reason(exc: EngineError) -> str:
+    """A short reason of a refused draw, for counting: the error's class and its field or joint."""
+    msg = exc.message
+    joint = re.search(r"needs (\S+) = ", msg)
+    if joint:
+        return f"{type(exc).__name__}: joint limit of {joint.group(1)}"
+    if isinstance(exc, IKError):
+        return f"{type(exc).__name__}: {msg.split(': ', 1)[-1].split(' (')[0][:80]}"
+    field = re.sub(r"\[\d+\]", "[k]", exc.field or "")
+    return f"{type(exc).__name__}: {field or msg[:80]}"
 
 
 def make_walk(
@@ -175,19 +224,45 @@ def make_dataset(
     excitation: float = 0.0,
     frame: str = DEFAULT_FRAME,
     progress: Callable[[float, str], None] | None = None,
+    redraws: list | None = None,
 ) -> list[Walk]:
     """``n_plans`` random walks of ``robot`` drawn from ``seed``, the families of FAMILIES in turn.
 
     The plans depend on ``seed`` only (not on ``excitation``): the same seed gives the same
-    footsteps, plain or excited. Walk i is of family FAMILIES[i % len(FAMILIES)], so any
-    six consecutive walks span the envelope.
+    footsteps, plain or excited, as long as no draw is refused. Walk i is of family
+    FAMILIES[i % len(FAMILIES)], so any six consecutive walks span the envelope.
+
+    A draw the robot cannot walk (outside its step limits or envelope, or a motion the
+    whole-body IK cannot follow within the joint limits) is drawn again from the same
+    generator, never fatal, and recorded in ``redraws`` (``{"walk", "family", "stage",
+    "reason"}``), up to ``MAX_DRAWS`` for one walk.
+
+    Raises:
+        PlanError: ``MAX_DRAWS`` draws of one walk in a row refused (the family, its key and the reasons).
     """
     plans = np.random.default_rng([seed, 0])
     noise = np.random.default_rng([seed, 1])
     walks = []
+    refused = redraws if redraws is not None else []
     for i in range(n_plans):
         family = FAMILIES[i % len(FAMILIES)]
-        walk = make_walk(random_plan(plans, robot.params, family=family), robot, excitation, noise, frame)
+        for _ in range(MAX_DRAWS):
+            mark = len(refused)
+            plan = random_plan(plans, robot.params, family=family, redraws=refused)
+            for r in refused[mark:]:
+                r["walk"] = i
+            try:
+                walk = make_walk(plan, robot, excitation, noise, frame)
+                break
+            except (IKError, PlanError) as exc:
+                refused.append({"walk": i, "family": family, "stage": "whole-body IK", "reason": _reason(exc)})
+        else:
+            reasons = sorted({r["reason"] for r in refused if r["walk"] == i})
+            raise PlanError(
+                f"walk {i} ({family}): {MAX_DRAWS} draws in a row cannot be walked ({'; '.join(reasons)});"
+                f" narrow the robot file's {FAMILY_KEYS[family]} or its [envelope]",
+                field=FAMILY_KEYS[family],
+            )
         walks.append(replace(walk, family=family))
         if progress is not None:
             progress((i + 1) / n_plans, f"walk {i + 1}/{n_plans}")

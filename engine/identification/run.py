@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from engine.identification.dataset import FAMILIES, make_dataset
+from engine.identification.dataset import FAMILIES, make_dataset, redraw_summary
 from engine.identification.fit import evaluate, fit_second_block
 from engine.models.store import ModelStore
 from engine.models.walk_frame import DEFAULT_FRAME
@@ -67,15 +67,24 @@ def identify(
     t0 = time.perf_counter()
     say = progress or (lambda f, m: None)
     n_test = max(2 * len(FAMILIES), n_plans // 4)  # at least two held-out walks of every family
-    fit_set = make_dataset(robot, n_plans, seed, EXCITATION, progress=lambda f, m: say(0.4 * f, f"fit data: {m}"))
+    redraws: dict[str, list] = {"fit": [], "held_out": [], "held_out_excited": []}
+    fit_set = make_dataset(
+        robot,
+        n_plans,
+        seed,
+        EXCITATION,
+        progress=lambda f, m: say(0.4 * f, f"fit data: {m}"),
+        redraws=redraws["fit"],
+    )
     held = make_dataset(
         robot,
         n_test,
         seed + HELD_OUT_SEED_OFFSET,
         0.0,
         progress=lambda f, m: say(0.4 + 0.05 * f, f"held-out data: {m}"),
+        redraws=redraws["held_out"],
     )
-    held_x = make_dataset(robot, n_test, seed + HELD_OUT_SEED_OFFSET, EXCITATION)
+    held_x = make_dataset(robot, n_test, seed + HELD_OUT_SEED_OFFSET, EXCITATION, redraws=redraws["held_out_excited"])
     val = fit_set[::5]
     train = [w for i, w in enumerate(fit_set) if i % 5]
     report = {
@@ -92,6 +101,8 @@ def identify(
             "held_out_seed": seed + HELD_OUT_SEED_OFFSET,
             "families": list(FAMILIES),
             "samples_train": int(sum(w.u.shape[0] for w in train)),
+            # draws the robot could not walk, drawn again (engine.identification.dataset.make_dataset)
+            "redrawn": {k: redraw_summary(v) for k, v in redraws.items()},
         },
         "code_version": _code_version(),
         "python": platform.python_version(),

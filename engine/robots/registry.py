@@ -18,7 +18,7 @@ CoM at (0, 0, com_height), straight above the feet midpoint.
 
 A robot file (``robots/NAME.toml``; relative paths are relative to the file)::
 
-    name = "hrp4c"
+    name = "hrp4c"                              # optional: the file's stem, which it must equal
     urdf = "../../shared/robots/hrp4c_description/urdf/HRP4Cmain.urdf"
     package_dirs = ["../../shared/robots"]      # folders that hold the package:// packages
     step_height = 0.04                          # optional [m]
@@ -121,6 +121,20 @@ def load_robot(name_or_path: str | Path, *, data_dir: str | Path | None = None) 
             robot = _build(spec)
             _CACHE[key] = robot
     return robot
+
+
+def load_robot_file(path: str | Path, *, cache: bool = True) -> Robot:
+    """The robot of a robot file; ``cache=False`` builds it afresh and keeps nothing (robot check/init).
+
+    Raises:
+        RobotError: a robot file that is missing or broken.
+    """
+    if cache:
+        return load_robot(str(Path(path).resolve()))
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise RobotError(f"robot file {str(path)!r} does not exist", field="robot")
+    return _build(_read_robot_file(path.resolve()))
 
 
 def _resolve(name_or_path: str | Path, data_dir: str | Path | None) -> tuple[str, str]:
@@ -234,7 +248,15 @@ def _read_robot_file(path: Path) -> _Spec:
             return {}
         return need(doc, key, dict, key)
 
-    name = need(doc, "name", str, "name")
+    # one name per robot: the file's stem, which the service's catalog, the CLI and the model store all use
+    name = need(doc, "name", str, "name") if "name" in doc else path.stem
+    if name != path.stem:
+        raise RobotError(
+            f"robot file {where!r}: name {name!r} differs from the file's name {path.stem!r}; a robot has one name"
+            f" (the file's stem) in the command line, the service and the model store: rename the file or set"
+            f" name = {path.stem!r}",
+            field="name",
+        )
     urdf = (base / need(doc, "urdf", str, "urdf")).resolve()
     if not urdf.is_file():
         raise RobotError(f"robot file {where!r}: urdf {str(urdf)!r} does not exist", field="urdf")

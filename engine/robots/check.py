@@ -1,0 +1,116 @@
+"""``quadgait robot check``: a robot file loaded and walked by the whole-body IK, every problem with its key.
+
+The checks, each problem naming the robot-file key that changes it:
+
+* the file loads (a :class:`~engine.errors.RobotError` names its key);
+* the half-sitting posture ``q_init`` keeps every leg joint ``MARGIN`` inside its limits
+  (``posture.bend``);
+* a short walk of each envelope family at the robot's own limit and shortest timing
+  (``FAMILY_WALKS``: forward at ``step_limits.max_forward``, backward at ``max_backward``,
+  sideways out to ``max_lateral``, turning by ``max_yaw``), as the cart-table pattern, is
+  followed by the whole-body IK (engine.wholebody.ik: joint limits respected, the CoM and the
+  soles held to 1e-10 m); a walk it cannot follow is a problem of that family's key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from engine.errors import EngineError
+
+MARGIN = 0.02  # [rad] a leg joint of the half-sitting posture closer than this to a limit is reported
+STEPS = 4
+# family -> (the key its extreme is read from, the walk command at it)
+FAMILY_WALKS = {
+    "forward": "step_limits.max_forward",
+    "backward": "step_limits.max_backward",
+    "sideways": "step_limits.max_lateral",
+    "turn": "step_limits.max_yaw",
+}
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing a robot file gets wrong.
+
+    Attributes:
+        key: the robot-file key to change ("step_limits.max_forward", "posture.bend"...).
+        message: what went wrong, with the evidence.
+    """
+
+    key: str
+    message: str
+
+
+def family_walk(params, family: str):
+    """The walk of ``family`` at the robot's own limit and shortest timing (a FootstepPlan)."""
+    from engine.planning.footsteps import Timing, plan_walk
+
+    lim, env = params.limits, params.envelope
+    timing = Timing(single_support=env.min_single_support, double_support=env.min_double_support)
+    kw = {"stride": 0.0}
+    if family == "forward":
+        kw["stride"] = lim.max_forward
+    elif family == "backward":
+        kw["stride"] = -lim.max_backward
+    elif family == "sideways":
+        kw["lateral"] = max(lim.max_lateral - params.foot_spacing, 0.0)
+    elif family == "turn":
+        kw["turn"] = lim.max_yaw
+    else:
+        raise ValueError(f"unknown family {family!r}; known: {', '.join(FAMILY_WALKS)}")
+    return plan_walk(params, STEPS, timing=timing, **kw)
+
+
+def family_problems(robot) -> list[Problem]:
+    """The problems of a loaded robot: its half-sitting posture and a walk of every family."""
+    from engine.identification.dataset import make_walk  # the same walk the identification makes
+
+    problems = []
+    model = robot.model
+    for side, names in robot.leg_joints.items():
+        for name in names:
+            j = model.getJointId(name)
+            i = model.idx_qs[j]
+            v, lo, hi = robot.q_init[i], model.lowerPositionLimit[i], model.upperPositionLimit[i]
+            if min(v - lo, hi - v) < MARGIN:
+                problems.append(
+                    Problem(
+                        "posture.bend",
+                        f"half-sitting posture: {name} = {v:.4f} rad is within {MARGIN} rad of its limits "
+                        f"[{lo:.4f}, {hi:.4f}]: bend the legs differently",
+                    )
+                )
+    for family, key in FAMILY_WALKS.items():
+        try:
+            make_walk(family_walk(robot.params, family), robot)
+        except EngineError as exc:
+            problems.append(Problem(key, f"{family} walk at {key}: {exc.message}"))
+    return problems
+
+
+def check_robot(path: str | Path) -> list[Problem]:
+    """Every problem of the robot file at ``path`` (an empty list: it loads and walks every family)."""
+    from engine.robots.registry import load_robot_file
+
+    try:
+        robot = load_robot_file(Path(path), cache=False)
+    except EngineError as exc:
+        return [Problem(exc.field or "robot", exc.message)]
+    return family_problems(robot)
+
+
+def summary(robot) -> str:
+    """One line on a loaded robot: mass, CoM height, spacing, limits."""
+    p = robot.params
+    lim = p.limits
+    return (
+        f"{p.name}: {robot.mass:.1f} kg, CoM {p.com_height:.3f} m above the soles, soles {p.foot_spacing:.3f} m apart,"
+        f" sole {p.sole.length:.3f} x {p.sole.width:.3f} m; steps forward {lim.max_forward:.3f} m, backward"
+        f" {lim.max_backward:.3f} m, lateral {lim.min_lateral:.3f}..{lim.max_lateral:.3f} m, yaw {lim.max_yaw:.2f} rad;"
+        f" timing {p.envelope.min_single_support:g} s / {p.envelope.min_double_support:g} s; "
+        f"{int(np.sum(robot.model.nqs[2:]))} joints"
+    )
