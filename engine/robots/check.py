@@ -9,7 +9,8 @@ The checks, each problem naming the robot-file key that changes it:
   (``FAMILY_WALKS``: forward at ``step_limits.max_forward``, backward at ``max_backward``,
   sideways out to ``max_lateral``, turning by ``max_yaw``), as the cart-table pattern, is
   followed by the whole-body IK (engine.wholebody.ik: joint limits respected, the CoM and the
-  soles held to 1e-10 m); a walk it cannot follow is a problem of that family's key.
+  soles held to 1e-10 m) with no leg joint reaching a limit; a walk it cannot follow, or that
+  drives a joint to its limit (the pelvis then yields), is a problem of that family's key.
 """
 
 from __future__ import annotations
@@ -67,8 +68,6 @@ def family_walk(params, family: str):
 
 def family_problems(robot) -> list[Problem]:
     """The problems of a loaded robot: its half-sitting posture and a walk of every family."""
-    from engine.identification.dataset import make_walk  # the same walk the identification makes
-
     problems = []
     model = robot.model
     for side, names in robot.leg_joints.items():
@@ -86,10 +85,49 @@ def family_problems(robot) -> list[Problem]:
                 )
     for family, key in FAMILY_WALKS.items():
         try:
-            make_walk(family_walk(robot.params, family), robot)
+            ik = family_ik(robot, family_walk(robot.params, family))
         except EngineError as exc:
             problems.append(Problem(key, f"{family} walk at {key}: {exc.message}"))
+            continue
+        if ik.limited.any():
+            # the IK kept the soles and the CoM by tilting the pelvis: legal, but the edge of the
+            # envelope should leave the joints clear of their stops
+            i = int(np.argmax(ik.limited))
+            q = ik.q[ik.limited]
+            at = sorted(name for names in robot.leg_joints.values() for name in names if _at_limit(model, name, q))
+            problems.append(
+                Problem(
+                    key,
+                    f"{family} walk at {key}: whole-body IK at sample {i} needs {', '.join(at)} at its limit"
+                    f" ({int(ik.limited.sum())} samples; the pelvis yields there): narrow {key}",
+                )
+            )
     return problems
+
+
+def _at_limit(model, name: str, q: np.ndarray) -> bool:
+    i = model.idx_qs[model.getJointId(name)]
+    return bool(
+        np.any((q[:, i] <= model.lowerPositionLimit[i] + 1e-9) | (q[:, i] >= model.upperPositionLimit[i] - 1e-9))
+    )
+
+
+def family_ik(robot, plan):
+    """The cart-table pattern of ``plan`` walked by the whole-body IK (its IKResult), as the pipeline moves it."""
+    from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
+    from engine.planning.timeline import build_timeline
+    from engine.wholebody.ik import solve_ik
+    from engine.wholebody.pipeline import YAW_COMPENSATION
+
+    params = robot.params
+    ts = plan.sampling_period
+    tl = build_timeline(plan, params)
+    c0 = tl.zmp_reference[0]
+    _, x1, _ = track_from_rest(cart_table_gains(params, ts, PreviewOptions())[1], tl.zmp_reference[1:] - c0, c0)
+    com = np.column_stack([x1[:, 0], x1[:, 3], np.full(tl.n_samples, params.com_height)])
+    return solve_ik(
+        robot, com, tl.feet, footstep_index=tl.footstep_index, yaw_compensation=YAW_COMPENSATION, sampling_period=ts
+    )
 
 
 def check_robot(path: str | Path) -> list[Problem]:

@@ -408,7 +408,11 @@ def derive_robot(urdf: str | Path, *, name: str | None = None, check: bool = Tru
     guesses: list[Guess] = []
     say = lambda key, value, why: guesses.append(Guess(key, value, why))  # noqa: E731
     rname = name or re.sub(r"[^a-z0-9_]+", "_", (root.get("name") or urdf.stem).lower()).strip("_") or urdf.stem
-    say("name", rname, "the URDF's robot name" if name is None else "given")
+    say(
+        "name",
+        rname,
+        "the URDF's robot name" if name is None else "given (the robot file's stem: its one name everywhere)",
+    )
     dirs, missing = package_dirs_of(urdf, root)
     say(
         "package_dirs",
@@ -553,14 +557,16 @@ def derive_robot(urdf: str | Path, *, name: str | None = None, check: bool = Tru
 
 def _envelope(limits: StepLimits, spacing: float) -> Envelope:
     period = 1.0  # [s] 0.8 s single + 0.2 s double support
+    up = lambda v: math.ceil(v * 1e4 - 1e-6) / 1e4  # noqa: E731  written with 4 decimals, never below the limit's speed
     return Envelope(
         min_single_support=0.8,
         min_double_support=0.2,
-        max_forward_speed=round(limits.max_forward / period, 4),
-        max_backward_speed=round(limits.max_backward / period, 4),
-        max_lateral_speed=round(max(limits.max_lateral - spacing, 0.002) / (2 * period), 4),
+        max_forward_speed=up(limits.max_forward / period),
+        max_backward_speed=up(limits.max_backward / period),
+        # a sideways walk moves its leading foot out by the room beside the spacing every two steps
+        max_lateral_speed=up(max(limits.max_lateral - spacing, 0.002) / (2 * period)),
         # a turning walk turns its leading foot by max_yaw every two steps (engine.planning.feasibility)
-        max_turn_rate=round(limits.max_yaw / (2 * period), 4),
+        max_turn_rate=up(limits.max_yaw / (2 * period)),
     )
 
 
@@ -573,9 +579,7 @@ def _spacing(model: pin.Model, sole_frames: Mapping[str, Any], sole_z, q0: np.nd
         if isinstance(e, str):
             ys[side] = data.oMf[model.getFrameId(e)].translation[1]
         else:
-            m = data.oMf[model.getFrameId(e["parent"])] * pin.SE3(
-                pin.rpy.rpyToMatrix(*e["rpy"]), np.array(e["offset"])
-            )
+            m = data.oMf[model.getFrameId(e["parent"])] * pin.SE3(pin.rpy.rpyToMatrix(*e["rpy"]), np.array(e["offset"]))
             ys[side] = m.translation[1]
     return float(ys["left"] - ys["right"])
 
@@ -670,7 +674,7 @@ def _fit_limits(derived: DerivedRobot, why: dict[str, str], spacing: float) -> t
 
 def _reason(problems, key: str) -> str:
     p = next(p for p in problems if p.key == key)
-    return p.message.split(": ", 1)[-1][:120]
+    return p.message.split(": ", 1)[-1][:240]
 
 
 def _load(derived: DerivedRobot):

@@ -38,6 +38,15 @@ the derivative of A_z and I_zz in q (of relative size w T), so the last Newton s
 linearly at that rate instead of quadratically. The CoM and the soles are held exactly as without it.
 Sample 0 keeps the rest posture's upper body.
 
+Joint limits: a sample whose Newton solution leaves a leg joint's limits (or that Newton does
+not solve) is solved again with the limits as bounds (:meth:`LegIK._solve_limited`, one QP per
+Gauss-Newton step through qpsolvers / daqp): the soles and the CoM stay hard (to ``tolerance``),
+the base orientation (and the yaw equation) becomes the soft task that yields, so that the
+pelvis tilts a little rather than a joint going through its stop. Where no limit is active the
+posture is the square system's, to the same 1e-10 bound; an IKError is raised only when no
+motion within the limits puts the CoM and the soles on their targets. ``IKResult.limited`` marks
+the samples where a limit was active.
+
 Build and solve are separate: :class:`LegIK` is built once per robot (a pinocchio model
 reduced to the legs, with the locked joints at the rest posture; it keeps the full model's
 masses, so the CoM is the whole robot's), then :meth:`LegIK.solve` runs along a pattern.
@@ -63,6 +72,8 @@ if TYPE_CHECKING:
 SIDES = ("left", "right")
 YAW_RETURN_TIME = 1.0  # [s] time constant of the compensating upper body's return to its rest yaw
 PROGRESS_EVERY = 100  # samples between progress reports (a cancelled caller stops there)
+LM_DAMPING = 1e-8  # damping of the limited solve's steps: makes its QP strictly convex, vanishes with the step
+LIMITED_STEP_TOL = 1e-9  # [rad or m] the limited solve stops once its step is this small (the soft task settled)
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,6 +88,8 @@ class IKResult:
         iterations_mean: Newton steps per sample, averaged over the samples.
         residual: per-sample task residual norm, shape (N,) [m].
         iterations: per-sample Newton steps, shape (N,).
+        limited: per sample, whether a joint limit was active there, so that the base
+            orientation (the soft task) yielded to keep the CoM and the soles exact, shape (N,).
     """
 
     q: np.ndarray  # (N, nq)
@@ -84,6 +97,7 @@ class IKResult:
     iterations_mean: float
     residual: np.ndarray  # (N,) [m]
     iterations: np.ndarray  # (N,)
+    limited: np.ndarray | None = None  # (N,) bool: a joint limit was active (the base orientation yielded)
 
 
 class LegIK:
@@ -248,6 +262,8 @@ class LegIK:
         residual = np.empty(n)
         iterations = np.empty(n, dtype=int)
         q_prev = step_prev = None
+        lower, upper = self.lower, self.upper
+        limited = np.zeros(n, dtype=bool)
 
         for i in range(n):
             if progress is not None and i % PROGRESS_EVERY == 0:
@@ -311,16 +327,24 @@ class LegIK:
                 q = integrate(red, q, dq)
                 k += 1
             res = math.sqrt(e2)
-            if not res < tolerance:
-                fs = None if footstep_index is None else int(footstep_index[i])
-                where = f"sample {i}" + ("" if fs is None else f" (footstep {fs})")
-                raise IKError(
-                    f"whole-body IK cannot reach the targets at {where}: task residual {res:.3g} m "
-                    f"after {k} Newton steps (bound {tolerance:g} m): out of the legs' reach, or a singular posture",
-                    sample=i,
-                    residual=res,
-                    footstep=fs,
+            joints = q[7:]
+            if not (res < tolerance and np.all(joints >= lower) and np.all(joints <= upper)):
+                # a joint limit in the way (or a target the square system misses): the limited solve,
+                # in which the base orientation yields and the CoM and the soles stay exact
+                prev = out[i - 1] if i > 0 else None
+                q, res, k2 = self._solve_limited(
+                    q,
+                    (t_l, t_r, rb_t, c_t),
+                    i,
+                    prev,
+                    (rate_b, theta_rest) if yaw_comp else None,
+                    tolerance,
+                    max_iterations,
+                    footstep_index,
+                    sampling_period,
                 )
+                k += k2
+                limited[i] = True
             out[i] = q
             residual[i] = res
             iterations[i] = k
@@ -332,6 +356,113 @@ class LegIK:
             iterations_mean=float(iterations.mean()),
             residual=residual,
             iterations=iterations,
+            limited=limited,
+        )
+
+    def _solve_limited(
+        self,
+        q: np.ndarray,
+        targets: tuple,
+        i: int,
+        q_before: np.ndarray | None,
+        yaw_targets: tuple | None,
+        tolerance: float,
+        max_iterations: int,
+        footstep_index: np.ndarray | None,
+        sampling_period: float | None,
+    ) -> tuple[np.ndarray, float, int]:
+        """One sample's posture within the joint limits: a QP per Gauss-Newton step.
+
+        The soles (12 equations) and the CoM (3) are hard, the base orientation (3; and the yaw
+        equation with yaw compensation) soft, the joints bounded:
+
+            min |J_s dq + e_s|^2 + LM_DAMPING |dq|^2   s.t.   J_h dq = -e_h,   lower <= q_j + dq_j <= upper
+
+        (daqp through qpsolvers: a dual active-set method, exact on the equality). The damping
+        vanishes with dq, so it does not move the solution. Starts from the joints clamped into
+        their limits.
+
+        Returns:
+            (reduced q, hard-task residual [m], Gauss-Newton steps).
+
+        Raises:
+            IKError: no motion within the joint limits puts the CoM and the soles on their targets.
+        """
+        import qpsolvers  # only here: most walks never reach a limit
+
+        t_l, t_r, rb_t, c_t = targets
+        red = self.reduced
+        data = red.createData()
+        lid, rid = self.sole_ids["left"], self.sole_ids["right"]
+        nv = red.nv
+        yaw_comp = self.yaw_joint is not None
+        n_soft = 4 if yaw_comp else 3
+        q = q.copy()
+        q[7:] = np.clip(q[7:], self.lower, self.upper)
+        local = pin.ReferenceFrame.LOCAL
+        jac = np.zeros((15 + n_soft, nv))
+        err = np.zeros(15 + n_soft)
+        lb = np.full(nv, -np.inf)
+        ub = np.full(nv, np.inf)
+        damping = LM_DAMPING * np.eye(nv)
+        res, step = math.inf, math.inf
+        for k in range(max_iterations + 1):
+            pin.computeJointJacobians(red, data, q)
+            pin.updateFramePlacements(red, data)
+            jc = pin.jacobianCenterOfMass(red, data, True)
+            m_l = t_l.actInv(data.oMf[lid])
+            m_r = t_r.actInv(data.oMf[rid])
+            r_b = rb_t @ data.oMi[1].rotation
+            err[0:6] = pin.log6(m_l).vector
+            err[6:12] = pin.log6(m_r).vector
+            err[12:15] = data.com[0] - c_t
+            err[15:18] = pin.log3(r_b)
+            jac[0:6] = pin.Jlog6(m_l) @ pin.getFrameJacobian(red, data, lid, local)
+            jac[6:12] = pin.Jlog6(m_r) @ pin.getFrameJacobian(red, data, rid, local)
+            jac[12:15] = jc
+            jac[15:18, :] = 0.0
+            jac[15:18, 3:6] = pin.Jlog3(r_b)
+            if yaw_comp:
+                rate_b, theta_rest = yaw_targets
+                yv, yq, i_up = self.yaw_v, self.yaw_q, self.upper_inertia
+                if q_before is None:
+                    err[18] = q[yq] - theta_rest
+                    jac[18] = 0.0
+                    jac[18, yv] = 1.0
+                else:
+                    ag = pin.ccrba(red, data, q, np.zeros(nv))
+                    target = data.Ig.inertia[2, 2] * rate_b[i] - i_up * (q_before[yq] - theta_rest) / YAW_RETURN_TIME
+                    err[18] = (ag[5] @ pin.difference(red, q_before, q) - target * sampling_period) / i_up
+                    jac[18] = ag[5] @ pin.dDifference(red, q_before, q, pin.ArgumentPosition.ARG1) / i_up
+            res = float(np.linalg.norm(err[:15]))
+            if res < tolerance and step < LIMITED_STEP_TOL:
+                return q, res, k
+            if k == max_iterations:
+                break
+            lb[6:] = self.lower - q[7:]
+            ub[6:] = self.upper - q[7:]
+            js, es = jac[15:], err[15:]
+            dq = qpsolvers.solve_qp(
+                js.T @ js + damping, js.T @ es, None, None, jac[:15], -err[:15], lb, ub, solver="daqp"
+            )
+            if dq is None:
+                break
+            step = float(np.linalg.norm(dq))
+            q = pin.integrate(red, q, dq)
+            q[7:] = np.clip(q[7:], self.lower, self.upper)  # rounding only: the QP kept them inside
+        if res < tolerance:
+            return q, res, k  # the hard tasks are met; the soft one has not quite settled
+        at = np.flatnonzero((q[7:] <= self.lower + 1e-9) | (q[7:] >= self.upper - 1e-9))
+        names = ", ".join(f"{self.leg_names[j]} = {q[7 + j]:.4f} rad" for j in at) or "none"
+        fs = None if footstep_index is None else int(footstep_index[i])
+        where = f"sample {i}" + ("" if fs is None else f" (footstep {fs})")
+        raise IKError(
+            f"whole-body IK at {where}: no motion within the joint limits puts the CoM and the soles on their"
+            f" targets (residual {res:.3g} m after {k} steps, bound {tolerance:g} m; joints at a limit: {names}):"
+            " out of the legs' reach within their limits",
+            sample=i,
+            residual=res,
+            footstep=fs,
         )
 
     def _default_start(self, p_left: np.ndarray, p_right: np.ndarray, rot_base: np.ndarray) -> np.ndarray:
@@ -458,9 +589,9 @@ def solve_ik(
         IKResult with q (N, nq), residual_max [m], iterations_mean.
 
     Raises:
-        IKError: a sample whose residual stays above ``tolerance`` after ``max_iterations``
-            steps (target out of reach), or whose solution leaves a joint's limits; it names the
-            sample, the footstep (from ``footstep_index``) and the residual.
+        IKError: a sample where no posture within the joint limits puts the CoM and the soles on
+            their targets to ``tolerance`` (out of reach); it names the sample, the footstep (from
+            ``footstep_index``), the residual and the joints at a limit.
     """
     return build_ik(robot, yaw_compensation).solve(
         com,
