@@ -114,3 +114,52 @@ def test_the_shipped_fit_report_gives_each_family_its_held_out_figures():
         got = evaluate(qs, mine)
         assert got["ratio_rms"] == pytest.approx(by_family[family]["ratio_rms"], rel=1e-6), family
         assert got["ratio_rms"] < 1.0, family  # the quadratic system beats the cart-table on every family
+
+
+class _StubRobot:
+    """A robot for the draws alone: make_walk is replaced, only the parameters are read."""
+
+    params = TALOS
+
+
+def test_draws_the_robot_cannot_walk_are_redrawn_and_counted(monkeypatch):
+    from engine.errors import IKError
+    from engine.identification import dataset
+
+    calls = []
+
+    def make_walk(plan, robot, excitation, noise, frame):
+        calls.append(plan)
+        if len(calls) % 3 == 1:  # every third walk: the IK cannot follow it
+            raise IKError("whole-body IK at sample 9: no motion within the joint limits", sample=9, residual=1e-3)
+        return Walk(plan, None, None, None, None, None)
+
+    monkeypatch.setattr(dataset, "make_walk", make_walk)
+    redraws = []
+    walks = dataset.make_dataset(_StubRobot(), 6, seed=3, redraws=redraws)
+    assert len(walks) == 6 and [w.family for w in walks] == list(dataset.FAMILIES)
+    ik = [r for r in redraws if r["stage"] == "whole-body IK"]
+    assert len(ik) == len(calls) - 6  # every failed walk drawn again, and only those
+    assert all(r["reason"].startswith("IKError") for r in ik)
+    # the walk that counted is the draw after the refused one, of the same family
+    assert [r["walk"] for r in ik] == sorted(r["walk"] for r in ik)
+    summary = dataset.redraw_summary(redraws)
+    assert summary["count"] == len(redraws)
+    assert sum(summary["by_family"].values()) == len(redraws) == sum(summary["by_reason"].values())
+
+
+def test_a_family_the_robot_never_walks_names_its_key(monkeypatch):
+    from engine.errors import IKError, PlanError
+    from engine.identification import dataset
+
+    def make_walk(plan, robot, excitation, noise, frame):
+        if plan.footsteps[2].x == plan.footsteps[0].x and plan.footsteps[2].yaw == plan.footsteps[0].yaw:
+            raise IKError("whole-body IK at sample 1: out of reach", sample=1, residual=1.0)  # sideways: never
+        return Walk(plan, None, None, None, None, None)
+
+    monkeypatch.setattr(dataset, "make_walk", make_walk)
+    monkeypatch.setattr(dataset, "MAX_DRAWS", 5)
+    with pytest.raises(PlanError) as info:
+        dataset.make_dataset(_StubRobot(), 6, seed=0)
+    assert info.value.field == "step_limits.max_lateral"
+    assert "walk 3 (sideways): 5 draws" in info.value.message

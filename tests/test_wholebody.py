@@ -141,22 +141,59 @@ def test_unreachable_step_names_its_sample_and_footstep():
     assert err.evidence()["footstep"] == k
 
 
-def test_joint_limit_violation_is_an_ik_error():
+def test_a_joint_limit_in_the_way_is_respected_with_the_tasks_exact():
+    """The left foot turned inwards past its hip yaw limit relative to the base (whose yaw is the
+    mean of the feet yaws): the base yields (turns), the hip yaw stops at its limit, the soles and
+    the CoM stay exact."""
     robot = load_robot("talos")
     model = robot.model
     hip_yaw = robot.leg_joints["left"][0]
-    lower = model.lowerPositionLimit[model.idx_qs[model.getJointId(hip_yaw)]]
-    # the left foot turned inwards past its hip yaw limit relative to the base (whose yaw is
-    # the mean of the feet yaws), with a comfortable stance otherwise
+    i_hip = model.idx_qs[model.getJointId(hip_yaw)]
+    lower = model.lowerPositionLimit[i_hip]
     yaw = 2.0 * lower - 0.1
     half = 0.5 * robot.params.foot_spacing
     n = 3
     com = np.tile([0.0, 0.0, robot.params.com_height - 0.02], (n, 1))
     feet = {"left": np.tile([0.0, half + 0.02, 0.0, yaw], (n, 1)), "right": np.tile([0.0, -half, 0.0, 0.0], (n, 1))}
+    res = solve_ik(robot, com, feet, footstep_index=np.array([5, 5, 5]))
+    assert res.limited.all()
+    assert res.residual_max < BOUND
+    lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    assert np.all(res.q[:, 7:] >= lo) and np.all(res.q[:, 7:] <= hi)
+    assert res.q[:, i_hip] == pytest.approx(lower, abs=1e-12)  # at its stop, not through it
+    data = model.createData()
+    for q in res.q:
+        pin.framesForwardKinematics(model, data, q)
+        assert np.linalg.norm(pin.centerOfMass(model, data, q, False) - com[0]) < 2 * BOUND
+        for side in ("left", "right"):
+            m = data.oMf[model.getFrameId(robot.sole_frames[side])]
+            assert np.linalg.norm(m.translation - feet[side][0, :3]) < 2 * BOUND
+            assert abs(wrap_angle(_yaw(m.rotation) - feet[side][0, 3])) < 1e-10
+        # the base turned towards the left foot, away from the mean yaw it keeps when it can
+        assert _yaw(data.oMi[1].rotation) < mean_yaw(yaw, 0.0) - 0.01
+
+
+def test_no_motion_within_the_limits_is_an_ik_error():
+    """Both feet turned inwards by more than the two hip yaws' ranges allow with any base yaw."""
+    robot = load_robot("talos")
+    model = robot.model
+    lo_l = model.lowerPositionLimit[model.idx_qs[model.getJointId(robot.leg_joints["left"][0])]]
+    hi_r = model.upperPositionLimit[model.idx_qs[model.getJointId(robot.leg_joints["right"][0])]]
+    # left yaw - base yaw >= lo_l and right yaw - base yaw <= hi_r need 2 a <= hi_r - lo_l
+    a = 0.5 * (hi_r - lo_l) + 0.3
+    half = 0.5 * robot.params.foot_spacing + 0.05
+    n = 2
+    com = np.tile([0.0, 0.0, robot.params.com_height - 0.02], (n, 1))
+    feet = {"left": np.tile([0.0, half, 0.0, -a], (n, 1)), "right": np.tile([0.0, -half, 0.0, a], (n, 1))}
     with pytest.raises(IKError) as info:
-        solve_ik(robot, com, feet, footstep_index=np.array([5, 5, 5]))
-    assert hip_yaw in info.value.message
-    assert info.value.footstep == 5
+        solve_ik(robot, com, feet, footstep_index=np.array([5, 5]))
+    assert "no motion within the joint limits" in info.value.message
+    assert info.value.footstep == 5 and info.value.residual > BOUND
+
+
+def test_no_limit_is_active_on_a_plain_walk(walk):
+    _, _, res = walk
+    assert not res.limited.any()  # the square system's postures, to the 1e-10 m bound
 
 
 def test_ik_rejects_bad_shapes():
