@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import HRP4C_DIR, PLANS, REPO_ROOT, RESULTS, TIMING, write_section
+from common import HRP4C_DIR, PLANS, REPO_ROOT, RESULTS, TIMING, bench_robot, write_section
 
 from engine.engines import ENGINES, get_engine
 from engine.engines.base import options_from_dict
@@ -126,7 +126,7 @@ def plot(robot: str, plan_name: str, name: str, pattern) -> Path:
 
 
 def bench(robot_name: str, repeat: int, plots: bool) -> list[dict]:
-    robot = load_robot(robot_name)
+    robot = bench_robot(robot_name)
     ensure_model(robot)
     rows = []
     for plan_name, cmd in PLANS.items():
@@ -470,7 +470,9 @@ def main() -> None:
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument(
-        "--robots", default="talos,hrp4c", help="comma-separated (hrp4c only when its description is present)"
+        "--robots",
+        default="talos,hrp4c,g1",
+        help="comma-separated (hrp4c only when its description is present; g1 from `robot init` on example-robot-data's G1)",
     )
     ap.add_argument("--growth-only", action="store_true", help="only the growth table (printed, not written)")
     args = ap.parse_args()

@@ -40,13 +40,12 @@ import time
 
 from bench_engines import MODELS  # the shipped models and the user's (HRP-4C's)
 from bench_simulation import blame  # pattern or servo: the same pattern with better servos
-from common import HRP4C_DIR, write_section
+from common import HRP4C_DIR, bench_robot, write_section
 from engine.engines import ENGINES
 from engine.errors import EngineError
 from engine.generate import generate
 from engine.planning import feasibility
 from engine.planning.footsteps import Timing, plan_walk
-from engine.robots.registry import load_robot
 from engine.simulation.pipeline import add_simulation
 from engine.simulation.run import SimulationOptions
 
@@ -263,7 +262,7 @@ def table(rows: list[dict]) -> list[str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--robots", nargs="*", default=["talos", "hrp4c"])
+    ap.add_argument("--robots", nargs="*", default=["talos", "hrp4c", "g1"])  # g1: `robot init`'s file
     ap.add_argument("--engines", nargs="*", default=list(ENGINES))
     ap.add_argument("--families", nargs="*", default=list(FAMILY_ORDER))
     ap.add_argument("--no-write", action="store_true")
@@ -285,7 +284,7 @@ def main() -> None:
         if name == "hrp4c" and not HRP4C_DIR.is_dir():
             print(f"hrp4c: no description at {HRP4C_DIR}, skipped")
             continue
-        robot = load_robot(name)
+        robot = bench_robot(name)
         if args.fast:
             # the issue's target timing may lie outside the measured envelope: lift the timing bounds only
             env = dataclasses.replace(
@@ -299,7 +298,7 @@ def main() -> None:
             )
             robot = dataclasses.replace(robot, params=dataclasses.replace(robot.params, envelope=env))
         robots.append(robot)
-        env_lines += envelope_lines(load_robot(name))
+        env_lines += envelope_lines(bench_robot(name))
         fams = families(robot.params, Timing(*args.fast) if args.fast else None)
         mine = []
         for fam in args.families:

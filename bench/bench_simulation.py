@@ -41,7 +41,7 @@ from dataclasses import replace
 
 import numpy as np
 from bench_engines import MODELS, ensure_model  # the quadratic engines need the robot's identified model (in MODELS)
-from common import HRP4C_DIR, PLANS, RESULTS, TIMING, write_section
+from common import HRP4C_DIR, PLANS, RESULTS, TIMING, bench_robot, write_section
 from engine.engines import ENGINES
 from engine.errors import EngineError
 from engine.generate import generate
@@ -321,7 +321,7 @@ def yaw_study(robots: list[str]) -> list[dict]:
 
     rows = []
     for name in robots:
-        robot = load_robot(name)
+        robot = bench_robot(name)
         has_model = MODELS.active(robot.name, 0.005, robot.params.com_height) is not None
         engines = [e for e in ENGINES if e == "cart_table" or has_model]
         jq = robot.model.idx_qs[robot.model.getJointId(build_ik(robot, True).yaw_joint)]
@@ -419,10 +419,11 @@ def main() -> None:
         robots.append("hrp4c")
     else:
         print(f"hrp4c: skipped ({HRP4C_DIR} not found)")
+    robots.append("g1")  # `robot init`'s file of example-robot-data's G1, unedited
     options = SimulationOptions()
     rows = []
     for name in robots:
-        robot = load_robot(name)
+        robot = bench_robot(name)
         ensure_model(robot)
         for engine in ENGINES:
             for plan_name in PLANS:

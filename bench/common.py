@@ -39,3 +39,23 @@ def write_section(name: str, text: str) -> None:
         RESULTS.parent.mkdir(parents=True, exist_ok=True)
         doc = "# Results\n\n" + block + "\n"
     RESULTS.write_text(doc)
+
+
+def bench_robot(name: str):
+    """A bench robot by name: the registry's as they are; "g1", the Unitree G1, from the robot file
+    `robot init` writes from the installed example-robot-data package (into a temporary folder,
+    never the project), unedited."""
+    import tempfile
+
+    from engine.robots.registry import example_robot_data_dir, load_robot
+
+    if name != "g1":
+        return load_robot(name)
+    from engine.robots.derive import derive_robot
+
+    out = Path(tempfile.gettempdir()) / "quadgait-bench-g1" / "g1.toml"
+    if not out.is_file():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        urdf = example_robot_data_dir() / "robots" / "g1_description" / "urdf" / "g1_29dof_rev_1_0.urdf"
+        out.write_text(derive_robot(urdf, name="g1").to_toml(out))
+    return load_robot(str(out))

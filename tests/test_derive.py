@@ -84,7 +84,9 @@ def test_g1_bend_is_flat_footed_and_clear_of_the_limits(g1):
     model = robot.model
     for name, v in derived.bend.items():
         i = model.idx_qs[model.getJointId(name)]
-        assert model.lowerPositionLimit[i] + derive.LIMIT_MARGIN <= v <= model.upperPositionLimit[i] - derive.LIMIT_MARGIN
+        assert (
+            model.lowerPositionLimit[i] + derive.LIMIT_MARGIN <= v <= model.upperPositionLimit[i] - derive.LIMIT_MARGIN
+        )
     for side in ("left", "right"):
         hip, knee, ankle = (derived.bend[f"{side}_{j}_joint"] for j in ("hip_pitch", "knee", "ankle_pitch"))
         assert hip + knee + ankle == pytest.approx(0.0, abs=1e-3)  # parallel pitch axes: the foot stays flat

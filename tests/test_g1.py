@@ -1,0 +1,54 @@
+"""The Unitree G1, the third tested robot: `robot init`'s file, unedited, identified and walked.
+
+The robot file is generated at test time from the installed example-robot-data package (never
+copied into the project) and identified into a temporary model store (a reduced number of plans
+to keep the suite bounded; bench/bench_robots.py runs the 40-plan identification).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from engine.generate import generate
+from engine.identification.run import identify
+from engine.models.store import ModelStore
+from engine.planning.footsteps import Timing, plan_walk
+from engine.robots.derive import derive_robot
+from engine.robots.registry import load_robot_file
+from tests.g1 import G1_URDF
+
+PLANS = 12  # walks of the fit (and 12 held out, plain and excited)
+
+
+@pytest.fixture(scope="module")
+def g1(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("g1")
+    out = folder / "g1.toml"
+    out.write_text(derive_robot(G1_URDF, name="g1").to_toml(out))
+    robot = load_robot_file(out)
+    models = ModelStore(folder / "models")
+    report = identify(robot, PLANS, 0, models)
+    return robot, models, report
+
+
+def test_g1_identification_completes_and_says_what_it_redrew(g1):
+    robot, models, report = g1
+    assert report["robot"] == "g1"
+    assert models.active("g1", 0.005, robot.params.com_height) is not None
+    red = report["dataset"]["redrawn"]
+    assert set(red) == {"fit", "held_out", "held_out_excited"}
+    for r in red.values():
+        assert r["count"] == sum(r["by_reason"].values())
+    # the quadratic system explains part of the residual on walks it never saw
+    assert report["shipped"]["held_out"]["ratio_rms"] < 1.0
+
+
+def test_g1_quadratic_engines_halve_the_cart_tables_multibody_error(g1):
+    robot, models, _ = g1
+    plan = plan_walk(robot.params, 8, stride=0.15, timing=Timing(0.8, 0.2))
+    err = {
+        name: generate(plan, robot, name, include={"multibody"}, models=models).metrics["multibody_zmp_error_max"]
+        for name in ("cart_table", "offline", "online1", "online2")
+    }
+    for name in ("offline", "online1", "online2"):
+        assert err[name] <= 0.5 * err["cart_table"], err
