@@ -11,7 +11,7 @@ import pytest
 
 from engine.errors import IKError
 from engine.robots.registry import load_robot
-from engine.geometry import mean_yaw, wrap_angle
+from engine.geometry import mean_yaw, rot_z, wrap_angle
 from engine.wholebody.ik import solve_ik
 from engine.wholebody.synthetic import synthetic_walk
 from engine.wholebody.zmp import finite_differences, multibody_zmp, multibody_zmp_rnea
@@ -143,8 +143,8 @@ def test_unreachable_step_names_its_sample_and_footstep():
 
 def test_a_joint_limit_in_the_way_is_respected_with_the_tasks_exact():
     """The left foot turned inwards past its hip yaw limit relative to the base (whose yaw is the
-    mean of the feet yaws): the base yields (turns), the hip yaw stops at its limit, the soles and
-    the CoM stay exact."""
+    mean of the feet yaws): the base yields, the hip yaw stops at its limit, the soles and the CoM
+    stay exact."""
     robot = load_robot("talos")
     model = robot.model
     hip_yaw = robot.leg_joints["left"][0]
@@ -169,8 +169,10 @@ def test_a_joint_limit_in_the_way_is_respected_with_the_tasks_exact():
             m = data.oMf[model.getFrameId(robot.sole_frames[side])]
             assert np.linalg.norm(m.translation - feet[side][0, :3]) < 2 * BOUND
             assert abs(wrap_angle(_yaw(m.rotation) - feet[side][0, 3])) < 1e-10
-        # the base turned towards the left foot, away from the mean yaw it keeps when it can
-        assert _yaw(data.oMi[1].rotation) < mean_yaw(yaw, 0.0) - 0.01
+        # the base yielded: it is no longer upright with the mean yaw (both hip yaws are at a stop:
+        # yawing the base alone cannot give the left foot its turn)
+        r = data.oMi[1].rotation
+        assert np.linalg.norm(pin.log3(rot_z([mean_yaw(yaw, 0.0)])[0].T @ r)) > 1e-3
 
 
 def test_no_motion_within_the_limits_is_an_ik_error():

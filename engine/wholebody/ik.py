@@ -73,6 +73,9 @@ SIDES = ("left", "right")
 YAW_RETURN_TIME = 1.0  # [s] time constant of the compensating upper body's return to its rest yaw
 PROGRESS_EVERY = 100  # samples between progress reports (a cancelled caller stops there)
 LM_DAMPING = 1e-8  # damping of the limited solve's steps: makes its QP strictly convex, vanishes with the step
+YAW_YIELD = 0.1  # weight of the base's yaw error against its tilt in the limited solve's soft task
+HARD_WEIGHT = 1e6  # weight of the soles and CoM when the limited solve's step cannot impose them
+LIMITED_MAX_STEP = 0.2  # [rad or m] cap on one limited step: the bounds are linearised too
 LIMITED_STEP_TOL = 1e-9  # [rad or m] the limited solve stops once its step is this small (the soft task settled)
 
 
@@ -376,7 +379,9 @@ class LegIK:
         The soles (12 equations) and the CoM (3) are hard, the base orientation (3; and the yaw
         equation with yaw compensation) soft, the joints bounded:
 
-            min |J_s dq + e_s|^2 + LM_DAMPING |dq|^2   s.t.   J_h dq = -e_h,   lower <= q_j + dq_j <= upper
+            min |W (J_s dq + e_s)|^2 + LM_DAMPING |dq|^2   s.t.   J_h dq = -e_h,   lower <= q_j + dq_j <= upper
+
+        (W weighs the base's yaw by YAW_YIELD against its tilt, so that the pelvis turns before it tilts)
 
         (daqp through qpsolvers: a dual active-set method, exact on the equality). The damping
         vanishes with dq, so it does not move the solution. Starts from the joints clamped into
@@ -405,6 +410,9 @@ class LegIK:
         lb = np.full(nv, -np.inf)
         ub = np.full(nv, np.inf)
         damping = LM_DAMPING * np.eye(nv)
+        # the base turns about the vertical before it tilts: an upright pelvis is what the
+        # multi-body model of the paper's walks keeps (rows: roll, pitch, yaw of the target frame)
+        soft_weight = np.array([1.0, 1.0, YAW_YIELD] + ([1.0] if yaw_comp else []))
         res, step = math.inf, math.inf
         for k in range(max_iterations + 1):
             pin.computeJointJacobians(red, data, q)
@@ -441,13 +449,21 @@ class LegIK:
                 break
             lb[6:] = self.lower - q[7:]
             ub[6:] = self.upper - q[7:]
-            js, es = jac[15:], err[15:]
-            dq = qpsolvers.solve_qp(
-                js.T @ js + damping, js.T @ es, None, None, jac[:15], -err[:15], lb, ub, solver="daqp"
-            )
+            js, es = soft_weight[:, None] * jac[15:], soft_weight * err[15:]
+            p_soft, c_soft = js.T @ js + damping, js.T @ es
+            dq = qpsolvers.solve_qp(p_soft, c_soft, None, None, jac[:15], -err[:15], lb, ub, solver="daqp")
             if dq is None:
-                break
+                # far from the targets the linearised tasks may have no step within the bounds:
+                # the hard tasks weighted instead of imposed (always feasible) until they have one
+                jh, eh = jac[:15], err[:15]
+                dq = qpsolvers.solve_qp(
+                    HARD_WEIGHT * (jh.T @ jh) + p_soft, HARD_WEIGHT * (jh.T @ eh) + c_soft, lb=lb, ub=ub, solver="daqp"
+                )
+                if dq is None:
+                    break
             step = float(np.linalg.norm(dq))
+            if step > LIMITED_MAX_STEP:
+                dq *= LIMITED_MAX_STEP / step
             q = pin.integrate(red, q, dq)
             q[7:] = np.clip(q[7:], self.lower, self.upper)  # rounding only: the QP kept them inside
         if res < tolerance:
