@@ -164,6 +164,10 @@ def test_cli_robot_init_and_check(tmp_path, capsys):
     assert main(["robot", "check", str(out)]) == 0
     assert "no problem" in capsys.readouterr().out
     broken = tmp_path / "broken.toml"
-    broken.write_text(out.read_text().replace('name = "g1x"', 'name = "broken"').replace("left_sole", "nowhere", 1))
+    broken.write_text(
+        out.read_text()
+        .replace('name = "g1x"', 'name = "broken"')
+        .replace('parent = "left_ankle_roll_link"', 'parent = "nowhere_link"')
+    )
     assert main(["robot", "check", str(broken)]) == 2
     assert "sole_frames.left" in capsys.readouterr().out

@@ -324,13 +324,17 @@ def _hull(points: np.ndarray) -> np.ndarray:
     def half(pts):
         out: list = []
         for q in pts:
-            while len(out) >= 2 and np.cross(out[-1] - out[-2], q - out[-2]) <= 0:
+            while len(out) >= 2 and _cross(out[-1] - out[-2], q - out[-2]) <= 0:
                 out.pop()
             out.append(q)
         return out
 
     lower, upper = half(p), half(p[::-1])
     return np.array(lower[:-1] + upper[:-1])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
 
 
 def _y_range(hull: np.ndarray, x: float) -> tuple[float, float]:
@@ -451,9 +455,7 @@ def derive_robot(urdf: str | Path, *, name: str | None = None, check: bool = Tru
                 "(collision or visual; meshes need their package folder)",
                 field=f"sole_frames.{side}",
             )
-        ankle_link = next(
-            f for f in model.frames if f.type == pin.FrameType.BODY and f.parentJoint == ankle and f.previousFrame >= 0
-        )
+        ankle_link = next(f for f in model.frames if f.type == pin.FrameType.BODY and f.parentJoint == ankle)
         if named:
             frame = named[0]
             o_sole = data.oMf[model.getFrameId(frame.name)]
