@@ -128,15 +128,17 @@ def test_draws_the_robot_cannot_walk_are_redrawn_and_counted(monkeypatch):
 
     calls = []
 
-    def make_walk(plan, robot, excitation, noise, frame):
+    def walk_body(robot, plan, tl, u, x1, frame):
         calls.append(plan)
         if len(calls) % 3 == 1:  # every third walk: the IK cannot follow it
             raise IKError("whole-body IK at sample 9: no motion within the joint limits", sample=9, residual=1e-3)
         return Walk(plan, None, None, None, None, None)
 
-    monkeypatch.setattr(dataset, "make_walk", make_walk)
+    monkeypatch.setattr(dataset, "walk_pattern", lambda plan, *a: (plan, None, None, None))
+    monkeypatch.setattr(dataset, "walk_body", walk_body)
+    monkeypatch.setattr(dataset, "build_ik", lambda *a: None)
     redraws = []
-    walks = dataset.make_dataset(_StubRobot(), 6, seed=3, redraws=redraws)
+    walks = dataset.make_dataset(_StubRobot(), 6, seed=3, redraws=redraws, workers=1)
     assert len(walks) == 6 and [w.family for w in walks] == list(dataset.FAMILIES)
     ik = [r for r in redraws if r["stage"] == "whole-body IK"]
     assert len(ik) == len(calls) - 6  # every failed walk drawn again, and only those
@@ -152,14 +154,16 @@ def test_a_family_the_robot_never_walks_names_its_key(monkeypatch):
     from engine.errors import IKError, PlanError
     from engine.identification import dataset
 
-    def make_walk(plan, robot, excitation, noise, frame):
+    def walk_body(robot, plan, tl, u, x1, frame):
         if plan.footsteps[2].x == plan.footsteps[0].x and plan.footsteps[2].yaw == plan.footsteps[0].yaw:
             raise IKError("whole-body IK at sample 1: out of reach", sample=1, residual=1.0)  # sideways: never
         return Walk(plan, None, None, None, None, None)
 
-    monkeypatch.setattr(dataset, "make_walk", make_walk)
+    monkeypatch.setattr(dataset, "walk_pattern", lambda plan, *a: (plan, None, None, None))
+    monkeypatch.setattr(dataset, "walk_body", walk_body)
+    monkeypatch.setattr(dataset, "build_ik", lambda *a: None)
     monkeypatch.setattr(dataset, "MAX_DRAWS", 5)
     with pytest.raises(PlanError) as info:
-        dataset.make_dataset(_StubRobot(), 6, seed=0)
+        dataset.make_dataset(_StubRobot(), 6, seed=0, workers=1)
     assert info.value.field == "step_limits.max_lateral"
     assert "walk 3 (sideways): 5 draws" in info.value.message
