@@ -173,6 +173,10 @@ def identify(args: argparse.Namespace, models: ModelStore) -> int:
                 f" quadratic {h['quadratic_rms_x'] * 1e3:.2f}/{h['quadratic_rms_y'] * 1e3:.2f} mm, ratio {h['ratio_rms']:.2f},"
                 f" variance explained {h['variance_explained']:.2f}"
             )
+    for split, r in report["dataset"].get("redrawn", {}).items():
+        if r["count"]:
+            why = ", ".join(f"{k} x{n}" for k, n in sorted(r["by_reason"].items(), key=lambda kv: -kv[1]))
+            print(f"{split}: {r['count']} draws the robot cannot walk were drawn again ({why})")
     for cls, v in report["model_versions"].items():
         note = (
             "active (the robot's first model for this key)"

@@ -126,7 +126,8 @@ class ModelNotIdentifiedError(ModelError):
         of_class = "" if model_class is None else f" of class {model_class!r}"
         super().__init__(
             f"robot {robot!r} has no identified quadratic system{of_class} for Ts = {sampling_period:g} s and CoM height {com_height:g} m;"
-            f" identify it first (`quadgait identify --robot {robot}`, or an identification job), or use engine cart_table",
+            f" identify it first (`quadgait identify --robot {robot}`, with the robot file's path for a robot file outside"
+            " the project's robots/ folder; or an identification job), or use engine cart_table",
             field="model_class" if model_class is not None else "robot",
         )
         self.robot = robot
