@@ -255,16 +255,18 @@ class ConvergenceError(EngineError):
     """An iterative computation (Riccati, optimiser, identification) that did not converge.
 
     Attributes:
-        residual: the residual reached when it stopped.
+        residual: the residual reached when it stopped (None: not finite, see DivergenceError).
         iterations: how many iterations it ran.
     """
 
-    EVIDENCE = ("residual",)
-    EVIDENCE_IF_SET = ("iterations",)
+    # annotated: subclasses (DivergenceError) extend the evidence
+    EVIDENCE: tuple[str, ...] = ("residual",)
+    EVIDENCE_IF_SET: tuple[str, ...] = ("iterations",)
 
     def __init__(self, message: str, *, residual: float, iterations: int | None = None) -> None:
         super().__init__(message)
-        self.residual = residual
+        # None only where a subclass reports a non-finite residual as JSON null (DivergenceError)
+        self.residual: float | None = residual
         self.iterations = iterations
 
 

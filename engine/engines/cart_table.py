@@ -137,7 +137,9 @@ class CartTableEngine(OnlineEngine):
         ref = timeline.zmp_reference
         form = getattr(options, "form", "eq21")  # bare PreviewOptions: eq. 21
         if form == "kajita2003":
-            u, x1, zmp = servo_from_rest(self.stepper(robot, ts, options), ref)
+            stepper = self.stepper(robot, ts, options)
+            assert isinstance(stepper, CartTableStepper)  # this engine's _stepper
+            u, x1, zmp = servo_from_rest(stepper, ref)
         else:
             u, x1, zmp = track_from_rest(cart_table_gains(robot, ts, options)[1], ref[1:] - ref[0], ref[0])
         return EngineOutput(u=u, x1=x1, zmp=zmp, info={"form": form})
@@ -167,6 +169,8 @@ class CartTableStepper(Stepper):
         self._c0 = np.zeros(2)
         self._servo = servo
         if servo:
+            if cart is None:
+                raise ValueError("CartTableStepper(servo=True) needs the cart (its A1, B1, C1)")
             self._A1, self._B1, self._C1 = cart.A1, cart.B1, cart.C1
         self._u, self._x1 = np.zeros(2), np.zeros(6)
 

@@ -344,7 +344,7 @@ class Online1Stepper(Stepper):
         self._k = 0  # the last sample computed (for the DivergenceError)
         self._u_last = np.zeros(2)  # u_{k-1} (world): the tangent's u*
         self._x2e = np.zeros(n2)  # the tangent's affine part X2e_{k-1}
-        self._tangent = None  # (G, e0, R* C2): e_k = -G O_k + e0
+        self._tangent: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (G, e0, R* C2): e_k = -G O_k + e0
         self._x2e_win: np.ndarray | None = None  # X2e over the current window
 
     def _set_origin(self, c0: np.ndarray) -> None:
@@ -409,6 +409,7 @@ class Online1Stepper(Stepper):
 
     def _affine_e(self, frame, rows) -> np.ndarray:
         """e_k = e0 - G O_k of the frame's rows (held past the plan's end), (len(rows), n2)."""
+        assert self._tangent is not None  # called on a tangent linearisation only (step)
         G, e0, _ = self._tangent
         if frame is None:
             o = np.zeros((len(rows), 2))  # the world: X1~ = (X1 - c0) + c0
@@ -424,6 +425,7 @@ class Online1Stepper(Stepper):
         Rebuilt from X2e_{k-1} after a linearisation (e changes) or a replan; else the last
         window moved on by one sample.
         """
+        assert self._tangent is not None  # called on a tangent linearisation only (step)
         h, A2 = self.horizon, self.model.A2
         if rebuild or self._x2e_win is None:
             win = lti.simulate(A2, np.eye(self.model.n2), self._affine_e(frame, np.arange(h)), self._x2e)

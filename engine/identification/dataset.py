@@ -124,7 +124,7 @@ def random_plan(
     lim, env = params.limits, params.envelope
     side_room = max(lim.max_lateral - params.foot_spacing - 0.01, 0.0)
     sign = lambda: 1.0 if rng.random() < 0.5 else -1.0  # noqa: E731
-    last = None
+    last: PlanError | None = None
     for _ in range(MAX_DRAWS):
         fam = family if family is not None else FAMILIES[int(rng.integers(len(FAMILIES)))]
         ss = q(rng.uniform(env.min_single_support, max(1.2, env.min_single_support)))
@@ -160,6 +160,7 @@ def random_plan(
             if redraws is not None:
                 redraws.append({"family": fam, "stage": "plan", "reason": _reason(exc)})
             continue
+    assert last is not None  # MAX_DRAWS > 0 draws, each returned or refused
     raise PlanError(
         f"no valid {family or 'random'} walk in {MAX_DRAWS} draws inside the robot's step limits and envelope;"
         f" the last: {last.message}",

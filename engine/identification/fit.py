@@ -54,6 +54,8 @@ def local_io(walk: Walk, use_frame: bool = True, feet: bool = False) -> tuple[np
     if feet:
         if not use_frame:
             raise ValueError("the feet input is defined in a walk frame")
+        if walk.frame.feet_input is None:
+            raise ValueError("the walk's frame carries no feet input (engine.models.walk_frame.walk_frame computes it)")
         w = np.hstack([w, walk.frame.feet_input])
     return w, r
 
@@ -106,7 +108,10 @@ class _Regressors:
 
 def _gram(regs: list[_Regressors], rs: list[np.ndarray], sws: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """(sum Phi^T W Phi, sum Phi^T W r) over walks; W = sw^2 (0/1 weights: sw = W exactly)."""
-    G = h = 0.0
+    if not regs:
+        raise ValueError("no walk to fit on")
+    p = regs[0].phi.shape[0]
+    G, h = np.zeros((p, p)), np.zeros(p)
     for reg, r, sw in zip(regs, rs, sws):
         ps = reg.phi * sw
         G = G + ps @ ps.T  # one operand and its transpose: a symmetric rank-k update
@@ -156,7 +161,7 @@ class _Projection:
     def __init__(self, data: list[tuple[np.ndarray, np.ndarray, np.ndarray]], tick=None) -> None:
         self.data = data
         self.tick = tick
-        self._theta = None
+        self._theta: np.ndarray | None = None
 
     def _update(self, theta: np.ndarray) -> None:
         if self._theta is not None and np.array_equal(theta, self._theta):
@@ -341,15 +346,19 @@ def fit_second_block(
         err = np.concatenate([(ax.beta @ _Regressors(dens, wT).phi - r)[wt > 0] for wT, r, wt in vdata[axis]])
         return float(np.sqrt(np.mean(err**2))), ax
 
-    best_axes, val_rms = [None, None], {}
+    best_axes: list[tuple[float, int, _Axis] | None] = [None, None]
+    val_rms = {}
     for i, ((axis, m), (rms, ax)) in enumerate(zip(tasks, forked_map(candidate, tasks, n_workers))):
         say((i + 1) / len(tasks), f"axis {'xy'[axis]}, {m} sections")
         val_rms[f"{'xy'[axis]}{m}"] = rms
         best = best_axes[axis]
         if best is None or rms < best[0] * 0.98:  # a larger model must earn 2 %
             best_axes[axis] = (rms, m, ax)
-    model = _build([b[2] for b in best_axes], scale, com_height, ts, frame, dict(provenance or {}))
-    return Fit(model, (best_axes[0][1], best_axes[1][1]), val_rms, frame, feet)
+    bx, by = best_axes
+    if bx is None or by is None:  # no task ran on that axis
+        raise ValueError("no candidate number of sections to choose from (sections is empty)")
+    model = _build([bx[2], by[2]], scale, com_height, ts, frame, dict(provenance or {}))
+    return Fit(model, (bx[1], by[1]), val_rms, frame, feet)
 
 
 def evaluate(model: QuadraticSystem, walks: list[Walk]) -> dict:

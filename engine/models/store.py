@@ -365,8 +365,8 @@ class ModelStore:
         state = self._state()
         if model_class is not None:
             return self._active_in(state, robot, sampling_period, com_height, model_class)
-        found = [self._active_in(state, robot, sampling_period, com_height, c) for c in MODEL_CLASSES]
-        found = [s for s in found if s is not None]
+        per_class = [self._active_in(state, robot, sampling_period, com_height, c) for c in MODEL_CLASSES]
+        found = [s for s in per_class if s is not None]
         if not found:
             return None
         return min(found, key=lambda s: (s.info.score is None, s.info.score or 0.0))

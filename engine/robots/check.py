@@ -52,18 +52,18 @@ def family_walk(params, family: str):
 
     lim, env = params.limits, params.envelope
     timing = Timing(single_support=env.min_single_support, double_support=env.min_double_support)
-    kw = {"stride": 0.0}
+    stride = lateral = turn = 0.0
     if family == "forward":
-        kw["stride"] = lim.max_forward
+        stride = lim.max_forward
     elif family == "backward":
-        kw["stride"] = -lim.max_backward
+        stride = -lim.max_backward
     elif family == "sideways":
-        kw["lateral"] = max(lim.max_lateral - params.foot_spacing, 0.0)
+        lateral = max(lim.max_lateral - params.foot_spacing, 0.0)
     elif family == "turn":
-        kw["turn"] = lim.max_yaw
+        turn = lim.max_yaw
     else:
         raise ValueError(f"unknown family {family!r}; known: {', '.join(FAMILY_WALKS)}")
-    return plan_walk(params, STEPS, timing=timing, **kw)
+    return plan_walk(params, STEPS, stride=stride, turn=turn, lateral=lateral, timing=timing)
 
 
 def family_problems(robot) -> list[Problem]:

@@ -259,17 +259,25 @@ def _origin(el: ET.Element) -> pin.SE3:
     return pin.SE3(pin.rpy.rpyToMatrix(*rpy), np.array(xyz))
 
 
+def _required(el: ET.Element, name: str, urdf: Path) -> str:
+    """The attribute ``name`` that the URDF requires of a geometry element (a RobotError without it)."""
+    value = el.get(name)
+    if value is None:
+        raise RobotError(f"URDF {str(urdf)!r}: a <{el.tag}> geometry has no {name!r} attribute", field="urdf")
+    return value
+
+
 def _shape_points(geom: ET.Element, urdf: Path, dirs: tuple[Path, ...]) -> tuple[np.ndarray, str] | None:
     """Points of one URDF geometry in its own frame (a sphere: its centre lowered by r, later), and its kind."""
     box, sphere, cyl, mesh = (geom.find(k) for k in ("box", "sphere", "cylinder", "mesh"))
     if box is not None:
-        sx, sy, sz = (0.5 * float(v) for v in box.get("size").split())
+        sx, sy, sz = (0.5 * float(v) for v in _required(box, "size", urdf).split())
         pts = np.array([[a, b, c] for a in (-sx, sx) for b in (-sy, sy) for c in (-sz, sz)])
         return pts, "box"
     if sphere is not None:
-        return np.array([[0.0, 0.0, 0.0, float(sphere.get("radius"))]]), "sphere"
+        return np.array([[0.0, 0.0, 0.0, float(_required(sphere, "radius", urdf))]]), "sphere"
     if cyl is not None:
-        r, h = float(cyl.get("radius")), 0.5 * float(cyl.get("length"))
+        r, h = float(_required(cyl, "radius", urdf)), 0.5 * float(_required(cyl, "length", urdf))
         a = np.linspace(0, 2 * math.pi, 24, endpoint=False)
         ring = np.column_stack([r * np.cos(a), r * np.sin(a)])
         pts = np.vstack([np.column_stack([ring, np.full(24, z)]) for z in (-h, h)])
@@ -280,7 +288,7 @@ def _shape_points(geom: ET.Element, urdf: Path, dirs: tuple[Path, ...]) -> tuple
             return None
         import trimesh  # only here: loading a mesh is the one place that needs it
 
-        m = trimesh.load(str(path), force="mesh")
+        m = trimesh.load_mesh(str(path))  # what trimesh.load(force="mesh") wraps, typed as a Trimesh
         scale = np.array([float(v) for v in mesh.get("scale", "1 1 1").split()])
         return np.asarray(m.vertices, dtype=float) * scale, f"mesh {path.name}"
     return None
@@ -602,8 +610,8 @@ def _bend(model: pin.Model, legs: Mapping[str, list[int]], q0: np.ndarray) -> tu
                 field="posture.bend",
             )
         hip, knee, ankle = pitch
-        a = np.linalg.norm(data.oMi[knee].translation - data.oMi[hip].translation)
-        b = np.linalg.norm(data.oMi[ankle].translation - data.oMi[knee].translation)
+        a = float(np.linalg.norm(data.oMi[knee].translation - data.oMi[hip].translation))
+        b = float(np.linalg.norm(data.oMi[ankle].translation - data.oMi[knee].translation))
         # |hip - ankle|^2 = a^2 + b^2 + 2 a b cos(phi): phi the knee flexion for the wanted distance
         d = HIP_DROP * (a + b)
         phi = math.acos(max(-1.0, min(1.0, (d * d - a * a - b * b) / (2 * a * b))))

@@ -430,6 +430,7 @@ class LegIK:
             jac[15:18, :] = 0.0
             jac[15:18, 3:6] = pin.Jlog3(r_b)
             if yaw_comp:
+                assert yaw_targets is not None  # given with yaw compensation (the caller's yaw_comp)
                 rate_b, theta_rest = yaw_targets
                 yv, yq, i_up = self.yaw_v, self.yaw_q, self.upper_inertia
                 if q_before is None:
