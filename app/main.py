@@ -16,7 +16,7 @@ from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import RedirectResponse
+from fastapi.responses import FileResponse, RedirectResponse
 from fastapi_offline import FastAPIOffline
 from fastapi.staticfiles import StaticFiles
 
@@ -47,6 +47,14 @@ def page_dir() -> Path:
 
 
 STATIC_DIR = page_dir()
+
+
+def plotly_js() -> Path:
+    """plotly.js as the plotly wheel ships it (the page's plots; served by the service, never a CDN)."""
+    import plotly
+
+    return Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
+
 
 DESCRIPTION = """Dynamically stable walking patterns for humanoid robots (Suleiman et al., the quadratic
 system model), as a service. `POST /api/v1/walks` computes a pattern; `/api/v1/jobs` does it in the
@@ -102,6 +110,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.get("/favicon.ico", include_in_schema=False)
     async def favicon():  # browsers ask for it on every page
         return RedirectResponse(f"{DOCS_ASSETS}/favicon.png", status_code=308)
+
+    @app.get("/vendor/plotly.min.js", include_in_schema=False)
+    async def plotly_script():  # the page's plotting library, from the installed plotly package
+        return FileResponse(
+            plotly_js(), media_type="text/javascript", headers={"Cache-Control": "public, max-age=86400"}
+        )
 
     app.state.settings = settings
     for r in (

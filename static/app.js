@@ -1,78 +1,250 @@
-// quadgait's page: a plan form computed as a job (POST /api/v1/jobs, its progress polled), canvas plots of
-// the pattern (ZMP x/y as the paper's Fig. 5, the multi-body ZMP error as Fig. 6, a top view; the measured
-// CoP when the pattern has a simulation part), its metrics, and the viser 3-D view embedded. No library.
+// quadgait's workspace page. The 3-D view (viser, embedded, this page's own session: the iframe connects
+// viser's websocket at /s/<session>) is the workspace; the plan is edited beside it (robot, engine, walk
+// command or footstep table, footsteps dragged in the 3-D view); the plots (plotly.js, served from the
+// installed plotly package) share one time with the 3-D view: the service's playback clock of this
+// session, driven and read over WebSocket /api/v1/viewer/sessions/<session>/ws. A walk is computed as a
+// job (POST /api/v1/jobs, its progress polled), once per engine compared.
 "use strict";
 (function () {
   const API = "/api/v1";
-  const css = getComputedStyle(document.documentElement);
-  const C = (name, fb) => (css.getPropertyValue(name) || fb).trim();
-  const COL = { ref: C("--ref", "#1f77b4"), model: C("--model", "#d62728"), mb: C("--mb", "#2ca02c"),
-                com: C("--com", "#9467bd"), left: C("--left", "#ff7f0e"), right: C("--right", "#17becf"),
-                cop: C("--cop", "#8c564b") };
-  const POLL_MS = 150;     // job progress polling period
+  const POLL_MS = 120;       // job progress polling period
+  const CURSOR_MS = 40;      // plots' time cursor redrawn at most this often
   const $ = (id) => document.getElementById(id);
-  const form = $("plan"), status = $("status"), errBox = $("error");
-  const soles = {};        // robot -> sole rectangle (left sole; mirrored for the right)
-  let last = null;         // last pattern, redrawn on resize
+  const form = $("plan"), statusEl = $("status"), errBox = $("error");
+  const css = getComputedStyle(document.documentElement);
+  const C = (name) => css.getPropertyValue(name).trim();
+  const COL = { ref: C("--ref"), model: C("--model"), mb: C("--mb"), com: C("--com"), left: C("--left"),
+                right: C("--right"), cop: C("--cop"), poly: C("--poly") };
+  const OTHERS = ["#e377c2", "#7f7f7f", "#bcbd22", "#ff9896", "#8c564b", "#17becf"];  // compared engines
+  const SESSION = (crypto.randomUUID ? crypto.randomUUID().replace(/-/g, "") : Math.random().toString(36).slice(2) + Date.now().toString(36)).slice(0, 24);
+  const hasPlotly = typeof window.Plotly !== "undefined";
 
-  function setState(s) { document.body.dataset.state = s; }
+  const S = {
+    robots: {},            // name -> GET /robots/{name} (sole, ...)
+    footsteps: [],         // the table: [{side, x, y, yaw [rad]}]
+    fault: null,           // {footstep, message} of the last refusal
+    runs: [],              // [{engine, job, pattern}] of the last computation, the first one shown in 3-D
+    clock: { t: 0, playing: false, duration: 0, speed: 1, job: null },
+    ws: null, wsOpen: false, viewerOn: false,
+    timing: null,          // the last computation: click -> plots and -> robot [ms]
+    seq: 0,                // computations started (a newer one makes an older one's answer stale)
+  };
+
+  // ------------------------------------------------------------------ helpers
+
+  const fin = (v) => typeof v === "number" && isFinite(v);
+  const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+  async function getJSON(r) { try { return await r.json(); } catch (e) { return null; } }
+  function setState(s) {
+    document.body.dataset.state = s;
+    const stale = (s === "computing" || s === "error") && S.runs.length > 0;
+    document.body.classList.toggle("stale", stale);
+    const b = $("stale-badge");
+    b.hidden = !stale;
+    b.textContent = s === "computing" ? "computing… (shown: the previous plan)" : "stale: the last plan failed; shown is the previous one";
+  }
+  function download(name, text, type) {
+    const a = document.createElement("a");
+    a.href = URL.createObjectURL(new Blob([text], { type: type || "application/json" }));
+    a.download = name; document.body.appendChild(a); a.click(); a.remove();
+    setTimeout(() => URL.revokeObjectURL(a.href), 5000);
+  }
+
+  // ------------------------------------------------------------------ robots, engines
+
+  async function loadRobots() {
+    const sel = $("robot");
+    try {
+      const list = await (await fetch(API + "/robots")).json();
+      sel.innerHTML = "";
+      for (const r of list) {
+        if (!r.available) continue;  // only robots that load
+        const o = document.createElement("option"); o.value = o.textContent = r.name;
+        if (r.name === "talos") o.selected = true;
+        sel.appendChild(o);
+      }
+      const off = list.filter((r) => !r.available);
+      if (off.length) sel.title = "not available: " + off.map((r) => `${r.name} (${r.reason})`).join("; ");
+    } catch (e) { showError("GET /robots failed: " + e); }
+    await robotInfo(sel.value);
+  }
+
+  async function robotInfo(name) {
+    if (!name || S.robots[name]) return S.robots[name];
+    try {
+      const r = await fetch(API + "/robots/" + encodeURIComponent(name));
+      if (r.ok) S.robots[name] = await r.json();
+    } catch (e) { /* the plots fall back to a generic sole */ }
+    return S.robots[name];
+  }
+  const soleOf = (name) => (S.robots[name] && S.robots[name].sole) || { length: 0.21, width: 0.138, center_x: 0, center_y: 0 };
 
   async function loadEngines() {
-    const sel = $("engine");
+    const sel = $("engine"), cmp = $("compare");
     try {
-      const r = await fetch(API + "/engines");
-      const engines = await r.json();
-      sel.innerHTML = "";
+      const engines = await (await fetch(API + "/engines")).json();
+      sel.innerHTML = ""; cmp.innerHTML = "";
       for (const e of engines) {
         const o = document.createElement("option");
         o.value = e.name; o.textContent = e.name + (e.online ? " (on-line)" : "");
         o.title = e.description || ""; if (e.default) o.selected = true;
         sel.appendChild(o);
+        const l = document.createElement("label"); l.className = "check";
+        const c = document.createElement("input"); c.type = "checkbox"; c.name = "compare"; c.value = e.name;
+        l.append(c, " " + e.name); l.title = e.description || ""; cmp.appendChild(l);
       }
     } catch (e) { showError("GET /engines failed: " + e); }
   }
 
-  async function soleOf(robot) {
-    if (soles[robot]) return soles[robot];
-    try {
-      const r = await fetch(API + "/robots/" + encodeURIComponent(robot));
-      if (r.ok) { soles[robot] = (await r.json()).sole; return soles[robot]; }
-    } catch (e) { /* fall through */ }
-    return { length: 0.21, width: 0.138, center_x: 0, center_y: 0 };
+  // ------------------------------------------------------------------ the footstep table
+
+  const DEG = 180 / Math.PI;
+  function renderTable() {
+    const tb = $("footsteps").querySelector("tbody"); tb.innerHTML = "";
+    S.footsteps.forEach((f, i) => {
+      const tr = document.createElement("tr"); tr.dataset.index = i;
+      if (i < 2) tr.className = "start";
+      if (S.fault && S.fault.footstep === i) tr.classList.add("fault");
+      const td = (el) => { const c = document.createElement("td"); if (el) c.append(el); tr.appendChild(c); return c; };
+      td(document.createTextNode(String(i)));
+      const side = document.createElement("select");
+      for (const s of ["left", "right"]) { const o = document.createElement("option"); o.value = o.textContent = s; side.appendChild(o); }
+      side.value = f.side; side.dataset.loc = `footsteps.${i}.side`; side.dataset.label = `Footstep ${i} side`;
+      side.addEventListener("change", () => { f.side = side.value; tableEdited(); });
+      td(side);
+      for (const [k, scale, step, lo, hi] of [["x", 1, 0.01, -100, 100], ["y", 1, 0.01, -100, 100], ["yaw", DEG, 1, -360, 360]]) {
+        const inp = document.createElement("input"); inp.type = "number"; inp.step = step; inp.min = lo; inp.max = hi;
+        inp.value = +(f[k] * scale).toFixed(k === "yaw" ? 1 : 3); inp.required = true;
+        inp.dataset.loc = `footsteps.${i}.${k}`; inp.dataset.label = `Footstep ${i} ${k}`;
+        inp.addEventListener("change", () => { if (checkField(inp)) { f[k] = Number(inp.value) / scale; tableEdited(); } });
+        inp.addEventListener("input", () => checkField(inp));
+        td(inp);
+      }
+      const del = document.createElement("button"); del.type = "button"; del.textContent = "✕"; del.title = "delete footstep " + i;
+      del.className = "fs-del";
+      del.addEventListener("click", () => { S.footsteps.splice(i, 1); tableEdited(); renderTable(); });
+      td(del);
+      if (S.fault && S.fault.footstep === i) {
+        const m = document.createElement("tr"); m.className = "fault";
+        const c = document.createElement("td"); c.colSpan = 6; c.className = "msg"; c.textContent = S.fault.message;
+        m.appendChild(c); tb.append(tr, m);
+      } else tb.appendChild(tr);
+    });
+  }
+  function tableEdited() { form.querySelector('input[name=source][value=footsteps]').checked = true; }
+  function addStep() {
+    const fs = S.footsteps, n = fs.length;
+    if (n === 0) {
+      const w = ((S.robots[$("robot").value] || {}).foot_spacing) || 0.2;
+      fs.push({ side: "left", x: 0, y: w / 2, yaw: 0 }, { side: "right", x: 0, y: -w / 2, yaw: 0 });
+    } else {
+      const last = fs[n - 1], side = last.side === "left" ? "right" : "left";
+      const prev = [...fs].reverse().find((f) => f.side === side) || { x: last.x, y: -last.y, yaw: last.yaw };
+      fs.push({ side, x: +(last.x + 0.2).toFixed(3), y: prev.y, yaw: prev.yaw });
+    }
+    tableEdited(); renderTable();
+  }
+  function footstepsOf(j) {
+    const list = Array.isArray(j) ? j : j && Array.isArray(j.footsteps) ? j.footsteps : null;
+    if (!list) throw new Error("expected a list of footsteps, or an object with 'footsteps'");
+    return list.map((f, i) => {
+      if (!f || (f.side !== "left" && f.side !== "right") || !fin(f.x) || !fin(f.y) || (f.yaw !== undefined && !fin(f.yaw)))
+        throw new Error(`footstep ${i}: needs side 'left' or 'right' and numbers x, y [m] (yaw [rad] optional)`);
+      return { side: f.side, x: f.x, y: f.y, yaw: f.yaw || 0 };
+    });
   }
 
-  function body() {
+  // ------------------------------------------------------------------ the request and its checks
+
+  function fieldLabel(el) { return el.dataset.label || el.name; }
+  function fieldMsg(el) {
+    let m = el.parentElement.querySelector(".field-error");
+    if (!m) { m = document.createElement("span"); m.className = "field-error"; el.insertAdjacentElement("afterend", m); }
+    return m;
+  }
+  function markField(el, msg) {
+    el.setAttribute("aria-invalid", msg ? "true" : "false");
+    const m = el.closest("td") ? null : fieldMsg(el);
+    if (m) { m.textContent = msg || ""; m.hidden = !msg; }
+    el.title = msg || "";
+  }
+  // the browser keeps what is not a number out of .value (""): validity.badInput says it was typed
+  function checkField(el) {
+    if (el.disabled || el.type !== "number") return true;
+    const v = el.validity; let msg = "";
+    if (v.badInput) msg = "not a number";
+    else if (el.value === "") msg = el.required ? "required" : "";
+    else if (v.rangeUnderflow) msg = `at least ${el.min}`;
+    else if (v.rangeOverflow) msg = `at most ${el.max}`;
+    else if (v.stepMismatch && el.step === "1") msg = "a whole number";
+    markField(el, msg);
+    return !msg;
+  }
+  function checkAll() {
+    const bad = [];
+    const fromWalk = source() === "walk";
+    for (const el of form.querySelectorAll("input[type=number]")) {
+      if (fromWalk && el.dataset.loc && el.dataset.loc.startsWith("footsteps.")) { markField(el, ""); continue; }
+      if (!fromWalk && el.closest("#walk-fields")) { markField(el, ""); continue; }
+      if (!checkField(el)) bad.push(`${fieldLabel(el)}: ${el.title}`);
+    }
+    if (!fromWalk && S.footsteps.length < 2) bad.push("Footsteps: the table needs the two starting feet at least");
+    return bad;
+  }
+  const source = () => (form.querySelector("input[name=source]:checked") || {}).value || "walk";
+
+  function requestBody(engine) {
     const f = new FormData(form);
     const num = (k) => { const v = f.get(k); return v === null || v === "" ? undefined : Number(v); };
-    const walk = { steps: num("steps"), stride: num("stride"), turn: num("turn") };
-    if (num("width") !== undefined) walk.width = num("width");
-    const b = { walk, engine: f.get("engine") || undefined,
+    const b = { robot: f.get("robot") || undefined, engine,
                 timing: { single_support: num("single_support"), double_support: num("double_support") },
-                include: { multibody: f.get("multibody") === "on", joints: f.get("multibody") === "on", simulation: f.get("simulation") === "on" } };
+                include: { joints: f.get("multibody") === "on", multibody: f.get("multibody") === "on", simulation: f.get("simulation") === "on" } };
+    if (source() === "walk") {
+      b.walk = { steps: num("steps"), stride: num("stride"), turn: num("turn") };
+      if (num("width") !== undefined) b.walk.width = num("width");
+    } else b.footsteps = S.footsteps.map((s) => ({ side: s.side, x: s.x, y: s.y, yaw: s.yaw }));
     for (const k of Object.keys(b.timing)) if (b.timing[k] === undefined) delete b.timing[k];
     return b;
   }
 
-  function showError(text) { errBox.textContent = text; errBox.hidden = false; }
-  function clearError() { errBox.textContent = ""; errBox.hidden = true; }
+  // ------------------------------------------------------------------ errors, in the words of the form
 
-  function errorText(status, j) {
-    if (j && Array.isArray(j.detail)) {
-      return `HTTP ${status}\n` + j.detail.map((d) => `${(d.loc || []).join(".")}: ${d.msg}`).join("\n");
+  function clearErrors() {
+    errBox.textContent = ""; errBox.hidden = true;
+    for (const el of form.querySelectorAll("[aria-invalid=true]")) markField(el, "");
+    if (S.fault) { S.fault = null; renderTable(); sendView({ fault: null }); }
+  }
+  function showError(text) { errBox.textContent = text; errBox.hidden = false; }
+  const WORDS = { "walk.steps": "Steps", "walk.stride": "Stride", "walk.width": "Width", "walk.turn": "Turn",
+                  "timing.single_support": "Single support", "timing.double_support": "Double support",
+                  robot: "Robot", engine: "Engine", footsteps: "Footsteps" };
+  function explain(status, j, engine) {
+    const lines = [];
+    const items = j && Array.isArray(j.detail) ? j.detail : [];
+    let step = j && Number.isInteger(j.footstep) ? j.footstep : null;
+    for (const d of items) {
+      const path = (d.loc || []).slice(d.loc && (d.loc[0] === "body" || d.loc[0] === "query") ? 1 : 0);
+      if (path[0] === "footsteps" && Number.isInteger(path[1])) step = path[1];
+      const loc = path.join(".");
+      const el = loc ? form.querySelector(`[data-loc="${CSS.escape(loc)}"]`) : null;
+      const word = el ? fieldLabel(el) : WORDS[loc] || (path[0] === "footsteps" && Number.isInteger(path[1]) ? `Footstep ${path[1]}${path[2] ? " " + path[2] : ""}` : loc || "Plan");
+      if (el) markField(el, d.msg);
+      lines.push(`${word}: ${d.msg}`);
     }
-    if (j && j.detail !== undefined) {
-      let s = `HTTP ${status}: ${typeof j.detail === "string" ? j.detail : JSON.stringify(j.detail)}`;
-      if (j.known) s += `\nknown: ${j.known.join(", ")}`;
-      return s;
+    if (!items.length) lines.push(j && j.detail !== undefined ? (typeof j.detail === "string" ? j.detail : JSON.stringify(j.detail)) : `the service answered ${status}`);
+    if (j && j.known) lines.push("known: " + j.known.join(", "));
+    if (step !== null) {
+      const fs = S.footsteps[step];
+      S.fault = { footstep: step, message: lines[0] };
+      if (source() === "footsteps") renderTable();
+      sendView({ fault: { footstep: step, message: lines[0], ...(fs && source() === "footsteps" ? { x: fs.x, y: fs.y } : {}) } });
     }
-    return `HTTP ${status}`;
+    return (engine ? `${engine}: ` : "") + lines.join("\n");
   }
 
-  async function getJSON(r) { try { return await r.json(); } catch (e) { return null; } }
-  const sleep = (ms) => new Promise((res) => setTimeout(res, ms));
+  // ------------------------------------------------------------------ computing
 
-  // POST /jobs, poll its progress, GET its result: [pattern, job id] or throws {status, body}
-  async function computeJob(b) {
+  async function computeJob(b, onProgress) {
     const r = await fetch(API + "/jobs", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(b) });
     const created = await getJSON(r);
     if (!r.ok) throw { status: r.status, body: created };
@@ -81,237 +253,332 @@
       const st = await getJSON(s);
       if (!s.ok) throw { status: s.status, body: st };
       if (st.state === "done" || st.state === "failed" || st.state === "cancelled") break;
-      const msg = st.messages && st.messages.length ? ` (${st.messages[st.messages.length - 1]})` : "";
-      status.textContent = `computing… ${Math.round(100 * st.progress)} %${msg}`;
-      $("progress").value = st.progress; $("progress").hidden = false;
+      if (onProgress) onProgress(st);
       await sleep(POLL_MS);
     }
     const res = await fetch(API + "/jobs/" + created.id + "/result");
     const j = await getJSON(res);
     if (!res.ok) throw { status: res.status, body: j };
-    return [j, created.id];
+    return { job: created.id, pattern: j };
   }
 
-  form.addEventListener("submit", async (ev) => {
-    ev.preventDefault();
-    clearError(); setState("loading");
-    const b = body(); const t0 = performance.now();
-    status.textContent = "computing…"; $("go").disabled = true;
-    try {
-      const [j, jobId] = await computeJob(b);
-      await render(j);
-      status.textContent = `${j.t.length} samples, ${(j.t[j.t.length - 1] || 0).toFixed(2)} s, ${j.engine}, in ${((performance.now() - t0) / 1000).toFixed(2)} s`;
-      setState("plotted");
-      if (viewer.enabled && $("show3d").checked) await showIn3D(jobId);
-    } catch (e) {
-      if (e && e.status !== undefined) showError(errorText(e.status, e.body));
-      else showError("request failed: " + e);
-      status.textContent = ""; setState("error");
-    } finally { $("go").disabled = false; $("progress").hidden = true; }
-  });
+  async function compute() {
+    const bad = checkAll();
+    clearErrors();
+    if (bad.length) { showError("Not computed — check the fields:\n" + bad.join("\n")); setState(S.runs.length ? "error" : "idle"); checkAll(); return; }
+    const seq = ++S.seq, t0 = performance.now();
+    const primary = $("engine").value;
+    const engines = [primary, ...[...form.querySelectorAll("input[name=compare]:checked")].map((c) => c.value).filter((e) => e !== primary)];
+    setState("computing"); statusEl.textContent = "computing…"; $("progress").hidden = false; $("progress").value = 0;
+    const tasks = engines.map((e) => computeJob(requestBody(e), e === primary ? (st) => {
+      if (seq !== S.seq) return;
+      $("progress").value = st.progress;
+      statusEl.textContent = `computing… ${Math.round(100 * st.progress)} %` + (st.messages && st.messages.length ? ` (${st.messages[st.messages.length - 1]})` : "");
+    } : null).then((r) => ({ engine: e, ...r }), (err) => ({ engine: e, err })));
+    const first = await tasks[0];
+    if (seq !== S.seq) return;  // a newer computation started meanwhile
+    if (first.err) { fail(first.err, primary); return; }
+    const shown = show3D(first.job);
+    await robotInfo(first.pattern.robot);
+    S.runs = [first];
+    drawAll();
+    const tPlots = performance.now() - t0;
+    if (source() === "walk") { S.footsteps = footstepsOf(first.pattern); renderTable(); }
+    setExports(first.job);
+    const okShown = await shown;
+    const tRobot = performance.now() - t0;
+    S.timing = { plots_ms: tPlots, robot_ms: tRobot, job: first.job, shown: okShown };
+    const p = first.pattern;
+    statusEl.textContent = `${p.t.length} samples, ${p.t[p.t.length - 1].toFixed(2)} s, ${p.engine}: plots in ${(tPlots / 1000).toFixed(2)} s, robot in ${(tRobot / 1000).toFixed(2)} s`;
+    setState("plotted");
+    $("progress").hidden = true;
+    const rest = await Promise.all(tasks.slice(1));
+    if (seq !== S.seq) return;
+    const errs = [];
+    for (const r of rest) { if (r.err) errs.push(explainErr(r.err, r.engine)); else S.runs.push(r); }
+    if (rest.length) drawAll();
+    if (errs.length) showError("Compared engines that failed:\n" + errs.join("\n"));
+    document.body.dataset.compared = String(S.runs.length);
+  }
+  function explainErr(e, engine) { return e && e.status !== undefined ? explain(e.status, e.body, engine) : `${engine}: request failed: ${e}`; }
+  function fail(e, engine) {
+    showError(explainErr(e, engine));
+    statusEl.textContent = ""; $("progress").hidden = true;
+    setState("error");
+  }
 
-  // ------------------------------------------------------------------ the 3-D view (viser, its own port)
-
-  const viewer = { enabled: false, url: null };
+  // ------------------------------------------------------------------ the 3-D view and its shared clock
 
   async function setupViewer() {
-    const box = $("viewer-note"), frame = $("viewer");
+    const note = $("viewer-note"), frame = $("viewer");
     try {
       const v = await (await fetch(API + "/viewer")).json();
-      if (!v.enabled) { box.textContent = "The 3-D viewer is off (start the service with QUADGAIT_VIEWER_ENABLED=true)."; return; }
-      viewer.enabled = true;
-      viewer.url = `${location.protocol}//${location.hostname}:${v.port}/`;
-      const ctl = new AbortController(); const t = setTimeout(() => ctl.abort(), 4000);
-      try {
-        await fetch(viewer.url, { mode: "no-cors", signal: ctl.signal });  // opaque, but it resolves only if the port answers
-        frame.src = viewer.url; frame.hidden = false;
-        box.innerHTML = ""; box.append("3-D view (viser) — ", link(viewer.url, "open in its own tab"));
-      } catch (e) {
-        box.innerHTML = ""; box.append("The 3-D view is not reachable from this browser here: ", link(viewer.url, viewer.url), " (port " + v.port + ").");
-      } finally { clearTimeout(t); }
-    } catch (e) { box.textContent = "GET /viewer failed: " + e; }
+      if (!v.enabled) { note.textContent = "The 3-D view is off (QUADGAIT_VIEWER_ENABLED=false); plots and playback work without it."; return; }
+      S.viewerOn = true;
+      const host = location.hostname, port = v.port;
+      const ws = `${location.protocol === "https:" ? "wss" : "ws"}://${host}:${port}/s/${SESSION}`;
+      const url = `${location.protocol}//${host}:${port}/?websocket=${encodeURIComponent(ws)}`;
+      frame.src = url; frame.hidden = false;
+      note.innerHTML = ""; note.append("3-D view (viser) — ");
+      const a = document.createElement("a"); a.href = `${location.protocol}//${host}:${port}/`; a.target = "_blank"; a.textContent = "open the full viewer";
+      note.append(a);
+      connectSession();
+    } catch (e) { note.textContent = "GET /viewer failed: " + e; }
   }
 
-  function link(href, text) { const a = document.createElement("a"); a.href = href; a.target = "_blank"; a.textContent = text; return a; }
+  function connectSession() {
+    const proto = location.protocol === "https:" ? "wss" : "ws";
+    const ws = new WebSocket(`${proto}://${location.host}${API}/viewer/sessions/${SESSION}/ws`);
+    S.ws = ws;
+    ws.onopen = () => { S.wsOpen = true; };
+    ws.onclose = () => { S.wsOpen = false; S.ws = null; setTimeout(connectSession, 1000); };
+    ws.onmessage = (ev) => {
+      let m; try { m = JSON.parse(ev.data); } catch (e) { return; }
+      if (m.type === "state") {
+        S.view = m;
+        if (!m.connected) return;
+        const cur = S.runs[0];
+        if (cur && m.job === cur.job) { S.clock.playing = m.playing; setTime(m.t); }
+      } else if (m.type === "drag") dragged(m);
+    };
+  }
+  function sendView(msg) { if (S.ws && S.wsOpen) { S.ws.send(JSON.stringify(msg)); return true; } return false; }
 
-  async function showIn3D(jobId) {
-    const r = await fetch(API + "/viewer/show", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify({ job: jobId }) });
-    if (!r.ok) showError("3-D view: " + errorText(r.status, await getJSON(r)));
-    else document.body.dataset.viewer = "shown";
+  async function show3D(job) {
+    if (!S.viewerOn) return false;
+    try {
+      const r = await fetch(API + "/viewer/show", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify({ job, session: SESSION }) });
+      if (!r.ok) { showError("3-D view: " + explain(r.status, await getJSON(r))); return false; }
+      S.clock.t = 0; S.clock.playing = false;
+      sendView({ speed: Number($("speed").value), follow: $("follow").checked });
+      return true;
+    } catch (e) { showError("3-D view: " + e); return false; }
   }
 
-  async function render(p) {
-    const sole = await soleOf(p.robot || "talos");
-    last = { p, sole };
-    draw();
+  function dragged(m) {
+    if (!S.footsteps[m.index]) return;
+    const f = S.footsteps[m.index];
+    f.x = +m.x.toFixed(4); f.y = +m.y.toFixed(4);
+    tableEdited(); renderTable();
+    statusEl.textContent = `footstep ${m.index} moved to (${f.x.toFixed(3)}, ${f.y.toFixed(3)}) m: re-planning…`;
+    compute();
   }
 
-  // ------------------------------------------------------------------ drawing
-
-  function prep(canvas) {
-    const dpr = window.devicePixelRatio || 1;
-    const w = canvas.clientWidth, h = canvas.clientHeight;
-    canvas.width = Math.round(w * dpr); canvas.height = Math.round(h * dpr);
-    const ctx = canvas.getContext("2d");
-    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-    ctx.clearRect(0, 0, w, h);
-    ctx.fillStyle = "#fff"; ctx.fillRect(0, 0, w, h);
-    return { ctx, w, h };
-  }
-
-  function niceTicks(lo, hi, n) {
-    const span = hi - lo || 1, raw = span / n, mag = Math.pow(10, Math.floor(Math.log10(raw)));
-    const step = [1, 2, 5, 10].map((m) => m * mag).find((s) => s >= raw) || raw;
-    const out = []; for (let v = Math.ceil(lo / step) * step; v <= hi + 1e-12; v += step) out.push(Math.abs(v) < step * 1e-9 ? 0 : v);
-    return out;
-  }
-
-  const fin = (v) => typeof v === "number" && isFinite(v);
-
-  function range(arrs, pad) {
-    let lo = Infinity, hi = -Infinity;
-    for (const a of arrs) for (const v of a) { if (!fin(v)) continue; if (v < lo) lo = v; if (v > hi) hi = v; }
-    if (!isFinite(lo)) { lo = 0; hi = 1; }
-    if (hi - lo < 1e-9) { lo -= 0.01; hi += 0.01; }
-    const p = (hi - lo) * pad; return [lo - p, hi + p];
-  }
-
-  function axes(ctx, box, xr, yr, xs, ys) {
-    ctx.font = "11px system-ui, sans-serif"; ctx.fillStyle = "#555"; ctx.strokeStyle = "#eee"; ctx.lineWidth = 1;
-    for (const v of niceTicks(xr[0], xr[1], 8)) {
-      const x = xs(v); ctx.beginPath(); ctx.moveTo(x, box.y0); ctx.lineTo(x, box.y1); ctx.stroke();
-      ctx.textAlign = "center"; ctx.fillText(+v.toFixed(3), x, box.y1 + 13);
+  // the clock: the service's (this session's 3-D view) when connected, else the page's own
+  let localLast = 0;
+  function tick(now) {
+    const c = S.clock;
+    if (c.playing && !(S.wsOpen && S.view && S.view.connected)) {
+      const dt = localLast ? (now - localLast) / 1000 : 0;
+      let t = c.t + dt * c.speed; if (t > c.duration) t = 0;
+      setTime(t);
     }
-    for (const v of niceTicks(yr[0], yr[1], 5)) {
-      const y = ys(v); ctx.beginPath(); ctx.moveTo(box.x0, y); ctx.lineTo(box.x1, y); ctx.stroke();
-      ctx.textAlign = "right"; ctx.fillText(+v.toFixed(3), box.x0 - 4, y + 3);
-    }
-    ctx.strokeStyle = "#999"; ctx.strokeRect(box.x0, box.y0, box.x1 - box.x0, box.y1 - box.y0);
+    localLast = now;
+    requestAnimationFrame(tick);
+  }
+  function setPlaying(on) {
+    S.clock.playing = on;
+    $("play").textContent = on ? "⏸" : "▶"; $("play").setAttribute("aria-label", on ? "pause" : "play");
+    sendView({ play: on });
+  }
+  function seek(t) {
+    t = Math.max(0, Math.min(S.clock.duration, t));
+    sendView({ seek: t });
+    setTime(t);
+  }
+  let cursorAt = 0, cursorTimer = 0;
+  function setTime(t) {
+    S.clock.t = t;
+    $("time").value = t; $("time-out").textContent = t.toFixed(2) + " s";
+    $("play").textContent = S.clock.playing ? "⏸" : "▶";
+    const now = performance.now();
+    if (now - cursorAt >= CURSOR_MS) { cursorAt = now; moveCursors(t); }
+    else { clearTimeout(cursorTimer); cursorTimer = setTimeout(() => { cursorAt = performance.now(); moveCursors(S.clock.t); }, CURSOR_MS); }
   }
 
-  // a gap (null: e.g. no measured CoP while no foot touches) breaks the line
-  function polyline(ctx, xs, ys, X, Y, color, width, dash) {
-    ctx.strokeStyle = color; ctx.lineWidth = width; ctx.setLineDash(dash || []);
-    ctx.beginPath();
-    let pen = false;
-    for (let i = 0; i < X.length; i++) {
-      if (!fin(X[i]) || !fin(Y[i])) { pen = false; continue; }
-      const x = xs(X[i]), y = ys(Y[i]); if (pen) ctx.lineTo(x, y); else ctx.moveTo(x, y); pen = true;
-    }
-    ctx.stroke(); ctx.setLineDash([]);
-  }
+  // ------------------------------------------------------------------ plots (plotly.js)
 
-  // series: [{y: [...], color, width, dash}] against x
-  function timePlot(canvas, x, series, xlabel) {
-    const { ctx, w, h } = prep(canvas);
-    const box = { x0: 56, x1: w - 12, y0: 10, y1: h - 30 };
-    const xr = [x[0] || 0, x[x.length - 1] || 1];
-    const yr = range(series.map((s) => s.y), 0.08);
-    const xs = (v) => box.x0 + (v - xr[0]) / (xr[1] - xr[0] || 1) * (box.x1 - box.x0);
-    const ys = (v) => box.y1 - (v - yr[0]) / (yr[1] - yr[0]) * (box.y1 - box.y0);
-    axes(ctx, box, xr, yr, xs, ys);
-    ctx.save(); ctx.beginPath(); ctx.rect(box.x0, box.y0, box.x1 - box.x0, box.y1 - box.y0); ctx.clip();
-    for (const s of series) polyline(ctx, xs, ys, s.x || x, s.y, s.color, s.width || 2, s.dash);
-    ctx.restore();
-    ctx.fillStyle = "#555"; ctx.textAlign = "right"; ctx.fillText(xlabel || "t [s]", box.x1, h - 3);
+  const TIME_PLOTS = ["plot-zmp-x", "plot-zmp-y", "plot-error"];
+  const CONFIG = (name) => ({ responsive: true, displaylogo: false, scrollZoom: false,
+                              toImageButtonOptions: { format: "png", filename: "quadgait-" + name, scale: 2 },
+                              modeBarButtonsToRemove: ["lasso2d", "select2d"] });
+  function baseLayout(title, ytitle) {
+    return { title: { text: title, font: { size: 13 }, x: 0.01, xanchor: "left" }, margin: { l: 56, r: 10, t: 30, b: 38 },
+             xaxis: { title: { text: "time [s]", standoff: 4 } }, yaxis: { title: { text: ytitle, standoff: 4 } },
+             hovermode: "x unified", showlegend: true, legend: { orientation: "h", y: -0.22, font: { size: 10 } },
+             uirevision: "keep" };
+  }
+  const col = (a, i) => a.map((q) => (q && fin(q[i]) ? q[i] : null));
+  const copOf = (p) => (p.simulation && Array.isArray(p.simulation.cop) && p.simulation.cop.length ? p.simulation.cop : null);
+
+  function drawAll() {
+    if (!hasPlotly || !S.runs.length) return;
+    const p = S.runs[0].pattern, t = p.t, cop = copOf(p), tc = cop ? t.slice(0, cop.length) : null;
+    S.clock.duration = t[t.length - 1]; $("time").max = S.clock.duration; $("time").step = p.sampling_period || 0.005;
+    $("time").disabled = false; $("play").disabled = false;
+    const multi = S.runs.length > 1;
+    for (const [id, i, axis] of [["plot-zmp-x", 0, "x"], ["plot-zmp-y", 1, "y"]]) {
+      const tr = [];
+      tr.push({ x: t, y: col(p.com, i), name: "CoM", line: { color: COL.com, width: 1, dash: "dash" } });
+      if (cop) tr.push({ x: tc, y: col(cop, i), name: "CoP (simulated)", line: { color: COL.cop, width: 1.5 } });
+      if (p.zmp_multibody) tr.push({ x: t, y: col(p.zmp_multibody, i), name: "ZMP multi-body", line: { color: COL.mb, width: 1.5 } });
+      tr.push({ x: t, y: col(p.zmp, i), name: multi ? `ZMP model — ${p.engine}` : "ZMP model", line: { color: COL.model, width: 2.2 }, meta: { engine: p.engine } });
+      S.runs.slice(1).forEach((r, k) => tr.push({ x: r.pattern.t, y: col(r.pattern.zmp, i), name: `ZMP model — ${r.engine}`, line: { color: OTHERS[k % OTHERS.length], width: 2, dash: "dot" }, meta: { engine: r.engine } }));
+      tr.push({ x: t, y: col(p.zmp_reference, i), name: "ZMP reference", line: { color: COL.ref, width: 2, dash: "dash" } });
+      for (const s of tr) { s.type = "scatter"; s.mode = "lines"; s.hovertemplate = "%{y:.4f} m"; }
+      Plotly.react(id, tr, baseLayout(`ZMP ${axis} over time`, `${axis} [m]`), CONFIG("zmp-" + axis));
+    }
+    const err = (a, ref) => a.map((q, k) => (q && fin(q[0]) && fin(q[1]) ? 1000 * Math.hypot(q[0] - ref[k][0], q[1] - ref[k][1]) : null));
+    const es = [];
+    if (cop) es.push({ x: tc, y: err(cop, p.zmp_reference), name: "CoP (simulated) − reference", line: { color: COL.cop, width: 1.5 } });
+    if (p.zmp_multibody) es.push({ x: t, y: err(p.zmp_multibody, p.zmp_reference), name: "multi-body − reference", line: { color: COL.mb, width: 2 } });
+    es.push({ x: t, y: err(p.zmp, p.zmp_reference), name: multi ? `model − reference — ${p.engine}` : "model − reference", line: { color: COL.model, width: 1.5 } });
+    S.runs.slice(1).forEach((r, k) => es.push({ x: r.pattern.t, y: err(r.pattern.zmp, r.pattern.zmp_reference), name: `model − reference — ${r.engine}`, line: { color: OTHERS[k % OTHERS.length], width: 1.5, dash: "dot" } }));
+    for (const s of es) { s.type = "scatter"; s.mode = "lines"; s.hovertemplate = "%{y:.1f} mm"; }
+    Plotly.react("plot-error", es, baseLayout("ZMP error |zmp − zmp_ref|", "error [mm]"), CONFIG("zmp-error"));
+    drawTop(p, cop);
+    metricsTable();
+    verdict(p);
+    for (const el of document.querySelectorAll(".sim-only")) el.hidden = !cop;
+    moveCursors(S.clock.t);
   }
 
   function soleCorners(f, sole) {
     const cy = f.side === "left" ? sole.center_y : -sole.center_y;
-    const c = Math.cos(f.yaw || 0), s = Math.sin(f.yaw || 0);
-    const hl = sole.length / 2, hw = sole.width / 2;
-    return [[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]].map(([dx, dy]) => {
+    const c = Math.cos(f.yaw || 0), s = Math.sin(f.yaw || 0), hl = sole.length / 2, hw = sole.width / 2;
+    return [[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw], [hl, hw]].map(([dx, dy]) => {
       const lx = sole.center_x + dx, ly = cy + dy;
       return [f.x + c * lx - s * ly, f.y + s * lx + c * ly];
     });
   }
-
-  function copOf(p) {
-    const c = p.simulation && p.simulation.cop;
-    return Array.isArray(c) && c.length ? c : null;
-  }
-
-  function topView(canvas, p, sole, cop) {
-    const { ctx, w, h } = prep(canvas);
-    const box = { x0: 56, x1: w - 12, y0: 10, y1: h - 30 };
-    const rects = p.footsteps.map((f) => soleCorners(f, sole));
+  function drawTop(p, cop) {
+    const sole = soleOf(p.robot), tr = [];
+    for (const side of ["left", "right"]) {
+      const X = [], Y = [];
+      p.footsteps.forEach((f) => { if (f.side !== side) return; for (const [a, b] of soleCorners(f, sole)) { X.push(a); Y.push(b); } X.push(null); Y.push(null); });
+      tr.push({ x: X, y: Y, name: side + " soles", fill: "toself", line: { color: side === "left" ? COL.left : COL.right, width: 1.5 }, hoverinfo: "skip" });
+    }
     const X = [], Y = [];
-    for (const r of rects) for (const [a, b] of r) { X.push(a); Y.push(b); }
-    for (const q of p.zmp) { X.push(q[0]); Y.push(q[1]); }
-    let xr = range([X], 0.05), yr = range([Y], 0.1);
-    // equal scale on both axes
-    const bw = box.x1 - box.x0, bh = box.y1 - box.y0;
-    const k = Math.min(bw / (xr[1] - xr[0]), bh / (yr[1] - yr[0]));
-    const xm = (xr[0] + xr[1]) / 2, ym = (yr[0] + yr[1]) / 2;
-    xr = [xm - bw / k / 2, xm + bw / k / 2]; yr = [ym - bh / k / 2, ym + bh / k / 2];
-    const xs = (v) => box.x0 + (v - xr[0]) * k, ys = (v) => box.y1 - (v - yr[0]) * k;
-    axes(ctx, box, xr, yr, xs, ys);
-    ctx.save(); ctx.beginPath(); ctx.rect(box.x0, box.y0, bw, bh); ctx.clip();
-    // support polygons: light grey fill
-    ctx.fillStyle = "rgba(120,120,120,0.10)"; ctx.strokeStyle = "rgba(90,90,90,0.45)"; ctx.lineWidth = 1;
-    for (const sp of p.support_polygons || []) {
-      ctx.beginPath(); sp.vertices.forEach(([a, b], i) => (i ? ctx.lineTo(xs(a), ys(b)) : ctx.moveTo(xs(a), ys(b))));
-      ctx.closePath(); ctx.fill(); ctx.stroke();
-    }
-    // soles
-    p.footsteps.forEach((f, i) => {
-      const col = f.side === "left" ? COL.left : COL.right;
-      ctx.strokeStyle = col; ctx.lineWidth = 2; ctx.fillStyle = col + "22";
-      ctx.beginPath(); rects[i].forEach(([a, b], j) => (j ? ctx.lineTo(xs(a), ys(b)) : ctx.moveTo(xs(a), ys(b))));
-      ctx.closePath(); ctx.fill(); ctx.stroke();
-      ctx.fillStyle = col; ctx.font = "10px system-ui"; ctx.textAlign = "center"; ctx.fillText(String(i), xs(f.x), ys(f.y) + 3);
-    });
-    const col = (a, j) => a.map((q) => q[j]);
-    polyline(ctx, xs, ys, col(p.com, 0), col(p.com, 1), COL.com, 1, [4, 3]);
-    if (p.zmp_multibody) polyline(ctx, xs, ys, col(p.zmp_multibody, 0), col(p.zmp_multibody, 1), COL.mb, 1.5);
-    if (cop) polyline(ctx, xs, ys, col(cop, 0), col(cop, 1), COL.cop, 1.5);
-    polyline(ctx, xs, ys, col(p.zmp, 0), col(p.zmp, 1), COL.model, 2.5);
-    polyline(ctx, xs, ys, col(p.zmp_reference, 0), col(p.zmp_reference, 1), COL.ref, 2, [7, 5]);
-    ctx.restore();
-    ctx.fillStyle = "#555"; ctx.textAlign = "right"; ctx.fillText("x [m] (y up)", box.x1, h - 3);
+    for (const sp of p.support_polygons || []) { for (const [a, b] of sp.vertices) { X.push(a); Y.push(b); } X.push(sp.vertices[0][0], null); Y.push(sp.vertices[0][1], null); }
+    tr.push({ x: X, y: Y, name: "support polygons", line: { color: "rgba(60,60,60,0.35)", width: 1 }, hoverinfo: "skip" });
+    tr.push({ x: col(p.com, 0), y: col(p.com, 1), name: "CoM", line: { color: COL.com, width: 1, dash: "dash" } });
+    if (p.zmp_multibody) tr.push({ x: col(p.zmp_multibody, 0), y: col(p.zmp_multibody, 1), name: "ZMP multi-body", line: { color: COL.mb, width: 1.5 } });
+    if (cop) tr.push({ x: col(cop, 0), y: col(cop, 1), name: "CoP (simulated)", line: { color: COL.cop, width: 1.5 } });
+    tr.push({ x: col(p.zmp, 0), y: col(p.zmp, 1), name: "ZMP model", line: { color: COL.model, width: 2 } });
+    tr.push({ x: col(p.zmp_reference, 0), y: col(p.zmp_reference, 1), name: "ZMP reference", line: { color: COL.ref, width: 2, dash: "dash" } });
+    for (const s of tr) { s.type = "scatter"; s.mode = "lines"; if (!s.hoverinfo) s.hovertemplate = "(%{x:.3f}, %{y:.3f}) m"; }
+    const lay = baseLayout("top view: footsteps, support polygons, ZMP paths", "y [m]");
+    lay.xaxis = { title: { text: "x [m]", standoff: 4 } }; lay.yaxis = { title: { text: "y [m]", standoff: 4 }, scaleanchor: "x", scaleratio: 1 };
+    lay.hovermode = "closest";
+    Plotly.react("plot-top", tr, lay, CONFIG("top"));
   }
 
-  function metricsTable(m, sim) {
-    const tb = $("metrics").querySelector("tbody"); tb.innerHTML = "";
-    const rows = Object.entries(m || {});
-    // the simulation's verdict and figures (its arrays, cop and q, are plotted / replayed instead)
-    for (const [k, v] of Object.entries(sim || {})) if (!Array.isArray(v) && (typeof v !== "object" || v === null)) rows.push(["simulation." + k, v]);
-    for (const [k, v] of rows) {
+  // the time cursor: an overlay on each plot placed with the plot's own axis (no plotly redraw per frame)
+  function placeCursor(id, t) {
+    const gd = $(id), fl = gd && gd._fullLayout, cur = gd && gd.parentElement.querySelector(".cursor");
+    if (!fl || !fl.xaxis || !fl._size || !cur) return;
+    const x = fl._size.l + fl.xaxis.l2p(t);
+    cur.style.left = x.toFixed(1) + "px"; cur.style.top = fl._size.t + "px"; cur.style.height = fl._size.h + "px";
+    cur.hidden = !(x >= fl._size.l - 0.5 && x <= fl._size.l + fl._size.w + 0.5);
+    cur.dataset.t = t.toFixed(4);
+  }
+  function placeDot(t) {
+    const gd = $("plot-top"), fl = gd && gd._fullLayout, dot = gd && gd.parentElement.querySelector(".cursor");
+    if (!fl || !fl.xaxis || !fl.yaxis || !fl._size || !dot || !S.runs.length) return;
+    const p = S.runs[0].pattern;
+    let k = Math.round(t / (p.sampling_period || 0.005)); k = Math.max(0, Math.min(p.t.length - 1, k));
+    const c = p.com[k];
+    dot.style.left = (fl._size.l + fl.xaxis.l2p(c[0])).toFixed(1) + "px";
+    dot.style.top = (fl._size.t + fl.yaxis.l2p(c[1])).toFixed(1) + "px";
+    dot.hidden = false; dot.dataset.t = t.toFixed(4);
+  }
+  function moveCursors(t) {
+    if (!hasPlotly || !S.runs.length) return;
+    for (const id of TIME_PLOTS) placeCursor(id, t);
+    placeDot(t);
+  }
+
+  // ------------------------------------------------------------------ results: metrics, verdict, exports
+
+  const METRICS = [
+    ["zmp_error_max", "model ZMP error, max", 1e3, "mm", 1], ["zmp_error_rms", "model ZMP error, RMS", 1e3, "mm", 1],
+    ["multibody_zmp_error_max", "multi-body ZMP error, max", 1e3, "mm", 1], ["multibody_zmp_error_rms", "multi-body ZMP error, RMS", 1e3, "mm", 1],
+    ["support_margin_min", "support margin, min (model ZMP)", 1e3, "mm", 1], ["multibody_support_margin_min", "support margin, min (multi-body ZMP)", 1e3, "mm", 1],
+    ["compute_seconds", "engine compute time", 1e3, "ms", 0], ["ik_seconds", "whole-body IK time", 1e3, "ms", 0], ["multibody_seconds", "multi-body ZMP time", 1e3, "ms", 0],
+  ];
+  const SIM = [["cop_error_max", "measured CoP error, max", 1e3, "mm", 1], ["cop_error_rms", "measured CoP error, RMS", 1e3, "mm", 1]];
+  function metricsTable() {
+    const tbl = $("metrics"), head = tbl.querySelector("thead tr"), tb = tbl.querySelector("tbody");
+    head.innerHTML = "<th>metric</th>" + S.runs.map((r) => `<th>${r.engine}</th>`).join("");
+    tb.innerHTML = "";
+    const row = (label, vals) => {
+      if (vals.every((v) => v === null)) return;
       const tr = document.createElement("tr");
-      const a = document.createElement("td"); a.textContent = k;
-      const b = document.createElement("td"); b.className = "num";
-      b.textContent = typeof v === "number" ? (Math.abs(v) >= 1e-3 || v === 0 ? v.toFixed(4) : v.toExponential(3)) : v === null ? "—" : JSON.stringify(v);
-      tr.append(a, b); tb.appendChild(tr);
+      const a = document.createElement("td"); a.textContent = label; tr.appendChild(a);
+      for (const v of vals) { const b = document.createElement("td"); b.className = "num"; b.textContent = v === null ? "—" : v; tr.appendChild(b); }
+      tb.appendChild(tr);
+    };
+    const fmt = (v, s, u, d) => (fin(v) ? `${(v * s).toFixed(d)} ${u}` : null);
+    row("duration", S.runs.map((r) => `${r.pattern.t[r.pattern.t.length - 1].toFixed(2)} s`));
+    row("samples", S.runs.map((r) => `${r.pattern.t.length} at ${Math.round(1000 * (r.pattern.sampling_period || 0.005))} ms`));
+    row("footsteps", S.runs.map((r) => String(r.pattern.footsteps.length)));
+    for (const [k, label, s, u, d] of METRICS) row(label, S.runs.map((r) => fmt((r.pattern.metrics || {})[k], s, u, d)));
+    for (const [k, label, s, u, d] of SIM) row(label, S.runs.map((r) => fmt((r.pattern.simulation || {})[k], s, u, d)));
+  }
+  function verdictOf(sim) {
+    const v = sim.verdict || (sim.walked ? "walked" : "fell");
+    if (v === "walked") return [v, "Simulation: walked"];
+    if (v === "drifted") return [v, `Simulation: drifted — ${sim.drift_reason || ""}`];
+    return ["fell", `Simulation: fell${fin(sim.fall_time) ? ` at ${sim.fall_time.toFixed(2)} s` : ""} — ${sim.fall_reason || ""}`];
+  }
+  function verdict(p) {
+    const el = $("verdict");
+    if (!p.simulation) { el.hidden = true; el.className = "verdict"; return; }
+    const [cls, text] = verdictOf(p.simulation);
+    el.className = "verdict " + cls; el.textContent = text; el.hidden = false; el.dataset.verdict = cls;
+  }
+  function setExports(job) {
+    const base = `${API}/jobs/${job}/result?format=`;
+    for (const [id, fmt, ext] of [["dl-json", "json", ".json"], ["dl-csv", "csv", ".csv"], ["dl-joints", "joints.csv", ".joints.csv"], ["dl-mcap", "mcap", ".mcap"]]) {
+      const a = $(id); a.href = base + encodeURIComponent(fmt); a.download = `quadgait-${job}${ext}`;
     }
+    $("dl-joints").hidden = !S.runs[0].pattern.joints;
+    $("exports").hidden = false;
   }
 
-  function draw() {
-    if (!last) return;
-    const { p, sole } = last;
-    const t = p.t, j = (a, i) => a.map((q) => q[i]);
-    const cop = copOf(p);  // the simulation's measured CoP: samples 0 .. cop.length - 1 (a fall ends it early)
-    const tc = cop ? t.slice(0, cop.length) : null;
-    for (const [id, i] of [["plot-zmp-x", 0], ["plot-zmp-y", 1]]) {
-      // the reference last, dashed: the model tracks it closely and would hide it
-      const s = [];
-      if (cop) s.push({ x: tc, y: j(cop, i), color: COL.cop, width: 1.5 });
-      if (p.zmp_multibody) s.push({ y: j(p.zmp_multibody, i), color: COL.mb, width: 1.5 });
-      s.push({ y: j(p.zmp, i), color: COL.model, width: 2.5 }, { y: j(p.zmp_reference, i), color: COL.ref, width: 2, dash: [7, 5] });
-      timePlot($(id), t, s);
-    }
-    const err = (a) => a.map((q, k) => (fin(q[0]) && fin(q[1]) ? Math.hypot(q[0] - p.zmp_reference[k][0], q[1] - p.zmp_reference[k][1]) : NaN));
-    const es = [{ y: err(p.zmp), color: COL.model, width: 1.5 }];
-    if (p.zmp_multibody) es.unshift({ y: err(p.zmp_multibody), color: COL.mb, width: 2 });
-    if (cop) es.unshift({ x: tc, y: err(cop), color: COL.cop, width: 1.5 });
-    timePlot($("plot-error"), t, es);
-    topView($("plot-top"), p, sole, cop);
-    metricsTable(p.metrics, p.simulation);
-    for (const el of document.querySelectorAll(".sim-only")) el.hidden = !cop;
-  }
+  // ------------------------------------------------------------------ wiring
 
-  let rt = 0;
-  window.addEventListener("resize", () => { clearTimeout(rt); rt = setTimeout(draw, 100); });
-  window.quadgait = { draw, body, render, get pattern() { return last && last.p; } };
-  loadEngines();
+  form.addEventListener("submit", (ev) => { ev.preventDefault(); compute(); });
+  for (const el of form.querySelectorAll("#walk-fields input")) el.addEventListener("input", () => { form.querySelector("input[name=source][value=walk]").checked = true; });
+  for (const el of form.querySelectorAll("input[type=number]")) el.addEventListener("input", () => checkField(el));
+  $("robot").addEventListener("change", () => robotInfo($("robot").value));
+  $("fs-add").addEventListener("click", addStep);
+  $("fs-export").addEventListener("click", () => download("footsteps.json", JSON.stringify({ footsteps: S.footsteps }, null, 2)));
+  $("fs-import").addEventListener("change", async (ev) => {
+    const file = ev.target.files[0]; if (!file) return;
+    try { S.footsteps = footstepsOf(JSON.parse(await file.text())); tableEdited(); renderTable(); clearErrors(); statusEl.textContent = `${S.footsteps.length} footsteps imported from ${file.name}`; }
+    catch (e) { showError(`Import ${file.name}: ${e.message || e}`); }
+    ev.target.value = "";
+  });
+  $("play").addEventListener("click", () => setPlaying(!S.clock.playing));
+  $("time").addEventListener("input", () => seek(Number($("time").value)));
+  $("speed").addEventListener("change", () => { S.clock.speed = Number($("speed").value); sendView({ speed: S.clock.speed }); });
+  $("follow").addEventListener("change", () => sendView({ follow: $("follow").checked }));
+  for (const id of TIME_PLOTS) {
+    const gd = $(id);
+    if (hasPlotly) {
+      Plotly.newPlot(gd, [], baseLayout({ "plot-zmp-x": "ZMP x over time", "plot-zmp-y": "ZMP y over time", "plot-error": "ZMP error" }[id], ""), CONFIG(id));
+      gd.on("plotly_click", (d) => { if (d.points && d.points.length) seek(Number(d.points[0].x)); });
+      gd.on("plotly_relayout", () => placeCursor(id, S.clock.t));  // zoomed, panned: the cursor stays at its time
+    }
+  }
+  if (hasPlotly) {
+    Plotly.newPlot("plot-top", [], { title: { text: "top view", font: { size: 13 } }, margin: { l: 56, r: 10, t: 30, b: 38 } }, CONFIG("top"));
+    $("plot-top").on("plotly_relayout", () => placeDot(S.clock.t));
+  }
+  window.addEventListener("resize", () => setTimeout(() => moveCursors(S.clock.t), 150));
+  requestAnimationFrame(tick);
+  window.quadgait = { compute, seek, setPlaying, drawAll, session: SESSION, state: S, get pattern() { return S.runs.length ? S.runs[0].pattern : null; } };
+  Promise.all([loadRobots(), loadEngines()]).then(() => { document.body.dataset.ready = "1"; });
   setupViewer();
 })();

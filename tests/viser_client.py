@@ -16,11 +16,11 @@ import msgspec
 class ViserClient:
     """A websocket client of a viser server on ``port`` that drops what it receives (and counts it)."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, path: str = "") -> None:
         import viser
         from websockets.sync.client import connect
 
-        self.ws = connect(f"ws://127.0.0.1:{port}", max_size=None, subprotocols=[f"viser-v{viser.__version__}"])
+        self.ws = connect(f"ws://127.0.0.1:{port}{path}", max_size=None, subprotocols=[f"viser-v{viser.__version__}"])
         self.messages = self.bytes = 0
         self.thread = threading.Thread(target=self._read, daemon=True)
         self.thread.start()
@@ -54,10 +54,11 @@ class ViserClient:
         self.ws.close()
 
 
-def connect(viewer, timeout: float = 60.0):
-    """(a new ViserClient of ``viewer``, its ClientScene) once the viewer has made the client's scene and panel."""
+def connect(viewer, timeout: float = 60.0, key: str | None = None):
+    """(a new ViserClient of ``viewer``, its ClientScene) once the viewer has made the client's scene and panel;
+    with ``key``, as a page's embedded view of that session (viser's websocket at /s/<key>)."""
     before = set(viewer.sessions)
-    client = ViserClient(viewer.port)
+    client = ViserClient(viewer.port, f"/s/{key}" if key else "")
     deadline = time.monotonic() + timeout
     while True:
         new = set(viewer.sessions) - before

@@ -1,17 +1,28 @@
-"""The 3-D viewer from the API: GET /viewer (is it on, where), POST /viewer/show (a pattern or a job's)."""
+"""The 3-D viewer from the API: GET /viewer (is it on, where), POST /viewer/show (a pattern or a job's),
+and the page's embedded view of a session (GET /viewer/sessions/{key}, WebSocket
+/viewer/sessions/{key}/ws).
+
+The session websocket is how the page and its 3-D view share one time: the page sends
+``{"play": bool}``, ``{"seek": t}``, ``{"speed": x}``, ``{"follow": bool}``, ``{"fault": {"footstep": i,
+"message": ..., "x": .., "y": ..}}`` or ``{"fault": null}``; the service sends the view's state (``type:
+"state"``: t [s], playing, the job shown, ...) whenever it changes (at most every ``STATE_SECONDS``),
+and every footstep dragged in the 3-D view (``type: "drag"``: index, x, y [m], yaw [rad]).
+"""
 
 from __future__ import annotations
 
 import asyncio
+import math
 from typing import Any
 
 import orjson
-from fastapi import APIRouter, Body, HTTPException, Request
+from fastapi import APIRouter, Body, HTTPException, Request, WebSocket, WebSocketDisconnect
 
 from app.api.deps import state
 from app.schemas import ERROR_RESPONSES
 
 router = APIRouter(tags=["viewer"])
+STATE_SECONDS = 0.04  # the page's view state sent at most this often [s] (25 Hz: the plots' time cursor)
 
 
 def _scene(request: Request):
@@ -46,6 +57,13 @@ async def post_viewer_show(
 ):
     scene = _scene(request)
     st = state(request)
+    view = body.get("session") if set(body) == {"job", "session"} else None
+    if view is not None:
+        from app.viewer.server import SESSION_KEY
+
+        if not isinstance(view, str) or not SESSION_KEY.fullmatch(view):
+            raise _invalid("session", "a session key is 8 to 64 letters, digits, '-' or '_'")
+        body = {"job": body["job"]}
     if set(body) == {"job"}:
         job = st.jobs.get(str(body["job"]))
         if job is None:
@@ -63,7 +81,88 @@ async def post_viewer_show(
         raise _invalid("simulation", "simulation must be an object")
     robot = await asyncio.to_thread(st.catalog.get, pattern.get("robot", "talos"))
     try:
-        summary = await asyncio.to_thread(scene.show, pattern, robot)
+        if view is not None:
+            summary = await asyncio.to_thread(scene.show_session, view, pattern, robot, str(body["job"]))
+        else:
+            summary = await asyncio.to_thread(scene.show, pattern, robot)
     except (KeyError, ValueError, TypeError, IndexError) as exc:
         raise HTTPException(422, [{"loc": ["body"], "msg": f"not a pattern: {exc}", "type": "value_error"}]) from exc
     return {**summary, "url": scene.url, "port": scene.port}
+
+
+@router.get(
+    "/viewer/sessions/{key}",
+    responses=ERROR_RESPONSES(404, 409),
+    summary="What a page's embedded 3-D view shows: the job, the time, the playback",
+)
+async def get_viewer_session(request: Request, key: str):
+    session = _scene(request).session(key)
+    if session is None:
+        raise HTTPException(404, f"no 3-D view connected for session {key[:64]!r}")
+    return session.state()
+
+
+def _apply(session, msg: dict) -> None:
+    """One command of the page to its view (unknown keys are ignored: a newer page, an older service)."""
+    if "speed" in msg and isinstance(msg["speed"], (int, float)) and 0.05 <= msg["speed"] <= 10:
+        session.speed = float(msg["speed"])
+    if "seek" in msg and isinstance(msg["seek"], (int, float)) and math.isfinite(msg["seek"]):
+        session.seek(float(msg["seek"]))
+    if "play" in msg and isinstance(msg["play"], bool):
+        session.playing = msg["play"]
+    if "follow" in msg and isinstance(msg["follow"], bool):
+        session.follow = msg["follow"]
+        session.gui.follow.value = msg["follow"]
+    if "fault" in msg:
+        f = msg["fault"]
+        if isinstance(f, dict):
+            i = f.get("footstep")
+            where = (
+                {"x": f["x"], "y": f["y"]}
+                if isinstance(f.get("x"), (int, float)) and isinstance(f.get("y"), (int, float))
+                else None
+            )
+            session.mark_fault(i if isinstance(i, int) else None, str(f.get("message", ""))[:200], where)
+        else:
+            session.clear_fault()
+
+
+@router.websocket("/viewer/sessions/{key}/ws")
+async def viewer_session_ws(ws: WebSocket, key: str):
+    await ws.accept()
+    scene = getattr(ws.app.state, "viewer", None)
+    if scene is None:
+        await ws.close(1008, "the viewer is off")
+        return
+
+    async def commands() -> None:  # the page's commands, applied as they come
+        while True:
+            raw = await ws.receive_text()
+            session = scene.session(key)
+            try:
+                msg = orjson.loads(raw)
+            except orjson.JSONDecodeError:
+                continue
+            if session is not None and isinstance(msg, dict):
+                await asyncio.to_thread(_apply, session, msg)
+
+    reader = asyncio.create_task(commands())
+    last: dict | None = None
+    try:
+        while not reader.done():
+            session = scene.session(key)
+            if session is None:
+                now = {"type": "state", "connected": False}
+            else:
+                now = {"type": "state", "connected": True, **session.state()}
+                while session.events:
+                    await ws.send_text(orjson.dumps(session.events.popleft()).decode())
+            if now != last:
+                await ws.send_text(orjson.dumps(now).decode())
+                last = now
+            await asyncio.wait({reader}, timeout=STATE_SECONDS)
+    except (WebSocketDisconnect, RuntimeError, OSError):
+        pass
+    finally:
+        reader.cancel()
+        await asyncio.gather(reader, return_exceptions=True)

@@ -76,8 +76,9 @@ def metrics_markdown(pattern: dict) -> str:
 class ViewerGui:
     """The panel of one client scene (``scene``), on that client's GUI API (``gui``, viser's ``client.gui``)."""
 
-    def __init__(self, scene, gui, walks=None) -> None:
+    def __init__(self, scene, gui, walks=None, *, embedded: bool = False) -> None:
         self.scene = scene
+        self.embedded = embedded  # the page's view: its play/pause, time and metrics are on the page
         self.walks = walks
         self._updating = False
         self._busy = threading.Lock()
@@ -116,10 +117,13 @@ class ViewerGui:
             def _(_event) -> None:
                 self.start_generate()
 
-        with gui.add_folder("Playback"):
-            self.play = gui.add_button("Play / pause")
-            self.time = gui.add_slider("time [s]", min=0.0, max=1.0, step=0.005, initial_value=0.0)
-            self.speed = gui.add_slider("speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
+        with gui.add_folder("View" if embedded else "Playback", expand_by_default=not embedded):
+            # the page's view: one play/pause and time control, the page's (these stay, hidden, in sync)
+            self.play = gui.add_button("Play / pause", visible=not embedded)
+            self.time = gui.add_slider(
+                "time [s]", min=0.0, max=1.0, step=0.005, initial_value=0.0, visible=not embedded
+            )
+            self.speed = gui.add_slider("speed", min=0.1, max=4.0, step=0.1, initial_value=1.0, visible=not embedded)
             self.planned = gui.add_checkbox("planned robot", True)
             self.simulated = gui.add_checkbox(
                 "simulated robot", True, visible=False, hint="the pattern's simulation part, tinted"
@@ -132,7 +136,7 @@ class ViewerGui:
             self.labels = gui.add_checkbox(
                 "marker labels", scene.labels, hint="the ZMP, CoP and CoM markers named, drawn over the robot"
             )
-        with gui.add_folder("Metrics"):
+        with gui.add_folder("Metrics", visible=not embedded):
             self.info = gui.add_markdown("no pattern yet: Generate, or `POST /api/v1/viewer/show`")
 
         @self.play.on_click

@@ -13,8 +13,13 @@ motion over the planned one (panel toggles).
 
 ``set_frame(k)`` moves everything to sample k: the handles made by ``show`` are updated, never
 re-added, inside ``client.atomic()``; with ``follow`` on, the camera is translated with the CoM.
-The markers' labels are drawn without depth test, so where a ZMP is stays visible when the
-planned robot's sole hides its marker. The viewer's playback thread (app.viewer.server) calls
+The markers' labels are drawn without depth test, and each marker stands on a pin as tall as a
+sole's ankle (``PIN_HEIGHT``), with a head at its top, so where a ZMP is stays visible when the
+planned robot's sole covers its marker on the ground.
+
+A keyed client (the page's embedded view, ``key``) draws each footstep under viser's transform
+controls: dragging one and letting go queues a ``drag`` event (``events``) that the page turns into a
+re-plan; ``mark_fault(i, message)`` shows what is infeasible on footstep i (red, with the reason). The viewer's playback thread (app.viewer.server) calls
 ``advance(dt)`` of every client.
 """
 
@@ -46,6 +51,9 @@ TRAIL_POINTS = 80
 SWING_POINTS = 25  # per swing-foot path (odd: one point at mid-swing)
 FOLLOW_HEIGHT = 0.6  # [m] the height the following camera looks at, above the CoM's ground point
 FOLLOW_STEP = 0.005  # [m] CoM travel before the following camera moves (fewer camera messages)
+PIN_HEIGHT = 0.25  # [m] a marker's pin: above the robot's ankles, so the head shows over the soles
+FAULT_RGB = (220, 0, 0)
+GIZMO_SCALE = 0.12  # [m] size of a footstep's drag handles
 
 
 def package_handler(package_dirs: Sequence[Path], urdf_path: Path):
@@ -198,6 +206,7 @@ class Shown:
     ) -> None:
         self.pattern, self.robot, self.arrays = pattern, robot, arrays
         self.rects, self.swing, self.trajectories, self.step = rects, swing, trajectories, step
+        self.job: str | None = None  # the job whose pattern this is, when known
 
     @property
     def n_samples(self) -> int:
@@ -300,10 +309,17 @@ class ClientScene:
             None: the panel shows patterns only.
     """
 
-    def __init__(self, client, urdfs: UrdfCache | None = None, walks=None) -> None:
+    def __init__(self, client, urdfs: UrdfCache | None = None, walks=None, *, key: str | None = None) -> None:
+        from collections import deque
+
         from app.viewer.gui import ViewerGui
 
         self.client = client
+        self.key = key  # the page's session key: footsteps draggable, playback driven by the page
+        self.events: deque = deque(maxlen=256)  # drag events for the page (app.api.viewer's websocket)
+        self.fault: dict | None = None  # {"footstep": i, "message": ...} shown on footstep i
+        self.job: str | None = None
+        self.version = 0  # bumped by every show: the page's websocket tells it a new pattern is up
         self.urdfs = urdfs or UrdfCache()
         self._lock = threading.RLock()
         self._views: dict[str, tuple[str, Any]] = {}  # "/robot" | "/sim_robot" -> (robot name, ViserUrdf)
@@ -319,7 +335,7 @@ class ClientScene:
         self.frames_played = 0
         self.wanted = {"/robot": True, "/sim_robot": True}  # the panel's robot toggles
         self._t = 0.0
-        self.gui = ViewerGui(self, client.gui, walks)
+        self.gui = ViewerGui(self, client.gui, walks, embedded=key is not None)
 
     @property
     def client_id(self) -> int:
@@ -337,19 +353,24 @@ class ClientScene:
         robot = shown.robot
         sc = self.client.scene
         with self._lock, self.client.atomic():
-            for name in list(self._h):
+            for name in reversed(list(self._h)):  # children before their parents
                 if name.startswith("/footsteps/"):
                     self._h.pop(name).remove()
-            for i, ((pos, wxyz), side, sl) in enumerate(shown.rects):
-                name = f"/footsteps/{i:03d}"
-                self._h[name] = sc.add_box(
-                    name,
-                    color=LEFT_RGB if side == "left" else RIGHT_RGB,
-                    dimensions=(sl["length"], sl["width"], 0.002),
-                    position=pos,
-                    wxyz=wxyz,
-                    opacity=0.85,
-                )
+            self.fault = None
+            if self.key is None:
+                for i, ((pos, wxyz), side, sl) in enumerate(shown.rects):
+                    name = f"/footsteps/{i:03d}"
+                    self._h[name] = sc.add_box(
+                        name,
+                        color=LEFT_RGB if side == "left" else RIGHT_RGB,
+                        dimensions=(sl["length"], sl["width"], 0.002),
+                        position=pos,
+                        wxyz=wxyz,
+                        opacity=0.85,
+                    )
+            else:
+                for i, f in enumerate(shown.pattern.get("footsteps", [])):
+                    self._draggable_footstep(i, f, shown.rects[i][2])
             if "/feet/swing" in self._h:
                 self._h.pop("/feet/swing").remove()
             swing, swing_rgb = shown.swing
@@ -359,6 +380,10 @@ class ClientScene:
                 shown_here = "xyz/" + name in a
                 self._marker(f"/zmp/{name}", radius, rgb, label, LABEL_ANCHORS[name]).visible = shown_here
                 self._trail(f"/trails/{name}", rgb).visible = shown_here
+            if "/zmp/pins" not in self._h:
+                self._h["/zmp/pins"] = sc.add_line_segments(
+                    "/zmp/pins", np.zeros((len(MARKERS), 2, 3)), (0, 0, 0), thickness=0.004
+                )
             self._marker("/com/point", 0.03, COM_RGB, "CoM", "bottom-left")
             self._marker("/com/ground", 0.012, COM_RGB)
             if "/com/drop" not in self._h:
@@ -378,7 +403,15 @@ class ClientScene:
             for name in ("/robot", "/sim_robot"):
                 if name in self._h:
                     self._h[name].visible = self.wanted[name] and name in a["motions"]
+            names = [nm for nm in MARKERS if "xyz/" + nm in a]
+            a["pin_names"] = names
+            padded = names + names[-1:] * (len(MARKERS) - len(names))
+            a["pin_colors"] = np.array([[MARKERS[nm][2]] * 2 for nm in padded], dtype=np.uint8).reshape(-1, 2, 3)
+            for nm in MARKERS:
+                self._pin_head(nm).visible = nm in names
             self._pattern, self._arrays = shown.pattern, a
+            self.job = shown.job
+            self.version += 1
             self._t = 0.0
             self._followed = None  # the camera goes to the new pattern's start
         self.gui.pattern_changed(shown.pattern, shown.duration, shown.step)
@@ -410,6 +443,104 @@ class ClientScene:
                     name + "/label", label, anchor=anchor, font_screen_scale=0.7, depth_test=False, visible=self.labels
                 )
         return h
+
+    def _pin_head(self, name: str):
+        """The head of a marker's pin (``PIN_HEIGHT`` above its ground point), in the marker's colour."""
+        key = f"/zmp/heads/{name}"
+        h = self._h.get(key)
+        if h is None:
+            h = self._h[key] = self.client.scene.add_icosphere(
+                key, radius=0.012, color=MARKERS[name][2], subdivisions=2
+            )
+        return h
+
+    def _draggable_footstep(self, i: int, f: dict, sole: dict) -> None:
+        """Footstep i as transform controls at its sole frame (x, y) (translation in the ground plane) with
+        its sole drawn as a child: dragging and letting go queues a ``drag`` event."""
+        import viser.transforms as tf
+
+        name = f"/footsteps/{i:03d}"
+        yaw = float(f.get("yaw", 0.0))
+        ctl = self.client.scene.add_transform_controls(
+            name,
+            scale=GIZMO_SCALE,
+            active_axes=(True, True, False),
+            disable_rotations=True,
+            disable_sliders=False,
+            position=(float(f["x"]), float(f["y"]), 0.0),
+            wxyz=tuple(tf.SO3.from_z_radians(yaw).wxyz),
+        )
+        cy = sole["center_y"] if f["side"] == "left" else -sole["center_y"]
+        self._h[name] = ctl
+        self._h[name + "/sole"] = self.client.scene.add_box(
+            name + "/sole",
+            color=LEFT_RGB if f["side"] == "left" else RIGHT_RGB,
+            dimensions=(sole["length"], sole["width"], 0.002),
+            position=(sole["center_x"], cy, 0.001),
+            opacity=0.85,
+        )
+
+        @ctl.on_update
+        def _(event) -> None:
+            if getattr(event, "phase", "end") == "end":
+                self.drag_footstep(i, ctl.position, ctl.wxyz)
+
+    def drag_footstep(self, i: int, position, wxyz=(1.0, 0.0, 0.0, 0.0)) -> None:
+        """Footstep i was dragged to ``position`` (x, y [m]) with orientation ``wxyz``: a drag event for the page."""
+        import viser.transforms as tf
+
+        yaw = float(tf.SO3(np.asarray(wxyz, dtype=float)).compute_yaw_radians())
+        self.events.append(
+            {"type": "drag", "index": int(i), "x": float(position[0]), "y": float(position[1]), "yaw": yaw}
+        )
+
+    def mark_fault(self, i: int | None, message: str, footstep: dict | None = None) -> None:
+        """Show on footstep i (moved to ``footstep``'s x, y when given) that the plan is infeasible there."""
+        with self._lock, self.client.atomic():
+            self.clear_fault()
+            self.fault = {"footstep": i, "message": message}
+            name = f"/footsteps/{i:03d}" if i is not None else None
+            if name is None or name not in self._h:
+                return
+            if footstep is not None and self.key is not None:
+                self._h[name].position = (float(footstep["x"]), float(footstep["y"]), 0.0)
+            sole = self._h.get(name + "/sole", self._h[name])
+            sole.color = FAULT_RGB
+            self._h[name + "/fault"] = self.client.scene.add_label(
+                name + "/fault", f"footstep {i}: {message}", anchor="top-left", font_screen_scale=0.7, depth_test=False
+            )
+
+    def clear_fault(self) -> None:
+        with self._lock:
+            self.fault = None
+            for name in [n for n in self._h if n.endswith("/fault")]:
+                self._h.pop(name).remove()
+                base = name[: -len("/fault")]
+                sole = self._h.get(base + "/sole", self._h.get(base))
+                i = int(base.rsplit("/", 1)[1])
+                fs = (self._pattern or {}).get("footsteps", [])
+                if sole is not None and i < len(fs):
+                    sole.color = LEFT_RGB if fs[i]["side"] == "left" else RIGHT_RGB
+
+    def state(self) -> dict:
+        """What the page's view shows: the job, the time, the playback (GET /viewer/sessions/{key})."""
+        with self._lock:
+            a = self._arrays
+            t = float(a["t"][self.k]) if a else 0.0
+            return {
+                "key": self.key,
+                "job": self.job,
+                "version": self.version,
+                "samples": self.n_samples,
+                "duration": float(a["t"][-1]) if a else 0.0,
+                "t": t,
+                "k": self.k,
+                "playing": self.playing,
+                "speed": self.speed,
+                "follow": self.follow,
+                "footsteps": len((self._pattern or {}).get("footsteps", [])),
+                "fault": self.fault,
+            }
 
     def _trail(self, name: str, rgb):
         h = self._h.get(name)
@@ -463,6 +594,14 @@ class ClientScene:
                     h["/zmp/cop"].visible = bool(a["cop_contact"][kk])
                 pts = xyz[np.maximum(kk - a["trail_offsets"], 0)]
                 h[f"/trails/{name}"].points = np.stack([pts[:-1], pts[1:]], axis=1)
+                h[f"/zmp/heads/{name}"].position = (xyz[kk][0], xyz[kk][1], PIN_HEIGHT)
+            if a["pin_names"]:  # as many pins as MARKERS: the missing ones repeat the last (one segment array)
+                names = a["pin_names"] + a["pin_names"][-1:] * (len(MARKERS) - len(a["pin_names"]))
+                ground = np.array([a["xyz/" + nm][min(k, len(a["xyz/" + nm]) - 1)] for nm in names])
+                top = ground.copy()
+                ground[:, 2], top[:, 2] = 0.0, PIN_HEIGHT
+                h["/zmp/pins"].points = np.stack([ground, top], axis=1)
+                h["/zmp/pins"].colors = a["pin_colors"]
             com = a["com"][k]
             h["/com/point"].position = tuple(com)
             h["/com/ground"].position = (com[0], com[1], 0.004)

@@ -6,15 +6,24 @@ client). ``show(pattern, robot)`` (``POST /api/v1/viewer/show``) draws a pattern
 browser and is what a browser that connects later starts with; a Generate of a browser's panel draws
 in that browser only. The ground grid is the server's, shared.
 
+A browser may connect with a session key (the page's embedded view: viser's websocket at
+``/s/<key>``, the page passes ``?websocket=ws://host:port/s/<key>`` to viser's client): that client is
+the page's 3-D view (``keyed[key]``). ``show_session(key, ...)`` draws in it only, its footsteps can be
+dragged, and the page drives its playback (``/api/v1/viewer/sessions/{key}``); a keyed client does not get
+``show``'s patterns. A pattern shown to a key before its client connected is what it starts with.
+
 One playback thread steps every playing client at 60 Hz on a fixed schedule.
 """
 
 from __future__ import annotations
 
 import logging
+import re
 import threading
 import time
+from collections import OrderedDict
 from typing import Any
+from urllib.parse import urlsplit
 
 from app.viewer.scene import ClientScene, Shown, UrdfCache, prepare
 
@@ -23,6 +32,20 @@ log = logging.getLogger("quadgait.viewer")
 FPS = 60.0
 CATCH_UP_SECONDS = 0.1  # a playback late by less catches up (frames a little early); by more, starts again
 INITIAL_CAMERA = ((1.6, -2.6, 1.5), (0.3, 0.0, 0.6))  # position, look-at [m]
+SESSION_PREFIX = "/s/"  # the page's embedded view connects viser's websocket at /s/<key>
+SESSION_KEY = re.compile(r"[A-Za-z0-9_-]{8,64}")
+KEPT_PATTERNS = 64  # patterns shown to keys whose client has not connected (or went away), the oldest dropped
+
+
+def session_key(path: str | None) -> str | None:
+    """The session key of a websocket request path (``/s/<key>``), or None."""
+    if not path:
+        return None
+    p = urlsplit(path).path
+    if not p.startswith(SESSION_PREFIX):
+        return None
+    key = p[len(SESSION_PREFIX) :].strip("/")
+    return key if SESSION_KEY.fullmatch(key) else None
 
 
 class Viewer:
@@ -42,6 +65,11 @@ class Viewer:
         self.walks = walks
         self.urdfs = UrdfCache()
         self.sessions: dict[int, ClientScene] = {}
+        # the pages' embedded views by session key, newest last (a page's viser client may reconnect, and
+        # its connect callbacks run on a thread pool: an old connection can register after the new one)
+        self.keyed: dict[str, list[ClientScene]] = {}
+        self._gone: set[int] = set()  # clients disconnected (a late _connect must not register them)
+        self._kept: OrderedDict[str, Shown] = OrderedDict()  # key -> what was shown to it last
         self._lock = threading.Lock()
         self._last: Shown | None = None  # what show() drew last: a new client starts with it
         self._playback = playback
@@ -78,12 +106,27 @@ class Viewer:
     def url(self) -> str:
         return f"http://{self.host}:{self.port}/"
 
+    def _key_of(self, client) -> str | None:
+        """The session key of the client's websocket path (viser keeps the connection of each client)."""
+        try:
+            conn = self.server._websock_server._live_connections[client.client_id]
+            return session_key(conn.request.path)
+        except (AttributeError, KeyError):  # another viser's internals: every client is unkeyed
+            return None
+
     def _connect(self, client) -> None:  # on viser's thread pool: loading meshes does not stall its event loop
+        key = self._key_of(client)
+        if key is not None:
+            self._connect_keyed(client, key)
+            return
         session = ClientScene(client, self.urdfs, self.walks)
         shown = None
         while True:  # registered once it shows the latest pattern (one shown meanwhile is shown too)
             with self._lock:
                 if self._last is shown:
+                    if client.client_id in self._gone:  # it went away while its scene was made
+                        self._gone.discard(client.client_id)
+                        return
                     self.sessions[client.client_id] = session
                     return
                 shown = self._last
@@ -92,9 +135,35 @@ class Viewer:
             except Exception:
                 log.exception("viewer: showing the last pattern to client %s", client.client_id)
 
+    def _connect_keyed(self, client, key: str) -> None:
+        session = ClientScene(client, self.urdfs, None, key=key)
+        shown = None
+        while True:  # as _connect, with what was shown to this key
+            with self._lock:
+                if self._kept.get(key) is shown:
+                    if client.client_id in self._gone:
+                        self._gone.discard(client.client_id)
+                        return
+                    self.sessions[client.client_id] = session
+                    self.keyed.setdefault(key, []).append(session)
+                    return
+                shown = self._kept.get(key)
+            try:
+                session.show(shown)
+            except Exception:
+                log.exception("viewer: showing session %s its pattern", key)
+
     def _disconnect(self, client) -> None:
         with self._lock:
-            self.sessions.pop(client.client_id, None)
+            session = self.sessions.pop(client.client_id, None)
+            if session is None:
+                self._gone.add(client.client_id)  # its _connect has not registered it yet
+            elif session.key is not None:
+                views = self.keyed.get(session.key, [])
+                if session in views:
+                    views.remove(session)
+                if not views:
+                    self.keyed.pop(session.key, None)
 
     def clients(self) -> list[ClientScene]:
         with self._lock:
@@ -112,11 +181,33 @@ class Viewer:
         with self._lock:
             self._last = shown
         for session in self.clients():
+            if session.key is not None:
+                continue  # a page's view shows what that page computed
             try:
                 session.show(shown)
             except Exception:  # a browser that went away meanwhile: the others still get the pattern
                 log.exception("viewer: showing a pattern to client %s", session.client_id)
         return {**shown.summary(), "clients": len(self.sessions)}
+
+    def show_session(self, key: str, pattern: dict, robot: Any = None, job: str | None = None) -> dict:
+        """Draw a pattern in the page's view of session ``key`` only (kept for it if it is not connected yet)."""
+        shown = prepare(pattern, robot)
+        shown.job = job
+        with self._lock:
+            self._kept[key] = shown
+            self._kept.move_to_end(key)
+            while len(self._kept) > KEPT_PATTERNS:
+                self._kept.popitem(last=False)
+            views = list(self.keyed.get(key, []))
+        for session in views:
+            session.show(shown)
+        return {**shown.summary(), "connected": bool(views)}
+
+    def session(self, key: str) -> ClientScene | None:
+        """The newest view of session ``key`` (None: none connected)."""
+        with self._lock:
+            views = self.keyed.get(key)
+            return views[-1] if views else None
 
     @property
     def n_samples(self) -> int:
