@@ -112,8 +112,9 @@
       side.value = f.side; side.dataset.loc = `footsteps.${i}.side`; side.dataset.label = `Footstep ${i} side`;
       side.addEventListener("change", () => { f.side = side.value; tableEdited(); });
       td(side);
-      for (const [k, scale, step, lo, hi] of [["x", 1, 0.01, -100, 100], ["y", 1, 0.01, -100, 100], ["yaw", DEG, 1, -360, 360]]) {
-        const inp = document.createElement("input"); inp.type = "number"; inp.step = step; inp.min = lo; inp.max = hi;
+      for (const [k, scale, , lo, hi] of [["x", 1, 0.01, -100, 100], ["y", 1, 0.01, -100, 100], ["yaw", DEG, 1, -360, 360]]) {
+        const inp = document.createElement("input"); inp.type = "text"; inp.className = "num"; inp.inputMode = "decimal";
+        inp.dataset.min = lo; inp.dataset.max = hi; inp.dataset.unit = k === "yaw" ? "°" : "m";
         inp.value = +(f[k] * scale).toFixed(k === "yaw" ? 1 : 3); inp.required = true;
         inp.dataset.loc = `footsteps.${i}.${k}`; inp.dataset.label = `Footstep ${i} ${k}`;
         inp.addEventListener("change", () => { if (checkField(inp)) { f[k] = Number(inp.value) / scale; tableEdited(); } });
@@ -168,22 +169,28 @@
     if (m) { m.textContent = msg || ""; m.hidden = !msg; }
     el.title = msg || "";
   }
-  // the browser keeps what is not a number out of .value (""): validity.badInput says it was typed
+  // number fields are text fields checked here: what was typed stays visible, and what is not a number is
+  // said so (a type=number field would drop it and send nothing, i.e. the service's default)
+  const NUMBER = /^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$/;
   function checkField(el) {
-    if (el.disabled || el.type !== "number") return true;
-    const v = el.validity; let msg = "";
-    if (v.badInput) msg = "not a number";
-    else if (el.value === "") msg = el.required ? "required" : "";
-    else if (v.rangeUnderflow) msg = `at least ${el.min}`;
-    else if (v.rangeOverflow) msg = `at most ${el.max}`;
-    else if (v.stepMismatch && el.step === "1") msg = "a whole number";
+    if (el.disabled || !el.classList.contains("num")) return true;
+    const raw = el.value.trim(), d = el.dataset, unit = d.unit ? " " + d.unit : "";
+    let msg = "";
+    if (raw === "") msg = el.required ? "required" : "";
+    else if (!NUMBER.test(raw)) msg = "not a number";
+    else {
+      const v = Number(raw);
+      if (d.int && !Number.isInteger(v)) msg = "a whole number";
+      else if (d.min !== undefined && v < Number(d.min)) msg = `at least ${d.min}${unit}`;
+      else if (d.max !== undefined && v > Number(d.max)) msg = `at most ${d.max}${unit}`;
+    }
     markField(el, msg);
     return !msg;
   }
   function checkAll() {
     const bad = [];
     const fromWalk = source() === "walk";
-    for (const el of form.querySelectorAll("input[type=number]")) {
+    for (const el of form.querySelectorAll("input.num")) {
       if (fromWalk && el.dataset.loc && el.dataset.loc.startsWith("footsteps.")) { markField(el, ""); continue; }
       if (!fromWalk && el.closest("#walk-fields")) { markField(el, ""); continue; }
       if (!checkField(el)) bad.push(`${fieldLabel(el)}: ${el.title}`);
@@ -195,7 +202,7 @@
 
   function requestBody(engine) {
     const f = new FormData(form);
-    const num = (k) => { const v = f.get(k); return v === null || v === "" ? undefined : Number(v); };
+    const num = (k) => { const v = (f.get(k) || "").trim(); return v === "" ? undefined : Number(v); };
     const b = { robot: f.get("robot") || undefined, engine,
                 timing: { single_support: num("single_support"), double_support: num("double_support") },
                 include: { joints: f.get("multibody") === "on", multibody: f.get("multibody") === "on", simulation: f.get("simulation") === "on" } };
@@ -318,10 +325,19 @@
       const host = location.hostname, port = v.port;
       const ws = `${location.protocol === "https:" ? "wss" : "ws"}://${host}:${port}/s/${SESSION}`;
       const url = `${location.protocol}//${host}:${port}/?websocket=${encodeURIComponent(ws)}`;
+      const full = `${location.protocol}//${host}:${port}/`;
+      const a = document.createElement("a"); a.href = full; a.target = "_blank";
+      const ctl = new AbortController(), timer = setTimeout(() => ctl.abort(), 4000);
+      try {
+        await fetch(full, { mode: "no-cors", signal: ctl.signal });  // opaque, but it resolves only if the port answers
+      } catch (e) {
+        S.viewerOn = false; a.textContent = full;
+        note.innerHTML = ""; note.append(`The 3-D view is not reachable from this browser (port ${port}): `, a, ". Plots and playback work without it.");
+        return;
+      } finally { clearTimeout(timer); }
       frame.src = url; frame.hidden = false;
-      note.innerHTML = ""; note.append("3-D view (viser) — ");
-      const a = document.createElement("a"); a.href = `${location.protocol}//${host}:${port}/`; a.target = "_blank"; a.textContent = "open the full viewer";
-      note.append(a);
+      a.textContent = "open the full viewer";
+      note.innerHTML = ""; note.append("3-D view (viser) — ", a);
       connectSession();
     } catch (e) { note.textContent = "GET /viewer failed: " + e; }
   }
@@ -550,7 +566,7 @@
 
   form.addEventListener("submit", (ev) => { ev.preventDefault(); compute(); });
   for (const el of form.querySelectorAll("#walk-fields input")) el.addEventListener("input", () => { form.querySelector("input[name=source][value=walk]").checked = true; });
-  for (const el of form.querySelectorAll("input[type=number]")) el.addEventListener("input", () => checkField(el));
+  for (const el of form.querySelectorAll("input.num")) el.addEventListener("input", () => checkField(el));
   $("robot").addEventListener("change", () => robotInfo($("robot").value));
   $("fs-add").addEventListener("click", addStep);
   $("fs-export").addEventListener("click", () => download("footsteps.json", JSON.stringify({ footsteps: S.footsteps }, null, 2)));
@@ -578,7 +594,8 @@
   }
   window.addEventListener("resize", () => setTimeout(() => moveCursors(S.clock.t), 150));
   requestAnimationFrame(tick);
-  window.quadgait = { compute, seek, setPlaying, drawAll, session: SESSION, state: S, get pattern() { return S.runs.length ? S.runs[0].pattern : null; } };
+  const render = (p) => { S.runs = [{ engine: p.engine, job: null, pattern: p }]; drawAll(); };
+  window.quadgait = { compute, seek, setPlaying, drawAll, render, session: SESSION, state: S, get pattern() { return S.runs.length ? S.runs[0].pattern : null; } };
   Promise.all([loadRobots(), loadEngines()]).then(() => { document.body.dataset.ready = "1"; });
   setupViewer();
 })();

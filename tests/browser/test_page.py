@@ -1,10 +1,19 @@
-"""The web page at / in headless chromium: a plan submitted, the plots drawn (checked from the pixels), the
-measured CoP of a simulation part plotted with them, the 3-D view embedded, API errors shown."""
+"""The workspace page at / in headless chromium: the 3-D view first, plots sharing its time, plans edited in
+place (the footstep table, footsteps dragged in the 3-D view), engines compared, exports downloaded, the
+390 px layout, errors in the words of the form.
+
+Each test computes small walks on a loaded 2-core machine: deadlines are generous, and what is checked is
+the page's and the session's state (GET /viewer/sessions/{key}), the pixels only where a drawing is the point.
+"""
 
 from __future__ import annotations
 
+import csv
 import io
+import json
+import time
 
+import httpx
 import numpy as np
 import pytest
 
@@ -17,6 +26,9 @@ LEFT = (0xFF, 0x7F, 0x0E)
 RIGHT = (0x17, 0xBE, 0xCF)
 COP = (0x8C, 0x56, 0x4B)
 PLOTS = ("plot-zmp-x", "plot-zmp-y", "plot-error", "plot-top")
+DEADLINE = 240.0  # [s] a computation and its 3-D view, on a loaded machine
+BIG = {"width": 1920, "height": 1080}
+PHONE = {"width": 390, "height": 844}
 
 
 def pixels(png: bytes) -> np.ndarray:
@@ -35,15 +47,20 @@ def crop(img: np.ndarray, box: dict, scale: float) -> np.ndarray:
     return img[y0 : y0 + int(box["height"] * scale), x0 : x0 + int(box["width"] * scale)]
 
 
-def open_page(browser, live, *, viewer_reachable: bool = True):
-    ctx = browser.new_context(viewport={"width": 1280, "height": 1100}, device_scale_factor=1)
+def open_page(browser, live, viewport=None, *, viewer_reachable: bool = True, **ctx_args):
+    ctx = browser.new_context(viewport=viewport or {"width": 1280, "height": 900}, device_scale_factor=1, **ctx_args)
     if not viewer_reachable:  # as from a browser that cannot reach the viewer's port
         ctx.route(f"http://127.0.0.1:{live.app.state.viewer.port}/**", lambda route: route.abort())
     pg = ctx.new_page()
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
+    # a refused plan is answered 422, which chromium logs as a failed resource: that one is the page's input
+    pg.on(
+        "console",
+        lambda m: errors.append(m.text) if m.type == "error" and "status of 422" not in m.text else None,
+    )
     pg.goto(live.url + "/")
-    pg.wait_for_selector("#engine option", state="attached")
+    pg.wait_for_selector("body[data-ready='1']", timeout=60_000)
     return ctx, pg, errors
 
 
@@ -55,99 +72,303 @@ def page(browser, live):
     assert not errors, errors
 
 
-@pytest.fixture()
-def page_unreachable_viewer(browser, live):
-    ctx, pg, errors = open_page(browser, live, viewer_reachable=False)
-    yield pg
-    ctx.close()
+def compute(pg, steps: str = "4", *, multibody: bool = False, engine: str | None = None, simulate: bool = False) -> str:
+    """Fill the walk command, click Compute, wait for the answer: 'plotted' or 'error'."""
+    pg.check("input[name=source][value=walk]")
+    pg.fill("input[name=steps]", steps)
+    (pg.check if multibody else pg.uncheck)("input[name=multibody]")
+    (pg.check if simulate else pg.uncheck)("input[name=simulation]")
+    if engine:
+        pg.select_option("#engine", engine)
+    return click_compute(pg)
+
+
+def click_compute(pg) -> str:
+    before = pg.evaluate("window.quadgait.state.seq")
+    pg.click("#go")
+    pg.wait_for_function(
+        f"window.quadgait.state.seq > {before} && ['plotted', 'error'].includes(document.body.dataset.state)",
+        timeout=DEADLINE * 1000,
+    )
+    return pg.evaluate("document.body.dataset.state")
+
+
+def session(live, pg, *, job: str | None = None, timeout: float = DEADLINE) -> dict:
+    """The page's 3-D view as the service sees it, once it shows ``job`` (the page's last one by default)."""
+    key = pg.evaluate("window.quadgait.session")
+    job = job or pg.evaluate("window.quadgait.state.runs[0].job")
+    deadline = time.monotonic() + timeout
+    while True:
+        r = httpx.get(f"{live.url}/api/v1/viewer/sessions/{key}", timeout=30)
+        if r.status_code == 200 and r.json()["job"] == job:
+            return r.json()
+        assert time.monotonic() < deadline, f"the page's 3-D view never showed job {job}: {r.status_code} {r.text}"
+        time.sleep(0.2)
+
+
+def test_default_serve_shows_the_robot_in_the_first_viewport(browser, live):
+    from app.settings import Settings
+
+    assert Settings().viewer_enabled is True  # `./dev serve` starts the 3-D view
+    ctx, pg, errors = open_page(browser, live, BIG)
+    try:
+        assert compute(pg, "10", multibody=True) == "plotted", pg.inner_text("#error")
+        st = session(live, pg)
+        assert st["samples"] == pg.evaluate("window.quadgait.pattern.t.length") and st["footsteps"] == 12
+        box = pg.locator("#viewer").bounding_box()
+        # the 3-D view in the first viewport, most of the width
+        assert box["y"] >= 0 and box["y"] + box["height"] <= BIG["height"] and box["width"] >= 0.6 * BIG["width"], box
+        src = pg.get_attribute("#viewer", "src")
+        assert f":{live.app.state.viewer.port}/?websocket=" in src and pg.evaluate("window.quadgait.session") in src
+        # the robot drawn: the view's middle is not the empty background any more (polls: software WebGL)
+        deadline, img = time.monotonic() + DEADLINE, None
+        while time.monotonic() < deadline:
+            img = crop(pixels(pg.screenshot()), box, 1.0)
+            mid = img[int(0.2 * len(img)) : int(0.8 * len(img)), int(0.3 * img.shape[1]) : int(0.7 * img.shape[1])]
+            if (np.abs(mid - np.median(mid.reshape(-1, 3), axis=0)).max(axis=2) > 40).mean() > 0.01:
+                break
+            time.sleep(1.0)
+        else:
+            raise AssertionError("the 3-D view stayed empty")
+        assert near(img, LEFT) + near(img, RIGHT) > 50, "no sole drawn in the 3-D view"
+        save(pg.screenshot(), "workspace-1920.png", docs=True)
+        assert pg.evaluate("document.documentElement.scrollWidth") <= BIG["width"]
+    finally:
+        ctx.close()
     assert not errors, errors
 
 
-def submit(page, steps: str = "6", stride: str = "0.2", turn: str = "0.1", multibody: bool = True) -> str:
-    page.fill("input[name=steps]", steps)
-    page.fill("input[name=stride]", stride)
-    page.fill("input[name=turn]", turn)
-    (page.check if multibody else page.uncheck)("input[name=multibody]")
-    # the service's default engine is preselected; the test then takes the cart-table, whose
-    # multi-body ZMP strays from the reference far enough (3 cm) for every curve to show in pixels
-    assert page.input_value("#engine") == "online1"
-    page.select_option("#engine", "cart_table")
-    page.click("#go")
-    page.wait_for_function("!['loading', 'idle'].includes(document.body.dataset.state)", timeout=180_000)
-    return page.evaluate("document.body.dataset.state")
+def test_390px_has_no_horizontal_overflow(browser, live):
+    ctx, pg, errors = open_page(browser, live, PHONE, is_mobile=True, has_touch=True)
+    try:
+        assert compute(pg, "4") == "plotted", pg.inner_text("#error")
+        session(live, pg)
+        pg.wait_for_timeout(500)
+        assert pg.evaluate("document.documentElement.scrollWidth") <= PHONE["width"]
+        box = pg.locator("#viewer").bounding_box()
+        assert box["width"] >= PHONE["width"] - 20 and box["y"] < PHONE["height"] / 2, box  # full width, first
+        for cid in PLOTS:
+            b = pg.locator(f"#{cid}").bounding_box()
+            assert b["x"] >= 0 and b["x"] + b["width"] <= PHONE["width"] + 0.5, (cid, b)
+        save(pg.screenshot(), "workspace-390.png", docs=True)
+        save(pg.screenshot(full_page=True), "workspace-390-full.png", docs=True)
+    finally:
+        ctx.close()
+    assert not errors, errors
 
 
-def regions(page, png: bytes) -> dict:
-    img = pixels(png)
-    return {cid: crop(img, page.locator(f"#{cid}").bounding_box(), 1.0) for cid in PLOTS}
-
-
-def test_page_plots_a_walk(page, live):
-    assert submit(page) == "plotted", page.inner_text("#error")
-    assert page.is_hidden("#error")
-    rows = page.locator("#metrics tbody tr").count()
-    assert rows >= 8  # model and multi-body metrics
-    assert "multibody_zmp_error_max" in page.inner_text("#metrics")
-
-    # the 3-D view: embedded (the viewer's port answers here) and showing this pattern
-    page.wait_for_function("document.body.dataset.viewer === 'shown'", timeout=120_000)
-    src = page.get_attribute("#viewer", "src")
-    assert page.is_visible("#viewer") and src.endswith(f":{live.app.state.viewer.port}/"), src
-    assert live.app.state.viewer.n_samples == page.evaluate("window.quadgait.pattern.t.length")
-
-    png = page.screenshot(full_page=True)
-    save(png, "page.png", docs=True)
-    want = {
-        "plot-zmp-x": (REF, MODEL, MB),
-        "plot-zmp-y": (REF, MODEL, MB),
-        "plot-error": (MB, MODEL),
-        "plot-top": (REF, MODEL, MB, LEFT, RIGHT),
-    }
-    for cid, region in regions(page, png).items():
-        assert region.size, cid
-        for rgb in want[cid]:
-            n = near(region, rgb)
-            assert n >= 150, f"{cid}: only {n} pixels of colour {rgb}"
-        # and the rest is mostly the white background: curves, not a filled box
-        bg = near(region, (255, 255, 255), 6) / (region.shape[0] * region.shape[1])
-        assert 0.3 < bg < 0.995, f"{cid}: background fraction {bg:.3f}"
-
-
-def test_page_plots_the_measured_cop_of_a_simulation(page_unreachable_viewer, live):
-    """A pattern with issue 8's simulation part (cop [[x, y]] per sample, q, walked, fall_time): the CoP is drawn.
-
-    The viewer's port does not answer this browser: the page links to it instead of embedding it.
-    """
-    page = page_unreachable_viewer
-    port = live.app.state.viewer.port
-    page.wait_for_function("!document.getElementById('viewer-note').textContent.includes('looking')", timeout=60_000)
-    assert page.is_hidden("#viewer") and "not reachable" in page.inner_text("#viewer-note")
-    assert page.get_attribute("#viewer-note a", "href") == f"http://127.0.0.1:{port}/"
-    assert submit(page, steps="3", multibody=False) == "plotted", page.inner_text("#error")
-    assert page.is_hidden(".legend .sim-only")
-    before = {cid: near(r, COP, 20) for cid, r in regions(page, page.screenshot(full_page=True)).items()}
-    page.evaluate(
-        """() => {
-        const p = window.quadgait.pattern, m = Math.floor(p.t.length * 0.7);
-        const cop = p.zmp.slice(0, m).map(([x, y], k) => (k > 200 && k < 260 ? [null, null] : [x + 0.02 * Math.sin(k / 40), y + 0.03]));
-        const sim = { walked: false, fall_time: p.t[m - 1], cop, q: [], cop_error_max: 0.031, cop_error_rms: 0.02 };
-        return window.quadgait.render({ ...p, simulation: sim });
-        }"""
+def cursor_t(pg, cid: str = "plot-zmp-x") -> float:
+    return float(
+        pg.evaluate(f"document.querySelector('#{cid}').parentElement.querySelector('.cursor').dataset.t || 'NaN'")
     )
-    assert page.is_visible(".legend .sim-only")
-    text = page.inner_text("#metrics")
-    assert "simulation.walked" in text and "simulation.fall_time" in text and "simulation.q" not in text
-    png = page.screenshot(full_page=True)
-    save(png, "page-simulation.png")
-    for cid, region in regions(page, png).items():
-        n = near(region, COP, 20)
-        assert n >= before[cid] + 150, f"{cid}: {n} pixels of the CoP colour, {before[cid]} without the simulation part"
 
 
-def test_page_shows_api_errors(page_unreachable_viewer):
-    page = page_unreachable_viewer
-    # beyond the robot's step limit: 422 plan_error
-    assert submit(page, steps="4", stride="2.0", multibody=False) == "error"
+def until(live, key: str, cond, timeout: float = 30.0) -> dict:
+    """The session's state once ``cond`` holds for it."""
+    deadline = time.monotonic() + timeout
+    while not cond(st := httpx.get(f"{live.url}/api/v1/viewer/sessions/{key}").json()):
+        assert time.monotonic() < deadline, st
+        time.sleep(0.1)
+    return st
+
+
+def cursors_at(pg, t: float, timeout: float = 15.0) -> None:
+    """Every time plot's cursor at t [s] (within a sample or so), once the page has caught up."""
+    deadline = time.monotonic() + timeout
+    while True:
+        at = {cid: cursor_t(pg, cid) for cid in ("plot-zmp-x", "plot-zmp-y", "plot-error")}
+        if all(abs(v - t) < 0.02 for v in at.values()):
+            return
+        assert time.monotonic() < deadline, (at, t)
+        time.sleep(0.1)
+
+
+def test_playback_moves_every_cursor_and_a_plot_click_seeks_the_robot(page, live):
+    assert compute(page, "4") == "plotted", page.inner_text("#error")
+    key = page.evaluate("window.quadgait.session")
+    session(live, page)
+    # play: the service's clock of this view runs, and every plot's cursor follows it
+    page.click("#play")
+    page.wait_for_function(
+        "document.querySelector('#plot-zmp-x').parentElement.querySelector('.cursor').dataset.t > 0.5", timeout=60_000
+    )
+    page.click("#play")  # pause: one control for the robot and the plots
+    st = until(live, key, lambda s: s["playing"] is False)
+    assert st["t"] > 0.5
+    cursors_at(page, st["t"])
+    assert abs(float(page.input_value("#time")) - st["t"]) < 0.05  # the slider too
+    # a click on a plot at t = 2.5 s seeks the robot there
+    gd = page.locator("#plot-zmp-y")
+    box = gd.bounding_box()
+    px = page.evaluate(
+        "(() => { const fl = document.getElementById('plot-zmp-y')._fullLayout; return [fl._size.l + fl.xaxis.l2p(2.5), fl._size.t + fl._size.h / 2]; })()"
+    )
+    page.mouse.click(box["x"] + px[0], box["y"] + px[1])
+    until(live, key, lambda s: abs(s["t"] - 2.5) < 0.05)
+    cursors_at(page, 2.5)
+    # the cursor is drawn where the plot's axis puts 2.5 s
+    left = page.evaluate(
+        "parseFloat(document.querySelector('#plot-zmp-y').parentElement.querySelector('.cursor').style.left)"
+    )
+    assert abs(left - px[0]) < 2.0
+    save(page.screenshot(full_page=True), "workspace-cursor.png", docs=True)
+
+
+def test_two_browser_contexts_keep_their_own_views_and_panels(browser, live):
+    (ca, a, ea), (cb, b, eb) = open_page(browser, live), open_page(browser, live)
+    try:
+        assert compute(a, "3") == "plotted" and compute(b, "5") == "plotted"
+        sa, sb = session(live, a), session(live, b)
+        assert sa["key"] != sb["key"] and sa["job"] != sb["job"]
+        assert (sa["footsteps"], sb["footsteps"]) == (5, 7)
+        assert a.locator("#footsteps tbody tr").count() == 5 and b.locator("#footsteps tbody tr").count() == 7
+        # one's playback is not the other's
+        a.click("#play")
+        a.wait_for_function("window.quadgait.state.clock.t > 0.3", timeout=60_000)
+        a.click("#play")
+        key_b = b.evaluate("window.quadgait.session")
+        assert httpx.get(f"{live.url}/api/v1/viewer/sessions/{key_b}").json()["t"] == 0.0
+        # an error in one page stays in that page
+        b.fill("input[name=steps]", "x")
+        b.click("#go")
+        assert b.is_visible("#error") and a.is_hidden("#error")
+    finally:
+        ca.close()
+        cb.close()
+    assert not ea and not eb, (ea, eb)
+
+
+def test_a_footstep_dragged_in_3d_replans_and_an_infeasible_one_is_marked(page, live):
+    assert compute(page, "4") == "plotted", page.inner_text("#error")
+    st = session(live, page)
+    view = live.app.state.viewer.session(st["key"])
+    before = page.evaluate("window.quadgait.pattern.footsteps[3]")
+    # what viser's transform controls call when the drag of footstep 3 ends
+    view.drag_footstep(3, (before["x"] + 0.05, before["y"] - 0.02, 0.0))
+    page.wait_for_function(f"window.quadgait.state.runs[0].job !== '{st['job']}'", timeout=DEADLINE * 1000)
+    assert page.evaluate("document.body.dataset.state") == "plotted", page.inner_text("#error")
+    after = page.evaluate("window.quadgait.pattern.footsteps[3]")
+    assert after["x"] == pytest.approx(before["x"] + 0.05, abs=1e-3) and after["y"] == pytest.approx(
+        before["y"] - 0.02, abs=1e-3
+    )
+    assert page.is_checked("input[name=source][value=footsteps]")
+    session(live, page)  # the re-planned walk is what the 3-D view shows
+    # dragged 1.5 m forward: infeasible; the 422 names footstep 3, shown on its row and in the 3-D view
+    job = page.evaluate("window.quadgait.state.runs[0].job")
+    before = page.evaluate("window.quadgait.pattern.footsteps[3]")
+    view.drag_footstep(3, (before["x"] + 1.5, before["y"], 0.0))
+    page.wait_for_function("document.body.dataset.state === 'error'", timeout=DEADLINE * 1000)
+    assert "Footstep 3" in page.inner_text("#error"), page.inner_text("#error")
+    assert page.locator("#footsteps tbody tr.fault[data-index='3']").count() == 1
+    assert page.evaluate("window.quadgait.state.runs[0].job") == job  # the previous walk stays, marked stale
+    assert page.is_visible("#stale-badge") and "stale" in page.inner_text("#stale-badge")
+    deadline = time.monotonic() + 30
+    while (view.fault or {}).get("footstep") != 3:
+        assert time.monotonic() < deadline, view.fault
+        time.sleep(0.1)
+    save(page.screenshot(full_page=True), "workspace-fault.png", docs=True)
+
+
+def test_engine_comparison_draws_a_curve_per_engine(page, live):
+    engines = page.evaluate("[...document.querySelectorAll('#engine option')].map((o) => o.value)")
+    assert len(engines) >= 2
+    primary, other = engines[0], engines[1]
+    page.check(f"input[name=compare][value={other}]")
+    assert compute(page, "4", engine=primary) == "plotted", page.inner_text("#error")
+    page.wait_for_function("document.body.dataset.compared === '2'", timeout=DEADLINE * 1000)
+    for cid in ("plot-zmp-x", "plot-zmp-y"):
+        names = page.evaluate(
+            f"document.getElementById('{cid}').data.filter((d) => d.meta && d.meta.engine).map((d) => d.meta.engine)"
+        )
+        assert sorted(names) == sorted([primary, other]), names
+        n = page.evaluate(
+            f"document.getElementById('{cid}').data.filter((d) => d.meta && d.meta.engine).map((d) => d.y.length)"
+        )
+        assert min(n) > 100
+    heads = page.locator("#metrics thead th").all_inner_texts()
+    assert heads == ["metric", primary, other], heads
+    assert " mm" in page.inner_text("#metrics") and " ms" in page.inner_text("#metrics")
+    save(page.screenshot(full_page=True), "workspace-compare.png", docs=True)
+
+
+def test_each_export_downloads_and_parses(page, live, tmp_path):
+    assert compute(page, "3", multibody=True) == "plotted", page.inner_text("#error")
+    n = page.evaluate("window.quadgait.pattern.t.length")
+    got = {}
+    for link in ("#dl-json", "#dl-csv", "#dl-joints", "#dl-mcap"):
+        with page.expect_download(timeout=120_000) as d:
+            page.click(link)
+        path = tmp_path / d.value.suggested_filename
+        d.value.save_as(path)
+        got[link] = path
+    pattern = json.loads(got["#dl-json"].read_text())
+    assert len(pattern["t"]) == n and pattern["joints"]["names"]
+    rows = list(csv.reader(io.StringIO(got["#dl-csv"].read_text())))
+    assert rows[0][0].startswith("t") and len(rows) == n + 1
+    assert float(rows[-1][0]) == pytest.approx(pattern["t"][-1])
+    joints = list(csv.reader(io.StringIO(got["#dl-joints"].read_text())))
+    assert len(joints) == n + 1 and len(joints[0]) >= 1 + len(pattern["joints"]["names"])
+    from mcap.reader import make_reader
+
+    with open(got["#dl-mcap"], "rb") as f:
+        topics = {}
+        for _schema, channel, _message in make_reader(f).iter_messages():
+            topics[channel.topic] = topics.get(channel.topic, 0) + 1
+    assert topics and max(topics.values()) >= n // 2, topics
+    # the footstep table exports its plan as JSON too, and imports it back
+    with page.expect_download() as d:
+        page.click("#fs-export")
+    fs = tmp_path / "footsteps.json"
+    d.value.save_as(fs)
+    steps = json.loads(fs.read_text())["footsteps"]
+    assert [s["side"] for s in steps] == [f["side"] for f in pattern["footsteps"]]
+    page.click(".fs-del >> nth=4")
+    assert page.locator("#footsteps tbody tr").count() == len(steps) - 1
+    page.set_input_files("#fs-import", str(fs))
+    assert page.locator("#footsteps tbody tr").count() == len(steps)
+
+
+def test_errors_speak_of_the_field_and_results_go_stale(page, live):
+    assert compute(page, "3") == "plotted", page.inner_text("#error")
+    # letters in a number field: refused in the page, in the field's words; nothing computed
+    seq = page.evaluate("window.quadgait.state.seq")
+    page.fill("input[name=stride]", "0.2x")
+    page.click("#go")
+    page.wait_for_timeout(300)
     text = page.inner_text("#error")
-    assert "HTTP 422" in text and "footsteps" in text and "limit" in text, text
-    save(page.screenshot(), "page-error.png")
+    assert page.evaluate("window.quadgait.state.seq") == seq
+    assert "Stride: not a number" in text, text
+    assert "not a number" in page.inner_text("label:has(input[name=stride]) .field-error")
+    assert page.get_attribute("input[name=stride]", "aria-invalid") == "true"
+    page.fill("input[name=stride]", "0.2")
+    page.fill("input[name=steps]", "0")
+    page.click("#go")
+    assert "Steps: at least 1" in page.inner_text("#error")
+    # a plan the service refuses: the footstep at fault named, the old results marked stale
+    page.fill("input[name=steps]", "3")
+    page.fill("#footsteps tbody tr[data-index='4'] input >> nth=0", "3.0")
+    page.dispatch_event("#footsteps tbody tr[data-index='4'] input >> nth=0", "change")
+    assert click_compute(page) == "error"
+    assert "Footstep 4" in page.inner_text("#error") and "body.footsteps" not in page.inner_text("#error")
+    assert page.evaluate("document.body.classList.contains('stale')")
+    save(page.screenshot(full_page=True), "workspace-error.png", docs=True)
+
+
+def test_simulation_verdict_banner(browser, live):
+    ctx, pg, errors = open_page(browser, live, viewer_reachable=False)
+    try:
+        assert compute(pg, "2", simulate=True) == "plotted", pg.inner_text("#error")
+        verdict = pg.get_attribute("#verdict", "data-verdict")
+        sim = pg.evaluate("window.quadgait.pattern.simulation")
+        assert verdict == sim.get("verdict", "walked" if sim["walked"] else "fell")
+        assert pg.inner_text("#verdict").startswith("Simulation: " + verdict)
+        assert pg.is_visible(".legend .sim-only")
+        assert "measured CoP error" in pg.inner_text("#metrics")
+        # the playback runs on the page's own clock when the 3-D view is not reachable
+        pg.click("#play")
+        pg.wait_for_function("window.quadgait.state.clock.t > 0.3", timeout=60_000)
+        pg.click("#play")
+        assert abs(cursor_t(pg) - pg.evaluate("window.quadgait.state.clock.t")) < 0.1
+    finally:
+        ctx.close()
+    assert not errors, errors
