@@ -228,15 +228,17 @@
   function explain(status, j, engine) {
     const lines = [];
     const items = j && Array.isArray(j.detail) ? j.detail : [];
-    let step = j && Number.isInteger(j.footstep) ? j.footstep : null;
+    let step = j && Number.isInteger(j.footstep) ? j.footstep : null, first = null;
+    const words = (m) => String(m).replace(/footsteps\[(\d+)\]/g, "footstep $1");  // the table's words
     for (const d of items) {
       const path = (d.loc || []).slice(d.loc && (d.loc[0] === "body" || d.loc[0] === "query") ? 1 : 0);
       if (path[0] === "footsteps" && Number.isInteger(path[1])) step = path[1];
       const loc = path.join(".");
       const el = loc ? form.querySelector(`[data-loc="${CSS.escape(loc)}"]`) : null;
       const word = el ? fieldLabel(el) : WORDS[loc] || (path[0] === "footsteps" && Number.isInteger(path[1]) ? `Footstep ${path[1]}${path[2] ? " " + path[2] : ""}` : loc || "Plan");
-      if (el) markField(el, d.msg);
-      lines.push(`${word}: ${d.msg}`);
+      if (el) markField(el, words(d.msg));
+      lines.push(`${word}: ${words(d.msg)}`);
+      if (first === null) first = words(d.msg);
     }
     if (!items.length) lines.push(j && j.detail !== undefined ? (typeof j.detail === "string" ? j.detail : JSON.stringify(j.detail)) : `the service answered ${status}`);
     if (j && j.known) lines.push("known: " + j.known.join(", "));
@@ -244,7 +246,7 @@
       const fs = S.footsteps[step];
       S.fault = { footstep: step, message: lines[0] };
       if (source() === "footsteps") renderTable();
-      sendView({ fault: { footstep: step, message: lines[0], ...(fs && source() === "footsteps" ? { x: fs.x, y: fs.y } : {}) } });
+      sendView({ fault: { footstep: step, message: first || lines[0], ...(fs && source() === "footsteps" ? { x: fs.x, y: fs.y } : {}) } });
     }
     return (engine ? `${engine}: ` : "") + lines.join("\n");
   }

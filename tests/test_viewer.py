@@ -57,8 +57,12 @@ def pattern(client):
 
 def test_page_is_served(client):
     r = client.get("/")
-    assert r.status_code == 200 and "<canvas" in r.text and "app.js" in r.text
+    assert r.status_code == 200 and 'id="viewer"' in r.text and "app.js" in r.text
     assert client.get("/app.js").status_code == 200 and client.get("/style.css").status_code == 200
+    # plotly.js from the installed plotly package (never a CDN): the page's script, served by the service
+    js = client.get("/vendor/plotly.min.js")
+    assert js.status_code == 200 and js.headers["content-type"].startswith("text/javascript") and len(js.content) > 1e6
+    assert "cdn" not in "".join(line for line in r.text.splitlines() if "<script" in line).lower()
     assert client.get(f"{API}/health").status_code == 200  # the API still wins over the static mount
 
 
@@ -619,3 +623,121 @@ def test_the_viewer_is_on_by_default(monkeypatch):
     assert Settings().viewer_enabled is True
     monkeypatch.setenv("QUADGAIT_VIEWER_ENABLED", "false")
     assert Settings().viewer_enabled is False
+
+
+# ---------------------------------------------------------------------- the page's own view (session keys)
+
+
+def test_session_key_of_a_websocket_path():
+    from app.viewer.server import session_key
+
+    assert session_key("/s/abcdefgh1234") == "abcdefgh1234"
+    assert session_key("/s/abcdefgh1234/?x=1") == "abcdefgh1234"
+    for path in (None, "", "/", "/s/", "/s/short", "/s/has space12", "/x/abcdefgh1234", "/s/" + "a" * 65):
+        assert session_key(path) is None, path
+
+
+def test_a_keyed_view_shows_its_own_session_only(client, browser):
+    """A page's view (connected at /s/<key>) gets what POST /viewer/show {job, session} shows, nothing else;
+    the unkeyed browser keeps what it had."""
+    viewer = client.app.state.viewer
+    key = "pagekey-0001"
+    ws, view = connect(viewer, key=key)
+    try:
+        assert view.key == key and viewer.session(key) is view and view.gui.embedded
+        assert not view.gui.play.visible and not view.gui.time.visible  # the page's control drives it
+        unkeyed_before = browser.n_samples
+        jid = finished_job(client, {"engine": "cart_table", "walk": {"steps": 2}})
+        r = client.post(f"{API}/viewer/show", json={"job": jid, "session": key})
+        assert r.status_code == 200 and r.json()["connected"] is True, r.text
+        n = len(client.get(f"{API}/jobs/{jid}/result").json()["t"])
+        st = client.get(f"{API}/viewer/sessions/{key}").json()
+        assert (st["job"], st["samples"], st["footsteps"], st["t"]) == (jid, n, 4, 0.0)
+        assert browser.n_samples == unkeyed_before
+        # a pattern shown to every browser does not reach the page's view
+        other = client.post(f"{API}/walks", json={"engine": "cart_table", "walk": {"steps": 5}}).json()
+        client.post(f"{API}/viewer/show", json=other).raise_for_status()
+        assert view.n_samples == n and browser.n_samples == len(other["t"])
+        assert client.post(f"{API}/viewer/show", json={"job": jid, "session": "no"}).status_code == 422
+        assert client.get(f"{API}/viewer/sessions/unknown-key-9").status_code == 404
+    finally:
+        ws.close()
+
+
+def test_a_pattern_shown_before_the_view_connects_is_what_it_starts_with(client):
+    viewer = client.app.state.viewer
+    key = "pagekey-late"
+    jid = finished_job(client, {"engine": "cart_table", "walk": {"steps": 3}})
+    r = client.post(f"{API}/viewer/show", json={"job": jid, "session": key})
+    assert r.status_code == 200 and r.json()["connected"] is False
+    ws, view = connect(viewer, key=key)
+    try:
+        assert view.state()["job"] == jid and view.state()["footsteps"] == 5
+    finally:
+        ws.close()
+
+
+def test_the_session_websocket_shares_the_views_clock_and_its_drags(client):
+    """The page's commands (play, seek, speed, fault) reach its view; its state and drag events come back."""
+    viewer = client.app.state.viewer
+    key = "pagekey-ws01"
+    ws, view = connect(viewer, key=key)
+    try:
+        jid = finished_job(client, {"engine": "cart_table", "walk": {"steps": 3}})
+        client.post(f"{API}/viewer/show", json={"job": jid, "session": key}).raise_for_status()
+        with client.websocket_connect(f"{API}/viewer/sessions/{key}/ws") as page:
+
+            def state_where(cond, limit=500):
+                for _ in range(limit):
+                    m = page.receive_json()
+                    if m["type"] == "state" and cond(m):
+                        return m
+                raise AssertionError("no such state")
+
+            assert state_where(lambda m: m["job"] == jid)["t"] == 0.0
+            page.send_json({"seek": 1.25})
+            m = state_where(lambda m: m["t"] > 0)
+            assert m["t"] == pytest.approx(1.25, abs=view.state()["duration"] / m["samples"] + 1e-9)
+            assert view._arrays["t"][view.k] == pytest.approx(m["t"])
+            page.send_json({"play": True, "speed": 2.0})
+            m = state_where(lambda m: m["playing"] and m["t"] > 1.4)
+            assert m["speed"] == 2.0
+            page.send_json({"play": False})
+            state_where(lambda m: not m["playing"])
+            # a footstep dragged in the view: its transform controls' end-of-drag callback -> a drag event
+            ctl = view._h["/footsteps/003"]
+            ctl.position = (0.5, 0.1, 0.0)
+            for cb in list(ctl._impl_aux.update_cb):
+                cb(type("Event", (), {"phase": "end"})())
+            for _ in range(500):
+                m = page.receive_json()
+                if m["type"] == "drag":
+                    break
+            assert (m["index"], m["x"], m["y"]) == (3, pytest.approx(0.5), pytest.approx(0.1))
+            # a refusal shown on the footstep at fault, and cleared
+            page.send_json({"fault": {"footstep": 3, "message": "too far", "x": 1.9, "y": 0.1}})
+            m = state_where(lambda m: m["fault"] is not None)
+            assert m["fault"] == {"footstep": 3, "message": "too far"}
+            assert tuple(view._h["/footsteps/003/sole"].color) == (220, 0, 0)
+            assert np.allclose(view._h["/footsteps/003"].position[:2], (1.9, 0.1))
+            page.send_json({"fault": None})
+            state_where(lambda m: m["fault"] is None)
+            assert "/footsteps/003/fault" not in view._h
+    finally:
+        ws.close()
+
+
+def test_markers_stand_on_pins_above_the_soles(client, browser, pattern):
+    """Each ZMP marker has a pin up to PIN_HEIGHT with a head there: visible over the robot's soles."""
+    from app.viewer.scene import MARKERS, PIN_HEIGHT
+
+    client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
+    k = len(pattern["t"]) // 3
+    browser.set_frame(k)
+    pins = np.asarray(browser._h["/zmp/pins"].points)
+    for name, (series, *_rest) in MARKERS.items():
+        if pattern.get(series) is None:
+            continue
+        head = np.asarray(browser._h[f"/zmp/heads/{name}"].position)
+        np.testing.assert_allclose(head, [*pattern[series][k], PIN_HEIGHT], atol=1e-9)
+        assert any(np.allclose(p, [[*pattern[series][k], 0.0], [*pattern[series][k], PIN_HEIGHT]]) for p in pins), name

@@ -83,7 +83,7 @@ class ViewerGui:
         self._updating = False
         self._busy = threading.Lock()
         self.generate_thread: threading.Thread | None = None
-        with gui.add_folder("Legend"):
+        with gui.add_folder("Legend", expand_by_default=not embedded):  # the page has its legend under the view
             self.legend = gui.add_html(legend_html())
         if walks is not None:
             with gui.add_folder("Walk"):

@@ -52,6 +52,7 @@ def open_page(browser, live, viewport=None, *, viewer_reachable: bool = True, **
     if not viewer_reachable:  # as from a browser that cannot reach the viewer's port
         ctx.route(f"http://127.0.0.1:{live.app.state.viewer.port}/**", lambda route: route.abort())
     pg = ctx.new_page()
+    pg.set_default_timeout(120_000)  # software WebGL of the 3-D view shares 2 loaded cores with everything
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
     # a refused plan is answered 422, which chromium logs as a failed resource: that one is the page's input
@@ -325,7 +326,8 @@ def test_each_export_downloads_and_parses(page, live, tmp_path):
     page.click(".fs-del >> nth=4")
     assert page.locator("#footsteps tbody tr").count() == len(steps) - 1
     page.set_input_files("#fs-import", str(fs))
-    assert page.locator("#footsteps tbody tr").count() == len(steps)
+    page.wait_for_function(f"document.querySelectorAll('#footsteps tbody tr').length === {len(steps)}")
+    assert "imported" in page.inner_text("#status")
 
 
 def test_errors_speak_of_the_field_and_results_go_stale(page, live):
