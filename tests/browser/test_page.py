@@ -110,7 +110,8 @@ def session(live, pg, *, job: str | None = None, timeout: float = DEADLINE) -> d
 def test_default_serve_shows_the_robot_in_the_first_viewport(browser, live):
     from app.settings import Settings
 
-    assert Settings().viewer_enabled is True  # `./dev serve` starts the 3-D view
+    # `./dev serve` starts the 3-D view (the test suite's environment turns it off for the other tests)
+    assert Settings.model_fields["viewer_enabled"].default is True
     ctx, pg, errors = open_page(browser, live, BIG)
     try:
         assert compute(pg, "10", multibody=True) == "plotted", pg.inner_text("#error")
@@ -151,6 +152,7 @@ def test_390px_has_no_horizontal_overflow(browser, live):
         for cid in PLOTS:
             b = pg.locator(f"#{cid}").bounding_box()
             assert b["x"] >= 0 and b["x"] + b["width"] <= PHONE["width"] + 0.5, (cid, b)
+        pg.evaluate("window.scrollTo(0, 0)")
         save(pg.screenshot(), "workspace-390.png", docs=True)
         save(pg.screenshot(full_page=True), "workspace-390-full.png", docs=True)
     finally:
@@ -359,6 +361,8 @@ def test_errors_speak_of_the_field_and_results_go_stale(page, live):
 def test_simulation_verdict_banner(browser, live):
     ctx, pg, errors = open_page(browser, live, viewer_reachable=False)
     try:
+        pg.wait_for_function("document.getElementById('viewer-note').textContent.includes('not reachable')")
+        errors.remove("Failed to load resource: net::ERR_FAILED")  # the page's probe of the refused port
         assert compute(pg, "2", simulate=True) == "plotted", pg.inner_text("#error")
         verdict = pg.get_attribute("#verdict", "data-verdict")
         sim = pg.evaluate("window.quadgait.pattern.simulation")
