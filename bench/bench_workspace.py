@@ -81,7 +81,9 @@ def main() -> None:
                 raise SystemExit("the walk failed: " + pg.inner_text("#error"))
             timing = pg.evaluate("window.quadgait.state.timing")
             want_x = pg.evaluate("(() => { const f = window.quadgait.pattern.footsteps; return f[f.length - 1].x; })()")
-            frame = frame or next((f for f in pg.frames if f.url.startswith(f"http://127.0.0.1:{live.app.state.viewer.port}")), None)
+            frame = frame or next(
+                (f for f in pg.frames if f.url.startswith(f"http://127.0.0.1:{live.app.state.viewer.port}")), None
+            )
             browser_s = None
             while frame is not None and time.perf_counter() - t0 < 60:
                 got = frame.evaluate(FOOT_X)
@@ -98,7 +100,9 @@ def main() -> None:
             )
         browser.close()
     load = os.getloadavg()
-    print(f"\n{args.steps}-step walk, whole body, {args.rounds} rounds, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    print(
+        f"\n{args.steps}-step walk, whole body, {args.rounds} rounds, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
+    )
     for i, what in enumerate(("click -> plots", "click -> robot (service)", "click -> robot (browser)")):
         v = [row[i] for row in rows]
         print(f"{what:28s} median {statistics.median(v):7.0f} ms   max {max(v):7.0f} ms   (target < 1000 ms)")
