@@ -1,7 +1,7 @@
 """The service's side of the model store: which model a walk uses, what it lacks, what /robots shows.
 
-The service owns one :class:`engine.models.store.ModelStore` (built by app.main from
-``settings.model_dir``); a walk's model is looked up once, when the request is prepared, and
+The service owns one :class:`engine.models.store.ModelStore` (built by app.main with
+``settings.model_store()``); a walk's model is looked up once, when the request is prepared, and
 goes to the worker with the walk, so the pattern names the version it was computed with.
 """
 
@@ -10,18 +10,12 @@ from __future__ import annotations
 import inspect
 import logging
 import math
-from pathlib import Path
 
 from engine.errors import ModelError, ModelNotIdentifiedError
-from engine.models.store import ModelStore, StoredModel, default_model_dir
+from engine.models.store import ModelStore, StoredModel
 from engine.robots.params import RobotParameters
 
 log = logging.getLogger("quadgait.models")
-
-
-def model_store(model_dir: Path | None) -> ModelStore:
-    """The service's store: the setting's folder, else the user's (``~/.cache/quadgait/models``)."""
-    return ModelStore(Path(model_dir) if model_dir is not None else default_model_dir())
 
 
 def identification_period() -> float:
@@ -34,14 +28,21 @@ def identification_period() -> float:
 def needs_model(engine: str) -> bool:
     from engine.engines import get_engine
 
-    return bool(getattr(get_engine(engine), "needs_model", False))
+    return get_engine(engine).needs_model
 
 
 class ModelMissing(ModelNotIdentifiedError):
     """ModelNotIdentifiedError with the service's way out: a job (never a synchronous identification: it takes minutes)."""
 
-    def __init__(self, name: str, params: RobotParameters, sampling_period: float, first_use: bool = True) -> None:
-        super().__init__(params.name, sampling_period, params.com_height)
+    def __init__(
+        self,
+        name: str,
+        params: RobotParameters,
+        sampling_period: float,
+        first_use: bool = True,
+        model_class: str | None = None,
+    ) -> None:
+        super().__init__(params.name, sampling_period, params.com_height, model_class)
         self.catalog_name = name
         self.identifiable = math.isclose(sampling_period, identification_period(), rel_tol=1e-9)
         self.first_use = first_use and self.identifiable
@@ -60,11 +61,16 @@ class ModelMissing(ModelNotIdentifiedError):
         return out
 
 
-def active_model(store: ModelStore, engine: str, params: RobotParameters, sampling_period: float) -> StoredModel | None:
-    """The model a walk of ``engine`` uses (None: the engine needs none, or the robot has none for this key)."""
+def active_model(
+    store: ModelStore, engine: str, params: RobotParameters, sampling_period: float, model_class: str | None = None
+) -> StoredModel | None:
+    """The model a walk of ``engine`` uses (None: the engine needs none, or the robot has none for this key).
+
+    ``model_class`` None: the robot's class with the best held-out fit.
+    """
     if not needs_model(engine):
         return None
-    return store.active(params.name, sampling_period, params.com_height)
+    return store.active(params.name, sampling_period, params.com_height, model_class)
 
 
 def model_status(robot, store: ModelStore) -> dict:

@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from app import worker
+from app.failures import WorkerLostError
+from engine.errors import CancelledError
 
 log = logging.getLogger("quadgait.pool")
 DRAIN_WINDOW = 20  # completions the drain rate is measured over
@@ -49,15 +51,7 @@ class Busy(Exception):
 
 def lost_tuple(exitcode, retry_after: int) -> tuple:
     """The worker answer of a task whose worker died (app.errors: 503 worker_lost)."""
-    how = f"killed by signal {-exitcode}" if isinstance(exitcode, int) and exitcode < 0 else f"exit code {exitcode}"
-    message = f"the worker computing this request died ({how}); it is being replaced: retry"
-    return (
-        "error",
-        ("WorkerLostError",),
-        message,
-        None,
-        {"exitcode": exitcode, "retryable": True, "retry_after": retry_after},
-    )
+    return ("error", WorkerLostError(exitcode, retry_after))
 
 
 def default_memory_limit(workers: int) -> int:
@@ -72,10 +66,7 @@ def default_memory_limit(workers: int) -> int:
 
 def _is_cancelled(result) -> bool:
     return (
-        isinstance(result, tuple)
-        and len(result) > 1
-        and result[0] == "error"
-        and tuple(result[1][:1]) == ("CancelledError",)
+        isinstance(result, tuple) and len(result) > 1 and result[0] == "error" and isinstance(result[1], CancelledError)
     )
 
 
@@ -114,7 +105,7 @@ class WorkerPool:
         workers: pool size.
         queue_bound: tasks queued or running at once; :meth:`reserve` beyond it raises Busy.
         on_progress: called in a reader thread with (seq, fraction, message) of jobs.
-        warm: (robot key, data dir) each worker loads and walks once before taking tasks.
+        warm: (robot key, app.worker.Paths) each worker loads and walks once before taking tasks.
         memory_limit: [bytes] address-space limit of each worker process (None: none).
         cancel_grace: [s] how long a cancelled running task may take to stop by itself before
             its worker is terminated (and replaced).
@@ -186,7 +177,7 @@ class WorkerPool:
         """Start every worker and wait until each has walked once (so the first request is fast)."""
         if self.kind != "process":
             cf.wait(
-                [self.executor.submit(worker.warm_up, *(self.warm or ("talos", None)))]
+                [self.executor.submit(worker.warm_up, *(self.warm or ("talos",)))]
             )  # a failure shows on the first request
             return
         with self._lock:

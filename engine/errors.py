@@ -4,9 +4,21 @@ Every error the engine raises on bad input or a failed computation derives from
 :class:`EngineError`, so that the service maps them to HTTP errors in one place and a
 command-line user gets one clear line. Each subclass keeps the facts that explain it
 (which footstep, which sample, which residual) as attributes, not only in its message.
+
+Every EngineError pickles with its evidence (whatever its ``__init__`` takes), so that it
+crosses a process boundary as itself: a worker process sends the exception, and the service
+maps it by class.
 """
 
 from __future__ import annotations
+
+
+def _rebuild(cls: type[EngineError], args: tuple, state: dict) -> EngineError:
+    """An EngineError of class ``cls`` with its exception ``args`` and attributes ``state``, without calling its ``__init__``."""
+    exc = cls.__new__(cls)
+    Exception.__init__(exc, *args)
+    exc.__dict__.update(state)
+    return exc
 
 
 class EngineError(Exception):
@@ -24,6 +36,11 @@ class EngineError(Exception):
         super().__init__(message)
         self.message = message
         self.field = field
+
+    def __reduce__(self):
+        # BaseException pickles as cls(*args), which a subclass's own __init__ signature
+        # refuses: rebuild from the attributes instead (message, field and the evidence)
+        return _rebuild, (type(self), self.args, dict(self.__dict__))
 
     def evidence(self) -> dict:
         """The facts behind the error, JSON-ready (the service returns them as ``detail``): the
@@ -54,6 +71,41 @@ class ParameterError(EngineError):
     """An engine or model parameter out of its valid range (weights, horizon, period)."""
 
 
+class OptionError(ParameterError):
+    """An engine option outside the bounds declared on its field (engine.engines.options), or
+    beyond a service's own limit on it.
+
+    Attributes:
+        option: the option's name.
+        bound: the bound in words ("a number in [0.05, 5]").
+        minimum, maximum: the bound's interval, None for a choice.
+        choices: the values of a choice option, else None.
+        setting: the service setting whose limit the value exceeds, else None.
+    """
+
+    EVIDENCE = ("option", "bound")
+    EVIDENCE_IF_SET = ("minimum", "maximum", "choices", "setting")
+
+    def __init__(
+        self,
+        option: str,
+        message: str,
+        *,
+        bound: str,
+        minimum: float | None = None,
+        maximum: float | None = None,
+        choices: list[str] | None = None,
+        setting: str | None = None,
+    ) -> None:
+        super().__init__(message, field=f"options.{option}")
+        self.option = option
+        self.bound = bound
+        self.minimum = minimum
+        self.maximum = maximum
+        self.choices = choices
+        self.setting = setting
+
+
 class ModelError(EngineError):
     """A model that is malformed: wrong matrix shapes, an unstable block, a bad data file."""
 
@@ -64,18 +116,22 @@ class ModelNotIdentifiedError(ModelError):
     Attributes:
         robot: the robot's name.
         sampling_period: Ts asked for [s].
+        model_class: the model class asked for (engine.models.store.MODEL_CLASSES), None: any.
     """
 
     EVIDENCE = ("robot", "sampling_period")
+    EVIDENCE_IF_SET = ("model_class",)
 
-    def __init__(self, robot: str, sampling_period: float, com_height: float) -> None:
+    def __init__(self, robot: str, sampling_period: float, com_height: float, model_class: str | None = None) -> None:
+        of_class = "" if model_class is None else f" of class {model_class!r}"
         super().__init__(
-            f"robot {robot!r} has no identified quadratic system for Ts = {sampling_period:g} s and CoM height {com_height:g} m;"
+            f"robot {robot!r} has no identified quadratic system{of_class} for Ts = {sampling_period:g} s and CoM height {com_height:g} m;"
             f" identify it first (`quadgait identify --robot {robot}`, or an identification job), or use engine cart_table",
-            field="robot",
+            field="model_class" if model_class is not None else "robot",
         )
         self.robot = robot
         self.sampling_period = sampling_period
+        self.model_class = model_class
 
 
 class UnknownModelVersionError(ModelError):
@@ -145,8 +201,8 @@ class RobotError(EngineError):
     """A robot that cannot be loaded: unknown name, broken robot file, missing frames."""
 
 
-class _UnknownName:
-    """Mixin of the errors for a name that is not known: the message and the evidence list the known ones.
+class _UnknownName(EngineError):
+    """Base of the errors for a name that is not known: the message and the evidence list the known ones.
 
     Attributes:
         name: the name asked for.
@@ -209,6 +265,35 @@ class ConvergenceError(EngineError):
         super().__init__(message)
         self.residual = residual
         self.iterations = iterations
+
+
+class DivergenceError(ConvergenceError):
+    """An engine whose model ZMP left its stated bound, or whose state stopped being finite.
+
+    Mapped as its parent (HTTP 422 ``convergence_error``): the engine returns this instead of
+    a pattern that would not walk.
+
+    Attributes:
+        engine: the engine's name.
+        model: what model it ran (robot, class, version when known).
+        sample: the first sample k that left the bound.
+        value: |p_model - p_ref| there [m] (inf: a non-finite state).
+        bound: the bound [m].
+    """
+
+    EVIDENCE = ("residual", "engine", "model", "sample", "value", "bound")
+
+    def __init__(self, engine: str, model: str, sample: int, value: float, bound: float) -> None:
+        what = "a non-finite state" if not value < float("inf") else f"|p_model - p_ref| = {value * 1e3:.1f} mm"
+        super().__init__(
+            f"engine {engine} diverged with the quadratic system {model}: at sample {sample} its model ZMP has {what},"
+            f" beyond the bound of {bound * 1e3:g} mm; no pattern is returned (try another model_class or engine)",
+            residual=value,
+        )
+        finite = value < float("inf")  # False for inf and NaN
+        self.engine, self.model, self.sample, self.bound = engine, model, int(sample), float(bound)
+        self.value = float(value) if finite else None  # JSON-ready
+        self.residual = self.value
 
 
 class CancelledError(EngineError):

@@ -6,16 +6,18 @@ This is the one entry point the CLI and the service call.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
 from engine.engines import get_engine
-from engine.engines.base import ProgressCallback, options_from_dict
+from engine.engines.base import Engine, EngineOptions, ProgressCallback, Stepper
 from engine.pattern import Pattern, zmp_error_metrics
 from engine.planning.footsteps import FootstepPlan, validate_plan
 from engine.planning.timeline import Timeline, build_timeline
-from engine.errors import ParameterError
-from engine.models.store import ModelStore, StoredModel
+from engine.errors import ConvergenceError, ParameterError
+from engine.engines.divergence import check_output, describe_model
+from engine.models.store import ModelStore, StoredModel, check_model_class
 from engine.robots.params import RobotParameters
 
 INCLUDE = ("joints", "multibody", "simulation")
@@ -27,40 +29,57 @@ def robot_parameters(robot) -> RobotParameters:
 
 
 def engine_model(
-    eng, params: RobotParameters, sampling_period: float, models: ModelStore | None = None
+    eng: Engine,
+    params: RobotParameters,
+    sampling_period: float,
+    models: ModelStore | None = None,
+    model_class: str | None = None,
 ) -> StoredModel | None:
     """The active quadratic system of ``models`` an engine needs (None for the cart-table).
 
     Without a store, the shipped models only (engine/data): a library user who identified a
-    robot passes ``ModelStore(folder)``.
+    robot passes ``ModelStore(folder)``. ``model_class`` (engine.models.store.MODEL_CLASSES)
+    None: the class with the best held-out fit.
     """
-    if not getattr(eng, "needs_model", False):
+    check_model_class(model_class)
+    if not eng.needs_model:
         return None
-    return (models if models is not None else ModelStore(None)).require(params.name, sampling_period, params.com_height)
+    store = models if models is not None else ModelStore(None)
+    return store.require(params.name, sampling_period, params.com_height, model_class)
 
 
 def _model_for(
-    eng, params: RobotParameters, sampling_period: float, model: StoredModel | None, models: ModelStore | None
+    eng: Engine,
+    params: RobotParameters,
+    sampling_period: float,
+    model: StoredModel | None,
+    models: ModelStore | None,
+    model_class: str | None = None,
 ) -> StoredModel | None:
-    if not getattr(eng, "needs_model", False):
+    if model is not None and model_class is not None and model.info.model_class != model_class:
+        raise ParameterError(
+            f"the model given is of class {model.info.model_class!r}, not {model_class!r}", field="model_class"
+        )
+    if not eng.needs_model:
         return None
-    return model if model is not None else engine_model(eng, params, sampling_period, models)
+    return model if model is not None else engine_model(eng, params, sampling_period, models, model_class)
 
 
 def make_stepper(
     engine: str,
     params: RobotParameters,
     sampling_period: float,
-    options: dict | object | None = None,
+    options: dict | EngineOptions | None = None,
     *,
     model: StoredModel | None = None,
     models: ModelStore | None = None,
-):
-    """The stepper of an on-line engine, with its options and model (``model``, else the active one of ``models``; for engine.streaming)."""
+    model_class: str | None = None,
+) -> Stepper:
+    """The stepper of an on-line engine, with its options and model (``model``, else the active one of ``models``
+    of ``model_class``; for engine.streaming)."""
     eng = get_engine(engine)
-    if options is None or isinstance(options, dict):
-        options = options_from_dict(eng.options_type, options)
-    stored = _model_for(eng, params, sampling_period, model, models)
+    options = eng.make_options(options)
+    stored = _model_for(eng, params, sampling_period, model, models, model_class)
     return eng.stepper(params, sampling_period, options, model=stored.model if stored else None)
 
 
@@ -68,12 +87,14 @@ def generate(
     plan: FootstepPlan,
     robot,
     engine: str = "cart_table",
-    options: dict | object | None = None,
+    options: dict | EngineOptions | None = None,
     *,
     include: frozenset[str] | set[str] | tuple = (),
     progress: ProgressCallback | None = None,
     model: StoredModel | None = None,
     models: ModelStore | None = None,
+    model_class: str | None = None,
+    cache_dir: Path | None = None,
 ) -> Pattern:
     """The walking pattern of ``plan`` by ``engine``.
 
@@ -91,8 +112,15 @@ def generate(
         model: the quadratic system (and its version) for an engine that needs one; default
             the active one of ``models`` for the robot, period and CoM height.
         models: the model store (default: the shipped models only).
+        model_class: the class of the model (engine.models.store.MODEL_CLASSES: ``paper``,
+            ``paper_walk_frame``, ``feet_input``); None: the best by held-out fit.
+        cache_dir: the folder of meshes converted for the simulation (engine.simulation.meshes).
 
     The pattern's ``model`` names the model used (robot, version, class, fit figures).
+
+    Raises:
+        DivergenceError: the engine's model ZMP left engine.engines.divergence.ZMP_BOUND
+            (or its state is not finite): no pattern.
     """
     include = frozenset(include)
     unknown = include - set(INCLUDE)
@@ -102,14 +130,22 @@ def generate(
     if include and isinstance(robot, RobotParameters):
         raise ParameterError("the whole-body part needs a loaded robot model, not bare parameters", field="include")
     eng = get_engine(engine)
-    if options is None or isinstance(options, dict):
-        options = options_from_dict(eng.options_type, options)
-    stored = _model_for(eng, params, plan.sampling_period, model, models)
+    options = eng.make_options(options)  # before the model: an unknown option is the first error
+    stored = _model_for(eng, params, plan.sampling_period, model, models, model_class)
     t0 = time.perf_counter()
     validate_plan(plan, params)
     timeline = build_timeline(plan, params)
-    out = eng.solve(timeline, params, options, progress, model=stored.model if stored else None)
+    what = describe_model(stored.model if stored else None, stored.info.to_json() if stored else None)
+    try:
+        out = eng.solve(timeline, params, options, progress, model=stored.model if stored else None)
+    except (np.linalg.LinAlgError, FloatingPointError) as exc:
+        raise _numerical_failure(engine, what, exc) from None
+    except ValueError as exc:  # SciPy's check of finite arrays: a state that overflowed inside the engine
+        if "inf" not in str(exc).lower() and "nan" not in str(exc).lower():
+            raise
+        raise _numerical_failure(engine, what, exc) from None
     elapsed = time.perf_counter() - t0
+    check_output(engine, out.u, out.x1, out.zmp, timeline.zmp_reference, what)
     pattern = assemble(
         timeline, params, engine, out.u, out.x1, out.zmp, out.info, elapsed, stored.info.to_json() if stored else None
     )
@@ -120,8 +156,17 @@ def generate(
     if "simulation" in include:
         from engine.simulation.pipeline import add_simulation  # mujoco only when asked for
 
-        pattern = add_simulation(pattern, robot, progress=progress)
+        pattern = add_simulation(pattern, robot, progress=progress, cache_dir=cache_dir)
     return pattern
+
+
+def _numerical_failure(engine: str, model: str, exc: Exception) -> ConvergenceError:
+    """The engine's error for a raw numerical failure inside an engine (never sent on as such)."""
+    return ConvergenceError(
+        f"engine {engine} failed numerically with the quadratic system {model}: {type(exc).__name__}: {exc}"
+        " (its state diverged, or the model is ill-conditioned); no pattern is returned",
+        residual=float("nan"),
+    )
 
 
 def assemble(

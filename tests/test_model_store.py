@@ -51,7 +51,7 @@ def test_fit_figures_are_the_entry_of_the_models_class():
     assert fit_figures(report, m)["held_out_ratio_rms"] == 0.4 and fit_figures(report, m)["plans"] == 8
     other, _ = model(0.4, feet=False)
     assert fit_figures(report, other) == {}  # the report has no entry of that class
-    assert model_class(m) == "stance_foot+feet" and model_class(other) == "stance_foot"
+    assert model_class(m) == "feet_input" and model_class(other) == "paper_walk_frame"
 
 
 def test_versions_are_written_beside_each_other_and_only_the_first_becomes_active(store):
@@ -133,7 +133,12 @@ def test_a_store_without_a_folder_holds_the_shipped_models_only():
     with pytest.raises(ModelError, match="read-only"):
         s.write(*model(0.5))
     if (SHIPPED_DIR / shipped_filename("talos", TS)).is_file():
-        assert [v.version for v in s.versions("talos")] == ["shipped:ts5000"]
+        # one shipped version per class: the feet-input one keeps the plain name
+        assert sorted(v.version for v in s.versions("talos")) == [
+            "shipped:ts5000",
+            "shipped:ts5000:paper",
+            "shipped:ts5000:paper_walk_frame",
+        ]
     with pytest.raises(ModelNotIdentifiedError):
         s.require("bot", TS, ZC)
     with pytest.raises(ModelError):
@@ -144,6 +149,7 @@ def _write_one(root: str, seed: int) -> str:
     return ModelStore(root).write(*model(0.5, seed)).version
 
 
+@pytest.mark.slow
 def test_concurrent_writers_never_share_a_version(tmp_path):
     root = str(tmp_path / "models")
     with mp.get_context("spawn").Pool(4) as pool:

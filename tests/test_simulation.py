@@ -33,11 +33,6 @@ TS = 0.005  # [s] the patterns' sampling period
 
 
 @pytest.fixture(scope="module")
-def talos():
-    return load_robot("talos")
-
-
-@pytest.fixture(scope="module")
 def two_step_walk(talos):
     """A 2-step cart-table walk with its simulation part, through generate (the include flag)."""
     plan = plan_walk(talos.params, steps=2, stride=0.2, timing=Timing(single_support=0.8, double_support=0.2))
@@ -186,7 +181,7 @@ def test_bad_input_is_a_clear_engine_error(talos, two_step_walk):
     with pytest.raises(ParameterError):
         simulate(talos, q[:1], TS)
     with pytest.raises(ParameterError) as e:
-        simulate(talos, q, 0.0025)  # 2.5 ms is not a whole number of 1 ms steps
+        simulate(talos, q, 0.0027)  # 2.7 ms is not a whole number of 0.5 ms steps
     assert e.value.field == "simulation.timestep"
     with pytest.raises(ParameterError) as e:
         SimulationOptions(max_tilt=-1.0)
@@ -202,9 +197,9 @@ def test_bad_input_is_a_clear_engine_error(talos, two_step_walk):
 
 def test_robot_file_simulation_table_is_checked(tmp_path):
     path = tmp_path / "bot.toml"
-    path.write_text("[simulation]\nsaturation_angle = 0.02\ndamping_ratio = 0.7\n")
+    path.write_text("[simulation]\nstance_bandwidth = 150.0\ndamping_ratio = 0.7\n")
     p = servo_parameters(types.SimpleNamespace(source=str(path)))
-    assert (p.saturation_angle, p.damping_ratio) == (0.02, 0.7)
+    assert (p.stance_bandwidth, p.damping_ratio) == (150.0, 0.7)
     path.write_text("[simulation]\nstiffness = 3.0\n")
     with pytest.raises(RobotError) as e:
         servo_parameters(types.SimpleNamespace(source=str(path)))
@@ -232,23 +227,19 @@ def test_meshes_mujoco_cannot_read_are_converted_once(tmp_path):
         readable_mesh(tmp_path / "missing.dae", cache)
 
 
-def test_walks_endpoint_and_cli_take_the_simulation_flag(tmp_path):
-    from fastapi.testclient import TestClient
-
+@pytest.mark.slow
+def test_walks_endpoint_and_cli_take_the_simulation_flag(tmp_path, client):
     from app.cli import main
-    from app.main import create_app
-    from app.settings import Settings
 
-    with TestClient(create_app(Settings(pool="thread", workers=1)), raise_server_exceptions=False) as client:
-        walk = {"engine": "cart_table", "walk": {"steps": 1, "stride": 0.1}, "include": {"simulation": True}}
-        r = client.post("/api/v1/walks", json=walk)
-        assert r.status_code == 200, r.text
-        p = r.json()
-        assert p["simulation"]["walked"] is True
-        assert len(p["simulation"]["q"]) == len(p["t"]) == len(p["simulation"]["cop"])
-        assert "joints" in p  # the simulation implies the IK
-        r = client.post("/api/v1/walks", json={**walk, "include": {"simulation": "yes"}})
-        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "include", "simulation"]
+    walk = {"engine": "cart_table", "walk": {"steps": 1, "stride": 0.1}, "include": {"simulation": True}}
+    r = client.post("/api/v1/walks", json=walk)
+    assert r.status_code == 200, r.text
+    p = r.json()
+    assert p["simulation"]["walked"] is True
+    assert len(p["simulation"]["q"]) == len(p["t"]) == len(p["simulation"]["cop"])
+    assert "joints" in p  # the simulation implies the IK
+    r = client.post("/api/v1/walks", json={**walk, "include": {"simulation": "yes"}})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "include", "simulation"]
     out = tmp_path / "w.json"
     assert main(["walk", "--steps", "1", "--stride", "0.1", "--simulate", "--out", str(out)]) == 0
     assert "simulation" in out.read_text()
@@ -346,6 +337,7 @@ def test_a_robot_that_ends_off_the_planned_base_drifted(talos, offsets, words, f
     assert res.following.placement_error_max < c.max_placement_error
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "move, words", [((0.03, 0.0, 0.0), "mm from footstep 3"), ((0.0, 0.0, 0.05), "rad off footstep 3's yaw")]
 )
@@ -389,3 +381,33 @@ def test_plan_following_measures_each_stance_against_its_footstep():
     assert got.final_drift == 0.0 and got.final_yaw_drift == 0.0
     with pytest.raises(ParameterError):
         plan_stances(on, planned, footsteps[:2])
+
+
+@pytest.mark.parametrize(
+    "command, moved",
+    [
+        (dict(stride=0.0, lateral=0.1), lambda base: base[1]),  # sideways: the base moves left
+        (dict(stride=0.0, turn=0.3), lambda base: base[2]),  # turning in place: the base turns
+    ],
+    ids=["sideways", "turn in place"],
+)
+def test_sideways_and_turn_in_place_commands_walk_at_the_envelope_s_shortest_phases(talos, command, moved):
+    """The walk command's largest sideways step and turn, at the shortest single and double support
+    the robot file allows, through a quadratic engine and the servos of engine.simulation.servo:
+    walked (no fall, every touch-down on its footstep, the base where the plan puts it)."""
+    env, lim = talos.params.envelope, talos.params.limits
+    timing = Timing(single_support=env.min_single_support, double_support=env.min_double_support)
+    cmd = dict(command)
+    if "lateral" in cmd:
+        cmd["lateral"] = round(lim.max_lateral - talos.params.foot_spacing - 0.01, 3)
+    else:
+        cmd["turn"] = lim.max_yaw
+    plan = plan_walk(talos.params, steps=4, timing=timing, **cmd)
+    p = generate(plan, talos, "online1", include={"joints", "simulation"})
+    sim = p.extras["simulation"]
+    assert sim["verdict"] == "walked", sim["drift_reason"] or sim["fall_reason"]
+    planned = np.array(sim["final_base_planned"])
+    # a real sideways walk / turn: two leading steps, each closed in by the other foot
+    assert moved(planned) > 1.5 * max(cmd.get("lateral", 0.0), cmd.get("turn", 0.0))
+    assert sim["placement_error_max"] < Criteria().max_placement_error
+    assert np.hypot(*(np.array(sim["final_base"])[:2] - planned[:2])) < Criteria().max_final_drift

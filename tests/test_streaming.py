@@ -21,7 +21,7 @@ from engine.robots.params import TALOS
 from engine.streaming import OnlineSession, continue_walk, session_pattern
 
 API = "/api/v1"
-ONLINE = [n for n, e in ENGINES.items() if callable(getattr(e, "stepper", None))]
+ONLINE = [n for n, e in ENGINES.items() if e.online]
 
 
 def session(plan, engine="cart_table"):
@@ -177,6 +177,8 @@ def test_streaming_does_not_import_the_service():
 
 @pytest.fixture(scope="module")
 def client():
+    # not the session's shared service: a thread pool's progress queue is app.worker's module
+    # global, which every later thread-pool app takes over, and these streams assert progress
     with TestClient(create_app(Settings(pool="thread", workers=2)), raise_server_exceptions=False) as c:
         yield c
 

@@ -25,7 +25,7 @@ from app import worker
 from app.api.deps import JSONBytes, outcome, state
 from app.auth import Credentials, check_admin
 from app.api.exports import FORMAT_DOC, ExportFormat, export_response
-from app.errors import Crash, EngineFailure, error_body, log
+from app.errors import Crash, error_body, log
 from app.jobs import FINISHED, IDENTIFY_SHARE, Job, interrupted_error
 from app.models import active_model, identification_period
 from app.schemas import (
@@ -39,6 +39,7 @@ from app.schemas import (
     JobStatus,
 )
 from app.service import prepare, robot_of
+from engine.errors import CancelledError, EngineError
 
 router = APIRouter(tags=["jobs"])
 INTERNAL = {"detail": "internal server error"}
@@ -129,8 +130,8 @@ def _settle(st, job: Job, f, rid: str) -> None:
         return
     try:
         data = outcome(f.result())
-    except EngineFailure as exc:
-        if "CancelledError" in exc.kinds:
+    except EngineError as exc:
+        if isinstance(exc, CancelledError):
             st.jobs.finish(job, "cancelled")
         else:
             st.jobs.finish(job, "failed", error=error_body(exc, rid))
@@ -146,7 +147,7 @@ def _settle(st, job: Job, f, rid: str) -> None:
 
 def _submit_walk(st, job: Job, prep, rid: str) -> None:
     """The walk into the pool (its slot is reserved)."""
-    fut = st.pool.submit(*prep.worker_args(st.settings.data_dir, job.seq))
+    fut = st.pool.submit(*prep.worker_args(st.settings, job.seq))
     job.future = fut
     fut.add_done_callback(lambda f: _settle(st, job, f, rid))
 
@@ -175,8 +176,7 @@ def start_identification(
         fut = st.pool.submit_task(
             worker.identify_robot,
             st.catalog.key(name),
-            str(st.settings.data_dir) if st.settings.data_dir else None,
-            str(st.models.root),
+            worker.Paths.of(st.settings)._replace(model_dir=str(st.models.root)),
             plans,
             seed,
             job.seq,
@@ -222,11 +222,14 @@ def _resume(st, walk: Job, ident: Job, rid: str) -> None:
         return
     if ident.state == "done" and walk.state not in FINISHED:
         try:
-            prep = replace(prep, model=active_model(st.models, prep.engine, prep.params, prep.plan.sampling_period))
+            prep = replace(
+                prep,
+                model=active_model(st.models, prep.engine, prep.params, prep.plan.sampling_period, prep.model_class),
+            )
             missing = prep.missing(False)
             if missing is not None:  # rolled back meanwhile
                 st.pool.release()
-                status, body = error_body(EngineFailure.of(missing), rid)
+                status, body = error_body(missing, rid)
                 st.jobs.finish(walk, "failed", error=(status, {**body, "identification_job": ident.id}))
                 return
             walk.span = (IDENTIFY_SHARE, 1.0)

@@ -21,11 +21,12 @@ from pydantic import ValidationError
 
 from app import worker
 from app.api.deps import outcome, state
-from app.errors import BodyError, EngineFailure, error_body, loads_body, validation_detail
+from app.errors import BodyError, error_body, loads_body, validation_detail
 from app.pool import Busy
 from app.schemas import ReplanMessage, StreamRequest
 from app.api.jobs import start_identification
 from app.models import active_model
+from engine.engines.divergence import describe_model
 from app.service import check_steps, is_online, prepare
 from engine.errors import EngineError
 from engine.generate import make_stepper
@@ -111,9 +112,8 @@ class Stream:
     async def error(self, status: int, detail, **extra) -> None:
         await self.send({"type": "error", "status": status, "detail": detail, **extra})
 
-    async def engine_error(self, exc: EngineError | EngineFailure, root: str) -> None:
-        f = exc if isinstance(exc, EngineFailure) else EngineFailure.of(exc)
-        status, body = error_body(f, self.rid, root)
+    async def engine_error(self, exc: EngineError, root: str) -> None:
+        status, body = error_body(exc, self.rid, root)
         if "type" in body:  # worker_lost, memory_limit: the message's own "type" stays "error"
             body["error_type"] = body.pop("type")
         await self.error(status, body.pop("detail"), **body)
@@ -205,7 +205,10 @@ class Stream:
                     return
                 try:
                     prep = replace(
-                        prep, model=active_model(self.st.models, prep.engine, prep.params, prep.plan.sampling_period)
+                        prep,
+                        model=active_model(
+                            self.st.models, prep.engine, prep.params, prep.plan.sampling_period, prep.model_class
+                        ),
                     )
                     if prep.missing(False) is not None:
                         raise prep.missing(False)
@@ -222,7 +225,7 @@ class Stream:
                     await self.online(prep, req)
                 else:
                     await self.offline(prep, req)
-            except (EngineError, EngineFailure) as exc:
+            except EngineError as exc:
                 await self.engine_error(exc, "body")
             except Busy as exc:
                 await self.error(503, str(exc), retry_after=exc.retry_after)
@@ -302,6 +305,7 @@ class Stream:
             "sampling_period": plan.sampling_period,
             "chunk": chunk,
             "model": prep.model.info.to_json() if prep.model else None,
+            "model_class": prep.model.info.model_class if prep.model else None,
             "footsteps": [
                 {**f.to_dict(), "lift_off": ft.lift_off, "touch_down": ft.touch_down}
                 for f, ft in zip(plan.footsteps, timeline.footstep_timing)
@@ -322,6 +326,10 @@ class Stream:
                 prep.plan,
                 prep.params,
                 make_stepper(prep.engine, prep.params, prep.plan.sampling_period, prep.options, model=prep.model),
+                engine=prep.engine,
+                model=describe_model(
+                    prep.model.model if prep.model else None, prep.model.info.to_json() if prep.model else None
+                ),
             )
 
         session = await self.loop.run_in_executor(ex, build)
@@ -421,7 +429,7 @@ class Stream:
         try:
             fut = pool.submit_task(
                 worker.compute_walk,
-                *prep.worker_args(self.settings.data_dir, token),
+                *prep.worker_args(self.settings, token),
                 token=token,
                 timed=True,
                 on_progress=relay,

@@ -120,7 +120,7 @@ def build_model(
         robot: a robot from :func:`engine.robots.registry.load_robot`.
         timestep: simulator step [s].
         servo: servo and friction figures; default the robot's (:func:`~engine.simulation.servo.servo_parameters`).
-        cache_dir: folder for converted meshes (default :func:`~engine.simulation.meshes.default_cache_dir`).
+        cache_dir: folder for converted meshes (default :data:`~engine.simulation.meshes.DEFAULT_CACHE_DIR`).
 
     Raises:
         ParameterError: a timestep that is not a positive number.
@@ -132,7 +132,7 @@ def build_model(
             f"simulation timestep must be in (0, 0.01] s, got {timestep!r}", field="simulation.timestep"
         )
     params = servo if servo is not None else servo_parameters(robot)
-    gains = joint_gains(robot, params)
+    gains = joint_gains(robot, params, float(timestep))
     xml, child_link = _urdf_for_mujoco(robot, cache_dir)
     try:
         spec = mujoco.MjSpec.from_string(xml)
@@ -140,7 +140,7 @@ def build_model(
         raise RobotError(f"{robot.name}: MuJoCo cannot read {str(robot.urdf_path)!r}: {exc}", field="urdf") from exc
 
     spec.option.timestep = float(timestep)
-    # damping of the servos taken implicitly: stiff PD loops stay stable at a 1 ms step
+    # damping of the servos taken implicitly: stiff PD loops stay stable at the step (engine.simulation.servo)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     root = spec.worldbody.first_body()
     root.add_freejoint(name=FREE_JOINT)
@@ -255,7 +255,11 @@ def _urdf_for_mujoco(robot: "Robot", cache_dir: Path | None) -> tuple[str, dict]
         inertia = link.find("inertial/inertia")
         if inertia is not None:
             _repair_inertia(inertia)
-    child = {j.get("name"): j.find("child").get("link") for j in root.iter("joint") if j.find("child") is not None}
+    child = {}
+    for joint in root.iter("joint"):
+        c = joint.find("child")
+        if c is not None:
+            child[joint.get("name")] = c.get("link")
     return ET.tostring(root, encoding="unicode"), child
 
 
