@@ -66,15 +66,39 @@ def separation(a: tuple, b: tuple) -> np.ndarray:
     cb, axb, hb = b
     d = cb - ca
     axes = np.concatenate([axa, axb], axis=1)  # (P, 4, 2)
-    proj_d = np.abs(np.einsum("pk,pak->pa", d, axes))
+    # stacked 2x2 products by matmul: einsum costs ~10x more on these small shapes (the planner
+    # runs this on the service's event loop for every walk command)
+    proj_d = np.abs((axes @ d[:, :, None])[:, :, 0])
     # a rectangle's radius along unit n: sum_i h_i |n . e_i|
-    ra = np.abs(np.einsum("pak,pik->pai", axes, axa)) @ ha
-    rb = np.abs(np.einsum("pak,pik->pai", axes, axb)) @ hb
+    ra = np.abs(axes @ axa.transpose(0, 2, 1)) @ ha
+    rb = np.abs(axes @ axb.transpose(0, 2, 1)) @ hb
     return (proj_d - ra - rb).max(axis=1)
 
 
 def _poses(x, y, yaw, sign) -> Poses:
     return Poses(np.asarray(x, float), np.asarray(y, float), np.asarray(yaw, float), np.asarray(sign, float))
+
+
+def swing_separation(starts, ends, stances, robot: RobotParameters) -> np.ndarray:
+    """The smallest separation of each swing sole from its stance sole, over the path and the touch-down [m], (P,).
+
+    One evaluation for P swings at once (a plan's every step: numpy's cost is per call, not per row).
+
+    Args:
+        starts, ends: (P, 4) rows (x, y, yaw, sign) of each swing foot's previous and next footstep.
+        stances: (P, 4) rows of the stance foot of each swing.
+    """
+    s = np.arange(1, SWEEP_SAMPLES + 1) / SWEEP_SAMPLES
+    a, b = np.asarray(starts, float).reshape(-1, 4), np.asarray(ends, float).reshape(-1, 4)
+    stance = np.asarray(stances, float).reshape(-1, 4)
+    dyaw = wrap_angle(b[:, 2] - a[:, 2])
+    x = a[:, None, 0] + s[None] * (b[:, None, 0] - a[:, None, 0])
+    y = a[:, None, 1] + s[None] * (b[:, None, 1] - a[:, None, 1])
+    yaw = a[:, None, 2] + s[None] * dyaw[:, None]
+    sign = np.repeat(b[:, 3:4], s.size, axis=1)
+    swing = sole_rectangles(_poses(x.ravel(), y.ravel(), yaw.ravel(), sign.ravel()), robot)
+    still = sole_rectangles(_poses(*np.repeat(stance, s.size, axis=0).T), robot)
+    return separation(swing, still).reshape(len(a), s.size).min(axis=1)
 
 
 def swing_gap(start, end, stance, robot: RobotParameters) -> float:
@@ -87,14 +111,7 @@ def swing_gap(start, end, stance, robot: RobotParameters) -> float:
         The smallest separation over the swing path and the touch-down minus the clearance:
         positive means the clearance is kept (by that much).
     """
-    s = np.arange(1, SWEEP_SAMPLES + 1) / SWEEP_SAMPLES
-    a, b = np.asarray(start, float), np.asarray(end, float)
-    dyaw = wrap_angle(b[2] - a[2])
-    swing = sole_rectangles(
-        _poses(a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), a[2] + s * dyaw, np.full(s.size, b[3])), robot
-    )
-    st = sole_rectangles(_poses(*np.tile(np.asarray(stance, float), (s.size, 1)).T), robot)
-    return float(separation(swing, st).min()) - robot.limits.clearance
+    return float(swing_separation(start, end, stance, robot)[0]) - robot.limits.clearance
 
 
 def check_soles(footsteps, robot: RobotParameters) -> None:
@@ -119,16 +136,7 @@ def check_soles(footsteps, robot: RobotParameters) -> None:
     js = np.arange(2, n)
     gap_sw = np.full(n, np.inf)
     if js.size:
-        s = np.arange(1, SWEEP_SAMPLES + 1) / SWEEP_SAMPLES
-        a, b = arr[js - 2], arr[js]
-        dyaw = wrap_angle(b[:, 2] - a[:, 2])
-        x = a[:, None, 0] + s[None] * (b[:, None, 0] - a[:, None, 0])
-        y = a[:, None, 1] + s[None] * (b[:, None, 1] - a[:, None, 1])
-        yaw = a[:, None, 2] + s[None] * dyaw[:, None]
-        sign = np.repeat(b[:, 3:4], s.size, axis=1)
-        swing = sole_rectangles(_poses(x.ravel(), y.ravel(), yaw.ravel(), sign.ravel()), robot)
-        stance = sole_rectangles(_poses(*np.repeat(arr[js - 1], s.size, axis=0).T), robot)
-        gap_sw[js] = separation(swing, stance).reshape(js.size, s.size).min(axis=1)
+        gap_sw[js] = swing_separation(arr[js - 2], arr[js], arr[js - 1], robot)
     bad_td = np.flatnonzero(gap_td < clearance)
     bad_sw = np.flatnonzero(gap_sw < clearance)
     first_td = int(j[bad_td[0]]) if bad_td.size else n

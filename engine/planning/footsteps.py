@@ -348,8 +348,8 @@ def walk_centre_line(
             on now), a leading foot that would come closer to the other than the clearance is
             placed wider (:func:`_clear_of`).
     """
-    out = []
-    feet = dict(feet) if feet is not None else None
+    first = side
+    out, headings = [], []
     for j in range(steps):
         if j < steps - 1 or steps == 1:
             lat = lateral if lateral != 0.0 and (lateral > 0.0) == (side == "left") else 0.0
@@ -358,14 +358,28 @@ def walk_centre_line(
             cx += stride * math.cos(hm) - lat * math.sin(hm)
             cy += stride * math.sin(hm) + lat * math.cos(hm)
             heading += rot
-        f = centre_line_foot(side, cx, cy, heading, width)
-        other = "left" if side == "right" else "right"
-        if robot is not None and feet is not None:
-            f = _clear_of(f, feet[side], feet[other], robot, heading)
-            feet[side] = f
-        out.append(f)
-        side = other
-    return out
+        out.append(centre_line_foot(side, cx, cy, heading, width))
+        headings.append(heading)
+        side = "left" if side == "right" else "right"
+    if robot is None or feet is None:
+        return out
+    # step j (index j + 2 of seq) swings from seq[j] past seq[j + 1]; a step moved wider changes
+    # the swings of the two after it only, so the gaps are evaluated for all steps at once, and
+    # again from the step after each one moved (the centre line itself never changes)
+    seq = [feet[first], feet["left" if first == "right" else "right"], *out]
+    k = 2
+    while k < len(seq):
+        rows = np.array([_as_row(f) for f in seq])
+        gaps = (
+            feasibility.swing_separation(rows[k - 2 : -2], rows[k:], rows[k - 1 : -1], robot) - robot.limits.clearance
+        )
+        bad = np.flatnonzero(gaps <= 0.0)
+        if not bad.size:
+            break
+        k += int(bad[0])
+        seq[k] = _clear_of(seq[k], seq[k - 2], seq[k - 1], robot, headings[k - 2])
+        k += 1
+    return seq[2:]
 
 
 def check_walk_command(
