@@ -7,10 +7,15 @@ dies, fails only the task that worker held (ProcessExpired), and terminates and 
 worker of a running task whose future is cancelled. This module adds what the service needs
 on top:
 
-- its own queue, handing pebble a task only when a worker is free, so that a queued task is
-  cancelled without touching any worker, and pebble never holds queued tasks it could lose;
+- its own queue, handing pebble a task when a worker is free *or about to be*: ``prefetch``
+  tasks beyond the running ones wait in pebble's channel, so that a worker that answers takes
+  its next task at once instead of idling while the answer crosses this process's threads and
+  the next task crosses back (the dispatch round trip, milliseconds under load: it cost a third
+  of the throughput, docs/results.md). A task cancelled while it waits there is answered at
+  once, and its worker returns at once when it takes it (its token is checked first);
 - a rebuild of the pebble pool when pebble gives up on it (it does when a worker dies while no
-  task runs, e.g. an idle worker killed);
+  task runs, e.g. an idle worker killed); the tasks that had not started on it are handed to
+  the new one, never failed for it;
 - cancellation in two steps: the task's token is set in a shared array (its progress callback
   raises, app.worker), then, if it still runs after ``cancel_grace``, its worker is terminated;
 - the health of the pool (``degraded`` while a worker is being replaced) from the workers' own
@@ -93,6 +98,15 @@ def _alive(pid: int) -> bool:
             return False
 
 
+def _answer(fut: cf.Future, result) -> bool:
+    """Set ``fut``'s result unless it has one (a cancellation and the worker's answer may race)."""
+    try:
+        fut.set_result(result)
+        return True
+    except cf.InvalidStateError:
+        return False
+
+
 @dataclass(eq=False)
 class _Task:
     fn: Callable
@@ -103,6 +117,7 @@ class _Task:
     inner: object = None  # pebble's ProcessFuture (process pool) once handed to a worker
     pool: object = None  # the pebble pool it was handed to
     cancelling: bool = False
+    retried: bool = False  # handed again once after its pebble pool broke before it started
     t0: float = field(default_factory=time.perf_counter)
 
 
@@ -118,6 +133,8 @@ class WorkerPool:
         memory_limit: [bytes] address-space limit of each worker process (None: none).
         cancel_grace: [s] how long a cancelled running task may take to stop by itself before
             its worker is terminated (and replaced).
+        prefetch: tasks handed to pebble beyond one per worker (None: one more per worker), so
+            that no worker waits for the dispatch round trip between two tasks.
     """
 
     def __init__(
@@ -129,6 +146,7 @@ class WorkerPool:
         warm: tuple | None = None,
         memory_limit: int | None = None,
         cancel_grace: float = 0.1,
+        prefetch: int | None = None,
     ) -> None:
         self.kind = kind
         self.workers = workers
@@ -137,6 +155,7 @@ class WorkerPool:
         self.warm = warm
         self.memory_limit = memory_limit
         self.cancel_grace = cancel_grace
+        self.prefetch = workers if prefetch is None else prefetch
         self.inflight = 0
         self.lost = 0  # tasks whose worker died
         self.stopped = 0  # tasks a cancellation stopped before their end
@@ -322,10 +341,10 @@ class WorkerPool:
         return outer
 
     def _dispatch(self) -> None:
-        """Hand queued tasks to pebble while workers are free."""
+        """Hand queued tasks to pebble while workers are free or about to be (``prefetch``)."""
         handed = []
         with self._lock:
-            while self._pending and len(self._running) < self.workers and not self._closing:
+            while self._pending and len(self._running) < self.workers + self.prefetch and not self._closing:
                 task = self._pending.popleft()
                 if not task.outer.set_running_or_notify_cancel():
                     continue  # cancelled while queued
@@ -340,6 +359,14 @@ class WorkerPool:
         for task in handed:
             task.inner.add_done_callback(lambda f, task=task: self._finished(task, f))
 
+    def _hand_again(self, tasks: list[_Task]) -> None:
+        """Queue again, first, tasks whose pebble pool broke before they started."""
+        with self._lock:
+            for t in reversed(tasks):
+                t.inner, t.pool, t.retried = None, None, True
+                self._running.pop(t.token, None)
+                self._pending.appendleft(t)
+
     def _rebuild(self, broken) -> None:
         with self._lock:
             if self._pebble is not broken or self._closing:
@@ -351,13 +378,17 @@ class WorkerPool:
         threading.Thread(target=self._reap, args=(broken,), name="quadgait-pool-reaper", daemon=True).start()
 
     def _reap(self, pool, message: str | None = None) -> None:
-        """Stop ``pool``; the tasks it held and did not answer are lost (or cancelled, at shutdown)."""
+        """Stop ``pool``; the tasks it held and did not answer are lost (or cancelled, at shutdown),
+        but for those that had not started: they go to the new pool."""
         pool.stop()
         pool.join()
         with self._lock:
             orphans = [t for t in self._running.values() if t.pool is pool and not t.inner.done()]
+            waiting = [t for t in orphans if not t.inner.running() and not t.retried and message is None]
+            orphans = [t for t in orphans if t not in waiting]
             for t in orphans:
                 self._running.pop(t.token, None)
+        self._hand_again(waiting)
         for t in orphans:
             if not t.outer.done():
                 t.outer.set_result(worker.cancelled_tuple(message) if message else lost_tuple(None, self.retry_after()))
@@ -368,6 +399,22 @@ class WorkerPool:
         """The answer tuple of ``task`` from its inner future, then the next queued task."""
         from concurrent.futures.process import BrokenProcessPool
 
+        if inner is not task.inner:
+            return  # the answer of a pebble pool this task was taken from (it runs on another)
+        if (
+            self.kind == "process"
+            and not inner.cancelled()
+            and isinstance(inner.exception(), BrokenProcessPool)
+            and type(inner.exception()).__name__ != "ProcessExpired"
+            and not task.retried
+            and not task.cancelling
+            and not self._closing
+        ):
+            # pebble fails every task it holds when it gives up on its pool, and it gives up only
+            # when a worker dies while none runs a task: these never started, so they run again
+            self._hand_again([task])
+            self._dispatch()
+            return
         if inner.cancelled():
             result = worker.cancelled_tuple()
         else:
@@ -387,12 +434,12 @@ class WorkerPool:
         with self._lock:
             self._running.pop(task.token, None)
             self._completions.append(time.monotonic())
-            if _is_cancelled(result):
-                self.stopped += 1
             if task.timed and result[0] == "ok":
                 self._durations.append(time.perf_counter() - task.t0)
-        if not task.outer.done():
-            task.outer.set_result(result)
+        # a task cancelled before it started was answered (and counted) then
+        if _answer(task.outer, result) and _is_cancelled(result):
+            with self._lock:
+                self.stopped += 1
         if self.kind == "process":
             self._dispatch()
 
@@ -423,6 +470,13 @@ class WorkerPool:
             return
         if running is not None and self.kind == "process":
             running.cancelling = True
+            if not running.inner.running():
+                # waiting in pebble's channel: answered now; the worker that takes it returns at
+                # once (run_task checks the token, set above, before anything else)
+                if _answer(running.outer, worker.cancelled_tuple()):
+                    with self._lock:
+                        self.stopped += 1
+                return
             t = threading.Timer(self.cancel_grace, self._terminate, (running,))
             t.daemon = True
             t.start()
