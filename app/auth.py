@@ -15,6 +15,9 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 bearer = HTTPBearer(auto_error=False, description="the service's admin token (QUADGAIT_ADMIN_TOKEN)")
 Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+# the operation extra of a route that takes the token but does not always need it (POST /jobs:
+# identification jobs only): the empty requirement {} says "no token" is an alternative
+TOKEN_OPTIONAL = {"security": [{}]}
 
 
 def check_admin(settings, credentials: HTTPAuthorizationCredentials | None, what: str) -> None:

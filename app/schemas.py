@@ -404,6 +404,74 @@ class RollbackResult(BaseModel):
     )
 
 
+class RobotListed(BaseModel):
+    """A robot of GET /robots; one whose files are missing or broken is listed with the reason (no server path)."""
+
+    name: str
+    source: Literal["builtin", "file"] = Field(description="built into the service, or a robot file (robots/*.toml)")
+    url: str = Field(description="its GET /robots/{name}")
+    available: bool = Field(description="false: its files are missing or broken; its routes answer 503")
+    reason: str | None = Field(None, description="why it is unavailable")
+
+
+class SoleOut(BaseModel):
+    length: float = Field(description="[m]")
+    width: float = Field(description="[m]")
+    center_x: float = Field(description="sole centre in the sole frame [m]")
+    center_y: float = Field(description="[m]")
+
+
+class QuadraticModelStatus(BaseModel):
+    """Whether the robot's quadratic system is identified at the identification period, and which version the engines use."""
+
+    identified: bool
+    version: ModelVersionOut | None = Field(description="the active version (null: none)")
+    fit_report: dict[str, Any] | None = Field(description="the active version's fit report (its provenance)")
+    sampling_period: float = Field(description="the identification period Ts [s]")
+    com_height: float = Field(description="[m]")
+    n2: int | None = Field(None, description="the model's order (with a model)")
+    error: str | None = Field(None, description="the store could not be read (the robot itself is fine)")
+    identification_job: str | None = Field(description="the id of the identification job running for it (null: none)")
+
+
+class RobotOut(BaseModel):
+    """GET /robots/{name}: the robot's parameters the engines use, its joints and its model status."""
+
+    model_config = ConfigDict(extra="allow")
+    name: str
+    source: Literal["builtin", "file"]
+    mass: float = Field(description="[kg]")
+    com_height: float = Field(description="[m]")
+    foot_spacing: float = Field(description="distance between the sole frames standing [m]")
+    step_height: float = Field(description="swing foot height [m]")
+    sole: SoleOut
+    step_limits: dict[str, float | None] = Field(description="engine.robots.params.StepLimits [m], [rad]")
+    envelope: dict[str, float] = Field(description="engine.robots.params.Envelope [s], [m/s], [rad/s]")
+    max_samples: int
+    joint_names: list[str]
+    quadratic_model: QuadraticModelStatus
+    urdf: str | None = Field(description="its GET /robots/{name}/urdf (null: no URDF in this build)")
+
+
+class ViewerStatus(BaseModel):
+    enabled: bool = Field(description="false: settings.viewer_enabled is off")
+    port: int | None = Field(description="the viewer's port (null when off)")
+    samples: int = Field(description="samples of the pattern shown last (0: none)")
+
+
+class ViewerShown(BaseModel):
+    """What POST /viewer/show drew."""
+
+    samples: int
+    duration: float = Field(description="[s]")
+    robot: bool = Field(description="the robot's joint motion is drawn (the pattern has joints)")
+    simulated_robot: bool = Field(description="the simulated motion is drawn too (the pattern has a simulation)")
+    footsteps: int
+    clients: int = Field(description="browsers connected to the viewer")
+    url: str
+    port: int
+
+
 class JointsOut(BaseModel):
     names: list[str]
     q: list[list[float]] = Field(description="a row per sample, free flyer first as x, y, z, qx, qy, qz, qw")

@@ -264,13 +264,21 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--quick", action="store_true", help="fewer requests")
     ap.add_argument("--integrity", action="store_true", help="only the integrity figures (recovery, cancellation)")
+    ap.add_argument(
+        "--app-root",
+        type=Path,
+        default=ROOT,
+        help="serve the app of this checkout instead (e.g. a `git worktree` of an older commit, for a side-by-side run)",
+    )
+    ap.add_argument("--load-only", action="store_true", help="only the POST /walks load table")
+    ap.add_argument("--no-whole-body", action="store_true", help="the load table without the whole-body rows")
     args = ap.parse_args()
 
     settings = dict(
         pool=args.pool, log_level="warning", queue_bound=256, **({"workers": args.workers} if args.workers else {})
     )
     t0 = time.monotonic()
-    with live_server(120.0, **settings) as (base, pid):
+    with live_server(120.0, root=args.app_root.resolve(), **settings) as (base, pid):
         h = httpx.get(f"{base}/api/v1/health", timeout=10)
         info = h.json()
         print(
@@ -287,7 +295,7 @@ def main() -> None:
             == 200
         )
         cases = [("cart_table", False)] + ([("online1", False)] if "online1" in engines else [])
-        if wb:
+        if wb and not args.no_whole_body:
             cases += [(e, True) for e, _ in list(cases)]
         scale = 0.25 if args.quick else 1.0
         if args.integrity:
@@ -308,6 +316,8 @@ def main() -> None:
                 )
         if not wb:
             print("(whole-body part not available: only without it)")
+        if args.load_only:
+            return
 
         ws = asyncio.run(first_samples(base, {**walk, "engine": cases[0][0]}, 20))
         print(

@@ -1,9 +1,12 @@
 """The OpenAPI document is the contract: schemathesis drives the app from it and checks every answer against it.
 
-Bounded: MAX_EXAMPLES generated cases per operation (a few hundred in all). Checks: no 5xx
-(not_a_server_error), every status declared for its route (status_code_conformance), every body
-valid against its declared schema (response_schema_conformance), the declared content type
-(content_type_conformance). The admin token is sent, so the identification and promotion routes
+Bounded: MAX_EXAMPLES generated cases per operation in the fuzzing phase, besides the coverage
+phase's boundary cases (a few hundred in all; QUADGAIT_CONTRACT_EXAMPLES asks for more, by hand).
+Valid and invalid requests are both generated. Checks: no 5xx (not_a_server_error), every status
+declared for its route (status_code_conformance), every body valid against its declared schema
+(response_schema_conformance), the declared content type (content_type_conformance), and every
+request the document calls invalid refused with a 4xx (negative_data_rejection: the schema says
+what the app really accepts). The admin token is sent, so the identification and promotion routes
 run past their 401: identification itself is stubbed (a random body must not start a real one;
 test_api_identify.py tests it), as is the MuJoCo walk of include.simulation (seconds per case;
 test_simulation.py tests it). The service's limits are small so that valid walks stay cheap.
@@ -11,6 +14,7 @@ test_simulation.py tests it). The service's limits are small so that valid walks
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -22,6 +26,7 @@ schemathesis = pytest.importorskip("schemathesis")
 from schemathesis.checks import not_a_server_error  # noqa: E402
 from schemathesis.specs.openapi.checks import (  # noqa: E402
     content_type_conformance,
+    negative_data_rejection,
     response_schema_conformance,
     status_code_conformance,
 )
@@ -29,9 +34,15 @@ from schemathesis.specs.openapi.checks import (  # noqa: E402
 from app.main import create_app  # noqa: E402
 from app.settings import Settings  # noqa: E402
 
-MAX_EXAMPLES = 15
+MAX_EXAMPLES = int(os.environ.get("QUADGAIT_CONTRACT_EXAMPLES", 15))  # more for a deeper run by hand
 TOKEN = "contract-token"
-CHECKS = [not_a_server_error, status_code_conformance, response_schema_conformance, content_type_conformance]
+CHECKS = [
+    not_a_server_error,
+    status_code_conformance,
+    response_schema_conformance,
+    content_type_conformance,
+    negative_data_rejection,
+]
 
 
 FOLDER = Path(tempfile.mkdtemp(prefix="quadgait-contract-"))
@@ -114,6 +125,27 @@ def test_the_document_declares_the_bodies():
     assert ref("/walks", "post", 422)["$ref"].endswith("/InvalidBody") and ref("/walks", "post", 404)["$ref"].endswith(
         "/ErrorBody"
     )
-    walk = doc["components"]["schemas"]["WalkRequest"]
+    schemas = doc["components"]["schemas"]
+    array_of = {"type": "array", "items": {"$ref": "#/components/schemas/RobotListed"}}
+    assert {k: v for k, v in ref("/robots", "get", 200).items() if k != "title"} == array_of
+    assert ref("/robots/{name}", "get", 200) == {"$ref": "#/components/schemas/RobotOut"}
+    assert ref("/engines", "get", 200)["items"] == {"$ref": "#/components/schemas/EngineInfo"}
+    assert ref("/viewer", "get", 200) == {"$ref": "#/components/schemas/ViewerStatus"}
+    assert ref("/viewer/show", "post", 200) == {"$ref": "#/components/schemas/ViewerShown"}
+    assert ref("/robots/{name}/meshes/{path}", "get", 200, "application/octet-stream")["format"] == "binary"
+    assert schemas["RobotOut"]["properties"]["quadratic_model"] == {"$ref": "#/components/schemas/QuadraticModelStatus"}
+    # every answer of every route is declared with a body schema (200s and errors alike)
+    for path, ops in paths.items():
+        for method, op in ops.items():
+            for status, answer in op["responses"].items():
+                assert answer.get("content") and all(m.get("schema") for m in answer["content"].values()), (
+                    method,
+                    path,
+                    status,
+                )
+    walk = schemas["WalkRequest"]
     assert walk["oneOf"] == [{"required": ["footsteps"]}, {"required": ["walk"]}]
     assert doc["components"]["securitySchemes"]["HTTPBearer"]["scheme"] == "bearer"
+    # POST /jobs takes the token but needs it only for identification jobs: no token is an alternative
+    assert paths["/api/v1/jobs"]["post"]["security"] == [{"HTTPBearer": []}, {}]
+    assert paths["/api/v1/models/{robot}/promote"]["post"]["security"] == [{"HTTPBearer": []}]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -55,9 +56,10 @@ def worker_pids(server_pid: int) -> list[int]:
 
 
 @contextmanager
-def live_server(guard: float = 120.0, **settings):
+def live_server(guard: float = 120.0, root: Path = ROOT, **settings):
     """(base URL, server pid) of a uvicorn serving the app in a subprocess on a free loopback port,
-    with ``settings`` as QUADGAIT_* variables and a temporary model folder."""
+    with ``settings`` as QUADGAIT_* variables and a temporary model folder; ``root``: the checkout
+    whose app it serves (another commit's, for a benchmark against it)."""
     port = free_port()
     env = dict(
         os.environ,
@@ -65,14 +67,16 @@ def live_server(guard: float = 120.0, **settings):
         QUADGAIT_LOG_LEVEL="warning",
         QUADGAIT_VIEWER_ENABLED="false",
         QUADGAIT_MODEL_DIR=tempfile.mkdtemp(prefix="quadgait-models-"),
+        QUADGAIT_STATE_DIR=tempfile.mkdtemp(prefix="quadgait-state-"),  # its jobs.sqlite, not the user's
     )
     env.update({f"QUADGAIT_{k.upper()}": str(v) for k, v in settings.items()})
     proc = subprocess.Popen(
         [sys.executable, "-c", f"from app.main import run; run('127.0.0.1', {port})"],
-        cwd=ROOT,
+        cwd=root,
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,  # its own process group: the workers of a server stopped mid-start go with it
     )
     base = f"http://127.0.0.1:{port}"
 
@@ -93,3 +97,7 @@ def live_server(guard: float = 120.0, **settings):
             proc.wait(15)
         except subprocess.TimeoutExpired:
             proc.kill()
+        try:  # what is left of its group: the workers of a server stopped before its lifespan ran
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass

@@ -23,7 +23,7 @@ from fastapi.responses import JSONResponse
 
 from app import worker
 from app.api.deps import JSONBytes, outcome, state
-from app.auth import Credentials, check_admin
+from app.auth import TOKEN_OPTIONAL, Credentials, check_admin
 from app.api.exports import FORMAT_DOC, ExportFormat, export_response
 from app.errors import Crash, EngineFailure, error_body, log
 from app.jobs import FINISHED, IDENTIFY_SHARE, Job, interrupted_error
@@ -70,6 +70,7 @@ for _status, _text in (
     status_code=202,
     response_model=JobCreated,
     responses=JOB_DOC,
+    openapi_extra=TOKEN_OPTIONAL,
     summary="Start a walk or an identification in the background",
 )
 async def post_job(

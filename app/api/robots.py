@@ -13,14 +13,18 @@ from app.api.deps import state
 from app.jobs import FINISHED
 from app.models import model_status
 from app.robots import mesh_file, rewrite_urdf
-from app.schemas import ERROR_RESPONSES
+from app.schemas import ERROR_RESPONSES, RobotListed, RobotOut
 from app.service import robot_of
 
 router = APIRouter(tags=["robots"])
 PREFIX = "/api/v1"
 
 
-@router.get("/robots", summary="The robots the service knows; those whose files are missing or broken with the reason")
+@router.get(
+    "/robots",
+    response_model=list[RobotListed],
+    summary="The robots the service knows; those whose files are missing or broken with the reason",
+)
 async def get_robots(request: Request):
     st = state(request)
     return await asyncio.to_thread(_listing, st.catalog)  # reads the robot files not yet loaded
@@ -44,6 +48,7 @@ def _listing(catalog) -> list[dict]:
 
 @router.get(
     "/robots/{name}",
+    response_model=RobotOut,
     responses=ERROR_RESPONSES(404, 422, 503),
     summary="A robot: mass, CoM height, sole, joints, quadratic model status",
 )
@@ -102,7 +107,14 @@ async def get_urdf(request: Request, name: str):
 
 @router.get(
     "/robots/{name}/meshes/{path:path}",
-    responses=ERROR_RESPONSES(404, 422, 503),
+    response_class=FileResponse,
+    responses={
+        200: {
+            "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
+            "description": "the mesh file (its own media type: model/stl, model/vnd.collada+xml, image/png, ...)",
+        },
+        **ERROR_RESPONSES(404, 422, 503),
+    },
     summary="A mesh file that the robot's URDF references (none other)",
 )
 async def get_mesh(request: Request, name: str, path: str):

@@ -9,7 +9,7 @@ import orjson
 from fastapi import APIRouter, Body, HTTPException, Request
 
 from app.api.deps import state
-from app.schemas import ERROR_RESPONSES
+from app.schemas import ERROR_RESPONSES, ViewerShown, ViewerStatus
 
 router = APIRouter(tags=["viewer"])
 
@@ -25,7 +25,11 @@ def _invalid(key: str, msg: str) -> HTTPException:
     return HTTPException(422, [{"loc": ["body", key], "msg": msg, "type": "value_error"}])
 
 
-@router.get("/viewer", summary="Whether the 3-D viewer runs, and on which port (the page embeds it)")
+@router.get(
+    "/viewer",
+    response_model=ViewerStatus,
+    summary="Whether the 3-D viewer runs, and on which port (the page embeds it)",
+)
 async def get_viewer(request: Request):
     scene = getattr(request.app.state, "viewer", None)
     if scene is None:
@@ -35,7 +39,8 @@ async def get_viewer(request: Request):
 
 @router.post(
     "/viewer/show",
-    responses=ERROR_RESPONSES(400, 404, 409, 413, 422),
+    response_model=ViewerShown,
+    responses=ERROR_RESPONSES(400, 404, 409, 413, 422, 503),
     summary="Show a pattern in the 3-D viewer (viser, on viewer_port)",
 )
 async def post_viewer_show(
