@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import time
+from pathlib import Path
 
 import pytest
 import tests_support as support
@@ -83,6 +84,36 @@ def test_a_queued_task_cancelled_never_runs(pool):
     assert first.result(GUARD) is None
     (pid,) = pool._ready
     assert pool.submit_task(os.getpid).result(GUARD) == pid  # no worker was replaced for it
+
+
+@pytest.mark.parametrize("pool", [1], indirect=True)
+def test_a_task_waiting_for_a_worker_cancelled_is_answered_at_once_and_never_runs(pool, tmp_path):
+    """A task handed to pebble ahead of time (``prefetch``) waits in its channel: cancelled there,
+    it is answered before the worker is free, and the worker skips it."""
+    mark = tmp_path / "ran"
+    busy = pool.submit_task(time.sleep, 3.0)
+    waiting = pool.submit_task(Path.touch, mark)
+    wait_for(lambda: pool._running[busy.token].inner.running(), "the first task running")
+    assert waiting.token in pool._running and not pool._pending  # handed over, not in the pool's own queue
+    pool.cancel(waiting.token)
+    assert waiting.result(GUARD)[1][0] == "CancelledError" and not busy.done()
+    assert busy.result(GUARD) is None
+    (pid,) = pool._ready
+    assert pool.submit_task(os.getpid).result(GUARD) == pid  # no worker was replaced for it
+    assert not mark.exists() and pool.stopped == 1
+
+
+@pytest.mark.parametrize("pool", [1], indirect=True)
+def test_a_task_waiting_for_a_worker_survives_that_workers_death(pool):
+    busy = pool.submit_task(time.sleep, 3.0)
+    waiting = pool.submit_task(os.getpid)
+    wait_for(lambda: pool._running[busy.token].inner.running(), "the first task running")
+    assert not pool._running[waiting.token].inner.running()  # waiting in pebble's channel
+    (victim,) = pool._ready
+    os.kill(victim, signal.SIGKILL)
+    assert busy.result(GUARD)[1] == ("WorkerLostError",)
+    pid = waiting.result(GUARD)
+    assert isinstance(pid, int) and pid != victim and pool.lost == 1  # the replacement ran it
 
 
 def test_the_memory_limit_is_a_507_naming_it_and_the_worker_lives():
