@@ -36,6 +36,7 @@ import orjson
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from fastapi.routing import APIRoute
 
 from app.pool import Busy
 from engine.errors import EngineError
@@ -174,8 +175,20 @@ class _LongInt:
         self.digits = digits
 
 
-def _int(text: str):
-    return int(text) if len(text.lstrip("-")) <= MAX_INT_DIGITS else _LongInt(len(text.lstrip("-")))
+_STRING_RE = re.compile(r'"(?:[^"\\]|\\.)*"')
+_BRACKET_RE = re.compile(r"[\[\]{}]")
+
+
+def _depth(text: str) -> int:
+    """[levels] of nesting of a valid JSON text (its brackets outside strings)."""
+    depth = deepest = 0
+    for b in _BRACKET_RE.findall(_STRING_RE.sub("", text)):
+        if b in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        else:
+            depth -= 1
+    return deepest
 
 
 def loads_body(raw: bytes | str, root: str = "body") -> Any:
@@ -196,6 +209,15 @@ def loads_body(raw: bytes | str, root: str = "body") -> Any:
             where = exc.start
     else:
         text = raw
+    long_ints = []
+
+    def _int(digits: str):
+        n = len(digits.lstrip("-"))
+        if n <= MAX_INT_DIGITS:
+            return int(digits)
+        long_ints.append(n)
+        return _LongInt(n)
+
     try:
         value = json.loads(text, parse_int=_int)
     except RecursionError:
@@ -216,7 +238,10 @@ def loads_body(raw: bytes | str, root: str = "body") -> Any:
                 }
             ]
         ) from None
-    _check_value(value, [root], bad_utf8)
+    # the walk over every value that names the field at fault, only when there is one: it costs
+    # twice the parse on a large body (a pattern of 2601 samples for POST /viewer/show)
+    if bad_utf8 or long_ints or _depth(text) > MAX_DEPTH:
+        _check_value(value, [root], bad_utf8)
     return value
 
 
@@ -266,6 +291,32 @@ def _surrogate(s: str) -> bool:
         return False
     except UnicodeEncodeError:
         return True
+
+
+PARSED_BODY = "quadgait.json_body"  # the request state's key of the body RequestContext parsed
+_UNSET = object()
+
+
+class _ParsedBodyRequest(Request):
+    async def json(self) -> Any:
+        parsed = self.scope.get("state", {}).get(PARSED_BODY, _UNSET)
+        return parsed if parsed is not _UNSET else await super().json()
+
+
+class ParsedBodyRoute(APIRoute):
+    """A route whose JSON body is the value RequestContext parsed and checked (loads_body), not parsed again.
+
+    FastAPI's body reading asks ``request.json()``; the route hands it a request whose ``json()``
+    answers the middleware's value (the route class of FastAPI's "custom Request" recipe).
+    """
+
+    def get_route_handler(self):
+        handler = super().get_route_handler()
+
+        async def parsed_body_handler(request: Request):
+            return await handler(_ParsedBodyRequest(request.scope, request.receive))
+
+        return parsed_body_handler
 
 
 class BodyTooLarge(HTTPException):
@@ -336,7 +387,7 @@ class RequestContext:
             body = b"".join(chunks)
             if body:
                 try:
-                    loads_body(body)
+                    scope["state"][PARSED_BODY] = loads_body(body)  # the routes take it (ParsedBodyRoute)
                 except BodyError as exc:
                     return await _send_json(send, 422, {"detail": exc.detail}, rid)
             replayed = False

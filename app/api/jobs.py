@@ -25,7 +25,7 @@ from app import worker
 from app.api.deps import JSONBytes, outcome, state
 from app.auth import TOKEN_OPTIONAL, Credentials, check_admin
 from app.api.exports import FORMAT_DOC, ExportFormat, export_response
-from app.errors import Crash, EngineFailure, error_body, log
+from app.errors import Crash, EngineFailure, ParsedBodyRoute, error_body, log
 from app.jobs import FINISHED, IDENTIFY_SHARE, Job, interrupted_error
 from app.models import active_model, identification_period
 from app.schemas import (
@@ -40,7 +40,7 @@ from app.schemas import (
 )
 from app.service import prepare, robot_of
 
-router = APIRouter(tags=["jobs"])
+router = APIRouter(tags=["jobs"], route_class=ParsedBodyRoute)  # the JSON body parsed once (app.errors)
 INTERNAL = {"detail": "internal server error"}
 
 JOB_DOC = {

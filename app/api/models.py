@@ -9,13 +9,14 @@ import asyncio
 
 from fastapi import APIRouter, HTTPException, Query, Request
 
+from app.errors import ParsedBodyRoute
 from app.api.deps import state
 from app.auth import admin
 from app.schemas import ERROR_RESPONSES, ModelList, ModelVersionOut, PromoteRequest, RollbackResult
 from engine.errors import ModelError, PromotionRefusedError, UnknownModelVersionError
 from engine.models.store import ModelStore, ModelVersion
 
-router = APIRouter(tags=["models"])
+router = APIRouter(tags=["models"], route_class=ParsedBodyRoute)  # the JSON body parsed once (app.errors)
 ADMIN_ERRORS = ERROR_RESPONSES(401, 403)
 
 

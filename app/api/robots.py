@@ -23,6 +23,7 @@ PREFIX = "/api/v1"
 @router.get(
     "/robots",
     response_model=list[RobotListed],
+    response_model_exclude_unset=True,  # "reason" only for an unavailable robot, as before the model
     summary="The robots the service knows; those whose files are missing or broken with the reason",
 )
 async def get_robots(request: Request):
@@ -49,6 +50,7 @@ def _listing(catalog) -> list[dict]:
 @router.get(
     "/robots/{name}",
     response_model=RobotOut,
+    response_model_exclude_unset=True,  # the model status's "n2" / "error" only when they apply
     responses=ERROR_RESPONSES(404, 422, 503),
     summary="A robot: mass, CoM height, sole, joints, quadratic model status",
 )

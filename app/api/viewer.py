@@ -8,10 +8,11 @@ from typing import Any
 import orjson
 from fastapi import APIRouter, Body, HTTPException, Request
 
+from app.errors import ParsedBodyRoute
 from app.api.deps import state
 from app.schemas import ERROR_RESPONSES, ViewerShown, ViewerStatus
 
-router = APIRouter(tags=["viewer"])
+router = APIRouter(tags=["viewer"], route_class=ParsedBodyRoute)  # the JSON body parsed once (app.errors)
 
 
 def _scene(request: Request):

@@ -7,13 +7,14 @@ from typing import Annotated
 
 from fastapi import APIRouter, Body, Request, Response
 
+from app.errors import ParsedBodyRoute
 from app.api.deps import JSONBytes, outcome, state
 from app.schemas import ERROR_RESPONSES, PLAN_EXAMPLES, WALK_EXAMPLES, PatternOut, PlanOut, PlanRequest, WalkRequest
 from app.service import build_plan, prepare, robot_of
 from app.worker import dumps
 from engine.planning.timeline import build_timeline
 
-router = APIRouter(tags=["walks"])
+router = APIRouter(tags=["walks"], route_class=ParsedBodyRoute)  # the JSON body parsed once (app.errors)
 
 PATTERN_EXAMPLE = {
     "robot": "talos",
