@@ -1,6 +1,7 @@
 """Benchmark of the service over real loopback HTTP/WebSocket (bounded in count and time).
 
     .venv/bin/python bench/bench_service.py [--pool process|thread] [--workers N] [--quick]
+    .venv/bin/python bench/bench_service.py --quick --against ../old-checkout   # old vs new, row by row
 
 Starts uvicorn on a free 127.0.0.1 port (a subprocess, as `quadgait serve` runs), then prints:
 p50/p99 latency, throughput and errors of POST /walks (cart_table; online1 when present; with and
@@ -258,6 +259,36 @@ def _target(value: float, bound: float) -> str:
     return f"  (target < {bound * 1e3:.0f} ms: {'met' if value < bound else 'NOT met'})"
 
 
+def side_by_side(roots: list[Path], settings: dict, scale: float) -> None:
+    """POST /walks throughput of several checkouts' apps served at once, each row measured on one
+    after the other (the order rotated every row), so that all see the same machine load; the idle
+    ones wait meanwhile."""
+    from contextlib import ExitStack
+
+    walk = {"walk": {"steps": 10, "stride": 0.2}}
+    with ExitStack() as stack:
+        bases = [stack.enter_context(live_server(600.0, root=r, **settings))[0] for r in roots]
+        print(
+            "POST /walks, 10 steps, without whole body: " + ", ".join(f"{r.name} ({b})" for r, b in zip(roots, bases))
+        )
+        print(
+            f"{'engine':<12}{'clients':>8}"
+            + "".join(f"{r.name[:12] + ' req/s':>20}{'p50 ms':>9}{'err':>5}" for r in roots)
+        )
+        for engine in ("cart_table", "online1"):
+            body = {**walk, "engine": engine}
+            for base in bases:  # the first walks of an engine load its model: not measured
+                asyncio.run(load(base, body, 2, 6, 120))
+            for row, clients in enumerate((1, 8, 32)):
+                total = int(200 * scale * (1 if clients == 1 else 2)) + clients
+                order = bases[row % len(bases) :] + bases[: row % len(bases)]
+                got = {base: asyncio.run(load(base, body, clients, total, budget=20.0 * scale + 5)) for base in order}
+                print(
+                    f"{engine:<12}{clients:>8}"
+                    + "".join(f"{got[x]['rps']:>20.1f}{got[x]['p50'] * 1e3:>9.1f}{got[x]['errors']:>5}" for x in bases)
+                )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--pool", default="process", choices=["process", "thread"])
@@ -272,11 +303,22 @@ def main() -> None:
     )
     ap.add_argument("--load-only", action="store_true", help="only the POST /walks load table")
     ap.add_argument("--no-whole-body", action="store_true", help="the load table without the whole-body rows")
+    ap.add_argument(
+        "--against",
+        type=Path,
+        action="append",
+        default=[],
+        help="another checkout served beside this one (repeatable): the load table of all, row by row in turn (old vs new in one run)",
+    )
     args = ap.parse_args()
 
     settings = dict(
         pool=args.pool, log_level="warning", queue_bound=256, **({"workers": args.workers} if args.workers else {})
     )
+    if args.against:
+        return side_by_side(
+            [args.app_root.resolve(), *(r.resolve() for r in args.against)], settings, 0.25 if args.quick else 1.0
+        )
     t0 = time.monotonic()
     with live_server(120.0, root=args.app_root.resolve(), **settings) as (base, pid):
         h = httpx.get(f"{base}/api/v1/health", timeout=10)
