@@ -346,7 +346,9 @@ class WorkerPool:
         with self._lock:
             while self._pending and len(self._running) < self.workers + self.prefetch and not self._closing:
                 task = self._pending.popleft()
-                if not task.outer.set_running_or_notify_cancel():
+                if task.outer.done():
+                    continue  # cancelled while queued (or answered while handed again)
+                if not task.outer.running() and not task.outer.set_running_or_notify_cancel():
                     continue  # cancelled while queued
                 try:
                     task.inner = self._pebble.schedule(worker.run_task, (task.token, task.fn, task.args))
@@ -470,7 +472,8 @@ class WorkerPool:
             return
         if running is not None and self.kind == "process":
             running.cancelling = True
-            if not running.inner.running():
+            inner = running.inner  # None for a moment while a broken pebble pool's task is handed again
+            if inner is None or not inner.running():
                 # waiting in pebble's channel: answered now; the worker that takes it returns at
                 # once (run_task checks the token, set above, before anything else)
                 if _answer(running.outer, worker.cancelled_tuple()):

@@ -116,6 +116,17 @@ def test_a_task_waiting_for_a_worker_survives_that_workers_death(pool):
     assert isinstance(pid, int) and pid != victim and pool.lost == 1  # the replacement ran it
 
 
+@pytest.mark.parametrize("pool", [1], indirect=True)
+def test_a_task_handed_to_a_pebble_pool_that_breaks_before_it_starts_runs_on_the_next(pool):
+    """The only worker killed while idle, a task submitted at once: pebble gives up on its pool
+    (no task ran) and fails what it holds, or refuses the task; either way it runs on the new pool."""
+    (victim,) = pool._ready
+    os.kill(victim, signal.SIGKILL)
+    fut = pool.submit_task(os.getpid)
+    pid = fut.result(GUARD)
+    assert isinstance(pid, int) and pid != victim and pool.lost == 0
+
+
 def test_the_memory_limit_is_a_507_naming_it_and_the_worker_lives():
     limit = 1536 * 2**20
     p = WorkerPool("process", 1, queue_bound=4, memory_limit=limit)
