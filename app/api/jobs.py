@@ -23,9 +23,9 @@ from fastapi.responses import JSONResponse
 
 from app import worker
 from app.api.deps import JSONBytes, outcome, state
-from app.auth import Credentials, check_admin
+from app.auth import TOKEN_OPTIONAL, Credentials, check_admin
 from app.api.exports import FORMAT_DOC, ExportFormat, export_response
-from app.errors import Crash, error_body, log
+from app.errors import Crash, ParsedBodyRoute, error_body, log
 from app.jobs import FINISHED, IDENTIFY_SHARE, Job, interrupted_error
 from app.models import active_model, identification_period
 from app.schemas import (
@@ -41,7 +41,7 @@ from app.schemas import (
 from app.service import prepare, robot_of
 from engine.errors import CancelledError, EngineError
 
-router = APIRouter(tags=["jobs"])
+router = APIRouter(tags=["jobs"], route_class=ParsedBodyRoute)  # the JSON body parsed once (app.errors)
 INTERNAL = {"detail": "internal server error"}
 
 JOB_DOC = {
@@ -71,6 +71,7 @@ for _status, _text in (
     status_code=202,
     response_model=JobCreated,
     responses=JOB_DOC,
+    openapi_extra=TOKEN_OPTIONAL,
     summary="Start a walk or an identification in the background",
 )
 async def post_job(

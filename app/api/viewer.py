@@ -18,10 +18,11 @@ from typing import Any
 import orjson
 from fastapi import APIRouter, Body, HTTPException, Request, WebSocket, WebSocketDisconnect
 
+from app.errors import ParsedBodyRoute
 from app.api.deps import state
-from app.schemas import ERROR_RESPONSES
+from app.schemas import ERROR_RESPONSES, ViewerShown, ViewerStatus
 
-router = APIRouter(tags=["viewer"])
+router = APIRouter(tags=["viewer"], route_class=ParsedBodyRoute)  # the JSON body parsed once (app.errors)
 STATE_SECONDS = 0.04  # the page's view state sent at most this often [s] (25 Hz: the plots' time cursor)
 
 
@@ -36,7 +37,11 @@ def _invalid(key: str, msg: str) -> HTTPException:
     return HTTPException(422, [{"loc": ["body", key], "msg": msg, "type": "value_error"}])
 
 
-@router.get("/viewer", summary="Whether the 3-D viewer runs, and on which port (the page embeds it)")
+@router.get(
+    "/viewer",
+    response_model=ViewerStatus,
+    summary="Whether the 3-D viewer runs, and on which port (the page embeds it)",
+)
 async def get_viewer(request: Request):
     scene = getattr(request.app.state, "viewer", None)
     if scene is None:
@@ -46,7 +51,8 @@ async def get_viewer(request: Request):
 
 @router.post(
     "/viewer/show",
-    responses=ERROR_RESPONSES(400, 404, 409, 413, 422),
+    response_model=ViewerShown,
+    responses=ERROR_RESPONSES(400, 404, 409, 413, 422, 503),
     summary="Show a pattern in the 3-D viewer (viser, on viewer_port)",
 )
 async def post_viewer_show(
