@@ -490,9 +490,36 @@ class ViewerShown(BaseModel):
     robot: bool = Field(description="the robot's joint motion is drawn (the pattern has joints)")
     simulated_robot: bool = Field(description="the simulated motion is drawn too (the pattern has a simulation)")
     footsteps: int
-    clients: int = Field(description="browsers connected to the viewer")
+    clients: int | None = Field(
+        default=None, description="browsers connected to the viewer (a shared view; absent for a page's own view)"
+    )
+    connected: bool | None = Field(
+        default=None, description="a page's own view (``session``): whether its browser is connected yet"
+    )
     url: str
     port: int
+
+
+class ViewerFault(BaseModel):
+    footstep: int = Field(description="the index of the footstep the last re-plan refused")
+    message: str
+
+
+class ViewerSession(BaseModel):
+    """What a page's own 3-D view shows (GET /viewer/sessions/{key})."""
+
+    key: str
+    job: str | None = Field(description="the job whose pattern is shown (None before the first)")
+    version: int = Field(description="bumped by every pattern shown")
+    samples: int
+    duration: float = Field(description="[s]")
+    t: float = Field(description="the playback time [s]")
+    k: int = Field(description="the playback sample")
+    playing: bool
+    speed: float = Field(description="playback speed, 1 = real time")
+    follow: bool = Field(description="the camera follows the robot")
+    footsteps: int
+    fault: ViewerFault | None = Field(description="the footstep a re-plan refused, and why")
 
 
 class JointsOut(BaseModel):

@@ -17,7 +17,7 @@ from app.failures import MemoryLimitError, WorkerLostError
 from app.models import ModelMissing
 from app.pool import WorkerPool
 from app.robots import RobotUnavailable
-from app.worker import compute_walk
+from app.worker import Paths, compute_walk
 from engine.errors import (
     CancelledError,
     ConvergenceError,
@@ -126,7 +126,7 @@ def test_an_engine_error_comes_back_from_a_worker_process_as_itself():
     pool.start()
     try:
         plan = plan_walk(TALOS, 1)
-        fut = pool.submit_task(compute_walk, "talos", None, plan, "cart_table", {"qe": -1.0}, (), None, None)
+        fut = pool.submit_task(compute_walk, "talos", Paths(), plan, "cart_table", {"qe": -1.0}, (), None, None)
         kind, exc = fut.result(GUARD)
         assert kind == "error" and type(exc) is OptionError
         assert exc.option == "qe" and exc.field == "options.qe" and exc.minimum == 1e-12

@@ -43,7 +43,7 @@ def test_g1_identification_completes_and_says_what_it_redrew(g1):
     for r in red.values():
         assert r["count"] == sum(r["by_reason"].values())
     # the quadratic system explains part of the residual on walks it never saw
-    assert report["shipped"]["held_out"]["ratio_rms"] < 1.0
+    assert report["feet_input"]["held_out"]["ratio_rms"] < 1.0
 
 
 def test_g1_quadratic_engines_beat_the_cart_tables_multibody_error(g1):

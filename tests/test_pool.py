@@ -98,7 +98,7 @@ def test_a_task_waiting_for_a_worker_cancelled_is_answered_at_once_and_never_run
     wait_for(lambda: pool._running[busy.token].inner.running(), "the first task running")
     assert waiting.token in pool._running and not pool._pending  # handed over, not in the pool's own queue
     pool.cancel(waiting.token)
-    assert waiting.result(GUARD)[1][0] == "CancelledError" and not busy.done()
+    assert isinstance(waiting.result(GUARD)[1], CancelledError) and not busy.done()
     assert busy.result(GUARD) is None
     (pid,) = pool._ready
     assert pool.submit_task(os.getpid).result(GUARD) == pid  # no worker was replaced for it
@@ -113,7 +113,7 @@ def test_a_task_waiting_for_a_worker_survives_that_workers_death(pool):
     assert not pool._running[waiting.token].inner.running()  # waiting in pebble's channel
     (victim,) = pool._ready
     os.kill(victim, signal.SIGKILL)
-    assert busy.result(GUARD)[1] == ("WorkerLostError",)
+    assert isinstance(busy.result(GUARD)[1], WorkerLostError)
     pid = waiting.result(GUARD)
     assert isinstance(pid, int) and pid != victim and pool.lost == 1  # the replacement ran it
 

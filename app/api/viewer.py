@@ -20,7 +20,7 @@ from fastapi import APIRouter, Body, HTTPException, Request, WebSocket, WebSocke
 
 from app.errors import ParsedBodyRoute
 from app.api.deps import state
-from app.schemas import ERROR_RESPONSES, ViewerShown, ViewerStatus
+from app.schemas import ERROR_RESPONSES, ViewerSession, ViewerShown, ViewerStatus
 
 router = APIRouter(tags=["viewer"], route_class=ParsedBodyRoute)  # the JSON body parsed once (app.errors)
 STATE_SECONDS = 0.04  # the page's view state sent at most this often [s] (25 Hz: the plots' time cursor)
@@ -52,6 +52,7 @@ async def get_viewer(request: Request):
 @router.post(
     "/viewer/show",
     response_model=ViewerShown,
+    response_model_exclude_unset=True,  # "clients" for the shared view, "connected" for a page's own
     responses=ERROR_RESPONSES(400, 404, 409, 413, 422, 503),
     summary="Show a pattern in the 3-D viewer (viser, on viewer_port)",
 )
@@ -98,6 +99,7 @@ async def post_viewer_show(
 
 @router.get(
     "/viewer/sessions/{key}",
+    response_model=ViewerSession,
     responses=ERROR_RESPONSES(404, 409),
     summary="What a page's embedded 3-D view shows: the job, the time, the playback",
 )

@@ -14,7 +14,7 @@ so that a preview that already sees the first step does not kick.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
@@ -136,6 +136,9 @@ class Engine(ABC):
         """The engine's options from its dataclass, a dict of them or None (the defaults), bounds checked."""
         if options is None or isinstance(options, dict):
             return options_from_dict(self.options_type, options)
+        if not isinstance(options, self.options_type) and issubclass(self.options_type, type(options)):
+            # the options of a parent class (the preview's, for the cart-table's): the others at their defaults
+            return self.options_type(**{f.name: getattr(options, f.name) for f in fields(options)})
         if not isinstance(options, self.options_type):
             raise ParameterError(
                 f"engine {self.name} takes {self.options_type.__name__}, not {type(options).__name__}",
