@@ -76,7 +76,9 @@ def test_a_real_identification_is_a_new_version_used_only_once_promoted(tmp_path
             r = c.post(f"{API}/models/talos/promote", json={"version": "v1", "force": True}, headers=ADMIN)
             assert r.status_code == 200 and r.json()["version"] == "v1"
         assert c.get(f"{API}/models").json()["history"]["talos"][-1]["forced"] is (not beats)
-        promoted = c.post(f"{API}/walks", json=WALK).json()
+        # its class named: with none, the default is the class of the best held-out fit, which a forced
+        # promotion of a worse model may hand to another class
+        promoted = c.post(f"{API}/walks", json={**WALK, "model_class": written["model_class"]}).json()
         assert promoted["model"] == written and promoted["zmp"] != before["zmp"]  # another second block
 
         # rollback: the shipped model again, and the very same pattern

@@ -138,7 +138,7 @@ def test_websocket_replan_over_the_wire(server):
 
     msgs = asyncio.run(main())
     rp = [m for m in msgs if m["type"] == "replanned"]
-    assert rp and msgs[-1]["type"] == "done" and msgs[-1]["replans"] == [rp[0]["from_k"]]
+    assert rp and msgs[-1]["type"] == "done" and msgs[-1]["replans"] == [rp[0]["from_k"]], msgs[-1]
     com = np.array([row for m in msgs if m["type"] == "samples" for row in m["com"]])
     assert len(com) == rp[0]["n_samples"]
     assert np.linalg.norm(np.diff(com, axis=0), axis=1).max() < 0.0025
