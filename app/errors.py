@@ -279,7 +279,8 @@ def _check_value(value, root: list, bad_utf8: bool) -> None:
     stack = [(value, root)]
     while stack:
         v, loc = stack.pop()
-        if len(loc) > MAX_DEPTH + 1:
+        # a container's loc has one entry per level down to it (the root's is [root]); scalars are no level
+        if isinstance(v, (dict, list)) and len(loc) > MAX_DEPTH:
             shown = loc[:6] + ["..."]
             raise BodyError(
                 [

@@ -13,7 +13,9 @@ Shared, session-scoped (built once, ~1 s each): ``client``, a TestClient of the 
 the app (monkeypatches its pool, its settings), needs other settings or asserts the progress
 of a thread-pool task (app.worker's progress queue is a module global that the last thread-pool
 app started takes over) builds its own; and
-``talos``, the built-in robot (the registry caches it per process: the fixture names it).
+``talos``, the built-in robot (the registry caches it per process: the fixture names it); and
+``g1_derived``, the Unitree G1 as ``robot init`` derives it (``(Derived, path of its file)``;
+deriving reads the URDF and its meshes, seconds each time).
 A module that defines its own ``client`` fixture overrides this one.
 
 Markers: ``slow`` (pyproject.toml) marks the tests that take many seconds each;
@@ -61,3 +63,15 @@ def talos():
     from engine.robots.registry import load_robot
 
     return load_robot("talos")
+
+
+@pytest.fixture(scope="session")
+def g1_derived(tmp_path_factory):
+    """The G1 derived from example-robot-data's URDF and its robot file: ``(Derived, Path)``."""
+    from engine.robots.derive import derive_robot
+    from tests.g1 import G1_URDF
+
+    out = tmp_path_factory.mktemp("g1") / "g1.toml"
+    derived = derive_robot(G1_URDF, name="g1")
+    out.write_text(derived.to_toml(out))
+    return derived, out

@@ -23,11 +23,8 @@ from tests.g1 import G1_URDF
 
 
 @pytest.fixture(scope="module")
-def g1(tmp_path_factory):
-    out = tmp_path_factory.mktemp("g1") / "g1.toml"
-    derived = derive_robot(G1_URDF, name="g1")
-    out.write_text(derived.to_toml(out))
-    return derived, out
+def g1(g1_derived):
+    return g1_derived  # tests/conftest.py: derived once per session, shared with test_g1.py
 
 
 def _contact_spheres(link: str) -> np.ndarray:

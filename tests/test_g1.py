@@ -16,19 +16,18 @@ from engine.generate import generate
 from engine.identification.run import VARIANTS, identify
 from engine.models.store import ModelStore
 from engine.planning.footsteps import Timing, plan_walk
-from engine.robots.derive import derive_robot
 from engine.robots.registry import load_robot_file
-from tests.g1 import G1_URDF
+
+# an identification (about a minute of CPU even at 12 plans): the quick local run skips it, .ci/run runs it
+pytestmark = pytest.mark.slow
 
 PLANS = 12  # walks of the fit (and 12 held out, plain and excited)
 
 
 @pytest.fixture(scope="module")
-def g1(tmp_path_factory):
+def g1(g1_derived, tmp_path_factory):
     folder = tmp_path_factory.mktemp("g1")
-    out = folder / "g1.toml"
-    out.write_text(derive_robot(G1_URDF, name="g1").to_toml(out))
-    robot = load_robot_file(out)
+    robot = load_robot_file(g1_derived[1])
     models = ModelStore(folder / "models")
     report = identify(robot, PLANS, 0, models, variants=VARIANTS[:1])  # the class the engines use
     return robot, models, report

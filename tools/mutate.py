@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRATCH = Path(
     os.environ.get("QUADGAIT_MUTATION_DIR", ROOT / ".mutation")
 )  # another one runs a second selection beside
-COPIED = ("engine", "app", "tests", "robots")
+COPIED = ("engine", "app", "tests", "robots", "static")
 MUTMUT = str(Path(sys.executable).with_name("mutmut"))
 KILLED = {"killed", "timeout", "segfault"}  # a mutant the tests noticed (a hang or a crash is noticed)
 
@@ -105,7 +105,7 @@ def main(argv: list[str]) -> int:
         f"mutating {conf['only_mutate']}\njudged by pytest {' '.join(conf['pytest_add_cli_args_test_selection'])}",
         flush=True,
     )
-    run = subprocess.run(["nice", MUTMUT, "run", "--max-children", "2"], cwd=SCRATCH)
+    run = subprocess.run(["nice", MUTMUT, "run", "--max-children", os.environ.get("QUADGAIT_MUTATION_CHILDREN", "1")], cwd=SCRATCH)
     per = results()
     wanted = [re.compile(fnmatch_to_regex(p)) for p in conf["only_mutate"]]
     total_k = total_n = 0
