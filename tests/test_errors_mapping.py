@@ -14,6 +14,7 @@ import re
 
 import numpy as np
 import pytest
+from pydantic import BaseModel
 
 from app import errors
 from app.errors import (
@@ -43,6 +44,10 @@ from engine.errors import (
     UnknownEngineError,
     UnknownRobotError,
 )
+
+
+class Body(BaseModel):  # a route's body (module level: the route's annotations are resolved here)
+    a: int
 
 
 # ------------------------------------------------------------------------------ the mapping by class
@@ -323,3 +328,62 @@ def test_websockets_get_a_request_id_and_no_body_bound():
 
     asyncio.run(RequestContext(other, 10)({"type": "lifespan"}, None, None))
     assert lifespan == [{"type": "lifespan"}]  # passed through untouched
+
+
+def test_the_walk_that_names_a_fault_allows_max_depth_levels_and_cuts_long_names():
+    # the walk runs when some fault is found; a value MAX_DEPTH levels deep beside it is no fault
+    deep = "[" * (MAX_DEPTH - 1) + "]" * (MAX_DEPTH - 1)
+    d = _fault(('{"n": 1' + "0" * MAX_INT_DIGITS + ', "deep": ' + deep + "}").encode())
+    assert d["type"] == "int_too_long" and d["loc"] == ["body", "n"]
+    # an escaped lone surrogate is valid JSON: only bytes that were invalid UTF-8 are named so
+    d = _fault(('{"n": 1' + "0" * MAX_INT_DIGITS + ', "s": "\\ud800"}').encode())
+    assert d["type"] == "int_too_long"
+    name = "k" * 100
+    d = _fault(('{"' + name + '": [1' + "0" * MAX_INT_DIGITS + "]}").encode())
+    assert d["loc"] == ["body", "k" * 64, 0]  # a name in loc: its first 64 characters
+    d = _fault(b'{"' + b"\xff" * 3 + b"n" * 100 + b'": 1}')
+    assert d["msg"] == "invalid UTF-8 in this name" and d["loc"][1] == "???" + "n" * 61
+
+
+def test_the_middlewares_own_answers_are_well_formed_asgi_messages():
+    sent = _call(_echo, [b"{}"], [JSON, (b"content-length", b"101")])
+    assert [m["type"] for m in sent] == ["http.response.start", "http.response.body"]
+    assert sent[0]["status"] == 413 and int(dict(sent[0]["headers"])[b"content-length"]) == len(sent[1]["body"])
+
+
+def test_request_id_is_the_middlewares_or_a_fresh_one():
+    class State:
+        pass
+
+    class Req:
+        state = State()
+
+    r = Req()
+    r.state.request_id = "abc"
+    assert errors.request_id(r) == "abc"
+    r.state = State()
+    assert re.fullmatch(r"[0-9a-f]{32}", errors.request_id(r))
+
+
+def test_a_parsed_body_route_takes_the_middlewares_value_and_parses_otherwise():
+    from fastapi import FastAPI
+    from fastapi.testclient import TestClient
+
+    app = FastAPI()
+    app.router.route_class = errors.ParsedBodyRoute
+
+    @app.post("/echo")
+    def echo(body: Body) -> dict:
+        return {"a": body.a}
+
+    inner = app
+
+    async def substituting(scope, receive, send):  # as RequestContext does: the value it parsed
+        if scope["type"] == "http" and scope.get("path") == "/echo" and b"sub" in scope.get("query_string", b""):
+            scope.setdefault("state", {})[errors.PARSED_BODY] = {"a": 7}
+        await inner(scope, receive, send)
+
+    with TestClient(substituting) as c:
+        assert c.post("/echo?sub=1", json={"a": 1}).json() == {"a": 7}  # the middleware's value, not re-parsed
+        assert c.post("/echo", json={"a": 1}).json() == {"a": 1}  # none: the body itself
+        assert c.post("/echo", content=b'{"a": "x"}', headers={"content-type": "application/json"}).status_code == 422
