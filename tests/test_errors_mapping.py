@@ -202,22 +202,32 @@ def test_nesting_is_bounded_at_max_depth_and_brackets_in_strings_do_not_count():
 
 # ------------------------------------------------------------------------------ the middleware
 async def _echo(scope, receive, send):
-    """An app that reads its whole body and answers its length and the parsed value."""
-    body, more = b"", True
+    """An app that reads its whole body as ASGI says (http.request messages until more_body is false)
+    and answers its length, the messages it took and the parsed value."""
+    body, more, n = b"", True, 0
     while more:
         msg = await receive()
+        assert msg["type"] == "http.request", msg
         body += msg.get("body", b"")
         more = msg.get("more_body", False)
+        n += 1
     parsed = scope["state"].get(errors.PARSED_BODY, None)
-    data = json.dumps({"length": len(body), "parsed": parsed, "rid": scope["state"]["request_id"]}).encode()
+    data = {"length": len(body), "messages": n, "parsed": parsed, "rid": scope["state"]["request_id"]}
     await send({"type": "http.response.start", "status": 200, "headers": [(b"content-type", b"application/json")]})
-    await send({"type": "http.response.body", "body": data})
+    await send({"type": "http.response.body", "body": json.dumps(data).encode()})
 
 
 def _call(app, chunks, headers=(), method="POST", limit=100, kind="http"):
     """The messages the middleware sends for a request whose body comes in ``chunks``."""
-    scope = {"type": kind, "method": method, "headers": list(headers), "path": "/"}
+    scope = {"type": kind, "method": method, "path": "/"}
+    if headers is not None:
+        scope["headers"] = list(headers)
     incoming = [{"type": "http.request", "body": c, "more_body": i < len(chunks) - 1} for i, c in enumerate(chunks)]
+    for m in incoming:  # ASGI's defaults: a missing body is b"", a missing more_body False
+        if m["body"] is None:
+            del m["body"]
+        if not m["more_body"]:
+            del m["more_body"]
     incoming.append({"type": "http.disconnect"})
     sent = []
 
@@ -241,8 +251,10 @@ JSON = (b"content-type", b"application/json")
 
 def test_a_chunked_json_body_over_the_limit_is_a_413_and_one_at_it_passes():
     at = [b'{"a": "' + b"x" * 40, b"y" * 51 + b'"}']  # 100 bytes in two chunks
-    status, _, body = _answer(_call(_echo, at, [JSON]))
+    status, headers, body = _answer(_call(_echo, at, [JSON]))
     assert status == 200 and body["length"] == 100 and body["parsed"] == {"a": "x" * 40 + "y" * 51}
+    assert body["messages"] == 1  # handed to the app as one message, then the client's next one
+    assert headers[b"content-type"] == b"application/json" and headers[b"x-request-id"] == body["rid"].encode()
     status, headers, body = _answer(_call(_echo, [*at[:1], b" " + at[1]], [JSON]))
     assert status == 413 and body == {"detail": "the request body is larger than 100 bytes"}
     assert headers[b"content-type"] == b"application/json" and int(headers[b"content-length"]) > 0
@@ -387,3 +399,58 @@ def test_a_parsed_body_route_takes_the_middlewares_value_and_parses_otherwise():
         assert c.post("/echo?sub=1", json={"a": 1}).json() == {"a": 7}  # the middleware's value, not re-parsed
         assert c.post("/echo", json={"a": 1}).json() == {"a": 1}  # none: the body itself
         assert c.post("/echo", content=b'{"a": "x"}', headers={"content-type": "application/json"}).status_code == 422
+
+
+def test_asgi_defaults_a_message_without_body_or_more_body_and_a_scope_without_headers():
+    status, _, body = _answer(_call(_echo, [b'{"a": ', None, b"1}"], [JSON]))
+    assert status == 200 and body["parsed"] == {"a": 1} and body["length"] == 8
+    status, _, body = _answer(_call(_echo, [b"{}"], None))  # no headers at all: not JSON, a fresh id
+    assert status == 200 and body["parsed"] is None and re.fullmatch(r"[0-9a-f]{32}", body["rid"])
+
+
+def test_the_replayed_body_is_followed_by_the_clients_own_messages():
+    got = []
+
+    async def app(scope, receive, send):
+        got.append(await receive())
+        got.append(await receive())
+        await send({"type": "http.response.start", "status": 204, "headers": []})
+        await send({"type": "http.response.body", "body": b""})
+
+    sent = _call(app, [b'{"a":', b" 1}"], [JSON])
+    assert got == [{"type": "http.request", "body": b'{"a": 1}', "more_body": False}, {"type": "http.disconnect"}]
+    assert sent[0]["headers"] == [(b"x-request-id", dict(sent[0]["headers"])[b"x-request-id"])]
+
+
+def test_the_brackets_counted_go_down_and_up_again():
+    # one level down and back, then MAX_DEPTH - 1 more below the same list: MAX_DEPTH + 1 levels in all
+    text = '{"a": [[], ' + "[" * (MAX_DEPTH - 1) + "]" * (MAX_DEPTH - 1) + "]}"
+    assert errors._depth(text) == MAX_DEPTH + 1
+    assert _fault(text.encode())["type"] == "json_too_deep"
+    assert errors._depth("[[], [], [], []]") == 2 and errors._depth('{"a": {}, "b": [{}]}') == 3
+
+
+def test_field_loc_roots_in_the_body_by_default_and_typed_errors_keep_their_type():
+    from app.failures import WorkerLostError
+
+    assert field_loc("walk.steps") == ["body", "walk", "steps"]
+    status, body = error_body(WorkerLostError(-9, 2), "rid")
+    assert status == 503 and body["type"] == "worker_lost" and body["retry_after"] == 2 and body["exitcode"] == -9
+    assert retry_header(body) == {"Retry-After": "2"}
+
+
+def test_other_scopes_pass_through_with_their_own_receive_and_send():
+    seen = []
+
+    async def app(scope, receive, send):
+        seen.append((receive, send))
+
+    async def receive():  # pragma: no cover - identity only
+        return {}
+
+    async def send(msg):  # pragma: no cover - identity only
+        pass
+
+    for kind in ("lifespan", "websocket"):
+        asyncio.run(RequestContext(app, 10)({"type": kind, "headers": []}, receive, send))
+    assert seen == [(receive, send), (receive, send)]
