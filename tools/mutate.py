@@ -1,6 +1,6 @@
 """Mutation testing with mutmut: the score per module and the survivors (``./dev mutate``).
 
-    ./dev mutate [--survivors] [PATH ...] [-- PYTEST_ARGS ...]
+    ./dev mutate [PATH ...] [-- PYTEST_ARGS ...]
 
 PATH: source files (or globs) to mutate, default the ``only_mutate`` list of ``[tool.mutmut]`` in
 pyproject.toml (engine/ less its meshes and plotting; app/errors.py, app/api/stream.py, app/pool.py).
@@ -11,9 +11,10 @@ mutated function (it records which do in a first run of the selection), so a tar
 run short on a small machine; a mutant that only tests outside the selection would kill then
 counts as a survivor.
 
---survivors: run again only the mutants of the selection that no test killed (after tests were
-added: mutmut keeps every mutant's result, and a plain run re-runs none that has one).
 QUADGAIT_MUTATION_CHILDREN: mutants run at once (default 1: the machine is shared).
+QUADGAIT_MUTATION_DIR: the scratch copy (default .mutation/); one per module keeps each module's results.
+mutmut keeps every mutant's result, also when tests were added since: to judge a module again with
+new tests, remove its scratch copy (or name a fresh one).
 
 mutmut copies the sources into ``mutants/`` beside the pyproject.toml it reads; so that the
 repository stays untouched, everything runs in a scratch copy, ``.mutation/`` (git-ignored), whose
@@ -104,27 +105,14 @@ def main(argv: list[str]) -> int:
         paths, tests = argv[:i], argv[i + 1 :]
     else:
         paths, tests = argv, []
-    again = "--survivors" in paths
-    paths = [p for p in paths if p != "--survivors"]
     conf = prepare(paths, tests)
     print(
         f"mutating {conf['only_mutate']}\njudged by pytest {' '.join(conf['pytest_add_cli_args_test_selection'])}",
         flush=True,
     )
-    wanted = [re.compile(fnmatch_to_regex(p)) for p in conf["only_mutate"]]
-    names = []
-    if again:
-        names = [
-            n
-            for module, rows in results().items()
-            if any(w.fullmatch(module.replace(".", "/") + ".py") for w in wanted)
-            for n, s in rows
-            if s not in KILLED and s not in ("skipped", "not checked")
-        ]
-        print(f"running {len(names)} survivors again", flush=True)
-    children = os.environ.get("QUADGAIT_MUTATION_CHILDREN", "1")
-    run = subprocess.run(["nice", MUTMUT, "run", "--max-children", children, *names], cwd=SCRATCH)
+    run = subprocess.run(["nice", MUTMUT, "run", "--max-children", os.environ.get("QUADGAIT_MUTATION_CHILDREN", "1")], cwd=SCRATCH)
     per = results()
+    wanted = [re.compile(fnmatch_to_regex(p)) for p in conf["only_mutate"]]
     total_k = total_n = 0
     print("\nmodule                                   killed / mutants   score   (survivors below)")
     survivors = []
