@@ -110,7 +110,9 @@ def main(argv: list[str]) -> int:
         f"mutating {conf['only_mutate']}\njudged by pytest {' '.join(conf['pytest_add_cli_args_test_selection'])}",
         flush=True,
     )
-    run = subprocess.run(["nice", MUTMUT, "run", "--max-children", os.environ.get("QUADGAIT_MUTATION_CHILDREN", "1")], cwd=SCRATCH)
+    run = subprocess.run(
+        ["nice", MUTMUT, "run", "--max-children", os.environ.get("QUADGAIT_MUTATION_CHILDREN", "1")], cwd=SCRATCH
+    )
     per = results()
     wanted = [re.compile(fnmatch_to_regex(p)) for p in conf["only_mutate"]]
     total_k = total_n = 0
