@@ -103,3 +103,67 @@ def test_a_plan_starts_where_it_is_told():
     for f in plan.footsteps[:2]:
         assert np.allclose(_centre(f, TALOS.foot_spacing), [1.0, -0.5]) and f.yaw == pytest.approx(math.pi / 2)
     assert np.allclose(_centre(plan.footsteps[2], TALOS.foot_spacing), [1.0, -0.4])  # along the heading (+y)
+
+
+# ------------------------------------------------------------------------------ a plan as a value
+def _pose(f: Footstep) -> np.ndarray:
+    return np.array([f.x, f.y, f.yaw])
+
+
+def test_a_moved_footstep_is_the_rigid_motion_turn_about_the_origin_then_shift():
+    f = Footstep("left", 0.3, 0.1, 0.2)
+    g = f.moved(1.0, -2.0, 0.5)
+    c, s = math.cos(0.5), math.sin(0.5)
+    assert g.side == "left"
+    assert np.allclose(_pose(g), [c * 0.3 - s * 0.1 + 1.0, s * 0.3 + c * 0.1 - 2.0, 0.7])
+    assert np.allclose(_pose(Footstep("right", 0.0, 0.0).moved(0.4, 0.5, 1.0)), [0.4, 0.5, 1.0])  # the origin
+
+
+def test_a_moved_plan_keeps_every_distance_and_relative_yaw_and_stays_valid():
+    from engine.planning.footsteps import validate_plan
+
+    plan = plan_walk(TALOS, 5, stride=0.15, turn=0.2, lateral=0.02)
+    moved = plan.moved(2.0, -1.0, 1.2)
+    assert moved.timing == plan.timing and moved.sampling_period == plan.sampling_period
+    assert [f.side for f in moved.footsteps] == [f.side for f in plan.footsteps]
+    a, b = np.array([_pose(f) for f in plan.footsteps]), np.array([_pose(f) for f in moved.footsteps])
+    da = np.linalg.norm(a[:, None, :2] - a[None, :, :2], axis=2)
+    db = np.linalg.norm(b[:, None, :2] - b[None, :, :2], axis=2)
+    assert np.allclose(da, db, atol=1e-12) and np.allclose(b[:, 2] - a[:, 2], 1.2)
+    assert validate_plan(moved, TALOS) == moved
+
+
+def test_a_plan_round_trips_through_its_dict():
+    from engine.planning.footsteps import FootstepPlan, Timing, footsteps_from_json
+
+    plan = plan_walk(TALOS, 3, stride=0.1, turn=0.1, timing=Timing(0.7, 0.15, 1.0, 0.9), sampling_period=0.01)
+    d = plan.to_dict()
+    assert set(d) == {"footsteps", "timing", "sampling_period"} and d["sampling_period"] == 0.01
+    assert FootstepPlan(tuple(footsteps_from_json(d)), Timing(**d["timing"]), d["sampling_period"]) == plan
+    assert footsteps_from_json(d["footsteps"]) == list(plan.footsteps)
+    assert plan.footsteps[3].to_dict() == {
+        "side": plan.footsteps[3].side,
+        "x": plan.footsteps[3].x,
+        "y": plan.footsteps[3].y,
+        "yaw": plan.footsteps[3].yaw,
+    }
+
+
+@pytest.mark.parametrize(
+    "data, field, footstep",
+    [
+        ([{"side": "left", "x": 0, "y": 0}, 3], "footsteps[1]", 1),
+        ([{"side": "left", "x": 0, "y": 0}, {"side": "up", "x": 0, "y": 0}], "footsteps[1].side", 1),
+        ([{"side": "left", "y": 0}], "footsteps[0].x", 0),
+        ({"steps": []}, "footsteps", None),
+        ("left", "footsteps", None),
+    ],
+)
+def test_a_bad_footstep_list_names_the_field_and_the_footstep(data, field, footstep):
+    from engine.errors import PlanError
+    from engine.planning.footsteps import footsteps_from_json
+
+    with pytest.raises(PlanError) as e:
+        footsteps_from_json(data)
+    assert e.value.field == field and e.value.footstep == footstep
+    assert ("footsteps" in e.value.message) and ("list" in e.value.message or footstep is not None)
