@@ -123,7 +123,7 @@ def test_an_unmapped_engine_error_is_a_500_with_the_request_id_and_is_logged(cap
     with caplog.at_level(logging.ERROR, logger="quadgait.app"):
         status, body = error_body(ModelError("secret path /home/x"), "rid-9")
     assert (status, body) == (500, {"detail": "internal server error", "request_id": "rid-9"})
-    assert "rid-9" in caplog.text and "ModelError" in caplog.text and "secret path" in caplog.text
+    assert "request rid-9: engine error ModelError: secret path" in caplog.text  # the log has what the body hides
 
 
 def test_retry_after_header_only_for_an_integer_retry_after():
@@ -313,6 +313,7 @@ def test_an_app_that_fails_before_answering_is_a_500_with_the_request_id(caplog)
         status, headers, body = _answer(_call(broken, [b"{}"], [JSON, (b"x-request-id", b"r1")]))
     assert (status, body) == (500, {"detail": "internal server error", "request_id": "r1"})
     assert "secret" not in json.dumps(body) and "a bug with a secret" in caplog.text
+    assert "request r1 failed" in caplog.text
 
     async def half(scope, receive, send):
         await send({"type": "http.response.start", "status": 200, "headers": []})
@@ -454,3 +455,12 @@ def test_other_scopes_pass_through_with_their_own_receive_and_send():
     for kind in ("lifespan", "websocket"):
         asyncio.run(RequestContext(app, 10)({"type": kind, "headers": []}, receive, send))
     assert seen == [(receive, send), (receive, send)]
+
+
+def test_a_response_start_without_headers_gets_the_request_id():
+    async def bare(scope, receive, send):
+        await send({"type": "http.response.start", "status": 204})  # ASGI: headers may be left out
+        await send({"type": "http.response.body", "body": b""})
+
+    sent = _call(bare, [b"{}"], [JSON, (b"x-request-id", b"r2")])
+    assert sent[0]["status"] == 204 and sent[0]["headers"] == [(b"x-request-id", b"r2")]

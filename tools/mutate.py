@@ -134,7 +134,7 @@ def main(argv: list[str]) -> int:
     if total_n:
         print(f"{'all':<40} {total_k:>6} / {total_n:<8} {100.0 * total_k / total_n:5.1f} %")
     if survivors:
-        print(f"\nsurvivors ({len(survivors)}; `cd .mutation && {MUTMUT} show NAME` for the diff):")
+        print(f"\nsurvivors ({len(survivors)}; `cd {SCRATCH} && {MUTMUT} show NAME` for the diff):")
         for name, status in survivors:
             print(f"  {name} [{status}]: {changed_line(name)}")
     return run.returncode
