@@ -41,7 +41,7 @@ import numpy as np
 from engine.control import lti
 from engine.errors import ModelError
 from engine.models.cart_table import CartTable
-from engine.models.walk_frame import FRAMES, N_FEET_INPUT, WalkFrame, local_sample
+from engine.models.walk_frame import FRAMES, N_FEET_INPUT, N_SWING_INPUT, WalkFrame, local_sample
 
 N1 = 6  # dimension of X1
 
@@ -70,7 +70,9 @@ class QuadraticSystem:
         A2: (n2, n2) state matrix of the second block (spectral radius < 1).
         B2: (n2, 12) input matrix of the second block, acting on u (x) X1.
         C2: (2, n2) output matrix of the second block.
-        E2: (n2, 5) input matrix of the feet input, or None (the paper's eq. 9).
+        E2: (n2, 11) input matrix of the feet input (the swing feet's 5 channels, then the plan's
+            cart-table state: engine.models.walk_frame), or None (the paper's eq. 9). A (n2, 5)
+            matrix (a model identified before the plan's CoM channels) is taken with zero columns for them.
         frame: the walk frame the block's input and output are expressed in (one of
             engine.models.walk_frame.FRAMES), or None for the world (the paper's form).
         provenance: where the model comes from (robot, dataset, fit figures, code version).
@@ -93,7 +95,11 @@ class QuadraticSystem:
         object.__setattr__(self, "B2", _check("B2", self.B2, (n2, 2 * N1)))
         object.__setattr__(self, "C2", _check("C2", self.C2, (2, n2)))
         if self.E2 is not None:
-            object.__setattr__(self, "E2", _check("E2", self.E2, (n2, N_FEET_INPUT)))
+            e2 = np.asarray(self.E2, dtype=float)
+            if e2.ndim == 2 and e2.shape == (n2, N_SWING_INPUT):
+                # a model identified before the plan's CoM joined the feet input: exactly that model, its new columns zero
+                e2 = np.hstack([e2, np.zeros((n2, N_FEET_INPUT - N_SWING_INPUT))])
+            object.__setattr__(self, "E2", _check("E2", e2, (n2, N_FEET_INPUT)))
             if self.frame is None:
                 raise ModelError("a model with a feet input (E2) needs a walk frame")
         if self.frame is not None and self.frame not in FRAMES:

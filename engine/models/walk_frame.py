@@ -33,6 +33,18 @@ positions r_f in the frame, summed over both feet,
 
 i.e. the swing leg's horizontal and vertical acceleration and the moment arm of the latter:
 what moves the multi-body ZMP and is not the CoM. The stance foot contributes nothing.
+
+Then the **plan's CoM** (channels 5-10): the state X1* of the plan's own cart-table pattern
+(the preview control of the plan's ZMP reference from rest, engine.engines.cart_table's
+defaults) in the walk frame, (c* - o, c*', c*'') per axis in X1's layout [m, m/s, m/s^2].
+Why: on TALOS's sideways walks and turns in place at 0.6 s / 0.1 s the multi-body residual is
+all centroidal angular momentum, and its largest part (15 of 19 mm sideways) is the torso and
+arms' about the roll axis, which rides on the base above the CoM and follows the CoM's lateral
+acceleration: a term *linear* in X1 (a sawtooth over each single support whose sign is the
+stance side's), which u (x) X1 cannot express and the swing feet do not carry
+(docs/results.md, "envelope"). The plan's X1* is known ahead of time like the feet, so the
+engines keep treating E2 s_k as a known disturbance; what an engine's own CoM adds to X1* is
+left to u (x) X1 (the identification walks' CoM departs from X1* by their excitation).
 """
 
 from __future__ import annotations
@@ -104,7 +116,10 @@ class WalkFrame:
         )
 
 
-N_FEET_INPUT = 5
+N_SWING_INPUT = (
+    5  # the swing feet's channels (s_k's first five: a model identified before the plan's CoM has only these)
+)
+N_FEET_INPUT = N_SWING_INPUT + 6  # and the plan's cart-table state X1* in the walk frame
 
 
 def local_sample(u: np.ndarray, x1: np.ndarray, origin, heading: float) -> tuple[np.ndarray, np.ndarray]:
@@ -129,24 +144,41 @@ def local_sample(u: np.ndarray, x1: np.ndarray, origin, heading: float) -> tuple
     return ul, xl
 
 
-def feet_input(timeline: Timeline, frame: WalkFrame) -> np.ndarray:
-    """s_k of every sample (module docstring), (N, 5), in ``frame``."""
+def plan_com(timeline: Timeline, robot: RobotParameters) -> np.ndarray:
+    """X1* (N, 6): the plan's own cart-table pattern, the preview control of its ZMP reference from rest (world)."""
+    # imported here: the engines import the models
+    from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
+
+    ref = timeline.zmp_reference
+    c0 = ref[0]
+    gains = cart_table_gains(robot, timeline.plan.sampling_period, PreviewOptions())[1]
+    return track_from_rest(gains, ref[1:] - c0, c0)[1]
+
+
+def feet_input(timeline: Timeline, frame: WalkFrame, com: np.ndarray | None = None) -> np.ndarray:
+    """s_k of every sample (module docstring), (N, N_FEET_INPUT), in ``frame``.
+
+    Args:
+        com: X1* (N, 6), the plan's cart-table state (``plan_com``); None leaves its channels zero.
+    """
     ts = timeline.plan.sampling_period
     out = np.zeros((timeline.n_samples, N_FEET_INPUT))
+    if com is not None:
+        out[:, N_SWING_INPUT:] = frame.to_local_state(com)
     for side in ("left", "right"):
         pos = timeline.feet[side][:, :3]
         acc = np.gradient(np.gradient(pos, ts, axis=0), ts, axis=0)
         arm = frame.to_local_vector(pos[:, :2] - frame.origin)
         out[:, :2] += frame.to_local_vector(acc[:, :2])
         out[:, 2] += acc[:, 2]
-        out[:, 3:] += arm * acc[:, 2:3]
+        out[:, 3:5] += arm * acc[:, 2:3]
     return out
 
 
 def walk_frame(timeline: Timeline, robot: RobotParameters, kind: str = DEFAULT_FRAME) -> WalkFrame:
     """The walk frame ``kind`` (one of FRAMES) of every sample of ``timeline``, with its feet input."""
     frame = _frame(timeline, robot, kind)
-    return WalkFrame(frame.origin, frame.heading, feet_input(timeline, frame))
+    return WalkFrame(frame.origin, frame.heading, feet_input(timeline, frame, plan_com(timeline, robot)))
 
 
 def _frame(timeline: Timeline, robot: RobotParameters, kind: str) -> WalkFrame:
