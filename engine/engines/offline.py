@@ -67,6 +67,11 @@ from engine.robots.params import RobotParameters
 N_END = 4  # end constraints per axis: position, velocity, acceleration, jerk at the last sample
 
 
+# knots per double support: on TALOS's 0.6 s / 0.1 s sideways walk 20/s (2 knots a double support) left the
+# model ZMP 11 mm off the reference where the weight crosses to the other foot, 40/s (4) 3.9 mm (docs/results.md, envelope)
+KNOTS_PER_DOUBLE_SUPPORT = 4.0
+
+
 @dataclass(frozen=True)
 class OfflineOptions(EngineOptions):
     """Weights, basis size and stopping rule of the off-line optimisation.
@@ -78,7 +83,8 @@ class OfflineOptions(EngineOptions):
             round(basis_per_second * duration)). The paper's 40 for a ~12 s walk (3.33/s,
             knots 0.3 s apart) cannot follow this reference's 0.2 s double-support moves
             (29 mm RMS model error on the 10-step plan); 20/s (knots 0.05 s apart) follows
-            them to about 0.6 mm.
+            them to about 0.6 mm. A floor: the knots are also at most a quarter of the plan's
+            double support apart (``KNOTS_PER_DOUBLE_SUPPORT``), 40/s at TALOS's shortest 0.1 s.
         basis_size: l itself when given (overrides basis_per_second).
         tolerance: stop when the last step changed the model ZMP by less (RMS) [m].
         max_iterations: Gauss-Newton iteration bound.
@@ -91,9 +97,14 @@ class OfflineOptions(EngineOptions):
     tolerance: float = option(1e-4, lo=1e-9, hi=1.0, unit="m")  # [m]
     max_iterations: int = option(30, lo=1, hi=1000, integer=True)
 
-    def size_for(self, duration: float) -> int:
-        """l for a plan of ``duration`` [s]."""
-        return self.basis_size if self.basis_size is not None else max(8, int(round(self.basis_per_second * duration)))
+    def size_for(self, duration: float, double_support: float | None = None) -> int:
+        """l for a plan of ``duration`` [s] whose double support lasts ``double_support`` [s] (None: no floor)."""
+        if self.basis_size is not None:
+            return self.basis_size
+        per_second = self.basis_per_second
+        if double_support is not None and double_support > 0:
+            per_second = max(per_second, KNOTS_PER_DOUBLE_SUPPORT / double_support)
+        return max(8, int(round(per_second * duration)))
 
 
 @dataclass(frozen=True)
@@ -143,7 +154,7 @@ class OfflineProblem:
         n = timeline.n_samples
         if n < 16:
             raise ParameterError(f"the plan has {n} samples; the off-line engine needs at least 16", field="footsteps")
-        size = options.size_for(timeline.t[-1])
+        size = options.size_for(timeline.t[-1], timeline.plan.timing.double_support)
         if size > (n - 1) // 2:
             raise ParameterError(
                 f"{size} B-splines for {n - 1} samples: at most {(n - 1) // 2}", field="options.basis_size"

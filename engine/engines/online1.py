@@ -87,6 +87,10 @@ class Online1Options(PreviewOptions):
         eps_jerk: with the tangent, threshold on ||u~_{k-1} - u~*|| [m/s^3].
     """
 
+    # the cart-table's 1e-6 leaves the model ZMP 13 mm off the reference through TALOS's 0.1 s double
+    # supports, where the model's correction swings 36 mm (the torso's roll momentum); 1e-7: 3.8 mm (docs/results.md, envelope)
+    r: float = option(1e-7, lo=1e-15, hi=1e6, unit="s^6/m^2")
+
     eps: float = option(2.0, lo=1e-6, hi=10.0)
     eps_heading: float = option(0.05, lo=1e-6, hi=10.0, unit="rad")  # [rad]
     linearisation: str = option("paper", choices=LINEARISATIONS)

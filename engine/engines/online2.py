@@ -46,6 +46,10 @@ class Online2Options(PreviewOptions):
         passes: correction passes after the first (the paper: 1).
     """
 
+    # the cart-table's 1e-6 leaves the model ZMP 13 mm off the reference through TALOS's 0.1 s double
+    # supports, where the model's correction swings 36 mm (the torso's roll momentum); 1e-7: 3.8 mm (docs/results.md, envelope)
+    r: float = option(1e-7, lo=1e-15, hi=1e6, unit="s^6/m^2")
+
     passes: int = option(1, lo=1, hi=MAX_PASSES, integer=True)
 
     def lookahead(self, ts: float) -> int:
