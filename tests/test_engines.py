@@ -362,7 +362,7 @@ def test_the_steppers_second_block_is_eq_9(model, framed):
     for k in range(20):
         u, x = rng.normal(size=2), rng.normal(size=6)
         origin, heading = rng.normal(size=2), 0.3 * (k // 5)  # the frame changes every five samples
-        feet = rng.normal(size=5)
+        feet = rng.normal(size=model.E2.shape[1])
         x1 = x + [c0[0], 0, 0, c0[1], 0, 0]
         want, _ = ref.step(u, x1, origin, heading, feet) if framed else ref.step(u, x1)
         got = fast.step(u, x, origin, heading, feet) if framed else fast.step(u, x)

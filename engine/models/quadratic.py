@@ -70,8 +70,8 @@ class QuadraticSystem:
         A2: (n2, n2) state matrix of the second block (spectral radius < 1).
         B2: (n2, 12) input matrix of the second block, acting on u (x) X1.
         C2: (2, n2) output matrix of the second block.
-        E2: (n2, 11) input matrix of the feet input (the swing feet's 5 channels, then the plan's
-            cart-table state: engine.models.walk_frame), or None (the paper's eq. 9). A (n2, 5)
+        E2: (n2, 9) input matrix of the feet input (the swing feet's 5 channels, then the plan's
+            CoM velocity and acceleration: engine.models.walk_frame), or None (the paper's eq. 9). A (n2, 5)
             matrix (a model identified before the plan's CoM channels) is taken with zero columns for them.
         frame: the walk frame the block's input and output are expressed in (one of
             engine.models.walk_frame.FRAMES), or None for the world (the paper's form).

@@ -34,17 +34,19 @@ positions r_f in the frame, summed over both feet,
 i.e. the swing leg's horizontal and vertical acceleration and the moment arm of the latter:
 what moves the multi-body ZMP and is not the CoM. The stance foot contributes nothing.
 
-Then the **plan's CoM** (channels 5-10): the state X1* of the plan's own cart-table pattern
-(the preview control of the plan's ZMP reference from rest, engine.engines.cart_table's
-defaults) in the walk frame, (c* - o, c*', c*'') per axis in X1's layout [m, m/s, m/s^2].
-Why: on TALOS's sideways walks and turns in place at 0.6 s / 0.1 s the multi-body residual is
-all centroidal angular momentum, and its largest part (15 of 19 mm sideways) is the torso and
-arms' about the roll axis, which rides on the base above the CoM and follows the CoM's lateral
-acceleration: a term *linear* in X1 (a sawtooth over each single support whose sign is the
-stance side's), which u (x) X1 cannot express and the swing feet do not carry
-(docs/results.md, "envelope"). The plan's X1* is known ahead of time like the feet, so the
-engines keep treating E2 s_k as a known disturbance; what an engine's own CoM adds to X1* is
-left to u (x) X1 (the identification walks' CoM departs from X1* by their excitation).
+Then the **plan's CoM motion** (channels 5-8): the velocity and acceleration of the plan's own
+cart-table pattern X1* (the preview control of the plan's ZMP reference from rest,
+engine.engines.cart_table's defaults) in the walk frame, (c*'_x, c*''_x, c*'_y, c*''_y)
+[m/s, m/s^2]. Why: on TALOS's sideways walks and turns in place at 0.6 s / 0.1 s the
+multi-body residual is all centroidal angular momentum, and its largest part (15 of 19 mm
+sideways) is the torso and arms' about the roll axis: they ride on the base above the CoM and
+follow the CoM's lateral acceleration, a term *linear* in X1 (a sawtooth over each single
+support whose sign is the stance side's), which u (x) X1 cannot express and the swing feet do
+not carry (docs/results.md, "envelope"). The plan's X1* is known ahead of time like the feet,
+so the engines keep treating E2 s_k as a known disturbance; what an engine's own CoM adds to
+X1* is left to u (x) X1 (the identification walks' CoM departs from X1* by their excitation).
+Velocity and acceleration only, not the position: they are zero at rest, so a walk starts
+with X2 = 0 at rest as eq. 9's engines assume.
 """
 
 from __future__ import annotations
@@ -119,7 +121,8 @@ class WalkFrame:
 N_SWING_INPUT = (
     5  # the swing feet's channels (s_k's first five: a model identified before the plan's CoM has only these)
 )
-N_FEET_INPUT = N_SWING_INPUT + 6  # and the plan's cart-table state X1* in the walk frame
+N_FEET_INPUT = N_SWING_INPUT + 4  # and the plan's CoM velocity and acceleration (X1*'s) in the walk frame
+PLAN_COM_CHANNELS = (1, 2, 4, 5)  # of X1 = (x, x', x'', y, y', y'')
 
 
 def local_sample(u: np.ndarray, x1: np.ndarray, origin, heading: float) -> tuple[np.ndarray, np.ndarray]:
@@ -160,11 +163,12 @@ def feet_input(timeline: Timeline, frame: WalkFrame, com: np.ndarray | None = No
 
     Args:
         com: X1* (N, 6), the plan's cart-table state (``plan_com``); None leaves its channels zero.
+            Its velocity and acceleration are turned into the frame (the origin does not enter).
     """
     ts = timeline.plan.sampling_period
     out = np.zeros((timeline.n_samples, N_FEET_INPUT))
     if com is not None:
-        out[:, N_SWING_INPUT:] = frame.to_local_state(com)
+        out[:, N_SWING_INPUT:] = frame.turn_state(com)[:, PLAN_COM_CHANNELS]
     for side in ("left", "right"):
         pos = timeline.feet[side][:, :3]
         acc = np.gradient(np.gradient(pos, ts, axis=0), ts, axis=0)
