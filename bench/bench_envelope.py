@@ -104,6 +104,14 @@ def run_case(robot, engine: str, family: str, cmd: dict, timing: Timing, who: bo
     verdict = sim.get("verdict", "walked" if sim["walked"] else "fell")
     why = sim.get("fall_reason") if verdict == "fell" else sim.get("drift_reason") if verdict == "drifted" else None
     drift = sim.get("final_drift") or {"position": sim["base_drift"], "yaw": None}
+    # the multi-body error split: the engine's model ZMP against the multi-body ZMP of the same motion (the
+    # model's part) and against the reference (the tracking's part); their sum is the multi-body error
+    inner = slice(2, -2)  # the multi-body ZMP's one-sided differences at the ends
+    norm = lambda v: float(np.linalg.norm(v[inner], axis=1).max())  # noqa: E731
+    row.update(
+        model_err=norm(pattern.zmp_multibody - pattern.zmp),
+        tracking=norm(pattern.zmp - pattern.zmp_reference),
+    )
     row.update(
         mb_max=m["multibody_zmp_error_max"],
         mb_rms=m["multibody_zmp_error_rms"],
@@ -138,31 +146,54 @@ def fmt(v, scale: float = 1.0, digits: int = 1) -> str:
 
 
 def targets(rows: list[dict]) -> list[str]:
-    """The issue's targets, family by family: what holds and what does not, with the figures."""
-    out = []
+    """The issue's targets, family by family and engine by engine, with the figures beside them.
+
+    A row per (robot, family, engine): walked (and the multi-body ZMP inside the polygon), the
+    multi-body ZMP error max, its ratio to the cart-table's on the same plan, then the two
+    targets of the quadratic engines ("<= 15 mm", "<= half the cart-table's": met / NOT met),
+    and where one is not met which part limits it: the model (multi-body ZMP - the engine's
+    model ZMP along the same motion) or the tracking (the engine's model ZMP - the reference).
+    """
+    out = [
+        "| robot | family | engine | walked | multi-body error max [mm] | ratio to cart-table | <= 15 mm | <= half cart-table "
+        "| model / tracking part [mm] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     keys = sorted({(r["robot"], r["family"]) for r in rows}, key=lambda k: (k[0], list(FAMILY_ORDER).index(k[1])))
     for robot, fam in keys:
         got = {r["engine"]: r for r in rows if r["robot"] == robot and r["family"] == fam}
-        bad = []
-        for e, r in got.items():
-            if "error" in r:
-                bad.append(f"{e}: no pattern ({r['error']})")
-                continue
-            if r["verdict"] != "walked":
-                bad.append(f"{e} {r['verdict']}" + (f" ({r['why']})" if r["why"] else ""))
-            if r["margin"] <= 0.0:
-                bad.append(f"{e}'s multi-body ZMP leaves the support polygon by {-r['margin'] * 1e3:.1f} mm")
         ct = got.get("cart_table")
-        for e in QUADRATIC:
-            r = got.get(e)
-            if r is None or "error" in r:
+        ct_max = ct["mb_max"] if ct is not None and "error" not in ct else None
+        for e, r in got.items():
+            head = f"| {robot} | {fam} | {e} |"
+            if "error" in r:
+                out.append(f"{head} no pattern ({r['error']}) | | | | | |")
                 continue
-            if r["mb_max"] > 0.015:
-                bad.append(f"{e} multi-body error {r['mb_max'] * 1e3:.1f} mm > 15 mm")
-            if ct is not None and "error" not in ct and r["mb_max"] > 0.5 * ct["mb_max"]:
-                bad.append(f"{e} {r['mb_max'] * 1e3:.1f} mm > half the cart-table's {ct['mb_max'] * 1e3:.1f} mm")
-        out.append(f"- {robot}, {fam}: " + ("every target met" if not bad else "; ".join(bad)))
+            walked = "yes" if r["verdict"] == "walked" else r["verdict"] + (f" ({r['why']})" if r["why"] else "")
+            if r["margin"] <= 0.0:
+                walked += f"; multi-body ZMP {-r['margin'] * 1e3:.1f} mm outside the polygon"
+            ratio = f"{r['mb_max'] / ct_max:.2f}" if ct_max else "-"
+            if e in QUADRATIC:
+                abs_ok = "met" if r["mb_max"] <= 0.015 else "NOT met"
+                half_ok = "-" if ct_max is None else "met" if r["mb_max"] <= 0.5 * ct_max else "NOT met"
+                parts = f"{r['model_err'] * 1e3:.1f} / {r['tracking'] * 1e3:.1f}"
+            else:
+                abs_ok = half_ok = "(baseline)"
+                parts = f"{r['model_err'] * 1e3:.1f} / {r['tracking'] * 1e3:.1f}"
+            out.append(f"{head} {walked} | {r['mb_max'] * 1e3:.1f} | {ratio} | {abs_ok} | {half_ok} | {parts} |")
     return out
+
+
+def verdict_lines(rows: list[dict]) -> list[str]:
+    """One line per (robot, family, engine) where a target is not met, naming which."""
+    out = []
+    for line in targets(rows)[2:]:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        missed = [f"walked: {cells[3]}"] if cells[3] != "yes" else []
+        missed += [name for i, name in ((6, "<= 15 mm"), (7, "<= half the cart-table's")) if cells[i] == "NOT met"]
+        if missed:
+            out.append(f"- {cells[0]}, {cells[1]}, {cells[2]} ({cells[4]} mm, ratio {cells[5]}): {'; '.join(missed)}")
+    return out or ["- (every target met on every family run)"]
 
 
 FAMILY_ORDER = ("forward slow", "forward", "forward fast", "backward", "sideways", "turn in place", "mixed")
@@ -372,9 +403,15 @@ def main() -> None:
             *table(rows),
             "",
             "The issue's targets (every engine walked with the multi-body ZMP inside the polygon; the quadratic engines at most "
-            "15 mm and at most half the cart-table's), family by family:",
+            "15 mm and at most half the cart-table's), family by family and engine by engine. The last column splits the "
+            "multi-body error: the model's part (multi-body ZMP - the engine's model ZMP, along the same motion) and the "
+            "tracking's (the engine's model ZMP - the reference); where a target is not met it names the part that limits it:",
             "",
             *targets(rows),
+            "",
+            "Not met:",
+            "",
+            *verdict_lines(rows),
             "",
             "Who is to blame where a pattern did not walk (bench_simulation.py's test: the planned multi-body ZMP's margin, "
             "then the same joint trajectory with servos 2 and 4 times as stiff):",
