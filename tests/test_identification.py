@@ -107,28 +107,19 @@ def test_the_shipped_fit_report_gives_each_family_its_held_out_figures():
 
     qs = QuadraticSystem.load(SHIPPED_DIR / shipped_filename("talos", 0.005))
     ds = qs.provenance["dataset"]
-    by_family = qs.provenance["shipped"]["held_out_by_family"]
+    by_family = qs.provenance["feet_input"]["held_out_by_family"]
     assert set(by_family) == set(FAMILIES) == set(ds["families"])
-    walks = make_dataset(
-        _identified_robot(load_robot("talos")), ds["held_out"], ds["held_out_seed"], 0.0, frame=qs.frame
-    )
+    # drawn in the envelope of today's TALOS (0.6 s / 0.1 s): the walks the model was identified on
+    walks = make_dataset(load_robot("talos"), ds["held_out"], ds["held_out_seed"], 0.0, frame=qs.frame)
     for family in FAMILIES:
         mine = [w for w in walks if w.family == family]
         assert len(mine) >= 2  # walks the fit never saw, of every family
         got = evaluate(qs, mine)
         assert got["ratio_rms"] == pytest.approx(by_family[family]["ratio_rms"], rel=1e-6), family
         assert got["ratio_rms"] < 1.0, family  # the quadratic system beats the cart-table on every family
-
-
-def _identified_robot(robot):
-    """TALOS with the envelope its shipped model's walks were drawn in (session 3's: 0.7 s / 0.15 s,
-    before the 0.5 ms servos widened it to 0.6 s / 0.1 s); the report does not record it."""
-    import dataclasses
-
-    from engine.robots.params import Envelope
-
-    env = Envelope(0.7, 0.15, 0.36, 0.18, 0.06, 0.18)
-    return dataclasses.replace(robot, params=dataclasses.replace(robot.params, envelope=env))
+        # and its largest error is under half the cart-table's (issue 11's target, for the model itself)
+        q_max = max(got["quadratic_max_x"], got["quadratic_max_y"])
+        assert q_max <= 0.5 * max(got["cart_table_max_x"], got["cart_table_max_y"]), family
 
 
 class _StubRobot:

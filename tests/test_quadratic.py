@@ -68,7 +68,7 @@ def test_walk_frame_correction_is_invariant_to_moving_and_turning():
 
 
 def test_the_shipped_model_loads_and_its_provenance_matches_its_file():
-    """The TALOS model in the package was written by `quadgait identify` with its fit report."""
+    """The TALOS model in the package was written by tools/ship_models.py (one identification) with its fit report."""
     import json
 
     from engine.models.store import SHIPPED_DIR, ModelStore, shipped_filename
@@ -81,7 +81,8 @@ def test_the_shipped_model_loads_and_its_provenance_matches_its_file():
     assert abs(prov["com_height"] - qs.com_height) < 1e-12 and abs(qs.com_height - TALOS.com_height) < 1e-3
     report = json.loads(path.with_name(path.name.replace("_quadratic.json", "_fit_report.json")).read_text())
     assert report == prov
-    shipped = prov["shipped"]
+    shipped = prov["feet_input"]  # the class a shipped file without a class in its name holds
+    assert prov["shipped_by"]["command"].startswith("nice ./dev run python tools/ship_models.py --robot talos")
     assert shipped["n2"] == qs.n2 and shipped["frame"] == qs.frame and shipped["feet_input"] == (qs.E2 is not None)
     active = ModelStore(None).active("talos", 0.005, TALOS.com_height)
     assert active.info.version == "shipped:ts5000" and active.model.to_dict() == qs.to_dict()
@@ -98,11 +99,10 @@ def test_the_shipped_model_does_on_its_held_out_walks_what_its_report_says():
 
     qs = QuadraticSystem.load(SHIPPED_DIR / shipped_filename("talos", 0.005))
     ds = qs.provenance["dataset"]
-    walks = make_dataset(
-        _identified_robot(load_robot("talos")), ds["held_out"], ds["held_out_seed"], 0.0, frame=qs.frame
-    )
+    # drawn in the envelope of today's TALOS: the walks the model was identified on
+    walks = make_dataset(load_robot("talos"), ds["held_out"], ds["held_out_seed"], 0.0, frame=qs.frame)
     got = evaluate(qs, walks)
-    want = qs.provenance["shipped"]["held_out"]
+    want = qs.provenance["feet_input"]["held_out"]
     for key in ("cart_table_rms", "quadratic_rms", "ratio_rms"):
         assert got[key] == pytest.approx(want[key], rel=1e-6), key
     assert got["ratio_rms"] <= 0.5  # the issue's target
@@ -129,14 +129,3 @@ def test_the_identified_model_corrects_a_moved_and_turned_plan_the_same_way():
         corr.append(qs.correction(out.u, out.x1, walk_frame(tl, TALOS, qs.frame))[1])
     assert np.abs(corr[0]).max() > 1e-3  # the model does correct this walk
     assert np.abs(corr[0] @ R.T - corr[1]).max() < 1e-9
-
-
-def _identified_robot(robot):
-    """TALOS with the envelope its shipped model's walks were drawn in (session 3's: 0.7 s / 0.15 s,
-    before the 0.5 ms servos widened it to 0.6 s / 0.1 s); the report does not record it."""
-    import dataclasses
-
-    from engine.robots.params import Envelope
-
-    env = Envelope(0.7, 0.15, 0.36, 0.18, 0.06, 0.18)
-    return dataclasses.replace(robot, params=dataclasses.replace(robot.params, envelope=env))
