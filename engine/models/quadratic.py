@@ -6,14 +6,15 @@
 
 The bracketed term is quadgait's addition to eq. 9, used when ``E2`` is given: s_k is the
 plan's feet input (engine.models.walk_frame.feet_input: the swing foot's accelerations and
-moment arm), known ahead of time and independent of u. On TALOS the paper's u (x) X1 alone
-explains 40-49 % of the multi-body residual's variance on held-out walks of the envelope's
-families, and is worse than the cart-table alone on backward and sideways ones (the residual is
-mostly the swing leg's momentum, which u (x) X1 sees only through its correlation with the
-gait phase, and that correlation breaks as soon as an engine changes u); with s_k the
-held-out RMS error falls to 0.31 of the cart-table's, 0.16-0.56 per family (engine/data/talos_ts5000_fit_report.json,
-`quadgait identify`). For the engines E2 s_k is a known ZMP disturbance; u enters the model
-exactly as in the paper.
+moment arm, and the plan's own cart-table CoM velocity and acceleration), known ahead of time
+and independent of u. On TALOS, identified on walks of every family of its 0.6 s / 0.1 s
+envelope, the paper's u (x) X1 alone leaves 0.67-0.72 of the cart-table's held-out RMS error
+and is worse than the cart-table alone on slow, backward, sideways and turning walks (the
+residual is mostly the swing leg's and the upper body's angular momentum, which u (x) X1 sees
+only through its correlation with the gait phase, and that correlation breaks as soon as an
+engine changes u); with s_k the held-out RMS error falls to 0.11 of the cart-table's, 0.08-0.16
+per family (engine/data/talos_ts5000_fit_report.json, tools/ship_models.py). For the engines
+E2 s_k is a known ZMP disturbance; u enters the model exactly as in the paper.
 
 The second block captures what the cart-table misses of the multi-body ZMP. Its input is
 taken in a *walk frame* (engine.models.walk_frame, named by the model's ``frame``): with X1
