@@ -192,7 +192,11 @@ def verdict_lines(rows: list[dict]) -> list[str]:
         missed = [f"walked: {cells[3]}"] if cells[3] != "yes" else []
         missed += [name for i, name in ((6, "<= 15 mm"), (7, "<= half the cart-table's")) if cells[i] == "NOT met"]
         if missed:
-            out.append(f"- {cells[0]}, {cells[1]}, {cells[2]} ({cells[4]} mm, ratio {cells[5]}): {'; '.join(missed)}")
+            model, tracking = (float(v) for v in cells[8].split(" / "))
+            limit = f"the model ({model:.1f} mm)" if model >= tracking else f"the tracking ({tracking:.1f} mm)"
+            out.append(
+                f"- {cells[0]}, {cells[1]}, {cells[2]} ({cells[4]} mm, ratio {cells[5]}): {'; '.join(missed)}; limited by {limit}"
+            )
     return out or ["- (every target met on every family run)"]
 
 
