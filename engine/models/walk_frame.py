@@ -56,8 +56,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from engine.control.preview import preview_gains, track
 from engine.errors import ModelError
 from engine.geometry import mean_yaw
+from engine.models.cart_table import CartTable
 from engine.planning.timeline import DOUBLE, Timeline, sole_center
 from engine.robots.params import RobotParameters
 
@@ -147,15 +149,27 @@ def local_sample(u: np.ndarray, x1: np.ndarray, origin, heading: float) -> tuple
     return ul, xl
 
 
+# the plan's cart-table pattern is the cart-table engine's with its default preview (engine.engines.cart_table's
+# PreviewOptions: qe, r, horizon; the engines import the models, so not imported from there: tests/test_feet_input.py
+# checks that plan_com is that engine's pattern)
+PLAN_PREVIEW_QE = 1.0  # [1/m^2]
+PLAN_PREVIEW_R = 1e-6  # [s^6/m^2]
+PLAN_PREVIEW_HORIZON = 1.6  # [s]
+
+
 def plan_com(timeline: Timeline, robot: RobotParameters) -> np.ndarray:
     """X1* (N, 6): the plan's own cart-table pattern, the preview control of its ZMP reference from rest (world)."""
-    # imported here: the engines import the models
-    from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
-
+    ts = timeline.plan.sampling_period
+    cart = CartTable(robot.com_height, ts)
+    gains = preview_gains(
+        cart.A1, cart.B1, cart.C1, PLAN_PREVIEW_QE, PLAN_PREVIEW_R, max(1, int(round(PLAN_PREVIEW_HORIZON / ts)))
+    )
     ref = timeline.zmp_reference
     c0 = ref[0]
-    gains = cart_table_gains(robot, timeline.plan.sampling_period, PreviewOptions())[1]
-    return track_from_rest(gains, ref[1:] - c0, c0)[1]
+    x1 = np.vstack([np.zeros(6), track(gains, ref[1:] - c0, np.zeros(6)).x])  # from rest at c0
+    x1[:, 0] += c0[0]
+    x1[:, 3] += c0[1]
+    return x1
 
 
 def feet_input(timeline: Timeline, frame: WalkFrame, com: np.ndarray | None = None) -> np.ndarray:
