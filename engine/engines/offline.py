@@ -58,6 +58,7 @@ from engine.control.bspline import local_basis
 from engine.engines.base import Engine, EngineOutput, ProgressCallback, to_world
 from engine.engines.options import BASIS_SIZE, EngineOptions, option
 from engine.engines.quadratic_base import frame_of
+from engine.engines.slow_mode import SLOW_KNOTS, SlowModePreconditioner, slow_modes
 from engine.errors import ConvergenceError, ParameterError
 from engine.models.quadratic import QuadraticSystem, kron_input
 from engine.models.walk_frame import WalkFrame
@@ -262,6 +263,23 @@ class OfflineProblem:
         Zz = pZ - zc_g * aZ
         return (self.qe * (Zz.T @ Zz) + self.r * (bZ.T @ bZ)).tocsr()
 
+    def world_sensitivity(self, gu: np.ndarray, gx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Sensitivities to (du~, dX1~) of the frame, (N-1, 2) and (N-1, 6), as sensitivities to (du, dX1) of the world."""
+        if self.frame is None:
+            return gu, gx
+        return self.frame.to_world_vector(gu), self.frame.turn_state(gx, inverse=True)
+
+    def slow_preconditioner(self) -> SlowModePreconditioner | None:
+        """The preconditioner with A2's slow modes carried as unknowns (engine.engines.slow_mode), or None
+        when A2 has none (every mode forgets within a few knot intervals: the banded cart-table part suffices)."""
+        block = max(1, int(round(self.reduced[0].shape[0] / max(1, self.basis_size - 3))))  # samples per knot interval
+        modes = slow_modes(self.model.A2, self.model.C2, SLOW_KNOTS * block)
+        if modes.count == 0:
+            return None
+        zc_g = self.model.com_height / self.model.cart_table.gravity
+        rot = None if self.frame is None else self.frame.rotations()
+        return SlowModePreconditioner(self.reduced, zc_g, self.qe, self.r, modes, self.model.B2, rot, block)
+
     def linear_gradient(self) -> np.ndarray:
         """(m, 2): the gradient at z = 0 of the cart-table part's cost (second block left out), per axis.
 
@@ -335,6 +353,8 @@ def gauss_newton(
         f = cholesky_banded(ab, lower=True)
         return lambda r: cho_solve_banded((f, True), r.reshape(2, -1).T).T.ravel()
 
+    slow = prob.slow_preconditioner()  # None: no mode of A2 couples the whole walk
+
     mu = 0.0
     factor = preconditioner(mu)
     # from the cart-table optimum: the second block only corrects it, and its Jacobian is
@@ -347,6 +367,9 @@ def gauss_newton(
     for it in range(1, options.max_iterations + 1):
         local = prob._local(z)
         g = prob.vjp(z, e, local)
+        # the preconditioner at this point: the slow modes' chain depends on (u~, X1~)
+        make = preconditioner if slow is None else slow.at(*local, prob.world_sensitivity)
+        factor = make(mu)
         while True:
             step, n_cg = _pcg(lambda v: prob.vjp(z, prob.jvp(z, v, local), local) + mu * D * v, -g, factor)
             cg_total += n_cg
@@ -355,12 +378,11 @@ def gauss_newton(
             if e_new @ e_new <= e @ e or mu > 1e6:
                 break
             mu = max(1e-6, 10.0 * mu)  # a step that does not lower J: damp
-            factor = preconditioner(mu)
+            factor = make(mu)
         change = float(np.sqrt(np.mean(np.sum((p_new - p) ** 2, axis=1))))
         z, e, p = z_new, e_new, p_new
         if mu > 0:
             mu = 0.1 * mu if mu > 1e-6 else 0.0
-            factor = preconditioner(mu)
         if progress is not None:
             progress(
                 min(0.99, it / options.max_iterations),
