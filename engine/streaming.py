@@ -133,11 +133,12 @@ class OnlineSession:
         ref = self.timeline.zmp_reference
         horizon = self.stepper.horizon
         frame = self._frame
-        for k in range(self.k, stop):
-            u, x1, p = self.stepper.step(ref[k : k + horizon], None if frame is None else frame[k : k + horizon])
-            self._u[k] = u
-            self._x1[k] = x1
-            self._zmp[k] = p
+        if self.k < stop:  # one block of steps (Stepper.steps: the engine vectorises it)
+            k, end = self.k, stop + horizon - 1
+            sl = slice(k, stop)
+            self._u[sl], self._x1[sl], self._zmp[sl] = self.stepper.steps(
+                ref[k:end], None if frame is None else frame[k:end], stop - k
+            )
         if self.k < stop:  # a diverged stepper ends the session with an error, not samples
             sl = slice(self.k, stop)
             check_output(*self._names[:1], self._u[sl], self._x1[sl], self._zmp[sl], ref[sl], self._names[1], k0=self.k)

@@ -145,3 +145,48 @@ def simulate_loop(F: np.ndarray, G: np.ndarray, v: np.ndarray, x0: np.ndarray) -
         xk = F @ xk + G @ v[k]
         x[k] = xk
     return x
+
+
+class BlockRecursion:
+    """x_k = F x_{k-1} + G v_k over short blocks of samples, in a few whole-array operations.
+
+    An on-line engine's stream advances a few hundred samples at a time: there the Python cost of
+    one filter call per mode (:class:`Recursion`) is most of the time. In modal coordinates every
+    mode is z_k = lambda z_{k-1} + w_k; all modes together are scanned by doubling (Hillis and
+    Steele's prefix sum with the weights lambda^d): after the pass of stride d, z_k holds
+    sum_{k - 2d < j <= k} lambda^(k-j) w_j, so that log2(L) passes of two array operations each
+    give the L samples, for every mode at once. Every weight is a power of lambda (|lambda| < 1
+    for a stable F): no growth, the rounding of a sum of L terms. Falls back to
+    :class:`Recursion` where the modal form does not apply.
+    """
+
+    def __init__(self, F: np.ndarray, G: np.ndarray) -> None:
+        self.rec = rec = Recursion(F, G)
+        self.fast = rec.modal and rec.pairs_ok
+        if not self.fast:
+            return
+        self.lam = np.concatenate([rec.lam_r.astype(complex), rec.lam_c])
+        self.VinvG = np.vstack([rec.VinvG_r.astype(complex), rec.VinvG_c])  # (modes, m)
+        self.Vinv = np.vstack([rec.Vinv_r.astype(complex), rec.Vinv_c])  # (modes, n)
+        self.Vout = np.hstack([rec.V_r.astype(complex), 2.0 * rec.V_c])  # x = Re(Vout z)
+        self._strides: list[tuple[int, np.ndarray]] = []
+
+    def _weights(self, length: int) -> list[tuple[int, np.ndarray]]:
+        """(d, lambda^d) for d = 1, 2, 4, .. below ``length`` (extended as longer blocks come)."""
+        st = self._strides
+        while (st[-1][0] * 2 if st else 1) < length:
+            st.append((st[-1][0] * 2, st[-1][1] ** 2) if st else (1, self.lam.copy()))
+        return st
+
+    def run(self, v: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        """States x_1 .. x_L for inputs v (L, m) from x_0 (n,)."""
+        if not (self.fast and np.isrealobj(v) and np.isrealobj(x0)):
+            return self.rec.run(v, x0)
+        z = v @ self.VinvG.T  # (L, modes)
+        z[0] += self.lam * (self.Vinv @ x0)
+        n = z.shape[0]
+        for d, w in self._weights(n):
+            if d >= n:
+                break
+            z[d:] += w * z[:-d]
+        return (z @ self.Vout.T).real

@@ -33,6 +33,21 @@ class SlidingWindow:
         self._buf[self._b] = row
         self._b += 1
 
+    def push_rows(self, rows: np.ndarray) -> None:
+        """Append several rows at once (the buffer grows when they do not fit)."""
+        n_new = rows.shape[0]
+        if self._b + n_new > self._buf.shape[0]:
+            n = self._b - self._a
+            if n + n_new > self._buf.shape[0]:
+                buf = np.zeros((2 * (n + n_new), self._buf.shape[1]))
+                buf[:n] = self._buf[self._a : self._b]
+                self._buf = buf
+            else:
+                self._buf[:n] = self._buf[self._a : self._b]
+            self._a, self._b = 0, n
+        self._buf[self._b : self._b + n_new] = rows
+        self._b += n_new
+
     def pop(self) -> np.ndarray:
         """Remove and return the first row."""
         self._a += 1

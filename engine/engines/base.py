@@ -92,6 +92,25 @@ class Stepper(ABC):
     def rewind(self) -> None:
         """Forget what was computed ahead of the last output sample: the plan changed after it (a replan)."""
 
+    def steps(
+        self, reference: np.ndarray, frame: WalkFrame | None, count: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``count`` consecutive steps at once: (u (count, 2), X1 (count, 6), p (count, 2)).
+
+        ``reference`` is p_ref_k .. p_ref_{k+count+H-2} (world; shorter near the plan's end) and
+        ``frame`` the walk frame of the same samples: row i is ``step(reference[i : i + H],
+        frame[i : i + H])``. This default runs those steps one by one; an engine overrides it
+        with the same samples computed a block at a time (the stream's chunks), without the
+        Python cost of a call per sample.
+        """
+        h = self.horizon
+        out = np.empty((count, 2)), np.empty((count, 6)), np.empty((count, 2))
+        for i in range(count):
+            out[0][i], out[1][i], out[2][i] = self.step(
+                reference[i : i + h], None if frame is None else frame[i : i + h]
+            )
+        return out
+
 
 class Engine(ABC):
     """A walking pattern generator: a plan's timeline in, the pattern (:class:`EngineOutput`) out.

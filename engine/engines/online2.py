@@ -25,12 +25,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from engine.control import lti
 from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper
 from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
 from engine.engines.options import option
 from engine.engines.quadratic_base import SecondBlockStepper, frame_of
-from engine.models.quadratic import QuadraticSystem
+from engine.models.quadratic import QuadraticSystem, kron_input
+from engine.models.walk_frame import WalkFrame
 from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
 
@@ -96,6 +98,23 @@ class Online2Engine(OnlineEngine):
         return Online2Stepper(model, robot, ts, options)
 
 
+@dataclass(frozen=True)
+class _Loops:
+    """What every pass's block of samples runs: the cart-table's closed loop and the second block (with E2).
+
+    Attributes:
+        closed: x_k = (A - B K) x_{k-1} + B v_k.
+        second: X2_k = A2 X2_{k-1} + [B2 | E2] (w_k, s_k).
+        C2: (2, n2) output of the second block (frame).
+        feet: whether the model has a feet input (E2).
+    """
+
+    closed: lti.BlockRecursion
+    second: lti.BlockRecursion
+    C2: np.ndarray
+    feet: bool
+
+
 class _Pass:
     """One preview pass of the stepper: eq. 22 on the cart-table (relative to c0), the quadratic
     simulation of its pattern, the next pass's reference p_ref - d it leaves (``targets``), and
@@ -115,6 +134,7 @@ class _Pass:
         self.M = np.block([[fT, -K], [B @ fT, A - B @ K]])
         fc0 = fT @ np.tile(c0, n_l)
         self.const = np.concatenate([fc0, B @ fc0])
+        self.fT, self.fc0, self.K = fT, fc0, K
         self.x = np.zeros(6)  # X1 - c0
         self.block = SecondBlockStepper(model, c0)
         self.targets = SlidingWindow(2, capacity)  # p_ref - d of samples first, first + 1, ... (world)
@@ -136,6 +156,47 @@ class _Pass:
         self.last += 1
         self.snapshots.append((self.last, self.x, self.block.state))
         return u, corr
+
+    def advance_block(
+        self,
+        wins: np.ndarray,
+        loops: "_Loops",
+        c0_state: np.ndarray,
+        frame: WalkFrame | None,
+        ref: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``advance`` over S consecutive samples at once: (u (S, 2), X1 - c0 (S, 6), correction (S, 2)).
+
+        ``wins`` (S, 2 N_L) are the samples' preview windows flattened (eq. 22's feedforward is then
+        one matrix product), ``frame`` their walk frame (None: the world) and ``ref`` their
+        reference (None for the last pass). The closed loop x_k = (A - B K) x_{k-1} + B v_k and the
+        second block X2_k = A2 X2_{k-1} + B2 (u~_k (x) X1~_k) + E2 s_k are linear recursions once
+        the feedforward v, resp. the first block's (u, X1), are known: engine.control.lti runs them
+        in C, mode by mode (the batch's own simulation).
+        """
+        v = wins @ self.fT.T - self.fc0
+        xs = loops.closed.run(v, self.x)
+        us = v - np.vstack([self.x[None, :], xs[:-1]]) @ self.K.T
+        x1w = xs + c0_state
+        if frame is None:
+            w = kron_input(us, x1w)
+        else:
+            w = kron_input(frame.to_local_vector(us), frame.to_local_state(x1w))
+            if loops.feet:
+                w = np.hstack([w, frame.feet_input])
+        x2 = loops.second.run(w, self.block.state)
+        corr = x2 @ loops.C2.T
+        if frame is not None:
+            corr = frame.to_world_vector(corr)
+        if ref is not None:
+            targets = ref - corr
+            self.targets.push_rows(targets)
+            self.last_target = targets[-1]
+        first = self.last + 1
+        self.snapshots.extend(zip(range(first, first + xs.shape[0]), xs, x2))
+        self.x, self.block.state = xs[-1], x2[-1]
+        self.last += xs.shape[0]
+        return us, xs, corr
 
     def forget_before(self, sample: int) -> None:
         """Keep what a rewind to ``sample`` needs: the snapshot of ``sample`` and the later corrections."""
@@ -179,6 +240,14 @@ class Online2Stepper(Stepper):
         self.horizon = options.lookahead(ts)
         self._gains = cart_table_gains(robot, ts, options)[1]
         self._C1 = model.cart_table.C1  # the model's zc (within the store's tolerance of the robot's)
+        g = self._gains
+        feet = model.E2 is not None
+        self._loops = _Loops(
+            lti.BlockRecursion(g.closed_loop, g.B),
+            lti.BlockRecursion(model.A2, np.hstack([model.B2, model.E2]) if feet else model.B2),
+            model.C2,
+            feet,
+        )
         self.reset(np.zeros(2))
 
     def reset(self, c0: np.ndarray) -> None:
@@ -235,4 +304,50 @@ class Online2Stepper(Stepper):
                 ps.forget_before(k)
         self._k = k
         assert out is not None  # the last pass always reaches sample k (its target)
+        return out
+
+    def steps(self, reference: np.ndarray, frame=None, count: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``count`` steps at once (Stepper.steps): every pass advances over its block of samples
+        in a few vectorised operations (_Pass.advance_block) instead of one call per sample.
+
+        The same recursions as ``step``, in the batch's arithmetic (engine.control.lti): the samples
+        agree with ``step``'s to rounding.
+        """
+        k = self._k + 1
+        k_end = k + count - 1
+        ref = np.asarray(reference, dtype=float)
+        end = k + ref.shape[0] - 1  # last sample of the plan, when the reference is cut short
+        held = ref.shape[0] < count + self.horizon - 1
+        n_l = self.n_l
+        out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        for j, ps in enumerate(self._passes):
+            target = k_end + (self.passes - j) * (n_l - 1)
+            prev = self._passes[j - 1] if j > 0 else None
+            last_pass = j == self.passes
+            s0, s1 = ps.last + 1, min(target, end) if held else target
+            if s1 >= s0:
+                r0, r1 = s0 - k, s1 - k  # rows of the reference
+                if prev is None:
+                    src = ref[r0 : r1 + n_l]
+                    if src.shape[0] < r1 - r0 + n_l:  # past the plan's end the window repeats its last row
+                        src = np.vstack([src, np.repeat(ref[-1:], r1 - r0 + n_l - src.shape[0], axis=0)])
+                else:
+                    i0 = s0 - prev.first
+                    src = prev.targets.view()[i0 : i0 + r1 - r0 + n_l]
+                wins = np.lib.stride_tricks.sliding_window_view(src, n_l, axis=0)  # (S, 2, N_L)
+                wins = wins.transpose(0, 2, 1).reshape(r1 - r0 + 1, 2 * n_l)
+                fr = None if frame is None else frame[r0 : r1 + 1]
+                us, xs, corr = ps.advance_block(
+                    wins, self._loops, self._c0_state, fr, None if last_pass else ref[r0 : r1 + 1]
+                )
+                if last_pass:
+                    x1 = xs + self._c0_state
+                    out = (us, x1, x1 @ self._C1.T + corr)  # C1 X1 + R C2 X2 (eq. 9)
+            if held and target > ps.last:  # the batch holds the reference and a pass's last correction
+                ps.targets.push_rows(np.repeat(ps.last_target[None, :], target - ps.last, axis=0))
+                ps.last = target
+        for ps in self._passes:
+            ps.forget_before(k_end)
+        self._k = k_end
+        assert out is not None  # the last pass always reaches sample k_end (within the plan)
         return out
