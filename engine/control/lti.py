@@ -165,10 +165,13 @@ class BlockRecursion:
         self.fast = rec.modal and rec.pairs_ok
         if not self.fast:
             return
-        self.lam = np.concatenate([rec.lam_r.astype(complex), rec.lam_c])
-        self.VinvG = np.vstack([rec.VinvG_r.astype(complex), rec.VinvG_c])  # (modes, m)
-        self.Vinv = np.vstack([rec.Vinv_r.astype(complex), rec.Vinv_c])  # (modes, n)
-        self.Vout = np.hstack([rec.V_r.astype(complex), 2.0 * rec.V_c])  # x = Re(Vout z)
+        # real arithmetic when every mode is real (half the work of complex)
+        kind = complex if rec.lam_c.size else float
+        self.lam = np.concatenate([rec.lam_r.astype(kind), rec.lam_c])
+        self.VinvG = np.vstack([rec.VinvG_r.astype(kind), rec.VinvG_c])  # (modes, m)
+        self.Vinv = np.vstack([rec.Vinv_r.astype(kind), rec.Vinv_c])  # (modes, n)
+        self.Vout = np.hstack([rec.V_r.astype(kind), 2.0 * rec.V_c])  # x = Re(Vout z)
+        self.complex = kind is complex
         self._strides: list[tuple[int, np.ndarray]] = []
 
     def _weights(self, length: int) -> list[tuple[int, np.ndarray]]:
@@ -189,4 +192,5 @@ class BlockRecursion:
             if d >= n:
                 break
             z[d:] += w * z[:-d]
-        return (z @ self.Vout.T).real
+        x = z @ self.Vout.T
+        return x.real if self.complex else x

@@ -58,7 +58,7 @@ from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, St
 from engine.engines.cart_table import PreviewOptions
 from engine.engines.divergence import ZMP_BOUND, describe_model
 from engine.engines.options import option
-from engine.engines.quadratic_base import SecondBlockStepper, frame_of
+from engine.engines.quadratic_base import FrameRows, SecondBlockStepper, frame_of
 from engine.errors import DivergenceError
 from engine.models.quadratic import N1, QuadraticSystem, kron_input
 from engine.models.walk_frame import local_sample
@@ -67,6 +67,8 @@ from engine.robots.params import RobotParameters
 
 
 LINEARISATIONS = ("paper", "tangent")
+STEPS_BLOCK = 256  # samples a block of Stepper.steps holds at most (its windows: STEPS_BLOCK x 2 N_L numbers)
+STEPS_TOL = 1e-10  # X2u change that ends the block's fixed-point sweeps (relative, as _Batch.TOL)
 
 
 @dataclass(frozen=True)
@@ -323,6 +325,10 @@ class Online1Stepper(Stepper):
         self.horizon = options.horizon_samples(ts)
         ct = model.cart_table
         self._A1, self._B1, self._C1 = ct.A1, ct.B1, ct.C1  # the properties build them at every call
+        # the block form's recursions (steps): the second block on X2u, the feet part X2s
+        self._second = lti.BlockRecursion(model.A2, model.B2)
+        self._feet = None if model.E2 is None else lti.BlockRecursion(model.A2, model.E2)
+        self._loops: tuple | None = None  # (gains, X1 loop closed by K1, linearised closed loop)
         self.reset(np.zeros(2))
 
     def reset(self, c0: np.ndarray) -> None:
@@ -498,3 +504,169 @@ class Online1Stepper(Stepper):
                 ZMP_BOUND,
             )
         return u, x1w, p
+
+    # -- a block of samples at once (Stepper.steps) -------------------------------------
+    def steps(self, reference: np.ndarray, frame=None, count: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``count`` steps at once (Stepper.steps), cut into blocks of at most STEPS_BLOCK samples.
+
+        Between two linearisations the gains are fixed and the loop is the batch's (_Batch):
+        the preview of p_ref - d over every sample's window is one matrix product, and the
+        closed loop with the second block's feedback is solved as the same fixed point, to
+        0.01 nm, instead of one call per sample. The paper's linearisation test is evaluated
+        on the block's samples and the block is cut at the first that asks for a new
+        linearisation, which is then made at that sample as ``step`` makes it. The tangent
+        linearisation (whose u* moves every sample) runs ``step`` sample by sample.
+        """
+        if self.options.linearisation == "tangent":
+            return super().steps(reference, frame, count)
+        h = self.horizon
+        parts = []
+        for a in range(0, count, STEPS_BLOCK):
+            n = min(STEPS_BLOCK, count - a)
+            parts.append(
+                self._steps(reference[a : a + n + h - 1], None if frame is None else frame[a : a + n + h - 1], n)
+            )
+        if len(parts) == 1:
+            return parts[0]
+        return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))  # type: ignore[return-value]
+
+    def _push_feet_rows(self, frame, r0: int, r1: int) -> None:
+        """The feet part of the frame rows r0 .. r1 - 1 pushed ahead at once (``_push_feet`` on each)."""
+        m, n = self.model, r1 - r0
+        done = 0
+        if self._feet is not None and frame is not None:
+            done = max(0, min(r1, frame.origin.shape[0]) - r0)
+            if done:
+                fr = frame[r0 : r0 + done]
+                xs = self._feet.run(np.asarray(fr.feet_input, dtype=float), self._x2s)
+                ds = fr.to_world_vector(xs @ m.C2.T)
+                heading = float(fr.heading[-1])
+                c, s = math.cos(heading), math.sin(heading)
+                self._rc2 = (heading, np.array([[c, -s], [s, c]]) @ m.C2)
+                self._x2s, self._last_d = xs[-1].copy(), ds[-1].copy()
+                self._d_ahead.push_rows(ds)
+                self._x2s_ahead.push_rows(xs)
+        if n > done:  # no feet input, or past the plan's end: held, as the preview holds the reference
+            self._d_ahead.push_rows(np.repeat(self._last_d[None, :], n - done, axis=0))
+            self._x2s_ahead.push_rows(np.repeat(self._x2s[None, :], n - done, axis=0))
+
+    def _block_loops(self) -> tuple[lti.BlockRecursion, lti.BlockRecursion]:
+        """The X1 loop closed by K1 and the linearised system's closed loop, for the current gains."""
+        assert self._ctl is not None
+        g = self._ctl.gains
+        if self._loops is None or self._loops[0] is not g:
+            K1 = g.K[:, :N1]
+            self._loops = (
+                g,
+                lti.BlockRecursion(self._A1 - self._B1 @ K1, self._B1),
+                lti.BlockRecursion(g.closed_loop, g.B),
+            )
+        return self._loops[1], self._loops[2]
+
+    def _local(self, fr, u: np.ndarray | None, x1w: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+        if fr is None:
+            return u, x1w
+        return (None if u is None else fr.to_local_vector(u)), fr.to_local_state(x1w)
+
+    def _fixed_point(self, v: np.ndarray, fr) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(u, X1 - c0, X2u) of the samples of v under the current gains, or None if the sweeps do not settle."""
+        assert self._ctl is not None
+        K = self._ctl.gains.K
+        K1, K2 = K[:, :N1], K[:, N1:]
+        closed, linear = self._block_loops()
+        x1_0, x2_0 = self._x1, self._x2u
+        guess = linear.run(v, np.concatenate([x1_0, x2_0]))[:, N1:]  # the linearised system's own X2
+        last: tuple[np.ndarray, np.ndarray] | None = None  # (guess, image) of the sweep before
+        for _ in range(_Batch.MAX_SWEEPS):
+            vin = v - np.vstack([x2_0[None, :], guess[:-1]]) @ K2.T
+            xs = closed.run(vin, x1_0)
+            us = vin - np.vstack([x1_0[None, :], xs[:-1]]) @ K1.T
+            new = self._second.run(fr.input(us, xs), x2_0)
+            res = new - guess
+            if np.abs(res).max() <= STEPS_TOL * max(1.0, np.abs(new).max()):
+                return us, xs, new
+            # Anderson's mixing of depth 1 (a secant step on the weakly non-linear map):
+            # the plain sweep's contraction (~0.1 a sweep) becomes about its square
+            nxt = new
+            if last is not None:
+                dres = res - (last[1] - last[0])
+                den = float(np.vdot(dres, dres))
+                if den > 0.0:
+                    nxt = new - (float(np.vdot(res, dres)) / den) * (new - last[1])
+            last = (guess, new)
+            guess = nxt
+        return None
+
+    def _steps(self, reference: np.ndarray, frame, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        h = self.horizon
+        k = self._k + 1
+        ref = np.asarray(reference, dtype=float)
+        need = count + h - 1
+        if self._refill:
+            self._push_feet_rows(frame, 0, need)
+        else:
+            self._push_feet_rows(frame, h - 1, need)
+        self._refill = False
+        d = self._d_ahead.view()  # d of samples k .. k + count + h - 2
+        padded = ref if ref.shape[0] >= need else np.vstack([ref, np.repeat(ref[-1:], need - ref.shape[0], axis=0)])
+        wins = np.lib.stride_tricks.sliding_window_view(padded - d[:need], h, axis=0)  # (count, 2, h)
+        wins = wins.transpose(0, 2, 1).reshape(count, 2 * h)  # row i: (p_ref - d) over sample k + i's window
+        u_out, x1_out, p_out = np.empty((count, 2)), np.empty((count, 6)), np.empty((count, 2))
+        heading = np.zeros(count) if frame is None else np.asarray(frame.heading[:count], dtype=float)
+        a = 0
+        while a < count:
+            fa = None if frame is None else frame[a : a + 1]
+            xl = self._local(fa, None, (self._x1 + self._c0_state)[None, :])[1][0]  # X1_{k-1} in the frame of k
+            if self.needs_linearisation(xl, float(heading[a])):
+                self._linearise(xl, float(heading[a]))
+            assert self._ctl is not None
+            fT = self._ctl._fT
+            b = count
+            star = self._star
+            assert star is not None
+            # the heading's part of the test is known from the plan: no sweep beyond it
+            turned = np.abs(heading[a + 1 : count] - star[1]) > self.options.eps_heading
+            if turned.any():
+                b = a + 1 + int(np.argmax(turned))
+            while True:
+                fr = FrameRows(None if frame is None else frame[a:b], self._c0, b - a)
+                res = self._fixed_point(wins[a:b] @ fT.T - self._const[:2], fr)
+                if res is not None:
+                    break
+                b = a + max(1, (b - a) // 2)  # did not settle: a shorter block
+            us, xs, x2 = res
+            # the first later sample whose linearisation test fails ends what is accepted
+            if b - a > 1:
+                fj = FrameRows(None if frame is None else frame[a + 1 : b], self._c0, b - a - 1)
+                xl = fj.local_states(xs[:-1])
+                bad = (np.linalg.norm(xl - star[0], axis=1) > self.options.eps) | (
+                    np.abs(heading[a + 1 : b] - star[1]) > self.options.eps_heading
+                )
+                if bad.any():
+                    cut = int(np.argmax(bad)) + 1
+                    b, us, xs, x2 = a + cut, us[:cut], xs[:cut], x2[:cut]
+                    fr = FrameRows(None if frame is None else frame[a:b], self._c0, b - a)
+            corr = fr.to_world(x2 @ self.model.C2.T)
+            x1w = xs + self._c0_state
+            p = x1w @ self._C1.T + corr + d[a:b]
+            e = p - ref[a:b]
+            err = np.sqrt(np.sum(e * e, axis=1))
+            bad_p = ~(err <= ZMP_BOUND)  # NaN too
+            if bad_p.any():
+                i = int(np.argmax(bad_p))
+                raise DivergenceError(
+                    "online1",
+                    describe_model(self.model),
+                    k + a + i,
+                    float(err[i]) if np.isfinite(err[i]) else math.inf,
+                    ZMP_BOUND,
+                )
+            u_out[a:b], x1_out[a:b], p_out[a:b] = us, x1w, p
+            self._x1, self._x2u, self._u_last = xs[-1].copy(), x2[-1].copy(), us[-1].copy()
+            self._block.state = self._x2u
+            a = b
+        self._x2s_now = self._x2s_ahead.view()[count - 1].copy()
+        self._d_ahead.drop_first(count)
+        self._x2s_ahead.drop_first(count)
+        self._k = k + count - 1
+        return u_out, x1_out, p_out

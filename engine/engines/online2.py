@@ -30,8 +30,8 @@ from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper
 from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
 from engine.engines.options import option
-from engine.engines.quadratic_base import SecondBlockStepper, frame_of
-from engine.models.quadratic import QuadraticSystem, kron_input
+from engine.engines.quadratic_base import FrameRows, SecondBlockStepper, frame_of
+from engine.models.quadratic import QuadraticSystem
 from engine.models.walk_frame import WalkFrame
 from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
@@ -177,17 +177,13 @@ class _Pass:
         v = wins @ self.fT.T - self.fc0
         xs = loops.closed.run(v, self.x)
         us = v - np.vstack([self.x[None, :], xs[:-1]]) @ self.K.T
-        x1w = xs + c0_state
-        if frame is None:
-            w = kron_input(us, x1w)
-        else:
-            w = kron_input(frame.to_local_vector(us), frame.to_local_state(x1w))
-            if loops.feet:
-                w = np.hstack([w, frame.feet_input])
+        rows = FrameRows(frame, c0_state[[0, 3]], xs.shape[0])
+        w = rows.input(us, xs)
+        if loops.feet:
+            assert frame is not None and frame.feet_input is not None  # a model with E2 has a walk frame
+            w = np.hstack([w, frame.feet_input])
         x2 = loops.second.run(w, self.block.state)
-        corr = x2 @ loops.C2.T
-        if frame is not None:
-            corr = frame.to_world_vector(corr)
+        corr = rows.to_world(x2 @ loops.C2.T)
         if ref is not None:
             targets = ref - corr
             self.targets.push_rows(targets)

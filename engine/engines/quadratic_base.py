@@ -113,3 +113,48 @@ class SecondBlockStepper:
 
 
 _outer = np.multiply.outer  # one ufunc call: u[0] * x, u[1] * x cost two each
+
+
+class FrameRows:
+    """The walk frame of a block of samples, as the on-line engines' block steps use it (second block's input).
+
+    u~ = R^T u and X1~ = Rot (X1 - o) for every sample with one batched product each (the
+    rotations (n, 2, 2) and origins built once per block: the block's fixed-point sweeps
+    reuse them), and the second block's input u~ (x) X1~ (eq. 9).
+
+    Args:
+        frame: the samples' walk frame, or None (the world: R = I, o = 0).
+        c0: (2,) the engines' start point: the states given are X1 - c0 [m].
+        n: the number of samples (when ``frame`` is None).
+    """
+
+    def __init__(self, frame: WalkFrame | None, c0: np.ndarray, n: int) -> None:
+        self.world = frame is None
+        self.O = np.zeros((n, 2, 3))  # o - c0 as (x, y) positions of X1's (n, 2, 3) layout
+        if frame is None:
+            self.O[:, :, 0] = -np.asarray(c0, dtype=float)
+            return
+        c, s = frame.rotations()
+        self.Rt = np.empty((n, 2, 2))  # world -> frame
+        self.Rt[:, 0, 0], self.Rt[:, 0, 1], self.Rt[:, 1, 0], self.Rt[:, 1, 1] = c, s, -s, c
+        self.R = self.Rt.transpose(0, 2, 1)
+        self.O[:, :, 0] = np.asarray(frame.origin, dtype=float) - c0
+
+    def input(self, u: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """(n, 12) u~_k (x) X1~_k from the world's u (n, 2) and x = X1 - c0 (n, 6)."""
+        n = u.shape[0]
+        xl = x.reshape(n, 2, 3) - self.O
+        if not self.world:
+            u = (self.Rt @ u[:, :, None])[:, :, 0]
+            xl = self.Rt @ xl
+        return (u[:, :, None] * xl.reshape(n, 1, 6)).reshape(n, 12)
+
+    def local_states(self, x: np.ndarray) -> np.ndarray:
+        """(n, 6) X1~ of x = X1 - c0 (n, 6)."""
+        n = x.shape[0]
+        xl = x.reshape(n, 2, 3) - self.O
+        return (xl if self.world else self.Rt @ xl).reshape(n, 6)
+
+    def to_world(self, v: np.ndarray) -> np.ndarray:
+        """(n, 2) frame vectors in the world."""
+        return v if self.world else (self.R @ v[:, :, None])[:, :, 0]
