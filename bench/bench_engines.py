@@ -185,10 +185,19 @@ def best_of(run, repeat: int) -> tuple[float, float]:
     return wall, cpu
 
 
-def _stream(plan, robot, name: str) -> None:
+def _stream(plan, robot, name: str) -> float:
+    """Stream the plan in the service's default chunks of 100 samples; returns the CPU time of the
+    stepping alone (the chunks), the session's set-up (timeline, walk frame, gains) left out."""
     s = OnlineSession(plan, robot.params, make_stepper(name, robot.params, plan.sampling_period, models=MODELS))
+    c0 = time.process_time()
     while not s.done:
         s.next_chunk(100)
+    return time.process_time() - c0
+
+
+def stepping_cpu(plan, robot, name: str, repeat: int) -> float:
+    """Best of ``repeat`` CPU seconds of the stepping alone (see _stream)."""
+    return min(_stream(plan, robot, name) for _ in range(repeat))
 
 
 def growth(repeat: int, steps_list=GROWTH_STEPS) -> list[dict]:
@@ -216,6 +225,7 @@ def growth(repeat: int, steps_list=GROWTH_STEPS) -> list[dict]:
             row[name], row[f"{name}_cpu"] = best_of(lambda: eng.solve(tl, robot.params, opts, model=model), repeat)
             if name in ("online1", "online2"):
                 row[f"{name}_stepped"], row[f"{name}_stepped_cpu"] = best_of(lambda: _stream(plan, robot, name), repeat)
+                row[f"{name}_stepping_cpu"] = stepping_cpu(plan, robot, name, repeat)
         eng = get_engine("offline")
         row["samples"] = tl.n_samples
         model = engine_model(eng, robot.params, plan.sampling_period, MODELS).model
@@ -231,8 +241,10 @@ def growth(repeat: int, steps_list=GROWTH_STEPS) -> list[dict]:
             + ", ".join(f"{e} {row[e] * 1e3:.1f} ms" for e in ENGINES)
             + f"; offline {1e6 * row['offline'] / n:.1f} us/sample, peak {row['offline_peak_bytes'] / 1e6:.0f} MB,"
             f" {row['offline_iterations']} iterations / {row['offline_cg']} CG;"
-            f" stepped online1 {1e6 * row['online1_stepped'] / n:.1f} (CPU {1e6 * row['online1_stepped_cpu'] / n:.1f}),"
-            f" online2 {1e6 * row['online2_stepped'] / n:.1f} (CPU {1e6 * row['online2_stepped_cpu'] / n:.1f}) us/sample",
+            f" stepped online1 {1e6 * row['online1_stepped'] / n:.1f} (CPU {1e6 * row['online1_stepped_cpu'] / n:.1f},"
+            f" stepping {1e6 * row['online1_stepping_cpu'] / n:.1f}),"
+            f" online2 {1e6 * row['online2_stepped'] / n:.1f} (CPU {1e6 * row['online2_stepped_cpu'] / n:.1f},"
+            f" stepping {1e6 * row['online2_stepping_cpu'] / n:.1f}) us/sample",
             flush=True,
         )
     return rows
@@ -246,12 +258,15 @@ def growth_table(rows: list[dict], repeat: int) -> list[str]:
         f"`./dev run python bench/bench_engines.py --growth-only` (TALOS, straight walks of 0.2 m steps, the timing above, engine defaults;"
         f" the plan's sample bound lifted for 200 steps). Times: best of {repeat} runs without `nice`, on this shared 2-core machine"
         " (other developers' jobs running: a quiet machine is faster). Offline's peak memory: tracemalloc's peak during one solve."
-        " Stepped: the on-line engines run sample by sample (engine.streaming). Each time: wall clock (CPU time), both the best"
+        " Stepped: the on-line engines streamed as the service streams them (engine.streaming, chunks of 100 samples, each chunk"
+        " one Stepper.steps call), the session's set-up included; stepping: the CPU time of the chunks alone."
+        " Each time: wall clock (CPU time), both the best"
         " of the runs; CPU time leaves out the waits for a core and is the figure that does not depend on the others' load.",
         "",
         "| steps | samples | cart_table [ms] | offline [ms] | online1 [ms] | online2 [ms] | offline peak memory [MB] | offline per sample [us]"
-        " | offline iterations / CG | online1 stepped [us/sample] | online2 stepped [us/sample] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        " | offline iterations / CG | online1 stepped [us/sample] | online2 stepped [us/sample]"
+        " | online1 / online2 stepping, CPU [us/sample] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         n = r["samples"]
@@ -259,7 +274,8 @@ def growth_table(rows: list[dict], repeat: int) -> list[str]:
         out.append(
             f"| {r['steps']} | {n:,} | {both('cart_table', 1e3, '.1f')} | {both('offline', 1e3, '.0f')} | {both('online1', 1e3, '.1f')}"
             f" | {both('online2', 1e3, '.1f')} | {r['offline_peak_bytes'] / 1e6:.0f} | {both('offline', 1e6 / n, '.1f')}"
-            f" | {r['offline_iterations']} / {r['offline_cg']} | {both('online1_stepped', 1e6 / n, '.1f')} | {both('online2_stepped', 1e6 / n, '.1f')} |"
+            f" | {r['offline_iterations']} / {r['offline_cg']} | {both('online1_stepped', 1e6 / n, '.1f')} | {both('online2_stepped', 1e6 / n, '.1f')}"
+            f" | {1e6 * r['online1_stepping_cpu'] / n:.1f} / {1e6 * r['online2_stepping_cpu'] / n:.1f} |"
         )
     robot = load_robot("talos")
     model = engine_model(get_engine("offline"), robot.params, 0.005, MODELS).model
@@ -267,11 +283,11 @@ def growth_table(rows: list[dict], repeat: int) -> list[str]:
     first, last = rows[0], rows[-1]
     out += [
         "",
-        f"Offline's conjugate-gradient iterations go from {first['offline_cg']} ({first['steps']} steps) to {last['offline_cg']} ({last['steps']} steps):"
-        f" the shipped TALOS model's slowest second-block mode has |lambda| = {rho:.5f} (time constant {0.005 / (1 - rho):.0f} s), so the"
-        " second block couples the whole walk and the banded cart-table preconditioner leaves more to CG on a long walk; the cost of"
-        " one CG iteration per sample stays the same. (With the model shipped before, |lambda| = 0.99787, the count was 26 at every"
-        " length and the per-sample cost 53 us at 10 steps and 52 us at 200, measured once before the model changed.)",
+        f"Offline's conjugate-gradient iterations: {first['offline_cg']} ({first['steps']} steps) and {last['offline_cg']} ({last['steps']} steps)."
+        f" The shipped TALOS model's slowest second-block mode has |lambda| = {rho:.5f} (time constant {0.005 / (1 - rho):.0f} s): it"
+        " couples the whole walk, and with the banded cart-table preconditioner alone the count grew with the walk (17 to 33 from"
+        " 10 to 200 steps, session 4). The preconditioner now carries that mode's state, once per knot interval, as unknowns of"
+        " the banded factor (engine/engines/slow_mode.py), and the count no longer grows.",
         "",
         "Before issue 16 (the engine of commit f4bff3b: dense (N, l) responses of the jerk B-splines, a dense normal matrix), run"
         " beside this one in one process on the model above, CPU time best of 2-3, peak by tracemalloc: 10 steps 553 ms / 55 MB"
@@ -308,7 +324,11 @@ def growth_verdicts(rows: list[dict]) -> list[str]:
                     f"- offline per sample ({what}), 200 steps / 10 steps: {ratio:.2f} {'<=' if ratio <= 1.5 else 'NOT <='} 1.5"
                 )
     for name in ("online1", "online2"):
-        for key, what in ((f"{name}_stepped", "wall"), (f"{name}_stepped_cpu", "CPU")):
+        for key, what in (
+            (f"{name}_stepped", "wall, with the session's set-up"),
+            (f"{name}_stepped_cpu", "CPU, with the session's set-up"),
+            (f"{name}_stepping_cpu", "CPU, the stepping alone"),
+        ):
             worst = max(1e6 * r[key] / r["samples"] for r in rows)
             out.append(
                 f"- {name} stepped ({what}): at most {worst:.1f} us/sample over the table: {'<' if worst < 20 else 'NOT <'} 20 us"
