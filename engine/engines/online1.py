@@ -68,7 +68,7 @@ from engine.robots.params import RobotParameters
 
 LINEARISATIONS = ("paper", "tangent")
 STEPS_BLOCK = 256  # samples a block of Stepper.steps holds at most (its windows: STEPS_BLOCK x 2 N_L numbers)
-STEPS_TOL = 1e-9  # X2u change that ends the block's fixed-point sweeps (relative, as _Batch.TOL)
+STEPS_TOL = 1e-10  # X2u change that ends the block's fixed-point sweeps (relative, as _Batch.TOL)
 
 
 @dataclass(frozen=True)
