@@ -237,12 +237,12 @@ class Online2Stepper(Stepper):
         self._gains = cart_table_gains(robot, ts, options)[1]
         self._C1 = model.cart_table.C1  # the model's zc (within the store's tolerance of the robot's)
         g = self._gains
-        feet = model.E2 is not None
+        E2 = model.E2
         self._loops = _Loops(
             lti.BlockRecursion(g.closed_loop, g.B),
-            lti.BlockRecursion(model.A2, np.hstack([model.B2, model.E2]) if feet else model.B2),
+            lti.BlockRecursion(model.A2, model.B2 if E2 is None else np.hstack([model.B2, E2])),
             model.C2,
-            feet,
+            E2 is not None,
         )
         self.reset(np.zeros(2))
 
