@@ -576,25 +576,15 @@ class Online1Stepper(Stepper):
         closed, linear = self._block_loops()
         x1_0, x2_0 = self._x1, self._x2u
         guess = linear.run(v, np.concatenate([x1_0, x2_0]))[:, N1:]  # the linearised system's own X2
-        last: tuple[np.ndarray, np.ndarray] | None = None  # (guess, image) of the sweep before
         for _ in range(_Batch.MAX_SWEEPS):
             vin = v - np.vstack([x2_0[None, :], guess[:-1]]) @ K2.T
             xs = closed.run(vin, x1_0)
             us = vin - np.vstack([x1_0[None, :], xs[:-1]]) @ K1.T
             new = self._second.run(fr.input(us, xs), x2_0)
-            res = new - guess
-            if np.abs(res).max() <= STEPS_TOL * max(1.0, np.abs(new).max()):
+            done = np.abs(new - guess).max() <= STEPS_TOL * max(1.0, np.abs(new).max())
+            guess = new  # (Anderson's mixing of depth 1 was tried: the same ~6 sweeps per block)
+            if done:
                 return us, xs, new
-            # Anderson's mixing of depth 1 (a secant step on the weakly non-linear map):
-            # the plain sweep's contraction (~0.1 a sweep) becomes about its square
-            nxt = new
-            if last is not None:
-                dres = res - (last[1] - last[0])
-                den = float(np.vdot(dres, dres))
-                if den > 0.0:
-                    nxt = new - (float(np.vdot(res, dres)) / den) * (new - last[1])
-            last = (guess, new)
-            guess = nxt
         return None
 
     def _steps(self, reference: np.ndarray, frame, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
