@@ -163,8 +163,9 @@ def _solve_without_slow_modes(prob, opts):
 
 def test_slow_mode_preconditioner_keeps_the_optimum_and_the_cg_count(model):
     """The same converged pattern as the cart-table preconditioner (1e-6 m), and CG iterations per
-    Gauss-Newton step that do not grow on a walk 6x longer, where the cart-table part alone needs
-    more (the slow mode's long-range coupling is in the factor)."""
+    Gauss-Newton step that do not grow on a walk 6x longer, and never more than the cart-table part
+    alone needs (how much more that needs depends on how slow the identified model's slow mode is:
+    with the feet-input class re-identified on the envelope both counts stay near 5)."""
     opts = OfflineOptions()
     per_step = {}
     for steps in (10, 60):
@@ -178,7 +179,7 @@ def test_slow_mode_preconditioner_keeps_the_optimum_and_the_cg_count(model):
         assert np.abs(x1[:, [0, 3]] - x1_old[:, [0, 3]]).max() < 1e-6  # [m]
         per_step[steps] = tuple(r["cg_iterations"] / r["iterations"] for r in (rep, rep_old))
     assert per_step[60][0] <= per_step[10][0] + 0.5
-    assert per_step[60][1] > per_step[60][0] + 1
+    assert per_step[60][1] >= per_step[60][0]
 
 
 def test_slow_mode_preconditioner_is_symmetric_positive_definite(model):
