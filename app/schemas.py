@@ -496,6 +496,14 @@ class ViewerShown(BaseModel):
     connected: bool | None = Field(
         default=None, description="a page's own view (``session``): whether its browser is connected yet"
     )
+    received: bool | None = Field(
+        default=None,
+        description="a page's own view, connected: its browser confirmed it holds the new scene before this answer",
+    )
+    timing: dict[str, float] | None = Field(
+        default=None,
+        description="a page's own view: [s] where drawing went (prepare, scene, received; wall and CPU time)",
+    )
     url: str
     port: int
 

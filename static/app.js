@@ -8,6 +8,9 @@
 (function () {
   const API = "/api/v1";
   const POLL_MS = 120;       // job progress polling period
+  const POLL_FIRST_MS = 25;  // ... for the first POLL_FAST polls: a short walk is done within them
+  const POLL_FAST = 20;
+  const SHOW_WAIT_S = 10;    // POST /viewer/show answers once the 3-D view holds the walk (at most this late)
   const CURSOR_MS = 40;      // plots' time cursor redrawn at most this often
   const $ = (id) => document.getElementById(id);
   const form = $("plan"), statusEl = $("status"), errBox = $("error");
@@ -253,20 +256,28 @@
 
   // ------------------------------------------------------------------ computing
 
-  async function computeJob(b, onProgress) {
+  // marks: where the time of a computation goes, [ms] since the click (state.timing, bench_workspace)
+  async function computeJob(b, onProgress, marks) {
+    const t0 = marks ? marks.t0 : 0, mark = (k) => { if (marks) marks[k] = performance.now() - t0; };
     const r = await fetch(API + "/jobs", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(b) });
     const created = await getJSON(r);
     if (!r.ok) throw { status: r.status, body: created };
-    for (;;) {
+    mark("created");
+    for (let polls = 0; ; polls++) {
       const s = await fetch(API + "/jobs/" + created.id);
       const st = await getJSON(s);
       if (!s.ok) throw { status: s.status, body: st };
       if (st.state === "done" || st.state === "failed" || st.state === "cancelled") break;
       if (onProgress) onProgress(st);
-      await sleep(POLL_MS);
+      await sleep(polls < POLL_FAST ? POLL_FIRST_MS : POLL_MS);
     }
+    mark("done");
     const res = await fetch(API + "/jobs/" + created.id + "/result");
-    const j = await getJSON(res);
+    const text = await res.text();
+    mark("fetched");
+    let j = null; try { j = JSON.parse(text); } catch (e) { /* an empty or non-JSON answer: its status speaks */ }
+    mark("parsed");
+    if (marks) marks.bytes = text.length;
     if (!res.ok) throw { status: res.status, body: j };
     return { job: created.id, pattern: j };
   }
@@ -275,7 +286,7 @@
     const bad = checkAll();
     clearErrors();
     if (bad.length) { showError("Not computed — check the fields:\n" + bad.join("\n")); setState(S.runs.length ? "error" : "idle"); checkAll(); return; }
-    const seq = ++S.seq, t0 = performance.now();
+    const seq = ++S.seq, t0 = performance.now(), marks = { t0 };
     const primary = $("engine").value;
     const engines = [primary, ...[...form.querySelectorAll("input[name=compare]:checked")].map((c) => c.value).filter((e) => e !== primary)];
     setState("computing"); statusEl.textContent = "computing…"; $("progress").hidden = false; $("progress").value = 0;
@@ -283,7 +294,7 @@
       if (seq !== S.seq) return;
       $("progress").value = st.progress;
       statusEl.textContent = `computing… ${Math.round(100 * st.progress)} %` + (st.messages && st.messages.length ? ` (${st.messages[st.messages.length - 1]})` : "");
-    } : null).then((r) => ({ engine: e, ...r }), (err) => ({ engine: e, err })));
+    } : null, e === primary ? marks : null).then((r) => ({ engine: e, ...r }), (err) => ({ engine: e, err })));
     const first = await tasks[0];
     if (seq !== S.seq) return;  // a newer computation started meanwhile
     if (first.err) { fail(first.err, primary); return; }
@@ -292,11 +303,13 @@
     S.runs = [first];
     drawAll();
     const tPlots = performance.now() - t0;
+    marks.plots = tPlots;
     if (source() === "walk") { S.footsteps = footstepsOf(first.pattern); renderTable(); }
     setExports(first.job);
     const okShown = await shown;
     const tRobot = performance.now() - t0;
-    S.timing = { plots_ms: tPlots, robot_ms: tRobot, job: first.job, shown: okShown };
+    delete marks.t0;
+    S.timing = { plots_ms: tPlots, robot_ms: tRobot, job: first.job, shown: okShown, marks };
     const p = first.pattern;
     statusEl.textContent = `${p.t.length} samples, ${p.t[p.t.length - 1].toFixed(2)} s, ${p.engine}: plots in ${(tPlots / 1000).toFixed(2)} s, robot in ${(tRobot / 1000).toFixed(2)} s`;
     setState("plotted");
@@ -365,11 +378,12 @@
   async function show3D(job) {
     if (!S.viewerOn) return false;
     try {
-      const r = await fetch(API + "/viewer/show", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify({ job, session: SESSION }) });
-      if (!r.ok) { showError("3-D view: " + explain(r.status, await getJSON(r))); return false; }
+      const r = await fetch(API + "/viewer/show", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify({ job, session: SESSION, wait: SHOW_WAIT_S }) });
+      const j = await getJSON(r);
+      if (!r.ok) { showError("3-D view: " + explain(r.status, j)); return false; }
       S.clock.t = 0; S.clock.playing = false;
       sendView({ speed: Number($("speed").value), follow: $("follow").checked });
-      return true;
+      return j;  // what the view drew; received: its browser holds it
     } catch (e) { showError("3-D view: " + e); return false; }
   }
 

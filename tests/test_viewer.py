@@ -638,6 +638,23 @@ def test_session_key_of_a_websocket_path():
         assert session_key(path) is None, path
 
 
+def test_the_websocket_path_is_read_from_the_installed_viser(client):
+    """The one read of viser's private connection table (app.viewer.server.websocket_path) works with the
+    viser installed: a viser upgrade that moves it fails here, not silently in every page's view."""
+    from app.viewer.server import ViserInternalsChanged, websocket_path
+
+    viewer = client.app.state.viewer
+    ws, view = connect(viewer, key="pathkey-0001")
+    try:
+        assert websocket_path(viewer.server, view.client_id) == "/s/pathkey-0001"
+        assert view.key == "pathkey-0001"
+    finally:
+        ws.close()
+    assert websocket_path(viewer.server, 10**9) is None  # a client that is gone
+    with pytest.raises(ViserInternalsChanged):
+        websocket_path(object(), 0)
+
+
 def test_a_keyed_view_shows_its_own_session_only(client, browser):
     """A page's view (connected at /s/<key>) gets what POST /viewer/show {job, session} shows, nothing else;
     the unkeyed browser keeps what it had."""
@@ -660,6 +677,9 @@ def test_a_keyed_view_shows_its_own_session_only(client, browser):
         client.post(f"{API}/viewer/show", json=other).raise_for_status()
         assert view.n_samples == n and browser.n_samples == len(other["t"])
         assert client.post(f"{API}/viewer/show", json={"job": jid, "session": "no"}).status_code == 422
+        for wait in (-1, 11, "1", True):
+            r = client.post(f"{API}/viewer/show", json={"job": jid, "session": key, "wait": wait})
+            assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "wait"], (wait, r.text)
         assert client.get(f"{API}/viewer/sessions/unknown-key-9").status_code == 404
     finally:
         ws.close()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from typing import Any
 
 import orjson
@@ -59,25 +60,35 @@ async def get_viewer(request: Request):
 async def post_viewer_show(
     request: Request,
     body: dict[str, Any] = Body(
-        ..., description='a pattern, as POST /walks returns it, or {"job": id} of a finished job'
+        ...,
+        description='a pattern, as POST /walks returns it, or {"job": id} of a finished job; {"job": id, "session":'
+        ' key} draws it in that page\'s own view only, and with "wait": seconds answers once that browser confirmed'
+        ' it holds the new scene ("received"), waiting at most that long',
     ),
 ):
     scene = _scene(request)
     st = state(request)
-    view = body.get("session") if set(body) == {"job", "session"} else None
+    view = body.get("session") if set(body) in ({"job", "session"}, {"job", "session", "wait"}) else None
+    wait = 0.0
     if view is not None:
-        from app.viewer.server import SESSION_KEY
+        from app.viewer.server import SESSION_KEY, SYNC_SECONDS
 
         if not isinstance(view, str) or not SESSION_KEY.fullmatch(view):
             raise _invalid("session", "a session key is 8 to 64 letters, digits, '-' or '_'")
+        wait = body.get("wait", 0.0)
+        if isinstance(wait, bool) or not isinstance(wait, (int, float)) or not 0 <= wait <= SYNC_SECONDS:
+            raise _invalid("wait", f"wait is a number of seconds from 0 to {SYNC_SECONDS:g}")
         body = {"job": body["job"]}
+    loaded = None
     if set(body) == {"job"}:
         job = st.jobs.get(str(body["job"]))
         if job is None:
             raise HTTPException(404, f"no job {str(body['job'])[:64]!r} (unknown, or its result expired)")
         if job.state != "done":
             raise HTTPException(409, f"the job is {job.state}; only a finished job's pattern can be shown")
+        t0 = time.perf_counter()
         pattern = await asyncio.to_thread(orjson.loads, job.result)
+        loaded = time.perf_counter() - t0
     else:
         pattern = body
     for key in ("t", "com", "zmp", "zmp_reference"):
@@ -89,7 +100,11 @@ async def post_viewer_show(
     robot = await asyncio.to_thread(st.catalog.get, pattern.get("robot", "talos"))
     try:
         if view is not None:
-            summary = await asyncio.to_thread(scene.show_session, view, pattern, robot, str(body["job"]))
+            summary = await asyncio.to_thread(
+                scene.show_session, view, pattern, robot, str(body["job"]), wait=float(wait)
+            )
+            if loaded is not None:
+                summary["timing"] = {"load_wall": loaded, **summary["timing"]}
         else:
             summary = await asyncio.to_thread(scene.show, pattern, robot)
     except (KeyError, ValueError, TypeError, IndexError) as exc:

@@ -83,6 +83,10 @@ class ViewerGui:
         self._updating = False
         self._busy = threading.Lock()
         self.generate_thread: threading.Thread | None = None
+        if embedded:
+            # the page's view: its controls are on the page; viser's panel starts minimized (a bar the user
+            # can open) so that it does not cover the view (on a phone it is as wide as the screen)
+            gui.main_panel.minimize()
         with gui.add_folder("Legend", expand_by_default=not embedded):  # the page has its legend under the view
             self.legend = gui.add_html(legend_html())
         if walks is not None:

@@ -326,6 +326,8 @@ class ClientScene:
         self._h: dict[str, Any] = {}
         self._pattern: dict | None = None
         self._arrays: dict[str, Any] = {}
+        self._footstep_layout: list | None = None  # (side, sole size) per draggable footstep drawn
+        self.footsteps_made = False  # the last show made the footsteps' handles (False: moved the old ones)
         self.k = 0
         self.playing = False
         self.speed = 1.0
@@ -353,70 +355,100 @@ class ClientScene:
         robot = shown.robot
         sc = self.client.scene
         with self._lock, self.client.atomic():
-            for name in reversed(list(self._h)):  # children before their parents
-                if name.startswith("/footsteps/"):
-                    self._h.pop(name).remove()
-            self.fault = None
-            if self.key is None:
-                for i, ((pos, wxyz), side, sl) in enumerate(shown.rects):
-                    name = f"/footsteps/{i:03d}"
-                    self._h[name] = sc.add_box(
-                        name,
-                        color=LEFT_RGB if side == "left" else RIGHT_RGB,
-                        dimensions=(sl["length"], sl["width"], 0.002),
-                        position=pos,
-                        wxyz=wxyz,
-                        opacity=0.85,
-                    )
+            self.clear_fault()
+            footsteps = shown.pattern.get("footsteps", [])
+            layout = [(f["side"], rect[2]["length"], rect[2]["width"]) for f, rect in zip(footsteps, shown.rects)]
+            if self.key is not None and layout == self._footstep_layout:
+                # the same footsteps, moved (a re-plan, a drag): the handles are moved, not made again (making
+                # a transform control is the costliest part of a show for the browser's viser client)
+                for i, f in enumerate(footsteps):
+                    ctl = self._h[f"/footsteps/{i:03d}"]
+                    ctl.position = (float(f["x"]), float(f["y"]), 0.0)
+                    ctl.wxyz = _yaw_wxyz(float(f.get("yaw", 0.0)))
+                self.footsteps_made = False
             else:
-                for i, f in enumerate(shown.pattern.get("footsteps", [])):
-                    self._draggable_footstep(i, f, shown.rects[i][2])
-            if "/feet/swing" in self._h:
-                self._h.pop("/feet/swing").remove()
-            swing, swing_rgb = shown.swing
-            if len(swing):
-                self._h["/feet/swing"] = sc.add_line_segments("/feet/swing", swing, swing_rgb, thickness=0.006)
-            for name, (series, radius, rgb, _z, label) in MARKERS.items():
-                shown_here = "xyz/" + name in a
-                self._marker(f"/zmp/{name}", radius, rgb, label, LABEL_ANCHORS[name]).visible = shown_here
-                self._trail(f"/trails/{name}", rgb).visible = shown_here
-            if "/zmp/pins" not in self._h:
-                self._h["/zmp/pins"] = sc.add_line_segments(
-                    "/zmp/pins", np.zeros((len(MARKERS), 2, 3)), (0, 0, 0), thickness=0.004
-                )
-            self._marker("/com/point", 0.03, COM_RGB, "CoM", "bottom-left")
-            self._marker("/com/ground", 0.012, COM_RGB)
-            if "/com/drop" not in self._h:
-                self._h["/com/drop"] = sc.add_line_segments("/com/drop", np.zeros((1, 2, 3)), COM_RGB, thickness=0.004)
-            # one edge array as long as the pattern's largest polygon: shorter ones repeat their last edge
-            edges = max((len(seg) for seg in a["poly_segments"]), default=1)
-            if "/support" in self._h and len(self._h["/support"].points) != edges:
-                self._h.pop("/support").remove()
-            if "/support" not in self._h:
-                self._h["/support"] = sc.add_line_segments(
-                    "/support", np.zeros((edges, 2, 3)), POLY_RGB, thickness=0.008
-                )
-            a["motions"] = {}
-            for root, (names, q) in shown.trajectories.items():
-                view = self._view_of(root, robot, SIM_TINT if root == "/sim_robot" else None)
-                a["motions"][root] = _Motion(self._frame(root), view, names, q)
-            for name in ("/robot", "/sim_robot"):
-                if name in self._h:
-                    self._h[name].visible = self.wanted[name] and name in a["motions"]
-            names = [nm for nm in MARKERS if "xyz/" + nm in a]
-            a["pin_names"] = names
-            padded = names + names[-1:] * (len(MARKERS) - len(names))
-            a["pin_colors"] = np.array([[MARKERS[nm][2]] * 2 for nm in padded], dtype=np.uint8).reshape(-1, 2, 3)
-            for nm in MARKERS:
-                self._pin_head(nm).visible = nm in names
-            self._pattern, self._arrays = shown.pattern, a
-            self.job = shown.job
-            self.version += 1
-            self._t = 0.0
-            self._followed = None  # the camera goes to the new pattern's start
+                self._make_footsteps(shown)
+                self._footstep_layout = layout if self.key is not None else None
+                self.footsteps_made = True
+            self._show_rest(shown, a, robot, sc)
         self.gui.pattern_changed(shown.pattern, shown.duration, shown.step)
         self.set_frame(0)
         return shown.summary()
+
+    def _make_footsteps(self, shown: Shown) -> None:
+        """The footsteps' handles made anew (the old ones removed)."""
+        sc = self.client.scene
+        for name in reversed(list(self._h)):  # children before their parents
+            if name.startswith("/footsteps/"):
+                self._h.pop(name).remove()
+        if self.key is None:
+            for i, ((pos, wxyz), side, sl) in enumerate(shown.rects):
+                name = f"/footsteps/{i:03d}"
+                self._h[name] = sc.add_box(
+                    name,
+                    color=LEFT_RGB if side == "left" else RIGHT_RGB,
+                    dimensions=(sl["length"], sl["width"], 0.002),
+                    position=pos,
+                    wxyz=wxyz,
+                    opacity=0.85,
+                )
+        else:
+            for i, f in enumerate(shown.pattern.get("footsteps", [])):
+                self._draggable_footstep(i, f, shown.rects[i][2])
+
+    def _show_rest(self, shown: Shown, a: dict, robot, sc) -> None:
+        """Everything of a show but the footsteps (under the lock, in the show's atomic update)."""
+        if "/feet/swing" in self._h:
+            self._h.pop("/feet/swing").remove()
+        swing, swing_rgb = shown.swing
+        if len(swing):
+            self._h["/feet/swing"] = sc.add_line_segments("/feet/swing", swing, swing_rgb, thickness=0.006)
+        for name, (series, radius, rgb, _z, label) in MARKERS.items():
+            shown_here = "xyz/" + name in a
+            self._marker(f"/zmp/{name}", radius, rgb, label, LABEL_ANCHORS[name]).visible = shown_here
+            self._trail(f"/trails/{name}", rgb).visible = shown_here
+        if "/zmp/pins" not in self._h:
+            self._h["/zmp/pins"] = sc.add_line_segments(
+                "/zmp/pins", np.zeros((len(MARKERS), 2, 3)), (0, 0, 0), thickness=0.004
+            )
+        self._marker("/com/point", 0.03, COM_RGB, "CoM", "bottom-left")
+        self._marker("/com/ground", 0.012, COM_RGB)
+        if "/com/drop" not in self._h:
+            self._h["/com/drop"] = sc.add_line_segments("/com/drop", np.zeros((1, 2, 3)), COM_RGB, thickness=0.004)
+        # one edge array as long as the pattern's largest polygon: shorter ones repeat their last edge
+        edges = max((len(seg) for seg in a["poly_segments"]), default=1)
+        if "/support" in self._h and len(self._h["/support"].points) != edges:
+            self._h.pop("/support").remove()
+        if "/support" not in self._h:
+            self._h["/support"] = sc.add_line_segments("/support", np.zeros((edges, 2, 3)), POLY_RGB, thickness=0.008)
+        a["motions"] = {}
+        for root, (names, q) in shown.trajectories.items():
+            view = self._view_of(root, robot, SIM_TINT if root == "/sim_robot" else None)
+            a["motions"][root] = _Motion(self._frame(root), view, names, q)
+        for name in ("/robot", "/sim_robot"):
+            if name in self._h:
+                self._h[name].visible = self.wanted[name] and name in a["motions"]
+        names = [nm for nm in MARKERS if "xyz/" + nm in a]
+        a["pin_names"] = names
+        padded = names + names[-1:] * (len(MARKERS) - len(names))
+        a["pin_colors"] = np.array([[MARKERS[nm][2]] * 2 for nm in padded], dtype=np.uint8).reshape(-1, 2, 3)
+        for nm in MARKERS:
+            self._pin_head(nm).visible = nm in names
+        self._pattern, self._arrays = shown.pattern, a
+        self.job = shown.job
+        self.version += 1
+        self._t = 0.0
+        self._followed = None  # the camera goes to the new pattern's start
+
+    def sync(self, timeout: float) -> bool:
+        """Whether the browser's viser client has received every message sent to it so far, within
+        ``timeout`` [s]: a request queued behind them on the client's own websocket (viser's public
+        ``client.local_storage.get_item``, answered in the order the messages came) and its answer."""
+        try:
+            self.client.local_storage.get_item("quadgait-sync", timeout=timeout)
+            return True
+        except (TimeoutError, RuntimeError):  # slow, gone, or localStorage blocked: not confirmed
+            return False
 
     def set_robot_visible(self, name: str, visible: bool) -> None:
         """Show or hide "/robot" (planned) or "/sim_robot" (simulated); hidden ones are not updated."""
@@ -457,10 +489,8 @@ class ClientScene:
     def _draggable_footstep(self, i: int, f: dict, sole: dict) -> None:
         """Footstep i as transform controls at its sole frame (x, y) (translation in the ground plane) with
         its sole drawn as a child: dragging and letting go queues a ``drag`` event."""
-        import viser.transforms as tf
 
         name = f"/footsteps/{i:03d}"
-        yaw = float(f.get("yaw", 0.0))
         ctl = self.client.scene.add_transform_controls(
             name,
             scale=GIZMO_SCALE,
@@ -468,7 +498,7 @@ class ClientScene:
             disable_rotations=True,
             disable_sliders=False,
             position=(float(f["x"]), float(f["y"]), 0.0),
-            wxyz=tuple(tf.SO3.from_z_radians(yaw).wxyz),
+            wxyz=_yaw_wxyz(float(f.get("yaw", 0.0))),
         )
         cy = sole["center_y"] if f["side"] == "left" else -sole["center_y"]
         self._h[name] = ctl
@@ -668,6 +698,11 @@ def _configurations(q, n: int, names: Sequence[str], where: str, *, exact: bool)
             f"{where} must be {'' if exact else 'at most '}{n} configurations of {7 + len(names)} values, got shape {q.shape}"
         )
     return q
+
+
+def _yaw_wxyz(yaw: float) -> tuple[float, float, float, float]:
+    """The wxyz quaternion of a rotation by ``yaw`` [rad] about z."""
+    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

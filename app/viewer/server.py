@@ -35,6 +35,20 @@ INITIAL_CAMERA = ((1.6, -2.6, 1.5), (0.3, 0.0, 0.6))  # position, look-at [m]
 SESSION_PREFIX = "/s/"  # the page's embedded view connects viser's websocket at /s/<key>
 SESSION_KEY = re.compile(r"[A-Za-z0-9_-]{8,64}")
 KEPT_PATTERNS = 64  # patterns shown to keys whose client has not connected (or went away), the oldest dropped
+SYNC_SECONDS = 10.0  # [s] the longest POST /viewer/show may wait for a page's view to confirm it holds the pattern
+
+
+class _Clock:
+    """Laps of wall time and of this thread's CPU time [s] (where the time of a show goes)."""
+
+    def __init__(self) -> None:
+        self.laps: dict[str, float] = {}
+        self._wall, self._cpu = time.perf_counter(), time.thread_time()
+
+    def lap(self, name: str) -> None:
+        wall, cpu = time.perf_counter(), time.thread_time()
+        self.laps[name + "_wall"], self.laps[name + "_cpu"] = wall - self._wall, cpu - self._cpu
+        self._wall, self._cpu = wall, cpu
 
 
 def session_key(path: str | None) -> str | None:
@@ -46,6 +60,43 @@ def session_key(path: str | None) -> str | None:
         return None
     key = p[len(SESSION_PREFIX) :].strip("/")
     return key if SESSION_KEY.fullmatch(key) else None
+
+
+class ViserInternalsChanged(RuntimeError):
+    """The installed viser does not keep its clients' websocket connections where ``websocket_path`` reads them."""
+
+
+def websocket_path(server, client_id: int) -> str | None:
+    """The request path (``/s/<key>?...``) a viser client opened its websocket with; None once it is gone.
+
+    viser has no public API for it (``ClientHandle`` and ``on_client_connect`` give no request, and
+    viser 1.1's client sends no URL): this is the one place that reads viser's private
+    ``ViserServer._websock_server._live_connections`` (client id -> the websockets ServerConnection,
+    whose ``request.path`` is the path). tests/test_viewer.py checks it against a real viser, so an
+    upgrade that moves it fails there, loudly, instead of silently making every page's view the shared one.
+
+    Raises:
+        ViserInternalsChanged: the attributes are not where viser 1.1 keeps them.
+    """
+    try:
+        live = server._websock_server._live_connections
+    except AttributeError as exc:
+        raise ViserInternalsChanged(f"viser {_viser_version()} has no _websock_server._live_connections") from exc
+    conn = live.get(client_id)
+    if conn is None:
+        return None
+    try:
+        return conn.request.path
+    except AttributeError as exc:
+        raise ViserInternalsChanged(
+            f"viser {_viser_version()}'s connection {type(conn).__name__} has no request.path"
+        ) from exc
+
+
+def _viser_version() -> str:
+    import viser
+
+    return getattr(viser, "__version__", "?")
 
 
 class Viewer:
@@ -107,11 +158,11 @@ class Viewer:
         return f"http://{self.host}:{self.port}/"
 
     def _key_of(self, client) -> str | None:
-        """The session key of the client's websocket path (viser keeps the connection of each client)."""
+        """The session key of the client's websocket path (None: a browser on the viewer's own page)."""
         try:
-            conn = self.server._websock_server._live_connections[client.client_id]
-            return session_key(conn.request.path)
-        except (AttributeError, KeyError):  # another viser's internals: every client is unkeyed
+            return session_key(websocket_path(self.server, client.client_id))
+        except ViserInternalsChanged:
+            log.exception("viewer: the pages' own views cannot be told apart; this client gets the shared view")
             return None
 
     def _connect(self, client) -> None:  # on viser's thread pool: loading meshes does not stall its event loop
@@ -189,10 +240,20 @@ class Viewer:
                 log.exception("viewer: showing a pattern to client %s", session.client_id)
         return {**shown.summary(), "clients": len(self.sessions)}
 
-    def show_session(self, key: str, pattern: dict, robot: Any = None, job: str | None = None) -> dict:
-        """Draw a pattern in the page's view of session ``key`` only (kept for it if it is not connected yet)."""
+    def show_session(
+        self, key: str, pattern: dict, robot: Any = None, job: str | None = None, *, wait: float = 0.0
+    ) -> dict:
+        """Draw a pattern in the page's view of session ``key`` only (kept for it if it is not connected yet).
+
+        With ``wait`` > 0 [s] it returns once the browser's viser client has received the new scene (a round
+        trip behind the scene's messages, ``ClientScene.sync``), at most ``wait`` [s] later: ``received``
+        says whether it did. ``timing`` [s]: prepare (the pattern's arrays), scene (the handles' messages
+        made), received (the round trip), each as wall time and this thread's CPU time.
+        """
+        clock = _Clock()
         shown = prepare(pattern, robot)
         shown.job = job
+        clock.lap("prepare")
         with self._lock:
             self._kept[key] = shown
             self._kept.move_to_end(key)
@@ -201,7 +262,15 @@ class Viewer:
             views = list(self.keyed.get(key, []))
         for session in views:
             session.show(shown)
-        return {**shown.summary(), "connected": bool(views)}
+        clock.lap("scene")
+        received = None
+        if views and wait > 0:
+            received = all(session.sync(wait) for session in views)
+            clock.lap("received")
+        out = {**shown.summary(), "connected": bool(views), "timing": clock.laps}
+        if received is not None:
+            out["received"] = received
+        return out
 
     def session(self, key: str) -> ClientScene | None:
         """The newest view of session ``key`` (None: none connected)."""
