@@ -382,7 +382,7 @@
       const j = await getJSON(r);
       if (!r.ok) { showError("3-D view: " + explain(r.status, j)); return false; }
       S.clock.t = 0; S.clock.playing = false;
-      sendView({ speed: Number($("speed").value), follow: $("follow").checked });
+      sendView({ speed: Number($("speed").value), follow: $("follow").checked, labels: $("labels").checked, planned: $("planned").checked, simulated: $("simulated").checked });
       return j;  // what the view drew; received: its browser holds it
     } catch (e) { showError("3-D view: " + e); return false; }
   }
@@ -595,7 +595,7 @@
   $("play").addEventListener("click", () => setPlaying(!S.clock.playing));
   $("time").addEventListener("input", () => seek(Number($("time").value)));
   $("speed").addEventListener("change", () => { S.clock.speed = Number($("speed").value); sendView({ speed: S.clock.speed }); });
-  $("follow").addEventListener("change", () => sendView({ follow: $("follow").checked }));
+  for (const id of ["follow", "labels", "planned", "simulated"]) $(id).addEventListener("change", () => sendView({ [id]: $(id).checked }));
   for (const id of TIME_PLOTS) {
     const gd = $(id);
     if (hasPlotly) {
@@ -608,7 +608,21 @@
     Plotly.newPlot("plot-top", [], { title: { text: "top view", font: { size: 13 } }, margin: { l: 56, r: 10, t: 30, b: 38 } }, CONFIG("top"));
     $("plot-top").on("plotly_relayout", () => placeDot(S.clock.t));
   }
-  window.addEventListener("resize", () => setTimeout(() => moveCursors(S.clock.t), 150));
+  // viser lays its page out for a phone below 577 px (its panel a bottom sheet over the view, always opened
+  // and not closable from the service): a narrower view gets viser's page at VIEW_MIN_PX, scaled to fit,
+  // where its panel is a window the service minimizes (app.viewer.gui)
+  const VIEW_MIN_PX = 600;
+  function fitViewer() {
+    const frame = $("viewer"), box = frame.parentElement, w = box.clientWidth, h = box.clientHeight;
+    const s = w > 0 && w < VIEW_MIN_PX ? w / VIEW_MIN_PX : 1;
+    frame.style.width = s < 1 ? VIEW_MIN_PX + "px" : "";
+    frame.style.height = s < 1 ? h / s + "px" : "";
+    frame.style.transform = s < 1 ? `scale(${s})` : "";
+    frame.style.transformOrigin = s < 1 ? "0 0" : "";
+    frame.dataset.scale = String(s);
+  }
+  fitViewer();
+  window.addEventListener("resize", () => { fitViewer(); setTimeout(() => moveCursors(S.clock.t), 150); });
   requestAnimationFrame(tick);
   const render = (p) => { S.runs = [{ engine: p.engine, job: null, pattern: p }]; drawAll(); };
   window.quadgait = { compute, seek, setPlaying, drawAll, render, session: SESSION, state: S, get pattern() { return S.runs.length ? S.runs[0].pattern : null; } };

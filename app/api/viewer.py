@@ -3,7 +3,8 @@ and the page's embedded view of a session (GET /viewer/sessions/{key}, WebSocket
 /viewer/sessions/{key}/ws).
 
 The session websocket is how the page and its 3-D view share one time: the page sends
-``{"play": bool}``, ``{"seek": t}``, ``{"speed": x}``, ``{"follow": bool}``, ``{"fault": {"footstep": i,
+``{"play": bool}``, ``{"seek": t}``, ``{"speed": x}``, ``{"follow": bool}``, ``{"labels": bool}`` (the markers'
+names), ``{"planned": bool}`` / ``{"simulated": bool}`` (which robots are drawn), ``{"fault": {"footstep": i,
 "message": ..., "x": .., "y": ..}}`` or ``{"fault": null}``; the service sends the view's state (``type:
 "state"``: t [s], playing, the job shown, ...) whenever it changes (at most every ``STATE_SECONDS``),
 and every footstep dragged in the 3-D view (``type: "drag"``: index, x, y [m], yaw [rad]).
@@ -136,6 +137,11 @@ def _apply(session, msg: dict) -> None:
     if "follow" in msg and isinstance(msg["follow"], bool):
         session.follow = msg["follow"]
         session.gui.follow.value = msg["follow"]
+    if "labels" in msg and isinstance(msg["labels"], bool):
+        session.set_labels_visible(msg["labels"])
+    for key, root in (("planned", "/robot"), ("simulated", "/sim_robot")):
+        if key in msg and isinstance(msg[key], bool):
+            session.set_robot_visible(root, msg[key])
     if "fault" in msg:
         f = msg["fault"]
         if isinstance(f, dict):

@@ -84,8 +84,9 @@ class ViewerGui:
         self._busy = threading.Lock()
         self.generate_thread: threading.Thread | None = None
         if embedded:
-            # the page's view: its controls are on the page; viser's panel starts minimized (a bar the user
-            # can open) so that it does not cover the view (on a phone it is as wide as the screen)
+            # the page's view: its controls are on the page (play, time, speed, camera, robots, labels), so
+            # viser's panel starts minimized to a bar the user can open, leaving the view uncovered (viser's
+            # phone layout, a bottom sheet that viser always opens, is avoided by the page: static/app.js)
             gui.main_panel.minimize()
         with gui.add_folder("Legend", expand_by_default=not embedded):  # the page has its legend under the view
             self.legend = gui.add_html(legend_html())

@@ -140,7 +140,44 @@ def test_default_serve_shows_the_robot_in_the_first_viewport(browser, live):
     assert not errors, errors
 
 
-def test_390px_has_no_horizontal_overflow(browser, live):
+# what is on top at a grid of points over viser's page in the iframe: the 3-D canvas, or what covers it
+HITS = """() => {
+  const canvas = [...document.querySelectorAll('canvas')].sort((a, b) => b.width * b.height - a.width * a.height)[0];
+  if (!canvas) return null;
+  const out = { view: 0, covered: 0, by: {} }, W = window.innerWidth, H = window.innerHeight;
+  for (let i = 0; i < 10; i++) for (let j = 0; j < 10; j++) {
+    const el = document.elementFromPoint((i + 0.5) * W / 10, (j + 0.5) * H / 10);
+    if (el && (el === canvas || el.contains(canvas) || el.tagName === 'CANVAS')) out.view++;
+    else { out.covered++; const k = el ? el.tagName + '.' + String(el.className).slice(0, 40) : 'none'; out.by[k] = (out.by[k] || 0) + 1; }
+  }
+  return out;
+}"""
+
+
+def view_coverage(pg, live, timeout: float = 60.0) -> dict:
+    """The 3-D view's share of its iframe not covered by viser's panel (or anything), once viser's page is up."""
+    port = live.app.state.viewer.port
+    deadline = time.monotonic() + timeout
+    while True:
+        frame = next((f for f in pg.frames if f.url.startswith(f"http://127.0.0.1:{port}")), None)
+        if frame is not None:
+            # viser tells a browser rendering WebGL in software (this test's chromium; not a browser with a GPU)
+            # so in a notification the user closes: closed as a user would
+            for close in frame.locator(".mantine-Notification-closeButton").all():
+                close.click()
+        hits = frame.evaluate(HITS) if frame is not None else None
+        if hits is not None and hits["view"] >= 90:
+            return hits
+        if time.monotonic() > deadline:
+            save(pg.screenshot(), "covered-view.png")
+            notes = frame.evaluate(
+                "[...document.querySelectorAll('.mantine-Notification-root')].map((n) => n.innerText)"
+            )
+            raise AssertionError(f"the 3-D view is covered: {hits}; notifications {notes}")
+        time.sleep(0.5)
+
+
+def test_390px_has_no_horizontal_overflow_and_the_view_is_not_covered(browser, live):
     ctx, pg, errors = open_page(browser, live, PHONE, is_mobile=True, has_touch=True)
     try:
         assert compute(pg, "4") == "plotted", pg.inner_text("#error")
@@ -149,6 +186,16 @@ def test_390px_has_no_horizontal_overflow(browser, live):
         assert pg.evaluate("document.documentElement.scrollWidth") <= PHONE["width"]
         box = pg.locator("#viewer").bounding_box()
         assert box["width"] >= PHONE["width"] - 20 and box["y"] < PHONE["height"] / 2, box  # full width, first
+        assert box["height"] >= 0.3 * PHONE["height"], box  # a view, not a strip
+        pg.evaluate("window.scrollTo(0, 0)")  # the Compute click scrolled down to the button
+        box = pg.locator("#viewer").bounding_box()
+        # nothing of the page over the view: its middle and corners hit the iframe
+        for fx, fy in ((0.5, 0.5), (0.1, 0.1), (0.9, 0.1), (0.1, 0.9), (0.9, 0.9)):
+            x, y = box["x"] + fx * box["width"], box["y"] + fy * box["height"]
+            assert pg.evaluate(f"document.elementFromPoint({x}, {y}).id") == "viewer", (fx, fy)
+        # inside it, viser's own panel (minimized for the page's view) leaves at least 90 % of the 3-D canvas on top
+        hits = view_coverage(pg, live)
+        assert hits["view"] >= 90, hits
         for cid in PLOTS:
             b = pg.locator(f"#{cid}").bounding_box()
             assert b["x"] >= 0 and b["x"] + b["width"] <= PHONE["width"] + 0.5, (cid, b)
