@@ -288,22 +288,92 @@ def test_two_browser_contexts_keep_their_own_views_and_panels(browser, live):
     assert not ea and not eb, (ea, eb)
 
 
-def test_a_footstep_dragged_in_3d_replans_and_an_infeasible_one_is_marked(page, live):
+def project(view, point) -> tuple[float, float]:
+    """Where a world point [m] is on the viser canvas [CSS px], by the camera the browser reported (viser's
+    camera follows OpenCV's convention: x right, y down, z forward; ``fov`` vertical [rad])."""
+    import viser.transforms as tf
+
+    cam = view.client.camera
+    p = tf.SO3(np.asarray(cam.wxyz)).inverse().apply(np.asarray(point, dtype=float) - np.asarray(cam.position))
+    f = 0.5 * cam.image_height / np.tan(0.5 * cam.fov)
+    return 0.5 * cam.image_width + f * p[0] / p[2], 0.5 * cam.image_height + f * p[1] / p[2]
+
+
+def test_a_footstep_dragged_with_the_mouse_in_3d_replans(page, live):
+    """A real drag: the mouse presses the x arrow of footstep 3's transform gizmo in the 3-D view, moves 6 cm
+    along it, lets go; the page re-plans the walk with the footstep moved, and the plots change."""
+    from app.viewer.scene import GIZMO_SCALE
+
+    page.uncheck("#follow")  # the camera stays where this test puts it
     assert compute(page, "4") == "plotted", page.inner_text("#error")
     st = session(live, page)
     view = live.app.state.viewer.session(st["key"])
     before = page.evaluate("window.quadgait.pattern.footsteps[3]")
-    # what viser's transform controls call when the drag of footstep 3 ends
-    view.drag_footstep(3, (before["x"] + 0.05, before["y"] - 0.02, 0.0))
-    page.wait_for_function(f"window.quadgait.state.runs[0].job !== '{st['job']}'", timeout=DEADLINE * 1000)
+    zmp_before = page.evaluate("document.getElementById('plot-zmp-x').data.map((d) => d.y)")
+    fx, fy = before["x"], before["y"]
+    # a camera looking down at footstep 3 from behind and above, and the browser's report of it
+    # (viser moves look_at with the position: the position first)
+    eye, target = (fx - 0.35, fy - 0.05, 0.55), (fx, fy, 0.0)
+    view.client.camera.position = eye
+    view.client.camera.look_at = target
+    deadline = time.monotonic() + 60
+    cam = view.client.camera
+    while np.linalg.norm(np.asarray(cam.position) - eye) + np.linalg.norm(np.asarray(cam.look_at) - target) > 2e-3:
+        assert time.monotonic() < deadline, (cam.position, cam.look_at)
+        time.sleep(0.1)
+    port = live.app.state.viewer.port
+    frame = next(f for f in page.frames if f.url.startswith(f"http://127.0.0.1:{port}"))
+    for close in frame.locator(".mantine-Notification-closeButton").all():  # viser's software-WebGL notice
+        close.click()
+    page.wait_for_timeout(1500)  # a few frames drawn with it (software WebGL)
+    box = page.locator("#viewer").bounding_box()
+    scale = float(page.get_attribute("#viewer", "data-scale") or 1)
+
+    def on_page(point):
+        u, v = project(view, point)
+        return box["x"] + scale * u, box["y"] + scale * v
+
+    grab = 0.6 * GIZMO_SCALE  # on the x arrow's shaft
+    x0, y0 = on_page((fx + grab, fy, 0.0))
+    x1, y1 = on_page((fx + grab + 0.06, fy, 0.0))
+    page.mouse.move(x0 - 3, y0)
+    page.mouse.move(x0, y0)
+    page.wait_for_timeout(500)  # the arrow is hovered (drei's gizmo picks on pointer move)
+    png = page.screenshot()
+    save(png, "workspace-drag.png", docs=True)
+    page.mouse.down()
+    page.mouse.move(x1, y1, steps=12)
+    page.wait_for_timeout(300)
+    page.mouse.up()
+    ctl = view._h["/footsteps/003"]
+    assert (
+        page.wait_for_function(
+            f"(window.quadgait.state.runs[0].job !== '{st['job']}' && document.body.dataset.state !== 'computing')"
+            f" || (document.body.dataset.state !== 'computing' && performance.now() > {page.evaluate('performance.now()')} + 30000)",
+            timeout=DEADLINE * 1000,
+        )
+        and page.evaluate("window.quadgait.state.runs[0].job") != st["job"]
+    ), (
+        f"no re-plan: grab at ({x0:.0f}, {y0:.0f}) px -> ({x1:.0f}, {y1:.0f}); the gizmo at {tuple(ctl.position)}; "
+        f"the view's drag events {list(view.events)}"
+    )
     assert page.evaluate("document.body.dataset.state") == "plotted", page.inner_text("#error")
     after = page.evaluate("window.quadgait.pattern.footsteps[3]")
-    assert after["x"] == pytest.approx(before["x"] + 0.05, abs=1e-3) and after["y"] == pytest.approx(
-        before["y"] - 0.02, abs=1e-3
-    )
+    assert after["x"] == pytest.approx(fx + 0.06, abs=0.02), (before, after)  # along the arrow dragged
+    assert after["y"] == pytest.approx(fy, abs=0.005), (before, after)
     assert page.is_checked("input[name=source][value=footsteps]")
-    session(live, page)  # the re-planned walk is what the 3-D view shows
-    # dragged 1.5 m forward: infeasible; the 422 names footstep 3, shown on its row and in the 3-D view
+    assert page.evaluate("window.quadgait.state.footsteps[3].x") == pytest.approx(after["x"], abs=1e-3)
+    zmp_after = page.evaluate("document.getElementById('plot-zmp-x').data.map((d) => d.y)")
+    assert zmp_after != zmp_before  # the plots show the re-planned walk
+    assert session(live, page)["job"] == page.evaluate("window.quadgait.state.runs[0].job")  # and the 3-D view
+
+
+def test_an_infeasible_footstep_dragged_in_3d_is_marked(page, live):
+    assert compute(page, "4") == "plotted", page.inner_text("#error")
+    st = session(live, page)
+    view = live.app.state.viewer.session(st["key"])
+    # dragged 1.5 m forward (the end of a drag, as viser's transform controls report it: a mouse drag that far
+    # leaves the view): infeasible; the 422 names footstep 3, shown on its row and in the 3-D view
     job = page.evaluate("window.quadgait.state.runs[0].job")
     before = page.evaluate("window.quadgait.pattern.footsteps[3]")
     view.drag_footstep(3, (before["x"] + 1.5, before["y"], 0.0))
