@@ -1,4 +1,4 @@
-"""quadgait's command line: ``walk`` writes a pattern, ``identify`` writes a model version, ``model`` lists, promotes and rolls back versions, ``robot`` derives and checks robot files, ``serve`` runs the service.
+"""quadgait's command line: ``walk`` writes a pattern, ``batch`` a data set of walks, ``identify`` writes a model version, ``model`` lists, promotes and rolls back versions, ``robot`` derives and checks robot files, ``serve`` runs the service.
 
 ``walk`` and ``identify`` are the engine's (engine.commands): this module gives them the model
 store and the mesh cache folder of the settings (app.settings; ``--model-dir`` overrides the
@@ -25,6 +25,16 @@ def _identify(args: argparse.Namespace) -> int:
     from engine import commands
 
     return commands.identify(args, _store(args))
+
+
+def _batch(args: argparse.Namespace) -> int:
+    import os
+
+    from engine.batch.command import batch
+
+    settings = _settings(args)
+    args.ray = args.ray or os.environ.get("QUADGAIT_RAY_ADDRESS") or None
+    return batch(args, settings.model_store(), settings.mesh_cache(), settings.data_dir)
 
 
 def _settings(args: argparse.Namespace):
@@ -120,6 +130,13 @@ def parser() -> argparse.ArgumentParser:
     )
     i.set_defaults(func=_identify)
 
+    from engine.batch.command import add_batch_arguments
+
+    b = add_batch_arguments(
+        sub.add_parser("batch", help="compute a batch of walks into a Parquet data set (resumable)")
+    )
+    b.set_defaults(func=_batch)
+
     m = sub.add_parser("model", help="the model store's versions: list, promote, rollback")
     msub = m.add_subparsers(dest="model_command", required=True)
     ml = msub.add_parser("list", help="every version (* marks the active ones)")
@@ -133,7 +150,7 @@ def parser() -> argparse.ArgumentParser:
     mr = msub.add_parser("rollback", help="undo the robot's last promotion")
     mr.add_argument("robot")
     m.set_defaults(func=_model)
-    for sp in (w, i, ml, mp, mr):
+    for sp in (w, i, b, ml, mp, mr):
         sp.add_argument(
             "--model-dir",
             default=None,

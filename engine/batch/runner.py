@@ -22,7 +22,7 @@ from typing import Callable
 
 from engine.batch.dataset import PART_ROWS, BatchDataset, Manifest, open_dataset
 from engine.batch.executor import Executor, LocalExecutor
-from engine.batch.spec import BatchSpec, WalkTask, _error, tasks
+from engine.batch.spec import BatchSpec, WalkTask, error_of, tasks
 from engine.batch.work import BatchContext
 from engine.engines import get_engine
 from engine.errors import EngineError, ModelError
@@ -85,7 +85,7 @@ def _models(spec_tasks: list[WalkTask], params, store: ModelStore, pinned: dict 
             else:
                 out[key] = store.require(params.name, key[0], params.com_height, key[1])
         except EngineError as exc:
-            out[key] = _error(exc)
+            out[key] = error_of(exc)
     return out
 
 

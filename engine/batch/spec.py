@@ -352,7 +352,7 @@ def tasks(spec: BatchSpec, params) -> list[WalkTask]:
         try:
             plan = draw_plan(fam, params, g.seed, i, g.sampling_period)
         except EngineError as exc:
-            error = _error(exc)
+            error = error_of(exc)
         for j, e in enumerate(g.engines):
             out.append(
                 WalkTask(
@@ -362,7 +362,8 @@ def tasks(spec: BatchSpec, params) -> list[WalkTask]:
     return out
 
 
-def _error(exc: BaseException) -> tuple[str, str, str | None]:
+def error_of(exc: BaseException) -> tuple[str, str, str | None]:
+    """(error class, message, field) of a failed walk: what its row carries."""
     if isinstance(exc, EngineError):
         return (type(exc).__name__, exc.message, exc.field)
     return (type(exc).__name__, str(exc), None)
@@ -391,7 +392,7 @@ def _body_task(i: int, body: dict, params) -> WalkTask:
                 ts,
             )
     except EngineError as exc:
-        error = _error(exc)
+        error = error_of(exc)
     return WalkTask(
         i,
         i,

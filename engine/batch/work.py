@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.batch.spec import WalkTask, _error
+from engine.batch.spec import WalkTask, error_of
 from engine.models.store import StoredModel
 
 # the metrics given their own columns (the others are in the row's ``metrics`` JSON)
@@ -98,7 +98,7 @@ class Worker:
             )
         except Exception as exc:  # any failure of one walk is its row, never the end of the batch
             row["compute_seconds"] = time.perf_counter() - t0
-            return _failed(row, _error(exc))
+            return _failed(row, error_of(exc))
         return _pattern_row(row, pattern)
 
 

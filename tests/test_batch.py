@@ -1,0 +1,253 @@
+"""Batches (engine.batch): the spec and its tasks, rows and errors, the Parquet data set, resume after a kill.
+
+The walks here are cart-table patterns (milliseconds each) unless a part is asked for: what is
+tested is the batch's bookkeeping, and its rows against ``generate`` itself.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from engine.batch.dataset import STAGING, BatchDataset, array, open_dataset, rows_table
+from engine.batch.executor import LocalExecutor
+from engine.batch.runner import run_batch
+from engine.batch.spec import load_spec, parse_spec, tasks
+from engine.batch.work import TIMING_METRICS
+from engine.errors import ParameterError
+from engine.generate import generate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def gen_spec(count=12, seed=3, engines=("cart_table",), **extra):
+    return parse_spec({"generate": {"count": count, "seed": seed, **extra}, "engines": list(engines)})
+
+
+def comparable(root) -> list[dict]:
+    """The data set's rows in row order, without what is a timing (the only thing two runs may differ in)."""
+    t = open_dataset(root).to_table().sort_by("row")
+    rows = t.to_pylist()
+    for r in rows:
+        r.pop("compute_seconds")
+        if r["metrics"] is not None:
+            r["metrics"] = {k: v for k, v in json.loads(r["metrics"]).items() if k not in TIMING_METRICS}
+    return rows
+
+
+# ----------------------------------------------------------------------------- spec
+
+
+@pytest.mark.parametrize(
+    "spec, field",
+    [
+        ({"walks": [{"walk": {"steps": 2}}, {"walk": {"steps": "3"}}]}, "walks[1].walk.steps"),
+        ({"walks": [{"walk": {"steps": 2}, "colour": 1}]}, "walks[0].colour"),
+        ({"walks": [{"walk": {"steps": 2}, "include": {"joints": 1}}]}, "walks[0].include.joints"),
+        ({"walks": [{"walk": {"steps": 2}, "engine": "nope"}]}, "walks[0].engine"),
+        ({"walks": [{"footsteps": [{"side": "up", "x": 0, "y": 0}]}]}, "walks[0].footsteps[0].side"),
+        ({"generate": {"count": 0}}, "generate.count"),
+        ({"generate": {"count": 3, "families": [{"name": "f", "stride": [0.3, 0.1]}]}}, "generate.families[0].stride"),
+        ({"generate": {"count": 3, "families": ["flying"]}}, "generate.families[0]"),
+        ({"generate": {"count": 3}, "engines": ["cart_table", "nope"]}, "engines[1]"),
+        ({"generate": {"count": 3}, "include": ["joints", "legs"]}, "include[1]"),
+        ({"generate": {"count": 3}, "walks": []}, "walks"),
+        ({"walks": [{"walk": {"steps": 2}}], "engines": ["cart_table"]}, "engines"),
+    ],
+)
+def test_a_bad_spec_is_refused_naming_the_field(spec, field):
+    with pytest.raises(ParameterError) as e:
+        parse_spec(spec)
+    assert e.value.field == field
+
+
+def test_generated_plans_depend_on_seed_and_index_only(talos):
+    short, long = tasks(gen_spec(4), talos.params), tasks(gen_spec(9), talos.params)
+    assert [t.plan for t in short] == [t.plan for t in long[:4]]  # a resumed or longer batch draws the same walks
+    other = tasks(gen_spec(4, seed=4), talos.params)
+    assert [t.plan for t in other] != [t.plan for t in short]
+    assert [t.family for t in long[:6]] == [
+        "forward_slow",
+        "forward_fast",
+        "backward",
+        "sideways",
+        "turn_in_place",
+        "mixed",
+    ]
+
+
+def test_family_ranges_bound_the_draws(talos):
+    spec = parse_spec(
+        {"generate": {"count": 8, "seed": 0, "families": [{"name": "short", "steps": [2, 4], "stride": [0.05, 0.1]}]}}
+    )
+    for t in tasks(spec, talos.params):
+        assert t.family == "short" and t.error is None
+        assert 2 <= t.plan.n_steps <= 4
+        advance = t.plan.footsteps[-1].x - t.plan.footsteps[1].x  # every step advances the centre line by the stride
+        assert 0.05 * (t.plan.n_steps - 1) - 1e-9 <= advance <= 0.1 * t.plan.n_steps + 1e-9
+
+
+def test_rows_are_one_per_walk_and_engine(talos):
+    spec = gen_spec(3, engines=("cart_table", "online1"))
+    ts = tasks(spec, talos.params)
+    assert [t.row for t in ts] == list(range(6)) and spec.size == 6
+    assert [(t.walk, t.engine) for t in ts[:2]] == [(0, "cart_table"), (0, "online1")]
+    assert ts[0].plan is ts[1].plan
+
+
+# ----------------------------------------------------------------------------- rows
+
+
+def test_rows_hold_the_pattern_of_generate_and_a_failed_walk_is_a_row(talos, tmp_path):
+    walks = [
+        {"walk": {"steps": 3, "stride": 0.1}, "engine": "cart_table"},
+        {"walk": {"steps": 3, "stride": 5.0}, "engine": "cart_table"},  # beyond TALOS's step limits
+        {"walk": {"steps": 2, "turn": 0.2}, "engine": "online1", "timing": {"single_support": 0.7}},
+    ]
+    spec = parse_spec({"walks": walks})
+    s = run_batch(spec, tmp_path / "d", LocalExecutor(1))
+    assert (s.rows, s.done, s.computed, s.failed) == (3, 3, 3, 1)
+    t = open_dataset(tmp_path / "d").to_table().sort_by("row")
+    bad = t.slice(1, 1).to_pylist()[0]
+    assert (
+        bad["verdict"] == "failed" and bad["error_type"] == "PlanError" and bad["error_field"].startswith("footsteps")
+    )
+    assert bad["t"] is None and bad["zmp"] is None
+    for i in (0, 2):
+        task = tasks(spec, talos.params)[i]
+        p = generate(task.plan, talos.params, task.engine)
+        np.testing.assert_array_equal(array(t, "t", i), p.t)
+        np.testing.assert_array_equal(array(t, "com", i), p.com)
+        np.testing.assert_array_equal(array(t, "zmp", i), p.zmp)
+        np.testing.assert_array_equal(array(t, "zmp_reference", i), p.zmp_reference)
+        err = np.linalg.norm(array(t, "zmp", i) - array(t, "zmp_reference", i), axis=1).max()
+        assert t.column("zmp_error_max")[i].as_py() == pytest.approx(err, rel=1e-12)
+        assert array(t, "joint_q", i) is None  # not asked for
+    assert t.column("model_version")[2].as_py() == p.model["version"]
+    assert t.column("model_version")[0].as_py() is None  # the cart-table alone
+
+
+def test_multibody_rows_carry_the_whole_body(talos, tmp_path):
+    spec = parse_spec({"walks": [{"walk": {"steps": 2}, "engine": "cart_table", "include": {"multibody": True}}]})
+    run_batch(spec, tmp_path / "d", LocalExecutor(1))
+    t = open_dataset(tmp_path / "d").to_table()
+    q, mb = array(t, "joint_q", 0), array(t, "zmp_multibody", 0)
+    n = t.column("n_samples")[0].as_py()
+    assert q.shape == (n, talos.model.nq) and mb.shape == (n, 2)
+    err = np.linalg.norm(mb - array(t, "zmp_reference", 0), axis=1).max()
+    assert t.column("multibody_zmp_error_max")[0].as_py() == pytest.approx(err, rel=1e-12)
+    manifest = json.loads((tmp_path / "d" / "_batch.json").read_text())
+    assert manifest["joint_names"] == list(talos.joint_names)
+
+
+def test_the_local_pool_computes_the_rows_of_one_process(tmp_path):
+    spec = gen_spec(8, engines=("cart_table", "online1"))
+    run_batch(spec, tmp_path / "one", LocalExecutor(1))
+    run_batch(spec, tmp_path / "two", LocalExecutor(2))
+    assert comparable(tmp_path / "one") == comparable(tmp_path / "two")
+
+
+# ----------------------------------------------------------------------------- data set
+
+
+def test_the_data_set_is_partitioned_and_read_lazily(tmp_path):
+    spec = gen_spec(10, engines=("cart_table", "online1"))
+    s = run_batch(spec, tmp_path / "d", LocalExecutor(1), part_rows=4)
+    assert {f["engine"] for f in s.files} == {"cart_table", "online1"}
+    assert sorted(f["rows"] for f in s.files) == [2, 2, 4, 4, 4, 4]
+    d = open_dataset(tmp_path / "d")
+    import pyarrow.dataset as ds
+
+    only = list(d.get_fragments(filter=ds.field("engine") == "online1"))
+    assert len(only) == 3 and all("engine=online1" in f.path for f in only)  # the other folder is not opened
+    table = d.to_table(columns=["row", "verdict"], filter=ds.field("engine") == "online1")
+    assert sorted(table.column("row").to_pylist()) == list(range(1, 20, 2))
+    assert not any((tmp_path / "d" / STAGING).iterdir())  # every row compacted at the end
+
+
+def test_a_second_run_computes_nothing_and_another_spec_is_refused(tmp_path):
+    spec = gen_spec(5)
+    run_batch(spec, tmp_path / "d", LocalExecutor(1))
+    again = run_batch(spec, tmp_path / "d", LocalExecutor(1))
+    assert (again.computed, again.resumed, again.done) == (0, 5, 5)
+    with pytest.raises(ParameterError) as e:
+        run_batch(gen_spec(5, seed=9), tmp_path / "d", LocalExecutor(1))
+    assert e.value.field == "spec"
+
+
+def test_recovery_drops_half_written_files_and_staged_copies_of_compacted_rows(tmp_path):
+    rows = [{"row": i, "walk": i, "engine": "cart_table", "verdict": "failed", "error": "x"} for i in range(3)]
+    d = BatchDataset(tmp_path, part_rows=10)
+    for r in rows:
+        d.stage(r)
+    d.compact()
+    # a stop between a part's rename and the staging clean-up, and one in the middle of a write
+    pq.write_table(rows_table(rows[1:2]), tmp_path / STAGING / "row-0000001.parquet")
+    (tmp_path / STAGING / ".row-0000007.parquet.tmp").write_bytes(b"PAR1 half")
+    again = BatchDataset(tmp_path, part_rows=10)
+    assert again.recover() == {0, 1, 2}
+    assert not any((tmp_path / STAGING).iterdir())
+    assert sorted(open_dataset(tmp_path).to_table(columns=["row"]).column(0).to_pylist()) == [0, 1, 2]
+    with pytest.raises(ValueError):
+        again.stage(rows[0])  # a row already there is never written twice
+
+
+def test_a_batch_killed_half_way_resumes_to_the_rows_of_an_uninterrupted_run(tmp_path):
+    """A real process killed with SIGKILL (its whole process group, workers included), then restarted."""
+    spec = {"generate": {"count": 300, "seed": 5}, "engines": ["cart_table"]}
+    path = tmp_path / "spec.json"
+    path.write_text(json.dumps(spec))
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "app.cli", "batch", str(path), "--out", str(out), "--workers", "2", "--no-progress"]
+    cmd += ["--part-rows", "32"]
+    env = {**os.environ, "QUADGAIT_MODEL_DIR": str(tmp_path / "models")}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, start_new_session=True, stdout=subprocess.PIPE)
+    staged = lambda: len(list((out / STAGING).glob("row-*"))) if (out / STAGING).is_dir() else 0  # noqa: E731
+    parts = lambda: sum(pq.ParquetFile(p).metadata.num_rows for p in out.glob("engine=*/part-*.parquet"))  # noqa: E731
+    deadline = time.monotonic() + 240
+    while proc.poll() is None and time.monotonic() < deadline:
+        try:
+            if staged() + parts() >= 150:
+                break
+        except (OSError, ValueError):  # a file renamed away while counted
+            pass
+        time.sleep(0.005)
+    assert proc.poll() is None, "the batch ended before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+    on_disk = len(BatchDataset(out).recover())
+    assert 0 < on_disk < 300
+    resumed = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    summary = json.loads(resumed.stdout)
+    assert (summary["resumed"], summary["computed"], summary["done"]) == (on_disk, 300 - on_disk, 300)
+    run_batch(parse_spec(spec), tmp_path / "whole", LocalExecutor(1))
+    assert comparable(out) == comparable(tmp_path / "whole")
+
+
+def test_cli_batch_writes_the_data_set_and_names_a_bad_field(tmp_path):
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps([{"walk": {"steps": 2}, "engine": "cart_table"}]))
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps([{"walk": {"steps": -1}}]))
+    from app.cli import main
+
+    assert main(["batch", str(good), "--out", str(tmp_path / "d"), "--workers", "1", "--no-progress"]) == 0
+    assert load_spec(good).size == open_dataset(tmp_path / "d").count_rows() == 1
+    r = subprocess.run(
+        [sys.executable, "-m", "app.cli", "batch", str(bad), "--out", str(tmp_path / "e")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "walks[0].walk.steps" in r.stderr
