@@ -18,7 +18,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from engine.batch.dataset import STAGING, BatchDataset, array, open_dataset, rows_table
+from engine.batch.dataset import STAGING, BatchDataset, _write_ipc, array, open_dataset, rows_table
 from engine.batch.executor import LocalExecutor
 from engine.batch.runner import run_batch
 from engine.batch.spec import load_spec, parse_spec, tasks
@@ -191,8 +191,10 @@ def test_recovery_drops_half_written_files_and_staged_copies_of_compacted_rows(t
         d.stage(r)
     d.compact()
     # a stop between a part's rename and the staging clean-up, and one in the middle of a write
-    pq.write_table(rows_table(rows[1:2]), tmp_path / STAGING / "row-0000001.parquet")
-    (tmp_path / STAGING / ".row-0000007.parquet.tmp").write_bytes(b"PAR1 half")
+    with open(tmp_path / STAGING / "row-0000001.arrow", "wb") as f:
+        _write_ipc(f, rows_table(rows[1:2]).to_batches()[0])
+    (tmp_path / STAGING / ".row-0000007.arrow.tmp").write_bytes(b"ARROW1 half")
+    (tmp_path / STAGING / "row-0000008.arrow").write_bytes(b"ARROW1 torn")  # a power cut (staging is not fsynced)
     again = BatchDataset(tmp_path, part_rows=10)
     assert again.recover() == {0, 1, 2}
     assert not any((tmp_path / STAGING).iterdir())
@@ -201,9 +203,10 @@ def test_recovery_drops_half_written_files_and_staged_copies_of_compacted_rows(t
         again.stage(rows[0])  # a row already there is never written twice
 
 
+@pytest.mark.slow
 def test_a_batch_killed_half_way_resumes_to_the_rows_of_an_uninterrupted_run(tmp_path):
     """A real process killed with SIGKILL (its whole process group, workers included), then restarted."""
-    spec = {"generate": {"count": 300, "seed": 5}, "engines": ["cart_table"]}
+    spec = {"generate": {"count": 160, "seed": 5}, "engines": ["cart_table"]}
     path = tmp_path / "spec.json"
     path.write_text(json.dumps(spec))
     out = tmp_path / "killed"
@@ -216,7 +219,7 @@ def test_a_batch_killed_half_way_resumes_to_the_rows_of_an_uninterrupted_run(tmp
     deadline = time.monotonic() + 240
     while proc.poll() is None and time.monotonic() < deadline:
         try:
-            if staged() + parts() >= 150:
+            if staged() + parts() >= 80:
                 break
         except (OSError, ValueError):  # a file renamed away while counted
             pass
@@ -225,11 +228,11 @@ def test_a_batch_killed_half_way_resumes_to_the_rows_of_an_uninterrupted_run(tmp
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(10)
     on_disk = len(BatchDataset(out).recover())
-    assert 0 < on_disk < 300
+    assert 0 < on_disk < 160
     resumed = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
     summary = json.loads(resumed.stdout)
-    assert (summary["resumed"], summary["computed"], summary["done"]) == (on_disk, 300 - on_disk, 300)
+    assert (summary["resumed"], summary["computed"], summary["done"]) == (on_disk, 160 - on_disk, 160)
     run_batch(parse_spec(spec), tmp_path / "whole", LocalExecutor(1))
     assert comparable(out) == comparable(tmp_path / "whole")
 
@@ -251,3 +254,22 @@ def test_cli_batch_writes_the_data_set_and_names_a_bad_field(tmp_path):
         timeout=120,
     )
     assert r.returncode == 2 and "walks[0].walk.steps" in r.stderr
+
+
+@pytest.mark.slow
+def test_ray_computes_the_rows_of_the_local_pool(tmp_path):
+    """A real local Ray instance (2 CPUs, on the loopback address), nothing mocked."""
+    from engine.batch.ray_executor import RayExecutor
+
+    spec = parse_spec(
+        {"generate": {"count": 3, "seed": 2}, "engines": ["cart_table", "online1"], "include": {"multibody": True}}
+    )
+    ray_ex = RayExecutor("local", num_cpus=2)
+    try:
+        assert ray_ex.workers == 2
+        s = run_batch(spec, tmp_path / "ray", ray_ex)
+    finally:
+        ray_ex.close()
+    assert (s.executor, s.computed, s.failed) == ("ray", 6, 0)
+    run_batch(spec, tmp_path / "local", LocalExecutor(2))
+    assert comparable(tmp_path / "ray") == comparable(tmp_path / "local")

@@ -3,7 +3,7 @@
 Layout of a data set folder::
 
     _batch.json                     the manifest: spec, its digest, rows, model versions
-    _staging/row-0000042.parquet    a finished row, written the moment its walk came back
+    _staging/row-0000042.arrow      a finished row (Arrow IPC, cheap to write), the moment its walk came back
     engine=cart_table/part-0000000-0000255.parquet   compacted rows, hive-partitioned by engine
 
 ``pyarrow.dataset.dataset(folder, partitioning="hive")`` (:func:`open_dataset`) reads it
@@ -12,10 +12,11 @@ dozen part files), and a filter on ``engine`` skips whole folders. Names that be
 ``_`` or ``.`` (the manifest, the staging folder, files being written) are not part of the
 data set for pyarrow.
 
-Crash safety (a SIGKILL or a power cut at any instruction): every file is written under a
-``.``-name, flushed to disk (fsync) and renamed into place, so a file either is whole or is
-not there. A row is staged as its own file as soon as it is computed, so that no finished walk
-is lost; staged rows are compacted into part files (``part_rows`` per engine, and at the end),
+Crash safety (a SIGKILL at any instruction, or a power cut): every file is written under a
+``.``-name and renamed into place, so a file either is whole or is not there; the manifest and
+the part files are flushed to disk (fsync) before. A row is staged as its own file as soon as
+it is computed, so that no finished walk of a killed run is lost (staged files are not fsynced:
+one a power cut tore is dropped, and its walk computed again); staged rows are compacted into part files (``part_rows`` per engine, and at the end),
 and a staged row already in a part (a crash between the part's rename and the staging clean-up)
 is dropped when the data set is opened again, so no row is ever there twice.
 
@@ -114,14 +115,25 @@ def rows_table(rows: list[dict], schema: pa.Schema = SCHEMA) -> pa.Table:
     return pa.Table.from_arrays(cols, schema=schema)
 
 
-def _write_atomic(path: Path, write) -> None:
-    """``write(file)`` into a hidden sibling, flushed to disk, then renamed onto ``path``."""
+def _write_atomic(path: Path, write, durable: bool = True) -> None:
+    """``write(file)`` into a hidden sibling, flushed to disk (``durable``), then renamed onto ``path``."""
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "wb") as f:
         write(f)
-        f.flush()
-        os.fsync(f.fileno())
+        if durable:
+            f.flush()
+            os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def _write_ipc(f, batch: pa.RecordBatch) -> None:
+    with pa.ipc.new_file(f, SCHEMA) as w:
+        w.write_batch(batch)
+
+
+def _read_ipc(path: Path) -> pa.Table:
+    with pa.memory_map(str(path)) as src:
+        return pa.ipc.open_file(src).read_all()
 
 
 @dataclass(frozen=True)
@@ -182,12 +194,16 @@ class BatchDataset:
             p.unlink()
         self._parts = set(self._part_rows())
         self._staged = {}
-        for p in sorted(self.staging.glob("row-*.parquet")):
+        for p in sorted(self.staging.glob("row-*.arrow")):
             row = int(p.stem.split("-")[1])
             if row in self._parts:  # compacted before the stop, its staging file not yet removed
                 p.unlink()
                 continue
-            engine = pq.read_table(p, columns=["engine"]).column(0)[0].as_py()
+            try:
+                engine = _read_ipc(p).column("engine")[0].as_py()
+            except (OSError, pa.ArrowInvalid):  # torn by a power cut (staged files are not fsynced)
+                p.unlink()
+                continue
             self._staged[row] = (engine, p)
         return self._parts | set(self._staged)
 
@@ -201,9 +217,11 @@ class BatchDataset:
         n = int(row["row"])
         if n in self._parts or n in self._staged:
             raise ValueError(f"row {n} is already in the data set")  # a runner bug: never a duplicate row
-        path = self.staging / f"row-{n:07d}.parquet"
-        table = rows_table([row])
-        _write_atomic(path, lambda f: pq.write_table(table, f))
+        path = self.staging / f"row-{n:07d}.arrow"
+        batch = rows_table([row]).to_batches()[0]
+        # not fsynced: a killed process's files are whole (the kernel has them); after a power cut a
+        # staged file may be lost or torn, and recover() then drops it: that row is computed again
+        _write_atomic(path, lambda f: _write_ipc(f, batch), durable=False)
         self._staged[n] = (row["engine"], path)
         if sum(1 for e, _ in self._staged.values() if e == row["engine"]) >= self.part_rows:
             self.compact(row["engine"])
@@ -215,7 +233,7 @@ class BatchDataset:
             rows = sorted(r for r, (en, _) in self._staged.items() if en == e)
             for i in range(0, len(rows), self.part_rows):
                 chunk = rows[i : i + self.part_rows]
-                table = pa.concat_tables([pq.read_table(self._staged[r][1], schema=SCHEMA) for r in chunk])
+                table = pa.concat_tables([_read_ipc(self._staged[r][1]) for r in chunk])
                 folder = self.root / f"engine={e}"
                 folder.mkdir(exist_ok=True)
                 part = table.drop_columns(["engine"]).cast(PART_SCHEMA)
