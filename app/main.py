@@ -21,7 +21,7 @@ from fastapi_offline import FastAPIOffline
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__, errors
-from app.api import engines, health, jobs, models, robots, stream, viewer, walks
+from app.api import batches, engines, health, jobs, models, robots, stream, viewer, walks
 from app.api.deps import AppState
 from app.jobs import JobStore
 from app.pool import WorkerPool
@@ -121,6 +121,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for r in (
         walks.router,
         jobs.router,
+        batches.router,
         models.router,
         robots.router,
         engines.router,

@@ -192,7 +192,7 @@ class JobRequest(RootModel[Union[WalkRequest, IdentifyRequest]]):
 
 class JobCreated(BaseModel):
     id: str
-    kind: Literal["walk", "identify"] = "walk"
+    kind: Literal["walk", "identify", "batch"] = "walk"
     state: str
     status_url: str
     result_url: str
@@ -200,7 +200,7 @@ class JobCreated(BaseModel):
 
 class JobStatus(BaseModel):
     id: str
-    kind: Literal["walk", "identify"] = "walk"
+    kind: Literal["walk", "identify", "batch"] = "walk"
     robot: str | None = None
     state: Literal["queued", "running", "done", "failed", "cancelled"]
     progress: float = Field(ge=0.0, le=1.0)
@@ -577,7 +577,22 @@ class FitReport(BaseModel):
     )
 
 
-class JobResult(RootModel[Union[PatternOut, FitReport]]):
-    """A finished job's result: a pattern (walk job) or a fit report (identification job)."""
+class BatchSummaryOut(BaseModel):
+    """The result of a batch job: its data set's listing (engine.batch.runner.BatchSummary)."""
+
+    model_config = ConfigDict(extra="allow")
+    out: str = Field(description="the data set's folder (Parquet, hive-partitioned by engine)")
+    rows: int
+    done: int
+    computed: int
+    resumed: int
+    failed: int
+    by_engine: dict[str, int]
+    by_verdict: dict[str, int]
+    files: list[dict[str, Any]] = Field(description="the part files: path (in the folder), engine, rows, bytes")
+
+
+class JobResult(RootModel[Union[PatternOut, FitReport, BatchSummaryOut]]):
+    """A finished job's result: a pattern (walk job), a fit report (identification job) or a batch's listing."""
 
     model_config = ConfigDict(json_schema_extra=lambda s: s.update(oneOf=s.pop("anyOf")) if "anyOf" in s else None)

@@ -122,6 +122,10 @@ class Settings(BaseSettings):
         le=400,
         description="walks drawn by the identification a first walk job of a robot without a model runs",
     )
+    ray_address: str | None = Field(
+        None,
+        description="POST /batches on Ray: 'auto' (the cluster of this machine's `ray start`), ray://host:10001, 'local'; None: the worker's own processes",
+    )
 
     cors_origins: list[str] = Field(default_factory=list, description="origins allowed by CORS (empty: CORS off)")
     log_level: str = Field("info", description="uvicorn / app log level")
