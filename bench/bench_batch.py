@@ -1,0 +1,132 @@
+"""Batch throughput: a bare loop over `generate`, the local process pool and a local Ray cluster, side by side.
+
+One spec (``--walks`` random walks of the six envelope families in turn, the cart-table with
+the multi-body ZMP: the issue's "cart_table + multi-body, mixed families") computed
+
+1. by a bare loop over ``engine.generate.generate`` in this process (the first ``--bare-walks``
+   of them: the per-walk cost, no batch machinery, no data set);
+2. by ``run_batch`` on the local process pool (``--workers`` processes), writing the data set;
+3. by ``run_batch`` on a local Ray instance of the same CPUs (started here on loopback; its
+   start-up is printed apart, the actors' start is inside the run as for any batch).
+
+Per-core throughput = walks/s / processes. Printed beside the targets of issue 14: Ray at no less
+than 90 % of the local pool's per-core throughput, the pool within 10 % of the bare loop. Wall
+clock on a shared machine is an upper bound (the load average is printed); CPU time of the bare
+loop and of the pool's workers (RUSAGE_CHILDREN) per walk is printed too, load-independent.
+Writes the figures into docs/results.md (section ``scale``) with ``--write``.
+
+    ./dev run python bench/bench_batch.py                       # 1,000 walks (minutes on 2 cores)
+    ./dev run python bench/bench_batch.py --walks 60 --bare-walks 20   # a quick look
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+from common import write_section
+
+from engine.batch.executor import LocalExecutor
+from engine.batch.runner import run_batch
+from engine.batch.spec import parse_spec, tasks
+from engine.generate import generate
+from engine.robots.registry import load_robot
+
+
+def load() -> str:
+    return "/".join(f"{v:.1f}" for v in os.getloadavg())
+
+
+def children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--walks", type=int, default=1000)
+    ap.add_argument("--bare-walks", type=int, default=200, help="walks of the bare loop (a sample of the same spec)")
+    ap.add_argument("--workers", type=int, default=len(os.sched_getaffinity(0)))
+    ap.add_argument("--no-ray", action="store_true")
+    ap.add_argument("--write", action="store_true", help="write the figures into docs/results.md (section scale)")
+    args = ap.parse_args()
+
+    spec = parse_spec(
+        {"generate": {"count": args.walks, "seed": 0}, "engines": ["cart_table"], "include": {"multibody": True}}
+    )
+    robot = load_robot("talos")
+    lines = [f"load average at start {load()} (1/5/15 min); {args.workers} processes; {args.walks} walks"]
+    print(lines[0])
+
+    sample = tasks(spec, robot.params)[: args.bare_walks]
+    generate(sample[0].plan, robot, "cart_table", include=sample[0].include)  # warm: gains and IK built once
+    t0, c0 = time.perf_counter(), time.process_time()
+    for t in sample:
+        generate(t.plan, robot, t.engine, include=t.include)
+    bare_wall, bare_cpu = time.perf_counter() - t0, time.process_time() - c0
+    bare = len(sample) / bare_wall
+    lines.append(
+        f"bare loop over generate: {len(sample)} walks, {bare:.2f} walks/s on 1 process ({bare_cpu / len(sample) * 1e3:.0f} ms CPU/walk)"
+    )
+    print(lines[-1])
+
+    with tempfile.TemporaryDirectory() as d:
+        c0, p0 = children_cpu(), time.process_time()
+        local = run_batch(spec, Path(d) / "local", LocalExecutor(args.workers))
+        local_cpu, parent_cpu = children_cpu() - c0, time.process_time() - p0
+        local_core = local.walks_per_second / local.workers
+        lines.append(
+            f"local pool: {local.computed} walks in {local.seconds:.1f} s, {local.walks_per_second:.2f} walks/s,"
+            f" {local_core:.2f} walks/s per process ({local_cpu / max(local.computed, 1) * 1e3:.0f} ms CPU/walk in the workers),"
+            f" {local.failed} failed"
+        )
+        print(lines[-1])
+        ratio_pool = local_core / bare
+        lines.append(
+            f"pool per core / bare loop (wall): {ratio_pool:.3f} (target >= 0.90: {'met' if ratio_pool >= 0.9 else 'not met'})"
+        )
+        print(lines[-1])
+        per_walk = (local_cpu + parent_cpu) / max(local.computed, 1)
+        lines.append(
+            f"CPU per walk: bare {bare_cpu / len(sample) * 1e3:.0f} ms, pool {per_walk * 1e3:.0f} ms (workers"
+            f" {local_cpu / max(local.computed, 1) * 1e3:.0f} + parent: data set, {parent_cpu / max(local.computed, 1) * 1e3:.0f});"
+            f" bare/pool {bare_cpu / len(sample) / per_walk:.3f} (the same target, on CPU time)"
+        )
+        print(lines[-1])
+        if not args.no_ray:
+            from engine.batch.ray_executor import RayExecutor
+
+            t0 = time.perf_counter()
+            ray_ex = RayExecutor("local", num_cpus=args.workers)
+            start = time.perf_counter() - t0
+            try:
+                on_ray = run_batch(spec, Path(d) / "ray", ray_ex)
+            finally:
+                ray_ex.close()
+            ray_core = on_ray.walks_per_second / on_ray.workers
+            lines.append(
+                f"Ray (local, {on_ray.workers} CPUs; start-up {start:.1f} s not counted): {on_ray.computed} walks in"
+                f" {on_ray.seconds:.1f} s, {on_ray.walks_per_second:.2f} walks/s, {ray_core:.2f} walks/s per CPU, {on_ray.failed} failed"
+            )
+            print(lines[-1])
+            ratio_ray = ray_core / local_core
+            lines.append(
+                f"Ray per core / local pool per core: {ratio_ray:.3f} (target >= 0.90: {'met' if ratio_ray >= 0.9 else 'not met'})"
+            )
+            print(lines[-1])
+    lines.append(f"load average at end {load()}")
+    print(lines[-1])
+    if args.write:
+        cmd = f"./dev run python bench/bench_batch.py --walks {args.walks} --bare-walks {args.bare_walks} --workers {args.workers}"
+        write_section(
+            "scale",
+            "## Batches (issue 14, bench/bench_batch.py)\n\n`" + cmd + "`\n\n" + "\n".join(f"- {x}" for x in lines),
+        )
+
+
+if __name__ == "__main__":
+    main()
