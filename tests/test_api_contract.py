@@ -9,7 +9,7 @@ request the document calls invalid refused with a 4xx (negative_data_rejection: 
 what the app really accepts). The admin token is sent, so the identification and promotion routes
 run past their 401: identification itself is stubbed (a random body must not start a real one;
 test_api_identify.py tests it), as is the MuJoCo walk of include.simulation (seconds per case;
-test_simulation.py tests it). The service's limits are small so that valid walks stay cheap.
+test_simulation.py tests it), and so is a batch job's run (test_api_batches.py runs real ones). The service's limits are small so that valid walks stay cheap.
 """
 
 from __future__ import annotations
@@ -79,7 +79,15 @@ def _stubs():
     def no_simulation(pattern, robot, *args, **kwargs):
         return pattern
 
+    def no_batch(
+        *args, **kwargs
+    ):  # a random valid body may ask for 100,000 walks; tests/test_api_batches.py runs real ones
+        return ("error", ParameterError("batches are not run by the contract test", field="generate"))
+
+    import app.batches
+
     with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(app.batches, "run_batch_job", no_batch)
         mp.setattr(run, "identify", no_identification)
         mp.setattr(sim, "add_simulation", no_simulation)
         yield
@@ -109,6 +117,7 @@ def test_the_document_declares_the_bodies():
     assert [r["$ref"].rsplit("/", 1)[1] for r in doc["components"]["schemas"]["JobResult"]["oneOf"]] == [
         "PatternOut",
         "FitReport",
+        "BatchSummaryOut",
     ]
     assert ref("/robots/{name}/urdf", "get", 200, "application/xml") == {"type": "string"}
     assert set(paths["/api/v1/walks"]["post"]["responses"]) >= {"200", "400", "404", "409", "413", "422", "503"}
