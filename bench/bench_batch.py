@@ -68,7 +68,11 @@ def main() -> None:
     for t in sample:
         generate(t.plan, robot, t.engine, include=t.include)
     bare_wall, bare_cpu = time.perf_counter() - t0, time.process_time() - c0
+    # walks differ in length (4 to 10 steps): the ratios are of samples per second, the same work unit
+    bare_samples = sum(t.plan.n_samples() for t in sample)
+    all_samples = sum(t.plan.n_samples() for t in tasks(spec, robot.params))
     bare = len(sample) / bare_wall
+    bare_sps = bare_samples / bare_wall
     lines.append(
         f"bare loop over generate: {len(sample)} walks, {bare:.2f} walks/s on 1 process ({bare_cpu / len(sample) * 1e3:.0f} ms CPU/walk)"
     )
@@ -79,22 +83,24 @@ def main() -> None:
         local = run_batch(spec, Path(d) / "local", LocalExecutor(args.workers))
         local_cpu, parent_cpu = children_cpu() - c0, time.process_time() - p0
         local_core = local.walks_per_second / local.workers
+        local_sps = all_samples / local.seconds / local.workers
         lines.append(
             f"local pool: {local.computed} walks in {local.seconds:.1f} s, {local.walks_per_second:.2f} walks/s,"
             f" {local_core:.2f} walks/s per process ({local_cpu / max(local.computed, 1) * 1e3:.0f} ms CPU/walk in the workers),"
             f" {local.failed} failed"
         )
         print(lines[-1])
-        ratio_pool = local_core / bare
+        ratio_pool = local_sps / bare_sps
         lines.append(
-            f"pool per core / bare loop (wall): {ratio_pool:.3f} (target >= 0.90: {'met' if ratio_pool >= 0.9 else 'not met'})"
+            f"pool per core / bare loop (samples/s, wall): {ratio_pool:.3f} (target >= 0.90: {'met' if ratio_pool >= 0.9 else 'not met'})"
         )
         print(lines[-1])
-        per_walk = (local_cpu + parent_cpu) / max(local.computed, 1)
+        bare_k = bare_cpu / bare_samples * 1e3
+        work_k, parent_k = local_cpu / all_samples * 1e3, parent_cpu / all_samples * 1e3
         lines.append(
-            f"CPU per walk: bare {bare_cpu / len(sample) * 1e3:.0f} ms, pool {per_walk * 1e3:.0f} ms (workers"
-            f" {local_cpu / max(local.computed, 1) * 1e3:.0f} + parent: data set, {parent_cpu / max(local.computed, 1) * 1e3:.0f});"
-            f" bare/pool {bare_cpu / len(sample) / per_walk:.3f} (the same target, on CPU time)"
+            f"CPU per 1,000 samples: bare {bare_k * 1e3:.0f} ms, pool {(work_k + parent_k) * 1e3:.0f} ms (workers"
+            f" {work_k * 1e3:.0f} + parent, the data set: {parent_k * 1e3:.0f}); bare/pool {bare_k / (work_k + parent_k):.3f}"
+            " (the same target on CPU time: >= 0.90)"
         )
         print(lines[-1])
         if not args.no_ray:
@@ -108,12 +114,13 @@ def main() -> None:
             finally:
                 ray_ex.close()
             ray_core = on_ray.walks_per_second / on_ray.workers
+            ray_sps = all_samples / on_ray.seconds / on_ray.workers
             lines.append(
                 f"Ray (local, {on_ray.workers} CPUs; start-up {start:.1f} s not counted): {on_ray.computed} walks in"
                 f" {on_ray.seconds:.1f} s, {on_ray.walks_per_second:.2f} walks/s, {ray_core:.2f} walks/s per CPU, {on_ray.failed} failed"
             )
             print(lines[-1])
-            ratio_ray = ray_core / local_core
+            ratio_ray = ray_sps / local_sps
             lines.append(
                 f"Ray per core / local pool per core: {ratio_ray:.3f} (target >= 0.90: {'met' if ratio_ray >= 0.9 else 'not met'})"
             )

@@ -184,6 +184,25 @@ def test_a_second_run_computes_nothing_and_another_spec_is_refused(tmp_path):
     assert e.value.field == "spec"
 
 
+def test_a_folder_of_other_files_is_not_written_into(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(ParameterError) as e:
+        run_batch(gen_spec(2), tmp_path, LocalExecutor(1))
+    assert e.value.field == "out" and [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
+
+
+def test_the_progress_bar_shows_walks_done_rate_and_time_left(tmp_path, capsys):
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"generate": {"count": 3, "seed": 0}, "engines": ["cart_table"]}))
+    from app.cli import main
+
+    assert main(["batch", str(spec), "--out", str(tmp_path / "d"), "--workers", "1"]) == 0
+    out, err = capsys.readouterr()
+    assert "3/3" in err and ("walk/s" in err or "s/walk" in err)  # tqdm: done/total [elapsed<left, rate]
+    assert "<" in err
+    assert json.loads(out)["computed"] == 3
+
+
 def test_recovery_drops_half_written_files_and_staged_copies_of_compacted_rows(tmp_path):
     rows = [{"row": i, "walk": i, "engine": "cart_table", "verdict": "failed", "error": "x"} for i in range(3)]
     d = BatchDataset(tmp_path, part_rows=10)

@@ -163,8 +163,7 @@ class BatchDataset:
     def __init__(self, root: str | Path, part_rows: int = PART_ROWS) -> None:
         self.root = Path(root)
         self.part_rows = part_rows
-        self.staging = self.root / STAGING
-        self.staging.mkdir(parents=True, exist_ok=True)
+        self.staging = self.root / STAGING  # made by start() or the first stage(), never in a folder start() refuses
         self._staged: dict[int, tuple[str, Path]] = {}  # row -> (engine, staged file)
         self._parts: set[int] = set()
 
@@ -176,6 +175,11 @@ class BatchDataset:
     def start(self, manifest: Manifest) -> dict:
         """Write the manifest of a new data set, or check the folder's is the same batch; returns the one in force."""
         old = self.manifest()
+        if old is None and self.root.is_dir() and any(p.name != STAGING for p in self.root.iterdir()):
+            raise ParameterError(
+                f"{self.root} is not empty and holds no batch data set: give an empty or a new --out folder", field="out"
+            )
+        self.staging.mkdir(parents=True, exist_ok=True)
         if old is None:
             _write_atomic(self.root / MANIFEST, lambda f: f.write(json.dumps(manifest.to_json(), indent=1).encode()))
             return manifest.to_json()
@@ -217,6 +221,7 @@ class BatchDataset:
         n = int(row["row"])
         if n in self._parts or n in self._staged:
             raise ValueError(f"row {n} is already in the data set")  # a runner bug: never a duplicate row
+        self.staging.mkdir(parents=True, exist_ok=True)
         path = self.staging / f"row-{n:07d}.arrow"
         batch = rows_table([row]).to_batches()[0]
         # not fsynced: a killed process's files are whole (the kernel has them); after a power cut a
