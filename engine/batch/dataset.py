@@ -177,7 +177,8 @@ class BatchDataset:
         old = self.manifest()
         if old is None and self.root.is_dir() and any(p.name != STAGING for p in self.root.iterdir()):
             raise ParameterError(
-                f"{self.root} is not empty and holds no batch data set: give an empty or a new --out folder", field="out"
+                f"{self.root} is not empty and holds no batch data set: give an empty or a new --out folder",
+                field="out",
             )
         self.staging.mkdir(parents=True, exist_ok=True)
         if old is None:
