@@ -156,6 +156,28 @@ def test_the_local_pool_computes_the_rows_of_one_process(tmp_path):
     assert comparable(tmp_path / "one") == comparable(tmp_path / "two")
 
 
+def test_a_walk_that_kills_its_worker_is_a_row_and_the_batch_goes_on(tmp_path, monkeypatch):
+    """A worker process that dies (here: exits in the middle of walk 3) breaks a process pool; only that walk fails."""
+    import engine.batch.work as work
+
+    parent, run = os.getpid(), work.Worker.run
+
+    def dies_on_row_3(self, task):
+        if task.row == 3 and os.getpid() != parent:
+            os._exit(9)  # as the kernel's OOM killer or a segfault would end it
+        return run(self, task)
+
+    monkeypatch.setattr(work.Worker, "run", dies_on_row_3)  # the forked workers inherit it
+    s = run_batch(gen_spec(10), tmp_path / "d", LocalExecutor(2))
+    assert (s.done, s.failed) == (10, 1)
+    t = open_dataset(tmp_path / "d").to_table(columns=["row", "verdict", "error_type"]).sort_by("row").to_pylist()
+    assert [r["error_type"] for r in t] == [None] * 3 + ["WorkerDied"] + [None] * 6
+    monkeypatch.setattr(work.Worker, "run", run)
+    run_batch(gen_spec(10), tmp_path / "whole", LocalExecutor(1))
+    good = [r for r in comparable(tmp_path / "whole") if r["row"] != 3]
+    assert [r for r in comparable(tmp_path / "d") if r["row"] != 3] == good
+
+
 # ----------------------------------------------------------------------------- data set
 
 

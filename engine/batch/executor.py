@@ -13,10 +13,12 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing as mp
 import os
+from collections import deque
+from concurrent.futures.process import BrokenProcessPool
 from typing import Iterable, Iterator, Protocol
 
 from engine.batch.spec import WalkTask
-from engine.batch.work import BatchContext, Worker
+from engine.batch.work import BatchContext, Worker, failed_row
 from engine.identification.parallel import _die_with_parent, default_workers
 
 _WORKER: Worker | None = None  # the worker of a pool process, built by its initializer
@@ -52,6 +54,11 @@ class LocalExecutor:
     """A process pool of this machine (concurrent.futures, forked: the parent's loaded robot and
     imports are inherited); one worker computes in this process.
 
+    A worker process that dies (killed, out of memory, a crash in a native library) breaks a
+    concurrent.futures pool and fails every task in flight: the pool is started again and those
+    tasks are computed again one at a time, so that the one that kills its worker is known; that
+    one is a row with a ``WorkerDied`` error, and the batch goes on.
+
     Args:
         workers: processes (None: the cores this process may use, engine.identification.parallel.default_workers).
     """
@@ -61,31 +68,61 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None) -> None:
         self.workers = max(1, default_workers() if workers is None else int(workers))
 
+    def _pool(self, ctx: BatchContext) -> cf.ProcessPoolExecutor:
+        return cf.ProcessPoolExecutor(
+            self.workers, mp_context=mp.get_context("fork"), initializer=_init, initargs=(ctx, os.getpid())
+        )
+
     def run(self, ctx: BatchContext, tasks: Iterable[WalkTask]) -> Iterator[dict]:
         if self.workers == 1:
             worker = Worker(ctx)
             for t in tasks:
                 yield worker.run(t)
             return
-        pool = cf.ProcessPoolExecutor(
-            self.workers, mp_context=mp.get_context("fork"), initializer=_init, initargs=(ctx, os.getpid())
-        )
+        pool = self._pool(ctx)
         todo = iter(tasks)
-        running: set[cf.Future] = set()
+        suspects: deque[WalkTask] = deque()  # in flight when a worker died: computed again one at a time
+        running: dict[cf.Future, WalkTask] = {}
         try:
-            for t in todo:
-                running.add(pool.submit(_run, t))
-                if len(running) >= 2 * self.workers:
-                    break
-            while running:
-                finished, running = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+            while True:
+                window = 1 if suspects else 2 * self.workers
+                while len(running) < window:
+                    t = suspects.popleft() if suspects else next(todo, None)
+                    if t is None:
+                        break
+                    running[pool.submit(_run, t)] = t
+                if not running:
+                    return
+                finished, _ = cf.wait(list(running), return_when=cf.FIRST_COMPLETED)
+                broken = []
                 for f in finished:
-                    nxt = next(todo, None)
-                    if nxt is not None:
-                        running.add(pool.submit(_run, nxt))
-                    yield f.result()
+                    t = running.pop(f)
+                    try:
+                        row = f.result()
+                    except BrokenProcessPool:
+                        broken.append(t)
+                        continue
+                    yield row
+                if broken:
+                    alone = len(running) + len(broken) == 1 and window == 1
+                    broken += list(running.values())  # every task in flight failed with the pool
+                    running.clear()
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    pool = self._pool(ctx)
+                    if alone:  # it was computed alone: it is the one that kills its worker
+                        yield failed_row(broken[0], ctx.robot, DIED)
+                    else:
+                        suspects.extend(sorted(broken, key=lambda t: t.row))
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 
     def close(self) -> None:
         pass  # the pool lives for one run
+
+
+DIED = (
+    "WorkerDied",
+    "the worker process computing this walk died (killed, out of memory, or a crash in a native library),"
+    " also when it was computed alone",
+    None,
+)

@@ -117,6 +117,11 @@ def _base_row(task: WalkTask, robot: str) -> dict:
     }
 
 
+def failed_row(task: WalkTask, robot: str, error: tuple) -> dict:
+    """The row of a task that failed outside a worker's walk (its worker died): ``error`` = (class, message, field)."""
+    return _failed(_base_row(task, robot), error)
+
+
 def _failed(row: dict, error: tuple) -> dict:
     row["verdict"] = "failed"
     row["error_type"], row["error"], row["error_field"] = error
