@@ -17,6 +17,8 @@ Writes the figures into docs/results.md (section ``scale``) with ``--write``.
 
     ./dev run python bench/bench_batch.py                       # 1,000 walks (minutes on 2 cores)
     ./dev run python bench/bench_batch.py --walks 60 --bare-walks 20   # a quick look
+
+And a 10,000-row data set read lazily (``--lazy-rows``): open, one column of every row, one row.
 """
 
 from __future__ import annotations
@@ -46,12 +48,56 @@ def children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def lazy_read(n_rows: int, lines: list[str]) -> None:
+    """A data set of ``n_rows`` multi-body rows (copies of real rows: the reading is what is measured, not the walks),
+    then what a lazy reader pays: opening it, one column of every row, one row with its arrays."""
+    import pyarrow.dataset as pds
+
+    from engine.batch.dataset import PART_ROWS, PART_SCHEMA, _write_atomic, array, open_dataset, rows_table
+    from engine.batch.work import BatchContext, Worker
+
+    spec = parse_spec({"generate": {"count": 6, "seed": 0}, "engines": ["cart_table"], "include": {"multibody": True}})
+    worker = Worker(BatchContext("talos"))
+    real = [worker.run(t) for t in tasks(spec, worker.robot.params)]
+    with tempfile.TemporaryDirectory() as d:
+        folder = Path(d) / "engine=cart_table"
+        folder.mkdir()
+        for first in range(0, n_rows, PART_ROWS):
+            rows = [{**real[i % len(real)], "row": i, "walk": i} for i in range(first, min(first + PART_ROWS, n_rows))]
+            part = rows_table(rows).drop_columns(["engine"]).cast(PART_SCHEMA)
+            import pyarrow.parquet as pq
+
+            _write_atomic(
+                folder / f"part-{first:07d}-{first + len(rows) - 1:07d}.parquet",
+                lambda f: pq.write_table(part, f, row_group_size=64),
+            )
+        size = sum(p.stat().st_size for p in folder.iterdir())
+        t0 = time.perf_counter()
+        data = open_dataset(d)
+        n = data.count_rows()
+        t_open = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        verdicts = data.to_table(columns=["verdict", "multibody_zmp_error_max"])
+        t_col = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        one = data.to_table(filter=pds.field("row") == n // 2)
+        com = array(one, "com", 0)
+        t_row = time.perf_counter() - t0
+        lines.append(
+            f"lazy reading of a {n:,}-row multi-body data set ({size / 1e9:.2f} GB in {len(list(folder.iterdir()))} part files):"
+            f" open + count {t_open * 1e3:.0f} ms, two scalar columns of every row {t_col * 1e3:.0f} ms"
+            f" ({verdicts.nbytes / 1e6:.1f} MB in memory), one row with its arrays {t_row * 1e3:.0f} ms (CoM {com.shape})"
+        )
+        print(lines[-1])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--walks", type=int, default=1000)
     ap.add_argument("--bare-walks", type=int, default=200, help="walks of the bare loop (a sample of the same spec)")
     ap.add_argument("--workers", type=int, default=len(os.sched_getaffinity(0)))
     ap.add_argument("--no-ray", action="store_true")
+    ap.add_argument("--lazy-rows", type=int, default=10_000, help="rows of the lazy-reading data set (0: none)")
     ap.add_argument("--write", action="store_true", help="write the figures into docs/results.md (section scale)")
     args = ap.parse_args()
 
@@ -125,6 +171,8 @@ def main() -> None:
                 f"Ray per core / local pool per core: {ratio_ray:.3f} (target >= 0.90: {'met' if ratio_ray >= 0.9 else 'not met'})"
             )
             print(lines[-1])
+    if args.lazy_rows:
+        lazy_read(args.lazy_rows, lines)
     lines.append(f"load average at end {load()}")
     print(lines[-1])
     if args.write:
