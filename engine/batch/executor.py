@@ -87,10 +87,10 @@ class LocalExecutor:
             while True:
                 window = 1 if suspects else 2 * self.workers
                 while len(running) < window:
-                    t = suspects.popleft() if suspects else next(todo, None)
-                    if t is None:
+                    nxt = suspects.popleft() if suspects else next(todo, None)
+                    if nxt is None:
                         break
-                    running[pool.submit(_run, t)] = t
+                    running[pool.submit(_run, nxt)] = nxt
                 if not running:
                     return
                 finished, _ = cf.wait(list(running), return_when=cf.FIRST_COMPLETED)

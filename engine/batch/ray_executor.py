@@ -12,7 +12,7 @@ to; ``"ray://host:10001"`` a remote cluster through Ray Client (docs/batch.md).
 
 from __future__ import annotations
 
-from typing import Iterable, Iterator
+from typing import Any, Iterable, Iterator
 
 from engine.batch.spec import WalkTask
 from engine.batch.work import BatchContext, Worker
@@ -33,11 +33,16 @@ class RayExecutor:
 
         self._owns = False
         if not ray.is_initialized():
-            common = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
             if address in (None, "", "local"):
-                ray.init(num_cpus=num_cpus, _node_ip_address="127.0.0.1", **common)
+                ray.init(
+                    num_cpus=num_cpus,
+                    _node_ip_address="127.0.0.1",
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    configure_logging=False,
+                )
             else:
-                ray.init(address=address, **common)
+                ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
             self._owns = True
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
 
@@ -45,7 +50,7 @@ class RayExecutor:
         import ray
         from ray.util import ActorPool
 
-        remote = ray.remote(num_cpus=1)(Worker)
+        remote: Any = ray.remote(num_cpus=1)(Worker)
         actors = [remote.remote(ctx) for _ in range(self.workers)]
         pool = ActorPool(actors)
         todo = iter(tasks)

@@ -78,17 +78,18 @@ class Worker:
         from engine.generate import generate
 
         row = _base_row(task, self.robot.params.name)
-        if task.error is not None:
-            return _failed(row, task.error)
+        if task.error is not None or task.plan is None:
+            return _failed(row, task.error or ("PlanError", "no plan", None))
+        plan = task.plan
         t0 = time.perf_counter()
         try:
             model = None
             if get_engine(task.engine).needs_model:
-                model = self.ctx.model_for(task.plan.sampling_period, task.model_class)
+                model = self.ctx.model_for(plan.sampling_period, task.model_class)
                 if isinstance(model, tuple):
                     return _failed(row, model)
             pattern = generate(
-                task.plan,
+                plan,
                 self.robot if task.include else self.robot.params,
                 task.engine,
                 task.options,
