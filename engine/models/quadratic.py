@@ -6,14 +6,15 @@
 
 The bracketed term is quadgait's addition to eq. 9, used when ``E2`` is given: s_k is the
 plan's feet input (engine.models.walk_frame.feet_input: the swing foot's accelerations and
-moment arm), known ahead of time and independent of u. On TALOS the paper's u (x) X1 alone
-explains 40-49 % of the multi-body residual's variance on held-out walks of the envelope's
-families, and is worse than the cart-table alone on backward and sideways ones (the residual is
-mostly the swing leg's momentum, which u (x) X1 sees only through its correlation with the
-gait phase, and that correlation breaks as soon as an engine changes u); with s_k the
-held-out RMS error falls to 0.31 of the cart-table's, 0.16-0.56 per family (engine/data/talos_ts5000_fit_report.json,
-`quadgait identify`). For the engines E2 s_k is a known ZMP disturbance; u enters the model
-exactly as in the paper.
+moment arm, and the plan's own cart-table CoM velocity and acceleration), known ahead of time
+and independent of u. On TALOS, identified on walks of every family of its 0.6 s / 0.1 s
+envelope, the paper's u (x) X1 alone leaves 0.67-0.72 of the cart-table's held-out RMS error
+and is worse than the cart-table alone on slow, backward, sideways and turning walks (the
+residual is mostly the swing leg's and the upper body's angular momentum, which u (x) X1 sees
+only through its correlation with the gait phase, and that correlation breaks as soon as an
+engine changes u); with s_k the held-out RMS error falls to 0.11 of the cart-table's, 0.08-0.16
+per family (engine/data/talos_ts5000_fit_report.json, tools/ship_models.py). For the engines
+E2 s_k is a known ZMP disturbance; u enters the model exactly as in the paper.
 
 The second block captures what the cart-table misses of the multi-body ZMP. Its input is
 taken in a *walk frame* (engine.models.walk_frame, named by the model's ``frame``): with X1
@@ -41,7 +42,7 @@ import numpy as np
 from engine.control import lti
 from engine.errors import ModelError
 from engine.models.cart_table import CartTable
-from engine.models.walk_frame import FRAMES, N_FEET_INPUT, WalkFrame, local_sample
+from engine.models.walk_frame import FRAMES, N_FEET_INPUT, N_SWING_INPUT, WalkFrame, local_sample
 
 N1 = 6  # dimension of X1
 
@@ -70,7 +71,9 @@ class QuadraticSystem:
         A2: (n2, n2) state matrix of the second block (spectral radius < 1).
         B2: (n2, 12) input matrix of the second block, acting on u (x) X1.
         C2: (2, n2) output matrix of the second block.
-        E2: (n2, 5) input matrix of the feet input, or None (the paper's eq. 9).
+        E2: (n2, 9) input matrix of the feet input (the swing feet's 5 channels, then the plan's
+            CoM velocity and acceleration: engine.models.walk_frame), or None (the paper's eq. 9). A (n2, 5)
+            matrix (a model identified before the plan's CoM channels) is taken with zero columns for them.
         frame: the walk frame the block's input and output are expressed in (one of
             engine.models.walk_frame.FRAMES), or None for the world (the paper's form).
         provenance: where the model comes from (robot, dataset, fit figures, code version).
@@ -93,7 +96,11 @@ class QuadraticSystem:
         object.__setattr__(self, "B2", _check("B2", self.B2, (n2, 2 * N1)))
         object.__setattr__(self, "C2", _check("C2", self.C2, (2, n2)))
         if self.E2 is not None:
-            object.__setattr__(self, "E2", _check("E2", self.E2, (n2, N_FEET_INPUT)))
+            e2 = np.asarray(self.E2, dtype=float)
+            if e2.ndim == 2 and e2.shape == (n2, N_SWING_INPUT):
+                # a model identified before the plan's CoM joined the feet input: exactly that model, its new columns zero
+                e2 = np.hstack([e2, np.zeros((n2, N_FEET_INPUT - N_SWING_INPUT))])
+            object.__setattr__(self, "E2", _check("E2", e2, (n2, N_FEET_INPUT)))
             if self.frame is None:
                 raise ModelError("a model with a feet input (E2) needs a walk frame")
         if self.frame is not None and self.frame not in FRAMES:
