@@ -33,6 +33,20 @@ positions r_f in the frame, summed over both feet,
 
 i.e. the swing leg's horizontal and vertical acceleration and the moment arm of the latter:
 what moves the multi-body ZMP and is not the CoM. The stance foot contributes nothing.
+
+Then the **plan's CoM motion** (channels 5-8): the velocity and acceleration of the plan's own
+cart-table pattern X1* (the preview control of the plan's ZMP reference from rest,
+engine.engines.cart_table's defaults) in the walk frame, (c*'_x, c*''_x, c*'_y, c*''_y)
+[m/s, m/s^2]. Why: on TALOS's sideways walks and turns in place at 0.6 s / 0.1 s the
+multi-body residual is all centroidal angular momentum, and its largest part (15 of 19 mm
+sideways) is the torso and arms' about the roll axis: they ride on the base above the CoM and
+follow the CoM's lateral acceleration, a term *linear* in X1 (a sawtooth over each single
+support whose sign is the stance side's), which u (x) X1 cannot express and the swing feet do
+not carry (docs/results.md, "envelope"). The plan's X1* is known ahead of time like the feet,
+so the engines keep treating E2 s_k as a known disturbance; what an engine's own CoM adds to
+X1* is left to u (x) X1 (the identification walks' CoM departs from X1* by their excitation).
+Velocity and acceleration only, not the position: they are zero at rest, so a walk starts
+with X2 = 0 at rest as eq. 9's engines assume.
 """
 
 from __future__ import annotations
@@ -42,8 +56,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from engine.control.preview import preview_gains, track
 from engine.errors import ModelError
 from engine.geometry import mean_yaw
+from engine.models.cart_table import CartTable
 from engine.planning.timeline import DOUBLE, Timeline, sole_center
 from engine.robots.params import RobotParameters
 
@@ -104,7 +120,11 @@ class WalkFrame:
         )
 
 
-N_FEET_INPUT = 5
+N_SWING_INPUT = (
+    5  # the swing feet's channels (s_k's first five: a model identified before the plan's CoM has only these)
+)
+N_FEET_INPUT = N_SWING_INPUT + 4  # and the plan's CoM velocity and acceleration (X1*'s) in the walk frame
+PLAN_COM_CHANNELS = (1, 2, 4, 5)  # of X1 = (x, x', x'', y, y', y'')
 
 
 def local_sample(u: np.ndarray, x1: np.ndarray, origin, heading: float) -> tuple[np.ndarray, np.ndarray]:
@@ -129,24 +149,54 @@ def local_sample(u: np.ndarray, x1: np.ndarray, origin, heading: float) -> tuple
     return ul, xl
 
 
-def feet_input(timeline: Timeline, frame: WalkFrame) -> np.ndarray:
-    """s_k of every sample (module docstring), (N, 5), in ``frame``."""
+# the plan's cart-table pattern is the cart-table engine's with its default preview (engine.engines.cart_table's
+# PreviewOptions: qe, r, horizon; the engines import the models, so not imported from there: tests/test_feet_input.py
+# checks that plan_com is that engine's pattern)
+PLAN_PREVIEW_QE = 1.0  # [1/m^2]
+PLAN_PREVIEW_R = 1e-6  # [s^6/m^2]
+PLAN_PREVIEW_HORIZON = 1.6  # [s]
+
+
+def plan_com(timeline: Timeline, robot: RobotParameters) -> np.ndarray:
+    """X1* (N, 6): the plan's own cart-table pattern, the preview control of its ZMP reference from rest (world)."""
+    ts = timeline.plan.sampling_period
+    cart = CartTable(robot.com_height, ts)
+    gains = preview_gains(
+        cart.A1, cart.B1, cart.C1, PLAN_PREVIEW_QE, PLAN_PREVIEW_R, max(1, int(round(PLAN_PREVIEW_HORIZON / ts)))
+    )
+    ref = timeline.zmp_reference
+    c0 = ref[0]
+    x1 = np.vstack([np.zeros(6), track(gains, ref[1:] - c0, np.zeros(6)).x])  # from rest at c0
+    x1[:, 0] += c0[0]
+    x1[:, 3] += c0[1]
+    return x1
+
+
+def feet_input(timeline: Timeline, frame: WalkFrame, com: np.ndarray | None = None) -> np.ndarray:
+    """s_k of every sample (module docstring), (N, N_FEET_INPUT), in ``frame``.
+
+    Args:
+        com: X1* (N, 6), the plan's cart-table state (``plan_com``); None leaves its channels zero.
+            Its velocity and acceleration are turned into the frame (the origin does not enter).
+    """
     ts = timeline.plan.sampling_period
     out = np.zeros((timeline.n_samples, N_FEET_INPUT))
+    if com is not None:
+        out[:, N_SWING_INPUT:] = frame.turn_state(com)[:, PLAN_COM_CHANNELS]
     for side in ("left", "right"):
         pos = timeline.feet[side][:, :3]
         acc = np.gradient(np.gradient(pos, ts, axis=0), ts, axis=0)
         arm = frame.to_local_vector(pos[:, :2] - frame.origin)
         out[:, :2] += frame.to_local_vector(acc[:, :2])
         out[:, 2] += acc[:, 2]
-        out[:, 3:] += arm * acc[:, 2:3]
+        out[:, 3:5] += arm * acc[:, 2:3]
     return out
 
 
 def walk_frame(timeline: Timeline, robot: RobotParameters, kind: str = DEFAULT_FRAME) -> WalkFrame:
     """The walk frame ``kind`` (one of FRAMES) of every sample of ``timeline``, with its feet input."""
     frame = _frame(timeline, robot, kind)
-    return WalkFrame(frame.origin, frame.heading, feet_input(timeline, frame))
+    return WalkFrame(frame.origin, frame.heading, feet_input(timeline, frame, plan_com(timeline, robot)))
 
 
 def _frame(timeline: Timeline, robot: RobotParameters, kind: str) -> WalkFrame:
