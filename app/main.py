@@ -76,6 +76,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             on_progress=job_store.progress,
             warm=("talos", Paths.of(settings)),
             memory_limit=settings.worker_memory_limit(),
+            nice=settings.worker_nice,
             cancel_grace=settings.cancel_grace_seconds,
         )
         pool.start()

@@ -122,6 +122,9 @@ class WorkerPool:
         on_progress: called in a reader thread with (seq, fraction, message) of jobs.
         warm: (robot key, app.worker.Paths) each worker loads and walks once before taking tasks.
         memory_limit: [bytes] address-space limit of each worker process (None: none).
+        nice: niceness each worker process adds to its own (0: none). The event loop shares the
+            machine's cores with the workers; a walk is throughput, the loop is latency (/health,
+            the dispatch of the next task), so the workers take what CPU the loop leaves.
         cancel_grace: [s] how long a cancelled running task may take to stop by itself before
             its worker is terminated (and replaced).
         prefetch: tasks handed to pebble beyond one per worker (None: one more per worker), so
@@ -136,6 +139,7 @@ class WorkerPool:
         on_progress: Callable | None = None,
         warm: tuple | None = None,
         memory_limit: int | None = None,
+        nice: int = 0,
         cancel_grace: float = 0.1,
         prefetch: int | None = None,
     ) -> None:
@@ -145,6 +149,7 @@ class WorkerPool:
         self.on_progress = on_progress
         self.warm = warm
         self.memory_limit = memory_limit
+        self.nice = nice
         self.cancel_grace = cancel_grace
         self.prefetch = workers if prefetch is None else prefetch
         self.inflight = 0
@@ -188,7 +193,7 @@ class WorkerPool:
         return pebble.ProcessPool(
             max_workers=self.workers,
             initializer=worker.init_worker,
-            initargs=(self.progress_queue, self.cancelled, self.warm, self.memory_limit),
+            initargs=(self.progress_queue, self.cancelled, self.warm, self.memory_limit, self.nice),
             context=self._ctx,
         )
 
@@ -258,9 +263,14 @@ class WorkerPool:
 
     def status(self) -> str:
         """ "ok", or "degraded" while fewer workers than configured are ready (one is being replaced)."""
+        return self.health()[0]
+
+    def health(self) -> tuple[str, int]:
+        """(:meth:`status`, :meth:`ready_workers`) from one look at the workers."""
         if self.kind == "process" and self._pebble is not None and not self._pebble.active and not self._closing:
             self._rebuild(self._pebble)
-        return "ok" if self.ready_workers() >= self.workers else "degraded"
+        ready = self.ready_workers()
+        return ("ok" if ready >= self.workers else "degraded"), ready
 
     # ------------------------------------------------------------------ bound
     def drain_rate(self) -> float | None:

@@ -20,7 +20,16 @@ from pathlib import Path
 from typing import Any
 
 from engine.errors import RobotError, UnknownRobotError
-from engine.robots.registry import BUILTIN, Robot, check_robot_file, load_robot, loaded, robot_file, robot_names
+from engine.robots.registry import (
+    BUILTIN,
+    DEFAULT_DATA_DIR,
+    Robot,
+    check_robot_file,
+    load_robot,
+    loaded,
+    robot_file,
+    robot_names,
+)
 
 log = logging.getLogger("quadgait.robots")
 NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
@@ -74,10 +83,23 @@ class RobotCatalog:
             self.files[p.stem] = p
         self._failed: dict[str, tuple[tuple, str]] = {}  # name -> (robot file stamp, reason) of a failed load
         self._lock = threading.Lock()
+        self._names: tuple[tuple, list[str]] | None = None  # (the data folder's stamp, the names then)
 
     def names(self) -> list[str]:
+        """The catalog's names: the registry's (its folder's robot files), then ``robot_files``'.
+
+        Every request asks (the name it gives is checked against them), so the folder is listed
+        again only when its stamp changes: adding, removing or renaming a robot file changes the
+        folder's mtime, one stat instead of a scan and a stat per file.
+        """
+        stamp = _stamp(self.data_dir if self.data_dir is not None else DEFAULT_DATA_DIR)
+        cached = self._names
+        if cached is not None and cached[0] == stamp and stamp[0] is not None:
+            return list(cached[1])
         names = robot_names(data_dir=self.data_dir)
-        return names + [n for n in self.files if n not in names]
+        names += [n for n in self.files if n not in names]
+        self._names = (stamp, names)
+        return list(names)
 
     def key(self, name: Any) -> str:
         """The load key of a client-given robot name.

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import asyncio
 from dataclasses import asdict, dataclass
+from functools import cached_property
 
 from app.models import ModelMissing, active_model, needs_model
+from app.plans import PlanSpec, WalkCommand
 from app.robots import RobotCatalog
 from app.worker import Paths
 from app.schemas import PlanRequest, WalkRequest
@@ -14,7 +16,7 @@ from engine.engines import DEFAULT_ENGINE, get_engine
 from engine.engines.options import BASIS_SIZE, PREVIEW_SECONDS, option_bounds
 from engine.errors import OptionError, ParameterError, PlanError
 from engine.models.store import ModelStore, StoredModel
-from engine.planning.footsteps import FootstepPlan, make_plan, plan_walk
+from engine.planning.footsteps import FootstepPlan
 from engine.robots.registry import Robot
 
 
@@ -41,12 +43,12 @@ def service_limits(engine: str, settings: Settings) -> dict[str, tuple[str, floa
 
 @dataclass(frozen=True)
 class Prepared:
-    """A request checked and turned into engine inputs."""
+    """A request checked and turned into engine inputs (its plan built when first asked, see app.plans)."""
 
     robot_name: str
     robot_key: str
     robot: Robot
-    plan: FootstepPlan
+    spec: PlanSpec
     engine: str
     options: dict
     include: tuple[str, ...]
@@ -57,18 +59,28 @@ class Prepared:
     def params(self):
         return self.robot.params
 
+    @cached_property
+    def plan(self) -> FootstepPlan:
+        """The validated plan (PlanError if it is not feasible)."""
+        return self.spec.build(self.params)
+
+    @property
+    def sampling_period(self) -> float:
+        return self.spec.sampling_period
+
     def missing(self, first_use: bool = True) -> ModelMissing | None:
         """The error of an engine that needs a model the robot lacks, or None."""
         if self.model is not None or not needs_model(self.engine):
             return None
-        return ModelMissing(self.robot_name, self.params, self.plan.sampling_period, first_use, self.model_class)
+        return ModelMissing(self.robot_name, self.params, self.sampling_period, first_use, self.model_class)
 
     def worker_args(self, settings: Settings, seq: int | None = None) -> tuple:
-        """The arguments of app.worker.compute_walk, with the folders of ``settings``."""
+        """The arguments of app.worker.compute_walk, with the folders of ``settings``: the plan if
+        it is built, else its spec (the worker builds it)."""
         return (
             self.robot_key,
             Paths.of(settings),
-            self.plan,
+            self.__dict__.get("plan", self.spec),
             self.engine,
             self.options,
             self.include,
@@ -95,23 +107,23 @@ def check_steps(n_footsteps: int | None, walk_steps: int | None, settings: Setti
         )
 
 
-def build_plan(req: PlanRequest, params, settings: Settings) -> FootstepPlan:
+def plan_spec(req: PlanRequest, settings: Settings) -> PlanSpec:
+    """The plan a request asks for, its step count checked against the service's limit."""
     check_steps(
         len(req.footsteps) if req.footsteps is not None else None, req.walk.steps if req.walk else None, settings
     )
-    timing = req.timing.to_engine()
-    if req.footsteps is not None:
-        plan = make_plan([f.to_engine() for f in req.footsteps], params, timing, float(req.sampling_period))
-    else:
-        w = req.walk
-        plan = plan_walk(params, w.steps, w.stride, w.width, w.turn, w.lateral, timing, float(req.sampling_period))
-    n = plan.n_samples()
-    if n > settings.max_samples:
-        raise PlanError(
-            f"the walk has {n} samples, more than the service's limit of {settings.max_samples}",
-            field="footsteps" if req.footsteps is not None else "walk.steps",
-        )
-    return plan
+    w = req.walk
+    return PlanSpec(
+        tuple(f.to_engine() for f in req.footsteps) if req.footsteps is not None else None,
+        WalkCommand(w.steps, w.stride, w.width, w.turn, w.lateral) if w is not None else None,
+        req.timing.to_engine(),
+        float(req.sampling_period),
+        settings.max_samples,
+    )
+
+
+def build_plan(req: PlanRequest, params, settings: Settings) -> FootstepPlan:
+    return plan_spec(req, settings).build(params)
 
 
 def check_options(engine: str, options: dict, settings: Settings) -> dict:
@@ -138,21 +150,31 @@ def check_options(engine: str, options: dict, settings: Settings) -> dict:
 
 
 async def prepare(
-    req: WalkRequest, catalog: RobotCatalog, settings: Settings, models: ModelStore, *, require_model: bool = True
+    req: WalkRequest,
+    catalog: RobotCatalog,
+    settings: Settings,
+    models: ModelStore,
+    *,
+    require_model: bool = True,
+    build: bool = True,
 ) -> Prepared:
     """The engine inputs of ``req``, with the active model of ``models`` the engine needs; with ``require_model``,
-    a ModelNotIdentifiedError (409) up front when the robot lacks it (POST /jobs identifies it instead)."""
+    a ModelNotIdentifiedError (409) up front when the robot lacks it (POST /jobs identifies it instead).
+    With ``build`` the plan is built (and a PlanError raised) now; without, by the worker (app.plans)."""
     engine = req.engine if req.engine is not None else default_engine()
     get_engine(engine)  # UnknownEngineError with the known names
     robot = await robot_of(catalog, req.robot)
     options = check_options(engine, req.options, settings)
     include = req.include.flags()
-    plan = build_plan(req, robot.params, settings)
+    spec = plan_spec(req, settings)
     model = active_model(
-        models, engine, robot.params, plan.sampling_period, req.model_class
+        models, engine, robot.params, spec.sampling_period, req.model_class
     )  # files parsed once per change (ModelStore caches)
-    prep = Prepared(req.robot, catalog.key(req.robot), robot, plan, engine, options, include, model, req.model_class)
+    prep = Prepared(req.robot, catalog.key(req.robot), robot, spec, engine, options, include, model, req.model_class)
+    if build:
+        prep.plan  # noqa: B018 - built now: its PlanError is the answer
     missing = prep.missing(settings.identify_on_first_use)
     if require_model and missing is not None:
+        prep.plan  # noqa: B018 - a plan at fault is named first (422), then the missing model (409)
         raise missing
     return prep

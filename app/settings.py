@@ -92,6 +92,12 @@ class Settings(BaseSettings):
         ge=0,
         description="address-space limit of each worker process [MiB] (None: 80 % of the machine's memory shared by the workers, at least 1 GiB; 0: none)",
     )
+    worker_nice: int = Field(
+        10,
+        ge=0,
+        le=19,
+        description="niceness added to each worker process: the CPU-bound walks yield a core to the event loop, which answers /health and dispatches the next walk (0: same priority)",
+    )
     cancel_grace_seconds: float = Field(
         0.1,
         ge=0,

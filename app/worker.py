@@ -59,14 +59,20 @@ class Paths(NamedTuple):
 
 
 def init_worker(
-    progress_queue, cancelled, warm: tuple[str, str | None] | None = None, memory_limit: int | None = None
+    progress_queue,
+    cancelled,
+    warm: tuple[str, str | None] | None = None,
+    memory_limit: int | None = None,
+    nice: int = 0,
 ) -> None:
-    """Set up a worker: the shared queue and cancel array, its memory limit, a warm-up walk.
+    """Set up a worker: the shared queue and cancel array, its memory limit and priority, a warm-up walk.
 
     Args:
         memory_limit: [bytes] address-space limit of this process (RLIMIT_AS; None: none). An
             allocation beyond it raises MemoryError in the task, answered 507 naming the limit,
             instead of the machine swapping or the kernel's OOM killer choosing a victim.
+        nice: niceness added to this process (a worker process only: a thread pool's workers
+            are the server's threads, whose priority is the event loop's).
     """
     global _progress_queue, _cancelled, _memory_limit
     from app.blas import one_thread
@@ -79,6 +85,8 @@ def init_worker(
 
         resource.setrlimit(resource.RLIMIT_AS, (memory_limit, memory_limit))
         _memory_limit = memory_limit
+    if nice:
+        os.nice(nice)
     if warm is not None:
         try:
             warm_up(*warm)
@@ -203,17 +211,20 @@ def compute_walk(
 ) -> tuple:
     """("ok", pattern JSON bytes) | ("error", the EngineError) | ("crash", text).
 
+    ``plan``: the FootstepPlan, or the app.plans.PlanSpec it is built from here (its PlanError is the answer);
     ``model``: the engine's quadratic system (engine.models.store.StoredModel), None for the cart-table;
     ``seq``: the job's sequence number, last (the pool's token).
     """
+    from app.plans import PlanSpec
     from engine.generate import generate
 
     def work() -> bytes:
         _started(seq)
         robot = _robot(robot_key, paths)
+        walk = plan.build(robot.params) if isinstance(plan, PlanSpec) else plan
         target = robot if include else robot.params
         pattern = generate(
-            plan,
+            walk,
             target,
             engine,
             options,

@@ -17,13 +17,13 @@ async def health(request: Request):
     st = state(request)
     from app import __version__
 
-    status = st.pool.status()
+    status, ready = st.pool.health()
     return Health(
         status=status,
         version=__version__,
         pool=st.pool.kind,
         workers=st.pool.workers,
-        workers_ready=st.pool.ready_workers(),
+        workers_ready=ready,
         workers_lost=st.pool.lost,
         tasks_stopped=st.pool.stopped,
         inflight=st.pool.inflight,

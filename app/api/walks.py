@@ -43,7 +43,7 @@ PATTERN_DOC = {
 @router.post("/walks", response_class=JSONBytes, responses=PATTERN_DOC, summary="Compute a walking pattern")
 async def post_walk(request: Request, body: Annotated[WalkRequest, Body(openapi_examples=WALK_EXAMPLES)]):
     st = state(request)
-    prep = await prepare(body, st.catalog, st.settings, st.models)
+    prep = await prepare(body, st.catalog, st.settings, st.models, build=False)  # the worker builds the plan
     st.pool.reserve()
     try:
         fut = st.pool.submit(*prep.worker_args(st.settings))
