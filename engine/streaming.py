@@ -41,6 +41,8 @@ from engine.robots.params import RobotParameters
 
 # a footstep of a replan equals the walked one when every coordinate is within this [m, rad]
 SAME_FOOTSTEP_TOL = 1e-9
+# a replan keeps the ZMP reference of the samples already computed when it moves none by more than this [m]
+REFERENCE_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -232,6 +234,20 @@ class OnlineSession:
                 f"the new plan ends at sample {n - 1}, before the current sample {self.k}", field="footsteps"
             )
         k = self.k
+        # The samples computed so far tracked the old ZMP reference. A plan whose reference
+        # differs there rewrites what was walked: e.g. steps added once the old plan's closing
+        # phase has begun (the feet side by side, the ZMP on its way to their middle) turn that
+        # phase into a step, whose reference is under one foot. The model ZMP, continuous, is
+        # then up to half the stance width from the new reference at from_k, and the chunk's
+        # divergence check would end the walk; the replan is refused instead, the walk goes on.
+        moved = np.abs(timeline.zmp_reference[:k] - self.timeline.zmp_reference[:k]).max(axis=1) > REFERENCE_TOL
+        if moved.any():
+            first = int(np.argmax(moved))
+            raise PlanError(
+                f"the replan changes the ZMP reference from sample {first} on, which is already walked (the current"
+                f" sample is {k}): the walk's closing phase has begun, too late to add steps to it",
+                field="footsteps",
+            )
         u, x1, zmp = np.zeros((n, 2)), np.zeros((n, 6)), np.zeros((n, 2))
         u[:k], x1[:k], zmp[:k] = self._u[:k], self._x1[:k], self._zmp[:k]
         self._u, self._x1, self._zmp = u, x1, zmp

@@ -124,12 +124,16 @@ def test_websocket_replan_over_the_wire(server):
 
     async def main():
         async with websockets.connect(url, max_size=2**24) as ws:
-            await ws.send(json.dumps({**BODY, "chunk": 20, "pace": 20}))
+            # pace 4: the server walks 800 samples per second, so the replan sent at sample 200 may
+            # reach it up to 2.6 s late and still come before the walk's closing phase (sample 2280),
+            # after which adding steps is refused (engine.streaming; at pace 20 a client 0.4 s late
+            # under load missed it: tests/test_streaming.py has that case, deterministically)
+            await ws.send(json.dumps({**BODY, "chunk": 20, "pace": 4}))
             sent, msgs = False, []
             async for raw in ws:
                 m = json.loads(raw)
                 msgs.append(m)
-                if m["type"] == "samples" and not sent and m["k0"] >= 600:
+                if m["type"] == "samples" and not sent and m["k0"] >= 200:
                     await ws.send(json.dumps({"type": "replan", "walk": {"steps": 3, "stride": 0.1}}))
                     sent = True
                 if m["type"] in ("done",):
@@ -138,7 +142,8 @@ def test_websocket_replan_over_the_wire(server):
 
     msgs = asyncio.run(main())
     rp = [m for m in msgs if m["type"] == "replanned"]
-    assert rp and msgs[-1]["type"] == "done" and msgs[-1]["replans"] == [rp[0]["from_k"]], msgs[-1]
+    ends = [m for m in msgs if m["type"] in ("replanned", "error", "done")]
+    assert rp and msgs[-1]["type"] == "done" and msgs[-1]["replans"] == [rp[0]["from_k"]], ends
     com = np.array([row for m in msgs if m["type"] == "samples" for row in m["com"]])
     assert len(com) == rp[0]["n_samples"]
     assert np.linalg.norm(np.diff(com, axis=0), axis=1).max() < 0.0025

@@ -129,6 +129,36 @@ def test_a_replan_with_other_footsteps_goes_on_from_the_state_at_from_k(engine):
         ), k
 
 
+@pytest.mark.parametrize("engine", ONLINE)
+def test_steps_added_once_the_closing_phase_began_are_refused_and_the_walk_ends(engine):
+    # the live stream's failure (issue 12): a replan that reached the server at from_k 2520 of a
+    # 10-step walk (2601 samples), after its last footstep landed (11.4 s, sample 2280), made the
+    # closing double support a step; the chunk's divergence check then ended the stream
+    plan = plan_walk(TALOS, 10, 0.2)
+    want = generate(plan, TALOS, engine)
+    s = session(plan, engine)
+    landed = int(round(build_timeline(plan, TALOS).footstep_timing[-1].touch_down / plan.sampling_period))
+    _run_until(s, landed + 200)
+    k = s.k
+    with pytest.raises(PlanError) as e:
+        s.replan(continue_walk(TALOS, s.plan.footsteps, s.locked_footsteps(), 3, stride=0.1))
+    assert e.value.field == "footsteps" and "already walked" in e.value.message and f"sample is {k}" in e.value.message
+    assert s.k == k and s.n_samples == want.n_samples and s.replans == []  # the session is as it was
+    com = np.vstack([c.com for c in s.chunks(20)])  # and goes on to its end, no DivergenceError
+    assert s.done and np.abs(com - want.com[k:]).max() < 1e-9
+
+
+@pytest.mark.parametrize("k", [600, 2000, 2240])  # the last: 40 samples before the last footstep lands
+def test_an_accepted_replan_keeps_the_reference_of_the_walked_samples(k):
+    plan = plan_walk(TALOS, 10, 0.2)
+    s = session(plan)
+    _run_until(s, k)
+    old = s.timeline.zmp_reference[: s.k].copy()
+    from_k = s.replan(continue_walk(TALOS, s.plan.footsteps, s.locked_footsteps(), 3, stride=0.1))
+    assert np.array_equal(s.timeline.zmp_reference[:from_k], old)
+    assert len(list(s.chunks(50))) > 0 and s.done  # no DivergenceError on the new timeline
+
+
 def test_replan_refuses_to_move_a_walked_or_lifted_foot():
     plan = plan_walk(TALOS, 8, 0.2)
     s = session(plan)
