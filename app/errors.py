@@ -14,6 +14,10 @@ whose files are missing or broken)
 CancelledError                         409      {"detail": msg}
 ModelNotIdentifiedError                409      {"detail": msg (how to identify), "robot", "sampling_period"}
 UnknownModelVersionError               404      {"detail": msg, "robot", "version"}
+ModelNameError (a robot name that      404      {"detail": msg}
+cannot name a model folder)
+ExportError (a format the pattern      422      {"detail": [{"loc": ["query", "format"], "msg",
+lacks a part for)                               "type": "export_error"}], "format", "part"}
 PromotionRefusedError                  409      {"detail": msg, "robot", "version", "active", held-out ratios}
 Busy (queue bound)                     503      {"detail": msg}, header Retry-After
 WorkerLostError (its worker died)      503      {"detail", "type": "worker_lost", "retryable", "exitcode"},
@@ -53,7 +57,9 @@ from engine.errors import (
     CancelledError,
     ConvergenceError,
     EngineError,
+    ExportError,
     IKError,
+    ModelNameError,
     ModelNotIdentifiedError,
     ParameterError,
     PlanError,
@@ -76,11 +82,13 @@ class Answer:
         status: the HTTP status.
         type: the body's ``type`` (a 422's goes in its detail list, ``plan_error``), or None.
         evidence: whether the body carries the error's evidence.
+        root: the first part of a 422's ``loc`` when it is not the caller's (a query parameter's "query").
     """
 
     status: int
     type: str | None = None
     evidence: bool = True
+    root: str | None = None
 
 
 def _snake(cls: type) -> str:
@@ -98,6 +106,8 @@ HTTP: dict[type, Answer] = {
     CancelledError: Answer(409, evidence=False),
     ModelNotIdentifiedError: Answer(409),
     UnknownModelVersionError: Answer(404),
+    ModelNameError: Answer(404, evidence=False),
+    ExportError: Answer(422, "export_error", root="query"),
     PromotionRefusedError: Answer(409),
 }
 
@@ -129,7 +139,8 @@ def error_body(exc: EngineError, request_id: str, root: str = "body") -> tuple[i
     ev = orjson.loads(orjson.dumps(exc.evidence(), option=orjson.OPT_SERIALIZE_NUMPY)) if ans.evidence else {}
     ev.pop("detail", None)
     if ans.status == 422:
-        return 422, {"detail": [{"loc": field_loc(exc.field, root), "msg": exc.message, "type": ans.type}], **ev}
+        loc = field_loc(exc.field, ans.root or root)
+        return 422, {"detail": [{"loc": loc, "msg": exc.message, "type": ans.type}], **ev}
     typed = {"type": ans.type} if ans.type is not None else {}
     return ans.status, {"detail": exc.message, **typed, **ev}
 

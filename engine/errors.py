@@ -110,6 +110,10 @@ class ModelError(EngineError):
     """A model that is malformed: wrong matrix shapes, an unstable block, a bad data file."""
 
 
+class ModelNameError(ModelError):
+    """A robot name that cannot name a model folder of the store (letters, digits, '_', '.', '-')."""
+
+
 class ModelNotIdentifiedError(ModelError):
     """A robot without an identified quadratic system for the period and CoM height asked for.
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib
 import pickle
 import pkgutil
+from pathlib import Path
 
 import pytest
 
@@ -26,6 +27,7 @@ from engine.errors import (
     ExportError,
     IKError,
     ModelError,
+    ModelNameError,
     ModelNotIdentifiedError,
     OptionError,
     ParameterError,
@@ -48,6 +50,7 @@ EXAMPLES = [
     ParameterError("bad weight", field="options"),
     OptionError("qe", "option qe must be a number in [1, 2], got 3", bound="a number in [1, 2]", minimum=1, maximum=2),
     ModelError("bad matrix"),
+    ModelNameError("robot name 'a b' cannot name a model folder"),
     ModelNotIdentifiedError("talos", 0.005, 0.8),
     UnknownModelVersionError("talos", "v9"),
     PromotionRefusedError("talos", "v2", "v1", 0.3, 0.2),
@@ -118,6 +121,20 @@ def test_the_subclasses_that_the_service_answers_as_their_parent():
     assert error_body(EXAMPLES[3], "r")[1]["detail"][0]["type"] == "parameter_error"  # an OptionError
     assert error_body(RobotError("broken"), "r")[0] == 500
     assert error_body(UnknownRobotError("nao", ["talos"]), "r")[0] == 404
+
+
+def test_export_and_model_name_errors_are_answered_by_class_where_they_are_raised(client):
+    """Issue 15: no route catches them to answer itself; the one table does (a 422 on the query's format,
+    a 404 for a robot name that names no model folder, while a broken model file stays a 500)."""
+    status, body = error_body(ExportError("no joints", format="joints.csv", part="joints"), "r")
+    assert status == 422 and body["detail"][0]["loc"] == ["query", "format"] and body["part"] == "joints"
+    assert error_body(ModelNameError("bad"), "r") == (404, {"detail": "bad"})
+    assert error_body(ModelError("bad matrix"), "r")[0] == 500
+    r = client.get("/api/v1/models", params={"robot": "a b"})
+    assert r.status_code == 404 and "cannot name a model folder" in r.json()["detail"]
+    for route in ("exports.py", "models.py"):
+        src = (Path(app.__file__).parent / "api" / route).read_text()
+        assert "except ExportError" not in src and "except ModelError" not in src and "HTTPException(" not in src
 
 
 def test_an_engine_error_comes_back_from_a_worker_process_as_itself():

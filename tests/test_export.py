@@ -276,5 +276,6 @@ def test_api_result_format_needs_the_part(client):
     r = client.get(f"/api/v1/jobs/{jid}/result?format=joints.csv")
     assert r.status_code == 422
     d = r.json()["detail"][0]
-    assert d["loc"] == ["query", "format"] and d["part"] == "joints" and "'joints'" in d["msg"]
+    assert d["loc"] == ["query", "format"] and d["type"] == "export_error" and "'joints'" in d["msg"]
+    assert r.json()["part"] == "joints" and r.json()["format"] == "joints.csv"  # its evidence, as every 422's
     assert client.get(f"/api/v1/jobs/{jid}/result?format=mcap").status_code == 200

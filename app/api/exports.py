@@ -10,10 +10,8 @@ import asyncio
 from typing import Literal
 
 import orjson
-from fastapi import HTTPException
 from fastapi.responses import Response
 
-from engine.errors import ExportError
 from engine.export import FORMATS, format_named
 
 ExportFormat = Literal[tuple(FORMATS)]  # FastAPI's 422 for any other value lists these
@@ -23,20 +21,8 @@ FORMAT_DOC = "the result as `json` (the pattern), `csv` (t, CoM, ZMP), `joints.c
 async def export_response(result: bytes, name: str, job_id: str) -> Response:
     """The job's result bytes (the pattern JSON) as a download in format ``name``."""
     fmt = format_named(name)
-    try:
-        data = await asyncio.to_thread(lambda: fmt.write(orjson.loads(result)))
-    except ExportError as e:
-        raise HTTPException(
-            422,
-            [
-                {
-                    "loc": ["query", "format"],
-                    "msg": e.message,
-                    "type": "export_error",
-                    **({"part": e.part} if e.part else {}),
-                }
-            ],
-        ) from None
+    # an ExportError (a part the pattern lacks) is answered by class: 422 on query.format (app.errors.HTTP)
+    data = await asyncio.to_thread(lambda: fmt.write(orjson.loads(result)))
     return Response(
         data,
         media_type=fmt.media_type,

@@ -7,13 +7,12 @@ from __future__ import annotations
 
 import asyncio
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, Query, Request
 
 from app.errors import ParsedBodyRoute
 from app.api.deps import state
 from app.auth import admin
 from app.schemas import ERROR_RESPONSES, ModelList, ModelVersionOut, PromoteRequest, RollbackResult
-from engine.errors import ModelError, PromotionRefusedError, UnknownModelVersionError
 from engine.models.store import ModelStore, ModelVersion
 
 router = APIRouter(tags=["models"], route_class=ParsedBodyRoute)  # the JSON body parsed once (app.errors)
@@ -29,14 +28,9 @@ def _listing(store: ModelStore, robot: str | None) -> dict:
 
 
 async def _store_call(fn, *args, **kw):
-    """A store operation off the event loop; an unknown version (404) and a refused promotion (409)
-    are answered by class (app.errors.HTTP)."""
-    try:
-        return await asyncio.to_thread(fn, *args, **kw)
-    except (UnknownModelVersionError, PromotionRefusedError):
-        raise
-    except ModelError as exc:  # here, only a robot name that cannot name a model folder (elsewhere a 500)
-        raise HTTPException(404, exc.message) from None
+    """A store operation off the event loop; its errors are answered by class (app.errors.HTTP): an
+    unknown version and a robot name that names no model folder 404, a refused promotion 409."""
+    return await asyncio.to_thread(fn, *args, **kw)
 
 
 def _out(v: ModelVersion | None) -> dict | None:

@@ -48,6 +48,7 @@ from pathlib import Path
 
 from engine.errors import (
     ModelError,
+    ModelNameError,
     ModelNotIdentifiedError,
     ParameterError,
     PromotionRefusedError,
@@ -134,7 +135,9 @@ def _ts_us(sampling_period: float) -> int:
 
 def _check_robot(robot: str) -> str:
     if not isinstance(robot, str) or not _ROBOT_RE.match(robot):
-        raise ModelError(f"robot name {str(robot)[:64]!r} cannot name a model folder (letters, digits, '_', '.', '-')")
+        raise ModelNameError(
+            f"robot name {str(robot)[:64]!r} cannot name a model folder (letters, digits, '_', '.', '-')"
+        )
     return robot
 
 
