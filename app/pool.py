@@ -180,10 +180,10 @@ class WorkerPool:
         else:
             self.progress_queue = queue.SimpleQueue()
             self.cancelled = mp.RawArray("q", worker.CANCEL_SLOTS)
-            worker.init_worker(self.progress_queue, self.cancelled, None)
             self.executor = cf.ThreadPoolExecutor(self.workers, thread_name_prefix="quadgait-worker")
         for i in range(worker.CANCEL_SLOTS):
             self.cancelled[i] = 0
+        self._channel = worker.Channel(self.progress_queue, self.cancelled, None)
         self._reader = threading.Thread(target=self._read_progress, name="quadgait-progress", daemon=True)
         self._reader.start()
 
@@ -329,7 +329,8 @@ class WorkerPool:
             self._listeners[token] = on_progress
         outer.add_done_callback(lambda _f: self._listeners.pop(token, None))
         if self.kind != "process":
-            inner = self.executor.submit(worker.run_task, token, fn, args)
+            # this pool's own channel with the task (the server may hold several thread pools)
+            inner = self.executor.submit(worker.run_task, token, fn, args, self._channel)
             task.inner = inner
             outer.set_running_or_notify_cancel()
             inner.add_done_callback(lambda f: self._finished(task, f))

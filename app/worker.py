@@ -6,7 +6,7 @@ one robot cache of a process), so that no pinocchio model is pickled. The folder
 needs come with it (:class:`Paths`, from the service's settings), never from the environment.
 An engine error comes back as itself (every EngineError pickles with its evidence), in the
 answer ``("error", exc)``, and progress and cancellation of jobs cross the process boundary through a queue and a shared
-array set up by :func:`init_worker`. A walk comes with the model version it uses (looked up by
+array, the pool's :class:`Channel` (a worker process's set up by :func:`init_worker`, a thread pool's handed to each task). A walk comes with the model version it uses (looked up by
 the service in its model store when the request came); an identification writes a new
 version into the store's folder it is given.
 """
@@ -29,10 +29,28 @@ from engine.errors import CancelledError, EngineError, ParameterError
 
 CANCEL_SLOTS = 256
 READY = "ready"  # first item of the message a worker puts on the progress queue once warm
-_progress_queue = None
-_cancelled = None  # shared array of cancelled task tokens (ring)
-_memory_limit: int | None = None  # [bytes] this worker's address-space limit (RLIMIT_AS)
-_task = threading.local()  # the token of the task this thread runs (pool threads share the module)
+
+
+class Channel(NamedTuple):
+    """What a task shares with the pool that runs it.
+
+    A worker process has one, set by :func:`init_worker` (the process belongs to one pool); a
+    thread pool's workers are threads of the server, possibly of several pools (tests, the
+    viewer's), so a thread pool hands its channel to every task (:func:`run_task`).
+
+    Attributes:
+        progress: the queue of (seq, fraction, message) reports (and the READY messages).
+        cancelled: the shared array of cancelled task tokens (a ring of CANCEL_SLOTS).
+        memory_limit: [bytes] the worker's address-space limit named by a 507, or None.
+    """
+
+    progress: object
+    cancelled: object
+    memory_limit: int | None = None
+
+
+_process_channel: Channel | None = None  # a worker process's, from init_worker
+_task = threading.local()  # the token and channel of the task this thread runs
 
 
 class Paths(NamedTuple):
@@ -74,17 +92,15 @@ def init_worker(
         nice: niceness added to this process (a worker process only: a thread pool's workers
             are the server's threads, whose priority is the event loop's).
     """
-    global _progress_queue, _cancelled, _memory_limit
+    global _process_channel
     from app.blas import one_thread
 
     one_thread()  # a spawned worker may come from a process that did not set it (create_app under uvicorn)
-    _progress_queue = progress_queue
-    _cancelled = cancelled
+    _process_channel = Channel(progress_queue, cancelled, memory_limit)
     if memory_limit is not None:
         import resource
 
         resource.setrlimit(resource.RLIMIT_AS, (memory_limit, memory_limit))
-        _memory_limit = memory_limit
     if nice:
         os.nice(nice)
     if warm is not None:
@@ -92,14 +108,17 @@ def init_worker(
             warm_up(*warm)
         except Exception:  # a failing warm-up shows on the first request instead
             pass
-    if _progress_queue is not None:
-        _progress_queue.put((READY, os.getpid(), ""))
+    if progress_queue is not None:
+        progress_queue.put((READY, os.getpid(), ""))
 
 
-def run_task(token: int, fn, args: tuple):
+def run_task(token: int, fn, args: tuple, channel: Channel | None = None):
     """``fn(*args)`` as the pool's task ``token``: its progress reports raise CancelledError once
-    the token is cancelled (the pool terminates the worker if it does not stop soon enough)."""
-    _task.token = token
+    the token is cancelled (the pool terminates the worker if it does not stop soon enough).
+
+    ``channel``: the pool's (a thread pool's); None in a worker process, whose own is used.
+    """
+    _task.token, _task.channel = token, channel if channel is not None else _process_channel
     try:
         if is_cancelled(token):  # cancelled while queued
             return cancelled_tuple()
@@ -107,7 +126,12 @@ def run_task(token: int, fn, args: tuple):
     except MemoryError:  # beyond the worker's limit outside the guarded work (e.g. unpickling)
         return memory_tuple()
     finally:
-        _task.token = None
+        _task.token = _task.channel = None
+
+
+def _channel() -> Channel | None:
+    """The channel of the task this thread runs (None outside a pool: a direct call)."""
+    return getattr(_task, "channel", None)
 
 
 def cancelled_tuple(message: str = "the job was cancelled") -> tuple:
@@ -135,9 +159,10 @@ def _robot(key: str, paths: Paths):
 
 
 def is_cancelled(token: int | None) -> bool:
-    if token is None or _cancelled is None:
+    ch = _channel()
+    if token is None or ch is None or ch.cancelled is None:
         return False
-    return token in _cancelled[:]
+    return token in ch.cancelled[:]
 
 
 def _stopping(seq: int | None) -> bool:
@@ -147,18 +172,20 @@ def _stopping(seq: int | None) -> bool:
 
 def _progress(seq: int | None):
     last = [0.0, -1.0]
+    ch = _channel()
+    queue = ch.progress if ch is not None else None
 
     def report(fraction: float, message: str = "") -> None:
         if _stopping(seq):
             raise CancelledError("the job was cancelled")
         now = time.monotonic()
         if (
-            _progress_queue is not None
+            queue is not None
             and seq is not None
             and (now - last[0] > 0.05 or fraction - last[1] >= 0.01 or fraction >= 1.0)
         ):
             last[0], last[1] = now, fraction
-            _progress_queue.put((seq, float(fraction), str(message)[:200]))
+            queue.put((seq, float(fraction), str(message)[:200]))
 
     return report
 
@@ -166,9 +193,9 @@ def _progress(seq: int | None):
 def _started(seq: int | None) -> None:
     if _stopping(seq):
         raise CancelledError("the job was cancelled")
-    if seq is not None:
-        if _progress_queue is not None:
-            _progress_queue.put((seq, 0.0, "started"))
+    ch = _channel()
+    if seq is not None and ch is not None and ch.progress is not None:
+        ch.progress.put((seq, 0.0, "started"))
 
 
 def _walk_failure(exc: Exception) -> tuple | None:
@@ -196,7 +223,8 @@ def _guarded(work, failure=lambda exc: None) -> tuple:
 
 
 def memory_tuple() -> tuple:
-    return ("error", MemoryLimitError(_memory_limit))
+    ch = _channel() or _process_channel
+    return ("error", MemoryLimitError(ch.memory_limit if ch is not None else None))
 
 
 def compute_walk(

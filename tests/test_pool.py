@@ -162,3 +162,30 @@ def test_retry_after_follows_the_measured_drain_rate():
     p._completions.clear()
     p._completions.extend([now + 2.0 * i for i in range(3)])  # 0.5 completions/s
     assert p.retry_after() == 10
+
+
+def test_two_thread_pools_in_one_process_keep_their_own_progress_and_cancellations():
+    """Each thread pool hands its own channel to its tasks (issue 15: no module global that the
+    pool started last would own): a cancellation in one is not seen by the other's task of the same
+    token, and a task's progress goes to its own pool's listener."""
+    from app.worker import Paths, compute_walk
+    from engine.planning.footsteps import plan_walk
+    from engine.robots.params import TALOS
+
+    got: dict[str, list] = {"a": [], "b": []}
+    a = WorkerPool("thread", 1, queue_bound=4, on_progress=lambda *m: got["a"].append(m))
+    b = WorkerPool("thread", 1, queue_bound=4, on_progress=lambda *m: got["b"].append(m))
+    a.start()
+    b.start()
+    try:
+        b.cancel(7)  # b's task 7, which a knows nothing of
+        plan = plan_walk(TALOS, 1)
+        r = a.submit_task(compute_walk, "talos", Paths(), plan, "cart_table", {}, (), None, 7, token=7).result(GUARD)
+        assert r[0] == "ok", r
+        wait_for(lambda: got["a"], "a's progress report")
+        assert got["a"][0][:2] == (7, 0.0) and got["b"] == []
+        r = b.submit_task(compute_walk, "talos", Paths(), plan, "cart_table", {}, (), None, 7, token=7).result(GUARD)
+        assert r[0] == "error" and isinstance(r[1], CancelledError)  # b's own cancellation holds in b
+    finally:
+        a.shutdown()
+        b.shutdown()
