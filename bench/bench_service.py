@@ -23,8 +23,9 @@ import asyncio
 import json
 import os
 import signal
-import threading
 import statistics
+import subprocess
+import threading
 import sys
 import time
 from pathlib import Path
@@ -134,28 +135,42 @@ def health_while_busy(base: str, body: dict) -> list[float]:
     return lat
 
 
+PROBE = """
+import json, signal, sys, threading, time, httpx
+stop = threading.Event()
+signal.signal(signal.SIGTERM, lambda *a: stop.set())
+lat = []
+with httpx.Client(base_url=sys.argv[1], timeout=10) as c:
+    print("up", flush=True)
+    while not stop.is_set():
+        t0 = time.perf_counter()
+        c.get("/api/v1/health").raise_for_status()
+        lat.append(time.perf_counter() - t0)
+        stop.wait(0.02)
+print(json.dumps(lat), flush=True)
+"""
+
+
 class HealthProbe:
-    """/health latencies from a thread of its own while a load runs (its client never waits on a walk)."""
+    """/health latencies from a process of its own while a load runs: a client apart from the load's.
+
+    A thread of this process (as before) shares the GIL with the load's 32 clients, which parse
+    0.3 MB answers in pure Python (h11): its requests waited for the GIL, at most a switch interval
+    (5 ms) each time, several times a request, and that was counted as the service's latency.
+    """
 
     def __init__(self, base: str) -> None:
-        self.base, self.lat, self._stop = base, [], threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        with httpx.Client(base_url=self.base, timeout=10) as c:
-            while not self._stop.is_set():
-                t0 = time.perf_counter()
-                c.get("/api/v1/health").raise_for_status()
-                self.lat.append(time.perf_counter() - t0)
-                self._stop.wait(0.02)
+        self.base, self.lat = base, []
 
     def __enter__(self):
-        self._t.start()
+        self._p = subprocess.Popen([sys.executable, "-c", PROBE, self.base], stdout=subprocess.PIPE, text=True)
+        self._p.stdout.readline()  # its client is up
         return self
 
     def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._t.join()
+        self._p.send_signal(signal.SIGTERM)
+        out, _ = self._p.communicate(timeout=60)
+        self.lat = json.loads(out.strip().splitlines()[-1])
 
 
 LONG = {"engine": "offline", "walk": {"steps": 190, "stride": 0.2}}
@@ -182,6 +197,15 @@ def cpu_ticks(pid: int) -> int:
         return int(f[11]) + int(f[12])
     except OSError:
         return 0
+
+
+def loop_sched(pid: int) -> tuple[int, int]:
+    """(on-CPU, waiting in the run queue) [ns] of the server's main thread, the event loop's (schedstat)."""
+    try:
+        on, wait = Path(f"/proc/{pid}/task/{pid}/schedstat").read_text().split()[:2]
+        return int(on), int(wait)
+    except (OSError, ValueError):
+        return 0, 0
 
 
 def recovery(base: str, server_pid: int) -> tuple[float, float, int]:
@@ -304,6 +328,9 @@ def main() -> None:
     ap.add_argument("--load-only", action="store_true", help="only the POST /walks load table")
     ap.add_argument("--no-whole-body", action="store_true", help="the load table without the whole-body rows")
     ap.add_argument(
+        "--rss-requests", type=int, default=None, help="requests of the RSS block (default 1000, 250 with --quick)"
+    )
+    ap.add_argument(
         "--against",
         type=Path,
         action="append",
@@ -344,17 +371,29 @@ def main() -> None:
             return integrity(base, pid, args.quick)
         print("\nPOST /walks, 10 steps (2601 samples, ~0.3 MB JSON)")
         print(
+            "(loop CPU / loop wait: the event loop's thread on a core / runnable but waiting for one, per request [ms];\n"
+            " server CPU: all the server's threads per request [ms], from /proc: these move less with the machine's load)"
+        )
+        print(
             f"{'engine':<12}{'whole-body':<12}{'clients':>8}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}{'req/s':>8}{'errors':>8}{'/health p99 ms':>16}"
+            f"{'server CPU':>12}{'loop CPU':>10}{'loop wait':>11}"
         )
         for engine, whole in cases:
             body = {**walk, "engine": engine, **({"include": {"joints": True, "multibody": True}} if whole else {})}
             for clients in (1, 8, 32):
                 total = int((30 if whole else 200) * scale * (1 if clients == 1 else 2)) + clients
                 with HealthProbe(base) as probe:
+                    c0, s0 = cpu_ticks(pid), loop_sched(pid)
                     r = asyncio.run(load(base, body, clients, total, budget=(20.0 if not whole else 40.0) * scale + 5))
+                    c1, s1 = cpu_ticks(pid), loop_sched(pid)
                 hp = pct(probe.lat, 0.99) * 1e3 if probe.lat else float("nan")
+                n = max(1, r["n"])
+                srv = (c1 - c0) / os.sysconf("SC_CLK_TCK") / n * 1e3
+                loop_cpu, loop_wait = ((b - a) / 1e6 / n for a, b in zip(s0, s1))
+                flag = "" if clients < 32 or hp < 50 else "  (/health target < 50 ms: NOT met)"
                 print(
                     f"{engine:<12}{str(whole):<12}{clients:>8}{r['n']:>6}{r['p50'] * 1e3:>9.1f}{r['p99'] * 1e3:>9.1f}{r['rps']:>8.1f}{r['errors']:>8}{hp:>16.1f}"
+                    f"{srv:>12.1f}{loop_cpu:>10.1f}{loop_wait:>11.1f}{flag}"
                 )
         if not wb:
             print("(whole-body part not available: only without it)")
@@ -375,20 +414,45 @@ def main() -> None:
 
         integrity(base, pid, args.quick)
 
-        n_total = int(1000 * scale)
-        print(f"\nRSS over {n_total} requests (8 clients), KiB: server / server + workers")
-        rows = [tree_rss(pid)]
-        done = 0
-        while done < n_total:
-            asyncio.run(load(base, {**walk, "engine": "cart_table"}, 8, n_total // 5, budget=60))
-            done += n_total // 5
-            rows.append(tree_rss(pid))
-            print(f"  after {done:>5}: {rows[-1][0]:>8} / {rows[-1][1]:>8}")
-        hwm = rss_kib(pid)[1]
-        growth = rows[-1][1] - rows[1][1]
+        n_total = int(args.rss_requests or 1000 * scale)
+        rss_block(base, pid, {**walk, "engine": "cart_table"}, n_total)
+
+
+def rss_block(base: str, pid: int, body: dict, n_total: int, blocks: int = 5) -> None:
+    """RSS of the server and of each worker over ``n_total`` requests, with the verdicts kept apart.
+
+    The server must be flat. A worker's RSS is not a leak by growing once: after the load table's
+    whole-body rows its heap holds freed pages that glibc keeps, and the first cart-table walks touch
+    them again (its "warm-up", printed as such); a leak is growth that goes on, so the workers'
+    verdict is their growth over the second half of the run (plateau: under 2 % of their RSS).
+    """
+    print(f"\nRSS over {n_total} requests (8 clients), KiB: server / each worker")
+    rows = [(rss_kib(pid)[0], [rss_kib(w)[0] for w in worker_pids(pid)])]
+    print(f"  before     : {rows[0][0]:>8} / {rows[0][1]}")
+    per = max(1, n_total // blocks)
+    done = 0
+    while done < n_total:
+        asyncio.run(load(base, body, 8, per, budget=120))
+        done += per
+        rows.append((rss_kib(pid)[0], [rss_kib(w)[0] for w in worker_pids(pid)]))
+        print(f"  after {done:>5}: {rows[-1][0]:>8} / {rows[-1][1]}")
+    hwm = rss_kib(pid)[1]
+    server = rows[-1][0] - rows[1][0]
+    print(
+        f"  server: peak (VmHWM) {hwm} KiB; growth from the first {per} requests to the last: {server} KiB"
+        f" ({'flat' if abs(server) < 0.05 * rows[1][0] else 'NOT flat'}; target: flat, under 5 %)"
+    )
+    mid = rows[len(rows) // 2]
+    if len(rows[1][1]) == len(mid[1]) == len(rows[-1][1]):  # no worker replaced meanwhile
+        warm = sum(mid[1]) - sum(rows[1][1])
+        late = sum(rows[-1][1]) - sum(mid[1])
+        verdict = "plateau" if late < 0.02 * sum(mid[1]) else "STILL GROWING"
         print(
-            f"  server peak (VmHWM) {hwm} KiB; growth from the first {n_total // 5} to the last: {growth} KiB ({'flat' if abs(growth) < 0.05 * rows[1][1] else 'NOT flat'})"
+            f"  workers: warm-up growth (requests {per}..{(len(rows) // 2) * per}) {warm} KiB, then to the last {late} KiB"
+            f" ({verdict}; target: plateau, under 2 % over the second half)"
         )
+    else:
+        print("  workers: a worker was replaced during the run; no verdict")
 
 
 if __name__ == "__main__":
