@@ -192,3 +192,25 @@ def test_a_robot_is_built_once_per_process_and_shared():
     assert catalog.get("talos") is talos
     assert worker._robot("talos", worker.Paths()) is talos
     assert not hasattr(catalog, "_cache") and not hasattr(worker, "_robots")
+
+
+def test_the_catalog_lists_the_robots_folder_again_only_when_it_changes(tmp_path, monkeypatch):
+    """Every request checks its robot name against the catalog's names: the folder is scanned
+    once per change of its mtime (a robot file added, removed or renamed), not once per request."""
+    import os
+
+    import app.robots as robots
+
+    scans = []
+    real = robots.robot_names
+    monkeypatch.setattr(robots, "robot_names", lambda **kw: scans.append(1) or real(**kw))
+    catalog = robots.RobotCatalog([], tmp_path)
+    first = catalog.names()
+    assert "talos" in first and catalog.names() == first and catalog.names() == first and len(scans) == 1
+    (tmp_path / "nao.toml").write_text("")
+    os.utime(tmp_path, ns=(1, os.stat(tmp_path).st_mtime_ns + 1))  # a new mtime even on a coarse clock
+    assert "nao" in catalog.names() and len(scans) == 2
+    (tmp_path / "nao.toml").rename(tmp_path / "nao2.toml")
+    os.utime(tmp_path, ns=(1, os.stat(tmp_path).st_mtime_ns + 1))
+    names = catalog.names()
+    assert "nao" not in names and "nao2" in names and len(scans) == 3
