@@ -189,3 +189,17 @@ def test_two_thread_pools_in_one_process_keep_their_own_progress_and_cancellatio
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_worker_processes_run_at_the_niceness_asked_and_the_server_keeps_its_own():
+    """settings.worker_nice: the walks take the CPU the event loop leaves (docs/results.md, service)."""
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    p = WorkerPool("process", 1, queue_bound=4, nice=5)
+    p.start()
+    try:
+        p.warm_up()
+        pid = p.submit_task(os.getpid).result(GUARD)
+        assert os.getpriority(os.PRIO_PROCESS, pid) == min(19, own + 5)
+        assert os.getpriority(os.PRIO_PROCESS, 0) == own
+    finally:
+        p.shutdown()
