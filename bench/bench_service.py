@@ -6,11 +6,13 @@
 Starts uvicorn on a free 127.0.0.1 port (a subprocess, as `quadgait serve` runs), then prints:
 p50/p99 latency, throughput and errors of POST /walks (cart_table; online1 when present; with and
 without the whole-body part when available) at 1, 8 and 32 concurrent clients, with the p99 of
-/health probed meanwhile; the time to the first WebSocket "samples" message; the service's
+/health probed meanwhile from a process of its own, and per request the server's CPU, its event loop's
+CPU and the loop's wait for a core (/proc: figures that move less with the machine's load than latencies); the time to the first WebSocket "samples" message; the service's
 integrity (the time from SIGKILL of a busy worker to the next walk answered 200 and to /health
 "ok"; the time from a cancellation to its task stopped, for DELETE /jobs/{id}, a closed WebSocket
-and an HTTP client that disconnects, each on a 190-step offline walk, which the linear-time engine still computes for seconds); the server's RSS (and its
-workers') over 1,000 requests.
+and an HTTP client that disconnects, each on a 190-step offline walk, which the linear-time engine still computes for seconds); the RSS of
+the server and of each worker over 1,000 requests (--rss-requests), the server's verdict (flat) apart from the
+workers' (warm-up over the first half, plateau over the second).
 Targets: walk without whole-body p50 < 30 ms at 1 client; first WS samples within 50 ms; 0 errors
 under load; /health p99 < 50 ms under load; recovery < 5 s; cancellation < 0.5 s.
 These latencies are measured here, never asserted by the tests (tests/test_server_live.py checks the answers).
