@@ -35,6 +35,7 @@ from engine.errors import (
     ConvergenceError,
     DivergenceError,
     EngineError,
+    ExportError,
     IKError,
     ModelError,
     ModelNotIdentifiedError,
@@ -60,6 +61,7 @@ def test_a_422_types_its_detail_with_the_class_name_in_snake_case():
         IKError,
         ConvergenceError,
         UnknownEngineError,
+        ExportError,  # a part or format the pattern cannot be exported in (query parameter)
     }
 
 
