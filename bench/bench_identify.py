@@ -30,6 +30,7 @@ from engine.planning.footsteps import plan_walk
 from engine.robots.registry import load_robot
 
 SHIPPED_REPORT = REPO_ROOT / "engine" / "data" / "talos_ts5000_fit_report.json"
+CLASS = "feet_input"  # the shipped model class (the reports hold one section per class)
 
 
 def load() -> str:
@@ -47,9 +48,9 @@ def talos_run(plans: int) -> dict:
         what=f"talos, {plans} plans",
         wall=wall,
         parent_cpu=time.process_time() - c0,
-        ratio=rep["shipped"]["held_out"]["ratio_rms"],
-        ratio_excited=rep["shipped"]["held_out_excited"]["ratio_rms"],
-        sections=rep["shipped"]["sections"],
+        ratio=rep[CLASS]["held_out"]["ratio_rms"],
+        ratio_excited=rep[CLASS]["held_out_excited"]["ratio_rms"],
+        sections=rep[CLASS]["sections"],
         load=f"{la} -> {load()}",
     )
 
@@ -69,9 +70,9 @@ def first_walk(name: str) -> dict:
         what=f"{robot.name}: no model -> first online2 walk (identify {rep['dataset']['plans']} plans)",
         wall=wall,
         identify=t_id,
-        ratio=rep["shipped"]["held_out"]["ratio_rms"],
-        ratio_excited=rep["shipped"]["held_out_excited"]["ratio_rms"],
-        sections=rep["shipped"]["sections"],
+        ratio=rep[CLASS]["held_out"]["ratio_rms"],
+        ratio_excited=rep[CLASS]["held_out_excited"]["ratio_rms"],
+        sections=rep[CLASS]["sections"],
         load=f"{la} -> {load()}",
     )
 
@@ -82,7 +83,7 @@ def main() -> None:
     ap.add_argument("--no-hrp4c", action="store_true")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
-    shipped = json.loads(SHIPPED_REPORT.read_text())["shipped"]
+    shipped = json.loads(SHIPPED_REPORT.read_text())[CLASS]
     rows = [talos_run(int(p)) for p in args.plans.split(",") if p.strip()]
     if not args.no_hrp4c and HRP4C_DIR.is_dir():
         rows.append(first_walk("hrp4c"))  # robots/hrp4c.toml, its description in HRP4C_DIR
