@@ -285,18 +285,10 @@ def growth_table(rows: list[dict], repeat: int) -> list[str]:
         "",
         f"Offline's conjugate-gradient iterations: {first['offline_cg']} ({first['steps']} steps) and {last['offline_cg']} ({last['steps']} steps)."
         f" The shipped TALOS model's slowest second-block mode has |lambda| = {rho:.5f} (time constant {0.005 / (1 - rho):.0f} s): it"
-        " couples the whole walk, and with the banded cart-table preconditioner alone the count grew with the walk (17 to 33 from"
-        " 10 to 200 steps, session 4). The preconditioner now carries that mode's state, once per knot interval, as unknowns of"
-        " the banded factor (engine/engines/slow_mode.py), and the count no longer grows.",
-        "",
-        "Before issue 16 (the engine of commit f4bff3b: dense (N, l) responses of the jerk B-splines, a dense normal matrix), run"
-        " beside this one in one process on the model above, CPU time best of 2-3, peak by tracemalloc: 10 steps 553 ms / 55 MB"
-        " (this engine 88 ms / 4 MB), 20 steps 1,634 ms / 172 MB (133 ms / 6 MB), 40 steps 11,603 ms / 602 MB (352 ms / 12 MB): N^2.3,"
-        " 80 and 200 steps not run (the issue saw about 1 GB at 190 steps). Their patterns agree to 2.4e-7 m at the default"
-        " tolerance and 3e-12 m at a tight one, and the multi-body ZMPs of the two 10-step patterns to 2e-8 m. The on-line"
-        " engines stepped: 30.4 / 41.0 us per sample in that commit's table (10-step walk, a lighter load); the steppers of that commit"
-        " beside these in one process (10-step walk, best of 6, load average 18): online1 47.0 -> 23.1 us per sample of CPU time,"
-        " online2 62.0 -> 29.0, the cart-table stepper (unchanged) 13.4.",
+        " couples the whole walk; the preconditioner carries that mode's state, once per knot interval, as unknowns of the"
+        " banded factor (engine/engines/slow_mode.py). CG iterations per Gauss-Newton iteration:"
+        f" {first['offline_cg'] / first['offline_iterations']:.1f} ({first['steps']} steps),"
+        f" {last['offline_cg'] / last['offline_iterations']:.1f} ({last['steps']} steps).",
         "",
         "Targets (issue 16):",
         "",
