@@ -24,6 +24,8 @@ on-line engines stepped.
 from __future__ import annotations
 
 import argparse
+import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -34,14 +36,20 @@ from engine.engines import ENGINES, get_engine
 from engine.engines.base import options_from_dict
 from engine.generate import engine_model, generate, make_stepper
 from app.settings import Settings
+from engine.models.store import ModelStore
 from engine.planning.footsteps import plan_walk
 from engine.planning.timeline import build_timeline
 from engine.robots.registry import load_robot
 from engine.streaming import OnlineSession
 
-# the shipped models and the user's (HRP-4C's, identified once by ensure_model): the store of the
-# settings (QUADGAIT_MODEL_DIR, else the user's cache), as the CLI and the service build it
-MODELS = Settings().model_store()
+# the shipped models and the ones identified here (HRP-4C's, the G1's, by ensure_model): the folder of
+# QUADGAIT_MODEL_DIR when given (to reuse models identified once), else a temporary one, never the
+# user's model cache (a benchmark must not write it)
+MODELS = (
+    Settings().model_store()
+    if os.environ.get("QUADGAIT_MODEL_DIR")
+    else ModelStore(tempfile.mkdtemp(prefix="quadgait-bench-models-"))
+)
 
 FIGURES = REPO_ROOT / "docs" / "figures"
 FIGURE_OF = {"offline": "Fig. 5-6", "online1": "Fig. 8", "online2": "Fig. 10", "cart_table": "baseline"}
