@@ -43,6 +43,17 @@ def load() -> str:
     return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
 
+def say(lines: list[str], text: str) -> None:
+    """One line of the report: printed now, and kept for docs/results.md."""
+    lines.append(text)
+    print(text)
+
+
+def meets(ratio: float) -> str:
+    """The verdict of a throughput ratio against the issue's target (at least 0.90)."""
+    return "met" if ratio >= 0.9 else "not met"
+
+
 def children_cpu() -> float:
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
@@ -83,12 +94,12 @@ def lazy_read(n_rows: int, lines: list[str]) -> None:
         one = data.to_table(filter=pds.field("row") == n // 2)
         com = array(one, "com", 0)
         t_row = time.perf_counter() - t0
-        lines.append(
+        say(
+            lines,
             f"lazy reading of a {n:,}-row multi-body data set ({size / 1e9:.2f} GB in {len(list(folder.iterdir()))} part files):"
             f" open + count {t_open * 1e3:.0f} ms, two scalar columns of every row {t_col * 1e3:.0f} ms"
-            f" ({verdicts.nbytes / 1e6:.1f} MB in memory), one row with its arrays {t_row * 1e3:.0f} ms (CoM {com.shape})"
+            f" ({verdicts.nbytes / 1e6:.1f} MB in memory), one row with its arrays {t_row * 1e3:.0f} ms (CoM {com.shape})",
         )
-        print(lines[-1])
 
 
 def main() -> None:
@@ -105,8 +116,8 @@ def main() -> None:
         {"generate": {"count": args.walks, "seed": 0}, "engines": ["cart_table"], "include": {"multibody": True}}
     )
     robot = load_robot("talos")
-    lines = [f"load average at start {load()} (1/5/15 min); {args.workers} processes; {args.walks} walks"]
-    print(lines[0])
+    lines: list[str] = []
+    say(lines, f"load average at start {load()} (1/5/15 min); {args.workers} processes; {args.walks} walks")
 
     sample = tasks(spec, robot.params)[: args.bare_walks]
     generate(sample[0].plan, robot, "cart_table", include=sample[0].include)  # warm: gains and IK built once
@@ -119,10 +130,10 @@ def main() -> None:
     all_samples = sum(t.plan.n_samples() for t in tasks(spec, robot.params))
     bare = len(sample) / bare_wall
     bare_sps = bare_samples / bare_wall
-    lines.append(
-        f"bare loop over generate: {len(sample)} walks, {bare:.2f} walks/s on 1 process ({bare_cpu / len(sample) * 1e3:.0f} ms CPU/walk)"
+    say(
+        lines,
+        f"bare loop over generate: {len(sample)} walks, {bare:.2f} walks/s on 1 process ({bare_cpu / len(sample) * 1e3:.0f} ms CPU/walk)",
     )
-    print(lines[-1])
 
     with tempfile.TemporaryDirectory() as d:
         c0, p0 = children_cpu(), time.process_time()
@@ -130,25 +141,25 @@ def main() -> None:
         local_cpu, parent_cpu = children_cpu() - c0, time.process_time() - p0
         local_core = local.walks_per_second / local.workers
         local_sps = all_samples / local.seconds / local.workers
-        lines.append(
+        say(
+            lines,
             f"local pool: {local.computed} walks in {local.seconds:.1f} s, {local.walks_per_second:.2f} walks/s,"
             f" {local_core:.2f} walks/s per process ({local_cpu / max(local.computed, 1) * 1e3:.0f} ms CPU/walk in the workers),"
-            f" {local.failed} failed"
+            f" {local.failed} failed",
         )
-        print(lines[-1])
         ratio_pool = local_sps / bare_sps
-        lines.append(
-            f"pool per core / bare loop (samples/s, wall): {ratio_pool:.3f} (target >= 0.90: {'met' if ratio_pool >= 0.9 else 'not met'})"
+        say(
+            lines,
+            f"pool per core / bare loop (samples/s, wall): {ratio_pool:.3f} (target >= 0.90: {meets(ratio_pool)})",
         )
-        print(lines[-1])
         bare_k = bare_cpu / bare_samples * 1e3
         work_k, parent_k = local_cpu / all_samples * 1e3, parent_cpu / all_samples * 1e3
-        lines.append(
+        say(
+            lines,
             f"CPU per 1,000 samples: bare {bare_k * 1e3:.0f} ms, pool {(work_k + parent_k) * 1e3:.0f} ms (workers"
             f" {work_k * 1e3:.0f} + parent, the data set: {parent_k * 1e3:.0f}); bare/pool {bare_k / (work_k + parent_k):.3f}"
-            " (the same target on CPU time: >= 0.90)"
+            " (the same target on CPU time: >= 0.90)",
         )
-        print(lines[-1])
         if not args.no_ray:
             from engine.batch.ray_executor import RayExecutor
 
@@ -161,20 +172,16 @@ def main() -> None:
                 ray_ex.close()
             ray_core = on_ray.walks_per_second / on_ray.workers
             ray_sps = all_samples / on_ray.seconds / on_ray.workers
-            lines.append(
+            say(
+                lines,
                 f"Ray (local, {on_ray.workers} CPUs; start-up {start:.1f} s not counted): {on_ray.computed} walks in"
-                f" {on_ray.seconds:.1f} s, {on_ray.walks_per_second:.2f} walks/s, {ray_core:.2f} walks/s per CPU, {on_ray.failed} failed"
+                f" {on_ray.seconds:.1f} s, {on_ray.walks_per_second:.2f} walks/s, {ray_core:.2f} walks/s per CPU, {on_ray.failed} failed",
             )
-            print(lines[-1])
             ratio_ray = ray_sps / local_sps
-            lines.append(
-                f"Ray per core / local pool per core: {ratio_ray:.3f} (target >= 0.90: {'met' if ratio_ray >= 0.9 else 'not met'})"
-            )
-            print(lines[-1])
+            say(lines, f"Ray per core / local pool per core: {ratio_ray:.3f} (target >= 0.90: {meets(ratio_ray)})")
     if args.lazy_rows:
         lazy_read(args.lazy_rows, lines)
-    lines.append(f"load average at end {load()}")
-    print(lines[-1])
+    say(lines, f"load average at end {load()}")
     if args.write:
         cmd = f"./dev run python bench/bench_batch.py --walks {args.walks} --bare-walks {args.bare_walks} --workers {args.workers}"
         write_section(
