@@ -69,7 +69,8 @@ def test_a_batch_job_writes_its_data_set_and_lists_it(client):
 
 
 def test_a_cancelled_batch_stops_and_keeps_its_rows(client):
-    r = client.post("/api/v1/batches", json={"generate": {"count": 5000, "seed": 2}, "engines": ["cart_table"]})
+    # 1000 rows: many seconds of walks on two workers (the cancel lands mid-batch), 1 s to draw the plans up front
+    r = client.post("/api/v1/batches", json={"generate": {"count": 1000, "seed": 2}, "engines": ["cart_table"]})
     assert r.status_code == 202, r.text
     job = r.json()["id"]
     deadline = time.monotonic() + 120
@@ -85,4 +86,4 @@ def test_a_cancelled_batch_stops_and_keeps_its_rows(client):
     from engine.batch.dataset import BatchDataset
 
     kept = len(BatchDataset(folder).recover())
-    assert 0 < kept < 5000
+    assert 0 < kept < 1000

@@ -278,7 +278,7 @@ def test_a_batch_killed_half_way_resumes_to_the_rows_of_an_uninterrupted_run(tmp
     assert comparable(out) == comparable(tmp_path / "whole")
 
 
-def test_cli_batch_writes_the_data_set_and_names_a_bad_field(tmp_path):
+def test_cli_batch_writes_the_data_set_and_names_a_bad_field(tmp_path, capsys):
     good = tmp_path / "good.json"
     good.write_text(json.dumps([{"walk": {"steps": 2}, "engine": "cart_table"}]))
     bad = tmp_path / "bad.json"
@@ -287,14 +287,11 @@ def test_cli_batch_writes_the_data_set_and_names_a_bad_field(tmp_path):
 
     assert main(["batch", str(good), "--out", str(tmp_path / "d"), "--workers", "1", "--no-progress"]) == 0
     assert load_spec(good).size == open_dataset(tmp_path / "d").count_rows() == 1
-    r = subprocess.run(
-        [sys.executable, "-m", "app.cli", "batch", str(bad), "--out", str(tmp_path / "e")],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert r.returncode == 2 and "walks[0].walk.steps" in r.stderr
+    capsys.readouterr()
+    # in this process (`python -m app.cli` exits with main's code): a new interpreter would cost seconds of imports
+    assert main(["batch", str(bad), "--out", str(tmp_path / "e")]) == 2
+    assert "walks[0].walk.steps" in capsys.readouterr().err
+    assert not (tmp_path / "e").exists()  # refused before anything is written
 
 
 @pytest.mark.slow

@@ -16,7 +16,7 @@ import pytest
 
 from engine.errors import RobotError
 from engine.robots import derive
-from engine.robots.check import check_robot, family_problems
+from engine.robots.check import family_problems
 from engine.robots.derive import derive_robot, inscribed_rectangle
 from engine.robots.registry import example_robot_data_dir, load_robot_file
 from tests.g1 import G1_URDF
@@ -100,7 +100,7 @@ def test_g1_step_limits_are_checked_by_the_ik(g1):
     # the G1's ankle roll (+-0.26 rad) stops its sideways step short of the leg-scaled guess
     assert "shrunk" in derived.why("step_limits.max_lateral")
     assert "left_ankle_roll_joint" in derived.why("step_limits.max_lateral")
-    assert check_robot(path) == []
+    # (that the shrunk file passes `robot check` is test_cli_robot_init_and_check's: the same check, seconds)
     # a file asking for more than the IK follows within the joint limits names the key to change
     robot = load_robot_file(path, cache=False)
     lim = robot.params.limits
@@ -150,15 +150,21 @@ def test_romeo_derives_and_loads(tmp_path):
         assert data.oMf[robot.model.getFrameId(robot.sole_frames[side])].translation[2] == pytest.approx(0.0, abs=1e-9)
 
 
-def test_cli_robot_init_and_check(tmp_path, capsys):
+def test_cli_robot_init_and_check(g1, tmp_path, capsys):
     from app.cli import main
 
+    derived, checked = g1  # derived with the IK check (the fixture): its file is the one `robot check` passes
     out = tmp_path / "g1x.toml"
-    assert main(["robot", "init", str(G1_URDF), "--out", str(out)]) == 0
+    # --no-check: the guesses alone (the IK check of the derive is the fixture's, seconds; not repeated here)
+    assert main(["robot", "init", str(G1_URDF), "--out", str(out), "--no-check"]) == 0
     err = capsys.readouterr().err
     assert "sole_frames.left:" in err and "step_limits.max_lateral:" in err
     assert 'name = "g1x"' in out.read_text()  # the file's stem is its one name
-    assert main(["robot", "check", str(out)]) == 0
+    # unchecked, the leg-scaled sideways step is past the G1's ankle roll: `robot check` names the key
+    assert main(["robot", "check", str(out)]) == 2
+    report = capsys.readouterr().out
+    assert "step_limits.max_lateral" in report and "ankle_roll_joint" in report
+    assert main(["robot", "check", str(checked)]) == 0
     assert "no problem" in capsys.readouterr().out
     broken = tmp_path / "broken.toml"
     broken.write_text(

@@ -211,7 +211,9 @@ def test_a_diverging_engine_returns_an_error_not_a_pattern(plan, engine):
             plan,
             TALOS,
             engine,
-            {"max_iterations": 5} if engine == "offline" else None,
+            # two Gauss-Newton steps: the second starts from the diverged first (metres of ZMP change), where a
+            # raw overflow would show; each further step costs a second of CG and checks the same path
+            {"max_iterations": 2} if engine == "offline" else None,
             model=stored(synthetic(0.1, 10.0)),
         )
     if isinstance(e.value, DivergenceError):

@@ -383,6 +383,7 @@ def test_plan_following_measures_each_stance_against_its_footstep():
         plan_stances(on, planned, footsteps[:2])
 
 
+@pytest.mark.slow  # two end-to-end MuJoCo walks (plan, online1, IK, simulation), seconds each
 @pytest.mark.parametrize(
     "command, moved",
     [
