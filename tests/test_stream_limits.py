@@ -118,7 +118,9 @@ def test_the_chunk_bound_is_the_setting(client, chunk, ok):
     else:
         m = msgs[0]
         assert m["type"] == "error" and m["status"] == 422
-        assert m["detail"] == [{"loc": ["body", "chunk"], "msg": "chunk must be at most 500", "type": "less_than_equal"}]
+        assert m["detail"] == [
+            {"loc": ["body", "chunk"], "msg": "chunk must be at most 500", "type": "less_than_equal"}
+        ]
 
 
 def test_a_first_message_over_the_size_bound_is_a_422(client):
