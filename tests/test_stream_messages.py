@@ -1,0 +1,188 @@
+"""The stream's error messages and its closing handshake (app.api.stream.Stream), on fake sockets.
+
+What a TestClient cannot make happen: a client that reads neither the error nor the close, a
+worker that dies under a stream (its error typed in ``error_type``, since the message's own
+``type`` is "error"), an engine error without an HTTP mapping (500 with the stream's request id).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from app.api.stream import Stream, _Ended
+from app.errors import error_body
+from app.failures import WorkerLostError
+from app.settings import Settings
+from engine.errors import EngineError
+
+
+class Socket:
+    """Records what the stream sends; ``stall_send`` / ``stall_close``: that call never completes."""
+
+    def __init__(self, stall_send: bool = False, stall_close: bool = False, request_id: str = "rid-7") -> None:
+        self.scope = {"state": {"request_id": request_id}}
+        self.sent: list[dict] = []
+        self.closed_with: tuple | None = None
+        self.stall_send, self.stall_close = stall_send, stall_close
+
+    async def send_text(self, text: str) -> None:
+        self.sent.append(json.loads(text))
+        if self.stall_send:
+            await asyncio.sleep(3600)
+
+    async def close(self, code: int = 1000, reason: str = "") -> None:
+        self.closed_with = (code, reason)
+        if self.stall_close:
+            await asyncio.sleep(3600)
+
+
+def run_end(ws: Socket, detail: str, wait: float | None) -> float:
+    """Stream.end on ``ws``; the seconds it took (it must raise _Ended)."""
+
+    async def main():
+        stream = Stream(ws, SimpleNamespace(settings=Settings(stream_send_timeout_seconds=0.3)))
+        t0 = time.monotonic()
+        with pytest.raises(_Ended):
+            await stream.end(408, detail, "some_kind", wait=wait)
+        assert stream.closed
+        return time.monotonic() - t0
+
+    return asyncio.run(main())
+
+
+def test_end_sends_the_error_then_closes_with_1008_and_the_reason_cut_to_120_characters():
+    ws = Socket()
+    detail = "x" * 80 + "y" * 80
+    run_end(ws, detail, None)
+    assert ws.sent == [{"type": "error", "status": 408, "detail": detail, "error_type": "some_kind"}]
+    assert ws.closed_with == (1008, detail[:120])
+
+
+@pytest.mark.parametrize("stall", ["send", "close", "both"])
+def test_end_gives_up_on_a_client_that_reads_nothing_within_its_wait(stall):
+    ws = Socket(stall_send=stall in ("send", "both"), stall_close=stall in ("close", "both"))
+    took = run_end(ws, "gone", 0.5)
+    # the error and the close share one wait: the close gets what the send left (at least 0.1 s)
+    assert took < 0.5 + 0.1 + 2.0  # returns (a hang would be the bug), with room for a loaded machine
+    if stall == "close":
+        assert took >= 0.45  # the send took no time: the close had the whole wait
+
+
+def test_end_without_a_wait_waits_the_send_timeout_setting():
+    took = run_end(Socket(stall_close=True), "gone", None)
+    assert 0.28 <= took < 0.3 + 2.0
+
+
+def engine_error_message(exc: EngineError) -> list[dict]:
+    ws = Socket()
+
+    async def main():
+        stream = Stream(ws, SimpleNamespace(settings=Settings()))
+        await stream.engine_error(exc, "body")
+
+    asyncio.run(main())
+    return ws.sent
+
+
+def test_a_worker_lost_under_a_stream_is_an_error_message_typed_worker_lost():
+    exc = WorkerLostError(-9, 3)
+    (msg,) = engine_error_message(exc)
+    status, body = error_body(exc, "rid-7", "body")
+    assert msg["type"] == "error" and msg["status"] == status == 503
+    assert msg["error_type"] == body["type"] == "worker_lost"
+    assert msg["detail"] == exc.message and "killed by signal 9" in msg["detail"]
+    assert (msg["exitcode"], msg["retryable"], msg["retry_after"]) == (-9, True, 3)
+
+
+def test_an_engine_error_without_an_http_answer_is_a_500_with_the_stream_s_request_id():
+    (msg,) = engine_error_message(EngineError("a bug"))
+    assert msg == {"type": "error", "status": 500, "detail": "internal server error", "request_id": "rid-7"}
+
+
+def test_a_422_engine_error_names_its_field_under_the_root():
+    from engine.errors import ParameterError
+
+    (msg,) = engine_error_message(ParameterError("steps must be at least 1", field="walk.steps"))
+    assert msg["type"] == "error" and msg["status"] == 422 and "error_type" not in msg
+    assert (
+        msg["detail"][0]["loc"] == ["body", "walk", "steps"] and msg["detail"][0]["msg"] == "steps must be at least 1"
+    )
+
+
+class Identification:
+    """A job whose state and progress move on each time the stream looks (app.jobs.Job's fields)."""
+
+    def __init__(self, states: list[str], progress: list[float], error=None) -> None:
+        self.id = "job-1"
+        self._states, self._progress = list(states), list(progress)
+        self.messages: list[str] = []
+        self.error = error
+        self.looks = 0
+
+    @property
+    def state(self) -> str:
+        self.looks += 1
+        s = self._states.pop(0) if len(self._states) > 1 else self._states[0]
+        if s == "running" and self._progress:
+            p = self._progress.pop(0)
+            self.progress = p
+            self.messages.append(f"walk {p:.4f}")
+        return s
+
+    progress = 0.0
+
+
+def identify_first(monkeypatch, job: Identification) -> tuple[bool, list[dict], list]:
+    import app.api.stream as stream_module
+
+    calls = []
+
+    def start(st, name, robot, plans, seed, rid, loop, auto=False):
+        calls.append(dict(name=name, plans=plans, seed=seed, rid=rid))
+        return job, True
+
+    monkeypatch.setattr(stream_module, "start_identification", start)
+    monkeypatch.setattr(stream_module, "IDENTIFY_POLL", 0.001)
+    ws = Socket()
+
+    async def main():
+        stream = Stream(ws, SimpleNamespace(settings=Settings(identify_plans=7)))
+        return await stream.identify_first("talos", SimpleNamespace(robot=object()))
+
+    return asyncio.run(main()), ws.sent, calls
+
+
+def test_a_stream_relays_its_identification_s_progress_from_queued_to_done(monkeypatch):
+    job = Identification(["queued", "queued", "running", "running", "running", "running", "done"], [0.12345, 0.5, 0.5])
+    ok, sent, calls = identify_first(monkeypatch, job)
+    assert ok is True
+    # the identification a stream starts is the service's default one (seed 0, the identify_plans
+    # setting), started for this stream's request
+    assert calls == [dict(name="talos", plans=7, seed=0, rid="rid-7")]
+    assert sent[0]["type"] == "progress" and sent[0]["fraction"] == 0.0 and "job-1" in sent[0]["message"]
+    assert sent[-1] == {"type": "progress", "fraction": 1.0, "message": "identification done (job job-1)"}
+    relayed = sent[1:-1]
+    assert all(m["type"] == "progress" and m["message"].startswith("identification: ") for m in relayed)
+    # waited through the queued looks; each change of the job's progress relayed once, to 3 decimals
+    fractions = [m["fraction"] for m in relayed]
+    assert 0.123 in fractions and 0.5 in fractions
+    assert all(a != b for a, b in zip(relayed, relayed[1:]))
+    assert relayed[-1]["message"] == "identification: walk 0.5000"
+
+
+@pytest.mark.parametrize(
+    "state, error, status, words",
+    [
+        ("failed", (500, {"detail": "boom"}), 500, "boom"),
+        ("cancelled", None, 409, "the identification of 'talos' was cancelled"),
+    ],
+)
+def test_a_stream_whose_identification_did_not_end_done_gets_its_error(monkeypatch, state, error, status, words):
+    ok, sent, _ = identify_first(monkeypatch, Identification(["queued", "running", state], [0.3], error))
+    assert ok is False
+    assert sent[-1] == {"type": "error", "status": status, "detail": words, "job": "job-1"}
