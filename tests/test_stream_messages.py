@@ -186,3 +186,30 @@ def test_a_stream_whose_identification_did_not_end_done_gets_its_error(monkeypat
     ok, sent, _ = identify_first(monkeypatch, Identification(["queued", "running", state], [0.3], error))
     assert ok is False
     assert sent[-1] == {"type": "error", "status": status, "detail": words, "job": "job-1"}
+
+
+def test_an_offline_stream_relays_the_engine_s_own_progress_and_gives_its_pool_slot_back():
+    """The iterative engine's reports reach the client as they are (not the worker's "started"),
+    the stream's walk counts in the pool's walk durations (the Retry-After) and frees its slot."""
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+
+    with TestClient(create_app(Settings(pool="thread", workers=1)), raise_server_exceptions=False) as c:
+        pool = c.app.state.quadgait.pool
+        before = len(pool._durations)
+        with c.websocket_connect("/api/v1/walks/stream") as ws:
+            ws.send_json({"engine": "offline", "walk": {"steps": 2}, "chunk": 70, "pace": "fast"})
+            msgs = [ws.receive_json()]
+            while msgs[-1]["type"] not in ("done", "error"):
+                msgs.append(ws.receive_json())
+        deadline = time.monotonic() + 10.0
+        while pool.inflight and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert pool.inflight == 0
+        assert len(pool._durations) == before + 1
+    assert msgs[0]["type"] == "started" and msgs[0]["chunk"] == 70 and msgs[0]["online"] is False
+    assert msgs[-1]["type"] == "done"
+    progress = [m for m in msgs if m["type"] == "progress"]
+    assert progress and all(set(m) == {"type", "fraction", "message"} for m in progress)
+    assert all(m["message"].startswith("iteration ") for m in progress)  # engine.engines.offline's reports
