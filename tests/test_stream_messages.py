@@ -71,6 +71,8 @@ def test_end_gives_up_on_a_client_that_reads_nothing_within_its_wait(stall):
     assert took < 0.5 + 0.1 + 2.0  # returns (a hang would be the bug), with room for a loaded machine
     if stall == "close":
         assert took >= 0.45  # the send took no time: the close had the whole wait
+    if stall == "both":
+        assert took < 0.5 + 0.1 + 0.6  # the send took the whole wait: the close gets its 0.1 s floor only
 
 
 def test_end_without_a_wait_waits_the_send_timeout_setting():
@@ -115,26 +117,25 @@ def test_a_422_engine_error_names_its_field_under_the_root():
 
 
 class Identification:
-    """A job whose state and progress move on each time the stream looks (app.jobs.Job's fields)."""
+    """A job whose state and progress move on each time the stream looks (app.jobs.Job's fields):
+    a new progress value comes with a new message, a repeated one with none."""
 
     def __init__(self, states: list[str], progress: list[float], error=None) -> None:
         self.id = "job-1"
         self._states, self._progress = list(states), list(progress)
+        self.progress = 0.0
         self.messages: list[str] = []
         self.error = error
-        self.looks = 0
 
     @property
     def state(self) -> str:
-        self.looks += 1
         s = self._states.pop(0) if len(self._states) > 1 else self._states[0]
         if s == "running" and self._progress:
             p = self._progress.pop(0)
+            if p != self.progress:
+                self.messages.append(f"walk {len(self.messages) + 1}")
             self.progress = p
-            self.messages.append(f"walk {p:.4f}")
         return s
-
-    progress = 0.0
 
 
 def identify_first(monkeypatch, job: Identification) -> tuple[bool, list[dict], list]:
@@ -143,6 +144,7 @@ def identify_first(monkeypatch, job: Identification) -> tuple[bool, list[dict], 
     calls = []
 
     def start(st, name, robot, plans, seed, rid, loop, auto=False):
+        assert isinstance(loop, asyncio.AbstractEventLoop)  # the stream's loop: the job's callbacks go there
         calls.append(dict(name=name, plans=plans, seed=seed, rid=rid))
         return job, True
 
@@ -166,13 +168,13 @@ def test_a_stream_relays_its_identification_s_progress_from_queued_to_done(monke
     assert calls == [dict(name="talos", plans=7, seed=0, rid="rid-7")]
     assert sent[0]["type"] == "progress" and sent[0]["fraction"] == 0.0 and "job-1" in sent[0]["message"]
     assert sent[-1] == {"type": "progress", "fraction": 1.0, "message": "identification done (job job-1)"}
-    relayed = sent[1:-1]
-    assert all(m["type"] == "progress" and m["message"].startswith("identification: ") for m in relayed)
-    # waited through the queued looks; each change of the job's progress relayed once, to 3 decimals
-    fractions = [m["fraction"] for m in relayed]
-    assert 0.123 in fractions and 0.5 in fractions
-    assert all(a != b for a, b in zip(relayed, relayed[1:]))
-    assert relayed[-1]["message"] == "identification: walk 0.5000"
+    # each change of the job's (progress, last message) relayed once, the progress to 3 decimals;
+    # while queued the job has no message yet
+    assert sent[1:-1] == [
+        {"type": "progress", "fraction": 0.0, "message": "identification: "},
+        {"type": "progress", "fraction": 0.123, "message": "identification: walk 1"},
+        {"type": "progress", "fraction": 0.5, "message": "identification: walk 2"},
+    ]
 
 
 @pytest.mark.parametrize(
@@ -213,3 +215,62 @@ def test_an_offline_stream_relays_the_engine_s_own_progress_and_gives_its_pool_s
     progress = [m for m in msgs if m["type"] == "progress"]
     assert progress and all(set(m) == {"type", "fraction", "message"} for m in progress)
     assert all(m["message"].startswith("iteration ") for m in progress)  # engine.engines.offline's reports
+
+
+@pytest.fixture(scope="module")
+def one_worker():
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+
+    with TestClient(create_app(Settings(pool="thread", workers=1)), raise_server_exceptions=False) as c:
+        yield c
+
+
+def stream_all(c, body: dict) -> list[dict]:
+    with c.websocket_connect("/api/v1/walks/stream") as ws:
+        ws.send_json(body)
+        msgs = [ws.receive_json()]
+        while msgs[-1]["type"] not in ("done", "error"):
+            msgs.append(ws.receive_json())
+    return msgs
+
+
+def test_an_offline_stream_is_paced_by_its_samples_time(one_worker):
+    pace = 20.0
+    with one_worker.websocket_connect("/api/v1/walks/stream") as ws:
+        ws.send_json(
+            {"engine": "cart_table", "include": {"multibody": True}, "walk": {"steps": 2}, "chunk": 100, "pace": pace}
+        )
+        msgs = [ws.receive_json()]
+        while msgs[-1]["type"] not in ("done", "error"):
+            msgs.append(ws.receive_json())
+            if msgs[-1]["type"] == "samples" and len([m for m in msgs if m["type"] == "samples"]) == 1:
+                t0 = time.monotonic()  # the first chunk goes at once; the last is due at its samples' time
+        took = time.monotonic() - t0
+    assert msgs[0]["online"] is False and msgs[-1]["type"] == "done"
+    last = [m for m in msgs if m["type"] == "samples"][-1]
+    due = (last["k0"] + len(last["t"])) * msgs[0]["sampling_period"] / pace  # [s] after the stream's start
+    first_due = 100 * msgs[0]["sampling_period"] / pace
+    assert took >= due - first_due - 0.02
+    assert took < due + 3.0  # and not later than its time, with room for a loaded machine
+
+
+def test_an_offline_stream_s_done_carries_the_whole_body(one_worker):
+    msgs = stream_all(
+        one_worker, {"engine": "cart_table", "include": {"joints": True}, "walk": {"steps": 1}, "chunk": 500}
+    )
+    done = msgs[-1]
+    assert done["type"] == "done" and len(done["joints"]["q"]) == done["n_samples"]
+
+
+def test_a_client_that_leaves_an_offline_stream_stops_its_computation(one_worker):
+    pool = one_worker.app.state.quadgait.pool
+    stopped = pool.stopped
+    with one_worker.websocket_connect("/api/v1/walks/stream") as ws:
+        ws.send_json({"engine": "offline", "walk": {"steps": 12}, "pace": "fast"})
+        assert ws.receive_json()["type"] == "started"
+    deadline = time.monotonic() + 30.0
+    while pool.inflight and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert pool.inflight == 0 and pool.stopped == stopped + 1  # cancelled at its next report, not run to its end
