@@ -274,3 +274,39 @@ def test_a_client_that_leaves_an_offline_stream_stops_its_computation(one_worker
     while pool.inflight and time.monotonic() < deadline:
         time.sleep(0.01)
     assert pool.inflight == 0 and pool.stopped == stopped + 1  # cancelled at its next report, not run to its end
+
+
+@pytest.mark.parametrize(
+    "replan, loc, words",
+    [
+        ({"walk": {"steps": 6}}, ["replan", "walk", "steps"], "walk.steps must be at most 5, got 6"),
+        (
+            {
+                "footsteps": [
+                    {"side": "left" if i % 2 else "right", "x": 0.1 * i, "y": 0.1 - 0.2 * (i % 2 == 0)}
+                    for i in range(8)
+                ]
+            },
+            ["replan", "footsteps"],
+            "at most 5 steps (7 footsteps), got 8 footsteps",
+        ),
+    ],
+    ids=["walk", "footsteps"],
+)
+def test_a_replan_past_the_service_s_step_limit_is_a_422_and_the_stream_goes_on(replan, loc, words):
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+
+    with TestClient(create_app(Settings(pool="thread", workers=1, max_steps=5)), raise_server_exceptions=False) as c:
+        with c.websocket_connect("/api/v1/walks/stream") as ws:
+            ws.send_json({"engine": "online1", "walk": {"steps": 4}, "chunk": 20, "pace": 20.0})
+            assert ws.receive_json()["type"] == "started"
+            assert ws.receive_json()["type"] == "samples"
+            ws.send_json({"type": "replan", **replan})
+            msgs = [ws.receive_json()]
+            while msgs[-1]["type"] != "done":
+                msgs.append(ws.receive_json())
+    (err,) = [m for m in msgs if m["type"] == "error"]
+    assert err["status"] == 422 and err["detail"][0]["loc"] == loc and err["detail"][0]["msg"] == words
+    assert msgs[-1]["replans"] == []
