@@ -270,8 +270,9 @@ def test_a_client_that_leaves_an_offline_stream_stops_its_computation(one_worker
     with one_worker.websocket_connect("/api/v1/walks/stream") as ws:
         ws.send_json({"engine": "offline", "walk": {"steps": 12}, "pace": "fast"})
         assert ws.receive_json()["type"] == "started"
+    # the server may not have handed the walk to the pool yet when the socket closed: wait for its end
     deadline = time.monotonic() + 30.0
-    while pool.inflight and time.monotonic() < deadline:
+    while (pool.inflight or pool.stopped == stopped) and time.monotonic() < deadline:
         time.sleep(0.01)
     assert pool.inflight == 0 and pool.stopped == stopped + 1  # cancelled at its next report, not run to its end
 
