@@ -88,6 +88,15 @@ def test_g1_bend_is_flat_footed_and_clear_of_the_limits(g1):
         hip, knee, ankle = (derived.bend[f"{side}_{j}_joint"] for j in ("hip_pitch", "knee", "ankle_pitch"))
         assert hip + knee + ankle == pytest.approx(0.0, abs=1e-3)  # parallel pitch axes: the foot stays flat
         assert knee > 0.3  # bent forward
+        # the feet brought in by hip roll, the ankle rolling the foot back flat (parallel roll axes)
+        hip_roll, ankle_roll = (derived.bend[f"{side}_{j}_joint"] for j in ("hip_roll", "ankle_roll"))
+        assert hip_roll + ankle_roll == pytest.approx(0.0, abs=1e-9) and abs(hip_roll) > 0.01
+        assert ankle * 2 >= model.lowerPositionLimit[model.idx_qs[model.getJointId(f"{side}_ankle_pitch_joint")]]
+    # inwards: the soles stand narrower than the URDF's straight legs put them (the hip roll joints' distance)
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, robot.q_init)
+    hips = [data.oMi[model.getJointId(f"{s}_hip_roll_joint")].translation[1] for s in ("left", "right")]
+    assert robot.params.foot_spacing < 0.9 * (hips[0] - hips[1])
     # the half-sitting posture the registry solves from it keeps every leg joint inside its limits
     for names in robot.leg_joints.values():
         for name in names:
@@ -97,9 +106,6 @@ def test_g1_bend_is_flat_footed_and_clear_of_the_limits(g1):
 
 def test_g1_step_limits_are_checked_by_the_ik(g1):
     derived, path = g1
-    # the G1's ankle roll (+-0.26 rad) stops its sideways step short of the leg-scaled guess
-    assert "shrunk" in derived.why("step_limits.max_lateral")
-    assert "left_ankle_roll_joint" in derived.why("step_limits.max_lateral")
     assert check_robot(path) == []
     # a file asking for more than the IK follows within the joint limits names the key to change
     robot = load_robot_file(path, cache=False)
@@ -135,6 +141,20 @@ def test_a_urdf_without_legs_is_a_robot_error(tmp_path):
         pytest.skip("example-robot-data has no ur5_robot.urdf")
     with pytest.raises(RobotError, match="leg|side"):
         derive_robot(urdf, check=False)
+
+
+@pytest.mark.slow
+def test_romeo_init_gives_a_file_robot_check_accepts_unedited(tmp_path):
+    urdf = example_robot_data_dir() / "robots" / "romeo_description" / "urdf" / "romeo_small.urdf"
+    d = derive_robot(urdf, name="romeo")
+    out = tmp_path / "romeo.toml"
+    out.write_text(d.to_toml(out))
+    assert check_robot(out) == []
+    # Romeo's ankle pitch stops at -0.52 rad: the bend leaves it half of that, not the 0.93 drop's -0.38 rad
+    assert -0.27 < d.bend["LAnklePitch"] < 0.0
+    # its strides are what the IK follows within that ankle, shrunk and said so (not the 0.053 m of a deep bend)
+    assert 0.07 < d.limits.max_forward < 0.3 * 0.84
+    assert "LAnklePitch" in d.why("step_limits.max_forward")
 
 
 def test_romeo_derives_and_loads(tmp_path):

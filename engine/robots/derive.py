@@ -52,6 +52,16 @@ SIDES = ("left", "right")
 SOLE_BAND = 0.005  # [m] points this close above the lowest one make the footprint
 HIP_DROP = 0.93  # hip-to-ankle distance of the bent leg over the straight one (HRP-4C's bend: 0.93)
 LIMIT_MARGIN = 0.1  # [rad] the bend keeps every leg joint this far inside its limits
+# the bend's ankle pitch uses at most this share of the ankle's range on its side: Romeo's ankle
+# (-0.52 rad) at the 0.93 bend (-0.38 rad) left its walks 0.053 m strides (the swing foot, held
+# flat while it lifts, needs more dorsiflexion), at -0.25 rad 0.10 m
+ANKLE_PITCH_SHARE = 0.5
+# standing spacing over the hip roll joints' distance when the URDF's feet stand wider: the swing
+# leg tilts by (step width - hip half-distance) over its length when the CoM is over the stance
+# foot, the stance leg by the hip half-distance. Measured on the G1 (ankle roll +-0.262 rad,
+# /tmp probe, 4 steps of 0.1 m, widths 1.0 and 1.15 x the spacing, 1.4 s / 0.4 s): peak ankle
+# roll 0.249 / IK failure at the URDF's 1.02, 0.231 / 0.252 at 0.86, 0.228 / 0.232 at 0.76
+NARROW = 0.75
 SHRINK = 0.8  # a step limit the IK cannot follow is multiplied by this
 MAX_SHRINKS = 6
 # TALOS (talos_reduced.urdf), hip pitch joint to sole frame at the neutral posture, 0.812 m as
@@ -519,7 +529,10 @@ def derive_robot(urdf: str | Path, *, name: str | None = None, check: bool = Tru
     say("posture.rest", {}, "every other joint at 0 (or its nearest limit): set the arms' rest here")
 
     # TALOS's limits scaled by the legs; lateral: the room beside the standing spacing scaled
-    spacing = _spacing(model, sole_frames, sole_z, q0)
+    q_bent = q0.copy()
+    for jname, v in bend.items():
+        q_bent[model.idx_qs[model.getJointId(jname)]] = v
+    spacing = _spacing(model, sole_frames, sole_z, q_bent)  # the bend's (what the registry measures)
     talos = StepLimits()
     limits = StepLimits(
         max_forward=round(talos.max_forward * scale, 3),
@@ -595,7 +608,17 @@ def _spacing(model: pin.Model, sole_frames: Mapping[str, Any], sole_z, q0: np.nd
 
 
 def _bend(model: pin.Model, legs: Mapping[str, list[int]], q0: np.ndarray) -> tuple[dict[str, float], str]:
-    """Hip, knee and ankle pitch angles that lower the hip to HIP_DROP of the straight leg, foot flat."""
+    """The half-sitting bend: pitch (knee forward, foot flat) and roll (feet brought in, foot flat).
+
+    Pitch: hip, knee and ankle pitch lower the hip to HIP_DROP of the straight leg, less when a
+    joint would come within LIMIT_MARGIN of its limit or the ankle would use more than
+    ANKLE_PITCH_SHARE of its range on the bend's side (the swing foot's lift and the rear foot's
+    push need the rest: Romeo's ankle stops at -0.52 rad).
+
+    Roll: when the soles stand wider than NARROW x the hip roll joints' distance, the hip rolls
+    the leg inwards and the ankle rolls the foot back flat by the same angle, so that the
+    standing spacing is that (module constant NARROW: why).
+    """
     data = model.createData()
     pin.forwardKinematics(model, data, q0)
     per_side = {}
@@ -617,25 +640,66 @@ def _bend(model: pin.Model, legs: Mapping[str, list[int]], q0: np.ndarray) -> tu
         phi = math.acos(max(-1.0, min(1.0, (d * d - a * a - b * b) / (2 * a * b))))
         per_side[side] = (hip, knee, ankle, axes, phi)
     phi = min(p[4] for p in per_side.values())
+    roll, roll_why = _roll_bend(model, data, legs)
     for _ in range(20):
-        bend, worst = {}, math.inf
+        bend, worst, ankle_share = {}, math.inf, 0.0
         for side, (hip, knee, ankle, axes, _p) in per_side.items():
             # a positive rotation about +y swings the shank's lower end backwards: the knee bends
             # forward; hip and ankle each take half of it back so that the foot stays flat
             for j, world in ((hip, -0.5 * phi), (knee, phi), (ankle, -0.5 * phi)):
                 v = world / math.copysign(1.0, axes[j][1])
                 i = model.idx_qs[j]
-                worst = min(worst, v - model.lowerPositionLimit[i], model.upperPositionLimit[i] - v)
+                lo, hi = model.lowerPositionLimit[i], model.upperPositionLimit[i]
+                worst = min(worst, v - lo, hi - v)
+                if j == ankle:
+                    ankle_share = max(ankle_share, v / (lo if v < 0 else hi))
                 bend[model.names[j]] = round(v, 4)
-        if worst >= LIMIT_MARGIN:
+        if worst >= LIMIT_MARGIN and ankle_share <= ANKLE_PITCH_SHARE:
+            for name, v in roll.items():
+                i = model.idx_qs[model.getJointId(name)]
+                worst = min(worst, v - model.lowerPositionLimit[i], model.upperPositionLimit[i] - v)
+            bend.update(roll)
             return bend, (
-                f"hip, knee and ankle pitch bent by {phi:.3f} rad at the knee (hip-to-ankle {HIP_DROP:.2f} of the "
-                f"straight leg, foot flat); every bent joint at least {worst:.2f} rad inside its limits"
+                f"hip, knee and ankle pitch bent by {phi:.3f} rad at the knee (hip-to-ankle at most {HIP_DROP:.2f} of"
+                f" the straight leg, foot flat, the ankle using {ankle_share:.0%} of its range on that side);"
+                f" {roll_why}; every bent joint at least {worst:.2f} rad inside its limits"
             )
         phi *= 0.8
     raise RobotError(
         f"no knee bend keeps the leg joints {LIMIT_MARGIN} rad inside their limits: write posture.bend by hand",
         field="posture.bend",
+    )
+
+
+def _roll_bend(model: pin.Model, data: pin.Data, legs: Mapping[str, list[int]]) -> tuple[dict[str, float], str]:
+    """Hip and ankle roll angles bringing the feet in to NARROW x the hip roll joints' distance."""
+    ys, hips, feet, rolls = {}, {}, {}, {}
+    for side in SIDES:
+        chain = legs[side][:6]
+        axes = {j: _joint_axis_world(model, data, _neutral(model), j) for j in chain}
+        roll = [j for j in chain if abs(axes[j][0]) > 0.9]
+        if len(roll) < 2:
+            return {}, "no hip and ankle roll joints: the feet stand as the URDF has them"
+        hip, ankle = roll[0], roll[-1]
+        hips[side], feet[side] = data.oMi[hip].translation, data.oMi[ankle].translation
+        rolls[side] = (hip, ankle, axes)
+        ys[side] = float(feet[side][1])
+    hip_distance = float(hips["left"][1] - hips["right"][1])
+    spacing = ys["left"] - ys["right"]
+    target = NARROW * hip_distance
+    if spacing <= target:
+        return {}, f"the feet stand {spacing:.3f} m apart, within {NARROW} x the hips' {hip_distance:.3f} m: not rolled"
+    bend = {}
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        hip, ankle, axes = rolls[side]
+        length = float(hips[side][2] - feet[side][2])
+        beta = math.asin(min(1.0, 0.5 * (spacing - target) / length))
+        # a rotation about +x moves a point below the hip towards +y: the left leg rolls by -beta
+        for j, world in ((hip, -sign * beta), (ankle, sign * beta)):
+            bend[model.names[j]] = round(world / math.copysign(1.0, axes[j][0]), 4)
+    return bend, (
+        f"hip and ankle roll by {beta:.3f} rad, feet in from {spacing:.3f} m towards {NARROW} x the hips'"
+        f" {hip_distance:.3f} m (room in the ankle roll for the swing leg over a wide step)"
     )
 
 
