@@ -53,9 +53,23 @@ def bench_robot(name: str):
         return load_robot(name)
     from engine.robots.derive import derive_robot
 
-    out = Path(tempfile.gettempdir()) / "quadgait-bench-g1" / "g1.toml"
+    urdf = example_robot_data_dir() / "robots" / "g1_description" / "urdf" / "g1_29dof_rev_1_0.urdf"
+    out = Path(tempfile.gettempdir()) / "quadgait-bench-g1" / generator_key(urdf) / "g1.toml"
     if not out.is_file():
         out.parent.mkdir(parents=True, exist_ok=True)
-        urdf = example_robot_data_dir() / "robots" / "g1_description" / "urdf" / "g1_29dof_rev_1_0.urdf"
         out.write_text(derive_robot(urdf, name="g1").to_toml(out))
     return load_robot(str(out))
+
+
+def generator_key(urdf: Path) -> str:
+    """A digest of what `robot init` reads to write a file: the URDF, and the source of the generator
+    and of what it checks the step limits with (engine/robots/*, the IK, the planner), so that a cached
+    robot file is derived again whenever any of them changes."""
+    import hashlib
+
+    h = hashlib.sha256(Path(urdf).resolve().read_bytes())
+    engine = REPO_ROOT / "engine"
+    for part in ("robots", "wholebody", "planning"):
+        for f in sorted((engine / part).glob("*.py")):
+            h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()[:16]
