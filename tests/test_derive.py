@@ -118,6 +118,19 @@ def test_g1_step_limits_are_checked_by_the_ik(g1):
     assert "ankle_roll_joint" in problems[0].message
 
 
+def test_g1_file_sets_the_servos_loaded_bandwidth(g1):
+    from engine.simulation.servo import DEFAULT, servo_parameters
+
+    _, path = g1
+    p = servo_parameters(load_robot_file(path, cache=False))
+    assert p.stance_bandwidth == derive.DERIVED_STANCE_BANDWIDTH != DEFAULT.stance_bandwidth
+    assert (p.step_bandwidth, p.damping_ratio, p.friction) == (
+        DEFAULT.step_bandwidth,
+        DEFAULT.damping_ratio,
+        DEFAULT.friction,
+    )
+
+
 def test_g1_file_names_the_installed_package_and_its_mesh_folder(g1):
     derived, path = g1
     erd = example_robot_data_dir()

@@ -41,6 +41,10 @@ def test_g1_identification_completes_and_says_what_it_redrew(g1):
     assert set(red) == {"fit", "held_out", "held_out_excited"}
     for r in red.values():
         assert r["count"] == sum(r["by_reason"].values())
+    # robot init's bend leaves the ankle roll room for the slow and wide walks drawn: few redraws
+    # (its old file, feet as wide as the hips, had 13 of 18 draws refused by the IK)
+    walks = PLANS + 2 * report["dataset"]["held_out"]
+    assert sum(r["count"] for r in red.values()) <= walks // 4, red
     # the quadratic system explains part of the residual on walks it never saw
     assert report["feet_input"]["held_out"]["ratio_rms"] < 1.0
 

@@ -76,6 +76,11 @@ FAMILY_KEYS = {
     "mixed": "step_limits",
 }
 MAX_DRAWS = 100  # draws of one walk before the robot is declared unable to walk its family
+# the slowest walks drawn (forward_slow's single and double support ranges [s]) and the widest
+# steps (step width over the standing spacing): `robot check` walks that corner too
+# (engine.robots.check), so that a file it accepts has few identification draws to redraw
+SLOW_PHASES = ((1.0, 1.4), (0.2, 0.4))
+WIDTH_RANGE = (1.0, 1.15)
 
 
 def redraw_summary(redraws: list) -> dict:
@@ -132,7 +137,7 @@ def random_plan(
         stride = lateral = turn = 0.0
         if fam == "forward_slow":
             stride = rng.uniform(0.1, 0.6) * lim.max_forward
-            ss, ds = q(rng.uniform(1.0, 1.4)), q(rng.uniform(0.2, 0.4))
+            ss, ds = q(rng.uniform(*SLOW_PHASES[0])), q(rng.uniform(*SLOW_PHASES[1]))
         elif fam == "forward_fast":
             stride = rng.uniform(0.6, 1.0) * lim.max_forward
             ss = q(rng.uniform(env.min_single_support, env.min_single_support + 0.2))
@@ -149,7 +154,7 @@ def random_plan(
             turn = sign() * rng.uniform(0.0, 0.7) * lim.max_yaw
         else:
             raise ValueError(f"unknown family {fam!r}; known: {', '.join(FAMILIES)}")
-        width = max(params.foot_spacing * rng.uniform(1.0, 1.15), lim.min_lateral)
+        width = max(params.foot_spacing * rng.uniform(*WIDTH_RANGE), lim.min_lateral)
         steps = int(rng.integers(4, 11))
         try:
             return plan_walk(

@@ -7,7 +7,8 @@ The checks, each problem naming the robot-file key that changes it:
   (``posture.bend``);
 * a short walk of each envelope family at the robot's own limit and shortest timing
   (``FAMILY_WALKS``: forward at ``step_limits.max_forward``, backward at ``max_backward``,
-  sideways out to ``max_lateral``, turning by ``max_yaw``), as the cart-table pattern, is
+  sideways out to ``max_lateral``, turning by ``max_yaw``; and the identification's slowest,
+  widest walks, ``posture.bend``), as the cart-table pattern, is
   followed by the whole-body IK (engine.wholebody.ik: joint limits respected, the CoM and the
   soles held to 1e-10 m) with no leg joint reaching a limit; a walk it cannot follow, or that
   drives a joint to its limit (the pelvis then yields), is a problem of that family's key.
@@ -30,6 +31,10 @@ FAMILY_WALKS = {
     "backward": "step_limits.max_backward",
     "sideways": "step_limits.max_lateral",
     "turn": "step_limits.max_yaw",
+    # the identification's slowest and widest corner (engine.identification.dataset): the CoM
+    # over each stance foot for long, the swing leg out over a wide step; the standing posture's
+    # feet (posture.bend) decide how far the legs tilt then
+    "slow": "posture.bend",
 }
 
 
@@ -53,6 +58,12 @@ def family_walk(params, family: str):
     lim, env = params.limits, params.envelope
     timing = Timing(single_support=env.min_single_support, double_support=env.min_double_support)
     stride = lateral = turn = 0.0
+    if family == "slow":
+        from engine.identification.dataset import SLOW_PHASES, WIDTH_RANGE
+
+        slow = Timing(single_support=SLOW_PHASES[0][1], double_support=SLOW_PHASES[1][1])
+        width = max(params.foot_spacing * WIDTH_RANGE[1], lim.min_lateral)
+        return plan_walk(params, STEPS, stride=0.5 * lim.max_forward, width=width, timing=slow)
     if family == "forward":
         stride = lim.max_forward
     elif family == "backward":

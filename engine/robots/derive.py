@@ -23,6 +23,8 @@ neutral posture (every joint at 0, clamped into its limits; the base upright):
   short walk at that limit and shrunk by ``SHRINK`` until the IK follows it (or ``MAX_SHRINKS``);
 * **the envelope**: the conservative default timing (0.8 s / 0.2 s, engine.planning.footsteps.Timing)
   and the speeds the step limits give at it (not measured: ``bench/bench_envelope.py`` measures);
+* **the simulation's servos**: ``[simulation] stance_bandwidth = DERIVED_STANCE_BANDWIDTH``
+  (engine.simulation.servo; why: the constant's comment);
 * **the package folders**: for every ``package://NAME/...`` URI, the nearest folder above the
   URDF that holds ``NAME``.
 
@@ -63,6 +65,13 @@ ANKLE_PITCH_SHARE = 0.5
 # roll 0.249 / IK failure at the URDF's 1.02, 0.231 / 0.252 at 0.86, 0.228 / 0.232 at 0.76
 NARROW = 0.75
 SHRINK = 0.8  # a step limit the IK cannot follow is multiplied by this
+# the servos' loaded bandwidth written into a derived file's [simulation] table (engine.simulation.servo;
+# TALOS's built-in default is 200 rad/s, where its torques stay inside their bounds on the fast walk).
+# Measured on the G1 (8 steps of 0.15 m at 0.8 s / 0.2 s, online II, MuJoCo): 100 rad/s walked,
+# 150 fell, 200 drifted (its narrow soles rock and turn 0.03 rad after the last step), 250 walked
+# with 2.3 mm of slip; 300 and 400 walked with every engine, slip 0.4 mm, yaw slip under 1 mrad,
+# no torque at its bound
+DERIVED_STANCE_BANDWIDTH = 300.0  # [rad/s]
 MAX_SHRINKS = 6
 # TALOS (talos_reduced.urdf), hip pitch joint to sole frame at the neutral posture, 0.812 m as
 # leg_length_of measures it (tests/test_derive.py measures it again against this figure)
@@ -181,6 +190,8 @@ class DerivedRobot:
             lines.append(f"torso_frame = {_toml_str(self.torso_frame)}{comment('posture.torso_frame')}")
         lines.append(f"bend = {_inline(self.bend)}{comment('posture.bend')}")
         lines.append(f"rest = {_inline(self.rest)}{comment('posture.rest')}")
+        lines += ["", f"[simulation]{comment('simulation')}"]
+        lines += [f"stance_bandwidth = {DERIVED_STANCE_BANDWIDTH:.1f}  # [rad/s]"]
         return "\n".join(lines) + "\n"
 
 
@@ -567,6 +578,14 @@ def derive_robot(urdf: str | Path, *, name: str | None = None, check: bool = Tru
     if check:
         derived, why = _fit_limits(derived, why, spacing)
     extra = [Guess(f"step_limits.{k}", getattr(derived.limits, k), w) for k, w in why.items()]
+    extra.append(
+        Guess(
+            "simulation",
+            {"stance_bandwidth": DERIVED_STANCE_BANDWIDTH},
+            f"the MuJoCo servos' loaded bandwidth {DERIVED_STANCE_BANDWIDTH:.0f} rad/s (engine.simulation.servo):"
+            " measured on the G1, whose narrow soles rock at TALOS's 200 rad/s (engine.robots.derive)",
+        )
+    )
     extra.append(
         Guess(
             "envelope",
