@@ -173,3 +173,14 @@ def test_a_family_the_robot_never_walks_names_its_key(monkeypatch):
         dataset.make_dataset(_StubRobot(), 6, seed=0, workers=1)
     assert info.value.field == "step_limits.max_lateral"
     assert "walk 3 (sideways): 5 draws" in info.value.message
+
+
+def test_sideways_draws_stay_inside_max_lateral_whatever_the_width_drawn():
+    """The leading foot lands width + lateral beside the other: the draw keeps that inside max_lateral."""
+    from engine.identification.dataset import FAMILIES
+
+    rng = np.random.default_rng(3)
+    for i in range(120):
+        redraws: list = []
+        random_plan(rng, TALOS, family=FAMILIES[i % len(FAMILIES)], redraws=redraws)
+        assert redraws == []  # no draw outside the step limits (plan_walk refuses those) to draw again

@@ -155,6 +155,9 @@ def random_plan(
         else:
             raise ValueError(f"unknown family {fam!r}; known: {', '.join(FAMILIES)}")
         width = max(params.foot_spacing * rng.uniform(*WIDTH_RANGE), lim.min_lateral)
+        # the leading foot lands width + lateral beside the other: inside max_lateral, whatever the
+        # width drawn (a sideways draw beyond it was refused and drawn again: 28 in 300 for the G1)
+        lateral = float(np.clip(lateral, -(lim.max_lateral - width - 1e-4), lim.max_lateral - width - 1e-4))
         steps = int(rng.integers(4, 11))
         try:
             return plan_walk(
