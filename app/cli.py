@@ -90,6 +90,7 @@ def _robot(args: argparse.Namespace) -> int:
         if out is None:
             sys.stdout.write(text)
         else:
+            out.parent.mkdir(parents=True, exist_ok=True)  # minutes of IK checks must not end in a missing folder
             out.write_text(text)
             print(f"{out}: robot {derived.name!r} written; check it with `quadgait robot check {out}`", file=sys.stderr)
         return 0

@@ -215,7 +215,9 @@ def markdown(rows: list[dict], sweep: list[dict], sweep_robot: str, elapsed: flo
         "## Simulation: the patterns walked in MuJoCo",
         "",
         "`./dev run python bench/bench_simulation.py` (engine.simulation defaults: 0.5 ms step, 0.5 s settling in q_0, "
-        "PD servos + inverse-dynamics feed-forward, sole boxes as the only contacts, friction 1). Plans: the 10-step walk "
+        "PD servos + inverse-dynamics feed-forward, sole boxes as the only contacts, friction 1; the servos' loaded "
+        "bandwidth 200 rad/s, the G1's 300 rad/s from the [simulation] table `robot init` writes; the G1 is that file, "
+        "unedited). Plans: the 10-step walk "
         "(stride 0.2 m) and a turning walk (10 steps, stride 0.15 m, 0.1 rad per step); single support 0.8 s, double "
         "support 0.2 s, Ts = 5 ms. CoP error: measured CoP of both feet's ground reaction against the ZMP reference; "
         "beside it the planned motion's own multi-body ZMP error. Cost: computer time of the simulation (settling "

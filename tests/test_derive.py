@@ -186,7 +186,7 @@ def test_romeo_derives_and_loads(tmp_path):
 def test_cli_robot_init_and_check(tmp_path, capsys):
     from app.cli import main
 
-    out = tmp_path / "g1x.toml"
+    out = tmp_path / "new" / "g1x.toml"  # a folder that does not exist yet
     assert main(["robot", "init", str(G1_URDF), "--out", str(out)]) == 0
     err = capsys.readouterr().err
     assert "sole_frames.left:" in err and "step_limits.max_lateral:" in err
