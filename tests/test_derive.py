@@ -193,7 +193,7 @@ def test_cli_robot_init_and_check(tmp_path, capsys):
     assert 'name = "g1x"' in out.read_text()  # the file's stem is its one name
     assert main(["robot", "check", str(out)]) == 0
     assert "no problem" in capsys.readouterr().out
-    broken = tmp_path / "broken.toml"
+    broken = out.parent / "broken.toml"  # beside it: the relative URDF path still holds
     broken.write_text(
         out.read_text()
         .replace('name = "g1x"', 'name = "broken"')
