@@ -157,7 +157,8 @@ def random_plan(
         width = max(params.foot_spacing * rng.uniform(*WIDTH_RANGE), lim.min_lateral)
         # the leading foot lands width + lateral beside the other: inside max_lateral, whatever the
         # width drawn (a sideways draw beyond it was refused and drawn again: 28 in 300 for the G1)
-        lateral = float(np.clip(lateral, -(lim.max_lateral - width - 1e-4), lim.max_lateral - width - 1e-4))
+        room = max(lim.max_lateral - width - 1e-4, 0.0)
+        lateral = float(np.clip(lateral, -room, room))
         steps = int(rng.integers(4, 11))
         try:
             return plan_walk(
