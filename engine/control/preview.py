@@ -211,6 +211,31 @@ def feedforward(gains: PreviewGains, reference: np.ndarray) -> np.ndarray:
     return out
 
 
+def window_feedforward(f: np.ndarray, src: np.ndarray) -> np.ndarray:
+    """Eq. 22's feedforward of consecutive samples from the rows their windows share (an on-line block).
+
+    Row i is sum_l f_l src_{i+l} (l = 0 .. N_L - 1): the feedforward of the sample whose window is
+    src_i .. src_{i+N_L-1}. A block of S samples reads S + N_L - 1 rows; correlating each
+    column of the reference with each non-zero gain sequence (numpy's direct correlation, in C)
+    costs S N_L products per pair, without the (S, N_L p) copy of every window.
+
+    Args:
+        f: (N_L, m, p) preview gains (PreviewGains.f).
+        src: (S + N_L - 1, p) the reference rows [m].
+
+    Returns:
+        (S, m).
+    """
+    n_l, m, p = f.shape
+    out = np.zeros((src.shape[0] - n_l + 1, m))
+    for a in range(m):
+        for b in range(p):
+            fab = f[:, a, b]
+            if fab.any():
+                out[:, a] += np.correlate(src[:, b], fab, "valid")
+    return out
+
+
 def track(gains: PreviewGains, reference: np.ndarray, x0: np.ndarray) -> Tracking:
     """Preview control over a whole reference, vectorised (eq. 22 in closed loop).
 

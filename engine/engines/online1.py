@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.control import lti
-from engine.control.preview import PreviewController, feedforward, preview_gains
+from engine.control.preview import PreviewController, feedforward, preview_gains, window_feedforward
 from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper, to_world
 from engine.engines.cart_table import PreviewOptions
@@ -332,7 +332,7 @@ class Online1Stepper(Stepper):
         # the block form's recursions (steps): the second block on X2u, the feet part X2s
         self._second = lti.BlockRecursion(model.A2, model.B2)
         self._feet = None if model.E2 is None else lti.BlockRecursion(model.A2, model.E2)
-        self._loops: tuple | None = None  # (gains, X1 loop closed by K1, linearised closed loop)
+        self._loops: tuple | None = None  # (gains, their _FusedLoop)
         self.reset(np.zeros(2))
 
     def reset(self, c0: np.ndarray) -> None:
@@ -554,42 +554,18 @@ class Online1Stepper(Stepper):
             self._d_ahead.push_rows(np.repeat(self._last_d[None, :], n - done, axis=0))
             self._x2s_ahead.push_rows(np.repeat(self._x2s[None, :], n - done, axis=0))
 
-    def _block_loops(self) -> tuple[lti.BlockRecursion, lti.BlockRecursion]:
-        """The X1 loop closed by K1 and the linearised system's closed loop, for the current gains."""
-        assert self._ctl is not None
-        g = self._ctl.gains
-        if self._loops is None or self._loops[0] is not g:
-            K1 = g.K[:, :N1]
-            self._loops = (
-                g,
-                lti.BlockRecursion(self._A1 - self._B1 @ K1, self._B1),
-                lti.BlockRecursion(g.closed_loop, g.B),
-            )
-        return self._loops[1], self._loops[2]
-
     def _local(self, fr, u: np.ndarray | None, x1w: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
         if fr is None:
             return u, x1w
         return (None if u is None else fr.to_local_vector(u)), fr.to_local_state(x1w)
 
-    def _fixed_point(self, v: np.ndarray, fr) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """(u, X1 - c0, X2u) of the samples of v under the current gains, or None if the sweeps do not settle."""
+    def _fused(self) -> "_FusedLoop":
+        """The current linearisation's closed loop with the quadratic second block, one product per sample."""
         assert self._ctl is not None
-        K = self._ctl.gains.K
-        K1, K2 = K[:, :N1], K[:, N1:]
-        closed, linear = self._block_loops()
-        x1_0, x2_0 = self._x1, self._x2u
-        guess = linear.run(v, np.concatenate([x1_0, x2_0]))[:, N1:]  # the linearised system's own X2
-        for _ in range(_Batch.MAX_SWEEPS):
-            vin = v - np.vstack([x2_0[None, :], guess[:-1]]) @ K2.T
-            xs = closed.run(vin, x1_0)
-            us = vin - np.vstack([x1_0[None, :], xs[:-1]]) @ K1.T
-            new = self._second.run(fr.input(us, xs), x2_0)
-            done = np.abs(new - guess).max() <= STEPS_TOL * max(1.0, np.abs(new).max())
-            guess = new  # (Anderson's mixing of depth 1 was tried: the same ~6 sweeps per block)
-            if done:
-                return us, xs, new
-        return None
+        g = self._ctl.gains
+        if self._loops is None or self._loops[0] is not g:
+            self._loops = (g, _FusedLoop(g.K, self._A1, self._B1, self.model))
+        return self._loops[1]
 
     def _steps(self, reference: np.ndarray, frame, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         h = self.horizon
@@ -603,8 +579,7 @@ class Online1Stepper(Stepper):
         self._refill = False
         d = self._d_ahead.view()  # d of samples k .. k + count + h - 2
         padded = ref if ref.shape[0] >= need else np.vstack([ref, np.repeat(ref[-1:], need - ref.shape[0], axis=0)])
-        wins = np.lib.stride_tricks.sliding_window_view(padded - d[:need], h, axis=0)  # (count, 2, h)
-        wins = wins.transpose(0, 2, 1).reshape(count, 2 * h)  # row i: (p_ref - d) over sample k + i's window
+        src = padded[:need] - d[:need]  # p_ref - d; sample k + i previews rows i .. i + h - 1
         u_out, x1_out, p_out = np.empty((count, 2)), np.empty((count, 6)), np.empty((count, 2))
         heading = np.zeros(count) if frame is None else np.asarray(frame.heading[:count], dtype=float)
         a = 0
@@ -614,7 +589,7 @@ class Online1Stepper(Stepper):
             if self.needs_linearisation(xl, float(heading[a])):
                 self._linearise(xl, float(heading[a]))
             assert self._ctl is not None
-            fT = self._ctl._fT
+            f = self._ctl.gains.f
             b = count
             star = self._star
             assert star is not None
@@ -622,13 +597,16 @@ class Online1Stepper(Stepper):
             turned = np.abs(heading[a + 1 : count] - star[1]) > self.options.eps_heading
             if turned.any():
                 b = a + 1 + int(np.argmax(turned))
-            while True:
-                fr = FrameRows(None if frame is None else frame[a:b], self._c0, b - a)
-                res = self._fixed_point(wins[a:b] @ fT.T - self._const[:2], fr)
-                if res is not None:
-                    break
-                b = a + max(1, (b - a) // 2)  # did not settle: a shorter block
-            us, xs, x2 = res
+            fb = None if frame is None else frame[a:b]
+            fr = FrameRows(fb, self._c0, b - a)
+            us, xs, x2 = self._fused().run(
+                window_feedforward(f, src[a : b + h - 1]) - self._const[:2],
+                heading[a:b],
+                None if fb is None else fb.origin,
+                self._c0,
+                self._x1,
+                self._x2u,
+            )
             # the first later sample whose linearisation test fails ends what is accepted
             if b - a > 1:
                 fj = FrameRows(None if frame is None else frame[a + 1 : b], self._c0, b - a - 1)
@@ -664,3 +642,96 @@ class Online1Stepper(Stepper):
         self._x2s_ahead.drop_first(count)
         self._k = k + count - 1
         return u_out, x1_out, p_out
+
+
+class _FusedLoop:
+    """One linearisation's closed loop on the full quadratic second block, exactly, one product per sample.
+
+    With the gains K = [K1, K2] fixed, z = (x, X2u) (x = X1 - c0) and G_m the second block's
+    matrices in the walk frame of heading theta (SecondBlockStepper: B2 (u~ (x) X1~) =
+    sum_m u_m G_m (x - o)), a sample is
+
+        u_k = v_k - K z_{k-1},   x_k = F z_{k-1} + B1 v_k,   F = [A1 - B1 K1, -B1 K2],
+        X2u_k = A2 X2u_{k-1} + sum_m u_m G_m (x_k - o_k),
+
+    and every part but the last sum is linear in z_{k-1}: one product
+
+        y_k = M z_{k-1} + c_k,   y_k = (1, u_k, x_k, X2u_k, A2 X2u_{k-1}, G_1 (x_k - o_k), G_2 (x_k - o_k)),
+        M = [0; -K; F; 0; [0, A2]; G_1 F; G_2 F],  c_k = (1, v_k, B1 v_k, 0, 0, G_m (B1 v_k - o_k)),
+
+    and X2u_k = (1, u_k) . (A2 X2u_{k-1}, G_1 (x_k - o_k), G_2 (x_k - o_k)) written into its slot of
+    y_k, so that z_k = (x_k, X2u_k) is a contiguous part of y_k. The c_k of a block are computed
+    at once; per sample two products remain: the exact recursion of ``step`` (no fixed point).
+    """
+
+    def __init__(self, K: np.ndarray, A1: np.ndarray, B1: np.ndarray, model: QuadraticSystem) -> None:
+        n2 = model.n2
+        self.n2 = n2
+        K1, K2 = K[:, :N1], K[:, N1:]
+        self.F = np.hstack([A1 - B1 @ K1, -(B1 @ K2)])  # (6, 6 + n2)
+        self.B1, self.K, self.A2 = B1, K, model.A2
+        self._B2 = (model.B2[:, :N1], model.B2[:, N1:])
+        self._by_heading: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def _matrices(self, heading: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M, G_1, G_2) in the frame of this heading (cached: a walk has few headings)."""
+        hit = self._by_heading.get(heading)
+        if hit is None:
+            c, s = math.cos(heading), math.sin(heading)
+            Rt = np.array([[c, s], [-s, c]])  # world -> frame
+            rot = np.kron(Rt, np.eye(3))
+            G1, G2 = ((Rt[0, m] * self._B2[0] + Rt[1, m] * self._B2[1]) @ rot for m in range(2))
+            n2 = self.n2
+            M = np.zeros((9 + 4 * n2, N1 + n2))
+            M[1:3] = -self.K
+            M[3:9] = self.F
+            M[9 + n2 : 9 + 2 * n2, N1:] = self.A2
+            M[9 + 2 * n2 : 9 + 3 * n2] = G1 @ self.F
+            M[9 + 3 * n2 :] = G2 @ self.F
+            if len(self._by_heading) > 64:
+                self._by_heading.clear()
+            hit = self._by_heading[heading] = (M, G1, G2)
+        return hit
+
+    def run(
+        self,
+        v: np.ndarray,
+        heading: np.ndarray,
+        origin: np.ndarray | None,
+        c0: np.ndarray,
+        x0: np.ndarray,
+        x2_0: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u (m, 2), X1 - c0 (m, 6), X2u (m, n2)) of the m samples of feedforward v (m, 2), from (x0, X2u_0).
+
+        ``heading`` (m,) and ``origin`` (m, 2) are the samples' walk frame (origin None: the world,
+        whose second block reads X1 itself, o = -c0).
+        """
+        m, n2 = v.shape[0], self.n2
+        rel = -np.broadcast_to(c0, (m, 2)) if origin is None else np.asarray(origin, dtype=float) - c0  # o - c0
+        Y = np.zeros((m, 9 + 4 * n2))
+        Y[:, 0] = 1.0
+        Y[:, 1:3] = v
+        bv = v @ self.B1.T
+        Y[:, 3:9] = bv
+        bo = bv.copy()
+        bo[:, 0] -= rel[:, 0]
+        bo[:, 3] -= rel[:, 1]  # B1 v_k - o_k
+        # the heading changes once per step of the walk: segments of constant frame
+        cuts = [0, *(np.flatnonzero(np.diff(heading)) + 1).tolist(), m]
+        mats = []
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            M, G1, G2 = self._matrices(float(heading[a]))
+            Y[a:b, 9 + 2 * n2 : 9 + 3 * n2] = bo[a:b] @ G1.T
+            Y[a:b, 9 + 3 * n2 :] = bo[a:b] @ G2.T
+            mats.append((a, b, M))
+        # per-row views made once (iterating over them costs no indexing in the loop)
+        ones_u, x2_out, state = Y[:, :3], Y[:, 9 : 9 + n2], Y[:, 3 : 9 + n2]
+        terms = Y[:, 9 + n2 :].reshape(m, 3, n2)
+        z = np.concatenate([x0, x2_0])
+        for a, b, M in mats:
+            for y, w, t, out, zk in zip(Y[a:b], ones_u[a:b], terms[a:b], x2_out[a:b], state[a:b]):
+                y += M @ z
+                np.dot(w, t, out=out)
+                z = zk
+        return Y[:, 1:3], Y[:, 3:9], x2_out
