@@ -8,10 +8,14 @@ not safely diagonalisable (ill-conditioned V), a plain loop is used instead.
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 from scipy.signal import lfilter
 
 _COND_MAX = 1e6
+_BLOCK_CACHE: dict[bytes, "BlockRecursion"] = {}
+_BLOCK_CACHE_MAX = 32
 
 
 def simulate(F: np.ndarray, G: np.ndarray, v: np.ndarray, x0: np.ndarray) -> np.ndarray:
@@ -194,3 +198,20 @@ class BlockRecursion:
             z[d:] += w * z[:-d]
         x = z @ self.Vout.T
         return x.real if self.complex else x
+
+
+def block_recursion(F: np.ndarray, G: np.ndarray) -> BlockRecursion:
+    """The :class:`BlockRecursion` of (F, G), cached by their values.
+
+    An on-line session's stepper needs the modal form of the same few matrices (the model's
+    A2 with B2 and E2, the cart-table's closed loop) at every request: the eigendecomposition
+    is made once per process, not once per session (a BlockRecursion is read-only once built).
+    """
+    F, G = np.asarray(F, dtype=float), np.asarray(G, dtype=float)
+    key = hashlib.sha1(F.tobytes() + G.tobytes() + str((F.shape, G.shape)).encode()).digest()
+    hit = _BLOCK_CACHE.get(key)
+    if hit is None:
+        if len(_BLOCK_CACHE) >= _BLOCK_CACHE_MAX:
+            _BLOCK_CACHE.pop(next(iter(_BLOCK_CACHE)))
+        hit = _BLOCK_CACHE[key] = BlockRecursion(F, G)
+    return hit

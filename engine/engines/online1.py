@@ -330,8 +330,8 @@ class Online1Stepper(Stepper):
         ct = model.cart_table
         self._A1, self._B1, self._C1 = ct.A1, ct.B1, ct.C1  # the properties build them at every call
         # the block form's recursions (steps): the second block on X2u, the feet part X2s
-        self._second = lti.BlockRecursion(model.A2, model.B2)
-        self._feet = None if model.E2 is None else lti.BlockRecursion(model.A2, model.E2)
+        self._second = lti.block_recursion(model.A2, model.B2)
+        self._feet = None if model.E2 is None else lti.block_recursion(model.A2, model.E2)
         self._loops: tuple | None = None  # (gains, their _FusedLoop)
         self.reset(np.zeros(2))
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.control import lti
+from engine.control.preview import window_feedforward
 from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper
 from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
@@ -138,7 +139,7 @@ class _Pass:
         self.M = np.block([[fT, -K], [B @ fT, A - B @ K]])
         fc0 = fT @ np.tile(c0, n_l)
         self.const = np.concatenate([fc0, B @ fc0])
-        self.fT, self.fc0, self.K = fT, fc0, K
+        self.fT, self.fc0, self.K, self.f = fT, fc0, K, gains.f
         self.x = np.zeros(6)  # X1 - c0
         self.block = SecondBlockStepper(model, c0)
         self.targets = SlidingWindow(2, capacity)  # p_ref - d of samples first, first + 1, ... (world)
@@ -163,7 +164,7 @@ class _Pass:
 
     def advance_block(
         self,
-        wins: np.ndarray,
+        src: np.ndarray,
         loops: "_Loops",
         c0_state: np.ndarray,
         frame: WalkFrame | None,
@@ -171,14 +172,14 @@ class _Pass:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``advance`` over S consecutive samples at once: (u (S, 2), X1 - c0 (S, 6), correction (S, 2)).
 
-        ``wins`` (S, 2 N_L) are the samples' preview windows flattened (eq. 22's feedforward is then
-        one matrix product), ``frame`` their walk frame (None: the world) and ``ref`` their
+        ``src`` (S + N_L - 1, 2) are the rows the samples' preview windows read (sample i's window:
+        rows i .. i + N_L - 1; engine.control.preview.window_feedforward), ``frame`` their walk frame (None: the world) and ``ref`` their
         reference (None for the last pass). The closed loop x_k = (A - B K) x_{k-1} + B v_k and the
         second block X2_k = A2 X2_{k-1} + B2 (u~_k (x) X1~_k) + E2 s_k are linear recursions once
         the feedforward v, resp. the first block's (u, X1), are known: engine.control.lti runs them
         in C, mode by mode (the batch's own simulation).
         """
-        v = wins @ self.fT.T - self.fc0
+        v = window_feedforward(self.f, src) - self.fc0
         xs = loops.closed.run(v, self.x)
         us = v - np.vstack([self.x[None, :], xs[:-1]]) @ self.K.T
         rows = FrameRows(frame, c0_state[[0, 3]], xs.shape[0])
@@ -243,8 +244,8 @@ class Online2Stepper(Stepper):
         g = self._gains
         E2 = model.E2
         self._loops = _Loops(
-            lti.BlockRecursion(g.closed_loop, g.B),
-            lti.BlockRecursion(model.A2, model.B2 if E2 is None else np.hstack([model.B2, E2])),
+            lti.block_recursion(g.closed_loop, g.B),
+            lti.block_recursion(model.A2, model.B2 if E2 is None else np.hstack([model.B2, E2])),
             model.C2,
             E2 is not None,
         )
@@ -334,11 +335,9 @@ class Online2Stepper(Stepper):
                 else:
                     i0 = s0 - prev.first
                     src = prev.targets.view()[i0 : i0 + r1 - r0 + n_l]
-                wins = np.lib.stride_tricks.sliding_window_view(src, n_l, axis=0)  # (S, 2, N_L)
-                wins = wins.transpose(0, 2, 1).reshape(r1 - r0 + 1, 2 * n_l)
                 fr = None if frame is None else frame[r0 : r1 + 1]
                 us, xs, corr = ps.advance_block(
-                    wins, self._loops, self._c0_state, fr, None if last_pass else ref[r0 : r1 + 1]
+                    src, self._loops, self._c0_state, fr, None if last_pass else ref[r0 : r1 + 1]
                 )
                 if last_pass:
                     x1 = xs + self._c0_state
