@@ -84,17 +84,22 @@ def test_the_stream_equals_the_batch(name, options, model):
 
 
 def test_the_tangent_runs_its_steps_one_by_one_and_diverges_where_they_do():
-    """online1's tangent linearisation (u* moves every sample) keeps Stepper.steps' loop: on the shipped
-    model it diverges on this walk, and the block call raises the same error at the same sample."""
+    """online1's tangent linearisation (u* moves every sample) keeps Stepper.steps' loop. With u* put at
+    the last input (u_star_step 1) it diverges on the shipped model, and the block call raises the same
+    error at the same sample; with the default step it walks, and the block call gives the same samples."""
     from engine.errors import DivergenceError
 
     plan = plan_walk(TALOS, 4, 0.15)
     errors = []
     for per_sample in (True, False):
         with pytest.raises(DivergenceError) as e:
-            _stream("online1", {"linearisation": "tangent"}, plan, 100, per_sample)
+            _stream("online1", {"linearisation": "tangent", "u_star_step": 1.0}, plan, 100, per_sample)
         errors.append(str(e.value))
     assert errors[0] == errors[1]
+    a, b = (_stream("online1", {"linearisation": "tangent"}, plan, 100, per_sample) for per_sample in (True, False))
+    assert a.stepper.relinearisations > 10  # u* moves: the tangent linearises again and again
+    for got, want in zip(b.outputs(), a.outputs()):
+        assert np.abs(got - want).max() <= 1e-12 * max(1.0, np.abs(want).max())
 
 
 @pytest.mark.parametrize("name", ["online1", "online2"])

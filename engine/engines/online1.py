@@ -21,7 +21,7 @@ Two linearisations (option ``linearisation``):
 - ``"paper"``: eq. 16 as printed, B2 (u~_k (x) X1*): the tangent of the second block around
   (u* = 0, X1*). It drops B2 (u~* (x) dX1~), which along on-line I's own trajectory carries
   almost all of the block's sensitivity to the input (tests/test_engines.py finite-differences it).
-- ``"tangent"``: the tangent around (u~*, X1~*), u~* the last input applied,
+- ``"tangent"``: the tangent around (u~*, X1~*), u~* near the last input applied,
 
       u~_k (x) X1~_k ~ u~_k (x) X1~* + u~* (x) X1~_k - u~* (x) X1~*,
 
@@ -36,6 +36,15 @@ Two linearisations (option ``linearisation``):
   the reference; the state fed back is X2u - X2e. u* moves every sample, so the tangent also
   linearises again when ||u~_{k-1} - u~*|| > ``eps_jerk``. It runs sample by sample (the
   stepper), not vectorised.
+
+  Where u* goes at a linearisation: u* <- u* + ``u_star_step`` (u~_{k-1} - u~*). With the step 1
+  (u* = u_{k-1}, the plain tangent) the linearisation is a map u_{k-1} -> u_k, and each LQ
+  preview is stable (spectral radius of A - B K 0.992-0.997, Riccati residual < 1e-12) but that
+  map is not: the finite-difference Jacobian d u_k / d u* grows along TALOS's 10-step walk
+  from 0.1 to an eigenvalue of -1.08 .. -2.1 at samples 473-479, where linearising every
+  sample makes u flip sign and grow 1.1-2.8x per sample until the DivergenceError at 487
+  (docs/results.md, the stepper's section). A step s turns that eigenvalue lambda into
+  1 - s + s lambda: 0.5 keeps it inside the unit circle on the shipped models.
 
 Re-linearisation, as the paper: when ||X1~_k - X1*|| > eps (Euclidean norm of the six
 walk-frame components in SI units), or when the frame has turned by more than
@@ -87,6 +96,8 @@ class Online1Options(PreviewOptions):
     Attributes (continued):
         linearisation: ``"paper"`` (eq. 16) or ``"tangent"`` (both terms; module docstring).
         eps_jerk: with the tangent, threshold on ||u~_{k-1} - u~*|| [m/s^3].
+        u_star_step: with the tangent, the fraction of the way from u* to u_{k-1} a
+            linearisation moves u* (1: u* = u_{k-1}).
     """
 
     # the cart-table's 1e-6 leaves the model ZMP 13 mm off the reference through TALOS's 0.1 s double
@@ -97,6 +108,9 @@ class Online1Options(PreviewOptions):
     eps_heading: float = option(0.05, lo=1e-6, hi=10.0, unit="rad")  # [rad]
     linearisation: str = option("paper", choices=LINEARISATIONS)
     eps_jerk: float = option(0.5, lo=1e-6, hi=1000.0, unit="m/s^3")  # [m/s^3]
+    # 1.0 (u* = u_{k-1}) diverges on every shipped model: the map u_{k-1} -> u_k through the
+    # linearisation has an eigenvalue below -1 mid-walk (docs/results.md, stepper section)
+    u_star_step: float = option(0.5, lo=1e-3, hi=1.0)
 
 
 def linearised_system(
@@ -400,9 +414,12 @@ class Online1Stepper(Stepper):
     def _linearise(self, x1_local: np.ndarray, heading: float) -> None:
         o = self.options
         tangent = o.linearisation == "tangent"
-        A, B, C = linearised_system(self.model, x1_local, heading, self._u_last if tangent else None)
+        # the tangent's u* moves a fraction u_star_step of the way to the last input (module docstring)
+        prev = np.zeros(2) if self._star is None else self._star[2]
+        u_star = prev + o.u_star_step * (self._u_last - prev)
+        A, B, C = linearised_system(self.model, x1_local, heading, u_star if tangent else None)
         if tangent:
-            G = coupling(self.model, self._u_last, heading)
+            G = coupling(self.model, u_star, heading)
             Gl = G @ np.kron(
                 np.array([[math.cos(heading), -math.sin(heading)], [math.sin(heading), math.cos(heading)]]), np.eye(3)
             )
@@ -414,7 +431,7 @@ class Online1Stepper(Stepper):
         )
         self._ctl = ctl = PreviewController(preview_gains(A, B, C, o.qe, o.r, self.horizon, what))
         self._loop_matrices(ctl)
-        self._star = (x1_local.copy(), heading, self._u_last.copy())
+        self._star = (x1_local.copy(), heading, u_star.copy())
         self.relinearisations += 1
 
     def _affine_e(self, frame, rows) -> np.ndarray:
