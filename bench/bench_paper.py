@@ -13,7 +13,7 @@ paper-figure plans of bench/common.py (10-step and turning walk, 0.8 / 0.2 s, Ts
 3. the cart-table baseline in both forms (``eq21``, ``kajita2003``) on the same plans.
 
     ./dev run python bench/bench_paper.py [--robots talos,hrp4c] [--hrp4c-models DIR] [--hrp4c-plans 40]
-                                          [--no-envelope] [--write]
+                                          [--no-envelope] [--write] [--linearisations-only]
 
 ``--write`` puts each robot's tables into docs/results.md between its ``paper-bench-{robot}``
 markers (inside the hand-written "Against the paper" section), so that one robot can be re-run alone.
@@ -100,7 +100,14 @@ def main() -> None:
     ap.add_argument("--hrp4c-plans", type=int, default=40, help="identification walks for HRP-4C")
     ap.add_argument("--no-envelope", action="store_true", help="online1/cart_table on the paper plans only")
     ap.add_argument("--write", action="store_true", help="write the tables into docs/results.md")
+    ap.add_argument(
+        "--linearisations-only",
+        action="store_true",
+        help="only online1's two linearisations (table 2; printed, never written: --write needs all three tables)",
+    )
     args = ap.parse_args()
+    if args.write and args.linearisations_only:
+        ap.error("--write writes the three tables: not with --linearisations-only")
     sections: dict[str, list[str]] = {}
     for name in args.robots.split(","):
         load = os.getloadavg()[0]
@@ -119,7 +126,7 @@ def main() -> None:
         out.append("| engine | " + " | ".join(f"{c} ({p})" for c in MODEL_CLASSES for p in plans) + " |")
         out.append("|---|" + "---|" * (len(MODEL_CLASSES) * len(plans)))
         fig = {}  # (engine, class, plan) -> row, for the table beside the paper's figures
-        for eng in ENGINES:
+        for eng in () if args.linearisations_only else ENGINES:
             cells = []
             ct = {}  # the cart-table uses no class: one run per plan
             for cls in MODEL_CLASSES:
@@ -138,7 +145,7 @@ def main() -> None:
         )
         out.append("| engine | class | multi-body - reference | multi-body - model |")
         out.append("|---|---|---|---|")
-        for eng in ENGINES:
+        for eng in () if args.linearisations_only else ENGINES:
             for cls in MODEL_CLASSES if eng != "cart_table" else MODEL_CLASSES[:1]:
                 r = fig[eng, cls, "10-step"]
                 if "error" in r:
@@ -172,7 +179,7 @@ def main() -> None:
         out.append(f"\n**{name}**: cart_table's forms (multi-body max / RMS, model ZMP max [mm])\n")
         out.append("| plan | eq21 | kajita2003 |")
         out.append("|---|---|---|")
-        for pname, plan in cases.items():
+        for pname, plan in {} if args.linearisations_only else cases.items():
             cells = []
             for form in ("eq21", "kajita2003"):
                 r = run(robot, plan, "cart_table", store, None, {"form": form})
