@@ -111,8 +111,9 @@ def main() -> None:
     sections: dict[str, list[str]] = {}
     for name in args.robots.split(","):
         load = os.getloadavg()[0]
+        flags = "--linearisations-only" if args.linearisations_only else "--write"
         out = sections[name] = [
-            f"`./dev run python bench/bench_paper.py --robots {name} --write` (load average {load:.1f} at its start)."
+            f"`./dev run python bench/bench_paper.py --robots {name} {flags}` (load average {load:.1f} at its start)."
         ]
         if name == "hrp4c" and not HRP4C_DIR.is_dir():
             print(f"hrp4c: {HRP4C_DIR} is absent: skipped", flush=True)
@@ -121,10 +122,12 @@ def main() -> None:
         robot = load_robot(name)
         store = store_for(name, args)
         plans = {k: plan_walk(robot.params, timing=TIMING, **v) for k, v in PLANS.items()}
-        # 1. every engine x every class
-        out.append(f"\n**{name}**: multi-body ZMP error max / RMS [mm], per engine and model class\n")
-        out.append("| engine | " + " | ".join(f"{c} ({p})" for c in MODEL_CLASSES for p in plans) + " |")
-        out.append("|---|" + "---|" * (len(MODEL_CLASSES) * len(plans)))
+        # 1. every engine x every class (the tables of 1 and 3 are left out with --linearisations-only)
+        full = not args.linearisations_only
+        table = out if full else []
+        table.append(f"\n**{name}**: multi-body ZMP error max / RMS [mm], per engine and model class\n")
+        table.append("| engine | " + " | ".join(f"{c} ({p})" for c in MODEL_CLASSES for p in plans) + " |")
+        table.append("|---|" + "---|" * (len(MODEL_CLASSES) * len(plans)))
         fig = {}  # (engine, class, plan) -> row, for the table beside the paper's figures
         for eng in () if args.linearisations_only else ENGINES:
             cells = []
@@ -139,12 +142,12 @@ def main() -> None:
                     print(f"{name:6s} {eng:10s} {cls:16s} {pname:8s} {cell(r)}", flush=True)
                     cells.append(cell(r))
             out.append(f"| {eng} | " + " | ".join(cells) + " |")
-        out.append(
+        table.append(
             f"\n**{name}**, 10-step walk: multi-body ZMP against the reference (Fig. 6, 10) and against the engine's"
             " model ZMP (Fig. 8), max / RMS [mm]\n"
         )
-        out.append("| engine | class | multi-body - reference | multi-body - model |")
-        out.append("|---|---|---|---|")
+        table.append("| engine | class | multi-body - reference | multi-body - model |")
+        table.append("|---|---|---|---|")
         for eng in () if args.linearisations_only else ENGINES:
             for cls in MODEL_CLASSES if eng != "cart_table" else MODEL_CLASSES[:1]:
                 r = fig[eng, cls, "10-step"]
@@ -176,9 +179,10 @@ def main() -> None:
                     )
                     cells.append(cell(r) + (f" ({r['relin']})" if "error" not in r else ""))
             out.append(f"| {pname} | " + " | ".join(cells) + " |")
-        out.append(f"\n**{name}**: cart_table's forms (multi-body max / RMS, model ZMP max [mm])\n")
-        out.append("| plan | eq21 | kajita2003 |")
-        out.append("|---|---|---|")
+        table = out if full else []
+        table.append(f"\n**{name}**: cart_table's forms (multi-body max / RMS, model ZMP max [mm])\n")
+        table.append("| plan | eq21 | kajita2003 |")
+        table.append("|---|---|---|")
         for pname, plan in {} if args.linearisations_only else cases.items():
             cells = []
             for form in ("eq21", "kajita2003"):
