@@ -180,6 +180,7 @@ def bench(robot_name: str, repeat: int, plots: bool) -> list[dict]:
 
 
 GROWTH_STEPS = (10, 20, 40, 80, 200)
+STEPPED_TARGET_US = 20.0  # issue 16: the on-line engines stepped, the session's set-up included [us/sample]
 
 
 def best_of(run, repeat: int) -> tuple[float, float]:
@@ -252,7 +253,7 @@ def growth(repeat: int, steps_list=GROWTH_STEPS) -> list[dict]:
             f" stepped online1 {1e6 * row['online1_stepped'] / n:.1f} (CPU {1e6 * row['online1_stepped_cpu'] / n:.1f},"
             f" stepping {1e6 * row['online1_stepping_cpu'] / n:.1f}),"
             f" online2 {1e6 * row['online2_stepped'] / n:.1f} (CPU {1e6 * row['online2_stepped_cpu'] / n:.1f},"
-            f" stepping {1e6 * row['online2_stepping_cpu'] / n:.1f}) us/sample",
+            f" stepping {1e6 * row['online2_stepping_cpu'] / n:.1f}) us/sample (target < {STEPPED_TARGET_US:g})",
             flush=True,
         )
     return rows
@@ -272,7 +273,7 @@ def growth_table(rows: list[dict], repeat: int) -> list[str]:
         " of the runs; CPU time leaves out the waits for a core and is the figure that does not depend on the others' load.",
         "",
         "| steps | samples | cart_table [ms] | offline [ms] | online1 [ms] | online2 [ms] | offline peak memory [MB] | offline per sample [us]"
-        " | offline iterations / CG | online1 stepped [us/sample] | online2 stepped [us/sample]"
+        f" | offline iterations / CG | online1 stepped [us/sample] (target < {STEPPED_TARGET_US:g}) | online2 stepped [us/sample] (target < {STEPPED_TARGET_US:g})"
         " | online1 / online2 stepping, CPU [us/sample] |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -330,8 +331,10 @@ def growth_verdicts(rows: list[dict]) -> list[str]:
             (f"{name}_stepping_cpu", "CPU, the stepping alone"),
         ):
             worst = max(1e6 * r[key] / r["samples"] for r in rows)
+            met = worst < STEPPED_TARGET_US
             out.append(
-                f"- {name} stepped ({what}): at most {worst:.1f} us/sample over the table: {'<' if worst < 20 else 'NOT <'} 20 us"
+                f"- {name} stepped ({what}): at most {worst:.1f} us/sample over the table, target < {STEPPED_TARGET_US:g} us:"
+                f" {'met' if met else 'NOT met'}"
             )
     return out
 
@@ -410,7 +413,7 @@ def verdicts(rows: list[dict]) -> list[str]:
         else:
             worst = max(r["us_per_sample"], r["stepper_us_per_sample"])
             out.append(
-                f"- {what}: {r['us_per_sample']:.1f} us/sample batch, {r['stepper_us_per_sample']:.1f} stepped: {'<' if worst < 20 else 'NOT <'} 20 us"
+                f"- {what}: {r['us_per_sample']:.1f} us/sample batch, {r['stepper_us_per_sample']:.1f} stepped, target < {STEPPED_TARGET_US:g} us: {'met' if worst < STEPPED_TARGET_US else 'NOT met'}"
             )
     for r in rows:
         if r["margin"] <= 0:
@@ -459,7 +462,8 @@ def table(
         " (engine.streaming, as the WebSocket streams them).",
         "",
         "| robot | plan | engine | model ZMP error max / RMS [mm] | multi-body error x max / RMS [mm] | multi-body error y max / RMS [mm]"
-        " | multi-body error max / RMS [mm] | min support margin [mm] | time [ms] | per sample [us] | stepped, per sample [us] | iterations / re-linearisations | plot |",
+        f" | multi-body error max / RMS [mm] | min support margin [mm] | time [ms] | per sample [us] | stepped, per sample [us] (target < {STEPPED_TARGET_US:g})"
+        " | iterations / re-linearisations | plot |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -495,10 +499,16 @@ def main() -> None:
         help="comma-separated (hrp4c only when its description is present; g1 from `robot init` on example-robot-data's G1)",
     )
     ap.add_argument("--growth-only", action="store_true", help="only the growth table (printed, not written)")
+    ap.add_argument(
+        "--growth-steps",
+        default=",".join(map(str, GROWTH_STEPS)),
+        help="the walks' step counts of the growth table (comma-separated)",
+    )
     args = ap.parse_args()
     t0 = time.perf_counter()
+    steps = tuple(int(v) for v in args.growth_steps.split(","))
     if args.growth_only:
-        print("\n".join(growth_table(growth(args.repeat), args.repeat)))
+        print("\n".join(growth_table(growth(args.repeat, steps), args.repeat)))
         return
     rows = []
     for name in args.robots.split(","):
@@ -507,7 +517,7 @@ def main() -> None:
             continue
         rows += bench(name, args.repeat, not args.no_plots)
     sweeps = option_sweeps(args.repeat)
-    grow = growth(args.repeat)
+    grow = growth(args.repeat, steps)
     section = table(rows, time.perf_counter() - t0, sweeps, grow, args.repeat)
     print("\n".join(verdicts(rows) + growth_verdicts(grow)))
     if not args.no_write:
