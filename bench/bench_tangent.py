@@ -33,6 +33,7 @@ from engine.engines.base import Stepper
 from engine.engines.quadratic_base import FrameRows
 from engine.errors import DivergenceError
 from engine.engines import get_engine
+from engine.engines.online1 import linearised_system
 from engine.generate import make_stepper
 from engine.models.quadratic import kron_input
 from engine.models.store import MODEL_CLASSES, ModelStore
@@ -167,6 +168,26 @@ def prediction_error(robot, plan, cls: str, every: int) -> list[str]:
     return out
 
 
+def stabilisability(robot, cls: str) -> str:
+    """The linearised systems' slow modes: how controllable (PBH) each is, paper and tangent alike."""
+    model = STORE.require(robot.name, 0.005, robot.params.com_height, cls).model
+    x1 = np.array([0.02, 0.1, 0.3, 0.09, 0.05, -0.5])  # a walk-frame state of mid-step [m, m/s, m/s^2]
+    parts = []
+    for name, u_star in (("paper", None), ("tangent", np.array([2.0, 2.0]))):
+        A, B, _ = linearised_system(model, x1, 0.0, u_star)
+        worst = np.inf
+        for lam in np.linalg.eigvals(A):
+            if abs(lam) > 0.995 and abs(lam - 1.0) > 1e-9:  # A2's slow modes (the cart-table's are at 1)
+                sv = np.linalg.svd(np.hstack([A - lam * np.eye(A.shape[0]), B]), compute_uv=False)
+                worst = min(worst, sv[-1] / sv[0])
+        parts.append(f"{name} {worst:.1e}" if np.isfinite(worst) else f"{name}: none")
+    rho = np.abs(np.linalg.eigvals(model.A2)).max()
+    return (
+        f"\n**{cls}**: A2's spectral radius {rho:.6f}; smallest PBH ratio s_min / s_max of [A - lambda I, B] over"
+        f" its modes with |lambda| > 0.995 (X1~ mid-step, u* = (2, 2) m/s^3): {', '.join(parts)}"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--classes", default=",".join(reversed(MODEL_CLASSES)))
@@ -179,6 +200,7 @@ def main() -> None:
         f" (TALOS, 10-step walk; load average {os.getloadavg()[0]:.1f} at its start)."
     ]
     for cls in args.classes.split(","):
+        out.append(stabilisability(robot, cls))
         end = divergence_sample(robot, plan, cls)  # every sample's Jacobian over the last 12 before it
         out += linearisation_map(robot, plan, cls, args.every, late=10**9 if end is None else end - 12)
         out += prediction_error(robot, plan, cls, args.every)
