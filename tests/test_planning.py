@@ -208,6 +208,22 @@ def test_swing_foot_leaves_and_lands_with_zero_velocity_and_acceleration(timelin
         assert traj[(k0 + k1) // 2, 2] == pytest.approx(TALOS.step_height, rel=1e-3)
 
 
+def test_each_foot_stands_on_its_footstep_between_its_swings(timeline):
+    """Outside its swings a foot is exactly where it last landed (its start footstep before the first), to the
+    plan's end: the timeline writes each standing interval once (not to the walk's end at every step)."""
+    plan, ts = timeline.plan, timeline.plan.sampling_period
+    for side in ("left", "right"):
+        traj = timeline.feet[side]
+        swings = [ft for ft in timeline.footstep_timing[2:] if plan.footsteps[ft.index].side == side]
+        start = next(i for i in (0, 1) if plan.footsteps[i].side == side)
+        standing = [(0, start)] + [(int(round(ft.touch_down / ts)), ft.index) for ft in swings]
+        ends = [int(round(ft.lift_off / ts)) for ft in swings] + [timeline.n_samples]
+        for (k0, i), k1 in zip(standing, ends):
+            f = plan.footsteps[i]
+            assert k1 > k0
+            assert np.allclose(traj[k0:k1], [f.x, f.y, 0.0, f.yaw], atol=1e-12, rtol=0)
+
+
 def test_blend_and_height_profiles():
     tau = np.linspace(0, 1, 1001)
     s = blend(tau)

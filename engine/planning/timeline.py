@@ -192,9 +192,11 @@ def build_timeline(plan: FootstepPlan, robot: RobotParameters) -> Timeline:
     # current footstep of each side; feet arrays start constant and get their swings written in
     last = {fs[0].side: 0, fs[1].side: 1}
     feet = {}
+    stand = {}  # side -> (first sample of its foot on the ground, its (x, y, z, yaw) there)
     for side in ("left", "right"):
         f = fs[last[side]]
-        feet[side] = np.tile([f.x, f.y, 0.0, f.yaw], (n, 1))
+        feet[side] = np.empty((n, 4))
+        stand[side] = (0, np.array([f.x, f.y, 0.0, f.yaw]))
 
     def centre(i: int) -> np.ndarray:
         return sole_center(fs[i], robot)
@@ -235,13 +237,25 @@ def build_timeline(plan: FootstepPlan, robot: RobotParameters) -> Timeline:
         polygons.append(SupportPolygon(k0 * ts, k1 * ts, sole_polygon(fs[stance], robot)))
         pidx[sl] = len(polygons) - 1
         a, b = fs[last[side]], fs[j]
+        # the foot stood where it landed since its last touch-down: written up to this lift-off only
+        # (a write to the end of the walk at every step made the timeline quadratic in its length)
+        since, landed = stand[side]
+        feet[side][since:k0] = landed
         # tau runs 0 -> 1 from lift-off (k0) to touch-down (k1); samples from k1 on are on the ground
-        tau = (np.arange(k0, n) - k0) / ss
+        k_end = min(k1, n)
+        tau = (np.arange(k0, k_end) - k0) / ss
         s = blend(tau)
-        feet[side][k0:, 0] = a.x + s * (b.x - a.x)
-        feet[side][k0:, 1] = a.y + s * (b.y - a.y)
-        feet[side][k0:, 2] = swing_height(tau, robot.step_height)
-        feet[side][k0:, 3] = a.yaw + s * wrap_angle(b.yaw - a.yaw)
+        dyaw = wrap_angle(b.yaw - a.yaw)
+        feet[side][k0:k_end, 0] = a.x + s * (b.x - a.x)
+        feet[side][k0:k_end, 1] = a.y + s * (b.y - a.y)
+        feet[side][k0:k_end, 2] = swing_height(tau, robot.step_height)
+        feet[side][k0:k_end, 3] = a.yaw + s * dyaw
+        # on the ground from touch-down on: the swing's formulas at tau = 1 (blend(1) = 1, height 0)
+        one = blend(np.ones(1))
+        stand[side] = (
+            k_end,
+            np.array([(a.x + one * (b.x - a.x))[0], (a.y + one * (b.y - a.y))[0], 0.0, (a.yaw + one * dyaw)[0]]),
+        )
         timing.append(FootstepTiming(j, k0 * ts, k1 * ts))
         last[side] = j
         if j < len(fs) - 1:
@@ -250,6 +264,8 @@ def build_timeline(plan: FootstepPlan, robot: RobotParameters) -> Timeline:
         else:
             end = 0.5 * (centre(j - 1) + centre(j))
             double(k1, n, j - 1, j, centre(j - 1), end, max(int(round((n - k1) * FINAL_MOVE_FRACTION)), 1), j)
+    for side, (since, landed) in stand.items():
+        feet[side][since:] = landed
     return Timeline(
         plan=plan,
         t=t,
