@@ -625,16 +625,15 @@ class Online1Stepper(Stepper):
                 self._x2u,
             )
             # the first later sample whose linearisation test fails ends what is accepted
+            # (the heading's part holds on a .. b - 1: the block was cut before the first turned sample)
             if b - a > 1:
-                fj = FrameRows(None if frame is None else frame[a + 1 : b], self._c0, b - a - 1)
-                xl = fj.local_states(xs[:-1])
-                bad = (np.linalg.norm(xl - star[0], axis=1) > self.options.eps) | (
-                    np.abs(heading[a + 1 : b] - star[1]) > self.options.eps_heading
-                )
+                xl = fr.rows(1, b - a).local_states(xs[:-1])  # X1_{j-1} in the frame of sample j
+                dx = xl - star[0]
+                bad = np.einsum("ij,ij->i", dx, dx) > self.options.eps**2
                 if bad.any():
                     cut = int(np.argmax(bad)) + 1
                     b, us, xs, x2 = a + cut, us[:cut], xs[:cut], x2[:cut]
-                    fr = FrameRows(None if frame is None else frame[a:b], self._c0, b - a)
+                    fr = fr.rows(0, cut)
             corr = fr.to_world(x2 @ self.model.C2.T)
             x1w = xs + self._c0_state
             p = x1w @ self._C1.T + corr + d[a:b]

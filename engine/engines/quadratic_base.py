@@ -140,6 +140,14 @@ class FrameRows:
         self.R = self.Rt.transpose(0, 2, 1)
         self.O[:, :, 0] = np.asarray(frame.origin, dtype=float) - c0
 
+    def rows(self, start: int, stop: int) -> "FrameRows":
+        """The frame of samples start .. stop - 1 of these (views: no rotation computed again)."""
+        out = FrameRows.__new__(FrameRows)
+        out.world, out.O = self.world, self.O[start:stop]
+        if not self.world:
+            out.Rt, out.R = self.Rt[start:stop], self.R[start:stop]
+        return out
+
     def input(self, u: np.ndarray, x: np.ndarray) -> np.ndarray:
         """(n, 12) u~_k (x) X1~_k from the world's u (n, 2) and x = X1 - c0 (n, 6)."""
         n = u.shape[0]
