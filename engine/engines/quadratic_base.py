@@ -142,7 +142,7 @@ class FrameRows:
 
     def rows(self, start: int, stop: int) -> "FrameRows":
         """The frame of samples start .. stop - 1 of these (views: no rotation computed again)."""
-        out = FrameRows.__new__(FrameRows)
+        out = object.__new__(type(self))
         out.world, out.O = self.world, self.O[start:stop]
         if not self.world:
             out.Rt, out.R = self.Rt[start:stop], self.R[start:stop]
