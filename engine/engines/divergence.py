@@ -48,6 +48,11 @@ def check_output(
 
     ``k0``: the index of the first row (a chunk of an on-line session).
     """
+    e = zmp - zmp_reference
+    with np.errstate(invalid="ignore", over="ignore"):
+        inside = np.einsum("ij,ij->i", e, e) <= ZMP_BOUND**2  # False for NaN
+    if inside.all() and np.isfinite(u).all() and np.isfinite(x1).all():
+        return  # every sample in bounds (a stream checks every chunk: the common case in few operations)
     finite = np.isfinite(u).all(axis=1) & np.isfinite(x1).all(axis=1) & np.isfinite(zmp).all(axis=1)
     with np.errstate(invalid="ignore"):
         err = np.linalg.norm(np.where(finite[:, None], zmp - zmp_reference, 0.0), axis=1)
