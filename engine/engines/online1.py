@@ -77,7 +77,6 @@ from engine.robots.params import RobotParameters
 
 LINEARISATIONS = ("paper", "tangent")
 STEPS_BLOCK = 256  # samples a block of Stepper.steps holds at most (its windows: STEPS_BLOCK x 2 N_L numbers)
-STEPS_TOL = 1e-10  # X2u change that ends the block's fixed-point sweeps (relative, as _Batch.TOL)
 
 
 @dataclass(frozen=True)
@@ -530,10 +529,11 @@ class Online1Stepper(Stepper):
     def steps(self, reference: np.ndarray, frame=None, count: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``count`` steps at once (Stepper.steps), cut into blocks of at most STEPS_BLOCK samples.
 
-        Between two linearisations the gains are fixed and the loop is the batch's (_Batch):
-        the preview of p_ref - d over every sample's window is one matrix product, and the
-        closed loop with the second block's feedback is solved as the same fixed point, to
-        0.01 nm, instead of one call per sample. The paper's linearisation test is evaluated
+        Between two linearisations the gains are fixed: the preview of p_ref - d over every
+        sample's window is one correlation per gain sequence (window_feedforward), and the
+        closed loop with the quadratic second block is ``step``'s own recursion, exactly, in one
+        fused product per sample (_FusedLoop) instead of a call per sample (the batch, _Batch,
+        solves the same loop as a fixed point to 1e-10). The paper's linearisation test is evaluated
         on the block's samples and the block is cut at the first that asks for a new
         linearisation, which is then made at that sample as ``step`` makes it. The tangent
         linearisation (whose u* moves every sample) runs ``step`` sample by sample.
