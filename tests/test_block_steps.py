@@ -83,6 +83,26 @@ def test_the_stream_equals_the_batch(name, options, model):
     assert np.abs(p - batch.zmp).max() < 1e-9
 
 
+@pytest.mark.parametrize("name", ["online1", "online2"])
+@pytest.mark.parametrize("cls", ["paper", "paper_walk_frame"])
+def test_the_stream_equals_the_batch_with_the_papers_classes(name, cls):
+    """The block steps in the world frame (the paper's eq. 9: no walk frame, X1~ = X1, so that the start point
+    enters the second block) and in the walk frame without the feet input: the stream's samples are the
+    batch's to 1e-9 m."""
+    store = ModelStore(None)
+    stored = store.require("talos", 0.005, TALOS.com_height, cls)
+    plan = plan_walk(TALOS, 3, 0.15, turn=0.1, start=(0.7, -0.4, 0.3))  # away from the origin: c0 != 0
+    st = make_stepper(name, TALOS, plan.sampling_period, model=stored)
+    s = OnlineSession(plan, TALOS, st)
+    while not s.done:
+        s.next_chunk(100)
+    eng = get_engine(name)
+    batch = eng.solve(build_timeline(plan, TALOS), TALOS, options_from_dict(eng.options_type, {}), model=stored.model)
+    _, x1, p = s.outputs()
+    assert np.abs(x1[:, [0, 3]] - batch.x1[:, [0, 3]]).max() < 1e-9
+    assert np.abs(p - batch.zmp).max() < 1e-9
+
+
 def test_the_tangent_runs_its_steps_one_by_one_and_diverges_where_they_do():
     """online1's tangent linearisation (u* moves every sample) keeps Stepper.steps' loop. With u* put at
     the last input (u_star_step 1) it diverges on the shipped model, and the block call raises the same
