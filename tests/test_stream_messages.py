@@ -70,7 +70,7 @@ def test_end_gives_up_on_a_client_that_reads_nothing_within_its_wait(stall):
     # the error and the close share one wait: the close gets what the send left (at least 0.1 s)
     assert took < 0.5 + 0.1 + 2.0  # returns (a hang would be the bug), with room for a loaded machine
     if stall == "close":
-        assert took >= 0.45  # the send took no time: the close had the whole wait
+        assert 0.45 <= took < 0.5 + 0.5  # the send took no time: the close had the rest of the wait, no more
     if stall == "both":
         assert took < 0.5 + 0.1 + 0.6  # the send took the whole wait: the close gets its 0.1 s floor only
 
