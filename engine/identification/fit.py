@@ -1,7 +1,7 @@
 """Identification of the second block (A2, B2, C2) of eq. 9 from multi-body data.
 
 The second block is a linear system from w_k = u_k (x) X1_k (12 channels, in the walk
-frame; with ``feet``, the 5 channels of the feet input s_k appended) to the residual
+frame; with ``feet``, the channels of the feet input s_k appended) to the residual
 r_k = p_multibody_k - C1 X1_k (2 axes, in the walk frame). Each axis gets m second-order
 sections: in observer canonical form
 
@@ -46,7 +46,7 @@ RIDGE = 1e-8  # relative Tikhonov term: keeps the betas finite when two sections
 
 
 def local_io(walk: Walk, use_frame: bool = True, feet: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """(w (N, 12 or 17), r (N, 2)) of a walk, in the walk frame (or the world when not ``use_frame``)."""
+    """(w (N, 12 or 12 + the feet input's channels), r (N, 2)) of a walk, in the walk frame (or the world when not ``use_frame``)."""
     u, x1, r = walk.u, walk.x1, walk.residual
     if use_frame:
         u, x1, r = walk.frame.to_local_vector(u), walk.frame.to_local_state(x1), walk.frame.to_local_vector(r)

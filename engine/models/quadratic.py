@@ -6,7 +6,8 @@
 
 The bracketed term is quadgait's addition to eq. 9, used when ``E2`` is given: s_k is the
 plan's feet input (engine.models.walk_frame.feet_input: the swing foot's accelerations and
-moment arm, and the plan's own cart-table CoM velocity and acceleration), known ahead of time
+moment arm, the plan's own cart-table CoM velocity and acceleration, and the legs' velocity
+products), known ahead of time
 and independent of u. On TALOS, identified on walks of every family of its 0.6 s / 0.1 s
 envelope, the paper's u (x) X1 alone leaves 0.67-0.72 of the cart-table's held-out RMS error
 and is worse than the cart-table alone on slow, backward, sideways and turning walks (the
@@ -42,7 +43,7 @@ import numpy as np
 from engine.control import lti
 from engine.errors import ModelError
 from engine.models.cart_table import CartTable
-from engine.models.walk_frame import FRAMES, N_FEET_INPUT, N_SWING_INPUT, WalkFrame, local_sample
+from engine.models.walk_frame import FRAMES, LEGACY_FEET_INPUT, N_FEET_INPUT, WalkFrame, local_sample
 
 N1 = 6  # dimension of X1
 
@@ -71,9 +72,10 @@ class QuadraticSystem:
         A2: (n2, n2) state matrix of the second block (spectral radius < 1).
         B2: (n2, 12) input matrix of the second block, acting on u (x) X1.
         C2: (2, n2) output matrix of the second block.
-        E2: (n2, 9) input matrix of the feet input (the swing feet's 5 channels, then the plan's
-            CoM velocity and acceleration: engine.models.walk_frame), or None (the paper's eq. 9). A (n2, 5)
-            matrix (a model identified before the plan's CoM channels) is taken with zero columns for them.
+        E2: (n2, 11) input matrix of the feet input (the swing feet's 5 channels, the plan's CoM
+            velocity and acceleration, the legs' velocity products: engine.models.walk_frame), or None (the
+            paper's eq. 9). A (n2, 5) or (n2, 9) matrix (a model identified before the later channels) is
+            taken with zero columns for them.
         frame: the walk frame the block's input and output are expressed in (one of
             engine.models.walk_frame.FRAMES), or None for the world (the paper's form).
         provenance: where the model comes from (robot, dataset, fit figures, code version).
@@ -97,9 +99,9 @@ class QuadraticSystem:
         object.__setattr__(self, "C2", _check("C2", self.C2, (2, n2)))
         if self.E2 is not None:
             e2 = np.asarray(self.E2, dtype=float)
-            if e2.ndim == 2 and e2.shape == (n2, N_SWING_INPUT):
-                # a model identified before the plan's CoM joined the feet input: exactly that model, its new columns zero
-                e2 = np.hstack([e2, np.zeros((n2, N_FEET_INPUT - N_SWING_INPUT))])
+            if e2.ndim == 2 and e2.shape[0] == n2 and e2.shape[1] in LEGACY_FEET_INPUT:
+                # a model identified before the later channels joined the feet input: exactly that model, their columns zero
+                e2 = np.hstack([e2, np.zeros((n2, N_FEET_INPUT - e2.shape[1]))])
             object.__setattr__(self, "E2", _check("E2", e2, (n2, N_FEET_INPUT)))
             if self.frame is None:
                 raise ModelError("a model with a feet input (E2) needs a walk frame")

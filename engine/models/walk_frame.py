@@ -47,6 +47,24 @@ so the engines keep treating E2 s_k as a known disturbance; what an engine's own
 X1* is left to u (x) X1 (the identification walks' CoM departs from X1* by their excitation).
 Velocity and acceleration only, not the position: they are zero at rest, so a walk starts
 with X2 = 0 at rest as eq. 9's engines assume.
+
+Then the **legs' velocity products** (channels 9-10): per foot, its sagittal velocity relative
+to the plan's CoM, d'_x = v~_fx - c*'_x, squared and times the foot's vertical velocity,
+summed over both feet,
+
+    (sum_f d'_x^2, sum_f d'_x v_fz)_k      [m^2/s^2].
+
+Why: a leg's configuration is a function of where its foot is relative to the hip (which
+rides with the CoM), d = r_f - c; its angular momentum about the CoM is M(d) d', so its rate is
+M(d) d'' + (dM/dd d') d': besides the accelerations above, a term *quadratic* in the relative
+velocity (the knee swinging forward and back as the leg folds and unfolds). It grows with the
+square of the walking speed, so it is small on the 0.8 s / 0.2 s walks and the largest part
+the other channels leave on TALOS's fast forward walks (10 x 0.3 m at 0.6 s / 0.1 s): along
+their cart-table pattern the model's largest error falls from 19 to 12 mm with these two
+channels (tools/envelope_diagnosis.py, docs/results.md "envelope-model"), while the lateral
+products (d'_y^2, d'_y v_fz) and the point-mass moment arms (c~ a_fz, z_f a~_f) did not help
+on the held-out walks (they fitted the training walks' noise: sideways errors rose). Zero at
+rest too: the stance foot's d'_x is -c*'_x.
 """
 
 from __future__ import annotations
@@ -123,7 +141,10 @@ class WalkFrame:
 N_SWING_INPUT = (
     5  # the swing feet's channels (s_k's first five: a model identified before the plan's CoM has only these)
 )
-N_FEET_INPUT = N_SWING_INPUT + 4  # and the plan's CoM velocity and acceleration (X1*'s) in the walk frame
+N_PLAN_COM_INPUT = N_SWING_INPUT + 4  # and the plan's CoM velocity and acceleration (X1*'s) in the walk frame
+N_FEET_INPUT = N_PLAN_COM_INPUT + 2  # and the legs' velocity products (d'_x^2, d'_x v_fz)
+# the widths of models identified before the later channels: taken with zero columns for them
+LEGACY_FEET_INPUT = (N_SWING_INPUT, N_PLAN_COM_INPUT)
 PLAN_COM_CHANNELS = (1, 2, 4, 5)  # of X1 = (x, x', x'', y, y', y'')
 
 
@@ -176,20 +197,28 @@ def feet_input(timeline: Timeline, frame: WalkFrame, com: np.ndarray | None = No
     """s_k of every sample (module docstring), (N, N_FEET_INPUT), in ``frame``.
 
     Args:
-        com: X1* (N, 6), the plan's cart-table state (``plan_com``); None leaves its channels zero.
+        com: X1* (N, 6), the plan's cart-table state (``plan_com``); None leaves its channels zero
+            (and the legs' velocities are then taken relative to the ground).
             Its velocity and acceleration are turned into the frame (the origin does not enter).
     """
     ts = timeline.plan.sampling_period
     out = np.zeros((timeline.n_samples, N_FEET_INPUT))
+    com_vx = np.zeros(timeline.n_samples)
     if com is not None:
-        out[:, N_SWING_INPUT:] = frame.turn_state(com)[:, PLAN_COM_CHANNELS]
+        local = frame.turn_state(com)
+        out[:, N_SWING_INPUT:N_PLAN_COM_INPUT] = local[:, PLAN_COM_CHANNELS]
+        com_vx = local[:, 1]
     for side in ("left", "right"):
         pos = timeline.feet[side][:, :3]
-        acc = np.gradient(np.gradient(pos, ts, axis=0), ts, axis=0)
+        vel = np.gradient(pos, ts, axis=0)
+        acc = np.gradient(vel, ts, axis=0)
         arm = frame.to_local_vector(pos[:, :2] - frame.origin)
         out[:, :2] += frame.to_local_vector(acc[:, :2])
         out[:, 2] += acc[:, 2]
         out[:, 3:5] += arm * acc[:, 2:3]
+        dvx = frame.to_local_vector(vel[:, :2])[:, 0] - com_vx  # d'_x: the foot's velocity relative to the CoM
+        out[:, N_PLAN_COM_INPUT] += dvx * dvx
+        out[:, N_PLAN_COM_INPUT + 1] += dvx * vel[:, 2]
     return out
 
 
