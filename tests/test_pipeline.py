@@ -10,6 +10,7 @@ from engine.generate import generate
 from engine.planning.footsteps import Timing, plan_walk
 from engine.robots.params import TALOS
 from engine.robots.registry import load_robot
+from engine.wholebody.pipeline import SUPPORT_BOUND, support_flags
 
 HRP4C = Path(__file__).resolve().parents[1].parent / "shared" / "robots" / "hrp4c_description"
 ROBOTS = [
@@ -37,6 +38,16 @@ def test_ten_step_walk_through_ik_and_multibody_zmp(name):
     assert m["multibody_support_margin_min"] > 0.0
     j = p.to_json()
     assert len(j["zmp_multibody"]) == p.n_samples and len(j["joints"]["q"]) == p.n_samples
+    assert j["flags"] == []  # inside the polygon: nothing flagged
+
+
+def test_a_multibody_zmp_outside_the_polygon_is_flagged_with_its_bound():
+    t = np.arange(6) * 0.005
+    assert support_flags(np.full(6, 0.01), t) == []
+    (flag,) = support_flags(np.array([0.01, -0.002, -0.0097, -0.001, 0.0, 0.02]), t)
+    # how far, when (the worst sample), for how long, and the bound
+    assert "9.7 mm outside the support polygon at t = 0.010 s" in flag
+    assert "3 samples, 0.015 s" in flag and SUPPORT_BOUND in flag
 
 
 def test_whole_body_needs_a_robot_model():

@@ -26,6 +26,27 @@ from engine.wholebody.zmp import multibody_zmp
 YAW_COMPENSATION = True
 
 
+# what a pattern is flagged against (not refused: the cart-table baseline is reported as it is, and a pattern whose
+# multi-body ZMP leaves the polygon briefly may still walk; the simulation's verdict says whether it does)
+SUPPORT_BOUND = "the multi-body ZMP inside the support polygon (margin >= 0 m)"
+
+
+def support_flags(margin: np.ndarray, t: np.ndarray) -> list[str]:
+    """The pattern's flags from the multi-body ZMP's support margin (N,) [m] at times t (N,) [s]: empty when inside.
+
+    One message naming how far outside, when, for how long, and the bound (SUPPORT_BOUND).
+    """
+    out = margin < 0.0
+    if not out.any():
+        return []
+    k = int(np.argmin(margin))
+    ts = float(t[1] - t[0]) if t.size > 1 else 0.0
+    return [
+        f"multi-body ZMP {-margin[k] * 1e3:.1f} mm outside the support polygon at t = {t[k]:.3f} s "
+        f"({int(out.sum())} samples, {out.sum() * ts:.3f} s in all); bound: {SUPPORT_BOUND}"
+    ]
+
+
 def add_wholebody(
     pattern: Pattern,
     timeline: Timeline,
@@ -36,7 +57,8 @@ def add_wholebody(
 ) -> Pattern:
     """The pattern with ``joints`` (and, when ``multibody``, ``zmp_multibody`` with its metrics and
     the parts ``yaw_moment``, ``yaw_moment_capacity`` [N m] per sample, metrics ``yaw_moment_max`` [N m]
-    and ``yaw_moment_ratio_max`` [-], null when some sample's capacity is not positive).
+    and ``yaw_moment_ratio_max`` [-], null when some sample's capacity is not positive; ``flags``: a
+    message where the multi-body ZMP leaves the support polygon, see :func:`support_flags`).
 
     Args:
         yaw_compensation: the IK's yaw compensation (:mod:`engine.wholebody.ik`); None: YAW_COMPENSATION.
@@ -66,7 +88,9 @@ def add_wholebody(
         mb = multibody_zmp(robot, ik.q, pattern.sampling_period)
         zmp_mb = mb.zmp
         metrics.update(zmp_error_metrics(zmp_mb, pattern.zmp_reference, prefix="multibody_zmp"))
-        metrics["multibody_support_margin_min"] = float(timeline.support_margin(zmp_mb).min())
+        margin = timeline.support_margin(zmp_mb)
+        metrics["multibody_support_margin_min"] = float(margin.min())
+        extras["flags"] = support_flags(margin, pattern.t)
         yaw = yaw_moment(robot, mb, timeline.feet)
         metrics["yaw_moment_max"] = float(np.abs(yaw.moment).max())
         # null (not inf: JSON has none) where the soles cannot carry the wrench whatever its yaw moment
