@@ -15,7 +15,7 @@ residual d' - d further when the correction depends strongly on the input.
 
 Look-ahead: a pass needs the previous pass's corrections over its own preview window, so the
 engine sees the reference (passes + 1)(N_L - 1) + 1 samples ahead; with the default 1.6 s
-preview and one correction pass, 3.2 s.
+preview and two correction passes, 4.8 s.
 """
 
 from __future__ import annotations
@@ -45,14 +45,17 @@ class Online2Options(PreviewOptions):
     """The preview weights and horizon of both passes, and the number of correction passes.
 
     Attributes:
-        passes: correction passes after the first (the paper: 1).
+        passes: correction passes after the first (the paper: 1; default 2).
     """
 
     # the cart-table's 1e-6 leaves the model ZMP 13 mm off the reference through TALOS's 0.1 s double
     # supports, where the model's correction swings 36 mm (the torso's roll momentum); 1e-7: 3.8 mm (docs/results.md, envelope)
     r: float = option(1e-7, lo=1e-15, hi=1e6, unit="s^6/m^2")
 
-    passes: int = option(1, lo=1, hi=MAX_PASSES, integer=True)
+    # the paper's one pass leaves d(u_1) - d(u_0): 12.8 mm of model-ZMP tracking on TALOS's fast forward walk (10 x 0.3 m at
+    # 0.6 s / 0.1 s, whose correction swings 88 mm) and 13.2 mm on HRP-4C's; a second pass 4.7 / 4.0 mm, the other families
+    # within 0.1 mm of one pass (docs/results.md, "envelope-model")
+    passes: int = option(2, lo=1, hi=MAX_PASSES, integer=True)
 
     def lookahead(self, ts: float) -> int:
         """Samples of reference the engine reads at every step."""
