@@ -25,6 +25,7 @@ saturation (the share of samples where a joint's torque is at its limit). Then t
 targets, checked family by family, and the feasibility check's cost on a 40-step plan.
 
     nice ./dev run python bench/bench_envelope.py [--robots talos hrp4c] [--engines ...] [--families ...] [--no-write]
+        [--options '{"online2": {"passes": 1}}']
 
 The quadratic engines need the robot's identified model (QUADGAIT_MODEL_DIR, then the shipped
 ones); a robot without one is run with cart_table only (identify it first:
@@ -35,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import statistics
 import time
 
@@ -90,11 +92,13 @@ def describe(cmd: dict, timing: Timing) -> str:
     return f"{', '.join(parts) or 'in place'} at {timing.single_support:g} / {timing.double_support:g} s"
 
 
-def run_case(robot, engine: str, family: str, cmd: dict, timing: Timing, who: bool = False) -> dict:
+def run_case(
+    robot, engine: str, family: str, cmd: dict, timing: Timing, who: bool = False, options: dict | None = None
+) -> dict:
     row = {"robot": robot.name, "engine": engine, "family": family, "plan": describe(cmd, timing)}
     try:
         plan = plan_walk(robot.params, timing=timing, **cmd)
-        pattern = generate(plan, robot, engine, include={"joints", "multibody"}, models=MODELS)
+        pattern = generate(plan, robot, engine, options=options, include={"joints", "multibody"}, models=MODELS)
         pattern = add_simulation(pattern, robot)
     except EngineError as exc:
         row["error"] = exc.message
@@ -127,6 +131,7 @@ def run_case(robot, engine: str, family: str, cmd: dict, timing: Timing, who: bo
         yaw_ratio=m.get("yaw_moment_ratio_max"),
         saturation=sim["torque_saturation"],
         cop_max=sim["cop_error_max"],
+        flags=list(pattern.extras.get("flags", [])),
         blame=blame(robot, pattern, SimulationOptions()) if who and verdict != "walked" else None,
     )
     print(
@@ -353,6 +358,12 @@ def main() -> None:
         help="single and double support of the fast families [s] (default: the envelope's shortest); "
         "plans outside the envelope are then planned with the envelope's timing bounds lifted",
     )
+    ap.add_argument(
+        "--options",
+        type=json.loads,
+        default={},
+        help='engine options by engine, JSON (e.g. \'{"online2": {"passes": 1}}\'); default every engine\'s defaults',
+    )
     ap.add_argument("--section", default="envelope", help="the docs/results.md section written")
     ap.add_argument("--no-edge", action="store_true", help="do not look for the edge of the families that did not walk")
     args = ap.parse_args()
@@ -382,7 +393,7 @@ def main() -> None:
         for fam in args.families:
             cmd, timing = fams[fam]
             for engine in args.engines:
-                mine.append(run_case(robot, engine, fam, cmd, timing, who=True))
+                mine.append(run_case(robot, engine, fam, cmd, timing, who=True, options=args.options.get(engine)))
         rows += mine
         checks += model_check(robot, fams, args.families)
         if not args.no_edge:
@@ -416,6 +427,14 @@ def main() -> None:
             "Not met:",
             "",
             *verdict_lines(rows),
+            "",
+            "What the product does where the multi-body ZMP leaves the support polygon: it flags the pattern (its `flags`, "
+            "engine.wholebody.pipeline.support_flags) and does not refuse it; the simulation's verdict says whether it walks:",
+            "",
+            *(
+                [f"- {r['robot']} {r['engine']}, {r['family']}: {f}" for r in rows for f in r.get("flags") or []]
+                or ["- (no pattern flagged)"]
+            ),
             "",
             "Who is to blame where a pattern did not walk (bench_simulation.py's test: the planned multi-body ZMP's margin, "
             "then the same joint trajectory with servos 2 and 4 times as stiff):",
