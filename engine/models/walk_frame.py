@@ -61,9 +61,9 @@ velocity (the knee swinging forward and back as the leg folds and unfolds). It g
 square of the walking speed, so it is small on the 0.8 s / 0.2 s walks and the largest part
 the other channels leave on TALOS's fast forward walks (10 x 0.3 m at 0.6 s / 0.1 s): along
 their cart-table pattern the model's largest error falls from 19 to 12 mm with these two
-channels (tools/envelope_diagnosis.py, docs/results.md "envelope-model"), while the lateral
-products (d'_y^2, d'_y v_fz) and the point-mass moment arms (c~ a_fz, z_f a~_f) did not help
-on the held-out walks (they fitted the training walks' noise: sideways errors rose). Zero at
+channels (tools/channel_ablation.py, docs/results.md "envelope-model"); the point-mass moment arms
+(c~ a_fz, z_f a~_f) raised the sideways errors, and they and the lateral products (d'_y^2,
+d'_y v_fz) did not improve the held-out walks beside these two. Zero at
 rest too: the stance foot's d'_x is -c*'_x.
 """
 
