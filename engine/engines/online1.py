@@ -21,7 +21,7 @@ Two linearisations (option ``linearisation``):
 - ``"paper"``: eq. 16 as printed, B2 (u~_k (x) X1*): the tangent of the second block around
   (u* = 0, X1*). It drops B2 (u~* (x) dX1~), which along on-line I's own trajectory carries
   almost all of the block's sensitivity to the input (tests/test_engines.py finite-differences it).
-- ``"tangent"``: the tangent around (u~*, X1~*), u~* the last input applied,
+- ``"tangent"``: the tangent around (u~*, X1~*), u~* near the last input applied,
 
       u~_k (x) X1~_k ~ u~_k (x) X1~* + u~* (x) X1~_k - u~* (x) X1~*,
 
@@ -36,6 +36,15 @@ Two linearisations (option ``linearisation``):
   the reference; the state fed back is X2u - X2e. u* moves every sample, so the tangent also
   linearises again when ||u~_{k-1} - u~*|| > ``eps_jerk``. It runs sample by sample (the
   stepper), not vectorised.
+
+  Where u* goes at a linearisation: u* <- u* + ``u_star_step`` (u~_{k-1} - u~*). With the step 1
+  (u* = u_{k-1}, the plain tangent) the linearisation is a map u_{k-1} -> u_k, and each LQ
+  preview is stable (spectral radius of A - B K 0.992-0.997, Riccati residual < 1e-12) but that
+  map is not: the finite-difference Jacobian d u_k / d u* grows along TALOS's 10-step walk
+  from 0.1 to an eigenvalue of -1.08 .. -2.1 at samples 473-479, where linearising every
+  sample makes u flip sign and grow 1.1-2.8x per sample until the DivergenceError at 487
+  (docs/results.md, the stepper's section). A step s turns that eigenvalue lambda into
+  1 - s + s lambda: 0.5 keeps it inside the unit circle on the shipped models.
 
 Re-linearisation, as the paper: when ||X1~_k - X1*|| > eps (Euclidean norm of the six
 walk-frame components in SI units), or when the frame has turned by more than
@@ -52,7 +61,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.control import lti
-from engine.control.preview import PreviewController, feedforward, preview_gains
+from engine.control.preview import PreviewController, feedforward, preview_gains, window_feedforward
 from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper, to_world
 from engine.engines.cart_table import PreviewOptions
@@ -68,7 +77,6 @@ from engine.robots.params import RobotParameters
 
 LINEARISATIONS = ("paper", "tangent")
 STEPS_BLOCK = 256  # samples a block of Stepper.steps holds at most (its windows: STEPS_BLOCK x 2 N_L numbers)
-STEPS_TOL = 1e-10  # X2u change that ends the block's fixed-point sweeps (relative, as _Batch.TOL)
 
 
 @dataclass(frozen=True)
@@ -87,6 +95,8 @@ class Online1Options(PreviewOptions):
     Attributes (continued):
         linearisation: ``"paper"`` (eq. 16) or ``"tangent"`` (both terms; module docstring).
         eps_jerk: with the tangent, threshold on ||u~_{k-1} - u~*|| [m/s^3].
+        u_star_step: with the tangent, the fraction of the way from u* to u_{k-1} a
+            linearisation moves u* (1: u* = u_{k-1}).
     """
 
     # the cart-table's 1e-6 leaves the model ZMP 13 mm off the reference through TALOS's 0.1 s double
@@ -97,6 +107,9 @@ class Online1Options(PreviewOptions):
     eps_heading: float = option(0.05, lo=1e-6, hi=10.0, unit="rad")  # [rad]
     linearisation: str = option("paper", choices=LINEARISATIONS)
     eps_jerk: float = option(0.5, lo=1e-6, hi=1000.0, unit="m/s^3")  # [m/s^3]
+    # 1.0 (u* = u_{k-1}) diverges on every shipped model: the map u_{k-1} -> u_k through the
+    # linearisation has an eigenvalue below -1 mid-walk (docs/results.md, stepper section)
+    u_star_step: float = option(0.5, lo=1e-3, hi=1.0)
 
 
 def linearised_system(
@@ -330,9 +343,9 @@ class Online1Stepper(Stepper):
         ct = model.cart_table
         self._A1, self._B1, self._C1 = ct.A1, ct.B1, ct.C1  # the properties build them at every call
         # the block form's recursions (steps): the second block on X2u, the feet part X2s
-        self._second = lti.BlockRecursion(model.A2, model.B2)
-        self._feet = None if model.E2 is None else lti.BlockRecursion(model.A2, model.E2)
-        self._loops: tuple | None = None  # (gains, X1 loop closed by K1, linearised closed loop)
+        self._second = lti.block_recursion(model.A2, model.B2)
+        self._feet = None if model.E2 is None else lti.block_recursion(model.A2, model.E2)
+        self._loops: tuple | None = None  # (gains, their _FusedLoop)
         self.reset(np.zeros(2))
 
     def reset(self, c0: np.ndarray) -> None:
@@ -400,9 +413,12 @@ class Online1Stepper(Stepper):
     def _linearise(self, x1_local: np.ndarray, heading: float) -> None:
         o = self.options
         tangent = o.linearisation == "tangent"
-        A, B, C = linearised_system(self.model, x1_local, heading, self._u_last if tangent else None)
+        # the tangent's u* moves a fraction u_star_step of the way to the last input (module docstring)
+        prev = np.zeros(2) if self._star is None else self._star[2]
+        u_star = prev + o.u_star_step * (self._u_last - prev)
+        A, B, C = linearised_system(self.model, x1_local, heading, u_star if tangent else None)
         if tangent:
-            G = coupling(self.model, self._u_last, heading)
+            G = coupling(self.model, u_star, heading)
             Gl = G @ np.kron(
                 np.array([[math.cos(heading), -math.sin(heading)], [math.sin(heading), math.cos(heading)]]), np.eye(3)
             )
@@ -414,7 +430,7 @@ class Online1Stepper(Stepper):
         )
         self._ctl = ctl = PreviewController(preview_gains(A, B, C, o.qe, o.r, self.horizon, what))
         self._loop_matrices(ctl)
-        self._star = (x1_local.copy(), heading, self._u_last.copy())
+        self._star = (x1_local.copy(), heading, u_star.copy())
         self.relinearisations += 1
 
     def _affine_e(self, frame, rows) -> np.ndarray:
@@ -513,10 +529,11 @@ class Online1Stepper(Stepper):
     def steps(self, reference: np.ndarray, frame=None, count: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``count`` steps at once (Stepper.steps), cut into blocks of at most STEPS_BLOCK samples.
 
-        Between two linearisations the gains are fixed and the loop is the batch's (_Batch):
-        the preview of p_ref - d over every sample's window is one matrix product, and the
-        closed loop with the second block's feedback is solved as the same fixed point, to
-        0.01 nm, instead of one call per sample. The paper's linearisation test is evaluated
+        Between two linearisations the gains are fixed: the preview of p_ref - d over every
+        sample's window is one correlation per gain sequence (window_feedforward), and the
+        closed loop with the quadratic second block is ``step``'s own recursion, exactly, in one
+        fused product per sample (_FusedLoop) instead of a call per sample (the batch, _Batch,
+        solves the same loop as a fixed point to 1e-10). The paper's linearisation test is evaluated
         on the block's samples and the block is cut at the first that asks for a new
         linearisation, which is then made at that sample as ``step`` makes it. The tangent
         linearisation (whose u* moves every sample) runs ``step`` sample by sample.
@@ -554,42 +571,18 @@ class Online1Stepper(Stepper):
             self._d_ahead.push_rows(np.repeat(self._last_d[None, :], n - done, axis=0))
             self._x2s_ahead.push_rows(np.repeat(self._x2s[None, :], n - done, axis=0))
 
-    def _block_loops(self) -> tuple[lti.BlockRecursion, lti.BlockRecursion]:
-        """The X1 loop closed by K1 and the linearised system's closed loop, for the current gains."""
-        assert self._ctl is not None
-        g = self._ctl.gains
-        if self._loops is None or self._loops[0] is not g:
-            K1 = g.K[:, :N1]
-            self._loops = (
-                g,
-                lti.BlockRecursion(self._A1 - self._B1 @ K1, self._B1),
-                lti.BlockRecursion(g.closed_loop, g.B),
-            )
-        return self._loops[1], self._loops[2]
-
     def _local(self, fr, u: np.ndarray | None, x1w: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
         if fr is None:
             return u, x1w
         return (None if u is None else fr.to_local_vector(u)), fr.to_local_state(x1w)
 
-    def _fixed_point(self, v: np.ndarray, fr) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """(u, X1 - c0, X2u) of the samples of v under the current gains, or None if the sweeps do not settle."""
+    def _fused(self) -> "_FusedLoop":
+        """The current linearisation's closed loop with the quadratic second block, one product per sample."""
         assert self._ctl is not None
-        K = self._ctl.gains.K
-        K1, K2 = K[:, :N1], K[:, N1:]
-        closed, linear = self._block_loops()
-        x1_0, x2_0 = self._x1, self._x2u
-        guess = linear.run(v, np.concatenate([x1_0, x2_0]))[:, N1:]  # the linearised system's own X2
-        for _ in range(_Batch.MAX_SWEEPS):
-            vin = v - np.vstack([x2_0[None, :], guess[:-1]]) @ K2.T
-            xs = closed.run(vin, x1_0)
-            us = vin - np.vstack([x1_0[None, :], xs[:-1]]) @ K1.T
-            new = self._second.run(fr.input(us, xs), x2_0)
-            done = np.abs(new - guess).max() <= STEPS_TOL * max(1.0, np.abs(new).max())
-            guess = new  # (Anderson's mixing of depth 1 was tried: the same ~6 sweeps per block)
-            if done:
-                return us, xs, new
-        return None
+        g = self._ctl.gains
+        if self._loops is None or self._loops[0] is not g:
+            self._loops = (g, _FusedLoop(g.K, self._A1, self._B1, self.model))
+        return self._loops[1]
 
     def _steps(self, reference: np.ndarray, frame, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         h = self.horizon
@@ -603,8 +596,7 @@ class Online1Stepper(Stepper):
         self._refill = False
         d = self._d_ahead.view()  # d of samples k .. k + count + h - 2
         padded = ref if ref.shape[0] >= need else np.vstack([ref, np.repeat(ref[-1:], need - ref.shape[0], axis=0)])
-        wins = np.lib.stride_tricks.sliding_window_view(padded - d[:need], h, axis=0)  # (count, 2, h)
-        wins = wins.transpose(0, 2, 1).reshape(count, 2 * h)  # row i: (p_ref - d) over sample k + i's window
+        src = padded[:need] - d[:need]  # p_ref - d; sample k + i previews rows i .. i + h - 1
         u_out, x1_out, p_out = np.empty((count, 2)), np.empty((count, 6)), np.empty((count, 2))
         heading = np.zeros(count) if frame is None else np.asarray(frame.heading[:count], dtype=float)
         a = 0
@@ -614,7 +606,7 @@ class Online1Stepper(Stepper):
             if self.needs_linearisation(xl, float(heading[a])):
                 self._linearise(xl, float(heading[a]))
             assert self._ctl is not None
-            fT = self._ctl._fT
+            f = self._ctl.gains.f
             b = count
             star = self._star
             assert star is not None
@@ -622,24 +614,26 @@ class Online1Stepper(Stepper):
             turned = np.abs(heading[a + 1 : count] - star[1]) > self.options.eps_heading
             if turned.any():
                 b = a + 1 + int(np.argmax(turned))
-            while True:
-                fr = FrameRows(None if frame is None else frame[a:b], self._c0, b - a)
-                res = self._fixed_point(wins[a:b] @ fT.T - self._const[:2], fr)
-                if res is not None:
-                    break
-                b = a + max(1, (b - a) // 2)  # did not settle: a shorter block
-            us, xs, x2 = res
+            fb = None if frame is None else frame[a:b]
+            fr = FrameRows(fb, self._c0, b - a)
+            us, xs, x2 = self._fused().run(
+                window_feedforward(f, src[a : b + h - 1]) - self._const[:2],
+                heading[a:b],
+                None if fb is None else fb.origin,
+                self._c0,
+                self._x1,
+                self._x2u,
+            )
             # the first later sample whose linearisation test fails ends what is accepted
+            # (the heading's part holds on a .. b - 1: the block was cut before the first turned sample)
             if b - a > 1:
-                fj = FrameRows(None if frame is None else frame[a + 1 : b], self._c0, b - a - 1)
-                xl = fj.local_states(xs[:-1])
-                bad = (np.linalg.norm(xl - star[0], axis=1) > self.options.eps) | (
-                    np.abs(heading[a + 1 : b] - star[1]) > self.options.eps_heading
-                )
+                xl = fr.rows(1, b - a).local_states(xs[:-1])  # X1_{j-1} in the frame of sample j
+                dx = xl - star[0]
+                bad = np.einsum("ij,ij->i", dx, dx) > self.options.eps**2
                 if bad.any():
                     cut = int(np.argmax(bad)) + 1
                     b, us, xs, x2 = a + cut, us[:cut], xs[:cut], x2[:cut]
-                    fr = FrameRows(None if frame is None else frame[a:b], self._c0, b - a)
+                    fr = fr.rows(0, cut)
             corr = fr.to_world(x2 @ self.model.C2.T)
             x1w = xs + self._c0_state
             p = x1w @ self._C1.T + corr + d[a:b]
@@ -664,3 +658,96 @@ class Online1Stepper(Stepper):
         self._x2s_ahead.drop_first(count)
         self._k = k + count - 1
         return u_out, x1_out, p_out
+
+
+class _FusedLoop:
+    """One linearisation's closed loop on the full quadratic second block, exactly, one product per sample.
+
+    With the gains K = [K1, K2] fixed, z = (x, X2u) (x = X1 - c0) and G_m the second block's
+    matrices in the walk frame of heading theta (SecondBlockStepper: B2 (u~ (x) X1~) =
+    sum_m u_m G_m (x - o)), a sample is
+
+        u_k = v_k - K z_{k-1},   x_k = F z_{k-1} + B1 v_k,   F = [A1 - B1 K1, -B1 K2],
+        X2u_k = A2 X2u_{k-1} + sum_m u_m G_m (x_k - o_k),
+
+    and every part but the last sum is linear in z_{k-1}: one product
+
+        y_k = M z_{k-1} + c_k,   y_k = (1, u_k, x_k, X2u_k, A2 X2u_{k-1}, G_1 (x_k - o_k), G_2 (x_k - o_k)),
+        M = [0; -K; F; 0; [0, A2]; G_1 F; G_2 F],  c_k = (1, v_k, B1 v_k, 0, 0, G_m (B1 v_k - o_k)),
+
+    and X2u_k = (1, u_k) . (A2 X2u_{k-1}, G_1 (x_k - o_k), G_2 (x_k - o_k)) written into its slot of
+    y_k, so that z_k = (x_k, X2u_k) is a contiguous part of y_k. The c_k of a block are computed
+    at once; per sample two products remain: the exact recursion of ``step`` (no fixed point).
+    """
+
+    def __init__(self, K: np.ndarray, A1: np.ndarray, B1: np.ndarray, model: QuadraticSystem) -> None:
+        n2 = model.n2
+        self.n2 = n2
+        K1, K2 = K[:, :N1], K[:, N1:]
+        self.F = np.hstack([A1 - B1 @ K1, -(B1 @ K2)])  # (6, 6 + n2)
+        self.B1, self.K, self.A2 = B1, K, model.A2
+        self._B2 = (model.B2[:, :N1], model.B2[:, N1:])
+        self._by_heading: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def _matrices(self, heading: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M, G_1, G_2) in the frame of this heading (cached: a walk has few headings)."""
+        hit = self._by_heading.get(heading)
+        if hit is None:
+            c, s = math.cos(heading), math.sin(heading)
+            Rt = np.array([[c, s], [-s, c]])  # world -> frame
+            rot = np.kron(Rt, np.eye(3))
+            G1, G2 = ((Rt[0, m] * self._B2[0] + Rt[1, m] * self._B2[1]) @ rot for m in range(2))
+            n2 = self.n2
+            M = np.zeros((9 + 4 * n2, N1 + n2))
+            M[1:3] = -self.K
+            M[3:9] = self.F
+            M[9 + n2 : 9 + 2 * n2, N1:] = self.A2
+            M[9 + 2 * n2 : 9 + 3 * n2] = G1 @ self.F
+            M[9 + 3 * n2 :] = G2 @ self.F
+            if len(self._by_heading) > 64:
+                self._by_heading.clear()
+            hit = self._by_heading[heading] = (M, G1, G2)
+        return hit
+
+    def run(
+        self,
+        v: np.ndarray,
+        heading: np.ndarray,
+        origin: np.ndarray | None,
+        c0: np.ndarray,
+        x0: np.ndarray,
+        x2_0: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u (m, 2), X1 - c0 (m, 6), X2u (m, n2)) of the m samples of feedforward v (m, 2), from (x0, X2u_0).
+
+        ``heading`` (m,) and ``origin`` (m, 2) are the samples' walk frame (origin None: the world,
+        whose second block reads X1 itself, o = -c0).
+        """
+        m, n2 = v.shape[0], self.n2
+        rel = -np.broadcast_to(c0, (m, 2)) if origin is None else np.asarray(origin, dtype=float) - c0  # o - c0
+        Y = np.zeros((m, 9 + 4 * n2))
+        Y[:, 0] = 1.0
+        Y[:, 1:3] = v
+        bv = v @ self.B1.T
+        Y[:, 3:9] = bv
+        bo = bv.copy()
+        bo[:, 0] -= rel[:, 0]
+        bo[:, 3] -= rel[:, 1]  # B1 v_k - o_k
+        # the heading changes once per step of the walk: segments of constant frame
+        cuts = [0, *(np.flatnonzero(np.diff(heading)) + 1).tolist(), m]
+        mats = []
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            M, G1, G2 = self._matrices(float(heading[a]))
+            Y[a:b, 9 + 2 * n2 : 9 + 3 * n2] = bo[a:b] @ G1.T
+            Y[a:b, 9 + 3 * n2 :] = bo[a:b] @ G2.T
+            mats.append((a, b, M))
+        # per-row views made once (iterating over them costs no indexing in the loop)
+        ones_u, x2_out, state = Y[:, :3], Y[:, 9 : 9 + n2], Y[:, 3 : 9 + n2]
+        terms = Y[:, 9 + n2 :].reshape(m, 3, n2)
+        z = np.concatenate([x0, x2_0])
+        for a, b, M in mats:
+            for y, w, t, out, zk in zip(Y[a:b], ones_u[a:b], terms[a:b], x2_out[a:b], state[a:b]):
+                y += M @ z
+                np.dot(w, t, out=out)
+                z = zk
+        return Y[:, 1:3], Y[:, 3:9], x2_out
