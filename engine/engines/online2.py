@@ -54,8 +54,8 @@ class Online2Options(PreviewOptions):
     r: float = option(1e-7, lo=1e-15, hi=1e6, unit="s^6/m^2")
 
     # the paper's one pass leaves d(u_1) - d(u_0): 12.8 mm of model-ZMP tracking on TALOS's fast forward walk (10 x 0.3 m at
-    # 0.6 s / 0.1 s, whose correction swings 88 mm) and 13.2 mm on HRP-4C's; a second pass 4.7 / 4.0 mm, the other families
-    # within 0.1 mm of one pass (docs/results.md, "envelope-model")
+    # 0.6 s / 0.1 s, whose correction swings 88 mm) and 13.2 mm on HRP-4C's; a second pass 4.7 / 4.0 mm, and no family's
+    # tracking is worse for it (docs/results.md, "envelope-model")
     passes: int = option(2, lo=1, hi=MAX_PASSES, integer=True)
 
     def lookahead(self, ts: float) -> int:
