@@ -15,7 +15,7 @@ residual d' - d further when the correction depends strongly on the input.
 
 Look-ahead: a pass needs the previous pass's corrections over its own preview window, so the
 engine sees the reference (passes + 1)(N_L - 1) + 1 samples ahead; with the default 1.6 s
-preview and two correction passes, 4.8 s.
+preview and one correction pass, 3.2 s (4.8 s with two).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ class Online2Options(PreviewOptions):
     """The preview weights and horizon of both passes, and the number of correction passes.
 
     Attributes:
-        passes: correction passes after the first (the paper: 1; default 2).
+        passes: correction passes after the first (the paper's and the default: 1; 2 within 15 mm at the fast corner).
     """
 
     # the cart-table's 1e-6 leaves the model ZMP 13 mm off the reference through TALOS's 0.1 s double
@@ -54,9 +54,10 @@ class Online2Options(PreviewOptions):
     r: float = option(1e-7, lo=1e-15, hi=1e6, unit="s^6/m^2")
 
     # the paper's one pass leaves d(u_1) - d(u_0): 12.8 mm of model-ZMP tracking on TALOS's fast forward walk (10 x 0.3 m at
-    # 0.6 s / 0.1 s, whose correction swings 88 mm) and 13.2 mm on HRP-4C's; a second pass 4.7 / 4.0 mm, and no family's
-    # tracking is worse for it (docs/results.md, "envelope-model")
-    passes: int = option(2, lo=1, hi=MAX_PASSES, integer=True)
+    # 0.6 s / 0.1 s, whose correction swings 88 mm; multi-body error 16.0 mm) and 13.2 mm on HRP-4C's (18.3 mm); two passes
+    # 4.7 / 4.0 mm (11.8 / 11.9 mm, within issue 11's 15 mm) but the stepping costs 26 us/sample instead of 12 (issue 16's
+    # bound is 20): the default stays the paper's, a caller at the envelope's fast corner asks for 2 (docs/results.md, "envelope-model")
+    passes: int = option(1, lo=1, hi=MAX_PASSES, integer=True)
 
     def lookahead(self, ts: float) -> int:
         """Samples of reference the engine reads at every step."""
