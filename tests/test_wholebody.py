@@ -345,3 +345,31 @@ def test_yaw_compensation_needs_the_sampling_period(compensated):
     robot, w, *_ = compensated
     with pytest.raises(ValueError):
         solve_ik(robot, w.com, w.feet, yaw_compensation=True)
+
+
+def test_the_warm_start_extrapolates_polynomials_of_its_degree_exactly():
+    """EXTRAPOLATION[m - 1] applied to the last m differences predicts the next sample of any polynomial
+    of degree m exactly (and so is O(T^(m+1)) off on a smooth motion)."""
+    from engine.wholebody.ik import EXTRAPOLATION
+
+    rng = np.random.default_rng(3)
+    t = np.arange(8) * T
+    for m, coef in enumerate(EXTRAPOLATION, start=1):
+        x = np.polyval(rng.normal(size=m + 1), t)
+        d = np.diff(x)[::-1]  # newest first: x_i - x_i-1, x_i-1 - x_i-2, ...
+        i = len(t) - 2  # predict x[-1] from x[:-1]
+        guess = x[i] + sum(c * dk for c, dk in zip(coef, d[1 : m + 1]))
+        assert guess == pytest.approx(x[-1], abs=1e-12)
+        # and not a polynomial one degree higher (the order is what it says)
+        y = x + t ** (m + 1)
+        dy = np.diff(y)[::-1]
+        assert abs(y[i] + sum(c * dk for c, dk in zip(coef, dy[1 : m + 1])) - y[-1]) > 1e-14
+
+
+def test_with_yaw_compensation_one_newton_step_per_sample_meets_the_bound(compensated):
+    """The warm start is what makes the whole body fast enough for the workspace (issue 13): the yaw
+    equation's Newton step converges only linearly, so the guess must be close enough that one step
+    reaches the bound on almost every sample, and the bound is still met on every one."""
+    _robot_, _w, plain, comp = compensated
+    assert comp.residual_max < BOUND and plain.residual_max < BOUND
+    assert comp.iterations_mean < 1.2  # 1.76 with the quadratic guess on TALOS's 10-step walk

@@ -15,8 +15,9 @@ system e(q) = 0 is solved by Newton's method on the Lie group of configurations,
 
 with the exact Jacobian of the errors (including Jlog of the SE(3)/SO(3) errors), so that it
 converges quadratically. Each sample starts from the previous solutions extrapolated to
-second order (O(T^3) off), so that one Newton step usually reaches the bound (about 1.0 step
-and 2 evaluations of e and J per sample on a 5 ms walk). The multi-body ZMP takes second
+fourth order (O(T^5) off where the motion is smooth, ``EXTRAPOLATION``), so that one Newton step
+usually reaches the bound (about 1.0 step and 2 evaluations of e per sample on a 5 ms walk, with yaw
+compensation too). The multi-body ZMP takes second
 differences of q, which is why the residual must be so small (an error e in q shows up as
 ~ 4 e / T^2 in an acceleration).
 
@@ -76,6 +77,13 @@ LM_DAMPING = 1e-8  # damping of the limited solve's steps: makes its QP strictly
 YAW_YIELD = 0.1  # weight of the base's yaw error against its tilt in the limited solve's soft task
 HARD_WEIGHT = 1e6  # weight of the soles and CoM when the limited solve's step cannot impose them
 LIMITED_MAX_STEP = 0.2  # [rad or m] cap on one limited step: the bounds are linearised too
+# the next sample's guess q_i (+) sum_k c_k d_k from the last differences d_k = q_i-k (-) q_i-k-1 (newest
+# first): polynomial extrapolation of degree 1 to 4 as 2 to 5 solutions are known (the binomial
+# coefficients of the backward differences: the next one of degree + 1 is zero). Quartic rather than
+# quadratic: with yaw compensation the Newton step converges linearly (its Jacobian leaves out a term of
+# relative size w T), so that from a guess O(T^3) off 75 % of the samples of a 10-step TALOS walk needed a
+# second step, from one O(T^5) off 3 % (1.76 -> 0.99 steps per sample, 0.69 -> 0.43 s of CPU for 2601 samples)
+EXTRAPOLATION = ((1.0,), (2.0, -1.0), (3.0, -3.0, 1.0), (4.0, -6.0, 4.0, -1.0))
 LIMITED_STEP_TOL = 1e-9  # [rad or m] the limited solve stops once its step is this small (the soft task settled)
 
 
@@ -264,7 +272,7 @@ class LegIK:
         out = np.empty((n, red.nq))
         residual = np.empty(n)
         iterations = np.empty(n, dtype=int)
-        q_prev = step_prev = None
+        q_prev, steps = None, []  # steps: the last solutions' differences, newest first
         lower, upper = self.lower, self.upper
         limited = np.zeros(n, dtype=bool)
 
@@ -276,11 +284,10 @@ class LegIK:
             rb_t = rot_b[i].T
             c_t = com[i]
             if q_prev is not None:
-                # extrapolate the last solutions (second order once three are known): the guess
-                # is then O(T^3) off, not O(T), and one Newton step is enough on most samples
-                d = difference(red, q_prev, q)
-                q = integrate(red, q, d if step_prev is None else 2.0 * d - step_prev)
-                step_prev = d
+                # extrapolate the last solutions (a quartic once five are known): the guess is then
+                # O(T^5) off, not O(T), and one Newton step is enough on almost every sample
+                steps = [difference(red, q_prev, q), *steps[: len(EXTRAPOLATION) - 1]]
+                q = integrate(red, q, sum(c * d for c, d in zip(EXTRAPOLATION[len(steps) - 1], steps)))
             k = 0
             while True:
                 jjac(red, data, q)
