@@ -53,6 +53,7 @@ class Job:
     started: float | None = None
     finished: float | None = None
     result: bytes | None = None
+    pattern: bytes | None = None  # a walk's engine pattern, sent ahead of its whole body (not persisted)
     error: tuple[int, dict] | None = None  # (status, body) of a failed job
     future: object = None
     span: tuple[float, float] = (0.0, 1.0)  # where the job's own progress reports land on its bar
@@ -73,6 +74,7 @@ class Job:
             "started": self.started,
             "finished": self.finished,
             "error": self.error[1] if self.error else None,
+            "parts": ["pattern"] if self.pattern is not None and self.state not in FINISHED else [],
         }
 
 
@@ -269,10 +271,18 @@ class JobStore:
             orphan = ident.auto and not ident.followers and ident.state not in FINISHED
             return ident if orphan else None
 
+    def part(self, seq: int, data: bytes) -> None:
+        """A walk job's engine pattern (JSON bytes) before its whole body: ``GET /jobs/{id}/result?part=pattern``."""
+        with self._lock:
+            job = self._by_seq.get(seq)
+            if job is not None and job.state not in FINISHED:
+                job.pattern = data
+
     def finish(self, job: Job, state: str, result: bytes | None = None, error: tuple[int, dict] | None = None) -> None:
         with self._lock:
             if job.state in FINISHED:
                 return
+            job.pattern = None  # the result supersedes it
             job.state = state
             job.finished = time.time()
             if job.started is None:

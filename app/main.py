@@ -74,6 +74,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             settings.workers,
             settings.queue_bound,
             on_progress=job_store.progress,
+            on_part=job_store.part,
             warm=("talos", Paths.of(settings)),
             memory_limit=settings.worker_memory_limit(),
             nice=settings.worker_nice,

@@ -120,6 +120,8 @@ class WorkerPool:
         workers: pool size.
         queue_bound: tasks queued or running at once; :meth:`reserve` beyond it raises Busy.
         on_progress: called in a reader thread with (seq, fraction, message) of jobs.
+        on_part: called in that thread with (seq, JSON bytes) of a part of a job's result sent ahead of
+            it (app.worker.PART: a walk's pattern before its whole body).
         warm: (robot key, app.worker.Paths) each worker loads and walks once before taking tasks.
         memory_limit: [bytes] address-space limit of each worker process (None: none).
         nice: niceness each worker process adds to its own (0: none). The event loop shares the
@@ -142,11 +144,13 @@ class WorkerPool:
         nice: int = 0,
         cancel_grace: float = 0.1,
         prefetch: int | None = None,
+        on_part: Callable | None = None,
     ) -> None:
         self.kind = kind
         self.workers = workers
         self.queue_bound = queue_bound
         self.on_progress = on_progress
+        self.on_part = on_part
         self.warm = warm
         self.memory_limit = memory_limit
         self.nice = nice
@@ -244,6 +248,14 @@ class WorkerPool:
             if item[0] == worker.READY:
                 with self._lock:
                     self._ready.add(item[1])
+                continue
+            if item[0] == worker.PART:
+                # a task with its own progress listener (a stream's) is no job: its part has no reader
+                if self.on_part is not None and item[1] not in self._listeners:
+                    try:
+                        self.on_part(item[1], item[2])
+                    except Exception:
+                        log.exception("result part callback")
                 continue
             target = self._listeners.get(item[0], self.on_progress)
             if target is not None:

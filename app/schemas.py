@@ -209,6 +209,11 @@ class JobStatus(BaseModel):
     started: float | None
     finished: float | None
     error: Any | None = None
+    parts: list[Literal["pattern"]] = Field(
+        default_factory=list,
+        description='parts of the result ready before it: "pattern" (a walk\'s engine pattern: CoM, ZMP, metrics, '
+        "before its whole body), fetched with GET /jobs/{id}/result?part=pattern",
+    )
 
 
 class OptionBounds(BaseModel):

@@ -29,6 +29,7 @@ from engine.errors import CancelledError, EngineError, ParameterError
 
 CANCEL_SLOTS = 256
 READY = "ready"  # first item of the message a worker puts on the progress queue once warm
+PART = "part"  # first item of (PART, seq, JSON bytes): a walk's pattern before its whole body is added
 
 
 class Channel(NamedTuple):
@@ -190,6 +191,20 @@ def _progress(seq: int | None):
     return report
 
 
+def _send_pattern(seq: int | None):
+    """The callback that sends a walk's engine pattern ahead of its whole body (None: no job to send it to)."""
+    ch = _channel()
+    if seq is None or ch is None or ch.progress is None:
+        return None
+
+    def send(pattern) -> None:
+        if _stopping(seq):
+            raise CancelledError("the job was cancelled")
+        ch.progress.put((PART, seq, dumps(pattern.to_json())))
+
+    return send
+
+
 def _started(seq: int | None) -> None:
     if _stopping(seq):
         raise CancelledError("the job was cancelled")
@@ -260,6 +275,7 @@ def compute_walk(
             progress=_progress(seq),
             model=model,
             cache_dir=Path(paths.cache_dir) if paths.cache_dir else None,
+            on_pattern=_send_pattern(seq),
         )
         return dumps(pattern.to_json())
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -95,6 +96,7 @@ def generate(
     models: ModelStore | None = None,
     model_class: str | None = None,
     cache_dir: Path | None = None,
+    on_pattern: Callable[[Pattern], None] | None = None,
 ) -> Pattern:
     """The walking pattern of ``plan`` by ``engine``.
 
@@ -115,6 +117,8 @@ def generate(
         model_class: the class of the model (engine.models.store.MODEL_CLASSES: ``paper``,
             ``paper_walk_frame``, ``feet_input``); None: the best by held-out fit.
         cache_dir: the folder of meshes converted for the simulation (engine.simulation.meshes).
+        on_pattern: with ``include``, called with the engine's pattern (CoM, ZMP, metrics) before the
+            whole body is added, so that a caller can show it while the IK runs (the workspace's plots).
 
     The pattern's ``model`` names the model used (robot, version, class, fit figures).
 
@@ -149,6 +153,8 @@ def generate(
     pattern = assemble(
         timeline, params, engine, out.u, out.x1, out.zmp, out.info, elapsed, stored.info.to_json() if stored else None
     )
+    if include and on_pattern is not None:
+        on_pattern(pattern)
     if include:
         from engine.wholebody.pipeline import add_wholebody  # pinocchio only when asked for
 

@@ -15,8 +15,11 @@ takes minutes).
 from __future__ import annotations
 
 import asyncio
+import time
 from dataclasses import replace
-from typing import Annotated
+from typing import Annotated, Literal
+
+import orjson
 
 from fastapi import APIRouter, Body, HTTPException, Query, Request, Response
 from fastapi.responses import JSONResponse
@@ -257,6 +260,11 @@ def _job(request: Request, job_id: str):
     return job
 
 
+WAIT_MAX = 10.0  # [s] the longest GET /jobs/{id}?wait= holds its answer
+WAIT_POLL = 0.01  # [s] how often a held answer looks at the job (the event loop's, no request)
+EXCLUDABLE = ("joints", "yaw_moment", "yaw_moment_capacity", "simulation.q")  # the heavy parts a reader may leave out
+
+
 @router.get(
     "/jobs/{job_id}",
     response_model=JobStatus,
@@ -264,8 +272,61 @@ def _job(request: Request, job_id: str):
     name="get_job",
     summary="A job's state and progress",
 )
-async def get_job(request: Request, job_id: str):
-    return _job(request, job_id).status()
+async def get_job(
+    request: Request,
+    job_id: str,
+    wait: Annotated[
+        float,
+        Query(
+            ge=0.0,
+            le=WAIT_MAX,
+            description="hold the answer up to this long [s] until the job is finished (or, with until=pattern, "
+            "until its pattern part is ready): one request instead of a poll loop",
+        ),
+    ] = 0.0,
+    until: Annotated[Literal["done", "pattern"], Query(description="what wait waits for")] = "done",
+):
+    job = _job(request, job_id)
+    deadline = time.monotonic() + wait
+    while not _reached(job, until) and time.monotonic() < deadline:
+        await asyncio.sleep(WAIT_POLL)
+    return job.status()
+
+
+def _reached(job: Job, until: str) -> bool:
+    return job.state in FINISHED or (until == "pattern" and job.pattern is not None)
+
+
+def _parse_exclude(exclude: str | None) -> tuple[str, ...]:
+    names = tuple(x.strip() for x in (exclude or "").split(",") if x.strip())
+    bad = [x for x in names if x not in EXCLUDABLE]
+    if bad:
+        raise HTTPException(
+            422,
+            [
+                {
+                    "loc": ["query", "exclude"],
+                    "msg": f"cannot exclude {', '.join(map(repr, bad))}; known: {', '.join(EXCLUDABLE)}",
+                    "type": "value_error",
+                }
+            ],
+        )
+    return names
+
+
+def _without(data: bytes, names: tuple[str, ...]) -> bytes:
+    """The pattern JSON without the parts ``names`` (top-level keys, or ``simulation.q``)."""
+    obj = orjson.loads(data)
+    if not isinstance(obj, dict):
+        return data
+    for name in names:
+        head, _, tail = name.partition(".")
+        if tail:
+            if isinstance(obj.get(head), dict):
+                obj[head].pop(tail, None)
+        else:
+            obj.pop(head, None)
+    return orjson.dumps(obj)
 
 
 @router.get(
@@ -275,11 +336,37 @@ async def get_job(request: Request, job_id: str):
     summary="A finished job's pattern or fit report (or its error)",
 )
 async def get_job_result(
-    request: Request, job_id: str, format: Annotated[ExportFormat, Query(description=FORMAT_DOC)] = "json"
+    request: Request,
+    job_id: str,
+    format: Annotated[ExportFormat, Query(description=FORMAT_DOC)] = "json",
+    part: Annotated[
+        Literal["pattern"] | None,
+        Query(
+            description="pattern: a walk's engine pattern (CoM, ZMP, metrics) while its whole body is computed, "
+            "once GET /jobs/{id} lists it in parts (409 before); a finished job answers its result"
+        ),
+    ] = None,
+    exclude: Annotated[
+        str | None,
+        Query(description=f"json only: leave these parts out, comma-separated ({', '.join(EXCLUDABLE)})"),
+    ] = None,
 ):
     job = _job(request, job_id)
+    names = _parse_exclude(exclude)
+    if part == "pattern" and job.state not in FINISHED:
+        data = job.pattern
+        if data is None:
+            return JSONResponse(
+                {"detail": f"the job is {job.state} and its pattern is not ready yet", "state": job.state},
+                status_code=409,
+            )
+        return JSONBytes(data)
     if job.state == "done":
-        return JSONBytes(job.result) if format == "json" else await export_response(job.result, format, job.id)
+        if format != "json":
+            return await export_response(job.result, format, job.id)
+        if names and job.kind == "walk":
+            return JSONBytes(await asyncio.to_thread(_without, job.result, names))
+        return JSONBytes(job.result)
     if job.state == "failed":
         status, body = job.error
         return JSONResponse(body, status_code=status)
