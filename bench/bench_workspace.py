@@ -34,6 +34,7 @@ the load average is printed with them.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import sys
@@ -108,13 +109,16 @@ def cpu_by_role() -> dict[str, float]:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--steps", type=int, default=10)
-    ap.add_argument("--engine", default=None, help="default: the service's default engine")
-    args = ap.parse_args()
-    os.environ.setdefault("QUADGAIT_MODEL_DIR", tempfile.mkdtemp(prefix="quadgait-bench-"))
+NAN = float("nan")
+TARGETED = (
+    "plots: CoM, ZMP (the engine's pattern)",
+    "plots: + whole body (multi-body ZMP)",
+    "robot updated (received)",
+)
+
+
+def run(view: str, rounds: int, steps: int, engine: str | None) -> tuple[list[dict], list[dict], dict]:
+    """``rounds`` timed rounds (after a warm-up) with the 3-D view embedded in the page or off (``none``)."""
     from playwright.sync_api import sync_playwright
 
     from tests.browser.conftest import ARGS, CHROMIUM, LiveServer, free_port
@@ -122,8 +126,11 @@ def main() -> None:
     rows: list[dict[str, float]] = []
     cpus: list[dict[str, float]] = []
     info: dict = {}
+    on = view == "embedded"
     with (
-        LiveServer(pool="process", workers=2, viewer_enabled=True, viewer_port=free_port()) as live,
+        LiveServer(
+            pool="process", workers=2, viewer_enabled=on, **({"viewer_port": free_port()} if on else {})
+        ) as live,
         sync_playwright() as pw,
     ):
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
@@ -131,13 +138,13 @@ def main() -> None:
         pg.set_default_timeout(300_000)
         pg.goto(live.url + "/")
         pg.wait_for_selector("body[data-ready='1']")
-        pg.fill("input[name=steps]", str(args.steps))
+        pg.fill("input[name=steps]", str(steps))
         pg.check("input[name=multibody]")
-        if args.engine:
-            pg.select_option("#engine", args.engine)
+        if engine:
+            pg.select_option("#engine", engine)
         key = pg.evaluate("window.quadgait.session")
-        viewer, jobs = live.app.state.viewer, live.app.state.quadgait.jobs
-        for r in range(args.rounds + 1):
+        viewer, jobs = getattr(live.app.state, "viewer", None), live.app.state.quadgait.jobs
+        for r in range(rounds + 1):
             pg.fill("input[name=stride]", "0.2" if r % 2 == 0 else "0.22")
             seq = pg.evaluate("window.quadgait.state.seq")
             cpu0 = cpu_by_role()
@@ -150,61 +157,106 @@ def main() -> None:
                 raise SystemExit("the walk failed: " + pg.inner_text("#error"))
             timing = pg.evaluate("window.quadgait.state.timing")
             shown = timing["shown"] or {}
-            view = viewer.session(key)
+            session = viewer.session(key) if viewer is not None else None
             drawn = None
-            if view is not None and view.job == timing["job"]:
-                view.client.get_render(48, 64, timeout=120)
+            if session is not None and session.job == timing["job"]:
+                session.client.get_render(48, 64, timeout=120)
                 drawn = (time.perf_counter() - t0) * 1e3
             cpu1 = cpu_by_role()
             if r == 0:
                 continue  # warm-up: worker processes, URDF meshes, the browser's first scene
             job = jobs.get(timing["job"])
             m = pg.evaluate("window.quadgait.pattern.metrics")
-            marks, vt = timing["marks"], shown.get("timing") or {}
+            mk, vt = timing["marks"], shown.get("timing") or {}
+            mark = lambda k: mk.get(k, NAN)  # noqa: E731
             row = {
-                "plots": timing["plots_ms"],
-                "plots + robot (received)": timing["robot_ms"] if shown.get("received") else float("nan"),
-                "robot drawn (get_render)": drawn if drawn is not None else float("nan"),
-                "POST /jobs answered": marks["created"],
+                TARGETED[0]: timing["plots_ms"],
+                TARGETED[1]: timing["full_plots_ms"],
+                TARGETED[2]: timing["robot_ms"] if shown.get("received") else NAN,
+                "robot drawn (get_render, upper bound)": drawn if drawn is not None else NAN,
+                "POST /jobs answered": mark("created"),
                 "queued in the service": (job.started - job.created) * 1e3,
                 "worker: whole walk": (job.finished - job.started) * 1e3,
-                "  engine (CoM, ZMP)": m.get("compute_seconds", float("nan")) * 1e3,
-                "  whole-body IK": m.get("ik_seconds", float("nan")) * 1e3,
-                "  multi-body ZMP": m.get("multibody_seconds", float("nan")) * 1e3,
-                "done seen by the page (polling)": marks["done"],
-                "result fetched": marks["fetched"] - marks["done"],
-                "result parsed (JSON.parse)": marks["parsed"] - marks["fetched"],
-                "plots drawn (plotly)": marks["plots"] - marks["parsed"],
-                "view: job JSON loaded (server)": vt.get("load_wall", float("nan")) * 1e3,
-                "view: arrays prepared (server)": vt.get("prepare_wall", float("nan")) * 1e3,
-                "view: scene messages made (server)": vt.get("scene_wall", float("nan")) * 1e3,
-                "view: browser's round trip": vt.get("received_wall", float("nan")) * 1e3,
+                "  engine (CoM, ZMP)": m.get("compute_seconds", NAN) * 1e3,
+                "  whole-body IK": m.get("ik_seconds", NAN) * 1e3,
+                "  multi-body ZMP": m.get("multibody_seconds", NAN) * 1e3,
+                "pattern seen by the page": mark("pattern_seen"),
+                "pattern fetched": mark("pattern_fetched") - mark("pattern_seen"),
+                "pattern plots drawn (plotly)": mark("pattern") - mark("pattern_fetched"),
+                "done seen by the page": mark("done"),
+                "result fetched (no joints)": mark("fetched") - mark("done"),
+                "result parsed (JSON.parse)": mark("parsed") - mark("fetched"),
+                "plots redrawn (plotly)": mark("plots") - mark("parsed"),
+                "view: job JSON loaded (server)": vt.get("load_wall", NAN) * 1e3,
+                "view: arrays prepared (server)": vt.get("prepare_wall", NAN) * 1e3,
+                "view: scene messages made (server)": vt.get("scene_wall", NAN) * 1e3,
+                "view: browser's round trip": vt.get("received_wall", NAN) * 1e3,
             }
-            info["bytes"] = marks.get("bytes")
+            info["bytes"] = mk.get("bytes")
             rows.append(row)
             cpus.append({k: (cpu1.get(k, 0.0) - cpu0.get(k, 0.0)) * 1e3 for k in cpu1})
             print(
-                f"round {r}: plots {row['plots']:.0f} ms, plots + robot {row['plots + robot (received)']:.0f} ms, "
-                f"robot drawn {row['robot drawn (get_render)']:.0f} ms"
+                f"[{view}] round {r}: plots {row[TARGETED[0]]:.0f} ms, with the whole body {row[TARGETED[1]]:.0f} ms, "
+                f"robot {row[TARGETED[2]]:.0f} ms, robot drawn {row['robot drawn (get_render, upper bound)']:.0f} ms",
+                flush=True,
             )
         browser.close()
+    return rows, cpus, info
+
+
+def report(view: str, rows: list[dict], cpus: list[dict], info: dict, steps: int) -> None:
     load = os.getloadavg()
-    med = lambda vals: statistics.median(vals) if vals else float("nan")  # noqa: E731
-    print(
-        f"\n{args.steps}-step walk, whole body, {args.rounds} rounds after a warm-up, result JSON "
-        f"{(info.get('bytes') or 0) / 1e6:.2f} MB, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}\n"
+    med = lambda vals: statistics.median(vals) if vals else NAN  # noqa: E731
+    what = (
+        "3-D view embedded (headless chromium: software WebGL)"
+        if view == "embedded"
+        else "3-D view off (no WebGL in the browser: plots only)"
     )
-    print(f"{'wall [ms] from the click':42s} {'median':>8s} {'max':>8s}")
+    print(
+        f"\n== {what}: {steps}-step walk, whole body, {len(rows)} rounds after a warm-up, result JSON read by the "
+        f"page {(info.get('bytes') or 0) / 1e6:.2f} MB, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}\n"
+    )
+    print(f"{'wall [ms] from the click':46s} {'median':>8s} {'max':>8s}")
     for name in rows[0]:
         v = [row[name] for row in rows]
-        line = f"{name:42s} {med(v):8.0f} {max(v):8.0f}"
-        if name in ("plots", "plots + robot (received)", "robot drawn (get_render)"):
-            ok = med(v) < TARGET_MS
-            line += f"   target < {TARGET_MS:.0f} ms: {'met' if ok else 'NOT met'}"
+        line = f"{name:46s} {med(v):8.0f} {max(v):8.0f}"
+        if name in TARGETED:
+            if math.isnan(med(v)):
+                line += "   (no 3-D view)"
+            else:
+                line += f"   target < {TARGET_MS:.0f} ms: {'met' if med(v) < TARGET_MS else 'NOT met'}"
         print(line)
     print(f"\n{'CPU [ms] per round (all threads of)':52s} {'median':>8s}")
     for name in sorted({k for c in cpus for k in c}):
         print(f"{name:52s} {med([c.get(name, 0.0) for c in cpus]):8.0f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--engine", default=None, help="default: the service's default engine")
+    ap.add_argument(
+        "--view",
+        choices=("both", "embedded", "none"),
+        default="both",
+        help="the 3-D view embedded in the page, off (the browser's software WebGL out of the figures), or both in turn",
+    )
+    args = ap.parse_args()
+    os.environ.setdefault("QUADGAIT_MODEL_DIR", tempfile.mkdtemp(prefix="quadgait-bench-"))
+    views = ("embedded", "none") if args.view == "both" else (args.view,)
+    results = [(v, *run(v, args.rounds, args.steps, args.engine)) for v in views]
+    for view, rows, cpus, info in results:
+        report(view, rows, cpus, info, args.steps)
+    if len(results) == 2:
+        (_, emb, cpu_e, _), (_, off, cpu_o, _) = results
+        med = lambda rows, k: statistics.median([r[k] for r in rows])  # noqa: E731
+        gpu = statistics.median([c.get("chromium GPU (software WebGL)", 0.0) for c in cpu_e])
+        print(
+            f"\nthe browser's software WebGL (this machine's, not the product's): click -> plots "
+            f"{med(emb, TARGETED[0]):.0f} ms with the 3-D view, {med(off, TARGETED[0]):.0f} ms without it; "
+            f"chromium's GPU process {gpu:.0f} ms of CPU per round with it"
+        )
 
 
 if __name__ == "__main__":

@@ -7,9 +7,7 @@
 "use strict";
 (function () {
   const API = "/api/v1";
-  const POLL_MS = 120;       // job progress polling period
-  const POLL_FIRST_MS = 25;  // ... for the first POLL_FAST polls: a short walk is done within them
-  const POLL_FAST = 20;
+  const WAIT_S = 1;          // a job's status request is held up to this long [s] (the progress bar's period)
   const SHOW_WAIT_S = 10;    // POST /viewer/show answers once the 3-D view holds the walk (at most this late)
   const CURSOR_MS = 40;      // plots' time cursor redrawn at most this often
   const $ = (id) => document.getElementById(id);
@@ -43,8 +41,9 @@
     const stale = (s === "computing" || s === "error") && S.runs.length > 0;
     document.body.classList.toggle("stale", stale);
     const b = $("stale-badge");
-    b.hidden = !stale;
-    b.textContent = s === "computing" ? "computing… (shown: the previous plan)" : "stale: the last plan failed; shown is the previous one";
+    b.hidden = !stale && s !== "partial";
+    b.textContent = s === "partial" ? "CoM and ZMP of this plan; the whole body (joints, multi-body ZMP, 3-D robot) is being computed…"
+      : s === "computing" ? "computing… (shown: the previous plan)" : "stale: the last plan failed; shown is the previous one";
   }
   function download(name, text, type) {
     const a = document.createElement("a");
@@ -256,23 +255,42 @@
 
   // ------------------------------------------------------------------ computing
 
-  // marks: where the time of a computation goes, [ms] since the click (state.timing, bench_workspace)
-  async function computeJob(b, onProgress, marks) {
+  // marks: where the time of a computation goes, [ms] since the click (state.timing, bench_workspace).
+  // A walk with the whole body comes in two parts: the engine's pattern (CoM, ZMP) as soon as the engine is
+  // done (onPattern draws the plots from it), then the result once the IK and the multi-body ZMP are (its
+  // heavy parts left out: the joints are drawn by the service's 3-D view, not here). The status request
+  // is held by the service until the part or the end is there (?wait=), instead of a poll loop.
+  const LIGHT = "exclude=joints,yaw_moment,yaw_moment_capacity,simulation.q";
+  async function computeJob(b, onProgress, marks, onPattern, onDone) {
     const t0 = marks ? marks.t0 : 0, mark = (k) => { if (marks) marks[k] = performance.now() - t0; };
     const r = await fetch(API + "/jobs", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(b) });
     const created = await getJSON(r);
     if (!r.ok) throw { status: r.status, body: created };
     mark("created");
-    for (let polls = 0; ; polls++) {
-      const s = await fetch(API + "/jobs/" + created.id);
+    const wholeBody = !!(b.include && (b.include.joints || b.include.multibody || b.include.simulation));
+    let partDone = !(onPattern && wholeBody);
+    for (;;) {
+      const until = partDone ? "done" : "pattern";
+      const s = await fetch(`${API}/jobs/${created.id}?wait=${WAIT_S}&until=${until}`);
       const st = await getJSON(s);
       if (!s.ok) throw { status: s.status, body: st };
       if (st.state === "done" || st.state === "failed" || st.state === "cancelled") break;
+      if (!partDone && st.parts && st.parts.includes("pattern")) {
+        partDone = true;
+        mark("pattern_seen");
+        const pr = await fetch(`${API}/jobs/${created.id}/result?part=pattern`);
+        if (pr.ok) {
+          const pj = await getJSON(pr);
+          mark("pattern_fetched");
+          if (pj) await onPattern(created.id, pj);
+        }
+        continue;
+      }
       if (onProgress) onProgress(st);
-      await sleep(polls < POLL_FAST ? POLL_FIRST_MS : POLL_MS);
     }
     mark("done");
-    const res = await fetch(API + "/jobs/" + created.id + "/result");
+    if (onDone) onDone(created.id);
+    const res = await fetch(`${API}/jobs/${created.id}/result?${LIGHT}`);
     const text = await res.text();
     mark("fetched");
     let j = null; try { j = JSON.parse(text); } catch (e) { /* an empty or non-JSON answer: its status speaks */ }
@@ -289,29 +307,49 @@
     const seq = ++S.seq, t0 = performance.now(), marks = { t0 };
     const primary = $("engine").value;
     const engines = [primary, ...[...form.querySelectorAll("input[name=compare]:checked")].map((c) => c.value).filter((e) => e !== primary)];
+    const before = S.runs;  // what is shown: back on screen if this computation fails after its first part
+    let tPattern = null, shown = null;
     setState("computing"); statusEl.textContent = "computing…"; $("progress").hidden = false; $("progress").value = 0;
+    const onPattern = async (job, p) => {  // the plots from the engine's pattern, while the whole body is computed
+      if (seq !== S.seq) return;
+      await robotInfo(p.robot);
+      S.runs = [{ engine: primary, job, pattern: p, partial: true }];
+      drawAll();
+      tPattern = marks.pattern = performance.now() - t0;
+      if (source() === "walk") { S.footsteps = footstepsOf(p); renderTable(); }
+      setState("partial");
+      statusEl.textContent = `CoM and ZMP in ${(tPattern / 1000).toFixed(2)} s; computing the whole body…`;
+    };
+    // the 3-D view loads the job's result itself: asked as soon as the job is done, while the page fetches its part
+    const onDone = (job) => { if (seq === S.seq) shown = show3D(job); };
     const tasks = engines.map((e) => computeJob(requestBody(e), e === primary ? (st) => {
       if (seq !== S.seq) return;
       $("progress").value = st.progress;
-      statusEl.textContent = `computing… ${Math.round(100 * st.progress)} %` + (st.messages && st.messages.length ? ` (${st.messages[st.messages.length - 1]})` : "");
-    } : null, e === primary ? marks : null).then((r) => ({ engine: e, ...r }), (err) => ({ engine: e, err })));
+      if (tPattern === null) statusEl.textContent = `computing… ${Math.round(100 * st.progress)} %` + (st.messages && st.messages.length ? ` (${st.messages[st.messages.length - 1]})` : "");
+    } : null, e === primary ? marks : null, e === primary ? onPattern : null, e === primary ? onDone : null).then((r) => ({ engine: e, ...r }), (err) => ({ engine: e, err })));
     const first = await tasks[0];
     if (seq !== S.seq) return;  // a newer computation started meanwhile
-    if (first.err) { fail(first.err, primary); return; }
-    const shown = show3D(first.job);
+    if (first.err) {
+      if (tPattern !== null) { S.runs = before; if (before.length) drawAll(); else clearPlots(); }
+      fail(first.err, primary); return;
+    }
+    if (!shown) shown = show3D(first.job);
     await robotInfo(first.pattern.robot);
     S.runs = [first];
     drawAll();
     const tPlots = performance.now() - t0;
     marks.plots = tPlots;
-    if (source() === "walk") { S.footsteps = footstepsOf(first.pattern); renderTable(); }
-    setExports(first.job);
+    if (source() === "walk" && tPattern === null) { S.footsteps = footstepsOf(first.pattern); renderTable(); }
+    setExports(first.job, requestBody(primary).include.joints);
     const okShown = await shown;
     const tRobot = performance.now() - t0;
     delete marks.t0;
-    S.timing = { plots_ms: tPlots, robot_ms: tRobot, job: first.job, shown: okShown, marks };
+    // plots_ms: the first plots (the engine's pattern when the whole body comes after it); full_plots_ms: with
+    // the whole body's (multi-body ZMP); robot_ms: the 3-D view holds the new walk (its browser confirmed it)
+    S.timing = { plots_ms: tPattern !== null ? tPattern : tPlots, full_plots_ms: tPlots, robot_ms: tRobot, job: first.job, shown: okShown, marks };
     const p = first.pattern;
-    statusEl.textContent = `${p.t.length} samples, ${p.t[p.t.length - 1].toFixed(2)} s, ${p.engine}: plots in ${(tPlots / 1000).toFixed(2)} s, robot in ${(tRobot / 1000).toFixed(2)} s`;
+    statusEl.textContent = `${p.t.length} samples, ${p.t[p.t.length - 1].toFixed(2)} s, ${p.engine}: plots in ${(S.timing.plots_ms / 1000).toFixed(2)} s` +
+      (tPattern !== null ? ` (whole body ${(tPlots / 1000).toFixed(2)} s)` : "") + `, robot in ${(tRobot / 1000).toFixed(2)} s`;
     setState("plotted");
     $("progress").hidden = true;
     const rest = await Promise.all(tasks.slice(1));
@@ -475,6 +513,12 @@
     moveCursors(S.clock.t);
   }
 
+  function clearPlots() {
+    if (!hasPlotly) return;
+    for (const id of [...TIME_PLOTS, "plot-top"]) Plotly.react(id, [], $(id).layout || {}, CONFIG(id));
+    for (const c of document.querySelectorAll("#plots .cursor")) c.hidden = true;
+  }
+
   function soleCorners(f, sole) {
     const cy = f.side === "left" ? sole.center_y : -sole.center_y;
     const c = Math.cos(f.yaw || 0), s = Math.sin(f.yaw || 0), hl = sole.length / 2, hw = sole.width / 2;
@@ -569,12 +613,12 @@
     const [cls, text] = verdictOf(p.simulation);
     el.className = "verdict " + cls; el.textContent = text; el.hidden = false; el.dataset.verdict = cls;
   }
-  function setExports(job) {
+  function setExports(job, joints) {
     const base = `${API}/jobs/${job}/result?format=`;
     for (const [id, fmt, ext] of [["dl-json", "json", ".json"], ["dl-csv", "csv", ".csv"], ["dl-joints", "joints.csv", ".joints.csv"], ["dl-mcap", "mcap", ".mcap"]]) {
       const a = $(id); a.href = base + encodeURIComponent(fmt); a.download = `quadgait-${job}${ext}`;
     }
-    $("dl-joints").hidden = !S.runs[0].pattern.joints;
+    $("dl-joints").hidden = !joints;  // the page's copy leaves the joints out (exclude=joints): the request says
     $("exports").hidden = false;
   }
 

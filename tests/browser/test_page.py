@@ -288,6 +288,9 @@ def test_two_browser_contexts_keep_their_own_views_and_panels(browser, live):
     assert not ea and not eb, (ea, eb)
 
 
+SETTLED = "['plotted', 'error'].includes(document.body.dataset.state)"  # not computing, not partly plotted
+
+
 def project(view, point) -> tuple[float, float]:
     """Where a world point [m] is on the viser canvas [CSS px], by the camera the browser reported (viser's
     camera follows OpenCV's convention: x right, y down, z forward; ``fov`` vertical [rad])."""
@@ -348,8 +351,8 @@ def test_a_footstep_dragged_with_the_mouse_in_3d_replans(page, live):
     ctl = view._h["/footsteps/003"]
     assert (
         page.wait_for_function(
-            f"(window.quadgait.state.runs[0].job !== '{st['job']}' && document.body.dataset.state !== 'computing')"
-            f" || (document.body.dataset.state !== 'computing' && performance.now() > {page.evaluate('performance.now()')} + 30000)",
+            f"(window.quadgait.state.runs[0].job !== '{st['job']}' && {SETTLED})"
+            f" || ({SETTLED} && performance.now() > {page.evaluate('performance.now()')} + 30000)",
             timeout=DEADLINE * 1000,
         )
         and page.evaluate("window.quadgait.state.runs[0].job") != st["job"]
@@ -495,3 +498,31 @@ def test_simulation_verdict_banner(browser, live):
     finally:
         ctx.close()
     assert not errors, errors
+
+
+def test_the_plots_come_before_the_whole_body(page, live):
+    """A walk with the whole body: the page plots the engine's CoM and ZMP as soon as the engine is done
+    (state "partial", no multi-body curve yet, marked as such), then the whole body's (multi-body ZMP), and
+    only then says the robot is up; its copy of the result leaves the joints out, the joints CSV link stays."""
+    page.evaluate(
+        """() => { window.__stages = [];
+        new MutationObserver(() => { const s = document.body.dataset.state; const names = (document.getElementById('plot-zmp-x').data || []).map((d) => d.name);
+          window.__stages.push({ state: s, multibody: names.includes('ZMP multi-body'), badge: !document.getElementById('stale-badge').hidden }); })
+          .observe(document.body, { attributes: true, attributeFilter: ['data-state'] }); }"""
+    )
+    assert compute(page, "10", multibody=True) == "plotted", page.inner_text("#error")
+    stages = page.evaluate("window.__stages")
+    assert [s["state"] for s in stages] == ["computing", "partial", "plotted"], stages
+    assert not stages[1]["multibody"] and stages[1]["badge"]  # CoM and ZMP first, said so
+    assert stages[2]["multibody"] and not stages[2]["badge"]
+    t = page.evaluate("window.quadgait.state.timing")
+    m = t["marks"]
+    assert m["created"] <= m["pattern_seen"] <= m["pattern"] <= m["done"] <= m["plots"], m
+    assert t["plots_ms"] == pytest.approx(m["pattern"]) and t["full_plots_ms"] == pytest.approx(m["plots"])
+    assert t["robot_ms"] >= t["full_plots_ms"] and t["shown"]["received"]
+    assert page.evaluate("window.quadgait.pattern.joints") is None  # drawn by the 3-D view, not fetched
+    assert page.evaluate("window.quadgait.pattern.zmp_multibody.length") == page.evaluate(
+        "window.quadgait.pattern.t.length"
+    )
+    assert page.is_visible("#dl-joints")
+    assert session(live, page)["job"] == t["job"]
