@@ -1,27 +1,31 @@
 """The workspace page's latency: from the Compute click to the plots drawn and the robot updated in the 3-D view.
 
-    .venv/bin/python bench/bench_workspace.py [--rounds N] [--steps 10] [--engine NAME]
+    .venv/bin/python bench/bench_workspace.py [--rounds N] [--steps 10] [--engine NAME] [--view both|embedded|none]
 
-The service as ``quadgait serve`` runs it (uvicorn, process worker pool, the 3-D view on), the page in
-headless Debian chromium at 1920x1080 (software WebGL). A walk of ``--steps`` steps with the whole body
-(joints, multi-body ZMP) is computed ``--rounds`` times after one warm-up, the stride alternating between
-0.20 and 0.22 m so that every round is a new pattern. Per round, from the click (the page's submit
-handler, ``performance.now()``):
+The service as ``quadgait serve`` runs it (uvicorn, process worker pool), the page in headless Debian
+chromium at 1920x1080. A walk of ``--steps`` steps with the whole body (joints, multi-body ZMP) is computed
+``--rounds`` times after one warm-up, the stride alternating between 0.20 and 0.22 m so that every round is
+a new pattern. ``--view``: with the 3-D view embedded in the page (viser, software WebGL in this headless
+chromium), with it off (no WebGL in the browser: what the browser's software rendering costs the plots),
+or both in turn (the default). Per round, from the click (the page's submit handler, ``performance.now()``):
 
-- plots: the four plots drawn (``state.timing.plots_ms``);
-- plots + robot: the plots drawn AND the page's 3-D view holding the new pattern: POST /viewer/show
-  answers once the browser's viser client confirmed it received the new scene (a round trip behind the
-  scene's messages on its websocket, ``received``) (``state.timing.robot_ms``). This is the issue's figure;
+- plots: CoM, ZMP: the four plots drawn from the engine's pattern, which the job sends ahead of its whole
+  body (``state.timing.plots_ms``; GET /jobs/{id}/result?part=pattern);
+- plots + whole body: redrawn with the multi-body ZMP once the job is done (``full_plots_ms``);
+- robot updated: the plots drawn AND the page's 3-D view holding the new walk: POST /viewer/show answers
+  once the browser's viser client confirmed it received the new scene (a round trip behind the scene's
+  messages on its websocket, ``received``) (``robot_ms``);
 - robot drawn: the bench then asks that viser client for a frame (``ClientHandle.get_render``, which
   reflects every scene update sent before it): the time it comes back, from the bench's own click
-  (an upper bound: it includes the bench's polling and the render of a 64x48 frame).
+  (an upper bound: it includes the bench's polling and the render of a 64x48 frame in software WebGL).
 
 Where the time goes, per round (medians printed):
 
 - wall [ms], from the page's marks and the job's times: job created (POST /jobs), queued, computed in the
-  worker (engine, whole-body IK, multi-body ZMP as the pattern's metrics report them), seen done (the
-  page's polling), the result fetched and parsed (JSON, its size), the plots drawn (plotly), the view's
-  show (load the job's JSON, prepare the arrays, make the scene's messages, the browser's round trip);
+  worker (engine, whole-body IK, multi-body ZMP as the pattern's metrics report them), the pattern seen,
+  fetched and plotted, the job seen done (held status requests, ``?wait=``), the result fetched without its
+  joints (``?exclude=``) and parsed, the plots redrawn (plotly), the view's show (load the job's JSON,
+  prepare the arrays, make the scene's messages, the browser's round trip);
 - CPU [ms] over the round, per process (Linux /proc): the service's threads (uvicorn, viser, the viewer),
   the worker processes (the walk), chromium's renderers (the page's JS, plotly, viser's client) and its GPU
   process (software WebGL), playwright's driver and the bench's own thread. CPU time does not depend on
