@@ -484,6 +484,9 @@ class RobotOut(BaseModel):
 class ViewerStatus(BaseModel):
     enabled: bool = Field(description="false: settings.viewer_enabled is off")
     port: int | None = Field(description="the viewer's port (null when off)")
+    host: str | None = Field(
+        None, description="settings.viewer_host: the host the page embeds it from (null: the page's choice)"
+    )
     samples: int = Field(description="samples of the pattern shown last (0: none)")
 
 

@@ -36,6 +36,13 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="address to listen on")
     port: int = Field(8000, ge=0, le=65535, description="HTTP/WebSocket port")
     viewer_port: int = Field(8080, ge=0, le=65535, description="port of the 3-D viewer (viser)")
+    viewer_host: str | None = Field(
+        None,
+        description="the host name the page embeds the 3-D viewer from; best another site than the page's own, so "
+        "that the browser runs the view in a process of its own (null: the page's host, localhost and 127.0.0.1 swapped)",
+        max_length=253,
+        pattern=r"^[A-Za-z0-9.\-\[\]:]+$",
+    )
     viewer_enabled: bool = Field(
         True, description="start the 3-D viewer (viser) on viewer_port with the service (false: the API and page only)"
     )

@@ -369,13 +369,18 @@
 
   // ------------------------------------------------------------------ the 3-D view and its shared clock
 
+  // the 3-D view from another site than the page's (localhost and 127.0.0.1 are two): the browser then runs it
+  // in a renderer process of its own, so that its WebGL (software WebGL without a GPU: most of a core) and its
+  // message handling never hold up the page's own requests and plots (settings.viewer_host names another)
+  function otherSite(h) { return h === "localhost" ? "127.0.0.1" : h === "127.0.0.1" ? "localhost" : h; }
+
   async function setupViewer() {
     const note = $("viewer-note"), frame = $("viewer");
     try {
       const v = await (await fetch(API + "/viewer")).json();
       if (!v.enabled) { note.textContent = "The 3-D view is off (QUADGAIT_VIEWER_ENABLED=false); plots and playback work without it."; return; }
       S.viewerOn = true;
-      const host = location.hostname, port = v.port;
+      const host = v.host || otherSite(location.hostname), port = v.port;
       const ws = `${location.protocol === "https:" ? "wss" : "ws"}://${host}:${port}/s/${SESSION}`;
       const url = `${location.protocol}//${host}:${port}/?websocket=${encodeURIComponent(ws)}`;
       const full = `${location.protocol}//${host}:${port}/`;

@@ -48,7 +48,12 @@ async def get_viewer(request: Request):
     scene = getattr(request.app.state, "viewer", None)
     if scene is None:
         return {"enabled": False, "port": None, "samples": 0}
-    return {"enabled": True, "port": scene.port, "samples": scene.n_samples}
+    return {
+        "enabled": True,
+        "port": scene.port,
+        "host": state(request).settings.viewer_host,
+        "samples": scene.n_samples,
+    }
 
 
 @router.post(

@@ -54,6 +54,7 @@ FOLLOW_STEP = 0.005  # [m] CoM travel before the following camera moves (fewer c
 PIN_HEIGHT = 0.25  # [m] a marker's pin: above the robot's ankles, so the head shows over the soles
 FAULT_RGB = (220, 0, 0)
 GIZMO_SCALE = 0.12  # [m] size of a footstep's drag handles
+STORAGE_REFUSED = "Failed to read localStorage"  # viser's error of a client's answer that refused its localStorage
 
 
 def package_handler(package_dirs: Sequence[Path], urdf_path: Path):
@@ -443,12 +444,17 @@ class ClientScene:
     def sync(self, timeout: float) -> bool:
         """Whether the browser's viser client has received every message sent to it so far, within
         ``timeout`` [s]: a request queued behind them on the client's own websocket (viser's public
-        ``client.local_storage.get_item``, answered in the order the messages came) and its answer."""
+        ``client.local_storage.get_item``, answered in the order the messages came) and its answer.
+
+        A browser that refuses the view its localStorage (the view embedded from another site than the
+        page's, a third-party frame) answers with that refusal: an answer all the same, after the scene."""
         try:
             self.client.local_storage.get_item("quadgait-sync", timeout=timeout)
             return True
-        except (TimeoutError, RuntimeError):  # slow, gone, or localStorage blocked: not confirmed
+        except TimeoutError:  # slow, or gone
             return False
+        except RuntimeError as exc:  # gone (no answer), or the answer is the refusal
+            return str(exc).startswith(STORAGE_REFUSED)
 
     def set_robot_visible(self, name: str, visible: bool) -> None:
         """Show or hide "/robot" (planned) or "/sim_robot" (simulated); hidden ones are not updated."""

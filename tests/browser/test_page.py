@@ -12,6 +12,7 @@ import csv
 import io
 import json
 import time
+from urllib.parse import urlsplit
 
 import httpx
 import numpy as np
@@ -50,7 +51,8 @@ def crop(img: np.ndarray, box: dict, scale: float) -> np.ndarray:
 def open_page(browser, live, viewport=None, *, viewer_reachable: bool = True, **ctx_args):
     ctx = browser.new_context(viewport=viewport or {"width": 1280, "height": 900}, device_scale_factor=1, **ctx_args)
     if not viewer_reachable:  # as from a browser that cannot reach the viewer's port
-        ctx.route(f"http://127.0.0.1:{live.app.state.viewer.port}/**", lambda route: route.abort())
+        port = live.app.state.viewer.port  # on whichever host name the page embeds it from
+        ctx.route(lambda url: urlsplit(url).port == port, lambda route: route.abort())
     pg = ctx.new_page()
     pg.set_default_timeout(120_000)  # software WebGL of the 3-D view shares 2 loaded cores with everything
     errors: list[str] = []
@@ -122,6 +124,9 @@ def test_default_serve_shows_the_robot_in_the_first_viewport(browser, live):
         assert box["y"] >= 0 and box["y"] + box["height"] <= BIG["height"] and box["width"] >= 0.6 * BIG["width"], box
         src = pg.get_attribute("#viewer", "src")
         assert f":{live.app.state.viewer.port}/?websocket=" in src and pg.evaluate("window.quadgait.session") in src
+        # from another site than the page's (127.0.0.1 -> localhost): the 3-D view runs in its own renderer
+        # process, and its software WebGL does not hold up the page's requests and plots
+        assert urlsplit(src).hostname == "localhost" and urlsplit(live.url).hostname == "127.0.0.1"
         # the robot drawn: the view's middle is not the empty background any more (polls: software WebGL)
         deadline, img = time.monotonic() + DEADLINE, None
         while time.monotonic() < deadline:
@@ -159,7 +164,7 @@ def view_coverage(pg, live, timeout: float = 60.0) -> dict:
     port = live.app.state.viewer.port
     deadline = time.monotonic() + timeout
     while True:
-        frame = next((f for f in pg.frames if f.url.startswith(f"http://127.0.0.1:{port}")), None)
+        frame = next((f for f in pg.frames if urlsplit(f.url).port == port), None)
         if frame is not None:
             # viser tells a browser rendering WebGL in software (this test's chromium; not a browser with a GPU)
             # so in a notification the user closes: closed as a user would
@@ -325,7 +330,7 @@ def test_a_footstep_dragged_with_the_mouse_in_3d_replans(page, live):
         assert time.monotonic() < deadline, (cam.position, cam.look_at)
         time.sleep(0.1)
     port = live.app.state.viewer.port
-    frame = next(f for f in page.frames if f.url.startswith(f"http://127.0.0.1:{port}"))
+    frame = next(f for f in page.frames if urlsplit(f.url).port == port)
     for close in frame.locator(".mantine-Notification-closeButton").all():  # viser's software-WebGL notice
         close.click()
     page.wait_for_timeout(1500)  # a few frames drawn with it (software WebGL)
@@ -504,6 +509,10 @@ def test_the_plots_come_before_the_whole_body(page, live):
     """A walk with the whole body: the page plots the engine's CoM and ZMP as soon as the engine is done
     (state "partial", no multi-body curve yet, marked as such), then the whole body's (multi-body ZMP), and
     only then says the robot is up; its copy of the result leaves the joints out, the joints CSV link stays."""
+    key, deadline = page.evaluate("window.quadgait.session"), time.monotonic() + DEADLINE
+    while httpx.get(f"{live.url}/api/v1/viewer/sessions/{key}", timeout=30).status_code != 200:  # its view is up
+        assert time.monotonic() < deadline, "the page's 3-D view never connected"
+        time.sleep(0.2)
     page.evaluate(
         """() => { window.__stages = [];
         new MutationObserver(() => { const s = document.body.dataset.state; const names = (document.getElementById('plot-zmp-x').data || []).map((d) => d.name);
