@@ -443,7 +443,48 @@ def test_a_broken_pattern_is_a_4xx_and_the_scene_keeps_its_own(client, browser, 
 def test_viewer_off():
     with TestClient(create_app(Settings(pool="thread", workers=1))) as c:
         assert c.post(f"{API}/viewer/show", json={"t": [0.0]}).status_code == 409
-        assert c.get(f"{API}/viewer").json() == {"enabled": False, "port": None, "samples": 0}
+        assert c.get(f"{API}/viewer").json() == {"enabled": False, "port": None, "host": None, "samples": 0}
+
+
+def test_the_page_is_told_the_viewers_host_when_one_is_set():
+    """settings.viewer_host: the page embeds the view from that host (another site: its own browser process)."""
+    port = free_port()
+    with TestClient(
+        create_app(
+            Settings(pool="thread", workers=1, viewer_enabled=True, viewer_port=port, viewer_host="view.example.org")
+        )
+    ) as c:
+        assert c.get(f"{API}/viewer").json()["host"] == "view.example.org"
+    with pytest.raises(ValueError, match="viewer_host"):
+        Settings(viewer_host="a host/with?a path")
+
+
+class _Storage:
+    def __init__(self, exc):
+        self.exc = exc
+
+    def get_item(self, key, timeout=None):
+        if self.exc is not None:
+            raise self.exc
+        return None
+
+
+@pytest.mark.parametrize(
+    "exc, confirmed",
+    [
+        (None, True),
+        # the browser's answer refusing localStorage (a third-party frame): it came after the scene all the same
+        (RuntimeError("Failed to read localStorage: SecurityError: access denied"), True),
+        (RuntimeError("localStorage request failed: the client disconnected before returning a response."), False),
+        (TimeoutError("localStorage request timed out after 1s"), False),
+    ],
+)
+def test_the_views_sync_is_any_answer_of_its_browser(exc, confirmed):
+    from app.viewer.scene import ClientScene
+
+    scene = ClientScene.__new__(ClientScene)  # only its client is used
+    scene.client = type("Client", (), {"local_storage": _Storage(exc)})()
+    assert scene.sync(1.0) is confirmed
 
 
 @pytest.mark.slow

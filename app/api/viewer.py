@@ -47,7 +47,7 @@ def _invalid(key: str, msg: str) -> HTTPException:
 async def get_viewer(request: Request):
     scene = getattr(request.app.state, "viewer", None)
     if scene is None:
-        return {"enabled": False, "port": None, "samples": 0}
+        return {"enabled": False, "port": None, "host": None, "samples": 0}
     return {
         "enabled": True,
         "port": scene.port,
