@@ -96,6 +96,16 @@ def click_compute(pg) -> str:
     return pg.evaluate("document.body.dataset.state")
 
 
+def view_connected(live, pg, timeout: float = DEADLINE) -> None:
+    """Once the page's 3-D view has connected. It is embedded from another site than the page (its own
+    renderer process), which the browser starts only while the view is on screen: a Compute click on a phone
+    scrolls it away."""
+    key, deadline = pg.evaluate("window.quadgait.session"), time.monotonic() + timeout
+    while httpx.get(f"{live.url}/api/v1/viewer/sessions/{key}", timeout=30).status_code != 200:
+        assert time.monotonic() < deadline, "the page's 3-D view never connected"
+        time.sleep(0.2)
+
+
 def session(live, pg, *, job: str | None = None, timeout: float = DEADLINE) -> dict:
     """The page's 3-D view as the service sees it, once it shows ``job`` (the page's last one by default)."""
     key = pg.evaluate("window.quadgait.session")
@@ -167,9 +177,10 @@ def view_coverage(pg, live, timeout: float = 60.0) -> dict:
         frame = next((f for f in pg.frames if urlsplit(f.url).port == port), None)
         if frame is not None:
             # viser tells a browser rendering WebGL in software (this test's chromium; not a browser with a GPU)
-            # so in a notification the user closes: closed as a user would
+            # so in a notification the user closes: closed by its button's click event (playwright's mouse
+            # click does not find the button's point in a scaled iframe of another site, a process of its own)
             for close in frame.locator(".mantine-Notification-closeButton").all():
-                close.click()
+                close.dispatch_event("click")
         hits = frame.evaluate(HITS) if frame is not None else None
         if hits is not None and hits["view"] >= 90:
             return hits
@@ -185,6 +196,7 @@ def view_coverage(pg, live, timeout: float = 60.0) -> dict:
 def test_390px_has_no_horizontal_overflow_and_the_view_is_not_covered(browser, live):
     ctx, pg, errors = open_page(browser, live, PHONE, is_mobile=True, has_touch=True)
     try:
+        view_connected(live, pg)
         assert compute(pg, "4") == "plotted", pg.inner_text("#error")
         session(live, pg)
         pg.wait_for_timeout(500)
@@ -509,10 +521,7 @@ def test_the_plots_come_before_the_whole_body(page, live):
     """A walk with the whole body: the page plots the engine's CoM and ZMP as soon as the engine is done
     (state "partial", no multi-body curve yet, marked as such), then the whole body's (multi-body ZMP), and
     only then says the robot is up; its copy of the result leaves the joints out, the joints CSV link stays."""
-    key, deadline = page.evaluate("window.quadgait.session"), time.monotonic() + DEADLINE
-    while httpx.get(f"{live.url}/api/v1/viewer/sessions/{key}", timeout=30).status_code != 200:  # its view is up
-        assert time.monotonic() < deadline, "the page's 3-D view never connected"
-        time.sleep(0.2)
+    view_connected(live, page)
     page.evaluate(
         """() => { window.__stages = [];
         new MutationObserver(() => { const s = document.body.dataset.state; const names = (document.getElementById('plot-zmp-x').data || []).map((d) => d.name);
