@@ -13,7 +13,7 @@ paper-figure plans of bench/common.py (10-step and turning walk, 0.8 / 0.2 s, Ts
 3. the cart-table baseline in both forms (``eq21``, ``kajita2003``) on the same plans.
 
     ./dev run python bench/bench_paper.py [--robots talos,hrp4c] [--hrp4c-models DIR] [--hrp4c-plans 40]
-                                          [--no-envelope] [--write]
+                                          [--no-envelope] [--write] [--linearisations-only]
 
 ``--write`` puts each robot's tables into docs/results.md between its ``paper-bench-{robot}``
 markers (inside the hand-written "Against the paper" section), so that one robot can be re-run alone.
@@ -100,12 +100,20 @@ def main() -> None:
     ap.add_argument("--hrp4c-plans", type=int, default=40, help="identification walks for HRP-4C")
     ap.add_argument("--no-envelope", action="store_true", help="online1/cart_table on the paper plans only")
     ap.add_argument("--write", action="store_true", help="write the tables into docs/results.md")
+    ap.add_argument(
+        "--linearisations-only",
+        action="store_true",
+        help="only online1's two linearisations (table 2; printed, never written: --write needs all three tables)",
+    )
     args = ap.parse_args()
+    if args.write and args.linearisations_only:
+        ap.error("--write writes the three tables: not with --linearisations-only")
     sections: dict[str, list[str]] = {}
     for name in args.robots.split(","):
         load = os.getloadavg()[0]
+        flags = "--linearisations-only" if args.linearisations_only else "--write"
         out = sections[name] = [
-            f"`./dev run python bench/bench_paper.py --robots {name} --write` (load average {load:.1f} at its start)."
+            f"`./dev run python bench/bench_paper.py --robots {name} {flags}` (load average {load:.1f} at its start)."
         ]
         if name == "hrp4c" and not HRP4C_DIR.is_dir():
             print(f"hrp4c: {HRP4C_DIR} is absent: skipped", flush=True)
@@ -114,12 +122,14 @@ def main() -> None:
         robot = load_robot(name)
         store = store_for(name, args)
         plans = {k: plan_walk(robot.params, timing=TIMING, **v) for k, v in PLANS.items()}
-        # 1. every engine x every class
-        out.append(f"\n**{name}**: multi-body ZMP error max / RMS [mm], per engine and model class\n")
-        out.append("| engine | " + " | ".join(f"{c} ({p})" for c in MODEL_CLASSES for p in plans) + " |")
-        out.append("|---|" + "---|" * (len(MODEL_CLASSES) * len(plans)))
+        # 1. every engine x every class (the tables of 1 and 3 are left out with --linearisations-only)
+        full = not args.linearisations_only
+        table = out if full else []
+        table.append(f"\n**{name}**: multi-body ZMP error max / RMS [mm], per engine and model class\n")
+        table.append("| engine | " + " | ".join(f"{c} ({p})" for c in MODEL_CLASSES for p in plans) + " |")
+        table.append("|---|" + "---|" * (len(MODEL_CLASSES) * len(plans)))
         fig = {}  # (engine, class, plan) -> row, for the table beside the paper's figures
-        for eng in ENGINES:
+        for eng in () if args.linearisations_only else ENGINES:
             cells = []
             ct = {}  # the cart-table uses no class: one run per plan
             for cls in MODEL_CLASSES:
@@ -132,13 +142,13 @@ def main() -> None:
                     print(f"{name:6s} {eng:10s} {cls:16s} {pname:8s} {cell(r)}", flush=True)
                     cells.append(cell(r))
             out.append(f"| {eng} | " + " | ".join(cells) + " |")
-        out.append(
+        table.append(
             f"\n**{name}**, 10-step walk: multi-body ZMP against the reference (Fig. 6, 10) and against the engine's"
             " model ZMP (Fig. 8), max / RMS [mm]\n"
         )
-        out.append("| engine | class | multi-body - reference | multi-body - model |")
-        out.append("|---|---|---|---|")
-        for eng in ENGINES:
+        table.append("| engine | class | multi-body - reference | multi-body - model |")
+        table.append("|---|---|---|---|")
+        for eng in () if args.linearisations_only else ENGINES:
             for cls in MODEL_CLASSES if eng != "cart_table" else MODEL_CLASSES[:1]:
                 r = fig[eng, cls, "10-step"]
                 if "error" in r:
@@ -169,10 +179,11 @@ def main() -> None:
                     )
                     cells.append(cell(r) + (f" ({r['relin']})" if "error" not in r else ""))
             out.append(f"| {pname} | " + " | ".join(cells) + " |")
-        out.append(f"\n**{name}**: cart_table's forms (multi-body max / RMS, model ZMP max [mm])\n")
-        out.append("| plan | eq21 | kajita2003 |")
-        out.append("|---|---|---|")
-        for pname, plan in cases.items():
+        table = out if full else []
+        table.append(f"\n**{name}**: cart_table's forms (multi-body max / RMS, model ZMP max [mm])\n")
+        table.append("| plan | eq21 | kajita2003 |")
+        table.append("|---|---|---|")
+        for pname, plan in {} if args.linearisations_only else cases.items():
             cells = []
             for form in ("eq21", "kajita2003"):
                 r = run(robot, plan, "cart_table", store, None, {"form": form})
