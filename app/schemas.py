@@ -209,6 +209,11 @@ class JobStatus(BaseModel):
     started: float | None
     finished: float | None
     error: Any | None = None
+    parts: list[Literal["pattern"]] = Field(
+        default_factory=list,
+        description='parts of the result ready before it: "pattern" (a walk\'s engine pattern: CoM, ZMP, metrics, '
+        "before its whole body), fetched with GET /jobs/{id}/result?part=pattern",
+    )
 
 
 class OptionBounds(BaseModel):
@@ -479,6 +484,9 @@ class RobotOut(BaseModel):
 class ViewerStatus(BaseModel):
     enabled: bool = Field(description="false: settings.viewer_enabled is off")
     port: int | None = Field(description="the viewer's port (null when off)")
+    host: str | None = Field(
+        None, description="settings.viewer_host: the host the page embeds it from (null: the page's choice)"
+    )
     samples: int = Field(description="samples of the pattern shown last (0: none)")
 
 

@@ -12,6 +12,7 @@ import csv
 import io
 import json
 import time
+from urllib.parse import urlsplit
 
 import httpx
 import numpy as np
@@ -50,7 +51,8 @@ def crop(img: np.ndarray, box: dict, scale: float) -> np.ndarray:
 def open_page(browser, live, viewport=None, *, viewer_reachable: bool = True, **ctx_args):
     ctx = browser.new_context(viewport=viewport or {"width": 1280, "height": 900}, device_scale_factor=1, **ctx_args)
     if not viewer_reachable:  # as from a browser that cannot reach the viewer's port
-        ctx.route(f"http://127.0.0.1:{live.app.state.viewer.port}/**", lambda route: route.abort())
+        port = live.app.state.viewer.port  # on whichever host name the page embeds it from
+        ctx.route(lambda url: urlsplit(url).port == port, lambda route: route.abort())
     pg = ctx.new_page()
     pg.set_default_timeout(120_000)  # software WebGL of the 3-D view shares 2 loaded cores with everything
     errors: list[str] = []
@@ -94,6 +96,16 @@ def click_compute(pg) -> str:
     return pg.evaluate("document.body.dataset.state")
 
 
+def view_connected(live, pg, timeout: float = DEADLINE) -> None:
+    """Once the page's 3-D view has connected. It is embedded from another site than the page (its own
+    renderer process), which the browser starts only while the view is on screen: a Compute click on a phone
+    scrolls it away."""
+    key, deadline = pg.evaluate("window.quadgait.session"), time.monotonic() + timeout
+    while httpx.get(f"{live.url}/api/v1/viewer/sessions/{key}", timeout=30).status_code != 200:
+        assert time.monotonic() < deadline, "the page's 3-D view never connected"
+        time.sleep(0.2)
+
+
 def session(live, pg, *, job: str | None = None, timeout: float = DEADLINE) -> dict:
     """The page's 3-D view as the service sees it, once it shows ``job`` (the page's last one by default)."""
     key = pg.evaluate("window.quadgait.session")
@@ -122,6 +134,9 @@ def test_default_serve_shows_the_robot_in_the_first_viewport(browser, live):
         assert box["y"] >= 0 and box["y"] + box["height"] <= BIG["height"] and box["width"] >= 0.6 * BIG["width"], box
         src = pg.get_attribute("#viewer", "src")
         assert f":{live.app.state.viewer.port}/?websocket=" in src and pg.evaluate("window.quadgait.session") in src
+        # from another site than the page's (127.0.0.1 -> localhost): the 3-D view runs in its own renderer
+        # process, and its software WebGL does not hold up the page's requests and plots
+        assert urlsplit(src).hostname == "localhost" and urlsplit(live.url).hostname == "127.0.0.1"
         # the robot drawn: the view's middle is not the empty background any more (polls: software WebGL)
         deadline, img = time.monotonic() + DEADLINE, None
         while time.monotonic() < deadline:
@@ -159,12 +174,13 @@ def view_coverage(pg, live, timeout: float = 60.0) -> dict:
     port = live.app.state.viewer.port
     deadline = time.monotonic() + timeout
     while True:
-        frame = next((f for f in pg.frames if f.url.startswith(f"http://127.0.0.1:{port}")), None)
+        frame = next((f for f in pg.frames if urlsplit(f.url).port == port), None)
         if frame is not None:
             # viser tells a browser rendering WebGL in software (this test's chromium; not a browser with a GPU)
-            # so in a notification the user closes: closed as a user would
+            # so in a notification the user closes: closed by its button's click event (playwright's mouse
+            # click does not find the button's point in a scaled iframe of another site, a process of its own)
             for close in frame.locator(".mantine-Notification-closeButton").all():
-                close.click()
+                close.dispatch_event("click")
         hits = frame.evaluate(HITS) if frame is not None else None
         if hits is not None and hits["view"] >= 90:
             return hits
@@ -180,6 +196,7 @@ def view_coverage(pg, live, timeout: float = 60.0) -> dict:
 def test_390px_has_no_horizontal_overflow_and_the_view_is_not_covered(browser, live):
     ctx, pg, errors = open_page(browser, live, PHONE, is_mobile=True, has_touch=True)
     try:
+        view_connected(live, pg)
         assert compute(pg, "4") == "plotted", pg.inner_text("#error")
         session(live, pg)
         pg.wait_for_timeout(500)
@@ -288,6 +305,9 @@ def test_two_browser_contexts_keep_their_own_views_and_panels(browser, live):
     assert not ea and not eb, (ea, eb)
 
 
+SETTLED = "['plotted', 'error'].includes(document.body.dataset.state)"  # not computing, not partly plotted
+
+
 def project(view, point) -> tuple[float, float]:
     """Where a world point [m] is on the viser canvas [CSS px], by the camera the browser reported (viser's
     camera follows OpenCV's convention: x right, y down, z forward; ``fov`` vertical [rad])."""
@@ -322,7 +342,7 @@ def test_a_footstep_dragged_with_the_mouse_in_3d_replans(page, live):
         assert time.monotonic() < deadline, (cam.position, cam.look_at)
         time.sleep(0.1)
     port = live.app.state.viewer.port
-    frame = next(f for f in page.frames if f.url.startswith(f"http://127.0.0.1:{port}"))
+    frame = next(f for f in page.frames if urlsplit(f.url).port == port)
     for close in frame.locator(".mantine-Notification-closeButton").all():  # viser's software-WebGL notice
         close.click()
     page.wait_for_timeout(1500)  # a few frames drawn with it (software WebGL)
@@ -348,8 +368,8 @@ def test_a_footstep_dragged_with_the_mouse_in_3d_replans(page, live):
     ctl = view._h["/footsteps/003"]
     assert (
         page.wait_for_function(
-            f"(window.quadgait.state.runs[0].job !== '{st['job']}' && document.body.dataset.state !== 'computing')"
-            f" || (document.body.dataset.state !== 'computing' && performance.now() > {page.evaluate('performance.now()')} + 30000)",
+            f"(window.quadgait.state.runs[0].job !== '{st['job']}' && {SETTLED})"
+            f" || ({SETTLED} && performance.now() > {page.evaluate('performance.now()')} + 30000)",
             timeout=DEADLINE * 1000,
         )
         and page.evaluate("window.quadgait.state.runs[0].job") != st["job"]
@@ -495,3 +515,32 @@ def test_simulation_verdict_banner(browser, live):
     finally:
         ctx.close()
     assert not errors, errors
+
+
+def test_the_plots_come_before_the_whole_body(page, live):
+    """A walk with the whole body: the page plots the engine's CoM and ZMP as soon as the engine is done
+    (state "partial", no multi-body curve yet, marked as such), then the whole body's (multi-body ZMP), and
+    only then says the robot is up; its copy of the result leaves the joints out, the joints CSV link stays."""
+    view_connected(live, page)
+    page.evaluate(
+        """() => { window.__stages = [];
+        new MutationObserver(() => { const s = document.body.dataset.state; const names = (document.getElementById('plot-zmp-x').data || []).map((d) => d.name);
+          window.__stages.push({ state: s, multibody: names.includes('ZMP multi-body'), badge: !document.getElementById('stale-badge').hidden }); })
+          .observe(document.body, { attributes: true, attributeFilter: ['data-state'] }); }"""
+    )
+    assert compute(page, "10", multibody=True) == "plotted", page.inner_text("#error")
+    stages = page.evaluate("window.__stages")
+    assert [s["state"] for s in stages] == ["computing", "partial", "plotted"], stages
+    assert not stages[1]["multibody"] and stages[1]["badge"]  # CoM and ZMP first, said so
+    assert stages[2]["multibody"] and not stages[2]["badge"]
+    t = page.evaluate("window.quadgait.state.timing")
+    m = t["marks"]
+    assert m["created"] <= m["pattern_seen"] <= m["pattern"] <= m["done"] <= m["plots"], m
+    assert t["plots_ms"] == pytest.approx(m["pattern"]) and t["full_plots_ms"] == pytest.approx(m["plots"])
+    assert t["robot_ms"] >= t["full_plots_ms"] and t["shown"]["received"]
+    assert page.evaluate("window.quadgait.pattern.joints") is None  # drawn by the 3-D view, not fetched
+    assert page.evaluate("window.quadgait.pattern.zmp_multibody.length") == page.evaluate(
+        "window.quadgait.pattern.t.length"
+    )
+    assert page.is_visible("#dl-joints")
+    assert session(live, page)["job"] == t["job"]
