@@ -22,7 +22,7 @@ from engine.batch.dataset import STAGING, BatchDataset, _write_ipc, array, open_
 from engine.batch.executor import LocalExecutor
 from engine.batch.runner import run_batch
 from engine.batch.spec import load_spec, parse_spec, tasks
-from engine.batch.work import TIMING_METRICS
+from engine.batch.work import TIMING_METRICS, Worker
 from engine.errors import ParameterError
 from engine.generate import generate
 
@@ -314,3 +314,45 @@ def test_ray_computes_the_rows_of_the_local_pool(tmp_path):
     assert (s.executor, s.computed, s.failed) == ("ray", 6, 0)
     run_batch(spec, tmp_path / "local", LocalExecutor(2))
     assert comparable(tmp_path / "ray") == comparable(tmp_path / "local")
+
+
+class _DiesOnRow3(Worker):
+    """A worker whose process exits in the middle of walk 3: every time, or (``once``) only the first time."""
+
+    marker: str | None = None  # a file that exists once row 3 has killed a worker (for ``once``)
+
+    def run(self, task):
+        if task.row == 3 and not (self.marker and os.path.exists(self.marker)):
+            if self.marker:
+                Path(self.marker).touch()
+            os._exit(9)  # as the kernel's OOM killer or a segfault would end the actor's process
+        return super().run(task)
+
+
+@pytest.mark.slow
+def test_a_dead_ray_actor_is_replaced_its_walks_retried_and_a_walk_that_kills_it_is_a_row(tmp_path):
+    """A real local Ray instance: an actor dying once costs nothing; a walk that always kills its actor is one row."""
+    import ray.cloudpickle
+
+    from engine.batch.ray_executor import RayExecutor
+
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the actors run this module's worker classes
+    once = type("DiesOnce", (_DiesOnRow3,), {"marker": str(tmp_path / "died")})
+    spec = gen_spec(8)
+    ray_ex = RayExecutor("local", num_cpus=2, worker=once)
+    try:
+        s = run_batch(spec, tmp_path / "once", ray_ex)
+        assert (tmp_path / "died").exists() and ray_ex.replaced >= 1  # an actor did die, and was replaced
+        assert (s.done, s.failed) == (8, 0)  # its walks were computed again
+        ray_ex._worker = _DiesOnRow3
+        s = run_batch(spec, tmp_path / "always", ray_ex)
+    finally:
+        ray_ex.close()
+    assert (s.done, s.failed) == (8, 1)
+    t = open_dataset(tmp_path / "always").to_table(columns=["row", "error_type"]).sort_by("row").to_pylist()
+    assert [r["error_type"] for r in t] == [None] * 3 + ["WorkerDied"] + [None] * 4
+    run_batch(spec, tmp_path / "local", LocalExecutor(1))
+    assert comparable(tmp_path / "once") == comparable(tmp_path / "local")
+    assert [r for r in comparable(tmp_path / "always") if r["row"] != 3] == [
+        r for r in comparable(tmp_path / "local") if r["row"] != 3
+    ]

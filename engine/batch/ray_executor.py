@@ -1,9 +1,17 @@
 """The executor interface on a Ray cluster (``ray`` from PyPI): the same rows as the local pool.
 
 One Ray actor per CPU of the cluster, each built with the batch's context (its
-:class:`~engine.batch.work.Worker` loads the robot and holds the models once), fed by Ray's
-own :class:`ray.util.ActorPool`: tasks carry plans, rows come back. No scheduler or protocol of
-our own: placement, transport and worker start-up are Ray's.
+:class:`~engine.batch.work.Worker` loads the robot and holds the models once); tasks carry
+plans, rows come back. Placement, transport and worker start-up are Ray's; here only which
+actor gets the next task (``ray.wait`` on the rows in flight, at most two per actor).
+
+A dead actor (its process killed, out of memory, its node lost) fails the task it was
+computing and the ones queued behind it with ``RayActorError``: the actor is replaced and
+each such task is computed again, alone on a fresh actor (nothing queued behind it), so that
+the one that kills its actor is known. A task whose actor dies while it is computed alone is
+a row with a ``WorkerDied`` error (engine.batch.executor.DIED), as in the local pool, and the
+batch goes on. An exception raised out of a worker (a defect: a walk's own failure is already
+a row) is a row with that exception's class and message.
 
 ``address``: None or ``"local"`` starts a Ray instance on this machine, bound to the loopback
 address (``num_cpus`` CPUs); ``"auto"`` joins the cluster this machine's ``ray start`` belongs
@@ -12,10 +20,13 @@ to; ``"ray://host:10001"`` a remote cluster through Ray Client (docs/batch.md).
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any, Iterable, Iterator
 
 from engine.batch.spec import WalkTask
-from engine.batch.work import BatchContext, Worker
+from engine.batch.work import BatchContext, Worker, failed_row
+
+PER_ACTOR = 2  # tasks in flight per actor: one computed, one waiting, so that an actor never idles
 
 
 class RayExecutor:
@@ -24,14 +35,16 @@ class RayExecutor:
     Args:
         address: the cluster (module docstring).
         num_cpus: CPUs of a local instance (None: Ray's count of this machine's).
+        worker: the actor's class (a Worker or a subclass of it).
     """
 
     name = "ray"
 
-    def __init__(self, address: str | None = None, num_cpus: int | None = None) -> None:
+    def __init__(self, address: str | None = None, num_cpus: int | None = None, worker: type = Worker) -> None:
         import ray
 
         self._owns = False
+        self._worker = worker
         if not ray.is_initialized():
             if address in (None, "", "local"):
                 ray.init(
@@ -45,33 +58,73 @@ class RayExecutor:
                 ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
             self._owns = True
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self.replaced = 0  # actors started again after one died (over this executor's runs)
 
     def run(self, ctx: BatchContext, tasks: Iterable[WalkTask]) -> Iterator[dict]:
         import ray
-        from ray.util import ActorPool
+        from ray.exceptions import RayActorError, RayTaskError
 
-        remote: Any = ray.remote(num_cpus=1)(Worker)
+        from engine.batch.executor import DIED
+
+        remote: Any = ray.remote(num_cpus=1, max_restarts=0)(self._worker)
         actors = [remote.remote(ctx) for _ in range(self.workers)]
-        pool = ActorPool(actors)
+        load = [0] * self.workers  # tasks in flight per actor
+        alone: set[int] = set()  # actors computing a suspect: nothing is queued behind it
+        running: dict[Any, tuple[WalkTask, int, bool, Any]] = {}  # row ref -> (task, slot, computed alone, actor)
+        suspects: deque[WalkTask] = deque()  # their actor died: computed again, one actor each
         todo = iter(tasks)
+        exhausted = False
 
-        def submit(t: WalkTask) -> None:
-            pool.submit(lambda a, v: a.run.remote(v), t)
+        def assign() -> None:
+            nonlocal exhausted
+            while True:
+                free = [a for a in range(self.workers) if a not in alone]
+                if suspects:
+                    idle = [a for a in free if load[a] == 0]
+                    if not idle:
+                        return
+                    a, t, solo = idle[0], suspects.popleft(), True
+                    alone.add(a)
+                else:
+                    open_ = [a for a in free if load[a] < PER_ACTOR]
+                    if exhausted or not open_:
+                        return
+                    t = next(todo, None)
+                    if t is None:
+                        exhausted = True
+                        return
+                    a, solo = min(open_, key=lambda k: load[k]), False
+                load[a] += 1
+                running[actors[a].run.remote(t)] = (t, a, solo, actors[a])
 
         try:
-            for i, t in enumerate(todo):
-                submit(t)
-                if i + 1 >= 2 * self.workers:
-                    break
-            while pool.has_next():
-                row = pool.get_next_unordered()
-                nxt = next(todo, None)
-                if nxt is not None:
-                    submit(nxt)
-                yield row
+            while True:
+                assign()
+                if not running:
+                    return
+                [ref], _ = ray.wait(list(running), num_returns=1)
+                task, a, solo, actor = running.pop(ref)
+                load[a] -= 1
+                alone.discard(a)
+                try:
+                    row = ray.get(ref)
+                except RayActorError:
+                    if solo:  # it was computed alone: it is the one that kills its actor
+                        row = failed_row(task, ctx.robot, DIED)
+                    else:
+                        suspects.append(task)
+                        row = None
+                    if actors[a] is actor:  # once per death: the tasks queued on it fail one by one
+                        actors[a] = remote.remote(ctx)
+                        self.replaced += 1
+                except RayTaskError as exc:  # raised out of the worker: a defect, still only this walk's row
+                    cause = exc.cause if isinstance(exc.cause, BaseException) else exc
+                    row = failed_row(task, ctx.robot, (type(cause).__name__, str(cause)[:2000], None))
+                if row is not None:
+                    yield row
         finally:
-            for a in actors:
-                ray.kill(a)
+            for handle in actors:
+                ray.kill(handle)
 
     def close(self) -> None:
         import ray
