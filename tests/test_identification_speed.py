@@ -55,3 +55,51 @@ def test_walks_computed_on_two_processes_are_the_serial_walks():
         assert a.plan == b.plan and a.family == b.family
         for name in ("u", "x1", "residual", "weight"):
             assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_several_classes_fitted_in_one_pool_are_each_class_fitted_alone():
+    """fit_second_blocks (every class's pole searches in one pool, costliest first) = one fit_second_block per class."""
+    from test_identification import known_system, simulated_walks
+
+    from engine.robots.params import TALOS
+
+    qs = known_system(feet=True)
+    train, val = simulated_walks(qs, 3, 1), simulated_walks(qs, 2, 2)
+    classes = ((qs.frame, True), (qs.frame, False))
+    together = fit.fit_second_blocks(train, val, TALOS.com_height, classes, sections=(1, 2), max_nfev=6, workers=2)
+    for (frame, feet), got in zip(classes, together, strict=True):
+        alone = fit.fit_second_block(
+            train, val, TALOS.com_height, sections=(1, 2), frame=frame, feet=feet, max_nfev=6, workers=1
+        )
+        assert (got.sections, got.feet, got.validation_rms) == (alone.sections, alone.feet, alone.validation_rms)
+        for name in ("A2", "B2", "C2"):
+            assert np.array_equal(getattr(got.model, name), getattr(alone.model, name)), name
+        assert (got.model.E2 is None) == (not feet)
+
+
+def test_data_sets_computed_in_one_pool_are_the_sets_of_their_own_calls(monkeypatch):
+    """make_datasets (all walks in one pool, the longest first) = one make_dataset per set, redraws included."""
+    from test_identification import _StubRobot
+
+    from engine.errors import IKError
+    from engine.identification import dataset
+
+    def walk_body(robot, plan, tl, u, x1, frame):
+        if len(plan.footsteps) % 3 == 0:  # a third of the draws (by their step count): refused, drawn again
+            raise IKError("whole-body IK at sample 9: no motion within the joint limits", sample=9, residual=1e-3)
+        return dataset.Walk(plan, None, None, None, None, None)
+
+    monkeypatch.setattr(dataset, "walk_pattern", lambda plan, *a: (plan, None, None, None))
+    monkeypatch.setattr(dataset, "walk_body", walk_body)
+    monkeypatch.setattr(dataset, "build_ik", lambda *a: None)
+    sets = [(7, 3, 0.0), (6, 5, 0.02), (6, 5, 0.0)]
+    alone = []
+    for n, seed, exc in sets:
+        refused: list = []
+        alone.append((dataset.make_dataset(_StubRobot(), n, seed, exc, redraws=refused, workers=1), refused))
+    lists: list[list] = [[] for _ in sets]
+    together = dataset.make_datasets(_StubRobot(), [(*s, r) for s, r in zip(sets, lists)], workers=2)
+    assert sum(len(r) for r in lists) > 0  # some draws were refused and drawn again
+    for (walks, refused), got, got_refused in zip(alone, together, lists, strict=True):
+        assert [(w.plan, w.family) for w in got] == [(w.plan, w.family) for w in walks]
+        assert got_refused == refused

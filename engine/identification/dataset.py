@@ -264,16 +264,24 @@ def make_dataset(
     Raises:
         PlanError: ``MAX_DRAWS`` draws of one walk in a row refused (the family, its key and the reasons).
     """
-    plans = np.random.default_rng([seed, 0])
-    noise = np.random.default_rng([seed, 1])
-    refused = redraws if redraws is not None else []
+    return make_datasets(robot, [(n_plans, seed, excitation, redraws)], frame, progress, workers)[0]
 
-    def draw(i: int):
-        mark = len(refused)
-        plan = random_plan(plans, robot.params, family=FAMILIES[i % len(FAMILIES)], redraws=refused)
-        for r in refused[mark:]:
-            r["walk"] = i
-        return walk_pattern(plan, robot, excitation, noise)
+
+def make_datasets(
+    robot,
+    sets: list[tuple[int, int, float, list | None]],
+    frame: str = DEFAULT_FRAME,
+    progress: Callable[[float, str], None] | None = None,
+    workers: int | None = None,
+) -> list[list[Walk]]:
+    """Several data sets, ``(n_plans, seed, excitation, redraws)`` each, as :func:`make_dataset` makes them.
+
+    Their walks are computed in one pool, the longest first, so that the cores do not wait at
+    the end of one set for the next: each set is that of its own make_dataset call (its draws,
+    and its redraws in walk order, come from its own generators in the same order).
+    """
+    build_ik(robot, YAW_COMPENSATION)  # before any fork: the workers inherit the solver
+    draws = [_Draws(robot, n, seed, excitation, redraws) for n, seed, excitation, redraws in sets]
 
     def body(*pattern):
         try:
@@ -281,26 +289,56 @@ def make_dataset(
         except (IKError, PlanError) as exc:
             return ("refused", _reason(exc))  # a plain tuple crosses the process boundary
 
-    # every draw in order, here; the walks (whole-body IK and multi-body ZMP) on the machine's cores
-    patterns = [draw(i) for i in range(n_plans)]
-    walks = []
-    build_ik(robot, YAW_COMPENSATION)  # before any fork: the workers inherit the solver
-    for i, walk in enumerate(forked_map(body, patterns, workers)):
-        family = FAMILIES[i % len(FAMILIES)]
-        tries = 1
-        while isinstance(walk, tuple):
-            # drawn again here, in order after the first draws: the data set stays a function of the seed
-            refused.append({"walk": i, "family": family, "stage": "whole-body IK", "reason": walk[1]})
-            if tries >= MAX_DRAWS:
-                reasons = sorted({r["reason"] for r in refused if r["walk"] == i})
-                raise PlanError(
-                    f"walk {i} ({family}): {MAX_DRAWS} draws in a row cannot be walked ({'; '.join(reasons)});"
-                    f" narrow the robot file's {FAMILY_KEYS[family]} or its [envelope]",
-                    field=FAMILY_KEYS[family],
-                )
-            walk = body(*draw(i))
-            tries += 1
-        walks.append(replace(walk, family=family))
+    # every first draw in order, here; the walks (whole-body IK and multi-body ZMP) on the machine's cores
+    jobs = [(k, i, d.draw(i)) for k, d in enumerate(draws) for i in range(d.n)]
+    jobs.sort(key=lambda j: -getattr(j[2][1], "n_samples", 0))  # longest first: no core idles at the end
+    total = max(len(jobs), 1)
+    first: dict[tuple[int, int], Walk | tuple] = {}
+    for done, ((k, i, _), walk) in enumerate(zip(jobs, forked_map(body, [j[2] for j in jobs], workers)), 1):
+        first[(k, i)] = walk
         if progress is not None:
-            progress((i + 1) / n_plans, f"walk {i + 1}/{n_plans}")
-    return walks
+            progress(done / total, f"walk {done}/{total}")
+    out = []
+    for k, d in enumerate(draws):
+        walks = []
+        for i in range(d.n):
+            walk = first[(k, i)]
+            tries = 1
+            while isinstance(walk, tuple):
+                # drawn again here, in walk order after every first draw: the data set stays a function of the seed
+                d.refused.append({"walk": i, "family": d.family(i), "stage": "whole-body IK", "reason": walk[1]})
+                if tries >= MAX_DRAWS:
+                    family = d.family(i)
+                    reasons = sorted({r["reason"] for r in d.refused if r["walk"] == i})
+                    raise PlanError(
+                        f"walk {i} ({family}): {MAX_DRAWS} draws in a row cannot be walked ({'; '.join(reasons)});"
+                        f" narrow the robot file's {FAMILY_KEYS[family]} or its [envelope]",
+                        field=FAMILY_KEYS[family],
+                    )
+                walk = body(*d.draw(i))
+                tries += 1
+            walks.append(replace(walk, family=d.family(i)))
+        out.append(walks)
+    return out
+
+
+class _Draws:
+    """The random draws of one data set: its plans' and its noise's generators, drawn from in order."""
+
+    def __init__(self, robot, n: int, seed: int, excitation: float, redraws: list | None) -> None:
+        self.robot, self.n, self.excitation = robot, n, excitation
+        self.plans = np.random.default_rng([seed, 0])
+        self.noise = np.random.default_rng([seed, 1])
+        self.refused = redraws if redraws is not None else []
+
+    @staticmethod
+    def family(i: int) -> str:
+        return FAMILIES[i % len(FAMILIES)]
+
+    def draw(self, i: int):
+        """The pattern of walk i's next draw (its refused plans recorded)."""
+        mark = len(self.refused)
+        plan = random_plan(self.plans, self.robot.params, family=self.family(i), redraws=self.refused)
+        for r in self.refused[mark:]:
+            r["walk"] = i
+        return walk_pattern(plan, self.robot, self.excitation, self.noise)

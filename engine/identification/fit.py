@@ -279,6 +279,9 @@ def _build(
     return QuadraticSystem(com_height, ts, A2, B[:, :12], np.hstack(crows), E2=E2, frame=frame, provenance=provenance)
 
 
+MAX_NFEV = 20  # pole-search evaluations per axis and candidate (see fit_second_block's max_nfev)
+
+
 def fit_second_block(
     train: list[Walk],
     validation: list[Walk],
@@ -286,7 +289,7 @@ def fit_second_block(
     sections: tuple[int, ...] = (2, 3, 4),
     frame: str | None = "stance_foot",
     feet: bool = True,
-    max_nfev: int = 40,
+    max_nfev: int = MAX_NFEV,
     pole_walks: int = 8,
     provenance: dict | None = None,
     progress=None,
@@ -302,7 +305,12 @@ def fit_second_block(
         frame: the walk frame the walks are expressed in, or None for the world (the paper's form).
         feet: give the block the feet input s_k (needs a frame).
         max_nfev: bound on residual evaluations of the pole search per axis and candidate.
+            20 by default: on TALOS's 40-plan fit the held-out ratios at 20 are those at 40 or
+            lower for every class (feet_input 0.0967 against 0.0988, paper_walk_frame 0.7085
+            against 0.7090, paper 0.7492 against 0.7512: the later steps fit the 8 pole walks
+            more closely, not the held-out ones), at half the cost.
         pole_walks: how many training walks (evenly picked) the pole search runs on.
+        provenance: the model's provenance.
         progress: called with (fraction, message) during the fit, often (at every
             evaluation of the pole search, or at the end of every search when they run on
             several workers), so that a cancelled job stops within seconds.
@@ -310,35 +318,76 @@ def fit_second_block(
             (engine.identification.parallel; None: one per core where the caller may have
             children); the fit does not depend on it.
     """
+    return fit_second_blocks(
+        train,
+        validation,
+        com_height,
+        ((frame, feet),),
+        sections,
+        max_nfev,
+        pole_walks,
+        provenance,
+        progress,
+        workers,
+    )[0]
+
+
+def fit_second_blocks(
+    train: list[Walk],
+    validation: list[Walk],
+    com_height: float,
+    classes: tuple[tuple[str | None, bool], ...],
+    sections: tuple[int, ...] = (2, 3, 4),
+    max_nfev: int = MAX_NFEV,
+    pole_walks: int = 8,
+    provenance: dict | None = None,
+    progress=None,
+    workers: int | None = None,
+) -> list[Fit]:
+    """:func:`fit_second_block` for several model classes ((frame, feet) each) on the same walks, one Fit each.
+
+    Every class's pole searches (one per axis and number of sections) are independent: they
+    run in one pool, the costliest first (more channels and sections: a search's cost grows
+    with both), so that no core waits at the end of one class for the next (the Fits are
+    those of one fit_second_block call per class).
+    """
     ts = train[0].plan.sampling_period
-    use_frame = frame is not None
-    io_train = [local_io(w, use_frame, feet) for w in train]
-    io_val = [local_io(w, use_frame, feet) for w in validation]
-    scale = np.sqrt(np.mean(np.vstack([w for w, _ in io_train]) ** 2, axis=0))
-    scale[scale == 0] = 1.0
     pick = np.unique(np.linspace(0, len(train) - 1, min(pole_walks, len(train))).round().astype(int))
-    data, vdata = [], []
-    for axis in range(2):
-        data.append(
-            [
-                (np.ascontiguousarray((w / scale).T), r[:, axis], np.sqrt(wk.weight))
-                for (w, r), wk in zip(io_train, train)
-            ]
-        )
-        vdata.append(
-            [(np.ascontiguousarray((w / scale).T), r[:, axis], wk.weight) for (w, r), wk in zip(io_val, validation)]
-        )
-    tasks = [(axis, m) for axis in range(2) for m in sections]
+    prepared = []  # per class: (scale, per-axis training data, per-axis validation data)
+    for frame, feet in classes:
+        use_frame = frame is not None
+        io_train = [local_io(w, use_frame, feet) for w in train]
+        io_val = [local_io(w, use_frame, feet) for w in validation]
+        scale = np.sqrt(np.mean(np.vstack([w for w, _ in io_train]) ** 2, axis=0))
+        scale[scale == 0] = 1.0
+        data, vdata = [], []
+        for axis in range(2):
+            data.append(
+                [
+                    (np.ascontiguousarray((w / scale).T), r[:, axis], np.sqrt(wk.weight))
+                    for (w, r), wk in zip(io_train, train)
+                ]
+            )
+            vdata.append(
+                [(np.ascontiguousarray((w / scale).T), r[:, axis], wk.weight) for (w, r), wk in zip(io_val, validation)]
+            )
+        prepared.append((scale, data, vdata))
+    tasks = [(c, axis, m) for c in range(len(classes)) for axis in range(2) for m in sections]
+    tasks.sort(key=lambda t: -prepared[t[0]][0].size * t[2])  # channels x sections: costliest first
     n_workers = default_workers() if workers is None else workers
     say = progress or (lambda f, msg: None)
 
-    def candidate(axis: int, m: int) -> tuple[float, _Axis]:
+    def name(c: int, axis: int, m: int) -> str:
+        return f"{classes[c][0] or 'world'}{' + feet' if classes[c][1] else ''}, axis {'xy'[axis]}, {m} sections"
+
+    def candidate(c: int, axis: int, m: int) -> tuple[float, _Axis]:
         """The poles and betas of m sections on one axis, and their validation RMS error [m]."""
         # in a worker the progress goes through the parent (below), not from here
+        _, data, vdata = prepared[c]
         tick = (
             None
             if progress is None or n_workers > 1
-            else (lambda: say(tasks.index((axis, m)) / len(tasks), f"axis {'xy'[axis]}, {m} sections"))
+            else (lambda: say(tasks.index((c, axis, m)) / len(tasks), name(c, axis, m)))
         )
         theta = _fit_axis([data[axis][i] for i in pick], m, ts, max_nfev, tick)
         ax = _Axis(theta, _solve_beta_on(theta, data[axis]))
@@ -346,19 +395,27 @@ def fit_second_block(
         err = np.concatenate([(ax.beta @ _Regressors(dens, wT).phi - r)[wt > 0] for wT, r, wt in vdata[axis]])
         return float(np.sqrt(np.mean(err**2))), ax
 
-    best_axes: list[tuple[float, int, _Axis] | None] = [None, None]
-    val_rms = {}
-    for i, ((axis, m), (rms, ax)) in enumerate(zip(tasks, forked_map(candidate, tasks, n_workers))):
-        say((i + 1) / len(tasks), f"axis {'xy'[axis]}, {m} sections")
-        val_rms[f"{'xy'[axis]}{m}"] = rms
-        best = best_axes[axis]
-        if best is None or rms < best[0] * 0.98:  # a larger model must earn 2 %
-            best_axes[axis] = (rms, m, ax)
-    bx, by = best_axes
-    if bx is None or by is None:  # no task ran on that axis
-        raise ValueError("no candidate number of sections to choose from (sections is empty)")
-    model = _build([bx[2], by[2]], scale, com_height, ts, frame, dict(provenance or {}))
-    return Fit(model, (bx[1], by[1]), val_rms, frame, feet)
+    results = {}
+    for i, (task, out) in enumerate(zip(tasks, forked_map(candidate, tasks, n_workers))):
+        say((i + 1) / len(tasks), name(*task))
+        results[task] = out
+    fits = []
+    for c, (frame, feet) in enumerate(classes):
+        best_axes: list[tuple[float, int, _Axis] | None] = [None, None]
+        val_rms = {}
+        for axis in range(2):
+            for m in sections:  # in the order given: a larger model must earn 2 %
+                rms, ax = results[(c, axis, m)]
+                val_rms[f"{'xy'[axis]}{m}"] = rms
+                best = best_axes[axis]
+                if best is None or rms < best[0] * 0.98:
+                    best_axes[axis] = (rms, m, ax)
+        bx, by = best_axes
+        if bx is None or by is None:  # no task ran on that axis
+            raise ValueError("no candidate number of sections to choose from (sections is empty)")
+        model = _build([bx[2], by[2]], prepared[c][0], com_height, ts, frame, dict(provenance or {}))
+        fits.append(Fit(model, (bx[1], by[1]), val_rms, frame, feet))
+    return fits
 
 
 def evaluate(model: QuadraticSystem, walks: list[Walk]) -> dict:

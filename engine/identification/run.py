@@ -20,8 +20,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from engine.identification.dataset import FAMILIES, make_dataset, redraw_summary
-from engine.identification.fit import evaluate, fit_second_block
+from engine.identification.dataset import FAMILIES, make_datasets, redraw_summary
+from engine.identification.fit import evaluate, fit_second_blocks
 from engine.models.store import ModelStore
 from engine.models.walk_frame import DEFAULT_FRAME
 
@@ -71,23 +71,16 @@ def identify(
     say = progress or (lambda f, m: None)
     n_test = max(2 * len(FAMILIES), n_plans // 4)  # at least two held-out walks of every family
     redraws: dict[str, list] = {"fit": [], "held_out": [], "held_out_excited": []}
-    fit_set = make_dataset(
+    # the three data sets in one pool (engine.identification.dataset.make_datasets): each is what its own call would draw
+    fit_set, held, held_x = make_datasets(
         robot,
-        n_plans,
-        seed,
-        EXCITATION,
-        progress=lambda f, m: say(0.4 * f, f"fit data: {m}"),
-        redraws=redraws["fit"],
+        [
+            (n_plans, seed, EXCITATION, redraws["fit"]),
+            (n_test, seed + HELD_OUT_SEED_OFFSET, 0.0, redraws["held_out"]),
+            (n_test, seed + HELD_OUT_SEED_OFFSET, EXCITATION, redraws["held_out_excited"]),
+        ],
+        progress=lambda f, m: say(0.5 * f, f"data: {m}"),
     )
-    held = make_dataset(
-        robot,
-        n_test,
-        seed + HELD_OUT_SEED_OFFSET,
-        0.0,
-        progress=lambda f, m: say(0.4 + 0.05 * f, f"held-out data: {m}"),
-        redraws=redraws["held_out"],
-    )
-    held_x = make_dataset(robot, n_test, seed + HELD_OUT_SEED_OFFSET, EXCITATION, redraws=redraws["held_out_excited"])
     val = fit_set[::5]
     train = [w for i, w in enumerate(fit_set) if i % 5]
     report = {
@@ -104,18 +97,24 @@ def identify(
             "held_out_seed": seed + HELD_OUT_SEED_OFFSET,
             "families": list(FAMILIES),
             "samples_train": int(sum(w.u.shape[0] for w in train)),
-            # draws the robot could not walk, drawn again (engine.identification.dataset.make_dataset)
+            # draws the robot could not walk, drawn again (engine.identification.dataset.make_datasets)
             "redrawn": {k: redraw_summary(v) for k, v in redraws.items()},
         },
         "code_version": _code_version(),
         "python": platform.python_version(),
     }
+    tf = time.perf_counter()
+    # every class's pole searches in one pool (engine.identification.fit.fit_second_blocks)
+    fits = fit_second_blocks(
+        train,
+        val,
+        robot.params.com_height,
+        tuple((frame, feet) for _, frame, feet in variants),
+        progress=lambda f, m: say(0.5 + 0.5 * f, f"fitting: {m}"),
+    )
+    report["fit_seconds"] = time.perf_counter() - tf  # all classes: their searches share the cores
     models = {}
-    for i, (name, frame, feet) in enumerate(variants):
-        say(0.5 + 0.5 * i / len(variants), f"fitting {name}")
-        tf = time.perf_counter()
-        share = lambda f, m, i=i, name=name: say(0.5 + 0.5 * (i + f) / len(variants), f"fitting {name}: {m}")
-        fit = fit_second_block(train, val, robot.params.com_height, frame=frame, feet=feet, progress=share)
+    for (name, frame, feet), fit in zip(variants, fits):
         report[name] = {
             "frame": frame,
             "feet_input": feet,
@@ -125,7 +124,6 @@ def identify(
             "held_out": evaluate(fit.model, held),
             "held_out_excited": evaluate(fit.model, held_x),
             "held_out_by_family": {f: evaluate(fit.model, [w for w in held if w.family == f]) for f in FAMILIES},
-            "fit_seconds": time.perf_counter() - tf,
         }
         models[name] = fit.model
     report["seconds"] = time.perf_counter() - t0
