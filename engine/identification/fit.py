@@ -360,17 +360,16 @@ def fit_second_blocks(
         io_val = [local_io(w, use_frame, feet) for w in validation]
         scale = np.sqrt(np.mean(np.vstack([w for w, _ in io_train]) ** 2, axis=0))
         scale[scale == 0] = 1.0
-        data, vdata = [], []
-        for axis in range(2):
-            data.append(
-                [
-                    (np.ascontiguousarray((w / scale).T), r[:, axis], np.sqrt(wk.weight))
-                    for (w, r), wk in zip(io_train, train)
-                ]
-            )
-            vdata.append(
-                [(np.ascontiguousarray((w / scale).T), r[:, axis], wk.weight) for (w, r), wk in zip(io_val, validation)]
-            )
+        # the scaled inputs, shared by both axes (400 plans' hold a few hundred MB per class)
+        wt_train = [np.ascontiguousarray((w / scale).T) for w, _ in io_train]
+        wt_val = [np.ascontiguousarray((w / scale).T) for w, _ in io_val]
+        data = [
+            [(wt, r[:, axis], np.sqrt(wk.weight)) for wt, (_, r), wk in zip(wt_train, io_train, train)]
+            for axis in range(2)
+        ]
+        vdata = [
+            [(wt, r[:, axis], wk.weight) for wt, (_, r), wk in zip(wt_val, io_val, validation)] for axis in range(2)
+        ]
         prepared.append((scale, data, vdata))
     tasks = [(c, axis, m) for c in range(len(classes)) for axis in range(2) for m in sections]
     tasks.sort(key=lambda t: -prepared[t[0]][0].size * t[2])  # channels x sections: costliest first
