@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import tempfile
 import time
 
@@ -37,21 +38,38 @@ def load() -> str:
     return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
 
+def cpu() -> float:
+    """CPU seconds of this process and of its finished children (the forked walk and fit workers) [s]."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def show(r: dict) -> dict:
+    """Print a run's figures as soon as it ends (a long bench shows its first runs before the last)."""
+    print(
+        f"{r['what']}: {r['wall']:.1f} s wall, {r['cpu']:.1f} s CPU (parent + workers), ratio {r['ratio']:.4f}, load {r['load']}",
+        flush=True,
+    )
+    return r
+
+
 def talos_run(plans: int) -> dict:
     robot = load_robot("talos")
     with tempfile.TemporaryDirectory() as d:
         la = load()
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0 = time.perf_counter(), cpu()
         rep = identify(robot, n_plans=plans, store=ModelStore(d))
         wall = time.perf_counter() - t0
-    return dict(
-        what=f"talos, {plans} plans",
-        wall=wall,
-        parent_cpu=time.process_time() - c0,
-        ratio=rep[CLASS]["held_out"]["ratio_rms"],
-        ratio_excited=rep[CLASS]["held_out_excited"]["ratio_rms"],
-        sections=rep[CLASS]["sections"],
-        load=f"{la} -> {load()}",
+    return show(
+        dict(
+            what=f"talos, {plans} plans",
+            wall=wall,
+            cpu=cpu() - c0,
+            ratio=rep[CLASS]["held_out"]["ratio_rms"],
+            ratio_excited=rep[CLASS]["held_out_excited"]["ratio_rms"],
+            sections=rep[CLASS]["sections"],
+            load=f"{la} -> {load()}",
+        )
     )
 
 
@@ -59,21 +77,24 @@ def first_walk(name: str) -> dict:
     """From no model to the first on-line II walk of a robot: load, identify (defaults), walk."""
     with tempfile.TemporaryDirectory() as d:
         la = load()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu()
         robot = load_robot(name)
         store = ModelStore(d)
         rep = identify(robot, store=store)
         t_id = time.perf_counter() - t0
         generate(plan_walk(robot.params, 6, 0.5 * robot.params.limits.max_forward), robot, "online2", models=store)
         wall = time.perf_counter() - t0
-    return dict(
-        what=f"{robot.name}: no model -> first online2 walk (identify {rep['dataset']['plans']} plans)",
-        wall=wall,
-        identify=t_id,
-        ratio=rep[CLASS]["held_out"]["ratio_rms"],
-        ratio_excited=rep[CLASS]["held_out_excited"]["ratio_rms"],
-        sections=rep[CLASS]["sections"],
-        load=f"{la} -> {load()}",
+    return show(
+        dict(
+            what=f"{robot.name}: no model -> first online2 walk (identify {rep['dataset']['plans']} plans)",
+            wall=wall,
+            cpu=cpu() - c0,
+            identify=t_id,
+            ratio=rep[CLASS]["held_out"]["ratio_rms"],
+            ratio_excited=rep[CLASS]["held_out_excited"]["ratio_rms"],
+            sections=rep[CLASS]["sections"],
+            load=f"{la} -> {load()}",
+        )
     )
 
 
@@ -90,14 +111,16 @@ def main() -> None:
     ref = shipped["held_out"]["ratio_rms"]
     lines = [
         "Identification speed (`./dev run python bench/bench_identify.py`, this 2-core machine; walks and pole searches"
-        " on one forked worker per core; load average 1/5/15 min at start -> end of each run).",
+        " on one forked worker per core; load average 1/5/15 min at start -> end of each run; the CPU time, of this"
+        " process and its workers, is the load-independent figure: on 2 otherwise idle cores the wall time is at"
+        " least half of it).",
         "",
-        "| run | wall [s] | held-out ratio (plain / excited) | sections x, y | load |",
-        "|---|---|---|---|---|",
+        "| run | wall [s] | CPU, parent + workers [s] | held-out ratio (plain / excited) | sections x, y | load |",
+        "|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['what']} | {r['wall']:.1f} | {r['ratio']:.4f} / {r['ratio_excited']:.4f} | {r['sections']} | {r['load']} |"
+            f"| {r['what']} | {r['wall']:.1f} | {r['cpu']:.1f} | {r['ratio']:.4f} / {r['ratio_excited']:.4f} | {r['sections']} | {r['load']} |"
         )
     lines += [
         "",
