@@ -279,7 +279,7 @@ def _build(
     return QuadraticSystem(com_height, ts, A2, B[:, :12], np.hstack(crows), E2=E2, frame=frame, provenance=provenance)
 
 
-MAX_NFEV = 20  # pole-search evaluations per axis and candidate (see fit_second_block's max_nfev)
+MAX_NFEV = 15  # pole-search evaluations per axis and candidate (see fit_second_block's max_nfev)
 
 
 def fit_second_block(
@@ -305,10 +305,10 @@ def fit_second_block(
         frame: the walk frame the walks are expressed in, or None for the world (the paper's form).
         feet: give the block the feet input s_k (needs a frame).
         max_nfev: bound on residual evaluations of the pole search per axis and candidate.
-            20 by default: on TALOS's 40-plan fit the held-out ratios at 20 are those at 40 or
-            lower for every class (feet_input 0.0967 against 0.0988, paper_walk_frame 0.7085
-            against 0.7090, paper 0.7492 against 0.7512: the later steps fit the 8 pole walks
-            more closely, not the held-out ones), at half the cost.
+            15 by default: on TALOS's 40-plan fit the held-out ratios at 15 are those at 20 and
+            40 or lower for every class (feet_input 0.0954 / 0.0967 / 0.0988 at 15 / 20 / 40,
+            paper_walk_frame 0.7050 / 0.7085 / 0.7090, paper 0.7501 / 0.7492 / 0.7512: the later
+            steps fit the 8 pole walks more closely, not the held-out ones), at 0.4 of the cost.
         pole_walks: how many training walks (evenly picked) the pole search runs on.
         provenance: the model's provenance.
         progress: called with (fraction, message) during the fit, often (at every
