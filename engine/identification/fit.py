@@ -305,8 +305,8 @@ def fit_second_block(
         frame: the walk frame the walks are expressed in, or None for the world (the paper's form).
         feet: give the block the feet input s_k (needs a frame).
         max_nfev: bound on residual evaluations of the pole search per axis and candidate.
-            15 by default: on TALOS's 40-plan fit the held-out ratios at 15 are those at 20 and
-            40 or lower for every class (feet_input 0.0954 / 0.0967 / 0.0988 at 15 / 20 / 40,
+            15 by default: on TALOS's 40-plan fit the held-out ratios at 15 are at or below those
+            at 40 for every class, and within 0.001 of those at 20 (feet_input 0.0954 / 0.0967 / 0.0988 at 15 / 20 / 40,
             paper_walk_frame 0.7050 / 0.7085 / 0.7090, paper 0.7501 / 0.7492 / 0.7512: the later
             steps fit the 8 pole walks more closely, not the held-out ones), at 0.4 of the cost.
         pole_walks: how many training walks (evenly picked) the pole search runs on.
