@@ -89,10 +89,11 @@ class RayExecutor:
                     open_ = [a for a in free if load[a] < PER_ACTOR]
                     if exhausted or not open_:
                         return
-                    t = next(todo, None)
-                    if t is None:
+                    nxt = next(todo, None)
+                    if nxt is None:
                         exhausted = True
                         return
+                    t = nxt
                     a, solo = min(open_, key=lambda k: load[k]), False
                 load[a] += 1
                 running[actors[a].run.remote(t)] = (t, a, solo, actors[a])

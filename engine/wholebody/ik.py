@@ -272,7 +272,8 @@ class LegIK:
         out = np.empty((n, red.nq))
         residual = np.empty(n)
         iterations = np.empty(n, dtype=int)
-        q_prev, steps = None, []  # steps: the last solutions' differences, newest first
+        q_prev: np.ndarray | None = None
+        steps: list[np.ndarray] = []  # the last solutions' differences, newest first
         lower, upper = self.lower, self.upper
         limited = np.zeros(n, dtype=bool)
 
