@@ -201,17 +201,10 @@ def feedforward(gains: PreviewGains, reference: np.ndarray) -> np.ndarray:
     """
     n_l = gains.horizon
     pad = np.vstack([reference, np.repeat(reference[-1:], n_l - 1, axis=0)])
-    m, p = gains.f.shape[1:]
-    out = np.zeros((reference.shape[0], m))
-    for a in range(m):
-        for b in range(p):
-            if np.any(gains.f[:, a, b]):
-                # correlation of the padded reference with f_i: a convolution with f reversed
-                out[:, a] += fftconvolve(pad[:, b], gains.f[::-1, a, b], mode="valid")
-    return out
+    return window_feedforward(gains.f, pad, fft=True)
 
 
-def window_feedforward(f: np.ndarray, src: np.ndarray) -> np.ndarray:
+def window_feedforward(f: np.ndarray, src: np.ndarray, *, fft: bool = False) -> np.ndarray:
     """Eq. 22's feedforward of consecutive samples from the rows their windows share (an on-line block).
 
     Row i is sum_l f_l src_{i+l} (l = 0 .. N_L - 1): the feedforward of the sample whose window is
@@ -222,6 +215,8 @@ def window_feedforward(f: np.ndarray, src: np.ndarray) -> np.ndarray:
     Args:
         f: (N_L, m, p) preview gains (PreviewGains.f).
         src: (S + N_L - 1, p) the reference rows [m].
+        fft: correlate through FFTs (a convolution with f reversed), cheaper for a whole walk's
+            reference (:func:`feedforward`); direct correlation for a block's few samples.
 
     Returns:
         (S, m).
@@ -232,7 +227,10 @@ def window_feedforward(f: np.ndarray, src: np.ndarray) -> np.ndarray:
         for b in range(p):
             fab = f[:, a, b]
             if fab.any():
-                out[:, a] += np.correlate(src[:, b], fab, "valid")
+                if fft:
+                    out[:, a] += fftconvolve(src[:, b], fab[::-1], mode="valid")
+                else:
+                    out[:, a] += np.correlate(src[:, b], fab, "valid")
     return out
 
 
