@@ -1,6 +1,7 @@
 """Mutation testing with mutmut: the score per module and the survivors (``./dev mutate``).
 
     ./dev mutate [PATH ...] [-- PYTEST_ARGS ...]
+    ./dev mutate --count [PATH ...]     the mutants per module and function, generated only (no tests run)
 
 PATH: source files (or globs) to mutate, default the ``only_mutate`` list of ``[tool.mutmut]`` in
 pyproject.toml (engine/ less its meshes and plotting; app/errors.py, app/api/stream.py, app/pool.py).
@@ -92,14 +93,105 @@ def results() -> dict[str, list[tuple[str, str]]]:
     return per
 
 
-def changed_line(mutant: str) -> str:
-    """The mutated line of a mutant, as ``- old`` / ``+ new``."""
-    diff = subprocess.run([MUTMUT, "show", mutant], cwd=SCRATCH, capture_output=True, text=True).stdout
-    body = [ln for ln in diff.splitlines() if ln[:1] in "+-" and not ln.startswith(("---", "+++"))]
-    return " | ".join(ln[:1] + " " + ln[1:].strip() for ln in body)[:300]
+_DIFFS = """
+import json, sys
+from mutmut.__main__ import get_diff_for_mutant
+out = {}
+for name in json.loads(sys.stdin.read()):
+    try:
+        out[name] = get_diff_for_mutant(name)
+    except Exception as e:
+        out[name] = f"? {e}"
+print(json.dumps(out))
+"""
+
+
+def changed_lines(mutants: list[str]) -> dict[str, str]:
+    """{mutant: its mutated line as ``- old | + new``}, from one process (``mutmut show`` costs a start each)."""
+    import json
+
+    out = subprocess.run(
+        [sys.executable, "-c", _DIFFS], cwd=SCRATCH, input=json.dumps(mutants), capture_output=True, text=True
+    )
+    try:
+        diffs = json.loads(out.stdout.splitlines()[-1])
+    except (IndexError, ValueError):
+        return {m: "?" for m in mutants}
+    lines = {}
+    for name, diff in diffs.items():
+        body = [ln for ln in diff.splitlines() if ln[:1] in "+-" and not ln.startswith(("---", "+++"))]
+        lines[name] = " | ".join(ln[:1] + " " + ln[1:].strip() for ln in body)[:300]
+    return lines
+
+
+def generated(paths: list[str]) -> dict[str, list[str]]:
+    """{source file: [mutant key as mutmut names it]} for PATH (default ``only_mutate``), generated only."""
+    import fnmatch
+
+    from mutmut.mutation.file_mutation import mutate_file_contents
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mutmut"]
+    wanted = [p if p.endswith((".py", "*")) else p.rstrip("/") + "/*" for p in paths] or project["only_mutate"]
+    files = sorted(
+        f.relative_to(ROOT).as_posix()
+        for src in project["source_paths"]
+        for f in (ROOT / src).rglob("*.py")
+        if any(fnmatch.fnmatch(f.relative_to(ROOT).as_posix(), w) for w in wanted)
+        and not any(fnmatch.fnmatch(f.relative_to(ROOT).as_posix(), d) for d in project.get("do_not_mutate", []))
+    )
+    out = {}
+    for name in files:
+        module = name[: -len(".py")].replace("/", ".")
+        out[name] = [f"{module}.{m}" for m in mutate_file_contents(name, (ROOT / name).read_text()).mutant_names]
+    return out
+
+
+def count(paths: list[str]) -> int:
+    """Generates the mutants of PATH (no tests run) and prints how many each module and function has."""
+    total = 0
+    for name, keys in generated(paths).items():
+        per: dict[str, int] = defaultdict(int)
+        for m in keys:
+            per[m.rpartition(".")[2].rpartition("__mutmut_")[0]] += 1
+        n = len(keys)
+        total += n
+        top = ", ".join(
+            f"{f.replace('xǁ', '').replace('ǁ', '.')}: {k}" for f, k in sorted(per.items(), key=lambda x: -x[1])[:4]
+        )
+        print(f"{name:<40} {n:>5}   ({top})")
+    print(f"{'all':<40} {total:>5}")
+    return 0
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95 % Wilson score interval of a proportion k / n (a sample's mutation score)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * ((p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5) / (1 + z * z / n)
+    return centre - half, centre + half
+
+
+def sample_names(paths: list[str], size: int, seed: int) -> list[str]:
+    """``size`` mutants drawn uniformly (without replacement, seeded) from every mutant of PATH."""
+    import random
+
+    keys = sorted(k for ks in generated(paths).values() for k in ks)
+    return sorted(random.Random(seed).sample(keys, min(size, len(keys))))
 
 
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["--count"]:
+        return count(argv[1:])
+    names: list[str] = []
+    if argv[:1] == ["--sample"]:
+        # --sample N[:SEED]: judge a uniform random sample of the mutants (an estimate of the score
+        # of a tree too large to judge whole, with its 95 % interval); SEED default 18
+        size, _, seed = argv[1].partition(":")
+        argv = argv[2:]
+        i = argv.index("--") if "--" in argv else len(argv)
+        names = sample_names(argv[:i], int(size), int(seed or 18))
     if "--" in argv:
         i = argv.index("--")
         paths, tests = argv[:i], argv[i + 1 :]
@@ -111,7 +203,8 @@ def main(argv: list[str]) -> int:
         flush=True,
     )
     run = subprocess.run(
-        ["nice", MUTMUT, "run", "--max-children", os.environ.get("QUADGAIT_MUTATION_CHILDREN", "1")], cwd=SCRATCH
+        ["nice", MUTMUT, "run", "--max-children", os.environ.get("QUADGAIT_MUTATION_CHILDREN", "1"), *names],
+        cwd=SCRATCH,
     )
     per = results()
     wanted = [re.compile(fnmatch_to_regex(p)) for p in conf["only_mutate"]]
@@ -133,10 +226,20 @@ def main(argv: list[str]) -> int:
         survivors += [(n, s) for n, s in rows if s not in KILLED]
     if total_n:
         print(f"{'all':<40} {total_k:>6} / {total_n:<8} {100.0 * total_k / total_n:5.1f} %")
+    if names:
+        status = {n: s for rows in per.values() for n, s in rows}
+        judged = [status[n] for n in names if status.get(n) not in (None, "skipped", "not checked")]
+        k = sum(s in KILLED for s in judged)
+        lo, hi = wilson(k, len(judged))
+        print(
+            f"random sample: {k} killed / {len(judged)} judged of {len(names)} drawn = "
+            f"{100.0 * k / max(1, len(judged)):.1f} % (95 % Wilson interval {100 * lo:.1f}-{100 * hi:.1f} %)"
+        )
     if survivors:
         print(f"\nsurvivors ({len(survivors)}; `cd {SCRATCH} && {MUTMUT} show NAME` for the diff):")
+        lines = changed_lines([n for n, _ in survivors])
         for name, status in survivors:
-            print(f"  {name} [{status}]: {changed_line(name)}")
+            print(f"  {name} [{status}]: {lines.get(name, '?')}")
     return run.returncode
 
 
