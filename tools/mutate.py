@@ -13,6 +13,7 @@ run short on a small machine; a mutant that only tests outside the selection wou
 counts as a survivor.
 
 QUADGAIT_MUTATION_CHILDREN: mutants run at once (default 1: the machine is shared).
+QUADGAIT_MUTATION_NAMES: a file of mutant names (one a line) to judge (again), not every mutant.
 QUADGAIT_MUTATION_DIR: the scratch copy (default .mutation/); one per module keeps each module's results.
 mutmut keeps every mutant's result, also when tests were added since: to judge a module again with
 new tests, remove its scratch copy (or name a fresh one).
@@ -185,6 +186,10 @@ def main(argv: list[str]) -> int:
     if argv[:1] == ["--count"]:
         return count(argv[1:])
     names: list[str] = []
+    if os.environ.get("QUADGAIT_MUTATION_NAMES"):
+        # a file of mutant names (one a line): judge these again (e.g. the survivors of a quicker
+        # selection, by the slower tests this selection adds)
+        names = Path(os.environ["QUADGAIT_MUTATION_NAMES"]).read_text().split()
     if argv[:1] == ["--sample"]:
         # --sample N[:SEED]: judge a uniform random sample of the mutants (an estimate of the score
         # of a tree too large to judge whole, with its 95 % interval); SEED default 18

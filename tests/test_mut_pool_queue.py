@@ -1,0 +1,327 @@
+"""app/pool.py's process-pool queue against a stand-in for pebble (issue 18: the survivors of its mutation run).
+
+The queue, the hand-over to pebble, the answers of lost, broken and cancelled tasks and the rebuild
+are the pool's own logic; a fake pebble pool whose futures the test resolves makes each case
+deterministic and starts no process, so that each mutant's run stays short. tests/test_pool.py
+checks the same paths with real worker processes.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import logging
+import os
+import time
+from concurrent.futures.process import BrokenProcessPool
+
+import pytest
+
+from app import worker
+from app.failures import WorkerLostError
+from app.pool import WorkerPool, _is_cancelled
+
+GUARD = 30.0  # [s] a hang guard, never a timing assertion
+
+
+class FakeFuture(cf.Future):
+    """pebble's ProcessFuture: cancelling a running one terminates its worker, so it succeeds."""
+
+    def cancel(self) -> bool:
+        with self._condition:
+            if self._state == "RUNNING":
+                self._state = "PENDING"
+        return super().cancel()
+
+
+class FakePebble:
+    def __init__(self) -> None:
+        self.scheduled: list[tuple] = []  # (fn, args, future)
+        self.active = True
+        self.stopped = False
+        self.refuse = False
+
+    def schedule(self, fn, args):
+        if self.refuse:
+            raise RuntimeError("Pool not running")
+        fut = FakeFuture()
+        self.scheduled.append((fn, args, fut))
+        return fut
+
+    def stop(self) -> None:
+        self.stopped = True
+
+    def join(self) -> None:
+        pass
+
+    def tasks(self) -> list[tuple]:
+        """The (token, fn, args) of the tasks handed to this pool (not the pool's own sleeps)."""
+        return [a for f, a, _ in self.scheduled if f is worker.run_task]
+
+    def future_of(self, token: int) -> FakeFuture:
+        return [fut for f, a, fut in self.scheduled if f is worker.run_task and a[0] == token][-1]
+
+
+class ProcessExpired(Exception):
+    """pebble's ProcessExpired (the pool tells it by name): a worker died while running a task."""
+
+    def __init__(self, exitcode: int) -> None:
+        super().__init__(f"Abnormal termination (exit code {exitcode})")
+        self.exitcode = exitcode
+
+
+@pytest.fixture
+def made(monkeypatch):
+    pebbles: list[FakePebble] = []
+
+    def new_pebble(self):
+        pebbles.append(FakePebble())
+        return pebbles[-1]
+
+    monkeypatch.setattr(WorkerPool, "_new_pebble", new_pebble)
+    pools = []
+
+    def make(workers: int = 2, prefetch: int | None = 1, **kw) -> WorkerPool:
+        p = WorkerPool("process", workers, queue_bound=16, prefetch=prefetch, **kw)
+        p.start()
+        pools.append(p)
+        return p
+
+    yield make, pebbles
+    for p in pools:
+        p.shutdown()
+
+
+def _wait(cond, what: str) -> None:
+    import tests_support as support
+
+    support.wait_for(cond, what, GUARD, 0.01)
+
+
+def test_tasks_are_handed_to_pebble_up_to_the_workers_plus_the_prefetch(made):
+    make, pebbles = made
+    p = make(workers=2, prefetch=1)
+    futs = [p.submit_task(divmod, i, 3) for i in range(5)]
+    peb = pebbles[0]
+    assert [t[0] for t in peb.tasks()] == [f.token for f in futs[:3]]  # 2 workers + 1 ahead, in order
+    assert peb.tasks()[0][1:] == (divmod, (0, 3))
+    assert len(p._pending) == 2
+    peb.future_of(futs[0].token).set_result(("ok", "first"))
+    assert futs[0].result(GUARD) == ("ok", "first")
+    assert [t[0] for t in peb.tasks()] == [f.token for f in futs[:4]]  # one answer, one more handed
+    assert futs[3].token in p._running and futs[0].token not in p._running
+    assert all(f.running() for f in futs[1:4]) and not futs[4].running()
+
+
+def test_the_default_prefetch_is_one_task_per_worker(made):
+    make, pebbles = made
+    p = make(workers=2, prefetch=None)
+    for i in range(6):
+        p.submit_task(divmod, i, 3)
+    assert len(pebbles[0].tasks()) == 4
+
+
+def test_a_queued_task_cancelled_is_answered_at_once_never_handed_and_counted(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0)
+    first = p.submit_task(divmod, 1, 3)
+    queued = p.submit_task(divmod, 2, 3)
+    p.cancel(queued.token)
+    assert queued.cancelled() or _is_cancelled(queued.result(GUARD))
+    assert p.stopped == 1 and queued.token not in [t.token for t in p._pending]
+    pebbles[0].future_of(first.token).set_result(("ok", 1))
+    assert first.result(GUARD) == ("ok", 1)
+    assert [t[0] for t in pebbles[0].tasks()] == [first.token]  # the cancelled one never reached a worker
+    assert p.cancelled[0] == queued.token  # and its token is set for a worker that would take it
+
+
+def test_a_task_cancelled_while_waiting_in_pebbles_channel_is_answered_at_once(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=1)
+    running = p.submit_task(divmod, 1, 3)
+    waiting = p.submit_task(divmod, 2, 3)
+    pebbles[0].future_of(running.token).set_running_or_notify_cancel()
+    p.cancel(waiting.token)
+    r = waiting.result(GUARD)
+    assert _is_cancelled(r) and p.stopped == 1
+    assert p._running[waiting.token].cancelling
+    # the worker that takes it returns the cancelled answer (run_task checks the token): counted once
+    pebbles[0].future_of(waiting.token).set_result(worker.cancelled_tuple())
+    _wait(lambda: waiting.token not in p._running, "the task finished")
+    assert p.stopped == 1
+
+
+def test_a_running_task_cancelled_is_terminated_after_the_grace_and_answered_cancelled(made, caplog):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, cancel_grace=0.05)
+    task = p.submit_task(divmod, 1, 3)
+    inner = pebbles[0].future_of(task.token)
+    inner.set_running_or_notify_cancel()
+    with caplog.at_level(logging.INFO, logger="quadgait.pool"):
+        p.cancel(task.token)
+        assert not task.done()  # it may still stop by itself within the grace
+        r = task.result(GUARD)
+    assert _is_cancelled(r) and inner.cancelled()
+    assert p.restarts == 1 and p.stopped == 1
+    assert any("did not stop within 0.05 s" in m.getMessage() for m in caplog.records)
+
+
+def test_a_running_task_that_stops_within_the_grace_is_not_terminated(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, cancel_grace=0.2)
+    task = p.submit_task(divmod, 1, 3)
+    inner = pebbles[0].future_of(task.token)
+    inner.set_running_or_notify_cancel()
+    p.cancel(task.token)
+    inner.set_result(worker.cancelled_tuple())  # its progress report raised: it stopped by itself
+    assert _is_cancelled(task.result(GUARD))
+    time.sleep(0.3)  # past the grace: the timer finds the task done
+    assert p.restarts == 0 and not inner.cancelled() and p.stopped == 1
+
+
+def test_a_cancelled_task_whose_worker_raises_is_answered_cancelled_not_crashed(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, cancel_grace=5.0)
+    task = p.submit_task(divmod, 1, 3)
+    inner = pebbles[0].future_of(task.token)
+    inner.set_running_or_notify_cancel()
+    p.cancel(task.token)
+    inner.set_exception(ValueError("interrupted"))
+    assert _is_cancelled(task.result(GUARD)) and p.stopped == 1
+
+
+def test_a_worker_that_dies_running_a_task_loses_only_that_task(made, caplog):
+    make, pebbles = made
+    p = make(workers=2, prefetch=0)
+    a = p.submit_task(divmod, 1, 3)
+    b = p.submit_task(divmod, 2, 3)
+    with caplog.at_level(logging.ERROR, logger="quadgait.pool"):
+        pebbles[0].future_of(a.token).set_exception(ProcessExpired(-9))
+    kind, err = a.result(GUARD)
+    assert kind == "error" and isinstance(err, WorkerLostError) and err.exitcode == -9
+    assert err.retry_after == p.retry_after()
+    assert p.lost == 1 and p.restarts == 1 and not b.done()
+    assert any(m.getMessage().startswith(f"task {a.token}: worker lost") for m in caplog.records)
+    pebbles[0].future_of(b.token).set_result(("ok", 2))
+    assert b.result(GUARD) == ("ok", 2) and p.lost == 1
+
+
+def test_a_task_pebble_failed_before_it_started_runs_again_once_then_is_lost(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0)
+    task = p.submit_task(divmod, 1, 3)
+    pebbles[0].future_of(task.token).set_exception(BrokenProcessPool("gave up"))
+    assert not task.done() and len(pebbles[0].tasks()) == 2  # handed again
+    again = pebbles[0].future_of(task.token)
+    again.set_exception(BrokenProcessPool("gave up again"))  # a second time: lost, not a loop
+    kind, err = task.result(GUARD)
+    assert kind == "error" and isinstance(err, WorkerLostError) and err.exitcode is None
+    assert p.lost == 1
+
+
+def test_a_stale_answer_of_a_pool_the_task_was_taken_from_is_ignored(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0)
+    task = p.submit_task(divmod, 1, 3)
+    first = pebbles[0].future_of(task.token)
+    first.set_exception(BrokenProcessPool("gave up"))
+    again = pebbles[0].future_of(task.token)
+    assert again is not first
+    p._finished(p._running[task.token], first)  # the old future's answer arriving late
+    assert not task.done()
+    again.set_result(("ok", 9))
+    assert task.result(GUARD) == ("ok", 9)
+
+
+def test_a_task_that_raises_in_its_worker_is_a_crash_with_the_remote_traceback(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0)
+    task = p.submit_task(divmod, 1, 3)
+    exc = ValueError("bad input")
+    exc.traceback = "Traceback: line 1"
+    pebbles[0].future_of(task.token).set_exception(exc)
+    assert task.result(GUARD) == ("crash", "ValueError: bad input\nTraceback: line 1")
+    assert p.lost == 0 and p.restarts == 0
+
+
+def test_a_pebble_future_cancelled_answers_cancelled(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0)
+    task = p.submit_task(divmod, 1, 3)
+    pebbles[0].future_of(task.token).cancel()
+    assert _is_cancelled(task.result(GUARD)) and p.stopped == 1
+
+
+def test_a_pool_pebble_refuses_is_replaced_and_the_task_handed_to_the_new_one(made):
+    make, pebbles = made
+    p = make(workers=2, prefetch=0)
+    pebbles[0].refuse = True
+    task = p.submit_task(divmod, 1, 3)
+    assert len(pebbles) == 2 and p._pebble is pebbles[1]
+    assert [t[0] for t in pebbles[1].tasks()] == [task.token]
+    assert p.restarts == 2  # every worker of the broken pool
+    assert pebbles[1].scheduled[0][:2] == (time.sleep, (0.0,))  # the new pool starts its workers at once
+    _wait(lambda: pebbles[0].stopped, "the broken pool reaped")
+    pebbles[1].future_of(task.token).set_result(("ok", 3))
+    assert task.result(GUARD) == ("ok", 3)
+
+
+def test_health_rebuilds_a_pool_pebble_gave_up_on_and_hands_it_the_tasks_that_had_not_started(made):
+    make, pebbles = made
+    p = make(workers=2, prefetch=1)
+    started = p.submit_task(divmod, 1, 3)
+    waiting = p.submit_task(divmod, 2, 3)
+    pebbles[0].future_of(started.token).set_running_or_notify_cancel()
+    pebbles[0].active = False
+    assert p.health() == ("degraded", 0)
+    assert len(pebbles) == 2 and p._pebble is pebbles[1] and p.restarts == 2
+    _wait(lambda: started.done(), "the started task answered lost")
+    kind, err = started.result(GUARD)
+    assert kind == "error" and isinstance(err, WorkerLostError)
+    _wait(lambda: pebbles[1].tasks(), "the waiting task handed to the new pool")
+    assert [t[0] for t in pebbles[1].tasks()] == [waiting.token] and not waiting.done()
+    assert p._running[waiting.token].retried
+    p.health()
+    assert len(pebbles) == 2  # the new pool is active: no second rebuild
+
+
+def test_shutdown_answers_every_task_it_held_as_stopping(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=1)
+    started = p.submit_task(divmod, 1, 3)
+    waiting = p.submit_task(divmod, 2, 3)
+    queued = p.submit_task(divmod, 3, 3)
+    pebbles[0].future_of(started.token).set_running_or_notify_cancel()
+    p.shutdown()
+    for f in (started, waiting, queued):
+        r = f.result(GUARD)
+        assert _is_cancelled(r) and str(r[1]) == "the service is stopping"
+    assert pebbles[0].stopped and len(pebbles) == 1  # stopped, not rebuilt
+
+
+def test_warm_up_waits_for_every_worker_to_report_ready_and_gives_up_at_its_timeout(made):
+    make, pebbles = made
+    p = make(workers=2)
+    t0 = time.monotonic()
+    p.warm_up(timeout=0.2)  # no worker reports: returns at the timeout
+    assert 0.2 <= time.monotonic() - t0 < GUARD
+    assert pebbles[0].scheduled[0][:2] == (time.sleep, (0.0,))
+    assert p.health() == ("degraded", 0) and p.status() == "degraded"
+    p.progress_queue.put((worker.READY, os.getpid(), ""))
+    p.progress_queue.put((worker.READY, os.getppid(), ""))
+    _wait(lambda: p.ready_workers() == 2, "both ready")
+    t0 = time.monotonic()
+    p.warm_up(timeout=GUARD)  # ready: returns at once
+    assert time.monotonic() - t0 < GUARD / 2
+    assert p.health() == ("ok", 2) and p.status() == "ok"
+
+
+def test_a_ready_worker_that_died_is_no_longer_counted(made):
+    import subprocess
+    import sys
+
+    make, pebbles = made
+    p = make(workers=2)
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    p._ready |= {os.getpid(), child.pid}
+    assert p.ready_workers() == 1 and p._ready == {os.getpid()}
