@@ -10,7 +10,6 @@ import concurrent.futures as cf
 import logging
 import os
 import subprocess
-import sys
 import time
 
 import pytest
@@ -20,7 +19,7 @@ from app.failures import WorkerLostError
 from app.pool import Busy, WorkerPool, _alive, _answer, _is_cancelled, default_memory_limit, lost_tuple
 from engine.errors import CancelledError
 
-GUARD = 30.0  # [s] a hang guard, never a timing assertion
+GUARD = 10.0  # [s] a hang guard, never a timing assertion
 
 
 @pytest.fixture
@@ -83,7 +82,7 @@ def test_an_answer_is_set_once_and_the_second_reports_it_lost():
 
 def test_a_process_is_alive_until_reaped_and_a_zombie_is_not():
     assert _alive(os.getpid())
-    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child = subprocess.Popen(["true"])
     _wait(lambda: not _alive(child.pid), "the exited child seen as a zombie, not alive")
     child.wait()
     assert not _alive(child.pid)  # reaped: no /proc entry

@@ -20,7 +20,7 @@ from app import worker
 from app.failures import WorkerLostError
 from app.pool import WorkerPool, _is_cancelled
 
-GUARD = 30.0  # [s] a hang guard, never a timing assertion
+GUARD = 5.0  # [s] a hang guard (only this process's threads are waited for), never a timing assertion
 
 
 class FakeFuture(cf.Future):
@@ -317,11 +317,66 @@ def test_warm_up_waits_for_every_worker_to_report_ready_and_gives_up_at_its_time
 
 def test_a_ready_worker_that_died_is_no_longer_counted(made):
     import subprocess
-    import sys
 
     make, pebbles = made
     p = make(workers=2)
-    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child = subprocess.Popen(["true"])
     child.wait()
     p._ready |= {os.getpid(), child.pid}
     assert p.ready_workers() == 1 and p._ready == {os.getpid()}
+
+
+def test_the_rebuild_logs_why_counts_every_worker_and_reaps_in_a_daemon_thread(made, caplog):
+    import threading
+
+    make, pebbles = made
+    p = make(workers=2, prefetch=0)
+    p.restarts = 1
+    release = threading.Event()
+    pebbles[0].join = lambda: release.wait(GUARD)  # the broken pool's join blocks, as a stuck one does
+    pebbles[0].active = False
+    with caplog.at_level(logging.ERROR, logger="quadgait.pool"):
+        p.health()
+    try:
+        assert p.restarts == 3
+        assert "the worker pool failed (a worker died while none was computing); starting a new one" in [
+            r.getMessage() for r in caplog.records
+        ]
+        reapers = [t for t in threading.enumerate() if t.name == "quadgait-pool-reaper"]
+        assert len(reapers) == 1 and reapers[0].daemon  # a stuck old pool never holds up the server's exit
+    finally:
+        release.set()
+
+
+def test_cancellations_add_to_the_stopped_count(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=1)
+    p.stopped = 5
+    running = p.submit_task(divmod, 1, 3)
+    waiting = p.submit_task(divmod, 2, 3)
+    queued = p.submit_task(divmod, 3, 3)
+    pebbles[0].future_of(running.token).set_running_or_notify_cancel()
+    p.cancel(queued.token)
+    assert p.stopped == 6
+    p.cancel(waiting.token)
+    assert p.stopped == 7
+
+
+def test_a_task_handed_back_and_cancelled_while_queued_again_is_answered_cancelled(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=1)
+    running = p.submit_task(divmod, 1, 3)
+    waiting = p.submit_task(divmod, 2, 3)
+    pebbles[0].future_of(running.token).set_running_or_notify_cancel()
+    p._hand_again([p._running[waiting.token]])  # its pebble pool broke before it started
+    assert waiting.running()  # it was handed once: its future cannot be cancelled any more
+    p.cancel(waiting.token)
+    r = waiting.result(GUARD)
+    assert _is_cancelled(r)
+
+
+def test_cancelling_a_token_the_process_pool_does_not_hold_only_marks_it(made):
+    make, pebbles = made
+    p = make(workers=1)
+    p.cancel(12345)  # a task that already finished, or a job that never reached the pool
+    assert p.cancelled[0] == 12345 and p.stopped == 0
