@@ -96,3 +96,28 @@ def test_the_doubling_stops_once_h_changes_by_less_than_its_tolerance(monkeypatc
     monkeypatch.setattr(riccati, "solve_discrete_are", lambda *a: (_ for _ in ()).throw(ValueError("stop")))
     with pytest.raises(ConvergenceError, match=f"did not converge in {doublings - 1} doublings"):
         riccati.solve_dare(A, B, Q, R)
+
+
+def test_the_error_names_the_model_by_default_and_a_singular_input_weight_fails_before_any_doubling(monkeypatch):
+    A, B, Q, _ = _cart_table_dare()
+    monkeypatch.setattr(riccati, "solve_discrete_are", lambda *a: (_ for _ in ()).throw(ValueError("singular R")))
+    with pytest.raises(ConvergenceError) as info:
+        riccati.solve_dare(A, B, Q, np.zeros((2, 2)))  # R^-1 does not exist: G_0 cannot be formed
+    e = info.value
+    assert str(e).startswith(
+        "the Riccati equation (eq. 24) of the model has no stabilising solution: the doubling failed at doubling 0 ("
+    )
+    assert e.iterations == 0 and e.residual == math.inf
+
+
+def test_an_overflowing_doubling_raises_no_floating_point_warning():
+    """The overflow is expected and reported as a ConvergenceError: numpy's overflow and invalid
+    warnings are silenced for the doubling (a service running with warnings as errors still answers)."""
+    import warnings
+
+    A = np.diag([2.0, 0.5])
+    B = np.array([[0.0], [1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(ConvergenceError, match="overflowed at doubling"):
+            riccati.solve_dare(A, B, np.eye(2), np.eye(1), "the unreachable model")

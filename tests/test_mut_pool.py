@@ -191,7 +191,7 @@ def test_a_task_that_raises_answers_a_crash_naming_the_exception(threads):
         raise ValueError("bad thing")
 
     kind, text = threads.submit_task(boom).result(GUARD)
-    assert kind == "crash" and text.startswith("ValueError: bad thing\n")
+    assert (kind, text) == ("crash", "ValueError: bad thing\n")  # no remote traceback in a thread
 
 
 def test_only_timed_tasks_that_answer_ok_feed_the_walk_durations(threads):
@@ -200,9 +200,12 @@ def test_only_timed_tasks_that_answer_ok_feed_the_walk_durations(threads):
     threads.submit_task(lambda: ("error", ValueError()), timed=True).result(GUARD)
     _wait(lambda: len(threads._completions) == 3, "three completions counted")
     assert len(threads._durations) == 0
+    t0 = time.perf_counter()
     threads.submit_task(lambda: ("ok", 1), timed=True).result(GUARD)
     _wait(lambda: len(threads._durations) == 1, "the timed ok task measured")
-    assert len(threads._completions) == 4 and threads._durations[0] >= 0.0
+    assert len(threads._completions) == 4 and 0.0 <= threads._durations[0] <= time.perf_counter() - t0
+    assert all(isinstance(c, float) for c in threads._completions)  # monotonic instants: a drain rate
+    assert threads.drain_rate() is None or threads.drain_rate() > 0
 
 
 def test_a_tasks_progress_goes_to_its_own_listener_which_is_dropped_when_it_is_done(threads):
@@ -339,7 +342,7 @@ def test_a_shut_down_process_pool_refuses_new_tasks_and_answers_the_queued_as_st
         p.shutdown()
         r = fut.result(GUARD)
         assert _is_cancelled(r) and str(r[1]) == "the service is stopping"
-        with pytest.raises(RuntimeError, match="shut down"):
+        with pytest.raises(RuntimeError, match="^the pool is shut down$"):
             p.submit_task(time.sleep, 0.0)
     finally:
         p._closing = True

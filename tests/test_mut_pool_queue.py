@@ -192,6 +192,7 @@ def test_a_cancelled_task_whose_worker_raises_is_answered_cancelled_not_crashed(
 def test_a_worker_that_dies_running_a_task_loses_only_that_task(made, caplog):
     make, pebbles = made
     p = make(workers=2, prefetch=0)
+    p.lost, p.restarts = 2, 2  # counts that add up
     a = p.submit_task(divmod, 1, 3)
     b = p.submit_task(divmod, 2, 3)
     with caplog.at_level(logging.ERROR, logger="quadgait.pool"):
@@ -199,10 +200,12 @@ def test_a_worker_that_dies_running_a_task_loses_only_that_task(made, caplog):
     kind, err = a.result(GUARD)
     assert kind == "error" and isinstance(err, WorkerLostError) and err.exitcode == -9
     assert err.retry_after == p.retry_after()
-    assert p.lost == 1 and p.restarts == 1 and not b.done()
-    assert any(m.getMessage().startswith(f"task {a.token}: worker lost") for m in caplog.records)
+    assert p.lost == 3 and p.restarts == 3 and not b.done()
+    assert f"task {a.token}: worker lost (Abnormal termination (exit code -9))" in [
+        m.getMessage() for m in caplog.records
+    ]
     pebbles[0].future_of(b.token).set_result(("ok", 2))
-    assert b.result(GUARD) == ("ok", 2) and p.lost == 1
+    assert b.result(GUARD) == ("ok", 2) and p.lost == 3
 
 
 def test_a_task_pebble_failed_before_it_started_runs_again_once_then_is_lost(made):
@@ -246,9 +249,10 @@ def test_a_task_that_raises_in_its_worker_is_a_crash_with_the_remote_traceback(m
 def test_a_pebble_future_cancelled_answers_cancelled(made):
     make, pebbles = made
     p = make(workers=1, prefetch=0)
+    p.stopped = 4
     task = p.submit_task(divmod, 1, 3)
     pebbles[0].future_of(task.token).cancel()
-    assert _is_cancelled(task.result(GUARD)) and p.stopped == 1
+    assert _is_cancelled(task.result(GUARD)) and p.stopped == 5
 
 
 def test_a_pool_pebble_refuses_is_replaced_and_the_task_handed_to_the_new_one(made):
@@ -276,7 +280,7 @@ def test_health_rebuilds_a_pool_pebble_gave_up_on_and_hands_it_the_tasks_that_ha
     assert len(pebbles) == 2 and p._pebble is pebbles[1] and p.restarts == 2
     _wait(lambda: started.done(), "the started task answered lost")
     kind, err = started.result(GUARD)
-    assert kind == "error" and isinstance(err, WorkerLostError)
+    assert kind == "error" and isinstance(err, WorkerLostError) and err.retry_after >= 1
     _wait(lambda: pebbles[1].tasks(), "the waiting task handed to the new pool")
     assert [t[0] for t in pebbles[1].tasks()] == [waiting.token] and not waiting.done()
     assert p._running[waiting.token].retried

@@ -2,6 +2,8 @@
 
     ./dev mutate [PATH ...] [-- PYTEST_ARGS ...]
     ./dev mutate --count [PATH ...]     the mutants per module and function, generated only (no tests run)
+    ./dev mutate --sample N[:SEED] [PATH ...] [-- PYTEST_ARGS ...]   a uniform random sample, with its interval
+    ./dev mutate --merge DIR ...        one score over several scratch copies (killed by any selection)
 
 PATH: source files (or globs) to mutate, default the ``only_mutate`` list of ``[tool.mutmut]`` in
 pyproject.toml (engine/ less its meshes and plotting; app/errors.py, app/api/stream.py, app/pool.py).
@@ -42,6 +44,7 @@ SCRATCH = Path(
 COPIED = ("engine", "app", "tests", "robots", "static")
 MUTMUT = str(Path(sys.executable).with_name("mutmut"))
 KILLED = {"killed", "timeout", "segfault"}  # a mutant the tests noticed (a hang or a crash is noticed)
+_KILLED_CODES = (1, 3, 36, -24, 24, 152, 255, -11, -9)  # mutmut's exit codes of those (mutmut.stats)
 
 
 def _toml_list(values) -> str:
@@ -182,9 +185,33 @@ def sample_names(paths: list[str], size: int, seed: int) -> list[str]:
     return sorted(random.Random(seed).sample(keys, min(size, len(keys))))
 
 
+def merge(dirs: list[str]) -> int:
+    """The score per module over several scratch copies of the same sources (e.g. a quick selection
+    that judged every mutant, and a slower one that judged its survivors): a mutant counts as
+    killed if any selection's tests killed it, and as judged if any judged it."""
+    import json
+
+    status: dict[str, dict[str, str]] = defaultdict(dict)  # module file -> {mutant: best status}
+    for d in dirs:
+        for meta in sorted((Path(d) / "mutants").rglob("*.py.meta")):
+            module = meta.relative_to(Path(d) / "mutants").as_posix()[: -len(".meta")]
+            for key, code in json.loads(meta.read_text())["exit_code_by_key"].items():
+                s = "not checked" if code in (None, 34) else "killed" if code in _KILLED_CODES else "left"
+                old = status[module].get(key, "not checked")
+                status[module][key] = s if old != "killed" and s != "not checked" else old
+    for module, rows in sorted(status.items()):
+        judged = [s for s in rows.values() if s != "not checked"]
+        k = sum(s == "killed" for s in judged)
+        score = f"{100.0 * k / len(judged):5.1f} %" if judged else "  n/a"
+        print(f"{module:<40} {k:>6} / {len(judged):<6} judged  {score}   ({len(rows) - len(judged)} not judged)")
+    return 0
+
+
 def main(argv: list[str]) -> int:
     if argv[:1] == ["--count"]:
         return count(argv[1:])
+    if argv[:1] == ["--merge"]:
+        return merge(argv[1:])
     names: list[str] = []
     if os.environ.get("QUADGAIT_MUTATION_NAMES"):
         # a file of mutant names (one a line): judge these again (e.g. the survivors of a quicker
