@@ -14,6 +14,7 @@ import time
 
 import pytest
 
+from app import pool as pool_module
 from app import worker
 from app.failures import WorkerLostError
 from app.pool import Busy, WorkerPool, _alive, _answer, _is_cancelled, default_memory_limit, lost_tuple
@@ -413,3 +414,33 @@ def test_terminate_leaves_an_answered_task_alone_and_otherwise_cancels_its_worke
     ]
     p._terminate(_Task(time.sleep, (), 6, False, cf.Future(), inner=None))  # not handed yet: nothing to stop
     assert p.restarts == 4
+
+
+def test_the_listeners_given_to_the_pool_receive_its_reports_and_parts():
+    reports, parts = [], []
+    p = WorkerPool(
+        "thread", 1, queue_bound=2, on_progress=lambda *m: reports.append(m), on_part=lambda *m: parts.append(m)
+    )
+    p.start()
+    try:
+
+        def task():
+            worker._progress(21)(0.5, "half")  # the engine's progress callback, through the task's channel
+            return ("ok", None)
+
+        assert p.submit_task(task).result(GUARD) == ("ok", None)
+        p.progress_queue.put((worker.PART, 21, b"{}"))
+        _wait(lambda: reports and parts, "the report and the part")
+        assert reports == [(21, 0.5, "half")] and parts == [(21, b"{}")]
+    finally:
+        p.shutdown()
+
+
+def test_the_retry_after_uses_the_last_50_walks_and_the_drain_rate_the_last_completions():
+    p = WorkerPool("thread", 1, queue_bound=100)
+    p._durations.extend([100.0] * 50 + [1.0] * 50)  # the older walks have left the window
+    p.inflight = 10
+    assert p.retry_after() == 10
+    p._completions.extend([float(i) for i in range(10)])  # 1 completion/s, then
+    p._completions.extend([10.0 + 0.1 * i for i in range(pool_module.DRAIN_WINDOW)])  # 10/s: the window
+    assert p.drain_rate() == pytest.approx(10.0)

@@ -384,3 +384,35 @@ def test_cancelling_a_token_the_process_pool_does_not_hold_only_marks_it(made):
     p = make(workers=1)
     p.cancel(12345)  # a task that already finished, or a job that never reached the pool
     assert p.cancelled[0] == 12345 and p.stopped == 0
+
+
+def test_a_task_whose_future_the_caller_cancelled_is_skipped_and_the_next_one_handed(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0)
+    a = p.submit_task(divmod, 1, 3)
+    b = p.submit_task(divmod, 2, 3)
+    c = p.submit_task(divmod, 3, 3)
+    assert b.cancel()  # the caller gave up on it while it was queued
+    pebbles[0].future_of(a.token).set_result(("ok", 1))
+    assert [t[0] for t in pebbles[0].tasks()] == [a.token, c.token]
+
+
+def test_reaping_a_broken_pool_leaves_the_tasks_of_its_replacement_alone(made):
+    import threading
+
+    make, pebbles = made
+    p = make(workers=2, prefetch=0)
+    started = p.submit_task(divmod, 1, 3)
+    pebbles[0].future_of(started.token).set_running_or_notify_cancel()
+    release = threading.Event()
+    pebbles[0].join = lambda: release.wait(GUARD)
+    pebbles[0].active = False
+    p.health()  # rebuilt; the reaper waits for the old pool to stop
+    _wait(lambda: pebbles[0].stopped, "the reaper started")
+    fresh = p.submit_task(divmod, 2, 3)  # not started yet, handed to the new pool
+    assert [t[0] for t in pebbles[1].tasks()] == [fresh.token]
+    release.set()
+    _wait(lambda: started.done(), "the old pool's task answered lost")
+    assert isinstance(started.result(GUARD)[1], WorkerLostError)
+    assert started.token not in p._running  # the lost task is forgotten
+    assert not fresh.done() and fresh.token in p._running  # the new pool's task is not lost with it
