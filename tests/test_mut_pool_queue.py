@@ -411,8 +411,10 @@ def test_reaping_a_broken_pool_leaves_the_tasks_of_its_replacement_alone(made):
     _wait(lambda: pebbles[0].stopped, "the reaper started")
     fresh = p.submit_task(divmod, 2, 3)  # not started yet, handed to the new pool
     assert [t[0] for t in pebbles[1].tasks()] == [fresh.token]
+    pebbles[1].future_of(fresh.token).set_running_or_notify_cancel()  # a worker of the new pool runs it
     release.set()
     _wait(lambda: started.done(), "the old pool's task answered lost")
     assert isinstance(started.result(GUARD)[1], WorkerLostError)
     assert started.token not in p._running  # the lost task is forgotten
     assert not fresh.done() and fresh.token in p._running  # the new pool's task is not lost with it
+    assert [t[0] for t in pebbles[1].tasks()] == [fresh.token]  # nor handed a second time

@@ -213,6 +213,7 @@ def main(argv: list[str]) -> int:
     if argv[:1] == ["--merge"]:
         return merge(argv[1:])
     names: list[str] = []
+    sampled = False
     if os.environ.get("QUADGAIT_MUTATION_NAMES"):
         # a file of mutant names (one a line): judge these again (e.g. the survivors of a quicker
         # selection, by the slower tests this selection adds)
@@ -224,6 +225,7 @@ def main(argv: list[str]) -> int:
         argv = argv[2:]
         i = argv.index("--") if "--" in argv else len(argv)
         names = sample_names(argv[:i], int(size), int(seed or 18))
+        sampled = True
     if "--" in argv:
         i = argv.index("--")
         paths, tests = argv[:i], argv[i + 1 :]
@@ -258,7 +260,7 @@ def main(argv: list[str]) -> int:
         survivors += [(n, s) for n, s in rows if s not in KILLED]
     if total_n:
         print(f"{'all':<40} {total_k:>6} / {total_n:<8} {100.0 * total_k / total_n:5.1f} %")
-    if names:
+    if sampled:
         status = {n: s for rows in per.values() for n, s in rows}
         judged = [status[n] for n in names if status.get(n) not in (None, "skipped", "not checked")]
         k = sum(s in KILLED for s in judged)
