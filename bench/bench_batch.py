@@ -59,12 +59,37 @@ def children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def _loop(sample, robot) -> None:
+    for t in sample:
+        generate(t.plan, robot, t.engine, include=t.include)
+
+
+def bare_on_every_core(sample, robot, workers: int) -> tuple[float, float]:
+    """(wall [s], CPU [s]) of ``workers`` bare loops at once, forked processes sharing the sample (no pool, no data set).
+
+    The reference the pool's own cost is measured against: the same walks on the same cores at
+    once, without the executor's task and row transfer or the parent's data-set writing. Against
+    one bare loop (the other cores idle on a quiet machine), it is what running a walk on every
+    core costs on this machine (shared caches and memory bandwidth), which no executor avoids.
+    """
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    c0, t0 = children_cpu(), time.perf_counter()
+    procs = [ctx.Process(target=_loop, args=(sample[k::workers], robot)) for k in range(workers)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join()
+    return time.perf_counter() - t0, children_cpu() - c0
+
+
 def lazy_read(n_rows: int, lines: list[str]) -> None:
     """A data set of ``n_rows`` multi-body rows (copies of real rows: the reading is what is measured, not the walks),
     then what a lazy reader pays: opening it, one column of every row, one row with its arrays."""
     import pyarrow.dataset as pds
 
-    from engine.batch.dataset import PART_ROWS, PART_SCHEMA, _write_atomic, array, open_dataset, rows_table
+    from engine.batch.dataset import PART_ROWS, PART_SCHEMA, _write_atomic, array, open_dataset, rows_table, write_part
     from engine.batch.work import BatchContext, Worker
 
     spec = parse_spec({"generate": {"count": 6, "seed": 0}, "engines": ["cart_table"], "include": {"multibody": True}})
@@ -76,11 +101,8 @@ def lazy_read(n_rows: int, lines: list[str]) -> None:
         for first in range(0, n_rows, PART_ROWS):
             rows = [{**real[i % len(real)], "row": i, "walk": i} for i in range(first, min(first + PART_ROWS, n_rows))]
             part = rows_table(rows).drop_columns(["engine"]).cast(PART_SCHEMA)
-            import pyarrow.parquet as pq
-
             _write_atomic(
-                folder / f"part-{first:07d}-{first + len(rows) - 1:07d}.parquet",
-                lambda f: pq.write_table(part, f, row_group_size=64),
+                folder / f"part-{first:07d}-{first + len(rows) - 1:07d}.parquet", lambda f: write_part(part, f)
             )
         size = sum(p.stat().st_size for p in folder.iterdir())
         t0 = time.perf_counter()
@@ -125,6 +147,7 @@ def main() -> None:
     for t in sample:
         generate(t.plan, robot, t.engine, include=t.include)
     bare_wall, bare_cpu = time.perf_counter() - t0, time.process_time() - c0
+    every_wall, every_cpu = bare_on_every_core(sample, robot, args.workers)
     # walks differ in length (4 to 10 steps): the ratios are of samples per second, the same work unit
     bare_samples = sum(t.plan.n_samples() for t in sample)
     all_samples = sum(t.plan.n_samples() for t in tasks(spec, robot.params))
@@ -133,6 +156,12 @@ def main() -> None:
     say(
         lines,
         f"bare loop over generate: {len(sample)} walks, {bare:.2f} walks/s on 1 process ({bare_cpu / len(sample) * 1e3:.0f} ms CPU/walk)",
+    )
+    every_sps = bare_samples / every_wall / args.workers
+    say(
+        lines,
+        f"bare loops on every core at once ({args.workers} processes, the same {len(sample)} walks shared, no pool):"
+        f" {len(sample) / every_wall / args.workers:.2f} walks/s per process ({every_cpu / len(sample) * 1e3:.0f} ms CPU/walk)",
     )
 
     with tempfile.TemporaryDirectory() as d:
@@ -159,6 +188,14 @@ def main() -> None:
             f"CPU per 1,000 samples: bare {bare_k * 1e3:.0f} ms, pool {(work_k + parent_k) * 1e3:.0f} ms (workers"
             f" {work_k * 1e3:.0f} + parent, the data set: {parent_k * 1e3:.0f}); bare/pool {bare_k / (work_k + parent_k):.3f}"
             " (the same target on CPU time: >= 0.90)",
+        )
+        every_k = every_cpu / bare_samples * 1e3
+        say(
+            lines,
+            f"of which the machine (every core busy, no pool): CPU per 1,000 samples {every_k * 1e3:.0f} ms,"
+            f" bare/every core {bare_k / every_k:.3f}, per-process samples/s every core/bare {every_sps / bare_sps:.3f};"
+            f" the pool's own (pool / bare loops on every core): wall {local_sps / every_sps:.3f},"
+            f" CPU {every_k / (work_k + parent_k):.3f}",
         )
         if not args.no_ray:
             from engine.batch.ray_executor import RayExecutor

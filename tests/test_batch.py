@@ -353,3 +353,14 @@ def test_a_dead_ray_actor_is_replaced_its_walks_retried_and_a_walk_that_kills_it
     assert [r for r in comparable(tmp_path / "always") if r["row"] != 3] == [
         r for r in comparable(tmp_path / "local") if r["row"] != 3
     ]
+
+
+def test_part_files_dictionary_encode_the_names_not_the_arrays(tmp_path):
+    """Dictionary encoding where values repeat (verdict, family); the float arrays plain (it cost half the writing)."""
+    s = run_batch(gen_spec(4), tmp_path / "d", LocalExecutor(1))
+    meta = pq.ParquetFile(tmp_path / "d" / s.files[0]["path"]).metadata.row_group(0)
+    encodings = {meta.column(i).path_in_schema: meta.column(i).encodings for i in range(meta.num_columns)}
+    assert any("DICTIONARY" in e for e in encodings["verdict"])
+    assert any("DICTIONARY" in e for e in encodings["family"])
+    for name in ("t.list.element", "com.list.element.list.element", "zmp_error_max"):
+        assert not any("DICTIONARY" in e for e in encodings[name]), (name, encodings[name])

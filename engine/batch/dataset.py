@@ -83,6 +83,10 @@ SCHEMA = pa.schema(
 ARRAY_COLUMNS = ("t", "com", "zmp_reference", "zmp", "zmp_multibody", "jerk", "joint_q")
 # the part files hold every column but the partition key (it is their folder's name)
 PART_SCHEMA = pa.schema([f for f in SCHEMA if f.name != "engine"])
+# dictionary encoding only where values repeat (names, verdicts, error classes): pyarrow tries it on
+# every column by default, and on the float arrays (distinct values, the bulk of a part) it is half of
+# the writing's CPU and ends in a larger file (bench_batch's parent; docs/results.md "scale")
+DICTIONARY_COLUMNS = [f.name for f in PART_SCHEMA if f.name not in ARRAY_COLUMNS and f.type != _F64]
 
 
 def _matrix_column(values: list, field: pa.Field) -> pa.Array:
@@ -129,6 +133,11 @@ def _write_atomic(path: Path, write, durable: bool = True) -> None:
 def _write_ipc(f, batch: pa.RecordBatch) -> None:
     with pa.ipc.new_file(f, SCHEMA) as w:
         w.write_batch(batch)
+
+
+def write_part(table: pa.Table, f) -> None:
+    """One part file (Parquet): row groups of 64 rows, dictionary encoding on DICTIONARY_COLUMNS only."""
+    pq.write_table(table, f, row_group_size=64, use_dictionary=DICTIONARY_COLUMNS)
 
 
 def _read_ipc(path: Path) -> pa.Table:
@@ -244,7 +253,7 @@ class BatchDataset:
                 folder.mkdir(exist_ok=True)
                 part = table.drop_columns(["engine"]).cast(PART_SCHEMA)
                 path = folder / f"part-{chunk[0]:07d}-{chunk[-1]:07d}.parquet"
-                _write_atomic(path, lambda f, part=part: pq.write_table(part, f, row_group_size=64))
+                _write_atomic(path, lambda f, part=part: write_part(part, f))
                 for r in chunk:  # after the part is in place: a stop here leaves staged copies recover() drops
                     self._parts.add(r)
                     self._staged.pop(r)[1].unlink()
