@@ -22,8 +22,11 @@ def _walk(args: argparse.Namespace) -> int:
 
 
 def _identify(args: argparse.Namespace) -> int:
+    import os
+
     from engine import commands
 
+    args.ray = args.ray or os.environ.get("QUADGAIT_RAY_ADDRESS") or None  # as for batch
     return commands.identify(args, _store(args))
 
 

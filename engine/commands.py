@@ -75,6 +75,16 @@ def add_identify_arguments(i: argparse.ArgumentParser) -> argparse.ArgumentParse
     i.add_argument("--robot", default=DEFAULT_ROBOT)
     i.add_argument("--plans", type=int, default=DEFAULT_PLANS)
     i.add_argument("--seed", type=int, default=0)
+    i.add_argument(
+        "--workers", type=int, default=None, help="local processes of the data walks (default: one per core)"
+    )
+    i.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="the data walks on Ray: 'local' (a Ray instance here, --workers CPUs), 'auto' (this machine's cluster)"
+        " or ray://host:port (the pole searches stay on this machine)",
+    )
     return i
 
 
@@ -162,7 +172,16 @@ def identify(args: argparse.Namespace, models: ModelStore) -> int:
             f"\r[{'#' * n}{'.' * (40 - n)}] {fraction * 100:5.1f}% {message:30s}", end="", file=sys.stderr, flush=True
         )
 
-    report = run_identification(robot, args.plans, args.seed, models, progress=bar)
+    executor = None
+    if getattr(args, "ray", None) or getattr(args, "workers", None):
+        from engine.batch.command import make_executor
+
+        executor = make_executor(args.ray, args.workers)
+    try:
+        report = run_identification(robot, args.plans, args.seed, models, progress=bar, executor=executor)
+    finally:
+        if executor is not None:
+            executor.close()
     print(file=sys.stderr)
     for key, *_ in VARIANTS:
         r = report[key]

@@ -140,7 +140,7 @@ def test_draws_the_robot_cannot_walk_are_redrawn_and_counted(monkeypatch):
             raise IKError("whole-body IK at sample 9: no motion within the joint limits", sample=9, residual=1e-3)
         return Walk(plan, None, None, None, None, None)
 
-    monkeypatch.setattr(dataset, "walk_pattern", lambda plan, *a: (plan, None, None, None))
+    monkeypatch.setattr(dataset, "pattern_of", lambda plan, *a: (plan, None, None, None))
     monkeypatch.setattr(dataset, "walk_body", walk_body)
     monkeypatch.setattr(dataset, "build_ik", lambda *a: None)
     redraws = []
@@ -165,7 +165,7 @@ def test_a_family_the_robot_never_walks_names_its_key(monkeypatch):
             raise IKError("whole-body IK at sample 1: out of reach", sample=1, residual=1.0)  # sideways: never
         return Walk(plan, None, None, None, None, None)
 
-    monkeypatch.setattr(dataset, "walk_pattern", lambda plan, *a: (plan, None, None, None))
+    monkeypatch.setattr(dataset, "pattern_of", lambda plan, *a: (plan, None, None, None))
     monkeypatch.setattr(dataset, "walk_body", walk_body)
     monkeypatch.setattr(dataset, "build_ik", lambda *a: None)
     monkeypatch.setattr(dataset, "MAX_DRAWS", 5)

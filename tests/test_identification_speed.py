@@ -89,7 +89,7 @@ def test_data_sets_computed_in_one_pool_are_the_sets_of_their_own_calls(monkeypa
             raise IKError("whole-body IK at sample 9: no motion within the joint limits", sample=9, residual=1e-3)
         return dataset.Walk(plan, None, None, None, None, None)
 
-    monkeypatch.setattr(dataset, "walk_pattern", lambda plan, *a: (plan, None, None, None))
+    monkeypatch.setattr(dataset, "pattern_of", lambda plan, *a: (plan, None, None, None))
     monkeypatch.setattr(dataset, "walk_body", walk_body)
     monkeypatch.setattr(dataset, "build_ik", lambda *a: None)
     sets = [(7, 3, 0.0), (6, 5, 0.02), (6, 5, 0.0)]
@@ -103,3 +103,96 @@ def test_data_sets_computed_in_one_pool_are_the_sets_of_their_own_calls(monkeypa
     for (walks, refused), got, got_refused in zip(alone, together, lists, strict=True):
         assert [(w.plan, w.family) for w in got] == [(w.plan, w.family) for w in walks]
         assert got_refused == refused
+
+
+def _old_walks(robot, n, seed, excitation):
+    """The walks as the identification made them before its walks ran on the batch executor: every draw and the
+    cart-table pattern here, in walk order (that code, verbatim), the whole body after."""
+    from scipy.signal import butter, filtfilt
+
+    from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
+    from engine.identification import dataset
+    from engine.planning.timeline import build_timeline
+
+    plans, noise_rng = np.random.default_rng([seed, 0]), np.random.default_rng([seed, 1])
+    out = []
+    for i in range(n):
+        plan = dataset.random_plan(plans, robot.params, family=dataset.FAMILIES[i % len(dataset.FAMILIES)])
+        params, ts = robot.params, plan.sampling_period
+        tl = build_timeline(plan, params)
+        ref = tl.zmp_reference
+        options = PreviewOptions()
+        if excitation > 0:
+            options = PreviewOptions(r=float(10 ** noise_rng.uniform(-7, -5)))
+            b, a = butter(2, dataset.EXCITATION_HZ * 2 * ts)
+            noise = filtfilt(b, a, noise_rng.normal(size=ref.shape), axis=0)
+            ref = ref + noise * (excitation / noise.std())
+        c0 = tl.zmp_reference[0]
+        u, x1, _ = track_from_rest(cart_table_gains(params, ts, options)[1], ref[1:] - c0, c0)
+        out.append(dataset.walk_body(robot, plan, tl, u, x1))
+    return out
+
+
+def _same_walks(got, want):
+    assert len(got) == len(want)
+    for a, b in zip(got, want, strict=True):
+        assert a.plan == b.plan
+        for name in ("u", "x1", "residual", "weight"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+@pytest.mark.parametrize("excitation", [0.0, 0.02])
+def test_walks_on_the_batch_executor_are_the_walks_drawn_and_made_in_the_caller(excitation):
+    """The data walks run on the local pool (two processes; tasks carry plans and their excitation's draws) and
+    are, array for array, the walks the identification made before (draws and pattern in the caller)."""
+    from engine.batch.executor import LocalExecutor
+    from engine.identification.dataset import make_dataset
+    from engine.robots.registry import load_robot
+
+    robot = load_robot("talos")
+    redraws: list = []
+    got = make_dataset(robot, 3, 5, excitation, redraws=redraws, executor=LocalExecutor(2))
+    assert redraws == []  # no draw refused: the old path (which had no redraw here) is comparable
+    _same_walks(got, _old_walks(robot, 3, 5, excitation))
+
+
+def test_a_walk_whose_worker_dies_ends_the_identification_naming_it(monkeypatch):
+    """A data walk that kills its worker (each time) is not taken for a draw the robot cannot walk: an EngineError."""
+    import os
+
+    from test_identification import _StubRobot
+
+    from engine.batch.executor import LocalExecutor
+    from engine.errors import EngineError
+    from engine.identification import dataset
+
+    parent = os.getpid()
+
+    def walk_of(robot, job, frame=None):
+        if job.key == (0, 2) and os.getpid() != parent:
+            os._exit(9)  # as the OOM killer would end the worker
+        return dataset.Walk(job.plan, None, None, None, None, None)
+
+    monkeypatch.setattr(dataset, "walk_of", walk_of)  # the forked workers inherit it
+    monkeypatch.setattr(dataset, "build_ik", lambda *a: None)
+    with pytest.raises(EngineError, match="walk 2 of data set 0: WorkerDied") as info:
+        dataset.make_dataset(_StubRobot(), 6, 0, executor=LocalExecutor(2))
+    assert info.value.field == "workers"
+    assert len(dataset.make_dataset(_StubRobot(), 6, 0, executor=LocalExecutor(1))) == 6  # in this process: no death
+
+
+@pytest.mark.slow
+def test_walks_on_ray_are_the_walks_of_the_local_pool():
+    """A real local Ray instance (2 CPUs, loopback): its actors load the robot by name and make the same walks."""
+    from engine.batch.executor import LocalExecutor
+    from engine.batch.ray_executor import RayExecutor
+    from engine.identification.dataset import make_dataset
+    from engine.robots.registry import load_robot
+
+    robot = load_robot("talos")
+    ray_ex = RayExecutor("local", num_cpus=2)
+    try:
+        on_ray = make_dataset(robot, 3, 5, 0.02, executor=ray_ex)
+    finally:
+        ray_ex.close()
+    _same_walks(on_ray, make_dataset(robot, 3, 5, 0.02, executor=LocalExecutor(2)))

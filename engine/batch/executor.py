@@ -1,8 +1,9 @@
 """The executor interface of batches, and its local implementation: a process pool on this machine's cores.
 
-An executor takes the batch's :class:`~engine.batch.work.BatchContext` (sent once to each
-worker, which builds its :class:`~engine.batch.work.Worker` from it: the robot and the models
-loaded once) and the tasks (plans), and yields the rows as they come back, in any order. At
+An executor takes a context (:class:`WorkContext`: a batch's :class:`~engine.batch.work.BatchContext`,
+or the identification's :class:`~engine.identification.dataset.WalkContext`), sent once to each
+worker, which builds its worker from it (the robot, and a batch's models, loaded once), and the
+tasks (plans), and yields the results as they come back, in any order. At
 most ``2 * workers`` tasks are in flight, so that a 10,000-walk batch holds a few rows in
 memory, and a caller that stops iterating (cancelled) leaves no work queued. The
 implementations: :class:`LocalExecutor` (here) and :class:`~engine.batch.ray_executor.RayExecutor`.
@@ -15,23 +16,38 @@ import multiprocessing as mp
 import os
 from collections import deque
 from concurrent.futures.process import BrokenProcessPool
-from typing import Iterable, Iterator, Protocol
+from typing import Any, Iterable, Iterator, Protocol
 
-from engine.batch.spec import WalkTask
-from engine.batch.work import BatchContext, Worker, failed_row
 from engine.identification.parallel import _die_with_parent, default_workers
 
-_WORKER: Worker | None = None  # the worker of a pool process, built by its initializer
+
+class TaskWorker(Protocol):
+    def run(self, task: Any) -> Any: ...
+
+
+class WorkContext(Protocol):
+    """What every worker of one run needs (picklable for Ray), and how a task that lost its worker ends."""
+
+    def worker(self) -> TaskWorker:
+        """The worker of one process (built once per process or Ray actor)."""
+        ...
+
+    def failed(self, task: Any, error: tuple) -> Any:
+        """The result of ``task`` when its worker died or raised: ``error`` = (class, message, field)."""
+        ...
+
+
+_WORKER: TaskWorker | None = None  # the worker of a pool process, built by its initializer
 
 
 class Executor(Protocol):
-    """Computes a batch's tasks on some processes."""
+    """Computes a run's tasks on some processes."""
 
     name: str
     workers: int  # processes computing at once
 
-    def run(self, ctx: BatchContext, tasks: Iterable[WalkTask]) -> Iterator[dict]:
-        """The row of every task (engine.batch.work.Worker.run), as each finishes."""
+    def run(self, ctx: Any, tasks: Iterable[Any]) -> Iterator[Any]:
+        """The result of every task (ctx.worker().run(task); ctx.failed for a task that lost its worker), as each finishes."""
         ...
 
     def close(self) -> None:
@@ -39,13 +55,13 @@ class Executor(Protocol):
         ...
 
 
-def _init(ctx: BatchContext, parent: int) -> None:
+def _init(ctx: WorkContext, parent: int) -> None:
     global _WORKER
     _die_with_parent(parent)  # a killed batch leaves no worker computing behind it
-    _WORKER = Worker(ctx)
+    _WORKER = ctx.worker()
 
 
-def _run(task: WalkTask) -> dict:
+def _run(task: Any) -> Any:
     assert _WORKER is not None, "a pool process runs tasks after its initializer"
     return _WORKER.run(task)
 
@@ -57,7 +73,7 @@ class LocalExecutor:
     A worker process that dies (killed, out of memory, a crash in a native library) breaks a
     concurrent.futures pool and fails every task in flight: the pool is started again and those
     tasks are computed again one at a time, so that the one that kills its worker is known; that
-    one is a row with a ``WorkerDied`` error, and the batch goes on.
+    one ends as ``ctx.failed(task, DIED)`` (a batch's row with a ``WorkerDied`` error), and the run goes on.
 
     Args:
         workers: processes (None: the cores this process may use, engine.identification.parallel.default_workers).
@@ -68,21 +84,22 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None) -> None:
         self.workers = max(1, default_workers() if workers is None else int(workers))
 
-    def _pool(self, ctx: BatchContext) -> cf.ProcessPoolExecutor:
+    def _pool(self, ctx: WorkContext) -> cf.ProcessPoolExecutor:
         return cf.ProcessPoolExecutor(
             self.workers, mp_context=mp.get_context("fork"), initializer=_init, initargs=(ctx, os.getpid())
         )
 
-    def run(self, ctx: BatchContext, tasks: Iterable[WalkTask]) -> Iterator[dict]:
+    def run(self, ctx: WorkContext, tasks: Iterable[Any]) -> Iterator[Any]:
         if self.workers == 1:
-            worker = Worker(ctx)
+            worker = ctx.worker()
             for t in tasks:
                 yield worker.run(t)
             return
         pool = self._pool(ctx)
         todo = iter(tasks)
-        suspects: deque[WalkTask] = deque()  # in flight when a worker died: computed again one at a time
-        running: dict[cf.Future, WalkTask] = {}
+        suspects: deque[Any] = deque()  # in flight when a worker died: computed again one at a time
+        running: dict[cf.Future, Any] = {}
+        order: dict[int, int] = {}  # id(task) -> its place in the run: suspects are computed again in that order
         try:
             while True:
                 window = 1 if suspects else 2 * self.workers
@@ -90,6 +107,7 @@ class LocalExecutor:
                     nxt = suspects.popleft() if suspects else next(todo, None)
                     if nxt is None:
                         break
+                    order.setdefault(id(nxt), len(order))
                     running[pool.submit(_run, nxt)] = nxt
                 if not running:
                     return
@@ -110,9 +128,9 @@ class LocalExecutor:
                     pool.shutdown(wait=True, cancel_futures=True)
                     pool = self._pool(ctx)
                     if alone:  # it was computed alone: it is the one that kills its worker
-                        yield failed_row(broken[0], ctx.robot, DIED)
+                        yield ctx.failed(broken[0], DIED)
                     else:
-                        suspects.extend(sorted(broken, key=lambda t: t.row))
+                        suspects.extend(sorted(broken, key=lambda t: order[id(t)]))
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 

@@ -1,17 +1,17 @@
 """The executor interface on a Ray cluster (``ray`` from PyPI): the same rows as the local pool.
 
-One Ray actor per CPU of the cluster, each built with the batch's context (its
-:class:`~engine.batch.work.Worker` loads the robot and holds the models once); tasks carry
-plans, rows come back. Placement, transport and worker start-up are Ray's; here only which
+One Ray actor per CPU of the cluster, each built with the run's context (engine.batch.executor.WorkContext:
+a batch's, whose :class:`~engine.batch.work.Worker` loads the robot and holds the models once, or
+the identification's); tasks carry plans, rows (or walks) come back. Placement, transport and worker start-up are Ray's; here only which
 actor gets the next task (``ray.wait`` on the rows in flight, at most two per actor).
 
 A dead actor (its process killed, out of memory, its node lost) fails the task it was
 computing and the ones queued behind it with ``RayActorError``: the actor is replaced and
 each such task is computed again, alone on a fresh actor (nothing queued behind it), so that
 the one that kills its actor is known. A task whose actor dies while it is computed alone is
-a row with a ``WorkerDied`` error (engine.batch.executor.DIED), as in the local pool, and the
-batch goes on. An exception raised out of a worker (a defect: a walk's own failure is already
-a row) is a row with that exception's class and message.
+``ctx.failed(task, DIED)`` (a batch's row with a ``WorkerDied`` error, engine.batch.executor.DIED),
+as in the local pool, and the run goes on. An exception raised out of a worker (a defect: a
+walk's own failure is already a row) is ``ctx.failed`` with that exception's class and message.
 
 ``address``: None or ``"local"`` starts a Ray instance on this machine, bound to the loopback
 address (``num_cpus`` CPUs); ``"auto"`` joins the cluster this machine's ``ray start`` belongs
@@ -23,10 +23,17 @@ from __future__ import annotations
 from collections import deque
 from typing import Any, Iterable, Iterator
 
-from engine.batch.spec import WalkTask
-from engine.batch.work import BatchContext, Worker, failed_row
-
 PER_ACTOR = 2  # tasks in flight per actor: one computed, one waiting, so that an actor never idles
+
+
+class ContextActor:
+    """The actor of any context: its worker built once (ctx.worker()), each task run by it."""
+
+    def __init__(self, ctx: Any) -> None:
+        self._worker = ctx.worker()
+
+    def run(self, task: Any) -> Any:
+        return self._worker.run(task)
 
 
 class RayExecutor:
@@ -35,12 +42,12 @@ class RayExecutor:
     Args:
         address: the cluster (module docstring).
         num_cpus: CPUs of a local instance (None: Ray's count of this machine's).
-        worker: the actor's class (a Worker or a subclass of it).
+        worker: the actor's class, built with the context and running tasks (default: ContextActor).
     """
 
     name = "ray"
 
-    def __init__(self, address: str | None = None, num_cpus: int | None = None, worker: type = Worker) -> None:
+    def __init__(self, address: str | None = None, num_cpus: int | None = None, worker: type = ContextActor) -> None:
         import ray
 
         self._owns = False
@@ -60,7 +67,7 @@ class RayExecutor:
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
         self.replaced = 0  # actors started again after one died (over this executor's runs)
 
-    def run(self, ctx: BatchContext, tasks: Iterable[WalkTask]) -> Iterator[dict]:
+    def run(self, ctx: Any, tasks: Iterable[Any]) -> Iterator[Any]:
         import ray
         from ray.exceptions import RayActorError, RayTaskError
 
@@ -70,8 +77,8 @@ class RayExecutor:
         actors = [remote.remote(ctx) for _ in range(self.workers)]
         load = [0] * self.workers  # tasks in flight per actor
         alone: set[int] = set()  # actors computing a suspect: nothing is queued behind it
-        running: dict[Any, tuple[WalkTask, int, bool, Any]] = {}  # row ref -> (task, slot, computed alone, actor)
-        suspects: deque[WalkTask] = deque()  # their actor died: computed again, one actor each
+        running: dict[Any, tuple[Any, int, bool, Any]] = {}  # row ref -> (task, slot, computed alone, actor)
+        suspects: deque[Any] = deque()  # their actor died: computed again, one actor each
         todo = iter(tasks)
         exhausted = False
 
@@ -111,7 +118,7 @@ class RayExecutor:
                     row = ray.get(ref)
                 except RayActorError:
                     if solo:  # it was computed alone: it is the one that kills its actor
-                        row = failed_row(task, ctx.robot, DIED)
+                        row = ctx.failed(task, DIED)
                     else:
                         suspects.append(task)
                         row = None
@@ -120,7 +127,7 @@ class RayExecutor:
                         self.replaced += 1
                 except RayTaskError as exc:  # raised out of the worker: a defect, still only this walk's row
                     cause = exc.cause if isinstance(exc.cause, BaseException) else exc
-                    row = failed_row(task, ctx.robot, (type(cause).__name__, str(cause)[:2000], None))
+                    row = ctx.failed(task, (type(cause).__name__, str(cause)[:2000], None))
                 if row is not None:
                     yield row
         finally:

@@ -56,6 +56,14 @@ class BatchContext:
     cache_dir: str | None = None
     models: tuple[tuple[tuple[float, str | None], StoredModel | tuple], ...] = field(default=())
 
+    def worker(self) -> "Worker":
+        """The worker of one process (engine.batch.executor.WorkContext)."""
+        return Worker(self)
+
+    def failed(self, task: WalkTask, error: tuple) -> dict:
+        """The row of a task whose worker died or raised (engine.batch.executor.WorkContext)."""
+        return failed_row(task, self.robot, error)
+
     def model_for(self, sampling_period: float, model_class: str | None):
         for key, m in self.models:
             if key == (sampling_period, model_class):

@@ -20,15 +20,14 @@ in use), and also reported excited.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, replace
-from typing import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable
 
 import numpy as np
 from scipy.signal import butter, filtfilt
 
 from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
 from engine.errors import EngineError, IKError, ParameterError, PlanError
-from engine.identification.parallel import forked_map
 from engine.models.cart_table import CartTable
 from engine.models.walk_frame import DEFAULT_FRAME, WalkFrame, walk_frame
 from engine.planning.footsteps import FootstepPlan, Timing, plan_walk
@@ -211,20 +210,41 @@ def walk_pattern(
     plan: FootstepPlan, robot, excitation: float = 0.0, rng: np.random.Generator | None = None
 ) -> tuple[FootstepPlan, Timeline, np.ndarray, np.ndarray]:
     """(plan, timeline, u, X1) of a walk: its (perturbed) cart-table pattern, every random draw made here."""
+    return pattern_of(plan, robot, *draw_excitation(plan, excitation, rng))
+
+
+def draw_excitation(
+    plan: FootstepPlan, excitation: float, rng: np.random.Generator | None
+) -> tuple[float | None, np.ndarray | None]:
+    """The random part of an excited walk: (preview jerk weight r, (N, 2) reference perturbation [m]); (None, None) plain.
+
+    Drawn in the caller, in walk order, so that a walk computed anywhere (engine.batch's
+    executors) is the same; r is log-uniform in [1e-7, 1e-5], the perturbation low-pass noise
+    (EXCITATION_HZ) of RMS ``excitation``.
+    """
+    if excitation <= 0:
+        return None, None
+    if rng is None:
+        raise ParameterError("an excited identification walk needs its random generator (rng)", field="rng")
+    r = float(10 ** rng.uniform(-7, -5))
+    b, a = butter(2, EXCITATION_HZ * 2 * plan.sampling_period)
+    noise = filtfilt(b, a, rng.normal(size=(plan.n_samples(), 2)), axis=0)
+    return r, noise * (excitation / noise.std())
+
+
+def pattern_of(
+    plan: FootstepPlan, robot, r: float | None = None, perturbation: np.ndarray | None = None
+) -> tuple[FootstepPlan, Timeline, np.ndarray, np.ndarray]:
+    """(plan, timeline, u, X1): the cart-table pattern of ``plan`` tracking its ZMP reference plus ``perturbation``
+    with preview jerk weight ``r`` (None: PreviewOptions' default), from rest (no random draw here)."""
     params = robot.params
-    ts = plan.sampling_period
     tl = build_timeline(plan, params)
     ref = tl.zmp_reference
-    options = PreviewOptions()
-    if excitation > 0:
-        if rng is None:
-            raise ParameterError("an excited identification walk needs its random generator (rng)", field="rng")
-        options = PreviewOptions(r=float(10 ** rng.uniform(-7, -5)))
-        b, a = butter(2, EXCITATION_HZ * 2 * ts)
-        noise = filtfilt(b, a, rng.normal(size=ref.shape), axis=0)
-        ref = ref + noise * (excitation / noise.std())
+    options = PreviewOptions() if r is None else PreviewOptions(r=r)
+    if perturbation is not None:
+        ref = ref + perturbation
     c0 = tl.zmp_reference[0]
-    u, x1, _ = track_from_rest(cart_table_gains(params, ts, options)[1], ref[1:] - c0, c0)
+    u, x1, _ = track_from_rest(cart_table_gains(params, plan.sampling_period, options)[1], ref[1:] - c0, c0)
     return plan, tl, u, x1
 
 
@@ -255,11 +275,13 @@ def make_dataset(
     progress: Callable[[float, str], None] | None = None,
     workers: int | None = None,
     redraws: list | None = None,
+    executor=None,
 ) -> list[Walk]:
     """``n_plans`` random walks of ``robot`` drawn from ``seed``, the families of FAMILIES in turn.
 
-    ``workers``: processes the walks are computed in (engine.identification.parallel; None:
-    one per core, in a process that may have children); the walks do not depend on it.
+    ``workers``: processes the walks are computed in (the local pool, engine.batch.executor; None:
+    one per core, in a process that may have children), or ``executor`` (a LocalExecutor or a
+    RayExecutor); the walks do not depend on either.
 
     The plans depend on ``seed`` only (not on ``excitation``): the same seed gives the same
     footsteps, plain or excited, as long as no draw is refused. Walk i is of family
@@ -273,7 +295,7 @@ def make_dataset(
     Raises:
         PlanError: ``MAX_DRAWS`` draws of one walk in a row refused (the family, its key and the reasons).
     """
-    return make_datasets(robot, [(n_plans, seed, excitation, redraws)], frame, progress, workers)[0]
+    return make_datasets(robot, [(n_plans, seed, excitation, redraws)], frame, progress, workers, executor)[0]
 
 
 def make_datasets(
@@ -282,31 +304,52 @@ def make_datasets(
     frame: str = DEFAULT_FRAME,
     progress: Callable[[float, str], None] | None = None,
     workers: int | None = None,
+    executor=None,
 ) -> list[list[Walk]]:
     """Several data sets, ``(n_plans, seed, excitation, redraws)`` each, as :func:`make_dataset` makes them.
 
-    Their walks are computed in one pool, the longest first, so that the cores do not wait at
-    the end of one set for the next: each set is that of its own make_dataset call (its draws,
-    and its redraws in walk order, come from its own generators in the same order).
+    Their walks are computed in one run of a batch executor (engine.batch.executor: the local
+    pool, or Ray), the longest first, so that the cores do not wait at the end of one set for
+    the next: each set is that of its own make_dataset call (its draws, and its redraws in walk
+    order, come from its own generators in the same order, made here; a task carries a plan and
+    its excitation's draws, and the workers load the robot once, engine.identification.dataset.WalkContext).
+
+    Args:
+        workers: processes of the default executor (engine.batch.executor.LocalExecutor; None: one per core).
+        executor: the executor the walks run on (None: LocalExecutor(workers), closed at the end).
+
+    Raises:
+        PlanError: a walk drawn MAX_DRAWS times, never walked (make_dataset).
+        EngineError: a walk whose worker died or raised (not a draw the robot cannot walk: that one is drawn again).
     """
-    build_ik(robot, YAW_COMPENSATION)  # before any fork: the workers inherit the solver
+    from engine.batch.executor import LocalExecutor
+
+    build_ik(robot, YAW_COMPENSATION)  # before any fork: the local pool's workers inherit the solver
     draws = [_Draws(robot, n, seed, excitation, redraws) for n, seed, excitation, redraws in sets]
-
-    def body(*pattern):
-        try:
-            return walk_body(robot, *pattern, frame)
-        except (IKError, PlanError) as exc:
-            return ("refused", _reason(exc))  # a plain tuple crosses the process boundary
-
-    # every first draw in order, here; the walks (whole-body IK and multi-body ZMP) on the machine's cores
-    jobs = [(k, i, d.draw(i)) for k, d in enumerate(draws) for i in range(d.n)]
-    jobs.sort(key=lambda j: -getattr(j[2][1], "n_samples", 0))  # longest first: no core idles at the end
+    ctx = WalkContext(robot_reference(robot), frame, local=robot)
+    # every first draw in order, here; the walks (whole-body IK and multi-body ZMP) on the executor's processes
+    jobs = [WalkJob((k, i), *d.draw(i)) for k, d in enumerate(draws) for i in range(d.n)]
+    jobs.sort(key=lambda j: -j.plan.n_samples())  # longest first: no core idles at the end
     total = max(len(jobs), 1)
     first: dict[tuple[int, int], Walk | tuple] = {}
-    for done, ((k, i, _), walk) in enumerate(zip(jobs, forked_map(body, [j[2] for j in jobs], workers)), 1):
-        first[(k, i)] = walk
-        if progress is not None:
-            progress(done / total, f"walk {done}/{total}")
+    own = executor is None
+    ex = LocalExecutor(workers) if executor is None else executor
+    results = ex.run(ctx, jobs)
+    try:
+        for done, (key, walk) in enumerate(results, 1):
+            if isinstance(walk, tuple) and walk[0] == "died":
+                raise EngineError(
+                    f"identification walk {key[1]} of data set {key[0]}: {walk[1]}: {walk[2]}", field="workers"
+                )
+            first[key] = walk
+            if progress is not None:
+                progress(done / total, f"walk {done}/{total}")
+    finally:
+        close = getattr(results, "close", None)
+        if close is not None:
+            close()  # a cancelled identification (progress raised) leaves no walk queued
+        if own:
+            ex.close()
     out = []
     for k, d in enumerate(draws):
         walks = []
@@ -324,11 +367,81 @@ def make_datasets(
                         f" narrow the robot file's {FAMILY_KEYS[family]} or its [envelope]",
                         field=FAMILY_KEYS[family],
                     )
-                walk = body(*d.draw(i))
+                walk = walk_of(robot, WalkJob((k, i), *d.draw(i)), frame)
                 tries += 1
             walks.append(replace(walk, family=d.family(i)))
         out.append(walks)
     return out
+
+
+@dataclass(frozen=True)
+class WalkJob:
+    """One identification walk as an executor's task: its plan and its excitation's draws, never its pattern.
+
+    Attributes:
+        key: (data set, walk) of make_datasets.
+        plan: the footstep plan.
+        r: the preview jerk weight (None: the default, a plain walk).
+        perturbation: (N, 2) the ZMP reference's perturbation [m], or None.
+    """
+
+    key: tuple[int, int]
+    plan: FootstepPlan
+    r: float | None = None
+    perturbation: np.ndarray | None = None
+
+
+def walk_of(robot, job: WalkJob, frame: str = DEFAULT_FRAME) -> Walk | tuple:
+    """The walk of ``job``, or ``("refused", reason)`` when the robot cannot walk it (a plain tuple crosses processes)."""
+    try:
+        return walk_body(robot, *pattern_of(job.plan, robot, job.r, job.perturbation), frame)
+    except (IKError, PlanError) as exc:
+        return ("refused", _reason(exc))
+
+
+def robot_reference(robot) -> str:
+    """What loads ``robot`` again in another process: its name if built in, else its robot file's path."""
+    source = getattr(robot, "source", "builtin")
+    return str(getattr(robot, "name", "")) if source == "builtin" else str(source)
+
+
+@dataclass(frozen=True)
+class WalkContext:
+    """The identification's context of an executor (engine.batch.executor.WorkContext), sent once per worker.
+
+    Attributes:
+        robot: the robot's name or robot file (robot_reference), loaded once by each worker.
+        frame: the walk frame the walks are expressed in.
+        local: the caller's robot, used by workers forked from it or running in it (never pickled: a
+            Ray actor loads ``robot``).
+    """
+
+    robot: str
+    frame: str = DEFAULT_FRAME
+    local: Any = field(default=None, compare=False)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "local": None}
+
+    def worker(self) -> "WalkWorker":
+        return WalkWorker(self)
+
+    def failed(self, job: WalkJob, error: tuple) -> tuple:
+        return job.key, ("died", error[0], error[1])
+
+
+class WalkWorker:
+    """Computes identification walks in one process: the robot and its IK solver loaded once."""
+
+    def __init__(self, ctx: WalkContext) -> None:
+        from engine.robots.registry import load_robot
+
+        self.frame = ctx.frame
+        self.robot = ctx.local if ctx.local is not None else load_robot(ctx.robot)
+        build_ik(self.robot, YAW_COMPENSATION)
+
+    def run(self, job: WalkJob) -> tuple[tuple[int, int], Walk | tuple]:
+        return job.key, walk_of(self.robot, job, self.frame)
 
 
 class _Draws:
@@ -344,10 +457,10 @@ class _Draws:
     def family(i: int) -> str:
         return FAMILIES[i % len(FAMILIES)]
 
-    def draw(self, i: int):
-        """The pattern of walk i's next draw (its refused plans recorded)."""
+    def draw(self, i: int) -> tuple[FootstepPlan, float | None, np.ndarray | None]:
+        """Walk i's next draw: (plan, r, perturbation) (its refused plans recorded)."""
         mark = len(self.refused)
         plan = random_plan(self.plans, self.robot.params, family=self.family(i), redraws=self.refused)
         for r in self.refused[mark:]:
             r["walk"] = i
-        return walk_pattern(plan, self.robot, self.excitation, self.noise)
+        return (plan, *draw_excitation(plan, self.excitation, self.noise))

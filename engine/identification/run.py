@@ -55,6 +55,7 @@ def identify(
     store: ModelStore | None = None,
     progress: Callable[[float, str], None] | None = None,
     variants: tuple = VARIANTS,
+    executor=None,
 ) -> dict:
     """Identify the quadratic system of ``robot``; returns the fit report and writes the model into ``store``.
 
@@ -66,6 +67,10 @@ def identify(
     (engine.models.store: it becomes active only by a promotion, or when its key had no model
     at all), with the report as its provenance; the report's ``model_versions`` names them
     by class (``model_version``: the first class's). Without a store nothing is written.
+
+    ``executor``: where the data walks run (engine.batch.executor: a LocalExecutor or a
+    RayExecutor; None: the local pool on this machine's cores); the walks do not depend on it.
+    The pole searches of the fit run on this machine's cores (engine.identification.parallel).
     """
     t0 = time.perf_counter()
     say = progress or (lambda f, m: None)
@@ -80,6 +85,7 @@ def identify(
             (n_test, seed + HELD_OUT_SEED_OFFSET, EXCITATION, redraws["held_out_excited"]),
         ],
         progress=lambda f, m: say(0.5 * f, f"data: {m}"),
+        executor=executor,
     )
     val = fit_set[::5]
     train = [w for i, w in enumerate(fit_set) if i % 5]
