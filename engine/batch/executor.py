@@ -99,16 +99,25 @@ class LocalExecutor:
         todo = iter(tasks)
         suspects: deque[Any] = deque()  # in flight when a worker died: computed again one at a time
         running: dict[cf.Future, Any] = {}
+        unsent: deque[Any] = deque()  # refused by a pool that had just broken
         order: dict[int, int] = {}  # id(task) -> its place in the run: suspects are computed again in that order
         try:
             while True:
                 window = 1 if suspects else 2 * self.workers
                 while len(running) < window:
-                    nxt = suspects.popleft() if suspects else next(todo, None)
+                    suspect = bool(suspects)
+                    nxt = suspects.popleft() if suspect else (unsent.popleft() if unsent else next(todo, None))
                     if nxt is None:
                         break
                     order.setdefault(id(nxt), len(order))
-                    running[pool.submit(_run, nxt)] = nxt
+                    try:
+                        running[pool.submit(_run, nxt)] = nxt
+                    except BrokenProcessPool:  # a worker died since the last wait: its futures say which
+                        (suspects if suspect else unsent).appendleft(nxt)  # not sent: sent again first
+                        if running:
+                            break
+                        pool.shutdown(wait=True, cancel_futures=True)  # nothing in flight: only a new pool
+                        pool = self._pool(ctx)
                 if not running:
                     return
                 finished, _ = cf.wait(list(running), return_when=cf.FIRST_COMPLETED)
