@@ -137,7 +137,7 @@ class Settings(BaseSettings):
     )
     ray_address: str | None = Field(
         None,
-        description="POST /batches on Ray: 'auto' (the cluster of this machine's `ray start`), ray://host:10001, 'local'; None: the worker's own processes",
+        description="POST /batches and the identifications' data walks on Ray: 'auto' (the cluster of this machine's `ray start`), ray://host:10001, 'local'; None: the worker's own processes",
     )
 
     cors_origins: list[str] = Field(default_factory=list, description="origins allowed by CORS (empty: CORS off)")

@@ -282,8 +282,13 @@ def compute_walk(
     return _guarded(work, _walk_failure)
 
 
-def identify_robot(robot_key: str, paths: Paths, plans: int, seed: int, seq: int | None = None) -> tuple:
+def identify_robot(
+    robot_key: str, paths: Paths, plans: int, seed: int, seq: int | None = None, ray_address: str | None = None
+) -> tuple:
     """Identify a robot's quadratic system as a new version of the model store at ``paths.model_dir``: ("ok", fit report JSON bytes) | error | crash.
+
+    The data walks run on the Ray cluster of ``ray_address`` (settings.ray_address, as batches)
+    when one is set, else on this worker's own processes (engine.batch.executor.LocalExecutor).
 
     Progress goes through the job's queue; a cancelled job stops at the identification's
     next report (one per identification walk, then one per model class fitted).
@@ -296,6 +301,18 @@ def identify_robot(robot_key: str, paths: Paths, plans: int, seed: int, seq: int
         _started(seq)
         robot = _robot(robot_key, paths)  # a registry Robot: its multi-body model is always there
         store = ModelStore(paths.model_dir)
-        return dumps(run.identify(robot, n_plans=plans, seed=seed, store=store, progress=_progress(seq)))
+        executor = None
+        if ray_address:
+            from engine.batch.command import make_executor
+
+            executor = make_executor(ray_address, None)
+        try:
+            report = run.identify(
+                robot, n_plans=plans, seed=seed, store=store, progress=_progress(seq), executor=executor
+            )
+        finally:
+            if executor is not None:
+                executor.close()
+        return dumps(report)
 
     return _guarded(work)

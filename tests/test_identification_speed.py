@@ -196,3 +196,40 @@ def test_walks_on_ray_are_the_walks_of_the_local_pool():
     finally:
         ray_ex.close()
     _same_walks(on_ray, make_dataset(robot, 3, 5, 0.02, executor=LocalExecutor(2)))
+
+
+def test_identify_and_the_service_worker_hand_the_data_walks_to_their_executor(monkeypatch, tmp_path):
+    """identify(executor=...) runs its data walks there; the service's worker makes the executor of its Ray address."""
+    import engine.batch.command as command
+    from app import worker
+    from engine.identification import run
+    from engine.robots.registry import load_robot
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def make_datasets(robot, sets, progress=None, executor=None, **kw):
+        seen.append(executor)
+        raise Stop  # what follows the data walks is not the point here
+
+    monkeypatch.setattr(run, "make_datasets", make_datasets)
+    given = object()
+    with pytest.raises(Stop):
+        run.identify(load_robot("talos"), 6, executor=given)
+    assert seen == [given]
+
+    class Recorded:
+        closed = False
+
+        def close(self):
+            self.closed = True
+
+    made = []
+    monkeypatch.setattr(command, "make_executor", lambda ray, workers: made.append((ray, workers)) or Recorded())
+    worker.identify_robot("talos", worker.Paths(model_dir=str(tmp_path)), 6, 0, None, "ray://head:10001")
+    assert made == [("ray://head:10001", None)]
+    assert isinstance(seen[-1], Recorded) and seen[-1].closed  # closed after the identification, even a failed one
+    worker.identify_robot("talos", worker.Paths(model_dir=str(tmp_path)), 6, 0, None, None)
+    assert seen[-1] is None and len(made) == 1  # no address: the worker's own processes (the default executor)

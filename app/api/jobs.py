@@ -184,6 +184,7 @@ def start_identification(
             plans,
             seed,
             job.seq,
+            st.settings.ray_address,  # the data walks on the service's Ray cluster, as its batches
             token=job.seq,
         )
     except BaseException:
