@@ -4,7 +4,10 @@ One spec (``--walks`` random walks of the six envelope families in turn, the car
 the multi-body ZMP: the issue's "cart_table + multi-body, mixed families") computed
 
 1. by a bare loop over ``engine.generate.generate`` in this process (the first ``--bare-walks``
-   of them: the per-walk cost, no batch machinery, no data set);
+   of them: the per-walk cost, no batch machinery, no data set), then by ``--workers`` bare loops
+   at once (forked, the same walks shared): what a walk costs when every core computes one, which
+   tells the pool's own cost (task and row transfer, the data set) from the machine's (two busy
+   cores share caches and memory bandwidth: each walk then costs more CPU, with or without a pool);
 2. by ``run_batch`` on the local process pool (``--workers`` processes), writing the data set;
 3. by ``run_batch`` on a local Ray instance of the same CPUs (started here on loopback; its
    start-up is printed apart, the actors' start is inside the run as for any batch).

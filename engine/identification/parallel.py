@@ -1,12 +1,10 @@
-"""The identification's independent pieces of work computed on the machine's cores.
+"""The identification's pole searches computed on the machine's cores, and the worker count of its pools.
 
-A walk's whole-body IK and multi-body ZMP (engine.identification.dataset.walk_body) is most
-of an identification's data time, and the pole searches of the fit (one per axis and
-number of sections) most of its fit time; both are independent of one another. They run in
-forked worker processes, one per core, which inherit what the work needs (the robot and its
-IK solver, built before the fork; the fit's data) instead of receiving it: only an index
-goes to a worker and its result comes back. Every random draw is made before, in the caller,
-so the results are the same whatever the number of workers.
+The pole searches of the fit (one per class, axis and number of sections) are most of its fit
+time and independent of one another. They run in forked worker processes, one per core, which
+inherit what the work needs (the fit's data) instead of receiving it: only an index goes to a
+worker and its result comes back. (The data walks run on a batch executor instead,
+engine.identification.dataset.make_datasets: the local pool or Ray.)
 
 Serial when one worker is asked for or the caller cannot have children (a daemonic
 process). The service's identification jobs run in its pool's (non-daemonic) workers and so
