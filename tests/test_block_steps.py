@@ -30,7 +30,7 @@ CASES = [
     ("online1", {}),
     ("online1", {"eps": 0.3, "eps_heading": 0.02}),  # many linearisations: blocks cut by the test
     ("online2", {}),
-    ("online2", {"passes": 2}),
+    ("online2", {"passes": 1}),  # the paper's one correction pass (the default: two)
 ]
 
 

@@ -187,7 +187,7 @@ class BlockRecursion:
 
     def run(self, v: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """States x_1 .. x_L for inputs v (L, m) from x_0 (n,)."""
-        if not (self.fast and np.isrealobj(v) and np.isrealobj(x0)):
+        if not self.fast or v.dtype.kind == "c" or x0.dtype.kind == "c":  # dtype: np.isrealobj's cost, 4 calls a block
             return self.rec.run(v, x0)
         z = v @ self.VinvG.T  # (L, modes)
         z[0] += self.lam * (self.Vinv @ x0)

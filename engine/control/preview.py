@@ -204,7 +204,24 @@ def feedforward(gains: PreviewGains, reference: np.ndarray) -> np.ndarray:
     return window_feedforward(gains.f, pad, fft=True)
 
 
-def window_feedforward(f: np.ndarray, src: np.ndarray, *, fft: bool = False) -> np.ndarray:
+def gain_pairs(f: np.ndarray) -> tuple[tuple[int, int, np.ndarray], ...]:
+    """The (output a, input b, f[:, a, b]) gain sequences of ``f`` that are not all zero (window_feedforward's
+    work list; a stepper whose gains are fixed finds them once: the cart-table's x and y are decoupled, 2 of 4)."""
+    return tuple(
+        (a, b, np.ascontiguousarray(f[:, a, b]))
+        for a in range(f.shape[1])
+        for b in range(f.shape[2])
+        if f[:, a, b].any()
+    )
+
+
+def window_feedforward(
+    f: np.ndarray,
+    src: np.ndarray,
+    *,
+    fft: bool = False,
+    pairs: tuple[tuple[int, int, np.ndarray], ...] | None = None,
+) -> np.ndarray:
     """Eq. 22's feedforward of consecutive samples from the rows their windows share (an on-line block).
 
     Row i is sum_l f_l src_{i+l} (l = 0 .. N_L - 1): the feedforward of the sample whose window is
@@ -217,20 +234,18 @@ def window_feedforward(f: np.ndarray, src: np.ndarray, *, fft: bool = False) -> 
         src: (S + N_L - 1, p) the reference rows [m].
         fft: correlate through FFTs (a convolution with f reversed), cheaper for a whole walk's
             reference (:func:`feedforward`); direct correlation for a block's few samples.
+        pairs: :func:`gain_pairs` of ``f``, when the caller keeps them (else found here).
 
     Returns:
         (S, m).
     """
-    n_l, m, p = f.shape
+    n_l, m, _ = f.shape
     out = np.zeros((src.shape[0] - n_l + 1, m))
-    for a in range(m):
-        for b in range(p):
-            fab = f[:, a, b]
-            if fab.any():
-                if fft:
-                    out[:, a] += fftconvolve(src[:, b], fab[::-1], mode="valid")
-                else:
-                    out[:, a] += np.correlate(src[:, b], fab, "valid")
+    for a, b, fab in gain_pairs(f) if pairs is None else pairs:
+        if fft:
+            out[:, a] += fftconvolve(src[:, b], fab[::-1], mode="valid")
+        else:
+            out[:, a] += np.correlate(src[:, b], fab, "valid")
     return out
 
 

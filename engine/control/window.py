@@ -57,9 +57,9 @@ class SlidingWindow:
         """Remove the first ``n`` rows (at most all of them)."""
         self._a = min(self._a + n, self._b)
 
-    def drop_last(self) -> None:
-        """Remove the last row."""
-        self._b -= 1
+    def drop_last(self, n: int = 1) -> None:
+        """Remove the last ``n`` rows (at most all of them)."""
+        self._b = max(self._b - max(n, 0), self._a)
 
     def view(self) -> np.ndarray:
         return self._buf[self._a : self._b]

@@ -13,20 +13,34 @@
 the paper's algorithm for passes = 1 (by the linearity of the tracker) and shrinks the
 residual d' - d further when the correction depends strongly on the input.
 
+**The default is two passes, not the paper's one.** The model ZMP of the last pass J is
+
+    C1 X1(u_J) + d(u_J) - p_ref = [C1 X1(u_J) - (p_ref - d(u_{J-1}))] + [d(u_J) - d(u_{J-1})]:
+
+the cart-table's tracking of its reference plus the change of the correction under the
+corrected input, which one pass leaves whole. It grows with the walking speed: on the
+envelope's fast forward walks (10 x 0.3 m at 0.6 s / 0.1 s, where the correction swings
+88 mm) one pass leaves 12.8 mm of it on TALOS and 13.2 mm on HRP-4C, and the multi-body ZMP
+errs 16.0 / 18.3 mm, over issue 11's 15 mm; a second pass, the same iteration once more
+(the fixed point u = track(p_ref - d(u)) is what the paper's pass approximates), leaves
+4.7 / 4.0 mm (multi-body 11.8 / 11.9 mm). It costs one more pass over every sample, a
+preview window later (the stepper's look-ahead grows from 3.2 s to 4.8 s with the default
+1.6 s horizon); docs/results.md (envelope, engines) has both figures. ``passes = 1`` is the
+paper's variant, kept as an option.
+
 Look-ahead: a pass needs the previous pass's corrections over its own preview window, so the
 engine sees the reference (passes + 1)(N_L - 1) + 1 samples ahead; with the default 1.6 s
-preview and one correction pass, 3.2 s (4.8 s with two).
+preview, 4.8 s (the paper's one correction pass: 3.2 s).
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from engine.control import lti
-from engine.control.preview import window_feedforward
+from engine.control.preview import gain_pairs, window_feedforward
 from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper
 from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
@@ -46,18 +60,17 @@ class Online2Options(PreviewOptions):
     """The preview weights and horizon of both passes, and the number of correction passes.
 
     Attributes:
-        passes: correction passes after the first (the paper's and the default: 1; 2 within 15 mm at the fast corner).
+        passes: correction passes after the first (default 2, within 15 mm at the envelope's fast corner; the paper's: 1).
     """
 
     # the cart-table's 1e-6 leaves the model ZMP 13 mm off the reference through TALOS's 0.1 s double
     # supports, where the model's correction swings 36 mm (the torso's roll momentum); 1e-7: 3.8 mm (docs/results.md, envelope)
     r: float = option(1e-7, lo=1e-15, hi=1e6, unit="s^6/m^2")
 
-    # the paper's one pass leaves d(u_1) - d(u_0): 12.8 mm of model-ZMP tracking on TALOS's fast forward walk (10 x 0.3 m at
-    # 0.6 s / 0.1 s, whose correction swings 88 mm; multi-body error 16.0 mm) and 13.2 mm on HRP-4C's (18.3 mm); two passes
-    # 4.7 / 4.0 mm (11.8 / 11.9 mm, within issue 11's 15 mm) but the stepping costs 26 us/sample instead of 12 (issue 16's
-    # bound is 20): the default stays the paper's, a caller at the envelope's fast corner asks for 2 (docs/results.md, "envelope-model")
-    passes: int = option(1, lo=1, hi=MAX_PASSES, integer=True)
+    # two, not the paper's one (module docstring): the paper's pass leaves d(u_1) - d(u_0), 12.8 / 13.2 mm of model-ZMP
+    # tracking on TALOS's / HRP-4C's fast forward walks (multi-body 16.0 / 18.3 mm, over issue 11's 15); two 4.7 / 4.0 mm
+    # (11.8 / 11.9 mm), the stepping one pass more (docs/results.md, "envelope" and "engines")
+    passes: int = option(2, lo=1, hi=MAX_PASSES, integer=True)
 
     def lookahead(self, ts: float) -> int:
         """Samples of reference the engine reads at every step."""
@@ -127,13 +140,17 @@ class _Loops:
 class _Pass:
     """One preview pass of the stepper: eq. 22 on the cart-table (relative to c0), the quadratic
     simulation of its pattern, the next pass's reference p_ref - d it leaves (``targets``), and
-    snapshots to rewind to.
+    the states to rewind to.
 
     Eq. 22 with the window in the world: sum_i f_i (w - c0)_{k-1+i} = F . w - F . c0, F . c0
     computed once; w is p_ref for the first pass, the previous pass's p_ref - d for the others.
     With the cart-table's update, one product gives both:
 
         (u_k, x_k) = [[F, -K], [B F, A - B K]] (w, x_{k-1}) - (F . c0, B F . c0).
+
+    The states (X1 - c0, X2) of samples ``state_first`` .. ``last`` are kept in one window, a row
+    a sample (a block appends its rows at once; forgetting and rewinding move its ends), for a
+    rewind to the last output sample.
     """
 
     def __init__(self, gains, model: QuadraticSystem, capacity: int, c0: np.ndarray) -> None:
@@ -143,14 +160,18 @@ class _Pass:
         self.M = np.block([[fT, -K], [B @ fT, A - B @ K]])
         fc0 = fT @ np.tile(c0, n_l)
         self.const = np.concatenate([fc0, B @ fc0])
-        self.fT, self.fc0, self.K, self.f = fT, fc0, K, gains.f
+        self.fT, self.fc0, self.K, self.KT, self.f = fT, fc0, K, K.T, gains.f
+        self.pairs = gain_pairs(gains.f)
         self.x = np.zeros(6)  # X1 - c0
         self.block = SecondBlockStepper(model, c0)
+        self.n2 = model.n2
         self.targets = SlidingWindow(2, capacity)  # p_ref - d of samples first, first + 1, ... (world)
         self.first = 1
         self.last = 0  # last sample computed
         self.last_target = np.zeros(2)
-        self.snapshots: deque = deque()  # (sample, X1 - c0, X2); states are replaced, never changed in place
+        self.states = SlidingWindow(6 + self.n2, capacity)  # (X1 - c0, X2) of samples state_first .. last
+        self.states.push(np.zeros(6 + self.n2))  # sample 0: at rest
+        self.state_first = 0
 
     def advance(
         self, win: np.ndarray, origin, heading: float, feet, ref: np.ndarray | None
@@ -163,8 +184,14 @@ class _Pass:
             self.last_target = ref - corr
             self.targets.push(self.last_target)
         self.last += 1
-        self.snapshots.append((self.last, self.x, self.block.state))
+        self.states.push(np.concatenate((self.x, self.block.state)))
         return u, corr
+
+    def hold(self, n: int) -> None:
+        """``n`` samples past the plan's end: the batch holds the reference and a pass's last correction."""
+        self.targets.push_rows(np.repeat(self.last_target[None, :], n, axis=0))
+        self.states.push_rows(np.repeat(self.states.view()[-1:], n, axis=0))
+        self.last += n
 
     def advance_block(
         self,
@@ -183,9 +210,11 @@ class _Pass:
         the feedforward v, resp. the first block's (u, X1), are known: engine.control.lti runs them
         in C, mode by mode (the batch's own simulation).
         """
-        v = window_feedforward(self.f, src) - self.fc0
+        v = window_feedforward(self.f, src, pairs=self.pairs) - self.fc0
         xs = loops.closed.run(v, self.x)
-        us = v - np.vstack([self.x[None, :], xs[:-1]]) @ self.K.T
+        us = v.copy()  # u_k = v_k - K x_{k-1}
+        us[0] -= self.K @ self.x
+        us[1:] -= xs[:-1] @ self.KT
         rows = FrameRows(frame, c0_state[[0, 3]], xs.shape[0])
         w = rows.input(us, xs)
         if loops.feet:
@@ -197,31 +226,31 @@ class _Pass:
             targets = ref - corr
             self.targets.push_rows(targets)
             self.last_target = targets[-1]
-        first = self.last + 1
-        self.snapshots.extend(zip(range(first, first + xs.shape[0]), xs, x2))
+        self.states.push_rows(np.hstack([xs, x2]))
         self.x, self.block.state = xs[-1], x2[-1]
         self.last += xs.shape[0]
         return us, xs, corr
 
     def forget_before(self, sample: int) -> None:
-        """Keep what a rewind to ``sample`` needs: the snapshot of ``sample`` and the later corrections."""
+        """Keep what a rewind to ``sample`` needs: the state of ``sample`` and the later corrections."""
         n = min(sample + 1 - self.first, len(self.targets))
         if n > 0:
             self.targets.drop_first(n)
             self.first += n
-        while len(self.snapshots) > 1 and self.snapshots[1][0] <= sample:
-            self.snapshots.popleft()
+        n = min(sample, self.last) - self.state_first
+        if n > 0:
+            self.states.drop_first(n)
+            self.state_first += n
 
     def rewind(self, sample: int) -> None:
-        """Back to the state just after ``sample`` (kept in the snapshots)."""
-        while self.snapshots and self.snapshots[-1][0] > sample:
-            self.snapshots.pop()
-        s, x1, x2 = self.snapshots[-1] if self.snapshots else (0, np.zeros(6), np.zeros(self.block.state.shape[0]))
-        self.x = x1
-        self.block.state = x2
-        self.last = s
-        while len(self.targets) and self.first + len(self.targets) - 1 > s:
-            self.targets.drop_last()
+        """Back to the state just after ``sample`` (kept in the states)."""
+        if sample >= self.last:
+            return
+        self.states.drop_last(self.last - sample)
+        row = self.states.view()[-1]
+        self.x, self.block.state = row[:6].copy(), row[6:].copy()  # copies: the window's rows move
+        self.last = sample
+        self.targets.drop_last(self.first + len(self.targets) - 1 - sample)
 
 
 class Online2Stepper(Stepper):
@@ -283,8 +312,7 @@ class Online2Stepper(Stepper):
             while ps.last < target:
                 s = ps.last + 1
                 if held and s > end:
-                    ps.targets.push(ps.last_target)  # the batch holds the reference and a pass's last correction
-                    ps.last = s
+                    ps.hold(1)
                     continue
                 r = s - k
                 if prev is None:
@@ -346,9 +374,8 @@ class Online2Stepper(Stepper):
                 if last_pass:
                     x1 = xs + self._c0_state
                     out = (us, x1, x1 @ self._C1.T + corr)  # C1 X1 + R C2 X2 (eq. 9)
-            if held and target > ps.last:  # the batch holds the reference and a pass's last correction
-                ps.targets.push_rows(np.repeat(ps.last_target[None, :], target - ps.last, axis=0))
-                ps.last = target
+            if held and target > ps.last:
+                ps.hold(target - ps.last)
         for ps in self._passes:
             ps.forget_before(k_end)
         self._k = k_end
