@@ -116,3 +116,27 @@ def test_sliding_window_drops_rows_at_both_ends():
     assert len(w) == 0
     w.push(np.array([7.0, 8.0]))
     assert np.array_equal(w.view(), [[7.0, 8.0]])
+
+
+@pytest.mark.parametrize("passes", [1, 2])
+def test_a_rewind_on_an_unchanged_plan_recomputes_the_same_samples(passes):
+    """rewind() forgets what every pass computed ahead of the last output sample and goes back to its state
+    there: on the same plan the passes compute it again, and the walk is the one never rewound."""
+    from engine.generate import make_stepper
+    from engine.streaming import OnlineSession
+
+    plan = plan_walk(TALOS, 4, 0.2, turn=0.1)
+
+    def run(rewind_at):
+        s = OnlineSession(plan, TALOS, make_stepper("online2", TALOS, plan.sampling_period, {"passes": passes}))
+        while not s.done:
+            s.next_chunk(73)
+            if s.k in rewind_at:
+                s.stepper.rewind()
+        return s.outputs()
+
+    want = run(())
+    got = run({146, 365, 730, 1095})
+    for g, w in zip(got, want):
+        # the blocks fall elsewhere after a rewind: equal to the doubling scans' rounding
+        assert np.abs(g - w).max() < 1e-9 * max(1.0, np.abs(w).max())
