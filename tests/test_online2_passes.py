@@ -118,6 +118,20 @@ def test_sliding_window_drops_rows_at_both_ends():
     assert np.array_equal(w.view(), [[7.0, 8.0]])
 
 
+def test_sliding_window_pushes_column_blocks_as_the_rows_they_make():
+    """push_columns((n, 1), (n, 2)) holds what push_rows of the joined rows holds, through compaction and growth."""
+    rng = np.random.default_rng(5)
+    a, b = SlidingWindow(3, 4), SlidingWindow(3, 4)
+    for n, drop in ((3, 2), (5, 4), (9, 1), (2, 6), (20, 3)):
+        left, right = rng.normal(size=(n, 1)), rng.normal(size=(n, 2))
+        a.push_columns(left, right)
+        b.push_rows(np.hstack([left, right]))
+        assert np.array_equal(a.view(), b.view())
+        a.drop_first(drop)
+        b.drop_first(drop)
+    assert len(a) == len(b) > 0
+
+
 @pytest.mark.parametrize("passes", [1, 2])
 def test_a_rewind_on_an_unchanged_plan_recomputes_the_same_samples(passes):
     """rewind() forgets what every pass computed ahead of the last output sample and goes back to its state

@@ -33,9 +33,8 @@ class SlidingWindow:
         self._buf[self._b] = row
         self._b += 1
 
-    def push_rows(self, rows: np.ndarray) -> None:
-        """Append several rows at once (the buffer grows when they do not fit)."""
-        n_new = rows.shape[0]
+    def _room(self, n_new: int) -> None:
+        """Make room for ``n_new`` more rows at the end (moved to the front, or a larger buffer)."""
         if self._b + n_new > self._buf.shape[0]:
             n = self._b - self._a
             if n + n_new > self._buf.shape[0]:
@@ -45,7 +44,24 @@ class SlidingWindow:
             else:
                 self._buf[:n] = self._buf[self._a : self._b]
             self._a, self._b = 0, n
+
+    def push_rows(self, rows: np.ndarray) -> None:
+        """Append several rows at once (the buffer grows when they do not fit)."""
+        n_new = rows.shape[0]
+        self._room(n_new)
         self._buf[self._b : self._b + n_new] = rows
+        self._b += n_new
+
+    def push_columns(self, *parts: np.ndarray) -> None:
+        """Append rows given as blocks of columns, (n, w_1), (n, w_2), .. (w_1 + w_2 + .. the width):
+        written in place, without joining them first."""
+        n_new = parts[0].shape[0]
+        self._room(n_new)
+        c = 0
+        for part in parts:
+            w = part.shape[1]
+            self._buf[self._b : self._b + n_new, c : c + w] = part
+            c += w
         self._b += n_new
 
     def pop(self) -> np.ndarray:

@@ -164,6 +164,7 @@ class _Pass:
         self.pairs = gain_pairs(gains.f)
         self.x = np.zeros(6)  # X1 - c0
         self.block = SecondBlockStepper(model, c0)
+        self.c0 = np.asarray(c0, dtype=float).copy()
         self.n2 = model.n2
         self.targets = SlidingWindow(2, capacity)  # p_ref - d of samples first, first + 1, ... (world)
         self.first = 1
@@ -215,18 +216,21 @@ class _Pass:
         us = v.copy()  # u_k = v_k - K x_{k-1}
         us[0] -= self.K @ self.x
         us[1:] -= xs[:-1] @ self.KT
-        rows = FrameRows(frame, c0_state[[0, 3]], xs.shape[0])
-        w = rows.input(us, xs)
+        rows = FrameRows(frame, self.c0, xs.shape[0])
         if loops.feet:
             assert frame is not None and frame.feet_input is not None  # a model with E2 has a walk frame
-            w = np.hstack([w, frame.feet_input])
+            w = np.empty((xs.shape[0], 12 + frame.feet_input.shape[1]))  # (u~ (x) X1~, s_k): no hstack's dispatch
+            w[:, :12] = rows.input(us, xs)
+            w[:, 12:] = frame.feet_input
+        else:
+            w = rows.input(us, xs)
         x2 = loops.second.run(w, self.block.state)
         corr = rows.to_world(x2 @ loops.C2.T)
         if ref is not None:
             targets = ref - corr
             self.targets.push_rows(targets)
             self.last_target = targets[-1]
-        self.states.push_rows(np.hstack([xs, x2]))
+        self.states.push_columns(xs, x2)
         self.x, self.block.state = xs[-1], x2[-1]
         self.last += xs.shape[0]
         return us, xs, corr
