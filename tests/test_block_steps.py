@@ -1,7 +1,7 @@
 """Issue 16: the on-line steppers' block steps and the off-line engine's slow-mode preconditioner.
 
 ``Stepper.steps`` (a block of samples per call, as the stream's chunks) gives the samples of
-``step`` called once per sample; the stream's output equals the batch solve; the doubling scan
+``step`` called once per sample; the stream's output equals the batch solve; the modal scan
 of engine.control.lti.BlockRecursion is the recursion it replaces. The off-line engine's
 preconditioner with A2's slow modes (engine.engines.slow_mode) finds the same optimum and
 keeps the conjugate-gradient count from growing with the walk's length.
@@ -146,15 +146,24 @@ def test_a_replan_between_blocks_matches_the_steps_one_by_one(name):
     assert np.abs(pa - pb).max() < 1e-9
 
 
-@pytest.mark.parametrize("length", [1, 2, 7, 64, 300])
-def test_block_recursion_is_the_recursion(length):
-    """The doubling scan over the modes gives x_k = F x_{k-1} + G v_k (real and complex modes)."""
+@pytest.mark.parametrize("length", [1, 2, 7, 64, 300, 3000])
+@pytest.mark.parametrize("fast_mode", [False, True])
+def test_block_recursion_is_the_recursion(length, fast_mode):
+    """The scan over the modes gives x_k = F x_{k-1} + G v_k (real and complex modes): the scaled prefix sum,
+    span by span over a long block, and the doubling where a mode is too fast for a span (fast_mode)."""
     rng = np.random.default_rng(length)
     F = rng.normal(size=(5, 5))
     F *= 0.95 / np.abs(np.linalg.eigvals(F)).max()
+    if fast_mode:  # one mode decays by 1e-12 a sample: |lambda|^-16 would leave the floating-point range
+        lam, V = np.linalg.eig(F)
+        lam[np.argmax(lam.imag == 0.0)] = 1e-12
+        F = (V @ np.diag(lam) @ np.linalg.inv(V)).real
     G = rng.normal(size=(5, 3))
     v, x0 = rng.normal(size=(length, 3)), rng.normal(size=5)
     rec = lti.BlockRecursion(F, G)
+    assert rec.fast and (rec.span < lti.SPAN_MIN) == fast_mode
+    if length == 3000 and not fast_mode:
+        assert rec.span < length  # several spans, each from the last state of the one before
     want = lti.simulate_loop(F, G, v, x0)
     assert np.abs(rec.run(v, x0) - want).max() < 1e-12 * max(1.0, np.abs(want).max())
     # the same recursion in two blocks, the second from the first's last state

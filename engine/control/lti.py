@@ -16,6 +16,8 @@ from scipy.signal import lfilter
 _COND_MAX = 1e6
 _BLOCK_CACHE: dict[bytes, "BlockRecursion"] = {}
 _BLOCK_CACHE_MAX = 32
+SPAN_MIN = 16  # BlockRecursion: a prefix-sum span shorter than this (a very fast mode) scans by doubling
+SPAN_MAX = 1024  # BlockRecursion: the longest span (its power table's rows)
 
 
 def simulate(F: np.ndarray, G: np.ndarray, v: np.ndarray, x0: np.ndarray) -> np.ndarray:
@@ -156,12 +158,19 @@ class BlockRecursion:
 
     An on-line engine's stream advances a few hundred samples at a time: there the Python cost of
     one filter call per mode (:class:`Recursion`) is most of the time. In modal coordinates every
-    mode is z_k = lambda z_{k-1} + w_k; all modes together are scanned by doubling (Hillis and
-    Steele's prefix sum with the weights lambda^d): after the pass of stride d, z_k holds
-    sum_{k - 2d < j <= k} lambda^(k-j) w_j, so that log2(L) passes of two array operations each
-    give the L samples, for every mode at once. Every weight is a power of lambda (|lambda| < 1
-    for a stable F): no growth, the rounding of a sum of L terms. Falls back to
-    :class:`Recursion` where the modal form does not apply.
+    mode is z_k = lambda z_{k-1} + w_k, and all modes together are one scaled prefix sum:
+
+        z_k = lambda^k sum_{j <= k} lambda^(-j) w_j      (k, j counted from the block's first sample),
+
+    three array operations (scale, cumulative sum, scale back) whatever the block's length. The
+    rounding is that of the recursion: the partial sum's error, relative to its largest term
+    lambda^(-k) w_k, comes back scaled by lambda^k. Its terms grow as |lambda|^(-k), so a block
+    is scanned in spans short enough that the slowest-decaying power stays far inside the
+    floating-point range (|lambda|^(-span) <= 1e150; a long block is a few spans, each started
+    from the last state of the one before). Where a mode is so fast that a span would be shorter
+    than 16 samples, the scan is Hillis and Steele's doubling (weights lambda^d, log2(L) passes of
+    two operations, every weight a power of |lambda| < 1). Falls back to :class:`Recursion` where
+    the modal form does not apply.
     """
 
     def __init__(self, F: np.ndarray, G: np.ndarray) -> None:
@@ -177,6 +186,10 @@ class BlockRecursion:
         self.Vout = np.hstack([rec.V_r.astype(kind), 2.0 * rec.V_c])  # x = Re(Vout z)
         self.complex = kind is complex
         self._strides: list[tuple[int, np.ndarray]] = []
+        # the prefix sum's span: |lambda|^-(span - 1) <= 1e150 for the fastest mode
+        slowest_power = float(-np.log10(np.abs(self.lam).min())) if np.abs(self.lam).min() > 0.0 else np.inf
+        self.span = int(min(SPAN_MAX, 1 + 150.0 / slowest_power)) if slowest_power > 0.0 else SPAN_MAX
+        self._powers: tuple[np.ndarray, np.ndarray] | None = None  # lambda^-j, lambda^j (span, modes)
 
     def _weights(self, length: int) -> list[tuple[int, np.ndarray]]:
         """(d, lambda^d) for d = 1, 2, 4, .. below ``length`` (extended as longer blocks come)."""
@@ -185,6 +198,22 @@ class BlockRecursion:
             st.append((st[-1][0] * 2, st[-1][1] ** 2) if st else (1, self.lam.copy()))
         return st
 
+    def _scan(self, z: np.ndarray) -> None:
+        """z_k += lambda z_{k-1} down the rows of z (L, modes), in place: the scaled prefix sum span by span."""
+        if self._powers is None:
+            j = np.arange(self.span)[:, None]
+            self._powers = (self.lam[None, :] ** -j, self.lam[None, :] ** j)
+        inv, pw = self._powers
+        n, span = z.shape[0], self.span
+        for a in range(0, n, span):
+            seg = z[a : a + span]
+            m = seg.shape[0]
+            if a:
+                seg[0] += self.lam * z[a - 1]
+            seg *= inv[:m]
+            np.cumsum(seg, axis=0, out=seg)
+            seg *= pw[:m]
+
     def run(self, v: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """States x_1 .. x_L for inputs v (L, m) from x_0 (n,)."""
         if not self.fast or v.dtype.kind == "c" or x0.dtype.kind == "c":  # dtype: np.isrealobj's cost, 4 calls a block
@@ -192,10 +221,13 @@ class BlockRecursion:
         z = v @ self.VinvG.T  # (L, modes)
         z[0] += self.lam * (self.Vinv @ x0)
         n = z.shape[0]
-        for d, w in self._weights(n):
-            if d >= n:
-                break
-            z[d:] += w * z[:-d]
+        if self.span >= SPAN_MIN:
+            self._scan(z)
+        else:
+            for d, w in self._weights(n):
+                if d >= n:
+                    break
+                z[d:] += w * z[:-d]
         x = z @ self.Vout.T
         return x.real if self.complex else x
 
