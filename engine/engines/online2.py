@@ -52,6 +52,10 @@ from engine.planning.timeline import Timeline
 from engine.robots.params import RobotParameters
 
 MAX_PASSES = 5
+# the most samples a pass advances in one block: the products of a longer block's rows cross OpenBLAS's
+# threshold for threads, which on a loaded machine cost 30 times the product (a (739, 23) by (23, 6) complex
+# product: 1.3 ms of CPU against 44 us on one thread; the first block of a stream is (passes + 1)(N_L - 1) long)
+BLOCK_MAX = 256
 FORGET_EVERY = 32  # samples between two trims of what the passes keep for a rewind (a trim costs a few calls)
 
 
@@ -345,7 +349,8 @@ class Online2Stepper(Stepper):
 
     def steps(self, reference: np.ndarray, frame=None, count: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``count`` steps at once (Stepper.steps): every pass advances over its block of samples
-        in a few vectorised operations (_Pass.advance_block) instead of one call per sample.
+        in a few vectorised operations (_Pass.advance_block) instead of one call per sample, at most
+        BLOCK_MAX samples a block (the stream's first chunk has a pass (passes + 1)(N_L - 1) long).
 
         The same recursions as ``step``, in the batch's arithmetic (engine.control.lti): the samples
         agree with ``step``'s to rounding.
@@ -371,11 +376,20 @@ class Online2Stepper(Stepper):
                 else:
                     i0 = s0 - prev.first
                     src = prev.targets.view()[i0 : i0 + r1 - r0 + n_l]
-                fr = None if frame is None else frame[r0 : r1 + 1]
-                us, xs, corr = ps.advance_block(
-                    src, self._loops, self._c0_state, fr, None if last_pass else ref[r0 : r1 + 1]
-                )
+                parts = []
+                for a in range(r0, r1 + 1, BLOCK_MAX):  # rows a .. b of the reference
+                    b = min(a + BLOCK_MAX - 1, r1)
+                    parts.append(
+                        ps.advance_block(
+                            src[a - r0 : b - r0 + n_l],
+                            self._loops,
+                            self._c0_state,
+                            None if frame is None else frame[a : b + 1],
+                            None if last_pass else ref[a : b + 1],
+                        )
+                    )
                 if last_pass:
+                    us, xs, corr = parts[0] if len(parts) == 1 else (np.concatenate(q) for q in zip(*parts))
                     x1 = xs + self._c0_state
                     out = (us, x1, x1 @ self._C1.T + corr)  # C1 X1 + R C2 X2 (eq. 9)
             if held and target > ps.last:
