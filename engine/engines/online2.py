@@ -23,10 +23,11 @@ envelope's fast forward walks (10 x 0.3 m at 0.6 s / 0.1 s, where the correction
 88 mm) one pass leaves 12.8 mm of it on TALOS and 13.2 mm on HRP-4C, and the multi-body ZMP
 errs 16.0 / 18.3 mm, over issue 11's 15 mm; a second pass, the same iteration once more
 (the fixed point u = track(p_ref - d(u)) is what the paper's pass approximates), leaves
-4.7 / 4.0 mm (multi-body 11.8 / 11.9 mm). It costs one more pass over every sample, a
+4.7 / 3.5 mm (multi-body 11.8 / 10.6 mm). It costs one more pass over every sample, a
 preview window later (the stepper's look-ahead grows from 3.2 s to 4.8 s with the default
-1.6 s horizon); docs/results.md (envelope, engines) has both figures. ``passes = 1`` is the
-paper's variant, kept as an option.
+1.6 s horizon): streamed with the session's set-up, 11.3 us/sample of CPU on a 10-step walk,
+what one pass cost before the stepper's blocks were made cheaper (docs/results.md,
+"envelope-online2"). ``passes = 1`` is the paper's variant, kept as an option.
 
 Look-ahead: a pass needs the previous pass's corrections over its own preview window, so the
 engine sees the reference (passes + 1)(N_L - 1) + 1 samples ahead; with the default 1.6 s
@@ -72,8 +73,8 @@ class Online2Options(PreviewOptions):
     r: float = option(1e-7, lo=1e-15, hi=1e6, unit="s^6/m^2")
 
     # two, not the paper's one (module docstring): the paper's pass leaves d(u_1) - d(u_0), 12.8 / 13.2 mm of model-ZMP
-    # tracking on TALOS's / HRP-4C's fast forward walks (multi-body 16.0 / 18.3 mm, over issue 11's 15); two 4.7 / 4.0 mm
-    # (11.8 / 11.9 mm), the stepping one pass more (docs/results.md, "envelope" and "engines")
+    # tracking on TALOS's / HRP-4C's fast forward walks (multi-body 16.0 / 18.3 mm, over issue 11's 15); two 4.7 / 3.5 mm
+    # (11.8 / 10.6 mm), the stepping one pass more (docs/results.md, "envelope-online2")
     passes: int = option(2, lo=1, hi=MAX_PASSES, integer=True)
 
     def lookahead(self, ts: float) -> int:
