@@ -203,7 +203,6 @@ class _Pass:
         self,
         src: np.ndarray,
         loops: "_Loops",
-        c0_state: np.ndarray,
         frame: WalkFrame | None,
         ref: np.ndarray | None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -384,7 +383,6 @@ class Online2Stepper(Stepper):
                         ps.advance_block(
                             src[a - r0 : b - r0 + n_l],
                             self._loops,
-                            self._c0_state,
                             None if frame is None else frame[a : b + 1],
                             None if last_pass else ref[a : b + 1],
                         )
