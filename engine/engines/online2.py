@@ -20,8 +20,8 @@ residual d' - d further when the correction depends strongly on the input.
 the cart-table's tracking of its reference plus the change of the correction under the
 corrected input, which one pass leaves whole. It grows with the walking speed: on the
 envelope's fast forward walks (10 x 0.3 m at 0.6 s / 0.1 s, where the correction swings
-88 mm) one pass leaves 12.8 mm of it on TALOS and 13.2 mm on HRP-4C, and the multi-body ZMP
-errs 16.0 / 18.3 mm, over issue 11's 15 mm; a second pass, the same iteration once more
+88 mm) one pass leaves 12.8 mm of it on TALOS and 9.7 mm on HRP-4C, and the multi-body ZMP
+errs 16.0 / 17.2 mm, over issue 11's 15 mm; a second pass, the same iteration once more
 (the fixed point u = track(p_ref - d(u)) is what the paper's pass approximates), leaves
 4.7 / 3.5 mm (multi-body 11.8 / 10.6 mm). It costs one more pass over every sample, a
 preview window later (the stepper's look-ahead grows from 3.2 s to 4.8 s with the default
@@ -72,8 +72,8 @@ class Online2Options(PreviewOptions):
     # supports, where the model's correction swings 36 mm (the torso's roll momentum); 1e-7: 3.8 mm (docs/results.md, envelope)
     r: float = option(1e-7, lo=1e-15, hi=1e6, unit="s^6/m^2")
 
-    # two, not the paper's one (module docstring): the paper's pass leaves d(u_1) - d(u_0), 12.8 / 13.2 mm of model-ZMP
-    # tracking on TALOS's / HRP-4C's fast forward walks (multi-body 16.0 / 18.3 mm, over issue 11's 15); two 4.7 / 3.5 mm
+    # two, not the paper's one (module docstring): the paper's pass leaves d(u_1) - d(u_0), 12.8 / 9.7 mm of model-ZMP
+    # tracking on TALOS's / HRP-4C's fast forward walks (multi-body 16.0 / 17.2 mm, over issue 11's 15); two 4.7 / 3.5 mm
     # (11.8 / 10.6 mm), the stepping one pass more (docs/results.md, "envelope-online2")
     passes: int = option(2, lo=1, hi=MAX_PASSES, integer=True)
 
