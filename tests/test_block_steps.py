@@ -174,6 +174,22 @@ def test_block_recursion_is_the_recursion(length, fast_mode):
         assert np.abs(again - want).max() < 1e-12 * max(1.0, np.abs(want).max())
 
 
+def test_block_recursion_of_a_growing_system_does_not_overflow():
+    """An unstable F (a model whose pattern diverges: the engines' check must see finite numbers grow, not an
+    overflow of the scan's powers): slow modes alone would allow the longest span, over which 2.5^span overflows;
+    the growing mode shortens the spans, and the states are the recursion's."""
+    rng = np.random.default_rng(11)
+    V = rng.normal(size=(5, 5))
+    F = V @ np.diag([0.99, 0.98, 0.97, 0.95, 2.5]) @ np.linalg.inv(V)
+    G = rng.normal(size=(5, 3))
+    v, x0 = rng.normal(size=(600, 3)), rng.normal(size=5)
+    rec = lti.BlockRecursion(F, G)
+    want = lti.simulate_loop(F, G, v, x0)
+    got = rec.run(v, x0)
+    assert np.isfinite(want).all() and np.isfinite(got).all() and rec.span < 600
+    assert np.abs(got - want).max() < 1e-10 * np.abs(want).max()
+
+
 def test_slow_modes_are_eigenvectors_of_a2(model):
     modes = slow_modes(model.A2, model.C2, 100.0)
     assert modes.count >= 1  # the shipped TALOS model has one (|lambda| 0.99997: a 200 s time constant)

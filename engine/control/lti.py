@@ -166,7 +166,7 @@ class BlockRecursion:
     rounding is that of the recursion: the partial sum's error, relative to its largest term
     lambda^(-k) w_k, comes back scaled by lambda^k. Its terms grow as |lambda|^(-k), so a block
     is scanned in spans short enough that the slowest-decaying power stays far inside the
-    floating-point range (|lambda|^(-span) <= 1e150; a long block is a few spans, each started
+    floating-point range (|lambda|^(-span) <= 1e150, and |lambda|^span for a growing mode; a long block is a few spans, each started
     from the last state of the one before). Where a mode is so fast that a span would be shorter
     than 16 samples, the scan is Hillis and Steele's doubling (weights lambda^d, log2(L) passes of
     two operations, every weight a power of |lambda| < 1). Falls back to :class:`Recursion` where
@@ -186,9 +186,11 @@ class BlockRecursion:
         self.Vout = np.hstack([rec.V_r.astype(kind), 2.0 * rec.V_c])  # x = Re(Vout z)
         self.complex = kind is complex
         self._strides: list[tuple[int, np.ndarray]] = []
-        # the prefix sum's span: |lambda|^-(span - 1) <= 1e150 for the fastest mode
-        slowest_power = float(-np.log10(np.abs(self.lam).min())) if np.abs(self.lam).min() > 0.0 else np.inf
-        self.span = int(min(SPAN_MAX, 1 + 150.0 / slowest_power)) if slowest_power > 0.0 else SPAN_MAX
+        # the prefix sum's span: |lambda|^-(span - 1) <= 1e150 for the fastest mode (and |lambda|^(span - 1) for a
+        # growing one, an unstable F's: its pattern diverges, the scan must not overflow before the check sees it)
+        mag = np.abs(self.lam)
+        worst = max(float(-np.log10(mag.min())) if mag.min() > 0.0 else np.inf, float(np.log10(mag.max())))
+        self.span = SPAN_MAX if worst <= 0.0 else int(min(SPAN_MAX, 1 + 150.0 / worst))
         self._powers: tuple[np.ndarray, np.ndarray] | None = None  # lambda^-j, lambda^j (span, modes)
 
     def _weights(self, length: int) -> list[tuple[int, np.ndarray]]:
