@@ -246,12 +246,7 @@ class LegIK:
             q = self.to_reduced(q_start).copy()
 
         # bind once: attribute look-ups dominate at a few microseconds per pinocchio call
-        jjac, ufp, fjac, jcom = (
-            pin.computeJointJacobians,
-            pin.updateFramePlacement,  # the two soles only: the model has over a hundred frames
-            pin.getFrameJacobian,
-            pin.jacobianCenterOfMass,
-        )
+        ufp, fjac = pin.updateFramePlacement, pin.getFrameJacobian  # the two soles only: over a hundred frames
         log6, jlog6, log3, jlog3 = pin.log6, pin.Jlog6, pin.log3, pin.Jlog3
         integrate, difference = pin.integrate, pin.difference
         local = pin.ReferenceFrame.LOCAL
@@ -259,7 +254,7 @@ class LegIK:
         oMi, com0 = data.oMi, data.com
         nv = red.nv
         n_eq = 19 if yaw_comp else 18
-        jac = np.zeros((n_eq, nv))
+        jac = np.zeros((n_eq, nv), order="F")  # LAPACK's order: factorised in place, no copy per step
         err = np.zeros(n_eq)
         if yaw_comp:
             ccrba, ddiff, arg1 = pin.ccrba, pin.dDifference, pin.ArgumentPosition.ARG1
@@ -268,12 +263,20 @@ class LegIK:
             i_up, yv, yq = self.upper_inertia, self.yaw_v, self.yaw_q
             theta_rest = self.to_reduced(self.q_rest)[yq]
             zero_v = np.zeros(nv)
+            mass = float(pin.computeTotalMass(red))  # A_g's linear rows are m J_com
+        else:
+            fk, com_of, position = pin.forwardKinematics, pin.centerOfMass, pin.KinematicLevel.POSITION
+            jjac, jcom = pin.computeJointJacobians, pin.jacobianCenterOfMass
         tol2 = tolerance * tolerance
         out = np.empty((n, red.nq))
         residual = np.empty(n)
         iterations = np.empty(n, dtype=int)
         q_prev: np.ndarray | None = None
-        steps: list[np.ndarray] = []  # the last solutions' differences, newest first
+        # the last solutions' differences, newest first (``known`` of them so far), and each degree's coefficients
+        hist = np.zeros((len(EXTRAPOLATION), nv))
+        known = 0
+        coef = np.array([c + (0.0,) * (len(EXTRAPOLATION) - len(c)) for c in EXTRAPOLATION])
+        e_l, e_r, e_c, e_b = err[0:6], err[6:12], err[12:15], err[15:18]  # views: no slice made per evaluation
         lower, upper = self.lower, self.upper
         limited = np.zeros(n, dtype=bool)
 
@@ -287,32 +290,42 @@ class LegIK:
             if q_prev is not None:
                 # extrapolate the last solutions (a quartic once five are known): the guess is then
                 # O(T^5) off, not O(T), and one Newton step is enough on almost every sample
-                steps = [difference(red, q_prev, q), *steps[: len(EXTRAPOLATION) - 1]]
-                q = integrate(red, q, sum(c * d for c, d in zip(EXTRAPOLATION[len(steps) - 1], steps)))
+                hist[1:] = hist[:-1]
+                hist[0] = difference(red, q_prev, q)
+                known = min(known + 1, len(EXTRAPOLATION))
+                q = integrate(red, q, coef[known - 1] @ hist)
             k = 0
             while True:
-                jjac(red, data, q)
-                jc = jcom(red, data, True)
+                # e(q): with yaw compensation one ccrba gives the placements, the CoM, the joint Jacobians
+                # (data.J) and A_g; without it, the placements and the CoM alone (the Jacobians when a step needs them)
+                if yaw_comp:
+                    ag = ccrba(red, data, q, zero_v)
+                else:
+                    fk(red, data, q)
+                    com_of(red, data, position, False)
                 m_l = t_l.actInv(ufp(red, data, lid))
                 m_r = t_r.actInv(ufp(red, data, rid))
                 r_b = rb_t @ oMi[1].rotation
-                err[0:6] = log6(m_l).vector
-                err[6:12] = log6(m_r).vector
-                err[12:15] = com0[0] - c_t
-                err[15:18] = log3(r_b)
+                e_l[:] = log6(m_l).vector
+                e_r[:] = log6(m_r).vector
+                np.subtract(com0[0], c_t, out=e_c)
+                e_b[:] = log3(r_b)
                 if yaw_comp:
                     if i == 0:
                         err[18] = q[yq] - theta_rest
                     else:
-                        d_prev = difference(red, out[i - 1], q)
-                        ag = ccrba(red, data, q, zero_v)
                         target = (
                             data.Ig.inertia[2, 2] * rate_b[i] - i_up * (out[i - 1][yq] - theta_rest) / YAW_RETURN_TIME
                         )
-                        err[18] = (ag[5] @ d_prev - target * sampling_period) / i_up
-                e2 = float(err @ err)
+                        err[18] = (ag[5] @ difference(red, out[i - 1], q) - target * sampling_period) / i_up
+                e2 = err.dot(err)
                 if e2 < tol2 or k >= max_iterations or not math.isfinite(e2):
                     break
+                if yaw_comp:
+                    jc = ag[:3] / mass
+                else:
+                    jjac(red, data, q)
+                    jc = jcom(red, data, True)
                 jac[0:6] = jlog6(m_l) @ fjac(red, data, lid, local)
                 jac[6:12] = jlog6(m_r) @ fjac(red, data, rid, local)
                 jac[12:15] = jc
@@ -326,11 +339,13 @@ class LegIK:
                         jac[18, yv] = 1.0
                     else:
                         jac[18] = ag[5] @ ddiff(red, out[i - 1], q, arg1) / i_up
-                # LAPACK directly: numpy.linalg.solve's checks cost more than the 18 x 18 solve
-                dq, info = gesv(jac, -err)[2:]
+                # LAPACK directly (numpy.linalg.solve's checks cost more than the 19 x 19 solve), on jac's own
+                # memory (column-major, every row rewritten before the next solve)
+                dq, info = gesv(jac, err, overwrite_a=True)[2:]
                 if info != 0:  # singular: a stretched knee or a degenerate target
                     e2 = math.inf
                     break
+                dq = -dq
                 step = math.sqrt(dq @ dq)
                 if step > max_step:
                     dq *= max_step / step
@@ -338,7 +353,7 @@ class LegIK:
                 k += 1
             res = math.sqrt(e2)
             joints = q[7:]
-            if not (res < tolerance and np.all(joints >= lower) and np.all(joints <= upper)):
+            if not (res < tolerance and ((joints >= lower) & (joints <= upper)).all()):
                 # a joint limit in the way (or a target the square system misses): the limited solve,
                 # in which the base orientation yields and the CoM and the soles stay exact
                 prev = out[i - 1] if i > 0 else None
