@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import weakref
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -178,7 +179,12 @@ class _Motion:
         self.base_wxyz = q[:, [6, 3, 4, 5]].copy()  # pinocchio xyzw -> viser wxyz
         self.fast = _joint_poses(view, names, cfg)
         self.last: np.ndarray | None = None
-        view.update_cfg(cfg[0])  # every frame once (the fixed joints' too); then only the moving ones
+        if self.fast is None or view not in _PLACED:
+            # every frame once: ViserUrdf makes them at the identity, and the fixed joints' (and the revolute
+            # joints' positions) never move after; then apply() sends only the moving joints' rotations (an
+            # update_cfg per show re-sent all of them, the costliest part of a show)
+            view.update_cfg(cfg[0])
+            _PLACED.add(view)
 
     def apply(self, k: int) -> None:
         k = min(k, len(self.cfg) - 1)  # a simulation that fell stops early: hold its last pose
@@ -735,36 +741,55 @@ def _joint_poses(view, names: list[str], cfg: np.ndarray):
     None (use update_cfg) for what it does not handle: mimic joints, planar/floating joints, a ViserUrdf
     without the private joint lists.
     """
-    import viser.transforms as tf
-
-    joints = getattr(view, "_joint_map_values", None)
-    frames = getattr(view, "_joint_frames", None)
-    if joints is None or frames is None or len(joints) != len(frames):
+    moving = _moving_joints(view)
+    if moving is None:
         return None
     col = {nm: i for i, nm in enumerate(names)}
+    if any(name not in col for _frame, name, *_rest in moving):
+        return None
     out = []
-    for joint, frame in zip(joints, frames):
-        if joint.type == "fixed":
-            continue
-        if (
-            joint.type not in ("revolute", "continuous", "prismatic")
-            or joint.mimic is not None
-            or joint.name not in col
-        ):
-            return None
-        origin = np.eye(4) if joint.origin is None else np.asarray(joint.origin, dtype=float)
-        axis = np.asarray(joint.axis if joint.axis is not None else (1.0, 0.0, 0.0), dtype=float)
-        axis = axis / np.linalg.norm(axis)
-        q = cfg[:, col[joint.name]]
-        w0 = tf.SO3.from_matrix(origin[:3, :3]).wxyz
-        if joint.type == "prismatic":
+    for frame, name, kind, w0, origin, axis in moving:
+        q = cfg[:, col[name]]
+        if kind == "prismatic":
             wxyz = np.repeat(w0[None], len(q), axis=0)
             pos = origin[:3, 3] + (q[:, None] * axis) @ origin[:3, :3].T
         else:
             half = q[:, None] / 2
             wxyz = _qmul(w0[None], np.hstack([np.cos(half), np.sin(half) * axis]))
             pos = None
-        out.append((frame, col[joint.name], wxyz, pos))
+        out.append((frame, col[name], wxyz, pos))
+    return out
+
+
+_MOVING: "weakref.WeakKeyDictionary[Any, list | None]" = weakref.WeakKeyDictionary()
+_PLACED: "weakref.WeakSet[Any]" = weakref.WeakSet()  # the ViserUrdf views whose every frame update_cfg placed once
+
+
+def _moving_joints(view) -> list | None:
+    """Per moving joint of a ViserUrdf: (its frame, name, type, origin wxyz (4,), origin (4, 4), unit axis (3,)),
+    made once per view (a show reuses its robot's view); None for what ``_joint_poses`` does not handle."""
+    if view in _MOVING:
+        return _MOVING[view]
+    import viser.transforms as tf
+
+    joints = getattr(view, "_joint_map_values", None)
+    frames = getattr(view, "_joint_frames", None)
+    out: list | None = []
+    if joints is None or frames is None or len(joints) != len(frames):
+        out = None
+    else:
+        for joint, frame in zip(joints, frames):
+            if joint.type == "fixed":
+                continue
+            if joint.type not in ("revolute", "continuous", "prismatic") or joint.mimic is not None:
+                out = None
+                break
+            origin = np.eye(4) if joint.origin is None else np.asarray(joint.origin, dtype=float)
+            axis = np.asarray(joint.axis if joint.axis is not None else (1.0, 0.0, 0.0), dtype=float)
+            w0 = tf.SO3.from_matrix(origin[:3, :3]).wxyz
+            assert out is not None
+            out.append((frame, joint.name, joint.type, w0, origin, axis / np.linalg.norm(axis)))
+    _MOVING[view] = out
     return out
 
 
