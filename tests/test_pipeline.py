@@ -39,6 +39,12 @@ def test_ten_step_walk_through_ik_and_multibody_zmp(name):
     j = p.to_json()
     assert len(j["zmp_multibody"]) == p.n_samples and len(j["joints"]["q"]) == p.n_samples
     assert j["flags"] == []  # inside the polygon: nothing flagged
+    # computed on the IK's reduced model (the moving joints only): the full model's multi-body ZMP
+    from engine.wholebody.zmp import multibody_zmp
+
+    full = multibody_zmp(robot, p.joints.q, p.sampling_period)
+    assert np.abs(p.zmp_multibody - full.zmp).max() < 1e-12
+    assert np.abs(p.zmp_multibody - p.zmp_reference).max() > 1e-4  # not a copy of the reference
 
 
 def test_a_multibody_zmp_outside_the_polygon_is_flagged_with_its_bound():

@@ -16,9 +16,9 @@ import numpy as np
 
 from engine.pattern import Joints, Pattern, zmp_error_metrics
 from engine.planning.timeline import Timeline
-from engine.wholebody.ik import solve_ik
+from engine.wholebody.ik import build_ik, solve_ik
 from engine.wholebody.yaw_moment import yaw_moment
-from engine.wholebody.zmp import multibody_zmp
+from engine.wholebody.zmp import multibody_zmp_of_model
 
 
 # the upper body's yaw cancelling the legs' angular momentum about the vertical (engine.wholebody.ik);
@@ -85,7 +85,10 @@ def add_wholebody(
     zmp_mb = None
     extras = dict(pattern.extras)
     if multibody:
-        mb = multibody_zmp(robot, ik.q, pattern.sampling_period)
+        # on the IK's model (the legs, and the upper body's yaw: the joints that move), the others locked where
+        # ik.q holds them: the full model's ZMP with a third of its bodies (tests/test_wholebody.py)
+        solver = build_ik(robot, comp)
+        mb = multibody_zmp_of_model(solver.reduced, solver.to_reduced(ik.q), pattern.sampling_period)
         zmp_mb = mb.zmp
         metrics.update(zmp_error_metrics(zmp_mb, pattern.zmp_reference, prefix="multibody_zmp"))
         margin = timeline.support_margin(zmp_mb)

@@ -138,7 +138,16 @@ def multibody_zmp(robot: "Robot", q: np.ndarray, sampling_period: float) -> Mult
     Returns:
         MultibodyZMP with zmp (N, 2) [m], com, c'', L', contact force, v, a.
     """
-    model = robot.model
+    return multibody_zmp_of_model(robot.model, q, sampling_period)
+
+
+def multibody_zmp_of_model(model: pin.Model, q: np.ndarray, sampling_period: float) -> MultibodyZMP:
+    """:func:`multibody_zmp` of a pinocchio model (free-flyer root) and its configurations q (N, model.nq).
+
+    The model may be the robot's reduced to its moving joints (pin.buildReducedModel, the locked joints at the
+    posture q holds them at, their bodies merged into their parents'): the same mass distribution at every
+    sample and no motion of the locked joints, so the same c, c'', L' and ZMP, with fewer bodies to sum.
+    """
     q, v, a, data, mass, gravity = _motion(model, q, sampling_period)
     n = q.shape[0]
     com = np.empty((n, 3))
