@@ -113,6 +113,26 @@ def cpu_by_role() -> dict[str, float]:
     return out
 
 
+def browser_cpu() -> float:
+    """CPU seconds so far of this process's chromium descendants (renderers, GPU process)."""
+    return sum(v for k, v in cpu_by_role().items() if k.startswith("chromium"))
+
+
+def wait_browser_idle(quiet_s: float = 0.4, limit_s: float = 20.0) -> float:
+    """Wait until chromium has used under 5 % of a core for ``quiet_s`` (the 3-D view's frames after the last
+    scene change rendered), at most ``limit_s``; returns the wait [s]. A round then starts as a user's click does,
+    not while the software WebGL still renders the previous walk (its frames would be counted in this one)."""
+    t0 = time.perf_counter()
+    last = browser_cpu()
+    while time.perf_counter() - t0 < limit_s:
+        time.sleep(quiet_s)
+        now = browser_cpu()
+        if now - last < 0.05 * quiet_s:
+            break
+        last = now
+    return time.perf_counter() - t0
+
+
 NAN = float("nan")
 TARGETED = (
     "plots: CoM, ZMP (the engine's pattern)",
@@ -151,6 +171,7 @@ def run(view: str, rounds: int, steps: int, engine: str | None) -> tuple[list[di
         for r in range(rounds + 1):
             pg.fill("input[name=stride]", "0.2" if r % 2 == 0 else "0.22")
             seq = pg.evaluate("window.quadgait.state.seq")
+            wait_browser_idle()
             cpu0 = cpu_by_role()
             t0 = time.perf_counter()
             pg.click("#go")
@@ -195,7 +216,10 @@ def run(view: str, rounds: int, steps: int, engine: str | None) -> tuple[list[di
                 "view: arrays prepared (server)": vt.get("prepare_wall", NAN) * 1e3,
                 "view: scene messages made (server)": vt.get("scene_wall", NAN) * 1e3,
                 "view: browser's round trip": vt.get("received_wall", NAN) * 1e3,
+                "view: arrays prepared, CPU (server thread)": vt.get("prepare_cpu", NAN) * 1e3,
+                "view: scene messages made, CPU (server thread)": vt.get("scene_cpu", NAN) * 1e3,
             }
+            info["engine"] = pg.evaluate("window.quadgait.pattern.engine")
             info["bytes"] = mk.get("bytes")
             rows.append(row)
             cpus.append({k: (cpu1.get(k, 0.0) - cpu0.get(k, 0.0)) * 1e3 for k in cpu1})
@@ -206,6 +230,52 @@ def run(view: str, rounds: int, steps: int, engine: str | None) -> tuple[list[di
             )
         browser.close()
     return rows, cpus, info
+
+
+def phase_cpu(engine: str, steps: int, rounds: int) -> dict[str, list[float]]:
+    """CPU [ms] per phase of the worker's walk, the same walk computed in this process (``time.process_time``,
+    one thread: what the machine's load changes least): the engine, the whole-body IK, the multi-body ZMP and
+    the yaw moment, the pattern's JSON; the stride alternating as the rounds' does."""
+    import orjson
+
+    from engine.generate import generate
+    from engine.planning.footsteps import plan_walk
+    from engine.planning.timeline import build_timeline
+    from engine.robots.registry import load_robot
+    from engine.wholebody.ik import solve_ik
+    from engine.wholebody.pipeline import YAW_COMPENSATION, add_wholebody
+
+    robot = load_robot("talos")
+    out: dict[str, list[float]] = {}
+    for r in range(rounds + 1):
+        plan = plan_walk(robot.params, steps=steps, stride=0.2 if r % 2 == 0 else 0.22)
+        tl = build_timeline(plan, robot.params)
+        c0 = time.process_time()
+        pattern = generate(plan, robot, engine)
+        c1 = time.process_time()
+        solve_ik(
+            robot,
+            pattern.com,
+            tl.feet,
+            footstep_index=tl.footstep_index,
+            yaw_compensation=YAW_COMPENSATION,
+            sampling_period=pattern.sampling_period,
+        )
+        c2 = time.process_time()
+        whole = add_wholebody(pattern, tl, robot)  # the IK again, then the multi-body ZMP and the yaw moment
+        c3 = time.process_time()
+        orjson.dumps(whole.to_json(), option=orjson.OPT_SERIALIZE_NUMPY)
+        c4 = time.process_time()
+        if r == 0:
+            continue  # warm-up: the robot, the engine's gains, the IK's model
+        for name, v in (
+            ("engine (CoM, ZMP)", c1 - c0),
+            ("whole-body IK", c2 - c1),
+            ("multi-body ZMP + yaw moment", (c3 - c2) - (c2 - c1)),
+            ("pattern JSON (to_json + orjson)", c4 - c3),
+        ):
+            out.setdefault(name, []).append(v * 1e3)
+    return out
 
 
 def report(view: str, rows: list[dict], cpus: list[dict], info: dict, steps: int) -> None:
@@ -252,6 +322,23 @@ def main() -> None:
     results = [(v, *run(v, args.rounds, args.steps, args.engine)) for v in views]
     for view, rows, cpus, info in results:
         report(view, rows, cpus, info, args.steps)
+    engine = args.engine or next((info.get("engine") for _v, _r, _c, info in results if info.get("engine")), None)
+    if engine:
+        phases = phase_cpu(engine, args.steps, max(args.rounds, 3))
+        print(
+            f"\nworker phases, CPU [ms] (the same {args.steps}-step walk, {engine}, in this process, median of "
+            f"{len(next(iter(phases.values())))}; load average {os.getloadavg()[0]:.2f})"
+        )
+        for name, v in phases.items():
+            print(f"{name:46s} {statistics.median(v):8.0f}")
+    print("\ntargets (issue 13: from the click, under 1 s, medians):")
+    for view, rows, _cpus, _info in results:
+        for name in TARGETED:
+            v = statistics.median([row[name] for row in rows])
+            if not math.isnan(v):
+                print(
+                    f"  [{view}] {name:42s} {v:6.0f} ms   target < {TARGET_MS:.0f} ms: {'met' if v < TARGET_MS else 'NOT met'}"
+                )
     if len(results) == 2:
         (_, emb, cpu_e, _), (_, off, cpu_o, _) = results
         med = lambda rows, k: statistics.median([r[k] for r in rows])  # noqa: E731

@@ -258,9 +258,11 @@
   // marks: where the time of a computation goes, [ms] since the click (state.timing, bench_workspace).
   // A walk with the whole body comes in two parts: the engine's pattern (CoM, ZMP) as soon as the engine is
   // done (onPattern draws the plots from it), then the result once the IK and the multi-body ZMP are (its
-  // heavy parts left out: the joints are drawn by the service's 3-D view, not here). The status request
-  // is held by the service until the part or the end is there (?wait=), instead of a poll loop.
+  // heavy parts left out: the joints are drawn by the service's 3-D view, not here; and once the page has the
+  // pattern part, its series too: the result adds the multi-body ZMP, metrics and flags to that same pattern).
+  // The status request is held by the service until the part or the end is there (?wait=), instead of a poll loop.
   const LIGHT = "exclude=joints,yaw_moment,yaw_moment_capacity,simulation.q";
+  const SERIES = ",t,com,zmp,zmp_reference";
   async function computeJob(b, onProgress, marks, onPattern, onDone) {
     const t0 = marks ? marks.t0 : 0, mark = (k) => { if (marks) marks[k] = performance.now() - t0; };
     const r = await fetch(API + "/jobs", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(b) });
@@ -268,7 +270,7 @@
     if (!r.ok) throw { status: r.status, body: created };
     mark("created");
     const wholeBody = !!(b.include && (b.include.joints || b.include.multibody || b.include.simulation));
-    let partDone = !(onPattern && wholeBody);
+    let partDone = !(onPattern && wholeBody), part = null;
     for (;;) {
       const until = partDone ? "done" : "pattern";
       const s = await fetch(`${API}/jobs/${created.id}?wait=${WAIT_S}&until=${until}`);
@@ -282,22 +284,24 @@
         if (pr.ok) {
           const pj = await getJSON(pr);
           mark("pattern_fetched");
-          if (pj) await onPattern(created.id, pj);
+          if (pj) { part = pj; await onPattern(created.id, pj); }
         }
         continue;
       }
       if (onProgress) onProgress(st);
     }
     mark("done");
-    if (onDone) onDone(created.id);
-    const res = await fetch(`${API}/jobs/${created.id}/result?${LIGHT}`);
+    const res = await fetch(`${API}/jobs/${created.id}/result?${LIGHT}${part ? SERIES : ""}`);
     const text = await res.text();
     mark("fetched");
+    // the 3-D view loads the job's result itself: asked once the page has its own copy, so that the service
+    // does not parse the result twice at once (the page's part and the view's); its drawing overlaps the plots'
+    if (onDone && res.ok) onDone(created.id);
     let j = null; try { j = JSON.parse(text); } catch (e) { /* an empty or non-JSON answer: its status speaks */ }
     mark("parsed");
     if (marks) marks.bytes = text.length;
     if (!res.ok) throw { status: res.status, body: j };
-    return { job: created.id, pattern: j };
+    return { job: created.id, pattern: part && j ? { ...part, ...j } : j };
   }
 
   async function compute() {
@@ -320,7 +324,7 @@
       setState("partial");
       statusEl.textContent = `CoM and ZMP in ${(tPattern / 1000).toFixed(2)} s; computing the whole body…`;
     };
-    // the 3-D view loads the job's result itself: asked as soon as the job is done, while the page fetches its part
+    // the 3-D view loads the job's result itself: asked as soon as the page has fetched its part of it
     const onDone = (job) => { if (seq === S.seq) shown = show3D(job); };
     const tasks = engines.map((e) => computeJob(requestBody(e), e === primary ? (st) => {
       if (seq !== S.seq) return;

@@ -70,6 +70,12 @@ def test_the_pattern_comes_before_the_whole_body_and_equals_the_results(client, 
     # the same engine output: the whole body only adds to it
     for key in ("t", "com", "zmp", "zmp_reference", "footsteps", "support_polygons"):
         assert full[key] == p[key], key
+    # so a reader that has the part (the workspace page) fetches only what the whole body adds: the part and
+    # that, merged, are the result without its heavy parts
+    heavy = "joints,yaw_moment,yaw_moment_capacity"
+    slim = client.get(f"{API}/jobs/{jid}/result", params={"exclude": heavy + ",t,com,zmp,zmp_reference"})
+    assert slim.status_code == 200 and "t" not in slim.json() and "zmp_multibody" in slim.json()
+    assert {**p, **slim.json()} == {k: v for k, v in full.items() if k not in heavy.split(",")}
     # a finished job's part=pattern is its result
     assert client.get(f"{API}/jobs/{jid}/result", params={"part": "pattern"}).json()["joints"] == full["joints"]
 
@@ -97,7 +103,7 @@ def test_the_result_without_its_heavy_parts(client):
 @pytest.mark.parametrize(
     "params, loc",
     [
-        ({"exclude": "joints,com"}, ["query", "exclude"]),
+        ({"exclude": "joints,bones"}, ["query", "exclude"]),
         ({"part": "joints"}, ["query", "part"]),
     ],
 )
@@ -106,7 +112,7 @@ def test_unknown_parts_are_422_naming_the_parameter(client, params, loc):
     r = client.get(f"{API}/jobs/{jid}/result", params=params)
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == loc
     if "exclude" in params:
-        assert "'com'" in r.json()["detail"][0]["msg"]
+        assert "'bones'" in r.json()["detail"][0]["msg"]
 
 
 @pytest.mark.parametrize("params", [{"wait": -1}, {"wait": 11}, {"until": "joints"}])

@@ -262,7 +262,9 @@ def _job(request: Request, job_id: str):
 
 WAIT_MAX = 10.0  # [s] the longest GET /jobs/{id}?wait= holds its answer
 WAIT_POLL = 0.01  # [s] how often a held answer looks at the job (the event loop's, no request)
-EXCLUDABLE = ("joints", "yaw_moment", "yaw_moment_capacity", "simulation.q")  # the heavy parts a reader may leave out
+# the heavy parts a reader may leave out, and the engine pattern's series (the same in the result as in its part:
+# a reader that has the part, the workspace page, needs only what the whole body adds)
+EXCLUDABLE = ("joints", "yaw_moment", "yaw_moment_capacity", "simulation.q", "t", "com", "zmp", "zmp_reference")
 
 
 @router.get(
