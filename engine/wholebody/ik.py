@@ -247,7 +247,7 @@ class LegIK:
 
         # bind once: attribute look-ups dominate at a few microseconds per pinocchio call
         ufp, fjac = pin.updateFramePlacement, pin.getFrameJacobian  # the two soles only: over a hundred frames
-        log6, jlog6, log3, jlog3 = pin.log6, pin.Jlog6, pin.log3, pin.Jlog3
+        log6, jlog6, jlog3 = pin.log6, pin.Jlog6, pin.Jlog3
         integrate, difference = pin.integrate, pin.difference
         local = pin.ReferenceFrame.LOCAL
         SE3 = pin.SE3
@@ -277,6 +277,7 @@ class LegIK:
         known = 0
         coef = np.array([c + (0.0,) * (len(EXTRAPOLATION) - len(c)) for c in EXTRAPOLATION])
         e_l, e_r, e_c, e_b = err[0:6], err[6:12], err[12:15], err[15:18]  # views: no slice made per evaluation
+        zero3 = np.zeros(3)
         lower, upper = self.lower, self.upper
         limited = np.zeros(n, dtype=bool)
 
@@ -286,6 +287,7 @@ class LegIK:
             t_l = SE3(rot_l[i], pos_l[i])
             t_r = SE3(rot_r[i], pos_r[i])
             rb_t = rot_b[i].T
+            t_b = SE3(rot_b[i], zero3)  # the base's target orientation (its position is free)
             c_t = com[i]
             if q_prev is not None:
                 # extrapolate the last solutions (a quartic once five are known): the guess is then
@@ -305,11 +307,11 @@ class LegIK:
                     com_of(red, data, position, False)
                 m_l = t_l.actInv(ufp(red, data, lid))
                 m_r = t_r.actInv(ufp(red, data, rid))
-                r_b = rb_t @ oMi[1].rotation
+                m_b = t_b.actInv(oMi[1])
                 e_l[:] = log6(m_l).vector
                 e_r[:] = log6(m_r).vector
                 np.subtract(com0[0], c_t, out=e_c)
-                e_b[:] = log3(r_b)
+                e_b[:] = log6(m_b).angular  # log3 of its rotation (log6 computes it first), without a 3 x 3 product
                 if yaw_comp:
                     if i == 0:
                         err[18] = q[yq] - theta_rest
@@ -332,7 +334,7 @@ class LegIK:
                 # the root's velocity is (linear, angular) in the base frame: the base rotation
                 # depends on v[3:6] only
                 jac[15:18, :] = 0.0
-                jac[15:18, 3:6] = jlog3(r_b)
+                jac[15:18, 3:6] = jlog3(m_b.rotation)
                 if yaw_comp:
                     if i == 0:
                         jac[18] = 0.0
