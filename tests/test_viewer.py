@@ -105,6 +105,28 @@ def test_show_and_frames(client, browser, pattern):
     assert abs(scene._arrays["t"][scene.k] - 1.0) < 0.006
 
 
+def test_a_second_walk_poses_the_robot_as_update_cfg_would(client, browser, pattern):
+    """A show reuses the robot's view and sends only its moving joints (update_cfg once per view): after a
+    second walk, every joint frame is where ViserUrdf.update_cfg of that walk's configuration puts it."""
+    other = client.post(
+        f"{API}/walks",
+        json={"engine": "cart_table", "walk": {"steps": 3, "stride": 0.25}, "include": {"joints": True}},
+    ).json()
+    for p in (pattern, other):
+        client.post(f"{API}/viewer/show", json=p).raise_for_status()
+    scene = browser
+    k = len(other["t"]) * 2 // 3
+    scene.set_frame(k)
+    motion = scene._arrays["motions"]["/robot"]
+    assert np.abs(motion.cfg[k] - motion.cfg[0]).max() > 1e-2  # the legs moved since the walk's start
+    view = motion.view
+    shown = [(f.wxyz.copy(), f.position.copy()) for f in view._joint_frames]
+    view.update_cfg(motion.cfg[k])
+    for (w1, p1), f in zip(shown, view._joint_frames):
+        assert min(np.abs(w1 - f.wxyz).max(), np.abs(w1 + f.wxyz).max()) < 1e-6
+        np.testing.assert_allclose(p1, f.position, atol=1e-6)
+
+
 def test_playback_moves_the_frames_and_the_slider(client, browser, pattern):
     scene = browser
     client.post(f"{API}/viewer/show", json=pattern).raise_for_status()
