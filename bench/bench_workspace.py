@@ -1,6 +1,7 @@
 """The workspace page's latency: from the Compute click to the plots drawn and the robot updated in the 3-D view.
 
     .venv/bin/python bench/bench_workspace.py [--rounds N] [--steps 10] [--engine NAME] [--view both|embedded|none]
+        [--worker-nice N]
 
 The service as ``quadgait serve`` runs it (uvicorn, process worker pool), the page in headless Debian
 chromium at 1920x1080. A walk of ``--steps`` steps with the whole body (joints, multi-body ZMP) is computed
@@ -30,6 +31,11 @@ Where the time goes, per round (medians printed):
   the worker processes (the walk), chromium's renderers (the page's JS, plotly, viser's client) and its GPU
   process (software WebGL), playwright's driver and the bench's own thread. CPU time does not depend on
   the machine's load as wall time does.
+
+Each round starts once chromium is idle (the 3-D view's frames of the previous round rendered), as a user's
+click would. After the rounds, the worker's phases are timed as CPU in the bench's own process (the same walk:
+engine, whole-body IK, multi-body ZMP and yaw moment, the pattern's JSON), and the targeted figures are
+printed again beside the target. ``--worker-nice``: the workers' niceness (default: the service's).
 
 Target (issue 13): under 1 s to the plots and the robot. Wall figures depend on the machine's load:
 the load average is printed with them.
@@ -141,7 +147,9 @@ TARGETED = (
 )
 
 
-def run(view: str, rounds: int, steps: int, engine: str | None) -> tuple[list[dict], list[dict], dict]:
+def run(
+    view: str, rounds: int, steps: int, engine: str | None, worker_nice: int | None = None
+) -> tuple[list[dict], list[dict], dict]:
     """``rounds`` timed rounds (after a warm-up) with the 3-D view embedded in the page or off (``none``)."""
     from playwright.sync_api import sync_playwright
 
@@ -153,7 +161,11 @@ def run(view: str, rounds: int, steps: int, engine: str | None) -> tuple[list[di
     on = view == "embedded"
     with (
         LiveServer(
-            pool="process", workers=2, viewer_enabled=on, **({"viewer_port": free_port()} if on else {})
+            pool="process",
+            workers=2,
+            viewer_enabled=on,
+            **({"viewer_port": free_port()} if on else {}),
+            **({"worker_nice": worker_nice} if worker_nice is not None else {}),
         ) as live,
         sync_playwright() as pw,
     ):
@@ -316,10 +328,17 @@ def main() -> None:
         default="both",
         help="the 3-D view embedded in the page, off (the browser's software WebGL out of the figures), or both in turn",
     )
+    ap.add_argument(
+        "--worker-nice",
+        type=int,
+        default=None,
+        help="the workers' niceness (default: the service's, settings.worker_nice): what the walk's priority against "
+        "the browser's software WebGL on the same cores costs",
+    )
     args = ap.parse_args()
     os.environ.setdefault("QUADGAIT_MODEL_DIR", tempfile.mkdtemp(prefix="quadgait-bench-"))
     views = ("embedded", "none") if args.view == "both" else (args.view,)
-    results = [(v, *run(v, args.rounds, args.steps, args.engine)) for v in views]
+    results = [(v, *run(v, args.rounds, args.steps, args.engine, args.worker_nice)) for v in views]
     for view, rows, cpus, info in results:
         report(view, rows, cpus, info, args.steps)
     engine = args.engine or next((info.get("engine") for _v, _r, _c, info in results if info.get("engine")), None)
