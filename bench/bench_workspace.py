@@ -254,8 +254,10 @@ def phase_cpu(engine: str, steps: int, rounds: int) -> dict[str, list[float]]:
     from engine.planning.footsteps import plan_walk
     from engine.planning.timeline import build_timeline
     from engine.robots.registry import load_robot
-    from engine.wholebody.ik import solve_ik
+    from engine.wholebody.ik import build_ik, solve_ik
     from engine.wholebody.pipeline import YAW_COMPENSATION, add_wholebody
+    from engine.wholebody.yaw_moment import yaw_moment
+    from engine.wholebody.zmp import multibody_zmp_of_model
 
     robot = load_robot("talos")
     out: dict[str, list[float]] = {}
@@ -265,7 +267,7 @@ def phase_cpu(engine: str, steps: int, rounds: int) -> dict[str, list[float]]:
         c0 = time.process_time()
         pattern = generate(plan, robot, engine)
         c1 = time.process_time()
-        solve_ik(
+        ik = solve_ik(
             robot,
             pattern.com,
             tl.feet,
@@ -274,17 +276,21 @@ def phase_cpu(engine: str, steps: int, rounds: int) -> dict[str, list[float]]:
             sampling_period=pattern.sampling_period,
         )
         c2 = time.process_time()
-        whole = add_wholebody(pattern, tl, robot)  # the IK again, then the multi-body ZMP and the yaw moment
+        solver = build_ik(robot, YAW_COMPENSATION)  # as add_wholebody computes them
+        mb = multibody_zmp_of_model(solver.reduced, solver.to_reduced(ik.q), pattern.sampling_period)
+        yaw_moment(robot, mb, tl.feet)
         c3 = time.process_time()
-        orjson.dumps(whole.to_json(), option=orjson.OPT_SERIALIZE_NUMPY)
+        whole = add_wholebody(pattern, tl, robot)  # (not timed: the IK again)
         c4 = time.process_time()
+        orjson.dumps(whole.to_json(), option=orjson.OPT_SERIALIZE_NUMPY)
+        c5 = time.process_time()
         if r == 0:
             continue  # warm-up: the robot, the engine's gains, the IK's model
         for name, v in (
             ("engine (CoM, ZMP)", c1 - c0),
             ("whole-body IK", c2 - c1),
-            ("multi-body ZMP + yaw moment", (c3 - c2) - (c2 - c1)),
-            ("pattern JSON (to_json + orjson)", c4 - c3),
+            ("multi-body ZMP + yaw moment", c3 - c2),
+            ("pattern JSON (to_json + orjson)", c5 - c4),
         ):
             out.setdefault(name, []).append(v * 1e3)
     return out
