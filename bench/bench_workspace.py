@@ -1,6 +1,7 @@
 """The workspace page's latency: from the Compute click to the plots drawn and the robot updated in the 3-D view.
 
     .venv/bin/python bench/bench_workspace.py [--rounds N] [--steps 10] [--engine NAME] [--view both|embedded|none]
+        [--worker-nice N]
 
 The service as ``quadgait serve`` runs it (uvicorn, process worker pool), the page in headless Debian
 chromium at 1920x1080. A walk of ``--steps`` steps with the whole body (joints, multi-body ZMP) is computed
@@ -30,6 +31,11 @@ Where the time goes, per round (medians printed):
   the worker processes (the walk), chromium's renderers (the page's JS, plotly, viser's client) and its GPU
   process (software WebGL), playwright's driver and the bench's own thread. CPU time does not depend on
   the machine's load as wall time does.
+
+Each round starts once chromium is idle (the 3-D view's frames of the previous round rendered), as a user's
+click would. After the rounds, the worker's phases are timed as CPU in the bench's own process (the same walk:
+engine, whole-body IK, multi-body ZMP and yaw moment, the pattern's JSON), and the targeted figures are
+printed again beside the target. ``--worker-nice``: the workers' niceness (default: the service's).
 
 Target (issue 13): under 1 s to the plots and the robot. Wall figures depend on the machine's load:
 the load average is printed with them.
@@ -113,6 +119,26 @@ def cpu_by_role() -> dict[str, float]:
     return out
 
 
+def browser_cpu() -> float:
+    """CPU seconds so far of this process's chromium descendants (renderers, GPU process)."""
+    return sum(v for k, v in cpu_by_role().items() if k.startswith("chromium"))
+
+
+def wait_browser_idle(quiet_s: float = 0.4, limit_s: float = 20.0) -> float:
+    """Wait until chromium has used under 5 % of a core for ``quiet_s`` (the 3-D view's frames after the last
+    scene change rendered), at most ``limit_s``; returns the wait [s]. A round then starts as a user's click does,
+    not while the software WebGL still renders the previous walk (its frames would be counted in this one)."""
+    t0 = time.perf_counter()
+    last = browser_cpu()
+    while time.perf_counter() - t0 < limit_s:
+        time.sleep(quiet_s)
+        now = browser_cpu()
+        if now - last < 0.05 * quiet_s:
+            break
+        last = now
+    return time.perf_counter() - t0
+
+
 NAN = float("nan")
 TARGETED = (
     "plots: CoM, ZMP (the engine's pattern)",
@@ -121,7 +147,9 @@ TARGETED = (
 )
 
 
-def run(view: str, rounds: int, steps: int, engine: str | None) -> tuple[list[dict], list[dict], dict]:
+def run(
+    view: str, rounds: int, steps: int, engine: str | None, worker_nice: int | None = None
+) -> tuple[list[dict], list[dict], dict]:
     """``rounds`` timed rounds (after a warm-up) with the 3-D view embedded in the page or off (``none``)."""
     from playwright.sync_api import sync_playwright
 
@@ -133,7 +161,11 @@ def run(view: str, rounds: int, steps: int, engine: str | None) -> tuple[list[di
     on = view == "embedded"
     with (
         LiveServer(
-            pool="process", workers=2, viewer_enabled=on, **({"viewer_port": free_port()} if on else {})
+            pool="process",
+            workers=2,
+            viewer_enabled=on,
+            **({"viewer_port": free_port()} if on else {}),
+            **({"worker_nice": worker_nice} if worker_nice is not None else {}),
         ) as live,
         sync_playwright() as pw,
     ):
@@ -151,6 +183,7 @@ def run(view: str, rounds: int, steps: int, engine: str | None) -> tuple[list[di
         for r in range(rounds + 1):
             pg.fill("input[name=stride]", "0.2" if r % 2 == 0 else "0.22")
             seq = pg.evaluate("window.quadgait.state.seq")
+            wait_browser_idle()
             cpu0 = cpu_by_role()
             t0 = time.perf_counter()
             pg.click("#go")
@@ -195,7 +228,10 @@ def run(view: str, rounds: int, steps: int, engine: str | None) -> tuple[list[di
                 "view: arrays prepared (server)": vt.get("prepare_wall", NAN) * 1e3,
                 "view: scene messages made (server)": vt.get("scene_wall", NAN) * 1e3,
                 "view: browser's round trip": vt.get("received_wall", NAN) * 1e3,
+                "view: arrays prepared, CPU (server thread)": vt.get("prepare_cpu", NAN) * 1e3,
+                "view: scene messages made, CPU (server thread)": vt.get("scene_cpu", NAN) * 1e3,
             }
+            info["engine"] = pg.evaluate("window.quadgait.pattern.engine")
             info["bytes"] = mk.get("bytes")
             rows.append(row)
             cpus.append({k: (cpu1.get(k, 0.0) - cpu0.get(k, 0.0)) * 1e3 for k in cpu1})
@@ -206,6 +242,58 @@ def run(view: str, rounds: int, steps: int, engine: str | None) -> tuple[list[di
             )
         browser.close()
     return rows, cpus, info
+
+
+def phase_cpu(engine: str, steps: int, rounds: int) -> dict[str, list[float]]:
+    """CPU [ms] per phase of the worker's walk, the same walk computed in this process (``time.process_time``,
+    one thread: what the machine's load changes least): the engine, the whole-body IK, the multi-body ZMP and
+    the yaw moment, the pattern's JSON; the stride alternating as the rounds' does."""
+    import orjson
+
+    from engine.generate import generate
+    from engine.planning.footsteps import plan_walk
+    from engine.planning.timeline import build_timeline
+    from engine.robots.registry import load_robot
+    from engine.wholebody.ik import build_ik, solve_ik
+    from engine.wholebody.pipeline import YAW_COMPENSATION, add_wholebody
+    from engine.wholebody.yaw_moment import yaw_moment
+    from engine.wholebody.zmp import multibody_zmp_of_model
+
+    robot = load_robot("talos")
+    out: dict[str, list[float]] = {}
+    for r in range(rounds + 1):
+        plan = plan_walk(robot.params, steps=steps, stride=0.2 if r % 2 == 0 else 0.22)
+        tl = build_timeline(plan, robot.params)
+        c0 = time.process_time()
+        pattern = generate(plan, robot, engine)
+        c1 = time.process_time()
+        ik = solve_ik(
+            robot,
+            pattern.com,
+            tl.feet,
+            footstep_index=tl.footstep_index,
+            yaw_compensation=YAW_COMPENSATION,
+            sampling_period=pattern.sampling_period,
+        )
+        c2 = time.process_time()
+        solver = build_ik(robot, YAW_COMPENSATION)  # as add_wholebody computes them
+        mb = multibody_zmp_of_model(solver.reduced, solver.to_reduced(ik.q), pattern.sampling_period)
+        yaw_moment(robot, mb, tl.feet)
+        c3 = time.process_time()
+        whole = add_wholebody(pattern, tl, robot)  # (not timed: the IK again)
+        c4 = time.process_time()
+        orjson.dumps(whole.to_json(), option=orjson.OPT_SERIALIZE_NUMPY)
+        c5 = time.process_time()
+        if r == 0:
+            continue  # warm-up: the robot, the engine's gains, the IK's model
+        for name, v in (
+            ("engine (CoM, ZMP)", c1 - c0),
+            ("whole-body IK", c2 - c1),
+            ("multi-body ZMP + yaw moment", c3 - c2),
+            ("pattern JSON (to_json + orjson)", c5 - c4),
+        ):
+            out.setdefault(name, []).append(v * 1e3)
+    return out
 
 
 def report(view: str, rows: list[dict], cpus: list[dict], info: dict, steps: int) -> None:
@@ -246,12 +334,36 @@ def main() -> None:
         default="both",
         help="the 3-D view embedded in the page, off (the browser's software WebGL out of the figures), or both in turn",
     )
+    ap.add_argument(
+        "--worker-nice",
+        type=int,
+        default=None,
+        help="the workers' niceness (default: the service's, settings.worker_nice): what the walk's priority against "
+        "the browser's software WebGL on the same cores costs",
+    )
     args = ap.parse_args()
     os.environ.setdefault("QUADGAIT_MODEL_DIR", tempfile.mkdtemp(prefix="quadgait-bench-"))
     views = ("embedded", "none") if args.view == "both" else (args.view,)
-    results = [(v, *run(v, args.rounds, args.steps, args.engine)) for v in views]
+    results = [(v, *run(v, args.rounds, args.steps, args.engine, args.worker_nice)) for v in views]
     for view, rows, cpus, info in results:
         report(view, rows, cpus, info, args.steps)
+    engine = args.engine or next((info.get("engine") for _v, _r, _c, info in results if info.get("engine")), None)
+    if engine:
+        phases = phase_cpu(engine, args.steps, max(args.rounds, 3))
+        print(
+            f"\nworker phases, CPU [ms] (the same {args.steps}-step walk, {engine}, in this process, median of "
+            f"{len(next(iter(phases.values())))}; load average {os.getloadavg()[0]:.2f})"
+        )
+        for name, v in phases.items():
+            print(f"{name:46s} {statistics.median(v):8.0f}")
+    print("\ntargets (issue 13: from the click, under 1 s, medians):")
+    for view, rows, _cpus, _info in results:
+        for name in TARGETED:
+            v = statistics.median([row[name] for row in rows])
+            if not math.isnan(v):
+                print(
+                    f"  [{view}] {name:42s} {v:6.0f} ms   target < {TARGET_MS:.0f} ms: {'met' if v < TARGET_MS else 'NOT met'}"
+                )
     if len(results) == 2:
         (_, emb, cpu_e, _), (_, off, cpu_o, _) = results
         med = lambda rows, k: statistics.median([r[k] for r in rows])  # noqa: E731
