@@ -208,6 +208,9 @@ def merge(dirs: list[str]) -> int:
 
 
 def main(argv: list[str]) -> int:
+    if argv[:1] in (["-h"], ["--help"]):
+        print(__doc__)  # never a run: an unknown first word would otherwise start one over every mutant
+        return 0
     if argv[:1] == ["--count"]:
         return count(argv[1:])
     if argv[:1] == ["--merge"]:
