@@ -8,6 +8,9 @@ ConvergenceError
 OptionError (an engine option beyond   422      same (type "parameter_error"), with "option",
 its declared bound, or the service's)           "bound", "minimum"/"maximum" or "choices", "setting"
 UnknownEngineError                     422      same, with "known": engine names
+EnvelopeError (a plan outside the      422      same (as PlanError: type "plan_error"), with "bound",
+robot's envelope, or the engine's)              "limit", "value", "unit", "footstep", "engine" (the
+                                                engine whose own bound it is, else absent)
 UnknownRobotError                      404      {"detail": msg, "known": robot names}
 RobotUnavailable (a configured robot   503      {"detail": msg, "robot", "reason"} (no server path)
 whose files are missing or broken)
@@ -96,7 +99,7 @@ def _snake(cls: type) -> str:
 
 
 # the answer of each error class: an error is answered as the first class of its MRO listed here
-# (ModelMissing as ModelNotIdentifiedError, OptionError as ParameterError); any other: 500
+# (ModelMissing as ModelNotIdentifiedError, OptionError as ParameterError, EnvelopeError as PlanError); any other: 500
 HTTP: dict[type, Answer] = {
     **{c: Answer(422, _snake(c)) for c in (PlanError, ParameterError, IKError, ConvergenceError, UnknownEngineError)},
     UnknownRobotError: Answer(404),

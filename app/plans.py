@@ -46,17 +46,20 @@ class PlanSpec:
     sampling_period: float  # [s]
     max_samples: int
 
-    def build(self, params: RobotParameters) -> FootstepPlan:
-        """The validated plan for a robot.
+    def build(self, params: RobotParameters, engine: str | None = None) -> FootstepPlan:
+        """The validated plan for a robot (and inside ``engine``'s own envelope on it, when given).
 
         Raises:
-            PlanError: an infeasible plan, or one with more samples than ``max_samples``.
+            PlanError: an infeasible plan, or one with more samples than ``max_samples``
+                (EnvelopeError: outside the robot's envelope or the engine's).
         """
         if self.footsteps is not None:
-            plan = make_plan(self.footsteps, params, self.timing, self.sampling_period)
+            plan = make_plan(self.footsteps, params, self.timing, self.sampling_period, engine=engine)
         else:
             w = self.walk
-            plan = plan_walk(params, w.steps, w.stride, w.width, w.turn, w.lateral, self.timing, self.sampling_period)
+            plan = plan_walk(
+                params, w.steps, w.stride, w.width, w.turn, w.lateral, self.timing, self.sampling_period, engine=engine
+            )
         n = plan.n_samples()
         if n > self.max_samples:
             raise PlanError(

@@ -474,7 +474,13 @@ class RobotOut(BaseModel):
     step_height: float = Field(description="swing foot height [m]")
     sole: SoleOut
     step_limits: dict[str, float | None] = Field(description="engine.robots.params.StepLimits [m], [rad]")
-    envelope: dict[str, float] = Field(description="engine.robots.params.Envelope [s], [m/s], [rad/s]")
+    envelope: dict[str, float | None] = Field(
+        description="engine.robots.params.Envelope [s], [m/s], [rad/s] (null: not bounded), every engine's"
+    )
+    engine_envelopes: dict[str, dict[str, float]] = Field(
+        description="engines' own narrower bounds on this robot (the robot file's [envelope.<engine>]), by engine; "
+        "a plan beyond one is refused for that engine only (422 plan_error naming the bound and the engine)"
+    )
     max_samples: int
     joint_names: list[str]
     quadratic_model: QuadraticModelStatus

@@ -61,8 +61,8 @@ class Prepared:
 
     @cached_property
     def plan(self) -> FootstepPlan:
-        """The validated plan (PlanError if it is not feasible)."""
-        return self.spec.build(self.params)
+        """The validated plan, inside the engine's own envelope too (PlanError if it is not feasible)."""
+        return self.spec.build(self.params, self.engine)
 
     @property
     def sampling_period(self) -> float:

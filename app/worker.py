@@ -264,7 +264,7 @@ def compute_walk(
     def work() -> bytes:
         _started(seq)
         robot = _robot(robot_key, paths)
-        walk = plan.build(robot.params) if isinstance(plan, PlanSpec) else plan
+        walk = plan.build(robot.params, engine) if isinstance(plan, PlanSpec) else plan
         target = robot if include else robot.params
         pattern = generate(
             walk,

@@ -46,7 +46,7 @@ from bench_engines import MODELS  # the shipped models and the user's (HRP-4C's)
 from bench_simulation import blame  # pattern or servo: the same pattern with better servos
 from common import HRP4C_DIR, bench_robot, write_section
 from engine.engines import ENGINES
-from engine.errors import EngineError
+from engine.errors import EngineError, EnvelopeError
 from engine.generate import generate
 from engine.models.walk_frame import WalkFrame, walk_frame
 from engine.planning import feasibility
@@ -97,9 +97,16 @@ def run_case(
 ) -> dict:
     row = {"robot": robot.name, "engine": engine, "family": family, "plan": describe(cmd, timing)}
     try:
-        plan = plan_walk(robot.params, timing=timing, **cmd)
+        # planned for the engine: a plan past the engine's own envelope on this robot is refused, as the service does
+        plan = plan_walk(robot.params, timing=timing, **cmd, engine=engine)
         pattern = generate(plan, robot, engine, options=options, include={"joints", "multibody"}, models=MODELS)
         pattern = add_simulation(pattern, robot)
+    except EnvelopeError as exc:
+        if exc.engine is None:
+            raise  # the robot's own envelope: the bench's families lie inside it
+        row["refused"] = refused(exc)
+        print(f"{robot.name:6s} {engine:10s} {family:14s} refused ({row['refused']})", flush=True)
+        return row
     except EngineError as exc:
         row["error"] = exc.message
         print(f"{robot.name:6s} {engine:10s} {family:14s} no pattern: {exc.message}", flush=True)
@@ -146,6 +153,14 @@ def run_case(
     return row
 
 
+def refused(exc: EnvelopeError) -> str:
+    """The bound of an engine's own envelope a plan is refused by, and the plan's figure."""
+    return (
+        f"bound {exc.bound} = {exc.limit:g} {exc.unit} of {exc.engine} on this robot; "
+        f"footsteps[{exc.footstep}] at {exc.value:.3f} {exc.unit}"
+    )
+
+
 def fmt(v, scale: float = 1.0, digits: int = 1) -> str:
     return "-" if v is None else f"{v * scale:.{digits}f}"
 
@@ -168,9 +183,12 @@ def targets(rows: list[dict]) -> list[str]:
     for robot, fam in keys:
         got = {r["engine"]: r for r in rows if r["robot"] == robot and r["family"] == fam}
         ct = got.get("cart_table")
-        ct_max = ct["mb_max"] if ct is not None and "error" not in ct else None
+        ct_max = ct["mb_max"] if ct is not None and "mb_max" in ct else None
         for e, r in got.items():
             head = f"| {robot} | {fam} | {e} |"
+            if "refused" in r:
+                out.append(f"{head} refused ({r['refused']}) | | | | | |")
+                continue
             if "error" in r:
                 out.append(f"{head} no pattern ({r['error']}) | | | | | |")
                 continue
@@ -194,6 +212,11 @@ def verdict_lines(rows: list[dict]) -> list[str]:
     out = []
     for line in targets(rows)[2:]:
         cells = [c.strip() for c in line.strip("|").split("|")]
+        if cells[3].startswith("refused"):
+            continue  # outside this engine's own envelope on the robot: refused, as the service does, not a miss
+        if not cells[8]:  # no pattern: nothing to split
+            out.append(f"- {cells[0]}, {cells[1]}, {cells[2]}: {cells[3]}")
+            continue
         missed = [f"walked: {cells[3]}"] if cells[3] != "yes" else []
         missed += [name for i, name in ((6, "<= 15 mm"), (7, "<= half the cart-table's")) if cells[i] == "NOT met"]
         if missed:
@@ -246,10 +269,16 @@ def edge(robot, rows: list[dict], fams: dict) -> list[dict]:
 def edge_lines(rows: list[dict]) -> list[str]:
     out = []
     for r in rows:
-        what = "no pattern: " + r["error"] if "error" in r else r["verdict"] + (f" ({r['why']})" if r["why"] else "")
+        what = (
+            "refused: " + r["refused"]
+            if "refused" in r
+            else "no pattern: " + r["error"]
+            if "error" in r
+            else r["verdict"] + (f" ({r['why']})" if r["why"] else "")
+        )
         fig = (
             ""
-            if "error" in r
+            if "mb_max" not in r
             else f", multi-body error max {r['mb_max'] * 1e3:.1f} mm, margin {r['margin'] * 1e3:.1f} mm"
         )
         out.append(f"- {r['robot']} {r['engine']}, {r['family']} at {r['variant']} ({r['plan']}): {what}{fig}")
@@ -315,6 +344,12 @@ def envelope_lines(robot) -> list[str]:
         f"apart (foot spacing {p.foot_spacing:.3f} m; clearance {lim.clearance} m), {lim.max_yaw} rad a step; single support >= "
         f"{env.min_single_support} s, double >= {env.min_double_support} s; speeds up to {env.max_forward_speed} m/s forward, "
         f"{env.max_backward_speed} m/s back, {env.max_lateral_speed} m/s sideways, {env.max_turn_rate} rad/s turning"
+        + "".join(
+            f"; {e.engine} only: "
+            + ", ".join(f"{k} {v:g}" for k, v in e.stated().items())
+            + " (its own bound, tools/envelope_sweep.py)"
+            for e in env.engines
+        )
     ]
 
 
@@ -326,6 +361,9 @@ def table(rows: list[dict]) -> list[str]:
     ]
     for r in rows:
         head = f"| {r['robot']} | {r['family']} ({r['plan']}) | {r['engine']} |"
+        if "refused" in r:
+            out.append(f"{head} refused ({r['refused']}) | | | | | | |")
+            continue
         if "error" in r:
             out.append(f"{head} no pattern: {r['error']} | | | | | | |")
             continue

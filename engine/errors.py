@@ -60,11 +60,46 @@ class PlanError(EngineError):
         footstep: index of the offending footstep in the plan, or None.
     """
 
-    EVIDENCE_IF_SET = ("footstep",)
+    EVIDENCE_IF_SET: tuple[str, ...] = ("footstep",)
 
     def __init__(self, message: str, *, field: str | None = None, footstep: int | None = None) -> None:
         super().__init__(message, field=field)
         self.footstep = footstep
+
+
+class EnvelopeError(PlanError):
+    """A plan outside the walking envelope (engine.planning.feasibility.check_envelope): the robot's, or the
+    narrower one of the engine chosen to walk it (engine.robots.params.EngineEnvelope).
+
+    Attributes:
+        bound: the envelope's bound exceeded (``max_forward_speed``, ``min_single_support``, ...).
+        limit: its value [m/s], [rad/s] or [s].
+        value: the plan's [same unit].
+        unit: the unit of both.
+        engine: the engine whose own bound it is, or None (the robot's envelope: every engine's).
+    """
+
+    EVIDENCE = ("bound", "limit", "value", "unit")
+    EVIDENCE_IF_SET = ("footstep", "engine")
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        bound: str,
+        limit: float,
+        value: float,
+        unit: str,
+        field: str | None = None,
+        footstep: int | None = None,
+        engine: str | None = None,
+    ) -> None:
+        super().__init__(message, field=field, footstep=footstep)
+        self.bound = bound
+        self.limit = limit
+        self.value = value
+        self.unit = unit
+        self.engine = engine
 
 
 class ParameterError(EngineError):
@@ -246,7 +281,7 @@ class IKError(EngineError):
     """
 
     EVIDENCE = ("sample", "residual")
-    EVIDENCE_IF_SET = ("footstep",)
+    EVIDENCE_IF_SET: tuple[str, ...] = ("footstep",)
 
     def __init__(self, message: str, *, sample: int, residual: float, footstep: int | None = None) -> None:
         super().__init__(message, field="footsteps" if footstep is not None else None)

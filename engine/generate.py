@@ -137,7 +137,7 @@ def generate(
     options = eng.make_options(options)  # before the model: an unknown option is the first error
     stored = _model_for(eng, params, plan.sampling_period, model, models, model_class)
     t0 = time.perf_counter()
-    validate_plan(plan, params)
+    validate_plan(plan, params, engine)  # the engine's own envelope too (a robot file's [envelope.<engine>])
     timeline = build_timeline(plan, params)
     what = describe_model(stored.model if stored else None, stored.info.to_json() if stored else None)
     try:

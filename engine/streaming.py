@@ -94,7 +94,8 @@ class OnlineSession:
         self.params = params
         self.stepper = stepper
         self._names = (engine, model)
-        self.plan = make_plan(plan.footsteps, params, plan.timing, plan.sampling_period)
+        # the engine's own envelope too (a name that is no engine's, the default, checks the robot's only)
+        self.plan = make_plan(plan.footsteps, params, plan.timing, plan.sampling_period, engine=engine)
         self.timeline: Timeline = build_timeline(self.plan, params)
         self._frame = self._frame_of(self.timeline)
         self.replans: list[int] = []  # from_k of every replan
@@ -227,7 +228,7 @@ class OnlineSession:
                     field=f"footsteps[{i}]",
                     footstep=i,
                 )
-        plan = make_plan(footsteps, self.params, self.plan.timing, self.plan.sampling_period)
+        plan = make_plan(footsteps, self.params, self.plan.timing, self.plan.sampling_period, engine=self._names[0])
         timeline = build_timeline(plan, self.params)
         n = timeline.n_samples
         if n <= self.k:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.errors import PlanError
+from engine.errors import EnvelopeError, PlanError
 from engine.geometry import wrap_angle
 from engine.robots.params import RobotParameters
 
@@ -158,45 +158,109 @@ def check_soles(footsteps, robot: RobotParameters) -> None:
     )
 
 
-def check_envelope(footsteps, timing, robot: RobotParameters) -> None:
-    """Refuse a plan outside the robot's walking envelope (timing and speeds).
+def foot_speeds(footsteps, timing) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each foot's speed from its previous footstep, over the two step periods 2 (T_ss + T_ds) between them.
 
-    Raises:
-        PlanError: naming the timing field or the footstep, and the bound.
+    Returns:
+        (forward [m/s], sideways [m/s], turn rate [rad/s]) of footsteps 2.. (len - 2,), in the
+        frame of the foot's previous footstep (forward positive, sideways positive to its left).
     """
-    env = robot.envelope
-    n_steps = len(footsteps) - 2
-    if n_steps >= 1 and timing.single_support < env.min_single_support - 1e-12:
-        raise PlanError(
-            f"timing.single_support = {timing.single_support} s is shorter than the {env.min_single_support} s of the robot's envelope",
-            field="timing.single_support",
-        )
-    if n_steps >= 2 and timing.double_support < env.min_double_support - 1e-12:
-        raise PlanError(
-            f"timing.double_support = {timing.double_support} s is shorter than the {env.min_double_support} s of the robot's envelope",
-            field="timing.double_support",
-        )
-    if n_steps < 1:
-        return
-    period = 2.0 * (timing.single_support + timing.double_support)  # between two footsteps of one foot
-    arr = np.array([(f.x, f.y, f.yaw) for f in footsteps])
+    period = 2.0 * (timing.single_support + timing.double_support)
+    arr = np.array([(f.x, f.y, f.yaw) for f in footsteps]).reshape(-1, 3)
     a, b = arr[:-2], arr[2:]
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
     dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
-    fwd, lat = (c * dx + s * dy) / period, (-s * dx + c * dy) / period
-    turn = wrap_angle(b[:, 2] - a[:, 2]) / period
-    for values, bound, what, unit in (
-        (fwd, env.max_forward_speed, "forward", "m/s"),
-        (-fwd, env.max_backward_speed, "backward", "m/s"),
-        (np.abs(lat), env.max_lateral_speed, "sideways", "m/s"),
-        (np.abs(turn), env.max_turn_rate, "turning", "rad/s"),
+    return (c * dx + s * dy) / period, (-s * dx + c * dy) / period, wrap_angle(b[:, 2] - a[:, 2]) / period
+
+
+def swing_speeds(footsteps, timing) -> np.ndarray:
+    """Each swing foot's mean horizontal speed: the distance between its two footsteps over the single support [m/s], (len - 2,).
+
+    What the cart-table model leaves out grows with it: the swing leg's angular momentum
+    (docs/results.md, "envelope-cart-table"), so an engine's envelope may bound it (``max_swing_speed``).
+    """
+    arr = np.array([(f.x, f.y) for f in footsteps]).reshape(-1, 2)
+    return np.hypot(*(arr[2:] - arr[:-2]).T) / timing.single_support
+
+
+def check_envelope(footsteps, timing, robot: RobotParameters, engine: str | None = None) -> None:
+    """Refuse a plan outside the robot's walking envelope (timing and speeds), narrowed by ``engine``'s own bounds.
+
+    Args:
+        footsteps, timing: the plan's.
+        robot: ``envelope`` (and its ``engines``' bounds).
+        engine: the engine that will walk the plan; None: the robot's envelope only (the planner,
+            before an engine is chosen).
+
+    Raises:
+        EnvelopeError: naming the timing field or the footstep, the value, the bound and, when the
+            bound is the engine's own, the engine (and the engines that are not bound by it).
+    """
+    robot_env = robot.envelope
+    env = robot_env.for_engine(engine)
+    own = robot_env.engine_bounds(engine)
+    stated = own.stated() if own else {}
+
+    def whose(name: str) -> tuple[str | None, str]:
+        # the engine's bound only where it narrows the robot's: then the message names the engine and the
+        # engines the robot's file does not narrow there (the plan may be walked by one of them)
+        if name in stated and stated[name] != getattr(robot_env, name):
+            from engine.engines import ENGINES  # at call time: engine.engines imports the planner
+
+            narrowed = {
+                e.engine
+                for e in robot_env.engines
+                if e.stated().get(name, getattr(robot_env, name)) != getattr(robot_env, name)
+            }
+            free = [e for e in ENGINES if e not in narrowed]
+            hint = f"; {', '.join(free)} {'are' if len(free) > 1 else 'is'} not bound by it" if free else ""
+            return engine, f"the {engine} engine's envelope on this robot{hint}"
+        return None, "the robot's envelope"
+
+    n_steps = len(footsteps) - 2
+    for name, field, n_min in (
+        ("min_single_support", "single_support", 1),
+        ("min_double_support", "double_support", 2),
     ):
+        value, bound = getattr(timing, field), getattr(env, name)
+        if n_steps >= n_min and value < bound - 1e-12:
+            by, where = whose(name)
+            raise EnvelopeError(
+                f"timing.{field} = {value} s is shorter than the {bound} s of {where}",
+                field=f"timing.{field}",
+                bound=name,
+                limit=bound,
+                value=value,
+                unit="s",
+                engine=by,
+            )
+    if n_steps < 1:
+        return
+    period = 2.0 * (timing.single_support + timing.double_support)  # between two footsteps of one foot
+    fwd, lat, turn = foot_speeds(footsteps, timing)
+    checks = [
+        (fwd, "max_forward_speed", "walks forward", "m/s", f"two step periods, {period:.2f} s"),
+        (-fwd, "max_backward_speed", "walks backward", "m/s", f"two step periods, {period:.2f} s"),
+        (np.abs(lat), "max_lateral_speed", "walks sideways", "m/s", f"two step periods, {period:.2f} s"),
+        (np.abs(turn), "max_turn_rate", "walks turning", "rad/s", f"two step periods, {period:.2f} s"),
+    ]
+    if env.max_swing_speed is not None:
+        swing = swing_speeds(footsteps, timing)
+        checks.append((swing, "max_swing_speed", "swings", "m/s", f"its single support, {timing.single_support:g} s"))
+    for values, name, what, unit, over_what in checks:
+        bound = getattr(env, name)
         over = np.flatnonzero(values > bound + 1e-9)
         if over.size:
             k = int(over[0]) + 2
-            raise PlanError(
-                f"footsteps[{k}] walks {what} at {values[over[0]]:.3f} {unit} (its foot's move from footsteps[{k - 2}] over"
-                f" two step periods, {period:.2f} s), faster than the {bound} {unit} of the robot's envelope",
+            by, where = whose(name)
+            raise EnvelopeError(
+                f"footsteps[{k}] {what} at {values[over[0]]:.3f} {unit} (its foot's move from footsteps[{k - 2}] over"
+                f" {over_what}), faster than the {bound} {unit} ({name}) of {where}",
                 field=f"footsteps[{k}]",
                 footstep=k,
+                bound=name,
+                limit=bound,
+                value=float(values[over[0]]),
+                unit=unit,
+                engine=by,
             )

@@ -170,8 +170,9 @@ def _relative(prev: Footstep, f: Footstep) -> tuple[float, float, float]:
     return fwd, lat, float(wrap_angle(f.yaw - prev.yaw))
 
 
-def validate_plan(plan: FootstepPlan, robot: RobotParameters) -> FootstepPlan:
-    """Check a plan against the robot's limits; returns it unchanged or raises PlanError.
+def validate_plan(plan: FootstepPlan, robot: RobotParameters, engine: str | None = None) -> FootstepPlan:
+    """Check a plan against the robot's limits (and ``engine``'s own envelope, when it is known and the
+    robot states one); returns it unchanged or raises PlanError (EnvelopeError for the envelope).
 
     Checks: at least the two starting footsteps, one of each side; sides alternate; every
     number finite; each footstep within the step limits of the previous one (forward,
@@ -274,7 +275,7 @@ def validate_plan(plan: FootstepPlan, robot: RobotParameters) -> FootstepPlan:
                     f"{what} is {travel:.3f} m from the same foot's previous footstep", field=what, footstep=i
                 )
     feasibility.check_soles(fs, robot)
-    feasibility.check_envelope(fs, t, robot)
+    feasibility.check_envelope(fs, t, robot, engine)
     n = plan.n_samples()
     if n > robot.max_samples:
         raise PlanError(f"the plan has {n} samples, more than the limit of {robot.max_samples}", field="footsteps")
@@ -286,10 +287,13 @@ def make_plan(
     robot: RobotParameters,
     timing: Timing | None = None,
     sampling_period: float = 0.005,
+    *,
+    engine: str | None = None,
 ) -> FootstepPlan:
-    """A validated plan from footsteps (the first two being the starting feet)."""
+    """A validated plan from footsteps (the first two being the starting feet); ``engine``: the one that
+    will walk it, whose own envelope on the robot is checked too (None: the robot's envelope only)."""
     plan = FootstepPlan(tuple(footsteps), timing or Timing(), sampling_period)
-    return validate_plan(plan, robot)
+    return validate_plan(plan, robot, engine)
 
 
 def centre_line_foot(side: str, cx: float, cy: float, heading: float, width: float) -> Footstep:
@@ -411,6 +415,8 @@ def plan_walk(
     timing: Timing | None = None,
     sampling_period: float = 0.005,
     start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    *,
+    engine: str | None = None,
 ) -> FootstepPlan:
     """The footstep plan of a walk command.
 
@@ -434,6 +440,8 @@ def plan_walk(
         timing: phase durations.
         sampling_period: Ts [s].
         start: (x [m], y [m], heading [rad]) of the centre line at the start.
+        engine: the engine that will walk the plan: its own envelope on the robot is checked
+            too (engine.robots.params.EngineEnvelope); None: the robot's envelope only.
     """
     stride, width, turn, lateral = check_walk_command(robot, steps, stride, width, turn, lateral)
     x0, y0, h0 = (_finite(v, "walk.start") for v in start)
@@ -444,4 +452,4 @@ def plan_walk(
     # the foot that moves first starts the list (sides alternate from there)
     fs = [centre_line_foot(first, x0, y0, h0, width), centre_line_foot(other, x0, y0, h0, width)]
     fs += walk_centre_line(first, x0, y0, h0, steps, stride, width, turn, lateral, robot, {first: fs[0], other: fs[1]})
-    return make_plan(fs, robot, timing, sampling_period)
+    return make_plan(fs, robot, timing, sampling_period, engine=engine)

@@ -183,8 +183,9 @@ class DerivedRobot:
                 continue  # derived from the sole and the clearance by the loader
             lines.append(f"{f.name} = {v:.4f}{comment(f'step_limits.{f.name}')}")
         lines += ["", f"[envelope]{comment('envelope')}"]
-        for f in dataclasses.fields(Envelope):
-            lines.append(f"{f.name} = {getattr(self.envelope, f.name):.4f}")
+        for name, v in self.envelope.bounds().items():
+            if v is not None:  # an unbounded one (max_swing_speed) is left out: the loader's default
+                lines.append(f"{name} = {v:.4f}")
         lines += ["", "[posture]"]
         if self.torso_frame is not None:
             lines.append(f"torso_frame = {_toml_str(self.torso_frame)}{comment('posture.torso_frame')}")

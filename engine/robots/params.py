@@ -74,6 +74,58 @@ class StepLimits:
     clearance: float = 0.01  # [m]
 
 
+ENVELOPE_BOUNDS = (
+    "min_single_support",
+    "min_double_support",
+    "max_forward_speed",
+    "max_backward_speed",
+    "max_lateral_speed",
+    "max_turn_rate",
+    "max_swing_speed",
+)
+
+
+@dataclass(frozen=True)
+class EngineEnvelope:
+    """One engine's own bounds inside the robot's envelope: where that engine's pattern stops holding before
+    the others' do (a robot file's ``[envelope.<engine>]`` table).
+
+    Each bound None is the robot's; a stated one may only narrow the envelope (a shorter speed,
+    a longer phase): the robot's envelope is every engine's. Measured, not guessed:
+    ``tools/envelope_sweep.py`` (the multi-body ZMP's margin in the support polygon).
+
+    Attributes:
+        engine: the engine's name (engine.engines.ENGINES).
+        min_single_support, min_double_support: shortest phases [s].
+        max_forward_speed, max_backward_speed, max_lateral_speed: fastest walks [m/s].
+        max_turn_rate: fastest turn [rad/s].
+        max_swing_speed: fastest swing foot: the distance between a foot's two footsteps over the
+            single support [m/s] (engine.planning.feasibility.swing_speeds).
+    """
+
+    engine: str
+    min_single_support: float | None = None  # [s]
+    min_double_support: float | None = None  # [s]
+    max_forward_speed: float | None = None  # [m/s]
+    max_backward_speed: float | None = None  # [m/s]
+    max_lateral_speed: float | None = None  # [m/s]
+    max_turn_rate: float | None = None  # [rad/s]
+    max_swing_speed: float | None = None  # [m/s]
+
+    def __post_init__(self) -> None:
+        for name in ENVELOPE_BOUNDS:
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
+                raise ParameterError(
+                    f"envelope.{self.engine}.{name} must be a positive finite number, got {v!r}",
+                    field=f"envelope.{self.engine}.{name}",
+                )
+
+    def stated(self) -> dict[str, float]:
+        """The bounds this engine states (name -> value)."""
+        return {n: v for n in ENVELOPE_BOUNDS if (v := getattr(self, n)) is not None}
+
+
 @dataclass(frozen=True)
 class Envelope:
     """The walking envelope: the timing and speeds inside which every engine's pattern walks.
@@ -90,6 +142,9 @@ class Envelope:
         max_backward_speed: fastest backward walk [m/s].
         max_lateral_speed: fastest sideways walk [m/s].
         max_turn_rate: fastest turn [rad/s].
+        max_swing_speed: fastest swing foot, the distance between a foot's two footsteps over the
+            single support [m/s]; None: not bounded beyond what the step limits and the timing give.
+        engines: engines' own narrower bounds (:class:`EngineEnvelope`, one per engine); none by default.
     """
 
     # TALOS walks 0.3 m steps, 0.1 m sideways steps and 0.3 rad turns at 0.6 s / 0.1 s under every
@@ -101,14 +156,45 @@ class Envelope:
     max_backward_speed: float = 0.22  # [m/s] 0.15 m steps
     max_lateral_speed: float = 0.072  # [m/s] 0.1 m sideways steps (the walk moves one every two steps)
     max_turn_rate: float = 0.22  # [rad/s] 0.3 rad turning steps
+    max_swing_speed: float | None = None  # [m/s]
+    engines: tuple[EngineEnvelope, ...] = ()
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
+        for name in ENVELOPE_BOUNDS:
+            v = getattr(self, name)
+            if v is None and name == "max_swing_speed":
+                continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
                 raise ParameterError(
-                    f"envelope.{f.name} must be a positive finite number, got {v!r}", field=f"envelope.{f.name}"
+                    f"envelope.{name} must be a positive finite number, got {v!r}", field=f"envelope.{name}"
                 )
+        seen: set[str] = set()
+        for e in self.engines:
+            if e.engine in seen:
+                raise ParameterError(f"envelope.{e.engine} is stated twice", field=f"envelope.{e.engine}")
+            seen.add(e.engine)
+            for name, v in e.stated().items():
+                own = getattr(self, name)
+                # a bound that widened the robot's would promise what no measurement behind the robot's covers
+                if own is not None and ((v < own) if name.startswith("min_") else (v > own)):
+                    raise ParameterError(
+                        f"envelope.{e.engine}.{name} = {v} is outside the robot's envelope ({name} = {own}):"
+                        " an engine's bound may only narrow it",
+                        field=f"envelope.{e.engine}.{name}",
+                    )
+
+    def bounds(self) -> dict[str, float | None]:
+        """The robot's bounds, every engine's (name -> value; None: not bounded)."""
+        return {n: getattr(self, n) for n in ENVELOPE_BOUNDS}
+
+    def engine_bounds(self, engine: str | None) -> EngineEnvelope | None:
+        """The engine's own bounds, None when it states none (or ``engine`` is None)."""
+        return next((e for e in self.engines if e.engine == engine), None)
+
+    def for_engine(self, engine: str | None) -> Envelope:
+        """The envelope ``engine`` walks in: the robot's, narrowed by the engine's own bounds (no ``engines``)."""
+        own = self.engine_bounds(engine)
+        return dataclasses.replace(self, engines=(), **(own.stated() if own else {}))
 
 
 def min_lateral_of(sole: SoleRectangle, clearance: float) -> float:

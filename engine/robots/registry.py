@@ -36,6 +36,8 @@ A robot file (``robots/NAME.toml``; relative paths are relative to the file)::
     [envelope]                                  # optional, Envelope fields (TALOS's by default)
     min_single_support = 0.6                    # [s]; also min_double_support [s], max_forward_speed,
     max_turn_rate = 0.2                         # max_backward_speed, max_lateral_speed [m/s] [rad/s]
+    [envelope.cart_table]                       # optional: one engine's own narrower bounds (the same
+    max_swing_speed = 0.75                      # fields, and max_swing_speed [m/s]; EngineEnvelope)
     [posture]
     torso_frame = "CHEST_Y_LINK"                # optional: checked upright in the rest posture
     bend = { L_HIP_P = -0.4, L_KNEE_P = 0.8 }   # reference half-sitting joint angles [rad]
@@ -60,7 +62,15 @@ import numpy as np
 import pinocchio as pin
 
 from engine.errors import EngineError, RobotError, UnknownRobotError
-from engine.robots.params import TALOS, Envelope, RobotParameters, SoleRectangle, StepLimits
+from engine.robots.params import (
+    ENVELOPE_BOUNDS,
+    TALOS,
+    EngineEnvelope,
+    Envelope,
+    RobotParameters,
+    SoleRectangle,
+    StepLimits,
+)
 from engine.robots.robot import Robot
 from engine.wholebody.ik import LegIK
 
@@ -242,6 +252,32 @@ def _number(value, dotted: str, where: str) -> float:
     return float(value)
 
 
+def _envelope(doc: Mapping, where: str) -> Envelope:
+    """The [envelope] table: the robot's bounds, and a sub-table per engine that narrows them ([envelope.cart_table])."""
+    from engine.engines import ENGINES  # here: the engines import the planner, which imports this package
+
+    known = set(ENVELOPE_BOUNDS)
+    own = {k: v for k, v in doc.items() if not isinstance(v, dict)}
+    tables = {k: v for k, v in doc.items() if isinstance(v, dict)}
+    unknown = set(own) - known
+    if unknown:
+        raise RobotError(f"robot file {where!r}: unknown envelope keys {sorted(unknown)}", field="envelope")
+    engines = []
+    for name, table in tables.items():
+        if name not in ENGINES:
+            raise RobotError(
+                f"robot file {where!r}: [envelope.{name}] names no engine (known: {', '.join(ENGINES)})",
+                field=f"envelope.{name}",
+            )
+        bad = set(table) - known
+        if bad:
+            raise RobotError(
+                f"robot file {where!r}: unknown envelope.{name} keys {sorted(bad)}", field=f"envelope.{name}"
+            )
+        engines.append(EngineEnvelope(name, **{k: _number(v, f"envelope.{name}.{k}", where) for k, v in table.items()}))
+    return Envelope(**{k: _number(v, f"envelope.{k}", where) for k, v in own.items()}, engines=tuple(engines))
+
+
 def _read_robot_file(path: Path) -> _Spec:
     try:
         with path.open("rb") as fh:
@@ -326,11 +362,7 @@ def _read_robot_file(path: Path) -> _Spec:
     envelope_doc = table("envelope", False)
     try:
         limits = StepLimits(**{k: _number(v, f"step_limits.{k}", where) for k, v in limits_doc.items()})
-        known = {f.name for f in dataclasses.fields(Envelope)}
-        unknown = set(envelope_doc) - known
-        if unknown:
-            raise RobotError(f"robot file {where!r}: unknown envelope keys {sorted(unknown)}", field="envelope")
-        envelope = Envelope(**{k: _number(v, f"envelope.{k}", where) for k, v in envelope_doc.items()})
+        envelope = _envelope(envelope_doc, where)
     except RobotError:
         raise
     except EngineError as exc:
