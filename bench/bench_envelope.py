@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import statistics
 import time
 
@@ -105,6 +106,20 @@ def run_case(
         if exc.engine is None:
             raise  # the robot's own envelope: the bench's families lie inside it
         row["refused"] = refused(exc)
+        # the step scale that brings the plan to the bound (speeds and swings scale with the steps)
+        row["to_bound"] = math.floor(exc.limit / exc.value * 1e3) / 1e3
+        # the pattern it would have given (its multi-body ZMP only): why the bound is there, and the cart-table
+        # figure the quadratic engines' "half the cart-table's" target is measured against on the same plan
+        env = robot.params.envelope
+        unbound = dataclasses.replace(env, engines=tuple(e for e in env.engines if e.engine != engine))
+        free = dataclasses.replace(robot, params=dataclasses.replace(robot.params, envelope=unbound))
+        plan = plan_walk(free.params, timing=timing, **cmd)
+        m = generate(plan, free, engine, options=options, include={"multibody"}, models=MODELS).metrics
+        row["unrefused"] = dict(mb_max=m["multibody_zmp_error_max"], margin=m["multibody_support_margin_min"])
+        row["refused"] += (
+            f"; its pattern, were it not refused: multi-body error max {m['multibody_zmp_error_max'] * 1e3:.1f} mm, "
+            f"margin {m['multibody_support_margin_min'] * 1e3:.1f} mm"
+        )
         print(f"{robot.name:6s} {engine:10s} {family:14s} refused ({row['refused']})", flush=True)
         return row
     except EngineError as exc:
@@ -183,7 +198,15 @@ def targets(rows: list[dict]) -> list[str]:
     for robot, fam in keys:
         got = {r["engine"]: r for r in rows if r["robot"] == robot and r["family"] == fam}
         ct = got.get("cart_table")
-        ct_max = ct["mb_max"] if ct is not None and "mb_max" in ct else None
+        ct_max = (
+            None
+            if ct is None
+            else ct["mb_max"]
+            if "mb_max" in ct
+            else ct["unrefused"]["mb_max"]
+            if "unrefused" in ct
+            else None
+        )
         for e, r in got.items():
             head = f"| {robot} | {fam} | {e} |"
             if "refused" in r:
@@ -243,8 +266,9 @@ SLOWER = (Timing(single_support=0.7, double_support=0.15), Timing(single_support
 
 
 def edge(robot, rows: list[dict], fams: dict) -> list[dict]:
-    """Where a family's pattern did not walk: shorter steps (3/4, 1/2; same timing), then the
-    full steps at slower timing (0.7 s / 0.15 s, 0.8 s / 0.2 s), each until one walks.
+    """Where a family's pattern did not walk (or its plan was refused by the engine's own bound: first its
+    steps scaled to that bound): shorter steps (3/4, 1/2; same timing), then the full steps at slower
+    timing (0.7 s / 0.15 s, 0.8 s / 0.2 s), each until one walks.
 
     The rows say where the edge of the measured envelope lies for that engine.
     """
@@ -253,8 +277,14 @@ def edge(robot, rows: list[dict], fams: dict) -> list[dict]:
         if r["robot"] != robot.name or r.get("verdict") == "walked":
             continue
         cmd, timing = fams[r["family"]]
+        # a plan refused by the engine's own bound: first its steps scaled to just inside the bound
+        at_bound = (
+            [(scaled(cmd, r["to_bound"]), timing, f"its own bound ({r['to_bound']:g} of its steps)")]
+            if "to_bound" in r
+            else []
+        )
         for variants in (
-            [(scaled(cmd, a), timing, f"{a:g} of its steps") for a in EDGE_FRACTIONS],
+            at_bound + [(scaled(cmd, a), timing, f"{a:g} of its steps") for a in EDGE_FRACTIONS],
             [(cmd, t, "its steps, slower") for t in SLOWER if t.single_support > timing.single_support],
         ):
             for c, t, what in variants:
@@ -466,7 +496,9 @@ def main() -> None:
             "",
             *verdict_lines(rows),
             "",
-            "What the product does where the multi-body ZMP leaves the support polygon: it flags the pattern (its `flags`, "
+            "What the product does where the multi-body ZMP leaves the support polygon: where the robot file states the "
+            "engine's own bound there ([envelope.<engine>], measured by tools/envelope_sweep.py) it refuses the plan for that "
+            "engine (422 naming the bound: the 'refused' rows); elsewhere it flags the pattern (its `flags`, "
             "engine.wholebody.pipeline.support_flags) and does not refuse it; the simulation's verdict says whether it walks:",
             "",
             *(
@@ -482,7 +514,8 @@ def main() -> None:
                 or ["- (every pattern walked)"]
             ),
             "",
-            "Where a pattern did not walk, the same family with shorter steps (3/4, then 1/2 of them; same timing), then with "
+            "Where a pattern did not walk (or its plan was refused by the engine's own bound: first its steps scaled to just "
+            "inside that bound), the same family with shorter steps (3/4, then 1/2 of them; same timing), then with "
             "its steps at slower timing (0.7 s / 0.15 s, then 0.8 s / 0.2 s):",
             "",
             *(edge_lines(edges) or ["- (every pattern walked)"]),
