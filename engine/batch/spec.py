@@ -378,7 +378,13 @@ def _body_task(i: int, body: dict, params) -> WalkTask:
     plan, error = None, None
     try:
         if "footsteps" in body:
-            plan = make_plan(footsteps_from_json(body["footsteps"]), params, timing, ts)
+            plan = make_plan(
+                footsteps_from_json(body["footsteps"]),
+                params,
+                timing,
+                ts,
+                engine=engine if isinstance(engine, str) else None,
+            )
         else:
             w = body["walk"]
             plan = plan_walk(
@@ -390,6 +396,7 @@ def _body_task(i: int, body: dict, params) -> WalkTask:
                 float(w.get("lateral", 0.0)),
                 timing,
                 ts,
+                engine=engine if isinstance(engine, str) else None,  # the engine's own envelope too
             )
     except EngineError as exc:
         error = error_of(exc)
