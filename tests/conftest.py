@@ -19,16 +19,47 @@ deriving reads the URDF and its meshes, seconds each time).
 A module that defines its own ``client`` fixture overrides this one.
 
 Markers: ``slow`` (pyproject.toml) marks the tests that take many seconds each;
-``./dev test -m "not slow"`` skips them while iterating, ``.ci/run`` runs everything.
+``./dev test -m "not slow"`` skips them while iterating, ``.ci/run`` runs everything. Under
+exactly ``-m "not slow"`` a module marked slow as a whole (a module-level ``pytestmark =
+pytest.mark.slow``) is not even imported: every one of its tests would be deselected, and
+importing some costs seconds (test_api_contract.py builds the app and schemathesis' schema at
+import). The suite's count line then omits them from "deselected"; any other selection
+imports them as usual.
 """
 
 from __future__ import annotations
 
+import ast
 import os
+from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("QUADGAIT_VIEWER_ENABLED", "false")
+
+
+def _slow_as_a_whole(path: Path) -> bool:
+    """Whether the module's own top level says ``pytestmark = pytest.mark.slow`` (read, not imported)."""
+    try:
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+    except (OSError, SyntaxError, ValueError):
+        return False  # let pytest import it and report the error
+    for node in tree.body:
+        if (
+            isinstance(node, ast.Assign)
+            and [getattr(t, "id", None) for t in node.targets] == ["pytestmark"]
+            and ast.unparse(node.value) == "pytest.mark.slow"
+        ):
+            return True
+    return False
+
+
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    markexpr = " ".join(str(config.getoption("markexpr", "") or "").split())
+    if markexpr == "not slow" and collection_path.suffix == ".py" and collection_path.name.startswith("test_"):
+        if _slow_as_a_whole(collection_path):
+            return True
+    return None  # pytest decides as usual
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -75,3 +106,21 @@ def g1_derived(tmp_path_factory):
     derived = derive_robot(G1_URDF, name="g1")
     out.write_text(derived.to_toml(out))
     return derived, out
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under pytest-xdist's ``--dist loadgroup`` (``./dev test``), a module's tests share a worker.
+
+    A test without its own ``xdist_group`` mark joins its module's group, so that a module's
+    fixtures (a TALOS walk, a live server, a MuJoCo model) are built once and a module's tests
+    keep their order; the browser tests (tests/browser) form one group: they share one live
+    server and one chromium per session. A test marked ``xdist_group(name)`` joins that group.
+    """
+    if not getattr(config.option, "loadgroup", False):  # set by xdist in its workers only
+        return
+    root = config.rootpath
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            rel = item.path.relative_to(root)
+            name = "browser" if rel.parts[:2] == ("tests", "browser") else rel.as_posix()
+            item.add_marker(pytest.mark.xdist_group(name))
