@@ -119,8 +119,30 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if not getattr(config.option, "loadgroup", False):  # set by xdist in its workers only
         return
     root = config.rootpath
+    groups: dict[pytest.Item, str] = {}
     for item in items:
-        if item.get_closest_marker("xdist_group") is None:
+        mark = item.get_closest_marker("xdist_group")
+        if mark is None:
             rel = item.path.relative_to(root)
             name = "browser" if rel.parts[:2] == ("tests", "browser") else rel.as_posix()
             item.add_marker(pytest.mark.xdist_group(name))
+        else:
+            name = str(mark.args[0] if mark.args else mark.kwargs.get("name", "default"))
+        groups[item] = name
+    # the longest groups first (./dev test passes --no-loadscope-reorder, so the workers take the
+    # groups in this order): one of them started last would leave the other worker idle at the end
+    first = {name: i for i, name in enumerate(LONGEST_GROUPS)}
+    items.sort(key=lambda item: first.get(groups[item], len(first)))  # stable: the rest keep their order
+
+
+# the groups with the longest wall time in `./dev test --durations=0` (session 7, per module): the
+# browser tests (minutes under load), the viewer, MuJoCo, the identification service, the process
+# pool (its workers' start-up and deliberate waits) and the G1's derivation
+LONGEST_GROUPS = (
+    "browser",
+    "tests/test_viewer.py",
+    "tests/test_simulation.py",
+    "tests/test_pool.py",
+    "tests/test_api_identify.py",
+    "tests/test_derive.py",
+)
