@@ -24,6 +24,7 @@ from engine.errors import (
     ConvergenceError,
     DivergenceError,
     EngineError,
+    EnvelopeError,
     ExportError,
     IKError,
     ModelError,
@@ -47,6 +48,16 @@ GUARD = 60.0  # [s] a hang guard, never a timing assertion
 EXAMPLES = [
     EngineError("root", field="x"),
     PlanError("footstep 3 is too far", field="footsteps[3]", footstep=3),
+    EnvelopeError(
+        "footsteps[3] swings at 0.833 m/s, faster than the 0.75 m/s (max_swing_speed) of the cart_table engine's envelope",
+        bound="max_swing_speed",
+        limit=0.75,
+        value=0.833,
+        unit="m/s",
+        field="footsteps[3]",
+        footstep=3,
+        engine="cart_table",
+    ),
     ParameterError("bad weight", field="options"),
     OptionError("qe", "option qe must be a number in [1, 2], got 3", bound="a number in [1, 2]", minimum=1, maximum=2),
     ModelError("bad matrix"),
@@ -68,6 +79,11 @@ EXAMPLES = [
     WorkerLostError(-9, 3),
     MemoryLimitError(2**30),
 ]
+
+
+def example(cls: type) -> EngineError:
+    """The example of class ``cls``."""
+    return next(e for e in EXAMPLES if type(e) is cls)
 
 
 def subclasses(cls: type) -> set[type]:
@@ -118,7 +134,14 @@ def test_status_by_class(exc):
 
 def test_the_subclasses_that_the_service_answers_as_their_parent():
     assert error_body(ModelMissing("talos", TALOS, 0.005), "r")[0] == 409
-    assert error_body(EXAMPLES[3], "r")[1]["detail"][0]["type"] == "parameter_error"  # an OptionError
+    status, body = error_body(example(EnvelopeError), "r")  # a PlanError: a PlanError with the bound and the engine
+    assert (
+        status == 422
+        and body["detail"][0]["type"] == "plan_error"
+        and body["detail"][0]["loc"] == ["body", "footsteps", 3]
+    )
+    assert (body["bound"], body["limit"], body["engine"]) == ("max_swing_speed", 0.75, "cart_table")
+    assert error_body(example(OptionError), "r")[1]["detail"][0]["type"] == "parameter_error"
     assert error_body(RobotError("broken"), "r")[0] == 500
     assert error_body(UnknownRobotError("nao", ["talos"]), "r")[0] == 404
 
