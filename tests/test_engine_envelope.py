@@ -220,3 +220,9 @@ def test_the_service_refuses_hrp4c_cart_tables_fast_corner(client):
     r = client.post(f"{API}/walks", json=_walk("hrp4c", "cart_table", 0.25))
     assert r.status_code == 422, r.text
     assert r.json()["bound"] == "max_swing_speed" and r.json()["engine"] == "cart_table"
+
+
+def test_the_engine_names_below_the_engines_are_the_engines():
+    from engine.engines.names import ENGINE_NAMES
+
+    assert ENGINE_NAMES == tuple(ENGINES)

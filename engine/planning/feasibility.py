@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from engine.engines.names import ENGINE_NAMES
 from engine.errors import EnvelopeError, PlanError
 from engine.geometry import wrap_angle
 from engine.robots.params import RobotParameters
@@ -205,14 +206,12 @@ def check_envelope(footsteps, timing, robot: RobotParameters, engine: str | None
         # the engine's bound only where it narrows the robot's: then the message names the engine and the
         # engines the robot's file does not narrow there (the plan may be walked by one of them)
         if name in stated and stated[name] != getattr(robot_env, name):
-            from engine.engines import ENGINES  # at call time: engine.engines imports the planner
-
             narrowed = {
                 e.engine
                 for e in robot_env.engines
                 if e.stated().get(name, getattr(robot_env, name)) != getattr(robot_env, name)
             }
-            free = [e for e in ENGINES if e not in narrowed]
+            free = [e for e in ENGINE_NAMES if e not in narrowed]
             hint = f"; {', '.join(free)} {'are' if len(free) > 1 else 'is'} not bound by it" if free else ""
             return engine, f"the {engine} engine's envelope on this robot{hint}"
         return None, "the robot's envelope"

@@ -61,6 +61,7 @@ from typing import Any, Mapping
 import numpy as np
 import pinocchio as pin
 
+from engine.engines.names import ENGINE_NAMES
 from engine.errors import EngineError, RobotError, UnknownRobotError
 from engine.robots.params import (
     ENVELOPE_BOUNDS,
@@ -254,8 +255,6 @@ def _number(value, dotted: str, where: str) -> float:
 
 def _envelope(doc: Mapping, where: str) -> Envelope:
     """The [envelope] table: the robot's bounds, and a sub-table per engine that narrows them ([envelope.cart_table])."""
-    from engine.engines import ENGINES  # here: the engines import the planner, which imports this package
-
     known = set(ENVELOPE_BOUNDS)
     own = {k: v for k, v in doc.items() if not isinstance(v, dict)}
     tables = {k: v for k, v in doc.items() if isinstance(v, dict)}
@@ -264,9 +263,9 @@ def _envelope(doc: Mapping, where: str) -> Envelope:
         raise RobotError(f"robot file {where!r}: unknown envelope keys {sorted(unknown)}", field="envelope")
     engines = []
     for name, table in tables.items():
-        if name not in ENGINES:
+        if name not in ENGINE_NAMES:
             raise RobotError(
-                f"robot file {where!r}: [envelope.{name}] names no engine (known: {', '.join(ENGINES)})",
+                f"robot file {where!r}: [envelope.{name}] names no engine (known: {', '.join(ENGINE_NAMES)})",
                 field=f"envelope.{name}",
             )
         bad = set(table) - known
