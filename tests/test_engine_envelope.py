@@ -223,6 +223,6 @@ def test_the_service_refuses_hrp4c_cart_tables_fast_corner(client):
 
 
 def test_the_engine_names_below_the_engines_are_the_engines():
-    from engine.engines.names import ENGINE_NAMES
+    from engine.engine_names import ENGINE_NAMES
 
     assert ENGINE_NAMES == tuple(ENGINES)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.engines.names import ENGINE_NAMES
+from engine.engine_names import ENGINE_NAMES
 from engine.errors import EnvelopeError, PlanError
 from engine.geometry import wrap_angle
 from engine.robots.params import RobotParameters

@@ -61,7 +61,7 @@ from typing import Any, Mapping
 import numpy as np
 import pinocchio as pin
 
-from engine.engines.names import ENGINE_NAMES
+from engine.engine_names import ENGINE_NAMES
 from engine.errors import EngineError, RobotError, UnknownRobotError
 from engine.robots.params import (
     ENVELOPE_BOUNDS,
