@@ -27,7 +27,9 @@ YAW_COMPENSATION = True
 
 
 # what a pattern is flagged against (not refused: the cart-table baseline is reported as it is, and a pattern whose
-# multi-body ZMP leaves the polygon briefly may still walk; the simulation's verdict says whether it does)
+# multi-body ZMP leaves the polygon briefly may still walk; the simulation's verdict says whether it does). Where an
+# engine's pattern is measured to leave it, the robot file bounds that engine there and the plan is refused before
+# any pattern (engine.robots.params.EngineEnvelope: HRP-4C's cart-table, max_swing_speed)
 SUPPORT_BOUND = "the multi-body ZMP inside the support polygon (margin >= 0 m)"
 
 
