@@ -254,7 +254,8 @@ def check_envelope(footsteps, timing, robot: RobotParameters, engine: str | None
             by, where = whose(name)
             raise EnvelopeError(
                 f"footsteps[{k}] {what} at {values[over[0]]:.3f} {unit} (its foot's move from footsteps[{k - 2}] over"
-                f" {over_what}), faster than the {bound} {unit} ({name}) of {where}",
+                f" {over_what}), faster than the {bound} {unit} ({name}) of {where}"
+                + ("; shorter steps or a longer single support swing slower" if name == "max_swing_speed" else ""),
                 field=f"footsteps[{k}]",
                 footstep=k,
                 bound=name,
