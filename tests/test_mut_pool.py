@@ -328,15 +328,21 @@ def test_shutdown_stops_the_progress_reader(threads):
 # ---------------------------------------------------------------- a process pool's queue (no worker needed)
 
 
-def test_a_shut_down_process_pool_refuses_new_tasks_and_answers_the_queued_as_stopping():
+def _queue_only_process_pool() -> WorkerPool:
+    """A started process pool whose pebble pool is stopped and dropped: its tasks stay queued, as when every
+    worker is busy."""
     p = WorkerPool("process", 1, queue_bound=4)
-    # no pebble pool: the tasks stay queued, as when every worker is busy
     p.start()
     real, p._pebble = p._pebble, None
     real.stop()
     real.join()
     p.workers = 0
     p.prefetch = 0
+    return p
+
+
+def test_a_shut_down_process_pool_refuses_new_tasks_and_answers_the_queued_as_stopping():
+    p = _queue_only_process_pool()
     try:
         fut = p.submit_task(time.sleep, 0.0)
         assert not fut.done()
@@ -350,13 +356,7 @@ def test_a_shut_down_process_pool_refuses_new_tasks_and_answers_the_queued_as_st
 
 
 def test_a_queued_process_task_cancelled_is_answered_cancelled_and_counted():
-    p = WorkerPool("process", 1, queue_bound=4)
-    p.start()
-    real, p._pebble = p._pebble, None
-    real.stop()
-    real.join()
-    p.workers = 0
-    p.prefetch = 0
+    p = _queue_only_process_pool()
     try:
         fut = p.submit_task(time.sleep, 0.0)
         p.cancel(fut.token)
