@@ -95,14 +95,18 @@ def test_show_and_frames(client, browser, pattern):
     np.testing.assert_allclose(scene._h["/robot"].position, pattern["joints"]["q"][k][:3], atol=1e-9)
     # the vectorized joint frames equal ViserUrdf.update_cfg's
     motion = scene._arrays["motions"]["/robot"]
-    view = motion.view
-    fast = [(f.wxyz.copy(), f.position.copy()) for f in view._joint_frames]
-    view.update_cfg(motion.cfg[k])
-    for (w1, p1), f in zip(fast, view._joint_frames):
-        assert min(np.abs(w1 - f.wxyz).max(), np.abs(w1 + f.wxyz).max()) < 1e-6
-        np.testing.assert_allclose(p1, f.position, atol=1e-6)
+    _assert_posed_as_update_cfg(motion.view, motion.cfg[k])
     scene.seek(1.0)
     assert abs(scene._arrays["t"][scene.k] - 1.0) < 0.006
+
+
+def _assert_posed_as_update_cfg(view, cfg) -> None:
+    """Every joint frame of the robot's view is where ViserUrdf.update_cfg(cfg) puts it (a quaternion up to its sign)."""
+    shown = [(f.wxyz.copy(), f.position.copy()) for f in view._joint_frames]
+    view.update_cfg(cfg)
+    for (w1, p1), f in zip(shown, view._joint_frames):
+        assert min(np.abs(w1 - f.wxyz).max(), np.abs(w1 + f.wxyz).max()) < 1e-6
+        np.testing.assert_allclose(p1, f.position, atol=1e-6)
 
 
 def test_a_second_walk_poses_the_robot_as_update_cfg_would(client, browser, pattern):
@@ -119,12 +123,7 @@ def test_a_second_walk_poses_the_robot_as_update_cfg_would(client, browser, patt
     scene.set_frame(k)
     motion = scene._arrays["motions"]["/robot"]
     assert np.abs(motion.cfg[k] - motion.cfg[0]).max() > 1e-2  # the legs moved since the walk's start
-    view = motion.view
-    shown = [(f.wxyz.copy(), f.position.copy()) for f in view._joint_frames]
-    view.update_cfg(motion.cfg[k])
-    for (w1, p1), f in zip(shown, view._joint_frames):
-        assert min(np.abs(w1 - f.wxyz).max(), np.abs(w1 + f.wxyz).max()) < 1e-6
-        np.testing.assert_allclose(p1, f.position, atol=1e-6)
+    _assert_posed_as_update_cfg(motion.view, motion.cfg[k])
 
 
 def test_playback_moves_the_frames_and_the_slider(client, browser, pattern):
