@@ -78,8 +78,29 @@ def _cmdline(pid: int) -> str:
         return ""
 
 
+def _waited(pid: int) -> float:
+    """Seconds the threads of process ``pid`` have spent runnable, waiting for a core (/proc/<pid>/task/*/schedstat's
+    second field, ns): the scheduler's share of a wall time, apart from the CPU time."""
+    total = 0
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return 0.0
+    for tid in tids:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                total += int(f.read().split()[1])
+        except (OSError, IndexError, ValueError):
+            pass
+    return total / 1e9
+
+
+WAIT = "waiting for a core: "  # prefix of the roles' run-queue waits in cpu_by_role's answer
+
+
 def cpu_by_role() -> dict[str, float]:
-    """CPU seconds so far of this process's threads and of its descendants, by role."""
+    """CPU seconds so far of this process's threads and of its descendants, by role; and, as ``WAIT + role``,
+    the seconds those processes' threads waited runnable for a core (what a lower priority, or others' load, costs)."""
     me = os.getpid()
     procs: dict[int, tuple[int, float]] = {}
     for d in os.listdir("/proc"):
@@ -97,7 +118,13 @@ def cpu_by_role() -> dict[str, float]:
     for tid in os.listdir(f"/proc/{me}/task"):
         st = _stat(f"/proc/{me}/task/{tid}/stat")
         if st is not None:
-            add("bench + playwright client" if int(tid) == main else "service (uvicorn, viser, viewer)", st[1])
+            role = "bench + playwright client" if int(tid) == main else "service (uvicorn, viser, viewer)"
+            add(role, st[1])
+            try:
+                with open(f"/proc/{me}/task/{tid}/schedstat") as f:
+                    add(WAIT + role, int(f.read().split()[1]) / 1e9)
+            except (OSError, IndexError, ValueError):
+                pass
     todo = list(children.get(me, []))
     while todo:
         pid = todo.pop()
@@ -116,6 +143,7 @@ def cpu_by_role() -> dict[str, float]:
         else:
             role = "workers (the walk)"
         add(role, procs[pid][1])
+        add(WAIT + role, _waited(pid))
     return out
 
 
@@ -318,9 +346,9 @@ def report(view: str, rows: list[dict], cpus: list[dict], info: dict, steps: int
             else:
                 line += f"   target < {TARGET_MS:.0f} ms: {'met' if med(v) < TARGET_MS else 'NOT met'}"
         print(line)
-    print(f"\n{'CPU [ms] per round (all threads of)':52s} {'median':>8s}")
+    print(f"\n{'CPU [ms] per round (all threads of), and their waits for a core':66s} {'median':>8s}")
     for name in sorted({k for c in cpus for k in c}):
-        print(f"{name:52s} {med([c.get(name, 0.0) for c in cpus]):8.0f}")
+        print(f"{name:66s} {med([c.get(name, 0.0) for c in cpus]):8.0f}")
 
 
 def main() -> None:
