@@ -100,10 +100,13 @@ class Settings(BaseSettings):
         description="address-space limit of each worker process [MiB] (None: 80 % of the machine's memory shared by the workers, at least 1 GiB; 0: none)",
     )
     worker_nice: int = Field(
-        10,
+        0,
         ge=0,
         le=19,
-        description="niceness added to each worker process: the CPU-bound walks yield a core to the event loop, which answers /health and dispatches the next walk (0: same priority)",
+        description="niceness added to each worker process (0: the service's priority). Above 0 the CPU-bound walks yield "
+        "a core to the event loop and to every other process of the machine at the service's priority, such as the "
+        "browser showing the workspace on the same machine: on 2 cores, 10 made the page's whole-body walk wait for a "
+        "core longer than it computed (docs/results.md, web)",
     )
     cancel_grace_seconds: float = Field(
         0.1,

@@ -139,13 +139,24 @@ def cancelled_tuple(message: str = "the job was cancelled") -> tuple:
     return ("error", CancelledError(message))
 
 
-def warm_up(robot_key: str = "talos", paths: Paths = Paths()) -> int:
-    """Import the engine, load the default robot and compute a short walk (gains cached)."""
+def warm_up(robot_key: str = "talos", paths: Paths = Paths(), whole_body: bool = True) -> int:
+    """Import the engine, load the default robot and compute a short walk (gains cached).
+
+    ``whole_body``: also import the whole-body part (IK, multi-body ZMP, yaw moment) and build the robot's IK solver
+    as a walk with the whole body uses it (its model reduced to the legs: engine.wholebody.ik.build_ik, cached per
+    robot), so that a worker's first whole-body walk does not pay for them (about 40 ms: docs/results.md, web).
+    Built, not run: a thread pool's workers are the server's threads, warmed at every start of an app.
+    """
     from engine.generate import generate
     from engine.planning.footsteps import plan_walk
 
     robot = _robot(robot_key, paths)
     generate(plan_walk(robot.params, 1), robot.params, "cart_table")
+    if whole_body:
+        from engine.wholebody.ik import build_ik
+        from engine.wholebody.pipeline import YAW_COMPENSATION
+
+        build_ik(robot, YAW_COMPENSATION)
     return os.getpid()
 
 
