@@ -270,13 +270,13 @@
     if (!r.ok) throw { status: r.status, body: created };
     mark("created");
     const wholeBody = !!(b.include && (b.include.joints || b.include.multibody || b.include.simulation));
-    let partDone = !(onPattern && wholeBody), part = null;
+    let partDone = !(onPattern && wholeBody), part = null, ended = null;
     for (;;) {
       const until = partDone ? "done" : "pattern";
       const s = await fetch(`${API}/jobs/${created.id}?wait=${WAIT_S}&until=${until}`);
       const st = await getJSON(s);
       if (!s.ok) throw { status: s.status, body: st };
-      if (st.state === "done" || st.state === "failed" || st.state === "cancelled") break;
+      if (st.state === "done" || st.state === "failed" || st.state === "cancelled") { ended = st.state; break; }
       if (!partDone && st.parts && st.parts.includes("pattern")) {
         partDone = true;
         mark("pattern_seen");
@@ -291,12 +291,13 @@
       if (onProgress) onProgress(st);
     }
     mark("done");
+    // the 3-D view loads the job's result itself: asked as soon as the job is done, so that the scene's upload to
+    // the view's browser overlaps the page's own fetch and plots (the view's load of the result costs the service
+    // 11-16 ms, measured: docs/results.md, web; it waited for the page's fetch before, 40-150 ms later)
+    if (onDone && ended === "done") onDone(created.id);
     const res = await fetch(`${API}/jobs/${created.id}/result?${LIGHT}${part ? SERIES : ""}`);
     const text = await res.text();
     mark("fetched");
-    // the 3-D view loads the job's result itself: asked once the page has its own copy, so that the service
-    // does not parse the result twice at once (the page's part and the view's); its drawing overlaps the plots'
-    if (onDone && res.ok) onDone(created.id);
     let j = null; try { j = JSON.parse(text); } catch (e) { /* an empty or non-JSON answer: its status speaks */ }
     mark("parsed");
     if (marks) marks.bytes = text.length;
@@ -324,7 +325,7 @@
       setState("partial");
       statusEl.textContent = `CoM and ZMP in ${(tPattern / 1000).toFixed(2)} s; computing the whole body…`;
     };
-    // the 3-D view loads the job's result itself: asked as soon as the page has fetched its part of it
+    // the 3-D view loads the job's result itself: asked as soon as the job is done (computeJob)
     const onDone = (job) => { if (seq === S.seq) shown = show3D(job); };
     const tasks = engines.map((e) => computeJob(requestBody(e), e === primary ? (st) => {
       if (seq !== S.seq) return;
