@@ -30,10 +30,12 @@ Where the time goes, per round (medians printed):
 - CPU [ms] over the round, per process (Linux /proc): the service's threads (uvicorn, viser, the viewer),
   the worker processes (the walk), chromium's renderers (the page's JS, plotly, viser's client) and its GPU
   process (software WebGL), playwright's driver and the bench's own thread. CPU time does not depend on
-  the machine's load as wall time does.
+  the machine's load as wall time does; beside it, each role's wait for a core (``waiting for a core: ...``,
+  /proc/<pid>/task/*/schedstat): the part of a wall time the scheduler adds (a lower priority, others' load).
 
 Each round starts once chromium is idle (the 3-D view's frames of the previous round rendered), as a user's
-click would. After the rounds, the worker's phases are timed as CPU in the bench's own process (the same walk:
+click would, or after 20 s: with the 3-D view, viser's client renders a frame every second even when nothing
+changes, which software WebGL makes a large part of a core (printed: the browser's CPU at the click). After the rounds, the worker's phases are timed as CPU in the bench's own process (the same walk:
 engine, whole-body IK, multi-body ZMP and yaw moment, the pattern's JSON), and the targeted figures are
 printed again beside the target. ``--worker-nice``: the workers' niceness (default: the service's).
 
@@ -57,6 +59,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 TICK = os.sysconf("SC_CLK_TCK")
+NAN = float("nan")
 TARGET_MS = 1000.0
 
 
@@ -152,22 +155,26 @@ def browser_cpu() -> float:
     return sum(v for k, v in cpu_by_role().items() if k.startswith("chromium"))
 
 
-def wait_browser_idle(quiet_s: float = 0.4, limit_s: float = 20.0) -> float:
+def wait_browser_idle(quiet_s: float = 0.4, limit_s: float = 20.0) -> tuple[float, float]:
     """Wait until chromium has used under 5 % of a core for ``quiet_s`` (the 3-D view's frames after the last
-    scene change rendered), at most ``limit_s``; returns the wait [s]. A round then starts as a user's click does,
-    not while the software WebGL still renders the previous walk (its frames would be counted in this one)."""
+    scene change rendered), at most ``limit_s``; returns (the wait [s], chromium's CPU over the last ``quiet_s``
+    [ms per s]). A round then starts as a user's click does, not while the software WebGL still renders the previous
+    walk (its frames would be counted in this one). With the 3-D view on, chromium may never be idle: viser's client
+    renders a frame every second (its heartbeat) even when nothing changes, and in software WebGL a frame of the
+    robot's meshes costs its GPU process a large part of a second of CPU: the round then starts at ``limit_s``."""
     t0 = time.perf_counter()
     last = browser_cpu()
+    rate = NAN
     while time.perf_counter() - t0 < limit_s:
         time.sleep(quiet_s)
         now = browser_cpu()
+        rate = (now - last) / quiet_s * 1e3
         if now - last < 0.05 * quiet_s:
             break
         last = now
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, rate
 
 
-NAN = float("nan")
 TARGETED = (
     "plots: CoM, ZMP (the engine's pattern)",
     "plots: + whole body (multi-body ZMP)",
@@ -211,7 +218,7 @@ def run(
         for r in range(rounds + 1):
             pg.fill("input[name=stride]", "0.2" if r % 2 == 0 else "0.22")
             seq = pg.evaluate("window.quadgait.state.seq")
-            wait_browser_idle()
+            _waited, browser_rate = wait_browser_idle()
             cpu0 = cpu_by_role()
             t0 = time.perf_counter()
             pg.click("#go")
@@ -259,6 +266,7 @@ def run(
                 "view: arrays prepared, CPU (server thread)": vt.get("prepare_cpu", NAN) * 1e3,
                 "view: scene messages made, CPU (server thread)": vt.get("scene_cpu", NAN) * 1e3,
             }
+            info.setdefault("browser at the click", []).append(browser_rate)
             info["engine"] = pg.evaluate("window.quadgait.pattern.engine")
             info["bytes"] = mk.get("bytes")
             rows.append(row)
@@ -346,6 +354,13 @@ def report(view: str, rows: list[dict], cpus: list[dict], info: dict, steps: int
             else:
                 line += f"   target < {TARGET_MS:.0f} ms: {'met' if med(v) < TARGET_MS else 'NOT met'}"
         print(line)
+    rates = info.get("browser at the click") or []
+    if rates:
+        idle = sum(1 for r in rates if r < 50.0)
+        print(
+            f"\nthe browser at the click: idle (< 5 % of a core) in {idle} of {len(rates)} rounds; its CPU then "
+            f"{statistics.median(rates):.0f} ms per s (median; with the 3-D view: its frames in software WebGL)"
+        )
     print(f"\n{'CPU [ms] per round (all threads of), and their waits for a core':66s} {'median':>8s}")
     for name in sorted({k for c in cpus for k in c}):
         print(f"{name:66s} {med([c.get(name, 0.0) for c in cpus]):8.0f}")
