@@ -154,7 +154,7 @@ def _start_viewer(settings: Settings, st: AppState):
     from app.viewer import Viewer
     from app.viewer.walks import ViewerWalks
 
-    return Viewer(settings.viewer_port, settings.host, walks=ViewerWalks(st)).start()
+    return Viewer(settings.viewer_port, settings.host, walks=ViewerWalks(st), shadows=settings.viewer_shadows).start()
 
 
 def _preload(catalog: RobotCatalog) -> None:

@@ -46,6 +46,11 @@ class Settings(BaseSettings):
     viewer_enabled: bool = Field(
         True, description="start the 3-D viewer (viser) on viewer_port with the service (false: the API and page only)"
     )
+    viewer_shadows: bool = Field(
+        False,
+        description="the 3-D view's lights cast shadows: each frame renders the robot twice (a browser without a GPU "
+        "renders in software, where that doubles the view's CPU on the machine the browser runs on)",
+    )
     robot_files: list[Path] = Field(
         default_factory=list, description="extra robot files (TOML) the service may load; their stem is the robot name"
     )

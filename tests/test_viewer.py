@@ -824,3 +824,26 @@ def test_markers_stand_on_pins_above_the_soles(client, browser, pattern):
         head = np.asarray(browser._h[f"/zmp/heads/{name}"].position)
         np.testing.assert_allclose(head, [*pattern[series][k], PIN_HEIGHT], atol=1e-9)
         assert any(np.allclose(p, [[*pattern[series][k], 0.0], [*pattern[series][k], PIN_HEIGHT]]) for p in pins), name
+
+
+@pytest.mark.parametrize("shadows", [False, True])
+def test_the_views_lights_cast_shadows_only_when_the_settings_say_so(shadows, monkeypatch):
+    """settings.viewer_shadows: a frame with shadows renders the robot twice (docs/results.md, web)."""
+    from viser._scene_api import SceneApi
+
+    calls = []
+    original = SceneApi.configure_default_lights
+
+    def spy(self, enabled=True, cast_shadow=True):
+        calls.append((enabled, cast_shadow))
+        return original(self, enabled, cast_shadow)
+
+    monkeypatch.setattr(SceneApi, "configure_default_lights", spy)
+    settings = Settings(pool="thread", workers=1, viewer_enabled=True, viewer_port=free_port(), viewer_shadows=shadows)
+    with TestClient(create_app(settings)) as c:
+        assert c.app.state.viewer.shadows is shadows
+    assert calls == [(True, shadows)]
+
+
+def test_the_views_lights_cast_no_shadows_by_default():
+    assert Settings().viewer_shadows is False

@@ -108,10 +108,16 @@ class Viewer:
         playback: run the 60 Hz playback thread.
         walks: the service's robots, engines and job path (app.viewer.walks) for the panels' Generate;
             None: the panels show patterns only.
+        shadows: the default lights cast shadows (settings.viewer_shadows). Each frame then renders the robot twice
+            (its shadow map, then the view): in a browser without a GPU (software WebGL) that doubles the view's
+            CPU, taken from the walks and the page on the same cores (docs/results.md, web).
     """
 
-    def __init__(self, port: int = 8080, host: str = "127.0.0.1", *, playback: bool = True, walks=None) -> None:
+    def __init__(
+        self, port: int = 8080, host: str = "127.0.0.1", *, playback: bool = True, walks=None, shadows: bool = False
+    ) -> None:
         self.host, self.port = host, port
+        self.shadows = shadows
         self.server = None
         self.walks = walks
         self.urdfs = UrdfCache()
@@ -135,6 +141,7 @@ class Viewer:
         self.server = viser.ViserServer(host=self.host, port=self.port, label="quadgait", verbose=False)
         self.port = self.server.get_port()
         self.server.scene.set_up_direction("+z")
+        self.server.scene.configure_default_lights(True, cast_shadow=self.shadows)
         self.server.scene.add_grid("/ground", width=6.0, height=6.0, plane="xy", cell_size=0.1, section_size=1.0)
         self.server.initial_camera.position, self.server.initial_camera.look_at = INITIAL_CAMERA
         self.server.on_client_connect(self._connect)
