@@ -293,7 +293,7 @@
     mark("done");
     // the 3-D view loads the job's result itself: asked as soon as the job is done, so that the scene's upload to
     // the view's browser overlaps the page's own fetch and plots (the view's load of the result costs the service
-    // 11-16 ms, measured: docs/results.md, web; it waited for the page's fetch before, 40-150 ms later)
+    // 11-44 ms, measured: docs/results.md, web; it waited for the page's fetch before, 40-150 ms later)
     if (onDone && ended === "done") onDone(created.id);
     const res = await fetch(`${API}/jobs/${created.id}/result?${LIGHT}${part ? SERIES : ""}`);
     const text = await res.text();
