@@ -154,7 +154,13 @@ def _start_viewer(settings: Settings, st: AppState):
     from app.viewer import Viewer
     from app.viewer.walks import ViewerWalks
 
-    return Viewer(settings.viewer_port, settings.host, walks=ViewerWalks(st), shadows=settings.viewer_shadows).start()
+    return Viewer(
+        settings.viewer_port,
+        settings.host,
+        walks=ViewerWalks(st),
+        shadows=settings.viewer_shadows,
+        environment_map=settings.viewer_environment_map,
+    ).start()
 
 
 def _preload(catalog: RobotCatalog) -> None:

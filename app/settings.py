@@ -51,6 +51,11 @@ class Settings(BaseSettings):
         description="the 3-D view's lights cast shadows: each frame renders the robot twice (a browser without a GPU "
         "renders in software, where that doubles the view's CPU on the machine the browser runs on)",
     )
+    viewer_environment_map: bool = Field(
+        False,
+        description="light the 3-D view with viser's environment map (image-based lighting) besides its default "
+        "lights: in a browser without a GPU its frames kept the view busy for seconds after each walk shown",
+    )
     robot_files: list[Path] = Field(
         default_factory=list, description="extra robot files (TOML) the service may load; their stem is the robot name"
     )

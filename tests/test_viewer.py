@@ -826,24 +826,38 @@ def test_markers_stand_on_pins_above_the_soles(client, browser, pattern):
         assert any(np.allclose(p, [[*pattern[series][k], 0.0], [*pattern[series][k], PIN_HEIGHT]]) for p in pins), name
 
 
-@pytest.mark.parametrize("shadows", [False, True])
-def test_the_views_lights_cast_shadows_only_when_the_settings_say_so(shadows, monkeypatch):
-    """settings.viewer_shadows: a frame with shadows renders the robot twice (docs/results.md, web)."""
+@pytest.mark.parametrize("shadows, environment_map", [(False, False), (True, True)])
+def test_the_views_shadows_and_environment_map_are_the_settings(shadows, environment_map, monkeypatch):
+    """settings.viewer_shadows, viewer_environment_map: costly in software WebGL (docs/results.md, web)."""
     from viser._scene_api import SceneApi
 
-    calls = []
-    original = SceneApi.configure_default_lights
+    lights, maps = [], []
+    original_lights, original_map = SceneApi.configure_default_lights, SceneApi.configure_environment_map
 
-    def spy(self, enabled=True, cast_shadow=True):
-        calls.append((enabled, cast_shadow))
-        return original(self, enabled, cast_shadow)
+    def spy_lights(self, enabled=True, cast_shadow=True):
+        lights.append((enabled, cast_shadow))
+        return original_lights(self, enabled, cast_shadow)
 
-    monkeypatch.setattr(SceneApi, "configure_default_lights", spy)
-    settings = Settings(pool="thread", workers=1, viewer_enabled=True, viewer_port=free_port(), viewer_shadows=shadows)
+    def spy_map(self, hdri="warehouse", **kw):
+        maps.append(hdri)
+        return original_map(self, hdri, **kw)
+
+    monkeypatch.setattr(SceneApi, "configure_default_lights", spy_lights)
+    monkeypatch.setattr(SceneApi, "configure_environment_map", spy_map)
+    settings = Settings(
+        pool="thread",
+        workers=1,
+        viewer_enabled=True,
+        viewer_port=free_port(),
+        viewer_shadows=shadows,
+        viewer_environment_map=environment_map,
+    )
     with TestClient(create_app(settings)) as c:
-        assert c.app.state.viewer.shadows is shadows
-    assert calls == [(True, shadows)]
+        viewer = c.app.state.viewer
+        assert (viewer.shadows, viewer.environment_map) == (shadows, environment_map)
+    assert lights == [(True, shadows)]
+    assert maps == ([] if environment_map else [None])  # viser's own map stays, or none
 
 
-def test_the_views_lights_cast_no_shadows_by_default():
-    assert Settings().viewer_shadows is False
+def test_the_views_lights_cast_no_shadows_and_use_no_environment_map_by_default():
+    assert Settings().viewer_shadows is False and Settings().viewer_environment_map is False

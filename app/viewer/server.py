@@ -111,13 +111,23 @@ class Viewer:
         shadows: the default lights cast shadows (settings.viewer_shadows). Each frame then renders the robot twice
             (its shadow map, then the view): in a browser without a GPU (software WebGL) that doubles the view's
             CPU, taken from the walks and the page on the same cores (docs/results.md, web).
+        environment_map: light the scene with viser's environment map too (settings.viewer_environment_map), not
+            only its default lights: image-based lighting, whose frames in software WebGL kept the view's browser
+            busy for seconds after each show (docs/results.md, web).
     """
 
     def __init__(
-        self, port: int = 8080, host: str = "127.0.0.1", *, playback: bool = True, walks=None, shadows: bool = False
+        self,
+        port: int = 8080,
+        host: str = "127.0.0.1",
+        *,
+        playback: bool = True,
+        walks=None,
+        shadows: bool = False,
+        environment_map: bool = False,
     ) -> None:
         self.host, self.port = host, port
-        self.shadows = shadows
+        self.shadows, self.environment_map = shadows, environment_map
         self.server = None
         self.walks = walks
         self.urdfs = UrdfCache()
@@ -142,6 +152,8 @@ class Viewer:
         self.port = self.server.get_port()
         self.server.scene.set_up_direction("+z")
         self.server.scene.configure_default_lights(True, cast_shadow=self.shadows)
+        if not self.environment_map:
+            self.server.scene.configure_environment_map(None)
         self.server.scene.add_grid("/ground", width=6.0, height=6.0, plane="xy", cell_size=0.1, section_size=1.0)
         self.server.initial_camera.position, self.server.initial_camera.look_at = INITIAL_CAMERA
         self.server.on_client_connect(self._connect)
