@@ -160,6 +160,7 @@ def _start_viewer(settings: Settings, st: AppState):
         walks=ViewerWalks(st),
         shadows=settings.viewer_shadows,
         environment_map=settings.viewer_environment_map,
+        mesh_faces=settings.viewer_mesh_faces,
     ).start()
 
 

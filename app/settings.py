@@ -56,6 +56,14 @@ class Settings(BaseSettings):
         description="light the 3-D view with viser's environment map (image-based lighting) besides its default "
         "lights: in a browser without a GPU its frames kept the view busy for seconds after each walk shown",
     )
+    viewer_mesh_faces: int = Field(
+        0,
+        ge=0,
+        description="the most faces the 3-D view shows of a robot's meshes in all: each link's mesh is decimated in "
+        "proportion, in memory, once per robot, each keeping at least 64 (or all it has), so a budget below what the "
+        "links' floors allow gives them their floor (0: the meshes as they are; TALOS has 159k). A browser without a GPU "
+        "renders the view in software, where a frame's CPU grows with the faces",
+    )
     robot_files: list[Path] = Field(
         default_factory=list, description="extra robot files (TOML) the service may load; their stem is the robot name"
     )

@@ -87,10 +87,15 @@ def package_handler(package_dirs: Sequence[Path], urdf_path: Path):
     return handler
 
 
-def load_urdf(urdf_path: Path, package_dirs: Sequence[Path]):
+MIN_MESH_FACES = 64  # a decimated link keeps at least this many faces (or all it has): still its shape
+
+
+def load_urdf(urdf_path: Path, package_dirs: Sequence[Path], max_faces: int = 0):
+    """The URDF with its visual meshes loaded (yourdfpy), decimated in memory to ``max_faces`` in all
+    (``decimate_meshes``; 0: the meshes as they are). The mesh files are only read."""
     import yourdfpy
 
-    return yourdfpy.URDF.load(
+    urdf = yourdfpy.URDF.load(
         str(urdf_path),
         build_scene_graph=True,
         load_meshes=True,
@@ -98,6 +103,99 @@ def load_urdf(urdf_path: Path, package_dirs: Sequence[Path]):
         load_collision_meshes=False,
         filename_handler=package_handler(package_dirs, urdf_path),
     )
+    if max_faces > 0 and urdf.scene is not None:
+        decimate_meshes(urdf.scene.geometry, max_faces)
+    return urdf
+
+
+def face_budgets(counts: Sequence[int], max_faces: int, floor: int = MIN_MESH_FACES) -> list[int]:
+    """Each mesh's face target: proportional to its faces, at least ``min(n, floor)``, in all at most
+    ``max_faces`` when the floors allow it (every mesh at its floor otherwise).
+
+    The meshes at their floor (or smaller) are set first; the rest share what is left of the budget in
+    proportion to their faces, repeated while the share pushes more of them under their floor.
+    """
+    n = np.asarray(counts, dtype=float)
+    fixed = np.zeros(len(n), dtype=bool)
+    out = np.minimum(n, floor)
+    while True:
+        left = max_faces - out[fixed].sum()
+        rest = n[~fixed].sum()
+        share = np.floor(n * (left / rest)) if rest > 0 else n
+        low = ~fixed & (share <= out)
+        if not low.any():
+            break
+        fixed |= low
+    out = np.where(fixed, out, np.minimum(n, share))
+    return [int(v) for v in out]
+
+
+def decimate_meshes(geometry: dict, max_faces: int) -> None:
+    """Replace each mesh of a trimesh scene's ``geometry`` by a quadric-decimated copy (trimesh's
+    ``simplify_quadric_decimation``, fast-simplification) so that they have at most ``max_faces`` faces in all,
+    each in proportion to its own (``face_budgets``). Each keeps its colour: the decimated faces take the mesh's
+    main colour (every TALOS visual has one colour), which ViserUrdf's ``add_mesh_trimesh`` shows.
+
+    A mesh of many separate parts stops decimating above its share (each part keeps a few faces): it is held
+    at the least it reached and the others share what is left, until the total fits or nothing can give more.
+
+    Why: a browser without a GPU renders the 3-D view in software WebGL, where a frame's cost grows with the
+    faces drawn (TALOS: 159k faces, 0.4-1.7 cores of the view's browser, docs/results.md, web).
+    """
+    names = list(geometry)
+    original = {k: geometry[k] for k in names}
+    counts = [len(original[k].faces) for k in names]
+    if sum(counts) <= max_faces:
+        return
+    held: dict[int, int] = {}  # mesh index -> the least faces the decimator reached for it
+    for _ in range(4):
+        free = [i for i in range(len(names)) if i not in held]
+        left = max_faces - sum(held.values())
+        budgets = face_budgets([counts[i] for i in free], left)
+        over = False
+        for i, target in zip(free, budgets):
+            small = _decimated(original[names[i]], target)
+            geometry[names[i]] = small
+            if len(small.faces) > target:
+                held[i], over = len(small.faces), True
+        if not over or sum(len(m.faces) for m in geometry.values()) <= max_faces:
+            return
+
+
+def _decimated(mesh, target: int):
+    """``mesh`` decimated to at most ``target`` faces, or to the least the decimator reaches; ``mesh`` itself
+    if that is no fewer faces."""
+    import trimesh
+
+    if target >= len(mesh.faces):
+        return mesh
+    # fast-simplification takes writable C-ordered float64 / int64 arrays only (a URDF primitive's are read-only
+    # views); merged vertices: an unwelded STL triangle soup has no edge to collapse
+    clean = trimesh.Trimesh(
+        np.array(mesh.vertices, dtype=np.float64, order="C"),
+        np.array(mesh.faces, dtype=np.int64, order="C"),
+        process=True,
+    )
+    # the decimator stops near its target, sometimes above it: aim lower while that helps (a few tries)
+    aim, small = target, None
+    for _ in range(4):
+        if aim < 4 or aim >= len(clean.faces):
+            break
+        got = clean.simplify_quadric_decimation(face_count=aim)
+        if len(got.faces) == 0:
+            break
+        if small is not None and len(got.faces) >= len(small.faces):
+            break  # no better: this mesh's parts are at their least
+        small = got
+        if len(small.faces) <= target:
+            break
+        aim = int(aim * target / len(got.faces))
+    if small is None or len(small.faces) >= len(mesh.faces):
+        return mesh
+    visual = mesh.visual
+    color = visual.main_color if isinstance(visual, trimesh.visual.ColorVisuals) else visual.to_color().main_color
+    small.visual = trimesh.visual.ColorVisuals(small, face_colors=np.tile(color, (len(small.faces), 1)))
+    return small
 
 
 def _rect(x: float, y: float, yaw: float, sole: dict, side: str) -> tuple[np.ndarray, np.ndarray]:
@@ -289,17 +387,23 @@ def prepare(pattern: dict, robot: Any = None, sole: dict | None = None) -> Shown
 
 
 class UrdfCache:
-    """The robots' URDFs (yourdfpy, meshes loaded) by robot name, loaded once for every client."""
+    """The robots' URDFs (yourdfpy, meshes loaded) by robot name, loaded once for every client.
 
-    def __init__(self) -> None:
+    Args:
+        max_faces: the most faces of a robot's visual meshes in all (settings.viewer_mesh_faces); they are
+            decimated once here, in memory, for every client. 0: the meshes as they are.
+    """
+
+    def __init__(self, max_faces: int = 0) -> None:
         self._lock = threading.Lock()
         self._urdfs: dict[str, Any] = {}
+        self.max_faces = max_faces
 
     def get(self, robot) -> Any:
         name = getattr(robot, "name", "robot")
         with self._lock:
             if name not in self._urdfs:
-                self._urdfs[name] = load_urdf(Path(robot.urdf_path), robot.package_dirs)
+                self._urdfs[name] = load_urdf(Path(robot.urdf_path), robot.package_dirs, self.max_faces)
             return self._urdfs[name]
 
 

@@ -114,6 +114,7 @@ class Viewer:
         environment_map: light the scene with viser's environment map too (settings.viewer_environment_map), not
             only its default lights: image-based lighting, whose frames in software WebGL kept the view's browser
             busy for seconds after each show (docs/results.md, web).
+        mesh_faces: the most faces of a robot's meshes in the view (settings.viewer_mesh_faces; 0: as they are).
     """
 
     def __init__(
@@ -125,12 +126,13 @@ class Viewer:
         walks=None,
         shadows: bool = False,
         environment_map: bool = False,
+        mesh_faces: int = 0,
     ) -> None:
         self.host, self.port = host, port
         self.shadows, self.environment_map = shadows, environment_map
         self.server = None
         self.walks = walks
-        self.urdfs = UrdfCache()
+        self.urdfs = UrdfCache(mesh_faces)
         self.sessions: dict[int, ClientScene] = {}
         # the pages' embedded views by session key, newest last (a page's viser client may reconnect, and
         # its connect callbacks run on a thread pool: an old connection can register after the new one)
