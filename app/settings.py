@@ -57,7 +57,7 @@ class Settings(BaseSettings):
         "lights: in a browser without a GPU its frames kept the view busy for seconds after each walk shown",
     )
     viewer_mesh_faces: int = Field(
-        0,
+        20_000,  # docs/results.md, web: halves the view's browser's steady CPU in software WebGL
         ge=0,
         description="the most faces the 3-D view shows of a robot's meshes in all: each link's mesh is decimated in "
         "proportion, in memory, once per robot, each keeping at least 64 (or all it has), so a budget below what the "

@@ -175,6 +175,8 @@ def wait_browser_idle(quiet_s: float = 0.4, limit_s: float = 20.0) -> tuple[floa
     return time.perf_counter() - t0, rate
 
 
+STEADY_S = 10.0  # [s] the browser's steady CPU is measured over, after the rounds
+
 TARGETED = (
     "plots: CoM, ZMP (the engine's pattern)",
     "plots: + whole body (multi-body ZMP)",
@@ -183,7 +185,12 @@ TARGETED = (
 
 
 def run(
-    view: str, rounds: int, steps: int, engine: str | None, worker_nice: int | None = None
+    view: str,
+    rounds: int,
+    steps: int,
+    engine: str | None,
+    worker_nice: int | None = None,
+    mesh_faces: int | None = None,
 ) -> tuple[list[dict], list[dict], dict]:
     """``rounds`` timed rounds (after a warm-up) with the 3-D view embedded in the page or off (``none``)."""
     from playwright.sync_api import sync_playwright
@@ -201,6 +208,7 @@ def run(
             viewer_enabled=on,
             **({"viewer_port": free_port()} if on else {}),
             **({"worker_nice": worker_nice} if worker_nice is not None else {}),
+            **({"viewer_mesh_faces": mesh_faces} if mesh_faces is not None else {}),
         ) as live,
         sync_playwright() as pw,
     ):
@@ -276,6 +284,12 @@ def run(
                 f"robot {row[TARGETED[2]]:.0f} ms, robot drawn {row['robot drawn (get_render, upper bound)']:.0f} ms",
                 flush=True,
             )
+        # the view's browser when nothing changes (the last walk shown, its frames rendered): viser's client still
+        # redraws, and in software WebGL each frame's CPU grows with the robot's faces (settings.viewer_mesh_faces)
+        wait_browser_idle()
+        c0, t0 = browser_cpu(), time.perf_counter()
+        time.sleep(STEADY_S)
+        info["steady"] = (browser_cpu() - c0) / (time.perf_counter() - t0) * 1e3
         browser.close()
     return rows, cpus, info
 
@@ -361,6 +375,8 @@ def report(view: str, rows: list[dict], cpus: list[dict], info: dict, steps: int
             f"\nthe browser at the click: idle (< 5 % of a core) in {idle} of {len(rates)} rounds; its CPU then "
             f"{statistics.median(rates):.0f} ms per s (median; with the 3-D view: its frames in software WebGL)"
         )
+    if "steady" in info:
+        print(f"the browser's steady CPU (nothing changing, over {STEADY_S:.0f} s): {info['steady']:.0f} ms per s")
     print(f"\n{'CPU [ms] per round (all threads of), and their waits for a core':66s} {'median':>8s}")
     for name in sorted({k for c in cpus for k in c}):
         print(f"{name:66s} {med([c.get(name, 0.0) for c in cpus]):8.0f}")
@@ -384,10 +400,17 @@ def main() -> None:
         help="the workers' niceness (default: the service's, settings.worker_nice): what the walk's priority against "
         "the browser's software WebGL on the same cores costs",
     )
+    ap.add_argument(
+        "--mesh-faces",
+        type=int,
+        default=None,
+        help="the most faces of the robot's meshes in the 3-D view (default: the service's, settings.viewer_mesh_faces;"
+        " 0: as they are): what the meshes cost the browser's software WebGL",
+    )
     args = ap.parse_args()
     os.environ.setdefault("QUADGAIT_MODEL_DIR", tempfile.mkdtemp(prefix="quadgait-bench-"))
     views = ("embedded", "none") if args.view == "both" else (args.view,)
-    results = [(v, *run(v, args.rounds, args.steps, args.engine, args.worker_nice)) for v in views]
+    results = [(v, *run(v, args.rounds, args.steps, args.engine, args.worker_nice, args.mesh_faces)) for v in views]
     for view, rows, cpus, info in results:
         report(view, rows, cpus, info, args.steps)
     engine = args.engine or next((info.get("engine") for _v, _r, _c, info in results if info.get("engine")), None)
