@@ -4,6 +4,9 @@
     ./dev mutate --count [PATH ...]     the mutants per module and function, generated only (no tests run)
     ./dev mutate --sample N[:SEED] [PATH ...] [-- PYTEST_ARGS ...]   a uniform random sample, with its interval
     ./dev mutate --merge DIR ...        one score over several scratch copies (killed by any selection)
+    ./dev mutate --rejudge RECORD [-- PYTEST_ARGS ...]   a sample's survivors judged again (e.g. by the whole suite)
+    ./dev mutate --record N[:SEED] [PATH ...] [-- PYTEST_ARGS ...]   a sample's record from results already there
+    ./dev mutate --combine RECORD|N_h:KILLED/JUDGED ...   one estimate over the strata of a stratified sample
 
 PATH: source files (or globs) to mutate, default the ``only_mutate`` list of ``[tool.mutmut]`` in
 pyproject.toml (engine/ less its meshes and plotting; app/errors.py, app/api/stream.py, app/pool.py).
@@ -19,6 +22,16 @@ QUADGAIT_MUTATION_NAMES: a file of mutant names (one a line) to judge (again), n
 QUADGAIT_MUTATION_DIR: the scratch copy (default .mutation/); one per module keeps each module's results.
 mutmut keeps every mutant's result, also when tests were added since: to judge a module again with
 new tests, remove its scratch copy (or name a fresh one).
+
+A sample's record: ``--sample`` writes ``sample-SEED.json`` into the scratch copy (QUADGAIT_MUTATION_RECORD
+names another file): the paths, the stratum's size N_h (every mutant of PATH), the seed, the names drawn,
+each one's status and the rounds that judged it (the tests of each). ``--rejudge RECORD`` judges the
+record's survivors again with PYTEST_ARGS and adds a round: a mutant killed by any round is killed.
+``--combine`` takes such records (or ``N_h:KILLED/JUDGED`` for a stratum given by hand) and prints
+p = sum_h (N_h / N) p_h with two 95 % intervals: the stratified normal approximation (with the finite
+population correction), and a conservative one, sum_h (N_h / N) x stratum h's Wilson bounds at level
+1 - 0.05 / H (Bonferroni: all H intervals hold at once with probability >= 95 %, and then so does the
+weighted sum). The conservative one is the one a target is judged by.
 
 mutmut copies the sources into ``mutants/`` beside the pyproject.toml it reads; so that the
 repository stays untouched, everything runs in a scratch copy, ``.mutation/`` (git-ignored), whose
@@ -177,12 +190,144 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return centre - half, centre + half
 
 
-def sample_names(paths: list[str], size: int, seed: int) -> list[str]:
-    """``size`` mutants drawn uniformly (without replacement, seeded) from every mutant of PATH."""
+def sample_names(paths: list[str], size: int, seed: int) -> tuple[list[str], int]:
+    """``size`` mutants drawn uniformly (without replacement, seeded) from every mutant of PATH, and
+    how many mutants PATH has (the stratum's size N_h)."""
     import random
 
     keys = sorted(k for ks in generated(paths).values() for k in ks)
-    return sorted(random.Random(seed).sample(keys, min(size, len(keys))))
+    return sorted(random.Random(seed).sample(keys, min(size, len(keys)))), len(keys)
+
+
+JUDGED_NOT = (None, "skipped", "not checked")  # statuses of a mutant no test run has judged
+
+
+def tally(status: dict[str, str | None]) -> tuple[int, int]:
+    """(killed, judged) of a sample's {name: status}."""
+    judged = [s for s in status.values() if s not in JUDGED_NOT]
+    return sum(s in KILLED for s in judged), len(judged)
+
+
+def add_round(record: dict, tests: list[str], status: dict[str, str | None]) -> dict:
+    """The record with one more round of judging: a mutant any round killed stays killed; otherwise its
+    latest judged status counts."""
+    import datetime
+
+    judged = {n: status.get(n) for n in status if status.get(n) not in JUDGED_NOT}
+    record["rounds"].append(
+        {
+            "tests": tests,
+            "scratch": str(SCRATCH),
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "status": judged,
+        }
+    )
+    for name, s in judged.items():
+        if record["status"].get(name) not in KILLED:
+            record["status"][name] = s
+    record["killed"], record["judged"] = tally(record["status"])
+    record["wilson"] = list(wilson(record["killed"], record["judged"]))
+    return record
+
+
+def new_record(paths: list[str], size: int, seed: int, names: list[str], stratum_size: int) -> dict:
+    """A sample's record before any judging."""
+    return {
+        "paths": paths,
+        "stratum_size": stratum_size,
+        "size": size,
+        "seed": seed,
+        "drawn": names,
+        "status": {n: None for n in names},
+        "rounds": [],
+        "killed": 0,
+        "judged": 0,
+        "wilson": [0.0, 1.0],
+    }
+
+
+def record_path() -> Path:
+    return Path(os.environ.get("QUADGAIT_MUTATION_RECORD", ""))
+
+
+def write_record(record: dict, path: Path) -> None:
+    import json
+
+    path.write_text(json.dumps(record, indent=1, ensure_ascii=False) + "\n")
+    k, n = record["killed"], record["judged"]
+    lo, hi = record["wilson"]
+    print(
+        f"record {path}: N_h = {record['stratum_size']}, seed {record['seed']}, {len(record['drawn'])} drawn, "
+        f"{k} killed / {n} judged = {100.0 * k / max(1, n):.1f} % (95 % Wilson {100 * lo:.1f}-{100 * hi:.1f} %)"
+    )
+
+
+def stratum_of(arg: str) -> tuple[str, int, int, int]:
+    """(label, N_h, killed, judged) from a record file or from ``N_h:KILLED/JUDGED``."""
+    import json
+
+    m = re.fullmatch(r"(\d+):(\d+)/(\d+)", arg)
+    if m:
+        return arg, int(m.group(1)), int(m.group(2)), int(m.group(3))
+    record = json.loads(Path(arg).read_text())
+    return arg, int(record["stratum_size"]), *tally(record["status"])
+
+
+def combined(strata: list[tuple[int, int, int]], level: float = 0.95) -> dict[str, float]:
+    """The stratified estimate of a proportion from strata (N_h, killed_h, judged_h), each a simple
+    random sample without replacement of its N_h mutants:
+    p = sum_h W_h p_h with W_h = N_h / N;
+    normal: p -/+ z sqrt(sum_h W_h^2 (1 - n_h / N_h) p_h (1 - p_h) / (n_h - 1)) (Cochran, Sampling
+    Techniques, 5.3 and 5.7: the unbiased variance of a stratified mean of 0/1 values);
+    conservative: sum_h W_h x Wilson_h at z of level 1 - (1 - level) / H (Bonferroni over the H strata)."""
+    from statistics import NormalDist
+
+    total = sum(N for N, _, _ in strata)
+    h = len(strata)
+    z = NormalDist().inv_cdf(1 - (1 - level) / 2)
+    z_h = NormalDist().inv_cdf(1 - (1 - level) / (2 * h))
+    p = var = lo = hi = 0.0
+    for N, k, n in strata:
+        w = N / total
+        p_h = k / n
+        p += w * p_h
+        var += w * w * (1 - n / N) * p_h * (1 - p_h) / (n - 1) if n > 1 else w * w * 0.25
+        a, b = wilson(k, n, z_h)
+        lo, hi = lo + w * a, hi + w * b
+    sd = var**0.5
+    return {
+        "p": p,
+        "normal_lo": max(0.0, p - z * sd),
+        "normal_hi": min(1.0, p + z * sd),
+        "conservative_lo": lo,
+        "conservative_hi": hi,
+        "z": z,
+        "z_h": z_h,
+    }
+
+
+def combine(args: list[str]) -> int:
+    """Prints the combined estimate of the strata named by ``args`` (records or N_h:KILLED/JUDGED)."""
+    rows = [stratum_of(a) for a in args]
+    total = sum(N for _, N, _, _ in rows)
+    print(f"{'stratum':<48} {'N_h':>7} {'W_h':>6}  killed / judged   p_h")
+    for label, N, k, n in rows:
+        lo, hi = wilson(k, n)
+        print(
+            f"{label:<48} {N:>7} {N / total:6.3f}  {k:>6} / {n:<6}  {100.0 * k / n:5.1f} %"
+            f"   (95 % Wilson {100 * lo:.1f}-{100 * hi:.1f} %)"
+        )
+    c = combined([(N, k, n) for _, N, k, n in rows])
+    print(f"combined over N = {total} mutants: p = {100 * c['p']:.1f} %")
+    print(
+        f"  95 % interval, conservative (sum of W_h x Wilson_h at z = {c['z_h']:.3f}, Bonferroni over "
+        f"{len(rows)} strata): {100 * c['conservative_lo']:.1f}-{100 * c['conservative_hi']:.1f} %"
+    )
+    print(
+        f"  95 % interval, stratified normal approximation (z = {c['z']:.2f}, finite population corrected): "
+        f"{100 * c['normal_lo']:.1f}-{100 * c['normal_hi']:.1f} %"
+    )
+    return 0
 
 
 def merge(dirs: list[str]) -> int:
@@ -215,8 +360,12 @@ def main(argv: list[str]) -> int:
         return count(argv[1:])
     if argv[:1] == ["--merge"]:
         return merge(argv[1:])
+    if argv[:1] == ["--combine"]:
+        return combine(argv[1:])
     names: list[str] = []
     sampled = False
+    record: dict | None = None
+    out = record_path()
     if os.environ.get("QUADGAIT_MUTATION_NAMES"):
         # a file of mutant names (one a line): judge these again (e.g. the survivors of a quicker
         # selection, by the slower tests this selection adds)
@@ -227,8 +376,32 @@ def main(argv: list[str]) -> int:
         size, _, seed = argv[1].partition(":")
         argv = argv[2:]
         i = argv.index("--") if "--" in argv else len(argv)
-        names = sample_names(argv[:i], int(size), int(seed or 18))
+        names, stratum_size = sample_names(argv[:i], int(size), int(seed or 18))
+        record = new_record(argv[:i], int(size), int(seed or 18), names, stratum_size)
+        out = out if out.name else SCRATCH / f"sample-{int(seed or 18)}.json"
         sampled = True
+    if argv[:1] == ["--record"]:
+        # --record N[:SEED] PATH... [-- TESTS]: the record of a sample judged already (no run)
+        size, _, seed = argv[1].partition(":")
+        argv = argv[2:]
+        i = argv.index("--") if "--" in argv else len(argv)
+        names, stratum_size = sample_names(argv[:i], int(size), int(seed or 18))
+        record = new_record(argv[:i], int(size), int(seed or 18), names, stratum_size)
+        status = {n: s for rows in results().values() for n, s in rows}
+        add_round(record, argv[i + 1 :], {n: status.get(n) for n in names})
+        write_record(record, out if out.name else SCRATCH / f"sample-{record['seed']}.json")
+        return 0
+    if argv[:1] == ["--rejudge"]:
+        # --rejudge RECORD [-- TESTS]: the record's survivors judged again by TESTS, in this scratch copy
+        import json
+
+        out = Path(argv[1])
+        record = json.loads(out.read_text())
+        names = [n for n, s in record["status"].items() if s not in KILLED]
+        argv = record["paths"] + argv[2:]
+        print(f"judging again {len(names)} of {len(record['drawn'])} drawn (those not killed yet)")
+        if not names:
+            return 0  # never a run without names: that would judge every mutant
     if "--" in argv:
         i = argv.index("--")
         paths, tests = argv[:i], argv[i + 1 :]
@@ -244,6 +417,11 @@ def main(argv: list[str]) -> int:
         cwd=SCRATCH,
     )
     per = results()
+    if record is not None:
+        status = {n: s for rows in per.values() for n, s in rows}
+        write_record(
+            add_round(record, conf["pytest_add_cli_args_test_selection"], {n: status.get(n) for n in names}), out
+        )
     wanted = [re.compile(fnmatch_to_regex(p)) for p in conf["only_mutate"]]
     total_k = total_n = 0
     print("\nmodule                                   killed / mutants   score   (survivors below)")

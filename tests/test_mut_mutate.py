@@ -1,0 +1,70 @@
+"""tools/mutate.py's arithmetic: the Wilson interval, the stratified estimate and the sample's record."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+_SPEC = importlib.util.spec_from_file_location(
+    "mutate_tool", Path(__file__).resolve().parents[1] / "tools" / "mutate.py"
+)
+mutate = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(mutate)
+
+
+def test_wilson_interval_of_8_in_10_is_the_textbook_one():
+    # Wilson (1927): (p + z^2/2n -/+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n); 8/10 at 95 %: 0.490-0.943
+    lo, hi = mutate.wilson(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-4)
+    assert hi == pytest.approx(0.9433, abs=1e-4)
+    # all killed: the lower bound is n / (n + z^2), the upper one 1
+    lo, hi = mutate.wilson(5, 5)
+    assert lo == pytest.approx(5 / (5 + 1.96**2))
+    assert hi == pytest.approx(1.0)
+
+
+def test_one_stratum_is_its_own_sample():
+    c = mutate.combined([(1000, 8, 10)])
+    assert c["p"] == pytest.approx(0.8)
+    assert (c["conservative_lo"], c["conservative_hi"]) == pytest.approx(mutate.wilson(8, 10), abs=1e-4)
+
+
+def test_two_strata_by_hand():
+    # N = 300 + 100, W = 0.75, 0.25; samples 8/10 and 5/5: p = 0.75 * 0.8 + 0.25 * 1 = 0.85
+    c = mutate.combined([(300, 8, 10), (100, 5, 5)])
+    assert c["p"] == pytest.approx(0.85)
+    # normal: var = 0.75^2 (1 - 10/300) 0.8 * 0.2 / 9 = 0.0096667 (the all-killed stratum adds 0)
+    sd = math.sqrt(0.75**2 * (1 - 10 / 300) * 0.8 * 0.2 / 9)
+    assert sd == pytest.approx(0.098319, abs=1e-6)
+    assert c["normal_lo"] == pytest.approx(0.85 - 1.96 * sd, abs=1e-3)
+    assert c["normal_hi"] == 1.0  # 0.85 + 0.193 clipped
+    # conservative: each stratum's Wilson at 1 - 0.05/2 (z = 2.2414), weighted
+    assert c["z_h"] == pytest.approx(2.2414, abs=1e-4)
+    lo8, hi8 = mutate.wilson(8, 10, 2.2414)
+    assert c["conservative_lo"] == pytest.approx(0.75 * lo8 + 0.25 * 5 / (5 + 2.2414**2), abs=1e-4)
+    assert c["conservative_hi"] == pytest.approx(0.75 * hi8 + 0.25, abs=1e-4)
+    # the Bonferroni interval is wider than the one stratum's own 95 % Wilson would make it
+    assert c["conservative_lo"] < 0.75 * mutate.wilson(8, 10)[0] + 0.25 * mutate.wilson(5, 5)[0]
+
+
+def test_combine_reads_records_and_hand_given_strata(tmp_path, capsys):
+    record = mutate.new_record(["engine/x.py"], 10, 1, [f"m{i}" for i in range(10)], 300)
+    mutate.add_round(record, ["tests/a.py"], {f"m{i}": "killed" if i < 6 else "survived" for i in range(10)})
+    # a second round (the whole suite) kills two of the four survivors; a killed one stays killed
+    mutate.add_round(record, ["tests/"], {"m6": "killed", "m7": "killed", "m8": "survived", "m0": "survived"})
+    assert (record["killed"], record["judged"]) == (8, 10)
+    assert record["status"]["m0"] == "killed"
+    path = tmp_path / "a.json"
+    path.write_text(json.dumps(record))
+    assert mutate.stratum_of(str(path))[1:] == (300, 8, 10)
+    assert mutate.stratum_of("100:5/5")[1:] == (100, 5, 5)
+    assert mutate.main(["--combine", str(path), "100:5/5"]) == 0
+    assert "p = 85.0 %" in capsys.readouterr().out
+
+
+def test_not_judged_mutants_are_not_counted():
+    assert mutate.tally({"a": "killed", "b": "no tests", "c": "not checked", "d": None, "e": "timeout"}) == (2, 3)
