@@ -9,9 +9,11 @@ from pathlib import Path
 
 import pytest
 
-_SPEC = importlib.util.spec_from_file_location(
-    "mutate_tool", Path(__file__).resolve().parents[1] / "tools" / "mutate.py"
-)
+_TOOL = Path(__file__).resolve().parents[1] / "tools" / "mutate.py"
+if not _TOOL.is_file():
+    # mutmut's copy of the tests (.mutation*/mutants/tests) has no tools/ beside it: nothing of engine/ or app/ here
+    pytest.skip("tools/mutate.py is not beside these tests", allow_module_level=True)
+_SPEC = importlib.util.spec_from_file_location("mutate_tool", _TOOL)
 mutate = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(mutate)
 
