@@ -320,7 +320,8 @@ def test_show_without_joints(client, browser):
     p = client.post(f"{API}/walks", json={"engine": "cart_table", "walk": {"steps": 2}}).json()
     r = client.post(f"{API}/viewer/show", json=p)
     assert r.status_code == 200 and r.json()["robot"] is False
-    assert not browser._h["/robot"].visible
+    # not drawn, or drawn by an earlier test and hidden now (run alone, no robot was ever drawn)
+    assert "/robot" not in browser._h or not browser._h["/robot"].visible
 
 
 def test_show_a_job_by_id(client):

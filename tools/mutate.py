@@ -158,7 +158,8 @@ def generated(paths: list[str]) -> dict[str, list[str]]:
     )
     out = {}
     for name in files:
-        module = name[: -len(".py")].replace("/", ".")
+        # a package's mutants are named after the package, as mutmut names them (engine.engines.x_get_engine__mutmut_1)
+        module = name[: -len(".py")].replace("/", ".").removesuffix(".__init__")
         out[name] = [f"{module}.{m}" for m in mutate_file_contents(name, (ROOT / name).read_text()).mutant_names]
     return out
 
