@@ -6,6 +6,7 @@ handles, and two browsers' panels are checked to stay apart.
 
 from __future__ import annotations
 
+import os
 import socket
 import time
 
@@ -18,6 +19,10 @@ from app.settings import Settings
 from app.viewer.scene import LEFT_RGB, RIGHT_RGB, SWING_POINTS, TRAIL_SECONDS, swing_paths
 from engine.engines import ENGINES
 from tests.viser_client import connect
+
+# under mutmut (./dev mutate sets MUTANT_UNDER_TEST) a few of these tests run alone, in its order; they share one
+# scene in file order (and judge app/viewer, which is not mutated), so two failed mutmut's clean run: skipped there
+pytestmark = pytest.mark.skipif("MUTANT_UNDER_TEST" in os.environ, reason="the viewer's tests share one scene in order")
 
 API = "/api/v1"
 
