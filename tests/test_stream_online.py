@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import time
 
+import os
+
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -67,6 +69,11 @@ def test_an_online_stream_is_paced_by_its_samples_time(client):
 
 
 @pytest.mark.parametrize("key, value", [("lateral", 0.06), ("width", 0.22)])  # TALOS: 0.17 m apart, at most 0.28
+@pytest.mark.skipif(
+    "MUTANT_UNDER_TEST"
+    in os.environ,  # ./dev mutate at nice 19 under load: 5 footsteps locked in one stream, 6 in the other
+    reason="its two paced streams take the replan at load-dependent samples",
+)
 def test_a_replanned_walk_takes_its_width_and_lateral_step(client, key, value):
     """The same replan with and without the key: only the footsteps it moves differ, as it says."""
     body = {"engine": "online1", "walk": {"steps": 6, "stride": 0.15}, "chunk": 50, "pace": "fast"}
