@@ -6,9 +6,8 @@ step reach the stepper: each checked against what the engine gives for the same 
 
 from __future__ import annotations
 
-import time
-
 import os
+import time
 
 import numpy as np
 import pytest
