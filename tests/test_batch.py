@@ -62,6 +62,13 @@ def comparable(root) -> list[dict]:
         ({"generate": {"count": 3}, "include": ["joints", "legs"]}, "include[1]"),
         ({"generate": {"count": 3}, "walks": []}, "walks"),
         ({"walks": [{"walk": {"steps": 2}}], "engines": ["cart_table"]}, "engines"),
+        # a walk's numbers are checked, a null width too is (only width may be null: the robot's own)
+        ({"walks": [{"walk": {"steps": 2, "width": "wide"}}]}, "walks[0].walk.width"),
+        ({"walks": [{"walk": {"steps": 2, "stride": None}}]}, "walks[0].walk.stride"),
+        ({"generate": {"seed": 1}}, "generate.count"),
+        ({"generate": {"count": 2.5}}, "generate.count"),
+        ({"generate": {"count": 3, "seed": -1}}, "generate.seed"),
+        ({"generate": {"count": 3, "families": []}}, "generate.families"),
     ],
 )
 def test_a_bad_spec_is_refused_naming_the_field(spec, field):

@@ -178,14 +178,16 @@ def test_replan_refuses_to_move_a_walked_or_lifted_foot():
     moved[3] = Footstep(moved[3].side, moved[3].x + 0.05, moved[3].y, moved[3].yaw)  # in the air now
     with pytest.raises(PlanError) as e:
         s.replan(moved)
-    assert e.value.field == "footsteps[3]" and "in the air" in e.value.message
+    assert e.value.field == "footsteps[3]" and e.value.footstep == 3 and "in the air" in e.value.message
     moved = list(plan.footsteps)
     moved[2] = Footstep(moved[2].side, moved[2].x + 0.05, moved[2].y, moved[2].yaw)  # walked
     with pytest.raises(PlanError) as e:
         s.replan(moved)
-    assert e.value.field == "footsteps[2]" and "on the ground" in e.value.message
-    with pytest.raises(PlanError):
+    assert e.value.field == "footsteps[2]" and e.value.footstep == 2 and "on the ground" in e.value.message
+    with pytest.raises(PlanError) as e:
         s.replan(plan.footsteps[:3])
+    # the missing one is named: footsteps 0..3 are locked, the replan stops before footstep 3
+    assert e.value.field == "footsteps" and e.value.footstep == 3
     # refused replans leave the session as it was
     list(s.chunks(500))
     assert np.abs(session_pattern(s, "cart_table").com - generate(plan, TALOS).com).max() < 1e-11

@@ -1,0 +1,89 @@
+"""Tests written for the survivors of stratum A's mutation sample (docs/results.md "tests", session 8): each checks a
+defining equation or an invariant the sample showed unchecked. All fast: no identification, no process, no MuJoCo."""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from engine.engines.online1 import Online1Stepper
+from engine.engines.options import Bounds, EngineOptions, option
+from engine.errors import OptionError
+from engine.models.cart_table import CartTable
+from engine.planning.footsteps import plan_walk
+from engine.robots.params import TALOS
+
+
+@dataclass(frozen=True)
+class _Opts(EngineOptions):
+    gain: float = option(1.0, lo=0.5, hi=2.0, unit="s")
+    form: str = option("a", choices=("a", "b"))
+
+
+def test_an_option_error_carries_its_bound_as_evidence():
+    with pytest.raises(OptionError) as e:
+        _Opts(gain=3.0)
+    ev = e.value.evidence()
+    assert (ev["field"], ev["option"], ev["minimum"], ev["maximum"]) == ("options.gain", "gain", 0.5, 2.0)
+    with pytest.raises(OptionError) as e:
+        _Opts(form="c")
+    assert e.value.choices == ["a", "b"] and e.value.bound == "one of a, b"  # the choices as a list in words
+    assert "one of a, b" in e.value.message and "'c'" in e.value.message
+
+
+def test_a_bound_is_a_number_range_or_a_choice_never_both_or_neither():
+    with pytest.raises(TypeError, match=r"^an option is either a number in \[lo, hi\] or a choice$"):
+        Bounds()
+    with pytest.raises(TypeError, match="either a number"):
+        Bounds(0.0, 1.0, choices=("a",))
+
+
+@pytest.mark.parametrize("xy", [(0.3, -0.2), (-1.0, 2.5)])
+def test_the_cart_at_rest_stays_at_rest_over_its_zmp(xy):
+    """X1 = (x, 0, 0, y, 0, 0): with no jerk (eq. 7) it stays, and its ZMP (eq. 4: p = x - zc/g x'') is (x, y)."""
+    cart = CartTable(0.8, 0.005)
+    x0 = cart.rest_state(np.array(xy))
+    x = cart.simulate(np.zeros((50, 2)), x0)
+    np.testing.assert_array_equal(x, np.tile(x0, (50, 1)))
+    np.testing.assert_allclose(x0 @ cart.C1.T, xy, atol=1e-15)
+
+
+def test_online1s_affine_term_is_e0_less_g_times_the_frame_origin_as_a_state():
+    """The tangent's affine part e_k = e0 - G O_k, O_k = (o_x, 0, 0, o_y, 0, 0) with o = origin_k - c0 (positions
+    only: the walk frame moves, it does not move fast); rows past the plan's end hold its last origin."""
+    rng = np.random.default_rng(3)
+    n2 = 4
+    G, e0 = rng.normal(size=(n2, 6)), rng.normal(size=n2)
+    s = Online1Stepper.__new__(Online1Stepper)  # only the tangent and c0 are read
+    s._tangent, s._c0 = (G, e0, None), np.array([0.1, -0.05])
+    origin = rng.normal(size=(5, 2))
+    rows = np.array([0, 2, 4, 7])
+    got = s._affine_e(SimpleNamespace(origin=origin), rows)
+    o = origin[np.minimum(rows, 4)] - s._c0
+    as_state = np.column_stack([o[:, 0], 0 * o[:, 0], 0 * o[:, 0], o[:, 1], 0 * o[:, 0], 0 * o[:, 0]])
+    np.testing.assert_allclose(got, e0 - as_state @ G.T, atol=1e-14)
+    # the world (no frame): O_k = -c0 at every row
+    np.testing.assert_allclose(s._affine_e(None, rows[:2]), np.tile(e0 + G[:, [0, 3]] @ s._c0, (2, 1)), atol=1e-14)
+
+
+def test_walk_command_turns_and_prints_its_margin_in_mm(tmp_path, capsys):
+    from app.cli import main
+
+    out = tmp_path / "w.json"
+    assert (
+        main(["walk", "--engine", "cart_table", "--steps", "4", "--turn", "0.1", "--no-wholebody", "--out", str(out)])
+        == 0
+    )
+    p = json.loads(out.read_text())
+    # the same footsteps as the engine's plan of that command: --turn is a number of radians per step
+    want = plan_walk(TALOS, 4, 0.2, turn=0.1).footsteps
+    assert [f["yaw"] for f in p["footsteps"]] == pytest.approx([f.yaw for f in want], abs=1e-12)
+    assert max(f.yaw for f in want) > 0.1
+    line = capsys.readouterr().out
+    margin = float(re.search(r"support margin min (-?[\d.]+) mm", line).group(1))
+    assert margin == pytest.approx(p["metrics"]["support_margin_min"] * 1e3, abs=0.05)
