@@ -87,3 +87,47 @@ def test_walk_command_turns_and_prints_its_margin_in_mm(tmp_path, capsys):
     line = capsys.readouterr().out
     margin = float(re.search(r"support margin min (-?[\d.]+) mm", line).group(1))
     assert margin == pytest.approx(p["metrics"]["support_margin_min"] * 1e3, abs=0.05)
+
+
+def test_a_batch_spec_number_below_its_bound_says_which_bound_and_what_came():
+    from engine.batch.spec import parse_spec
+    from engine.errors import ParameterError
+
+    with pytest.raises(ParameterError) as e:
+        parse_spec({"generate": {"count": 0}})
+    assert e.value.field == "generate.count" and e.value.message == "generate.count must be at least 1, got 0"
+
+
+def test_a_batch_interrupted_between_rows_closes_its_executors_run_at_once(tmp_path):
+    """run_batch closes the executor's iterator when it stops early (its pool shut down, no task left queued), not
+    whenever the iterator happens to be collected: here the traceback still holds it."""
+    from engine.batch.executor import LocalExecutor
+    from engine.batch.runner import run_batch
+    from engine.batch.spec import parse_spec
+
+    class Recording(LocalExecutor):
+        closed = False
+
+        def run(self, ctx, tasks):
+            try:
+                yield from super().run(ctx, tasks)
+            finally:
+                Recording.closed = True
+
+    class Stop(Exception):
+        pass
+
+    calls = []
+
+    def progress(done, size):
+        calls.append(done)
+        if len(calls) == 2:  # the first row is staged: stop the batch here
+            raise Stop
+
+    spec = parse_spec({"generate": {"count": 3, "seed": 1}, "engines": ["cart_table"]})
+    held = None
+    try:
+        run_batch(spec, tmp_path / "d", Recording(1), progress=progress)
+    except Stop as e:
+        held = e.__traceback__  # keeps run_batch's frame, and so its iterator, alive (pytest.raises would not)
+    assert held is not None and Recording.closed and calls == [0, 1]
