@@ -131,3 +131,52 @@ def test_a_batch_interrupted_between_rows_closes_its_executors_run_at_once(tmp_p
     except Stop as e:
         held = e.__traceback__  # keeps run_batch's frame, and so its iterator, alive (pytest.raises would not)
     assert held is not None and Recording.closed and calls == [0, 1]
+
+
+def test_fit_figures_are_those_of_the_models_own_entry_of_the_report():
+    """Each figure from its key of the report's held-out block, of the entry whose frame, feet input and n2 are the
+    model's (another class's entry, listed first, is not taken)."""
+    from engine.models.store import SCORE, fit_figures
+
+    def entry(feet, scale):
+        held = {SCORE: 1.0 * scale, "quadratic_rms": 2.0 * scale, "cart_table_rms": 3.0 * scale}
+        held["variance_explained"] = 0.5 * scale
+        return {
+            "frame": "walk",
+            "feet_input": feet,
+            "n2": 4,
+            "held_out": held,
+            "held_out_excited": {SCORE: 4.0 * scale},
+        }
+
+    report = {"feet_input": entry(True, 10.0), "paper_walk_frame": entry(False, 1.0)}
+    report["dataset"] = {"held_out": 6, "plans": 40, "seed": 7}
+    model = SimpleNamespace(frame="walk", E2=None, n2=4)
+    assert fit_figures(report, model) == {
+        "held_out_ratio_rms": 1.0,
+        "held_out_rms": 2.0,
+        "held_out_cart_table_rms": 3.0,
+        "held_out_variance_explained": 0.5,
+        "held_out_excited_ratio_rms": 4.0,
+        "held_out_walks": 6,
+        "plans": 40,
+        "seed": 7,
+    }
+    assert fit_figures(report, SimpleNamespace(frame="walk", E2=np.zeros(1), n2=4))["held_out_rms"] == 20.0
+    assert fit_figures(report, SimpleNamespace(frame="world", E2=None, n2=4)) == {}
+
+
+def test_the_zmp_reference_frame_sits_on_the_reference_and_turns_with_the_feet():
+    """The walk frame "zmp_reference": origin_k = p_ref,k, heading_k = the mean yaw of the two feet at k."""
+    from engine.errors import ModelError
+    from engine.geometry import mean_yaw
+    from engine.models.walk_frame import walk_frame
+    from engine.planning.timeline import build_timeline
+
+    tl = build_timeline(plan_walk(TALOS, 4, 0.2, turn=0.15), TALOS)
+    f = walk_frame(tl, TALOS, "zmp_reference")
+    np.testing.assert_array_equal(f.origin, tl.zmp_reference)
+    np.testing.assert_allclose(f.heading, mean_yaw(tl.feet["left"][:, 3], tl.feet["right"][:, 3]), atol=1e-15)
+    assert np.ptp(f.heading) > 0.2  # it did turn
+    with pytest.raises(ModelError, match="unknown walk frame 'nope'"):
+        walk_frame(tl, TALOS, "nope")
