@@ -180,3 +180,57 @@ def test_the_zmp_reference_frame_sits_on_the_reference_and_turns_with_the_feet()
     assert np.ptp(f.heading) > 0.2  # it did turn
     with pytest.raises(ModelError, match="unknown walk frame 'nope'"):
         walk_frame(tl, TALOS, "nope")
+
+
+def test_identify_command_prints_its_progress_and_each_figure_in_its_unit(monkeypatch, capsys):
+    """``quadgait identify``'s output: the bar (fraction of 40 marks, percent, message), each class's held-out RMS in
+    mm and its ratio, the redrawn plans by reason, and whether each version written is active (the identification
+    itself is engine.identification's, replaced here by one that reports known figures)."""
+    import argparse
+
+    import engine.identification.run as run
+    from engine.commands import identify
+
+    h = {"cart_table_rms_x": 0.0101, "cart_table_rms_y": 0.0202, "quadratic_rms_x": 0.0031, "quadratic_rms_y": 0.0042}
+    h |= {"ratio_rms": 0.35, "variance_explained": 0.87}
+    hx = {k: 2 * v for k, v in h.items()}
+    versions = {
+        c: {"robot": "talos", "version": f"v{i}", "sampling_period": 0.005, "com_height": 0.8, "model_class": c}
+        for i, (c, *_) in enumerate(run.VARIANTS)
+    }
+    report = {c: {"n2": 4, "held_out": h, "held_out_excited": hx} for c, *_ in run.VARIANTS}
+    report["dataset"] = {
+        "redrawn": {"train": {"count": 3, "by_reason": {"swing": 1, "envelope": 2}}, "held_out": {"count": 0}}
+    }
+    report["model_versions"] = versions
+
+    def fake(robot, plans, seed, models, progress, executor):
+        assert (robot.params.name, plans, seed, executor) == ("talos", 3, 5, None)
+        progress(0.5, "walks")
+        return report
+
+    active = versions["paper"]
+    models = SimpleNamespace(
+        root="/store",
+        active=lambda r, ts, zc, cls: (
+            SimpleNamespace(info=SimpleNamespace(version=active["version"]))
+            if (r, ts, zc, cls) == ("talos", 0.005, 0.8, "paper")
+            else None
+        ),
+    )
+    monkeypatch.setattr(run, "identify", fake)
+    assert identify(argparse.Namespace(robot="talos", plans=3, seed=5, workers=None, ray=None), models) == 0
+    out, err = capsys.readouterr()
+    assert err == "\r[" + "#" * 20 + "." * 20 + "]  50.0% " + "walks".ljust(30) + "\n"
+    lines = out.splitlines()
+    assert lines[0] == (
+        "feet_input (held_out): n2 = 4, RMS x/y: cart-table 10.10/20.20 mm, quadratic 3.10/4.20 mm, ratio 0.35,"
+        " variance explained 0.87"
+    )
+    assert lines[1].startswith("feet_input (held_out_excited): n2 = 4, RMS x/y: cart-table 20.20/40.40 mm,")
+    assert lines[1].endswith("ratio 0.70, variance explained 1.74")
+    assert [ln.split(" (")[0] for ln in lines[:6]] == [c for c, *_ in run.VARIANTS for _ in (0, 1)]
+    assert lines[6] == "train: 3 draws the robot cannot walk were drawn again (envelope x2, swing x1)"
+    assert lines[7] == "model talos v0 (feet_input) written to /store; not active: `quadgait model promote talos v0`"
+    assert lines[9] == "model talos v2 (paper) written to /store; active (the robot's first model for this key)"
+    assert len(lines) == 10
