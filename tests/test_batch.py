@@ -69,6 +69,7 @@ def comparable(root) -> list[dict]:
         ({"generate": {"count": 2.5}}, "generate.count"),
         ({"generate": {"count": 3, "seed": -1}}, "generate.seed"),
         ({"generate": {"count": 3, "families": []}}, "generate.families"),
+        ({"generate": {"count": 3}, "engines": ["cart_table", "cart_table"]}, "engines"),
     ],
 )
 def test_a_bad_spec_is_refused_naming_the_field(spec, field):

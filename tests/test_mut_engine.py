@@ -234,3 +234,23 @@ def test_identify_command_prints_its_progress_and_each_figure_in_its_unit(monkey
     assert lines[7] == "model talos v0 (feet_input) written to /store; not active: `quadgait model promote talos v0`"
     assert lines[9] == "model talos v2 (paper) written to /store; active (the robot's first model for this key)"
     assert len(lines) == 10
+
+
+@pytest.mark.parametrize("A2", [0.5, [0.5, 0.2], [[[0.5]]]])
+def test_a_model_whose_a2_is_not_a_matrix_is_a_model_error(A2):
+    """Not an IndexError on a scalar A2 (which the service would answer with a 500): the engine's own ModelError."""
+    from engine.errors import ModelError
+    from engine.models.quadratic import QuadraticSystem
+
+    with pytest.raises(ModelError, match=r"^A2 must be a square matrix, got shape"):
+        QuadraticSystem(0.8, 0.005, A2, np.zeros((2, 12)), np.zeros((2, 2)), frame=None)
+
+
+def test_a_basis_too_small_for_cubic_splines_is_refused_naming_the_minimum():
+    from engine.control.bspline import design_matrix
+    from engine.errors import ParameterError
+
+    with pytest.raises(ParameterError) as e:
+        design_matrix(100, 3)
+    assert e.value.field == "options.basis_size" and e.value.message == "the basis needs at least 4 functions, got 3"
+    assert design_matrix(100, 4).shape == (100, 4)
