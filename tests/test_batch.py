@@ -70,12 +70,16 @@ def comparable(root) -> list[dict]:
         ({"generate": {"count": 3, "seed": -1}}, "generate.seed"),
         ({"generate": {"count": 3, "families": []}}, "generate.families"),
         ({"generate": {"count": 3}, "engines": ["cart_table", "cart_table"]}, "engines"),
+        ({"walks": [{"walk": {"steps": 2}, "timing": {"single_support": -0.1}}]}, "walks[0].timing.single_support"),
+        ({"walks": [{"walk": {"steps": 2}, "include": 5}]}, "walks[0].include"),
+        ({"walks": [{"walk": {"steps": 2}, "model_class": "nope"}]}, "walks[0].model_class"),
     ],
 )
 def test_a_bad_spec_is_refused_naming_the_field(spec, field):
     with pytest.raises(ParameterError) as e:
         parse_spec(spec)
     assert e.value.field == field
+    assert isinstance(e.value.message, str) and len(e.value.message) > 10  # every refusal says why
 
 
 def test_generated_plans_depend_on_seed_and_index_only(talos):

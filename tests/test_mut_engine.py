@@ -13,8 +13,9 @@ import pytest
 
 from engine.engines.online1 import Online1Stepper
 from engine.engines.options import Bounds, EngineOptions, option
-from engine.errors import OptionError
+from engine.errors import OptionError, ParameterError
 from engine.models.cart_table import CartTable
+from engine.pattern import zmp_error_metrics
 from engine.planning.footsteps import plan_walk
 from engine.robots.params import TALOS
 
@@ -254,3 +255,97 @@ def test_a_basis_too_small_for_cubic_splines_is_refused_naming_the_minimum():
         design_matrix(100, 3)
     assert e.value.field == "options.basis_size" and e.value.message == "the basis needs at least 4 functions, got 3"
     assert design_matrix(100, 4).shape == (100, 4)
+
+
+# ----------------------------------------------------------------------------- phase 2's survivors ("after")
+
+
+def test_a_non_finite_state_is_reported_at_its_own_sample():
+    from engine.engines.divergence import check_output
+    from engine.errors import DivergenceError
+
+    n = 20
+    u, x1, zmp = np.zeros((n, 2)), np.zeros((n, 6)), np.zeros((n, 2))
+    x1[12, 4] = np.nan  # only the state of sample 12 (its y velocity) is not finite
+    with pytest.raises(DivergenceError) as e:
+        check_output("online1", u, x1, zmp, np.zeros((n, 2)), "m", k0=100)
+    assert e.value.sample == 112 and e.value.value is None
+
+
+def test_a_missing_model_names_the_field_the_caller_chose():
+    from engine.errors import ModelNotIdentifiedError
+
+    assert ModelNotIdentifiedError("talos", 0.005, 0.8).field == "robot"  # any class: the robot has none
+    assert ModelNotIdentifiedError("talos", 0.005, 0.8, "paper").field == "model_class"
+
+
+def test_zmp_error_metrics_per_axis():
+    e = np.array([[0.003, -0.001], [-0.004, 0.0], [0.0, 0.002]])
+    m = zmp_error_metrics(e, np.zeros((3, 2)))
+    assert (m["zmp_error_max_x"], m["zmp_error_max_y"]) == (0.004, 0.002)
+    assert m["zmp_error_max"] == pytest.approx(0.004)
+    assert m["zmp_error_rms_x"] == pytest.approx(np.sqrt((9 + 16) / 3) * 1e-3)
+
+
+def test_preview_gains_are_read_only_being_shared_by_the_cache():
+    from engine.control.preview import preview_gains
+
+    cart = CartTable(0.8, 0.005)
+    g = preview_gains(cart.A, cart.B, cart.C, 1.0, 1e-6, 40)
+    assert not any(a.flags.writeable for a in (g.A, g.B, g.C, g.Qe, g.R, g.P, g.K, g.f))
+    with pytest.raises(ParameterError) as e:
+        preview_gains(cart.A, cart.B, cart.C, 1.0, np.eye(2), 40)
+    assert e.value.field == "R"
+
+
+def test_the_basis_has_the_knots_a_short_double_support_asks_for():
+    """l = max(8, round(per_second x duration)), per_second at least KNOTS_PER_DOUBLE_SUPPORT / double support."""
+    from engine.engines.offline import KNOTS_PER_DOUBLE_SUPPORT, OfflineOptions
+
+    o = OfflineOptions()
+    assert o.size_for(10.0, 0.05) == round(max(o.basis_per_second, KNOTS_PER_DOUBLE_SUPPORT / 0.05) * 10.0)
+    assert o.size_for(10.0, 0.05) > o.size_for(10.0, None) == round(o.basis_per_second * 10.0)
+
+
+def test_a_model_keeps_float_matrices_of_integer_input():
+    from engine.models.quadratic import QuadraticSystem
+
+    m = QuadraticSystem(0.8, 0.005, [[0]], [[0] * 12], [[0], [0]], frame=None)
+    assert all(isinstance(a, np.ndarray) and a.dtype == float for a in (m.A2, m.B2, m.C2))
+
+
+def test_the_front_doors_lazy_export_is_the_object_every_time():
+    import engine
+
+    name = "generate"
+    saved = engine.__dict__.pop(name)
+    try:
+        first, again = getattr(engine, name), getattr(engine, name)
+        assert first is again is saved
+    finally:
+        engine.__dict__[name] = saved
+
+
+def test_identify_command_with_workers_runs_on_their_executor(monkeypatch, capsys):
+    import argparse
+
+    import engine.batch.command as command
+    import engine.identification.run as run
+    from engine.commands import identify
+
+    made = []
+
+    class Executor:
+        def close(self):
+            made.append("closed")
+
+    monkeypatch.setattr(command, "make_executor", lambda ray, workers: made.append((ray, workers)) or Executor())
+
+    def fake(robot, plans, seed, models, progress, executor):
+        assert isinstance(executor, Executor)
+        raise RuntimeError("stop here")  # the report is the other test's
+
+    monkeypatch.setattr(run, "identify", fake)
+    with pytest.raises(RuntimeError):
+        identify(argparse.Namespace(robot="talos", plans=3, seed=0, workers=2, ray=None), SimpleNamespace(root="/s"))
+    assert made == [(None, 2), "closed"]  # made from --workers, closed though the identification failed
