@@ -349,3 +349,33 @@ def test_identify_command_with_workers_runs_on_their_executor(monkeypatch, capsy
     with pytest.raises(RuntimeError):
         identify(argparse.Namespace(robot="talos", plans=3, seed=0, workers=2, ray=None), SimpleNamespace(root="/s"))
     assert made == [(None, 2), "closed"]  # made from --workers, closed though the identification failed
+
+
+def test_a_plan_without_steps_holds_the_zmp_between_the_two_soles():
+    """Two footsteps, no step: one double support whose ZMP reference stays at the middle of the soles' centres."""
+    from engine.planning.footsteps import make_plan
+    from engine.planning.timeline import build_timeline, sole_center
+
+    two = plan_walk(TALOS, 1, 0.2).footsteps[:2]
+    tl = build_timeline(make_plan(two, TALOS), TALOS)
+    mid = 0.5 * (sole_center(two[0], TALOS) + sole_center(two[1], TALOS))
+    np.testing.assert_allclose(tl.zmp_reference, np.tile(mid, (tl.n_samples, 1)), atol=1e-12)
+    assert tl.n_samples > 1
+
+
+def test_the_offline_basis_may_have_up_to_half_the_samples():
+    """At most (n - 1) // 2 B-splines for the n - 1 inputs: that many build, one more is refused naming the option."""
+    import dataclasses
+
+    from engine.engines.offline import OfflineOptions, OfflineProblem
+    from engine.models.store import ModelStore
+    from engine.planning.footsteps import make_plan
+    from engine.planning.timeline import build_timeline
+
+    tl = build_timeline(make_plan(plan_walk(TALOS, 1, 0.2).footsteps[:2], TALOS), TALOS)
+    model = ModelStore(None).require(TALOS.name, tl.plan.sampling_period, TALOS.com_height).model
+    top = (tl.n_samples - 1) // 2
+    OfflineProblem.build(tl, TALOS, model, dataclasses.replace(OfflineOptions(), basis_size=top))
+    with pytest.raises(ParameterError) as e:
+        OfflineProblem.build(tl, TALOS, model, dataclasses.replace(OfflineOptions(), basis_size=top + 1))
+    assert e.value.field == "options.basis_size" and f"at most {top}" in e.value.message
