@@ -379,3 +379,22 @@ def test_the_offline_basis_may_have_up_to_half_the_samples():
     with pytest.raises(ParameterError) as e:
         OfflineProblem.build(tl, TALOS, model, dataclasses.replace(OfflineOptions(), basis_size=top + 1))
     assert e.value.field == "options.basis_size" and f"at most {top}" in e.value.message
+
+
+def test_the_feet_inputs_moment_channels_add_both_feet():
+    """s_k[3:5] = sum over the two feet of (their (x, y) - the frame's origin, in the frame) x their vertical
+    acceleration: the left foot's swing is not overwritten by the right foot's standing still."""
+    from engine.models.walk_frame import feet_input, walk_frame
+    from engine.planning.timeline import build_timeline
+
+    tl = build_timeline(plan_walk(TALOS, 3, 0.2, turn=0.1), TALOS)
+    frame = walk_frame(tl, TALOS)
+    s = feet_input(tl, frame)
+    ts = tl.plan.sampling_period
+    want = np.zeros((tl.n_samples, 2))
+    for side in ("left", "right"):
+        pos = tl.feet[side][:, :3]
+        acc_z = np.gradient(np.gradient(pos[:, 2], ts), ts)
+        want += frame.to_local_vector(pos[:, :2] - frame.origin) * acc_z[:, None]
+    np.testing.assert_allclose(s[:, 3:5], want, atol=1e-9)
+    assert np.abs(want).max() > 1e-3  # both feet swing in this walk
