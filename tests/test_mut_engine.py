@@ -398,3 +398,16 @@ def test_the_feet_inputs_moment_channels_add_both_feet():
         want += frame.to_local_vector(pos[:, :2] - frame.origin) * acc_z[:, None]
     np.testing.assert_allclose(s[:, 3:5], want, atol=1e-9)
     assert np.abs(want).max() > 1e-3  # both feet swing in this walk
+
+
+def test_a_feet_input_model_stepped_without_the_feet_is_refused_naming_them():
+    from engine.engines.quadratic_base import SecondBlockStepper
+    from engine.models.quadratic import QuadraticSystem
+    from engine.models.walk_frame import N_FEET_INPUT
+
+    m = QuadraticSystem(0.8, 0.005, 0.5 * np.eye(2), np.zeros((2, 12)), np.ones((2, 2)), E2=np.zeros((2, N_FEET_INPUT)))
+    s = SecondBlockStepper(m, np.zeros(2))
+    with pytest.raises(ParameterError) as e:
+        s.step(np.zeros(2), np.zeros(6), np.zeros(2), 0.0)
+    assert e.value.field == "feet" and "feet" in e.value.message
+    np.testing.assert_array_equal(s.step(np.zeros(2), np.zeros(6), np.zeros(2), 0.0, feet=np.zeros(N_FEET_INPUT)), 0.0)
