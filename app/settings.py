@@ -46,6 +46,16 @@ class Settings(BaseSettings):
     viewer_enabled: bool = Field(
         True, description="start the 3-D viewer (viser) on viewer_port with the service (false: the API and page only)"
     )
+    viewer_shadows: bool = Field(
+        False,
+        description="the 3-D view's lights cast shadows: each frame renders the robot twice (a browser without a GPU "
+        "renders in software, where that doubles the view's CPU on the machine the browser runs on)",
+    )
+    viewer_environment_map: bool = Field(
+        False,
+        description="light the 3-D view with viser's environment map (image-based lighting) besides its default "
+        "lights: in a browser without a GPU its frames kept the view busy for seconds after each walk shown",
+    )
     robot_files: list[Path] = Field(
         default_factory=list, description="extra robot files (TOML) the service may load; their stem is the robot name"
     )
@@ -100,10 +110,13 @@ class Settings(BaseSettings):
         description="address-space limit of each worker process [MiB] (None: 80 % of the machine's memory shared by the workers, at least 1 GiB; 0: none)",
     )
     worker_nice: int = Field(
-        10,
+        0,
         ge=0,
         le=19,
-        description="niceness added to each worker process: the CPU-bound walks yield a core to the event loop, which answers /health and dispatches the next walk (0: same priority)",
+        description="niceness added to each worker process (0: the service's priority). Above 0 the CPU-bound walks yield "
+        "a core to the event loop and to every other process of the machine at the service's priority, such as the "
+        "browser showing the workspace on the same machine: on 2 cores, 10 made the page's whole-body walk wait for a "
+        "core longer than it computed (docs/results.md, web)",
     )
     cancel_grace_seconds: float = Field(
         0.1,
