@@ -411,3 +411,29 @@ def test_a_feet_input_model_stepped_without_the_feet_is_refused_naming_them():
         s.step(np.zeros(2), np.zeros(6), np.zeros(2), 0.0)
     assert e.value.field == "feet" and "feet" in e.value.message
     np.testing.assert_array_equal(s.step(np.zeros(2), np.zeros(6), np.zeros(2), 0.0, feet=np.zeros(N_FEET_INPUT)), 0.0)
+
+
+def test_a_model_in_another_walk_frame_is_named_by_it():
+    from engine.models.store import model_class
+
+    assert model_class(SimpleNamespace(frame="zmp_reference", E2=None)) == "zmp_reference"
+    assert model_class(SimpleNamespace(frame="zmp_reference", E2=np.zeros(1))) == "zmp_reference+feet"
+    assert model_class(SimpleNamespace(frame=None, E2=None)) == "paper"
+
+
+def test_walk_command_timing_flags_each_set_their_phase(tmp_path):
+    """Each --*-support flag changes its own phase of the timing: the walk lasts that much longer, no more."""
+    from app.cli import main
+
+    def duration(*flags):
+        out = tmp_path / "w.json"
+        assert (
+            main(["walk", "--engine", "cart_table", "--steps", "2", "--no-wholebody", *flags, "--out", str(out)]) == 0
+        )
+        p = json.loads(out.read_text())
+        return p["t"][-1]
+
+    base = duration()
+    for flag in ("--initial-double-support", "--final-double-support"):
+        default = getattr(plan_walk(TALOS, 2, 0.2).timing, flag[2:].replace("-", "_"))
+        assert duration(flag, str(default + 0.5)) == pytest.approx(base + 0.5, abs=0.011), flag
