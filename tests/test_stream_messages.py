@@ -143,8 +143,13 @@ def identify_first(monkeypatch, job: Identification) -> tuple[bool, list[dict], 
 
     calls = []
 
-    def start(st, name, robot, plans, seed, rid, loop, auto=False):
+    st = SimpleNamespace(settings=Settings(identify_plans=7))
+    robot = object()
+
+    def start(st_, name, robot_, plans, seed, rid, loop, auto=False):
         assert isinstance(loop, asyncio.AbstractEventLoop)  # the stream's loop: the job's callbacks go there
+        # the service's own state (its job table and pool) and the robot the stream prepared
+        assert st_ is st and robot_ is robot
         calls.append(dict(name=name, plans=plans, seed=seed, rid=rid))
         return job, True
 
@@ -153,8 +158,8 @@ def identify_first(monkeypatch, job: Identification) -> tuple[bool, list[dict], 
     ws = Socket()
 
     async def main():
-        stream = Stream(ws, SimpleNamespace(settings=Settings(identify_plans=7)))
-        return await stream.identify_first("talos", SimpleNamespace(robot=object()))
+        stream = Stream(ws, st)
+        return await stream.identify_first("talos", SimpleNamespace(robot=robot))
 
     return asyncio.run(main()), ws.sent, calls
 
