@@ -1,0 +1,99 @@
+"""Small defining equations of stratum B's helpers that the end-to-end tests do not pin (issue 18's
+mutation survivors): the synthetic walk's CoM sway, the CoP of a wrench, the verdict's line, the
+MCAP's footstep orientation and metadata. No robot model, no simulation: milliseconds each."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from engine.export.mcap import _yaw_quaternion, pattern_mcap
+from engine.robots.params import TALOS
+from engine.simulation.contact import centre_of_pressure
+from engine.simulation.verdict import describe
+from engine.wholebody.synthetic import synthetic_walk
+
+
+def test_the_synthetic_com_sways_to_the_support_sole_by_the_sway_fraction_at_mid_swing():
+    """At mid swing (u = 1/2) the CoM is the midpoint of the two stances' midpoints, moved towards
+    the support sole (the foot that does not move) by ``sway`` of the way: the sway profile
+    sin^3(pi w) is 1 there and the blend 1/2, so the CoM window is centred on the swing."""
+    ss, ds, stand, T, sway = 0.7, 0.1, 0.3, 0.005, 0.6
+    w = synthetic_walk(
+        TALOS, steps=4, stride=0.15, turn=0.1, single_support=ss, double_support=ds, stand=stand, sway=sway
+    )
+    period = ss + ds
+    for k in range(1, 5):
+        mover, support = ("right", "left") if k % 2 == 1 else ("left", "right")
+        i_mid = int(round((stand + (k - 1) * period + ds + ss / 2) / T))
+        before, after = int(round((stand + (k - 1) * period) / T)), int(round((stand + k * period) / T))
+        m_a = 0.5 * (w.feet["left"][before, :2] + w.feet["right"][before, :2])
+        m_b = 0.5 * (w.feet["left"][after, :2] + w.feet["right"][after, :2])
+        p_sup = w.feet[support][i_mid, :2]
+        assert np.array_equal(w.feet[support][before], w.feet[support][after])  # the support foot stays put
+        assert not np.allclose(w.feet[mover][before, :2], w.feet[mover][after, :2])
+        mid = 0.5 * (m_a + m_b)
+        assert np.allclose(w.com[i_mid, :2], mid + sway * (p_sup - mid), atol=1e-9), k
+
+
+def test_the_centre_of_pressure_of_one_wrench_and_of_a_batch():
+    """CoP on z = 0 of a wrench about the origin: (-N_y / F_z, N_x / F_z), for any leading shape;
+    NaN without a normal force."""
+    f, n = np.array([1.0, -2.0, 400.0]), np.array([8.0, -12.0, 0.5])
+    assert np.allclose(centre_of_pressure(f, n), [12.0 / 400.0, 8.0 / 400.0])
+    rng = np.random.default_rng(3)
+    force = rng.normal(0.0, 1.0, (2, 5, 3)) + [0.0, 0.0, 300.0]
+    moment = rng.normal(0.0, 10.0, (2, 5, 3))
+    cop = centre_of_pressure(force, moment)
+    assert cop.shape == (2, 5, 2)
+    assert np.allclose(cop[..., 0], -moment[..., 1] / force[..., 2])
+    assert np.allclose(cop[..., 1], moment[..., 0] / force[..., 2])
+    force[1, 2, 2] = 0.0
+    assert np.isnan(centre_of_pressure(force, moment)[1, 2]).all()
+
+
+@pytest.mark.parametrize(
+    "sim, line",
+    [
+        ({"verdict": "walked"}, "walked"),
+        ({"verdict": "drifted", "drift_reason": "the left sole is 40 mm off"}, "drifted: the left sole is 40 mm off"),
+        ({"verdict": "fell", "fall_time": 1.234, "fall_reason": "tilt"}, "fell at 1.23 s: tilt"),
+        ({"verdict": "fell", "fall_reason": "height"}, "fell: height"),
+        ({"walked": True}, "walked"),  # a part written before the verdict field: its flag decides
+        ({"walked": False, "fall_time": 2.0, "fall_reason": "slip"}, "fell at 2.00 s: slip"),
+    ],
+)
+def test_the_verdict_line_follows_the_verdict_field(sim, line):
+    assert describe(sim) == line
+
+
+@pytest.mark.parametrize("yaw", [0.3, -1.2, 2.5, math.pi])
+def test_a_footstep_s_orientation_is_the_unit_quaternion_of_its_yaw_about_z(yaw):
+    q = _yaw_quaternion(yaw)
+    assert (q["x"], q["y"]) == (0.0, 0.0)
+    assert math.isclose(q["z"] ** 2 + q["w"] ** 2, 1.0)
+    # rotating the x axis by q gives (cos yaw, sin yaw)
+    assert math.isclose(q["w"] ** 2 - q["z"] ** 2, math.cos(yaw), abs_tol=1e-12)
+    assert math.isclose(2 * q["w"] * q["z"], math.sin(yaw), abs_tol=1e-12)
+
+
+def test_an_mcap_of_a_pattern_without_robot_or_engine_names_them_empty():
+    """The file has no profile (plain JSON channels, not ROS) and its ``quadgait`` metadata says
+    what the pattern says, an empty name where the pattern has none (not "None")."""
+    t = np.arange(3) * 0.01
+    pattern = {
+        "t": t.tolist(),
+        "com": [[0.0, 0.0, 0.8]] * 3,
+        "zmp": [[0.0, 0.0]] * 3,
+        "footsteps": [{"side": "left", "x": 0.0, "y": 0.1, "yaw": 0.0}],
+        "sampling_period": 0.01,
+    }
+    reader = make_reader(io.BytesIO(pattern_mcap(pattern)))
+    assert reader.get_header().profile == ""
+    (meta,) = list(reader.iter_metadata())
+    assert meta.name == "quadgait"
+    assert meta.metadata == {"robot": "", "engine": "", "sampling_period": "0.01"}
