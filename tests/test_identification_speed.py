@@ -233,3 +233,32 @@ def test_identify_and_the_service_worker_hand_the_data_walks_to_their_executor(m
     assert isinstance(seen[-1], Recorded) and seen[-1].closed  # closed after the identification, even a failed one
     worker.identify_robot("talos", worker.Paths(model_dir=str(tmp_path)), 6, 0, None, None)
     assert seen[-1] is None and len(made) == 1  # no address: the worker's own processes (the default executor)
+
+
+def test_a_serial_fit_reports_its_progress_up_to_one_and_stops_each_search_at_max_nfev():
+    """On one worker every pole search reports from its own evaluations (the task's start
+    fraction, at most max_nfev of them: the evaluation budget is the search's), and each finished
+    search its share, the last one 1."""
+    from test_identification import known_system, simulated_walks
+
+    from engine.robots.params import TALOS
+
+    qs = known_system()
+    train, val = simulated_walks(qs, 2, 1), simulated_walks(qs, 1, 2)
+    seen: list[tuple[float, str]] = []
+    fit.fit_second_blocks(
+        train,
+        val,
+        TALOS.com_height,
+        ((qs.frame, False),),
+        sections=(1, 2),
+        max_nfev=3,
+        workers=1,
+        progress=lambda f, msg: seen.append((f, msg)),
+    )
+    assert seen[-1][0] == 1.0
+    assert all(0.0 <= f <= 1.0 for f, _ in seen)
+    assert len({m for _, m in seen}) == 2 * 2  # two axes, two numbers of sections
+    for msg in {m for _, m in seen}:
+        evaluations = sum(m == msg for _, m in seen) - 1  # less the search's own "finished" report
+        assert 1 <= evaluations <= 3, (msg, evaluations)
