@@ -79,3 +79,17 @@ def test_the_derived_file_comments_each_guess_with_its_reason(talos_derived):
     text = talos_derived.to_toml()
     (line,) = [ln for ln in text.splitlines() if ln.startswith("step_height = ")]
     assert line.endswith(f"  # {talos_derived.why('step_height')}") and talos_derived.why("step_height")
+
+
+@pytest.mark.parametrize(
+    "joints, words", [(5, "does not start with 6 one-DOF joints"), (0, "no joint on the left side")]
+)
+def test_legs_a_derivation_cannot_find_are_refused_naming_the_urdf(joints, words):
+    from test_mut_ik import legged_model
+
+    model = legged_model(joints)
+    data = model.createData()
+    pin.forwardKinematics(model, data, pin.neutral(model))
+    with pytest.raises(RobotError) as e:
+        derive._legs(model, data)
+    assert e.value.field == "urdf" and words in e.value.message
