@@ -97,3 +97,18 @@ def test_an_mcap_of_a_pattern_without_robot_or_engine_names_them_empty():
     (meta,) = list(reader.iter_metadata())
     assert meta.name == "quadgait"
     assert meta.metadata == {"robot": "", "engine": "", "sampling_period": "0.01"}
+
+
+def test_a_simulation_of_a_pattern_without_joints_or_of_another_robot_says_what_to_change():
+    from types import SimpleNamespace
+
+    from engine.errors import ParameterError
+    from engine.simulation.pipeline import add_simulation
+
+    robot = SimpleNamespace(name="talos")
+    with pytest.raises(ParameterError) as e:
+        add_simulation(SimpleNamespace(joints=None, robot="talos"), robot)
+    assert e.value.field == "include" and "(include 'joints')" in e.value.message
+    with pytest.raises(ParameterError) as e:
+        add_simulation(SimpleNamespace(joints=object(), robot="g1"), robot)
+    assert e.value.field == "robot" and e.value.message == "the pattern is for robot 'g1', not 'talos'"
