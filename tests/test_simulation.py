@@ -87,8 +87,13 @@ def test_mujoco_model_is_the_pinocchio_model(name):
 def test_standing_robot_stays_up_five_seconds_with_its_cop_in_the_support_polygon(talos):
     n = int(round(5.0 / TS)) + 1
     q = np.tile(talos.q_init, (n, 1))
-    res = simulate(talos, q, TS)  # after the default settling in q_init
+    seen = []
+    res = simulate(
+        talos, q, TS, progress=lambda f, what: seen.append((f, what))
+    )  # after the default settling in q_init
     assert res.walked and res.fall_time is None
+    # the progress of a caller that may cancel: from the first sample on, every 100 samples
+    assert seen == [(k / n, "simulation") for k in range(0, n, 100)]
     assert res.q.shape == q.shape
     margin = signed_distance(res.cop, _support_polygon(talos, talos.q_init))
     assert np.all(margin > 0.0)
