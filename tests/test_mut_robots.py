@@ -93,3 +93,66 @@ def test_legs_a_derivation_cannot_find_are_refused_naming_the_urdf(joints, words
     with pytest.raises(RobotError) as e:
         derive._legs(model, data)
     assert e.value.field == "urdf" and words in e.value.message
+
+
+def _biped_urdf(folder, left_foot: str, right_foot: str):
+    """A 12-joint biped (hip yaw, roll, pitch, knee, ankle pitch, roll per leg; 0.2 m thigh and
+    shank) whose feet have only visual geometry: ``left_foot`` / ``right_foot`` are the contents
+    of their <geometry>."""
+
+    def inertial(m, s=0.05):
+        i = m * s * s / 6
+        return (
+            f'<inertial><mass value="{m}"/><inertia ixx="{i}" iyy="{i}" izz="{i}" ixy="0" ixz="0" iyz="0"/></inertial>'
+        )
+
+    axes = {"z": "0 0 1", "x": "1 0 0", "y": "0 1 0"}
+    parts = ['<robot name="Synthetic Biped">', f'<link name="base_link">{inertial(10.0, 0.2)}</link>']
+    for side, y, foot in (("left", 0.08, left_foot), ("right", -0.08, right_foot)):
+        parent = "base_link"
+        for jname, axis, xyz in (
+            ("hip_yaw", "z", f"0 {y} -0.05"),
+            ("hip_roll", "x", "0 0 0"),
+            ("hip_pitch", "y", "0 0 0"),
+            ("knee", "y", "0 0 -0.2"),
+            ("ankle_pitch", "y", "0 0 -0.2"),
+            ("ankle_roll", "x", "0 0 0"),
+        ):
+            link = f"{side}_{jname}_link"
+            visual = f"<visual><geometry>{foot}</geometry></visual>" if jname == "ankle_roll" else ""
+            parts.append(f'<link name="{link}">{inertial(1.0)}{visual}</link>')
+            parts.append(
+                f'<joint name="{side}_{jname}_joint" type="revolute"><parent link="{parent}"/><child link="{link}"/>'
+                f'<origin xyz="{xyz}" rpy="0 0 0"/><axis xyz="{axes[axis]}"/>'
+                '<limit lower="-2.0" upper="2.0" effort="100" velocity="10"/></joint>'
+            )
+            parent = link
+    path = folder / "biped.urdf"
+    path.write_text("\n".join(parts + ["</robot>"]))
+    return path
+
+
+def test_feet_with_only_visual_geometry_a_cylinder_and_a_mesh_beside_the_urdf_give_the_soles(tmp_path):
+    """Without collision geometry the visual one is read: a cylinder (its bottom ring) and a mesh
+    named relative to the URDF's folder; each sole frame sits straight below its ankle at the
+    lowest point, and the sole rectangle lies inside both footprints (the cylinder's circle)."""
+    import trimesh
+
+    (tmp_path / "meshes").mkdir()
+    box = trimesh.creation.box(extents=(0.2, 0.1, 0.04))
+    box.apply_translation((0.02, 0.0, -0.05))  # its bottom 0.07 m below the ankle roll link
+    box.export(tmp_path / "meshes" / "foot.stl")
+    r = 0.06
+    urdf = _biped_urdf(tmp_path, f'<cylinder radius="{r}" length="0.02"/>', '<mesh filename="meshes/foot.stl"/>')
+    d = derive.derive_robot(urdf, check=False)
+    assert d.name == "synthetic_biped"
+    for side, depth, kind in (("left", 0.01, "cylinder"), ("right", 0.07, "mesh")):
+        frame = d.sole_frames[side]
+        assert frame["parent"] == f"{side}_ankle_roll_link"
+        assert frame["offset"] == pytest.approx([0.0, 0.0, -depth], abs=1e-9)
+        assert f"lowest point of its visual geometry ({kind})" in d.why(f"sole_frames.{side}")
+    s = d.sole
+    corners = [(s.center_x + a * s.length / 2, s.center_y + b * s.width / 2) for a in (-1, 1) for b in (-1, 1)]
+    assert all(np.hypot(x, y) <= r + 1e-9 for x, y in corners)
+    # nearly the square inscribed in the circle (the ring is a 24-gon)
+    assert s.length * s.width > 0.95 * 2 * r * r
