@@ -92,3 +92,11 @@ def test_a_posture_past_a_joint_limit_is_an_ik_error_naming_the_joint_the_sample
         err.message == f"whole-body IK at sample 2 (footstep 4) needs {solver.leg_names[3]} = 1.2500 rad, "
         "outside its limits [-1.0000, 1.0000] rad"
     )
+
+
+def test_no_samples_is_an_empty_solution_of_the_model_s_size():
+    model = legged_model()
+    res = LegIK(model, SOLES, pin.neutral(model)).solve(
+        np.zeros((0, 3)), {"left": np.zeros((0, 4)), "right": np.zeros((0, 4))}
+    )
+    assert res.q.shape == (0, model.nq)

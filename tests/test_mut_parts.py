@@ -112,3 +112,60 @@ def test_a_simulation_of_a_pattern_without_joints_or_of_another_robot_says_what_
     with pytest.raises(ParameterError) as e:
         add_simulation(SimpleNamespace(joints=object(), robot="g1"), robot)
     assert e.value.field == "robot" and e.value.message == "the pattern is for robot 'g1', not 'talos'"
+
+
+def test_mcap_messages_are_numbered_per_channel_from_zero():
+    t = np.arange(4) * 0.01
+    pattern = {
+        "t": t.tolist(),
+        "com": [[0.0, 0.0, 0.8]] * 4,
+        "zmp": [[0.0, 0.0]] * 4,
+        "footsteps": [
+            {"side": "left", "x": 0.0, "y": 0.1, "yaw": 0.0},
+            {"side": "right", "x": 0.1, "y": -0.1, "yaw": 0.0},
+        ],
+    }
+    reader = make_reader(io.BytesIO(pattern_mcap(pattern)))
+    per: dict[str, list[int]] = {}
+    for _, channel, m in reader.iter_messages(log_time_order=False):
+        per.setdefault(channel.topic, []).append(m.sequence)
+    assert per == {"/com": [0, 1, 2, 3], "/zmp/model": [0, 1, 2, 3], "/footsteps": [0, 1]}
+
+
+def test_an_export_of_something_that_is_not_a_pattern_says_so():
+    from engine.errors import ExportError
+    from engine.export.parts import require
+
+    with pytest.raises(ExportError) as e:
+        require({"detail": "not found"}, "com", "csv")
+    assert (
+        e.value.message
+        == "format 'csv' needs the pattern's 'com', which this result lacks (it is not a walking pattern)"
+    )
+    with pytest.raises(ExportError) as e:
+        require({"t": [0.0]}, "joints", "csv", "; hint")
+    assert e.value.message == "format 'csv' needs the pattern's 'joints', which this result lacks; hint"
+
+
+def test_the_redraw_summary_counts_per_family_and_per_reason():
+    from engine.identification.dataset import redraw_summary
+
+    redraws = [
+        {"family": "straight", "stage": "plan", "reason": "too long"},
+        {"family": "straight", "stage": "walk", "reason": "fell"},
+        {"family": "turn", "stage": "plan", "reason": "too long"},
+    ]
+    assert redraw_summary(redraws) == {
+        "count": 3,
+        "by_family": {"straight": 2, "turn": 1},
+        "by_reason": {"plan: too long": 2, "walk: fell": 1},
+    }
+
+
+def test_a_robot_is_referenced_by_name_if_built_in_else_by_its_file():
+    from types import SimpleNamespace
+
+    from engine.identification.dataset import robot_reference
+
+    assert robot_reference(SimpleNamespace(name="talos", source="builtin")) == "talos"
+    assert robot_reference(SimpleNamespace(name="g1", source="/robots/g1.toml")) == "/robots/g1.toml"

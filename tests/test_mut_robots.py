@@ -151,8 +151,47 @@ def test_feet_with_only_visual_geometry_a_cylinder_and_a_mesh_beside_the_urdf_gi
         assert frame["parent"] == f"{side}_ankle_roll_link"
         assert frame["offset"] == pytest.approx([0.0, 0.0, -depth], abs=1e-9)
         assert f"lowest point of its visual geometry ({kind})" in d.why(f"sole_frames.{side}")
+    # TALOS's step height scaled by the leg ratio (0.4 m legs against TALOS's 0.812 m), to the mm
+    assert d.step_height == pytest.approx(derive.TALOS_STEP_HEIGHT * d.leg_length / derive.TALOS_LEG, abs=5e-4)
     s = d.sole
     corners = [(s.center_x + a * s.length / 2, s.center_y + b * s.width / 2) for a in (-1, 1) for b in (-1, 1)]
     assert all(np.hypot(x, y) <= r + 1e-9 for x, y in corners)
     # nearly the square inscribed in the circle (the ring is a 24-gon)
     assert s.length * s.width > 0.95 * 2 * r * r
+
+
+def test_robot_file_faults_name_their_key(tmp_path):
+    path = tmp_path / "talos_file.toml"
+    path.write_text(_talos_file_text(str(TALOS_URDF), name="3"))
+    with pytest.raises(RobotError) as e:
+        load_robot(str(path))
+    assert e.value.field == "name"
+    path.write_text(_talos_file_text(str(TALOS_URDF), posture="{ bend = { leg_left_4_joint = 9.0 } }"))
+    with pytest.raises(RobotError) as e:
+        load_robot(str(path))
+    assert e.value.field == "posture.bend.leg_left_4_joint"
+
+
+def test_a_urdf_that_is_not_xml_is_a_robot_error_naming_the_urdf(tmp_path):
+    bad = tmp_path / "broken.urdf"
+    bad.write_text("not xml <")
+    with pytest.raises(RobotError) as e:
+        derive.derive_robot(bad, check=False)
+    assert e.value.field == "urdf" and "cannot read URDF" in e.value.message
+
+
+def test_mujoco_s_reading_of_a_urdf_it_cannot_parse_names_the_file(tmp_path, talos):
+    from engine.simulation.model import _urdf_for_mujoco
+
+    bad = tmp_path / "broken.urdf"
+    bad.write_text("not xml <")
+    with pytest.raises(RobotError) as e:
+        _urdf_for_mujoco(dataclasses.replace(talos, urdf_path=bad), None)
+    assert e.value.field == "urdf" and e.value.message.startswith(f"talos: cannot read {str(bad)!r}")
+
+
+def test_the_derived_envelope_turns_the_leading_foot_by_max_yaw_every_two_steps(talos_derived):
+    import math
+
+    # written with 4 decimals, never below the limit's rate; 1 s a step (0.8 s + 0.2 s)
+    assert talos_derived.envelope.max_turn_rate == math.ceil(talos_derived.limits.max_yaw / 2 * 1e4 - 1e-6) / 1e4

@@ -181,8 +181,9 @@ def test_bad_input_is_a_clear_engine_error(talos, two_step_walk):
     assert e.value.field == "joints.q"
     bad = q.copy()
     bad[3, 9] = np.nan
-    with pytest.raises(ParameterError):
+    with pytest.raises(ParameterError, match="joints.q must be finite") as e:
         simulate(talos, bad, TS)
+    assert e.value.field == "joints.q"
     with pytest.raises(ParameterError):
         simulate(talos, q[:1], TS)
     with pytest.raises(ParameterError) as e:
