@@ -133,6 +133,7 @@ def test_simulation_part_of_a_walked_pattern(talos, two_step_walk):
     assert [e["index"] for e in placements] == list(range(len(p.footsteps)))
     assert [e["side"] for e in placements] == [f.side for f in p.footsteps]
     assert sim["placement_error_max"] == max(e["position"] for e in placements) < Criteria().max_placement_error
+    assert p.metrics["simulation_placement_error_max"] == sim["placement_error_max"]
     assert sim["placement_yaw_error_max"] == max(e["yaw"] for e in placements) < Criteria().max_placement_yaw_error
     assert sim["yaw_slip_max"] >= max(e["yaw_slip"] for e in placements)
     touch = [e["sample"] for e in placements[2:]]
