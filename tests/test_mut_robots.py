@@ -195,4 +195,3 @@ def test_the_derived_envelope_turns_the_leading_foot_by_max_yaw_every_two_steps(
 
     # written with 4 decimals, never below the limit's rate; 1 s a step (0.8 s + 0.2 s)
     assert talos_derived.envelope.max_turn_rate == math.ceil(talos_derived.limits.max_yaw / 2 * 1e4 - 1e-6) / 1e4
-
