@@ -195,3 +195,15 @@ def test_the_derived_envelope_turns_the_leading_foot_by_max_yaw_every_two_steps(
 
     # written with 4 decimals, never below the limit's rate; 1 s a step (0.8 s + 0.2 s)
     assert talos_derived.envelope.max_turn_rate == math.ceil(talos_derived.limits.max_yaw / 2 * 1e4 - 1e-6) / 1e4
+
+
+def test_box_feet_placed_by_an_origin_without_xyz_give_their_footprint_as_the_sole(tmp_path):
+    """A box's eight corners (its bottom four make the footprint), placed by an <origin> that
+    gives only rpy (xyz defaults to 0 0 0): the sole rectangle is the box's footprint."""
+    foot = '<box size="0.2 0.1 0.04"/>'
+    urdf = _biped_urdf(tmp_path, foot, foot)
+    urdf.write_text(urdf.read_text().replace("<visual><geometry>", '<visual><origin rpy="0 0 0"/><geometry>'))
+    d = derive.derive_robot(urdf, check=False)
+    assert d.sole_frames["left"]["offset"] == pytest.approx([0.0, 0.0, -0.02], abs=1e-9)
+    s = d.sole
+    assert (s.length, s.width, s.center_x, s.center_y) == pytest.approx((0.2, 0.1, 0.0, 0.0), abs=1e-6)
