@@ -262,3 +262,22 @@ def test_a_serial_fit_reports_its_progress_up_to_one_and_stops_each_search_at_ma
     for msg in {m for _, m in seen}:
         evaluations = sum(m == msg for _, m in seen) - 1  # less the search's own "finished" report
         assert 1 <= evaluations <= 3, (msg, evaluations)
+
+
+def test_identify_reports_its_data_walks_as_the_first_half_of_its_progress(monkeypatch):
+    from engine.identification import run
+    from engine.robots.registry import load_robot
+
+    class Stop(Exception):
+        pass
+
+    def make_datasets(robot, sets, progress=None, executor=None, **kw):
+        progress(0.5, "walk 3/6")
+        progress(1.0, "walk 6/6")
+        raise Stop  # the fit is not the point here
+
+    monkeypatch.setattr(run, "make_datasets", make_datasets)
+    seen = []
+    with pytest.raises(Stop):
+        run.identify(load_robot("talos"), 6, progress=lambda f, m: seen.append((f, m)))
+    assert seen[-2:] == [(0.25, "data: walk 3/6"), (0.5, "data: walk 6/6")]
