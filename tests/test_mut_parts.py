@@ -169,3 +169,15 @@ def test_a_robot_is_referenced_by_name_if_built_in_else_by_its_file():
 
     assert robot_reference(SimpleNamespace(name="talos", source="builtin")) == "talos"
     assert robot_reference(SimpleNamespace(name="g1", source="/robots/g1.toml")) == "/robots/g1.toml"
+
+
+def test_a_walk_context_is_sent_to_a_worker_without_the_caller_s_robot():
+    """Pickled (what a Ray actor receives), the context names the robot and leaves the caller's
+    loaded robot behind: the worker loads its own from the name."""
+    import pickle
+
+    from engine.identification.dataset import WalkContext
+
+    ctx = WalkContext("talos", local=object())
+    back = pickle.loads(pickle.dumps(ctx))
+    assert back == ctx and back.local is None and vars(back) == {"robot": "talos", "frame": ctx.frame, "local": None}
