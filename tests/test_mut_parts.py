@@ -181,3 +181,26 @@ def test_a_walk_context_is_sent_to_a_worker_without_the_caller_s_robot():
     ctx = WalkContext("talos", local=object())
     back = pickle.loads(pickle.dumps(ctx))
     assert back == ctx and back.local is None and vars(back) == {"robot": "talos", "frame": ctx.frame, "local": None}
+
+
+def test_the_variance_explained_is_about_each_axis_s_own_mean():
+    """evaluate's share of the residual's variance the second block accounts for: 1 - sum |e - mean e|^2 /
+    sum |r - mean r|^2, the means per axis (an offset between the axes is no variance); on weighted samples only."""
+    from types import SimpleNamespace
+
+    from engine.identification.fit import evaluate
+
+    rng = np.random.default_rng(5)
+    n = 200
+    r = rng.normal(0.0, 0.01, (n, 2)) + [0.05, -0.03]  # the axes' residuals about different means
+    corr = 0.8 * (r - [0.05, -0.03])
+    weight = np.ones(n)
+    weight[:10] = 0.0
+    walk = SimpleNamespace(u=None, x1=None, frame=None, weight=weight, residual=r)
+    model = SimpleNamespace(frame=None, correction=lambda u, x1, frame: (None, corr))
+    out = evaluate(model, [walk])
+    sel = weight > 0
+    rs, es = r[sel], (r - corr)[sel]
+    want = 1.0 - np.sum((es - es.mean(0)) ** 2) / np.sum((rs - rs.mean(0)) ** 2)
+    assert out["variance_explained"] == pytest.approx(want, rel=1e-12) and out["samples"] == n - 10
+    assert out["cart_table_rms_x"] == pytest.approx(np.sqrt(np.mean(rs[:, 0] ** 2)))
