@@ -204,3 +204,26 @@ def test_the_variance_explained_is_about_each_axis_s_own_mean():
     want = 1.0 - np.sum((es - es.mean(0)) ** 2) / np.sum((rs - rs.mean(0)) ** 2)
     assert out["variance_explained"] == pytest.approx(want, rel=1e-12) and out["samples"] == n - 10
     assert out["cart_table_rms_x"] == pytest.approx(np.sqrt(np.mean(rs[:, 0] ** 2)))
+
+
+@pytest.mark.parametrize("asked", [None, False, True])
+def test_the_whole_body_uses_the_yaw_compensation_asked_for_or_the_default(monkeypatch, asked):
+    from types import SimpleNamespace
+
+    from engine.wholebody import pipeline
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def solve_ik(robot, com, feet, *, yaw_compensation, **kw):
+        seen.append(yaw_compensation)
+        raise Stop  # the IK itself is not the point here
+
+    monkeypatch.setattr(pipeline, "solve_ik", solve_ik)
+    pattern = SimpleNamespace(com=None, sampling_period=0.005)
+    timeline = SimpleNamespace(feet=None, footstep_index=None)
+    with pytest.raises(Stop):
+        pipeline.add_wholebody(pattern, timeline, object(), yaw_compensation=asked)
+    assert seen == [pipeline.YAW_COMPENSATION if asked is None else asked]
