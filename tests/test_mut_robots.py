@@ -220,3 +220,16 @@ def test_the_derived_sideways_limit_starts_from_the_bent_posture_s_sole_spacing(
     pin.framesForwardKinematics(model, data, q)
     left, right = (data.oMf[model.getFrameId(talos_derived.sole_frames[s])].translation for s in ("left", "right"))
     assert talos_derived.why("step_limits.max_lateral").startswith(f"the standing spacing {left[1] - right[1]:.3f} m +")
+
+
+def test_sole_frames_without_any_foot_geometry_cannot_give_the_sole_rectangle(tmp_path):
+    urdf = _biped_urdf(tmp_path, "", "")
+    soles = "".join(
+        f'<link name="{s}_sole_link"/><joint name="{s}_sole_joint" type="fixed"><parent link="{s}_ankle_roll_link"/>'
+        f'<child link="{s}_sole_link"/><origin xyz="0 0 -0.05"/></joint>'
+        for s in ("left", "right")
+    )
+    urdf.write_text(urdf.read_text().replace("</robot>", soles + "</robot>"))
+    with pytest.raises(RobotError) as e:
+        derive.derive_robot(urdf, check=False)
+    assert e.value.field == "sole" and "a foot has no geometry" in e.value.message
