@@ -79,6 +79,7 @@ def test_the_derived_file_comments_each_guess_with_its_reason(talos_derived):
     text = talos_derived.to_toml()
     (line,) = [ln for ln in text.splitlines() if ln.startswith("step_height = ")]
     assert line.endswith(f"  # {talos_derived.why('step_height')}") and talos_derived.why("step_height")
+    assert f"[simulation]  # {talos_derived.why('simulation')}" in text.splitlines() and talos_derived.why("simulation")
 
 
 @pytest.mark.parametrize(
