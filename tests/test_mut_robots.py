@@ -234,3 +234,19 @@ def test_sole_frames_without_any_foot_geometry_cannot_give_the_sole_rectangle(tm
     with pytest.raises(RobotError) as e:
         derive.derive_robot(urdf, check=False)
     assert e.value.field == "sole" and "a foot has no geometry" in e.value.message
+
+
+def test_a_derived_file_that_does_not_load_keeps_the_key_at_fault(monkeypatch, talos_derived):
+    from engine.robots import registry
+
+    def load_robot_file(path, cache=True):
+        raise RobotError("posture.bend.leg_left_4_joint = 9 rad is outside its limits", field="posture.bend")
+
+    monkeypatch.setattr(registry, "load_robot_file", load_robot_file)
+    with pytest.raises(RobotError) as e:
+        derive._load(talos_derived)
+    assert e.value.field == "posture.bend"
+    assert (
+        e.value.message
+        == "the derived robot file does not load: posture.bend.leg_left_4_joint = 9 rad is outside its limits"
+    )
