@@ -281,3 +281,25 @@ def test_identify_reports_its_data_walks_as_the_first_half_of_its_progress(monke
     with pytest.raises(Stop):
         run.identify(load_robot("talos"), 6, progress=lambda f, m: seen.append((f, m)))
     assert seen[-2:] == [(0.25, "data: walk 3/6"), (0.5, "data: walk 6/6")]
+
+
+def test_a_walk_no_draw_of_which_can_be_walked_names_its_family_s_key_and_every_reason(monkeypatch):
+    from test_identification import _StubRobot
+
+    from engine.errors import IKError, PlanError
+    from engine.identification import dataset
+
+    def walk_body(robot, plan, tl, u, x1, frame):
+        # two kinds of refusal, by the draw's step count: each reason is listed once, sorted
+        if len(plan.footsteps) % 2:
+            raise IKError("no motion within the joint limits", sample=9, residual=1e-3)
+        raise PlanError("a swing too fast", field="footsteps")
+
+    monkeypatch.setattr(dataset, "pattern_of", lambda plan, *a: (plan, None, None, None))
+    monkeypatch.setattr(dataset, "walk_body", walk_body)
+    monkeypatch.setattr(dataset, "build_ik", lambda *a: None)
+    with pytest.raises(PlanError) as e:
+        dataset.make_datasets(_StubRobot(), [(1, 3, 0.0, [])], workers=1)
+    family = e.value.message.split("(")[1].split(")")[0]
+    assert e.value.field == dataset.FAMILY_KEYS[family]
+    assert "cannot be walked (IKError: no motion within the joint limits; PlanError: footsteps);" in e.value.message
