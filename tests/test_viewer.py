@@ -20,9 +20,9 @@ from app.viewer.scene import LEFT_RGB, RIGHT_RGB, SWING_POINTS, TRAIL_SECONDS, s
 from engine.engines import ENGINES
 from tests.viser_client import connect
 
-# under mutmut (./dev mutate sets MUTANT_UNDER_TEST) a few of these tests run alone, in its order; they share one
-# scene in file order (and judge app/viewer, which is not mutated), so two failed mutmut's clean run: skipped there
-pytestmark = pytest.mark.skipif("MUTANT_UNDER_TEST" in os.environ, reason="the viewer's tests share one scene in order")
+# not under ./dev mutate: mutmut runs a subset of these in its own order, and
+# test_show_without_joints needs an earlier test to have shown a robot ("/robot" exists only then)
+pytestmark = pytest.mark.skipif("MUTANT_UNDER_TEST" in os.environ, reason="order-dependent viewer tests")
 
 API = "/api/v1"
 
