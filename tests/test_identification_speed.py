@@ -233,3 +233,73 @@ def test_identify_and_the_service_worker_hand_the_data_walks_to_their_executor(m
     assert isinstance(seen[-1], Recorded) and seen[-1].closed  # closed after the identification, even a failed one
     worker.identify_robot("talos", worker.Paths(model_dir=str(tmp_path)), 6, 0, None, None)
     assert seen[-1] is None and len(made) == 1  # no address: the worker's own processes (the default executor)
+
+
+def test_a_serial_fit_reports_its_progress_up_to_one_and_stops_each_search_at_max_nfev():
+    """On one worker every pole search reports from its own evaluations (the task's start
+    fraction, at most max_nfev of them: the evaluation budget is the search's), and each finished
+    search its share, the last one 1."""
+    from test_identification import known_system, simulated_walks
+
+    from engine.robots.params import TALOS
+
+    qs = known_system()
+    train, val = simulated_walks(qs, 2, 1), simulated_walks(qs, 1, 2)
+    seen: list[tuple[float, str]] = []
+    fit.fit_second_blocks(
+        train,
+        val,
+        TALOS.com_height,
+        ((qs.frame, False),),
+        sections=(1, 2),
+        max_nfev=3,
+        workers=1,
+        progress=lambda f, msg: seen.append((f, msg)),
+    )
+    assert seen[-1][0] == 1.0
+    assert all(0.0 <= f <= 1.0 for f, _ in seen)
+    assert len({m for _, m in seen}) == 2 * 2  # two axes, two numbers of sections
+    for msg in {m for _, m in seen}:
+        evaluations = sum(m == msg for _, m in seen) - 1  # less the search's own "finished" report
+        assert 1 <= evaluations <= 3, (msg, evaluations)
+
+
+def test_identify_reports_its_data_walks_as_the_first_half_of_its_progress(monkeypatch):
+    from engine.identification import run
+    from engine.robots.registry import load_robot
+
+    class Stop(Exception):
+        pass
+
+    def make_datasets(robot, sets, progress=None, executor=None, **kw):
+        progress(0.5, "walk 3/6")
+        progress(1.0, "walk 6/6")
+        raise Stop  # the fit is not the point here
+
+    monkeypatch.setattr(run, "make_datasets", make_datasets)
+    seen = []
+    with pytest.raises(Stop):
+        run.identify(load_robot("talos"), 6, progress=lambda f, m: seen.append((f, m)))
+    assert seen[-2:] == [(0.25, "data: walk 3/6"), (0.5, "data: walk 6/6")]
+
+
+def test_a_walk_no_draw_of_which_can_be_walked_names_its_family_s_key_and_every_reason(monkeypatch):
+    from test_identification import _StubRobot
+
+    from engine.errors import IKError, PlanError
+    from engine.identification import dataset
+
+    def walk_body(robot, plan, tl, u, x1, frame):
+        # two kinds of refusal, by the draw's step count: each reason is listed once, sorted
+        if len(plan.footsteps) % 2:
+            raise IKError("no motion within the joint limits", sample=9, residual=1e-3)
+        raise PlanError("a swing too fast", field="footsteps")
+
+    monkeypatch.setattr(dataset, "pattern_of", lambda plan, *a: (plan, None, None, None))
+    monkeypatch.setattr(dataset, "walk_body", walk_body)
+    monkeypatch.setattr(dataset, "build_ik", lambda *a: None)
+    with pytest.raises(PlanError) as e:
+        dataset.make_datasets(_StubRobot(), [(1, 3, 0.0, [])], workers=1)
+    family = e.value.message.split("(")[1].split(")")[0]
+    assert e.value.field == dataset.FAMILY_KEYS[family]
+    assert "cannot be walked (IKError: no motion within the joint limits; PlanError: footsteps);" in e.value.message

@@ -87,8 +87,13 @@ def test_mujoco_model_is_the_pinocchio_model(name):
 def test_standing_robot_stays_up_five_seconds_with_its_cop_in_the_support_polygon(talos):
     n = int(round(5.0 / TS)) + 1
     q = np.tile(talos.q_init, (n, 1))
-    res = simulate(talos, q, TS)  # after the default settling in q_init
+    seen = []
+    res = simulate(
+        talos, q, TS, progress=lambda f, what: seen.append((f, what))
+    )  # after the default settling in q_init
     assert res.walked and res.fall_time is None
+    # the progress of a caller that may cancel: from the first sample on, every 100 samples
+    assert seen == [(k / n, "simulation") for k in range(0, n, 100)]
     assert res.q.shape == q.shape
     margin = signed_distance(res.cop, _support_polygon(talos, talos.q_init))
     assert np.all(margin > 0.0)
@@ -128,6 +133,7 @@ def test_simulation_part_of_a_walked_pattern(talos, two_step_walk):
     assert [e["index"] for e in placements] == list(range(len(p.footsteps)))
     assert [e["side"] for e in placements] == [f.side for f in p.footsteps]
     assert sim["placement_error_max"] == max(e["position"] for e in placements) < Criteria().max_placement_error
+    assert p.metrics["simulation_placement_error_max"] == sim["placement_error_max"]
     assert sim["placement_yaw_error_max"] == max(e["yaw"] for e in placements) < Criteria().max_placement_yaw_error
     assert sim["yaw_slip_max"] >= max(e["yaw_slip"] for e in placements)
     touch = [e["sample"] for e in placements[2:]]
@@ -176,8 +182,9 @@ def test_bad_input_is_a_clear_engine_error(talos, two_step_walk):
     assert e.value.field == "joints.q"
     bad = q.copy()
     bad[3, 9] = np.nan
-    with pytest.raises(ParameterError):
+    with pytest.raises(ParameterError, match="joints.q must be finite") as e:
         simulate(talos, bad, TS)
+    assert e.value.field == "joints.q"
     with pytest.raises(ParameterError):
         simulate(talos, q[:1], TS)
     with pytest.raises(ParameterError) as e:

@@ -6,6 +6,7 @@ handles, and two browsers' panels are checked to stay apart.
 
 from __future__ import annotations
 
+import os
 import socket
 import time
 
@@ -18,6 +19,10 @@ from app.settings import Settings
 from app.viewer.scene import LEFT_RGB, RIGHT_RGB, SWING_POINTS, TRAIL_SECONDS, swing_paths
 from engine.engines import ENGINES
 from tests.viser_client import connect
+
+# not under ./dev mutate: mutmut runs a subset of these in its own order, and
+# test_show_without_joints needs an earlier test to have shown a robot ("/robot" exists only then)
+pytestmark = pytest.mark.skipif("MUTANT_UNDER_TEST" in os.environ, reason="order-dependent viewer tests")
 
 API = "/api/v1"
 
@@ -320,7 +325,8 @@ def test_show_without_joints(client, browser):
     p = client.post(f"{API}/walks", json={"engine": "cart_table", "walk": {"steps": 2}}).json()
     r = client.post(f"{API}/viewer/show", json=p)
     assert r.status_code == 200 and r.json()["robot"] is False
-    assert not browser._h["/robot"].visible
+    # not drawn, or drawn by an earlier test and hidden now (run alone, no robot was ever drawn)
+    assert "/robot" not in browser._h or not browser._h["/robot"].visible
 
 
 def test_show_a_job_by_id(client):

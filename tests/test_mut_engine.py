@@ -1,0 +1,439 @@
+"""Tests written for the survivors of stratum A's mutation sample (docs/results.md "tests", session 8): each checks a
+defining equation or an invariant the sample showed unchecked. All fast: no identification, no process, no MuJoCo."""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from engine.engines.online1 import Online1Stepper
+from engine.engines.options import Bounds, EngineOptions, option
+from engine.errors import OptionError, ParameterError
+from engine.models.cart_table import CartTable
+from engine.pattern import zmp_error_metrics
+from engine.planning.footsteps import plan_walk
+from engine.robots.params import TALOS
+
+
+@dataclass(frozen=True)
+class _Opts(EngineOptions):
+    gain: float = option(1.0, lo=0.5, hi=2.0, unit="s")
+    form: str = option("a", choices=("a", "b"))
+
+
+def test_an_option_error_carries_its_bound_as_evidence():
+    with pytest.raises(OptionError) as e:
+        _Opts(gain=3.0)
+    ev = e.value.evidence()
+    assert (ev["field"], ev["option"], ev["minimum"], ev["maximum"]) == ("options.gain", "gain", 0.5, 2.0)
+    with pytest.raises(OptionError) as e:
+        _Opts(form="c")
+    assert e.value.choices == ["a", "b"] and e.value.bound == "one of a, b"  # the choices as a list in words
+    assert "one of a, b" in e.value.message and "'c'" in e.value.message
+
+
+def test_a_bound_is_a_number_range_or_a_choice_never_both_or_neither():
+    with pytest.raises(TypeError, match=r"^an option is either a number in \[lo, hi\] or a choice$"):
+        Bounds()
+    with pytest.raises(TypeError, match="either a number"):
+        Bounds(0.0, 1.0, choices=("a",))
+
+
+@pytest.mark.parametrize("xy", [(0.3, -0.2), (-1.0, 2.5)])
+def test_the_cart_at_rest_stays_at_rest_over_its_zmp(xy):
+    """X1 = (x, 0, 0, y, 0, 0): with no jerk (eq. 7) it stays, and its ZMP (eq. 4: p = x - zc/g x'') is (x, y)."""
+    cart = CartTable(0.8, 0.005)
+    x0 = cart.rest_state(np.array(xy))
+    x = cart.simulate(np.zeros((50, 2)), x0)
+    np.testing.assert_array_equal(x, np.tile(x0, (50, 1)))
+    np.testing.assert_allclose(x0 @ cart.C1.T, xy, atol=1e-15)
+
+
+def test_online1s_affine_term_is_e0_less_g_times_the_frame_origin_as_a_state():
+    """The tangent's affine part e_k = e0 - G O_k, O_k = (o_x, 0, 0, o_y, 0, 0) with o = origin_k - c0 (positions
+    only: the walk frame moves, it does not move fast); rows past the plan's end hold its last origin."""
+    rng = np.random.default_rng(3)
+    n2 = 4
+    G, e0 = rng.normal(size=(n2, 6)), rng.normal(size=n2)
+    s = Online1Stepper.__new__(Online1Stepper)  # only the tangent and c0 are read
+    s._tangent, s._c0 = (G, e0, None), np.array([0.1, -0.05])
+    origin = rng.normal(size=(5, 2))
+    rows = np.array([0, 2, 4, 7])
+    got = s._affine_e(SimpleNamespace(origin=origin), rows)
+    o = origin[np.minimum(rows, 4)] - s._c0
+    as_state = np.column_stack([o[:, 0], 0 * o[:, 0], 0 * o[:, 0], o[:, 1], 0 * o[:, 0], 0 * o[:, 0]])
+    np.testing.assert_allclose(got, e0 - as_state @ G.T, atol=1e-14)
+    # the world (no frame): O_k = -c0 at every row
+    np.testing.assert_allclose(s._affine_e(None, rows[:2]), np.tile(e0 + G[:, [0, 3]] @ s._c0, (2, 1)), atol=1e-14)
+
+
+def test_walk_command_turns_and_prints_its_margin_in_mm(tmp_path, capsys):
+    from app.cli import main
+
+    out = tmp_path / "w.json"
+    assert (
+        main(["walk", "--engine", "cart_table", "--steps", "4", "--turn", "0.1", "--no-wholebody", "--out", str(out)])
+        == 0
+    )
+    p = json.loads(out.read_text())
+    # the same footsteps as the engine's plan of that command: --turn is a number of radians per step
+    want = plan_walk(TALOS, 4, 0.2, turn=0.1).footsteps
+    assert [f["yaw"] for f in p["footsteps"]] == pytest.approx([f.yaw for f in want], abs=1e-12)
+    assert max(f.yaw for f in want) > 0.1
+    line = capsys.readouterr().out
+    margin = float(re.search(r"support margin min (-?[\d.]+) mm", line).group(1))
+    assert margin == pytest.approx(p["metrics"]["support_margin_min"] * 1e3, abs=0.05)
+
+
+def test_a_batch_spec_number_below_its_bound_says_which_bound_and_what_came():
+    from engine.batch.spec import parse_spec
+    from engine.errors import ParameterError
+
+    with pytest.raises(ParameterError) as e:
+        parse_spec({"generate": {"count": 0}})
+    assert e.value.field == "generate.count" and e.value.message == "generate.count must be at least 1, got 0"
+
+
+def test_a_batch_interrupted_between_rows_closes_its_executors_run_at_once(tmp_path):
+    """run_batch closes the executor's iterator when it stops early (its pool shut down, no task left queued), not
+    whenever the iterator happens to be collected: here the traceback still holds it."""
+    from engine.batch.executor import LocalExecutor
+    from engine.batch.runner import run_batch
+    from engine.batch.spec import parse_spec
+
+    class Recording(LocalExecutor):
+        closed = False
+
+        def run(self, ctx, tasks):
+            try:
+                yield from super().run(ctx, tasks)
+            finally:
+                Recording.closed = True
+
+    class Stop(Exception):
+        pass
+
+    calls = []
+
+    def progress(done, size):
+        calls.append(done)
+        if len(calls) == 2:  # the first row is staged: stop the batch here
+            raise Stop
+
+    spec = parse_spec({"generate": {"count": 3, "seed": 1}, "engines": ["cart_table"]})
+    held = None
+    try:
+        run_batch(spec, tmp_path / "d", Recording(1), progress=progress)
+    except Stop as e:
+        held = e.__traceback__  # keeps run_batch's frame, and so its iterator, alive (pytest.raises would not)
+    assert held is not None and Recording.closed and calls == [0, 1]
+
+
+def test_fit_figures_are_those_of_the_models_own_entry_of_the_report():
+    """Each figure from its key of the report's held-out block, of the entry whose frame, feet input and n2 are the
+    model's (another class's entry, listed first, is not taken)."""
+    from engine.models.store import SCORE, fit_figures
+
+    def entry(feet, scale):
+        held = {SCORE: 1.0 * scale, "quadratic_rms": 2.0 * scale, "cart_table_rms": 3.0 * scale}
+        held["variance_explained"] = 0.5 * scale
+        return {
+            "frame": "walk",
+            "feet_input": feet,
+            "n2": 4,
+            "held_out": held,
+            "held_out_excited": {SCORE: 4.0 * scale},
+        }
+
+    report = {"feet_input": entry(True, 10.0), "paper_walk_frame": entry(False, 1.0)}
+    report["dataset"] = {"held_out": 6, "plans": 40, "seed": 7}
+    model = SimpleNamespace(frame="walk", E2=None, n2=4)
+    assert fit_figures(report, model) == {
+        "held_out_ratio_rms": 1.0,
+        "held_out_rms": 2.0,
+        "held_out_cart_table_rms": 3.0,
+        "held_out_variance_explained": 0.5,
+        "held_out_excited_ratio_rms": 4.0,
+        "held_out_walks": 6,
+        "plans": 40,
+        "seed": 7,
+    }
+    assert fit_figures(report, SimpleNamespace(frame="walk", E2=np.zeros(1), n2=4))["held_out_rms"] == 20.0
+    assert fit_figures(report, SimpleNamespace(frame="world", E2=None, n2=4)) == {}
+
+
+def test_the_zmp_reference_frame_sits_on_the_reference_and_turns_with_the_feet():
+    """The walk frame "zmp_reference": origin_k = p_ref,k, heading_k = the mean yaw of the two feet at k."""
+    from engine.errors import ModelError
+    from engine.geometry import mean_yaw
+    from engine.models.walk_frame import walk_frame
+    from engine.planning.timeline import build_timeline
+
+    tl = build_timeline(plan_walk(TALOS, 4, 0.2, turn=0.15), TALOS)
+    f = walk_frame(tl, TALOS, "zmp_reference")
+    np.testing.assert_array_equal(f.origin, tl.zmp_reference)
+    np.testing.assert_allclose(f.heading, mean_yaw(tl.feet["left"][:, 3], tl.feet["right"][:, 3]), atol=1e-15)
+    assert np.ptp(f.heading) > 0.2  # it did turn
+    with pytest.raises(ModelError, match="unknown walk frame 'nope'"):
+        walk_frame(tl, TALOS, "nope")
+
+
+def test_identify_command_prints_its_progress_and_each_figure_in_its_unit(monkeypatch, capsys):
+    """``quadgait identify``'s output: the bar (fraction of 40 marks, percent, message), each class's held-out RMS in
+    mm and its ratio, the redrawn plans by reason, and whether each version written is active (the identification
+    itself is engine.identification's, replaced here by one that reports known figures)."""
+    import argparse
+
+    import engine.identification.run as run
+    from engine.commands import identify
+
+    h = {"cart_table_rms_x": 0.0101, "cart_table_rms_y": 0.0202, "quadratic_rms_x": 0.0031, "quadratic_rms_y": 0.0042}
+    h |= {"ratio_rms": 0.35, "variance_explained": 0.87}
+    hx = {k: 2 * v for k, v in h.items()}
+    versions = {
+        c: {"robot": "talos", "version": f"v{i}", "sampling_period": 0.005, "com_height": 0.8, "model_class": c}
+        for i, (c, *_) in enumerate(run.VARIANTS)
+    }
+    report = {c: {"n2": 4, "held_out": h, "held_out_excited": hx} for c, *_ in run.VARIANTS}
+    report["dataset"] = {
+        "redrawn": {"train": {"count": 3, "by_reason": {"swing": 1, "envelope": 2}}, "held_out": {"count": 0}}
+    }
+    report["model_versions"] = versions
+
+    def fake(robot, plans, seed, models, progress, executor):
+        assert (robot.params.name, plans, seed, executor) == ("talos", 3, 5, None)
+        progress(0.5, "walks")
+        return report
+
+    active = versions["paper"]
+    models = SimpleNamespace(
+        root="/store",
+        active=lambda r, ts, zc, cls: (
+            SimpleNamespace(info=SimpleNamespace(version=active["version"]))
+            if (r, ts, zc, cls) == ("talos", 0.005, 0.8, "paper")
+            else None
+        ),
+    )
+    monkeypatch.setattr(run, "identify", fake)
+    assert identify(argparse.Namespace(robot="talos", plans=3, seed=5, workers=None, ray=None), models) == 0
+    out, err = capsys.readouterr()
+    assert err == "\r[" + "#" * 20 + "." * 20 + "]  50.0% " + "walks".ljust(30) + "\n"
+    lines = out.splitlines()
+    assert lines[0] == (
+        "feet_input (held_out): n2 = 4, RMS x/y: cart-table 10.10/20.20 mm, quadratic 3.10/4.20 mm, ratio 0.35,"
+        " variance explained 0.87"
+    )
+    assert lines[1].startswith("feet_input (held_out_excited): n2 = 4, RMS x/y: cart-table 20.20/40.40 mm,")
+    assert lines[1].endswith("ratio 0.70, variance explained 1.74")
+    assert [ln.split(" (")[0] for ln in lines[:6]] == [c for c, *_ in run.VARIANTS for _ in (0, 1)]
+    assert lines[6] == "train: 3 draws the robot cannot walk were drawn again (envelope x2, swing x1)"
+    assert lines[7] == "model talos v0 (feet_input) written to /store; not active: `quadgait model promote talos v0`"
+    assert lines[9] == "model talos v2 (paper) written to /store; active (the robot's first model for this key)"
+    assert len(lines) == 10
+
+
+@pytest.mark.parametrize("A2", [0.5, [0.5, 0.2], [[[0.5]]]])
+def test_a_model_whose_a2_is_not_a_matrix_is_a_model_error(A2):
+    """Not an IndexError on a scalar A2 (which the service would answer with a 500): the engine's own ModelError."""
+    from engine.errors import ModelError
+    from engine.models.quadratic import QuadraticSystem
+
+    with pytest.raises(ModelError, match=r"^A2 must be a square matrix, got shape"):
+        QuadraticSystem(0.8, 0.005, A2, np.zeros((2, 12)), np.zeros((2, 2)), frame=None)
+
+
+def test_a_basis_too_small_for_cubic_splines_is_refused_naming_the_minimum():
+    from engine.control.bspline import design_matrix
+    from engine.errors import ParameterError
+
+    with pytest.raises(ParameterError) as e:
+        design_matrix(100, 3)
+    assert e.value.field == "options.basis_size" and e.value.message == "the basis needs at least 4 functions, got 3"
+    assert design_matrix(100, 4).shape == (100, 4)
+
+
+# ----------------------------------------------------------------------------- phase 2's survivors ("after")
+
+
+def test_a_non_finite_state_is_reported_at_its_own_sample():
+    from engine.engines.divergence import check_output
+    from engine.errors import DivergenceError
+
+    n = 20
+    u, x1, zmp = np.zeros((n, 2)), np.zeros((n, 6)), np.zeros((n, 2))
+    x1[12, 4] = np.nan  # only the state of sample 12 (its y velocity) is not finite
+    with pytest.raises(DivergenceError) as e:
+        check_output("online1", u, x1, zmp, np.zeros((n, 2)), "m", k0=100)
+    assert e.value.sample == 112 and e.value.value is None
+
+
+def test_a_missing_model_names_the_field_the_caller_chose():
+    from engine.errors import ModelNotIdentifiedError
+
+    assert ModelNotIdentifiedError("talos", 0.005, 0.8).field == "robot"  # any class: the robot has none
+    assert ModelNotIdentifiedError("talos", 0.005, 0.8, "paper").field == "model_class"
+
+
+def test_zmp_error_metrics_per_axis():
+    e = np.array([[0.003, -0.001], [-0.004, 0.0], [0.0, 0.002]])
+    m = zmp_error_metrics(e, np.zeros((3, 2)))
+    assert (m["zmp_error_max_x"], m["zmp_error_max_y"]) == (0.004, 0.002)
+    assert m["zmp_error_max"] == pytest.approx(0.004)
+    assert m["zmp_error_rms_x"] == pytest.approx(np.sqrt((9 + 16) / 3) * 1e-3)
+
+
+def test_preview_gains_are_read_only_being_shared_by_the_cache():
+    from engine.control.preview import preview_gains
+
+    cart = CartTable(0.8, 0.005)
+    g = preview_gains(cart.A, cart.B, cart.C, 1.0, 1e-6, 40)
+    assert not any(a.flags.writeable for a in (g.A, g.B, g.C, g.Qe, g.R, g.P, g.K, g.f))
+    with pytest.raises(ParameterError) as e:
+        preview_gains(cart.A, cart.B, cart.C, 1.0, np.eye(2), 40)
+    assert e.value.field == "R"
+
+
+def test_the_basis_has_the_knots_a_short_double_support_asks_for():
+    """l = max(8, round(per_second x duration)), per_second at least KNOTS_PER_DOUBLE_SUPPORT / double support."""
+    from engine.engines.offline import KNOTS_PER_DOUBLE_SUPPORT, OfflineOptions
+
+    o = OfflineOptions()
+    assert o.size_for(10.0, 0.05) == round(max(o.basis_per_second, KNOTS_PER_DOUBLE_SUPPORT / 0.05) * 10.0)
+    assert o.size_for(10.0, 0.05) > o.size_for(10.0, None) == round(o.basis_per_second * 10.0)
+
+
+def test_a_model_keeps_float_matrices_of_integer_input():
+    from engine.models.quadratic import QuadraticSystem
+
+    m = QuadraticSystem(0.8, 0.005, [[0]], [[0] * 12], [[0], [0]], frame=None)
+    assert all(isinstance(a, np.ndarray) and a.dtype == float for a in (m.A2, m.B2, m.C2))
+
+
+def test_the_front_doors_lazy_export_is_the_object_every_time():
+    import engine
+
+    name = "generate"
+    saved = engine.__dict__.pop(name)
+    try:
+        first, again = getattr(engine, name), getattr(engine, name)
+        assert first is again is saved
+    finally:
+        engine.__dict__[name] = saved
+
+
+def test_identify_command_with_workers_runs_on_their_executor(monkeypatch, capsys):
+    import argparse
+
+    import engine.batch.command as command
+    import engine.identification.run as run
+    from engine.commands import identify
+
+    made = []
+
+    class Executor:
+        def close(self):
+            made.append("closed")
+
+    monkeypatch.setattr(command, "make_executor", lambda ray, workers: made.append((ray, workers)) or Executor())
+
+    def fake(robot, plans, seed, models, progress, executor):
+        assert isinstance(executor, Executor)
+        raise RuntimeError("stop here")  # the report is the other test's
+
+    monkeypatch.setattr(run, "identify", fake)
+    with pytest.raises(RuntimeError):
+        identify(argparse.Namespace(robot="talos", plans=3, seed=0, workers=2, ray=None), SimpleNamespace(root="/s"))
+    assert made == [(None, 2), "closed"]  # made from --workers, closed though the identification failed
+
+
+def test_a_plan_without_steps_holds_the_zmp_between_the_two_soles():
+    """Two footsteps, no step: one double support whose ZMP reference stays at the middle of the soles' centres."""
+    from engine.planning.footsteps import make_plan
+    from engine.planning.timeline import build_timeline, sole_center
+
+    two = plan_walk(TALOS, 1, 0.2).footsteps[:2]
+    tl = build_timeline(make_plan(two, TALOS), TALOS)
+    mid = 0.5 * (sole_center(two[0], TALOS) + sole_center(two[1], TALOS))
+    np.testing.assert_allclose(tl.zmp_reference, np.tile(mid, (tl.n_samples, 1)), atol=1e-12)
+    assert tl.n_samples > 1
+
+
+def test_the_offline_basis_may_have_up_to_half_the_samples():
+    """At most (n - 1) // 2 B-splines for the n - 1 inputs: that many build, one more is refused naming the option."""
+    import dataclasses
+
+    from engine.engines.offline import OfflineOptions, OfflineProblem
+    from engine.models.store import ModelStore
+    from engine.planning.footsteps import make_plan
+    from engine.planning.timeline import build_timeline
+
+    tl = build_timeline(make_plan(plan_walk(TALOS, 1, 0.2).footsteps[:2], TALOS), TALOS)
+    model = ModelStore(None).require(TALOS.name, tl.plan.sampling_period, TALOS.com_height).model
+    top = (tl.n_samples - 1) // 2
+    OfflineProblem.build(tl, TALOS, model, dataclasses.replace(OfflineOptions(), basis_size=top))
+    with pytest.raises(ParameterError) as e:
+        OfflineProblem.build(tl, TALOS, model, dataclasses.replace(OfflineOptions(), basis_size=top + 1))
+    assert e.value.field == "options.basis_size" and f"at most {top}" in e.value.message
+
+
+def test_the_feet_inputs_moment_channels_add_both_feet():
+    """s_k[3:5] = sum over the two feet of (their (x, y) - the frame's origin, in the frame) x their vertical
+    acceleration: the left foot's swing is not overwritten by the right foot's standing still."""
+    from engine.models.walk_frame import feet_input, walk_frame
+    from engine.planning.timeline import build_timeline
+
+    tl = build_timeline(plan_walk(TALOS, 3, 0.2, turn=0.1), TALOS)
+    frame = walk_frame(tl, TALOS)
+    s = feet_input(tl, frame)
+    ts = tl.plan.sampling_period
+    want = np.zeros((tl.n_samples, 2))
+    for side in ("left", "right"):
+        pos = tl.feet[side][:, :3]
+        acc_z = np.gradient(np.gradient(pos[:, 2], ts), ts)
+        want += frame.to_local_vector(pos[:, :2] - frame.origin) * acc_z[:, None]
+    np.testing.assert_allclose(s[:, 3:5], want, atol=1e-9)
+    assert np.abs(want).max() > 1e-3  # both feet swing in this walk
+
+
+def test_a_feet_input_model_stepped_without_the_feet_is_refused_naming_them():
+    from engine.engines.quadratic_base import SecondBlockStepper
+    from engine.models.quadratic import QuadraticSystem
+    from engine.models.walk_frame import N_FEET_INPUT
+
+    m = QuadraticSystem(0.8, 0.005, 0.5 * np.eye(2), np.zeros((2, 12)), np.ones((2, 2)), E2=np.zeros((2, N_FEET_INPUT)))
+    s = SecondBlockStepper(m, np.zeros(2))
+    with pytest.raises(ParameterError) as e:
+        s.step(np.zeros(2), np.zeros(6), np.zeros(2), 0.0)
+    assert e.value.field == "feet" and "feet" in e.value.message
+    np.testing.assert_array_equal(s.step(np.zeros(2), np.zeros(6), np.zeros(2), 0.0, feet=np.zeros(N_FEET_INPUT)), 0.0)
+
+
+def test_a_model_in_another_walk_frame_is_named_by_it():
+    from engine.models.store import model_class
+
+    assert model_class(SimpleNamespace(frame="zmp_reference", E2=None)) == "zmp_reference"
+    assert model_class(SimpleNamespace(frame="zmp_reference", E2=np.zeros(1))) == "zmp_reference+feet"
+    assert model_class(SimpleNamespace(frame=None, E2=None)) == "paper"
+
+
+def test_walk_command_timing_flags_each_set_their_phase(tmp_path):
+    """Each --*-support flag changes its own phase of the timing: the walk lasts that much longer, no more."""
+    from app.cli import main
+
+    def duration(*flags):
+        out = tmp_path / "w.json"
+        assert (
+            main(["walk", "--engine", "cart_table", "--steps", "2", "--no-wholebody", *flags, "--out", str(out)]) == 0
+        )
+        p = json.loads(out.read_text())
+        return p["t"][-1]
+
+    base = duration()
+    for flag in ("--initial-double-support", "--final-double-support"):
+        default = getattr(plan_walk(TALOS, 2, 0.2).timing, flag[2:].replace("-", "_"))
+        assert duration(flag, str(default + 0.5)) == pytest.approx(base + 0.5, abs=0.011), flag
