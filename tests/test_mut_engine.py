@@ -437,3 +437,20 @@ def test_walk_command_timing_flags_each_set_their_phase(tmp_path):
     for flag in ("--initial-double-support", "--final-double-support"):
         default = getattr(plan_walk(TALOS, 2, 0.2).timing, flag[2:].replace("-", "_"))
         assert duration(flag, str(default + 0.5)) == pytest.approx(base + 0.5, abs=0.011), flag
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -2.3])
+def test_a_turned_sole_centre_is_the_centre_of_its_turned_polygon(side, yaw):
+    """sole_center is the centroid of sole_polygon for an off-centre sole (HRP-4C's kind: centre 20 mm ahead,
+    10 mm outwards, mirrored for the right foot), for every heading: both are the sole frame's rectangle turned."""
+    import dataclasses
+
+    from engine.planning.footsteps import Footstep
+    from engine.planning.timeline import sole_center, sole_polygon
+
+    robot = dataclasses.replace(TALOS, sole=dataclasses.replace(TALOS.sole, center_x=0.02, center_y=0.01))
+    f = Footstep(side, 0.3, -0.1, yaw)
+    np.testing.assert_allclose(sole_center(f, robot), sole_polygon(f, robot).mean(axis=0), atol=1e-12)
+    outwards = np.array([-np.sin(yaw), np.cos(yaw)]) * (1.0 if side == "left" else -1.0)
+    assert (sole_center(f, robot) - f.position()) @ outwards == pytest.approx(0.01, abs=1e-12)

@@ -193,6 +193,30 @@ def test_replan_refuses_to_move_a_walked_or_lifted_foot():
     assert np.abs(session_pattern(s, "cart_table").com - generate(plan, TALOS).com).max() < 1e-11
 
 
+def test_replan_refuses_to_turn_a_walked_foot_but_takes_a_full_turn_as_the_same_heading():
+    """A locked footstep is the same only if its side, x, y AND heading are: turning a walked foot in place is
+    refused like moving it; its heading plus 2 pi is the same heading (compared modulo 2 pi)."""
+    import math
+
+    from engine.planning.footsteps import Footstep
+
+    plan = plan_walk(TALOS, 8, 0.2)
+    s = session(plan)
+    _run_until(s, 600)  # footsteps 0..3 locked, footstep 2 on the ground
+    turned = list(plan.footsteps)
+    f = turned[2]
+    turned[2] = Footstep(f.side, f.x, f.y, f.yaw + 0.1)
+    with pytest.raises(PlanError) as e:
+        s.replan(turned)
+    assert e.value.field == "footsteps[2]" and e.value.footstep == 2 and "on the ground" in e.value.message
+    assert s.replans == []
+    same = list(plan.footsteps)
+    same[2] = Footstep(f.side, f.x, f.y, f.yaw + 2.0 * math.pi)
+    s.replan(same)  # accepted: nothing changed
+    list(s.chunks(500))
+    assert np.abs(session_pattern(s, "cart_table").com - generate(plan, TALOS).com).max() < 1e-9
+
+
 def test_continue_walk_alternates_and_closes():
     plan = plan_walk(TALOS, 8, 0.2)
     fs = continue_walk(TALOS, plan.footsteps, 5, 3, stride=0.15)
