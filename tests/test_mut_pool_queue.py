@@ -97,6 +97,17 @@ def _wait(cond, what: str) -> None:
     support.wait_for(cond, what, GUARD, 0.01)
 
 
+def _running(made, cancel_grace: float):
+    """A one-worker pool without prefetch, one task submitted and running in the stand-in for pebble:
+    (the pool, the task, pebble's future of it)."""
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, cancel_grace=cancel_grace)
+    task = p.submit_task(divmod, 1, 3)
+    inner = pebbles[0].future_of(task.token)
+    inner.set_running_or_notify_cancel()
+    return p, task, inner
+
+
 def test_tasks_are_handed_to_pebble_up_to_the_workers_plus_the_prefetch(made):
     make, pebbles = made
     p = make(workers=2, prefetch=1)
@@ -151,11 +162,7 @@ def test_a_task_cancelled_while_waiting_in_pebbles_channel_is_answered_at_once(m
 
 
 def test_a_running_task_cancelled_is_terminated_after_the_grace_and_answered_cancelled(made, caplog):
-    make, pebbles = made
-    p = make(workers=1, prefetch=0, cancel_grace=0.05)
-    task = p.submit_task(divmod, 1, 3)
-    inner = pebbles[0].future_of(task.token)
-    inner.set_running_or_notify_cancel()
+    p, task, inner = _running(made, cancel_grace=0.05)
     with caplog.at_level(logging.INFO, logger="quadgait.pool"):
         p.cancel(task.token)
         assert not task.done()  # it may still stop by itself within the grace
@@ -166,11 +173,7 @@ def test_a_running_task_cancelled_is_terminated_after_the_grace_and_answered_can
 
 
 def test_a_running_task_that_stops_within_the_grace_is_not_terminated(made):
-    make, pebbles = made
-    p = make(workers=1, prefetch=0, cancel_grace=0.2)
-    task = p.submit_task(divmod, 1, 3)
-    inner = pebbles[0].future_of(task.token)
-    inner.set_running_or_notify_cancel()
+    p, task, inner = _running(made, cancel_grace=0.2)
     p.cancel(task.token)
     inner.set_result(worker.cancelled_tuple())  # its progress report raised: it stopped by itself
     assert _is_cancelled(task.result(GUARD))
@@ -179,11 +182,7 @@ def test_a_running_task_that_stops_within_the_grace_is_not_terminated(made):
 
 
 def test_a_cancelled_task_whose_worker_raises_is_answered_cancelled_not_crashed(made):
-    make, pebbles = made
-    p = make(workers=1, prefetch=0, cancel_grace=5.0)
-    task = p.submit_task(divmod, 1, 3)
-    inner = pebbles[0].future_of(task.token)
-    inner.set_running_or_notify_cancel()
+    p, task, inner = _running(made, cancel_grace=5.0)
     p.cancel(task.token)
     inner.set_exception(ValueError("interrupted"))
     assert _is_cancelled(task.result(GUARD)) and p.stopped == 1
