@@ -353,6 +353,15 @@ def merge(dirs: list[str]) -> int:
     return 0
 
 
+def drawn(spec: str, argv: list[str]) -> tuple[list[str], dict]:
+    """``N[:SEED]`` and ``PATH... [-- TESTS]`` of ``--sample`` / ``--record``: the names of the sample drawn from
+    the PATHs' mutants (SEED default 18) and its new record."""
+    size, _, seed = spec.partition(":")
+    i = argv.index("--") if "--" in argv else len(argv)
+    names, stratum_size = sample_names(argv[:i], int(size), int(seed or 18))
+    return names, new_record(argv[:i], int(size), int(seed or 18), names, stratum_size)
+
+
 def main(argv: list[str]) -> int:
     if argv[:1] in (["-h"], ["--help"]):
         print(__doc__)  # never a run: an unknown first word would otherwise start one over every mutant
@@ -374,21 +383,16 @@ def main(argv: list[str]) -> int:
     if argv[:1] == ["--sample"]:
         # --sample N[:SEED]: judge a uniform random sample of the mutants (an estimate of the score
         # of a tree too large to judge whole, with its 95 % interval); SEED default 18
-        size, _, seed = argv[1].partition(":")
-        argv = argv[2:]
-        i = argv.index("--") if "--" in argv else len(argv)
-        names, stratum_size = sample_names(argv[:i], int(size), int(seed or 18))
-        record = new_record(argv[:i], int(size), int(seed or 18), names, stratum_size)
-        out = out if out.name else SCRATCH / f"sample-{int(seed or 18)}.json"
+        spec, argv = argv[1], argv[2:]
+        names, record = drawn(spec, argv)
+        out = out if out.name else SCRATCH / f"sample-{record['seed']}.json"
         sampled = True
     if argv[:1] == ["--record"]:
         # --record N[:SEED] PATH... [-- TESTS]: the record of a sample judged already (no run)
-        size, _, seed = argv[1].partition(":")
-        argv = argv[2:]
-        i = argv.index("--") if "--" in argv else len(argv)
-        names, stratum_size = sample_names(argv[:i], int(size), int(seed or 18))
-        record = new_record(argv[:i], int(size), int(seed or 18), names, stratum_size)
+        spec, argv = argv[1], argv[2:]
+        names, record = drawn(spec, argv)
         status = {n: s for rows in results().values() for n, s in rows}
+        i = argv.index("--") if "--" in argv else len(argv)
         add_round(record, argv[i + 1 :], {n: status.get(n) for n in names})
         write_record(record, out if out.name else SCRATCH / f"sample-{record['seed']}.json")
         return 0
