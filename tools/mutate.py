@@ -33,6 +33,11 @@ population correction), and a conservative one, sum_h (N_h / N) x stratum h's Wi
 1 - 0.05 / H (Bonferroni: all H intervals hold at once with probability >= 95 %, and then so does the
 weighted sum). The conservative one is the one a target is judged by.
 
+Each mutant runs in a process forked from mutmut's fork server, which has collected the tests but run
+none of them (``process_isolation = "forkserver"`` in pyproject.toml): with mutmut's default, a fork of
+the process that ran the whole selection once, a mutant met the caches the unmutated code had filled
+(robots, preview gains, MuJoCo models) and survived where it would not in use.
+
 mutmut copies the sources into ``mutants/`` beside the pyproject.toml it reads; so that the
 repository stays untouched, everything runs in a scratch copy, ``.mutation/`` (git-ignored), whose
 pyproject.toml gets the selection. ``shared`` beside the scratch copy points at the repository's
