@@ -194,7 +194,8 @@ def simulate(
     if not np.all(np.isfinite(q)):
         raise ParameterError("joints.q must be finite", field="joints.q")
     ts, dt = float(sampling_period), float(options.timestep)
-    k_steps = int(round(ts / dt)) if ts > 0.0 else 0
+    # an infinite period has no whole number of steps (int(round(inf)) would raise OverflowError)
+    k_steps = int(round(ts / dt)) if math.isfinite(ts) and ts > 0.0 else 0
     if not (math.isfinite(ts) and k_steps >= 1 and abs(k_steps * dt - ts) <= 1e-9 * ts):
         raise ParameterError(
             f"the simulation timestep {dt} s must divide the pattern period {ts} s", field="simulation.timestep"
