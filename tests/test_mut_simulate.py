@@ -1,0 +1,223 @@
+"""engine.simulation.run.simulate's result judged field by field on short standing runs (issue 18:
+simulate has 539 mutants; the walking tests read the verdict and a few figures). Each test runs its
+own fraction of a second of MuJoCo (no module fixture: mutmut would run only the first test that
+built it), the model built once per process (engine.simulation.run.sim_model)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.errors import ParameterError
+from engine.simulation.run import SimulationOptions, simulate
+
+TS = 0.005  # [s]
+
+
+def _standing(robot, n=41):
+    return np.tile(robot.q_init, (n, 1))
+
+
+def _joint_rows(robot):
+    model = robot.model
+    return [model.idx_qs[model.getJointId(name)] for name in robot.joint_names]
+
+
+def test_a_standing_run_reports_each_field_by_its_definition(talos):
+    n = 41
+    q = _standing(talos, n)
+    seen = []
+    options = SimulationOptions(settle=0.1)
+    res = simulate(talos, q, TS, options, progress=lambda f, what: seen.append((f, what)))
+    assert res.verdict == "walked" and res.walked
+    assert res.fall_time is None and res.fall_reason is None and res.drift_reason is None
+    assert seen == [(0.0, "simulation")]  # every 100 samples from the first: only sample 0 of 41
+    assert np.array_equal(res.t, np.arange(n) * TS)
+    assert res.q.shape == (n, talos.nq) and res.cop.shape == (n, 2)
+    assert res.contact_force.shape == res.contact_moment.shape == (n, 3) and res.yaw_moment.shape == (n,)
+    # settling (0.1 s) and n samples of K = T / dt steps
+    k_steps = round(TS / options.timestep)
+    assert res.simulated_seconds == pytest.approx((round(0.1 / options.timestep) + n * k_steps) * options.timestep)
+    assert res.wall_seconds > 0.0
+    rows = _joint_rows(talos)
+    assert res.tracking_error_max == pytest.approx(np.abs(res.q[:, rows] - q[:, rows]).max(), rel=1e-12)
+    assert 0.0 < res.tracking_error_max < 0.05
+    # the CoP is where the measured wrench has no horizontal moment: M = c x F with c on the ground
+    f, m, c = res.contact_force, res.contact_moment, res.cop
+    assert np.allclose(c[:, 0], -m[:, 1] / f[:, 2]) and np.allclose(c[:, 1], m[:, 0] / f[:, 2])
+    # its vertical moment about that CoP
+    assert np.allclose(res.yaw_moment, m[:, 2] - (c[:, 0] * f[:, 1] - c[:, 1] * f[:, 0]))
+    # standing: the ground carries the weight, the base stays put, no sole slides
+    assert np.allclose(f[:, 2], talos.mass * 9.81, rtol=0.02)
+    for figure in (res.slip_max, res.yaw_slip_max, res.tilt_max):
+        assert 0.0 <= figure < 0.01
+    assert abs(res.height_drop_max) < 0.01
+    # both soles down at every sample: the one-sole yaw-moment ratio is not measured
+    assert res.yaw_moment_ratio_max == 0.0
+    assert 0.0 <= res.torque_saturation < 1.0
+    assert res.following.final_drift < options.max_final_drift
+
+
+def test_the_settling_time_is_simulated_before_the_pattern(talos):
+    q = _standing(talos, 3)
+    short = simulate(talos, q, TS, SimulationOptions(settle=0.0))
+    longer = simulate(talos, q, TS, SimulationOptions(settle=0.05))
+    assert short.simulated_seconds == pytest.approx(3 * TS)
+    assert longer.simulated_seconds == pytest.approx(3 * TS + 0.05)
+
+
+def test_without_feed_forward_the_servos_hold_the_weight_by_their_error_alone(talos):
+    """feedforward=False: no inverse-dynamics torque, so the joints sag under gravity further than
+    with the planned torques added (the PD law's error is what holds the weight)."""
+    q = _standing(talos, 21)
+    on = simulate(talos, q, TS, SimulationOptions(settle=0.2))
+    off = simulate(talos, q, TS, SimulationOptions(settle=0.2, feedforward=False))
+    assert off.walked
+    assert off.tracking_error_max > 2 * on.tracking_error_max
+
+
+def test_a_fall_at_the_first_sample_keeps_no_sample(talos):
+    """A plan 0.3 m above where the robot stands: the base is past the height bound at sample 0."""
+    q = _standing(talos, 11)
+    q[:, 2] += 0.3
+    res = simulate(talos, q, TS, SimulationOptions(settle=0.3))
+    assert res.verdict == "fell" and res.fall_time == 0.0 and "the base dropped" in res.fall_reason
+    assert res.q.shape == (0, talos.nq) and res.t.shape == (0,) and res.cop.shape == (0, 2)
+    assert res.tracking_error_max == 0.0 and res.yaw_moment_ratio_max == 0.0
+    assert res.height_drop_max > SimulationOptions().max_height_drop
+
+
+@pytest.mark.parametrize(
+    "make, field, words",
+    [
+        (lambda q: q[:, :-1], "joints.q", "joints.q must have shape (N, {nq}) for talos, got (4, {nq1})"),
+        (lambda q: q[0], "joints.q", "joints.q must have shape (N, {nq}) for talos, got ({nq},)"),
+        (lambda q: q[:1], "joints.q", "a simulation needs at least 2 samples, got 1"),
+    ],
+)
+def test_a_trajectory_of_the_wrong_shape_is_refused_with_its_shape(talos, make, field, words):
+    q = _standing(talos, 4)
+    with pytest.raises(ParameterError) as e:
+        simulate(talos, make(q), TS)
+    assert e.value.field == field
+    assert e.value.message == words.format(nq=talos.nq, nq1=talos.nq - 1)
+
+
+@pytest.mark.parametrize("period", [0.0027, 0.0, -0.005, float("nan"), float("inf"), 0.0002])
+def test_a_period_the_timestep_does_not_divide_is_refused_naming_both(talos, period):
+    with pytest.raises(ParameterError) as e:
+        simulate(talos, _standing(talos, 4), period)
+    assert e.value.field == "simulation.timestep"
+    assert e.value.message == f"the simulation timestep 0.0005 s must divide the pattern period {period} s"
+
+
+def test_a_period_of_whole_timesteps_is_taken(talos):
+    res = simulate(talos, _standing(talos, 3), 0.0015, SimulationOptions(settle=0.0))  # 3 steps a sample
+    assert res.simulated_seconds == pytest.approx(3 * 0.0015)
+    res = simulate(talos, _standing(talos, 3), 0.0005, SimulationOptions(settle=0.0))  # 1 step a sample
+    assert res.simulated_seconds == pytest.approx(3 * 0.0005) and res.walked
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"timestep": 0.0}, "simulation.timestep"),
+        ({"timestep": float("nan")}, "simulation.timestep"),
+        ({"timestep": "1 ms"}, "simulation.timestep"),
+        ({"settle": -0.1}, "simulation.settle"),
+        ({"settle": 10.5}, "simulation.settle"),
+        ({"settle": float("inf")}, "simulation.settle"),
+        ({"settle": "long"}, "simulation.settle"),
+    ],
+)
+def test_simulation_options_out_of_range_name_their_field(kwargs, field):
+    with pytest.raises(ParameterError) as e:
+        SimulationOptions(**kwargs)
+    (value,) = kwargs.values()
+    assert e.value.field == field and repr(value) in e.value.message
+    assert SimulationOptions(settle=10.0).settle == 10.0 and SimulationOptions(settle=0.0).settle == 0.0
+
+
+# ----------------------------------------------------------------------------------------
+# build_model: the MuJoCo model's options, floor, soles and servos are what its docstring says
+
+
+def test_the_mujoco_model_has_its_floor_soles_and_servos_as_built(talos):
+    import dataclasses
+
+    import mujoco
+    import pinocchio as pin
+
+    from engine.simulation import model as sim_module
+    from engine.simulation.servo import joint_gains, servo_parameters
+
+    dt = 0.0005
+    params = dataclasses.replace(servo_parameters(talos), friction=0.7)
+    sim = sim_module.build_model(talos, timestep=dt, servo=params)
+    m = sim.model
+    assert m.opt.timestep == dt and m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert sim.params is params and sim.robot is talos
+    gains = joint_gains(talos, params, dt)
+    assert np.array_equal(sim.gains.kp, gains.kp) and np.array_equal(sim.gains.kv, gains.kv)
+    solref = [sim_module.CONTACT_STEPS * dt, 1.0]
+    friction = [0.7, 0.005, 0.0001]
+    floor = sim.floor_geom
+    assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, floor) == sim_module.FLOOR
+    assert m.geom_type[floor] == mujoco.mjtGeom.mjGEOM_PLANE and m.geom_bodyid[floor] == 0
+    assert np.allclose(m.geom_friction[floor], friction) and np.allclose(m.geom_solref[floor], solref)
+    soles = set(sim.sole_geoms.values())
+    for g in range(m.ngeom):
+        if g == floor or g in soles:
+            assert (m.geom_contype[g], m.geom_conaffinity[g]) == (1, 1)
+        else:  # the URDF's own geometry never touches anything
+            assert (m.geom_contype[g], m.geom_conaffinity[g], m.geom_group[g]) == (0, 0, 1)
+    # the free joint at the root, its position first in qpos
+    free = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, sim_module.FREE_JOINT)
+    assert m.jnt_type[free] == mujoco.mjtJoint.mjJNT_FREE and sim.root_qpos == m.jnt_qposadr[free]
+    # each sole a box on the sole rectangle, its bottom face on the sole frame's plane, and a site on the frame
+    data = mujoco.MjData(m)
+    data.qpos[:] = sim.qpos_of(talos.q_init)
+    mujoco.mj_kinematics(m, data)
+    pdata = talos.model.createData()
+    pin.framesForwardKinematics(talos.model, pdata, talos.q_init)
+    for side in sim_module.SIDES:
+        g, site = sim.sole_geoms[side], sim.sole_sites[side]
+        assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) == f"quadgait_{side}_sole"
+        assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX and m.geom_group[g] == 2
+        assert np.allclose(m.geom_friction[g], friction) and np.allclose(m.geom_solref[g], solref)
+        frame = pdata.oMf[talos.model.getFrameId(talos.sole_frames[side])]
+        hx, hy, hz = m.geom_size[g]
+        assert hz == pytest.approx(0.5 * sim_module.SOLE_THICKNESS)
+        rot = data.geom_xmat[g].reshape(3, 3)
+        bottom = np.array([data.geom_xpos[g] + rot @ np.array([a * hx, b * hy, -hz]) for a in (-1, 1) for b in (-1, 1)])
+        corners = talos.params.sole_corners(side)
+        want = np.array([frame.act(np.array([x, y, 0.0])) for x, y in corners])
+        assert sorted(map(tuple, np.round(bottom, 9))) == sorted(map(tuple, np.round(want, 9)))
+        assert np.allclose(data.site_xpos[site], frame.translation, atol=1e-9)
+        assert np.allclose(data.site_xmat[site].reshape(3, 3), frame.rotation, atol=1e-9)
+    # a position servo per joint: kp (ctrl - q) - kv v, its torque bounded by the effort, its reference not
+    for i, name in enumerate(talos.joint_names):
+        a = sim.actuator[i]
+        assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, int(a)) == name
+        j = m.actuator_trnid[a, 0]
+        assert mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(j)) == name
+        assert sim.qpos_adr[i] == m.jnt_qposadr[j] and sim.dof_adr[i] == m.jnt_dofadr[j]
+        assert m.actuator_gainprm[a, 0] == pytest.approx(gains.kp[i])
+        assert m.actuator_biasprm[a, 1:3] == pytest.approx([-gains.kp[i], -gains.kv[i]])
+        assert list(m.actuator_forcerange[a]) == pytest.approx([-gains.effort[i], gains.effort[i]])
+        assert m.actuator_forcelimited[a] == 1 and m.actuator_ctrllimited[a] == 0
+    assert np.array_equal(sim.pin_q, [talos.model.idx_qs[talos.model.getJointId(n)] for n in talos.joint_names])
+    # the torso kept upright: TALOS's torso frame, on its own joint's body
+    frame = talos.model.frames[talos.model.getFrameId(talos.torso_frame)]
+    body = m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, talos.model.names[frame.parentJoint])]
+    assert sim.torso_body == body and np.allclose(sim.torso_rotation, frame.placement.rotation)
+
+
+@pytest.mark.parametrize("timestep", [0.0, -0.001, 0.0101, float("nan"), float("inf"), "1 ms", None])
+def test_a_model_timestep_out_of_range_is_refused_with_its_value(talos, timestep):
+    from engine.simulation.model import build_model
+
+    with pytest.raises(ParameterError) as e:
+        build_model(talos, timestep=timestep)
+    assert e.value.field == "simulation.timestep"
+    assert e.value.message == f"simulation timestep must be in (0, 0.01] s, got {timestep!r}"
