@@ -461,3 +461,43 @@ def test_a_foot_mesh_that_is_not_there_is_not_read(tmp_path):
     box = '<visual><origin xyz="0 0 -0.03"/><geometry><box size="0.2 0.1 0.04"/></geometry></visual>'
     d = derive.derive_robot(biped(tmp_path, foot_xml=missing + box), check=False)
     assert "of its visual geometry (box)" in d.why("sole_frames.left")  # no collision point read: the visual one
+
+
+def test_named_sole_frames_are_taken_and_their_spacing_starts_the_sideways_limit(tmp_path):
+    """Sole links the URDF names (on fixed joints below the ankles, TALOS's way): the derived file uses
+    them, and max_lateral's standing spacing is their sideways distance in the bent posture."""
+    urdf = biped(tmp_path)
+    soles = "".join(
+        f'<link name="{s}_sole_link"/><joint name="{s}_sole_fix" type="fixed"><parent link="{s}_ankle_roll_link"/>'
+        f'<child link="{s}_sole_link"/><origin xyz="0 {y} -0.05"/></joint>'
+        for s, y in (("left", 0.01), ("right", -0.01))
+    )
+    urdf.write_text(urdf.read_text().replace("</robot>", soles + "</robot>"))
+    d = derive.derive_robot(urdf, check=False)
+    assert d.sole_frames == {"left": "left_sole_link", "right": "right_sole_link"}
+    assert d.why("sole_frames.left") == "a sole frame the URDF names, on the foot"
+    model = pin.buildModelFromUrdf(str(urdf), pin.JointModelFreeFlyer())
+    data = model.createData()
+    q = pin.neutral(model)
+    for name, v in d.bend.items():
+        q[model.idx_qs[model.getJointId(name)]] = v
+    pin.framesForwardKinematics(model, data, q)
+    left, right = (data.oMf[model.getFrameId(f"{s}_sole_link")].translation for s in ("left", "right"))
+    assert d.why("step_limits.max_lateral").startswith(f"the standing spacing {left[1] - right[1]:.3f} m +")
+    # the sole rectangle is the box's footprint about those frames (0.01 m off the box's centre line)
+    assert d.sole.center_y == pytest.approx(0.0, abs=1e-9) and d.sole.width == pytest.approx(0.1, abs=1e-9)
+
+
+def test_a_robot_file_that_does_not_load_is_one_problem_of_its_key_or_of_the_robot(monkeypatch, tmp_path):
+    from engine.errors import EngineError
+    from engine.robots import check, registry
+
+    errors = iter([RobotError("bad sole", field="sole.width"), EngineError("no field at all")])
+
+    def load_robot_file(path, cache=True):
+        assert cache is False and path == tmp_path / "x.toml"
+        raise next(errors)
+
+    monkeypatch.setattr(registry, "load_robot_file", load_robot_file)
+    assert [(p.key, p.message) for p in check.check_robot(tmp_path / "x.toml")] == [("sole.width", "bad sole")]
+    assert [(p.key, p.message) for p in check.check_robot(str(tmp_path / "x.toml"))] == [("robot", "no field at all")]

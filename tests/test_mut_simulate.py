@@ -5,6 +5,8 @@ built it), the model built once per process (engine.simulation.run.sim_model).""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -221,3 +223,215 @@ def test_a_model_timestep_out_of_range_is_refused_with_its_value(talos, timestep
         build_model(talos, timestep=timestep)
     assert e.value.field == "simulation.timestep"
     assert e.value.message == f"simulation timestep must be in (0, 0.01] s, got {timestep!r}"
+
+
+# ----------------------------------------------------------------------------------------
+# the simulation part of a pattern (engine.simulation.pipeline) from a hand-made result: every key
+
+
+def _made_result(pattern, m, *, wall=0.5, ratio=0.4, cop_nan_at=None):
+    from engine.simulation.run import SimulationResult
+    from engine.simulation.verdict import Placement, PlanFollowing
+
+    rng = np.random.default_rng(3)
+    cop = pattern.zmp_reference[:m] + rng.normal(scale=0.01, size=(m, 2))
+    if cop_nan_at is not None:
+        cop[cop_nan_at] = np.nan
+    following = PlanFollowing(
+        placements=(
+            Placement(0, "right", 0, 0.004, 0.01, 0.001, 0.002),
+            Placement(1, "left", 7, 0.006, 0.005, 0.0, 0.003),
+        ),
+        final_base=np.array([0.3, 0.01, 0.02]),
+        final_base_planned=np.array([0.31, 0.0, 0.0]),
+        final_drift=0.0141,
+        final_yaw_drift=0.02,
+    )
+    return SimulationResult(
+        verdict="drifted",
+        fall_time=None,
+        fall_reason="a reason",
+        drift_reason="the base ended off",
+        following=following,
+        t=np.arange(m) * pattern.sampling_period,
+        q=rng.normal(size=(m, 4)),
+        cop=cop,
+        contact_force=np.zeros((m, 3)),
+        contact_moment=np.zeros((m, 3)),
+        yaw_moment=np.zeros(m),
+        yaw_moment_ratio_max=ratio,
+        slip_max=0.011,
+        yaw_slip_max=0.012,
+        tilt_max=0.013,
+        height_drop_max=0.014,
+        tracking_error_max=0.015,
+        torque_saturation=0.016,
+        wall_seconds=wall,
+        simulated_seconds=2.0,
+    )
+
+
+@pytest.fixture
+def light_pattern(talos):
+    from engine.generate import generate
+    from engine.planning.footsteps import plan_walk
+
+    return generate(plan_walk(talos.params, steps=2), talos)
+
+
+def test_the_simulation_part_holds_every_figure_of_the_result(light_pattern):
+    from engine.simulation.pipeline import simulation_part
+
+    p = light_pattern
+    m = p.n_samples - 5  # a run that stopped early: figures over its samples only
+    res = _made_result(p, m, cop_nan_at=3)
+    options = SimulationOptions(timestep=0.001, feedforward=False)
+    part = simulation_part(res, p, options)
+    assert (part["verdict"], part["walked"], part["fall_time"]) == ("drifted", False, None)
+    assert (part["fall_reason"], part["drift_reason"]) == ("a reason", "the base ended off")
+    assert part["placement_errors"] == [
+        {"index": 0, "side": "right", "sample": 0, "position": 0.004, "yaw": 0.01, "slip": 0.001, "yaw_slip": 0.002},
+        {"index": 1, "side": "left", "sample": 7, "position": 0.006, "yaw": 0.005, "slip": 0.0, "yaw_slip": 0.003},
+    ]
+    assert (part["placement_error_max"], part["placement_yaw_error_max"]) == (0.006, 0.01)
+    assert part["final_drift"] == {"position": 0.0141, "yaw": 0.02} and part["base_drift"] == 0.0141
+    assert part["final_base"] == [0.3, 0.01, 0.02] and part["final_base_planned"] == [0.31, 0.0, 0.0]
+    assert part["samples"] == m and part["q"] == res.q.tolist()
+    assert part["cop"][3] == [None, None] and part["cop"][0] == [float(v) for v in res.cop[0]]
+    err = np.linalg.norm(res.cop - p.zmp_reference[:m], axis=1)
+    err = err[np.isfinite(err)]  # the sample without contact left out
+    assert part["cop_error_max"] == pytest.approx(err.max()) and part["cop_error_rms"] == pytest.approx(
+        np.sqrt(np.mean(err**2))
+    )
+    for key, value in (
+        ("yaw_slip_max", 0.012),
+        ("yaw_moment_ratio_max", 0.4),
+        ("slip_max", 0.011),
+        ("tilt_max", 0.013),
+        ("height_drop_max", 0.014),
+        ("tracking_error_max", 0.015),
+        ("torque_saturation", 0.016),
+        ("timestep", 0.001),
+        ("feedforward", False),
+        ("sim_seconds", 0.5),
+        ("simulated_seconds", 2.0),
+        ("real_time_factor", 4.0),
+    ):
+        assert part[key] == value, key
+
+
+def test_the_simulation_part_leaves_out_what_was_not_measured(light_pattern):
+    from engine.simulation.pipeline import simulation_part
+
+    p = light_pattern
+    res = _made_result(p, 4, wall=0.0, ratio=float("inf"), cop_nan_at=slice(None))
+    part = simulation_part(res, p, SimulationOptions())
+    assert part["real_time_factor"] is None and part["yaw_moment_ratio_max"] is None
+    assert part["cop_error_max"] is None and part["cop_error_rms"] is None
+    assert part["cop"] == [[None, None]] * 4
+
+
+def test_add_simulation_simulates_the_pattern_s_joints_and_adds_its_metrics(monkeypatch, talos, light_pattern):
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from engine.simulation import pipeline
+
+    q = np.zeros((light_pattern.n_samples, talos.nq))
+    p = replace(light_pattern, joints=SimpleNamespace(q=q), extras={"other": 1})
+    seen = {}
+    res = _made_result(p, p.n_samples)
+
+    def simulate(robot, q_, period, options, *, footsteps, progress, cache_dir):
+        seen.update(robot=robot, q=q_, period=period, options=options, footsteps=footsteps, progress=progress)
+        seen["cache_dir"] = cache_dir
+        return res
+
+    monkeypatch.setattr(pipeline, "simulate", simulate)
+    options, progress, cache = SimulationOptions(settle=0.2), (lambda f, w: None), Path("/tmp/meshes")
+    out = pipeline.add_simulation(p, talos, options, progress, cache)
+    assert seen == {
+        "robot": talos,
+        "q": q,
+        "period": p.sampling_period,
+        "options": options,
+        "footsteps": p.footsteps,
+        "progress": progress,
+        "cache_dir": cache,
+    }
+    part = out.extras["simulation"]
+    assert out.extras["other"] == 1 and part == pipeline.simulation_part(res, p, options)
+    for key in (
+        "verdict",
+        "walked",
+        "placement_error_max",
+        "yaw_slip_max",
+        "cop_error_max",
+        "cop_error_rms",
+        "base_drift",
+    ):
+        assert out.metrics[f"simulation_{key}"] == part[key], key
+    assert out.metrics["simulation_seconds"] == part["sim_seconds"]
+    assert {k: v for k, v in out.metrics.items() if not k.startswith("simulation_")} == light_pattern.metrics
+    pipeline.add_simulation(p, talos)
+    assert seen["options"] == SimulationOptions() and seen["progress"] is None and seen["cache_dir"] is None
+
+
+def test_add_simulation_refuses_a_pattern_without_joints_or_of_another_robot(talos, light_pattern):
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from engine.simulation.pipeline import add_simulation
+
+    with pytest.raises(ParameterError) as e:
+        add_simulation(light_pattern, talos)
+    assert e.value.field == "include" and "include 'joints'" in e.value.message
+    other = replace(light_pattern, joints=SimpleNamespace(q=None), robot="g1")
+    with pytest.raises(ParameterError) as e:
+        add_simulation(other, talos)
+    assert e.value.field == "robot" and e.value.message == "the pattern is for robot 'g1', not 'talos'"
+
+
+def test_a_turned_sole_frame_s_site_and_box_are_turned_with_it(tmp_path):
+    """A synthetic biped whose sole frames are turned about z and y (no flat frame: the quaternion's
+    y and z differ): MuJoCo's sole site is the sole frame, pose for pose."""
+    import dataclasses
+
+    import mujoco
+    import pinocchio as pin
+    from test_mut_registry import _biped_spec
+
+    from engine.robots import registry
+    from engine.simulation.model import build_model
+
+    turned = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.05, 0.2), np.array([0.0, 0.0, -0.05]))
+    spec = _biped_spec(tmp_path, torso_frame=None)
+    spec = dataclasses.replace(
+        spec,
+        sole_frames={s: (f"{s}_sole", f"{s}_ankle_roll_link", turned) for s in ("left", "right")},
+        urdf=_without_torso(spec.urdf),
+        source="builtin",  # no robot file: the default servos
+    )
+    robot = registry._build(spec)
+    sim = build_model(robot, timestep=0.0005)
+    data = mujoco.MjData(sim.model)
+    q = robot.q_init.copy()
+    q[7:] += 0.1  # away from the rest posture: every joint's frame moved
+    data.qpos[:] = sim.qpos_of(q)
+    mujoco.mj_kinematics(sim.model, data)
+    pdata = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, pdata, q)
+    for side in ("left", "right"):
+        frame = pdata.oMf[robot.model.getFrameId(robot.sole_frames[side])]
+        site, geom = sim.sole_sites[side], sim.sole_geoms[side]
+        assert np.allclose(data.site_xpos[site], frame.translation, atol=1e-9)
+        assert np.allclose(data.site_xmat[site].reshape(3, 3), frame.rotation, atol=1e-9)
+        assert np.allclose(data.geom_xmat[geom].reshape(3, 3), frame.rotation, atol=1e-9)
+    assert sim.torso_body == sim.model.jnt_bodyid[sim.model.jnt_qposadr.tolist().index(sim.root_qpos)]
+    assert np.array_equal(sim.torso_rotation, np.eye(3))  # no torso frame: the base, upright
+
+
+def _without_torso(urdf):
+    from test_mut_derive import biped
+
+    return biped(urdf.parent, torso=False)
