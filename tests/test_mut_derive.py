@@ -38,10 +38,15 @@ def biped(
     foot_geometry="collision",
     ankle_in=0.0,
     foot_xml=None,
+    limits=None,
+    axes_of=None,
+    hip_yaw=0.0,
 ):
     """A biped URDF; ``feet``: per side (box size, box centre in the ankle roll link); ``ankle_in``:
     the shank's inward offset at the ankle [m] (feet closer than the hips); ``foot_xml``: the ankle roll
-    link's geometry elements instead of the box."""
+    link's geometry elements instead of the box; ``limits`` / ``axes_of``: a joint's (lower, upper) [rad] /
+    axis ("x", "y", "z") instead of (-2, 2) / its own, by its name without the side ("knee"); ``hip_yaw``:
+    the hip yaw joints' frames turned by that much about z [rad] (the leg hangs the same)."""
     axes = {"z": "0 0 1", "x": "1 0 0", "y": "0 1 0"}
     parts = [f'<robot name="{name}">', f'<link name="base_link">{_inertial(10.0, 0.2)}</link>']
     if torso:
@@ -62,6 +67,8 @@ def biped(
             ("ankle_pitch", "y", f"0 {inward} {-leg / 2}"),
             ("ankle_roll", "x", "0 0 0"),
         ):
+            axis = (axes_of or {}).get(jname, axis)
+            lo, hi = (limits or {}).get(jname, (-2.0, 2.0))
             link = f"{side}_{jname}_link"
             geom = (
                 f'<{foot_geometry}><origin xyz="{cx} {cy} {cz}"/><geometry><box size="{sx} {sy} {sz}"/></geometry>'
@@ -74,8 +81,8 @@ def biped(
             parts.append(f'<link name="{link}">{_inertial(1.0)}{geom}</link>')
             parts.append(
                 f'<joint name="{side}_{jname}_joint" type="revolute"><parent link="{parent}"/><child link="{link}"/>'
-                f'<origin xyz="{xyz}" rpy="0 0 0"/><axis xyz="{axes[axis]}"/>'
-                '<limit lower="-2.0" upper="2.0" effort="100" velocity="10"/></joint>'
+                f'<origin xyz="{xyz}" rpy="0 0 {hip_yaw if jname == "hip_yaw" else 0.0}"/><axis xyz="{axes[axis]}"/>'
+                f'<limit lower="{lo}" upper="{hi}" effort="100" velocity="10"/></joint>'
             )
             parent = link
     path = folder / "biped.urdf"
@@ -136,12 +143,13 @@ def test_sole_frames_sit_below_each_ankle_at_its_box_s_bottom(made):
 
 
 def test_the_sole_is_the_left_footprint_and_the_mirrored_right_one_intersected(tmp_path):
-    # in each sole frame: left x -0.08..0.12, y -0.04..0.06; right x -0.1..0.14, y -0.04..0.05, which
-    # mirrored (y -> -y) is y -0.05..0.04
-    feet = (((0.2, 0.1, 0.04), (0.02, 0.01, -0.03)), ((0.24, 0.09, 0.04), (0.02, 0.005, -0.03)))
+    # in each sole frame: left x -0.08..0.12, y -0.04..0.06; right x -0.1..0.14, y -0.055..0.035, which
+    # mirrored (y -> -y) is y -0.035..0.055
+    feet = (((0.2, 0.1, 0.04), (0.02, 0.01, -0.03)), ((0.24, 0.09, 0.04), (0.02, -0.01, -0.03)))
     d = derive.derive_robot(biped(tmp_path, feet=feet), check=False)
     x0, x1 = max(-0.08, -0.1), min(0.12, 0.14)
-    y0, y1 = max(-0.04, -0.05), min(0.06, 0.04)
+    y0, y1 = max(-0.04, -0.035), min(0.06, 0.055)
+    assert (y0 + y1) / 2 == pytest.approx(0.01)  # off the sole frame's centre line
     s = d.sole
     assert (s.length, s.width, s.center_x, s.center_y) == pytest.approx(
         (x1 - x0, y1 - y0, (x0 + x1) / 2, (y0 + y1) / 2), abs=1e-9
@@ -335,7 +343,10 @@ def test_a_foot_without_geometry_or_sole_frame_is_refused_naming_its_side(tmp_pa
     with pytest.raises(RobotError) as e:
         derive.derive_robot(urdf, check=False)
     assert e.value.field == "sole_frames.right"
-    assert e.value.message.startswith("the right foot (below joint 'right_ankle_roll_joint') has no sole frame")
+    assert e.value.message == (
+        "the right foot (below joint 'right_ankle_roll_joint') has no sole frame and no geometry read "
+        "(collision or visual; meshes need their package folder)"
+    )
 
 
 def test_the_step_limits_checked_by_the_ik_are_the_derived_robot_s(monkeypatch, tmp_path):
@@ -501,3 +512,68 @@ def test_a_robot_file_that_does_not_load_is_one_problem_of_its_key_or_of_the_rob
     monkeypatch.setattr(registry, "load_robot_file", load_robot_file)
     assert [(p.key, p.message) for p in check.check_robot(tmp_path / "x.toml")] == [("sole.width", "bad sole")]
     assert [(p.key, p.message) for p in check.check_robot(str(tmp_path / "x.toml"))] == [("robot", "no field at all")]
+
+
+def test_a_leg_without_three_pitch_joints_cannot_be_bent(tmp_path):
+    urdf = biped(tmp_path, axes_of={"ankle_pitch": "x"})  # hip, knee pitch; the ankle rolls twice
+    with pytest.raises(RobotError) as e:
+        derive.derive_robot(urdf, check=False)
+    assert e.value.field == "posture.bend"
+    assert e.value.message.startswith("the left leg has 2 pitch joints (axis along y), not 3 (hip, knee, ankle)")
+
+
+def test_a_knee_that_cannot_bend_clear_of_its_limits_is_refused(tmp_path):
+    urdf = biped(tmp_path, limits={"knee": (-0.05, 0.08)})
+    with pytest.raises(RobotError) as e:
+        derive.derive_robot(urdf, check=False)
+    assert e.value.field == "posture.bend"
+    assert e.value.message == (
+        f"no knee bend keeps the leg joints {derive.LIMIT_MARGIN} rad inside their limits: write posture.bend by hand"
+    )
+
+
+def test_the_bend_stops_at_its_share_of_the_ankle_s_range_and_its_margin(tmp_path):
+    d = derive.derive_robot(biped(tmp_path, limits={"ankle_pitch": (-0.3, 2.0)}), check=False)
+    for side in ("left", "right"):
+        ankle = d.bend[f"{side}_ankle_pitch_joint"]
+        assert -derive.ANKLE_PITCH_SHARE * 0.3 <= ankle < 0.0  # at most half of the ankle's range that side
+        assert ankle < -0.8 * derive.ANKLE_PITCH_SHARE * 0.3  # shrunk by 0.8 steps: the last one kept
+    assert "the ankle using" in d.why("posture.bend") and "rad inside its limits" in d.why("posture.bend")
+    d = derive.derive_robot(biped(tmp_path, limits={"knee": (-2.0, 0.6)}), check=False)
+    knee = d.bend["left_knee_joint"]
+    # shrunk by 0.8 until the knee is LIMIT_MARGIN inside its 0.6 rad limit: the first bend at most 0.5 rad
+    assert 0.8 * (0.6 - derive.LIMIT_MARGIN) < knee <= 0.6 - derive.LIMIT_MARGIN
+    assert d.why("posture.bend").endswith(f"every bent joint at least {0.6 - knee:.2f} rad inside its limits")
+
+
+def test_legs_without_roll_joints_stand_as_the_urdf_has_them(tmp_path):
+    d = derive.derive_robot(biped(tmp_path, axes_of={"hip_roll": "z", "ankle_roll": "z"}), check=False)
+    assert not any("roll" in n for n in d.bend)
+    assert "no hip and ankle roll joints: the feet stand as the URDF has them" in d.why("posture.bend")
+
+
+def test_sole_frames_have_the_base_s_axes_on_a_leg_whose_frames_are_turned(tmp_path):
+    """Hip yaw frames turned by 0.3 rad about z: the ankle links are turned, the sole frames are not
+    (their axes are the base's), so each sole frame is turned by -0.3 rad in its ankle link."""
+    d = derive.derive_robot(biped(tmp_path, hip_yaw=0.3), check=False)
+    for side in ("left", "right"):
+        e = d.sole_frames[side]
+        assert e["rpy"] == pytest.approx([0.0, 0.0, -0.3], abs=1e-12)
+        assert e["offset"] == pytest.approx([0.0, 0.0, -0.05], abs=1e-12)
+        # written without a negative zero
+        assert all(math.copysign(1.0, v) > 0 for v in e["offset"] + e["rpy"] if v == 0.0)
+
+
+def test_a_foot_of_two_kinds_of_geometry_names_both(tmp_path):
+    box = '<collision><origin xyz="0 0 -0.03"/><geometry><box size="0.2 0.1 0.04"/></geometry></collision>'
+    ball = '<collision><origin xyz="0.05 0 -0.03"/><geometry><sphere radius="0.02"/></geometry></collision>'
+    d = derive.derive_robot(biped(tmp_path, foot_xml=box + ball), check=False)
+    assert "the lowest point of its collision geometry (box, sphere), " in d.why("sole_frames.left")
+
+
+def test_every_missing_package_is_named(tmp_path):
+    urdf = biped(tmp_path)
+    mesh = '<visual><geometry><mesh filename="package://otherpkg/m.stl"/></geometry></visual>'
+    urdf.write_text(urdf.read_text().replace('<link name="base_link">', f'<link name="base_link">{mesh}'))
+    d = derive.derive_robot(urdf, check=False)
+    assert d.why("package_dirs").endswith("; not found: nopkg, otherpkg (meshes from them are not read)")

@@ -107,6 +107,7 @@ def test_identify_asks_for_the_fit_walks_and_the_two_held_out_sets_of_its_seed(m
     assert n_test == (2 * len(FAMILIES) if n_plans == 12 else 25)
     other = 7 + run.HELD_OUT_SEED_OFFSET
     assert sets == [(n_plans, 7, run.EXCITATION), (n_test, other, 0.0), (n_test, other, run.EXCITATION)]
+    assert all(type(s[0]) is int for s in sets)  # walk counts
     d = report["dataset"]
     assert (d["plans"], d["seed"], d["excitation_m"], d["held_out_seed"]) == (n_plans, 7, run.EXCITATION, other)
     assert d["families"] == list(FAMILIES)
@@ -579,3 +580,35 @@ def test_a_refused_walk_is_drawn_again_in_the_caller_and_recorded(monkeypatch):
         {"walk": 1, "family": FAMILIES[1], "stage": "whole-body IK", "reason": "PlanError: width"},
     ]
     assert walks[1].u == 1 and walks[1].family == FAMILIES[1]  # the third draw's walk, of its family
+
+
+def test_identify_s_defaults_are_forty_plans_of_seed_zero(monkeypatch):
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def make_datasets(robot, sets, progress=None, executor=None, **kw):
+        seen.append([s[:3] for s in sets])
+        raise Stop
+
+    monkeypatch.setattr(run, "make_datasets", make_datasets)
+    with pytest.raises(Stop):
+        run.identify(SimpleNamespace(name="r", params=None))
+    other = run.HELD_OUT_SEED_OFFSET
+    assert seen == [[(40, 0, run.EXCITATION), (12, other, 0.0), (12, other, run.EXCITATION)]]
+
+
+@pytest.mark.parametrize(
+    "message, reason",
+    [
+        ("sample 3: knee: out of reach (residual 0.1)", "knee: out of reach"),  # after the first ": " only
+        ("out of reach", "out of reach"),  # no ": " at all: the whole message
+        ("at: " + "x" * 100, "x" * 80),  # cut to 80 characters
+    ],
+)
+def test_an_ik_refusal_s_reason_is_its_message_after_the_first_colon(message, reason):
+    from engine.errors import IKError
+    from engine.identification.dataset import _reason
+
+    assert _reason(IKError(message, sample=3, residual=0.1)) == f"IKError: {reason}"

@@ -116,7 +116,7 @@ def _replace_line(text: str, start: str, new: str | None) -> str:
         (("urdf =", None), "urdf", "missing key 'urdf'"),
         (("urdf =", 'urdf = "nowhere/robot.urdf"'), "urdf", "nowhere/robot.urdf"),
         (("package_dirs", "package_dirs = [3]"), "package_dirs[0]", "'package_dirs[0]' must be a path"),
-        (("package_dirs", 'package_dirs = ["pkg_a", "gone"]'), "package_dirs[1]", "does not exist"),
+        (("package_dirs", 'package_dirs = ["pkg_a", "gone"]'), "package_dirs[1]", "/gone' does not exist"),
         (("left =", "left = 3"), "sole_frames.left", "'sole_frames.left' has the wrong type (int)"),
         (("left =", None), "sole_frames.left", "missing key 'sole_frames.left'"),
         (("right =", "right = { offset = [0, 0, 0] }"), "sole_frames.right.parent", "missing key"),
@@ -136,7 +136,12 @@ def _replace_line(text: str, start: str, new: str | None) -> str:
         (("max_forward =", "max_forward = true"), "step_limits.max_forward", "must be a number, got True"),
         (("min_single_support = 0.7", "fastest = 1"), "envelope", "unknown envelope keys ['fastest']"),
         (("min_single_support = 0.7", "min_single_support = -1"), "envelope.min_single_support", "positive"),
-        (("[envelope.online1]", "[envelope.walker]"), "envelope.walker", "[envelope.walker] names no engine"),
+        (
+            ("[envelope.online1]", "[envelope.walker]"),
+            "envelope.walker",
+            "[envelope.walker] names no engine (known: cart_table, offline, online1, online2)",
+        ),
+        (("min_single_support = 0.7", 'min_single_support = "x"'), "envelope.min_single_support", "must be a number"),
         (("min_single_support = 0.9", "speed = 1"), "envelope.online1", "unknown envelope.online1 keys ['speed']"),
         (("min_single_support = 0.9", 'min_single_support = "x"'), "envelope.online1.min_single_support", "number"),
         (("min_single_support = 0.9", "min_single_support = 0.5"), "envelope.online1.min_single_support", "narrow"),
@@ -396,3 +401,13 @@ def test_a_srdf_s_half_sitting_is_the_reference_posture_at_the_origin(tmp_path):
     q = registry._reference_posture(model, spec)
     assert list(q[:7]) == [0, 0, 0, 0, 0, 0, 1]
     assert q[model.idx_qs[model.getJointId("left_knee_joint")]] == pytest.approx(0.4)  # the SRDF's, not the bend's
+
+
+def test_a_sole_offset_of_whole_numbers_is_a_placement_in_metres(tmp_path):
+    text = _replace_line(
+        _full_file(tmp_path), "right =", 'right = { parent = "a", offset = [0, 1, -2], rpy = [0, 0, 1] }'
+    )
+    spec, _ = _spec_of(tmp_path, text)
+    _, _, placement = spec.sole_frames["right"]
+    assert placement.translation.dtype == float and list(placement.translation) == [0.0, 1.0, -2.0]
+    assert placement.isApprox(pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, 1.0), np.array([0.0, 1.0, -2.0])))
