@@ -577,3 +577,72 @@ def test_every_missing_package_is_named(tmp_path):
     urdf.write_text(urdf.read_text().replace('<link name="base_link">', f'<link name="base_link">{mesh}'))
     d = derive.derive_robot(urdf, check=False)
     assert d.why("package_dirs").endswith("; not found: nopkg, otherpkg (meshes from them are not read)")
+
+
+def _named_soles(tmp_path):
+    urdf = biped(tmp_path)
+    soles = "".join(
+        f'<link name="{s}_sole_link"/><joint name="{s}_sole_fix" type="fixed"><parent link="{s}_ankle_roll_link"/>'
+        f'<child link="{s}_sole_link"/><origin xyz="0 0 -0.05"/></joint>'
+        for s in ("left", "right")
+    )
+    urdf.write_text(urdf.read_text().replace("</robot>", soles + "</robot>"))
+    (tmp_path / "nopkg").mkdir()
+    return derive.derive_robot(urdf, check=False)
+
+
+@pytest.mark.parametrize("named", [False, True])
+def test_every_written_key_carries_its_reason_as_its_comment(tmp_path, named):
+    d = _named_soles(tmp_path) if named else derive.derive_robot(biped(tmp_path), check=False)
+    lines = d.to_toml().splitlines()
+    section = ""
+    commented = {}
+    for line in lines:
+        if line.startswith("["):
+            section = line.split("]")[0][1:]
+            key = section
+        elif " = " in line and not line.startswith("#"):
+            key = f"{section}.{line.split(' = ')[0]}" if section else line.split(" = ")[0]
+        else:
+            continue
+        commented[key] = line
+    keyed = {g.key for g in d.guesses if g.why and g.key != "name"}
+    keyed |= {"sole_frames.left", "sole_frames.right"}
+    for key in keyed:
+        assert commented[key].endswith(f"  # {d.why(key)}"), key
+    # a key without a reason has no comment; the loader's own keys are not written
+    assert "  # " not in commented["name"] and "step_limits.min_lateral" not in commented
+    assert "envelope.max_swing_speed" not in commented
+    assert lines[0] == f"# {d.name}: robot file written by `quadgait robot init` from {d.urdf.name}."
+    assert (
+        commented["simulation.stance_bandwidth"]
+        == f"stance_bandwidth = {derive.DERIVED_STANCE_BANDWIDTH:.1f}  # [rad/s]"
+    )
+
+
+def test_the_written_paths_are_absolute_or_relative_to_the_file(tmp_path):
+    import os
+
+    from engine.robots import registry
+
+    d = _named_soles(tmp_path)
+    text = d.to_toml()
+    assert f'urdf = "{d.urdf}"' in text and f'package_dirs = ["{tmp_path.resolve()}"]' in text
+    out = tmp_path / "deep" / "files" / f"{d.name}.toml"
+    out.parent.mkdir(parents=True)
+    text = d.to_toml(out)
+    rel = os.path.relpath(tmp_path.resolve(), out.parent.resolve())
+    assert f'package_dirs = ["{rel}"]' in text and rel == "../.."
+    assert 'left = "left_sole_link"' in text
+    out.write_text(text)
+    spec = registry._read_robot_file(out)
+    assert spec.package_dirs == (tmp_path.resolve(),) and spec.urdf == d.urdf
+    assert spec.sole_frames == {"left": "left_sole_link", "right": "right_sole_link"}
+    assert spec.torso_frame == "torso_link" and spec.bend == pytest.approx(d.bend)
+
+
+def test_a_toml_string_escapes_its_quotes_and_backslashes():
+    import tomllib
+
+    s = 'a "quoted" C:\\path'
+    assert tomllib.loads(f"k = {derive._toml_str(s)}")["k"] == s
