@@ -503,15 +503,21 @@ def test_a_robot_file_that_does_not_load_is_one_problem_of_its_key_or_of_the_rob
     from engine.errors import EngineError
     from engine.robots import check, registry
 
-    errors = iter([RobotError("bad sole", field="sole.width"), EngineError("no field at all")])
+    errors = iter([RobotError("bad sole", field="sole.width"), EngineError("no field at all"), None])
+    robot = object()
 
     def load_robot_file(path, cache=True):
         assert cache is False and path == tmp_path / "x.toml"
-        raise next(errors)
+        error = next(errors)
+        if error is None:
+            return robot
+        raise error
 
     monkeypatch.setattr(registry, "load_robot_file", load_robot_file)
+    monkeypatch.setattr(check, "family_problems", lambda r: [check.Problem("walk", f"of {r is robot}")])
     assert [(p.key, p.message) for p in check.check_robot(tmp_path / "x.toml")] == [("sole.width", "bad sole")]
     assert [(p.key, p.message) for p in check.check_robot(str(tmp_path / "x.toml"))] == [("robot", "no field at all")]
+    assert [(p.key, p.message) for p in check.check_robot(tmp_path / "x.toml")] == [("walk", "of True")]  # it loads
 
 
 def test_a_leg_without_three_pitch_joints_cannot_be_bent(tmp_path):

@@ -411,3 +411,37 @@ def test_a_sole_offset_of_whole_numbers_is_a_placement_in_metres(tmp_path):
     _, _, placement = spec.sole_frames["right"]
     assert placement.translation.dtype == float and list(placement.translation) == [0.0, 1.0, -2.0]
     assert placement.isApprox(pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, 1.0), np.array([0.0, 1.0, -2.0])))
+
+
+def test_a_srdf_robot_s_rest_angles_are_checked_by_the_build(tmp_path):
+    """With a SRDF the reference posture is its half_sitting (posture.rest is not read there): the
+    build sets the rest angles itself, and refuses a bad one by its key."""
+    from engine.robots import registry
+
+    srdf = tmp_path / "robot.srdf"
+    srdf.write_text('<robot name="x"><group_state name="half_sitting" group="all"></group_state></robot>')
+    with pytest.raises(RobotError) as e:
+        registry._build(_biped_spec(tmp_path, srdf=srdf, rest={"elbow": 0.1}))
+    assert e.value.field == "posture.rest.elbow"
+    assert e.value.message == "synthetic: joint 'elbow' in posture.rest is not in the model"
+
+
+def test_both_soles_on_one_leg_is_the_leg_ik_s_refusal_named_for_the_robot(tmp_path):
+    from engine.robots import registry
+
+    with pytest.raises(RobotError) as e:
+        registry._build(_biped_spec(tmp_path, sole_frames={"left": "left_ankle_roll_link", "right": "left_knee_link"}))
+    assert e.value.message.startswith("synthetic: ") and len(e.value.message) > len("synthetic: ") + 10
+
+
+def test_soles_that_stand_on_one_line_are_not_left_and_right(tmp_path):
+    from test_mut_derive import HIP_Y, biped
+
+    from engine.robots import registry
+
+    spec = _biped_spec(tmp_path, rest={})  # no hip yaw: the soles stay where the legs put them
+    urdf = biped(tmp_path, ankle_in=HIP_Y)  # both ankles under the base's centre line
+    with pytest.raises(RobotError) as e:
+        registry._build(type(spec)(**{**spec.__dict__, "urdf": urdf}))
+    assert e.value.field == "sole_frames"
+    assert e.value.message == "synthetic: the left sole is not left of the right one (spacing 0.000 m)"
