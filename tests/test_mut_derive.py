@@ -41,20 +41,27 @@ def biped(
     limits=None,
     axes_of=None,
     hip_yaw=0.0,
+    torso_mesh=True,
+    torso_yaw=0.0,
 ):
     """A biped URDF; ``feet``: per side (box size, box centre in the ankle roll link); ``ankle_in``:
     the shank's inward offset at the ankle [m] (feet closer than the hips); ``foot_xml``: the ankle roll
     link's geometry elements instead of the box; ``limits`` / ``axes_of``: a joint's (lower, upper) [rad] /
     axis ("x", "y", "z") instead of (-2, 2) / its own, by its name without the side ("knee"); ``hip_yaw``:
-    the hip yaw joints' frames turned by that much about z [rad] (the leg hangs the same)."""
+    the hip yaw joints' frames turned by that much about z [rad] (the leg hangs the same); ``torso_mesh``:
+    the torso's visual mesh of a missing package; ``torso_yaw``: the torso link turned about z [rad]."""
     axes = {"z": "0 0 1", "x": "1 0 0", "y": "0 1 0"}
     parts = [f'<robot name="{name}">', f'<link name="base_link">{_inertial(10.0, 0.2)}</link>']
     if torso:
+        mesh = (
+            '<visual><geometry><mesh filename="package://nopkg/meshes/torso.stl"/></geometry></visual>'
+            if torso_mesh
+            else ""
+        )
         parts += [
-            '<link name="torso_link"><visual><geometry><mesh filename="package://nopkg/meshes/torso.stl"/>'
-            f"</geometry></visual>{_inertial(5.0)}</link>",
+            f'<link name="torso_link">{mesh}{_inertial(5.0)}</link>',
             '<joint name="torso_fix" type="fixed"><parent link="base_link"/><child link="torso_link"/>'
-            '<origin xyz="0 0 0.2"/></joint>',
+            f'<origin xyz="0 0 0.2" rpy="0 0 {torso_yaw}"/></joint>',
         ]
     for (side, y), ((sx, sy, sz), (cx, cy, cz)) in zip((("left", HIP_Y), ("right", -HIP_Y)), feet):
         inward = -ankle_in if y > 0 else ankle_in

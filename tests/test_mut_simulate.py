@@ -394,31 +394,36 @@ def test_add_simulation_refuses_a_pattern_without_joints_or_of_another_robot(tal
 
 def test_a_turned_sole_frame_s_site_and_box_are_turned_with_it(tmp_path):
     """A synthetic biped whose sole frames are turned about z and y (no flat frame: the quaternion's
-    y and z differ): MuJoCo's sole site is the sole frame, pose for pose."""
+    y and z differ), its sole off-centre and its torso turned about z: MuJoCo's sole site is the
+    sole frame, its box the sole rectangle, pose for pose."""
     import dataclasses
 
     import mujoco
     import pinocchio as pin
+    from test_mut_derive import biped
     from test_mut_registry import _biped_spec
 
     from engine.robots import registry
+    from engine.robots.params import SoleRectangle
     from engine.simulation.model import build_model
 
     turned = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.05, 0.2), np.array([0.0, 0.0, -0.05]))
-    spec = _biped_spec(tmp_path, torso_frame=None)
     spec = dataclasses.replace(
-        spec,
+        _biped_spec(tmp_path),
         sole_frames={s: (f"{s}_sole", f"{s}_ankle_roll_link", turned) for s in ("left", "right")},
-        urdf=_without_torso(spec.urdf),
+        sole=SoleRectangle(length=0.2, width=0.1, center_x=0.01, center_y=0.02),
+        urdf=biped(tmp_path, torso_mesh=False, torso_yaw=0.3),
         source="builtin",  # no robot file: the default servos
     )
     robot = registry._build(spec)
-    sim = build_model(robot, timestep=0.0005)
-    data = mujoco.MjData(sim.model)
+    sim = build_model(robot, timestep=0.01)  # the longest step it takes
+    m = sim.model
+    assert m.opt.timestep == 0.01 and build_model(robot).model.opt.timestep == 0.001  # its default
+    data = mujoco.MjData(m)
     q = robot.q_init.copy()
     q[7:] += 0.1  # away from the rest posture: every joint's frame moved
     data.qpos[:] = sim.qpos_of(q)
-    mujoco.mj_kinematics(sim.model, data)
+    mujoco.mj_kinematics(m, data)
     pdata = robot.model.createData()
     pin.framesForwardKinematics(robot.model, pdata, q)
     for side in ("left", "right"):
@@ -426,12 +431,15 @@ def test_a_turned_sole_frame_s_site_and_box_are_turned_with_it(tmp_path):
         site, geom = sim.sole_sites[side], sim.sole_geoms[side]
         assert np.allclose(data.site_xpos[site], frame.translation, atol=1e-9)
         assert np.allclose(data.site_xmat[site].reshape(3, 3), frame.rotation, atol=1e-9)
-        assert np.allclose(data.geom_xmat[geom].reshape(3, 3), frame.rotation, atol=1e-9)
-    assert sim.torso_body == sim.model.jnt_bodyid[sim.model.jnt_qposadr.tolist().index(sim.root_qpos)]
-    assert np.array_equal(sim.torso_rotation, np.eye(3))  # no torso frame: the base, upright
-
-
-def _without_torso(urdf):
-    from test_mut_derive import biped
-
-    return biped(urdf.parent, torso=False)
+        rot = data.geom_xmat[geom].reshape(3, 3)
+        assert np.allclose(rot, frame.rotation, atol=1e-9)
+        hx, hy, hz = m.geom_size[geom]
+        bottom = np.array(
+            [data.geom_xpos[geom] + rot @ np.array([a * hx, b * hy, -hz]) for a in (-1, 1) for b in (-1, 1)]
+        )
+        want = np.array([frame.act(np.array([x, y, 0.0])) for x, y in robot.params.sole_corners(side)])
+        assert sorted(map(tuple, np.round(bottom, 9))) == sorted(map(tuple, np.round(want, 9)))
+    # the torso frame sits on the root body (a fixed joint): the free joint's body, turned as the frame is
+    free = m.jnt_qposadr.tolist().index(sim.root_qpos)
+    assert sim.torso_body == m.jnt_bodyid[free]
+    assert np.allclose(sim.torso_rotation, pin.rpy.rpyToMatrix(0.0, 0.0, 0.3), atol=1e-12)
