@@ -105,12 +105,38 @@ def test_a_trajectory_of_the_wrong_shape_is_refused_with_its_shape(talos, make, 
     assert e.value.message == words.format(nq=talos.nq, nq1=talos.nq - 1)
 
 
-@pytest.mark.parametrize("period", [0.0027, 0.0, -0.005, float("nan"), float("inf"), 0.0002])
+@pytest.mark.parametrize("period", [0.0027, 0.0, -0.005, float("nan"), float("inf"), 0.0002, 0.00500001])
 def test_a_period_the_timestep_does_not_divide_is_refused_naming_both(talos, period):
     with pytest.raises(ParameterError) as e:
         simulate(talos, _standing(talos, 4), period)
     assert e.value.field == "simulation.timestep"
     assert e.value.message == f"the simulation timestep 0.0005 s must divide the pattern period {period} s"
+
+
+def test_two_samples_are_enough(talos):
+    res = simulate(talos, _standing(talos, 2), TS, SimulationOptions(settle=0.0))
+    assert res.q.shape == (2, talos.nq) and res.walked
+
+
+def test_the_simulation_model_is_built_once_per_timestep_and_servo(talos):
+    import dataclasses
+
+    from engine.simulation.run import sim_model
+    from engine.simulation.servo import servo_parameters
+
+    a = sim_model(talos, 0.0005)
+    assert a.model.opt.timestep == 0.0005 and sim_model(talos, 0.0005) is a
+    slippery = dataclasses.replace(servo_parameters(talos), friction=0.3)
+    b = sim_model(talos, 0.0005, slippery)
+    assert b is not a and b.params is slippery and b.model.geom_friction[b.floor_geom][0] == 0.3
+    c = sim_model(talos, 0.001)
+    assert c is not a and c.model.opt.timestep == 0.001
+    # a run takes the options' servos: soft ones let the joints sag further under the weight
+    soft = dataclasses.replace(servo_parameters(talos), stance_bandwidth=40.0)
+    q = _standing(talos, 11)
+    stiff_run = simulate(talos, q, TS, SimulationOptions(settle=0.1))
+    soft_run = simulate(talos, q, TS, SimulationOptions(settle=0.1, servo=soft))
+    assert soft_run.tracking_error_max > 2 * stiff_run.tracking_error_max
 
 
 def test_a_period_of_whole_timesteps_is_taken(talos):
