@@ -469,3 +469,43 @@ def test_a_turned_sole_frame_s_site_and_box_are_turned_with_it(tmp_path):
     free = m.jnt_qposadr.tolist().index(sim.root_qpos)
     assert sim.torso_body == m.jnt_bodyid[free]
     assert np.allclose(sim.torso_rotation, pin.rpy.rpyToMatrix(0.0, 0.0, 0.3), atol=1e-12)
+
+
+# ----------------------------------------------------------------------------------------
+# a walk simulated in the test itself (the joints from a module fixture: mutmut runs a function's
+# mutants only against the tests that call it, and a fixture's call counts for its first test only)
+
+
+@pytest.fixture(scope="module")
+def walk_joints(talos):
+    from engine.generate import generate
+    from engine.planning.footsteps import Timing, plan_walk
+
+    plan = plan_walk(talos.params, steps=1, stride=0.15, timing=Timing(single_support=0.6, double_support=0.1))
+    return generate(plan, talos, include={"joints"})
+
+
+def test_a_walk_simulated_follows_its_plan_with_every_figure_in_its_bounds(talos, walk_joints):
+    p = walk_joints
+    q = p.joints.q
+    seen = []
+    options = SimulationOptions(settle=0.1)
+    res = simulate(talos, q, TS, options, footsteps=p.footsteps, progress=lambda f, what: seen.append((f, what)))
+    n = q.shape[0]
+    assert res.verdict == "walked" and res.drift_reason is None and res.fall_reason is None
+    assert seen == [(k / n, "simulation") for k in range(0, n, 100)] and len(seen) > 2
+    # every footstep stood on, in plan order, each at its planned touch-down
+    assert [pl.index for pl in res.following.placements] == list(range(len(p.footsteps)))
+    touch = [pl.sample for pl in res.following.placements[2:]]
+    assert np.allclose(np.array(touch) * TS, [ft.touch_down for ft in p.footstep_timing[2:]], atol=TS)
+    # single supports: the one touching sole's yaw-moment ratio is measured, inside the friction's capacity
+    assert 0.0 < res.yaw_moment_ratio_max < 1.0
+    # the servos track the walk: the joints within a few centiradians, no torque at its bound
+    rows = _joint_rows(talos)
+    assert res.tracking_error_max == pytest.approx(np.abs(res.q[:, rows] - q[:, rows]).max(), rel=1e-12)
+    assert 0.0 < res.tracking_error_max < 0.1 and res.torque_saturation == 0.0
+    assert 0.0 < res.tilt_max < SimulationOptions().max_tilt and res.slip_max < SimulationOptions().max_slip
+    # the CoP of the averaged wrench follows the planned ZMP (within the sole)
+    assert np.nanmax(np.linalg.norm(res.cop - p.zmp_reference, axis=1)) < 0.05
+    assert np.all(np.isfinite(res.yaw_moment)) and np.all(np.isfinite(res.cop))
+    assert res.simulated_seconds == pytest.approx(0.1 + n * TS)
