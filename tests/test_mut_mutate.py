@@ -70,3 +70,36 @@ def test_combine_reads_records_and_hand_given_strata(tmp_path, capsys):
 
 def test_not_judged_mutants_are_not_counted():
     assert mutate.tally({"a": "killed", "b": "no tests", "c": "not checked", "d": None, "e": "timeout"}) == (2, 3)
+
+
+def test_a_function_is_judged_whole_by_every_mutant_of_it_and_only_those():
+    keys = mutate.generated(["engine/pattern.py"])["engine/pattern.py"]
+    functions = {mutate.function_of(k) for k in keys}
+    assert "Pattern.to_json" in functions and "x_zmp_error_metrics" in functions
+    # the functions partition the file's mutants: each mutant is named by exactly one of them
+    parts = [mutate.function_names(["engine/pattern.py"], [f]) for f in sorted(functions)]
+    assert sorted(n for part in parts for n in part) == sorted(keys)
+    method = mutate.function_names(["engine/pattern.py"], ["Pattern.to_json"])
+    assert method and all(n.startswith("engine.pattern.xǁPatternǁto_json__mutmut_") for n in method)
+    # a module function by its bare name or as --count prints it; several at once
+    bare = mutate.function_names(["engine/pattern.py"], ["zmp_error_metrics"])
+    assert bare == mutate.function_names(["engine/pattern.py"], ["x_zmp_error_metrics"])
+    assert all("x_zmp_error_metrics__mutmut_" in n for n in bare)
+    both = mutate.function_names(["engine/pattern.py"], ["zmp_error_metrics", "Pattern.to_json"])
+    assert sorted(both) == sorted(bare + method)
+    with pytest.raises(SystemExit, match="no_such"):
+        mutate.function_names(["engine/pattern.py"], ["no_such"])
+
+
+def test_a_functions_score_counts_only_judged_mutants():
+    names = ["engine.a.x_f__mutmut_1", "engine.a.x_f__mutmut_2", "engine.a.x_f__mutmut_3", "engine.a.xǁCǁg__mutmut_1"]
+    status = {
+        "engine.a.x_f__mutmut_1": "killed",
+        "engine.a.x_f__mutmut_2": "survived",
+        "engine.a.xǁCǁg__mutmut_1": "timeout",
+    }
+    lines = mutate.function_scores(names, status).splitlines()
+    assert lines == [
+        "function C.g: 1 killed / 1 judged = 100.0 %",
+        "function x_f: 1 killed / 2 judged = 50.0 % (1 not judged)",
+    ]

@@ -7,6 +7,7 @@
     ./dev mutate --rejudge RECORD [-- PYTEST_ARGS ...]   a sample's survivors judged again (e.g. by the whole suite)
     ./dev mutate --record N[:SEED] [PATH ...] [-- PYTEST_ARGS ...]   a sample's record from results already there
     ./dev mutate --combine RECORD|N_h:KILLED/JUDGED ...   one estimate over the strata of a stratified sample
+    ./dev mutate --function NAME[,NAME...] [PATH ...] [-- PYTEST_ARGS ...]   every mutant of these functions
 
 PATH: source files (or globs) to mutate, default the ``only_mutate`` list of ``[tool.mutmut]`` in
 pyproject.toml (engine/ less its meshes and plotting; app/errors.py, app/api/stream.py, app/pool.py).
@@ -27,6 +28,9 @@ A sample's record: ``--sample`` writes ``sample-SEED.json`` into the scratch cop
 names another file): the paths, the stratum's size N_h (every mutant of PATH), the seed, the names drawn,
 each one's status and the rounds that judged it (the tests of each). ``--rejudge RECORD`` judges the
 record's survivors again with PYTEST_ARGS and adds a round: a mutant killed by any round is killed.
+``--function`` judges a function WHOLE (every mutant of it, named as ``--count`` prints it:
+``Online1Stepper._steps``, ``draw_plan`` or ``x_draw_plan``; several comma-separated) and prints its score:
+with a targeted test selection this is how one function's contract is judged at a time.
 ``--combine`` takes such records (or ``N_h:KILLED/JUDGED`` for a stratum given by hand) and prints
 p = sum_h (N_h / N) p_h with two 95 % intervals: the stratified normal approximation (with the finite
 population correction), and a conservative one, sum_h (N_h / N) x stratum h's Wilson bounds at level
@@ -169,18 +173,32 @@ def generated(paths: list[str]) -> dict[str, list[str]]:
     return out
 
 
+def function_of(key: str) -> str:
+    """A mutant's function as ``--count`` prints it: ``engine.x.xǁCǁf__mutmut_3`` -> ``C.f``,
+    ``engine.x.x_f__mutmut_3`` -> ``x_f``."""
+    return key.rpartition(".")[2].rpartition("__mutmut_")[0].replace("xǁ", "").replace("ǁ", ".")
+
+
+def function_names(paths: list[str], functions: list[str]) -> list[str]:
+    """Every mutant of PATH whose function is one of ``functions`` (``C.f``, ``x_f`` or ``f``)."""
+    wanted = {f if "." in f or f.startswith("x_") else "x_" + f for f in functions}
+    names = sorted(k for ks in generated(paths).values() for k in ks if function_of(k) in wanted)
+    missing = wanted - {function_of(k) for k in names}
+    if missing:
+        raise SystemExit(f"no mutant of {', '.join(sorted(missing))} in {paths or 'only_mutate'}")
+    return names
+
+
 def count(paths: list[str]) -> int:
     """Generates the mutants of PATH (no tests run) and prints how many each module and function has."""
     total = 0
     for name, keys in generated(paths).items():
         per: dict[str, int] = defaultdict(int)
         for m in keys:
-            per[m.rpartition(".")[2].rpartition("__mutmut_")[0]] += 1
+            per[function_of(m)] += 1
         n = len(keys)
         total += n
-        top = ", ".join(
-            f"{f.replace('xǁ', '').replace('ǁ', '.')}: {k}" for f, k in sorted(per.items(), key=lambda x: -x[1])[:4]
-        )
+        top = ", ".join(f"{f}: {k}" for f, k in sorted(per.items(), key=lambda x: -x[1])[:4])
         print(f"{name:<40} {n:>5}   ({top})")
     print(f"{'all':<40} {total:>5}")
     return 0
@@ -392,6 +410,15 @@ def main(argv: list[str]) -> int:
         names, record = drawn(spec, argv)
         out = out if out.name else SCRATCH / f"sample-{record['seed']}.json"
         sampled = True
+    functions: list[str] = []
+    if argv[:1] == ["--function"]:
+        # --function NAME[,NAME...] PATH... [-- TESTS]: every mutant of these functions (judged whole)
+        functions, argv = argv[1].split(","), argv[2:]
+        i = argv.index("--") if "--" in argv else len(argv)
+        every = function_names(argv[:i], functions)
+        # with QUADGAIT_MUTATION_NAMES (e.g. the survivors of a targeted run): only those of these functions
+        names = [n for n in every if n in set(names)] if names else every
+        print(f"{len(names)} mutants of {', '.join(functions)}")
     if argv[:1] == ["--record"]:
         # --record N[:SEED] PATH... [-- TESTS]: the record of a sample judged already (no run)
         spec, argv = argv[1], argv[2:]
@@ -460,12 +487,30 @@ def main(argv: list[str]) -> int:
             f"random sample: {k} killed / {len(judged)} judged of {len(names)} drawn = "
             f"{100.0 * k / max(1, len(judged)):.1f} % (95 % Wilson interval {100 * lo:.1f}-{100 * hi:.1f} %)"
         )
+    if functions:
+        status = {n: s for rows in per.values() for n, s in rows}
+        print(function_scores(names, status))
     if survivors:
         print(f"\nsurvivors ({len(survivors)}; `cd {SCRATCH} && {MUTMUT} show NAME` for the diff):")
         lines = changed_lines([n for n, _ in survivors])
         for name, status in survivors:
             print(f"  {name} [{status}]: {lines.get(name, '?')}")
     return run.returncode
+
+
+def function_scores(names: list[str], status: dict[str, str]) -> str:
+    """One line per function of ``names``: killed / judged (and how many no test judged)."""
+    per: dict[str, list[str | None]] = defaultdict(list)
+    for n in names:
+        per[function_of(n)].append(status.get(n))
+    lines = []
+    for f, ss in sorted(per.items()):
+        k, n = tally(dict(enumerate(ss)))
+        lines.append(
+            f"function {f}: {k} killed / {n} judged = {100.0 * k / max(1, n):.1f} %"
+            + (f" ({len(ss) - n} not judged)" if len(ss) > n else "")
+        )
+    return "\n".join(lines)
 
 
 def fnmatch_to_regex(pattern: str) -> str:
