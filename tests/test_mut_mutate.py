@@ -77,18 +77,18 @@ def test_a_function_is_judged_whole_by_every_mutant_of_it_and_only_those():
     functions = {mutate.function_of(k) for k in keys}
     assert "Pattern.to_json" in functions and "x_zmp_error_metrics" in functions
     # the functions partition the file's mutants: each mutant is named by exactly one of them
-    parts = [mutate.function_names(["engine/pattern.py"], [f]) for f in sorted(functions)]
+    parts = [mutate.of_functions(keys, [f]) for f in sorted(functions)]
     assert sorted(n for part in parts for n in part) == sorted(keys)
-    method = mutate.function_names(["engine/pattern.py"], ["Pattern.to_json"])
+    method = mutate.of_functions(keys, ["Pattern.to_json"])
     assert method and all(n.startswith("engine.pattern.xǁPatternǁto_json__mutmut_") for n in method)
     # a module function by its bare name or as --count prints it; several at once
-    bare = mutate.function_names(["engine/pattern.py"], ["zmp_error_metrics"])
-    assert bare == mutate.function_names(["engine/pattern.py"], ["x_zmp_error_metrics"])
+    bare = mutate.of_functions(keys, ["zmp_error_metrics"])
+    assert bare == mutate.of_functions(keys, ["x_zmp_error_metrics"])
     assert all("x_zmp_error_metrics__mutmut_" in n for n in bare)
-    both = mutate.function_names(["engine/pattern.py"], ["zmp_error_metrics", "Pattern.to_json"])
+    both = mutate.of_functions(keys, ["zmp_error_metrics", "Pattern.to_json"])
     assert sorted(both) == sorted(bare + method)
     with pytest.raises(SystemExit, match="no_such"):
-        mutate.function_names(["engine/pattern.py"], ["no_such"])
+        mutate.of_functions(keys, ["no_such"])
 
 
 def test_a_functions_score_counts_only_judged_mutants():

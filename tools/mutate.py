@@ -181,11 +181,16 @@ def function_of(key: str) -> str:
 
 def function_names(paths: list[str], functions: list[str]) -> list[str]:
     """Every mutant of PATH whose function is one of ``functions`` (``C.f``, ``x_f`` or ``f``)."""
+    return of_functions([k for ks in generated(paths).values() for k in ks], functions)
+
+
+def of_functions(keys: list[str], functions: list[str]) -> list[str]:
+    """The mutants of ``keys`` whose function is one of ``functions``; a function with none is an error."""
     wanted = {f if "." in f or f.startswith("x_") else "x_" + f for f in functions}
-    names = sorted(k for ks in generated(paths).values() for k in ks if function_of(k) in wanted)
+    names = sorted(k for k in keys if function_of(k) in wanted)
     missing = wanted - {function_of(k) for k in names}
     if missing:
-        raise SystemExit(f"no mutant of {', '.join(sorted(missing))} in {paths or 'only_mutate'}")
+        raise SystemExit(f"no mutant of {', '.join(sorted(missing))}")
     return names
 
 
