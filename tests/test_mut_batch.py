@@ -1,0 +1,391 @@
+"""The batch's contracts, judged whole function by function (docs/results.md "tests", session 9, mut9a).
+
+engine.batch.spec: what a spec parses to (every field of the Generator and of each task, the defaults being the
+walk command's and POST /walks' own), what it refuses (the field named, the message naming the value and the
+bound), and the tasks' rows. The plans are compared with a second computation (plan_walk / make_plan called
+directly with the same values), never with numbers of a previous run. All fast: parsing and planning only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+
+import pytest
+
+import engine.batch.spec as spec_mod
+from engine.batch.plans import Family, draw_plan
+from engine.batch.spec import (
+    BatchSpec,
+    Generator,
+    WalkTask,
+    canonical,
+    error_of,
+    load_spec,
+    parse_spec,
+    tasks,
+)
+from engine.engines import DEFAULT_ENGINE
+from engine.errors import EngineError, ParameterError, PlanError
+from engine.identification.dataset import FAMILIES
+from engine.planning.footsteps import Timing, footsteps_from_json, make_plan, plan_walk
+from engine.robots.params import TALOS
+
+
+def refused(spec) -> ParameterError:
+    with pytest.raises(ParameterError) as e:
+        parse_spec(spec)
+    assert type(e.value) is ParameterError
+    return e.value
+
+
+# ----------------------------------------------------------------------------- generate: what it parses to
+
+
+def test_a_minimal_generate_spec_takes_every_default():
+    """{"generate": {"count"}} alone: seed 0, the identification's six families in their order, the walk
+    command's sampling period, the default engine, no parts, no options, the best model class."""
+    s = parse_spec({"generate": {"count": 3}})
+    ts = inspect.signature(plan_walk).parameters["sampling_period"].default
+    assert s == BatchSpec(
+        "talos",
+        generator=Generator(3, 0, tuple(Family(f) for f in FAMILIES), ts, (DEFAULT_ENGINE,), (), (), None),
+    )
+    g = s.generator
+    assert type(g.count) is int and type(g.seed) is int and type(g.sampling_period) is float
+    assert s.walks == () and s.size == 3 and s.source == {"generate": {"count": 3}}
+
+
+def test_a_full_generate_spec_keeps_every_field():
+    source = {
+        "robot": "talos",
+        "generate": {
+            "count": 4,
+            "seed": 7,
+            "sampling_period": 0.01,
+            "families": [
+                "sideways",
+                {"name": "mine", "steps": [2, 5], "stride": 0.1, "turn": [-0.2, 0.3]},
+                {"name": "backward"},  # a known family given as an object without ranges: the identification's
+            ],
+        },
+        "engines": ["online2", "cart_table"],
+        "include": ["simulation"],  # implies the joints (both are parts of the whole-body motion)
+        "options": {"online2": {"passes": 1, "horizon": 1.2}},
+        "model_class": "paper",
+    }
+    s = parse_spec(json.loads(json.dumps(source)))
+    g = s.generator
+    assert (g.count, g.seed, g.sampling_period) == (4, 7, 0.01)
+    assert g.families == (
+        Family("sideways"),
+        Family("mine", (("steps", (2.0, 5.0)), ("stride", (0.1, 0.1)), ("turn", (-0.2, 0.3)))),
+        Family("backward"),
+    )
+    assert g.engines == ("online2", "cart_table")  # the spec's order: a row's engine is engines[row % E]
+    assert g.include == ("joints", "simulation")
+    assert g.options == (("online2", canonical({"passes": 1, "horizon": 1.2})),)
+    assert g.model_class == "paper"
+    assert s.size == 8 and s.source == source and s.robot == "talos"
+
+
+def test_include_as_an_object_of_booleans_is_the_list_of_the_true_ones():
+    as_dict = parse_spec({"generate": {"count": 1}, "include": {"joints": False, "multibody": True}}).generator
+    assert as_dict.include == ("joints", "multibody")  # multibody implies the joints
+    only = parse_spec({"generate": {"count": 1}, "include": {"joints": True, "simulation": False}}).generator
+    assert only.include == ("joints",)
+    none = parse_spec({"generate": {"count": 1}, "include": {"joints": False}}).generator
+    assert none.include == ()
+
+
+def test_the_digest_is_the_sha256_of_the_canonical_source_whatever_its_key_order():
+    a = parse_spec({"generate": {"count": 2, "seed": 1}, "engines": ["cart_table"]})
+    b = parse_spec({"engines": ["cart_table"], "generate": {"seed": 1, "count": 2}})
+    want = hashlib.sha256(b'{"engines":["cart_table"],"generate":{"count":2,"seed":1}}').hexdigest()
+    assert a.digest() == b.digest() == want
+    assert parse_spec({"generate": {"count": 3, "seed": 1}, "engines": ["cart_table"]}).digest() != want
+
+
+# ----------------------------------------------------------------------------- generate: what it refuses
+
+
+@pytest.mark.parametrize(
+    "spec, field, evidence",
+    [
+        ("walks", "spec", ["JSON object"]),
+        ({"generate": {"count": 3}, "colour": 1}, "colour", ["'colour'", "robot, walks, generate"]),
+        ({"robot": "", "generate": {"count": 3}}, "robot", ["robot"]),
+        ({"robot": 3, "generate": {"count": 3}}, "robot", ["robot"]),
+        ({"robot": "talos"}, "walks", ["'walks'", "'generate'"]),
+        ({"generate": [3]}, "generate", ["generate"]),
+        ({"generate": {"count": 3, "size": 2}}, "generate.size", ["'size'", "count, seed, families"]),
+        ({"generate": {"count": True}}, "generate.count", ["generate.count", "an integer", "True"]),
+        ({"generate": {"count": 0}}, "generate.count", ["generate.count", "at least 1", "got 0"]),
+        ({"generate": {"count": 3, "seed": 1.5}}, "generate.seed", ["generate.seed", "an integer", "1.5"]),
+        ({"generate": {"count": 3, "sampling_period": 5e-5}}, "generate.sampling_period", ["at least 0.0001"]),
+        ({"generate": {"count": 3, "sampling_period": "fast"}}, "generate.sampling_period", ["a finite number"]),
+        ({"generate": {"count": 3, "sampling_period": float("nan")}}, "generate.sampling_period", ["nan"]),
+        ({"generate": {"count": 3, "sampling_period": float("inf")}}, "generate.sampling_period", ["inf"]),
+        ({"generate": {"count": 3, "families": "mixed"}}, "generate.families", ["non-empty list"]),
+        ({"generate": {"count": 3, "families": [3]}}, "generate.families[0]", ["generate.families[0]", "object"]),
+        ({"generate": {"count": 3, "families": ["mixed", "flying"]}}, "generate.families[1]", ["'flying'"]),
+        ({"generate": {"count": 3, "families": [{"steps": 3}]}}, "generate.families[0].name", ["'name'"]),
+        ({"generate": {"count": 3, "families": [{"name": ""}]}}, "generate.families[0].name", ["'name'"]),
+        ({"generate": {"count": 3, "families": [{"name": "f", "legs": 2}]}}, "generate.families[0].legs", ["'legs'"]),
+        ({"generate": {"count": 3, "families": [{"name": "f"}]}}, "generate.families[0].name", ["'f'", "ranges"]),
+        (
+            {"generate": {"count": 3, "families": [{"name": "f", "stride": [0.1, 0.2, 0.3]}]}},
+            "generate.families[0].stride",
+            ["generate.families[0].stride", "[low, high]"],
+        ),
+        (
+            {"generate": {"count": 3, "families": [{"name": "f", "steps": [0, 3]}]}},
+            "generate.families[0].steps",
+            ["at least 1", "got 0"],
+        ),
+        (
+            {"generate": {"count": 3, "families": [{"name": "f", "steps": [2, 3.5]}]}},
+            "generate.families[0].steps",
+            ["an integer", "3.5"],
+        ),
+        (
+            {"generate": {"count": 3, "families": [{"name": "f", "turn": [0.3, -0.1]}]}},
+            "generate.families[0].turn",
+            ["generate.families[0].turn", "high end is below its low end"],
+        ),
+        ({"generate": {"count": 3}, "engines": "online1"}, "engines", ["engines", "distinct"]),
+        ({"generate": {"count": 3}, "engines": []}, "engines", ["engines"]),
+        ({"generate": {"count": 3}, "engines": ["online1", "teleport"]}, "engines[1]", ["'teleport'", "online2"]),
+        ({"generate": {"count": 3}, "options": []}, "options", ["options", "object"]),
+        ({"generate": {"count": 3}, "options": {"online2": {}}}, "options.online2", ["'online2'", "not one of"]),
+        (
+            {"generate": {"count": 3}, "options": {"online1": {"eps": {"a": 1}}}},
+            "options.online1.eps",
+            ["options.online1.eps", "a number, a boolean"],
+        ),
+        ({"generate": {"count": 3}, "options": {"online1": [1]}}, "options.online1", ["options.online1", "object"]),
+        ({"generate": {"count": 3}, "include": "joints"}, "include", ["include", "list of part names"]),
+        ({"generate": {"count": 3}, "include": {"legs": True}}, "include.legs", ["'legs'", "joints, multibody"]),
+        (
+            {"generate": {"count": 3}, "include": {"joints": "yes"}},
+            "include.joints",
+            ["include.joints", "true or false"],
+        ),
+        ({"generate": {"count": 3}, "include": ["joints", "legs"]}, "include[1]", ["'legs'", "joints, multibody"]),
+        ({"generate": {"count": 3}, "model_class": "best"}, "model_class", ["'best'", "paper, paper_walk_frame"]),
+    ],
+)
+def test_a_bad_generate_spec_is_refused_naming_the_field_and_the_value(spec, field, evidence):
+    e = refused(spec)
+    assert e.field == field
+    for word in evidence:
+        assert word in e.message, (word, e.message)
+
+
+def test_the_batch_size_bound_counts_rows_of_every_engine(monkeypatch):
+    monkeypatch.setattr(spec_mod, "MAX_WALKS", 6)
+    assert parse_spec({"generate": {"count": 3}, "engines": ["cart_table", "online1"]}).size == 6  # at the bound
+    e = refused({"generate": {"count": 4}, "engines": ["cart_table", "online1"]})
+    assert e.field == "generate.count" and "at most 6 rows" in e.message and "4 x 2" in e.message
+    assert len(parse_spec({"walks": [{"walk": {"steps": 1}}] * 6}).walks) == 6
+    e = refused({"walks": [{"walk": {"steps": 1}}] * 7})
+    assert e.field == "walks" and "at most 6 walks" in e.message and "got 7" in e.message
+
+
+def test_a_family_range_may_be_negative_but_steps_are_at_least_one():
+    g = parse_spec(
+        {"generate": {"count": 1, "families": [{"name": "f", "turn": [-0.3, -0.1], "lateral": -0.02, "steps": 1}]}}
+    ).generator
+    assert g.families[0].ranges == (("steps", (1.0, 1.0)), ("turn", (-0.3, -0.1)), ("lateral", (-0.02, -0.02)))
+
+
+# ----------------------------------------------------------------------------- walks: what they parse to
+
+
+def test_listed_walks_are_kept_as_canonical_json_in_their_order():
+    walks = [
+        {"walk": {"steps": 2, "width": None}, "engine": "cart_table", "robot": "talos"},
+        {"footsteps": [{"side": "left", "x": 0, "y": 0.1}], "timing": {"single_support": 0.0}},
+        {
+            "walk": {"steps": 1, "stride": 0.1, "turn": 0.1, "lateral": 0.01},
+            "sampling_period": 1e-4,
+            "options": {"eps": 1, "flag": True, "name": "x", "list": [1]},
+            "include": ["multibody"],
+            "model_class": "feet_input",
+        },
+    ]
+    s = parse_spec(walks)  # a bare list is the spec's walks
+    assert s.walks == tuple(canonical(b) for b in walks) and s.generator is None
+    assert s.size == 3 and s.robot == "talos" and s.source == {"walks": walks}
+
+
+@pytest.mark.parametrize(
+    "body, field, evidence",
+    [
+        (3, "walks[1]", ["walks[1]", "object"]),
+        ({"walk": {"steps": 2}, "colour": 1}, "walks[1].colour", ["'colour'", "footsteps, walk"]),
+        ({"walk": {"steps": 2}, "robot": "g1"}, "walks[1].robot", ["'talos'", "'g1'"]),
+        ({}, "walks[1].walk", ["'footsteps'", "'walk'"]),
+        ({"walk": {"steps": 2}, "footsteps": []}, "walks[1].walk", ["'footsteps'", "'walk'"]),
+        ({"walk": 2}, "walks[1].walk", ["walks[1].walk", "object"]),
+        ({"walk": {"steps": 2, "speed": 1}}, "walks[1].walk.speed", ["'speed'", "steps, stride, width"]),
+        ({"walk": {"stride": 0.1}}, "walks[1].walk.steps", ["walk.steps", "missing"]),
+        ({"walk": {"steps": 0}}, "walks[1].walk.steps", ["walks[1].walk.steps", "at least 1"]),
+        ({"walk": {"steps": 2.0}}, "walks[1].walk.steps", ["an integer", "2.0"]),
+        ({"walk": {"steps": 2, "turn": "left"}}, "walks[1].walk.turn", ["walks[1].walk.turn", "'left'"]),
+        ({"walk": {"steps": 2, "lateral": None}}, "walks[1].walk.lateral", ["None"]),
+        ({"footsteps": [{"side": "up", "x": 0, "y": 0}]}, "walks[1].footsteps[0].side", ["side"]),
+        ({"walk": {"steps": 2}, "timing": 0.8}, "walks[1].timing", ["walks[1].timing", "object"]),
+        ({"walk": {"steps": 2}, "timing": {"swing": 0.8}}, "walks[1].timing.swing", ["'swing'", "single_support"]),
+        ({"walk": {"steps": 2}, "timing": {"double_support": -0.1}}, "walks[1].timing.double_support", ["at least 0"]),
+        ({"walk": {"steps": 2}, "sampling_period": 5e-5}, "walks[1].sampling_period", ["at least 0.0001"]),
+        ({"walk": {"steps": 2}, "engine": "teleport"}, "walks[1].engine", ["'teleport'", "cart_table"]),
+        ({"walk": {"steps": 2}, "options": 1}, "walks[1].options", ["walks[1].options", "object"]),
+        ({"walk": {"steps": 2}, "options": {"eps": None}}, "walks[1].options.eps", ["walks[1].options.eps"]),
+        ({"walk": {"steps": 2}, "include": {"legs": True}}, "walks[1].include.legs", ["'legs'"]),
+        ({"walk": {"steps": 2}, "model_class": "best"}, "walks[1].model_class", ["'best'", "feet_input"]),
+    ],
+)
+def test_a_bad_listed_walk_is_refused_naming_the_field_and_the_value(body, field, evidence):
+    e = refused({"walks": [{"walk": {"steps": 1}}, body]})
+    assert e.field == field
+    for word in evidence:
+        assert word in e.message, (word, e.message)
+
+
+@pytest.mark.parametrize(
+    "spec, field",
+    [
+        ({"walks": []}, "walks"),
+        ({"walks": {"walk": {"steps": 1}}}, "walks"),
+        ({"walks": [{"walk": {"steps": 1}}], "generate": {"count": 1}}, "walks"),
+        ({"walks": [{"walk": {"steps": 1}}], "include": ["joints"]}, "include"),
+        ({"walks": [{"walk": {"steps": 1}}], "options": {}}, "options"),
+        ({"walks": [{"walk": {"steps": 1}}], "model_class": "paper"}, "model_class"),
+    ],
+)
+def test_a_walks_spec_names_what_belongs_elsewhere(spec, field):
+    e = refused(spec)
+    assert e.field == field
+    if field not in ("walks",):
+        assert f"{field!r} belongs to 'generate'" in e.message
+
+
+def test_a_spec_file_is_the_spec_of_its_json_and_a_bad_file_is_refused_naming_it(tmp_path):
+    src = {"walks": [{"walk": {"steps": 2}}]}
+    (tmp_path / "s.json").write_text(json.dumps(src))
+    assert load_spec(tmp_path / "s.json") == parse_spec(src)
+    assert load_spec(str(tmp_path / "s.json")) == parse_spec(src)
+    with pytest.raises(ParameterError) as e:
+        load_spec(tmp_path / "missing.json")
+    assert e.value.field == "spec" and "missing.json" in e.value.message and "cannot read" in e.value.message
+    (tmp_path / "bad.json").write_text("{walks")
+    with pytest.raises(ParameterError) as e:
+        load_spec(tmp_path / "bad.json")
+    assert e.value.field == "spec" and "bad.json" in e.value.message and "not JSON" in e.value.message
+    (tmp_path / "no.json").write_text('{"walks": []}')
+    with pytest.raises(ParameterError) as e:
+        load_spec(tmp_path / "no.json")
+    assert e.value.field == "walks"
+
+
+# ----------------------------------------------------------------------------- tasks
+
+
+def test_a_listed_walk_is_the_walk_command_of_its_body_and_its_defaults_are_the_commands():
+    """Each task's plan is plan_walk / make_plan called with the body's values (the defaults plan_walk's own),
+    and every other field of the task is the body's."""
+    footsteps = [
+        {"side": "right", "x": 0.0, "y": -0.1},
+        {"side": "left", "x": 0.1, "y": 0.1},
+        {"side": "right", "x": 0.2, "y": -0.1},
+    ]
+    walks = [
+        {"walk": {"steps": 3}},
+        {
+            "walk": {"steps": 2, "stride": 0.15, "width": 0.2, "turn": 0.1, "lateral": 0.02},
+            "timing": {"single_support": 0.9, "final_double_support": 1.2},
+            "sampling_period": 0.01,
+            "engine": "cart_table",
+            "options": {"horizon": 1.5},
+            "include": {"multibody": True},
+            "model_class": "paper",
+        },
+        {"footsteps": footsteps, "engine": "online2", "timing": {"double_support": 0.2}},
+    ]
+    got = tasks(parse_spec({"walks": walks}), TALOS)
+    t = Timing(single_support=0.9, final_double_support=1.2)
+    want = [
+        WalkTask(0, 0, DEFAULT_ENGINE, "", plan_walk(TALOS, 3, engine=DEFAULT_ENGINE)),
+        WalkTask(
+            1,
+            1,
+            "cart_table",
+            "",
+            plan_walk(TALOS, 2, 0.15, 0.2, 0.1, 0.02, t, 0.01, engine="cart_table"),
+            {"horizon": 1.5},
+            ("joints", "multibody"),
+            "paper",
+        ),
+        WalkTask(
+            2,
+            2,
+            "online2",
+            "",
+            make_plan(footsteps_from_json(footsteps), TALOS, Timing(double_support=0.2), 0.005, engine="online2"),
+        ),
+    ]
+    assert got == want
+    assert got[1].plan.timing == t and got[1].plan.sampling_period == 0.01  # the timing's other fields kept
+
+
+def test_a_listed_walk_the_robot_cannot_walk_is_a_task_carrying_its_error():
+    got = tasks(parse_spec({"walks": [{"walk": {"steps": 2}}, {"walk": {"steps": 3, "stride": 5.0}}]}), TALOS)
+    assert got[0].error is None and got[0].plan is not None
+    bad = got[1]
+    assert (bad.row, bad.walk, bad.plan) == (1, 1, None)
+    with pytest.raises(PlanError) as e:
+        plan_walk(TALOS, 3, 5.0, engine=DEFAULT_ENGINE)
+    assert bad.error == ("PlanError", e.value.message, e.value.field) and e.value.field
+
+
+def test_generated_tasks_are_one_row_per_walk_and_engine_sharing_the_walks_plan():
+    s = parse_spec(
+        {
+            "generate": {"count": 3, "seed": 5, "families": ["forward_slow", "sideways"]},
+            "engines": ["cart_table", "online1"],
+            "options": {"online1": {"eps": 1.0}},
+            "include": ["joints"],
+            "model_class": "paper",
+        }
+    )
+    got = tasks(s, TALOS)
+    fams = [Family("forward_slow"), Family("sideways")]
+    want = []
+    for i in range(3):
+        plan = draw_plan(fams[i % 2], TALOS, 5, i, 0.005)
+        for j, e in enumerate(("cart_table", "online1")):
+            opts = {"eps": 1.0} if e == "online1" else {}
+            want.append(WalkTask(2 * i + j, i, e, fams[i % 2].name, plan, opts, ("joints",), "paper"))
+    assert got == want
+
+
+def test_a_generated_walk_that_cannot_be_drawn_is_a_row_of_each_engine_with_its_error():
+    # strides no robot takes: every draw fails, the walk's rows carry the draw's error
+    fam = {"name": "far", "stride": [4.0, 5.0], "steps": 2}
+    s = parse_spec({"generate": {"count": 1, "families": [fam]}, "engines": ["cart_table", "online2"]})
+    got = tasks(s, TALOS)
+    with pytest.raises(PlanError) as e:
+        draw_plan(s.generator.families[0], TALOS, 0, 0, 0.005)
+    err = ("PlanError", e.value.message, e.value.field)
+    assert [(t.row, t.walk, t.engine, t.family, t.plan, t.error) for t in got] == [
+        (0, 0, "cart_table", "far", None, err),
+        (1, 0, "online2", "far", None, err),
+    ]
+
+
+def test_an_error_of_a_row_is_its_class_message_and_field():
+    assert error_of(PlanError("too far", field="footsteps[2].x")) == ("PlanError", "too far", "footsteps[2].x")
+    assert error_of(EngineError("no")) == ("EngineError", "no", None)
+    assert error_of(ValueError("boom")) == ("ValueError", "boom", None)
