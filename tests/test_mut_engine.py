@@ -454,3 +454,93 @@ def test_a_turned_sole_centre_is_the_centre_of_its_turned_polygon(side, yaw):
     np.testing.assert_allclose(sole_center(f, robot), sole_polygon(f, robot).mean(axis=0), atol=1e-12)
     outwards = np.array([-np.sin(yaw), np.cos(yaw)]) * (1.0 if side == "left" else -1.0)
     assert (sole_center(f, robot) - f.position()) @ outwards == pytest.approx(0.01, abs=1e-12)
+
+
+def test_the_walk_commands_defaults_are_the_walk_commands_own_and_each_flag_has_its_type():
+    """`quadgait walk`'s flags (engine.commands.add_walk_arguments), judged whole: no flag given, every default is
+    plan_walk's, Timing's (None: the plan's own) and the engine's; each flag parses to its type; quantities' help
+    starts with their unit in brackets, as the project writes units."""
+    import argparse
+    import inspect
+
+    from engine.commands import DEFAULT_PLANS, DEFAULT_ROBOT, add_identify_arguments, add_walk_arguments
+    from engine.engines import DEFAULT_ENGINE, ENGINES
+    from engine.export import FORMATS
+
+    p = add_walk_arguments(argparse.ArgumentParser())
+    a = vars(p.parse_args(["--out", "w.json"]))
+    sig = inspect.signature(plan_walk).parameters
+    assert a == {
+        "robot": DEFAULT_ROBOT,
+        "engine": DEFAULT_ENGINE,
+        "steps": 10,
+        "stride": sig["stride"].default,
+        "width": sig["width"].default,
+        "turn": sig["turn"].default,
+        "lateral": sig["lateral"].default,
+        "footsteps": None,
+        "single_support": None,
+        "double_support": None,
+        "initial_double_support": None,
+        "final_double_support": None,
+        "ts": sig["sampling_period"].default,
+        "model_class": None,
+        "no_wholebody": False,
+        "simulate": False,
+        "out": "w.json",
+    }
+    given = p.parse_args(
+        "--robot g1 --engine offline --steps 3 --stride 0.1 --width 0.25 --turn -0.1 --lateral 0.02 --footsteps f.json"
+        " --single-support 0.7 --double-support 0.2 --initial-double-support 1.1 --final-double-support 1.3 --ts 0.01"
+        " --model-class paper --no-wholebody --simulate --out -".split()
+    )
+    want = {
+        "robot": "g1",
+        "engine": "offline",
+        "steps": 3,
+        "stride": 0.1,
+        "width": 0.25,
+        "turn": -0.1,
+        "lateral": 0.02,
+        "footsteps": "f.json",
+        "single_support": 0.7,
+        "double_support": 0.2,
+        "initial_double_support": 1.1,
+        "final_double_support": 1.3,
+        "ts": 0.01,
+        "model_class": "paper",
+        "no_wholebody": True,
+        "simulate": True,
+        "out": "-",
+    }
+    assert vars(given) == want
+    assert {k: type(v) for k, v in vars(given).items()} == {k: type(v) for k, v in want.items()}
+    for bad in (["--model-class", "best", "--out", "x"], [], ["--steps", "2.5", "--out", "x"]):
+        with pytest.raises(SystemExit):
+            p.parse_args(bad)
+    helps = {x.dest: x.help or "" for x in p._actions}
+    for dest, unit in [("stride", "[m]"), ("width", "[m]"), ("turn", "[rad]"), ("lateral", "[m]"), ("ts", "[s]")]:
+        assert helps[dest].startswith(unit + " "), (dest, helps[dest])
+    for dest in ("single_support", "double_support", "initial_double_support", "final_double_support"):
+        assert helps[dest] == "[s]"
+    assert f"(default {DEFAULT_ROBOT})" in helps["robot"] and f"(default {DEFAULT_ENGINE})" in helps["engine"]
+    assert all(name in helps["engine"] for name in ENGINES)
+    assert all(f".{suffix}" in helps["out"] for suffix in FORMATS) and "JSON" in helps["footsteps"]
+    for cls in ("paper", "paper_walk_frame", "feet_input"):
+        assert cls in helps["model_class"]
+    assert "IK" in helps["no_wholebody"] and "MuJoCo" in helps["simulate"]
+
+    i = add_identify_arguments(argparse.ArgumentParser())
+    assert vars(i.parse_args([])) == {
+        "robot": DEFAULT_ROBOT,
+        "plans": DEFAULT_PLANS,
+        "seed": 0,
+        "workers": None,
+        "ray": None,
+    }
+    got = vars(i.parse_args("--robot g1 --plans 8 --seed 3 --workers 2 --ray auto".split()))
+    assert got == {"robot": "g1", "plans": 8, "seed": 3, "workers": 2, "ray": "auto"}
+    assert type(got["plans"]) is int and type(got["seed"]) is int and type(got["workers"]) is int
+    ray = next(x for x in i._actions if x.dest == "ray")
+    assert ray.metavar == "ADDRESS" and "'local'" in ray.help and "'auto'" in ray.help and "ray://" in ray.help
+    assert "one per core" in next(x for x in i._actions if x.dest == "workers").help
