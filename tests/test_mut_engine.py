@@ -544,3 +544,90 @@ def test_the_walk_commands_defaults_are_the_walk_commands_own_and_each_flag_has_
     ray = next(x for x in i._actions if x.dest == "ray")
     assert ray.metavar == "ADDRESS" and "'local'" in ray.help and "'auto'" in ray.help and "ray://" in ray.help
     assert "one per core" in next(x for x in i._actions if x.dest == "workers").help
+
+
+def _soles_robot(cy: float):
+    import dataclasses
+
+    from engine.robots.params import SoleRectangle
+
+    limits = dataclasses.replace(TALOS.limits, clearance=0.02, min_lateral=None)  # derived from the sole
+    return dataclasses.replace(TALOS, sole=SoleRectangle(0.2, 0.12, 0.01, cy), limits=limits)
+
+
+def _turned(fs, theta: float, dx: float, dy: float):
+    """The footsteps turned by theta about the origin and moved by (dx, dy): the soles' gaps are the same."""
+    import math
+
+    from engine.planning.footsteps import Footstep
+
+    c, s = math.cos(theta), math.sin(theta)
+    return [Footstep(f.side, c * f.x - s * f.y + dx, s * f.x + c * f.y + dy, f.yaw + theta) for f in fs]
+
+
+@pytest.mark.parametrize("cy", [0.0, 0.01])
+@pytest.mark.parametrize("theta", [0.0, 2.2])
+def test_side_by_side_soles_are_as_far_apart_as_their_frames_less_the_inner_half_soles(cy, theta):
+    """check_soles judged whole on its defining geometry: feet parallel d apart, sole width w with its centre cy
+    outwards, the gap is d - (w - 2 cy) = d - min_lateral + clearance, whatever the plan's place and heading; under
+    the clearance the refusal names the footstep, the other one, where (start, touch-down, swing), the gap in mm,
+    overlapping or apart, and the robot's own clearance."""
+    from engine.errors import PlanError
+    from engine.planning.feasibility import check_soles
+    from engine.planning.footsteps import Footstep
+    from engine.robots.params import min_lateral_of
+
+    robot = _soles_robot(cy)
+    need = min_lateral_of(robot.sole, 0.02)
+    assert need == pytest.approx(0.12 - 2 * cy + 0.02)
+
+    def start(d):
+        return [Footstep("right", 0.3, -d / 2, 0.0), Footstep("left", 0.3, d / 2, 0.0)]
+
+    for d in (need + 1e-6, need + 0.05):
+        check_soles(_turned(start(d), theta, 0.4, -0.7), robot)
+    for d, gap, word in ((need - 0.005, 15.0, "apart"), (need - 0.03, -10.0, "overlapping")):
+        with pytest.raises(PlanError) as e:
+            check_soles(_turned(start(d), theta, 0.4, -0.7), robot)
+        err = e.value
+        assert (err.footstep, err.field) == (1, "footsteps[1]")
+        m = err.message
+        assert m.startswith("footsteps[1] (left): where the feet start its sole comes within")
+        assert f"{gap:.1f} mm of footsteps[0]'s ({word})" in m and "than the 20 mm clearance" in m
+
+    # a touch-down 12 mm from the stance sole (its x 5 cm on: the lateral gap decides); the start is clear
+    d = need + 0.01
+    fs = [*start(d), Footstep("right", 0.35, d / 2 - (need - 0.008), 0.0)]
+    with pytest.raises(PlanError) as e:
+        check_soles(_turned(fs, theta, 0.4, -0.7), robot)
+    assert (e.value.footstep, e.value.field) == (2, "footsteps[2]")
+    assert e.value.message.startswith(
+        "footsteps[2] (right): at touch-down its sole comes within 12.0 mm of footsteps[1]'s (apart)"
+    )
+
+
+def test_the_first_footstep_too_close_is_named_whether_its_swing_or_its_touch_down_fails():
+    from engine.errors import PlanError
+    from engine.planning.feasibility import check_soles, swing_separation
+    from engine.planning.footsteps import Footstep
+
+    robot = _soles_robot(0.0)
+    w = 0.3  # the feet 30 cm apart: wide of the 16 cm they need
+    # the swing of footstep 2 passes through the stance sole; its touch-down is clear
+    through = [Footstep("right", -0.4, -w / 2), Footstep("left", 0.0, w / 2), Footstep("right", 0.4, w / 2)]
+    bad_td = Footstep("left", 0.45, w / 2 - 0.13)  # footstep 3 lands 1 cm from footstep 2 (12 cm soles)
+    rows = np.array([(f.x, f.y, f.yaw, 1.0 if f.side == "left" else -1.0) for f in through])
+    gap = float(swing_separation(rows[0:1], rows[2:3], rows[1:2], robot)[0])
+    assert gap < 0
+    for fs in (through, [*through, bad_td]):
+        with pytest.raises(PlanError) as e:
+            check_soles(fs, robot)
+        assert e.value.footstep == 2
+        assert f"footsteps[2] (right): during its swing from footsteps[0] its sole comes within {gap * 1e3:.1f} mm" in (
+            e.value.message
+        )
+    # a touch-down too close before a later bad swing: the touch-down, at its own footstep
+    early = [Footstep("right", 0.0, -w / 2), Footstep("left", 0.0, w / 2), Footstep("right", 0.02, w / 2 - 0.13)]
+    with pytest.raises(PlanError) as e:
+        check_soles([*early, Footstep("left", 0.5, -0.5)], robot)
+    assert e.value.footstep == 2 and "at touch-down" in e.value.message and "10.0 mm" in e.value.message
