@@ -141,6 +141,10 @@ def test_the_support_polygons_are_the_soles_down_one_per_phase_and_cover_the_wal
     for k in range(n):
         p = polys[tl.polygon_index[k]]
         assert p.t_start - 1e-9 <= tl.t[k] < p.t_end - 1e-9
+    for i, p in enumerate(polys):
+        ks = np.flatnonzero(tl.polygon_index == i)
+        assert ks.size and len({(tl.phase[k], tl.footstep_index[k]) for k in ks}) == 1  # one phase: one support
+        k = ks[0]
         j = tl.footstep_index[k]
         down = [fs[j - 1]] if tl.phase[k] != DOUBLE else [fs[j - 1], fs[j]]
         corners = np.vstack([_corners(f, robot) for f in down])
