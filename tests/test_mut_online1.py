@@ -1,0 +1,99 @@
+"""engine.engines.online1 judged function by function (docs/results.md "tests", session 9, mut9a): the block steps
+against the steps one by one where they refuse a reference (the error's every field), the tangent's rolled affine
+window against the window rebuilt from its recursion, the batch solve of the tangent against its stream."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from engine.control import lti
+from engine.engines.base import Stepper, options_from_dict
+from engine.engines.divergence import ZMP_BOUND, describe_model
+from engine.engines.online1 import Online1Engine, Online1Options, Online1Stepper
+from engine.errors import DivergenceError
+from engine.generate import make_stepper
+from engine.models.store import ModelStore
+from engine.planning.footsteps import Timing, plan_walk
+from engine.planning.timeline import build_timeline
+from engine.robots.params import TALOS
+from engine.streaming import OnlineSession
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return ModelStore(None).require("talos", 0.005, TALOS.com_height, "paper")
+
+
+@pytest.mark.parametrize("jump_at", [40, 300])
+def test_block_steps_refuse_a_reference_they_cannot_follow_as_the_steps_one_by_one_do(paper, jump_at):
+    """A reference that jumps 0.5 m (five times the bound): both refuse it with a DivergenceError naming the engine,
+    the model, the same sample and |p - p_ref| there; the block's sample counts from the stepper's own k."""
+    errors = []
+    for per_sample in (True, False):
+        st = make_stepper("online1", TALOS, 0.005, model=paper)
+        h = st.horizon
+        st.steps(np.zeros((20 + h - 1, 2)), None, 20)  # a first block: the error's sample counts on from 21
+        ref = np.zeros((500 + h - 1, 2))
+        ref[jump_at:, 1] = 0.5
+        with pytest.raises(DivergenceError) as e:
+            Stepper.steps(st, ref, None, 500) if per_sample else st.steps(ref, None, 500)
+        errors.append(e.value)
+    one, block = errors
+    assert one.engine == block.engine == "online1"
+    assert one.model == block.model == describe_model(paper.model) and "talos" in block.model
+    assert block.sample == one.sample and 20 < one.sample <= 20 + jump_at + 1
+    assert block.value == pytest.approx(one.value, rel=1e-9) and block.value > ZMP_BOUND
+    assert block.bound == one.bound == ZMP_BOUND
+
+
+def test_the_tangents_affine_window_rolled_on_is_the_window_rebuilt_from_its_recursion():
+    """X2e_k = A2 X2e_{k-1} + e_k over the preview window: moving the window on by one sample (its last row from
+    the window's last frame row) gives what simulating the whole new window from X2e_{k-1} gives, also across the
+    frame's steps (its origin changes)."""
+    model = ModelStore(None).require("talos", 0.005, TALOS.com_height, "feet_input").model
+    rng = np.random.default_rng(5)
+    n2 = model.n2
+
+    def stepper():
+        s = Online1Stepper(model, 0.005, Online1Options(linearisation="tangent", preview_horizon=0.1))
+        s._tangent = (1e-3 * rng.normal(size=(n2, 6)), 1e-4 * rng.normal(size=n2), rng.normal(size=(2, n2)))
+        s._c0 = np.array([0.2, -0.1])
+        return s
+
+    roll = stepper()
+    h = roll.horizon
+    origin = np.repeat(rng.normal(size=(8, 2)), 7, axis=0)  # a new step's origin every 7 samples
+    frame = lambda k: SimpleNamespace(origin=origin[k : k + h])  # noqa: E731
+    roll._x2e = 1e-3 * rng.normal(size=n2)
+    win, zmp = roll._affine_ahead(frame(0), True)
+    want = lti.simulate(model.A2, np.eye(n2), roll._affine_e(frame(0), np.arange(h)), roll._x2e)
+    np.testing.assert_allclose(win, want, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(zmp, win @ roll._tangent[2].T, rtol=0, atol=1e-15)
+    for k in range(1, 30):
+        roll._x2e = win[0]
+        win, zmp = roll._affine_ahead(frame(k), False)
+        want = lti.simulate(model.A2, np.eye(n2), roll._affine_e(frame(k), np.arange(h)), roll._x2e)
+        np.testing.assert_allclose(win, want, rtol=1e-12, atol=1e-15, err_msg=f"sample {k}")
+        np.testing.assert_allclose(zmp, win @ roll._tangent[2].T, rtol=1e-12, atol=1e-15)
+
+
+def test_the_batch_solve_of_the_tangent_is_its_stream():
+    """online1's batch runs the tangent by the stepper itself (its u* moves every sample): the same samples."""
+    plan = plan_walk(TALOS, 2, 0.15, turn=0.1, timing=Timing(0.7, 0.1, 0.8, 0.6))
+    st = make_stepper("online1", TALOS, plan.sampling_period, {"linearisation": "tangent"})
+    s = OnlineSession(plan, TALOS, st)
+    while not s.done:
+        s.next_chunk(400)
+    model = ModelStore(None).require("talos", plan.sampling_period, TALOS.com_height).model
+    out = Online1Engine().solve(
+        build_timeline(plan, TALOS),
+        TALOS,
+        options_from_dict(Online1Options, {"linearisation": "tangent"}),
+        model=model,
+    )
+    u, x1, p = s.outputs()
+    assert np.abs(x1 - out.x1).max() < 1e-9 and np.abs(p - out.zmp).max() < 1e-9 and np.abs(u - out.u).max() < 1e-6
+    assert out.info["relinearisations"] == st.relinearisations > 10
