@@ -389,3 +389,73 @@ def test_an_error_of_a_row_is_its_class_message_and_field():
     assert error_of(PlanError("too far", field="footsteps[2].x")) == ("PlanError", "too far", "footsteps[2].x")
     assert error_of(EngineError("no")) == ("EngineError", "no", None)
     assert error_of(ValueError("boom")) == ("ValueError", "boom", None)
+
+
+# ----------------------------------------------------------------------------- plans.draw_plan
+
+
+def test_a_family_with_ranges_draws_each_value_uniformly_from_walk_index_and_seed_alone():
+    """draw_plan judged whole: walk i's values come from default_rng([seed, i]), one uniform draw per range in the
+    family's order (a fixed value is not drawn), the timings on the sample grid, every value not given the walk
+    command's default; the plan is plan_walk of those values."""
+    import numpy as np
+
+    fam = Family(
+        "mine", (("steps", (2.0, 4.0)), ("stride", (0.05, 0.15)), ("turn", (0.1, 0.1)), ("single_support", (0.6, 0.9)))
+    )
+    base = Timing()
+    sig = inspect.signature(plan_walk).parameters
+    for seed, index, ts in ((3, 0, 0.005), (3, 7, 0.005), (11, 2, 0.01)):
+        rng = np.random.default_rng([seed, index])
+        steps, stride, ss = rng.uniform(2.0, 4.0), rng.uniform(0.05, 0.15), rng.uniform(0.6, 0.9)  # turn is fixed
+        timing = Timing(single_support=round(round(ss / ts) * ts, 9), double_support=base.double_support)
+        want = plan_walk(
+            TALOS, int(round(steps)), stride, sig["width"].default, 0.1, sig["lateral"].default, timing, ts
+        )
+        got = draw_plan(fam, TALOS, seed, index, ts)
+        assert got == want
+        assert abs(got.timing.single_support / ts - round(got.timing.single_support / ts)) < 1e-9
+    # nothing but the double support given: the walk command's 10 steps, its stride, width, turn and lateral
+    only = draw_plan(Family("ds", (("double_support", (0.1, 0.3)),)), TALOS, 1, 1, 0.005)
+    rng = np.random.default_rng([1, 1])
+    ds = round(round(rng.uniform(0.1, 0.3) / 0.005) * 0.005, 9)
+    assert only == plan_walk(TALOS, 10, timing=Timing(single_support=base.single_support, double_support=ds))
+
+
+def test_a_known_family_without_ranges_is_drawn_as_the_identification_draws_it():
+    import numpy as np
+
+    from engine.identification.dataset import random_plan
+
+    for name in ("sideways", "turn_in_place"):
+        want = random_plan(np.random.default_rng([4, 3]), TALOS, 0.005, family=name)
+        assert draw_plan(Family(name), TALOS, 4, 3, 0.005) == want
+
+
+def test_a_family_no_draw_of_which_the_robot_can_walk_names_itself_the_draws_and_the_last_refusal():
+    from engine.identification.dataset import MAX_DRAWS
+
+    fam = Family("far", (("stride", (4.0, 5.0)), ("steps", (2.0, 2.0))))
+    with pytest.raises(PlanError) as e:
+        draw_plan(fam, TALOS, 0, 0, 0.005)
+    # the last draw's own refusal, by the same draw made alone
+    import numpy as np
+
+    rng = np.random.default_rng([0, 0])
+    for _ in range(MAX_DRAWS):
+        stride = rng.uniform(4.0, 5.0)
+    with pytest.raises(PlanError) as last:
+        plan_walk(TALOS, 2, stride)
+    m = e.value.message
+    assert m.startswith(f"no valid walk of family 'far' in {MAX_DRAWS} draws inside the robot's limits; the last: ")
+    assert m.endswith(last.value.message) and e.value.field == last.value.field and e.value.field
+    # a range straddling the limit: the draws go on after each refusal, to the first the robot can walk
+    wide = Family("wide", (("stride", (0.1, 2.0)), ("steps", (2.0, 2.0))))
+    rng, refusals = np.random.default_rng([0, 0]), 0
+    while True:
+        try:
+            want = plan_walk(TALOS, 2, rng.uniform(0.1, 2.0))
+            break
+        except PlanError:
+            refusals += 1
+    assert refusals >= 1 and draw_plan(wide, TALOS, 0, 0, 0.005) == want
