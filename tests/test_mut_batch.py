@@ -459,3 +459,159 @@ def test_a_family_no_draw_of_which_the_robot_can_walk_names_itself_the_draws_and
         except PlanError:
             refusals += 1
     assert refusals >= 1 and draw_plan(wide, TALOS, 0, 0, 0.005) == want
+
+
+# ----------------------------------------------------------------------------- work: a task's row
+
+
+def _fake_pattern(metrics, *, model=None, sim=None, joints=None, mb=None):
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    n = 4
+    return SimpleNamespace(
+        metrics=metrics,
+        n_samples=n,
+        model=model,
+        model_class="paper" if model else None,
+        t=np.arange(n) * 0.005,
+        com=np.ones((n, 3)),
+        zmp_reference=np.full((n, 2), 2.0),
+        zmp=np.full((n, 2), 3.0),
+        jerk=np.full((n, 2), 4.0),
+        zmp_multibody=mb,
+        joints=joints,
+        extras={} if sim is None else {"simulation": sim},
+    )
+
+
+def test_a_pattern_row_carries_every_metric_and_array_and_the_support_verdict():
+    """_pattern_row judged whole: the metric columns (None where a metric is absent), every metric in the JSON
+    (numpy scalars as numbers, non-finite ones null), the arrays, the model's version and class, and the verdict:
+    supported when the engine's and the multi-body ZMP's margins are both >= 0, else unsupported."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from engine.batch.work import METRIC_COLUMNS, _pattern_row
+
+    metrics = {
+        "zmp_error_max": np.float64(0.01),
+        "zmp_error_rms": 0.005,
+        "support_margin_min": 0.0,  # on the edge: supported
+        "compute_seconds": 0.25,
+        "relinearisations": np.int64(3),
+        "odd": float("inf"),
+    }
+    mb = np.full((4, 2), 5.0)
+    joints = SimpleNamespace(q=np.zeros((4, 7)))
+    row = _pattern_row({"row": 9}, _fake_pattern(metrics, model={"version": "v4"}, joints=joints, mb=mb))
+    p = _fake_pattern(metrics)
+    for k in METRIC_COLUMNS:
+        assert row[k] == (float(metrics[k]) if k in metrics else None) and (row[k] is None or type(row[k]) is float)
+    assert json.loads(row["metrics"]) == {
+        "zmp_error_max": 0.01,
+        "zmp_error_rms": 0.005,
+        "support_margin_min": 0.0,
+        "compute_seconds": 0.25,
+        "relinearisations": 3,
+        "odd": None,
+    }
+    assert list(json.loads(row["metrics"])) == sorted(metrics)  # sorted keys: two runs' rows compare as text
+    assert (row["row"], row["n_samples"], row["model_version"], row["model_class"]) == (9, 4, "v4", "paper")
+    for k in ("t", "com", "zmp_reference", "zmp", "jerk"):
+        np.testing.assert_array_equal(row[k], getattr(p, k))
+    assert row["zmp_multibody"] is mb and row["joint_q"] is joints.q
+    assert row["simulation"] is None and row["verdict"] == "supported"
+    bare = _pattern_row({}, _fake_pattern(metrics))
+    assert bare["model_version"] is None and bare["model_class"] is None and bare["joint_q"] is None
+    assert bare["zmp_multibody"] is None
+    for margins, verdict in (
+        ((0.01, -1e-6), "unsupported"),
+        ((-1e-6, 0.01), "unsupported"),
+        ((0.01, 0.0), "supported"),
+    ):
+        m = {"support_margin_min": margins[0], "multibody_support_margin_min": margins[1]}
+        assert _pattern_row({}, _fake_pattern(m))["verdict"] == verdict
+    assert _pattern_row({}, _fake_pattern({"support_margin_min": -1e-6}))["verdict"] == "unsupported"
+    # with the simulation part, its verdict and its JSON
+    sim = {"verdict": "fell", "fall_reason": "tilt", "time": 1.5}
+    r = _pattern_row({}, _fake_pattern({"support_margin_min": 0.02}, sim=sim))
+    assert r["verdict"] == "fell" and json.loads(r["simulation"]) == sim
+
+
+def test_a_worker_turns_each_task_into_its_row_or_its_error_row(talos):
+    """Worker.run judged whole: a task with an error (or without a plan) is a failed row with the error's class,
+    message and field; a quadratic engine whose model is missing fails with the context's reason; a walk that
+    raises is a failed row of its error, with the time it took; a walk is _pattern_row of generate's pattern on
+    the task's base row (every field of the task)."""
+    import numpy as np
+
+    from engine.batch.work import BatchContext, _base_row, _pattern_row
+    from engine.generate import generate
+
+    ctx = BatchContext("talos", models=(((0.005, "paper"), ("ModelNotIdentifiedError", "none here", "model_class")),))
+    worker = ctx.worker()
+    plan = plan_walk(TALOS, 2, 0.1)
+    base = {
+        "row": 5,
+        "walk": 2,
+        "engine": "cart_table",
+        "family": "fam",
+        "robot": talos.params.name,
+        "plan": json.dumps(plan.to_dict()),
+        "sampling_period": 0.005,
+        "include": [],
+        "options": json.dumps({"r": 1e-6, "qe": 1.0}, sort_keys=True),
+    }
+    task = WalkTask(5, 2, "cart_table", "fam", plan, {"r": 1e-6, "qe": 1.0})
+    assert _base_row(task, talos.params.name) == base
+    row = worker.run(task)
+    p = generate(plan, talos.params, "cart_table", {"r": 1e-6, "qe": 1.0})
+    want = _pattern_row(dict(base), p)
+    for k, v in want.items():
+        if k in ("compute_seconds", "metrics"):
+            continue
+        if isinstance(v, np.ndarray):
+            np.testing.assert_array_equal(row[k], v, err_msg=k)
+        else:
+            assert row[k] == v, k
+    assert row["options"] == '{"qe": 1.0, "r": 1e-06}'
+    err = ("PlanError", "too far", "footsteps[3].x")
+    failed = worker.run(WalkTask(1, 1, "online1", "", None, error=err))
+    assert failed == {
+        **base,
+        "row": 1,
+        "walk": 1,
+        "engine": "online1",
+        "family": "",
+        "plan": None,
+        "sampling_period": None,
+        "options": "{}",
+        "verdict": "failed",
+        "error_type": "PlanError",
+        "error": "too far",
+        "error_field": "footsteps[3].x",
+    }
+    nothing = worker.run(WalkTask(1, 1, "online1", "", None))
+    assert (nothing["error_type"], nothing["error"], nothing["error_field"]) == ("PlanError", "no plan", None)
+    missing = worker.run(WalkTask(2, 2, "online1", "", plan, model_class="paper"))
+    assert (missing["verdict"], missing["error_type"], missing["error"], missing["error_field"]) == (
+        "failed",
+        "ModelNotIdentifiedError",
+        "none here",
+        "model_class",
+    )
+    bad = worker.run(WalkTask(3, 3, "cart_table", "", plan, {"r": -1.0}))
+    assert bad["verdict"] == "failed" and bad["error_type"] == "OptionError" and bad["error_field"] == "options.r"
+    assert bad["compute_seconds"] >= 0.0 and "r" in bad["error"]
+    assert ctx.model_for(0.005, "paper") == ctx.models[0][1] and ctx.model_for(0.005, None) is None
+    assert ctx.model_for(0.01, "paper") is None
+    assert ctx.failed(task, err) == {
+        **base,
+        "verdict": "failed",
+        "error_type": "PlanError",
+        "error": "too far",
+        "error_field": "footsteps[3].x",
+    }
