@@ -615,3 +615,43 @@ def test_a_worker_turns_each_task_into_its_row_or_its_error_row(talos):
         "error": "too far",
         "error_field": "footsteps[3].x",
     }
+
+
+# ----------------------------------------------------------------------------- dataset.start
+
+
+def test_a_data_sets_manifest_is_written_once_and_a_resume_must_be_of_the_same_spec(tmp_path):
+    """BatchDataset.start judged whole: a new (or missing) folder gets the manifest and its staging folder and the
+    manifest is returned; a folder with it again returns what is on disk; another spec's is refused naming both
+    digests (field spec); a folder of other files is refused naming it (field out) and left untouched; a folder
+    with only an empty staging folder is a new data set."""
+    from engine.batch.dataset import MANIFEST, STAGING, BatchDataset, Manifest
+
+    def manifest(digest):
+        return Manifest(digest, 3, {"walks": []}, "talos", {}, ["j1"], 12.5)
+
+    m = manifest("a" * 64)
+    root = tmp_path / "new" / "d"
+    got = BatchDataset(root).start(m)
+    assert got == m.to_json() and got["digest"] == "a" * 64 and got["rows"] == 3
+    assert json.loads((root / MANIFEST).read_text()) == m.to_json() and (root / STAGING).is_dir()
+    # resumed: the manifest on disk is the one in force (its own models, time)
+    on_disk = {**m.to_json(), "created": 1.0, "models": {"0.005/paper": {"version": "v2"}}}
+    (root / MANIFEST).write_text(json.dumps(on_disk))
+    assert BatchDataset(root).start(m) == on_disk
+    other = manifest("b" * 12 + "c" * 52)
+    with pytest.raises(ParameterError) as e:
+        BatchDataset(root).start(other)
+    assert e.value.field == "spec" and str(root) in e.value.message
+    assert "digest aaaaaaaaaaaa," in e.value.message and "this spec's bbbbbbbbbbbb)" in e.value.message
+    assert json.loads((root / MANIFEST).read_text()) == on_disk  # not overwritten
+    # a folder of other files
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "a.txt").write_text("mine")
+    with pytest.raises(ParameterError) as e:
+        BatchDataset(tmp_path / "notes").start(m)
+    assert e.value.field == "out" and str(tmp_path / "notes") in e.value.message and "--out" in e.value.message
+    assert sorted(p.name for p in (tmp_path / "notes").iterdir()) == ["a.txt"]
+    # only a staging folder left by a first stage(): still a new data set
+    (tmp_path / "staged" / STAGING).mkdir(parents=True)
+    assert BatchDataset(tmp_path / "staged").start(m) == m.to_json()
