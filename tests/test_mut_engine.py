@@ -631,3 +631,30 @@ def test_the_first_footstep_too_close_is_named_whether_its_swing_or_its_touch_do
     with pytest.raises(PlanError) as e:
         check_soles([*early, Footstep("left", 0.5, -0.5)], robot)
     assert e.value.footstep == 2 and "at touch-down" in e.value.message and "10.0 mm" in e.value.message
+
+
+def test_the_modal_recursion_without_its_pairs_shortcut_is_the_recursion():
+    """Recursion.run's general modal path (a complex system, or complex inputs: no real/conjugate-pair shortcut)
+    gives x_k = F x_{k-1} + G v_k as a plain loop does, complex parts included."""
+    from engine.control.lti import Recursion
+
+    rng = np.random.default_rng(2)
+    F = np.array([[0.9, 0.2, 0, 0], [-0.2, 0.9, 0, 0], [0, 0, 0.5, 0], [0, 0, 0.1, 0.7]])
+    G = rng.normal(size=(4, 2))
+    x0 = rng.normal(size=4)
+
+    def loop(F, v):
+        x, out = x0.astype(complex), []
+        for vk in v:
+            x = F @ x + G @ vk
+            out.append(x)
+        return np.array(out)
+
+    v = rng.normal(size=(30, 2))
+    for F_, v_ in ((F + 0.01j * np.eye(4), v), (F, v + 1j * rng.normal(size=(30, 2)))):
+        r = Recursion(F_, G)
+        assert r.modal
+        got = r.run(v_, x0)
+        np.testing.assert_allclose(got, loop(F_, v_), rtol=0, atol=1e-12)
+        assert np.abs(got.imag).max() > 1e-3
+    np.testing.assert_allclose(Recursion(F, G).run(v, x0), loop(F, v).real, rtol=0, atol=1e-12)  # the shortcut

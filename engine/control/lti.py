@@ -117,7 +117,8 @@ class Recursion:
             # y_k = w_k + lam y_{k-1} with y_{-1} = z0: lfilter's state zi = lam z0
             z[:, i], _ = lfilter([1.0], [1.0, -li], w[:, i], zi=[li * z0[i]])
         x = z @ self.V.T
-        return x.real if self.real else x
+        # a real system's state is real only for real inputs (complex ones come here, not to the pairs' shortcut)
+        return x.real if self.real and np.isrealobj(v) and np.isrealobj(x0) else x
 
     def output(self, v: np.ndarray, C: np.ndarray) -> np.ndarray:
         """Outputs C x_1 .. C x_N from x_0 = 0, without forming the states when the modes allow.
