@@ -658,3 +658,46 @@ def test_the_modal_recursion_without_its_pairs_shortcut_is_the_recursion():
         np.testing.assert_allclose(got, loop(F_, v_), rtol=0, atol=1e-12)
         assert np.abs(got.imag).max() > 1e-3
     np.testing.assert_allclose(Recursion(F, G).run(v, x0), loop(F, v).real, rtol=0, atol=1e-12)  # the shortcut
+
+
+class _OffBy(__import__("engine.engines.base", fromlist=["Stepper"]).Stepper):
+    """A stepper whose ZMP is the reference's plus ``off`` from sample ``at`` on (a stand-in for a diverging engine)."""
+
+    horizon = 4
+    frame_kind = None
+
+    def __init__(self, at: int, off: float) -> None:
+        self.at, self.off = at, off
+
+    def reset(self, c0):
+        self.k = 0
+
+    def rewind(self):
+        pass
+
+    def step(self, window, frame=None):
+        self.k += 1
+        p = np.asarray(window[0], dtype=float) + (self.off if self.k >= self.at else 0.0)
+        return np.zeros(2), np.array([p[0], 0, 0, p[1], 0, 0]), p
+
+
+def test_a_session_whose_stepper_leaves_the_bound_stops_at_that_sample_naming_engine_and_model():
+    """OnlineSession.next_chunk checks each chunk's own samples (k .. stop): the DivergenceError names the sample
+    where the model ZMP left the bound, the session's engine and model names (defaults 'on-line', 'of this
+    stepper'), |p - p_ref| and the bound; chunks before it are handed out."""
+    from engine.engines.divergence import ZMP_BOUND
+    from engine.errors import DivergenceError
+    from engine.streaming import OnlineSession
+
+    plan = plan_walk(TALOS, 2, 0.1, start=(1.0, 0.5, 0.3))  # away from the origin: a sample not computed is far off
+    s = OnlineSession(plan, TALOS, _OffBy(at=150, off=0.15))
+    assert [s.next_chunk(60).k0 for _ in range(2)] == [0, 60]
+    with pytest.raises(DivergenceError) as e:
+        s.next_chunk(60)  # samples 120 .. 179: the stepper's 150th step is sample 150
+    err = e.value
+    assert (err.engine, err.model, err.sample, err.bound) == ("on-line", "of this stepper", 150, ZMP_BOUND)
+    assert err.value == pytest.approx(0.15 * np.sqrt(2))
+    named = OnlineSession(plan, TALOS, _OffBy(at=20, off=-0.2), engine="online9", model="of bot, class paper")
+    with pytest.raises(DivergenceError) as e:
+        named.next_chunk(500)
+    assert (e.value.engine, e.value.model, e.value.sample) == ("online9", "of bot, class paper", 20)
