@@ -655,3 +655,132 @@ def test_a_data_sets_manifest_is_written_once_and_a_resume_must_be_of_the_same_s
     # only a staging folder left by a first stage(): still a new data set
     (tmp_path / "staged" / STAGING).mkdir(parents=True)
     assert BatchDataset(tmp_path / "staged").start(m) == m.to_json()
+
+
+# ----------------------------------------------------------------------------- runner.run_batch
+
+
+class _Here:
+    """An executor that computes the rows in this process (the runner's bookkeeping judged without processes)."""
+
+    name, workers = "here", 1
+
+    def __init__(self) -> None:
+        self.ctxs: list = []
+        self.closed = 0
+
+    def run(self, ctx, todo):
+        self.ctxs.append(ctx)
+        worker = ctx.worker()
+
+        def rows():
+            try:
+                for t in todo:
+                    yield worker.run(t)
+            finally:
+                self.closed += 1
+
+        return rows()
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_batch_run_computes_each_missing_row_once_reports_it_and_pins_its_models(tmp_path):
+    """run_batch judged whole on an in-process executor: the summary's every field, progress from the rows found
+    to the batch's size, the models every quadratic row used pinned in the manifest (a model missing for a class:
+    its error, which its rows carry), the context the workers get, and a second run that computes nothing."""
+    from engine.batch.dataset import open_dataset
+    from engine.batch.runner import model_key, run_batch
+    from engine.models.store import ModelStore
+
+    walks = [
+        {"walk": {"steps": 1, "stride": 0.1}, "engine": "cart_table"},
+        {"walk": {"steps": 1, "stride": 5.0}, "engine": "cart_table"},  # refused: a failed row
+        {"walk": {"steps": 1, "stride": 0.1}, "engine": "online1"},
+        {"walk": {"steps": 1, "stride": 0.1}, "engine": "online1", "model_class": "paper"},
+        {"walk": {"steps": 1}, "engine": "online2", "sampling_period": 0.01},  # no model at 10 ms
+    ]
+    spec = parse_spec({"walks": walks})
+    seen = []
+    ex = _Here()
+    s = run_batch(
+        spec,
+        tmp_path / "d",
+        ex,
+        data_dir=tmp_path / "robots",
+        cache_dir=tmp_path / "c",
+        progress=lambda *a: seen.append(a),
+    )
+    assert seen == [(0, 5), (1, 5), (2, 5), (3, 5), (4, 5), (5, 5)]
+    assert (s.out, s.rows, s.done, s.computed, s.resumed, s.failed) == (str(tmp_path / "d"), 5, 5, 5, 0, 2)
+    assert s.by_engine == {"cart_table": 2, "online1": 2, "online2": 1} and list(s.by_engine) == sorted(s.by_engine)
+    assert (
+        s.by_verdict["failed"] == 2 and sum(s.by_verdict.values()) == 5 and list(s.by_verdict) == sorted(s.by_verdict)
+    )
+    assert sum(f["rows"] for f in s.files) == 5 and {f["engine"] for f in s.files} == set(s.by_engine)
+    assert s.seconds > 0 and (s.executor, s.workers) == ("here", 1) and ex.closed == 1
+    assert s.to_json()["walks_per_second"] == pytest.approx(5 / s.seconds) and s.to_json()["rows"] == 5
+    ctx = ex.ctxs[0]
+    assert (ctx.robot, ctx.data_dir, ctx.cache_dir) == ("talos", str(tmp_path / "robots"), str(tmp_path / "c"))
+    store = ModelStore(None)
+    best = store.require("talos", 0.005, TALOS.com_height)
+    paper = store.require("talos", 0.005, TALOS.com_height, "paper")
+    manifest = json.loads((tmp_path / "d" / "_batch.json").read_text())
+    pinned = manifest["models"]
+    assert set(pinned) == {model_key(0.005, None), model_key(0.005, "paper"), model_key(0.01, None)}
+    assert model_key(0.005, None) == "0.005/best" and model_key(0.01, "paper") == "0.01/paper"
+    assert pinned["0.005/best"] == best.info.to_json() and pinned["0.005/paper"] == paper.info.to_json()
+    assert pinned["0.01/best"]["error"][0] == "ModelNotIdentifiedError"
+    assert (manifest["digest"], manifest["rows"], manifest["spec"], manifest["robot"]) == (
+        spec.digest(),
+        5,
+        spec.source,
+        "talos",
+    )
+    t = open_dataset(tmp_path / "d").to_table().sort_by("row").to_pylist()
+    assert [r["model_version"] for r in t] == [None, None, best.info.version, paper.info.version, None]
+    assert t[4]["error_type"] == "ModelNotIdentifiedError" and t[1]["error_type"] == "PlanError"
+    # resumed: nothing computed, the models the manifest pinned
+    seen.clear()
+    again = run_batch(spec, tmp_path / "d", _Here(), progress=lambda *a: seen.append(a))
+    assert (again.computed, again.resumed, again.done, again.failed) == (0, 5, 5, 2) and seen == [(5, 5)]
+    assert json.loads((tmp_path / "d" / "_batch.json").read_text())["models"] == pinned
+
+
+def test_a_resumed_batch_keeps_the_model_it_started_with_after_a_promotion(tmp_path):
+    from engine.batch.dataset import STAGING, open_dataset
+    from engine.batch.runner import run_batch
+    from engine.models.store import ModelStore
+
+    store = ModelStore(tmp_path / "models")
+    shipped = store.require("talos", 0.005, TALOS.com_height, "feet_input")
+    spec = parse_spec({"walks": [{"walk": {"steps": 1, "stride": s}, "engine": "online1"} for s in (0.05, 0.1)]})
+    ex = _Here()
+    first = ex.run
+    ex.run = lambda ctx, todo: first(ctx, todo[:1])  # a run stopped after its first row
+    run_batch(spec, tmp_path / "d", ex, models=store)
+    # a new version of the class promoted between the runs (the shipped model's matrices, other provenance)
+    v = store.write(shipped.model, {"robot": "talos", "fitted": {"frame": "stance_foot", "feet_input": True}}, "talos")
+    store.promote("talos", v.version, force=True)
+    assert store.require("talos", 0.005, TALOS.com_height, "feet_input").info.version == v.version
+    s = run_batch(spec, tmp_path / "d", _Here(), models=store)
+    assert (s.computed, s.resumed) == (1, 1)
+    rows = open_dataset(tmp_path / "d").to_table().sort_by("row").to_pylist()
+    assert [r["model_version"] for r in rows] == [shipped.info.version] * 2
+    # a pinned version the store does not hold, or holds as another class: every row of it carries that error
+    manifest = json.loads((tmp_path / "d" / "_batch.json").read_text())
+    key = next(iter(manifest["models"]))
+    for version, cls, error, words in (
+        ("v7", "feet_input", "UnknownModelVersionError", ["'v7'"]),
+        (v.version, "paper", "ModelError", [f"model {v.version} (paper)", "model folder it was started with"]),
+    ):
+        manifest["models"][key] = {**manifest["models"][key], "version": version, "model_class": cls}
+        (tmp_path / "d" / "_batch.json").write_text(json.dumps(manifest))
+        for p in (tmp_path / "d").rglob("*.parquet"):
+            p.unlink()  # its rows to compute again
+        assert (tmp_path / "d" / STAGING).is_dir()
+        run_batch(spec, tmp_path / "d", _Here(), models=store)
+        rows = open_dataset(tmp_path / "d").to_table().to_pylist()
+        assert [r["error_type"] for r in rows] == [error, error]
+        assert all(w in rows[0]["error"] for w in words), rows[0]["error"]
