@@ -97,3 +97,36 @@ def test_the_batch_solve_of_the_tangent_is_its_stream():
     u, x1, p = s.outputs()
     assert np.abs(x1 - out.x1).max() < 1e-9 and np.abs(p - out.zmp).max() < 1e-9 and np.abs(u - out.u).max() < 1e-6
     assert out.info["relinearisations"] == st.relinearisations > 10
+
+
+def _walk(name_or_cls, options, chunk, per_sample, plan):
+    stored = ModelStore(None).require("talos", plan.sampling_period, TALOS.com_height, name_or_cls)
+    st = make_stepper("online1", TALOS, plan.sampling_period, options, model=stored)
+    if per_sample:
+        st.steps = lambda r, f, c: Stepper.steps(st, r, f, c)  # type: ignore[method-assign]
+    s = OnlineSession(plan, TALOS, st)
+    while not s.done:
+        s.next_chunk(chunk)
+    return s
+
+
+@pytest.mark.parametrize("cls", ["feet_input", "paper", "paper_walk_frame"])
+def test_block_steps_are_the_steps_one_by_one_on_a_short_turning_walk(cls):
+    """Online1Stepper.steps / _steps judged whole, fast: a short turning walk away from the origin with a small eps
+    (blocks cut by the linearisation test and by the turn), in chunks of 37 and of 300 (more than a block holds),
+    against one step() per sample: every output sample to rounding, the same linearisations, the same state."""
+    plan = plan_walk(TALOS, 2, 0.15, turn=0.2, timing=Timing(0.6, 0.1, 0.5, 0.5), start=(0.4, -0.3, 0.5))
+    options = {"eps": 0.1, "eps_heading": 0.03}
+    ref = _walk(cls, options, 50, True, plan)
+    assert ref.stepper.relinearisations > 3
+    for chunk in (37, 300):
+        s = _walk(cls, options, chunk, False, plan)
+        (u, x1, p), (u0, x10, p0) = s.outputs(), ref.outputs()
+        assert u.shape == u0.shape and x1.shape == x10.shape and p.shape == p0.shape
+        assert np.abs(x1[:, [0, 3]] - x10[:, [0, 3]]).max() < 1e-9  # CoM [m]
+        assert np.abs(x1 - x10).max() < 1e-7 * max(1.0, np.abs(x10).max())  # with velocity and acceleration
+        assert np.abs(p - p0).max() < 1e-9
+        assert np.abs(u - u0).max() < 1e-8 * max(1.0, np.abs(u0).max())
+        assert s.stepper.relinearisations == ref.stepper.relinearisations
+        a, b = s.stepper, ref.stepper
+        assert a._k == b._k and np.abs(a._x2u - b._x2u).max() < 1e-12 and np.abs(a._x2s_now - b._x2s_now).max() < 1e-15
