@@ -73,20 +73,24 @@ def test_not_judged_mutants_are_not_counted():
 
 
 def test_a_function_is_judged_whole_by_every_mutant_of_it_and_only_those():
-    keys = mutate.generated(["engine/pattern.py"])["engine/pattern.py"]
+    keys = mutate.generated(["engine/geometry.py"])[
+        "engine/geometry.py"
+    ]  # the smallest module: generated as mutmut does
     functions = {mutate.function_of(k) for k in keys}
-    assert "Pattern.to_json" in functions and "x_zmp_error_metrics" in functions
+    assert {"x_wrap_angle", "x_rot_z"} <= functions
     # the functions partition the file's mutants: each mutant is named by exactly one of them
     parts = [mutate.of_functions(keys, [f]) for f in sorted(functions)]
     assert sorted(n for part in parts for n in part) == sorted(keys)
-    method = mutate.of_functions(keys, ["Pattern.to_json"])
-    assert method and all(n.startswith("engine.pattern.xǁPatternǁto_json__mutmut_") for n in method)
-    # a module function by its bare name or as --count prints it; several at once
-    bare = mutate.of_functions(keys, ["zmp_error_metrics"])
-    assert bare == mutate.of_functions(keys, ["x_zmp_error_metrics"])
-    assert all("x_zmp_error_metrics__mutmut_" in n for n in bare)
-    both = mutate.of_functions(keys, ["zmp_error_metrics", "Pattern.to_json"])
-    assert sorted(both) == sorted(bare + method)
+    # a module function by its bare name or as --count prints it; a method as Class.method; several at once
+    bare = mutate.of_functions(keys, ["wrap_angle"])
+    assert bare and bare == mutate.of_functions(keys, ["x_wrap_angle"])
+    assert all(n.startswith("engine.geometry.x_wrap_angle__mutmut_") for n in bare)
+    methods = ["engine.pattern.xǁPatternǁto_json__mutmut_1", "engine.pattern.xǁPatternǁto_json__mutmut_12"]
+    assert [mutate.function_of(n) for n in methods] == ["Pattern.to_json"] * 2
+    both = mutate.of_functions(
+        [*keys, *methods, "engine.pattern.xǁJointsǁto_dict__mutmut_1"], ["wrap_angle", "Pattern.to_json"]
+    )
+    assert sorted(both) == sorted(bare + methods)
     with pytest.raises(SystemExit, match="no_such"):
         mutate.of_functions(keys, ["no_such"])
 
