@@ -144,6 +144,8 @@ def test_a_walk_of_more_than_one_step_needs_a_double_support():
 def test_each_footstep_is_of_a_side_finite_within_1e4_and_the_sides_alternate():
     fs = list(_steps((0.1, 0.2, 0.0)))
     assert validate_plan(_plan(_place(fs, 0.0, 1e4 - 0.2, -1e4 + 0.2)), WIDE)  # far away, within range
+    back = _steps((-0.1, 0.2, 0.0))  # x = 0, 0, -0.1: moved by 1e4, the starting feet stand at exactly 1e4
+    assert validate_plan(_plan(_place(back, 0.0, 1e4, 0.0)), WIDE)
     e = refused(_plan([*fs[:2], dataclasses.replace(fs[2], side="up")]))
     assert (e.field, e.footstep) == ("footsteps[2].side", 2) and "'up'" in e.message
     for k in ("x", "y", "yaw"):
