@@ -784,3 +784,74 @@ def test_a_resumed_batch_keeps_the_model_it_started_with_after_a_promotion(tmp_p
         rows = open_dataset(tmp_path / "d").to_table().to_pylist()
         assert [r["error_type"] for r in rows] == [error, error]
         assert all(w in rows[0]["error"] for w in words), rows[0]["error"]
+
+
+# ----------------------------------------------------------------------------- batch/command.py
+
+
+def test_the_batch_commands_flags_and_its_run_on_the_executor_it_makes(tmp_path, monkeypatch, capsys):
+    """`quadgait batch` judged whole: its flags' defaults and types, the executor of --workers, and a run: the
+    summary (without the file list) as JSON on stdout, --part-rows into the data set, the bar on stderr from the
+    rows already there (none with --no-progress), the executor closed also when the run fails."""
+    import argparse
+
+    import engine.batch.command as command
+    from engine.batch.dataset import PART_ROWS
+    from engine.batch.executor import LocalExecutor
+
+    p = command.add_batch_arguments(argparse.ArgumentParser())
+    assert vars(p.parse_args(["s.json", "--out", "d"])) == {
+        "spec": "s.json",
+        "out": "d",
+        "workers": None,
+        "ray": None,
+        "part_rows": None,
+        "no_progress": False,
+    }
+    a = p.parse_args("s.json --out d --workers 3 --ray auto --part-rows 2 --no-progress".split())
+    assert (a.workers, a.ray, a.part_rows, a.no_progress) == (3, "auto", 2, True) and type(a.part_rows) is int
+    for bad in ([], ["s.json"], ["s.json", "--out", "d", "--workers", "two"]):
+        with pytest.raises(SystemExit):
+            p.parse_args(bad)
+    helps = {x.dest: x.help for x in p._actions}
+    assert "JSON" in helps["spec"] and "resumed" in helps["out"] and f"default {PART_ROWS}" in helps["part_rows"]
+    assert next(x for x in p._actions if x.dest == "ray").metavar == "ADDRESS"
+    ex = command.make_executor(None, 2)
+    assert isinstance(ex, LocalExecutor) and ex.workers == 2
+    ex.close()
+
+    made = []
+
+    def here(ray, workers):
+        ex = _Here()
+        ex.close = lambda: made.append("closed")
+        made.append((ray, workers))
+        return ex
+
+    monkeypatch.setattr(command, "make_executor", here)
+    spec = tmp_path / "s.json"
+    spec.write_text(json.dumps({"generate": {"count": 3, "seed": 1}, "engines": ["cart_table"]}))
+    out = tmp_path / "d"
+    args = p.parse_args([str(spec), "--out", str(out), "--workers", "1", "--part-rows", "2"])
+    assert command.batch(args, None) == 0
+    io = capsys.readouterr()
+    summary = json.loads(io.out)
+    assert "files" not in summary and (summary["rows"], summary["computed"], summary["done"]) == (3, 3, 3)
+    assert summary["executor"] == "here" and "walks_per_second" in summary
+    assert made == [(None, 1), "closed"]
+    from engine.batch.dataset import BatchDataset
+
+    assert sorted(f["rows"] for f in BatchDataset(out).files()) == [1, 2]  # parts of at most 2 rows
+    assert "3/3" in io.err and "walk" in io.err
+    # resumed: the bar starts at the 3 rows there; --no-progress: no bar
+    command.batch(args, None)
+    assert "3/3" in capsys.readouterr().err
+    command.batch(p.parse_args([str(spec), "--out", str(out), "--no-progress"]), None)
+    assert capsys.readouterr().err == ""
+    # another spec into the same folder: refused, the executor closed all the same
+    made.clear()
+    other = tmp_path / "o.json"
+    other.write_text(json.dumps({"generate": {"count": 2, "seed": 1}, "engines": ["cart_table"]}))
+    with pytest.raises(ParameterError) as e:
+        command.batch(p.parse_args([str(other), "--out", str(out)]), None)
+    assert e.value.field == "spec" and made == [(None, None), "closed"]
