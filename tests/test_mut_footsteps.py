@@ -168,3 +168,129 @@ def test_the_samples_are_bounded_by_the_robots_limit():
     assert validate_plan(plan, dataclasses.replace(WIDE, max_samples=n))
     e = refused(plan, dataclasses.replace(WIDE, max_samples=n - 1))
     assert e.field == "footsteps" and e.message == f"the plan has {n} samples, more than the limit of {n - 1}"
+
+
+# ----------------------------------------------------------------------------- feasibility.check_envelope
+
+
+def _foot_move(fwd, lat, dyaw, theta=0.7):
+    """Footsteps whose foot 2 moves (fwd, lat, dyaw) from footstep 0 in footstep 0's frame (yaw theta)."""
+    c, s = math.cos(theta), math.sin(theta)
+    f0 = Footstep("right", 1.0, 2.0, theta)
+    f1 = Footstep("left", 1.0 - 0.2 * s, 2.0 + 0.2 * c, theta)
+    f2 = Footstep("right", 1.0 + c * fwd - s * lat, 2.0 + s * fwd + c * lat, theta + dyaw)
+    return [f0, f1, f2]
+
+
+@pytest.mark.parametrize(
+    "bound, move, unit, what",
+    [
+        ("max_forward_speed", lambda v, T: (v * T, 0.0, 0.0), "m/s", "walks forward"),
+        ("max_backward_speed", lambda v, T: (-v * T, 0.0, 0.0), "m/s", "walks backward"),
+        ("max_lateral_speed", lambda v, T: (0.0, -v * T, 0.0), "m/s", "walks sideways"),
+        ("max_turn_rate", lambda v, T: (0.0, 0.0, -v * T), "rad/s", "walks turning"),
+    ],
+)
+def test_each_speed_of_the_envelope_is_the_foots_move_over_two_step_periods(bound, move, unit, what):
+    """check_envelope judged whole on its speeds: a foot's move from its previous footstep, in that footstep's frame,
+    over 2 (T_ss + T_ds): at the bound accepted, 2 % past it refused naming the footstep, the bound, its value and
+    the plan's, the unit and the period; with an engine's own narrower bound, the engine and those not bound."""
+    from engine.errors import EnvelopeError
+    from engine.planning.feasibility import check_envelope
+    from engine.robots.params import EngineEnvelope
+
+    t = Timing(0.7, 0.15, 1.0, 1.0)
+    period = 2 * (0.7 + 0.15)
+    limit = 0.05
+    env = dataclasses.replace(Envelope(0.1, 0.01, 100.0, 100.0, 100.0, 100.0), **{bound: limit})
+    robot = dataclasses.replace(TALOS, envelope=env)
+    check_envelope(_foot_move(*move(limit, period)), t, robot)
+    with pytest.raises(EnvelopeError) as e:
+        check_envelope(_foot_move(*move(1.02 * limit, period)), t, robot)
+    err = e.value
+    assert (err.field, err.footstep, err.bound, err.limit, err.unit, err.engine) == (
+        "footsteps[2]",
+        2,
+        bound,
+        limit,
+        unit,
+        None,
+    )
+    assert err.value == pytest.approx(1.02 * limit, rel=1e-9)
+    assert err.message == (
+        f"footsteps[2] {what} at {1.02 * limit:.3f} {unit} (its foot's move from footsteps[0] over two step"
+        f" periods, {period:.2f} s), faster than the {limit} {unit} ({bound}) of the robot's envelope"
+    )
+    # online2's own bound, narrower; offline's the robot's own value (not narrower): both named as bound or not
+    own = dataclasses.replace(
+        env,
+        **{bound: 1.0},
+        engines=(EngineEnvelope("online2", **{bound: limit}), EngineEnvelope("offline", **{bound: 1.0})),
+    )
+    narrowed = dataclasses.replace(TALOS, envelope=own)
+    check_envelope(_foot_move(*move(1.02 * limit, period)), t, narrowed, "online1")  # not online2's plan
+    with pytest.raises(EnvelopeError) as e:
+        check_envelope(_foot_move(*move(1.02 * limit, period)), t, narrowed, "online2")
+    assert e.value.engine == "online2" and e.value.limit == limit
+    assert e.value.message.endswith(
+        "of the online2 engine's envelope on this robot; cart_table, offline, online1 are not bound by it"
+    )
+
+
+def test_the_envelopes_phases_are_bounded_from_below_where_the_walk_has_them():
+    from engine.errors import EnvelopeError
+    from engine.planning.feasibility import check_envelope
+    from engine.robots.params import EngineEnvelope
+
+    env = Envelope(0.6, 0.1, 100.0, 100.0, 100.0, 100.0)
+    robot = dataclasses.replace(TALOS, envelope=env)
+    one, two = _foot_move(0.1, 0.0, 0.0), [*_foot_move(0.1, 0.0, 0.0), Footstep("left", 1.1, 2.3, 0.7)]
+    check_envelope(one, Timing(0.6, 0.05, 1.0, 1.0), robot)  # one step: no double support between steps
+    check_envelope(_foot_move(0.1, 0.0, 0.0)[:2], Timing(0.3, 0.05, 1.0, 1.0), robot)  # no step at all
+    for fs, t, field, bound, value, limit in (
+        (one, Timing(0.59, 0.2, 1.0, 1.0), "single_support", "min_single_support", 0.59, 0.6),
+        (two, Timing(0.6, 0.09, 1.0, 1.0), "double_support", "min_double_support", 0.09, 0.1),
+    ):
+        with pytest.raises(EnvelopeError) as e:
+            check_envelope(fs, t, robot)
+        err = e.value
+        assert (err.field, err.bound, err.limit, err.value, err.unit, err.engine, err.footstep) == (
+            f"timing.{field}",
+            bound,
+            limit,
+            value,
+            "s",
+            None,
+            None,
+        )
+        assert err.message == f"timing.{field} = {value} s is shorter than the {limit} s of the robot's envelope"
+    only = dataclasses.replace(
+        TALOS, envelope=dataclasses.replace(env, engines=(EngineEnvelope("cart_table", min_single_support=0.8),))
+    )
+    with pytest.raises(EnvelopeError) as e:
+        check_envelope(one, Timing(0.7, 0.2, 1.0, 1.0), only, "cart_table")
+    assert e.value.engine == "cart_table" and e.value.message.endswith(
+        "of the cart_table engine's envelope on this robot; offline, online1, online2 are not bound by it"
+    )
+
+
+def test_a_swing_speed_bound_is_the_distance_between_a_foots_footsteps_over_the_single_support():
+    from engine.errors import EnvelopeError
+    from engine.planning.feasibility import check_envelope
+
+    env = Envelope(0.1, 0.01, 100.0, 100.0, 100.0, 100.0, max_swing_speed=0.5)
+    robot = dataclasses.replace(TALOS, envelope=env)
+    t = Timing(0.6, 0.1, 1.0, 1.0)
+    check_envelope(_foot_move(0.18, 0.24, 0.0), t, robot)  # 0.3 m in 0.6 s: at the bound
+    with pytest.raises(EnvelopeError) as e:
+        check_envelope(_foot_move(0.18, 0.25, 0.0), t, robot)
+    d = math.hypot(0.18, 0.25)
+    assert (e.value.bound, e.value.footstep, e.value.unit) == ("max_swing_speed", 2, "m/s")
+    assert e.value.value == pytest.approx(d / 0.6)
+    assert "over its single support, 0.6 s), faster than the 0.5 m/s (max_swing_speed)" in e.value.message
+    assert e.value.message.endswith("; shorter steps or a longer single support swing slower")
+    check_envelope(
+        _foot_move(0.18, 0.25, 0.0),
+        t,
+        dataclasses.replace(TALOS, envelope=dataclasses.replace(env, max_swing_speed=None)),
+    )
