@@ -701,3 +701,96 @@ def test_a_session_whose_stepper_leaves_the_bound_stops_at_that_sample_naming_en
     with pytest.raises(DivergenceError) as e:
         named.next_chunk(500)
     assert (e.value.engine, e.value.model, e.value.sample) == ("online9", "of bot, class paper", 20)
+
+
+def test_the_walk_command_walks_the_plan_of_its_flags_and_says_what_it_wrote(tmp_path, monkeypatch, capsys):
+    """engine.commands.walk judged whole (generate itself stood in for, so that no whole body or MuJoCo runs): the
+    plan is plan_walk of the flags (or make_plan of a footstep file, a list or an object), generate gets the engine,
+    the parts of --no-wholebody / --simulate, the store, the cache and the class; the file is the format of its
+    suffix; the summary line names the samples, the class and each figure in mm; '-' writes the JSON to stdout only."""
+    import argparse
+    import importlib
+
+    from engine.commands import add_walk_arguments, walk
+    from engine.errors import ExportError
+    from engine.export import FORMATS
+    from engine.models.store import ModelStore
+    from engine.planning.footsteps import Timing, make_plan
+
+    gen = importlib.import_module("engine.generate")  # the module (engine's front door exports its function)
+    calls, robots = [], []
+    real = gen.generate
+
+    def generate(plan, robot, engine, **kw):
+        calls.append((plan, engine, kw))
+        robots.append(robot)
+        p = real(plan, robot.params, "cart_table")
+        if kw["include"] >= {"simulation"}:
+            p.extras["simulation"] = {"verdict": "fell", "fall_time": 1.25, "fall_reason": "tilt"}
+        if kw["include"] >= {"multibody"}:
+            p.metrics["multibody_zmp_error_max"] = 0.0123
+        return p
+
+    monkeypatch.setattr(gen, "generate", generate)
+    parser = add_walk_arguments(argparse.ArgumentParser())
+    store, cache = ModelStore(None), tmp_path / "cache"
+
+    def run(*flags):
+        calls.clear()
+        assert walk(parser.parse_args([*flags]), store, cache) == 0
+        return calls[0], capsys.readouterr().out
+
+    out = tmp_path / "w.csv"
+    flags = "--engine online2 --steps 3 --stride 0.12 --width 0.22 --turn 0.1 --lateral 0.01 --single-support 0.7"
+    flags += " --double-support 0.15 --initial-double-support 1.2 --final-double-support 1.4 --ts 0.01"
+    (plan, engine, kw), line = run(*flags.split(), "--model-class", "paper", "--no-wholebody", "--out", str(out))
+    timing = Timing(0.7, 0.15, 1.2, 1.4)
+    params = robots[-1].params  # the robot file's talos (load_robot), whose plan the command makes
+    assert plan == plan_walk(params, 3, 0.12, 0.22, 0.1, 0.01, timing, 0.01) and engine == "online2"
+    assert robots[-1].params.name == "talos"
+    assert kw == {"include": set(), "models": store, "cache_dir": cache, "model_class": "paper"}
+    p = real(plan, params, "cart_table")
+    assert out.read_bytes() == FORMATS["csv"].write(p.to_json())  # the format of the suffix
+    m = p.metrics
+    assert line == (
+        f"{out}: {p.n_samples} samples, model class none (cart-table), ZMP error max {m['zmp_error_max'] * 1e3:.2f} mm,"
+        f" support margin min {m['support_margin_min'] * 1e3:.1f} mm\n"
+    )
+    # the defaults: the whole body (joints and multi-body ZMP); --simulate adds the simulation
+    (plan, engine, kw), line = run("--steps", "2", "--out", str(tmp_path / "w.json"))
+    assert plan == plan_walk(params, 2) and kw["include"] == {"joints", "multibody"} and kw["model_class"] is None
+    assert ", multi-body ZMP error max 12.30 mm, support margin min" in line
+    (plan, engine, kw), line = run("--steps", "2", "--no-wholebody", "--simulate", "--out", str(tmp_path / "w.json"))
+    assert kw["include"] == {"joints", "simulation"} and line.rstrip().endswith(", simulated: fell at 1.25 s: tilt")
+    # to stdout: the pattern's JSON and nothing else
+    (plan, engine, kw), text = run("--steps", "1", "--no-wholebody", "--out", "-")
+    got, want = json.loads(text), json.loads(FORMATS["json"].write(real(plan, params, "cart_table").to_json()))
+    got["metrics"].pop("compute_seconds"), want["metrics"].pop("compute_seconds")  # the only figure two runs differ in
+    assert text.endswith("\n") and got == want
+    assert not (tmp_path / "-").exists()
+    # a footstep file: a list, or an object with a list
+    fs = [
+        {"side": "right", "x": 0.0, "y": -0.1},
+        {"side": "left", "x": 0.0, "y": 0.1},
+        {"side": "right", "x": 0.1, "y": -0.1},
+    ]
+    for data in (fs, {"footsteps": fs}):
+        path = tmp_path / "fs.json"
+        path.write_text(json.dumps(data))
+        (plan, _, _), _ = run(
+            "--footsteps", str(path), "--ts", "0.01", "--single-support", "0.9", "--no-wholebody", "--out", str(out)
+        )
+        from engine.planning.footsteps import footsteps_from_json
+
+        assert plan == make_plan(footsteps_from_json(fs), params, Timing(single_support=0.9), 0.01)
+    with pytest.raises(SystemExit) as e:
+        walk(parser.parse_args(["--footsteps", str(tmp_path / "none.json"), "--out", str(out)]), store)
+    assert str(e.value) == f"quadgait: cannot read {tmp_path / 'none.json'}: No such file or directory"
+    (tmp_path / "bad.json").write_text("[{")
+    with pytest.raises(SystemExit) as e:
+        walk(parser.parse_args(["--footsteps", str(tmp_path / "bad.json"), "--out", str(out)]), store)
+    assert str(e.value).startswith(f"quadgait: {tmp_path / 'bad.json'} is not JSON: ")
+    calls.clear()
+    with pytest.raises(ExportError):
+        walk(parser.parse_args(["--out", str(tmp_path / "w.txt")]), store)
+    assert calls == []  # refused before the walk
