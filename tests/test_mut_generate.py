@@ -1,0 +1,135 @@
+"""engine.generate judged whole (docs/results.md "tests", session 9, mut9a): the front door's checks and their order,
+the model it picks and names, a numerical failure's error, the parts added after the engine's pattern (stood in for:
+no IK, no MuJoCo here), and every field of the assembled pattern against the timeline and the engine's output."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+
+import numpy as np
+import pytest
+
+from engine.engines.online1 import Online1Engine
+from engine.errors import ConvergenceError, ModelNotIdentifiedError, OptionError, ParameterError, PlanError
+from engine.models.store import ModelStore
+from engine.pattern import zmp_error_metrics
+from engine.planning.footsteps import plan_walk
+from engine.planning.timeline import build_timeline
+from engine.robots.params import TALOS
+
+gen = importlib.import_module("engine.generate")  # the module: engine's front door exports the function
+
+
+def test_the_assembled_pattern_is_the_engines_output_on_the_timeline_with_its_figures():
+    plan = plan_walk(TALOS, 2, 0.15, turn=0.1)
+    p = gen.generate(plan, TALOS, "online1")
+    tl = build_timeline(plan, TALOS)
+    stored = ModelStore(None).require("talos", 0.005, TALOS.com_height)
+    assert (p.robot, p.engine, p.sampling_period) == ("talos", "online1", 0.005)
+    np.testing.assert_array_equal(p.t, tl.t)
+    np.testing.assert_array_equal(p.zmp_reference, tl.zmp_reference)
+    assert p.footsteps == plan.footsteps and p.footstep_timing == tl.footstep_timing
+    assert len(p.support_polygons) == len(tl.polygons)
+    assert p.com.shape == (tl.n_samples, 3) and np.all(p.com[:, 2] == TALOS.com_height)
+    out = Online1Engine().solve(tl, TALOS, Online1Engine().make_options(None), model=stored.model)
+    np.testing.assert_allclose(p.com[:, :2], out.x1[:, [0, 3]], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(p.zmp, out.zmp, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(p.jerk, out.u, rtol=0, atol=1e-9)
+    m = p.metrics
+    for k, v in zmp_error_metrics(p.zmp, tl.zmp_reference).items():
+        assert m[k] == pytest.approx(v, rel=1e-12), k
+    assert m["support_margin_min"] == pytest.approx(tl.support_margin(p.zmp).min(), rel=1e-12)
+    assert m["compute_seconds"] > 0 and m["relinearisations"] == out.info["relinearisations"]
+    assert p.model == stored.info.to_json() and p.model_class == stored.info.model_class
+    assert p.zmp_multibody is None and p.joints is None
+    cart = gen.generate(plan, TALOS, "cart_table")
+    assert cart.model is None and cart.model_class is None
+
+
+def test_the_front_door_refuses_in_order_naming_the_field():
+    plan = plan_walk(TALOS, 2)
+    with pytest.raises(ParameterError) as e:
+        gen.generate(plan, TALOS, include={"legs", "joints"})
+    assert e.value.field == "include" and "['legs']" in e.value.message and "'multibody'" in e.value.message
+    with pytest.raises(ParameterError) as e:
+        gen.generate(plan, TALOS, include={"joints"})  # bare parameters: no whole body
+    assert e.value.field == "include" and "loaded robot model" in e.value.message
+    # an unknown option before a missing model: the first error is the option's
+    with pytest.raises(OptionError):
+        gen.generate(plan, TALOS, "online1", {"eps": -1.0}, models=ModelStore(None), model_class="paper", include=())
+    bot = dataclasses.replace(TALOS, name="bot")
+    with pytest.raises(ModelNotIdentifiedError) as e:
+        gen.generate(plan_walk(bot, 2), bot, "online1", model_class="paper")
+    assert (e.value.robot, e.value.model_class) == ("bot", "paper")
+    with pytest.raises(ParameterError) as e:
+        gen.generate(plan, TALOS, "online1", model_class="best")
+    assert e.value.field == "model_class"
+    stored = ModelStore(None).require("talos", 0.005, TALOS.com_height, "paper")
+    with pytest.raises(ParameterError) as e:
+        gen.generate(plan, TALOS, "online1", model=stored, model_class="feet_input")
+    assert e.value.field == "model_class" and "'paper', not 'feet_input'" in e.value.message
+    assert gen.generate(plan, TALOS, "online1", model=stored, model_class="paper").model_class == "paper"
+    assert gen.generate(plan, TALOS, "online1", model=stored).model == stored.info.to_json()
+    # the plan is validated with the engine's own envelope: a plan too fast is refused here
+    fast = dataclasses.replace(plan, timing=dataclasses.replace(plan.timing, single_support=0.2))
+    with pytest.raises(PlanError):
+        gen.generate(fast, TALOS, "cart_table")
+
+
+@pytest.mark.parametrize(
+    "exc, mapped",
+    [
+        (np.linalg.LinAlgError("singular matrix"), True),
+        (FloatingPointError("overflow"), True),
+        (ValueError("array must not contain infs or NaNs"), True),
+        (ValueError("shapes do not align"), False),
+    ],
+)
+def test_a_numerical_failure_inside_an_engine_is_a_convergence_error_naming_engine_and_model(monkeypatch, exc, mapped):
+    def fail(*a, **k):
+        raise exc
+
+    monkeypatch.setattr(Online1Engine, "solve", fail)
+    if not mapped:
+        with pytest.raises(ValueError, match="shapes do not align"):
+            gen.generate(plan_walk(TALOS, 1), TALOS, "online1")
+        return
+    with pytest.raises(ConvergenceError) as e:
+        gen.generate(plan_walk(TALOS, 1), TALOS, "online1")
+    err = e.value
+    stored = ModelStore(None).require("talos", 0.005, TALOS.com_height)
+    assert type(err) is ConvergenceError and np.isnan(err.residual)
+    assert err.message.startswith(
+        f"engine online1 failed numerically with the quadratic system of talos, class {stored.info.model_class}"
+    )
+    assert f"version {stored.info.version}: {type(exc).__name__}: {exc}" in err.message
+
+
+def test_the_parts_come_after_the_engines_pattern_each_as_asked(monkeypatch, talos):
+    wb = importlib.import_module("engine.wholebody.pipeline")
+    sim = importlib.import_module("engine.simulation.pipeline")
+    calls = []
+
+    def add_wholebody(pattern, timeline, robot, multibody, progress=None):
+        calls.append(("wholebody", multibody, robot is talos, timeline.n_samples == pattern.t.size))
+        return pattern
+
+    def add_simulation(pattern, robot, progress=None, cache_dir=None):
+        calls.append(("simulation", cache_dir))
+        return pattern
+
+    monkeypatch.setattr(wb, "add_wholebody", add_wholebody)
+    monkeypatch.setattr(sim, "add_simulation", add_simulation)
+    seen = []
+    plan = plan_walk(talos.params, 1)
+    for include, want in (
+        ((), []),
+        (("joints",), [("wholebody", False, True, True)]),
+        (("multibody",), [("wholebody", True, True, True)]),
+        (("simulation",), [("wholebody", False, True, True), ("simulation", "c")]),
+    ):
+        calls.clear(), seen.clear()
+        p = gen.generate(plan, talos, "cart_table", include=include, cache_dir="c", on_pattern=seen.append)
+        assert calls == want, include
+        assert seen == ([p] if include else [])  # the engine's pattern, shown before the parts (none: not called)
