@@ -1,0 +1,146 @@
+"""engine.models.quadratic's model checks and data file judged whole (docs/results.md "tests", session 9, mut9a):
+each matrix's shape and finiteness refused naming it and both shapes, the legacy feet inputs padded with zero
+columns (the same model), the frame rules, stability by the spectral radius, and the file's round trip and
+refusals."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from engine.errors import ModelError
+from engine.models.quadratic import QuadraticSystem
+
+ZC, TS = 0.8, 0.005
+
+
+def parts(n2=3, e=11, seed=0):
+    rng = np.random.default_rng(seed)
+    return dict(
+        A2=np.diag(np.linspace(0.2, 0.9, n2)),
+        B2=rng.normal(size=(n2, 12)),
+        C2=rng.normal(size=(2, n2)),
+        E2=None if e is None else rng.normal(size=(n2, e)),
+    )
+
+
+@pytest.mark.parametrize(
+    "name, shape, message",
+    [
+        ("B2", (3, 11), "B2 must be 3x12, got (3, 11)"),
+        ("B2", (2, 12), "B2 must be 3x12, got (2, 12)"),
+        ("C2", (3, 3), "C2 must be 2x3, got (3, 3)"),
+        ("C2", (2, 4), "C2 must be 2x3, got (2, 4)"),
+        ("E2", (3, 10), "E2 must be 3x11, got (3, 10)"),
+        ("E2", (2, 11), "E2 must be 3x11, got (2, 11)"),
+    ],
+)
+def test_each_matrix_of_the_wrong_shape_is_refused_naming_it_and_both_shapes(name, shape, message):
+    p = parts()
+    p[name] = np.ones(shape)
+    with pytest.raises(ModelError) as e:
+        QuadraticSystem(ZC, TS, **p)
+    assert e.value.message == message
+
+
+@pytest.mark.parametrize("name", ["A2", "B2", "C2", "E2"])
+def test_a_non_finite_entry_is_refused_naming_its_matrix(name):
+    p = parts()
+    bad = np.array(p[name], dtype=float)
+    bad[-1, -1] = np.nan if name != "C2" else np.inf
+    p[name] = bad
+    with pytest.raises(ModelError) as e:
+        QuadraticSystem(ZC, TS, **p)
+    assert e.value.message == f"{name} has non-finite entries"
+
+
+@pytest.mark.parametrize("A2", [np.zeros(3), np.zeros((0, 0)), np.zeros((2, 2, 2))])
+def test_a2_must_be_a_square_matrix_with_at_least_one_state(A2):
+    with pytest.raises(ModelError) as e:
+        QuadraticSystem(ZC, TS, A2, np.zeros((1, 12)), np.zeros((2, 1)))
+    assert e.value.message == f"A2 must be a square matrix, got shape {np.shape(A2)}"
+
+
+def test_a2_that_is_not_square_is_refused_as_its_shape():
+    with pytest.raises(ModelError) as e:
+        QuadraticSystem(ZC, TS, np.zeros((3, 2)), np.zeros((3, 12)), np.zeros((2, 3)))
+    assert e.value.message == "A2 must be 3x3, got (3, 2)"
+
+
+@pytest.mark.parametrize("rho, stable", [(0.999, True), (1.0, False), (-1.0001, False)])
+def test_a2_is_stable_by_its_spectral_radius(rho, stable):
+    p = parts(e=None)
+    # a rotation of radius rho: complex eigenvalues, rho's modulus (the spectral radius, not the largest real part)
+    p["A2"] = np.array([[0.0, -rho, 0.0], [rho, 0.0, 0.0], [0.0, 0.0, 0.1]])
+    if stable:
+        assert QuadraticSystem(ZC, TS, **p).n2 == 3
+        return
+    with pytest.raises(ModelError) as e:
+        QuadraticSystem(ZC, TS, **p)
+    assert e.value.message == f"A2 is not stable: spectral radius {abs(rho):.6f} >= 1"
+
+
+@pytest.mark.parametrize("columns", [5, 9])
+def test_a_legacy_feet_input_is_the_same_model_with_zero_columns_for_the_later_channels(columns):
+    p = parts(e=columns)
+    m = QuadraticSystem(ZC, TS, **p)
+    assert m.E2.shape == (3, 11) and m.E2.dtype == float
+    np.testing.assert_array_equal(m.E2[:, :columns], p["E2"])
+    np.testing.assert_array_equal(m.E2[:, columns:], 0.0)
+    with pytest.raises(ModelError, match="E2 must be 3x11, got"):
+        QuadraticSystem(ZC, TS, **{**p, "E2": np.ones((2, columns))})  # the legacy widths only with n2 rows
+
+
+def test_the_frame_rules():
+    with pytest.raises(ModelError) as e:
+        QuadraticSystem(ZC, TS, **parts(), frame=None)
+    assert e.value.message == "a model with a feet input (E2) needs a walk frame"
+    with pytest.raises(ModelError) as e:
+        QuadraticSystem(ZC, TS, **parts(e=None), frame="pelvis")
+    assert e.value.message == "unknown walk frame 'pelvis'; known: stance_foot, zmp_reference or none"
+    for frame in (None, "stance_foot", "zmp_reference"):
+        assert QuadraticSystem(ZC, TS, **parts(e=None), frame=frame).frame == frame
+    m = QuadraticSystem(ZC, TS, [[0.5]], [[1] * 12], [[1], [2]], frame=None)  # lists of integers: float matrices
+    assert m.A2.dtype == m.B2.dtype == m.C2.dtype == float and m.n2 == 1
+
+
+def test_the_data_file_round_trips_every_field_and_refuses_what_is_not_one(tmp_path):
+    for e in (11, None):
+        m = QuadraticSystem(ZC, TS, **parts(e=e), frame="zmp_reference", provenance={"robot": "bot", "seed": 3})
+        d = m.to_dict()
+        assert d["format"] == "quadgait.quadratic_system/1" and d["frame"] == "zmp_reference"
+        assert (d["com_height"], d["sampling_period"], d["provenance"]) == (ZC, TS, {"robot": "bot", "seed": 3})
+        assert (d["E2"] is None) == (e is None)
+        path = tmp_path / "m.json"
+        m.save(path)
+        back = QuadraticSystem.load(path)
+        assert json.loads(path.read_text()) == d
+        for k in ("A2", "B2", "C2"):
+            np.testing.assert_array_equal(getattr(back, k), getattr(m, k))
+        assert (back.E2 is None) == (e is None) and (e is None or np.array_equal(back.E2, m.E2))
+        assert (back.com_height, back.sampling_period, back.frame, back.provenance) == (
+            ZC,
+            TS,
+            "zmp_reference",
+            m.provenance,
+        )
+    d = QuadraticSystem(ZC, TS, **parts(e=None), frame=None).to_dict()
+    del d["provenance"]
+    assert QuadraticSystem.from_dict(d).provenance == {} and QuadraticSystem.from_dict(d).frame is None
+    for bad, message in (
+        ([], "not a quadgait quadratic-system file"),
+        ({**d, "format": "other"}, "not a quadgait quadratic-system file"),
+        ({k: v for k, v in d.items() if k != "C2"}, "quadratic-system file lacks 'C2'"),
+        ({k: v for k, v in d.items() if k != "frame"}, "quadratic-system file lacks 'frame'"),
+    ):
+        with pytest.raises(ModelError) as err:
+            QuadraticSystem.from_dict(bad)
+        assert err.value.message.startswith(message)
+    with pytest.raises(ModelError) as err:
+        QuadraticSystem.load(tmp_path / "none.json")
+    assert str(tmp_path / "none.json") in err.value.message and "cannot read" in err.value.message
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(ModelError, match="cannot read quadratic-system file"):
+        QuadraticSystem.load(tmp_path / "bad.json")
