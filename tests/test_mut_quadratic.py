@@ -6,11 +6,12 @@ refusals."""
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
 
-from engine.errors import ModelError
+from engine.errors import ModelError, ParameterError
 from engine.models.quadratic import QuadraticSystem
 
 ZC, TS = 0.8, 0.005
@@ -144,3 +145,57 @@ def test_the_data_file_round_trips_every_field_and_refuses_what_is_not_one(tmp_p
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(ModelError, match="cannot read quadratic-system file"):
         QuadraticSystem.load(tmp_path / "bad.json")
+
+
+# ----------------------------------------------------------------------------- models.cart_table
+
+
+def test_the_cart_tables_matrices_are_eq_5_to_8_for_its_height_period_and_gravity():
+    from engine.models.cart_table import GRAVITY, CartTable
+
+    ct = CartTable(0.9, 0.01, gravity=9.7)
+    ts = 0.01
+    np.testing.assert_array_equal(ct.A, [[1.0, ts, ts * ts / 2], [0.0, 1.0, ts], [0.0, 0.0, 1.0]])
+    np.testing.assert_array_equal(ct.B, [[ts**3 / 6], [ts * ts / 2], [ts]])
+    np.testing.assert_array_equal(ct.C, [[1.0, 0.0, -0.9 / 9.7]])
+    np.testing.assert_array_equal(ct.A1, np.kron(np.eye(2), ct.A))
+    np.testing.assert_array_equal(ct.B1, np.kron(np.eye(2), ct.B))
+    np.testing.assert_array_equal(ct.C1, np.kron(np.eye(2), ct.C))
+    assert CartTable(0.9, 0.01).C[0, 2] == -0.9 / GRAVITY and GRAVITY == 9.81
+    for zc, ts, field in (
+        (0.0, 0.01, "com_height"),
+        (math.nan, 0.01, "com_height"),
+        (0.9, -0.01, "sampling_period"),
+        (0.9, math.inf, "sampling_period"),
+    ):
+        with pytest.raises(ParameterError) as e:
+            CartTable(zc, ts)
+        assert e.value.field == field and "must be positive" in e.value.message and field in e.value.message
+
+
+def test_the_cart_tables_states_are_the_recursion_of_eq_5_from_any_start():
+    """axis_states / simulate judged whole: the cumulative sums are z_k = A z_{k-1} + B u_k from any (x, x', x'')_0,
+    column by column, both axes of simulate independently."""
+    from engine.models.cart_table import CartTable
+
+    ct = CartTable(0.8, 0.005)
+    rng = np.random.default_rng(4)
+    u = rng.normal(size=(40, 2))
+    x0 = np.array([0.3, -0.2, 0.5, -1.0, 0.7, -0.4])
+    want, z = [], x0.copy()
+    for uk in u:
+        z = ct.A1 @ z + ct.B1 @ uk
+        want.append(z)
+    np.testing.assert_allclose(ct.simulate(u, x0), np.array(want), rtol=1e-12, atol=1e-12)
+    pos, vel, acc = ct.axis_states(u, (0.3, -0.2, 0.5))  # two columns: two independent sequences
+    for col in range(2):
+        z, rows = np.array([0.3, -0.2, 0.5]), []
+        for uk in u[:, col]:
+            z = ct.A @ z + ct.B[:, 0] * uk
+            rows.append(z)
+        np.testing.assert_allclose(
+            np.column_stack([pos[:, col], vel[:, col], acc[:, col]]), rows, rtol=1e-12, atol=1e-12
+        )
+    p, v, a = ct.axis_states(np.zeros(5))
+    assert p.shape == (5,) and not p.any() and not v.any() and not a.any()
+    np.testing.assert_array_equal(ct.rest_state(np.array([0.4, -0.1])), [0.4, 0, 0, -0.1, 0, 0])
