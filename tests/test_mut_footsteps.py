@@ -294,3 +294,40 @@ def test_a_swing_speed_bound_is_the_distance_between_a_foots_footsteps_over_the_
         t,
         dataclasses.replace(TALOS, envelope=dataclasses.replace(env, max_swing_speed=None)),
     )
+
+
+# ----------------------------------------------------------------------------- footsteps_from_json
+
+
+def test_footsteps_from_json_reads_a_list_or_an_object_and_refuses_naming_the_footstep_and_key():
+    from engine.planning.footsteps import footsteps_from_json
+
+    fs = [{"side": "right", "x": 1, "y": -0.1}, {"side": "left", "x": 1.0, "y": 0.1, "yaw": 0.25}]
+    want = [Footstep("right", 1.0, -0.1, 0.0), Footstep("left", 1.0, 0.1, 0.25)]
+    assert footsteps_from_json(fs) == want == footsteps_from_json({"footsteps": fs, "note": 1})
+    assert all(type(v) is float for f in footsteps_from_json(fs) for v in (f.x, f.y, f.yaw))
+    assert footsteps_from_json([]) == []
+    cases = [
+        ({"steps": fs}, "footsteps", None, "'footsteps' list"),
+        ("right", "footsteps", None, "a list of {side, x, y, yaw} objects"),
+        ([fs[0], 3], "footsteps[1]", 1, "footsteps[1] must be an object"),
+        ([fs[0], {"x": 0, "y": 0}], "footsteps[1].side", 1, "'left' or 'right', got None"),
+        ([{**fs[0], "side": "Left"}], "footsteps[0].side", 0, "got 'Left'"),
+        ([{"side": "left", "y": 0}], "footsteps[0].x", 0, "footsteps[0].x is missing"),
+        ([{"side": "left", "x": 0}], "footsteps[0].y", 0, "footsteps[0].y is missing"),
+        ([{"side": "left", "x": "a", "y": 0}], "footsteps[0].x", None, "footsteps[0].x must be a number, got 'a'"),
+        ([{"side": "left", "x": 0, "y": None}], "footsteps[0].y", None, "footsteps[0].y must be a number, got None"),
+        (
+            [{"side": "left", "x": 0, "y": 0, "yaw": "nan"}],
+            "footsteps[0].yaw",
+            None,
+            "footsteps[0].yaw must be finite, got nan",
+        ),
+    ]
+    for data, field, footstep, words in cases:
+        with pytest.raises(PlanError) as e:
+            footsteps_from_json(data)
+        assert (e.value.field, e.value.footstep) == (field, footstep) and words in e.value.message, (
+            data,
+            e.value.message,
+        )
