@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -232,6 +233,9 @@ def _options(v, where: str) -> dict:
     for k, x in v.items():
         if not isinstance(x, (bool, int, float, str, list)):
             raise ParameterError(f"{where}.{k} must be a number, a boolean, a string or a list", field=f"{where}.{k}")
+        # a spec file's NaN / Infinity (json.loads takes them) is no option value: refused here, not by canonical()
+        if any(isinstance(e, float) and not math.isfinite(e) for e in (x if isinstance(x, list) else [x])):
+            raise ParameterError(f"{where}.{k} must be finite, got {x!r}", field=f"{where}.{k}")
     return v
 
 
