@@ -855,3 +855,75 @@ def test_the_batch_commands_flags_and_its_run_on_the_executor_it_makes(tmp_path,
     with pytest.raises(ParameterError) as e:
         command.batch(p.parse_args([str(other), "--out", str(out)]), None)
     assert e.value.field == "spec" and made == [(None, None), "closed"]
+
+
+# ----------------------------------------------------------------------------- the spec's survivors, as classes
+
+
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ('{"walks": [{"walk": {"steps": 1}, "options": {"eps": NaN}}]}', "walks[0].options.eps"),
+        ('{"walks": [{"walk": {"steps": 1}, "options": {"w": [1.0, Infinity]}}]}', "walks[0].options.w"),
+        (
+            '{"generate": {"count": 1}, "engines": ["online1"], "options": {"online1": {"eps": -Infinity}}}',
+            "options.online1.eps",
+        ),
+    ],
+)
+def test_a_non_finite_option_in_a_spec_file_is_refused_naming_it(tmp_path, text, field):
+    """json.loads takes NaN and Infinity: an option's value that is not finite is a ParameterError naming it (it was a
+    bare ValueError from canonical(), a traceback instead of the field)."""
+    (tmp_path / "s.json").write_text(text)
+    with pytest.raises(ParameterError) as e:
+        load_spec(tmp_path / "s.json")
+    assert e.value.field == field and "must be finite" in e.value.message
+
+
+def test_the_spec_refusals_name_what_they_refuse_in_its_own_spelling():
+    for spec, field, words in (
+        ({"walks": []}, "walks", ["walks", "non-empty list"]),
+        ({"generate": {"seed": 1}}, "generate.count", ["generate.count", "missing"]),
+        ({"generate": {"count": 1}, "engines": ["x"]}, "engines[0]", ["known: cart_table, offline, online1, online2"]),
+        (
+            {"generate": {"count": 1, "families": [{"name": "f", "steps": [2.5, 3]}]}},
+            "generate.families[0].steps",
+            ["an integer", "2.5"],
+        ),
+        (
+            {"generate": {"count": 1, "families": [{"name": "f", "steps": [1, 0]}]}},
+            "generate.families[0].steps",
+            ["at least 1", "got 0"],
+        ),
+    ):
+        e = refused(spec)
+        assert e.field == field and all(w in e.message for w in words), (spec, e.message)
+
+
+def test_a_listed_walk_is_planned_with_its_engines_own_envelope_timing_and_period():
+    """The body's engine reaches make_plan / plan_walk: a robot whose cart_table envelope is narrower refuses the
+    cart_table walk (an error row naming the engine) and plans the same walk for online1; a footstep body's timing
+    and period are its own."""
+    import dataclasses
+
+    from engine.robots.params import EngineEnvelope
+
+    env = dataclasses.replace(TALOS.envelope, engines=(EngineEnvelope("cart_table", min_single_support=0.9),))
+    robot = dataclasses.replace(TALOS, envelope=env)
+    footsteps = [
+        {"side": "right", "x": 0.0, "y": -0.1},
+        {"side": "left", "x": 0.0, "y": 0.1},
+        {"side": "right", "x": 0.1, "y": -0.1},
+    ]
+    walks = [
+        {"walk": {"steps": 2}, "engine": "cart_table"},
+        {"walk": {"steps": 2}, "engine": "online1"},
+        {"footsteps": footsteps, "engine": "cart_table"},
+        {"footsteps": footsteps, "engine": "online2", "timing": {"double_support": 0.15}, "sampling_period": 0.01},
+    ]
+    got = tasks(parse_spec({"walks": walks}), robot)
+    for t in (got[0], got[2]):
+        assert t.plan is None and t.error[0] == "EnvelopeError" and "cart_table" in t.error[1]
+    assert got[1].error is None and got[1].plan == plan_walk(robot, 2)
+    want = make_plan(footsteps_from_json(footsteps), robot, Timing(double_support=0.15), 0.01, engine="online2")
+    assert got[3].plan == want and got[3].plan.sampling_period == 0.01 and got[3].plan.timing.double_support == 0.15
