@@ -103,6 +103,8 @@ def _plans():
         ),
         ("one step", plan_walk(TALOS, 1, 0.1, sampling_period=0.005, timing=Timing(0.7, 0.15, 0.5, 0.9)), hrp),
         ("no step", FootstepPlan(plan_walk(TALOS, 2).footsteps[:2], Timing(0.8, 0.2, 1.0, 1.3), 0.01), TALOS),
+        # the coarsest grid: phases of a few samples (the final move over one sample of its five)
+        ("coarse", plan_walk(TALOS, 2, 0.1, sampling_period=0.05, timing=Timing(0.6, 0.1, 0.2, 0.2)), TALOS),
     ]
 
 
