@@ -1,0 +1,147 @@
+"""engine.streaming's replan and continue_walk judged whole (docs/results.md "tests", session 9, mut9a), on a stand-in
+stepper that follows its reference exactly (no engine runs: the session's bookkeeping is what is judged): each
+refusal's field, footstep and the samples and counts its message names, the session unchanged by a refusal, and an
+accepted replan's samples, plan, stepper rewind and record; continue_walk is plan_walk's centre-line rule."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from engine.engines.base import Stepper
+from engine.errors import PlanError
+from engine.planning.footsteps import plan_walk
+from engine.robots.params import TALOS
+from engine.streaming import OnlineSession, continue_walk
+
+
+class Follower(Stepper):
+    horizon = 3
+    frame_kind = None
+
+    def __init__(self) -> None:
+        self.rewinds = 0
+
+    def reset(self, c0):
+        pass
+
+    def rewind(self):
+        self.rewinds += 1
+
+    def step(self, window, frame=None):
+        p = np.asarray(window[0], dtype=float)
+        return np.zeros(2), np.array([p[0], 0, 0, p[1], 0, 0]), p
+
+
+def session(k: int):
+    s = OnlineSession(plan_walk(TALOS, 4, 0.15), TALOS, Follower())
+    s.next_chunk(k)
+    return s
+
+
+def test_a_replan_that_moves_a_walked_foot_is_refused_naming_it_and_the_session_is_unchanged():
+    s = session(640)  # t = 3.2 s: footstep 3 in its swing (2.6-3.4 s)
+    locked = s.locked_footsteps()
+    fs = list(s.plan.footsteps)
+    ft = s.timeline.footstep_timing[locked - 1]
+    assert round(ft.lift_off / 0.005) < s.k <= round(ft.touch_down / 0.005)  # the last locked foot is in the air
+    plan, timeline = s.plan, s.timeline
+    for i, state in ((0, "on the ground"), (locked - 1, "in the air")):
+        for moved in (
+            dataclasses.replace(fs[i], y=fs[i].y + 1e-6),
+            dataclasses.replace(fs[i], side="left" if fs[i].side == "right" else "right"),
+        ):
+            bad = [*fs[:i], moved, *fs[i + 1 :]]
+            with pytest.raises(PlanError) as e:
+                s.replan(bad)
+            err = e.value
+            assert (err.field, err.footstep) == (f"footsteps[{i}]", i)
+            assert (
+                err.message
+                == f"footsteps[{i}] would move a foot already {state} (footsteps 0..{locked - 1} are fixed at sample {s.k})"
+            )
+    with pytest.raises(PlanError) as e:
+        s.replan(fs[: locked - 1])
+    assert (e.value.field, e.value.footstep) == ("footsteps", locked - 1)
+    assert (
+        e.value.message
+        == f"the replan has {locked - 1} footsteps but the first {locked} are already walked or in the air"
+    )
+    assert s.plan is plan and s.timeline is timeline and s.replans == [] and s.stepper.rewinds == 0
+    # within the tolerance, and a full turn, are the same footstep
+    same = [*fs[:locked]]
+    same[0] = dataclasses.replace(same[0], x=same[0].x + 1e-10, yaw=same[0].yaw + 2 * np.pi)
+    assert s.replan([*same, *fs[locked:]]) == s.k
+
+
+def test_an_accepted_replan_keeps_the_samples_walked_and_goes_on_from_the_next():
+    s = session(600)
+    k, locked = s.k, s.locked_footsteps()
+    before = [a.copy() for a in s.outputs()]
+    fs = list(s.plan.footsteps)
+    new = [
+        *fs[:locked],
+        *[dataclasses.replace(f, x=f.x + 0.03) for f in fs[locked:]],
+    ]
+    assert s.replan(new) == k and s.replans == [k] and s.stepper.rewinds == 1
+    assert s.plan.footsteps == tuple(new) and s.timeline.plan is s.plan and s.n_samples == s.timeline.n_samples
+    for got, want in zip(s.outputs(), before):
+        np.testing.assert_array_equal(got, want)
+    while not s.done:
+        s.next_chunk(500)
+    _, x1, p = s.outputs()
+    np.testing.assert_array_equal(p[k:], s.timeline.zmp_reference[k:])  # the follower walks the new reference
+    np.testing.assert_array_equal(x1[:k], before[1])
+
+
+def test_a_replan_that_ends_before_the_current_sample_or_rewrites_the_walked_reference_is_refused():
+    s = session(1700)  # past the last step's lift-off: every footstep locked, the closing phase under way
+    fs = list(s.plan.footsteps)
+    assert s.locked_footsteps() == len(fs)
+    longer = continue_walk(TALOS, fs, len(fs), 2, 0.15)
+    with pytest.raises(PlanError) as e:
+        s.replan(longer)
+    assert e.value.field == "footsteps" and e.value.footstep is None
+    assert (
+        "the replan changes the ZMP reference from sample " in e.value.message
+        and f"the current sample is {s.k}" in e.value.message
+    )
+    first = int(e.value.message.split("from sample ")[1].split(" ")[0])
+    assert 0 < first < s.k
+    # a long double support, a short final one: cut back to the locked footsteps the walk would end in the past
+    from engine.planning.footsteps import Timing
+
+    t = Timing(0.8, 1.0, 1.6, 0.2)
+    s2 = OnlineSession(plan_walk(TALOS, 4, 0.15, timing=t), TALOS, Follower())
+    s2.next_chunk(940)  # t = 4.7 s: footstep 3 landed at 4.2 s, footstep 4 lifts off at 5.2 s
+    assert s2.locked_footsteps() == 4
+    with pytest.raises(PlanError) as e:
+        s2.replan(s2.plan.footsteps[:4])
+    n = round((4.2 + 0.2) / 0.005) + 1
+    assert (
+        e.value.field == "footsteps"
+        and e.value.message == f"the new plan ends at sample {n - 1}, before the current sample 940"
+    )
+
+
+def test_continue_walk_is_the_walk_commands_centre_line_from_the_last_two_footsteps():
+    for kw in (
+        dict(stride=0.15),
+        dict(stride=0.1, turn=0.2),
+        dict(stride=0.0, lateral=0.05),
+        dict(stride=-0.1, turn=-0.1, width=0.25),
+    ):
+        plan = plan_walk(TALOS, 5, **kw)
+        assert continue_walk(TALOS, plan.footsteps, 2, 5, **kw) == list(plan.footsteps)
+        moved = plan.moved(0.4, -1.1, 2.0)
+        got = continue_walk(TALOS, moved.footsteps, 2, 5, **kw)
+        for a, b in zip(got, moved.footsteps):
+            assert a.side == b.side and abs(a.x - b.x) < 1e-12 and abs(a.y - b.y) < 1e-12 and abs(a.yaw - b.yaw) < 1e-12
+    # from later footsteps: the locked ones kept as they are, the first new step by the other foot
+    plan = plan_walk(TALOS, 4, 0.15)
+    got = continue_walk(TALOS, plan.footsteps, 4, 2, 0.1)
+    assert got[:4] == list(plan.footsteps[:4]) and got[4].side != got[3].side and len(got) == 6
+    with pytest.raises(PlanError):
+        continue_walk(TALOS, plan.footsteps, 4, 0, 0.1)
