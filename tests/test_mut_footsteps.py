@@ -11,7 +11,7 @@ import math
 import pytest
 
 from engine.errors import PlanError
-from engine.planning.footsteps import Footstep, FootstepPlan, Timing, validate_plan
+from engine.planning.footsteps import Footstep, FootstepPlan, Timing, plan_walk, validate_plan
 from engine.robots.params import TALOS, Envelope
 
 WIDE = dataclasses.replace(
@@ -331,3 +331,104 @@ def test_footsteps_from_json_reads_a_list_or_an_object_and_refuses_naming_the_fo
             data,
             e.value.message,
         )
+
+
+# ----------------------------------------------------------------------------- plan_walk / walk_centre_line
+
+
+def _centre_line(steps, stride, width, turn, lateral, start):
+    """The walk command's footsteps by its docstring's rule (no widening)."""
+    x, y, h = start
+    first = "left" if (lateral > 0.0 or (lateral == 0.0 and turn > 0.0)) else "right"
+    other = "right" if first == "left" else "left"
+
+    def foot(side, cx, cy, hd):
+        s = 1.0 if side == "left" else -1.0
+        return Footstep(side, cx - s * width / 2 * math.sin(hd), cy + s * width / 2 * math.cos(hd), hd)
+
+    out, side = [foot(first, x, y, h), foot(other, x, y, h)], first
+    for j in range(steps):
+        if j < steps - 1 or steps == 1:  # the last step of a longer walk closes the feet on the same centre point
+            leads_lat = lateral != 0.0 and (lateral > 0.0) == (side == "left")
+            leads_turn = turn != 0.0 and (turn > 0.0) == (side == "left")
+            lat, rot = (lateral if leads_lat else 0.0), (turn if leads_turn else 0.0)
+            hm = h + rot / 2
+            x, y, h = (
+                x + stride * math.cos(hm) - lat * math.sin(hm),
+                y + stride * math.sin(hm) + lat * math.cos(hm),
+                h + rot,
+            )
+        out.append(foot(side, x, y, h))
+        side = "left" if side == "right" else "right"
+    return out
+
+
+@pytest.mark.parametrize(
+    "steps, stride, width, turn, lateral",
+    [
+        (1, 0.2, 0.25, 0.0, 0.0),
+        (4, 0.15, 0.3, 0.0, 0.05),
+        (5, 0.1, 0.3, -0.15, 0.0),
+        (6, -0.1, 0.28, 0.1, -0.04),
+        (3, 0.0, 0.3, 0.2, 0.0),
+    ],
+)
+def test_a_walk_command_follows_its_centre_line_and_moves_with_its_start(steps, stride, width, turn, lateral):
+    """plan_walk / walk_centre_line judged whole (feet wide enough that no step is widened): every footstep is the
+    centre-line rule's, the leading foot on the side of the sideways move and turn; started elsewhere, the plan is
+    the same plan moved and turned."""
+    start = (0.7, -1.3, 2.4)
+    roomy = dataclasses.replace(WIDE, limits=dataclasses.replace(LIM, max_lateral=0.4))
+    got = plan_walk(roomy, steps, stride, width, turn, lateral, Timing(0.8, 0.2, 1.0, 1.0), 0.01, start)
+    want = _centre_line(steps, stride, width, turn, lateral, start)
+    assert [f.side for f in got.footsteps] == [f.side for f in want]
+    for a, b in zip(got.footsteps, want):
+        assert abs(a.x - b.x) < 1e-12 and abs(a.y - b.y) < 1e-12 and abs(a.yaw - b.yaw) < 1e-12
+    at0 = plan_walk(roomy, steps, stride, width, turn, lateral, Timing(0.8, 0.2, 1.0, 1.0), 0.01)
+    for a, b in zip(got.footsteps, at0.moved(0.7, -1.3, 2.4).footsteps):
+        assert a.side == b.side and abs(a.x - b.x) < 1e-12 and abs(a.y - b.y) < 1e-12 and abs(a.yaw - b.yaw) < 1e-12
+    assert (got.timing, got.sampling_period) == (Timing(0.8, 0.2, 1.0, 1.0), 0.01)
+    assert plan_walk(WIDE, 2).footsteps == plan_walk(WIDE, 2, width=WIDE.foot_spacing).footsteps  # default width
+
+
+def test_a_leading_foot_that_would_swing_into_the_other_is_placed_wider_just_enough():
+    from engine.planning.feasibility import swing_gap
+
+    plan = plan_walk(TALOS, 6, 0.0, turn=0.3)  # turning in place: the toe opens, the heel swings in
+    want = _centre_line(6, 0.0, TALOS.foot_spacing, 0.3, 0.0, (0.0, 0.0, 0.0))
+    fs = plan.footsteps
+    widened = 0
+    for j in range(2, len(fs)):
+        a, b = fs[j], want[j]
+        s = 1.0 if a.side == "left" else -1.0
+        n = (-s * math.sin(b.yaw), s * math.cos(b.yaw))  # outwards across the heading
+        d = (a.x - b.x) * n[0] + (a.y - b.y) * n[1]
+        assert abs((a.x - b.x) - d * n[0]) < 1e-12 and abs((a.y - b.y) - d * n[1]) < 1e-12 and a.yaw == b.yaw
+        row = lambda f: (f.x, f.y, f.yaw, 1.0 if f.side == "left" else -1.0)  # noqa: E731
+        assert swing_gap(row(fs[j - 2]), row(a), row(fs[j - 1]), TALOS) > 0.0
+        if d > 1e-12:
+            widened += 1
+            assert d < 0.02
+    assert widened >= 1
+
+
+@pytest.mark.parametrize(
+    "kw, field",
+    [
+        (dict(steps=0), "walk.steps"),
+        (dict(steps=True), "walk.steps"),
+        (dict(steps=2.0), "walk.steps"),
+        (dict(steps=201), "walk.steps"),
+        (dict(steps=2, stride=math.nan), "walk.stride"),
+        (dict(steps=2, turn=math.inf), "walk.turn"),
+        (dict(steps=2, lateral="x"), "walk.lateral"),
+        (dict(steps=2, width=0.0), "walk.width"),
+        (dict(steps=2, width=math.nan), "walk.width"),
+        (dict(steps=2, start=(0.0, math.nan, 0.0)), "walk.start"),
+    ],
+)
+def test_a_bad_walk_command_is_refused_naming_its_field(kw, field):
+    with pytest.raises(PlanError) as e:
+        plan_walk(WIDE, **kw)
+    assert e.value.field == field
+    assert plan_walk(WIDE, 200, 0.0, timing=Timing(0.6, 0.1, 1.0, 1.0), sampling_period=0.05).n_steps == 200
