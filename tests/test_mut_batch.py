@@ -927,3 +927,44 @@ def test_a_listed_walk_is_planned_with_its_engines_own_envelope_timing_and_perio
     assert got[1].error is None and got[1].plan == plan_walk(robot, 2)
     want = make_plan(footsteps_from_json(footsteps), robot, Timing(double_support=0.15), 0.01, engine="online2")
     assert got[3].plan == want and got[3].plan.sampling_period == 0.01 and got[3].plan.timing.double_support == 0.15
+
+
+# ----------------------------------------------------------------------------- dataset: the array columns
+
+
+def test_array_columns_hold_each_rows_array_exactly_and_null_rows_as_null():
+    """_matrix_column / rows_table judged whole against pyarrow's own list building: (N,), (N, 3), (N, 2) and
+    (N, nq) arrays of different lengths and widths per row, rows without the part (null), an all-null column."""
+    import numpy as np
+
+    from engine.batch.dataset import ARRAY_COLUMNS, SCHEMA, array, rows_table
+
+    rng = np.random.default_rng(8)
+    rows = []
+    for i, n in enumerate((5, 0, 3, 7)):
+        rows.append(
+            {
+                "row": i,
+                "engine": "cart_table",
+                "t": rng.normal(size=n),
+                "com": rng.normal(size=(n, 3)),
+                "zmp_reference": rng.normal(size=(n, 2)),
+                "zmp": None if i == 2 else rng.normal(size=(n, 2)),
+                "zmp_multibody": None,
+                "jerk": rng.normal(size=(n, 2)),
+                "joint_q": None if i == 1 else rng.normal(size=(n, 4 + i)),
+            }
+        )
+    t = rows_table(rows)
+    assert t.schema == SCHEMA and t.num_rows == 4
+    for c in ARRAY_COLUMNS:
+        want = [None if r.get(c) is None else r[c].tolist() for r in rows]
+        assert t.column(c).to_pylist() == want, c
+        for i, r in enumerate(rows):
+            got = array(t, c, i)
+            if r.get(c) is None:
+                assert got is None
+            else:
+                np.testing.assert_array_equal(got, r[c])
+    assert t.column("zmp_multibody").null_count == 4 and t.column("zmp").null_count == 1
+    assert t.column("row").to_pylist() == [0, 1, 2, 3] and t.column("verdict").null_count == 4  # a key not given: null
