@@ -287,3 +287,45 @@ def test_a_promoted_version_removed_by_hand_hands_over_to_the_one_before(store):
     (store.root / "bot" / "v2.json").unlink()
     assert store.active("bot", TS, ZC).info.version == "v1"
     assert store.rollback("bot") is None  # the undone version is gone: nothing to say what is active
+
+
+def test_a_promotion_needs_a_strictly_better_known_score_and_says_which_versions_it_compared(store):
+    """promote's refusals judged whole: an equal score, an unknown one (no figures) on either side, each refused with
+    robot, candidate and active version and both scores; a key with no active model takes any version (previous
+    None in its history)."""
+    from engine.errors import PromotionRefusedError
+
+    store.write(system(1), report(0.5))  # v1, the first: active
+    store.write(system(2), report(0.5))  # v2, the same score
+    store.write(system(3), {"robot": "bot"})  # v3, no figures
+    for version, score in (("v2", 0.5), ("v3", None)):
+        with pytest.raises(PromotionRefusedError) as e:
+            store.promote("bot", version)
+        ev = e.value.evidence()
+        assert (
+            ev["robot"],
+            ev["version"],
+            ev["active"],
+            ev["held_out_ratio_rms"],
+            ev["active_held_out_ratio_rms"],
+        ) == (
+            "bot",
+            version,
+            "v1",
+            score,
+            0.5,
+        )
+    store.promote("bot", "v3", force=True)  # now the active one has no score: nothing beats it unforced
+    with pytest.raises(PromotionRefusedError) as e:
+        store.promote("bot", "v2")
+    assert (e.value.score, e.value.active_score, e.value.active) == (0.5, None, "v3")
+    # another class, nothing active for its key: promoted at once, previous None
+    store.write(system(4, feet=False), report(0.4, feet=False), promote_first=False)
+    assert store.promote("bot", "v4").version == "v4"
+    assert store.history("bot")[-1] | {"at": 0} == {
+        "version": "v4",
+        "previous": None,
+        "forced": False,
+        "reason": "promote",
+        "at": 0,
+    }
