@@ -4,6 +4,7 @@ process sends the exception itself)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import pickle
 
@@ -162,3 +163,63 @@ def test_a_divergence_names_engine_model_sample_and_how_far_or_that_the_state_is
     }
     assert type(e.sample) is int and type(e.bound) is float
     roundtrip(e)
+
+
+# ----------------------------------------------------------------------------- engines.divergence
+
+
+@pytest.mark.parametrize(
+    "where, what, value",
+    [
+        ("zmp", "far", 0.1 + 1e-9),
+        ("zmp", "nan", None),
+        ("zmp", "inf", None),
+        ("u", "nan", None),
+        ("u", "inf", None),
+        ("x1", "nan", None),
+        ("x1", "inf", None),
+    ],
+)
+def test_check_output_stops_at_the_first_sample_out_of_bound_or_not_finite(where, what, value):
+    """check_output judged whole: |p - p_ref| at exactly the bound passes, just past it is the error at its sample
+    (k0 on), and a non-finite jerk, state or ZMP is the error with no value; the earliest bad sample is named, and
+    an earlier one out of bound wins over a later non-finite one."""
+    import numpy as np
+
+    from engine.engines.divergence import ZMP_BOUND, check_output
+
+    n = 30
+    u, x1, zmp, ref = np.zeros((n, 2)), np.zeros((n, 6)), np.zeros((n, 2)), np.zeros((n, 2))
+    zmp[:, 0] = ref[:, 0] = np.linspace(0, 1, n)
+    zmp[5, 1] = ZMP_BOUND  # at the bound: in
+    check_output("e", u, x1, zmp, ref, "m", k0=3)
+    arr = {"u": u, "x1": x1, "zmp": zmp}[where]
+    if what == "far":
+        zmp[17, 1] = ref[17, 1] + value
+    else:
+        arr[17, -1] = np.nan if what == "nan" else np.inf
+    with pytest.raises(E.DivergenceError) as e:
+        check_output("online9", u, x1, zmp, ref, "of bot", k0=100)
+    err = e.value
+    assert (err.engine, err.model, err.sample, err.bound) == ("online9", "of bot", 117, ZMP_BOUND)
+    assert err.value == (pytest.approx(value, rel=1e-9) if value is not None else None)
+    zmp[9, 0] += 0.2  # an earlier sample out of bound: that one is named
+    with pytest.raises(E.DivergenceError) as e:
+        check_output("online9", u, x1, zmp, ref, "of bot")
+    assert e.value.sample == 9 and e.value.value == pytest.approx(0.2)
+
+
+def test_a_model_is_described_by_robot_class_and_version_when_known():
+    from engine.engines.divergence import describe_model
+    from engine.models.store import ModelStore
+    from engine.robots.params import TALOS
+
+    stored = ModelStore(None).require("talos", 0.005, TALOS.com_height, "paper")
+    assert describe_model(None) == "none (the cart-table alone)"
+    assert describe_model(stored.model) == "of talos, class paper"
+    assert (
+        describe_model(stored.model, stored.info.to_json()) == f"of talos, class paper, version {stored.info.version}"
+    )
+    assert describe_model(stored.model, {"robot": "bot"}) == "of bot, class paper"
+    bare = dataclasses.replace(stored.model, provenance={})
+    assert describe_model(bare) == "of ?, class paper"
