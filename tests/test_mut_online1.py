@@ -130,3 +130,15 @@ def test_block_steps_are_the_steps_one_by_one_on_a_short_turning_walk(cls):
         assert s.stepper.relinearisations == ref.stepper.relinearisations
         a, b = s.stepper, ref.stepper
         assert a._k == b._k and np.abs(a._x2u - b._x2u).max() < 1e-12 and np.abs(a._x2s_now - b._x2s_now).max() < 1e-15
+    # the batch (_Batch: blocks solved as a fixed point, cut by the linearisation test; with linearisations this
+    # frequent, segments shorter than SHORT hand the rest to the stepper) gives the same samples
+    stored = ModelStore(None).require("talos", plan.sampling_period, TALOS.com_height, cls)
+    for opts in (options, {"eps": 1.0, "eps_heading": 0.05}):
+        walked = ref if opts is options else _walk(cls, opts, 300, False, plan)
+        out = Online1Engine().solve(
+            build_timeline(plan, TALOS), TALOS, options_from_dict(Online1Options, opts), model=stored.model
+        )
+        u0, x10, p0 = walked.outputs()
+        assert np.abs(out.x1[:, [0, 3]] - x10[:, [0, 3]]).max() < 1e-9 and np.abs(out.zmp - p0).max() < 1e-9
+        assert np.abs(out.u - u0).max() < 1e-6 * max(1.0, np.abs(u0).max())
+        assert out.info["relinearisations"] == walked.stepper.relinearisations
