@@ -133,3 +133,57 @@ def test_the_parts_come_after_the_engines_pattern_each_as_asked(monkeypatch, tal
         p = gen.generate(plan, talos, "cart_table", include=include, cache_dir="c", on_pattern=seen.append)
         assert calls == want, include
         assert seen == ([p] if include else [])  # the engine's pattern, shown before the parts (none: not called)
+
+
+# ----------------------------------------------------------------------------- engines.base / quadratic_base.check_model
+
+
+def test_an_engine_takes_its_options_as_dataclass_dict_none_or_its_parents_and_its_model_checked():
+    from engine.engines import ENGINES, get_engine
+    from engine.engines.cart_table import CartTableEngine, PreviewOptions
+    from engine.engines.online1 import Online1Options
+    from engine.errors import ModelError, UnknownEngineError
+
+    on1 = get_engine("online1")
+    assert on1.make_options(None) == Online1Options() == on1.make_options({})
+    assert on1.make_options({"eps": 1.5}) == Online1Options(eps=1.5)
+    mine = Online1Options(eps=0.7)
+    assert on1.make_options(mine) is mine
+    parent = PreviewOptions(qe=2.0, r=1e-5, preview_horizon=1.2)
+    got = on1.make_options(parent)  # the preview's own: the others at their defaults
+    assert (
+        type(got) is Online1Options
+        and (got.qe, got.r, got.preview_horizon) == (2.0, 1e-5, 1.2)
+        and got.eps == Online1Options().eps
+    )
+    with pytest.raises(ParameterError) as e:
+        get_engine("cart_table").make_options(mine)
+    assert (
+        e.value.field == "options" and e.value.message == "engine cart_table takes CartTableOptions, not Online1Options"
+    )
+    assert isinstance(get_engine("cart_table"), CartTableEngine) and not get_engine("cart_table").needs_model
+    assert [n for n, eng in ENGINES.items() if eng.online] == ["cart_table", "online1", "online2"]
+    assert get_engine("offline").description and not get_engine("offline").online
+    with pytest.raises(ParameterError) as e:
+        get_engine("offline").stepper(TALOS, 0.005)
+    assert e.value.field == "engine" and "engine offline is not on-line" in e.value.message
+    with pytest.raises(UnknownEngineError) as e:
+        get_engine("teleport")
+    assert e.value.known == list(ENGINES)
+    # the model: needed, of the plan's Ts and the robot's CoM height (to 1 mm)
+    stored = ModelStore(None).require("talos", 0.005, TALOS.com_height)
+    assert on1.checked_model(stored.model, TALOS, 0.005) is stored.model
+    assert get_engine("cart_table").checked_model(stored.model, TALOS, 0.005) is None
+    assert on1.checked_model(stored.model, dataclasses.replace(TALOS, com_height=TALOS.com_height + 0.0009), 0.005)
+    for robot, ts in ((TALOS, 0.01), (dataclasses.replace(TALOS, com_height=TALOS.com_height + 0.002), 0.005)):
+        with pytest.raises(ModelError) as e:
+            on1.checked_model(stored.model, robot, ts)
+        assert (
+            e.value.field == "sampling_period"
+            and f"not Ts = {ts:g} s and zc = {robot.com_height:g} m" in e.value.message
+        )
+    with pytest.raises(ModelError) as e:
+        on1.stepper(TALOS, 0.005)
+    assert (
+        e.value.field == "engine" and "engine online1 needs the robot's identified quadratic system" == e.value.message
+    )
