@@ -187,3 +187,49 @@ def test_an_engine_takes_its_options_as_dataclass_dict_none_or_its_parents_and_i
     assert (
         e.value.field == "engine" and "engine online1 needs the robot's identified quadratic system" == e.value.message
     )
+
+
+# ----------------------------------------------------------------------------- engines.cart_table
+
+
+@pytest.mark.parametrize("form", ["eq21", "kajita2003"])
+def test_the_cart_table_engines_pattern_is_the_cart_table_driven_by_its_jerk_and_its_stream(form):
+    """CartTableEngine judged whole on its defining equations: from the cart at rest at the first reference point,
+    X1_k = A1 X1_{k-1} + B1 u_k and p_k = C1 X1_k (eq. 7) at every sample, both forms; the ZMP follows the reference;
+    the stepper stepped over the plan gives the same samples; the two forms are different controllers."""
+    from engine.engines import get_engine
+    from engine.engines.cart_table import CartTableStepper, servo_gains
+    from engine.engines.options import options_from_dict
+    from engine.models.cart_table import CartTable
+    from engine.streaming import OnlineSession
+
+    plan = plan_walk(TALOS, 3, 0.15, turn=0.1, start=(0.5, -0.2, 0.4))
+    tl = build_timeline(plan, TALOS)
+    eng = get_engine("cart_table")
+    opts = options_from_dict(eng.options_type, {"form": form})
+    out = eng.solve(tl, TALOS, opts)
+    ct = CartTable(TALOS.com_height, plan.sampling_period)
+    ref = tl.zmp_reference
+    np.testing.assert_array_equal(out.u[0], [0.0, 0.0])
+    np.testing.assert_allclose(out.x1[0], [ref[0, 0], 0, 0, ref[0, 1], 0, 0], atol=1e-15)
+    pred = out.x1[:-1] @ ct.A1.T + out.u[1:] @ ct.B1.T
+    np.testing.assert_allclose(out.x1[1:], pred, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out.zmp, out.x1 @ ct.C1.T, rtol=0, atol=1e-9)
+    assert np.abs(out.zmp - ref).max() < 0.02 and out.info == {"form": form}
+    st = eng.stepper(TALOS, plan.sampling_period, {"form": form})
+    assert isinstance(st, CartTableStepper) and st.frame_kind is None
+    s = OnlineSession(plan, TALOS, st)
+    while not s.done:
+        s.next_chunk(333)
+    u, x1, p = s.outputs()
+    np.testing.assert_allclose(x1, out.x1, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(p, out.zmp, rtol=0, atol=1e-9)
+    other = eng.solve(
+        tl, TALOS, options_from_dict(eng.options_type, {"form": "kajita2003" if form == "eq21" else "eq21"})
+    )
+    assert np.abs(other.u - out.u).max() > 1e-3
+    if form == "kajita2003":
+        g = servo_gains(TALOS, plan.sampling_period, opts)
+        assert g.horizon == opts.horizon_samples(plan.sampling_period) and g.K.shape == (2, 8)
+        with pytest.raises(ValueError, match="needs the cart"):
+            CartTableStepper(g, servo=True)
