@@ -142,3 +142,42 @@ def test_block_steps_are_the_steps_one_by_one_on_a_short_turning_walk(cls):
         assert np.abs(out.x1[:, [0, 3]] - x10[:, [0, 3]]).max() < 1e-9 and np.abs(out.zmp - p0).max() < 1e-9
         assert np.abs(out.u - u0).max() < 1e-6 * max(1.0, np.abs(u0).max())
         assert out.info["relinearisations"] == walked.stepper.relinearisations
+
+
+def test_the_linearised_system_is_eq_19_20_and_the_tangents_coupling_its_derivative():
+    """linearised_system / coupling judged whole: A = diag(A1, A2), B = [B1; B2 (R(theta*)^T (x) X1*)],
+    C = [C1, R(theta*) C2] (eq. 16-20); with u*, G = d(B2 (u~ (x) X1~))/dX1 by finite differences of the second
+    block's input, A's lower-left G A1 and B's lower part + G B1."""
+    import math
+
+    from engine.engines.online1 import coupling, linearised_system
+    from engine.models.quadratic import kron_input
+
+    model = ModelStore(None).require("talos", 0.005, TALOS.com_height).model
+    ct = model.cart_table
+    rng = np.random.default_rng(6)
+    x1s, theta, us = rng.normal(size=6), 0.8, rng.normal(size=2)
+    c, s = math.cos(theta), math.sin(theta)
+    R = np.array([[c, -s], [s, c]])
+    A, B, C = linearised_system(model, x1s, theta)
+    n2 = model.n2
+    np.testing.assert_array_equal(A[:6, :6], ct.A1)
+    np.testing.assert_array_equal(A[6:, 6:], model.A2)
+    assert not A[:6, 6:].any() and not A[6:, :6].any()
+    np.testing.assert_array_equal(B[:6], ct.B1)
+    want_b2 = np.column_stack([model.B2 @ np.kron(R.T[:, m], x1s) for m in range(2)])  # B2 (e_m~ (x) X1*)
+    np.testing.assert_allclose(B[6:], want_b2, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(C, np.hstack([ct.C1, R @ model.C2]), rtol=0, atol=1e-15)
+    # the tangent: G = d/dX1 of B2 (u~* (x) Rot (X1 - o)) (world X1, frame theta), by central differences
+    G = coupling(model, us, theta)
+    rot = np.kron(R.T, np.eye(3))
+    f = lambda x: model.B2 @ kron_input((R.T @ us)[None, :], (rot @ x)[None, :])[0]  # noqa: E731
+    x0, h = rng.normal(size=6), 1e-6
+    fd = np.column_stack([(f(x0 + h * e) - f(x0 - h * e)) / (2 * h) for e in np.eye(6)])
+    np.testing.assert_allclose(G, fd, rtol=1e-6, atol=1e-9)
+    At, Bt, Ct = linearised_system(model, x1s, theta, us)
+    np.testing.assert_allclose(At[6:, :6], G @ ct.A1, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(Bt[6:], want_b2 + G @ ct.B1, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(At[6:, 6:], model.A2)
+    np.testing.assert_array_equal(Ct, C)
+    assert At.shape == (6 + n2, 6 + n2) and Bt.shape == (6 + n2, 2)
