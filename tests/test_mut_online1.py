@@ -181,3 +181,24 @@ def test_the_linearised_system_is_eq_19_20_and_the_tangents_coupling_its_derivat
     np.testing.assert_array_equal(At[6:, 6:], model.A2)
     np.testing.assert_array_equal(Ct, C)
     assert At.shape == (6 + n2, 6 + n2) and Bt.shape == (6 + n2, 2)
+
+
+def test_a_chunk_that_starts_one_sample_before_a_turn_is_cut_at_the_turn():
+    """The block steps' heading test starts at the sample after the block's first: a chunk that begins one sample
+    before the walk frame turns gives the per-sample steps' samples (the block is cut at the turn)."""
+    plan = plan_walk(TALOS, 2, 0.1, turn=0.25, timing=Timing(0.6, 0.1, 0.5, 0.5))
+    options = {"eps": 2.0, "eps_heading": 0.01}
+    ref = _walk("feet_input", options, 50, True, plan)
+    heading = ref._frame.heading
+    turns = np.flatnonzero(np.abs(np.diff(heading)) > 0.01) + 1  # samples where the frame has turned
+    assert turns.size
+    first = int(turns[0])  # chunks ending at first - 1: the next block starts one sample before the turn
+    stored = ModelStore(None).require("talos", plan.sampling_period, TALOS.com_height, "feet_input")
+    st = make_stepper("online1", TALOS, plan.sampling_period, options, model=stored)
+    s = OnlineSession(plan, TALOS, st)
+    s.next_chunk(first - 1)
+    while not s.done:
+        s.next_chunk(400)
+    (_, x1, p), (_, x10, p0) = s.outputs(), ref.outputs()
+    assert np.abs(x1[:, [0, 3]] - x10[:, [0, 3]]).max() < 1e-9 and np.abs(p - p0).max() < 1e-9
+    assert s.stepper.relinearisations == ref.stepper.relinearisations
