@@ -199,3 +199,47 @@ def test_the_cart_tables_states_are_the_recursion_of_eq_5_from_any_start():
     p, v, a = ct.axis_states(np.zeros(5))
     assert p.shape == (5,) and not p.any() and not v.any() and not a.any()
     np.testing.assert_array_equal(ct.rest_state(np.array([0.4, -0.1])), [0.4, 0, 0, -0.1, 0, 0])
+
+
+# ----------------------------------------------------------------------------- control.bspline
+
+
+def test_the_local_basis_is_the_b_splines_recombined_and_its_states_are_its_responses():
+    """design_matrix / local_basis judged whole: the clamped cubic B-splines are a partition of unity, non-negative,
+    each on at most four knot intervals; the new basis W = B T with T unit lower triangular of bandwidth n; each state
+    matrix is what the dense recursion x_k = A x_{k-1} + b u_k gives for each column of W, and the recombined
+    columns' responses are zero after their joint support (local) while the last ones run to the end."""
+    from engine.control.bspline import design_matrix, local_basis
+    from engine.models.cart_table import CartTable
+
+    n, size = 240, 24
+    Bm = design_matrix(n, size).toarray()
+    assert Bm.shape == (n, size) and Bm.min() >= 0.0
+    np.testing.assert_allclose(Bm.sum(axis=1), 1.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(Bm[0], np.eye(size)[0], atol=1e-15)
+    np.testing.assert_allclose(Bm[-1], np.eye(size)[-1], atol=1e-15)
+    interval = (n - 1) / (size - 3)
+    for j in range(size):
+        nz = np.flatnonzero(Bm[:, j])
+        assert nz.size and nz[-1] - nz[0] <= 4 * interval + 1
+    ct = CartTable(0.8, 0.005)
+    A, b = ct.A, ct.B[:, 0]
+    lb = local_basis(n, size, A, b)
+    T = lb.change.toarray()
+    np.testing.assert_array_equal(np.diag(T), 1.0)
+    assert not np.triu(T, 1).any() and not np.tril(T, -4).any()  # bandwidth 3 below the diagonal
+    W = lb.inputs.toarray()
+    np.testing.assert_allclose(W, Bm @ T, rtol=0, atol=1e-12)
+    x = np.zeros((3, size))
+    dense = np.empty((n, 3, size))
+    for k in range(n):
+        x = A @ x + np.outer(b, W[k])
+        dense[k] = x
+    scale = np.abs(dense).max()
+    for i in range(3):
+        np.testing.assert_allclose(lb.states[i].toarray(), dense[:, i, :], rtol=0, atol=1e-9 * scale)
+    ends = [np.flatnonzero(np.abs(lb.states[0].toarray()[:, j]) > 0).max() for j in range(size)]
+    assert ends[0] < n // 2 and ends[-1] == n - 1  # the first ones local, the last ones to the end
+    with pytest.raises(ParameterError) as e:
+        design_matrix(n, 3)
+    assert e.value.field == "options.basis_size" and "at least 4 functions, got 3" in e.value.message
