@@ -243,3 +243,54 @@ def test_the_local_basis_is_the_b_splines_recombined_and_its_states_are_its_resp
     with pytest.raises(ParameterError) as e:
         design_matrix(n, 3)
     assert e.value.field == "options.basis_size" and "at least 4 functions, got 3" in e.value.message
+
+
+# ----------------------------------------------------------------------------- control.preview
+
+
+@pytest.mark.parametrize("horizon", [1, 17, 40])
+def test_the_preview_gains_are_eq_23_24_by_a_plain_loop_with_the_tail_summed(horizon):
+    """preview_gains judged whole: P solves the DARE, K = (R + B'PB)^-1 B'PA, f_i = (R + B'PB)^-1 B' (A_cl')^i C'Qe for
+    i < N_L, the last one with the tail sum over i >= N_L folded in ((I - A_cl')^-1 A_cl'^N_L C'Qe); weights as
+    scalars or matrices; cached and read-only; bad shapes, weights and horizons refused naming them."""
+    from engine.control.preview import preview_gains
+    from engine.models.cart_table import CartTable
+
+    ct = CartTable(0.8, 0.01)
+    A, B, C = ct.A1, ct.B1, ct.C1
+    Q, R = np.array([[2.0, 0.3], [0.3, 1.0]]), 1e-5
+    g = preview_gains(A, B, C, Q, R, horizon)
+    Rm = R * np.eye(2)
+    P = g.P
+    S = Rm + B.T @ P @ B
+    np.testing.assert_allclose(
+        A.T @ P @ A - A.T @ P @ B @ np.linalg.solve(S, B.T @ P @ A) + C.T @ Q @ C, P, rtol=1e-9, atol=1e-12
+    )
+    np.testing.assert_allclose(g.K, np.linalg.solve(S, B.T @ P @ A), rtol=1e-9, atol=1e-12)
+    Acl = (A - B @ g.K).T
+    want, M = [], C.T @ Q
+    for _ in range(horizon):
+        want.append(np.linalg.solve(S, B.T @ M))
+        M = Acl @ M
+    tail = np.linalg.solve(S, B.T @ np.linalg.solve(np.eye(6) - Acl, M))
+    want[-1] = want[-1] + tail
+    assert g.f.shape == (horizon, 2, 2) and g.horizon == horizon
+    np.testing.assert_allclose(g.f, np.array(want), rtol=1e-9, atol=1e-12 * np.abs(g.f).max())
+    np.testing.assert_allclose(g.closed_loop, A - B @ g.K, rtol=0, atol=1e-15)
+    assert g.riccati_residual() < 1e-9
+    assert preview_gains(A, B, C, Q, R, horizon) is g and not g.f.flags.writeable and not g.K.flags.writeable
+    same = preview_gains(A, B, C, Q, Rm, horizon)  # a scalar weight is that times the identity
+    np.testing.assert_array_equal(same.K, g.K)
+    for bad, field in (
+        (dict(horizon=0), "preview_horizon"),
+        (dict(horizon=2.0), "preview_horizon"),
+        (dict(R=-1.0), "R"),
+        (dict(Qe=np.eye(3)), "Qe"),
+        (dict(Qe=np.array([[1.0, 0], [0, np.nan]])), "Qe"),
+        (dict(B=B[:5]), "B"),
+        (dict(C=C[:, :5]), "C"),
+    ):
+        kw = dict(A=A, B=B, C=C, Qe=Q, R=R, horizon=horizon) | bad
+        with pytest.raises(ParameterError) as e:
+            preview_gains(kw["A"], kw["B"], kw["C"], kw["Qe"], kw["R"], kw["horizon"])
+        assert e.value.field == field
