@@ -294,3 +294,52 @@ def test_the_preview_gains_are_eq_23_24_by_a_plain_loop_with_the_tail_summed(hor
         with pytest.raises(ParameterError) as e:
             preview_gains(kw["A"], kw["B"], kw["C"], kw["Qe"], kw["R"], kw["horizon"])
         assert e.value.field == field
+
+
+def test_preview_tracking_is_eq_22_by_a_plain_loop_over_held_windows():
+    """feedforward / window_feedforward / track / PreviewController judged whole against eq. 22 written as a loop:
+    u_k = -K X_{k-1} + sum_i f_i p_ref_{k-1+i}, the window held at the reference's last row past its end;
+    X_k = A X_{k-1} + B u_k, p_k = C X_k; from any X_0; the direct and FFT correlations and the stepped form agree."""
+    from engine.control.preview import (
+        PreviewController,
+        feedforward,
+        gain_pairs,
+        preview_gains,
+        track,
+        window_feedforward,
+    )
+    from engine.models.cart_table import CartTable
+
+    ct = CartTable(0.8, 0.01)
+    g = preview_gains(ct.A1, ct.B1, ct.C1, 1.0, 1e-6, 30)
+    rng = np.random.default_rng(9)
+    n = 80
+    ref = np.cumsum(rng.normal(scale=0.01, size=(n, 2)), axis=0)
+    x0 = rng.normal(scale=0.01, size=6)
+    h = g.horizon
+    padded = np.vstack([ref, np.repeat(ref[-1:], h, axis=0)])
+    want_v = np.array([sum(g.f[i] @ padded[k + i] for i in range(h)) for k in range(n)])
+    np.testing.assert_allclose(feedforward(g, ref), want_v, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(window_feedforward(g.f, padded[: n + h - 1]), want_v, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        window_feedforward(g.f, padded[: n + h - 1], pairs=gain_pairs(g.f)), want_v, rtol=1e-10, atol=1e-12
+    )
+    assert [(a, b) for a, b, _ in gain_pairs(g.f)] == [(0, 0), (1, 1)]  # x and y decoupled
+    x, us, xs = x0.copy(), [], []
+    for k in range(n):
+        u = -g.K @ x + want_v[k]
+        x = g.A @ x + g.B @ u
+        us.append(u), xs.append(x)
+    t = track(g, ref, x0)
+    np.testing.assert_allclose(t.u, us, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(t.x, xs, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(t.p, np.array(xs) @ g.C.T, rtol=1e-9, atol=1e-12)
+    c = PreviewController(g)
+    with pytest.raises(RuntimeError, match="before reset"):
+        c.state
+    c.reset(x0)
+    for k in range(n):
+        u, xk, p = c.step(padded[k : k + h][: max(1, min(h, n - k))])  # windows shorter near the end: held
+        np.testing.assert_allclose(u, us[k], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(xk, xs[k], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(p, g.C @ xs[k], rtol=1e-9, atol=1e-12)
