@@ -794,3 +794,24 @@ def test_the_walk_command_walks_the_plan_of_its_flags_and_says_what_it_wrote(tmp
     with pytest.raises(ExportError):
         walk(parser.parse_args(["--out", str(tmp_path / "w.txt")]), store)
     assert calls == []  # refused before the walk
+
+
+def test_the_modal_recursions_outputs_are_c_times_its_states():
+    """Recursion.output judged whole: C x_1 .. C x_N from rest without forming the states, for systems with real
+    modes, complex pairs and both, against the plain loop; and simulate() is Recursion.run."""
+    from engine.control.lti import Recursion, simulate, simulate_loop
+
+    rng = np.random.default_rng(4)
+    systems = [
+        np.diag([0.9, 0.5, -0.3]),  # real modes
+        np.array([[0.9, 0.3, 0.0], [-0.3, 0.9, 0.0], [0.0, 0.0, 0.2]]),  # a pair and a real mode
+        np.array([[0.8, 0.4, 0, 0], [-0.4, 0.8, 0, 0], [0, 0, 0.5, 0.6], [0, 0, -0.6, 0.5]]),  # two pairs
+    ]
+    for F in systems:
+        n = F.shape[0]
+        G, C = rng.normal(size=(n, 2)), rng.normal(size=(3, n))
+        v = rng.normal(size=(50, 2))
+        want = simulate_loop(F, G, v, np.zeros(n)) @ C.T
+        np.testing.assert_allclose(Recursion(F, G).output(v, C), want, rtol=1e-10, atol=1e-12)
+        x0 = rng.normal(size=n)
+        np.testing.assert_allclose(simulate(F, G, v, x0), simulate_loop(F, G, v, x0), rtol=1e-10, atol=1e-12)
