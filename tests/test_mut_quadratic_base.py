@@ -85,3 +85,40 @@ def test_a_blocks_frame_rows_are_each_samples_local_sample():
         world.input(u, x), np.array([np.outer(uk, xk).ravel() for uk, xk in zip(u, x1)]), atol=1e-12
     )
     assert world.to_world(v) is v and world.rows(0, 5).world
+
+
+@pytest.mark.parametrize("kind", ["stance_foot", "zmp_reference"])
+def test_the_walk_frame_follows_its_definition_and_turns_vectors_and_states_as_local_sample(kind):
+    """walk_frame / _frame / WalkFrame judged whole: stance_foot's origin is the sole centre of the foot carrying the
+    robot (single support: the stance foot; double support: the one the ZMP moves to) and its heading that foot's
+    yaw; zmp_reference's is the reference and the feet's mean yaw; every row turns states and vectors as local_sample
+    does and back; a slice is the frame of those samples; an unknown kind is a ModelError naming it."""
+    from engine.errors import ModelError
+    from engine.geometry import mean_yaw
+    from engine.planning.timeline import DOUBLE, sole_center
+
+    plan = plan_walk(TALOS, 3, 0.15, turn=0.2, start=(0.4, -0.2, 0.7))
+    tl = build_timeline(plan, TALOS)
+    wf = walk_frame(tl, TALOS, kind)
+    n = tl.n_samples
+    fs = plan.footsteps
+    if kind == "stance_foot":
+        carrying = [tl.footstep_index[k] - (0 if tl.phase[k] == DOUBLE else 1) for k in range(n)]
+        np.testing.assert_allclose(wf.origin, [sole_center(fs[j], TALOS) for j in carrying], rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(wf.heading, [fs[j].yaw for j in carrying])
+    else:
+        np.testing.assert_array_equal(wf.origin, tl.zmp_reference)
+        np.testing.assert_allclose(wf.heading, mean_yaw(tl.feet["left"][:, 3], tl.feet["right"][:, 3]), atol=1e-15)
+    assert wf.feet_input is not None and wf.feet_input.shape == (n, 11)
+    rng = np.random.default_rng(7)
+    x1, u = rng.normal(size=(n, 6)), rng.normal(size=(n, 2))
+    local = [local_sample(u[k], x1[k], wf.origin[k], float(wf.heading[k])) for k in range(n)]
+    np.testing.assert_allclose(wf.to_local_state(x1), [xl for _, xl in local], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(wf.to_local_vector(u), [ul for ul, _ in local], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(wf.to_world_vector(wf.to_local_vector(u)), u, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(wf.turn_state(wf.turn_state(x1), inverse=True), x1, rtol=0, atol=1e-12)
+    part = wf[100:150]
+    np.testing.assert_array_equal(part.origin, wf.origin[100:150])
+    np.testing.assert_array_equal(part.feet_input, wf.feet_input[100:150])
+    with pytest.raises(ModelError, match="unknown walk frame 'pelvis'"):
+        walk_frame(tl, TALOS, "pelvis")
