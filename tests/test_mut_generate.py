@@ -233,3 +233,43 @@ def test_the_cart_table_engines_pattern_is_the_cart_table_driven_by_its_jerk_and
         assert g.horizon == opts.horizon_samples(plan.sampling_period) and g.K.shape == (2, 8)
         with pytest.raises(ValueError, match="needs the cart"):
             CartTableStepper(g, servo=True)
+
+
+# ----------------------------------------------------------------------------- engines.offline.gauss_newton
+
+
+def test_gauss_newton_reports_what_it_reached_and_stops_at_a_stationary_point_or_says_it_did_not():
+    """gauss_newton judged whole: every field of its report is what the returned z gives (cost |e(z)|^2, the model's
+    ZMP error RMS, iterations within the bound, the last change under the tolerance, the tolerance); the optimum is
+    stationary (J^T e small against J^T e at the start); progress is called once per iteration, rising, naming it;
+    and at the iteration bound it is a ConvergenceError with the iterations and the last change as evidence."""
+    from engine.engines.offline import OfflineOptions, OfflineProblem, gauss_newton
+    from engine.errors import ConvergenceError
+
+    plan = plan_walk(TALOS, 2, 0.15)
+    tl = build_timeline(plan, TALOS)
+    model = ModelStore(None).require("talos", 0.005, TALOS.com_height).model
+    opts = OfflineOptions()
+    prob = OfflineProblem.build(tl, TALOS, model, opts)
+    calls = []
+    z, rep = gauss_newton(prob, opts, lambda f, m: calls.append((f, m)))
+    e, p = prob.residuals(z)
+    assert rep["cost"] == pytest.approx(float(e @ e), rel=1e-12)
+    assert rep["zmp_error_rms_model"] == pytest.approx(
+        float(np.sqrt(np.mean(np.sum((p - prob.ref) ** 2, axis=1)))), rel=1e-12
+    )
+    assert (
+        rep["converged"] and 1 <= rep["iterations"] <= opts.max_iterations and rep["cg_iterations"] >= rep["iterations"]
+    )
+    assert rep["zmp_change_rms"] < opts.tolerance and rep["tolerance"] == opts.tolerance
+    assert len(calls) == rep["iterations"] and [f for f, _ in calls] == sorted(f for f, _ in calls)
+    assert all(0 < f <= 0.99 for f, _ in calls) and calls[0][1].startswith("iteration 1: cost ")
+    g = prob.vjp(z, e)
+    z0 = np.zeros_like(z)
+    g0 = prob.vjp(z0, prob.residuals(z0)[0])
+    assert np.linalg.norm(g) < 1e-3 * np.linalg.norm(g0)
+    with pytest.raises(ConvergenceError) as err:
+        gauss_newton(prob, OfflineOptions(tolerance=1e-9, max_iterations=1))
+    ev = err.value
+    assert ev.iterations == 1 and ev.residual > 1e-9
+    assert "did not converge in 1 iterations" in ev.message and "(tolerance 0.000 mm)" in ev.message
