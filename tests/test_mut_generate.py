@@ -273,3 +273,32 @@ def test_gauss_newton_reports_what_it_reached_and_stops_at_a_stationary_point_or
     ev = err.value
     assert ev.iterations == 1 and ev.residual > 1e-9
     assert "did not converge in 1 iterations" in ev.message and "(tolerance 0.000 mm)" in ev.message
+
+
+@pytest.mark.parametrize("name", ["offline", "online1", "online2"])
+@pytest.mark.parametrize("cls", ["feet_input", "paper"])
+def test_a_quadratic_engines_pattern_is_eq_9_driven_by_its_own_jerk(name, cls):
+    """Each quadratic engine's output is the quadratic system of eq. 9 simulated under the jerk it returns, from the
+    cart at rest at the first reference point: X1 by the cart-table, p = C1 X1 + R C2 X2 in the model's walk frame
+    (with its feet input) or the world; u_0 = 0."""
+    from engine.engines import get_engine
+    from engine.engines.base import options_from_dict
+    from engine.engines.quadratic_base import frame_of
+
+    plan = plan_walk(TALOS, 2, 0.15, turn=0.1, start=(0.3, 0.2, -0.4))
+    tl = build_timeline(plan, TALOS)
+    stored = ModelStore(None).require("talos", 0.005, TALOS.com_height, cls)
+    model = stored.model
+    eng = get_engine(name)
+    out = eng.solve(tl, TALOS, options_from_dict(eng.options_type, {}), model=model)
+    c0 = tl.zmp_reference[0]
+    np.testing.assert_array_equal(out.u[0], [0.0, 0.0])
+    x0 = np.array([c0[0], 0, 0, c0[1], 0, 0])
+    np.testing.assert_allclose(out.x1[0], x0, atol=1e-15)
+    frame = frame_of(model, tl, TALOS)
+    x1, _, p = model.simulate(out.u[1:], x0, None if frame is None else frame[1:])
+    np.testing.assert_allclose(out.x1[1:], x1, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out.zmp[1:], p, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out.zmp[0], c0, atol=1e-15)
+    if name == "offline":
+        assert out.info["samples"] == tl.n_samples and out.info["basis_size"] > 0 and out.info["converged"]
