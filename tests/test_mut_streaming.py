@@ -145,3 +145,62 @@ def test_continue_walk_is_the_walk_commands_centre_line_from_the_last_two_footst
     assert got[:4] == list(plan.footsteps[:4]) and got[4].side != got[3].side and len(got) == 6
     with pytest.raises(PlanError):
         continue_walk(TALOS, plan.footsteps, 4, 0, 0.1)
+
+
+def test_a_sessions_chunks_are_its_samples_in_order_with_every_field():
+    """next_chunk / chunks / _chunk / outputs / session_pattern judged whole: the chunks tile the samples 0 .. N-1
+    (sample 0 the rest at the first reference point), each field the session's (CoM at the robot's height), the
+    last one short; a size below 1 is refused; a caller's stop is a CancelledError; the finished session's pattern is
+    assemble's of its outputs, with the replans' samples."""
+    from engine.errors import CancelledError
+    from engine.generate import assemble
+    from engine.streaming import session_pattern
+
+    plan = plan_walk(TALOS, 2, 0.15, start=(0.5, 0.1, 0.3))
+    s = OnlineSession(plan, TALOS, Follower())
+    n = s.n_samples
+    assert (s.k, s.emitted, s.done) == (1, 0, False)
+    with pytest.raises(ValueError, match="positive"):
+        s.next_chunk(0)
+    with pytest.raises(ValueError):
+        session_pattern(s, "follower")
+    got = []
+    while not s.done:
+        got.append(s.next_chunk(128))
+    assert [c.k0 for c in got] == list(range(0, n, 128)) and got[-1].n == n - 128 * (len(got) - 1)
+    assert s.emitted == n and s.k == n and s.compute_seconds > 0
+    ref = s.timeline.zmp_reference
+    t = np.concatenate([c.t for c in got])
+    np.testing.assert_array_equal(t, s.timeline.t)
+    zmp = np.concatenate([c.zmp for c in got])
+    np.testing.assert_array_equal(zmp, ref)  # the follower's ZMP is the reference; sample 0 too (the rest)
+    np.testing.assert_array_equal(np.concatenate([c.zmp_reference for c in got]), ref)
+    com = np.concatenate([c.com for c in got])
+    np.testing.assert_array_equal(com[:, :2], ref)
+    np.testing.assert_array_equal(com[:, 2], TALOS.com_height)
+    np.testing.assert_array_equal(np.concatenate([c.jerk for c in got]), 0.0)
+    u, x1, p = s.outputs()
+    assert u.shape == (n, 2) and x1.shape == (n, 6) and p.shape == (n, 2)
+    got[0].zmp[0] = 99.0  # a chunk is a copy: the session's samples stay
+    assert s.outputs()[2][0, 0] != 99.0
+    pat = session_pattern(s, "follower", {"note": 1}, {"version": "x"})
+    want = assemble(s.timeline, TALOS, "follower", u, x1, p, {"note": 1}, s.compute_seconds, {"version": "x"})
+    assert pat.metrics == want.metrics and pat.model == {"version": "x"} and pat.engine == "follower"
+    # a stop asked for between chunks
+    s2 = OnlineSession(plan, TALOS, Follower())
+    asked = iter([False, False, True])
+    chunks = s2.chunks(100, should_stop=lambda: next(asked))
+    assert [c.k0 for c in (next(chunks), next(chunks))] == [0, 100]
+    with pytest.raises(CancelledError):
+        next(chunks)
+    # a replan's sample is in the pattern's metrics
+    s3 = OnlineSession(plan_walk(TALOS, 4, 0.15), TALOS, Follower())
+    s3.next_chunk(400)
+    fs = list(s3.plan.footsteps)
+    k = s3.replan(
+        [*fs[: s3.locked_footsteps()], *[dataclasses.replace(f, x=f.x + 0.02) for f in fs[s3.locked_footsteps() :]]]
+    )
+    while not s3.done:
+        s3.next_chunk(1000)
+    assert session_pattern(s3, "follower").metrics["replans"] == [k]
+    assert "replans" not in session_pattern(s, "follower").metrics
