@@ -968,3 +968,52 @@ def test_array_columns_hold_each_rows_array_exactly_and_null_rows_as_null():
                 np.testing.assert_array_equal(got, r[c])
     assert t.column("zmp_multibody").null_count == 4 and t.column("zmp").null_count == 1
     assert t.column("row").to_pylist() == [0, 1, 2, 3] and t.column("verdict").null_count == 4  # a key not given: null
+
+
+def test_staged_rows_are_compacted_per_engine_into_parts_in_row_order_and_listed(tmp_path):
+    """BatchDataset.stage / compact / done / files / recover judged whole: each row staged at once (a second time is
+    refused), an engine's part written when it has part_rows staged, parts of at most part_rows rows named by their
+    first and last row, in row order, per engine folder; done counts staged and compacted rows; files lists each part's
+    path, engine (an engine name with '=' in it too), rows and bytes; recover finds every row again."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from engine.batch.dataset import STAGING, BatchDataset, open_dataset
+
+    def row(i, engine):
+        return {"row": i, "walk": i, "engine": engine, "verdict": "supported", "t": np.arange(3) * 0.1}
+
+    d = BatchDataset(tmp_path / "d", part_rows=2)
+    for i, e in ((5, "online1"), (1, "a=b"), (3, "online1")):
+        d.stage(row(i, e))
+    assert d.done() == 3 and sorted(p.name for p in (d.root / "engine=online1").iterdir()) == [
+        "part-0000003-0000005.parquet"
+    ]
+    assert sorted(p.name for p in (d.root / STAGING).iterdir()) == ["row-0000001.arrow"]  # a=b has one: not yet
+    with pytest.raises(ValueError, match="row 3 is already in the data set"):
+        d.stage(row(3, "online1"))
+    with pytest.raises(ValueError, match="row 1 is already"):
+        d.stage(row(1, "a=b"))
+    for i in (7, 0, 9):
+        d.stage(row(i, "a=b"))  # 1 and 7 compacted on reaching 2; 0 and 9 too
+    d.stage(row(11, "online1"))
+    d.compact()  # the rest, whatever their count
+    assert d.done() == 7 and not list((d.root / STAGING).iterdir())
+    files = d.files()
+    assert [f["path"] for f in files] == [
+        "engine=a=b/part-0000000-0000009.parquet",
+        "engine=a=b/part-0000001-0000007.parquet",
+        "engine=online1/part-0000003-0000005.parquet",
+        "engine=online1/part-0000011-0000011.parquet",
+    ]
+    assert [f["engine"] for f in files] == ["a=b", "a=b", "online1", "online1"]
+    assert [f["rows"] for f in files] == [2, 2, 2, 1]
+    for f in files:
+        p = d.root / f["path"]
+        assert f["bytes"] == p.stat().st_size and pq.ParquetFile(p).metadata.num_rows == f["rows"]
+        assert pq.read_table(p).column("row").to_pylist() == sorted(pq.read_table(p).column("row").to_pylist())
+    t = open_dataset(d.root).to_table().sort_by("row")
+    assert t.column("row").to_pylist() == [0, 1, 3, 5, 7, 9, 11]
+    assert t.column("engine").to_pylist() == ["a=b", "a=b", "online1", "online1", "a=b", "a=b", "online1"]
+    again = BatchDataset(d.root, part_rows=2)
+    assert again.recover() == {0, 1, 3, 5, 7, 9, 11} and again.done() == 7
