@@ -223,3 +223,33 @@ def test_a_model_is_described_by_robot_class_and_version_when_known():
     assert describe_model(stored.model, {"robot": "bot"}) == "of bot, class paper"
     bare = dataclasses.replace(stored.model, provenance={})
     assert describe_model(bare) == "of ?, class paper"
+
+
+# ----------------------------------------------------------------------------- geometry
+
+
+def test_angles_wrap_to_minus_pi_pi_yaws_average_on_the_short_arc_and_rz_rotates_about_z():
+    import numpy as np
+
+    from engine.geometry import mean_yaw, rot_z, wrap_angle
+
+    for a in (0.0, 3.0, -3.0, 7.0, -7.0, 100.0, math.pi, -math.pi):
+        w = wrap_angle(a)
+        assert type(w) is float and -math.pi <= w < math.pi and abs(math.remainder(w - a, 2 * math.pi)) < 1e-12
+    assert wrap_angle(math.pi) == -math.pi and wrap_angle(3) == pytest.approx(3.0)
+    arr = wrap_angle(np.array([[0.0, 4.0], [-4.0, 2 * math.pi]]))
+    assert arr.shape == (2, 2) and arr.dtype == float
+    np.testing.assert_allclose(arr, [[0.0, 4.0 - 2 * math.pi], [2 * math.pi - 4.0, 0.0]], atol=1e-12)
+    assert wrap_angle(True) == pytest.approx(1.0)  # a bool is taken as the array's 1.0
+    across = float(mean_yaw(math.pi - 0.1, -math.pi + 0.1))  # across the cut: pi (as -pi, beside yaw_right), not 0
+    assert across == pytest.approx(-math.pi)
+    assert mean_yaw(0.2, 0.6) == pytest.approx(0.4)
+    np.testing.assert_allclose(
+        mean_yaw(np.array([0.0, 3.0]), np.array([1.0, -3.0])), [0.5, 3.0 + (2 * math.pi - 6.0) / 2]
+    )
+    yaw = np.array([0.0, 0.5, -2.0])
+    R = rot_z(yaw)
+    assert R.shape == (3, 3, 3)
+    for k, t in enumerate(yaw):
+        c, s = math.cos(t), math.sin(t)
+        np.testing.assert_allclose(R[k], [[c, -s, 0], [s, c, 0], [0, 0, 1]], atol=1e-15)
