@@ -245,7 +245,7 @@ def test_angles_wrap_to_minus_pi_pi_yaws_average_on_the_short_arc_and_rz_rotates
     assert across == pytest.approx(-math.pi)
     assert mean_yaw(0.2, 0.6) == pytest.approx(0.4)
     np.testing.assert_allclose(
-        mean_yaw(np.array([0.0, 3.0]), np.array([1.0, -3.0])), [0.5, 3.0 + (2 * math.pi - 6.0) / 2]
+        mean_yaw(np.array([0.0, 3.0]), np.array([1.0, -3.0])), [0.5, -3.0 + (6.0 - 2 * math.pi) / 2]
     )
     yaw = np.array([0.0, 0.5, -2.0])
     R = rot_z(yaw)
