@@ -302,3 +302,28 @@ def test_a_quadratic_engines_pattern_is_eq_9_driven_by_its_own_jerk(name, cls):
     np.testing.assert_allclose(out.zmp[0], c0, atol=1e-15)
     if name == "offline":
         assert out.info["samples"] == tl.n_samples and out.info["basis_size"] > 0 and out.info["converged"]
+
+
+@pytest.mark.parametrize("cls", ["feet_input", "paper"])
+def test_the_offline_problems_jacobian_products_are_the_residuals_derivative_and_its_adjoint(cls):
+    """OfflineProblem.jvp / vjp judged whole: J v is the derivative of the residuals along v (the residuals are
+    quadratic in z: the central difference is exact to rounding), and <J v, y> = <v, J^T y> for any v, y; the
+    cart-table part's normal matrix (the preconditioner) is symmetric positive definite."""
+    from engine.engines.offline import OfflineOptions, OfflineProblem
+
+    plan = plan_walk(TALOS, 1, 0.1, turn=0.1, start=(0.2, 0.1, 0.3))
+    tl = build_timeline(plan, TALOS)
+    model = ModelStore(None).require("talos", 0.005, TALOS.com_height, cls).model
+    prob = OfflineProblem.build(tl, TALOS, model, OfflineOptions())
+    rng = np.random.default_rng(11)
+    m = prob.linear_gradient().shape[0]  # the reduced basis (the end constraints taken out)
+    z = 1e-2 * rng.normal(size=2 * m)
+    v, y = rng.normal(size=2 * m), rng.normal(size=prob.residuals(z)[0].size)
+    h = 1e-4
+    fd = (prob.residuals(z + h * v)[0] - prob.residuals(z - h * v)[0]) / (2 * h)
+    jv = prob.jvp(z, v)
+    np.testing.assert_allclose(jv, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())
+    assert float(jv @ y) == pytest.approx(float(v @ prob.vjp(z, y)), rel=1e-9)
+    H0 = prob.linear_normal_matrix().toarray()
+    assert H0.shape == (m, m) and np.allclose(H0, H0.T)
+    assert np.linalg.eigvalsh(H0).min() > 0
