@@ -815,3 +815,43 @@ def test_the_modal_recursions_outputs_are_c_times_its_states():
         np.testing.assert_allclose(Recursion(F, G).output(v, C), want, rtol=1e-10, atol=1e-12)
         x0 = rng.normal(size=n)
         np.testing.assert_allclose(simulate(F, G, v, x0), simulate_loop(F, G, v, x0), rtol=1e-10, atol=1e-12)
+
+
+def test_the_sliding_window_is_a_fifo_of_rows_whatever_the_order_of_its_operations():
+    """SlidingWindow judged whole against a Python list doing the same operations: push, push_rows (growing past
+    its buffer), push_columns, pop, drop_first / drop_last (clipped at what is held), clear; view is always the
+    held rows in order, contiguous."""
+    from engine.control.window import SlidingWindow
+
+    rng = np.random.default_rng(12)
+    w, ref = SlidingWindow(3, 4), []
+    for step in range(400):
+        op = rng.integers(0, 7)
+        if op == 0:
+            r = rng.normal(size=3)
+            w.push(r), ref.append(r)
+        elif op == 1:
+            rows = rng.normal(size=(int(rng.integers(0, 9)), 3))
+            w.push_rows(rows), ref.extend(rows)
+        elif op == 2:
+            rows = rng.normal(size=(int(rng.integers(1, 5)), 3))
+            w.push_columns(rows[:, :1], rows[:, 1:]), ref.extend(rows)
+        elif op == 3 and ref:
+            np.testing.assert_array_equal(w.pop(), ref.pop(0))
+        elif op == 4:
+            n = int(rng.integers(0, 6))
+            w.drop_first(n)
+            del ref[:n]
+        elif op == 5:
+            n = int(rng.integers(-1, 6))
+            w.drop_last(n)
+            if n > 0:
+                del ref[max(0, len(ref) - n) :]
+        elif op == 6 and step % 50 == 0:
+            w.clear(), ref.clear()
+        while len(ref) > 12:  # keep it small (pushes are bounded by the capacity only in use)
+            w.drop_first(1)
+            ref.pop(0)
+        v = w.view()
+        assert len(w) == len(ref) == v.shape[0] and v.flags.c_contiguous
+        np.testing.assert_array_equal(v, np.array(ref).reshape(-1, 3))
