@@ -1017,3 +1017,16 @@ def test_staged_rows_are_compacted_per_engine_into_parts_in_row_order_and_listed
     assert t.column("engine").to_pylist() == ["a=b", "a=b", "online1", "online1", "a=b", "a=b", "online1"]
     again = BatchDataset(d.root, part_rows=2)
     assert again.recover() == {0, 1, 3, 5, 7, 9, 11} and again.done() == 7
+
+
+def test_a_quadratic_walk_without_a_plan_needs_no_model_and_is_its_error_row(tmp_path):
+    """runner._models skips the tasks without a plan whatever their engine (no period to pin a model for): a batch of
+    an online1 walk the robot cannot walk is one failed row with the plan's error, and no model pinned for it."""
+    from engine.batch.dataset import open_dataset
+    from engine.batch.runner import run_batch
+
+    spec = parse_spec({"walks": [{"walk": {"steps": 2, "stride": 5.0}, "engine": "online1"}]})
+    s = run_batch(spec, tmp_path / "d", _Here())
+    assert (s.rows, s.failed) == (1, 1)
+    assert open_dataset(tmp_path / "d").to_table().column("error_type").to_pylist() == ["PlanError"]
+    assert json.loads((tmp_path / "d" / "_batch.json").read_text())["models"] == {}

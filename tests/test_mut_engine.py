@@ -205,9 +205,10 @@ def test_identify_command_prints_its_progress_and_each_figure_in_its_unit(monkey
     }
     report["model_versions"] = versions
 
-    def fake(robot, plans, seed, models, progress, executor):
-        assert (robot.params.name, plans, seed, executor) == ("talos", 3, 5, None)
+    def fake(robot, plans, seed, models_given, progress, executor):
+        assert (robot.params.name, plans, seed, executor) == ("talos", 3, 5, None) and models_given is models
         progress(0.5, "walks")
+        progress(1.0, "done")
         return report
 
     active = versions["paper"]
@@ -222,7 +223,19 @@ def test_identify_command_prints_its_progress_and_each_figure_in_its_unit(monkey
     monkeypatch.setattr(run, "identify", fake)
     assert identify(argparse.Namespace(robot="talos", plans=3, seed=5, workers=None, ray=None), models) == 0
     out, err = capsys.readouterr()
-    assert err == "\r[" + "#" * 20 + "." * 20 + "]  50.0% " + "walks".ljust(30) + "\n"
+    assert (
+        err
+        == "\r["
+        + "#" * 20
+        + "." * 20
+        + "]  50.0% "
+        + "walks".ljust(30)
+        + "\r["
+        + "#" * 40
+        + "] 100.0% "
+        + "done".ljust(30)
+        + "\n"
+    )
     lines = out.splitlines()
     assert lines[0] == (
         "feet_input (held_out): n2 = 4, RMS x/y: cart-table 10.10/20.20 mm, quadratic 3.10/4.20 mm, ratio 0.35,"
