@@ -6,7 +6,6 @@ step reach the stepper: each checked against what the engine gives for the same 
 
 from __future__ import annotations
 
-import os
 import time
 
 import numpy as np
@@ -67,33 +66,63 @@ def test_an_online_stream_is_paced_by_its_samples_time(client):
     assert took < n * ts / pace + 5.0
 
 
-@pytest.mark.parametrize("key, value", [("lateral", 0.06), ("width", 0.22)])  # TALOS: 0.17 m apart, at most 0.28
-@pytest.mark.skipif(
-    "MUTANT_UNDER_TEST"
-    in os.environ,  # ./dev mutate at nice 19 under load: 5 footsteps locked in one stream, 6 in the other
-    reason="its two paced streams take the replan at load-dependent samples",
-)
-def test_a_replanned_walk_takes_its_width_and_lateral_step(client, key, value):
-    """The same replan with and without the key: only the footsteps it moves differ, as it says."""
+def replanned_at_start(c, body: dict, replan: dict) -> list[dict]:
+    """A stream whose replan is sent with its request, before any sample is read: the server takes it at
+    its first chunk boundary that sees it, long before the walk's closing phase, whatever the load."""
+    with c.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json(body)
+        ws.send_json({"type": "replan", **replan})
+        msgs = [ws.receive_json()]
+        while msgs[-1]["type"] not in ("done", "error"):
+            msgs.append(ws.receive_json())
+    return msgs
+
+
+def locked_at(started: dict, from_k: int) -> int:
+    """The footsteps a replan at sample ``from_k`` keeps (docs/api.md): the two starting ones, and each
+    footstep whose lift-off sample was computed before ``from_k``."""
+    ts, locked = started["sampling_period"], 2
+    for i, f in enumerate(started["footsteps"][2:], start=2):
+        if int(round(f["lift_off"] / ts)) < from_k:
+            locked = i + 1
+    return locked
+
+
+@pytest.mark.parametrize("key, value", [("lateral", 0.06), ("width", 0.22), ("turn", 0.1)])  # TALOS: 0.17 m apart
+def test_a_replanned_walk_takes_its_width_lateral_step_and_turn(client, key, value):
+    """A replan's walk command continues from the footsteps locked at its from_k (computed here from
+    "started"'s timing, so the sample the stream reached does not matter), with every field it names."""
+    from engine.planning.footsteps import Footstep
+    from engine.streaming import continue_walk
+
+    params = client.app.state.quadgait.catalog.get("talos").params
     body = {"engine": "online1", "walk": {"steps": 6, "stride": 0.15}, "chunk": 50, "pace": "fast"}
-    plain = {"walk": {"steps": 3, "stride": 0.1}}
-    asked = {"walk": {"steps": 3, "stride": 0.1, key: value}}
+    walk = {"steps": 3, "stride": 0.1, key: value}
+    msgs = replanned_at_start(client, body, {"walk": walk})
+    started, done = msgs[0], msgs[-1]
+    (r,) = [m for m in msgs if m["type"] == "replanned"]
+    assert done["type"] == "done" and done["replans"] == [r["from_k"]] and done["n_samples"] == r["n_samples"]
+    sent = sum(len(m["t"]) for m in msgs[: msgs.index(r)] if m["type"] == "samples")
+    assert r["from_k"] == max(1, sent)  # taken between two chunks (sample 0, the rest, is never stepped)
+    walked = [Footstep(f["side"], f["x"], f["y"], f["yaw"]) for f in started["footsteps"]]
+    locked = locked_at(started, r["from_k"])
 
-    def replanned(replan):
-        msgs = stream(client, body, replan, at=100)
-        (r,) = [m for m in msgs if m["type"] == "replanned"]
-        return r["footsteps"], msgs[-1]
+    def as_rows(fs):
+        return [(f.side, f.x, f.y, f.yaw) for f in fs]
 
-    a, done_a = replanned(plain)
-    b, done_b = replanned(asked)
-    assert done_a["type"] == done_b["type"] == "done" and len(done_a["replans"]) == len(done_b["replans"]) == 1
-    assert len(a) == len(b)
-    ya, yb = np.array([f["y"] for f in a]), np.array([f["y"] for f in b])
+    got = [(f["side"], f["x"], f["y"], f["yaw"]) for f in r["footsteps"]]
+    want = as_rows(continue_walk(params, walked, locked, **walk))
+    plain = as_rows(continue_walk(params, walked, locked, walk["steps"], walk["stride"]))
+    assert [g[0] for g in got] == [w[0] for w in want] and np.allclose([g[1:] for g in got], [w[1:] for w in want])
+    assert got[:locked] == as_rows(walked[:locked])  # the locked footsteps kept exactly
+    ya, yb = np.array([f[2] for f in plain]), np.array([f[2] for f in want])
     moved = np.abs(ya - yb) > 1e-9
-    assert moved.any()
+    assert moved.any()  # the key matters: the stream's replan took it
     if key == "lateral":
         assert np.all(yb[moved] > ya[moved])  # a lateral step to the left moves the new footsteps left
-    else:
-        left = np.array([f["side"] == "left" for f in b])
+    elif key == "width":
+        left = np.array([f[0] == "left" for f in want])
         # wider: left footsteps further left, right ones further right, wherever they moved
         assert np.all(yb[moved & left] > ya[moved & left]) and np.all(yb[moved & ~left] < ya[moved & ~left])
+    else:
+        assert want[-1][3] > plain[-1][3]  # turning left: the walk ends heading further left

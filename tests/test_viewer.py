@@ -1,12 +1,12 @@
 """The viewer (viser) with stand-in browsers (tests/viser_client.py), the /viewer/show route and the page served at /.
 
 Each connected browser has its own scene and panel (a ClientScene): the tests draw in one and check its
-handles, and two browsers' panels are checked to stay apart.
+handles, and two browsers' panels are checked to stay apart. Each test shows what it checks and puts back what
+it changes in the shared panel (mutmut runs any subset in any order): they pass alone, reversed and shuffled.
 """
 
 from __future__ import annotations
 
-import os
 import socket
 import time
 
@@ -19,10 +19,6 @@ from app.settings import Settings
 from app.viewer.scene import LEFT_RGB, RIGHT_RGB, SWING_POINTS, TRAIL_SECONDS, swing_paths
 from engine.engines import ENGINES
 from tests.viser_client import connect
-
-# not under ./dev mutate: mutmut runs a subset of these in its own order, and
-# test_show_without_joints needs an earlier test to have shown a robot ("/robot" exists only then)
-pytestmark = pytest.mark.skipif("MUTANT_UNDER_TEST" in os.environ, reason="order-dependent viewer tests")
 
 API = "/api/v1"
 
@@ -396,23 +392,29 @@ def test_generate_shows_the_progress_of_an_iterative_engine(client, browser, mon
 
     monkeypatch.setitem(ENGINES, "iterating", Iterating())
     gui = browser.gui
+    listed = gui.engine.options
     gui.engine.options = gui.walks.engine_names()  # as a browser connecting now gets it
     gui.engine.value = "iterating"
     gui.steps.value, gui.stride.value = 2, 0.2
     gui.wholebody.value = False
     bars, texts = [], []
-    th = gui.start_generate()
-    while th.is_alive():
-        bars.append(gui.progress.value)
-        texts.append(gui.status.content)
-        time.sleep(0.05)
+    try:
+        th = gui.start_generate()
+        while th.is_alive():
+            bars.append(gui.progress.value)
+            texts.append(gui.status.content)
+            time.sleep(0.05)
+    finally:  # the panel lists the real engines again, whichever test uses it next
+        gui.engine.value = "cart_table"
+        gui.engine.options = listed
     assert "job `" in gui.status.content, gui.status.content
     assert any(0.0 < b < 100.0 for b in bars), bars
     assert any("iteration" in t and "%" in t for t in texts)
     assert not gui.progress.visible
 
 
-def test_generate_errors_are_shown_and_the_viewer_stays_up(client, browser):
+def test_generate_errors_are_shown_and_the_viewer_stays_up(client, browser, pattern):
+    client.post(f"{API}/viewer/show", json=pattern).raise_for_status()  # what the failed walks must not replace
     gui = browser.gui
     gui.engine.value = "cart_table"
     gui.wholebody.value = False
@@ -425,8 +427,8 @@ def test_generate_errors_are_shown_and_the_viewer_stays_up(client, browser):
         )
         gui.steps.value, gui.stride.value = 2, 0.2
     scene = browser
-    scene.set_frame(3)  # still drawing
-    assert scene.k == min(3, scene.n_samples - 1) and not gui.generate.disabled
+    scene.set_frame(3)  # still drawing the pattern it had
+    assert scene.n_samples == len(pattern["t"]) and scene.k == 3 and not gui.generate.disabled
 
 
 def test_show_rejects_a_non_pattern(client):
