@@ -10,6 +10,7 @@ import concurrent.futures as cf
 import logging
 import os
 import subprocess
+import threading
 import time
 
 import pytest
@@ -323,6 +324,39 @@ def test_shutdown_stops_the_progress_reader(threads):
     threads.shutdown()
     threads._reader.join(GUARD)
     assert not threads._reader.is_alive()
+
+
+def test_a_thread_pool_runs_its_workers_tasks_at_once_and_shutdown_waits_for_them_and_drops_the_queued():
+    """workers=1: a second task waits for the first; shutdown waits for the running one to end and answers
+    the one still queued as cancelled without running it (start's pool size, shutdown's wait and
+    cancel_futures)."""
+    p = WorkerPool("thread", 1, queue_bound=3)
+    p.start()
+    gate, started, ran = threading.Event(), threading.Event(), []
+
+    def first():
+        started.set()
+        gate.wait(GUARD)
+        ran.append("first")
+        return ("ok", 1)
+
+    def second():
+        ran.append("second")
+        return ("ok", 2)
+
+    a, b = p.submit_task(first), p.submit_task(second)
+    try:
+        assert started.wait(GUARD)
+        closing = threading.Thread(target=p.shutdown)
+        closing.start()
+        closing.join(0.3)  # a guard: with the first task held, shutdown cannot have returned
+        assert closing.is_alive() and ran == []  # one worker: the second has not started either
+    finally:
+        gate.set()
+    closing.join(GUARD)
+    assert not closing.is_alive()
+    assert a.result(GUARD) == ("ok", 1) and ran == ["first"]  # shutdown waited for it, the second never ran
+    assert _is_cancelled(b.result(GUARD))
 
 
 # ---------------------------------------------------------------- a process pool's queue (no worker needed)
