@@ -115,6 +115,12 @@ def test_a_replanned_walk_takes_its_width_lateral_step_and_turn(client, key, val
     plain = as_rows(continue_walk(params, walked, locked, walk["steps"], walk["stride"]))
     assert [g[0] for g in got] == [w[0] for w in want] and np.allclose([g[1:] for g in got], [w[1:] for w in want])
     assert got[:locked] == as_rows(walked[:locked])  # the locked footsteps kept exactly
+    # the replanned message describes the new plan as POST /walks does: each footstep's lift-off and
+    # touch-down, the support polygons, the samples
+    plan = {"engine": "online1", "footsteps": [{k: f[k] for k in ("side", "x", "y", "yaw")} for f in r["footsteps"]]}
+    direct = client.post(f"{API}/walks", json=plan).json()
+    assert r["footsteps"] == direct["footsteps"] and r["support_polygons"] == direct["support_polygons"]
+    assert r["n_samples"] == len(direct["t"])
     ya, yb = np.array([f[2] for f in plain]), np.array([f[2] for f in want])
     moved = np.abs(ya - yb) > 1e-9
     assert moved.any()  # the key matters: the stream's replan took it
