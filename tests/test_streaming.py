@@ -280,15 +280,22 @@ def test_stream_equals_walks(client, engine):
     with client.websocket_connect(f"{API}/walks/stream") as ws:
         ws.send_json({**body, "chunk": 250})
         msgs = collect(ws)
-    assert msgs[0]["type"] == "started" and msgs[0]["n_samples"] == len(want["t"])
-    assert msgs[0]["footsteps"] == want["footsteps"] and msgs[0]["support_polygons"] == want["support_polygons"]
+    started = msgs[0]
+    assert started["type"] == "started" and started["n_samples"] == len(want["t"])
+    assert started["online"] is True and started["chunk"] == 250
+    for key in ("robot", "engine", "sampling_period", "model", "model_class", "footsteps", "support_polygons"):
+        assert started[key] == want[key], key  # the pattern's own description, before its samples
     got = samples(msgs)
     for key in ("t", "com", "zmp", "zmp_reference"):
         assert np.abs(got[key] - np.array(want[key])).max() < 1e-9, key  # to rounding [m]
     done = msgs[-1]
-    assert done["type"] == "done" and done["metrics"]["zmp_error_max"] == pytest.approx(
-        want["metrics"]["zmp_error_max"], abs=1e-9
-    )
+    assert done["type"] == "done" and done["n_samples"] == len(want["t"]) and done["replans"] == []
+    metrics = _without_timing(done["metrics"])
+    # the pattern's metrics (zmp_error_max, support_margin_min, ...); the stepper's own figures (online1's
+    # relinearisations, online2's passes) are /walks' only
+    assert {"zmp_error_max", "zmp_error_rms", "support_margin_min"} <= metrics.keys() <= want["metrics"].keys()
+    for key, value in metrics.items():
+        assert value == pytest.approx(want["metrics"][key], abs=1e-9), key
 
 
 def _without_timing(metrics):
@@ -310,7 +317,10 @@ def test_stream_of_an_engine_without_stepper(client, body):
         ws.send_json({"type": "replan", "walk": {"steps": 1}})  # read while the engine computes
         msgs = collect(ws)
     types = [m["type"] for m in msgs]
-    assert types[0] == "started" and msgs[0]["online"] is False and msgs[0]["footsteps"] == want["footsteps"]
+    assert types[0] == "started" and msgs[0]["online"] is False and msgs[0]["chunk"] == 150
+    assert msgs[0]["n_samples"] == len(want["t"])
+    for key in ("robot", "engine", "sampling_period", "model", "model_class", "footsteps", "support_polygons"):
+        assert msgs[0][key] == want[key], key
     assert types[-1] == "done" and msgs[-1]["replans"] == []
     first = types.index("samples")
     assert all(m["type"] in ("progress", "error") for m in msgs[1:first])
