@@ -242,10 +242,12 @@ def stream_all(c, body: dict) -> list[dict]:
 
 
 def test_an_offline_stream_is_paced_by_its_samples_time(one_worker):
-    pace = 20.0
+    # 0.55 s between the first chunk and the last at this pace: far more than sending 3 chunks takes
+    # unpaced, even in a mutant's nice-19 process on a loaded machine (at pace 20 it was not)
+    pace, chunk = 5.0, 200
     with one_worker.websocket_connect("/api/v1/walks/stream") as ws:
         ws.send_json(
-            {"engine": "cart_table", "include": {"multibody": True}, "walk": {"steps": 2}, "chunk": 100, "pace": pace}
+            {"engine": "cart_table", "include": {"multibody": True}, "walk": {"steps": 2}, "chunk": chunk, "pace": pace}
         )
         msgs = [ws.receive_json()]
         while msgs[-1]["type"] not in ("done", "error"):
@@ -256,7 +258,7 @@ def test_an_offline_stream_is_paced_by_its_samples_time(one_worker):
     assert msgs[0]["online"] is False and msgs[-1]["type"] == "done"
     last = [m for m in msgs if m["type"] == "samples"][-1]
     due = (last["k0"] + len(last["t"])) * msgs[0]["sampling_period"] / pace  # [s] after the stream's start
-    first_due = 100 * msgs[0]["sampling_period"] / pace
+    first_due = chunk * msgs[0]["sampling_period"] / pace
     assert took >= due - first_due - 0.02
     assert took < due + 3.0  # and not later than its time, with room for a loaded machine
 
