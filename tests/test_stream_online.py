@@ -132,3 +132,41 @@ def test_a_replanned_walk_takes_its_width_lateral_step_and_turn(client, key, val
         assert np.all(yb[moved & left] > ya[moved & left]) and np.all(yb[moved & ~left] < ya[moved & ~left])
     else:
         assert want[-1][3] > plain[-1][3]  # turning left: the walk ends heading further left
+
+
+@pytest.fixture(scope="module")
+def diverging(tmp_path_factory):
+    """A service whose TALOS model is a paper-class model with a second block 10x too strong in C2: the
+    on-line steppers diverge on it (tests/test_paper_model.py's synthetic model)."""
+    from engine.models.store import ModelStore
+    from tests.test_paper_model import synthetic
+
+    folder = tmp_path_factory.mktemp("diverging-models")
+    store = ModelStore(folder)
+    version = store.write(synthetic(0.1, 10.0), {"robot": "talos"}, "talos")
+    store.promote("talos", version.version, force=True)
+    settings = Settings(model_dir=folder, pool="thread", workers=1, state_dir=tmp_path_factory.mktemp("div-state"))
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        yield c
+
+
+def test_a_stream_that_diverges_ends_with_the_422_of_walks_naming_its_engine_model_and_sample(diverging):
+    """online2 checks each chunk in the session (OnlineSession's engine and model names): the error is the one
+    POST /walks gives for the same request, with the engine, the model's robot, class and version, the sample."""
+    body = {"engine": "online2", "walk": {"steps": 2, "stride": 0.1}, "model_class": "paper"}
+    want = diverging.post(f"{API}/walks", json=body)
+    assert want.status_code == 422, want.text
+    with diverging.websocket_connect(f"{API}/walks/stream") as ws:
+        ws.send_json({**body, "chunk": 100})
+        msgs = [ws.receive_json()]
+        while msgs[-1]["type"] not in ("done", "error"):
+            msgs.append(ws.receive_json())
+    err = msgs[-1]
+    assert err["type"] == "error" and err["status"] == 422
+    (d,), (w,) = err["detail"], want.json()["detail"]
+    assert d["loc"] == w["loc"] == ["body"] and d["type"] == w["type"] == "convergence_error"
+    for key in ("engine", "model", "sample", "bound"):
+        assert err[key] == want.json()[key], key
+    assert err["value"] == pytest.approx(want.json()["value"], rel=1e-9)  # the same divergence, to rounding
+    assert err["engine"] == "online2" and err["model"] == "of talos, class paper, version v1" and err["sample"] >= 1
+    assert all(m["k0"] + len(m["t"]) <= err["sample"] for m in msgs if m["type"] == "samples")  # none past it
