@@ -141,9 +141,10 @@ class Stream:
                 await self.incoming.put(msg.get("text") if msg.get("text") is not None else msg.get("bytes"))
         except (WebSocketDisconnect, RuntimeError, OSError):
             pass
-        finally:
-            self.closed = True
-            await self.incoming.put(_CLOSED)
+        # the client is gone; cancelled (the stream ended) the socket is still open and run closes it:
+        # marking it closed then left a stream that failed after its receiver's end (the 500) never closed
+        self.closed = True
+        await self.incoming.put(_CLOSED)
 
     async def run(self) -> None:
         wait = self.settings.stream_first_message_seconds
