@@ -1,0 +1,137 @@
+"""Stream.run's answers, each with every field the protocol gives it and the close that follows
+(app/api/stream.py through a TestClient): a stream over the service's limit of streams, a full pool,
+a failure inside the stream, the closing handshake after "done" and after an error, binary frames.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import pytest
+from fastapi.testclient import TestClient
+
+from app.main import create_app
+from app.settings import Settings
+
+URL = "/api/v1/walks/stream"
+BODY = {"engine": "cart_table", "walk": {"steps": 1, "stride": 0.1}, "chunk": 500}
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    settings = Settings(pool="thread", workers=1, state_dir=tmp_path_factory.mktemp("run-state"))
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        yield c
+
+
+def to_the_close(ws) -> tuple[list[dict], dict]:
+    """Every message up to the server's close, and the close (its code and reason)."""
+    msgs = []
+    while True:
+        m = ws.receive()
+        if m["type"] == "websocket.close":
+            return msgs, m
+        msgs.append(json.loads(m["text"]))
+
+
+def test_a_finished_stream_is_closed_normally_after_done(client):
+    with client.websocket_connect(URL) as ws:
+        ws.send_json(BODY)
+        msgs, close = to_the_close(ws)
+    assert [m["type"] for m in msgs] == ["started", "samples", "samples", "done"] or msgs[-1]["type"] == "done"
+    assert msgs[0]["type"] == "started" and msgs[-1]["type"] == "done"
+    assert close["code"] == 1000  # not 1008: nothing went wrong
+    assert client.app.state.quadgait.streams == 0
+
+
+def test_a_refused_first_message_is_one_422_then_a_normal_close(client):
+    with client.websocket_connect(URL) as ws:
+        ws.send_json({**BODY, "chunk": 0})
+        msgs, close = to_the_close(ws)
+    (m,) = msgs
+    assert m["type"] == "error" and m["status"] == 422 and m["detail"][0]["loc"] == ["body", "chunk"]
+    assert close["code"] == 1000
+
+
+def test_binary_frames_are_read_as_their_utf8_text(client):
+    """A first message and a replan in binary frames stream as in text frames; invalid UTF-8 names its field."""
+    with client.websocket_connect(URL) as ws:
+        ws.send_bytes(json.dumps({**BODY, "engine": "online1", "walk": {"steps": 4}, "chunk": 20}).encode())
+        ws.send_bytes(json.dumps({"type": "replan", "walk": {"steps": 2}}).encode())
+        msgs, close = to_the_close(ws)
+    assert msgs[0]["type"] == "started" and msgs[-1]["type"] == "done" and close["code"] == 1000
+    (r,) = [m for m in msgs if m["type"] == "replanned"]
+    assert msgs[-1]["replans"] == [r["from_k"]] and len(r["footsteps"]) == 2 + 2
+    with client.websocket_connect(URL) as ws:
+        ws.send_bytes(b'{"engine": "cart_table", "robot": "ta\xfflos", "walk": {"steps": 2}}')
+        msgs, close = to_the_close(ws)
+    (m,) = msgs
+    assert m["status"] == 422 and m["detail"][0]["loc"] == ["body", "robot"]
+    assert m["detail"][0]["type"] == "utf8_invalid"
+    with client.websocket_connect(URL) as ws:
+        ws.send_bytes(b"")  # an empty frame is no JSON: named at its offset 0
+        (m,), close = to_the_close(ws)
+    assert m["status"] == 422 and m["detail"][0]["loc"] == ["body", 0] and m["detail"][0]["type"] == "json_invalid"
+
+
+def test_a_stream_over_the_limit_of_streams_is_a_503_naming_the_count_with_retry_after():
+    with TestClient(create_app(Settings(pool="thread", workers=1, max_streams=2))) as c:
+        st = c.app.state.quadgait
+        st.streams = 2  # two streams running
+        with c.websocket_connect(URL) as ws:
+            ws.send_json(BODY)
+            (m,), close = to_the_close(ws)
+        assert st.streams == 2  # a refused stream takes no slot, and gives none back
+        st.streams = 1
+        with c.websocket_connect(URL) as ws:
+            ws.send_json(BODY)
+            msgs, _ = to_the_close(ws)
+        assert msgs[-1]["type"] == "done" and st.streams == 1
+    assert m == {
+        "type": "error",
+        "status": 503,
+        "detail": "2 streams running, the limit; retry later",
+        "retry_after": 1,
+    }
+    assert close["code"] == 1000
+
+
+def test_an_offline_stream_on_a_full_pool_is_a_503_with_the_pool_s_retry_after(client):
+    pool = client.app.state.quadgait.pool
+    saved = pool.inflight
+    pool.inflight = pool.queue_bound
+    try:
+        want = pool.retry_after()
+        with client.websocket_connect(URL) as ws:
+            ws.send_json({**BODY, "include": {"multibody": True}})
+            msgs, close = to_the_close(ws)
+    finally:
+        pool.inflight = saved
+    assert msgs[0]["type"] == "started" and msgs[0]["online"] is False
+    err = msgs[-1]
+    assert err == {
+        "type": "error",
+        "status": 503,
+        "detail": f"the service is busy; retry after {want} s",
+        "retry_after": want,
+    }
+    assert close["code"] == 1000 and client.app.state.quadgait.streams == 0
+
+
+def test_a_failure_inside_the_stream_is_a_500_with_the_request_id_and_its_traceback_logged(client, monkeypatch, caplog):
+    import app.api.stream as stream
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(stream, "make_stepper", broken)
+    with caplog.at_level(logging.ERROR, logger="quadgait.stream"):
+        with client.websocket_connect(URL, headers={"x-request-id": "rid-stream-9"}) as ws:
+            ws.send_json({**BODY, "engine": "online1"})
+            msgs, close = to_the_close(ws)
+    assert msgs[-1] == {"type": "error", "status": 500, "detail": "internal server error", "request_id": "rid-stream-9"}
+    assert "a bug" not in json.dumps(msgs)  # the client gets no traceback
+    (rec,) = [r for r in caplog.records if r.name == "quadgait.stream"]
+    assert rec.getMessage() == "stream rid-stream-9 failed" and "a bug" in str(rec.exc_info[1])
+    assert close["code"] == 1000 and client.app.state.quadgait.streams == 0
