@@ -135,3 +135,29 @@ def test_a_failure_inside_the_stream_is_a_500_with_the_request_id_and_its_traceb
     (rec,) = [r for r in caplog.records if r.name == "quadgait.stream"]
     assert rec.getMessage() == "stream rid-stream-9 failed" and "a bug" in str(rec.exc_info[1])
     assert close["code"] == 1000 and client.app.state.quadgait.streams == 0
+
+
+@pytest.mark.parametrize("replan", ["walk", "footsteps"])
+def test_a_replan_past_the_service_s_limit_of_samples_is_a_422_naming_it_and_the_walk_goes_on(replan):
+    """The setting max_samples bounds a replanned walk as it bounds the first plan (it was a 500)."""
+    with TestClient(create_app(Settings(pool="thread", workers=1, max_samples=1_500))) as c:
+        with c.websocket_connect(URL) as ws:
+            ws.send_json({"engine": "online1", "walk": {"steps": 2, "stride": 0.1}, "chunk": 20})
+            started = ws.receive_json()
+            more = [{k: f[k] for k in ("side", "x", "y", "yaw")} for f in started["footsteps"]]
+            for i in range(6):  # six more steps: past 1,500 samples
+                last = more[-2]
+                more.append({**last, "x": last["x"] + 0.1 * (i + 1)})
+            asked = {"walk": {"steps": 8, "stride": 0.1}} if replan == "walk" else {"footsteps": more}
+            ws.send_json({"type": "replan", **asked})
+            msgs, close = to_the_close(ws)
+    assert started["n_samples"] <= 1_500
+    (err,) = [m for m in msgs if m["type"] == "error"]
+    (d,) = err["detail"]
+    assert err["status"] == 422 and d["type"] == "plan_error"
+    assert d["loc"] == (["replan", "walk", "steps"] if replan == "walk" else ["replan", "footsteps"])
+    assert "service's limit of 1500" in d["msg"]
+    n = int(d["msg"].split("the walk has ")[1].split(" samples")[0])
+    assert n > 1_500
+    assert msgs[-1]["type"] == "done" and msgs[-1]["replans"] == [] and msgs[-1]["n_samples"] == started["n_samples"]
+    assert close["code"] == 1000

@@ -28,8 +28,9 @@ from app.api.jobs import start_identification
 from app.models import active_model
 from engine.engines.divergence import describe_model
 from app.service import check_steps, is_online, prepare
-from engine.errors import EngineError
+from engine.errors import EngineError, PlanError
 from engine.generate import make_stepper
+from engine.planning.footsteps import FootstepPlan
 from engine.streaming import OnlineSession, continue_walk, session_pattern
 
 router = APIRouter(tags=["stream"])
@@ -388,13 +389,17 @@ class Stream:
                         w.turn,
                         w.lateral,
                     )
-                n = len(fs)
-                from_k = session.replan(fs)
-                if session.n_samples > self.settings.max_samples:
-                    raise RuntimeError("unreachable: plan bound")  # make_plan bounds it by the robot's max_samples
-                return from_k, n
+                # the service's limit, as for the first plan (app.plans): the session bounds the samples by
+                # the robot's max_samples only, and a replan past this setting was a 500 once taken
+                n = FootstepPlan(tuple(fs), session.plan.timing, session.plan.sampling_period).n_samples()
+                if n > self.settings.max_samples:
+                    raise PlanError(
+                        f"the walk has {n} samples, more than the service's limit of {self.settings.max_samples}",
+                        field="footsteps" if msg.footsteps is not None else "walk.steps",
+                    )
+                return session.replan(fs)
 
-            from_k, _ = await self.loop.run_in_executor(self.st.stream_executor, replan)
+            from_k = await self.loop.run_in_executor(self.st.stream_executor, replan)
         except EngineError as exc:
             return await self.engine_error(exc, "replan")
         tl = session.timeline
