@@ -161,3 +161,32 @@ def test_a_replan_past_the_service_s_limit_of_samples_is_a_422_naming_it_and_the
     assert n > 1_500
     assert msgs[-1]["type"] == "done" and msgs[-1]["replans"] == [] and msgs[-1]["n_samples"] == started["n_samples"]
     assert close["code"] == 1000
+
+
+def test_an_online_stream_computes_on_the_service_s_stream_threads(client, monkeypatch):
+    """The session's build, its chunks, a replan and the final pattern run on the stream executor (at most
+    max_streams threads, "quadgait-stream"), never on the event loop's default executor."""
+    import threading
+
+    import app.api.stream as stream
+    from engine.streaming import OnlineSession
+
+    seen: dict[str, set] = {}
+
+    def spy(name, fn):
+        def wrapped(*args, **kwargs):
+            seen.setdefault(name, set()).add(threading.current_thread().name.split("_")[0])
+            return fn(*args, **kwargs)
+
+        return wrapped
+
+    monkeypatch.setattr(stream, "make_stepper", spy("build", stream.make_stepper))
+    monkeypatch.setattr(stream, "continue_walk", spy("replan", stream.continue_walk))
+    monkeypatch.setattr(stream, "session_pattern", spy("pattern", stream.session_pattern))
+    monkeypatch.setattr(OnlineSession, "next_chunk", spy("chunk", OnlineSession.next_chunk))
+    with client.websocket_connect(URL) as ws:
+        ws.send_json({**BODY, "engine": "online1", "walk": {"steps": 3}, "chunk": 50})
+        ws.send_json({"type": "replan", "walk": {"steps": 2}})
+        msgs, _ = to_the_close(ws)
+    assert msgs[-1]["type"] == "done" and [m for m in msgs if m["type"] == "replanned"]
+    assert seen == {k: {"quadgait-stream"} for k in ("build", "replan", "pattern", "chunk")}
