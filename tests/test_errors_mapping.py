@@ -125,7 +125,9 @@ def test_an_unmapped_engine_error_is_a_500_with_the_request_id_and_is_logged(cap
     with caplog.at_level(logging.ERROR, logger="quadgait.app"):
         status, body = error_body(ModelError("secret path /home/x"), "rid-9")
     assert (status, body) == (500, {"detail": "internal server error", "request_id": "rid-9"})
-    assert "request rid-9: engine error ModelError: secret path" in caplog.text  # the log has what the body hides
+    # the log has what the body hides, as one line starting with the request id
+    (line,) = [r.getMessage() for r in caplog.records if r.name == "quadgait.app"]
+    assert line == "request rid-9: engine error ModelError: secret path /home/x"
 
 
 def test_retry_after_header_only_for_an_integer_retry_after():
@@ -293,6 +295,9 @@ def test_a_bad_json_body_is_a_422_before_the_app_and_json_types_count():
     for ctype in (b"application/json; charset=utf-8", b"Application/Problem+JSON"):
         status, _, body = _answer(_call(_echo, [b'{"a": 1' + b"0" * 40 + b"}"], [(b"content-type", ctype)]))
         assert status == 422 and body["detail"][0]["type"] == "int_too_long"
+    for method in ("POST", "PUT", "PATCH"):  # every method with a body (ASGI methods are upper case)
+        status, _, body = _answer(_call(_echo, [b'{"a": 1' + b"0" * 40 + b"}"], [JSON], method=method))
+        assert status == 422 and body["detail"][0]["loc"] == ["body", "a"], method
     status, _, body = _answer(_call(_echo, [b'{"a": 1' + b"0" * 40 + b"}"], [JSON], method="GET"))
     assert status == 200 and body["parsed"] is None  # a GET's body is the app's business
     status, _, body = _answer(_call(_echo, [b""], [JSON]))
