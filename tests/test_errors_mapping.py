@@ -320,7 +320,8 @@ def test_an_app_that_fails_before_answering_is_a_500_with_the_request_id(caplog)
         status, headers, body = _answer(_call(broken, [b"{}"], [JSON, (b"x-request-id", b"r1")]))
     assert (status, body) == (500, {"detail": "internal server error", "request_id": "r1"})
     assert "secret" not in json.dumps(body) and "a bug with a secret" in caplog.text
-    assert "request r1 failed" in caplog.text
+    (rec,) = [r for r in caplog.records if r.name == "quadgait.app"]
+    assert rec.getMessage() == "request r1 failed" and "a bug with a secret" in str(rec.exc_info[1])  # its traceback
 
     async def half(scope, receive, send):
         await send({"type": "http.response.start", "status": 200, "headers": []})
