@@ -241,10 +241,19 @@ def stream_all(c, body: dict) -> list[dict]:
     return msgs
 
 
-def test_an_offline_stream_is_paced_by_its_samples_time(one_worker):
-    # 0.55 s between the first chunk and the last at this pace: far more than sending 3 chunks takes
-    # unpaced, even in a mutant's nice-19 process on a loaded machine (at pace 20 it was not)
-    pace, chunk = 5.0, 200
+def test_an_offline_stream_is_paced_by_its_samples_time(one_worker, monkeypatch):
+    """Each chunk waits for its last sample's time at the asked pace: Stream.pace gets that time and that speed
+    (read exactly: a wall-clock bound alone passed unpaced in a starved nice-19 mutant process), and the
+    stream takes about that long."""
+    calls = []
+    real = Stream.pace
+
+    async def spy(self, t0, sample_time, speed):
+        calls.append((sample_time, speed))
+        return await real(self, t0, sample_time, speed)
+
+    monkeypatch.setattr(Stream, "pace", spy)
+    pace, chunk = 20.0, 100
     with one_worker.websocket_connect("/api/v1/walks/stream") as ws:
         ws.send_json(
             {"engine": "cart_table", "include": {"multibody": True}, "walk": {"steps": 2}, "chunk": chunk, "pace": pace}
@@ -256,9 +265,12 @@ def test_an_offline_stream_is_paced_by_its_samples_time(one_worker):
                 t0 = time.monotonic()  # the first chunk goes at once; the last is due at its samples' time
         took = time.monotonic() - t0
     assert msgs[0]["online"] is False and msgs[-1]["type"] == "done"
-    last = [m for m in msgs if m["type"] == "samples"][-1]
-    due = (last["k0"] + len(last["t"])) * msgs[0]["sampling_period"] / pace  # [s] after the stream's start
-    first_due = chunk * msgs[0]["sampling_period"] / pace
+    ts = msgs[0]["sampling_period"]
+    chunks = [m for m in msgs if m["type"] == "samples"]
+    assert calls == [(pytest.approx((m["k0"] + len(m["t"])) * ts, abs=1e-12), pace) for m in chunks]
+    last = chunks[-1]
+    due = (last["k0"] + len(last["t"])) * ts / pace  # [s] after the stream's start
+    first_due = chunk * ts / pace
     assert took >= due - first_due - 0.02
     assert took < due + 3.0  # and not later than its time, with room for a loaded machine
 
