@@ -190,3 +190,27 @@ def test_an_online_stream_computes_on_the_service_s_stream_threads(client, monke
         msgs, _ = to_the_close(ws)
     assert msgs[-1]["type"] == "done" and [m for m in msgs if m["type"] == "replanned"]
     assert seen == {k: {"quadgait-stream"} for k in ("build", "replan", "pattern", "chunk")}
+
+
+def test_a_replan_of_exactly_the_service_s_limit_of_samples_is_taken_counted_at_the_walk_s_own_period(client):
+    """The limit is inclusive (as app.plans' for the first plan), and counts samples at the request's own sampling
+    period (here 10 ms, where the default 5 ms would count twice as many)."""
+    body = {"engine": "cart_table", "walk": {"steps": 2, "stride": 0.1}, "chunk": 50, "sampling_period": 0.01}
+    replan = {"type": "replan", "walk": {"steps": 8, "stride": 0.1}}
+
+    def replanned(c):
+        with c.websocket_connect(URL) as ws:
+            ws.send_json(body)
+            ws.send_json(replan)  # taken at the first chunk boundary: the same replan both times
+            msgs, _ = to_the_close(ws)
+        return msgs
+
+    first = replanned(client)
+    (r,) = [m for m in first if m["type"] == "replanned"]
+    n = r["n_samples"]
+    assert first[0]["sampling_period"] == 0.01 and first[0]["n_samples"] < n
+    with TestClient(create_app(Settings(pool="thread", workers=1, max_samples=n))) as c:
+        msgs = replanned(c)
+    assert [m for m in msgs if m["type"] == "error"] == []
+    (again,) = [m for m in msgs if m["type"] == "replanned"]
+    assert again["n_samples"] == n == msgs[-1]["n_samples"]
