@@ -55,13 +55,26 @@ def test_the_stream_takes_the_engine_s_options():
     assert np.abs(zmp_of(msgs) - want).max() < 1e-9
 
 
-def test_an_online_stream_is_paced_by_its_samples_time(client):
+def test_an_online_stream_is_paced_by_its_samples_time(client, monkeypatch):
+    """Each chunk waits for its last sample's time at the asked pace: Stream.pace gets exactly that (a starved
+    nice-19 mutant process passed the wall-clock bound unpaced), and the stream takes about that long."""
+    from app.api.stream import Stream
+
+    calls, real = [], Stream.pace
+
+    async def spy(self, t0, sample_time, speed):
+        calls.append((sample_time, speed))
+        return await real(self, t0, sample_time, speed)
+
+    monkeypatch.setattr(Stream, "pace", spy)
     pace = 20.0
     t0 = time.monotonic()
     msgs = stream(client, {"engine": "online1", "walk": {"steps": 1, "stride": 0.1}, "chunk": 100, "pace": pace})
     took = time.monotonic() - t0
     n, ts = msgs[-1]["n_samples"], msgs[0]["sampling_period"]
     assert msgs[-1]["type"] == "done"
+    chunks = [m for m in msgs if m["type"] == "samples"]
+    assert calls == [(pytest.approx((m["k0"] + len(m["t"])) * ts, abs=1e-12), pace) for m in chunks]
     assert took >= (n - 100) * ts / pace - 0.02  # the last chunk waits for its samples' time
     assert took < n * ts / pace + 5.0
 
