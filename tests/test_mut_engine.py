@@ -205,9 +205,10 @@ def test_identify_command_prints_its_progress_and_each_figure_in_its_unit(monkey
     }
     report["model_versions"] = versions
 
-    def fake(robot, plans, seed, models, progress, executor):
-        assert (robot.params.name, plans, seed, executor) == ("talos", 3, 5, None)
+    def fake(robot, plans, seed, models_given, progress, executor):
+        assert (robot.params.name, plans, seed, executor) == ("talos", 3, 5, None) and models_given is models
         progress(0.5, "walks")
+        progress(1.0, "done")
         return report
 
     active = versions["paper"]
@@ -222,7 +223,19 @@ def test_identify_command_prints_its_progress_and_each_figure_in_its_unit(monkey
     monkeypatch.setattr(run, "identify", fake)
     assert identify(argparse.Namespace(robot="talos", plans=3, seed=5, workers=None, ray=None), models) == 0
     out, err = capsys.readouterr()
-    assert err == "\r[" + "#" * 20 + "." * 20 + "]  50.0% " + "walks".ljust(30) + "\n"
+    assert (
+        err
+        == "\r["
+        + "#" * 20
+        + "." * 20
+        + "]  50.0% "
+        + "walks".ljust(30)
+        + "\r["
+        + "#" * 40
+        + "] 100.0% "
+        + "done".ljust(30)
+        + "\n"
+    )
     lines = out.splitlines()
     assert lines[0] == (
         "feet_input (held_out): n2 = 4, RMS x/y: cart-table 10.10/20.20 mm, quadratic 3.10/4.20 mm, ratio 0.35,"
@@ -454,3 +467,404 @@ def test_a_turned_sole_centre_is_the_centre_of_its_turned_polygon(side, yaw):
     np.testing.assert_allclose(sole_center(f, robot), sole_polygon(f, robot).mean(axis=0), atol=1e-12)
     outwards = np.array([-np.sin(yaw), np.cos(yaw)]) * (1.0 if side == "left" else -1.0)
     assert (sole_center(f, robot) - f.position()) @ outwards == pytest.approx(0.01, abs=1e-12)
+
+
+def test_the_walk_commands_defaults_are_the_walk_commands_own_and_each_flag_has_its_type():
+    """`quadgait walk`'s flags (engine.commands.add_walk_arguments), judged whole: no flag given, every default is
+    plan_walk's, Timing's (None: the plan's own) and the engine's; each flag parses to its type; quantities' help
+    starts with their unit in brackets, as the project writes units."""
+    import argparse
+    import inspect
+
+    from engine.commands import DEFAULT_PLANS, DEFAULT_ROBOT, add_identify_arguments, add_walk_arguments
+    from engine.engines import DEFAULT_ENGINE, ENGINES
+    from engine.export import FORMATS
+
+    p = add_walk_arguments(argparse.ArgumentParser())
+    a = vars(p.parse_args(["--out", "w.json"]))
+    sig = inspect.signature(plan_walk).parameters
+    assert a == {
+        "robot": DEFAULT_ROBOT,
+        "engine": DEFAULT_ENGINE,
+        "steps": 10,
+        "stride": sig["stride"].default,
+        "width": sig["width"].default,
+        "turn": sig["turn"].default,
+        "lateral": sig["lateral"].default,
+        "footsteps": None,
+        "single_support": None,
+        "double_support": None,
+        "initial_double_support": None,
+        "final_double_support": None,
+        "ts": sig["sampling_period"].default,
+        "model_class": None,
+        "no_wholebody": False,
+        "simulate": False,
+        "out": "w.json",
+    }
+    given = p.parse_args(
+        "--robot g1 --engine offline --steps 3 --stride 0.1 --width 0.25 --turn -0.1 --lateral 0.02 --footsteps f.json"
+        " --single-support 0.7 --double-support 0.2 --initial-double-support 1.1 --final-double-support 1.3 --ts 0.01"
+        " --model-class paper --no-wholebody --simulate --out -".split()
+    )
+    want = {
+        "robot": "g1",
+        "engine": "offline",
+        "steps": 3,
+        "stride": 0.1,
+        "width": 0.25,
+        "turn": -0.1,
+        "lateral": 0.02,
+        "footsteps": "f.json",
+        "single_support": 0.7,
+        "double_support": 0.2,
+        "initial_double_support": 1.1,
+        "final_double_support": 1.3,
+        "ts": 0.01,
+        "model_class": "paper",
+        "no_wholebody": True,
+        "simulate": True,
+        "out": "-",
+    }
+    assert vars(given) == want
+    assert {k: type(v) for k, v in vars(given).items()} == {k: type(v) for k, v in want.items()}
+    for bad in (["--model-class", "best", "--out", "x"], [], ["--steps", "2.5", "--out", "x"]):
+        with pytest.raises(SystemExit):
+            p.parse_args(bad)
+    helps = {x.dest: x.help or "" for x in p._actions}
+    for dest, unit in [("stride", "[m]"), ("width", "[m]"), ("turn", "[rad]"), ("lateral", "[m]"), ("ts", "[s]")]:
+        assert helps[dest].startswith(unit + " "), (dest, helps[dest])
+    for dest in ("single_support", "double_support", "initial_double_support", "final_double_support"):
+        assert helps[dest] == "[s]"
+    assert f"(default {DEFAULT_ROBOT})" in helps["robot"] and f"(default {DEFAULT_ENGINE})" in helps["engine"]
+    assert all(name in helps["engine"] for name in ENGINES)
+    assert all(f".{suffix}" in helps["out"] for suffix in FORMATS) and "JSON" in helps["footsteps"]
+    for cls in ("paper", "paper_walk_frame", "feet_input"):
+        assert cls in helps["model_class"]
+    assert "IK" in helps["no_wholebody"] and "MuJoCo" in helps["simulate"]
+
+    i = add_identify_arguments(argparse.ArgumentParser())
+    assert vars(i.parse_args([])) == {
+        "robot": DEFAULT_ROBOT,
+        "plans": DEFAULT_PLANS,
+        "seed": 0,
+        "workers": None,
+        "ray": None,
+    }
+    got = vars(i.parse_args("--robot g1 --plans 8 --seed 3 --workers 2 --ray auto".split()))
+    assert got == {"robot": "g1", "plans": 8, "seed": 3, "workers": 2, "ray": "auto"}
+    assert type(got["plans"]) is int and type(got["seed"]) is int and type(got["workers"]) is int
+    ray = next(x for x in i._actions if x.dest == "ray")
+    assert ray.metavar == "ADDRESS" and "'local'" in ray.help and "'auto'" in ray.help and "ray://" in ray.help
+    assert "one per core" in next(x for x in i._actions if x.dest == "workers").help
+
+
+def _soles_robot(cy: float):
+    import dataclasses
+
+    from engine.robots.params import SoleRectangle
+
+    limits = dataclasses.replace(TALOS.limits, clearance=0.02, min_lateral=None)  # derived from the sole
+    return dataclasses.replace(TALOS, sole=SoleRectangle(0.2, 0.12, 0.01, cy), limits=limits)
+
+
+def _turned(fs, theta: float, dx: float, dy: float):
+    """The footsteps turned by theta about the origin and moved by (dx, dy): the soles' gaps are the same."""
+    import math
+
+    from engine.planning.footsteps import Footstep
+
+    c, s = math.cos(theta), math.sin(theta)
+    return [Footstep(f.side, c * f.x - s * f.y + dx, s * f.x + c * f.y + dy, f.yaw + theta) for f in fs]
+
+
+@pytest.mark.parametrize("cy", [0.0, 0.01])
+@pytest.mark.parametrize("theta", [0.0, 2.2])
+def test_side_by_side_soles_are_as_far_apart_as_their_frames_less_the_inner_half_soles(cy, theta):
+    """check_soles judged whole on its defining geometry: feet parallel d apart, sole width w with its centre cy
+    outwards, the gap is d - (w - 2 cy) = d - min_lateral + clearance, whatever the plan's place and heading; under
+    the clearance the refusal names the footstep, the other one, where (start, touch-down, swing), the gap in mm,
+    overlapping or apart, and the robot's own clearance."""
+    from engine.errors import PlanError
+    from engine.planning.feasibility import check_soles
+    from engine.planning.footsteps import Footstep
+    from engine.robots.params import min_lateral_of
+
+    robot = _soles_robot(cy)
+    need = min_lateral_of(robot.sole, 0.02)
+    assert need == pytest.approx(0.12 - 2 * cy + 0.02)
+
+    def start(d):
+        return [Footstep("right", 0.3, -d / 2, 0.0), Footstep("left", 0.3, d / 2, 0.0)]
+
+    for d in (need + 1e-6, need + 0.05):
+        check_soles(_turned(start(d), theta, 0.4, -0.7), robot)
+    for d, gap, word in ((need - 0.005, 15.0, "apart"), (need - 0.03, -10.0, "overlapping")):
+        with pytest.raises(PlanError) as e:
+            check_soles(_turned(start(d), theta, 0.4, -0.7), robot)
+        err = e.value
+        assert (err.footstep, err.field) == (1, "footsteps[1]")
+        m = err.message
+        assert m.startswith("footsteps[1] (left): where the feet start its sole comes within")
+        assert f"{gap:.1f} mm of footsteps[0]'s ({word})" in m and "than the 20 mm clearance" in m
+
+    # a touch-down 12 mm from the stance sole (its x 5 cm on: the lateral gap decides); the start is clear
+    d = need + 0.01
+    fs = [*start(d), Footstep("right", 0.35, d / 2 - (need - 0.008), 0.0)]
+    with pytest.raises(PlanError) as e:
+        check_soles(_turned(fs, theta, 0.4, -0.7), robot)
+    assert (e.value.footstep, e.value.field) == (2, "footsteps[2]")
+    assert e.value.message.startswith(
+        "footsteps[2] (right): at touch-down its sole comes within 12.0 mm of footsteps[1]'s (apart)"
+    )
+
+
+def test_the_first_footstep_too_close_is_named_whether_its_swing_or_its_touch_down_fails():
+    from engine.errors import PlanError
+    from engine.planning.feasibility import check_soles, swing_separation
+    from engine.planning.footsteps import Footstep
+
+    robot = _soles_robot(0.0)
+    w = 0.3  # the feet 30 cm apart: wide of the 16 cm they need
+    # the swing of footstep 2 passes through the stance sole; its touch-down is clear
+    through = [Footstep("right", -0.4, -w / 2), Footstep("left", 0.0, w / 2), Footstep("right", 0.4, w / 2)]
+    bad_td = Footstep("left", 0.45, w / 2 - 0.13)  # footstep 3 lands 1 cm from footstep 2 (12 cm soles)
+    rows = np.array([(f.x, f.y, f.yaw, 1.0 if f.side == "left" else -1.0) for f in through])
+    gap = float(swing_separation(rows[0:1], rows[2:3], rows[1:2], robot)[0])
+    assert gap < 0
+    for fs in (through, [*through, bad_td]):
+        with pytest.raises(PlanError) as e:
+            check_soles(fs, robot)
+        assert e.value.footstep == 2
+        assert f"footsteps[2] (right): during its swing from footsteps[0] its sole comes within {gap * 1e3:.1f} mm" in (
+            e.value.message
+        )
+    # a touch-down too close before a later bad swing: the touch-down, at its own footstep
+    early = [Footstep("right", 0.0, -w / 2), Footstep("left", 0.0, w / 2), Footstep("right", 0.02, w / 2 - 0.13)]
+    with pytest.raises(PlanError) as e:
+        check_soles([*early, Footstep("left", 0.5, -0.5)], robot)
+    assert e.value.footstep == 2 and "at touch-down" in e.value.message and "10.0 mm" in e.value.message
+
+
+def test_the_modal_recursion_without_its_pairs_shortcut_is_the_recursion():
+    """Recursion.run's general modal path (a complex system, or complex inputs: no real/conjugate-pair shortcut)
+    gives x_k = F x_{k-1} + G v_k as a plain loop does, complex parts included."""
+    from engine.control.lti import Recursion
+
+    rng = np.random.default_rng(2)
+    F = np.array([[0.9, 0.2, 0, 0], [-0.2, 0.9, 0, 0], [0, 0, 0.5, 0], [0, 0, 0.1, 0.7]])
+    G = rng.normal(size=(4, 2))
+    x0 = rng.normal(size=4)
+
+    def loop(F, v):
+        x, out = x0.astype(complex), []
+        for vk in v:
+            x = F @ x + G @ vk
+            out.append(x)
+        return np.array(out)
+
+    v = rng.normal(size=(30, 2))
+    for F_, v_ in ((F + 0.01j * np.eye(4), v), (F, v + 1j * rng.normal(size=(30, 2)))):
+        r = Recursion(F_, G)
+        assert r.modal
+        got = r.run(v_, x0)
+        np.testing.assert_allclose(got, loop(F_, v_), rtol=0, atol=1e-12)
+        assert np.abs(got.imag).max() > 1e-3
+    np.testing.assert_allclose(Recursion(F, G).run(v, x0), loop(F, v).real, rtol=0, atol=1e-12)  # the shortcut
+
+
+class _OffBy(__import__("engine.engines.base", fromlist=["Stepper"]).Stepper):
+    """A stepper whose ZMP is the reference's plus ``off`` from sample ``at`` on (a stand-in for a diverging engine)."""
+
+    horizon = 4
+    frame_kind = None
+
+    def __init__(self, at: int, off: float) -> None:
+        self.at, self.off = at, off
+
+    def reset(self, c0):
+        self.k = 0
+
+    def rewind(self):
+        pass
+
+    def step(self, window, frame=None):
+        self.k += 1
+        p = np.asarray(window[0], dtype=float) + (self.off if self.k >= self.at else 0.0)
+        return np.zeros(2), np.array([p[0], 0, 0, p[1], 0, 0]), p
+
+
+def test_a_session_whose_stepper_leaves_the_bound_stops_at_that_sample_naming_engine_and_model():
+    """OnlineSession.next_chunk checks each chunk's own samples (k .. stop): the DivergenceError names the sample
+    where the model ZMP left the bound, the session's engine and model names (defaults 'on-line', 'of this
+    stepper'), |p - p_ref| and the bound; chunks before it are handed out."""
+    from engine.engines.divergence import ZMP_BOUND
+    from engine.errors import DivergenceError
+    from engine.streaming import OnlineSession
+
+    plan = plan_walk(TALOS, 2, 0.1, start=(1.0, 0.5, 0.3))  # away from the origin: a sample not computed is far off
+    s = OnlineSession(plan, TALOS, _OffBy(at=150, off=0.15))
+    assert [s.next_chunk(60).k0 for _ in range(2)] == [0, 60]
+    with pytest.raises(DivergenceError) as e:
+        s.next_chunk(60)  # samples 120 .. 179: the stepper's 150th step is sample 150
+    err = e.value
+    assert (err.engine, err.model, err.sample, err.bound) == ("on-line", "of this stepper", 150, ZMP_BOUND)
+    assert err.value == pytest.approx(0.15 * np.sqrt(2))
+    named = OnlineSession(plan, TALOS, _OffBy(at=20, off=-0.2), engine="online9", model="of bot, class paper")
+    with pytest.raises(DivergenceError) as e:
+        named.next_chunk(500)
+    assert (e.value.engine, e.value.model, e.value.sample) == ("online9", "of bot, class paper", 20)
+
+
+def test_the_walk_command_walks_the_plan_of_its_flags_and_says_what_it_wrote(tmp_path, monkeypatch, capsys):
+    """engine.commands.walk judged whole (generate itself stood in for, so that no whole body or MuJoCo runs): the
+    plan is plan_walk of the flags (or make_plan of a footstep file, a list or an object), generate gets the engine,
+    the parts of --no-wholebody / --simulate, the store, the cache and the class; the file is the format of its
+    suffix; the summary line names the samples, the class and each figure in mm; '-' writes the JSON to stdout only."""
+    import argparse
+    import importlib
+
+    from engine.commands import add_walk_arguments, walk
+    from engine.errors import ExportError
+    from engine.export import FORMATS
+    from engine.models.store import ModelStore
+    from engine.planning.footsteps import Timing, make_plan
+
+    gen = importlib.import_module("engine.generate")  # the module (engine's front door exports its function)
+    calls, robots = [], []
+    real = gen.generate
+
+    def generate(plan, robot, engine, **kw):
+        calls.append((plan, engine, kw))
+        robots.append(robot)
+        p = real(plan, robot.params, "cart_table")
+        if kw["include"] >= {"simulation"}:
+            p.extras["simulation"] = {"verdict": "fell", "fall_time": 1.25, "fall_reason": "tilt"}
+        if kw["include"] >= {"multibody"}:
+            p.metrics["multibody_zmp_error_max"] = 0.0123
+        return p
+
+    monkeypatch.setattr(gen, "generate", generate)
+    parser = add_walk_arguments(argparse.ArgumentParser())
+    store, cache = ModelStore(None), tmp_path / "cache"
+
+    def run(*flags):
+        calls.clear()
+        assert walk(parser.parse_args([*flags]), store, cache) == 0
+        return calls[0], capsys.readouterr().out
+
+    out = tmp_path / "w.csv"
+    flags = "--engine online2 --steps 3 --stride 0.12 --width 0.22 --turn 0.1 --lateral 0.01 --single-support 0.7"
+    flags += " --double-support 0.15 --initial-double-support 1.2 --final-double-support 1.4 --ts 0.01"
+    (plan, engine, kw), line = run(*flags.split(), "--model-class", "paper", "--no-wholebody", "--out", str(out))
+    timing = Timing(0.7, 0.15, 1.2, 1.4)
+    params = robots[-1].params  # the robot file's talos (load_robot), whose plan the command makes
+    assert plan == plan_walk(params, 3, 0.12, 0.22, 0.1, 0.01, timing, 0.01) and engine == "online2"
+    assert robots[-1].params.name == "talos"
+    assert kw == {"include": set(), "models": store, "cache_dir": cache, "model_class": "paper"}
+    p = real(plan, params, "cart_table")
+    assert out.read_bytes() == FORMATS["csv"].write(p.to_json())  # the format of the suffix
+    m = p.metrics
+    assert line == (
+        f"{out}: {p.n_samples} samples, model class none (cart-table), ZMP error max {m['zmp_error_max'] * 1e3:.2f} mm,"
+        f" support margin min {m['support_margin_min'] * 1e3:.1f} mm\n"
+    )
+    # the defaults: the whole body (joints and multi-body ZMP); --simulate adds the simulation
+    (plan, engine, kw), line = run("--steps", "2", "--out", str(tmp_path / "w.json"))
+    assert plan == plan_walk(params, 2) and kw["include"] == {"joints", "multibody"} and kw["model_class"] is None
+    assert ", multi-body ZMP error max 12.30 mm, support margin min" in line
+    (plan, engine, kw), line = run("--steps", "2", "--no-wholebody", "--simulate", "--out", str(tmp_path / "w.json"))
+    assert kw["include"] == {"joints", "simulation"} and line.rstrip().endswith(", simulated: fell at 1.25 s: tilt")
+    # to stdout: the pattern's JSON and nothing else
+    (plan, engine, kw), text = run("--steps", "1", "--no-wholebody", "--out", "-")
+    got, want = json.loads(text), json.loads(FORMATS["json"].write(real(plan, params, "cart_table").to_json()))
+    got["metrics"].pop("compute_seconds"), want["metrics"].pop("compute_seconds")  # the only figure two runs differ in
+    assert text.endswith("\n") and got == want
+    assert not (tmp_path / "-").exists()
+    # a footstep file: a list, or an object with a list
+    fs = [
+        {"side": "right", "x": 0.0, "y": -0.1},
+        {"side": "left", "x": 0.0, "y": 0.1},
+        {"side": "right", "x": 0.1, "y": -0.1},
+    ]
+    for data in (fs, {"footsteps": fs}):
+        path = tmp_path / "fs.json"
+        path.write_text(json.dumps(data))
+        (plan, _, _), _ = run(
+            "--footsteps", str(path), "--ts", "0.01", "--single-support", "0.9", "--no-wholebody", "--out", str(out)
+        )
+        from engine.planning.footsteps import footsteps_from_json
+
+        assert plan == make_plan(footsteps_from_json(fs), params, Timing(single_support=0.9), 0.01)
+    with pytest.raises(SystemExit) as e:
+        walk(parser.parse_args(["--footsteps", str(tmp_path / "none.json"), "--out", str(out)]), store)
+    assert str(e.value) == f"quadgait: cannot read {tmp_path / 'none.json'}: No such file or directory"
+    (tmp_path / "bad.json").write_text("[{")
+    with pytest.raises(SystemExit) as e:
+        walk(parser.parse_args(["--footsteps", str(tmp_path / "bad.json"), "--out", str(out)]), store)
+    assert str(e.value).startswith(f"quadgait: {tmp_path / 'bad.json'} is not JSON: ")
+    calls.clear()
+    with pytest.raises(ExportError):
+        walk(parser.parse_args(["--out", str(tmp_path / "w.txt")]), store)
+    assert calls == []  # refused before the walk
+
+
+def test_the_modal_recursions_outputs_are_c_times_its_states():
+    """Recursion.output judged whole: C x_1 .. C x_N from rest without forming the states, for systems with real
+    modes, complex pairs and both, against the plain loop; and simulate() is Recursion.run."""
+    from engine.control.lti import Recursion, simulate, simulate_loop
+
+    rng = np.random.default_rng(4)
+    systems = [
+        np.diag([0.9, 0.5, -0.3]),  # real modes
+        np.array([[0.9, 0.3, 0.0], [-0.3, 0.9, 0.0], [0.0, 0.0, 0.2]]),  # a pair and a real mode
+        np.array([[0.8, 0.4, 0, 0], [-0.4, 0.8, 0, 0], [0, 0, 0.5, 0.6], [0, 0, -0.6, 0.5]]),  # two pairs
+    ]
+    for F in systems:
+        n = F.shape[0]
+        G, C = rng.normal(size=(n, 2)), rng.normal(size=(3, n))
+        v = rng.normal(size=(50, 2))
+        want = simulate_loop(F, G, v, np.zeros(n)) @ C.T
+        np.testing.assert_allclose(Recursion(F, G).output(v, C), want, rtol=1e-10, atol=1e-12)
+        x0 = rng.normal(size=n)
+        np.testing.assert_allclose(simulate(F, G, v, x0), simulate_loop(F, G, v, x0), rtol=1e-10, atol=1e-12)
+
+
+def test_the_sliding_window_is_a_fifo_of_rows_whatever_the_order_of_its_operations():
+    """SlidingWindow judged whole against a Python list doing the same operations: push, push_rows (growing past
+    its buffer), push_columns, pop, drop_first / drop_last (clipped at what is held), clear; view is always the
+    held rows in order, contiguous."""
+    from engine.control.window import SlidingWindow
+
+    rng = np.random.default_rng(12)
+    w, ref = SlidingWindow(3, 4), []
+    for step in range(400):
+        op = rng.integers(0, 7)
+        if op == 0:
+            r = rng.normal(size=3)
+            w.push(r), ref.append(r)
+        elif op == 1:
+            rows = rng.normal(size=(int(rng.integers(0, 9)), 3))
+            w.push_rows(rows), ref.extend(rows)
+        elif op == 2:
+            rows = rng.normal(size=(int(rng.integers(1, 5)), 3))
+            w.push_columns(rows[:, :1], rows[:, 1:]), ref.extend(rows)
+        elif op == 3 and ref:
+            np.testing.assert_array_equal(w.pop(), ref.pop(0))
+        elif op == 4:
+            n = int(rng.integers(0, 6))
+            w.drop_first(n)
+            del ref[:n]
+        elif op == 5:
+            n = int(rng.integers(-1, 6))
+            w.drop_last(n)
+            if n > 0:
+                del ref[max(0, len(ref) - n) :]
+        elif op == 6 and step % 50 == 0:
+            w.clear(), ref.clear()
+        while len(ref) > 12:  # keep it small (pushes are bounded by the capacity only in use)
+            w.drop_first(1)
+            ref.pop(0)
+        v = w.view()
+        assert len(w) == len(ref) == v.shape[0] and v.flags.c_contiguous
+        np.testing.assert_array_equal(v, np.array(ref).reshape(-1, 3))

@@ -70,3 +70,40 @@ def test_combine_reads_records_and_hand_given_strata(tmp_path, capsys):
 
 def test_not_judged_mutants_are_not_counted():
     assert mutate.tally({"a": "killed", "b": "no tests", "c": "not checked", "d": None, "e": "timeout"}) == (2, 3)
+
+
+def test_a_function_is_judged_whole_by_every_mutant_of_it_and_only_those():
+    keys = mutate.generated(["engine/geometry.py"])[
+        "engine/geometry.py"
+    ]  # the smallest module: generated as mutmut does
+    functions = {mutate.function_of(k) for k in keys}
+    assert {"x_wrap_angle", "x_rot_z"} <= functions
+    # the functions partition the file's mutants: each mutant is named by exactly one of them
+    parts = [mutate.of_functions(keys, [f]) for f in sorted(functions)]
+    assert sorted(n for part in parts for n in part) == sorted(keys)
+    # a module function by its bare name or as --count prints it; a method as Class.method; several at once
+    bare = mutate.of_functions(keys, ["wrap_angle"])
+    assert bare and bare == mutate.of_functions(keys, ["x_wrap_angle"])
+    assert all(n.startswith("engine.geometry.x_wrap_angle__mutmut_") for n in bare)
+    methods = ["engine.pattern.xǁPatternǁto_json__mutmut_1", "engine.pattern.xǁPatternǁto_json__mutmut_12"]
+    assert [mutate.function_of(n) for n in methods] == ["Pattern.to_json"] * 2
+    both = mutate.of_functions(
+        [*keys, *methods, "engine.pattern.xǁJointsǁto_dict__mutmut_1"], ["wrap_angle", "Pattern.to_json"]
+    )
+    assert sorted(both) == sorted(bare + methods)
+    with pytest.raises(SystemExit, match="no_such"):
+        mutate.of_functions(keys, ["no_such"])
+
+
+def test_a_functions_score_counts_only_judged_mutants():
+    names = ["engine.a.x_f__mutmut_1", "engine.a.x_f__mutmut_2", "engine.a.x_f__mutmut_3", "engine.a.xǁCǁg__mutmut_1"]
+    status = {
+        "engine.a.x_f__mutmut_1": "killed",
+        "engine.a.x_f__mutmut_2": "survived",
+        "engine.a.xǁCǁg__mutmut_1": "timeout",
+    }
+    lines = mutate.function_scores(names, status).splitlines()
+    assert lines == [
+        "function C.g: 1 killed / 1 judged = 100.0 %",
+        "function x_f: 1 killed / 2 judged = 50.0 % (1 not judged)",
+    ]
