@@ -19,6 +19,7 @@ import pytest
 from engine.errors import RobotError
 from engine.robots import derive
 from engine.robots.params import StepLimits, min_lateral_of
+from tests.test_mut_robots import bent_sole_spacing
 
 HIP_Y = 0.08  # [m] hip yaw joints beside the base
 
@@ -494,14 +495,8 @@ def test_named_sole_frames_are_taken_and_their_spacing_starts_the_sideways_limit
     d = derive.derive_robot(urdf, check=False)
     assert d.sole_frames == {"left": "left_sole_link", "right": "right_sole_link"}
     assert d.why("sole_frames.left") == "a sole frame the URDF names, on the foot"
-    model = pin.buildModelFromUrdf(str(urdf), pin.JointModelFreeFlyer())
-    data = model.createData()
-    q = pin.neutral(model)
-    for name, v in d.bend.items():
-        q[model.idx_qs[model.getJointId(name)]] = v
-    pin.framesForwardKinematics(model, data, q)
-    left, right = (data.oMf[model.getFrameId(f"{s}_sole_link")].translation for s in ("left", "right"))
-    assert d.why("step_limits.max_lateral").startswith(f"the standing spacing {left[1] - right[1]:.3f} m +")
+    spacing = bent_sole_spacing(urdf, d.bend, d.sole_frames)
+    assert d.why("step_limits.max_lateral").startswith(f"the standing spacing {spacing:.3f} m +")
     # the sole rectangle is the box's footprint about those frames (0.01 m off the box's centre line)
     assert d.sole.center_y == pytest.approx(0.0, abs=1e-9) and d.sole.width == pytest.approx(0.1, abs=1e-9)
 

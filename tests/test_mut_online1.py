@@ -20,6 +20,7 @@ from engine.planning.footsteps import Timing, plan_walk
 from engine.planning.timeline import build_timeline
 from engine.robots.params import TALOS
 from engine.streaming import OnlineSession
+from tests.chunked_walk import walk_in_chunks
 
 
 @pytest.fixture(scope="module")
@@ -101,13 +102,7 @@ def test_the_batch_solve_of_the_tangent_is_its_stream():
 
 def _walk(name_or_cls, options, chunk, per_sample, plan):
     stored = ModelStore(None).require("talos", plan.sampling_period, TALOS.com_height, name_or_cls)
-    st = make_stepper("online1", TALOS, plan.sampling_period, options, model=stored)
-    if per_sample:
-        st.steps = lambda r, f, c: Stepper.steps(st, r, f, c)  # type: ignore[method-assign]
-    s = OnlineSession(plan, TALOS, st)
-    while not s.done:
-        s.next_chunk(chunk)
-    return s
+    return walk_in_chunks("online1", plan, stored, options, chunk, per_sample)
 
 
 @pytest.mark.parametrize("cls", ["feet_input", "paper", "paper_walk_frame"])

@@ -8,25 +8,18 @@ import numpy as np
 import pytest
 
 from engine.engines import get_engine
-from engine.engines.base import Stepper, options_from_dict
-from engine.generate import make_stepper
+from engine.engines.base import options_from_dict
 from engine.models.store import ModelStore
 from engine.planning.footsteps import Timing, plan_walk
 from engine.planning.timeline import build_timeline
 from engine.robots.params import TALOS
-from engine.streaming import OnlineSession
+from tests.chunked_walk import walk_in_chunks
 
 PLAN = plan_walk(TALOS, 2, 0.15, turn=0.2, timing=Timing(0.6, 0.1, 0.5, 0.5), start=(0.4, -0.3, 0.5))
 
 
 def _walk(stored, options, chunk, per_sample):
-    st = make_stepper("online2", TALOS, PLAN.sampling_period, options, model=stored)
-    if per_sample:
-        st.steps = lambda r, f, c: Stepper.steps(st, r, f, c)  # type: ignore[method-assign]
-    s = OnlineSession(PLAN, TALOS, st)
-    while not s.done:
-        s.next_chunk(chunk)
-    return s
+    return walk_in_chunks("online2", PLAN, stored, options, chunk, per_sample)
 
 
 @pytest.mark.parametrize("cls", ["feet_input", "paper", "paper_walk_frame"])

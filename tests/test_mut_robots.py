@@ -210,17 +210,24 @@ def test_box_feet_placed_by_an_origin_without_xyz_give_their_footprint_as_the_so
     assert (s.length, s.width, s.center_x, s.center_y) == pytest.approx((0.2, 0.1, 0.0, 0.0), abs=1e-6)
 
 
+def bent_sole_spacing(urdf, bend: dict[str, float], sole_frames: dict[str, str]) -> float:
+    """The sideways distance [m] of the left and right sole frames of ``urdf`` in the posture ``bend`` (pinocchio's
+    forward kinematics, independent of the registry's own measurement)."""
+    model = pin.buildModelFromUrdf(str(urdf), pin.JointModelFreeFlyer())
+    data = model.createData()
+    q = pin.neutral(model)
+    for name, v in bend.items():
+        q[model.idx_qs[model.getJointId(name)]] = v
+    pin.framesForwardKinematics(model, data, q)
+    left, right = (data.oMf[model.getFrameId(sole_frames[s])].translation for s in ("left", "right"))
+    return float(left[1] - right[1])
+
+
 def test_the_derived_sideways_limit_starts_from_the_bent_posture_s_sole_spacing(talos_derived):
     """max_lateral: the room beside the standing spacing, the sideways distance of the two sole
     frames in the derived bend (the spacing the registry measures)."""
-    model = pin.buildModelFromUrdf(str(TALOS_URDF), pin.JointModelFreeFlyer())
-    data = model.createData()
-    q = pin.neutral(model)
-    for name, v in talos_derived.bend.items():
-        q[model.idx_qs[model.getJointId(name)]] = v
-    pin.framesForwardKinematics(model, data, q)
-    left, right = (data.oMf[model.getFrameId(talos_derived.sole_frames[s])].translation for s in ("left", "right"))
-    assert talos_derived.why("step_limits.max_lateral").startswith(f"the standing spacing {left[1] - right[1]:.3f} m +")
+    spacing = bent_sole_spacing(TALOS_URDF, talos_derived.bend, talos_derived.sole_frames)
+    assert talos_derived.why("step_limits.max_lateral").startswith(f"the standing spacing {spacing:.3f} m +")
 
 
 def test_sole_frames_without_any_foot_geometry_cannot_give_the_sole_rectangle(tmp_path):
