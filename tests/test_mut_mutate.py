@@ -73,6 +73,8 @@ def test_not_judged_mutants_are_not_counted():
 
 
 def test_a_function_is_judged_whole_by_every_mutant_of_it_and_only_those():
+    # mutmut is the mutation extra's (./dev mutate installs it), not the test extra's: CI has no mutmut
+    pytest.importorskip("mutmut")
     keys = mutate.generated(["engine/geometry.py"])[
         "engine/geometry.py"
     ]  # the smallest module: generated as mutmut does
