@@ -233,7 +233,9 @@ def test_streaming_does_not_import_the_service():
     import sys
 
     code = "import sys, engine.streaming; bad = [m for m in ('fastapi', 'pydantic', 'app', 'starlette') if m in sys.modules]; print(bad); sys.exit(bool(bad))"
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
+    )  # a hang guard: a starved nice-19 process under mutmut took over 60 s
     assert r.returncode == 0, r.stdout + r.stderr
 
 
