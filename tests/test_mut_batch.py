@@ -174,6 +174,20 @@ def test_the_digest_is_the_sha256_of_the_canonical_source_whatever_its_key_order
         ),
         ({"generate": {"count": 3}, "include": ["joints", "legs"]}, "include[1]", ["'legs'", "joints, multibody"]),
         ({"generate": {"count": 3}, "model_class": "best"}, "model_class", ["'best'", "paper, paper_walk_frame"]),
+        # the refusals in the spec's own spelling
+        ({"walks": []}, "walks", ["walks", "non-empty list"]),
+        ({"generate": {"seed": 1}}, "generate.count", ["generate.count", "missing"]),
+        ({"generate": {"count": 1}, "engines": ["x"]}, "engines[0]", ["known: cart_table, offline, online1, online2"]),
+        (
+            {"generate": {"count": 1, "families": [{"name": "f", "steps": [2.5, 3]}]}},
+            "generate.families[0].steps",
+            ["an integer", "2.5"],
+        ),
+        (
+            {"generate": {"count": 1, "families": [{"name": "f", "steps": [1, 0]}]}},
+            "generate.families[0].steps",
+            ["at least 1", "got 0"],
+        ),
     ],
 )
 def test_a_bad_generate_spec_is_refused_naming_the_field_and_the_value(spec, field, evidence):
@@ -878,26 +892,6 @@ def test_a_non_finite_option_in_a_spec_file_is_refused_naming_it(tmp_path, text,
     with pytest.raises(ParameterError) as e:
         load_spec(tmp_path / "s.json")
     assert e.value.field == field and "must be finite" in e.value.message
-
-
-def test_the_spec_refusals_name_what_they_refuse_in_its_own_spelling():
-    for spec, field, words in (
-        ({"walks": []}, "walks", ["walks", "non-empty list"]),
-        ({"generate": {"seed": 1}}, "generate.count", ["generate.count", "missing"]),
-        ({"generate": {"count": 1}, "engines": ["x"]}, "engines[0]", ["known: cart_table, offline, online1, online2"]),
-        (
-            {"generate": {"count": 1, "families": [{"name": "f", "steps": [2.5, 3]}]}},
-            "generate.families[0].steps",
-            ["an integer", "2.5"],
-        ),
-        (
-            {"generate": {"count": 1, "families": [{"name": "f", "steps": [1, 0]}]}},
-            "generate.families[0].steps",
-            ["at least 1", "got 0"],
-        ),
-    ):
-        e = refused(spec)
-        assert e.field == field and all(w in e.message for w in words), (spec, e.message)
 
 
 def test_a_listed_walk_is_planned_with_its_engines_own_envelope_timing_and_period():
