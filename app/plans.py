@@ -60,10 +60,20 @@ class PlanSpec:
             plan = plan_walk(
                 params, w.steps, w.stride, w.width, w.turn, w.lateral, self.timing, self.sampling_period, engine=engine
             )
-        n = plan.n_samples()
-        if n > self.max_samples:
-            raise PlanError(
-                f"the walk has {n} samples, more than the service's limit of {self.max_samples}",
-                field="footsteps" if self.footsteps is not None else "walk.steps",
-            )
+        check_sample_limit(plan, self.max_samples, by_footsteps=self.footsteps is not None)
         return plan
+
+
+def check_sample_limit(plan: FootstepPlan, max_samples: int, by_footsteps: bool) -> None:
+    """The service's limit on a plan's samples (setting max_samples), for a first plan and for a replan alike.
+
+    Raises:
+        PlanError: more samples than ``max_samples``, naming ``footsteps`` or ``walk.steps`` (whichever the plan
+            was given by).
+    """
+    n = plan.n_samples()
+    if n > max_samples:
+        raise PlanError(
+            f"the walk has {n} samples, more than the service's limit of {max_samples}",
+            field="footsteps" if by_footsteps else "walk.steps",
+        )

@@ -26,9 +26,10 @@ from app.pool import Busy
 from app.schemas import ReplanMessage, StreamRequest
 from app.api.jobs import start_identification
 from app.models import active_model
+from app.plans import check_sample_limit
 from engine.engines.divergence import describe_model
 from app.service import check_steps, is_online, prepare
-from engine.errors import EngineError, PlanError
+from engine.errors import EngineError
 from engine.generate import make_stepper
 from engine.planning.footsteps import FootstepPlan
 from engine.streaming import OnlineSession, continue_walk, session_pattern
@@ -391,12 +392,11 @@ class Stream:
                     )
                 # the service's limit, as for the first plan (app.plans): the session bounds the samples by
                 # the robot's max_samples only, and a replan past this setting was a 500 once taken
-                n = FootstepPlan(tuple(fs), session.plan.timing, session.plan.sampling_period).n_samples()
-                if n > self.settings.max_samples:
-                    raise PlanError(
-                        f"the walk has {n} samples, more than the service's limit of {self.settings.max_samples}",
-                        field="footsteps" if msg.footsteps is not None else "walk.steps",
-                    )
+                check_sample_limit(
+                    FootstepPlan(tuple(fs), session.plan.timing, session.plan.sampling_period),
+                    self.settings.max_samples,
+                    by_footsteps=msg.footsteps is not None,
+                )
                 return session.replan(fs)
 
             from_k = await self.loop.run_in_executor(self.st.stream_executor, replan)
