@@ -109,3 +109,120 @@ def test_a_functions_score_counts_only_judged_mutants():
         "function C.g: 1 killed / 1 judged = 100.0 %",
         "function x_f: 1 killed / 2 judged = 50.0 % (1 not judged)",
     ]
+
+
+_PROBE = """
+import pytest
+from mutmut.state import state
+
+
+def hit(name):
+    state()._stats.add(name)  # what a mutmut trampoline does in the stats run
+
+
+@pytest.fixture(scope="module")
+def walk():
+    hit("x_walk")
+    return 1
+
+
+@pytest.fixture(scope="session")
+def robot():
+    hit("x_robot")
+    return 2
+
+
+@pytest.fixture
+def through(walk):
+    hit("x_through")
+    return walk
+
+
+def test_first(walk):
+    hit("x_first")
+
+
+def test_second(walk):
+    pass
+
+
+def test_third(through):
+    pass
+
+
+class TestOverride:
+    @pytest.fixture
+    def walk(self, walk):
+        return walk + 1
+
+
+    def test_overridden(self, walk):
+        pass
+
+
+class TestClass:
+    @pytest.fixture(scope="class")
+    def klass(self, robot):
+        hit("x_klass")
+        return 3
+
+    def test_c1(self, klass):
+        pass
+
+    def test_c2(self, klass):
+        pass
+
+
+def test_dynamic(request):
+    request.getfixturevalue("robot")
+
+
+def test_none():
+    pass
+"""
+
+
+def test_a_shared_fixtures_set_up_is_credited_to_every_test_that_uses_it(tmp_path, monkeypatch):
+    """mutmut's stats run credits a function to the tests in whose run it was hit: a module, class or session
+    fixture's set-up runs inside its first user only. With tools/fixture_attribution.py every user (directly,
+    through a function fixture, through an override or at run time) is credited, and no other test."""
+    pytest.importorskip("mutmut")
+    from mutmut.runners import xdist_worker
+
+    states = importlib.import_module("mutmut.state")  # the package's own `state` names the function
+
+    spec = importlib.util.spec_from_file_location("fixture_attribution", _TOOL.with_name("fixture_attribution.py"))
+    attribution = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(attribution)
+    monkeypatch.setattr(states, "_state", states.MutmutState())
+    monkeypatch.setenv("PYTEST_DISABLE_PLUGIN_AUTOLOAD", "1")
+    (tmp_path / "test_probe.py").write_text(_PROBE)
+    (tmp_path / "pytest.ini").write_text("[pytest]\n")
+
+    out: dict = {}
+    # mutmut's own collector (the one its xdist workers use; the controller's does the same) credits the hits
+    collector = xdist_worker.WorkerStatsCollector({xdist_worker.PREFIX: f"{tmp_path.as_posix()}/"}, out)
+    args = [str(tmp_path), "-q", "-c", str(tmp_path / "pytest.ini"), "--rootdir", str(tmp_path)]
+    args += ["-p", "no:cacheprovider", "--import-mode=importlib"]
+    # the plugin registered first: pluggy calls the later-registered collector first unless tryfirst says not
+    assert pytest.main(args, plugins=[attribution.FixtureAttribution(), collector]) == 0
+    # without the plugin x_walk is credited to test_first alone and x_robot to TestClass::test_c1
+    after = {
+        f: {t.removeprefix("test_probe.py::") for t in ts} for f, ts in out[xdist_worker.TESTS_BY_FUNCTION].items()
+    }
+    assert after == {
+        "x_walk": {"test_first", "test_second", "test_third", "TestOverride::test_overridden"},
+        "x_robot": {"TestClass::test_c1", "TestClass::test_c2", "test_dynamic"},
+        "x_klass": {"TestClass::test_c1", "TestClass::test_c2"},
+        "x_through": {"test_third"},
+        "x_first": {"test_first"},
+    }
+
+
+def test_the_stats_run_and_only_it_loads_the_fixture_attribution(tmp_path):
+    conf = {"also_copy": ["static/"], "pytest_add_cli_args_test_selection": ["tests/"]}
+    mutate.attribute_fixtures(conf, tmp_path)
+    assert conf["also_copy"] == ["static/", "fixture_attribution.py"]  # copied into mutants/, on the tests' path
+    assert conf["pytest_add_cli_args_stats_run"] == ["-p", "fixture_attribution"]
+    assert conf["pytest_add_cli_args_test_selection"] == ["tests/"]  # the mutants' own runs never load it
+    assert (tmp_path / "fixture_attribution.py").read_text() == _TOOL.with_name("fixture_attribution.py").read_text()

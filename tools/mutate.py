@@ -42,6 +42,12 @@ none of them (``process_isolation = "forkserver"`` in pyproject.toml): with mutm
 the process that ran the whole selection once, a mutant met the caches the unmutated code had filled
 (robots, preview gains, MuJoCo models) and survived where it would not in use.
 
+A module-, class-, package- or session-scoped fixture is set up inside its first user only, so mutmut's stats
+run credited the functions its set-up calls to that test alone; tools/fixture_attribution.py, loaded in the
+stats run only, credits them to every test that uses the fixture (directly or through other fixtures), so
+those mutants are judged by all the fixture's users. A scratch copy whose stats were collected before keeps
+the old credit (a warning names it): judge its survivors again in a fresh QUADGAIT_MUTATION_DIR.
+
 mutmut copies the sources into ``mutants/`` beside the pyproject.toml it reads; so that the
 repository stays untouched, everything runs in a scratch copy, ``.mutation/`` (git-ignored), whose
 pyproject.toml gets the selection. ``shared`` beside the scratch copy points at the repository's
@@ -88,6 +94,7 @@ def prepare(paths: list[str], tests: list[str]) -> dict:
     if not stamp.is_file() or stamp.read_text() != selection:
         shutil.rmtree(SCRATCH / "mutants", ignore_errors=True)
         stamp.write_text(selection)
+    attribute_fixtures(conf, SCRATCH)
     for name in COPIED:
         # copy2 keeps the modification times, so that mutmut's caches of unchanged files stay valid
         shutil.rmtree(SCRATCH / name, ignore_errors=True)
@@ -106,6 +113,28 @@ def prepare(paths: list[str], tests: list[str]) -> dict:
     ]
     (SCRATCH / "pyproject.toml").write_text(text + "\n".join(lines) + "\n")
     return conf
+
+
+PLUGIN = "fixture_attribution"  # tools/fixture_attribution.py, copied beside the mutants (on their sys.path)
+
+
+def attribute_fixtures(conf: dict, scratch: Path) -> None:
+    """``conf`` (the scratch copy's [tool.mutmut]) with tools/fixture_attribution.py loaded in the stats run
+    only: every test using a module/class/package/session fixture is credited the functions its set-up
+    hit, not only the first user (mutmut copies ``also_copy`` into mutants/, which is on the tests'
+    sys.path). A scratch copy whose stats were collected before keeps them: it is named on stderr."""
+    shutil.copy2(ROOT / "tools" / f"{PLUGIN}.py", scratch / f"{PLUGIN}.py")
+    conf["also_copy"] = [*conf.get("also_copy", []), f"{PLUGIN}.py"]
+    conf["pytest_add_cli_args_stats_run"] = [*conf.get("pytest_add_cli_args_stats_run", []), "-p", PLUGIN]
+    marker = scratch / "fixture-attribution.txt"
+    if (scratch / "mutants" / "mutmut-stats.json").is_file() and not marker.is_file():
+        print(
+            f"{scratch}: its stats predate fixture attribution (a shared fixture's calls credited to its first "
+            "test only); a fresh QUADGAIT_MUTATION_DIR judges its survivors by every user",
+            file=sys.stderr,
+        )
+    elif not (scratch / "mutants" / "mutmut-stats.json").is_file():
+        marker.write_text("stats collected with tools/fixture_attribution.py\n")
 
 
 def results() -> dict[str, list[tuple[str, str]]]:
