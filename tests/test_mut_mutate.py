@@ -62,8 +62,8 @@ def test_combine_reads_records_and_hand_given_strata(tmp_path, capsys):
     assert record["status"]["m0"] == "killed"
     path = tmp_path / "a.json"
     path.write_text(json.dumps(record))
-    assert mutate.stratum_of(str(path))[1:] == (300, 8, 10)
-    assert mutate.stratum_of("100:5/5")[1:] == (100, 5, 5)
+    assert mutate.stratum_of(str(path))[1:] == (300, 8, 10, 0)
+    assert mutate.stratum_of("100:5/5")[1:] == (100, 5, 5, 0)
     assert mutate.main(["--combine", str(path), "100:5/5"]) == 0
     assert "p = 85.0 %" in capsys.readouterr().out
 
@@ -226,3 +226,67 @@ def test_the_stats_run_and_only_it_loads_the_fixture_attribution(tmp_path):
     assert conf["pytest_add_cli_args_stats_run"] == ["-p", "fixture_attribution"]
     assert conf["pytest_add_cli_args_test_selection"] == ["tests/"]  # the mutants' own runs never load it
     assert (tmp_path / "fixture_attribution.py").read_text() == _TOOL.with_name("fixture_attribution.py").read_text()
+
+
+def _judged_record() -> dict:
+    record = mutate.new_record(["engine/x.py"], 10, 1, [f"m{i}" for i in range(10)], 300)
+    status = {f"m{i}": "killed" if i < 6 else "survived" for i in range(9)}  # m9 never judged
+    return mutate.add_round(record, ["tests/a.py"], status)
+
+
+def test_only_a_survivor_with_a_reason_can_be_marked_equivalent():
+    record = _judged_record()
+    for name, why in (("m0", "killed"), ("m9", "not judged"), ("nope", "not in the record")):
+        with pytest.raises(SystemExit, match=why):
+            mutate.mark_equivalent(record, name, "x == x either way")
+    with pytest.raises(SystemExit, match="reason"):
+        mutate.mark_equivalent(record, "m6", "  ")
+    mutate.mark_equivalent(record, "m6", "the tolerance is compared with <= and < on a continuous value")
+    assert record["status"]["m6"] == "equivalent" and "continuous" in record["equivalent"]["m6"]
+    # as judged it is still a survivor: the record's own score is unchanged
+    assert (record["killed"], record["judged"]) == (6, 9) and mutate.equivalents(record["status"]) == 1
+
+
+def test_an_equivalent_mutant_stays_explained_unless_a_round_kills_it():
+    record = _judged_record()
+    mutate.mark_equivalent(record, "m6", "reason a")
+    mutate.mark_equivalent(record, "m7", "reason b")
+    mutate.add_round(record, ["tests/"], {"m6": "survived", "m7": "killed", "m8": "survived"})
+    assert record["status"]["m6"] == "equivalent" and record["equivalent"] == {"m6": "reason a"}
+    assert record["status"]["m7"] == "killed" and record["refuted"] == {"m7": "reason b"}
+    assert (record["killed"], record["judged"]) == (7, 9)
+
+
+def test_equivalent_command_writes_the_record_and_rejudging_leaves_it_out(tmp_path, monkeypatch):
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps(_judged_record()))
+    assert mutate.main(["--equivalent", str(path), "m8", "a dtype the sum casts back"]) == 0
+    record = json.loads(path.read_text())
+    assert record["status"]["m8"] == "equivalent" and record["equivalent"]["m8"] == "a dtype the sum casts back"
+    # --rejudge judges only the survivors that are not explained: no mutmut run when none is left
+    mutate.mark_equivalent(record, "m6", "r")
+    mutate.mark_equivalent(record, "m7", "r")
+    mutate.add_round(record, ["tests/"], {"m9": "killed"})
+    path.write_text(json.dumps(record))
+    monkeypatch.setattr(mutate, "prepare", lambda *a: pytest.fail("a run without names would judge every mutant"))
+    assert mutate.main(["--rejudge", str(path)]) == 0
+
+
+def test_combined_without_equivalents_drops_them_from_each_stratum_and_its_weight(capsys):
+    # stratum A: N 300, 8 killed of 10 judged, 1 equivalent -> 8 / 9 over N' = 300 * 9 / 10 = 270;
+    # stratum B: N 100, 5 / 5, none equivalent -> unchanged
+    kept = mutate.without_equivalents([(300, 8, 10, 1), (100, 5, 5, 0)])
+    assert kept == [(270.0, 8, 9), (100.0, 5, 5)]
+    c = mutate.combined(kept)
+    assert c["p"] == pytest.approx((270 * 8 / 9 + 100) / 370)
+    lo8, _ = mutate.wilson(8, 9, c["z_h"])
+    assert c["conservative_lo"] == pytest.approx((270 * lo8 + 100 * 5 / (5 + c["z_h"] ** 2)) / 370)
+    # the hand-given form carries the equivalent count; --combine prints both figures
+    assert mutate.stratum_of("300:8/10/1")[1:] == (300, 8, 10, 1)
+    with pytest.raises(SystemExit):
+        mutate.stratum_of("300:8/10/3")  # 8 killed + 3 equivalent of 10 judged
+    assert mutate.main(["--combine", "300:8/10/1", "100:5/5"]) == 0
+    out = capsys.readouterr().out
+    as_judged, _, excluded = out.partition("with the 1 equivalent mutants excluded")
+    assert "p = 85.0 %" in as_judged and f"p = {100 * c['p']:.1f} %" in excluded
+    assert excluded.count("95 % interval") == 2  # both intervals, also for the figure without equivalents

@@ -6,7 +6,8 @@
     ./dev mutate --merge DIR ...        one score over several scratch copies (killed by any selection)
     ./dev mutate --rejudge RECORD [-- PYTEST_ARGS ...]   a sample's survivors judged again (e.g. by the whole suite)
     ./dev mutate --record N[:SEED] [PATH ...] [-- PYTEST_ARGS ...]   a sample's record from results already there
-    ./dev mutate --combine RECORD|N_h:KILLED/JUDGED ...   one estimate over the strata of a stratified sample
+    ./dev mutate --combine RECORD|N_h:KILLED/JUDGED[/EQUIVALENT] ...   one estimate over the strata of a stratified sample
+    ./dev mutate --equivalent RECORD NAME "REASON"   a record's survivor explained as equivalent (kept in the record)
     ./dev mutate --function NAME[,NAME...] [PATH ...] [-- PYTEST_ARGS ...]   every mutant of these functions
 
 PATH: source files (or globs) to mutate, default the ``only_mutate`` list of ``[tool.mutmut]`` in
@@ -36,6 +37,12 @@ p = sum_h (N_h / N) p_h with two 95 % intervals: the stratified normal approxima
 population correction), and a conservative one, sum_h (N_h / N) x stratum h's Wilson bounds at level
 1 - 0.05 / H (Bonferroni: all H intervals hold at once with probability >= 95 %, and then so does the
 weighted sum). The conservative one is the one a target is judged by.
+``--equivalent RECORD NAME "REASON"`` marks one survivor of a record (judged, not killed) as an equivalent
+mutant: its status becomes ``equivalent`` and the reason (why no observable behaviour changes) is kept in
+the record's ``equivalent`` map. It still counts as a survivor "as judged"; ``--rejudge`` leaves it out, and
+a round that kills it anyway moves its reason to ``refuted``. ``--combine`` then prints both figures: as
+judged, and with the equivalent mutants excluded, per stratum killed / (judged - equivalent) with N_h scaled
+by its sample's non-equivalent fraction (N_h (n_h - e_h) / n_h), each with both intervals.
 
 Each mutant runs in a process forked from mutmut's fork server, which has collected the tests but run
 none of them (``process_isolation = "forkserver"`` in pyproject.toml): with mutmut's default, a fork of
@@ -260,6 +267,31 @@ def sample_names(paths: list[str], size: int, seed: int) -> tuple[list[str], int
 JUDGED_NOT = (None, "skipped", "not checked")  # statuses of a mutant no test run has judged
 
 
+EQUIVALENT = "equivalent"  # a survivor shown to change no observable behaviour (its reason in the record)
+
+
+def mark_equivalent(record: dict, name: str, reason: str) -> dict:
+    """The record with survivor ``name`` marked equivalent for ``reason`` (kept in ``record["equivalent"]``).
+    Only a mutant of the record that was judged and survived can be: a killed one needs no reason, and
+    one no test ran is not known to survive."""
+    status = record["status"]
+    if name not in status:
+        raise SystemExit(f"{name} is not in the record (drawn: {len(record['drawn'])})")
+    if status[name] in KILLED or status[name] in JUDGED_NOT:
+        raise SystemExit(f"{name} is {status[name] or 'not judged'}: only a survivor can be marked equivalent")
+    if not reason.strip():
+        raise SystemExit("an equivalent mutant needs its reason: why no observable behaviour changes")
+    status[name] = EQUIVALENT
+    record.setdefault("equivalent", {})[name] = reason.strip()
+    record["killed"], record["judged"] = tally(status)
+    return record
+
+
+def equivalents(status: dict[str, str | None]) -> int:
+    """How many of a sample's mutants are marked equivalent (counted as judged survivors by ``tally``)."""
+    return sum(s == EQUIVALENT for s in status.values())
+
+
 def tally(status: dict[str, str | None]) -> tuple[int, int]:
     """(killed, judged) of a sample's {name: status}."""
     judged = [s for s in status.values() if s not in JUDGED_NOT]
@@ -281,8 +313,13 @@ def add_round(record: dict, tests: list[str], status: dict[str, str | None]) -> 
         }
     )
     for name, s in judged.items():
-        if record["status"].get(name) not in KILLED:
-            record["status"][name] = s
+        old = record["status"].get(name)
+        if old in KILLED or (old == EQUIVALENT and s not in KILLED):
+            continue  # killed stays killed; an equivalent one stays explained unless a round kills it
+        record["status"][name] = s
+        if old == EQUIVALENT:
+            # a test told it apart: it was not equivalent after all, its reason is wrong
+            record.setdefault("refuted", {})[name] = record.get("equivalent", {}).pop(name, "")
     record["killed"], record["judged"] = tally(record["status"])
     record["wilson"] = list(wilson(record["killed"], record["judged"]))
     return record
@@ -314,21 +351,34 @@ def write_record(record: dict, path: Path) -> None:
     path.write_text(json.dumps(record, indent=1, ensure_ascii=False) + "\n")
     k, n = record["killed"], record["judged"]
     lo, hi = record["wilson"]
+    e = equivalents(record["status"])
     print(
         f"record {path}: N_h = {record['stratum_size']}, seed {record['seed']}, {len(record['drawn'])} drawn, "
         f"{k} killed / {n} judged = {100.0 * k / max(1, n):.1f} % (95 % Wilson {100 * lo:.1f}-{100 * hi:.1f} %)"
+        + (f", {e} of the survivors equivalent" if e else "")
     )
 
 
-def stratum_of(arg: str) -> tuple[str, int, int, int]:
-    """(label, N_h, killed, judged) from a record file or from ``N_h:KILLED/JUDGED``."""
+def stratum_of(arg: str) -> tuple[str, int, int, int, int]:
+    """(label, N_h, killed, judged, equivalent) from a record file or from ``N_h:KILLED/JUDGED[/EQUIVALENT]``."""
     import json
 
-    m = re.fullmatch(r"(\d+):(\d+)/(\d+)", arg)
+    m = re.fullmatch(r"(\d+):(\d+)/(\d+)(?:/(\d+))?", arg)
     if m:
-        return arg, int(m.group(1)), int(m.group(2)), int(m.group(3))
+        n_h, k, n, e = int(m.group(1)), int(m.group(2)), int(m.group(3)), int(m.group(4) or 0)
+        if k + e > n:
+            raise SystemExit(f"{arg}: killed + equivalent exceeds judged")
+        return arg, n_h, k, n, e
     record = json.loads(Path(arg).read_text())
-    return arg, int(record["stratum_size"]), *tally(record["status"])
+    return arg, int(record["stratum_size"]), *tally(record["status"]), equivalents(record["status"])
+
+
+def without_equivalents(strata: list[tuple[int, int, int, int]]) -> list[tuple[float, int, int]]:
+    """Strata (N_h, killed_h, judged_h, equivalent_h) -> (N_h', killed_h, judged_h - equivalent_h): the score over
+    the mutants that can be killed at all. A stratum's size is scaled by its sample's non-equivalent fraction,
+    N_h' = N_h (n_h - e_h) / n_h, an estimate of how many of its N_h mutants are not equivalent (the intervals
+    take these weights as known: the uncertainty of that fraction is not in them)."""
+    return [(N * (n - e) / n if n else float(N), k, n - e) for N, k, n, e in strata]
 
 
 def combined(strata: list[tuple[int, int, int]], level: float = 0.95) -> dict[str, float]:
@@ -346,6 +396,10 @@ def combined(strata: list[tuple[int, int, int]], level: float = 0.95) -> dict[st
     z_h = NormalDist().inv_cdf(1 - (1 - level) / (2 * h))
     p = var = lo = hi = 0.0
     for N, k, n in strata:
+        if N == 0:
+            continue  # a stratum whose every judged mutant is equivalent weighs nothing
+        if n == 0:
+            raise SystemExit("a stratum with no judged mutant has no estimate")
         w = N / total
         p_h = k / n
         p += w * p_h
@@ -365,18 +419,32 @@ def combined(strata: list[tuple[int, int, int]], level: float = 0.95) -> dict[st
 
 
 def combine(args: list[str]) -> int:
-    """Prints the combined estimate of the strata named by ``args`` (records or N_h:KILLED/JUDGED)."""
+    """Prints the combined estimate of the strata named by ``args`` (records or N_h:KILLED/JUDGED[/EQUIVALENT]):
+    as judged (an equivalent mutant a survivor) and, when any is marked, with the equivalent ones excluded."""
     rows = [stratum_of(a) for a in args]
+    print("as judged (every survivor counted, the equivalent ones too):")
+    _print_combined([(label, N, k, n) for label, N, k, n, _ in rows])
+    if any(e for *_, e in rows):
+        print(
+            f"\nwith the {sum(e for *_, e in rows)} equivalent mutants excluded (killed / (judged - equivalent); "
+            "N_h scaled by its sample's non-equivalent fraction):"
+        )
+        kept = without_equivalents([(N, k, n, e) for _, N, k, n, e in rows])
+        _print_combined([(label, N, k, n) for (label, *_), (N, k, n) in zip(rows, kept)], "not equivalent")
+    return 0
+
+
+def _print_combined(rows: list[tuple[str, float, int, int]], judged: str = "judged") -> None:
     total = sum(N for _, N, _, _ in rows)
-    print(f"{'stratum':<48} {'N_h':>7} {'W_h':>6}  killed / judged   p_h")
+    print(f"{'stratum':<48} {'N_h':>7} {'W_h':>6}  killed / {judged}   p_h")
     for label, N, k, n in rows:
         lo, hi = wilson(k, n)
         print(
-            f"{label:<48} {N:>7} {N / total:6.3f}  {k:>6} / {n:<6}  {100.0 * k / n:5.1f} %"
+            f"{label:<48} {N:>7.0f} {N / total:6.3f}  {k:>6} / {n:<6}  {100.0 * k / max(1, n):5.1f} %"
             f"   (95 % Wilson {100 * lo:.1f}-{100 * hi:.1f} %)"
         )
     c = combined([(N, k, n) for _, N, k, n in rows])
-    print(f"combined over N = {total} mutants: p = {100 * c['p']:.1f} %")
+    print(f"combined over N = {total:.0f} mutants: p = {100 * c['p']:.1f} %")
     print(
         f"  95 % interval, conservative (sum of W_h x Wilson_h at z = {c['z_h']:.3f}, Bonferroni over "
         f"{len(rows)} strata): {100 * c['conservative_lo']:.1f}-{100 * c['conservative_hi']:.1f} %"
@@ -385,7 +453,6 @@ def combine(args: list[str]) -> int:
         f"  95 % interval, stratified normal approximation (z = {c['z']:.2f}, finite population corrected): "
         f"{100 * c['normal_lo']:.1f}-{100 * c['normal_hi']:.1f} %"
     )
-    return 0
 
 
 def merge(dirs: list[str]) -> int:
@@ -429,6 +496,15 @@ def main(argv: list[str]) -> int:
         return merge(argv[1:])
     if argv[:1] == ["--combine"]:
         return combine(argv[1:])
+    if argv[:1] == ["--equivalent"]:
+        # --equivalent RECORD NAME "REASON": a survivor of the record explained as equivalent (no run)
+        import json
+
+        if len(argv) != 4:
+            raise SystemExit('usage: --equivalent RECORD NAME "why no observable behaviour changes"')
+        path = Path(argv[1])
+        write_record(mark_equivalent(json.loads(path.read_text()), argv[2], argv[3]), path)
+        return 0
     names: list[str] = []
     sampled = False
     record: dict | None = None
@@ -468,9 +544,9 @@ def main(argv: list[str]) -> int:
 
         out = Path(argv[1])
         record = json.loads(out.read_text())
-        names = [n for n, s in record["status"].items() if s not in KILLED]
+        names = [n for n, s in record["status"].items() if s not in KILLED and s != EQUIVALENT]
         argv = record["paths"] + argv[2:]
-        print(f"judging again {len(names)} of {len(record['drawn'])} drawn (those not killed yet)")
+        print(f"judging again {len(names)} of {len(record['drawn'])} drawn (those neither killed nor equivalent)")
         if not names:
             return 0  # never a run without names: that would judge every mutant
     if "--" in argv:
