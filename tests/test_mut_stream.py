@@ -1,0 +1,70 @@
+"""app/api/stream.py's small parts on their own contracts: a message's size limit and its field root, the pace as a
+speed factor, and the receiver's end of a socket (what the stream's loop reads once the client is gone)."""
+
+from __future__ import annotations
+
+import asyncio
+from types import SimpleNamespace
+
+import pytest
+
+from app.api.stream import _CLOSED, Stream
+from app.errors import BodyError
+
+
+def _stream(max_body_bytes: int = 64) -> SimpleNamespace:
+    return SimpleNamespace(settings=SimpleNamespace(max_body_bytes=max_body_bytes))
+
+
+def test_a_message_of_exactly_the_body_limit_is_read_and_one_byte_more_is_refused():
+    # the limit is inclusive, as for an HTTP body (app/errors.py refuses a body only past max_body_bytes)
+    text = '{"type": "replan", "x": "' + "a" * 10 + '"}'
+    assert Stream.parse(_stream(len(text)), text, "message") == {"type": "replan", "x": "a" * 10}
+    with pytest.raises(BodyError) as e:
+        Stream.parse(_stream(len(text) - 1), text, "message")
+    assert e.value.detail[0]["loc"] == ["message"] and e.value.detail[0]["type"] == "too_large"
+
+
+def test_a_bad_message_is_named_under_the_root_it_was_read_as():
+    with pytest.raises(BodyError) as e:
+        Stream.parse(_stream(), '{"footsteps": [1, }', "replan")
+    assert e.value.detail[0]["loc"][0] == "replan"
+
+
+@pytest.mark.parametrize("pace, speed", [("fast", None), ("realtime", 1.0), (2.5, 2.5), (0.5, 0.5)])
+def test_the_pace_is_the_speed_factor_of_real_time(pace, speed):
+    # schemas.StreamRequest.pace: 'realtime' sends the samples as their time comes (1x), a number that many times
+    # real time, 'fast' as computed (no pacing)
+    assert Stream.speed(None, SimpleNamespace(pace=pace)) == speed
+
+
+class _Socket:
+    """Starlette's WebSocket.receive as the stream sees it: the messages, then the disconnect, after which a
+    further receive raises RuntimeError."""
+
+    def __init__(self, messages: list[dict]) -> None:
+        self.messages = [*messages, {"type": "websocket.disconnect", "code": 1000}]
+
+    async def receive(self) -> dict:
+        if not self.messages:
+            raise RuntimeError('Cannot call "receive" once a disconnect message has been received.')
+        return self.messages.pop(0)
+
+
+def test_the_receiver_queues_each_message_then_one_end_mark_and_marks_the_stream_closed():
+    async def run() -> tuple[list, SimpleNamespace]:
+        s = SimpleNamespace(
+            ws=_Socket([{"type": "websocket.receive", "text": "a"}, {"type": "websocket.receive", "bytes": b"b"}]),
+            incoming=asyncio.Queue(),
+            closed=False,
+        )
+        await Stream.receive_loop(s)
+        got = []
+        while not s.incoming.empty():
+            got.append(s.incoming.get_nowait())
+        return got, s
+
+    got, s = asyncio.run(run())
+    # the disconnect ends the loop itself: nothing is queued for it but the one end mark
+    assert got[:2] == ["a", b"b"] and len(got) == 3 and got[2] is _CLOSED
+    assert s.closed is True
