@@ -4,11 +4,13 @@ speed factor, and the receiver's end of a socket (what the stream's loop reads o
 from __future__ import annotations
 
 import asyncio
+import json
+import time
 from types import SimpleNamespace
 
 import pytest
 
-from app.api.stream import _CLOSED, Stream
+from app.api.stream import _CLOSED, Stream, _Ended
 from app.errors import BodyError
 
 
@@ -68,3 +70,42 @@ def test_the_receiver_queues_each_message_then_one_end_mark_and_marks_the_stream
     # the disconnect ends the loop itself: nothing is queued for it but the one end mark
     assert got[:2] == ["a", b"b"] and len(got) == 3 and got[2] is _CLOSED
     assert s.closed is True
+
+
+class _Client:
+    """A WebSocket that reads everything at once: what was sent, and how it was closed."""
+
+    def __init__(self) -> None:
+        self.sent: list[dict] = []
+        self.closed_with: tuple | None = None
+
+    async def send_text(self, text: str) -> None:
+        self.sent.append(json.loads(text))
+
+    async def close(self, code: int, reason: str) -> None:
+        self.closed_with = (code, reason)
+
+
+def _live(deadline: float) -> Stream:
+    s = object.__new__(Stream)  # the sending half only: no socket scope, no event loop of its own
+    s.ws, s.closed, s.deadline = _Client(), False, deadline
+    s.settings = SimpleNamespace(stream_max_seconds=60, stream_send_timeout_seconds=2.0)
+    return s
+
+
+def test_past_the_longest_stream_an_error_still_goes_out_and_anything_else_ends_the_stream():
+    async def run() -> None:
+        late = _live(time.monotonic() - 1.0)
+        error = {"type": "error", "status": 422, "detail": "the replan names no footstep"}
+        await Stream.send(late, error)  # the error the client is owed is sent as it is
+        assert late.ws.sent == [error] and late.ws.closed_with is None
+        with pytest.raises(_Ended):
+            await Stream.send(late, {"type": "samples", "k0": 0})
+        last = late.ws.sent[-1]
+        assert len(late.ws.sent) == 2 and (last["status"], last["error_type"]) == (408, "stream_too_long")
+        assert "stream_max_seconds" in last["detail"] and late.ws.closed_with[0] == 1008 and late.closed
+        on_time = _live(time.monotonic() + 60.0)
+        await Stream.send(on_time, {"type": "samples", "k0": 0})
+        assert on_time.ws.sent == [{"type": "samples", "k0": 0}] and on_time.ws.closed_with is None
+
+    asyncio.run(run())
