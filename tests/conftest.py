@@ -135,26 +135,14 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     items.sort(key=lambda item: first.get(groups[item], len(first)))  # stable: the rest keep their order
 
 
-# the groups with the longest wall time, longest first: the browser tests (minutes under load), then the
-# modules over ~10 s in `./dev test -q -p no:randomly -m "not slow" --ignore=tests/browser --durations=0`
-# (session 10, summed per module, load 6-8). Left to collection order, test_viewer_meshes.py,
-# test_worker_setup.py and test_yaw_moment.py (~50 s between them) were the alphabet's last groups, and
-# whichever worker took them ran on alone at the end
+# the groups with the longest wall time in `./dev test --durations=0` (session 7, per module): the
+# browser tests (minutes under load), the viewer, MuJoCo, the identification service, the process
+# pool (its workers' start-up and deliberate waits) and the G1's derivation
 LONGEST_GROUPS = (
     "browser",
     "tests/test_viewer.py",
     "tests/test_simulation.py",
-    "tests/test_identification_speed.py",
-    "tests/test_block_steps.py",
-    "tests/test_streaming.py",
     "tests/test_pool.py",
-    "tests/test_worker_setup.py",
-    "tests/test_viewer_meshes.py",
     "tests/test_api_identify.py",
-    "tests/test_batch.py",
-    "tests/test_paper_model.py",
     "tests/test_derive.py",
-    "tests/test_mut_online1.py",
-    "tests/test_yaw_moment.py",
-    "tests/test_engines.py",
 )
