@@ -197,3 +197,31 @@ def test_a_chunk_that_starts_one_sample_before_a_turn_is_cut_at_the_turn():
     (_, x1, p), (_, x10, p0) = s.outputs(), ref.outputs()
     assert np.abs(x1[:, [0, 3]] - x10[:, [0, 3]]).max() < 1e-9 and np.abs(p - p0).max() < 1e-9
     assert s.stepper.relinearisations == ref.stepper.relinearisations
+
+
+@pytest.mark.parametrize("sweeps", [2, 4])
+def test_a_batch_block_that_does_not_settle_is_halved_and_gives_the_same_samples(monkeypatch, paper, sweeps):
+    """_Batch._block's fixed point cut to a few sweeps: the blocks that do not settle are halved (one sample settles
+    in two), the segments come out short and the stepper takes the rest; the samples are the stream's, one step()
+    per sample."""
+    from engine.engines import online1
+
+    plan = plan_walk(TALOS, 1, 0.1, timing=Timing(0.6, 0.1, 0.4, 0.4), start=(0.2, 0.1, 0.3))
+    ref = _walk("paper", {}, 50, True, plan)
+    u0, x10, p0 = ref.outputs()
+    tl = build_timeline(plan, TALOS)
+    calls = []
+    block = online1._Batch._block
+
+    def spy(self, k, stop, u, x1, x2u):
+        got = block(self, k, stop, u, x1, x2u)
+        calls.append((k, stop, got))
+        return got
+
+    monkeypatch.setattr(online1._Batch, "MAX_SWEEPS", sweeps)
+    monkeypatch.setattr(online1._Batch, "_block", spy)
+    out = Online1Engine().solve(tl, TALOS, Online1Options(), model=paper.model)
+    assert calls and calls[0][2] < calls[0][1]  # the first block was cut short: it did not settle
+    assert np.abs(out.x1[:, [0, 3]] - x10[:, [0, 3]]).max() < 1e-9 and np.abs(out.zmp - p0).max() < 1e-9
+    assert np.abs(out.u - u0).max() < 1e-6 * max(1.0, np.abs(u0).max())
+    assert out.info["relinearisations"] == ref.stepper.relinearisations
