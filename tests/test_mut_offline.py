@@ -114,6 +114,128 @@ def test_gauss_newton_without_a_descent_direction_ends_at_its_bound():
     assert err.value.residual > 0.0
 
 
+class _Linear:
+    """Residuals J z_a - b_a per axis (no second block): J^T J is exactly the cart-table part's normal matrix H0, so
+    its banded Cholesky factor is an exact preconditioner. The start (-H0^-1 g) is the optimum of another b, one
+    Gauss-Newton step away from this one's. ``slow``: a stand-in for the slow-mode preconditioner that records the
+    points it is taken at and gives the same exact factor."""
+
+    def __init__(self, slow: bool = False) -> None:
+        rng = np.random.default_rng(6)
+        n, m = 24, 6
+        self.J = np.zeros((n, m))
+        for j in range(m):  # local support: H0 banded
+            self.J[4 * j : 4 * j + 7, j] = rng.normal(size=len(range(4 * j, min(n, 4 * j + 7))))
+        self.b = rng.normal(size=(n, 2))
+        self.b_start = self.b + rng.normal(size=(n, 2))
+        self.ref = np.zeros((n, 2))
+        self.H0 = self.J.T @ self.J
+        self.taken: list[tuple] = []
+        self.slow = slow
+
+    def linear_normal_matrix(self):
+        return sparse.csr_matrix(self.H0)
+
+    def linear_gradient(self):
+        return -self.J.T @ self.b_start
+
+    def slow_preconditioner(self):
+        if not self.slow:
+            return None
+        prob = self
+
+        class Slow:
+            def at(self, ul, xl, to_world):
+                prob.taken.append((ul.copy(), xl.copy(), to_world))
+
+                def factory(mu):
+                    H = prob.H0 + (mu + 1e-12) * np.diag(np.diag(prob.H0))
+                    return lambda r: np.linalg.solve(H, r.reshape(2, -1).T).T.ravel()
+
+                return factory
+
+        return Slow()
+
+    def world_sensitivity(self, gu, gx):
+        return gu, gx
+
+    def residuals(self, z):
+        p = self.J @ z.reshape(2, -1).T - self.b  # (n, 2): the "ZMP" error, both axes
+        return p.T.ravel(), p
+
+    def _local(self, z):
+        return z.reshape(2, -1).T.copy(), 2.0 * z.reshape(2, -1).T  # (u~, X1~): any pair the point determines
+
+    def jvp(self, z, v, local=None):
+        return (self.J @ v.reshape(2, -1).T).T.ravel()
+
+    def vjp(self, z, y, local=None):
+        return (self.J.T @ y.reshape(2, -1).T).T.ravel()
+
+
+@pytest.mark.parametrize("slow", [False, True])
+def test_gauss_newton_on_a_linear_problem_is_one_step_of_one_preconditioned_cg_iteration(slow):
+    """The cart-table part's banded factor is J^T J itself here: each Gauss-Newton step takes one CG iteration, the
+    first reaches the least-squares optimum and the second confirms it (the report counts both, and its ZMP change is
+    the RMS over samples of the last step's change); with a slow-mode preconditioner it is taken at every
+    iteration's point (u~, X1~) with the problem's own world sensitivities."""
+    prob = _Linear(slow)
+    z, rep = gauss_newton(prob, OfflineOptions(tolerance=1e-6))  # type: ignore[arg-type]
+    want = np.linalg.lstsq(prob.J, prob.b, rcond=None)[0]  # (m, 2)
+    np.testing.assert_allclose(z.reshape(2, -1).T, want, rtol=0, atol=1e-9)
+    assert rep["iterations"] == 2 and rep["cg_iterations"] == 2 and rep["converged"]
+    start = np.linalg.solve(prob.H0, prob.J.T @ prob.b_start)
+    change = prob.J @ (want - start)  # the first step's change of the "ZMP": the second one's is ~0
+    assert np.sqrt(np.mean(np.sum(change**2, axis=1))) > 1e-3 > rep["zmp_change_rms"]
+    e, p = prob.residuals(z)
+    assert rep["cost"] == pytest.approx(float(e @ e), rel=1e-12)
+    assert rep["zmp_error_rms_model"] == pytest.approx(float(np.sqrt(np.mean(np.sum(p**2, axis=1)))), rel=1e-12)
+    if slow:
+        assert len(prob.taken) == 2
+        ul, xl, to_world = prob.taken[0]
+        np.testing.assert_allclose(ul, start, atol=1e-9)
+        np.testing.assert_allclose(xl, 2.0 * start, atol=1e-9)
+        assert to_world == prob.world_sensitivity
+        np.testing.assert_allclose(prob.taken[1][0], want, atol=1e-9)
+
+
+def test_gauss_newton_reports_the_rms_over_samples_of_the_last_change():
+    """With the tolerance above the first step's change, the optimisation stops after it: the report's ZMP change is
+    sqrt(mean_k |p_k^new - p_k^old|^2) of that step."""
+    prob = _Linear()
+    start = np.linalg.solve(prob.H0, prob.J.T @ prob.b_start)
+    want = np.linalg.lstsq(prob.J, prob.b, rcond=None)[0]
+    change = prob.J @ (want - start)
+    rms = float(np.sqrt(np.mean(np.sum(change**2, axis=1))))
+    _, rep = gauss_newton(prob, OfflineOptions(tolerance=min(1.0, 2 * rms)))  # type: ignore[arg-type]
+    assert rep["iterations"] == 1 and rep["cg_iterations"] == 1
+    assert rep["zmp_change_rms"] == pytest.approx(rms, rel=1e-6)
+
+
+def test_gauss_newton_reports_its_progress_and_its_failure_in_millimetres():
+    """progress(fraction, message): it / max_iterations, below 1 also at the last iteration (the caller's 100 % is
+    the returned pattern), the cost and the step's ZMP change in mm; at the bound the ConvergenceError names the
+    last change and the tolerance in mm."""
+    prob = _Linear()
+    start = np.linalg.solve(prob.H0, prob.J.T @ prob.b_start)
+    want = np.linalg.lstsq(prob.J, prob.b, rcond=None)[0]
+    rms = float(np.sqrt(np.mean(np.sum((prob.J @ (want - start)) ** 2, axis=1))))
+    assert rms > 0.1  # [m]: printed to 0.001 mm, a factor of 1.001 shows
+    calls = []
+    z, rep = gauss_newton(prob, OfflineOptions(max_iterations=2), lambda f, m: calls.append((f, m)))  # type: ignore[arg-type]
+    assert [f for f, _ in calls][0] == 0.5 and 0.9 < calls[1][0] < 1.0
+    e0 = prob.residuals(start.T.ravel() + np.linalg.solve(prob.H0, prob.J.T @ (prob.b - prob.b_start)).T.ravel())[0]
+    assert calls[0][1] == f"iteration 1: cost {float(e0 @ e0):.3e}, ZMP change {rms * 1e3:.3f} mm"
+    assert rep["tolerance"] == 1e-4
+    with pytest.raises(ConvergenceError) as err:
+        gauss_newton(prob, OfflineOptions(max_iterations=1, tolerance=1e-3))  # type: ignore[arg-type]
+    assert err.value.message == (
+        f"the off-line optimisation did not converge in 1 iterations: the last step changed the ZMP by"
+        f" {rms * 1e3:.3f} mm RMS (tolerance 1.000 mm)"
+    )
+    assert err.value.residual == pytest.approx(rms, rel=1e-6)
+
+
 def test_lower_banded_is_lapacks_storage_of_the_lower_band():
     H = sparse.csr_matrix(np.array([[4.0, 1.0, 0.0], [1.0, 5.0, 2.0], [0.0, 2.0, 6.0]]))
     assert lower_banded(H).tolist() == [[4.0, 5.0, 6.0], [1.0, 2.0, 0.0]]

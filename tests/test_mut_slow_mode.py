@@ -183,15 +183,16 @@ def test_positions_and_lower_band():
 
 
 def test_slow_modes_are_the_real_modes_slower_than_the_samples():
-    """Of lambda = 0.9999, -0.9999, 0.999 e^(+-0.01 i) (a complex pair), 0.5 and 0.98 at 200 samples: the two
-    real ones with 1 - |lambda| < 1 / 200, each with its left eigenvector (w v = 1) and C2 v."""
+    """Of lambda = 0.9999, -0.9999, 0.999 e^(+-0.01 i) (a complex pair), 0.5, 0.98 and 0.993 (a time constant of
+    143 samples) at 200 samples: the two real ones with 1 - |lambda| < 1 / 200, each with its left eigenvector
+    (w v = 1) and C2 v."""
     rng = np.random.default_rng(2)
-    lam = np.array([0.9999, 0.5, -0.9999, 0.98, 0.999 * np.exp(0.01j), 0.999 * np.exp(-0.01j)])
-    V = rng.normal(size=(6, 6)) + 0j
-    V[:, 4] = rng.normal(size=6) + 1j * rng.normal(size=6)
+    lam = np.array([0.9999, 0.5, -0.9999, 0.98, 0.999 * np.exp(0.01j), 0.999 * np.exp(-0.01j), 0.993])
+    V = rng.normal(size=(7, 7)) + 0j
+    V[:, 4] = rng.normal(size=7) + 1j * rng.normal(size=7)
     V[:, 5] = V[:, 4].conj()
     A2 = (V @ np.diag(lam) @ np.linalg.inv(V)).real
-    C2 = rng.normal(size=(2, 6))
+    C2 = rng.normal(size=(2, 7))
     modes = slow_modes(A2, C2, 200.0)
     assert modes.count == 2
     order = np.argsort(modes.lam)
@@ -202,8 +203,8 @@ def test_slow_modes_are_the_real_modes_slower_than_the_samples():
         v = np.real(V[:, np.argmin(np.abs(lam - modes.lam[j]))])
         v = v / (w @ v)  # w_i . v_i = 1: xi = w X2 is the mode's own coordinate
         assert np.allclose(modes.c[j], C2 @ v, atol=1e-8)
-    assert modes.w.shape == (2, 6) and modes.c.shape == (2, 2)
+    assert modes.w.shape == (2, 7) and modes.c.shape == (2, 2)
     none = slow_modes(A2, C2, 5.0)  # at 5 samples 0.98 is slow too (1 - 0.98 < 1 / 5), 0.5 is not
-    assert none.count == 3
+    assert none.count == 4
     empty = slow_modes(0.3 * np.eye(3), C2[:, :3], 200.0)
     assert empty.count == 0 and empty.w.shape == (0, 3) and empty.c.shape == (0, 2) and empty.lam.shape == (0,)
