@@ -121,7 +121,7 @@ def _dense_normal(reduced, zc_g, qe, r, modes, B2, rot, s, ul, xl):
 
 @pytest.mark.parametrize("rotated", [False, True])
 @pytest.mark.parametrize("q", [1, 2])
-@pytest.mark.parametrize("n, s", [(40, 6), (36, 6)])  # the last block short, or full
+@pytest.mark.parametrize("n, s", [(40, 6), (36, 6), (12, 1)])  # the last block short, or full; a block a sample
 def test_the_preconditioner_solves_the_normal_matrix_of_its_least_squares_problem(monkeypatch, rotated, q, n, s):
     """solve(rhs) = the z part of (N + (mu + 1e-12) diag(D, 0))^-1 (rhs, 0), N the normal matrix of the ZMP rows with
     the held slow modes, the jerk rows and the chain rows, for damping 0 and 0.3. The chain's weight is lowered
