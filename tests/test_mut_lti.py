@@ -53,7 +53,7 @@ def _system(name):
 
 
 @pytest.mark.parametrize("name", sorted(SYSTEMS))
-@pytest.mark.parametrize("length", [1, 7, 1500])
+@pytest.mark.parametrize("length", [1, 5, 7, 1500])  # 5: the doubling scan needs its stride 4
 def test_every_recursion_is_the_plain_recursion(name, length):
     F = _system(name)
     rng = np.random.default_rng(length)
@@ -148,3 +148,17 @@ def test_block_recursions_are_cached_by_value():
         lti.block_recursion(np.diag([0.5, 0.1 + 1e-3 * i]), np.ones((2, 1)))
     assert len(lti._BLOCK_CACHE) <= lti._BLOCK_CACHE_MAX
     assert lti.block_recursion(F, G) is not a
+
+
+def test_an_exact_zero_mode_takes_the_doubling_scan_without_a_floating_point_warning():
+    """lambda = 0 exactly (a state that forgets at once): no log10(0), the doubling scan, the recursion's states."""
+    import warnings
+
+    F, G = np.diag([0.0, 0.5, 0.9]), np.array([[1.0], [0.5], [0.2]])
+    v, x0 = np.linspace(0.0, 1.0, 9)[:, None], np.array([1.0, -1.0, 2.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        blk = lti.BlockRecursion(F, G)
+        got = blk.run(v, x0)
+    assert blk.span < lti.SPAN_MIN
+    np.testing.assert_allclose(got, _loop(F, G, v, x0).real, rtol=0, atol=1e-12)
