@@ -92,7 +92,7 @@ def test_gauss_newton_damps_a_step_that_raises_the_cost_and_returns_to_the_plain
     assert np.allclose(_damping_of(prob, prob.start, plain), 0.0, atol=1e-12)  # (the equation read back)
     assert float(np.sum(np.arctan(plain) ** 2)) > float(np.sum(np.arctan(prob.start) ** 2))  # it raises the cost,
     assert mu[0] * prob.h0 > 1e-2  # so the first step taken is damped (mu D against J^2 < 1)
-    assert 0.0 < mu[1] < mu[0]  # after a kept damped step the damping is lowered, not dropped at once
+    assert 1e-3 * mu[0] < mu[1] < mu[0]  # after a kept damped step the damping is lowered, not dropped at once
     # and the last one is a plain Gauss-Newton step again (the least damping, 1e-6 D, would read as 1e-6)
     assert abs(mu[-1]) < 1e-8
     full = [float(np.sum(np.arctan(p) ** 2)) for p in points]
