@@ -162,3 +162,13 @@ def test_an_exact_zero_mode_takes_the_doubling_scan_without_a_floating_point_war
         got = blk.run(v, x0)
     assert blk.span < lti.SPAN_MIN
     np.testing.assert_allclose(got, _loop(F, G, v, x0).real, rtol=0, atol=1e-12)
+
+
+def test_modes_on_the_unit_circle_scan_in_the_longest_spans():
+    """F = I (every |lambda| = 1 exactly: integrators, neither decaying nor growing): the longest span, and x_k the
+    running sum of G v from x_0."""
+    G = np.array([[1.0, 0.0], [0.5, 2.0]])
+    v, x0 = np.random.default_rng(1).normal(size=(30, 2)), np.array([0.3, -0.2])
+    blk = lti.BlockRecursion(np.eye(2), G)
+    assert blk.fast and blk.span == lti.SPAN_MAX
+    np.testing.assert_allclose(blk.run(v, x0), x0 + np.cumsum(v @ G.T, axis=0), rtol=0, atol=1e-12)
