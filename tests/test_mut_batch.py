@@ -436,6 +436,31 @@ def test_a_family_with_ranges_draws_each_value_uniformly_from_walk_index_and_see
     assert only == plan_walk(TALOS, 10, timing=Timing(single_support=base.single_support, double_support=ds))
 
 
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("steps", 3.0),
+        ("stride", 0.1),
+        ("width", 0.22),
+        ("turn", 0.1),
+        ("lateral", 0.02),
+        ("single_support", 0.7),
+        ("double_support", 0.1),
+    ],
+)
+def test_each_range_key_of_a_family_sets_its_own_walk_command_value(key, value):
+    """A family fixing one value of RANGE_KEYS (low = high: not drawn) walks plan_walk with that value and every other
+    the walk command's default: each key is read under its own name (session 9 seed 4's draw_plan 94, the width)."""
+    from engine.batch.plans import RANGE_KEYS
+
+    assert key in RANGE_KEYS
+    kw = {"steps": 10, "stride": 0.2, "width": None, "turn": 0.0, "lateral": 0.0}
+    t = {"single_support": Timing().single_support, "double_support": Timing().double_support}
+    (kw if key in kw else t)[key] = int(value) if key == "steps" else value
+    want = plan_walk(TALOS, kw.pop("steps"), **kw, timing=Timing(**t), sampling_period=0.005)
+    assert draw_plan(Family("one", ((key, (value, value)),)), TALOS, 2, 5, 0.005) == want
+
+
 def test_a_known_family_without_ranges_is_drawn_as_the_identification_draws_it():
     import numpy as np
 

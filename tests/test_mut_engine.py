@@ -192,7 +192,8 @@ def test_identify_command_prints_its_progress_and_each_figure_in_its_unit(monkey
     import engine.identification.run as run
     from engine.commands import identify
 
-    h = {"cart_table_rms_x": 0.0101, "cart_table_rms_y": 0.0202, "quadratic_rms_x": 0.0031, "quadratic_rms_y": 0.0042}
+    # figures whose mm differ in the second decimal from any other scale than 1e3 (x 1001: 13.11, not 13.10)
+    h = {"cart_table_rms_x": 0.0101, "cart_table_rms_y": 0.0202, "quadratic_rms_x": 0.0131, "quadratic_rms_y": 0.0142}
     h |= {"ratio_rms": 0.35, "variance_explained": 0.87}
     hx = {k: 2 * v for k, v in h.items()}
     versions = {
@@ -201,7 +202,7 @@ def test_identify_command_prints_its_progress_and_each_figure_in_its_unit(monkey
     }
     report = {c: {"n2": 4, "held_out": h, "held_out_excited": hx} for c, *_ in run.VARIANTS}
     report["dataset"] = {
-        "redrawn": {"train": {"count": 3, "by_reason": {"swing": 1, "envelope": 2}}, "held_out": {"count": 0}}
+        "redrawn": {"train": {"count": 3, "by_reason": {"envelope": 1, "swing": 2}}, "held_out": {"count": 0}}
     }
     report["model_versions"] = versions
 
@@ -238,16 +239,19 @@ def test_identify_command_prints_its_progress_and_each_figure_in_its_unit(monkey
     )
     lines = out.splitlines()
     assert lines[0] == (
-        "feet_input (held_out): n2 = 4, RMS x/y: cart-table 10.10/20.20 mm, quadratic 3.10/4.20 mm, ratio 0.35,"
+        "feet_input (held_out): n2 = 4, RMS x/y: cart-table 10.10/20.20 mm, quadratic 13.10/14.20 mm, ratio 0.35,"
         " variance explained 0.87"
     )
     assert lines[1].startswith("feet_input (held_out_excited): n2 = 4, RMS x/y: cart-table 20.20/40.40 mm,")
     assert lines[1].endswith("ratio 0.70, variance explained 1.74")
     assert [ln.split(" (")[0] for ln in lines[:6]] == [c for c, *_ in run.VARIANTS for _ in (0, 1)]
-    assert lines[6] == "train: 3 draws the robot cannot walk were drawn again (envelope x2, swing x1)"
+    assert lines[6] == "train: 3 draws the robot cannot walk were drawn again (swing x2, envelope x1)"  # most first
     assert lines[7] == "model talos v0 (feet_input) written to /store; not active: `quadgait model promote talos v0`"
     assert lines[9] == "model talos v2 (paper) written to /store; active (the robot's first model for this key)"
     assert len(lines) == 10
+    del report["dataset"]["redrawn"]  # an identification that redrew nothing: no such line
+    assert identify(argparse.Namespace(robot="talos", plans=3, seed=5, workers=None, ray=None), models) == 0
+    assert len(capsys.readouterr().out.splitlines()) == 9
 
 
 @pytest.mark.parametrize("A2", [0.5, [0.5, 0.2], [[[0.5]]]])
@@ -339,7 +343,10 @@ def test_the_front_doors_lazy_export_is_the_object_every_time():
         engine.__dict__[name] = saved
 
 
-def test_identify_command_with_workers_runs_on_their_executor(monkeypatch, capsys):
+@pytest.mark.parametrize("ray, workers", [(None, 2), ("auto", None), ("local", 3), ("absent", "absent")])
+def test_identify_command_with_workers_or_ray_runs_on_their_executor(monkeypatch, ray, workers):
+    """--ray and --workers each make the executor (both passed on as given), closed though the identification
+    failed; neither given (or a namespace without them, as a caller may build it): no executor."""
     import argparse
 
     import engine.batch.command as command
@@ -355,13 +362,42 @@ def test_identify_command_with_workers_runs_on_their_executor(monkeypatch, capsy
     monkeypatch.setattr(command, "make_executor", lambda ray, workers: made.append((ray, workers)) or Executor())
 
     def fake(robot, plans, seed, models, progress, executor):
-        assert isinstance(executor, Executor)
+        made.append(type(executor).__name__)
         raise RuntimeError("stop here")  # the report is the other test's
 
     monkeypatch.setattr(run, "identify", fake)
+    given = {} if ray == "absent" else {"ray": ray, "workers": workers}
     with pytest.raises(RuntimeError):
-        identify(argparse.Namespace(robot="talos", plans=3, seed=0, workers=2, ray=None), SimpleNamespace(root="/s"))
-    assert made == [(None, 2), "closed"]  # made from --workers, closed though the identification failed
+        identify(argparse.Namespace(robot="talos", plans=3, seed=0, **given), SimpleNamespace(root="/s"))
+    assert made == (["NoneType"] if ray == "absent" else [(ray, workers), "Executor", "closed"])
+
+
+def test_identify_commands_bar_is_flushed_at_every_update(monkeypatch):
+    """The progress bar reaches the terminal at each update (stderr flushed), not when a buffer fills."""
+    import argparse
+    import io
+    import sys
+
+    import engine.identification.run as run
+    from engine.commands import identify
+
+    flushed = []
+
+    class Err(io.StringIO):
+        def flush(self):
+            flushed.append(self.getvalue())
+
+    err = Err()
+    monkeypatch.setattr(sys, "stderr", err)
+
+    def fake(robot, plans, seed, models, progress, executor):
+        progress(0.25, "walks")
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(run, "identify", fake)
+    with pytest.raises(RuntimeError):
+        identify(argparse.Namespace(robot="talos", plans=3, seed=0, workers=None, ray=None), SimpleNamespace())
+    assert flushed and flushed[0].startswith("\r[" + "#" * 10 + "." * 30 + "]  25.0% walks")
 
 
 def test_a_plan_without_steps_holds_the_zmp_between_the_two_soles():

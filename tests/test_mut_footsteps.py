@@ -93,6 +93,46 @@ def test_a_swing_further_than_two_longest_steps_is_refused_naming_its_length():
     assert e.message == f"footsteps[3] is {travel:.3f} m from the same foot's previous footstep"
 
 
+def test_the_starting_pair_and_the_first_swing_are_held_to_the_step_limits_too():
+    """The limits from footsteps[0] bind footsteps[1] (the feet where they start), and the first swing (footsteps[2]
+    from footsteps[0]) is bounded by 2 max(max_forward, max_lateral) like every later one."""
+    t = Timing(0.8, 0.2, 1.0, 1.0)
+    start = [Footstep("right", 0.0, -0.1), Footstep("left", 0.0, -0.1 + LIM.max_lateral + 1e-3)]
+    e = refused(FootstepPlan(tuple(start), t, 0.01))
+    assert (e.field, e.footstep) == ("footsteps[1]", 1)
+    assert e.message.startswith(f"footsteps[1] is {LIM.max_lateral + 1e-3:.3f} m beside footsteps[0], more than")
+    ahead = [Footstep("right", 0.0, -0.1), Footstep("left", LIM.max_forward + 1e-3, 0.1)]
+    assert refused(FootstepPlan(tuple(ahead), t, 0.01)).message.startswith("footsteps[1] is ")
+    # footsteps[1] at the bounds from footsteps[0], footsteps[2] at the bounds from footsteps[1]: each step is within
+    # its limits, the right foot's own travel from footsteps[0] is not
+    far = 2.0 * max(LIM.max_forward, LIM.max_lateral)
+    fs = [
+        Footstep("right", 0.0, -0.1),
+        Footstep("left", LIM.max_forward, -0.1 + LIM.max_lateral),
+        Footstep("right", 2 * LIM.max_forward, -0.1 + LIM.max_lateral - LIM.min_lateral),
+    ]
+    travel = math.hypot(fs[2].x - fs[0].x, fs[2].y - fs[0].y)
+    assert travel > far + 1e-3
+    e = refused(FootstepPlan(tuple(fs), t, 0.01))
+    assert (e.field, e.footstep) == ("footsteps[2]", 2)
+    assert e.message == f"footsteps[2] is {travel:.3f} m from the same foot's previous footstep"
+
+
+def test_the_plans_engine_is_the_one_whose_own_envelope_validate_plan_checks():
+    """validate_plan(plan, robot, engine) narrows the robot's envelope by that engine's own bounds (and only its)."""
+    from engine.errors import EnvelopeError
+    from engine.robots.params import EngineEnvelope
+
+    env = dataclasses.replace(WIDE.envelope, engines=(EngineEnvelope("online2", max_forward_speed=0.01),))
+    robot = dataclasses.replace(WIDE, envelope=env)
+    plan = _plan()
+    for engine in (None, "online1", "offline"):
+        assert validate_plan(plan, robot, engine) is plan
+    with pytest.raises(EnvelopeError) as e:
+        validate_plan(plan, robot, "online2")
+    assert (e.value.engine, e.value.bound, e.value.limit, e.value.footstep) == ("online2", "max_forward_speed", 0.01, 2)
+
+
 def _plan(fs=None, timing=Timing(0.8, 0.2, 1.0, 1.0), ts=0.01):
     return FootstepPlan(tuple(fs or _steps((0.1, 0.2, 0.0), (0.1, 0.2, 0.0))), timing, ts)
 

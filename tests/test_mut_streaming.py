@@ -160,8 +160,11 @@ def test_a_sessions_chunks_are_its_samples_in_order_with_every_field():
     s = OnlineSession(plan, TALOS, Follower())
     n = s.n_samples
     assert (s.k, s.emitted, s.done) == (1, 0, False)
-    with pytest.raises(ValueError, match="positive"):
-        s.next_chunk(0)
+    for size in (0, -1):
+        with pytest.raises(ValueError, match="chunk size must be positive"):
+            s.next_chunk(size)
+    one = OnlineSession(plan, TALOS, Follower())  # the smallest chunk, one sample, is a chunk
+    assert [(c.k0, c.n) for c in (one.next_chunk(1), one.next_chunk(1))] == [(0, 1), (1, 1)]
     with pytest.raises(ValueError):
         session_pattern(s, "follower")
     got = []
@@ -204,3 +207,97 @@ def test_a_sessions_chunks_are_its_samples_in_order_with_every_field():
         s3.next_chunk(1000)
     assert session_pattern(s3, "follower").metrics["replans"] == [k]
     assert "replans" not in session_pattern(s, "follower").metrics
+
+
+class Recorder(Follower):
+    """A follower in a walk frame that records what the session hands it: the rest point, each block's reference
+    window, walk frame and count."""
+
+    horizon = 7
+
+    def __init__(self, kind: str) -> None:
+        super().__init__()
+        self.frame_kind = kind
+        self.calls: list = []
+        self.c0 = None
+
+    def reset(self, c0):
+        self.c0 = np.array(c0, dtype=float)
+
+    def steps(self, reference, frame, count):
+        self.calls.append((np.array(reference), frame, count))
+        return super().steps(reference, None, count)
+
+
+@pytest.mark.parametrize("kind", ["stance_foot", "zmp_reference"])
+def test_a_session_hands_its_stepper_the_rest_point_and_each_blocks_preview_window_and_walk_frame(kind):
+    """OnlineSession.__init__ / next_chunk judged on what the stepper sees: reset(c0) at the first reference point;
+    block k..stop-1 gets p_ref_k .. p_ref_{stop+H-2} (shorter at the end), the walk frame of the stepper's kind over
+    the same samples, and its count; a new session has computed nothing, replanned nothing, spent no time."""
+    from engine.models.walk_frame import walk_frame
+
+    plan = plan_walk(TALOS, 2, 0.15, start=(0.3, -0.2, 0.4))
+    rec = Recorder(kind)
+    s = OnlineSession(plan, TALOS, rec)
+    ref = s.timeline.zmp_reference
+    np.testing.assert_array_equal(rec.c0, ref[0])
+    assert (s.k, s.emitted, s.replans, s.compute_seconds, rec.calls) == (1, 0, [], 0.0, [])
+    u, x1, p = s.outputs()
+    np.testing.assert_array_equal(x1, [[ref[0, 0], 0, 0, ref[0, 1], 0, 0]])
+    np.testing.assert_array_equal(p, ref[:1])
+    np.testing.assert_array_equal(u, np.zeros((1, 2)))
+    wf = walk_frame(s.timeline, TALOS, kind)
+    n, h = s.n_samples, rec.horizon
+    sizes = [1, 50, n]  # the first chunk is sample 0 alone: nothing to step
+    starts = [0, 1, 51]
+    for size in sizes:
+        s.next_chunk(size)
+    assert [c[2] for c in rec.calls] == [50, n - 51]
+    for (reference, frame, count), k in zip(rec.calls, starts[1:]):
+        end = min(n, k + count + h - 1)
+        np.testing.assert_array_equal(reference, ref[k:end])
+        np.testing.assert_array_equal(frame.origin, wf.origin[k:end])
+        np.testing.assert_array_equal(frame.heading, wf.heading[k:end])
+        np.testing.assert_array_equal(frame.feet_input, wf.feet_input[k:end])
+    assert len(rec.calls[0][0]) == 50 + h - 1 and len(rec.calls[1][0]) == n - 51  # the last window is cut at the end
+
+
+def test_a_session_and_its_replans_are_held_to_its_engines_own_envelope_and_walk_the_new_plans_frame():
+    """The session's engine name is the one whose own envelope the plan and every replan are checked against (the
+    default name, no engine's, checks the robot's only); after a replan the stepper's walk frame is the new plan's."""
+    from engine.errors import EnvelopeError
+    from engine.models.walk_frame import walk_frame
+    from engine.robots.params import EngineEnvelope
+
+    slow = dataclasses.replace(
+        TALOS,
+        envelope=dataclasses.replace(TALOS.envelope, engines=(EngineEnvelope("online2", max_forward_speed=0.05),)),
+    )
+    plan = plan_walk(slow, 4, 0.1)
+    with pytest.raises(EnvelopeError) as e:
+        OnlineSession(plan, slow, Follower(), engine="online2")
+    assert e.value.engine == "online2"
+    OnlineSession(plan, slow, Follower())  # the robot's envelope only
+    rec = Recorder("stance_foot")
+    s = OnlineSession(plan, slow, rec, engine="online1")
+    s.next_chunk(400)
+    fs = list(s.plan.footsteps)
+    locked = s.locked_footsteps()
+    k = s.replan([*fs[:locked], *[dataclasses.replace(f, y=f.y + 0.01) for f in fs[locked:]]])
+    s.next_chunk(10_000)  # to the end: the moved footsteps' stances are in the window
+    wf = walk_frame(s.timeline, slow, "stance_foot")
+    reference, frame, count = rec.calls[-1]
+    assert count == s.n_samples - k
+    np.testing.assert_array_equal(frame.origin, wf.origin[k:])
+    np.testing.assert_array_equal(reference, s.timeline.zmp_reference[k:])
+    # the same replan on an online2 session of a plan its envelope allows: refused by that envelope
+    s2 = OnlineSession(plan_walk(slow, 4, 0.05), slow, Follower(), engine="online2")
+    s2.next_chunk(400)
+    fs2 = list(s2.plan.footsteps)
+    faster = [
+        *fs2[: s2.locked_footsteps()],
+        *[dataclasses.replace(f, x=f.x + 0.2) for f in fs2[s2.locked_footsteps() :]],
+    ]
+    with pytest.raises(EnvelopeError) as e:
+        s2.replan(faster)
+    assert e.value.engine == "online2" and s2.replans == []

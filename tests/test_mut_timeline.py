@@ -168,3 +168,28 @@ def test_a_longer_sampling_period_lays_the_same_walk_out_on_fewer_samples():
     np.testing.assert_allclose(
         [f.touch_down for f in fine.footstep_timing], [f.touch_down for f in coarse.footstep_timing]
     )
+
+
+def _segment_distance(p, a, b) -> float:
+    ab, ap = b - a, p - a
+    t = min(max(float(ap @ ab) / float(ab @ ab), 0.0), 1.0)
+    return float(np.hypot(*(p - (a + t * ab))))
+
+
+@pytest.mark.parametrize("theta, scale", [(0.0, 1.0), (0.7, 0.13), (-2.9, 3.0)])
+def test_the_signed_distance_to_a_convex_polygon_is_the_nearest_edges_distance_positive_inside(theta, scale):
+    """signed_distance judged whole against its definition, point by point: the distance to the nearest edge
+    segment, positive inside (every edge's cross product >= 0), negative outside; on an irregular pentagon (edges of
+    different lengths, none on an axis), turned and scaled, points inside, outside beside an edge and beyond a corner."""
+    base = np.array([[0.0, 0.0], [1.3, 0.2], [1.8, 1.1], [0.9, 1.9], [-0.4, 1.0]])
+    c, s = math.cos(theta), math.sin(theta)
+    poly = scale * base @ np.array([[c, s], [-s, c]]) + np.array([0.4, -0.2])
+    rng = np.random.default_rng(3)
+    pts = np.vstack([rng.uniform(-1.0, 2.5, (60, 2)) * scale @ np.array([[c, s], [-s, c]]) + [0.4, -0.2], poly])
+    got = signed_distance(pts, poly)
+    for p, d in zip(pts, got):
+        dist = min(_segment_distance(p, poly[i], poly[(i + 1) % 5]) for i in range(5))
+        e = np.roll(poly, -1, axis=0) - poly
+        inside = all(e[i, 0] * (p[1] - poly[i, 1]) - e[i, 1] * (p[0] - poly[i, 0]) >= 0 for i in range(5))
+        assert d == pytest.approx(dist if inside else -dist, abs=1e-12 * scale)
+    assert (got > 0).any() and (got < 0).any()

@@ -16,7 +16,7 @@ import numpy as np
 from engine.errors import PlanError
 from engine.geometry import wrap_angle
 from engine.planning import feasibility
-from engine.robots.params import RobotParameters, min_lateral_of
+from engine.robots.params import RobotParameters
 
 SIDES = ("left", "right")
 
@@ -231,8 +231,9 @@ def validate_plan(plan: FootstepPlan, robot: RobotParameters, engine: str | None
                 footstep=i,
             )
     lim = robot.limits
-    # RobotParameters fills min_lateral in from the sole; bare StepLimits may leave it to be derived
-    min_lateral = lim.min_lateral if lim.min_lateral is not None else min_lateral_of(robot.sole, lim.clearance)
+    # RobotParameters.__post_init__ fills min_lateral in from the sole (min_lateral_of) when StepLimits leaves it None
+    min_lateral = lim.min_lateral
+    assert min_lateral is not None
     for i in range(1, len(fs)):
         fwd, lat, dyaw = _relative(fs[i - 1], fs[i])
         what = f"footsteps[{i}]"
