@@ -809,8 +809,12 @@ def test_the_walk_command_walks_the_plan_of_its_flags_and_says_what_it_wrote(tmp
     (plan, engine, kw), line = run("--steps", "2", "--out", str(tmp_path / "w.json"))
     assert plan == plan_walk(params, 2) and kw["include"] == {"joints", "multibody"} and kw["model_class"] is None
     assert ", multi-body ZMP error max 12.30 mm, support margin min" in line
+    assert line.startswith(f"{tmp_path / 'w.json'}: {plan.n_samples()} samples, model class")  # added to, not replaced
     (plan, engine, kw), line = run("--steps", "2", "--no-wholebody", "--simulate", "--out", str(tmp_path / "w.json"))
     assert kw["include"] == {"joints", "simulation"} and line.rstrip().endswith(", simulated: fell at 1.25 s: tilt")
+    assert line.startswith(f"{tmp_path / 'w.json'}: {plan.n_samples()} samples, model class")
+    (plan, engine, kw), line = run("--steps", "2", "--simulate", "--out", str(tmp_path / "w.json"))
+    assert kw["include"] == {"joints", "multibody", "simulation"}  # --simulate adds to the whole body, keeps it
     # to stdout: the pattern's JSON and nothing else
     (plan, engine, kw), text = run("--steps", "1", "--no-wholebody", "--out", "-")
     got, want = json.loads(text), json.loads(FORMATS["json"].write(real(plan, params, "cart_table").to_json()))
