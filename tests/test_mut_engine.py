@@ -575,8 +575,11 @@ def test_the_walk_commands_defaults_are_the_walk_commands_own_and_each_flag_has_
     assert f"(default {DEFAULT_ROBOT})" in helps["robot"] and f"(default {DEFAULT_ENGINE})" in helps["engine"]
     assert all(name in helps["engine"] for name in ENGINES)
     assert all(f".{suffix}" in helps["out"] for suffix in FORMATS) and "JSON" in helps["footsteps"]
-    for cls in ("paper", "paper_walk_frame", "feet_input"):
+    from engine.models.store import MODEL_CLASSES
+
+    for cls in MODEL_CLASSES:  # every class of the store is a choice (and named in the help)
         assert cls in helps["model_class"]
+        assert p.parse_args(["--model-class", cls, "--out", "x"]).model_class == cls
     assert "IK" in helps["no_wholebody"] and "MuJoCo" in helps["simulate"]
 
     i = add_identify_arguments(argparse.ArgumentParser())
