@@ -431,11 +431,14 @@ def test_a_walk_command_follows_its_centre_line_and_moves_with_its_start(steps, 
     assert plan_walk(WIDE, 2).footsteps == plan_walk(WIDE, 2, width=WIDE.foot_spacing).footsteps  # default width
 
 
-def test_a_leading_foot_that_would_swing_into_the_other_is_placed_wider_just_enough():
+@pytest.mark.parametrize("turn", [0.3, -0.3])
+def test_a_leading_foot_that_would_swing_into_the_other_is_placed_wider_just_enough(turn):
+    """Either side leading: a widened step moves only outwards across its heading, and just enough: its swing keeps
+    the clearance by less than a millimetre (the push's own margin), every other step is the centre line's."""
     from engine.planning.feasibility import swing_gap
 
-    plan = plan_walk(TALOS, 6, 0.0, turn=0.3)  # turning in place: the toe opens, the heel swings in
-    want = _centre_line(6, 0.0, TALOS.foot_spacing, 0.3, 0.0, (0.0, 0.0, 0.0))
+    plan = plan_walk(TALOS, 6, 0.0, turn=turn)  # turning in place: the toe opens, the heel swings in
+    want = _centre_line(6, 0.0, TALOS.foot_spacing, turn, 0.0, (0.0, 0.0, 0.0))
     fs = plan.footsteps
     widened = 0
     for j in range(2, len(fs)):
@@ -445,10 +448,11 @@ def test_a_leading_foot_that_would_swing_into_the_other_is_placed_wider_just_eno
         d = (a.x - b.x) * n[0] + (a.y - b.y) * n[1]
         assert abs((a.x - b.x) - d * n[0]) < 1e-12 and abs((a.y - b.y) - d * n[1]) < 1e-12 and a.yaw == b.yaw
         row = lambda f: (f.x, f.y, f.yaw, 1.0 if f.side == "left" else -1.0)  # noqa: E731
-        assert swing_gap(row(fs[j - 2]), row(a), row(fs[j - 1]), TALOS) > 0.0
+        gap = swing_gap(row(fs[j - 2]), row(a), row(fs[j - 1]), TALOS)
+        assert gap > 0.0
         if d > 1e-12:
             widened += 1
-            assert d < 0.02
+            assert d < 0.02 and gap < 1e-3
     assert widened >= 1
 
 
