@@ -165,7 +165,7 @@ def test_a_sessions_chunks_are_its_samples_in_order_with_every_field():
             s.next_chunk(size)
     one = OnlineSession(plan, TALOS, Follower())  # the smallest chunk, one sample, is a chunk
     assert [(c.k0, c.n) for c in (one.next_chunk(1), one.next_chunk(1))] == [(0, 1), (1, 1)]
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="the session has not finished"):
         session_pattern(s, "follower")
     got = []
     while not s.done:
@@ -189,12 +189,14 @@ def test_a_sessions_chunks_are_its_samples_in_order_with_every_field():
     pat = session_pattern(s, "follower", {"note": 1}, {"version": "x"})
     want = assemble(s.timeline, TALOS, "follower", u, x1, p, {"note": 1}, s.compute_seconds, {"version": "x"})
     assert pat.metrics == want.metrics and pat.model == {"version": "x"} and pat.engine == "follower"
+    for name in ("jerk", "com", "zmp", "zmp_reference", "t"):
+        np.testing.assert_array_equal(getattr(pat, name), getattr(want, name))
     # a stop asked for between chunks
     s2 = OnlineSession(plan, TALOS, Follower())
     asked = iter([False, False, True])
     chunks = s2.chunks(100, should_stop=lambda: next(asked))
     assert [c.k0 for c in (next(chunks), next(chunks))] == [0, 100]
-    with pytest.raises(CancelledError):
+    with pytest.raises(CancelledError, match="stopped by its caller"):
         next(chunks)
     # a replan's sample is in the pattern's metrics
     s3 = OnlineSession(plan_walk(TALOS, 4, 0.15), TALOS, Follower())
@@ -301,3 +303,53 @@ def test_a_session_and_its_replans_are_held_to_its_engines_own_envelope_and_walk
     with pytest.raises(EnvelopeError) as e:
         s2.replan(faster)
     assert e.value.engine == "online2" and s2.replans == []
+
+
+def test_a_footstep_locks_once_its_lift_off_sample_is_computed_and_lands_once_its_touch_down_is():
+    """locked_footsteps / _landed at their boundaries: with samples 0 .. k-1 computed, a footstep whose lift-off
+    sample is k is not locked yet, at k + 1 it is (the two starting ones always are); a locked foot whose touch-down
+    sample is k is still in the air, at k + 1 on the ground (the replan's refusal says which)."""
+    plan = plan_walk(TALOS, 3, 0.15)
+    timing = OnlineSession(plan, TALOS, Follower()).timeline.footstep_timing
+    for i in (2, 3):
+        lift, down = (round(getattr(timing[i], t) / 0.005) for t in ("lift_off", "touch_down"))
+        s = OnlineSession(plan, TALOS, Follower())
+        assert s.locked_footsteps() == 2
+        s.next_chunk(lift)
+        assert s.k == lift and s.locked_footsteps() == i
+        s.next_chunk(1)
+        assert s.locked_footsteps() == i + 1
+        for k, state in ((down, "in the air"), (down + 1, "on the ground")):
+            s.next_chunk(k - s.k)
+            assert s.k == k and s.locked_footsteps() == i + 1
+            fs = list(s.plan.footsteps)
+            moved = [*fs[:i], dataclasses.replace(fs[i], x=fs[i].x + 0.01), *fs[i + 1 :]]
+            with pytest.raises(PlanError, match=f"would move a foot already {state} "):
+                s.replan(moved)
+
+
+@pytest.mark.parametrize("yaws", [(0.0, 0.2), (3.0, -3.0), (-1.0, -1.4)])
+def test_continue_walk_starts_between_the_last_two_locked_footsteps_heading_their_mean_yaw(yaws):
+    """The centre line of a continued walk starts at the midpoint of the LAST two locked footsteps, heading their mean
+    yaw on the short arc; its first step (the foot other than the last locked one) is stride along that heading and
+    width / 2 across it; the stride not given is the walk command's."""
+    import inspect
+    import math
+
+    from engine.planning.footsteps import Footstep
+
+    ya, yb = yaws
+    early = [Footstep("right", -5.0, 3.0, 1.0), Footstep("left", 7.0, 2.0, -2.0)]  # not the last two: unused
+    a, b = Footstep("left", 0.3, 0.5, ya), Footstep("right", 0.45, 0.2, yb)
+    d = (yb - ya + math.pi) % (2 * math.pi) - math.pi
+    h = ya + 0.5 * d
+    for kept in ([a, b], [*early, a, b]):
+        got = continue_walk(TALOS, kept, len(kept), 1, 0.1, 0.2)
+        assert got[: len(kept)] == kept and len(got) == len(kept) + 1
+        f = got[-1]
+        assert f.side == "left" and abs(math.remainder(f.yaw - h, 2 * math.pi)) < 1e-12
+        cx, cy = 0.5 * (a.x + b.x) + 0.1 * math.cos(h), 0.5 * (a.y + b.y) + 0.1 * math.sin(h)
+        assert f.x == pytest.approx(cx - 0.1 * math.sin(h), abs=1e-12)
+        assert f.y == pytest.approx(cy + 0.1 * math.cos(h), abs=1e-12)
+    stride = inspect.signature(plan_walk).parameters["stride"].default
+    assert continue_walk(TALOS, [a, b], 2, 3) == continue_walk(TALOS, [a, b], 2, 3, stride)
