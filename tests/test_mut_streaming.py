@@ -51,6 +51,7 @@ def test_a_replan_that_moves_a_walked_foot_is_refused_naming_it_and_the_session_
     for i, state in ((0, "on the ground"), (locked - 1, "in the air")):
         for moved in (
             dataclasses.replace(fs[i], y=fs[i].y + 1e-6),
+            dataclasses.replace(fs[i], yaw=fs[i].yaw - 1e-6),
             dataclasses.replace(fs[i], side="left" if fs[i].side == "right" else "right"),
         ):
             bad = [*fs[:i], moved, *fs[i + 1 :]]
@@ -309,7 +310,7 @@ def test_a_footstep_locks_once_its_lift_off_sample_is_computed_and_lands_once_it
     """locked_footsteps / _landed at their boundaries: with samples 0 .. k-1 computed, a footstep whose lift-off
     sample is k is not locked yet, at k + 1 it is (the two starting ones always are); a locked foot whose touch-down
     sample is k is still in the air, at k + 1 on the ground (the replan's refusal says which)."""
-    plan = plan_walk(TALOS, 3, 0.15)
+    plan = plan_walk(TALOS, 3, 0.15, start=(0.2, 0.1, 0.5))  # yaws not 0: a locked footstep compared by its own yaw
     timing = OnlineSession(plan, TALOS, Follower()).timeline.footstep_timing
     for i in (2, 3):
         lift, down = (round(getattr(timing[i], t) / 0.005) for t in ("lift_off", "touch_down"))
@@ -326,6 +327,35 @@ def test_a_footstep_locks_once_its_lift_off_sample_is_computed_and_lands_once_it
             moved = [*fs[:i], dataclasses.replace(fs[i], x=fs[i].x + 0.01), *fs[i + 1 :]]
             with pytest.raises(PlanError, match=f"would move a foot already {state} "):
                 s.replan(moved)
+        assert s.replan(fs) == s.k  # the same footsteps: accepted
+    # a starting foot is on the ground, whatever the sample (footstep 1 is the last locked before any lift-off)
+    s = OnlineSession(plan, TALOS, Follower())
+    s.next_chunk(10)
+    fs = list(s.plan.footsteps)
+    with pytest.raises(PlanError, match="footsteps\\[1\\] would move a foot already on the ground"):
+        s.replan([fs[0], dataclasses.replace(fs[1], x=fs[1].x + 0.01), *fs[2:]])
+
+
+def test_a_replan_keeps_the_sessions_sampling_period_and_may_not_end_at_the_current_sample():
+    """The new plan has the session's period (not the default one); a plan whose last sample is the last one
+    computed (n == k) ends before the current sample too."""
+    from engine.planning.footsteps import Timing
+
+    s = OnlineSession(plan_walk(TALOS, 4, 0.15, sampling_period=0.01), TALOS, Follower())
+    s.next_chunk(200)
+    fs = list(s.plan.footsteps)
+    k = s.replan(
+        [*fs[: s.locked_footsteps()], *[dataclasses.replace(f, x=f.x + 0.02) for f in fs[s.locked_footsteps() :]]]
+    )
+    assert s.plan.sampling_period == 0.01 and s.timeline.plan.sampling_period == 0.01 and k == 200
+    t = Timing(0.8, 1.0, 1.6, 0.2)
+    s2 = OnlineSession(plan_walk(TALOS, 4, 0.15, timing=t), TALOS, Follower())
+    n = round((4.2 + 0.2) / 0.005) + 1  # the plan cut to its 4 locked footsteps
+    s2.next_chunk(n)
+    assert s2.locked_footsteps() == 4
+    with pytest.raises(PlanError) as e:
+        s2.replan(s2.plan.footsteps[:4])
+    assert e.value.message == f"the new plan ends at sample {n - 1}, before the current sample {n}"
 
 
 @pytest.mark.parametrize("yaws", [(0.0, 0.2), (3.0, -3.0), (-1.0, -1.4)])
