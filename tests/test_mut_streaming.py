@@ -383,3 +383,17 @@ def test_continue_walk_starts_between_the_last_two_locked_footsteps_heading_thei
         assert f.y == pytest.approx(cy + 0.1 * math.cos(h), abs=1e-12)
     stride = inspect.signature(plan_walk).parameters["stride"].default
     assert continue_walk(TALOS, [a, b], 2, 3) == continue_walk(TALOS, [a, b], 2, 3, stride)
+
+
+def test_a_sessions_compute_time_is_the_sum_over_its_chunks(monkeypatch):
+    """compute_seconds adds each chunk's own time (a clock that moves 0.25 s per reading: 0.25 s a chunk)."""
+    from types import SimpleNamespace
+
+    import engine.streaming as streaming
+
+    clock = iter(np.arange(1000) * 0.25)
+    s = OnlineSession(plan_walk(TALOS, 1, 0.1), TALOS, Follower())
+    monkeypatch.setattr(streaming, "time", SimpleNamespace(perf_counter=lambda: float(next(clock))))
+    for _ in range(3):
+        s.next_chunk(100)
+    assert s.compute_seconds == 0.75
