@@ -41,6 +41,7 @@ def test_centre_line_foot_is_half_the_width_across_the_heading():
         ("right", -0.1, 0.0, -0.04),
         ("left", 0.12, 0.15, 0.03),
         ("right", 0.12, 0.15, 0.03),  # turn and lateral led by the other foot: only its steps carry them
+        ("left", 0.0, 0.0, 1.0),  # any sideways step is carried, whatever its size (the limits are the validator's)
     ],
 )
 @pytest.mark.parametrize("steps", [1, 2, 5])

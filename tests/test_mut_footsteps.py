@@ -131,6 +131,17 @@ def test_the_plans_engine_is_the_one_whose_own_envelope_validate_plan_checks():
     with pytest.raises(EnvelopeError) as e:
         validate_plan(plan, robot, "online2")
     assert (e.value.engine, e.value.bound, e.value.limit, e.value.footstep) == ("online2", "max_forward_speed", 0.01, 2)
+    # plan_walk(..., engine=) and make_plan(..., engine=) hand the engine on to validate_plan
+    from engine.planning.footsteps import make_plan
+
+    for build in (
+        lambda engine: plan_walk(robot, 2, 0.1, engine=engine),
+        lambda engine: make_plan(plan.footsteps, robot, plan.timing, plan.sampling_period, engine=engine),
+    ):
+        assert build("online1").footsteps == build(None).footsteps
+        with pytest.raises(EnvelopeError) as e:
+            build("online2")
+        assert e.value.engine == "online2"
 
 
 def _plan(fs=None, timing=Timing(0.8, 0.2, 1.0, 1.0), ts=0.01):
