@@ -41,7 +41,8 @@ def test_centre_line_foot_is_half_the_width_across_the_heading():
         ("right", -0.1, 0.0, -0.04),
         ("left", 0.12, 0.15, 0.03),
         ("right", 0.12, 0.15, 0.03),  # turn and lateral led by the other foot: only its steps carry them
-        ("left", 0.0, 0.0, 1.0),  # any sideways step is carried, whatever its size (the limits are the validator's)
+        ("left", 0.0, 0.0, 1.0),  # any sideways step or turn is carried, whatever its size (limits: the validator's)
+        ("left", 0.0, 1.0, 0.0),
     ],
 )
 @pytest.mark.parametrize("steps", [1, 2, 5])
@@ -67,6 +68,15 @@ def test_every_step_advances_the_centre_line_by_its_defining_increment(side, str
     if steps > 1:  # the closing step lands beside the previous one: same centre point, same heading
         assert np.allclose(_centre(fs[-1], width), _centre(fs[-2], width), atol=1e-12)
         assert fs[-1].yaw == pytest.approx(fs[-2].yaw, abs=1e-12)
+
+
+def test_a_centre_line_is_widened_only_given_both_the_robot_and_the_feet():
+    args = ("left", 0.0, 0.0, 0.0, 6, 0.0, TALOS.foot_spacing, 0.3, 0.0)  # turning in place: TALOS's heels meet
+    plain = walk_centre_line(*args)
+    assert walk_centre_line(*args, robot=TALOS) == plain == walk_centre_line(*args, feet={})
+    feet = {"left": centre_line_foot("left", 0.0, 0.0, 0.0, TALOS.foot_spacing)}
+    feet["right"] = centre_line_foot("right", 0.0, 0.0, 0.0, TALOS.foot_spacing)
+    assert walk_centre_line(*args, robot=TALOS, feet=feet) != plain
 
 
 @pytest.mark.parametrize(
