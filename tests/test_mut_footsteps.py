@@ -487,3 +487,26 @@ def test_a_bad_walk_command_is_refused_naming_its_field(kw, field):
         plan_walk(WIDE, **kw)
     assert e.value.field == field
     assert plan_walk(WIDE, 200, 0.0, timing=Timing(0.6, 0.1, 1.0, 1.0), sampling_period=0.05).n_steps == 200
+
+
+def test_soles_exactly_the_clearance_apart_are_apart_enough_at_touch_down_and_along_a_swing():
+    """check_soles refuses soles LESS than the clearance apart: on a sole and clearance of binary fractions (exact in
+    floating point), feet side by side exactly min_lateral apart, and a swing passing the stance foot at that spacing,
+    are accepted; 1/1024 m closer they are refused."""
+    from engine.planning.feasibility import check_soles
+    from engine.robots.params import SoleRectangle
+
+    limits = dataclasses.replace(TALOS.limits, clearance=2.0**-6, min_lateral=None)
+    robot = dataclasses.replace(TALOS, sole=SoleRectangle(0.25, 0.125, 0.0, 0.0), limits=limits)
+    d = robot.limits.min_lateral
+    assert d == 0.125 + 2.0**-6
+    for dd, ok in ((d, True), (d - 2.0**-10, False)):
+        start = [Footstep("right", 0.0, -dd / 2), Footstep("left", 0.0, dd / 2)]
+        swing = [Footstep("right", 0.0, -d), Footstep("left", 0.0, 0.0), Footstep("right", 0.25, -dd)]
+        for fs, k in ((start, 1), (swing, 2)):
+            if ok:
+                check_soles(fs, robot)
+                continue
+            with pytest.raises(PlanError) as e:
+                check_soles(fs, robot)
+            assert e.value.footstep == k
