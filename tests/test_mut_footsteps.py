@@ -442,14 +442,14 @@ def test_a_walk_command_follows_its_centre_line_and_moves_with_its_start(steps, 
     assert plan_walk(WIDE, 2).footsteps == plan_walk(WIDE, 2, width=WIDE.foot_spacing).footsteps  # default width
 
 
-@pytest.mark.parametrize("turn", [0.3, -0.3])
-def test_a_leading_foot_that_would_swing_into_the_other_is_placed_wider_just_enough(turn):
+@pytest.mark.parametrize("stride, turn", [(0.0, 0.3), (0.0, -0.3)])
+def test_a_leading_foot_that_would_swing_into_the_other_is_placed_wider_just_enough(stride, turn):
     """Either side leading: a widened step moves only outwards across its heading, and just enough: its swing keeps
     the clearance by less than a millimetre (the push's own margin), every other step is the centre line's."""
     from engine.planning.feasibility import swing_gap
 
-    plan = plan_walk(TALOS, 6, 0.0, turn=turn)  # turning in place: the toe opens, the heel swings in
-    want = _centre_line(6, 0.0, TALOS.foot_spacing, turn, 0.0, (0.0, 0.0, 0.0))
+    plan = plan_walk(TALOS, 6, stride, turn=turn)  # turning (in place): the toe opens, the heel swings in
+    want = _centre_line(6, stride, TALOS.foot_spacing, turn, 0.0, (0.0, 0.0, 0.0))
     fs = plan.footsteps
     widened = 0
     for j in range(2, len(fs)):
