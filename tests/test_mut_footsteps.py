@@ -510,3 +510,9 @@ def test_soles_exactly_the_clearance_apart_are_apart_enough_at_touch_down_and_al
             with pytest.raises(PlanError) as e:
                 check_soles(fs, robot)
             assert e.value.footstep == k
+    # deep in each other: the overlap in mm (62.5 mm: soles 0.125 m wide whose frames are 0.0625 m apart)
+    with pytest.raises(PlanError) as e:
+        check_soles([Footstep("right", 0.0, -(2.0**-5)), Footstep("left", 0.0, 2.0**-5)], robot)
+    assert "its sole comes within -62.5 mm of footsteps[0]'s (overlapping), less than the 16 mm clearance" in (
+        e.value.message
+    )
