@@ -516,3 +516,22 @@ def test_soles_exactly_the_clearance_apart_are_apart_enough_at_touch_down_and_al
     assert "its sole comes within -62.5 mm of footsteps[0]'s (overlapping), less than the 16 mm clearance" in (
         e.value.message
     )
+
+
+def test_a_swings_separation_is_the_least_over_its_path_samples_from_the_first_after_lift_off_to_touch_down():
+    """swing_separation samples the path at s = 1/n .. 1 (n = SWEEP_SAMPLES; s = 0 is the previous touch-down's
+    pair): a swing that moves straight away from the stance sole is nearest at s = 1/n, and its separation is the
+    lateral gap there; two swings at once are each their own."""
+    import numpy as np
+
+    from engine.planning.feasibility import SWEEP_SAMPLES, swing_separation
+    from engine.robots.params import SoleRectangle
+
+    robot = dataclasses.replace(TALOS, sole=SoleRectangle(0.25, 0.125, 0.0, 0.0))
+    d0, d1 = 0.2, 0.32
+    rows = dict(
+        starts=[(0.0, -d0, 0.0, -1.0), (0.5, -d0, 0.0, -1.0)], ends=[(0.0, -d1, 0.0, -1.0), (0.5, -d0, 0.0, -1.0)]
+    )
+    got = swing_separation(rows["starts"], rows["ends"], [(0.0, 0.0, 0.0, 1.0)] * 2, robot)
+    first = d0 + (d1 - d0) / SWEEP_SAMPLES
+    np.testing.assert_allclose(got, [first - 0.125, max(d0 - 0.125, 0.5 - 0.25)], rtol=0, atol=1e-12)
