@@ -535,3 +535,26 @@ def test_a_swings_separation_is_the_least_over_its_path_samples_from_the_first_a
     got = swing_separation(rows["starts"], rows["ends"], [(0.0, 0.0, 0.0, 1.0)] * 2, robot)
     first = d0 + (d1 - d0) / SWEEP_SAMPLES
     np.testing.assert_allclose(got, [first - 0.125, max(d0 - 0.125, 0.5 - 0.25)], rtol=0, atol=1e-12)
+
+
+def test_the_sole_rectangles_are_centred_where_the_timeline_puts_each_sole_and_turn_with_it():
+    """sole_rectangles' centres are timeline.sole_center's (the sole's offset turned by the yaw, mirrored for the
+    right foot), its axes the sole frame's unit x and y, its half sizes half the length and width."""
+    import numpy as np
+
+    from engine.planning.feasibility import Poses, sole_rectangles
+    from engine.planning.timeline import sole_center
+    from engine.robots.params import SoleRectangle
+
+    robot = dataclasses.replace(TALOS, sole=SoleRectangle(0.22, 0.12, 0.03, 0.01))
+    fs = [Footstep("left", 0.3, -0.2, 0.7), Footstep("right", -1.0, 2.0, -2.9), Footstep("left", 0.0, 0.0, math.pi)]
+    poses = Poses(
+        *(np.array(v, float) for v in zip(*[(f.x, f.y, f.yaw, 1.0 if f.side == "left" else -1.0) for f in fs]))
+    )
+    centres, axes, half = sole_rectangles(poses, robot)
+    np.testing.assert_allclose(centres, [sole_center(f, robot) for f in fs], rtol=0, atol=1e-12)
+    for f, ax in zip(fs, axes):
+        np.testing.assert_allclose(
+            ax, [[math.cos(f.yaw), math.sin(f.yaw)], [-math.sin(f.yaw), math.cos(f.yaw)]], atol=1e-12
+        )
+    np.testing.assert_array_equal(half, [0.11, 0.06])
