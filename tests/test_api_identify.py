@@ -222,6 +222,25 @@ def test_identification_job_lifecycle(env):
         assert qstate(c).pool.inflight == 0
 
 
+def test_identification_job_describes_itself_before_its_worker_starts(env):
+    # the worker's first report ("started") can reach the job before the submitting thread goes on:
+    # the job's description must already be its first message when the work is handed over
+    with client_for(env) as c:
+        pool = qstate(c).pool
+        seen: list[list[str]] = []
+        submit = pool.submit_task
+
+        def recording(*args, **kw):
+            seen.append(list(qstate(c).jobs._by_seq[kw["token"]].messages))
+            return submit(*args, **kw)
+
+        env["monkeypatch"].setattr(pool, "submit_task", recording)
+        r = c.post(f"{API}/jobs", json={"kind": "identify", "robot": "talos", "plans": 5, "seed": 2}, headers=ADMIN)
+        assert r.status_code == 202, r.text
+        wait(c, r.json()["id"])
+    assert len(seen) == 1 and len(seen[0]) == 1 and "5 random walks (seed 2)" in seen[0][0], seen
+
+
 @pytest.mark.parametrize(
     "body, loc",
     [

@@ -147,6 +147,7 @@ async def post_batch(request: Request, body: Annotated[BatchRequest, Body(openap
     st.pool.reserve()
     job = st.jobs.create("batch", body.robot)
     out = batch_folder(st.settings, job.id)
+    st.jobs.note(job, f"batch of {spec.size} walks into {out}")  # before the worker's own "started"
     try:
         fut = st.pool.submit_task(
             run_batch_job,
@@ -162,7 +163,6 @@ async def post_batch(request: Request, body: Annotated[BatchRequest, Body(openap
         st.jobs.remove(job.id)
         raise
     job.future = fut
-    st.jobs.note(job, f"batch of {spec.size} walks into {out}")
 
     def done(f) -> None:
         st.pool.release()

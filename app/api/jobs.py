@@ -175,6 +175,11 @@ def start_identification(
         st.jobs.end_identification(model_name, job)
         st.jobs.remove(job.id)
         raise
+    # noted before the submission: the worker's own "started" may otherwise come first
+    st.jobs.note(
+        job,
+        f"identifying the quadratic system of {name!r} at Ts = {identification_period():g} s from {plans} random walks (seed {seed})",
+    )
     try:
         # not pool.submit: that runs walks, and its durations set the Retry-After of walks
         fut = st.pool.submit_task(
@@ -193,10 +198,6 @@ def start_identification(
         st.jobs.remove(job.id)
         raise
     job.future = fut
-    st.jobs.note(
-        job,
-        f"identifying the quadratic system of {name!r} at Ts = {identification_period():g} s from {plans} random walks (seed {seed})",
-    )
 
     def done(f) -> None:
         st.pool.release()
