@@ -513,11 +513,10 @@ class LegIK:
         pin.framesForwardKinematics(self.reduced, data, q)
         mid0 = 0.5 * (data.oMf[self.sole_ids["left"]].translation + data.oMf[self.sole_ids["right"]].translation)
         base0 = data.oMi[1]
-        # planar move of the whole posture: rotate about the feet midpoint, then translate it
+        # planar move of the whole posture: rotate about the feet midpoint, then translate it onto the
+        # targets' midpoint (the base's height above the feet is already in the rotated offset)
         mid = 0.5 * (p_left + p_right)
-        pos = rot_base @ (base0.translation - mid0) + np.array(
-            [mid[0], mid[1], base0.translation[2] - mid0[2] + mid[2]]
-        )
+        pos = rot_base @ (base0.translation - mid0) + mid
         rot = rot_base @ base0.rotation
         q[:3] = pos
         q[3:7] = pin.Quaternion(rot).coeffs()
