@@ -556,3 +556,152 @@ def test_the_two_zmp_computations_and_the_reduced_model_agree(talos):
     for field in ("zmp", "com", "com_acceleration", "angular_momentum_rate", "contact_force"):
         assert np.allclose(getattr(full, field), getattr(red, field), rtol=1e-8, atol=1e-8), field
     assert red.mass == pytest.approx(full.mass, rel=1e-12)
+
+
+# ----------------------------------------------------------------------------- the whole-body part of a pattern
+
+
+class _Clock:
+    """perf_counter's stand-in: each call returns the next of the given times."""
+
+    def __init__(self, *times):
+        self.times = list(times)
+
+    def __call__(self):
+        return self.times.pop(0)
+
+
+@pytest.mark.parametrize("multibody", [True, False])
+@pytest.mark.parametrize("ratio", [0.4, math.inf])
+def test_the_whole_body_part_records_each_stage_s_figures(monkeypatch, multibody, ratio):
+    """Every stage stubbed by a recorder: what each is handed, and each metric and part traced back
+    to the stage that must produce it; the timings are the clock's differences."""
+    from engine.pattern import Joints, Pattern, zmp_error_metrics
+    from engine.wholebody import pipeline
+
+    n = 4
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(n, 9))
+    ik = SimpleNamespace(q=q, residual_max=np.float64(3e-11))
+    zmp_mb = rng.normal(size=(n, 2)) * 0.01
+    margin = np.array([0.02, -0.004, 0.01, 0.03])
+    seen: dict = {}
+
+    def solve_ik(robot, com, feet, **kw):
+        seen["ik"] = (robot, com, feet, kw)
+        return ik
+
+    solver = SimpleNamespace(reduced="reduced", to_reduced=lambda qf: ("reduced q", qf))
+
+    def build_ik(robot, comp):
+        seen["build"] = (robot, comp)
+        return solver
+
+    mb = SimpleNamespace(zmp=zmp_mb)
+
+    def multibody_zmp_of_model(model, qr, ts):
+        seen["mb"] = (model, qr, ts)
+        return mb
+
+    yaw = SimpleNamespace(
+        moment=np.array([1.0, -3.0, 2.0, 0.5]), capacity=np.array([5.0, 6.0, 7.0, 8.0]), ratio_max=ratio
+    )
+
+    def yaw_moment(robot, m, feet):
+        seen["yaw"] = (robot, m, feet)
+        return yaw
+
+    for name, fn in (
+        ("solve_ik", solve_ik),
+        ("build_ik", build_ik),
+        ("multibody_zmp_of_model", multibody_zmp_of_model),
+        ("yaw_moment", yaw_moment),
+    ):
+        monkeypatch.setattr(pipeline, name, fn)
+    monkeypatch.setattr(pipeline.time, "perf_counter", _Clock(10.0, 10.25, 11.75))
+    robot = SimpleNamespace(joint_names=["a", "b"])
+    feet = {"left": np.zeros((n, 4)), "right": np.ones((n, 4))}
+    timeline = SimpleNamespace(
+        feet=feet, footstep_index=np.arange(n), support_margin=lambda z: margin if z is zmp_mb else None
+    )
+    t = np.arange(n) * T
+    pattern = Pattern(
+        robot="r",
+        engine="e",
+        sampling_period=T,
+        t=t,
+        com=rng.normal(size=(n, 3)),
+        zmp_reference=np.zeros((n, 2)),
+        zmp=np.zeros((n, 2)),
+        footsteps=(),
+        footstep_timing=(),
+        support_polygons=(),
+        metrics={"zmp_rms": 1.0},
+        jerk=np.zeros((n, 2)),
+        extras={"kept": 1},
+    )
+    progress = object()
+    out = pipeline.add_wholebody(
+        pattern, timeline, robot, multibody=multibody, yaw_compensation=True, progress=progress
+    )
+    assert seen["ik"] == (
+        robot,
+        pattern.com,
+        feet,
+        {
+            "footstep_index": timeline.footstep_index,
+            "yaw_compensation": True,
+            "sampling_period": T,
+            "progress": progress,
+        },
+    )
+    assert isinstance(out.joints, Joints) and out.joints.names == ("a", "b") and out.joints.q is q
+    assert pattern.metrics == {"zmp_rms": 1.0} and pattern.extras == {"kept": 1}  # the input is left as it was
+    want = {"zmp_rms": 1.0, "ik_residual_max": 3e-11, "ik_yaw_compensation": True, "ik_seconds": 0.25}
+    if not multibody:
+        assert out.metrics == want and out.zmp_multibody is None and out.extras == {"kept": 1}
+        assert "mb" not in seen and "yaw" not in seen
+        return
+    assert seen["build"] == (robot, True) and seen["mb"] == ("reduced", ("reduced q", q), T)
+    assert seen["yaw"] == (robot, mb, feet)
+    assert out.zmp_multibody is zmp_mb
+    want.update(zmp_error_metrics(zmp_mb, pattern.zmp_reference, prefix="multibody_zmp"))
+    want.update(
+        multibody_support_margin_min=-0.004,
+        yaw_moment_max=3.0,
+        yaw_moment_ratio_max=None if ratio == math.inf else ratio,
+        multibody_seconds=1.5,
+    )
+    assert out.metrics == want
+    assert out.extras == {
+        "kept": 1,
+        "flags": pipeline.support_flags(margin, t),
+        "yaw_moment": [1.0, -3.0, 2.0, 0.5],
+        "yaw_moment_capacity": [5.0, 6.0, 7.0, 8.0],
+    }
+    assert len(out.extras["flags"]) == 1
+
+
+def test_the_upper_yaw_joint_may_be_the_first_joint_after_the_root():
+    """A torso on the root's first child joint (joint id 2): found like any other vertical joint."""
+    from tests.test_mut_ik import AXES, _joint
+
+    model = pin.Model()
+    base = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "root")
+    model.appendBodyToJoint(base, pin.Inertia.FromBox(10.0, 0.2, 0.3, 0.2), pin.SE3.Identity())
+    j = model.addJoint(base, pin.JointModelRZ(), pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.1])), "torso_yaw")
+    model.appendBodyToJoint(j, pin.Inertia.FromBox(5.0, 0.2, 0.3, 0.3), pin.SE3.Identity())
+    model.addFrame(pin.Frame("torso", j, model.addJointFrame(j), pin.SE3.Identity(), pin.FrameType.OP_FRAME))
+    for side, y in (("left", 0.1), ("right", -0.1)):  # the legs of legged_model, after the torso
+        parent, place = base, pin.SE3(np.eye(3), np.array([0.0, y, -0.05]))
+        for axis in AXES:
+            one = np.ones(1)
+            parent = model.addJoint(
+                parent, _joint(axis), place, f"{side}_{axis}{parent}", 100 * one, 10 * one, -one, one
+            )
+            model.appendBodyToJoint(parent, pin.Inertia.FromBox(1.0, 0.05, 0.05, 0.1), pin.SE3.Identity())
+            place = pin.SE3(np.eye(3), np.array([0.0, 0.0, -0.1]))
+        model.addFrame(pin.Frame(f"{side}_sole", parent, 0, place, pin.FrameType.OP_FRAME))
+    assert model.getJointId("torso_yaw") == 2
+    ik = LegIK(model, SOLES, pin.neutral(model), torso_frame="torso", yaw_compensation=True)
+    assert ik.yaw_joint == "torso_yaw"
