@@ -174,9 +174,9 @@ def test_the_ik_refuses_bad_inputs_naming_them(standing, case, words):
         kw["sampling_period"] = {"None": None, "0": 0.0, "-T": -T, "inf": math.inf, "nan": math.nan}[case.split()[1]]
     with pytest.raises(ValueError) as e:
         build_ik(robot, comp).solve(c, f, **kw)
-    assert words in str(e.value)
     if case == "q_start":
-        assert f"q_start must have shape ({robot.model.nq},), got ({robot.model.nq - 1},)" in str(e.value)
+        words = f"q_start must have shape ({robot.model.nq},), got ({robot.model.nq - 1},)"
+    assert str(e.value) == words
 
 
 def test_no_samples_is_an_empty_result_with_zero_figures(standing):
@@ -307,12 +307,22 @@ def test_the_solver_s_reduced_model_maps_and_limits_the_legs():
     [
         ("rest shape", RobotError, "rest posture has (19,) coordinates, the model 20", None),
         ("no sole", RobotError, "sole frame 'foot' is not in the model", "sole_frames.right"),
-        ("no torso frame", RobotError, "yaw compensation needs the robot's torso frame", "posture.torso_frame"),
-        ("unknown torso", RobotError, "yaw compensation needs the robot's torso frame", "posture.torso_frame"),
+        (
+            "no torso frame",
+            RobotError,
+            "yaw compensation needs the robot's torso frame (posture.torso_frame)",
+            "posture.torso_frame",
+        ),
+        (
+            "unknown torso",
+            RobotError,
+            "yaw compensation needs the robot's torso frame (posture.torso_frame)",
+            "posture.torso_frame",
+        ),
         (
             "horizontal torso",
             RobotError,
-            "no joint with a vertical axis between the base and the torso frame 'torso'",
+            "no joint with a vertical axis between the base and the torso frame 'torso': yaw compensation needs one",
             "posture.torso_frame",
         ),
     ],
@@ -331,7 +341,7 @@ def test_the_solver_refuses_a_robot_it_cannot_solve_naming_the_setting(case, err
         }
     with pytest.raises(error) as e:
         LegIK(model, soles, q_rest, **kw)
-    assert words in e.value.message and e.value.field == field
+    assert e.value.message == words and e.value.field == field
 
 
 # ----------------------------------------------------------------------------- the limited solve
