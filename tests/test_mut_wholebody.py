@@ -300,6 +300,9 @@ def test_the_solver_s_reduced_model_maps_and_limits_the_legs():
     assert (comp.yaw_q, comp.yaw_v) == (19, 18)
     assert comp.upper_inertia == pytest.approx(5.0 / 12.0 * (0.2**2 + 0.3**2), rel=1e-9)
     assert np.array_equal(comp.to_reduced(moved)[-1], -1.0)
+    # a rest posture of integers (a neutral one written by hand) still holds real configurations
+    whole = LegIK(model, SOLES, [int(v) for v in pin.neutral(model)])
+    assert whole.to_full(q[:19])[0, 7] == q[7] and whole.q_rest.dtype == float
 
 
 @pytest.mark.parametrize(
