@@ -102,3 +102,81 @@ def test_a_footprint_without_area_is_refused(points):
         inscribed_rectangle(points)
     n = len(np.unique(points, axis=0))
     assert e.value.field == "sole" and e.value.message == f"the sole's footprint has {n} distinct points: no area"
+
+
+# ----------------------------------------------------------------------------- a shrunk limit's reason
+
+
+def test_a_shrunk_limit_s_reason_is_its_key_s_first_problem_after_the_first_colon_cut_to_the_comment_s_length():
+    from engine.robots.check import Problem
+    from engine.robots.derive import REASON_CHARS, _reason
+
+    long = "y" * (REASON_CHARS + 30)
+    problems = [
+        Problem("step_limits.max_yaw", "turn walk at step_limits.max_yaw: first: second"),
+        Problem("step_limits.max_forward", f"forward walk at step_limits.max_forward: {long}"),
+        Problem("step_limits.max_yaw", "turn walk: another"),
+        Problem("posture.bend", "no colon at all"),
+    ]
+    assert _reason(problems, "step_limits.max_yaw") == "first: second"
+    assert _reason(problems, "step_limits.max_forward") == long[:REASON_CHARS]
+    assert _reason(problems, "posture.bend") == "no colon at all"
+
+
+# ----------------------------------------------------------------------------- example-robot-data's folder
+
+
+def test_example_robot_data_is_found_on_sys_path_without_the_distribution_s_file_list(monkeypatch, tmp_path):
+    """The fallback for an install without a RECORD: the first sys.path entry holding the TALOS URDF
+    under cmeel.prefix/share/example-robot-data; none: a RobotError naming the package."""
+    import importlib.metadata
+    import sys
+
+    from engine.robots import registry
+
+    def missing(name):
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(importlib.metadata, "distribution", missing)
+    decoy = tmp_path / "a" / "cmeel.prefix" / "share" / "example-robot-data"
+    (decoy / "robots" / "talos_data" / "robots").mkdir(parents=True)  # the folder without the URDF
+    real = tmp_path / "b" / "cmeel.prefix" / "share" / "example-robot-data"
+    (real / "robots" / "talos_data" / "robots").mkdir(parents=True)
+    (real / "robots" / "talos_data" / "robots" / "talos_reduced.urdf").write_text("<robot/>")
+    monkeypatch.setattr(sys, "path", [str(tmp_path / "a"), str(tmp_path / "b"), str(tmp_path / "c")])
+    assert registry.example_robot_data_dir() == real
+    monkeypatch.setattr(sys, "path", [str(tmp_path / "a")])
+    with pytest.raises(RobotError) as e:
+        registry.example_robot_data_dir()
+    assert e.value.field == "robot"
+    assert e.value.message == "TALOS needs the example-robot-data package (pip install example-robot-data)"
+    # a distribution whose file list lacks the URDF (or has none) falls back to sys.path too
+    monkeypatch.setattr(sys, "path", [str(tmp_path / "b")])
+    monkeypatch.setattr(
+        importlib.metadata, "distribution", lambda name: type("D", (), {"files": None, "locate_file": None})()
+    )
+    assert registry.example_robot_data_dir() == real
+
+
+def test_example_robot_data_is_found_by_the_distribution_s_file_list(monkeypatch, tmp_path):
+    """Three folders above the robots/ folder the distribution's TALOS URDF is in, whatever the slashes."""
+    import importlib.metadata
+    import sys
+
+    from engine.robots import registry
+
+    root = tmp_path / "site" / "cmeel.prefix" / "share" / "example-robot-data"
+    urdf = root / "robots" / "talos_data" / "robots" / "talos_reduced.urdf"
+    urdf.parent.mkdir(parents=True)
+    urdf.write_text("<robot/>")
+    rel = "cmeel.prefix\\share\\example-robot-data\\robots\\talos_data\\robots\\talos_reduced.urdf"
+
+    class Dist:
+        files = ["cmeel.prefix/share/example-robot-data/README", rel]
+
+        def locate_file(self, f):
+            return tmp_path / "site" / str(f).replace("\\", "/")
+
+    monkeypatch.setattr(importlib.metadata, "distribution", lambda name: Dist())
+    monkeypatch.setattr(sys, "path", [])
+    assert registry.example_robot_data_dir() == root.resolve()

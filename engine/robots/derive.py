@@ -73,6 +73,7 @@ SHRINK = 0.8  # a step limit the IK cannot follow is multiplied by this
 # no torque at its bound
 DERIVED_STANCE_BANDWIDTH = 300.0  # [rad/s]
 MAX_SHRINKS = 6
+REASON_CHARS = 240  # a shrunk limit's reason, as its comment in the written file, is cut to this many characters
 # TALOS (talos_reduced.urdf), hip pitch joint to sole frame at the neutral posture, 0.812 m as
 # leg_length_of measures it (tests/test_derive.py measures it again against this figure)
 TALOS_LEG = 0.812  # [m]
@@ -768,7 +769,7 @@ def _fit_limits(derived: DerivedRobot, why: dict[str, str], spacing: float) -> t
 
 def _reason(problems, key: str) -> str:
     p = next(p for p in problems if p.key == key)
-    return p.message.split(": ", 1)[-1][:240]
+    return p.message.split(": ", 1)[-1][:REASON_CHARS]
 
 
 def _load(derived: DerivedRobot):
