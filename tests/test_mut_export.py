@@ -124,3 +124,97 @@ def test_formats_are_found_by_name_and_by_their_longest_suffix():
         e.value.message
         == "cannot tell the export format of 'walk.tar.gz' from its suffix; known suffixes: .json, .csv, .joints.csv, .mcap"
     )
+
+
+def test_a_support_polygon_is_a_closed_line_on_the_ground_living_from_its_start_to_its_end():
+    from engine.export.mcap import LINE_LOOP, WORLD, _polygon_messages
+
+    polygons = [
+        {"t_start": 0.5, "t_end": 1.25, "vertices": [[0.0, 0.1], [0.2, 0.1], [0.2, -0.1]]},
+        {"t_start": 2.0, "t_end": 1.5, "vertices": [[1, 2], [3, 4], [5, 6]]},  # an end before its start: no lifetime
+    ]
+    (s0, m0), (s1, m1) = _polygon_messages(polygons)
+    assert (s0, s1) == (500_000_000, 2_000_000_000) and m0["deletions"] == []
+    (e,) = m0["entities"]
+    assert e["timestamp"] == {"sec": 0, "nsec": 500_000_000} and e["lifetime"] == {"sec": 0, "nsec": 750_000_000}
+    assert e["frame_id"] == WORLD and e["id"] == "support_polygon" and not e["frame_locked"]
+    (line,) = e["lines"]
+    assert line["type"] == LINE_LOOP == 1  # foxglove.LineType's loop: the polygon closes
+    assert line["pose"] == {
+        "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+        "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+    }
+    assert line["points"] == [
+        {"x": 0.0, "y": 0.1, "z": 0.0},
+        {"x": 0.2, "y": 0.1, "z": 0.0},
+        {"x": 0.2, "y": -0.1, "z": 0.0},
+    ]
+    assert line["thickness"] > 0.0 and line["color"]["a"] == 1.0 and line["colors"] == line["indices"] == []
+    assert m1["entities"][0]["lifetime"] == {"sec": 0, "nsec": 0}
+    assert all(isinstance(p["x"], float) for p in m1["entities"][0]["lines"][0]["points"])
+
+
+def test_a_footstep_message_is_its_pose_at_its_touch_down():
+    import math
+
+    from engine.export.mcap import _footstep_messages
+
+    steps = [
+        {"side": "left", "x": 0.1, "y": 0.2, "yaw": 0.5, "lift_off": 1.0, "touch_down": 1.75},
+        {"side": "right", "x": 0, "y": -1, "yaw": 0},  # the initial stance: no timing
+    ]
+    (s0, m0), (s1, m1) = _footstep_messages({"t": [0.0], "footsteps": steps})
+    assert s0 == 1_750_000_000 and m0["timestamp"] == {"sec": 1, "nsec": 750_000_000} and m0["frame_id"] == "world"
+    assert (m0["index"], m0["side"], m0["yaw"], m0["lift_off"], m0["touch_down"]) == (0, "left", 0.5, 1.0, 1.75)
+    assert m0["pose"]["position"] == {"x": 0.1, "y": 0.2, "z": 0.0}
+    assert m0["pose"]["orientation"] == pytest.approx({"x": 0.0, "y": 0.0, "z": math.sin(0.25), "w": math.cos(0.25)})
+    assert s1 == 0 and (m1["index"], m1["lift_off"], m1["touch_down"]) == (1, 0.0, 0.0)
+    assert isinstance(m1["pose"]["position"]["x"], float) and isinstance(m1["yaw"], float)
+    with pytest.raises(ExportError) as e:
+        _footstep_messages({"t": [0.0]})
+    assert (e.value.format, e.value.part) == ("mcap", "footsteps")
+
+
+def test_an_mcap_of_a_hand_made_pattern_keeps_each_sample_s_channels_in_order():
+    """Log time order across channels, a sample's channels in the order they were registered (the sort
+    is stable), the publish time the log time, and no channel for a part the pattern lacks."""
+    import json
+
+    from mcap.reader import make_reader
+
+    from engine.export.mcap import pattern_mcap
+
+    p = _pattern(
+        zmp_reference=[[0.0, 0.0], [0.1, 0.0], [0.2, 0.0]],
+        zmp=[[0.0, 0.1], [0.1, 0.1], [0.2, 0.1]],
+        footsteps=[{"side": "left", "x": 0.0, "y": 0.1, "yaw": 0.0, "touch_down": 0.005}],
+        support_polygons=[],
+        sampling_period=0.005,
+    )
+    reader = make_reader(io.BytesIO(pattern_mcap(p)))
+    got = [
+        (c.topic, m.log_time, m.publish_time, json.loads(m.data))
+        for _, c, m in reader.iter_messages(log_time_order=False)
+    ]
+    assert [(topic, stamp) for topic, stamp, _, _ in got] == [
+        ("/com", 0),
+        ("/zmp/reference", 0),
+        ("/zmp/model", 0),
+        ("/com", 5_000_000),
+        ("/zmp/reference", 5_000_000),
+        ("/zmp/model", 5_000_000),
+        ("/footsteps", 5_000_000),
+        ("/com", 10_000_000),
+        ("/zmp/reference", 10_000_000),
+        ("/zmp/model", 10_000_000),
+    ]
+    assert all(pub == log for _, log, pub, _ in got)
+    assert [b["pose"]["position"]["x"] for topic, _, _, b in got if topic == "/zmp/reference"] == [0.0, 0.1, 0.2]
+    assert {c.topic for c in reader.get_summary().channels.values()} == {
+        "/com",
+        "/zmp/reference",
+        "/zmp/model",
+        "/footsteps",
+    }
+    meta = {r.name: dict(r.metadata) for r in reader.iter_metadata()}
+    assert meta == {"quadgait": {"robot": "", "engine": "", "sampling_period": "0.005"}}
