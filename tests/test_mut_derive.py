@@ -654,3 +654,23 @@ def test_a_toml_string_escapes_its_quotes_and_backslashes():
 
     s = 'a "quoted" C:\\path'
     assert tomllib.loads(f"k = {derive._toml_str(s)}")["k"] == s
+
+
+# ----------------------------------------------------------------------------- the bend's reason
+
+
+def test_the_bend_s_reason_states_the_bend_s_own_figures(made):
+    """Every figure of posture.bend's comment is the derived bend's: the knee angle, the ankle's share of
+    its range (limits +-2 rad), the roll angle, the spacings, the smallest margin to a limit."""
+    _, d = made
+    knee = d.bend["left_knee_joint"]
+    ankle = d.bend["left_ankle_pitch_joint"]
+    roll = abs(d.bend["left_hip_roll_joint"])
+    worst = min(2.0 - abs(v) for v in d.bend.values())
+    assert d.why("posture.bend") == (
+        f"hip, knee and ankle pitch bent by {knee:.3f} rad at the knee (hip-to-ankle at most {derive.HIP_DROP:.2f} of"
+        f" the straight leg, foot flat, the ankle using {abs(ankle) / 2.0:.0%} of its range on that side);"
+        f" hip and ankle roll by {roll:.3f} rad, feet in from {2 * HIP_Y:.3f} m towards {derive.NARROW} x the hips'"
+        f" {2 * HIP_Y:.3f} m (room in the ankle roll for the swing leg over a wide step);"
+        f" every bent joint at least {worst:.2f} rad inside its limits"
+    )

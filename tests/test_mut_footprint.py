@@ -180,26 +180,3 @@ def test_example_robot_data_is_found_by_the_distribution_s_file_list(monkeypatch
     monkeypatch.setattr(importlib.metadata, "distribution", lambda name: Dist())
     monkeypatch.setattr(sys, "path", [])
     assert registry.example_robot_data_dir() == root.resolve()
-
-
-# ----------------------------------------------------------------------------- the bend's reason
-
-
-def test_the_bend_s_reason_states_the_bend_s_own_figures(tmp_path):
-    """Every figure of posture.bend's comment is the derived bend's: the knee angle, the ankle's share of
-    its range (limits +-2 rad), the roll angle, the spacings, the smallest margin to a limit."""
-    from engine.robots import derive
-    from tests.test_mut_derive import HIP_Y, biped
-
-    d = derive.derive_robot(biped(tmp_path), check=False)
-    knee = d.bend["left_knee_joint"]
-    ankle = d.bend["left_ankle_pitch_joint"]
-    roll = abs(d.bend["left_hip_roll_joint"])
-    worst = min(2.0 - abs(v) for v in d.bend.values())
-    assert d.why("posture.bend") == (
-        f"hip, knee and ankle pitch bent by {knee:.3f} rad at the knee (hip-to-ankle at most {derive.HIP_DROP:.2f} of"
-        f" the straight leg, foot flat, the ankle using {abs(ankle) / 2.0:.0%} of its range on that side);"
-        f" hip and ankle roll by {roll:.3f} rad, feet in from {2 * HIP_Y:.3f} m towards {derive.NARROW} x the hips'"
-        f" {2 * HIP_Y:.3f} m (room in the ankle roll for the swing leg over a wide step);"
-        f" every bent joint at least {worst:.2f} rad inside its limits"
-    )
