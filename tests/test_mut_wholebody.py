@@ -207,6 +207,24 @@ def test_standing_still_needs_newton_only_on_the_first_sample(standing):
     assert np.array_equal(again.q, np.tile(res.q[0], (6, 1)))
 
 
+def test_a_newton_step_is_capped_at_max_step_and_the_bound_is_the_tolerance_asked(standing):
+    """From the default start (the rest posture over the feet) to the half-sitting solution each step
+    moves at most max_step in the tangent space: at least distance / max_step steps. A looser tolerance
+    is met with fewer steps, to that tolerance."""
+    robot, q0, com, feet = standing
+    ik = build_ik(robot)
+    c, f = _tiled(com, feet, 1)
+    start = ik._default_start(f["left"][0, :3], f["right"][0, :3], np.eye(3))
+    distance = float(np.linalg.norm(pin.difference(ik.reduced, start, ik.to_reduced(q0))))
+    assert distance > 0.01
+    capped = solve_ik(robot, c, f, max_iterations=200)
+    slow = build_ik(robot).solve(c, f, max_step=0.002, max_iterations=200)
+    assert slow.iterations[0] >= math.ceil(distance / 0.002) > capped.iterations[0]
+    assert np.allclose(slow.q, capped.q, atol=1e-9) and not slow.limited.any()
+    loose = solve_ik(robot, c, f, tolerance=1e-4)
+    assert loose.residual[0] < 1e-4 and loose.iterations[0] < capped.iterations[0]
+
+
 def test_the_warm_start_predicts_a_quartic_translation_exactly(standing):
     """The targets translated along a quartic of time: the solutions are the posture translated, and
     the warm start (a quartic extrapolation once five solutions are known) predicts each one exactly
