@@ -328,6 +328,7 @@ def test_the_solver_s_reduced_model_maps_and_limits_the_legs():
     [
         ("rest shape", RobotError, "rest posture has (19,) coordinates, the model 20", None),
         ("no sole", RobotError, "sole frame 'foot' is not in the model", "sole_frames.right"),
+        ("one leg", RobotError, "the legs must be two disjoint chains of 1-DOF joints below the root", None),
         (
             "no torso frame",
             RobotError,
@@ -355,6 +356,8 @@ def test_the_solver_refuses_a_robot_it_cannot_solve_naming_the_setting(case, err
         q_rest = q_rest[:-1]
     elif case == "no sole":
         soles["right"] = "foot"
+    elif case == "one leg":
+        soles["right"] = "left_sole"
     else:
         kw = {
             "yaw_compensation": True,
