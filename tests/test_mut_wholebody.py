@@ -425,19 +425,42 @@ def test_the_limited_solve_is_the_soft_task_s_constrained_minimum():
     assert np.all(mu[: len(at_lower)] > 0.0) and np.all(mu[len(at_lower) :] < 0.0)
 
 
-def test_the_limited_solve_with_yaw_compensation_keeps_the_hard_tasks_within_the_limits():
+def _stationary_on_the_free_face(ik, q, e_s, j_s):
+    """KKT of min |e_s|^2 / 2 (e_s, j_s weighted) s.t. the hard tasks and the joint bounds at q:
+    (the residual of J^T mult = g relative to |g|, the active bounds' multipliers pushing outwards)."""
+    joints = q[7:]
+    at_lower = np.flatnonzero(joints <= ik.lower + 1e-9)
+    at_upper = np.flatnonzero(joints >= ik.upper - 1e-9)
+    g = j_s.T @ e_s
+    active = np.zeros((len(at_lower) + len(at_upper), ik.reduced.nv))
+    for r, j in enumerate(np.r_[at_lower, at_upper]):
+        active[r, 6 + j] = 1.0
+    a = np.vstack([_hard_jacobian(ik, q), active])
+    mult, *_ = np.linalg.lstsq(a.T, g, rcond=None)
+    mu = mult[15:]
+    signs = np.all(mu[: len(at_lower)] > 0.0) and np.all(mu[len(at_lower) :] < 0.0)
+    return float(np.linalg.norm(a.T @ mult - g) / np.linalg.norm(g)), signs, at_lower
+
+
+def test_the_limited_solve_with_yaw_compensation_is_the_constrained_minimum_of_both_soft_tasks():
+    """With yaw compensation the soft task has a fourth row, the yaw equation (module docstring): at
+    sample 0 the upper body's yaw off its rest, later A_z (q_i (-) q_i-1) - (I_zz w_b - I_up theta_i-1 /
+    YAW_RETURN_TIME) T over I_up, weighed 1 beside the base's roll, pitch and YAW_YIELD x yaw. Each
+    sample's solution meets the hard tasks within the limits and is stationary on the free face."""
+    from engine.wholebody.ik import YAW_RETURN_TIME, YAW_YIELD
+
     robot = load_robot("talos")
     half = 0.5 * robot.params.foot_spacing
     ik = build_ik(robot, True)
+    red = ik.reduced
     hip = ik.leg_names.index(robot.leg_joints["left"][0])
     yaw = 2.0 * ik.lower[hip] - 0.1
     n = 3
     com = np.tile([0.0, 0.0, robot.params.com_height - 0.02], (n, 1))
     feet = {"left": np.tile([0.0, half + 0.02, 0.0, yaw], (n, 1)), "right": np.tile([0.0, -half, 0.0, 0.0], (n, 1))}
+    feet["right"][:, 3] = [0.0, 0.03, 0.05]  # the right foot turning: the base's planned yaw rate is not 0
     res = solve_ik(robot, com, feet, yaw_compensation=True, sampling_period=T)
     assert res.limited.all() and res.residual_max < BOUND
-    full_hip = robot.model.idx_qs[robot.model.getJointId(robot.leg_joints["left"][0])]
-    assert np.allclose(res.q[:, full_hip], ik.lower[hip], atol=1e-12)
     lo, hi = robot.model.lowerPositionLimit[7:], robot.model.upperPositionLimit[7:]
     assert np.all(res.q[:, 7:] >= lo) and np.all(res.q[:, 7:] <= hi)
     model, data = robot.model, robot.model.createData()
@@ -447,6 +470,31 @@ def test_the_limited_solve_with_yaw_compensation_keeps_the_hard_tasks_within_the
         for side in ("left", "right"):
             m = data.oMf[model.getFrameId(robot.sole_frames[side])]
             assert np.linalg.norm(m.translation - feet[side][0, :3]) < 2 * BOUND
+    yaw_b = mean_yaw(feet["left"][:, 3], feet["right"][:, 3])
+    rate_b = np.r_[0.0, np.diff(yaw_b)] / T
+    theta_rest = ik.to_reduced(ik.q_rest)[ik.yaw_q]
+    qr = ik.to_reduced(res.q)
+    moved = []
+    for i in range(n):
+        rb_t = rot_z(yaw_b[i : i + 1])[0].T
+        e_b, j_b = _soft_task(ik, qr[i], rb_t, np.array([1.0, 1.0, YAW_YIELD]))
+        rdata = red.createData()
+        if i == 0:
+            e_y = qr[0, ik.yaw_q] - theta_rest
+            j_y = np.zeros(red.nv)
+            j_y[ik.yaw_v] = 1.0
+        else:
+            ag = pin.ccrba(red, rdata, qr[i], np.zeros(red.nv))
+            izz = rdata.Ig.inertia[2, 2]
+            target = izz * rate_b[i] - ik.upper_inertia * (qr[i - 1, ik.yaw_q] - theta_rest) / YAW_RETURN_TIME
+            e_y = (ag[5] @ pin.difference(red, qr[i - 1], qr[i]) - target * T) / ik.upper_inertia
+            j_y = ag[5] @ pin.dDifference(red, qr[i - 1], qr[i], pin.ArgumentPosition.ARG1) / ik.upper_inertia
+        e_s, j_s = np.r_[e_b, e_y], np.vstack([j_b, j_y])
+        ratio, signs, at_lower = _stationary_on_the_free_face(ik, qr[i], e_s, j_s)
+        assert ratio < 1e-6 and signs and hip in at_lower, (i, ratio)
+        moved.append(abs(e_y))
+    assert max(moved) > 1e-6  # the yaw equation is not met exactly: it is soft, and it pulled
+    assert abs(qr[1, ik.yaw_q] - theta_rest) > 1e-4  # the upper body turned off its rest by sample 1
 
 
 @pytest.mark.parametrize("with_index", [True, False])
