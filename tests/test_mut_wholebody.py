@@ -516,9 +516,17 @@ def test_no_motion_within_the_limits_names_the_sample_the_joints_at_a_limit_and_
     where = "sample 0 (footstep 7)" if with_index else "sample 0:"
     assert f"whole-body IK at {where}" in err.message.replace("sample 0 (footstep 7):", "sample 0 (footstep 7)")
     assert f"(residual {err.residual:.3g} m after 20 steps, bound 1e-10 m; joints at a limit: " in err.message
-    # both hip yaws are at their stops, named with their angles
-    for j in (hip_l, hip_r):
-        assert f"{ik.leg_names[j]} = " in err.message
+    # the joints at a stop, each named with its angle (at its limit), both hip yaws among them
+    listed = err.message.split("joints at a limit: ", 1)[1].split("): out of", 1)[0].split(", ")
+    names = []
+    for entry in listed:
+        name, value = entry.removesuffix(" rad").split(" = ")
+        j = ik.leg_names.index(name)
+        assert min(abs(float(value) - ik.lower[j]), abs(float(value) - ik.upper[j])) < 1e-4, entry
+        names.append(name)
+    assert {ik.leg_names[hip_l], ik.leg_names[hip_r]} <= set(names) and len(set(names)) == len(names)
+    assert f"{ik.leg_names[hip_l]} = {ik.lower[hip_l]:.4f} rad" in listed
+    assert f"{ik.leg_names[hip_r]} = {ik.upper[hip_r]:.4f} rad" in listed
     assert err.message.endswith("out of the legs' reach within their limits")
 
 
