@@ -795,3 +795,18 @@ def test_the_upper_yaw_joint_may_be_the_first_joint_after_the_root():
     assert model.getJointId("torso_yaw") == 2
     ik = LegIK(model, SOLES, pin.neutral(model), torso_frame="torso", yaw_compensation=True)
     assert ik.yaw_joint == "torso_yaw"
+
+
+def test_a_posture_past_a_limit_without_footsteps_names_the_sample_only():
+    model = legged_model()
+    solver = LegIK(model, SOLES, pin.neutral(model))
+    q = np.zeros((2, solver.reduced.nq))
+    q[:, 6] = 1.0
+    q[1, 7] = -1.5  # sample 1's first leg joint below its -1 rad limit
+    with pytest.raises(IKError) as e:
+        solver._check_limits(q, np.array([0.0, 2e-12]), None)
+    assert (e.value.sample, e.value.footstep, e.value.residual) == (1, None, 2e-12)
+    assert e.value.message == (
+        f"whole-body IK at sample 1 needs {solver.leg_names[0]} = -1.5000 rad, outside its limits [-1.0000, 1.0000] rad"
+    )
+    solver._check_limits(q[:1], np.zeros(1), None)  # within the limits: nothing to say
