@@ -183,7 +183,7 @@ def test_no_samples_is_an_empty_result_with_zero_figures(standing):
     robot, *_ = standing
     res = build_ik(robot).solve(np.zeros((0, 3)), {"left": np.zeros((0, 4)), "right": np.zeros((0, 4))})
     assert res.q.shape == (0, robot.model.nq) and res.residual.shape == (0,) and res.iterations.shape == (0,)
-    assert (res.residual_max, res.iterations_mean) == (0.0, 0.0)
+    assert (res.residual_max, res.iterations_mean) == (0.0, 0.0) and res.iterations.dtype.kind == "i"
 
 
 # ----------------------------------------------------------------------------- LegIK.solve's figures
@@ -199,7 +199,7 @@ def test_standing_still_needs_newton_only_on_the_first_sample(standing):
     assert res.iterations.dtype.kind == "i"
     assert res.iterations_mean == pytest.approx(res.iterations[0] / 6)
     assert res.residual_max == res.residual.max() and np.all(res.residual < BOUND)
-    assert res.limited is not None and not res.limited.any()
+    assert res.limited is not None and res.limited.dtype == bool and not res.limited.any()
     assert np.allclose(res.q, q0, atol=1e-9)  # the half-sitting posture is the unique nearby solution
     # started at the solution itself: no step at all
     again = solve_ik(robot, c, f, q_start=res.q[0])
@@ -245,6 +245,12 @@ def test_the_warm_start_predicts_a_quartic_translation_exactly(standing):
     back[:, 0] -= x
     back[:, 1] -= y
     assert np.allclose(back, q0, atol=1e-9)
+    # along a straight line at constant speed the first extrapolation (degree 1, from sample 2 on) is exact
+    c, f = _tiled(com, feet, 6)
+    for a in (c, *f.values()):
+        a[:, 0] += 0.4 * t[:6]
+    line = solve_ik(robot, c, f)
+    assert line.iterations[1] >= 1 and np.all(line.iterations[2:] == 0), line.iterations
 
 
 def test_the_progress_is_reported_every_hundred_samples(standing):
