@@ -816,3 +816,23 @@ def test_a_posture_past_a_limit_without_footsteps_names_the_sample_only():
         f"whole-body IK at sample 1 needs {solver.leg_names[0]} = -1.5000 rad, outside its limits [-1.0000, 1.0000] rad"
     )
     solver._check_limits(q[:1], np.zeros(1), None)  # within the limits: nothing to say
+
+
+def test_with_yaw_compensation_a_standing_robot_keeps_its_upper_body_at_a_rest_yaw_off_zero():
+    """The yaw equation is about the upper body's yaw off its REST (here 0.3 rad, not 0): standing
+    still, sample 0 keeps the rest and the later ones have nothing to cancel or return from."""
+    model = _torso_model()
+    q_rest = pin.neutral(model)
+    for side in ("left", "right"):  # bent knees, feet flat: away from the straight leg's singularity
+        for i, v in ((2, -0.2), (3, 0.4), (4, -0.2)):
+            q_rest[model.idx_qs[model.getJointId(f"{side}_{i}")]] = v
+    jq = model.idx_qs[model.getJointId("torso_yaw")]
+    q_rest[jq] = 0.3
+    ik = LegIK(model, SOLES, q_rest, torso_frame="torso", yaw_compensation=True)
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q_rest)
+    com = pin.centerOfMass(model, data, q_rest).copy()
+    feet = {s: np.r_[data.oMf[model.getFrameId(f)].translation, 0.0] for s, f in SOLES.items()}
+    res = ik.solve(*_tiled(com, feet, 3), sampling_period=T)
+    assert res.residual_max < BOUND
+    assert np.allclose(res.q[:, jq], 0.3, atol=1e-9) and np.allclose(res.q, q_rest, atol=1e-8)
