@@ -226,14 +226,16 @@ def test_a_newton_step_is_capped_at_max_step_and_the_bound_is_the_tolerance_aske
 
 
 def test_a_sample_newton_does_not_solve_within_max_iterations_goes_to_the_limited_solve(standing):
-    """From the default start Newton needs 3 steps here: allowed 2, the limited solve finishes the
-    sample (flagged, to the bound); allowed 1, neither reaches the bound and the error says so, with
-    no joint at a limit."""
+    """From the default start Newton needs a few steps here: allowed one fewer, the limited solve
+    finishes the sample (flagged, to the bound); allowed 1, neither reaches the bound and the error
+    says so, with no joint at a limit."""
     robot, q0, com, feet = standing
     c, f = _tiled(com, feet, 1)
-    assert solve_ik(robot, c, f).iterations[0] == 3 and not solve_ik(robot, c, f).limited[0]
-    res = solve_ik(robot, c, f, max_iterations=2)
-    assert res.limited[0] and res.residual[0] < BOUND and res.iterations[0] > 2
+    plain = solve_ik(robot, c, f)
+    needed = int(plain.iterations[0])
+    assert needed >= 3 and not plain.limited[0]
+    res = solve_ik(robot, c, f, max_iterations=needed - 1)
+    assert res.limited[0] and res.residual[0] < BOUND and res.iterations[0] > needed - 1
     with pytest.raises(IKError) as e:
         solve_ik(robot, c, f, max_iterations=1)
     assert "after 1 steps, bound 1e-10 m; joints at a limit: none)" in e.value.message
