@@ -509,3 +509,37 @@ def test_a_walk_simulated_follows_its_plan_with_every_figure_in_its_bounds(talos
     assert np.nanmax(np.linalg.norm(res.cop - p.zmp_reference, axis=1)) < 0.05
     assert np.all(np.isfinite(res.yaw_moment)) and np.all(np.isfinite(res.cop))
     assert res.simulated_seconds == pytest.approx(0.1 + n * TS)
+
+
+# ----------------------------------------------------------------------------------------
+# the branch no walk reaches: the simulator's state diverging
+
+
+@pytest.mark.parametrize("how, at", [("nan", 7), ("nan", 10), ("badqvel", 7), ("badqacc", 7)])
+def test_a_simulator_state_that_diverges_is_a_fall_at_that_sample(monkeypatch, talos, how, at):
+    """MuJoCo's state made non-finite (or one of its bad-state warnings raised) at a step of sample 0's
+    K = 10: the check at sample 1 reports the divergence. A NaN before the last step is seen by MuJoCo's
+    next step, which warns and resets the state (finite again, the robot back at the model's qpos0): the
+    warning must be what tells (a real bug: only the bad-acceleration one was read, so a robot reset
+    mid-walk was reported as having dropped)."""
+    import mujoco
+
+    from engine.simulation import run
+
+    real, calls = mujoco.mj_step, []
+    warning = {"badqvel": mujoco.mjtWarning.mjWARN_BADQVEL, "badqacc": mujoco.mjtWarning.mjWARN_BADQACC}
+
+    def mj_step(m, data):
+        real(m, data)
+        calls.append(1)
+        if len(calls) == at:
+            if how == "nan":
+                data.qpos[0] = np.nan
+            else:
+                data.warning[warning[how]].number = 1
+
+    monkeypatch.setattr(run.mujoco, "mj_step", mj_step)
+    res = simulate(talos, _standing(talos, 5), TS, SimulationOptions(settle=0.0))
+    assert res.verdict == "fell" and res.fall_reason == "the simulator's state diverged"
+    assert res.fall_time == TS and res.q.shape == (1, talos.nq) and res.cop.shape == (1, 2)
+    assert res.drift_reason is None and np.all(np.isfinite(res.q))

@@ -141,6 +141,10 @@ class SimulationResult:
 
 
 _MODELS: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
+# MuJoCo's warnings of a state that is no longer finite: each step checks the positions, velocities and
+# accelerations, and on a bad one warns and RESETS the state (to the model's qpos0), so that a divergence
+# between two samples leaves a finite state behind and only its warning tells
+_DIVERGED = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
 
 
 def sim_model(
@@ -258,7 +262,7 @@ def simulate(
             progress(k / n, "simulation")  # raises CancelledError once the caller gave up
         q_sim[k] = sim.q_of(data.qpos)
         reason: str | None
-        if not np.all(np.isfinite(data.qpos)) or data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+        if not np.all(np.isfinite(data.qpos)) or any(data.warning[w].number > 0 for w in _DIVERGED):
             reason = "the simulator's state diverged"
         else:
             # xmat and site_xpos are those of the state mj_step integrated from, one step (dt) old
