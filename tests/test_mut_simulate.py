@@ -512,7 +512,25 @@ def test_a_walk_simulated_follows_its_plan_with_every_figure_in_its_bounds(talos
 
 
 # ----------------------------------------------------------------------------------------
-# the branch no walk reaches: the simulator's state diverging
+# the branches no walk reaches: a servo at its torque bound, the simulator's state diverging
+
+
+def test_the_torque_saturation_is_the_share_of_servo_steps_at_their_bound(talos):
+    """The head's yaw asked 3 rad off the posture from sample 1 on: its reference (position, then the
+    finite-difference velocity's kv / kp share from sample 0) is far past what its effort can follow, so
+    its servo is at its bound at every step; no other servo reaches its bound (without the feed-forward:
+    the jump's inverse dynamics would load every joint)."""
+    q = _standing(talos, 6)
+    q[1:, talos.model.idx_qs[talos.model.getJointId("head_1_joint")]] += 3.0
+    res = simulate(talos, q, TS, SimulationOptions(settle=0.0, feedforward=False))  # no inverse dynamics of the jump
+    nj = len(talos.joint_names)
+    steps = 6 * round(TS / SimulationOptions().timestep)
+    count = res.torque_saturation * steps * nj  # the share is of every servo's every step
+    assert count == pytest.approx(steps, abs=1e-9)
+    assert (
+        simulate(talos, _standing(talos, 6), TS, SimulationOptions(settle=0.0, feedforward=False)).torque_saturation
+        == 0.0
+    )
 
 
 @pytest.mark.parametrize("how, at", [("nan", 7), ("nan", 10), ("badqvel", 7), ("badqacc", 7)])
