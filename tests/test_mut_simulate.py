@@ -561,3 +561,81 @@ def test_a_simulator_state_that_diverges_is_a_fall_at_that_sample(monkeypatch, t
     assert res.verdict == "fell" and res.fall_reason == "the simulator's state diverged"
     assert res.fall_time == TS and res.q.shape == (1, talos.nq) and res.cop.shape == (1, 2)
     assert res.drift_reason is None and np.all(np.isfinite(res.q))
+
+
+def test_the_measured_wrench_is_each_sample_s_triangular_window_of_the_steps_and_the_yaw_ratio_single_support_s(
+    monkeypatch, talos
+):
+    """The per-step ground wrench recorded as simulate's own ground_wrench returns it: each sample's force
+    and moment are sum_j (K - |j|) / K^2 of the steps kK + j (after the settling; clipped to the steps
+    run), the soles that touched in that window are the ones handed to the yaw capacity on the ground
+    (z = 0, the others 1 m up), with the servos' friction; the ratio is kept only where one sole touched.
+    Here the left sole is pretended alone on the ground at some steps (the flags only, not the physics)."""
+    from types import SimpleNamespace
+
+    from engine.simulation import run
+
+    real = run.ground_wrench
+    steps = []
+
+    def ground_wrench(sim, data, touching):
+        f, m = real(sim, data, touching)
+        if len(steps) >= 31:  # sample 4's whole window (steps 31-49)
+            touching[:] = [True, False]
+        steps.append((f.copy(), m.copy(), touching.copy()))
+        return f, m
+
+    seen = {}
+
+    def yaw_moment_of_wrench(robot, moment, force, zmp, feet, friction):
+        seen.update(robot=robot, moment=moment, force=force, zmp=zmp, feet=feet, friction=friction)
+        return SimpleNamespace(ratio=np.arange(moment.size, 0.0, -1.0))  # 5, 4, 3, 2, 1
+
+    monkeypatch.setattr(run, "ground_wrench", ground_wrench)
+    monkeypatch.setattr(run, "yaw_moment_of_wrench", yaw_moment_of_wrench)
+    n, settle = 5, 0.0  # no settling: sample 0's window reaches before the first step, clipped to it
+    options = SimulationOptions(settle=settle)
+    res = simulate(talos, _standing(talos, n), TS, options)
+    k_steps, n_settle = round(TS / options.timestep), round(settle / options.timestep)
+    assert len(steps) == n_settle + n * k_steps
+    force = np.array([s[0] for s in steps])
+    moment = np.array([s[1] for s in steps])
+    touching = np.array([s[2] for s in steps])
+    j = np.arange(-k_steps + 1, k_steps)
+    w = (k_steps - np.abs(j)) / k_steps**2
+    touched = np.zeros((n, 2), dtype=bool)
+    for k in range(n):
+        rows = np.clip(n_settle + k * k_steps + j, 0, len(steps) - 1)
+        assert np.allclose(res.contact_force[k], w @ force[rows], rtol=1e-12, atol=1e-9)
+        assert np.allclose(res.contact_moment[k], w @ moment[rows], rtol=1e-12, atol=1e-9)
+        touched[k] = touching[rows].any(axis=0)
+    assert touched[:, 0].all() and touched[:, 1].tolist() == [True, True, True, True, False]
+    assert seen["robot"] is talos and seen["friction"] == run.sim_model(talos, options.timestep).params.friction
+    assert np.allclose(seen["force"], res.contact_force) and np.allclose(seen["zmp"], res.cop)
+    assert np.allclose(seen["moment"], res.yaw_moment)
+    for s, col in (("left", 0), ("right", 1)):
+        assert np.array_equal(seen["feet"][s][:, 2], np.where(touched[:, col], 0.0, 1.0))
+    # the stub's ratio is 5 - k at sample k: kept at sample 4 alone (one sole)
+    assert res.yaw_moment_ratio_max == 1.0
+
+
+def test_a_robot_standing_turned_is_judged_on_its_footsteps_with_its_soles_yaw(talos):
+    """The whole robot turned 0.7 rad about the vertical, standing: the simulated soles' yaw (from the sole
+    sites' frames) is the plan's, so the yaw errors stay small; the footsteps handed in, 50 mm off to the
+    side of where it stands, are what its placements are measured against (the drift names them)."""
+    import math
+
+    from engine.planning.footsteps import Footstep
+    from engine.simulation.feedforward import planned_soles
+
+    q = _standing(talos, 6)
+    yaw = 0.7
+    q[:, 3:7] = [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]
+    soles = planned_soles(talos, q[:1])
+    steps = [Footstep(s, soles[s][0, 0], soles[s][0, 1] + 0.05, soles[s][0, 3]) for s in ("right", "left")]
+    res = simulate(talos, q, TS, SimulationOptions(settle=0.0), footsteps=steps)
+    assert [(p.index, p.side) for p in res.following.placements] == [(0, "right"), (1, "left")]
+    for p in res.following.placements:
+        assert p.position_error == pytest.approx(0.05, abs=0.003) and p.yaw_error < 0.01 and p.yaw_slip < 0.01
+    assert res.verdict == "drifted" and "mm from footstep 0" in res.drift_reason
+    assert res.yaw_slip_max < 0.01 and res.following.final_yaw_drift < 0.01
