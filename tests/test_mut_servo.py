@@ -62,6 +62,7 @@ def test_the_robot_file_s_simulation_table_sets_its_figures_and_the_rest_stay_de
     [
         ("[simulation]\nfriction = 0.4\nspeed = 2\ngain = 1\n", "unknown simulation keys ['gain', 'speed']; known: "),
         ("[simulation\n", "cannot read robot file"),
+        ("simulation = 3\n", "[simulation] must be a table"),
     ],
 )
 def test_a_robot_file_s_bad_simulation_table_is_refused_naming_the_file(tmp_path, text, words):
@@ -69,7 +70,7 @@ def test_a_robot_file_s_bad_simulation_table_is_refused_naming_the_file(tmp_path
     with pytest.raises(RobotError) as e:
         servo_parameters(robot)
     assert str(path) in e.value.message and words in e.value.message
-    assert e.value.field == ("simulation" if "unknown" in words else "robot")
+    assert e.value.field == ("robot" if "cannot read" in words else "simulation")
     if "unknown" in words:
         assert e.value.message.endswith(str(sorted(f.name for f in dataclasses.fields(ServoParameters))))
 

@@ -131,6 +131,14 @@ def test_each_fall_reason_names_its_figure_and_its_bound():
     mon = _monitor([1, 1], [1, 1], c, yaw_bound=0.25)
     assert mon.check(0, 0.15, 0.5, soles) is None  # at a bound is not past it
     assert mon.check(1, 0.151, 0.2, soles) == "the base dropped 151 mm below plan (bound 150 mm)"
+    # metres written as millimetres (figures where a scale of 1.001 would show in the last digit)
+    big = Criteria(max_height_drop=0.9, max_slip=0.9)
+    mon = _monitor([1, 1], [0, 0], big)
+    mon.check(0, 0.0, 0.0, soles)
+    assert mon.check(1, 0.0, 0.0, {"left": np.array([1.0, 0.0, 0.0]), "right": soles["right"]}) == (
+        "the left sole slid 1000 mm on the ground (bound 900 mm)"
+    )
+    assert _monitor([0], [0], big).check(0, 0.95, 0.0, soles) == "the base dropped 950 mm below plan (bound 900 mm)"
     mon = _monitor([1], [1], c)
     assert mon.check(0, -0.3, 0.62, soles) == "the torso tilted 0.62 rad (bound 0.50 rad)"
     assert (mon.tilt_max, mon.height_drop_max) == (0.62, 0.0)
@@ -172,6 +180,12 @@ def test_a_sole_in_the_air_is_not_judged_and_the_maxima_are_kept():
     far["left"] = np.array([-9.0, 0.0, 0.0])
     assert mon.check(1, 0.05, 0.1, far) is None
     assert mon.anchor["left"] is None and mon.slip_max == 0.0 and mon.yaw_slip_max == 0.0
+    # the right sole, on the ground, is judged though the left one is not
+    far["right"] = np.array([0.02, 0.0, 0.05])
+    assert mon.check(2, 0.0, 0.0, far) is None
+    assert mon.slip_max == pytest.approx(0.02) and mon.yaw_slip_max == pytest.approx(0.05)
+    far["right"] = np.array([0.5, 0.0, 0.0])
+    assert mon.check(2, 0.0, 0.0, far) == "the right sole slid 500 mm on the ground (bound 30 mm)"
     assert (mon.height_drop_max, mon.tilt_max) == (0.1, 0.3)
     assert mon.yaw_slip_bound == 0.1 and type(mon.yaw_slip_bound) is float
 
@@ -211,6 +225,11 @@ def test_the_drift_reason_is_the_first_bound_broken_in_the_plan_s_order():
     assert (
         _following([ok], 0.0, 0.0412).drift_reason(c) == "the base ended 0.041 rad off the plan's yaw (bound 0.040 rad)"
     )
+    big = Criteria(max_placement_error=0.9, max_final_drift=0.9)
+    assert _following([Placement(4, "left", 0, 0.95, 0.0, 0.0, 0.0)]).drift_reason(big) == (
+        "the left sole stood 950 mm from footstep 4 (bound 900 mm)"
+    )
+    assert _following([], 0.95).drift_reason(big) == "the base ended 950 mm from the plan's (bound 900 mm)"
     f = _following([ok, far, turned])
     assert (f.placement_error_max, f.placement_yaw_error_max) == (0.025, 0.0451)
     assert (_following([]).placement_error_max, _following([]).placement_yaw_error_max) == (0.0, 0.0)
@@ -300,10 +319,10 @@ def _pose_q(x, y, yaw, n):
 
 
 def test_each_placement_is_the_largest_error_and_slip_over_its_stance_and_the_drift_is_the_last_sample_s():
-    plan = [
+    plan = [  # in any order: the placements come out in the plan's
+        Stance(7, "left", 8, 9, np.array([0.0, 0.0, 0.0])),  # begins after the simulation stopped
         Stance(5, "left", 3, 6, np.array([0.2, 0.1, math.pi - 0.01])),
         Stance(0, "right", 0, 9, np.array([0.0, -0.1, 0.0])),
-        Stance(7, "left", 8, 9, np.array([0.0, 0.0, 0.0])),  # begins after the simulation stopped
     ]
     m = 7
     soles = {"left": np.zeros((m, 3)), "right": np.zeros((m, 3))}
@@ -311,11 +330,12 @@ def test_each_placement_is_the_largest_error_and_slip_over_its_stance_and_the_dr
     soles["right"][2] = [0.003, -0.104, 0.02]  # 5 mm off, 0.02 rad
     soles["right"][5] = [0.0, -0.1, -0.01]
     soles["left"][:] = [9.0, 9.0, 0.0]  # in the air before sample 3
-    soles["left"][3] = [0.21, 0.1, math.pi - 0.02]  # touches down 10 mm past, yaw across pi below
-    soles["left"][4] = [0.21, 0.11, -math.pi + 0.01]
-    soles["left"][5] = [0.2, 0.1, math.pi - 0.01]
+    soles["left"][3] = [0.21, 0.1, math.pi - 0.02]  # touches down 10 mm past
+    soles["left"][4] = [0.21, 0.11, math.pi - 0.01]
+    soles["left"][5] = [0.2, 0.1, -math.pi + 0.02]  # turned on across pi: 0.04 from touch-down
     soles["left"][6] = [0.21, 0.13, math.pi - 0.01]
     q = _pose_q(0.1, 0.02, 0.05, m)
+    q[1] = _pose_q(7.0, 7.0, 1.0, 1)[0]  # only the last simulated sample is the final base
     q_planned = _pose_q(0.1, 0.0, 0.0, 10)
     q_planned[m - 1, :2] = [0.13, -0.02]  # the planned base at the last simulated sample
     q_planned[m:, :2] = 5.0
@@ -325,8 +345,8 @@ def test_each_placement_is_the_largest_error_and_slip_over_its_stance_and_the_dr
     assert right.position_error == pytest.approx(0.005) and right.yaw_error == pytest.approx(0.02)
     assert right.slip == pytest.approx(0.005) and right.yaw_slip == pytest.approx(0.02)
     assert left.position_error == pytest.approx(math.hypot(0.01, 0.03))
-    assert left.yaw_error == pytest.approx(0.02)  # wrapped: pi - 0.01 against -pi + 0.01
-    assert left.slip == pytest.approx(math.hypot(0.0, 0.03)) and left.yaw_slip == pytest.approx(0.03)
+    assert left.yaw_error == pytest.approx(0.03)  # wrapped: -pi + 0.02 against pi - 0.01
+    assert left.slip == pytest.approx(0.03) and left.yaw_slip == pytest.approx(0.04)
     assert got.final_base == pytest.approx([0.1, 0.02, 0.05])
     assert got.final_base_planned == pytest.approx([0.13, -0.02, 0.0])
     assert got.final_drift == pytest.approx(0.05) and got.final_yaw_drift == pytest.approx(0.05)
