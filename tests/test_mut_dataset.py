@@ -163,7 +163,7 @@ def test_a_walk_drawn_max_draws_times_in_a_row_names_its_family_its_key_and_the_
     monkeypatch.setattr(dataset, "walk_of", walk_of)
     redraws: list = []
     with pytest.raises(PlanError) as e:
-        dataset.make_datasets(_StubRobot(), [(3, 4, 0.0, redraws)], executor=ex)
+        dataset.make_datasets(_StubRobot(), [(2, 4, 0.0, redraws)], executor=ex)
     family = dataset.FAMILIES[1]
     key = dataset.FAMILY_KEYS[family]
     assert e.value.field == key
