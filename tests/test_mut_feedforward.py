@@ -68,6 +68,9 @@ def test_the_torques_close_the_equation_of_motion_with_the_zmp_weighted_split(ta
         (q0, np.zeros(nv), np.eye(nv)[1] * -8.0),  # ... past the other
         (q0, np.zeros(nv), np.eye(nv)[2] * -20.0),  # falling faster than gravity: no normal force
         (lifted, 0.1 * rng.normal(size=nv), 0.1 * rng.normal(size=nv)),  # in the air
+        # turned: the feet apart in x too, so both coordinates of the ZMP decide the split
+        (_yawed(q0, 0.9), 0.3 * rng.normal(size=nv), 0.5 * rng.normal(size=nv)),
+        (_yawed(q0, -0.6), np.zeros(nv), np.eye(nv)[0] * 1.5),
     ]
     qs, vs, accs = (np.array([c[i] for c in cases]) for i in range(3))
     tau = feedforward_torques(talos, qs, vs, accs)
@@ -99,6 +102,7 @@ def test_the_torques_close_the_equation_of_motion_with_the_zmp_weighted_split(ta
     assert 0.0 < seen[0][0] < 1.0 and 0.0 < seen[1][0] < 1.0
     assert {seen[2], seen[3]} == {(1.0, 0.0), (0.0, 1.0)}
     assert seen[4] == (0.5, 0.5) and seen[5] == (0.0, 0.0)
+    assert 0.0 < seen[6][0] < 1.0 and 0.0 < seen[7][0] < 1.0
 
 
 def test_with_one_sole_planned_on_the_ground_it_carries_the_whole_base_wrench(talos):
