@@ -178,3 +178,44 @@ def test_a_walk_drawn_max_draws_times_in_a_row_names_its_family_its_key_and_the_
         "PlanError: c",
         "IKError: a",
     ]
+
+
+def test_the_walk_wrappers_pass_their_draws_and_arguments_through(monkeypatch):
+    """make_walk = walk_body(walk_pattern(...)), walk_pattern = pattern_of(draw_excitation(...)),
+    make_dataset = make_datasets' first set: each argument reaches the call that uses it."""
+    calls = []
+    monkeypatch.setattr(
+        dataset, "draw_excitation", lambda plan, e, rng: calls.append(("draw", plan, e, rng)) or ("r", "p")
+    )
+    monkeypatch.setattr(dataset, "pattern_of", lambda *a: calls.append(("pattern", *a)) or ("P", "T", "U", "X"))
+    monkeypatch.setattr(dataset, "walk_body", lambda *a: calls.append(("body", *a)) or "walk")
+    assert dataset.walk_pattern("plan", "robot", 0.02, "rng") == ("P", "T", "U", "X")
+    assert calls == [("draw", "plan", 0.02, "rng"), ("pattern", "plan", "robot", "r", "p")]
+    calls.clear()
+    assert dataset.make_walk("plan", "robot", 0.03, "rng", "world") == "walk"
+    assert calls[-1] == ("body", "robot", "P", "T", "U", "X", "world") and calls[0] == ("draw", "plan", 0.03, "rng")
+    calls.clear()
+    dataset.make_walk("plan", "robot")
+    assert calls[0] == ("draw", "plan", 0.0, None) and calls[-1][-1] == dataset.DEFAULT_FRAME
+    seen = {}
+
+    def make_datasets(robot, sets, frame, progress, workers, executor):
+        seen.update(robot=robot, sets=sets, frame=frame, progress=progress, workers=workers, executor=executor)
+        return [["first"], ["second"]]
+
+    monkeypatch.setattr(dataset, "make_datasets", make_datasets)
+    redraws: list = []
+    got = dataset.make_dataset("robot", 5, 9, 0.01, "world", "progress", 3, redraws, "executor")
+    assert got == ["first"]
+    assert seen == {
+        "robot": "robot",
+        "sets": [(5, 9, 0.01, redraws)],
+        "frame": "world",
+        "progress": "progress",
+        "workers": 3,
+        "executor": "executor",
+    }
+    assert seen["sets"][0][3] is redraws
+    dataset.make_dataset("robot", 2, 1)
+    assert seen["sets"] == [(2, 1, 0.0, None)] and seen["frame"] == dataset.DEFAULT_FRAME
+    assert (seen["progress"], seen["workers"], seen["executor"]) == (None, None, None)

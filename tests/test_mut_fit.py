@@ -373,3 +373,18 @@ def test_the_jacobian_is_the_derivative_of_the_residuals_with_any_weights_and_ri
     )
     assert J.shape == (160, 4)
     assert np.abs(J - fd).max() <= 1e-6 * np.abs(J).max()
+
+
+def test_one_class_s_fit_is_the_several_classes_fit_of_that_class_alone(monkeypatch):
+    seen = {}
+
+    def fit_second_blocks(*args):
+        seen["args"] = args
+        return ["the fit", "another"]
+
+    monkeypatch.setattr(fit, "fit_second_blocks", fit_second_blocks)
+    got = fit.fit_second_block("train", "val", 0.8, (1, 2), None, False, 9, 3, {"p": 1}, "progress", 2)
+    assert got == "the fit"
+    assert seen["args"] == ("train", "val", 0.8, ((None, False),), (1, 2), 9, 3, {"p": 1}, "progress", 2)
+    fit.fit_second_block("train", "val", 0.8)
+    assert seen["args"] == ("train", "val", 0.8, (("stance_foot", True),), (2, 3, 4), fit.MAX_NFEV, 8, None, None, None)

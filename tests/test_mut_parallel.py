@@ -56,6 +56,18 @@ def test_a_map_inside_a_map_is_refused(monkeypatch):
     assert parallel._JOB == (len, [()])  # the running map's job untouched
 
 
+def test_a_worker_asks_to_be_ended_with_its_caller():
+    """In this process (so that the call is seen here): the death signal set, and the process goes on
+    because its parent is the one named. The signal is put back as it was."""
+    before = _death_signal()
+    try:
+        assert parallel._die_with_parent(os.getppid()) is None
+        assert _death_signal() == int(signal.SIGTERM)
+    finally:
+        ctypes.CDLL(None, use_errno=True).prctl(1, before)  # PR_SET_PDEATHSIG
+    assert _death_signal() == before
+
+
 def test_a_worker_whose_caller_is_gone_exits_at_once():
     pid = os.fork()
     if pid == 0:  # the child: its "parent" is a process that is not its parent
