@@ -89,11 +89,13 @@ def test_a_walk_s_regressors_are_u_kron_x1_in_its_frame_then_its_feet_input():
     assert np.array_equal(w[:, :12], kron_input(2.0 * walk.u, 3.0 * walk.x1))
     w, r = fit.local_io(walk, False)
     assert np.array_equal(w, kron_input(walk.u, walk.x1)) and np.array_equal(r, walk.residual)
-    with pytest.raises(ValueError, match="the feet input is defined in a walk frame"):
+    with pytest.raises(ValueError) as e:
         fit.local_io(walk, False, True)
+    assert str(e.value) == "the feet input is defined in a walk frame"
     walk.frame.feet_input = None
-    with pytest.raises(ValueError, match="carries no feet input"):
+    with pytest.raises(ValueError) as e:
         fit.local_io(walk, True, True)
+    assert str(e.value) == "the walk's frame carries no feet input (engine.models.walk_frame.walk_frame computes it)"
 
 
 def _sections_output(axes, scale, w):
@@ -223,8 +225,12 @@ def test_every_class_gets_its_own_choice_and_channels(monkeypatch):
 
 def test_no_candidate_number_of_sections_is_refused(monkeypatch):
     _stub_searches(monkeypatch, {}, 12)
-    with pytest.raises(ValueError, match="no candidate number of sections"):
+    with pytest.raises(ValueError) as e:
         fit.fit_second_blocks(_walks(1, 30, 7), _walks(1, 30, 8), 0.8, ((None, False),), ())
+    assert str(e.value) == "no candidate number of sections to choose from (sections is empty)"
+    with pytest.raises(ValueError) as e:
+        fit._gram([], [], [])
+    assert str(e.value) == "no walk to fit on"
 
 
 def test_each_search_fits_the_picked_pole_walks_and_is_scored_on_the_validation_walks(monkeypatch):
@@ -287,9 +293,11 @@ def test_the_pole_search_starts_at_the_start_poles_and_keeps_them_inside_the_uni
         return SimpleNamespace(x=np.array([9.0, -9.0, 0.3, 7.5]))
 
     data = [(np.random.default_rng(1).normal(size=(3, 40)), np.ones(40), np.ones(40))]
+    ticks = []
     seen["problem"] = fit._Projection(data)
     monkeypatch.setattr(fit, "least_squares", least_squares)
-    theta = fit._fit_axis(data, 2, TS, 11)
+    theta = fit._fit_axis(data, 2, TS, 11, lambda: ticks.append(1))
+    assert ticks == [1]  # the search's own problem evaluated once at the start, with the tick given
     assert theta.tolist() == [7.0, -7.0, 0.3, 7.0]
     assert np.array_equal(seen["x0"], fit._theta_start(2, TS))
     assert (seen["method"], seen["x_scale"], seen["max_nfev"]) == ("trf", 1.0, 11)
@@ -365,13 +373,13 @@ def test_the_jacobian_is_the_derivative_of_the_residuals_with_any_weights_and_ri
         sw[:3] = 0.0
         data.append((w, r, sw))
     problem = fit._Projection(data)
-    theta = np.array([0.4, -0.3, -0.6, 0.5])
+    theta = np.array([0.4, -0.3, -0.6, 0.5, 0.2, 0.7])  # three sections: every section's rows offset
     J = problem.jacobian(theta)
     h = 1e-6
     fd = np.column_stack(
         [(problem.residuals(theta + h * e) - problem.residuals(theta - h * e)) / (2 * h) for e in np.eye(theta.size)]
     )
-    assert J.shape == (160, 4)
+    assert J.shape == (160, 6)
     assert np.abs(J - fd).max() <= 1e-6 * np.abs(J).max()
 
 
@@ -388,3 +396,18 @@ def test_one_class_s_fit_is_the_several_classes_fit_of_that_class_alone(monkeypa
     assert seen["args"] == ("train", "val", 0.8, ((None, False),), (1, 2), 9, 3, {"p": 1}, "progress", 2)
     fit.fit_second_block("train", "val", 0.8)
     assert seen["args"] == ("train", "val", 0.8, (("stance_foot", True),), (2, 3, 4), fit.MAX_NFEV, 8, None, None, None)
+
+
+def test_the_regressors_are_each_section_s_state_and_its_delay_and_the_derivative_s_filter():
+    rng = np.random.default_rng(4)
+    wT = rng.normal(size=(3, 25))
+    dens = fit._den(np.array([0.3, -0.4, 0.8, 0.1, -0.5, 0.6]))
+    reg = fit._Regressors(dens, wT, second=True)
+    assert reg.phi.shape == (2 * 3 * 3, 25) and len(reg.y2) == 3
+    for i, den in enumerate(dens):
+        y = lfilter([1.0], den, wT, axis=-1)
+        assert np.allclose(reg.phi[6 * i : 6 * i + 3], y, rtol=1e-12, atol=1e-14)
+        assert np.array_equal(reg.phi[6 * i + 3 : 6 * i + 6, 0], np.zeros(3))  # z^-1 y from a zero state
+        assert np.allclose(reg.phi[6 * i + 3 : 6 * i + 6, 1:], y[:, :-1], rtol=1e-12, atol=1e-14)
+        assert np.allclose(reg.y2[i], lfilter([1.0], den, y, axis=-1), rtol=1e-12, atol=1e-14)
+    assert fit._Regressors(dens, wT).y2 == []

@@ -23,7 +23,7 @@ def _death_signal() -> int:
     return value.value
 
 
-def test_one_worker_computes_here_in_order():
+def test_one_worker_computes_here_in_order(monkeypatch):
     seen = []
     out = list(parallel.forked_map(lambda a, b: seen.append(a) or (a * b, os.getpid()), [(1, 2), (3, 4), (5, 6)], 1))
     assert [v for v, _ in out] == [2, 12, 30] and {pid for _, pid in out} == {os.getpid()}
@@ -32,6 +32,9 @@ def test_one_worker_computes_here_in_order():
     ((value, pid),) = parallel.forked_map(lambda a: (a, os.getpid()), [(7,)], 4)
     assert (value, pid) == (7, os.getpid())
     assert list(parallel.forked_map(lambda a: a, [], 3)) == []
+    # no worker count: default_workers(), here one
+    monkeypatch.setattr(parallel, "default_workers", lambda: 1)
+    assert list(parallel.forked_map(lambda a: (a, os.getpid()), [(1,), (2,)])) == [(1, os.getpid()), (2, os.getpid())]
 
 
 def test_several_workers_are_forked_inherit_the_closure_die_with_the_caller_and_answer_in_order():
@@ -51,8 +54,9 @@ def test_several_workers_are_forked_inherit_the_closure_die_with_the_caller_and_
 
 def test_a_map_inside_a_map_is_refused(monkeypatch):
     monkeypatch.setattr(parallel, "_JOB", (len, [()]))
-    with pytest.raises(RuntimeError, match="forked_map is not re-entrant"):
+    with pytest.raises(RuntimeError) as e:
         next(parallel.forked_map(lambda a: a, [(1,), (2,)], 2))
+    assert str(e.value) == "forked_map is not re-entrant"
     assert parallel._JOB == (len, [()])  # the running map's job untouched
 
 
