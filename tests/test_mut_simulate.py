@@ -95,6 +95,7 @@ def test_a_fall_at_the_first_sample_keeps_no_sample(talos):
         (lambda q: q[:, :-1], "joints.q", "joints.q must have shape (N, {nq}) for talos, got (4, {nq1})"),
         (lambda q: q[0], "joints.q", "joints.q must have shape (N, {nq}) for talos, got ({nq},)"),
         (lambda q: q[:1], "joints.q", "a simulation needs at least 2 samples, got 1"),
+        (lambda q: np.where(np.arange(q.shape[1]) == 9, np.nan, q), "joints.q", "joints.q must be finite"),
     ],
 )
 def test_a_trajectory_of_the_wrong_shape_is_refused_with_its_shape(talos, make, field, words):
@@ -639,3 +640,26 @@ def test_a_robot_standing_turned_is_judged_on_its_footsteps_with_its_soles_yaw(t
         assert p.position_error == pytest.approx(0.05, abs=0.003) and p.yaw_error < 0.01 and p.yaw_slip < 0.01
     assert res.verdict == "drifted" and "mm from footstep 0" in res.drift_reason
     assert res.yaw_slip_max < 0.01 and res.following.final_yaw_drift < 0.01
+
+
+def test_after_the_last_sample_the_servos_hold_its_reference(monkeypatch, talos):
+    """The steps run after the last sample (its CoP window's second half) hold the last reference, not
+    an interpolation towards another sample's; the head's reference moved at the last sample shows it."""
+    import mujoco
+
+    from engine.simulation import run
+
+    real, ctrls = mujoco.mj_step, []
+
+    def mj_step(m, data):
+        ctrls.append(np.array(data.ctrl))
+        real(m, data)
+
+    monkeypatch.setattr(run.mujoco, "mj_step", mj_step)
+    q = _standing(talos, 4)
+    q[-1, talos.model.idx_qs[talos.model.getJointId("head_1_joint")]] += 0.05
+    simulate(talos, q, TS, SimulationOptions(settle=0.0, feedforward=False))
+    k_steps = round(TS / SimulationOptions().timestep)
+    last = np.array(ctrls[-k_steps:])
+    assert np.allclose(last, last[0], rtol=0, atol=1e-12)
+    assert not np.allclose(np.array(ctrls[-2 * k_steps]), last[0])  # the sample before moved towards it
