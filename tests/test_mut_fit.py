@@ -379,8 +379,8 @@ def test_the_jacobian_is_the_derivative_of_the_residuals_with_any_weights_and_ri
     fd = np.column_stack(
         [(problem.residuals(theta + h * e) - problem.residuals(theta - h * e)) / (2 * h) for e in np.eye(theta.size)]
     )
-    assert J.shape == (160, 6)
-    assert np.abs(J - fd).max() <= 1e-6 * np.abs(J).max()
+    assert J.shape == (160, 6) and np.all(np.isfinite(J))
+    assert np.abs(J - fd).max() <= 1e-6 * np.abs(fd).max()  # relative to the differences' (J's may be off)
 
 
 def test_one_class_s_fit_is_the_several_classes_fit_of_that_class_alone(monkeypatch):
