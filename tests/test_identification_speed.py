@@ -29,8 +29,8 @@ def test_the_pole_search_jacobian_is_the_derivative_of_its_residuals(m):
     fd = np.column_stack(
         [(problem.residuals(theta + h * e) - problem.residuals(theta - h * e)) / (2 * h) for e in np.eye(theta.size)]
     )
-    assert J.shape == (sum(d[1].size for d in data), 2 * m)
-    assert np.abs(J - fd).max() <= 1e-6 * np.abs(J).max()
+    assert J.shape == (sum(d[1].size for d in data), 2 * m) and np.all(np.isfinite(J))
+    assert np.abs(J - fd).max() <= 1e-6 * np.abs(fd).max()  # not relative to J's own size: an infinite J passed
 
 
 def test_the_betas_are_the_ridge_least_squares_solution_of_their_normal_equations():
