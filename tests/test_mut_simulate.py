@@ -535,7 +535,7 @@ def test_the_torque_saturation_is_the_share_of_servo_steps_at_their_bound(talos)
 
 
 @pytest.mark.parametrize("how, at", [("nan", 7), ("nan", 10), ("badqvel", 7), ("badqacc", 7)])
-def test_a_simulator_state_that_diverges_is_a_fall_at_that_sample(monkeypatch, talos, how, at):
+def test_a_simulator_state_that_diverges_is_a_fall_at_that_sample(monkeypatch, tmp_path, talos, how, at):
     """MuJoCo's state made non-finite (or one of its bad-state warnings raised) at a step of sample 0's
     K = 10: the check at sample 1 reports the divergence. A NaN before the last step is seen by MuJoCo's
     next step, which warns and resets the state (finite again, the robot back at the model's qpos0): the
@@ -558,6 +558,7 @@ def test_a_simulator_state_that_diverges_is_a_fall_at_that_sample(monkeypatch, t
                 data.warning[warning[how]].number = 1
 
     monkeypatch.setattr(run.mujoco, "mj_step", mj_step)
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to MUJOCO_LOG.TXT in the working folder
     res = simulate(talos, _standing(talos, 5), TS, SimulationOptions(settle=0.0))
     assert res.verdict == "fell" and res.fall_reason == "the simulator's state diverged"
     assert res.fall_time == TS and res.q.shape == (1, talos.nq) and res.cop.shape == (1, 2)
