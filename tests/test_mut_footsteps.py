@@ -93,6 +93,57 @@ def test_a_swing_further_than_two_longest_steps_is_refused_naming_its_length():
     assert e.message == f"footsteps[3] is {travel:.3f} m from the same foot's previous footstep"
 
 
+def test_the_starting_pair_and_the_first_swing_are_held_to_the_step_limits_too():
+    """The limits from footsteps[0] bind footsteps[1] (the feet where they start), and the first swing (footsteps[2]
+    from footsteps[0]) is bounded by 2 max(max_forward, max_lateral) like every later one."""
+    t = Timing(0.8, 0.2, 1.0, 1.0)
+    start = [Footstep("right", 0.0, -0.1), Footstep("left", 0.0, -0.1 + LIM.max_lateral + 1e-3)]
+    e = refused(FootstepPlan(tuple(start), t, 0.01))
+    assert (e.field, e.footstep) == ("footsteps[1]", 1)
+    assert e.message.startswith(f"footsteps[1] is {LIM.max_lateral + 1e-3:.3f} m beside footsteps[0], more than")
+    ahead = [Footstep("right", 0.0, -0.1), Footstep("left", LIM.max_forward + 1e-3, 0.1)]
+    assert refused(FootstepPlan(tuple(ahead), t, 0.01)).message.startswith("footsteps[1] is ")
+    # footsteps[1] at the bounds from footsteps[0], footsteps[2] at the bounds from footsteps[1]: each step is within
+    # its limits, the right foot's own travel from footsteps[0] is not
+    far = 2.0 * max(LIM.max_forward, LIM.max_lateral)
+    fs = [
+        Footstep("right", 0.0, -0.1),
+        Footstep("left", LIM.max_forward, -0.1 + LIM.max_lateral),
+        Footstep("right", 2 * LIM.max_forward, -0.1 + LIM.max_lateral - LIM.min_lateral),
+    ]
+    travel = math.hypot(fs[2].x - fs[0].x, fs[2].y - fs[0].y)
+    assert travel > far + 1e-3
+    e = refused(FootstepPlan(tuple(fs), t, 0.01))
+    assert (e.field, e.footstep) == ("footsteps[2]", 2)
+    assert e.message == f"footsteps[2] is {travel:.3f} m from the same foot's previous footstep"
+
+
+def test_the_plans_engine_is_the_one_whose_own_envelope_validate_plan_checks():
+    """validate_plan(plan, robot, engine) narrows the robot's envelope by that engine's own bounds (and only its)."""
+    from engine.errors import EnvelopeError
+    from engine.robots.params import EngineEnvelope
+
+    env = dataclasses.replace(WIDE.envelope, engines=(EngineEnvelope("online2", max_forward_speed=0.01),))
+    robot = dataclasses.replace(WIDE, envelope=env)
+    plan = _plan()
+    for engine in (None, "online1", "offline"):
+        assert validate_plan(plan, robot, engine) is plan
+    with pytest.raises(EnvelopeError) as e:
+        validate_plan(plan, robot, "online2")
+    assert (e.value.engine, e.value.bound, e.value.limit, e.value.footstep) == ("online2", "max_forward_speed", 0.01, 2)
+    # plan_walk(..., engine=) and make_plan(..., engine=) hand the engine on to validate_plan
+    from engine.planning.footsteps import make_plan
+
+    for build in (
+        lambda engine: plan_walk(robot, 2, 0.1, engine=engine),
+        lambda engine: make_plan(plan.footsteps, robot, plan.timing, plan.sampling_period, engine=engine),
+    ):
+        assert build("online1").footsteps == build(None).footsteps
+        with pytest.raises(EnvelopeError) as e:
+            build("online2")
+        assert e.value.engine == "online2"
+
+
 def _plan(fs=None, timing=Timing(0.8, 0.2, 1.0, 1.0), ts=0.01):
     return FootstepPlan(tuple(fs or _steps((0.1, 0.2, 0.0), (0.1, 0.2, 0.0))), timing, ts)
 
@@ -391,11 +442,14 @@ def test_a_walk_command_follows_its_centre_line_and_moves_with_its_start(steps, 
     assert plan_walk(WIDE, 2).footsteps == plan_walk(WIDE, 2, width=WIDE.foot_spacing).footsteps  # default width
 
 
-def test_a_leading_foot_that_would_swing_into_the_other_is_placed_wider_just_enough():
+@pytest.mark.parametrize("stride, turn", [(0.0, 0.3), (0.0, -0.3)])
+def test_a_leading_foot_that_would_swing_into_the_other_is_placed_wider_just_enough(stride, turn):
+    """Either side leading: a widened step moves only outwards across its heading, and just enough: its swing keeps
+    the clearance by less than a millimetre (the push's own margin), every other step is the centre line's."""
     from engine.planning.feasibility import swing_gap
 
-    plan = plan_walk(TALOS, 6, 0.0, turn=0.3)  # turning in place: the toe opens, the heel swings in
-    want = _centre_line(6, 0.0, TALOS.foot_spacing, 0.3, 0.0, (0.0, 0.0, 0.0))
+    plan = plan_walk(TALOS, 6, stride, turn=turn)  # turning (in place): the toe opens, the heel swings in
+    want = _centre_line(6, stride, TALOS.foot_spacing, turn, 0.0, (0.0, 0.0, 0.0))
     fs = plan.footsteps
     widened = 0
     for j in range(2, len(fs)):
@@ -405,10 +459,11 @@ def test_a_leading_foot_that_would_swing_into_the_other_is_placed_wider_just_eno
         d = (a.x - b.x) * n[0] + (a.y - b.y) * n[1]
         assert abs((a.x - b.x) - d * n[0]) < 1e-12 and abs((a.y - b.y) - d * n[1]) < 1e-12 and a.yaw == b.yaw
         row = lambda f: (f.x, f.y, f.yaw, 1.0 if f.side == "left" else -1.0)  # noqa: E731
-        assert swing_gap(row(fs[j - 2]), row(a), row(fs[j - 1]), TALOS) > 0.0
+        gap = swing_gap(row(fs[j - 2]), row(a), row(fs[j - 1]), TALOS)
+        assert gap > 0.0
         if d > 1e-12:
             widened += 1
-            assert d < 0.02
+            assert d < 0.02 and gap < 1e-3
     assert widened >= 1
 
 
@@ -432,3 +487,74 @@ def test_a_bad_walk_command_is_refused_naming_its_field(kw, field):
         plan_walk(WIDE, **kw)
     assert e.value.field == field
     assert plan_walk(WIDE, 200, 0.0, timing=Timing(0.6, 0.1, 1.0, 1.0), sampling_period=0.05).n_steps == 200
+
+
+def test_soles_exactly_the_clearance_apart_are_apart_enough_at_touch_down_and_along_a_swing():
+    """check_soles refuses soles LESS than the clearance apart: on a sole and clearance of binary fractions (exact in
+    floating point), feet side by side exactly min_lateral apart, and a swing passing the stance foot at that spacing,
+    are accepted; 1/1024 m closer they are refused."""
+    from engine.planning.feasibility import check_soles
+    from engine.robots.params import SoleRectangle
+
+    limits = dataclasses.replace(TALOS.limits, clearance=2.0**-6, min_lateral=None)
+    robot = dataclasses.replace(TALOS, sole=SoleRectangle(0.25, 0.125, 0.0, 0.0), limits=limits)
+    d = robot.limits.min_lateral
+    assert d == 0.125 + 2.0**-6
+    for dd, ok in ((d, True), (d - 2.0**-10, False)):
+        start = [Footstep("right", 0.0, -dd / 2), Footstep("left", 0.0, dd / 2)]
+        swing = [Footstep("right", 0.0, -d), Footstep("left", 0.0, 0.0), Footstep("right", 0.25, -dd)]
+        for fs, k in ((start, 1), (swing, 2)):
+            if ok:
+                check_soles(fs, robot)
+                continue
+            with pytest.raises(PlanError) as e:
+                check_soles(fs, robot)
+            assert e.value.footstep == k
+    # deep in each other: the overlap in mm (62.5 mm: soles 0.125 m wide whose frames are 0.0625 m apart)
+    with pytest.raises(PlanError) as e:
+        check_soles([Footstep("right", 0.0, -(2.0**-5)), Footstep("left", 0.0, 2.0**-5)], robot)
+    assert "its sole comes within -62.5 mm of footsteps[0]'s (overlapping), less than the 16 mm clearance" in (
+        e.value.message
+    )
+
+
+def test_a_swings_separation_is_the_least_over_its_path_samples_from_the_first_after_lift_off_to_touch_down():
+    """swing_separation samples the path at s = 1/n .. 1 (n = SWEEP_SAMPLES; s = 0 is the previous touch-down's
+    pair): a swing that moves straight away from the stance sole is nearest at s = 1/n, and its separation is the
+    lateral gap there; two swings at once are each their own."""
+    import numpy as np
+
+    from engine.planning.feasibility import SWEEP_SAMPLES, swing_separation
+    from engine.robots.params import SoleRectangle
+
+    robot = dataclasses.replace(TALOS, sole=SoleRectangle(0.25, 0.125, 0.0, 0.0))
+    d0, d1 = 0.2, 0.32
+    rows = dict(
+        starts=[(0.0, -d0, 0.0, -1.0), (0.5, -d0, 0.0, -1.0)], ends=[(0.0, -d1, 0.0, -1.0), (0.5, -d0, 0.0, -1.0)]
+    )
+    got = swing_separation(rows["starts"], rows["ends"], [(0.0, 0.0, 0.0, 1.0)] * 2, robot)
+    first = d0 + (d1 - d0) / SWEEP_SAMPLES
+    np.testing.assert_allclose(got, [first - 0.125, max(d0 - 0.125, 0.5 - 0.25)], rtol=0, atol=1e-12)
+
+
+def test_the_sole_rectangles_are_centred_where_the_timeline_puts_each_sole_and_turn_with_it():
+    """sole_rectangles' centres are timeline.sole_center's (the sole's offset turned by the yaw, mirrored for the
+    right foot), its axes the sole frame's unit x and y, its half sizes half the length and width."""
+    import numpy as np
+
+    from engine.planning.feasibility import Poses, sole_rectangles
+    from engine.planning.timeline import sole_center
+    from engine.robots.params import SoleRectangle
+
+    robot = dataclasses.replace(TALOS, sole=SoleRectangle(0.22, 0.12, 0.03, 0.01))
+    fs = [Footstep("left", 0.3, -0.2, 0.7), Footstep("right", -1.0, 2.0, -2.9), Footstep("left", 0.0, 0.0, math.pi)]
+    poses = Poses(
+        *(np.array(v, float) for v in zip(*[(f.x, f.y, f.yaw, 1.0 if f.side == "left" else -1.0) for f in fs]))
+    )
+    centres, axes, half = sole_rectangles(poses, robot)
+    np.testing.assert_allclose(centres, [sole_center(f, robot) for f in fs], rtol=0, atol=1e-12)
+    for f, ax in zip(fs, axes):
+        np.testing.assert_allclose(
+            ax, [[math.cos(f.yaw), math.sin(f.yaw)], [-math.sin(f.yaw), math.cos(f.yaw)]], atol=1e-12
+        )
+    np.testing.assert_array_equal(half, [0.11, 0.06])
