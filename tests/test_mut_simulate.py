@@ -95,6 +95,7 @@ def test_a_fall_at_the_first_sample_keeps_no_sample(talos):
         (lambda q: q[:, :-1], "joints.q", "joints.q must have shape (N, {nq}) for talos, got (4, {nq1})"),
         (lambda q: q[0], "joints.q", "joints.q must have shape (N, {nq}) for talos, got ({nq},)"),
         (lambda q: q[:1], "joints.q", "a simulation needs at least 2 samples, got 1"),
+        (lambda q: np.where(np.arange(q.shape[1]) == 9, np.nan, q), "joints.q", "joints.q must be finite"),
     ],
 )
 def test_a_trajectory_of_the_wrong_shape_is_refused_with_its_shape(talos, make, field, words):
@@ -509,3 +510,157 @@ def test_a_walk_simulated_follows_its_plan_with_every_figure_in_its_bounds(talos
     assert np.nanmax(np.linalg.norm(res.cop - p.zmp_reference, axis=1)) < 0.05
     assert np.all(np.isfinite(res.yaw_moment)) and np.all(np.isfinite(res.cop))
     assert res.simulated_seconds == pytest.approx(0.1 + n * TS)
+
+
+# ----------------------------------------------------------------------------------------
+# the branches no walk reaches: a servo at its torque bound, the simulator's state diverging
+
+
+def test_the_torque_saturation_is_the_share_of_servo_steps_at_their_bound(talos):
+    """The head's yaw asked 3 rad off the posture from sample 1 on: its reference (position, then the
+    finite-difference velocity's kv / kp share from sample 0) is far past what its effort can follow, so
+    its servo is at its bound at every step; no other servo reaches its bound (without the feed-forward:
+    the jump's inverse dynamics would load every joint)."""
+    q = _standing(talos, 6)
+    q[1:, talos.model.idx_qs[talos.model.getJointId("head_1_joint")]] += 3.0
+    res = simulate(talos, q, TS, SimulationOptions(settle=0.0, feedforward=False))  # no inverse dynamics of the jump
+    nj = len(talos.joint_names)
+    steps = 6 * round(TS / SimulationOptions().timestep)
+    count = res.torque_saturation * steps * nj  # the share is of every servo's every step
+    assert count == pytest.approx(steps, abs=1e-9)
+    assert (
+        simulate(talos, _standing(talos, 6), TS, SimulationOptions(settle=0.0, feedforward=False)).torque_saturation
+        == 0.0
+    )
+
+
+@pytest.mark.parametrize("how, at", [("nan", 7), ("nan", 10), ("badqvel", 7), ("badqacc", 7)])
+def test_a_simulator_state_that_diverges_is_a_fall_at_that_sample(monkeypatch, tmp_path, talos, how, at):
+    """MuJoCo's state made non-finite (or one of its bad-state warnings raised) at a step of sample 0's
+    K = 10: the check at sample 1 reports the divergence. A NaN before the last step is seen by MuJoCo's
+    next step, which warns and resets the state (finite again, the robot back at the model's qpos0): the
+    warning must be what tells (a real bug: only the bad-acceleration one was read, so a robot reset
+    mid-walk was reported as having dropped)."""
+    import mujoco
+
+    from engine.simulation import run
+
+    real, calls = mujoco.mj_step, []
+    warning = {"badqvel": mujoco.mjtWarning.mjWARN_BADQVEL, "badqacc": mujoco.mjtWarning.mjWARN_BADQACC}
+
+    def mj_step(m, data):
+        real(m, data)
+        calls.append(1)
+        if len(calls) == at:
+            if how == "nan":
+                data.qpos[0] = np.nan
+            else:
+                data.warning[warning[how]].number = 1
+
+    monkeypatch.setattr(run.mujoco, "mj_step", mj_step)
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to MUJOCO_LOG.TXT in the working folder
+    res = simulate(talos, _standing(talos, 5), TS, SimulationOptions(settle=0.0))
+    assert res.verdict == "fell" and res.fall_reason == "the simulator's state diverged"
+    assert res.fall_time == TS and res.q.shape == (1, talos.nq) and res.cop.shape == (1, 2)
+    assert res.drift_reason is None and np.all(np.isfinite(res.q))
+
+
+def test_the_measured_wrench_is_each_sample_s_triangular_window_of_the_steps_and_the_yaw_ratio_single_support_s(
+    monkeypatch, talos
+):
+    """The per-step ground wrench recorded as simulate's own ground_wrench returns it: each sample's force
+    and moment are sum_j (K - |j|) / K^2 of the steps kK + j (after the settling; clipped to the steps
+    run), the soles that touched in that window are the ones handed to the yaw capacity on the ground
+    (z = 0, the others 1 m up), with the servos' friction; the ratio is kept only where one sole touched.
+    Here the left sole is pretended alone on the ground at some steps (the flags only, not the physics)."""
+    from types import SimpleNamespace
+
+    from engine.simulation import run
+
+    real = run.ground_wrench
+    steps = []
+
+    def ground_wrench(sim, data, touching):
+        f, m = real(sim, data, touching)
+        if len(steps) >= 31:  # sample 4's whole window (steps 31-49)
+            touching[:] = [True, False]
+        steps.append((f.copy(), m.copy(), touching.copy()))
+        return f, m
+
+    seen = {}
+
+    def yaw_moment_of_wrench(robot, moment, force, zmp, feet, friction):
+        seen.update(robot=robot, moment=moment, force=force, zmp=zmp, feet=feet, friction=friction)
+        return SimpleNamespace(ratio=np.arange(moment.size, 0.0, -1.0))  # 5, 4, 3, 2, 1
+
+    monkeypatch.setattr(run, "ground_wrench", ground_wrench)
+    monkeypatch.setattr(run, "yaw_moment_of_wrench", yaw_moment_of_wrench)
+    n, settle = 5, 0.0  # no settling: sample 0's window reaches before the first step, clipped to it
+    options = SimulationOptions(settle=settle)
+    res = simulate(talos, _standing(talos, n), TS, options)
+    k_steps, n_settle = round(TS / options.timestep), round(settle / options.timestep)
+    assert len(steps) == n_settle + n * k_steps
+    force = np.array([s[0] for s in steps])
+    moment = np.array([s[1] for s in steps])
+    touching = np.array([s[2] for s in steps])
+    j = np.arange(-k_steps + 1, k_steps)
+    w = (k_steps - np.abs(j)) / k_steps**2
+    touched = np.zeros((n, 2), dtype=bool)
+    for k in range(n):
+        rows = np.clip(n_settle + k * k_steps + j, 0, len(steps) - 1)
+        assert np.allclose(res.contact_force[k], w @ force[rows], rtol=1e-12, atol=1e-9)
+        assert np.allclose(res.contact_moment[k], w @ moment[rows], rtol=1e-12, atol=1e-9)
+        touched[k] = touching[rows].any(axis=0)
+    assert touched[:, 0].all() and touched[:, 1].tolist() == [True, True, True, True, False]
+    assert seen["robot"] is talos and seen["friction"] == run.sim_model(talos, options.timestep).params.friction
+    assert np.allclose(seen["force"], res.contact_force) and np.allclose(seen["zmp"], res.cop)
+    assert np.allclose(seen["moment"], res.yaw_moment)
+    for s, col in (("left", 0), ("right", 1)):
+        assert np.array_equal(seen["feet"][s][:, 2], np.where(touched[:, col], 0.0, 1.0))
+    # the stub's ratio is 5 - k at sample k: kept at sample 4 alone (one sole)
+    assert res.yaw_moment_ratio_max == 1.0
+
+
+def test_a_robot_standing_turned_is_judged_on_its_footsteps_with_its_soles_yaw(talos):
+    """The whole robot turned 0.7 rad about the vertical, standing: the simulated soles' yaw (from the sole
+    sites' frames) is the plan's, so the yaw errors stay small; the footsteps handed in, 50 mm off to the
+    side of where it stands, are what its placements are measured against (the drift names them)."""
+    import math
+
+    from engine.planning.footsteps import Footstep
+    from engine.simulation.feedforward import planned_soles
+
+    q = _standing(talos, 6)
+    yaw = 0.7
+    q[:, 3:7] = [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]
+    soles = planned_soles(talos, q[:1])
+    steps = [Footstep(s, soles[s][0, 0], soles[s][0, 1] + 0.05, soles[s][0, 3]) for s in ("right", "left")]
+    res = simulate(talos, q, TS, SimulationOptions(settle=0.0), footsteps=steps)
+    assert [(p.index, p.side) for p in res.following.placements] == [(0, "right"), (1, "left")]
+    for p in res.following.placements:
+        assert p.position_error == pytest.approx(0.05, abs=0.003) and p.yaw_error < 0.01 and p.yaw_slip < 0.01
+    assert res.verdict == "drifted" and "mm from footstep 0" in res.drift_reason
+    assert res.yaw_slip_max < 0.01 and res.following.final_yaw_drift < 0.01
+
+
+def test_after_the_last_sample_the_servos_hold_its_reference(monkeypatch, talos):
+    """The steps run after the last sample (its CoP window's second half) hold the last reference, not
+    an interpolation towards another sample's; the head's reference moved at the last sample shows it."""
+    import mujoco
+
+    from engine.simulation import run
+
+    real, ctrls = mujoco.mj_step, []
+
+    def mj_step(m, data):
+        ctrls.append(np.array(data.ctrl))
+        real(m, data)
+
+    monkeypatch.setattr(run.mujoco, "mj_step", mj_step)
+    q = _standing(talos, 4)
+    q[-1, talos.model.idx_qs[talos.model.getJointId("head_1_joint")]] += 0.05
+    simulate(talos, q, TS, SimulationOptions(settle=0.0, feedforward=False))
+    k_steps = round(TS / SimulationOptions().timestep)
+    last = np.array(ctrls[-k_steps:])
+    assert np.allclose(last, last[0], rtol=0, atol=1e-12)
+    assert not np.allclose(np.array(ctrls[-2 * k_steps]), last[0])  # the sample before moved towards it
