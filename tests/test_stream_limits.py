@@ -171,6 +171,41 @@ def test_an_offline_stream_refuses_a_replan_and_completes(client):
     assert t == sorted(t) and len(set(t)) == len(t)
 
 
+def test_an_offline_stream_relays_every_report_queued_before_its_answer(client, monkeypatch):
+    # the pool's reader thread relays reports, its future carries the answer: here every report of
+    # the task is relayed just before the answer is set, the latest they can come and still be sent
+    import concurrent.futures
+    import threading
+
+    pool = client.app.state.quadgait.pool
+    submit = pool.submit_task
+
+    def late_reports(fn, *args, on_progress=None, **kw):
+        held: list[tuple] = []
+        inner = submit(fn, *args, on_progress=lambda *r: held.append(r), **kw)
+        outer: concurrent.futures.Future = concurrent.futures.Future()
+
+        def settle() -> None:
+            result = inner.result()
+            for report in held:
+                on_progress(*report)
+            outer.set_result(result)
+
+        threading.Thread(target=settle, daemon=True).start()
+        return outer
+
+    monkeypatch.setattr(pool, "submit_task", late_reports)
+    with client.websocket_connect(URL) as ws:
+        ws.send_json({**BODY, "engine": "offline", "walk": {"steps": 2}, "chunk": 50, "pace": "fast"})
+        msgs = until_end(ws)
+    kinds = [m["type"] for m in msgs]
+    progress = [m["fraction"] for m in msgs if m["type"] == "progress"]
+    # the offline engine reports every Gauss-Newton iteration: more than one, all before the samples
+    assert len(progress) > 1 and progress == sorted(progress), kinds
+    assert kinds.index("samples") > max(i for i, k in enumerate(kinds) if k == "progress")
+    assert kinds[-1] == "done"
+
+
 def test_cross_origin_sockets_are_refused_before_accept(client):
     with pytest.raises(WebSocketDisconnect) as e:
         with client.websocket_connect(URL, headers={"origin": "http://elsewhere.example"}):

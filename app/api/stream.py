@@ -477,6 +477,13 @@ class Stream:
             if not answer.done():
                 pool.cancel(token)  # the client left (or the stream failed): its computation stops
         data = orjson.loads(outcome(answer.result()))
+        # the reports come through the pool's reader thread, the answer through its future: those
+        # relayed before the answer was seen may still be queued, and go out before the first samples
+        await asyncio.sleep(0)
+        while not progress_q.empty():
+            frac, message = progress_q.get_nowait()
+            if message != "started":
+                await self.send({"type": "progress", "fraction": frac, "message": message})
         n = len(data["t"])
         speed = self.speed(req)
         t0 = time.monotonic()
