@@ -77,6 +77,16 @@ def test_each_step_limit_holds_at_its_bound_in_the_frame_of_the_foot_it_starts_f
         assert value in e.message, (value, e.message)
 
 
+def assert_swing_refused(fs: list, i: int, far: float, t: Timing) -> None:
+    """footsteps[i], more than ``far`` from the same foot's previous footstep (footsteps[i - 2]), is refused there
+    with its travel in the message."""
+    travel = math.hypot(fs[i].x - fs[i - 2].x, fs[i].y - fs[i - 2].y)
+    assert travel > far + 1e-3
+    e = refused(FootstepPlan(tuple(fs), t, 0.01))
+    assert (e.field, e.footstep) == (f"footsteps[{i}]", i)
+    assert e.message == f"footsteps[{i}] is {travel:.3f} m from the same foot's previous footstep"
+
+
 def test_a_swing_further_than_two_longest_steps_is_refused_naming_its_length():
     """Each step within its limits from the footstep before it, the foot's own travel from its previous footstep
     (two steps' forward plus the lateral left over) past 2 max(max_forward, max_lateral): refused at that footstep."""
@@ -86,11 +96,7 @@ def test_a_swing_further_than_two_longest_steps_is_refused_naming_its_length():
     assert math.hypot(level[3].x - level[1].x, level[3].y - level[1].y) == pytest.approx(far)  # at the bound
     assert validate_plan(FootstepPlan(tuple(level), t, 0.01), WIDE)
     fs = _steps((LIM.max_forward, LIM.max_lateral, 0.0), (LIM.max_forward, LIM.min_lateral, 0.0))
-    travel = math.hypot(fs[3].x - fs[1].x, fs[3].y - fs[1].y)
-    assert travel > far + 1e-3
-    e = refused(FootstepPlan(tuple(fs), t, 0.01))
-    assert (e.field, e.footstep) == ("footsteps[3]", 3)
-    assert e.message == f"footsteps[3] is {travel:.3f} m from the same foot's previous footstep"
+    assert_swing_refused(fs, 3, far, t)
 
 
 def test_the_starting_pair_and_the_first_swing_are_held_to_the_step_limits_too():
@@ -111,11 +117,7 @@ def test_the_starting_pair_and_the_first_swing_are_held_to_the_step_limits_too()
         Footstep("left", LIM.max_forward, -0.1 + LIM.max_lateral),
         Footstep("right", 2 * LIM.max_forward, -0.1 + LIM.max_lateral - LIM.min_lateral),
     ]
-    travel = math.hypot(fs[2].x - fs[0].x, fs[2].y - fs[0].y)
-    assert travel > far + 1e-3
-    e = refused(FootstepPlan(tuple(fs), t, 0.01))
-    assert (e.field, e.footstep) == ("footsteps[2]", 2)
-    assert e.message == f"footsteps[2] is {travel:.3f} m from the same foot's previous footstep"
+    assert_swing_refused(fs, 2, far, t)
 
 
 def test_the_plans_engine_is_the_one_whose_own_envelope_validate_plan_checks():

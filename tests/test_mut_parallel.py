@@ -72,23 +72,21 @@ def test_a_worker_asks_to_be_ended_with_its_caller():
     assert _death_signal() == before
 
 
+def _exit_code_of_child_watching(parent_of) -> int:
+    """The exit code of a forked child that calls _die_with_parent(parent_of()) and then exits with 7."""
+    pid = os.fork()
+    if pid == 0:
+        try:
+            parallel._die_with_parent(parent_of())
+        finally:
+            os._exit(7)
+    _, status = os.waitpid(pid, 0)
+    return os.waitstatus_to_exitcode(status)
+
+
 def test_a_worker_whose_caller_is_gone_exits_at_once():
-    pid = os.fork()
-    if pid == 0:  # the child: its "parent" is a process that is not its parent
-        try:
-            parallel._die_with_parent(os.getpid())
-        finally:
-            os._exit(7)
-    _, status = os.waitpid(pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 1
-    pid = os.fork()
-    if pid == 0:  # its real parent: it goes on
-        try:
-            parallel._die_with_parent(os.getppid())
-        finally:
-            os._exit(7)
-    _, status = os.waitpid(pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 7
+    assert _exit_code_of_child_watching(os.getpid) == 1  # its "parent" is a process that is not its parent
+    assert _exit_code_of_child_watching(os.getppid) == 7  # its real parent: it goes on
 
 
 def test_the_default_workers_are_this_process_s_cores_or_one_where_no_child_may_be_forked(monkeypatch):

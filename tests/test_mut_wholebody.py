@@ -20,6 +20,7 @@ from engine.wholebody.ik import PROGRESS_EVERY, LegIK, build_ik, solve_ik
 from engine.wholebody.synthetic import synthetic_walk
 from engine.wholebody.zmp import finite_differences, multibody_zmp, multibody_zmp_of_model, multibody_zmp_rnea
 from tests.test_mut_ik import SOLES, legged_model
+from tests.test_wholebody import assert_at_targets
 
 T = 0.005  # [s]
 BOUND = 1e-10  # [m] the IK's default tolerance
@@ -485,13 +486,9 @@ def test_the_limited_solve_with_yaw_compensation_is_the_constrained_minimum_of_b
     assert res.limited.all() and res.residual_max < BOUND
     lo, hi = robot.model.lowerPositionLimit[7:], robot.model.upperPositionLimit[7:]
     assert np.all(res.q[:, 7:] >= lo) and np.all(res.q[:, 7:] <= hi)
-    model, data = robot.model, robot.model.createData()
+    data = robot.model.createData()
     for q in res.q:
-        pin.framesForwardKinematics(model, data, q)
-        assert np.linalg.norm(pin.centerOfMass(model, data, q, False) - com[0]) < 2 * BOUND
-        for side in ("left", "right"):
-            m = data.oMf[model.getFrameId(robot.sole_frames[side])]
-            assert np.linalg.norm(m.translation - feet[side][0, :3]) < 2 * BOUND
+        assert_at_targets(robot, data, q, com[0], {side: f[0] for side, f in feet.items()}, 2 * BOUND)
     yaw_b = mean_yaw(feet["left"][:, 3], feet["right"][:, 3])
     rate_b = np.r_[0.0, np.diff(yaw_b)] / T
     theta_rest = ik.to_reduced(ik.q_rest)[ik.yaw_q]

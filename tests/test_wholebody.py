@@ -41,6 +41,17 @@ def _yaw(rot: np.ndarray) -> float:
     return math.atan2(rot[1, 0], rot[0, 0])
 
 
+def assert_at_targets(robot, data, q: np.ndarray, com: np.ndarray, feet: dict, tol: float) -> None:
+    """Forward kinematics of ``q`` (into ``data``) puts the CoM at ``com`` and each sole at the position of its
+    ``feet`` target (x, y, z, yaw), each within ``tol`` [m]."""
+    model = robot.model
+    pin.framesForwardKinematics(model, data, q)
+    assert np.linalg.norm(pin.centerOfMass(model, data, q, False) - com) < tol
+    for side in ("left", "right"):
+        m = data.oMf[model.getFrameId(robot.sole_frames[side])]
+        assert np.linalg.norm(m.translation - feet[side][:3]) < tol, side
+
+
 def test_ik_meets_the_residual_bound(walk):
     robot, w, res = walk
     n = len(w.t)
@@ -163,11 +174,9 @@ def test_a_joint_limit_in_the_way_is_respected_with_the_tasks_exact():
     assert res.q[:, i_hip] == pytest.approx(lower, abs=1e-12)  # at its stop, not through it
     data = model.createData()
     for q in res.q:
-        pin.framesForwardKinematics(model, data, q)
-        assert np.linalg.norm(pin.centerOfMass(model, data, q, False) - com[0]) < 2 * BOUND
+        assert_at_targets(robot, data, q, com[0], {side: f[0] for side, f in feet.items()}, 2 * BOUND)
         for side in ("left", "right"):
             m = data.oMf[model.getFrameId(robot.sole_frames[side])]
-            assert np.linalg.norm(m.translation - feet[side][0, :3]) < 2 * BOUND
             assert abs(wrap_angle(_yaw(m.rotation) - feet[side][0, 3])) < 1e-10
         # the base yielded: it is no longer upright with the mean yaw (both hip yaws are at a stop:
         # yawing the base alone cannot give the left foot its turn)
