@@ -233,6 +233,8 @@ def test_the_envelope_is_the_step_limits_walked_at_one_step_a_second(made):
         assert got == round(got, 4)
     assert env.max_swing_speed is None
     assert d.why("envelope").startswith("the default timing 0.8 s / 0.2 s and the speeds the step limits give")
+    # not measured: the reader is told which bench measures it
+    assert d.why("envelope").endswith("; not measured (bench/bench_envelope.py measures a robot's envelope)")
 
 
 def test_the_envelope_s_side_speed_has_a_floor_when_no_room_is_left():
@@ -415,6 +417,15 @@ def test_the_limits_are_shrunk_until_the_ik_follows_them(monkeypatch, made):
     assert why["max_forward"] == "max_forward first; shrunk to what the IK follows (knee at its limit)"
     assert why["max_lateral"] == "max_lateral first; shrunk to what the IK follows (ankle roll)"
     assert why["max_backward"] == "max_backward first; more"
+
+
+def test_a_foot_element_without_geometry_is_skipped(tmp_path):
+    """A collision element without its geometry says nothing of the foot: the box beside it is the foot."""
+    box = '<collision><origin xyz="0.02 0.0 -0.03"/><geometry><box size="0.2 0.1 0.04"/></geometry></collision>'
+    bare = '<collision><origin xyz="0.0 0.0 -0.5"/></collision>'
+    d = derive.derive_robot(biped(tmp_path, foot_xml=bare + box), check=False)
+    assert d.sole_frames["left"]["offset"] == [0.0, 0.0, -0.05]  # the box's bottom, 0.03 + 0.02 m down
+    assert "collision geometry (box)" in d.why("sole_frames.left")
 
 
 def test_sphere_feet_stand_on_their_lowest_points_at_their_centres(tmp_path):

@@ -218,3 +218,19 @@ def test_an_mcap_of_a_hand_made_pattern_keeps_each_sample_s_channels_in_order():
     }
     meta = {r.name: dict(r.metadata) for r in reader.iter_metadata()}
     assert meta == {"quadgait": {"robot": "", "engine": "", "sampling_period": "0.005"}}
+
+
+def test_the_parts_are_float_arrays_whatever_numbers_the_pattern_holds():
+    """A pattern read back from JSON may hold integers (0 for 0.0): every export writes them as floats."""
+    p = _pattern(joints={"names": ["a"], "q": [[0] * 8] * 3})
+    _, q = joints(p, "mcap")
+    assert q.dtype == np.float64
+    assert samples({"t": [0, 1], "com": [[1, 2, 3]] * 2}, "com", "csv", 3).dtype == np.float64
+
+
+def test_an_mcap_of_a_malformed_joint_trajectory_is_refused_as_the_mcap_s():
+    from engine.export.mcap import FORMAT, pattern_mcap
+
+    with pytest.raises(ExportError) as e:
+        pattern_mcap(_pattern(joints={"names": ["a"], "q": [[0.0] * 7] * 3}))
+    assert (e.value.format, e.value.part) == (FORMAT, "q") and FORMAT == "mcap"

@@ -98,3 +98,11 @@ def test_the_default_workers_are_this_process_s_cores_or_one_where_no_child_may_
     monkeypatch.undo()
     monkeypatch.setattr(parallel.mp, "current_process", lambda: SimpleNamespace(daemon=True))
     assert parallel.default_workers() == 1
+
+
+def test_the_workers_are_gone_when_the_map_returns():
+    """The pool is shut down waiting for its workers: none outlives the map (nor holds the CPU after it)."""
+    import multiprocessing as mp
+
+    assert list(parallel.forked_map(lambda i: i * i, [(i,) for i in range(4)], 2)) == [0, 1, 4, 9]
+    assert mp.active_children() == []

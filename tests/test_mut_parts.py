@@ -169,6 +169,7 @@ def test_a_robot_is_referenced_by_name_if_built_in_else_by_its_file():
 
     assert robot_reference(SimpleNamespace(name="talos", source="builtin")) == "talos"
     assert robot_reference(SimpleNamespace(name="g1", source="/robots/g1.toml")) == "/robots/g1.toml"
+    assert robot_reference(SimpleNamespace(name="talos")) == "talos"  # an object without a source: built in
 
 
 def test_a_walk_context_is_sent_to_a_worker_without_the_caller_s_robot():

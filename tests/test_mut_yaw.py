@@ -141,3 +141,21 @@ def test_the_friction_defaults_to_the_simulation_s(wrench_case):
     assert res.ratio_max == pytest.approx(float(res.ratio.max())) and np.isfinite(res.ratio_max)
     empty = YawMoment(np.zeros(0), np.zeros(0), np.zeros(0), 0.5)
     assert empty.ratio_max == 0.0
+
+
+def test_a_sole_planned_at_the_ground_threshold_is_off_the_ground_as_for_the_feed_forward():
+    """ON_GROUND is the feed-forward's CONTACT_HEIGHT and both count a sole on the ground strictly below
+    it: a sole planned exactly at it carries nothing, as one lifted well clear."""
+    from engine.simulation.feedforward import CONTACT_HEIGHT
+    from engine.wholebody.yaw_moment import ON_GROUND
+
+    assert ON_GROUND == CONTACT_HEIGHT
+
+    def capacity(left_z):
+        feet = {"left": np.array([[0.0, 0.1, left_z, 0.0]]), "right": np.array([[0.0, -0.1, 0.0, 0.0]])}
+        offsets = {"left": np.zeros(2), "right": np.zeros(2)}
+        return yaw_capacity(np.array([[0.0, 0.0, 700.0]]), np.array([[0.0, 0.0]]), feet, offsets, 0.1, 0.06, 0.7)
+
+    at, clear, down = capacity(ON_GROUND), capacity(0.05), capacity(0.0)
+    assert (at[0][0], at[1][0]) == (clear[0][0], clear[1][0])
+    assert (down[0][0], down[1][0]) != (clear[0][0], clear[1][0])  # the case tells the two apart
