@@ -685,3 +685,18 @@ def test_the_bend_s_reason_states_the_bend_s_own_figures(made):
         f" {2 * HIP_Y:.3f} m (room in the ankle roll for the swing leg over a wide step);"
         f" every bent joint at least {worst:.2f} rad inside its limits"
     )
+
+
+def test_the_bend_shrinks_the_knee_flexion_by_0_8_at_most_19_times_then_refuses(tmp_path):
+    """The knee flexion starts at HIP_DROP's (leg cos(phi / 2) = HIP_DROP leg for equal thigh and shank)
+    and is tried at phi0 0.8^k, k = 0..19, until every bent joint is LIMIT_MARGIN inside its limits."""
+    phi0 = 2 * math.acos(derive.HIP_DROP)
+
+    def knee_up_to(k):  # a knee upper limit that the k-th try meets and the one before does not
+        return {"knee": (-2.0, derive.LIMIT_MARGIN + phi0 * 0.8 ** (k - 0.5))}
+
+    d = derive.derive_robot(biped(tmp_path, limits=knee_up_to(19)), check=False)
+    assert d.bend["left_knee_joint"] == pytest.approx(phi0 * 0.8**19, abs=1e-4)
+    with pytest.raises(RobotError) as e:
+        derive.derive_robot(biped(tmp_path, limits=knee_up_to(20)), check=False)
+    assert e.value.field == "posture.bend" and "no knee bend keeps the leg joints 0.1 rad inside" in e.value.message

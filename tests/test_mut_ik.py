@@ -100,3 +100,25 @@ def test_no_samples_is_an_empty_solution_of_the_model_s_size():
         np.zeros((0, 3)), {"left": np.zeros((0, 4)), "right": np.zeros((0, 4))}
     )
     assert res.q.shape == (0, model.nq)
+
+
+def _tilted_torso(z: float) -> pin.Model:
+    """A free-flying base and a torso on one revolute joint whose unit axis is (0, sqrt(1 - z^2), z)."""
+    model = pin.Model()
+    base = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "root")
+    model.appendBodyToJoint(base, pin.Inertia.FromBox(10.0, 0.2, 0.3, 0.2), pin.SE3.Identity())
+    j = model.addJoint(base, pin.JointModelRevoluteUnaligned(0.0, np.sqrt(1.0 - z * z), z), pin.SE3.Identity(), "yaw")
+    model.appendBodyToJoint(j, pin.Inertia.FromBox(5.0, 0.2, 0.3, 0.3), pin.SE3.Identity())
+    model.addFrame(pin.Frame("torso", j, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
+    return model
+
+
+def test_the_upper_body_yaw_joint_is_one_whose_axis_is_more_vertical_than_0_99():
+    from engine.wholebody.ik import _upper_yaw_joint
+
+    model = _tilted_torso(0.995)
+    assert _upper_yaw_joint(model, pin.neutral(model), "torso") == "yaw"
+    model = _tilted_torso(0.99)  # its axis' z exactly 0.99 (the sqrt is exact here): not vertical enough
+    with pytest.raises(RobotError) as e:
+        _upper_yaw_joint(model, pin.neutral(model), "torso")
+    assert e.value.field == "posture.torso_frame" and "no joint with a vertical axis" in e.value.message
