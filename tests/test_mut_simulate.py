@@ -140,6 +140,14 @@ def test_the_simulation_model_is_built_once_per_timestep_and_servo(talos):
     assert soft_run.tracking_error_max > 2 * stiff_run.tracking_error_max
 
 
+def test_the_simulation_starts_at_the_pattern_s_first_sample(talos):
+    """With no settling the first simulated sample is the state simulate set, before any step: q[0]."""
+    q = _standing(talos, 2)
+    q[1, 0] += 0.01  # the base 1 cm ahead at the second sample
+    res = simulate(talos, q, TS, SimulationOptions(settle=0.0))
+    assert res.q.shape[0] >= 1 and np.abs(res.q[0] - q[0]).max() < 1e-9
+
+
 def test_a_period_of_whole_timesteps_is_taken(talos):
     res = simulate(talos, _standing(talos, 3), 0.0015, SimulationOptions(settle=0.0))  # 3 steps a sample
     assert res.simulated_seconds == pytest.approx(3 * 0.0015)
