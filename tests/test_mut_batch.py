@@ -197,6 +197,13 @@ def test_a_bad_generate_spec_is_refused_naming_the_field_and_the_value(spec, fie
         assert word in e.message, (word, e.message)
 
 
+@pytest.mark.parametrize("walks", [[], {"plan": {}}, "walk"])
+def test_walks_that_are_not_a_non_empty_list_are_refused_in_words(walks):
+    """The whole message (the substring checks above admit a message with anything around them)."""
+    e = refused({"walks": walks})
+    assert e.field == "walks" and e.message == "walks must be a non-empty list of /walks bodies"
+
+
 def test_the_batch_size_bound_counts_rows_of_every_engine(monkeypatch):
     monkeypatch.setattr(spec_mod, "MAX_WALKS", 6)
     assert parse_spec({"generate": {"count": 3}, "engines": ["cart_table", "online1"]}).size == 6  # at the bound

@@ -581,6 +581,9 @@ def test_the_walk_commands_defaults_are_the_walk_commands_own_and_each_flag_has_
         assert cls in helps["model_class"]
         assert p.parse_args(["--model-class", cls, "--out", "x"]).model_class == cls
     assert "IK" in helps["no_wholebody"] and "MuJoCo" in helps["simulate"]
+    # the help says what the flag does from its first word (a user reads it in --help)
+    assert helps["simulate"].startswith("also walk the joint trajectory in MuJoCo"), helps["simulate"]
+    assert helps["simulate"].endswith("measured CoP)"), helps["simulate"]
 
     i = add_identify_arguments(argparse.ArgumentParser())
     assert vars(i.parse_args([])) == {
@@ -911,3 +914,14 @@ def test_the_sliding_window_is_a_fifo_of_rows_whatever_the_order_of_its_operatio
         v = w.view()
         assert len(w) == len(ref) == v.shape[0] and v.flags.c_contiguous
         np.testing.assert_array_equal(v, np.array(ref).reshape(-1, 3))
+
+
+def test_a_sliding_window_wider_than_its_buffer_grows_when_rows_do_not_fit():
+    """The buffer grows on its row count (2 capacity), not its width: here width 10 > 2 rows held."""
+    from engine.control.window import SlidingWindow
+
+    w = SlidingWindow(10, 1)
+    rows = np.arange(50.0).reshape(5, 10)
+    w.push_rows(rows[:3])
+    w.push_columns(rows[3:, :4], rows[3:, 4:])
+    np.testing.assert_array_equal(w.view(), rows)

@@ -135,5 +135,12 @@ def test_unknown_options_are_all_named_the_first_as_the_field():
     check_options(Opts(passes=3))  # at the bound: accepted
 
 
+def test_unknown_options_of_mixed_key_types_are_refused_by_name_not_a_type_error():
+    """A Python caller's dict may have non-string keys: they are sorted by their text, never compared raw."""
+    with pytest.raises(ParameterError) as e:
+        options_from_dict(Opts, {3: 1, "alpha": 2, None: 0})
+    assert e.value.message.startswith("unknown option(s) 3, None, alpha; known:")
+
+
 def test_the_options_schema_is_every_option_with_its_default():
     assert options_schema(Opts) == {"horizon": 1.5, "size": None, "mode": "a", "passes": 2}

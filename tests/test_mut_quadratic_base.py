@@ -59,6 +59,23 @@ def test_the_engines_second_block_is_the_models_sample_by_sample(feet, frame):
         assert e.value.field == "feet"
 
 
+@pytest.mark.parametrize("axis", [0, 1])
+def test_a_frame_that_moves_along_one_axis_only_is_a_new_frame(axis):
+    """The frame's cache key compares heading and both origin coordinates: an origin moving along x (or y)
+    alone, at the same heading, is a new frame for local_state and step."""
+    model = _model(False, "stance_foot")
+    rng = np.random.default_rng(3)
+    c0 = np.array([0.3, -0.7])
+    ours = SecondBlockStepper(model, c0, feet=False)
+    origin, h = np.array([0.1, 0.2]), 0.4
+    for k in range(4):
+        o = origin.copy()
+        o[axis] += 0.05 * k
+        u, x1 = rng.normal(size=2), rng.normal(size=6)
+        x = x1 - np.array([c0[0], 0, 0, c0[1], 0, 0])
+        np.testing.assert_allclose(ours.local_state(x, o, h), local_sample(u, x1, o, h)[1], rtol=0, atol=1e-12)
+
+
 def test_a_blocks_frame_rows_are_each_samples_local_sample():
     plan = plan_walk(TALOS, 3, 0.15, turn=0.2, start=(0.4, -0.2, 0.7))
     tl = build_timeline(plan, TALOS)
