@@ -42,3 +42,17 @@ def test_online2s_block_steps_are_its_steps_one_by_one_and_its_batch(cls, passes
         build_timeline(PLAN, TALOS), TALOS, options_from_dict(eng.options_type, options), model=stored.model
     )
     assert np.abs(x10[:, [0, 3]] - out.x1[:, [0, 3]]).max() < 1e-9 and np.abs(p0 - out.zmp).max() < 1e-9
+
+
+@pytest.mark.parametrize("passes", [1, 2])
+def test_online2s_lookahead_metric_is_every_pass_previewing_past_the_last(passes):
+    """info's lookahead_seconds: the first pass reads N_L - 1 samples past the last's N_L, per pass, and the sample
+    itself: ((passes + 1) (N_L - 1) + 1) ts [s]."""
+    stored = ModelStore(None).require("talos", PLAN.sampling_period, TALOS.com_height, "paper")
+    eng = get_engine("online2")
+    options = options_from_dict(eng.options_type, {"passes": passes, "preview_horizon": 0.3})
+    ts = PLAN.sampling_period
+    out = eng.solve(build_timeline(PLAN, TALOS), TALOS, options, model=stored.model)
+    n_l = round(0.3 / ts)
+    assert out.info["passes"] == passes
+    assert out.info["lookahead_seconds"] == pytest.approx(((passes + 1) * (n_l - 1) + 1) * ts, rel=1e-12)

@@ -227,6 +227,15 @@ def _ship(folder, m, name):
     ).save(folder / name)
 
 
+def test_a_shipped_file_without_a_robot_in_its_name_is_its_reports_robot(tmp_path):
+    """A file named "_ts<period>_quadratic.json" names no robot: the version is its report's robot's, a
+    non-default name (the class tagged on), not a robot called ""."""
+    shipped = tmp_path / "shipped"
+    _ship(shipped, system(1), "_ts5000_quadratic.json")
+    (v,) = ModelStore(None, shipped_dir=shipped).versions()
+    assert (v.robot, v.version) == ("bot", "shipped:ts5000:feet_input")
+
+
 def test_shipped_models_are_found_per_robot_named_by_period_and_class(tmp_path):
     shipped = tmp_path / "shipped"
     _ship(shipped, system(1), shipped_filename("bot", TS))
