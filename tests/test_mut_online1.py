@@ -225,3 +225,20 @@ def test_a_batch_block_that_does_not_settle_is_halved_and_gives_the_same_samples
     assert np.abs(out.x1[:, [0, 3]] - x10[:, [0, 3]]).max() < 1e-9 and np.abs(out.zmp - p0).max() < 1e-9
     assert np.abs(out.u - u0).max() < 1e-6 * max(1.0, np.abs(u0).max())
     assert out.info["relinearisations"] == ref.stepper.relinearisations
+
+
+@pytest.mark.parametrize(
+    "options, chunk",
+    [
+        ({"eps": 0.1, "eps_heading": 0.03}, 3),  # blocks of two samples after a cut: the second's linearisation test
+        ({"eps": 1.0, "eps_heading": 1.0}, 300),  # turns under eps_heading: blocks of several headings
+    ],
+)
+def test_block_steps_of_two_samples_and_across_small_turns_are_the_steps_one_by_one(options, chunk):
+    plan = plan_walk(TALOS, 2, 0.15, turn=0.2, timing=Timing(0.6, 0.1, 0.5, 0.5), start=(0.4, -0.3, 0.5))
+    ref = _walk("paper_walk_frame", options, 50, True, plan)
+    s = _walk("paper_walk_frame", options, chunk, False, plan)
+    (u, x1, p), (u0, x10, p0) = s.outputs(), ref.outputs()
+    assert np.abs(x1[:, [0, 3]] - x10[:, [0, 3]]).max() < 1e-9 and np.abs(p - p0).max() < 1e-9
+    assert np.abs(u - u0).max() < 1e-8 * max(1.0, np.abs(u0).max())
+    assert s.stepper.relinearisations == ref.stepper.relinearisations
