@@ -32,6 +32,15 @@ def test_generate_is_the_function_whatever_was_imported_before():
     assert out.split() == ["True", "True"]
 
 
+def test_dir_is_the_modules_own_names_and_every_export_sorted():
+    """dir(engine): what the module defines (its lazy __getattr__, its submodules) with every exported name,
+    imported or not yet, in order."""
+    names = dir(engine)
+    assert names == sorted(names)
+    assert set(engine.__all__) <= set(names)
+    assert {"__getattr__", "__dir__", "_EXPORTS", "__name__"} <= set(names)
+
+
 def test_an_unknown_name_is_an_attribute_error():
     with pytest.raises(AttributeError, match="no_such_thing"):
         engine.no_such_thing  # noqa: B018
