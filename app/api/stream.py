@@ -429,6 +429,10 @@ class Stream:
         def relay(_token, fraction: float, message: str) -> None:  # the pool's reader thread
             self.loop.call_soon_threadsafe(progress_q.put_nowait, (float(fraction), str(message)))
 
+        async def report(frac: float, message: str) -> None:
+            if message != "started":  # the worker's own start, not the engine's progress
+                await self.send({"type": "progress", "fraction": frac, "message": message})
+
         pool = self.st.pool
         pool.reserve()
         token = pool.new_token()
@@ -454,8 +458,7 @@ class Stream:
                 if getter.done():
                     frac, message = getter.result()
                     getter = None
-                    if message != "started":
-                        await self.send({"type": "progress", "fraction": frac, "message": message})
+                    await report(frac, message)
                 if inbox.done():
                     msg, inbox = inbox.result(), None
                     if msg is _CLOSED:
@@ -481,9 +484,7 @@ class Stream:
         # relayed before the answer was seen may still be queued, and go out before the first samples
         await asyncio.sleep(0)
         while not progress_q.empty():
-            frac, message = progress_q.get_nowait()
-            if message != "started":
-                await self.send({"type": "progress", "fraction": frac, "message": message})
+            await report(*progress_q.get_nowait())
         n = len(data["t"])
         speed = self.speed(req)
         t0 = time.monotonic()
