@@ -1,0 +1,51 @@
+"""engine.control.bspline, engine.control.preview and engine.models judged whole (docs/results.md "tests", session
+11, mut11a): the smallest cubic basis is the Bernstein polynomials, a basis of more functions than samples is
+refused when one of them has no sample and accepted when each has one, and its states stay its responses."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from engine.control.bspline import design_matrix, local_basis
+from engine.errors import ParameterError
+from engine.models.cart_table import CartTable
+
+
+def test_the_smallest_cubic_basis_is_the_four_bernstein_polynomials():
+    """Four clamped cubic B-splines have one knot interval: B_i(t) = C(3, i) t^i (1 - t)^(3 - i) on t in [0, 1]."""
+    n = 33
+    t = np.linspace(0.0, 1.0, n)
+    want = np.column_stack([math.comb(3, i) * t**i * (1.0 - t) ** (3 - i) for i in range(4)])
+    np.testing.assert_allclose(design_matrix(n, 4).toarray(), want, rtol=0, atol=1e-14)
+
+
+def _responses(W: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    x = np.zeros((A.shape[0], W.shape[1]))
+    out = np.empty((W.shape[0], A.shape[0], W.shape[1]))
+    for k in range(W.shape[0]):
+        x = A @ x + np.outer(b, W[k])
+        out[k] = x
+    return out
+
+
+def test_a_basis_of_more_functions_than_samples_is_refused_only_when_one_has_no_sample():
+    """30 functions over 20 samples: each still has a sample (some exactly one), and the local basis is the
+    B-splines recombined (W = B T) with its states the responses x_k = A x_{k-1} + b w_k; 40 over 10: some have
+    none, refused naming options.basis_size."""
+    ct = CartTable(0.8, 0.005)
+    A, b = ct.A, ct.B[:, 0]
+    Bm = design_matrix(20, 30)
+    assert np.diff(Bm.indptr).min() == 1
+    lb = local_basis(20, 30, A, b)
+    W = lb.inputs.toarray()
+    np.testing.assert_allclose(W, Bm.toarray() @ lb.change.toarray(), rtol=0, atol=1e-12)
+    dense = _responses(W, A, b)
+    for i in range(3):
+        np.testing.assert_allclose(lb.states[i].toarray(), dense[:, i, :], rtol=0, atol=1e-9 * np.abs(dense).max())
+    with pytest.raises(ParameterError) as e:
+        local_basis(10, 40, A, b)
+    assert e.value.field == "options.basis_size"
+    assert e.value.message == "a B-spline of the basis has no sample: fewer functions or more samples"
