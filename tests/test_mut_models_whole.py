@@ -49,3 +49,27 @@ def test_a_basis_of_more_functions_than_samples_is_refused_only_when_one_has_no_
         local_basis(10, 40, A, b)
     assert e.value.field == "options.basis_size"
     assert e.value.message == "a B-spline of the basis has no sample: fewer functions or more samples"
+
+
+def test_a_b_spline_is_recombined_only_where_its_system_can_come_back_to_rest_before_the_end():
+    """Module docstring: w_j = b_j + sum_i c_ji b_(j+i) (i = 1 .. n) when n B-splines follow b_j and their joint
+    support ends before the last sample; there its response is zero after that end. Where fewer follow, or the joint
+    support reaches the last sample anyway, w_j = b_j: T's column j is e_j."""
+    ct = CartTable(0.8, 0.005)
+    A, b = ct.A, ct.B[:, 0]
+    n, size, ns = 120, 16, 3
+    Bm = design_matrix(n, size).toarray()
+    last = np.array([np.flatnonzero(Bm[:, j]).max() for j in range(size)])
+    lb = local_basis(n, size, A, b)
+    T, x = lb.change.toarray(), lb.states[0].toarray()
+    combined = 0
+    for j in range(size):
+        if j + ns < size and last[j : j + ns + 1].max() < n - 1:
+            end = last[j : j + ns + 1].max()
+            assert np.any(T[j + 1 : j + ns + 1, j] != 0.0)
+            assert not x[end + 1 :, j].any()  # back at rest: no response after the joint support
+            combined += 1
+        else:
+            np.testing.assert_array_equal(T[:, j], np.eye(size)[j], err_msg=f"column {j}")
+            assert x[n - 1, j] != 0.0  # its response runs to the end
+    assert 0 < combined < size - ns
