@@ -73,3 +73,17 @@ def test_a_b_spline_is_recombined_only_where_its_system_can_come_back_to_rest_be
             np.testing.assert_array_equal(T[:, j], np.eye(size)[j], err_msg=f"column {j}")
             assert x[n - 1, j] != 0.0  # its response runs to the end
     assert 0 < combined < size - ns
+
+
+def test_a_system_that_cannot_come_back_to_rest_keeps_every_b_spline_and_its_response_to_the_end():
+    """x_k = x_{k-1} + (1, 0, 0) u_k: the B-splines following b_j leave end states in one direction only (their
+    matrix is singular, beyond _COND_MAX), so no c_j brings the system back to rest: T = I, W = B, and each state
+    is the running sum of its B-spline up to the last sample."""
+    n, size = 60, 10
+    A, b = np.eye(3), np.array([1.0, 0.0, 0.0])
+    lb = local_basis(n, size, A, b)
+    np.testing.assert_array_equal(lb.change.toarray(), np.eye(size))
+    Bm = design_matrix(n, size).toarray()
+    np.testing.assert_allclose(lb.inputs.toarray(), Bm, rtol=0, atol=0)
+    np.testing.assert_allclose(lb.states[0].toarray(), np.cumsum(Bm, axis=0), rtol=0, atol=1e-12)
+    assert not lb.states[1].toarray().any() and not lb.states[2].toarray().any()
