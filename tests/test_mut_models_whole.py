@@ -87,3 +87,21 @@ def test_a_system_that_cannot_come_back_to_rest_keeps_every_b_spline_and_its_res
     np.testing.assert_allclose(lb.inputs.toarray(), Bm, rtol=0, atol=0)
     np.testing.assert_allclose(lb.states[0].toarray(), np.cumsum(Bm, axis=0), rtol=0, atol=1e-12)
     assert not lb.states[1].toarray().any() and not lb.states[2].toarray().any()
+
+
+def test_the_riccati_residual_is_eq_24s_residual_relative_to_the_largest_entry_of_p():
+    """riccati_residual(): max |A'PA + C'QC - A'PB (R + B'PB)^-1 B'PA - P| / max |P| (eq. 24), at the gains' own P
+    (below 1e-12) and at a P moved off the solution by hand (the formula written out here)."""
+    import dataclasses
+
+    from engine.control.preview import preview_gains
+
+    ct = CartTable(0.8, 0.005)
+    g = preview_gains(ct.A1, ct.B1, ct.C1, 1.0, 1e-6, 40)
+    assert g.riccati_residual() < 1e-12
+    P = np.array(g.P) * 3.0  # a P that does not solve eq. 24, its largest entry 3 max |P|
+    A, B, C, Q, R = g.A, g.B, g.C, g.Qe, g.R
+    rhs = A.T @ P @ A + C.T @ Q @ C - A.T @ P @ B @ np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    want = np.abs(rhs - P).max() / np.abs(P).max()
+    assert dataclasses.replace(g, P=P).riccati_residual() == pytest.approx(want, rel=1e-12)
+    assert np.abs(rhs - P).max() > 1.0 > want  # max |P| is of order 1e2 here: the relative figure is the smaller
