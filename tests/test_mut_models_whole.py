@@ -105,3 +105,30 @@ def test_the_riccati_residual_is_eq_24s_residual_relative_to_the_largest_entry_o
     want = np.abs(rhs - P).max() / np.abs(P).max()
     assert dataclasses.replace(g, P=P).riccati_residual() == pytest.approx(want, rel=1e-12)
     assert np.abs(rhs - P).max() > 1.0 > want  # max |P| is of order 1e2 here: the relative figure is the smaller
+
+
+@pytest.mark.parametrize("horizon", [2, 5])
+def test_the_preview_controller_is_eq_22_for_a_model_of_one_input_and_two_outputs(horizon):
+    """PreviewController.step on a model whose input and output counts differ (m = 1, p = 2): u_k = sum_i f_i
+    p_ref_(k-1+i) - K X_(k-1), X_k = A X_(k-1) + B u_k, p_k = C X_k, also for a window cut short at the plan's end
+    (one row: held at its last value)."""
+    from engine.control.preview import PreviewController, preview_gains
+
+    A = np.array([[0.9, 0.1, 0.0], [0.0, 0.8, 0.2], [0.0, 0.0, 0.7]])
+    B = np.array([[0.0], [0.5], [1.0]])
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.5]])
+    g = preview_gains(A, B, C, 1.0, 0.1, horizon)
+    assert g.f.shape == (horizon, 1, 2)
+    rng = np.random.default_rng(3)
+    ctl = PreviewController(g)
+    x = rng.normal(size=3)
+    ctl.reset(x)
+    for rows in (horizon, horizon, 1):
+        window = rng.normal(size=(rows, 2))
+        held = np.vstack([window, np.repeat(window[-1:], horizon - rows, axis=0)])
+        u = sum(g.f[i] @ held[i] for i in range(horizon)) - g.K @ x
+        x = A @ x + B @ u
+        got = ctl.step(window)
+        np.testing.assert_allclose(got[0], u, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(got[1], x, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(got[2], C @ x, rtol=1e-12, atol=1e-14)
