@@ -132,3 +132,29 @@ def test_the_preview_controller_is_eq_22_for_a_model_of_one_input_and_two_output
         np.testing.assert_allclose(got[0], u, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(got[1], x, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(got[2], C @ x, rtol=1e-12, atol=1e-14)
+
+
+def test_the_models_own_stepper_is_its_correction_sample_by_sample_and_eq_9s_zmp():
+    """QuadraticStepper.step, a sample at a time in a walk frame given by its origin alone (heading 0 by default),
+    is correction() over the same samples in the frame of heading 0, and its ZMP is C1 X1 + that correction (eq. 9);
+    a frame without feet input keeps none when sliced."""
+    from engine.models.store import ModelStore
+    from engine.models.walk_frame import WalkFrame
+    from engine.robots.params import TALOS
+
+    model = ModelStore(None).require("talos", 0.005, TALOS.com_height, "paper_walk_frame").model
+    assert model.E2 is None
+    rng = np.random.default_rng(11)
+    n = 12
+    u, x1 = rng.normal(size=(n, 2)), 0.1 * rng.normal(size=(n, 6))
+    frame = WalkFrame(np.repeat(rng.normal(size=(3, 2)), 4, axis=0), np.zeros(n))
+    part = frame[2:7]
+    assert part.feet_input is None
+    np.testing.assert_array_equal(part.origin, frame.origin[2:7])
+    np.testing.assert_array_equal(part.heading, frame.heading[2:7])
+    _, want = model.correction(u, x1, frame)
+    st = model.stepper()
+    for k in range(n):
+        corr, p = st.step(u[k], x1[k], frame.origin[k])
+        np.testing.assert_allclose(corr, want[k], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(p, model.cart_table.C1 @ x1[k] + want[k], rtol=1e-12, atol=1e-15)
