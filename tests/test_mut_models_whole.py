@@ -4,14 +4,21 @@ refused when one of them has no sample and accepted when each has one, and its s
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from engine.control.bspline import design_matrix, local_basis
+from engine.control.preview import PreviewController, preview_gains
 from engine.errors import ParameterError
 from engine.models.cart_table import CartTable
+from engine.models.store import ModelStore
+from engine.models.walk_frame import WalkFrame, feet_input, plan_com, walk_frame
+from engine.planning.footsteps import plan_walk
+from engine.planning.timeline import build_timeline
+from engine.robots.params import TALOS
 
 
 def test_the_smallest_cubic_basis_is_the_four_bernstein_polynomials():
@@ -92,9 +99,6 @@ def test_a_system_that_cannot_come_back_to_rest_keeps_every_b_spline_and_its_res
 def test_the_riccati_residual_is_eq_24s_residual_relative_to_the_largest_entry_of_p():
     """riccati_residual(): max |A'PA + C'QC - A'PB (R + B'PB)^-1 B'PA - P| / max |P| (eq. 24), at the gains' own P
     (below 1e-12) and at a P moved off the solution by hand (the formula written out here)."""
-    import dataclasses
-
-    from engine.control.preview import preview_gains
 
     ct = CartTable(0.8, 0.005)
     g = preview_gains(ct.A1, ct.B1, ct.C1, 1.0, 1e-6, 40)
@@ -112,7 +116,6 @@ def test_the_preview_controller_is_eq_22_for_a_model_of_one_input_and_two_output
     """PreviewController.step on a model whose input and output counts differ (m = 1, p = 2): u_k = sum_i f_i
     p_ref_(k-1+i) - K X_(k-1), X_k = A X_(k-1) + B u_k, p_k = C X_k, also for a window cut short at the plan's end
     (one row: held at its last value)."""
-    from engine.control.preview import PreviewController, preview_gains
 
     A = np.array([[0.9, 0.1, 0.0], [0.0, 0.8, 0.2], [0.0, 0.0, 0.7]])
     B = np.array([[0.0], [0.5], [1.0]])
@@ -138,9 +141,6 @@ def test_the_models_own_stepper_is_its_correction_sample_by_sample_and_eq_9s_zmp
     """QuadraticStepper.step, a sample at a time in a walk frame given by its origin alone (heading 0 by default),
     is correction() over the same samples in the frame of heading 0, and its ZMP is C1 X1 + that correction (eq. 9);
     a frame without feet input keeps none when sliced."""
-    from engine.models.store import ModelStore
-    from engine.models.walk_frame import WalkFrame
-    from engine.robots.params import TALOS
 
     model = ModelStore(None).require("talos", 0.005, TALOS.com_height, "paper_walk_frame").model
     assert model.E2 is None
@@ -158,3 +158,43 @@ def test_the_models_own_stepper_is_its_correction_sample_by_sample_and_eq_9s_zmp
         corr, p = st.step(u[k], x1[k], frame.origin[k])
         np.testing.assert_allclose(corr, want[k], rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(p, model.cart_table.C1 @ x1[k] + want[k], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("with_com", [True, False])
+def test_the_feet_input_is_the_module_docstrings_sum_over_both_feet(with_com):
+    """s_k (engine.models.walk_frame's docstring), written out with the frame's rotation R(theta_k)^T by hand, the
+    feet's velocities and accelerations the finite differences of their positions [m/s, m/s^2]: (a~_x, a~_y, a_z,
+    r~_x a_z, r~_y a_z) summed over both feet, the plan's CoM (c*'_x, c*''_x, c*'_y, c*''_y) in the frame, and
+    (d'_x^2, d'_x v_fz) with d'_x = v~_fx - c*'_x; without the plan's CoM its channels are zero and d'_x = v~_fx."""
+
+    tl = build_timeline(plan_walk(TALOS, 2, 0.15, turn=0.3, start=(0.3, -0.2, 0.4)), TALOS)
+    frame = walk_frame(tl, TALOS)
+    com = plan_com(tl, TALOS) if with_com else None
+    s = feet_input(tl, frame, com)
+    ts = tl.plan.sampling_period
+    c, sn = np.cos(frame.heading), np.sin(frame.heading)
+
+    def local(v):  # R(theta)^T v, row by row
+        return np.column_stack([c * v[:, 0] + sn * v[:, 1], -sn * v[:, 0] + c * v[:, 1]])
+
+    want = np.zeros((tl.n_samples, 11))
+    com_vx = np.zeros(tl.n_samples)
+    if com is not None:
+        vel_c, acc_c = local(com[:, [1, 4]]), local(com[:, [2, 5]])
+        want[:, 5:9] = np.column_stack([vel_c[:, 0], acc_c[:, 0], vel_c[:, 1], acc_c[:, 1]])
+        com_vx = vel_c[:, 0]
+    for side in ("left", "right"):
+        pos = tl.feet[side][:, :3]
+        vel = np.gradient(pos, ts, axis=0)
+        acc = np.gradient(vel, ts, axis=0)
+        want[:, 0:2] += local(acc[:, :2])
+        want[:, 2] += acc[:, 2]
+        want[:, 3:5] += local(pos[:, :2] - frame.origin) * acc[:, 2:3]
+        d = local(vel[:, :2])[:, 0] - com_vx
+        want[:, 9] += d * d
+        want[:, 10] += d * vel[:, 2]
+    assert s.shape == want.shape
+    for ch in range(11):
+        scale = max(1.0, np.abs(want[:, ch]).max())
+        np.testing.assert_allclose(s[:, ch], want[:, ch], rtol=0, atol=1e-9 * scale, err_msg=f"channel {ch}")
+    assert np.all(np.abs(want[:, [0, 1, 2, 3, 4, 9, 10]]).max(axis=0) > 1e-3)  # every channel moves in this walk
