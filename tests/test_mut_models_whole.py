@@ -198,3 +198,15 @@ def test_the_feet_input_is_the_module_docstrings_sum_over_both_feet(with_com):
         scale = max(1.0, np.abs(want[:, ch]).max())
         np.testing.assert_allclose(s[:, ch], want[:, ch], rtol=0, atol=1e-9 * scale, err_msg=f"channel {ch}")
     assert np.all(np.abs(want[:, [0, 1, 2, 3, 4, 9, 10]]).max(axis=0) > 1e-3)  # every channel moves in this walk
+
+
+def test_the_plans_com_moved_with_the_plan_is_moved_and_starts_at_rest_on_its_first_reference():
+    """plan_com of a plan started 0.3 m forward and 0.2 m to the right is the unmoved plan's with (x, y) moved by
+    the same (velocities and accelerations equal: the preview is linear and the cart starts at rest on p_ref_0)."""
+    here = build_timeline(plan_walk(TALOS, 2, 0.15), TALOS)
+    there = build_timeline(plan_walk(TALOS, 2, 0.15, start=(0.3, -0.2, 0.0)), TALOS)
+    a, b = plan_com(here, TALOS), plan_com(there, TALOS)
+    shift = np.array([0.3, 0.0, 0.0, -0.2, 0.0, 0.0])
+    np.testing.assert_allclose(b, a + shift, rtol=0, atol=1e-9)
+    c0 = there.zmp_reference[0]
+    np.testing.assert_allclose(b[0], [c0[0], 0.0, 0.0, c0[1], 0.0, 0.0], rtol=0, atol=1e-15)
