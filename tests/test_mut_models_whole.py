@@ -12,7 +12,7 @@ import pytest
 
 from engine.control.bspline import design_matrix, local_basis
 from engine.control.preview import PreviewController, preview_gains
-from engine.errors import ParameterError
+from engine.errors import ModelError, ParameterError
 from engine.models.cart_table import CartTable
 from engine.models.store import ModelStore
 from engine.models.walk_frame import WalkFrame, feet_input, plan_com, walk_frame
@@ -210,3 +210,10 @@ def test_the_plans_com_moved_with_the_plan_is_moved_and_starts_at_rest_on_its_fi
     np.testing.assert_allclose(b, a + shift, rtol=0, atol=1e-9)
     c0 = there.zmp_reference[0]
     np.testing.assert_allclose(b[0], [c0[0], 0.0, 0.0, c0[1], 0.0, 0.0], rtol=0, atol=1e-15)
+
+
+def test_an_unknown_walk_frame_is_refused_naming_the_known_ones():
+    tl = build_timeline(plan_walk(TALOS, 1, 0.1), TALOS)
+    with pytest.raises(ModelError) as e:
+        walk_frame(tl, TALOS, "pelvis")
+    assert e.value.message == "unknown walk frame 'pelvis'; known: stance_foot, zmp_reference"
