@@ -217,3 +217,30 @@ def test_an_unknown_walk_frame_is_refused_naming_the_known_ones():
     with pytest.raises(ModelError) as e:
         walk_frame(tl, TALOS, "pelvis")
     assert e.value.message == "unknown walk frame 'pelvis'; known: stance_foot, zmp_reference"
+
+
+def test_eq_9_simulated_in_a_walk_frame_from_a_second_block_not_at_rest_is_the_plain_recursion():
+    """QuadraticSystem.simulate(u, X1_0, frame, X2_0) against eq. 9 written out sample by sample: X1_k = A1 X1_(k-1)
+    + B1 u_k, X2_k = A2 X2_(k-1) + B2 (u~_k (x) X1~_k) in the frame (heading 0.4, a moving origin), p_k = C1 X1_k +
+    R(theta) C2 X2_k, from an X2_0 that is not zero."""
+    model = ModelStore(None).require("talos", 0.005, TALOS.com_height, "paper_walk_frame").model
+    ct = model.cart_table
+    rng = np.random.default_rng(4)
+    n = 10
+    u = rng.normal(size=(n, 2))
+    x1_0, x2_0 = 0.1 * rng.normal(size=6), rng.normal(size=model.n2)
+    frame = WalkFrame(0.1 * rng.normal(size=(n, 2)), np.full(n, 0.4))
+    x1, x2, p = model.simulate(u, x1_0, frame, x2_0)
+    c, s = math.cos(0.4), math.sin(0.4)
+    R = np.array([[c, -s], [s, c]])
+    a, b = x1_0, x2_0
+    for k in range(n):
+        a = ct.A1 @ a + ct.B1 @ u[k]
+        o = frame.origin[k]
+        rel = a - np.array([o[0], 0.0, 0.0, o[1], 0.0, 0.0])
+        ul = R.T @ u[k]
+        xl = np.concatenate([R.T @ rel[[0, 3]], R.T @ rel[[1, 4]], R.T @ rel[[2, 5]]])[[0, 2, 4, 1, 3, 5]]
+        b = model.A2 @ b + model.B2 @ np.outer(ul, xl).ravel()
+        np.testing.assert_allclose(x1[k], a, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(x2[k], b, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(p[k], ct.C1 @ a + R @ (model.C2 @ b), rtol=1e-10, atol=1e-12)
