@@ -244,3 +244,14 @@ def test_eq_9_simulated_in_a_walk_frame_from_a_second_block_not_at_rest_is_the_p
         np.testing.assert_allclose(x1[k], a, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(x2[k], b, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(p[k], ct.C1 @ a + R @ (model.C2 @ b), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("framed", [False, True])
+def test_a_feet_input_models_correction_without_the_feet_input_is_refused(framed):
+    """A model with E2 (the feet input) asked for its correction in the world or in a frame without s_k."""
+    model = ModelStore(None).require("talos", 0.005, TALOS.com_height, "feet_input").model
+    assert model.E2 is not None
+    frame = WalkFrame(np.zeros((3, 2)), np.zeros(3)) if framed else None
+    with pytest.raises(ModelError) as e:
+        model.correction(np.zeros((3, 2)), np.zeros((3, 6)), frame)
+    assert e.value.message == "this quadratic system needs the walk frame's feet input"
