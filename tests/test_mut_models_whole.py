@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from engine.control.bspline import design_matrix, local_basis
-from engine.control.preview import PreviewController, preview_gains
+from engine.control.preview import PreviewController, gain_pairs, preview_gains, window_feedforward
 from engine.errors import ModelError, ParameterError
 from engine.models.cart_table import CartTable
 from engine.models.store import ModelStore
@@ -255,3 +255,41 @@ def test_a_feet_input_models_correction_without_the_feet_input_is_refused(framed
     with pytest.raises(ModelError) as e:
         model.correction(np.zeros((3, 2)), np.zeros((3, 6)), frame)
     assert e.value.message == "this quadratic system needs the walk frame's feet input"
+
+
+@pytest.mark.parametrize("fft", [False, True])
+def test_the_window_feedforward_is_eq_22s_sum_for_a_model_whose_input_reads_both_outputs(fft):
+    """window_feedforward's row i = sum_l f_l src_(i+l) for a model of one input and two coupled outputs (both of
+    its gain sequences non-zero: they add), by direct correlation and through FFTs alike."""
+    A = np.array([[0.9, 0.1, 0.0], [0.0, 0.8, 0.2], [0.0, 0.0, 0.7]])
+    B = np.array([[0.0], [0.5], [1.0]])
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.5]])
+    f = preview_gains(A, B, C, 1.0, 0.1, 6).f
+    assert [(a, b) for a, b, _ in gain_pairs(f)] == [(0, 0), (0, 1)]
+    src = np.random.default_rng(8).normal(size=(6 + 9, 2))
+    want = np.array([sum(f[l] @ src[i + l] for l in range(6)) for i in range(10)])
+    np.testing.assert_allclose(window_feedforward(f, src, fft=fft), want, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "A, B, Qe, R, field, message",
+    [
+        (np.zeros((3, 2)), np.zeros((3, 1)), 1.0, 1.0, "A", "A must be square, got shape (3, 2)"),
+        (np.zeros((3, 3, 3)), np.zeros((3, 1)), 1.0, 1.0, "A", "A must have 3 rows, got shape (3, 3, 3)"),
+        (np.eye(3), np.zeros((2, 1)), 1.0, 1.0, "B", "B must have 3 rows, got shape (2, 1)"),
+        (
+            np.eye(3),
+            np.ones((3, 1)),
+            np.ones(3),
+            1.0,
+            "Qe",
+            "Qe must be a finite scalar or a 1x1 matrix, got shape (3,)",
+        ),
+        (np.eye(3), np.ones((3, 1)), 1.0, 0.0, "R", "R must be positive definite"),
+    ],
+)
+def test_a_model_or_weight_preview_gains_cannot_use_is_refused_naming_it(A, B, Qe, R, field, message):
+    """Shapes and weights checked before any Riccati solution; a zero weight is not positive definite."""
+    with pytest.raises(ParameterError) as e:
+        preview_gains(A, B, np.ones((1, 3)), Qe, R, 4)
+    assert e.value.field == field and e.value.message == message
