@@ -12,7 +12,7 @@ import pytest
 
 from engine.control.bspline import design_matrix, local_basis
 from engine.control.preview import PreviewController, gain_pairs, preview_gains, window_feedforward
-from engine.errors import ModelError, ParameterError
+from engine.errors import ConvergenceError, ModelError, ParameterError
 from engine.models.cart_table import CartTable
 from engine.models.store import ModelStore
 from engine.models.walk_frame import WalkFrame, feet_input, plan_com, walk_frame
@@ -286,6 +286,7 @@ def test_the_window_feedforward_is_eq_22s_sum_for_a_model_whose_input_reads_both
             "Qe must be a finite scalar or a 1x1 matrix, got shape (3,)",
         ),
         (np.eye(3), np.ones((3, 1)), 1.0, 0.0, "R", "R must be positive definite"),
+        (np.eye(2), np.ones((2, 1)), 1.0, 1.0, "C", "C must have 2 columns, got shape (1, 3)"),
     ],
 )
 def test_a_model_or_weight_preview_gains_cannot_use_is_refused_naming_it(A, B, Qe, R, field, message):
@@ -293,3 +294,34 @@ def test_a_model_or_weight_preview_gains_cannot_use_is_refused_naming_it(A, B, Q
     with pytest.raises(ParameterError) as e:
         preview_gains(A, B, np.ones((1, 3)), Qe, R, 4)
     assert e.value.field == field and e.value.message == message
+
+
+def test_a_horizon_that_is_not_a_positive_number_of_samples_is_refused():
+    ct = CartTable(0.8, 0.005)
+    with pytest.raises(ParameterError) as e:
+        preview_gains(ct.A1, ct.B1, ct.C1, 1.0, 1e-6, 0)
+    assert e.value.field == "preview_horizon"
+    assert e.value.message == "preview horizon must be a positive number of samples, got 0"
+
+
+@pytest.mark.parametrize("model, named", [(None, "the model"), ("talos v3", "talos v3")])
+def test_a_model_without_a_stabilising_riccati_solution_is_named_in_the_error(model, named):
+    """An unstable mode the input cannot reach (A = 1.5 I, B's second row zero): eq. 24 has no stabilising solution,
+    and the ConvergenceError names what the gains were for (by default "the model")."""
+    A, B, C = 1.5 * np.eye(2), np.array([[1.0], [0.0]]), np.eye(2)
+    kw = {} if model is None else {"model": model}
+    with pytest.raises(ConvergenceError) as e:
+        preview_gains(A, B, C, 1.0, 1.0, 3, **kw)
+    assert str(e.value).startswith(f"the Riccati equation (eq. 24) of {named} has no stabilising solution")
+
+
+def test_two_models_whose_matrices_hold_the_same_numbers_in_other_shapes_get_their_own_gains():
+    """The gains' cache is per model, weights and horizon: B (2, 1), C (2, 2), Qe (2, 2), R (1, 1) and B (2, 2),
+    C (1, 2), Qe (1, 1), R (2, 2) hold the same eleven numbers in the same order; each gets gains of its own shape,
+    K (m, n) and f (N_L, m, p)."""
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    s = np.array([1.0, 0.5, 0.3, 0.2, 1.0, 0.0, 1.0, 0.1, 0.1, 0.1, 1.0])
+    one = preview_gains(A, s[0:2].reshape(2, 1), s[2:6].reshape(2, 2), s[6:10].reshape(2, 2), s[10:].reshape(1, 1), 4)
+    two = preview_gains(A, s[0:4].reshape(2, 2), s[4:6].reshape(1, 2), s[6:7].reshape(1, 1), s[7:].reshape(2, 2), 4)
+    assert one.K.shape == (1, 2) and one.f.shape == (4, 1, 2)
+    assert two.K.shape == (2, 2) and two.f.shape == (4, 2, 1)
