@@ -325,3 +325,17 @@ def test_two_models_whose_matrices_hold_the_same_numbers_in_other_shapes_get_the
     two = preview_gains(A, s[0:4].reshape(2, 2), s[4:6].reshape(1, 2), s[6:7].reshape(1, 1), s[7:].reshape(2, 2), 4)
     assert one.K.shape == (1, 2) and one.f.shape == (4, 1, 2)
     assert two.K.shape == (2, 2) and two.f.shape == (4, 2, 1)
+
+
+def test_the_gains_cache_holds_at_most_its_bound_and_forgets_the_oldest_first():
+    """Seventy one-state models through preview_gains: the cache never holds more than _CACHE_MAX entries, the last
+    one asked for is served from it (the same object), the first one was forgotten (computed again: a new object)."""
+    from engine.control import preview
+
+    models = [(np.array([[0.5 + 0.005 * i]]), np.ones((1, 1)), np.ones((1, 1))) for i in range(70)]
+    first = preview_gains(*models[0], 1.0, 1.0, 2)
+    for A, B, C in models[1:]:
+        last = preview_gains(A, B, C, 1.0, 1.0, 2)
+        assert len(preview._CACHE) <= preview._CACHE_MAX
+    assert preview_gains(*models[-1], 1.0, 1.0, 2) is last
+    assert preview_gains(*models[0], 1.0, 1.0, 2) is not first
