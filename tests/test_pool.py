@@ -32,14 +32,17 @@ def wait_for(cond, what: str) -> None:
     support.wait_for(cond, what, GUARD, 0.02)
 
 
-def test_a_killed_worker_fails_only_its_task_and_is_replaced(pool):
+def test_a_killed_worker_fails_only_its_task_and_is_replaced(pool, tmp_path):
     assert pool.status() == "ok" and pool.ready_workers() == 2
-    futs = [pool.submit_task(time.sleep, 3.0) for _ in range(2)]
+    release = tmp_path / "release"  # both tasks run until it exists: the other one ends only when told
+    futs = [pool.submit_task(support.hold, str(release)) for _ in range(2)]
     wait_for(
         lambda: len(pool._running) == 2 and all(t.inner.running() for t in pool._running.values()), "both tasks running"
     )
     victim = sorted(pool._ready)[0]
     os.kill(victim, signal.SIGKILL)
+    wait_for(lambda: any(f.done() for f in futs), "the killed worker's task answered")
+    release.touch()
     results = [f.result(GUARD) for f in futs]
     lost = [r for r in results if r is not None]
     assert len(lost) == 1 and results.count(None) == 1  # the other worker's task is untouched
@@ -78,11 +81,13 @@ def test_cancel_terminates_a_task_that_never_reports(pool):
 
 
 @pytest.mark.parametrize("pool", [1], indirect=True)
-def test_a_queued_task_cancelled_never_runs(pool):
-    first = pool.submit_task(time.sleep, 0.5)
+def test_a_queued_task_cancelled_never_runs(pool, tmp_path):
+    release = tmp_path / "release"  # the first task runs until the other one is cancelled
+    first = pool.submit_task(support.hold, str(release))
     queued = pool.submit_task(os.getpid)
     pool.cancel(queued.token)
     assert queued.cancelled() or isinstance(queued.result(GUARD)[1], CancelledError)
+    release.touch()
     assert first.result(GUARD) is None
     (pid,) = pool._ready
     assert pool.submit_task(os.getpid).result(GUARD) == pid  # no worker was replaced for it
@@ -92,13 +97,14 @@ def test_a_queued_task_cancelled_never_runs(pool):
 def test_a_task_waiting_for_a_worker_cancelled_is_answered_at_once_and_never_runs(pool, tmp_path):
     """A task handed to pebble ahead of time (``prefetch``) waits in its channel: cancelled there,
     it is answered before the worker is free, and the worker skips it."""
-    mark = tmp_path / "ran"
-    busy = pool.submit_task(time.sleep, 3.0)
+    mark, release = tmp_path / "ran", tmp_path / "release"
+    busy = pool.submit_task(support.hold, str(release))  # runs until the waiting task was answered
     waiting = pool.submit_task(Path.touch, mark)
     wait_for(lambda: pool._running[busy.token].inner.running(), "the first task running")
     assert waiting.token in pool._running and not pool._pending  # handed over, not in the pool's own queue
     pool.cancel(waiting.token)
     assert isinstance(waiting.result(GUARD)[1], CancelledError) and not busy.done()
+    release.touch()
     assert busy.result(GUARD) is None
     (pid,) = pool._ready
     assert pool.submit_task(os.getpid).result(GUARD) == pid  # no worker was replaced for it

@@ -31,6 +31,16 @@ def wait_for(cond, what: str, guard: float = 60.0, every: float = 0.05) -> None:
         time.sleep(every)
 
 
+def hold(release: str, guard: float = 60.0) -> None:
+    """A worker's task that runs until the file ``release`` exists (the test says when it may end,
+    instead of a fixed sleep the test would wait out); an error after ``guard`` seconds (a hang guard)."""
+    deadline = time.monotonic() + guard
+    while not os.path.exists(release):
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{release} not created within {guard} s")
+        time.sleep(0.01)
+
+
 def children(pid: int) -> list[int]:
     """Child processes of every thread of ``pid`` (a pool spawns its workers from any thread)."""
     out = []
