@@ -41,7 +41,10 @@ os.environ.setdefault("QUADGAIT_VIEWER_ENABLED", "false")
 def _slow_as_a_whole(path: Path) -> bool:
     """Whether the module's own top level says ``pytestmark = pytest.mark.slow`` (read, not imported)."""
     try:
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        if "pytestmark" not in text:
+            return False  # parsing every test file took ~0.6 s of each process's collection; few say it
+        tree = ast.parse(text)
     except (OSError, SyntaxError, ValueError):
         return False  # let pytest import it and report the error
     for node in tree.body:
