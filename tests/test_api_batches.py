@@ -82,7 +82,12 @@ def test_a_cancelled_batch_stops_and_keeps_its_rows(client):
     from app.api.batches import batch_folder
 
     folder = batch_folder(client.app.state.settings, job)
-    time.sleep(1.0)  # the worker stops at its next row
+    # the worker stops at its next row: its task ends and gives its pool slot back (this module's
+    # only job in flight), well before the 1000 rows would be done
+    pool = client.app.state.quadgait.pool
+    while pool.inflight:
+        assert time.monotonic() < deadline, "the cancelled batch's worker never stopped"
+        time.sleep(0.02)
     from engine.batch.dataset import BatchDataset
 
     kept = len(BatchDataset(folder).recover())
