@@ -138,14 +138,51 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     items.sort(key=lambda item: first.get(groups[item], len(first)))  # stable: the rest keep their order
 
 
-# the groups with the longest wall time in `./dev test --durations=0` (session 7, per module): the
-# browser tests (minutes under load), the viewer, MuJoCo, the identification service, the process
-# pool (its workers' start-up and deliberate waits) and the G1's derivation
-LONGEST_GROUPS = (
-    "browser",
-    "tests/test_viewer.py",
-    "tests/test_simulation.py",
-    "tests/test_pool.py",
-    "tests/test_api_identify.py",
-    "tests/test_derive.py",
+# the groups by their wall time, longest first: session 10's quiet junit figures per module (setup + call +
+# teardown summed) where it listed them, else a third of two session-11 runs at load 4-6 (the modules
+# of 0.8 s or more); the browser tests run in their own pass but lead if selected. A worker takes its
+# next module once its current one has 2 tests left (xdist's loadscope), so one that starts a long
+# module last leaves the other idle at the end: the long ones go first, and the tail is the modules
+# of well under a second, in collection order.
+LONGEST_GROUPS = tuple(
+    m if m == "browser" else f"tests/{m}.py"
+    for m in (
+        "browser",
+        "test_viewer",
+        "test_simulation",
+        "test_derive",
+        "test_api_identify",
+        "test_identification_speed",
+        "test_streaming",
+        "test_pool",
+        "test_block_steps",
+        "test_viewer_meshes",
+        "test_batch",
+        "test_paper_model",
+        "test_api",
+        "test_stream_messages",
+        "test_worker_setup",
+        "test_layering",
+        "test_api_batches",
+        "test_mut_online1",
+        "test_yaw_moment",
+        "test_export",
+        "test_stream_run",
+        "test_engines",
+        "test_mut_simulate",
+        "test_mut_mutate",
+        "test_error_transport",
+        "test_wholebody",
+        "test_api_props",
+        "test_pipeline",
+        "test_cancellation",
+        "test_mut_batch",
+        "test_stream_limits",
+        "test_mut_derive",
+        "test_mut_generate",
+        "test_stream_online",
+        "test_mut_online2",
+        "test_api_job_parts",
+        "test_engine_envelope",
+    )
 )
