@@ -30,12 +30,38 @@ imports them as usual.
 from __future__ import annotations
 
 import ast
+import atexit
 import os
+import sys
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("QUADGAIT_VIEWER_ENABLED", "false")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if hasattr(config, "workerinput"):  # an xdist worker (not a pytest it starts, which inherits its environment)
+        atexit.register(_exit_without_teardown, os.getpid())  # registered first: runs after the run's own
+
+
+def _exit_without_teardown(worker: int) -> None:
+    """An xdist worker's last act: its results went to the controller with "workerfinished" (in its
+    pytest_sessionfinish), its threads were joined and the exit handlers registered since its start
+    have run (atexit runs the last registered first); what is left is the interpreter's teardown of
+    every module (numpy, scipy, pinocchio, MuJoCo, fastapi: ~1.5 s of wall a worker, while the
+    controller waits for it to exit), which nothing of the run needs."""
+    if os.getpid() != worker:
+        return  # a child forked by a test that exits through the interpreter: its own exit, its own code
+    import logging
+
+    mp_util = sys.modules.get("multiprocessing.util")
+    if mp_util is not None:  # its own exit handler, in case it was registered before ours: children reaped
+        mp_util._exit_function()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _slow_as_a_whole(path: Path) -> bool:
