@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
-from scipy.interpolate import BSpline
 
 from engine.errors import ParameterError
 
@@ -39,6 +38,8 @@ def design_matrix(n: int, size: int) -> sparse.csc_matrix:
     """(n, size) values B_ki of ``size`` clamped cubic B-splines with uniform knots over samples 0 .. n-1 (eq. 12)."""
     if size < DEGREE + 1:
         raise ParameterError(f"the basis needs at least {DEGREE + 1} functions, got {size}", field="options.basis_size")
+    from scipy.interpolate import BSpline  # here, not at import: scipy.interpolate costs every process ~0.5 s of CPU
+
     interior = np.linspace(0.0, 1.0, size - DEGREE + 1)
     knots = np.concatenate([np.zeros(DEGREE), interior, np.ones(DEGREE)])
     m = BSpline.design_matrix(np.linspace(0.0, 1.0, n), knots, DEGREE).tocsc()

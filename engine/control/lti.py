@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 
 import numpy as np
-from scipy.signal import lfilter
 
 _COND_MAX = 1e6
 _BLOCK_CACHE: dict[bytes, "BlockRecursion"] = {}
@@ -93,6 +92,8 @@ class Recursion:
 
     def run(self, v: np.ndarray, x0: np.ndarray) -> np.ndarray:
         """States x_1 .. x_N for inputs v (N, m) from x_0 (n,)."""
+        from scipy.signal import lfilter  # here, not at import: scipy.signal costs every process ~1 s of CPU
+
         if not self.modal:
             return simulate_loop(self.F, self.G, v, x0)
         if self.pairs_ok and np.isrealobj(v) and np.isrealobj(x0):
@@ -126,6 +127,8 @@ class Recursion:
         With x = V_r z_r + 2 Re(V_c z_c), C x = (C V_r) z_r + 2 Re((C V_c) z_c): the modal
         filters' outputs go straight to the p outputs instead of the n states.
         """
+        from scipy.signal import lfilter  # lazily, as in run
+
         if not (self.modal and self.pairs_ok and np.isrealobj(v)):
             return self.run(v, np.zeros(self.F.shape[0])) @ C.T
         y = np.zeros((v.shape[0], C.shape[0]))

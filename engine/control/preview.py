@@ -32,7 +32,6 @@ import hashlib
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import fftconvolve
 
 from engine.control import lti
 from engine.control.riccati import solve_dare
@@ -239,6 +238,8 @@ def window_feedforward(
     Returns:
         (S, m).
     """
+    from scipy.signal import fftconvolve  # here, not at import: scipy.signal costs every process ~1 s of CPU
+
     n_l, m, _ = f.shape
     out = np.zeros((src.shape[0] - n_l + 1, m))
     for a, b, fab in gain_pairs(f) if pairs is None else pairs:

@@ -24,7 +24,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import numpy as np
-from scipy.signal import butter, filtfilt
 
 from engine.engines.cart_table import PreviewOptions, cart_table_gains, track_from_rest
 from engine.errors import EngineError, IKError, ParameterError, PlanError
@@ -226,6 +225,8 @@ def draw_excitation(
         return None, None
     if rng is None:
         raise ParameterError("an excited identification walk needs its random generator (rng)", field="rng")
+    from scipy.signal import butter, filtfilt  # here, not at import: scipy.signal costs every process ~1 s of CPU
+
     r = float(10 ** rng.uniform(-7, -5))
     b, a = butter(2, EXCITATION_HZ * 2 * plan.sampling_period)
     noise = filtfilt(b, a, rng.normal(size=(plan.n_samples(), 2)), axis=0)

@@ -34,7 +34,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import least_squares
-from scipy.signal import lfilter
 
 from engine.identification.dataset import Walk
 from engine.identification.parallel import default_workers, forked_map
@@ -93,6 +92,8 @@ class _Regressors:
     """
 
     def __init__(self, dens: list[np.ndarray], wT: np.ndarray, second: bool = False) -> None:
+        from scipy.signal import lfilter  # here, not at import: scipy.signal costs every process ~1 s of CPU
+
         c, n = wT.shape
         self.phi = np.empty((2 * c * len(dens), n))
         self.y2 = []

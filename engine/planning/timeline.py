@@ -25,7 +25,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import ConvexHull
 
 from engine.geometry import wrap_angle
 from engine.planning.footsteps import Footstep, FootstepPlan
@@ -65,6 +64,8 @@ def sole_center(f: Footstep, robot: RobotParameters) -> np.ndarray:
 
 def convex_hull(points: np.ndarray) -> np.ndarray:
     """Counter-clockwise convex hull of 2-D points [m]."""
+    from scipy.spatial import ConvexHull  # here, not at import: scipy.spatial costs every process ~0.3 s of CPU
+
     hull = ConvexHull(points)
     return points[hull.vertices]  # scipy gives 2-D hull vertices counter-clockwise
 
