@@ -128,8 +128,10 @@ def test_online1_paper_linearisation_is_eq18s_b2_star_u(model):
     assert np.allclose(xl, f.to_local_state(x[None, :])[0]) and np.allclose(ul, f.to_local_vector(u[None, :])[0])
 
 
-def test_online1_relinearises_and_reports_it(walk, model):
-    _, tl = walk
+def test_online1_relinearises_and_reports_it(model):
+    # two steps, not the module's four: the fine threshold still relinearises ~300 times and the coarse
+    # one twice (four steps: ~600 and 6, for 2 s of CPU instead of 0.7 s)
+    tl = build_timeline(plan_walk(TALOS, 2, 0.2), TALOS)
     fine = solve("online1", tl, model, eps=0.01)
     coarse = solve("online1", tl, model, eps=1.0)
     assert fine.info["relinearisations"] > coarse.info["relinearisations"] >= 1
