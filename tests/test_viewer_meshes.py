@@ -22,6 +22,16 @@ def full(talos):
     return load_urdf(Path(talos.urdf_path), talos.package_dirs, 0).scene.geometry
 
 
+@pytest.fixture(scope="module")
+def cached(talos):
+    """A ``UrdfCache(10_000)`` after its first get, with the mesh files' (mtime, size) before it: the decimation
+    to 10,000 faces made once for the module (seconds of CPU), judged by the cache test and the face bound's."""
+    files = sorted(p for d in talos.package_dirs for p in Path(d).rglob("*") if p.is_file())
+    before = {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in files}
+    cache = UrdfCache(10_000)
+    return cache, cache.get(talos), files, before
+
+
 def _main_colors(geometry) -> dict[str, tuple]:
     return {k: tuple(int(c) for c in m.visual.main_color) for k, m in geometry.items()}
 
@@ -40,8 +50,13 @@ def test_face_budgets_are_proportional_with_a_floor_and_fit_the_total(max_faces)
 
 
 @pytest.mark.parametrize("max_faces", [20_000, 10_000])
-def test_the_decimated_robot_has_at_most_the_faces_and_every_link_a_mesh(talos, full, max_faces):
-    small = load_urdf(Path(talos.urdf_path), talos.package_dirs, max_faces).scene.geometry
+def test_the_decimated_robot_has_at_most_the_faces_and_every_link_a_mesh(talos, full, cached, max_faces):
+    # 10,000: the cache's (UrdfCache.get is load_urdf with its max_faces, test_the_cache_decimates_once...)
+    small = (
+        cached[1]
+        if max_faces == cached[0].max_faces
+        else load_urdf(Path(talos.urdf_path), talos.package_dirs, max_faces)
+    ).scene.geometry
     assert sum(len(m.faces) for m in full.values()) > max_faces  # the setting has something to do
     assert sum(len(m.faces) for m in small.values()) <= max_faces
     assert set(small) == set(full)
@@ -72,11 +87,8 @@ def test_zero_keeps_the_meshes_as_they_are(talos, full):
     assert {k: len(m.faces) for k, m in again.items()} == {k: len(m.faces) for k, m in full.items()}
 
 
-def test_the_cache_decimates_once_per_robot_and_leaves_the_files(talos):
-    files = sorted(p for d in talos.package_dirs for p in Path(d).rglob("*") if p.is_file())
-    before = {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in files}
-    cache = UrdfCache(10_000)
-    first = cache.get(talos)
+def test_the_cache_decimates_once_per_robot_and_leaves_the_files(talos, cached):
+    cache, first, files, before = cached
     assert cache.get(talos) is first
     assert sum(len(m.faces) for m in first.scene.geometry.values()) <= 10_000
     assert {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in files} == before
