@@ -78,9 +78,11 @@ def test_needed_yaw_moment_is_the_measured_ground_moment_about_the_cop(talos, tu
     """n_z about the multi-body ZMP of the simulated q = MuJoCo's contact moment about its measured CoP.
 
     Same footing as the CoP test in test_simulation.py (the triangular window of the second
-    difference); tolerance 0.1 N m against a yaw moment of some 5 N m on this walk.
+    difference); tolerance 0.1 N m against a yaw moment of some 5 N m on this walk. Its first half is
+    simulated (700 of 1,401 samples: the first turning steps, with the walk's largest yaw moment; the
+    identity holds sample by sample, and the whole walk cost twice the CPU).
     """
-    res = simulate(talos, turning_walk.joints.q, TS)
+    res = simulate(talos, turning_walk.joints.q[:700], TS)
     assert res.walked
     nz = needed_yaw_moment(multibody_zmp(talos, res.q, TS))
     f, n, cop = res.contact_force, res.contact_moment, res.cop
