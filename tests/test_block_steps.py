@@ -116,6 +116,9 @@ def test_the_tangent_runs_its_steps_one_by_one_and_diverges_where_they_do():
             _stream("online1", {"linearisation": "tangent", "u_star_step": 1.0}, plan, 100, per_sample)
         errors.append(str(e.value))
     assert errors[0] == errors[1]
+    # the walk that does not diverge: two steps (1,001 samples, 122 linearisations) instead of the four
+    # (1,401, 279) that u* at the last input needs to diverge (at sample 690); half the CPU
+    plan = plan_walk(TALOS, 2, 0.15)
     a, b = (_stream("online1", {"linearisation": "tangent"}, plan, 100, per_sample) for per_sample in (True, False))
     assert a.stepper.relinearisations > 10  # u* moves: the tangent linearises again and again
     for got, want in zip(b.outputs(), a.outputs()):
