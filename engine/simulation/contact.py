@@ -67,14 +67,14 @@ def ground_wrench(
     f_local = np.empty((len(rows), 3))
     for k, i in enumerate(rows):
         mujoco.mj_contactForce(sim.model, data, i, local)
-        f_local[k] = local[:3]
+        f_local[k] = local[:3] if signs[k] > 0.0 else -local[:3]
     frames = np.asarray(contacts.frame).reshape(n, 3, 3)[rows]
-    forces = np.einsum("kji,kj->ki", frames, f_local) * np.array(signs)[:, None]  # C^T f_c
+    forces = (f_local[:, None, :] @ frames)[:, 0]  # (C^T f_c)^T = f_c^T C, one batched product
     pos = np.asarray(contacts.pos).reshape(n, 3)[rows]
-    x, y, z = pos.T
-    fx, fy, fz = forces.T
-    # sum of r x f, written out: np.cross costs more than the rest of the step here
-    moment = np.array([y @ fz - z @ fy, z @ fx - x @ fz, x @ fy - y @ fx])
+    # sum of r x f from P = sum r f^T, one product (np.cross, einsum and per-axis dots cost more here,
+    # at every MuJoCo step): (r x f)_x = P_yz - P_zy, ...
+    p = (pos.T @ forces).tolist()
+    moment = np.array([p[1][2] - p[2][1], p[2][0] - p[0][2], p[0][1] - p[1][0]])
     return forces.sum(axis=0), moment
 
 
