@@ -23,12 +23,18 @@ def module_name(path: Path) -> str:
 MODULES = {module_name(p): p for p in ENGINE.rglob("*.py")}
 
 
+@functools.cache
+def tree(path: Path) -> ast.Module:
+    """The parsed source of ``path``, parsed once: four checks below walk every module of the engine."""
+    return ast.parse(path.read_text(), str(path))
+
+
 def imported(path: Path) -> set[str]:
     """Every module ``path`` imports (absolute names; ``from pkg import sub`` counts ``pkg.sub`` when it is a module)."""
     out: set[str] = set()
     here = module_name(path)
     package = here if path.name == "__init__.py" else here.rpartition(".")[0]
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    for node in ast.walk(tree(path)):
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -115,7 +121,7 @@ def test_one_wrap_angle():
     defining = [
         m
         for m, p in MODULES.items()
-        if any(isinstance(n, ast.FunctionDef) and n.name == "wrap_angle" for n in ast.walk(ast.parse(p.read_text())))
+        if any(isinstance(n, ast.FunctionDef) and n.name == "wrap_angle" for n in ast.walk(tree(p)))
     ]
     assert defining == ["engine.geometry"]
 
@@ -126,7 +132,7 @@ ENV_NAMES = {"environ", "environb", "getenv", "getenvb", "putenv", "unsetenv"}
 def environment_reads(path: Path) -> list[str]:
     """Where ``path`` touches the process environment: ``os.environ``/``os.getenv``... or ``from os import environ``."""
     out = []
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    for node in ast.walk(tree(path)):
         if isinstance(node, ast.Attribute) and node.attr in ENV_NAMES:
             out.append(f"{path.name}:{node.lineno} .{node.attr}")
         elif isinstance(node, ast.ImportFrom) and node.module == "os":
