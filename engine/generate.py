@@ -16,8 +16,8 @@ from engine.engines.base import Engine, EngineOptions, ProgressCallback, Stepper
 from engine.pattern import Pattern, zmp_error_metrics
 from engine.planning.footsteps import FootstepPlan, validate_plan
 from engine.planning.timeline import Timeline, build_timeline
-from engine.errors import ConvergenceError, ParameterError
-from engine.engines.divergence import check_output, describe_model
+from engine.errors import ConvergenceError, DivergenceError, ParameterError
+from engine.engines.divergence import check_output, describe_model, renamed
 from engine.models.store import ModelStore, StoredModel, check_model_class
 from engine.robots.params import RobotParameters
 
@@ -142,6 +142,8 @@ def generate(
     what = describe_model(stored.model if stored else None, stored.info.to_json() if stored else None)
     try:
         out = eng.solve(timeline, params, options, progress, model=stored.model if stored else None)
+    except DivergenceError as exc:
+        raise renamed(exc, what) from None
     except (np.linalg.LinAlgError, FloatingPointError) as exc:
         raise _numerical_failure(engine, what, exc) from None
     except ValueError as exc:  # SciPy's check of finite arrays: a state that overflowed inside the engine

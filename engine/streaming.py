@@ -26,8 +26,8 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from engine.engines.base import Stepper
-from engine.engines.divergence import check_output
-from engine.errors import CancelledError, PlanError
+from engine.engines.divergence import check_output, renamed
+from engine.errors import CancelledError, DivergenceError, PlanError
 from engine.planning.footsteps import (
     Footstep,
     FootstepPlan,
@@ -139,9 +139,12 @@ class OnlineSession:
         if self.k < stop:  # one block of steps (Stepper.steps: the engine vectorises it)
             k, end = self.k, stop + horizon - 1
             sl = slice(k, stop)
-            self._u[sl], self._x1[sl], self._zmp[sl] = self.stepper.steps(
-                ref[k:end], None if frame is None else frame[k:end], stop - k
-            )
+            try:
+                self._u[sl], self._x1[sl], self._zmp[sl] = self.stepper.steps(
+                    ref[k:end], None if frame is None else frame[k:end], stop - k
+                )
+            except DivergenceError as exc:
+                raise renamed(exc, self._names[1]) from None
         if self.k < stop:  # a diverged stepper ends the session with an error, not samples
             sl = slice(self.k, stop)
             check_output(*self._names[:1], self._u[sl], self._x1[sl], self._zmp[sl], ref[sl], self._names[1], k0=self.k)

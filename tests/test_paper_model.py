@@ -18,7 +18,7 @@ from fastapi.testclient import TestClient
 from app.main import create_app
 from app.settings import Settings
 from engine.engines.cart_table import CartTableEngine, CartTableOptions
-from engine.engines.divergence import ZMP_BOUND
+from engine.engines.divergence import ZMP_BOUND, describe_model
 from engine.engines.online1 import Online1Options, coupling, linearised_system
 from engine.errors import ConvergenceError, DivergenceError, ModelNotIdentifiedError, ParameterError
 from engine.generate import generate
@@ -206,6 +206,7 @@ def test_servo_has_integral_action_against_a_constant_input_disturbance():
 # ---------------------------------------------------------------------------- no raw numerical failure
 @pytest.mark.parametrize("engine", ["online1", "online2", "offline"])
 def test_a_diverging_engine_returns_an_error_not_a_pattern(plan, engine):
+    model = stored(synthetic(0.1, 10.0))
     with pytest.raises(ConvergenceError) as e:
         generate(
             plan,
@@ -214,13 +215,14 @@ def test_a_diverging_engine_returns_an_error_not_a_pattern(plan, engine):
             # two Gauss-Newton steps: the second starts from the diverged first (metres of ZMP change), where a
             # raw overflow would show; each further step costs a second of CG and checks the same path
             {"max_iterations": 2} if engine == "offline" else None,
-            model=stored(synthetic(0.1, 10.0)),
+            model=model,
         )
     if isinstance(e.value, DivergenceError):
         ev = e.value.evidence()
-        assert (
-            ev["engine"] == engine and "class paper" in ev["model"] and ev["sample"] >= 1 and ev["bound"] == ZMP_BOUND
-        )
+        assert ev["engine"] == engine and ev["sample"] >= 1 and ev["bound"] == ZMP_BOUND
+        # the model as it was loaded (robot and version), whichever check saw the divergence: online1's
+        # stepper checks itself before its next linearisation and knows only the model's arrays
+        assert ev["model"] == describe_model(model.model, model.info.to_json()) == "of talos, class paper, version v1"
 
 
 @pytest.fixture()

@@ -163,10 +163,12 @@ def diverging(tmp_path_factory):
         yield c
 
 
-def test_a_stream_that_diverges_ends_with_the_422_of_walks_naming_its_engine_model_and_sample(diverging):
-    """online2 checks each chunk in the session (OnlineSession's engine and model names): the error is the one
-    POST /walks gives for the same request, with the engine, the model's robot, class and version, the sample."""
-    body = {"engine": "online2", "walk": {"steps": 2, "stride": 0.1}, "model_class": "paper"}
+@pytest.mark.parametrize("engine", ["online1", "online2"])
+def test_a_stream_that_diverges_ends_with_the_422_of_walks_naming_its_engine_model_and_sample(diverging, engine):
+    """online2 checks each chunk in the session (OnlineSession's engine and model names), online1's stepper checks
+    itself before its next linearisation: either way the error is the one POST /walks gives for the same request,
+    with the engine, the model's robot, class and version, the sample."""
+    body = {"engine": engine, "walk": {"steps": 2, "stride": 0.1}, "model_class": "paper"}
     want = diverging.post(f"{API}/walks", json=body)
     assert want.status_code == 422, want.text
     with diverging.websocket_connect(f"{API}/walks/stream") as ws:
@@ -181,5 +183,5 @@ def test_a_stream_that_diverges_ends_with_the_422_of_walks_naming_its_engine_mod
     for key in ("engine", "model", "sample", "bound"):
         assert err[key] == want.json()[key], key
     assert err["value"] == pytest.approx(want.json()["value"], rel=1e-9)  # the same divergence, to rounding
-    assert err["engine"] == "online2" and err["model"] == "of talos, class paper, version v1" and err["sample"] >= 1
+    assert err["engine"] == engine and err["model"] == "of talos, class paper, version v1" and err["sample"] >= 1
     assert all(m["k0"] + len(m["t"]) <= err["sample"] for m in msgs if m["type"] == "samples")  # none past it

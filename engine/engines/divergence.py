@@ -35,6 +35,13 @@ def describe_model(model, info: dict | None = None) -> str:
     return f"of {robot}, class {model_class(model)}" + (f", version {version}" if version else "")
 
 
+def renamed(exc: DivergenceError, model: str) -> DivergenceError:
+    """``exc`` naming ``model`` (describe_model with the stored version): a stepper's own check knows
+    its model's arrays, not the robot and version the caller loaded it as."""
+    value = float("inf") if exc.value is None else exc.value
+    return DivergenceError(exc.engine, model, exc.sample, value, exc.bound)
+
+
 def check_output(
     engine: str,
     u: np.ndarray,

@@ -65,7 +65,7 @@ from engine.control.preview import PreviewController, feedforward, preview_gains
 from engine.control.window import SlidingWindow
 from engine.engines.base import EngineOutput, OnlineEngine, ProgressCallback, Stepper, to_world
 from engine.engines.cart_table import PreviewOptions
-from engine.engines.divergence import ZMP_BOUND, describe_model
+from engine.engines.divergence import ZMP_BOUND, check_output, describe_model
 from engine.engines.options import option
 from engine.engines.quadratic_base import FrameRows, SecondBlockStepper, frame_of
 from engine.errors import DivergenceError
@@ -233,6 +233,7 @@ class _Batch:
             if st.needs_linearisation(xl, heading):
                 st._linearise(xl, heading)
             stop = self._block(k, min(n, k + block), u, x1, x2u)
+            self._check(k, stop, u, x1, x2u)
             block = 2 * block if stop == min(n, k + block) else self.BLOCK  # longer while none is cut
             if stop - k < self.SHORT and stop < n:
                 # linearisations come too often for blocks to pay: the stepper does the rest
@@ -248,6 +249,18 @@ class _Batch:
         zmp = x1w @ self.C1.T + corr
         zmp[0] = self.c0
         return EngineOutput(u=u, x1=x1w, zmp=zmp, info={"relinearisations": st.relinearisations})
+
+    def _check(self, k: int, stop: int, u, x1, x2u) -> None:
+        """DivergenceError at the first of samples k .. stop-1 whose model ZMP C1 X1 + C2 X2 (eq. 9) left
+        the bound: the blocks run unchecked, and the stepper checks only the samples it computes itself, so
+        without this a divergence would be named at a later sample than the first out of bounds."""
+        x2 = x2u[k:stop] + self.x2s[k - 1 : stop - 1]
+        corr = x2 @ self.model.C2.T
+        if self.frame is not None:
+            corr = self.frame[k:stop].to_world_vector(corr)
+        x1w = to_world(x1[k:stop], self.c0)
+        zmp = x1w @ self.C1.T + corr
+        check_output("online1", u[k:stop], x1w, zmp, self.ref[k:stop], describe_model(self.model), k0=k)
 
     def _step_from(self, k: int, u, x1, x2u) -> None:
         """Samples k .. N-1 by the stepper itself, from the state of sample k - 1."""
