@@ -16,6 +16,12 @@ on top:
 - a rebuild of the pebble pool when pebble gives up on it (it does when a worker dies while no
   task runs, e.g. an idle worker killed); the tasks that had not started on it are handed to
   the new one, never failed for it;
+- a rebuild too when a worker died holding pebble's channel lock: a worker takes a task and
+  acknowledges it inside that lock, so its task shows as running a moment before the lock is
+  released, and a worker killed in that moment leaves the lock held for good. Pebble does not
+  see it: every later worker waits on the lock (60 s, then exits), so the tasks waiting in the
+  channel never start. After a worker is lost the lock is tried (``channel_grace``); held all
+  that time, the pool is rebuilt as above;
 - cancellation in two steps: the task's token is set in a shared array (its progress callback
   raises, app.worker), then, if it still runs after ``cancel_grace``, its worker is terminated;
 - the health of the pool (``degraded`` while a worker is being replaced) from the workers' own
@@ -89,6 +95,12 @@ def _alive(pid: int) -> bool:
             return False
 
 
+def _channel_mutex(pool):
+    """The lock pebble's workers take to hand a task over and to answer (None if this pebble has none)."""
+    manager = getattr(getattr(pool, "_pool_manager", None), "worker_manager", None)
+    return getattr(getattr(manager, "workers_channel", None), "mutex", None)
+
+
 def _answer(fut: cf.Future, result) -> bool:
     """Set ``fut``'s result unless it has one (a cancellation and the worker's answer may race)."""
     try:
@@ -131,6 +143,9 @@ class WorkerPool:
             its worker is terminated (and replaced).
         prefetch: tasks handed to pebble beyond one per worker (None: one more per worker), so
             that no worker waits for the dispatch round trip between two tasks.
+        channel_grace: [s] how long pebble's channel lock may stay held after a worker was lost
+            before the pool is taken as wedged by it and rebuilt (a live worker holds it for one
+            task's hand-over or one answer's send).
     """
 
     def __init__(
@@ -145,6 +160,7 @@ class WorkerPool:
         cancel_grace: float = 0.1,
         prefetch: int | None = None,
         on_part: Callable | None = None,
+        channel_grace: float = 2.0,
     ) -> None:
         self.kind = kind
         self.workers = workers
@@ -155,6 +171,7 @@ class WorkerPool:
         self.memory_limit = memory_limit
         self.nice = nice
         self.cancel_grace = cancel_grace
+        self.channel_grace = channel_grace
         self.prefetch = workers if prefetch is None else prefetch
         self.inflight = 0
         self.lost = 0  # tasks whose worker died
@@ -270,8 +287,12 @@ class WorkerPool:
         if self.kind != "process":
             return self.workers
         with self._lock:
-            self._ready = {p for p in self._ready if _alive(p)}
-            return len(self._ready)
+            alive = {p for p in self._ready if _alive(p)}
+            died, self._ready = alive != self._ready, alive
+            pool = self._pebble
+        if died:  # a worker killed between taking a task and acknowledging it fails no task
+            self._check_channel(pool)
+        return len(alive)
 
     def status(self) -> str:
         """ "ok", or "degraded" while fewer workers than configured are ready (one is being replaced)."""
@@ -393,6 +414,25 @@ class WorkerPool:
             self._pebble.schedule(time.sleep, (0.0,))
         threading.Thread(target=self._reap, args=(broken,), name="quadgait-pool-reaper", daemon=True).start()
 
+    def _check_channel(self, pool) -> None:
+        """Rebuild ``pool`` (in a thread) if a dead worker holds its channel lock (module docstring)."""
+        if pool is None or self._closing:
+            return
+        threading.Thread(target=self._try_channel, args=(pool,), name="quadgait-channel-check", daemon=True).start()
+
+    def _try_channel(self, pool) -> None:
+        mutex = _channel_mutex(pool)
+        try:
+            held = mutex is not None and not mutex.acquire(block=True, timeout=self.channel_grace)
+        except Exception:  # the pool was stopped meanwhile (its lock is unlinked)
+            return
+        if not held:
+            if mutex is not None:
+                mutex.release()
+            return
+        log.error("a dead worker holds the worker pool's channel lock: starting a new pool")
+        self._rebuild(pool)
+
     def _reap(self, pool, message: str | None = None) -> None:
         """Stop ``pool``; the tasks it held and did not answer are lost (or cancelled, at shutdown),
         but for those that had not started: they go to the new pool."""
@@ -445,6 +485,7 @@ class WorkerPool:
                     self.restarts += 1
                 log.error("task %s: worker lost (%s)", task.token, exc)
                 result = lost_tuple(getattr(exc, "exitcode", None), self.retry_after())
+                self._check_channel(task.pool)
             else:
                 result = ("crash", f"{type(exc).__name__}: {exc}\n{getattr(exc, 'traceback', '')}")
         with self._lock:

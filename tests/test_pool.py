@@ -119,6 +119,25 @@ def test_a_task_waiting_for_a_worker_survives_that_workers_death(pool):
 
 
 @pytest.mark.parametrize("pool", [1], indirect=True)
+def test_a_task_waiting_for_a_worker_survives_that_worker_dying_in_the_channel_lock(pool, tmp_path):
+    """The worker killed while it holds pebble's channel lock (as between acknowledging a task and
+    releasing the lock, the window the test above can hit under load): pebble's replacement worker
+    waits on that lock for good, so the waiting task runs only on a new pebble pool."""
+    from wedged_channel import hold_the_channel_lock
+
+    pool.channel_grace = 0.2
+    mark = tmp_path / "held"
+    busy = pool.submit_task(hold_the_channel_lock, mark)
+    waiting = pool.submit_task(os.getpid)
+    wait_for(lambda: mark.exists() and pool._running[busy.token].inner.running(), "the channel lock held")
+    (victim,) = pool._ready
+    os.kill(victim, signal.SIGKILL)
+    assert isinstance(busy.result(GUARD)[1], WorkerLostError)
+    pid = waiting.result(GUARD)
+    assert isinstance(pid, int) and pid != victim and pool.lost == 1
+
+
+@pytest.mark.parametrize("pool", [1], indirect=True)
 def test_a_task_handed_to_a_pebble_pool_that_breaks_before_it_starts_runs_on_the_next(pool):
     """The only worker killed while idle, a task submitted at once: pebble gives up on its pool
     (no task ran) and fails what it holds, or refuses the task; either way it runs on the new pool."""
