@@ -232,6 +232,9 @@ def _ws(origin: str | None, host: str | None = "svc:8000") -> SimpleNamespace:
         ("http://other:8000", "svc:8000", ["*"], True),
         ("http://other:8000", "svc:8000", ["http://OTHER:8000/"], True),
         ("http://other:8000", "svc:8000", ["http://other:9000"], False),
+        ("http://other:8000/", "svc:8000", ["http://other:8000"], True),  # the origin's own trailing slash
+        ("http://sandbox", "svc:8000", ["HTTP://SANDBOX/"], True),  # an allowed entry's case and slash
+        ("HTTP://SANDBOX", "svc:8000", ["http://sandbox"], True),  # only the slash is stripped, not a final X
         ("http://svc:8000", None, [], False),  # no Host: nothing to compare the origin with
         ("http://svc:8000", "", [], False),
     ],
