@@ -30,7 +30,9 @@ imports them as usual.
 from __future__ import annotations
 
 import ast
+import atexit
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -38,10 +40,37 @@ import pytest
 os.environ.setdefault("QUADGAIT_VIEWER_ENABLED", "false")
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    if hasattr(config, "workerinput"):  # an xdist worker (not a pytest it starts, which inherits its environment)
+        atexit.register(_exit_without_teardown, os.getpid())  # registered first: runs after the run's own
+
+
+def _exit_without_teardown(worker: int) -> None:
+    """An xdist worker's last act: its results went to the controller with "workerfinished" (in its
+    pytest_sessionfinish), its threads were joined and the exit handlers registered since its start
+    have run (atexit runs the last registered first); what is left is the interpreter's teardown of
+    every module (numpy, scipy, pinocchio, MuJoCo, fastapi: ~1.5 s of wall a worker, while the
+    controller waits for it to exit), which nothing of the run needs."""
+    if os.getpid() != worker:
+        return  # a child forked by a test that exits through the interpreter: its own exit, its own code
+    import logging
+
+    mp_util = sys.modules.get("multiprocessing.util")
+    if mp_util is not None:  # its own exit handler, in case it was registered before ours: children reaped
+        mp_util._exit_function()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
 def _slow_as_a_whole(path: Path) -> bool:
     """Whether the module's own top level says ``pytestmark = pytest.mark.slow`` (read, not imported)."""
     try:
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        if "pytestmark" not in text:
+            return False  # parsing every test file took ~0.6 s of each process's collection; few say it
+        tree = ast.parse(text)
     except (OSError, SyntaxError, ValueError):
         return False  # let pytest import it and report the error
     for node in tree.body:
@@ -135,14 +164,51 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     items.sort(key=lambda item: first.get(groups[item], len(first)))  # stable: the rest keep their order
 
 
-# the groups with the longest wall time in `./dev test --durations=0` (session 7, per module): the
-# browser tests (minutes under load), the viewer, MuJoCo, the identification service, the process
-# pool (its workers' start-up and deliberate waits) and the G1's derivation
-LONGEST_GROUPS = (
-    "browser",
-    "tests/test_viewer.py",
-    "tests/test_simulation.py",
-    "tests/test_pool.py",
-    "tests/test_api_identify.py",
-    "tests/test_derive.py",
+# the groups by their wall time, longest first: session 10's quiet junit figures per module (setup + call +
+# teardown summed) where it listed them, else a third of two session-11 runs at load 4-6 (the modules
+# of 0.8 s or more); the browser tests run in their own pass but lead if selected. A worker takes its
+# next module once its current one has 2 tests left (xdist's loadscope), so one that starts a long
+# module last leaves the other idle at the end: the long ones go first, and the tail is the modules
+# of well under a second, in collection order.
+LONGEST_GROUPS = tuple(
+    m if m == "browser" else f"tests/{m}.py"
+    for m in (
+        "browser",
+        "test_viewer",
+        "test_simulation",
+        "test_derive",
+        "test_api_identify",
+        "test_identification_speed",
+        "test_streaming",
+        "test_pool",
+        "test_block_steps",
+        "test_viewer_meshes",
+        "test_batch",
+        "test_paper_model",
+        "test_api",
+        "test_stream_messages",
+        "test_worker_setup",
+        "test_layering",
+        "test_api_batches",
+        "test_mut_online1",
+        "test_yaw_moment",
+        "test_export",
+        "test_stream_run",
+        "test_engines",
+        "test_mut_simulate",
+        "test_mut_mutate",
+        "test_error_transport",
+        "test_wholebody",
+        "test_api_props",
+        "test_pipeline",
+        "test_cancellation",
+        "test_mut_batch",
+        "test_stream_limits",
+        "test_mut_derive",
+        "test_mut_generate",
+        "test_stream_online",
+        "test_mut_online2",
+        "test_api_job_parts",
+        "test_engine_envelope",
+    )
 )
