@@ -118,7 +118,8 @@ def test_the_tangent_stepper_is_the_lq_preview_of_its_linearisation_with_the_aff
     tolerances = {"u": 1e-8, "X1": 1e-12, "X2": 1e-12, "p": 1e-12}  # u: its gains reach 1e5 (K1 X1 ~ 1e4 m/s^3)
     for name, cols in parts.items():
         err = np.abs(got_a[:, cols] - want_a[:, cols]).max(axis=1)
-        assert err.max() <= tolerances[name], f"{name} at sample {1 + int(np.argmax(err))}: off by {err.max():.3g}"
+        bad = err > tolerances[name]
+        assert not bad.any(), f"{name} off from sample {1 + int(np.argmax(bad))}, by up to {err.max():.3g}"
     # the affine part took part: u* moved (the tangent linearised again), and X2e moves u far beyond the tolerance
     assert st.relinearisations >= 2
     assert u_part.max() > 1e3 * tolerances["u"]
