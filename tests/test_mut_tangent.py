@@ -11,8 +11,9 @@ error in the tangent's affine part X2e is the same on both sides. Here, sample b
   (u*, X1*, theta*) (the stepper's own gains and linearisation point, read after the step that may have moved it),
   u_k = sum_i f_i (p_ref_{k+i} - c0 - R* C2 X2e_{k+i}) - K1 (X1_{k-1} - c0) - K2 (X2_{k-1} - X2e_{k-1}),
   where X2e_j = A2 X2e_{j-1} + e_j and e_j is the first-order expansion of u~ (x) X1~ around (u~*, X1~*),
-  u~ (x) X1~* + u~* (x) X1~ - u~* (x) X1~*, at u = 0 and X1 = c0 (its part that depends on neither), written
-  out with np.kron in the frame of heading theta* (frozen with X1*) and the origin o_j of each sample j.
+  u~ (x) X1~* + u~* (x) X1~ - u~* (x) X1~*, at u = 0 and X1 = c0 (the stepper's state x = X1 - c0 at zero: its
+  part that depends on neither), written out as Kronecker products in the frame of heading theta* (frozen with X1*)
+  and the origin o_j of each sample j of the window.
 
 Models without the feet input (E2 = None): the paper's world form and its stance-foot walk-frame form.
 """
@@ -64,6 +65,10 @@ def _kron_rows(a: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("cls", ["paper", "paper_walk_frame"])
 def test_the_tangent_stepper_is_the_lq_preview_of_its_linearisation_with_the_affine_part_and_eq_9(cls):
+    """160 samples of a 2-step turning walk that starts away from the world's origin (c0 != 0, the frame turned),
+    preview 0.3 s (the contract does not depend on N_L; 60 rows keep the hand-made window cheap): u_k to 1e-8,
+    X1, X2 and p to 1e-12 (module docstring). Step mutants 66 (X2u + X2e fed back) and 76 (X2e_k taken from the
+    window's second row) move u off from sample 133, the first after u* left 0, by up to 0.13 and 0.006 m/s^3."""
     plan = plan_walk(TALOS, 2, 0.15, turn=0.2, start=(0.4, -0.3, 0.5))  # c0 and the frame away from the world's
     model = ModelStore(None).require("talos", plan.sampling_period, TALOS.com_height, cls).model
     assert model.E2 is None  # the feet part d_k is zero: the preview's disturbance is the affine part's alone
