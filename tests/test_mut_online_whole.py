@@ -95,3 +95,27 @@ def test_a_batch_block_ends_at_the_first_sample_whose_linearisation_test_fails(c
     assert cut == failing[0]
     # a block of the last accepted sample and the first failing one: cut at the failing one
     assert batch._block(cut - 1, cut + 1, u, x1, x2u) == cut
+
+
+def test_a_batch_block_is_not_cut_where_the_frame_turned_by_exactly_eps_heading():
+    """The paper's test is strict (> eps_heading), as the stepper's: with eps_heading put at exactly the walk's first
+    turn |theta_j - theta*| (a float difference the block computes the same way), the block runs through that
+    step and ends at the first sample that turned further, or at its end."""
+    plan = plan_walk(TALOS, 2, 0.15, turn=0.2, start=(0.4, -0.3, 0.5))
+    model = ModelStore(None).require("talos", plan.sampling_period, TALOS.com_height, "paper_walk_frame").model
+    timeline = build_timeline(plan, TALOS)
+    first = _Batch(model, Online1Options(), timeline, TALOS)
+    assert first.frame is not None
+    heading = np.asarray(first.frame.heading, dtype=float)
+    turn = np.abs(heading - heading[1])
+    step = float(turn[turn > 0].min())  # the first turn of the walk [rad]
+    options = Online1Options(eps=10.0, eps_heading=step)  # the distance never asks for a linearisation
+    batch = _Batch(model, options, timeline, TALOS)
+    n = batch.n
+    u, x1, x2u = np.zeros((n, 2)), np.zeros((n, 6)), np.zeros((n, model.n2))
+    batch.stepper._linearise(*batch._local_state(x1[0], 1))
+    stop = min(n, 801)
+    j = np.arange(2, stop)
+    assert (turn[j] == step).any()  # the boundary is met inside the block
+    beyond = j[turn[j] > step]
+    assert batch._block(1, stop, u, x1, x2u) == (int(beyond[0]) if beyond.size else stop)
