@@ -22,6 +22,13 @@ on top:
   see it: every later worker waits on the lock (60 s, then exits), so the tasks waiting in the
   channel never start. After a worker is lost the lock is tried (``channel_grace``); held all
   that time, the pool is rebuilt as above;
+- the order of a task's reports and its answer: the reports come through the progress queue and
+  this process's reader thread, the answer through pebble's channel (a thread's future), and
+  under load the answer overtook reports the worker had put before it (a stream sent its
+  samples with none of its progress). A task with a listener puts an end marker on the queue
+  after its last report (app.worker.END), and is answered once both its answer and its marker
+  have come, by whichever of the two comes second; a task whose worker was lost or terminated
+  is answered at once (no marker comes), one whose marker does not come after ``end_grace``;
 - cancellation in two steps: the task's token is set in a shared array (its progress callback
   raises, app.worker), then, if it still runs after ``cancel_grace``, its worker is terminated;
 - the health of the pool (``degraded`` while a worker is being replaced) from the workers' own
@@ -121,6 +128,10 @@ class _Task:
     pool: object = None  # the pebble pool it was handed to
     cancelling: bool = False
     retried: bool = False  # handed again once after its pebble pool broke before it started
+    ordered: bool = False  # answered after its end marker (app.worker.END): it has a listener
+    ended: bool = False  # its end marker came (its reports were all relayed)
+    held: tuple | None = None  # its answer, come before its end marker
+    timer: threading.Timer | None = None  # answers ``held`` if the marker does not come
     t0: float = field(default_factory=time.perf_counter)
 
 
@@ -146,6 +157,9 @@ class WorkerPool:
         channel_grace: [s] how long pebble's channel lock may stay held after a worker was lost
             before the pool is taken as wedged by it and rebuilt (a live worker holds it for one
             task's hand-over or one answer's send).
+        end_grace: [s] how long the answer of a task with a listener waits for its end marker (the
+            reports it put before it) once the answer has come; past it the task is answered
+            without (logged): a marker lost with its worker can never hang the answer.
     """
 
     def __init__(
@@ -161,6 +175,7 @@ class WorkerPool:
         prefetch: int | None = None,
         on_part: Callable | None = None,
         channel_grace: float = 2.0,
+        end_grace: float = 2.0,
     ) -> None:
         self.kind = kind
         self.workers = workers
@@ -172,6 +187,7 @@ class WorkerPool:
         self.nice = nice
         self.cancel_grace = cancel_grace
         self.channel_grace = channel_grace
+        self.end_grace = end_grace
         self.prefetch = workers if prefetch is None else prefetch
         self.inflight = 0
         self.lost = 0  # tasks whose worker died
@@ -185,11 +201,13 @@ class WorkerPool:
         self._pending: deque[_Task] = deque()
         self._running: dict[int, _Task] = {}
         self._listeners: dict[int, Callable] = {}
+        self._ordered: dict[int, _Task] = {}  # tasks whose end marker is awaited (by token)
         self._ready: set[int] = set()
         self._closing = False
         self._pebble = None
         self.executor: cf.Executor | None = None  # the thread pool (kind "thread")
         self._reader: threading.Thread | None = None
+        self._reading = False  # the reader thread reads the queue (it answers tasks held for their marker)
 
     # ------------------------------------------------------------------ life
     def start(self) -> None:
@@ -206,6 +224,7 @@ class WorkerPool:
             self.cancelled[i] = 0
         self._channel = worker.Channel(self.progress_queue, self.cancelled, None)
         self._reader = threading.Thread(target=self._read_progress, name="quadgait-progress", daemon=True)
+        self._reading = True
         self._reader.start()
 
     def _new_pebble(self):
@@ -248,6 +267,7 @@ class WorkerPool:
             self.progress_queue.put(None)
             if self._reader is not None:
                 self._reader.join(2.0)
+            self._release_held()
             if hasattr(self.progress_queue, "close"):
                 self.progress_queue.close()
                 self.progress_queue.join_thread()
@@ -255,6 +275,14 @@ class WorkerPool:
             pass
 
     def _read_progress(self) -> None:
+        try:
+            self._read_items()
+        finally:
+            with self._lock:
+                self._reading = False  # no marker is read any more: what is held goes now
+            self._release_held()
+
+    def _read_items(self) -> None:
         while True:
             try:
                 item = self.progress_queue.get()
@@ -262,6 +290,9 @@ class WorkerPool:
                 return
             if item is None:
                 return
+            if item[0] == worker.END:
+                self._ended(item[1])
+                continue
             if item[0] == worker.READY:
                 with self._lock:
                     self._ready.add(item[1])
@@ -358,12 +389,18 @@ class WorkerPool:
         outer: cf.Future = cf.Future()
         outer.token = token
         task = _Task(fn, args, token, timed, outer)
+        # a job's reports (positive tokens) go to the pool's own listeners; other tasks have none
+        task.ordered = on_progress is not None or (
+            token > 0 and (self.on_progress is not None or self.on_part is not None)
+        )
         if on_progress is not None:
             self._listeners[token] = on_progress
-        outer.add_done_callback(lambda _f: self._listeners.pop(token, None))
+        if task.ordered:
+            self._ordered[token] = task
+        outer.add_done_callback(lambda _f: self._forget(task))
         if self.kind != "process":
             # this pool's own channel with the task (the server may hold several thread pools)
-            inner = self.executor.submit(worker.run_task, token, fn, args, self._channel)
+            inner = self.executor.submit(worker.run_task, token, fn, args, self._channel, task.ordered)
             task.inner = inner
             outer.set_running_or_notify_cancel()
             inner.add_done_callback(lambda f: self._finished(task, f))
@@ -386,10 +423,14 @@ class WorkerPool:
                 if not task.outer.running() and not task.outer.set_running_or_notify_cancel():
                     continue  # cancelled while queued
                 try:
-                    task.inner = self._pebble.schedule(worker.run_task, (task.token, task.fn, task.args))
+                    task.inner = self._pebble.schedule(
+                        worker.run_task, (task.token, task.fn, task.args, None, task.ordered)
+                    )
                 except RuntimeError:  # pebble gave up on this pool: a new one, then this task again
                     self._rebuild(self._pebble)
-                    task.inner = self._pebble.schedule(worker.run_task, (task.token, task.fn, task.args))
+                    task.inner = self._pebble.schedule(
+                        worker.run_task, (task.token, task.fn, task.args, None, task.ordered)
+                    )
                 task.pool = self._pebble
                 self._running[task.token] = task
                 handed.append(task)
@@ -400,7 +441,7 @@ class WorkerPool:
         """Queue again, first, tasks whose pebble pool broke before they started."""
         with self._lock:
             for t in reversed(tasks):
-                t.inner, t.pool, t.retried = None, None, True
+                t.inner, t.pool, t.retried, t.ended = None, None, True, False
                 self._running.pop(t.token, None)
                 self._pending.appendleft(t)
 
@@ -471,15 +512,19 @@ class WorkerPool:
             self._hand_again([task])
             self._dispatch()
             return
+        # a worker that was terminated (or a task that never started) put no end marker, nor one that died
+        marked = not inner.cancelled()
         if inner.cancelled():
             result = worker.cancelled_tuple()
         else:
             exc = inner.exception()
+            died = type(exc).__name__ == "ProcessExpired" or isinstance(exc, BrokenProcessPool)
+            marked = not died
             if exc is None:
                 result = inner.result()
             elif task.cancelling:
                 result = worker.cancelled_tuple()
-            elif type(exc).__name__ == "ProcessExpired" or isinstance(exc, BrokenProcessPool):
+            elif died:
                 with self._lock:
                     self.lost += 1
                     self.restarts += 1
@@ -493,12 +538,70 @@ class WorkerPool:
             self._completions.append(time.monotonic())
             if task.timed and result[0] == "ok":
                 self._durations.append(time.perf_counter() - task.t0)
+        if not (task.ordered and marked and self._hold(task, result)):
+            self._deliver(task, result)
+        if self.kind == "process":
+            self._dispatch()
+
+    def _deliver(self, task: _Task, result) -> None:
         # a task cancelled before it started was answered (and counted) then
         if _answer(task.outer, result) and _is_cancelled(result):
             with self._lock:
                 self.stopped += 1
-        if self.kind == "process":
-            self._dispatch()
+
+    # ------------------------------------------------------------------ order of reports and answers
+    def _hold(self, task: _Task, result) -> bool:
+        """Keep ``task``'s answer until its end marker comes (False: it came, answer now)."""
+        with self._lock:
+            if task.ended or not self._reading or task.outer.done():
+                return False
+            task.held = result
+            task.timer = threading.Timer(self.end_grace, self._marker_late, (task,))
+        task.timer.daemon = True
+        task.timer.start()
+        return True
+
+    def _ended(self, token: int) -> None:
+        """The end marker of ``token``: every report it put was relayed; its held answer goes now."""
+        with self._lock:
+            task = self._ordered.get(token)
+            if task is None:  # answered already (cancelled while queued), or no listener
+                return
+            task.ended = True
+            result, task.held = task.held, None
+        if result is not None:
+            if task.timer is not None:
+                task.timer.cancel()
+            self._deliver(task, result)
+
+    def _marker_late(self, task: _Task) -> None:
+        with self._lock:
+            result, task.held = task.held, None
+        if result is not None:
+            log.warning(
+                "task %s: no end marker within %.2f s of its answer; answered, its last reports may follow it",
+                task.token,
+                self.end_grace,
+            )
+            self._deliver(task, result)
+
+    def _release_held(self) -> None:
+        """Answer every held task (the reader stopped: no marker comes)."""
+        with self._lock:
+            held = [(t, t.held) for t in self._ordered.values() if t.held is not None]
+            for t, _ in held:
+                t.held = None
+        for t, result in held:
+            if t.timer is not None:
+                t.timer.cancel()
+            self._deliver(t, result)
+
+    def _forget(self, task: _Task) -> None:
+        """``task`` is answered: its listener and its wait for a marker go."""
+        self._listeners.pop(task.token, None)
+        with self._lock:
+            if self._ordered.get(task.token) is task:
+                del self._ordered[task.token]
 
     async def run(self, *args) -> tuple:
         self.reserve()

@@ -30,6 +30,9 @@ from engine.errors import CancelledError, EngineError, ParameterError
 CANCEL_SLOTS = 256
 READY = "ready"  # first item of the message a worker puts on the progress queue once warm
 PART = "part"  # first item of (PART, seq, JSON bytes): a walk's pattern before its whole body is added
+# first item of (END, token): the task ``token`` put its last report; it follows them on the same queue
+# (FIFO per producer), so the pool answers a task with a listener only once it has seen it (app.pool)
+END = "end"
 
 
 class Channel(NamedTuple):
@@ -113,13 +116,17 @@ def init_worker(
         progress_queue.put((READY, os.getpid(), ""))
 
 
-def run_task(token: int, fn, args: tuple, channel: Channel | None = None):
+def run_task(token: int, fn, args: tuple, channel: Channel | None = None, end: bool = False):
     """``fn(*args)`` as the pool's task ``token``: its progress reports raise CancelledError once
     the token is cancelled (the pool terminates the worker if it does not stop soon enough).
 
     ``channel``: the pool's (a thread pool's); None in a worker process, whose own is used.
+    ``end``: put (END, token) on the progress queue after the task's last report, however it ends:
+    its answer travels another way (pebble's channel, a thread's future) that may overtake the
+    reports, and the pool holds it until this marker has come through the queue after them.
     """
-    _task.token, _task.channel = token, channel if channel is not None else _process_channel
+    ch = channel if channel is not None else _process_channel
+    _task.token, _task.channel = token, ch
     try:
         if is_cancelled(token):  # cancelled while queued
             return cancelled_tuple()
@@ -128,6 +135,11 @@ def run_task(token: int, fn, args: tuple, channel: Channel | None = None):
         return memory_tuple()
     finally:
         _task.token = _task.channel = None
+        if end and ch is not None and ch.progress is not None:
+            try:
+                ch.progress.put((END, token))
+            except Exception:  # the pool answers without it after its end_grace
+                pass
 
 
 def _channel() -> Channel | None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -226,5 +227,46 @@ def test_worker_processes_run_at_the_niceness_asked_and_the_server_keeps_its_own
         pid = p.submit_task(os.getpid).result(GUARD)
         assert os.getpriority(os.PRIO_PROCESS, pid) == min(19, own + 5)
         assert os.getpriority(os.PRIO_PROCESS, 0) == own
+    finally:
+        p.shutdown()
+
+
+def _reports_reach_their_listener_before_the_answer(p: WorkerPool) -> None:
+    """A task puts its reports, then answers; its listener holds the reader thread on the first report
+    until the pool has the answer, so that the answer comes first (what load did): the future is
+    completed only once every report the task put reached the listener."""
+    n = 3
+    answer_in = threading.Event()
+    got: list[tuple] = []
+    at_answer: list[list] = []
+
+    def listener(*report) -> None:  # the pool's reader thread
+        answer_in.wait(GUARD)
+        got.append(report)
+
+    token = p.new_token()
+    fut = p.submit_task(support.report, token, n, token=token, on_progress=listener)
+    fut.add_done_callback(lambda _f: at_answer.append(list(got)))
+    # the answer is in: the future completed (the race) or its answer is held for the reports
+    wait_for(
+        lambda: fut.done() or any(t.held is not None for t in getattr(p, "_ordered", {}).values()),
+        "the task's answer in the pool",
+    )
+    answer_in.set()
+    assert fut.result(GUARD) == ("ok", n)
+    assert at_answer == [[(token, (i + 1) / n, f"report {i + 1}") for i in range(n)]]
+    assert token not in p._listeners and token not in p._ordered
+
+
+@pytest.mark.parametrize("pool", [1], indirect=True)
+def test_a_process_pool_answers_a_task_only_after_its_listener_got_every_report_it_put(pool):
+    _reports_reach_their_listener_before_the_answer(pool)
+
+
+def test_a_thread_pool_answers_a_task_only_after_its_listener_got_every_report_it_put():
+    p = WorkerPool("thread", 1, queue_bound=4)
+    p.start()
+    try:
+        _reports_reach_their_listener_before_the_answer(p)
     finally:
         p.shutdown()

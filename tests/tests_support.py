@@ -41,6 +41,17 @@ def hold(release: str, guard: float = 60.0) -> None:
         time.sleep(0.01)
 
 
+def report(token: int, n: int) -> tuple:
+    """A worker's task that puts ``n`` progress reports of ``token`` on its pool's queue, then answers
+    ("ok", n) at once (the reports may still be on their way when the answer comes)."""
+    from app import worker
+
+    queue = worker._channel().progress
+    for i in range(n):
+        queue.put((token, (i + 1) / n, f"report {i + 1}"))
+    return ("ok", n)
+
+
 def children(pid: int) -> list[int]:
     """Child processes of every thread of ``pid`` (a pool spawns its workers from any thread)."""
     out = []
