@@ -114,7 +114,7 @@ def test_tasks_are_handed_to_pebble_up_to_the_workers_plus_the_prefetch(made):
     futs = [p.submit_task(divmod, i, 3) for i in range(5)]
     peb = pebbles[0]
     assert [t[0] for t in peb.tasks()] == [f.token for f in futs[:3]]  # 2 workers + 1 ahead, in order
-    assert peb.tasks()[0][1:] == (divmod, (0, 3))
+    assert peb.tasks()[0][1:] == (divmod, (0, 3), None, False)  # no listener: no end marker asked
     assert len(p._pending) == 2
     peb.future_of(futs[0].token).set_result(("ok", "first"))
     assert futs[0].result(GUARD) == ("ok", "first")
@@ -417,3 +417,75 @@ def test_reaping_a_broken_pool_leaves_the_tasks_of_its_replacement_alone(made):
     assert started.token not in p._running  # the lost task is forgotten
     assert not fresh.done() and fresh.token in p._running  # the new pool's task is not lost with it
     assert [t[0] for t in pebbles[1].tasks()] == [fresh.token]  # nor handed a second time
+
+
+# ---------------------------------------------------------------- the answer after the reports
+
+
+def test_a_task_with_a_listener_is_answered_once_both_its_answer_and_its_end_marker_came(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=1, end_grace=100 * GUARD)  # never the fallback here
+    seen: list[tuple] = []
+    first = p.submit_task(divmod, 1, 3, on_progress=lambda *r: seen.append(r))
+    second = p.submit_task(divmod, 2, 3, on_progress=lambda *r: seen.append(r))
+    assert [t[3:] for t in pebbles[0].tasks()] == [(None, True), (None, True)]  # its worker puts the marker
+    # the answer first: held until the marker came after the task's reports
+    pebbles[0].future_of(first.token).set_result(("ok", 1))
+    _wait(lambda: p._ordered[first.token].held is not None, "the answer held")
+    assert not first.done() and first.token not in p._running  # the worker is free meanwhile
+    p.progress_queue.put((first.token, 0.5, "late"))
+    p.progress_queue.put((worker.END, first.token))
+    assert first.result(GUARD) == ("ok", 1) and seen == [(first.token, 0.5, "late")]
+    # the marker first: the answer is given as it comes
+    p.progress_queue.put((worker.END, second.token))
+    _wait(lambda: p._ordered[second.token].ended, "the marker seen")
+    pebbles[0].future_of(second.token).set_result(("ok", 2))
+    assert second.done() and second.result() == ("ok", 2)
+    assert not p._ordered and not p._listeners
+    p.progress_queue.put((worker.END, second.token))  # a marker of no task waiting (answered) is dropped
+    p.progress_queue.put((worker.END, -999))
+    assert p.submit_task(divmod, 3, 3).token not in p._ordered  # no listener: not waited for
+
+
+def test_a_jobs_task_waits_for_its_marker_when_the_pool_has_a_listener_for_jobs(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, on_part=lambda *a: None)
+    job = p.submit_task(divmod, 1, 3, token=7)  # a job's token: its seq, positive
+    other = p.submit_task(divmod, 1, 3)
+    assert job.token in p._ordered and other.token not in p._ordered
+    assert pebbles[0].tasks()[0][3:] == (None, True)
+
+
+def test_a_task_with_a_listener_whose_worker_died_or_was_terminated_is_answered_at_once(made):
+    make, pebbles = made
+    p = make(workers=2, prefetch=0, end_grace=100 * GUARD, cancel_grace=0.01)  # a held answer would hang
+    died = p.submit_task(divmod, 1, 3, on_progress=lambda *r: None)
+    stopped = p.submit_task(divmod, 2, 3, on_progress=lambda *r: None)
+    for f in (died, stopped):
+        pebbles[0].future_of(f.token).set_running_or_notify_cancel()
+    pebbles[0].future_of(died.token).set_exception(ProcessExpired(-9))
+    assert isinstance(died.result(GUARD)[1], WorkerLostError)
+    p.cancel(stopped.token)  # it does not stop: its worker is terminated (its future cancelled)
+    assert _is_cancelled(stopped.result(GUARD))
+    assert pebbles[0].future_of(stopped.token).cancelled()
+
+
+def test_an_end_marker_that_never_comes_delays_the_answer_by_the_grace_only_and_is_logged(made, caplog):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, end_grace=0.05)
+    fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: None)
+    with caplog.at_level(logging.WARNING, logger="quadgait.pool"):
+        pebbles[0].future_of(fut.token).set_result(("ok", 1))
+        assert fut.result(GUARD) == ("ok", 1)
+    assert any("no end marker within 0.05 s" in r.getMessage() for r in caplog.records)
+    assert not p._ordered
+
+
+def test_a_held_answer_is_given_when_the_pool_shuts_down(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, end_grace=100 * GUARD)
+    fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: None)
+    pebbles[0].future_of(fut.token).set_result(("ok", 1))
+    _wait(lambda: p._ordered[fut.token].held is not None, "the answer held")
+    p.shutdown()  # the reader stops: no marker can come any more
+    assert fut.result(GUARD) == ("ok", 1)
