@@ -206,6 +206,43 @@ def test_an_offline_stream_relays_every_report_queued_before_its_answer(client, 
     assert kinds[-1] == "done"
 
 
+def test_an_offline_stream_sends_every_report_when_the_pools_reader_lags_behind_the_answer(client, monkeypatch):
+    # the race under load: the pool's reader thread relays the reports, the answer comes another way;
+    # here the reader is held on the first report until the answer is in (the stream sends samples,
+    # or the pool holds the answer for the reports): every report still goes out, before the samples
+    import tests_support as support
+
+    pool = client.app.state.quadgait.pool
+    submit = pool.submit_task
+    sent: list[str] = []
+    send = Stream.send
+
+    async def recording(self, msg: dict) -> None:
+        sent.append(msg["type"])
+        await send(self, msg)
+
+    def answer_in() -> bool:
+        return "samples" in sent or any(t.held is not None for t in getattr(pool, "_ordered", {}).values())
+
+    def lagging(fn, *args, on_progress=None, **kw):
+        def relay(*report) -> None:  # the pool's reader thread
+            support.wait_for(answer_in, "the answer in", 10.0, 0.005)
+            on_progress(*report)
+
+        return submit(fn, *args, on_progress=relay, **kw)
+
+    monkeypatch.setattr(Stream, "send", recording)
+    monkeypatch.setattr(pool, "submit_task", lagging)
+    with client.websocket_connect(URL) as ws:
+        ws.send_json({**BODY, "engine": "offline", "walk": {"steps": 2}, "chunk": 50, "pace": "fast"})
+        msgs = until_end(ws)
+    kinds = [m["type"] for m in msgs]
+    progress = [m["fraction"] for m in msgs if m["type"] == "progress"]
+    assert len(progress) > 1 and progress == sorted(progress), kinds  # one per Gauss-Newton iteration
+    assert kinds.index("samples") > max(i for i, k in enumerate(kinds) if k == "progress")
+    assert kinds[-1] == "done"
+
+
 def test_cross_origin_sockets_are_refused_before_accept(client):
     with pytest.raises(WebSocketDisconnect) as e:
         with client.websocket_connect(URL, headers={"origin": "http://elsewhere.example"}):

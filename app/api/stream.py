@@ -480,9 +480,12 @@ class Stream:
             if not answer.done():
                 pool.cancel(token)  # the client left (or the stream failed): its computation stops
         data = orjson.loads(outcome(answer.result()))
-        # the reports come through the pool's reader thread, the answer through its future: those
-        # relayed before the answer was seen may still be queued, and go out before the first samples
-        await asyncio.sleep(0)
+        # the pool answers the task only once its reader relayed every report the task put (app.pool),
+        # and relay queues each on this loop ahead of the answer: the ones not sent yet are all here,
+        # in progress_q or taken by a getter that completed while a replan was refused, and go out
+        # before the first samples
+        if getter is not None and getter.done() and not getter.cancelled():
+            await report(*getter.result())
         while not progress_q.empty():
             await report(*progress_q.get_nowait())
         n = len(data["t"])
