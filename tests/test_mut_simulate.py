@@ -5,6 +5,7 @@ built it), the model built once per process (engine.simulation.run.sim_model).""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,9 @@ def test_a_standing_run_reports_each_field_by_its_definition(talos):
     q = _standing(talos, n)
     seen = []
     options = SimulationOptions(settle=0.1)
+    before = time.perf_counter()
     res = simulate(talos, q, TS, options, progress=lambda f, what: seen.append((f, what)))
+    elapsed = time.perf_counter() - before
     assert res.verdict == "walked" and res.walked
     assert res.fall_time is None and res.fall_reason is None and res.drift_reason is None
     assert seen == [(0.0, "simulation")]  # every 100 samples from the first: only sample 0 of 41
@@ -40,7 +43,7 @@ def test_a_standing_run_reports_each_field_by_its_definition(talos):
     # settling (0.1 s) and n samples of K = T / dt steps
     k_steps = round(TS / options.timestep)
     assert res.simulated_seconds == pytest.approx((round(0.1 / options.timestep) + n * k_steps) * options.timestep)
-    assert res.wall_seconds > 0.0
+    assert 0.0 < res.wall_seconds <= elapsed  # the computer time of the run, inside the call
     rows = _joint_rows(talos)
     assert res.tracking_error_max == pytest.approx(np.abs(res.q[:, rows] - q[:, rows]).max(), rel=1e-12)
     assert 0.0 < res.tracking_error_max < 0.05
@@ -54,6 +57,10 @@ def test_a_standing_run_reports_each_field_by_its_definition(talos):
     for figure in (res.slip_max, res.yaw_slip_max, res.tilt_max):
         assert 0.0 <= figure < 0.01
     assert abs(res.height_drop_max) < 0.01
+    # the fall monitor's slides are the plan following's: the same sole poses (x, y, yaw), both stances from sample 0
+    placements = res.following.placements
+    assert res.slip_max == pytest.approx(max(p.slip for p in placements), rel=1e-9) and res.slip_max > 0.0
+    assert res.yaw_slip_max == pytest.approx(max(p.yaw_slip for p in placements), rel=1e-9)
     # both soles down at every sample: the one-sole yaw-moment ratio is not measured
     assert res.yaw_moment_ratio_max == 0.0
     assert 0.0 <= res.torque_saturation < 1.0
