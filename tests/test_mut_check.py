@@ -89,9 +89,11 @@ def test_a_walk_s_problem_names_its_family_s_key_and_the_evidence(talos, monkeyp
         "sideways": SimpleNamespace(limited=limited, q=q),
     }
     monkeypatch.setattr(check, "FAMILY_WALKS", {f: check.FAMILY_WALKS[f] for f in results})
-    monkeypatch.setattr(check, "family_walk", lambda params, family: family)
+    handed = []
+    monkeypatch.setattr(check, "family_walk", lambda params, family: handed.append(params) or family)
 
     def family_ik(robot, family):
+        handed.append(robot)
         r = results[family]
         if isinstance(r, Exception):
             raise r
@@ -99,6 +101,8 @@ def test_a_walk_s_problem_names_its_family_s_key_and_the_evidence(talos, monkeyp
 
     monkeypatch.setattr(check, "family_ik", family_ik)
     problems = check.family_problems(talos)
+    # each family's walk planned with the robot's parameters, and walked by the IK of the robot itself
+    assert len(handed) == 2 * len(results) and all(x is y for x, y in zip(handed, [talos.params, talos] * 3))
     assert [(p.key, p.message) for p in problems] == [
         (
             "step_limits.max_backward",
