@@ -177,3 +177,25 @@ def test_a_part_the_pattern_lacks_has_no_channel_and_the_others_keep_their_sampl
     assert set(topics) == every - gone
     assert {c.topic for c in reader.get_summary().channels.values()} == every - gone
     assert topics.count("/com") == len(p["t"])
+
+
+def test_a_support_polygon_s_line_is_drawn_in_metres_on_the_ground():
+    """The loop's thickness is a length in the world (scale_invariant False: Foxglove reads it in metres,
+    not pixels), as the module's table states for /support_polygon."""
+    p = _full_pattern()
+    reader = make_reader(io.BytesIO(pattern_mcap(p)))
+    lines = [
+        line
+        for _, c, m in reader.iter_messages(log_time_order=False)
+        if c.topic == "/support_polygon"
+        for line in json.loads(m.data)["entities"][0]["lines"]
+    ]
+    assert len(lines) == 2 and all(line["scale_invariant"] is False and line["thickness"] > 0.0 for line in lines)
+
+
+def test_a_pattern_without_sample_times_is_refused_as_the_mcap_s():
+    from engine.errors import ExportError
+
+    with pytest.raises(ExportError) as e:
+        pattern_mcap({"com": [[0.0, 0.0, 0.8]]})
+    assert (e.value.format, e.value.part) == ("mcap", "t")
