@@ -193,9 +193,28 @@ def test_a_support_polygon_s_line_is_drawn_in_metres_on_the_ground():
     assert len(lines) == 2 and all(line["scale_invariant"] is False and line["thickness"] > 0.0 for line in lines)
 
 
-def test_a_pattern_without_sample_times_is_refused_as_the_mcap_s():
+@pytest.mark.parametrize(
+    "change, part",
+    [
+        (lambda p: p.pop("t"), "t"),
+        (lambda p: p.pop("com"), "com"),
+        (lambda p: p.update(com=p["com"][:-1]), "com"),
+        (lambda p: p.update(zmp=[[0.0, 0.0, 0.0]] * len(p["t"])), "zmp"),
+        (lambda p: p.update(zmp_multibody=p["zmp_multibody"][1:]), "zmp_multibody"),
+    ],
+)
+def test_a_pattern_missing_or_misshaping_a_part_is_refused_as_the_mcap_s(change, part):
     from engine.errors import ExportError
 
+    p = _full_pattern()
+    change(p)
     with pytest.raises(ExportError) as e:
-        pattern_mcap({"com": [[0.0, 0.0, 0.8]]})
-    assert (e.value.format, e.value.part) == ("mcap", "t")
+        pattern_mcap(p)
+    assert (e.value.format, e.value.part) == ("mcap", part)
+
+
+def test_the_recording_has_no_ros_profile():
+    """Every channel is JSON with a JSON schema: the header names no well-known profile (ros1, ros2), so
+    a reader takes the channels as generic ones."""
+    header = make_reader(io.BytesIO(pattern_mcap(_full_pattern()))).get_header()
+    assert header.profile == "" and header.library == "quadgait"
