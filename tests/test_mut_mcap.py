@@ -37,9 +37,10 @@ def _full_pattern(n=4, m=3):
         "zmp_multibody": rng.normal(size=(n, 2)).tolist(),
         "joints": {"names": ["knee", "ankle"], "q": q.tolist()},
         "simulation": {"walked": False, "cop": rng.normal(size=(m, 2)).tolist()},
-        "footsteps": [
+        "footsteps": [  # the initial stance (both at time 0, on one channel), then a step landing at 2 s
+            {"side": "left", "x": 0.0, "y": 0.1, "yaw": 0.0},
             {"side": "right", "x": 0.0, "y": -0.1, "yaw": 0.0},
-            {"side": "left", "x": 0.2, "y": 0.1, "yaw": 0.3, "lift_off": 0.0025, "touch_down": 0.0125},
+            {"side": "right", "x": 0.2, "y": -0.1, "yaw": 0.3, "lift_off": 1.5, "touch_down": 2.0},
         ],
         "support_polygons": [
             {"t_start": 0.0, "t_end": 0.0075, "vertices": [[0.0, 0.0], [0.1, 0.0], [0.1, 0.1]]},
@@ -88,11 +89,11 @@ def test_an_mcap_of_every_part_reads_back_to_the_same_samples_in_time_order():
         "/zmp/model": n,
         "/zmp/multibody": n,
         "/cop": m_cop,
-        "/footsteps": 2,
+        "/footsteps": 3,
         "/support_polygon": 2,
     }
     summary = reader.get_summary()
-    assert summary.statistics.message_count == len(msgs) == sum((n,) * 6) + m_cop + 4
+    assert summary.statistics.message_count == len(msgs) == sum((n,) * 6) + m_cop + 5
     assert summary.statistics.channel_count == 9 and summary.statistics.schema_count == len(SCHEMAS)
     # the file is written in log-time order across channels; each channel numbers its own messages 0, 1, ...
     stamps = [m.log_time for _, _, m, _ in msgs]
@@ -145,7 +146,7 @@ def test_an_mcap_of_every_part_reads_back_to_the_same_samples_in_time_order():
             f["y"],
         )
         assert math.isclose(2 * math.atan2(b["pose"]["orientation"]["z"], b["pose"]["orientation"]["w"]), f["yaw"])
-    assert [b["index"] for *_, b in by["/footsteps"]] == [0, 1]
+    assert [b["index"] for *_, b in by["/footsteps"]] == [0, 1, 2]
     for (_, _, m, b), sp in zip(by["/support_polygon"], p["support_polygons"]):
         (entity,) = b["entities"]
         assert m.log_time == nanoseconds(sp["t_start"]) == _stamp_ns(entity["timestamp"])
