@@ -72,3 +72,20 @@ def test_each_sole_s_rectangle_centre_is_the_robot_s_mirrored_for_the_right_foot
     lifted = "right" if side == "left" else "left"
     got = yaw_moment_of_wrench(ROBOT, np.array([0.375]), np.array([[0.0, 0.0, FZ]]), zmp, _feet(1, lifted), MU)
     assert got.capacity[0] == CONE and got.ratio[0] == 0.5
+
+
+def test_two_soles_at_one_point_share_the_load_equally_without_a_floating_point_warning():
+    """The share along a segment of length 0 is 0 / 0: taken as a half, silently (the service's logs carry
+    no RuntimeWarning for a standing robot whose two sole points coincide)."""
+    import warnings
+
+    from engine.wholebody.yaw_moment import support_shares
+
+    point = np.array([[0.1, 0.0], [0.1, 0.0]])
+    on = np.array([True, True])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        w = support_shares(
+            np.array([[0.1, 0.0], [0.3, 0.2]]), {"left": point, "right": point}, {"left": on, "right": on}
+        )
+    assert np.array_equal(w["left"], [0.5, 0.5]) and np.array_equal(w["right"], [0.5, 0.5])
