@@ -489,14 +489,19 @@ def test_make_datasets_sends_every_walk_longest_first_with_the_robot_s_context(m
     from test_identification import _StubRobot
 
     dataset = _stub_walks(monkeypatch)
+    built = []
+    monkeypatch.setattr(dataset, "build_ik", lambda *a: built.append(a))
     ex = _Executor(lambda job: dataset.Walk(job.plan, None, None, None, None, None))
     robot = _StubRobot()
+    robot.name = "stubbot"
     progress = []
     out = dataset.make_datasets(
         robot, [(3, 1, 0.0, None), (2, 2, 0.02, None)], "world", lambda f, m: progress.append((f, m)), executor=ex
     )
+    # the solver the walks use built once, before the executor forks its workers
+    assert len(built) == 1 and built[0][0] is robot and built[0][1:] == (dataset.YAW_COMPENSATION,)
     ((ctx, jobs),) = ex.runs
-    assert ctx.robot == dataset.robot_reference(robot) and ctx.frame == "world" and ctx.local is robot
+    assert ctx.robot == dataset.robot_reference(robot) == "stubbot" and ctx.frame == "world" and ctx.local is robot
     assert sorted(j.key for j in jobs) == [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1)]
     lengths = [j.plan.n_samples() for j in jobs]
     assert lengths == sorted(lengths, reverse=True)
@@ -509,6 +514,22 @@ def test_make_datasets_sends_every_walk_longest_first_with_the_robot_s_context(m
     by_key = {j.key: j.plan for j in jobs}
     assert [w.plan for w in out[0]] == [by_key[(0, i)] for i in range(3)]
     assert ex.results.closed and not ex.closed  # a caller's executor stays open
+
+
+def test_a_single_walk_s_progress_ends_at_one_on_an_executor_whose_answers_have_no_close(monkeypatch):
+    from test_identification import _StubRobot
+
+    dataset = _stub_walks(monkeypatch)
+
+    class Plain:
+        def run(self, ctx, jobs):
+            return [(j.key, dataset.Walk(j.plan, None, None, None, None, None)) for j in jobs]  # a list: no close
+
+    progress = []
+    out = dataset.make_datasets(
+        _StubRobot(), [(1, 3, 0.0, None)], progress=lambda f, m: progress.append((f, m)), executor=Plain()
+    )
+    assert progress == [(1.0, "walk 1/1")] and [len(s) for s in out] == [1]
 
 
 def test_make_datasets_closes_what_it_opened_when_the_caller_gives_up(monkeypatch):
