@@ -3,10 +3,16 @@ contract a surviving mutant broke and no test noticed (the triage is /work/ctx/t
 
 from __future__ import annotations
 
+import concurrent.futures as cf
+import io
+import threading
+
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
-from engine.batch.dataset import open_dataset
+import engine.batch.executor as executor_mod
+from engine.batch.dataset import PART_ROWS, PART_SCHEMA, open_dataset, rows_table, write_part
 from engine.batch.spec import parse_spec
 from engine.engines import online2 as online2_mod
 from engine.engines.divergence import ZMP_BOUND
@@ -71,3 +77,37 @@ def test_online2_forgets_what_a_rewind_no_longer_needs_as_it_steps(paper):
         st.step(ref)
     for ps in st._passes:
         assert ps.state_first == k  # the states before the last trim are dropped
+
+
+def test_a_full_part_file_is_written_in_several_row_groups():
+    """A lazy reader of the data set loads a row group, not a whole part: a part of PART_ROWS rows has several."""
+    table = rows_table([{"row": i, "walk": i, "verdict": "ok"} for i in range(PART_ROWS)], PART_SCHEMA)
+    buf = io.BytesIO()
+    write_part(table, buf)
+    meta = pq.ParquetFile(io.BytesIO(buf.getvalue())).metadata
+    assert meta.num_rows == PART_ROWS and meta.num_row_groups > 1
+
+
+def test_a_local_run_closed_early_does_not_compute_the_tasks_still_queued(monkeypatch):
+    """A batch stopped after its first row (the consumer closes the run) cancels what no worker has started: only
+    the task already running is finished. A thread pool of one stands in for the process pool (the same
+    concurrent.futures shutdown), so no process starts."""
+    started = []
+    release = threading.Event()
+
+    class Worker:
+        def run(self, task):
+            started.append(task)
+            if task:
+                release.wait(0.02)  # still running when the run is closed
+            return task
+
+    monkeypatch.setattr(executor_mod, "_WORKER", Worker())
+    ex = executor_mod.LocalExecutor(workers=2)
+    monkeypatch.setattr(ex, "_pool", lambda ctx: cf.ThreadPoolExecutor(1))
+    run = ex.run(None, iter(range(10)))
+    assert next(run) == 0
+    run.close()
+    # 2 x workers tasks were sent; those no thread had picked up are cancelled, never computed (at most the
+    # one running when the run closed, task 1, is finished)
+    assert started in ([0], [0, 1])
