@@ -489,3 +489,150 @@ def test_a_held_answer_is_given_when_the_pool_shuts_down(made):
     _wait(lambda: p._ordered[fut.token].held is not None, "the answer held")
     p.shutdown()  # the reader stops: no marker can come any more
     assert fut.result(GUARD) == ("ok", 1)
+
+
+# ---------------------------------------------------------------- the channel lock a dead worker holds
+
+
+class FakeMutex:
+    """pebble's ChannelMutex: ``acquire(block, timeout)`` fails while a (dead) worker holds it."""
+
+    def __init__(self, held: bool = False, gone: bool = False) -> None:
+        self.held, self.gone = held, gone
+        self.acquired: list[tuple] = []
+        self.released = 0
+
+    def acquire(self, block: bool = True, timeout: float | None = None) -> bool:
+        if self.gone:  # the pool was stopped meanwhile: its semaphores are unlinked
+            raise FileNotFoundError("semaphore gone")
+        self.acquired.append((block, timeout))
+        return not self.held
+
+    def release(self) -> None:
+        self.released += 1
+
+
+def _lock(pebble, mutex) -> None:
+    """Puts ``mutex`` where pebble keeps its channel's lock."""
+    from types import SimpleNamespace
+
+    channel = SimpleNamespace(mutex=mutex)
+    pebble._pool_manager = SimpleNamespace(worker_manager=SimpleNamespace(workers_channel=channel))
+
+
+def test_the_channel_lock_is_found_where_pebble_keeps_it_and_none_where_it_has_none():
+    import multiprocessing as mp
+    from types import SimpleNamespace
+
+    import pebble
+
+    from app.pool import _channel_mutex
+
+    pool = pebble.ProcessPool(max_workers=1, context=mp.get_context("spawn"))  # no worker until a task comes
+    manager = pool._pool_manager.worker_manager
+    manager.create_channels()
+    try:
+        assert _channel_mutex(pool) is manager.workers_channel.mutex
+    finally:
+        manager.close_channels()
+    assert _channel_mutex(object()) is None
+    assert _channel_mutex(SimpleNamespace(_pool_manager=SimpleNamespace())) is None
+    assert _channel_mutex(SimpleNamespace(_pool_manager=SimpleNamespace(worker_manager=SimpleNamespace()))) is None
+    assert _channel_mutex(FakePebble()) is None
+
+
+def test_a_free_channel_lock_is_given_back_and_the_pool_kept(made):
+    make, pebbles = made
+    p = make(workers=1, channel_grace=0.25)
+    mutex = FakeMutex()
+    _lock(pebbles[0], mutex)
+    p._try_channel(pebbles[0])
+    assert mutex.acquired == [(True, 0.25)] and mutex.released == 1
+    assert len(pebbles) == 1 and p._pebble is pebbles[0] and p.restarts == 0
+
+
+def test_a_channel_lock_held_past_the_grace_rebuilds_the_pool_and_says_why(made, caplog):
+    make, pebbles = made
+    p = make(workers=2, channel_grace=0.25)
+    mutex = FakeMutex(held=True)
+    _lock(pebbles[0], mutex)
+    with caplog.at_level(logging.ERROR, logger="quadgait.pool"):
+        p._try_channel(pebbles[0])
+    assert mutex.acquired == [(True, 0.25)] and mutex.released == 0  # never taken: nothing to give back
+    assert len(pebbles) == 2 and p._pebble is pebbles[1] and p.restarts == 2
+    assert "a dead worker holds the worker pool's channel lock: starting a new pool" in [
+        r.getMessage() for r in caplog.records
+    ]
+    _wait(lambda: pebbles[0].stopped, "the wedged pool reaped")
+
+
+def test_a_pool_without_a_channel_lock_or_stopped_meanwhile_is_kept(made):
+    make, pebbles = made
+    p = make(workers=1)
+    p._try_channel(pebbles[0])  # a pebble without the lock (the stand-in has none)
+    gone = FakeMutex(gone=True)
+    _lock(pebbles[0], gone)
+    p._try_channel(pebbles[0])
+    assert len(pebbles) == 1 and p._pebble is pebbles[0] and gone.released == 0
+
+
+def _checks(p) -> list[tuple]:
+    """Replaces ``p``'s channel check by a record of (pool, thread name, daemon) of each check."""
+    import threading
+
+    seen: list[tuple] = []
+
+    def record(pool) -> None:
+        t = threading.current_thread()
+        seen.append((pool, t.name, t.daemon))
+
+    p._try_channel = record
+    return seen
+
+
+def _join_checks() -> None:
+    import threading
+
+    for t in threading.enumerate():
+        if t.name == "quadgait-channel-check":
+            t.join(GUARD)
+
+
+def test_the_channel_is_checked_in_a_daemon_thread_unless_there_is_no_pool_or_it_is_closing(made):
+    make, pebbles = made
+    p = make(workers=1)
+    seen = _checks(p)
+    p._check_channel(None)
+    p._check_channel(pebbles[0])
+    _join_checks()
+    assert seen == [(pebbles[0], "quadgait-channel-check", True)]  # a stuck check never holds up the exit
+    p._closing = True
+    p._check_channel(pebbles[0])
+    _join_checks()
+    assert len(seen) == 1
+
+
+def test_a_ready_worker_found_dead_or_a_worker_lost_checks_the_channel_and_nothing_else_does(made):
+    import subprocess
+
+    make, pebbles = made
+    p = make(workers=2, prefetch=0)
+    seen = _checks(p)
+    p._ready |= {os.getpid()}
+    assert p.ready_workers() == 1
+    crashed = p.submit_task(divmod, 1, 3)
+    pebbles[0].future_of(crashed.token).set_exception(ValueError("bad"))
+    assert crashed.result(GUARD)[0] == "crash"
+    _join_checks()
+    assert seen == []  # every ready worker alive, a task that raised: the channel is not suspect
+    child = subprocess.Popen(["true"])
+    child.wait()
+    p._ready |= {child.pid}
+    assert p.ready_workers() == 1
+    _join_checks()
+    assert [s[0] for s in seen] == [pebbles[0]]
+    lost = p.submit_task(divmod, 2, 3)
+    pebbles[0].future_of(lost.token).set_exception(ProcessExpired(-9))
+    assert isinstance(lost.result(GUARD)[1], WorkerLostError)
+    _join_checks()
+    assert [s[0] for s in seen] == [pebbles[0], pebbles[0]]
