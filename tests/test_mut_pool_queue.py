@@ -433,9 +433,12 @@ def test_a_task_with_a_listener_is_answered_once_both_its_answer_and_its_end_mar
     pebbles[0].future_of(first.token).set_result(("ok", 1))
     _wait(lambda: p._ordered[first.token].held is not None, "the answer held")
     assert not first.done() and first.token not in p._running  # the worker is free meanwhile
+    timer = p._ordered[first.token].timer
+    assert timer.daemon  # a held answer never holds up the server's exit
     p.progress_queue.put((first.token, 0.5, "late"))
     p.progress_queue.put((worker.END, first.token))
     assert first.result(GUARD) == ("ok", 1) and seen == [(first.token, 0.5, "late")]
+    assert timer.finished.is_set()  # its fallback is called off, not left to fire
     # the marker first: the answer is given as it comes
     p.progress_queue.put((worker.END, second.token))
     _wait(lambda: p._ordered[second.token].ended, "the marker seen")
@@ -477,7 +480,9 @@ def test_an_end_marker_that_never_comes_delays_the_answer_by_the_grace_only_and_
     with caplog.at_level(logging.WARNING, logger="quadgait.pool"):
         pebbles[0].future_of(fut.token).set_result(("ok", 1))
         assert fut.result(GUARD) == ("ok", 1)
-    assert any("no end marker within 0.05 s" in r.getMessage() for r in caplog.records)
+    assert f"task {fut.token}: no end marker within 0.05 s of its answer; answered, its last reports may follow it" in [
+        r.getMessage() for r in caplog.records
+    ]
     assert not p._ordered
 
 
@@ -636,3 +641,12 @@ def test_a_ready_worker_found_dead_or_a_worker_lost_checks_the_channel_and_nothi
     assert isinstance(lost.result(GUARD)[1], WorkerLostError)
     _join_checks()
     assert [s[0] for s in seen] == [pebbles[0], pebbles[0]]
+
+
+def test_a_task_with_a_listener_is_answered_at_once_when_no_marker_can_come_any_more(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, end_grace=100 * GUARD)  # a held answer would hang
+    p._reading = False  # the reader thread stopped (its queue closed): it reads no marker
+    fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: None)
+    pebbles[0].future_of(fut.token).set_result(("ok", 1))
+    assert fut.done() and fut.result() == ("ok", 1)
