@@ -650,3 +650,15 @@ def test_a_task_with_a_listener_is_answered_at_once_when_no_marker_can_come_any_
     fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: None)
     pebbles[0].future_of(fut.token).set_result(("ok", 1))
     assert fut.done() and fut.result() == ("ok", 1)
+
+
+def test_a_task_with_a_listener_handed_again_still_waits_for_its_marker(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, end_grace=100 * GUARD)
+    fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: None)
+    pebbles[0].future_of(fut.token).set_exception(BrokenProcessPool("gave up"))  # it never started: again
+    pebbles[0].future_of(fut.token).set_result(("ok", 1))
+    _wait(lambda: p._ordered[fut.token].held is not None, "the answer held")
+    assert not fut.done()
+    p.progress_queue.put((worker.END, fut.token))
+    assert fut.result(GUARD) == ("ok", 1)
