@@ -229,6 +229,23 @@ def test_a_tasks_progress_goes_to_its_own_listener_which_is_dropped_when_it_is_d
     assert seen_pool == [(token, 1.0, "after")]
 
 
+def test_a_thread_pools_task_with_a_listener_puts_its_end_marker_and_is_answered_after_its_reports():
+    p = WorkerPool("thread", 1, queue_bound=3, end_grace=100 * GUARD)  # without the marker: a hang
+    p.start()
+    try:
+        seen = []
+
+        def task():
+            p.progress_queue.put((token, 0.5, "half"))
+            return ("ok", None)
+
+        token = p.new_token()
+        fut = p.submit_task(task, token=token, on_progress=lambda *m: seen.append(m))
+        assert fut.result(GUARD) == ("ok", None) and seen == [(token, 0.5, "half")]
+    finally:
+        p.shutdown()
+
+
 def test_a_failing_progress_callback_is_logged_and_the_reader_goes_on(threads, caplog):
     got = []
 

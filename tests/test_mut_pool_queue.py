@@ -450,13 +450,25 @@ def test_a_task_with_a_listener_is_answered_once_both_its_answer_and_its_end_mar
     assert p.submit_task(divmod, 3, 3).token not in p._ordered  # no listener: not waited for
 
 
-def test_a_jobs_task_waits_for_its_marker_when_the_pool_has_a_listener_for_jobs(made):
+@pytest.mark.parametrize("listens", ["on_part", "on_progress"])
+def test_a_jobs_task_waits_for_its_marker_when_the_pool_has_a_listener_for_jobs(made, listens):
     make, pebbles = made
-    p = make(workers=1, prefetch=0, on_part=lambda *a: None)
-    job = p.submit_task(divmod, 1, 3, token=7)  # a job's token: its seq, positive
+    p = make(workers=1, prefetch=0, end_grace=100 * GUARD, **{listens: lambda *a: None})
+    job = p.submit_task(divmod, 1, 3, token=1)  # a job's token: its seq, positive from 1
     other = p.submit_task(divmod, 1, 3)
     assert job.token in p._ordered and other.token not in p._ordered
     assert pebbles[0].tasks()[0][3:] == (None, True)
+    pebbles[0].future_of(job.token).set_result(("ok", 1))
+    p.progress_queue.put((worker.END, job.token))
+    assert job.result(GUARD) == ("ok", 1)
+    assert job.token not in p._ordered  # answered: no marker awaited any more (a job has no listener of its own)
+
+
+def test_a_jobs_task_of_a_pool_without_listeners_waits_for_no_marker(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0)
+    job = p.submit_task(divmod, 1, 3, token=1)
+    assert job.token not in p._ordered and pebbles[0].tasks()[0][3:] == (None, False)
 
 
 def test_a_task_with_a_listener_whose_worker_died_or_was_terminated_is_answered_at_once(made):
@@ -492,8 +504,10 @@ def test_a_held_answer_is_given_when_the_pool_shuts_down(made):
     fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: None)
     pebbles[0].future_of(fut.token).set_result(("ok", 1))
     _wait(lambda: p._ordered[fut.token].held is not None, "the answer held")
+    timer = p._ordered[fut.token].timer
     p.shutdown()  # the reader stops: no marker can come any more
     assert fut.result(GUARD) == ("ok", 1)
+    assert timer.finished.is_set()  # its fallback called off
 
 
 # ---------------------------------------------------------------- the channel lock a dead worker holds
