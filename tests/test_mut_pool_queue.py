@@ -676,3 +676,27 @@ def test_a_task_with_a_listener_handed_again_still_waits_for_its_marker(made):
     assert not fut.done()
     p.progress_queue.put((worker.END, fut.token))
     assert fut.result(GUARD) == ("ok", 1)
+
+
+def test_shutdown_answers_the_held_tasks_only_after_the_reader_relayed_what_was_queued(made):
+    import threading
+
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, end_grace=100 * GUARD)
+    calls: list[tuple] = []
+    release = p._release_held
+
+    def recorded() -> None:
+        calls.append((threading.current_thread() is p._reader, p._reader.is_alive()))
+        release()
+
+    p._release_held = recorded
+    seen: list[tuple] = []
+    fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: seen.append(r))
+    pebbles[0].future_of(fut.token).set_result(("ok", 1))
+    _wait(lambda: p._ordered[fut.token].held is not None, "the answer held")
+    p.progress_queue.put((fut.token, 0.5, "last"))
+    p.shutdown()
+    assert fut.result(GUARD) == ("ok", 1) and seen == [(fut.token, 0.5, "last")]
+    assert (True, True) in calls  # the reader's own, as it stops
+    assert all(alive is False for own, alive in calls if not own)  # shutdown's, once the reader is done
