@@ -145,6 +145,13 @@ def test_a_thread_pool_is_ok_with_all_its_workers_ready(threads):
     assert threads.status() == "ok"
 
 
+def test_a_thread_pools_workers_are_named_after_it(threads):
+    import threading
+
+    name = threads.submit_task(lambda: ("ok", threading.current_thread().name)).result(GUARD)[1]
+    assert name.startswith("quadgait-worker_")
+
+
 def test_new_tokens_are_negative_and_never_repeat(threads):
     a, b = threads.new_token(), threads.new_token()
     assert a < 0 and b < 0 and a != b

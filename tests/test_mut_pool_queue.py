@@ -660,7 +660,9 @@ def test_a_ready_worker_found_dead_or_a_worker_lost_checks_the_channel_and_nothi
 def test_a_task_with_a_listener_is_answered_at_once_when_no_marker_can_come_any_more(made):
     make, pebbles = made
     p = make(workers=1, prefetch=0, end_grace=100 * GUARD)  # a held answer would hang
-    p._reading = False  # the reader thread stopped (its queue closed): it reads no marker
+    p.progress_queue.put(None)  # the reader thread stops (as at shutdown, or its queue broke): no marker is read
+    p._reader.join(GUARD)
+    assert not p._reader.is_alive()
     fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: None)
     pebbles[0].future_of(fut.token).set_result(("ok", 1))
     assert fut.done() and fut.result() == ("ok", 1)
@@ -700,3 +702,9 @@ def test_shutdown_answers_the_held_tasks_only_after_the_reader_relayed_what_was_
     assert fut.result(GUARD) == ("ok", 1) and seen == [(fut.token, 0.5, "last")]
     assert (True, True) in calls  # the reader's own, as it stops
     assert all(alive is False for own, alive in calls if not own)  # shutdown's, once the reader is done
+
+
+def test_the_progress_reader_is_a_named_daemon_thread(made):
+    make, pebbles = made
+    p = make(workers=1)
+    assert p._reader.name == "quadgait-progress" and p._reader.daemon  # never holds up the server's exit
