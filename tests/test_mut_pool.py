@@ -502,3 +502,22 @@ def test_the_retry_after_uses_the_last_50_walks_and_the_drain_rate_the_last_comp
     p._completions.extend([float(i) for i in range(10)])  # 1 completion/s, then
     p._completions.extend([10.0 + 0.1 * i for i in range(pool_module.DRAIN_WINDOW)])  # 10/s: the window
     assert p.drain_rate() == pytest.approx(10.0)
+
+
+def test_run_task_puts_its_end_marker_only_when_asked_and_leaves_no_channel_behind(monkeypatch):
+    import queue
+
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    ch = worker.Channel(q, None, None)  # no cancel slots: nothing reads as cancelled
+    assert worker.run_task(5, divmod, (7, 3), ch) == (2, 1)  # no marker unless asked
+    assert worker.run_task(6, divmod, (7, 3), ch, False) == (2, 1)
+    assert q.empty()
+    assert worker.run_task(7, divmod, (7, 3), ch, True) == (2, 1)
+    assert q.get_nowait() == (worker.END, 7) and q.empty()
+    assert worker._channel() is None and not worker.is_cancelled(7)  # the thread holds no task's channel after
+    monkeypatch.setattr(worker, "_process_channel", ch)  # a worker process: its own channel when none is given
+    seen = []
+    worker.run_task(8, lambda: seen.append(worker._channel()), (), None, True)
+    assert seen == [ch] and q.get_nowait() == (worker.END, 8)
+    monkeypatch.setattr(worker, "_process_channel", None)  # no channel at all: no marker, no error
+    assert worker.run_task(9, divmod, (7, 3), None, True) == (2, 1)
