@@ -708,3 +708,11 @@ def test_the_progress_reader_is_a_named_daemon_thread(made):
     make, pebbles = made
     p = make(workers=1)
     assert p._reader.name == "quadgait-progress" and p._reader.daemon  # never holds up the server's exit
+
+
+def test_the_workers_are_spawned_never_forked(made):
+    """The service's process runs threads (uvicorn's, the progress reader, pebble's own): a forked worker would
+    inherit the locks they hold at the fork (a logging handler's, the allocator's) and could hang on its first use.
+    pebble is handed the pool's context (app.pool._new_pebble), and its queue and cancel slots are made from it."""
+    make, _ = made
+    assert make()._ctx.get_start_method() == "spawn"
