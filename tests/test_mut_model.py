@@ -177,3 +177,36 @@ def test_a_model_mujoco_cannot_compile_names_the_robot(tmp_path, talos):
     with pytest.raises(RobotError) as e:
         sim_model.build_model(robot, servo=DEFAULT)
     assert e.value.field == "urdf" and e.value.message.startswith("talos: MuJoCo cannot compile the model: ")
+
+
+def test_a_joint_mujoco_makes_more_than_1_dof_is_refused_naming_it(tmp_path, talos, monkeypatch):
+    """Every TALOS joint a revolute child of the base (the soles' links among them), so the model
+    compiles; MuJoCo's URDF reader makes hinges and slides only (a floating joint does not compile
+    under the root's free joint), so the compiled model is given one ball joint by hand: a MuJoCo
+    that read spherical joints would make one."""
+    import mujoco
+
+    inertial = (
+        '<inertial><mass value="1"/><inertia ixx="1e-3" ixy="0" ixz="0" iyy="1e-3" iyz="0" izz="1e-3"/></inertial>'
+    )
+    parts = ['<robot name="t">', f'<link name="base">{inertial}</link>']
+    for i, name in enumerate(talos.joint_names):
+        parts.append(f'<link name="c{i}">{inertial}</link>')
+        parts.append(
+            f'<joint name="{name}" type="revolute"><parent link="base"/><child link="c{i}"/>'
+            '<limit effort="1" velocity="1" lower="-1" upper="1"/></joint>'
+        )
+    robot = _tiny(tmp_path, talos, "\n".join(parts + ["</robot>"]))
+    ball = talos.joint_names[3]
+    compile_ = mujoco.MjSpec.compile
+
+    def compile_with_a_ball(spec, *args, **kwargs):
+        model = compile_(spec, *args, **kwargs)
+        model.jnt_type[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, ball)] = mujoco.mjtJoint.mjJNT_BALL
+        return model
+
+    monkeypatch.setattr(mujoco.MjSpec, "compile", compile_with_a_ball)
+    with pytest.raises(RobotError) as e:
+        sim_model.build_model(robot, servo=DEFAULT)
+    assert e.value.field == "urdf"
+    assert e.value.message == f"talos: joint {ball!r} is not 1-DOF in MuJoCo"

@@ -137,9 +137,7 @@ def test_the_footstep_index_is_the_last_footstep_from_its_touch_down_on():
     the stand count all the footsteps; the index never goes back."""
     params = SimpleNamespace(com_height=0.8, foot_spacing=0.2, step_height=0.05)
     stand, ss, ds, steps, t_s = 0.5, 0.5, 0.25, 2, 0.0625  # binary fractions: the sums are exact
-    w = synthetic_walk(
-        params, steps=steps, sampling_period=t_s, single_support=ss, double_support=ds, stand=stand
-    )
+    w = synthetic_walk(params, steps=steps, sampling_period=t_s, single_support=ss, double_support=ds, stand=stand)
     done = stand + steps * (ss + ds)
     assert done in w.t
     assert np.all(np.diff(w.footstep_index) >= 0)
