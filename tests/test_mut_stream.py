@@ -109,3 +109,17 @@ def test_past_the_longest_stream_an_error_still_goes_out_and_anything_else_ends_
         assert on_time.ws.sent == [{"type": "samples", "k0": 0}] and on_time.ws.closed_with is None
 
     asyncio.run(run())
+
+
+def test_a_stream_at_exactly_its_longest_has_not_run_longer_and_still_sends(monkeypatch):
+    # the 408 says the stream "ran longer than" stream_max_seconds: at the deadline itself it has not
+    import app.api.stream as stream
+
+    monkeypatch.setattr(stream, "time", SimpleNamespace(monotonic=lambda: 100.0))  # the stream's clock only
+
+    async def run() -> None:
+        at = _live(100.0)
+        await Stream.send(at, {"type": "samples", "k0": 0})
+        assert at.ws.sent == [{"type": "samples", "k0": 0}] and at.ws.closed_with is None and not at.closed
+
+    asyncio.run(run())
