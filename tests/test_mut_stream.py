@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from app.api.stream import _CLOSED, Stream, _Ended
+from app.api.stream import _CLOSED, ERROR_WAIT, Stream, _Closed, _Ended
 from app.errors import BodyError
 
 
@@ -123,3 +123,46 @@ def test_a_stream_at_exactly_its_longest_has_not_run_longer_and_still_sends(monk
         assert at.ws.sent == [{"type": "samples", "k0": 0}] and at.ws.closed_with is None and not at.closed
 
     asyncio.run(run())
+
+
+def test_a_slow_reader_s_error_waits_error_wait_send_timeouts_for_the_client():
+    # ERROR_WAIT: the error (queued behind the frame the client did not read) is given that many send timeouts
+    class Stalled(_Client):
+        async def send_text(self, text: str) -> None:
+            await asyncio.sleep(3600)  # the reader never reads
+
+    async def run() -> list:
+        s = _live(time.monotonic() + 60.0)
+        s.ws, s.settings.stream_send_timeout_seconds = Stalled(), 0.01
+        ends: list = []
+
+        async def end(status, detail, kind, wait=None):
+            ends.append((status, kind, wait))
+            raise _Ended()
+
+        s.end = end
+        with pytest.raises(_Ended):
+            await Stream.send(s, {"type": "samples", "k0": 0})
+        return ends
+
+    assert asyncio.run(run()) == [(408, "slow_reader", ERROR_WAIT * 0.01)]
+
+
+def test_a_send_to_a_client_that_left_marks_the_stream_closed_and_nothing_more_is_sent():
+    from starlette.websockets import WebSocketDisconnect
+
+    class Gone(_Client):
+        async def send_text(self, text: str) -> None:
+            self.sent.append(text)
+            raise WebSocketDisconnect(1001)
+
+    async def run() -> Stream:
+        s = _live(time.monotonic() + 60.0)
+        s.ws = Gone()
+        for _ in range(2):  # the second send does not reach the socket
+            with pytest.raises(_Closed):
+                await Stream.send(s, {"type": "samples", "k0": 0})
+        return s
+
+    s = asyncio.run(run())
+    assert len(s.ws.sent) == 1 and s.closed
