@@ -166,3 +166,25 @@ def test_a_send_to_a_client_that_left_marks_the_stream_closed_and_nothing_more_i
 
     s = asyncio.run(run())
     assert len(s.ws.sent) == 1 and s.closed
+
+
+def test_a_client_gone_before_its_first_message_is_sent_nothing_and_not_closed_again():
+    from app.settings import Settings
+
+    class Left(_Client):
+        scope: dict = {}
+
+        async def receive(self) -> dict:
+            return {"type": "websocket.disconnect", "code": 1001}
+
+        async def close(self, code: int = 1000, reason: str = "") -> None:
+            self.closed_with = (code, reason)
+
+    async def run() -> Left:
+        ws = Left()
+        await Stream(ws, SimpleNamespace(settings=Settings())).run()
+        return ws
+
+    ws = asyncio.run(run())
+    # the disconnect is the end: no refusal of an empty "first message" goes out to nobody
+    assert ws.sent == [] and ws.closed_with is None
