@@ -107,6 +107,21 @@ def test_a_stream_past_its_longest_is_ended_with_a_408():
     assert closing["type"] == "websocket.close" and closing["code"] == 1008
 
 
+def test_a_walk_of_exactly_the_longest_stream_at_its_pace_is_not_refused(client):
+    # the refusal says the walk "streams longer than" stream_max_seconds: at exactly the limit it streams
+    from app.schemas import StreamRequest
+    from app.service import prepare
+
+    st = client.app.state.quadgait
+    prep = asyncio.run(prepare(StreamRequest.model_validate(BODY), st.catalog, st.settings, st.models))
+    limit = prep.plan.duration() / 0.5  # exact: a halving of the divisor is a doubling
+    settings = Settings(pool="thread", workers=1, stream_max_seconds=limit, stream_min_pace=0.5)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        with c.websocket_connect(URL) as ws:
+            ws.send_json({**BODY, "pace": 0.5})
+            assert ws.receive_json()["type"] == "started"
+
+
 @pytest.mark.parametrize("chunk, ok", [(500, True), (501, False)])
 def test_the_chunk_bound_is_the_setting(client, chunk, ok):
     with client.websocket_connect(URL) as ws:
