@@ -500,6 +500,25 @@ def test_a_stream_reports_a_failed_identification(env):
         assert c.get(f"{API}/health").status_code == 200
 
 
+@needs_quadratic_engine
+def test_a_stream_whose_identification_left_no_model_gets_the_409_without_the_first_use_way_out(env):
+    # identify_first said done, yet the store has no model for the walk (promoted elsewhere, another key): the
+    # stream answers the missing model, and does not offer the first-use identification it has just run
+    from app.api.stream import Stream
+
+    async def done(self, name, prep) -> bool:
+        return True
+
+    env["monkeypatch"].setattr(Stream, "identify_first", done)
+    with client_for(env, workers=1) as c:
+        with c.websocket_connect(f"{API}/walks/stream") as ws:
+            ws.send_json({"engine": QUADRATIC_ENGINES[0], "walk": {"steps": 2}})
+            m = ws.receive_json()
+    assert m["type"] == "error" and m["status"] == 409
+    assert "admin token" in m["detail"] and "this same body" not in m["detail"]
+    assert env["fake"].calls == []
+
+
 # ----------------------------------------------------------------------------- protection
 
 
