@@ -145,6 +145,13 @@ def test_a_thread_pool_is_ok_with_all_its_workers_ready(threads):
     assert threads.status() == "ok"
 
 
+def test_a_thread_pools_workers_are_named_after_it(threads):
+    import threading
+
+    name = threads.submit_task(lambda: ("ok", threading.current_thread().name)).result(GUARD)[1]
+    assert name.startswith("quadgait-worker_")
+
+
 def test_new_tokens_are_negative_and_never_repeat(threads):
     a, b = threads.new_token(), threads.new_token()
     assert a < 0 and b < 0 and a != b
@@ -227,6 +234,23 @@ def test_a_tasks_progress_goes_to_its_own_listener_which_is_dropped_when_it_is_d
     threads.progress_queue.put((token, 1.0, "after"))  # no listener now: the pool's
     _wait(lambda: seen_pool, "the pool's listener")
     assert seen_pool == [(token, 1.0, "after")]
+
+
+def test_a_thread_pools_task_with_a_listener_puts_its_end_marker_and_is_answered_after_its_reports():
+    p = WorkerPool("thread", 1, queue_bound=3, end_grace=100 * GUARD)  # without the marker: a hang
+    p.start()
+    try:
+        seen = []
+
+        def task():
+            p.progress_queue.put((token, 0.5, "half"))
+            return ("ok", None)
+
+        token = p.new_token()
+        fut = p.submit_task(task, token=token, on_progress=lambda *m: seen.append(m))
+        assert fut.result(GUARD) == ("ok", None) and seen == [(token, 0.5, "half")]
+    finally:
+        p.shutdown()
 
 
 def test_a_failing_progress_callback_is_logged_and_the_reader_goes_on(threads, caplog):
@@ -478,3 +502,22 @@ def test_the_retry_after_uses_the_last_50_walks_and_the_drain_rate_the_last_comp
     p._completions.extend([float(i) for i in range(10)])  # 1 completion/s, then
     p._completions.extend([10.0 + 0.1 * i for i in range(pool_module.DRAIN_WINDOW)])  # 10/s: the window
     assert p.drain_rate() == pytest.approx(10.0)
+
+
+def test_run_task_puts_its_end_marker_only_when_asked_and_leaves_no_channel_behind(monkeypatch):
+    import queue
+
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    ch = worker.Channel(q, None, None)  # no cancel slots: nothing reads as cancelled
+    assert worker.run_task(5, divmod, (7, 3), ch) == (2, 1)  # no marker unless asked
+    assert worker.run_task(6, divmod, (7, 3), ch, False) == (2, 1)
+    assert q.empty()
+    assert worker.run_task(7, divmod, (7, 3), ch, True) == (2, 1)
+    assert q.get_nowait() == (worker.END, 7) and q.empty()
+    assert worker._channel() is None and not worker.is_cancelled(7)  # the thread holds no task's channel after
+    monkeypatch.setattr(worker, "_process_channel", ch)  # a worker process: its own channel when none is given
+    seen = []
+    worker.run_task(8, lambda: seen.append(worker._channel()), (), None, True)
+    assert seen == [ch] and q.get_nowait() == (worker.END, 8)
+    monkeypatch.setattr(worker, "_process_channel", None)  # no channel at all: no marker, no error
+    assert worker.run_task(9, divmod, (7, 3), None, True) == (2, 1)

@@ -433,9 +433,12 @@ def test_a_task_with_a_listener_is_answered_once_both_its_answer_and_its_end_mar
     pebbles[0].future_of(first.token).set_result(("ok", 1))
     _wait(lambda: p._ordered[first.token].held is not None, "the answer held")
     assert not first.done() and first.token not in p._running  # the worker is free meanwhile
+    timer = p._ordered[first.token].timer
+    assert timer.daemon  # a held answer never holds up the server's exit
     p.progress_queue.put((first.token, 0.5, "late"))
     p.progress_queue.put((worker.END, first.token))
     assert first.result(GUARD) == ("ok", 1) and seen == [(first.token, 0.5, "late")]
+    assert timer.finished.is_set()  # its fallback is called off, not left to fire
     # the marker first: the answer is given as it comes
     p.progress_queue.put((worker.END, second.token))
     _wait(lambda: p._ordered[second.token].ended, "the marker seen")
@@ -447,13 +450,25 @@ def test_a_task_with_a_listener_is_answered_once_both_its_answer_and_its_end_mar
     assert p.submit_task(divmod, 3, 3).token not in p._ordered  # no listener: not waited for
 
 
-def test_a_jobs_task_waits_for_its_marker_when_the_pool_has_a_listener_for_jobs(made):
+@pytest.mark.parametrize("listens", ["on_part", "on_progress"])
+def test_a_jobs_task_waits_for_its_marker_when_the_pool_has_a_listener_for_jobs(made, listens):
     make, pebbles = made
-    p = make(workers=1, prefetch=0, on_part=lambda *a: None)
-    job = p.submit_task(divmod, 1, 3, token=7)  # a job's token: its seq, positive
+    p = make(workers=1, prefetch=0, end_grace=100 * GUARD, **{listens: lambda *a: None})
+    job = p.submit_task(divmod, 1, 3, token=1)  # a job's token: its seq, positive from 1
     other = p.submit_task(divmod, 1, 3)
     assert job.token in p._ordered and other.token not in p._ordered
     assert pebbles[0].tasks()[0][3:] == (None, True)
+    pebbles[0].future_of(job.token).set_result(("ok", 1))
+    p.progress_queue.put((worker.END, job.token))
+    assert job.result(GUARD) == ("ok", 1)
+    assert job.token not in p._ordered  # answered: no marker awaited any more (a job has no listener of its own)
+
+
+def test_a_jobs_task_of_a_pool_without_listeners_waits_for_no_marker(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0)
+    job = p.submit_task(divmod, 1, 3, token=1)
+    assert job.token not in p._ordered and pebbles[0].tasks()[0][3:] == (None, False)
 
 
 def test_a_task_with_a_listener_whose_worker_died_or_was_terminated_is_answered_at_once(made):
@@ -477,7 +492,9 @@ def test_an_end_marker_that_never_comes_delays_the_answer_by_the_grace_only_and_
     with caplog.at_level(logging.WARNING, logger="quadgait.pool"):
         pebbles[0].future_of(fut.token).set_result(("ok", 1))
         assert fut.result(GUARD) == ("ok", 1)
-    assert any("no end marker within 0.05 s" in r.getMessage() for r in caplog.records)
+    assert f"task {fut.token}: no end marker within 0.05 s of its answer; answered, its last reports may follow it" in [
+        r.getMessage() for r in caplog.records
+    ]
     assert not p._ordered
 
 
@@ -487,5 +504,215 @@ def test_a_held_answer_is_given_when_the_pool_shuts_down(made):
     fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: None)
     pebbles[0].future_of(fut.token).set_result(("ok", 1))
     _wait(lambda: p._ordered[fut.token].held is not None, "the answer held")
+    timer = p._ordered[fut.token].timer
     p.shutdown()  # the reader stops: no marker can come any more
     assert fut.result(GUARD) == ("ok", 1)
+    assert timer.finished.is_set()  # its fallback called off
+
+
+# ---------------------------------------------------------------- the channel lock a dead worker holds
+
+
+class FakeMutex:
+    """pebble's ChannelMutex: ``acquire(block, timeout)`` fails while a (dead) worker holds it."""
+
+    def __init__(self, held: bool = False, gone: bool = False) -> None:
+        self.held, self.gone = held, gone
+        self.acquired: list[tuple] = []
+        self.released = 0
+
+    def acquire(self, block: bool = True, timeout: float | None = None) -> bool:
+        if self.gone:  # the pool was stopped meanwhile: its semaphores are unlinked
+            raise FileNotFoundError("semaphore gone")
+        self.acquired.append((block, timeout))
+        return not self.held
+
+    def release(self) -> None:
+        self.released += 1
+
+
+def _lock(pebble, mutex) -> None:
+    """Puts ``mutex`` where pebble keeps its channel's lock."""
+    from types import SimpleNamespace
+
+    channel = SimpleNamespace(mutex=mutex)
+    pebble._pool_manager = SimpleNamespace(worker_manager=SimpleNamespace(workers_channel=channel))
+
+
+def test_the_channel_lock_is_found_where_pebble_keeps_it_and_none_where_it_has_none():
+    import multiprocessing as mp
+    from types import SimpleNamespace
+
+    import pebble
+
+    from app.pool import _channel_mutex
+
+    pool = pebble.ProcessPool(max_workers=1, context=mp.get_context("spawn"))  # no worker until a task comes
+    manager = pool._pool_manager.worker_manager
+    manager.create_channels()
+    try:
+        assert _channel_mutex(pool) is manager.workers_channel.mutex
+    finally:
+        manager.close_channels()
+    assert _channel_mutex(object()) is None
+    assert _channel_mutex(SimpleNamespace(_pool_manager=SimpleNamespace())) is None
+    assert _channel_mutex(SimpleNamespace(_pool_manager=SimpleNamespace(worker_manager=SimpleNamespace()))) is None
+    assert _channel_mutex(FakePebble()) is None
+
+
+def test_a_free_channel_lock_is_given_back_and_the_pool_kept(made):
+    make, pebbles = made
+    p = make(workers=1, channel_grace=0.25)
+    mutex = FakeMutex()
+    _lock(pebbles[0], mutex)
+    p._try_channel(pebbles[0])
+    assert mutex.acquired == [(True, 0.25)] and mutex.released == 1
+    assert len(pebbles) == 1 and p._pebble is pebbles[0] and p.restarts == 0
+
+
+def test_a_channel_lock_held_past_the_grace_rebuilds_the_pool_and_says_why(made, caplog):
+    make, pebbles = made
+    p = make(workers=2, channel_grace=0.25)
+    mutex = FakeMutex(held=True)
+    _lock(pebbles[0], mutex)
+    with caplog.at_level(logging.ERROR, logger="quadgait.pool"):
+        p._try_channel(pebbles[0])
+    assert mutex.acquired == [(True, 0.25)] and mutex.released == 0  # never taken: nothing to give back
+    assert len(pebbles) == 2 and p._pebble is pebbles[1] and p.restarts == 2
+    assert "a dead worker holds the worker pool's channel lock: starting a new pool" in [
+        r.getMessage() for r in caplog.records
+    ]
+    _wait(lambda: pebbles[0].stopped, "the wedged pool reaped")
+
+
+def test_a_pool_without_a_channel_lock_or_stopped_meanwhile_is_kept(made):
+    make, pebbles = made
+    p = make(workers=1)
+    p._try_channel(pebbles[0])  # a pebble without the lock (the stand-in has none)
+    gone = FakeMutex(gone=True)
+    _lock(pebbles[0], gone)
+    p._try_channel(pebbles[0])
+    assert len(pebbles) == 1 and p._pebble is pebbles[0] and gone.released == 0
+
+
+def _checks(p) -> list[tuple]:
+    """Replaces ``p``'s channel check by a record of (pool, thread name, daemon) of each check."""
+    import threading
+
+    seen: list[tuple] = []
+
+    def record(pool) -> None:
+        t = threading.current_thread()
+        seen.append((pool, t.name, t.daemon))
+
+    p._try_channel = record
+    return seen
+
+
+def _join_checks() -> None:
+    import threading
+
+    for t in threading.enumerate():
+        if t.name == "quadgait-channel-check":
+            t.join(GUARD)
+
+
+def test_the_channel_is_checked_in_a_daemon_thread_unless_there_is_no_pool_or_it_is_closing(made):
+    make, pebbles = made
+    p = make(workers=1)
+    seen = _checks(p)
+    p._check_channel(None)
+    p._check_channel(pebbles[0])
+    _join_checks()
+    assert seen == [(pebbles[0], "quadgait-channel-check", True)]  # a stuck check never holds up the exit
+    p._closing = True
+    p._check_channel(pebbles[0])
+    _join_checks()
+    assert len(seen) == 1
+
+
+def test_a_ready_worker_found_dead_or_a_worker_lost_checks_the_channel_and_nothing_else_does(made):
+    import subprocess
+
+    make, pebbles = made
+    p = make(workers=2, prefetch=0)
+    seen = _checks(p)
+    p._ready |= {os.getpid()}
+    assert p.ready_workers() == 1
+    crashed = p.submit_task(divmod, 1, 3)
+    pebbles[0].future_of(crashed.token).set_exception(ValueError("bad"))
+    assert crashed.result(GUARD)[0] == "crash"
+    _join_checks()
+    assert seen == []  # every ready worker alive, a task that raised: the channel is not suspect
+    child = subprocess.Popen(["true"])
+    child.wait()
+    p._ready |= {child.pid}
+    assert p.ready_workers() == 1
+    _join_checks()
+    assert [s[0] for s in seen] == [pebbles[0]]
+    lost = p.submit_task(divmod, 2, 3)
+    pebbles[0].future_of(lost.token).set_exception(ProcessExpired(-9))
+    assert isinstance(lost.result(GUARD)[1], WorkerLostError)
+    _join_checks()
+    assert [s[0] for s in seen] == [pebbles[0], pebbles[0]]
+
+
+def test_a_task_with_a_listener_is_answered_at_once_when_no_marker_can_come_any_more(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, end_grace=100 * GUARD)  # a held answer would hang
+    p.progress_queue.put(None)  # the reader thread stops (as at shutdown, or its queue broke): no marker is read
+    p._reader.join(GUARD)
+    assert not p._reader.is_alive()
+    fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: None)
+    pebbles[0].future_of(fut.token).set_result(("ok", 1))
+    assert fut.done() and fut.result() == ("ok", 1)
+
+
+def test_a_task_with_a_listener_handed_again_still_waits_for_its_marker(made):
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, end_grace=100 * GUARD)
+    fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: None)
+    pebbles[0].future_of(fut.token).set_exception(BrokenProcessPool("gave up"))  # it never started: again
+    pebbles[0].future_of(fut.token).set_result(("ok", 1))
+    _wait(lambda: p._ordered[fut.token].held is not None, "the answer held")
+    assert not fut.done()
+    p.progress_queue.put((worker.END, fut.token))
+    assert fut.result(GUARD) == ("ok", 1)
+
+
+def test_shutdown_answers_the_held_tasks_only_after_the_reader_relayed_what_was_queued(made):
+    import threading
+
+    make, pebbles = made
+    p = make(workers=1, prefetch=0, end_grace=100 * GUARD)
+    calls: list[tuple] = []
+    release = p._release_held
+
+    def recorded() -> None:
+        calls.append((threading.current_thread() is p._reader, p._reader.is_alive()))
+        release()
+
+    p._release_held = recorded
+    seen: list[tuple] = []
+    fut = p.submit_task(divmod, 1, 3, on_progress=lambda *r: seen.append(r))
+    pebbles[0].future_of(fut.token).set_result(("ok", 1))
+    _wait(lambda: p._ordered[fut.token].held is not None, "the answer held")
+    p.progress_queue.put((fut.token, 0.5, "last"))
+    p.shutdown()
+    assert fut.result(GUARD) == ("ok", 1) and seen == [(fut.token, 0.5, "last")]
+    assert (True, True) in calls  # the reader's own, as it stops
+    assert all(alive is False for own, alive in calls if not own)  # shutdown's, once the reader is done
+
+
+def test_the_progress_reader_is_a_named_daemon_thread(made):
+    make, pebbles = made
+    p = make(workers=1)
+    assert p._reader.name == "quadgait-progress" and p._reader.daemon  # never holds up the server's exit
+
+
+def test_the_workers_are_spawned_never_forked(made):
+    """The service's process runs threads (uvicorn's, the progress reader, pebble's own): a forked worker would
+    inherit the locks they hold at the fork (a logging handler's, the allocator's) and could hang on its first use.
+    pebble is handed the pool's context (app.pool._new_pebble), and its queue and cancel slots are made from it."""
+    make, _ = made
+    assert make()._ctx.get_start_method() == "spawn"
