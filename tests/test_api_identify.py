@@ -485,6 +485,38 @@ def test_a_stream_identifies_first_with_progress_then_streams(env):
         assert np.abs(zmp - np.array(direct["zmp"])).max() < 1e-9
 
 
+class TwoClassIdentify(FakeIdentify):
+    """FakeIdentify that also writes a ``paper`` class model (no walk frame, no feet input), with a worse held-out
+    ratio than its ``feet_input`` one: the robot's best class is not ``paper``."""
+
+    def __call__(self, robot, n_plans=40, seed=0, store=None, progress=None, **kw):
+        out = super().__call__(robot, n_plans, seed, store, progress, **kw)
+        report = fake_report(robot.name, robot.params.com_height, n_plans, seed, ratio=0.9)
+        m = small_model(robot.params.com_height, report)
+        paper = QuadraticSystem(m.com_height, m.sampling_period, m.A2, m.B2, m.C2, frame=None, provenance=report)
+        store.write(paper, report, robot.name)
+        return out
+
+
+@needs_quadratic_engine
+def test_a_stream_that_identifies_first_walks_the_model_class_it_asked_for(env):
+    """After the first-use identification the stream takes the active model OF THE REQUEST'S model_class, as
+    POST /walks does, not the robot's best-fitting class."""
+    fake = TwoClassIdentify()
+    env["monkeypatch"].setattr(env["run"], "identify", fake)
+    walk = {"engine": "online1", "walk": {"steps": 2}, "model_class": "paper"}
+    with client_for(env, identify_plans=4) as c:
+        with c.websocket_connect(f"{API}/walks/stream") as ws:
+            ws.send_json(walk)
+            msgs = [ws.receive_json()]
+            while msgs[-1]["type"] not in ("done", "error"):
+                msgs.append(ws.receive_json())
+        (started,) = [m for m in msgs if m["type"] == "started"]
+        assert msgs[-1]["type"] == "done" and started["model_class"] == "paper"
+        best = c.post(f"{API}/walks", json={k: v for k, v in walk.items() if k != "model_class"}).json()
+        assert best["model"]["model_class"] == "feet_input"  # the class the request did not ask for is the best
+
+
 @needs_quadratic_engine
 def test_a_stream_reports_a_failed_identification(env):
     fake = FakeIdentify(fail=RuntimeError("boom"))
