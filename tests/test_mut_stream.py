@@ -10,7 +10,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from app.api.stream import _CLOSED, Stream, _Ended
+from app.api.stream import _CLOSED, ERROR_WAIT, Stream, _Closed, _Ended
 from app.errors import BodyError
 
 
@@ -109,3 +109,82 @@ def test_past_the_longest_stream_an_error_still_goes_out_and_anything_else_ends_
         assert on_time.ws.sent == [{"type": "samples", "k0": 0}] and on_time.ws.closed_with is None
 
     asyncio.run(run())
+
+
+def test_a_stream_at_exactly_its_longest_has_not_run_longer_and_still_sends(monkeypatch):
+    # the 408 says the stream "ran longer than" stream_max_seconds: at the deadline itself it has not
+    import app.api.stream as stream
+
+    monkeypatch.setattr(stream, "time", SimpleNamespace(monotonic=lambda: 100.0))  # the stream's clock only
+
+    async def run() -> None:
+        at = _live(100.0)
+        await Stream.send(at, {"type": "samples", "k0": 0})
+        assert at.ws.sent == [{"type": "samples", "k0": 0}] and at.ws.closed_with is None and not at.closed
+
+    asyncio.run(run())
+
+
+def test_a_slow_reader_s_error_waits_error_wait_send_timeouts_for_the_client():
+    # ERROR_WAIT: the error (queued behind the frame the client did not read) is given that many send timeouts
+    class Stalled(_Client):
+        async def send_text(self, text: str) -> None:
+            await asyncio.sleep(3600)  # the reader never reads
+
+    async def run() -> list:
+        s = _live(time.monotonic() + 60.0)
+        s.ws, s.settings.stream_send_timeout_seconds = Stalled(), 0.01
+        ends: list = []
+
+        async def end(status, detail, kind, wait=None):
+            ends.append((status, kind, wait))
+            raise _Ended()
+
+        s.end = end
+        with pytest.raises(_Ended):
+            await Stream.send(s, {"type": "samples", "k0": 0})
+        return ends
+
+    assert asyncio.run(run()) == [(408, "slow_reader", ERROR_WAIT * 0.01)]
+
+
+def test_a_send_to_a_client_that_left_marks_the_stream_closed_and_nothing_more_is_sent():
+    from starlette.websockets import WebSocketDisconnect
+
+    class Gone(_Client):
+        async def send_text(self, text: str) -> None:
+            self.sent.append(text)
+            raise WebSocketDisconnect(1001)
+
+    async def run() -> Stream:
+        s = _live(time.monotonic() + 60.0)
+        s.ws = Gone()
+        for _ in range(2):  # the second send does not reach the socket
+            with pytest.raises(_Closed):
+                await Stream.send(s, {"type": "samples", "k0": 0})
+        return s
+
+    s = asyncio.run(run())
+    assert len(s.ws.sent) == 1 and s.closed
+
+
+def test_a_client_gone_before_its_first_message_is_sent_nothing_and_not_closed_again():
+    from app.settings import Settings
+
+    class Left(_Client):
+        scope: dict = {}
+
+        async def receive(self) -> dict:
+            return {"type": "websocket.disconnect", "code": 1001}
+
+        async def close(self, code: int = 1000, reason: str = "") -> None:
+            self.closed_with = (code, reason)
+
+    async def run() -> Left:
+        ws = Left()
+        await Stream(ws, SimpleNamespace(settings=Settings())).run()
+        return ws
+
+    ws = asyncio.run(run())
+    # the disconnect is the end: no refusal of an empty "first message" goes out to nobody
+    assert ws.sent == [] and ws.closed_with is None
