@@ -160,6 +160,8 @@ class WorkerPool:
         end_grace: [s] how long the answer of a task with a listener waits for its end marker (the
             reports it put before it) once the answer has come; past it the task is answered
             without (logged): a marker lost with its worker can never hang the answer.
+        reader_grace: [s] how long shutdown waits for the progress reader to relay what was queued
+            before the stop: a listener stuck in its callback must not hold the service's stop.
     """
 
     def __init__(
@@ -176,6 +178,7 @@ class WorkerPool:
         on_part: Callable | None = None,
         channel_grace: float = 2.0,
         end_grace: float = 2.0,
+        reader_grace: float = 2.0,
     ) -> None:
         self.kind = kind
         self.workers = workers
@@ -188,6 +191,7 @@ class WorkerPool:
         self.cancel_grace = cancel_grace
         self.channel_grace = channel_grace
         self.end_grace = end_grace
+        self.reader_grace = reader_grace
         self.prefetch = workers if prefetch is None else prefetch
         self.inflight = 0
         self.lost = 0  # tasks whose worker died
@@ -266,7 +270,7 @@ class WorkerPool:
         try:
             self.progress_queue.put(None)
             if self._reader is not None:
-                self._reader.join(2.0)
+                self._reader.join(self.reader_grace)
             self._release_held()
             if hasattr(self.progress_queue, "close"):
                 self.progress_queue.close()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import logging
 import os
+import threading
 import time
 from concurrent.futures.process import BrokenProcessPool
 
@@ -716,3 +717,26 @@ def test_the_workers_are_spawned_never_forked(made):
     pebble is handed the pool's context (app.pool._new_pebble), and its queue and cancel slots are made from it."""
     make, _ = made
     assert make()._ctx.get_start_method() == "spawn"
+
+
+def test_shutdown_does_not_wait_for_a_listener_stuck_in_its_callback(made):
+    """The reader is given ``reader_grace`` to relay what was queued before the stop, no more: a stream's listener
+    stuck in its callback (its event loop gone) must not hold the service's stop."""
+    make, _ = made
+    pool = make(reader_grace=0.05)
+    inside, release = threading.Event(), threading.Event()
+
+    def stuck(*_report) -> None:
+        inside.set()
+        release.wait(30.0)
+
+    fut = pool.submit_task(os.getpid, on_progress=stuck)
+    pool.progress_queue.put((fut.token, 0.5, "a report"))
+    try:
+        assert inside.wait(GUARD), "the reader never called the listener"
+        stop = threading.Thread(target=pool.shutdown, daemon=True)
+        stop.start()
+        stop.join(GUARD)  # shutdown waits 0.05 s for the reader
+        assert not stop.is_alive(), "shutdown waited for the stuck listener"
+    finally:
+        release.set()
