@@ -13,8 +13,11 @@ the one that kills its actor is known. A task whose actor dies while it is compu
 as in the local pool, and the run goes on. An exception raised out of a worker (a defect: a
 walk's own failure is already a row) is ``ctx.failed`` with that exception's class and message.
 
-``address``: None or ``"local"`` starts a Ray instance on this machine, bound to the loopback
-address (``num_cpus`` CPUs); ``"auto"`` joins the cluster this machine's ``ray start`` belongs
+``address``: None or ``"local"`` starts a Ray instance on this machine (``num_cpus`` CPUs). Ray
+binds its node to this machine's own address, never the loopback one: it resolves a loopback node
+address to the machine's on purpose (ray-project/ray#26293; with Ray 2.61 a local instance's node
+listened on the guest's 192.0.2.2 although ``_node_ip_address="127.0.0.1"`` was passed), so run
+batches on Ray only on a trusted network; ``"auto"`` joins the cluster this machine's ``ray start`` belongs
 to; ``"ray://host:10001"`` a remote cluster through Ray Client (docs/batch.md).
 """
 
@@ -56,7 +59,6 @@ class RayExecutor:
             if address in (None, "", "local"):
                 ray.init(
                     num_cpus=num_cpus,
-                    _node_ip_address="127.0.0.1",
                     include_dashboard=False,
                     log_to_driver=False,
                     configure_logging=False,
