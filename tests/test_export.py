@@ -159,28 +159,32 @@ def test_mcap_reads_back_with_the_patterns_values(pattern):
         assert [[q["x"], q["y"]] for q in entity["lines"][0]["points"]] == sp["vertices"]
 
 
+def check_schema(value, schema, where):
+    """``value`` has only its schema's fields, each of its schema's type (Foxglove reads them by layout)."""
+    if schema.get("type") == "object":
+        assert isinstance(value, dict) and set(value) <= set(schema["properties"]), where
+        for k, v in value.items():
+            check_schema(v, schema["properties"][k], f"{where}.{k}")
+    elif schema.get("type") == "array":
+        assert isinstance(value, list), where
+        for v in value:
+            check_schema(v, schema["items"], where)
+    else:
+        kind = {"number": (int, float), "integer": int, "string": str, "boolean": bool}[schema["type"]]
+        assert isinstance(value, kind) and (kind is bool or not isinstance(value, bool)), where
+        if "enum" in schema:
+            assert value in schema["enum"], where
+
+
 def test_mcap_messages_follow_their_schemas(pattern):
     """Every message's fields are its schema's (Foxglove matches the well-known schemas by name and layout)."""
     reader = make_reader(io.BytesIO(export(pattern, "mcap")))
-
-    def check(value, schema, where):
-        if schema.get("type") == "object":
-            assert isinstance(value, dict) and set(value) <= set(schema["properties"]), where
-            for k, v in value.items():
-                check(v, schema["properties"][k], f"{where}.{k}")
-        elif schema.get("type") == "array":
-            assert isinstance(value, list), where
-            for v in value:
-                check(v, schema["items"], where)
-        else:
-            kind = {"number": (int, float), "integer": int, "string": str, "boolean": bool}[schema["type"]]
-            assert isinstance(value, kind) and (kind is bool or not isinstance(value, bool)), where
 
     seen = set()
     for schema, channel, m in reader.iter_messages():
         assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
         assert json.loads(schema.data) == SCHEMAS[schema.name]
-        check(json.loads(m.data), SCHEMAS[schema.name], channel.topic)
+        check_schema(json.loads(m.data), SCHEMAS[schema.name], channel.topic)
         seen.add(schema.name)
     assert seen == set(SCHEMAS)
     meta = {r.name: dict(r.metadata) for r in reader.iter_metadata()}

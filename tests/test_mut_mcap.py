@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 
 from engine.export import export
 from engine.export.mcap import BASE, SCHEMAS, WORLD, nanoseconds, pattern_mcap
+from test_export import check_schema  # tests/ is on sys.path under pytest
 
 TS = 0.005  # [s]
 
@@ -47,23 +48,6 @@ def _full_pattern(n=4, m=3):
             {"t_start": 0.0075, "t_end": 0.015, "vertices": [[0.2, 0.0], [0.3, 0.0], [0.3, 0.1], [0.2, 0.1]]},
         ],
     }
-
-
-def _check(value, schema, where):
-    """``value`` has only its schema's fields, each of its schema's type (Foxglove reads them by layout)."""
-    if schema.get("type") == "object":
-        assert isinstance(value, dict) and set(value) <= set(schema["properties"]), where
-        for k, v in value.items():
-            _check(v, schema["properties"][k], f"{where}.{k}")
-    elif schema.get("type") == "array":
-        assert isinstance(value, list), where
-        for v in value:
-            _check(v, schema["items"], where)
-    else:
-        kind = {"number": (int, float), "integer": int, "string": str, "boolean": bool}[schema["type"]]
-        assert isinstance(value, kind) and (kind is bool or not isinstance(value, bool)), where
-        if "enum" in schema:
-            assert value in schema["enum"], where
 
 
 def _stamp_ns(stamp: dict) -> int:
@@ -104,7 +88,7 @@ def test_an_mcap_of_every_part_reads_back_to_the_same_samples_in_time_order():
             assert m.publish_time == m.log_time, topic
             assert s.encoding == "jsonschema" and c.message_encoding == "json" and s.id == c.schema_id
             assert json.loads(s.data) == SCHEMAS[s.name]
-            _check(body, SCHEMAS[s.name], topic)
+            check_schema(body, SCHEMAS[s.name], topic)
     want = [nanoseconds(v) for v in p["t"]]
     schema_of = {"/joint_states": "foxglove.JointStates", "/tf": "foxglove.FrameTransform"}
     for topic in ("/joint_states", "/tf", "/com", "/zmp/reference", "/zmp/model", "/zmp/multibody", "/cop"):

@@ -210,15 +210,7 @@ def test_an_offline_stream_relays_every_report_queued_before_its_answer(client, 
         return outer
 
     monkeypatch.setattr(pool, "submit_task", late_reports)
-    with client.websocket_connect(URL) as ws:
-        ws.send_json({**BODY, "engine": "offline", "walk": {"steps": 2}, "chunk": 50, "pace": "fast"})
-        msgs = until_end(ws)
-    kinds = [m["type"] for m in msgs]
-    progress = [m["fraction"] for m in msgs if m["type"] == "progress"]
-    # the offline engine reports every Gauss-Newton iteration: more than one, all before the samples
-    assert len(progress) > 1 and progress == sorted(progress), kinds
-    assert kinds.index("samples") > max(i for i, k in enumerate(kinds) if k == "progress")
-    assert kinds[-1] == "done"
+    _every_report_before_the_samples(client)
 
 
 def test_an_offline_stream_sends_every_report_when_the_pools_reader_lags_behind_the_answer(client, monkeypatch):
@@ -248,12 +240,18 @@ def test_an_offline_stream_sends_every_report_when_the_pools_reader_lags_behind_
 
     monkeypatch.setattr(Stream, "send", recording)
     monkeypatch.setattr(pool, "submit_task", lagging)
+    _every_report_before_the_samples(client)
+
+
+def _every_report_before_the_samples(client) -> None:
+    """An offline stream's progress: one report per Gauss-Newton iteration (more than one), in order, all before
+    the first samples, then "done"."""
     with client.websocket_connect(URL) as ws:
         ws.send_json({**BODY, "engine": "offline", "walk": {"steps": 2}, "chunk": 50, "pace": "fast"})
         msgs = until_end(ws)
     kinds = [m["type"] for m in msgs]
     progress = [m["fraction"] for m in msgs if m["type"] == "progress"]
-    assert len(progress) > 1 and progress == sorted(progress), kinds  # one per Gauss-Newton iteration
+    assert len(progress) > 1 and progress == sorted(progress), kinds
     assert kinds.index("samples") > max(i for i, k in enumerate(kinds) if k == "progress")
     assert kinds[-1] == "done"
 
