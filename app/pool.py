@@ -516,10 +516,10 @@ class WorkerPool:
             self._hand_again([task])
             self._dispatch()
             return
-        # a worker that was terminated (or a task that never started) put no end marker, nor one that died
-        marked = not inner.cancelled()
+        # marked: whether an end marker will come; a worker that was terminated (or a task that never
+        # started) put none, nor one that died
         if inner.cancelled():
-            result = worker.cancelled_tuple()
+            result, marked = worker.cancelled_tuple(), False
         else:
             exc = inner.exception()
             died = type(exc).__name__ == "ProcessExpired" or isinstance(exc, BrokenProcessPool)
